@@ -1,0 +1,59 @@
+"""Validators for the public edge. Each raises ValueError naming the argument."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dualarm._tolerances import TOL
+
+
+def check_finite_array(x: object, name: str, *, last: tuple[int, ...] | None = None,
+                       ndim: int | None = None) -> np.ndarray:
+    """Return ``x`` as a float64 array; raise if its trailing shape or values are wrong.
+
+    ``last`` is the required trailing shape (e.g. ``(7,)`` or ``(4, 4)``); ``ndim`` an exact
+    number of dimensions.
+    """
+    try:
+        arr = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"Expected `{name}` to be numeric, got {type(x).__name__}") from exc
+    if last is not None:
+        k = len(last)
+        if arr.ndim < k or arr.shape[arr.ndim - k:] != tuple(last):
+            want = "(..., " + ", ".join(map(str, last)) + ")"
+            if ndim == k:
+                want = "(" + ", ".join(map(str, last)) + ")"
+            raise ValueError(f"Expected `{name}` to have shape {want}, got {arr.shape}")
+    if ndim is not None and arr.ndim != ndim:
+        raise ValueError(f"Expected `{name}` to have {ndim} dimension(s), got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"`{name}` contains NaN or inf")
+    return arr
+
+
+def check_rigid_transform(T: object, name: str) -> np.ndarray:
+    """Return ``T`` as a (4, 4) float64 rigid transform, or raise ValueError."""
+    arr = check_finite_array(T, name, last=(4, 4), ndim=2)
+    R = arr[:3, :3]
+    if not np.allclose(arr[3], [0.0, 0.0, 0.0, 1.0], atol=TOL.rigid, rtol=0.0):
+        raise ValueError(f"Expected `{name}` to have last row [0, 0, 0, 1], got {arr[3].tolist()}")
+    err = np.abs(R.T @ R - np.eye(3)).max()
+    det = float(np.linalg.det(R))
+    if err > TOL.rigid or abs(det - 1.0) > TOL.rigid:
+        raise ValueError(
+            f"Expected `{name}` to be a rigid transform (orthonormal rotation, det +1), "
+            f"got |R^T R - I| = {err:.3g}, det R = {det:.6g}"
+        )
+    return arr
+
+
+def check_nonnegative(x: object, name: str) -> float:
+    """Return ``x`` as a finite float >= 0, or raise ValueError."""
+    try:
+        v = float(x)  # type: ignore[arg-type]
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"Expected `{name}` to be a number, got {x!r}") from exc
+    if not np.isfinite(v) or v < 0.0:
+        raise ValueError(f"Expected `{name}` to be finite and >= 0, got {v}")
+    return v

@@ -1,0 +1,40 @@
+"""Every numerical tolerance of dualarm, in one place.
+
+Each value is documented with its unit and the reason for its size. Change them here only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """Tolerances used across dualarm (all SI units).
+
+    Attributes
+    ----------
+    zero_length_sq : float, m^2
+        A segment whose squared length is at most this is treated as a point. 1e-24 m^2 is a
+        length of 1e-12 m (a picometre): far below any physical link, so short segments stay
+        segments (an FCL port used 1e-6 on the *squared* length, i.e. 1 mm, which silently
+        turned short links into points).
+    parallel_sin_sq : float, dimensionless
+        Two segments are treated as parallel when ``|d1 x d2|^2 <= parallel_sin_sq * |d1|^2 *
+        |d2|^2``, i.e. the angle between them is below about 1e-7 rad. Below that the general
+        formula loses digits to cancellation; the parallel branch is exact instead.
+    joint_limit : float, rad
+        How far a joint angle may lie outside its limit before it is rejected (1e-6 rad).
+        Absorbs round-off from degree conversion and encoder quantisation, nothing more.
+    rigid : float, dimensionless
+        Largest allowed deviation of ``R^T R`` from the identity and of ``det R`` from 1 for a
+        transform to count as rigid (1e-6).
+    """
+
+    zero_length_sq: float = 1e-24
+    parallel_sin_sq: float = 1e-14
+    joint_limit: float = 1e-6
+    rigid: float = 1e-6
+
+
+TOL = Tolerances()

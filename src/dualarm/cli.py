@@ -1,0 +1,157 @@
+"""The ``dualarm`` command line: thin over the library.
+
+Core commands live here (``distance``, ``config``). Other modules add theirs through a
+``register(subparsers)`` function (see ``_COMMAND_MODULES``); their heavy imports happen
+only when their command runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+from collections.abc import Sequence
+
+import numpy as np
+
+_COMMAND_MODULES = ("dualarm.sim.cli", "dualarm.replay", "dualarm.service.cli")
+
+
+class CLIError(Exception):
+    """A user error: printed as one line, exit code 2."""
+
+
+def parse_joints(text: str, name: str, *, degrees: bool) -> np.ndarray:
+    """Parse ``"Q1,..,Q7"`` into a (7,) array in rad."""
+    parts = [p for p in text.replace(" ", "").split(",") if p != ""]
+    if len(parts) != 7:
+        raise CLIError(f"{name} needs 7 comma-separated joint angles, got {len(parts)}: {text!r}")
+    try:
+        q = np.array([float(p) for p in parts])
+    except ValueError as exc:
+        raise CLIError(f"{name}: not a number in {text!r}") from exc
+    if not np.all(np.isfinite(q)):
+        raise CLIError(f"{name}: NaN or inf in {text!r}")
+    return np.radians(q) if degrees else q
+
+
+def load_system_arg(path):
+    """The config in effect for ``--config PATH`` (None: the paper preset)."""
+    from dualarm.config import load_config
+
+    try:
+        return load_config(path)
+    except ValueError as exc:
+        raise CLIError(str(exc)) from exc
+
+
+def _cmd_distance(args: argparse.Namespace) -> int:
+    cfg = load_system_arg(args.config)
+    system = cfg.system
+    ql = parse_joints(args.left, "--left", degrees=args.degrees)
+    qr = parse_joints(args.right, "--right", degrees=args.degrees)
+    try:
+        res = system.min_distance(ql, qr, method=args.method, m=args.parts[0],
+                                  n=args.parts[1], check_limits=not args.no_check_limits)
+    except ValueError as exc:
+        raise CLIError(str(exc)) from exc
+    below = bool(res.below_threshold)
+    if args.json:
+        out = {"d": float(res.distance), "dc": float(res.clearance),
+               "threshold": system.threshold, "below_threshold": below,
+               "pair": [int(v) for v in res.pair], "pair_name": res.pair_names,
+               "left_point": [float(v) for v in res.left_point],
+               "right_point": [float(v) for v in res.right_point],
+               "method": args.method, "units": "m"}
+        print(json.dumps(out, ensure_ascii=False))
+        return 0
+
+    def vec(p):
+        return "[" + ", ".join(f"{v:+.4f}" for v in p) + "] m"
+    verdict = "BELOW THRESHOLD (detection: stiffen)" if below else "above threshold"
+    print(f"d  = {float(res.distance):.4f} m   centre-line distance ({args.method})")
+    print(f"dc = {float(res.clearance):.4f} m   d - r_i - r_j; df = {system.threshold:.4f} m:"
+          f" {verdict}")
+    print(f"closest pair : {res.pair_names}")
+    print(f"left witness : {vec(res.left_point)}  (O_base)")
+    print(f"right witness: {vec(res.right_point)}  (O_base)")
+    return 0
+
+
+def _cmd_config(args: argparse.Namespace) -> int:
+    from dualarm.config import config_to_toml
+
+    cfg = load_system_arg(args.config)
+    sys.stdout.write(config_to_toml(cfg))
+    return 0
+
+
+def _parts(text: str) -> tuple[int, int]:
+    try:
+        m, n = (int(v) for v in text.split(","))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected M,N (two integers), got {text!r}") from exc
+    if m < 1 or n < 1:
+        raise argparse.ArgumentTypeError(f"M and N must be >= 1, got {text!r}")
+    return m, n
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with every available command."""
+    p = argparse.ArgumentParser(
+        prog="dualarm",
+        description="Self-collision monitoring for dual-arm rehabilitation robots "
+                    "(key point-key line segment model, exact minimum distance).")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    d = sub.add_parser("distance", help="minimum distance between the two arms at one pose",
+                       description="Minimum distance d, clearance dc = d - 2r, the closest "
+                                   "pair and the witness points for one configuration.")
+    d.add_argument("--left", required=True, metavar="Q1,..,Q7", help="left joint angles")
+    d.add_argument("--right", required=True, metavar="Q1,..,Q7", help="right joint angles")
+    d.add_argument("--degrees", action="store_true", help="angles are in degrees (default rad)")
+    d.add_argument("--config", metavar="FILE", help="TOML system description (default: paper)")
+    d.add_argument("--json", action="store_true", help="print JSON")
+    d.add_argument("--method", choices=("exact", "sampled"), default="exact")
+    d.add_argument("--parts", type=_parts, default=(100, 100), metavar="M,N",
+                   help="parts per segment for --method sampled (default 100,100)")
+    d.add_argument("--no-check-limits", action="store_true",
+                   help="accept joint angles outside the limits")
+    d.set_defaults(func=_cmd_distance)
+
+    c = sub.add_parser("config", help="print the system description in effect (TOML)")
+    c.add_argument("--show", action="store_true", help="print it (the default action)")
+    c.add_argument("--config", metavar="FILE", help="TOML file that overrides the paper preset")
+    c.set_defaults(func=_cmd_config)
+
+    for name in _COMMAND_MODULES:
+        try:
+            mod = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name == name:
+                continue  # that part of the package is not installed in this tree
+            raise
+        mod.register(sub)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``dualarm`` command; returns the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except CLIError as exc:
+        print(f"dualarm {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"dualarm {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
+
+
+__all__ = ["CLIError", "build_parser", "load_system_arg", "main", "parse_joints"]

@@ -1,0 +1,354 @@
+"""DualArmSystem: two arms in a common base frame, and their minimum distance.
+
+Shape rule: ``q_left`` and ``q_right`` are ``(..., 7)`` in rad and broadcast against each
+other; a single configuration of each gives 0-d results.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+
+from dualarm import _kernels as K
+from dualarm._checks import check_nonnegative, check_rigid_transform
+from dualarm._tolerances import TOL
+from dualarm.kinematics import SEGMENTS, Arm
+
+__all__ = ["PAIR_SETS", "DistanceResult", "DualArmSystem", "pair_name"]
+
+#: The seed paper's 9 pairs (section 3): left BC, CD, DE x right B'C', C'D', D'E'.
+PAPER_PAIRS: tuple[tuple[int, int], ...] = tuple((i, j) for i in (1, 2, 3) for j in (1, 2, 3))
+#: Every left/right pair but AB-A'B' (both fixed, so their distance never changes).
+ALL_PAIRS: tuple[tuple[int, int], ...] = tuple(
+    (i, j) for i in range(4) for j in range(4) if (i, j) != (0, 0))
+PAIR_SETS: dict[str, tuple[tuple[int, int], ...]] = {"paper": PAPER_PAIRS, "all": ALL_PAIRS}
+
+#: Batches at least this large are split over numba's threads.
+_PARALLEL_MIN = 4096
+
+
+def pair_name(left_segment: int, right_segment: int) -> str:
+    """Name of a pair of segments, e.g. ``pair_name(2, 2) == "CD – C'D'"``."""
+    ls = SEGMENTS[left_segment]
+    rs = SEGMENTS[right_segment]
+    return f"{ls} – {rs[0]}'{rs[1]}'"
+
+
+class DistanceResult:
+    """Minimum distance between the two arms, for each configuration.
+
+    Attributes
+    ----------
+    distance : ndarray, shape (...), m
+        Centre-line distance d of the closest pair.
+    clearance : ndarray, shape (...), m
+        Radius-compensated distance dc = d - r_i - r_j (= d - 2r for one radius). The
+        closest pair is the one of smallest dc.
+    pair : ndarray, shape (..., 2), int
+        (left segment, right segment) of the closest pair; 0 = AB, 1 = BC, 2 = CD, 3 = DE.
+    left_point, right_point : ndarray, shape (..., 3), m
+        Witness points on the two segments, in O_base; ``|left - right| = distance``.
+    threshold : float, m
+        df of the system that computed it.
+
+    For a single configuration ``distance`` and ``clearance`` are NumPy scalars (0-d).
+    """
+
+    __slots__ = ("clearance", "distance", "left_point", "pair", "right_point", "threshold")
+
+    def __init__(self, distance, clearance, pair, left_point, right_point,
+                 threshold: float) -> None:
+        self.distance = distance
+        self.clearance = clearance
+        self.pair = pair
+        self.left_point = left_point
+        self.right_point = right_point
+        self.threshold = threshold
+
+    def __repr__(self) -> str:
+        return (f"DistanceResult(distance={self.distance!r}, clearance={self.clearance!r}, "
+                f"pair={self.pair!r}, left_point={self.left_point!r}, "
+                f"right_point={self.right_point!r}, threshold={self.threshold!r})")
+
+    @property
+    def below_threshold(self) -> np.ndarray:
+        """dc < df, shape (...), bool."""
+        return np.asarray(self.clearance) < self.threshold
+
+    @property
+    def pair_names(self) -> np.ndarray | str:
+        """Names of the closest pairs, e.g. "CD – C'D'" (str for a single configuration)."""
+        pair = np.asarray(self.pair)
+        names = np.vectorize(pair_name, otypes=[object])(pair[..., 0], pair[..., 1])
+        return str(names) if names.ndim == 0 else names
+
+
+def _as_float(x, name: str) -> np.ndarray:
+    try:
+        return np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"Expected `{name}` to be numeric, shape (..., 7), rad; "
+                         f"got {type(x).__name__}") from exc
+
+
+def _check_pairs(pairs) -> tuple[tuple[int, int], ...]:
+    if isinstance(pairs, str):
+        if pairs not in PAIR_SETS:
+            raise ValueError(f"Expected `pairs` to be one of {sorted(PAIR_SETS)} or a list of "
+                             f"(left, right) segment indices, got {pairs!r}")
+        return PAIR_SETS[pairs]
+    try:
+        out = tuple((int(i), int(j)) for i, j in pairs)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"Expected `pairs` to be a list of (left, right) segment indices, "
+                         f"got {pairs!r}") from exc
+    if not out or any(not (0 <= i < 4 and 0 <= j < 4) for i, j in out):
+        raise ValueError(f"Expected `pairs` to be a non-empty list of index pairs in 0..3, "
+                         f"got {out}")
+    return out
+
+
+def _check_radius(radius) -> tuple[float | np.ndarray, np.ndarray]:
+    arr = np.asarray(radius, dtype=np.float64) if not np.isscalar(radius) else None
+    if arr is None or arr.ndim == 0:
+        r = check_nonnegative(radius, "radius")
+        return r, np.full((2, 4), r)
+    if arr.shape != (2, 4):
+        raise ValueError("Expected `radius` to be a number or have shape (2, 4) (left and "
+                         f"right radii of segments AB, BC, CD, DE), got {arr.shape}")
+    if not np.all(np.isfinite(arr)) or np.any(arr < 0):
+        raise ValueError(f"Expected every `radius` to be finite and >= 0, got {arr.tolist()}")
+    arr = arr.copy()
+    arr.setflags(write=False)
+    return arr, arr
+
+
+class DualArmSystem:
+    """Two arms in a common base frame O_base, with the seed's key point model.
+
+    Parameters
+    ----------
+    left, right : Arm
+        The two 7-DOF arms.
+    base_left, base_right : array_like, shape (4, 4)
+        Rigid transforms O_base -> each arm's own base frame (the paper's full
+        T_base^L T_L^L0 of eqs. 1-4).
+    radius : float or array_like, shape (2, 4), m
+        Compensation radius r (dc = d - 2r), or one radius per segment (left AB..DE, right
+        A'B'..D'E'), giving dc = d - r_i - r_j.
+    threshold : float, m
+        df: a configuration with dc < df is a detection.
+    pairs : "paper", "all" or sequence of (int, int)
+        Which (left segment, right segment) pairs are checked. "paper" is the seed's 9
+        pairs; "all" every pair but AB-A'B'.
+    """
+
+    def __init__(self, *, left: Arm, right: Arm, base_left, base_right, radius=0.0,
+                 threshold: float = 0.0, pairs: str | Iterable = "paper") -> None:
+        for arm, nm in ((left, "left"), (right, "right")):
+            if not isinstance(arm, Arm):
+                raise ValueError(f"Expected `{nm}` to be an Arm, got {type(arm).__name__}")
+        self._left = left
+        self._right = right
+        self._base_left = check_rigid_transform(base_left, "base_left").copy()
+        self._base_right = check_rigid_transform(base_right, "base_right").copy()
+        self._base_left.setflags(write=False)
+        self._base_right.setflags(write=False)
+        self._radius, self._radii = _check_radius(radius)
+        self._threshold = check_nonnegative(threshold, "threshold")
+        self._pairs_spec = pairs if isinstance(pairs, str) else None
+        self._pairs = _check_pairs(pairs)
+        self._pairs_arr = np.ascontiguousarray(self._pairs, dtype=np.int64)
+        self._params = K.pack_params(left, right, self._base_left, self._base_right,
+                                     self._radii, TOL.joint_limit)
+        # single-configuration fast path: constants packed once, per check_limits value
+        self._single_cfg = {
+            flag: K.pack_single(self._params, self._pairs_arr,
+                                np.array([0, 1, 1, int(flag)], dtype=np.int64))
+            for flag in (False, True)}
+        self._pair_views = {}
+        for i, j in self._pairs:
+            v = np.array([i, j], dtype=np.int64)
+            v.setflags(write=False)
+            self._pair_views[4 * i + j] = v
+
+    # -- description ---------------------------------------------------------------------
+    left = property(lambda self: self._left, doc="The left Arm.")
+    right = property(lambda self: self._right, doc="The right Arm.")
+    base_left = property(lambda self: self._base_left, doc="O_base -> left base, (4, 4).")
+    base_right = property(lambda self: self._base_right, doc="O_base -> right base, (4, 4).")
+    radius = property(lambda self: self._radius, doc="r (m), a float or a (2, 4) array.")
+    threshold = property(lambda self: self._threshold, doc="df (m).")
+    pairs = property(lambda self: self._pairs, doc="Checked (left, right) segment pairs.")
+    radii = property(lambda self: self._radii, doc="Per-segment radii, (2, 4), m.")
+
+    @classmethod
+    def paper(cls, **overrides) -> DualArmSystem:
+        """The seed paper's system: two LBR iiwa 7 R800, mounting and values of docs/model.md.
+
+        Keyword arguments override any constructor argument.
+        """
+        from dualarm import presets as P
+
+        T_l, T_r = P.paper_base_transforms()
+        kw = dict(left=P.iiwa7(name="left"), right=P.iiwa7(name="right"), base_left=T_l,
+                  base_right=T_r, radius=P.PAPER_RADIUS, threshold=P.PAPER_THRESHOLD,
+                  pairs="paper")
+        kw.update(overrides)
+        return cls(**kw)
+
+    def replace(self, **overrides) -> DualArmSystem:
+        """A copy with some constructor arguments replaced."""
+        kw = dict(left=self._left, right=self._right, base_left=self._base_left,
+                  base_right=self._base_right, radius=self._radius,
+                  threshold=self._threshold,
+                  pairs=self._pairs_spec if self._pairs_spec else self._pairs)
+        kw.update(overrides)
+        return DualArmSystem(**kw)
+
+    def __repr__(self) -> str:
+        return (f"DualArmSystem(radius={self._radius!r}, threshold={self._threshold!r}, "
+                f"pairs={self._pairs_spec or list(self._pairs)!r})")
+
+    # -- kinematics ----------------------------------------------------------------------
+    def key_points(self, q_left, q_right, *, check_limits: bool = True
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """Key points A..E of both arms in O_base.
+
+        Parameters
+        ----------
+        q_left, q_right : array_like, shape (..., 7), rad
+
+        Returns
+        -------
+        left, right : ndarray, shape (..., 5, 3), m
+        """
+        ql = self._left.check_q(q_left, check_limits=check_limits, name="q_left")
+        qr = self._right.check_q(q_right, check_limits=check_limits, name="q_right")
+        out = []
+        for q, o in ((ql, 0), (qr, K.ARM_BLOCK)):
+            flat = np.ascontiguousarray(q.reshape(-1, 7))
+            kp = np.empty((flat.shape[0], 5, 3))
+            K.key_points_serial(flat, self._params, o, kp)
+            out.append(kp.reshape(*q.shape[:-1], 5, 3))
+        return out[0], out[1]
+
+    # -- distance ------------------------------------------------------------------------
+    def _evaluate(self, ql: np.ndarray, qr: np.ndarray, *, method: str, m: int, n: int,
+                  check_limits: bool) -> tuple[tuple[int, ...], np.ndarray, np.ndarray]:
+        """Run the kernel on float64 arrays (..., 7); no error raised for bad rows.
+
+        Returns (batch shape, outf (N, 8), outi (N, 4)) as in dualarm._kernels.
+        """
+        if ql.shape == (7,) and qr.shape == (7,):
+            shape: tuple[int, ...] = ()
+            ql2 = ql.reshape(1, 7)
+            qr2 = qr.reshape(1, 7)
+        else:
+            if ql.ndim == 0 or ql.shape[-1] != 7:
+                raise ValueError(f"Expected `q_left` to have shape (..., 7), got {ql.shape}")
+            if qr.ndim == 0 or qr.shape[-1] != 7:
+                raise ValueError(f"Expected `q_right` to have shape (..., 7), got {qr.shape}")
+            try:
+                shape = np.broadcast_shapes(ql.shape[:-1], qr.shape[:-1])
+            except ValueError as exc:
+                raise ValueError(f"Expected `q_left` {ql.shape} and `q_right` {qr.shape} to "
+                                 "broadcast over their leading dimensions") from exc
+            ql2 = np.broadcast_to(ql, (*shape, 7)).reshape(-1, 7)
+            qr2 = np.broadcast_to(qr, (*shape, 7)).reshape(-1, 7)
+        ql2 = np.ascontiguousarray(ql2, dtype=np.float64)
+        qr2 = np.ascontiguousarray(qr2, dtype=np.float64)
+        if method == "exact":
+            ints = np.array([0, 1, 1, int(bool(check_limits))], dtype=np.int64)
+        elif method == "sampled":
+            from dualarm.distance import _check_parts
+
+            ints = np.array([1, _check_parts(m, "m"), _check_parts(n, "n"),
+                             int(bool(check_limits))], dtype=np.int64)
+        else:
+            raise ValueError(f"Expected `method` to be 'exact' or 'sampled', got {method!r}")
+        N = ql2.shape[0]
+        outf = np.empty((N, 8))
+        outi = np.empty((N, 4), dtype=np.int64)
+        run = K.evaluate_parallel if N >= _PARALLEL_MIN else K.evaluate_serial
+        run(ql2, qr2, self._params, self._pairs_arr, ints, outf, outi)
+        return shape, outf, outi
+
+    def min_distance(self, q_left, q_right, *, method: str = "exact", m: int = 100,
+                     n: int = 100, check_limits: bool = True) -> DistanceResult:
+        """Minimum distance between the two arms' key segments.
+
+        Parameters
+        ----------
+        q_left, q_right : array_like, shape (..., 7), rad
+            Joint angles; broadcast against each other.
+        method : "exact" or "sampled"
+            Exact closed form, or the seed's sampled method (eqs. 8-10) with ``m`` and ``n``
+            parts on the left and right segment.
+        check_limits : bool
+            Reject joint angles outside the limits (by more than ``TOL.joint_limit``).
+
+        Returns
+        -------
+        DistanceResult
+            Arrays of shape (...) (0-d for one configuration).
+
+        Raises
+        ------
+        ValueError
+            Wrong shapes, NaN/inf, or (with ``check_limits``) a joint outside its limits.
+        """
+        ql = _as_float(q_left, "q_left")
+        qr = _as_float(q_right, "q_right")
+        if ql.shape == (7,) and qr.shape == (7,) and method == "exact":
+            # low-latency path for the control loop: one compiled call, views into one buffer
+            w = np.empty(6)
+            d, dc, i, j, status, joint = K.evaluate_one(
+                ql, qr, self._single_cfg[bool(check_limits)], w)
+            if status:
+                self._raise_status(np.array([[i, j, status, joint]]), ())
+            return DistanceResult(np.float64(d), np.float64(dc), self._pair_views[4 * i + j],
+                                  w[:3], w[3:], self._threshold)
+        shape, outf, outi = self._evaluate(ql, qr, method=method, m=m, n=n,
+                                           check_limits=check_limits)
+        status = outi[:, 2]
+        if status.any():
+            self._raise_status(outi, shape)
+        return DistanceResult(
+            distance=outf[:, 0].reshape(shape),
+            clearance=outf[:, 1].reshape(shape),
+            pair=outi[:, :2].reshape(*shape, 2),
+            left_point=outf[:, 2:5].reshape(*shape, 3),
+            right_point=outf[:, 5:8].reshape(*shape, 3),
+            threshold=self._threshold)
+
+    def _raise_status(self, outi: np.ndarray, shape: tuple[int, ...]) -> None:
+        k = int(np.flatnonzero(outi[:, 2])[0])
+        where = "" if not shape else f" at index {np.unravel_index(k, shape)}"
+        code, joint = int(outi[k, 2]), int(outi[k, 3])
+        if code == K.STATUS_LEFT_NONFINITE:
+            raise ValueError(f"`q_left` contains NaN or inf{where}")
+        if code == K.STATUS_RIGHT_NONFINITE:
+            raise ValueError(f"`q_right` contains NaN or inf{where}")
+        arm = self._left if code == K.STATUS_LEFT_LIMIT else self._right
+        raise ValueError(
+            f"{arm.name} arm joint {joint} is outside its limits "
+            f"[{arm.lower[joint - 1]:.6g}, {arm.upper[joint - 1]:.6g}] rad{where} "
+            "(pass check_limits=False to skip this check)")
+
+    def to_dict(self) -> dict:
+        """Plain description (SI units) of the system, as written by dualarm.config."""
+        def mat(T):
+            return [[float(v) for v in row] for row in T]
+        radius = (float(self._radius) if np.ndim(self._radius) == 0
+                  else mat(self._radius))
+        return {
+            "radius": radius,
+            "threshold": float(self._threshold),
+            "pairs": self._pairs_spec if self._pairs_spec else [list(p) for p in self._pairs],
+            "base_left": mat(self._base_left),
+            "base_right": mat(self._base_right),
+            "left": self._left.to_dict(),
+            "right": self._right.to_dict(),
+        }
