@@ -1,0 +1,409 @@
+"""CollisionMonitor: dc against df every tick, a state, and the commanded stiffness.
+
+States (``STATES``): ``"safe"`` (dc >= df, or released by the policy), ``"detected"``
+(dc < df: stiffen), ``"fault"`` (the input could not be judged: NaN, out-of-limit joints,
+a missing arm, a wrong shape, time going backwards). A fault always commands the stiff
+value and is never reported as safe.
+
+Policies (``POLICIES``), all with ``k_safe`` = 100 N/m and ``k_stiff`` = 3000 N/m by default:
+
+``"paper"``
+    The seed paper: K = k_stiff while dc < df, else k_safe. The stiffness jumps in one tick.
+``"hysteresis"``
+    Detection starts when dc < df and ends only when dc > df + ``band``, so sensor noise at
+    dc ~ df does not toggle the stiffness every cycle.
+``"smooth"``
+    The target stiffness rises from k_safe at dc = df + ``width`` to k_stiff at dc = df
+    (a smoothstep in dc), and the commanded stiffness follows the target at most ``rate``
+    N/m per second. An instant jump of 2900 N/m at a displacement dx makes the spring force
+    jump by 2900 dx in one cycle; ramping before df keeps the force continuous while still
+    reaching k_stiff at df for approach speeds below ``rate * width / (k_stiff - k_safe)``.
+    A fault is not ramped: the fail-safe stiffness applies at once.
+
+The policy logic is one compiled loop (``_policy_run``) used both tick by tick
+(:meth:`CollisionMonitor.step`) and over whole recordings (:meth:`CollisionMonitor.run`),
+so a replayed log and a live run give identical results.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+from dualarm import _kernels as K
+from dualarm.system import DualArmSystem
+
+__all__ = [
+    "FAULTS",
+    "POLICIES",
+    "STATES",
+    "CollisionMonitor",
+    "MonitorTrace",
+    "StiffnessPolicy",
+    "TickResult",
+]
+
+STATES: tuple[str, ...] = ("safe", "detected", "fault")
+POLICIES: tuple[str, ...] = ("paper", "hysteresis", "smooth")
+#: Fault codes (index = code); 0 means no fault.
+FAULTS: tuple[str, ...] = (
+    "", "nonfinite_left", "nonfinite_right", "limit_left", "limit_right", "missing_left",
+    "missing_right", "shape_left", "shape_right", "time", "stale_left", "stale_right",
+    "internal",
+)
+_FAULT_CODE = {name: i for i, name in enumerate(FAULTS)}
+# kernel status (dualarm._kernels) -> fault code
+_STATUS_TO_FAULT = np.array([0, 1, 2, 3, 4], dtype=np.int64)
+_KIND = {name: i for i, name in enumerate(POLICIES)}
+
+
+@dataclass(frozen=True)
+class StiffnessPolicy:
+    """How the commanded Cartesian stiffness follows dc.
+
+    Attributes
+    ----------
+    kind : "paper", "hysteresis" or "smooth"
+    k_safe, k_stiff : float, N/m
+        Stiffness per axis when far / when detected (paper: 100 and 3000).
+    band : float, m
+        Hysteresis band above df ("hysteresis").
+    width : float, m
+        Ramp width above df ("smooth").
+    rate : float, N/m/s
+        Largest change of the commanded stiffness per second ("smooth").
+    """
+
+    kind: str = "paper"
+    k_safe: float = 100.0
+    k_stiff: float = 3000.0
+    band: float = 0.02
+    width: float = 0.05
+    rate: float = 30000.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in POLICIES:
+            raise ValueError(f"Expected policy `kind` to be one of {POLICIES}, got {self.kind!r}")
+        for name in ("k_safe", "k_stiff", "band", "width", "rate"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ValueError(f"Expected policy `{name}` to be a finite number >= 0, "
+                                 f"got {v!r}")
+        if self.k_stiff < self.k_safe:
+            raise ValueError(f"Expected `k_stiff` >= `k_safe`, got {self.k_stiff} < "
+                             f"{self.k_safe}")
+        if self.kind == "smooth" and (self.width <= 0 or self.rate <= 0):
+            raise ValueError("the smooth policy needs `width` > 0 and `rate` > 0")
+
+    @classmethod
+    def from_dict(cls, d: dict) -> StiffnessPolicy:
+        """From a config table (e.g. ``[monitor]`` with ``policy = "smooth"``)."""
+        d = dict(d)
+        if "policy" in d:
+            d["kind"] = d.pop("policy")
+        allowed = {"kind", "k_safe", "k_stiff", "band", "width", "rate"}
+        extra = sorted(set(d) - allowed)
+        if extra:
+            raise ValueError(f"unknown key(s) {extra} in [monitor]; expected some of "
+                             f"{sorted(allowed | {'policy'})}")
+        return cls(**d)
+
+    def _vector(self, threshold: float) -> np.ndarray:
+        return np.array([_KIND[self.kind], self.k_safe, self.k_stiff, self.band, self.width,
+                         self.rate, threshold], dtype=np.float64)
+
+
+@njit(cache=True, error_model="numpy")
+def _policy_run(pv, dt, dc, fault, carry, state_out, k_out):
+    """Run the policy over n ticks.
+
+    pv: policy vector (kind, k_safe, k_stiff, band, width, rate, df); dt, dc: (n,) s, m;
+    fault: (n,) int (0 = none); carry: [detected (0/1), K (nan: no previous tick)], updated
+    in place; writes state_out (n,) int (0 safe, 1 detected, 2 fault) and k_out (n,) N/m.
+    """
+    kind = int(pv[0])
+    k_safe = pv[1]
+    k_stiff = pv[2]
+    band = pv[3]
+    width = pv[4]
+    rate = pv[5]
+    df = pv[6]
+    detected = carry[0] != 0.0
+    k_prev = carry[1]
+    for i in range(dc.shape[0]):
+        c = dc[i]
+        if fault[i] != 0 or not math.isfinite(c):
+            state_out[i] = 2
+            detected = True  # after a fault, release only by the normal rule
+            target = k_stiff
+        else:
+            if kind == 1:  # hysteresis
+                if detected:
+                    detected = not (c > df + band)
+                else:
+                    detected = c < df
+            else:
+                detected = c < df
+            state_out[i] = 1 if detected else 0
+            if kind == 2:  # smooth: smoothstep from df + width (k_safe) to df (k_stiff)
+                x = (df + width - c) / width
+                if x <= 0.0:
+                    target = k_safe
+                elif x >= 1.0:
+                    target = k_stiff
+                else:
+                    target = k_safe + (k_stiff - k_safe) * x * x * (3.0 - 2.0 * x)
+            else:
+                target = k_stiff if detected else k_safe
+        if kind == 2 and math.isfinite(k_prev) and state_out[i] != 2:
+            step = rate * max(dt[i], 0.0)
+            if target > k_prev + step:
+                target = k_prev + step
+            elif target < k_prev - step:
+                target = k_prev - step
+        k_out[i] = target
+        k_prev = target
+    carry[0] = 1.0 if detected else 0.0
+    carry[1] = k_prev
+
+
+@dataclass(frozen=True)
+class TickResult:
+    """What the monitor says for one tick.
+
+    Attributes
+    ----------
+    t : float, s
+    distance, clearance : float, m
+        d and dc (NaN when they could not be computed).
+    pair : tuple[int, int]
+        Closest (left, right) segment, (-1, -1) when unknown.
+    state : str
+        One of STATES.
+    stiffness_left, stiffness_right : float, N/m
+        Commanded Cartesian stiffness per axis.
+    fault : str
+        Reason of a fault ("" when none), one of FAULTS.
+    """
+
+    t: float
+    distance: float
+    clearance: float
+    pair: tuple[int, int]
+    state: str
+    stiffness_left: float
+    stiffness_right: float
+    fault: str = ""
+
+    @property
+    def safe(self) -> bool:
+        """True only if the state is "safe" (never for a fault)."""
+        return self.state == "safe"
+
+
+@dataclass(frozen=True)
+class MonitorTrace:
+    """The monitor over a recording: arrays of shape (n,) (pair: (n, 2))."""
+
+    t: np.ndarray
+    distance: np.ndarray
+    clearance: np.ndarray
+    pair: np.ndarray
+    state: np.ndarray = field(repr=False)  # int codes into STATES
+    stiffness_left: np.ndarray = field(repr=False)
+    stiffness_right: np.ndarray = field(repr=False)
+    fault: np.ndarray = field(repr=False)  # int codes into FAULTS
+    left_point: np.ndarray = field(repr=False)
+    right_point: np.ndarray = field(repr=False)
+
+    @property
+    def state_names(self) -> np.ndarray:
+        """States as strings, shape (n,)."""
+        return np.asarray(STATES, dtype=object)[self.state]
+
+    @property
+    def fault_names(self) -> np.ndarray:
+        """Fault reasons as strings ("" for none), shape (n,)."""
+        return np.asarray(FAULTS, dtype=object)[self.fault]
+
+
+class CollisionMonitor:
+    """Checks dc against df each tick and commands the stiffness of both arms.
+
+    Parameters
+    ----------
+    system : DualArmSystem
+    policy : str or StiffnessPolicy
+        "paper", "hysteresis", "smooth", or a configured StiffnessPolicy.
+    check_limits : bool
+        Treat out-of-limit joint angles as a fault (default True).
+
+    ``step`` never raises on bad joint data: it returns the fault state with the stiff
+    value and the reason. Only a wrong ``system``/``policy`` at construction raises.
+    """
+
+    def __init__(self, system: DualArmSystem, policy: str | StiffnessPolicy = "paper", *,
+                 check_limits: bool = True) -> None:
+        if not isinstance(system, DualArmSystem):
+            raise ValueError(f"Expected `system` to be a DualArmSystem, got "
+                             f"{type(system).__name__}")
+        if isinstance(policy, str):
+            policy = StiffnessPolicy(kind=policy)
+        if not isinstance(policy, StiffnessPolicy):
+            raise ValueError(f"Expected `policy` to be a name in {POLICIES} or a "
+                             f"StiffnessPolicy, got {policy!r}")
+        self.system = system
+        self.policy = policy
+        self.check_limits = bool(check_limits)
+        self._pv = policy._vector(system.threshold)
+        self._cfg = system._single_cfg[self.check_limits]
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the previous tick (hysteresis memory, ramp state, last time)."""
+        self._carry = np.array([0.0, np.nan])
+        self._t_prev = math.nan
+
+    # -- one tick ------------------------------------------------------------------------
+    def _distance_one(self, q, name: str):
+        """(array or None, fault code) for one arm's joint vector."""
+        if q is None:
+            return None, _FAULT_CODE[f"missing_{name}"]
+        try:
+            arr = np.asarray(q, dtype=np.float64)
+        except (TypeError, ValueError):
+            return None, _FAULT_CODE[f"shape_{name}"]
+        if arr.shape != (7,):
+            return None, _FAULT_CODE[f"shape_{name}"]
+        return arr, 0
+
+    def step(self, t: float, q_left, q_right, *, fault: str = "") -> TickResult:
+        """Judge one tick.
+
+        Parameters
+        ----------
+        t : float, s
+            Time of the tick; must increase from tick to tick (else a "time" fault).
+        q_left, q_right : array_like, shape (7,), rad, or None
+            Joint angles; None means that arm's data is missing.
+        fault : str
+            A fault found upstream (e.g. "stale_left" from a watchdog); forces the fault
+            state with that reason.
+        """
+        try:
+            return self._step(t, q_left, q_right, fault)
+        except Exception:  # a monitor never crashes on input: anything unforeseen is a fault
+            try:
+                tf = float(t)
+            except (TypeError, ValueError):
+                tf = math.nan
+            return self._emit(tf, math.nan, math.nan, (-1, -1), _FAULT_CODE["internal"])
+
+    def _step(self, t, q_left, q_right, fault: str) -> TickResult:
+        try:
+            t = float(t)
+        except (TypeError, ValueError):
+            t = math.nan
+        ql, fl = self._distance_one(q_left, "left")
+        qr, fr = self._distance_one(q_right, "right")
+        code = _FAULT_CODE.get(fault, 0) if fault else 0
+        if fault and code == 0:
+            raise ValueError(f"unknown fault {fault!r}")
+        code = code or fl or fr
+        if not math.isfinite(t) or (math.isfinite(self._t_prev) and t <= self._t_prev):
+            code = code or _FAULT_CODE["time"]
+        d = dc = math.nan
+        pair = (-1, -1)
+        if ql is not None and qr is not None:
+            w = np.empty(6)
+            dd, cc, i, j, status, _joint = K.evaluate_one(ql, qr, self._cfg, w)
+            if status in (K.STATUS_LEFT_NONFINITE, K.STATUS_RIGHT_NONFINITE):
+                code = code or int(_STATUS_TO_FAULT[status])
+            else:
+                d, dc, pair = float(dd), float(cc), (int(i), int(j))
+                if status:
+                    code = code or int(_STATUS_TO_FAULT[status])
+        return self._emit(t, d, dc, pair, code)
+
+    def _emit(self, t, d, dc, pair, code) -> TickResult:
+        dt = 0.0
+        if math.isfinite(t) and math.isfinite(self._t_prev) and t > self._t_prev:
+            dt = t - self._t_prev
+        if math.isfinite(t) and (not math.isfinite(self._t_prev) or t > self._t_prev):
+            self._t_prev = t
+        state = np.empty(1, dtype=np.int64)
+        k = np.empty(1)
+        _policy_run(self._pv, np.array([dt]), np.array([dc if code == 0 else math.nan]),
+                    np.array([code], dtype=np.int64), self._carry, state, k)
+        kk = float(k[0])
+        return TickResult(t=t, distance=d, clearance=dc, pair=pair, state=STATES[state[0]],
+                          stiffness_left=kk, stiffness_right=kk, fault=FAULTS[code])
+
+    # -- a whole recording ---------------------------------------------------------------
+    def run(self, t, q_left, q_right) -> MonitorTrace:
+        """Judge a recording, tick by tick, as ``step`` would (continuing its state).
+
+        Parameters
+        ----------
+        t : array_like, shape (n,), s
+        q_left, q_right : array_like, shape (n, 7), rad
+            Rows with NaN/inf or out-of-limit angles become faults; they do not raise.
+
+        Returns
+        -------
+        MonitorTrace
+        """
+        t = np.asarray(t, dtype=np.float64)
+        if t.ndim != 1:
+            raise ValueError(f"Expected `t` to have shape (n,), got {t.shape}")
+        n = t.shape[0]
+        ql = np.asarray(q_left, dtype=np.float64)
+        qr = np.asarray(q_right, dtype=np.float64)
+        for q, nm in ((ql, "q_left"), (qr, "q_right")):
+            if q.shape != (n, 7):
+                raise ValueError(f"Expected `{nm}` to have shape ({n}, 7), got {q.shape}")
+        _, outf, outi = self.system._evaluate(ql, qr, method="exact", m=1, n=1,
+                                              check_limits=self.check_limits)
+        fault = _STATUS_TO_FAULT[outi[:, 2]].copy()
+        # time must be finite and strictly increasing (continuing from the last step)
+        prev = np.concatenate([[self._t_prev], t[:-1]])
+        bad_t = ~np.isfinite(t) | (np.isfinite(prev) & ~(t > prev))
+        # a non-increasing time is judged against the last good time, as step() does
+        if bad_t.any():
+            last = self._t_prev
+            for i in range(n):
+                ti = t[i]
+                if not math.isfinite(ti) or (math.isfinite(last) and ti <= last):
+                    bad_t[i] = True
+                else:
+                    bad_t[i] = False
+                    last = ti
+            good_t = np.where(bad_t, np.nan, t)
+        else:
+            good_t = t
+        fault[bad_t & (fault == 0)] = _FAULT_CODE["time"]
+        # dt from the last good time before each row
+        filled = good_t.copy()
+        lastgood = np.concatenate([[self._t_prev], filled[:-1]])
+        if bad_t.any():
+            idx = np.where(np.isfinite(lastgood), np.arange(n), 0)
+            np.maximum.accumulate(idx, out=idx)
+            lastgood = lastgood[idx]
+        dt = np.where(np.isfinite(good_t) & np.isfinite(lastgood), good_t - lastgood, 0.0)
+        dc = np.where(fault == 0, outf[:, 1], np.nan)
+        state = np.empty(n, dtype=np.int64)
+        k = np.empty(n)
+        _policy_run(self._pv, np.ascontiguousarray(dt), np.ascontiguousarray(dc), fault,
+                    self._carry, state, k)
+        if n and np.isfinite(good_t).any():
+            self._t_prev = float(np.nanmax(np.concatenate([[self._t_prev], good_t])))
+        nonfinite = (fault == 1) | (fault == 2)
+        d = np.where(nonfinite, np.nan, outf[:, 0])
+        dcv = np.where(nonfinite, np.nan, outf[:, 1])
+        pair = np.where(nonfinite[:, None], -1, outi[:, :2])
+        return MonitorTrace(t=t, distance=d, clearance=dcv, pair=pair, state=state,
+                            stiffness_left=k, stiffness_right=k.copy(), fault=fault,
+                            left_point=outf[:, 2:5], right_point=outf[:, 5:8])
