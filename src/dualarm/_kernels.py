@@ -28,6 +28,9 @@ from numba import njit, prange
 
 from dualarm.distance import _seg_seg_exact, _seg_seg_sampled
 
+# The segment kernels of dualarm.distance are compiled into these (cache=True): numba does
+# not notice when a callee or a tolerance changes, so after such a change delete
+# src/dualarm/__pycache__/*.nbi and *.nbc.
 ARM_BLOCK = 73
 N_PARAMS = 2 * ARM_BLOCK + 8 + 1
 

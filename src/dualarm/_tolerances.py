@@ -1,6 +1,8 @@
 """Every numerical tolerance of dualarm, in one place.
 
-Each value is documented with its unit and the reason for its size. Change them here only.
+Each value is documented with its unit and the reason for its size. Change them here only,
+then delete the numba cache (src/dualarm/__pycache__/*.nbi, *.nbc): the compiled kernels
+bake these values in and numba does not track this module as a dependency.
 """
 
 from __future__ import annotations
@@ -21,8 +23,13 @@ class Tolerances:
         turned short links into points).
     parallel_sin_sq : float, dimensionless
         Two segments are treated as parallel when ``|d1 x d2|^2 <= parallel_sin_sq * |d1|^2 *
-        |d2|^2``, i.e. the angle between them is below about 1e-7 rad. Below that the general
-        formula loses digits to cancellation; the parallel branch is exact instead.
+        |d2|^2``, i.e. the angle between them is below about 1e-8 rad. Near that angle both
+        branches lose accuracy in opposite directions: the general formula's error grows like
+        eps / angle (cancellation), the parallel branch's (overlap midpoint) like
+        angle * length / 2. 1e-8 rad ~ sqrt(eps) balances the two, for a worst distance error
+        of about 5e-9 m per metre of segment (measured against exact rational arithmetic,
+        tests/test_distance.py). The earlier value 1e-14 (1e-7 rad) gave 3.4e-8 m per metre.
+        For exactly parallel segments the parallel branch is exact.
     joint_limit : float, rad
         How far a joint angle may lie outside its limit before it is rejected (1e-6 rad).
         Absorbs round-off from degree conversion and encoder quantisation, nothing more.
@@ -32,7 +39,7 @@ class Tolerances:
     """
 
     zero_length_sq: float = 1e-24
-    parallel_sin_sq: float = 1e-14
+    parallel_sin_sq: float = 1e-16
     joint_limit: float = 1e-6
     rigid: float = 1e-6
 

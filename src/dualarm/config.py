@@ -137,10 +137,10 @@ def parse_config(data: dict, *, source: str = "config") -> Config:
         system = preset.replace(**kw)
     except ValueError as exc:
         raise ValueError(f"{source}: {exc}") from exc
+    for k in _SECTIONS:
+        if k in data and not isinstance(data[k], dict):
+            raise ValueError(f"{source}: [{k}] must be a table, got {data[k]!r}")
     sections = {k: dict(data[k]) for k in _SECTIONS if k in data}
-    for k, v in sections.items():
-        if not isinstance(data[k], dict):
-            raise ValueError(f"{source}: [{k}] must be a table, got {v!r}")
     return Config(system=system, sections=sections)
 
 

@@ -29,6 +29,9 @@ from dualarm._tolerances import TOL
 
 __all__ = ["sampled_segment_distance", "segment_distance", "segment_distance_reference"]
 
+# Baked into the compiled kernels. numba keys its on-disk cache on the content of the file
+# that defines a kernel, not on the modules it imports: after changing a value in
+# _tolerances.py, delete src/dualarm/__pycache__/*.nbi and *.nbc (or edit this file).
 _EPS_LEN = TOL.zero_length_sq
 _EPS_PAR = TOL.parallel_sin_sq
 
