@@ -33,6 +33,11 @@ class Tolerances:
     joint_limit : float, rad
         How far a joint angle may lie outside its limit before it is rejected (1e-6 rad).
         Absorbs round-off from degree conversion and encoder quantisation, nothing more.
+    max_coordinate : float, m
+        Largest coordinate magnitude accepted by the segment-distance functions (1e30 m). The
+        closed form multiplies four lengths (``b * f - c * e``), which overflows float64 for
+        coordinates near 1e77 m and turned finite input into NaN; anything this large is a
+        units error, so it is rejected instead.
     rigid : float, dimensionless
         Largest allowed deviation of ``R^T R`` from the identity and of ``det R`` from 1 for a
         transform to count as rigid (1e-6).
@@ -42,6 +47,7 @@ class Tolerances:
     parallel_sin_sq: float = 1e-16
     joint_limit: float = 1e-6
     rigid: float = 1e-6
+    max_coordinate: float = 1e30
 
 
 TOL = Tolerances()

@@ -154,6 +154,11 @@ def _batch_sampled(P0, P1, Q0, Q1, m, n, dist, s, t):
 def _prepare(p0, p1, q0, q1):
     arrs = [check_finite_array(x, name, last=(3,))
             for x, name in ((p0, "p0"), (p1, "p1"), (q0, "q0"), (q1, "q1"))]
+    for x, name in zip(arrs, ("p0", "p1", "q0", "q1"), strict=True):
+        big = float(np.abs(x).max()) if x.size else 0.0
+        if big > TOL.max_coordinate:
+            raise ValueError(f"Expected `{name}` to have coordinates below "
+                             f"{TOL.max_coordinate:g} m in magnitude, got {big:.3g}")
     try:
         shape = np.broadcast_shapes(*(x.shape for x in arrs))
     except ValueError as exc:
