@@ -325,7 +325,8 @@ class DualArmSystem:
 
     def _raise_status(self, outi: np.ndarray, shape: tuple[int, ...]) -> None:
         k = int(np.flatnonzero(outi[:, 2])[0])
-        where = "" if not shape else f" at index {np.unravel_index(k, shape)}"
+        index = tuple(int(i) for i in np.unravel_index(k, shape))
+        where = f" at index {index}" if shape else ""
         code, joint = int(outi[k, 2]), int(outi[k, 3])
         if code == K.STATUS_LEFT_NONFINITE:
             raise ValueError(f"`q_left` contains NaN or inf{where}")
