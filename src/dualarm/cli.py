@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import re
 import sys
 from collections.abc import Sequence
 
@@ -136,10 +137,36 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+_NEGATIVE_LIST = re.compile(r"^-[0-9.]")
+
+
+def _join_negative_values(argv: Sequence[str]) -> list[str]:
+    """``--left -0.5,0,..`` -> ``--left=-0.5,0,..``: argparse would read the value as an
+    option because it starts with '-'."""
+    out: list[str] = []
+    it = iter(argv)
+    for tok in it:
+        if tok in _JOINT_FLAGS:
+            nxt = next(it, None)
+            if nxt is not None and _NEGATIVE_LIST.match(nxt):
+                out.append(f"{tok}={nxt}")
+                continue
+            out.append(tok)
+            if nxt is not None:
+                out.append(nxt)
+            continue
+        out.append(tok)
+    return out
+
+
+_JOINT_FLAGS = ("--left", "--right")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``dualarm`` command; returns the exit code."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
+    args = parser.parse_args(_join_negative_values(argv))
     try:
         return int(args.func(args) or 0)
     except CLIError as exc:

@@ -137,10 +137,10 @@ def parse_config(data: dict, *, source: str = "config") -> Config:
         system = preset.replace(**kw)
     except ValueError as exc:
         raise ValueError(f"{source}: {exc}") from exc
-    for k in _SECTIONS:
+    for k in sorted(_SECTIONS):
         if k in data and not isinstance(data[k], dict):
             raise ValueError(f"{source}: [{k}] must be a table, got {data[k]!r}")
-    sections = {k: dict(data[k]) for k in _SECTIONS if k in data}
+    sections = {k: dict(v) for k, v in data.items() if k in _SECTIONS}  # keep file order
     return Config(system=system, sections=sections)
 
 

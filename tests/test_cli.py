@@ -1,0 +1,152 @@
+"""The command line, through dualarm.cli.main (no subprocess)."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+
+import numpy as np
+import pytest
+
+from dualarm import DualArmSystem
+from dualarm.cli import main, parse_joints
+from dualarm.config import parse_config
+
+LEFT_DEG = "0,30,0,-60,0,45,0"
+RIGHT_DEG = "0,-30,0,60,0,-45,0"
+PAPER = DualArmSystem.paper()
+
+
+def run(capsys, *argv):
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_distance_text_degrees(capsys):
+    code, out, err = run(capsys, "distance", "--left", LEFT_DEG, "--right", RIGHT_DEG,
+                         "--degrees")
+    assert code == 0 and err == ""
+    res = PAPER.min_distance(np.radians([0, 30, 0, -60, 0, 45, 0]),
+                             np.radians([0, -30, 0, 60, 0, -45, 0]))
+    assert f"d  = {float(res.distance):.4f} m" in out
+    assert f"dc = {float(res.clearance):.4f} m" in out
+    assert f"closest pair : {res.pair_names}" in out
+    assert "left witness : [" in out and "right witness: [" in out
+    verdict = "BELOW THRESHOLD" if res.below_threshold else "above threshold"
+    assert verdict in out
+
+
+def test_distance_json_matches_library(capsys):
+    ql, qr = np.array([-0.1, 0.5, -0.2, -1.0, 0.3, 0.8, 0.0]), np.zeros(7)
+    # a value that starts with '-' is still read as the joint list, not as an option
+    code, out, _ = run(capsys, "distance", "--left", ",".join(repr(float(v)) for v in ql),
+                       "--right", ",".join(repr(float(v)) for v in qr), "--json")
+    assert code == 0
+    data = json.loads(out)
+    res = PAPER.min_distance(ql, qr)
+    assert data["d"] == float(res.distance)
+    assert data["dc"] == float(res.clearance)
+    assert data["pair"] == [int(v) for v in res.pair]
+    assert data["pair_name"] == res.pair_names
+    assert data["left_point"] == [float(v) for v in res.left_point]
+    assert data["right_point"] == [float(v) for v in res.right_point]
+    assert data["below_threshold"] == bool(res.below_threshold)
+    assert data["threshold"] == PAPER.threshold
+    assert data["method"] == "exact" and data["units"] == "m"
+
+
+def test_degrees_flag_converts(capsys):
+    _, a, _ = run(capsys, "distance", "--left", LEFT_DEG, "--right", RIGHT_DEG, "--degrees",
+                  "--json")
+    def rad(text):
+        return ",".join(repr(float(v)) for v in np.radians([float(x) for x in text.split(",")]))
+
+    _, b, _ = run(capsys, "distance", "--left", rad(LEFT_DEG), "--right", rad(RIGHT_DEG),
+                  "--json")
+    assert json.loads(a)["d"] == pytest.approx(json.loads(b)["d"], abs=1e-15)
+
+
+def test_sampled_method(capsys):
+    code, out, _ = run(capsys, "distance", "--left", LEFT_DEG, "--right", RIGHT_DEG,
+                       "--degrees", "--json", "--method", "sampled", "--parts", "10,20")
+    assert code == 0
+    sampled = json.loads(out)
+    _, out, _ = run(capsys, "distance", "--left", LEFT_DEG, "--right", RIGHT_DEG,
+                    "--degrees", "--json")
+    assert sampled["method"] == "sampled"
+    assert sampled["d"] >= json.loads(out)["d"] - 1e-12
+
+
+@pytest.mark.parametrize("left, match", [
+    ("1,2,3", r"--left needs 7 comma-separated joint angles, got 3"),
+    ("1,2,3,4,5,6,7,8", r"--left needs 7 comma-separated joint angles, got 8"),
+    ("a,b,c,d,e,f,g", r"--left: not a number"),
+    ("0,0,0,nan,0,0,0", r"--left: NaN or inf"),
+    ("0,0,0,inf,0,0,0", r"--left: NaN or inf"),
+    ("0,3,0,0,0,0,0", r"left arm joint 2 is outside its limits"),
+])
+def test_bad_joints_exit_2(capsys, left, match):
+    code, out, err = run(capsys, "distance", "--left", left, "--right", "0,0,0,0,0,0,0")
+    assert code == 2 and out == ""
+    assert err.startswith("dualarm distance: error: ")
+    assert len(err.strip().splitlines()) == 1
+    import re
+    assert re.search(match, err)
+
+
+def test_no_check_limits(capsys):
+    code, out, _ = run(capsys, "distance", "--left", "0,3,0,0,0,0,0", "--right",
+                       "0,0,0,0,0,0,0", "--no-check-limits", "--json")
+    assert code == 0 and np.isfinite(json.loads(out)["d"])
+
+
+def test_bad_parts_is_argparse_error(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["distance", "--left", LEFT_DEG, "--right", RIGHT_DEG, "--parts", "0,5"])
+    assert exc.value.code == 2
+    assert "M and N must be >= 1" in capsys.readouterr().err
+
+
+def test_config_show_loads_back(capsys):
+    for argv in (["config", "--show"], ["config"]):
+        code, out, _ = run(capsys, *argv)
+        assert code == 0
+        system = parse_config(tomllib.loads(out)).system
+        q = np.random.default_rng(50).uniform(-1, 1, (10, 7))
+        assert np.allclose(system.min_distance(q, q[::-1]).clearance,
+                           PAPER.min_distance(q, q[::-1]).clearance, atol=1e-12)
+
+
+def test_config_override(tmp_path, capsys):
+    path = tmp_path / "r.toml"
+    path.write_text("radius = 0.05\nthreshold = 0.5\n", encoding="utf-8")
+    code, out, _ = run(capsys, "distance", "--left", LEFT_DEG, "--right", RIGHT_DEG,
+                       "--degrees", "--json", "--config", str(path))
+    assert code == 0
+    data = json.loads(out)
+    assert data["dc"] == pytest.approx(data["d"] - 0.1, abs=1e-15)
+    assert data["threshold"] == 0.5
+    code, out, _ = run(capsys, "config", "--show", "--config", str(path))
+    shown = tomllib.loads(out)
+    assert shown["radius"] == 0.05 and shown["threshold"] == 0.5
+    assert shown["left"]["d"] == [float(v) for v in PAPER.left.d]
+
+
+def test_bad_config_file_exit_2(tmp_path, capsys):
+    path = tmp_path / "bad.toml"
+    path.write_text("radious = 0.05\n", encoding="utf-8")
+    for argv in (["distance", "--left", LEFT_DEG, "--right", RIGHT_DEG, "--config", str(path)],
+                 ["config", "--show", "--config", str(path)]):
+        code, out, err = run(capsys, *argv)
+        assert code == 2 and out == ""
+        assert str(path) in err and "unknown key" in err
+    code, _, err = run(capsys, "config", "--config", str(tmp_path / "missing.toml"))
+    assert code == 2 and "cannot read config file" in err
+
+
+def test_parse_joints():
+    assert np.allclose(parse_joints(" 0, 90 ,0,0,0,0,180", "--left", degrees=True),
+                       np.radians([0, 90, 0, 0, 0, 0, 180]))
+    assert np.array_equal(parse_joints("1,2,3,4,5,6,7,", "--x", degrees=False),
+                          np.arange(1.0, 8.0))
