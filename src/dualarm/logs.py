@@ -12,16 +12,25 @@ One row per tick. Columns, in this order (units in brackets)::
     stiffness_left, stiffness_right [N/m]
     fault                             fault reason (empty when none)
 
-Extra columns after these are allowed and kept (e.g. sequence numbers from the service).
-A log of a real robot may hold only ``t`` and the joint angles (``REPLAY_COLUMNS``);
-missing numeric columns read as NaN, missing text columns as "".
+Extra columns after these are allowed and kept as text (e.g. sequence numbers from the
+service). A log of a real robot may hold only ``t`` and the joint angles
+(``REPLAY_COLUMNS``), in any order; missing numeric columns read as NaN, missing text
+columns as "". NaN/inf are written as empty fields.
+
+Precision (decimals written): t 6 (1 us), angles 9, key points, d, dc 6 (1 um), forces 4,
+stiffness 3; trailing zeros of t and the stiffness are dropped. Numbers too large for
+fixed point (|x| * 10**decimals >= 2**53) are written with 15 significant digits.
+Reading is exact (every field reads as ``float(text)``).
+
+Reading and writing whole logs run in compiled loops (:mod:`dualarm._logio`), about a
+second per 10^6 rows per direction for the replay minimum; :class:`LogWriter` formats in
+Python, one row at a time, to the same text.
 
 Errors in a file name the file, the line (1-based, the header is line 1) and the column.
 """
 
 from __future__ import annotations
 
-import io
 import math
 import os
 from dataclasses import dataclass, field, fields
@@ -55,13 +64,15 @@ LOG_COLUMNS: tuple[str, ...] = (
     *REPLAY_COLUMNS, *KEY_LEFT, *KEY_RIGHT, "force_left", "force_right", "d", "dc", "pair",
     "state", "stiffness_left", "stiffness_right", "fault")
 
-# printf formats per column: rad and s to 1e-9, m to 1 um, N to 0.1 mN
-_FMT = {"t": "%.6f", "force_left": "%.4f", "force_right": "%.4f", "d": "%.6f", "dc": "%.6f",
-        "stiffness_left": "%.6g", "stiffness_right": "%.6g"}
+# decimals per numeric column: t to 1 us, rad to 1e-9, m to 1 um, N to 0.1 mN,
+# N/m to 1e-3 (trailing zeros trimmed for t and the stiffness)
+_DECIMALS = {"t": 6, "force_left": 4, "force_right": 4, "d": 6, "dc": 6,
+             "stiffness_left": 3, "stiffness_right": 3}
 for _c in Q_LEFT + Q_RIGHT:
-    _FMT[_c] = "%.9f"
+    _DECIMALS[_c] = 9
 for _c in KEY_COLUMNS:
-    _FMT[_c] = "%.6f"
+    _DECIMALS[_c] = 6
+_TRIM = frozenset({"t", "stiffness_left", "stiffness_right"})
 
 
 class LogFormatError(ValueError):
@@ -163,8 +174,19 @@ class Log:
 
 
 # ---------------------------------------------------------------------------- writing
-def _num(v: float, fmt: str) -> str:
-    return "" if not math.isfinite(v) else fmt % v
+def _num(v: float, col: str) -> str:
+    """One number as write_log writes it ("" for NaN/inf)."""
+    if not math.isfinite(v):
+        return ""
+    dec = _DECIMALS[col]
+    if abs(v) * 10.0 ** dec >= 2.0 ** 53:
+        return f"{v:.14e}"
+    s = f"{v:.{dec}f}"
+    if col in _TRIM and "." in s:
+        s = s.rstrip("0").rstrip(".")
+    if s.startswith("-") and s.strip("-0.") == "":
+        s = s[1:]
+    return s
 
 
 class LogWriter:
@@ -191,19 +213,21 @@ class LogWriter:
                stiffness_left: float = math.nan, stiffness_right: float = math.nan,
                fault: str = "", **extra) -> None:
         """Write one row. Arrays: q (7,) rad; key points (4, 3) m (B..E) or None."""
-        vals = [_num(float(t), "%.6f")]
-        vals += [_num(float(v), "%.9f") for v in np.broadcast_to(
-            np.asarray(q_left if q_left is not None else np.nan, dtype=float), (7,))]
-        vals += [_num(float(v), "%.9f") for v in np.broadcast_to(
-            np.asarray(q_right if q_right is not None else np.nan, dtype=float), (7,))]
-        for kp in (key_left, key_right):
+        vals = [_num(float(t), "t")]
+        for qq, cols in ((q_left, Q_LEFT), (q_right, Q_RIGHT)):
+            arr = np.broadcast_to(np.asarray(qq if qq is not None else np.nan, dtype=float),
+                                  (7,))
+            vals += [_num(float(v), c) for v, c in zip(arr, cols, strict=True)]
+        for kp, cols in ((key_left, KEY_LEFT), (key_right, KEY_RIGHT)):
             arr = np.full(12, np.nan) if kp is None else np.asarray(kp, dtype=float).reshape(12)
-            vals += [_num(float(v), "%.6f") for v in arr]
-        vals += [_num(float(force_left), "%.4f"), _num(float(force_right), "%.4f"),
-                 _num(float(d), "%.6f"), _num(float(dc), "%.6f"),
+            vals += [_num(float(v), c) for v, c in zip(arr, cols, strict=True)]
+        if state not in ("", *_STATES):
+            raise ValueError(f"Expected `state` to be one of {_STATES} or \"\", got {state!r}")
+        vals += [_num(float(force_left), "force_left"), _num(float(force_right), "force_right"),
+                 _num(float(d), "d"), _num(float(dc), "dc"),
                  pair_code(int(pair[0]), int(pair[1])), str(state),
-                 _num(float(stiffness_left), "%.6g"), _num(float(stiffness_right), "%.6g"),
-                 str(fault)]
+                 _num(float(stiffness_left), "stiffness_left"),
+                 _num(float(stiffness_right), "stiffness_right"), _text(fault)]
         unknown = set(extra) - set(self.extra_columns)
         if unknown:
             raise ValueError(f"unknown extra column(s) {sorted(unknown)}")
@@ -236,177 +260,292 @@ def _text(v) -> str:
     return s
 
 
-def write_log(path: str | os.PathLike, log: Log, *, chunk: int = 100_000) -> None:
-    """Write a whole :class:`Log` (fast: formatted in chunks of rows)."""
+def _text_codes(values, name: str) -> tuple[np.ndarray, list[bytes]]:
+    """Code a text column: (n,) int64 codes and the list of distinct values as bytes."""
+    vocab: dict = {}
+    codes = np.array([vocab.setdefault(v, len(vocab)) for v in np.asarray(values).tolist()],
+                     dtype=np.int64)
+    words = [w if isinstance(w, str) else str(w) for w in vocab]
+    for w in words:
+        try:
+            _text(w)
+        except ValueError as exc:
+            raise ValueError(f"log column `{name}`: {exc}") from None
+    return codes, [w.encode("utf-8") for w in words]
+
+
+def write_log(path: str | os.PathLike, log: Log, *, chunk: int = 50_000,
+              progress=None) -> None:
+    """Write a whole :class:`Log` in the schema's column order, then its extra columns.
+
+    Numbers are formatted by a compiled kernel with the precision of docs/logs.md (the
+    same as :class:`LogWriter`, up to the rounding of exact ties); NaN/inf are written as
+    empty fields. ``progress``, if given, is called as ``progress(rows_done, rows)`` after
+    each chunk of ``chunk`` rows.
+
+    Raises
+    ------
+    ValueError
+        A field of the wrong shape, or text containing a comma, quote or newline.
+    """
+    from dualarm import _logio
+
     log.validate()
     n = len(log)
     extra_cols = tuple(log.extra)
-    num = log.numeric_matrix()
-    num_cols = LOG_COLUMNS[:num.shape[1]]
-    fmt_num = [_FMT[c] for c in num_cols]
-    stiff = np.stack([log.stiffness_left, log.stiffness_right], axis=1)
-    pair_txt = np.array([pair_code(i, j) for i in range(-1, 4) for j in range(-1, 4)],
-                        dtype=object).reshape(5, 5)
+    clash = set(extra_cols) & set(LOG_COLUMNS)
+    if clash:
+        raise ValueError(f"extra columns {sorted(clash)} clash with the log schema")
+    for c in extra_cols:
+        if np.shape(log.extra[c]) != (n,):
+            raise ValueError(f"Expected extra column `{c}` to have shape ({n},), got "
+                             f"{np.shape(log.extra[c])}")
+    num = np.concatenate([log.numeric_matrix(), log.stiffness_left[:, None],
+                          log.stiffness_right[:, None]], axis=1).astype(np.float64)
+    num_names = [c for c in LOG_COLUMNS if c not in TEXT_COLUMNS]
+    # text columns: pair (from the int codes), state, fault, extras
+    pc = np.asarray(log.pair, dtype=np.int64)
+    pair_codes = (np.clip(pc[:, 0], -1, 3) + 1) * 5 + (np.clip(pc[:, 1], -1, 3) + 1)
+    pair_words = [pair_code(i, j).encode() for i in range(-1, 4) for j in range(-1, 4)]
+    text_names = ["pair", "state", "fault", *extra_cols]
+    codes_list = [pair_codes]
+    words_list = [pair_words]
+    for c in text_names[1:]:
+        arr = getattr(log, c) if c in ("state", "fault") else log.extra[c]
+        codes, words = _text_codes(arr, c)
+        codes_list.append(codes)
+        words_list.append(words)
+    codes = np.stack(codes_list, axis=1) if n else np.zeros((0, len(text_names)), np.int64)
+    vocab_bytes = np.frombuffer(b"".join(w for ws in words_list for w in ws) or b"\0",
+                                dtype=np.uint8)
+    spans, offs, pos = [], [], 0
+    for ws in words_list:
+        offs.append(len(spans))
+        for w in ws:
+            spans.append((pos, pos + len(w)))
+            pos += len(w)
+    vocab_span = np.array(spans, dtype=np.int64).reshape(-1, 2)
+    vocab_off = np.array(offs, dtype=np.int64)
+    columns = LOG_COLUMNS + extra_cols
+    plan_kind = np.array([1 if c in text_names else 0 for c in columns], dtype=np.int64)
+    plan_index = np.array([text_names.index(c) if c in text_names else num_names.index(c)
+                           for c in columns], dtype=np.int64)
+    dec = np.array([_DECIMALS.get(c, 0) for c in columns], dtype=np.int64)
+    trim = np.array([c in _TRIM for c in columns], dtype=np.int64)
+    width = sum(max(19 + int(d), 23) if k == 0 else 0 for k, d in zip(plan_kind, dec,
+                                                                       strict=True))
+    width += len(columns) + sum(max((len(w) for w in ws), default=0) for ws in words_list)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w", encoding="utf-8", newline="\n") as f:
-        f.write(",".join(LOG_COLUMNS + extra_cols) + "\n")
+    chunk = max(1, int(chunk))
+    out = np.empty(min(chunk, max(n, 1)) * width, dtype=np.uint8)
+    with open(path, "wb") as f:
+        f.write((",".join(columns) + "\n").encode("utf-8"))
         for start in range(0, n, chunk):
             stop = min(n, start + chunk)
-            cols = [_format_column(num[start:stop, k], fmt_num[k]) for k in range(num.shape[1])]
-            pc = log.pair[start:stop]
-            cols.append(pair_txt[np.clip(pc[:, 0] + 1, 0, 4), np.clip(pc[:, 1] + 1, 0, 4)])
-            cols.append(log.state[start:stop].astype(str).astype(object))
-            cols.append(_format_column(stiff[start:stop, 0], _FMT["stiffness_left"]))
-            cols.append(_format_column(stiff[start:stop, 1], _FMT["stiffness_right"]))
-            cols.append(log.fault[start:stop].astype(str).astype(object))
-            for c in extra_cols:
-                cols.append(np.asarray(log.extra[c][start:stop]).astype(str).astype(object))
-            buf = io.StringIO()
-            for row in zip(*cols, strict=True):
-                buf.write(",".join(row))
-                buf.write("\n")
-            f.write(buf.getvalue())
-
-
-def _format_column(x: np.ndarray, fmt: str) -> np.ndarray:
-    """Format a float column (NaN -> "") as an object array of str."""
-    out = np.char.mod(fmt, np.nan_to_num(x, nan=0.0, posinf=0.0, neginf=0.0)).astype(object)
-    bad = ~np.isfinite(x)
-    if bad.any():
-        out[bad] = ""
-    return out
+            m = _logio.format_rows(np.ascontiguousarray(num[start:stop]), plan_kind,
+                                   plan_index, dec, trim,
+                                   np.ascontiguousarray(codes[start:stop]), vocab_bytes,
+                                   vocab_span, vocab_off, out)
+            f.write(out[:m].data)
+            if progress is not None:
+                progress(stop, n)
 
 
 # ---------------------------------------------------------------------------- reading
-def _locate_error(path: Path, header: list[str], usecols: list[int]) -> LogFormatError:
-    """Slow scan for the first bad field, only on the error path."""
-    ncol = len(header)
-    with open(path, encoding="utf-8", newline="") as f:
-        next(f)
-        for lineno, line in enumerate(f, start=2):
-            raw = line.rstrip("\r\n")
-            if not line.endswith("\n") and raw == "":
-                break
-            parts = raw.split(",")
-            if len(parts) != ncol:
-                trunc = " (truncated last line?)" if not line.endswith("\n") else ""
-                return LogFormatError(f"{path}:{lineno}: expected {ncol} fields, got "
-                                      f"{len(parts)}{trunc}")
-            for k in usecols:
-                v = parts[k]
-                if v == "":
-                    continue
-                try:
-                    float(v)
-                except ValueError:
-                    return LogFormatError(f"{path}:{lineno}: column {k + 1} ({header[k]}): "
-                                          f"not a number: {v!r}")
-    return LogFormatError(f"{path}: could not parse the file")
+def _field_error(path: Path, line: int, header: list[str], col: int, text: str,
+                 what: str) -> LogFormatError:
+    return LogFormatError(f"{path}:{line}: column {col + 1} ({header[col]}): {what}: "
+                          f"{text!r}")
 
 
 def read_log(path: str | os.PathLike, *, required: tuple[str, ...] = REPLAY_COLUMNS) -> Log:
-    """Read a CSV log.
+    """Read a CSV log (any subset of the schema's columns, in any order, plus extras).
 
     Parameters
     ----------
-    path : the CSV file
+    path : the CSV file (UTF-8, comma-separated, header line first)
     required : columns that must be present (default: t and the 14 joint angles)
+
+    Returns
+    -------
+    Log
+        Missing numeric columns are NaN, missing text columns "", missing pairs -1;
+        ``present`` holds the file's header.
 
     Raises
     ------
     LogFormatError
-        Missing or duplicate columns, a wrong number of fields, or a non-number in a
-        numeric column; the message names the line and the column.
+        An unreadable or empty file, missing or duplicate columns, a wrong number of
+        fields, a non-number in a numeric column, an unknown pair or state; the message
+        names the file, the line (1-based, the header is line 1) and the column.
     """
+    from dualarm import _logio
+
     path = Path(path)
     try:
-        f = open(path, encoding="utf-8", newline="")
+        data = path.read_bytes()
     except OSError as exc:
         raise LogFormatError(f"cannot read log {path}: {exc.strerror}") from exc
-    with f:
-        first = f.readline()
-        if not first:
-            raise LogFormatError(f"{path}:1: empty file, expected a header line")
-        header = first.rstrip("\r\n").split(",")
-        body = f.read()
+    nl = data.find(b"\n")
+    head = data if nl < 0 else data[:nl]
+    try:
+        header_line = head.decode("utf-8")
+    except UnicodeDecodeError:
+        raise LogFormatError(f"{path}:1: the header is not UTF-8 text") from None
+    header_line = header_line.removeprefix("\ufeff").rstrip("\r")
+    if header_line.strip() == "":
+        raise LogFormatError(f"{path}:1: empty file, expected a header line")
+    header = [c.strip() for c in header_line.split(",")]
     dup = sorted({c for c in header if header.count(c) > 1})
     if dup:
         raise LogFormatError(f"{path}:1: duplicate column(s) {dup}")
+    if "" in header:
+        raise LogFormatError(f"{path}:1: column {header.index('') + 1} has an empty name")
     missing = [c for c in required if c not in header]
     if missing:
         raise LogFormatError(f"{path}:1: missing required column(s) {missing}")
-    idx = {c: k for k, c in enumerate(header)}
-    numeric = [c for c in header if c in idx and c not in TEXT_COLUMNS
-               and c in LOG_COLUMNS]
-    usecols = [idx[c] for c in numeric]
-    lines = body.count("\n") + (0 if body.endswith("\n") or body == "" else 1)
-    if body and not body.endswith("\n"):
-        # a last line without newline is accepted only if it is complete
-        last = body[body.rfind("\n") + 1:]
-        if len(last.split(",")) != len(header):
-            raise LogFormatError(f"{path}:{lines + 1}: expected {len(header)} fields, got "
-                                 f"{len(last.split(','))} (truncated last line?)")
-    n = lines
+    numeric = [c for c in header if c in LOG_COLUMNS and c not in TEXT_COLUMNS]
+    text = [c for c in header if c not in numeric]
+    ncol = len(header)
+    kind = np.array([1 if c in numeric else 2 for c in header], dtype=np.int8)
+    num_index = np.array([numeric.index(c) if c in numeric else -1 for c in header],
+                         dtype=np.int64)
+    text_index = np.array([text.index(c) if c in text else -1 for c in header],
+                          dtype=np.int64)
+    buf = np.frombuffer(data, dtype=np.uint8)
+    body_start = len(data) if nl < 0 else nl + 1
+    cap = int(np.count_nonzero(buf[body_start:] == 10)) + 1
+    num = np.full((cap, len(numeric)), np.nan)
+    tspan = np.zeros((cap, len(text), 2), dtype=np.int64)
+    tcodes = np.zeros((cap, len(text)), dtype=np.int64)
+    vocab = np.zeros((len(text), _logio.MAX_VOCAB, 2), dtype=np.int64)
+    nvocab = np.zeros(len(text), dtype=np.int64)
+    fallback = np.zeros((cap, len(numeric)), dtype=np.uint8)
+    rowline = np.zeros(cap, dtype=np.int64)
+    n, err, line, col, nf, has_nl = _logio.parse_body(
+        buf, body_start, ncol, kind, num_index, text_index, num, tspan, tcodes, vocab,
+        nvocab, fallback, rowline)
+    if err == _logio.ERR_FIELDS:
+        trunc = " (truncated last line?)" if not has_nl else ""
+        raise LogFormatError(f"{path}:{line}: expected {ncol} fields, got {nf}{trunc}")
+
+    def cell(r_line: int, c: int) -> str:
+        """The text of line r_line (1-based), column c, for messages and fallbacks."""
+        lines = data.split(b"\n", r_line)  # only on the error / fallback path
+        raw = lines[r_line - 1].rstrip(b"\r").split(b",")
+        return raw[c].decode("utf-8", "replace") if c < len(raw) else ""
+
+    if err == _logio.ERR_NUMBER:
+        raise _field_error(path, line, header, col, cell(line, col), "not a number")
+    num = num[:n]
+    rowline = rowline[:n]
+    rows_fb, cols_fb = np.nonzero(fallback[:n])
+    if rows_fb.size:
+        hcol = {k: header.index(c) for k, c in enumerate(numeric)}
+        lines = data.split(b"\n")
+        for r, k in zip(rows_fb.tolist(), cols_fb.tolist(), strict=True):
+            li = int(rowline[r])
+            raw = lines[li - 1].rstrip(b"\r").split(b",")[hcol[k]].decode("utf-8", "replace")
+            try:
+                num[r, k] = float(raw)
+            except ValueError:
+                raise _field_error(path, li, header, hcol[k], raw, "not a number") from None
     log = Log.empty(n)
+    log.present = tuple(header)
     if n == 0:
-        log.present = tuple(header)
         return log
-    try:
-        with np.errstate(all="ignore"):
-            num = np.loadtxt(io.StringIO(body), delimiter=",", usecols=usecols, ndmin=2,
-                             dtype=np.float64, comments=None,
-                             converters=lambda s: float(s) if s else math.nan)
-    except ValueError:
-        raise _locate_error(path, header, usecols) from None
-    if num.shape != (n, len(usecols)):
-        raise _locate_error(path, header, usecols)
     col = {c: num[:, k] for k, c in enumerate(numeric)}
-    log.t = col["t"].copy() if "t" in col else log.t
-    for name, cols, target in (("q_left", Q_LEFT, log.q_left), ("q_right", Q_RIGHT, log.q_right),
-                               ("key_left", KEY_LEFT, None), ("key_right", KEY_RIGHT, None)):
-        arr = target if target is not None else np.full((n, 12), np.nan)
-        for k, c in enumerate(cols):
-            if c in col:
-                arr[:, k] = col[c]
-        if target is None:
-            setattr(log, name, arr.reshape(n, 4, 3))
+    if "t" in col:
+        log.t = col["t"].copy()
+    for name, cols in (("q_left", Q_LEFT), ("q_right", Q_RIGHT), ("key_left", KEY_LEFT),
+                       ("key_right", KEY_RIGHT)):
+        if any(c in col for c in cols):
+            arr = np.full((n, len(cols)), np.nan)
+            for k, c in enumerate(cols):
+                if c in col:
+                    arr[:, k] = col[c]
+            setattr(log, name, arr if name.startswith("q_") else arr.reshape(n, 4, 3))
     for c in ("force_left", "force_right", "d", "dc", "stiffness_left", "stiffness_right"):
         if c in col:
             setattr(log, c, col[c].copy())
-    text = [c for c in header if c in TEXT_COLUMNS or c not in LOG_COLUMNS]
     if text:
-        rows = body.splitlines()
-        tidx = [idx[c] for c in text]
-        values = {c: np.empty(n, dtype=object) for c in text}
-        for r, line in enumerate(rows):
-            parts = line.split(",")
-            if len(parts) != len(header):
-                raise LogFormatError(f"{path}:{r + 2}: expected {len(header)} fields, got "
-                                     f"{len(parts)}")
-            for c, k in zip(text, tidx, strict=True):
-                values[c][r] = parts[k]
+        values = {}
+        for k, c in enumerate(text):
+            codes = tcodes[:n, k]
+            other = np.flatnonzero(codes < 0)
+            try:
+                words = [data[s:e].decode("utf-8") for s, e in vocab[k, :nvocab[k]].tolist()]
+                others = [data[s:e].decode("utf-8") for s, e in tspan[other, k].tolist()]
+            except UnicodeDecodeError:
+                raise LogFormatError(f"{path}: column {header.index(c) + 1} ({c}): not "
+                                     "UTF-8 text") from None
+            values[c] = (codes, words, other, others)
         if "pair" in values:
-            pcs = {}
-            pair = np.empty((n, 2), dtype=np.int64)
-            for r, v in enumerate(values["pair"]):
-                if v not in pcs:
-                    try:
-                        pcs[v] = parse_pair_code(v)
-                    except ValueError as exc:
-                        raise LogFormatError(f"{path}:{r + 2}: column {idx['pair'] + 1} "
-                                             f"(pair): {exc}") from None
-                pair[r] = pcs[v]
-            log.pair = pair
+            log.pair = _decode_pairs(*values["pair"], path, rowline, header.index("pair"))
         if "state" in values:
-            ok = {"", "safe", "detected", "fault"}
-            for r, v in enumerate(values["state"]):
-                if v not in ok:
-                    raise LogFormatError(f"{path}:{r + 2}: column {idx['state'] + 1} (state): "
-                                         f"expected safe, detected or fault, got {v!r}")
-            log.state = values["state"]
-        if "fault" in values:
-            log.fault = values["fault"]
-        log.extra = {c: values[c] for c in text if c not in TEXT_COLUMNS}
-    log.present = tuple(header)
+            codes, words, other, others = values["state"]
+            bad = [r for r, w in zip(_first_rows(codes, len(words)), words, strict=True)
+                   if w not in ("", *_STATES)]
+            bad += [int(r) for r, w in zip(other, others, strict=True)
+                    if w not in ("", *_STATES)]
+            if bad:
+                r = min(bad)
+                raise LogFormatError(f"{path}:{rowline[r]}: column {header.index('state') + 1}"
+                                     f" (state): expected safe, detected or fault, got "
+                                     f"{_text_at(values['state'], r)!r}")
+        objs = {c: _as_objects(*v) for c, v in values.items() if c != "pair"}
+        if "state" in objs:
+            log.state = objs["state"]
+        if "fault" in objs:
+            log.fault = objs["fault"]
+        log.extra = {c: objs[c] for c in text if c not in TEXT_COLUMNS}
     return log
+
+
+def _first_rows(codes: np.ndarray, nwords: int) -> list[int]:
+    """Row of the first occurrence of each code 0..nwords-1."""
+    first = np.full(nwords, len(codes), dtype=np.int64)
+    ok = codes >= 0
+    np.minimum.at(first, codes[ok], np.flatnonzero(ok))
+    return first.tolist()
+
+
+def _text_at(value, r: int) -> str:
+    codes, words, other, others = value
+    if codes[r] >= 0:
+        return words[codes[r]]
+    return others[int(np.searchsorted(other, r))]
+
+
+def _as_objects(codes, words, other, others) -> np.ndarray:
+    table = np.empty(len(words) + 1, dtype=object)
+    table[:-1] = words
+    table[-1] = ""
+    out = table[codes]  # code -1 picks the last entry; filled below
+    if len(other):
+        out[other] = others
+    return out
+
+
+_STATES = ("safe", "detected", "fault")
+
+
+def _decode_pairs(codes, words, other, others, path: Path, rowline: np.ndarray,
+                  col: int) -> np.ndarray:
+    """(n, 2) segment indices from the interned pair column; errors name line and column."""
+    def parse(w: str, r: int) -> tuple[int, int]:
+        try:
+            return parse_pair_code(w)
+        except ValueError as exc:
+            raise LogFormatError(f"{path}:{rowline[r]}: column {col + 1} (pair): "
+                                 f"{exc}") from None
+    firsts = _first_rows(codes, len(words))
+    order = sorted(range(len(words)), key=lambda k: firsts[k])
+    table = np.full((len(words) + 1, 2), -1, dtype=np.int64)
+    for k in order:  # report the earliest bad line first
+        table[k] = parse(words[k], firsts[k])
+    pair = table[codes]
+    for r, w in zip(other.tolist(), others, strict=True):
+        pair[r] = parse(w, r)
+    return pair
