@@ -2,8 +2,11 @@
 
 States (``STATES``): ``"safe"`` (dc >= df, or released by the policy), ``"detected"``
 (dc < df: stiffen), ``"fault"`` (the input could not be judged: NaN, out-of-limit joints,
-a missing arm, a wrong shape, time going backwards). A fault always commands the stiff
-value and is never reported as safe.
+a missing arm, a wrong shape or type, time not increasing, a fault reported upstream). A
+fault always commands the stiff value and is never reported as safe. When several faults
+apply to one tick the reason is the first of: upstream, missing/shape, time, non-finite /
+out-of-limit angles (the same in ``step`` and ``run``); an unknown upstream reason or any
+unforeseen error is reported as ``"internal"``.
 
 Policies (``POLICIES``), all with ``k_safe`` = 100 N/m and ``k_stiff`` = 3000 N/m by default:
 
@@ -89,7 +92,8 @@ class StiffnessPolicy:
             raise ValueError(f"Expected policy `kind` to be one of {POLICIES}, got {self.kind!r}")
         for name in ("k_safe", "k_stiff", "band", "width", "rate"):
             v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+            if (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
+                    or v < 0):
                 raise ValueError(f"Expected policy `{name}` to be a finite number >= 0, "
                                  f"got {v!r}")
         if self.k_stiff < self.k_safe:
@@ -168,6 +172,25 @@ def _policy_run(pv, dt, dc, fault, carry, state_out, k_out):
         k_prev = target
     carry[0] = 1.0 if detected else 0.0
     carry[1] = k_prev
+
+
+@njit(cache=True)
+def _time_check(t, last, bad, dt):
+    """Time faults and steps over a recording, continuing from the last good time `last`.
+
+    bad[i]: t[i] is not finite or not after the last good time; dt[i]: t[i] - last good
+    time (0 for a bad time or the first tick). Returns the new last good time.
+    """
+    for i in range(t.shape[0]):
+        ti = t[i]
+        if not math.isfinite(ti) or (math.isfinite(last) and ti <= last):
+            bad[i] = True
+            dt[i] = 0.0
+        else:
+            bad[i] = False
+            dt[i] = ti - last if math.isfinite(last) else 0.0
+            last = ti
+    return last
 
 
 @dataclass(frozen=True)
@@ -273,12 +296,15 @@ class CollisionMonitor:
         if q is None:
             return None, _FAULT_CODE[f"missing_{name}"]
         try:
-            arr = np.asarray(q, dtype=np.float64)
+            arr = np.asarray(q)
+            if arr.dtype.kind not in "biuf":  # complex, strings, objects: cannot be judged
+                return None, _FAULT_CODE[f"shape_{name}"]
+            arr = arr.astype(np.float64)
         except (TypeError, ValueError):
             return None, _FAULT_CODE[f"shape_{name}"]
         if arr.shape != (7,):
             return None, _FAULT_CODE[f"shape_{name}"]
-        return arr, 0
+        return np.ascontiguousarray(arr), 0
 
     def step(self, t: float, q_left, q_right, *, fault: str = "") -> TickResult:
         """Judge one tick.
@@ -356,7 +382,7 @@ class CollisionMonitor:
         -------
         MonitorTrace
         """
-        t = np.asarray(t, dtype=np.float64)
+        t = np.ascontiguousarray(t, dtype=np.float64)
         if t.ndim != 1:
             raise ValueError(f"Expected `t` to have shape (n,), got {t.shape}")
         n = t.shape[0]
@@ -367,43 +393,23 @@ class CollisionMonitor:
                 raise ValueError(f"Expected `{nm}` to have shape ({n}, 7), got {q.shape}")
         _, outf, outi = self.system._evaluate(ql, qr, method="exact", m=1, n=1,
                                               check_limits=self.check_limits)
-        fault = _STATUS_TO_FAULT[outi[:, 2]].copy()
-        # time must be finite and strictly increasing (continuing from the last step)
-        prev = np.concatenate([[self._t_prev], t[:-1]])
-        bad_t = ~np.isfinite(t) | (np.isfinite(prev) & ~(t > prev))
-        # a non-increasing time is judged against the last good time, as step() does
-        if bad_t.any():
-            last = self._t_prev
-            for i in range(n):
-                ti = t[i]
-                if not math.isfinite(ti) or (math.isfinite(last) and ti <= last):
-                    bad_t[i] = True
-                else:
-                    bad_t[i] = False
-                    last = ti
-            good_t = np.where(bad_t, np.nan, t)
-        else:
-            good_t = t
-        fault[bad_t & (fault == 0)] = _FAULT_CODE["time"]
-        # dt from the last good time before each row
-        filled = good_t.copy()
-        lastgood = np.concatenate([[self._t_prev], filled[:-1]])
-        if bad_t.any():
-            idx = np.where(np.isfinite(lastgood), np.arange(n), 0)
-            np.maximum.accumulate(idx, out=idx)
-            lastgood = lastgood[idx]
-        dt = np.where(np.isfinite(good_t) & np.isfinite(lastgood), good_t - lastgood, 0.0)
+        status = outi[:, 2]
+        # time must be finite and strictly increase from the last good time (as in step);
+        # a time fault takes precedence over the kernel's status, as in step
+        bad_t = np.empty(n, dtype=np.bool_)
+        dt = np.empty(n)
+        self._t_prev = float(_time_check(t, self._t_prev, bad_t, dt))
+        fault = np.where(bad_t, _FAULT_CODE["time"], _STATUS_TO_FAULT[status])
         dc = np.where(fault == 0, outf[:, 1], np.nan)
         state = np.empty(n, dtype=np.int64)
         k = np.empty(n)
-        _policy_run(self._pv, np.ascontiguousarray(dt), np.ascontiguousarray(dc), fault,
-                    self._carry, state, k)
-        if n and np.isfinite(good_t).any():
-            self._t_prev = float(np.nanmax(np.concatenate([[self._t_prev], good_t])))
-        nonfinite = (fault == 1) | (fault == 2)
+        _policy_run(self._pv, dt, np.ascontiguousarray(dc), fault, self._carry, state, k)
+        nonfinite = (status == K.STATUS_LEFT_NONFINITE) | (status == K.STATUS_RIGHT_NONFINITE)
         d = np.where(nonfinite, np.nan, outf[:, 0])
         dcv = np.where(nonfinite, np.nan, outf[:, 1])
         pair = np.where(nonfinite[:, None], -1, outi[:, :2])
+        wl = np.where(nonfinite[:, None], np.nan, outf[:, 2:5])
+        wr = np.where(nonfinite[:, None], np.nan, outf[:, 5:8])
         return MonitorTrace(t=t, distance=d, clearance=dcv, pair=pair, state=state,
                             stiffness_left=k, stiffness_right=k.copy(), fault=fault,
-                            left_point=outf[:, 2:5], right_point=outf[:, 5:8])
+                            left_point=wl, right_point=wr)
