@@ -1,0 +1,226 @@
+"""``dualarm monitor``, ``dualarm feed`` and ``dualarm loadtest`` (heavy imports in handlers)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+__all__ = ["parse_hostport", "register"]
+
+_SERVICE_KEYS = {"listen", "timeout", "idle", "log_queue", "allow_remote", "status_interval"}
+
+
+def parse_hostport(text: str, name: str) -> tuple[str, int]:
+    """``"HOST:PORT"`` (IPv6 as ``[::1]:PORT``) -> (host, port); CLIError on a bad value."""
+    from dualarm.cli import CLIError
+
+    t = str(text).strip()
+    if t.startswith("["):
+        host, _, rest = t[1:].partition("]")
+        port = rest[1:] if rest.startswith(":") else ""
+    else:
+        host, _, port = t.rpartition(":")
+    try:
+        p = int(port)
+    except ValueError:
+        raise CLIError(f"{name} expects HOST:PORT, got {text!r}") from None
+    if not host or not 0 <= p < 65536:
+        raise CLIError(f"{name} expects HOST:PORT with a port in 0..65535, got {text!r}")
+    return host, p
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v) or v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return v
+
+
+def set_realtime(priority: int | None, who: str) -> str:
+    """Try SCHED_FIFO at ``priority`` for the calling thread; returns what happened."""
+    import os
+
+    if priority is None:
+        return "normal priority"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+    except (AttributeError, OSError) as exc:
+        msg = f"could not switch to SCHED_FIFO {priority} ({exc}); normal priority"
+        print(f"{who}: warning: {msg}", file=sys.stderr, flush=True)
+        return msg
+    return f"SCHED_FIFO priority {priority}"
+
+
+def _cmd_monitor(args: argparse.Namespace) -> int:
+    from dualarm.cli import CLIError, load_system_arg
+    from dualarm.monitor import StiffnessPolicy
+    from dualarm.service.server import DEFAULT_PORT, DEFAULT_TIMEOUT, MonitorServer
+
+    cfg = load_system_arg(args.config)
+    svc = dict(cfg.sections.get("service", {}))
+    unknown = sorted(set(svc) - _SERVICE_KEYS)
+    if unknown:
+        raise CLIError(f"unknown key(s) {unknown} in [service]; expected some of "
+                       f"{sorted(_SERVICE_KEYS)}")
+    listen = args.listen or svc.get("listen") or f"127.0.0.1:{DEFAULT_PORT}"
+    host, port = parse_hostport(listen, "--listen")
+    try:
+        mon = dict(cfg.sections.get("monitor", {}))
+        if args.policy:
+            mon["policy"] = args.policy
+        policy = StiffnessPolicy.from_dict(mon)
+        srv = MonitorServer(
+            cfg.system, policy, listen=(host, port),
+            allow_remote=bool(args.allow_remote or svc.get("allow_remote", False)),
+            timeout=float(args.timeout if args.timeout is not None
+                          else svc.get("timeout", DEFAULT_TIMEOUT)),
+            idle=float(svc.get("idle", 1.0)), log=args.log or None,
+            log_queue=int(svc.get("log_queue", 120_000)),
+            status_interval=None if args.quiet else float(svc.get("status_interval", 1.0)))
+    except ValueError as exc:
+        raise CLIError(str(exc)) from exc
+    except OSError as exc:
+        raise CLIError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from exc
+    with srv:
+        prio = set_realtime(args.realtime, "dualarm monitor")
+        h, p = srv.address
+        shown = f"[{h}]:{p}" if ":" in h else f"{h}:{p}"
+        print(f"dualarm monitor: listening on {shown} (timeout {srv.timeout * 1e3:g} ms, "
+              f"policy {policy.kind}, log {args.log or 'none'}, {prio}); Ctrl-C to stop",
+              flush=True)
+        srv.serve(install_signals=True, duration=args.duration)
+    summary = srv.summary()  # after close: the log counts are final
+    if args.stats_json:
+        with open(args.stats_json, "w", encoding="utf-8") as f:
+            json.dump(summary, f, indent=1)
+    lat = summary["latency_us"]
+    drops = {k: v for k, v in summary["drops"].items() if v}
+    log = summary.get("log")
+    print(f"dualarm monitor: stopped after {summary['duration_s']:.1f} s: received "
+          f"{summary['received']}, ticks {summary['ticks']}, drops {drops or 0}, faults "
+          f"{summary['faults'] or 0}, latency p50 {lat['p50']:.1f} p99 {lat['p99']:.1f} max "
+          f"{lat['max']:.1f} us" + (f", log rows {log['written']}/{log['queued']} "
+                                     f"(not logged: {log['overflow'] + log['failed']})"
+                                     if log else ""), flush=True)
+    if log and (log["overflow"] or log["failed"]):
+        print(f"dualarm monitor: WARNING: {log['overflow'] + log['failed']} ticks are NOT in "
+              f"the log {log['path']}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _cmd_feed(args: argparse.Namespace) -> int:
+    from dualarm.cli import CLIError
+    from dualarm.logs import LogFormatError
+    from dualarm.service.client import Client
+    from dualarm.service.feed import feed, load_feed
+    from dualarm.service.server import DEFAULT_PORT
+
+    server = parse_hostport(args.server or f"127.0.0.1:{DEFAULT_PORT}", "--server")
+    try:
+        t, q = load_feed(args.source, args.arm)
+    except (LogFormatError, ValueError) as exc:
+        raise CLIError(str(exc)) from exc
+    with Client(args.arm, server) as c:
+        print(f"dualarm feed: {args.arm} arm, {len(t)} rows from {args.source} -> "
+              f"{server[0]}:{server[1]} (epoch {c.epoch})", flush=True)
+        try:
+            r = feed(c, t, q, rate=args.rate, loop=args.loop, duration=args.duration)
+        except ValueError as exc:
+            raise CLIError(str(exc)) from exc
+    print(f"dualarm feed: sent {r['sent']}, answered {r['received']}, last state "
+          f"{r['last_state']} {r['last_fault'] or ''}".rstrip(), flush=True)
+    return 0
+
+
+def _cmd_loadtest(args: argparse.Namespace) -> int:
+    from dualarm.service import loadtest as LT
+
+    out = []
+    if not args.faults_only:
+        print(f"dualarm loadtest: 2 arms x {args.rate:g} Hz for {args.duration:g} s ...",
+              file=sys.stderr, flush=True)
+        r = LT.run_load(duration=args.duration, rate=args.rate, timeout=args.timeout,
+                        realtime=args.realtime)
+        out.append(LT.format_load_table(r))
+        if args.json:
+            with open(args.json, "w", encoding="utf-8") as f:
+                json.dump(r, f, indent=1)
+    if args.faults or args.faults_only:
+        print("dualarm loadtest: fault scenarios (4 s each, fresh server each) ...",
+              file=sys.stderr, flush=True)
+        res = LT.run_faults(rate=args.rate, timeout=args.timeout, realtime=args.realtime)
+        out.append(f"Faults: 2 arms x {args.rate:g} Hz, 4 s per scenario, fault window 1-3 s\n\n"
+                   + LT.format_fault_table(res))
+        if args.json:
+            with open(args.json + ".faults.json", "w", encoding="utf-8") as f:
+                json.dump(res, f, indent=1)
+    text = "\n".join(out)
+    print(text)
+    if args.output:
+        with open(args.output, "a", encoding="utf-8") as f:
+            f.write(text + "\n")
+    return 0
+
+
+def register(subparsers) -> None:
+    """Add the service commands to the ``dualarm`` parser."""
+    m = subparsers.add_parser(
+        "monitor", help="run the real-time monitor service (UDP, both arm controllers)",
+        description="Receive both arms' joint states over UDP, compute the minimum distance "
+                    "on every new state, answer each controller with the state and "
+                    "stiffness; watchdog and fail-safe. Protocol: docs/protocol.md.")
+    m.add_argument("--listen", metavar="HOST:PORT",
+                   help="address to bind (default 127.0.0.1:47474; port 0 = any free port)")
+    m.add_argument("--allow-remote", action="store_true",
+                   help="allow binding to a non-loopback address")
+    m.add_argument("--config", metavar="FILE", help="TOML system description ([service], "
+                   "[monitor] tables are read too)")
+    m.add_argument("--log", metavar="FILE", help="CSV log of every tick")
+    m.add_argument("--timeout", type=_positive, metavar="S",
+                   help="watchdog timeout in s (default 0.005)")
+    m.add_argument("--policy", choices=("paper", "hysteresis", "smooth"),
+                   help="stiffness policy (default: [monitor] of the config, else paper)")
+    m.add_argument("--duration", type=_positive, metavar="S", help="stop after S seconds")
+    m.add_argument("--stats-json", metavar="FILE", help="write the final counts as JSON")
+    m.add_argument("--quiet", action="store_true", help="no status line")
+    m.add_argument("--realtime", type=int, nargs="?", const=50, metavar="PRIO",
+                   help="run the loop under SCHED_FIFO (default priority 50; needs "
+                        "CAP_SYS_NICE); the log writer process keeps normal priority")
+    m.set_defaults(func=_cmd_monitor)
+
+    f = subparsers.add_parser("feed", help="play one recorded arm to the monitor service",
+                              description="Send one arm's joint angles from a CSV log to the "
+                                          "monitor at the log's own pace (or --rate).")
+    f.add_argument("--arm", required=True, choices=("left", "right"))
+    f.add_argument("--from", dest="source", required=True, metavar="LOG",
+                   help="CSV log (dualarm.logs schema; t and q_<arm>_1..7 are used)")
+    f.add_argument("--server", metavar="HOST:PORT", help="monitor address "
+                   "(default 127.0.0.1:47474)")
+    f.add_argument("--rate", type=_positive, metavar="HZ", help="fixed rate instead of t")
+    f.add_argument("--loop", action="store_true", help="start again after the last row")
+    f.add_argument("--duration", type=_positive, metavar="S",
+                   help="stop after S seconds (default: end of log; 600 with --loop)")
+    f.set_defaults(func=_cmd_feed)
+
+    lt = subparsers.add_parser("loadtest", help="load and fault test of the monitor service",
+                               description="Start a monitor server process and drive two "
+                                           "arms at --rate Hz each on loopback.")
+    lt.add_argument("--duration", type=_positive, default=60.0, metavar="S",
+                    help="load test length (default 60 s)")
+    lt.add_argument("--rate", type=_positive, default=1000.0, metavar="HZ",
+                    help="joint states per second per arm (default 1000)")
+    lt.add_argument("--timeout", type=_positive, default=0.005, metavar="S",
+                    help="server watchdog timeout (default 0.005 s)")
+    lt.add_argument("--faults", action="store_true", help="also run the fault scenarios")
+    lt.add_argument("--realtime", type=int, nargs="?", const=50, metavar="PRIO",
+                    help="run the server loop and the generator under SCHED_FIFO")
+    lt.add_argument("--faults-only", action="store_true", help="only the fault scenarios")
+    lt.add_argument("--output", metavar="FILE", help="append the markdown tables to FILE")
+    lt.add_argument("--json", metavar="FILE", help="write the raw results as JSON")
+    lt.set_defaults(func=_cmd_loadtest)

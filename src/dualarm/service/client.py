@@ -1,0 +1,148 @@
+"""Client: one arm controller's end of the link (Python controllers, feeds, load tests)."""
+
+from __future__ import annotations
+
+import secrets
+import select
+import socket
+import time
+
+from dualarm.service import protocol as P
+
+__all__ = ["Client"]
+
+
+class Client:
+    """Send one arm's joint states to the monitor server and receive its commands.
+
+    Parameters
+    ----------
+    arm : "left" or "right"
+    server : (host, port)
+        The MonitorServer's address.
+    epoch : int or None
+        Session id (uint32) put in every datagram; None picks a random non-zero one. A new
+        Client, or :meth:`restart`, starts a new epoch, so the server accepts the sequence
+        numbers starting again from 1.
+
+    The client numbers its datagrams 1, 2, 3, ... within an epoch. Use as a context
+    manager or call :meth:`close`.
+    """
+
+    def __init__(self, arm: str, server: tuple[str, int], *, epoch: int | None = None
+                 ) -> None:
+        if arm not in P.ARMS:
+            raise ValueError(f"Expected `arm` to be 'left' or 'right', got {arm!r}")
+        try:
+            host, port = str(server[0]), int(server[1])
+        except (TypeError, ValueError, IndexError):
+            raise ValueError(f"Expected `server` to be (host, port), got {server!r}") from None
+        self.arm = arm
+        self.server = (host, port)
+        fam = socket.AF_INET6 if ":" in host else socket.AF_INET
+        self._sock = socket.socket(fam, socket.SOCK_DGRAM)
+        try:
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            self._sock.bind((host if host in ("127.0.0.1", "::1", "localhost") else "", 0))
+            self._sock.setblocking(False)
+        except OSError:
+            self._sock.close()
+            raise
+        self.epoch = 0
+        self.seq = 0
+        self.restart(epoch)
+        self.sent = 0
+        self.received = 0
+        self.drops: dict[str, int] = {}
+        self._server_epoch: int | None = None
+        self._server_seq = 0
+
+    @property
+    def address(self) -> tuple[str, int]:
+        """The local (host, port) this client sends from."""
+        return self._sock.getsockname()[:2]
+
+    def fileno(self) -> int:
+        """The socket's file descriptor (for select)."""
+        return self._sock.fileno()
+
+    def restart(self, epoch: int | None = None) -> int:
+        """Start a new session: a new epoch (random if None) and sequence numbers from 1."""
+        if epoch is None:
+            epoch = secrets.randbits(32)
+            while epoch in (0, self.epoch):
+                epoch = secrets.randbits(32)
+        elif not isinstance(epoch, int) or not 0 <= epoch <= 0xFFFFFFFF:
+            raise ValueError(f"Expected `epoch` to be an integer in [0, 2**32), got {epoch!r}")
+        self.epoch = epoch
+        self.seq = 0
+        return epoch
+
+    def send_joint_state(self, q, qdot=None, t: float | None = None) -> int:
+        """Send one joint state; returns its sequence number.
+
+        Parameters
+        ----------
+        q : array_like, shape (7,), rad
+        qdot : array_like, shape (7,), rad/s, or None
+        t : float, s, or None
+            Sender timestamp; None uses ``time.monotonic()``.
+        """
+        self.seq += 1
+        data = P.encode_joint_state(arm=self.arm, seq=self.seq, epoch=self.epoch,
+                                    t=time.monotonic() if t is None else t, q=q, qdot=qdot)
+        self.send_raw(data)
+        return self.seq
+
+    def send_raw(self, data: bytes) -> None:
+        """Send bytes as they are (fault injection, tests)."""
+        try:
+            self._sock.sendto(data, self.server)
+        except (BlockingIOError, ConnectionRefusedError):
+            return
+        self.sent += 1
+
+    def receive(self, timeout: float = 0.0) -> P.StateCommand | None:
+        """The next valid StateCommand for this arm, waiting at most ``timeout`` s.
+
+        Datagrams that fail to decode, are addressed to the other arm, or are not newer
+        than the last command of the same server epoch are counted in :attr:`drops` and
+        skipped. Returns None on timeout.
+        """
+        deadline = time.monotonic() + max(0.0, float(timeout))
+        while True:
+            try:
+                data, _addr = self._sock.recvfrom(2048)
+            except (BlockingIOError, InterruptedError):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                select.select((self._sock,), (), (), left)
+                continue
+            except ConnectionRefusedError:  # ICMP: no server (yet) at that port
+                continue
+            msg = P.decode(data, accept=(P.MSG_STATE_COMMAND,))
+            reason = None
+            if isinstance(msg, P.Drop):
+                reason = msg.reason
+            elif msg.arm != self.arm:
+                reason = "arm"
+            elif msg.epoch == self._server_epoch and msg.seq <= self._server_seq:
+                reason = "old"
+            if reason is not None:
+                self.drops[reason] = self.drops.get(reason, 0) + 1
+                continue
+            self._server_epoch = msg.epoch
+            self._server_seq = msg.seq
+            self.received += 1
+            return msg
+
+    def close(self) -> None:
+        """Close the socket (idempotent)."""
+        self._sock.close()
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

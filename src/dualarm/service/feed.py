@@ -1,0 +1,143 @@
+"""Play one recorded (or simulated) arm to the monitor server at its real rate."""
+
+from __future__ import annotations
+
+import math
+import os
+import select
+import sys
+import time
+
+import numpy as np
+
+from dualarm.service.client import Client
+
+__all__ = ["feed", "load_feed"]
+
+
+def load_feed(path: str | os.PathLike, arm: str) -> tuple[np.ndarray, np.ndarray]:
+    """Times and joint angles of one arm from a CSV log (dualarm.logs schema).
+
+    Returns
+    -------
+    t : ndarray, shape (n,), s
+    q : ndarray, shape (n, 7), rad
+        Rows with a non-finite time or angle are left out.
+
+    Raises
+    ------
+    dualarm.logs.LogFormatError
+        The file cannot be read or lacks ``t`` or the arm's joint columns.
+    ValueError
+        ``arm`` is not "left"/"right", or no usable row is left.
+    """
+    from dualarm.logs import read_log
+
+    if arm not in ("left", "right"):
+        raise ValueError(f"Expected `arm` to be 'left' or 'right', got {arm!r}")
+    cols = ("t", *(f"q_{arm}_{i}" for i in range(1, 8)))
+    log = read_log(path, required=cols)
+    q = log.q_left if arm == "left" else log.q_right
+    ok = np.isfinite(log.t) & np.all(np.isfinite(q), axis=1)
+    if not ok.any():
+        raise ValueError(f"log {path} has no row with finite t and q_{arm}_1..7")
+    return log.t[ok], q[ok]
+
+
+def feed(client: Client, t: np.ndarray, q: np.ndarray, *, rate: float | None = None,
+         loop: bool = False, duration: float | None = None, status_interval: float | None = 1.0,
+         status_stream=None) -> dict:
+    """Send ``q`` row by row through ``client``, paced by ``t`` (or at a fixed ``rate``).
+
+    Parameters
+    ----------
+    client : Client
+    t : array_like, shape (n,), s
+        Row times; the gaps between them set the pace (ignored with ``rate``).
+    q : array_like, shape (n, 7), rad
+    rate : float, Hz, or None
+        Send at this fixed rate instead of the recorded times.
+    loop : bool
+        Start again at the first row after the last (same epoch, sequence continues).
+    duration : float, s, or None
+        Stop after this long (default: the end of the log; with ``loop``, 600 s).
+    status_interval : float, s, or None
+        A status line (sent, answered, state, stiffness, round trip) this often.
+
+    Returns
+    -------
+    dict with ``sent``, ``received``, ``last_state``, ``last_fault``, round trip p50/p99 (us).
+    """
+    t = np.asarray(t, dtype=np.float64)
+    q = np.asarray(q, dtype=np.float64)
+    if t.ndim != 1 or q.shape != (t.shape[0], 7) or t.shape[0] == 0:
+        raise ValueError(f"Expected `t` (n,) and `q` (n, 7) with n >= 1, got {t.shape} and "
+                         f"{q.shape}")
+    if rate is not None and (not math.isfinite(rate) or rate <= 0):
+        raise ValueError(f"Expected `rate` to be a finite number > 0 (Hz), got {rate!r}")
+    if rate is not None:
+        rel = np.arange(t.shape[0]) / rate
+        period = t.shape[0] / rate
+    else:
+        rel = t - t[0]
+        if np.any(np.diff(rel) < 0):
+            raise ValueError("Expected the log's `t` to be non-decreasing")
+        step = float(np.median(np.diff(rel))) if rel.shape[0] > 1 else 1e-3
+        period = float(rel[-1]) + step
+    if duration is None:
+        duration = 600.0 if loop else float(rel[-1]) + 0.05
+    out = status_stream or sys.stderr
+    rtts: list[float] = []
+    sent = 0
+    last = None
+    start = time.monotonic()
+    next_status = start + (status_interval or math.inf)
+    i = 0
+    lap = 0
+    rows = [row.tolist() for row in q]
+
+    def drain(wait: float) -> None:
+        nonlocal last
+        end = time.monotonic() + max(0.0, wait)
+        while True:
+            left = end - time.monotonic()
+            if left > 0:
+                select.select((client,), (), (), left)
+            cmd = client.receive(0.0)
+            while cmd is not None:
+                last = cmd
+                if cmd.trigger == client.arm and math.isfinite(cmd.t_echo):
+                    rtts.append(time.monotonic() - cmd.t_echo)
+                cmd = client.receive(0.0)
+            if time.monotonic() >= end:
+                return
+
+    while True:
+        due = start + lap * period + float(rel[i])
+        if due - start > duration:
+            break
+        drain(due - time.monotonic())
+        client.send_joint_state(rows[i])
+        sent += 1
+        now = time.monotonic()
+        if status_interval is not None and now >= next_status:
+            r = np.percentile(np.array(rtts[-2000:]) * 1e6, [50, 99]) if rtts else (math.nan,) * 2
+            st = "-" if last is None else f"{last.state}{'/' + last.fault if last.fault else ''}"
+            k = math.nan if last is None else last.stiffness
+            d = math.nan if last is None else last.clearance
+            print(f"[feed {client.arm} {now - start:6.1f}s] sent {sent} answered "
+                  f"{client.received} | state {st} dc {d:.4f} m K {k:g} N/m | rtt p50 "
+                  f"{r[0]:.0f} p99 {r[1]:.0f} us", file=out, flush=True)
+            next_status = now + status_interval
+        i += 1
+        if i == len(rows):
+            if not loop:
+                break
+            i = 0
+            lap += 1
+    drain(0.05)
+    r = np.percentile(np.array(rtts) * 1e6, [50, 99]) if rtts else (math.nan, math.nan)
+    return {"sent": sent, "received": client.received,
+            "last_state": None if last is None else last.state,
+            "last_fault": None if last is None else last.fault,
+            "rtt_p50_us": float(r[0]), "rtt_p99_us": float(r[1])}

@@ -1,0 +1,588 @@
+"""Load and fault tests of the monitor service on loopback (``dualarm loadtest``).
+
+The server runs as a separate process (``python -m dualarm.cli monitor``), so the load
+generator does not share its GIL. One generator process drives both arms from a single
+``select`` loop: left at ``k / rate``, right half a period later, each arm moving along a
+path that crosses df (so the states "safe" and "detected" both occur). The server measures
+the latency from a joint state's arrival to the send of the answers; the generator measures
+the round trip from its send to the answer that tick produced.
+
+Every loop here is bounded in time and count and ends by itself; only loopback is used.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import select
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from dualarm.service import protocol as P
+from dualarm.service.client import Client
+
+__all__ = ["SCENARIOS", "format_fault_table", "format_load_table", "run_faults", "run_load",
+           "start_server"]
+
+# a path from the zero pose (dc 0.577 m) to a pose with dc 0.099 m, crossing df = 0.2 m
+_QL = np.array([1.31, 1.28, 0.33, -0.8, -0.02, 1.35, 0.0])
+_QR = np.array([-0.92, -0.13, 1.03, -0.92, -1.15, -0.35, 1.28])
+_PERIOD = 4.0  # s, one approach and retreat
+
+
+def _pose(arm: str, t: float) -> list[float]:
+    s = 0.5 - 0.5 * math.cos(2 * math.pi * t / _PERIOD)
+    return ((_QL if arm == "left" else _QR) * s).tolist()
+
+
+# -- the server process ---------------------------------------------------------------------
+def start_server(workdir: str | os.PathLike, *, timeout: float = 0.005, log: bool = True,
+                 stderr=None, extra: tuple[str, ...] = (), realtime: int | None = None
+                 ) -> tuple[subprocess.Popen, tuple[str, int], Path]:
+    """Start ``dualarm monitor`` on an ephemeral loopback port in a child process.
+
+    Returns (process, (host, port), path of the stats JSON it writes on exit).
+    """
+    workdir = Path(workdir)
+    stats = workdir / "server_stats.json"
+    cmd = [sys.executable, "-m", "dualarm.cli", "monitor", "--listen", "127.0.0.1:0",
+           "--timeout", repr(timeout), "--stats-json", str(stats), *extra]
+    if log:
+        cmd += ["--log", str(workdir / "server_log.csv")]
+    if realtime is not None:
+        cmd += ["--realtime", str(int(realtime))]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=stderr, text=True)
+    deadline = time.monotonic() + 60.0
+    line = ""
+    while time.monotonic() < deadline:
+        r, _, _ = select.select((proc.stdout,), (), (), 1.0)
+        if r:
+            line = proc.stdout.readline()
+            break
+        if proc.poll() is not None:
+            break
+    if "listening on " not in line:
+        proc.kill()
+        proc.wait()
+        proc.stdout.close()
+        raise RuntimeError(f"the monitor server did not start (said {line!r})")
+    host, port = line.split("listening on ", 1)[1].split()[0].rsplit(":", 1)
+    return proc, (host, int(port)), stats
+
+
+def stop_server(proc: subprocess.Popen, stats: Path) -> dict:
+    """SIGINT the server (unless it has ended), wait for its clean shutdown, read its stats."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=60)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+    if proc.stdout is not None:
+        proc.stdout.read()
+        proc.stdout.close()
+    with open(stats, encoding="utf-8") as f:
+        return json.load(f)
+
+
+# -- the generator --------------------------------------------------------------------------
+@dataclass
+class _ArmGen:
+    client: Client
+    sent: int = 0          # joint-state datagrams sent (including injected copies)
+    states: int = 0        # joint states produced by the motion
+    answers: int = 0       # commands received
+    own_answers: int = 0   # commands of ticks this arm triggered
+    rtt_ns: list = field(default_factory=list)
+    last: P.StateCommand | None = None
+    last_in_run: P.StateCommand | None = None
+    cmd_states: dict = field(default_factory=dict)
+
+
+class Scenario:
+    """No fault: the base class of the fault scenarios."""
+
+    name = "clean"
+    what = "no fault"
+
+    def __init__(self, rng: np.random.Generator) -> None:
+        self.rng = rng
+        self.injected: dict[str, int] = {}
+
+    def count(self, key: str, n: int = 1) -> None:
+        self.injected[key] = self.injected.get(key, 0) + n
+
+    def active(self, t: float) -> bool:
+        """The fault window: 1 s to 3 s of a 4 s run."""
+        return 1.0 <= t < 3.0
+
+    def before(self, arm: str, gen: _ArmGen, t: float) -> bool:
+        """Called before each joint state; False: the arm sends nothing this cycle."""
+        return True
+
+    def mutate(self, arm: str, t: float, data: bytes) -> list[bytes]:
+        """The datagrams actually sent for one joint state."""
+        return [data]
+
+    def extra(self, t: float, garbage: Client) -> None:
+        """Anything else on the wire at time t."""
+
+
+class Loss(Scenario):
+    name = "loss"
+    what = "10 % of both arms' datagrams lost for 2 s"
+
+    def mutate(self, arm, t, data):
+        if self.active(t) and self.rng.random() < 0.10:
+            self.count("lost")
+            return []
+        return [data]
+
+
+class Duplicates(Scenario):
+    name = "duplicates"
+    what = "every right datagram sent twice for 2 s"
+
+    def mutate(self, arm, t, data):
+        if arm == "right" and self.active(t):
+            self.count("duplicated")
+            return [data, data]
+        return [data]
+
+
+class Reorder(Scenario):
+    name = "reorder"
+    what = "left datagrams swapped in pairs for 2 s"
+
+    def __init__(self, rng):
+        super().__init__(rng)
+        self._held: bytes | None = None
+
+    def mutate(self, arm, t, data):
+        if arm != "left":
+            return [data]
+        if self._held is not None:
+            held, self._held = self._held, None
+            self.count("swapped")
+            return [data, held]
+        if self.active(t):
+            self._held = data
+            return []
+        return [data]
+
+
+class Corrupt(Scenario):
+    name = "corrupt"
+    what = "one random byte changed in 10 % of both arms' datagrams for 2 s"
+
+    def mutate(self, arm, t, data):
+        if self.active(t) and self.rng.random() < 0.10:
+            b = bytearray(data)
+            k = int(self.rng.integers(len(b)))
+            b[k] ^= int(self.rng.integers(1, 256))
+            self.count("corrupted")
+            return [bytes(b)]
+        return [data]
+
+
+class Stall(Scenario):
+    name = "stall"
+    what = "right starts 0.5 s late, then stalls 0.3 s at t = 2 s"
+
+    def before(self, arm, gen, t):
+        if arm == "right" and (t < 0.5 or 2.0 <= t < 2.3):
+            self.count("silent_cycles")
+            return False
+        return True
+
+
+class Restart(Scenario):
+    name = "restart"
+    what = ("left restarts (new epoch, seq from 1) at t = 2 s; 5 of its old-epoch datagrams "
+            "and 1 new-epoch datagram with a lower seq are replayed late")
+
+    def __init__(self, rng):
+        super().__init__(rng)
+        self._old: list[bytes] = []
+        self._done = False
+        self._replayed = False
+        self._first_new: bytes | None = None
+
+    def before(self, arm, gen, t):
+        if arm == "left" and t >= 2.0 and not self._done:
+            gen.client.restart()
+            self._done = True
+            self.count("restarts")
+        return True
+
+    def mutate(self, arm, t, data):
+        if arm != "left":
+            return [data]
+        if not self._done and t >= 1.9:
+            self._old.append(data)
+            self._old = self._old[-5:]
+        if self._done and self._first_new is None:
+            self._first_new = data
+        if self._done and not self._replayed and t >= 2.2:
+            self._replayed = True
+            self.count("old_epoch_replayed", len(self._old))
+            self.count("lower_seq_replayed")
+            return [data, *self._old, self._first_new]
+        return [data]
+
+
+class Garbage(Scenario):
+    name = "garbage"
+    what = ("2000 random datagrams (0-400 random bytes, half starting with a valid header "
+            "prefix) from a third socket within 0.2 s at t = 2 s")
+
+    def __init__(self, rng):
+        super().__init__(rng)
+        self._sent = 0
+
+    def extra(self, t, garbage):
+        if 2.0 <= t and self._sent < 2000:
+            n = min(20, 2000 - self._sent)
+            for _ in range(n):
+                size = int(self.rng.integers(0, 401))
+                b = bytearray(self.rng.bytes(size))
+                if self._sent % 2 and size >= 8:
+                    b[:8] = P.MAGIC + bytes([P.VERSION, P.MSG_JOINT_STATE, 0, 0])
+                garbage.send_raw(bytes(b))
+                self._sent += 1
+            self.count("garbage", n)
+
+
+class Malformed(Scenario):
+    name = "malformed"
+    what = ("well-formed datagrams carrying each defect: NaN, inf, out-of-limit angle, arm "
+            "id 7, version 2, unknown type, StateCommand to the server, short, long, flags, "
+            "10 of each, at t = 2 s")
+
+    def __init__(self, rng):
+        super().__init__(rng)
+        self._done = False
+
+    def extra(self, t, garbage):
+        if self._done or t < 2.0:
+            return
+        self._done = True
+        q = [0.0] * 7
+
+        def js(**kw):
+            return P.encode_joint_state(**{"arm": "left", "seq": 1 << 40, "epoch": 1, "t": 0.0,
+                                           "q": q, **kw})
+
+        def reseal(b: bytearray) -> bytes:
+            import zlib
+            b[-4:] = (zlib.crc32(bytes(b[:-4])) & 0xFFFFFFFF).to_bytes(4, "little")
+            return bytes(b)
+
+        def patch(off: int, val: int) -> bytes:
+            b = bytearray(js())
+            b[off] = val
+            return reseal(b)
+
+        cases = {
+            "nan": js(q=[math.nan, *q[1:]]),
+            "inf": js(qdot=[math.inf, *q[1:]]),
+            "limit": js(q=[3.5, *q[1:]]),
+            "arm": patch(6, 7),
+            "version": patch(4, 2),
+            "type": patch(5, 9),
+            "command_to_server": P.encode_state_command(
+                arm="left", seq=1, epoch=1, t=0.0, distance=0.0, clearance=0.0,
+                threshold=0.2, stiffness_left=1.0, stiffness_right=1.0, t_echo=0.0,
+                seq_left=0, seq_right=0, tick=1, state="safe", trigger="left"),
+            "short": js()[:100],
+            "long": reseal(bytearray(js()[:-4] + b"\0\0\0\0" + b"\0\0\0\0")),
+            "flags": patch(7, 0x80),
+        }
+        for name, data in cases.items():
+            for _ in range(10):
+                garbage.send_raw(data)
+            self.count(name, 10)
+
+
+SCENARIOS: dict[str, type[Scenario]] = {c.name: c for c in (
+    Loss, Duplicates, Reorder, Corrupt, Stall, Restart, Garbage, Malformed)}
+
+
+def _drive(addr: tuple[str, int], duration: float, rate: float, scenario: Scenario,
+           *, status_interval: float | None = None, stop=None, stopped=None) -> dict:
+    """Both arms at ``rate`` Hz each for ``duration`` s, then collect the last answers.
+
+    ``stop()`` is called 0.1 s after the last joint state (the server shuts down), and
+    answers are collected until ``stopped()`` is true (at most 30 s) plus 0.1 s, so every
+    answer the server sent, its watchdog ticks included, reaches an open socket.
+    """
+    gens = {arm: _ArmGen(Client(arm, addr)) for arm in ("left", "right")}
+    garbage = Client("left", addr)
+    period = 1.0 / rate
+    late = 0
+    worst_late = 0.0
+    socks = [g.client for g in gens.values()]
+    by_fd = {g.client.fileno(): g for g in gens.values()}
+    try:
+        start = time.monotonic()
+        k = {"left": 0, "right": 0}
+        phase = {"left": 0.0, "right": 0.5 * period}
+        n_max = int(duration * rate)
+        next_status = start + (status_interval or math.inf)
+
+        running = [True]
+
+        def collect(wait: float) -> None:
+            r, _, _ = select.select(socks, (), (), max(0.0, wait))
+            for c in r:
+                g = by_fd[c.fileno()]
+                cmd = g.client.receive(0.0)
+                while cmd is not None:
+                    now_ns = time.monotonic_ns()
+                    g.answers += 1
+                    g.last = cmd
+                    if running[0]:
+                        g.last_in_run = cmd
+                    g.cmd_states[cmd.state] = g.cmd_states.get(cmd.state, 0) + 1
+                    if cmd.trigger == g.client.arm:
+                        g.own_answers += 1
+                        g.rtt_ns.append(now_ns - round(cmd.t_echo * 1e9))
+                    cmd = g.client.receive(0.0)
+
+        while k["left"] < n_max or k["right"] < n_max:
+            arm = "left" if (k["left"] <= k["right"] and k["left"] < n_max) \
+                or k["right"] >= n_max else "right"
+            due = start + phase[arm] + k[arm] * period
+            while True:
+                wait = due - time.monotonic()
+                if wait <= 0:
+                    break
+                collect(wait)
+            lag = time.monotonic() - due
+            if lag > 0.5 * period:
+                late += 1
+                worst_late = max(worst_late, lag)
+            t = due - start
+            g = gens[arm]
+            k[arm] += 1
+            scenario.extra(t, garbage)
+            if not scenario.before(arm, g, t):
+                continue
+            c = g.client
+            c.seq += 1
+            g.states += 1
+            data = P.encode_joint_state(arm=arm, seq=c.seq, epoch=c.epoch, t=time.monotonic(),
+                                        q=_pose(arm, t))
+            for d in scenario.mutate(arm, t, data):
+                c.send_raw(d)
+                g.sent += 1
+            now = time.monotonic()
+            if now >= next_status:
+                print(f"[loadtest {now - start:6.1f}s] sent L {gens['left'].sent} R "
+                      f"{gens['right'].sent} | answers L {gens['left'].answers} R "
+                      f"{gens['right'].answers} | late {late}", file=sys.stderr, flush=True)
+                next_status = now + status_interval
+        elapsed = time.monotonic() - start
+        running[0] = False
+        end = time.monotonic() + 0.1
+        while time.monotonic() < end:
+            collect(end - time.monotonic())
+        if stop is not None:
+            stop()
+            end = time.monotonic() + 30.0
+            while time.monotonic() < end and not (stopped is not None and stopped()):
+                collect(0.01)
+        end = time.monotonic() + 0.1
+        while time.monotonic() < end:
+            collect(end - time.monotonic())
+    finally:
+        for g in gens.values():
+            g.client.close()
+        garbage.close()
+    out = {"elapsed_s": elapsed, "late_sends": late, "worst_late_ms": worst_late * 1e3,
+           "injected": dict(scenario.injected), "garbage_sent": garbage.sent}
+    for arm, g in gens.items():
+        rtt = np.asarray(g.rtt_ns, dtype=np.int64)
+        out[arm] = {
+            "states": g.states, "sent": g.sent, "answers": g.answers,
+            "own_answers": g.own_answers, "client_drops": dict(g.client.drops),
+            "cmd_states": g.cmd_states,
+            "last_state": None if g.last is None else g.last.state,
+            "last_fault": None if g.last is None else g.last.fault,
+            "state_at_end": None if g.last_in_run is None else
+            (g.last_in_run.state + (f" ({g.last_in_run.fault})" if g.last_in_run.fault else "")),
+            "rtt_us": {"p50": float(np.percentile(rtt, 50)) / 1e3 if rtt.size else math.nan,
+                       "p99": float(np.percentile(rtt, 99)) / 1e3 if rtt.size else math.nan,
+                       "max": float(rtt.max()) / 1e3 if rtt.size else math.nan}}
+    return out
+
+
+def _log_rows(path: Path) -> int:
+    with open(path, "rb") as f:
+        return sum(1 for _ in f) - 1
+
+
+def _generator_priority(realtime: int | None):
+    """Context: the generator under SCHED_FIFO (like a robot controller), restored after."""
+    import contextlib
+
+    @contextlib.contextmanager
+    def cm():
+        if realtime is None:
+            yield "normal priority"
+            return
+        from dualarm.service.cli import set_realtime
+
+        old = os.sched_getscheduler(0), os.sched_getparam(0)
+        try:
+            yield set_realtime(realtime, "dualarm loadtest")
+        finally:
+            os.sched_setscheduler(0, old[0], old[1])
+    return cm()
+
+
+def run_load(*, duration: float = 60.0, rate: float = 1000.0, timeout: float = 0.005,
+             workdir: str | os.PathLike | None = None, status: bool = True,
+             realtime: int | None = None) -> dict:
+    """The load test: two arms at ``rate`` Hz each for ``duration`` s against a server process.
+
+    Returns a dict with the generator's and the server's counts (see format_load_table).
+    """
+    if not (math.isfinite(duration) and 0 < duration <= 3600):
+        raise ValueError(f"Expected `duration` in (0, 3600] s, got {duration!r}")
+    if not (math.isfinite(rate) and 0 < rate <= 5000):
+        raise ValueError(f"Expected `rate` in (0, 5000] Hz, got {rate!r}")
+    with tempfile.TemporaryDirectory(prefix="dualarm-load-") as tmp:
+        wd = Path(workdir) if workdir is not None else Path(tmp)
+        wd.mkdir(parents=True, exist_ok=True)
+        proc, addr, stats = start_server(wd, timeout=timeout, realtime=realtime)
+        try:
+            with _generator_priority(realtime) as prio:
+                gen = _drive(addr, duration, rate, Scenario(np.random.default_rng(0)),
+                             status_interval=5.0 if status else None,
+                             stop=lambda: proc.send_signal(signal.SIGINT),
+                             stopped=lambda: proc.poll() is not None)
+            gen["priority"] = prio
+        finally:
+            srv = stop_server(proc, stats)
+        rows = _log_rows(wd / "server_log.csv")
+    return {"duration_s": duration, "rate_hz": rate, "timeout_s": timeout, "generator": gen,
+            "server": srv, "log_rows": rows, "realtime": realtime}
+
+
+def run_faults(*, rate: float = 1000.0, timeout: float = 0.005, seed: int = 0,
+               only: tuple[str, ...] | None = None, realtime: int | None = None) -> dict:
+    """Each fault scenario against a fresh server process for 4 s (fault window 1-3 s)."""
+    results = {}
+    names = only or tuple(SCENARIOS)
+    for i, name in enumerate(names):
+        if name not in SCENARIOS:
+            raise ValueError(f"Expected a scenario in {sorted(SCENARIOS)}, got {name!r}")
+        sc = SCENARIOS[name](np.random.default_rng(seed + i))
+        with tempfile.TemporaryDirectory(prefix=f"dualarm-fault-{name}-") as tmp:
+            with open(Path(tmp) / "server.err", "w") as err:
+                proc, addr, stats = start_server(tmp, timeout=timeout, stderr=err,
+                                                 realtime=realtime)
+                try:
+                    with _generator_priority(realtime):
+                        gen = _drive(addr, 4.0, rate, sc,
+                                     stop=lambda p=proc: p.send_signal(signal.SIGINT),
+                                     stopped=lambda p=proc: p.poll() is not None)
+                finally:
+                    srv = stop_server(proc, stats)
+            rows = _log_rows(Path(tmp) / "server_log.csv")
+        results[name] = {"what": sc.what, "generator": gen, "server": srv, "log_rows": rows}
+    return results
+
+
+# -- reporting ------------------------------------------------------------------------------
+def _fmt(x: float) -> str:
+    return "–" if not math.isfinite(x) else f"{x:.0f}" if x >= 100 else f"{x:.1f}"
+
+
+def format_load_table(r: dict) -> str:
+    """Markdown table of a run_load result."""
+    g, s = r["generator"], r["server"]
+    lat, rows = s["latency_us"], []
+    sent = g["left"]["sent"] + g["right"]["sent"]
+    ans_sent = s["answers"]["left"] + s["answers"]["right"]
+    ans_recv = g["left"]["answers"] + g["right"]["answers"]
+    drops = {k: v for k, v in s["drops"].items() if v}
+    rows += [
+        ("joint states sent (left / right)", f"{g['left']['sent']} / {g['right']['sent']}"),
+        ("received by the server", f"{s['received']}"),
+        ("accepted (left / right)", f"{s['accepted']['left']} / {s['accepted']['right']}"),
+        ("dropped by reason", str(drops or 0)),
+        ("lost on the way (sent - received)", f"{sent - s['received']}"),
+        ("sequence gaps seen by the server", str(s["seq_gaps"])),
+        ("ticks computed (joint state / watchdog)",
+         f"{s['ticks']} ({s['ticks_by_trigger']['left'] + s['ticks_by_trigger']['right']} / "
+         f"{s['ticks_by_trigger']['watchdog']})"),
+        ("answers sent (left / right)", f"{s['answers']['left']} / {s['answers']['right']}"),
+        ("answers received by the arms", f"{ans_recv} (lost {ans_sent - ans_recv})"),
+        ("server latency arrival -> answers sent, p50 / p99 / max (us)",
+         f"{_fmt(lat['p50'])} / {_fmt(lat['p99'])} / {_fmt(lat['max'])} "
+         f"(n = {lat['count']})"),
+        ("client round trip, left p50 / p99 / max (us)",
+         " / ".join(_fmt(g["left"]["rtt_us"][k]) for k in ("p50", "p99", "max"))),
+        ("client round trip, right p50 / p99 / max (us)",
+         " / ".join(_fmt(g["right"]["rtt_us"][k]) for k in ("p50", "p99", "max"))),
+        ("states of the ticks", str({k: v for k, v in s["states"].items() if v})),
+        ("fault ticks by code (all)", str(s["faults"] or 0)),
+        ("  of which watchdog ticks (after the arms stopped, or a common stall)",
+         str(s["watchdog_faults"] or 0)),
+        ("log rows written / ticks", f"{r['log_rows']} / {s['ticks']} (queue overflow "
+                                     f"{s.get('log', {}).get('overflow', 0)})"),
+        ("generator late sends (> half a period)",
+         f"{g['late_sends']} (worst {g['worst_late_ms']:.2f} ms)"),
+    ]
+    prio = "SCHED_FIFO " + str(r["realtime"]) if r.get("realtime") is not None else \
+        "normal priority"
+    head = (f"Load: 2 arms x {r['rate_hz']:g} Hz for {r['duration_s']:g} s on loopback, "
+            f"watchdog timeout {r['timeout_s'] * 1e3:g} ms, {prio}\n\n"
+            "| quantity | value |\n|---|---|\n")
+    return head + "\n".join(f"| {a} | {b} |" for a, b in rows) + "\n"
+
+
+def fault_episodes(transitions: list) -> str:
+    """``"missing_right -> ok; stale_left (at the end)"`` from a server's transitions."""
+    out = []
+    cur: list[str] = []
+    for _t, _frm, to, fault in transitions:
+        if to == "fault":
+            cur.append(fault)
+        elif cur:
+            out.append(" -> ".join(cur) + " -> ok")
+            cur = []
+    if cur:
+        out.append(" -> ".join(cur) + " (at the end)")
+    return "; ".join(out) or "none"
+
+
+def format_fault_table(res: dict) -> str:
+    """Markdown table of a run_faults result: one row per scenario."""
+    lines = ["| scenario | injected | server drops by reason | seq gaps L/R | restarts L/R | "
+             "fault ticks by code | fault episodes (fault -> recovered) | state at end of "
+             "load L/R | log rows / ticks |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for name, r in res.items():
+        s, g = r["server"], r["generator"]
+        drops = ", ".join(f"{k} {v}" for k, v in s["drops"].items() if v) or "0"
+        faults = ", ".join(f"{k} {v}" for k, v in s["faults"].items()) or "0"
+        inj = ", ".join(f"{k} {v}" for k, v in r["generator"]["injected"].items()) or "–"
+        lines.append(
+            f"| {name} | {inj} | {drops} | {s['seq_gaps']['left']}/{s['seq_gaps']['right']} |"
+            f" {s['restarts']['left']}/{s['restarts']['right']} | {faults} | "
+            f"{fault_episodes(s['transitions'])} | {g['left']['state_at_end']} / "
+            f"{g['right']['state_at_end']} | {r['log_rows']} / {s['ticks']} |")
+    desc = "\n".join(f"- **{n}**: {r['what']}" for n, r in res.items())
+    return "\n".join(lines) + "\n\n" + desc + "\n"
