@@ -315,6 +315,9 @@ class DualArmSystem:
         status = outi[:, 2]
         if status.any():
             self._raise_status(outi, shape)
+        if shape == ():  # NumPy scalars, as the fast path gives
+            return DistanceResult(outf[0, 0], outf[0, 1], outi[0, :2], outf[0, 2:5],
+                                  outf[0, 5:8], self._threshold)
         return DistanceResult(
             distance=outf[:, 0].reshape(shape),
             clearance=outf[:, 1].reshape(shape),
