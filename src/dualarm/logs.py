@@ -275,8 +275,11 @@ def _text_codes(values, name: str) -> tuple[np.ndarray, list[bytes]]:
 
 
 def write_log(path: str | os.PathLike, log: Log, *, chunk: int = 50_000,
-              progress=None) -> None:
+              progress=None, columns: tuple[str, ...] | None = None) -> None:
     """Write a whole :class:`Log` in the schema's column order, then its extra columns.
+
+    ``columns``, if given, writes only those schema columns (in schema order), e.g.
+    ``REPLAY_COLUMNS`` for a joint log like a real robot's; extra columns are always kept.
 
     Numbers are formatted by a compiled kernel with the precision of docs/logs.md (the
     same as :class:`LogWriter`, up to the rounding of exact ties); NaN/inf are written as
@@ -326,7 +329,14 @@ def write_log(path: str | os.PathLike, log: Log, *, chunk: int = 50_000,
             pos += len(w)
     vocab_span = np.array(spans, dtype=np.int64).reshape(-1, 2)
     vocab_off = np.array(offs, dtype=np.int64)
-    columns = LOG_COLUMNS + extra_cols
+    if columns is None:
+        columns = LOG_COLUMNS
+    else:
+        unknown = sorted(set(columns) - set(LOG_COLUMNS))
+        if unknown:
+            raise ValueError(f"Expected `columns` to be log schema columns, got {unknown}")
+        columns = tuple(c for c in LOG_COLUMNS if c in set(columns))
+    columns = columns + extra_cols
     plan_kind = np.array([1 if c in text_names else 0 for c in columns], dtype=np.int64)
     plan_index = np.array([text_names.index(c) if c in text_names else num_names.index(c)
                            for c in columns], dtype=np.int64)

@@ -1,0 +1,142 @@
+"""Replay speed: 10^6 rows of a recorded joint log, read + compute + write (+ figures).
+
+    python benchmarks/bench_replay.py [--rows 1000000] [--keep DIR]
+
+Generates a replay-minimum log (t and the 14 joint angles, 9 decimals, like a real robot's
+recorder) of smooth random joint trajectories within the limits of the paper's arms at
+1 kHz, then times separately, in this process:
+
+- read: ``dualarm.logs.read_log`` of the input CSV,
+- compute: ``dualarm.replay.replay`` (key points, d, dc, pair, state, stiffness, faults),
+- write: ``dualarm.logs.write_log`` of the full log (every schema column),
+- figures: ``dualarm.plots.write_figures`` (three PNGs),
+
+and the whole command ``dualarm replay LOG --out DIR --no-plots`` (and with figures) as a
+fresh process, which adds interpreter start-up and loading numba's cache. The numba
+kernels are compiled (cached) and matplotlib imported by a warm-up on a small log first.
+Prints a Markdown table and writes it to benchmarks/results/replay.md. Not a test: nothing
+is asserted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from dualarm import DualArmSystem
+from dualarm.logs import REPLAY_COLUMNS, Log, read_log, write_log
+from dualarm.plots import write_figures
+from dualarm.replay import replay
+
+HERE = Path(__file__).resolve().parent
+
+
+def trajectories(system: DualArmSystem, n: int, rng: np.random.Generator, dt: float = 1e-3
+                 ) -> Log:
+    """n rows of smooth random joint motion within 90 % of the limits, t at 1/dt Hz."""
+    log = Log.empty(n)
+    log.t = np.arange(n) * dt
+    for side in ("left", "right"):
+        arm = getattr(system, side)
+        mid = 0.5 * (arm.lower + arm.upper)
+        half = 0.45 * (arm.upper - arm.lower)
+        q = np.zeros((n, 7))
+        for _ in range(3):  # three sinusoids per joint, periods 4 .. 40 s
+            f = rng.uniform(1 / 40, 1 / 4, 7)
+            ph = rng.uniform(0, 2 * np.pi, 7)
+            q += np.sin(2 * np.pi * f * log.t[:, None] + ph) / 3
+        setattr(log, f"q_{side}", mid + half * q)
+    return log
+
+
+def timed(fn, *args, **kw):
+    t0 = time.perf_counter()
+    out = fn(*args, **kw)
+    return out, time.perf_counter() - t0
+
+
+def run_cli(args: list[str]) -> float:
+    exe = shutil.which("dualarm") or str(Path(sys.executable).with_name("dualarm"))
+    t0 = time.perf_counter()
+    subprocess.run([exe, *args], check=True, stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL)
+    return time.perf_counter() - t0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rows", type=int, default=1_000_000)
+    ap.add_argument("--keep", metavar="DIR", help="keep the files in DIR")
+    args = ap.parse_args()
+    system = DualArmSystem.paper()
+    rng = np.random.default_rng(0)
+    work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_replay_"))
+    work.mkdir(parents=True, exist_ok=True)
+
+    # warm-up: compile / load every kernel once (> 4096 rows: the parallel distance kernel)
+    small = trajectories(system, 10_000, rng)
+    write_log(work / "warm.csv", small, columns=REPLAY_COLUMNS)
+    warm = replay(read_log(work / "warm.csv"), system)
+    write_log(work / "warm_out.csv", warm)
+    write_figures(warm, work / "warm", system=system)
+
+    src = trajectories(system, args.rows, rng)
+    inp = work / "input.csv"
+    write_log(inp, src, columns=REPLAY_COLUMNS)
+    in_mb = inp.stat().st_size / 1e6
+
+    rec, t_read = timed(read_log, inp)
+    res, t_comp = timed(replay, rec, system, "paper")
+    out = work / "out" / "replay.csv"
+    _, t_write = timed(write_log, out, res)
+    out_mb = out.stat().st_size / 1e6
+    _, t_fig = timed(write_figures, res, work / "out", system=system, title="benchmark")
+    t_cli = run_cli(["replay", str(inp), "--out", str(work / "cli"), "--no-plots"])
+    t_cli_fig = run_cli(["replay", str(inp), "--out", str(work / "cli_fig")])
+
+    n = args.rows
+    det = int(np.count_nonzero(res.state == "detected"))
+    flt = int(np.count_nonzero(res.state == "fault"))
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    rows = [
+        ("read_log (input CSV)", t_read, f"{in_mb:.0f} MB, 15 columns"),
+        ("replay (key points, distances, monitor)", t_comp, f"{det} detected, {flt} fault rows"),
+        ("write_log (full log)", t_write, f"{out_mb:.0f} MB, 48 columns"),
+        ("**read + compute + write**", t_read + t_comp + t_write, "figures excluded"),
+        ("write_figures (3 PNGs)", t_fig, ""),
+        ("`dualarm replay --no-plots` (new process)", t_cli, "incl. start-up, numba cache"),
+        ("`dualarm replay` with figures (new process)", t_cli_fig, ""),
+    ]
+    lines = [f"# Replay benchmark: {n:,} rows", "",
+             f"`python benchmarks/bench_replay.py --rows {n}` on {os.cpu_count()} CPUs "
+             f"({cpu}), Python {platform.python_version()}, NumPy {np.__version__}.", "",
+             "| step | time (s) | rows/s | notes |", "|---|---:|---:|---|"]
+    for name, sec, note in rows:
+        lines.append(f"| {name} | {sec:.2f} | {n / sec:,.0f} | {note} |")
+    text = "\n".join(lines) + "\n"
+    print(text)
+    res_dir = HERE / "results"
+    res_dir.mkdir(exist_ok=True)
+    (res_dir / "replay.md").write_text(text)
+    if not args.keep:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()

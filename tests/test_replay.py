@@ -1,0 +1,230 @@
+"""Replay of recorded joint logs equals the system and the monitor row by row; the CLI."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dualarm import DualArmSystem
+from dualarm.cli import main
+from dualarm.logs import LOG_COLUMNS, read_log, write_log
+from dualarm.monitor import CollisionMonitor, StiffnessPolicy
+from dualarm.replay import replay, summarize
+
+DATA = Path(__file__).resolve().parent / "data"
+RAD = DATA / "replay_small.csv"
+DEG = DATA / "replay_small_deg.csv"
+SYSTEM = DualArmSystem.paper()
+
+
+@pytest.fixture(scope="module")
+def recorded():
+    return read_log(RAD)
+
+
+def test_recorded_log_is_what_the_test_needs(recorded):
+    assert len(recorded) == 200
+    assert np.isfinite(recorded.q_left).all() and np.isfinite(recorded.force_left).all()
+    dc = SYSTEM.min_distance(recorded.q_left, recorded.q_right).clearance
+    assert dc.max() > SYSTEM.threshold > dc.min()  # approaches below df and leaves again
+
+
+def test_replay_equals_min_distance_row_by_row(recorded):
+    out = replay(recorded, SYSTEM)
+    ref = SYSTEM.min_distance(recorded.q_left, recorded.q_right)
+    np.testing.assert_array_equal(out.d, ref.distance)
+    np.testing.assert_array_equal(out.dc, ref.clearance)
+    np.testing.assert_array_equal(out.pair, ref.pair)
+    # and each row as a single configuration (the control loop's path)
+    for k in range(0, 200, 7):
+        one = SYSTEM.min_distance(recorded.q_left[k], recorded.q_right[k])
+        assert out.d[k] == pytest.approx(float(one.distance), abs=1e-12)
+        assert out.dc[k] == pytest.approx(float(one.clearance), abs=1e-12)
+        assert tuple(out.pair[k]) == tuple(one.pair)
+    kl, kr = SYSTEM.key_points(recorded.q_left, recorded.q_right)
+    np.testing.assert_array_equal(out.key_left, kl[:, 1:])
+    np.testing.assert_array_equal(out.key_right, kr[:, 1:])
+
+
+@pytest.mark.parametrize("policy", ["paper", "hysteresis", "smooth",
+                                    StiffnessPolicy("hysteresis", band=0.05)])
+def test_replay_equals_monitor_run(recorded, policy):
+    out = replay(recorded, SYSTEM, policy)
+    tr = CollisionMonitor(SYSTEM, policy).run(recorded.t, recorded.q_left, recorded.q_right)
+    np.testing.assert_array_equal(out.state, tr.state_names)
+    np.testing.assert_array_equal(out.fault, tr.fault_names)
+    np.testing.assert_array_equal(out.stiffness_left, tr.stiffness_left)
+    np.testing.assert_array_equal(out.stiffness_right, tr.stiffness_right)
+    assert set(out.state) == {"safe", "detected"}
+
+
+def test_replay_keeps_forces_time_and_extra_columns(recorded):
+    out = replay(recorded, SYSTEM)
+    np.testing.assert_array_equal(out.t, recorded.t)
+    np.testing.assert_array_equal(out.force_left, recorded.force_left)
+    np.testing.assert_array_equal(out.force_right, recorded.force_right)
+    assert list(out.extra["seq"]) == [str(i) for i in range(200)]
+    assert out.present == (*LOG_COLUMNS, "seq")
+    recorded.validate()  # the input is not modified
+    assert np.isnan(recorded.d).all()
+
+
+def test_degrees_variant(recorded):
+    deg = read_log(DEG)
+    out = replay(deg, SYSTEM, degrees=True)
+    ref = SYSTEM.min_distance(np.radians(deg.q_left), np.radians(deg.q_right))
+    np.testing.assert_array_equal(out.dc, ref.clearance)
+    np.testing.assert_array_equal(out.q_left, np.radians(deg.q_left))
+    rad = replay(recorded, SYSTEM)
+    np.testing.assert_allclose(out.dc, rad.dc, atol=1e-8, rtol=0)  # both files rounded
+    np.testing.assert_array_equal(out.state, rad.state)
+    assert np.isnan(out.force_left).all()
+
+
+def test_bad_rows_become_faults_not_errors(recorded, tmp_path):
+    lines = RAD.read_text().splitlines()
+    header = lines[0].split(",")
+    rows = [ln.split(",") for ln in lines[1:]]
+    rows[10][header.index("q_left_3")] = ""       # missing value -> NaN
+    rows[20][header.index("q_right_4")] = "3.0"   # beyond the 120 deg limit
+    rows[30][header.index("t")] = rows[29][header.index("t")]  # time standing still
+    path = tmp_path / "bad_rows.csv"
+    path.write_text("\n".join([lines[0]] + [",".join(r) for r in rows]) + "\n")
+    rec = read_log(path)
+    out = replay(rec, SYSTEM)
+    assert (out.state[10], out.fault[10]) == ("fault", "nonfinite_left")
+    assert (out.state[20], out.fault[20]) == ("fault", "limit_right")
+    assert (out.state[30], out.fault[30]) == ("fault", "time")
+    assert np.isnan(out.key_left[10]).all() and np.isfinite(out.key_right[10]).all()
+    assert np.isfinite(out.key_right[20]).all()  # key points even beyond the limits
+    ref = SYSTEM.min_distance(rec.q_left[20], rec.q_right[20], check_limits=False)
+    assert out.dc[20] == pytest.approx(float(ref.clearance), abs=1e-12)
+    assert out.stiffness_left[[10, 20, 30]].tolist() == [3000.0] * 3
+    assert np.count_nonzero(out.state == "fault") == 3
+
+
+def test_replay_validation(recorded):
+    with pytest.raises(ValueError, match="`system` to be a DualArmSystem"):
+        replay(recorded, "paper")
+    with pytest.raises(ValueError, match="`log` to be a Log"):
+        replay({"t": []}, SYSTEM)
+    with pytest.raises(ValueError, match="`kind` to be one of"):
+        replay(recorded, SYSTEM, "sometimes")
+
+
+def test_summary(recorded):
+    s = summarize(replay(recorded, SYSTEM))
+    assert s["rows"] == 200 and s["detections"] == 2 and s["fault_rows"] == 0
+    assert s["min_dc"] == pytest.approx(float(np.min(SYSTEM.min_distance(
+        recorded.q_left, recorded.q_right).clearance)))
+
+
+# ------------------------------------------------------------------------ command line
+def test_cli_replay_writes_log_and_figures(recorded, tmp_path, capsys):
+    rc = main(["replay", str(RAD), "--out", str(tmp_path / "out")])
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "replayed 200 rows" in out and "detections: 2" in out and "min dc" in out
+    for name in ("replay.csv", "model3d.png", "distance.png", "force.png"):
+        assert (tmp_path / "out" / name).stat().st_size > 1000
+    back = read_log(tmp_path / "out" / "replay.csv")
+    ref = replay(recorded, SYSTEM)
+    np.testing.assert_allclose(back.dc, ref.dc, atol=5e-7, rtol=0)
+    np.testing.assert_allclose(back.key_left, ref.key_left, atol=5e-7, rtol=0)
+    np.testing.assert_array_equal(back.pair, ref.pair)
+    assert list(back.state) == list(ref.state)
+    assert back.present == (*LOG_COLUMNS, "seq")
+
+
+def test_cli_replay_degrees_policy_no_plots(tmp_path):
+    rc = main(["replay", str(DEG), "--degrees", "--policy", "smooth", "--no-plots",
+               "--out", str(tmp_path)])
+    assert rc == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["replay.csv"]
+    back = read_log(tmp_path / "replay.csv")
+    ref = replay(read_log(DEG), SYSTEM, "smooth", degrees=True)
+    np.testing.assert_allclose(back.stiffness_left, ref.stiffness_left, atol=5e-4, rtol=0)
+
+
+def test_cli_replay_config_monitor_table(tmp_path):
+    cfg = tmp_path / "sys.toml"
+    cfg.write_text('threshold = 0.25\n\n[monitor]\npolicy = "hysteresis"\nband = 0.03\n')
+    assert main(["replay", str(RAD), "--config", str(cfg), "--no-plots",
+                 "--out", str(tmp_path / "o")]) == 0
+    back = read_log(tmp_path / "o" / "replay.csv")
+    rec = read_log(RAD)
+    tr = CollisionMonitor(SYSTEM.replace(threshold=0.25),
+                          StiffnessPolicy("hysteresis", band=0.03)).run(
+        rec.t, rec.q_left, rec.q_right)
+    assert list(back.state) == list(tr.state_names)
+    # --policy overrides the table's policy and keeps its other values
+    assert main(["replay", str(RAD), "--config", str(cfg), "--policy", "paper",
+                 "--no-plots", "--out", str(tmp_path / "p")]) == 0
+    back = read_log(tmp_path / "p" / "replay.csv")
+    assert list(back.state) == list(np.where(back.dc < 0.25, "detected", "safe"))
+
+
+def test_cli_plot(tmp_path, capsys):
+    assert main(["replay", str(RAD), "--no-plots", "--out", str(tmp_path)]) == 0
+    rc = main(["plot", str(tmp_path / "replay.csv"), "--out", str(tmp_path / "fig"),
+               "--prefix", "motion_I_", "--title", "motion I"])
+    assert rc == 0
+    names = sorted(p.name for p in (tmp_path / "fig").iterdir())
+    assert names == ["motion_I_distance.png", "motion_I_force.png", "motion_I_model3d.png"]
+    assert "wrote" in capsys.readouterr().out
+
+
+def _error(capsys) -> str:
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    return err
+
+
+@pytest.mark.parametrize("content, match", [
+    (None, "cannot read log"),
+    ("", "empty file"),
+    ("t,q_left_1\n0,1\n", "missing required column"),
+    ("HEADER\n" + ",".join(["0"] * 15) + "\n1,2,3\n", r":3: expected 15 fields, got 3"),
+    ("HEADER\n" + ",".join(["0"] * 14) + ",x\n", r":2: column 15 \(q_right_7\): not a number"),
+    ("HEADER\n", "no rows"),
+])
+def test_cli_replay_bad_input_exit_2(tmp_path, capsys, content, match):
+    path = tmp_path / "in.csv"
+    if content is not None:
+        header = RAD.read_text().splitlines()[0].split(",")[1:16]
+        path.write_text(content.replace("HEADER", ",".join(header)))
+    rc = main(["replay", str(path), "--out", str(tmp_path / "o")])
+    assert rc == 2
+    err = _error(capsys)
+    assert err.startswith("dualarm replay: error:")
+    assert re.search(match, err), err
+
+
+def test_cli_bad_config_and_plot_errors_exit_2(tmp_path, capsys):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text('[monitor]\npolicy = "fuzzy"\n')
+    assert main(["replay", str(RAD), "--config", str(cfg), "--out", str(tmp_path)]) == 2
+    assert "[monitor]" in _error(capsys)
+    cfg.write_text('[monitor]\ngain = 2\n')
+    assert main(["replay", str(RAD), "--config", str(cfg), "--out", str(tmp_path)]) == 2
+    assert "unknown key" in _error(capsys)
+    # plot needs a computed log (dc); a joint log gets a hint
+    assert main(["plot", str(RAD), "--out", str(tmp_path)]) == 2
+    assert "run `dualarm replay`" in _error(capsys)
+    assert main(["plot", str(tmp_path / "nope.csv"), "--out", str(tmp_path)]) == 2
+    assert "cannot read log" in _error(capsys)
+
+
+def test_write_log_replay_minimum_columns(recorded, tmp_path):
+    from dualarm.logs import REPLAY_COLUMNS
+
+    write_log(tmp_path / "min.csv", recorded, columns=REPLAY_COLUMNS)
+    header = (tmp_path / "min.csv").read_text().splitlines()[0].split(",")
+    assert header == [*REPLAY_COLUMNS, "seq"]
+    back = read_log(tmp_path / "min.csv")
+    np.testing.assert_allclose(back.q_left, recorded.q_left, atol=5e-10, rtol=0)
+    with pytest.raises(ValueError, match="`columns` to be log schema columns"):
+        write_log(tmp_path / "x.csv", recorded, columns=("t", "speed"))
