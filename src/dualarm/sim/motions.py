@@ -1,0 +1,174 @@
+"""Motions I, II, III of the seed paper's test (section 4, figs. 12-21), scripted.
+
+Each motion starts both arms in its own initial pose and moves the tester's two hands (the
+anchors of :class:`~dualarm.sim.tester.TesterHand`) along straight lines from the initial
+end-effector positions toward each other, holds, and brings them back apart. The hand
+paths overshoot on purpose: without the monitor (K stays 100 N/m) they drive the arms into
+contact; with it the arms stiffen at dc < df and stop approaching.
+
+=======  =====================================  ============================================
+motion   intended collision situation (sec. 3)  arms
+=======  =====================================  ============================================
+I        end effector - link                    left hand pushed onto the right forearm
+II       link - link                            the two forearms pushed against each other
+III      end effector - end effector            the two hands pushed together
+=======  =====================================  ============================================
+
+Paths are in O_base (x to the patient's right, y forward, z up). Poses and the pair that
+is actually closest are listed in docs/simulation.md.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["MOTIONS", "Motion", "get_motion", "min_jerk"]
+
+
+def min_jerk(s: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+    """Minimum-jerk profile 10 s^3 - 15 s^4 + 6 s^5 on s in [0, 1] and its derivative."""
+    s = np.clip(np.asarray(s, dtype=np.float64), 0.0, 1.0)
+    return s**3 * (10 - 15 * s + 6 * s * s), 30 * s * s * (1 - s) ** 2
+
+
+@dataclass(frozen=True)
+class Motion:
+    """A scripted test motion.
+
+    Attributes
+    ----------
+    name : str
+        "I", "II" or "III".
+    situation : str
+        The collision situation it is meant to reach, e.g. "end effector - link".
+    intended_pairs : tuple of str
+        Pair codes (dualarm.logs.pair_code) that count as that situation, e.g. "DE-C'D'".
+    q_left, q_right : tuple of 7 floats, deg
+        Initial joint angles.
+    waypoints : tuple of (t, left offset, right offset)
+        Times (s, increasing, first 0) and hand offsets (m, (3,), O_base) from the initial
+        end-effector positions; the anchors move between waypoints with a minimum-jerk
+        profile.
+    """
+
+    name: str
+    situation: str
+    intended_pairs: tuple[str, ...]
+    q_left_deg: tuple[float, ...]
+    q_right_deg: tuple[float, ...]
+    waypoints: tuple[tuple[float, tuple[float, float, float], tuple[float, float, float]], ...]
+
+    @property
+    def q_left(self) -> np.ndarray:
+        """Initial left joint angles, shape (7,), rad."""
+        return np.radians(self.q_left_deg)
+
+    @property
+    def q_right(self) -> np.ndarray:
+        """Initial right joint angles, shape (7,), rad."""
+        return np.radians(self.q_right_deg)
+
+    @property
+    def duration(self) -> float:
+        """Length of the scripted path, s."""
+        return float(self.waypoints[-1][0])
+
+    def offsets(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Hand offsets and their velocities at time t (s).
+
+        Returns left offset, right offset (3,) m and left, right velocity (3,) m/s; the last
+        waypoint is held after the end.
+        """
+        wp = self.waypoints
+        if t <= wp[0][0]:
+            z = np.zeros(3)
+            return np.asarray(wp[0][1], float), np.asarray(wp[0][2], float), z, z.copy()
+        for (t0, l0, r0), (t1, l1, r1) in itertools.pairwise(wp):
+            if t < t1:
+                h = t1 - t0
+                s, ds = min_jerk((t - t0) / h)
+                out = []
+                for a, b in ((l0, l1), (r0, r1)):
+                    a = np.asarray(a, float)
+                    b = np.asarray(b, float)
+                    out.append((a + (b - a) * s, (b - a) * ds / h))
+                return out[0][0], out[1][0], out[0][1], out[1][1]
+        z = np.zeros(3)
+        return np.asarray(wp[-1][1], float), np.asarray(wp[-1][2], float), z, z.copy()
+
+
+    def paths(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`offsets` for many times at once.
+
+        t : array_like, shape (n,), s. Returns left, right offsets and velocities, each
+        (n, 3), m and m/s.
+        """
+        t = np.asarray(t, dtype=np.float64)
+        out = [np.empty((t.shape[0], 3)) for _ in range(4)]
+        for k, tk in enumerate(t):
+            res = self.offsets(float(tk))
+            for o, r in zip(out, res, strict=True):
+                o[k] = r
+        return out[0], out[1], out[2], out[3]
+
+
+def _mirror(v: tuple[float, float, float]) -> tuple[float, float, float]:
+    return (-v[0], v[1], v[2])
+
+
+def _cycle(t_hold: float, t_in: float, t_stay: float, t_out: float, left, right):
+    z = (0.0, 0.0, 0.0)
+    t1 = t_hold
+    t2 = t1 + t_in
+    t3 = t2 + t_stay
+    t4 = t3 + t_out
+    return ((0.0, z, z), (t1, z, z), (t2, left, right), (t3, left, right), (t4, z, z),
+            (t4 + 1.0, z, z))
+
+
+MOTIONS: dict[str, Motion] = {
+    "I": Motion(
+        name="I", situation="end effector - link",
+        intended_pairs=("DE-B'C'", "DE-C'D'", "BC-D'E'", "CD-D'E'"),
+        q_left_deg=(90.0, -28.0, 0.0, -93.7, 0.0, 69.3, 0.0),
+        q_right_deg=(-90.0, -80.0, 0.0, -35.0, 0.0, 90.0, 0.0),
+        waypoints=_cycle(0.5, 5.5, 1.5, 5.0, (0.55, 0.0, 0.0), (-0.1, 0.0, 0.0))),
+    "II": Motion(
+        name="II", situation="link - link",
+        intended_pairs=("BC-B'C'", "BC-C'D'", "CD-B'C'", "CD-C'D'"),
+        q_left_deg=(41.1, 84.6, 85.3, -49.2, 7.1, -90.1, 0.0),
+        q_right_deg=(41.1, 84.6, 85.3, -49.2, 7.1, -90.1, 0.0),
+        waypoints=_cycle(0.5, 5.5, 1.5, 5.0, (0.0, 0.0, -0.45), (0.0, 0.0, 0.45))),
+    "III": Motion(
+        name="III", situation="end effector - end effector",
+        intended_pairs=("DE-D'E'",),
+        q_left_deg=(90.0, 15.0, 0.0, -41.4, 0.0, 78.6, 0.0),
+        q_right_deg=(-90.0, -15.0, 0.0, 41.4, 0.0, -78.6, 0.0),
+        waypoints=_cycle(0.5, 5.5, 1.5, 5.0, (0.35, 0.0, 0.0), (-0.35, 0.0, 0.0))),
+}
+
+
+def get_motion(name: str | Motion) -> Motion:
+    """A motion by name ("I", "II", "III"; case-insensitive) or the Motion itself."""
+    if isinstance(name, Motion):
+        return name
+    key = str(name).upper()
+    if key not in MOTIONS:
+        raise ValueError(f"Expected `motion` to be one of {sorted(MOTIONS)}, got {name!r}")
+    return MOTIONS[key]
+
+
+def _check_motion(m: Motion) -> None:
+    ts = [w[0] for w in m.waypoints]
+    if ts[0] != 0.0 or any(b <= a for a, b in itertools.pairwise(ts)):
+        raise ValueError(f"motion {m.name}: waypoint times must start at 0 and increase")
+    if not all(math.isfinite(v) for v in (*m.q_left_deg, *m.q_right_deg)):
+        raise ValueError(f"motion {m.name}: initial pose is not finite")
+
+
+for _m in MOTIONS.values():
+    _check_motion(_m)

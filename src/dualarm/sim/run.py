@@ -1,0 +1,282 @@
+"""simulate(): one scripted motion of both arms in MuJoCo, with the collision monitor.
+
+Each 1 ms tick (``mj_step1`` / controls / ``mj_step2``, so every quantity is for the state
+at time t):
+
+1. the monitor judges the joint angles (``CollisionMonitor.step``): dc, pair, state, K;
+2. the stiffness applied to both arms is the commanded one (``monitor=True``) or the
+   policy's ``k_safe`` = 100 N/m (``monitor=False``: the monitor is still computed and
+   logged, but not applied, so the log shows what it would have done);
+3. each tester hand adds its spring-damper force at its end effector; each impedance
+   controller sets its joint torques;
+4. MuJoCo contacts between a left and a right geom are counted.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from dualarm.logs import Log, pair_code, write_log
+from dualarm.monitor import CollisionMonitor, StiffnessPolicy
+from dualarm.sim.controller import CartesianImpedance, ImpedanceGains
+from dualarm.sim.model import ModelSpec, build_model
+from dualarm.sim.motions import Motion, get_motion
+from dualarm.sim.tester import HandParams, TesterHand
+from dualarm.system import DualArmSystem
+
+__all__ = ["SimResult", "arm_geoms", "simulate"]
+
+
+def arm_geoms(model) -> tuple[np.ndarray, np.ndarray]:
+    """Geom ids of the left and right arms' capsules (AB, BC, CD, DE order), each (4,)."""
+    import mujoco
+
+    out = []
+    for side in ("left", "right"):
+        out.append(np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM,
+                                               f"{side}_{s}") for s in ("AB", "BC", "CD",
+                                                                        "DE")]))
+    return out[0], out[1]
+
+
+@dataclass
+class SimResult:
+    """What :func:`simulate` returns.
+
+    Attributes
+    ----------
+    motion : str
+    log : Log
+        One row per tick (all columns of dualarm.logs).
+    monitor_applied : bool
+        Whether the commanded stiffness was applied (False for ``monitor=False``).
+    policy : str
+    contact_ticks : int
+        Ticks in which MuJoCo reported contact between a left and a right geom.
+    first_contact : float, s
+        Time of the first such tick (NaN: never).
+    contact_pairs : set of str
+        Pair codes (e.g. "DE-D'E'") of the geoms that touched.
+    max_penetration : float, m
+        Deepest left-right contact (0 when none).
+    wall_time : float, s
+    path : Path or None
+        The CSV written, if any.
+    """
+
+    motion: str
+    log: Log
+    monitor_applied: bool
+    policy: str
+    contact_ticks: int = 0
+    first_contact: float = math.nan
+    contact_pairs: set = field(default_factory=set)
+    max_penetration: float = 0.0
+    wall_time: float = 0.0
+    path: Path | None = None
+
+    @property
+    def contact(self) -> bool:
+        """True if the arms touched in MuJoCo."""
+        return self.contact_ticks > 0
+
+    def summary(self) -> dict:
+        """Figures of the run: min dc (m) and when (s), closest pair there, max forces (N),
+        number of detections (entries into "detected"), contact."""
+        log = self.log
+        k = int(np.nanargmin(log.dc))
+        st = np.asarray(log.state, dtype=object)
+        det = st == "detected"
+        entries = int(np.count_nonzero(det[1:] & ~det[:-1]) + (1 if det[:1].any() else 0))
+        first_det = float(log.t[np.argmax(det)]) if det.any() else math.nan
+        return {
+            "motion": self.motion,
+            "monitor": "on" if self.monitor_applied else "off",
+            "policy": self.policy,
+            "dc_start": float(log.dc[0]),
+            "dc_min": float(log.dc[k]),
+            "t_dc_min": float(log.t[k]),
+            "pair_at_min": pair_code(int(log.pair[k, 0]), int(log.pair[k, 1])),
+            "force_left_max": float(np.nanmax(log.force_left)),
+            "force_right_max": float(np.nanmax(log.force_right)),
+            "detections": entries,
+            "first_detection": first_det,
+            "detected_time": float(np.count_nonzero(det) * (log.t[1] - log.t[0])
+                                   if len(log) > 1 else 0.0),
+            "contact": self.contact,
+            "contact_ticks": self.contact_ticks,
+            "first_contact": self.first_contact,
+            "contact_pairs": ",".join(sorted(self.contact_pairs)),
+        }
+
+
+class _Progress:
+    """A one-line progress bar on stderr (no dependency)."""
+
+    def __init__(self, label: str, total: float, enabled: bool) -> None:
+        self.label = label
+        self.total = total
+        self.enabled = enabled
+        self._last = -1
+        self._t0 = time.perf_counter()
+
+    def update(self, t: float) -> None:
+        if not self.enabled:
+            return
+        frac = min(1.0, t / self.total) if self.total > 0 else 1.0
+        pct = int(frac * 100)
+        if pct == self._last:
+            return
+        self._last = pct
+        n = int(frac * 30)
+        el = time.perf_counter() - self._t0
+        sys.stderr.write(f"\r{self.label} [{'#' * n}{'.' * (30 - n)}] {pct:3d}% "
+                         f"t = {t:5.1f}/{self.total:.1f} s ({el:4.1f} s)")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def simulate(system: DualArmSystem, motion: str | Motion, policy: str | StiffnessPolicy =
+             "paper", *, monitor: bool = True, duration: float | None = None,
+             progress: bool = True, log_path: str | Path | None = None,
+             hand: HandParams | None = None, gains: ImpedanceGains | None = None,
+             spec: ModelSpec | None = None) -> SimResult:
+    """Simulate one motion of the seed paper's test.
+
+    Parameters
+    ----------
+    system : DualArmSystem
+        Arms, mounting, radii (capsules), threshold df and pairs of the monitor.
+    motion : "I", "II", "III" or Motion
+    policy : "paper", "hysteresis", "smooth" or StiffnessPolicy
+        The monitor's stiffness policy.
+    monitor : bool
+        Apply the commanded stiffness (True) or keep k_safe and only log the monitor.
+    duration : float, s, optional
+        Simulated time (default: the motion's length). Shorter cuts the motion off.
+    progress : bool
+        Draw a progress bar on stderr.
+    log_path : path, optional
+        Also write the log there (CSV, dualarm.logs format).
+    hand, gains, spec : optional
+        Tester hand, impedance controller and model parameters (defaults documented in
+        dualarm.sim.tester, .controller and .model).
+
+    Returns
+    -------
+    SimResult
+        ``result.log`` has one row per 1 ms tick: t (s), q (rad), key points B..E (m),
+        forces |F| of the hands (N), d, dc (m), pair, state, applied stiffness (N/m), fault.
+    """
+    import mujoco
+
+    mo = get_motion(motion)
+    pol = policy if isinstance(policy, StiffnessPolicy) else StiffnessPolicy(kind=policy)
+    if duration is None:
+        duration = mo.duration
+    duration = float(duration)
+    if not (duration > 0 and math.isfinite(duration)):
+        raise ValueError(f"Expected `duration` > 0 s, got {duration!r}")
+    model = build_model(system, spec)
+    data = mujoco.MjData(model)
+    ctl = [CartesianImpedance(model, s, gains) for s in ("left", "right")]
+    hands = [TesterHand(model, s, hand) for s in ("left", "right")]
+    q0 = (mo.q_left, mo.q_right)
+    system.left.check_q(q0[0], name=f"motion {mo.name} q_left")
+    system.right.check_q(q0[1], name=f"motion {mo.name} q_right")
+    for c, q in zip(ctl, q0, strict=True):
+        data.qpos[c.qadr] = q
+    mujoco.mj_forward(model, data)
+    for c in ctl:
+        c.reset(data)
+    x0 = [c.x_home.copy() for c in ctl]
+    mon = CollisionMonitor(system, pol)
+    gl, gr = arm_geoms(model)
+    side_of = {int(g): ("L", s) for s, g in enumerate(gl)}
+    side_of.update({int(g): ("R", s) for s, g in enumerate(gr)})
+    dt = float(model.opt.timestep)
+    n = round(duration / dt) + 1
+    T = np.arange(n) * dt
+    anchor_l, anchor_r, vel_l, vel_r = mo.paths(T)
+    anchor_l += x0[0]
+    anchor_r += x0[1]
+    ql = np.empty((n, 7))
+    qr = np.empty((n, 7))
+    fl = np.empty(n)
+    fr = np.empty(n)
+    d = np.empty(n)
+    dc = np.empty(n)
+    pair = np.empty((n, 2), dtype=np.int64)
+    state = np.empty(n, dtype=object)
+    kl = np.empty(n)
+    kr = np.empty(n)
+    fault = np.empty(n, dtype=object)
+    res = SimResult(motion=mo.name, log=Log.empty(0), monitor_applied=bool(monitor),
+                    policy=pol.kind)
+    bar = _Progress(f"motion {mo.name:>3}{'' if monitor else ' (no monitor)'}", duration,
+                    progress)
+    t_wall = time.perf_counter()
+    try:
+        for k in range(n):
+            t = float(T[k])
+            mujoco.mj_step1(model, data)
+            ql[k] = data.qpos[ctl[0].qadr]
+            qr[k] = data.qpos[ctl[1].qadr]
+            tick = mon.step(t, ql[k], qr[k])
+            if monitor:
+                K = (tick.stiffness_left, tick.stiffness_right)
+            else:
+                K = (pol.k_safe, pol.k_safe)
+            data.qfrc_applied[:] = 0.0
+            fl[k] = hands[0].apply(data, anchor_l[k], vel_l[k])
+            fr[k] = hands[1].apply(data, anchor_r[k], vel_r[k])
+            ctl[0].torque(data, K[0], dt)
+            ctl[1].torque(data, K[1], dt)
+            d[k], dc[k] = tick.distance, tick.clearance
+            pair[k] = tick.pair
+            state[k] = tick.state
+            kl[k], kr[k] = K
+            fault[k] = tick.fault
+            touched = False
+            for c in range(data.ncon):
+                con = data.contact[c]
+                a = side_of.get(int(con.geom1))
+                b = side_of.get(int(con.geom2))
+                if a is None or b is None or a[0] == b[0]:
+                    continue
+                if con.dist > 0:
+                    continue
+                touched = True
+                left, right = (a, b) if a[0] == "L" else (b, a)
+                res.contact_pairs.add(pair_code(left[1], right[1]))
+                res.max_penetration = max(res.max_penetration, -float(con.dist))
+            if touched:
+                if res.contact_ticks == 0:
+                    res.first_contact = t
+                res.contact_ticks += 1
+            mujoco.mj_step2(model, data)
+            if k % 50 == 0:
+                bar.update(t)
+        bar.update(duration)
+    finally:
+        bar.close()
+    key_l, key_r = system.key_points(ql, qr, check_limits=False)
+    log = Log(t=T, q_left=ql, q_right=qr, key_left=key_l[:, 1:], key_right=key_r[:, 1:],
+              force_left=fl, force_right=fr, d=d, dc=dc, pair=pair, state=state,
+              stiffness_left=kl, stiffness_right=kr, fault=fault)
+    res.log = log
+    res.wall_time = time.perf_counter() - t_wall
+    if log_path is not None:
+        write_log(log_path, log)
+        res.path = Path(log_path)
+    return res
