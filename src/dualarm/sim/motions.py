@@ -140,8 +140,8 @@ MOTIONS: dict[str, Motion] = {
     "II": Motion(
         name="II", situation="link - link",
         intended_pairs=("BC-B'C'", "BC-C'D'", "CD-B'C'", "CD-C'D'"),
-        q_left_deg=(41.1, 84.6, 85.3, -49.2, 7.1, -90.1, 0.0),
-        q_right_deg=(41.1, 84.6, 85.3, -49.2, 7.1, -90.1, 0.0),
+        q_left_deg=(41.0, 96.7, -84.2, 49.3, -8.8, 90.0, 0.0),
+        q_right_deg=(41.0, 96.7, 95.8, -49.3, -8.8, -90.0, 0.0),
         waypoints=_cycle(0.5, 5.5, 1.5, 5.0, (0.0, 0.0, -0.45), (0.0, 0.0, 0.45))),
     "III": Motion(
         name="III", situation="end effector - end effector",

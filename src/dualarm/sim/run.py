@@ -130,7 +130,7 @@ class _Progress:
         if not self.enabled:
             return
         frac = min(1.0, t / self.total) if self.total > 0 else 1.0
-        pct = int(frac * 100)
+        pct = int(frac * 50) * 2  # redraw every 2 %
         if pct == self._last:
             return
         self._last = pct

@@ -1,0 +1,162 @@
+"""``dualarm simulate``: the seed paper's test in MuJoCo (registered by dualarm.cli).
+
+Heavy imports (mujoco, matplotlib) happen only when the command runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+__all__ = ["SIM_KEYS", "format_summary", "register", "sim_options"]
+
+#: Keys of a config file's ``[sim]`` table (SI units) and where they go.
+SIM_KEYS = {
+    "hand_stiffness": ("hand", "stiffness"),
+    "hand_damping": ("hand", "damping"),
+    "hand_f_max": ("hand", "f_max"),
+    "zeta": ("gains", "zeta"),
+    "null_damping": ("gains", "null_damping"),
+    "null_stiffness": ("gains", "null_stiffness"),
+    "tau_home": ("gains", "tau_home"),
+    "setpoint": ("gains", "setpoint"),
+    "joint_damping": ("spec", "joint_damping"),
+    "armature": ("spec", "armature"),
+}
+
+
+def register(subparsers) -> None:
+    """Add the ``simulate`` command to the ``dualarm`` parser."""
+    p = subparsers.add_parser(
+        "simulate", help="the seed paper's test in MuJoCo: motions I, II, III",
+        description="Simulate two impedance-controlled arms moved toward each other by a "
+                    "tester (motions I, II, III of the seed paper), with the collision "
+                    "monitor commanding the stiffness every 1 ms. Writes "
+                    "DIR/motion_<M>.csv and the figures, and prints a summary.")
+    p.add_argument("--motion", default="all", type=str.upper,
+                   choices=("I", "II", "III", "ALL"), help="which motion (default all)")
+    p.add_argument("--policy", default=None, choices=("paper", "hysteresis", "smooth"),
+                   help="stiffness policy (default: [monitor] of --config, else paper)")
+    p.add_argument("--no-monitor", action="store_true",
+                   help="keep K = 100 N/m whatever the monitor says (it is still logged)")
+    p.add_argument("--config", metavar="FILE",
+                   help="TOML system description; its [monitor] and [sim] tables apply")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="simulated seconds per motion (default: the whole motion)")
+    p.add_argument("--out", default="runs", metavar="DIR", help="output directory (runs/)")
+    p.add_argument("--no-figures", action="store_true", help="write the logs only")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_simulate)
+
+
+def sim_options(section: dict) -> dict:
+    """Keyword arguments of :func:`dualarm.sim.run.simulate` from a ``[sim]`` table."""
+    from dualarm.sim.controller import ImpedanceGains
+    from dualarm.sim.model import ModelSpec
+    from dualarm.sim.tester import HandParams
+
+    unknown = sorted(set(section) - set(SIM_KEYS))
+    if unknown:
+        raise ValueError(f"unknown key(s) {unknown} in [sim]; expected some of "
+                         f"{sorted(SIM_KEYS)}")
+    groups: dict[str, dict] = {"hand": {}, "gains": {}, "spec": {}}
+    for key, value in section.items():
+        group, name = SIM_KEYS[key]
+        if name != "setpoint" and (isinstance(value, bool)
+                                   or not isinstance(value, (int, float))):
+            raise ValueError(f"[sim] {key} must be a number, got {value!r}")
+        groups[group][name] = value if name == "setpoint" else float(value)
+    out = {}
+    if groups["hand"]:
+        out["hand"] = HandParams(**groups["hand"])
+    if groups["gains"]:
+        out["gains"] = ImpedanceGains(**groups["gains"])
+    if groups["spec"]:
+        out["spec"] = ModelSpec(**groups["spec"])
+    return out
+
+
+def _f(v: float, fmt: str) -> str:
+    return "-" if not math.isfinite(v) else format(v, fmt)
+
+
+def format_summary(rows: list[dict]) -> str:
+    """A Markdown table of :meth:`SimResult.summary` rows."""
+    head = ("| motion | monitor | dc start (m) | min dc (m) | at t (s) | closest pair | "
+            "max F left (N) | max F right (N) | detections | first detection (s) | "
+            "arms touch (MuJoCo) |")
+    sep = "|" + "---|" * 11
+    lines = [head, sep]
+    for r in rows:
+        touch = (f"yes, from {r['first_contact']:.2f} s ({r['contact_pairs']})"
+                 if r["contact"] else "no")
+        lines.append(
+            f"| {r['motion']} | {r['monitor']} ({r['policy']}) | {r['dc_start']:.3f} | "
+            f"{r['dc_min']:.3f} | {r['t_dc_min']:.2f} | {r['pair_at_min']} | "
+            f"{r['force_left_max']:.1f} | {r['force_right_max']:.1f} | {r['detections']} | "
+            f"{_f(r['first_detection'], '.2f')} | {touch} |")
+    return "\n".join(lines)
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from dualarm.cli import CLIError, load_system_arg
+
+    try:
+        import mujoco  # noqa: F401
+    except ImportError:
+        raise CLIError('MuJoCo is not installed: pip install "dualarm[sim]"') from None
+    from dualarm.monitor import StiffnessPolicy
+    from dualarm.sim.motions import MOTIONS
+    from dualarm.sim.run import simulate
+
+    cfg = load_system_arg(args.config)
+    try:
+        policy = StiffnessPolicy.from_dict(cfg.sections.get("monitor", {}))
+        if args.policy is not None:
+            policy = StiffnessPolicy(**{**policy.__dict__, "kind": args.policy})
+        opts = sim_options(cfg.sections.get("sim", {}))
+    except (TypeError, ValueError) as exc:
+        raise CLIError(f"{args.config}: {exc}") from exc
+    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+        raise CLIError(f"--duration must be > 0 s, got {args.duration}")
+    names = list(MOTIONS) if args.motion == "ALL" else [args.motion]
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CLIError(f"cannot create {out}: {exc.strerror}") from exc
+    write_figures = None
+    if not args.no_figures:
+        try:
+            from dualarm.plots import write_figures
+        except ImportError as exc:
+            print(f"dualarm simulate: no figures ({exc}); logs only", file=sys.stderr)
+    rows = []
+    for name in names:
+        csv = out / f"motion_{name}.csv"
+        try:
+            res = simulate(cfg.system, name, policy, monitor=not args.no_monitor,
+                           duration=args.duration, progress=not args.quiet, log_path=csv,
+                           **opts)
+        except ValueError as exc:
+            raise CLIError(f"motion {name}: {exc}") from exc
+        files = [csv]
+        if write_figures is not None:
+            label = f"motion {name}" + ("" if not args.no_monitor else " (no monitor)")
+            files += write_figures(res.log, out, system=cfg.system, title=label,
+                                   prefix=f"motion_{name}_")
+        s = res.summary()
+        rows.append(s)
+        touch = (f"YES from t = {s['first_contact']:.3f} s ({s['contact_pairs']})"
+                 if s["contact"] else "no")
+        print(f"motion {name:>3}: min dc = {s['dc_min']:.3f} m at t = {s['t_dc_min']:.2f} s "
+              f"({s['pair_at_min']}), max |F| left {s['force_left_max']:.1f} N, right "
+              f"{s['force_right_max']:.1f} N, detections {s['detections']}, "
+              f"arms touch in MuJoCo: {touch}   [{res.wall_time:.1f} s]")
+        for f in files:
+            print(f"    wrote {f}")
+    print()
+    print(format_summary(rows))
+    return 0
