@@ -227,6 +227,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
                                      title=Path(args.log).stem)
         except ImportError as exc:
             raise CLIError(str(exc)) from exc
+        except OSError as exc:
+            raise CLIError(f"cannot write the figures into {out_dir}: {exc.strerror}") from exc
         ph.done("figures", ", ".join(p.name for p in written[1:]))
     _print_summary(summarize(res), cfg.system, policy, args.log)
     print("wrote " + ", ".join(str(p) for p in written))
@@ -276,10 +278,10 @@ def _cmd_plot(args: argparse.Namespace) -> int:
         paths = write_figures(log, args.out, system=cfg.system,
                               title=args.title if args.title is not None else Path(args.log).stem,
                               prefix=args.prefix)
-    except ImportError as exc:
+    except (ImportError, ValueError) as exc:
         raise CLIError(str(exc)) from exc
-    except ValueError as exc:
-        raise CLIError(str(exc)) from exc
+    except OSError as exc:
+        raise CLIError(f"cannot write the figures into {args.out}: {exc.strerror}") from exc
     print("wrote " + ", ".join(str(p) for p in paths))
     return 0
 
