@@ -1,0 +1,231 @@
+"""MuJoCo simulation: model geometry, controller kernel, monitor vs contact, logs, CLI."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+mujoco = pytest.importorskip("mujoco")
+
+from dualarm import DualArmSystem  # noqa: E402
+from dualarm.kinematics import Arm  # noqa: E402
+from dualarm.logs import read_log  # noqa: E402
+from dualarm.sim.controller import (  # noqa: E402
+    ImpedanceGains,
+    _impedance,
+    impedance_reference,
+)
+from dualarm.sim.model import build_mjcf, build_model, segment_bodies  # noqa: E402
+from dualarm.sim.motions import MOTIONS, get_motion  # noqa: E402
+from dualarm.sim.run import arm_geoms, simulate  # noqa: E402
+
+SYSTEM = DualArmSystem.paper()
+LIM = np.radians([170, 120, 170, 120, 170, 120, 175])
+
+
+@pytest.fixture(scope="module")
+def model():
+    return build_model(SYSTEM)
+
+
+def _set(model, data, ql, qr):
+    data.qpos[:7] = ql
+    data.qpos[7:14] = qr
+    mujoco.mj_forward(model, data)
+
+
+def test_model_shape_and_physics(model):
+    assert model.opt.timestep == pytest.approx(0.001)
+    assert model.nq == 14 and model.nu == 14
+    assert model.opt.gravity[2] == pytest.approx(-9.81)
+    arm_mass = sum(model.body_mass[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY,
+                                                     f"left_link{i}")] for i in range(1, 8))
+    assert 18.0 < arm_mass < 26.0  # LBR iiwa 7: about 22 kg
+    np.testing.assert_allclose(model.jnt_range[:7], np.stack([-LIM, LIM], axis=1))
+    assert segment_bodies(SYSTEM.left) == (0, 2, 4, 6)
+
+
+def test_sites_and_capsules_equal_key_points(model):
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(3)
+    gl, gr = arm_geoms(model)
+    for _ in range(20):
+        ql, qr = rng.uniform(-LIM, LIM), rng.uniform(-LIM, LIM)
+        _set(model, data, ql, qr)
+        kl, kr = SYSTEM.key_points(ql, qr)
+        for side, kp, geoms in (("left", kl, gl), ("right", kr, gr)):
+            for i, p in enumerate("ABCDE"):
+                np.testing.assert_allclose(data.site(f"{side}_{p}").xpos, kp[i], atol=1e-9)
+            for s, g in enumerate(geoms):
+                half = model.geom_size[g, 1]
+                axis = data.geom_xmat[g].reshape(3, 3)[:, 2]
+                ends = [data.geom_xpos[g] - half * axis, data.geom_xpos[g] + half * axis]
+                seg = (kp[s], kp[s + 1])
+                ok = (np.allclose(ends[0], seg[0], atol=1e-9)
+                      and np.allclose(ends[1], seg[1], atol=1e-9)) or (
+                    np.allclose(ends[0], seg[1], atol=1e-9)
+                    and np.allclose(ends[1], seg[0], atol=1e-9))
+                assert ok, (side, s)
+                assert model.geom_size[g, 0] == SYSTEM.radii[0 if side == "left" else 1, s]
+
+
+def test_contacts_only_between_the_arms(model):
+    gl, gr = arm_geoms(model)
+
+    def collides(a, b):
+        return bool((model.geom_contype[a] & model.geom_conaffinity[b])
+                    or (model.geom_contype[b] & model.geom_conaffinity[a]))
+
+    for a in gl:
+        for b in gr:
+            assert collides(a, b)
+    for grp in (gl, gr):
+        for a in grp:
+            for b in grp:
+                if a != b:
+                    assert not collides(a, b)
+
+
+def test_non_rigid_segment_is_rejected():
+    arm = Arm.from_dh(d=[0.34, 0, 0.4, 0, 0.4, 0, 0], a=[0, 0, 0, 0.05, 0, 0, 0],
+                      alpha=np.radians([-90, 90, 90, -90, -90, 90, 0]))
+    with pytest.raises(ValueError, match="segment BC of the arm arm is not rigid"):
+        segment_bodies(arm)
+    with pytest.raises(ValueError, match="not rigid"):
+        build_mjcf(SYSTEM.replace(left=arm))
+
+
+def test_controller_kernel_matches_numpy_reference():
+    rng = np.random.default_rng(7)
+    gains = ImpedanceGains()
+    gv = np.array([gains.zeta, gains.null_damping, gains.null_stiffness, gains.lambda_min,
+                   gains.lambda_max])
+    for _ in range(20):
+        J = rng.normal(size=(3, 7))
+        B = rng.normal(size=(7, 7))
+        M = B @ B.T + 0.5 * np.eye(7)
+        args = (J, M, rng.normal(size=7), rng.normal(size=7), rng.normal(size=7),
+                rng.normal(size=3), rng.normal(size=3), float(rng.uniform(50, 3000)),
+                rng.normal(size=7), np.full(7, 50.0), gv)
+        F = np.empty(3)
+        tau = np.empty(7)
+        _impedance(*args, F, tau)
+        F_ref, tau_ref = impedance_reference(*args)
+        np.testing.assert_allclose(F, F_ref, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(tau, tau_ref, rtol=1e-9, atol=1e-9)
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="motion"):
+        get_motion("IV")
+    with pytest.raises(ValueError, match="duration"):
+        simulate(SYSTEM, "I", duration=-1.0, progress=False)
+    with pytest.raises(ValueError, match="setpoint"):
+        ImpedanceGains(setpoint="drift")
+
+
+def test_motion_poses_within_limits_and_apart():
+    for m in MOTIONS.values():
+        res = SYSTEM.min_distance(m.q_left, m.q_right)  # raises if out of limits
+        assert 0.35 < float(res.clearance) < 0.55, m.name
+        assert m.offsets(0.0)[0].tolist() == [0.0, 0.0, 0.0]
+        assert np.allclose(m.offsets(m.duration)[0], 0.0)
+
+
+@pytest.mark.parametrize("name", ["I", "II", "III"])
+def test_monitor_keeps_arms_apart_and_without_it_they_touch(name):
+    """The issue's evidence: with the monitor the arms never touch in MuJoCo; with K kept at
+    100 N/m the same motion drives them into contact (5 s: past the first contact)."""
+    m = get_motion(name)
+    on = simulate(SYSTEM, m, monitor=True, duration=5.0, progress=False)
+    off = simulate(SYSTEM, m, monitor=False, duration=5.0, progress=False)
+    assert on.contact_ticks == 0 and math.isnan(on.first_contact)
+    assert off.contact_ticks > 0 and off.first_contact < 5.0
+    # the monitor detected before the contact, and the closest pair is the intended one
+    s_on, s_off = on.summary(), off.summary()
+    assert s_on["first_detection"] < off.first_contact
+    assert s_on["pair_at_min"] in m.intended_pairs
+    assert s_off["pair_at_min"] in m.intended_pairs
+    assert off.contact_pairs <= set(m.intended_pairs)
+    assert s_on["dc_min"] > 0.1  # stopped well before touching
+    # stiffness: switched with the monitor, held at k_safe without it (but still logged)
+    assert set(np.unique(on.log.stiffness_left)) == {100.0, 3000.0}
+    assert set(np.unique(off.log.stiffness_left)) == {100.0}
+    assert "detected" in set(off.log.state)
+    # the tester pushes harder once the arm stiffens
+    det = np.asarray(on.log.state) == "detected"
+    assert on.log.force_left[det].max() > 2 * on.log.force_left[~det].max() or \
+        on.log.force_right[det].max() > 2 * on.log.force_right[~det].max()
+
+
+def test_mujoco_geom_distance_agrees_with_clearance(model):
+    """MuJoCo's own capsule distance (an independent engine) equals dc per pair and overall,
+    along a simulated run that goes from far apart into contact."""
+    res = simulate(SYSTEM, "III", monitor=False, duration=4.5, progress=False)
+    data = mujoco.MjData(model)
+    gl, gr = arm_geoms(model)
+    log = res.log
+    rows = range(0, len(log), 150)
+    worst = 0.0
+    for k in rows:
+        _set(model, data, log.q_left[k], log.q_right[k])
+        per_pair = []
+        for i, j in SYSTEM.pairs:
+            dm = mujoco.mj_geomDistance(model, data, int(gl[i]), int(gr[j]), 10.0, None)
+            ours = SYSTEM.replace(pairs=[(i, j)]).min_distance(log.q_left[k], log.q_right[k])
+            worst = max(worst, abs(dm - float(ours.clearance)))
+            per_pair.append(dm)
+        assert min(per_pair) == pytest.approx(log.dc[k], abs=1e-6)
+    assert worst < 1e-6
+    assert log.dc[0] > 0.4 and np.nanmin(log.dc) < 0.0  # the run covered both regimes
+
+
+def test_log_written_reads_back(tmp_path):
+    path = tmp_path / "sim.csv"
+    res = simulate(SYSTEM, "II", duration=0.3, progress=False, log_path=path)
+    back = read_log(path)
+    log = res.log
+    assert len(back) == len(log) == 301
+    np.testing.assert_allclose(back.t, log.t, atol=1e-6)
+    np.testing.assert_allclose(back.q_left, log.q_left, atol=1e-9)
+    np.testing.assert_allclose(back.q_right, log.q_right, atol=1e-9)
+    np.testing.assert_allclose(back.key_left, log.key_left, atol=1e-6)
+    np.testing.assert_allclose(back.dc, log.dc, atol=1e-6)
+    np.testing.assert_allclose(back.force_left, log.force_left, atol=1e-4)
+    np.testing.assert_array_equal(back.pair, log.pair)
+    assert list(back.state) == list(log.state)
+    np.testing.assert_allclose(back.stiffness_right, log.stiffness_right)
+    # key points in the log are the system's key points of the logged joint angles
+    kl, kr = SYSTEM.key_points(log.q_left, log.q_right)
+    np.testing.assert_allclose(log.key_left, kl[:, 1:], atol=1e-12)
+    np.testing.assert_allclose(log.key_right, kr[:, 1:], atol=1e-12)
+
+
+def test_deterministic():
+    a = simulate(SYSTEM, "I", duration=0.5, progress=False).log
+    b = simulate(SYSTEM, "I", duration=0.5, progress=False).log
+    np.testing.assert_array_equal(a.q_left, b.q_left)
+    np.testing.assert_array_equal(a.force_right, b.force_right)
+
+
+@pytest.mark.parametrize("policy", ["hysteresis", "smooth"])
+def test_other_policies_run(policy):
+    res = simulate(SYSTEM, "III", policy, duration=0.2, progress=False)
+    assert res.policy == policy and len(res.log) == 201
+
+
+def test_cli_simulate(tmp_path, capsys):
+    from dualarm.cli import main
+
+    rc = main(["simulate", "--motion", "III", "--duration", "0.3", "--out", str(tmp_path),
+               "--quiet", "--no-figures"])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert (tmp_path / "motion_III.csv").exists()
+    assert "| III | on (paper) |" in out
+    assert len(read_log(tmp_path / "motion_III.csv")) == 301
+    rc = main(["simulate", "--motion", "I", "--duration", "-1", "--out", str(tmp_path)])
+    assert rc == 2
+    assert "--duration must be > 0" in capsys.readouterr().err
