@@ -145,7 +145,10 @@ def parse_body(buf, start, ncol, kind, num_index, text_index, num, text, codes, 
     while pos < n:
         line += 1
         end = pos
-        while end < n and buf[end] != 10:
+        nf = 1
+        while end < n and buf[end] != 10:  # find the line's end, counting commas
+            if buf[end] == 44:
+                nf += 1
             end += 1
         has_nl = end < n
         le = end
@@ -154,10 +157,6 @@ def parse_body(buf, start, ncol, kind, num_index, text_index, num, text, codes, 
         if le == pos:  # blank line
             pos = end + 1
             continue
-        nf = 1
-        for k in range(pos, le):
-            if buf[k] == 44:
-                nf += 1
         if nf != ncol or row >= num.shape[0]:
             return row, ERR_FIELDS, line, 0, nf, 1 if has_nl else 0
         col = 0

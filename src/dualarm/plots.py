@@ -166,11 +166,14 @@ def _shade(ax, t: np.ndarray, log_rows: np.ndarray, log: Log) -> None:
     for mask, color, alpha, label in (
             (state == "detected", _DETECT_COLOR, 0.30, "detected (dc < df)"),
             (state == "fault", _FAULT_COLOR, 0.35, "fault (stiff)")):
-        spans = _spans(t, np.asarray(mask, dtype=bool), min_w)
+        mask = np.asarray(mask, dtype=bool)
+        spans = _spans(t, mask, min_w)
         if spans:
             n_rows = int(np.count_nonzero(mask))
+            runs = int(np.count_nonzero(np.diff(mask.astype(np.int8), prepend=0) == 1))
             ax.broken_barh(spans, (0, 1), transform=tr, facecolor=color, alpha=alpha,
-                           edgecolor="none", label=f"{label}: {n_rows} rows", zorder=0)
+                           edgecolor="none", zorder=0,
+                           label=f"{label}: {runs} interval{'s' * (runs != 1)}, {n_rows} rows")
 
 
 def _xlim(ax, t: np.ndarray) -> None:
