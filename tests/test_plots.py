@@ -137,3 +137,18 @@ def test_spans_merge_close_runs():
     assert plots._spans(t, mask, 0.5) == [(1.0, 2.0), (4.0, 1.0), (8.0, 1.0)]
     assert plots._spans(t, mask, 1.5) == [(1.0, 4.0), (8.0, 1.5)]
     assert plots._spans(t, np.zeros(10, dtype=bool), 0.5) == []
+
+
+def test_missing_matplotlib_is_one_line_that_says_what_to_install(log, tmp_path, monkeypatch,
+                                                                  capsys):
+    import sys
+
+    from dualarm.cli import main
+
+    monkeypatch.setitem(sys.modules, "matplotlib.figure", None)
+    with pytest.raises(ImportError, match=r'pip install "dualarm\[plot\]"'):
+        plots.write_figures(log, tmp_path)
+    write_log(tmp_path / "run.csv", log)
+    assert main(["plot", str(tmp_path / "run.csv"), "--out", str(tmp_path / "f")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'pip install "dualarm[plot]"' in err[0]

@@ -47,7 +47,7 @@ def _mpl():
     try:
         import mpl_toolkits.mplot3d  # noqa: F401  (registers the 3d projection)
         from matplotlib.figure import Figure
-    except ImportError as exc:  # pragma: no cover - depends on the environment
+    except ImportError as exc:
         raise ImportError('figures need matplotlib: pip install "dualarm[plot]"') from exc
     return Figure
 
