@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import struct
 import zlib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -236,3 +237,15 @@ def test_fuzz_mutated_streams_keep_counts_and_state_consistent(items):
                 assert after[out.arm] == (out.epoch, out.seq, before[out.arm][2] + 1)
     assert rc.received == rc.dropped + accepted
     assert sum(t.accepted for t in rc.tracks.values()) == accepted
+
+
+def test_worked_example_of_docs_protocol_md():
+    d = P.encode_joint_state(arm="left", seq=1, epoch=0x12345678, t=0.5,
+                             q=[0.1, -0.2, 0.3, -0.4, 0.5, -0.6, 0.7])
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "protocol.md").read_text()
+    block = doc.split("## Worked example")[1].split("```")[1]
+    hexed = "".join("".join(line.split("   ")[0].split()[1:]) for line in
+                    block.strip().splitlines())
+    assert bytes.fromhex(hexed) == d
+    assert d[-4:].hex() == "99d92e52" and zlib.crc32(d[:-4]) == 0x522ED999
+    assert zlib.crc32(b"123456789") == 0xCBF43926  # CRC-32/ISO-HDLC check value

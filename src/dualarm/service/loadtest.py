@@ -554,26 +554,31 @@ def format_load_table(r: dict) -> str:
 
 
 def fault_episodes(transitions: list) -> str:
-    """``"missing_right -> ok; stale_left (at the end)"`` from a server's transitions."""
-    out = []
-    cur: list[str] = []
+    """Fault episodes by first fault code, e.g. ``"missing_right 1, stale_right 1; all
+    recovered but the last (stale_left, after the arms stopped)"``."""
+    counts: dict[str, int] = {}
+    open_code = None
     for _t, _frm, to, fault in transitions:
         if to == "fault":
-            cur.append(fault)
-        elif cur:
-            out.append(" -> ".join(cur) + " -> ok")
-            cur = []
-    if cur:
-        out.append(" -> ".join(cur) + " (at the end)")
-    return "; ".join(out) or "none"
+            if open_code is None:
+                open_code = fault
+                counts[fault] = counts.get(fault, 0) + 1
+        else:
+            open_code = None
+    if not counts:
+        return "none"
+    text = ", ".join(f"{k} {v}" for k, v in counts.items())
+    if open_code is not None:
+        return text + f"; all recovered but the last ({open_code}, after the arms stopped)"
+    return text + "; all recovered"
 
 
 def format_fault_table(res: dict) -> str:
     """Markdown table of a run_faults result: one row per scenario."""
     lines = ["| scenario | injected | server drops by reason | seq gaps L/R | restarts L/R | "
-             "fault ticks by code | fault episodes (fault -> recovered) | state at end of "
+             "fault ticks by code | fault episodes | generator late sends | state at end of "
              "load L/R | log rows / ticks |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for name, r in res.items():
         s, g = r["server"], r["generator"]
         drops = ", ".join(f"{k} {v}" for k, v in s["drops"].items() if v) or "0"
@@ -582,7 +587,8 @@ def format_fault_table(res: dict) -> str:
         lines.append(
             f"| {name} | {inj} | {drops} | {s['seq_gaps']['left']}/{s['seq_gaps']['right']} |"
             f" {s['restarts']['left']}/{s['restarts']['right']} | {faults} | "
-            f"{fault_episodes(s['transitions'])} | {g['left']['state_at_end']} / "
+            f"{fault_episodes(s['transitions'])} | {g['late_sends']} | "
+            f"{g['left']['state_at_end']} / "
             f"{g['right']['state_at_end']} | {r['log_rows']} / {s['ticks']} |")
     desc = "\n".join(f"- **{n}**: {r['what']}" for n, r in res.items())
     return "\n".join(lines) + "\n\n" + desc + "\n"

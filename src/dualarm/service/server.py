@@ -118,7 +118,13 @@ class _LogSink:
         self.failed = 0
         self.error = ""
         self._broken = False
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            with open(self.path, "w", encoding="utf-8"):
+                pass
+        except OSError as exc:
+            raise ValueError(f"cannot write the `log` file {self.path}: "
+                             f"{exc.strerror or exc}") from None
         self._proc = subprocess.Popen([sys.executable, "-m", "dualarm.service._logproc"],
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE)
         head = pickle.dumps((system, str(self.path), EXTRA_COLUMNS))
@@ -307,7 +313,11 @@ class MonitorServer:
             raise
         self.address: tuple[str, int] = self._sock.getsockname()[:2]
         self.epoch = secrets.randbits(32) or 1
-        self._sink = _LogSink(log, system, log_queue) if log is not None else None
+        try:
+            self._sink = _LogSink(log, system, log_queue) if log is not None else None
+        except BaseException:
+            self._sock.close()
+            raise
         self._arms = {"left": _Arm(), "right": _Arm()}
         self._stop = threading.Event()
         self._t0 = time.perf_counter_ns()
