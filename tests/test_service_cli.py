@@ -100,3 +100,10 @@ def test_fault_scenarios_count_what_was_injected():
         assert r["log_rows"] == r["server"]["ticks"]
     assert "| malformed |" in LT.format_fault_table(res)
     assert not math.isnan(res["restart"]["server"]["latency_us"]["p50"])
+
+
+def test_monitor_rejects_unknown_service_keys(tmp_path, capsys):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[service]\ntimeout = 0.01\nlisten_port = 5\n")
+    assert main(["monitor", "--config", str(cfg)]) == 2
+    assert "listen_port" in capsys.readouterr().err

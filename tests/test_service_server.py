@@ -266,3 +266,31 @@ def test_cli_monitor_sigint_flushes_the_log(tmp_path):
     summ = json.loads(stats.read_text())
     assert summ["accepted"] == {"left": 100, "right": 100}
     assert len(read_log(log)) == summ["ticks"] == summ["log"]["written"]
+
+
+def test_full_log_queue_is_counted_and_loud_never_silent(tmp_path, monkeypatch, capsys):
+    import dualarm.service.server as S
+
+    srv = MonitorServer(SYSTEM, listen=("127.0.0.1", 0), log=tmp_path / "q.csv",
+                        log_queue=3, status_interval=None)
+    try:
+        sink = srv._sink
+        real_write = os.write
+
+        def full(fd, data):
+            if fd == sink._fd:
+                raise BlockingIOError  # the pipe to the writer is full
+            return real_write(fd, data)
+
+        monkeypatch.setattr(S.os, "write", full)
+        row = (1, 0.5, tuple(Q0), None, math.nan, math.nan, (-1, -1), "fault", K_STIFF,
+               K_STIFF, "missing_right", 1, 0, 7, "", 0.1, math.nan, "left", 1000)
+        kept = [sink.put((i + 1, *row[1:])) for i in range(5)]
+        assert kept == [True, True, True, False, False]
+        assert sink.backlog == 3 and sink.overflow == 2
+        assert "LOG ROWS LOST" in capsys.readouterr().err
+        monkeypatch.setattr(S.os, "write", real_write)
+    finally:
+        srv.close()
+    assert sink.written == 3 and sink.queued == 5 and sink.failed == 0
+    assert len(read_log(tmp_path / "q.csv")) == 3

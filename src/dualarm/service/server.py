@@ -534,8 +534,9 @@ class MonitorServer:
             if s.overflow:
                 log += f" LOST {s.overflow} ROWS"
         up = (now_ns - self.started_ns) / 1e9
-        line = (f"[monitor {up:7.1f}s] {rate:7.1f} ticks/s | latency p50 {lat['p50']:6.1f} "
-                f"p99 {lat['p99']:6.1f} max {lat['max']:6.1f} us | state "
+        lat_txt = "latency -" if not lat["count"] else (
+            f"latency p50 {lat['p50']:6.1f} p99 {lat['p99']:6.1f} max {lat['max']:6.1f} us")
+        line = (f"[monitor {up:7.1f}s] {rate:7.1f} ticks/s | {lat_txt} | state "
                 f"{self._state or '-'} | faults {faults or 0} | drops {drops or 0}{log}")
         print(line, file=self.status_stream or sys.stderr, flush=True)
 
