@@ -225,7 +225,7 @@ def _fig_model3d(Figure, log: Log, system: DualArmSystem | None, title: str):
                 ax.plot(*np.stack([wl, wr]).T, "--", color="k", lw=1.2,
                         label="closest pair (witness points)")
         state = log.state[r] or "—"
-        dc_txt = f"dc = {dc:.3f} m" if np.isfinite(dc) else "dc unknown"
+        dc_txt = f"dc = {dc:.4f} m" if np.isfinite(dc) else "dc unknown"
         ax.set_title(f"{label}\nt = {log.t[r]:.3f} s, {dc_txt}, {state}", fontsize=10)
         ax.set_xlim(center[0] - half, center[0] + half)
         ax.set_ylim(center[1] - half, center[1] + half)
