@@ -294,3 +294,23 @@ def test_full_log_queue_is_counted_and_loud_never_silent(tmp_path, monkeypatch, 
         srv.close()
     assert sink.written == 3 and sink.queued == 5 and sink.failed == 0
     assert len(read_log(tmp_path / "q.csv")) == 3
+
+
+def test_a_flood_of_bad_datagrams_does_not_starve_the_watchdog(tmp_path):
+    rng = np.random.default_rng(11)
+    with running(tmp_path, timeout=0.02) as srv, Client("left", srv.address) as L, \
+            Client("right", srv.address) as R, Client("left", srv.address) as junk:
+        exchange(L, R, 3)
+        w0 = srv.ticks_by_trigger["watchdog"]
+        # both arms silent, garbage arriving faster than the watchdog timeout
+        end = time.monotonic() + 0.5
+        n = 0
+        while time.monotonic() < end and n < 20000:
+            junk.send_raw(rng.bytes(int(rng.integers(0, 200))))
+            n += 1
+            if n % 50 == 0:
+                time.sleep(0.001)
+        assert wait_for(lambda: srv.receiver.dropped > 0)  # (the kernel may drop some)
+        assert srv.ticks_by_trigger["watchdog"] > w0
+        got = [c for c in drain(L) if c.trigger == "watchdog"]
+        assert got and all(c.state == "fault" for c in got)

@@ -421,7 +421,8 @@ class MonitorServer:
                             a.addr = addr
                             a.heard = True
                             self._tick(msg.arm, arrival)
-                        continue
+                # the timers are checked after every datagram too: a flood of bad datagrams
+                # must not starve the watchdog
                 now = time.perf_counter_ns()
                 if active and now - self._last_tick_ns >= timeout_ns:
                     self._tick("watchdog", now)
