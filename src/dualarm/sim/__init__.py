@@ -10,3 +10,20 @@ stiffness every 1 ms tick. Needs the ``sim`` extra (``pip install "dualarm[sim]"
 - :mod:`dualarm.sim.motions`: motions I, II, III
 - :mod:`dualarm.sim.run`: :func:`simulate`
 """
+
+from __future__ import annotations
+
+__all__ = ["MOTIONS", "SimResult", "simulate"]
+
+
+def __getattr__(name: str):
+    """Lazy re-exports, so that ``import dualarm.sim.cli`` stays cheap for the CLI."""
+    if name in ("simulate", "SimResult"):
+        from dualarm.sim import run
+
+        return getattr(run, name)
+    if name == "MOTIONS":
+        from dualarm.sim.motions import MOTIONS
+
+        return MOTIONS
+    raise AttributeError(f"module 'dualarm.sim' has no attribute {name!r}")
