@@ -249,3 +249,13 @@ def test_worked_example_of_docs_protocol_md():
     assert bytes.fromhex(hexed) == d
     assert d[-4:].hex() == "99d92e52" and zlib.crc32(d[:-4]) == 0x522ED999
     assert zlib.crc32(b"123456789") == 0xCBF43926  # CRC-32/ISO-HDLC check value
+
+
+def test_fast_command_packer_equals_the_checked_encoder():
+    kw = dict(arm="right", seq=3, epoch=5, t=1.0, distance=0.3, clearance=0.16,
+              threshold=0.2, stiffness_left=100.0, stiffness_right=3000.0, t_echo=0.9,
+              seq_left=1, seq_right=2, tick=4, pair=(1, 3), state="fault",
+              fault="stale_left", trigger="watchdog")
+    fast = P._command_fast(1, 3, 5, 1.0, 0.3, 0.16, 0.2, 100.0, 3000.0, 0.9, 1, 2, 4, (1, 3),
+                           "fault", "stale_left", "watchdog")
+    assert fast == P.encode_state_command(**kw)

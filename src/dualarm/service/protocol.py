@@ -280,6 +280,23 @@ def encode_state_command(*, arm: str, seq: int, epoch: int, t: float, distance: 
     return _seal(body + payload)
 
 
+_CMD = struct.Struct("<" + _HEADER.format[1:] + _SC_PAYLOAD.format[1:])
+_STATE_IDX = {v: i for i, v in enumerate(STATES)}
+_FAULT_IDX = {v: i for i, v in enumerate(FAULTS)}
+_TRIGGER_IDX = {v: i for i, v in enumerate(TRIGGERS)}
+
+
+def _command_fast(arm_id: int, seq: int, epoch: int, t: float, d: float, dc: float,
+                  df: float, kl: float, kr: float, t_echo: float, seq_left: int,
+                  seq_right: int, tick: int, pair, state: str, fault: str,
+                  trigger: str) -> bytes:
+    """encode_state_command without argument checks, for the server's own values."""
+    body = _CMD.pack(MAGIC, VERSION, MSG_STATE_COMMAND, arm_id, 0, seq, epoch, 0, t, d, dc,
+                     df, kl, kr, t_echo, seq_left, seq_right, tick, pair[0], pair[1],
+                     _STATE_IDX[state], _FAULT_IDX[fault], _TRIGGER_IDX[trigger], 0, 0)
+    return body + _CRC.pack(zlib.crc32(body))
+
+
 # -- decoding -------------------------------------------------------------------------------
 _MIN = HEADER_SIZE + _CRC.size
 _DROP_CACHE = {r: Drop(r) for r in DROP_REASONS}

@@ -464,16 +464,15 @@ class MonitorServer:
         seq_r = R.msg.seq if R.msg is not None else 0
         t_srv = time.monotonic()
         cmd = None
-        for name, a in (("left", L), ("right", R)):
+        df = self.system.threshold
+        for arm_id, a in ((0, L), (1, R)):
             if a.addr is None:
                 continue
             a.seq += 1
-            data = P.encode_state_command(
-                arm=name, seq=a.seq, epoch=self.epoch, t=t_srv, distance=res.distance,
-                clearance=res.clearance, threshold=self.system.threshold,
-                stiffness_left=res.stiffness_left, stiffness_right=res.stiffness_right,
-                t_echo=a.msg.t, seq_left=seq_l, seq_right=seq_r, tick=tick, pair=res.pair,
-                state=res.state, fault=res.fault, trigger=trigger)
+            data = P._command_fast(arm_id, a.seq, self.epoch, t_srv, res.distance,
+                                   res.clearance, df, res.stiffness_left, res.stiffness_right,
+                                   a.msg.t, seq_l, seq_r, tick, res.pair, res.state, res.fault,
+                                   trigger)
             try:
                 self._sock.sendto(data, a.addr)
                 a.sent += 1
