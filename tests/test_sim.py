@@ -229,3 +229,16 @@ def test_cli_simulate(tmp_path, capsys):
     rc = main(["simulate", "--motion", "I", "--duration", "-1", "--out", str(tmp_path)])
     assert rc == 2
     assert "--duration must be > 0" in capsys.readouterr().err
+
+
+def test_sim_config_table():
+    from dualarm.sim.cli import sim_options
+
+    opts = sim_options({"hand_stiffness": 800, "setpoint": "fixed", "armature": 0.2})
+    assert opts["hand"].stiffness == 800.0
+    assert opts["gains"].setpoint == "fixed"
+    assert opts["spec"].armature == 0.2
+    with pytest.raises(ValueError, match=r"unknown key\(s\) \['foo'\] in \[sim\]"):
+        sim_options({"foo": 1})
+    with pytest.raises(ValueError, match="hand_f_max must be a number"):
+        sim_options({"hand_f_max": "lots"})

@@ -86,8 +86,8 @@ def format_summary(rows: list[dict]) -> str:
     """A Markdown table of :meth:`SimResult.summary` rows."""
     head = ("| motion | monitor | dc start (m) | min dc (m) | at t (s) | closest pair | "
             "max F left (N) | max F right (N) | detections | first detection (s) | "
-            "arms touch (MuJoCo) |")
-    sep = "|" + "---|" * 11
+            "F left / right then (N) | arms touch (MuJoCo) |")
+    sep = "|" + "---|" * 12
     lines = [head, sep]
     for r in rows:
         touch = (f"yes, from {r['first_contact']:.2f} s ({r['contact_pairs']})"
@@ -96,7 +96,8 @@ def format_summary(rows: list[dict]) -> str:
             f"| {r['motion']} | {r['monitor']} ({r['policy']}) | {r['dc_start']:.3f} | "
             f"{r['dc_min']:.3f} | {r['t_dc_min']:.2f} | {r['pair_at_min']} | "
             f"{r['force_left_max']:.1f} | {r['force_right_max']:.1f} | {r['detections']} | "
-            f"{_f(r['first_detection'], '.2f')} | {touch} |")
+            f"{_f(r['first_detection'], '.2f')} | {_f(r['force_left_at_detection'], '.1f')} / "
+            f"{_f(r['force_right_at_detection'], '.1f')} | {touch} |")
     return "\n".join(lines)
 
 

@@ -87,14 +87,16 @@ class SimResult:
         return self.contact_ticks > 0
 
     def summary(self) -> dict:
-        """Figures of the run: min dc (m) and when (s), closest pair there, max forces (N),
-        number of detections (entries into "detected"), contact."""
+        """Figures of the run: dc at the start and its minimum (m), when (s), the closest pair
+        there, max forces (N), detections (entries into "detected"), the first one (s) and
+        the forces then (N), contact with MuJoCo (ticks, first time, pairs)."""
         log = self.log
         k = int(np.nanargmin(log.dc))
         st = np.asarray(log.state, dtype=object)
         det = st == "detected"
         entries = int(np.count_nonzero(det[1:] & ~det[:-1]) + (1 if det[:1].any() else 0))
-        first_det = float(log.t[np.argmax(det)]) if det.any() else math.nan
+        k_det = int(np.argmax(det)) if det.any() else -1
+        first_det = float(log.t[k_det]) if k_det >= 0 else math.nan
         return {
             "motion": self.motion,
             "monitor": "on" if self.monitor_applied else "off",
@@ -107,6 +109,9 @@ class SimResult:
             "force_right_max": float(np.nanmax(log.force_right)),
             "detections": entries,
             "first_detection": first_det,
+            "force_left_at_detection": float(log.force_left[k_det]) if k_det >= 0 else math.nan,
+            "force_right_at_detection": (float(log.force_right[k_det]) if k_det >= 0
+                                         else math.nan),
             "detected_time": float(np.count_nonzero(det) * (log.t[1] - log.t[0])
                                    if len(log) > 1 else 0.0),
             "contact": self.contact,
