@@ -130,23 +130,27 @@ class _Progress:
         self.enabled = enabled
         self._last = -1
         self._t0 = time.perf_counter()
+        # on a terminal: one line redrawn every 2 %; in a file or CI log: a line per 25 %
+        self._tty = sys.stderr.isatty()
+        self._step = 2 if self._tty else 25
 
     def update(self, t: float) -> None:
         if not self.enabled:
             return
         frac = min(1.0, t / self.total) if self.total > 0 else 1.0
-        pct = int(frac * 50) * 2  # redraw every 2 %
+        pct = int(frac * 100 / self._step) * self._step
         if pct == self._last:
             return
         self._last = pct
         n = int(frac * 30)
         el = time.perf_counter() - self._t0
-        sys.stderr.write(f"\r{self.label} [{'#' * n}{'.' * (30 - n)}] {pct:3d}% "
-                         f"t = {t:5.1f}/{self.total:.1f} s ({el:4.1f} s)")
+        start, end = ("\r", "") if self._tty else ("", "\n")
+        sys.stderr.write(f"{start}{self.label} [{'#' * n}{'.' * (30 - n)}] {pct:3d}% "
+                         f"t = {t:5.1f}/{self.total:.1f} s ({el:4.1f} s){end}")
         sys.stderr.flush()
 
     def close(self) -> None:
-        if self.enabled:
+        if self.enabled and self._tty:
             sys.stderr.write("\n")
             sys.stderr.flush()
 
