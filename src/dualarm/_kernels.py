@@ -134,8 +134,11 @@ def _limit_joint(q, params, o, tol):
 
 
 @njit(cache=True, error_model="numpy")
-def _one(ql, qr, params, pairs, ints, outf, outi, kpl, kpr):
-    """One configuration: ql, qr (7,) rad; writes outf (8,) and outi (4,)."""
+def _one(ql, qr, params, pairs, ints, outf, outi, kpl, kpr, sph):
+    """One configuration: ql, qr (7,) rad; writes outf (8,) and outi (4,).
+
+    kpl, kpr (5, 3) and sph (8, 4) are scratch space, allocated once by the caller (no
+    allocation per configuration)."""
     method = int(ints[0])
     m = int(ints[1])
     n = int(ints[2])
@@ -174,7 +177,6 @@ def _one(ql, qr, params, pairs, ints, outf, outi, kpl, kpr):
     # Bounding spheres (midpoint, half length + radius) give a lower bound on each pair's
     # clearance, |m_i - m_j| - rho_i - rho_j, so a pair that cannot beat the best so far is
     # skipped without changing the result (the bound is conservative).
-    sph = np.empty((8, 4))
     for g in range(8):
         kp = kpl if g < 4 else kpr
         i = g % 4
@@ -228,8 +230,9 @@ def evaluate_serial(qL, qR, params, pairs, ints, outf, outi):
     """Evaluate all N configurations on one thread. qL, qR: (N, 7) C-contiguous."""
     kpl = np.empty((5, 3))
     kpr = np.empty((5, 3))
+    sph = np.empty((8, 4))
     for k in range(qL.shape[0]):
-        _one(qL[k], qR[k], params, pairs, ints, outf[k], outi[k], kpl, kpr)
+        _one(qL[k], qR[k], params, pairs, ints, outf[k], outi[k], kpl, kpr, sph)
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
@@ -241,8 +244,9 @@ def evaluate_parallel(qL, qR, params, pairs, ints, outf, outi):
     for c in prange(nchunks):
         kpl = np.empty((5, 3))
         kpr = np.empty((5, 3))
+        sph = np.empty((8, 4))
         for k in range(c * chunk, min(N, (c + 1) * chunk)):
-            _one(qL[k], qR[k], params, pairs, ints, outf[k], outi[k], kpl, kpr)
+            _one(qL[k], qR[k], params, pairs, ints, outf[k], outi[k], kpl, kpr, sph)
 
 
 @njit(cache=True, error_model="numpy")
@@ -265,21 +269,25 @@ def pack_single(params: np.ndarray, pairs: np.ndarray, ints: np.ndarray) -> np.n
     return np.concatenate([params, ints.astype(np.float64), pairs.astype(np.float64).ravel()])
 
 
-@njit(cache=True, error_model="numpy")
-def evaluate_one(ql, qr, cfg, witness):
-    """One configuration, the low-latency path.
+#: Size of the buffer of evaluate_one: outf (8), outi (4), kpl (15), kpr (15), sph (32).
+ONE_BUFFER = 74
 
-    ql, qr: (7,); cfg from pack_single; witness (6,) receives the left then the right
-    witness point. Returns (d, dc, left segment, right segment, status, joint).
+
+@njit(cache=True, error_model="numpy")
+def evaluate_one(ql, qr, cfg, buf):
+    """One configuration, the low-latency path: no allocation at all.
+
+    ql, qr: (7,); cfg from pack_single; buf (ONE_BUFFER,) float64: buf[0:8] receives
+    d, dc, the left and the right witness point, the rest is scratch.
+    Returns (d, dc, left segment, right segment, status, joint).
     """
-    kpl = np.empty((5, 3))
-    kpr = np.empty((5, 3))
-    outf = np.empty(8)
-    outi = np.empty(4, dtype=np.int64)
+    if buf.shape[0] < ONE_BUFFER or ql.shape[0] != 7 or qr.shape[0] != 7:
+        raise ValueError("evaluate_one: buffer or joint vector of the wrong size")
     params = cfg[:N_PARAMS]
     ints = cfg[N_PARAMS:N_PARAMS + 4]
     pairs = cfg[N_PARAMS + 4:].reshape(-1, 2)
-    _one(ql, qr, params, pairs, ints, outf, outi, kpl, kpr)
-    for c in range(6):
-        witness[c] = outf[2 + c]
-    return outf[0], outf[1], outi[0], outi[1], outi[2], outi[3]
+    outf = buf[0:8]
+    outi = buf[8:12]
+    _one(ql, qr, params, pairs, ints, outf, outi, buf[12:27].reshape(5, 3),
+         buf[27:42].reshape(5, 3), buf[42:74].reshape(8, 4))
+    return outf[0], outf[1], int(outi[0]), int(outi[1]), int(outi[2]), int(outi[3])

@@ -283,6 +283,7 @@ class CollisionMonitor:
         self.check_limits = bool(check_limits)
         self._pv = policy._vector(system.threshold)
         self._cfg = system._single_cfg[self.check_limits]
+        self._buf = np.empty(K.ONE_BUFFER)  # scratch of the compiled tick (a monitor is stateful)
         self.reset()
 
     def reset(self) -> None:
@@ -344,8 +345,7 @@ class CollisionMonitor:
         d = dc = math.nan
         pair = (-1, -1)
         if ql is not None and qr is not None:
-            w = np.empty(6)
-            dd, cc, i, j, status, _joint = K.evaluate_one(ql, qr, self._cfg, w)
+            dd, cc, i, j, status, _joint = K.evaluate_one(ql, qr, self._cfg, self._buf)
             if status in (K.STATUS_LEFT_NONFINITE, K.STATUS_RIGHT_NONFINITE):
                 code = code or int(_STATUS_TO_FAULT[status])
             else:

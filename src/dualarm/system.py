@@ -84,6 +84,10 @@ class DistanceResult:
         return str(names) if names.ndim == 0 else names
 
 
+_F64 = np.dtype(np.float64)
+_new_result = object.__new__
+
+
 def _as_float(x, name: str) -> np.ndarray:
     try:
         return np.asarray(x, dtype=np.float64)
@@ -299,17 +303,27 @@ class DualArmSystem:
         ValueError
             Wrong shapes, NaN/inf, or (with ``check_limits``) a joint outside its limits.
         """
-        ql = _as_float(q_left, "q_left")
-        qr = _as_float(q_right, "q_right")
+        # float64 arrays pass as they are (the common case in a control loop)
+        ql = q_left if (q_left.__class__ is np.ndarray and q_left.dtype is _F64) \
+            else _as_float(q_left, "q_left")
+        qr = q_right if (q_right.__class__ is np.ndarray and q_right.dtype is _F64) \
+            else _as_float(q_right, "q_right")
         if ql.shape == (7,) and qr.shape == (7,) and method == "exact":
-            # low-latency path for the control loop: one compiled call, views into one buffer
-            w = np.empty(6)
+            # low-latency path for the control loop: one compiled call that allocates
+            # nothing, the result's arrays are views into one buffer
+            w = np.empty(K.ONE_BUFFER)
             d, dc, i, j, status, joint = K.evaluate_one(
                 ql, qr, self._single_cfg[bool(check_limits)], w)
             if status:
                 self._raise_status(np.array([[i, j, status, joint]]), ())
-            return DistanceResult(np.float64(d), np.float64(dc), self._pair_views[4 * i + j],
-                                  w[:3], w[3:], self._threshold)
+            res = _new_result(DistanceResult)  # slots set directly: no __init__ call
+            res.distance = np.float64(d)
+            res.clearance = np.float64(dc)
+            res.pair = self._pair_views[4 * i + j]
+            res.left_point = w[2:5]
+            res.right_point = w[5:8]
+            res.threshold = self._threshold
+            return res
         shape, outf, outi = self._evaluate(ql, qr, method=method, m=m, n=n,
                                            check_limits=check_limits)
         status = outi[:, 2]
