@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -58,6 +59,7 @@ FAULTS: tuple[str, ...] = (
     "internal",
 )
 _FAULT_CODE = {name: i for i, name in enumerate(FAULTS)}
+_F64 = np.dtype(np.float64)
 # kernel status (dualarm._kernels) -> fault code
 _STATUS_TO_FAULT = np.array([0, 1, 2, 3, 4], dtype=np.int64)
 _KIND = {name: i for i, name in enumerate(POLICIES)}
@@ -193,9 +195,8 @@ def _time_check(t, last, bad, dt):
     return last
 
 
-@dataclass(frozen=True)
-class TickResult:
-    """What the monitor says for one tick.
+class TickResult(NamedTuple):
+    """What the monitor says for one tick (an immutable named tuple).
 
     Attributes
     ----------
@@ -284,6 +285,9 @@ class CollisionMonitor:
         self._pv = policy._vector(system.threshold)
         self._cfg = system._single_cfg[self.check_limits]
         self._buf = np.empty(K.ONE_BUFFER)  # scratch of the compiled tick (a monitor is stateful)
+        # dt, dc, fault code, state, stiffness of one tick, reused by every step()
+        self._tick_arrays = (np.empty(1), np.empty(1), np.empty(1, dtype=np.int64),
+                             np.empty(1, dtype=np.int64), np.empty(1))
         self.reset()
 
     def reset(self) -> None:
@@ -296,6 +300,8 @@ class CollisionMonitor:
         """(array or None, fault code) for one arm's joint vector."""
         if q is None:
             return None, _FAULT_CODE[f"missing_{name}"]
+        if q.__class__ is np.ndarray and q.dtype is _F64 and q.shape == (7,):
+            return q, 0  # the common case, no copy (the kernel reads any strides)
         try:
             arr = np.asarray(q)
             if arr.dtype.kind not in "biuf":  # complex, strings, objects: cannot be judged
@@ -305,7 +311,7 @@ class CollisionMonitor:
             return None, _FAULT_CODE[f"shape_{name}"]
         if arr.shape != (7,):
             return None, _FAULT_CODE[f"shape_{name}"]
-        return np.ascontiguousarray(arr), 0
+        return arr, 0
 
     def step(self, t: float, q_left, q_right, *, fault: str = "") -> TickResult:
         """Judge one tick.
@@ -360,13 +366,13 @@ class CollisionMonitor:
             dt = t - self._t_prev
         if math.isfinite(t) and (not math.isfinite(self._t_prev) or t > self._t_prev):
             self._t_prev = t
-        state = np.empty(1, dtype=np.int64)
-        k = np.empty(1)
-        _policy_run(self._pv, np.array([dt]), np.array([dc if code == 0 else math.nan]),
-                    np.array([code], dtype=np.int64), self._carry, state, k)
-        kk = float(k[0])
-        return TickResult(t=t, distance=d, clearance=dc, pair=pair, state=STATES[state[0]],
-                          stiffness_left=kk, stiffness_right=kk, fault=FAULTS[code])
+        dt1, dc1, code1, state1, k1 = self._tick_arrays
+        dt1[0] = dt
+        dc1[0] = dc if code == 0 else math.nan
+        code1[0] = code
+        _policy_run(self._pv, dt1, dc1, code1, self._carry, state1, k1)
+        kk = float(k1[0])
+        return TickResult(t, d, dc, pair, STATES[state1[0]], kk, kk, FAULTS[code])
 
     # -- a whole recording ---------------------------------------------------------------
     def run(self, t, q_left, q_right) -> MonitorTrace:
