@@ -10,6 +10,7 @@ Units are SI everywhere.
 
 from dualarm.distance import sampled_segment_distance, segment_distance
 from dualarm.kinematics import KEY_POINTS, SEGMENTS, Arm
+from dualarm.monitor import CollisionMonitor, StiffnessPolicy
 from dualarm.system import DistanceResult, DualArmSystem, pair_name
 
 __version__ = "0.1.0"
@@ -18,8 +19,10 @@ __all__ = [
     "KEY_POINTS",
     "SEGMENTS",
     "Arm",
+    "CollisionMonitor",
     "DistanceResult",
     "DualArmSystem",
+    "StiffnessPolicy",
     "__version__",
     "pair_name",
     "sampled_segment_distance",
