@@ -144,11 +144,11 @@ def _one(ql, qr, params, pairs, ints, outf, outi, kpl, kpr, sph):
     n = int(ints[2])
     check = int(ints[3])
     tol = params[params.shape[0] - 1]
-    rad = 2 * 73
+    rad = 2 * ARM_BLOCK
     outi[3] = 0
     if _key_points(ql, params, 0, kpl) != 0:
         outi[2] = 1
-    elif _key_points(qr, params, 73, kpr) != 0:
+    elif _key_points(qr, params, ARM_BLOCK, kpr) != 0:
         outi[2] = 2
     else:
         outi[2] = 0
@@ -158,7 +158,7 @@ def _one(ql, qr, params, pairs, ints, outf, outi, kpl, kpr, sph):
                 outi[2] = 3
                 outi[3] = jl
             else:
-                jr = _limit_joint(qr, params, 73, tol)
+                jr = _limit_joint(qr, params, ARM_BLOCK, tol)
                 if jr != 0:
                     outi[2] = 4
                     outi[3] = jr

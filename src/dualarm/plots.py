@@ -120,10 +120,7 @@ def _key_points_full(log: Log, system: DualArmSystem | None
             q = getattr(log, f"q_{side}")
             need = ~np.isfinite(kp[:, 1:]).all(axis=(1, 2)) & np.isfinite(q).all(axis=1)
             if need.any():
-                ql = q[need] if side == "left" else np.zeros((1, 7))
-                qr = q[need] if side == "right" else np.zeros((1, 7))
-                kl, kr = system.key_points(ql, qr, check_limits=False)
-                kp[need] = kl if side == "left" else kr
+                kp[need] = system._arm_key_points(side, q[need], check_limits=False)
         out.append(kp)
     return out[0], out[1]
 

@@ -46,10 +46,7 @@ def _key_points(system: DualArmSystem, q: np.ndarray, side: str) -> np.ndarray:
     ok = np.isfinite(q).all(axis=1)
     if ok.any():
         rows = q if ok.all() else q[ok]
-        other = np.zeros((1, 7))
-        kl, kr = system.key_points(rows if side == "left" else other,
-                                   rows if side == "right" else other, check_limits=False)
-        kp = kl if side == "left" else kr
+        kp = system._arm_key_points(side, rows, check_limits=False)
         if ok.all():
             out = np.ascontiguousarray(kp[:, 1:])
         else:

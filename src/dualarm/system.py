@@ -228,15 +228,17 @@ class DualArmSystem:
         -------
         left, right : ndarray, shape (..., 5, 3), m
         """
-        ql = self._left.check_q(q_left, check_limits=check_limits, name="q_left")
-        qr = self._right.check_q(q_right, check_limits=check_limits, name="q_right")
-        out = []
-        for q, o in ((ql, 0), (qr, K.ARM_BLOCK)):
-            flat = np.ascontiguousarray(q.reshape(-1, 7))
-            kp = np.empty((flat.shape[0], 5, 3))
-            K.key_points_serial(flat, self._params, o, kp)
-            out.append(kp.reshape(*q.shape[:-1], 5, 3))
-        return out[0], out[1]
+        return (self._arm_key_points("left", q_left, check_limits=check_limits),
+                self._arm_key_points("right", q_right, check_limits=check_limits))
+
+    def _arm_key_points(self, side: str, q, *, check_limits: bool = True) -> np.ndarray:
+        """Key points A..E of one arm ("left" or "right") in O_base, (..., 5, 3) m."""
+        arm, o = (self._left, 0) if side == "left" else (self._right, K.ARM_BLOCK)
+        q = arm.check_q(q, check_limits=check_limits, name=f"q_{side}")
+        flat = np.ascontiguousarray(q.reshape(-1, 7))
+        kp = np.empty((flat.shape[0], 5, 3))
+        K.key_points_serial(flat, self._params, o, kp)
+        return kp.reshape(*q.shape[:-1], 5, 3)
 
     # -- distance ------------------------------------------------------------------------
     def _evaluate(self, ql: np.ndarray, qr: np.ndarray, *, method: str, m: int, n: int,
