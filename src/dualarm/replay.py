@@ -199,15 +199,20 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise CLIError(f"cannot read log {args.log}: {exc.strerror}") from exc
     ph = _Phases(enabled=size > 20_000_000)  # ~10^5 rows of the replay minimum
-    try:
-        rec = read_log(args.log)
-    except LogFormatError as exc:
-        raise CLIError(str(exc)) from exc
-    if len(rec) == 0:
-        raise CLIError(f"{args.log}: no rows after the header")
-    ph.enabled = ph.enabled or len(rec) >= PROGRESS_ROWS
-    ph.done("read", f"{len(rec)} rows from {args.log}")
-    res = replay(rec, cfg.system, policy, degrees=args.degrees)
+    if args.left_topic is not None or args.right_topic is not None:  # a ROS 2 bag
+        from dualarm.bags import replay_bag_args
+
+        res = replay_bag_args(args, cfg.system, policy)
+    else:
+        try:
+            rec = read_log(args.log)
+        except LogFormatError as exc:
+            raise CLIError(str(exc)) from exc
+        if len(rec) == 0:
+            raise CLIError(f"{args.log}: no rows after the header")
+        ph.enabled = ph.enabled or len(rec) >= PROGRESS_ROWS
+        ph.done("read", f"{len(rec)} rows from {args.log}")
+        res = replay(rec, cfg.system, policy, degrees=args.degrees)
     ph.done("compute", f"key points, distances, {policy.kind} policy")
     csv = out_dir / "replay.csv"
     try:
@@ -299,6 +304,9 @@ def register(subparsers) -> None:
     r.add_argument("--policy", choices=POLICY_NAMES, default=None,
                    help="stiffness policy (default: [monitor] of --config, else paper)")
     r.add_argument("--no-plots", action="store_true", help="write only replay.csv")
+    from dualarm.bags import add_bag_arguments  # --left-topic, --right-topic, ...
+
+    add_bag_arguments(r)
     r.set_defaults(func=_cmd_replay)
 
     p = subparsers.add_parser(
