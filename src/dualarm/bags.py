@@ -48,8 +48,8 @@ if TYPE_CHECKING:
     from dualarm.monitor import StiffnessPolicy
     from dualarm.system import DualArmSystem
 
-__all__ = ["DEFAULT_MAX_SKEW", "JOINT_STATE", "BagError", "BagJoints", "map_joint_names",
-           "read_bag", "replay_bag"]
+__all__ = ["DEFAULT_MAX_SKEW", "JOINT_STATE", "BagError", "BagJoints", "arm_joint_names",
+           "map_joint_names", "read_bag", "replay_bag"]
 
 #: Largest age (s) of an arm's latest message at a row before the row is a stale fault:
 #: the UDP server's watchdog timeout (five cycles of a 1 kHz controller).
@@ -129,7 +129,8 @@ def map_joint_names(msg_names, arm_names, *, explicit=None) -> np.ndarray | None
     return np.array([by_k[k][0][0] for k in range(1, n + 1)], dtype=np.int64)
 
 
-def _arm_joint_names(arm) -> tuple[str, ...]:
+def arm_joint_names(arm) -> tuple[str, ...]:
+    """``arm.joint_names``, or ``"joint_1" .. "joint_n"`` for an arm without them (DH)."""
     names = getattr(arm, "joint_names", None)
     if names is None:  # a DH arm of a tree without joint_names: the documented default
         names = tuple(f"joint_{k}" for k in range(1, arm.n_joints + 1))
@@ -295,7 +296,7 @@ def read_bag(path, *, left_topic: str, right_topic: str, system: DualArmSystem,
                 idx = maps.get(key)
                 k = len(got[side])
                 if idx is None:
-                    arm_names = _arm_joint_names(arms[side])
+                    arm_names = arm_joint_names(arms[side])
                     idx = map_joint_names(names, arm_names, explicit=joint_names.get(side))
                     if idx is None:
                         how = (f"the --{side}-joints names {list(joint_names[side])}"

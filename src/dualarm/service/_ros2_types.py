@@ -1,0 +1,88 @@
+"""ROS 2 message types as cyclonedds IDL structs, in ROS 2's DDS naming and layout.
+
+Module level and without ``from __future__ import annotations``: cyclonedds resolves the
+field types of a struct from its module. Imported by :func:`dualarm.service.ros2.ros_types`
+(it needs the ``cyclonedds`` package, extra ``ros``). Field order and types follow the ROS 2
+message definitions (builtin_interfaces, std_msgs, sensor_msgs, diagnostic_msgs); the test
+checks the bytes against rosbags' CDR serializer.
+"""
+
+from dataclasses import dataclass, field
+
+from cyclonedds.idl import IdlStruct
+from cyclonedds.idl import types as T
+
+__all__ = ["DiagnosticArray", "DiagnosticStatus", "Float64", "Float64MultiArray", "Header",
+           "JointState", "KeyValue", "MultiArrayDimension", "MultiArrayLayout", "String",
+           "Time"]
+
+
+@dataclass
+class Time(IdlStruct, typename="builtin_interfaces::msg::dds_::Time_"):
+    sec: T.int32 = 0
+    nanosec: T.uint32 = 0
+
+
+@dataclass
+class Header(IdlStruct, typename="std_msgs::msg::dds_::Header_"):
+    stamp: Time = field(default_factory=Time)
+    frame_id: str = ""
+
+
+@dataclass
+class JointState(IdlStruct, typename="sensor_msgs::msg::dds_::JointState_"):
+    header: Header = field(default_factory=Header)
+    name: T.sequence[str] = field(default_factory=list)
+    position: T.sequence[T.float64] = field(default_factory=list)
+    velocity: T.sequence[T.float64] = field(default_factory=list)
+    effort: T.sequence[T.float64] = field(default_factory=list)
+
+
+@dataclass
+class String(IdlStruct, typename="std_msgs::msg::dds_::String_"):
+    data: str = ""
+
+
+@dataclass
+class Float64(IdlStruct, typename="std_msgs::msg::dds_::Float64_"):
+    data: T.float64 = 0.0
+
+
+@dataclass
+class MultiArrayDimension(IdlStruct, typename="std_msgs::msg::dds_::MultiArrayDimension_"):
+    label: str = ""
+    size: T.uint32 = 0
+    stride: T.uint32 = 0
+
+
+@dataclass
+class MultiArrayLayout(IdlStruct, typename="std_msgs::msg::dds_::MultiArrayLayout_"):
+    dim: T.sequence[MultiArrayDimension] = field(default_factory=list)
+    data_offset: T.uint32 = 0
+
+
+@dataclass
+class Float64MultiArray(IdlStruct, typename="std_msgs::msg::dds_::Float64MultiArray_"):
+    layout: MultiArrayLayout = field(default_factory=MultiArrayLayout)
+    data: T.sequence[T.float64] = field(default_factory=list)
+
+
+@dataclass
+class KeyValue(IdlStruct, typename="diagnostic_msgs::msg::dds_::KeyValue_"):
+    key: str = ""
+    value: str = ""
+
+
+@dataclass
+class DiagnosticStatus(IdlStruct, typename="diagnostic_msgs::msg::dds_::DiagnosticStatus_"):
+    level: T.byte = 0
+    name: str = ""
+    message: str = ""
+    hardware_id: str = ""
+    values: T.sequence[KeyValue] = field(default_factory=list)
+
+
+@dataclass
+class DiagnosticArray(IdlStruct, typename="diagnostic_msgs::msg::dds_::DiagnosticArray_"):
+    header: Header = field(default_factory=Header)
+    status: T.sequence[DiagnosticStatus] = field(default_factory=list)

@@ -1,0 +1,488 @@
+"""A live ROS 2 bridge without a ROS installation: DDS through the ``cyclonedds`` package.
+
+``dualarm ros2`` subscribes to the two arms' ``sensor_msgs/msg/JointState`` topics and
+publishes the monitor's answer on ROS 2 topics, speaking ROS 2's own wire format: DDS topic
+``rt/<ros topic>``, type names ``<pkg>::msg::dds_::<Type>_``, CDR (XCDR1, as
+rmw_cyclonedds), the ROS 2 ``std_msgs/Header`` and ``builtin_interfaces/Time`` layout. The
+byte layout of every type is checked against rosbags' CDR serializer (tests/test_ros2.py).
+
+Published (``NS`` = ``--namespace``, default ``/dualarm``), one sample on each per tick:
+
+``NS/status``  diagnostic_msgs/msg/DiagnosticArray
+    header.stamp = the header stamp of the JointState that made the tick (the bridge's
+    clock for a watchdog tick); one DiagnosticStatus ``name = "dualarm/monitor"``, level
+    OK (safe), WARN (detected) or ERROR (fault), message = the state (``"fault: <reason>"``),
+    values: t, d, dc, df, pair, state, fault, stiffness_left, stiffness_right, trigger,
+    tick, stamp_left, stamp_right (integer ns of the JointStates used, "" if none).
+``NS/state``  std_msgs/msg/String: ``safe`` | ``detected`` | ``fault``.
+``NS/clearance``  std_msgs/msg/Float64MultiArray, 7 values in this order (the layout's
+    one dimension is labelled with these names): d, dc, df (m), pair_left, pair_right
+    (segment index 0..3: AB, BC, CD, DE; -1 unknown), stiffness_left, stiffness_right (N/m).
+    NaN where unknown.
+``NS/left/stiffness``, ``NS/right/stiffness``  std_msgs/msg/Float64: the commanded
+    Cartesian stiffness per axis of that arm, N/m.
+
+Ticks and faults follow the UDP server (dualarm.service.server): every accepted JointState
+makes one tick with the latest accepted state of both arms; an arm never heard gives
+``missing_<arm>``, an arm whose last accepted message was taken more than ``timeout`` ago
+gives ``stale_<arm>`` (bridge clock, never the senders' stamps); with no tick for
+``timeout`` while an arm was heard in the last ``idle`` seconds, a watchdog tick is
+published. A JointState whose names do not map onto the arm's joints (the rules of
+dualarm.bags) or whose positions are fewer than its names is not accepted (counted as
+rejected), so that arm goes stale: never judged safe.
+
+QoS: subscriptions best effort, keep last 100 (they match reliable and best-effort
+publishers, e.g. the ROS 2 default and the sensor-data profile); publications reliable,
+keep last 10, volatile (the ROS 2 default profile, readable by either kind of subscriber).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dualarm.bags import arm_joint_names, map_joint_names
+
+__all__ = ["LOOPBACK_URI", "Ros2Bridge", "dds_topic", "register", "ros_types"]
+
+#: CYCLONEDDS_URI for loopback only (``--loopback``, the tests): no traffic leaves the host.
+LOOPBACK_URI = (
+    "<CycloneDDS><Domain id='any'><General><Interfaces><NetworkInterface name='lo'/>"
+    "</Interfaces><AllowMulticast>false</AllowMulticast></General><Discovery>"
+    "<ParticipantIndex>auto</ParticipantIndex><MaxAutoParticipantIndex>50"
+    "</MaxAutoParticipantIndex><Peers><Peer address='127.0.0.1'/></Peers></Discovery>"
+    "</Domain></CycloneDDS>")
+STATUS_LEVEL = {"safe": 0, "detected": 1, "fault": 2}  # DiagnosticStatus OK, WARN, ERROR
+CLEARANCE_LABEL = "d,dc,df,pair_left,pair_right,stiffness_left,stiffness_right"
+
+
+def dds_topic(ros_name: str) -> str:
+    """ROS 2 topic name -> DDS topic name: ``"/left/joint_states"`` -> ``"rt/left/joint_states"``.
+
+    Relative names are taken from the root namespace (``"a/b"`` = ``"/a/b"``). Raises
+    ValueError for an empty name, a trailing or double slash or a character outside
+    ``[A-Za-z0-9_/]``.
+    """
+    name = str(ros_name)
+    full = name if name.startswith("/") else "/" + name
+    if (full == "/" or full.endswith("/") or "//" in full
+            or any(not (c.isascii() and (c.isalnum() or c in "_/")) for c in full)):
+        raise ValueError(f"Expected a ROS 2 topic name like '/left/joint_states', got "
+                         f"{ros_name!r}")
+    return "rt" + full
+
+
+def ros_types():
+    """The ROS 2 message types as cyclonedds IDL structs (:mod:`dualarm.service._ros2_types`,
+    imported on first use): Time, Header, JointState, String, Float64, MultiArrayDimension,
+    MultiArrayLayout, Float64MultiArray, KeyValue, DiagnosticStatus, DiagnosticArray."""
+    try:
+        from dualarm.service import _ros2_types
+    except ImportError as exc:
+        if exc.name is not None and exc.name.startswith("cyclonedds"):
+            raise ImportError('the ROS 2 bridge needs cyclonedds: pip install '
+                              '"dualarm[ros]"') from None
+        raise
+    return _ros2_types
+
+
+def _stamp_ns(header) -> int:
+    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+
+
+def _time(ns: int):
+    R = ros_types()
+    sec, nsec = divmod(int(ns), 1_000_000_000)
+    if not -2**31 <= sec < 2**31:
+        sec, nsec = 0, 0
+    return R.Time(sec=sec, nanosec=nsec)
+
+
+def _fmt(v: float) -> str:
+    return repr(float(v)) if math.isfinite(v) else "nan"
+
+
+@dataclass
+class _ArmState:
+    q: np.ndarray | None = None
+    stamp_ns: int = -1
+    taken_ns: int = 0
+    heard: bool = False
+    accepted: int = 0
+    rejected: int = 0
+    maps: dict = field(default_factory=dict)
+
+
+class Ros2Bridge:
+    """The monitor on ROS 2 topics (see the module docstring for topics, types and QoS).
+
+    Parameters
+    ----------
+    system : DualArmSystem
+    policy : str or StiffnessPolicy
+    domain_id : int
+        ROS 2 domain (``ROS_DOMAIN_ID``), 0..232.
+    left_topic, right_topic : str
+        The arms' JointState topics (ROS 2 names).
+    namespace : str
+        Prefix of the published topics.
+    timeout : float, s
+        An arm whose last accepted JointState is older than this is stale.
+    idle : float, s
+        Watchdog ticks stop when no arm was heard for this long.
+    joint_names : dict, optional
+        ``{"left": [7 message names], "right": [...]}`` (see dualarm.bags).
+
+    The DDS configuration comes from ``CYCLONEDDS_URI`` (see :data:`LOOPBACK_URI`); it must
+    be set before the first bridge of the process is built.
+    """
+
+    def __init__(self, system, policy="paper", *, domain_id: int = 0,
+                 left_topic: str = "/left/joint_states",
+                 right_topic: str = "/right/joint_states", namespace: str = "/dualarm",
+                 timeout: float = 0.005, idle: float = 1.0, joint_names: dict | None = None
+                 ) -> None:
+        from dualarm.monitor import CollisionMonitor
+
+        if isinstance(domain_id, bool) or not isinstance(domain_id, int) \
+                or not 0 <= domain_id <= 232:
+            raise ValueError(f"Expected `domain_id` in 0..232, got {domain_id!r}")
+        for v, nm in ((timeout, "timeout"), (idle, "idle")):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                    or v <= 0:
+                raise ValueError(f"Expected `{nm}` to be a finite number > 0 (s), got {v!r}")
+        self.monitor = CollisionMonitor(system, policy)
+        self.system = system
+        self.timeout = float(timeout)
+        self.idle = float(idle)
+        self.joint_names = dict(joint_names or {})
+        topics = {"left": dds_topic(left_topic), "right": dds_topic(right_topic)}
+        ns = namespace.rstrip("/") or ""
+        out = {k: dds_topic(f"{ns}/{k}") for k in ("status", "state", "clearance",
+                                                   "left/stiffness", "right/stiffness")}
+        if len(set(topics.values()) | set(out.values())) != 7:
+            raise ValueError("the left, right and published topics must all differ")
+        self.topics = {**topics, **out}
+        R = ros_types()
+        from cyclonedds.core import (
+            InstanceState,
+            Policy,
+            Qos,
+            ReadCondition,
+            SampleState,
+            ViewState,
+            WaitSet,
+        )
+        from cyclonedds.domain import DomainParticipant
+        from cyclonedds.pub import DataWriter
+        from cyclonedds.sub import DataReader
+        from cyclonedds.topic import Topic
+        from cyclonedds.util import duration
+
+        xcdr1 = Policy.DataRepresentation(use_cdrv0_representation=True)
+        rq = Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(100),
+                 Policy.Durability.Volatile, xcdr1)
+        wq = Qos(Policy.Reliability.Reliable(duration(milliseconds=100)),
+                 Policy.History.KeepLast(10), Policy.Durability.Volatile, xcdr1)
+        self._dp = DomainParticipant(domain_id)
+        self.domain_id = domain_id
+        self._readers = {}
+        self._ws = WaitSet(self._dp)
+        self._conds = {}
+        mask = SampleState.Any | ViewState.Any | InstanceState.Any
+        self._topics = []
+        for side in ("left", "right"):
+            tp = Topic(self._dp, topics[side], R.JointState)
+            self._topics.append(tp)
+            rd = DataReader(self._dp, tp, qos=rq)
+            self._readers[side] = rd
+            cond = ReadCondition(rd, mask)
+            self._conds[side] = cond
+            self._ws.attach(cond)
+        types = {"status": R.DiagnosticArray, "state": R.String,
+                 "clearance": R.Float64MultiArray, "left/stiffness": R.Float64,
+                 "right/stiffness": R.Float64}
+        self._writers = {}
+        for k in out:
+            tp = Topic(self._dp, out[k], types[k])
+            self._topics.append(tp)
+            self._writers[k] = DataWriter(self._dp, tp, qos=wq)
+        self._R = R
+        self._arms = {"left": _ArmState(), "right": _ArmState()}
+        self._stop = threading.Event()
+        self._t0 = time.perf_counter_ns()
+        self._last_tick_ns = self._t0
+        self._t_prev = -math.inf
+        self.ticks = 0
+        self.ticks_by_trigger = {"left": 0, "right": 0, "watchdog": 0}
+        self.states = {"safe": 0, "detected": 0, "fault": 0}
+        self.faults: dict[str, int] = {}
+        self.latency_ns: list[int] = []
+        self.write_errors = 0
+        self._dims = [R.MultiArrayDimension(label=CLEARANCE_LABEL, size=7, stride=7)]
+
+    # ------------------------------------------------------------------ input
+    def _accept(self, side: str, msg, now_ns: int) -> bool:
+        a = self._arms[side]
+        try:
+            names = tuple(msg.name)
+            idx = a.maps.get(names)
+            if idx is None:
+                arm = self.system.left if side == "left" else self.system.right
+                idx = map_joint_names(names, arm_joint_names(arm),
+                                      explicit=self.joint_names.get(side))
+                if idx is None:
+                    raise ValueError("joint names do not map")
+                if len(a.maps) < 64:
+                    a.maps[names] = idx
+            pos = np.asarray(msg.position, dtype=np.float64)
+            if pos.shape != (len(names),):
+                raise ValueError("positions do not match names")
+            a.q = pos[idx]
+            a.stamp_ns = _stamp_ns(msg.header)
+        except Exception:  # a bad message is rejected and counted, never judged
+            a.rejected += 1
+            return False
+        a.taken_ns = now_ns
+        a.heard = True
+        a.accepted += 1
+        return True
+
+    # ------------------------------------------------------------------ one tick
+    def _tick(self, trigger: str, now_ns: int) -> None:
+        L, Rt = self._arms["left"], self._arms["right"]
+        fault = ""
+        if L.q is None:
+            fault = "missing_left"
+        elif Rt.q is None:
+            fault = "missing_right"
+        elif now_ns - L.taken_ns > self.timeout * 1e9:
+            fault = "stale_left"
+        elif now_ns - Rt.taken_ns > self.timeout * 1e9:
+            fault = "stale_right"
+        t = (now_ns - self._t0) / 1e9
+        if t <= self._t_prev:
+            t = self._t_prev + 1e-9
+        self._t_prev = t
+        res = self.monitor.step(t, L.q, Rt.q, fault=fault)
+        self.ticks += 1
+        self.ticks_by_trigger[trigger] += 1
+        self.states[res.state] += 1
+        if res.fault:
+            self.faults[res.fault] = self.faults.get(res.fault, 0) + 1
+        self._last_tick_ns = now_ns
+        if trigger == "watchdog":
+            stamp = time.time_ns()
+        else:
+            stamp = self._arms[trigger].stamp_ns
+        self._publish(res, trigger, stamp)
+        if trigger != "watchdog":
+            self.latency_ns.append(time.perf_counter_ns() - now_ns)
+
+    def _publish(self, res, trigger: str, stamp_ns: int) -> None:
+        from dualarm.logs import pair_code
+
+        R = self._R
+        df = self.system.threshold
+        pl, pr = res.pair
+        message = res.state if not res.fault else f"fault: {res.fault}"
+        L, Rt = self._arms["left"], self._arms["right"]
+        vals = [("t", _fmt(res.t)), ("d", _fmt(res.distance)), ("dc", _fmt(res.clearance)),
+                ("df", _fmt(df)), ("pair", pair_code(pl, pr)), ("state", res.state),
+                ("fault", res.fault), ("stiffness_left", _fmt(res.stiffness_left)),
+                ("stiffness_right", _fmt(res.stiffness_right)), ("trigger", trigger),
+                ("tick", str(self.ticks)),
+                ("stamp_left", str(L.stamp_ns) if L.heard else ""),
+                ("stamp_right", str(Rt.stamp_ns) if Rt.heard else "")]
+        status = R.DiagnosticStatus(level=STATUS_LEVEL[res.state], name="dualarm/monitor",
+                                    message=message, hardware_id="",
+                                    values=[R.KeyValue(key=k, value=v) for k, v in vals])
+        samples = (
+            ("status", R.DiagnosticArray(header=R.Header(stamp=_time(stamp_ns), frame_id=""),
+                                         status=[status])),
+            ("state", R.String(data=res.state)),
+            ("clearance", R.Float64MultiArray(
+                layout=R.MultiArrayLayout(dim=self._dims, data_offset=0),
+                data=[res.distance, res.clearance, df, float(pl), float(pr),
+                      res.stiffness_left, res.stiffness_right])),
+            ("left/stiffness", R.Float64(data=res.stiffness_left)),
+            ("right/stiffness", R.Float64(data=res.stiffness_right)),
+        )
+        for k, s in samples:
+            try:
+                self._writers[k].write(s)
+            except Exception:  # a DDS error must not stop the monitor; counted
+                self.write_errors += 1
+
+    # ------------------------------------------------------------------ loop
+    def stop(self) -> None:
+        """Ask :meth:`run` to return (thread-safe)."""
+        self._stop.set()
+
+    def run(self, *, duration: float | None = None) -> dict:
+        """Serve until :meth:`stop` (or ``duration`` s); returns :meth:`summary`."""
+        end = None if duration is None else time.perf_counter_ns() + int(duration * 1e9)
+        timeout_ns = int(self.timeout * 1e9)
+        idle_ns = int(self.idle * 1e9)
+        arms = self._arms
+        while not self._stop.is_set():
+            now = time.perf_counter_ns()
+            if end is not None and now >= end:
+                break
+            heard = [a.taken_ns for a in arms.values() if a.heard]
+            active = bool(heard) and now - max(heard) < idle_ns
+            wait_ns = 50_000_000
+            if active:
+                wait_ns = max(0, min(wait_ns, self._last_tick_ns + timeout_ns - now))
+            if end is not None:
+                wait_ns = max(0, min(wait_ns, end - now))
+            self._ws.wait(wait_ns)
+            for side in ("left", "right"):
+                try:
+                    samples = self._readers[side].take(N=100)
+                except Exception:  # undecodable data: that arm goes stale, never judged
+                    arms[side].rejected += 1
+                    continue
+                for s in samples:
+                    if not isinstance(s, self._R.JointState):
+                        continue  # dispose / no-writers notifications carry no data
+                    now = time.perf_counter_ns()
+                    if self._accept(side, s, now):
+                        self._tick(side, now)
+            now = time.perf_counter_ns()
+            if active and now - self._last_tick_ns >= timeout_ns:
+                self._tick("watchdog", now)
+        return self.summary()
+
+    def summary(self) -> dict:
+        """Counts (ticks by trigger, states, faults, accepted/rejected per arm, write
+        errors) and the bridge's own latency, take -> last write, in us (p50, p99, max)."""
+        lat = np.asarray(self.latency_ns, dtype=np.float64) / 1e3
+        pct = {}
+        if lat.size:
+            pct = {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
+                   "max": float(lat.max())}
+        return {"ticks": self.ticks, "ticks_by_trigger": dict(self.ticks_by_trigger),
+                "states": dict(self.states), "faults": dict(sorted(self.faults.items())),
+                "accepted": {k: a.accepted for k, a in self._arms.items()},
+                "rejected": {k: a.rejected for k, a in self._arms.items()},
+                "write_errors": self.write_errors, "latency_us": pct,
+                "domain_id": self.domain_id, "topics": dict(self.topics)}
+
+    def close(self) -> None:
+        """Delete the DDS entities (writers, readers, waitset, topics, participant)."""
+        if self._dp is None:
+            return
+        ents = [*self._writers.values(), *self._conds.values(), *self._readers.values(),
+                self._ws, *self._topics, self._dp]
+        self._writers, self._conds, self._readers, self._topics = {}, {}, {}, []
+        self._ws = self._dp = None
+        for e in ents:  # children first; an entity deletes once (cyclonedds tracks it)
+            e.__del__()
+
+    def __enter__(self) -> Ros2Bridge:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+# ---------------------------------------------------------------------- command line
+def _cmd_ros2(args) -> int:
+    import json
+    import signal
+
+    from dualarm.cli import CLIError, load_system_arg
+    from dualarm.monitor import StiffnessPolicy
+
+    if args.loopback:
+        os.environ["CYCLONEDDS_URI"] = LOOPBACK_URI
+    cfg = load_system_arg(args.config)
+    mon = dict(cfg.sections.get("monitor", {}))
+    if args.policy:
+        mon.pop("kind", None)
+        mon["policy"] = args.policy
+    names = {}
+    for side in ("left", "right"):
+        text = getattr(args, f"{side}_joints")
+        if text is not None:
+            names[side] = [s.strip() for s in text.split(",") if s.strip()]
+    domain = args.domain
+    if domain is None:
+        env = os.environ.get("ROS_DOMAIN_ID", "0")
+        try:
+            domain = int(env)
+        except ValueError:
+            raise CLIError(f"ROS_DOMAIN_ID must be an integer, got {env!r}") from None
+    try:
+        policy = StiffnessPolicy.from_dict(mon) if mon else StiffnessPolicy()
+        bridge = Ros2Bridge(cfg.system, policy, domain_id=domain, left_topic=args.left_topic,
+                            right_topic=args.right_topic, namespace=args.namespace,
+                            timeout=args.timeout, idle=args.idle, joint_names=names)
+    except (ImportError, TypeError, ValueError) as exc:
+        raise CLIError(str(exc)) from exc
+    except Exception as exc:  # DDS could not start (e.g. a bad CYCLONEDDS_URI)
+        raise CLIError(f"cannot start DDS: {' '.join(str(exc).split())}") from exc
+    old = {s: signal.signal(s, lambda *_: bridge.stop()) for s in (signal.SIGINT,
+                                                                    signal.SIGTERM)}
+    print(f"dualarm ros2: domain {domain}, subscribed {args.left_topic}, {args.right_topic}; "
+          f"publishing {args.namespace}/status, /state, /clearance, /left/stiffness, "
+          f"/right/stiffness; policy {policy.kind}; Ctrl-C to stop", file=sys.stderr,
+          flush=True)
+    try:
+        s = bridge.run(duration=args.duration)
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+        bridge.close()
+    print(json.dumps(s, sort_keys=True, allow_nan=False))
+    return 0
+
+
+def _positive(text: str) -> float:
+    import argparse
+
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v) or v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return v
+
+
+def register(subparsers) -> None:
+    """Add ``dualarm ros2`` to the command line."""
+    p = subparsers.add_parser(
+        "ros2", help="the monitor on ROS 2 topics over DDS (no ROS installation)",
+        description="Subscribe to the two arms' sensor_msgs/JointState topics and publish "
+                    "the monitor's answer (diagnostic_msgs/DiagnosticArray, std_msgs/String, "
+                    "Float64MultiArray, Float64 stiffness per arm) over DDS (cyclonedds), "
+                    "ROS 2 wire format; docs/ros2.md. Prints a JSON summary at exit.")
+    p.add_argument("--left-topic", default="/left/joint_states", metavar="TOPIC")
+    p.add_argument("--right-topic", default="/right/joint_states", metavar="TOPIC")
+    p.add_argument("--namespace", default="/dualarm", metavar="NS",
+                   help="prefix of the published topics (default /dualarm)")
+    p.add_argument("--domain", type=int, default=None, metavar="ID",
+                   help="ROS 2 domain id (default: $ROS_DOMAIN_ID, else 0)")
+    p.add_argument("--loopback", action="store_true",
+                   help="DDS on the loopback interface only (sets CYCLONEDDS_URI)")
+    p.add_argument("--left-joints", metavar="N1,..,N7", default=None,
+                   help="message joint names of the left arm's joints 1..7")
+    p.add_argument("--right-joints", metavar="N1,..,N7", default=None,
+                   help="message joint names of the right arm's joints 1..7")
+    p.add_argument("--timeout", type=_positive, default=0.005, metavar="S",
+                   help="an arm's data older than this is stale (default 0.005 s)")
+    p.add_argument("--idle", type=_positive, default=1.0, metavar="S",
+                   help="watchdog ticks stop after this long without data (default 1 s)")
+    p.add_argument("--duration", type=_positive, default=None, metavar="S",
+                   help="stop after this many seconds (default: until Ctrl-C / SIGTERM)")
+    p.add_argument("--config", metavar="FILE", help="TOML system description")
+    p.add_argument("--policy", choices=("paper", "hysteresis", "smooth"), default=None)
+    p.set_defaults(func=_cmd_ros2)
