@@ -131,7 +131,8 @@ def main() -> int:
     print(f"ROS 2 bridge on loopback, {args.rate:g} Hz per arm for {args.seconds:g} s, "
           f"timeout {args.timeout} s; load average {load[0]:.2f} on {os.cpu_count()} cores")
     print(f"sent {sent} JointState, {answers[0]} answers taken "
-          f"(bridge ticks {summary.get('ticks')}, by trigger {summary.get('ticks_by_trigger')})")
+          f"(bridge ticks {summary.get('ticks')}, by trigger {summary.get('ticks_by_trigger')}; "
+          f"accepted {summary.get('accepted')}, superseded {summary.get('superseded')})")
     if a.size:
         print(f"end to end (write -> answer taken), us: p50 {np.percentile(a, 50):.0f}, "
               f"p99 {np.percentile(a, 99):.0f}, max {a.max():.0f} ({a.size} answers)")

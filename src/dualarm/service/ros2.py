@@ -22,8 +22,10 @@ Published (``NS`` = ``--namespace``, default ``/dualarm``), one sample on each p
 ``NS/left/stiffness``, ``NS/right/stiffness``  std_msgs/msg/Float64: the commanded
     Cartesian stiffness per axis of that arm, N/m.
 
-Ticks and faults follow the UDP server (dualarm.service.server): every accepted JointState
-makes one tick with the latest accepted state of both arms; an arm never heard gives
+Ticks and faults follow the UDP server (dualarm.service.server): each wake-up of the bridge
+that takes accepted JointStates of an arm makes one tick with the latest accepted state of
+both arms (samples of that arm taken in the same wake-up are older: counted as
+``superseded``, not judged; one per wake-up unless the bridge fell behind); an arm never heard gives
 ``missing_<arm>``, an arm whose last accepted message was taken more than ``timeout`` ago
 gives ``stale_<arm>`` (bridge clock, never the senders' stamps); with no tick for
 ``timeout`` while an arm was heard in the last ``idle`` seconds, a watchdog tick is
@@ -116,6 +118,7 @@ class _ArmState:
     heard: bool = False
     accepted: int = 0
     rejected: int = 0
+    superseded: int = 0
     maps: dict = field(default_factory=dict)
 
 
@@ -349,20 +352,23 @@ class Ros2Bridge:
                 except Exception:  # undecodable data: that arm goes stale, never judged
                     arms[side].rejected += 1
                     continue
-                for s in samples:
-                    if not isinstance(s, self._R.JointState):
-                        continue  # dispose / no-writers notifications carry no data
-                    now = time.perf_counter_ns()
-                    if self._accept(side, s, now):
-                        self._tick(side, now)
+                now = time.perf_counter_ns()
+                fresh = 0
+                for s in samples:  # in order: the newest accepted one stays
+                    if isinstance(s, self._R.JointState) and self._accept(side, s, now):
+                        fresh += 1
+                    # (dispose / no-writers notifications carry no data: skipped)
+                if fresh:  # one tick per arm and wake-up: older samples are superseded
+                    arms[side].superseded += fresh - 1
+                    self._tick(side, now)
             now = time.perf_counter_ns()
             if active and now - self._last_tick_ns >= timeout_ns:
                 self._tick("watchdog", now)
         return self.summary()
 
     def summary(self) -> dict:
-        """Counts (ticks by trigger, states, faults, accepted/rejected per arm, write
-        errors) and the bridge's own latency, take -> last write, in us (p50, p99, max)."""
+        """Counts (ticks by trigger, states, faults, accepted/rejected/superseded per arm,
+        write errors) and the bridge's own latency, take -> last write, in us (p50, p99, max)."""
         lat = np.asarray(self.latency_ns, dtype=np.float64) / 1e3
         pct = {}
         if lat.size:
@@ -372,6 +378,7 @@ class Ros2Bridge:
                 "states": dict(self.states), "faults": dict(sorted(self.faults.items())),
                 "accepted": {k: a.accepted for k, a in self._arms.items()},
                 "rejected": {k: a.rejected for k, a in self._arms.items()},
+                "superseded": {k: a.superseded for k, a in self._arms.items()},
                 "write_errors": self.write_errors, "latency_us": pct,
                 "domain_id": self.domain_id, "topics": dict(self.topics)}
 
