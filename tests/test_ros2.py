@@ -261,6 +261,34 @@ def test_wire_layout_equals_ros2_cdr():
         a = ours.serialize(use_version_2=False)
         b = bytes(ts.serialize_cdr(theirs, name))
         assert a == b, name
+    # the fast DiagnosticArray encoder against rosbags and cyclonedds' generic serializer,
+    # for odd string lengths (padding), several statuses and an empty one
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        def word():
+            return "".join(rng.choice(list("abcdé_/.9"), size=int(rng.integers(0, 9))))
+        st = [(int(rng.integers(0, 4)), word(), word(), word(),
+               [(word(), word()) for _ in range(int(rng.integers(0, 4)))])
+              for _ in range(int(rng.integers(0, 3)))]
+        ours = R.DiagnosticArray(header=R.Header(stamp=R.Time(sec=-5, nanosec=7),
+                                                 frame_id=word()),
+                                 status=[R.DiagnosticStatus(level=lv, name=n, message=m,
+                                                            hardware_id=h, values=[
+                                                                R.KeyValue(key=k, value=v)
+                                                                for k, v in kvs])
+                                         for lv, n, m, h, kvs in st])
+        theirs = T["diagnostic_msgs/msg/DiagnosticArray"](
+            header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](
+                sec=-5, nanosec=7), frame_id=ours.header.frame_id),
+            status=[T["diagnostic_msgs/msg/DiagnosticStatus"](
+                level=lv, name=n, message=m, hardware_id=h,
+                values=[T["diagnostic_msgs/msg/KeyValue"](key=k, value=v) for k, v in kvs])
+                for lv, n, m, h, kvs in st])
+        fast = ours.serialize(use_version_2=False)
+        assert fast == bytes(ts.serialize_cdr(theirs, "diagnostic_msgs/msg/DiagnosticArray"))
+        generic = R.DiagnosticArray.__mro__[1].serialize(ours, use_version_2=False)
+        assert fast == generic
+        assert R.DiagnosticArray.deserialize(fast) == ours
 
 
 def test_topic_names():
