@@ -9,6 +9,7 @@ JointState that made the tick, so latency = time the answer is taken here - that
 five writes, from its JSON summary), the answers per message sent, and the faults seen.
 
     python benchmarks/bench_ros2.py [--rate 500] [--seconds 10] [--domain 150]
+    python benchmarks/bench_ros2.py --bag 20000     # read_bag + replay of a written bag
 
 Figures depend on the machine's load: state the number of other busy processes with them.
 """
@@ -33,7 +34,12 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--domain", type=int, default=150 + os.getpid() % 50)
     ap.add_argument("--timeout", type=float, default=0.005, help="the bridge's stale timeout")
+    ap.add_argument("--bag", type=int, default=0, metavar="N",
+                    help="instead: write a bag of N JointState per arm (1 kHz, sqlite3 and "
+                         "MCAP) and time read_bag and replay_bag")
     args = ap.parse_args()
+    if args.bag:
+        return bench_bag(args.bag)
 
     from dualarm.service import ros2
 
@@ -139,6 +145,52 @@ def main() -> int:
     print(f"bridge (take -> last write), us: {summary.get('latency_us')}")
     print(f"faults in the answers: {dict(sorted(faults.items())) or 'none'}; bridge "
           f"faults {summary.get('faults')}; write errors {summary.get('write_errors')}")
+    return 0
+
+
+def bench_bag(n: int) -> int:
+    """Time read_bag + replay_bag on bags of n messages per arm (1 kHz, offset 0.5 ms)."""
+    import tempfile
+    from pathlib import Path
+
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from dualarm import DualArmSystem
+    from dualarm.bags import read_bag, replay_bag
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    JS = ts.types["sensor_msgs/msg/JointState"]
+    H = ts.types["std_msgs/msg/Header"]
+    Tm = ts.types["builtin_interfaces/msg/Time"]
+    names = [f"joint_{k}" for k in range(1, 8)]
+    system = DualArmSystem.paper()
+    rng = np.random.default_rng(0)
+    t0 = 1_700_000_000_000_000_000
+    with tempfile.TemporaryDirectory() as tmp:
+        for storage in (StoragePlugin.SQLITE3, StoragePlugin.MCAP):
+            path = Path(tmp) / storage.name.lower()
+            with Writer(path, version=9, storage_plugin=storage) as w:
+                c = {s: w.add_connection(f"/{s}/joint_states", "sensor_msgs/msg/JointState",
+                                         typestore=ts) for s in ("left", "right")}
+                for k in range(n):
+                    for j, s in enumerate(("left", "right")):
+                        t = t0 + k * 1_000_000 + j * 500_000
+                        m = JS(header=H(stamp=Tm(sec=t // 10**9, nanosec=t % 10**9),
+                                        frame_id=""), name=names,
+                               position=rng.uniform(-0.5, 0.5, 7), velocity=np.zeros(0),
+                               effort=np.zeros(0))
+                        w.write(c[s], t, bytes(ts.serialize_cdr(m, JS.__msgtype__)))
+            t1 = time.perf_counter()
+            bag = read_bag(path, left_topic="/left/joint_states",
+                           right_topic="/right/joint_states", system=system)
+            t2 = time.perf_counter()
+            res = replay_bag(bag, system)
+            t3 = time.perf_counter()
+            print(f"{storage.name.lower()}: {2 * n} messages -> {len(bag)} rows "
+                  f"({int(np.count_nonzero(res.state == 'fault'))} fault rows): read_bag "
+                  f"{t2 - t1:.2f} s ({1e6 * (t2 - t1) / (2 * n):.1f} us/message), "
+                  f"replay {t3 - t2:.2f} s; load average {os.getloadavg()[0]:.2f}")
     return 0
 
 
