@@ -24,7 +24,7 @@ from dualarm import DualArmSystem
 from dualarm.logs import pair_code
 from dualarm.service import ros2
 
-DOMAIN = 100 + os.getpid() % 60
+DOMAIN = 10 + os.getpid() % 70  # DOMAIN, +70, +140: all in 0..232
 WAIT = 30.0  # s, the longest the test waits for one answer (never reached when it works)
 
 
@@ -196,7 +196,7 @@ def test_bridge_answers_equal_min_distance():
 
 def test_silent_arm_is_stale_and_watchdog_answers():
     system = DualArmSystem.paper()
-    dom = DOMAIN + 60
+    dom = DOMAIN + 70
     bridge = ros2.Ros2Bridge(system, "paper", domain_id=dom, timeout=0.05, idle=30.0,
                              namespace="/mon")
     player = Player(dom, ns="/mon")
@@ -297,3 +297,22 @@ def test_topic_names():
     for bad in ("", "/", "/a//b", "/a/", "/a b", "/ä"):
         with pytest.raises(ValueError, match="ROS 2 topic name"):
             ros2.dds_topic(bad)
+
+
+def test_cli_ros2_runs_and_refuses_bad_options(capsys):
+    import json
+
+    from dualarm.cli import main
+
+    rc = main(["ros2", "--loopback", "--domain", str(DOMAIN + 140), "--duration", "0.3",
+               "--namespace", "/cli"])
+    out = capsys.readouterr()
+    assert rc == 0
+    s = json.loads(out.out.strip().splitlines()[-1])
+    assert s["ticks"] == 0 and s["states"] == {"detected": 0, "fault": 0, "safe": 0}
+    assert s["topics"]["status"] == "rt/cli/status"
+    for bad, msg in ((["--domain", "300"], "0..232"), (["--left-topic", "/a b"], "topic name"),
+                     (["--left-topic", "/x", "--right-topic", "/x"], "must all differ")):
+        rc = main(["ros2", "--loopback", "--duration", "0.1", *bad])
+        err = capsys.readouterr().err
+        assert rc == 2 and msg in err and "Traceback" not in err

@@ -48,8 +48,9 @@ if TYPE_CHECKING:
     from dualarm.monitor import StiffnessPolicy
     from dualarm.system import DualArmSystem
 
-__all__ = ["DEFAULT_MAX_SKEW", "JOINT_STATE", "BagError", "BagJoints", "arm_joint_names",
-           "map_joint_names", "read_bag", "replay_bag"]
+__all__ = ["DEFAULT_MAX_SKEW", "EXTRA_COLUMNS", "JOINT_STATE", "BagError", "BagJoints",
+           "add_bag_arguments", "arm_joint_names", "map_joint_names", "read_bag", "replay_bag",
+           "replay_bag_args"]
 
 #: Largest age (s) of an arm's latest message at a row before the row is a stale fault:
 #: the UDP server's watchdog timeout (five cycles of a 1 kHz controller).
