@@ -35,6 +35,7 @@ the first message of either topic.
 
 from __future__ import annotations
 
+import array
 import math
 import re
 from dataclasses import dataclass
@@ -201,10 +202,25 @@ class BagJoints:
         return log
 
 
-def _stamps(msgs, stamp: str):
-    if stamp == "bag":
-        return np.array([m[0] for m in msgs], dtype=np.int64)
-    return np.array([m[1] for m in msgs], dtype=np.int64)
+class _Stream:
+    """One topic's messages, packed (72 bytes per message: two int64 times, 7 float64)."""
+
+    def __init__(self) -> None:
+        self.bag = array.array("q")
+        self.header = array.array("q")
+        self.q = array.array("d")
+
+    def __len__(self) -> int:
+        return len(self.bag)
+
+    def append(self, t_bag: int, t_header: int, q: np.ndarray) -> None:
+        self.bag.append(t_bag)
+        self.header.append(t_header)
+        self.q.frombytes(np.ascontiguousarray(q, dtype=np.float64).tobytes())
+
+    def arrays(self, stamp: str, n_joints: int) -> tuple[np.ndarray, np.ndarray]:
+        t = np.frombuffer(self.bag if stamp == "bag" else self.header, dtype=np.int64)
+        return t.copy(), np.frombuffer(self.q, dtype=np.float64).reshape(-1, n_joints).copy()
 
 
 def read_bag(path, *, left_topic: str, right_topic: str, system: DualArmSystem,
@@ -271,7 +287,7 @@ def read_bag(path, *, left_topic: str, right_topic: str, system: DualArmSystem,
         raise BagError(f"{path}: not a ROS 2 bag (a directory with metadata.yaml)")
     topics = {"left": left_topic, "right": right_topic}
     arms = {"left": system.left, "right": system.right}
-    got: dict[str, list] = {"left": [], "right": []}
+    got = {"left": _Stream(), "right": _Stream()}
     try:
         with AnyReader([p], default_typestore=get_typestore(Stores.LATEST)) as reader:
             conns = {}
@@ -311,8 +327,8 @@ def read_bag(path, *, left_topic: str, right_topic: str, system: DualArmSystem,
                     raise BagError(f"{path}: {topics[side]!r} message {k}: {pos.size} "
                                    f"positions for {len(names)} names")
                 hs = m.header.stamp
-                got[side].append((int(ts), int(hs.sec) * 1_000_000_000 + int(hs.nanosec),
-                                  pos[idx]))
+                got[side].append(int(ts), int(hs.sec) * 1_000_000_000 + int(hs.nanosec),
+                                 pos[idx])
     except BagError:
         raise
     except AnyReaderError as exc:
@@ -325,7 +341,9 @@ def read_bag(path, *, left_topic: str, right_topic: str, system: DualArmSystem,
     for side in ("left", "right"):
         if not got[side]:
             raise BagError(f"{path}: topic {topics[side]!r} ({side} arm) has no messages")
-    return _align(got, max_skew=float(max_skew), stamp=stamp, path=str(path),
+    tl, ql = got["left"].arrays(stamp, system.left.n_joints)
+    tr, qr = got["right"].arrays(stamp, system.right.n_joints)
+    return _align(tl, ql, tr, qr, max_skew=float(max_skew), stamp=stamp, path=str(path),
                   left_topic=left_topic, right_topic=right_topic)
 
 
@@ -333,13 +351,11 @@ def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split()) or type(exc).__name__
 
 
-def _align(got, *, max_skew: float, stamp: str, path: str, left_topic: str,
+def _align(tl, ql, tr, qr, *, max_skew: float, stamp: str, path: str, left_topic: str,
            right_topic: str) -> BagJoints:
-    """Rows at the union of message times (rule: module docstring), in integer ns."""
-    tl = _stamps(got["left"], stamp)
-    tr = _stamps(got["right"], stamp)
-    ql = np.array([m[2] for m in got["left"]], dtype=np.float64)
-    qr = np.array([m[2] for m in got["right"]], dtype=np.float64)
+    """Rows at the union of message times (rule: module docstring), in integer ns.
+
+    tl, tr: (n_l,), (n_r,) int64 ns; ql, qr: (n_l, 7), (n_r, 7) rad, in message order."""
     ol = np.argsort(tl, kind="stable")
     orr = np.argsort(tr, kind="stable")
     tl, ql, tr, qr = tl[ol], ql[ol], tr[orr], qr[orr]
