@@ -187,6 +187,16 @@ def bench_bag(n: int) -> int:
             t2 = time.perf_counter()
             res = replay_bag(bag, system)
             t3 = time.perf_counter()
+            import tracemalloc
+
+            tracemalloc.start()
+            kept = read_bag(path, left_topic="/left/joint_states",
+                            right_topic="/right/joint_states", system=system)
+            cur, peak = tracemalloc.get_traced_memory()
+            tracemalloc.stop()
+            del kept
+            print(f"{storage.name.lower()}: read_bag memory (tracemalloc) {cur / (2 * n):.0f} "
+                  f"B/message kept, {peak / (2 * n):.0f} B/message peak")
             print(f"{storage.name.lower()}: {2 * n} messages -> {len(bag)} rows "
                   f"({int(np.count_nonzero(res.state == 'fault'))} fault rows): read_bag "
                   f"{t2 - t1:.2f} s ({1e6 * (t2 - t1) / (2 * n):.1f} us/message), "
