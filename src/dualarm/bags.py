@@ -329,7 +329,7 @@ def read_bag(path, *, left_topic: str, right_topic: str, system: DualArmSystem,
                 hs = m.header.stamp
                 got[side].append(int(ts), int(hs.sec) * 1_000_000_000 + int(hs.nanosec),
                                  pos[idx])
-    except BagError:
+    except (BagError, MemoryError):
         raise
     except AnyReaderError as exc:
         raise BagError(f"{path}: cannot read the bag: {_one_line(exc)}") from None
