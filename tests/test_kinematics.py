@@ -1,4 +1,7 @@
-"""Arm: DH validation, forward kinematics against a hand-written DH product, limits."""
+"""Arm: DH validation, forward kinematics against a hand-written DH product, limits.
+
+A DH arm is stored as a chain: chain frame k is DH frame k - 1 turned by joint k, so DH frame
+k = ``frames[k] @ origins[k]`` and ``frames[n + 1]`` is DH frame n with the tool."""
 
 from __future__ import annotations
 
@@ -52,7 +55,13 @@ def test_frames_and_key_points_match_hand_dh_product():
         for _ in range(20):
             q = rng.uniform(-lim, lim)
             F = hand_frames(arm, q)
-            assert np.allclose(arm.frames(q), F, atol=1e-13)
+            chain = arm.frames(q)
+            assert chain.shape == (9, 4, 4)
+            assert np.allclose(chain[:8] @ arm.origins, F, atol=1e-13)
+            assert np.allclose(chain[8], F[7] @ arm.tool, atol=1e-13)
+            for k in range(1, 8):  # joint k turns about DH z_(k-1) through its origin
+                assert np.allclose(chain[k][:3, 3], F[k - 1][:3, 3], atol=1e-13)
+                assert np.allclose(chain[k][:3, 2], F[k - 1][:3, 2], atol=1e-13)
             kp = arm.key_points(q)
             want = np.array([F[0][:3, 3], F[2][:3, 3], F[4][:3, 3], F[6][:3, 3],
                              (F[7] @ arm.tool)[:3, 3]])
@@ -86,7 +95,7 @@ def test_batch_shapes_and_batch_equals_loop(shape):
     kp = arm.key_points(q)
     F = arm.frames(q)
     assert kp.shape == (*shape, 5, 3)
-    assert F.shape == (*shape, 8, 4, 4)
+    assert F.shape == (*shape, 9, 4, 4)
     assert arm.end_effector(q).shape == (*shape, 4, 4)
     for idx in np.ndindex(*shape):
         assert np.array_equal(kp[idx], arm.key_points(q[idx]))
@@ -94,7 +103,8 @@ def test_batch_shapes_and_batch_equals_loop(shape):
 
 def test_arrays_read_only():
     arm = iiwa7()
-    for x in (arm.d, arm.a, arm.alpha, arm.theta_offset, arm.lower, arm.upper, arm.tool):
+    for x in (arm.d, arm.a, arm.alpha, arm.theta_offset, arm.lower, arm.upper, arm.tool,
+              arm.origins, arm.axes, arm.offsets, arm.key_offsets):
         with pytest.raises(ValueError):
             x[0] = 1.0
 
@@ -106,6 +116,30 @@ def test_to_dict_round_trip():
                        lower=d["lower"], upper=d["upper"], tool=d["tool"], name=d["name"])
     q = np.random.default_rng(13).uniform(-1, 1, 7)
     assert np.array_equal(arm.key_points(q), arm2.key_points(q))
+    arm3 = Arm.from_dict(d)
+    assert arm3.kind == "dh" and np.array_equal(arm.key_points(q), arm3.key_points(q))
+
+
+def test_dh_arm_as_chain():
+    arm = iiwa7()
+    assert arm.joint_types == ("revolute",) * 7 and arm.links == ()
+    assert arm.joint_names == tuple(f"joint_{i}" for i in range(1, 8))
+    assert arm.key_frames == (0, 3, 5, 7, 8)
+    assert np.array_equal(arm.axes, np.tile([0.0, 0.0, 1.0], (7, 1)))
+    assert np.array_equal(arm.origins[0], np.eye(4))
+    assert np.allclose(arm.origins[3][:3, 3], [0, 0, 0.4])
+    # the same chain through from_chain gives the same key points, bit for bit
+    chain = Arm.from_chain(origins=arm.origins, axes=arm.axes, offsets=arm.offsets,
+                           lower=arm.lower, upper=arm.upper, tool=arm.tool,
+                           key_frames=arm.key_frames, key_offsets=arm.key_offsets)
+    q = np.random.default_rng(15).uniform(-1, 1, (4, 7))
+    assert np.array_equal(chain.key_points(q), arm.key_points(q))
+    assert chain.kind == "chain"
+    with pytest.raises(AttributeError, match=r"chain arm: it has no DH `d`"):
+        _ = chain.d
+    # the default rule (axes meeting) gives the paper's key points for the iiwa table
+    dflt = Arm.from_chain(origins=arm.origins, axes=arm.axes, tool=arm.tool)
+    assert np.allclose(dflt.key_points(q), arm.key_points(q), atol=1e-12)
 
 
 # -- validation ------------------------------------------------------------------------------
