@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dualarm import DualArmSystem, pair_name, segment_distance
+from dualarm import Arm, DualArmSystem, pair_name, segment_distance
 from dualarm._tolerances import TOL
 from dualarm.distance import segment_distance_reference
 from dualarm.system import ALL_PAIRS, PAPER_PAIRS
@@ -429,3 +429,110 @@ def test_custom_pairs_and_replace():
                   - 1e-12)
     assert s.replace(radius=0.01).pairs == s.pairs
     assert pair_name(2, 2) == "CD – C'D'" and pair_name(0, 3) == "AB – D'E'"
+
+
+# -- one chain representation, one kernel ------------------------------------------------------
+def numpy_reference(system, QL, QR):
+    """(d, dc, pair) of the min-dc pair from Arm.key_points (np.sin/np.cos FK) and
+    segment_distance_reference: no compiled code. QL (N, n_left), QR (N, n_right)."""
+    kps = []
+    for arm, base, q in ((system.left, system.base_left, QL),
+                         (system.right, system.base_right, QR)):
+        kp = arm.key_points(q, check_limits=False)
+        kps.append(kp @ base[:3, :3].T + base[:3, 3])
+    L, R = kps
+    i, j = np.array(system.pairs).T
+    d, _, _ = segment_distance_reference(L[:, i], L[:, i + 1], R[:, j], R[:, j + 1])
+    dc = d - system.radii[0, i] - system.radii[1, j]
+    k = np.argmin(dc, axis=1)
+    rows = np.arange(len(k))
+    return d[rows, k], dc[rows, k], np.stack([i[k], j[k]], axis=1), L, R
+
+
+def random_chain_arm(rng, n, name):
+    """A chain with tilted axes, one prismatic joint, offsets and a rotated tool."""
+    origins = [random_rigid(rng) for _ in range(n + 1)]
+    for T in origins:
+        T[:3, 3] *= 0.3
+    axes = rng.normal(size=(n, 3))
+    types = ["revolute"] * n
+    types[2] = "prismatic"
+    lower = np.full(n, -np.pi)
+    upper = np.full(n, np.pi)
+    lower[2], upper[2] = -0.1, 0.2
+    return Arm.from_chain(origins=np.array(origins), axes=axes, joint_types=types,
+                          offsets=rng.uniform(-0.5, 0.5, n), lower=lower, upper=upper,
+                          tool=random_rigid(rng), name=name)
+
+
+def test_chain_arms_through_the_kernel_match_numpy():
+    rng = np.random.default_rng(90)
+    left, right = random_chain_arm(rng, 6, "left"), random_chain_arm(rng, 8, "right")
+    system = DualArmSystem(left=left, right=right, base_left=random_rigid(rng),
+                           base_right=random_rigid(rng), radius=0.05, pairs="all")
+    N = 3000
+    QL = rng.uniform(left.lower, left.upper, (N, 6))
+    QR = rng.uniform(right.lower, right.upper, (N, 8))
+    d, dc, _, L, R = numpy_reference(system, QL, QR)
+    kl, kr = system.key_points(QL, QR)
+    np.testing.assert_allclose(kl, L, atol=1e-12, rtol=0)
+    np.testing.assert_allclose(kr, R, atol=1e-12, rtol=0)
+    res = system.min_distance(QL, QR)
+    np.testing.assert_allclose(res.distance, d, atol=1e-12, rtol=0)
+    np.testing.assert_allclose(res.clearance, dc, atol=1e-12, rtol=0)
+    one = system.min_distance(QL[7], QR[7])
+    assert float(one.distance) == res.distance[7]
+    np.testing.assert_array_equal(res.pair[7], one.pair)
+    with pytest.raises(ValueError, match=r"Expected `q_right` to have shape \(\.\.\., 8\)"):
+        system.min_distance(QL[0], QR[0, :7])
+    q = QL[0].copy()
+    q[2] = 0.5
+    with pytest.raises(ValueError, match=r"left arm joint 3 is outside its limits "
+                                         r"\[-0\.1, 0\.2\] m"):
+        system.min_distance(q, QR[0])
+
+
+def test_urdf_iiwa14_and_its_dh_table_give_the_same_distance():
+    pybullet_data = pytest.importorskip("pybullet_data")
+    pytest.importorskip("yourdfpy")
+    import os
+
+    from dualarm.presets import IIWA7_ALPHA_DEG, paper_base_transforms, trans
+
+    path = os.path.join(pybullet_data.getDataPath(), "kuka_iiwa", "model.urdf")
+    # the URDF's tip link lbr_iiwa_link_7 sits 0.081 m past the wrist; DH d7 = 0.126 m is the
+    # flange, so the URDF arm gets a 0.045 m tool to end at the same E
+    urdf = [Arm.from_urdf(path, "lbr_iiwa_link_0", "lbr_iiwa_link_7", tool=trans(0, 0, 0.045),
+                          name=nm) for nm in ("left", "right")]
+    dh = [Arm.from_dh(d=[0.36, 0, 0.42, 0, 0.4, 0, 0.126], a=np.zeros(7),
+                      alpha=np.radians(IIWA7_ALPHA_DEG), lower=urdf[0].lower,
+                      upper=urdf[0].upper, name=nm) for nm in ("left", "right")]
+    T_l, T_r = paper_base_transforms()
+    kw = dict(base_left=T_l, base_right=T_r, radius=0.07, threshold=0.2, pairs="all")
+    su = DualArmSystem(left=urdf[0], right=urdf[1], **kw)
+    sd = DualArmSystem(left=dh[0], right=dh[1], **kw)
+    rng = np.random.default_rng(91)
+    lo, up = urdf[0].lower, urdf[0].upper
+    QL, QR = rng.uniform(lo, up, (2000, 7)), rng.uniform(lo, up, (2000, 7))
+    ru, rd = su.min_distance(QL, QR), sd.min_distance(QL, QR)
+    # the file's 1.57079632679 rad (not pi/2) moves key points by ~1e-11 m
+    np.testing.assert_allclose(ru.distance, rd.distance, atol=1e-9, rtol=0)
+    np.testing.assert_allclose(ru.clearance, rd.clearance, atol=1e-9, rtol=0)
+    assert su.left.links and not sd.left.links
+
+
+def test_paper_kernel_equals_numpy_sin_cos_reference():
+    """10^5 random configurations: the compiled kernel (whatever sin/cos it uses) against
+    the NumPy FK (np.sin/np.cos) and the NumPy segment distance: |delta d| <= 1e-12 m."""
+    rng = np.random.default_rng(92)
+    N = 100_000
+    QL, QR = random_q(rng, PAPER, N), random_q(rng, PAPER, N)
+    d, dc, _, _, _ = numpy_reference(ALL, QL, QR)
+    res = ALL.min_distance(QL, QR)
+    assert np.abs(res.distance - d).max() <= 1e-12
+    assert np.abs(res.clearance - dc).max() <= 1e-12
+    d, dc, _, _, _ = numpy_reference(PAPER, QL, QR)
+    res = PAPER.min_distance(QL, QR)
+    # (the pair may differ where two pairs tie, e.g. at a shared key point: dc is equal)
+    assert np.abs(res.distance - d).max() <= 1e-12
+    assert np.abs(res.clearance - dc).max() <= 1e-12

@@ -37,8 +37,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from dualarm import _kernels as K
-from dualarm.system import DualArmSystem
+from dualarm.system import DualArmSystem, SystemKernel
 
 __all__ = [
     "FAULTS",
@@ -60,7 +59,7 @@ FAULTS: tuple[str, ...] = (
 )
 _FAULT_CODE = {name: i for i, name in enumerate(FAULTS)}
 _F64 = np.dtype(np.float64)
-# kernel status (dualarm._kernels) -> fault code
+# kernel status (SystemKernel.STATUS_*) -> fault code
 _STATUS_TO_FAULT = np.array([0, 1, 2, 3, 4], dtype=np.int64)
 _KIND = {name: i for i, name in enumerate(POLICIES)}
 
@@ -283,8 +282,9 @@ class CollisionMonitor:
         self.policy = policy
         self.check_limits = bool(check_limits)
         self._pv = policy._vector(system.threshold)
-        self._cfg = system._single_cfg[self.check_limits]
-        self._buf = np.empty(K.ONE_BUFFER)  # scratch of the compiled tick (a monitor is stateful)
+        self._kern = system.kernel
+        self._cfg = self._kern.single_config(check_limits=self.check_limits)
+        self._buf = self._kern.new_buffer()  # scratch of the compiled tick (a monitor is stateful)
         # dt, dc, fault code, state, stiffness of one tick, reused by every step()
         self._tick_arrays = (np.empty(1), np.empty(1), np.empty(1, dtype=np.int64),
                              np.empty(1, dtype=np.int64), np.empty(1))
@@ -300,7 +300,8 @@ class CollisionMonitor:
         """(array or None, fault code) for one arm's joint vector."""
         if q is None:
             return None, _FAULT_CODE[f"missing_{name}"]
-        if q.__class__ is np.ndarray and q.dtype is _F64 and q.shape == (7,):
+        nj = (self._kern.n_left if name == "left" else self._kern.n_right,)
+        if q.__class__ is np.ndarray and q.dtype is _F64 and q.shape == nj:
             return q, 0  # the common case, no copy (the kernel reads any strides)
         try:
             arr = np.asarray(q)
@@ -309,7 +310,7 @@ class CollisionMonitor:
             arr = arr.astype(np.float64)
         except (TypeError, ValueError):
             return None, _FAULT_CODE[f"shape_{name}"]
-        if arr.shape != (7,):
+        if arr.shape != nj:
             return None, _FAULT_CODE[f"shape_{name}"]
         return arr, 0
 
@@ -351,8 +352,9 @@ class CollisionMonitor:
         d = dc = math.nan
         pair = (-1, -1)
         if ql is not None and qr is not None:
-            dd, cc, i, j, status, _joint = K.evaluate_one(ql, qr, self._cfg, self._buf)
-            if status in (K.STATUS_LEFT_NONFINITE, K.STATUS_RIGHT_NONFINITE):
+            dd, cc, i, j, status, _joint = self._kern.evaluate_one(ql, qr, self._cfg, self._buf)
+            if status in (SystemKernel.STATUS_LEFT_NONFINITE,
+                          SystemKernel.STATUS_RIGHT_NONFINITE):
                 code = code or int(_STATUS_TO_FAULT[status])
             else:
                 d, dc, pair = float(dd), float(cc), (int(i), int(j))
@@ -394,11 +396,11 @@ class CollisionMonitor:
         n = t.shape[0]
         ql = np.asarray(q_left, dtype=np.float64)
         qr = np.asarray(q_right, dtype=np.float64)
-        for q, nm in ((ql, "q_left"), (qr, "q_right")):
-            if q.shape != (n, 7):
-                raise ValueError(f"Expected `{nm}` to have shape ({n}, 7), got {q.shape}")
-        _, outf, outi = self.system._evaluate(ql, qr, method="exact", m=1, n=1,
-                                              check_limits=self.check_limits)
+        for q, nm, nj in ((ql, "q_left", self._kern.n_left),
+                          (qr, "q_right", self._kern.n_right)):
+            if q.shape != (n, nj):
+                raise ValueError(f"Expected `{nm}` to have shape ({n}, {nj}), got {q.shape}")
+        _, outf, outi = self._kern.evaluate(ql, qr, check_limits=self.check_limits)
         status = outi[:, 2]
         # time must be finite and strictly increase from the last good time (as in step);
         # a time fault takes precedence over the kernel's status, as in step
@@ -410,7 +412,8 @@ class CollisionMonitor:
         state = np.empty(n, dtype=np.int64)
         k = np.empty(n)
         _policy_run(self._pv, dt, np.ascontiguousarray(dc), fault, self._carry, state, k)
-        nonfinite = (status == K.STATUS_LEFT_NONFINITE) | (status == K.STATUS_RIGHT_NONFINITE)
+        nonfinite = ((status == SystemKernel.STATUS_LEFT_NONFINITE)
+                     | (status == SystemKernel.STATUS_RIGHT_NONFINITE))
         d = np.where(nonfinite, np.nan, outf[:, 0])
         dcv = np.where(nonfinite, np.nan, outf[:, 1])
         pair = np.where(nonfinite[:, None], -1, outi[:, :2])

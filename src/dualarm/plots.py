@@ -120,7 +120,7 @@ def _key_points_full(log: Log, system: DualArmSystem | None
             q = getattr(log, f"q_{side}")
             need = ~np.isfinite(kp[:, 1:]).all(axis=(1, 2)) & np.isfinite(q).all(axis=1)
             if need.any():
-                kp[need] = system._arm_key_points(side, q[need], check_limits=False)
+                kp[need] = system.kernel.key_points(side, q[need])
         out.append(kp)
     return out[0], out[1]
 

@@ -46,7 +46,7 @@ def _key_points(system: DualArmSystem, q: np.ndarray, side: str) -> np.ndarray:
     ok = np.isfinite(q).all(axis=1)
     if ok.any():
         rows = q if ok.all() else q[ok]
-        kp = system._arm_key_points(side, rows, check_limits=False)
+        kp = system.kernel.key_points(side, rows)
         if ok.all():
             out = np.ascontiguousarray(kp[:, 1:])
         else:

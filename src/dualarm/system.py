@@ -1,7 +1,8 @@
 """DualArmSystem: two arms in a common base frame, and their minimum distance.
 
-Shape rule: ``q_left`` and ``q_right`` are ``(..., 7)`` in rad and broadcast against each
-other; a single configuration of each gives 0-d results.
+Shape rule: ``q_left`` and ``q_right`` are ``(..., n_left)`` and ``(..., n_right)`` (rad,
+or m for prismatic joints; 7 and 7 for the paper's arms) and broadcast against each other
+over their leading dimensions; a single configuration of each gives 0-d results.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from dualarm._checks import check_nonnegative, check_rigid_transform
 from dualarm._tolerances import TOL
 from dualarm.kinematics import SEGMENTS, Arm
 
-__all__ = ["PAIR_SETS", "DistanceResult", "DualArmSystem", "pair_name"]
+__all__ = ["PAIR_SETS", "DistanceResult", "DualArmSystem", "SystemKernel", "pair_name"]
 
 #: The seed paper's 9 pairs (section 3): left BC, CD, DE x right B'C', C'D', D'E'.
 PAPER_PAIRS: tuple[tuple[int, int], ...] = tuple((i, j) for i in (1, 2, 3) for j in (1, 2, 3))
@@ -88,11 +89,11 @@ _F64 = np.dtype(np.float64)
 _new_result = object.__new__
 
 
-def _as_float(x, name: str) -> np.ndarray:
+def _as_float(x, name: str, n: int = 7) -> np.ndarray:
     try:
         return np.asarray(x, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"Expected `{name}` to be numeric, shape (..., 7), rad; "
+        raise ValueError(f"Expected `{name}` to be numeric, shape (..., {n}), rad; "
                          f"got {type(x).__name__}") from exc
 
 
@@ -128,13 +129,126 @@ def _check_radius(radius) -> tuple[float | np.ndarray, np.ndarray]:
     return arr, arr
 
 
+class SystemKernel:
+    """The compiled kernel of one :class:`DualArmSystem`: the one internal interface that
+    the monitor, replay, plots and the service use (``system.kernel``).
+
+    Everything is float64 and allocation-free where it says so. ``n_left``, ``n_right``
+    are the arms' joint counts. Status codes (``STATUS_*``): 0 ok, 1 left non-finite,
+    2 right non-finite, 3 left out of limits, 4 right out of limits.
+    """
+
+    STATUS_OK = K.STATUS_OK
+    STATUS_LEFT_NONFINITE = K.STATUS_LEFT_NONFINITE
+    STATUS_RIGHT_NONFINITE = K.STATUS_RIGHT_NONFINITE
+    STATUS_LEFT_LIMIT = K.STATUS_LEFT_LIMIT
+    STATUS_RIGHT_LIMIT = K.STATUS_RIGHT_LIMIT
+    #: float64 values of a buffer for :meth:`evaluate_one`.
+    BUFFER_SIZE = K.ONE_BUFFER
+
+    def __init__(self, left: Arm, right: Arm, base_left, base_right, radii,
+                 pairs: tuple[tuple[int, int], ...]) -> None:
+        self.n_left = left.n_joints
+        self.n_right = right.n_joints
+        self._params = K.pack_params(left, right, base_left, base_right, radii,
+                                     TOL.joint_limit)
+        self._pairs = np.ascontiguousarray(pairs, dtype=np.int64)
+        self._single = {
+            flag: K.pack_single(self._params, self._pairs,
+                                np.array([0, 1, 1, int(flag)], dtype=np.int64))
+            for flag in (False, True)}
+
+    #: The compiled single-configuration call: ``evaluate_one(ql, qr, config, buffer)``
+    #: with ql (n_left,), qr (n_right,) float64, ``config = single_config(...)`` and
+    #: ``buffer = new_buffer()``; returns (d, dc, left segment, right segment, status,
+    #: joint) and leaves d, dc, left witness, right witness in ``buffer[0:8]``. Allocates
+    #: nothing: the monitor's tick.
+    evaluate_one = staticmethod(K.evaluate_one)
+
+    def single_config(self, *, check_limits: bool = True) -> np.ndarray:
+        """The packed constants of :attr:`evaluate_one` (do not modify)."""
+        return self._single[bool(check_limits)]
+
+    def new_buffer(self) -> np.ndarray:
+        """A scratch/result buffer for :attr:`evaluate_one`, shape (BUFFER_SIZE,)."""
+        return np.empty(K.ONE_BUFFER)
+
+    def evaluate(self, ql: np.ndarray, qr: np.ndarray, *, method: str = "exact", m: int = 1,
+                 n: int = 1, check_limits: bool = True
+                 ) -> tuple[tuple[int, ...], np.ndarray, np.ndarray]:
+        """Run the kernel on float arrays ql (..., n_left), qr (..., n_right) (broadcast);
+        no error is raised for bad rows (their status says why).
+
+        Returns
+        -------
+        shape : tuple
+            The broadcast batch shape (``()`` for one configuration).
+        outf : ndarray, shape (N, 8)
+            d, dc (m), left witness xyz, right witness xyz (m, O_base); NaN for non-finite
+            rows.
+        outi : ndarray, shape (N, 4), int64
+            left segment, right segment (-1 for non-finite rows), status, joint (1-based
+            joint out of limits, 0 if none).
+        """
+        nl, nr = self.n_left, self.n_right
+        if ql.shape == (nl,) and qr.shape == (nr,):
+            shape: tuple[int, ...] = ()
+            ql2 = ql.reshape(1, nl)
+            qr2 = qr.reshape(1, nr)
+        else:
+            if ql.ndim == 0 or ql.shape[-1] != nl:
+                raise ValueError(f"Expected `q_left` to have shape (..., {nl}), got {ql.shape}")
+            if qr.ndim == 0 or qr.shape[-1] != nr:
+                raise ValueError(f"Expected `q_right` to have shape (..., {nr}), got "
+                                 f"{qr.shape}")
+            try:
+                shape = np.broadcast_shapes(ql.shape[:-1], qr.shape[:-1])
+            except ValueError as exc:
+                raise ValueError(f"Expected `q_left` {ql.shape} and `q_right` {qr.shape} to "
+                                 "broadcast over their leading dimensions") from exc
+            ql2 = np.broadcast_to(ql, (*shape, nl)).reshape(-1, nl)
+            qr2 = np.broadcast_to(qr, (*shape, nr)).reshape(-1, nr)
+        ql2 = np.ascontiguousarray(ql2, dtype=np.float64)
+        qr2 = np.ascontiguousarray(qr2, dtype=np.float64)
+        if method == "exact":
+            ints = np.array([0, 1, 1, int(bool(check_limits))], dtype=np.int64)
+        elif method == "sampled":
+            from dualarm.distance import _check_parts
+
+            ints = np.array([1, _check_parts(m, "m"), _check_parts(n, "n"),
+                             int(bool(check_limits))], dtype=np.int64)
+        else:
+            raise ValueError(f"Expected `method` to be 'exact' or 'sampled', got {method!r}")
+        N = ql2.shape[0]
+        outf = np.empty((N, 8))
+        outi = np.empty((N, 4), dtype=np.int64)
+        run = K.evaluate_parallel if N >= _PARALLEL_MIN else K.evaluate_serial
+        run(ql2, qr2, self._params, self._pairs, ints, outf, outi)
+        return shape, outf, outi
+
+    def key_points(self, side: str, q: np.ndarray) -> np.ndarray:
+        """Key points A..E of one arm ("left" or "right") in O_base, no limit check.
+
+        q : float array, shape (N, n_side). Returns (N, 5, 3) m; NaN rows where q is not
+        finite.
+        """
+        k = 0 if side == "left" else 1
+        flat = np.ascontiguousarray(q, dtype=np.float64)
+        nj = self.n_left if k == 0 else self.n_right
+        if flat.ndim != 2 or flat.shape[1] != nj:
+            raise ValueError(f"Expected `q_{side}` to have shape (N, {nj}), got {flat.shape}")
+        kp = np.empty((flat.shape[0], 5, 3))
+        K.key_points_serial(flat, self._params, k, kp)
+        return kp
+
+
 class DualArmSystem:
     """Two arms in a common base frame O_base, with the seed's key point model.
 
     Parameters
     ----------
     left, right : Arm
-        The two 7-DOF arms.
+        The two arms (any chains with key points; the paper's are 7-DOF DH arms).
     base_left, base_right : array_like, shape (4, 4)
         Rigid transforms O_base -> each arm's own base frame (the paper's full
         T_base^L T_L^L0 of eqs. 1-4).
@@ -163,14 +277,12 @@ class DualArmSystem:
         self._threshold = check_nonnegative(threshold, "threshold")
         self._pairs_spec = pairs if isinstance(pairs, str) else None
         self._pairs = _check_pairs(pairs)
-        self._pairs_arr = np.ascontiguousarray(self._pairs, dtype=np.int64)
-        self._params = K.pack_params(left, right, self._base_left, self._base_right,
-                                     self._radii, TOL.joint_limit)
+        self._kernel = SystemKernel(left, right, self._base_left, self._base_right,
+                                    self._radii, self._pairs)
+        self._nl = left.n_joints
+        self._nr = right.n_joints
         # single-configuration fast path: constants packed once, per check_limits value
-        self._single_cfg = {
-            flag: K.pack_single(self._params, self._pairs_arr,
-                                np.array([0, 1, 1, int(flag)], dtype=np.int64))
-            for flag in (False, True)}
+        self._single = self._kernel._single
         self._pair_views = {}
         for i, j in self._pairs:
             v = np.array([i, j], dtype=np.int64)
@@ -186,6 +298,9 @@ class DualArmSystem:
     threshold = property(lambda self: self._threshold, doc="df (m).")
     pairs = property(lambda self: self._pairs, doc="Checked (left, right) segment pairs.")
     radii = property(lambda self: self._radii, doc="Per-segment radii, (2, 4), m.")
+    kernel = property(lambda self: self._kernel,
+                      doc="The compiled kernel (SystemKernel): internal interface for the "
+                          "monitor, replay, plots and the service.")
 
     @classmethod
     def paper(cls, **overrides) -> DualArmSystem:
@@ -222,7 +337,7 @@ class DualArmSystem:
 
         Parameters
         ----------
-        q_left, q_right : array_like, shape (..., 7), rad
+        q_left, q_right : array_like, shape (..., n_left), (..., n_right), rad
 
         Returns
         -------
@@ -233,62 +348,21 @@ class DualArmSystem:
 
     def _arm_key_points(self, side: str, q, *, check_limits: bool = True) -> np.ndarray:
         """Key points A..E of one arm ("left" or "right") in O_base, (..., 5, 3) m."""
-        arm, o = (self._left, 0) if side == "left" else (self._right, K.ARM_BLOCK)
+        arm = self._left if side == "left" else self._right
         q = arm.check_q(q, check_limits=check_limits, name=f"q_{side}")
-        flat = np.ascontiguousarray(q.reshape(-1, 7))
-        kp = np.empty((flat.shape[0], 5, 3))
-        K.key_points_serial(flat, self._params, o, kp)
+        kp = self._kernel.key_points(side, q.reshape(-1, arm.n_joints))
         return kp.reshape(*q.shape[:-1], 5, 3)
 
     # -- distance ------------------------------------------------------------------------
-    def _evaluate(self, ql: np.ndarray, qr: np.ndarray, *, method: str, m: int, n: int,
-                  check_limits: bool) -> tuple[tuple[int, ...], np.ndarray, np.ndarray]:
-        """Run the kernel on float64 arrays (..., 7); no error raised for bad rows.
-
-        Returns (batch shape, outf (N, 8), outi (N, 4)) as in dualarm._kernels.
-        """
-        if ql.shape == (7,) and qr.shape == (7,):
-            shape: tuple[int, ...] = ()
-            ql2 = ql.reshape(1, 7)
-            qr2 = qr.reshape(1, 7)
-        else:
-            if ql.ndim == 0 or ql.shape[-1] != 7:
-                raise ValueError(f"Expected `q_left` to have shape (..., 7), got {ql.shape}")
-            if qr.ndim == 0 or qr.shape[-1] != 7:
-                raise ValueError(f"Expected `q_right` to have shape (..., 7), got {qr.shape}")
-            try:
-                shape = np.broadcast_shapes(ql.shape[:-1], qr.shape[:-1])
-            except ValueError as exc:
-                raise ValueError(f"Expected `q_left` {ql.shape} and `q_right` {qr.shape} to "
-                                 "broadcast over their leading dimensions") from exc
-            ql2 = np.broadcast_to(ql, (*shape, 7)).reshape(-1, 7)
-            qr2 = np.broadcast_to(qr, (*shape, 7)).reshape(-1, 7)
-        ql2 = np.ascontiguousarray(ql2, dtype=np.float64)
-        qr2 = np.ascontiguousarray(qr2, dtype=np.float64)
-        if method == "exact":
-            ints = np.array([0, 1, 1, int(bool(check_limits))], dtype=np.int64)
-        elif method == "sampled":
-            from dualarm.distance import _check_parts
-
-            ints = np.array([1, _check_parts(m, "m"), _check_parts(n, "n"),
-                             int(bool(check_limits))], dtype=np.int64)
-        else:
-            raise ValueError(f"Expected `method` to be 'exact' or 'sampled', got {method!r}")
-        N = ql2.shape[0]
-        outf = np.empty((N, 8))
-        outi = np.empty((N, 4), dtype=np.int64)
-        run = K.evaluate_parallel if N >= _PARALLEL_MIN else K.evaluate_serial
-        run(ql2, qr2, self._params, self._pairs_arr, ints, outf, outi)
-        return shape, outf, outi
-
     def min_distance(self, q_left, q_right, *, method: str = "exact", m: int = 100,
                      n: int = 100, check_limits: bool = True) -> DistanceResult:
         """Minimum distance between the two arms' key segments.
 
         Parameters
         ----------
-        q_left, q_right : array_like, shape (..., 7), rad
-            Joint angles; broadcast against each other.
+        q_left, q_right : array_like, shape (..., n_left), (..., n_right), rad (m for
+            prismatic joints)
+            Joint values; broadcast against each other.
         method : "exact" or "sampled"
             Exact closed form, or the seed's sampled method (eqs. 8-10) with ``m`` and ``n``
             parts on the left and right segment.
@@ -307,15 +381,15 @@ class DualArmSystem:
         """
         # float64 arrays pass as they are (the common case in a control loop)
         ql = q_left if (q_left.__class__ is np.ndarray and q_left.dtype is _F64) \
-            else _as_float(q_left, "q_left")
+            else _as_float(q_left, "q_left", self._nl)
         qr = q_right if (q_right.__class__ is np.ndarray and q_right.dtype is _F64) \
-            else _as_float(q_right, "q_right")
-        if ql.shape == (7,) and qr.shape == (7,) and method == "exact":
+            else _as_float(q_right, "q_right", self._nr)
+        if ql.shape == (self._nl,) and qr.shape == (self._nr,) and method == "exact":
             # low-latency path for the control loop: one compiled call that allocates
             # nothing, the result's arrays are views into one buffer
             w = np.empty(K.ONE_BUFFER)
             d, dc, i, j, status, joint = K.evaluate_one(
-                ql, qr, self._single_cfg[bool(check_limits)], w)
+                ql, qr, self._single[bool(check_limits)], w)
             if status:
                 self._raise_status(np.array([[i, j, status, joint]]), ())
             res = _new_result(DistanceResult)  # slots set directly: no __init__ call
@@ -326,8 +400,8 @@ class DualArmSystem:
             res.right_point = w[5:8]
             res.threshold = self._threshold
             return res
-        shape, outf, outi = self._evaluate(ql, qr, method=method, m=m, n=n,
-                                           check_limits=check_limits)
+        shape, outf, outi = self._kernel.evaluate(ql, qr, method=method, m=m, n=n,
+                                                  check_limits=check_limits)
         status = outi[:, 2]
         if status.any():
             self._raise_status(outi, shape)
@@ -352,9 +426,10 @@ class DualArmSystem:
         if code == K.STATUS_RIGHT_NONFINITE:
             raise ValueError(f"`q_right` contains NaN or inf{where}")
         arm = self._left if code == K.STATUS_LEFT_LIMIT else self._right
+        unit = "m" if arm.joint_types[joint - 1] == "prismatic" else "rad"
         raise ValueError(
             f"{arm.name} arm joint {joint} is outside its limits "
-            f"[{arm.lower[joint - 1]:.6g}, {arm.upper[joint - 1]:.6g}] rad{where} "
+            f"[{arm.lower[joint - 1]:.6g}, {arm.upper[joint - 1]:.6g}] {unit}{where} "
             "(pass check_limits=False to skip this check)")
 
     def to_dict(self) -> dict:
