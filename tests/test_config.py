@@ -65,11 +65,15 @@ def test_round_trip_modified_system_and_sections():
                        tool=G, name="left")
     system = PAPER.replace(left=left, base_right=G @ PAPER.base_right, radius=radii,
                            threshold=0.123, pairs=[(0, 1), (3, 3)])
-    cfg = Config(system=system, sections={"monitor": {"k_low": 100.0, "k_high": 3000.0},
-                                          "sim": {"dt": 0.002, "name": 'a "quoted" \\ str'}})
+    cfg = Config(system=system, sections={"monitor": {"k_safe": 200.0, "policy": "smooth"},
+                                          "service": {"listen": 'a "quoted" \\ str'}})
     back = round_trip(cfg)
     assert_same_system(back.system, system, atol=1e-9)
-    assert back.sections == cfg.sections
+    # every section is written, defaults included; the given keys win
+    assert back.monitor.k_safe == 200.0 and back.monitor.policy == "smooth"
+    assert back.monitor.k_stiff == 3000.0
+    assert back.service.listen == 'a "quoted" \\ str'
+    assert set(back.sections) == {"monitor", "service", "sim"}
     # and a second trip is a fixed point of the text
     assert config_to_toml(back) == config_to_toml(cfg)
 
@@ -115,11 +119,12 @@ def test_mounting_table():
 
 def test_load_config_file(tmp_path):
     path = tmp_path / "sys.toml"
-    path.write_text('radius = 0.05\n\n[left]\ntool_length = 0.1\n\n[monitor]\nk = 1\n',
+    path.write_text('radius = 0.05\n\n[left]\ntool_length = 0.1\n\n[monitor]\nk_safe = 1\n',
                     encoding="utf-8")
     cfg = load_config(path)
     assert cfg.system.radius == 0.05
-    assert cfg.sections == {"monitor": {"k": 1}}
+    assert cfg.sections == {"monitor": {"k_safe": 1}}
+    assert cfg.monitor.k_safe == 1.0 and cfg.monitor.policy == "paper"
     assert np.allclose(cfg.system.left.tool, trans(0, 0, 0.1))
     path.write_text(config_to_toml(PAPER), encoding="utf-8")
     assert_same_system(load_config(str(path)).system, PAPER)
@@ -129,23 +134,23 @@ def test_load_config_file(tmp_path):
     ({"radious": 0.05}, r"unknown key\(s\) \['radious'\] in the top level"),
     ({"left": {"dd": [0] * 7}}, r"unknown key\(s\) \['dd'\] in \[left\]"),
     ({"mounting": {"LL": 1}}, r"unknown key\(s\) \['LL'\] in \[mounting\]"),
-    ({"radius": "big"}, r"Expected `radius` to be a number"),
-    ({"radius": -0.1}, r"Expected `radius` to be finite and >= 0"),
+    ({"radius": "big"}, r"radius must be a number \(in m\), got 'big' \(str\)"),
+    ({"radius": -0.1}, r"radius must be >= 0 m, got -0\.1"),
     ({"radius": [[0.1, 0.1], [0.1, 0.1]]}, r"Expected `radius` to be a number or have shape"),
-    ({"threshold": "x"}, r"Expected `threshold` to be a number"),
+    ({"threshold": "x"}, r"threshold must be a number"),
     ({"pairs": "most"}, r"Expected `pairs` to be one of"),
     ({"pairs": [[1, 9]]}, r"index pairs in 0\.\.3"),
     ({"base_left": [[1, 0], [0, 1]]}, r"Expected `base_left` to have shape \(4, 4\)"),
     ({"base_right": (2 * np.eye(4)).tolist()}, r"`base_right`"),
     ({"left": 5}, r"\[left\] must be a table"),
-    ({"left": {"d": "abc"}}, r"\[left\]\.d must be numbers"),
+    ({"left": {"d": "abc"}}, r"\[left\] d must be a number \(in m\), got 'abc'"),
     ({"left": {"d": [0.3] * 6}}, r"\[left\]: Expected `d` to have shape \(7,\)"),
     ({"right": {"tool": [[1, 0], [0, 1]]}}, r"\[right\]: Expected `tool` to have shape"),
     ({"right": {"tool": np.eye(4).tolist(), "tool_length": 0.1}},
      r"gives both `tool` and `tool_length`"),
     ({"right": {"lower_deg": [10] * 7, "upper_deg": [0] * 7}}, r"`lower` <= `upper`"),
     ({"mounting": 3}, r"\[mounting\] must be a table"),
-    ({"mounting": {"L": "far"}}, r"\[mounting\] values must be numbers"),
+    ({"mounting": {"L": "far"}}, r"\[mounting\] L must be a number \(in m\)"),
     ({"monitor": 5}, r"\[monitor\] must be a table"),
 ])
 def test_bad_config(data, match):
@@ -177,3 +182,127 @@ def test_toml_is_documented_and_in_degrees():
     assert data["left"]["alpha_deg"] == [-90.0, 90.0, 90.0, -90.0, -90.0, 90.0, 0.0]
     assert data["right"]["upper_deg"] == [170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 175.0]
     assert data["radius"] == PAPER.radius and data["pairs"] == "paper"
+
+
+# -- issue 7, item 5: unit mistakes a new user makes ----------------------------------------
+
+MM_DH = "[left]\nd = [340, 0, 400, 0, 400, 0, 0]\n"
+
+
+@pytest.mark.parametrize("text, match", [
+    (MM_DH, r"\[left\]: the arm is 1140\.2 m long .* above the plausible 5 m \(lengths are in "
+            r"m: millimetres given\?\)"),
+    ("radius = true\n", r"radius must be a number \(in m\), got True \(boolean\)"),
+    ('radius = "0.06"\n', r"radius must be a number \(in m\), got '0\.06' \(str\)"),
+    ("[service]\ntimeout = [1]\n", r"\[service\] timeout must be a number \(in s\), got \[1\]"),
+    ("[service]\ntimeout = 5\n", r"\[service\] timeout = 5 s is above the plausible 1 s"),
+    ("[service]\ntimeout = 0\n", r"\[service\] timeout must be > 0 s"),
+    ("[service]\nallow_remote = 1\n", r"\[service\] allow_remote must be true or false"),
+    ("[service]\nlog_queue = 1.5\n", r"\[service\] log_queue must be an integer"),
+    ("radius = 0.6\n", r"radius = 0\.6 m is above the plausible 0\.5 m .*allow_out_of_range"),
+    ("radius = [[0.1, 0.1, 0.1, 0.1], [0.1, 0.1, 0.1, 70]]\n", r"radius = 70 m is above"),
+    ("threshold = 200\n", r"threshold = 200 m is above the plausible 1 m"),
+    ("[mounting]\nL = 334.1\n", r"\[mounting\] L = 334\.1 m is above the plausible 5 m"),
+    ("[monitor]\npolicy = \"fast\"\n", r"\[monitor\] policy must be one of \['paper', "
+                                      r"'hysteresis', 'smooth'\]"),
+    ("[monitor]\nk_safe = \"100\"\n", r"\[monitor\] k_safe must be a number \(in N/m\)"),
+    ("[monitor]\nk_safe = 5000\n", r"k_stiff \(3000 N/m\) must be >= k_safe \(5000 N/m\)"),
+    ("[monitor]\nk_safe = 1\nkk = 2\n", r"unknown key\(s\) \['kk'\] in \[monitor\]"),
+    ("[sim]\nzeta = false\n", r"\[sim\] zeta must be a number, got False \(boolean\)"),
+    ("[sim]\nsetpoint = \"moving\"\n", r"\[sim\] setpoint must be one of"),
+    ("[system]\npreset = \"iiwa99\"\n", r"\[system\] preset must be one of"),
+    ("allow_out_of_range = \"radius\"\n", r"allow_out_of_range must be a list"),
+])
+def test_unit_mistakes_are_one_line_errors(tmp_path, text, match):
+    path = tmp_path / "user.toml"
+    path.write_text(text, encoding="utf-8")
+    with pytest.raises(ValueError, match=match) as info:
+        load_config(path)
+    msg = str(info.value)
+    assert msg.startswith(str(path) + ": ") and "\n" not in msg
+
+
+def test_override_key_accepts_implausible_values():
+    s = parse_config({"radius": 0.6, "allow_out_of_range": ["radius"]}).system
+    assert s.radius == 0.6
+    cfg = parse_config({"service": {"timeout": 5}, "allow_out_of_range": ["service.timeout"]})
+    assert cfg.service.timeout == 5.0
+    cfg = parse_config({"left": {"d": [340, 0, 400, 0, 400, 0, 0]},
+                        "allow_out_of_range": ["left"]})
+    assert cfg.system.left.d[0] == 340.0
+    # waiving one key waives only that key
+    with pytest.raises(ValueError, match=r"threshold = 3 m"):
+        parse_config({"radius": 0.6, "threshold": 3.0, "allow_out_of_range": ["radius"]})
+
+
+def test_settings_are_frozen_dataclasses_with_defaults():
+    from dataclasses import FrozenInstanceError
+
+    from dualarm.monitor import POLICIES, StiffnessPolicy
+    from dualarm.service.server import DEFAULT_TIMEOUT
+    from dualarm.sim.controller import ImpedanceGains
+    from dualarm.sim.model import ModelSpec
+    from dualarm.sim.tester import HandParams
+
+    cfg = load_config(None)
+    with pytest.raises(FrozenInstanceError):
+        cfg.monitor.k_safe = 1.0  # type: ignore[misc]
+    # the defaults are the owning modules' defaults
+    pol = StiffnessPolicy()
+    assert (cfg.monitor.policy, cfg.monitor.k_safe, cfg.monitor.k_stiff, cfg.monitor.band,
+            cfg.monitor.width, cfg.monitor.rate) == (pol.kind, pol.k_safe, pol.k_stiff,
+                                                    pol.band, pol.width, pol.rate)
+    assert cfg.service.timeout == DEFAULT_TIMEOUT
+    h, g, m = HandParams(), ImpedanceGains(), ModelSpec()
+    assert (cfg.sim.hand_stiffness, cfg.sim.hand_damping, cfg.sim.hand_f_max) == (
+        h.stiffness, h.damping, h.f_max)
+    assert (cfg.sim.zeta, cfg.sim.null_damping, cfg.sim.null_stiffness, cfg.sim.tau_home,
+            cfg.sim.setpoint) == (g.zeta, g.null_damping, g.null_stiffness, g.tau_home,
+                                  g.setpoint)
+    assert (cfg.sim.joint_damping, cfg.sim.armature) == (m.joint_damping, m.armature)
+    from dualarm.config import MonitorSettings
+    from dualarm.sim.cli import SIM_KEYS
+    assert set(SIM_KEYS) == {f for f in cfg.sim.__dataclass_fields__}
+    assert MonitorSettings.__dataclass_fields__["policy"].metadata["key"].choices == POLICIES
+
+
+def test_config_show_prints_every_section_with_defaults(tmp_path, capsys):
+    from dualarm.cli import main
+
+    path = tmp_path / "c.toml"
+    path.write_text("[monitor]\npolicy = \"smooth\"\n", encoding="utf-8")
+    assert main(["config", "--show", "--config", str(path)]) == 0
+    data = tomllib.loads(capsys.readouterr().out)
+    assert data["monitor"]["policy"] == "smooth" and data["monitor"]["k_stiff"] == 3000.0
+    assert data["service"]["timeout"] == 0.005 and data["service"]["allow_remote"] is False
+    assert data["sim"]["hand_f_max"] == 60.0
+    # what it prints loads back to the same thing
+    path.write_text(config_to_toml(load_config(path)), encoding="utf-8")
+    assert load_config(path).monitor.policy == "smooth"
+
+
+@pytest.mark.parametrize("text, command", [
+    ("[service]\ntimeout = [1]\n", ["monitor", "--duration", "0.1", "--quiet"]),
+    ("radius = true\n", ["distance", "--left", "0,0,0,0,0,0,0", "--right", "0,0,0,0,0,0,0"]),
+    ('radius = "0.06"\n', ["config"]),
+    (MM_DH, ["config"]),
+])
+def test_cli_unit_mistakes_exit_2_one_line(tmp_path, capsys, text, command):
+    from dualarm.cli import main
+
+    path = tmp_path / "user.toml"
+    path.write_text(text, encoding="utf-8")
+    assert main([*command, "--config", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err and str(path) in err
+
+
+def test_preset_option_and_key():
+    from dualarm.presets import IIWA7_COVERED_RADII
+
+    cfg = load_config(None, preset="iiwa7-covered")
+    assert np.allclose(cfg.system.radii, [IIWA7_COVERED_RADII] * 2)
+    assert len(cfg.system.pairs) == 15 and cfg.preset == "iiwa7-covered"
+    cfg2 = parse_config({"system": {"preset": "iiwa7-covered"}, "threshold": 0.25})
+    assert np.allclose(cfg2.system.radii, cfg.system.radii) and cfg2.system.threshold == 0.25
+    assert load_config(None).system.radius == PAPER.radius

@@ -37,18 +37,28 @@ def parse_joints(text: str, name: str, *, degrees: bool) -> np.ndarray:
     return np.radians(q) if degrees else q
 
 
-def load_system_arg(path):
-    """The config in effect for ``--config PATH`` (None: the paper preset)."""
+def load_system_arg(path, *, preset: str | None = None):
+    """The config in effect for ``--config PATH`` over ``--preset NAME`` (None: the file's
+    ``[system] preset``, else the paper preset)."""
     from dualarm.config import load_config
 
     try:
-        return load_config(path)
+        return load_config(path, preset=preset)
     except ValueError as exc:
         raise CLIError(str(exc)) from exc
 
 
+def add_preset_arg(parser) -> None:
+    """Add ``--preset NAME`` (dualarm.presets.PRESETS) to a command's parser."""
+    from dualarm.presets import PRESETS
+
+    parser.add_argument("--preset", choices=sorted(PRESETS), default=None,
+                        help="system the config starts from (default: the file's "
+                             "[system] preset, else paper)")
+
+
 def _cmd_distance(args: argparse.Namespace) -> int:
-    cfg = load_system_arg(args.config)
+    cfg = load_system_arg(args.config, preset=args.preset)
     system = cfg.system
     ql = parse_joints(args.left, "--left", degrees=args.degrees)
     qr = parse_joints(args.right, "--right", degrees=args.degrees)
@@ -83,7 +93,7 @@ def _cmd_distance(args: argparse.Namespace) -> int:
 def _cmd_config(args: argparse.Namespace) -> int:
     from dualarm.config import config_to_toml
 
-    cfg = load_system_arg(args.config)
+    cfg = load_system_arg(args.config, preset=args.preset)
     sys.stdout.write(config_to_toml(cfg))
     return 0
 
@@ -113,6 +123,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--right", required=True, metavar="Q1,..,Q7", help="right joint angles")
     d.add_argument("--degrees", action="store_true", help="angles are in degrees (default rad)")
     d.add_argument("--config", metavar="FILE", help="TOML system description (default: paper)")
+    add_preset_arg(d)
     d.add_argument("--json", action="store_true", help="print JSON")
     d.add_argument("--method", choices=("exact", "sampled"), default="exact")
     d.add_argument("--parts", type=_parts, default=(100, 100), metavar="M,N",
@@ -121,9 +132,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="accept joint angles outside the limits")
     d.set_defaults(func=_cmd_distance)
 
-    c = sub.add_parser("config", help="print the system description in effect (TOML)")
+    c = sub.add_parser("config", help="print the system description in effect (TOML), "
+                                      "every section, defaults included")
     c.add_argument("--show", action="store_true", help="print it (the default action)")
     c.add_argument("--config", metavar="FILE", help="TOML file that overrides the paper preset")
+    add_preset_arg(c)
     c.set_defaults(func=_cmd_config)
 
     for name in _COMMAND_MODULES:
@@ -187,4 +200,5 @@ if __name__ == "__main__":  # pragma: no cover
     raise SystemExit(main())
 
 
-__all__ = ["CLIError", "build_parser", "load_system_arg", "main", "parse_joints"]
+__all__ = ["CLIError", "add_preset_arg", "build_parser", "load_system_arg", "main",
+           "parse_joints"]

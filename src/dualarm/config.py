@@ -1,14 +1,20 @@
 """TOML system description: load, validate, dump.
 
-A config file overrides any part of the paper preset (:meth:`DualArmSystem.paper`); what it
-does not name keeps the preset's value. Lengths are in metres; angles are in degrees in
-the file, in keys that end in ``_deg``, and converted to radians once, here.
+A config file overrides any part of a preset (default: the paper preset,
+:meth:`DualArmSystem.paper`; ``[system] preset = "..."`` picks another one from
+:data:`dualarm.presets.PRESETS`); what it does not name keeps the preset's value. Lengths
+are in metres; angles are in degrees in the file, in keys that end in ``_deg``, and
+converted to radians once, here.
 
 Layout (every key optional)::
 
     radius = 0.07              # m, or a 2 x 4 array: left AB..DE, right A'B'..D'E'
     threshold = 0.2            # m, df
     pairs = "paper"            # "paper", "all", or [[left, right], ...] segment indices
+    allow_out_of_range = []    # keys whose plausibility bound is waived, e.g. ["radius"]
+
+    [system]
+    preset = "paper"           # the base the rest of the file overrides
 
     [mounting]                 # eqs. (1)-(2) + the mounting tilt (docs/model.md)
     L = 0.3341                 # m
@@ -27,137 +33,500 @@ Layout (every key optional)::
     upper_deg = [170, 120, 170, 120, 170, 120, 175]
     tool_length = 0.2          # m, tool = Tz(tool_length); or tool = 4 x 4 transform
 
-Other tables (``[monitor]``, ``[sim]``, ``[service]``) are passed through untouched in
-:attr:`Config.sections` for the modules that own them.
+    [monitor]  policy, k_safe, k_stiff, band, width, rate    (MonitorSettings)
+    [service]  listen, timeout, idle, log_queue, allow_remote, status_interval
+    [sim]      hand_stiffness, ..., joint_damping, armature  (SimSettings)
+
+Every value of every section goes through one checker (:func:`check_value`), driven by
+the :class:`Key` metadata of the section's frozen dataclass: booleans and strings are not
+numbers, values have hard bounds (e.g. >= 0) and *plausibility* bounds (an arm longer than
+5 m, a radius above 0.5 m, a watchdog timeout above 1 s) that catch unit mistakes
+(millimetres for metres, milliseconds for seconds). A value beyond a plausibility bound is
+rejected with the unit named unless its key is listed in ``allow_out_of_range`` (``"radius"``,
+``"threshold"``, ``"left"`` / ``"right"`` for the arm lengths, ``"mounting"``,
+``"service.timeout"``, ...).
+
+The checked sections are in :attr:`Config.monitor`, :attr:`Config.service`,
+:attr:`Config.sim` (defaults filled in) and, as written in the file, in
+:attr:`Config.sections` (what the modules that own them read).
 """
 
 from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
 
 from dualarm import presets as P
 from dualarm.kinematics import Arm
+from dualarm.monitor import POLICIES
+from dualarm.sim.controller import SETPOINT_MODES
 from dualarm.system import DualArmSystem
 
-__all__ = ["Config", "config_to_toml", "load_config", "parse_config"]
+__all__ = ["Config", "Key", "MonitorSettings", "ServiceSettings", "SimSettings",
+           "build_settings", "check_value", "config_to_toml", "load_config", "parse_config"]
+
+#: Plausibility bounds (SI). Beyond them a value is taken for a unit mistake.
+MAX_ARM_LENGTH = 5.0  # m: sum of |d|, |a| and the tool offset of one arm
+MAX_RADIUS = 0.5  # m
+MAX_THRESHOLD = 1.0  # m
+MAX_MOUNT_OFFSET = 5.0  # m: distance of an arm base from O_base
+MAX_TIMEOUT = 1.0  # s
 
 _TOP_KEYS = {"radius", "threshold", "pairs", "mounting", "base_left", "base_right", "left",
-             "right"}
-_SECTIONS = {"monitor", "sim", "service"}
+             "right", "system", "allow_out_of_range"}
+_SECTIONS = ("monitor", "service", "sim")
 _MOUNT_KEYS = {"L", "theta_deg", "tilt_deg"}
 _ARM_KEYS = {"d", "a", "alpha_deg", "theta_offset_deg", "lower_deg", "upper_deg", "tool",
              "tool_length"}
+_URDF_KEYS = {"urdf", "base_link", "tip_link", "key_links", "package_dirs", "tool",
+              "tool_length"}
+
+
+@dataclass(frozen=True)
+class Key:
+    """How one config value is checked.
+
+    kind : "number", "int", "bool", "str" or "choice"
+    unit : SI unit named in messages ("m", "s", "N/m", ...)
+    lo : hard lower bound (inclusive; ``lo_open``: exclusive)
+    hi : plausibility upper bound (waived by ``allow_out_of_range``)
+    finite : whether inf is refused
+    """
+
+    kind: str = "number"
+    unit: str = ""
+    lo: float | None = None
+    lo_open: bool = False
+    hi: float | None = None
+    choices: tuple[str, ...] = ()
+    finite: bool = True
+
+
+class _Allow:
+    """The ``allow_out_of_range`` list of a file."""
+
+    def __init__(self, names=()):
+        self.names = frozenset(names)
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.names
+
+
+def _where(source: str, where: str) -> str:
+    return f"{source}: {where}"
+
+
+def check_value(value, key: Key, where: str, *, source: str = "config",
+                allow: _Allow | None = None):
+    """Check one value against ``key``; return it converted (float, int, bool or str).
+
+    ``where`` names it in messages (``"[service] timeout"``). Raises ValueError, one line,
+    starting with ``source``.
+    """
+    allow = allow if allow is not None else _Allow()
+    loc = _where(source, where)
+    if key.kind in ("number", "int"):
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer,
+                                                             np.floating)):
+            what = "a number" if key.kind == "number" else "an integer"
+            unit = f" (in {key.unit})" if key.unit else ""
+            raise ValueError(f"{loc} must be {what}{unit}, got {_show(value)}")
+        if key.kind == "int" and not isinstance(value, (int, np.integer)):
+            raise ValueError(f"{loc} must be an integer, got {value!r}")
+        v = float(value) if key.kind == "number" else int(value)
+        if math.isnan(v) or (key.finite and math.isinf(v)):
+            raise ValueError(f"{loc} must be finite, got {v}")
+        if key.lo is not None and (v < key.lo or (key.lo_open and v == key.lo)):
+            op = ">" if key.lo_open else ">="
+            raise ValueError(f"{loc} must be {op} {key.lo:g}{_unit(key)}, got {v:g}")
+        if key.hi is not None and v > key.hi and where_key(where) not in allow:
+            raise ValueError(
+                f"{loc} = {v:g}{_unit(key)} is above the plausible {key.hi:g}{_unit(key)} "
+                f"(values are in {key.unit or 'SI units'}: a unit mistake?); add "
+                f'"{where_key(where)}" to allow_out_of_range to accept it')
+        return v
+    if key.kind == "bool":
+        if not isinstance(value, bool):
+            raise ValueError(f"{loc} must be true or false, got {_show(value)}")
+        return value
+    if key.kind in ("str", "choice"):
+        if not isinstance(value, str):
+            raise ValueError(f"{loc} must be a string, got {_show(value)}")
+        if key.kind == "choice" and value not in key.choices:
+            raise ValueError(f"{loc} must be one of {list(key.choices)}, got {value!r}")
+        return value
+    raise AssertionError(key.kind)  # pragma: no cover
+
+
+def where_key(where: str) -> str:
+    """``"[service] timeout"`` -> ``"service.timeout"``; ``"radius"`` -> ``"radius"``;
+    ``"[left] d"`` -> ``"left"`` (the name used in ``allow_out_of_range``)."""
+    if where.startswith("["):
+        sec, _, rest = where[1:].partition("]")
+        if sec in ("left", "right", "mounting"):
+            return sec
+        return f"{sec}.{rest.strip()}" if rest.strip() else sec
+    return where.split("[")[0].strip()
+
+
+def _unit(key: Key) -> str:
+    return f" {key.unit}" if key.unit else ""
+
+
+def _show(value) -> str:
+    kind = type(value).__name__
+    return f"{value!r} ({'boolean' if isinstance(value, bool) else kind})"
+
+
+def _k(default, **kw):
+    return field(default=default, metadata={"key": Key(**kw)})
+
+
+@dataclass(frozen=True)
+class MonitorSettings:
+    """``[monitor]``: the stiffness policy (dualarm.monitor.StiffnessPolicy)."""
+
+    policy: str = _k("paper", kind="choice", choices=POLICIES)
+    k_safe: float = _k(100.0, unit="N/m", lo=0.0, hi=1e5)
+    k_stiff: float = _k(3000.0, unit="N/m", lo=0.0, hi=1e5)
+    band: float = _k(0.02, unit="m", lo=0.0, hi=1.0)
+    width: float = _k(0.05, unit="m", lo=0.0, hi=1.0)
+    rate: float = _k(30000.0, unit="N/m/s", lo=0.0)
+
+
+@dataclass(frozen=True)
+class ServiceSettings:
+    """``[service]``: the UDP monitor service (dualarm monitor)."""
+
+    listen: str = _k("127.0.0.1:47474", kind="str")
+    timeout: float = _k(0.005, unit="s", lo=0.0, lo_open=True, hi=MAX_TIMEOUT)
+    idle: float = _k(1.0, unit="s", lo=0.0, lo_open=True, hi=3600.0)
+    log_queue: int = _k(120_000, kind="int", lo=1)
+    allow_remote: bool = _k(False, kind="bool")
+    status_interval: float = _k(1.0, unit="s", lo=0.0, lo_open=True, hi=3600.0)
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """``[sim]``: the MuJoCo simulation (dualarm.sim.cli.SIM_KEYS)."""
+
+    hand_stiffness: float = _k(500.0, unit="N/m", lo=0.0, hi=1e5)
+    hand_damping: float = _k(30.0, unit="N s/m", lo=0.0, hi=1e4)
+    hand_f_max: float = _k(60.0, unit="N", lo=0.0, finite=False)
+    zeta: float = _k(0.7, lo=0.0, hi=10.0)
+    null_damping: float = _k(2.0, unit="N m s/rad", lo=0.0)
+    null_stiffness: float = _k(5.0, unit="N m/rad", lo=0.0)
+    tau_home: float = _k(1.0, unit="s", lo=0.0, hi=3600.0)
+    setpoint: str = _k("continuous", kind="choice", choices=SETPOINT_MODES)
+    joint_damping: float = _k(0.5, unit="N m s/rad", lo=0.0)
+    armature: float = _k(0.1, unit="kg m^2", lo=0.0)
+
+
+_SETTINGS = {"monitor": MonitorSettings, "service": ServiceSettings, "sim": SimSettings}
+
+
+def build_settings(cls, table, *, section: str, source: str = "config",
+                   allow: _Allow | None = None):
+    """Build the frozen settings dataclass ``cls`` from a config table, every value checked
+    by :func:`check_value` (unknown keys rejected, defaults filled in)."""
+    if not isinstance(table, dict):
+        raise ValueError(f"{source}: [{section}] must be a table, got {_show(table)}")
+    keys = {f.name: f.metadata["key"] for f in fields(cls)}
+    _unknown(table, set(keys), f"[{section}]", source)
+    return cls(**{name: check_value(v, keys[name], f"[{section}] {name}", source=source,
+                                    allow=allow) for name, v in table.items()})
+
+
+def settings_table(settings) -> dict:
+    """The settings as a plain table (every key, defaults included)."""
+    return {f.name: getattr(settings, f.name) for f in fields(settings)}
 
 
 @dataclass(frozen=True)
 class Config:
-    """A loaded configuration: the system and the other tables of the file."""
+    """A loaded configuration.
+
+    system : the DualArmSystem
+    sections : the ``[monitor]``, ``[service]``, ``[sim]`` tables as given in the file
+        (checked), for the modules that own them
+    monitor, service, sim : the same sections as checked dataclasses, defaults filled in
+    preset : name of the preset the file overrides
+    arm_sources : for an arm read from a URDF, its ``[left]`` / ``[right]`` table (paths
+        absolute), so that :func:`config_to_toml` writes it back
+    """
 
     system: DualArmSystem
     sections: dict[str, dict] = field(default_factory=dict)
+    monitor: MonitorSettings = field(default_factory=MonitorSettings)
+    service: ServiceSettings = field(default_factory=ServiceSettings)
+    sim: SimSettings = field(default_factory=SimSettings)
+    preset: str = "paper"
+    arm_sources: dict[str, dict] = field(default_factory=dict)
 
 
 def _unknown(keys, allowed, where: str, source: str) -> None:
-    extra = sorted(set(keys) - allowed)
+    extra = sorted(set(keys) - set(allowed))
     if extra:
         raise ValueError(f"{source}: unknown key(s) {extra} in {where}; expected some of "
                          f"{sorted(allowed)}")
 
 
-def _arm_from_table(table: dict, base: Arm, name: str, source: str) -> Arm:
-    _unknown(table, _ARM_KEYS, f"[{name}]", source)
+def _numbers(value, where: str, source: str, *, unit: str = "", lo=None, hi=None,
+             allow: _Allow | None = None, finite: bool = True) -> np.ndarray:
+    """A number or a (nested) list of numbers, each checked by :func:`check_value`."""
+    key = Key(unit=unit, lo=lo, hi=hi, finite=finite)
+    if isinstance(value, (list, tuple)):
+        out = [_numbers(v, where, source, unit=unit, lo=lo, hi=hi, allow=allow, finite=finite)
+               for v in value]
+        try:
+            return np.array(out, dtype=np.float64)
+        except ValueError as exc:
+            raise ValueError(f"{source}: {where} is a ragged array") from exc
+    if isinstance(value, np.ndarray):
+        return _numbers(value.tolist(), where, source, unit=unit, lo=lo, hi=hi, allow=allow,
+                        finite=finite)
+    return np.asarray(check_value(value, key, where, source=source, allow=allow))
+
+
+def _tool(table: dict, base_tool, name: str, source: str, allow) -> np.ndarray:
     if "tool" in table and "tool_length" in table:
         raise ValueError(f"{source}: [{name}] gives both `tool` and `tool_length`; use one")
+    if "tool" in table:
+        return _numbers(table["tool"], f"[{name}] tool", source)
+    if "tool_length" in table:
+        return P.trans(0.0, 0.0, float(_numbers(table["tool_length"], f"[{name}] tool_length",
+                                                source, unit="m")))
+    return base_tool
 
-    def get(key, default, deg=False):
+
+def _check_arm_length(arm: Arm, name: str, source: str, allow: _Allow) -> None:
+    """Reject an arm whose chain is longer than MAX_ARM_LENGTH (millimetres for metres)."""
+    if hasattr(arm, "origins"):
+        offsets = float(np.sum(np.linalg.norm(np.asarray(arm.origins)[:, :3, 3], axis=1)))
+    else:  # DH table
+        offsets = float(np.sum(np.abs(arm.d)) + np.sum(np.abs(arm.a)))
+    length = offsets + float(np.linalg.norm(np.asarray(arm.tool)[:3, 3]))
+    if length > MAX_ARM_LENGTH and name not in allow:
+        raise ValueError(
+            f"{source}: [{name}]: the arm is {length:g} m long (joint offsets + tool), above "
+            f"the plausible {MAX_ARM_LENGTH:g} m (lengths are in m: millimetres given?); add "
+            f'"{name}" to allow_out_of_range to accept it')
+
+
+def _resolve(path: str, base_dir: Path | None) -> str:
+    p = Path(path).expanduser()
+    if not p.is_absolute() and base_dir is not None:
+        p = base_dir / p
+    return str(p)
+
+
+def _arm_from_urdf(table: dict, base: Arm, name: str, source: str, allow,
+                   base_dir: Path | None) -> tuple[Arm, dict]:
+    _unknown(table, _URDF_KEYS, f"[{name}]", source)
+    for k in ("urdf", "base_link", "tip_link"):
+        if k not in table:
+            raise ValueError(f"{source}: [{name}] reads a URDF: `{k}` is required")
+        check_value(table[k], Key(kind="str"), f"[{name}] {k}", source=source)
+    pkg = table.get("package_dirs", [])
+    if not isinstance(pkg, list) or not all(isinstance(p, str) for p in pkg):
+        raise ValueError(f"{source}: [{name}] package_dirs must be a list of strings")
+    key_links = table.get("key_links")
+    if key_links is not None:
+        if not isinstance(key_links, list) or len(key_links) != 5:
+            raise ValueError(f"{source}: [{name}] key_links must be a list of 5 entries "
+                             "(a link name or [link name, [x, y, z]])")
+        key_links = [k if isinstance(k, str) else (k[0], tuple(_numbers(
+            k[1], f"[{name}] key_links", source, unit="m"))) for k in key_links]
+    tool = _tool(table, None, name, source, allow)
+    src = {"urdf": _resolve(table["urdf"], base_dir), "base_link": table["base_link"],
+           "tip_link": table["tip_link"]}
+    if key_links is not None:
+        src["key_links"] = [k if isinstance(k, str) else [k[0], list(k[1])]
+                            for k in key_links]
+    if pkg:
+        src["package_dirs"] = [_resolve(p, base_dir) for p in pkg]
+    if tool is not None:
+        src["tool"] = [[float(v) for v in row] for row in tool]
+    try:
+        arm = Arm.from_urdf(src["urdf"], src["base_link"], src["tip_link"],
+                            key_links=key_links, tool=tool,
+                            package_dirs=tuple(src.get("package_dirs", ())), name=name)
+    except (ValueError, OSError) as exc:
+        raise ValueError(f"{source}: [{name}]: {exc}") from exc
+    return arm, src
+
+
+def _arm_from_table(table: dict, base: Arm, name: str, source: str, allow: _Allow) -> Arm:
+    _unknown(table, _ARM_KEYS, f"[{name}]", source)
+
+    def get(key, default, deg=False, unit="m"):
         if key not in table:
             return default
-        try:
-            v = np.asarray(table[key], dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"{source}: [{name}].{key} must be numbers, got "
-                             f"{table[key]!r}") from exc
+        v = _numbers(table[key], f"[{name}] {key}", source, unit="deg" if deg else unit,
+                     finite=key not in ("lower_deg", "upper_deg"))
         return np.radians(v) if deg else v
 
-    tool = base.tool
-    if "tool" in table:
-        tool = get("tool", None)
-    elif "tool_length" in table:
-        tool = P.trans(0.0, 0.0, float(get("tool_length", 0.0)))
+    tool = _tool(table, base.tool, name, source, allow)
+    if not all(hasattr(base, k) for k in ("d", "a", "alpha")):
+        base = P.iiwa7(name=name)  # the base preset's arm is not a DH table: Table 1's
+    kw = dict(d=get("d", base.d), a=get("a", base.a),
+              alpha=get("alpha_deg", base.alpha, deg=True),
+              theta_offset=get("theta_offset_deg", base.theta_offset, deg=True),
+              lower=get("lower_deg", base.lower, deg=True),
+              upper=get("upper_deg", base.upper, deg=True))
     try:
-        return Arm.from_dh(d=get("d", base.d), a=get("a", base.a),
-                           alpha=get("alpha_deg", base.alpha, deg=True),
-                           theta_offset=get("theta_offset_deg", base.theta_offset, deg=True),
-                           lower=get("lower_deg", base.lower, deg=True),
-                           upper=get("upper_deg", base.upper, deg=True),
-                           tool=tool, name=name)
+        arm = Arm.from_dh(**kw, tool=tool, name=name)
     except ValueError as exc:
         raise ValueError(f"{source}: [{name}]: {exc}") from exc
+    return arm
 
 
-def parse_config(data: dict, *, source: str = "config") -> Config:
-    """Build a :class:`Config` from a parsed TOML table, over the paper preset.
+def _check_mount(T: np.ndarray, name: str, source: str, allow: _Allow) -> None:
+    off = float(np.linalg.norm(np.asarray(T)[:3, 3]))
+    if off > MAX_MOUNT_OFFSET and "mounting" not in allow and name not in allow:
+        raise ValueError(
+            f"{source}: {name}: the arm base is {off:g} m from O_base, above the plausible "
+            f'{MAX_MOUNT_OFFSET:g} m (lengths are in m: millimetres given?); add "{name}" to '
+            "allow_out_of_range to accept it")
 
-    Raises ValueError naming ``source`` and the key at fault.
+
+def parse_config(data: dict, *, source: str = "config",
+                 base_dir: str | Path | None = None) -> Config:
+    """Build a :class:`Config` from a parsed TOML table, over a preset.
+
+    ``base_dir``: folder that relative URDF paths are resolved from. Raises ValueError (one
+    line) naming ``source`` and the key at fault.
     """
     if not isinstance(data, dict):
         raise ValueError(f"{source}: expected a table at the top level")
-    _unknown(data, _TOP_KEYS | _SECTIONS, "the top level", source)
-    preset = DualArmSystem.paper()
+    _unknown(data, _TOP_KEYS | set(_SECTIONS), "the top level", source)
+    base_dir = Path(base_dir) if base_dir is not None else None
+    allow_list = data.get("allow_out_of_range", [])
+    if not isinstance(allow_list, list) or not all(isinstance(a, str) for a in allow_list):
+        raise ValueError(f"{source}: allow_out_of_range must be a list of key names, got "
+                         f"{_show(allow_list)}")
+    allow = _Allow(allow_list)
+    sys_table = data.get("system", {})
+    if not isinstance(sys_table, dict):
+        raise ValueError(f"{source}: [system] must be a table, got {_show(sys_table)}")
+    _unknown(sys_table, {"preset"}, "[system]", source)
+    preset_name = check_value(sys_table.get("preset", "paper"),
+                              Key(kind="choice", choices=tuple(P.PRESETS)),
+                              "[system] preset", source=source)
+    try:
+        preset = P.preset(preset_name)
+    except ValueError as exc:
+        raise ValueError(f"{source}: [system] preset: {exc}") from exc
     kw: dict = {}
     mount = data.get("mounting", {})
     if not isinstance(mount, dict):
-        raise ValueError(f"{source}: [mounting] must be a table")
+        raise ValueError(f"{source}: [mounting] must be a table, got {_show(mount)}")
     _unknown(mount, _MOUNT_KEYS, "[mounting]", source)
     if mount:
-        try:
-            T_l, T_r = P.paper_base_transforms(
-                L=float(mount.get("L", P.PAPER_L)),
-                theta=math.radians(float(mount.get("theta_deg", math.degrees(P.PAPER_THETA)))),
-                tilt=math.radians(float(mount.get("tilt_deg",
-                                                  math.degrees(P.PAPER_MOUNT_TILT)))))
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"{source}: [mounting] values must be numbers: {exc}") from exc
+        mk = {k: check_value(v, Key(unit="m" if k == "L" else "deg", lo=0.0 if k == "L"
+                                    else None, hi=MAX_MOUNT_OFFSET if k == "L" else None),
+                             f"[mounting] {k}", source=source, allow=allow)
+              for k, v in mount.items()}
+        T_l, T_r = P.paper_base_transforms(
+            L=mk.get("L", P.PAPER_L),
+            theta=math.radians(mk.get("theta_deg", math.degrees(P.PAPER_THETA))),
+            tilt=math.radians(mk.get("tilt_deg", math.degrees(P.PAPER_MOUNT_TILT))))
         kw["base_left"], kw["base_right"] = T_l, T_r
-    for key in ("base_left", "base_right", "radius", "threshold", "pairs"):
+    for key in ("base_left", "base_right"):
         if key in data:
-            kw[key] = data[key]
+            kw[key] = _numbers(data[key], key, source)
+    if "radius" in data:
+        r = _numbers(data["radius"], "radius", source, unit="m", lo=0.0, hi=MAX_RADIUS,
+                     allow=allow)
+        kw["radius"] = float(r) if r.ndim == 0 else r
+    if "threshold" in data:
+        kw["threshold"] = float(_numbers(data["threshold"], "threshold", source, unit="m",
+                                         lo=0.0, hi=MAX_THRESHOLD, allow=allow))
+    if "pairs" in data:
+        pairs = data["pairs"]
+        if not isinstance(pairs, str):
+            if not isinstance(pairs, list) or not all(
+                    isinstance(p, list) and len(p) == 2
+                    and all(isinstance(i, int) and not isinstance(i, bool) for i in p)
+                    for p in pairs):
+                raise ValueError(f"{source}: Expected `pairs` to be one of ['all', 'paper'] "
+                                 f"or a list of [left, right] integer index pairs in 0..3, "
+                                 f"got {pairs!r}")
+        kw["pairs"] = pairs
+    arm_sources: dict[str, dict] = {}
     for side in ("left", "right"):
         if side in data:
             table = data[side]
             if not isinstance(table, dict):
-                raise ValueError(f"{source}: [{side}] must be a table")
-            kw[side] = _arm_from_table(table, getattr(preset, side), side, source)
+                raise ValueError(f"{source}: [{side}] must be a table, got {_show(table)}")
+            if "urdf" in table:
+                kw[side], arm_sources[side] = _arm_from_urdf(
+                    table, getattr(preset.system, side), side, source, allow, base_dir)
+            else:
+                kw[side] = _arm_from_table(table, getattr(preset.system, side), side,
+                                           source, allow)
+        elif side in preset.arm_sources:
+            arm_sources[side] = preset.arm_sources[side]
     try:
-        system = preset.replace(**kw)
+        system = preset.system.replace(**kw)
     except ValueError as exc:
         raise ValueError(f"{source}: {exc}") from exc
-    for k in sorted(_SECTIONS):
-        if k in data and not isinstance(data[k], dict):
-            raise ValueError(f"{source}: [{k}] must be a table, got {data[k]!r}")
-    sections = {k: dict(v) for k, v in data.items() if k in _SECTIONS}  # keep file order
-    return Config(system=system, sections=sections)
+    for side in ("left", "right"):
+        _check_arm_length(getattr(system, side), side, source, allow)
+    _check_mount(system.base_left, "base_left", source, allow)
+    _check_mount(system.base_right, "base_right", source, allow)
+    sections = {}
+    settings = {}
+    for name in _SECTIONS:
+        table = data.get(name, preset.sections.get(name))
+        if table is None:
+            settings[name] = _SETTINGS[name]()
+            continue
+        settings[name] = build_settings(_SETTINGS[name], table, section=name, source=source,
+                                        allow=allow)
+        sections[name] = dict(table)
+    mon = settings["monitor"]
+    if mon.k_stiff < mon.k_safe:
+        raise ValueError(f"{source}: [monitor] k_stiff ({mon.k_stiff:g} N/m) must be >= "
+                         f"k_safe ({mon.k_safe:g} N/m)")
+    order = [k for k in data if k in _SECTIONS]  # keep file order
+    sections = {k: sections[k] for k in order + [k for k in sections if k not in order]}
+    return Config(system=system, sections=sections, preset=preset_name,
+                  arm_sources=arm_sources, **settings)
 
 
-def load_config(path: str | Path | None) -> Config:
-    """Read a TOML config file (``None``: the paper preset). Errors name the file and line."""
+def load_config(path: str | Path | None, *, preset: str | None = None) -> Config:
+    """Read a TOML config file (``None``: the preset alone). Errors name the file and line.
+
+    ``preset``: a name of :data:`dualarm.presets.PRESETS` used as the base (the file's
+    ``[system] preset`` must agree if it gives one); default the paper preset.
+    """
     if path is None:
-        return Config(system=DualArmSystem.paper())
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ValueError(f"cannot read config file {path}: {exc.strerror}") from exc
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path}: invalid TOML: {exc}") from exc
-    return parse_config(data, source=str(path))
+        data: dict = {}
+        source, base_dir = "preset", None
+    else:
+        path = Path(path)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise ValueError(f"cannot read config file {path}: {exc.strerror}") from exc
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ValueError(f"{path}: invalid TOML: {exc}") from exc
+        source, base_dir = str(path), path.parent
+    if preset is not None:
+        given = data.get("system", {}).get("preset") if isinstance(data.get("system"),
+                                                                   dict) else None
+        if given is not None and given != preset:
+            raise ValueError(f"{source}: [system] preset = {given!r} disagrees with "
+                             f"--preset {preset}")
+        data = {**data, "system": {**data.get("system", {}), "preset": preset}}
+    return parse_config(data, source=source, base_dir=base_dir)
 
 
 def _arm_table(arm: Arm) -> dict:
@@ -184,9 +553,11 @@ def _fmt(v) -> str:
         return repr(v)
     if isinstance(v, str):
         return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, (list, tuple, np.ndarray)):
+    if isinstance(v, np.ndarray):
+        return _fmt(v.tolist())
+    if isinstance(v, (list, tuple)):
         items = [_fmt(x) for x in v]
-        if v and isinstance(v[0], (list, tuple, np.ndarray)):
+        if v and isinstance(v[0], (list, tuple, np.ndarray)) and not isinstance(v[0], str):
             return "[\n    " + ",\n    ".join(items) + ",\n]"
         return "[" + ", ".join(items) + "]"
     raise TypeError(f"cannot write {type(v).__name__} to TOML")
@@ -201,16 +572,28 @@ def _emit(table: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def config_to_toml(config: Config | DualArmSystem) -> str:
-    """The full description in effect, as TOML that :func:`load_config` reads back."""
+def config_to_toml(config: Config | DualArmSystem, *, defaults: bool = True) -> str:
+    """The full description in effect, as TOML that :func:`load_config` reads back.
+
+    ``defaults``: also write every ``[monitor]``, ``[service]``, ``[sim]`` key the file left
+    at its default (what ``dualarm config --show`` prints); else only the keys given.
+    """
     if isinstance(config, DualArmSystem):
         config = Config(system=config)
     s = config.system
     d = s.to_dict()
     out: dict = {"radius": d["radius"], "threshold": d["threshold"], "pairs": d["pairs"],
-                 "base_left": d["base_left"], "base_right": d["base_right"],
-                 "left": _arm_table(s.left), "right": _arm_table(s.right)}
-    out.update(config.sections)
+                 "base_left": d["base_left"], "base_right": d["base_right"]}
+    for side in ("left", "right"):
+        arm = getattr(s, side)
+        out[side] = dict(config.arm_sources[side]) if side in config.arm_sources else \
+            _arm_table(arm)
+    for name in _SECTIONS:
+        if defaults:
+            out[name] = {**settings_table(getattr(config, name)),
+                         **config.sections.get(name, {})}
+        elif name in config.sections:
+            out[name] = dict(config.sections[name])
     head = ("# dualarm system description (SI units; angles in degrees in *_deg keys)\n"
             "# radius, threshold: m; base_*: 4 x 4 transforms O_base -> arm base frame\n")
     return head + _emit(out)

@@ -1,6 +1,10 @@
 """The seed paper's robots and mounting (see docs/model.md for every choice and why).
 
 - :func:`iiwa7` is the KUKA LBR iiwa 7 R800 of the seed's Table 1.
+- :data:`PRESETS` names the systems a config can start from (``[system] preset``):
+  "paper" (r = 0.07 m, the paper's 9 pairs), "iiwa7-covered" (Table 1 with the radii that
+  cover the LBR iiwa 7 housings, every pair), "iiwa14" (the pybullet_data LBR iiwa 14 URDF
+  on the paper mounting, radii fitted to its meshes).
 - :func:`paper_base_transforms` is eqs. (1)-(2) composed with the mounting transforms
   T_L^L0, T_R^R0 that the paper leaves open.
 """
@@ -8,20 +12,27 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from dualarm.kinematics import Arm
 
 __all__ = [
+    "IIWA7_COVERED_RADII",
     "PAPER_L",
     "PAPER_MOUNT_TILT",
     "PAPER_RADIUS",
     "PAPER_THETA",
     "PAPER_THRESHOLD",
     "PAPER_TOOL_LENGTH",
+    "PRESETS",
+    "Preset",
     "iiwa7",
+    "iiwa14_urdf",
     "paper_base_transforms",
+    "preset",
     "rot_y",
     "rot_z",
     "trans",
@@ -87,3 +98,82 @@ def paper_base_transforms(*, L: float = PAPER_L, theta: float = PAPER_THETA,
     T_l = rot_z(-theta) @ trans(-L / 2, 0.0, 0.0) @ rot_y(-tilt)
     T_r = rot_z(theta) @ trans(L / 2, 0.0, 0.0) @ rot_y(tilt)
     return T_l, T_r
+
+
+# -- named presets ---------------------------------------------------------------------------
+
+#: Per-segment radii (m) that cover the LBR iiwa 7 R800 collision meshes of the
+#: ``lbr_description`` package (issue 7's measurement: AB, BC, CD, DE). Those meshes are not
+#: installable here, so this preset is NOT validated in this repository (docs/geometry.md).
+IIWA7_COVERED_RADII = (0.130, 0.115, 0.115, 0.099)
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A named starting point of a config: the system and the tables that go with it.
+
+    system : DualArmSystem
+    sections : default ``[monitor]``/``[service]``/``[sim]`` tables (usually empty)
+    arm_sources : ``[left]``/``[right]`` tables for arms read from a URDF
+    """
+
+    name: str
+    system: object
+    sections: dict = field(default_factory=dict)
+    arm_sources: dict = field(default_factory=dict)
+
+
+def _paper() -> Preset:
+    from dualarm.system import DualArmSystem
+
+    return Preset("paper", DualArmSystem.paper())
+
+
+def _iiwa7_covered() -> Preset:
+    from dualarm.system import DualArmSystem
+
+    radius = np.array([IIWA7_COVERED_RADII, IIWA7_COVERED_RADII])
+    return Preset("iiwa7-covered", DualArmSystem.paper(radius=radius, pairs="all"))
+
+
+def iiwa14_urdf() -> str:
+    """Path of the LBR iiwa 14 URDF shipped with pybullet (``pybullet_data``)."""
+    try:
+        import pybullet_data
+    except ImportError:
+        raise ValueError('the iiwa14 preset needs pybullet_data: pip install pybullet') \
+            from None
+    return str(Path(pybullet_data.getDataPath()) / "kuka_iiwa" / "model.urdf")
+
+
+#: Links of the pybullet_data LBR iiwa 14 chain.
+IIWA14_BASE_LINK = "lbr_iiwa_link_0"
+IIWA14_TIP_LINK = "lbr_iiwa_link_7"
+
+
+def _iiwa14() -> Preset:
+    from dualarm.geometry import fit_system
+    from dualarm.kinematics import Arm
+    from dualarm.system import DualArmSystem
+
+    path = iiwa14_urdf()
+    src = {"urdf": path, "base_link": IIWA14_BASE_LINK, "tip_link": IIWA14_TIP_LINK}
+    left = Arm.from_urdf(path, IIWA14_BASE_LINK, IIWA14_TIP_LINK, name="left")
+    right = Arm.from_urdf(path, IIWA14_BASE_LINK, IIWA14_TIP_LINK, name="right")
+    system = fit_system(left, right, template=DualArmSystem.paper()).system
+    return Preset("iiwa14", system, arm_sources={"left": dict(src), "right": dict(src)})
+
+
+#: Named presets: name -> builder (``[system] preset = "..."``, ``--preset``).
+PRESETS: dict = {"paper": _paper, "iiwa7-covered": _iiwa7_covered, "iiwa14": _iiwa14}
+
+_CACHE: dict[str, Preset] = {}
+
+
+def preset(name: str) -> Preset:
+    """The named :class:`Preset` (built once per process)."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; expected one of {sorted(PRESETS)}")
+    if name not in _CACHE:
+        _CACHE[name] = PRESETS[name]()
+    return _CACHE[name]
