@@ -24,7 +24,9 @@ Layout (every key optional)::
     base_left = [[...], ...]   # or give the 4 x 4 transforms O_base -> arm base directly
     base_right = [[...], ...]  # (top-level keys; they win over [mounting])
 
-    [left]                     # and [right]: the arm's DH table
+    [left]                     # and [right]: the arm's DH table, or a URDF chain:
+                               # urdf = "robot.urdf" (relative: to this file's folder),
+                               # base_link, tip_link, key_links, package_dirs, tool
     d = [0.34, 0, 0.4, 0, 0.4, 0, 0]
     a = [0, 0, 0, 0, 0, 0, 0]
     alpha_deg = [-90, 90, 90, -90, -90, 90, 0]
@@ -255,8 +257,6 @@ class Config:
         (checked), for the modules that own them
     monitor, service, sim : the same sections as checked dataclasses, defaults filled in
     preset : name of the preset the file overrides
-    arm_sources : for an arm read from a URDF, its ``[left]`` / ``[right]`` table (paths
-        absolute), so that :func:`config_to_toml` writes it back
     """
 
     system: DualArmSystem
@@ -265,7 +265,6 @@ class Config:
     service: ServiceSettings = field(default_factory=ServiceSettings)
     sim: SimSettings = field(default_factory=SimSettings)
     preset: str = "paper"
-    arm_sources: dict[str, dict] = field(default_factory=dict)
 
 
 def _unknown(keys, allowed, where: str, source: str) -> None:
@@ -324,8 +323,8 @@ def _resolve(path: str, base_dir: Path | None) -> str:
     return str(p)
 
 
-def _arm_from_urdf(table: dict, base: Arm, name: str, source: str, allow,
-                   base_dir: Path | None) -> tuple[Arm, dict]:
+def _arm_from_urdf(table: dict, name: str, source: str, allow,
+                   base_dir: Path | None) -> Arm:
     _unknown(table, _URDF_KEYS, f"[{name}]", source)
     for k in ("urdf", "base_link", "tip_link"):
         if k not in table:
@@ -357,7 +356,7 @@ def _arm_from_urdf(table: dict, base: Arm, name: str, source: str, allow,
                             package_dirs=tuple(src.get("package_dirs", ())), name=name)
     except (ValueError, OSError) as exc:
         raise ValueError(f"{source}: [{name}]: {exc}") from exc
-    return arm, src
+    return arm
 
 
 def _arm_from_table(table: dict, base: Arm, name: str, source: str, allow: _Allow) -> Arm:
@@ -457,20 +456,16 @@ def parse_config(data: dict, *, source: str = "config",
                                  f"or a list of [left, right] integer index pairs in 0..3, "
                                  f"got {pairs!r}")
         kw["pairs"] = pairs
-    arm_sources: dict[str, dict] = {}
     for side in ("left", "right"):
         if side in data:
             table = data[side]
             if not isinstance(table, dict):
                 raise ValueError(f"{source}: [{side}] must be a table, got {_show(table)}")
             if "urdf" in table:
-                kw[side], arm_sources[side] = _arm_from_urdf(
-                    table, getattr(preset.system, side), side, source, allow, base_dir)
+                kw[side] = _arm_from_urdf(table, side, source, allow, base_dir)
             else:
                 kw[side] = _arm_from_table(table, getattr(preset.system, side), side,
                                            source, allow)
-        elif side in preset.arm_sources:
-            arm_sources[side] = preset.arm_sources[side]
     try:
         system = preset.system.replace(**kw)
     except ValueError as exc:
@@ -495,8 +490,7 @@ def parse_config(data: dict, *, source: str = "config",
                          f"k_safe ({mon.k_safe:g} N/m)")
     order = [k for k in data if k in _SECTIONS]  # keep file order
     sections = {k: sections[k] for k in order + [k for k in sections if k not in order]}
-    return Config(system=system, sections=sections, preset=preset_name,
-                  arm_sources=arm_sources, **settings)
+    return Config(system=system, sections=sections, preset=preset_name, **settings)
 
 
 def load_config(path: str | Path | None, *, preset: str | None = None) -> Config:
@@ -586,8 +580,11 @@ def config_to_toml(config: Config | DualArmSystem, *, defaults: bool = True) -> 
                  "base_left": d["base_left"], "base_right": d["base_right"]}
     for side in ("left", "right"):
         arm = getattr(s, side)
-        out[side] = dict(config.arm_sources[side]) if side in config.arm_sources else \
-            _arm_table(arm)
+        if arm.kind == "urdf":
+            out[side] = {k: v for k, v in arm.to_dict().items()
+                         if k != "name" and not (k == "package_dirs" and not v)}
+        else:
+            out[side] = _arm_table(arm)
     for name in _SECTIONS:
         if defaults:
             out[name] = {**settings_table(getattr(config, name)),

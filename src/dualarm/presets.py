@@ -114,13 +114,11 @@ class Preset:
 
     system : DualArmSystem
     sections : default ``[monitor]``/``[service]``/``[sim]`` tables (usually empty)
-    arm_sources : ``[left]``/``[right]`` tables for arms read from a URDF
     """
 
     name: str
     system: object
     sections: dict = field(default_factory=dict)
-    arm_sources: dict = field(default_factory=dict)
 
 
 def _paper() -> Preset:
@@ -157,11 +155,10 @@ def _iiwa14() -> Preset:
     from dualarm.system import DualArmSystem
 
     path = iiwa14_urdf()
-    src = {"urdf": path, "base_link": IIWA14_BASE_LINK, "tip_link": IIWA14_TIP_LINK}
     left = Arm.from_urdf(path, IIWA14_BASE_LINK, IIWA14_TIP_LINK, name="left")
     right = Arm.from_urdf(path, IIWA14_BASE_LINK, IIWA14_TIP_LINK, name="right")
     system = fit_system(left, right, template=DualArmSystem.paper()).system
-    return Preset("iiwa14", system, arm_sources={"left": dict(src), "right": dict(src)})
+    return Preset("iiwa14", system)
 
 
 #: Named presets: name -> builder (``[system] preset = "..."``, ``--preset``).
