@@ -494,12 +494,38 @@ class _MeshArm:
         return base @ self.arm.link_poses(q, check_limits=False)[..., self.idx, :, :]
 
 
+_MESH_CACHE: dict = {}
+
+
+def _mesh_arm(arm: Arm, covering: dict[str, int]) -> _MeshArm:
+    """coal models of ``arm``'s links, built once per arm object (they are immutable)."""
+    key = (id(arm), tuple(sorted(covering.items())))
+    hit = _MESH_CACHE.get(key)
+    if hit is None or hit.arm is not arm:
+        if len(_MESH_CACHE) > 16:
+            _MESH_CACHE.clear()
+        hit = _MESH_CACHE[key] = _MeshArm(arm, covering)
+    return hit
+
+
+_COVER_CACHE: dict = {}
+
+
 def _covering(arm: Arm, fit: FitResult | None) -> dict[str, int]:
+    """{link name: covering segment} (from ``fit``, else from a coarse fit, cached)."""
     if fit is None:
+        hit = _COVER_CACHE.get(id(arm))
+        if hit is not None and hit[0] is arm:
+            return hit[1]
         try:
             fit = fit_radii(arm, step=math.radians(2.0))
         except ValueError:
             return {}
+        out = {lf.link: lf.segment for lf in fit.links}
+        if len(_COVER_CACHE) > 16:
+            _COVER_CACHE.clear()
+        _COVER_CACHE[id(arm)] = (arm, out)
+        return out
     return {lf.link: lf.segment for lf in fit.links}
 
 
@@ -581,8 +607,8 @@ def validate(system, *, samples: int | None = None, q_left=None, q_right=None,
         ql = ql.reshape(-1, left.n_joints)
         qr = qr.reshape(-1, right.n_joints)
     fl, fr = fits if fits is not None else (None, None)
-    L = _MeshArm(left, _covering(left, fl))
-    R = _MeshArm(right, _covering(right, fr))
+    L = _mesh_arm(left, _covering(left, fl))
+    R = _mesh_arm(right, _covering(right, fr))
     t0 = time.perf_counter()
     dc = np.asarray(system.min_distance(ql, qr).clearance, dtype=np.float64).reshape(-1)
     Pl = L.poses(np.asarray(system.base_left), ql)

@@ -127,19 +127,6 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     from dualarm.cli import CLIError, load_system_arg
     from dualarm.geometry import format_validation, scatter_plot, validate
 
-    cfg = load_system_arg(args.config, preset=args.preset)
-    system = cfg.system
-    if args.urdf:
-        if not (args.base_link and args.tip_link):
-            raise CLIError("--urdf needs --base-link and --tip-link")
-        left, right = _load_arms(args)
-        try:
-            system = system.replace(left=left, right=right)
-        except ValueError as exc:
-            raise CLIError(str(exc)) from exc
-    elif not (system.left.links and system.right.links):
-        raise CLIError("the config's arms have no collision meshes (DH arms): pass --urdf "
-                       "URDF --base-link L --tip-link L")
     kw: dict = {}
     if args.log:
         from dualarm.logs import LogFormatError, read_log
@@ -154,6 +141,19 @@ def _cmd_validate(args: argparse.Namespace) -> int:
         if n < 1:
             raise CLIError(f"--samples must be >= 1, got {n}")
         kw = {"samples": n, "seed": args.seed}
+    cfg = load_system_arg(args.config, preset=args.preset)
+    system = cfg.system
+    if args.urdf:
+        if not (args.base_link and args.tip_link):
+            raise CLIError("--urdf needs --base-link and --tip-link")
+        left, right = _load_arms(args)
+        try:
+            system = system.replace(left=left, right=right)
+        except ValueError as exc:
+            raise CLIError(str(exc)) from exc
+    elif not (system.left.links and system.right.links):
+        raise CLIError("the config's arms have no collision meshes (DH arms): pass --urdf "
+                       "URDF --base-link L --tip-link L")
     try:
         rep = validate(system, **kw)
     except ValueError as exc:
