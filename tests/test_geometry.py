@@ -56,7 +56,7 @@ def random_q(arm: Arm, rng, k: int) -> np.ndarray:
 
 
 def worst_excess(arm: Arm, fit, q: np.ndarray) -> float:
-    """max over configurations, links and ALL mesh vertices of (distance to the covering
+    """max over configurations, links and mesh hull vertices of (distance to the covering
     segment - its radius), from the arm's own forward kinematics (not the fit's frames)."""
     kp = arm.key_points(q)  # (k, 5, 3)
     poses = arm.link_poses(q)  # (k, L, 4, 4)
@@ -67,7 +67,10 @@ def worst_excess(arm: Arm, fit, q: np.ndarray) -> float:
             assert not any(len(v) for v, _f in link.meshes)
             continue
         s = by_name[link.name].segment
+        # the capsule is convex: it holds the mesh iff it holds the hull's vertices (trimesh)
         v = np.concatenate([m[0] for m in link.meshes])
+        if len(v) > 4:
+            v = trimesh.convex.convex_hull(v).vertices
         w = np.einsum("kij,vj->kvi", poses[:, li, :3, :3], v) + poses[:, li, None, :3, 3]
         d = point_segment_distance(w, kp[:, None, s], kp[:, None, s + 1])
         worst = max(worst, float((d - fit.radii[s]).max()))
@@ -256,7 +259,9 @@ def test_fit_system_pairs_and_base_clearance():
     assert np.array_equal(fit.left.radii, fit.right.radii)
     assert np.array_equal(fit.system.radii, [fit.left.radii, fit.right.radii])
     assert fit.system.pairs == DualArmSystem.paper(pairs="all").pairs
-    assert not fit.base_overlap and fit.base_clearance > 0
+    # on the paper mounting the bases are 0.236 m apart: the AB capsules (r = 0.150 m, the
+    # base link) overlap, which fit reports
+    assert fit.base_overlap and fit.base_clearance == pytest.approx(0.236 - 0.300, abs=0.002)
     # the AB-A'B' clearance is constant: check it at random configurations
     from dualarm.distance import segment_distance
 

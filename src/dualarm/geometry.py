@@ -369,7 +369,16 @@ def fit_system(left: Arm, right: Arm | None = None, *, template=None,
         right = replace(left, name="right")
     template = template if template is not None else DualArmSystem.paper()
     fl = fit_radii(left, step=step, epsilon=epsilon)
-    fr = fit_radii(right, step=step, epsilon=epsilon)
+    same = (left.kind == "urdf" and right.kind == "urdf"
+            and {k: v for k, v in left.source.items() if k != "name"}
+            == {k: v for k, v in right.source.items() if k != "name"}
+            and np.array_equal(left.tool, right.tool))
+    if same:  # the same chain from the same file: the same fit
+        from dataclasses import replace as _replace
+
+        fr = _replace(fl, arm=right.name)
+    else:
+        fr = fit_radii(right, step=step, epsilon=epsilon)
     from dualarm.distance import segment_distance
 
     kl = segment_frames(left)[0]

@@ -35,8 +35,6 @@ def register(subparsers) -> None:
     f.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     f.add_argument("--step-deg", type=float, default=0.25, metavar="DEG",
                    help="joint sampling step for links that turn about a joint (0.25)")
-    f.add_argument("--allow-base-overlap", action="store_true",
-                   help="write the file even if the AB and A'B' capsules overlap")
     f.set_defaults(func=_cmd_fit)
 
     v = subparsers.add_parser(
@@ -102,10 +100,11 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise CLIError(str(exc)) from exc
     print(format_fit_table(fit))
-    if fit.base_overlap and not args.allow_base_overlap:
-        raise CLIError(f"the AB and A'B' capsules overlap (clearance "
-                       f"{fit.base_clearance:.4f} m): the bases are mounted too close for "
-                       "these radii; nothing written (--allow-base-overlap to write anyway)")
+    if fit.base_overlap:
+        print(f"dualarm fit: WARNING: the AB and A'B' capsules overlap (clearance "
+              f"{fit.base_clearance:.4f} m): the base and shoulder links are not proven apart "
+              "by the capsules (that pair is not monitored; `dualarm validate` reports their "
+              "mesh distance)", file=sys.stderr)
     text = config_to_toml(Config(system=fit.system, sections=cfg.sections,
                                  monitor=cfg.monitor, service=cfg.service, sim=cfg.sim))
     text = text.replace("# dualarm system description",
