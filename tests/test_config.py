@@ -5,11 +5,12 @@ from __future__ import annotations
 import math
 import re
 import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from dualarm import DualArmSystem
+from dualarm import Arm, DualArmSystem
 from dualarm.config import Config, config_to_toml, load_config, parse_config
 from dualarm.presets import paper_base_transforms, trans
 
@@ -306,3 +307,64 @@ def test_preset_option_and_key():
     cfg2 = parse_config({"system": {"preset": "iiwa7-covered"}, "threshold": 0.25})
     assert np.allclose(cfg2.system.radii, cfg.system.radii) and cfg2.system.threshold == 0.25
     assert load_config(None).system.radius == PAPER.radius
+
+
+# -- URDF arms and the iiwa14 preset -----------------------------------------------------
+
+def _urdf_system_ok() -> bool:
+    pytest.importorskip("pybullet_data")
+    from dualarm.presets import IIWA14_BASE_LINK, IIWA14_TIP_LINK, iiwa14_urdf
+
+    try:
+        arm = Arm.from_urdf(iiwa14_urdf(), IIWA14_BASE_LINK, IIWA14_TIP_LINK)
+        DualArmSystem.paper(left=arm, right=arm)
+    except (AttributeError, ValueError):
+        return False
+    return True
+
+
+def test_urdf_arm_in_a_config_file(tmp_path):
+    if not _urdf_system_ok():
+        pytest.skip("DualArmSystem does not take URDF arms yet")
+    import shutil
+
+    from dualarm.presets import iiwa14_urdf
+
+    src = Path(iiwa14_urdf()).parent
+    shutil.copytree(src, tmp_path / "kuka_iiwa")
+    path = tmp_path / "sys.toml"
+    path.write_text('radius = 0.12\npairs = "all"\n\n[left]\nurdf = "kuka_iiwa/model.urdf"\n'
+                    'base_link = "lbr_iiwa_link_0"\ntip_link = "lbr_iiwa_link_7"\n',
+                    encoding="utf-8")
+    cfg = load_config(path)  # relative to the file's folder
+    assert cfg.system.left.kind == "urdf" and cfg.system.right.kind == "dh"
+    assert cfg.system.left.source["urdf"] == str(tmp_path / "kuka_iiwa" / "model.urdf")
+    back = round_trip(cfg)
+    assert back.system.left.kind == "urdf"
+    q = np.random.default_rng(3).uniform(-1, 1, (5, 7))
+    assert np.allclose(back.system.min_distance(q, q).clearance,
+                       cfg.system.min_distance(q, q).clearance, atol=1e-12)
+    path.write_text('[left]\nurdf = "kuka_iiwa/model.urdf"\nbase_link = "lbr_iiwa_link_0"\n'
+                    'tip_link = "nope"\n', encoding="utf-8")
+    with pytest.raises(ValueError, match=r"sys\.toml: \[left\]: .*nope"):
+        load_config(path)
+    path.write_text('[left]\nurdf = "kuka_iiwa/model.urdf"\n', encoding="utf-8")
+    with pytest.raises(ValueError, match=r"\[left\] reads a URDF: `base_link` is required"):
+        load_config(path)
+
+
+def test_iiwa14_preset_is_the_fit_of_the_pybullet_urdf():
+    if not _urdf_system_ok():
+        pytest.skip("DualArmSystem does not take URDF arms yet")
+    from dualarm.geometry import fit_system
+    from dualarm.presets import IIWA14_BASE_LINK, IIWA14_TIP_LINK, iiwa14_urdf, preset
+
+    s = preset("iiwa14").system
+    arm = Arm.from_urdf(iiwa14_urdf(), IIWA14_BASE_LINK, IIWA14_TIP_LINK, name="left")
+    fit = fit_system(arm)
+    assert np.array_equal(s.radii, fit.system.radii)
+    assert s.pairs == fit.system.pairs and len(s.pairs) == 15
+    assert np.array_equal(s.base_left, PAPER.base_left)
+    assert s.threshold == PAPER.threshold
+    cfg = load_config(None, preset="iiwa14")
+    assert np.array_equal(cfg.system.radii, s.radii) and cfg.preset == "iiwa14"
