@@ -34,21 +34,30 @@ def iiwa14(name: str = "left") -> Arm:
     return Arm.from_urdf(IIWA, "lbr_iiwa_link_0", "lbr_iiwa_link_7", name=name)
 
 
+#: key points at link origins on the joint axes: every segment is fixed in some frame
+PANDA_KEYS = ("panda_link0", "panda_link2", "panda_link4", "panda_link5", "panda_link8")
+
+
 @functools.cache
-def panda(name: str = "left") -> Arm:
+def panda(name: str = "left", keys: bool = False) -> Arm:
     return Arm.from_urdf(PANDA, "panda_link0", "panda_link8", name=name,
+                         key_links=PANDA_KEYS if keys else None,
                          package_dirs=(os.path.join(DATA, "franka_panda"),))
+
+
+def make(which: str, name: str) -> Arm:
+    return {"iiwa14": iiwa14, "panda": panda,
+            "panda-keys": functools.partial(panda, keys=True)}[which](name)
 
 
 @functools.cache
 def fitted_arm(which: str):
-    return fit_radii({"iiwa14": iiwa14, "panda": panda}[which]("left"))
+    return fit_radii(make(which, "left"))
 
 
 @functools.cache
 def fitted(which: str):
-    make = {"iiwa14": iiwa14, "panda": panda}[which]
-    return fit_system(make("left"), make("right"))
+    return fit_system(make(which, "left"), make(which, "right"))
 
 
 def random_q(arm: Arm, rng, k: int) -> np.ndarray:
@@ -212,10 +221,10 @@ def test_fit_needs_meshes():
 
 # -- third-party robots: pybullet_data LBR iiwa 14 and Franka Panda -----------------------
 
-@pytest.mark.parametrize("which", ["iiwa14", "panda"])
+@pytest.mark.parametrize("which", ["iiwa14", "panda", "panda-keys"])
 def test_fit_contains_every_vertex_on_random_configurations(which):
     fit = fitted_arm(which)
-    arm = iiwa14() if which == "iiwa14" else panda()
+    arm = make(which, "left")
     q = random_q(arm, np.random.default_rng(2), 500)
     worst = worst_excess(arm, fit, q)
     assert worst <= 0.0
@@ -272,8 +281,15 @@ def test_fit_system_pairs_and_base_clearance():
                        atol=1e-12)
 
 
+def test_panda_key_links_tighten_the_fit():
+    loose, tight = fitted_arm("panda"), fitted_arm("panda-keys")
+    assert loose.radii[2] == 0.0  # default key points: CD is fixed in no frame
+    assert tight.radii.max() < 0.16 < loose.radii.max()
+    assert any(lf.how.startswith("turns about joint") for lf in tight.links)
+
+
 @needs_kernel
-@pytest.mark.parametrize("which", ["iiwa14", "panda"])
+@pytest.mark.parametrize("which", ["iiwa14", "panda-keys"])
 def test_validate_fitted_model_never_over_estimates(which):
     from dualarm.geometry import validate
 
@@ -385,3 +401,26 @@ def test_cli_bad_input_one_line_exit_2(tmp_path, capsys, argv, match):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and match in err and "Traceback" not in err
+
+
+@needs_kernel
+def test_cli_validate_on_a_log(tmp_path, capsys):
+    from dualarm.cli import main
+    from dualarm.config import Config, config_to_toml
+    from dualarm.logs import Q_LEFT, Q_RIGHT
+
+    fit = fitted("iiwa14")
+    cfg = tmp_path / "sys.toml"
+    cfg.write_text(config_to_toml(Config(system=fit.system)), encoding="utf-8")
+    rng = np.random.default_rng(7)
+    q = np.hstack([random_q(iiwa14(), rng, 4), random_q(iiwa14(), rng, 4)])
+    log = tmp_path / "log.csv"
+    rows = [",".join(["t", *Q_LEFT, *Q_RIGHT])]
+    rows += [",".join([f"{0.001 * k:.3f}"] + [f"{v:.9f}" for v in q[k]]) for k in range(4)]
+    log.write_text("\n".join(rows) + "\n", encoding="utf-8")
+    out = tmp_path / "val"
+    assert main(["validate", "--config", str(cfg), "--log", str(log), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "configurations: 4" in text and "dc > true distance: 0 (0.00 %)" in text
+    assert (out / "validate.png").stat().st_size > 1000
+    assert "CONSERVATIVE" in (out / "validate.md").read_text()

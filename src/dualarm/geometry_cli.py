@@ -62,6 +62,9 @@ def _chain_args(p, *, required: bool) -> None:
     p.add_argument("--tip-link", required=required, metavar="L", help="last link of the chain")
     p.add_argument("--package-dir", action="append", default=[], metavar="DIR",
                    help="where package:// mesh paths are looked up (repeatable)")
+    p.add_argument("--key-links", metavar="A,B,C,D,E",
+                   help="5 link names: key points A..E at those links' origins (default: "
+                        "where consecutive joint axes meet, docs/model.md)")
 
 
 def _load_arms(args):
@@ -73,10 +76,17 @@ def _load_arms(args):
         import yourdfpy  # noqa: F401
     except ImportError:
         raise CLIError('reading URDF files needs pip install "dualarm[urdf]"') from None
+    key_links = None
+    if args.key_links:
+        key_links = [k.strip() for k in args.key_links.split(",")]
+        if len(key_links) != 5 or not all(key_links):
+            raise CLIError(f"--key-links needs 5 comma-separated link names, got "
+                           f"{args.key_links!r}")
     arms = []
     for side in ("left", "right"):
         try:
             arms.append(Arm.from_urdf(args.urdf, args.base_link, args.tip_link,
+                                      key_links=key_links,
                                       package_dirs=tuple(args.package_dir), name=side))
         except (ValueError, OSError) as exc:
             raise CLIError(str(exc)) from exc
