@@ -311,21 +311,8 @@ def test_preset_option_and_key():
 
 # -- URDF arms and the iiwa14 preset -----------------------------------------------------
 
-def _urdf_system_ok() -> bool:
-    pytest.importorskip("pybullet_data")
-    from dualarm.presets import IIWA14_BASE_LINK, IIWA14_TIP_LINK, iiwa14_urdf
-
-    try:
-        arm = Arm.from_urdf(iiwa14_urdf(), IIWA14_BASE_LINK, IIWA14_TIP_LINK)
-        DualArmSystem.paper(left=arm, right=arm)
-    except (AttributeError, ValueError):
-        return False
-    return True
-
-
 def test_urdf_arm_in_a_config_file(tmp_path):
-    if not _urdf_system_ok():
-        pytest.skip("DualArmSystem does not take URDF arms yet")
+    pytest.importorskip("pybullet_data")
     import shutil
 
     from dualarm.presets import iiwa14_urdf
@@ -354,8 +341,7 @@ def test_urdf_arm_in_a_config_file(tmp_path):
 
 
 def test_iiwa14_preset_is_the_fit_of_the_pybullet_urdf():
-    if not _urdf_system_ok():
-        pytest.skip("DualArmSystem does not take URDF arms yet")
+    pytest.importorskip("pybullet_data")
     from dualarm.geometry import fit_system
     from dualarm.presets import IIWA14_BASE_LINK, IIWA14_TIP_LINK, iiwa14_urdf, preset
 

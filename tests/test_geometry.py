@@ -250,19 +250,6 @@ def test_iiwa14_fit_values():
 coal = pytest.importorskip("coal")
 
 
-def _urdf_system_ok() -> bool:
-    try:
-        DualArmSystem.paper(left=iiwa14("left"), right=iiwa14("right"))
-    except (AttributeError, ValueError):
-        return False
-    return True
-
-
-needs_kernel = pytest.mark.skipif(not _urdf_system_ok(),
-                                  reason="DualArmSystem does not take URDF arms yet")
-
-
-@needs_kernel
 def test_fit_system_pairs_and_base_clearance():
     fit = fitted("iiwa14")
     assert np.array_equal(fit.left.radii, fit.right.radii)
@@ -288,7 +275,6 @@ def test_panda_key_links_tighten_the_fit():
     assert any(lf.how.startswith("turns about joint") for lf in tight.links)
 
 
-@needs_kernel
 @pytest.mark.parametrize("which", ["iiwa14", "panda-keys"])
 def test_validate_fitted_model_never_over_estimates(which):
     from dualarm.geometry import validate
@@ -299,7 +285,6 @@ def test_validate_fitted_model_never_over_estimates(which):
     assert np.all(rep.dc <= rep.true + 1e-9)
 
 
-@needs_kernel
 def test_paper_radius_fails_on_iiwa14_meshes():
     from dualarm.geometry import validate
 
@@ -309,7 +294,6 @@ def test_paper_radius_fails_on_iiwa14_meshes():
     assert rep.over > 0 and rep.worst_over > 0.01
 
 
-@needs_kernel
 def test_true_distance_matches_brute_force_coal():
     """The pruned minimum equals the minimum of coal.distance over every link pair."""
     from dualarm.geometry import _covering, _mesh_arm, _set, _true_distance
@@ -336,7 +320,6 @@ def test_true_distance_matches_brute_force_coal():
         assert got[1] == pytest.approx(want[True], abs=2e-6)
 
 
-@needs_kernel
 def test_property_dc_never_exceeds_the_mesh_distance():
     hypothesis = pytest.importorskip("hypothesis")
     from hypothesis import given, settings
@@ -363,7 +346,6 @@ def test_property_dc_never_exceeds_the_mesh_distance():
 
 # -- CLI --------------------------------------------------------------------------------
 
-@needs_kernel
 def test_cli_fit_writes_a_config_that_loads(tmp_path, capsys):
     from dualarm.cli import main
     from dualarm.config import load_config
@@ -403,7 +385,6 @@ def test_cli_bad_input_one_line_exit_2(tmp_path, capsys, argv, match):
     assert err.count("\n") == 1 and match in err and "Traceback" not in err
 
 
-@needs_kernel
 def test_cli_validate_on_a_log(tmp_path, capsys):
     from dualarm.cli import main
     from dualarm.config import Config, config_to_toml
