@@ -57,6 +57,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Collection
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -108,28 +109,18 @@ class Key:
     finite: bool = True
 
 
-class _Allow:
-    """The ``allow_out_of_range`` list of a file."""
-
-    def __init__(self, names=()):
-        self.names = frozenset(names)
-
-    def __contains__(self, name: str) -> bool:
-        return name in self.names
-
-
 def _where(source: str, where: str) -> str:
     return f"{source}: {where}"
 
 
 def check_value(value, key: Key, where: str, *, source: str = "config",
-                allow: _Allow | None = None):
+                allow: Collection[str] = ()):
     """Check one value against ``key``; return it converted (float, int, bool or str).
 
-    ``where`` names it in messages (``"[service] timeout"``). Raises ValueError, one line,
+    ``where`` names it in messages (``"[service] timeout"``); ``allow``: the names of
+    ``allow_out_of_range`` (plausibility bounds waived). Raises ValueError, one line,
     starting with ``source``.
     """
-    allow = allow if allow is not None else _Allow()
     loc = _where(source, where)
     if key.kind in ("number", "int"):
         if isinstance(value, bool) or not isinstance(value, (int, float, np.integer,
@@ -232,7 +223,7 @@ _SETTINGS = {"monitor": MonitorSettings, "service": ServiceSettings, "sim": SimS
 
 
 def build_settings(cls, table, *, section: str, source: str = "config",
-                   allow: _Allow | None = None):
+                   allow: Collection[str] = ()):
     """Build the frozen settings dataclass ``cls`` from a config table, every value checked
     by :func:`check_value` (unknown keys rejected, defaults filled in)."""
     if not isinstance(table, dict):
@@ -275,7 +266,7 @@ def _unknown(keys, allowed, where: str, source: str) -> None:
 
 
 def _numbers(value, where: str, source: str, *, unit: str = "", lo=None, hi=None,
-             allow: _Allow | None = None, finite: bool = True) -> np.ndarray:
+             allow: Collection[str] = (), finite: bool = True) -> np.ndarray:
     """A number or a (nested) list of numbers, each checked by :func:`check_value`."""
     key = Key(unit=unit, lo=lo, hi=hi, finite=finite)
     if isinstance(value, (list, tuple)):
@@ -302,7 +293,7 @@ def _tool(table: dict, base_tool, name: str, source: str, allow) -> np.ndarray:
     return base_tool
 
 
-def _check_arm_length(arm: Arm, name: str, source: str, allow: _Allow) -> None:
+def _check_arm_length(arm: Arm, name: str, source: str, allow: Collection[str]) -> None:
     """Reject an arm whose chain is longer than MAX_ARM_LENGTH (millimetres for metres)."""
     if hasattr(arm, "origins"):
         offsets = float(np.sum(np.linalg.norm(np.asarray(arm.origins)[:, :3, 3], axis=1)))
@@ -359,7 +350,7 @@ def _arm_from_urdf(table: dict, name: str, source: str, allow,
     return arm
 
 
-def _arm_from_table(table: dict, base: Arm, name: str, source: str, allow: _Allow) -> Arm:
+def _arm_from_table(table: dict, base: Arm, name: str, source: str, allow: Collection[str]) -> Arm:
     _unknown(table, _ARM_KEYS, f"[{name}]", source)
 
     def get(key, default, deg=False, unit="m"):
@@ -384,7 +375,7 @@ def _arm_from_table(table: dict, base: Arm, name: str, source: str, allow: _Allo
     return arm
 
 
-def _check_mount(T: np.ndarray, name: str, source: str, allow: _Allow) -> None:
+def _check_mount(T: np.ndarray, name: str, source: str, allow: Collection[str]) -> None:
     off = float(np.linalg.norm(np.asarray(T)[:3, 3]))
     if off > MAX_MOUNT_OFFSET and "mounting" not in allow and name not in allow:
         raise ValueError(
@@ -408,7 +399,7 @@ def parse_config(data: dict, *, source: str = "config",
     if not isinstance(allow_list, list) or not all(isinstance(a, str) for a in allow_list):
         raise ValueError(f"{source}: allow_out_of_range must be a list of key names, got "
                          f"{_show(allow_list)}")
-    allow = _Allow(allow_list)
+    allow = frozenset(allow_list)
     sys_table = data.get("system", {})
     if not isinstance(sys_table, dict):
         raise ValueError(f"{source}: [system] must be a table, got {_show(sys_table)}")

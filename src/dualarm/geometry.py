@@ -527,7 +527,7 @@ def _covering(arm: Arm, fit: FitResult | None) -> dict[str, int]:
         if hit is not None and hit[0] is arm:
             return hit[1]
         try:
-            fit = fit_radii(arm, step=math.radians(2.0))
+            fit = fit_radii(arm)  # the default step: the assignment `dualarm fit` makes
         except ValueError:
             return {}
         out = {lf.link: lf.segment for lf in fit.links}
