@@ -12,6 +12,7 @@ from dualarm.cli import main
 from dualarm.logs import LogWriter
 from dualarm.service import Client, MonitorServer
 from dualarm.service import loadtest as LT
+from dualarm.service import protocol as P
 from dualarm.service.feed import feed, load_feed
 from dualarm.system import DualArmSystem
 
@@ -39,8 +40,9 @@ def test_load_feed_reads_one_arm(tmp_path):
 
 def test_two_feeds_against_a_server(tmp_path):
     _write_log(tmp_path / "run.csv")
+    keys = P.generate_keys()
     srv = MonitorServer(SYSTEM, listen=("127.0.0.1", 0), timeout=0.5,
-                        status_interval=None)
+                        status_interval=None, keys=keys)
     th = threading.Thread(target=srv.serve, daemon=True)
     th.start()
     try:
@@ -48,7 +50,7 @@ def test_two_feeds_against_a_server(tmp_path):
 
         def play(arm):
             t, q = load_feed(tmp_path / "run.csv", arm)
-            with Client(arm, srv.address) as c:
+            with Client(arm, srv.address, key=keys) as c:
                 out[arm] = feed(c, t, q, rate=400.0, status_interval=None)
 
         ths = [threading.Thread(target=play, args=(a,)) for a in ("left", "right")]
@@ -68,8 +70,14 @@ def test_two_feeds_against_a_server(tmp_path):
 
 @pytest.mark.parametrize("argv, msg", [
     (["monitor", "--listen", "nonsense"], "HOST:PORT"),
-    (["monitor", "--listen", "0.0.0.0:0"], "allow-remote"),
-    (["feed", "--arm", "left", "--from", "/nonexistent/x.csv"], "cannot read log"),
+    (["monitor", "--listen", "0.0.0.0:0", "--protocol", "1"], "allow-remote"),
+    (["monitor", "--listen", "0.0.0.0:0", "--protocol", "1", "--allow-remote"],
+     "--allow-remote needs --key-file"),
+    (["monitor"], "needs --key-file"),
+    (["feed", "--arm", "left", "--from", "x.csv", "--key-file", "/nonexistent/k"],
+     "cannot read the key file"),
+    (["feed", "--arm", "left", "--from", "/nonexistent/x.csv", "--protocol", "1"],
+     "cannot read log"),
 ])
 def test_cli_errors_are_one_line_exit_2(argv, msg, capsys):
     assert main(argv) == 2
@@ -93,6 +101,7 @@ def test_fault_scenarios_count_what_was_injected():
     m = res["malformed"]["server"]["drops"]
     assert m["nonfinite"] == 20 and m["limit"] == 10 and m["type"] == 20 and m["arm"] == 10
     assert m["version"] == 10 and m["short"] == 10 and m["long"] == 10 and m["flags"] == 10
+    assert m["tag"] == 10  # protocol 2: the datagram with a wrong key's tag
     rs = res["restart"]["server"]
     assert rs["restarts"]["left"] == 1 and rs["drops"]["old_epoch"] == 5
     assert rs["drops"]["old"] == 1

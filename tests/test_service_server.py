@@ -27,6 +27,7 @@ from dualarm.service import protocol as P
 from dualarm.system import DualArmSystem
 
 SYSTEM = DualArmSystem.paper()
+KEYS = P.generate_keys()
 TIMEOUT = 0.2   # s, watchdog of the servers in these tests
 K_STIFF = 3000.0
 Q0 = np.zeros(7)
@@ -34,6 +35,8 @@ Q0 = np.zeros(7)
 
 @contextlib.contextmanager
 def running(tmp_path, **kw):
+    if kw.get("protocol") != 1:
+        kw.setdefault("keys", KEYS)
     srv = MonitorServer(SYSTEM, listen=("127.0.0.1", 0), timeout=kw.pop("timeout", TIMEOUT),
                         log=tmp_path / "service.csv", status_interval=None, **kw)
     th = threading.Thread(target=srv.serve, daemon=True)
@@ -89,8 +92,8 @@ def assert_fail_safe(cmd: P.StateCommand, fault: str) -> None:
 
 
 def test_normal_cycle_answers_both_arms(tmp_path):
-    with running(tmp_path) as srv, Client("left", srv.address) as L, \
-            Client("right", srv.address) as R:
+    with running(tmp_path) as srv, Client("left", srv.address, key=KEYS) as L, \
+            Client("right", srv.address, key=KEYS) as R:
         s1 = L.send_joint_state(Q0)
         first = recv_until(L, lambda m: True)[-1]
         assert_fail_safe(first, "missing_right")  # the partner never connected
@@ -109,7 +112,7 @@ def test_normal_cycle_answers_both_arms(tmp_path):
 
 
 def test_never_connected_arm_is_missing_and_fail_safe(tmp_path):
-    with running(tmp_path) as srv, Client("right", srv.address) as R:
+    with running(tmp_path) as srv, Client("right", srv.address, key=KEYS) as R:
         for _ in range(5):
             R.send_joint_state(Q0)
         got = recv_until(R, lambda m: m.seq_right == 5)
@@ -120,8 +123,8 @@ def test_never_connected_arm_is_missing_and_fail_safe(tmp_path):
 
 
 def test_watchdog_stale_arm_fault_and_recovery(tmp_path):
-    with running(tmp_path) as srv, Client("left", srv.address) as L, \
-            Client("right", srv.address) as R:
+    with running(tmp_path) as srv, Client("left", srv.address, key=KEYS) as L, \
+            Client("right", srv.address, key=KEYS) as R:
         exchange(L, R, 3)
         drain(L)
         drain(R)
@@ -147,7 +150,8 @@ def test_watchdog_stale_arm_fault_and_recovery(tmp_path):
 
 
 def test_watchdog_stops_after_idle(tmp_path):
-    with running(tmp_path, timeout=0.02, idle=0.2) as srv, Client("left", srv.address) as L:
+    with running(tmp_path, timeout=0.02, idle=0.2) as srv, \
+            Client("left", srv.address, key=KEYS) as L:
         L.send_joint_state(Q0)
         assert wait_for(lambda: srv.ticks_by_trigger["watchdog"] >= 1)
         time.sleep(0.5)
@@ -158,8 +162,9 @@ def test_watchdog_stops_after_idle(tmp_path):
 
 
 def test_every_drop_reason_is_counted_and_changes_nothing(tmp_path):
+    # protocol 1: the datagrams of test_service_protocol (v2: test_service_auth.py)
     bad = _bad_datagrams()
-    with running(tmp_path) as srv, Client("left", srv.address) as L, \
+    with running(tmp_path, protocol=1) as srv, Client("left", srv.address) as L, \
             Client("right", srv.address) as R:
         exchange(L, R, 2)
         ticks = srv.ticks
@@ -174,6 +179,7 @@ def test_every_drop_reason_is_counted_and_changes_nothing(tmp_path):
         L.send_joint_state(Q0)
         L.send_raw(P.encode_joint_state(arm="left", seq=99, epoch=old_epoch, t=0.0, q=Q0))
         want = {r: 0 for r in P.DROP_REASONS}
+        v2_only = {"tag"}
         for case in bad:
             want[EXPECTED[case]] += 1
         want["duplicate"] += 1
@@ -181,14 +187,15 @@ def test_every_drop_reason_is_counted_and_changes_nothing(tmp_path):
         want["old_epoch"] += 1
         assert wait_for(lambda: srv.receiver.dropped == sum(want.values()))
         assert srv.receiver.drops == want
-        assert set(want) == set(P.DROP_REASONS) and all(want.values())
+        assert set(want) == set(P.DROP_REASONS)
+        assert all(v for k, v in want.items() if k not in v2_only)
         assert srv.ticks == ticks + 1  # only the restart's datagram made a tick
         assert srv.receiver.tracks["left"].restarts == 1
 
 
 def test_restart_of_an_arm(tmp_path):
-    with running(tmp_path) as srv, Client("left", srv.address) as L, \
-            Client("right", srv.address) as R:
+    with running(tmp_path) as srv, Client("left", srv.address, key=KEYS) as L, \
+            Client("right", srv.address, key=KEYS) as R:
         exchange(L, R, 5)
         e0 = L.epoch
         L.restart()
@@ -198,7 +205,7 @@ def test_restart_of_an_arm(tmp_path):
         c = recv_until(L, lambda m: m.seq_left == 1)[-1]
         assert c.state == "safe"  # a restart with a new epoch is fresh data, not a fault
         R.send_joint_state(Q0)
-        L.send_raw(P.encode_joint_state(arm="left", seq=6, epoch=e0, t=0.0, q=Q0))
+        L.send_raw(P.encode_joint_state(arm="left", seq=6, epoch=e0, t=0.0, q=Q0, key=KEYS))
         assert wait_for(lambda: srv.receiver.drops["old_epoch"] == 1)
         summ = srv.summary()
         assert summ["restarts"] == {"left": 1, "right": 0}
@@ -206,8 +213,8 @@ def test_restart_of_an_arm(tmp_path):
 
 
 def test_log_has_every_tick(tmp_path):
-    with running(tmp_path) as srv, Client("left", srv.address) as L, \
-            Client("right", srv.address) as R:
+    with running(tmp_path) as srv, Client("left", srv.address, key=KEYS) as L, \
+            Client("right", srv.address, key=KEYS) as R:
         exchange(L, R, 150)
         assert wait_for(lambda: srv.ticks_by_trigger["watchdog"] >= 2)
         srv.stop()
@@ -231,25 +238,33 @@ def test_log_has_every_tick(tmp_path):
 
 def test_bind_elsewhere_needs_explicit_choice():
     with pytest.raises(ValueError, match="allow_remote"):
-        MonitorServer(SYSTEM, listen=("0.0.0.0", 0))
+        MonitorServer(SYSTEM, listen=("0.0.0.0", 0), keys=KEYS)
+    with pytest.raises(ValueError, match="allow_remote needs keys"):
+        MonitorServer(SYSTEM, listen=("0.0.0.0", 0), protocol=1, allow_remote=True)
+    with pytest.raises(ValueError, match="protocol 2 needs"):
+        MonitorServer(SYSTEM, listen=("127.0.0.1", 0))
     with pytest.raises(ValueError, match="`timeout`"):
-        MonitorServer(SYSTEM, listen=("127.0.0.1", 0), timeout=0)
+        MonitorServer(SYSTEM, listen=("127.0.0.1", 0), timeout=0, keys=KEYS)
 
 
 def test_cli_monitor_sigint_flushes_the_log(tmp_path):
     log = tmp_path / "cli.csv"
     stats = tmp_path / "stats.json"
+    keyfile = tmp_path / "keys"
+    P.write_keys(keyfile, KEYS)
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen(
         [sys.executable, "-m", "dualarm.cli", "monitor", "--listen", "127.0.0.1:0",
-         "--log", str(log), "--stats-json", str(stats), "--timeout", "0.2", "--quiet"],
+         "--log", str(log), "--stats-json", str(stats), "--timeout", "0.2", "--quiet",
+         "--key-file", str(keyfile)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         r, _, _ = select.select((proc.stdout,), (), (), 60)
         assert r, "server did not start"
         line = proc.stdout.readline()
         host, port = line.split("listening on ")[1].split()[0].rsplit(":", 1)
-        with Client("left", (host, int(port))) as L, Client("right", (host, int(port))) as R:
+        with Client("left", (host, int(port)), key=KEYS) as L, \
+                Client("right", (host, int(port)), key=KEYS) as R:
             exchange(L, R, 100)
         proc.send_signal(signal.SIGINT)
         proc.wait(60)
@@ -272,7 +287,7 @@ def test_full_log_queue_is_counted_and_loud_never_silent(tmp_path, monkeypatch, 
     import dualarm.service.server as S
 
     srv = MonitorServer(SYSTEM, listen=("127.0.0.1", 0), log=tmp_path / "q.csv",
-                        log_queue=3, status_interval=None)
+                        log_queue=3, status_interval=None, keys=KEYS)
     try:
         sink = srv._sink
         real_write = os.write
@@ -298,8 +313,9 @@ def test_full_log_queue_is_counted_and_loud_never_silent(tmp_path, monkeypatch, 
 
 def test_a_flood_of_bad_datagrams_does_not_starve_the_watchdog(tmp_path):
     rng = np.random.default_rng(11)
-    with running(tmp_path, timeout=0.02) as srv, Client("left", srv.address) as L, \
-            Client("right", srv.address) as R, Client("left", srv.address) as junk:
+    with running(tmp_path, timeout=0.02) as srv, Client("left", srv.address, key=KEYS) as L, \
+            Client("right", srv.address, key=KEYS) as R, \
+            Client("left", srv.address, key=KEYS) as junk:
         exchange(L, R, 3)
         w0 = srv.ticks_by_trigger["watchdog"]
         # both arms silent, garbage arriving faster than the watchdog timeout

@@ -190,11 +190,19 @@ def _num(v: float, col: str) -> str:
 
 
 class LogWriter:
-    """Append rows to a CSV log as they happen (simulation, service).
+    """Append rows to a new CSV log as they happen (simulation, service).
 
-    Use as a context manager. Each :meth:`append` writes one row; the file is flushed on
-    :meth:`flush` and :meth:`close`. Non-finite numbers are written as empty fields.
+    Use as a context manager. Each :meth:`append` formats one row into a buffer; the rows
+    reach the file on :meth:`flush` (also by itself every 256 KiB) and :meth:`close`.
+    Non-finite numbers are written as empty fields.
+
+    Nothing is overwritten and nothing is half written: the file must not exist
+    (FileExistsError), and when a write fails (a full disk) the file is cut back to the
+    end of the last complete row, the rows of that write are counted in :attr:`lost`, and
+    the OSError is raised. ``written + lost + pending == rows`` at any time.
     """
+
+    _AUTO_FLUSH = 1 << 18
 
     def __init__(self, path: str | os.PathLike, *, extra_columns: tuple[str, ...] = ()) -> None:
         self.path = Path(path)
@@ -203,16 +211,34 @@ class LogWriter:
         if clash:
             raise ValueError(f"extra columns {sorted(clash)} clash with the log schema")
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._f = open(self.path, "w", encoding="utf-8", newline="\n")
-        self._f.write(",".join(LOG_COLUMNS + self.extra_columns) + "\n")
+        try:
+            self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        except FileExistsError:
+            raise FileExistsError(f"the log {self.path} exists; a log is never overwritten"
+                                  ) from None
+        self._closed = False
+        self._good = 0           # file size after the last complete write
+        self._buf: list[str] = [",".join(LOG_COLUMNS + self.extra_columns) + "\n"]
+        self._size = len(self._buf[0])
+        self._pending_rows = 0
         self.rows = 0
+        self.written = 0
+        self.lost = 0
+
+    @property
+    def pending(self) -> int:
+        """Rows formatted but not yet written to the file."""
+        return self._pending_rows
 
     def append(self, *, t: float, q_left, q_right, key_left=None, key_right=None,
                force_left: float = math.nan, force_right: float = math.nan,
                d: float = math.nan, dc: float = math.nan, pair=(-1, -1), state: str = "",
                stiffness_left: float = math.nan, stiffness_right: float = math.nan,
                fault: str = "", **extra) -> None:
-        """Write one row. Arrays: q (7,) rad; key points (4, 3) m (B..E) or None."""
+        """Buffer one row. Arrays: q (7,) rad; key points (4, 3) m (B..E) or None.
+
+        May raise OSError from an automatic :meth:`flush` (rows counted in ``lost``).
+        """
         vals = [_num(float(t), "t")]
         for qq, cols in ((q_left, Q_LEFT), (q_right, Q_RIGHT)):
             arr = np.broadcast_to(np.asarray(qq if qq is not None else np.nan, dtype=float),
@@ -232,19 +258,53 @@ class LogWriter:
         if unknown:
             raise ValueError(f"unknown extra column(s) {sorted(unknown)}")
         vals += [_text(extra.get(c, "")) for c in self.extra_columns]
-        self._f.write(",".join(vals) + "\n")
+        line = ",".join(vals) + "\n"
+        self._buf.append(line)
+        self._size += len(line)
+        self._pending_rows += 1
         self.rows += 1
+        if self._size >= self._AUTO_FLUSH:
+            self.flush()
 
     def flush(self) -> None:
-        """Push written rows to the operating system."""
-        self._f.flush()
+        """Write the buffered rows to the operating system, all of them or none.
+
+        Raises OSError (e.g. ENOSPC) after cutting the file back to its last complete row;
+        the rows of this write are then counted in :attr:`lost`.
+        """
+        if not self._buf or self._closed:
+            return
+        data = "".join(self._buf).encode("utf-8")
+        n_rows = self._pending_rows
+        self._buf = []
+        self._size = 0
+        self._pending_rows = 0
+        view = memoryview(data)
+        done = 0
+        try:
+            while done < len(data):
+                done += os.write(self._fd, view[done:])
+        except OSError:
+            self.lost += n_rows
+            try:
+                os.ftruncate(self._fd, self._good)
+                os.lseek(self._fd, self._good, os.SEEK_SET)
+            except OSError:  # pragma: no cover - cannot even truncate
+                pass
+            raise
+        self._good += len(data)
+        self.written += n_rows
 
     def close(self) -> None:
-        """Flush and close (idempotent)."""
-        if not self._f.closed:
-            self._f.flush()
-            os.fsync(self._f.fileno())
-            self._f.close()
+        """Flush, fsync and close (idempotent); the file is closed even if the flush fails."""
+        if self._closed:
+            return
+        try:
+            self.flush()
+            os.fsync(self._fd)
+        finally:
+            self._closed = True
+            os.close(self._fd)
 
     def __enter__(self) -> LogWriter:
         return self

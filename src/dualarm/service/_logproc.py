@@ -6,10 +6,15 @@ so every non-blocking write is all-or-nothing) to this process, which formats th
 :class:`dualarm.logs.LogWriter` in batches (key points computed batched).
 
 Started as ``python -m dualarm.service._logproc``; stdin: an 8-byte length, a pickled
-``(system, path, extra_columns)``, then records until EOF. On EOF it closes (flush + fsync)
-the log and prints ``{"written": n, "failed": m, "error": "..."}`` on stdout. It ignores
-SIGINT/SIGTERM: a Ctrl-C to the process group must not kill it before the parent has sent
-every row; it ends when its stdin closes.
+``(system, path, extra_columns)``, then records until EOF. It creates the log (never over
+an existing file) and prints ``ready`` (or the reason it cannot) on stdout. On EOF it
+closes (flush + fsync) the log and prints ``{"written": n, "failed": m, "error": "..."}``
+on stdout, where ``failed`` counts exactly the rows that are not in the file (a failed
+write is cut back to the last complete row by LogWriter: no partial row). While rows are
+failing it says so on stderr (the 1st, 2nd, 4th, ... failure and at most once a second).
+It ignores SIGINT/SIGTERM: a Ctrl-C to the process group must not kill it before the
+parent has sent every row; it ends when its stdin closes. A parent killed with SIGKILL
+closes the pipes; the report then has no reader and is dropped quietly (no traceback).
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ import pickle
 import signal
 import struct
 import sys
+import time
 
 import numpy as np
 
@@ -35,12 +41,23 @@ def _fmt(x: float) -> str:
     return "" if not math.isfinite(x) else f"{x:.6f}"
 
 
+def _say(stream, text: str) -> None:
+    """Print, ignoring a reader that has gone away (the parent was killed)."""
+    try:
+        print(text, file=stream, flush=True)
+    except (BrokenPipeError, OSError):
+        try:  # no "Exception ignored ... BrokenPipeError" at interpreter exit either
+            os.dup2(os.open(os.devnull, os.O_WRONLY), stream.fileno())
+        except (OSError, ValueError):
+            pass
+
+
 def main() -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     from dualarm.logs import LogWriter
-    from dualarm.monitor import FAULTS, STATES
-    from dualarm.service.protocol import TRIGGERS
+    from dualarm.monitor import FAULTS
+    from dualarm.service.protocol import TRIGGERS, WIRE_STATES
 
     fd = sys.stdin.buffer.fileno()
 
@@ -53,19 +70,41 @@ def main() -> int:
             out += b
         return bytes(out)
 
-    (n,) = _LEN.unpack(read_exact(_LEN.size))
-    system, path, extra = pickle.loads(read_exact(n))
-    written = failed = 0
+    try:
+        (n,) = _LEN.unpack(read_exact(_LEN.size))
+        system, path, extra = pickle.loads(read_exact(n))
+    except EOFError:
+        return 0
     error = ""
+    other_failed = 0   # rows lost before they reached the writer (formatting errors)
     try:
         writer = LogWriter(path, extra_columns=extra)
     except OSError as exc:
-        writer = None
-        error = f"{type(exc).__name__}: {exc}"
+        _say(sys.stdout, f"error: {exc.strerror or exc}" if isinstance(exc, OSError)
+             and exc.strerror else f"error: {exc}")
+        return 0
+    _say(sys.stdout, "ready")
     size = RECORD.size
     buf = b""
+    last_report = 0.0
+    reported = 0
+
+    def report(exc: BaseException) -> None:
+        nonlocal last_report, reported
+        lost = writer.lost + other_failed
+        now = time.monotonic()
+        reported += 1
+        if reported & (reported - 1) == 0 or now - last_report >= 1.0:
+            last_report = now
+            _say(sys.stderr, f"dualarm monitor log writer: WRITE FAILED "
+                             f"({type(exc).__name__}: {exc}); {lost} row(s) NOT logged so "
+                             f"far; log {path}")
+
     while True:
-        chunk = os.read(fd, 1 << 20)
+        try:
+            chunk = os.read(fd, 1 << 20)
+        except OSError:
+            chunk = b""
         if not chunk:
             break
         buf += chunk
@@ -74,52 +113,57 @@ def main() -> int:
             continue
         recs = list(RECORD.iter_unpack(buf[:k]))
         buf = buf[k:]
-        if writer is None:
-            failed += len(recs)
-            continue
-        done = 0
+        m = len(recs)
+        ql = np.empty((m, 7))
+        qr = np.empty((m, 7))
+        for i, r in enumerate(recs):
+            ql[i] = r[2:9]
+            qr[i] = r[9:16]
         try:
-            m = len(recs)
-            ql = np.empty((m, 7))
-            qr = np.empty((m, 7))
-            for i, r in enumerate(recs):
-                ql[i] = r[2:9]
-                qr[i] = r[9:16]
             kl, kr = system.key_points(np.nan_to_num(ql), np.nan_to_num(qr),
                                        check_limits=False)
-            for i, r in enumerate(recs):
-                bits = r[16]
-                hl, hr = bits & 1, bits & 2
-                (d, dc, pl, pr, st, fa, tr, k_l, k_r, sl, sr, el, er, tsl, tsr,
-                 lat) = r[17:]
+        except Exception as exc:  # pragma: no cover - key points of finite angles
+            other_failed += m
+            error = error or f"{type(exc).__name__}: {exc}"
+            report(exc)
+            continue
+        for i, r in enumerate(recs):
+            bits = r[16]
+            hl, hr = bits & 1, bits & 2
+            (d, dc, pl, pr, st, fa, tr, k_l, k_r, sl, sr, el, er, tsl, tsr, lat) = r[17:]
+            try:
                 writer.append(t=r[1], q_left=ql[i] if hl else None,
                               q_right=qr[i] if hr else None,
                               key_left=kl[i, 1:] if hl else None,
                               key_right=kr[i, 1:] if hr else None, d=d, dc=dc, pair=(pl, pr),
-                              state=STATES[st], stiffness_left=k_l, stiffness_right=k_r,
+                              state=WIRE_STATES[st], stiffness_left=k_l, stiffness_right=k_r,
                               fault=FAULTS[fa], tick=r[0], trigger=TRIGGERS[tr],
                               seq_left=sl, seq_right=sr, epoch_left=el if hl else "",
                               epoch_right=er if hr else "", t_sent_left=_fmt(tsl),
                               t_sent_right=_fmt(tsr),
                               latency_us="" if lat < 0 else f"{lat / 1e3:.1f}")
-                written += 1
-                done += 1
-            writer.flush()
-        except Exception as exc:  # disk full etc.: counted and reported, never silent
-            failed += len(recs) - done
-            if not error:
-                error = f"{type(exc).__name__}: {exc}"
-                print(f"dualarm monitor log writer: WRITE FAILED: {error}", file=sys.stderr,
-                      flush=True)
-    if buf:
-        failed += 1
-        error = error or f"{len(buf)} trailing bytes (a partial record)"
-    if writer is not None:
+            except OSError as exc:  # disk full: LogWriter counted the rows of that write
+                error = error or f"{type(exc).__name__}: {exc}"
+                report(exc)
+            except Exception as exc:  # a row that cannot be formatted: that row only
+                other_failed += 1
+                error = error or f"{type(exc).__name__}: {exc}"
+                report(exc)
         try:
-            writer.close()
+            writer.flush()
         except OSError as exc:
             error = error or f"{type(exc).__name__}: {exc}"
-    print(json.dumps({"written": written, "failed": failed, "error": error}), flush=True)
+            report(exc)
+    if buf:
+        other_failed += 1
+        error = error or f"{len(buf)} trailing bytes (a partial record)"
+    try:
+        writer.close()
+    except OSError as exc:
+        error = error or f"{type(exc).__name__}: {exc}"
+    _say(sys.stdout, json.dumps({"written": writer.written,
+                                 "failed": writer.lost + writer.pending + other_failed,
+                                 "error": error}))
     return 0
 
 

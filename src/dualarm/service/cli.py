@@ -1,4 +1,4 @@
-"""``dualarm monitor``, ``dualarm feed`` and ``dualarm loadtest`` (heavy imports in handlers)."""
+"""``dualarm monitor``, ``feed``, ``loadtest`` and ``keygen`` (heavy imports in handlers)."""
 
 from __future__ import annotations
 
@@ -29,6 +29,36 @@ def parse_hostport(text: str, name: str) -> tuple[str, int]:
     if not host or not 0 <= p < 65536:
         raise CLIError(f"{name} expects HOST:PORT with a port in 0..65535, got {text!r}")
     return host, p
+
+
+def jsonable(x):
+    """``x`` with every non-finite float replaced by None (valid JSON, no bare NaN)."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [jsonable(v) for v in x]
+    return x
+
+
+def write_json(path: str, obj) -> None:
+    """Write ``obj`` as strict JSON (NaN/inf as null)."""
+    with open(path, "w", encoding="utf-8") as f:
+        json.dump(jsonable(obj), f, indent=1, allow_nan=False)
+        f.write("\n")
+
+
+def _keys_arg(path: str | None, arms: tuple[str, ...]):
+    from dualarm.cli import CLIError
+    from dualarm.service.protocol import load_keys
+
+    if path is None:
+        return None
+    try:
+        return load_keys(path, arms=arms)
+    except ValueError as exc:
+        raise CLIError(str(exc)) from None
 
 
 def _positive(text: str) -> float:
@@ -69,13 +99,21 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
                        f"{sorted(_SERVICE_KEYS)}")
     listen = args.listen or svc.get("listen") or f"127.0.0.1:{DEFAULT_PORT}"
     host, port = parse_hostport(listen, "--listen")
+    keys = _keys_arg(args.key_file, ("left", "right"))
+    if keys is None and args.protocol != 1:
+        raise CLIError("dualarm monitor needs --key-file FILE (make one with `dualarm keygen "
+                       "--out FILE`), or --protocol 1 for the unauthenticated protocol on "
+                       "loopback")
+    if keys is not None and args.protocol == 1:
+        raise CLIError("--protocol 1 is unauthenticated: it takes no --key-file")
     try:
         mon = dict(cfg.sections.get("monitor", {}))
         if args.policy:
             mon["policy"] = args.policy
         policy = StiffnessPolicy.from_dict(mon)
         srv = MonitorServer(
-            cfg.system, policy, listen=(host, port),
+            cfg.system, policy, listen=(host, port), keys=keys,
+            protocol=args.protocol or 2,
             allow_remote=bool(args.allow_remote or svc.get("allow_remote", False)),
             timeout=float(args.timeout if args.timeout is not None
                           else svc.get("timeout", DEFAULT_TIMEOUT)),
@@ -90,25 +128,26 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
         prio = set_realtime(args.realtime, "dualarm monitor")
         h, p = srv.address
         shown = f"[{h}]:{p}" if ":" in h else f"{h}:{p}"
-        print(f"dualarm monitor: listening on {shown} (timeout {srv.timeout * 1e3:g} ms, "
+        print(f"dualarm monitor: listening on {shown} (protocol {srv.protocol}"
+              f"{', authenticated' if keys is not None else ', NOT authenticated'}, "
+              f"timeout {srv.timeout * 1e3:g} ms, "
               f"policy {policy.kind}, log {args.log or 'none'}, {prio}); Ctrl-C to stop",
               flush=True)
         srv.serve(install_signals=True, duration=args.duration)
     summary = srv.summary()  # after close: the log counts are final
     if args.stats_json:
-        with open(args.stats_json, "w", encoding="utf-8") as f:
-            json.dump(summary, f, indent=1)
-    lat = summary["latency_us"]
+        write_json(args.stats_json, summary)
+    lat = {k: (math.nan if v is None else v) for k, v in summary["latency_us"].items()}
     drops = {k: v for k, v in summary["drops"].items() if v}
     log = summary.get("log")
     print(f"dualarm monitor: stopped after {summary['duration_s']:.1f} s: received "
           f"{summary['received']}, ticks {summary['ticks']}, drops {drops or 0}, faults "
           f"{summary['faults'] or 0}, latency p50 {lat['p50']:.1f} p99 {lat['p99']:.1f} max "
           f"{lat['max']:.1f} us" + (f", log rows {log['written']}/{log['queued']} "
-                                     f"(not logged: {log['overflow'] + log['failed']})"
+                                     f"(not logged: {log['not_logged']})"
                                      if log else ""), flush=True)
-    if log and (log["overflow"] or log["failed"]):
-        print(f"dualarm monitor: WARNING: {log['overflow'] + log['failed']} ticks are NOT in "
+    if log and (log["not_logged"] or log["written"] != log["queued"]):
+        print(f"dualarm monitor: WARNING: {log['queued'] - log['written']} ticks are NOT in "
               f"the log {log['path']}", file=sys.stderr)
         return 1
     return 0
@@ -122,19 +161,45 @@ def _cmd_feed(args: argparse.Namespace) -> int:
     from dualarm.service.server import DEFAULT_PORT
 
     server = parse_hostport(args.server or f"127.0.0.1:{DEFAULT_PORT}", "--server")
+    keys = _keys_arg(args.key_file, (args.arm,))
+    if keys is None and args.protocol != 1:
+        raise CLIError("dualarm feed needs --key-file FILE (the monitor's key file), or "
+                       "--protocol 1 for a monitor started with --protocol 1")
     try:
         t, q = load_feed(args.source, args.arm)
     except (LogFormatError, ValueError) as exc:
         raise CLIError(str(exc)) from exc
-    with Client(args.arm, server) as c:
+    with Client(args.arm, server, key=keys, timeout=args.timeout) as c:
         print(f"dualarm feed: {args.arm} arm, {len(t)} rows from {args.source} -> "
-              f"{server[0]}:{server[1]} (epoch {c.epoch})", flush=True)
+              f"{server[0]}:{server[1]} (protocol {c.version}, epoch {c.epoch})", flush=True)
         try:
             r = feed(c, t, q, rate=args.rate, loop=args.loop, duration=args.duration)
         except ValueError as exc:
             raise CLIError(str(exc)) from exc
     print(f"dualarm feed: sent {r['sent']}, answered {r['received']}, last state "
-          f"{r['last_state']} {r['last_fault'] or ''}".rstrip(), flush=True)
+          f"{r['last_state']} {r['last_fault'] or ''}".rstrip()
+          + f", link faults {r['link_faults']}", flush=True)
+    if r["link_faults"] or r["link_fault"] or not r["received"]:
+        print(f"dualarm feed: FAULT: the server did not answer for more than "
+              f"{args.timeout * 1e3:g} ms ({r['link_faults']} episode(s)"
+              f"{', never answered' if not r['received'] else ''})", file=sys.stderr,
+              flush=True)
+        return 1
+    return 0
+
+
+def _cmd_keygen(args: argparse.Namespace) -> int:
+    from dualarm.cli import CLIError
+    from dualarm.service.protocol import generate_keys, write_keys
+
+    try:
+        write_keys(args.out, generate_keys())
+    except FileExistsError:
+        raise CLIError(f"{args.out} exists; a key file is never overwritten") from None
+    except OSError as exc:
+        raise CLIError(f"cannot write {args.out}: {exc.strerror or exc}") from None
+    print(f"dualarm keygen: wrote the left and right keys to {args.out} (mode 0600); give "
+          "the same file to the monitor and to both controllers", flush=True)
     return 0
 
 
@@ -146,20 +211,19 @@ def _cmd_loadtest(args: argparse.Namespace) -> int:
         print(f"dualarm loadtest: 2 arms x {args.rate:g} Hz for {args.duration:g} s ...",
               file=sys.stderr, flush=True)
         r = LT.run_load(duration=args.duration, rate=args.rate, timeout=args.timeout,
-                        realtime=args.realtime)
+                        realtime=args.realtime, protocol=args.protocol or 2)
         out.append(LT.format_load_table(r))
         if args.json:
-            with open(args.json, "w", encoding="utf-8") as f:
-                json.dump(r, f, indent=1)
+            write_json(args.json, r)
     if args.faults or args.faults_only:
         print("dualarm loadtest: fault scenarios (4 s each, fresh server each) ...",
               file=sys.stderr, flush=True)
-        res = LT.run_faults(rate=args.rate, timeout=args.timeout, realtime=args.realtime)
+        res = LT.run_faults(rate=args.rate, timeout=args.timeout, realtime=args.realtime,
+                            protocol=args.protocol or 2)
         out.append(f"Faults: 2 arms x {args.rate:g} Hz, 4 s per scenario, fault window 1-3 s\n\n"
                    + LT.format_fault_table(res))
         if args.json:
-            with open(args.json + ".faults.json", "w", encoding="utf-8") as f:
-                json.dump(res, f, indent=1)
+            write_json(args.json + ".faults.json", res)
     text = "\n".join(out)
     print(text)
     if args.output:
@@ -178,7 +242,11 @@ def register(subparsers) -> None:
     m.add_argument("--listen", metavar="HOST:PORT",
                    help="address to bind (default 127.0.0.1:47474; port 0 = any free port)")
     m.add_argument("--allow-remote", action="store_true",
-                   help="allow binding to a non-loopback address")
+                   help="allow binding to a non-loopback address (needs --key-file)")
+    m.add_argument("--key-file", metavar="FILE",
+                   help="both arms' keys (dualarm keygen; mode 0600): protocol 2")
+    m.add_argument("--protocol", type=int, choices=(1, 2),
+                   help="2 (default, needs --key-file) or 1 (unauthenticated, loopback only)")
     m.add_argument("--config", metavar="FILE", help="TOML system description ([service], "
                    "[monitor] tables are read too)")
     m.add_argument("--log", metavar="FILE", help="CSV log of every tick")
@@ -202,6 +270,12 @@ def register(subparsers) -> None:
                    help="CSV log (dualarm.logs schema; t and q_<arm>_1..7 are used)")
     f.add_argument("--server", metavar="HOST:PORT", help="monitor address "
                    "(default 127.0.0.1:47474)")
+    f.add_argument("--key-file", metavar="FILE", help="key file with this arm's key")
+    f.add_argument("--protocol", type=int, choices=(1, 2),
+                   help="2 (default, needs --key-file) or 1 (unauthenticated, loopback)")
+    f.add_argument("--timeout", type=_positive, default=0.1, metavar="S",
+                   help="link fault when the server does not answer for S s (default 0.1); "
+                        "reported, and the exit status is 1")
     f.add_argument("--rate", type=_positive, metavar="HZ", help="fixed rate instead of t")
     f.add_argument("--loop", action="store_true", help="start again after the last row")
     f.add_argument("--duration", type=_positive, metavar="S",
@@ -221,6 +295,16 @@ def register(subparsers) -> None:
     lt.add_argument("--realtime", type=int, nargs="?", const=50, metavar="PRIO",
                     help="run the server loop and the generator under SCHED_FIFO")
     lt.add_argument("--faults-only", action="store_true", help="only the fault scenarios")
+    lt.add_argument("--protocol", type=int, choices=(1, 2),
+                    help="2 (default: a temporary key file is generated) or 1")
     lt.add_argument("--output", metavar="FILE", help="append the markdown tables to FILE")
     lt.add_argument("--json", metavar="FILE", help="write the raw results as JSON")
     lt.set_defaults(func=_cmd_loadtest)
+
+    k = subparsers.add_parser("keygen", help="write a key file for the monitor protocol 2",
+                              description="Write two random 32-byte HMAC-SHA256 keys (left, "
+                                          "right) to a new file with mode 0600. The keys "
+                                          "are never printed.")
+    k.add_argument("--out", required=True, metavar="FILE", help="new key file (not "
+                   "overwritten)")
+    k.set_defaults(func=_cmd_keygen)

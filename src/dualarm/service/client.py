@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import secrets
 import select
 import socket
@@ -21,22 +22,44 @@ class Client:
     server : (host, port)
         The MonitorServer's address.
     epoch : int or None
-        Session id (uint32) put in every datagram; None picks a random non-zero one. A new
-        Client, or :meth:`restart`, starts a new epoch, so the server accepts the sequence
-        numbers starting again from 1.
+        Session id (uint32) put in every datagram; None: with a key, the Unix time in s
+        (above any earlier epoch of this process for this arm: version-2 epochs must
+        increase); without, a random non-zero one. A new Client, or :meth:`restart`,
+        starts a new epoch, so the server accepts the sequence numbers again from 1.
+    key : bytes, ArmKeys or None
+        This arm's key: protocol 2 (authenticated both ways: answers without a valid tag
+        are dropped as "tag"). None: protocol 1 (loopback only, unauthenticated).
+    timeout : float, s
+        Link watchdog: :meth:`link_fault` reports a fault when the server has not answered
+        for longer than this since the first joint state (default 0.1 s).
 
     The client numbers its datagrams 1, 2, 3, ... within an epoch. Use as a context
     manager or call :meth:`close`.
     """
 
-    def __init__(self, arm: str, server: tuple[str, int], *, epoch: int | None = None
-                 ) -> None:
+    def __init__(self, arm: str, server: tuple[str, int], *, epoch: int | None = None,
+                 key=None, timeout: float = 0.1) -> None:
         if arm not in P.ARMS:
             raise ValueError(f"Expected `arm` to be 'left' or 'right', got {arm!r}")
         try:
             host, port = str(server[0]), int(server[1])
         except (TypeError, ValueError, IndexError):
             raise ValueError(f"Expected `server` to be (host, port), got {server!r}") from None
+        if not isinstance(timeout, (int, float)) or not math.isfinite(timeout) or timeout <= 0:
+            raise ValueError(f"Expected `timeout` to be a finite number > 0 (s), got "
+                             f"{timeout!r}")
+        if isinstance(key, P.ArmKeys):
+            self._keys = key.only(arm)
+        elif isinstance(key, bytes):
+            self._keys = P.ArmKeys(left=key) if arm == "left" else P.ArmKeys(right=key)
+        elif key is None:
+            self._keys = None
+        else:
+            raise ValueError(f"Expected `key` to be bytes, ArmKeys or None, got "
+                             f"{type(key).__name__}")
+        self._key = None if self._keys is None else self._keys.get(arm)
+        self.version = 1 if self._key is None else 2
+        self.timeout = float(timeout)
         self.arm = arm
         self.server = (host, port)
         fam = socket.AF_INET6 if ":" in host else socket.AF_INET
@@ -54,8 +77,11 @@ class Client:
         self.sent = 0
         self.received = 0
         self.drops: dict[str, int] = {}
+        self.refused = 0
         self._server_epoch: int | None = None
         self._server_seq = 0
+        self._first_send: float | None = None
+        self.last_answer: float | None = None
 
     @property
     def address(self) -> tuple[str, int]:
@@ -68,7 +94,9 @@ class Client:
 
     def restart(self, epoch: int | None = None) -> int:
         """Start a new session: a new epoch (random if None) and sequence numbers from 1."""
-        if epoch is None:
+        if epoch is None and self._key is not None:
+            epoch = P.new_epoch("client-" + self.arm)
+        elif epoch is None:
             epoch = secrets.randbits(32)
             while epoch in (0, self.epoch):
                 epoch = secrets.randbits(32)
@@ -90,24 +118,44 @@ class Client:
         """
         self.seq += 1
         data = P.encode_joint_state(arm=self.arm, seq=self.seq, epoch=self.epoch,
-                                    t=time.monotonic() if t is None else t, q=q, qdot=qdot)
+                                    t=time.monotonic() if t is None else t, q=q, qdot=qdot,
+                                    key=self._key)
         self.send_raw(data)
+        if self._first_send is None:
+            self._first_send = time.monotonic()
         return self.seq
+
+    def link_fault(self, now: float | None = None) -> str:
+        """"" while the link is alive, else why not: "no_answer" (the server has not
+        answered for more than ``timeout`` s since the first joint state or the last
+        answer). A controller must then go to its own fail-safe (docs/protocol.md).
+
+        ``now`` is ``time.monotonic()`` by default. Before the first send: "".
+        """
+        if self._first_send is None:
+            return ""
+        now = time.monotonic() if now is None else now
+        ref = self._first_send if self.last_answer is None else self.last_answer
+        return "no_answer" if now - ref > self.timeout else ""
 
     def send_raw(self, data: bytes) -> None:
         """Send bytes as they are (fault injection, tests)."""
         try:
             self._sock.sendto(data, self.server)
-        except (BlockingIOError, ConnectionRefusedError):
+        except BlockingIOError:
+            return
+        except ConnectionRefusedError:  # ICMP from an earlier send: nobody listens there
+            self.refused += 1
             return
         self.sent += 1
 
     def receive(self, timeout: float = 0.0) -> P.StateCommand | None:
         """The next valid StateCommand for this arm, waiting at most ``timeout`` s.
 
-        Datagrams that fail to decode, are addressed to the other arm, or are not newer
-        than the last command of the same server epoch are counted in :attr:`drops` and
-        skipped. Returns None on timeout.
+        Datagrams that fail to decode (with a key: also a wrong or missing tag, "tag"),
+        are addressed to the other arm, are not newer than the last command of the same
+        server epoch ("old"), or (with a key) come from an earlier server epoch
+        ("old_epoch"), are counted in :attr:`drops` and skipped. Returns None on timeout.
         """
         deadline = time.monotonic() + max(0.0, float(timeout))
         while True:
@@ -120,8 +168,9 @@ class Client:
                 select.select((self._sock,), (), (), left)
                 continue
             except ConnectionRefusedError:  # ICMP: no server (yet) at that port
+                self.refused += 1
                 continue
-            msg = P.decode(data, accept=(P.MSG_STATE_COMMAND,))
+            msg = P.decode(data, accept=(P.MSG_STATE_COMMAND,), keys=self._keys)
             reason = None
             if isinstance(msg, P.Drop):
                 reason = msg.reason
@@ -129,12 +178,16 @@ class Client:
                 reason = "arm"
             elif msg.epoch == self._server_epoch and msg.seq <= self._server_seq:
                 reason = "old"
+            elif (self._key is not None and self._server_epoch is not None
+                  and msg.epoch < self._server_epoch):
+                reason = "old_epoch"
             if reason is not None:
                 self.drops[reason] = self.drops.get(reason, 0) + 1
                 continue
             self._server_epoch = msg.epoch
             self._server_seq = msg.seq
             self.received += 1
+            self.last_answer = time.monotonic()
             return msg
 
     def close(self) -> None:

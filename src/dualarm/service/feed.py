@@ -66,7 +66,11 @@ def feed(client: Client, t: np.ndarray, q: np.ndarray, *, rate: float | None = N
 
     Returns
     -------
-    dict with ``sent``, ``received``, ``last_state``, ``last_fault``, round trip p50/p99 (us).
+    dict with ``sent``, ``received``, ``last_state``, ``last_fault``, round trip p50/p99
+    (us, over the last 100000 answers), ``link_faults`` (episodes of the server not
+    answering for longer than ``client.timeout``: each one is reported on the status
+    stream when it starts, as a controller would go to its fail-safe) and ``link_fault``
+    (the link's state at the end: "" or "no_answer").
     """
     t = np.asarray(t, dtype=np.float64)
     q = np.asarray(q, dtype=np.float64)
@@ -87,16 +91,36 @@ def feed(client: Client, t: np.ndarray, q: np.ndarray, *, rate: float | None = N
     if duration is None:
         duration = 600.0 if loop else float(rel[-1]) + 0.05
     out = status_stream or sys.stderr
-    rtts: list[float] = []
+    from collections import deque
+
+    rtts: deque = deque(maxlen=100_000)
+    link_faults = 0
+    in_fault = False
     sent = 0
     last = None
     start = time.monotonic()
     next_status = start + (status_interval or math.inf)
     i = 0
     lap = 0
+    t_last_send = start
     rows = [row.tolist() for row in q]
 
-    def drain(wait: float) -> None:
+    def check_link() -> None:
+        nonlocal link_faults, in_fault
+        why = client.link_fault()
+        if why and not in_fault:
+            link_faults += 1
+            ref = client.last_answer
+            print(f"dualarm feed: FAULT ({why}): the server has not answered "
+                  f"{client.arm} for more than {client.timeout * 1e3:g} ms"
+                  f"{'' if ref is not None else ' (never answered)'}; a controller goes "
+                  "to its fail-safe now", file=out, flush=True)
+        elif not why and in_fault:
+            print(f"dualarm feed: link to the server back ({client.arm})", file=out,
+                  flush=True)
+        in_fault = bool(why)
+
+    def drain(wait: float, link: bool = True) -> None:
         nonlocal last
         end = time.monotonic() + max(0.0, wait)
         while True:
@@ -109,6 +133,8 @@ def feed(client: Client, t: np.ndarray, q: np.ndarray, *, rate: float | None = N
                 if cmd.trigger == client.arm and math.isfinite(cmd.t_echo):
                     rtts.append(time.monotonic() - cmd.t_echo)
                 cmd = client.receive(0.0)
+            if link:
+                check_link()
             if time.monotonic() >= end:
                 return
 
@@ -118,10 +144,12 @@ def feed(client: Client, t: np.ndarray, q: np.ndarray, *, rate: float | None = N
             break
         drain(due - time.monotonic())
         client.send_joint_state(rows[i])
+        t_last_send = time.monotonic()
         sent += 1
         now = time.monotonic()
         if status_interval is not None and now >= next_status:
-            r = np.percentile(np.array(rtts[-2000:]) * 1e6, [50, 99]) if rtts else (math.nan,) * 2
+            recent = list(rtts)[-2000:]
+            r = np.percentile(np.array(recent) * 1e6, [50, 99]) if recent else (math.nan,) * 2
             st = "-" if last is None else f"{last.state}{'/' + last.fault if last.fault else ''}"
             k = math.nan if last is None else last.stiffness
             d = math.nan if last is None else last.clearance
@@ -135,9 +163,12 @@ def feed(client: Client, t: np.ndarray, q: np.ndarray, *, rate: float | None = N
                 break
             i = 0
             lap += 1
-    drain(0.05)
+    drain(max(0.05, 2 * client.timeout), link=False)
+    la = client.last_answer
+    end_fault = "no_answer" if la is None or la < t_last_send - client.timeout else ""
     r = np.percentile(np.array(rtts) * 1e6, [50, 99]) if rtts else (math.nan, math.nan)
     return {"sent": sent, "received": client.received,
             "last_state": None if last is None else last.state,
             "last_fault": None if last is None else last.fault,
-            "rtt_p50_us": float(r[0]), "rtt_p99_us": float(r[1])}
+            "rtt_p50_us": float(r[0]), "rtt_p99_us": float(r[1]),
+            "link_faults": link_faults, "link_fault": end_fault}

@@ -30,7 +30,7 @@ from dualarm.service import protocol as P
 from dualarm.service.client import Client
 
 __all__ = ["SCENARIOS", "format_fault_table", "format_load_table", "run_faults", "run_load",
-           "start_server"]
+           "start_server", "temporary_keys"]
 
 # a path from the zero pose (dc 0.577 m) to a pose with dc 0.099 m, crossing df = 0.2 m
 _QL = np.array([1.31, 1.28, 0.33, -0.8, -0.02, 1.35, 0.0])
@@ -44,17 +44,28 @@ def _pose(arm: str, t: float) -> list[float]:
 
 
 # -- the server process ---------------------------------------------------------------------
+def temporary_keys(workdir: str | os.PathLike) -> tuple[Path, P.ArmKeys]:
+    """A fresh key file ``keys`` in ``workdir`` (mode 0600) and its keys."""
+    path = Path(workdir) / "keys"
+    keys = P.generate_keys()
+    P.write_keys(path, keys)
+    return path, keys
+
+
 def start_server(workdir: str | os.PathLike, *, timeout: float = 0.005, log: bool = True,
-                 stderr=None, extra: tuple[str, ...] = (), realtime: int | None = None
+                 stderr=None, extra: tuple[str, ...] = (), realtime: int | None = None,
+                 key_file: str | os.PathLike | None = None
                  ) -> tuple[subprocess.Popen, tuple[str, int], Path]:
     """Start ``dualarm monitor`` on an ephemeral loopback port in a child process.
 
-    Returns (process, (host, port), path of the stats JSON it writes on exit).
+    With ``key_file`` protocol 2, else ``--protocol 1``. Returns (process, (host, port),
+    path of the stats JSON it writes on exit).
     """
     workdir = Path(workdir)
     stats = workdir / "server_stats.json"
+    auth = ["--key-file", str(key_file)] if key_file is not None else ["--protocol", "1"]
     cmd = [sys.executable, "-m", "dualarm.cli", "monitor", "--listen", "127.0.0.1:0",
-           "--timeout", repr(timeout), "--stats-json", str(stats), *extra]
+           "--timeout", repr(timeout), "--stats-json", str(stats), *auth, *extra]
     if log:
         cmd += ["--log", str(workdir / "server_log.csv")]
     if realtime is not None:
@@ -117,6 +128,7 @@ class Scenario:
     def __init__(self, rng: np.random.Generator) -> None:
         self.rng = rng
         self.injected: dict[str, int] = {}
+        self.keys: P.ArmKeys | None = None   # set by the driver (protocol 2)
 
     def count(self, key: str, n: int = 1) -> None:
         self.injected[key] = self.injected.get(key, 0) + n
@@ -256,7 +268,8 @@ class Garbage(Scenario):
                 size = int(self.rng.integers(0, 401))
                 b = bytearray(self.rng.bytes(size))
                 if self._sent % 2 and size >= 8:
-                    b[:8] = P.MAGIC + bytes([P.VERSION, P.MSG_JOINT_STATE, 0, 0])
+                    b[:8] = P.MAGIC + bytes([1 if self.keys is None else 2,
+                                             P.MSG_JOINT_STATE, 0, 0])
                 garbage.send_raw(bytes(b))
                 self._sent += 1
             self.count("garbage", n)
@@ -265,8 +278,9 @@ class Garbage(Scenario):
 class Malformed(Scenario):
     name = "malformed"
     what = ("well-formed datagrams carrying each defect: NaN, inf, out-of-limit angle, arm "
-            "id 7, version 2, unknown type, StateCommand to the server, short, long, flags, "
-            "10 of each, at t = 2 s")
+            "id 7, the other protocol version, unknown type, StateCommand to the server, "
+            "short, long, flags, and (protocol 2) a tag made with a wrong key, 10 of each, "
+            "at t = 2 s")
 
     def __init__(self, rng):
         super().__init__(rng)
@@ -278,13 +292,20 @@ class Malformed(Scenario):
         self._done = True
         q = [0.0] * 7
 
+        keys = self.keys
+
         def js(**kw):
             return P.encode_joint_state(**{"arm": "left", "seq": 1 << 40, "epoch": 1, "t": 0.0,
-                                           "q": q, **kw})
+                                           "q": q, "key": keys, **kw})
 
         def reseal(b: bytearray) -> bytes:
+            import hmac
             import zlib
-            b[-4:] = (zlib.crc32(bytes(b[:-4])) & 0xFFFFFFFF).to_bytes(4, "little")
+            if keys is None:
+                b[-4:] = (zlib.crc32(bytes(b[:-4])) & 0xFFFFFFFF).to_bytes(4, "little")
+            else:
+                n = P.TAG_SIZE
+                b[-n:] = hmac.digest(keys.left, bytes(b[:-n]), "sha256")[:n]
             return bytes(b)
 
         def patch(off: int, val: int) -> bytes:
@@ -297,16 +318,18 @@ class Malformed(Scenario):
             "inf": js(qdot=[math.inf, *q[1:]]),
             "limit": js(q=[3.5, *q[1:]]),
             "arm": patch(6, 7),
-            "version": patch(4, 2),
+            "version": patch(4, 2 if keys is None else 1),
             "type": patch(5, 9),
             "command_to_server": P.encode_state_command(
                 arm="left", seq=1, epoch=1, t=0.0, distance=0.0, clearance=0.0,
                 threshold=0.2, stiffness_left=1.0, stiffness_right=1.0, t_echo=0.0,
-                seq_left=0, seq_right=0, tick=1, state="safe", trigger="left"),
+                seq_left=0, seq_right=0, tick=1, state="safe", trigger="left", key=keys),
             "short": js()[:100],
-            "long": reseal(bytearray(js()[:-4] + b"\0\0\0\0" + b"\0\0\0\0")),
+            "long": reseal(bytearray(js() + b"\0\0\0\0")),
             "flags": patch(7, 0x80),
         }
+        if keys is not None:
+            cases["forged"] = js(key=P.generate_keys())
         for name, data in cases.items():
             for _ in range(10):
                 garbage.send_raw(data)
@@ -318,14 +341,16 @@ SCENARIOS: dict[str, type[Scenario]] = {c.name: c for c in (
 
 
 def _drive(addr: tuple[str, int], duration: float, rate: float, scenario: Scenario,
-           *, status_interval: float | None = None, stop=None, stopped=None) -> dict:
+           *, status_interval: float | None = None, stop=None, stopped=None,
+           keys: P.ArmKeys | None = None) -> dict:
     """Both arms at ``rate`` Hz each for ``duration`` s, then collect the last answers.
 
     ``stop()`` is called 0.1 s after the last joint state (the server shuts down), and
     answers are collected until ``stopped()`` is true (at most 30 s) plus 0.1 s, so every
     answer the server sent, its watchdog ticks included, reaches an open socket.
     """
-    gens = {arm: _ArmGen(Client(arm, addr)) for arm in ("left", "right")}
+    scenario.keys = keys
+    gens = {arm: _ArmGen(Client(arm, addr, key=keys)) for arm in ("left", "right")}
     garbage = Client("left", addr)
     period = 1.0 / rate
     late = 0
@@ -381,7 +406,7 @@ def _drive(addr: tuple[str, int], duration: float, rate: float, scenario: Scenar
             c.seq += 1
             g.states += 1
             data = P.encode_joint_state(arm=arm, seq=c.seq, epoch=c.epoch, t=time.monotonic(),
-                                        q=_pose(arm, t))
+                                        q=_pose(arm, t), key=keys)
             for d in scenario.mutate(arm, t, data):
                 c.send_raw(d)
                 g.sent += 1
@@ -452,10 +477,11 @@ def _generator_priority(realtime: int | None):
 
 def run_load(*, duration: float = 60.0, rate: float = 1000.0, timeout: float = 0.005,
              workdir: str | os.PathLike | None = None, status: bool = True,
-             realtime: int | None = None) -> dict:
+             realtime: int | None = None, protocol: int = 2) -> dict:
     """The load test: two arms at ``rate`` Hz each for ``duration`` s against a server process.
 
-    Returns a dict with the generator's and the server's counts (see format_load_table).
+    Protocol 2 (default) with a temporary key file generated for the run. Returns a dict
+    with the generator's and the server's counts (see format_load_table).
     """
     if not (math.isfinite(duration) and 0 < duration <= 3600):
         raise ValueError(f"Expected `duration` in (0, 3600] s, got {duration!r}")
@@ -464,23 +490,25 @@ def run_load(*, duration: float = 60.0, rate: float = 1000.0, timeout: float = 0
     with tempfile.TemporaryDirectory(prefix="dualarm-load-") as tmp:
         wd = Path(workdir) if workdir is not None else Path(tmp)
         wd.mkdir(parents=True, exist_ok=True)
-        proc, addr, stats = start_server(wd, timeout=timeout, realtime=realtime)
+        kf, keys = temporary_keys(tmp) if protocol == 2 else (None, None)
+        proc, addr, stats = start_server(wd, timeout=timeout, realtime=realtime, key_file=kf)
         try:
             with _generator_priority(realtime) as prio:
                 gen = _drive(addr, duration, rate, Scenario(np.random.default_rng(0)),
                              status_interval=5.0 if status else None,
                              stop=lambda: proc.send_signal(signal.SIGINT),
-                             stopped=lambda: proc.poll() is not None)
+                             stopped=lambda: proc.poll() is not None, keys=keys)
             gen["priority"] = prio
         finally:
             srv = stop_server(proc, stats)
         rows = _log_rows(wd / "server_log.csv")
     return {"duration_s": duration, "rate_hz": rate, "timeout_s": timeout, "generator": gen,
-            "server": srv, "log_rows": rows, "realtime": realtime}
+            "server": srv, "log_rows": rows, "realtime": realtime, "protocol": protocol}
 
 
 def run_faults(*, rate: float = 1000.0, timeout: float = 0.005, seed: int = 0,
-               only: tuple[str, ...] | None = None, realtime: int | None = None) -> dict:
+               only: tuple[str, ...] | None = None, realtime: int | None = None,
+               protocol: int = 2) -> dict:
     """Each fault scenario against a fresh server process for 4 s (fault window 1-3 s)."""
     results = {}
     names = only or tuple(SCENARIOS)
@@ -489,14 +517,15 @@ def run_faults(*, rate: float = 1000.0, timeout: float = 0.005, seed: int = 0,
             raise ValueError(f"Expected a scenario in {sorted(SCENARIOS)}, got {name!r}")
         sc = SCENARIOS[name](np.random.default_rng(seed + i))
         with tempfile.TemporaryDirectory(prefix=f"dualarm-fault-{name}-") as tmp:
+            kf, keys = temporary_keys(tmp) if protocol == 2 else (None, None)
             with open(Path(tmp) / "server.err", "w") as err:
                 proc, addr, stats = start_server(tmp, timeout=timeout, stderr=err,
-                                                 realtime=realtime)
+                                                 realtime=realtime, key_file=kf)
                 try:
                     with _generator_priority(realtime):
                         gen = _drive(addr, 4.0, rate, sc,
                                      stop=lambda p=proc: p.send_signal(signal.SIGINT),
-                                     stopped=lambda p=proc: p.poll() is not None)
+                                     stopped=lambda p=proc: p.poll() is not None, keys=keys)
                 finally:
                     srv = stop_server(proc, stats)
             rows = _log_rows(Path(tmp) / "server_log.csv")
@@ -512,7 +541,8 @@ def _fmt(x: float) -> str:
 def format_load_table(r: dict) -> str:
     """Markdown table of a run_load result."""
     g, s = r["generator"], r["server"]
-    lat, rows = s["latency_us"], []
+    lat = {k: (math.nan if v is None else v) for k, v in s["latency_us"].items()}
+    rows = []
     sent = g["left"]["sent"] + g["right"]["sent"]
     ans_sent = s["answers"]["left"] + s["answers"]["right"]
     ans_recv = g["left"]["answers"] + g["right"]["answers"]
@@ -548,6 +578,8 @@ def format_load_table(r: dict) -> str:
     prio = "SCHED_FIFO " + str(r["realtime"]) if r.get("realtime") is not None else \
         "normal priority"
     head = (f"Load: 2 arms x {r['rate_hz']:g} Hz for {r['duration_s']:g} s on loopback, "
+            f"protocol {r.get('protocol', 1)}"
+            f"{' (HMAC-SHA256 keys)' if r.get('protocol', 1) == 2 else ''}, "
             f"watchdog timeout {r['timeout_s'] * 1e3:g} ms, {prio}\n\n"
             "| quantity | value |\n|---|---|\n")
     return head + "\n".join(f"| {a} | {b} |" for a, b in rows) + "\n"

@@ -4,22 +4,27 @@ Every datagram is little-endian with a fixed layout per message type (docs/proto
 the complete reference, written so that a controller in another language can be built from
 it alone)::
 
-    header (32 bytes) | payload (fixed per type) | CRC32 (4 bytes)
+    version 2:  header (32 bytes) | payload (fixed per type) | HMAC-SHA256 tag (16 bytes)
+    version 1:  header (32 bytes) | payload (fixed per type) | CRC32 (4 bytes)
 
-Header: magic ``b"DARM"``, version 1, message type, arm id (0 left, 1 right), flags, epoch
-(the sender's session id, uint32), sequence number (uint64, +1 per datagram within an
-epoch), sender timestamp (float64, s, the sender's monotonic clock). The CRC is
-``zlib.crc32`` (CRC-32/ISO-HDLC) over every byte before it.
+Version 2 (the default) authenticates every datagram: the tag is HMAC-SHA256, truncated to
+its first 16 bytes, over every byte before it, with the key of the arm named in the header
+(per-arm keys from a key file, :func:`load_keys`). It replaces the CRC (the tag detects
+corruption as well). Version 1 is unauthenticated and meant for loopback only.
+
+Header: magic ``b"DARM"``, version, message type, arm id (0 left, 1 right), flags, seq
+(uint64, +1 per datagram within an epoch), epoch (the sender's session id, uint32),
+reserved, sender timestamp (float64, s, the sender's monotonic clock).
 
 Messages:
 
-``JointState`` (type 1, arm -> server, 148 bytes)
+``JointState`` (type 1, arm -> server, 160 bytes in v2, 148 in v1)
     q (7,) rad and qdot (7,) rad/s (valid only with flag bit 0 set).
-``StateCommand`` (type 2, server -> arm, 112 bytes)
+``StateCommand`` (type 2, server -> arm, 176 bytes in v2, 116 in v1)
     d, dc, df (m), commanded stiffness of both arms (N/m), the echoed sender timestamp of
     the receiving arm's last accepted joint state, the two sequence numbers the tick was
-    computed from, the tick number, the closest pair, the state, the fault code and what
-    triggered the tick.
+    computed from, the tick number, the closest pair, the state, the fault code, what
+    triggered the tick, and (v2) the commanded force of each arm (3 floats, N).
 
 :func:`decode` checks the structure of one datagram and returns a message or a
 :class:`Drop`; :class:`JointStateReceiver` adds the checks that need state (joint limits,
@@ -29,14 +34,19 @@ bad input.
 
 from __future__ import annotations
 
+import hmac
 import math
+import os
+import secrets
+import stat
 import struct
 import zlib
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
-from dualarm.monitor import FAULTS, STATES
+from dualarm.monitor import FAULTS
 
 __all__ = [
     "ARMS",
@@ -48,8 +58,11 @@ __all__ = [
     "MAGIC",
     "MSG_JOINT_STATE",
     "MSG_STATE_COMMAND",
+    "TAG_SIZE",
     "TRIGGERS",
     "VERSION",
+    "WIRE_STATES",
+    "ArmKeys",
     "Drop",
     "JointState",
     "JointStateReceiver",
@@ -57,10 +70,20 @@ __all__ = [
     "decode",
     "encode_joint_state",
     "encode_state_command",
+    "generate_keys",
+    "load_keys",
+    "new_epoch",
+    "write_keys",
 ]
 
 MAGIC = b"DARM"
-VERSION = 1
+#: The current (authenticated) protocol version; 1 is the unauthenticated one (loopback).
+VERSION = 2
+VERSIONS = (1, 2)
+#: Bytes of the truncated HMAC-SHA256 tag that ends every version-2 datagram.
+TAG_SIZE = 16
+#: State codes on the wire (index = code); "stop" is sent by policies that stop the arms.
+WIRE_STATES: tuple[str, ...] = ("safe", "detected", "fault", "stop")
 MSG_JOINT_STATE = 1
 MSG_STATE_COMMAND = 2
 #: Arm ids on the wire (index = id).
@@ -75,10 +98,11 @@ _KNOWN_FLAGS = {MSG_JOINT_STATE: FLAG_VELOCITY, MSG_STATE_COMMAND: 0}
 DROP_REASONS: tuple[str, ...] = (
     "short",      # fewer bytes than the header + CRC, or than its message type needs
     "magic",      # first 4 bytes are not b"DARM"
-    "version",    # version byte is not 1
+    "version",    # version byte is not the receiver's protocol version
     "type",       # unknown message type, or a type this receiver does not accept
     "long",       # more bytes than its message type
-    "crc",        # CRC32 mismatch
+    "crc",        # CRC32 mismatch (version 1)
+    "tag",        # HMAC tag mismatch: forged, corrupted or wrong key (version 2)
     "arm",        # arm id not 0 (left) or 1 (right)
     "flags",      # unknown flag bits or non-zero reserved field
     "nonfinite",  # NaN or inf in a float field
@@ -94,11 +118,158 @@ HEADER_SIZE = _HEADER.size                  # 32
 _CRC = struct.Struct("<I")
 _JS_PAYLOAD = struct.Struct("<14d")         # q[7], qdot[7]
 _SC_PAYLOAD = struct.Struct("<6d3Q2bBBBBH")  # d dc df kL kR t_echo seqL seqR tick pair...
+_SC_FORCES = struct.Struct("<6d")           # version 2 only: force_left[3], force_right[3]
+#: Sizes of version 1 (CRC32) and version 2 (forces in the StateCommand, 16-byte tag).
 JOINT_STATE_SIZE = HEADER_SIZE + _JS_PAYLOAD.size + _CRC.size      # 148
 COMMAND_SIZE = HEADER_SIZE + _SC_PAYLOAD.size + _CRC.size         # 116
-_SIZES = {MSG_JOINT_STATE: JOINT_STATE_SIZE, MSG_STATE_COMMAND: COMMAND_SIZE}
+JOINT_STATE_SIZE_V2 = HEADER_SIZE + _JS_PAYLOAD.size + TAG_SIZE   # 160
+COMMAND_SIZE_V2 = HEADER_SIZE + _SC_PAYLOAD.size + _SC_FORCES.size + TAG_SIZE  # 176
+_SIZES = {1: {MSG_JOINT_STATE: JOINT_STATE_SIZE, MSG_STATE_COMMAND: COMMAND_SIZE},
+          2: {MSG_JOINT_STATE: JOINT_STATE_SIZE_V2, MSG_STATE_COMMAND: COMMAND_SIZE_V2}}
 _U32 = 0xFFFFFFFF
 _U64 = 0xFFFFFFFFFFFFFFFF
+_NAN3 = (math.nan, math.nan, math.nan)
+_ZERO3 = (0.0, 0.0, 0.0)
+
+
+# -- keys -----------------------------------------------------------------------------------
+KEY_SIZE = 32
+_KEY_HEAD = ("# dualarm key file: protocol 2 HMAC-SHA256 keys, one per arm (hex).\n"
+             "# Secret: keep it mode 0600; give each controller the file (or its own line).\n")
+
+
+class ArmKeys:
+    """The per-arm HMAC keys of protocol 2 (32 bytes each; None: that arm has no key).
+
+    The server needs both; a controller needs only its own. The key bytes are never part
+    of ``repr``/``str`` (so they cannot reach a log or a console by accident).
+    """
+
+    __slots__ = ("left", "right")
+
+    def __init__(self, left: bytes | None = None, right: bytes | None = None) -> None:
+        for k, nm in ((left, "left"), (right, "right")):
+            if k is not None and (not isinstance(k, bytes) or len(k) < 16):
+                raise ValueError(f"Expected the `{nm}` key to be bytes of length >= 16")
+        if left is None and right is None:
+            raise ValueError("Expected at least one arm's key")
+        self.left = left
+        self.right = right
+
+    def get(self, arm: str) -> bytes | None:
+        """The key of ``arm`` ("left"/"right"), or None."""
+        return self.left if arm == "left" else self.right if arm == "right" else None
+
+    def only(self, arm: str) -> ArmKeys:
+        """The keys restricted to one arm (what that arm's controller holds)."""
+        k = self.get(arm)
+        if k is None:
+            raise ValueError(f"the key file has no key for the {arm} arm")
+        return ArmKeys(left=k) if arm == "left" else ArmKeys(right=k)
+
+    def __repr__(self) -> str:
+        have = [a for a in ARMS if self.get(a) is not None]
+        return f"ArmKeys({', '.join(have)}: hidden)"
+
+    __str__ = __repr__
+
+    def __reduce__(self):
+        raise TypeError("ArmKeys are not picklable (they would leave the process)")
+
+
+def generate_keys() -> ArmKeys:
+    """Two fresh random keys (``secrets.token_bytes(32)`` each)."""
+    return ArmKeys(secrets.token_bytes(KEY_SIZE), secrets.token_bytes(KEY_SIZE))
+
+
+def write_keys(path: str | os.PathLike, keys: ArmKeys) -> Path:
+    """Write a key file with mode 0600; refuses to overwrite an existing file.
+
+    Raises FileExistsError if ``path`` exists, OSError if it cannot be written.
+    """
+    path = Path(path)
+    text = _KEY_HEAD + "".join(f"{a} {keys.get(a).hex()}\n" for a in ARMS
+                               if keys.get(a) is not None)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    try:
+        os.fchmod(fd, 0o600)
+        os.write(fd, text.encode("ascii"))
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+    return path
+
+
+def load_keys(path: str | os.PathLike, *, arms: tuple[str, ...] = ()) -> ArmKeys:
+    """Read a key file (``dualarm keygen``): lines ``left HEX`` / ``right HEX``, ``#`` comments.
+
+    Parameters
+    ----------
+    path : path of the key file
+    arms : tuple of "left"/"right"
+        Arms whose key must be present.
+
+    Raises
+    ------
+    ValueError
+        With a one-line message (never containing key material): the file is missing, not
+        a regular file, readable or writable by group or others, or malformed.
+    """
+    path = Path(path)
+    try:
+        st = os.stat(path)
+    except OSError as exc:
+        raise ValueError(f"cannot read the key file {path}: {exc.strerror or exc}") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise ValueError(f"the key file {path} is not a regular file")
+    if st.st_mode & 0o077:
+        raise ValueError(f"the key file {path} is accessible by group or others (mode "
+                         f"{stat.S_IMODE(st.st_mode):04o}); run `chmod 600 {path}`")
+    try:
+        text = path.read_text(encoding="ascii")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"cannot read the key file {path}: "
+                         f"{getattr(exc, 'strerror', None) or type(exc).__name__}") from None
+    found: dict[str, bytes] = {}
+    for n, line in enumerate(text.splitlines(), 1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        parts = line.split()
+        if len(parts) != 2 or parts[0] not in ARMS or parts[0] in found:
+            raise ValueError(f"key file {path}, line {n}: expected `left HEX` or `right HEX` "
+                             "once each")
+        try:
+            k = bytes.fromhex(parts[1])
+        except ValueError:
+            k = b""
+        if len(k) != KEY_SIZE:
+            raise ValueError(f"key file {path}, line {n}: expected {KEY_SIZE} bytes as "
+                             f"{2 * KEY_SIZE} hex digits")
+        found[parts[0]] = k
+    for a in arms:
+        if a not in found:
+            raise ValueError(f"the key file {path} has no key for the {a} arm")
+    if not found:
+        raise ValueError(f"the key file {path} holds no key")
+    return ArmKeys(found.get("left"), found.get("right"))
+
+
+_last_epoch: dict[str, int] = {}
+
+
+def new_epoch(role: str = "") -> int:
+    """A version-2 epoch: the Unix time in s, and above the last one this process made for
+    ``role`` (so two sessions started within one second still increase). Never 0."""
+    import time
+
+    e = max(int(time.time()) & _U32, _last_epoch.get(role, 0) + 1, 1) & _U32
+    _last_epoch[role] = e
+    return e
+
+
+def _tag(key: bytes, body) -> bytes:
+    return hmac.digest(key, body, "sha256")[:TAG_SIZE]
 
 
 @dataclass(frozen=True, slots=True)
@@ -161,11 +332,16 @@ class StateCommand:
         Server tick number (1, 2, ...).
     pair : tuple[int, int]
         Closest (left, right) segment, 0 = AB .. 3 = DE, (-1, -1) unknown.
-    state : "safe", "detected" or "fault"
+    state : "safe", "detected", "fault" or "stop"
     fault : str
         Fault reason, one of dualarm.monitor.FAULTS ("" = none).
     trigger : "left", "right" or "watchdog"
         What made the server compute this tick.
+    force_left, force_right : tuple of 3 float, N
+        Repulsion force to command to each arm, in O_base (version 2; zeros when the
+        policy commands none; NaN in a version-1 command, which does not carry them).
+    version : int
+        Protocol version of the datagram (1 or 2).
     """
 
     arm: str
@@ -185,6 +361,14 @@ class StateCommand:
     state: str
     fault: str
     trigger: str
+    force_left: tuple[float, float, float] = _NAN3
+    force_right: tuple[float, float, float] = _NAN3
+    version: int = VERSION
+
+    @property
+    def force(self) -> tuple[float, float, float]:
+        """The force commanded to the addressed arm, N, in O_base."""
+        return self.force_left if self.arm == "left" else self.force_right
 
     @property
     def stiffness(self) -> float:
@@ -211,13 +395,26 @@ def _check_uint(v: int, bits: int, name: str) -> int:
     return int(v)
 
 
-def _seal(body: bytes) -> bytes:
-    return body + _CRC.pack(zlib.crc32(body) & _U32)
+def _seal(body: bytes, key: bytes | None) -> bytes:
+    if key is None:
+        return body + _CRC.pack(zlib.crc32(body) & _U32)
+    return body + _tag(key, body)
+
+
+def _key_bytes(key, arm: str) -> bytes | None:
+    if key is None or isinstance(key, bytes):
+        return key
+    if isinstance(key, ArmKeys):
+        k = key.get(arm)
+        if k is None:
+            raise ValueError(f"Expected a key for the {arm} arm")
+        return k
+    raise ValueError(f"Expected `key` to be bytes, ArmKeys or None, got {type(key).__name__}")
 
 
 def encode_joint_state(*, arm: str, seq: int, epoch: int, t: float, q,
-                       qdot=None) -> bytes:
-    """Pack a JointState datagram (148 bytes).
+                       qdot=None, key=None) -> bytes:
+    """Pack a JointState datagram: version 2 (160 bytes) with ``key``, else version 1 (148).
 
     Parameters
     ----------
@@ -227,11 +424,15 @@ def encode_joint_state(*, arm: str, seq: int, epoch: int, t: float, q,
     t : float, s, sender timestamp
     q : array_like, shape (7,), rad
     qdot : array_like, shape (7,), rad/s, or None (no velocities: sent as zeros, flag 0)
+    key : bytes, ArmKeys or None
+        The arm's HMAC key (version 2: the datagram ends with a 16-byte HMAC-SHA256 tag);
+        None packs version 1 (CRC32, no authentication).
 
     The values are not range-checked here (a test may send NaN on purpose); the server
     does that.
     """
     a = _arm_id(arm)
+    k = _key_bytes(key, arm)
     seq = _check_uint(seq, 64, "seq")
     epoch = _check_uint(epoch, 32, "epoch")
     qa = np.asarray(q, dtype=np.float64).reshape(-1)
@@ -245,21 +446,36 @@ def encode_joint_state(*, arm: str, seq: int, epoch: int, t: float, q,
         if va.shape != (7,):
             raise ValueError(f"Expected `qdot` to have shape (7,), got {np.shape(qdot)}")
         flags = FLAG_VELOCITY
-    body = _HEADER.pack(MAGIC, VERSION, MSG_JOINT_STATE, a, flags, seq, epoch, 0, float(t))
-    return _seal(body + _JS_PAYLOAD.pack(*qa.tolist(), *va.tolist()))
+    body = _HEADER.pack(MAGIC, 1 if k is None else 2, MSG_JOINT_STATE, a, flags, seq, epoch,
+                        0, float(t))
+    return _seal(body + _JS_PAYLOAD.pack(*qa.tolist(), *va.tolist()), k)
+
+
+def _vec3(v, name: str) -> tuple[float, float, float]:
+    a = np.asarray(v, dtype=np.float64).reshape(-1)
+    if a.shape != (3,):
+        raise ValueError(f"Expected `{name}` to have shape (3,), got {np.shape(v)}")
+    return tuple(a.tolist())
 
 
 def encode_state_command(*, arm: str, seq: int, epoch: int, t: float, distance: float,
                          clearance: float, threshold: float, stiffness_left: float,
                          stiffness_right: float, t_echo: float, seq_left: int,
                          seq_right: int, tick: int, pair=(-1, -1), state: str,
-                         fault: str = "", trigger: str) -> bytes:
-    """Pack a StateCommand datagram (116 bytes); arguments as in :class:`StateCommand`."""
+                         fault: str = "", trigger: str, force_left=_ZERO3,
+                         force_right=_ZERO3, key=None) -> bytes:
+    """Pack a StateCommand: version 2 (176 bytes, with forces) with ``key``, else 1 (116).
+
+    Arguments as in :class:`StateCommand`; ``key`` is the addressed arm's key. Version 1
+    does not carry the forces.
+    """
     a = _arm_id(arm)
+    k = _key_bytes(key, arm)
     try:
-        s = STATES.index(state)
+        s = WIRE_STATES.index(state)
     except ValueError:
-        raise ValueError(f"Expected `state` to be one of {STATES}, got {state!r}") from None
+        raise ValueError(f"Expected `state` to be one of {WIRE_STATES}, got {state!r}"
+                         ) from None
     try:
         f = FAULTS.index(fault)
     except ValueError:
@@ -270,42 +486,56 @@ def encode_state_command(*, arm: str, seq: int, epoch: int, t: float, distance: 
         raise ValueError(f"Expected `trigger` to be one of {TRIGGERS}, got {trigger!r}"
                          ) from None
     pl, pr = (int(pair[0]), int(pair[1]))
-    body = _HEADER.pack(MAGIC, VERSION, MSG_STATE_COMMAND, a, 0, _check_uint(seq, 64, "seq"),
-                        _check_uint(epoch, 32, "epoch"), 0, float(t))
+    body = _HEADER.pack(MAGIC, 1 if k is None else 2, MSG_STATE_COMMAND, a, 0,
+                        _check_uint(seq, 64, "seq"), _check_uint(epoch, 32, "epoch"), 0,
+                        float(t))
     payload = _SC_PAYLOAD.pack(float(distance), float(clearance), float(threshold),
                                float(stiffness_left), float(stiffness_right), float(t_echo),
                                _check_uint(seq_left, 64, "seq_left"),
                                _check_uint(seq_right, 64, "seq_right"),
                                _check_uint(tick, 64, "tick"), pl, pr, s, f, tr, 0, 0)
-    return _seal(body + payload)
+    if k is not None:
+        payload += _SC_FORCES.pack(*_vec3(force_left, "force_left"),
+                                   *_vec3(force_right, "force_right"))
+    return _seal(body + payload, k)
 
 
 _CMD = struct.Struct("<" + _HEADER.format[1:] + _SC_PAYLOAD.format[1:])
-_STATE_IDX = {v: i for i, v in enumerate(STATES)}
+_CMD2 = struct.Struct("<" + _HEADER.format[1:] + _SC_PAYLOAD.format[1:] + _SC_FORCES.format[1:])
+_STATE_IDX = {v: i for i, v in enumerate(WIRE_STATES)}
 _FAULT_IDX = {v: i for i, v in enumerate(FAULTS)}
 _TRIGGER_IDX = {v: i for i, v in enumerate(TRIGGERS)}
+_hdigest = hmac.digest
 
 
 def _command_fast(arm_id: int, seq: int, epoch: int, t: float, d: float, dc: float,
                   df: float, kl: float, kr: float, t_echo: float, seq_left: int,
                   seq_right: int, tick: int, pair, state: str, fault: str,
-                  trigger: str) -> bytes:
+                  trigger: str, force_left=_ZERO3, force_right=_ZERO3,
+                  key: bytes | None = None) -> bytes:
     """encode_state_command without argument checks, for the server's own values."""
-    body = _CMD.pack(MAGIC, VERSION, MSG_STATE_COMMAND, arm_id, 0, seq, epoch, 0, t, d, dc,
-                     df, kl, kr, t_echo, seq_left, seq_right, tick, pair[0], pair[1],
-                     _STATE_IDX[state], _FAULT_IDX[fault], _TRIGGER_IDX[trigger], 0, 0)
-    return body + _CRC.pack(zlib.crc32(body))
+    if key is None:
+        body = _CMD.pack(MAGIC, 1, MSG_STATE_COMMAND, arm_id, 0, seq, epoch, 0, t, d, dc,
+                         df, kl, kr, t_echo, seq_left, seq_right, tick, pair[0], pair[1],
+                         _STATE_IDX[state], _FAULT_IDX[fault], _TRIGGER_IDX[trigger], 0, 0)
+        return body + _CRC.pack(zlib.crc32(body))
+    body = _CMD2.pack(MAGIC, 2, MSG_STATE_COMMAND, arm_id, 0, seq, epoch, 0, t, d, dc,
+                      df, kl, kr, t_echo, seq_left, seq_right, tick, pair[0], pair[1],
+                      _STATE_IDX[state], _FAULT_IDX[fault], _TRIGGER_IDX[trigger], 0, 0,
+                      *force_left, *force_right)
+    return body + _hdigest(key, body, "sha256")[:TAG_SIZE]
 
 
 # -- decoding -------------------------------------------------------------------------------
 _MIN = HEADER_SIZE + _CRC.size
 _DROP_CACHE = {r: Drop(r) for r in DROP_REASONS}
 _isfinite = math.isfinite
+_cmpd = hmac.compare_digest
 
 
-def decode(data: bytes, *, accept: tuple[int, ...] = (MSG_JOINT_STATE, MSG_STATE_COMMAND)
-           ) -> JointState | StateCommand | Drop:
-    """Check one datagram's structure and unpack it.
+def decode(data: bytes, *, accept: tuple[int, ...] = (MSG_JOINT_STATE, MSG_STATE_COMMAND),
+           keys: ArmKeys | None = None) -> JointState | StateCommand | Drop:
+    """Check one datagram's structure (and its tag) and unpack it.
 
     Parameters
     ----------
@@ -313,34 +543,50 @@ def decode(data: bytes, *, accept: tuple[int, ...] = (MSG_JOINT_STATE, MSG_STATE
         The datagram as received.
     accept : tuple of int
         Message types this receiver accepts (others: ``Drop("type")``).
+    keys : ArmKeys or None
+        Version 2 with these keys (the arm byte selects the key; an arm without a key is
+        dropped as "arm"); None: version 1 only. A receiver accepts exactly one version.
 
     Returns
     -------
     JointState, StateCommand or Drop
-        Checks run in the order of DROP_REASONS up to "nonfinite"; the first failing one
-        is the reason. Never raises on any ``bytes`` input.
+        Version 1 checks: short, magic, version, type, short, long, crc, arm, flags,
+        nonfinite; version 2: short, magic, version, type, short, long, arm, tag, flags,
+        nonfinite. The first failing one is the reason. Never raises on ``bytes`` input.
     """
     n = len(data)
+    ver = 1 if keys is None else 2
     if n < _MIN:
         return _DROP_CACHE["short"]
     if data[:4] != MAGIC:
         return _DROP_CACHE["magic"]
-    if data[4] != VERSION:
+    if data[4] != ver:
         return _DROP_CACHE["version"]
     mtype = data[5]
-    if mtype not in _SIZES or mtype not in accept:
+    sizes = _SIZES[ver]
+    if mtype not in sizes or mtype not in accept:
         return _DROP_CACHE["type"]
-    size = _SIZES[mtype]
+    size = sizes[mtype]
     if n < size:
         return _DROP_CACHE["short"]
     if n > size:
         return _DROP_CACHE["long"]
-    (crc,) = _CRC.unpack_from(data, n - 4)
-    if zlib.crc32(memoryview(data)[:n - 4]) & _U32 != crc:
-        return _DROP_CACHE["crc"]
+    arm = data[6]
+    if ver == 1:
+        (crc,) = _CRC.unpack_from(data, n - 4)
+        if zlib.crc32(memoryview(data)[:n - 4]) & _U32 != crc:
+            return _DROP_CACHE["crc"]
+        if arm > 1:
+            return _DROP_CACHE["arm"]
+    else:
+        key = keys.left if arm == 0 else keys.right if arm == 1 else None
+        if key is None:
+            return _DROP_CACHE["arm"]
+        mv = memoryview(data)
+        if not _cmpd(_hdigest(key, mv[:n - TAG_SIZE], "sha256")[:TAG_SIZE],
+                     mv[n - TAG_SIZE:]):
+            return _DROP_CACHE["tag"]
     _m, _v, _t, arm, flags, seq, epoch, reserved, t = _HEADER.unpack_from(data, 0)
-    if arm > 1:
-        return _DROP_CACHE["arm"]
     if flags & ~_KNOWN_FLAGS[mtype] or reserved:
         return _DROP_CACHE["flags"]
     if not _isfinite(t):
@@ -355,15 +601,22 @@ def decode(data: bytes, *, accept: tuple[int, ...] = (MSG_JOINT_STATE, MSG_STATE
         return JointState(ARMS[arm], seq, epoch, t, q, v[7:] if has_v else None)
     (d, dc, df, kl, kr, techo, sl, sr, tick, pl, pr, s, f, tr, r1, r2
      ) = _SC_PAYLOAD.unpack_from(data, HEADER_SIZE)
-    if s >= len(STATES) or f >= len(FAULTS) or tr >= len(TRIGGERS) or r1 or r2:
+    if s >= len(WIRE_STATES) or f >= len(FAULTS) or tr >= len(TRIGGERS) or r1 or r2:
         return _DROP_CACHE["flags"]
     if not (-1 <= pl <= 3 and -1 <= pr <= 3):
         return _DROP_CACHE["flags"]
     for x in (df, kl, kr):
         if not _isfinite(x):
             return _DROP_CACHE["nonfinite"]
+    fl = fr = _NAN3
+    if ver == 2:
+        fv = _SC_FORCES.unpack_from(data, HEADER_SIZE + _SC_PAYLOAD.size)
+        for x in fv:
+            if not _isfinite(x):
+                return _DROP_CACHE["nonfinite"]
+        fl, fr = fv[:3], fv[3:]
     return StateCommand(ARMS[arm], seq, epoch, t, d, dc, df, kl, kr, techo, sl, sr, tick,
-                        (pl, pr), STATES[s], FAULTS[f], TRIGGERS[tr])
+                        (pl, pr), WIRE_STATES[s], FAULTS[f], TRIGGERS[tr], fl, fr, ver)
 
 
 # -- stateful acceptance of joint states ----------------------------------------------------
@@ -389,8 +642,15 @@ class JointStateReceiver:
         Limit tolerance (default dualarm's TOL.joint_limit).
     retired_epochs : int
         How many previous epochs per arm are remembered (and rejected as "old_epoch").
+    keys : ArmKeys or None
+        Protocol 2 (every datagram authenticated with its arm's key) with keys; None:
+        protocol 1 (CRC only, for loopback).
 
-    Sequence and epoch rules (per arm): the first datagram is accepted whatever its seq.
+    Version 2 epoch rule (per arm): epochs must increase. A datagram with an epoch above
+    the current one is a restart (accepted whatever its seq); one below it is dropped as
+    "old_epoch" (so a recorded earlier session replayed later cannot displace the arm).
+
+    Version 1 sequence and epoch rules (per arm): the first datagram is accepted whatever its seq.
     Within the current epoch a datagram is accepted only if ``seq > last accepted seq``
     (equal: "duplicate", lower: "old"). A datagram with a different epoch that is not one
     of the retired epochs starts a new session (a controller restart): it is accepted, the
@@ -401,9 +661,13 @@ class JointStateReceiver:
     """
 
     def __init__(self, lower, upper, *, tol: float | None = None,
-                 retired_epochs: int = 16) -> None:
+                 retired_epochs: int = 16, keys: ArmKeys | None = None) -> None:
         from dualarm._tolerances import TOL
 
+        if keys is not None and not isinstance(keys, ArmKeys):
+            raise ValueError(f"Expected `keys` to be ArmKeys or None, got {type(keys).__name__}")
+        self.keys = keys
+        self.version = 1 if keys is None else 2
         lo = np.asarray(lower, dtype=np.float64)
         up = np.asarray(upper, dtype=np.float64)
         for arr, nm in ((lo, "lower"), (up, "upper")):
@@ -429,7 +693,7 @@ class JointStateReceiver:
         """Judge one datagram; on success the arm's sequence state is updated."""
         self.received += 1
         try:
-            msg = decode(data, accept=(MSG_JOINT_STATE,))
+            msg = decode(data, accept=(MSG_JOINT_STATE,), keys=self.keys)
         except Exception:  # pragma: no cover - decode is total; belt and braces
             msg = Drop("short", "decoder error")
         if isinstance(msg, Drop):
@@ -454,7 +718,7 @@ class JointStateReceiver:
                 self.drops["old"] += 1
                 return _DROP_CACHE["old"]
             tr.gaps += msg.seq - tr.seq - 1
-        elif msg.epoch in tr.retired:
+        elif msg.epoch in tr.retired or (self.version == 2 and msg.epoch < tr.epoch):
             self.drops["old_epoch"] += 1
             return _DROP_CACHE["old_epoch"]
         else:

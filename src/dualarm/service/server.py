@@ -1,29 +1,26 @@
-"""MonitorServer: joint states of both arms in, the monitor's verdict out, every cycle.
+"""MonitorServer: the socket shell around the tick engine (dualarm.service.engine).
 
-One thread runs a deterministic loop over one UDP socket (``select`` + ``recvfrom``):
+One thread runs a loop over one UDP socket (``select`` + ``recvmsg_into``):
 
-* every accepted JointState (see :class:`dualarm.service.protocol.JointStateReceiver`)
-  makes one *tick*: the monitor judges the latest accepted state of both arms, and a
-  StateCommand goes to each arm that has ever been accepted, at the address it last sent
-  an accepted datagram from;
-* watchdog: an arm never heard gives the fault ``missing_<arm>``; an arm whose last
-  accepted datagram arrived more than ``timeout`` ago gives ``stale_<arm>`` (checked in
-  that order: missing_left, missing_right, stale_left, stale_right). Both force the
-  fail-safe state (``"fault"``, stiff) for both arms, until fresh data of both arms is in;
-* when no tick was made for ``timeout`` seconds, the timer makes a watchdog tick, so an
-  arm whose partner is silent, or both arms after a common stall, still hear the fault
-  state. Watchdog ticks stop when neither arm was heard for ``idle`` seconds;
+* each received datagram goes to :meth:`Engine.on_datagram` with its **arrival time**,
+  the kernel's receive timestamp (``SO_TIMESTAMPNS``) converted to the server's monotonic
+  clock, so a stall of the server itself does not make on-time arms look stale; an
+  accepted JointState makes one tick, whose answers are sent here;
+* up to 256 queued datagrams are read before the watchdog timer is looked at (a backlog
+  after a stall is data, not silence); :meth:`Engine.on_timer` makes the watchdog ticks;
 * every tick is logged (dualarm.logs CSV plus the columns ``EXTRA_COLUMNS``) by a writer
-  thread fed through a bounded queue; a full queue is counted and reported on stderr and
-  in the status line, never silently; the loop never waits for the disk.
+  process fed through a bounded queue; a row that cannot be kept is counted exactly and
+  reported on stderr, in the status line and in the summary; the loop never waits for the
+  disk. An existing log file is never overwritten: the server refuses to start.
 
-All times are taken with ``time.perf_counter_ns`` (CLOCK_MONOTONIC on Linux); the senders'
-timestamps are echoed and logged, never trusted for staleness.
+The latency of a tick is from the datagram's kernel arrival to the send of its answers
+(so it includes the time the datagram waited in the socket). All times are
+``time.perf_counter_ns`` (CLOCK_MONOTONIC on Linux); the senders' timestamps are echoed
+and logged, never trusted for staleness.
 """
 
 from __future__ import annotations
 
-import array
 import ipaddress
 import math
 import os
@@ -31,6 +28,7 @@ import secrets
 import select
 import signal
 import socket
+import struct
 import sys
 import threading
 import time
@@ -39,8 +37,9 @@ from pathlib import Path
 
 import numpy as np
 
-from dualarm.monitor import FAULTS, STATES, CollisionMonitor, StiffnessPolicy
+from dualarm.monitor import FAULTS, StiffnessPolicy
 from dualarm.service import protocol as P
+from dualarm.service.engine import Engine
 from dualarm.system import DualArmSystem
 
 __all__ = ["DEFAULT_PORT", "DEFAULT_TIMEOUT", "EXTRA_COLUMNS", "MonitorServer", "percentiles"]
@@ -54,10 +53,15 @@ EXTRA_COLUMNS: tuple[str, ...] = ("tick", "trigger", "seq_left", "seq_right", "e
 _RCVBUF = 4 << 20
 
 
+#: Linux SO_TIMESTAMPNS / SCM_TIMESTAMPNS (not exported by the socket module).
+_SO_TIMESTAMPNS = 35
+_TIMESPEC = struct.Struct("@qq")
+_DRAIN = 256
+
+
 def percentiles(values_ns, qs=(50.0, 99.0)) -> dict[str, float]:
     """p50/p99/max/mean of a sequence of durations in ns, returned in microseconds."""
-    a = np.frombuffer(values_ns, dtype=np.int64) if isinstance(values_ns, array.array) \
-        else np.asarray(values_ns, dtype=np.int64)
+    a = np.asarray(values_ns, dtype=np.int64)
     if a.size == 0:
         return {**{f"p{q:g}": math.nan for q in qs}, "max": math.nan, "mean": math.nan,
                 "count": 0}
@@ -77,19 +81,6 @@ def is_loopback(host: str) -> bool:
         return ipaddress.ip_address(host).is_loopback
     except ValueError:
         return False
-
-
-class _Arm:
-    __slots__ = ("addr", "arrival_ns", "epoch", "heard", "msg", "sent", "seq")
-
-    def __init__(self) -> None:
-        self.msg: P.JointState | None = None
-        self.arrival_ns = 0
-        self.addr = None
-        self.seq = 0          # server -> arm sequence
-        self.sent = 0
-        self.heard = False
-        self.epoch = 0
 
 
 class _LogSink:
@@ -118,18 +109,29 @@ class _LogSink:
         self.failed = 0
         self.error = ""
         self._broken = False
+        if os.path.lexists(self.path):
+            raise ValueError(f"the `log` file {self.path} exists; a log is never "
+                             "overwritten: choose a new path or move the old file")
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            with open(self.path, "w", encoding="utf-8"):
-                pass
         except OSError as exc:
             raise ValueError(f"cannot write the `log` file {self.path}: "
                              f"{exc.strerror or exc}") from None
         self._proc = subprocess.Popen([sys.executable, "-m", "dualarm.service._logproc"],
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE)
         head = pickle.dumps((system, str(self.path), EXTRA_COLUMNS))
-        self._proc.stdin.write(_LEN.pack(len(head)) + head)
-        self._proc.stdin.flush()
+        try:
+            self._proc.stdin.write(_LEN.pack(len(head)) + head)
+            self._proc.stdin.flush()
+            ready = self._proc.stdout.readline()  # the writer created the file, or not
+        except OSError:
+            ready = b""
+        if not ready.startswith(b"ready"):
+            self._proc.stdin.close()
+            self._proc.wait(timeout=60)
+            self._proc.stdout.close()
+            why = ready.decode(errors="replace").strip() or "the log writer did not start"
+            raise ValueError(f"cannot write the `log` file {self.path}: {why}")
         self._fd = self._proc.stdin.fileno()
         try:
             import fcntl
@@ -232,13 +234,13 @@ class _LogSink:
 
 
 _NAN7 = (math.nan,) * 7
-_STATE_CODE = {s: i for i, s in enumerate(STATES)}
+_STATE_CODE = {s: i for i, s in enumerate(P.WIRE_STATES)}
 _FAULT_CODE = {f: i for i, f in enumerate(FAULTS)}
 _TRIGGER_CODE = {s: i for i, s in enumerate(P.TRIGGERS)}
 
 
 class MonitorServer:
-    """The real-time monitor service on one UDP socket.
+    """The real-time monitor service on one UDP socket (a shell around :class:`Engine`).
 
     Parameters
     ----------
@@ -248,20 +250,29 @@ class MonitorServer:
     listen : (host, port)
         Address to bind; port 0 picks a free one (see :attr:`address`). Default
         ("127.0.0.1", DEFAULT_PORT).
+    keys : dualarm.service.protocol.ArmKeys or None
+        Both arms' keys: protocol 2, every datagram authenticated (the default protocol).
+    protocol : 1, 2 or None
+        None: 2 (needs ``keys``). 1 (unauthenticated) only when asked for, only on a
+        loopback address and without keys.
     allow_remote : bool
-        Binding to a non-loopback address raises ValueError unless this is True.
+        Binding to a non-loopback address raises ValueError unless this is True, and
+        even then without ``keys``.
     timeout : float, s
         Watchdog timeout (default 0.005 s): data older than this is stale.
     idle : float, s
         Watchdog ticks stop when neither arm was heard for this long (default 1 s).
     log : path or None
-        CSV log of every tick (dualarm.logs schema + EXTRA_COLUMNS).
+        CSV log of every tick (dualarm.logs schema + EXTRA_COLUMNS). Must not exist: an
+        existing file is never overwritten (ValueError).
     log_queue : int
         Capacity of the log queue in rows (default 120000, one minute at 2 kHz).
     status_interval : float, s, or None
         A status line on ``status_stream`` about this often (None: never).
     status_stream : file
         Where status lines go (default sys.stderr).
+    kernel_timestamps : bool
+        Arrival time from the kernel's receive timestamp (default True where available).
 
     Use :meth:`serve` (blocking; :meth:`stop` from another thread or a signal ends it),
     then :meth:`summary`. The socket is opened in the constructor; :meth:`close` (or the
@@ -270,10 +281,11 @@ class MonitorServer:
 
     def __init__(self, system: DualArmSystem, policy: str | StiffnessPolicy = "paper", *,
                  listen: tuple[str, int] = ("127.0.0.1", DEFAULT_PORT),
+                 keys: P.ArmKeys | None = None, protocol: int | None = None,
                  allow_remote: bool = False, timeout: float = DEFAULT_TIMEOUT,
                  idle: float = 1.0, log: str | os.PathLike | None = None,
                  log_queue: int = 120_000, status_interval: float | None = 1.0,
-                 status_stream=None) -> None:
+                 status_stream=None, kernel_timestamps: bool = True) -> None:
         if not isinstance(system, DualArmSystem):
             raise ValueError(f"Expected `system` to be a DualArmSystem, got "
                              f"{type(system).__name__}")
@@ -288,19 +300,41 @@ class MonitorServer:
             raise ValueError(f"Expected `listen` to be (host, port), got {listen!r}") from None
         if not 0 <= port < 65536:
             raise ValueError(f"Expected the `listen` port in 0..65535, got {port}")
-        if not is_loopback(host) and not allow_remote:
-            raise ValueError(f"`listen` host {host!r} is not a loopback address; binding "
-                             "elsewhere exposes the robots' safety link: pass "
-                             "allow_remote=True (CLI: --allow-remote) to do it anyway")
+        if protocol not in (None, 1, 2):
+            raise ValueError(f"Expected `protocol` to be 1 or 2, got {protocol!r}")
+        if keys is not None and not isinstance(keys, P.ArmKeys):
+            raise ValueError(f"Expected `keys` to be ArmKeys, got {type(keys).__name__}")
+        if keys is not None and (keys.left is None or keys.right is None):
+            raise ValueError("the server needs the keys of both arms")
+        if protocol is None:
+            protocol = 2
+        if protocol == 2 and keys is None:
+            raise ValueError("protocol 2 needs the arms' keys (key file: `dualarm keygen "
+                             "--out FILE`, then --key-file FILE); the unauthenticated "
+                             "protocol 1 only on loopback with protocol=1 (--protocol 1)")
+        if protocol == 1 and keys is not None:
+            raise ValueError("protocol 1 is unauthenticated: do not pass keys with it")
+        if not is_loopback(host):
+            if not allow_remote:
+                raise ValueError(f"`listen` host {host!r} is not a loopback address; binding "
+                                 "elsewhere exposes the robots' safety link: pass "
+                                 "allow_remote=True (CLI: --allow-remote) to do it anyway")
+            if keys is None:
+                raise ValueError("allow_remote needs keys (--allow-remote needs --key-file): "
+                                 "an unauthenticated remote link lets any host pose as an arm")
         self.system = system
-        self.monitor = CollisionMonitor(system, policy)
-        self.monitor.step(0.0, np.zeros(7), np.zeros(7))  # compile / load kernels now
-        self.monitor.reset()
-        self.timeout = float(timeout)
-        self.idle = float(idle)
+        self.protocol = protocol
         self.status_interval = status_interval
         self.status_stream = status_stream
-        self.receiver = P.JointStateReceiver.for_system(system)
+        self._t0 = time.perf_counter_ns()
+        epoch = P.new_epoch("server") if protocol == 2 else (secrets.randbits(32) or 1)
+        self.engine = Engine(system, policy, timeout=timeout, idle=idle, epoch=epoch,
+                             keys=keys, t0_ns=self._t0)
+        self.monitor = self.engine.monitor
+        self.receiver = self.engine.receiver
+        self.timeout = self.engine.timeout
+        self.idle = self.engine.idle
+        self.epoch = epoch
         fam = socket.AF_INET6 if ":" in host else socket.AF_INET
         self._sock = socket.socket(fam, socket.SOCK_DGRAM)
         try:
@@ -311,38 +345,43 @@ class MonitorServer:
         except OSError:
             self._sock.close()
             raise
+        self.kernel_timestamps = False
+        if kernel_timestamps and sys.platform.startswith("linux"):
+            try:
+                self._sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+                self.kernel_timestamps = True
+            except OSError:  # pragma: no cover - old kernel
+                pass
         self.address: tuple[str, int] = self._sock.getsockname()[:2]
-        self.epoch = secrets.randbits(32) or 1
         try:
             self._sink = _LogSink(log, system, log_queue) if log is not None else None
         except BaseException:
             self._sock.close()
             raise
-        self._arms = {"left": _Arm(), "right": _Arm()}
         self._stop = threading.Event()
-        self._t0 = time.perf_counter_ns()
-        self._t_prev = -1.0
-        self._last_tick_ns = 0
-        self.ticks = 0
-        self.ticks_by_trigger = dict.fromkeys(P.TRIGGERS, 0)
-        self.states = dict.fromkeys(STATES, 0)
-        self.faults = {f: 0 for f in FAULTS if f}
-        self.watchdog_faults = {f: 0 for f in FAULTS if f}
-        self.to_fault = 0
-        self.from_fault = 0
-        self.transitions: list[tuple[float, str, str, str]] = []  # (t, from, to, fault)
         self.send_errors = 0
         self.recv_errors = 0
-        self._state = ""
-        self._fault = ""
-        self.latency_ns = array.array("q")
-        self._lat_window: list[int] = []
-        self._window_ticks = 0
-        self._window_t = self._t0
         self.started_ns = 0
         self.stopped_ns = 0
-        self.last: P.StateCommand | None = None
+        self.last: bytes | None = None
+        self._window_t = self._t0
         self._closed = False
+
+    # -- engine counters, as attributes (read-only views) ------------------------------------
+    @property
+    def ticks(self) -> int:
+        """Ticks made so far."""
+        return self.engine.ticks
+
+    @property
+    def ticks_by_trigger(self) -> dict[str, int]:
+        """Ticks by trigger ("left", "right", "watchdog")."""
+        return self.engine.ticks_by_trigger
+
+    @property
+    def state(self) -> str:
+        """State of the last tick ("" before the first)."""
+        return self.engine.state
 
     # -- control -------------------------------------------------------------------------
     def stop(self) -> None:
@@ -365,6 +404,22 @@ class MonitorServer:
         self.close()
 
     # -- the loop ------------------------------------------------------------------------
+    def _send(self, out, lat: int) -> None:
+        sock = self._sock
+        for addr, data in out.answers:
+            if addr is None:
+                continue
+            try:
+                sock.sendto(data, addr)
+            except OSError:
+                self.send_errors += 1
+            self.last = data
+        if lat >= 0:
+            lat = time.perf_counter_ns() - lat
+            self.engine.record_latency(lat)
+        if self._sink is not None:
+            self._sink.put((*out.row, lat))
+
     def serve(self, *, duration: float | None = None, install_signals: bool = False) -> dict:
         """Run until :meth:`stop`, SIGINT/SIGTERM (with ``install_signals``) or ``duration``.
 
@@ -374,159 +429,80 @@ class MonitorServer:
         if install_signals:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 old[sig] = signal.signal(sig, lambda *_: self._stop.set())
-        self.started_ns = time.perf_counter_ns()
+        pc = time.perf_counter_ns
+        wall = time.time_ns
+        self.started_ns = pc()
         end_ns = None if duration is None else self.started_ns + int(duration * 1e9)
         sock = self._sock
         buf = bytearray(2048)
         view = memoryview(buf)
-        timeout_ns = int(self.timeout * 1e9)
-        idle_ns = int(self.idle * 1e9)
+        bufs = [buf]
+        anc = socket.CMSG_SPACE(_TIMESPEC.size) if self.kernel_timestamps else 0
         status_ns = None if self.status_interval is None else int(self.status_interval * 1e9)
         next_status = self.started_ns + (status_ns or 0)
-        arms = self._arms
-        accept = self.receiver.accept
+        eng = self.engine
+        on_datagram = eng.on_datagram
         sink = self._sink
+        send = self._send
+        unpack_ts = _TIMESPEC.unpack_from
         try:
             while not self._stop.is_set():
-                now = time.perf_counter_ns()
+                now = pc()
                 if end_ns is not None and now >= end_ns:
                     break
-                last_heard = max(arms["left"].arrival_ns, arms["right"].arrival_ns)
-                active = (arms["left"].heard or arms["right"].heard) and \
-                    now - last_heard < idle_ns
                 wait = 0.05
-                if active:
-                    wait = min(wait, max(0.0, (self._last_tick_ns + timeout_ns - now) / 1e9))
+                due = eng.next_timer_ns(now)
+                if due is not None:
+                    wait = min(wait, max(0.0, (due - now) / 1e9))
                 if status_ns is not None:
                     wait = min(wait, max(0.0, (next_status - now) / 1e9))
                 if sink is not None and sink.backlog:
                     sink.pump()
                     wait = min(wait, 0.001)
                 r, _, _ = select.select((sock,), (), (), wait)
-                if r:
+                for _ in range(_DRAIN if r else 0):
                     try:
-                        n, addr = sock.recvfrom_into(buf)
+                        n, ancdata, _fl, addr = sock.recvmsg_into(bufs, anc)
                     except (BlockingIOError, InterruptedError):
-                        n = -1
+                        break
                     except OSError:  # e.g. ICMP port unreachable from a gone controller
                         self.recv_errors += 1
-                        n = -1
-                    if n >= 0:
-                        arrival = time.perf_counter_ns()
-                        msg = accept(bytes(view[:n]))
-                        if type(msg) is P.JointState:
-                            a = arms[msg.arm]
-                            a.msg = msg
-                            a.arrival_ns = arrival
-                            a.addr = addr
-                            a.heard = True
-                            self._tick(msg.arm, arrival)
-                # the timers are checked after every datagram too: a flood of bad datagrams
+                        continue
+                    arrival = pc()
+                    if ancdata:
+                        age = wall() - (lambda s, ns: s * 1_000_000_000 + ns)(
+                            *unpack_ts(ancdata[0][2]))
+                        if 0 <= age < 1_000_000_000:  # else: a wall-clock step; use now
+                            arrival -= age
+                    out = on_datagram(bytes(view[:n]), arrival, addr)
+                    if out is not None:
+                        send(out, arrival)
+                # the timers are checked after every batch too: a flood of bad datagrams
                 # must not starve the watchdog
-                now = time.perf_counter_ns()
-                if active and now - self._last_tick_ns >= timeout_ns:
-                    self._tick("watchdog", now)
+                now = pc()
+                out = eng.on_timer(now)
+                if out is not None:
+                    send(out, -1)
                 if status_ns is not None and now >= next_status:
                     self._status(now)
                     next_status = now + status_ns
         finally:
-            self.stopped_ns = time.perf_counter_ns()
+            self.stopped_ns = pc()
             for sig, h in old.items():
                 signal.signal(sig, h)
         return self.summary()
 
-    def _tick(self, trigger: str, now_ns: int) -> None:
-        arms = self._arms
-        L = arms["left"]
-        R = arms["right"]
-        fault = ""
-        if L.msg is None:
-            fault = "missing_left"
-        elif R.msg is None:
-            fault = "missing_right"
-        else:
-            tn = self.timeout * 1e9
-            if now_ns - L.arrival_ns > tn:
-                fault = "stale_left"
-            elif now_ns - R.arrival_ns > tn:
-                fault = "stale_right"
-        t = (now_ns - self._t0) / 1e9
-        if t <= self._t_prev:
-            t = self._t_prev + 1e-9
-        self._t_prev = t
-        ql = L.msg.q if L.msg is not None else None
-        qr = R.msg.q if R.msg is not None else None
-        res = self.monitor.step(t, ql, qr, fault=fault)
-        self.ticks += 1
-        tick = self.ticks
-        self._last_tick_ns = now_ns
-        seq_l = L.msg.seq if L.msg is not None else 0
-        seq_r = R.msg.seq if R.msg is not None else 0
-        t_srv = time.monotonic()
-        cmd = None
-        df = self.system.threshold
-        for arm_id, a in ((0, L), (1, R)):
-            if a.addr is None:
-                continue
-            a.seq += 1
-            data = P._command_fast(arm_id, a.seq, self.epoch, t_srv, res.distance,
-                                   res.clearance, df, res.stiffness_left, res.stiffness_right,
-                                   a.msg.t, seq_l, seq_r, tick, res.pair, res.state, res.fault,
-                                   trigger)
-            try:
-                self._sock.sendto(data, a.addr)
-                a.sent += 1
-            except OSError:
-                self.send_errors += 1
-            cmd = data
-        done = time.perf_counter_ns()
-        lat = -1
-        if trigger != "watchdog":
-            lat = done - now_ns
-            self.latency_ns.append(lat)
-            self._lat_window.append(lat)
-        self._window_ticks += 1
-        self.ticks_by_trigger[trigger] += 1
-        st = res.state
-        self.states[st] += 1
-        if res.fault:
-            self.faults[res.fault] += 1
-            if trigger == "watchdog":
-                self.watchdog_faults[res.fault] += 1
-        if st != self._state or res.fault != self._fault:
-            if st == "fault" and self._state not in ("", "fault"):
-                self.to_fault += 1
-            elif self._state == "fault" and st != "fault":
-                self.from_fault += 1
-            if len(self.transitions) < 10_000:
-                self.transitions.append((t, self._state, st, res.fault))
-            self._state = st
-            self._fault = res.fault
-        if cmd is not None:
-            self.last = cmd
-        if self._sink is not None:
-            self._sink.put((tick, t, ql, qr, res.distance, res.clearance, res.pair, st,
-                            res.stiffness_left, res.stiffness_right, res.fault, seq_l, seq_r,
-                            L.msg.epoch if L.msg is not None else "",
-                            R.msg.epoch if R.msg is not None else "",
-                            L.msg.t if L.msg is not None else math.nan,
-                            R.msg.t if R.msg is not None else math.nan, trigger, lat))
-
     # -- reporting -----------------------------------------------------------------------
-    @property
-    def state(self) -> str:
-        """State of the last tick ("" before the first)."""
-        return self._state
-
     def _status(self, now_ns: int) -> None:
+        eng = self.engine
         dt = (now_ns - self._window_t) / 1e9
-        rate = self._window_ticks / dt if dt > 0 else 0.0
-        lat = percentiles(self._lat_window)
-        self._lat_window = []
-        self._window_ticks = 0
+        rate = eng.window_ticks / dt if dt > 0 else 0.0
+        lat = eng.window_latency.percentiles()
+        eng.window_latency.clear()
+        eng.window_ticks = 0
         self._window_t = now_ns
         drops = {k: v for k, v in self.receiver.drops.items() if v}
-        faults = {k: v for k, v in self.faults.items() if v}
+        faults = {k: v for k, v in eng.faults.items() if v}
         log = ""
         if self._sink is not None:
             s = self._sink
@@ -537,38 +513,30 @@ class MonitorServer:
         lat_txt = "latency -" if not lat["count"] else (
             f"latency p50 {lat['p50']:6.1f} p99 {lat['p99']:6.1f} max {lat['max']:6.1f} us")
         line = (f"[monitor {up:7.1f}s] {rate:7.1f} ticks/s | {lat_txt} | state "
-                f"{self._state or '-'} | faults {faults or 0} | drops {drops or 0}{log}")
+                f"{eng.state or '-'} | faults {faults or 0} | drops {drops or 0}{log}")
         print(line, file=self.status_stream or sys.stderr, flush=True)
 
     def summary(self) -> dict:
-        """Counts and latency of the run so far, JSON-ready (latencies in microseconds)."""
-        rc = self.receiver
+        """Counts and latency of the run so far, JSON-ready (latencies in microseconds).
+
+        Keys are documented in docs/protocol.md (*Server log and statistics*); a quantity
+        that is not known (a latency without samples) is None, never NaN.
+        """
         out = {
             "address": list(self.address),
-            "timeout_s": self.timeout,
             "duration_s": ((self.stopped_ns or time.perf_counter_ns()) - self.started_ns) / 1e9
             if self.started_ns else 0.0,
-            "received": rc.received,
-            "accepted": {k: tr.accepted for k, tr in rc.tracks.items()},
-            "dropped": rc.dropped,
-            "drops": dict(rc.drops),
-            "restarts": {k: tr.restarts for k, tr in rc.tracks.items()},
-            "seq_gaps": {k: tr.gaps for k, tr in rc.tracks.items()},
-            "ticks": self.ticks,
-            "ticks_by_trigger": dict(self.ticks_by_trigger),
-            "answers": {k: a.sent for k, a in self._arms.items()},
+            "kernel_timestamps": self.kernel_timestamps,
+            **self.engine.counts(),
+            "answers": self.engine.answers_sent(),
             "send_errors": self.send_errors,
             "recv_errors": self.recv_errors,
-            "states": dict(self.states),
-            "faults": {k: v for k, v in self.faults.items() if v},
-            "watchdog_faults": {k: v for k, v in self.watchdog_faults.items() if v},
-            "to_fault": self.to_fault,
-            "from_fault": self.from_fault,
-            "transitions": [list(x) for x in self.transitions[:200]],
-            "latency_us": percentiles(self.latency_ns),
         }
+        out["latency_us"] = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                             for k, v in out["latency_us"].items()}
         if self._sink is not None:
             s = self._sink
             out["log"] = {"path": str(s.path), "queued": s.queued, "written": s.written,
-                          "overflow": s.overflow, "failed": s.failed, "error": s.error}
+                          "overflow": s.overflow, "failed": s.failed,
+                          "not_logged": s.overflow + s.failed, "error": s.error}
         return out

@@ -1,0 +1,332 @@
+"""The monitor service's tick engine: watchdog, monitor step and statistics, no sockets.
+
+:class:`Engine` is driven by two calls with an explicit time (ns on the server's monotonic
+clock; ``time.perf_counter_ns`` in the server, anything increasing in a test):
+
+* :meth:`Engine.on_datagram` / :meth:`Engine.on_joint_state`: an accepted JointState makes
+  one tick;
+* :meth:`Engine.on_timer`: a watchdog tick when no tick was made for ``timeout`` and an arm
+  was heard within ``idle``.
+
+Both return a :class:`TickOutput` (the monitor's result, the answers to send as
+``(address, datagram)`` pairs, the log row) or None. Nothing here reads a clock, touches a
+socket or a file, so the watchdog and fault logic is tested deterministically
+(tests/test_service_engine.py). :class:`dualarm.service.server.MonitorServer` is the thin
+socket shell around it.
+
+Watchdog rules (docs/protocol.md, *Timing, ticks and the watchdog*): an arm never heard
+gives ``missing_<arm>``; an arm whose last *accepted* datagram arrived more than
+``timeout`` before the tick's time gives ``stale_<arm>`` (checked in the order
+missing_left, missing_right, stale_left, stale_right). Either forces the fail-safe state.
+"""
+
+from __future__ import annotations
+
+import array
+import math
+from typing import NamedTuple
+
+from dualarm.monitor import FAULTS, CollisionMonitor, StiffnessPolicy
+from dualarm.service import protocol as P
+from dualarm.system import DualArmSystem
+
+__all__ = ["Engine", "LatencyHistogram", "TickOutput"]
+
+_ZERO3 = (0.0, 0.0, 0.0)
+
+
+class LatencyHistogram:
+    """Fixed-memory latency statistics: 1 us bins from 0 to ``limit_us``, exact max/mean.
+
+    Memory does not grow with the number of samples (8 bytes per bin, allocated once);
+    a sample above the limit is counted in the last bin (its exact value still sets
+    ``max``). Percentiles are the upper edge of the bin that holds them (1 us resolution).
+    """
+
+    __slots__ = ("_bins", "_n", "count", "max_ns", "sum_ns")
+
+    def __init__(self, limit_us: int = 100_000) -> None:
+        self._n = int(limit_us)
+        self._bins = array.array("q", bytes(8 * (self._n + 1)))
+        self.count = 0
+        self.sum_ns = 0
+        self.max_ns = 0
+
+    def add(self, ns: int) -> None:
+        """Count one duration, ns (negative values count as 0)."""
+        if ns < 0:
+            ns = 0
+        k = ns // 1000
+        self._bins[k if k < self._n else self._n] += 1
+        self.count += 1
+        self.sum_ns += ns
+        if ns > self.max_ns:
+            self.max_ns = ns
+
+    def clear(self) -> None:
+        """Forget every sample."""
+        self._bins = array.array("q", bytes(8 * (self._n + 1)))
+        self.count = self.sum_ns = self.max_ns = 0
+
+    def percentiles(self, qs=(50.0, 99.0)) -> dict[str, float]:
+        """``{"p50": us, "p99": us, "max": us, "mean": us, "count": n}``; NaN when empty."""
+        if not self.count:
+            return {**{f"p{q:g}": math.nan for q in qs}, "max": math.nan, "mean": math.nan,
+                    "count": 0}
+        import numpy as np
+
+        c = np.cumsum(np.frombuffer(self._bins, dtype=np.int64))
+        out = {}
+        for q in qs:
+            rank = max(1, math.ceil(q / 100.0 * self.count))
+            k = int(np.searchsorted(c, rank))
+            out[f"p{q:g}"] = min(float(k + 1), self.max_ns / 1e3)
+        out["max"] = self.max_ns / 1e3
+        out["mean"] = self.sum_ns / self.count / 1e3
+        out["count"] = self.count
+        return out
+
+
+class TickOutput(NamedTuple):
+    """What one tick produced.
+
+    Attributes
+    ----------
+    result : dualarm.monitor.TickResult
+    answers : tuple of (address, bytes)
+        One StateCommand per arm ever heard, to the address of its last accepted datagram
+        (None when the engine is fed without addresses, as in a test).
+    row : tuple
+        The log row (see :class:`dualarm.service.server.MonitorServer`), without latency.
+    trigger : "left", "right" or "watchdog"
+    tick : int
+    """
+
+    result: object
+    answers: tuple
+    row: tuple
+    trigger: str
+    tick: int
+
+
+class _Arm:
+    __slots__ = ("addr", "arrival_ns", "heard", "msg", "sent", "seq")
+
+    def __init__(self) -> None:
+        self.msg: P.JointState | None = None
+        self.arrival_ns = 0
+        self.addr = None
+        self.seq = 0          # server -> arm sequence number of the last answer
+        self.sent = 0         # answers built for this arm
+        self.heard = False
+
+
+class Engine:
+    """Watchdog, monitor step and statistics of the monitor service, without sockets.
+
+    Parameters
+    ----------
+    system : DualArmSystem
+    policy : str or StiffnessPolicy
+    timeout : float, s
+        Watchdog timeout: data whose arrival is older than this at a tick is stale.
+    idle : float, s
+        Watchdog ticks stop when neither arm was heard for this long.
+    epoch : int
+        The server's epoch (uint32) put in every answer.
+    keys : dualarm.service.protocol.ArmKeys or None
+        Protocol 2 (authenticated) with these keys; None: protocol 1.
+    t0_ns : int
+        Time origin of the log's ``t`` column, ns.
+    """
+
+    def __init__(self, system: DualArmSystem, policy: str | StiffnessPolicy = "paper", *,
+                 timeout: float, idle: float = 1.0, epoch: int = 1, keys=None,
+                 t0_ns: int = 0) -> None:
+        self.system = system
+        self.monitor = CollisionMonitor(system, policy)
+        self.monitor.step(0.0, [0.0] * 7, [0.0] * 7)  # compile / load kernels now
+        self.monitor.reset()
+        self.timeout = float(timeout)
+        self.idle = float(idle)
+        self._timeout_ns = round(self.timeout * 1e9)
+        self._idle_ns = round(self.idle * 1e9)
+        self.epoch = int(epoch)
+        self.keys = keys
+        self.version = 1 if keys is None else 2
+        self._key = (None, None) if keys is None else (keys.left, keys.right)
+        self.receiver = P.JointStateReceiver.for_system(system, keys=keys)
+        self._arms = {"left": _Arm(), "right": _Arm()}
+        self._t0 = int(t0_ns)
+        self._t_prev = -1.0
+        self._last_tick_ns: int | None = None
+        self.ticks = 0
+        self.ticks_by_trigger = dict.fromkeys(P.TRIGGERS, 0)
+        self.states = dict.fromkeys(P.WIRE_STATES, 0)
+        self.faults = {f: 0 for f in FAULTS if f}
+        self.watchdog_faults = {f: 0 for f in FAULTS if f}
+        self.to_fault = 0
+        self.from_fault = 0
+        self.transitions: list[tuple[float, str, str, str]] = []  # (t, from, to, fault)
+        self._state = ""
+        self._fault = ""
+        self.latency = LatencyHistogram()
+        self.window_latency = LatencyHistogram()
+        self.window_ticks = 0
+        self.last_result = None
+
+    # -- inputs ------------------------------------------------------------------------------
+    def on_datagram(self, data: bytes, now_ns: int, addr=None) -> TickOutput | None:
+        """Judge one received datagram (arrival time ``now_ns``); a tick if it is accepted."""
+        msg = self.receiver.accept(data)
+        if type(msg) is P.JointState:
+            return self.on_joint_state(msg, now_ns, addr)
+        return None
+
+    def on_joint_state(self, msg: P.JointState, now_ns: int, addr=None) -> TickOutput:
+        """One tick for an accepted JointState that arrived at ``now_ns``, from ``addr``."""
+        a = self._arms[msg.arm]
+        a.msg = msg
+        a.arrival_ns = now_ns
+        a.addr = addr
+        a.heard = True
+        return self._tick(msg.arm, now_ns)
+
+    def on_timer(self, now_ns: int) -> TickOutput | None:
+        """A watchdog tick if one is due at ``now_ns`` (see :meth:`next_timer_ns`)."""
+        due = self.next_timer_ns(now_ns)
+        if due is None or now_ns < due:
+            return None
+        return self._tick("watchdog", now_ns)
+
+    def next_timer_ns(self, now_ns: int) -> int | None:
+        """When the next watchdog tick is due, ns; None while idle (no arm heard lately)."""
+        L, R = self._arms["left"], self._arms["right"]
+        if not (L.heard or R.heard) or self._last_tick_ns is None:
+            return None
+        if now_ns - max(L.arrival_ns, R.arrival_ns) >= self._idle_ns:
+            return None
+        return self._last_tick_ns + self._timeout_ns
+
+    def record_latency(self, ns: int) -> None:
+        """Count the latency of one joint-state tick (arrival -> answers sent), ns."""
+        self.latency.add(ns)
+        self.window_latency.add(ns)
+
+    # -- the tick ----------------------------------------------------------------------------
+    def watchdog_fault(self, now_ns: int) -> str:
+        """The watchdog's verdict at ``now_ns``: "" or missing_/stale_ left/right."""
+        L, R = self._arms["left"], self._arms["right"]
+        if L.msg is None:
+            return "missing_left"
+        if R.msg is None:
+            return "missing_right"
+        tn = self._timeout_ns
+        if now_ns - L.arrival_ns > tn:
+            return "stale_left"
+        if now_ns - R.arrival_ns > tn:
+            return "stale_right"
+        return ""
+
+    def _tick(self, trigger: str, now_ns: int) -> TickOutput:
+        L, R = self._arms["left"], self._arms["right"]
+        fault = self.watchdog_fault(now_ns)
+        t = (now_ns - self._t0) / 1e9
+        if t <= self._t_prev:
+            t = self._t_prev + 1e-9
+        self._t_prev = t
+        lm, rm = L.msg, R.msg
+        ql = lm.q if lm is not None else None
+        qr = rm.q if rm is not None else None
+        res = self.monitor.step(t, ql, qr, fault=fault)
+        self.last_result = res
+        self.ticks += 1
+        tick = self.ticks
+        self._last_tick_ns = now_ns if self._last_tick_ns is None else \
+            max(now_ns, self._last_tick_ns)
+        seq_l = lm.seq if lm is not None else 0
+        seq_r = rm.seq if rm is not None else 0
+        df = getattr(res, "threshold", None)
+        df = self.system.threshold if df is None else float(df)
+        fl = _force(getattr(res, "force_left", None))
+        fr = _force(getattr(res, "force_right", None))
+        t_srv = now_ns / 1e9
+        answers = []
+        for arm_id, a in ((0, L), (1, R)):
+            if not a.heard:
+                continue
+            a.seq += 1
+            a.sent += 1
+            answers.append((a.addr, P._command_fast(
+                arm_id, a.seq, self.epoch, t_srv, res.distance, res.clearance, df,
+                res.stiffness_left, res.stiffness_right, a.msg.t, seq_l, seq_r, tick,
+                res.pair, res.state, res.fault, trigger, fl, fr, self._key[arm_id])))
+        self.window_ticks += 1
+        self.ticks_by_trigger[trigger] += 1
+        st = res.state
+        self.states[st] = self.states.get(st, 0) + 1
+        if res.fault:
+            self.faults[res.fault] += 1
+            if trigger == "watchdog":
+                self.watchdog_faults[res.fault] += 1
+        if st != self._state or res.fault != self._fault:
+            if st == "fault" and self._state not in ("", "fault"):
+                self.to_fault += 1
+            elif self._state == "fault" and st != "fault":
+                self.from_fault += 1
+            if len(self.transitions) < 10_000:
+                self.transitions.append((t, self._state, st, res.fault))
+            self._state = st
+            self._fault = res.fault
+        row = (tick, t, ql, qr, res.distance, res.clearance, res.pair, st,
+               res.stiffness_left, res.stiffness_right, res.fault, seq_l, seq_r,
+               lm.epoch if lm is not None else "", rm.epoch if rm is not None else "",
+               lm.t if lm is not None else math.nan, rm.t if rm is not None else math.nan,
+               trigger)
+        return TickOutput(res, tuple(answers), row, trigger, tick)
+
+    # -- reporting ---------------------------------------------------------------------------
+    @property
+    def state(self) -> str:
+        """State of the last tick ("" before the first)."""
+        return self._state
+
+    def answers_sent(self) -> dict[str, int]:
+        """Answers built per arm."""
+        return {k: a.sent for k, a in self._arms.items()}
+
+    def counts(self) -> dict:
+        """The engine's part of the server summary (JSON-ready; see docs/protocol.md)."""
+        rc = self.receiver
+        return {
+            "protocol": self.version,
+            "timeout_s": self.timeout,
+            "received": rc.received,
+            "accepted": {k: tr.accepted for k, tr in rc.tracks.items()},
+            "dropped": rc.dropped,
+            "drops": dict(rc.drops),
+            "restarts": {k: tr.restarts for k, tr in rc.tracks.items()},
+            "seq_gaps": {k: tr.gaps for k, tr in rc.tracks.items()},
+            "ticks": self.ticks,
+            "ticks_by_trigger": dict(self.ticks_by_trigger),
+            "states": dict(self.states),
+            "faults": {k: v for k, v in self.faults.items() if v},
+            "watchdog_faults": {k: v for k, v in self.watchdog_faults.items() if v},
+            "to_fault": self.to_fault,
+            "from_fault": self.from_fault,
+            "transitions": [list(x) for x in self.transitions[:200]],
+            "latency_us": self.latency.percentiles(),
+        }
+
+
+def _force(v) -> tuple[float, float, float]:
+    """A policy's force (3,) N, or zeros when it has none or it is not finite."""
+    if v is None:
+        return _ZERO3
+    try:
+        x, y, z = (float(c) for c in v)
+    except (TypeError, ValueError):
+        return _ZERO3
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+        return _ZERO3
+    return (x, y, z)
