@@ -239,14 +239,22 @@ def test_fuzz_mutated_streams_keep_counts_and_state_consistent(items):
     assert sum(t.accepted for t in rc.tracks.values()) == accepted
 
 
+DOC = Path(__file__).resolve().parents[1] / "docs" / "protocol.md"
+
+
+def _doc_blocks(section: str) -> list[bytes]:
+    """The hex dumps (offset, bytes, 3 spaces, comment) of one section of protocol.md."""
+    text = DOC.read_text().split(section)[1].split("\n## ")[0]
+    blocks = text.split("```")[1::2]
+    return [bytes.fromhex("".join("".join(line.split("   ")[0].split()[1:])
+                                  for line in b.strip().splitlines())) for b in blocks]
+
+
 def test_worked_example_of_docs_protocol_md():
     d = P.encode_joint_state(arm="left", seq=1, epoch=0x12345678, t=0.5,
                              q=[0.1, -0.2, 0.3, -0.4, 0.5, -0.6, 0.7])
-    doc = (Path(__file__).resolve().parents[1] / "docs" / "protocol.md").read_text()
-    block = doc.split("## Worked example")[1].split("```")[1]
-    hexed = "".join("".join(line.split("   ")[0].split()[1:]) for line in
-                    block.strip().splitlines())
-    assert bytes.fromhex(hexed) == d
+    (block,) = _doc_blocks("## Version 1 example")
+    assert block == d
     assert d[-4:].hex() == "99d92e52" and zlib.crc32(d[:-4]) == 0x522ED999
     assert zlib.crc32(b"123456789") == 0xCBF43926  # CRC-32/ISO-HDLC check value
 
@@ -259,3 +267,38 @@ def test_fast_command_packer_equals_the_checked_encoder():
     fast = P._command_fast(1, 3, 5, 1.0, 0.3, 0.16, 0.2, 100.0, 3000.0, 0.9, 1, 2, 4, (1, 3),
                            "fault", "stale_left", "watchdog")
     assert fast == P.encode_state_command(**kw)
+
+
+def test_asymmetric_v2_worked_example_of_docs_protocol_md():
+    """Different poses, velocities on one arm, per-arm stiffness and force, v2 tags; d, dc
+    and the pair agree with the model (so a swapped field cannot pass)."""
+    import hmac
+
+    keys = P.ArmKeys(bytes(range(32)), bytes(range(32, 64)))
+    ql = [1.31, 1.28, 0.33, -0.8, -0.02, 1.35, 0.0]
+    vl = [0.1, -0.05, 0.02, 0.0, 0.3, -0.2, 0.01]
+    qr = [-0.92, -0.13, 1.03, -0.92, -1.15, -0.35, 1.28]
+    left, right, cmd = _doc_blocks("## Worked example (version 2, asymmetric)")
+    assert left == P.encode_joint_state(arm="left", seq=42, epoch=1765700000, t=12.25, q=ql,
+                                        qdot=vl, key=keys)
+    assert right == P.encode_joint_state(arm="right", seq=17, epoch=1765700003, t=8.5, q=qr,
+                                         key=keys)
+    assert left[-16:] == hmac.digest(keys.left, left[:-16], "sha256")[:16]
+    assert right[-16:] == hmac.digest(keys.right, right[:-16], "sha256")[:16]
+    rc = P.JointStateReceiver.for_system(SYSTEM, keys=keys)
+    ml, mr = rc.accept(left), rc.accept(right)
+    assert ml.qdot == tuple(vl) and mr.qdot is None and ml.q == tuple(ql)
+    ref = SYSTEM.min_distance(np.array(ql), np.array(qr))
+    c = P.decode(cmd, keys=keys.only("right"))
+    assert isinstance(c, P.StateCommand) and c.arm == "right" and c.version == 2
+    assert c.distance == float(ref.distance) and c.clearance == float(ref.clearance)
+    assert math.isclose(c.clearance, c.distance - 0.14, abs_tol=1e-15)
+    assert c.pair == tuple(int(x) for x in ref.pair) == (3, 1)
+    assert c.threshold == SYSTEM.threshold == 0.2 and c.state == "detected"
+    assert c.clearance < c.threshold
+    assert (c.stiffness_left, c.stiffness_right, c.stiffness) == (3000.0, 1500.0, 1500.0)
+    assert c.force_left == (0.0, 0.0, 0.0) and c.force == (1.5, -2.0, 0.25)
+    assert (c.t_echo, c.seq_left, c.seq_right, c.tick, c.trigger) == (8.5, 42, 17, 1234,
+                                                                       "right")
+    assert (c.seq, c.epoch, c.t) == (9, 1765700100, 100.125)
+    assert isinstance(P.decode(cmd, keys=keys.only("left")), P.Drop)  # not the left key

@@ -119,7 +119,8 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
                           else svc.get("timeout", DEFAULT_TIMEOUT)),
             idle=float(svc.get("idle", 1.0)), log=args.log or None,
             log_queue=int(svc.get("log_queue", 120_000)),
-            status_interval=None if args.quiet else float(svc.get("status_interval", 1.0)))
+            status_interval=None if args.quiet else float(svc.get("status_interval", 1.0)),
+            kernel_timestamps=not args.no_kernel_timestamps)
     except ValueError as exc:
         raise CLIError(str(exc)) from exc
     except OSError as exc:
@@ -211,7 +212,9 @@ def _cmd_loadtest(args: argparse.Namespace) -> int:
         print(f"dualarm loadtest: 2 arms x {args.rate:g} Hz for {args.duration:g} s ...",
               file=sys.stderr, flush=True)
         r = LT.run_load(duration=args.duration, rate=args.rate, timeout=args.timeout,
-                        realtime=args.realtime, protocol=args.protocol or 2)
+                        realtime=args.realtime, protocol=args.protocol or 2,
+                        server_args=("--no-kernel-timestamps",)
+                        if args.no_kernel_timestamps else ())
         out.append(LT.format_load_table(r))
         if args.json:
             write_json(args.json, r)
@@ -257,6 +260,9 @@ def register(subparsers) -> None:
     m.add_argument("--duration", type=_positive, metavar="S", help="stop after S seconds")
     m.add_argument("--stats-json", metavar="FILE", help="write the final counts as JSON")
     m.add_argument("--quiet", action="store_true", help="no status line")
+    m.add_argument("--no-kernel-timestamps", action="store_true",
+                   help="arrival time = when the server reads the socket (for comparison; "
+                        "default: the kernel's receive time, SO_TIMESTAMPNS)")
     m.add_argument("--realtime", type=int, nargs="?", const=50, metavar="PRIO",
                    help="run the loop under SCHED_FIFO (default priority 50; needs "
                         "CAP_SYS_NICE); the log writer process keeps normal priority")
@@ -297,6 +303,8 @@ def register(subparsers) -> None:
     lt.add_argument("--faults-only", action="store_true", help="only the fault scenarios")
     lt.add_argument("--protocol", type=int, choices=(1, 2),
                     help="2 (default: a temporary key file is generated) or 1")
+    lt.add_argument("--no-kernel-timestamps", action="store_true",
+                    help="server without kernel receive timestamps (for comparison)")
     lt.add_argument("--output", metavar="FILE", help="append the markdown tables to FILE")
     lt.add_argument("--json", metavar="FILE", help="write the raw results as JSON")
     lt.set_defaults(func=_cmd_loadtest)

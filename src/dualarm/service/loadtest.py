@@ -477,7 +477,8 @@ def _generator_priority(realtime: int | None):
 
 def run_load(*, duration: float = 60.0, rate: float = 1000.0, timeout: float = 0.005,
              workdir: str | os.PathLike | None = None, status: bool = True,
-             realtime: int | None = None, protocol: int = 2) -> dict:
+             realtime: int | None = None, protocol: int = 2,
+             server_args: tuple[str, ...] = ()) -> dict:
     """The load test: two arms at ``rate`` Hz each for ``duration`` s against a server process.
 
     Protocol 2 (default) with a temporary key file generated for the run. Returns a dict
@@ -491,7 +492,8 @@ def run_load(*, duration: float = 60.0, rate: float = 1000.0, timeout: float = 0
         wd = Path(workdir) if workdir is not None else Path(tmp)
         wd.mkdir(parents=True, exist_ok=True)
         kf, keys = temporary_keys(tmp) if protocol == 2 else (None, None)
-        proc, addr, stats = start_server(wd, timeout=timeout, realtime=realtime, key_file=kf)
+        proc, addr, stats = start_server(wd, timeout=timeout, realtime=realtime, key_file=kf,
+                                         extra=tuple(server_args))
         try:
             with _generator_priority(realtime) as prio:
                 gen = _drive(addr, duration, rate, Scenario(np.random.default_rng(0)),
@@ -503,7 +505,8 @@ def run_load(*, duration: float = 60.0, rate: float = 1000.0, timeout: float = 0
             srv = stop_server(proc, stats)
         rows = _log_rows(wd / "server_log.csv")
     return {"duration_s": duration, "rate_hz": rate, "timeout_s": timeout, "generator": gen,
-            "server": srv, "log_rows": rows, "realtime": realtime, "protocol": protocol}
+            "server": srv, "log_rows": rows, "realtime": realtime, "protocol": protocol,
+            "server_args": list(server_args)}
 
 
 def run_faults(*, rate: float = 1000.0, timeout: float = 0.005, seed: int = 0,
@@ -580,7 +583,8 @@ def format_load_table(r: dict) -> str:
     head = (f"Load: 2 arms x {r['rate_hz']:g} Hz for {r['duration_s']:g} s on loopback, "
             f"protocol {r.get('protocol', 1)}"
             f"{' (HMAC-SHA256 keys)' if r.get('protocol', 1) == 2 else ''}, "
-            f"watchdog timeout {r['timeout_s'] * 1e3:g} ms, {prio}\n\n"
+            f"watchdog timeout {r['timeout_s'] * 1e3:g} ms, {prio}, kernel receive "
+            f"timestamps {'on' if r['server'].get('kernel_timestamps') else 'off'}\n\n"
             "| quantity | value |\n|---|---|\n")
     return head + "\n".join(f"| {a} | {b} |" for a, b in rows) + "\n"
 
