@@ -1,13 +1,16 @@
 """The real-time monitor service: UDP link between the two arm controllers.
 
-``protocol`` (wire format, docs/protocol.md), ``server`` (MonitorServer: watchdog,
-fail-safe, log), ``client`` (Client for Python controllers), ``feed`` (play a recorded arm),
+``protocol`` (wire format and keys, docs/protocol.md), ``engine`` (Engine: ticks,
+watchdog, statistics, no sockets), ``server`` (MonitorServer: the socket shell and the
+log), ``client`` (Client for Python controllers), ``feed`` (play a recorded arm),
 ``loadtest`` (load and fault injection). Heavy parts are imported on first use.
 """
 
 from dualarm.service.client import Client
+from dualarm.service.engine import Engine
 from dualarm.service.protocol import (
     DROP_REASONS,
+    ArmKeys,
     Drop,
     JointState,
     JointStateReceiver,
@@ -15,6 +18,9 @@ from dualarm.service.protocol import (
     decode,
     encode_joint_state,
     encode_state_command,
+    generate_keys,
+    load_keys,
+    write_keys,
 )
 from dualarm.service.server import DEFAULT_PORT, DEFAULT_TIMEOUT, MonitorServer
 
@@ -22,8 +28,10 @@ __all__ = [
     "DEFAULT_PORT",
     "DEFAULT_TIMEOUT",
     "DROP_REASONS",
+    "ArmKeys",
     "Client",
     "Drop",
+    "Engine",
     "JointState",
     "JointStateReceiver",
     "MonitorServer",
@@ -31,4 +39,7 @@ __all__ = [
     "decode",
     "encode_joint_state",
     "encode_state_command",
+    "generate_keys",
+    "load_keys",
+    "write_keys",
 ]

@@ -167,6 +167,7 @@ class Engine:
         self.watchdog_faults = {f: 0 for f in FAULTS if f}
         self.to_fault = 0
         self.from_fault = 0
+        self.fault_episodes = {f: 0 for f in FAULTS if f}
         self.transitions: list[tuple[float, str, str, str]] = []  # (t, from, to, fault)
         self._state = ""
         self._fault = ""
@@ -274,6 +275,8 @@ class Engine:
                 self.to_fault += 1
             elif self._state == "fault" and st != "fault":
                 self.from_fault += 1
+            if res.fault:
+                self.fault_episodes[res.fault] += 1
             if len(self.transitions) < 10_000:
                 self.transitions.append((t, self._state, st, res.fault))
             self._state = st
@@ -314,6 +317,7 @@ class Engine:
             "watchdog_faults": {k: v for k, v in self.watchdog_faults.items() if v},
             "to_fault": self.to_fault,
             "from_fault": self.from_fault,
+            "fault_episodes": {k: v for k, v in self.fault_episodes.items() if v},
             "transitions": [list(x) for x in self.transitions[:200]],
             "latency_us": self.latency.percentiles(),
         }

@@ -342,7 +342,7 @@ SCENARIOS: dict[str, type[Scenario]] = {c.name: c for c in (
 
 def _drive(addr: tuple[str, int], duration: float, rate: float, scenario: Scenario,
            *, status_interval: float | None = None, stop=None, stopped=None,
-           keys: P.ArmKeys | None = None) -> dict:
+           keys: P.ArmKeys | None = None, gap: float = 0.005) -> dict:
     """Both arms at ``rate`` Hz each for ``duration`` s, then collect the last answers.
 
     ``stop()`` is called 0.1 s after the last joint state (the server shuts down), and
@@ -355,6 +355,8 @@ def _drive(addr: tuple[str, int], duration: float, rate: float, scenario: Scenar
     period = 1.0 / rate
     late = 0
     worst_late = 0.0
+    last_send: dict[str, float] = {}
+    wire_gaps = {"left": 0, "right": 0}   # sends of one arm more than `gap` apart
     socks = [g.client for g in gens.values()]
     by_fd = {g.client.fileno(): g for g in gens.values()}
     try:
@@ -411,6 +413,9 @@ def _drive(addr: tuple[str, int], duration: float, rate: float, scenario: Scenar
                 c.send_raw(d)
                 g.sent += 1
             now = time.monotonic()
+            if arm in last_send and now - last_send[arm] > gap:
+                wire_gaps[arm] += 1
+            last_send[arm] = now
             if now >= next_status:
                 print(f"[loadtest {now - start:6.1f}s] sent L {gens['left'].sent} R "
                       f"{gens['right'].sent} | answers L {gens['left'].answers} R "
@@ -434,6 +439,7 @@ def _drive(addr: tuple[str, int], duration: float, rate: float, scenario: Scenar
             g.client.close()
         garbage.close()
     out = {"elapsed_s": elapsed, "late_sends": late, "worst_late_ms": worst_late * 1e3,
+           "wire_gaps": wire_gaps,
            "injected": dict(scenario.injected), "garbage_sent": garbage.sent}
     for arm, g in gens.items():
         rtt = np.asarray(g.rtt_ns, dtype=np.int64)
@@ -499,7 +505,8 @@ def run_load(*, duration: float = 60.0, rate: float = 1000.0, timeout: float = 0
                 gen = _drive(addr, duration, rate, Scenario(np.random.default_rng(0)),
                              status_interval=5.0 if status else None,
                              stop=lambda: proc.send_signal(signal.SIGINT),
-                             stopped=lambda: proc.poll() is not None, keys=keys)
+                             stopped=lambda: proc.poll() is not None, keys=keys,
+                             gap=timeout)
             gen["priority"] = prio
         finally:
             srv = stop_server(proc, stats)
@@ -577,6 +584,12 @@ def format_load_table(r: dict) -> str:
                                      f"{s.get('log', {}).get('overflow', 0)})"),
         ("generator late sends (> half a period)",
          f"{g['late_sends']} (worst {g['worst_late_ms']:.2f} ms)"),
+        ("generator gaps > timeout between two sends of one arm (left / right)",
+         f"{g.get('wire_gaps', {}).get('left', '–')} / "
+         f"{g.get('wire_gaps', {}).get('right', '–')}"),
+        ("stale fault episodes started (stale_left / stale_right)",
+         f"{s.get('fault_episodes', {}).get('stale_left', 0)} / "
+         f"{s.get('fault_episodes', {}).get('stale_right', 0)}"),
     ]
     prio = "SCHED_FIFO " + str(r["realtime"]) if r.get("realtime") is not None else \
         "normal priority"
