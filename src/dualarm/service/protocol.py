@@ -268,8 +268,34 @@ def new_epoch(role: str = "") -> int:
     return e
 
 
+_MACS: dict[bytes, tuple] = {}
+
+
+def _pads(key: bytes) -> tuple:
+    """SHA-256 states after HMAC's inner and outer key pads (RFC 2104), cached per key:
+    a tag then costs two hash copies instead of re-keying (about 2 us instead of 5)."""
+    m = _MACS.get(key)
+    if m is None:
+        import hashlib
+
+        k = hashlib.sha256(key).digest() if len(key) > 64 else key
+        k = k.ljust(64, b"\0")
+        m = (hashlib.sha256(bytes(x ^ 0x36 for x in k)),
+             hashlib.sha256(bytes(x ^ 0x5C for x in k)))
+        if len(_MACS) > 64:
+            _MACS.clear()
+        _MACS[key] = m
+    return m
+
+
 def _tag(key: bytes, body) -> bytes:
-    return hmac.digest(key, body, "sha256")[:TAG_SIZE]
+    """HMAC-SHA256(key, body) truncated to TAG_SIZE bytes."""
+    inner, outer = _pads(key)
+    h = inner.copy()
+    h.update(body)
+    o = outer.copy()
+    o.update(h.digest())
+    return o.digest()[:TAG_SIZE]
 
 
 @dataclass(frozen=True, slots=True)
@@ -505,7 +531,6 @@ _CMD2 = struct.Struct("<" + _HEADER.format[1:] + _SC_PAYLOAD.format[1:] + _SC_FO
 _STATE_IDX = {v: i for i, v in enumerate(WIRE_STATES)}
 _FAULT_IDX = {v: i for i, v in enumerate(FAULTS)}
 _TRIGGER_IDX = {v: i for i, v in enumerate(TRIGGERS)}
-_hdigest = hmac.digest
 
 
 def _command_fast(arm_id: int, seq: int, epoch: int, t: float, d: float, dc: float,
@@ -523,7 +548,7 @@ def _command_fast(arm_id: int, seq: int, epoch: int, t: float, d: float, dc: flo
                       df, kl, kr, t_echo, seq_left, seq_right, tick, pair[0], pair[1],
                       _STATE_IDX[state], _FAULT_IDX[fault], _TRIGGER_IDX[trigger], 0, 0,
                       *force_left, *force_right)
-    return body + _hdigest(key, body, "sha256")[:TAG_SIZE]
+    return body + _tag(key, body)
 
 
 # -- decoding -------------------------------------------------------------------------------
@@ -583,8 +608,7 @@ def decode(data: bytes, *, accept: tuple[int, ...] = (MSG_JOINT_STATE, MSG_STATE
         if key is None:
             return _DROP_CACHE["arm"]
         mv = memoryview(data)
-        if not _cmpd(_hdigest(key, mv[:n - TAG_SIZE], "sha256")[:TAG_SIZE],
-                     mv[n - TAG_SIZE:]):
+        if not _cmpd(_tag(key, mv[:n - TAG_SIZE]), mv[n - TAG_SIZE:]):
             return _DROP_CACHE["tag"]
     _m, _v, _t, arm, flags, seq, epoch, reserved, t = _HEADER.unpack_from(data, 0)
     if flags & ~_KNOWN_FLAGS[mtype] or reserved:
