@@ -173,6 +173,20 @@ def test_latency_histogram_percentiles_match_numpy_within_a_bin():
     h.add(10**12)  # beyond the last bin: counted, exact max
     assert h.percentiles()["max"] == 1e9 and h.count == x.size + 1
     assert math.isnan(LatencyHistogram().percentiles()["p99"])
+    # milliseconds to a second (a loaded machine): 10 us bins
+    y = rng.uniform(5e6, 9e8, 5000).astype(np.int64)
+    h.clear()
+    for v in y.tolist():
+        h.add(v)
+    p = h.percentiles()
+    for q in (50, 99):
+        exact = float(np.percentile(y, q, method="inverted_cdf")) / 1e3
+        assert exact <= p[f"p{q}"] <= exact + 10.0
+    # most samples of a second or more: the percentile is the exact max, an upper bound
+    h.clear()
+    for v in (5 * 10**9, 2 * 10**9, 3 * 10**9):
+        h.add(v)
+    assert h.percentiles()["p50"] == h.percentiles()["max"] == 5e6
 
 
 def _rss() -> int:

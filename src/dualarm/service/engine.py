@@ -36,18 +36,22 @@ _ZERO3 = (0.0, 0.0, 0.0)
 
 
 class LatencyHistogram:
-    """Fixed-memory latency statistics: 1 us bins from 0 to ``limit_us``, exact max/mean.
+    """Fixed-memory latency statistics: 1 us bins to 10 ms, 10 us bins to 1 s, exact max/mean.
 
-    Memory does not grow with the number of samples (8 bytes per bin, allocated once);
-    a sample above the limit is counted in the last bin (its exact value still sets
-    ``max``). Percentiles are the upper edge of the bin that holds them (1 us resolution).
+    Memory does not grow with the number of samples (109001 bins of 8 bytes, allocated
+    once). Percentiles are the upper edge of the bin that holds them (1 us resolution
+    below 10 ms, 10 us below 1 s); a percentile that falls among the samples of 1 s or
+    more is reported as the exact maximum (an upper bound).
     """
 
-    __slots__ = ("_bins", "_n", "count", "max_ns", "sum_ns")
+    __slots__ = ("_bins", "count", "max_ns", "sum_ns")
 
-    def __init__(self, limit_us: int = 100_000) -> None:
-        self._n = int(limit_us)
-        self._bins = array.array("q", bytes(8 * (self._n + 1)))
+    _FINE = 10_000            # 1 us bins: 0 .. 10 ms
+    _N = _FINE + 99_000       # then 10 us bins: 10 ms .. 1 s; bin _N: 1 s and more
+    _ZERO = bytes(8 * (_N + 1))
+
+    def __init__(self) -> None:
+        self._bins = array.array("q", self._ZERO)
         self.count = 0
         self.sum_ns = 0
         self.max_ns = 0
@@ -57,16 +61,27 @@ class LatencyHistogram:
         if ns < 0:
             ns = 0
         k = ns // 1000
-        self._bins[k if k < self._n else self._n] += 1
+        if k >= 10_000:
+            k = 9_000 + ns // 10_000
+            if k > 109_000:
+                k = 109_000
+        self._bins[k] += 1
         self.count += 1
         self.sum_ns += ns
         if ns > self.max_ns:
             self.max_ns = ns
 
     def clear(self) -> None:
-        """Forget every sample."""
-        self._bins = array.array("q", bytes(8 * (self._n + 1)))
+        """Forget every sample (in place: no new allocation)."""
+        self._bins[:] = self._zeroed()
         self.count = self.sum_ns = self.max_ns = 0
+
+    @classmethod
+    def _zeroed(cls) -> array.array:
+        z = getattr(cls, "_zero_arr", None)
+        if z is None:
+            z = cls._zero_arr = array.array("q", cls._ZERO)
+        return z
 
     def percentiles(self, qs=(50.0, 99.0)) -> dict[str, float]:
         """``{"p50": us, "p99": us, "max": us, "mean": us, "count": n}``; NaN when empty."""
@@ -80,7 +95,10 @@ class LatencyHistogram:
         for q in qs:
             rank = max(1, math.ceil(q / 100.0 * self.count))
             k = int(np.searchsorted(c, rank))
-            out[f"p{q:g}"] = min(float(k + 1), self.max_ns / 1e3)
+            edge = float(k + 1) if k < self._FINE else float((k - 9_000 + 1) * 10)
+            if k >= self._N:
+                edge = self.max_ns / 1e3
+            out[f"p{q:g}"] = min(edge, self.max_ns / 1e3)
         out["max"] = self.max_ns / 1e3
         out["mean"] = self.sum_ns / self.count / 1e3
         out["count"] = self.count

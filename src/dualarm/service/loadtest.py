@@ -457,6 +457,40 @@ def _drive(addr: tuple[str, int], duration: float, rate: float, scenario: Scenar
     return out
 
 
+def stale_check(path: str | os.PathLike, timeout: float) -> dict:
+    """Which stale fault episodes of a server log were real, from the senders' timestamps.
+
+    An episode of ``stale_<arm>`` starts at a row whose fault is that and the previous
+    row's is not. It is **false** when that arm's next joint state was sent (its ``t``,
+    the generator's monotonic clock, same machine) at most ``timeout`` after the one the
+    row used: the arm was on time and the server judged late. It is **at_end** when no
+    later joint state of that arm exists (the generator had stopped).
+    """
+    from dualarm.logs import read_log
+
+    log = read_log(path)
+    fault = np.asarray(log.fault).astype(str)
+    out = {"episodes": 0, "false": 0, "at_end": 0}
+    for arm in ("left", "right"):
+        seq = np.array([int(x) if str(x) else 0 for x in log.extra[f"seq_{arm}"]])
+        ts = np.array([float(x) if str(x) else math.nan for x in log.extra[f"t_sent_{arm}"]])
+        code = f"stale_{arm}"
+        hit = fault == code
+        starts = np.flatnonzero(hit & ~np.concatenate([[False], hit[:-1]]))
+        # index of the first row with a higher seq of this arm, for every row
+        change = np.flatnonzero(np.diff(seq) > 0) + 1
+        for i in starts.tolist():
+            out["episodes"] += 1
+            k = np.searchsorted(change, i + 1)
+            if k >= change.size:
+                out["at_end"] += 1
+                continue
+            j = int(change[k])
+            if ts[j] - ts[i] <= timeout:
+                out["false"] += 1
+    return out
+
+
 def _log_rows(path: Path) -> int:
     with open(path, "rb") as f:
         return sum(1 for _ in f) - 1
@@ -511,7 +545,9 @@ def run_load(*, duration: float = 60.0, rate: float = 1000.0, timeout: float = 0
         finally:
             srv = stop_server(proc, stats)
         rows = _log_rows(wd / "server_log.csv")
-    return {"duration_s": duration, "rate_hz": rate, "timeout_s": timeout, "generator": gen,
+        check = stale_check(wd / "server_log.csv", timeout)
+    return {"stale_check": check, "duration_s": duration, "rate_hz": rate,
+            "timeout_s": timeout, "generator": gen,
             "server": srv, "log_rows": rows, "realtime": realtime, "protocol": protocol,
             "server_args": list(server_args)}
 
@@ -591,6 +627,11 @@ def format_load_table(r: dict) -> str:
          f"{s.get('fault_episodes', {}).get('stale_left', 0)} / "
          f"{s.get('fault_episodes', {}).get('stale_right', 0)}"),
     ]
+    if "stale_check" in r:
+        c = r["stale_check"]
+        rows.append(("stale episodes: false (the arm's next state was sent within the "
+                     "timeout) / after the generator stopped / all",
+                     f"{c['false']} / {c['at_end']} / {c['episodes']}"))
     prio = "SCHED_FIFO " + str(r["realtime"]) if r.get("realtime") is not None else \
         "normal priority"
     head = (f"Load: 2 arms x {r['rate_hz']:g} Hz for {r['duration_s']:g} s on loopback, "
