@@ -3,9 +3,10 @@
 One thread runs a loop over one UDP socket (``select`` + ``recvmsg_into``):
 
 * each received datagram goes to :meth:`Engine.on_datagram` with its **arrival time**,
-  the kernel's receive timestamp (``SO_TIMESTAMPNS``) converted to the server's monotonic
-  clock, so a stall of the server itself does not make on-time arms look stale; an
-  accepted JointState makes one tick, whose answers are sent here;
+  the kernel's receive timestamp (``SO_TIMESTAMPNS``, CLOCK_REALTIME) converted to the
+  server's monotonic clock with an offset measured every 0.5 s, so a stall of the server
+  itself does not make on-time arms look stale; an accepted JointState makes one tick,
+  whose answers are sent here;
 * up to 256 queued datagrams are read before the watchdog timer is looked at (a backlog
   after a stall is data, not silence); :meth:`Engine.on_timer` makes the watchdog ticks;
 * every tick is logged (dualarm.logs CSV plus the columns ``EXTRA_COLUMNS``) by a writer
@@ -57,6 +58,24 @@ _RCVBUF = 4 << 20
 _SO_TIMESTAMPNS = 35
 _TIMESPEC = struct.Struct("@qq")
 _DRAIN = 256
+
+
+def _clock_offset() -> int:
+    """CLOCK_REALTIME - CLOCK_MONOTONIC (``time.time_ns() - time.perf_counter_ns()``), ns.
+
+    The kernel stamps datagrams on the real-time clock; the server works on the monotonic
+    one. The tightest of 5 bracketed readings is used, so a preemption between the two
+    clock reads does not shift arrival times.
+    """
+    pc, wall = time.perf_counter_ns, time.time_ns
+    best = None
+    for _ in range(5):
+        a = pc()
+        w = wall()
+        b = pc()
+        if best is None or b - a < best[0]:
+            best = (b - a, w - (a + b) // 2)
+    return best[1]
 
 
 def percentiles(values_ns, qs=(50.0, 99.0)) -> dict[str, float]:
@@ -430,7 +449,8 @@ class MonitorServer:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 old[sig] = signal.signal(sig, lambda *_: self._stop.set())
         pc = time.perf_counter_ns
-        wall = time.time_ns
+        offset = _clock_offset()
+        next_offset = self.started_ns + 500_000_000
         self.started_ns = pc()
         end_ns = None if duration is None else self.started_ns + int(duration * 1e9)
         sock = self._sock
@@ -470,10 +490,13 @@ class MonitorServer:
                         continue
                     arrival = pc()
                     if ancdata:
-                        age = wall() - (lambda s, ns: s * 1_000_000_000 + ns)(
-                            *unpack_ts(ancdata[0][2]))
-                        if 0 <= age < 1_000_000_000:  # else: a wall-clock step; use now
-                            arrival -= age
+                        if arrival >= next_offset:
+                            offset = _clock_offset()
+                            next_offset = arrival + 500_000_000
+                        sec, nsec = unpack_ts(ancdata[0][2])
+                        k = sec * 1_000_000_000 + nsec - offset
+                        if 0 <= arrival - k < 1_000_000_000:  # else: a clock step; use now
+                            arrival = k
                     out = on_datagram(bytes(view[:n]), arrival, addr)
                     if out is not None:
                         send(out, arrival)
