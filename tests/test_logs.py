@@ -274,3 +274,133 @@ def test_validate_names_the_field():
     log.q_left = np.zeros((3, 6))
     with pytest.raises(ValueError, match=r"`q_left`.*\(3, 7\).*\(3, 6\)"):
         log.validate()
+
+
+# ------------------------------------------------------------------ Parquet, streaming
+def test_parquet_round_trip_is_exact_and_typed(tmp_path):
+    import pyarrow.parquet as pq
+
+    rng = np.random.default_rng(7)
+    log = random_log(rng, 300)
+    log.force_left[::5] = np.nan
+    log.extra = {"seq": np.arange(300).astype(str).astype(object)}
+    write_log(tmp_path / "a.parquet", log)
+    back = read_log(tmp_path / "a.parquet")
+    for name in PREC:  # no decimals are dropped: exact
+        np.testing.assert_array_equal(getattr(back, name), getattr(log, name), err_msg=name)
+    np.testing.assert_array_equal(back.pair, log.pair)
+    assert list(back.state) == list(log.state) and list(back.fault) == list(log.fault)
+    assert list(back.extra["seq"]) == list(log.extra["seq"])
+    assert back.present == (*LOG_COLUMNS, "seq")
+    schema = pq.read_schema(tmp_path / "a.parquet")
+    assert str(schema.field("dc").type) == "double"
+    assert schema.field("q_left_3").metadata[b"unit"] == b"rad"
+    assert str(schema.field("state").type) == "string"
+    # NaN is stored as null (the CSV's empty field), so pandas/DuckDB see a missing value
+    assert pq.read_table(tmp_path / "a.parquet", columns=["force_left"]).column(0).null_count == 60
+
+
+def test_parquet_row_groups_and_streaming_chunks(tmp_path):
+    from dualarm.logs import LogFileWriter, open_log
+
+    log = random_log(np.random.default_rng(8), 1000)
+    with LogFileWriter(tmp_path / "a.parquet", row_group_rows=128) as w:
+        for s in range(0, 1000, 300):
+            w.write(log.take(slice(s, s + 300)))
+    import pyarrow.parquet as pq
+
+    assert pq.ParquetFile(tmp_path / "a.parquet").metadata.num_row_groups == 8  # 7x128 + 104
+    reader = open_log(tmp_path / "a.parquet", chunk_rows=128)
+    assert reader.num_rows == 1000
+    sizes = [len(c) for c in reader]
+    assert max(sizes) <= 128 and sum(sizes) == 1000
+
+
+def test_csv_and_parquet_read_the_same(tmp_path):
+    log = random_log(np.random.default_rng(9), 200)
+    write_log(tmp_path / "a.csv", log)
+    write_log(tmp_path / "b.parquet", read_log(tmp_path / "a.csv"))
+    a, b = read_log(tmp_path / "a.csv"), read_log(tmp_path / "b.parquet")
+    assert_logs_close(a, b)
+    np.testing.assert_array_equal(a.numeric_matrix(), b.numeric_matrix())
+
+
+def test_joint_only_parquet(tmp_path):
+    log = random_log(np.random.default_rng(10), 20)
+    write_log(tmp_path / "j.parquet", log, columns=REPLAY_COLUMNS)
+    back = read_log(tmp_path / "j.parquet")
+    assert back.present == REPLAY_COLUMNS
+    np.testing.assert_array_equal(back.q_right, log.q_right)
+    assert np.isnan(back.dc).all() and list(back.state) == [""] * 20
+
+
+def test_parquet_wrong_schema_is_one_line(tmp_path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    cols = {c: pa.array([0.0, 1.0]) for c in REPLAY_COLUMNS}
+    cols["t"] = pa.array(["a", "b"])
+    pq.write_table(pa.table(cols), tmp_path / "bad.parquet")
+    with pytest.raises(LogFormatError, match=r"bad\.parquet: column 't' has type string, "
+                       r"expected a float64 number"):
+        read_log(tmp_path / "bad.parquet")
+    del cols["q_left_4"]
+    cols["t"] = pa.array([0.0, 1.0])
+    pq.write_table(pa.table(cols), tmp_path / "miss.parquet")
+    with pytest.raises(LogFormatError, match=r"missing required column.*q_left_4"):
+        read_log(tmp_path / "miss.parquet")
+    (tmp_path / "text.parquet").write_text("t,q\n")
+    with pytest.raises(LogFormatError, match=r"text\.parquet: not a Parquet file"):
+        read_log(tmp_path / "text.parquet")
+    cols["q_left_4"] = pa.array([0.0, 1.0])
+    cols["pair"] = pa.array(["CD-C'D'", "nope"])
+    pq.write_table(pa.table(cols), tmp_path / "pair.parquet")
+    with pytest.raises(LogFormatError, match=r"pair\.parquet: row 2, column 'pair': unknown"):
+        read_log(tmp_path / "pair.parquet")
+
+
+def test_reader_without_pyarrow_gives_the_same_log_and_errors(tmp_path, monkeypatch):
+    """The core install (no pyarrow) reads CSV line by line: same values, same errors."""
+    import dualarm.logs as logs_mod
+
+    log = random_log(np.random.default_rng(11), 150)
+    log.dc[4] = np.nan
+    log.extra = {"note": np.array(["x", " y "] * 75, dtype=object)}
+    write_log(tmp_path / "a.csv", log)
+    fast = read_log(tmp_path / "a.csv")
+    monkeypatch.setattr(logs_mod, "_pyarrow", lambda: None)
+    slow = read_log(tmp_path / "a.csv")
+    np.testing.assert_array_equal(fast.numeric_matrix(), slow.numeric_matrix())
+    np.testing.assert_array_equal(fast.pair, slow.pair)
+    assert list(fast.state) == list(slow.state) and list(fast.fault) == list(slow.fault)
+    assert list(fast.extra["note"]) == list(slow.extra["note"]) == ["x", "y"] * 75
+    path = _write(tmp_path, HEADER + "\n" + "\n".join(_good_rows(2)) + "\n" + "0.5," * 6
+                  + "abc" + ",0.5" * 8 + "\n")
+    with pytest.raises(LogFormatError, match=r":4: column 7 \(q_left_6\): not a number"):
+        read_log(path)
+    with pytest.raises(ImportError, match=r"dualarm\[logs\]"):
+        read_log(tmp_path / "a.parquet")
+
+
+def test_error_in_a_late_chunk_names_its_line(tmp_path, monkeypatch):
+    import dualarm.logs as logs_mod
+
+    monkeypatch.setattr(logs_mod, "CSV_BLOCK_BYTES", 4096)
+    rows = _good_rows(2000)
+    rows[1500] = rows[1500].replace("0.5", "0.5x", 1)
+    path = _write(tmp_path, HEADER + "\n" + "\n".join(rows) + "\n")
+    with pytest.raises(LogFormatError, match=r":1502: column 2 \(q_left_1\): not a number: "
+                       r"'0.5x'"):
+        read_log(path)
+    rows[1500] = _good_rows(1)[0] + ",,unsafe"
+    path = _write(tmp_path, HEADER + ",pair,state\n"
+                  + "\n".join(r + ",CD-C'D',safe" for r in rows[:1500]) + "\n"
+                  + rows[1500][:-len(",,unsafe")] + ",,unsafe\n")
+    with pytest.raises(LogFormatError, match=r":1502: column 17 \(state\): expected safe"):
+        read_log(path)
+
+
+def test_nan_and_inf_texts_read_as_python_float(tmp_path):
+    lines = [HEADER, "nan," + ",".join(["0"] * 14), "Infinity," + ",".join(["0"] * 14)]
+    back = read_log(_write(tmp_path, "\n".join(lines) + "\n"))
+    assert np.isnan(back.t[0]) and back.t[1] == np.inf

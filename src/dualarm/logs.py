@@ -1,4 +1,4 @@
-"""The CSV log schema (docs/logs.md): read, write, validate.
+"""The log schema (docs/logs.md), CSV and Parquet: read, write, validate.
 
 One row per tick. Columns, in this order (units in brackets)::
 
@@ -22,9 +22,17 @@ stiffness 3; trailing zeros of t and the stiffness are dropped. Numbers too larg
 fixed point (|x| * 10**decimals >= 2**53) are written with 15 significant digits.
 Reading is exact (every field reads as ``float(text)``).
 
-Reading and writing whole logs run in compiled loops (:mod:`dualarm._logio`), about a
-second per 10^6 rows per direction for the replay minimum; :class:`LogWriter` formats in
-Python, one row at a time, to the same text.
+Two file formats with the same columns, units and meaning, chosen by the file name:
+CSV (the text above) and Parquet (``.parquet`` / ``.pq``: float64 numbers with their unit
+in the field metadata, null where a CSV field is empty; string text columns; row groups
+of ``ROW_GROUP_ROWS`` rows). Both are read and written in chunks (:func:`open_log`,
+:class:`LogFileWriter`), so memory does not grow with the length of a log.
+
+CSV is read by pyarrow's CSV reader (the ``logs`` extra; measured 0.43 s for 10^6 rows of
+the replay minimum against 1.19 s for ``np.loadtxt``, which also cannot read empty fields);
+without pyarrow, and for the rare line pyarrow rejects, a line-by-line reader gives the
+same values and names the first bad line and column. Numbers are written by one compiled
+formatter (:mod:`dualarm._logio`), for whole logs and for :class:`LogWriter`'s rows.
 
 Errors in a file name the file, the line (1-based, the header is line 1) and the column.
 """
@@ -44,10 +52,18 @@ __all__ = [
     "KEY_COLUMNS",
     "LOG_COLUMNS",
     "REPLAY_COLUMNS",
+    "ROW_GROUP_ROWS",
+    "UNITS",
     "Log",
+    "LogFileWriter",
     "LogFormatError",
+    "LogReader",
     "LogWriter",
+    "concat_logs",
+    "log_format",
+    "open_log",
     "pair_code",
+    "parquet_schema",
     "parse_pair_code",
     "read_log",
     "write_log",
@@ -150,6 +166,13 @@ class Log:
                    stiffness_right=nan.copy(), fault=np.full(n, "", dtype=object),
                    present=())
 
+    def take(self, rows) -> Log:
+        """The rows ``rows`` (a slice, index array or boolean mask) as a new Log."""
+        kw = {f.name: getattr(self, f.name)[rows] for f in fields(self)
+              if f.name not in ("extra", "present")}
+        return Log(**kw, extra={c: v[rows] for c, v in self.extra.items()},
+                   present=self.present)
+
     def numeric_matrix(self) -> np.ndarray:
         """The numeric schema columns as an (n, k) array, in LOG_COLUMNS order."""
         n = len(self)
@@ -173,20 +196,92 @@ class Log:
                                      f"{want[f.name]}, got {got}")
 
 
+# ---------------------------------------------------------------------------- formats
+#: Row group size of Parquet logs (and the default chunk of streaming reads/writes): about
+#: 25 MB of a full log in memory, so reading or writing one at a time stays bounded.
+ROW_GROUP_ROWS = 65_536
+#: Bytes per block of the streaming CSV reader (about 45 000 rows of the replay minimum).
+CSV_BLOCK_BYTES = 8 << 20
+
+_NUMERIC = frozenset(c for c in LOG_COLUMNS if c not in TEXT_COLUMNS)
+UNITS: dict[str, str] = {"t": "s", "force_left": "N", "force_right": "N", "d": "m",
+                         "dc": "m", "stiffness_left": "N/m", "stiffness_right": "N/m",
+                         "pair": "", "state": "", "fault": ""}
+for _c in Q_LEFT + Q_RIGHT:
+    UNITS[_c] = "rad"
+for _c in KEY_COLUMNS:
+    UNITS[_c] = "m"
+
+
+def log_format(path: str | os.PathLike) -> str:
+    """"parquet" for a ``.parquet`` / ``.pq`` file name, else "csv"."""
+    return "parquet" if Path(path).suffix.lower() in (".parquet", ".pq") else "csv"
+
+
+def _pyarrow():
+    """pyarrow, or None when the ``logs`` extra is not installed."""
+    try:
+        import pyarrow
+        import pyarrow.csv
+        import pyarrow.parquet
+    except ImportError:
+        return None
+    return pyarrow
+
+
+def _need_pyarrow(what: str):
+    pa = _pyarrow()
+    if pa is None:
+        raise ImportError(f'{what} needs pyarrow: pip install "dualarm[logs]"')
+    return pa
+
+
 # ---------------------------------------------------------------------------- writing
-def _num(v: float, col: str) -> str:
-    """One number as write_log writes it ("" for NaN/inf)."""
-    if not math.isfinite(v):
-        return ""
-    dec = _DECIMALS[col]
-    if abs(v) * 10.0 ** dec >= 2.0 ** 53:
-        return f"{v:.14e}"
-    s = f"{v:.{dec}f}"
-    if col in _TRIM and "." in s:
-        s = s.rstrip("0").rstrip(".")
-    if s.startswith("-") and s.strip("-0.") == "":
-        s = s[1:]
-    return s
+class _CsvFormat:
+    """The one CSV formatter (compiled, :func:`dualarm._logio.format_rows`) for a column
+    list: numbers with the decimals of ``_DECIMALS``, text columns from codes."""
+
+    def __init__(self, columns: tuple[str, ...]) -> None:
+        self.columns = tuple(columns)
+        self.num_names = [c for c in self.columns if c in _NUMERIC]
+        self.text_names = [c for c in self.columns if c not in _NUMERIC]
+        self.kind = np.array([0 if c in _NUMERIC else 1 for c in self.columns], np.int64)
+        self.index = np.array([self.num_names.index(c) if c in _NUMERIC
+                               else self.text_names.index(c) for c in self.columns], np.int64)
+        self.dec = np.array([_DECIMALS.get(c, 0) for c in self.columns], dtype=np.int64)
+        self.trim = np.array([c in _TRIM for c in self.columns], dtype=np.int64)
+        self.num_width = sum(max(19 + int(d), 23) for c, d in zip(self.columns, self.dec,
+                                                                  strict=True)
+                             if c in _NUMERIC) + len(self.columns)
+
+    def format(self, num: np.ndarray, codes: np.ndarray, words: list[list[bytes]]) -> bytes:
+        """Rows as CSV text: num (n, len(num_names)) float, codes (n, len(text_names)) int
+        indexing ``words[j]`` for text column j."""
+        from dualarm import _logio
+
+        n = num.shape[0]
+        vocab_bytes = np.frombuffer(b"".join(w for ws in words for w in ws) or b"\0",
+                                    dtype=np.uint8)
+        spans, offs, pos = [], [], 0
+        for ws in words:
+            offs.append(len(spans))
+            for w in ws:
+                spans.append((pos, pos + len(w)))
+                pos += len(w)
+        width = self.num_width + sum(max((len(w) for w in ws), default=0) for ws in words)
+        out = np.empty(max(n, 1) * width, dtype=np.uint8)
+        m = _logio.format_rows(np.ascontiguousarray(num, dtype=np.float64), self.kind,
+                               self.index, self.dec, self.trim,
+                               np.ascontiguousarray(codes, dtype=np.int64).reshape(n, -1),
+                               vocab_bytes, np.array(spans, dtype=np.int64).reshape(-1, 2),
+                               np.array(offs, dtype=np.int64), out)
+        return out[:m].tobytes()
+
+    def row(self, num: list[float], texts: list[str]) -> str:
+        """One row (ending in a newline) from its numbers and texts in column order."""
+        codes = np.zeros((1, len(texts)), dtype=np.int64)
+        return self.format(np.array([num], dtype=np.float64), codes,
+                           [[t.encode("utf-8")] for t in texts]).decode("utf-8")
 
 
 class LogWriter:
@@ -202,6 +297,7 @@ class LogWriter:
         clash = set(self.extra_columns) & set(LOG_COLUMNS)
         if clash:
             raise ValueError(f"extra columns {sorted(clash)} clash with the log schema")
+        self._fmt = _CsvFormat(LOG_COLUMNS + self.extra_columns)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._f = open(self.path, "w", encoding="utf-8", newline="\n")
         self._f.write(",".join(LOG_COLUMNS + self.extra_columns) + "\n")
@@ -213,26 +309,23 @@ class LogWriter:
                stiffness_left: float = math.nan, stiffness_right: float = math.nan,
                fault: str = "", **extra) -> None:
         """Write one row. Arrays: q (7,) rad; key points (4, 3) m (B..E) or None."""
-        vals = [_num(float(t), "t")]
-        for qq, cols in ((q_left, Q_LEFT), (q_right, Q_RIGHT)):
-            arr = np.broadcast_to(np.asarray(qq if qq is not None else np.nan, dtype=float),
-                                  (7,))
-            vals += [_num(float(v), c) for v, c in zip(arr, cols, strict=True)]
-        for kp, cols in ((key_left, KEY_LEFT), (key_right, KEY_RIGHT)):
-            arr = np.full(12, np.nan) if kp is None else np.asarray(kp, dtype=float).reshape(12)
-            vals += [_num(float(v), c) for v, c in zip(arr, cols, strict=True)]
+        num = [float(t)]
+        for qq in (q_left, q_right):
+            num += np.broadcast_to(np.asarray(qq if qq is not None else np.nan, dtype=float),
+                                   (7,)).tolist()
+        for kp in (key_left, key_right):
+            num += (np.full(12, np.nan) if kp is None
+                    else np.asarray(kp, dtype=float).reshape(12)).tolist()
         if state not in ("", *_STATES):
             raise ValueError(f"Expected `state` to be one of {_STATES} or \"\", got {state!r}")
-        vals += [_num(float(force_left), "force_left"), _num(float(force_right), "force_right"),
-                 _num(float(d), "d"), _num(float(dc), "dc"),
-                 pair_code(int(pair[0]), int(pair[1])), str(state),
-                 _num(float(stiffness_left), "stiffness_left"),
-                 _num(float(stiffness_right), "stiffness_right"), _text(fault)]
+        num += [float(force_left), float(force_right), float(d), float(dc),
+                float(stiffness_left), float(stiffness_right)]
         unknown = set(extra) - set(self.extra_columns)
         if unknown:
             raise ValueError(f"unknown extra column(s) {sorted(unknown)}")
-        vals += [_text(extra.get(c, "")) for c in self.extra_columns]
-        self._f.write(",".join(vals) + "\n")
+        texts = [pair_code(int(pair[0]), int(pair[1])), str(state), _text(fault),
+                 *(_text(extra.get(c, "")) for c in self.extra_columns)]
+        self._f.write(self._fmt.row(num, texts))
         self.rows += 1
 
     def flush(self) -> None:
@@ -260,8 +353,8 @@ def _text(v) -> str:
     return s
 
 
-def _text_codes(values, name: str) -> tuple[np.ndarray, list[bytes]]:
-    """Code a text column: (n,) int64 codes and the list of distinct values as bytes."""
+def _text_codes(values, name: str) -> tuple[np.ndarray, list[str]]:
+    """Code a text column: (n,) int64 codes and the list of distinct values."""
     vocab: dict = {}
     codes = np.array([vocab.setdefault(v, len(vocab)) for v in np.asarray(values).tolist()],
                      dtype=np.int64)
@@ -271,291 +364,583 @@ def _text_codes(values, name: str) -> tuple[np.ndarray, list[bytes]]:
             _text(w)
         except ValueError as exc:
             raise ValueError(f"log column `{name}`: {exc}") from None
-    return codes, [w.encode("utf-8") for w in words]
+    return codes, words
+
+
+def _schema_columns(columns: tuple[str, ...] | None) -> tuple[str, ...]:
+    if columns is None:
+        return LOG_COLUMNS
+    unknown = sorted(set(columns) - set(LOG_COLUMNS))
+    if unknown:
+        raise ValueError(f"Expected `columns` to be log schema columns, got {unknown}")
+    return tuple(c for c in LOG_COLUMNS if c in set(columns))
+
+
+def _column_values(log: Log, c: str) -> np.ndarray:
+    """One schema column of a Log as an (n,) array (float, or object for text)."""
+    if c == "t":
+        return log.t
+    if c in _Q_INDEX:
+        side, k = _Q_INDEX[c]
+        return (log.q_left if side == "left" else log.q_right)[:, k]
+    if c in _KEY_INDEX:
+        side, p, k = _KEY_INDEX[c]
+        return (log.key_left if side == "left" else log.key_right)[:, p, k]
+    if c == "pair":
+        return np.array([pair_code(i, j) for i in range(-1, 4) for j in range(-1, 4)],
+                        dtype=object)[_pair_index(log.pair)]
+    return getattr(log, c)
+
+
+def _pair_index(pair: np.ndarray) -> np.ndarray:
+    """Codes 0..24 of (n, 2) pairs into the table of pair_code(i, j), i, j in -1..3."""
+    pc = np.asarray(pair, dtype=np.int64)
+    return (np.clip(pc[:, 0], -1, 3) + 1) * 5 + (np.clip(pc[:, 1], -1, 3) + 1)
+
+
+_Q_INDEX = {c: (side, k) for side, cols in (("left", Q_LEFT), ("right", Q_RIGHT))
+            for k, c in enumerate(cols)}
+_KEY_INDEX = {c: (side, p, k) for side, cols in (("left", KEY_LEFT), ("right", KEY_RIGHT))
+              for p in range(4) for k in range(3) for c in [cols[3 * p + k]]}
+
+
+def parquet_schema(columns: tuple[str, ...] | None = None,
+                   extra_columns: tuple[str, ...] = ()):
+    """The pyarrow schema of a Parquet log: float64 numbers (unit in the field metadata,
+    null where a CSV field is empty), string text columns; extra columns as strings."""
+    pa = _need_pyarrow("a Parquet log")
+    fields_ = []
+    for c in _schema_columns(columns) + tuple(extra_columns):
+        if c in _NUMERIC:
+            fields_.append(pa.field(c, pa.float64(), metadata={"unit": UNITS[c]}))
+        else:
+            fields_.append(pa.field(c, pa.string()))
+    return pa.schema(fields_, metadata={"dualarm_log": "1", "docs": "docs/logs.md"})
+
+
+class LogFileWriter:
+    """Write a log chunk by chunk, CSV or Parquet by the file name (:func:`log_format`).
+
+    ``write(log)`` appends the rows of a :class:`Log` (any number); memory is that of one
+    chunk. CSV: the schema's text with the precision of docs/logs.md (the formatter of
+    :class:`LogWriter`); Parquet: the same columns and units, float64 (null for NaN/inf),
+    strings, row groups of ``row_group_rows`` rows. ``columns`` selects schema columns
+    (e.g. REPLAY_COLUMNS); ``extra_columns`` come after them, as text. Use as a context
+    manager; on an exception the partial file is removed.
+    """
+
+    def __init__(self, path: str | os.PathLike, *, columns: tuple[str, ...] | None = None,
+                 extra_columns: tuple[str, ...] = (),
+                 row_group_rows: int = ROW_GROUP_ROWS) -> None:
+        self.path = Path(path)
+        self.format = log_format(self.path)
+        self.extra_columns = tuple(extra_columns)
+        clash = set(self.extra_columns) & set(LOG_COLUMNS)
+        if clash:
+            raise ValueError(f"extra columns {sorted(clash)} clash with the log schema")
+        self.columns = _schema_columns(columns) + self.extra_columns
+        self.rows = 0
+        self._row_group = max(1, int(row_group_rows))
+        if self.format == "parquet":
+            import pyarrow.parquet as pq
+
+            self._schema = parquet_schema(_schema_columns(columns), self.extra_columns)
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._pq = pq.ParquetWriter(self.path, self._schema, compression="snappy")
+            self._pending: list = []
+            self._pending_rows = 0
+        else:
+            self._fmt = _CsvFormat(self.columns)
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._f = open(self.path, "wb")
+            self._f.write((",".join(self.columns) + "\n").encode("utf-8"))
+
+    def write(self, log: Log) -> None:
+        """Append the rows of ``log`` (its extra columns must be this writer's)."""
+        log.validate()
+        n = len(log)
+        for c in self.extra_columns:
+            if c not in log.extra or np.shape(log.extra[c]) != (n,):
+                raise ValueError(f"Expected extra column `{c}` with shape ({n},), got "
+                                 f"{np.shape(log.extra.get(c))}")
+        if n == 0:
+            return
+        if self.format == "parquet":
+            self._write_parquet(log)
+        else:
+            self._write_csv(log)
+        self.rows += n
+
+    def _write_csv(self, log: Log) -> None:
+        fmt = self._fmt
+        num = np.stack([np.asarray(_column_values(log, c), dtype=np.float64)
+                        for c in fmt.num_names], axis=1) if fmt.num_names else \
+            np.zeros((len(log), 0))
+        codes, words = [], []
+        for c in fmt.text_names:
+            if c == "pair":
+                codes.append(_pair_index(log.pair))
+                words.append([pair_code(i, j).encode() for i in range(-1, 4)
+                              for j in range(-1, 4)])
+            else:
+                cc, ww = _text_codes(log.extra[c] if c in log.extra else getattr(log, c), c)
+                codes.append(cc)
+                words.append([w.encode("utf-8") for w in ww])
+        code_arr = (np.stack(codes, axis=1) if codes
+                    else np.zeros((len(log), 0), dtype=np.int64))
+        self._f.write(fmt.format(num, code_arr, words))
+
+    def _write_parquet(self, log: Log) -> None:
+        import pyarrow as pa
+
+        arrays = []
+        for c in self.columns:
+            if c in _NUMERIC:
+                v = np.asarray(_column_values(log, c), dtype=np.float64)
+                arrays.append(pa.array(v, mask=~np.isfinite(v), type=pa.float64()))
+            else:
+                v = log.extra[c] if c in log.extra else _column_values(log, c)
+                arr = pa.array(np.asarray(v, dtype=object), type=pa.string())
+                for w in arr.unique().to_pylist():  # the CSV rule: no commas, quotes, newlines
+                    try:
+                        _text(w)
+                    except ValueError as exc:
+                        raise ValueError(f"log column `{c}`: {exc}") from None
+                arrays.append(arr)
+        self._pending.append(pa.Table.from_arrays(arrays, schema=self._schema))
+        self._pending_rows += len(log)
+        if self._pending_rows >= self._row_group:
+            self._flush_groups(final=False)
+
+    def _flush_groups(self, *, final: bool) -> None:
+        import pyarrow as pa
+
+        if not self._pending:
+            return
+        table = pa.concat_tables(self._pending)
+        k = self._row_group
+        full = (table.num_rows // k) * k if not final else table.num_rows
+        for s in range(0, full, k):
+            self._pq.write_table(table.slice(s, min(k, full - s)), row_group_size=k)
+        rest = table.slice(full)
+        self._pending = [rest] if rest.num_rows else []
+        self._pending_rows = rest.num_rows
+
+    def close(self) -> None:
+        """Write what is pending and close the file (idempotent)."""
+        if self.format == "parquet":
+            if self._pq is not None:
+                self._flush_groups(final=True)
+                self._pq.close()
+                self._pq = None
+        elif not self._f.closed:
+            self._f.close()
+
+    def abort(self) -> None:
+        """Close and remove the partial file."""
+        try:
+            self.close()
+        finally:
+            self.path.unlink(missing_ok=True)
+
+    def __enter__(self) -> LogFileWriter:
+        return self
+
+    def __exit__(self, exc_type, *exc) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
 
 
 def write_log(path: str | os.PathLike, log: Log, *, chunk: int = 50_000,
               progress=None, columns: tuple[str, ...] | None = None) -> None:
     """Write a whole :class:`Log` in the schema's column order, then its extra columns.
 
-    ``columns``, if given, writes only those schema columns (in schema order), e.g.
-    ``REPLAY_COLUMNS`` for a joint log like a real robot's; extra columns are always kept.
-
-    Numbers are formatted by a compiled kernel with the precision of docs/logs.md (the
-    same as :class:`LogWriter`, up to the rounding of exact ties); NaN/inf are written as
-    empty fields. ``progress``, if given, is called as ``progress(rows_done, rows)`` after
-    each chunk of ``chunk`` rows.
+    CSV or Parquet by the file name (``.parquet`` / ``.pq``: Parquet, else CSV; see
+    :class:`LogFileWriter`). ``columns``, if given, writes only those schema columns (in
+    schema order), e.g. ``REPLAY_COLUMNS`` for a joint log like a real robot's; extra
+    columns are always kept. NaN/inf are written as empty fields (CSV) or null (Parquet).
+    ``progress``, if given, is called as ``progress(rows_done, rows)`` after each chunk of
+    ``chunk`` rows.
 
     Raises
     ------
     ValueError
         A field of the wrong shape, or text containing a comma, quote or newline.
+    ImportError
+        A Parquet file name without pyarrow installed.
     """
-    from dualarm import _logio
-
     log.validate()
     n = len(log)
     extra_cols = tuple(log.extra)
-    clash = set(extra_cols) & set(LOG_COLUMNS)
-    if clash:
-        raise ValueError(f"extra columns {sorted(clash)} clash with the log schema")
     for c in extra_cols:
         if np.shape(log.extra[c]) != (n,):
             raise ValueError(f"Expected extra column `{c}` to have shape ({n},), got "
                              f"{np.shape(log.extra[c])}")
-    num = np.concatenate([log.numeric_matrix(), log.stiffness_left[:, None],
-                          log.stiffness_right[:, None]], axis=1).astype(np.float64)
-    num_names = [c for c in LOG_COLUMNS if c not in TEXT_COLUMNS]
-    # text columns: pair (from the int codes), state, fault, extras
-    pc = np.asarray(log.pair, dtype=np.int64)
-    pair_codes = (np.clip(pc[:, 0], -1, 3) + 1) * 5 + (np.clip(pc[:, 1], -1, 3) + 1)
-    pair_words = [pair_code(i, j).encode() for i in range(-1, 4) for j in range(-1, 4)]
-    text_names = ["pair", "state", "fault", *extra_cols]
-    codes_list = [pair_codes]
-    words_list = [pair_words]
-    for c in text_names[1:]:
-        arr = getattr(log, c) if c in ("state", "fault") else log.extra[c]
-        codes, words = _text_codes(arr, c)
-        codes_list.append(codes)
-        words_list.append(words)
-    codes = np.stack(codes_list, axis=1) if n else np.zeros((0, len(text_names)), np.int64)
-    vocab_bytes = np.frombuffer(b"".join(w for ws in words_list for w in ws) or b"\0",
-                                dtype=np.uint8)
-    spans, offs, pos = [], [], 0
-    for ws in words_list:
-        offs.append(len(spans))
-        for w in ws:
-            spans.append((pos, pos + len(w)))
-            pos += len(w)
-    vocab_span = np.array(spans, dtype=np.int64).reshape(-1, 2)
-    vocab_off = np.array(offs, dtype=np.int64)
-    if columns is None:
-        columns = LOG_COLUMNS
-    else:
-        unknown = sorted(set(columns) - set(LOG_COLUMNS))
-        if unknown:
-            raise ValueError(f"Expected `columns` to be log schema columns, got {unknown}")
-        columns = tuple(c for c in LOG_COLUMNS if c in set(columns))
-    columns = columns + extra_cols
-    plan_kind = np.array([1 if c in text_names else 0 for c in columns], dtype=np.int64)
-    plan_index = np.array([text_names.index(c) if c in text_names else num_names.index(c)
-                           for c in columns], dtype=np.int64)
-    dec = np.array([_DECIMALS.get(c, 0) for c in columns], dtype=np.int64)
-    trim = np.array([c in _TRIM for c in columns], dtype=np.int64)
-    width = sum(max(19 + int(d), 23) if k == 0 else 0 for k, d in zip(plan_kind, dec,
-                                                                       strict=True))
-    width += len(columns) + sum(max((len(w) for w in ws), default=0) for ws in words_list)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    for c in ("state", "fault"):  # check the text before creating the file
+        _text_codes(getattr(log, c), c)
     chunk = max(1, int(chunk))
-    out = np.empty(min(chunk, max(n, 1)) * width, dtype=np.uint8)
-    with open(path, "wb") as f:
-        f.write((",".join(columns) + "\n").encode("utf-8"))
+    with LogFileWriter(path, columns=columns, extra_columns=extra_cols) as w:
         for start in range(0, n, chunk):
             stop = min(n, start + chunk)
-            m = _logio.format_rows(np.ascontiguousarray(num[start:stop]), plan_kind,
-                                   plan_index, dec, trim,
-                                   np.ascontiguousarray(codes[start:stop]), vocab_bytes,
-                                   vocab_span, vocab_off, out)
-            f.write(out[:m].data)
+            w.write(log.take(slice(start, stop)))
             if progress is not None:
                 progress(stop, n)
 
 
+def concat_logs(parts: list[Log]) -> Log:
+    """One Log of the rows of ``parts`` in order (their columns as in the first)."""
+    if not parts:
+        return Log.empty(0)
+    if len(parts) == 1:
+        return parts[0]
+    kw = {f.name: np.concatenate([getattr(p, f.name) for p in parts])
+          for f in fields(Log) if f.name not in ("extra", "present")}
+    extra = {c: np.concatenate([p.extra[c] for p in parts]) for c in parts[0].extra}
+    return Log(**kw, extra=extra, present=parts[0].present)
+
+
 # ---------------------------------------------------------------------------- reading
-def _field_error(path: Path, line: int, header: list[str], col: int, text: str,
-                 what: str) -> LogFormatError:
-    return LogFormatError(f"{path}:{line}: column {col + 1} ({header[col]}): {what}: "
-                          f"{text!r}")
+class LogReader:
+    """A log file read chunk by chunk: ``for chunk in open_log(path): ...``.
+
+    Attributes
+    ----------
+    path : Path
+    format : "csv" or "parquet"
+    columns : tuple of str, the file's columns (header / schema) in order
+    num_rows : int or None, the number of rows when the file says (Parquet), else None
+
+    Iterating yields :class:`Log` chunks of at most about ``chunk_rows`` rows (CSV: blocks
+    of ``CSV_BLOCK_BYTES``), each with ``present`` = ``columns``. Errors are raised as
+    :class:`LogFormatError` when the chunk that holds them is reached.
+    """
+
+    def __init__(self, path: str | os.PathLike, *, required: tuple[str, ...] = REPLAY_COLUMNS,
+                 chunk_rows: int = ROW_GROUP_ROWS) -> None:
+        self.path = Path(path)
+        self.format = log_format(self.path)
+        self.chunk_rows = max(1, int(chunk_rows))
+        self.num_rows: int | None = None
+        if self.format == "parquet":
+            self._open_parquet(required)
+        else:
+            self._open_csv(required)
+
+    # -- CSV -------------------------------------------------------------------------
+    def _open_csv(self, required: tuple[str, ...]) -> None:
+        path = self.path
+        try:
+            with open(path, "rb") as f:
+                head = f.readline()
+        except OSError as exc:
+            raise LogFormatError(f"cannot read log {path}: {exc.strerror}") from exc
+        self._header_bytes = len(head)
+        try:
+            header_line = head.decode("utf-8")
+        except UnicodeDecodeError:
+            raise LogFormatError(f"{path}:1: the header is not UTF-8 text") from None
+        header_line = header_line.removeprefix("\ufeff").rstrip("\n").rstrip("\r")
+        if header_line.strip() == "":
+            raise LogFormatError(f"{path}:1: empty file, expected a header line")
+        header = [c.strip() for c in header_line.split(",")]
+        dup = sorted({c for c in header if header.count(c) > 1})
+        if dup:
+            raise LogFormatError(f"{path}:1: duplicate column(s) {dup}")
+        if "" in header:
+            raise LogFormatError(f"{path}:1: column {header.index('') + 1} has an empty name")
+        missing = [c for c in required if c not in header]
+        if missing:
+            raise LogFormatError(f"{path}:1: missing required column(s) {missing}")
+        self.columns = tuple(header)
+
+    def _iter_csv(self):
+        pa = _pyarrow()
+        done = 0
+        if pa is not None:
+            import pyarrow.csv as pc
+
+            types = {c: (pa.float64() if c in _NUMERIC else pa.string()) for c in self.columns}
+            try:
+                reader = pc.open_csv(
+                    self.path,
+                    read_options=pc.ReadOptions(column_names=list(self.columns), skip_rows=1,
+                                                block_size=CSV_BLOCK_BYTES),
+                    parse_options=pc.ParseOptions(quote_char=False, ignore_empty_lines=True),
+                    convert_options=pc.ConvertOptions(column_types=types, null_values=[""],
+                                                      strings_can_be_null=False))
+                for batch in reader:
+                    try:
+                        log = _log_from_arrow(batch, self.columns, trim=True, where=None)
+                    except _Relocate:
+                        break
+                    done += len(log)
+                    yield log
+                else:
+                    return
+            except pa.ArrowInvalid:
+                pass  # a malformed line or a number pyarrow does not take: see below
+            except OSError as exc:
+                raise LogFormatError(f"cannot read log {self.path}: {exc}") from exc
+        # Without pyarrow, and from the first chunk that pyarrow could not take: the
+        # line-by-line reader, which names the first bad line and column (or reads numbers
+        # such as "nan" or "Infinity" as Python's float does).
+        yield from _iter_csv_python(self.path, self.columns, done, self.chunk_rows)
+
+    # -- Parquet ---------------------------------------------------------------------
+    def _open_parquet(self, required: tuple[str, ...]) -> None:
+        _need_pyarrow(f"reading the Parquet log {self.path}")
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        path = self.path
+        try:
+            self._pf = pq.ParquetFile(path)
+        except OSError as exc:
+            msg = exc.strerror or str(exc)
+            raise LogFormatError(f"cannot read log {path}: {msg}") from exc
+        except pa.ArrowException as exc:
+            raise LogFormatError(f"cannot read log {path}: not a Parquet file "
+                                 f"({str(exc).splitlines()[0]})") from exc
+        schema = self._pf.schema_arrow
+        self.columns = tuple(schema.names)
+        missing = [c for c in required if c not in self.columns]
+        if missing:
+            raise LogFormatError(f"{path}: missing required column(s) {missing}")
+        for f in schema:
+            t = f.type
+            if f.name in _NUMERIC:
+                ok = pa.types.is_floating(t) or pa.types.is_integer(t)
+                want = "a float64 number"
+            else:
+                ok = (pa.types.is_string(t) or pa.types.is_large_string(t)
+                      or (pa.types.is_dictionary(t) and pa.types.is_string(t.value_type)))
+                want = "a string"
+            if not ok:
+                raise LogFormatError(f"{path}: column {f.name!r} has type {t}, expected "
+                                     f"{want} (docs/logs.md)")
+        self.num_rows = int(self._pf.metadata.num_rows)
+
+    def _iter_parquet(self):
+        import pyarrow as pa
+
+        done = 0
+        try:
+            for batch in self._pf.iter_batches(batch_size=self.chunk_rows):
+                yield _log_from_arrow(batch, self.columns, trim=False,
+                                      where=(self.path, done))
+                done += batch.num_rows
+        except pa.ArrowException as exc:
+            raise LogFormatError(f"cannot read log {self.path}: "
+                                 f"{str(exc).splitlines()[0]}") from exc
+
+    def __iter__(self):
+        return self._iter_parquet() if self.format == "parquet" else self._iter_csv()
+
+
+def open_log(path: str | os.PathLike, *, required: tuple[str, ...] = REPLAY_COLUMNS,
+             chunk_rows: int = ROW_GROUP_ROWS) -> LogReader:
+    """A :class:`LogReader` of a CSV or Parquet log (by the file name), for streaming.
+
+    The header (CSV) or schema (Parquet) is checked here: a missing required column, a
+    duplicate or empty name, a Parquet column of the wrong type raise LogFormatError.
+    """
+    return LogReader(path, required=required, chunk_rows=chunk_rows)
 
 
 def read_log(path: str | os.PathLike, *, required: tuple[str, ...] = REPLAY_COLUMNS) -> Log:
-    """Read a CSV log (any subset of the schema's columns, in any order, plus extras).
+    """Read a whole CSV or Parquet log (any subset of the schema's columns, in any order,
+    plus extras).
 
     Parameters
     ----------
-    path : the CSV file (UTF-8, comma-separated, header line first)
+    path : the log; ``.parquet`` / ``.pq``: Parquet, else CSV (UTF-8, comma-separated,
+        header line first)
     required : columns that must be present (default: t and the 14 joint angles)
 
     Returns
     -------
     Log
         Missing numeric columns are NaN, missing text columns "", missing pairs -1;
-        ``present`` holds the file's header.
+        ``present`` holds the file's columns.
 
     Raises
     ------
     LogFormatError
         An unreadable or empty file, missing or duplicate columns, a wrong number of
-        fields, a non-number in a numeric column, an unknown pair or state; the message
-        names the file, the line (1-based, the header is line 1) and the column.
+        fields, a non-number in a numeric column, an unknown pair or state, a Parquet
+        column of the wrong type; for CSV the message names the file, the line (1-based,
+        the header is line 1) and the column, for Parquet the file, the row and the column.
     """
-    from dualarm import _logio
+    reader = open_log(path, required=required)
+    parts = list(reader)
+    if not parts:
+        log = Log.empty(0)
+        log.present = reader.columns
+        return log
+    return concat_logs(parts)
 
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise LogFormatError(f"cannot read log {path}: {exc.strerror}") from exc
-    nl = data.find(b"\n")
-    head = data if nl < 0 else data[:nl]
-    try:
-        header_line = head.decode("utf-8")
-    except UnicodeDecodeError:
-        raise LogFormatError(f"{path}:1: the header is not UTF-8 text") from None
-    header_line = header_line.removeprefix("\ufeff").rstrip("\r")
-    if header_line.strip() == "":
-        raise LogFormatError(f"{path}:1: empty file, expected a header line")
-    header = [c.strip() for c in header_line.split(",")]
-    dup = sorted({c for c in header if header.count(c) > 1})
-    if dup:
-        raise LogFormatError(f"{path}:1: duplicate column(s) {dup}")
-    if "" in header:
-        raise LogFormatError(f"{path}:1: column {header.index('') + 1} has an empty name")
-    missing = [c for c in required if c not in header]
-    if missing:
-        raise LogFormatError(f"{path}:1: missing required column(s) {missing}")
-    numeric = [c for c in header if c in LOG_COLUMNS and c not in TEXT_COLUMNS]
-    text = [c for c in header if c not in numeric]
-    ncol = len(header)
-    kind = np.array([1 if c in numeric else 2 for c in header], dtype=np.int8)
-    num_index = np.array([numeric.index(c) if c in numeric else -1 for c in header],
-                         dtype=np.int64)
-    text_index = np.array([text.index(c) if c in text else -1 for c in header],
-                          dtype=np.int64)
-    buf = np.frombuffer(data, dtype=np.uint8)
-    body_start = len(data) if nl < 0 else nl + 1
-    cap = int(np.count_nonzero(buf[body_start:] == 10)) + 1
-    num = np.full((cap, len(numeric)), np.nan)
-    tspan = np.zeros((cap, len(text), 2), dtype=np.int64)
-    tcodes = np.zeros((cap, len(text)), dtype=np.int64)
-    vocab = np.zeros((len(text), _logio.MAX_VOCAB, 2), dtype=np.int64)
-    nvocab = np.zeros(len(text), dtype=np.int64)
-    fallback = np.zeros((cap, len(numeric)), dtype=np.uint8)
-    rowline = np.zeros(cap, dtype=np.int64)
-    n, err, line, col, nf, has_nl = _logio.parse_body(
-        buf, body_start, ncol, kind, num_index, text_index, num, tspan, tcodes, vocab,
-        nvocab, fallback, rowline)
-    if err == _logio.ERR_FIELDS:
-        trunc = " (truncated last line?)" if not has_nl else ""
-        raise LogFormatError(f"{path}:{line}: expected {ncol} fields, got {nf}{trunc}")
 
-    def cell(r_line: int, c: int) -> str:
-        """The text of line r_line (1-based), column c, for messages and fallbacks."""
-        lines = data.split(b"\n", r_line)  # only on the error / fallback path
-        raw = lines[r_line - 1].rstrip(b"\r").split(b",")
-        return raw[c].decode("utf-8", "replace") if c < len(raw) else ""
+class _Relocate(Exception):
+    """A value pyarrow read that the schema rejects: the line-by-line reader names it."""
 
-    if err == _logio.ERR_NUMBER:
-        raise _field_error(path, line, header, col, cell(line, col), "not a number")
-    num = num[:n]
-    rowline = rowline[:n]
-    rows_fb, cols_fb = np.nonzero(fallback[:n])
-    if rows_fb.size:
-        hcol = {k: header.index(c) for k, c in enumerate(numeric)}
-        lines = data.split(b"\n")
-        for r, k in zip(rows_fb.tolist(), cols_fb.tolist(), strict=True):
-            li = int(rowline[r])
-            raw = lines[li - 1].rstrip(b"\r").split(b",")[hcol[k]].decode("utf-8", "replace")
-            try:
-                num[r, k] = float(raw)
-            except ValueError:
-                raise _field_error(path, li, header, hcol[k], raw, "not a number") from None
+
+def _log_from_columns(n: int, header: tuple[str, ...], num: dict, text: dict,
+                      bad) -> Log:
+    """Assemble a Log from numeric columns (name -> (n,) float) and text columns
+    (name -> (codes (n,) int, words list[str])). ``bad(row, column, message)`` raises."""
     log = Log.empty(n)
     log.present = tuple(header)
-    if n == 0:
-        return log
-    col = {c: num[:, k] for k, c in enumerate(numeric)}
-    if "t" in col:
-        log.t = col["t"].copy()
+    if "t" in num:
+        log.t = num["t"]
     for name, cols in (("q_left", Q_LEFT), ("q_right", Q_RIGHT), ("key_left", KEY_LEFT),
                        ("key_right", KEY_RIGHT)):
-        if any(c in col for c in cols):
+        if any(c in num for c in cols):
             arr = np.full((n, len(cols)), np.nan)
             for k, c in enumerate(cols):
-                if c in col:
-                    arr[:, k] = col[c]
+                if c in num:
+                    arr[:, k] = num[c]
             setattr(log, name, arr if name.startswith("q_") else arr.reshape(n, 4, 3))
     for c in ("force_left", "force_right", "d", "dc", "stiffness_left", "stiffness_right"):
-        if c in col:
-            setattr(log, c, col[c].copy())
-    if text:
-        values = {}
-        for k, c in enumerate(text):
-            codes = tcodes[:n, k]
-            other = np.flatnonzero(codes < 0)
-            try:
-                words = [data[s:e].decode("utf-8") for s, e in vocab[k, :nvocab[k]].tolist()]
-                others = [data[s:e].decode("utf-8") for s, e in tspan[other, k].tolist()]
-            except UnicodeDecodeError:
-                raise LogFormatError(f"{path}: column {header.index(c) + 1} ({c}): not "
-                                     "UTF-8 text") from None
-            values[c] = (codes, words, other, others)
-        if "pair" in values:
-            log.pair = _decode_pairs(*values["pair"], path, rowline, header.index("pair"))
-        if "state" in values:
-            codes, words, other, others = values["state"]
-            bad = [r for r, w in zip(_first_rows(codes, len(words)), words, strict=True)
-                   if w not in ("", *_STATES)]
-            bad += [int(r) for r, w in zip(other, others, strict=True)
-                    if w not in ("", *_STATES)]
-            if bad:
-                r = min(bad)
-                raise LogFormatError(f"{path}:{rowline[r]}: column {header.index('state') + 1}"
-                                     f" (state): expected safe, detected or fault, got "
-                                     f"{_text_at(values['state'], r)!r}")
-        objs = {c: _as_objects(*v) for c, v in values.items() if c != "pair"}
-        if "state" in objs:
-            log.state = objs["state"]
-        if "fault" in objs:
-            log.fault = objs["fault"]
-        log.extra = {c: objs[c] for c in text if c not in TEXT_COLUMNS}
+        if c in num:
+            setattr(log, c, num[c])
+    for c, (codes, words) in text.items():
+        if c == "pair":
+            table = np.full((len(words) + 1, 2), -1, dtype=np.int64)
+            first = _first_rows(codes, len(words))
+            for k in sorted(range(len(words)), key=lambda k: first[k]):
+                try:
+                    table[k] = parse_pair_code(words[k])
+                except ValueError as exc:
+                    bad(first[k], c, str(exc))
+            log.pair = table[codes]
+            continue
+        if c == "state":
+            first = _first_rows(codes, len(words))
+            wrong = [(first[k], w) for k, w in enumerate(words) if w not in ("", *_STATES)]
+            if wrong:
+                r, w = min(wrong)
+                bad(r, c, f"expected safe, detected or fault, got {w!r}")
+        table = np.empty(len(words), dtype=object)
+        table[:] = words
+        values = table[codes]
+        if c == "state":
+            log.state = values
+        elif c == "fault":
+            log.fault = values
+        else:
+            log.extra[c] = values
     return log
+
+
+def _log_from_arrow(batch, header: tuple[str, ...], *, trim: bool, where) -> Log:
+    """A Log from a pyarrow RecordBatch; where = (path, first row) for Parquet messages,
+    None for CSV (a rejected value raises _Relocate: the line reader names its line)."""
+    import pyarrow as pa
+    import pyarrow.compute as pcomp
+
+    n = batch.num_rows
+    num, text = {}, {}
+    for c in header:
+        col = batch.column(header.index(c))
+        if c in _NUMERIC:
+            col = col.cast(pa.float64())
+            num[c] = np.array(col.to_numpy(zero_copy_only=False), dtype=np.float64)  # null: NaN
+        else:
+            if pa.types.is_dictionary(col.type):
+                col = col.cast(pa.string())
+            if trim:
+                col = pcomp.utf8_trim(col, characters=" \t")
+            col = col.fill_null("")
+            enc = col.dictionary_encode()
+            text[c] = (np.asarray(enc.indices, dtype=np.int64),
+                       [str(w) for w in enc.dictionary.to_pylist()])
+
+    def bad(r: int, c: str, msg: str):
+        if where is None:
+            raise _Relocate
+        path, first = where
+        raise LogFormatError(f"{path}: row {first + r + 1}, column {c!r}: {msg}")
+
+    return _log_from_columns(n, header, num, text, bad)
+
+
+def _iter_csv_python(path: Path, header: tuple[str, ...], skip: int, chunk_rows: int):
+    """Line-by-line CSV reader (the core install's, and pyarrow's fallback): yields Log
+    chunks after the first ``skip`` data rows; errors name line and column."""
+    ncol = len(header)
+    numeric = [k for k, c in enumerate(header) if c in _NUMERIC]
+    textual = [k for k, c in enumerate(header) if c not in _NUMERIC]
+
+    def flush(rows: list[list[str]], lines: list[int]) -> Log:
+        n = len(rows)
+        num = {}
+        for k in numeric:
+            vals = np.empty(n)
+            for r, fields_ in enumerate(rows):
+                s = fields_[k].strip()
+                if s == "":
+                    vals[r] = np.nan
+                    continue
+                try:
+                    vals[r] = float(s)
+                except ValueError:
+                    raise LogFormatError(f"{path}:{lines[r]}: column {k + 1} ({header[k]}): "
+                                         f"not a number: {fields_[k]!r}") from None
+            num[header[k]] = vals
+        text = {}
+        for k in textual:
+            vocab: dict[str, int] = {}
+            codes = np.array([vocab.setdefault(f[k].strip(" \t"), len(vocab)) for f in rows],
+                             dtype=np.int64)
+            text[header[k]] = (codes, list(vocab))
+
+        def bad(r: int, c: str, msg: str):
+            raise LogFormatError(f"{path}:{lines[r]}: column {header.index(c) + 1} ({c}): "
+                                 f"{msg}")
+        return _log_from_columns(n, header, num, text, bad)
+
+    rows: list[list[str]] = []
+    lines: list[int] = []
+    seen = 0
+    try:
+        f = open(path, encoding="utf-8", newline="")
+    except OSError as exc:
+        raise LogFormatError(f"cannot read log {path}: {exc.strerror}") from exc
+    with f:
+        f.readline()
+        lineno = 1
+        try:
+            for raw in f:
+                lineno += 1
+                body = raw.rstrip("\n").rstrip("\r")
+                if body == "":
+                    continue
+                if seen < skip:
+                    seen += 1
+                    continue
+                parts = body.split(",")
+                if len(parts) != ncol:
+                    trunc = " (truncated last line?)" if not raw.endswith("\n") else ""
+                    raise LogFormatError(f"{path}:{lineno}: expected {ncol} fields, got "
+                                         f"{len(parts)}{trunc}")
+                rows.append(parts)
+                lines.append(lineno)
+                if len(rows) >= chunk_rows:
+                    yield flush(rows, lines)
+                    rows, lines = [], []
+        except UnicodeDecodeError:
+            raise LogFormatError(f"{path}:{lineno + 1}: not UTF-8 text") from None
+    if rows:
+        yield flush(rows, lines)
 
 
 def _first_rows(codes: np.ndarray, nwords: int) -> list[int]:
     """Row of the first occurrence of each code 0..nwords-1."""
     first = np.full(nwords, len(codes), dtype=np.int64)
-    ok = codes >= 0
-    np.minimum.at(first, codes[ok], np.flatnonzero(ok))
+    np.minimum.at(first, codes, np.arange(len(codes)))
     return first.tolist()
 
 
-def _text_at(value, r: int) -> str:
-    codes, words, other, others = value
-    if codes[r] >= 0:
-        return words[codes[r]]
-    return others[int(np.searchsorted(other, r))]
-
-
-def _as_objects(codes, words, other, others) -> np.ndarray:
-    table = np.empty(len(words) + 1, dtype=object)
-    table[:-1] = words
-    table[-1] = ""
-    out = table[codes]  # code -1 picks the last entry; filled below
-    if len(other):
-        out[other] = others
-    return out
-
-
 _STATES = ("safe", "detected", "fault")
-
-
-def _decode_pairs(codes, words, other, others, path: Path, rowline: np.ndarray,
-                  col: int) -> np.ndarray:
-    """(n, 2) segment indices from the interned pair column; errors name line and column."""
-    def parse(w: str, r: int) -> tuple[int, int]:
-        try:
-            return parse_pair_code(w)
-        except ValueError as exc:
-            raise LogFormatError(f"{path}:{rowline[r]}: column {col + 1} (pair): "
-                                 f"{exc}") from None
-    firsts = _first_rows(codes, len(words))
-    order = sorted(range(len(words)), key=lambda k: firsts[k])
-    table = np.full((len(words) + 1, 2), -1, dtype=np.int64)
-    for k in order:  # report the earliest bad line first
-        table[k] = parse(words[k], firsts[k])
-    pair = table[codes]
-    for r, w in zip(other.tolist(), others, strict=True):
-        pair[r] = parse(w, r)
-    return pair
