@@ -152,3 +152,30 @@ def test_missing_matplotlib_is_one_line_that_says_what_to_install(log, tmp_path,
     assert main(["plot", str(tmp_path / "run.csv"), "--out", str(tmp_path / "f")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and 'pip install "dualarm[plot]"' in err[0]
+
+
+def test_fault_rows_draw_no_dc_and_are_no_closest_approach(log):
+    from matplotlib.figure import Figure
+
+    bad = log.take(slice(None))
+    k = int(np.nanargmin(bad.dc))
+    bad.state = bad.state.copy()
+    bad.state[k - 3:k + 3] = "fault"  # e.g. out of limits: dc from angles not judged
+    picks = dict(plots._instants(bad))
+    assert picks["closest approach"] not in range(k - 3, k + 3)
+    fig = plots._fig_distance(Figure, bad, SYSTEM, "")
+    line = next(ln for ln in fig.axes[0].get_lines() if ln.get_label().startswith("dc ="))
+    y = np.asarray(line.get_ydata(), dtype=float)
+    assert np.isnan(y[k - 3:k + 3]).all() and np.isfinite(y[:k - 3]).all()
+
+
+def test_streamed_figure_data_draws_the_same_figures(log, tmp_path):
+    data = plots.FigureData()
+    for s in range(0, len(log), 37):
+        data.add(log.take(slice(s, s + 37)))
+    compact = data.log()
+    assert compact.q_left.strides == (0, 0)  # no memory for the angles
+    a = plots.write_figures(log, tmp_path / "a", system=SYSTEM, title="x")
+    b = data.write(tmp_path / "b", system=SYSTEM, title="x")
+    for pa, pb in zip(a, b, strict=True):
+        assert pa.read_bytes() == pb.read_bytes(), pa.name

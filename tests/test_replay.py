@@ -228,3 +228,188 @@ def test_write_log_replay_minimum_columns(recorded, tmp_path):
     np.testing.assert_allclose(back.q_left, recorded.q_left, atol=5e-10, rtol=0)
     with pytest.raises(ValueError, match="`columns` to be log schema columns"):
         write_log(tmp_path / "x.csv", recorded, columns=("t", "speed"))
+
+
+# ------------------------------------------------------------------ streaming, summary
+def _assert_logs_equal(a, b):
+    assert len(a) == len(b)
+    np.testing.assert_array_equal(a.numeric_matrix(), b.numeric_matrix())
+    np.testing.assert_array_equal(a.pair, b.pair)
+    assert list(a.state) == list(b.state) and list(a.fault) == list(b.fault)
+    np.testing.assert_array_equal(a.stiffness_left, b.stiffness_left)
+
+
+def _chunks(log, size):
+    return [log.take(slice(s, s + size)) for s in range(0, len(log), size)]
+
+
+@pytest.mark.parametrize("policy", ["paper", "hysteresis", "smooth"])
+def test_stream_in_chunks_equals_whole_replay(recorded, policy):
+    from dualarm.logs import concat_logs
+    from dualarm.replay import replay_stream
+
+    whole = replay(recorded, SYSTEM, policy)
+    for size in (1, 7, 64):
+        parts = list(replay_stream(_chunks(recorded, size), SYSTEM, policy))
+        assert len(parts) == -(-200 // size)
+        _assert_logs_equal(concat_logs(parts), whole)
+    # a source of (t, q_left, q_right) tuples (e.g. a bag) gives the same rows
+    tuples = [(c.t, c.q_left, c.q_right) for c in _chunks(recorded, 50)]
+    got = concat_logs(list(replay_stream(tuples, SYSTEM, policy)))
+    whole.force_left[:] = whole.force_right[:] = np.nan  # tuples carry no forces
+    _assert_logs_equal(got, whole)
+
+
+def _brute_summary(log, df):
+    """Reference: a plain loop over rows."""
+    rows = len(log)
+    below = 0.0
+    episodes, cur = [], None
+    best = (np.inf, np.nan)
+    for i in range(rows):
+        fault = log.state[i] == "fault"
+        if not fault and np.isfinite(log.dc[i]):
+            if log.dc[i] < best[0]:
+                best = (log.dc[i], log.t[i])
+            if log.dc[i] < df and i + 1 < rows:
+                below += log.t[i + 1] - log.t[i]
+        if log.state[i] == "detected":
+            if cur is None:
+                cur = [log.t[i], log.dc[i]]
+            cur[1] = min(cur[1], log.dc[i])
+        elif cur is not None:
+            episodes.append(tuple(cur))
+            cur = None
+    if cur is not None:
+        episodes.append(tuple(cur))
+    return below, episodes, best
+
+
+def test_summary_against_a_loop_and_whatever_the_chunks(recorded):
+    from dualarm.replay import Summary
+
+    rec = recorded.take(slice(None))
+    rec.q_right = rec.q_right.copy()
+    k = int(np.argmin(replay(rec, SYSTEM).dc))
+    fr = slice(k - 5, k + 5)
+    rec.q_right[fr, 6] = 3.1  # joint 7 beyond its 175 deg: faults at the closest approach
+    out = replay(rec, SYSTEM, "hysteresis")
+    below, episodes, best = _brute_summary(out, SYSTEM.threshold)
+    ref = summarize(out, threshold=SYSTEM.threshold)
+    assert ref["time_below_df_s"] == pytest.approx(below, abs=1e-9)
+    assert ref["detections"] == len(episodes) >= 2
+    assert [m[0] for m in ref["near_misses"]] == [e[0] for e in episodes]
+    assert [m[1] for m in ref["near_misses"]] == [e[1] for e in episodes]
+    assert (ref["min_dc"], ref["min_dc_t"]) == best
+    assert ref["faults"] == {"limit_right": 10} and not ref["probably_degrees"]
+    assert np.min(out.dc[fr]) < ref["min_dc"]  # the fault rows would have been smaller
+    assert ref["dc_hist"].sum() == 190
+    for size in (1, 3, 50, 199):
+        acc = Summary(threshold=SYSTEM.threshold)
+        for c in _chunks(out, size):
+            acc.add(c)
+        got = acc.result()
+        np.testing.assert_array_equal(got.pop("dc_hist"), ref["dc_hist"])
+        assert got == {k: v for k, v in ref.items() if k != "dc_hist"}
+
+
+def test_degrees_log_without_degrees_says_so(capsys, tmp_path):
+    assert main(["replay", str(DEG), "--out", str(tmp_path), "--no-plots"]) == 0
+    out = capsys.readouterr().out
+    assert "faults: 200 rows (limit_left: 200)" in out
+    assert "probably in degrees: replay it with --degrees" in out
+    assert "min dc: no row could be judged" in out and "min dc =" not in out
+    assert main(["replay", str(DEG), "--degrees", "--out", str(tmp_path), "--no-plots"]) == 0
+    out = capsys.readouterr().out
+    assert "probably in degrees" not in out and "min dc = -0.0586 m" in out
+
+
+def test_live_missing_row_stays_missing(tmp_path):
+    from dualarm.logs import LogWriter
+
+    path = tmp_path / "live.csv"
+    q = np.zeros(7)
+    with LogWriter(path) as w:
+        w.append(t=0.0, q_left=q, q_right=q, state="safe")
+        w.append(t=0.001, q_left=None, q_right=q, state="fault", fault="missing_left")
+        w.append(t=0.002, q_left=q, q_right=None, state="fault", fault="missing_right")
+        w.append(t=0.003, q_left=np.full(7, np.nan), q_right=q, state="fault",
+                 fault="nonfinite_left")
+    out = replay(read_log(path), SYSTEM)
+    assert list(out.fault) == ["", "missing_left", "missing_right", "nonfinite_left"]
+    assert list(out.state) == ["safe", "fault", "fault", "fault"]
+
+
+def test_replay_memory_is_bounded_by_the_chunk(tmp_path):
+    """Peak traced memory of a streaming replay does not grow with the log's length."""
+    import tracemalloc
+
+    from dualarm.logs import REPLAY_COLUMNS, open_log
+    from dualarm.replay import run_replay
+
+    base = read_log(RAD)
+    peaks = {}
+    for reps in (4, 16):
+        log = replay(base, SYSTEM)
+        from dualarm.logs import concat_logs
+
+        big = concat_logs([log] * reps)
+        big.t = np.arange(len(big)) * 1e-3
+        big.extra = {}
+        src = tmp_path / f"in{reps}.csv"
+        write_log(src, big, columns=REPLAY_COLUMNS)
+        del big, log
+        run_replay(open_log(src, chunk_rows=100), tmp_path / "warm.csv", SYSTEM)
+        tracemalloc.start()
+        s = run_replay(open_log(src, chunk_rows=100), tmp_path / f"out{reps}.csv", SYSTEM)
+        peaks[reps] = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        assert s["rows"] == 200 * reps
+    assert peaks[16] < 1.25 * peaks[4], peaks  # 4x the rows, about the same peak
+
+
+def test_cli_replay_parquet_in_and_out(tmp_path, capsys):
+    write_log(tmp_path / "in.parquet", read_log(RAD))
+    assert main(["replay", str(tmp_path / "in.parquet"), "--out", str(tmp_path / "o"),
+                 "--no-plots"]) == 0
+    pq_out = capsys.readouterr().out
+    assert (tmp_path / "o" / "replay.parquet").exists()
+    assert main(["replay", str(tmp_path / "in.parquet"), "--out", str(tmp_path / "o"),
+                 "--no-plots", "--format", "csv", "--chunk-rows", "17"]) == 0
+    csv_out = capsys.readouterr().out
+    assert pq_out.split("\n")[1:-2] == csv_out.split("\n")[1:-2]  # same summary
+    a = read_log(tmp_path / "o" / "replay.parquet")
+    b = read_log(tmp_path / "o" / "replay.csv")
+    np.testing.assert_allclose(a.dc, b.dc, atol=5e-7, rtol=0)
+    assert list(a.state) == list(b.state)
+    assert main(["plot", str(tmp_path / "o" / "replay.parquet"), "--out",
+                 str(tmp_path / "f")]) == 0
+
+
+def test_cli_out_is_a_file_and_huge_times(tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    assert main(["replay", str(RAD), "--out", str(tmp_path / "file")]) == 2
+    err = _error(capsys)
+    assert "--out" in err and "is a file, expected a directory" in err
+    lines = RAD.read_text().splitlines()
+    header = lines[0].split(",")
+    k = header.index("t")
+    rows = [ln.split(",") for ln in lines[1:]]
+    for i, r in enumerate(rows):
+        r[k] = repr(1e300 * (1 + i * 1e-10))
+    (tmp_path / "huge.csv").write_text("\n".join([lines[0]] + [",".join(r) for r in rows]))
+    assert main(["replay", str(tmp_path / "huge.csv"), "--out", str(tmp_path / "h"),
+                 "--no-plots"]) == 0
+    out = capsys.readouterr().out
+    assert "t = 1e+300 .. 1e+300 s" in out and max(len(s) for s in out.splitlines()) < 120
+
+
+def test_feed_degrees_reads_the_degrees_log_in_rad(recorded):
+    from dualarm.cli import build_parser
+    from dualarm.service.feed import load_feed
+
+    t, q = load_feed(DEG, "left", degrees=True)
+    np.testing.assert_allclose(q, recorded.q_left, atol=1e-8, rtol=0)
+    np.testing.assert_array_equal(t, recorded.t)
+    args = build_parser().parse_args(["feed", "--arm", "left", "--from", str(DEG), "--degrees"])
+    assert args.degrees is True

@@ -13,6 +13,7 @@ import json
 import re
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -35,6 +36,18 @@ def parse_joints(text: str, name: str, *, degrees: bool) -> np.ndarray:
     if not np.all(np.isfinite(q)):
         raise CLIError(f"{name}: NaN or inf in {text!r}")
     return np.radians(q) if degrees else q
+
+
+def check_out_dir(path) -> Path:
+    """The ``--out DIR`` of a command, created if missing; a clear error if it is a file."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise CLIError(f"--out {path}: is a file, expected a directory (created if missing)")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CLIError(f"--out {path}: cannot create the directory: {exc.strerror}") from exc
+    return p
 
 
 def load_system_arg(path):
@@ -187,4 +200,5 @@ if __name__ == "__main__":  # pragma: no cover
     raise SystemExit(main())
 
 
-__all__ = ["CLIError", "build_parser", "load_system_arg", "main", "parse_joints"]
+__all__ = ["CLIError", "build_parser", "check_out_dir", "load_system_arg", "main",
+           "parse_joints"]

@@ -204,6 +204,7 @@ ROW_GROUP_ROWS = 65_536
 CSV_BLOCK_BYTES = 8 << 20
 
 _NUMERIC = frozenset(c for c in LOG_COLUMNS if c not in TEXT_COLUMNS)
+_NUM_ORDER = [c for c in LOG_COLUMNS if c in _NUMERIC]  # Log.numeric_matrix + stiffness
 UNITS: dict[str, str] = {"t": "s", "force_left": "N", "force_right": "N", "d": "m",
                          "dc": "m", "stiffness_left": "N/m", "stiffness_right": "N/m",
                          "pair": "", "state": "", "fault": ""}
@@ -355,6 +356,22 @@ def _text(v) -> str:
 
 def _text_codes(values, name: str) -> tuple[np.ndarray, list[str]]:
     """Code a text column: (n,) int64 codes and the list of distinct values."""
+    pa = _pyarrow()
+    if pa is not None:  # dictionary encoding in C++ (a Python loop is ~5 s per 10^6 x 2)
+        try:
+            enc = pa.array(np.asarray(values, dtype=object), type=pa.string()
+                           ).dictionary_encode()
+        except (pa.ArrowException, TypeError):
+            enc = None  # not all str: the loop below turns them into text
+        if enc is not None and enc.null_count == 0:
+            codes = np.asarray(enc.indices, dtype=np.int64)
+            words = enc.dictionary.to_pylist()
+            for w in words:
+                try:
+                    _text(w)
+                except ValueError as exc:
+                    raise ValueError(f"log column `{name}`: {exc}") from None
+            return codes, words
     vocab: dict = {}
     codes = np.array([vocab.setdefault(v, len(vocab)) for v in np.asarray(values).tolist()],
                      dtype=np.int64)
@@ -473,9 +490,9 @@ class LogFileWriter:
 
     def _write_csv(self, log: Log) -> None:
         fmt = self._fmt
-        num = np.stack([np.asarray(_column_values(log, c), dtype=np.float64)
-                        for c in fmt.num_names], axis=1) if fmt.num_names else \
-            np.zeros((len(log), 0))
+        full = np.concatenate([log.numeric_matrix(), log.stiffness_left[:, None],
+                               log.stiffness_right[:, None]], axis=1)
+        num = full[:, [_NUM_ORDER.index(c) for c in fmt.num_names]]
         codes, words = [], []
         for c in fmt.text_names:
             if c == "pair":
@@ -488,7 +505,9 @@ class LogFileWriter:
                 words.append([w.encode("utf-8") for w in ww])
         code_arr = (np.stack(codes, axis=1) if codes
                     else np.zeros((len(log), 0), dtype=np.int64))
-        self._f.write(fmt.format(num, code_arr, words))
+        step = 8192  # rows per formatting buffer (about 1.3 KB a row of a full log)
+        for s in range(0, len(log), step):
+            self._f.write(fmt.format(num[s:s + step], code_arr[s:s + step], words))
 
     def _write_parquet(self, log: Log) -> None:
         import pyarrow as pa
@@ -670,14 +689,20 @@ class LogReader:
                     parse_options=pc.ParseOptions(quote_char=False, ignore_empty_lines=True),
                     convert_options=pc.ConvertOptions(column_types=types, null_values=[""],
                                                       strings_can_be_null=False))
-                for batch in reader:
-                    try:
-                        log = _log_from_arrow(batch, self.columns, trim=True, where=None)
-                    except _Relocate:
+                relocate = False
+                for block in reader:
+                    for s in range(0, block.num_rows, self.chunk_rows):
+                        try:
+                            log = _log_from_arrow(block.slice(s, self.chunk_rows),
+                                                  self.columns, trim=True, where=None)
+                        except _Relocate:
+                            relocate = True
+                            break
+                        done += len(log)
+                        yield log
+                    if relocate:
                         break
-                    done += len(log)
-                    yield log
-                else:
+                if not relocate:
                     return
             except pa.ArrowInvalid:
                 pass  # a malformed line or a number pyarrow does not take: see below

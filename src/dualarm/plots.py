@@ -29,7 +29,7 @@ import numpy as np
 from dualarm.logs import Log, read_log
 from dualarm.system import DualArmSystem
 
-__all__ = ["FIGURE_NAMES", "plot_log_file", "write_figures"]
+__all__ = ["FIGURE_NAMES", "FigureData", "plot_log_file", "write_figures"]
 
 #: The file names written by :func:`write_figures` (after the prefix).
 FIGURE_NAMES: tuple[str, ...] = ("model3d.png", "distance.png", "force.png")
@@ -108,7 +108,7 @@ def _key_points_full(log: Log, system: DualArmSystem | None
                      ) -> tuple[np.ndarray, np.ndarray]:
     """Key points A..E of both arms, (n, 5, 3) m each; A from the base transforms when a
     system is given (NaN otherwise). Key points missing from the log but computable from
-    finite joint angles (system given) are computed."""
+    finite joint angles (system given) are computed. (Called with the few picked rows.)"""
     n = len(log)
     out = []
     for side in ("left", "right"):
@@ -125,6 +125,12 @@ def _key_points_full(log: Log, system: DualArmSystem | None
     return out[0], out[1]
 
 
+def _judged_dc(log: Log, rows=slice(None)) -> np.ndarray:
+    """dc of the rows, NaN for fault rows (their dc comes from angles that could not be
+    judged, e.g. out of limits: not drawn, not a minimum)."""
+    return np.where(log.state[rows] == "fault", np.nan, log.dc[rows])
+
+
 def _instants(log: Log) -> list[tuple[str, int]]:
     """(label, row) of start, first detection, closest approach and end (distinct rows)."""
     idx, _ = _finite_time(log)
@@ -134,7 +140,7 @@ def _instants(log: Log) -> list[tuple[str, int]]:
     det = np.flatnonzero(log.state[idx] == "detected")
     if det.size:
         picks.append(("first detection", int(idx[det[0]])))
-    dc = log.dc[idx]
+    dc = _judged_dc(log, idx)
     if np.isfinite(dc).any():
         picks.append(("closest approach", int(idx[np.nanargmin(dc)])))
     picks.append(("end", int(idx[-1])))
@@ -183,14 +189,16 @@ def _suptitle(title: str, what: str) -> str:
 
 
 # ------------------------------------------------------------------------------ figures
-def _fig_model3d(Figure, log: Log, system: DualArmSystem | None, title: str):
-    kl, kr = _key_points_full(log, system)
+def _fig_model3d(Figure, log: Log, system: DualArmSystem | None, title: str,
+                 snapshot=None):
     picks = _instants(log)
+    rows = [r for _, r in picks]
+    snap = log.take(rows) if snapshot is None else snapshot(rows)
+    kl, kr = _key_points_full(snap, system)
     ncols = 2 if len(picks) > 1 else 1
     nrows = (len(picks) + 1) // 2
     fig = Figure(figsize=(11, 5.2 * nrows), dpi=DPI, layout="constrained")
-    rows = [r for _, r in picks]
-    pts = np.concatenate([kl[rows].reshape(-1, 3), kr[rows].reshape(-1, 3)])
+    pts = np.concatenate([kl.reshape(-1, 3), kr.reshape(-1, 3)])
     pts = pts[np.isfinite(pts).all(axis=1)]
     if pts.size:
         center = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
@@ -198,7 +206,8 @@ def _fig_model3d(Figure, log: Log, system: DualArmSystem | None, title: str):
     else:
         center, half = np.zeros(3), 1.0
     a_note = "" if system is not None else " (A, A' unknown without a system: not drawn)"
-    for k, (label, r) in enumerate(picks):
+    for k, (label, _) in enumerate(picks):
+        r = k  # row of the snapshot
         ax = fig.add_subplot(nrows, ncols, k + 1, projection="3d")
         for kp, color, names, side in ((kl[r], _LEFT_COLOR, "ABCDE", "left"),
                                        (kr[r], _RIGHT_COLOR, ["A'", "B'", "C'", "D'", "E'"],
@@ -209,8 +218,8 @@ def _fig_model3d(Figure, log: Log, system: DualArmSystem | None, title: str):
             for name, p, good in zip(names, kp, ok, strict=True):
                 if good:
                     ax.text(p[0], p[1], p[2], f" {name}", color=color, fontsize=8)
-        i, j = (int(v) for v in log.pair[r])
-        dc = log.dc[r]
+        i, j = (int(v) for v in snap.pair[r])
+        dc = snap.dc[r] if snap.state[r] != "fault" else np.nan
         if i >= 0 and j >= 0:
             from dualarm.distance import segment_distance
 
@@ -221,9 +230,9 @@ def _fig_model3d(Figure, log: Log, system: DualArmSystem | None, title: str):
                 wr = q0 + float(u) * (q1 - q0)
                 ax.plot(*np.stack([wl, wr]).T, "--", color="k", lw=1.2,
                         label="closest pair (witness points)")
-        state = log.state[r] or "—"
+        state = snap.state[r] or "—"
         dc_txt = f"dc = {dc:.4f} m" if np.isfinite(dc) else "dc unknown"
-        ax.set_title(f"{label}\nt = {log.t[r]:.3f} s, {dc_txt}, {state}", fontsize=10)
+        ax.set_title(f"{label}\nt = {snap.t[r]:.3f} s, {dc_txt}, {state}", fontsize=10)
         ax.set_xlim(center[0] - half, center[0] + half)
         ax.set_ylim(center[1] - half, center[1] + half)
         ax.set_zlim(center[2] - half, center[2] + half)
@@ -244,11 +253,12 @@ def _fig_distance(Figure, log: Log, system: DualArmSystem | None, title: str):
     rows, t = _finite_time(log)
     df, df_note = _threshold(system)
     _shade(ax, t, rows, log)
-    tt, yy = _envelope(t, log.dc[rows])
-    ax.plot(tt, yy, color="k", lw=1.4, label="dc = d − r_i − r_j", zorder=3)
+    dc = _judged_dc(log, rows)
+    tt, yy = _envelope(t, dc)
+    ax.plot(tt, yy, color="k", lw=1.4, label="dc = d − r_i − r_j (not drawn for fault rows)",
+            zorder=3)
     ax.axhline(df, color=_FAULT_COLOR, ls="--", lw=1.4, label=f"df = {df:.3f} m{df_note}",
                zorder=2)
-    dc = log.dc[rows]
     if np.isfinite(dc).any():
         k = int(np.nanargmin(dc))
         ax.plot(t[k], dc[k], "v", color="k", ms=8, zorder=4,
@@ -307,7 +317,7 @@ def _fig_force(Figure, log: Log, system: DualArmSystem | None, title: str):
 
 
 def write_figures(log: Log, out_dir: str | os.PathLike, *, system: DualArmSystem | None = None,
-                  title: str = "", prefix: str = "") -> list[Path]:
+                  title: str = "", prefix: str = "", snapshot=None) -> list[Path]:
     """Write the model, distance and force figures of a log as PNG files.
 
     Parameters
@@ -324,6 +334,9 @@ def write_figures(log: Log, out_dir: str | os.PathLike, *, system: DualArmSystem
         Prefixed to each figure's title (e.g. "motion I").
     prefix : str
         Prefixed to each file name (e.g. "motion_I_").
+    snapshot : callable, optional
+        ``snapshot(rows) -> Log`` of those rows with key points or joint angles, for a
+        ``log`` that holds only the curves (:class:`FigureData`); default ``log.take``.
 
     Returns
     -------
@@ -353,7 +366,8 @@ def write_figures(log: Log, out_dir: str | os.PathLike, *, system: DualArmSystem
     paths = []
     for name, make in zip(FIGURE_NAMES, (_fig_model3d, _fig_distance, _fig_force),
                           strict=True):
-        fig = make(Figure, log, system, title)
+        fig = (make(Figure, log, system, title, snapshot) if make is _fig_model3d
+               else make(Figure, log, system, title))
         p = out / f"{prefix}{name}"
         fig.savefig(p, dpi=DPI)
         paths.append(p)
@@ -370,3 +384,83 @@ def plot_log_file(path: str | os.PathLike, out_dir: str | os.PathLike, *,
     log = read_log(path, required=("t", "dc"))
     return write_figures(log, out_dir, system=system, title=title or Path(path).stem,
                          prefix=prefix)
+
+
+_STATE_WORDS = ("", "safe", "detected", "fault")
+
+
+class FigureData:
+    """What :func:`write_figures` needs of a long log, collected chunk by chunk.
+
+    ``add(chunk)`` keeps, per row, t, dc, state, both stiffnesses and both forces (about
+    56 bytes a row, against about 1 KB a row for a whole :class:`Log` in memory), and the
+    full rows of the instants the 3D figure shows (start, first detection, closest
+    approach of rows that are not faults, end; four rows). ``write(out_dir, ...)`` draws
+    the same figures as ``write_figures`` of the whole log.
+    """
+
+    def __init__(self) -> None:
+        self._cols: dict[str, list[np.ndarray]] = {k: [] for k in (
+            "t", "dc", "state", "stiffness_left", "stiffness_right", "force_left",
+            "force_right")}
+        self.rows = 0
+        self._snap: dict[str, tuple[int, Log]] = {}  # label -> (global row, 1-row Log)
+
+    def add(self, log: Log) -> None:
+        """Collect the rows of one chunk (after the previous one)."""
+        n = len(log)
+        if n == 0:
+            return
+        for k in ("t", "dc", "stiffness_left", "stiffness_right", "force_left",
+                  "force_right"):
+            self._cols[k].append(np.asarray(getattr(log, k), dtype=np.float64).copy())
+        codes = np.zeros(n, dtype=np.int8)
+        for c, w in enumerate(_STATE_WORDS[1:], start=1):
+            codes[log.state == w] = c
+        self._cols["state"].append(codes)
+        idx, _ = _finite_time(log)
+        base = self.rows
+        if idx.size:
+            if "start" not in self._snap:
+                self._snap["start"] = (base + int(idx[0]), log.take([int(idx[0])]))
+            self._snap["end"] = (base + int(idx[-1]), log.take([int(idx[-1])]))
+            det = np.flatnonzero(log.state[idx] == "detected")
+            if det.size and "first detection" not in self._snap:
+                r = int(idx[det[0]])
+                self._snap["first detection"] = (base + r, log.take([r]))
+            dc = _judged_dc(log, idx)
+            if np.isfinite(dc).any():
+                r = int(idx[np.nanargmin(dc)])
+                old = self._snap.get("closest approach")
+                if old is None or not _judged_dc(log, [r])[0] >= _judged_dc(old[1])[0]:
+                    self._snap["closest approach"] = (base + r, log.take([r]))
+        self.rows += n
+
+    def log(self) -> Log:
+        """The collected curves as a Log (joint angles and key points absent: read-only
+        NaN views that take no memory)."""
+        n = self.rows
+        cat = {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in self._cols.items()}
+        return Log(t=cat["t"], q_left=np.broadcast_to(np.nan, (n, 7)),
+                  q_right=np.broadcast_to(np.nan, (n, 7)),
+                  key_left=np.broadcast_to(np.nan, (n, 4, 3)),
+                  key_right=np.broadcast_to(np.nan, (n, 4, 3)),
+                  force_left=cat["force_left"], force_right=cat["force_right"],
+                  d=np.broadcast_to(np.nan, (n,)), dc=cat["dc"],
+                  pair=np.broadcast_to(np.int64(-1), (n, 2)),
+                  state=np.asarray(_STATE_WORDS, dtype=object)[cat["state"].astype(np.intp)],
+                  stiffness_left=cat["stiffness_left"], stiffness_right=cat["stiffness_right"],
+                  fault=np.broadcast_to(np.array("", dtype=object), (n,)))
+
+    def snapshot(self, rows: list[int]) -> Log:
+        """The full rows ``rows`` (global indices of instants collected by ``add``)."""
+        from dualarm.logs import concat_logs
+
+        have = {r: lg for r, lg in self._snap.values()}
+        return concat_logs([have[r] for r in rows])
+
+    def write(self, out_dir: str | os.PathLike, *, system: DualArmSystem | None = None,
+              title: str = "", prefix: str = "") -> list[Path]:
+        """:func:`write_figures` of the collected log."""
+        return write_figures(self.log(), out_dir, system=system, title=title, prefix=prefix,
+                             snapshot=self.snapshot)

@@ -123,7 +123,7 @@ def _cmd_feed(args: argparse.Namespace) -> int:
 
     server = parse_hostport(args.server or f"127.0.0.1:{DEFAULT_PORT}", "--server")
     try:
-        t, q = load_feed(args.source, args.arm)
+        t, q = load_feed(args.source, args.arm, degrees=args.degrees)
     except (LogFormatError, ValueError) as exc:
         raise CLIError(str(exc)) from exc
     with Client(args.arm, server) as c:
@@ -199,7 +199,9 @@ def register(subparsers) -> None:
                                           "monitor at the log's own pace (or --rate).")
     f.add_argument("--arm", required=True, choices=("left", "right"))
     f.add_argument("--from", dest="source", required=True, metavar="LOG",
-                   help="CSV log (dualarm.logs schema; t and q_<arm>_1..7 are used)")
+                   help="CSV or Parquet log (dualarm.logs schema; t and q_<arm>_1..7 are "
+                        "used)")
+    f.add_argument("--degrees", action="store_true", help="the log's angles are in degrees")
     f.add_argument("--server", metavar="HOST:PORT", help="monitor address "
                    "(default 127.0.0.1:47474)")
     f.add_argument("--rate", type=_positive, metavar="HZ", help="fixed rate instead of t")

@@ -15,8 +15,10 @@ from dualarm.service.client import Client
 __all__ = ["feed", "load_feed"]
 
 
-def load_feed(path: str | os.PathLike, arm: str) -> tuple[np.ndarray, np.ndarray]:
-    """Times and joint angles of one arm from a CSV log (dualarm.logs schema).
+def load_feed(path: str | os.PathLike, arm: str, *, degrees: bool = False
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Times and joint angles of one arm from a CSV or Parquet log (dualarm.logs schema);
+    ``degrees``: the log's angles are in degrees (converted here).
 
     Returns
     -------
@@ -41,7 +43,7 @@ def load_feed(path: str | os.PathLike, arm: str) -> tuple[np.ndarray, np.ndarray
     ok = np.isfinite(log.t) & np.all(np.isfinite(q), axis=1)
     if not ok.any():
         raise ValueError(f"log {path} has no row with finite t and q_{arm}_1..7")
-    return log.t[ok], q[ok]
+    return log.t[ok], (np.radians(q[ok]) if degrees else q[ok])
 
 
 def feed(client: Client, t: np.ndarray, q: np.ndarray, *, rate: float | None = None,
