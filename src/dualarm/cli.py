@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-_COMMAND_MODULES = ("dualarm.sim.cli", "dualarm.replay", "dualarm.service.cli")
+_COMMAND_MODULES = ("dualarm.sim.cli", "dualarm.replay", "dualarm.service.cli", "dualarm.analyze")
 
 
 class CLIError(Exception):

@@ -681,16 +681,18 @@ class LogReader:
             import pyarrow.csv as pc
 
             types = {c: (pa.float64() if c in _NUMERIC else pa.string()) for c in self.columns}
+            opts = (pc.ReadOptions(column_names=list(self.columns), block_size=CSV_BLOCK_BYTES),
+                    pc.ParseOptions(quote_char=False, ignore_empty_lines=True),
+                    pc.ConvertOptions(column_types=types, null_values=[""],
+                                      strings_can_be_null=False))
+            relocate = False
             try:
-                reader = pc.open_csv(
-                    self.path,
-                    read_options=pc.ReadOptions(column_names=list(self.columns), skip_rows=1,
-                                                block_size=CSV_BLOCK_BYTES),
-                    parse_options=pc.ParseOptions(quote_char=False, ignore_empty_lines=True),
-                    convert_options=pc.ConvertOptions(column_types=types, null_values=[""],
-                                                      strings_can_be_null=False))
-                relocate = False
-                for block in reader:
+                # blocks of whole lines read here and parsed by pyarrow one at a time
+                # (its own streaming reader reads the whole file ahead: memory ~ file size)
+                for data in _line_blocks(self.path, self._header_bytes, CSV_BLOCK_BYTES):
+                    block = pc.read_csv(pa.py_buffer(data), read_options=opts[0],
+                                        parse_options=opts[1], convert_options=opts[2])
+                    del data
                     for s in range(0, block.num_rows, self.chunk_rows):
                         try:
                             log = _log_from_arrow(block.slice(s, self.chunk_rows),
@@ -807,6 +809,28 @@ def read_log(path: str | os.PathLike, *, required: tuple[str, ...] = REPLAY_COLU
     return concat_logs(parts)
 
 
+def _line_blocks(path: Path, start: int, size: int):
+    """The bytes of ``path`` from ``start`` in blocks of about ``size`` that end at a line
+    end (the last one may not); blocks of blank lines only are skipped."""
+    with open(path, "rb") as f:
+        f.seek(start)
+        rest = b""
+        while True:
+            data = f.read(size)
+            if not data:
+                if rest.strip():
+                    yield rest
+                return
+            buf = rest + data
+            cut = buf.rfind(b"\n") + 1
+            if cut == 0:
+                rest = buf
+                continue
+            rest = buf[cut:]
+            if buf[:cut].strip():
+                yield buf[:cut]
+
+
 class _Relocate(Exception):
     """A value pyarrow read that the schema rejects: the line-by-line reader names it."""
 
@@ -869,6 +893,8 @@ def _log_from_arrow(batch, header: tuple[str, ...], *, trim: bool, where) -> Log
     num, text = {}, {}
     for c in header:
         col = batch.column(header.index(c))
+        if isinstance(col, pa.ChunkedArray):
+            col = col.combine_chunks()
         if c in _NUMERIC:
             col = col.cast(pa.float64())
             num[c] = np.array(col.to_numpy(zero_copy_only=False), dtype=np.float64)  # null: NaN

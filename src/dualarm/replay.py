@@ -366,7 +366,8 @@ class _Phases:
         return cb
 
 
-def _policy_arg(args, cfg) -> StiffnessPolicy:
+def policy_arg(args, cfg) -> StiffnessPolicy:
+    """The policy of ``--policy`` / ``--config``'s [monitor] table (CLI helper)."""
     from dualarm.cli import CLIError
     from dualarm.monitor import StiffnessPolicy
 
@@ -438,7 +439,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     from dualarm.logs import LogFormatError
 
     cfg = load_system_arg(args.config)
-    policy = _policy_arg(args, cfg)
+    policy = policy_arg(args, cfg)
     out_dir = check_out_dir(args.out)
     try:
         size = Path(args.log).stat().st_size
