@@ -1,4 +1,4 @@
-"""Replay speed: 10^6 rows of a recorded joint log, read + compute + write (+ figures).
+"""Replay speed and memory: 10^6 rows of a recorded joint log, CSV and Parquet.
 
     python benchmarks/bench_replay.py [--rows 1000000] [--keep DIR]
 
@@ -11,11 +11,14 @@ recorder) of smooth random joint trajectories within the limits of the paper's a
 - write: ``dualarm.logs.write_log`` of the full log (every schema column),
 - figures: ``dualarm.plots.write_figures`` (three PNGs),
 
+- read: ``read_log`` of the same log as Parquet,
+
 and the whole command ``dualarm replay LOG --out DIR --no-plots`` (and with figures) as a
-fresh process, which adds interpreter start-up and loading numba's cache. The numba
-kernels are compiled (cached) and matplotlib imported by a warm-up on a small log first.
-Prints a Markdown table and writes it to benchmarks/results/replay.md. Not a test: nothing
-is asserted.
+fresh process, from the CSV and from the Parquet input, with the process's peak resident
+memory (``os.wait4``), which includes interpreter start-up, numba's cache and pyarrow
+(about 220 MB for a 10^3-row log, also measured). The numba kernels are compiled (cached)
+and matplotlib imported by a warm-up on a small log first. Prints a Markdown table and
+writes it to benchmarks/results/replay.md. Not a test: nothing is asserted.
 """
 
 from __future__ import annotations
@@ -64,12 +67,17 @@ def timed(fn, *args, **kw):
     return out, time.perf_counter() - t0
 
 
-def run_cli(args: list[str]) -> float:
+def run_cli(args: list[str]) -> tuple[float, float]:
+    """(wall time s, peak resident memory MB) of ``dualarm ARGS`` as a new process."""
     exe = shutil.which("dualarm") or str(Path(sys.executable).with_name("dualarm"))
     t0 = time.perf_counter()
-    subprocess.run([exe, *args], check=True, stdout=subprocess.DEVNULL,
-                   stderr=subprocess.DEVNULL)
-    return time.perf_counter() - t0
+    proc = subprocess.Popen([exe, *args], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    _, status, usage = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode:
+        raise SystemExit(f"dualarm {' '.join(args)} failed with exit code {proc.returncode}")
+    return time.perf_counter() - t0, usage.ru_maxrss / 1024
 
 
 def main() -> None:
@@ -92,20 +100,34 @@ def main() -> None:
     src = trajectories(system, args.rows, rng)
     inp = work / "input.csv"
     write_log(inp, src, columns=REPLAY_COLUMNS)
+    inp_pq = work / "input.parquet"
+    write_log(inp_pq, src, columns=REPLAY_COLUMNS)
+    small = work / "small.csv"
+    write_log(small, src.take(slice(0, 1000)), columns=REPLAY_COLUMNS)
     in_mb = inp.stat().st_size / 1e6
+    pq_mb = inp_pq.stat().st_size / 1e6
+    del src
 
     rec, t_read = timed(read_log, inp)
+    _, t_read_pq = timed(read_log, inp_pq)
     res, t_comp = timed(replay, rec, system, "paper")
     out = work / "out" / "replay.csv"
     _, t_write = timed(write_log, out, res)
     out_mb = out.stat().st_size / 1e6
     _, t_fig = timed(write_figures, res, work / "out", system=system, title="benchmark")
-    t_cli = run_cli(["replay", str(inp), "--out", str(work / "cli"), "--no-plots"])
-    t_cli_fig = run_cli(["replay", str(inp), "--out", str(work / "cli_fig")])
-
     n = args.rows
     det = int(np.count_nonzero(res.state == "detected"))
     flt = int(np.count_nonzero(res.state == "fault"))
+    del rec, res
+    cli = {}
+    for name, argv in (
+            ("small", ["replay", str(small), "--out", str(work / "c0"), "--no-plots"]),
+            ("csv", ["replay", str(inp), "--out", str(work / "c1"), "--no-plots"]),
+            ("parquet", ["replay", str(inp_pq), "--out", str(work / "c2"), "--no-plots"]),
+            ("csv_fig", ["replay", str(inp), "--out", str(work / "c3")]),
+            ("parquet_fig", ["replay", str(inp_pq), "--out", str(work / "c4")])):
+        cli[name] = run_cli(argv)
+
     cpu = platform.processor() or platform.machine()
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -114,21 +136,32 @@ def main() -> None:
                 break
     except OSError:
         pass
+    load = os.getloadavg()[0]
+    # (step, seconds, peak memory MB or None, notes)
     rows = [
-        ("read_log (input CSV)", t_read, f"{in_mb:.0f} MB, 15 columns"),
-        ("replay (key points, distances, monitor)", t_comp, f"{det} detected, {flt} fault rows"),
-        ("write_log (full log)", t_write, f"{out_mb:.0f} MB, 48 columns"),
-        ("**read + compute + write**", t_read + t_comp + t_write, "figures excluded"),
-        ("write_figures (3 PNGs)", t_fig, ""),
-        ("`dualarm replay --no-plots` (new process)", t_cli, "incl. start-up, numba cache"),
-        ("`dualarm replay` with figures (new process)", t_cli_fig, ""),
+        ("read_log (input CSV)", t_read, None, f"{in_mb:.0f} MB, 15 columns"),
+        ("read_log (input Parquet)", t_read_pq, None, f"{pq_mb:.0f} MB, 15 columns"),
+        ("replay (key points, distances, monitor)", t_comp, None,
+         f"{det} detected, {flt} fault rows"),
+        ("write_log (full log, CSV)", t_write, None, f"{out_mb:.0f} MB, 48 columns"),
+        ("write_figures (3 PNGs)", t_fig, None, ""),
+        ("`dualarm replay` of 10^3 rows (start-up)", *cli["small"], "baseline"),
+        ("`dualarm replay CSV --no-plots`", *cli["csv"], "streamed, writes replay.csv"),
+        ("`dualarm replay PARQUET --no-plots`", *cli["parquet"],
+         "streamed, writes replay.parquet"),
+        ("`dualarm replay CSV` with figures", *cli["csv_fig"], ""),
+        ("`dualarm replay PARQUET` with figures", *cli["parquet_fig"], ""),
     ]
     lines = [f"# Replay benchmark: {n:,} rows", "",
              f"`python benchmarks/bench_replay.py --rows {n}` on {os.cpu_count()} CPUs "
-             f"({cpu}), Python {platform.python_version()}, NumPy {np.__version__}.", "",
-             "| step | time (s) | rows/s | notes |", "|---|---:|---:|---|"]
-    for name, sec, note in rows:
-        lines.append(f"| {name} | {sec:.2f} | {n / sec:,.0f} | {note} |")
+             f"({cpu}), Python {platform.python_version()}, NumPy {np.__version__}; load "
+             f"average {load:.1f} at the end (other processes busy).", "",
+             "| step | time (s) | rows/s | peak memory (MB) | notes |",
+             "|---|---:|---:|---:|---|"]
+    for name, sec, mem, note in rows:
+        rate = f"{(1000 if 'start-up' in name else n) / sec:,.0f}"
+        mem_txt = "" if mem is None else f"{mem:.0f}"
+        lines.append(f"| {name} | {sec:.2f} | {rate} | {mem_txt} | {note} |")
     text = "\n".join(lines) + "\n"
     print(text)
     res_dir = HERE / "results"
