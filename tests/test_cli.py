@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from dualarm import DualArmSystem
-from dualarm.cli import main, parse_joints
+from dualarm.cli import CLIError, main, parse_joints
 from dualarm.config import parse_config
+from dualarm.logs import pair_code
 
 LEFT_DEG = "0,30,0,-60,0,45,0"
 RIGHT_DEG = "0,-30,0,60,0,-45,0"
@@ -31,7 +32,8 @@ def test_distance_text_degrees(capsys):
                              np.radians([0, -30, 0, 60, 0, -45, 0]))
     assert f"d  = {float(res.distance):.4f} m" in out
     assert f"dc = {float(res.clearance):.4f} m" in out
-    assert f"closest pair : {res.pair_names}" in out
+    i, j = (int(v) for v in res.pair)
+    assert f"closest pair : {pair_code(i, j)}" in out  # the log's form, e.g. BC-B'C'
     assert "left witness : [" in out and "right witness: [" in out
     verdict = "BELOW THRESHOLD" if res.below_threshold else "above threshold"
     assert verdict in out
@@ -48,7 +50,7 @@ def test_distance_json_matches_library(capsys):
     assert data["d"] == float(res.distance)
     assert data["dc"] == float(res.clearance)
     assert data["pair"] == [int(v) for v in res.pair]
-    assert data["pair_name"] == res.pair_names
+    assert data["pair_name"] == pair_code(*(int(v) for v in res.pair))
     assert data["left_point"] == [float(v) for v in res.left_point]
     assert data["right_point"] == [float(v) for v in res.right_point]
     assert data["below_threshold"] == bool(res.below_threshold)
@@ -84,7 +86,7 @@ def test_sampled_method(capsys):
     ("a,b,c,d,e,f,g", r"--left: not a number"),
     ("0,0,0,nan,0,0,0", r"--left: NaN or inf"),
     ("0,0,0,inf,0,0,0", r"--left: NaN or inf"),
-    ("0,3,0,0,0,0,0", r"left arm joint 2 is outside its limits"),
+    ("0,3,0,0,0,0,0", r"--left joint 2 = 3 rad is outside its limits"),
 ])
 def test_bad_joints_exit_2(capsys, left, match):
     code, out, err = run(capsys, "distance", "--left", left, "--right", "0,0,0,0,0,0,0")
@@ -148,5 +150,43 @@ def test_bad_config_file_exit_2(tmp_path, capsys):
 def test_parse_joints():
     assert np.allclose(parse_joints(" 0, 90 ,0,0,0,0,180", "--left", degrees=True),
                        np.radians([0, 90, 0, 0, 0, 0, 180]))
-    assert np.array_equal(parse_joints("1,2,3,4,5,6,7,", "--x", degrees=False),
+    assert np.array_equal(parse_joints("1,2,3,4,5,6,7", "--x", degrees=False),
                           np.arange(1.0, 8.0))
+    with pytest.raises(CLIError, match="--x: empty field 8"):  # issue 10: not silently
+        parse_joints("1,2,3,4,5,6,7,", "--x", degrees=False)
+
+
+def test_one_pair_name_form_in_distance_json_and_logs(capsys):
+    _, out, _ = run(capsys, "distance", "--left", LEFT_DEG, "--right", RIGHT_DEG,
+                    "--degrees", "--json")
+    name = json.loads(out)["pair_name"]
+    assert "–" not in name and name in {pair_code(i, j) for i in range(4) for j in range(4)}
+
+
+def test_out_of_limit_joint_in_degrees_names_the_flag(capsys):
+    code, out, err = run(capsys, "distance", "--left", LEFT_DEG, "--right",
+                         "0,200,0,-60,0,45,0", "--degrees")
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert ("--right joint 2 = 200 deg is outside its limits [-120, 120] deg "
+            "(pass --no-check-limits to skip this check)") in err
+    assert "check_limits=False" not in err and "rad" not in err
+    code, _, err = run(capsys, "distance", "--left", "0,0,0,0,0,0,3.1", "--right",
+                       "0,0,0,0,0,0,0")
+    assert code == 2 and "--left joint 7 = 3.1 rad is outside its limits" in err
+    code, out, _ = run(capsys, "distance", "--left", LEFT_DEG, "--right",
+                       "0,200,0,-60,0,45,0", "--degrees", "--no-check-limits")
+    assert code == 0 and "dc =" in out
+
+
+def test_empty_field_in_a_joint_list_is_rejected(capsys):
+    for bad in ("0,30,0,-60,0,45,0,", "0,30,,-60,0,45,0", ",0,30,0,-60,0,45,0"):
+        code, _, err = run(capsys, "distance", "--left", bad, "--right", RIGHT_DEG,
+                           "--degrees")
+        assert code == 2 and "--left: empty field" in err, bad
+
+
+def test_simulate_help_says_all_as_the_readme():
+    from dualarm.cli import build_parser
+
+    sub = build_parser()._subparsers._group_actions[0].choices["simulate"]
+    assert "{I,II,III,all}" in sub.format_usage()

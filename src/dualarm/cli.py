@@ -25,8 +25,13 @@ class CLIError(Exception):
 
 
 def parse_joints(text: str, name: str, *, degrees: bool) -> np.ndarray:
-    """Parse ``"Q1,..,Q7"`` into a (7,) array in rad."""
-    parts = [p for p in text.replace(" ", "").split(",") if p != ""]
+    """Parse ``"Q1,..,Q7"`` into a (7,) array in rad (an empty field is an error)."""
+    parts = text.replace(" ", "").split(",")
+    if "" in parts and text.strip() != "":
+        k = parts.index("")
+        raise CLIError(f"{name}: empty field {k + 1} in {text!r}; expected 7 comma-separated "
+                       "joint angles")
+    parts = [p for p in parts if p != ""]
     if len(parts) != 7:
         raise CLIError(f"{name} needs 7 comma-separated joint angles, got {len(parts)}: {text!r}")
     try:
@@ -60,11 +65,35 @@ def load_system_arg(path):
         raise CLIError(str(exc)) from exc
 
 
+def check_limits_arg(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, flag: str, *,
+                     degrees: bool) -> None:
+    """CLIError naming the flag, the joint and the limits in the user's unit (deg with
+    ``--degrees``) when a joint of ``q`` (7,) rad is outside [lower, upper] rad."""
+    bad = np.flatnonzero((q < lower) | (q > upper))
+    if bad.size:
+        j = int(bad[0])
+        conv = np.degrees if degrees else (lambda v: v)
+        unit = "deg" if degrees else "rad"
+        raise CLIError(f"{flag} joint {j + 1} = {conv(q[j]):.6g} {unit} is outside its limits "
+                       f"[{conv(lower[j]):.6g}, {conv(upper[j]):.6g}] {unit} (pass "
+                       "--no-check-limits to skip this check)")
+
+
+def pair_code(left_segment, right_segment) -> str:
+    """The pair name the command line prints: the log's form, e.g. ``CD-C'D'``."""
+    from dualarm.logs import pair_code as code
+
+    return code(int(left_segment), int(right_segment))
+
+
 def _cmd_distance(args: argparse.Namespace) -> int:
     cfg = load_system_arg(args.config)
     system = cfg.system
     ql = parse_joints(args.left, "--left", degrees=args.degrees)
     qr = parse_joints(args.right, "--right", degrees=args.degrees)
+    if not args.no_check_limits:
+        for flag, arm, q in (("--left", system.left, ql), ("--right", system.right, qr)):
+            check_limits_arg(q, arm.lower, arm.upper, flag, degrees=args.degrees)
     try:
         res = system.min_distance(ql, qr, method=args.method, m=args.parts[0],
                                   n=args.parts[1], check_limits=not args.no_check_limits)
@@ -74,7 +103,7 @@ def _cmd_distance(args: argparse.Namespace) -> int:
     if args.json:
         out = {"d": float(res.distance), "dc": float(res.clearance),
                "threshold": system.threshold, "below_threshold": below,
-               "pair": [int(v) for v in res.pair], "pair_name": res.pair_names,
+               "pair": [int(v) for v in res.pair], "pair_name": pair_code(*res.pair),
                "left_point": [float(v) for v in res.left_point],
                "right_point": [float(v) for v in res.right_point],
                "method": args.method, "units": "m"}
@@ -87,7 +116,7 @@ def _cmd_distance(args: argparse.Namespace) -> int:
     print(f"d  = {float(res.distance):.4f} m   centre-line distance ({args.method})")
     print(f"dc = {float(res.clearance):.4f} m   d - r_i - r_j; df = {system.threshold:.4f} m:"
           f" {verdict}")
-    print(f"closest pair : {res.pair_names}")
+    print(f"closest pair : {pair_code(*res.pair)}")
     print(f"left witness : {vec(res.left_point)}  (O_base)")
     print(f"right witness: {vec(res.right_point)}  (O_base)")
     return 0
@@ -200,5 +229,5 @@ if __name__ == "__main__":  # pragma: no cover
     raise SystemExit(main())
 
 
-__all__ = ["CLIError", "build_parser", "check_out_dir", "load_system_arg", "main",
-           "parse_joints"]
+__all__ = ["CLIError", "build_parser", "check_limits_arg", "check_out_dir", "load_system_arg",
+           "main", "pair_code", "parse_joints"]

@@ -36,7 +36,8 @@ def register(subparsers) -> None:
                     "monitor commanding the stiffness every 1 ms. Writes "
                     "DIR/motion_<M>.csv and the figures, and prints a summary.")
     p.add_argument("--motion", default="all", type=str.upper,
-                   choices=("I", "II", "III", "ALL"), help="which motion (default all)")
+                   choices=("I", "II", "III", "ALL"), metavar="{I,II,III,all}",
+                   help="which motion, any case (default all)")
     p.add_argument("--policy", default=None, choices=("paper", "hysteresis", "smooth"),
                    help="stiffness policy (default: [monitor] of --config, else paper)")
     p.add_argument("--no-monitor", action="store_true",
