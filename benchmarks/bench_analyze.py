@@ -95,6 +95,8 @@ def main() -> None:
     ap.add_argument("--check", action="store_true",
                     help="compare with replaying each session alone")
     ap.add_argument("--keep", metavar="DIR", help="generate into DIR and keep it")
+    ap.add_argument("--result", default="analyze.md", metavar="NAME",
+                    help="file name in benchmarks/results/ (default analyze.md)")
     args = ap.parse_args()
     system = DualArmSystem.paper()
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_analyze_"))
@@ -154,7 +156,7 @@ def main() -> None:
     text = "\n".join(lines) + "\n"
     print(text)
     (HERE / "results").mkdir(exist_ok=True)
-    (HERE / "results" / "analyze.md").write_text(text)
+    (HERE / "results" / args.result).write_text(text)
     if not args.keep:
         shutil.rmtree(work, ignore_errors=True)
 

@@ -67,17 +67,25 @@ def timed(fn, *args, **kw):
     return out, time.perf_counter() - t0
 
 
+# Started from a small Python process: on Linux a child's ru_maxrss starts at its parent's
+# resident size at fork, so the benchmark process itself must not be the parent.
+_MEASURE = """
+import os, subprocess, sys, time
+t0 = time.perf_counter()
+p = subprocess.Popen(sys.argv[1:], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+_, status, usage = os.wait4(p.pid, 0)
+print(os.waitstatus_to_exitcode(status), time.perf_counter() - t0, usage.ru_maxrss / 1024)
+"""
+
+
 def run_cli(args: list[str]) -> tuple[float, float]:
     """(wall time s, peak resident memory MB) of ``dualarm ARGS`` as a new process."""
     exe = shutil.which("dualarm") or str(Path(sys.executable).with_name("dualarm"))
-    t0 = time.perf_counter()
-    proc = subprocess.Popen([exe, *args], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
-    _, status, usage = os.wait4(proc.pid, 0)
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    if proc.returncode:
-        raise SystemExit(f"dualarm {' '.join(args)} failed with exit code {proc.returncode}")
-    return time.perf_counter() - t0, usage.ru_maxrss / 1024
+    out = subprocess.run([sys.executable, "-c", _MEASURE, exe, *args], check=True,
+                         capture_output=True, text=True).stdout.split()
+    if int(out[0]):
+        raise SystemExit(f"dualarm {' '.join(args)} failed with exit code {out[0]}")
+    return float(out[1]), float(out[2])
 
 
 def main() -> None:
@@ -91,8 +99,8 @@ def main() -> None:
     work.mkdir(parents=True, exist_ok=True)
 
     # warm-up: compile / load every kernel once (> 4096 rows: the parallel distance kernel)
-    small = trajectories(system, 10_000, rng)
-    write_log(work / "warm.csv", small, columns=REPLAY_COLUMNS)
+    warm_in = trajectories(system, 10_000, rng)
+    write_log(work / "warm.csv", warm_in, columns=REPLAY_COLUMNS)
     warm = replay(read_log(work / "warm.csv"), system)
     write_log(work / "warm_out.csv", warm)
     write_figures(warm, work / "warm", system=system)
@@ -106,7 +114,16 @@ def main() -> None:
     write_log(small, src.take(slice(0, 1000)), columns=REPLAY_COLUMNS)
     in_mb = inp.stat().st_size / 1e6
     pq_mb = inp_pq.stat().st_size / 1e6
-    del src
+    del src, warm_in, warm
+
+    cli = {}
+    for name, argv in (
+            ("small", ["replay", str(small), "--out", str(work / "c0"), "--no-plots"]),
+            ("csv", ["replay", str(inp), "--out", str(work / "c1"), "--no-plots"]),
+            ("parquet", ["replay", str(inp_pq), "--out", str(work / "c2"), "--no-plots"]),
+            ("csv_fig", ["replay", str(inp), "--out", str(work / "c3")]),
+            ("parquet_fig", ["replay", str(inp_pq), "--out", str(work / "c4")])):
+        cli[name] = run_cli(argv)
 
     rec, t_read = timed(read_log, inp)
     _, t_read_pq = timed(read_log, inp_pq)
@@ -119,15 +136,6 @@ def main() -> None:
     det = int(np.count_nonzero(res.state == "detected"))
     flt = int(np.count_nonzero(res.state == "fault"))
     del rec, res
-    cli = {}
-    for name, argv in (
-            ("small", ["replay", str(small), "--out", str(work / "c0"), "--no-plots"]),
-            ("csv", ["replay", str(inp), "--out", str(work / "c1"), "--no-plots"]),
-            ("parquet", ["replay", str(inp_pq), "--out", str(work / "c2"), "--no-plots"]),
-            ("csv_fig", ["replay", str(inp), "--out", str(work / "c3")]),
-            ("parquet_fig", ["replay", str(inp_pq), "--out", str(work / "c4")])):
-        cli[name] = run_cli(argv)
-
     cpu = platform.processor() or platform.machine()
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
