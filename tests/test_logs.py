@@ -404,3 +404,9 @@ def test_nan_and_inf_texts_read_as_python_float(tmp_path):
     lines = [HEADER, "nan," + ",".join(["0"] * 14), "Infinity," + ",".join(["0"] * 14)]
     back = read_log(_write(tmp_path, "\n".join(lines) + "\n"))
     assert np.isnan(back.t[0]) and back.t[1] == np.inf
+
+
+def test_row_writer_refuses_a_parquet_name(tmp_path):
+    with pytest.raises(ValueError, match="LogWriter writes CSV"):
+        LogWriter(tmp_path / "a.parquet")
+    assert not (tmp_path / "a.parquet").exists()

@@ -299,6 +299,9 @@ class LogWriter:
         if clash:
             raise ValueError(f"extra columns {sorted(clash)} clash with the log schema")
         self._fmt = _CsvFormat(LOG_COLUMNS + self.extra_columns)
+        if log_format(self.path) != "csv":  # row by row is CSV; Parquet: LogFileWriter
+            raise ValueError(f"LogWriter writes CSV, got {self.path.name!r}; write Parquet "
+                             "with LogFileWriter or convert with write_log(read_log(...))")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._f = open(self.path, "w", encoding="utf-8", newline="\n")
         self._f.write(",".join(LOG_COLUMNS + self.extra_columns) + "\n")

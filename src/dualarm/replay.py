@@ -446,9 +446,10 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise CLIError(f"cannot read log {args.log}: {exc.strerror}") from exc
     source = _log_source(args.log, chunk_rows=args.chunk_rows)
-    fmt = args.format or source.format
+    fmt = args.format or getattr(source, "format", "csv")  # a non-log source: CSV
     out = out_dir / f"replay.{fmt}"
-    ph = _Phases(enabled=size > 20_000_000 or (source.num_rows or 0) >= PROGRESS_ROWS)
+    ph = _Phases(enabled=size > 20_000_000
+                 or (getattr(source, "num_rows", None) or 0) >= PROGRESS_ROWS)
     figures = None
     if not args.no_plots:
         from dualarm.plots import FigureData
