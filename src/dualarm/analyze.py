@@ -261,7 +261,7 @@ def analyze(paths: list[str], out_dir: str | os.PathLike, *, system: DualArmSyst
     _write_sessions(out, rows)
     _write_fleet(out, rows, full, system, policy)
     if figures:
-        _write_figures(out, names, full)
+        _write_figures(out, names, full, system.threshold)
     return rows
 
 
@@ -362,7 +362,8 @@ def _write_fleet(out: Path, rows: list[dict], full: list[dict], system: DualArmS
     (out / "fleet.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
-def _write_figures(out: Path, names: list[str], full: list[dict]) -> list[Path]:
+def _write_figures(out: Path, names: list[str], full: list[dict], threshold: float
+                   ) -> list[Path]:
     try:
         from matplotlib.figure import Figure
     except ImportError as exc:
@@ -372,7 +373,8 @@ def _write_figures(out: Path, names: list[str], full: list[dict]) -> list[Path]:
     ok = [(n, f) for n, f in zip(names, full, strict=True) if not f["error"]]
     paths = []
     h = np.array([f["dc_hist"] for _, f in ok]) if ok else np.zeros((0, DC_BIN_EDGES.size - 1))
-    fig = Figure(figsize=(10, 2 + 0.18 * max(len(ok), 8)), dpi=110, layout="constrained")
+    fig = Figure(figsize=(10, min(2 + 0.18 * max(len(ok), 8), 10)), dpi=110,
+                 layout="constrained")
     ax = fig.add_subplot()
     if len(ok):
         used = np.flatnonzero(h.sum(axis=0))
@@ -381,6 +383,8 @@ def _write_figures(out: Path, names: list[str], full: list[dict]) -> list[Path]:
                         extent=(DC_BIN_EDGES[lo], DC_BIN_EDGES[hi], len(ok) - 0.5, -0.5),
                         interpolation="nearest")
         fig.colorbar(img, ax=ax, label="log10(1 + rows)")
+        ax.axvline(threshold, color="#c0392b", ls="--", lw=1.2, label=f"df = {threshold:.3f} m")
+        ax.legend(loc="lower left", fontsize=8)
         if len(ok) <= 40:
             ax.set_yticks(range(len(ok)), [n for n, _ in ok], fontsize=7)
     ax.set_xlabel("dc (m), 1 cm bins; rows that are not faults")
@@ -406,6 +410,8 @@ def _write_figures(out: Path, names: list[str], full: list[dict]) -> list[Path]:
             a2.scatter([k + 0.8 * (x[0] - f.get("t_start", 0.0)) / max(
                 f.get("t_end", 1.0) - f.get("t_start", 0.0), 1e-9) for x in m],
                 [x[1] for x in m], s=8, color="#1f6fb4")
+    a2.axhline(threshold, color="#c0392b", ls="--", lw=1.2, label=f"df = {threshold:.3f} m")
+    a2.legend(loc="lower right", fontsize=8)
     a2.set_xlabel("session + fraction of the session's duration")
     a2.set_ylabel("smallest dc of the near miss (m)")
     a2.grid(alpha=0.3)
