@@ -410,3 +410,11 @@ def test_row_writer_refuses_a_parquet_name(tmp_path):
     with pytest.raises(ValueError, match="LogWriter writes CSV"):
         LogWriter(tmp_path / "a.parquet")
     assert not (tmp_path / "a.parquet").exists()
+
+
+def test_parquet_without_pyarrow_is_one_line(tmp_path, monkeypatch):
+    import dualarm.logs as logs_mod
+
+    monkeypatch.setattr(logs_mod, "_pyarrow", lambda: None)
+    with pytest.raises(ImportError, match=r'pip install "dualarm\[logs\]"'):
+        write_log(tmp_path / "a.parquet", random_log(np.random.default_rng(12), 3))

@@ -462,9 +462,9 @@ class LogFileWriter:
         self.rows = 0
         self._row_group = max(1, int(row_group_rows))
         if self.format == "parquet":
+            self._schema = parquet_schema(_schema_columns(columns), self.extra_columns)
             import pyarrow.parquet as pq
 
-            self._schema = parquet_schema(_schema_columns(columns), self.extra_columns)
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._pq = pq.ParquetWriter(self.path, self._schema, compression="snappy")
             self._pending: list = []
