@@ -50,8 +50,8 @@ if TYPE_CHECKING:
     from dualarm.system import DualArmSystem
 
 __all__ = ["DEFAULT_MAX_SKEW", "EXTRA_COLUMNS", "JOINT_STATE", "BagError", "BagJoints",
-           "add_bag_arguments", "arm_joint_names", "map_joint_names", "read_bag", "replay_bag",
-           "replay_bag_args"]
+           "add_bag_arguments", "arm_joint_names", "bag_source_args", "map_joint_names",
+           "read_bag", "replay_bag"]
 
 #: Largest age (s) of an arm's latest message at a row before the row is a stale fault:
 #: the UDP server's watchdog timeout (five cycles of a 1 kHz controller).
@@ -196,9 +196,10 @@ class BagJoints:
         def age(a):
             return np.array(["" if not math.isfinite(v) else f"{v:.9f}" for v in a],
                             dtype=object)
+        log.fault = self.fault.astype(object)  # missing_*/stale_*: kept by replay
         log.extra = {"trigger": self.trigger.astype(object), "age_left": age(self.age_left),
                      "age_right": age(self.age_right), "bag_fault": self.fault.astype(object)}
-        log.present = REPLAY_COLUMNS + EXTRA_COLUMNS
+        log.present = (*REPLAY_COLUMNS, "fault", *EXTRA_COLUMNS)
         return log
 
 
@@ -416,11 +417,10 @@ def replay_bag(bag: BagJoints, system: DualArmSystem,
 
     if not isinstance(bag, BagJoints):
         raise ValueError(f"Expected `bag` to be a BagJoints, got {type(bag).__name__}")
-    out = replay(bag.to_log(), system, policy)
+    out = replay(bag.to_log(), system, policy)  # keeps the rows' missing_*/stale_*
     up = bag.fault != ""
-    if np.any(out.state[up] != "fault"):  # cannot happen: NaN angles are a fault
-        raise RuntimeError("a bag fault row was not judged a fault")
-    out.fault = np.where(up, bag.fault, out.fault).astype(object)
+    if np.any(out.fault[up] != bag.fault[up]):  # cannot happen: NaN angles are a fault
+        raise RuntimeError("a bag fault row was not judged the bag's fault")
     return out
 
 
@@ -441,9 +441,10 @@ def add_bag_arguments(parser) -> None:
                    help="row times from the bag's receive time (default) or header.stamp")
 
 
-def replay_bag_args(args, system: DualArmSystem, policy) -> Log:
-    """The replayed log of ``dualarm replay BAG --left-topic .. --right-topic ..``; raises
-    dualarm.cli.CLIError with a one-line message on a bad bag or option."""
+def bag_source_args(args, system: DualArmSystem) -> list[Log]:
+    """The input source (one Log chunk, for :func:`dualarm.replay.run_replay`) of
+    ``dualarm replay BAG --left-topic .. --right-topic ..``; raises dualarm.cli.CLIError
+    with a one-line message on a bad bag or option."""
     from dualarm.cli import CLIError
 
     if args.left_topic is None or args.right_topic is None:
@@ -464,4 +465,4 @@ def replay_bag_args(args, system: DualArmSystem, policy) -> Log:
     print(f"read {bag.n_left} + {bag.n_right} JointState messages ({args.left_topic}, "
           f"{args.right_topic}) -> {len(bag)} rows, {int(np.count_nonzero(bag.fault != ''))} "
           f"alignment faults (max skew {bag.max_skew:g} s, {bag.stamp} time)")
-    return replay_bag(bag, system, policy)
+    return [bag.to_log()]

@@ -13,11 +13,12 @@ import json
 import re
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
 _COMMAND_MODULES = ("dualarm.sim.cli", "dualarm.replay", "dualarm.service.cli",
-                    "dualarm.service.ros2", "dualarm.geometry_cli")
+                    "dualarm.service.ros2", "dualarm.geometry_cli", "dualarm.analyze")
 
 
 class CLIError(Exception):
@@ -25,8 +26,13 @@ class CLIError(Exception):
 
 
 def parse_joints(text: str, name: str, *, degrees: bool) -> np.ndarray:
-    """Parse ``"Q1,..,Q7"`` into a (7,) array in rad."""
-    parts = [p for p in text.replace(" ", "").split(",") if p != ""]
+    """Parse ``"Q1,..,Q7"`` into a (7,) array in rad (an empty field is an error)."""
+    parts = text.replace(" ", "").split(",")
+    if "" in parts and text.strip() != "":
+        k = parts.index("")
+        raise CLIError(f"{name}: empty field {k + 1} in {text!r}; expected 7 comma-separated "
+                       "joint angles")
+    parts = [p for p in parts if p != ""]
     if len(parts) != 7:
         raise CLIError(f"{name} needs 7 comma-separated joint angles, got {len(parts)}: {text!r}")
     try:
@@ -36,6 +42,18 @@ def parse_joints(text: str, name: str, *, degrees: bool) -> np.ndarray:
     if not np.all(np.isfinite(q)):
         raise CLIError(f"{name}: NaN or inf in {text!r}")
     return np.radians(q) if degrees else q
+
+
+def check_out_dir(path) -> Path:
+    """The ``--out DIR`` of a command, created if missing; a clear error if it is a file."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise CLIError(f"--out {path}: is a file, expected a directory (created if missing)")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CLIError(f"--out {path}: cannot create the directory: {exc.strerror}") from exc
+    return p
 
 
 def load_system_arg(path, *, preset: str | None = None):
@@ -56,6 +74,25 @@ def add_preset_arg(parser) -> None:
     parser.add_argument("--preset", choices=sorted(PRESETS), default=None,
                         help="system the config starts from (default: the file's "
                              "[system] preset, else paper)")
+def check_limits_arg(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, flag: str, *,
+                     degrees: bool) -> None:
+    """CLIError naming the flag, the joint and the limits in the user's unit (deg with
+    ``--degrees``) when a joint of ``q`` (7,) rad is outside [lower, upper] rad."""
+    bad = np.flatnonzero((q < lower) | (q > upper))
+    if bad.size:
+        j = int(bad[0])
+        conv = np.degrees if degrees else (lambda v: v)
+        unit = "deg" if degrees else "rad"
+        raise CLIError(f"{flag} joint {j + 1} = {conv(q[j]):.6g} {unit} is outside its limits "
+                       f"[{conv(lower[j]):.6g}, {conv(upper[j]):.6g}] {unit} (pass "
+                       "--no-check-limits to skip this check)")
+
+
+def pair_code(left_segment, right_segment) -> str:
+    """The pair name the command line prints: the log's form, e.g. ``CD-C'D'``."""
+    from dualarm.logs import pair_code as code
+
+    return code(int(left_segment), int(right_segment))
 
 
 def _cmd_distance(args: argparse.Namespace) -> int:
@@ -63,6 +100,9 @@ def _cmd_distance(args: argparse.Namespace) -> int:
     system = cfg.system
     ql = parse_joints(args.left, "--left", degrees=args.degrees)
     qr = parse_joints(args.right, "--right", degrees=args.degrees)
+    if not args.no_check_limits:
+        for flag, arm, q in (("--left", system.left, ql), ("--right", system.right, qr)):
+            check_limits_arg(q, arm.lower, arm.upper, flag, degrees=args.degrees)
     try:
         res = system.min_distance(ql, qr, method=args.method, m=args.parts[0],
                                   n=args.parts[1], check_limits=not args.no_check_limits)
@@ -72,7 +112,7 @@ def _cmd_distance(args: argparse.Namespace) -> int:
     if args.json:
         out = {"d": float(res.distance), "dc": float(res.clearance),
                "threshold": system.threshold, "below_threshold": below,
-               "pair": [int(v) for v in res.pair], "pair_name": res.pair_names,
+               "pair": [int(v) for v in res.pair], "pair_name": pair_code(*res.pair),
                "left_point": [float(v) for v in res.left_point],
                "right_point": [float(v) for v in res.right_point],
                "method": args.method, "units": "m"}
@@ -85,7 +125,7 @@ def _cmd_distance(args: argparse.Namespace) -> int:
     print(f"d  = {float(res.distance):.4f} m   centre-line distance ({args.method})")
     print(f"dc = {float(res.clearance):.4f} m   d - r_i - r_j; df = {system.threshold:.4f} m:"
           f" {verdict}")
-    print(f"closest pair : {res.pair_names}")
+    print(f"closest pair : {pair_code(*res.pair)}")
     print(f"left witness : {vec(res.left_point)}  (O_base)")
     print(f"right witness: {vec(res.right_point)}  (O_base)")
     return 0
@@ -201,5 +241,5 @@ if __name__ == "__main__":  # pragma: no cover
     raise SystemExit(main())
 
 
-__all__ = ["CLIError", "add_preset_arg", "build_parser", "load_system_arg", "main",
-           "parse_joints"]
+__all__ = ["CLIError", "add_preset_arg", "build_parser", "check_limits_arg", "check_out_dir",
+           "load_system_arg", "main", "pair_code", "parse_joints"]
