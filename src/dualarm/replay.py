@@ -91,12 +91,13 @@ def _replay_chunk(log: Log, mon: CollisionMonitor, system: DualArmSystem, degree
         # a live row whose arm was missing or stale was logged with empty angles: it keeps
         # that reason (the upstream fault) instead of nonfinite_*
         rec = np.asarray(log.fault, dtype=object)
+        nonfinite = (fault == "nonfinite_left") | (fault == "nonfinite_right")
         for side, q in (("left", ql), ("right", qr)):
-            m = (fault == f"nonfinite_{side}") & ((rec == f"missing_{side}")
-                                                  | (rec == f"stale_{side}"))
-            if m.any():
-                m &= np.isnan(q).all(axis=1)
-                fault[m] = f"missing_{side}"
+            for reason in (f"missing_{side}", f"stale_{side}"):
+                m = nonfinite & (rec == reason)
+                if m.any():
+                    m &= np.isnan(q).all(axis=1)
+                    fault[m] = reason
     out.fault = fault
     out.extra = {c: np.asarray(v, dtype=object) for c, v in log.extra.items()}
     out.present = LOG_COLUMNS + tuple(out.extra)
