@@ -143,13 +143,13 @@ class SystemKernel:
     STATUS_RIGHT_NONFINITE = K.STATUS_RIGHT_NONFINITE
     STATUS_LEFT_LIMIT = K.STATUS_LEFT_LIMIT
     STATUS_RIGHT_LIMIT = K.STATUS_RIGHT_LIMIT
-    #: float64 values of a buffer for :meth:`evaluate_one`.
-    BUFFER_SIZE = K.ONE_BUFFER
 
     def __init__(self, left: Arm, right: Arm, base_left, base_right, radii,
                  pairs: tuple[tuple[int, int], ...]) -> None:
         self.n_left = left.n_joints
         self.n_right = right.n_joints
+        #: float64 values of a buffer for :attr:`evaluate_one`.
+        self.buffer_size = K.one_buffer_size(self.n_left, self.n_right)
         self._params = K.pack_params(left, right, base_left, base_right, radii,
                                      TOL.joint_limit)
         self._pairs = np.ascontiguousarray(pairs, dtype=np.int64)
@@ -170,8 +170,8 @@ class SystemKernel:
         return self._single[bool(check_limits)]
 
     def new_buffer(self) -> np.ndarray:
-        """A scratch/result buffer for :attr:`evaluate_one`, shape (BUFFER_SIZE,)."""
-        return np.empty(K.ONE_BUFFER)
+        """A scratch/result buffer for :attr:`evaluate_one`, shape (buffer_size,)."""
+        return np.empty(self.buffer_size)
 
     def evaluate(self, ql: np.ndarray, qr: np.ndarray, *, method: str = "exact", m: int = 1,
                  n: int = 1, check_limits: bool = True
@@ -387,7 +387,7 @@ class DualArmSystem:
         if ql.shape == (self._nl,) and qr.shape == (self._nr,) and method == "exact":
             # low-latency path for the control loop: one compiled call that allocates
             # nothing, the result's arrays are views into one buffer
-            w = np.empty(K.ONE_BUFFER)
+            w = np.empty(self._kernel.buffer_size)
             d, dc, i, j, status, joint = K.evaluate_one(
                 ql, qr, self._single[bool(check_limits)], w)
             if status:
