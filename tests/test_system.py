@@ -536,3 +536,48 @@ def test_paper_kernel_equals_numpy_sin_cos_reference():
     # (the pair may differ where two pairs tie, e.g. at a shared key point: dc is equal)
     assert np.abs(res.distance - d).max() <= 1e-12
     assert np.abs(res.clearance - dc).max() <= 1e-12
+
+
+def test_vectorised_sincos_error_bound():
+    """dualarm._kernels.sincos (fdlibm reduction + polynomials, vectorised): absolute error
+    <= 4.5e-16 against np.sin / np.cos for |x| <= SINCOS_MAX, libm beyond, NaN for inf/NaN;
+    the scalar sincos1 gives the same bits."""
+    from dualarm import _kernels as K
+
+    rng = np.random.default_rng(93)
+    x = np.concatenate([
+        rng.uniform(-20, 20, 400_000), rng.uniform(-K.SINCOS_MAX, K.SINCOS_MAX, 100_000),
+        np.arange(-400, 401) * (np.pi / 4), np.nextafter(np.arange(-40, 41) * (np.pi / 2), 0),
+        [0.0, -0.0, 1e-300, -5e-324, K.SINCOS_MAX, 2e5, -1e9, 1e300]])
+    s, c = np.empty_like(x), np.empty_like(x)
+    K.sincos(x, s, c, x.shape[0])
+    assert np.abs(s - np.sin(x)).max() <= 4.5e-16
+    assert np.abs(c - np.cos(x)).max() <= 4.5e-16
+    for k in range(0, x.shape[0], 997):
+        assert K.sincos1(x[k]) == (s[k], c[k])
+    bad = np.array([np.inf, -np.inf, np.nan])
+    sb, cb = np.empty(3), np.empty(3)
+    K.sincos(bad, sb, cb, 3)
+    assert np.isnan(sb).all() and np.isnan(cb).all()
+
+
+def test_parallel_segments_in_a_batch():
+    """Exactly parallel key segments (both arms upright side by side at q = 0) take the
+    kernel's fallback to the scalar parallel branch: batch = single = brute force."""
+    T_r = np.eye(4)
+    T_r[0, 3] = 0.5
+    system = PAPER.replace(base_left=np.eye(4), base_right=T_r, pairs="all")
+    rng = np.random.default_rng(94)
+    QL = random_q(rng, PAPER, 100)
+    QR = random_q(rng, PAPER, 100)
+    QL[::3] = 0.0
+    QR[::3] = 0.0
+    QR[1::3] = QL[1::3]  # the same pose, offset: every segment parallel to its twin
+    res = system.min_distance(QL, QR)
+    for k in range(100):
+        one = system.min_distance(QL[k], QR[k])
+        assert float(one.distance) == res.distance[k]
+        np.testing.assert_array_equal(one.left_point, res.left_point[k])
+        best, _ = brute_force(system, QL[k], QR[k])
+        assert res.distance[k] == pytest.approx(best[1], abs=1e-12)
+    assert res.distance[0] == pytest.approx(0.5, abs=1e-12)

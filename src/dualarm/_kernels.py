@@ -137,10 +137,11 @@ def pack_params(left, right, base_left, base_right, radii, joint_tol) -> np.ndar
 # fdlibm's argument reduction (x - k pi/2 with pi/2 split in three 33-bit parts, so k * part
 # is exact for |k| < 2^20) and its minimax polynomials on [-pi/4, pi/4] (__kernel_sin,
 # __kernel_cos), written without branches so that LLVM vectorises the loop across
-# configurations. Error bound (tests/test_kernels... see tests/test_system.py): absolute
-# error <= 4.5e-16 against the correctly rounded sin/cos for |x| <= SINCOS_MAX (measured
-# maximum 2.2e-16 = 1 ulp of 1 on 10^6 points); beyond SINCOS_MAX (1e5 rad, never a joint
-# angle) the loop falls back to math.sin / math.cos.
+# configurations. Error bound (tested in tests/test_system.py): absolute error <= 4.5e-16
+# against np.sin / np.cos for |x| <= SINCOS_MAX (measured maximum 2.2e-16, one ulp of 1, on
+# 5 * 10^5 points); beyond SINCOS_MAX (1e5 rad, never a joint angle) it falls back to
+# math.sin / math.cos, and inf gives NaN. The kernel's FK amplifies an angle error by the
+# lever arm (< 2 m), so key points move by < 1e-15 m per joint against np.sin / np.cos.
 SINCOS_MAX = 1.0e5
 _TWO_OVER_PI = 6.36619772367581382433e-01
 _PIO2_1 = 1.57079632673412561417e+00
@@ -179,9 +180,13 @@ def sincos(x, s, c, m):
         c[i] = -cc if ((qd == 1.0) | (qd == 2.0)) else cc
     for i in range(m):
         ax = abs(x[i])
-        if ax > SINCOS_MAX and ax != math.inf:
-            s[i] = math.sin(x[i])
-            c[i] = math.cos(x[i])
+        if ax > SINCOS_MAX:
+            if ax == math.inf:
+                s[i] = np.nan
+                c[i] = np.nan
+            else:
+                s[i] = math.sin(x[i])
+                c[i] = math.cos(x[i])
 
 
 @njit(cache=True, error_model="numpy")
@@ -200,9 +205,13 @@ def sincos1(x):
     sv = -ss if qd >= 2.0 else ss
     cv = -cc if ((qd == 1.0) | (qd == 2.0)) else cc
     ax = abs(x)
-    if ax > SINCOS_MAX and ax != math.inf:
-        sv = math.sin(x)
-        cv = math.cos(x)
+    if ax > SINCOS_MAX:
+        if ax == math.inf:
+            sv = np.nan
+            cv = np.nan
+        else:
+            sv = math.sin(x)
+            cv = math.cos(x)
     return sv, cv
 
 
