@@ -814,3 +814,23 @@ def evaluate_one(ql, qr, cfg, buf):
     _pairs_lane(kpl, kpr, 0, params, pairs, int(ints[0]), int(ints[1]), int(ints[2]), outf,
                 outi, 0, buf[42:74].reshape(8, 4))
     return outf[0, 0], outf[0, 1], int(outi[0, 0]), int(outi[0, 1]), status, joint
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) every kernel for the argument types the public
+    API passes. After ``python -c "from dualarm._kernels import warm_up; warm_up()"`` has
+    run once (e.g. right after installing; the cache lives in the package's __pycache__,
+    or NUMBA_CACHE_DIR), the first ``dualarm distance`` loads compiled code instead of
+    compiling: measured 1.2 s CPU for the whole command instead of about 8 s, on a machine
+    with 10+ other processes busy.
+    """
+    from dualarm.system import _PARALLEL_MIN, DualArmSystem
+
+    system = DualArmSystem.paper()
+    q = np.zeros(7)
+    system.min_distance(q, q)
+    system.min_distance(q[None], q[None])
+    system.min_distance(q[None], q[None], method="sampled", m=2, n=2)
+    qs = np.zeros((_PARALLEL_MIN, 7))
+    system.min_distance(qs, qs)
+    system.key_points(q, q)
