@@ -179,3 +179,31 @@ def test_streamed_figure_data_draws_the_same_figures(log, tmp_path):
     b = data.write(tmp_path / "b", system=SYSTEM, title="x")
     for pa, pb in zip(a, b, strict=True):
         assert pa.read_bytes() == pb.read_bytes(), pa.name
+
+
+def test_key_point_a_of_a_urdf_arm_is_its_own_not_the_base_origin():
+    """A URDF arm's key point A need not be the base origin (key_links): the 3D panel's A
+    comes from the arm's key point definition, for rows that carry key points B..E."""
+    pybullet_data = pytest.importorskip("pybullet_data")
+    pytest.importorskip("yourdfpy")
+    from dualarm import Arm
+    from dualarm.presets import paper_base_transforms
+
+    urdf = Path(pybullet_data.getDataPath()) / "kuka_iiwa" / "model.urdf"
+    links = [("lbr_iiwa_link_0", (0.0, 0.0, 0.1)), "lbr_iiwa_link_2", "lbr_iiwa_link_4",
+             "lbr_iiwa_link_6", "lbr_iiwa_link_7"]
+    arms = {s: Arm.from_urdf(urdf, "lbr_iiwa_link_0", "lbr_iiwa_link_7", key_links=links,
+                             name=s) for s in ("left", "right")}
+    T_l, T_r = paper_base_transforms()
+    system = DualArmSystem(left=arms["left"], right=arms["right"], base_left=T_l,
+                           base_right=T_r, radius=0.15, threshold=0.2, pairs="all")
+    rng = np.random.default_rng(5)
+    ql, qr = rng.uniform(-1, 1, (2, 3, 7))
+    kl, kr = system.key_points(ql, qr)
+    log = Log.empty(3)
+    log.q_left, log.q_right = ql, qr
+    log.key_left, log.key_right = kl[:, 1:], kr[:, 1:]
+    got_l, got_r = plots._key_points_full(log, system)
+    np.testing.assert_allclose(got_l, kl, atol=1e-12)
+    np.testing.assert_allclose(got_r, kr, atol=1e-12)
+    assert not np.allclose(kl[:, 0], T_l[:3, 3])  # A is 0.1 m up the base, not its origin

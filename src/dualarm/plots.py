@@ -106,8 +106,8 @@ def _finite_time(log: Log) -> tuple[np.ndarray, np.ndarray]:
 
 def _key_points_full(log: Log, system: DualArmSystem | None
                      ) -> tuple[np.ndarray, np.ndarray]:
-    """Key points A..E of both arms, (n, 5, 3) m each; A from the base transforms when a
-    system is given (NaN otherwise). Key points missing from the log but computable from
+    """Key points A..E of both arms, (n, 5, 3) m each; A from the base transform and the
+    arm's key point A when a system is given (NaN otherwise). Key points missing from the log but computable from
     finite joint angles (system given) are computed. (Called with the few picked rows.)"""
     n = len(log)
     out = []
@@ -115,10 +115,14 @@ def _key_points_full(log: Log, system: DualArmSystem | None
         kp = np.full((n, 5, 3), np.nan)
         kp[:, 1:] = getattr(log, f"key_{side}")
         if system is not None:
-            base = system.base_left if side == "left" else system.base_right
-            kp[:, 0] = base[:3, 3]
+            arm = system.left if side == "left" else system.right
             q = getattr(log, f"q_{side}")
             need = ~np.isfinite(kp[:, 1:]).all(axis=(1, 2)) & np.isfinite(q).all(axis=1)
+            if arm.key_frames[0] == 0:  # A fixed in the arm's base: no angles needed
+                base = system.base_left if side == "left" else system.base_right
+                kp[:, 0] = base[:3, :3] @ arm.key_offsets[0] + base[:3, 3]
+            else:  # A moves with the arm (key_links): computed from the angles
+                need |= np.isfinite(q).all(axis=1)
             if need.any():
                 kp[need] = system.kernel.key_points(side, q[need])
         out.append(kp)
