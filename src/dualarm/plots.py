@@ -107,8 +107,9 @@ def _finite_time(log: Log) -> tuple[np.ndarray, np.ndarray]:
 def _key_points_full(log: Log, system: DualArmSystem | None
                      ) -> tuple[np.ndarray, np.ndarray]:
     """Key points A..E of both arms, (n, 5, 3) m each; A from the base transform and the
-    arm's key point A when a system is given (NaN otherwise). Key points missing from the log but computable from
-    finite joint angles (system given) are computed. (Called with the few picked rows.)"""
+    arm's key point A when a system is given (NaN otherwise). Key points missing from the
+    log but computable from finite joint angles (system given) are computed. (Called with
+    the few picked rows.)"""
     n = len(log)
     out = []
     for side in ("left", "right"):
