@@ -190,3 +190,25 @@ def test_simulate_help_says_all_as_the_readme():
 
     sub = build_parser()._subparsers._group_actions[0].choices["simulate"]
     assert "{I,II,III,all}" in sub.format_usage()
+
+
+@pytest.mark.parametrize("command", ["monitor", "ros2"])
+def test_safety_commands_default_to_the_covered_preset(command, tmp_path):
+    """monitor and ros2 claim safety: without --preset and --config they use the radii that
+    cover the LBR iiwa 7 housings, not the paper's r = 0.07 m; a config file names its own."""
+    from dualarm.cli import build_parser, load_system_arg, preset_arg
+    from dualarm.presets import SAFETY_PRESET
+
+    parser = build_parser()
+    args = parser.parse_args([command])
+    assert preset_arg(args) == SAFETY_PRESET == "iiwa7-covered"
+    system = load_system_arg(args.config, preset=preset_arg(args)).system
+    np.testing.assert_allclose(system.radii, [[0.130, 0.115, 0.115, 0.099]] * 2)
+    assert len(system.pairs) == 15  # every pair but the constant AB-A'B'
+    assert preset_arg(parser.parse_args([command, "--preset", "paper"])) == "paper"
+    cfg = tmp_path / "system.toml"
+    cfg.write_text("threshold = 0.25\n")
+    assert preset_arg(parser.parse_args([command, "--config", str(cfg)])) is None
+    # commands that reproduce the paper keep its preset
+    assert preset_arg(parser.parse_args(["distance", "--left", "0,0,0,0,0,0,0",
+                                         "--right", "0,0,0,0,0,0,0"])) is None

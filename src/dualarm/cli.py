@@ -67,13 +67,28 @@ def load_system_arg(path, *, preset: str | None = None):
         raise CLIError(str(exc)) from exc
 
 
-def add_preset_arg(parser) -> None:
-    """Add ``--preset NAME`` (dualarm.presets.PRESETS) to a command's parser."""
+def add_preset_arg(parser, *, default: str | None = None) -> None:
+    """Add ``--preset NAME`` (dualarm.presets.PRESETS) to a command's parser.
+
+    ``default``: the preset used when neither ``--preset`` nor ``--config`` is given
+    (None: paper); read it back with :func:`preset_arg`.
+    """
     from dualarm.presets import PRESETS
 
     parser.add_argument("--preset", choices=sorted(PRESETS), default=None,
                         help="system the config starts from (default: the file's "
-                             "[system] preset, else paper)")
+                             f"[system] preset, else {default or 'paper'})")
+    parser.set_defaults(_preset_default=default)
+
+
+def preset_arg(args: argparse.Namespace) -> str | None:
+    """The preset of a command with :func:`add_preset_arg`: ``--preset``, else the
+    command's default when no ``--config`` is given (a file names its own)."""
+    if getattr(args, "preset", None) is not None:
+        return args.preset
+    if getattr(args, "config", None) is None:
+        return getattr(args, "_preset_default", None)
+    return None
 def check_limits_arg(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, flag: str, *,
                      degrees: bool) -> None:
     """CLIError naming the flag, the joint and the limits in the user's unit (deg with
@@ -242,4 +257,4 @@ if __name__ == "__main__":  # pragma: no cover
 
 
 __all__ = ["CLIError", "add_preset_arg", "build_parser", "check_limits_arg", "check_out_dir",
-           "load_system_arg", "main", "pair_code", "parse_joints"]
+           "load_system_arg", "main", "pair_code", "parse_joints", "preset_arg"]

@@ -161,6 +161,10 @@ def _iiwa14() -> Preset:
     return Preset("iiwa14", system)
 
 
+#: The preset of the commands that claim safety (``monitor``, ``ros2``) when neither
+#: ``--preset`` nor ``--config`` is given: radii that cover the LBR iiwa 7 housings.
+SAFETY_PRESET = "iiwa7-covered"
+
 #: Named presets: name -> builder (``[system] preset = "..."``, ``--preset``).
 PRESETS: dict = {"paper": _paper, "iiwa7-covered": _iiwa7_covered, "iiwa14": _iiwa14}
 

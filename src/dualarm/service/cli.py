@@ -87,11 +87,11 @@ def set_realtime(priority: int | None, who: str) -> str:
 
 
 def _cmd_monitor(args: argparse.Namespace) -> int:
-    from dualarm.cli import CLIError, load_system_arg
+    from dualarm.cli import CLIError, load_system_arg, preset_arg
     from dualarm.monitor import StiffnessPolicy
     from dualarm.service.server import DEFAULT_PORT, DEFAULT_TIMEOUT, MonitorServer
 
-    cfg = load_system_arg(args.config)
+    cfg = load_system_arg(args.config, preset=preset_arg(args))
     svc = dict(cfg.sections.get("service", {}))
     unknown = sorted(set(svc) - _SERVICE_KEYS)
     if unknown:
@@ -237,6 +237,9 @@ def _cmd_loadtest(args: argparse.Namespace) -> int:
 
 def register(subparsers) -> None:
     """Add the service commands to the ``dualarm`` parser."""
+    from dualarm.cli import add_preset_arg
+    from dualarm.presets import SAFETY_PRESET
+
     m = subparsers.add_parser(
         "monitor", help="run the real-time monitor service (UDP, both arm controllers)",
         description="Receive both arms' joint states over UDP, compute the minimum distance "
@@ -252,6 +255,7 @@ def register(subparsers) -> None:
                    help="2 (default, needs --key-file) or 1 (unauthenticated, loopback only)")
     m.add_argument("--config", metavar="FILE", help="TOML system description ([service], "
                    "[monitor] tables are read too)")
+    add_preset_arg(m, default=SAFETY_PRESET)
     m.add_argument("--log", metavar="FILE", help="CSV log of every tick")
     m.add_argument("--timeout", type=_positive, metavar="S",
                    help="watchdog timeout in s (default 0.005)")

@@ -405,12 +405,12 @@ def _cmd_ros2(args) -> int:
     import json
     import signal
 
-    from dualarm.cli import CLIError, load_system_arg
+    from dualarm.cli import CLIError, load_system_arg, preset_arg
     from dualarm.monitor import StiffnessPolicy
 
     if args.loopback:
         os.environ["CYCLONEDDS_URI"] = LOOPBACK_URI
-    cfg = load_system_arg(args.config)
+    cfg = load_system_arg(args.config, preset=preset_arg(args))
     mon = dict(cfg.sections.get("monitor", {}))
     if args.policy:
         mon.pop("kind", None)
@@ -466,6 +466,9 @@ def _positive(text: str) -> float:
 
 def register(subparsers) -> None:
     """Add ``dualarm ros2`` to the command line."""
+    from dualarm.cli import add_preset_arg
+    from dualarm.presets import SAFETY_PRESET
+
     p = subparsers.add_parser(
         "ros2", help="the monitor on ROS 2 topics over DDS (no ROS installation)",
         description="Subscribe to the two arms' sensor_msgs/JointState topics and publish "
@@ -491,5 +494,6 @@ def register(subparsers) -> None:
     p.add_argument("--duration", type=_positive, default=None, metavar="S",
                    help="stop after this many seconds (default: until Ctrl-C / SIGTERM)")
     p.add_argument("--config", metavar="FILE", help="TOML system description")
+    add_preset_arg(p, default=SAFETY_PRESET)
     p.add_argument("--policy", choices=("paper", "hysteresis", "smooth"), default=None)
     p.set_defaults(func=_cmd_ros2)
