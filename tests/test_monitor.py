@@ -1,4 +1,4 @@
-"""CollisionMonitor: the three stiffness policies, the fail-safe, run() == a loop of step()."""
+"""CollisionMonitor: the policies, the fail-safe, run() == a loop of step()."""
 
 from __future__ import annotations
 
@@ -18,6 +18,7 @@ from dualarm.monitor import (
     StiffnessPolicy,
     TickResult,
     _policy_run,
+    closing_speed,
 )
 
 SYSTEM = DualArmSystem.paper()
@@ -283,7 +284,10 @@ def test_run_equals_loop_of_step(policy):
     np.testing.assert_array_equal(tr.pair, [r.pair for r in res])
     names = set(tr.fault_names)
     assert {"nonfinite_left", "nonfinite_right", "limit_left", "limit_right", "time"} <= names
-    assert {"safe", "detected", "fault"} == set(tr.state_names)
+    assert {"safe", "detected", "fault"} <= set(tr.state_names) <= set(STATES)
+    np.testing.assert_array_equal(tr.threshold, [r.threshold for r in res])
+    np.testing.assert_array_equal(tr.force_left, [r.force_left for r in res])
+    np.testing.assert_array_equal(tr.force_right, [r.force_right for r in res])
 
 
 def test_run_continues_its_state_and_handles_empty():
@@ -319,10 +323,8 @@ def test_policy_kernel_properties(dcs, kind):
     df = 0.2
     dc = np.array(dcs)
     n = dc.size
-    state = np.empty(n, dtype=np.int64)
-    k = np.empty(n)
-    _policy_run(pol._vector(df), np.full(n, 1e-3), dc, np.zeros(n, dtype=np.int64),
-                np.array([0.0, np.nan]), state, k)
+    state, k, _f, _df = _policy_run(pol._vector(df), np.full(n, 1e-3), dc,
+                                    np.zeros(n, dtype=np.int64))
     assert np.all((state == 2) == np.isnan(dc))
     assert np.all((k >= K_SAFE) & (k <= K_STIFF))
     assert np.all(k[state == 2] == K_STIFF)
@@ -362,3 +364,156 @@ def test_monitor_construction_errors():
         CollisionMonitor(SYSTEM, policy=3)
     with pytest.raises(ValueError, match="`kind` to be one of"):
         CollisionMonitor(SYSTEM, policy="nope")
+
+
+# --------------------------------------------------------------------------- policies beyond
+# the paper: speed-aware threshold, repulsion, protective stop, combined
+def _approach(n=800, seed=3):
+    """A recording along path() from far to dc < 0 and back, with exact joint velocities."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * 1e-3 * 5  # 5 ms ticks, 4 s
+    s = 0.6 + 0.4 * np.sin(np.linspace(0, np.pi, n)) + rng.normal(0, 1e-4, n)
+    ql, qr = path(s)
+    sd = np.gradient(s, t)
+    return t, ql, qr, sd[:, None] * QL_NEAR, sd[:, None] * QR_NEAR
+
+
+def test_closing_speed_is_the_rate_of_fall_of_d():
+    """From the joint velocities == -dd/dt by finite differences of the exact distance."""
+    rng = np.random.default_rng(11)
+    for _ in range(5):
+        s0 = rng.uniform(0.6, 0.95)
+        ql, qr = path(s0)
+        r = SYSTEM.min_distance(ql, qr)
+        vc = closing_speed(SYSTEM, ql, qr, QL_NEAR, QR_NEAR, r.pair, r.left_point,
+                           r.right_point)
+        h = 1e-6
+        d1 = SYSTEM.min_distance(*path(s0 + h)).distance
+        d0 = SYSTEM.min_distance(*path(s0 - h)).distance
+        np.testing.assert_allclose(vc, -(d1 - d0) / (2 * h), rtol=1e-4, atol=1e-6)
+
+
+@pytest.mark.parametrize("qdot", [True, False])
+def test_speed_aware_threshold_equals_its_formula(qdot):
+    pol = StiffnessPolicy("speed-aware", reaction_time=0.15, brake_decel=1.5, margin=0.01)
+    t, ql, qr, vl, vr = _approach()
+    kw = dict(qdot_left=vl, qdot_right=vr) if qdot else {}
+    tr = CollisionMonitor(SYSTEM, pol).run(t, ql, qr, **kw)
+    if qdot:
+        v = closing_speed(SYSTEM, ql, qr, vl, vr, tr.pair, tr.left_point, tr.right_point)
+    else:
+        v = np.r_[0.0, -np.diff(tr.clearance) / np.diff(t)]
+    v = np.maximum(v, 0.0)
+    expect = SYSTEM.threshold + 0.15 * v + v * v / (2 * 1.5) + 0.01
+    np.testing.assert_allclose(tr.threshold, expect, rtol=1e-12, atol=1e-12)
+    assert np.all([pol.threshold(SYSTEM.threshold, vi) for vi in v[:50]] == expect[:50])
+    assert tr.threshold.max() > SYSTEM.threshold + 0.01  # it does rise while approaching
+    # detection starts at the raised threshold: earlier than the paper's
+    paper = CollisionMonitor(SYSTEM, "paper").run(t, ql, qr)
+    assert np.argmax(tr.state == 1) < np.argmax(paper.state == 1)
+    # other policies keep df
+    np.testing.assert_array_equal(paper.threshold, SYSTEM.threshold)
+
+
+@pytest.mark.parametrize("kind", POLICIES)
+def test_every_policy_force_is_continuous_and_rate_bounded(kind):
+    pol = StiffnessPolicy(kind)
+    t, ql, qr, vl, vr = _approach()
+    ql[300] = np.nan  # a fault in the middle of the approach
+    tr = CollisionMonitor(SYSTEM, pol).run(t, ql, qr, qdot_left=vl, qdot_right=vr)
+    f = tr.force_left
+    step = np.linalg.norm(np.diff(np.vstack([np.zeros(3), f]), axis=0), axis=1)
+    assert np.all(step <= pol.rep_rate * 5e-3 * (1 + 1e-12))
+    assert np.all(np.linalg.norm(f, axis=1) <= pol.rep_force * (1 + 1e-12))
+    np.testing.assert_array_equal(tr.force_right, -f)
+    if kind in ("repulsion", "combined"):
+        assert np.linalg.norm(f, axis=1).max() > 0.5 * pol.rep_force
+    else:
+        assert not f.any()
+    if kind in ("smooth", "combined"):
+        k = tr.stiffness_left
+        ok = tr.state[1:] != 2
+        assert np.all(np.abs(np.diff(k))[ok] <= pol.rate * 5e-3 + 1e-9)
+
+
+def test_repulsion_acts_along_the_witness_direction_and_rises_from_zero():
+    pol = StiffnessPolicy("repulsion", rep_rate=1e9)  # no rate limit: the target itself
+    t, ql, qr, vl, vr = _approach()
+    tr = CollisionMonitor(SYSTEM, pol).run(t, ql, qr, qdot_left=vl, qdot_right=vr)
+    w = tr.left_point - tr.right_point
+    u = w / np.linalg.norm(w, axis=1)[:, None]
+    f = tr.force_left
+    mag = np.linalg.norm(f, axis=1)
+    on = mag > 0
+    assert on.sum() > 100
+    np.testing.assert_allclose(f[on], mag[on, None] * u[on], atol=1e-9)
+    assert np.all(mag[tr.clearance >= pol.rep_distance] == 0.0)
+    # smooth from zero: small just below the activation distance
+    near = (tr.clearance < pol.rep_distance) & (tr.clearance > pol.rep_distance - 0.005)
+    assert near.any() and np.all(mag[near] < 0.01 * pol.rep_force + pol.rep_damping * 0.01)
+    # damping: approaching gives more force than separating at the same dc
+    vc = closing_speed(SYSTEM, ql, qr, vl, vr, tr.pair, tr.left_point, tr.right_point)
+    x = np.clip((pol.rep_distance - tr.clearance) / (pol.rep_distance - pol.rep_full), 0, 1)
+    sm = x * x * (3 - 2 * x)
+    expect = np.clip(sm * (pol.rep_force + pol.rep_damping * vc), 0, pol.rep_force)
+    np.testing.assert_allclose(mag, expect, atol=1e-9)
+
+
+def test_protective_stop_holds_and_releases():
+    pol = StiffnessPolicy("stop", stop_distance=0.1, hold_time=0.5)
+    mon = CollisionMonitor(SYSTEM, pol)
+    s1 = s_at(0.15)
+    s2 = s_at(0.05)
+    t = 0.0
+    states = []
+    # approach from dc = 0.15 to 0.05 m in 0.1 s, then stand still for 1 s
+    for s in np.r_[np.linspace(s1, s2, 20), np.full(200, s2)]:
+        r = mon.step(t, *path(s))
+        states.append(r.state)
+        t += 5e-3
+    st_ = np.array(states)
+    first = int(np.argmax(st_ == "stop"))
+    assert 0 < first < 20
+    # held for at least hold_time (0.5 s = 100 ticks), then released to "detected"
+    assert np.all(st_[first:first + 100] == "stop")
+    assert st_[-1] == "detected"
+    # torque saturation while dc falls also stops, above the stop distance
+    mon = CollisionMonitor(SYSTEM, pol)
+    mon.step(0.0, *path(s_at(0.3)))
+    r = mon.step(0.01, *path(s_at(0.29)), saturated=True)
+    assert r.state == "stop" and r.stiffness_left == K_STIFF
+    # but not when dc is not falling
+    mon = CollisionMonitor(SYSTEM, pol)
+    mon.step(0.0, *path(s_at(0.3)))
+    assert mon.step(0.01, *path(s_at(0.31)), saturated=True).state == "safe"
+
+
+@pytest.mark.parametrize("kind", POLICIES)
+def test_no_policy_reports_safe_on_a_fault(kind):
+    mon = CollisionMonitor(SYSTEM, kind)
+    far = path(0.0)
+    r = mon.step(0.0, *far, qdot_left=np.zeros(7), qdot_right=np.zeros(7))
+    assert r.state == "safe"
+    bad = [
+        mon.step(0.001, None, far[1]),
+        mon.step(0.002, np.full(7, np.nan), far[1]),
+        mon.step(0.003, *far, fault="stale_left"),
+        mon.step(0.003, *far),  # time not increasing
+        mon.step(0.004, "x", far[1], qdot_left="y", qdot_right=np.zeros(7)),
+        mon.step(0.005, *far, qdot_left=np.full(7, np.nan), qdot_right=np.zeros(7),
+                 fault="internal"),
+    ]
+    for b in bad:
+        assert b.state == "fault" and not b.safe and b.stiffness_left == K_STIFF
+    ok = mon.step(0.006, *far, qdot_left=np.full(7, np.nan), qdot_right=np.zeros(7))
+    assert ok.state != "fault"  # unknown velocities fall back to the rate of dc
+
+
+def test_new_policy_validation():
+    with pytest.raises(ValueError, match="`rep_distance` > `rep_full`"):
+        StiffnessPolicy("repulsion", rep_distance=0.05, rep_full=0.1)
+    with pytest.raises(ValueError, match="`brake_decel` > 0"):
+        StiffnessPolicy("speed-aware", brake_decel=0.0)
+    with pytest.raises(ValueError, match="`hold_time`"):
+        StiffnessPolicy("stop", hold_time=-1.0)
+    assert StiffnessPolicy.from_dict({"policy": "combined", "rep_force": 50}).rep_force == 50

@@ -1,12 +1,13 @@
-"""CollisionMonitor: dc against df every tick, a state, and the commanded stiffness.
+"""CollisionMonitor: dc against df every tick, a state, and the commanded response.
 
 States (``STATES``): ``"safe"`` (dc >= df, or released by the policy), ``"detected"``
 (dc < df: stiffen), ``"fault"`` (the input could not be judged: NaN, out-of-limit joints,
-a missing arm, a wrong shape or type, time not increasing, a fault reported upstream). A
-fault always commands the stiff value and is never reported as safe. When several faults
-apply to one tick the reason is the first of: upstream, missing/shape, time, non-finite /
-out-of-limit angles (the same in ``step`` and ``run``); an unknown upstream reason or any
-unforeseen error is reported as ``"internal"``.
+a missing arm, a wrong shape or type, time not increasing, a fault reported upstream),
+``"stop"`` (a protective stop: the robots must hold, see below). A fault always commands
+the stiff value, ramps any repulsion force down to zero (its direction is unknown) and is
+never reported as safe. When several faults apply to one tick the reason is the first of:
+upstream, missing/shape, time, non-finite / out-of-limit angles (the same in ``step`` and
+``run``); an unknown upstream reason or any unforeseen error is reported as ``"internal"``.
 
 Policies (``POLICIES``), all with ``k_safe`` = 100 N/m and ``k_stiff`` = 3000 N/m by default:
 
@@ -22,6 +23,49 @@ Policies (``POLICIES``), all with ``k_safe`` = 100 N/m and ``k_stiff`` = 3000 N/
     jump by 2900 dx in one cycle; ramping before df keeps the force continuous while still
     reaching k_stiff at df for approach speeds below ``rate * width / (k_stiff - k_safe)``.
     A fault is not ramped: the fail-safe stiffness applies at once.
+``"speed-aware"``
+    The hysteresis switch on a threshold that grows with the closing speed v (m/s, > 0
+    when approaching) of the closest pair, in the form of ISO/TS 15066 speed-and-separation
+    monitoring::
+
+        df_eff = df + reaction_time * v + v**2 / (2 * brake_decel) + margin
+
+    ``df`` the system's threshold (the paper's 0.2 m, which already holds the arms'
+    protective separation); ``reaction_time`` T_r = 0.1 s (monitor tick, communication and
+    the controllers' reaction: the distance covered before anything happens);
+    ``v**2 / (2 brake_decel)`` the stopping distance S_s with ``brake_decel`` = 2 m/s^2
+    (what the stiffened impedance achieves against a pushing tester, measured in the
+    simulation's motion III, not KUKA's braking figure); ``margin`` C = 0 m (measurement
+    uncertainty; dc's own conservatism is in the radii). v comes from the witness points
+    and the joint velocities (:func:`closing_speed`) when ``qdot_left``/``qdot_right`` are
+    given, else from the fall of dc since the previous tick.
+``"repulsion"``
+    The paper's switch plus a Cartesian force on each arm along the witness direction
+    u = (left point - right point) / d (left arm +F u, right arm -F u), applied by the
+    controller at the witness point::
+
+        F = clip(s(x) * (rep_force + rep_damping * v), 0, rep_force),
+        x = (rep_distance - dc) / (rep_distance - rep_full),  s = smoothstep(clip(x, 0, 1))
+
+    zero at dc >= ``rep_distance`` (0.30 m), full ``rep_force`` (100 N) at ``rep_full``
+    (0.05 m), damping ``rep_damping`` (200 N s/m) on the closing speed (more force while
+    approaching, less while separating, never pulling), and the force vector changes by
+    at most ``rep_rate`` (2000 N/s) per second from zero, so it is continuous in time even
+    when the closest pair changes.
+``"stop"``
+    The paper's switch plus a protective stop: when dc < ``stop_distance`` (0.10 m) or a
+    joint torque saturates (``saturated=True``) while dc keeps falling (closing speed above
+    ``stop_speed``, 5 mm/s), the state is ``"stop"`` with K = k_stiff: the robots must hold
+    (joint velocity to zero at their braking deceleration). The stop lasts at least
+    ``hold_time`` (1 s) and ends when dc no longer falls; it then reads ``"detected"``.
+``"combined"``
+    All of them: the smooth stiffness ramp on the speed-aware threshold (with hysteresis),
+    the repulsion force and the protective stop.
+
+The monitor computes commands; it does not move the robots. It runs beside, never instead
+of, each robot's certified safety functions (on the LBR iiwa: the Sunrise safety
+configuration, e.g. Cartesian velocity and workspace monitoring and collision detection
+from the joint torques).
 
 The policy logic is one compiled loop (``_policy_run``) used both tick by tick
 (:meth:`CollisionMonitor.step`) and over whole recordings (:meth:`CollisionMonitor.run`),
@@ -48,10 +92,12 @@ __all__ = [
     "MonitorTrace",
     "StiffnessPolicy",
     "TickResult",
+    "closing_speed",
 ]
 
-STATES: tuple[str, ...] = ("safe", "detected", "fault")
-POLICIES: tuple[str, ...] = ("paper", "hysteresis", "smooth")
+STATES: tuple[str, ...] = ("safe", "detected", "fault", "stop")
+POLICIES: tuple[str, ...] = ("paper", "hysteresis", "smooth", "speed-aware", "repulsion",
+                             "stop", "combined")
 #: Fault codes (index = code); 0 means no fault.
 FAULTS: tuple[str, ...] = (
     "", "nonfinite_left", "nonfinite_right", "limit_left", "limit_right", "missing_left",
@@ -63,23 +109,51 @@ _F64 = np.dtype(np.float64)
 # kernel status (dualarm._kernels) -> fault code
 _STATUS_TO_FAULT = np.array([0, 1, 2, 3, 4], dtype=np.int64)
 _KIND = {name: i for i, name in enumerate(POLICIES)}
+_FLOAT_FIELDS = ("k_safe", "k_stiff", "band", "width", "rate", "reaction_time",
+                 "brake_decel", "margin", "rep_distance", "rep_full", "rep_force",
+                 "rep_damping", "rep_rate", "stop_distance", "hold_time", "stop_speed")
+#: length of the policy kernel's carried state (see _policy_kernel)
+_CARRY = 9
 
 
 @dataclass(frozen=True)
 class StiffnessPolicy:
-    """How the commanded Cartesian stiffness follows dc.
+    """How the monitor's commands (stiffness, threshold, repulsion, stop) follow dc.
 
     Attributes
     ----------
-    kind : "paper", "hysteresis" or "smooth"
+    kind : one of POLICIES
     k_safe, k_stiff : float, N/m
         Stiffness per axis when far / when detected (paper: 100 and 3000).
     band : float, m
-        Hysteresis band above df ("hysteresis").
+        Hysteresis band above df ("hysteresis", "speed-aware", "combined").
     width : float, m
-        Ramp width above df ("smooth").
+        Ramp width above df ("smooth", "combined").
     rate : float, N/m/s
-        Largest change of the commanded stiffness per second ("smooth").
+        Largest change of the commanded stiffness per second ("smooth", "combined").
+    reaction_time : float, s
+        T_r of the speed-aware threshold: time from a measurement to the robots' reaction
+        (monitor tick + communication + controller), default 0.1 s.
+    brake_decel : float, m/s^2
+        Deceleration a of the closing motion once the robots react; the stopping distance
+        is v^2 / (2 a), default 2.0 m/s^2.
+    margin : float, m
+        Extra distance added to the speed-aware threshold (C in ISO/TS 15066), default 0.
+    rep_distance, rep_full : float, m
+        Repulsion starts at dc = rep_distance (0.30 m) and reaches ``rep_force`` at
+        dc = rep_full (0.05 m).
+    rep_force : float, N
+        Largest repulsion force on each arm (default 100 N).
+    rep_damping : float, N s/m
+        Damping of the closing speed along the witness direction (default 200 N s/m).
+    rep_rate : float, N/s
+        Largest change of the repulsion force vector per second (default 2000 N/s).
+    stop_distance : float, m
+        Protective stop when dc falls below it while closing (default 0.10 m).
+    hold_time : float, s
+        Shortest time a protective stop is held (default 1.0 s).
+    stop_speed : float, m/s
+        dc counts as "falling" when the closing speed exceeds this (default 0.005 m/s).
     """
 
     kind: str = "paper"
@@ -88,11 +162,22 @@ class StiffnessPolicy:
     band: float = 0.02
     width: float = 0.05
     rate: float = 30000.0
+    reaction_time: float = 0.1
+    brake_decel: float = 2.0
+    margin: float = 0.0
+    rep_distance: float = 0.30
+    rep_full: float = 0.05
+    rep_force: float = 100.0
+    rep_damping: float = 200.0
+    rep_rate: float = 2000.0
+    stop_distance: float = 0.10
+    hold_time: float = 1.0
+    stop_speed: float = 0.005
 
     def __post_init__(self) -> None:
         if self.kind not in POLICIES:
             raise ValueError(f"Expected policy `kind` to be one of {POLICIES}, got {self.kind!r}")
-        for name in ("k_safe", "k_stiff", "band", "width", "rate"):
+        for name in _FLOAT_FIELDS:
             v = getattr(self, name)
             if (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
                     or v < 0):
@@ -101,8 +186,13 @@ class StiffnessPolicy:
         if self.k_stiff < self.k_safe:
             raise ValueError(f"Expected `k_stiff` >= `k_safe`, got {self.k_stiff} < "
                              f"{self.k_safe}")
-        if self.kind == "smooth" and (self.width <= 0 or self.rate <= 0):
-            raise ValueError("the smooth policy needs `width` > 0 and `rate` > 0")
+        if self.kind in ("smooth", "combined") and (self.width <= 0 or self.rate <= 0):
+            raise ValueError(f"the {self.kind} policy needs `width` > 0 and `rate` > 0")
+        if self.brake_decel <= 0:
+            raise ValueError("Expected policy `brake_decel` > 0 m/s^2")
+        if self.rep_distance <= self.rep_full:
+            raise ValueError(f"Expected `rep_distance` > `rep_full`, got {self.rep_distance} "
+                             f"<= {self.rep_full}")
 
     @classmethod
     def from_dict(cls, d: dict) -> StiffnessPolicy:
@@ -110,25 +200,53 @@ class StiffnessPolicy:
         d = dict(d)
         if "policy" in d:
             d["kind"] = d.pop("policy")
-        allowed = {"kind", "k_safe", "k_stiff", "band", "width", "rate"}
+        allowed = {"kind", *_FLOAT_FIELDS}
         extra = sorted(set(d) - allowed)
         if extra:
             raise ValueError(f"unknown key(s) {extra} in [monitor]; expected some of "
                              f"{sorted(allowed | {'policy'})}")
         return cls(**d)
 
+    def threshold(self, df: float, closing_speed: float) -> float:
+        """The speed-aware threshold, m (ISO/TS 15066 speed-and-separation form).
+
+        ``df + reaction_time * v + v**2 / (2 * brake_decel) + margin`` with
+        v = max(closing_speed, 0) m/s; for policies without it: df.
+        """
+        if self.kind not in ("speed-aware", "combined"):
+            return float(df)
+        v = max(float(closing_speed), 0.0)
+        return float(df + self.reaction_time * v + v * v / (2.0 * self.brake_decel)
+                     + self.margin)
+
     def _vector(self, threshold: float) -> np.ndarray:
         return np.array([_KIND[self.kind], self.k_safe, self.k_stiff, self.band, self.width,
-                         self.rate, threshold], dtype=np.float64)
+                         self.rate, threshold, self.reaction_time, self.brake_decel,
+                         self.margin, self.rep_distance, self.rep_full, self.rep_force,
+                         self.rep_damping, self.rep_rate, self.stop_distance,
+                         self.hold_time, self.stop_speed], dtype=np.float64)
+
+
+def _new_carry() -> np.ndarray:
+    c = np.zeros(_CARRY)
+    c[1] = np.nan  # no previous stiffness
+    c[2] = np.nan  # no previous dc
+    c[6] = np.nan  # not stopped
+    return c
 
 
 @njit(cache=True, error_model="numpy")
-def _policy_run(pv, dt, dc, fault, carry, state_out, k_out):
-    """Run the policy over n ticks.
+def _policy_kernel(pv, dt, dc, fault, vq, sat, u, carry, state_out, k_out, f_out, df_out):
+    """Run the policy over n ticks (one compiled loop for step and run).
 
-    pv: policy vector (kind, k_safe, k_stiff, band, width, rate, df); dt, dc: (n,) s, m;
-    fault: (n,) int (0 = none); carry: [detected (0/1), K (nan: no previous tick)], updated
-    in place; writes state_out (n,) int (0 safe, 1 detected, 2 fault) and k_out (n,) N/m.
+    pv: policy vector (StiffnessPolicy._vector); dt, dc: (n,) s, m; fault: (n,) int (0 =
+    none); vq: (n,) closing speed of the closest pair from the joint velocities, m/s (NaN:
+    unknown, then the rate of fall of dc is used); sat: (n,) int, 1 = a torque limit
+    saturated; u: (n, 3) unit witness direction left point - right point (NaN: unknown);
+    carry (_CARRY,): [detected, K, previous dc, F_x, F_y, F_z, time in stop (NaN: not
+    stopped), spare, spare], updated in place. Writes state_out (n,) int (index into
+    STATES), k_out (n,) N/m, f_out (n, 3) N (repulsion on the left arm; the right arm gets
+    -f), df_out (n,) m (threshold in effect).
     """
     kind = int(pv[0])
     k_safe = pv[1]
@@ -137,25 +255,65 @@ def _policy_run(pv, dt, dc, fault, carry, state_out, k_out):
     width = pv[4]
     rate = pv[5]
     df = pv[6]
+    t_react = pv[7]
+    decel = pv[8]
+    margin = pv[9]
+    r_on = pv[10]
+    r_full = pv[11]
+    r_force = pv[12]
+    r_damp = pv[13]
+    r_rate = pv[14]
+    d_stop = pv[15]
+    hold = pv[16]
+    v_stop = pv[17]
+    use_hyst = kind == 1 or kind == 3 or kind == 6
+    use_smooth = kind == 2 or kind == 6
+    use_speed = kind == 3 or kind == 6
+    use_rep = kind == 4 or kind == 6
+    use_stop = kind == 5 or kind == 6
     detected = carry[0] != 0.0
     k_prev = carry[1]
+    dc_prev = carry[2]
+    fx = carry[3]
+    fy = carry[4]
+    fz = carry[5]
+    t_stop = carry[6]
     for i in range(dc.shape[0]):
         c = dc[i]
-        if fault[i] != 0 or not math.isfinite(c):
+        h = max(dt[i], 0.0)
+        ok = fault[i] == 0 and math.isfinite(c)
+        # closing speed of the closest pair (m/s, > 0 when approaching)
+        vc = 0.0
+        if ok:
+            if math.isfinite(vq[i]):
+                vc = vq[i]
+            elif math.isfinite(dc_prev) and h > 0.0:
+                vc = (dc_prev - c) / h
+        dfe = df
+        if use_speed:
+            v = max(vc, 0.0)
+            dfe = df + t_react * v + v * v / (2.0 * decel) + margin
+        df_out[i] = dfe
+        # repulsion target (N, on the left arm)
+        tx = 0.0
+        ty = 0.0
+        tz = 0.0
+        if not ok:
             state_out[i] = 2
             detected = True  # after a fault, release only by the normal rule
+            t_stop = math.nan
             target = k_stiff
         else:
-            if kind == 1:  # hysteresis
+            if use_hyst:
                 if detected:
-                    detected = not (c > df + band)
+                    detected = not (c > dfe + band)
                 else:
-                    detected = c < df
+                    detected = c < dfe
             else:
-                detected = c < df
+                detected = c < dfe
             state_out[i] = 1 if detected else 0
-            if kind == 2:  # smooth: smoothstep from df + width (k_safe) to df (k_stiff)
-                x = (df + width - c) / width
+            if use_smooth:  # smoothstep from dfe + width (k_safe) to dfe (k_stiff)
+                x = (dfe + width - c) / width
                 if x <= 0.0:
                     target = k_safe
                 elif x >= 1.0:
@@ -164,16 +322,83 @@ def _policy_run(pv, dt, dc, fault, carry, state_out, k_out):
                     target = k_safe + (k_stiff - k_safe) * x * x * (3.0 - 2.0 * x)
             else:
                 target = k_stiff if detected else k_safe
-        if kind == 2 and math.isfinite(k_prev) and state_out[i] != 2:
-            step = rate * max(dt[i], 0.0)
+            if use_stop:
+                falling = vc > v_stop
+                if math.isfinite(t_stop):
+                    t_stop += h
+                    if t_stop >= hold and not falling:
+                        t_stop = math.nan
+                elif falling and (c < d_stop or sat[i] != 0):
+                    t_stop = 0.0
+                if math.isfinite(t_stop):
+                    state_out[i] = 3
+                    detected = True
+                    target = k_stiff
+            if use_rep and math.isfinite(u[i, 0]) and math.isfinite(u[i, 1]) \
+                    and math.isfinite(u[i, 2]):
+                x = (r_on - c) / (r_on - r_full)
+                if x > 0.0:
+                    s = 1.0 if x >= 1.0 else x * x * (3.0 - 2.0 * x)
+                    mag = s * (r_force + r_damp * vc)
+                    mag = min(max(mag, 0.0), r_force)
+                    tx = mag * u[i, 0]
+                    ty = mag * u[i, 1]
+                    tz = mag * u[i, 2]
+        if use_smooth and math.isfinite(k_prev) and state_out[i] != 2:
+            step = rate * h
             if target > k_prev + step:
                 target = k_prev + step
             elif target < k_prev - step:
                 target = k_prev - step
         k_out[i] = target
         k_prev = target
+        # the repulsion force follows its target at most r_rate N/s (from zero)
+        ex = tx - fx
+        ey = ty - fy
+        ez = tz - fz
+        e = math.sqrt(ex * ex + ey * ey + ez * ez)
+        lim = r_rate * h
+        if e > lim:
+            sc = lim / e
+            ex *= sc
+            ey *= sc
+            ez *= sc
+        fx += ex
+        fy += ey
+        fz += ez
+        f_out[i, 0] = fx
+        f_out[i, 1] = fy
+        f_out[i, 2] = fz
+        dc_prev = c if ok else math.nan
     carry[0] = 1.0 if detected else 0.0
     carry[1] = k_prev
+    carry[2] = dc_prev
+    carry[3] = fx
+    carry[4] = fy
+    carry[5] = fz
+    carry[6] = t_stop
+
+
+def _policy_run(pv, dt, dc, fault, carry=None, vq=None, sat=None, u=None):
+    """The policy kernel on arrays (NumPy in, NumPy out; for run() and the tests).
+
+    Returns (state (n,) int, stiffness (n,) N/m, force_left (n, 3) N, threshold (n,) m);
+    ``carry`` (from _new_carry) is updated in place when given.
+    """
+    n = dc.shape[0]
+    carry = _new_carry() if carry is None else carry
+    vq = np.full(n, np.nan) if vq is None else np.ascontiguousarray(vq, dtype=np.float64)
+    sat = np.zeros(n, np.int64) if sat is None else np.ascontiguousarray(sat, dtype=np.int64)
+    u = np.full((n, 3), np.nan) if u is None else np.ascontiguousarray(u, dtype=np.float64)
+    state = np.empty(n, dtype=np.int64)
+    k = np.empty(n)
+    f = np.empty((n, 3))
+    df = np.empty(n)
+    _policy_kernel(pv, np.ascontiguousarray(dt, dtype=np.float64),
+                   np.ascontiguousarray(dc, dtype=np.float64),
+                   np.ascontiguousarray(fault, dtype=np.int64), vq, sat, u, carry, state, k,
+                   f, df)
+    return state, k, f, df
 
 
 @njit(cache=True)
@@ -195,6 +420,77 @@ def _time_check(t, last, bad, dt):
     return last
 
 
+def closing_speed(system: DualArmSystem, q_left, q_right, qdot_left, qdot_right, pair,
+                  left_point, right_point, *, h: float = 1e-6) -> np.ndarray:
+    """Closing speed of the closest pair from the joint velocities, m/s (> 0: approaching).
+
+    Each witness point is held at its parameter along its key segment, and its velocity
+    is the directional derivative of the key points along qdot (central difference with
+    step ``h`` s: ``(K(q + h qdot) - K(q - h qdot)) / 2h`` = J(q) qdot to O(h^2)), through
+    :meth:`DualArmSystem.key_points`. The closing speed is ``-u . (v_left - v_right)`` with
+    ``u`` the unit witness direction left point - right point (the rate of fall of d).
+
+    Parameters
+    ----------
+    q_left, q_right, qdot_left, qdot_right : array_like, shape (..., 7), rad and rad/s
+    pair : array_like of int, shape (..., 2)
+        Closest (left, right) segment.
+    left_point, right_point : array_like, shape (..., 3), m, O_base
+        Witness points.
+
+    Returns
+    -------
+    ndarray, shape (...), m/s; NaN where it is unknown (coincident witness points, an
+    unknown pair, non-finite input).
+    """
+    ql = np.asarray(q_left, dtype=np.float64)
+    qr = np.asarray(q_right, dtype=np.float64)
+    vl = np.asarray(qdot_left, dtype=np.float64)
+    vr = np.asarray(qdot_right, dtype=np.float64)
+    pair = np.asarray(pair, dtype=np.int64)
+    pl = np.asarray(left_point, dtype=np.float64)
+    pr = np.asarray(right_point, dtype=np.float64)
+    shape = pl.shape[:-1]
+    qq_l = np.stack([ql, ql + h * vl, ql - h * vl], axis=-2)
+    qq_r = np.stack([qr, qr + h * vr, qr - h * vr], axis=-2)
+    with np.errstate(invalid="ignore"):
+        bad_q = ~(np.isfinite(qq_l).all(axis=(-1, -2)) & np.isfinite(qq_r).all(axis=(-1, -2)))
+        qq_l = np.where(bad_q[..., None, None], 0.0, qq_l)
+        qq_r = np.where(bad_q[..., None, None], 0.0, qq_r)
+        kl, kr = system.key_points(qq_l, qq_r, check_limits=False)  # (..., 3, 5, 3)
+        vel = []
+        for kk, s, p in ((kl, pair[..., 0], pl), (kr, pair[..., 1], pr)):
+            si = np.clip(s, 0, 3)[..., None, None, None]
+            a = np.take_along_axis(kk, si, axis=-2)[..., 0, :]  # (..., 3, 3)
+            b = np.take_along_axis(kk, si + 1, axis=-2)[..., 0, :]
+            ab = b[..., 0, :] - a[..., 0, :]
+            den = np.einsum("...i,...i", ab, ab)
+            tau = np.where(den > 0, np.einsum("...i,...i", p - a[..., 0, :], ab)
+                           / np.where(den > 0, den, 1.0), 0.0)
+            tau = np.clip(tau, 0.0, 1.0)[..., None]
+            pp = (1.0 - tau) * a[..., 1, :] + tau * b[..., 1, :]
+            pm = (1.0 - tau) * a[..., 2, :] + tau * b[..., 2, :]
+            vel.append((pp - pm) / (2.0 * h))
+        w = pl - pr
+        dist = np.sqrt(np.einsum("...i,...i", w, w))
+        u = w / np.where(dist > 0, dist, 1.0)[..., None]
+        vc = -np.einsum("...i,...i", u, vel[0] - vel[1])
+        unknown = (bad_q | ~(dist > 0) | (pair[..., 0] < 0) | (pair[..., 1] < 0)
+                   | ~np.isfinite(vc))
+    return np.where(unknown, np.nan, vc).reshape(shape)
+
+
+def _direction(left_point, right_point) -> np.ndarray:
+    """Unit witness direction left point - right point, shape (..., 3); NaN if unknown."""
+    w = np.asarray(left_point, dtype=np.float64) - np.asarray(right_point, dtype=np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        dist = np.sqrt(np.einsum("...i,...i", w, w))
+        return np.where((dist > 0)[..., None], w / dist[..., None], np.nan)
+
+
+_ZERO3 = (0.0, 0.0, 0.0)
+
+
 class TickResult(NamedTuple):
     """What the monitor says for one tick (an immutable named tuple).
 
@@ -206,11 +502,16 @@ class TickResult(NamedTuple):
     pair : tuple[int, int]
         Closest (left, right) segment, (-1, -1) when unknown.
     state : str
-        One of STATES.
+        One of STATES ("stop": a protective stop, hold both arms).
     stiffness_left, stiffness_right : float, N/m
         Commanded Cartesian stiffness per axis.
     fault : str
         Reason of a fault ("" when none), one of FAULTS.
+    threshold : float, m
+        The threshold df in effect (the speed-aware policies raise it).
+    force_left, force_right : tuple of 3 floats, N, O_base
+        Commanded repulsion force on each arm at its witness point (zero for policies
+        without repulsion); force_right = -force_left.
     """
 
     t: float
@@ -221,6 +522,9 @@ class TickResult(NamedTuple):
     stiffness_left: float
     stiffness_right: float
     fault: str = ""
+    threshold: float = math.nan
+    force_left: tuple[float, float, float] = _ZERO3
+    force_right: tuple[float, float, float] = _ZERO3
 
     @property
     def safe(self) -> bool:
@@ -228,9 +532,14 @@ class TickResult(NamedTuple):
         return self.state == "safe"
 
 
+def _empty_f(n: int = 0) -> np.ndarray:
+    return np.zeros((n, 3))
+
+
 @dataclass(frozen=True)
 class MonitorTrace:
-    """The monitor over a recording: arrays of shape (n,) (pair: (n, 2))."""
+    """The monitor over a recording: arrays of shape (n,) (pair: (n, 2), points and
+    forces: (n, 3))."""
 
     t: np.ndarray
     distance: np.ndarray
@@ -242,6 +551,9 @@ class MonitorTrace:
     fault: np.ndarray = field(repr=False)  # int codes into FAULTS
     left_point: np.ndarray = field(repr=False)
     right_point: np.ndarray = field(repr=False)
+    threshold: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)  # m
+    force_left: np.ndarray = field(default_factory=_empty_f, repr=False)  # N, (n, 3)
+    force_right: np.ndarray = field(default_factory=_empty_f, repr=False)  # N, (n, 3)
 
     @property
     def state_names(self) -> np.ndarray:
@@ -255,13 +567,13 @@ class MonitorTrace:
 
 
 class CollisionMonitor:
-    """Checks dc against df each tick and commands the stiffness of both arms.
+    """Checks dc against df each tick and commands stiffness, repulsion and stops.
 
     Parameters
     ----------
     system : DualArmSystem
     policy : str or StiffnessPolicy
-        "paper", "hysteresis", "smooth", or a configured StiffnessPolicy.
+        A name in POLICIES or a configured StiffnessPolicy.
     check_limits : bool
         Treat out-of-limit joint angles as a fault (default True).
 
@@ -285,14 +597,17 @@ class CollisionMonitor:
         self._pv = policy._vector(system.threshold)
         self._cfg = system._single_cfg[self.check_limits]
         self._buf = np.empty(K.ONE_BUFFER)  # scratch of the compiled tick (a monitor is stateful)
-        # dt, dc, fault code, state, stiffness of one tick, reused by every step()
+        # dt, dc, fault code, closing speed, saturation, direction; state, K, force, df
         self._tick_arrays = (np.empty(1), np.empty(1), np.empty(1, dtype=np.int64),
-                             np.empty(1, dtype=np.int64), np.empty(1))
+                             np.empty(1), np.zeros(1, dtype=np.int64), np.empty((1, 3)),
+                             np.empty(1, dtype=np.int64), np.empty(1), np.empty((1, 3)),
+                             np.empty(1))
+        self._needs_speed = policy.kind in ("speed-aware", "repulsion", "stop", "combined")
         self.reset()
 
     def reset(self) -> None:
-        """Forget the previous tick (hysteresis memory, ramp state, last time)."""
-        self._carry = np.array([0.0, np.nan])
+        """Forget the previous tick (hysteresis memory, ramp, force, stop, last time)."""
+        self._carry = _new_carry()
         self._t_prev = math.nan
 
     # -- one tick ------------------------------------------------------------------------
@@ -313,7 +628,8 @@ class CollisionMonitor:
             return None, _FAULT_CODE[f"shape_{name}"]
         return arr, 0
 
-    def step(self, t: float, q_left, q_right, *, fault: str = "") -> TickResult:
+    def step(self, t: float, q_left, q_right, *, fault: str = "", qdot_left=None,
+             qdot_right=None, saturated: bool = False) -> TickResult:
         """Judge one tick.
 
         Parameters
@@ -325,9 +641,16 @@ class CollisionMonitor:
         fault : str
             A fault found upstream (e.g. "stale_left" from a watchdog); forces the fault
             state with that reason.
+        qdot_left, qdot_right : array_like, shape (7,), rad/s, optional
+            Joint velocities; the closing speed of the closest pair is computed from them
+            (:func:`closing_speed`). Without them (or if not finite) the policies use the
+            rate of fall of dc between ticks.
+        saturated : bool
+            A joint torque of either arm is at its limit (protective stop trigger of the
+            "stop" and "combined" policies while dc keeps falling).
         """
         try:
-            return self._step(t, q_left, q_right, fault)
+            return self._step(t, q_left, q_right, fault, qdot_left, qdot_right, saturated)
         except Exception:  # a monitor never crashes on input: anything unforeseen is a fault
             try:
                 tf = float(t)
@@ -335,7 +658,8 @@ class CollisionMonitor:
                 tf = math.nan
             return self._emit(tf, math.nan, math.nan, (-1, -1), _FAULT_CODE["internal"])
 
-    def _step(self, t, q_left, q_right, fault: str) -> TickResult:
+    def _step(self, t, q_left, q_right, fault: str, qdot_left, qdot_right,
+              saturated) -> TickResult:
         try:
             t = float(t)
         except (TypeError, ValueError):
@@ -350,6 +674,8 @@ class CollisionMonitor:
             code = code or _FAULT_CODE["time"]
         d = dc = math.nan
         pair = (-1, -1)
+        vq = math.nan
+        u = (math.nan, math.nan, math.nan)
         if ql is not None and qr is not None:
             dd, cc, i, j, status, _joint = K.evaluate_one(ql, qr, self._cfg, self._buf)
             if status in (K.STATUS_LEFT_NONFINITE, K.STATUS_RIGHT_NONFINITE):
@@ -358,24 +684,45 @@ class CollisionMonitor:
                 d, dc, pair = float(dd), float(cc), (int(i), int(j))
                 if status:
                     code = code or int(_STATUS_TO_FAULT[status])
-        return self._emit(t, d, dc, pair, code)
+                if self._needs_speed and code == 0:
+                    pl = self._buf[2:5].copy()
+                    pr = self._buf[5:8].copy()
+                    u = tuple(_direction(pl, pr))
+                    if qdot_left is not None and qdot_right is not None:
+                        try:
+                            vql = np.asarray(qdot_left, dtype=np.float64)
+                            vqr = np.asarray(qdot_right, dtype=np.float64)
+                            if vql.shape == (7,) and vqr.shape == (7,):
+                                vq = float(closing_speed(self.system, ql, qr, vql, vqr, pair,
+                                                         pl, pr))
+                        except (TypeError, ValueError):
+                            vq = math.nan
+        return self._emit(t, d, dc, pair, code, vq, u, bool(saturated))
 
-    def _emit(self, t, d, dc, pair, code) -> TickResult:
+    def _emit(self, t, d, dc, pair, code, vq=math.nan, u=(math.nan,) * 3,
+              saturated=False) -> TickResult:
         dt = 0.0
         if math.isfinite(t) and math.isfinite(self._t_prev) and t > self._t_prev:
             dt = t - self._t_prev
         if math.isfinite(t) and (not math.isfinite(self._t_prev) or t > self._t_prev):
             self._t_prev = t
-        dt1, dc1, code1, state1, k1 = self._tick_arrays
+        dt1, dc1, code1, vq1, sat1, u1, state1, k1, f1, df1 = self._tick_arrays
         dt1[0] = dt
         dc1[0] = dc if code == 0 else math.nan
         code1[0] = code
-        _policy_run(self._pv, dt1, dc1, code1, self._carry, state1, k1)
+        vq1[0] = vq
+        sat1[0] = 1 if saturated else 0
+        u1[0] = u
+        _policy_kernel(self._pv, dt1, dc1, code1, vq1, sat1, u1, self._carry, state1, k1, f1,
+                       df1)
         kk = float(k1[0])
-        return TickResult(t, d, dc, pair, STATES[state1[0]], kk, kk, FAULTS[code])
+        fx, fy, fz = float(f1[0, 0]), float(f1[0, 1]), float(f1[0, 2])
+        return TickResult(t, d, dc, pair, STATES[state1[0]], kk, kk, FAULTS[code],
+                          float(df1[0]), (fx, fy, fz), (-fx, -fy, -fz))
 
     # -- a whole recording ---------------------------------------------------------------
-    def run(self, t, q_left, q_right) -> MonitorTrace:
+    def run(self, t, q_left, q_right, *, qdot_left=None, qdot_right=None,
+            saturated=None) -> MonitorTrace:
         """Judge a recording, tick by tick, as ``step`` would (continuing its state).
 
         Parameters
@@ -383,6 +730,9 @@ class CollisionMonitor:
         t : array_like, shape (n,), s
         q_left, q_right : array_like, shape (n, 7), rad
             Rows with NaN/inf or out-of-limit angles become faults; they do not raise.
+        qdot_left, qdot_right : array_like, shape (n, 7), rad/s, optional
+            Joint velocities (as in ``step``).
+        saturated : array_like of bool, shape (n,), optional
 
         Returns
         -------
@@ -397,6 +747,8 @@ class CollisionMonitor:
         for q, nm in ((ql, "q_left"), (qr, "q_right")):
             if q.shape != (n, 7):
                 raise ValueError(f"Expected `{nm}` to have shape ({n}, 7), got {q.shape}")
+        if (qdot_left is None) != (qdot_right is None):
+            raise ValueError("give both `qdot_left` and `qdot_right` or neither")
         _, outf, outi = self.system._evaluate(ql, qr, method="exact", m=1, n=1,
                                               check_limits=self.check_limits)
         status = outi[:, 2]
@@ -407,15 +759,30 @@ class CollisionMonitor:
         self._t_prev = float(_time_check(t, self._t_prev, bad_t, dt))
         fault = np.where(bad_t, _FAULT_CODE["time"], _STATUS_TO_FAULT[status])
         dc = np.where(fault == 0, outf[:, 1], np.nan)
-        state = np.empty(n, dtype=np.int64)
-        k = np.empty(n)
-        _policy_run(self._pv, dt, np.ascontiguousarray(dc), fault, self._carry, state, k)
         nonfinite = (status == K.STATUS_LEFT_NONFINITE) | (status == K.STATUS_RIGHT_NONFINITE)
         d = np.where(nonfinite, np.nan, outf[:, 0])
         dcv = np.where(nonfinite, np.nan, outf[:, 1])
         pair = np.where(nonfinite[:, None], -1, outi[:, :2])
         wl = np.where(nonfinite[:, None], np.nan, outf[:, 2:5])
         wr = np.where(nonfinite[:, None], np.nan, outf[:, 5:8])
+        vq = u = None
+        if self._needs_speed:
+            u = np.where((fault == 0)[:, None], _direction(wl, wr), np.nan)
+            if qdot_left is not None:
+                vl = np.asarray(qdot_left, dtype=np.float64)
+                vr = np.asarray(qdot_right, dtype=np.float64)
+                for v, nm in ((vl, "qdot_left"), (vr, "qdot_right")):
+                    if v.shape != (n, 7):
+                        raise ValueError(f"Expected `{nm}` to have shape ({n}, 7), got "
+                                         f"{v.shape}")
+                vq = closing_speed(self.system, ql, qr, vl, vr, pair, wl, wr)
+        sat = None
+        if saturated is not None:
+            sat = np.asarray(saturated).astype(np.int64)
+            if sat.shape != (n,):
+                raise ValueError(f"Expected `saturated` to have shape ({n},), got {sat.shape}")
+        state, k, f, df = _policy_run(self._pv, dt, dc, fault, self._carry, vq, sat, u)
         return MonitorTrace(t=t, distance=d, clearance=dcv, pair=pair, state=state,
                             stiffness_left=k, stiffness_right=k.copy(), fault=fault,
-                            left_point=wl, right_point=wr)
+                            left_point=wl, right_point=wr, threshold=df, force_left=f,
+                            force_right=-f)
