@@ -12,6 +12,7 @@ mujoco = pytest.importorskip("mujoco")
 from dualarm import DualArmSystem  # noqa: E402
 from dualarm.kinematics import Arm  # noqa: E402
 from dualarm.logs import read_log  # noqa: E402
+from dualarm.monitor import StiffnessPolicy  # noqa: E402
 from dualarm.sim.controller import (  # noqa: E402
     ImpedanceGains,
     _impedance,
@@ -20,6 +21,7 @@ from dualarm.sim.controller import (  # noqa: E402
 from dualarm.sim.model import build_mjcf, build_model, segment_bodies  # noqa: E402
 from dualarm.sim.motions import MOTIONS, get_motion  # noqa: E402
 from dualarm.sim.run import arm_geoms, simulate  # noqa: E402
+from dualarm.sim.tester import HandParams  # noqa: E402
 
 SYSTEM = DualArmSystem.paper()
 LIM = np.radians([170, 120, 170, 120, 170, 120, 175])
@@ -242,3 +244,72 @@ def test_sim_config_table():
         sim_options({"foo": 1})
     with pytest.raises(ValueError, match="hand_f_max must be a number"):
         sim_options({"hand_f_max": "lots"})
+
+
+# --------------------------------------------------------------------------- policies and the
+# reacting tester in the simulation
+def test_policy_names_of_the_cli_are_the_monitors():
+    from dualarm.monitor import POLICIES
+    from dualarm.sim.cli import POLICY_NAMES
+
+    assert POLICY_NAMES == POLICIES
+
+
+def test_person_backs_off_when_the_arm_stiffens():
+    """A 150 N person pushing motion III: the paper's switch stiffens the arms, the hands
+    feel it and back off well below their limit (the seed's tester at t = 6 s)."""
+    mo = get_motion("III").variant(scale=3.0)
+    hand = HandParams.person(150.0)
+    res = simulate(SYSTEM, mo, "paper", duration=7.5, progress=False, hand=hand)
+    s = res.summary()
+    assert s["reactions"] >= 2  # both hands
+    assert s["force_left_max"] < 150.0 and not res.contact
+    # the same push without the reaction goes to the cap
+    res2 = simulate(SYSTEM, mo, "paper", duration=7.5, progress=False,
+                    hand=hand.with_(react=False))
+    assert res2.summary()["force_left_max"] == pytest.approx(150.0)
+    assert res2.reactions == 0
+
+
+def test_fast_approach_variant():
+    mo = get_motion("II").variant(approach_time=0.6, scale=2.0, cycles=2)
+    assert mo.waypoints[2][0] == pytest.approx(1.1)
+    assert mo.duration == pytest.approx(2 * (0.5 + 0.6 + 1.5 + 5.0 + 1.0))
+    np.testing.assert_allclose(mo.waypoints[2][1], 2 * np.asarray(MOTIONS["II"].waypoints[2][1]))
+    with pytest.raises(ValueError, match="`approach_time` > 0"):
+        get_motion("I").variant(approach_time=0.0)
+
+
+def test_repulsion_is_applied_and_keeps_the_arms_farther_apart():
+    hand = HandParams(f_max=60.0)
+    paper = simulate(SYSTEM, "III", "paper", duration=6.0, progress=False, hand=hand)
+    rep = simulate(SYSTEM, "III", "repulsion", duration=6.0, progress=False, hand=hand)
+    assert np.linalg.norm(rep.repulsion_left, axis=1).max() > 10.0
+    assert not paper.repulsion_left.any()
+    np.testing.assert_array_equal(rep.repulsion_right, -rep.repulsion_left)
+    assert rep.summary()["dc_min"] > paper.summary()["dc_min"] + 0.01
+    # the commanded force is in the log's extra columns
+    np.testing.assert_allclose(rep.log.extra["repulsion_left_x"].astype(float),
+                               rep.repulsion_left[:, 0], atol=1e-3)
+    np.testing.assert_allclose(paper.log.extra["threshold"].astype(float), SYSTEM.threshold)
+
+
+def test_protective_stop_holds_the_arms():
+    pol = StiffnessPolicy("stop", stop_distance=0.3, hold_time=0.8)
+    res = simulate(SYSTEM, "III", pol, duration=4.0, progress=False,
+                   hand=HandParams.person(32.0))
+    st_ = np.asarray(res.log.state)
+    stop = np.flatnonzero(st_ == "stop")
+    assert stop.size >= 800  # at least hold_time
+    first = stop[0]
+    # braking is over within 0.2 s; from then on the held arms do not approach (the 32 N
+    # push bends the joint-space hold by < 3 mm) and the joints all but stand still
+    seg = slice(first + 200, stop[-1])
+    assert res.log.dc[seg].min() > res.log.dc[first + 200] - 3e-3
+    dq = np.abs(np.diff(res.log.q_left[seg], axis=0)).max()
+    assert dq < 1e-4  # rad per 1 ms tick (0.1 rad/s)
+    # without the stop (paper policy) the same push goes on closing below that
+    paper = simulate(SYSTEM, "III", "paper", duration=4.0, progress=False,
+                     hand=HandParams.person(32.0))
+    assert paper.log.dc.min() < res.log.dc[seg].min() - 0.02
+    assert not res.contact

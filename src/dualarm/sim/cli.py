@@ -10,7 +10,12 @@ import math
 import sys
 from pathlib import Path
 
-__all__ = ["SIM_KEYS", "format_summary", "register", "sim_options"]
+__all__ = ["POLICY_NAMES", "SIM_KEYS", "format_summary", "register", "sim_options"]
+
+#: The monitor's policies (dualarm.monitor.POLICIES; a test keeps them equal), repeated
+#: here so that building the CLI parser does not import numba.
+POLICY_NAMES: tuple[str, ...] = ("paper", "hysteresis", "smooth", "speed-aware", "repulsion",
+                                 "stop", "combined")
 
 #: Keys of a config file's ``[sim]`` table (SI units) and where they go.
 SIM_KEYS = {
@@ -37,8 +42,8 @@ def register(subparsers) -> None:
                     "DIR/motion_<M>.csv and the figures, and prints a summary.")
     p.add_argument("--motion", default="all", type=str.upper,
                    choices=("I", "II", "III", "ALL"), help="which motion (default all)")
-    p.add_argument("--policy", default=None, choices=("paper", "hysteresis", "smooth"),
-                   help="stiffness policy (default: [monitor] of --config, else paper)")
+    p.add_argument("--policy", default=None, choices=POLICY_NAMES,
+                   help="monitor policy (default: [monitor] of --config, else paper)")
     p.add_argument("--no-monitor", action="store_true",
                    help="keep K = 100 N/m whatever the monitor says (it is still logged)")
     p.add_argument("--config", metavar="FILE",

@@ -32,6 +32,13 @@ The set point ``x_d`` (``setpoint`` option):
     ``x_d`` stays at the initial end-effector position whatever K does: a switch from 100 to
     3000 N/m at a displacement dx makes the force jump by 2900 dx in one tick (what the
     ``smooth`` monitor policy is designed against).
+
+The monitor's repulsion force F_r (policies "repulsion", "combined") is added as
+``J_w^T F_r`` with J_w the position Jacobian of the witness point on its link
+(:meth:`CartesianImpedance.repulsion_torque`), before the torques are clipped. A protective
+stop replaces the impedance law by :meth:`CartesianImpedance.hold`: a joint-space PD on a
+braking reference whose velocity goes to zero at ``brake_decel``, gravity compensated and
+clipped to the torque limits (so a push beyond what the motors can hold still moves the arm).
 """
 
 from __future__ import annotations
@@ -207,6 +214,11 @@ class ImpedanceGains:
     setpoint : "continuous" or "fixed"
     lambda_min, lambda_max : float, kg
         Clip range of the task-space inertia eigenvalues used for D.
+    brake_decel : float, rad/s^2
+        Joint deceleration of the protective stop's braking reference (:meth:`hold`); an
+        assumption (5 rad/s^2), not a KUKA figure.
+    hold_stiffness, hold_damping : float, N m/rad and N m s/rad
+        Joint PD gains that track the braking reference and then hold.
     """
 
     zeta: float = 0.7
@@ -216,13 +228,16 @@ class ImpedanceGains:
     setpoint: str = "continuous"
     lambda_min: float = 0.2
     lambda_max: float = 50.0
+    brake_decel: float = 5.0
+    hold_stiffness: float = 1500.0
+    hold_damping: float = 80.0
 
     def __post_init__(self) -> None:
         if self.setpoint not in SETPOINT_MODES:
             raise ValueError(f"Expected `setpoint` to be one of {SETPOINT_MODES}, got "
                              f"{self.setpoint!r}")
         for name in ("zeta", "null_damping", "null_stiffness", "tau_home", "lambda_min",
-                     "lambda_max"):
+                     "lambda_max", "brake_decel", "hold_stiffness", "hold_damping"):
             v = getattr(self, name)
             if not math.isfinite(v) or v < 0:
                 raise ValueError(f"Expected `{name}` to be finite and >= 0, got {v!r}")
@@ -257,6 +272,7 @@ class CartesianImpedance:
         self.act = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR,
                                                f"{side}_m{i}") for i in range(1, 8)])
         self.site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, f"{side}_E")
+        self.ee_body = int(model.site_bodyid[self.site])
         if not (np.all(np.diff(self.dof) == 1) and np.all(np.diff(self.qadr) == 1)):
             raise ValueError(f"the {side} arm's joints must be consecutive in the model")
         self._ds = slice(int(self.dof[0]), int(self.dof[0]) + 7)
@@ -270,6 +286,10 @@ class CartesianImpedance:
         self.k = math.nan
         self.k_min = math.inf
         self.force = np.zeros(3)  # last commanded impedance force F, N
+        self.saturated = False  # a joint torque was clipped in the last tick
+        self._jacw = np.zeros((3, model.nv))
+        self._hold_q = None
+        self._hold_qd = None
         self._gv = np.array([self.gains.zeta, self.gains.null_damping,
                              self.gains.null_stiffness, self.gains.lambda_min,
                              self.gains.lambda_max])
@@ -286,11 +306,48 @@ class CartesianImpedance:
         """End-effector position x, shape (3,), m (O_base)."""
         return data.site_xpos[self.site]
 
-    def torque(self, data, stiffness: float, dt: float) -> np.ndarray:
+    def repulsion_torque(self, data, force, point, body: int) -> np.ndarray:
+        """Joint torques (7,), N m, that exert ``force`` (3,) N at ``point`` (3,) m (O_base)
+        fixed in MuJoCo body ``body``: J_p(point)^T F (the repulsion of the monitor)."""
+        self._mj.mj_jac(self.model, data, self._jacw, None,
+                        np.ascontiguousarray(point, dtype=np.float64), int(body))
+        return self._jacw[:, self._ds].T @ np.asarray(force, dtype=np.float64)
+
+    def hold(self, data, dt: float) -> np.ndarray:
+        """Protective stop: joint velocities to zero at ``gains.brake_decel`` rad/s^2, then
+        hold (joint PD on a braking reference, gravity compensated, clipped to the torque
+        limits). Returns the torques (7,), N m; also sets data.ctrl. The first call after
+        :meth:`torque` starts the braking from the current joint velocities."""
+        g = self.gains
+        q = data.qpos[self._qs]
+        qd = data.qvel[self._ds]
+        if self._hold_q is None:
+            self._hold_q = q.copy()
+            self._hold_qd = qd.copy()
+        v = self._hold_qd
+        nv = float(np.max(np.abs(v)))
+        dv = g.brake_decel * dt
+        if nv > dv:
+            v -= v * (dv / nv)  # all joints reach zero together
+        else:
+            v[:] = 0.0
+        self._hold_q += v * dt
+        tau = (data.qfrc_bias[self._ds] + g.hold_stiffness * (self._hold_q - q)
+               + g.hold_damping * (v - qd))
+        tau = np.clip(tau, -self.tau_max, self.tau_max)
+        self.saturated = bool(np.any(np.abs(tau) >= self.tau_max * (1 - 1e-9)))
+        self.force[:] = 0.0
+        data.ctrl[self.act] = tau
+        return tau
+
+    def torque(self, data, stiffness: float, dt: float, tau_extra=None) -> np.ndarray:
         """Joint torques (7,), N m, for the commanded stiffness (N/m); also sets data.ctrl.
 
-        Needs ``mj_forward`` (or the previous ``mj_step``) to have updated ``data``.
+        ``tau_extra`` (7,) N m (e.g. :meth:`repulsion_torque`) is added before the torques
+        are clipped to the limits. Needs ``mj_forward`` (or the previous ``mj_step``) to
+        have updated ``data``. Sets ``saturated`` (a joint torque at its limit).
         """
+        self._hold_q = None
         mj = self._mj
         g = self.gains
         K = float(stiffness)
@@ -307,9 +364,13 @@ class CartesianImpedance:
         mj.mj_fullM(self.model, data, self._M)
         tau = np.empty(7)
         ds = self._ds
+        bias = data.qfrc_bias[ds]
+        if tau_extra is not None:
+            bias = bias + np.asarray(tau_extra, dtype=np.float64)
         _impedance(np.ascontiguousarray(self._jacp[:, ds]),
                    np.ascontiguousarray(self._M[ds, ds]), data.qvel[ds],
-                   data.qpos[self._qs], self.q0, x, self.x_d, K, data.qfrc_bias[ds],
+                   data.qpos[self._qs], self.q0, x, self.x_d, K, bias,
                    self.tau_max, self._gv, self.force, tau)
+        self.saturated = bool(np.any(np.abs(tau) >= self.tau_max * (1 - 1e-9)))
         data.ctrl[self.act] = tau
         return tau

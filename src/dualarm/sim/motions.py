@@ -116,6 +116,41 @@ class Motion:
         return out[0], out[1], out[2], out[3]
 
 
+    def variant(self, *, approach_time: float | None = None, scale: float = 1.0,
+                cycles: int = 1, name: str | None = None) -> Motion:
+        """This motion with another approach time, scaled hand offsets, repeated cycles.
+
+        approach_time : s, the duration of the push (waypoint 1 -> 2; nominal 5.5 s);
+        scale : the hand offsets times this (an anchor farther away: a harder push, up to
+        the hand's f_max); cycles : the whole waypoint list this many times in a row.
+        """
+        if not (scale > 0 and math.isfinite(scale)):
+            raise ValueError(f"Expected `scale` > 0, got {scale!r}")
+        if not (isinstance(cycles, int) and cycles >= 1):
+            raise ValueError(f"Expected `cycles` to be an int >= 1, got {cycles!r}")
+        wp = list(self.waypoints)
+        durs = [b[0] - a[0] for a, b in itertools.pairwise(wp)]
+        if approach_time is not None:
+            if not (approach_time > 0 and math.isfinite(approach_time)):
+                raise ValueError(f"Expected `approach_time` > 0 s, got {approach_time!r}")
+            durs[1] = float(approach_time)
+        out = [(0.0, _scale(wp[0][1], scale), _scale(wp[0][2], scale))]
+        t = 0.0
+        for _c in range(cycles):
+            for k, h in enumerate(durs):
+                t += h
+                out.append((t, _scale(wp[k + 1][1], scale), _scale(wp[k + 1][2], scale)))
+        m = Motion(name=name or self.name, situation=self.situation,
+                   intended_pairs=self.intended_pairs, q_left_deg=self.q_left_deg,
+                   q_right_deg=self.q_right_deg, waypoints=tuple(out))
+        _check_motion(m)
+        return m
+
+
+def _scale(v, k: float) -> tuple[float, float, float]:
+    return (float(v[0]) * k, float(v[1]) * k, float(v[2]) * k)
+
+
 def _mirror(v: tuple[float, float, float]) -> tuple[float, float, float]:
     return (-v[0], v[1], v[2])
 

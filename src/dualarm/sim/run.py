@@ -3,13 +3,22 @@
 Each 1 ms tick (``mj_step1`` / controls / ``mj_step2``, so every quantity is for the state
 at time t):
 
-1. the monitor judges the joint angles (``CollisionMonitor.step``): dc, pair, state, K;
-2. the stiffness applied to both arms is the commanded one (``monitor=True``) or the
-   policy's ``k_safe`` = 100 N/m (``monitor=False``: the monitor is still computed and
-   logged, but not applied, so the log shows what it would have done);
-3. each tester hand adds its spring-damper force at its end effector; each impedance
-   controller sets its joint torques;
+1. the monitor judges the joint angles and velocities (``CollisionMonitor.step`` with
+   ``qdot_left``, ``qdot_right`` and ``saturated`` = a joint torque of either arm was at
+   its limit in the previous tick): dc, pair, state, K, threshold, repulsion force;
+2. the commands are applied (``monitor=True``): the stiffness, the repulsion force
+   (``J^T F`` at the end effectors by default, or at the witness points, added to the
+   impedance torques), and in state ``"stop"`` the protective stop hold
+   (:meth:`CartesianImpedance.hold`) instead of the impedance law; with
+   ``monitor=False`` both arms keep ``k_safe`` = 100 N/m and nothing else (the monitor is
+   still computed and logged, so the log shows what it would have done);
+3. each tester hand adds its spring-damper force at its end effector; each controller
+   sets its joint torques;
 4. MuJoCo contacts between a left and a right geom are counted.
+
+The log gets the extra columns ``threshold`` (m, df in effect) and ``repulsion_left_x``,
+``_y``, ``_z``, ``repulsion_right_x``, ``_y``, ``_z`` (N, O_base), the commanded repulsion
+force (what was applied only with ``monitor=True``).
 """
 
 from __future__ import annotations
@@ -25,12 +34,12 @@ import numpy as np
 from dualarm.logs import Log, pair_code, write_log
 from dualarm.monitor import CollisionMonitor, StiffnessPolicy
 from dualarm.sim.controller import CartesianImpedance, ImpedanceGains
-from dualarm.sim.model import ModelSpec, build_model
+from dualarm.sim.model import ModelSpec, build_model, segment_bodies
 from dualarm.sim.motions import Motion, get_motion
 from dualarm.sim.tester import HandParams, TesterHand
 from dualarm.system import DualArmSystem
 
-__all__ = ["SimResult", "arm_geoms", "simulate"]
+__all__ = ["EXTRA_COLUMNS", "SimResult", "arm_geoms", "simulate"]
 
 
 def arm_geoms(model) -> tuple[np.ndarray, np.ndarray]:
@@ -65,6 +74,10 @@ class SimResult:
         Pair codes (e.g. "DE-D'E'") of the geoms that touched.
     max_penetration : float, m
         Deepest left-right contact (0 when none).
+    reactions : int
+        Times a reacting tester hand backed off (both hands).
+    threshold, repulsion_left, repulsion_right : ndarray, (n,) m and (n, 3) N
+        The monitor's threshold and commanded repulsion per tick.
     wall_time : float, s
     path : Path or None
         The CSV written, if any.
@@ -78,6 +91,10 @@ class SimResult:
     first_contact: float = math.nan
     contact_pairs: set = field(default_factory=set)
     max_penetration: float = 0.0
+    reactions: int = 0
+    threshold: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    repulsion_left: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    repulsion_right: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     wall_time: float = 0.0
     path: Path | None = None
 
@@ -118,6 +135,14 @@ class SimResult:
             "contact_ticks": self.contact_ticks,
             "first_contact": self.first_contact,
             "contact_pairs": ",".join(sorted(self.contact_pairs)),
+            "stop_time": float(np.count_nonzero(st == "stop") * (log.t[1] - log.t[0])
+                               if len(log) > 1 else 0.0),
+            "threshold_max": (float(np.nanmax(self.threshold)) if self.threshold.size
+                              else math.nan),
+            "repulsion_max": (float(np.max(np.linalg.norm(self.repulsion_left, axis=1)))
+                              if self.repulsion_left.size else 0.0),
+            "reactions": self.reactions,
+            "max_penetration": self.max_penetration,
         }
 
 
@@ -155,11 +180,31 @@ class _Progress:
             sys.stderr.flush()
 
 
+#: Extra log columns of a simulation (name, unit), after the dualarm.logs schema.
+EXTRA_COLUMNS: tuple[tuple[str, str], ...] = (
+    ("threshold", "m"), ("repulsion_left_x", "N"), ("repulsion_left_y", "N"),
+    ("repulsion_left_z", "N"), ("repulsion_right_x", "N"), ("repulsion_right_y", "N"),
+    ("repulsion_right_z", "N"))
+
+
+def _extra_columns(thr: np.ndarray, rep: np.ndarray) -> dict:
+    """The EXTRA_COLUMNS as text arrays (0.1 mm and 1 mN, empty for NaN)."""
+    def fmt(v, f):
+        return np.array(["" if not math.isfinite(x) else format(x, f) for x in v],
+                        dtype=object)
+
+    out = {"threshold": fmt(thr, ".6f")}
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        for a, ax in enumerate("xyz"):
+            out[f"repulsion_{side}_{ax}"] = fmt(sign * rep[:, a] + 0.0, ".3f")
+    return out
+
+
 def simulate(system: DualArmSystem, motion: str | Motion, policy: str | StiffnessPolicy =
              "paper", *, monitor: bool = True, duration: float | None = None,
              progress: bool = True, log_path: str | Path | None = None,
              hand: HandParams | None = None, gains: ImpedanceGains | None = None,
-             spec: ModelSpec | None = None) -> SimResult:
+             spec: ModelSpec | None = None, repulsion_at: str = "ee") -> SimResult:
     """Simulate one motion of the seed paper's test.
 
     Parameters
@@ -167,10 +212,10 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
     system : DualArmSystem
         Arms, mounting, radii (capsules), threshold df and pairs of the monitor.
     motion : "I", "II", "III" or Motion
-    policy : "paper", "hysteresis", "smooth" or StiffnessPolicy
-        The monitor's stiffness policy.
+    policy : a name in dualarm.monitor.POLICIES or StiffnessPolicy
+        The monitor's policy.
     monitor : bool
-        Apply the commanded stiffness (True) or keep k_safe and only log the monitor.
+        Apply the monitor's commands (True) or keep k_safe and only log the monitor.
     duration : float, s, optional
         Simulated time (default: the motion's length). Shorter cuts the motion off.
     progress : bool
@@ -180,6 +225,13 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
     hand, gains, spec : optional
         Tester hand, impedance controller and model parameters (defaults documented in
         dualarm.sim.tester, .controller and .model).
+    repulsion_at : "ee" or "witness"
+        Where the repulsion force is applied: at each end effector (default), through the
+        impedance controller's own position Jacobian, or at the witness points. Measured
+        (motion II, 150 N reacting tester, repulsion policy): at the witness points the
+        force on the forearm is absorbed by the position task's 4-D null space, the wrist
+        is driven to its joint limit and the arms touch; at the end effector they stay
+        0.25 m apart.
 
     Returns
     -------
@@ -189,6 +241,9 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
     """
     import mujoco
 
+    if repulsion_at not in ("ee", "witness"):
+        raise ValueError(f"Expected `repulsion_at` to be 'ee' or 'witness', got "
+                         f"{repulsion_at!r}")
     mo = get_motion(motion)
     pol = policy if isinstance(policy, StiffnessPolicy) else StiffnessPolicy(kind=policy)
     if duration is None:
@@ -230,10 +285,20 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
     kl = np.empty(n)
     kr = np.empty(n)
     fault = np.empty(n, dtype=object)
+    thr = np.empty(n)
+    rep = np.zeros((n, 3))
     res = SimResult(motion=mo.name, log=Log.empty(0), monitor_applied=bool(monitor),
                     policy=pol.kind)
     bar = _Progress(f"motion {mo.name:>3}{'' if monitor else ' (no monitor)'}", duration,
                     progress)
+    seg_body = []
+    for side, arm in (("left", system.left), ("right", system.right)):
+        ids = []
+        for m in segment_bodies(arm):
+            bname = f"{side}_base" if m == 0 else f"{side}_link{m}"
+            ids.append(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, bname))
+        seg_body.append(ids)
+    saturated = False
     t_wall = time.perf_counter()
     try:
         for k in range(n):
@@ -241,16 +306,42 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
             mujoco.mj_step1(model, data)
             ql[k] = data.qpos[ctl[0].qadr]
             qr[k] = data.qpos[ctl[1].qadr]
-            tick = mon.step(t, ql[k], qr[k])
+            tick = mon.step(t, ql[k], qr[k], qdot_left=data.qvel[ctl[0].dof],
+                            qdot_right=data.qvel[ctl[1].dof], saturated=saturated)
             if monitor:
                 K = (tick.stiffness_left, tick.stiffness_right)
             else:
                 K = (pol.k_safe, pol.k_safe)
             data.qfrc_applied[:] = 0.0
-            fl[k] = hands[0].apply(data, anchor_l[k], vel_l[k])
-            fr[k] = hands[1].apply(data, anchor_r[k], vel_r[k])
-            ctl[0].torque(data, K[0], dt)
-            ctl[1].torque(data, K[1], dt)
+            fl[k] = hands[0].apply(data, anchor_l[k], vel_l[k], home=x0[0], t=t)
+            fr[k] = hands[1].apply(data, anchor_r[k], vel_r[k], home=x0[1], t=t)
+            f_rep = tick.force_left
+            rep[k] = f_rep
+            thr[k] = tick.threshold
+            if monitor and tick.state == "stop":
+                ctl[0].hold(data, dt)
+                ctl[1].hold(data, dt)
+            else:
+                extra = [None, None]
+                if monitor and (f_rep[0] or f_rep[1] or f_rep[2]):
+                    w = i = j = None
+                    if repulsion_at == "witness":
+                        w = system.min_distance(ql[k], qr[k], check_limits=False)
+                        i, j = (int(v) for v in w.pair)
+                    F = np.asarray(f_rep)
+                    if repulsion_at == "witness":
+                        extra[0] = ctl[0].repulsion_torque(data, F, w.left_point,
+                                                           seg_body[0][i])
+                        extra[1] = ctl[1].repulsion_torque(data, -F, w.right_point,
+                                                           seg_body[1][j])
+                    else:
+                        extra[0] = ctl[0].repulsion_torque(data, F, ctl[0].position(data),
+                                                           ctl[0].ee_body)
+                        extra[1] = ctl[1].repulsion_torque(data, -F, ctl[1].position(data),
+                                                           ctl[1].ee_body)
+                ctl[0].torque(data, K[0], dt, extra[0])
+                ctl[1].torque(data, K[1], dt, extra[1])
+            saturated = ctl[0].saturated or ctl[1].saturated
             d[k], dc[k] = tick.distance, tick.clearance
             pair[k] = tick.pair
             state[k] = tick.state
@@ -279,10 +370,15 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
         bar.update(duration)
     finally:
         bar.close()
+    res.threshold = thr
+    res.repulsion_left = rep
+    res.repulsion_right = -rep
+    res.reactions = len(hands[0].reactions) + len(hands[1].reactions)
     key_l, key_r = system.key_points(ql, qr, check_limits=False)
     log = Log(t=T, q_left=ql, q_right=qr, key_left=key_l[:, 1:], key_right=key_r[:, 1:],
               force_left=fl, force_right=fr, d=d, dc=dc, pair=pair, state=state,
-              stiffness_left=kl, stiffness_right=kr, fault=fault)
+              stiffness_left=kl, stiffness_right=kr, fault=fault,
+              extra=_extra_columns(thr, rep))
     res.log = log
     res.wall_time = time.perf_counter() - t_wall
     if log_path is not None:
