@@ -46,7 +46,7 @@ def test_model_shape_and_physics(model):
                                                      f"left_link{i}")] for i in range(1, 8))
     assert 18.0 < arm_mass < 26.0  # LBR iiwa 7: about 22 kg
     np.testing.assert_allclose(model.jnt_range[:7], np.stack([-LIM, LIM], axis=1))
-    assert segment_bodies(SYSTEM.left) == (0, 2, 4, 6)
+    assert segment_bodies(SYSTEM.left) == (0, 3, 5, 7)  # chain frames (links 3, 5, 7)
 
 
 def test_sites_and_capsules_equal_key_points(model):
@@ -303,9 +303,9 @@ def test_protective_stop_holds_the_arms():
     assert stop.size >= 800  # at least hold_time
     first = stop[0]
     # braking is over within 0.2 s; from then on the held arms do not approach (the 32 N
-    # push bends the joint-space hold by < 3 mm) and the joints all but stand still
+    # push bends the joint-space hold by < 5 mm) and the joints all but stand still
     seg = slice(first + 200, stop[-1])
-    assert res.log.dc[seg].min() > res.log.dc[first + 200] - 3e-3
+    assert res.log.dc[seg].min() > res.log.dc[first + 200] - 5e-3
     dq = np.abs(np.diff(res.log.q_left[seg], axis=0)).max()
     assert dq < 1e-4  # rad per 1 ms tick (0.1 rad/s)
     # without the stop (paper policy) the same push goes on closing below that

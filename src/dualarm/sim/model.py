@@ -1,33 +1,44 @@
 """A MuJoCo model (MJCF) of both arms, generated from a :class:`~dualarm.DualArmSystem`.
 
-Layout per arm (``p`` = ``"left"`` or ``"right"``)::
+Layout per arm (``p`` = ``"left"`` or ``"right"``), from the arm's chain
+(:class:`dualarm.kinematics.Arm`: ``origins``, ``axes``, ``offsets``, ``tool``)::
 
     worldbody
-      body  {p}_base      fixed, pose = system.base_{p} (O_base -> arm base, frame 0)
-        geom {p}_AB       capsule A..B (rigid on the base)
-        body {p}_link1    frame 1 of the DH chain, hinge {p}_j1 about z_0
-          body {p}_link2  frame 2, hinge {p}_j2 about z_1, site {p}_B, geom {p}_BC
+      body  {p}_base      fixed, pose = system.base_{p} (O_base -> arm base, chain frame 0)
+        body {p}_link1    chain frame 1: origins[0] @ M(axes[0], offsets[0]) at q = 0,
+                          joint {p}_j1 (hinge, or slide for a prismatic joint) about axes[0]
+          body {p}_link2  chain frame 2 ...
             ...
-              body {p}_link7   frame 7, site {p}_E at the tool transform
+              body {p}_link<n>   chain frame n; the end effector (frame n + 1 =
+                                 origins[n] @ tool) is fixed in it
       body  {p}_hand      mocap body: the tester's hand (visual only, no contact)
 
-Each body's frame *is* the DH frame (body i = frame i), so key point sites sit at body
-origins (B = frame 2, C = frame 4, D = frame 6) and E at ``frame 7 * tool``. A hinge of
-body i rotates about z_{i-1} through the origin of frame i-1, both expressed in frame i at
-q = 0: with ``A_i(q) = Rz(q) A_i(0)`` that is exactly the standard DH joint.
+Body i *is* chain frame i, so ``frame i+1 = frame i @ origins[i] @ M(axes[i], q_i +
+offsets[i])`` is exactly MuJoCo's body-plus-joint transform. Key point sites ``{p}_A`` ..
+``{p}_E`` sit at ``key_offsets`` in the bodies of ``key_frames`` (frame n + 1: in body n).
 
-Each key segment is a capsule of radius ``system.radii[arm, seg]`` placed in the first body
-(counting from the segment's start point) in which both of its end points are fixed; for the
-LBR iiwa (all a = 0) that is BC in link 2, CD in link 4, DE in link 6, AB on the base. A DH
-table for which some segment is not rigid in any body raises ``ValueError``.
+Contact geometry (``geometry``):
+
+``"capsules"``
+    Each key segment is a capsule of radius ``system.radii[arm, seg]`` placed in the first
+    body (counting from the segment's start point's frame) in which both of its end points
+    are fixed; for the LBR iiwa DH table that is AB on the base, BC in link 3, CD in link 5,
+    DE in link 7. An arm for which some segment is not rigid in any body raises
+    ``ValueError``.
+``"meshes"``
+    Every collision mesh of ``Arm.links`` (URDF arms) is a MuJoCo mesh geom in the body of
+    its link; the capsules stay as visual geoms (no contact). MuJoCo collides the *convex
+    hull* of a mesh; the hull contains the mesh, so a hull contact is conservative: "the
+    arms touch" may be reported a little early (by at most the hull's bulge over the mesh's
+    concave parts), never late.
 
 Contacts: left geoms have ``contype=1, conaffinity=2``, right geoms ``contype=2,
 conaffinity=1``, so MuJoCo generates left-right contacts only (no self contacts within an
 arm). The hands have ``contype=conaffinity=0``.
 
 Masses (kg) per link follow the LBR iiwa 7 R800 (about 22 kg in total, ``LINK_MASSES``);
-each link's centre of mass is midway between its frame origin and the next one's, with the
-inertia of a solid cylinder (radius 0.06 m, length 0.2 m). Joint damping 0.5 N m s/rad,
+each link's centre of mass is midway between its joint (body origin) and the next joint, with
+the inertia of a solid cylinder (radius 0.06 m, length 0.2 m). Joint damping 0.5 N m s/rad,
 armature 0.1 kg m^2 (rotor inertia reflected through the gear), torque limits of the
 LBR iiwa 7 (``TORQUE_LIMITS``). Timestep 1 ms (the 1 kHz control rate), gravity on.
 """
@@ -38,11 +49,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dualarm.kinematics import KEY_FRAMES, SEGMENTS, dh_transforms
+from dualarm.kinematics import SEGMENTS
 from dualarm.system import DualArmSystem
 
 __all__ = [
     "ARMS",
+    "GEOMETRIES",
     "LINK_MASSES",
     "TORQUE_LIMITS",
     "ModelSpec",
@@ -52,6 +64,8 @@ __all__ = [
 ]
 
 ARMS: tuple[str, ...] = ("left", "right")
+#: Contact geometry of the model: key-segment capsules or the links' collision meshes.
+GEOMETRIES: tuple[str, ...] = ("capsules", "meshes")
 #: kg, links 1..7 of the LBR iiwa 7 R800 (iiwa_stack description; base 3.4 kg not moving).
 LINK_MASSES: tuple[float, ...] = (3.4525, 3.4821, 4.05623, 3.4822, 2.1633, 2.3466, 3.129)
 #: N m, joints 1..7 of the LBR iiwa 7 R800 (KUKA data sheet).
@@ -100,44 +114,102 @@ def _quat(R: np.ndarray) -> np.ndarray:
 
 
 def _arm_frames(arm, q) -> np.ndarray:
-    """Frames 0..7 and the tool frame (index 8) for q (7,), shape (9, 4, 4)."""
-    F = arm.frames(q, check_limits=False)
-    return np.concatenate([F, (F[-1] @ arm.tool)[None]], axis=0)
+    """Chain frames 0..n+1 of ``arm`` (``Arm.frames``) for q (n,), shape (n + 2, 4, 4)."""
+    return arm.frames(q, check_limits=False)
+
+
+def _body_of_frame(arm, k: int) -> tuple[int, np.ndarray]:
+    """The MuJoCo body (chain frame index 0..n) holding chain frame k, and frame k in it."""
+    n = arm.n_joints
+    if k <= n:
+        return k, np.eye(4)
+    return n, np.asarray(arm.origins[n]) @ np.asarray(arm.tool)
+
+
+def _key_local(arm) -> list[tuple[int, np.ndarray]]:
+    """(body, position (3,) m in that body) of each key point A..E."""
+    out = []
+    for k, off in zip(arm.key_frames, arm.key_offsets, strict=True):
+        body, T = _body_of_frame(arm, int(k))
+        out.append((body, (T @ np.r_[off, 1.0])[:3]))
+    return out
 
 
 def segment_bodies(arm) -> tuple[int, ...]:
-    """For each key segment AB, BC, CD, DE: the body (DH frame index) it is rigid in.
+    """For each key segment AB, BC, CD, DE: the body (chain frame index) it is rigid in.
 
-    The first frame m, from the segment's start point's frame on, in which both end points
-    have constant coordinates (checked over random joint angles). Raises ValueError if none.
+    The first chain frame m, from the segment's start point's frame on, in which both end
+    points have constant coordinates (checked over random joint values). Raises ValueError
+    if none.
     """
     rng = np.random.default_rng(0)
-    qs = rng.uniform(-np.pi, np.pi, size=(6, 7))
-    frames = np.stack([_arm_frames(arm, q) for q in qs])  # (6, 9, 4, 4)
-    key_idx = (*KEY_FRAMES[:-1], 8)  # the tool frame holds E
+    lo = np.where(np.isfinite(arm.lower), arm.lower, -np.pi)
+    hi = np.where(np.isfinite(arm.upper), arm.upper, np.pi)
+    qs = rng.uniform(lo, hi, size=(6, arm.n_joints))
+    frames = np.stack([_arm_frames(arm, q) for q in qs])  # (6, n + 2, 4, 4)
+    kp = np.stack([arm.key_points(q, check_limits=False) for q in qs])  # (6, 5, 3)
+    kb = [b for b, _ in _key_local(arm)]
     out = []
     for s, name in enumerate(SEGMENTS):
-        i0, i1 = KEY_FRAMES[s], KEY_FRAMES[s + 1]
         found = None
-        for m in range(i0, i1 + 1):
+        for m in range(min(kb[s], kb[s + 1]), max(kb[s], kb[s + 1]) + 1):
             loc = []
-            for k in (key_idx[s], key_idx[s + 1]):
-                p = np.linalg.solve(frames[:, m], frames[:, k][..., :, 3:4])[..., :3, 0]
-                loc.append(p)
+            for k in (s, s + 1):
+                ph = np.concatenate([kp[:, k], np.ones((6, 1))], axis=1)[..., None]
+                loc.append(np.linalg.solve(frames[:, m], ph)[..., :3, 0])
             if all(np.ptp(p, axis=0).max() < 1e-12 for p in loc):
                 found = m
                 break
         if found is None:
             raise ValueError(f"key segment {name} of the {arm.name} arm is not rigid in any "
-                             "single link for this DH table; the MuJoCo model needs it to be")
+                             "single link for this arm; the MuJoCo model needs it to be")
         out.append(found)
     return tuple(out)
 
 
-def build_mjcf(system: DualArmSystem, spec: ModelSpec | None = None) -> str:
-    """MJCF text of both arms of ``system`` (see the module docstring for the layout)."""
+def _mesh_assets(arm, side: str) -> tuple[list[str], dict[int, list[str]]]:
+    """MJCF mesh assets of ``arm.links`` and, per body, the mesh geoms' (name, pose) lines.
+
+    Each collision mesh becomes one MuJoCo mesh (MuJoCo collides its convex hull, which
+    contains the mesh: a hull contact is conservative).
+    """
+    assets: list[str] = []
+    geoms: dict[int, list[tuple[str, np.ndarray]]] = {}
+    for li, link in enumerate(arm.links):
+        body, T = _body_of_frame(arm, int(link.frame))
+        pose = T @ np.asarray(link.origin)
+        for mi, (verts, _faces) in enumerate(link.meshes):
+            v = np.asarray(verts, dtype=np.float64)
+            if v.shape[0] < 4:
+                continue
+            name = f"{side}_mesh{li}_{mi}"
+            vw = (pose[:3, :3] @ v.T).T + pose[:3, 3]  # in the body frame
+            assets.append(f'    <mesh name="{name}" vertex="{_fmt(vw)}"/>')
+            geoms.setdefault(body, []).append((name, link.name))
+    return assets, geoms
+
+
+def build_mjcf(system: DualArmSystem, spec: ModelSpec | None = None, *,
+               geometry: str = "capsules") -> str:
+    """MJCF text of both arms of ``system`` (see the module docstring for the layout).
+
+    ``geometry``: "capsules" (contact geoms = the key-segment capsules of radius
+    ``system.radii``) or "meshes" (contact geoms = the convex hulls of the arms' collision
+    meshes, ``Arm.links`` of URDF arms; the capsules are kept as visual geoms without
+    contact).
+    """
+    if geometry not in GEOMETRIES:
+        raise ValueError(f"Expected `geometry` to be one of {GEOMETRIES}, got {geometry!r}")
     spec = spec or ModelSpec()
     radii = np.asarray(system.radii, dtype=np.float64)
+    arms = {"left": system.left, "right": system.right}
+    bases = {"left": system.base_left, "right": system.base_right}
+    if geometry == "meshes":
+        for side, arm in arms.items():
+            if not any(len(lk.meshes) for lk in arm.links):
+                raise ValueError(f"the {side} arm has no collision meshes (Arm.links is empty "
+                                 "for DH arms): use geometry='capsules' or a URDF arm")
+    asset_lines: list[str] = []
     parts = [
         '<mujoco model="dualarm">',
         '  <compiler angle="radian" autolimits="true"/>',
@@ -145,75 +217,92 @@ def build_mjcf(system: DualArmSystem, spec: ModelSpec | None = None) -> str:
         'integrator="implicitfast"/>',
         f'  <default><joint damping="{spec.joint_damping:.17g}" '
         f'armature="{spec.armature:.17g}"/></default>',
+        "ASSETS",
         "  <worldbody>",
     ]
     actuators = []
-    for a_idx, (side, arm, base) in enumerate(
-            (s, system.left if s == "left" else system.right,
-              system.base_left if s == "left" else system.base_right) for s in ARMS):
+    for a_idx, side in enumerate(ARMS):
+        arm, base = arms[side], bases[side]
+        n = arm.n_joints
+        if n != len(spec.link_masses) or n != len(spec.torque_limits):
+            raise ValueError(f"the {side} arm has {n} joints; ModelSpec gives masses and "
+                             f"torque limits for {len(spec.link_masses)}")
         contype, conaff = (1, 2) if side == "left" else (2, 1)
         rgba = "0.85 0.45 0.2 1" if side == "left" else "0.2 0.45 0.85 1"
         seg_body = segment_bodies(arm)
-        F0 = _arm_frames(arm, np.zeros(7))  # frames at q = 0, in the arm base
-        A0 = dh_transforms(arm.theta_offset, arm.d, arm.a, arm.alpha)  # (7, 4, 4)
-        key_idx = (*KEY_FRAMES[:-1], 8)
+        keys = _key_local(arm)
+        F0 = _arm_frames(arm, np.zeros(n))  # chain frames at q = 0, in the arm base
+        meshes: dict[int, list] = {}
+        if geometry == "meshes":
+            assets, meshes = _mesh_assets(arm, side)
+            asset_lines += assets
+        cap_contact = geometry == "capsules"
 
-        def geom_for(body: int, *, side=side, F0=F0, seg_body=seg_body, key_idx=key_idx,
-                     contype=contype, conaff=conaff, rgba=rgba, a_idx=a_idx,
-                     indent: str = "") -> list[str]:
+        def geoms_for(body: int, indent: str, *, side=side, F0=F0, seg_body=seg_body,
+                      contype=contype, conaff=conaff, rgba=rgba, a_idx=a_idx, keys=keys,
+                      meshes=meshes, cap_contact=cap_contact) -> list[str]:
             lines = []
+            inv = np.linalg.inv(F0[body])
             for s, m in enumerate(seg_body):
                 if m != body:
                     continue
-                inv = np.linalg.inv(F0[m])
-                p0 = (inv @ F0[key_idx[s]][:, 3])[:3]
-                p1 = (inv @ F0[key_idx[s + 1]][:, 3])[:3]
+                ends = []
+                for k in (s, s + 1):
+                    kb, kl = keys[k]
+                    ends.append((inv @ F0[kb] @ np.r_[kl, 1.0])[:3])
+                ct = (f'contype="{contype}" conaffinity="{conaff}"' if cap_contact
+                      else 'contype="0" conaffinity="0" group="2"')
+                a = "1" if cap_contact else "0.25"
                 lines.append(
                     f'{indent}<geom name="{side}_{SEGMENTS[s]}" type="capsule" '
-                    f'fromto="{_fmt(p0)} {_fmt(p1)}" size="{radii[a_idx, s]:.17g}" '
-                    f'contype="{contype}" conaffinity="{conaff}" rgba="{rgba}" mass="0"/>')
+                    f'fromto="{_fmt(ends[0])} {_fmt(ends[1])}" size="{radii[a_idx, s]:.17g}" '
+                    f'{ct} rgba="{rgba[:-1]}{a}" mass="0"/>')
+            for name, link in meshes.get(body, []):
+                lines.append(f'{indent}<geom name="{name}" type="mesh" mesh="{name}" '
+                             f'contype="{contype}" conaffinity="{conaff}" rgba="{rgba}" '
+                             f'mass="0"/><!-- {link} -->')
             return lines
+
+        def sites_for(body: int, indent: str, *, side=side, keys=keys) -> list[str]:
+            return [f'{indent}<site name="{side}_{"ABCDE"[k]}" pos="{_fmt(p)}" size="0.01"/>'
+                    for k, (b, p) in enumerate(keys) if b == body]
 
         R = base[:3, :3]
         parts.append(f'    <body name="{side}_base" pos="{_fmt(base[:3, 3])}" '
                      f'quat="{_fmt(_quat(R))}">')
-        parts.append(f'      <site name="{side}_A" size="0.01"/>')
-        parts += geom_for(0, indent="      ")
+        parts += sites_for(0, "      ")
+        parts += geoms_for(0, "      ")
         indent = "      "
-        for i in range(7):
-            Ai = A0[i]
-            Ai_inv = np.linalg.inv(Ai)
-            axis = Ai_inv[:3, :3] @ np.array([0.0, 0.0, 1.0])
-            pos = Ai_inv[:3, 3]
-            nxt = F0[i + 2] if i < 6 else F0[8]
+        for i in range(n):
+            # body i+1 = chain frame i+1: origins[i] @ M(axis, offset) in body i at q = 0
+            T = np.linalg.inv(F0[i]) @ F0[i + 1]
+            nxt = F0[i + 2] if i + 2 <= n + 1 else F0[n + 1]
             com = 0.5 * (np.linalg.inv(F0[i + 1]) @ nxt[:, 3])[:3]
             mass = spec.link_masses[i]
             r, L = spec.inertia_radius, spec.inertia_length
             it = mass * (3 * r * r + L * L) / 12.0
             ia = mass * r * r / 2.0
-            parts.append(f'{indent}<body name="{side}_link{i + 1}" pos="{_fmt(Ai[:3, 3])}" '
-                         f'quat="{_fmt(_quat(Ai[:3, :3]))}">')
+            parts.append(f'{indent}<body name="{side}_link{i + 1}" pos="{_fmt(T[:3, 3])}" '
+                         f'quat="{_fmt(_quat(T[:3, :3]))}">')
             ind2 = indent + "  "
             parts.append(f'{ind2}<inertial pos="{_fmt(com)}" mass="{mass:.17g}" '
                          f'diaginertia="{it:.17g} {it:.17g} {ia:.17g}"/>')
             lo, up = arm.lower[i], arm.upper[i]
             rng = f' range="{lo:.17g} {up:.17g}"' if np.isfinite(lo) and np.isfinite(up) else ""
-            parts.append(f'{ind2}<joint name="{side}_j{i + 1}" type="hinge" '
-                         f'axis="{_fmt(axis)}" pos="{_fmt(pos)}"{rng}/>')
-            if i + 1 in (2, 4, 6):
-                parts.append(f'{ind2}<site name="{side}_{"BCD"[(i - 1) // 2]}" size="0.01"/>')
-            if i == 6:
-                parts.append(f'{ind2}<site name="{side}_E" pos="{_fmt(arm.tool[:3, 3])}" '
-                             f'quat="{_fmt(_quat(arm.tool[:3, :3]))}" size="0.01"/>')
-            parts += geom_for(i + 1, indent=ind2)
+            jt = "slide" if arm.joint_types[i] == "prismatic" else "hinge"
+            ref = f' ref="{0.0:.17g}"'
+            parts.append(f'{ind2}<joint name="{side}_j{i + 1}" type="{jt}" '
+                         f'axis="{_fmt(arm.axes[i])}" pos="0 0 0"{ref}{rng}/>')
+            parts += sites_for(i + 1, ind2)
+            parts += geoms_for(i + 1, ind2)
             indent = ind2
-        for i in range(7, -1, -1):
+        for i in range(n, -1, -1):
             parts.append("      " + "  " * i + "</body>")
-        for i in range(7):
+        for i in range(n):
             tl = spec.torque_limits[i]
             actuators.append(f'    <motor name="{side}_m{i + 1}" joint="{side}_j{i + 1}" '
                              f'ctrlrange="{-tl:.17g} {tl:.17g}"/>')
-        e0 = (base @ F0[8])[:3, 3]
+        e0 = (base @ F0[n + 1])[:3, 3]
         parts.append(f'    <body name="{side}_hand" mocap="true" pos="{_fmt(e0)}">')
         parts.append('      <geom type="sphere" size="0.03" contype="0" conaffinity="0" '
                      'rgba="0.9 0.8 0.6 0.6"/>')
@@ -223,11 +312,14 @@ def build_mjcf(system: DualArmSystem, spec: ModelSpec | None = None) -> str:
     parts += actuators
     parts.append("  </actuator>")
     parts.append("</mujoco>")
+    k = parts.index("ASSETS")
+    parts[k:k + 1] = ["  <asset>", *asset_lines, "  </asset>"] if asset_lines else []
     return "\n".join(parts) + "\n"
 
 
-def build_model(system: DualArmSystem, spec: ModelSpec | None = None):
+def build_model(system: DualArmSystem, spec: ModelSpec | None = None, *,
+                geometry: str = "capsules"):
     """Compile the MJCF of :func:`build_mjcf`; returns a ``mujoco.MjModel``."""
     import mujoco
 
-    return mujoco.MjModel.from_xml_string(build_mjcf(system, spec))
+    return mujoco.MjModel.from_xml_string(build_mjcf(system, spec, geometry=geometry))
