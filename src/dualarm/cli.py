@@ -16,7 +16,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-_COMMAND_MODULES = ("dualarm.sim.cli", "dualarm.replay", "dualarm.service.cli")
+_COMMAND_MODULES = ("dualarm.sim.cli", "dualarm.replay", "dualarm.service.cli",
+                    "dualarm.sim.campaign")
 
 
 class CLIError(Exception):

@@ -39,7 +39,7 @@ from dualarm.sim.motions import Motion, get_motion
 from dualarm.sim.tester import HandParams, TesterHand
 from dualarm.system import DualArmSystem
 
-__all__ = ["EXTRA_COLUMNS", "SimResult", "arm_geoms", "simulate"]
+__all__ = ["EXTRA_COLUMNS", "SimResult", "arm_geoms", "contact_geoms", "simulate"]
 
 
 def arm_geoms(model) -> tuple[np.ndarray, np.ndarray]:
@@ -52,6 +52,29 @@ def arm_geoms(model) -> tuple[np.ndarray, np.ndarray]:
                                                f"{side}_{s}") for s in ("AB", "BC", "CD",
                                                                         "DE")]))
     return out[0], out[1]
+
+
+def contact_geoms(model) -> dict[int, tuple[str, str]]:
+    """Every left/right contact geom: id -> ("L" or "R", label); the label is the segment
+    (e.g. "CD") of a capsule or the link name of a mesh geom."""
+    import mujoco
+
+    out = {}
+    for g in range(model.ngeom):
+        if model.geom_contype[g] == 0 and model.geom_conaffinity[g] == 0:
+            continue
+        name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
+        side, _, rest = name.partition("_")
+        if side not in ("left", "right"):
+            continue
+        if rest.startswith("mesh"):
+            body = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY,
+                                     int(model.geom_bodyid[g])) or rest
+            label = body.partition("_")[2]
+        else:
+            label = rest
+        out[g] = ("L" if side == "left" else "R", label)
+    return out
 
 
 @dataclass
@@ -71,7 +94,12 @@ class SimResult:
     first_contact : float, s
         Time of the first such tick (NaN: never).
     contact_pairs : set of str
-        Pair codes (e.g. "DE-D'E'") of the geoms that touched.
+        Pairs of the geoms that touched: capsule pair codes (e.g. "DE-D'E'") or, for mesh
+        geometry, "link5-link6'" (left body - right body).
+    geometry : "capsules" or "meshes"
+    min_geom_distance : float, m
+        Meshes: the smallest distance between a left and a right mesh geom (MuJoCo's
+        ``mj_geomDistance`` on the convex hulls, every 10th tick; NaN for capsules).
     max_penetration : float, m
         Deepest left-right contact (0 when none).
     reactions : int
@@ -92,6 +120,8 @@ class SimResult:
     contact_pairs: set = field(default_factory=set)
     max_penetration: float = 0.0
     reactions: int = 0
+    geometry: str = "capsules"
+    min_geom_distance: float = math.nan
     threshold: np.ndarray = field(default_factory=lambda: np.zeros(0))
     repulsion_left: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     repulsion_right: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
@@ -204,7 +234,8 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
              "paper", *, monitor: bool = True, duration: float | None = None,
              progress: bool = True, log_path: str | Path | None = None,
              hand: HandParams | None = None, gains: ImpedanceGains | None = None,
-             spec: ModelSpec | None = None, repulsion_at: str = "ee") -> SimResult:
+             spec: ModelSpec | None = None, repulsion_at: str = "ee",
+             geometry: str = "capsules") -> SimResult:
     """Simulate one motion of the seed paper's test.
 
     Parameters
@@ -225,6 +256,9 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
     hand, gains, spec : optional
         Tester hand, impedance controller and model parameters (defaults documented in
         dualarm.sim.tester, .controller and .model).
+    geometry : "capsules" or "meshes"
+        Contact geometry of the MuJoCo model (dualarm.sim.model): meshes need arms with
+        collision meshes (``Arm.links``, URDF arms).
     repulsion_at : "ee" or "witness"
         Where the repulsion force is applied: at each end effector (default), through the
         impedance controller's own position Jacobian, or at the witness points. Measured
@@ -251,7 +285,7 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
     duration = float(duration)
     if not (duration > 0 and math.isfinite(duration)):
         raise ValueError(f"Expected `duration` > 0 s, got {duration!r}")
-    model = build_model(system, spec)
+    model = build_model(system, spec, geometry=geometry)
     data = mujoco.MjData(model)
     ctl = [CartesianImpedance(model, s, gains) for s in ("left", "right")]
     hands = [TesterHand(model, s, hand) for s in ("left", "right")]
@@ -265,9 +299,11 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
         c.reset(data)
     x0 = [c.x_home.copy() for c in ctl]
     mon = CollisionMonitor(system, pol)
-    gl, gr = arm_geoms(model)
-    side_of = {int(g): ("L", s) for s, g in enumerate(gl)}
-    side_of.update({int(g): ("R", s) for s, g in enumerate(gr)})
+    side_of = contact_geoms(model)
+    seg_index = {s: i for i, s in enumerate(("AB", "BC", "CD", "DE"))}
+    mesh_l = [g for g, (sd, _) in side_of.items() if sd == "L"]
+    mesh_r = [g for g, (sd, _) in side_of.items() if sd == "R"]
+    fromto = np.zeros(6)
     dt = float(model.opt.timestep)
     n = round(duration / dt) + 1
     T = np.arange(n) * dt
@@ -288,7 +324,7 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
     thr = np.empty(n)
     rep = np.zeros((n, 3))
     res = SimResult(motion=mo.name, log=Log.empty(0), monitor_applied=bool(monitor),
-                    policy=pol.kind)
+                    policy=pol.kind, geometry=geometry)
     bar = _Progress(f"motion {mo.name:>3}{'' if monitor else ' (no monitor)'}", duration,
                     progress)
     seg_body = []
@@ -358,12 +394,21 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
                     continue
                 touched = True
                 left, right = (a, b) if a[0] == "L" else (b, a)
-                res.contact_pairs.add(pair_code(left[1], right[1]))
+                if geometry == "capsules":
+                    res.contact_pairs.add(pair_code(seg_index[left[1]], seg_index[right[1]]))
+                else:
+                    res.contact_pairs.add(f"{left[1]}-{right[1]}'")
                 res.max_penetration = max(res.max_penetration, -float(con.dist))
             if touched:
                 if res.contact_ticks == 0:
                     res.first_contact = t
                 res.contact_ticks += 1
+            if geometry == "meshes" and k % 10 == 0:
+                for ga in mesh_l:
+                    for gb in mesh_r:
+                        dist = mujoco.mj_geomDistance(model, data, ga, gb, 1.0, fromto)
+                        if math.isnan(res.min_geom_distance) or dist < res.min_geom_distance:
+                            res.min_geom_distance = float(dist)
             mujoco.mj_step2(model, data)
             if k % 50 == 0:
                 bar.update(t)

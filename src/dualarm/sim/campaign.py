@@ -1,0 +1,365 @@
+"""``dualarm campaign``: every policy against every push, measured in the simulation.
+
+The grid (:data:`GRID`): motions I, II, III x the tester's force limit 32, 60, 150, 300 N x
+approach nominal (the push takes 5.5 s) or fast (0.6 s) x policies ``none`` (monitor not
+applied: K stays 100 N/m), ``paper``, ``hysteresis``, ``smooth``, ``speed-aware``,
+``repulsion``, ``combined`` (dualarm.monitor). Each run is one push of the motion by the
+reacting tester (:meth:`HandParams.person` with that force limit; hand offsets x3, so the
+force limit, not the scripted path, bounds the push): 0.5 s at rest, the approach, 1.5 s
+of holding, the first 1.0 s of the way back (nominal 8.5 s, fast 3.6 s simulated; the
+rest of the paper's 13.5 s cycle moves the arms apart and cannot change the result).
+
+Per run (one row of ``campaign.csv``):
+
+``min_clearance_m``
+    The smallest true clearance of the contact geometry over the run: for capsules the
+    minimum over *all 16* left-right capsule pairs (not only the monitor's pairs), from the
+    logged joint angles; negative = MuJoCo's soft-contact penetration.
+``contact``
+    MuJoCo reported a contact between a left and a right geom in some tick.
+``peak_force_N``
+    The largest resultant force of either hand of the tester.
+``dc_min_m``, ``reactions``, ``stop_s``, ``repulsion_max_N``, ``threshold_max_m``,
+``first_contact_s``, ``wall_s``
+    The monitor's own dc minimum (its pairs), the hands' back-offs, time in protective
+    stop, the largest commanded repulsion force and speed-aware threshold, the first
+    contact, and the run's wall time.
+
+Runs are spread over processes (``--jobs``, default: the CPU count); a progress line on
+stderr counts finished runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import itertools
+import math
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = ["APPROACH_TIMES", "CAMPAIGN_COLUMNS", "GRID", "QUICK_GRID", "Grid", "RunSpec",
+           "register", "run_campaign", "run_one"]
+
+#: Approach (push) durations, s.
+APPROACH_TIMES: dict[str, float] = {"nominal": 5.5, "fast": 0.6}
+#: Times of a run around the approach: rest before, hold after, part of the way back, s.
+_REST, _HOLD, _BACK = 0.5, 1.5, 1.0
+#: Hand offsets times this (the anchor overshoots: the force limit bounds the push).
+OFFSET_SCALE = 3.0
+
+CAMPAIGN_COLUMNS: tuple[str, ...] = (
+    "motion", "policy", "force_limit_N", "approach", "geometry", "min_clearance_m",
+    "contact", "peak_force_N", "dc_min_m", "reactions", "stop_s", "repulsion_max_N",
+    "threshold_max_m", "first_contact_s", "duration_s", "wall_s")
+
+
+@dataclass(frozen=True)
+class Grid:
+    """The runs of a campaign: the product of these tuples."""
+
+    motions: tuple[str, ...]
+    forces: tuple[float, ...]
+    approaches: tuple[str, ...]
+    policies: tuple[str, ...]
+
+    def specs(self, geometry: str = "capsules") -> list[RunSpec]:
+        return [RunSpec(m, p, float(f), a, geometry) for m, f, a, p in
+                itertools.product(self.motions, self.forces, self.approaches, self.policies)]
+
+
+GRID = Grid(("I", "II", "III"), (32.0, 60.0, 150.0, 300.0), ("nominal", "fast"),
+            ("none", "paper", "hysteresis", "smooth", "speed-aware", "repulsion", "combined"))
+#: A small subset for tests: motion III, fast approach, 150 N, three policies.
+QUICK_GRID = Grid(("III",), (150.0,), ("fast",), ("none", "paper", "combined"))
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of the grid."""
+
+    motion: str
+    policy: str
+    force_limit: float
+    approach: str
+    geometry: str = "capsules"
+
+    @property
+    def duration(self) -> float:
+        """Simulated time, s."""
+        return _REST + APPROACH_TIMES[self.approach] + _HOLD + _BACK
+
+
+def _all_pairs_clearance(system, ql, qr):
+    """Minimum clearance over all 16 capsule pairs per row, (n,) m."""
+    allp = tuple((i, j) for i in range(4) for j in range(4))
+    return system.replace(pairs=allp).min_distance(ql, qr, check_limits=False).clearance
+
+
+def run_one(spec: RunSpec, system=None) -> dict:
+    """Simulate one run of the grid; returns its row (CAMPAIGN_COLUMNS)."""
+    import numpy as np
+
+    from dualarm.sim.motions import get_motion
+    from dualarm.sim.run import simulate
+    from dualarm.sim.tester import HandParams
+    from dualarm.system import DualArmSystem
+
+    system = system or DualArmSystem.paper()
+    t0 = time.perf_counter()
+    mo = get_motion(spec.motion).variant(approach_time=APPROACH_TIMES[spec.approach],
+                                         scale=OFFSET_SCALE)
+    applied = spec.policy != "none"
+    res = simulate(system, mo, spec.policy if applied else "paper", monitor=applied,
+                   duration=spec.duration, progress=False,
+                   hand=HandParams.person(spec.force_limit), geometry=spec.geometry)
+    s = res.summary()
+    log = res.log
+    if spec.geometry == "capsules":
+        clear = float(np.min(_all_pairs_clearance(system, log.q_left, log.q_right)))
+    else:
+        clear = float(res.min_geom_distance)
+    return {
+        "motion": spec.motion, "policy": spec.policy, "force_limit_N": spec.force_limit,
+        "approach": spec.approach, "geometry": spec.geometry, "min_clearance_m": clear,
+        "contact": bool(res.contact),
+        "peak_force_N": float(max(s["force_left_max"], s["force_right_max"])),
+        "dc_min_m": s["dc_min"], "reactions": s["reactions"], "stop_s": s["stop_time"],
+        "repulsion_max_N": s["repulsion_max"], "threshold_max_m": s["threshold_max"],
+        "first_contact_s": s["first_contact"], "duration_s": spec.duration,
+        "wall_s": time.perf_counter() - t0,
+    }
+
+
+def _fmt_cell(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return "" if not math.isfinite(v) else f"{v:.6g}"
+    return str(v)
+
+
+def _progress(done: int, total: int, t0: float) -> None:
+    el = time.perf_counter() - t0
+    n = int(30 * done / total) if total else 30
+    tty = sys.stderr.isatty()
+    if not tty and done not in (total, 1) and done % max(1, total // 10):
+        return
+    start, end = ("\r", "") if tty else ("", "\n")
+    sys.stderr.write(f"{start}campaign [{'#' * n}{'.' * (30 - n)}] {done}/{total} runs "
+                     f"({el:5.1f} s){end}")
+    if tty and done == total:
+        sys.stderr.write("\n")
+    sys.stderr.flush()
+
+
+def run_campaign(out: str | os.PathLike, grid: Grid = GRID, *, jobs: int | None = None,
+                 geometry: str = "capsules", progress: bool = True,
+                 figure: bool = True) -> list[dict]:
+    """Run the grid in parallel, write DIR/campaign.csv, DIR/campaign.md (and the figure).
+
+    Parameters
+    ----------
+    out : path
+        Output directory (created; an existing campaign.csv is not overwritten).
+    grid : Grid
+    jobs : int, optional
+        Worker processes (default ``os.cpu_count()``).
+    geometry : "capsules" or "meshes"
+    progress, figure : bool
+
+    Returns
+    -------
+    list of dict, one row per run, in grid order.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    csv_path = out / "campaign.csv"
+    if csv_path.exists():
+        raise FileExistsError(f"{csv_path} exists; choose another --out (nothing is "
+                              "overwritten)")
+    specs = grid.specs(geometry)
+    jobs = max(1, int(jobs or os.cpu_count() or 1))
+    rows: list[dict | None] = [None] * len(specs)
+    t0 = time.perf_counter()
+    if jobs == 1:
+        for k, sp in enumerate(specs):
+            rows[k] = run_one(sp)
+            if progress:
+                _progress(k + 1, len(specs), t0)
+    else:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")  # no fork of a process holding MuJoCo/numba state
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as ex:
+            # longest first (nominal runs), so the pool does not end on one long run
+            order = sorted(range(len(specs)), key=lambda k: -specs[k].duration)
+            futs = {ex.submit(run_one, specs[k]): k for k in order}
+            for done, f in enumerate(as_completed(futs), 1):
+                rows[futs[f]] = f.result()
+                if progress:
+                    _progress(done, len(specs), t0)
+    wall = time.perf_counter() - t0
+    with open(csv_path, "x", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(CAMPAIGN_COLUMNS)
+        for r in rows:
+            w.writerow([_fmt_cell(r[c]) for c in CAMPAIGN_COLUMNS])
+    (out / "campaign.md").write_text(format_campaign(rows, wall=wall, jobs=jobs))
+    if figure:
+        try:
+            write_campaign_figure(rows, out / "campaign.png")
+        except ImportError as exc:
+            print(f"dualarm campaign: no figure ({exc})", file=sys.stderr)
+    return rows  # type: ignore[return-value]
+
+
+def withstands(rows: list[dict]) -> dict[str, list[str]]:
+    """Per policy, the pushes (motion, force, approach) it kept the arms apart in."""
+    out: dict[str, list[str]] = {}
+    for r in rows:
+        if not r["contact"] and r["min_clearance_m"] > 0:
+            out.setdefault(r["policy"], []).append(
+                f"{r['motion']}/{r['force_limit_N']:g} N/{r['approach']}")
+    return out
+
+
+def format_campaign(rows: list[dict], *, wall: float | None = None,
+                    jobs: int | None = None) -> str:
+    """campaign.md: a table per approach (policy x motion/force: min clearance, contact)."""
+    policies = list(dict.fromkeys(r["policy"] for r in rows))
+    motions = list(dict.fromkeys(r["motion"] for r in rows))
+    forces = list(dict.fromkeys(r["force_limit_N"] for r in rows))
+    approaches = list(dict.fromkeys(r["approach"] for r in rows))
+    geo = rows[0]["geometry"] if rows else "capsules"
+    idx = {(r["policy"], r["motion"], r["force_limit_N"], r["approach"]): r for r in rows}
+    lines = ["# Campaign: policies against pushes", ""]
+    if wall is not None:
+        lines += [f"{len(rows)} runs, {wall:.0f} s wall on {jobs} process(es); contact "
+                  f"geometry: {geo}. Cell: min true clearance (m) over the run, "
+                  "**TOUCH** if MuJoCo reported a left-right contact; then the peak hand "
+                  "force (N).", ""]
+    for a in approaches:
+        lines += [f"## Approach: {a} ({APPROACH_TIMES.get(a, float('nan'))} s)", ""]
+        head = "| policy | " + " | ".join(f"{m} @ {f:g} N" for m in motions for f in forces)
+        lines += [head + " |", "|---|" + "---|" * (len(motions) * len(forces))]
+        for p in policies:
+            cells = []
+            for m in motions:
+                for f in forces:
+                    r = idx.get((p, m, f, a))
+                    if r is None:
+                        cells.append("")
+                        continue
+                    c = "**TOUCH**" if r["contact"] else f"{r['min_clearance_m']:.3f}"
+                    cells.append(f"{c} / {r['peak_force_N']:.0f}")
+            lines.append(f"| {p} | " + " | ".join(cells) + " |")
+        lines.append("")
+    lines += ["## Which pushes each policy withstands (no contact)", ""]
+    w = withstands(rows)
+    total = len(motions) * len(forces) * len(approaches)
+    for p in policies:
+        ok = w.get(p, [])
+        lines.append(f"- **{p}**: {len(ok)} of {total}" + (f": {', '.join(ok)}" if ok and
+                                                            len(ok) < total else ""))
+    lines.append("")
+    return "\n".join(lines)
+
+
+def write_campaign_figure(rows: list[dict], path) -> Path:
+    """Per policy: min true clearance (colour; x = contact) over motion/approach x force,
+    and the peak hand force."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    policies = list(dict.fromkeys(r["policy"] for r in rows))
+    motions = list(dict.fromkeys(r["motion"] for r in rows))
+    forces = list(dict.fromkeys(r["force_limit_N"] for r in rows))
+    approaches = list(dict.fromkeys(r["approach"] for r in rows))
+    ylab = [f"{m} {a}" for m in motions for a in approaches]
+    idx = {(r["policy"], r["motion"], r["force_limit_N"], r["approach"]): r for r in rows}
+    fig, axes = plt.subplots(2, len(policies), figsize=(2.3 * len(policies) + 1, 6.5),
+                             squeeze=False, sharey=True)
+    for c, p in enumerate(policies):
+        clr = np.full((len(ylab), len(forces)), np.nan)
+        pk = np.full_like(clr, np.nan)
+        touch = np.zeros_like(clr, dtype=bool)
+        for i, (m, a) in enumerate(itertools.product(motions, approaches)):
+            for j, f in enumerate(forces):
+                r = idx.get((p, m, f, a))
+                if r is not None:
+                    clr[i, j] = r["min_clearance_m"]
+                    pk[i, j] = r["peak_force_N"]
+                    touch[i, j] = r["contact"]
+        ax = axes[0, c]
+        im = ax.imshow(clr, vmin=0.0, vmax=0.3, cmap="viridis", aspect="auto")
+        for i, j in zip(*np.nonzero(touch), strict=True):
+            ax.text(j, i, "x", ha="center", va="center", color="red", fontsize=14,
+                    fontweight="bold")
+        ax.set_title(p, fontsize=9)
+        ax2 = axes[1, c]
+        im2 = ax2.imshow(pk, vmin=0.0, vmax=300.0, cmap="magma", aspect="auto")
+        for a_ in (ax, ax2):
+            a_.set_xticks(range(len(forces)), [f"{f:g}" for f in forces], fontsize=7)
+            a_.set_yticks(range(len(ylab)), ylab, fontsize=7)
+        ax2.set_xlabel("force limit (N)", fontsize=8)
+    fig.colorbar(im, ax=axes[0, :].tolist(), label="min clearance (m); x = contact")
+    fig.colorbar(im2, ax=axes[1, :].tolist(), label="peak hand force (N)")
+    fig.suptitle("Campaign: min true clearance and contact (top), peak force on the "
+                 "tester's hand (bottom)", fontsize=10)
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def register(subparsers) -> None:
+    """Add the ``campaign`` command to the ``dualarm`` parser."""
+    p = subparsers.add_parser(
+        "campaign", help="every monitor policy against every push, in the simulation",
+        description="Simulate motions I, II, III x tester force limits 32, 60, 150, 300 N x "
+                    "approach nominal/fast x policies none, paper, hysteresis, smooth, "
+                    "speed-aware, repulsion, combined, in parallel. Writes "
+                    "DIR/campaign.csv, DIR/campaign.md and DIR/campaign.png.")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.add_argument("--jobs", type=int, default=None, metavar="N",
+                   help="worker processes (default: the CPU count)")
+    p.add_argument("--quick", action="store_true",
+                   help="a 3-run subset (motion III, 150 N, fast; none/paper/combined)")
+    p.add_argument("--geometry", choices=("capsules", "meshes"), default="capsules",
+                   help="contact geometry of the MuJoCo model (meshes need URDF arms)")
+    p.add_argument("--no-figure", action="store_true", help="no campaign.png")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.set_defaults(func=_cmd_campaign)
+
+
+def _cmd_campaign(args: argparse.Namespace) -> int:
+    from dualarm.cli import CLIError
+
+    try:
+        import mujoco  # noqa: F401
+    except ImportError:
+        raise CLIError('MuJoCo is not installed: pip install "dualarm[sim]"') from None
+    if args.jobs is not None and args.jobs < 1:
+        raise CLIError(f"--jobs must be >= 1, got {args.jobs}")
+    grid = QUICK_GRID if args.quick else GRID
+    try:
+        rows = run_campaign(args.out, grid, jobs=args.jobs, geometry=args.geometry,
+                            progress=not args.quiet, figure=not args.no_figure)
+    except FileExistsError as exc:
+        raise CLIError(str(exc)) from exc
+    except OSError as exc:
+        raise CLIError(f"cannot write to {args.out}: {exc.strerror}") from exc
+    except ValueError as exc:
+        raise CLIError(str(exc)) from exc
+    print(format_campaign(rows))
+    print(f"wrote {Path(args.out) / 'campaign.csv'}, campaign.md"
+          + ("" if args.no_figure else ", campaign.png"))
+    return 0

@@ -1,0 +1,77 @@
+"""dualarm campaign: the grid, the rows, the files, the CLI (the quick subset)."""
+
+from __future__ import annotations
+
+import csv
+import math
+
+import pytest
+
+mujoco = pytest.importorskip("mujoco")
+
+from dualarm.monitor import POLICIES  # noqa: E402
+from dualarm.sim.campaign import (  # noqa: E402
+    CAMPAIGN_COLUMNS,
+    GRID,
+    QUICK_GRID,
+    Grid,
+    RunSpec,
+    format_campaign,
+    run_campaign,
+    withstands,
+)
+
+
+def test_grid_is_the_issue_grid():
+    assert GRID.motions == ("I", "II", "III")
+    assert GRID.forces == (32.0, 60.0, 150.0, 300.0)
+    assert GRID.approaches == ("nominal", "fast")
+    assert set(GRID.policies) - {"none"} <= set(POLICIES)
+    assert len(GRID.specs()) == 3 * 4 * 2 * 7
+    assert RunSpec("I", "paper", 32.0, "nominal").duration == pytest.approx(8.5)
+    assert RunSpec("I", "paper", 32.0, "fast").duration == pytest.approx(3.6)
+
+
+def test_quick_campaign_writes_rows_and_refuses_to_overwrite(tmp_path):
+    rows = run_campaign(tmp_path, QUICK_GRID, jobs=1, progress=False, figure=False)
+    with open(tmp_path / "campaign.csv") as fh:
+        back = list(csv.DictReader(fh))
+    assert tuple(back[0]) == CAMPAIGN_COLUMNS
+    assert [r["policy"] for r in back] == ["none", "paper", "combined"]
+    by = {r["policy"]: r for r in rows}
+    # without the monitor a 150 N fast push makes the capsules touch; the contact and the
+    # true clearance agree (the clearance is over all 16 capsule pairs)
+    assert by["none"]["contact"] and by["none"]["min_clearance_m"] < 0.0
+    for r in rows:
+        assert r["contact"] == (r["min_clearance_m"] < 0.0)
+        assert 0.0 < r["peak_force_N"] <= 150.0 + 1e-9
+        assert r["min_clearance_m"] <= r["dc_min_m"] + 1e-9  # all pairs <= monitored pairs
+    assert by["combined"]["repulsion_max_N"] > 0 and by["paper"]["repulsion_max_N"] == 0
+    assert by["combined"]["threshold_max_m"] > by["paper"]["threshold_max_m"]
+    md = (tmp_path / "campaign.md").read_text()
+    assert "| none | **TOUCH** /" in md
+    with pytest.raises(FileExistsError, match="nothing is overwritten"):
+        run_campaign(tmp_path, QUICK_GRID, jobs=1, progress=False, figure=False)
+
+
+def test_format_and_withstands_on_synthetic_rows():
+    rows = [dict(motion="I", policy=p, force_limit_N=f, approach="nominal",
+                 geometry="capsules", min_clearance_m=c, contact=c < 0, peak_force_N=f)
+            for p, f, c in (("a", 32.0, 0.1), ("a", 150.0, -0.001), ("b", 32.0, 0.2),
+                            ("b", 150.0, 0.05))]
+    w = withstands(rows)
+    assert w == {"a": ["I/32 N/nominal"], "b": ["I/32 N/nominal", "I/150 N/nominal"]}
+    md = format_campaign(rows)
+    assert "| a | 0.100 / 32 | **TOUCH** / 150 |" in md
+    assert "- **a**: 1 of 2" in md and "- **b**: 2 of 2" in md
+    assert not math.isnan(Grid(("I",), (1.0,), ("fast",), ("paper",)).specs()[0].duration)
+
+
+def test_cli_campaign_errors(tmp_path, capsys):
+    from dualarm.cli import main
+
+    (tmp_path / "campaign.csv").write_text("x\n")
+    assert main(["campaign", "--quick", "--out", str(tmp_path), "--quiet"]) == 2
+    assert "exists" in capsys.readouterr().err
+    assert main(["campaign", "--quick", "--out", str(tmp_path / "n"), "--jobs", "0"]) == 2
+    assert "--jobs must be >= 1" in capsys.readouterr().err
