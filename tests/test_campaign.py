@@ -28,8 +28,8 @@ def test_grid_is_the_issue_grid():
     assert GRID.approaches == ("nominal", "fast")
     assert set(GRID.policies) - {"none"} <= set(POLICIES)
     assert len(GRID.specs()) == 3 * 4 * 2 * 7
-    assert RunSpec("I", "paper", 32.0, "nominal").duration == pytest.approx(8.5)
-    assert RunSpec("I", "paper", 32.0, "fast").duration == pytest.approx(3.6)
+    assert RunSpec("I", "paper", 32.0, "nominal").duration == pytest.approx(7.5)
+    assert RunSpec("I", "paper", 32.0, "fast").duration == pytest.approx(2.6)
 
 
 def test_quick_campaign_writes_rows_and_refuses_to_overwrite(tmp_path):

@@ -391,6 +391,10 @@ def test_closing_speed_is_the_rate_of_fall_of_d():
         d1 = SYSTEM.min_distance(*path(s0 + h)).distance
         d0 = SYSTEM.min_distance(*path(s0 - h)).distance
         np.testing.assert_allclose(vc, -(d1 - d0) / (2 * h), rtol=1e-4, atol=1e-6)
+        batch = closing_speed(SYSTEM, ql[None], qr[None], QL_NEAR[None], QR_NEAR[None],
+                              np.asarray(r.pair)[None], np.asarray(r.left_point)[None],
+                              np.asarray(r.right_point)[None])
+        np.testing.assert_allclose(batch[0], vc, rtol=1e-9, atol=1e-12)
 
 
 @pytest.mark.parametrize("qdot", [True, False])

@@ -313,3 +313,94 @@ def test_protective_stop_holds_the_arms():
                      hand=HandParams.person(32.0))
     assert paper.log.dc.min() < res.log.dc[seg].min() - 0.02
     assert not res.contact
+
+
+# --------------------------------------------------------------------------- mesh contacts
+def _iiwa14_pair():
+    """Two LBR iiwa 14 arms from pybullet_data's URDF on the paper mounting (a namespace
+    with what build_mjcf reads: DualArmSystem does not take URDF arms yet)."""
+    import os
+    import types
+
+    pybullet_data = pytest.importorskip("pybullet_data")
+    pytest.importorskip("yourdfpy")
+    from dualarm.presets import paper_base_transforms
+
+    path = os.path.join(pybullet_data.getDataPath(), "kuka_iiwa", "model.urdf")
+    arm = Arm.from_urdf(path, "lbr_iiwa_link_0", "lbr_iiwa_link_7")
+    bl, br = paper_base_transforms()
+    return types.SimpleNamespace(left=arm, right=arm, base_left=bl, base_right=br,
+                                 radii=np.full((2, 4), 0.13))
+
+
+def test_mesh_model_follows_the_urdf_arm():
+    sysm = _iiwa14_pair()
+    arm = sysm.left
+    model = mujoco.MjModel.from_xml_string(build_mjcf(sysm, geometry="meshes"))
+    data = mujoco.MjData(model)
+    from dualarm.sim.run import contact_geoms
+
+    cg = contact_geoms(model)
+    assert len(cg) == 2 * len(arm.links)  # one mesh per link, all colliding; capsules not
+    assert {lab for _, lab in cg.values()} == {f"link{i}" for i in range(1, 8)} | {"base"}
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        ql, qr = rng.uniform(arm.lower, arm.upper), rng.uniform(arm.lower, arm.upper)
+        data.qpos[:7], data.qpos[7:] = ql, qr
+        mujoco.mj_forward(model, data)
+        for side, q, base in (("left", ql, sysm.base_left), ("right", qr, sysm.base_right)):
+            kp = arm.key_points(q) @ base[:3, :3].T + base[:3, 3]
+            for i, p in enumerate("ABCDE"):
+                np.testing.assert_allclose(data.site(f"{side}_{p}").xpos, kp[i], atol=1e-9)
+            poses = base @ arm.link_poses(q)
+            for li, link in enumerate(arm.links):
+                g = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"{side}_mesh{li}_0")
+                mid = model.geom_dataid[g]
+                a, n = model.mesh_vertadr[mid], model.mesh_vertnum[mid]
+                vw = model.mesh_vert[a:a + n] @ data.geom_xmat[g].reshape(3, 3).T \
+                    + data.geom_xpos[g]
+                v = link.meshes[0][0] @ poses[li][:3, :3].T + poses[li][:3, 3]
+                np.testing.assert_allclose(vw.min(axis=0), v.min(axis=0), atol=1e-6)
+                np.testing.assert_allclose(vw.max(axis=0), v.max(axis=0), atol=1e-6)
+    with pytest.raises(ValueError, match="no collision meshes"):
+        build_mjcf(SYSTEM, geometry="meshes")
+
+
+def test_mesh_hull_distance_is_conservative():
+    """MuJoCo's distance between two mesh geoms (their convex hulls) never exceeds the
+    exact mesh-to-mesh distance (coal, non-convex BVH): a hull contact is conservative."""
+    coal = pytest.importorskip("coal")
+    sysm = _iiwa14_pair()
+    arm = sysm.left
+    model = mujoco.MjModel.from_xml_string(build_mjcf(sysm, geometry="meshes"))
+    data = mujoco.MjData(model)
+    objs = []
+    for link in arm.links:
+        v, f = link.meshes[0]
+        m = coal.BVHModelOBBRSS()
+        m.beginModel(len(f), len(v))
+        m.addVertices(np.ascontiguousarray(v, dtype=np.float64))
+        m.addTriangles(np.ascontiguousarray(f, dtype=np.int64))
+        m.endModel()
+        objs.append(m)
+    rng = np.random.default_rng(9)
+    ft = np.zeros(6)
+    checked = 0
+    for _ in range(3):
+        ql, qr = rng.uniform(arm.lower, arm.upper), rng.uniform(arm.lower, arm.upper)
+        data.qpos[:7], data.qpos[7:] = ql, qr
+        mujoco.mj_forward(model, data)
+        pl = sysm.base_left @ arm.link_poses(ql)
+        pr = sysm.base_right @ arm.link_poses(qr)
+        for i in range(len(arm.links)):
+            gi = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"left_mesh{i}_0")
+            for j in range(len(arm.links)):
+                gj = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"right_mesh{j}_0")
+                d_hull = mujoco.mj_geomDistance(model, data, gi, gj, 10.0, ft)
+                d_mesh = coal.distance(
+                    objs[i], coal.Transform3s(pl[i][:3, :3].copy(), pl[i][:3, 3].copy()),
+                    objs[j], coal.Transform3s(pr[j][:3, :3].copy(), pr[j][:3, 3].copy()),
+                    coal.DistanceRequest(), coal.DistanceResult())
+                assert d_hull <= d_mesh + 1e-5, (i, j, d_hull, d_mesh)
+                checked += 1
+    assert checked == 3 * 64

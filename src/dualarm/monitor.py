@@ -450,27 +450,24 @@ def closing_speed(system: DualArmSystem, q_left, q_right, qdot_left, qdot_right,
     pair = np.asarray(pair, dtype=np.int64)
     pl = np.asarray(left_point, dtype=np.float64)
     pr = np.asarray(right_point, dtype=np.float64)
+    if pl.ndim == 1:  # one tick: the monitor's step (no fancy indexing)
+        return np.float64(_closing_speed_one(system, ql, qr, vl, vr, int(pair[0]),
+                                             int(pair[1]), pl, pr, h))
     shape = pl.shape[:-1]
-    qq_l = np.stack([ql, ql + h * vl, ql - h * vl], axis=-2)
-    qq_r = np.stack([qr, qr + h * vr, qr - h * vr], axis=-2)
+    qq_l = np.stack([ql + h * vl, ql - h * vl], axis=-2)
+    qq_r = np.stack([qr + h * vr, qr - h * vr], axis=-2)
     with np.errstate(invalid="ignore"):
         bad_q = ~(np.isfinite(qq_l).all(axis=(-1, -2)) & np.isfinite(qq_r).all(axis=(-1, -2)))
         qq_l = np.where(bad_q[..., None, None], 0.0, qq_l)
         qq_r = np.where(bad_q[..., None, None], 0.0, qq_r)
-        kl, kr = system.key_points(qq_l, qq_r, check_limits=False)  # (..., 3, 5, 3)
+        kl, kr = system.key_points(qq_l, qq_r, check_limits=False)  # (..., 2, 5, 3)
         vel = []
-        for kk, s, p in ((kl, pair[..., 0], pl), (kr, pair[..., 1], pr)):
-            si = np.clip(s, 0, 3)[..., None, None, None]
-            a = np.take_along_axis(kk, si, axis=-2)[..., 0, :]  # (..., 3, 3)
+        for kk, sg, p in ((kl, pair[..., 0], pl), (kr, pair[..., 1], pr)):
+            si = np.clip(sg, 0, 3)[..., None, None, None]
+            a = np.take_along_axis(kk, si, axis=-2)[..., 0, :]  # (..., 2, 3)
             b = np.take_along_axis(kk, si + 1, axis=-2)[..., 0, :]
-            ab = b[..., 0, :] - a[..., 0, :]
-            den = np.einsum("...i,...i", ab, ab)
-            tau = np.where(den > 0, np.einsum("...i,...i", p - a[..., 0, :], ab)
-                           / np.where(den > 0, den, 1.0), 0.0)
-            tau = np.clip(tau, 0.0, 1.0)[..., None]
-            pp = (1.0 - tau) * a[..., 1, :] + tau * b[..., 1, :]
-            pm = (1.0 - tau) * a[..., 2, :] + tau * b[..., 2, :]
-            vel.append((pp - pm) / (2.0 * h))
+            vel.append(_point_velocity(a[..., 0, :], a[..., 1, :], b[..., 0, :],
+                                       b[..., 1, :], p, h))
         w = pl - pr
         dist = np.sqrt(np.einsum("...i,...i", w, w))
         u = w / np.where(dist > 0, dist, 1.0)[..., None]
@@ -478,6 +475,41 @@ def closing_speed(system: DualArmSystem, q_left, q_right, qdot_left, qdot_right,
         unknown = (bad_q | ~(dist > 0) | (pair[..., 0] < 0) | (pair[..., 1] < 0)
                    | ~np.isfinite(vc))
     return np.where(unknown, np.nan, vc).reshape(shape)
+
+
+def _point_velocity(a_p, a_m, b_p, b_m, p, h):
+    """Velocity of the point p of segment AB held at its parameter: A, B at q + h qdot
+    (a_p, b_p) and q - h qdot (a_m, b_m); the segment at q is their mean (to O(h^2))."""
+    a0 = 0.5 * (a_p + a_m)
+    ab = 0.5 * (b_p + b_m) - a0
+    den = np.einsum("...i,...i", ab, ab)
+    tau = np.where(den > 0, np.einsum("...i,...i", p - a0, ab) / np.where(den > 0, den, 1.0),
+                   0.0)
+    tau = np.clip(tau, 0.0, 1.0)[..., None]
+    return ((1.0 - tau) * (a_p - a_m) + tau * (b_p - b_m)) / (2.0 * h)
+
+
+def _closing_speed_one(system, ql, qr, vl, vr, i, j, pl, pr, h) -> float:
+    """closing_speed for one tick, (7,) arrays; NaN when unknown."""
+    if i < 0 or j < 0 or i > 3 or j > 3:
+        return math.nan
+    w = pl - pr
+    dist = math.sqrt(float(w @ w))
+    if not dist > 0:
+        return math.nan
+    qq_l = np.empty((2, 7))
+    qq_r = np.empty((2, 7))
+    qq_l[0] = ql + h * vl
+    qq_l[1] = ql - h * vl
+    qq_r[0] = qr + h * vr
+    qq_r[1] = qr - h * vr
+    if not (np.isfinite(qq_l).all() and np.isfinite(qq_r).all()):
+        return math.nan
+    kl, kr = system.key_points(qq_l, qq_r, check_limits=False)
+    v_l = _point_velocity(kl[0, i], kl[1, i], kl[0, i + 1], kl[1, i + 1], pl, h)
+    v_r = _point_velocity(kr[0, j], kr[1, j], kr[0, j + 1], kr[1, j + 1], pr, h)
+    vc = -float(w @ (v_l - v_r)) / dist
+    return vc if math.isfinite(vc) else math.nan
 
 
 def _direction(left_point, right_point) -> np.ndarray:

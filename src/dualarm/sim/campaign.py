@@ -6,8 +6,9 @@ applied: K stays 100 N/m), ``paper``, ``hysteresis``, ``smooth``, ``speed-aware`
 ``repulsion``, ``combined`` (dualarm.monitor). Each run is one push of the motion by the
 reacting tester (:meth:`HandParams.person` with that force limit; hand offsets x3, so the
 force limit, not the scripted path, bounds the push): 0.5 s at rest, the approach, 1.5 s
-of holding, the first 1.0 s of the way back (nominal 8.5 s, fast 3.6 s simulated; the
-rest of the paper's 13.5 s cycle moves the arms apart and cannot change the result).
+of holding (nominal 7.5 s, fast 2.6 s simulated). The rest of the paper's 13.5 s cycle
+moves the hands apart; it is cut to keep the campaign within 10 minutes on 2 cores (a
+contact while the hands withdraw is therefore not measured).
 
 Per run (one row of ``campaign.csv``):
 
@@ -48,7 +49,7 @@ __all__ = ["APPROACH_TIMES", "CAMPAIGN_COLUMNS", "GRID", "QUICK_GRID", "Grid", "
 #: Approach (push) durations, s.
 APPROACH_TIMES: dict[str, float] = {"nominal": 5.5, "fast": 0.6}
 #: Times of a run around the approach: rest before, hold after, part of the way back, s.
-_REST, _HOLD, _BACK = 0.5, 1.5, 1.0
+_REST, _HOLD, _BACK = 0.5, 1.5, 0.0
 #: Hand offsets times this (the anchor overshoots: the force limit bounds the push).
 OFFSET_SCALE = 3.0
 
