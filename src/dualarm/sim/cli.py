@@ -51,6 +51,18 @@ def register(subparsers) -> None:
     p.add_argument("--duration", type=float, metavar="S",
                    help="simulated seconds per motion (default: the whole motion)")
     p.add_argument("--out", default="runs", metavar="DIR", help="output directory (runs/)")
+    p.add_argument("--geometry", choices=("capsules", "meshes"), default="capsules",
+                   help="MuJoCo contact geometry: key-segment capsules (default) or the "
+                        "arms' collision meshes (URDF arms only)")
+    p.add_argument("--tester", choices=("scripted", "person"), default="scripted",
+                   help="scripted hand (60 N, pushes whatever it feels; default) or a "
+                        "person (32 N, backs off when the arm stiffens)")
+    p.add_argument("--force-limit", type=float, metavar="N",
+                   help="the tester's force limit, N (default 60 scripted, 32 person)")
+    p.add_argument("--approach-time", type=float, metavar="S",
+                   help="duration of the push, s (default 5.5; the campaign's fast: 0.6)")
+    p.add_argument("--offset-scale", type=float, default=1.0, metavar="K",
+                   help="hand offsets times K (e.g. 3: the force limit bounds the push)")
     p.add_argument("--no-figures", action="store_true", help="write the logs only")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_simulate)
@@ -127,25 +139,39 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         raise CLIError(f"{args.config}: {exc}") from exc
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
         raise CLIError(f"--duration must be > 0 s, got {args.duration}")
+    if args.force_limit is not None and not (args.force_limit > 0):
+        raise CLIError(f"--force-limit must be > 0 N, got {args.force_limit}")
+    from dualarm.sim.motions import get_motion
+    from dualarm.sim.tester import HandParams
+
+    if args.tester == "person" or args.force_limit is not None:
+        base = opts.get("hand", HandParams())
+        fl = args.force_limit if args.force_limit is not None else (
+            32.0 if args.tester == "person" else base.f_max)
+        opts["hand"] = base.with_(f_max=fl, react=args.tester == "person")
     names = list(MOTIONS) if args.motion == "ALL" else [args.motion]
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise CLIError(f"cannot create {out}: {exc.strerror}") from exc
-    write_figures = None
+    write_figures = write_run_figures = None
     if not args.no_figures:
         try:
             from dualarm.plots import write_figures
+            from dualarm.sim.figures import write_run_figures
         except ImportError as exc:
             print(f"dualarm simulate: no figures ({exc}); logs only", file=sys.stderr)
     rows = []
     for name in names:
         csv = out / f"motion_{name}.csv"
         try:
-            res = simulate(cfg.system, name, policy, monitor=not args.no_monitor,
+            mo = get_motion(name)
+            if args.approach_time is not None or args.offset_scale != 1.0:
+                mo = mo.variant(approach_time=args.approach_time, scale=args.offset_scale)
+            res = simulate(cfg.system, mo, policy, monitor=not args.no_monitor,
                            duration=args.duration, progress=not args.quiet, log_path=csv,
-                           **opts)
+                           geometry=args.geometry, **opts)
         except ValueError as exc:
             raise CLIError(f"motion {name}: {exc}") from exc
         files = [csv]
@@ -153,6 +179,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             label = f"motion {name}" + ("" if not args.no_monitor else " (no monitor)")
             files += write_figures(res.log, out, system=cfg.system, title=label,
                                    prefix=f"motion_{name}_")
+            files += write_run_figures(res.log, cfg.system, out, prefix=f"motion_{name}_",
+                                       title=f"{label}, {policy.kind}")
         s = res.summary()
         rows.append(s)
         touch = (f"YES from t = {s['first_contact']:.3f} s ({s['contact_pairs']})"
