@@ -404,3 +404,20 @@ def test_mesh_hull_distance_is_conservative():
                 assert d_hull <= d_mesh + 1e-5, (i, j, d_hull, d_mesh)
                 checked += 1
     assert checked == 3 * 64
+
+
+def test_cli_simulate_new_options(tmp_path, capsys):
+    from dualarm.cli import main
+
+    rc = main(["simulate", "--motion", "III", "--duration", "0.3", "--out", str(tmp_path),
+               "--quiet", "--no-figures", "--policy", "combined", "--tester", "person",
+               "--force-limit", "150", "--approach-time", "0.6", "--offset-scale", "3"])
+    assert rc == 0
+    assert "| III | on (combined) |" in capsys.readouterr().out
+    rc = main(["simulate", "--motion", "III", "--duration", "0.3", "--out", str(tmp_path),
+               "--quiet", "--no-figures", "--geometry", "meshes"])
+    assert rc == 2
+    assert "no collision meshes" in capsys.readouterr().err
+    rc = main(["simulate", "--motion", "III", "--out", str(tmp_path), "--approach-time", "0"])
+    assert rc == 2
+    assert "`approach_time` > 0" in capsys.readouterr().err
