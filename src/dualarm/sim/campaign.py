@@ -24,7 +24,9 @@ Per run (one row of ``campaign.csv``):
 ``first_contact_s``, ``wall_s``
     The monitor's own dc minimum (its pairs), the hands' back-offs, time in protective
     stop, the largest commanded repulsion force and speed-aware threshold, the first
-    contact, and the run's wall time.
+    contact, and the run's wall and CPU time (the CPU time does not depend on how busy the
+    machine is: its sum over the runs / the number of cores estimates an idle machine's
+    wall time).
 
 Runs are spread over processes (``--jobs``, default: the CPU count); a progress line on
 stderr counts finished runs.
@@ -56,7 +58,7 @@ OFFSET_SCALE = 3.0
 CAMPAIGN_COLUMNS: tuple[str, ...] = (
     "motion", "policy", "force_limit_N", "approach", "geometry", "min_clearance_m",
     "contact", "peak_force_N", "dc_min_m", "reactions", "stop_s", "repulsion_max_N",
-    "threshold_max_m", "first_contact_s", "duration_s", "wall_s")
+    "threshold_max_m", "first_contact_s", "duration_s", "wall_s", "cpu_s")
 
 
 @dataclass(frozen=True)
@@ -112,6 +114,7 @@ def run_one(spec: RunSpec, system=None) -> dict:
 
     system = system or DualArmSystem.paper()
     t0 = time.perf_counter()
+    c0 = time.process_time()
     mo = get_motion(spec.motion).variant(approach_time=APPROACH_TIMES[spec.approach],
                                          scale=OFFSET_SCALE)
     applied = spec.policy != "none"
@@ -132,7 +135,7 @@ def run_one(spec: RunSpec, system=None) -> dict:
         "dc_min_m": s["dc_min"], "reactions": s["reactions"], "stop_s": s["stop_time"],
         "repulsion_max_N": s["repulsion_max"], "threshold_max_m": s["threshold_max"],
         "first_contact_s": s["first_contact"], "duration_s": spec.duration,
-        "wall_s": time.perf_counter() - t0,
+        "wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
     }
 
 
@@ -240,7 +243,9 @@ def format_campaign(rows: list[dict], *, wall: float | None = None,
     idx = {(r["policy"], r["motion"], r["force_limit_N"], r["approach"]): r for r in rows}
     lines = ["# Campaign: policies against pushes", ""]
     if wall is not None:
-        lines += [f"{len(rows)} runs, {wall:.0f} s wall on {jobs} process(es); contact "
+        cpu = sum(r.get("cpu_s", 0.0) for r in rows)
+        lines += [f"{len(rows)} runs, {wall:.0f} s wall on {jobs} process(es) ({cpu:.0f} s CPU "
+                  f"in the runs); contact "
                   f"geometry: {geo}. Cell: min true clearance (m) over the run, "
                   "**TOUCH** if MuJoCo reported a left-right contact; then the peak hand "
                   "force (N).", ""]
