@@ -34,8 +34,8 @@ Policies (``POLICIES``), all with ``k_safe`` = 100 N/m and ``k_stiff`` = 3000 N/
     protective separation); ``reaction_time`` T_r = 0.1 s (monitor tick, communication and
     the controllers' reaction: the distance covered before anything happens);
     ``v**2 / (2 brake_decel)`` the stopping distance S_s with ``brake_decel`` = 2 m/s^2
-    (what the stiffened impedance achieves against a pushing tester, measured in the
-    simulation's motion III, not KUKA's braking figure); ``margin`` C = 0 m (measurement
+    (a modelling choice for the stiffened arms against a pushing tester, not KUKA's
+    braking figure; set it from the robots' measured stopping); ``margin`` C = 0 m (measurement
     uncertainty; dc's own conservatism is in the radii). v comes from the witness points
     and the joint velocities (:func:`closing_speed`) when ``qdot_left``/``qdot_right`` are
     given, else from the fall of dc since the previous tick.
