@@ -421,3 +421,20 @@ def test_cli_simulate_new_options(tmp_path, capsys):
     rc = main(["simulate", "--motion", "III", "--out", str(tmp_path), "--approach-time", "0"])
     assert rc == 2
     assert "`approach_time` > 0" in capsys.readouterr().err
+
+
+def test_sessions_start_apart_with_the_intended_pair_closest():
+    from dualarm.logs import pair_code
+
+    starts = set()
+    for m in ("I", "II", "III"):
+        for k in range(1, 5):
+            mo = get_motion(f"{m}{k}")
+            res = SYSTEM.min_distance(mo.q_left, mo.q_right)  # raises if out of limits
+            assert 0.3 < float(res.clearance) < 0.5, mo.name
+            assert pair_code(*(int(v) for v in res.pair)) in mo.intended_pairs, mo.name
+            assert mo.duration == pytest.approx(40.5)
+            starts.add(round(float(res.clearance), 4))
+    assert len(starts) == 12  # four different poses per motion
+    with pytest.raises(ValueError, match="session like 'I2'"):
+        get_motion("I5")

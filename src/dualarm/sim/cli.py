@@ -40,8 +40,11 @@ def register(subparsers) -> None:
                     "tester (motions I, II, III of the seed paper), with the collision "
                     "monitor commanding the stiffness every 1 ms. Writes "
                     "DIR/motion_<M>.csv and the figures, and prints a summary.")
+    sessions = tuple(f"{m}{k}" for m in ("I", "II", "III") for k in range(1, 5))
     p.add_argument("--motion", default="all", type=str.upper,
-                   choices=("I", "II", "III", "ALL"), help="which motion (default all)")
+                   choices=("I", "II", "III", "ALL", *sessions),
+                   help="which motion (default all); I1..III4: the 40.5 s three-cycle "
+                        "sessions from four initial poses per motion")
     p.add_argument("--policy", default=None, choices=POLICY_NAMES,
                    help="monitor policy (default: [monitor] of --config, else paper)")
     p.add_argument("--no-monitor", action="store_true",

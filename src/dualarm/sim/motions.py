@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["MOTIONS", "Motion", "get_motion", "min_jerk"]
+__all__ = ["MOTIONS", "POSE_CHANGES", "Motion", "get_motion", "min_jerk", "session"]
 
 
 def min_jerk(s: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
@@ -187,14 +187,46 @@ MOTIONS: dict[str, Motion] = {
 }
 
 
+#: Joint-angle changes (deg, added to both arms' initial poses) of the sessions' initial
+#: poses 1..4 of each motion (pose 1 = the motion's own).
+POSE_CHANGES: tuple[tuple[float, ...], ...] = (
+    (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+    (6.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+    (0.0, 0.0, 0.0, -6.0, 0.0, 0.0, 0.0),
+    (0.0, 5.0, 0.0, 0.0, 0.0, -5.0, 0.0),
+)
+
+
+def session(name: str, pose: int, *, cycles: int = 3) -> Motion:
+    """The paper's multi-cycle runs: motion ``name`` from initial pose ``pose`` (1..4),
+    ``cycles`` push cycles (3: 40.5 s, like the seed's I1-I4, II1-II4, III1-III4 of about
+    37 s). Named e.g. "I2". The poses differ by POSE_CHANGES from the motion's own."""
+    base = get_motion(name)
+    if not (isinstance(pose, int) and 1 <= pose <= len(POSE_CHANGES)):
+        raise ValueError(f"Expected `pose` in 1..{len(POSE_CHANGES)}, got {pose!r}")
+    dq = POSE_CHANGES[pose - 1]
+    m = Motion(name=f"{base.name}{pose}", situation=base.situation,
+               intended_pairs=base.intended_pairs,
+               q_left_deg=tuple(a + b for a, b in zip(base.q_left_deg, dq, strict=True)),
+               q_right_deg=tuple(a + b for a, b in zip(base.q_right_deg, dq, strict=True)),
+               waypoints=base.waypoints)
+    return m.variant(cycles=cycles, name=m.name)
+
+
 def get_motion(name: str | Motion) -> Motion:
-    """A motion by name ("I", "II", "III"; case-insensitive) or the Motion itself."""
+    """A motion by name ("I", "II", "III", or a session "I1".."III4"; case-insensitive) or
+    the Motion itself."""
     if isinstance(name, Motion):
         return name
     key = str(name).upper()
-    if key not in MOTIONS:
-        raise ValueError(f"Expected `motion` to be one of {sorted(MOTIONS)}, got {name!r}")
-    return MOTIONS[key]
+    if key in MOTIONS:
+        return MOTIONS[key]
+    for m in sorted(MOTIONS, key=len, reverse=True):
+        rest = key[len(m):]
+        if key.startswith(m) and rest.isdigit() and 1 <= int(rest) <= len(POSE_CHANGES):
+            return session(m, int(rest))
+    raise ValueError(f"Expected `motion` to be one of {sorted(MOTIONS)} or a session like "
+                     f"'I2', got {name!r}")
 
 
 def _check_motion(m: Motion) -> None:
