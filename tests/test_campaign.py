@@ -75,3 +75,25 @@ def test_cli_campaign_errors(tmp_path, capsys):
     assert "exists" in capsys.readouterr().err
     assert main(["campaign", "--quick", "--out", str(tmp_path / "n"), "--jobs", "0"]) == 2
     assert "--jobs must be >= 1" in capsys.readouterr().err
+
+
+def test_cli_campaign_subset_errors(tmp_path, capsys):
+    from dualarm.cli import main
+
+    out = str(tmp_path / "x")
+    assert main(["campaign", "--out", out, "--motions", "IV", "--quiet"]) == 2
+    assert "--motions: unknown ['IV']" in capsys.readouterr().err
+    assert main(["campaign", "--out", out, "--forces", "lots", "--quiet"]) == 2
+    assert "--forces: expected numbers" in capsys.readouterr().err
+    assert main(["campaign", "--out", out, "--approaches", "slow", "--quiet"]) == 2
+    assert "--approaches: unknown ['slow']" in capsys.readouterr().err
+
+
+def test_scripted_tester_column_and_fixed_base_pair_left_out():
+    from dualarm.sim.campaign import MOVING_PAIRS, run_one
+
+    assert len(MOVING_PAIRS) == 15 and (0, 0) not in MOVING_PAIRS
+    r = run_one(RunSpec("III", "paper", 60.0, "fast", tester="scripted"))
+    assert r["tester"] == "scripted" and r["reactions"] == 0
+    # with AB-A'B' in, every run would read its constant 0.096 m; this one stays farther
+    assert 0.1 < r["min_clearance_m"] <= r["dc_min_m"] + 1e-9

@@ -14,8 +14,9 @@ Per run (one row of ``campaign.csv``):
 
 ``min_clearance_m``
     The smallest true clearance of the contact geometry over the run: for capsules the
-    minimum over *all 16* left-right capsule pairs (not only the monitor's pairs), from the
-    logged joint angles; negative = MuJoCo's soft-contact penetration.
+    minimum over the 15 left-right capsule pairs that can move (all but AB-A'B', a
+    constant 0.096 m on the paper mounting), not only the monitor's pairs, from the logged
+    joint angles; negative = MuJoCo's soft-contact penetration.
 ``contact``
     MuJoCo reported a contact between a left and a right geom in some tick.
 ``peak_force_N``
@@ -56,7 +57,7 @@ _REST, _HOLD, _BACK = 0.5, 1.5, 0.0
 OFFSET_SCALE = 3.0
 
 CAMPAIGN_COLUMNS: tuple[str, ...] = (
-    "motion", "policy", "force_limit_N", "approach", "geometry", "min_clearance_m",
+    "motion", "policy", "force_limit_N", "approach", "geometry", "tester", "min_clearance_m",
     "contact", "peak_force_N", "dc_min_m", "reactions", "stop_s", "repulsion_max_N",
     "threshold_max_m", "first_contact_s", "duration_s", "wall_s", "cpu_s")
 
@@ -70,8 +71,8 @@ class Grid:
     approaches: tuple[str, ...]
     policies: tuple[str, ...]
 
-    def specs(self, geometry: str = "capsules") -> list[RunSpec]:
-        return [RunSpec(m, p, float(f), a, geometry) for m, f, a, p in
+    def specs(self, geometry: str = "capsules", tester: str = "person") -> list[RunSpec]:
+        return [RunSpec(m, p, float(f), a, geometry, tester) for m, f, a, p in
                 itertools.product(self.motions, self.forces, self.approaches, self.policies)]
 
 
@@ -90,6 +91,7 @@ class RunSpec:
     force_limit: float
     approach: str
     geometry: str = "capsules"
+    tester: str = "person"
 
     @property
     def duration(self) -> float:
@@ -97,10 +99,16 @@ class RunSpec:
         return _REST + APPROACH_TIMES[self.approach] + _HOLD + _BACK
 
 
+#: Every left-right capsule pair but AB-A'B': both base segments are rigid on the bases,
+#: so their clearance is a constant of the mounting (0.096 m on the paper mounting with
+#: r = 0.07 m) and would mask every other value.
+MOVING_PAIRS: tuple[tuple[int, int], ...] = tuple((i, j) for i in range(4) for j in range(4)
+                                                  if (i, j) != (0, 0))
+
+
 def _all_pairs_clearance(system, ql, qr):
-    """Minimum clearance over all 16 capsule pairs per row, (n,) m."""
-    allp = tuple((i, j) for i in range(4) for j in range(4))
-    return system.replace(pairs=allp).min_distance(ql, qr, check_limits=False).clearance
+    """Minimum clearance over the 15 capsule pairs that move (MOVING_PAIRS), (n,) m."""
+    return system.replace(pairs=MOVING_PAIRS).min_distance(ql, qr, check_limits=False).clearance
 
 
 def run_one(spec: RunSpec, system=None) -> dict:
@@ -120,7 +128,8 @@ def run_one(spec: RunSpec, system=None) -> dict:
     applied = spec.policy != "none"
     res = simulate(system, mo, spec.policy if applied else "paper", monitor=applied,
                    duration=spec.duration, progress=False,
-                   hand=HandParams.person(spec.force_limit), geometry=spec.geometry)
+                   hand=HandParams.person(spec.force_limit).with_(react=spec.tester == "person"),
+                   geometry=spec.geometry)
     s = res.summary()
     log = res.log
     if spec.geometry == "capsules":
@@ -129,7 +138,8 @@ def run_one(spec: RunSpec, system=None) -> dict:
         clear = float(res.min_geom_distance)
     return {
         "motion": spec.motion, "policy": spec.policy, "force_limit_N": spec.force_limit,
-        "approach": spec.approach, "geometry": spec.geometry, "min_clearance_m": clear,
+        "approach": spec.approach, "geometry": spec.geometry, "tester": spec.tester,
+        "min_clearance_m": clear,
         "contact": bool(res.contact),
         "peak_force_N": float(max(s["force_left_max"], s["force_right_max"])),
         "dc_min_m": s["dc_min"], "reactions": s["reactions"], "stop_s": s["stop_time"],
@@ -162,7 +172,7 @@ def _progress(done: int, total: int, t0: float) -> None:
 
 
 def run_campaign(out: str | os.PathLike, grid: Grid = GRID, *, jobs: int | None = None,
-                 geometry: str = "capsules", progress: bool = True,
+                 geometry: str = "capsules", tester: str = "person", progress: bool = True,
                  figure: bool = True) -> list[dict]:
     """Run the grid in parallel, write DIR/campaign.csv, DIR/campaign.md (and the figure).
 
@@ -174,6 +184,8 @@ def run_campaign(out: str | os.PathLike, grid: Grid = GRID, *, jobs: int | None 
     jobs : int, optional
         Worker processes (default ``os.cpu_count()``).
     geometry : "capsules" or "meshes"
+    tester : "person" (reacting, the default) or "scripted" (the same hand without the
+        reaction: it pushes at its force limit whatever it feels)
     progress, figure : bool
 
     Returns
@@ -186,7 +198,9 @@ def run_campaign(out: str | os.PathLike, grid: Grid = GRID, *, jobs: int | None 
     if csv_path.exists():
         raise FileExistsError(f"{csv_path} exists; choose another --out (nothing is "
                               "overwritten)")
-    specs = grid.specs(geometry)
+    if tester not in ("person", "scripted"):
+        raise ValueError(f"Expected `tester` to be 'person' or 'scripted', got {tester!r}")
+    specs = grid.specs(geometry, tester)
     jobs = max(1, int(jobs or os.cpu_count() or 1))
     rows: list[dict | None] = [None] * len(specs)
     t0 = time.perf_counter()
@@ -240,13 +254,14 @@ def format_campaign(rows: list[dict], *, wall: float | None = None,
     forces = list(dict.fromkeys(r["force_limit_N"] for r in rows))
     approaches = list(dict.fromkeys(r["approach"] for r in rows))
     geo = rows[0]["geometry"] if rows else "capsules"
+    tester = rows[0].get("tester", "person") if rows else "person"
     idx = {(r["policy"], r["motion"], r["force_limit_N"], r["approach"]): r for r in rows}
     lines = ["# Campaign: policies against pushes", ""]
     if wall is not None:
         cpu = sum(r.get("cpu_s", 0.0) for r in rows)
         lines += [f"{len(rows)} runs, {wall:.0f} s wall on {jobs} process(es) ({cpu:.0f} s CPU "
                   f"in the runs); contact "
-                  f"geometry: {geo}. Cell: min true clearance (m) over the run, "
+                  f"geometry: {geo}; tester: {tester}. Cell: min true clearance (m) over the run, "
                   "**TOUCH** if MuJoCo reported a left-right contact; then the peak hand "
                   "force (N).", ""]
     for a in approaches:
@@ -341,6 +356,12 @@ def register(subparsers) -> None:
                    help="a 3-run subset (motion III, 150 N, fast; none/paper/combined)")
     p.add_argument("--geometry", choices=("capsules", "meshes"), default="capsules",
                    help="contact geometry of the MuJoCo model (meshes need URDF arms)")
+    p.add_argument("--tester", choices=("person", "scripted"), default="person",
+                   help="person: backs off when the arm stiffens (default); scripted: "
+                        "pushes at its force limit whatever it feels")
+    p.add_argument("--motions", metavar="M,...", help="subset of motions, e.g. II,III")
+    p.add_argument("--forces", metavar="N,...", help="subset of force limits, e.g. 150,300")
+    p.add_argument("--approaches", metavar="A,...", help="subset: nominal,fast")
     p.add_argument("--no-figure", action="store_true", help="no campaign.png")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=_cmd_campaign)
@@ -357,8 +378,29 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
         raise CLIError(f"--jobs must be >= 1, got {args.jobs}")
     grid = QUICK_GRID if args.quick else GRID
     try:
+        sub = {}
+        if args.motions:
+            sub["motions"] = tuple(m.strip().upper() for m in args.motions.split(","))
+            bad = set(sub["motions"]) - set(GRID.motions)
+            if bad:
+                raise CLIError(f"--motions: unknown {sorted(bad)}; expected some of I,II,III")
+        if args.forces:
+            try:
+                sub["forces"] = tuple(float(f) for f in args.forces.split(","))
+            except ValueError:
+                raise CLIError(f"--forces: expected numbers, got {args.forces!r}") from None
+            if not all(f > 0 and math.isfinite(f) for f in sub["forces"]):
+                raise CLIError("--forces must be > 0 N")
+        if args.approaches:
+            sub["approaches"] = tuple(a.strip() for a in args.approaches.split(","))
+            bad = set(sub["approaches"]) - set(APPROACH_TIMES)
+            if bad:
+                raise CLIError(f"--approaches: unknown {sorted(bad)}; expected nominal,fast")
+        if sub:
+            grid = Grid(**{**grid.__dict__, **sub})
         rows = run_campaign(args.out, grid, jobs=args.jobs, geometry=args.geometry,
-                            progress=not args.quiet, figure=not args.no_figure)
+                            tester=args.tester, progress=not args.quiet,
+                            figure=not args.no_figure)
     except FileExistsError as exc:
         raise CLIError(str(exc)) from exc
     except OSError as exc:
