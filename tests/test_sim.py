@@ -12,6 +12,7 @@ mujoco = pytest.importorskip("mujoco")
 from dualarm import DualArmSystem  # noqa: E402
 from dualarm.kinematics import Arm  # noqa: E402
 from dualarm.logs import read_log  # noqa: E402
+from dualarm.monitor import StiffnessPolicy  # noqa: E402
 from dualarm.sim.controller import (  # noqa: E402
     ImpedanceGains,
     _impedance,
@@ -20,6 +21,7 @@ from dualarm.sim.controller import (  # noqa: E402
 from dualarm.sim.model import build_mjcf, build_model, segment_bodies  # noqa: E402
 from dualarm.sim.motions import MOTIONS, get_motion  # noqa: E402
 from dualarm.sim.run import arm_geoms, simulate  # noqa: E402
+from dualarm.sim.tester import HandParams  # noqa: E402
 
 SYSTEM = DualArmSystem.paper()
 LIM = np.radians([170, 120, 170, 120, 170, 120, 175])
@@ -44,7 +46,7 @@ def test_model_shape_and_physics(model):
                                                      f"left_link{i}")] for i in range(1, 8))
     assert 18.0 < arm_mass < 26.0  # LBR iiwa 7: about 22 kg
     np.testing.assert_allclose(model.jnt_range[:7], np.stack([-LIM, LIM], axis=1))
-    assert segment_bodies(SYSTEM.left) == (0, 2, 4, 6)
+    assert segment_bodies(SYSTEM.left) == (0, 3, 5, 7)  # chain frames (links 3, 5, 7)
 
 
 def test_sites_and_capsules_equal_key_points(model):
@@ -242,3 +244,197 @@ def test_sim_config_table():
         sim_options({"foo": 1})
     with pytest.raises(ValueError, match="hand_f_max must be a number"):
         sim_options({"hand_f_max": "lots"})
+
+
+# --------------------------------------------------------------------------- policies and the
+# reacting tester in the simulation
+def test_policy_names_of_the_cli_are_the_monitors():
+    from dualarm.monitor import POLICIES
+    from dualarm.sim.cli import POLICY_NAMES
+
+    assert POLICY_NAMES == POLICIES
+
+
+def test_person_backs_off_when_the_arm_stiffens():
+    """A 150 N person pushing motion III: the paper's switch stiffens the arms, the hands
+    feel it and back off well below their limit (the seed's tester at t = 6 s)."""
+    mo = get_motion("III").variant(scale=3.0)
+    hand = HandParams.person(150.0)
+    res = simulate(SYSTEM, mo, "paper", duration=7.5, progress=False, hand=hand)
+    s = res.summary()
+    assert s["reactions"] >= 2  # both hands
+    assert s["force_left_max"] < 150.0 and not res.contact
+    # the same push without the reaction goes to the cap
+    res2 = simulate(SYSTEM, mo, "paper", duration=7.5, progress=False,
+                    hand=hand.with_(react=False))
+    assert res2.summary()["force_left_max"] == pytest.approx(150.0)
+    assert res2.reactions == 0
+
+
+def test_fast_approach_variant():
+    mo = get_motion("II").variant(approach_time=0.6, scale=2.0, cycles=2)
+    assert mo.waypoints[2][0] == pytest.approx(1.1)
+    assert mo.duration == pytest.approx(2 * (0.5 + 0.6 + 1.5 + 5.0 + 1.0))
+    np.testing.assert_allclose(mo.waypoints[2][1], 2 * np.asarray(MOTIONS["II"].waypoints[2][1]))
+    with pytest.raises(ValueError, match="`approach_time` > 0"):
+        get_motion("I").variant(approach_time=0.0)
+
+
+def test_repulsion_is_applied_and_keeps_the_arms_farther_apart():
+    hand = HandParams(f_max=60.0)
+    paper = simulate(SYSTEM, "III", "paper", duration=6.0, progress=False, hand=hand)
+    rep = simulate(SYSTEM, "III", "repulsion", duration=6.0, progress=False, hand=hand)
+    assert np.linalg.norm(rep.repulsion_left, axis=1).max() > 10.0
+    assert not paper.repulsion_left.any()
+    np.testing.assert_array_equal(rep.repulsion_right, -rep.repulsion_left)
+    assert rep.summary()["dc_min"] > paper.summary()["dc_min"] + 0.01
+    # the commanded force is in the log's extra columns
+    np.testing.assert_allclose(rep.log.extra["repulsion_left_x"].astype(float),
+                               rep.repulsion_left[:, 0], atol=1e-3)
+    np.testing.assert_allclose(paper.log.extra["threshold"].astype(float), SYSTEM.threshold)
+
+
+def test_protective_stop_holds_the_arms():
+    pol = StiffnessPolicy("stop", stop_distance=0.3, hold_time=0.8)
+    res = simulate(SYSTEM, "III", pol, duration=4.0, progress=False,
+                   hand=HandParams.person(32.0))
+    st_ = np.asarray(res.log.state)
+    stop = np.flatnonzero(st_ == "stop")
+    assert stop.size >= 800  # at least hold_time
+    first = stop[0]
+    # braking is over within 0.2 s; from then on the held arms do not approach (the 32 N
+    # push bends the joint-space hold by < 5 mm) and the joints all but stand still
+    seg = slice(first + 200, stop[-1])
+    assert res.log.dc[seg].min() > res.log.dc[first + 200] - 5e-3
+    dq = np.abs(np.diff(res.log.q_left[seg], axis=0)).max()
+    assert dq < 1e-4  # rad per 1 ms tick (0.1 rad/s)
+    # without the stop (paper policy) the same push goes on closing below that
+    paper = simulate(SYSTEM, "III", "paper", duration=4.0, progress=False,
+                     hand=HandParams.person(32.0))
+    assert paper.log.dc.min() < res.log.dc[seg].min() - 0.02
+    assert not res.contact
+
+
+# --------------------------------------------------------------------------- mesh contacts
+def _iiwa14_pair():
+    """Two LBR iiwa 14 arms from pybullet_data's URDF on the paper mounting (a namespace
+    with what build_mjcf reads: DualArmSystem does not take URDF arms yet)."""
+    import os
+    import types
+
+    pybullet_data = pytest.importorskip("pybullet_data")
+    pytest.importorskip("yourdfpy")
+    from dualarm.presets import paper_base_transforms
+
+    path = os.path.join(pybullet_data.getDataPath(), "kuka_iiwa", "model.urdf")
+    arm = Arm.from_urdf(path, "lbr_iiwa_link_0", "lbr_iiwa_link_7")
+    bl, br = paper_base_transforms()
+    return types.SimpleNamespace(left=arm, right=arm, base_left=bl, base_right=br,
+                                 radii=np.full((2, 4), 0.13))
+
+
+def test_mesh_model_follows_the_urdf_arm():
+    sysm = _iiwa14_pair()
+    arm = sysm.left
+    model = mujoco.MjModel.from_xml_string(build_mjcf(sysm, geometry="meshes"))
+    data = mujoco.MjData(model)
+    from dualarm.sim.run import contact_geoms
+
+    cg = contact_geoms(model)
+    assert len(cg) == 2 * len(arm.links)  # one mesh per link, all colliding; capsules not
+    assert {lab for _, lab in cg.values()} == {f"link{i}" for i in range(1, 8)} | {"base"}
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        ql, qr = rng.uniform(arm.lower, arm.upper), rng.uniform(arm.lower, arm.upper)
+        data.qpos[:7], data.qpos[7:] = ql, qr
+        mujoco.mj_forward(model, data)
+        for side, q, base in (("left", ql, sysm.base_left), ("right", qr, sysm.base_right)):
+            kp = arm.key_points(q) @ base[:3, :3].T + base[:3, 3]
+            for i, p in enumerate("ABCDE"):
+                np.testing.assert_allclose(data.site(f"{side}_{p}").xpos, kp[i], atol=1e-9)
+            poses = base @ arm.link_poses(q)
+            for li, link in enumerate(arm.links):
+                g = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"{side}_mesh{li}_0")
+                mid = model.geom_dataid[g]
+                a, n = model.mesh_vertadr[mid], model.mesh_vertnum[mid]
+                vw = model.mesh_vert[a:a + n] @ data.geom_xmat[g].reshape(3, 3).T \
+                    + data.geom_xpos[g]
+                v = link.meshes[0][0] @ poses[li][:3, :3].T + poses[li][:3, 3]
+                np.testing.assert_allclose(vw.min(axis=0), v.min(axis=0), atol=1e-6)
+                np.testing.assert_allclose(vw.max(axis=0), v.max(axis=0), atol=1e-6)
+    with pytest.raises(ValueError, match="no collision meshes"):
+        build_mjcf(SYSTEM, geometry="meshes")
+
+
+def test_mesh_hull_distance_is_conservative():
+    """MuJoCo's distance between two mesh geoms (their convex hulls) never exceeds the
+    exact mesh-to-mesh distance (coal, non-convex BVH): a hull contact is conservative."""
+    coal = pytest.importorskip("coal")
+    sysm = _iiwa14_pair()
+    arm = sysm.left
+    model = mujoco.MjModel.from_xml_string(build_mjcf(sysm, geometry="meshes"))
+    data = mujoco.MjData(model)
+    objs = []
+    for link in arm.links:
+        v, f = link.meshes[0]
+        m = coal.BVHModelOBBRSS()
+        m.beginModel(len(f), len(v))
+        m.addVertices(np.ascontiguousarray(v, dtype=np.float64))
+        m.addTriangles(np.ascontiguousarray(f, dtype=np.int64))
+        m.endModel()
+        objs.append(m)
+    rng = np.random.default_rng(9)
+    ft = np.zeros(6)
+    checked = 0
+    for _ in range(3):
+        ql, qr = rng.uniform(arm.lower, arm.upper), rng.uniform(arm.lower, arm.upper)
+        data.qpos[:7], data.qpos[7:] = ql, qr
+        mujoco.mj_forward(model, data)
+        pl = sysm.base_left @ arm.link_poses(ql)
+        pr = sysm.base_right @ arm.link_poses(qr)
+        for i in range(len(arm.links)):
+            gi = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"left_mesh{i}_0")
+            for j in range(len(arm.links)):
+                gj = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"right_mesh{j}_0")
+                d_hull = mujoco.mj_geomDistance(model, data, gi, gj, 10.0, ft)
+                d_mesh = coal.distance(
+                    objs[i], coal.Transform3s(pl[i][:3, :3].copy(), pl[i][:3, 3].copy()),
+                    objs[j], coal.Transform3s(pr[j][:3, :3].copy(), pr[j][:3, 3].copy()),
+                    coal.DistanceRequest(), coal.DistanceResult())
+                assert d_hull <= d_mesh + 1e-5, (i, j, d_hull, d_mesh)
+                checked += 1
+    assert checked == 3 * 64
+
+
+def test_cli_simulate_new_options(tmp_path, capsys):
+    from dualarm.cli import main
+
+    rc = main(["simulate", "--motion", "III", "--duration", "0.3", "--out", str(tmp_path),
+               "--quiet", "--no-figures", "--policy", "combined", "--tester", "person",
+               "--force-limit", "150", "--approach-time", "0.6", "--offset-scale", "3"])
+    assert rc == 0
+    assert "| III | on (combined) |" in capsys.readouterr().out
+    rc = main(["simulate", "--motion", "III", "--duration", "0.3", "--out", str(tmp_path),
+               "--quiet", "--no-figures", "--geometry", "meshes"])
+    assert rc == 2
+    assert "no collision meshes" in capsys.readouterr().err
+    rc = main(["simulate", "--motion", "III", "--out", str(tmp_path), "--approach-time", "0"])
+    assert rc == 2
+    assert "`approach_time` > 0" in capsys.readouterr().err
+
+
+def test_sessions_start_apart_with_the_intended_pair_closest():
+    from dualarm.logs import pair_code
+
+    starts = set()
+    for m in ("I", "II", "III"):
+        for k in range(1, 5):
+            mo = get_motion(f"{m}{k}")
+            res = SYSTEM.min_distance(mo.q_left, mo.q_right)  # raises if out of limits
+            assert 0.3 < float(res.clearance) < 0.5, mo.name
+            assert pair_code(*(int(v) for v in res.pair)) in mo.intended_pairs, mo.name
+            assert mo.duration == pytest.approx(40.5)
+            starts.add(round(float(res.clearance), 4))
+    assert len(starts) == 12  # four different poses per motion
+    with pytest.raises(ValueError, match="session like 'I2'"):
+        get_motion("I5")

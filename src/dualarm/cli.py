@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 
 _COMMAND_MODULES = ("dualarm.sim.cli", "dualarm.replay", "dualarm.service.cli",
-                    "dualarm.service.ros2", "dualarm.geometry_cli", "dualarm.analyze")
+                    "dualarm.service.ros2", "dualarm.geometry_cli", "dualarm.analyze",
+                    "dualarm.sim.campaign")
 
 
 class CLIError(Exception):

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["MOTIONS", "Motion", "get_motion", "min_jerk"]
+__all__ = ["MOTIONS", "POSE_CHANGES", "Motion", "get_motion", "min_jerk", "session"]
 
 
 def min_jerk(s: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
@@ -116,6 +116,41 @@ class Motion:
         return out[0], out[1], out[2], out[3]
 
 
+    def variant(self, *, approach_time: float | None = None, scale: float = 1.0,
+                cycles: int = 1, name: str | None = None) -> Motion:
+        """This motion with another approach time, scaled hand offsets, repeated cycles.
+
+        approach_time : s, the duration of the push (waypoint 1 -> 2; nominal 5.5 s);
+        scale : the hand offsets times this (an anchor farther away: a harder push, up to
+        the hand's f_max); cycles : the whole waypoint list this many times in a row.
+        """
+        if not (scale > 0 and math.isfinite(scale)):
+            raise ValueError(f"Expected `scale` > 0, got {scale!r}")
+        if not (isinstance(cycles, int) and cycles >= 1):
+            raise ValueError(f"Expected `cycles` to be an int >= 1, got {cycles!r}")
+        wp = list(self.waypoints)
+        durs = [b[0] - a[0] for a, b in itertools.pairwise(wp)]
+        if approach_time is not None:
+            if not (approach_time > 0 and math.isfinite(approach_time)):
+                raise ValueError(f"Expected `approach_time` > 0 s, got {approach_time!r}")
+            durs[1] = float(approach_time)
+        out = [(0.0, _scale(wp[0][1], scale), _scale(wp[0][2], scale))]
+        t = 0.0
+        for _c in range(cycles):
+            for k, h in enumerate(durs):
+                t += h
+                out.append((t, _scale(wp[k + 1][1], scale), _scale(wp[k + 1][2], scale)))
+        m = Motion(name=name or self.name, situation=self.situation,
+                   intended_pairs=self.intended_pairs, q_left_deg=self.q_left_deg,
+                   q_right_deg=self.q_right_deg, waypoints=tuple(out))
+        _check_motion(m)
+        return m
+
+
+def _scale(v, k: float) -> tuple[float, float, float]:
+    return (float(v[0]) * k, float(v[1]) * k, float(v[2]) * k)
+
+
 def _mirror(v: tuple[float, float, float]) -> tuple[float, float, float]:
     return (-v[0], v[1], v[2])
 
@@ -152,14 +187,46 @@ MOTIONS: dict[str, Motion] = {
 }
 
 
+#: Joint-angle changes (deg, added to both arms' initial poses) of the sessions' initial
+#: poses 1..4 of each motion (pose 1 = the motion's own).
+POSE_CHANGES: tuple[tuple[float, ...], ...] = (
+    (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+    (6.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+    (0.0, 0.0, 0.0, -6.0, 0.0, 0.0, 0.0),
+    (0.0, 5.0, 0.0, 0.0, 0.0, -5.0, 0.0),
+)
+
+
+def session(name: str, pose: int, *, cycles: int = 3) -> Motion:
+    """The paper's multi-cycle runs: motion ``name`` from initial pose ``pose`` (1..4),
+    ``cycles`` push cycles (3: 40.5 s, like the seed's I1-I4, II1-II4, III1-III4 of about
+    37 s). Named e.g. "I2". The poses differ by POSE_CHANGES from the motion's own."""
+    base = get_motion(name)
+    if not (isinstance(pose, int) and 1 <= pose <= len(POSE_CHANGES)):
+        raise ValueError(f"Expected `pose` in 1..{len(POSE_CHANGES)}, got {pose!r}")
+    dq = POSE_CHANGES[pose - 1]
+    m = Motion(name=f"{base.name}{pose}", situation=base.situation,
+               intended_pairs=base.intended_pairs,
+               q_left_deg=tuple(a + b for a, b in zip(base.q_left_deg, dq, strict=True)),
+               q_right_deg=tuple(a + b for a, b in zip(base.q_right_deg, dq, strict=True)),
+               waypoints=base.waypoints)
+    return m.variant(cycles=cycles, name=m.name)
+
+
 def get_motion(name: str | Motion) -> Motion:
-    """A motion by name ("I", "II", "III"; case-insensitive) or the Motion itself."""
+    """A motion by name ("I", "II", "III", or a session "I1".."III4"; case-insensitive) or
+    the Motion itself."""
     if isinstance(name, Motion):
         return name
     key = str(name).upper()
-    if key not in MOTIONS:
-        raise ValueError(f"Expected `motion` to be one of {sorted(MOTIONS)}, got {name!r}")
-    return MOTIONS[key]
+    if key in MOTIONS:
+        return MOTIONS[key]
+    for m in sorted(MOTIONS, key=len, reverse=True):
+        rest = key[len(m):]
+        if key.startswith(m) and rest.isdigit() and 1 <= int(rest) <= len(POSE_CHANGES):
+            return session(m, int(rest))
+    raise ValueError(f"Expected `motion` to be one of {sorted(MOTIONS)} or a session like "
+                     f"'I2', got {name!r}")
 
 
 def _check_motion(m: Motion) -> None:
