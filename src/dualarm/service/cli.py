@@ -69,6 +69,19 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
                        f"{sorted(_SERVICE_KEYS)}")
     listen = args.listen or svc.get("listen") or f"127.0.0.1:{DEFAULT_PORT}"
     host, port = parse_hostport(listen, "--listen")
+    pub = None
+    if args.publish:
+        from dualarm.service.status_stream import StatusPublisher
+
+        ph, pp = parse_hostport(args.publish, "--publish")
+        try:
+            pub = StatusPublisher((ph, pp), rate=args.publish_rate, system=cfg.system,
+                                  allow_remote=bool(args.allow_remote
+                                                    or svc.get("allow_remote", False)))
+        except ValueError as exc:
+            raise CLIError(str(exc)) from exc
+        except OSError as exc:
+            raise CLIError(f"cannot publish on {args.publish}: {exc.strerror or exc}") from exc
     try:
         mon = dict(cfg.sections.get("monitor", {}))
         if args.policy:
@@ -81,10 +94,15 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
                           else svc.get("timeout", DEFAULT_TIMEOUT)),
             idle=float(svc.get("idle", 1.0)), log=args.log or None,
             log_queue=int(svc.get("log_queue", 120_000)),
-            status_interval=None if args.quiet else float(svc.get("status_interval", 1.0)))
+            status_interval=None if args.quiet else float(svc.get("status_interval", 1.0)),
+            publisher=pub)
     except ValueError as exc:
+        if pub is not None:
+            pub.close()
         raise CLIError(str(exc)) from exc
     except OSError as exc:
+        if pub is not None:
+            pub.close()
         raise CLIError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from exc
     with srv:
         prio = set_realtime(args.realtime, "dualarm monitor")
@@ -93,7 +111,14 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
         print(f"dualarm monitor: listening on {shown} (timeout {srv.timeout * 1e3:g} ms, "
               f"policy {policy.kind}, log {args.log or 'none'}, {prio}); Ctrl-C to stop",
               flush=True)
-        srv.serve(install_signals=True, duration=args.duration)
+        if pub is not None:
+            print(f"dualarm monitor: status stream on {pub.address[0]}:{pub.address[1]} "
+                  f"(at most {args.publish_rate:g} Hz; `dualarm view --monitor`)", flush=True)
+        try:
+            srv.serve(install_signals=True, duration=args.duration)
+        finally:
+            if pub is not None:
+                pub.close()
     summary = srv.summary()  # after close: the log counts are final
     if args.stats_json:
         with open(args.stats_json, "w", encoding="utf-8") as f:
@@ -192,6 +217,11 @@ def register(subparsers) -> None:
     m.add_argument("--realtime", type=int, nargs="?", const=50, metavar="PRIO",
                    help="run the loop under SCHED_FIFO (default priority 50; needs "
                         "CAP_SYS_NICE); the log writer process keeps normal priority")
+    m.add_argument("--publish", "--view-port", metavar="HOST:PORT",
+                   help="publish a decimated status stream for `dualarm view --monitor` on "
+                        "this UDP address (its own socket; docs/view.md)")
+    m.add_argument("--publish-rate", type=_positive, default=50.0, metavar="HZ",
+                   help="status stream rate (default 50 Hz, 1..1000)")
     m.set_defaults(func=_cmd_monitor)
 
     f = subparsers.add_parser("feed", help="play one recorded arm to the monitor service",

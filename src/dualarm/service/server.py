@@ -262,6 +262,9 @@ class MonitorServer:
         A status line on ``status_stream`` about this often (None: never).
     status_stream : file
         Where status lines go (default sys.stderr).
+    publisher : dualarm.service.status_stream.StatusPublisher or None
+        Offered every tick (after the answers are sent); it decimates to its own rate and
+        sends on its own socket (docs/view.md). The caller owns and closes it.
 
     Use :meth:`serve` (blocking; :meth:`stop` from another thread or a signal ends it),
     then :meth:`summary`. The socket is opened in the constructor; :meth:`close` (or the
@@ -273,7 +276,7 @@ class MonitorServer:
                  allow_remote: bool = False, timeout: float = DEFAULT_TIMEOUT,
                  idle: float = 1.0, log: str | os.PathLike | None = None,
                  log_queue: int = 120_000, status_interval: float | None = 1.0,
-                 status_stream=None) -> None:
+                 status_stream=None, publisher=None) -> None:
         if not isinstance(system, DualArmSystem):
             raise ValueError(f"Expected `system` to be a DualArmSystem, got "
                              f"{type(system).__name__}")
@@ -300,6 +303,7 @@ class MonitorServer:
         self.idle = float(idle)
         self.status_interval = status_interval
         self.status_stream = status_stream
+        self.publisher = publisher
         self.receiver = P.JointStateReceiver.for_system(system)
         fam = socket.AF_INET6 if ":" in host else socket.AF_INET
         self._sock = socket.socket(fam, socket.SOCK_DGRAM)
@@ -511,6 +515,8 @@ class MonitorServer:
                             R.msg.epoch if R.msg is not None else "",
                             L.msg.t if L.msg is not None else math.nan,
                             R.msg.t if R.msg is not None else math.nan, trigger, lat))
+        if self.publisher is not None:
+            self.publisher.offer(now_ns, self, res, ql, qr)
 
     # -- reporting -----------------------------------------------------------------------
     @property

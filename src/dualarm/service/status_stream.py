@@ -1,0 +1,455 @@
+"""The monitor's status stream: a decimated, read-only copy of its verdicts for viewers.
+
+The 1 kHz loop of :class:`dualarm.service.server.MonitorServer` calls
+:meth:`StatusPublisher.offer` once per tick. ``offer`` returns at once (one integer
+comparison) except at most ``rate`` times a second (default 50 Hz), when it reads the
+subscription requests waiting on its own UDP socket and sends one STATUS datagram to every
+subscriber, without blocking (a datagram that does not fit the socket buffer is counted and
+lost, never waited for). The stream uses its own socket and port: the control socket of the
+arms is never touched, and nothing a subscriber sends can change the monitor (the only
+datagrams the publisher reads are SUBSCRIBE and BYE).
+
+Datagrams (version 1, little-endian, CRC-32/ISO-HDLC of everything before the last 4 bytes,
+as in docs/protocol.md; full table in docs/view.md)::
+
+    header  (16 bytes): magic b"DAST", u8 version = 1, u8 type, u8 flags, u8 reserved,
+                        u64 seq (the sender's, +1 per datagram)
+    SUBSCRIBE (type 1, viewer -> monitor, 20 bytes): header + CRC; renews a lease of
+                        LEASE seconds (a viewer sends one every second)
+    BYE       (type 3, viewer -> monitor, 20 bytes): header + CRC; ends the lease now
+    STATUS    (type 2, monitor -> viewer): header + the fields of :class:`Status` + CRC
+
+Pure functions :func:`encode_status` / :func:`decode_status` / :func:`encode_control` /
+:func:`decode_control` define the format; :class:`StatusPublisher` (monitor side) and
+:class:`StatusSubscriber` (viewer side) move datagrams.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import struct
+import time
+import zlib
+from dataclasses import dataclass
+
+from dualarm.monitor import FAULTS, STATES
+from dualarm.service.protocol import DROP_REASONS
+
+__all__ = ["DEFAULT_RATE", "LEASE", "MAGIC", "MAX_SUBSCRIBERS", "MSG_BYE", "MSG_STATUS",
+           "MSG_SUBSCRIBE", "VERSION", "Status", "StatusFormatError", "StatusPublisher",
+           "StatusSubscriber", "decode_control", "decode_status", "encode_control",
+           "encode_status", "system_id"]
+
+MAGIC = b"DAST"
+VERSION = 1
+MSG_SUBSCRIBE = 1
+MSG_STATUS = 2
+MSG_BYE = 3
+#: Default publishing rate, Hz.
+DEFAULT_RATE = 50.0
+#: A subscription lasts this long after the subscriber's last SUBSCRIBE, s.
+LEASE = 5.0
+#: At most this many subscribers at a time; further SUBSCRIBEs are counted and ignored.
+MAX_SUBSCRIBERS = 8
+
+_HEADER = struct.Struct("<4sBBBBQ")     # 16 bytes
+_CRC = struct.Struct("<I")
+# t, tick, system_id, q_left[7], q_right[7], d, dc, df, k_left, k_right,
+# pair_left, pair_right, state, fault, valid, n_drops, n_faults, reserved,
+# received, dropped, send_errors, recv_errors, stream_lost
+_BODY = struct.Struct("<dQQ7d7d5dbbBBBBBBQQIII")
+_CONTROL_SIZE = _HEADER.size + _CRC.size
+
+
+class StatusFormatError(ValueError):
+    """A datagram that is not a valid status-stream message (the message says why)."""
+
+
+@dataclass(frozen=True)
+class Status:
+    """One STATUS datagram: what the monitor said at one tick, and its counters.
+
+    Attributes
+    ----------
+    seq : int            the publisher's datagram number, 1, 2, 3, ...
+    t : float, s         monitor time of the tick (seconds since the server started)
+    tick : int           the server's tick number
+    system_id : int      :func:`system_id` of the monitor's DualArmSystem (0: unknown)
+    q_left, q_right : tuple of 7 float, rad, or None (no joint state of that arm yet)
+    d, dc, df : float, m distance, clearance (NaN when unknown) and threshold
+    stiffness_left, stiffness_right : float, N/m   commanded stiffness
+    pair : (int, int)    closest (left, right) segment, 0 AB .. 3 DE, -1 unknown
+    state : str          one of dualarm.monitor.STATES
+    fault : str          one of dualarm.monitor.FAULTS ("" none)
+    received, dropped : int        datagrams received / dropped by the server so far
+    drops : dict[str, int]         drop counts by reason (protocol.DROP_REASONS)
+    faults : dict[str, int]        ticks in each fault so far (only reasons with a count)
+    send_errors, recv_errors : int socket errors of the server
+    stream_lost : int              STATUS datagrams the publisher could not send
+    """
+
+    seq: int
+    t: float
+    tick: int
+    system_id: int
+    q_left: tuple[float, ...] | None
+    q_right: tuple[float, ...] | None
+    d: float
+    dc: float
+    df: float
+    stiffness_left: float
+    stiffness_right: float
+    pair: tuple[int, int]
+    state: str
+    fault: str
+    received: int = 0
+    dropped: int = 0
+    drops: dict | None = None
+    faults: dict | None = None
+    send_errors: int = 0
+    recv_errors: int = 0
+    stream_lost: int = 0
+
+
+def system_id(system) -> int:
+    """A 64-bit fingerprint of a DualArmSystem (its ``to_dict()``), 1..2**64-1.
+
+    The publisher sends it with every STATUS so that a viewer drawing the arms from its
+    own configuration can tell when that configuration is not the monitor's.
+    """
+    import hashlib
+    import json
+
+    text = json.dumps(system.to_dict(), sort_keys=True, default=str)
+    v = int.from_bytes(hashlib.blake2b(text.encode(), digest_size=8).digest(), "little")
+    return v or 1
+
+
+def _seal(body: bytes) -> bytes:
+    return body + _CRC.pack(zlib.crc32(body))
+
+
+def _open(data: bytes) -> tuple[int, int]:
+    """Check magic, version, CRC; return (type, seq)."""
+    n = len(data)
+    if n < _CONTROL_SIZE:
+        raise StatusFormatError(f"short datagram ({n} bytes, at least {_CONTROL_SIZE})")
+    magic, version, mtype, _flags, _res, seq = _HEADER.unpack_from(data, 0)
+    if magic != MAGIC:
+        raise StatusFormatError(f"bad magic {magic!r}, expected {MAGIC!r}")
+    if version != VERSION:
+        raise StatusFormatError(f"status stream version {version}, this viewer reads "
+                                f"version {VERSION}")
+    (crc,) = _CRC.unpack_from(data, n - 4)
+    if zlib.crc32(memoryview(data)[:n - 4]) != crc:
+        raise StatusFormatError("CRC mismatch")
+    return mtype, seq
+
+
+def encode_control(kind: int, seq: int) -> bytes:
+    """A SUBSCRIBE (``kind`` = MSG_SUBSCRIBE) or BYE (MSG_BYE) datagram, 20 bytes."""
+    if kind not in (MSG_SUBSCRIBE, MSG_BYE):
+        raise ValueError(f"Expected `kind` MSG_SUBSCRIBE or MSG_BYE, got {kind!r}")
+    return _seal(_HEADER.pack(MAGIC, VERSION, kind, 0, 0, int(seq) & (2**64 - 1)))
+
+
+def decode_control(data: bytes) -> tuple[int, int]:
+    """(kind, seq) of a SUBSCRIBE or BYE datagram; StatusFormatError otherwise."""
+    mtype, seq = _open(data)
+    if mtype not in (MSG_SUBSCRIBE, MSG_BYE):
+        raise StatusFormatError(f"message type {mtype} is not SUBSCRIBE (1) or BYE (3)")
+    if len(data) != _CONTROL_SIZE:
+        raise StatusFormatError(f"control datagram of {len(data)} bytes, expected "
+                                f"{_CONTROL_SIZE}")
+    return mtype, seq
+
+
+_NAN7 = (math.nan,) * 7
+_STATE_CODE = {s: i for i, s in enumerate(STATES)}
+_FAULT_CODE = {f: i for i, f in enumerate(FAULTS)}
+
+
+def encode_status(s: Status) -> bytes:
+    """The STATUS datagram of ``s`` (drops in DROP_REASONS order, fault counts in FAULTS
+    order without the empty reason)."""
+    valid = (1 if s.q_left is not None else 0) | (2 if s.q_right is not None else 0)
+    drops = s.drops or {}
+    faults = s.faults or {}
+    dvals = [int(drops.get(r, 0)) for r in DROP_REASONS]
+    fvals = [int(faults.get(f, 0)) for f in FAULTS[1:]]
+    pl, pr = (int(v) for v in s.pair)
+    body = _HEADER.pack(MAGIC, VERSION, MSG_STATUS, 0, 0, s.seq & (2**64 - 1)) + _BODY.pack(
+        float(s.t), int(s.tick), int(s.system_id),
+        *(s.q_left if s.q_left is not None else _NAN7),
+        *(s.q_right if s.q_right is not None else _NAN7),
+        float(s.d), float(s.dc), float(s.df), float(s.stiffness_left),
+        float(s.stiffness_right), pl, pr, _STATE_CODE[s.state], _FAULT_CODE[s.fault], valid,
+        len(dvals), len(fvals), 0, int(s.received), int(s.dropped),
+        int(s.send_errors) & 0xFFFFFFFF, int(s.recv_errors) & 0xFFFFFFFF,
+        int(s.stream_lost) & 0xFFFFFFFF)
+    tail = struct.pack(f"<{len(dvals) + len(fvals)}I",
+                       *(min(v, 0xFFFFFFFF) for v in dvals + fvals))
+    return _seal(body + tail)
+
+
+def decode_status(data: bytes) -> Status:
+    """Inverse of :func:`encode_status`; StatusFormatError on any malformed datagram."""
+    mtype, seq = _open(data)
+    if mtype != MSG_STATUS:
+        raise StatusFormatError(f"message type {mtype} is not STATUS (2)")
+    need = _HEADER.size + _BODY.size + _CRC.size
+    if len(data) < need:
+        raise StatusFormatError(f"STATUS of {len(data)} bytes, at least {need}")
+    v = _BODY.unpack_from(data, _HEADER.size)
+    t, tick, sid = v[0], v[1], v[2]
+    ql, qr = v[3:10], v[10:17]
+    d, dc, df, kl, kr = v[17:22]
+    pl, pr, state, fault, valid, nd, nf, _res, received, dropped, se, re_, lost = v[22:]
+    if len(data) != need + 4 * (nd + nf):
+        raise StatusFormatError(f"STATUS of {len(data)} bytes, expected "
+                                f"{need + 4 * (nd + nf)} for {nd} drop and {nf} fault counts")
+    if state >= len(STATES):
+        raise StatusFormatError(f"unknown state code {state}")
+    if fault >= len(FAULTS):
+        raise StatusFormatError(f"unknown fault code {fault}")
+    counts = struct.unpack_from(f"<{nd + nf}I", data, _HEADER.size + _BODY.size)
+    drops = {r: c for r, c in zip(DROP_REASONS, counts[:nd], strict=False)}
+    faults = {f: c for f, c in zip(FAULTS[1:], counts[nd:], strict=False) if c}
+    return Status(seq=seq, t=t, tick=tick, system_id=sid,
+                  q_left=tuple(ql) if valid & 1 else None,
+                  q_right=tuple(qr) if valid & 2 else None, d=d, dc=dc, df=df,
+                  stiffness_left=kl, stiffness_right=kr, pair=(pl, pr),
+                  state=STATES[state], fault=FAULTS[fault], received=received,
+                  dropped=dropped, drops=drops, faults=faults, send_errors=se,
+                  recv_errors=re_, stream_lost=lost)
+
+
+def _is_loopback(host: str) -> bool:
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+class StatusPublisher:
+    """Monitor side of the stream: its own non-blocking UDP socket, at most ``rate`` Hz.
+
+    Parameters
+    ----------
+    address : (host, port)
+        Where viewers send SUBSCRIBE; port 0 picks a free one (see :attr:`address`).
+    rate : float, Hz
+        At most this many STATUS datagrams per second per subscriber (1..1000, default 50).
+    allow_remote : bool
+        A non-loopback ``address`` raises ValueError unless this is True.
+    system : DualArmSystem or None
+        Its :func:`system_id` goes into every STATUS (None: 0, unknown).
+
+    :meth:`offer` is the only call the server's loop makes, once per tick.
+    """
+
+    def __init__(self, address: tuple[str, int] = ("127.0.0.1", 0), *,
+                 rate: float = DEFAULT_RATE, allow_remote: bool = False, system=None) -> None:
+        if not isinstance(rate, (int, float)) or not math.isfinite(rate) or \
+                not 1 <= rate <= 1000:
+            raise ValueError(f"Expected the status `rate` in 1..1000 Hz, got {rate!r}")
+        try:
+            host, port = address[0], int(address[1])
+        except (TypeError, ValueError, IndexError):
+            raise ValueError(f"Expected the status address as (host, port), got "
+                             f"{address!r}") from None
+        if not 0 <= port < 65536:
+            raise ValueError(f"Expected the status port in 0..65535, got {port}")
+        if not _is_loopback(host) and not allow_remote:
+            raise ValueError(f"status stream host {host!r} is not a loopback address: pass "
+                             "allow_remote=True (CLI: --allow-remote) to publish elsewhere")
+        self.period_ns = int(1e9 / rate)
+        self.system_id = system_id(system) if system is not None else 0
+        fam = socket.AF_INET6 if ":" in host else socket.AF_INET
+        self._sock = socket.socket(fam, socket.SOCK_DGRAM)
+        try:
+            self._sock.bind((host, port))
+            self._sock.setblocking(False)
+        except OSError:
+            self._sock.close()
+            raise
+        self.address: tuple[str, int] = self._sock.getsockname()[:2]
+        self._next_ns = 0
+        self._lease_ns = int(LEASE * 1e9)
+        self.subscribers: dict = {}   # address -> ns of the last SUBSCRIBE
+        self.seq = 0
+        self.sent = 0
+        self.lost = 0
+        self.refused = 0
+        self.bad = 0
+
+    def offer(self, now_ns: int, server, result, q_left, q_right) -> None:
+        """Called once per tick by the server: publish if a period has passed.
+
+        Parameters
+        ----------
+        now_ns : int, ns (time.perf_counter_ns of the tick)
+        server : the MonitorServer (read only: ``ticks``, ``receiver``, ``faults``,
+            ``send_errors``, ``recv_errors``, ``system.threshold``, if present)
+        result : dualarm.monitor.TickResult of the tick
+        q_left, q_right : (7,) rad or None
+        """
+        if now_ns < self._next_ns:
+            return
+        self._next_ns = now_ns + self.period_ns
+        self._publish(now_ns, server, result, q_left, q_right)
+
+    def _read_control(self, now_ns: int) -> None:
+        subs = self.subscribers
+        for _ in range(32):   # bounded: a flood cannot hold the loop
+            try:
+                data, addr = self._sock.recvfrom(64)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                continue
+            try:
+                kind, _seq = decode_control(data)
+            except StatusFormatError:
+                self.bad += 1
+                continue
+            if kind == MSG_BYE:
+                subs.pop(addr, None)
+            elif addr in subs or len(subs) < MAX_SUBSCRIBERS:
+                subs[addr] = now_ns
+            else:
+                self.refused += 1
+        for a in [a for a, t in subs.items() if now_ns - t > self._lease_ns]:
+            del subs[a]
+
+    def _publish(self, now_ns: int, server, result, q_left, q_right) -> None:
+        self._read_control(now_ns)
+        if not self.subscribers:
+            return
+        rc = getattr(server, "receiver", None)
+        self.seq += 1
+        sys_ = getattr(server, "system", None)
+        st = Status(
+            seq=self.seq, t=float(result.t), tick=int(getattr(server, "ticks", 0)),
+            system_id=self.system_id,
+            q_left=None if q_left is None else tuple(float(v) for v in q_left),
+            q_right=None if q_right is None else tuple(float(v) for v in q_right),
+            d=result.distance, dc=result.clearance,
+            df=float(sys_.threshold) if sys_ is not None else math.nan,
+            stiffness_left=result.stiffness_left, stiffness_right=result.stiffness_right,
+            pair=result.pair, state=result.state, fault=result.fault,
+            received=int(getattr(rc, "received", 0)), dropped=int(getattr(rc, "dropped", 0)),
+            drops=getattr(rc, "drops", None), faults=getattr(server, "faults", None),
+            send_errors=int(getattr(server, "send_errors", 0)),
+            recv_errors=int(getattr(server, "recv_errors", 0)), stream_lost=self.lost)
+        data = encode_status(st)
+        for addr in self.subscribers:
+            try:
+                self._sock.sendto(data, addr)
+                self.sent += 1
+            except OSError:   # full buffer, gone viewer (ICMP), ...: lost, never waited for
+                self.lost += 1
+
+    def close(self) -> None:
+        """Close the socket (idempotent)."""
+        self._sock.close()
+
+
+class StatusSubscriber:
+    """Viewer side: subscribes to a monitor's status stream and returns the latest STATUS.
+
+    Parameters
+    ----------
+    address : (host, port)   the monitor's status address (``dualarm monitor --publish``)
+    renew : float, s         a SUBSCRIBE goes out this often (default 1 s; lease LEASE s)
+
+    :meth:`poll` never raises on network trouble: it returns None and sets :attr:`error`
+    to a one-line description (e.g. nothing listening at the address).
+    """
+
+    def __init__(self, address: tuple[str, int], *, renew: float = 1.0) -> None:
+        host, port = address[0], int(address[1])
+        try:
+            infos = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
+        except socket.gaierror as exc:
+            raise ValueError(f"cannot resolve the monitor host {host!r}: {exc.strerror}"
+                             ) from None
+        fam, _, _, _, sa = infos[0]
+        self.address = (host, port)
+        self._sock = socket.socket(fam, socket.SOCK_DGRAM)
+        self._sock.connect(sa)   # connected: ICMP "port unreachable" reaches us
+        self._renew_ns = int(renew * 1e9)
+        self._next_ns = 0
+        self._seq = 0
+        self.error = ""
+        self.bad = 0
+        self.received = 0
+        self.last: Status | None = None
+        self.last_ns = 0
+
+    def _subscribe(self, now_ns: int) -> None:
+        if now_ns < self._next_ns:
+            return
+        self._next_ns = now_ns + self._renew_ns
+        self._seq += 1
+        try:
+            self._sock.send(encode_control(MSG_SUBSCRIBE, self._seq))
+        except OSError as exc:
+            self.error = self._why(exc)
+
+    def _why(self, exc: OSError) -> str:
+        h, p = self.address
+        if isinstance(exc, ConnectionRefusedError):
+            return (f"nothing is publishing at {h}:{p} (connection refused): start "
+                    f"`dualarm monitor --publish {h}:{p}`")
+        return f"cannot reach the monitor's status stream at {h}:{p}: {exc.strerror or exc}"
+
+    def poll(self, timeout: float = 0.0) -> Status | None:
+        """Renew the subscription when due; wait up to ``timeout`` s for datagrams and return
+        the newest STATUS received (None if none arrived)."""
+        import select
+
+        now = time.perf_counter_ns()
+        self._subscribe(now)
+        newest = None
+        deadline = now + int(timeout * 1e9)
+        while True:
+            wait = max(0.0, (deadline - time.perf_counter_ns()) / 1e9) if newest is None \
+                else 0.0
+            r, _, _ = select.select((self._sock,), (), (), wait)
+            if not r:
+                break
+            try:
+                data = self._sock.recv(4096)
+            except (BlockingIOError, InterruptedError):
+                continue
+            except OSError as exc:
+                self.error = self._why(exc)
+                break
+            try:
+                st = decode_status(data)
+            except StatusFormatError as exc:
+                self.bad += 1
+                self.error = f"bad STATUS datagram from {self.address[0]}:" \
+                             f"{self.address[1]}: {exc}"
+                continue
+            newest = st   # the last to arrive is the newest (loopback does not reorder)
+            self.received += 1
+            self.error = ""
+        if newest is not None:
+            self.last = newest
+            self.last_ns = time.perf_counter_ns()
+        return newest
+
+    def close(self) -> None:
+        """Send BYE (best effort) and close the socket."""
+        try:
+            self._sock.send(encode_control(MSG_BYE, self._seq + 1))
+        except OSError:
+            pass
+        self._sock.close()
