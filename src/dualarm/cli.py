@@ -16,7 +16,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-_COMMAND_MODULES = ("dualarm.sim.cli", "dualarm.replay", "dualarm.service.cli")
+_COMMAND_MODULES = ("dualarm.sim.cli", "dualarm.replay", "dualarm.service.cli", "dualarm.view.cli")
 
 
 class CLIError(Exception):

@@ -1,0 +1,403 @@
+"""The browser page of ``dualarm view``, built with viser (imported lazily, extra "view").
+
+One :class:`ViewPage` holds a viser server and the scene/GUI handles; :meth:`ViewPage.draw`
+puts a :class:`dualarm.view.frames.Frame` on it. Nothing on the page can change the monitor:
+the only controls (replay mode) move the local time cursor.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+
+import numpy as np
+
+from dualarm.view.frames import STATE_COLORS, Frame
+
+__all__ = ["ViewPage", "capsule_mesh", "import_viser"]
+
+LEFT_COLOR = (217, 115, 13)    # the simulation's and the figures' left arm (orange)
+RIGHT_COLOR = (31, 111, 180)   # and right arm (blue)
+SPEEDS = ("0.1x", "0.25x", "0.5x", "1x", "2x", "5x", "10x")
+#: Strip chart window, s, and the most points sent per curve.
+WINDOW = 10.0
+MAX_POINTS = 1000
+
+
+def import_viser():
+    """The viser module, or ImportError with the one-line install hint."""
+    try:
+        import viser
+    except ImportError as exc:
+        raise ImportError('the viewer needs viser: pip install "dualarm[view]"') from exc
+    return viser
+
+
+def _sphere(n_lat: int = 8, n_lon: int = 14) -> tuple[np.ndarray, np.ndarray]:
+    """Unit sphere (V, 3), faces (F, 3), latitude-longitude, outward winding."""
+    th = np.linspace(0, np.pi, n_lat + 1)[1:-1]
+    ph = np.linspace(0, 2 * np.pi, n_lon, endpoint=False)
+    ring = np.stack([np.sin(th)[:, None] * np.cos(ph), np.sin(th)[:, None] * np.sin(ph),
+                     np.cos(th)[:, None] * np.ones_like(ph)], axis=-1).reshape(-1, 3)
+    v = np.vstack([[0, 0, 1], ring, [0, 0, -1]])
+    f = []
+    for j in range(n_lon):
+        f.append((0, 1 + j, 1 + (j + 1) % n_lon))
+    for i in range(n_lat - 2):
+        a, b = 1 + i * n_lon, 1 + (i + 1) * n_lon
+        for j in range(n_lon):
+            j2 = (j + 1) % n_lon
+            f.append((a + j, b + j, b + j2))
+            f.append((a + j, b + j2, a + j2))
+    last = len(v) - 1
+    a = 1 + (n_lat - 2) * n_lon
+    for j in range(n_lon):
+        f.append((a + j, last, a + (j + 1) % n_lon))
+    return v, np.asarray(f, dtype=np.uint32)
+
+
+def _tube(n: int = 14) -> tuple[np.ndarray, np.ndarray]:
+    """Open unit cylinder along z from 0 to 1, radius 1."""
+    ph = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    c = np.stack([np.cos(ph), np.sin(ph)], axis=-1)
+    v = np.vstack([np.c_[c, np.zeros(n)], np.c_[c, np.ones(n)]])
+    f = []
+    for j in range(n):
+        j2 = (j + 1) % n
+        f.append((j, j2, n + j2))
+        f.append((j, n + j2, n + j))
+    return v, np.asarray(f, dtype=np.uint32)
+
+
+_SPHERE = _sphere()
+_TUBE = _tube()
+
+
+def _frame_to(d: np.ndarray) -> np.ndarray:
+    """A rotation (3, 3) whose z column is the unit vector d."""
+    z = d / np.linalg.norm(d)
+    a = np.array([1.0, 0, 0]) if abs(z[0]) < 0.9 else np.array([0, 1.0, 0])
+    x = np.cross(a, z)
+    x /= np.linalg.norm(x)
+    return np.stack([x, np.cross(z, x), z], axis=1)
+
+
+def capsule_mesh(points: np.ndarray, radii) -> tuple[np.ndarray, np.ndarray]:
+    """Triangle mesh of the capsules of the key segments (union of tubes and end spheres).
+
+    Parameters
+    ----------
+    points : (5, 3) m, key points A..E
+    radii : (4,) m, radius of each segment AB..DE (segments with r <= 0 are skipped)
+
+    Returns
+    -------
+    vertices (V, 3) float32 m, faces (F, 3) uint32
+    """
+    vs, fs = [], []
+    off = 0
+    sv, sf = _SPHERE
+    tv, tf = _TUBE
+    for k in range(4):
+        r = float(radii[k])
+        p0, p1 = points[k], points[k + 1]
+        if r <= 0 or not np.isfinite([p0, p1]).all():
+            continue
+        d = p1 - p0
+        for p in (p0, p1):
+            vs.append(sv * r + p)
+            fs.append(sf + off)
+            off += len(sv)
+        length = float(np.linalg.norm(d))
+        if length > 1e-9:
+            R = _frame_to(d)
+            vs.append((tv * np.array([r, r, length])) @ R.T + p0)
+            fs.append(tf + off)
+            off += len(tv)
+    if not vs:
+        return np.zeros((3, 3), np.float32), np.array([[0, 1, 2]], np.uint32)
+    return np.vstack(vs).astype(np.float32), np.vstack(fs).astype(np.uint32)
+
+
+def _wxyz(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) of a rotation matrix (3, 3)."""
+    m = R
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        q = (0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s)
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
+        q = ((m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s)
+    elif m[1, 1] > m[2, 2]:
+        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
+        q = ((m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s)
+    else:
+        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
+        q = ((m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s)
+    q = np.asarray(q)
+    return q / np.linalg.norm(q)
+
+
+def _num(v: float, fmt: str, unit: str) -> str:
+    return f"{v:{fmt}} {unit}" if np.isfinite(v) else "unknown"
+
+
+def _decimate(t: np.ndarray, *ys: np.ndarray) -> tuple[np.ndarray, ...]:
+    n = t.shape[0]
+    if n <= MAX_POINTS:
+        return (t, *ys)
+    idx = np.linspace(0, n - 1, MAX_POINTS).astype(np.int64)
+    return (t[idx], *(y[idx] for y in ys))
+
+
+class ViewPage:
+    """The viser page: both arms, the closest pair, dc, the strip charts and the counters.
+
+    Parameters
+    ----------
+    system : DualArmSystem (bases, radii, df; ``links`` with meshes of URDF arms)
+    host, port : where to serve (port 0: any free port, see :attr:`port`)
+    title : str, shown at the top
+    replay : (t_start, t_end, dt) s, or None (live: no controls at all)
+    """
+
+    def __init__(self, system, *, host: str, port: int, title: str,
+                 replay: tuple[float, float, float] | None = None) -> None:
+        viser = import_viser()
+        self.system = system
+        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        self.port = int(self.server.get_port())
+        srv = self.server
+        srv.gui.configure_theme(control_width="large", show_logo=False,
+                                show_share_button=False, dark_mode=False)
+        srv.gui.set_panel_label("dualarm view")
+        srv.scene.set_up_direction("+z")
+        self._setup_scene()
+        gui = srv.gui
+        self.header = gui.add_markdown(f"**{html.escape(title)}** · read-only: this page "
+                                       "cannot change the monitor")
+        self.error = gui.add_html("", visible=False)
+        self.big = gui.add_html(self._big_html(None))
+        self.details = gui.add_markdown("waiting for data ...")
+        self.playing = False
+        self.speed = 1.0
+        self.slider = None
+        if replay is not None:
+            t0, t1, dt = replay
+            with gui.add_folder("Replay (this page only)"):
+                self.slider = gui.add_slider("t (s)", min=t0, max=max(t1, t0 + dt),
+                                             step=dt, initial_value=t0)
+                self.play_button = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY)
+                self.speed_box = gui.add_dropdown("speed", SPEEDS, initial_value="1x")
+
+            @self.play_button.on_click
+            def _(_event) -> None:
+                self.playing = not self.playing
+                self.play_button.label = "Pause" if self.playing else "Play"
+                self.play_button.icon = (viser.Icon.PLAYER_PAUSE if self.playing
+                                         else viser.Icon.PLAYER_PLAY)
+
+            @self.speed_box.on_update
+            def _(_event) -> None:
+                self.speed = float(self.speed_box.value.rstrip("x"))
+
+        up = viser.uplot
+        empty = (np.zeros(2), np.full(2, np.nan), np.full(2, np.nan))
+        self.chart_dc = gui.add_uplot(
+            empty, (up.Series(label="t (s)"),
+                    up.Series(label="dc (m)", stroke="black", width=2),
+                    up.Series(label="df (m)", stroke="red", width=1.5, dash=(6.0, 4.0))),
+            title=f"clearance dc and threshold df, last {WINDOW:g} s",
+            scales={"x": up.Scale(time=False, auto=True), "y": up.Scale(auto=True)},
+            axes=(up.Axis(label="t (s)"), up.Axis(label="m")), aspect=2.0)
+        self.chart_k = gui.add_uplot(
+            empty, (up.Series(label="t (s)"),
+                    up.Series(label="K left (N/m)", stroke="#d9730d", width=2),
+                    up.Series(label="K right (N/m)", stroke="#1f6fb4", width=2,
+                              dash=(4.0, 3.0))),
+            title="commanded Cartesian stiffness",
+            scales={"x": up.Scale(time=False, auto=True), "y": up.Scale(auto=True)},
+            axes=(up.Axis(label="t (s)"), up.Axis(label="N/m")), aspect=2.5)
+        self.counters = gui.add_markdown("")
+
+    # -- scene --------------------------------------------------------------------------
+    def _setup_scene(self) -> None:
+        sc = self.server.scene
+        sysm = self.system
+        sc.add_grid("/floor", width=2.0, height=2.0, cell_size=0.1, plane="xy",
+                    position=(0.0, 0.0, 0.0))
+        sc.add_frame("/O_base", axes_length=0.15, axes_radius=0.006)
+        bases = np.array([sysm.base_left[:3, 3], sysm.base_right[:3, 3]])
+        c = bases.mean(axis=0) + np.array([0.0, 0.0, 0.3])
+        cam = self.server.initial_camera
+        cam.look_at = c
+        cam.position = c + np.array([1.25, -1.0, 0.65])
+        self._radii = np.asarray(sysm.radii, dtype=np.float64).reshape(2, 4)
+        self._arms = {}
+        for k, (side, color) in enumerate((("left", LEFT_COLOR), ("right", RIGHT_COLOR))):
+            h = {}
+            h["axis"] = sc.add_line_segments(
+                f"/{side}/key_segments", points=np.zeros((4, 2, 3), np.float32),
+                colors=color, line_width=5.0, visible=False)
+            h["points"] = sc.add_point_cloud(
+                f"/{side}/key_points", points=np.zeros((5, 3), np.float32),
+                colors=color, point_size=0.035, point_shape="circle", visible=False)
+            if (self._radii[k] > 0).any():
+                v, f = capsule_mesh(np.zeros((5, 3)), self._radii[k])
+                h["capsules"] = sc.add_mesh_simple(f"/{side}/capsules", v, f, color=color,
+                                                   opacity=0.35, visible=False)
+            arm = sysm.left if side == "left" else sysm.right
+            base = sysm.base_left if side == "left" else sysm.base_right
+            links = tuple(getattr(arm, "links", ()) or ())
+            meshes = []
+            for li, link in enumerate(links):
+                for mi, (mv, mf) in enumerate(getattr(link, "meshes", ()) or ()):
+                    mh = sc.add_mesh_simple(
+                        f"/{side}/meshes/{link.name}_{mi}", np.asarray(mv, np.float32),
+                        np.asarray(mf, np.uint32), color=tuple(int(0.6 * x + 90)
+                                                               for x in color),
+                        opacity=0.55, visible=False)
+                    meshes.append((li, mh))
+            h["meshes"] = meshes
+            h["arm"] = arm
+            h["base"] = np.asarray(base)
+            self._arms[side] = h
+        self._closest = sc.add_line_segments(
+            "/closest_pair", points=np.zeros((1, 2, 3), np.float32),
+            colors=STATE_COLORS["unknown"], line_width=7.0, visible=False)
+        self._witness = sc.add_point_cloud(
+            "/witness_points", points=np.zeros((2, 3), np.float32),
+            colors=STATE_COLORS["unknown"], point_size=0.03, point_shape="diamond",
+            visible=False)
+
+    # -- text ---------------------------------------------------------------------------
+    @staticmethod
+    def _big_html(fr: Frame | None, stale: str = "") -> str:
+        if fr is None or stale:
+            color, text = STATE_COLORS["unknown"], "dc unknown"
+            sub = html.escape(stale or "no data yet")
+        else:
+            color = STATE_COLORS.get(fr.state, STATE_COLORS["unknown"])
+            text = f"dc = {fr.dc:.4f} m" if np.isfinite(fr.dc) else "dc unknown"
+            sub = f"state {html.escape(fr.state)}" + (
+                f" · fault {html.escape(fr.fault)}" if fr.fault else "")
+        rgb = "rgb({},{},{})".format(*color)
+        return (f'<div id="dualarm-dc" style="font-size:42px;font-weight:700;color:{rgb};'
+                f'line-height:1.1;font-family:sans-serif">{text}</div>'
+                f'<div id="dualarm-state" style="font-size:18px;color:{rgb};'
+                f'font-family:sans-serif">{sub}</div>')
+
+    def show_error(self, message: str) -> None:
+        """Show a red banner with ``message`` ("" hides it)."""
+        if not message:
+            self.error.visible = False
+            return
+        self.error.content = (
+            '<div id="dualarm-error" style="background:#fde2e2;color:#8a1010;border:2px '
+            'solid #c62828;padding:8px;font-family:sans-serif;font-size:15px">'
+            f"<b>Error:</b> {html.escape(message)}</div>")
+        self.error.visible = True
+
+    def show_unknown(self, why: str) -> None:
+        """Mark everything unknown (stale stream, no data): grey, never 'safe'."""
+        self.big.content = self._big_html(None, why)
+        self._closest.visible = False
+        self._witness.visible = False
+
+    # -- drawing ------------------------------------------------------------------------
+    def draw(self, fr: Frame, *, history: dict | None = None, notes: str = "") -> None:
+        """Put a frame on the page.
+
+        history : {"t": (m,) s, "dc": (m,) m, "k_left": (m,), "k_right": (m,) N/m} over the
+        strip chart window; notes : markdown shown under the counters.
+        """
+        with self.server.atomic():
+            for side, kp in (("left", fr.key_left), ("right", fr.key_right)):
+                self._draw_arm(side, kp, fr.q_left if side == "left" else fr.q_right)
+            color = STATE_COLORS.get(fr.state, STATE_COLORS["unknown"])
+            if fr.witness_left is not None and fr.witness_right is not None:
+                pts = np.stack([fr.witness_left, fr.witness_right]).astype(np.float32)
+                self._closest.points = pts[None]
+                self._closest.colors = np.broadcast_to(np.array(color, np.uint8), (1, 2, 3))
+                self._closest.visible = True
+                self._witness.points = pts
+                self._witness.colors = np.broadcast_to(np.array(color, np.uint8), (2, 3))
+                self._witness.visible = True
+            else:
+                self._closest.visible = False
+                self._witness.visible = False
+            self.big.content = self._big_html(fr)
+            self.details.content = self._details_md(fr)
+            if history is not None:
+                t, dc, kl, kr = _decimate(history["t"], history["dc"], history["k_left"],
+                                          history["k_right"])
+                if t.size < 2:
+                    t = np.r_[t, t + 1e-3] if t.size else np.zeros(2)
+                    dc, kl, kr = (np.resize(x, 2) if x.size else np.full(2, np.nan)
+                                  for x in (dc, kl, kr))
+                self.chart_dc.data = (t, dc, np.full_like(t, fr.df))
+                self.chart_k.data = (t, kl, kr)
+            self.counters.content = self._counters_md(fr) + (("\n\n" + notes) if notes else "")
+
+    def _draw_arm(self, side: str, kp, q) -> None:
+        h = self._arms[side]
+        if kp is None:
+            h["axis"].visible = False
+            h["points"].visible = False
+            if "capsules" in h:
+                h["capsules"].visible = False
+            for _, mh in h["meshes"]:
+                mh.visible = False
+            return
+        seg = np.stack([kp[:-1], kp[1:]], axis=1).astype(np.float32)
+        h["axis"].points = seg
+        h["axis"].visible = True
+        h["points"].points = kp.astype(np.float32)
+        h["points"].visible = True
+        if "capsules" in h:
+            v, f = capsule_mesh(kp, self._radii[0 if side == "left" else 1])
+            h["capsules"].vertices = v
+            h["capsules"].faces = f
+            h["capsules"].visible = True
+        if h["meshes"]:
+            if q is None:
+                for _, mh in h["meshes"]:
+                    mh.visible = False
+                return
+            poses = h["base"] @ h["arm"].link_poses(np.asarray(q), check_limits=False)
+            for li, mh in h["meshes"]:
+                T = poses[li]
+                mh.position = T[:3, 3]
+                mh.wxyz = _wxyz(T[:3, :3])
+                mh.visible = True
+
+    @staticmethod
+    def _details_md(fr: Frame) -> str:
+        lines = [
+            f"t = {fr.t:.3f} s · d = {_num(fr.d, '.4f', 'm')} · df = {_num(fr.df, '.3f', 'm')}",
+            f"closest pair: {fr.pair_name or 'unknown'}",
+            f"stiffness: left {_num(fr.stiffness_left, '.0f', 'N/m')}, right "
+            f"{_num(fr.stiffness_right, '.0f', 'N/m')}",
+            f"fault: {fr.fault or 'none'}",
+        ]
+        if fr.extras:
+            ex = ", ".join(f"{k} = {v:g}" for k, v in fr.extras.items())
+            lines.append(f"other columns (units as in the log): {ex}")
+        return "  \n".join(lines)
+
+    @staticmethod
+    def _counters_md(fr: Frame) -> str:
+        c = fr.counters
+        if not c:
+            return ""
+        drops = ", ".join(f"{k} {v}" for k, v in c["drops"].items()) or "none"
+        faults = ", ".join(f"{k} {v}" for k, v in c["faults"].items()) or "none"
+        return (f"**service** (tick {c['tick']}): received {c['received']} datagrams, dropped "
+                f"{c['dropped']} ({drops})  \nticks in fault: {faults}  \nsocket errors: "
+                f"send {c['send_errors']}, receive {c['recv_errors']} · status datagrams "
+                f"lost {c['stream_lost']}")
+
+    def close(self) -> None:
+        """Stop the web server."""
+        self.server.stop()
