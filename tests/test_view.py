@@ -364,7 +364,9 @@ def _view(*argv):
         proc.stderr.close()
 
 
-def _stop(proc) -> tuple[int, str]:
+def _stop(proc, page=None) -> tuple[int, str]:
+    if page is not None:   # leave first: a connected page slows the server's shutdown
+        page.call("Page.navigate", url="about:blank")
     proc.send_signal(signal.SIGINT)
     rc = proc.wait(60)
     return rc, proc.stderr.read()
@@ -400,12 +402,12 @@ def test_browser_shows_the_scene_and_the_dc_of_the_current_frame(browser, tmp_pa
         (tmp_path / "view.png").write_bytes(png)
         assert o > 200 and b > 200, f"arms not drawn: {o} orange, {b} blue pixels"
         assert img.std() > 20.0   # not blank
-        rc, err = _stop(proc)
+        rc, err = _stop(proc, browser)
     assert rc == 0, err
     # no download: every request of the page went to the viewer itself (or data:/blob:)
     host = url.rstrip("/")
     foreign = [u for u in browser.requests if not (u.startswith(host) or u.startswith(
-        ("data:", "blob:", host.replace("http", "ws"))))]
+        ("data:", "blob:", "about:", host.replace("http", "ws"))))]
     assert browser.requests and foreign == []
 
 
@@ -417,7 +419,7 @@ def test_browser_says_when_the_log_cannot_be_read(browser, tmp_path):
         browser.call("Page.navigate", url=url)
         txt = browser.wait_text("Error:")
         assert "cannot show the log" in txt and "bad.csv:3" in txt and "dc unknown" in txt
-        rc, err = _stop(proc)
+        rc, err = _stop(proc, browser)
     assert rc == 2
     lines = [x for x in err.splitlines() if x.strip()]
     assert lines[0].startswith("dualarm view: error: ") and "bad.csv:3" in lines[0]
@@ -431,7 +433,7 @@ def test_browser_says_when_nothing_publishes(browser):
         browser.call("Page.navigate", url=url)
         txt = browser.wait_text("nothing is publishing")
         assert "dc unknown" in txt and "safe" not in txt
-        rc, err = _stop(proc)
+        rc, err = _stop(proc, browser)
     assert rc == 2
     assert err.splitlines()[0].startswith("dualarm view: error: nothing is publishing at "
                                           f"127.0.0.1:{port}")
@@ -469,7 +471,7 @@ def test_browser_live_from_a_monitor(browser, tmp_path):
             browser.call("Page.navigate", url=url)
             txt = browser.wait_text(expect)
             assert "received" in txt and "dropped 0" in txt and "state safe" in txt
-            rc, _ = _stop(proc)
+            rc, _ = _stop(proc, browser)
         assert rc == 0
     finally:
         stop.set()

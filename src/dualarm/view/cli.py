@@ -142,6 +142,7 @@ def _replay(args, cfg) -> int:
         page = _open_page(args, cfg.system, f"dualarm view: {Path(args.log).name}")
         page.show_error(f"cannot show the log: {error}")
         page.show_unknown("no data: the log could not be read")
+        page.details.content = ""
         _err(f"{error} (the page says so too; Ctrl-C to stop)")
         stop = _stopper(args.duration)
         stop.wait()
