@@ -478,3 +478,49 @@ def test_browser_live_from_a_monitor(browser, tmp_path):
         mon.send_signal(signal.SIGINT)
         mon.wait(60)
         mon.stdout.close()
+
+
+# ------------------------------------------------------------------- URDF link meshes
+def test_page_places_urdf_link_meshes(tmp_path):
+    """Two LBR iiwa 14 from pybullet_data's URDF: one scene mesh per collision mesh of every
+    link, placed at base @ link_poses (rotation checked against viser's own SO3)."""
+    pytest.importorskip("yourdfpy")
+    pybullet_data = pytest.importorskip("pybullet_data")
+    vtf = pytest.importorskip("viser.transforms")
+    from dualarm.kinematics import Arm
+    from dualarm.view.frames import Frame as VFrame
+    from dualarm.view.frames import witness_points
+    from dualarm.view.page import ViewPage
+
+    urdf = os.path.join(pybullet_data.getDataPath(), "kuka_iiwa", "model.urdf")
+    arm = Arm.from_urdf(urdf, "lbr_iiwa_link_0", "lbr_iiwa_link_7", name="iiwa14")
+    n_meshes = sum(len(lk.meshes) for lk in arm.links)
+    assert n_meshes >= 8
+    try:
+        system = SYSTEM.replace(left=arm, right=arm)
+    except AttributeError as exc:   # the distance kernels still read DH tables
+        pytest.skip(f"DualArmSystem does not take URDF arms yet in this tree ({exc})")
+    ql, qr = np.array([0.4, 0.5, -0.3, -1.0, 0.2, 0.6, 0.1]), np.full(7, -0.3)
+    kl, kr = system.key_points(ql, qr)
+    res = system.min_distance(ql, qr)
+    wl, wr = witness_points(kl, kr, res.pair)
+    fr = VFrame(t=0.0, key_left=kl, key_right=kr, d=float(res.distance),
+                dc=float(res.clearance), df=system.threshold,
+                pair=tuple(int(v) for v in res.pair), witness_left=wl, witness_right=wr,
+                state="safe", fault="", stiffness_left=100.0, stiffness_right=100.0,
+                q_left=ql, q_right=qr)
+    page = ViewPage(system, host="127.0.0.1", port=0, title="urdf")
+    try:
+        page.draw(fr)
+        for side, q, base in (("left", ql, system.base_left), ("right", qr, system.base_right)):
+            meshes = page._arms[side]["meshes"]
+            assert len(meshes) == n_meshes
+            poses = base @ arm.link_poses(q)
+            for li, mh in meshes:
+                assert mh.visible
+                np.testing.assert_allclose(mh.position, poses[li][:3, 3], atol=1e-6)
+                ref = vtf.SO3.from_matrix(poses[li][:3, :3]).wxyz
+                got = np.asarray(mh.wxyz)
+                assert min(np.abs(got - ref).max(), np.abs(got + ref).max()) < 1e-6
+    finally:
+        page.close()

@@ -170,27 +170,36 @@ _STATE_CODE = {s: i for i, s in enumerate(STATES)}
 _FAULT_CODE = {f: i for i, f in enumerate(FAULTS)}
 
 
+_ND = len(DROP_REASONS)
+_NF = len(FAULTS) - 1
+# the whole STATUS of this version but its CRC, packed in one call (the publisher's path)
+_FULL = struct.Struct("<4sBBBBQ" + _BODY.format[1:] + f"{_ND + _NF}I")
+_U32 = 0xFFFFFFFF
+
+
+def _encode(seq, t, tick, sid, ql, qr, d, dc, df, kl, kr, pair, state, fault, received,
+            dropped, send_errors, recv_errors, lost, drops, faults) -> bytes:
+    valid = (1 if ql is not None else 0) | (2 if qr is not None else 0)
+    body = _FULL.pack(
+        MAGIC, VERSION, MSG_STATUS, 0, 0, seq & 0xFFFFFFFFFFFFFFFF, t, tick, sid,
+        *(_NAN7 if ql is None else ql), *(_NAN7 if qr is None else qr), d, dc, df, kl, kr,
+        pair[0], pair[1], _STATE_CODE[state], _FAULT_CODE[fault], valid, _ND, _NF, 0,
+        received, dropped, send_errors & _U32, recv_errors & _U32, lost & _U32,
+        *[min(drops.get(r, 0), _U32) for r in DROP_REASONS],
+        *[min(faults.get(f, 0), _U32) for f in FAULTS[1:]])
+    return body + _CRC.pack(zlib.crc32(body))
+
+
 def encode_status(s: Status) -> bytes:
     """The STATUS datagram of ``s`` (drops in DROP_REASONS order, fault counts in FAULTS
     order without the empty reason)."""
-    valid = (1 if s.q_left is not None else 0) | (2 if s.q_right is not None else 0)
-    drops = s.drops or {}
-    faults = s.faults or {}
-    dvals = [int(drops.get(r, 0)) for r in DROP_REASONS]
-    fvals = [int(faults.get(f, 0)) for f in FAULTS[1:]]
-    pl, pr = (int(v) for v in s.pair)
-    body = _HEADER.pack(MAGIC, VERSION, MSG_STATUS, 0, 0, s.seq & (2**64 - 1)) + _BODY.pack(
-        float(s.t), int(s.tick), int(s.system_id),
-        *(s.q_left if s.q_left is not None else _NAN7),
-        *(s.q_right if s.q_right is not None else _NAN7),
-        float(s.d), float(s.dc), float(s.df), float(s.stiffness_left),
-        float(s.stiffness_right), pl, pr, _STATE_CODE[s.state], _FAULT_CODE[s.fault], valid,
-        len(dvals), len(fvals), 0, int(s.received), int(s.dropped),
-        int(s.send_errors) & 0xFFFFFFFF, int(s.recv_errors) & 0xFFFFFFFF,
-        int(s.stream_lost) & 0xFFFFFFFF)
-    tail = struct.pack(f"<{len(dvals) + len(fvals)}I",
-                       *(min(v, 0xFFFFFFFF) for v in dvals + fvals))
-    return _seal(body + tail)
+    return _encode(int(s.seq), float(s.t), int(s.tick), int(s.system_id),
+                   None if s.q_left is None else [float(v) for v in s.q_left],
+                   None if s.q_right is None else [float(v) for v in s.q_right],
+                   float(s.d), float(s.dc), float(s.df), float(s.stiffness_left),
+                   float(s.stiffness_right), (int(s.pair[0]), int(s.pair[1])), s.state,
+                   s.fault, int(s.received), int(s.dropped), int(s.send_errors),
+                   int(s.recv_errors), int(s.stream_lost), s.drops or {}, s.faults or {})
 
 
 def decode_status(data: bytes) -> Status:
@@ -332,22 +341,18 @@ class StatusPublisher:
         if not self.subscribers:
             return
         rc = getattr(server, "receiver", None)
-        self.seq += 1
         sys_ = getattr(server, "system", None)
-        st = Status(
-            seq=self.seq, t=float(result.t), tick=int(getattr(server, "ticks", 0)),
-            system_id=self.system_id,
-            q_left=None if q_left is None else tuple(float(v) for v in q_left),
-            q_right=None if q_right is None else tuple(float(v) for v in q_right),
-            d=result.distance, dc=result.clearance,
-            df=float(sys_.threshold) if sys_ is not None else math.nan,
-            stiffness_left=result.stiffness_left, stiffness_right=result.stiffness_right,
-            pair=result.pair, state=result.state, fault=result.fault,
-            received=int(getattr(rc, "received", 0)), dropped=int(getattr(rc, "dropped", 0)),
-            drops=getattr(rc, "drops", None), faults=getattr(server, "faults", None),
-            send_errors=int(getattr(server, "send_errors", 0)),
-            recv_errors=int(getattr(server, "recv_errors", 0)), stream_lost=self.lost)
-        data = encode_status(st)
+        self.seq += 1
+        data = _encode(
+            self.seq, float(result.t), int(getattr(server, "ticks", 0)), self.system_id,
+            None if q_left is None else list(q_left),
+            None if q_right is None else list(q_right),
+            result.distance, result.clearance,
+            float(sys_.threshold) if sys_ is not None else math.nan, result.stiffness_left,
+            result.stiffness_right, result.pair, result.state, result.fault,
+            int(getattr(rc, "received", 0)), int(getattr(rc, "dropped", 0)),
+            int(getattr(server, "send_errors", 0)), int(getattr(server, "recv_errors", 0)),
+            self.lost, getattr(rc, "drops", None) or {}, getattr(server, "faults", None) or {})
         for addr in self.subscribers:
             try:
                 self._sock.sendto(data, addr)

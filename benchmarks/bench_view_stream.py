@@ -1,0 +1,142 @@
+"""The monitor's latency p99 with and without a viewer attached, during the load test.
+
+Each run is one ``dualarm loadtest``-style load (2 arms x RATE Hz on loopback against a
+``dualarm monitor`` process, the same generator as ``dualarm loadtest``). Runs alternate:
+"without" = ``dualarm monitor`` as loadtest starts it; "with" = the same plus
+``--publish`` and a ``dualarm view --monitor`` process subscribed to the stream (no
+browser: on the ward the page is on a tablet, not on the monitor's machine). Alternating
+makes the slow drift of a shared machine hit both columns alike.
+
+    python benchmarks/bench_view_stream.py [--pairs 4] [--duration 10] [--rate 1000]
+
+Prints one markdown row per run, then the medians of p99 with / without.
+
+    python benchmarks/bench_view_stream.py --micro
+
+times ``StatusPublisher.offer`` itself in this process (a MonitorServer, one subscriber):
+the cost on a tick that does not publish and on one that does (encode + one sendto).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from dualarm.service import loadtest as LT
+
+
+def _free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def one_run(with_viewer: bool, duration: float, rate: float) -> dict:
+    with tempfile.TemporaryDirectory(prefix="dualarm-viewbench-") as wd:
+        extra: tuple[str, ...] = ()
+        viewer = None
+        if with_viewer:
+            pport = _free_udp_port()
+            extra = ("--publish", f"127.0.0.1:{pport}")
+        proc, addr, stats = LT.start_server(wd, extra=extra)
+        try:
+            if with_viewer:
+                viewer = subprocess.Popen(
+                    [sys.executable, "-m", "dualarm.cli", "view", "--monitor",
+                     f"127.0.0.1:{pport}", "--listen", "127.0.0.1:0"],
+                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                time.sleep(3.0)   # the viewer is up and subscribed before the load starts
+            gen = LT._drive(addr, duration, rate, LT.Scenario(np.random.default_rng(0)),
+                            stop=lambda: proc.send_signal(signal.SIGINT),
+                            stopped=lambda: proc.poll() is not None)
+        finally:
+            srv = LT.stop_server(proc, stats)
+            if viewer is not None:
+                viewer.send_signal(signal.SIGINT)
+                viewer.wait(60)
+    lat = srv["latency_us"]
+    return {"viewer": with_viewer, "p50": lat["p50"], "p99": lat["p99"], "max": lat["max"],
+            "n": lat["count"], "rtt_p99": max(gen["left"]["rtt_us"]["p99"],
+                                              gen["right"]["rtt_us"]["p99"])}
+
+
+def micro(n: int = 20000) -> None:
+    from dualarm.monitor import CollisionMonitor
+    from dualarm.service.server import MonitorServer
+    from dualarm.service.status_stream import StatusPublisher, StatusSubscriber
+    from dualarm.system import DualArmSystem
+
+    system = DualArmSystem.paper()
+    srv = MonitorServer(system, listen=("127.0.0.1", 0), status_interval=None)
+    pub = StatusPublisher(("127.0.0.1", 0), rate=1000.0, system=system)
+    sub = StatusSubscriber(pub.address, renew=0.0)   # renews on every poll
+    q = np.full(7, 0.2)
+    res = CollisionMonitor(system).step(0.0, q, -q)
+    sub.poll(0.0)
+    idle, busy = [], []
+    clock = time.perf_counter_ns
+    for k in range(n):
+        now = 10**9 + k * 2_000_000          # every call is due (2 ms > 1 ms period)
+        t0 = clock()
+        pub.offer(now, srv, res, q, -q)
+        busy.append(clock() - t0)
+        t0 = clock()
+        pub.offer(now + 1, srv, res, q, -q)  # not due
+        idle.append(clock() - t0)
+        if k % 500 == 0:
+            sub.poll(0.0)                    # drain, renew
+    assert pub.sent >= n - 1, (pub.sent, pub.lost)
+    for name, v in (("not publishing", idle), ("publishing (1 subscriber)", busy)):
+        a = np.asarray(v) / 1e3
+        print(f"offer() {name}: median {np.median(a):.2f} us, p99 "
+              f"{np.percentile(a, 99):.2f} us, n = {a.size}")
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    sub.close()
+    pub.close()
+    srv.close()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--micro", action="store_true")
+    ap.add_argument("--pairs", type=int, default=4)
+    ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--rate", type=float, default=1000.0)
+    a = ap.parse_args()
+    if a.micro:
+        micro()
+        return
+    load = os.getloadavg()[0]
+    print(f"2 arms x {a.rate:g} Hz, {a.duration:g} s per run, {a.pairs} pairs, load average "
+          f"{load:.1f} on {os.cpu_count()} cores at the start\n")
+    print("| run | viewer | server p50 (us) | server p99 (us) | max (us) | ticks | "
+          "client RTT p99 (us) |\n|---|---|---|---|---|---|---|")
+    res = []
+    k = 0
+    for i in range(a.pairs):
+        order = (False, True) if i % 2 == 0 else (True, False)
+        for w in order:
+            k += 1
+            r = one_run(w, a.duration, a.rate)
+            res.append(r)
+            print(f"| {k} | {'yes' if w else 'no'} | {r['p50']:.1f} | {r['p99']:.1f} | "
+                  f"{r['max']:.0f} | {r['n']} | {r['rtt_p99']:.1f} |", flush=True)
+    yes = [r["p99"] for r in res if r["viewer"]]
+    no = [r["p99"] for r in res if not r["viewer"]]
+    print(f"\nmedian p99: with viewer {np.median(yes):.1f} us, without {np.median(no):.1f} us "
+          f"(ratio {np.median(yes) / np.median(no):.3f}); load average at the end "
+          f"{os.getloadavg()[0]:.1f}")
+
+
+if __name__ == "__main__":
+    main()
