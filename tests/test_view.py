@@ -299,6 +299,14 @@ class _Page:
     def screenshot(self) -> np.ndarray:
         from PIL import Image
 
+        # close viser's notifications (e.g. "Software WebGL rendering detected", which has
+        # an orange bar): a fact of the headless test browser, not part of the scene
+        r = self.call("Runtime.evaluate", returnByValue=True, expression=(
+            "(() => { const b = document.querySelectorAll("
+            "'.mantine-Notification-closeButton'); b.forEach(x => x.click()); "
+            "return b.length; })()"))
+        if r["result"].get("value"):
+            time.sleep(1.0)   # its closing animation
         data = base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])
         return np.asarray(Image.open(io.BytesIO(data)).convert("RGB")), data
 
@@ -373,10 +381,13 @@ def _stop(proc, page=None) -> tuple[int, str]:
 
 
 def _arm_pixels(img: np.ndarray) -> tuple[int, int]:
-    """Pixels of the orange (left) and blue (right) arm colours in the 3D area."""
-    a = img[:, : int(img.shape[1] * 0.66)].astype(np.int64)   # left of the control panel
-    orange = (np.abs(a - (217, 115, 13)).sum(axis=-1) < 60)
-    blue = (np.abs(a - (31, 111, 180)).sum(axis=-1) < 60)
+    """Pixels of orange (left arm) and blue (right arm) hue in the 3D area, left of the
+    control panel; lit and translucent, so by hue, not by exact colour. The grid, the
+    background and the axes' red/green/blue thin lines hardly count."""
+    a = img[:, : int(img.shape[1] * 0.66)].astype(np.int64)
+    r, g, b = a[..., 0], a[..., 1], a[..., 2]
+    orange = (r - b > 90) & (r > g) & (g > b)
+    blue = (b - r > 70) & (b > g) & (g > r)
     return int(orange.sum()), int(blue.sum())
 
 
@@ -419,6 +430,9 @@ def test_browser_says_when_the_log_cannot_be_read(browser, tmp_path):
         browser.call("Page.navigate", url=url)
         txt = browser.wait_text("Error:")
         assert "cannot show the log" in txt and "bad.csv:3" in txt and "dc unknown" in txt
+        time.sleep(2.0)   # give the scene time to draw anything it (wrongly) would
+        o, b = _arm_pixels(browser.screenshot()[0])
+        assert o < 100 and b < 100, "arms drawn without data"
         rc, err = _stop(proc, browser)
     assert rc == 2
     lines = [x for x in err.splitlines() if x.strip()]

@@ -232,7 +232,7 @@ class ViewPage:
         c = bases.mean(axis=0) + np.array([0.0, 0.0, 0.3])
         cam = self.server.initial_camera
         cam.look_at = c
-        cam.position = c + np.array([1.25, -1.0, 0.65])
+        cam.position = c + np.array([1.45, -1.25, 0.75])
         self._radii = np.asarray(sysm.radii, dtype=np.float64).reshape(2, 4)
         self._arms = {}
         for k, (side, color) in enumerate((("left", LEFT_COLOR), ("right", RIGHT_COLOR))):
