@@ -1,13 +1,15 @@
 """The monitor's latency p99 with and without a viewer attached, during the load test.
 
 Each run is one ``dualarm loadtest``-style load (2 arms x RATE Hz on loopback against a
-``dualarm monitor`` process, the same generator as ``dualarm loadtest``). Runs alternate:
-"without" = ``dualarm monitor`` as loadtest starts it; "with" = the same plus
-``--publish`` and a ``dualarm view --monitor`` process subscribed to the stream (no
-browser: on the ward the page is on a tablet, not on the monitor's machine). Alternating
-makes the slow drift of a shared machine hit both columns alike.
+``dualarm monitor`` process, the same generator as ``dualarm loadtest``). Runs rotate
+through three modes: "none" = ``dualarm monitor`` as loadtest starts it; "subscriber" =
+the same with ``--publish`` and a bare StatusSubscriber process reading the stream (the
+monitor's side of the cost alone); "viewer" = ``--publish`` and a ``dualarm view
+--monitor`` process subscribed (no browser: on the ward the page is on a tablet, not on
+the monitor's machine; without a browser the viewer reads the stream but draws nothing).
+Rotating makes the slow drift of a shared machine hit every column alike.
 
-    python benchmarks/bench_view_stream.py [--pairs 4] [--duration 10] [--rate 1000]
+    python benchmarks/bench_view_stream.py [--rounds 3] [--duration 10] [--rate 1000]
 
 Prints one markdown row per run, then the medians of p99 with / without.
 
@@ -41,21 +43,34 @@ def _free_udp_port() -> int:
     return port
 
 
-def one_run(with_viewer: bool, duration: float, rate: float) -> dict:
+_SUBSCRIBER = """
+import sys, signal
+from dualarm.service.status_stream import StatusSubscriber
+sub = StatusSubscriber(("127.0.0.1", int(sys.argv[1])))
+run = [True]
+signal.signal(signal.SIGINT, lambda *_: run.__setitem__(0, False))
+while run[0]:
+    sub.poll(0.05)
+sub.close()
+"""
+
+
+def one_run(mode: str, duration: float, rate: float) -> dict:
     with tempfile.TemporaryDirectory(prefix="dualarm-viewbench-") as wd:
         extra: tuple[str, ...] = ()
         viewer = None
-        if with_viewer:
-            pport = _free_udp_port()
+        pport = _free_udp_port()
+        if mode != "none":
             extra = ("--publish", f"127.0.0.1:{pport}")
         proc, addr, stats = LT.start_server(wd, extra=extra)
         try:
-            if with_viewer:
-                viewer = subprocess.Popen(
-                    [sys.executable, "-m", "dualarm.cli", "view", "--monitor",
-                     f"127.0.0.1:{pport}", "--listen", "127.0.0.1:0"],
-                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-                time.sleep(3.0)   # the viewer is up and subscribed before the load starts
+            if mode != "none":
+                cmd = ([sys.executable, "-m", "dualarm.cli", "view", "--monitor",
+                        f"127.0.0.1:{pport}", "--listen", "127.0.0.1:0"] if mode == "viewer"
+                       else [sys.executable, "-c", _SUBSCRIBER, str(pport)])
+                viewer = subprocess.Popen(cmd, stdout=subprocess.DEVNULL,
+                                          stderr=subprocess.DEVNULL)
+                time.sleep(3.0)   # up and subscribed before the load starts
             gen = LT._drive(addr, duration, rate, LT.Scenario(np.random.default_rng(0)),
                             stop=lambda: proc.send_signal(signal.SIGINT),
                             stopped=lambda: proc.poll() is not None)
@@ -65,7 +80,7 @@ def one_run(with_viewer: bool, duration: float, rate: float) -> dict:
                 viewer.send_signal(signal.SIGINT)
                 viewer.wait(60)
     lat = srv["latency_us"]
-    return {"viewer": with_viewer, "p50": lat["p50"], "p99": lat["p99"], "max": lat["max"],
+    return {"mode": mode, "p50": lat["p50"], "p99": lat["p99"], "max": lat["max"],
             "n": lat["count"], "rtt_p99": max(gen["left"]["rtt_us"]["p99"],
                                               gen["right"]["rtt_us"]["p99"])}
 
@@ -109,7 +124,7 @@ def micro(n: int = 20000) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--micro", action="store_true")
-    ap.add_argument("--pairs", type=int, default=4)
+    ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--rate", type=float, default=1000.0)
     a = ap.parse_args()
@@ -117,25 +132,24 @@ def main() -> None:
         micro()
         return
     load = os.getloadavg()[0]
-    print(f"2 arms x {a.rate:g} Hz, {a.duration:g} s per run, {a.pairs} pairs, load average "
-          f"{load:.1f} on {os.cpu_count()} cores at the start\n")
-    print("| run | viewer | server p50 (us) | server p99 (us) | max (us) | ticks | "
+    print(f"2 arms x {a.rate:g} Hz, {a.duration:g} s per run, {a.rounds} rounds of 3 runs, "
+          f"load average {load:.1f} on {os.cpu_count()} cores at the start\n")
+    print("| run | attached | server p50 (us) | server p99 (us) | max (us) | ticks | "
           "client RTT p99 (us) |\n|---|---|---|---|---|---|---|")
     res = []
     k = 0
-    for i in range(a.pairs):
-        order = (False, True) if i % 2 == 0 else (True, False)
-        for w in order:
+    modes = ("none", "subscriber", "viewer")
+    for i in range(a.rounds):
+        for j in range(3):
+            m = modes[(i + j) % 3]
             k += 1
-            r = one_run(w, a.duration, a.rate)
+            r = one_run(m, a.duration, a.rate)
             res.append(r)
-            print(f"| {k} | {'yes' if w else 'no'} | {r['p50']:.1f} | {r['p99']:.1f} | "
+            print(f"| {k} | {m} | {r['p50']:.1f} | {r['p99']:.1f} | "
                   f"{r['max']:.0f} | {r['n']} | {r['rtt_p99']:.1f} |", flush=True)
-    yes = [r["p99"] for r in res if r["viewer"]]
-    no = [r["p99"] for r in res if not r["viewer"]]
-    print(f"\nmedian p99: with viewer {np.median(yes):.1f} us, without {np.median(no):.1f} us "
-          f"(ratio {np.median(yes) / np.median(no):.3f}); load average at the end "
-          f"{os.getloadavg()[0]:.1f}")
+    med = {m: float(np.median([r["p99"] for r in res if r["mode"] == m])) for m in modes}
+    print("\nmedian server p99: " + ", ".join(f"{m} {v:.1f} us" for m, v in med.items())
+          + f"; load average at the end {os.getloadavg()[0]:.1f}")
 
 
 if __name__ == "__main__":

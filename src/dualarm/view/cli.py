@@ -154,6 +154,7 @@ def _replay(args, cfg) -> int:
         (f"; {frames.computed})" if frames.computed else ")")
     page = _open_page(args, cfg.system, title,
                       replay=(float(t[0]), float(t[-1]), dt))
+    notes = _log_notes(frames)
     series = {"dc": frames.series("dc"), "k_left": frames.series("stiffness_left"),
               "k_right": frames.series("stiffness_right")}
     t_cur = float(t[0]) if args.at is None else min(max(args.at, float(t[0])), float(t[-1]))
@@ -177,15 +178,30 @@ def _replay(args, cfg) -> int:
             set_value = page.slider.value
             last_wall = now
             k = frames.index_at(t_cur)
-            if k != last_k:
+            if not page.clients():
+                last_k = -1     # nobody looks: draw nothing, redraw for the next browser
+            elif k != last_k:
                 fr = frames.frame(k)
                 w = _window(t, fr.t, WINDOW)
-                page.draw(fr, history={"t": t[w], **{n: v[w] for n, v in series.items()}})
+                page.draw(fr, history={"t": t[w], **{n: v[w] for n, v in series.items()}},
+                          notes=notes)
                 last_k = k
             stop.wait(1.0 / _FPS)
     finally:
         page.close()
     return 0
+
+
+def _log_notes(frames) -> str:
+    """Markdown: the whole log's detections and faults by reason (counts of rows)."""
+    from collections import Counter
+
+    st = frames.log.state[frames.rows]
+    fa = Counter(str(f) for f in frames.log.fault[frames.rows] if f)
+    det = int((st == "detected").sum())
+    faults = ", ".join(f"{k} {v}" for k, v in sorted(fa.items())) or "none"
+    return (f"**whole log**: {len(frames)} rows, {det} detected, "
+            f"{int((st == 'fault').sum())} fault (by reason: {faults})")
 
 
 def _live(args, cfg) -> int:
@@ -224,14 +240,15 @@ def _live(args, cfg) -> int:
                     hist.clear()
                 last_t = st.t
                 hist.append((st.t, st.dc, st.stiffness_left, st.stiffness_right))
-                fr = frame_from_status(st, cfg.system)
                 if st.system_id not in (0, mine):
                     problem = ("the monitor runs a different system description than this "
                                "viewer's --config: the arms are drawn from the viewer's "
                                "configuration; dc and the state are the monitor's")
-                h = np.array(hist)
-                page.draw(fr, history={"t": h[:, 0], "dc": h[:, 1], "k_left": h[:, 2],
-                                       "k_right": h[:, 3]})
+                if page.clients():   # nobody looks: keep the history, draw nothing
+                    fr = frame_from_status(st, cfg.system)
+                    h = np.array(hist)
+                    page.draw(fr, history={"t": h[:, 0], "dc": h[:, 1], "k_left": h[:, 2],
+                                           "k_right": h[:, 3]})
             else:
                 since = now - (last_seen if last_seen is not None else started)
                 if since > STALE_AFTER:

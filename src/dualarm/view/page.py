@@ -398,6 +398,10 @@ class ViewPage:
                 f"send {c['send_errors']}, receive {c['recv_errors']} · status datagrams "
                 f"lost {c['stream_lost']}")
 
+    def clients(self) -> int:
+        """Browsers connected now (the loops draw only when there is one)."""
+        return len(self.server.get_clients())
+
     def close(self) -> None:
         """Stop the web server."""
         self.server.stop()
