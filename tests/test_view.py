@@ -217,6 +217,28 @@ def test_log_frames_of_a_joint_log_match_the_library():
     assert fr.frame(fr.index_at(13.0)).t == 13.0
 
 
+def test_log_frames_of_a_full_log_use_its_columns(tmp_path):
+    """A full log (written by replay) is drawn as recorded: its dc, state, key points."""
+    from dualarm.logs import write_log
+    from dualarm.replay import replay
+    from dualarm.view.frames import LogFrames
+
+    joint = read_log(DATA / "replay_small.csv")
+    write_log(tmp_path / "full.csv", replay(joint, SYSTEM, "hysteresis"))
+    full = read_log(tmp_path / "full.csv", required=("t",))
+    fr = LogFrames(full, SYSTEM)
+    assert fr.computed == ""
+    for k in (0, 40, 80, 199):
+        f = fr.frame(k)
+        r = int(fr.rows[k])
+        assert f.dc == full.dc[r] and f.state == full.state[r]
+        assert f.stiffness_left == full.stiffness_left[r]
+        ref = SYSTEM.min_distance(joint.q_left[r], joint.q_right[r])
+        assert f.dc == pytest.approx(float(ref.clearance), abs=2e-6)   # 1 um in the file
+        kl, _ = SYSTEM.key_points(joint.q_left[r], joint.q_right[r])
+        np.testing.assert_allclose(f.key_left, kl, atol=2e-6)
+
+
 def test_capsule_mesh_is_the_capsule():
     """Every vertex is in or on a capsule (distance <= r from its segment, brute force), and
     each drawn capsule has vertices on its surface (distance = r)."""

@@ -60,7 +60,9 @@ def _stopper(duration: float | None) -> threading.Event:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: ev.set())
     if duration is not None:
-        threading.Timer(duration, ev.set).start()
+        timer = threading.Timer(duration, ev.set)
+        timer.daemon = True
+        timer.start()
     return ev
 
 
@@ -220,7 +222,7 @@ def _live(args, cfg) -> int:
         raise CLIError(str(exc)) from exc
     page = _open_page(args, cfg.system, f"dualarm view: live from {host}:{port}")
     mine = system_id(cfg.system)
-    hist: deque = deque(maxlen=int(WINDOW * 1000))
+    hist: deque = deque(maxlen=int(WINDOW * 1000))   # 1000 Hz at most
     stop = _stopper(args.duration)
     started = time.monotonic()
     last_seen = None
@@ -247,6 +249,7 @@ def _live(args, cfg) -> int:
                 if page.clients():   # nobody looks: keep the history, draw nothing
                     fr = frame_from_status(st, cfg.system)
                     h = np.array(hist)
+                    h = h[h[:, 0] >= st.t - WINDOW]
                     page.draw(fr, history={"t": h[:, 0], "dc": h[:, 1], "k_left": h[:, 2],
                                            "k_right": h[:, 3]})
             else:

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dualarm.logs import LOG_COLUMNS, Log, pair_code
+from dualarm.logs import Log, pair_code
 
 __all__ = ["STATE_COLORS", "Frame", "LogFrames", "frame_from_status", "witness_points"]
 
@@ -130,7 +130,6 @@ class LogFrames:
             except (TypeError, ValueError):
                 continue
             self.extra_columns[name] = v
-        self.has_keys = all(c in log.present for c in LOG_COLUMNS if c.startswith("left_"))
 
     def __len__(self) -> int:
         return int(self.rows.size)
