@@ -78,6 +78,8 @@ def test_status_roundtrip_is_exact():
                                                   fault="missing_right", pair=(-1, -1))))
     assert math.isnan(nan.dc) and nan.state == "fault" and nan.fault == "missing_right"
     assert nan.pair == (-1, -1)
+    big = S.decode_status(S.encode_status(_status(drops={"crc": 2**40})))
+    assert big.drops["crc"] == 2**32 - 1 and big.drops["old"] == 0   # saturated, no crash
 
 
 def test_status_layout_matches_docs():

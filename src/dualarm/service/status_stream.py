@@ -27,6 +27,7 @@ Pure functions :func:`encode_status` / :func:`decode_status` / :func:`encode_con
 from __future__ import annotations
 
 import math
+import operator
 import socket
 import struct
 import time
@@ -175,6 +176,21 @@ _NF = len(FAULTS) - 1
 # the whole STATUS of this version but its CRC, packed in one call (the publisher's path)
 _FULL = struct.Struct("<4sBBBBQ" + _BODY.format[1:] + f"{_ND + _NF}I")
 _U32 = 0xFFFFFFFF
+_GET_DROPS = operator.itemgetter(*DROP_REASONS)
+_GET_FAULTS = operator.itemgetter(*FAULTS[1:])
+
+
+def _counts(drops: dict, faults: dict) -> tuple:
+    """The 25 u32 counts: C-speed lookups when every key is there (the server's dicts),
+    saturated at 2**32 - 1."""
+    try:
+        c = _GET_DROPS(drops) + _GET_FAULTS(faults)
+    except KeyError:
+        c = tuple(drops.get(r, 0) for r in DROP_REASONS) + \
+            tuple(faults.get(f, 0) for f in FAULTS[1:])
+    if max(c) > _U32 or min(c) < 0:
+        c = tuple(min(max(int(v), 0), _U32) for v in c)
+    return c
 
 
 def _encode(seq, t, tick, sid, ql, qr, d, dc, df, kl, kr, pair, state, fault, received,
@@ -185,8 +201,7 @@ def _encode(seq, t, tick, sid, ql, qr, d, dc, df, kl, kr, pair, state, fault, re
         *(_NAN7 if ql is None else ql), *(_NAN7 if qr is None else qr), d, dc, df, kl, kr,
         pair[0], pair[1], _STATE_CODE[state], _FAULT_CODE[fault], valid, _ND, _NF, 0,
         received, dropped, send_errors & _U32, recv_errors & _U32, lost & _U32,
-        *[min(drops.get(r, 0), _U32) for r in DROP_REASONS],
-        *[min(faults.get(f, 0), _U32) for f in FAULTS[1:]])
+        *_counts(drops, faults))
     return body + _CRC.pack(zlib.crc32(body))
 
 
@@ -245,6 +260,10 @@ def _is_loopback(host: str) -> bool:
         return False
 
 
+def _floats(q):
+    return q.tolist() if hasattr(q, "tolist") else list(q)
+
+
 class StatusPublisher:
     """Monitor side of the stream: its own non-blocking UDP socket, at most ``rate`` Hz.
 
@@ -289,6 +308,7 @@ class StatusPublisher:
             raise
         self.address: tuple[str, int] = self._sock.getsockname()[:2]
         self._next_ns = 0
+        self._next_control_ns = 0
         self._lease_ns = int(LEASE * 1e9)
         self.subscribers: dict = {}   # address -> ns of the last SUBSCRIBE
         self.seq = 0
@@ -337,7 +357,9 @@ class StatusPublisher:
             del subs[a]
 
     def _publish(self, now_ns: int, server, result, q_left, q_right) -> None:
-        self._read_control(now_ns)
+        if now_ns >= self._next_control_ns:   # SUBSCRIBE/BYE: read at most 10 times a second
+            self._next_control_ns = now_ns + 100_000_000
+            self._read_control(now_ns)
         if not self.subscribers:
             return
         rc = getattr(server, "receiver", None)
@@ -345,8 +367,8 @@ class StatusPublisher:
         self.seq += 1
         data = _encode(
             self.seq, float(result.t), int(getattr(server, "ticks", 0)), self.system_id,
-            None if q_left is None else list(q_left),
-            None if q_right is None else list(q_right),
+            None if q_left is None else _floats(q_left),
+            None if q_right is None else _floats(q_right),
             result.distance, result.clearance,
             float(sys_.threshold) if sys_ is not None else math.nan, result.stiffness_left,
             result.stiffness_right, result.pair, result.state, result.fault,
