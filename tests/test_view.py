@@ -518,6 +518,34 @@ def test_browser_live_from_a_monitor(browser, tmp_path):
         mon.stdout.close()
 
 
+def test_page_in_process_draws_a_frame_and_never_shares():
+    from dualarm.view.frames import STATE_COLORS, LogFrames
+    from dualarm.view.page import ViewPage
+
+    fr = LogFrames(read_log(DATA / "replay_small.csv"), SYSTEM)
+    f = fr.frame(fr.index_at(12.75))
+    page = ViewPage(SYSTEM, host="127.0.0.1", port=0, title="t", replay=(12.5, 13.5, 0.005))
+    try:
+        assert page.port > 0
+        assert page.server.request_share_url() is None   # no public tunnel
+        page.draw(f, history={"t": fr.t, "dc": fr.series("dc"),
+                              "k_left": fr.series("stiffness_left"),
+                              "k_right": fr.series("stiffness_right")})
+        assert f"dc = {f.dc:.4f} m" in page.big.content and f.state == "detected"
+        assert tuple(page._closest.colors[0, 0]) == STATE_COLORS["detected"]
+        np.testing.assert_allclose(page._closest.points[0],
+                                   np.stack([f.witness_left, f.witness_right]), atol=1e-6)
+        assert page.chart_dc.data[0].size <= 1000
+        page.show_unknown("stale")
+        assert "dc unknown" in page.big.content and not page._closest.visible
+        page.show_error("x < y")
+        assert page.error.visible and "x &lt; y" in page.error.content
+        page.show_error("")
+        assert not page.error.visible
+    finally:
+        page.close()
+
+
 # ------------------------------------------------------------------- URDF link meshes
 def test_page_places_urdf_link_meshes(tmp_path):
     """Two LBR iiwa 14 from pybullet_data's URDF: one scene mesh per collision mesh of every

@@ -151,6 +151,11 @@ def _decimate(t: np.ndarray, *ys: np.ndarray) -> tuple[np.ndarray, ...]:
     return (t[idx], *(y[idx] for y in ys))
 
 
+def _no_share(*_args, **_kw) -> None:
+    """Replaces ViserServer.request_share_url: no tunnel, ever."""
+    return None
+
+
 class ViewPage:
     """The viser page: both arms, the closest pair, dc, the strip charts and the counters.
 
@@ -169,6 +174,9 @@ class ViewPage:
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.port = int(self.server.get_port())
         srv = self.server
+        # viser answers a client's "share" request by opening a public tunnel through its
+        # share server: never from this page (read-only, loopback, no network)
+        srv.request_share_url = _no_share
         srv.gui.configure_theme(control_width="large", show_logo=False,
                                 show_share_button=False, dark_mode=False)
         srv.gui.set_panel_label("dualarm view")
@@ -239,7 +247,7 @@ class ViewPage:
             h = {}
             h["axis"] = sc.add_line_segments(
                 f"/{side}/key_segments", points=np.zeros((4, 2, 3), np.float32),
-                colors=color, line_width=5.0, visible=False)
+                colors=color, thickness=5.0, thickness_units="screen", visible=False)
             h["points"] = sc.add_point_cloud(
                 f"/{side}/key_points", points=np.zeros((5, 3), np.float32),
                 colors=color, point_size=0.035, point_shape="circle", visible=False)
@@ -265,7 +273,8 @@ class ViewPage:
             self._arms[side] = h
         self._closest = sc.add_line_segments(
             "/closest_pair", points=np.zeros((1, 2, 3), np.float32),
-            colors=STATE_COLORS["unknown"], line_width=7.0, visible=False)
+            colors=STATE_COLORS["unknown"], thickness=7.0, thickness_units="screen",
+            visible=False)
         self._witness = sc.add_point_cloud(
             "/witness_points", points=np.zeros((2, 3), np.float32),
             colors=STATE_COLORS["unknown"], point_size=0.03, point_shape="diamond",
