@@ -19,7 +19,7 @@ import numpy as np
 
 _COMMAND_MODULES = ("dualarm.sim.cli", "dualarm.replay", "dualarm.service.cli",
                     "dualarm.service.ros2", "dualarm.geometry_cli", "dualarm.analyze",
-                    "dualarm.sim.campaign")
+                    "dualarm.sim.campaign", "dualarm.view.cli")
 
 
 class CLIError(Exception):
