@@ -29,6 +29,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -62,7 +63,11 @@ def one_run(mode: str, duration: float, rate: float) -> dict:
         pport = _free_udp_port()
         if mode != "none":
             extra = ("--publish", f"127.0.0.1:{pport}")
-        proc, addr, stats = LT.start_server(wd, extra=extra)
+        from dualarm.service import protocol as P
+
+        keys = P.generate_keys()
+        key_file = P.write_keys(Path(wd) / "keys", keys)
+        proc, addr, stats = LT.start_server(wd, extra=extra, key_file=key_file)
         try:
             if mode != "none":
                 cmd = ([sys.executable, "-m", "dualarm.cli", "view", "--monitor",
@@ -71,7 +76,7 @@ def one_run(mode: str, duration: float, rate: float) -> dict:
                 viewer = subprocess.Popen(cmd, stdout=subprocess.DEVNULL,
                                           stderr=subprocess.DEVNULL)
                 time.sleep(3.0)   # up and subscribed before the load starts
-            gen = LT._drive(addr, duration, rate, LT.Scenario(np.random.default_rng(0)),
+            gen = LT._drive(addr, duration, rate, LT.Scenario(np.random.default_rng(0)), keys=keys,
                             stop=lambda: proc.send_signal(signal.SIGINT),
                             stopped=lambda: proc.poll() is not None)
         finally:
@@ -92,7 +97,10 @@ def micro(n: int = 20000) -> None:
     from dualarm.system import DualArmSystem
 
     system = DualArmSystem.paper()
-    srv = MonitorServer(system, listen=("127.0.0.1", 0), status_interval=None)
+    from dualarm.service.protocol import generate_keys
+
+    srv = MonitorServer(system, keys=generate_keys(), listen=("127.0.0.1", 0),
+                        status_interval=None)
     pub = StatusPublisher(("127.0.0.1", 0), rate=1000.0, system=system)
     sub = StatusSubscriber(pub.address, renew=0.0)   # renews on every poll
     q = np.full(7, 0.2)

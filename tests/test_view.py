@@ -32,11 +32,13 @@ from dualarm.cli import main
 from dualarm.logs import read_log
 from dualarm.monitor import CollisionMonitor
 from dualarm.service import Client, MonitorServer
+from dualarm.service import protocol as P
 from dualarm.service import status_stream as S
 from dualarm.system import DualArmSystem
 
 DATA = Path(__file__).parent / "data"
 SYSTEM = DualArmSystem.paper()
+KEYS = P.generate_keys()
 CHROMIUM = shutil.which("chromium") or ("/usr/bin/chromium"
                                          if os.path.exists("/usr/bin/chromium") else None)
 SRC = str(Path(__file__).resolve().parents[1] / "src")
@@ -94,7 +96,7 @@ def test_status_layout_matches_docs():
     assert struct.unpack_from("<7d", data, 40) == tuple(np.linspace(-1, 1, 7))  # q_left
     assert struct.unpack_from("<d", data, 160)[0] == 0.36              # dc
     nd, nf = data[197], data[198]
-    assert (nd, nf) == (13, 12)
+    assert (nd, nf) == (14, 12) == (len(S.DROP_REASONS), len(S.FAULTS) - 1)
     assert len(data) == 232 + 4 * (nd + nf)
     assert struct.unpack_from("<I", data, len(data) - 4)[0] == zlib.crc32(data[:-4])
 
@@ -119,7 +121,7 @@ def test_control_roundtrip():
 
 # --------------------------------------------------------------------- publisher, loopback
 def test_publisher_decimates_by_the_tick_clock_and_serves_subscribers():
-    srv = MonitorServer(SYSTEM, listen=("127.0.0.1", 0), status_interval=None)
+    srv = MonitorServer(SYSTEM, keys=KEYS, listen=("127.0.0.1", 0), status_interval=None)
     pub = S.StatusPublisher(("127.0.0.1", 0), rate=50.0, system=SYSTEM)
     sub = S.StatusSubscriber(pub.address)
     try:
@@ -166,14 +168,15 @@ def test_subscriber_says_when_nothing_listens():
 def test_monitor_server_publishes_live_ticks():
     """A real serving MonitorServer with a publisher: the stream carries what it judged."""
     pub = S.StatusPublisher(("127.0.0.1", 0), rate=100.0, system=SYSTEM)
-    srv = MonitorServer(SYSTEM, listen=("127.0.0.1", 0), status_interval=None, timeout=0.2,
-                        publisher=pub)
+    srv = MonitorServer(SYSTEM, keys=KEYS, listen=("127.0.0.1", 0), status_interval=None,
+                        timeout=0.2, publisher=pub)
     th = threading.Thread(target=srv.serve, daemon=True)
     th.start()
     sub = S.StatusSubscriber(pub.address, renew=0.05)
     ql, qr = np.full(7, 0.3), np.full(7, -0.2)
     try:
-        with Client("left", srv.address) as cl, Client("right", srv.address) as cr:
+        with Client("left", srv.address, key=KEYS) as cl, \
+                Client("right", srv.address, key=KEYS) as cr:
             st = None
             deadline = time.monotonic() + 30
             while time.monotonic() < deadline:
@@ -274,9 +277,11 @@ def test_cli_errors_are_one_line(capsys, argv, match):
 
 
 def test_monitor_cli_refuses_a_remote_publish_address(capsys):
-    assert main(["monitor", "--publish", "0.0.0.0:0", "--duration", "0.1"]) == 2
+    # protocol 1 needs no key file, so the publish address is what is refused
+    assert main(["monitor", "--protocol", "1", "--publish", "0.0.0.0:0", "--duration",
+                 "0.1"]) == 2
     err = capsys.readouterr().err
-    assert "loopback" in err and err.count("\n") == 1
+    assert "status stream" in err and "not a loopback" in err and err.count("\n") == 1
 
 
 # --------------------------------------------------------------------- the real browser
@@ -483,9 +488,11 @@ def test_browser_live_from_a_monitor(browser, tmp_path):
     """dualarm monitor --publish, two arms fed from this test, dualarm view --monitor."""
     pport = _free_udp_port()
     env = dict(os.environ, PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    key_file = P.write_keys(tmp_path / "keys", KEYS)
     mon = subprocess.Popen([sys.executable, "-m", "dualarm.cli", "monitor", "--listen",
-                            "127.0.0.1:0", "--timeout", "0.2", "--quiet", "--publish",
-                            f"127.0.0.1:{pport}"], stdout=subprocess.PIPE, text=True, env=env)
+                            "127.0.0.1:0", "--timeout", "0.2", "--quiet", "--preset", "paper",
+                            "--key-file", str(key_file), "--publish", f"127.0.0.1:{pport}"],
+                           stdout=subprocess.PIPE, text=True, env=env)
     ql, qr = np.full(7, 0.3), np.full(7, -0.2)
     expect = f"dc = {float(SYSTEM.min_distance(ql, qr).clearance):.4f} m"
     stop = threading.Event()
@@ -494,8 +501,8 @@ def test_browser_live_from_a_monitor(browser, tmp_path):
         host, port = line.split("listening on ", 1)[1].split()[0].rsplit(":", 1)
 
         def feed():
-            with Client("left", (host, int(port))) as cl, \
-                    Client("right", (host, int(port))) as cr:
+            with Client("left", (host, int(port)), key=KEYS) as cl, \
+                    Client("right", (host, int(port)), key=KEYS) as cr:
                 while not stop.is_set():
                     cl.send_joint_state(ql)
                     cr.send_joint_state(qr)

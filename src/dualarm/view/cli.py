@@ -113,11 +113,11 @@ def _replay(args, cfg) -> int:
     from pathlib import Path
 
     from dualarm.logs import LogFormatError, read_log
-    from dualarm.replay import _policy_arg
+    from dualarm.replay import policy_arg
     from dualarm.view.frames import LogFrames
     from dualarm.view.page import WINDOW
 
-    policy = _policy_arg(args, cfg)
+    policy = policy_arg(args, cfg)
     error = ""
     frames = None
     try:
