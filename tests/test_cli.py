@@ -189,7 +189,7 @@ def test_simulate_help_says_all_as_the_readme():
     from dualarm.cli import build_parser
 
     sub = build_parser()._subparsers._group_actions[0].choices["simulate"]
-    assert "{I,II,III,all}" in sub.format_usage()
+    assert "{I,II,III,all,I1..III4}" in sub.format_usage()  # no upper-case ALL
 
 
 @pytest.mark.parametrize("command", ["monitor", "ros2"])
