@@ -212,3 +212,19 @@ def test_safety_commands_default_to_the_covered_preset(command, tmp_path):
     # commands that reproduce the paper keep its preset
     assert preset_arg(parser.parse_args(["distance", "--left", "0,0,0,0,0,0,0",
                                          "--right", "0,0,0,0,0,0,0"])) is None
+
+
+def test_monitor_timeout_in_ms_is_refused_like_in_a_config(capsys):
+    """--timeout 5 (meant as 5 ms) would let a 5 s old joint state count as fresh."""
+    for argv in (["monitor", "--protocol", "1", "--timeout", "5"], ["ros2", "--timeout", "5"]):
+        with pytest.raises(SystemExit) as info:
+            main(argv)
+        assert info.value.code == 2
+        assert "above the plausible 1 s" in capsys.readouterr().err
+
+
+def test_angles_in_degrees_without_the_flag_get_a_hint(capsys):
+    assert main(["distance", "--left", "0,30,0,-60,0,45,0", "--right",
+                 "0,-30,0,60,0,-45,0"]) == 2
+    err = capsys.readouterr().err
+    assert "joint 2 = 30 rad is outside its limits" in err and "pass --degrees" in err

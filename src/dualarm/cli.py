@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import math
 import re
 import sys
 from collections.abc import Sequence
@@ -43,6 +44,27 @@ def parse_joints(text: str, name: str, *, degrees: bool) -> np.ndarray:
     if not np.all(np.isfinite(q)):
         raise CLIError(f"{name}: NaN or inf in {text!r}")
     return np.radians(q) if degrees else q
+
+
+def watchdog_timeout_arg(text: str) -> float:
+    """argparse type of a ``--timeout S`` watchdog: > 0 and at most the plausible
+    dualarm.config.MAX_TIMEOUT s, as in a config file (5 meant as ms would let a 5 s old
+    joint state count as fresh)."""
+    from dualarm.config import MAX_TIMEOUT
+
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") \
+            from None
+    if not math.isfinite(v) or v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number of seconds > 0, got "
+                                         f"{text!r}")
+    if v > MAX_TIMEOUT:
+        raise argparse.ArgumentTypeError(
+            f"{text} s is above the plausible {MAX_TIMEOUT:g} s for a watchdog (the unit is "
+            f"s: 5 ms is 0.005)")
+    return v
 
 
 def check_out_dir(path) -> Path:
@@ -99,9 +121,11 @@ def check_limits_arg(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, flag: 
         j = int(bad[0])
         conv = np.degrees if degrees else (lambda v: v)
         unit = "deg" if degrees else "rad"
+        hint = ("; in degrees? pass --degrees" if not degrees and abs(q[j]) > math.pi
+                else "")
         raise CLIError(f"{flag} joint {j + 1} = {conv(q[j]):.6g} {unit} is outside its limits "
                        f"[{conv(lower[j]):.6g}, {conv(upper[j]):.6g}] {unit} (pass "
-                       "--no-check-limits to skip this check)")
+                       f"--no-check-limits to skip this check{hint})")
 
 
 def pair_code(left_segment, right_segment) -> str:

@@ -261,7 +261,7 @@ def _cmd_loadtest(args: argparse.Namespace) -> int:
 
 def register(subparsers) -> None:
     """Add the service commands to the ``dualarm`` parser."""
-    from dualarm.cli import add_preset_arg
+    from dualarm.cli import add_preset_arg, watchdog_timeout_arg
     from dualarm.presets import SAFETY_PRESET
 
     m = subparsers.add_parser(
@@ -281,7 +281,7 @@ def register(subparsers) -> None:
                    "[monitor] tables are read too)")
     add_preset_arg(m, default=SAFETY_PRESET)
     m.add_argument("--log", metavar="FILE", help="CSV log of every tick")
-    m.add_argument("--timeout", type=_positive, metavar="S",
+    m.add_argument("--timeout", type=watchdog_timeout_arg, metavar="S",
                    help="watchdog timeout in s (default 0.005)")
     m.add_argument("--policy", choices=("paper", "hysteresis", "smooth"),
                    help="stiffness policy (default: [monitor] of the config, else paper)")
@@ -330,7 +330,7 @@ def register(subparsers) -> None:
                     help="load test length (default 60 s)")
     lt.add_argument("--rate", type=_positive, default=1000.0, metavar="HZ",
                     help="joint states per second per arm (default 1000)")
-    lt.add_argument("--timeout", type=_positive, default=0.005, metavar="S",
+    lt.add_argument("--timeout", type=watchdog_timeout_arg, default=0.005, metavar="S",
                     help="server watchdog timeout (default 0.005 s)")
     lt.add_argument("--faults", action="store_true", help="also run the fault scenarios")
     lt.add_argument("--realtime", type=int, nargs="?", const=50, metavar="PRIO",

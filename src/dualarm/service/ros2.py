@@ -466,7 +466,7 @@ def _positive(text: str) -> float:
 
 def register(subparsers) -> None:
     """Add ``dualarm ros2`` to the command line."""
-    from dualarm.cli import add_preset_arg
+    from dualarm.cli import add_preset_arg, watchdog_timeout_arg
     from dualarm.presets import SAFETY_PRESET
 
     p = subparsers.add_parser(
@@ -487,7 +487,7 @@ def register(subparsers) -> None:
                    help="message joint names of the left arm's joints 1..7")
     p.add_argument("--right-joints", metavar="N1,..,N7", default=None,
                    help="message joint names of the right arm's joints 1..7")
-    p.add_argument("--timeout", type=_positive, default=0.005, metavar="S",
+    p.add_argument("--timeout", type=watchdog_timeout_arg, default=0.005, metavar="S",
                    help="an arm's data older than this is stale (default 0.005 s)")
     p.add_argument("--idle", type=_positive, default=1.0, metavar="S",
                    help="watchdog ticks stop after this long without data (default 1 s)")
