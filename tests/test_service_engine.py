@@ -220,3 +220,20 @@ def test_rss_is_flat_over_a_million_ticks():
     grown = _rss() - before
     assert e.ticks >= 1_000_000
     assert grown < 1 << 20, f"RSS grew by {grown} B over 10^6 ticks"
+
+
+def test_tick_times_are_whole_microseconds_and_strictly_increasing():
+    """Ticks closer than the log's 1 us resolution still log distinct, increasing t (a
+    repeated t at 6 decimals replays as a time fault)."""
+    e = engine(t0_ns=0)
+    now = 1_000_000_000
+    ts = []
+    for k in range(40):
+        now += 300 if k % 3 else 1   # many ticks well under 1 us apart
+        out = e.on_joint_state(js(("left", "right")[k % 2], k // 2 + 1), now)
+        assert out is not None
+        ts.append(out.row[1])
+    ts = np.array(ts)
+    assert np.all(np.diff(ts) > 0)
+    assert np.all(np.abs(ts * 1e6 - np.round(ts * 1e6)) < 1e-6)   # whole microseconds
+    assert len({f"{t:.6f}" for t in ts}) == len(ts)   # distinct as the log writes them

@@ -176,7 +176,7 @@ class Engine:
         self.receiver = P.JointStateReceiver.for_system(system, keys=keys)
         self._arms = {"left": _Arm(), "right": _Arm()}
         self._t0 = int(t0_ns)
-        self._t_prev = -1.0
+        self._t_prev_us = -1  # t of the last tick, us
         self._last_tick_ns: int | None = None
         self.ticks = 0
         self.ticks_by_trigger = dict.fromkeys(P.TRIGGERS, 0)
@@ -250,10 +250,13 @@ class Engine:
     def _tick(self, trigger: str, now_ns: int) -> TickOutput:
         L, R = self._arms["left"], self._arms["right"]
         fault = self.watchdog_fault(now_ns)
-        t = (now_ns - self._t0) / 1e9
-        if t <= self._t_prev:
-            t = self._t_prev + 1e-9
-        self._t_prev = t
+        # whole microseconds, the log's resolution, strictly increasing: two ticks within
+        # 1 us would otherwise log the same t and replay as a time fault
+        t_us = (now_ns - self._t0 + 500) // 1000
+        if t_us <= self._t_prev_us:
+            t_us = self._t_prev_us + 1
+        self._t_prev_us = t_us
+        t = t_us / 1e6
         lm, rm = L.msg, R.msg
         ql = lm.q if lm is not None else None
         qr = rm.q if rm is not None else None
