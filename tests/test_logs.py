@@ -23,7 +23,8 @@ from dualarm.logs import (
 # documented precision (docs/logs.md): half a unit of the last written decimal
 PREC = {"t": 5e-7, "q_left": 5e-10, "q_right": 5e-10, "key_left": 5e-7, "key_right": 5e-7,
         "force_left": 5e-5, "force_right": 5e-5, "d": 5e-7, "dc": 5e-7,
-        "stiffness_left": 5e-4, "stiffness_right": 5e-4}
+        "stiffness_left": 5e-4, "stiffness_right": 5e-4, "threshold": 5e-7,
+        "repulsion_left": 5e-5, "repulsion_right": 5e-5}
 
 
 def random_log(rng: np.random.Generator, n: int) -> Log:
@@ -40,10 +41,14 @@ def random_log(rng: np.random.Generator, n: int) -> Log:
     log.pair = rng.integers(-1, 4, (n, 2))
     log.pair[log.pair[:, 0] < 0] = -1
     log.pair[log.pair[:, 1] < 0] = -1
-    log.state = np.array(["safe", "detected", "fault", ""], dtype=object)[rng.integers(0, 4, n)]
+    log.state = np.array(["safe", "detected", "fault", "stop", ""],
+                         dtype=object)[rng.integers(0, 5, n)]
     log.stiffness_left = rng.choice([100.0, 3000.0, 1234.5678], n)
     log.stiffness_right = rng.uniform(100, 3000, n)
     log.fault = np.array(["", "nonfinite_left", "time"], dtype=object)[rng.integers(0, 3, n)]
+    log.threshold = rng.uniform(0.2, 0.6, n)
+    log.repulsion_left = rng.uniform(-100, 100, (n, 3))
+    log.repulsion_right = -log.repulsion_left
     log.present = LOG_COLUMNS
     return log
 
@@ -94,7 +99,8 @@ def test_writer_rows_equal_write_log(tmp_path):
                      d=log.d[i], dc=log.dc[i], pair=log.pair[i], state=log.state[i],
                      stiffness_left=log.stiffness_left[i],
                      stiffness_right=log.stiffness_right[i], fault=log.fault[i],
-                     seq=log.extra["seq"][i])
+                     threshold=log.threshold[i], repulsion_left=log.repulsion_left[i],
+                     repulsion_right=log.repulsion_right[i], seq=log.extra["seq"][i])
         assert w.rows == 40
     write_log(tmp_path / "b.csv", log)
     assert (tmp_path / "w.csv").read_text() == (tmp_path / "b.csv").read_text()
@@ -111,6 +117,8 @@ def test_writer_defaults_are_empty_fields(tmp_path):
     assert back.t[0] == 0.5
     assert np.isnan(back.q_right).all() and np.isnan(back.key_left).all()
     assert np.isnan(back.force_left).all() and np.isnan(back.stiffness_right).all()
+    assert np.isnan(back.threshold).all() and back.repulsion_left.shape == (1, 3)
+    assert np.isnan(back.repulsion_left).all() and np.isnan(back.repulsion_right).all()
     assert back.state[0] == "" and back.fault[0] == "" and tuple(back.pair[0]) == (-1, -1)
 
 
@@ -231,7 +239,7 @@ def test_unknown_pair_and_state_name_line_and_column(tmp_path):
     bad = _good_rows(1)[0] + ",,unsafe"
     path = _write(tmp_path, header + "\n" + "\n".join([*rows, bad]) + "\n")
     with pytest.raises(LogFormatError, match=r":5: column 17 \(state\): expected safe, "
-                       r"detected or fault, got 'unsafe'"):
+                       r"detected, fault or stop, got 'unsafe'"):
         read_log(path)
 
 
@@ -264,7 +272,7 @@ def test_pair_codes():
 
 
 def test_schema_columns():
-    assert len(set(LOG_COLUMNS)) == len(LOG_COLUMNS) == 1 + 14 + 24 + 2 + 2 + 1 + 1 + 2 + 1
+    assert len(set(LOG_COLUMNS)) == len(LOG_COLUMNS) == 1 + 14 + 24 + 2 + 2 + 1 + 1 + 2 + 1 + 7
     assert KEY_COLUMNS[0] == "left_B_x" and KEY_COLUMNS[-1] == "right_E_z"
     assert REPLAY_COLUMNS == LOG_COLUMNS[:15]
 
@@ -418,3 +426,114 @@ def test_parquet_without_pyarrow_is_one_line(tmp_path, monkeypatch):
     monkeypatch.setattr(logs_mod, "_pyarrow", lambda: None)
     with pytest.raises(ImportError, match=r'pip install "dualarm\[logs\]"'):
         write_log(tmp_path / "a.parquet", random_log(np.random.default_rng(12), 3))
+
+
+# ------------------------------------------------------------------ schema 2: commands
+def test_states_are_the_monitors():
+    from dualarm.logs import _STATES
+    from dualarm.monitor import STATES
+
+    assert _STATES is STATES and "stop" in STATES
+
+
+def test_command_columns_at_the_end_with_units(tmp_path):
+    import pyarrow.parquet as pq
+
+    from dualarm.logs import COMMAND_COLUMNS, UNITS
+
+    assert COMMAND_COLUMNS == ("threshold", "repulsion_left_x", "repulsion_left_y",
+                               "repulsion_left_z", "repulsion_right_x", "repulsion_right_y",
+                               "repulsion_right_z")
+    assert LOG_COLUMNS[-8:] == ("fault", *COMMAND_COLUMNS)
+    assert UNITS["threshold"] == "m" and UNITS["repulsion_right_y"] == "N"
+    log = random_log(np.random.default_rng(21), 5)
+    write_log(tmp_path / "a.parquet", log)
+    schema = pq.read_schema(tmp_path / "a.parquet")
+    assert schema.field("threshold").metadata[b"unit"] == b"m"
+    assert schema.field("repulsion_left_z").metadata[b"unit"] == b"N"
+    assert str(schema.field("repulsion_right_x").type) == "double"
+
+
+def test_command_columns_written_with_their_precision(tmp_path):
+    log = random_log(np.random.default_rng(22), 2)
+    log.threshold[:] = [0.2, 0.31234567]
+    log.repulsion_left[:] = [[1.0, -2.5, 0.0], [12.345678, np.nan, -0.00004]]
+    log.repulsion_right = -log.repulsion_left
+    write_log(tmp_path / "a.csv", log)
+    lines = (tmp_path / "a.csv").read_text().splitlines()
+    assert lines[0].endswith(",fault,threshold,repulsion_left_x,repulsion_left_y,"
+                             "repulsion_left_z,repulsion_right_x,repulsion_right_y,"
+                             "repulsion_right_z")
+    assert lines[1].split(",")[-7:] == ["0.200000", "1.0000", "-2.5000", "0.0000",
+                                        "-1.0000", "2.5000", "0.0000"]
+    assert lines[2].split(",")[-7:] == ["0.312346", "12.3457", "", "0.0000", "-12.3457",
+                                        "", "0.0000"]
+
+
+def test_old_log_without_command_columns_reads_as_nan(tmp_path):
+    old = tuple(c for c in LOG_COLUMNS if c not in
+                ("threshold", "repulsion_left_x", "repulsion_left_y", "repulsion_left_z",
+                 "repulsion_right_x", "repulsion_right_y", "repulsion_right_z"))
+    assert len(old) == 48
+    log = random_log(np.random.default_rng(23), 30)
+    for name in ("a.csv", "a.parquet"):
+        write_log(tmp_path / name, log, columns=old)
+        back = read_log(tmp_path / name)
+        assert back.present == old
+        assert np.isnan(back.threshold).all() and back.threshold.shape == (30,)
+        assert np.isnan(back.repulsion_left).all() and back.repulsion_right.shape == (30, 3)
+        np.testing.assert_allclose(back.dc, log.dc, atol=5e-7)
+
+
+def test_commands_as_text_extras_become_the_numeric_columns(tmp_path):
+    # the simulation wrote threshold and repulsion as text extra columns before schema 2
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    log = random_log(np.random.default_rng(24), 4)
+    text = {"threshold": ["0.200000", "0.250000", "", "0.3"],
+            "repulsion_left_x": ["1.500", "", "-2.000", "0.000"],
+            "repulsion_right_x": ["-1.500", "", "2.000", "0.000"]}
+    kw = {f: getattr(log, f) for f in ("t", "q_left", "q_right", "key_left", "key_right",
+                                        "force_left", "force_right", "d", "dc", "pair",
+                                        "state", "stiffness_left", "stiffness_right",
+                                        "fault")}
+    moved = Log(**kw, extra={**{c: np.array(v, dtype=object) for c, v in text.items()},
+                             "seq": np.array(list("abcd"), dtype=object)})
+    assert list(moved.extra) == ["seq"]
+    np.testing.assert_array_equal(moved.threshold, [0.2, 0.25, np.nan, 0.3])
+    np.testing.assert_array_equal(moved.repulsion_left[:, 0], [1.5, np.nan, -2.0, 0.0])
+    assert np.isnan(moved.repulsion_left[:, 1:]).all()
+    np.testing.assert_array_equal(moved.repulsion_right[:, 0], [-1.5, np.nan, 2.0, 0.0])
+    write_log(tmp_path / "m.csv", moved)   # no clash with the schema
+    back = read_log(tmp_path / "m.csv")
+    np.testing.assert_array_equal(back.threshold, moved.threshold)
+    assert back.present == (*LOG_COLUMNS, "seq")
+    with pytest.raises(ValueError, match="given both"):
+        Log(**kw, threshold=np.zeros(4), extra={"threshold": np.array(text["threshold"])})
+    with pytest.raises(ValueError, match="`threshold`: not a number"):
+        Log(**kw, extra={"threshold": np.array(["x", "", "", ""], dtype=object)})
+    # an old Parquet log of the simulation: the command columns are strings
+    cols = {"t": pa.array(log.t), "q_left_1": pa.array(log.q_left[:, 0])}
+    cols.update({c: pa.array(v, type=pa.string()) for c, v in text.items()})
+    pq.write_table(pa.table(cols), tmp_path / "old.parquet")
+    old = read_log(tmp_path / "old.parquet", required=("t",))
+    np.testing.assert_array_equal(old.threshold, [0.2, 0.25, np.nan, 0.3])
+    np.testing.assert_array_equal(old.repulsion_right[:, 0], [-1.5, np.nan, 2.0, 0.0])
+    bad = {**cols, "threshold": pa.array(["0.1", "abc", "", ""])}
+    pq.write_table(pa.table(bad), tmp_path / "bad.parquet")
+    with pytest.raises(LogFormatError, match=r"bad.parquet: column 'threshold'.*not a number"):
+        read_log(tmp_path / "bad.parquet", required=("t",))
+    # other numeric columns as strings are still refused
+    pq.write_table(pa.table({**cols, "dc": pa.array(["1"] * 4)}), tmp_path / "dc.parquet")
+    with pytest.raises(LogFormatError, match="column 'dc' has type string"):
+        read_log(tmp_path / "dc.parquet", required=("t",))
+
+
+def test_stop_state_round_trips(tmp_path):
+    with LogWriter(tmp_path / "s.csv") as w:
+        w.append(t=0.0, q_left=np.zeros(7), q_right=np.zeros(7), state="stop",
+                 threshold=0.2, repulsion_left=(0.0, 3.0, 0.0), repulsion_right=(0, -3, 0))
+    back = read_log(tmp_path / "s.csv")
+    assert back.state[0] == "stop" and back.threshold[0] == 0.2
+    np.testing.assert_array_equal(back.repulsion_right[0], [0.0, -3.0, 0.0])

@@ -8,18 +8,22 @@ One row per tick. Columns, in this order (units in brackets)::
     force_left, force_right [N]       resultant end-effector force
     d, dc [m]                         centre-line distance, clearance d - r_i - r_j
     pair                              closest pair, e.g. CD-C'D' (empty when unknown)
-    state                             safe | detected | fault
+    state                             safe | detected | fault | stop (monitor.STATES)
     stiffness_left, stiffness_right [N/m]
     fault                             fault reason (empty when none)
+    threshold [m]                     df in effect (the speed-aware policies raise it)
+    repulsion_left_x .. _z, repulsion_right_x .. _z [N, O_base]
+                                      commanded repulsion force on each arm
 
 Extra columns after these are allowed and kept as text (e.g. sequence numbers from the
 service). A log of a real robot may hold only ``t`` and the joint angles
 (``REPLAY_COLUMNS``), in any order; missing numeric columns read as NaN, missing text
 columns as "". NaN/inf are written as empty fields.
 
-Precision (decimals written): t 6 (1 us), angles 9, key points, d, dc 6 (1 um), forces 4,
-stiffness 3; trailing zeros of t and the stiffness are dropped. Numbers too large for
-fixed point (|x| * 10**decimals >= 2**53) are written with 15 significant digits.
+Precision (decimals written): t 6 (1 us), angles 9, key points, d, dc, threshold 6
+(1 um), forces and repulsion 4, stiffness 3; trailing zeros of t and the stiffness are
+dropped. Numbers too large for fixed point (|x| * 10**decimals >= 2**53) are written with
+15 significant digits.
 Reading is exact (every field reads as ``float(text)``).
 
 Two file formats with the same columns, units and meaning, chosen by the file name:
@@ -47,8 +51,10 @@ from pathlib import Path
 import numpy as np
 
 from dualarm.kinematics import SEGMENTS
+from dualarm.monitor import STATES as _STATES
 
 __all__ = [
+    "COMMAND_COLUMNS",
     "KEY_COLUMNS",
     "LOG_COLUMNS",
     "REPLAY_COLUMNS",
@@ -74,16 +80,23 @@ Q_RIGHT = tuple(f"q_right_{i}" for i in range(1, 8))
 KEY_LEFT = tuple(f"left_{p}_{c}" for p in "BCDE" for c in "xyz")
 KEY_RIGHT = tuple(f"right_{p}_{c}" for p in "BCDE" for c in "xyz")
 KEY_COLUMNS = KEY_LEFT + KEY_RIGHT
+REP_LEFT = tuple(f"repulsion_left_{c}" for c in "xyz")
+REP_RIGHT = tuple(f"repulsion_right_{c}" for c in "xyz")
+#: The monitor's commands beyond the stiffness (schema 2, at the end of the schema): the
+#: threshold in effect, m, and the repulsion force on each arm, N, O_base.
+COMMAND_COLUMNS: tuple[str, ...] = ("threshold", *REP_LEFT, *REP_RIGHT)
 REPLAY_COLUMNS: tuple[str, ...] = ("t", *Q_LEFT, *Q_RIGHT)
 TEXT_COLUMNS = ("pair", "state", "fault")
 LOG_COLUMNS: tuple[str, ...] = (
     *REPLAY_COLUMNS, *KEY_LEFT, *KEY_RIGHT, "force_left", "force_right", "d", "dc", "pair",
-    "state", "stiffness_left", "stiffness_right", "fault")
+    "state", "stiffness_left", "stiffness_right", "fault", *COMMAND_COLUMNS)
 
 # decimals per numeric column: t to 1 us, rad to 1e-9, m to 1 um, N to 0.1 mN,
 # N/m to 1e-3 (trailing zeros trimmed for t and the stiffness)
 _DECIMALS = {"t": 6, "force_left": 4, "force_right": 4, "d": 6, "dc": 6,
-             "stiffness_left": 3, "stiffness_right": 3}
+             "stiffness_left": 3, "stiffness_right": 3, "threshold": 6}
+for _c in REP_LEFT + REP_RIGHT:
+    _DECIMALS[_c] = 4
 for _c in Q_LEFT + Q_RIGHT:
     _DECIMALS[_c] = 9
 for _c in KEY_COLUMNS:
@@ -130,8 +143,15 @@ class Log:
     pair : (n, 2) int, -1 where unknown
     state, fault : (n,) str (object arrays)
     stiffness_left, stiffness_right : (n,) N/m
+    threshold : (n,) m, df in effect (None when constructing: NaN, unknown)
+    repulsion_left, repulsion_right : (n, 3) N, O_base, commanded repulsion force on each
+        arm (None when constructing: NaN, unknown)
     extra : dict of str -> (n,) str arrays, columns beyond the schema
     present : the columns that the file (or the producer) actually had
+
+    A producer that still passes the threshold or repulsion columns as text in ``extra``
+    (the simulation's columns before they joined the schema) gets them converted to
+    numbers here ("" -> NaN), when the field itself is not given.
     """
 
     t: np.ndarray
@@ -148,8 +168,31 @@ class Log:
     stiffness_left: np.ndarray
     stiffness_right: np.ndarray
     fault: np.ndarray
+    threshold: np.ndarray | None = None
+    repulsion_left: np.ndarray | None = None
+    repulsion_right: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
     present: tuple = LOG_COLUMNS
+
+    def __post_init__(self) -> None:
+        n = int(np.shape(self.t)[0])
+        moved = [c for c in COMMAND_COLUMNS if c in self.extra]
+        for name, cols in (("threshold", ("threshold",)), ("repulsion_left", REP_LEFT),
+                           ("repulsion_right", REP_RIGHT)):
+            given = getattr(self, name) is not None
+            clash = [c for c in cols if c in self.extra]
+            if given and clash:
+                raise ValueError(f"log column(s) {clash} given both as `{name}` and in "
+                                 "`extra`")
+            if given:
+                continue
+            arr = np.full((n, len(cols)), np.nan)
+            for k, c in enumerate(cols):
+                if c in self.extra:
+                    arr[:, k] = _numbers_from_text(self.extra[c], c)
+            setattr(self, name, arr[:, 0] if name == "threshold" else arr)
+        if moved:
+            self.extra = {c: v for c, v in self.extra.items() if c not in moved}
 
     def __len__(self) -> int:
         return int(self.t.shape[0])
@@ -164,7 +207,8 @@ class Log:
                    pair=np.full((n, 2), -1, dtype=np.int64),
                    state=np.full(n, "", dtype=object), stiffness_left=nan.copy(),
                    stiffness_right=nan.copy(), fault=np.full(n, "", dtype=object),
-                   present=())
+                   threshold=nan.copy(), repulsion_left=np.full((n, 3), np.nan),
+                   repulsion_right=np.full((n, 3), np.nan), present=())
 
     def take(self, rows) -> Log:
         """The rows ``rows`` (a slice, index array or boolean mask) as a new Log."""
@@ -174,7 +218,8 @@ class Log:
                    present=self.present)
 
     def numeric_matrix(self) -> np.ndarray:
-        """The numeric schema columns as an (n, k) array, in LOG_COLUMNS order."""
+        """The numeric schema columns t .. dc (not the stiffness, threshold and
+        repulsion) as an (n, 39) array, in LOG_COLUMNS order."""
         n = len(self)
         parts = [self.t[:, None], self.q_left, self.q_right, self.key_left.reshape(n, 12),
                  self.key_right.reshape(n, 12), self.force_left[:, None],
@@ -187,7 +232,8 @@ class Log:
         want = {"t": (n,), "q_left": (n, 7), "q_right": (n, 7), "key_left": (n, 4, 3),
                 "key_right": (n, 4, 3), "force_left": (n,), "force_right": (n,), "d": (n,),
                 "dc": (n,), "pair": (n, 2), "state": (n,), "stiffness_left": (n,),
-                "stiffness_right": (n,), "fault": (n,)}
+                "stiffness_right": (n,), "fault": (n,), "threshold": (n,),
+                "repulsion_left": (n, 3), "repulsion_right": (n, 3)}
         for f in fields(self):
             if f.name in want:
                 got = np.shape(getattr(self, f.name))
@@ -207,7 +253,9 @@ _NUMERIC = frozenset(c for c in LOG_COLUMNS if c not in TEXT_COLUMNS)
 _NUM_ORDER = [c for c in LOG_COLUMNS if c in _NUMERIC]  # Log.numeric_matrix + stiffness
 UNITS: dict[str, str] = {"t": "s", "force_left": "N", "force_right": "N", "d": "m",
                          "dc": "m", "stiffness_left": "N/m", "stiffness_right": "N/m",
-                         "pair": "", "state": "", "fault": ""}
+                         "pair": "", "state": "", "fault": "", "threshold": "m"}
+for _c in REP_LEFT + REP_RIGHT:
+    UNITS[_c] = "N"
 for _c in Q_LEFT + Q_RIGHT:
     UNITS[_c] = "rad"
 for _c in KEY_COLUMNS:
@@ -334,8 +382,10 @@ class LogWriter:
                force_left: float = math.nan, force_right: float = math.nan,
                d: float = math.nan, dc: float = math.nan, pair=(-1, -1), state: str = "",
                stiffness_left: float = math.nan, stiffness_right: float = math.nan,
-               fault: str = "", **extra) -> None:
-        """Buffer one row. Arrays: q (7,) rad; key points (4, 3) m (B..E) or None.
+               fault: str = "", threshold: float = math.nan, repulsion_left=None,
+               repulsion_right=None, **extra) -> None:
+        """Buffer one row. Arrays: q (7,) rad; key points (4, 3) m (B..E) or None;
+        threshold m (df in effect); repulsion (3,) N in O_base or None (unknown: empty).
 
         May raise OSError from an automatic :meth:`flush` (rows counted in ``lost``).
         """
@@ -349,7 +399,10 @@ class LogWriter:
         if state not in ("", *_STATES):
             raise ValueError(f"Expected `state` to be one of {_STATES} or \"\", got {state!r}")
         num += [float(force_left), float(force_right), float(d), float(dc),
-                float(stiffness_left), float(stiffness_right)]
+                float(stiffness_left), float(stiffness_right), float(threshold)]
+        for f in (repulsion_left, repulsion_right):
+            num += (np.full(3, np.nan) if f is None
+                    else np.asarray(f, dtype=float).reshape(3)).tolist()
         unknown = set(extra) - set(self.extra_columns)
         if unknown:
             raise ValueError(f"unknown extra column(s) {sorted(unknown)}")
@@ -466,6 +519,9 @@ def _column_values(log: Log, c: str) -> np.ndarray:
     if c in _KEY_INDEX:
         side, p, k = _KEY_INDEX[c]
         return (log.key_left if side == "left" else log.key_right)[:, p, k]
+    if c in _REP_INDEX:
+        side, k = _REP_INDEX[c]
+        return (log.repulsion_left if side == "left" else log.repulsion_right)[:, k]
     if c == "pair":
         return np.array([pair_code(i, j) for i in range(-1, 4) for j in range(-1, 4)],
                         dtype=object)[_pair_index(log.pair)]
@@ -480,6 +536,8 @@ def _pair_index(pair: np.ndarray) -> np.ndarray:
 
 _Q_INDEX = {c: (side, k) for side, cols in (("left", Q_LEFT), ("right", Q_RIGHT))
             for k, c in enumerate(cols)}
+_REP_INDEX = {c: (side, k) for side, cols in (("left", REP_LEFT), ("right", REP_RIGHT))
+              for k, c in enumerate(cols)}
 _KEY_INDEX = {c: (side, p, k) for side, cols in (("left", KEY_LEFT), ("right", KEY_RIGHT))
               for p in range(4) for k in range(3) for c in [cols[3 * p + k]]}
 
@@ -554,7 +612,8 @@ class LogFileWriter:
     def _write_csv(self, log: Log) -> None:
         fmt = self._fmt
         full = np.concatenate([log.numeric_matrix(), log.stiffness_left[:, None],
-                               log.stiffness_right[:, None]], axis=1)
+                               log.stiffness_right[:, None], log.threshold[:, None],
+                               log.repulsion_left, log.repulsion_right], axis=1)
         num = full[:, [_NUM_ORDER.index(c) for c in fmt.num_names]]
         codes, words = [], []
         for c in fmt.text_names:
@@ -802,10 +861,11 @@ class LogReader:
             t = f.type
             if f.name in _NUMERIC:
                 ok = pa.types.is_floating(t) or pa.types.is_integer(t)
+                if f.name in COMMAND_COLUMNS:  # the simulation wrote them as text before
+                    ok = ok or _is_text_type(pa, t)
                 want = "a float64 number"
             else:
-                ok = (pa.types.is_string(t) or pa.types.is_large_string(t)
-                      or (pa.types.is_dictionary(t) and pa.types.is_string(t.value_type)))
+                ok = _is_text_type(pa, t)
                 want = "a string"
             if not ok:
                 raise LogFormatError(f"{path}: column {f.name!r} has type {t}, expected "
@@ -894,6 +954,11 @@ def _line_blocks(path: Path, start: int, size: int):
                 yield buf[:cut]
 
 
+def _is_text_type(pa, t) -> bool:
+    return (pa.types.is_string(t) or pa.types.is_large_string(t)
+            or (pa.types.is_dictionary(t) and pa.types.is_string(t.value_type)))
+
+
 class _Relocate(Exception):
     """A value pyarrow read that the schema rejects: the line-by-line reader names it."""
 
@@ -907,14 +972,16 @@ def _log_from_columns(n: int, header: tuple[str, ...], num: dict, text: dict,
     if "t" in num:
         log.t = num["t"]
     for name, cols in (("q_left", Q_LEFT), ("q_right", Q_RIGHT), ("key_left", KEY_LEFT),
-                       ("key_right", KEY_RIGHT)):
+                       ("key_right", KEY_RIGHT), ("repulsion_left", REP_LEFT),
+                       ("repulsion_right", REP_RIGHT)):
         if any(c in num for c in cols):
             arr = np.full((n, len(cols)), np.nan)
             for k, c in enumerate(cols):
                 if c in num:
                     arr[:, k] = num[c]
-            setattr(log, name, arr if name.startswith("q_") else arr.reshape(n, 4, 3))
-    for c in ("force_left", "force_right", "d", "dc", "stiffness_left", "stiffness_right"):
+            setattr(log, name, arr.reshape(n, 4, 3) if name.startswith("key_") else arr)
+    for c in ("force_left", "force_right", "d", "dc", "stiffness_left", "stiffness_right",
+              "threshold"):
         if c in num:
             setattr(log, c, num[c])
     for c, (codes, words) in text.items():
@@ -933,7 +1000,7 @@ def _log_from_columns(n: int, header: tuple[str, ...], num: dict, text: dict,
             wrong = [(first[k], w) for k, w in enumerate(words) if w not in ("", *_STATES)]
             if wrong:
                 r, w = min(wrong)
-                bad(r, c, f"expected safe, detected or fault, got {w!r}")
+                bad(r, c, f"expected {_STATES_TEXT}, got {w!r}")
         table = np.empty(len(words), dtype=object)
         table[:] = words
         values = table[codes]
@@ -959,6 +1026,15 @@ def _log_from_arrow(batch, header: tuple[str, ...], *, trim: bool, where) -> Log
         if isinstance(col, pa.ChunkedArray):
             col = col.combine_chunks()
         if c in _NUMERIC:
+            if _is_text_type(pa, col.type):  # a command column written as text (schema 1)
+                try:
+                    num[c] = _numbers_from_text(col.cast(pa.string()).fill_null("")
+                                                .to_pylist(), c)
+                except ValueError as exc:
+                    if where is None:
+                        raise _Relocate from None
+                    raise LogFormatError(f"{where[0]}: column {c!r}: {exc}") from None
+                continue
             col = col.cast(pa.float64())
             num[c] = np.array(col.to_numpy(zero_copy_only=False), dtype=np.float64)  # null: NaN
         else:
@@ -1057,4 +1133,16 @@ def _first_rows(codes: np.ndarray, nwords: int) -> list[int]:
     return first.tolist()
 
 
-_STATES = ("safe", "detected", "fault")
+_STATES_TEXT = ", ".join(_STATES[:-1]) + f" or {_STATES[-1]}"
+
+
+def _numbers_from_text(values, name: str) -> np.ndarray:
+    """(n,) float from text ("" or blanks -> NaN); ValueError naming the column."""
+    out = np.empty(len(values))
+    for i, v in enumerate(np.asarray(values, dtype=object).tolist()):
+        s = v.strip() if isinstance(v, str) else v
+        try:
+            out[i] = math.nan if s == "" else float(s)
+        except (TypeError, ValueError):
+            raise ValueError(f"log column `{name}`: not a number: {v!r}") from None
+    return out
