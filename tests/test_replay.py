@@ -11,7 +11,7 @@ import pytest
 from dualarm import DualArmSystem
 from dualarm.cli import main
 from dualarm.logs import LOG_COLUMNS, read_log, write_log
-from dualarm.monitor import CollisionMonitor, StiffnessPolicy
+from dualarm.monitor import POLICIES, CollisionMonitor, StiffnessPolicy
 from dualarm.replay import replay, summarize
 
 DATA = Path(__file__).resolve().parent / "data"
@@ -59,6 +59,37 @@ def test_replay_equals_monitor_run(recorded, policy):
     np.testing.assert_array_equal(out.stiffness_left, tr.stiffness_left)
     np.testing.assert_array_equal(out.stiffness_right, tr.stiffness_right)
     assert set(out.state) == {"safe", "detected"}
+
+
+@pytest.mark.parametrize("policy", POLICIES)
+def test_replay_logs_the_commands_of_the_live_monitor(recorded, policy, tmp_path):
+    """threshold and repulsion of a replay are what the live monitor commands tick by tick
+    (CollisionMonitor.step, the service's path), for every policy."""
+    out = replay(recorded, SYSTEM, policy)
+    live = CollisionMonitor(SYSTEM, policy)
+    steps = [live.step(float(t), ql, qr) for t, ql, qr in
+             zip(recorded.t, recorded.q_left, recorded.q_right, strict=True)]
+    np.testing.assert_allclose(out.threshold, [r.threshold for r in steps], rtol=0,
+                               atol=1e-12)
+    np.testing.assert_allclose(out.repulsion_left, [r.force_left for r in steps], rtol=0,
+                               atol=1e-9)
+    np.testing.assert_allclose(out.repulsion_right, [r.force_right for r in steps], rtol=0,
+                               atol=1e-9)
+    assert list(out.state) == [r.state for r in steps]
+    assert np.isfinite(out.threshold).all() and (out.threshold >= SYSTEM.threshold).all()
+    np.testing.assert_array_equal(out.repulsion_right, -out.repulsion_left)
+    if policy in ("repulsion", "combined"):  # the log goes below rep_distance = 0.3 m
+        assert np.abs(out.repulsion_left).max() > 1.0
+    else:
+        assert not out.repulsion_left.any()
+    if policy in ("speed-aware", "combined"):
+        assert out.threshold.max() > SYSTEM.threshold + 1e-3
+    else:
+        assert (out.threshold == SYSTEM.threshold).all()
+    write_log(tmp_path / "r.csv", out)
+    back = read_log(tmp_path / "r.csv")
+    np.testing.assert_allclose(back.threshold, out.threshold, atol=5e-7)
+    np.testing.assert_allclose(back.repulsion_left, out.repulsion_left, atol=5e-5)
 
 
 def test_replay_keeps_forces_time_and_extra_columns(recorded):

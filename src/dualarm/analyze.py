@@ -460,7 +460,7 @@ def _positive_int(text: str) -> int:
 
 def register(subparsers) -> None:
     """Add the ``analyze`` command to the ``dualarm`` command line."""
-    from dualarm.replay import POLICY_NAMES
+    from dualarm.monitor import POLICIES
 
     a = subparsers.add_parser(
         "analyze", help="summarise many session logs on Dask (fleet reports)",
@@ -478,7 +478,7 @@ def register(subparsers) -> None:
     a.add_argument("--degrees", action="store_true", help="joint angles are in degrees")
     a.add_argument("--config", metavar="FILE", help="TOML system description (default: "
                    "paper); its [monitor] table sets the policy")
-    a.add_argument("--policy", choices=POLICY_NAMES, default=None,
+    a.add_argument("--policy", choices=POLICIES, default=None,
                    help="stiffness policy (default: [monitor] of --config, else paper)")
     a.add_argument("--no-figures", action="store_true", help="write only the tables")
     a.set_defaults(func=_cmd_analyze)

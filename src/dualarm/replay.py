@@ -31,10 +31,7 @@ if TYPE_CHECKING:  # the command line imports this module: keep numba out until 
     from dualarm.monitor import CollisionMonitor, StiffnessPolicy
     from dualarm.system import DualArmSystem
 
-#: The monitor's policies (dualarm.monitor.POLICIES), repeated to keep imports light.
-POLICY_NAMES: tuple[str, ...] = ("paper", "hysteresis", "smooth")
-
-__all__ = ["DC_BIN_EDGES", "POLICY_NAMES", "Summary", "register", "replay", "replay_stream",
+__all__ = ["DC_BIN_EDGES", "Summary", "register", "replay", "replay_stream",
            "summarize"]
 
 #: Rows per chunk of ``dualarm replay`` (memory about 1 KB per row of a chunk).
@@ -86,6 +83,9 @@ def _replay_chunk(log: Log, mon: CollisionMonitor, system: DualArmSystem, degree
     out.state = tr.state_names
     out.stiffness_left = tr.stiffness_left
     out.stiffness_right = tr.stiffness_right
+    out.threshold = np.asarray(tr.threshold, dtype=np.float64)
+    out.repulsion_left = np.asarray(tr.force_left, dtype=np.float64)
+    out.repulsion_right = np.asarray(tr.force_right, dtype=np.float64)
     fault = tr.fault_names
     if "fault" in log.present and n:
         # a live row whose arm was missing or stale was logged with empty angles: it keeps
@@ -160,7 +160,7 @@ def replay(log: Log, system: DualArmSystem, policy: str | StiffnessPolicy = "pap
         are kept, and a recorded ``missing_*`` or ``stale_*`` fault of a row whose angles
         are all empty, which stays that fault (instead of ``nonfinite_left/right``).
     system : DualArmSystem
-    policy : "paper", "hysteresis", "smooth" or StiffnessPolicy
+    policy : a name in dualarm.monitor.POLICIES or a StiffnessPolicy
     degrees : bool
         The joint angles of ``log`` are in degrees (converted once, here).
 
@@ -169,9 +169,10 @@ def replay(log: Log, system: DualArmSystem, policy: str | StiffnessPolicy = "pap
     Log
         A new log with every schema column: t (s), q (rad), key points B..E (n, 4, 3) m
         (also for out-of-limit rows; NaN where the angles are not finite), d, dc (m), pair,
-        state, stiffness_left/right (N/m) and fault from
-        :meth:`CollisionMonitor.run` (out-of-limit and non-increasing-time rows are faults),
-        force_left/right (N) and extra columns as in the input.
+        state, stiffness_left/right (N/m), threshold (m, df in effect), repulsion_left/right
+        (n, 3) N and fault from :meth:`CollisionMonitor.run` (out-of-limit and
+        non-increasing-time rows are faults), force_left/right (N) and extra columns as in
+        the input.
 
     Raises
     ------
@@ -567,6 +568,8 @@ def _positive_int(text: str) -> int:
 
 def register(subparsers) -> None:
     """Add the ``replay`` and ``plot`` commands to the ``dualarm`` command line."""
+    from dualarm.monitor import POLICIES
+
     r = subparsers.add_parser(
         "replay", help="replay a recorded joint log: distances, states, stiffness, figures",
         description="Read a CSV or Parquet log with at least t, q_left_1..7, q_right_1..7 "
@@ -579,7 +582,7 @@ def register(subparsers) -> None:
     r.add_argument("--degrees", action="store_true", help="joint angles are in degrees")
     r.add_argument("--config", metavar="FILE", help="TOML system description "
                    "(default: paper); its [monitor] table sets the policy")
-    r.add_argument("--policy", choices=POLICY_NAMES, default=None,
+    r.add_argument("--policy", choices=POLICIES, default=None,
                    help="stiffness policy (default: [monitor] of --config, else paper)")
     r.add_argument("--no-plots", action="store_true", help="write only the replayed log")
     r.add_argument("--format", choices=("csv", "parquet"), default=None,

@@ -262,6 +262,7 @@ def _cmd_loadtest(args: argparse.Namespace) -> int:
 def register(subparsers) -> None:
     """Add the service commands to the ``dualarm`` parser."""
     from dualarm.cli import add_preset_arg, watchdog_timeout_arg
+    from dualarm.monitor import POLICIES
     from dualarm.presets import SAFETY_PRESET
 
     m = subparsers.add_parser(
@@ -283,7 +284,7 @@ def register(subparsers) -> None:
     m.add_argument("--log", metavar="FILE", help="CSV log of every tick")
     m.add_argument("--timeout", type=watchdog_timeout_arg, metavar="S",
                    help="watchdog timeout in s (default 0.005)")
-    m.add_argument("--policy", choices=("paper", "hysteresis", "smooth"),
+    m.add_argument("--policy", choices=POLICIES,
                    help="stiffness policy (default: [monitor] of the config, else paper)")
     m.add_argument("--duration", type=_positive, metavar="S", help="stop after S seconds")
     m.add_argument("--stats-json", metavar="FILE", help="write the final counts as JSON")

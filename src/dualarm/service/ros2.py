@@ -467,6 +467,7 @@ def _positive(text: str) -> float:
 def register(subparsers) -> None:
     """Add ``dualarm ros2`` to the command line."""
     from dualarm.cli import add_preset_arg, watchdog_timeout_arg
+    from dualarm.monitor import POLICIES
     from dualarm.presets import SAFETY_PRESET
 
     p = subparsers.add_parser(
@@ -495,5 +496,5 @@ def register(subparsers) -> None:
                    help="stop after this many seconds (default: until Ctrl-C / SIGTERM)")
     p.add_argument("--config", metavar="FILE", help="TOML system description")
     add_preset_arg(p, default=SAFETY_PRESET)
-    p.add_argument("--policy", choices=("paper", "hysteresis", "smooth"), default=None)
+    p.add_argument("--policy", choices=POLICIES, default=None)
     p.set_defaults(func=_cmd_ros2)
