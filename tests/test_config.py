@@ -205,7 +205,21 @@ MM_DH = "[left]\nd = [340, 0, 400, 0, 400, 0, 0]\n"
     ("threshold = 200\n", r"threshold = 200 m is above the plausible 1 m"),
     ("[mounting]\nL = 334.1\n", r"\[mounting\] L = 334\.1 m is above the plausible 5 m"),
     ("[monitor]\npolicy = \"fast\"\n", r"\[monitor\] policy must be one of \['paper', "
-                                      r"'hysteresis', 'smooth'\]"),
+                                      r"'hysteresis', 'smooth', 'speed-aware', 'repulsion', "
+                                      r"'stop', 'combined'\]"),
+    ("[monitor]\nrep_force = true\n", r"\[monitor\] rep_force must be a number \(in N\), "
+                                     r"got True \(boolean\)"),
+    ("[monitor]\nhold_time = \"1\"\n", r"\[monitor\] hold_time must be a number \(in s\)"),
+    ("[monitor]\nreaction_time = 100\n", r"\[monitor\] reaction_time = 100 s is above the "
+                                        r"plausible 2 s .*\"monitor.reaction_time\""),
+    ("[monitor]\nstop_speed = 5\n", r"\[monitor\] stop_speed = 5 m/s is above the plausible"),
+    ("[monitor]\nrep_distance = 300\n", r"\[monitor\] rep_distance = 300 m is above"),
+    ("[monitor]\nbrake_decel = 0\n", r"\[monitor\] brake_decel must be > 0 m/s\^2"),
+    ("[monitor]\nmargin = -0.1\n", r"\[monitor\] margin must be >= 0 m"),
+    ("[monitor]\nrep_distance = 0.05\nrep_full = 0.1\n",
+     r"\[monitor\] Expected `rep_distance` > `rep_full`"),
+    ("[monitor]\npolicy = \"smooth\"\nwidth = 0\n", r"\[monitor\] the smooth policy needs "
+                                                  r"`width` > 0"),
     ("[monitor]\nk_safe = \"100\"\n", r"\[monitor\] k_safe must be a number \(in N/m\)"),
     ("[monitor]\nk_safe = 5000\n", r"k_stiff \(3000 N/m\) must be >= k_safe \(5000 N/m\)"),
     ("[monitor]\nk_safe = 1\nkk = 2\n", r"unknown key\(s\) \['kk'\] in \[monitor\]"),
@@ -234,6 +248,62 @@ def test_override_key_accepts_implausible_values():
     # waiving one key waives only that key
     with pytest.raises(ValueError, match=r"threshold = 3 m"):
         parse_config({"radius": 0.6, "threshold": 3.0, "allow_out_of_range": ["radius"]})
+
+
+COMBINED = """\
+[monitor]
+policy = "combined"
+reaction_time = 0.15
+brake_decel = 3.5
+margin = 0.01
+rep_distance = 0.25
+rep_full = 0.04
+rep_force = 80
+stop_distance = 0.08
+hold_time = 0.5
+stop_speed = 0.01
+"""
+
+
+def test_monitor_table_takes_every_policy_key(tmp_path, capsys):
+    from dataclasses import fields
+
+    from dualarm.cli import main
+    from dualarm.monitor import StiffnessPolicy
+
+    path = tmp_path / "combined.toml"
+    path.write_text(COMBINED, encoding="utf-8")
+    cfg = load_config(path)
+    want = {"kind": "combined", "reaction_time": 0.15, "brake_decel": 3.5, "margin": 0.01,
+            "rep_distance": 0.25, "rep_full": 0.04, "rep_force": 80.0,
+            "stop_distance": 0.08, "hold_time": 0.5, "stop_speed": 0.01}
+    pol = StiffnessPolicy.from_dict(cfg.sections["monitor"])  # what the commands build
+    assert pol == StiffnessPolicy(**want)
+    assert cfg.monitor.policy == "combined" and cfg.monitor.rep_force == 80.0
+    # keys not given keep StiffnessPolicy's defaults
+    assert cfg.monitor.rep_damping == StiffnessPolicy().rep_damping == 200.0
+    assert main(["config", "--show", "--config", str(path)]) == 0
+    shown = tomllib.loads(capsys.readouterr().out)["monitor"]
+    assert shown["policy"] == "combined"
+    assert {k: shown[k] for k in want if k != "kind"} == {k: v for k, v in want.items()
+                                                          if k != "kind"}
+    # every key of the policy is a key of [monitor], with the same default
+    names = {f.name for f in fields(StiffnessPolicy)} - {"kind"}
+    assert names == set(shown) - {"policy"}
+    for name in names:
+        assert getattr(load_config(None).monitor, name) == getattr(StiffnessPolicy(), name)
+    # what --show prints loads back to the same policy
+    path.write_text(config_to_toml(cfg), encoding="utf-8")
+    assert StiffnessPolicy.from_dict(load_config(path).sections["monitor"]) == pol
+    # an implausible value is accepted when the file says so
+    path.write_text(COMBINED.replace("hold_time = 0.5", "hold_time = 7200")
+                    + '\n', encoding="utf-8")
+    with pytest.raises(ValueError, match="hold_time = 7200 s is above"):
+        load_config(path)
+    path.write_text('allow_out_of_range = ["monitor.hold_time"]\n'
+                    + COMBINED.replace("hold_time = 0.5", "hold_time = 7200"),
+                    encoding="utf-8")
+    assert load_config(path).monitor.hold_time == 7200.0
 
 
 def test_settings_are_frozen_dataclasses_with_defaults():
@@ -354,3 +424,16 @@ def test_iiwa14_preset_is_the_fit_of_the_pybullet_urdf():
     assert s.threshold == PAPER.threshold
     cfg = load_config(None, preset="iiwa14")
     assert np.array_equal(cfg.system.radii, s.radii) and cfg.preset == "iiwa14"
+
+
+def test_base_origins_are_not_midway_as_docs_model_says():
+    # eqs. 1-2: T_base^L = Rot(Z, -theta) Tran(-L/2, 0, 0), mirrored for the right arm
+    L, th = 0.3341, math.radians(45.0)
+    T_l, T_r = paper_base_transforms()
+    want = np.array([L / 2 * math.cos(th), L / 2 * math.sin(th), 0.0])
+    np.testing.assert_allclose(T_l[:3, 3], want * [-1, 1, 1], atol=1e-12)
+    np.testing.assert_allclose(T_r[:3, 3], want, atol=1e-12)
+    assert round(float(want[0]), 3) == 0.118
+    text = (Path(__file__).resolve().parents[1] / "docs" / "model.md").read_text("utf-8")
+    assert "(∓0.118, 0.118, 0) m in O_base" in text
+    assert "origin midway between the two robot bases" not in text

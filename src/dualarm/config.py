@@ -35,7 +35,9 @@ Layout (every key optional)::
     upper_deg = [170, 120, 170, 120, 170, 120, 175]
     tool_length = 0.2          # m, tool = Tz(tool_length); or tool = 4 x 4 transform
 
-    [monitor]  policy, k_safe, k_stiff, band, width, rate    (MonitorSettings)
+    [monitor]  policy, k_safe, k_stiff, band, width, rate,   (MonitorSettings)
+               reaction_time, brake_decel, margin, rep_distance, rep_full, rep_force,
+               rep_damping, rep_rate, stop_distance, hold_time, stop_speed
     [service]  listen, timeout, idle, log_queue, allow_remote, status_interval
     [sim]      hand_stiffness, ..., joint_damping, armature  (SimSettings)
 
@@ -65,7 +67,7 @@ import numpy as np
 
 from dualarm import presets as P
 from dualarm.kinematics import Arm
-from dualarm.monitor import POLICIES
+from dualarm.monitor import POLICIES, StiffnessPolicy
 from dualarm.sim.controller import SETPOINT_MODES
 from dualarm.system import DualArmSystem
 
@@ -181,7 +183,9 @@ def _k(default, **kw):
 
 @dataclass(frozen=True)
 class MonitorSettings:
-    """``[monitor]``: the stiffness policy (dualarm.monitor.StiffnessPolicy)."""
+    """``[monitor]``: the stiffness policy (dualarm.monitor.StiffnessPolicy; the same
+    names, units and defaults; the policy's own cross-checks, e.g. rep_distance >
+    rep_full, are applied by :func:`parse_config`)."""
 
     policy: str = _k("paper", kind="choice", choices=POLICIES)
     k_safe: float = _k(100.0, unit="N/m", lo=0.0, hi=1e5)
@@ -189,6 +193,17 @@ class MonitorSettings:
     band: float = _k(0.02, unit="m", lo=0.0, hi=1.0)
     width: float = _k(0.05, unit="m", lo=0.0, hi=1.0)
     rate: float = _k(30000.0, unit="N/m/s", lo=0.0)
+    reaction_time: float = _k(0.1, unit="s", lo=0.0, hi=2.0)
+    brake_decel: float = _k(2.0, unit="m/s^2", lo=0.0, lo_open=True, hi=100.0)
+    margin: float = _k(0.0, unit="m", lo=0.0, hi=1.0)
+    rep_distance: float = _k(0.30, unit="m", lo=0.0, hi=2.0)
+    rep_full: float = _k(0.05, unit="m", lo=0.0, hi=2.0)
+    rep_force: float = _k(100.0, unit="N", lo=0.0, hi=1000.0)
+    rep_damping: float = _k(200.0, unit="N s/m", lo=0.0, hi=1e4)
+    rep_rate: float = _k(2000.0, unit="N/s", lo=0.0, hi=1e6)
+    stop_distance: float = _k(0.10, unit="m", lo=0.0, hi=1.0)
+    hold_time: float = _k(1.0, unit="s", lo=0.0, hi=3600.0)
+    stop_speed: float = _k(0.005, unit="m/s", lo=0.0, hi=1.0)
 
 
 @dataclass(frozen=True)
@@ -479,6 +494,10 @@ def parse_config(data: dict, *, source: str = "config",
     if mon.k_stiff < mon.k_safe:
         raise ValueError(f"{source}: [monitor] k_stiff ({mon.k_stiff:g} N/m) must be >= "
                          f"k_safe ({mon.k_safe:g} N/m)")
+    try:  # the policy's own constraints (rep_distance > rep_full, smooth: width > 0, ...)
+        StiffnessPolicy.from_dict(settings_table(mon))
+    except ValueError as exc:
+        raise ValueError(f"{source}: [monitor] {exc}") from None
     order = [k for k in data if k in _SECTIONS]  # keep file order
     sections = {k: sections[k] for k in order + [k for k in sections if k not in order]}
     return Config(system=system, sections=sections, preset=preset_name, **settings)
