@@ -237,3 +237,38 @@ def test_tick_times_are_whole_microseconds_and_strictly_increasing():
     assert np.all(np.diff(ts) > 0)
     assert np.all(np.abs(ts * 1e6 - np.round(ts * 1e6)) < 1e-6)   # whole microseconds
     assert len({f"{t:.6f}" for t in ts}) == len(ts)   # distinct as the log writes them
+
+
+def test_the_log_row_carries_the_commands_sent():
+    """The row's threshold / force_left / force_right are the TickResult's, the same values
+    as the answers and as the monitor's alone on the same ticks, for a policy that raises
+    df and pushes (the rows of a recorded approach)."""
+    from pathlib import Path
+
+    from dualarm.logs import read_log
+    from dualarm.monitor import CollisionMonitor
+
+    rec = read_log(Path(__file__).parent / "data" / "replay_small.csv")
+    e = engine(policy="combined")
+    live = CollisionMonitor(SYSTEM, "combined")
+    pushed = raised = 0
+    qr = None
+    for k in range(len(rec)):
+        ql = tuple(rec.q_left[k])
+        for arm, now in (("left", 2 * k * MS), ("right", (2 * k + 1) * MS)):
+            if arm == "right":
+                qr = tuple(rec.q_right[k])
+            out = e.on_joint_state(js(arm, k + 1, q=ql if arm == "left" else qr), now,
+                                   ("addr", arm))
+            res = out.result
+            df, fl, fr = out.row[-3:]
+            assert df == res.threshold and fl == res.force_left and fr == res.force_right
+            a = answers(out)
+            assert a[arm].threshold == df and a[arm].force_left == fl
+            assert a[arm].force_right == fr
+            ref = live.step(now / 1e9, ql, qr)  # the same ticks, the monitor alone
+            assert ref.fault == res.fault
+            assert (ref.threshold, ref.force_left, ref.force_right) == (df, fl, fr)
+            pushed += any(abs(x) > 1.0 for x in fl)
+            raised += df > SYSTEM.threshold + 1e-3
+    assert pushed > 5 and raised > 5

@@ -244,3 +244,48 @@ def test_feed_notices_a_server_that_stops_answering(tmp_path):
     assert r["received"] >= 20 and r["link_faults"] == 1 and r["link_fault"] == "no_answer"
     text = "".join(lines)
     assert text.count("FAULT (no_answer)") == 1 and "more than 50 ms" in text
+
+
+def test_the_service_log_has_the_commands_it_sent(tmp_path):
+    """threshold and repulsion_* of the service's log are the commands of the answers
+    (matched by tick), for a policy that raises df and pushes; "stop" is a logged state."""
+    import threading
+    from pathlib import Path
+
+    rec = read_log(Path(__file__).parent / "data" / "replay_small.csv")
+    path = tmp_path / "combined.csv"
+    srv = MonitorServer(SYSTEM, "combined", listen=("127.0.0.1", 0), timeout=0.5, keys=KEYS,
+                        log=path, status_interval=None)
+    th = threading.Thread(target=srv.serve, daemon=True)
+    th.start()
+    got = {}
+    try:
+        with Client("left", srv.address, key=KEYS) as left, \
+                Client("right", srv.address, key=KEYS) as right:
+            for k in range(0, len(rec), 2):
+                for c, q in ((left, rec.q_left[k]), (right, rec.q_right[k])):
+                    c.send_joint_state(q)
+                    end = time.monotonic() + 10
+                    while time.monotonic() < end:  # this datagram's answer to this arm
+                        m = c.receive(0.05)
+                        if m is not None:
+                            got[m.tick] = m
+                            if (m.seq_left if c is left else m.seq_right) == c.seq:
+                                break
+    finally:
+        srv.stop()
+        th.join(30)
+        srv.close()
+    log = read_log(path)
+    assert len(log) == srv.ticks and set(got) <= {int(x) for x in log.extra["tick"]}
+    row = {int(x): i for i, x in enumerate(log.extra["tick"])}
+    idx = np.array([row[t] for t in sorted(got)])
+    cmds = [got[t] for t in sorted(got)]
+    np.testing.assert_allclose(log.threshold[idx], [m.threshold for m in cmds], atol=5e-7)
+    np.testing.assert_allclose(log.repulsion_left[idx], [m.force_left for m in cmds],
+                               atol=5e-5)
+    np.testing.assert_allclose(log.repulsion_right[idx], [m.force_right for m in cmds],
+                               atol=5e-5)
+    assert list(log.state[idx]) == [m.state for m in cmds]
+    assert np.abs(log.repulsion_left).max() > 1.0 and log.threshold.max() > 0.2 + 1e-3
+    assert np.isfinite(log.threshold).all() and "stop" in set(log.state[idx])

@@ -299,7 +299,8 @@ def test_full_log_queue_is_counted_and_loud_never_silent(tmp_path, monkeypatch, 
 
         monkeypatch.setattr(S.os, "write", full)
         row = (1, 0.5, tuple(Q0), None, math.nan, math.nan, (-1, -1), "fault", K_STIFF,
-               K_STIFF, "missing_right", 1, 0, 7, "", 0.1, math.nan, "left", 1000)
+               K_STIFF, "missing_right", 1, 0, 7, "", 0.1, math.nan, "left", 0.2,
+               (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 1000)
         kept = [sink.put((i + 1, *row[1:])) for i in range(5)]
         assert kept == [True, True, True, False, False]
         assert sink.backlog == 3 and sink.overflow == 2

@@ -32,8 +32,8 @@ import numpy as np
 
 #: tick, t, q_left[7], q_right[7], present bits, d, dc, pair[2], state, fault, trigger,
 #: k_left, k_right, seq_left, seq_right, epoch_left, epoch_right, t_sent_left,
-#: t_sent_right, latency_ns
-RECORD = struct.Struct("<Qd7d7dBddbbBBBddQQIIddq")
+#: t_sent_right, threshold, force_left[3], force_right[3], latency_ns
+RECORD = struct.Struct("<Qd7d7dBddbbBBBddQQIIdd7dq")
 _LEN = struct.Struct("<Q")
 
 
@@ -130,14 +130,16 @@ def main() -> int:
         for i, r in enumerate(recs):
             bits = r[16]
             hl, hr = bits & 1, bits & 2
-            (d, dc, pl, pr, st, fa, tr, k_l, k_r, sl, sr, el, er, tsl, tsr, lat) = r[17:]
+            (d, dc, pl, pr, st, fa, tr, k_l, k_r, sl, sr, el, er, tsl, tsr) = r[17:32]
+            df, lat = r[32], r[39]
             try:
                 writer.append(t=r[1], q_left=ql[i] if hl else None,
                               q_right=qr[i] if hr else None,
                               key_left=kl[i, 1:] if hl else None,
                               key_right=kr[i, 1:] if hr else None, d=d, dc=dc, pair=(pl, pr),
                               state=WIRE_STATES[st], stiffness_left=k_l, stiffness_right=k_r,
-                              fault=FAULTS[fa], tick=r[0], trigger=TRIGGERS[tr],
+                              fault=FAULTS[fa], threshold=df, repulsion_left=r[33:36],
+                              repulsion_right=r[36:39], tick=r[0], trigger=TRIGGERS[tr],
                               seq_left=sl, seq_right=sr, epoch_left=el if hl else "",
                               epoch_right=er if hr else "", t_sent_left=_fmt(tsl),
                               t_sent_right=_fmt(tsr),

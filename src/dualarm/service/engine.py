@@ -115,7 +115,11 @@ class TickOutput(NamedTuple):
         One StateCommand per arm ever heard, to the address of its last accepted datagram
         (None when the engine is fed without addresses, as in a test).
     row : tuple
-        The log row (see :class:`dualarm.service.server.MonitorServer`), without latency.
+        The log row (see :class:`dualarm.service.server.MonitorServer`), without latency:
+        ``(tick, t, q_left, q_right, d, dc, pair, state, k_left, k_right, fault,
+        seq_left, seq_right, epoch_left, epoch_right, t_sent_left, t_sent_right, trigger,
+        threshold, force_left, force_right)``; the last three are the commands sent in the
+        answers (m; (3,) N each, O_base), logged as ``threshold`` and ``repulsion_*``.
     trigger : "left", "right" or "watchdog"
     tick : int
     """
@@ -306,7 +310,7 @@ class Engine:
                res.stiffness_left, res.stiffness_right, res.fault, seq_l, seq_r,
                lm.epoch if lm is not None else "", rm.epoch if rm is not None else "",
                lm.t if lm is not None else math.nan, rm.t if rm is not None else math.nan,
-               trigger)
+               trigger, df, fl, fr)
         return TickOutput(res, tuple(answers), row, trigger, tick)
 
     # -- reporting ---------------------------------------------------------------------------

@@ -175,13 +175,13 @@ class _LogSink:
     def put(self, row: tuple) -> bool:
         """Queue one row; never blocks. False (counted, reported) if it cannot be kept."""
         (tick, t, ql, qr, d, dc, pair, state, k_l, k_r, fault, sl, sr, el, er, tsl, tsr,
-         trig, lat) = row
+         trig, df, fl, fr, lat) = row
         bits = (1 if ql is not None else 0) | (2 if qr is not None else 0)
         rec = self._rec.pack(tick, t, *(ql if ql is not None else _NAN7),
                              *(qr if qr is not None else _NAN7), bits, d, dc, pair[0],
                              pair[1], _STATE_CODE[state], _FAULT_CODE[fault],
                              _TRIGGER_CODE[trig], k_l, k_r, sl, sr, el or 0, er or 0, tsl,
-                             tsr, lat)
+                             tsr, df, *fl, *fr, lat)
         self.queued += 1
         if self._broken:
             self._lost(1, "the log writer process is gone")
@@ -265,7 +265,7 @@ class MonitorServer:
     ----------
     system : DualArmSystem
     policy : str or StiffnessPolicy
-        Stiffness policy of the CollisionMonitor ("paper", "hysteresis", "smooth").
+        Policy of the CollisionMonitor (a name in dualarm.monitor.POLICIES).
     listen : (host, port)
         Address to bind; port 0 picks a free one (see :attr:`address`). Default
         ("127.0.0.1", DEFAULT_PORT).
