@@ -163,3 +163,37 @@ def test_expand_paths(sessions):
     assert got[0].name == "s1.parquet" and got[-1] == Path("missing.csv")
     assert sum(p.name == "s1.parquet" for p in got) == 1
     assert not any(p.suffix == ".txt" for p in got)
+
+
+def test_full_logs_with_and_without_the_command_columns(tmp_path, local_scheduler):
+    """Schema 2 logs (threshold, repulsion_*) and schema 1 logs (48 columns, also the
+    simulation's Parquet with the command columns as text) are all summarised as recorded,
+    CSV and Parquet alike, with the same result."""
+    from dualarm.logs import COMMAND_COLUMNS, LOG_COLUMNS
+
+    full = replay(read_log(DATA / "replay_small.csv"), SYSTEM, "combined")
+    assert "stop" in set(full.state) and np.abs(full.repulsion_left).max() > 1.0
+    old = tuple(c for c in LOG_COLUMNS if c not in COMMAND_COLUMNS)
+    for ext in ("csv", "parquet"):
+        write_log(tmp_path / f"new.{ext}", full)
+        write_log(tmp_path / f"old.{ext}", full, columns=old)
+    table = pq.read_table(tmp_path / "old.parquet")
+    for c in COMMAND_COLUMNS:  # as the simulation wrote them before schema 2
+        v = full.threshold if c == "threshold" else full.repulsion_left[:, "xyz".index(c[-1])]
+        table = table.append_column(c, pa.array([f"{x:.6f}" for x in v], type=pa.string()))
+    pq.write_table(table, tmp_path / "sim.parquet")
+    assert set(pq.read_schema(tmp_path / "old.parquet").names) == {*old, "seq"}
+    rows = analyze([str(tmp_path / "*.*")], tmp_path / "out", system=SYSTEM,
+                   scheduler=local_scheduler, figures=False)
+    assert sorted(Path(r["path"]).name for r in rows) == ["new.csv", "new.parquet", "old.csv",
+                                                          "old.parquet", "sim.parquet"]
+    ref = alone(tmp_path / "new.csv")
+    assert ref["rows"] == 200 and ref["detections"] >= 1
+    for r in rows:
+        assert r["error"] == "" and not r["replayed"], r
+        assert r["rows"] == ref["rows"] and r["detections"] == ref["detections"]
+        assert r["min_dc_m"] == pytest.approx(ref["min_dc"], abs=5e-7)
+        assert r["faults"] == ref["fault_rows"]
+    back = read_log(tmp_path / "sim.parquet")
+    np.testing.assert_allclose(back.threshold, full.threshold, atol=5e-7)
+    assert np.isnan(read_log(tmp_path / "old.parquet").threshold).all()
