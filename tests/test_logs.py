@@ -452,6 +452,7 @@ def test_command_columns_at_the_end_with_units(tmp_path):
     assert schema.field("threshold").metadata[b"unit"] == b"m"
     assert schema.field("repulsion_left_z").metadata[b"unit"] == b"N"
     assert str(schema.field("repulsion_right_x").type) == "double"
+    assert schema.metadata[b"dualarm_log"] == b"2"  # schema 2: with the command columns
 
 
 def test_command_columns_written_with_their_precision(tmp_path):

@@ -553,7 +553,7 @@ def parquet_schema(columns: tuple[str, ...] | None = None,
             fields_.append(pa.field(c, pa.float64(), metadata={"unit": UNITS[c]}))
         else:
             fields_.append(pa.field(c, pa.string()))
-    return pa.schema(fields_, metadata={"dualarm_log": "1", "docs": "docs/logs.md"})
+    return pa.schema(fields_, metadata={"dualarm_log": "2", "docs": "docs/logs.md"})
 
 
 class LogFileWriter:
