@@ -276,6 +276,8 @@ def _live(args, cfg) -> int:
 
 def register(subparsers) -> None:
     """Add ``dualarm view`` to the ``dualarm`` command line."""
+    from dualarm.monitor import POLICIES
+
     v = subparsers.add_parser(
         "view", help="browser view of both arms, the closest pair and dc (log or live)",
         description="Serve a read-only page (viser) with both arms in 3D, the closest pair "
@@ -293,7 +295,7 @@ def register(subparsers) -> None:
                    help="allow serving on a non-loopback address")
     v.add_argument("--config", metavar="FILE", help="TOML system description (default: "
                    "paper); the same as the monitor's")
-    v.add_argument("--policy", choices=("paper", "hysteresis", "smooth"), default=None,
+    v.add_argument("--policy", choices=POLICIES, default=None,
                    help="policy for replaying a joint log (default: [monitor] of --config)")
     v.add_argument("--degrees", action="store_true", help="the log's angles are in degrees")
     v.add_argument("--at", type=_finite, metavar="T", help="replay: start at time T (s)")
