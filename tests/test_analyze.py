@@ -192,6 +192,7 @@ def test_full_logs_with_and_without_the_command_columns(tmp_path, local_schedule
     for r in rows:
         assert r["error"] == "" and not r["replayed"], r
         assert r["rows"] == ref["rows"] and r["detections"] == ref["detections"]
+        assert r["stop_rows"] == ref["stop_rows"] > 50
         assert r["min_dc_m"] == pytest.approx(ref["min_dc"], abs=5e-7)
         assert r["faults"] == ref["fault_rows"]
     back = read_log(tmp_path / "sim.parquet")

@@ -444,3 +444,36 @@ def test_feed_degrees_reads_the_degrees_log_in_rad(recorded):
     np.testing.assert_array_equal(t, recorded.t)
     args = build_parser().parse_args(["feed", "--arm", "left", "--from", str(DEG), "--degrees"])
     assert args.degrees is True
+
+
+def test_summary_counts_protective_stops_as_acting_rows(recorded):
+    """With the combined policy most rows of the approach are "stop": they belong to the
+    detection episodes (the monitor acts) and are counted apart, whatever the chunks."""
+    out = replay(recorded, SYSTEM, "combined")
+    st = list(out.state)
+    assert st.count("stop") > 50 and st.count("detected") > 0
+    acting = [s in ("detected", "stop") for s in st]
+    episodes = sum(1 for i, a in enumerate(acting) if a and (i == 0 or not acting[i - 1]))
+    first = next(float(out.t[i]) for i, a in enumerate(acting) if a)
+    for step in (len(out), 7):
+        from dualarm.replay import Summary
+
+        acc = Summary(threshold=SYSTEM.threshold)
+        for s in range(0, len(out), step):
+            acc.add(out.take(slice(s, s + step)))
+        r = acc.result()
+        assert r["stop_rows"] == st.count("stop")
+        assert r["detected_rows"] == st.count("detected")
+        assert r["detections"] == episodes >= 1 and r["first_detection_t"] == first
+
+
+def test_cli_replay_says_the_protective_stops(tmp_path, capsys):
+    assert main(["replay", str(RAD), "--out", str(tmp_path), "--policy", "combined",
+                 "--no-plots"]) == 0
+    out = capsys.readouterr().out
+    s = summarize(replay(read_log(RAD), SYSTEM, "combined"))
+    assert (f"detections: {s['detections']} ({s['detected_rows']} rows detected, "
+            f"{s['stop_rows']} rows protective stop)") in out
+    assert "policy combined" in out
+    back = read_log(tmp_path / "replay.csv")
+    assert np.abs(back.repulsion_left).max() > 1.0 and "stop" in set(back.state)

@@ -14,7 +14,8 @@ Writes into ``out_dir``:
 
 ``sessions.parquet``, ``sessions.md``
     One row per session: session, path, rows, min_dc_m, min_dc_t_s, min_dc_pair,
-    time_below_df_s, detections, detected_rows, faults (fault rows), faults_by_reason
+    time_below_df_s, detections, detected_rows, stop_rows, faults (fault rows),
+    faults_by_reason
     (JSON), probably_degrees, replayed, error.
 ``fleet.md``
     Totals: time below df, detections, near misses per closest pair, minimum dc (and the
@@ -55,7 +56,7 @@ __all__ = ["LOG_SUFFIXES", "SESSION_COLUMNS", "analyze", "analyze_session", "exp
 LOG_SUFFIXES = (".csv", ".parquet", ".pq")
 #: Columns of sessions.parquet / sessions.md.
 SESSION_COLUMNS = ("session", "path", "rows", "min_dc_m", "min_dc_t_s", "min_dc_pair",
-                   "time_below_df_s", "detections", "detected_rows", "faults",
+                   "time_below_df_s", "detections", "detected_rows", "stop_rows", "faults",
                    "faults_by_reason", "probably_degrees", "replayed", "error")
 
 
@@ -130,6 +131,7 @@ def _row(name: str, r: dict) -> dict:
             "min_dc_m": float(r["min_dc"]), "min_dc_t_s": float(r["min_dc_t"]),
             "min_dc_pair": r["min_dc_pair"], "time_below_df_s": float(r["time_below_df_s"]),
             "detections": int(r["detections"]), "detected_rows": int(r["detected_rows"]),
+            "stop_rows": int(r["stop_rows"]),
             "faults": int(r["fault_rows"]), "faults_by_reason": json.dumps(r["faults"]),
             "probably_degrees": bool(r["probably_degrees"]), "replayed": bool(r["replayed"]),
             "error": r["error"]}
@@ -273,7 +275,8 @@ def _write_sessions(out: Path, rows: list[dict]) -> None:
     types = {"session": pa.string(), "path": pa.string(), "rows": pa.int64(),
              "min_dc_m": pa.float64(), "min_dc_t_s": pa.float64(),
              "min_dc_pair": pa.string(), "time_below_df_s": pa.float64(),
-             "detections": pa.int64(), "detected_rows": pa.int64(), "faults": pa.int64(),
+             "detections": pa.int64(), "detected_rows": pa.int64(),
+             "stop_rows": pa.int64(), "faults": pa.int64(),
              "faults_by_reason": pa.string(), "probably_degrees": pa.bool_(),
              "replayed": pa.bool_(), "error": pa.string()}
     units = {"min_dc_m": "m", "min_dc_t_s": "s", "time_below_df_s": "s"}

@@ -199,8 +199,9 @@ class Summary:
 
     ``add(chunk)`` for each chunk of a full log (t, dc, pair, state, fault), in order;
     ``result()`` gives the same dict whatever the chunking (integer counts, the first
-    minimum, time in integer nanoseconds): rows, detections (episodes of "detected" rows)
-    and detected rows, faults by reason, the smallest dc (m) over rows that are not faults
+    minimum, time in integer nanoseconds): rows, detections (episodes of rows in which the
+    monitor acts: "detected" or "stop"), detected rows and protective-stop rows ("stop"),
+    faults by reason, the smallest dc (m) over rows that are not faults
     with its time (s) and pair, the time below df (s; rows with dc < df, each lasting
     until the next row's time, gaps capped at MAX_GAP_S; needs ``threshold``), near misses
     (one per detection episode: its start time, smallest dc and that row's pair), a dc
@@ -210,7 +211,7 @@ class Summary:
 
     def __init__(self, *, threshold: float | None = None) -> None:
         self.threshold = math.nan if threshold is None else float(threshold)
-        self.rows = self.detected_rows = self.fault_rows = self.limit_rows = 0
+        self.rows = self.detected_rows = self.stop_rows = self.fault_rows = self.limit_rows = 0
         self.faults: Counter = Counter()
         self.first_detection_t = math.nan
         self.min_dc = math.nan
@@ -233,9 +234,11 @@ class Summary:
             return
         self.rows += n
         state = log.state
-        det = state == "detected"
+        stp = state == "stop"
+        det = (state == "detected") | stp  # the monitor acts (a stop is stiff and holds)
         flt = state == "fault"
-        self.detected_rows += int(np.count_nonzero(det))
+        self.stop_rows += int(np.count_nonzero(stp))
+        self.detected_rows += int(np.count_nonzero(det)) - int(np.count_nonzero(stp))
         self.fault_rows += int(np.count_nonzero(flt))
         if flt.any():
             fr = log.fault[flt]
@@ -294,6 +297,7 @@ class Summary:
         """The summary so far (see the class docstring)."""
         misses = [*self.near_misses, *([tuple(self._episode)] if self._episode else [])]
         res = {"rows": self.rows, "detected_rows": self.detected_rows,
+               "stop_rows": self.stop_rows,
                "detections": len(misses), "fault_rows": self.fault_rows,
                "faults": dict(sorted(self.faults.items())),
                "first_detection_t": self.first_detection_t,
@@ -506,7 +510,9 @@ def _print_summary(s: dict, system: DualArmSystem, policy: StiffnessPolicy, src,
     print(f"policy {policy.kind}, df = {system.threshold:.3f} m, K = {policy.k_safe:g} / "
           f"{policy.k_stiff:g} N/m")
     if s["detections"]:
-        print(f"detections: {s['detections']} ({s['detected_rows']} rows), first at "
+        rows = (f"{s['detected_rows']} rows" if not s["stop_rows"] else
+                f"{s['detected_rows']} rows detected, {s['stop_rows']} rows protective stop")
+        print(f"detections: {s['detections']} ({rows}), first at "
               f"t = {fmt_time(s['first_detection_t'])} s; "
               f"{s['time_below_df_s']:.3f} s below df")
     else:
