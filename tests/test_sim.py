@@ -288,10 +288,10 @@ def test_repulsion_is_applied_and_keeps_the_arms_farther_apart():
     assert not paper.repulsion_left.any()
     np.testing.assert_array_equal(rep.repulsion_right, -rep.repulsion_left)
     assert rep.summary()["dc_min"] > paper.summary()["dc_min"] + 0.01
-    # the commanded force is in the log's extra columns
-    np.testing.assert_allclose(rep.log.extra["repulsion_left_x"].astype(float),
-                               rep.repulsion_left[:, 0], atol=1e-3)
-    np.testing.assert_allclose(paper.log.extra["threshold"].astype(float), SYSTEM.threshold)
+    # the commanded force is in the log's command columns (dualarm.logs schema 2)
+    np.testing.assert_allclose(rep.log.repulsion_left, rep.repulsion_left, atol=1e-3)
+    np.testing.assert_allclose(rep.log.repulsion_right, rep.repulsion_right, atol=1e-3)
+    np.testing.assert_allclose(paper.log.threshold, SYSTEM.threshold)
 
 
 def test_protective_stop_holds_the_arms():
