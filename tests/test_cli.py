@@ -228,3 +228,33 @@ def test_angles_in_degrees_without_the_flag_get_a_hint(capsys):
                  "0,-30,0,60,0,-45,0"]) == 2
     err = capsys.readouterr().err
     assert "joint 2 = 30 rad is outside its limits" in err and "pass --degrees" in err
+
+
+@pytest.mark.parametrize("argv", [["replay", "LOG", "--out", "D"], ["plot", "LOG", "--out", "D"],
+                                  ["analyze", "LOG", "--out", "D"], ["view", "LOG"]])
+def test_commands_that_judge_recorded_sessions_default_to_the_monitors_preset(argv):
+    """A replay, fleet analysis or view of a monitor's log judges it with the monitor's
+    default system, so it gives what the monitor commanded; --preset paper reproduces the
+    paper instead."""
+    from dualarm.cli import build_parser, preset_arg
+    from dualarm.presets import SAFETY_PRESET
+
+    parser = build_parser()
+    assert preset_arg(parser.parse_args(argv)) == SAFETY_PRESET
+    assert preset_arg(parser.parse_args([*argv, "--preset", "paper"])) == "paper"
+
+
+def test_default_replay_equals_the_default_monitor(tmp_path):
+    """dualarm replay of a joint log, with no --config/--preset, gives the dc of the
+    monitor's default (covered) system row by row."""
+    from pathlib import Path
+
+    from dualarm.logs import read_log
+    from dualarm.presets import SAFETY_PRESET, preset
+
+    log = Path(__file__).parent / "data" / "replay_small.csv"
+    assert main(["replay", str(log), "--no-plots", "--out", str(tmp_path)]) == 0
+    out = read_log(tmp_path / "replay.csv")
+    rec = read_log(log)
+    ref = preset(SAFETY_PRESET).system.min_distance(rec.q_left, rec.q_right)
+    np.testing.assert_allclose(out.dc, ref.clearance, atol=1e-6)

@@ -155,7 +155,7 @@ def test_summary(recorded):
 
 # ------------------------------------------------------------------------ command line
 def test_cli_replay_writes_log_and_figures(recorded, tmp_path, capsys):
-    rc = main(["replay", str(RAD), "--out", str(tmp_path / "out")])
+    rc = main(["replay", str(RAD), "--preset", "paper", "--out", str(tmp_path / "out")])
     assert rc == 0
     out = capsys.readouterr().out
     assert "replayed 200 rows" in out and "detections: 2" in out and "min dc" in out
@@ -171,7 +171,8 @@ def test_cli_replay_writes_log_and_figures(recorded, tmp_path, capsys):
 
 
 def test_cli_replay_degrees_policy_no_plots(tmp_path):
-    rc = main(["replay", str(DEG), "--degrees", "--policy", "smooth", "--no-plots",
+    rc = main(["replay", str(DEG), "--preset", "paper",
+               "--degrees", "--policy", "smooth", "--no-plots",
                "--out", str(tmp_path)])
     assert rc == 0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["replay.csv"]
@@ -199,7 +200,8 @@ def test_cli_replay_config_monitor_table(tmp_path):
 
 
 def test_cli_plot(tmp_path, capsys):
-    assert main(["replay", str(RAD), "--no-plots", "--out", str(tmp_path)]) == 0
+    assert main(["replay", str(RAD), "--preset", "paper",
+                 "--no-plots", "--out", str(tmp_path)]) == 0
     rc = main(["plot", str(tmp_path / "replay.csv"), "--out", str(tmp_path / "fig"),
                "--prefix", "motion_I_", "--title", "motion I"])
     assert rc == 0
@@ -345,12 +347,14 @@ def test_summary_against_a_loop_and_whatever_the_chunks(recorded):
 
 
 def test_degrees_log_without_degrees_says_so(capsys, tmp_path):
-    assert main(["replay", str(DEG), "--out", str(tmp_path), "--no-plots"]) == 0
+    assert main(["replay", str(DEG), "--preset", "paper",
+                 "--out", str(tmp_path), "--no-plots"]) == 0
     out = capsys.readouterr().out
     assert "faults: 200 rows (limit_left: 200)" in out
     assert "probably in degrees: replay it with --degrees" in out
     assert "min dc: no row could be judged" in out and "min dc =" not in out
-    assert main(["replay", str(DEG), "--degrees", "--out", str(tmp_path), "--no-plots"]) == 0
+    assert main(["replay", str(DEG), "--preset", "paper",
+                 "--degrees", "--out", str(tmp_path), "--no-plots"]) == 0
     out = capsys.readouterr().out
     assert "probably in degrees" not in out and "min dc = -0.0586 m" in out
 
@@ -419,7 +423,7 @@ def test_cli_replay_parquet_in_and_out(tmp_path, capsys):
 
 def test_cli_out_is_a_file_and_huge_times(tmp_path, capsys):
     (tmp_path / "file").write_text("x")
-    assert main(["replay", str(RAD), "--out", str(tmp_path / "file")]) == 2
+    assert main(["replay", str(RAD), "--preset", "paper", "--out", str(tmp_path / "file")]) == 2
     err = _error(capsys)
     assert "--out" in err and "is a file, expected a directory" in err
     lines = RAD.read_text().splitlines()
@@ -468,7 +472,8 @@ def test_summary_counts_protective_stops_as_acting_rows(recorded):
 
 
 def test_cli_replay_says_the_protective_stops(tmp_path, capsys):
-    assert main(["replay", str(RAD), "--out", str(tmp_path), "--policy", "combined",
+    assert main(["replay", str(RAD), "--preset", "paper",
+                 "--out", str(tmp_path), "--policy", "combined",
                  "--no-plots"]) == 0
     out = capsys.readouterr().out
     s = summarize(replay(read_log(RAD), SYSTEM, "combined"))

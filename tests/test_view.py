@@ -378,8 +378,9 @@ def browser():
 def _view(*argv):
     """``dualarm view ARGV --listen 127.0.0.1:0``; yields (process, url)."""
     env = dict(os.environ, PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    proc = subprocess.Popen([sys.executable, "-m", "dualarm.cli", "view", *argv, "--listen",
-                             "127.0.0.1:0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, "-m", "dualarm.cli", "view", *argv, "--preset",
+                             "paper", "--listen", "127.0.0.1:0"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE,
                             text=True, env=env)
     url = None
     try:

@@ -426,10 +426,10 @@ def _write_figures(out: Path, names: list[str], full: list[dict], threshold: flo
 
 # ------------------------------------------------------------------------ command line
 def _cmd_analyze(args: argparse.Namespace) -> int:
-    from dualarm.cli import CLIError, check_out_dir, load_system_arg
+    from dualarm.cli import CLIError, check_out_dir, load_system_arg, preset_arg
     from dualarm.replay import policy_arg
 
-    cfg = load_system_arg(args.config)
+    cfg = load_system_arg(args.config, preset=preset_arg(args))
     policy = policy_arg(args, cfg)
     out = check_out_dir(args.out)
     try:
@@ -463,7 +463,9 @@ def _positive_int(text: str) -> int:
 
 def register(subparsers) -> None:
     """Add the ``analyze`` command to the ``dualarm`` command line."""
+    from dualarm.cli import add_preset_arg
     from dualarm.monitor import POLICIES
+    from dualarm.presets import SAFETY_PRESET
 
     a = subparsers.add_parser(
         "analyze", help="summarise many session logs on Dask (fleet reports)",
@@ -480,7 +482,8 @@ def register(subparsers) -> None:
                    help="worker processes of the local cluster (default: 2 or the CPUs)")
     a.add_argument("--degrees", action="store_true", help="joint angles are in degrees")
     a.add_argument("--config", metavar="FILE", help="TOML system description (default: "
-                   "paper); its [monitor] table sets the policy")
+                   "--preset); its [monitor] table sets the policy")
+    add_preset_arg(a, default=SAFETY_PRESET)
     a.add_argument("--policy", choices=POLICIES, default=None,
                    help="stiffness policy (default: [monitor] of --config, else paper)")
     a.add_argument("--no-figures", action="store_true", help="write only the tables")

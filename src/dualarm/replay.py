@@ -443,10 +443,10 @@ def run_replay(source: Iterable, out_path: Path | None, system: DualArmSystem,
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    from dualarm.cli import CLIError, check_out_dir, load_system_arg
+    from dualarm.cli import CLIError, check_out_dir, load_system_arg, preset_arg
     from dualarm.logs import LogFormatError
 
-    cfg = load_system_arg(args.config)
+    cfg = load_system_arg(args.config, preset=preset_arg(args))
     policy = policy_arg(args, cfg)
     out_dir = check_out_dir(args.out)
     try:
@@ -535,10 +535,10 @@ def _print_summary(s: dict, system: DualArmSystem, policy: StiffnessPolicy, src,
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
-    from dualarm.cli import CLIError, load_system_arg
+    from dualarm.cli import CLIError, load_system_arg, preset_arg
     from dualarm.logs import LogFormatError, read_log
 
-    cfg = load_system_arg(args.config)
+    cfg = load_system_arg(args.config, preset=preset_arg(args))
     try:
         log = read_log(args.log, required=("t", "dc"))
     except LogFormatError as exc:
@@ -574,7 +574,9 @@ def _positive_int(text: str) -> int:
 
 def register(subparsers) -> None:
     """Add the ``replay`` and ``plot`` commands to the ``dualarm`` command line."""
+    from dualarm.cli import add_preset_arg
     from dualarm.monitor import POLICIES
+    from dualarm.presets import SAFETY_PRESET
 
     r = subparsers.add_parser(
         "replay", help="replay a recorded joint log: distances, states, stiffness, figures",
@@ -587,7 +589,8 @@ def register(subparsers) -> None:
     r.add_argument("--out", required=True, metavar="DIR", help="output directory")
     r.add_argument("--degrees", action="store_true", help="joint angles are in degrees")
     r.add_argument("--config", metavar="FILE", help="TOML system description "
-                   "(default: paper); its [monitor] table sets the policy")
+                   "(default: --preset); its [monitor] table sets the policy")
+    add_preset_arg(r, default=SAFETY_PRESET)
     r.add_argument("--policy", choices=POLICIES, default=None,
                    help="stiffness policy (default: [monitor] of --config, else paper)")
     r.add_argument("--no-plots", action="store_true", help="write only the replayed log")
@@ -607,6 +610,7 @@ def register(subparsers) -> None:
     p.add_argument("log", metavar="LOG", help="CSV or Parquet log with t and dc")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.add_argument("--config", metavar="FILE", help="TOML system description (df, bases)")
+    add_preset_arg(p, default=SAFETY_PRESET)
     p.add_argument("--prefix", default="", help="file name prefix, e.g. motion_I_")
     p.add_argument("--title", default=None, help="figure title (default: the log's name)")
     p.set_defaults(func=_cmd_plot)

@@ -86,6 +86,10 @@ def set_realtime(priority: int | None, who: str) -> str:
     return f"SCHED_FIFO priority {priority}"
 
 
+def _radii_text(r) -> str:
+    return "/".join(f"{float(v):.3f}" for v in r)
+
+
 def _cmd_monitor(args: argparse.Namespace) -> int:
     from dualarm.cli import CLIError, load_system_arg, preset_arg
     from dualarm.monitor import StiffnessPolicy
@@ -151,6 +155,11 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
               f"timeout {srv.timeout * 1e3:g} ms, "
               f"policy {policy.kind}, log {args.log or 'none'}, {prio}); Ctrl-C to stop",
               flush=True)
+        src = f"preset {cfg.preset}" + (f" + {args.config}" if args.config else "")
+        print(f"dualarm monitor: system {src}: radii "
+              f"left {_radii_text(cfg.system.radii[0])}, right "
+              f"{_radii_text(cfg.system.radii[1])} m (AB, BC, CD, DE), df "
+              f"{cfg.system.threshold:g} m, {len(cfg.system.pairs)} pairs", flush=True)
         if pub is not None:
             print(f"dualarm monitor: status stream on {pub.address[0]}:{pub.address[1]} "
                   f"(at most {args.publish_rate:g} Hz; `dualarm view --monitor`)", flush=True)

@@ -99,11 +99,11 @@ def _window(t, t_now: float, window: float) -> slice:
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
-    from dualarm.cli import CLIError, load_system_arg
+    from dualarm.cli import CLIError, load_system_arg, preset_arg
 
     if (args.log is None) == (args.monitor is None):
         raise CLIError("give either a LOG or --monitor HOST:PORT (one of them)")
-    cfg = load_system_arg(args.config)
+    cfg = load_system_arg(args.config, preset=preset_arg(args))
     if args.log is not None:
         return _replay(args, cfg)
     return _live(args, cfg)
@@ -276,7 +276,9 @@ def _live(args, cfg) -> int:
 
 def register(subparsers) -> None:
     """Add ``dualarm view`` to the ``dualarm`` command line."""
+    from dualarm.cli import add_preset_arg
     from dualarm.monitor import POLICIES
+    from dualarm.presets import SAFETY_PRESET
 
     v = subparsers.add_parser(
         "view", help="browser view of both arms, the closest pair and dc (log or live)",
@@ -294,7 +296,8 @@ def register(subparsers) -> None:
     v.add_argument("--allow-remote", action="store_true",
                    help="allow serving on a non-loopback address")
     v.add_argument("--config", metavar="FILE", help="TOML system description (default: "
-                   "paper); the same as the monitor's")
+                   "--preset); the same as the monitor's")
+    add_preset_arg(v, default=SAFETY_PRESET)
     v.add_argument("--policy", choices=POLICIES, default=None,
                    help="policy for replaying a joint log (default: [monitor] of --config)")
     v.add_argument("--degrees", action="store_true", help="the log's angles are in degrees")
