@@ -52,12 +52,17 @@ def register(subparsers) -> None:
                    help="keep K = 100 N/m whatever the monitor says (it is still logged)")
     p.add_argument("--config", metavar="FILE",
                    help="TOML system description; its [monitor] and [sim] tables apply")
+    from dualarm.cli import add_preset_arg
+
+    add_preset_arg(p, default="iiwa14")
     p.add_argument("--duration", type=float, metavar="S",
                    help="simulated seconds per motion (default: the whole motion)")
     p.add_argument("--out", default="runs", metavar="DIR", help="output directory (runs/)")
-    p.add_argument("--geometry", choices=("capsules", "meshes"), default="capsules",
-                   help="MuJoCo contact geometry: key-segment capsules (default) or the "
-                        "arms' collision meshes (URDF arms only)")
+    p.add_argument("--geometry", choices=("capsules", "meshes"), default=None,
+                   help="MuJoCo contact geometry: the arms' collision meshes (convex hulls; "
+                        "the default when the arms have meshes, e.g. the iiwa14 preset) or "
+                        "the key-segment capsules (the default for DH arms, e.g. --preset "
+                        "paper)")
     p.add_argument("--tester", choices=("scripted", "person"), default="scripted",
                    help="scripted hand (60 N, pushes whatever it feels; default) or a "
                         "person (32 N, backs off when the arm stiffens)")
@@ -104,11 +109,15 @@ def _f(v: float, fmt: str) -> str:
 
 
 def format_summary(rows: list[dict]) -> str:
-    """A Markdown table of :meth:`SimResult.summary` rows."""
+    """A Markdown table of :meth:`SimResult.summary` rows.
+
+    The last two columns state the MuJoCo contact geometry ("meshes": the convex hulls of
+    the links' collision meshes; "capsules": the key-segment capsules) and, for meshes, the
+    smallest hull-to-hull gap of the run (m) and the links there ("-" for capsules)."""
     head = ("| motion | monitor | dc start (m) | min dc (m) | at t (s) | closest pair | "
             "max F left (N) | max F right (N) | detections | first detection (s) | "
-            "F left / right then (N) | arms touch (MuJoCo) |")
-    sep = "|" + "---|" * 12
+            "F left / right then (N) | arms touch (MuJoCo) | geometry | min gap (m) |")
+    sep = "|" + "---|" * 14
     lines = [head, sep]
     for r in rows:
         touch = (f"yes, from {r['first_contact']:.2f} s ({r['contact_pairs']})"
@@ -118,22 +127,27 @@ def format_summary(rows: list[dict]) -> str:
             f"{r['dc_min']:.3f} | {r['t_dc_min']:.2f} | {r['pair_at_min']} | "
             f"{r['force_left_max']:.1f} | {r['force_right_max']:.1f} | {r['detections']} | "
             f"{_f(r['first_detection'], '.2f')} | {_f(r['force_left_at_detection'], '.1f')} / "
-            f"{_f(r['force_right_at_detection'], '.1f')} | {touch} |")
+            f"{_f(r['force_right_at_detection'], '.1f')} | {touch} | "
+            f"{r.get('geometry', 'capsules')} | "
+            f"{_f(r.get('min_geom_distance', math.nan), '.3f')}"
+            f"{' (' + r['min_geom_pair'] + ')' if r.get('min_geom_pair') else ''} |")
     return "\n".join(lines)
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from dualarm.cli import CLIError, load_system_arg
+    from dualarm.cli import CLIError, load_system_arg, preset_arg
 
     try:
         import mujoco  # noqa: F401
     except ImportError:
         raise CLIError('MuJoCo is not installed: pip install "dualarm[sim]"') from None
     from dualarm.monitor import StiffnessPolicy
+    from dualarm.sim.model import default_geometry
     from dualarm.sim.motions import MOTIONS
     from dualarm.sim.run import simulate
 
-    cfg = load_system_arg(args.config)
+    cfg = load_system_arg(args.config, preset=preset_arg(args))
+    geometry = args.geometry or default_geometry(cfg.system)
     try:
         policy = StiffnessPolicy.from_dict(cfg.sections.get("monitor", {}))
         if args.policy is not None:
@@ -167,15 +181,18 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         except ImportError as exc:
             print(f"dualarm simulate: no figures ({exc}); logs only", file=sys.stderr)
     rows = []
+    src = args.config or f"preset {preset_arg(args) or 'paper'}"
+    print(f"system: {src}; MuJoCo contact geometry: {geometry}; policy {policy.kind}"
+          f"{' (not applied: --no-monitor)' if args.no_monitor else ''}")
     for name in names:
         csv = out / f"motion_{name}.csv"
         try:
-            mo = get_motion(name)
+            mo = get_motion(name, system=cfg.system)
             if args.approach_time is not None or args.offset_scale != 1.0:
                 mo = mo.variant(approach_time=args.approach_time, scale=args.offset_scale)
             res = simulate(cfg.system, mo, policy, monitor=not args.no_monitor,
                            duration=args.duration, progress=not args.quiet, log_path=csv,
-                           geometry=args.geometry, **opts)
+                           geometry=geometry, **opts)
         except ValueError as exc:
             raise CLIError(f"motion {name}: {exc}") from exc
         files = [csv]
@@ -192,7 +209,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         print(f"motion {name:>3}: min dc = {s['dc_min']:.3f} m at t = {s['t_dc_min']:.2f} s "
               f"({s['pair_at_min']}), max |F| left {s['force_left_max']:.1f} N, right "
               f"{s['force_right_max']:.1f} N, detections {s['detections']}, "
-              f"arms touch in MuJoCo: {touch}   [{res.wall_time:.1f} s]")
+              f"arms ({geometry}) touch in MuJoCo: {touch}   [{res.wall_time:.1f} s]")
         for f in files:
             print(f"    wrote {f}")
     print()

@@ -34,7 +34,11 @@ Contact geometry (``geometry``):
 
 Contacts: left geoms have ``contype=1, conaffinity=2``, right geoms ``contype=2,
 conaffinity=1``, so MuJoCo generates left-right contacts only (no self contacts within an
-arm). The hands have ``contype=conaffinity=0``.
+arm). The two base bodies are fixed to the world: MuJoCo never collides two bodies welded
+to the world, and an explicit ``<exclude body1="left_base" body2="right_base"/>`` says so
+in the MJCF (their distance is a constant of the mounting: 0.065 m between the LBR iiwa 14
+base-link hulls, 0.096 m between the AB capsules of the paper preset). The hands have
+``contype=conaffinity=0``.
 
 Masses (kg) per link follow the LBR iiwa 7 R800 (about 22 kg in total, ``LINK_MASSES``);
 each link's centre of mass is midway between its joint (body origin) and the next joint, with
@@ -60,6 +64,8 @@ __all__ = [
     "ModelSpec",
     "build_mjcf",
     "build_model",
+    "default_geometry",
+    "has_meshes",
     "segment_bodies",
 ]
 
@@ -189,6 +195,17 @@ def _mesh_assets(arm, side: str) -> tuple[list[str], dict[int, list[str]]]:
     return assets, geoms
 
 
+def has_meshes(arm) -> bool:
+    """True if ``arm`` has collision meshes (``Arm.links``; URDF arms)."""
+    return any(len(lk.meshes) for lk in getattr(arm, "links", ()))
+
+
+def default_geometry(system) -> str:
+    """The contact geometry the commands use when none is asked for: "meshes" when both
+    arms have collision meshes (the real shapes), else "capsules"."""
+    return "meshes" if has_meshes(system.left) and has_meshes(system.right) else "capsules"
+
+
 def build_mjcf(system: DualArmSystem, spec: ModelSpec | None = None, *,
                geometry: str = "capsules") -> str:
     """MJCF text of both arms of ``system`` (see the module docstring for the layout).
@@ -206,7 +223,7 @@ def build_mjcf(system: DualArmSystem, spec: ModelSpec | None = None, *,
     bases = {"left": system.base_left, "right": system.base_right}
     if geometry == "meshes":
         for side, arm in arms.items():
-            if not any(len(lk.meshes) for lk in arm.links):
+            if not has_meshes(arm):
                 raise ValueError(f"the {side} arm has no collision meshes (Arm.links is empty "
                                  "for DH arms): use geometry='capsules' or a URDF arm")
     asset_lines: list[str] = []
@@ -308,6 +325,7 @@ def build_mjcf(system: DualArmSystem, spec: ModelSpec | None = None, *,
                      'rgba="0.9 0.8 0.6 0.6"/>')
         parts.append("    </body>")
     parts.append("  </worldbody>")
+    parts.append('  <contact><exclude body1="left_base" body2="right_base"/></contact>')
     parts.append("  <actuator>")
     parts += actuators
     parts.append("  </actuator>")

@@ -16,6 +16,21 @@ III      end effector - end effector            the two hands pushed together
 
 Paths are in O_base (x to the patient's right, y forward, z up). Poses and the pair that
 is actually closest are listed in docs/simulation.md.
+
+Two tables, one per arm (:data:`MOTION_TABLES`; :func:`motion_table` picks the one whose
+key segment lengths match the system's arms, :func:`get_motion` takes ``system=``):
+
+``"iiwa7"`` (:data:`MOTIONS`)
+    The paper's LBR iiwa 7 R800 (Table 1, |AB|, |BC|, |CD| = 0.34, 0.40, 0.40 m, E 0.2 m
+    past the flange on the handle); the default for any other arm.
+``"iiwa14"`` (:data:`MOTIONS_IIWA14`)
+    The LBR iiwa 14 of pybullet_data (0.36, 0.42, 0.40 m, E at the flange): the same
+    initial poses and motion II's path; the hand offsets of motions I and III are 1.3x
+    the iiwa 7's, because with the paper's offsets and the monitor off the iiwa 14's
+    meshes do not touch (measured: motion I ends at 0.056 m between the link hulls,
+    motion III at 0.07 m) - E sits 0.2 m nearer the wrist, so the hands must travel
+    farther to bring the wrists together. With 1.3x, monitor off, they touch with the
+    intended links (I: left link 7 on right link 5, III: link 7 on link 7').
 """
 
 from __future__ import annotations
@@ -26,7 +41,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["MOTIONS", "POSE_CHANGES", "Motion", "get_motion", "min_jerk", "session"]
+__all__ = ["ARM_LENGTHS", "MOTIONS", "MOTIONS_IIWA14", "MOTION_TABLES", "POSE_CHANGES",
+           "Motion", "get_motion", "min_jerk", "motion_table", "session"]
 
 
 def min_jerk(s: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
@@ -187,6 +203,43 @@ MOTIONS: dict[str, Motion] = {
 }
 
 
+def _scaled(m: Motion, k: float) -> Motion:
+    """Motion ``m`` with every hand offset times ``k`` (same poses, same times)."""
+    return Motion(name=m.name, situation=m.situation, intended_pairs=m.intended_pairs,
+                  q_left_deg=m.q_left_deg, q_right_deg=m.q_right_deg,
+                  waypoints=tuple((t, _scale(a, k), _scale(b, k)) for t, a, b in m.waypoints))
+
+
+#: Motions for the LBR iiwa 14 (pybullet_data): see the module docstring for why I and III
+#: push 1.3x farther.
+MOTIONS_IIWA14: dict[str, Motion] = {
+    "I": _scaled(MOTIONS["I"], 1.3),
+    "II": MOTIONS["II"],
+    "III": _scaled(MOTIONS["III"], 1.3),
+}
+
+#: Motion tables by arm.
+MOTION_TABLES: dict[str, dict[str, Motion]] = {"iiwa7": MOTIONS, "iiwa14": MOTIONS_IIWA14}
+#: Key segment lengths |AB|, |BC|, |CD| (m) of the arm each table was written for.
+ARM_LENGTHS: dict[str, tuple[float, float, float]] = {"iiwa7": (0.34, 0.40, 0.40),
+                                                      "iiwa14": (0.36, 0.42, 0.40)}
+
+
+def motion_table(system=None) -> str:
+    """Name of the motion table (MOTION_TABLES) for ``system``'s arms: the one whose
+    |AB|, |BC|, |CD| (ARM_LENGTHS) match the left arm's key segments (at q = 0) within
+    1 mm; "iiwa7" for ``None`` or any other arm."""
+    if system is None:
+        return "iiwa7"
+    arm = system.left
+    kp = np.asarray(arm.key_points(np.zeros(arm.n_joints), check_limits=False))
+    lengths = np.linalg.norm(np.diff(kp[:4], axis=0), axis=1)
+    for name, ref in ARM_LENGTHS.items():
+        if np.allclose(lengths, ref, atol=1e-3):
+            return name
+    return "iiwa7"
+
+
 #: Joint-angle changes (deg, added to both arms' initial poses) of the sessions' initial
 #: poses 1..4 of each motion (pose 1 = the motion's own).
 POSE_CHANGES: tuple[tuple[float, ...], ...] = (
@@ -197,11 +250,12 @@ POSE_CHANGES: tuple[tuple[float, ...], ...] = (
 )
 
 
-def session(name: str, pose: int, *, cycles: int = 3) -> Motion:
+def session(name: str, pose: int, *, cycles: int = 3, system=None) -> Motion:
     """The paper's multi-cycle runs: motion ``name`` from initial pose ``pose`` (1..4),
     ``cycles`` push cycles (3: 40.5 s, like the seed's I1-I4, II1-II4, III1-III4 of about
-    37 s). Named e.g. "I2". The poses differ by POSE_CHANGES from the motion's own."""
-    base = get_motion(name)
+    37 s). Named e.g. "I2". The poses differ by POSE_CHANGES from the motion's own (of the
+    table of ``system``, :func:`motion_table`)."""
+    base = get_motion(name, system=system)
     if not (isinstance(pose, int) and 1 <= pose <= len(POSE_CHANGES)):
         raise ValueError(f"Expected `pose` in 1..{len(POSE_CHANGES)}, got {pose!r}")
     dq = POSE_CHANGES[pose - 1]
@@ -213,18 +267,20 @@ def session(name: str, pose: int, *, cycles: int = 3) -> Motion:
     return m.variant(cycles=cycles, name=m.name)
 
 
-def get_motion(name: str | Motion) -> Motion:
+def get_motion(name: str | Motion, *, system=None) -> Motion:
     """A motion by name ("I", "II", "III", or a session "I1".."III4"; case-insensitive) or
-    the Motion itself."""
+    the Motion itself. By name, from the table for ``system``'s arms (:func:`motion_table`;
+    None: the paper's iiwa 7 table)."""
     if isinstance(name, Motion):
         return name
+    table = MOTION_TABLES[motion_table(system)]
     key = str(name).upper()
-    if key in MOTIONS:
-        return MOTIONS[key]
-    for m in sorted(MOTIONS, key=len, reverse=True):
+    if key in table:
+        return table[key]
+    for m in sorted(table, key=len, reverse=True):
         rest = key[len(m):]
         if key.startswith(m) and rest.isdigit() and 1 <= int(rest) <= len(POSE_CHANGES):
-            return session(m, int(rest))
+            return session(m, int(rest), system=system)
     raise ValueError(f"Expected `motion` to be one of {sorted(MOTIONS)} or a session like "
                      f"'I2', got {name!r}")
 
@@ -237,5 +293,5 @@ def _check_motion(m: Motion) -> None:
         raise ValueError(f"motion {m.name}: initial pose is not finite")
 
 
-for _m in MOTIONS.values():
+for _m in (*MOTIONS.values(), *MOTIONS_IIWA14.values()):
     _check_motion(_m)

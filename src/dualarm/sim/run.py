@@ -98,8 +98,13 @@ class SimResult:
         geometry, "link5-link6'" (left body - right body).
     geometry : "capsules" or "meshes"
     min_geom_distance : float, m
-        Meshes: the smallest distance between a left and a right mesh geom (MuJoCo's
-        ``mj_geomDistance`` on the convex hulls, every 10th tick; NaN for capsules).
+        Meshes: the smallest distance between a left and a right mesh geom that can move
+        relative to each other (every pair but base-base'; MuJoCo's ``mj_geomDistance`` on
+        the convex hulls, every 10th tick, capped at 1 m; NaN for capsules). A hull
+        contains its mesh, so this is <= the true mesh-to-mesh distance.
+    min_geom_pair : str
+        The links at ``min_geom_distance``, e.g. "link1-base'" (left - right; "" for
+        capsules).
     max_penetration : float, m
         Deepest left-right contact (0 when none).
     reactions : int
@@ -122,6 +127,7 @@ class SimResult:
     reactions: int = 0
     geometry: str = "capsules"
     min_geom_distance: float = math.nan
+    min_geom_pair: str = ""
     threshold: np.ndarray = field(default_factory=lambda: np.zeros(0))
     repulsion_left: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     repulsion_right: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
@@ -173,6 +179,9 @@ class SimResult:
                               if self.repulsion_left.size else 0.0),
             "reactions": self.reactions,
             "max_penetration": self.max_penetration,
+            "geometry": self.geometry,
+            "min_geom_distance": self.min_geom_distance,
+            "min_geom_pair": self.min_geom_pair,
         }
 
 
@@ -242,7 +251,9 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
     ----------
     system : DualArmSystem
         Arms, mounting, radii (capsules), threshold df and pairs of the monitor.
-    motion : "I", "II", "III" or Motion
+    motion : "I", "II", "III", a session "I1".."III4", or Motion
+        By name: from the motion table for the system's arms
+        (dualarm.sim.motions.motion_table: the iiwa 7 or the iiwa 14 one).
     policy : a name in dualarm.monitor.POLICIES or StiffnessPolicy
         The monitor's policy.
     monitor : bool
@@ -278,7 +289,7 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
     if repulsion_at not in ("ee", "witness"):
         raise ValueError(f"Expected `repulsion_at` to be 'ee' or 'witness', got "
                          f"{repulsion_at!r}")
-    mo = get_motion(motion)
+    mo = get_motion(motion, system=system)
     pol = policy if isinstance(policy, StiffnessPolicy) else StiffnessPolicy(kind=policy)
     if duration is None:
         duration = mo.duration
@@ -301,8 +312,13 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
     mon = CollisionMonitor(system, pol)
     side_of = contact_geoms(model)
     seg_index = {s: i for i, s in enumerate(("AB", "BC", "CD", "DE"))}
-    mesh_l = [g for g, (sd, _) in side_of.items() if sd == "L"]
-    mesh_r = [g for g, (sd, _) in side_of.items() if sd == "R"]
+    # left-right geom pairs that can move relative to each other: a pair of geoms both
+    # welded to the world (the two bases) is a constant of the mounting, excluded from
+    # contacts by MuJoCo and from min_geom_distance here
+    static = {g: int(model.body_weldid[model.geom_bodyid[g]]) == 0 for g in side_of}
+    moving = [(ga, gb) for ga, (sa, _) in side_of.items() if sa == "L"
+              for gb, (sb, _) in side_of.items() if sb == "R"
+              and not (static[ga] and static[gb])]
     fromto = np.zeros(6)
     dt = float(model.opt.timestep)
     n = round(duration / dt) + 1
@@ -404,11 +420,11 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
                     res.first_contact = t
                 res.contact_ticks += 1
             if geometry == "meshes" and k % 10 == 0:
-                for ga in mesh_l:
-                    for gb in mesh_r:
-                        dist = mujoco.mj_geomDistance(model, data, ga, gb, 1.0, fromto)
-                        if math.isnan(res.min_geom_distance) or dist < res.min_geom_distance:
-                            res.min_geom_distance = float(dist)
+                for ga, gb in moving:
+                    dist = mujoco.mj_geomDistance(model, data, ga, gb, 1.0, fromto)
+                    if math.isnan(res.min_geom_distance) or dist < res.min_geom_distance:
+                        res.min_geom_distance = float(dist)
+                        res.min_geom_pair = f"{side_of[ga][1]}-{side_of[gb][1]}'"
             mujoco.mj_step2(model, data)
             if k % 50 == 0:
                 bar.update(t)
