@@ -222,11 +222,12 @@ def test_cli_simulate(tmp_path, capsys):
     from dualarm.cli import main
 
     rc = main(["simulate", "--motion", "III", "--duration", "0.3", "--out", str(tmp_path),
-               "--quiet", "--no-figures"])
+               "--quiet", "--no-figures", "--preset", "paper"])
     out = capsys.readouterr().out
     assert rc == 0
     assert (tmp_path / "motion_III.csv").exists()
     assert "| III | on (paper) |" in out
+    assert "contact geometry: capsules" in out and "| no | capsules | - |" in out
     assert len(read_log(tmp_path / "motion_III.csv")) == 301
     rc = main(["simulate", "--motion", "I", "--duration", "-1", "--out", str(tmp_path)])
     assert rc == 2
@@ -317,20 +318,13 @@ def test_protective_stop_holds_the_arms():
 
 # --------------------------------------------------------------------------- mesh contacts
 def _iiwa14_pair():
-    """Two LBR iiwa 14 arms from pybullet_data's URDF on the paper mounting (a namespace
-    with what build_mjcf reads: DualArmSystem does not take URDF arms yet)."""
-    import os
-    import types
-
-    pybullet_data = pytest.importorskip("pybullet_data")
+    """The iiwa14 preset: two LBR iiwa 14 arms from pybullet_data's URDF on the paper
+    mounting, radii fitted to their collision meshes (built once per process)."""
+    pytest.importorskip("pybullet_data")
     pytest.importorskip("yourdfpy")
-    from dualarm.presets import paper_base_transforms
+    from dualarm.presets import preset
 
-    path = os.path.join(pybullet_data.getDataPath(), "kuka_iiwa", "model.urdf")
-    arm = Arm.from_urdf(path, "lbr_iiwa_link_0", "lbr_iiwa_link_7")
-    bl, br = paper_base_transforms()
-    return types.SimpleNamespace(left=arm, right=arm, base_left=bl, base_right=br,
-                                 radii=np.full((2, 4), 0.13))
+    return preset("iiwa14").system
 
 
 def test_mesh_model_follows_the_urdf_arm():
@@ -415,7 +409,7 @@ def test_cli_simulate_new_options(tmp_path, capsys):
     assert rc == 0
     assert "| III | on (combined) |" in capsys.readouterr().out
     rc = main(["simulate", "--motion", "III", "--duration", "0.3", "--out", str(tmp_path),
-               "--quiet", "--no-figures", "--geometry", "meshes"])
+               "--quiet", "--no-figures", "--preset", "paper", "--geometry", "meshes"])
     assert rc == 2
     assert "no collision meshes" in capsys.readouterr().err
     rc = main(["simulate", "--motion", "III", "--out", str(tmp_path), "--approach-time", "0"])
@@ -438,3 +432,74 @@ def test_sessions_start_apart_with_the_intended_pair_closest():
     assert len(starts) == 12  # four different poses per motion
     with pytest.raises(ValueError, match="session like 'I2'"):
         get_motion("I5")
+
+
+# --------------------------------------------------------------------------- the default:
+# the LBR iiwa 14 on its meshes
+def test_simulate_defaults_to_the_iiwa14_meshes(tmp_path, capsys):
+    """`dualarm simulate` claims safety: without --preset/--config it runs the iiwa14
+    preset on its collision meshes; --preset paper keeps the paper's capsules."""
+    from dualarm.cli import build_parser, load_system_arg, main, preset_arg
+    from dualarm.sim.model import default_geometry
+
+    parser = build_parser()
+    args = parser.parse_args(["simulate"])
+    assert preset_arg(args) == "iiwa14" and args.geometry is None
+    system = load_system_arg(args.config, preset=preset_arg(args)).system
+    assert default_geometry(system) == "meshes"
+    assert default_geometry(SYSTEM) == "capsules"
+    assert preset_arg(parser.parse_args(["simulate", "--preset", "paper"])) == "paper"
+    rc = main(["simulate", "--motion", "II", "--duration", "0.2", "--out", str(tmp_path),
+               "--quiet", "--no-figures"])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert "system: preset iiwa14; MuJoCo contact geometry: meshes" in out
+    assert "| no | meshes | 0." in out
+
+
+def test_motion_tables_per_arm():
+    from dualarm.sim.motions import MOTIONS_IIWA14, motion_table
+
+    sysm = _iiwa14_pair()
+    assert motion_table(SYSTEM) == motion_table(None) == "iiwa7"
+    assert motion_table(sysm) == "iiwa14"
+    assert get_motion("II", system=sysm) is MOTIONS["II"]
+    m = get_motion("I", system=sysm)
+    assert m is MOTIONS_IIWA14["I"]
+    np.testing.assert_allclose(m.waypoints[2][1], 1.3 * np.asarray(MOTIONS["I"].waypoints[2][1]))
+    s3 = get_motion("III2", system=sysm)  # a session from the iiwa 14 table
+    np.testing.assert_allclose(s3.waypoints[2][2], MOTIONS_IIWA14["III"].waypoints[2][2])
+    for mo in MOTIONS_IIWA14.values():
+        res = sysm.min_distance(mo.q_left, mo.q_right)  # raises if out of limits
+        assert float(res.clearance) > sysm.threshold  # start outside df
+
+
+def test_base_pair_is_excluded_from_contacts():
+    sysm = _iiwa14_pair()
+    model = build_model(sysm, geometry="meshes")
+    assert model.nexclude == 1
+    b = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"{s}_base")
+         for s in ("left", "right")]
+    assert set(model.exclude_signature) == {(b[0] << 16) + b[1]}
+    assert model.body_weldid[b[0]] == model.body_weldid[b[1]] == 0  # both fixed
+
+
+def test_mesh_run_touches_without_the_monitor_not_with_it():
+    """Motion II on the LBR iiwa 14 meshes (5 s: past the first contact): with K kept at
+    100 N/m the forearm hulls touch (link 5 on link 6'), with the paper's switch (default
+    60 N tester) they do not. A hull contact implies the fitted capsules intersect
+    (a capsule is convex and contains its links' meshes, hence their hulls): dc <= 0 then."""
+    sysm = _iiwa14_pair()
+    off = simulate(sysm, "II", monitor=False, duration=5.0, progress=False)
+    on = simulate(sysm, "II", monitor=True, duration=5.0, progress=False)
+    assert off.geometry == on.geometry == "meshes"  # the default for URDF arms
+    assert off.contact and off.first_contact < 5.0
+    assert off.contact_pairs == {"link5-link6'"}
+    k = round(off.first_contact / 0.001)
+    assert off.log.dc[k] <= 0.0
+    assert off.min_geom_distance <= 1e-3
+    assert not on.contact and math.isnan(on.first_contact)
+    s = on.summary()
+    assert s["geometry"] == "meshes" and s["pair_at_min"] in MOTIONS["II"].intended_pairs
+    # the smallest hull gap of the run is a pair that can move (never base-base')
+    assert on.min_geom_distance > 0.1 and on.min_geom_pair != "base-base'"

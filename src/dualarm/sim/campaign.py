@@ -12,11 +12,15 @@ contact while the hands withdraw is therefore not measured).
 
 Per run (one row of ``campaign.csv``):
 
-``min_clearance_m``
-    The smallest true clearance of the contact geometry over the run: for capsules the
-    minimum over the 15 left-right capsule pairs that can move (all but AB-A'B', a
-    constant 0.096 m on the paper mounting), not only the monitor's pairs, from the logged
-    joint angles; negative = MuJoCo's soft-contact penetration.
+``min_clearance_m``, ``min_clearance_pair``
+    The smallest true clearance of the contact geometry over the run, and where: for
+    capsules the minimum over the 15 left-right capsule pairs that can move (all but
+    AB-A'B', a constant 0.096 m on the paper mounting), not only the monitor's pairs, from
+    the logged joint angles (negative = MuJoCo's soft-contact penetration); for meshes the
+    smallest hull-to-hull distance between a left and a right link that can move
+    (all but base-base', a constant 0.065 m for the LBR iiwa 14 on the paper mounting;
+    MuJoCo's ``mj_geomDistance`` every 10th tick, ``SimResult.min_geom_distance``; 0 or
+    slightly negative when they touch).
 ``contact``
     MuJoCo reported a contact between a left and a right geom in some tick.
 ``peak_force_N``
@@ -28,6 +32,10 @@ Per run (one row of ``campaign.csv``):
     contact, and the run's wall and CPU time (the CPU time does not depend on how busy the
     machine is: its sum over the runs / the number of cores estimates an idle machine's
     wall time).
+
+The system is a preset (``--preset``, default ``iiwa14``: two LBR iiwa 14 with radii
+fitted to their meshes; ``paper``: the seed's iiwa 7 capsules) and the contact geometry
+its meshes when it has them (``--geometry``).
 
 Runs are spread over processes (``--jobs``, default: the CPU count); a progress line on
 stderr counts finished runs.
@@ -57,7 +65,8 @@ _REST, _HOLD, _BACK = 0.5, 1.5, 0.0
 OFFSET_SCALE = 3.0
 
 CAMPAIGN_COLUMNS: tuple[str, ...] = (
-    "motion", "policy", "force_limit_N", "approach", "geometry", "tester", "min_clearance_m",
+    "motion", "policy", "force_limit_N", "approach", "preset", "geometry", "tester",
+    "min_clearance_m", "min_clearance_pair",
     "contact", "peak_force_N", "dc_min_m", "reactions", "stop_s", "repulsion_max_N",
     "threshold_max_m", "first_contact_s", "duration_s", "wall_s", "cpu_s")
 
@@ -71,8 +80,9 @@ class Grid:
     approaches: tuple[str, ...]
     policies: tuple[str, ...]
 
-    def specs(self, geometry: str = "capsules", tester: str = "person") -> list[RunSpec]:
-        return [RunSpec(m, p, float(f), a, geometry, tester) for m, f, a, p in
+    def specs(self, geometry: str = "capsules", tester: str = "person",
+              preset: str = "paper") -> list[RunSpec]:
+        return [RunSpec(m, p, float(f), a, geometry, tester, preset) for m, f, a, p in
                 itertools.product(self.motions, self.forces, self.approaches, self.policies)]
 
 
@@ -92,6 +102,7 @@ class RunSpec:
     approach: str
     geometry: str = "capsules"
     tester: str = "person"
+    preset: str = "paper"
 
     @property
     def duration(self) -> float:
@@ -112,18 +123,22 @@ def _all_pairs_clearance(system, ql, qr):
 
 
 def run_one(spec: RunSpec, system=None) -> dict:
-    """Simulate one run of the grid; returns its row (CAMPAIGN_COLUMNS)."""
+    """Simulate one run of the grid; returns its row (CAMPAIGN_COLUMNS).
+
+    ``system``: default the preset ``spec.preset`` (dualarm.presets; built once per
+    process). The motion comes from that system's motion table (iiwa 7 or iiwa 14)."""
     import numpy as np
 
+    from dualarm.logs import pair_code
+    from dualarm.presets import preset
     from dualarm.sim.motions import get_motion
     from dualarm.sim.run import simulate
     from dualarm.sim.tester import HandParams
-    from dualarm.system import DualArmSystem
 
-    system = system or DualArmSystem.paper()
+    system = system or preset(spec.preset).system
     t0 = time.perf_counter()
     c0 = time.process_time()
-    mo = get_motion(spec.motion).variant(approach_time=APPROACH_TIMES[spec.approach],
+    mo = get_motion(spec.motion, system=system).variant(approach_time=APPROACH_TIMES[spec.approach],
                                          scale=OFFSET_SCALE)
     applied = spec.policy != "none"
     res = simulate(system, mo, spec.policy if applied else "paper", monitor=applied,
@@ -133,13 +148,18 @@ def run_one(spec: RunSpec, system=None) -> dict:
     s = res.summary()
     log = res.log
     if spec.geometry == "capsules":
-        clear = float(np.min(_all_pairs_clearance(system, log.q_left, log.q_right)))
+        c = _all_pairs_clearance(system, log.q_left, log.q_right)
+        k = int(np.argmin(c))
+        clear = float(c[k])
+        w = system.replace(pairs=MOVING_PAIRS).min_distance(log.q_left[k], log.q_right[k],
+                                                            check_limits=False)
+        where = pair_code(*(int(v) for v in w.pair))
     else:
-        clear = float(res.min_geom_distance)
+        clear, where = float(res.min_geom_distance), res.min_geom_pair
     return {
         "motion": spec.motion, "policy": spec.policy, "force_limit_N": spec.force_limit,
-        "approach": spec.approach, "geometry": spec.geometry, "tester": spec.tester,
-        "min_clearance_m": clear,
+        "approach": spec.approach, "preset": spec.preset, "geometry": spec.geometry,
+        "tester": spec.tester, "min_clearance_m": clear, "min_clearance_pair": where,
         "contact": bool(res.contact),
         "peak_force_N": float(max(s["force_left_max"], s["force_right_max"])),
         "dc_min_m": s["dc_min"], "reactions": s["reactions"], "stop_s": s["stop_time"],
@@ -172,7 +192,8 @@ def _progress(done: int, total: int, t0: float) -> None:
 
 
 def run_campaign(out: str | os.PathLike, grid: Grid = GRID, *, jobs: int | None = None,
-                 geometry: str = "capsules", tester: str = "person", progress: bool = True,
+                 geometry: str | None = None, tester: str = "person",
+                 preset: str = "iiwa14", progress: bool = True,
                  figure: bool = True) -> list[dict]:
     """Run the grid in parallel, write DIR/campaign.csv, DIR/campaign.md (and the figure).
 
@@ -183,7 +204,11 @@ def run_campaign(out: str | os.PathLike, grid: Grid = GRID, *, jobs: int | None 
     grid : Grid
     jobs : int, optional
         Worker processes (default ``os.cpu_count()``).
-    geometry : "capsules" or "meshes"
+    geometry : "capsules", "meshes" or None
+        None: meshes when the preset's arms have them, else capsules
+        (dualarm.sim.model.default_geometry).
+    preset : a name in dualarm.presets.PRESETS
+        The system every run simulates (default "iiwa14"; meshes need URDF arms).
     tester : "person" (reacting, the default) or "scripted" (the same hand without the
         reaction: it pushes at its force limit whatever it feels)
     progress, figure : bool
@@ -200,13 +225,28 @@ def run_campaign(out: str | os.PathLike, grid: Grid = GRID, *, jobs: int | None 
                               "overwritten)")
     if tester not in ("person", "scripted"):
         raise ValueError(f"Expected `tester` to be 'person' or 'scripted', got {tester!r}")
-    specs = grid.specs(geometry, tester)
+    from dualarm.presets import PRESETS
+
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; expected one of {sorted(PRESETS)}")
+    from dualarm.presets import preset as get_preset
+    from dualarm.sim.model import GEOMETRIES, default_geometry, has_meshes
+
+    system = get_preset(preset).system
+    if geometry is None:
+        geometry = default_geometry(system)
+    if geometry not in GEOMETRIES:
+        raise ValueError(f"Expected `geometry` to be one of {GEOMETRIES}, got {geometry!r}")
+    if geometry == "meshes" and not (has_meshes(system.left) and has_meshes(system.right)):
+        raise ValueError(f"the {preset} preset's arms have no collision meshes: use "
+                         "geometry 'capsules' or a URDF preset (iiwa14)")
+    specs = grid.specs(geometry, tester, preset)
     jobs = max(1, int(jobs or os.cpu_count() or 1))
     rows: list[dict | None] = [None] * len(specs)
     t0 = time.perf_counter()
     if jobs == 1:
         for k, sp in enumerate(specs):
-            rows[k] = run_one(sp)
+            rows[k] = run_one(sp, system)
             if progress:
                 _progress(k + 1, len(specs), t0)
     else:
@@ -254,13 +294,14 @@ def format_campaign(rows: list[dict], *, wall: float | None = None,
     forces = list(dict.fromkeys(r["force_limit_N"] for r in rows))
     approaches = list(dict.fromkeys(r["approach"] for r in rows))
     geo = rows[0]["geometry"] if rows else "capsules"
+    pre = rows[0].get("preset", "paper") if rows else "paper"
     tester = rows[0].get("tester", "person") if rows else "person"
     idx = {(r["policy"], r["motion"], r["force_limit_N"], r["approach"]): r for r in rows}
     lines = ["# Campaign: policies against pushes", ""]
     if wall is not None:
         cpu = sum(r.get("cpu_s", 0.0) for r in rows)
         lines += [f"{len(rows)} runs, {wall:.0f} s wall on {jobs} process(es) ({cpu:.0f} s CPU "
-                  f"in the runs); contact "
+                  f"in the runs); system: preset {pre}; contact "
                   f"geometry: {geo}; tester: {tester}. Cell: min true clearance (m) over the run, "
                   "**TOUCH** if MuJoCo reported a left-right contact; then the peak hand "
                   "force (N).", ""]
@@ -354,8 +395,14 @@ def register(subparsers) -> None:
                    help="worker processes (default: the CPU count)")
     p.add_argument("--quick", action="store_true",
                    help="a 3-run subset (motion III, 150 N, fast; none/paper/combined)")
-    p.add_argument("--geometry", choices=("capsules", "meshes"), default="capsules",
-                   help="contact geometry of the MuJoCo model (meshes need URDF arms)")
+    from dualarm.presets import PRESETS
+
+    p.add_argument("--preset", choices=sorted(PRESETS), default="iiwa14",
+                   help="system of every run (default iiwa14: two LBR iiwa 14 with radii "
+                        "fitted to their meshes; paper: the seed's capsules)")
+    p.add_argument("--geometry", choices=("capsules", "meshes"), default=None,
+                   help="contact geometry of the MuJoCo model (default: meshes when the "
+                        "preset's arms have them, else capsules)")
     p.add_argument("--tester", choices=("person", "scripted"), default="person",
                    help="person: backs off when the arm stiffens (default); scripted: "
                         "pushes at its force limit whatever it feels")
@@ -399,7 +446,7 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
         if sub:
             grid = Grid(**{**grid.__dict__, **sub})
         rows = run_campaign(args.out, grid, jobs=args.jobs, geometry=args.geometry,
-                            tester=args.tester, progress=not args.quiet,
+                            tester=args.tester, preset=args.preset, progress=not args.quiet,
                             figure=not args.no_figure)
     except FileExistsError as exc:
         raise CLIError(str(exc)) from exc

@@ -34,7 +34,7 @@ import numpy as np
 from dualarm.logs import Log, pair_code, write_log
 from dualarm.monitor import CollisionMonitor, StiffnessPolicy
 from dualarm.sim.controller import CartesianImpedance, ImpedanceGains
-from dualarm.sim.model import ModelSpec, build_model, segment_bodies
+from dualarm.sim.model import ModelSpec, build_model, default_geometry, segment_bodies
 from dualarm.sim.motions import Motion, get_motion
 from dualarm.sim.tester import HandParams, TesterHand
 from dualarm.system import DualArmSystem
@@ -244,7 +244,7 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
              progress: bool = True, log_path: str | Path | None = None,
              hand: HandParams | None = None, gains: ImpedanceGains | None = None,
              spec: ModelSpec | None = None, repulsion_at: str = "ee",
-             geometry: str = "capsules") -> SimResult:
+             geometry: str | None = None) -> SimResult:
     """Simulate one motion of the seed paper's test.
 
     Parameters
@@ -267,9 +267,10 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
     hand, gains, spec : optional
         Tester hand, impedance controller and model parameters (defaults documented in
         dualarm.sim.tester, .controller and .model).
-    geometry : "capsules" or "meshes"
+    geometry : "capsules", "meshes" or None
         Contact geometry of the MuJoCo model (dualarm.sim.model): meshes need arms with
-        collision meshes (``Arm.links``, URDF arms).
+        collision meshes (``Arm.links``, URDF arms). None (default): meshes when both
+        arms have them, else capsules (dualarm.sim.model.default_geometry).
     repulsion_at : "ee" or "witness"
         Where the repulsion force is applied: at each end effector (default), through the
         impedance controller's own position Jacobian, or at the witness points. Measured
@@ -296,6 +297,8 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
     duration = float(duration)
     if not (duration > 0 and math.isfinite(duration)):
         raise ValueError(f"Expected `duration` > 0 s, got {duration!r}")
+    if geometry is None:
+        geometry = default_geometry(system)
     model = build_model(system, spec, geometry=geometry)
     data = mujoco.MjData(model)
     ctl = [CartesianImpedance(model, s, gains) for s in ("left", "right")]
