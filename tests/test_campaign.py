@@ -33,7 +33,8 @@ def test_grid_is_the_issue_grid():
 
 
 def test_quick_campaign_writes_rows_and_refuses_to_overwrite(tmp_path):
-    rows = run_campaign(tmp_path, QUICK_GRID, jobs=1, progress=False, figure=False)
+    rows = run_campaign(tmp_path, QUICK_GRID, jobs=1, progress=False, figure=False,
+                        preset="paper", geometry="capsules")
     with open(tmp_path / "campaign.csv") as fh:
         back = list(csv.DictReader(fh))
     assert tuple(back[0]) == CAMPAIGN_COLUMNS
@@ -50,8 +51,11 @@ def test_quick_campaign_writes_rows_and_refuses_to_overwrite(tmp_path):
     assert by["combined"]["threshold_max_m"] > by["paper"]["threshold_max_m"]
     md = (tmp_path / "campaign.md").read_text()
     assert "| none | **TOUCH** /" in md
+    assert {r["geometry"] for r in back} == {"capsules"} and back[0]["preset"] == "paper"
+    assert "system: preset paper; contact geometry: capsules" in md
     with pytest.raises(FileExistsError, match="nothing is overwritten"):
-        run_campaign(tmp_path, QUICK_GRID, jobs=1, progress=False, figure=False)
+        run_campaign(tmp_path, QUICK_GRID, jobs=1, progress=False, figure=False,
+                     preset="paper", geometry="capsules")
 
 
 def test_format_and_withstands_on_synthetic_rows():
@@ -97,3 +101,14 @@ def test_scripted_tester_column_and_fixed_base_pair_left_out():
     assert r["tester"] == "scripted" and r["reactions"] == 0
     # with AB-A'B' in, every run would read its constant 0.096 m; this one stays farther
     assert 0.1 < r["min_clearance_m"] <= r["dc_min_m"] + 1e-9
+
+
+def test_campaign_defaults_to_the_iiwa14_meshes(tmp_path):
+    from dualarm.cli import build_parser
+
+    args = build_parser().parse_args(["campaign", "--out", str(tmp_path)])
+    assert args.preset == "iiwa14" and args.geometry is None  # None: meshes if the arms have
+    with pytest.raises(ValueError, match="no collision meshes"):
+        run_campaign(tmp_path / "p", QUICK_GRID, jobs=1, preset="paper", geometry="meshes",
+                     progress=False, figure=False)
+    assert not (tmp_path / "p" / "campaign.csv").exists()

@@ -67,6 +67,7 @@ __all__ = [
     "default_geometry",
     "has_meshes",
     "segment_bodies",
+    "shoulder_bodies",
 ]
 
 ARMS: tuple[str, ...] = ("left", "right")
@@ -170,6 +171,41 @@ def segment_bodies(arm) -> tuple[int, ...]:
             raise ValueError(f"key segment {name} of the {arm.name} arm is not rigid in any "
                              "single link for this arm; the MuJoCo model needs it to be")
         out.append(found)
+    return tuple(out)
+
+
+def shoulder_bodies(arm, *, tol: float = 1e-9) -> tuple[int, ...]:
+    """The bodies (chain frame indices) that only turn about the line AB: the base (0) and
+    links 1..j when joints 1..j all have their axes on the line through A and B.
+
+    Their hull-to-hull gap to the other arm's shoulder bodies can change only by the links'
+    asymmetry about that axis: a constant of the mounting, like the AB-A'B' capsule pair
+    (measured for the LBR iiwa 14 of pybullet_data on the paper mounting: link 1 - base'
+    0.2191-0.2195 m, link 1 - link 1' 0.3372-0.3384 m over 400 random configurations).
+    Prismatic joints end the run.
+    """
+    n = arm.n_joints
+    q0 = np.zeros(n)
+    F = _arm_frames(arm, q0)
+    kp = arm.key_points(q0, check_limits=False)
+    a, b = kp[0], kp[1]
+    u = b - a
+    L = float(np.linalg.norm(u))
+    out = [0]
+    if L <= tol:
+        return tuple(out)
+    u = u / L
+    for i in range(n):
+        if arm.joint_types[i] == "prismatic":
+            break
+        T = F[i] @ np.asarray(arm.origins[i])
+        axis = T[:3, :3] @ np.asarray(arm.axes[i], dtype=np.float64)
+        axis = axis / np.linalg.norm(axis)
+        p = T[:3, 3] - a
+        if (np.linalg.norm(np.cross(axis, u)) > 1e-6
+                or np.linalg.norm(p - np.dot(p, u) * u) > 1e-6):
+            break
+        out.append(i + 1)
     return tuple(out)
 
 

@@ -34,7 +34,13 @@ import numpy as np
 from dualarm.logs import Log, pair_code, write_log
 from dualarm.monitor import CollisionMonitor, StiffnessPolicy
 from dualarm.sim.controller import CartesianImpedance, ImpedanceGains
-from dualarm.sim.model import ModelSpec, build_model, default_geometry, segment_bodies
+from dualarm.sim.model import (
+    ModelSpec,
+    build_model,
+    default_geometry,
+    segment_bodies,
+    shoulder_bodies,
+)
 from dualarm.sim.motions import Motion, get_motion
 from dualarm.sim.tester import HandParams, TesterHand
 from dualarm.system import DualArmSystem
@@ -98,10 +104,12 @@ class SimResult:
         geometry, "link5-link6'" (left body - right body).
     geometry : "capsules" or "meshes"
     min_geom_distance : float, m
-        Meshes: the smallest distance between a left and a right mesh geom that can move
-        relative to each other (every pair but base-base'; MuJoCo's ``mj_geomDistance`` on
-        the convex hulls, every 10th tick, capped at 1 m; NaN for capsules). A hull
-        contains its mesh, so this is <= the true mesh-to-mesh distance.
+        Meshes: the smallest distance between a left and a right mesh geom whose gap the
+        motion can change (every pair but those of two shoulder links, the base and
+        links turning only about AB: ``dualarm.sim.model.shoulder_bodies``, a constant of
+        the mounting); MuJoCo's ``mj_geomDistance`` on the convex hulls, every 10th tick,
+        capped at 1 m; NaN for capsules. A hull contains its mesh, so this is <= the
+        true mesh-to-mesh distance of those links.
     min_geom_pair : str
         The links at ``min_geom_distance``, e.g. "link1-base'" (left - right; "" for
         capsules).
@@ -315,13 +323,20 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
     mon = CollisionMonitor(system, pol)
     side_of = contact_geoms(model)
     seg_index = {s: i for i, s in enumerate(("AB", "BC", "CD", "DE"))}
-    # left-right geom pairs that can move relative to each other: a pair of geoms both
-    # welded to the world (the two bases) is a constant of the mounting, excluded from
-    # contacts by MuJoCo and from min_geom_distance here
-    static = {g: int(model.body_weldid[model.geom_bodyid[g]]) == 0 for g in side_of}
+    # left-right geom pairs whose gap the motion can change: a pair of geoms both on
+    # shoulder bodies (the base, and links that only turn about the line AB:
+    # dualarm.sim.model.shoulder_bodies) is a constant of the mounting; it is left out of
+    # min_geom_distance (MuJoCo still reports its contacts; the two bases, both welded to
+    # the world, it never collides)
+    shoulder = set()
+    for side, arm in (("left", system.left), ("right", system.right)):
+        for b in shoulder_bodies(arm):
+            bname = f"{side}_base" if b == 0 else f"{side}_link{b}"
+            shoulder.add(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, bname))
+    on_shoulder = {g: int(model.geom_bodyid[g]) in shoulder for g in side_of}
     moving = [(ga, gb) for ga, (sa, _) in side_of.items() if sa == "L"
               for gb, (sb, _) in side_of.items() if sb == "R"
-              and not (static[ga] and static[gb])]
+              and not (on_shoulder[ga] and on_shoulder[gb])]
     fromto = np.zeros(6)
     dt = float(model.opt.timestep)
     n = round(duration / dt) + 1
