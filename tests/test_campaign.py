@@ -112,3 +112,22 @@ def test_campaign_defaults_to_the_iiwa14_meshes(tmp_path):
         run_campaign(tmp_path / "p", QUICK_GRID, jobs=1, preset="paper", geometry="meshes",
                      progress=False, figure=False)
     assert not (tmp_path / "p" / "campaign.csv").exists()
+
+
+def test_quick_campaign_on_the_iiwa14_meshes(tmp_path):
+    """The default campaign system: the iiwa14 preset, MuJoCo contacts between the links'
+    mesh hulls. Motion III at 150 N fast: without the monitor the hands' links touch
+    (link 7 on link 7'), the paper's switch keeps them apart."""
+    pytest.importorskip("pybullet_data")
+    rows = run_campaign(tmp_path, QUICK_GRID, jobs=1, progress=False, figure=False)
+    by = {r["policy"]: r for r in rows}
+    assert {r["geometry"] for r in rows} == {"meshes"}
+    assert {r["preset"] for r in rows} == {"iiwa14"}
+    assert by["none"]["contact"] and by["none"]["min_clearance_pair"] == "link7-link7'"
+    assert not by["paper"]["contact"] and by["paper"]["min_clearance_m"] > 0.03
+    for r in rows:
+        # the hull gap (every 10th tick) agrees with MuJoCo's contacts (every tick)
+        assert r["contact"] == (r["min_clearance_m"] < 0.0)
+        assert 0.0 < r["peak_force_N"] <= 150.0 + 1e-9
+    assert "system: preset iiwa14; contact geometry: meshes" in (tmp_path /
+                                                                   "campaign.md").read_text()

@@ -482,6 +482,10 @@ def test_base_pair_is_excluded_from_contacts():
          for s in ("left", "right")]
     assert set(model.exclude_signature) == {(b[0] << 16) + b[1]}
     assert model.body_weldid[b[0]] == model.body_weldid[b[1]] == 0  # both fixed
+    from dualarm.sim.model import shoulder_bodies
+
+    # link 1 only turns about AB (joint 1's axis is the line AB), link 2 does not
+    assert shoulder_bodies(sysm.left) == shoulder_bodies(SYSTEM.left) == (0, 1)
 
 
 def test_mesh_run_touches_without_the_monitor_not_with_it():
