@@ -31,10 +31,7 @@ if TYPE_CHECKING:  # the command line imports this module: keep numba out until 
     from dualarm.monitor import CollisionMonitor, StiffnessPolicy
     from dualarm.system import DualArmSystem
 
-#: The monitor's policies (dualarm.monitor.POLICIES), repeated to keep imports light.
-POLICY_NAMES: tuple[str, ...] = ("paper", "hysteresis", "smooth")
-
-__all__ = ["DC_BIN_EDGES", "POLICY_NAMES", "Summary", "register", "replay", "replay_stream",
+__all__ = ["DC_BIN_EDGES", "Summary", "register", "replay", "replay_stream",
            "summarize"]
 
 #: Rows per chunk of ``dualarm replay`` (memory about 1 KB per row of a chunk).
@@ -86,6 +83,9 @@ def _replay_chunk(log: Log, mon: CollisionMonitor, system: DualArmSystem, degree
     out.state = tr.state_names
     out.stiffness_left = tr.stiffness_left
     out.stiffness_right = tr.stiffness_right
+    out.threshold = np.asarray(tr.threshold, dtype=np.float64)
+    out.repulsion_left = np.asarray(tr.force_left, dtype=np.float64)
+    out.repulsion_right = np.asarray(tr.force_right, dtype=np.float64)
     fault = tr.fault_names
     if "fault" in log.present and n:
         # a live row whose arm was missing or stale was logged with empty angles: it keeps
@@ -160,7 +160,7 @@ def replay(log: Log, system: DualArmSystem, policy: str | StiffnessPolicy = "pap
         are kept, and a recorded ``missing_*`` or ``stale_*`` fault of a row whose angles
         are all empty, which stays that fault (instead of ``nonfinite_left/right``).
     system : DualArmSystem
-    policy : "paper", "hysteresis", "smooth" or StiffnessPolicy
+    policy : a name in dualarm.monitor.POLICIES or a StiffnessPolicy
     degrees : bool
         The joint angles of ``log`` are in degrees (converted once, here).
 
@@ -169,9 +169,10 @@ def replay(log: Log, system: DualArmSystem, policy: str | StiffnessPolicy = "pap
     Log
         A new log with every schema column: t (s), q (rad), key points B..E (n, 4, 3) m
         (also for out-of-limit rows; NaN where the angles are not finite), d, dc (m), pair,
-        state, stiffness_left/right (N/m) and fault from
-        :meth:`CollisionMonitor.run` (out-of-limit and non-increasing-time rows are faults),
-        force_left/right (N) and extra columns as in the input.
+        state, stiffness_left/right (N/m), threshold (m, df in effect), repulsion_left/right
+        (n, 3) N and fault from :meth:`CollisionMonitor.run` (out-of-limit and
+        non-increasing-time rows are faults), force_left/right (N) and extra columns as in
+        the input.
 
     Raises
     ------
@@ -198,8 +199,9 @@ class Summary:
 
     ``add(chunk)`` for each chunk of a full log (t, dc, pair, state, fault), in order;
     ``result()`` gives the same dict whatever the chunking (integer counts, the first
-    minimum, time in integer nanoseconds): rows, detections (episodes of "detected" rows)
-    and detected rows, faults by reason, the smallest dc (m) over rows that are not faults
+    minimum, time in integer nanoseconds): rows, detections (episodes of rows in which the
+    monitor acts: "detected" or "stop"), detected rows and protective-stop rows ("stop"),
+    faults by reason, the smallest dc (m) over rows that are not faults
     with its time (s) and pair, the time below df (s; rows with dc < df, each lasting
     until the next row's time, gaps capped at MAX_GAP_S; needs ``threshold``), near misses
     (one per detection episode: its start time, smallest dc and that row's pair), a dc
@@ -209,7 +211,7 @@ class Summary:
 
     def __init__(self, *, threshold: float | None = None) -> None:
         self.threshold = math.nan if threshold is None else float(threshold)
-        self.rows = self.detected_rows = self.fault_rows = self.limit_rows = 0
+        self.rows = self.detected_rows = self.stop_rows = self.fault_rows = self.limit_rows = 0
         self.faults: Counter = Counter()
         self.first_detection_t = math.nan
         self.min_dc = math.nan
@@ -232,9 +234,11 @@ class Summary:
             return
         self.rows += n
         state = log.state
-        det = state == "detected"
+        stp = state == "stop"
+        det = (state == "detected") | stp  # the monitor acts (a stop is stiff and holds)
         flt = state == "fault"
-        self.detected_rows += int(np.count_nonzero(det))
+        self.stop_rows += int(np.count_nonzero(stp))
+        self.detected_rows += int(np.count_nonzero(det)) - int(np.count_nonzero(stp))
         self.fault_rows += int(np.count_nonzero(flt))
         if flt.any():
             fr = log.fault[flt]
@@ -293,6 +297,7 @@ class Summary:
         """The summary so far (see the class docstring)."""
         misses = [*self.near_misses, *([tuple(self._episode)] if self._episode else [])]
         res = {"rows": self.rows, "detected_rows": self.detected_rows,
+               "stop_rows": self.stop_rows,
                "detections": len(misses), "fault_rows": self.fault_rows,
                "faults": dict(sorted(self.faults.items())),
                "first_detection_t": self.first_detection_t,
@@ -505,7 +510,9 @@ def _print_summary(s: dict, system: DualArmSystem, policy: StiffnessPolicy, src,
     print(f"policy {policy.kind}, df = {system.threshold:.3f} m, K = {policy.k_safe:g} / "
           f"{policy.k_stiff:g} N/m")
     if s["detections"]:
-        print(f"detections: {s['detections']} ({s['detected_rows']} rows), first at "
+        rows = (f"{s['detected_rows']} rows" if not s["stop_rows"] else
+                f"{s['detected_rows']} rows detected, {s['stop_rows']} rows protective stop")
+        print(f"detections: {s['detections']} ({rows}), first at "
               f"t = {fmt_time(s['first_detection_t'])} s; "
               f"{s['time_below_df_s']:.3f} s below df")
     else:
@@ -567,6 +574,8 @@ def _positive_int(text: str) -> int:
 
 def register(subparsers) -> None:
     """Add the ``replay`` and ``plot`` commands to the ``dualarm`` command line."""
+    from dualarm.monitor import POLICIES
+
     r = subparsers.add_parser(
         "replay", help="replay a recorded joint log: distances, states, stiffness, figures",
         description="Read a CSV or Parquet log with at least t, q_left_1..7, q_right_1..7 "
@@ -579,7 +588,7 @@ def register(subparsers) -> None:
     r.add_argument("--degrees", action="store_true", help="joint angles are in degrees")
     r.add_argument("--config", metavar="FILE", help="TOML system description "
                    "(default: paper); its [monitor] table sets the policy")
-    r.add_argument("--policy", choices=POLICY_NAMES, default=None,
+    r.add_argument("--policy", choices=POLICIES, default=None,
                    help="stiffness policy (default: [monitor] of --config, else paper)")
     r.add_argument("--no-plots", action="store_true", help="write only the replayed log")
     r.add_argument("--format", choices=("csv", "parquet"), default=None,

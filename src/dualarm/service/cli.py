@@ -106,6 +106,19 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
                        "loopback")
     if keys is not None and args.protocol == 1:
         raise CLIError("--protocol 1 is unauthenticated: it takes no --key-file")
+    pub = None
+    if args.publish:
+        from dualarm.service.status_stream import StatusPublisher
+
+        ph, pp = parse_hostport(args.publish, "--publish")
+        try:
+            pub = StatusPublisher((ph, pp), rate=args.publish_rate, system=cfg.system,
+                                  allow_remote=bool(args.allow_remote
+                                                    or svc.get("allow_remote", False)))
+        except ValueError as exc:
+            raise CLIError(str(exc)) from exc
+        except OSError as exc:
+            raise CLIError(f"cannot publish on {args.publish}: {exc.strerror or exc}") from exc
     try:
         mon = dict(cfg.sections.get("monitor", {}))
         if args.policy:
@@ -120,10 +133,14 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
             idle=float(svc.get("idle", 1.0)), log=args.log or None,
             log_queue=int(svc.get("log_queue", 120_000)),
             status_interval=None if args.quiet else float(svc.get("status_interval", 1.0)),
-            kernel_timestamps=not args.no_kernel_timestamps)
+            kernel_timestamps=not args.no_kernel_timestamps, publisher=pub)
     except ValueError as exc:
+        if pub is not None:
+            pub.close()
         raise CLIError(str(exc)) from exc
     except OSError as exc:
+        if pub is not None:
+            pub.close()
         raise CLIError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from exc
     with srv:
         prio = set_realtime(args.realtime, "dualarm monitor")
@@ -134,7 +151,14 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
               f"timeout {srv.timeout * 1e3:g} ms, "
               f"policy {policy.kind}, log {args.log or 'none'}, {prio}); Ctrl-C to stop",
               flush=True)
-        srv.serve(install_signals=True, duration=args.duration)
+        if pub is not None:
+            print(f"dualarm monitor: status stream on {pub.address[0]}:{pub.address[1]} "
+                  f"(at most {args.publish_rate:g} Hz; `dualarm view --monitor`)", flush=True)
+        try:
+            srv.serve(install_signals=True, duration=args.duration)
+        finally:
+            if pub is not None:
+                pub.close()
     summary = srv.summary()  # after close: the log counts are final
     if args.stats_json:
         write_json(args.stats_json, summary)
@@ -237,7 +261,8 @@ def _cmd_loadtest(args: argparse.Namespace) -> int:
 
 def register(subparsers) -> None:
     """Add the service commands to the ``dualarm`` parser."""
-    from dualarm.cli import add_preset_arg
+    from dualarm.cli import add_preset_arg, watchdog_timeout_arg
+    from dualarm.monitor import POLICIES
     from dualarm.presets import SAFETY_PRESET
 
     m = subparsers.add_parser(
@@ -257,9 +282,9 @@ def register(subparsers) -> None:
                    "[monitor] tables are read too)")
     add_preset_arg(m, default=SAFETY_PRESET)
     m.add_argument("--log", metavar="FILE", help="CSV log of every tick")
-    m.add_argument("--timeout", type=_positive, metavar="S",
+    m.add_argument("--timeout", type=watchdog_timeout_arg, metavar="S",
                    help="watchdog timeout in s (default 0.005)")
-    m.add_argument("--policy", choices=("paper", "hysteresis", "smooth"),
+    m.add_argument("--policy", choices=POLICIES,
                    help="stiffness policy (default: [monitor] of the config, else paper)")
     m.add_argument("--duration", type=_positive, metavar="S", help="stop after S seconds")
     m.add_argument("--stats-json", metavar="FILE", help="write the final counts as JSON")
@@ -270,6 +295,11 @@ def register(subparsers) -> None:
     m.add_argument("--realtime", type=int, nargs="?", const=50, metavar="PRIO",
                    help="run the loop under SCHED_FIFO (default priority 50; needs "
                         "CAP_SYS_NICE); the log writer process keeps normal priority")
+    m.add_argument("--publish", "--view-port", metavar="HOST:PORT",
+                   help="publish a decimated status stream for `dualarm view --monitor` on "
+                        "this UDP address (its own socket; docs/view.md)")
+    m.add_argument("--publish-rate", type=_positive, default=50.0, metavar="HZ",
+                   help="status stream rate (default 50 Hz, 1..1000)")
     m.set_defaults(func=_cmd_monitor)
 
     f = subparsers.add_parser("feed", help="play one recorded arm to the monitor service",
@@ -301,7 +331,7 @@ def register(subparsers) -> None:
                     help="load test length (default 60 s)")
     lt.add_argument("--rate", type=_positive, default=1000.0, metavar="HZ",
                     help="joint states per second per arm (default 1000)")
-    lt.add_argument("--timeout", type=_positive, default=0.005, metavar="S",
+    lt.add_argument("--timeout", type=watchdog_timeout_arg, default=0.005, metavar="S",
                     help="server watchdog timeout (default 0.005 s)")
     lt.add_argument("--faults", action="store_true", help="also run the fault scenarios")
     lt.add_argument("--realtime", type=int, nargs="?", const=50, metavar="PRIO",

@@ -115,7 +115,11 @@ class TickOutput(NamedTuple):
         One StateCommand per arm ever heard, to the address of its last accepted datagram
         (None when the engine is fed without addresses, as in a test).
     row : tuple
-        The log row (see :class:`dualarm.service.server.MonitorServer`), without latency.
+        The log row (see :class:`dualarm.service.server.MonitorServer`), without latency:
+        ``(tick, t, q_left, q_right, d, dc, pair, state, k_left, k_right, fault,
+        seq_left, seq_right, epoch_left, epoch_right, t_sent_left, t_sent_right, trigger,
+        threshold, force_left, force_right)``; the last three are the commands sent in the
+        answers (m; (3,) N each, O_base), logged as ``threshold`` and ``repulsion_*``.
     trigger : "left", "right" or "watchdog"
     tick : int
     """
@@ -176,7 +180,7 @@ class Engine:
         self.receiver = P.JointStateReceiver.for_system(system, keys=keys)
         self._arms = {"left": _Arm(), "right": _Arm()}
         self._t0 = int(t0_ns)
-        self._t_prev = -1.0
+        self._t_prev_us = -1  # t of the last tick, us
         self._last_tick_ns: int | None = None
         self.ticks = 0
         self.ticks_by_trigger = dict.fromkeys(P.TRIGGERS, 0)
@@ -250,10 +254,13 @@ class Engine:
     def _tick(self, trigger: str, now_ns: int) -> TickOutput:
         L, R = self._arms["left"], self._arms["right"]
         fault = self.watchdog_fault(now_ns)
-        t = (now_ns - self._t0) / 1e9
-        if t <= self._t_prev:
-            t = self._t_prev + 1e-9
-        self._t_prev = t
+        # whole microseconds, the log's resolution, strictly increasing: two ticks within
+        # 1 us would otherwise log the same t and replay as a time fault
+        t_us = (now_ns - self._t0 + 500) // 1000
+        if t_us <= self._t_prev_us:
+            t_us = self._t_prev_us + 1
+        self._t_prev_us = t_us
+        t = t_us / 1e6
         lm, rm = L.msg, R.msg
         ql = lm.q if lm is not None else None
         qr = rm.q if rm is not None else None
@@ -303,7 +310,7 @@ class Engine:
                res.stiffness_left, res.stiffness_right, res.fault, seq_l, seq_r,
                lm.epoch if lm is not None else "", rm.epoch if rm is not None else "",
                lm.t if lm is not None else math.nan, rm.t if rm is not None else math.nan,
-               trigger)
+               trigger, df, fl, fr)
         return TickOutput(res, tuple(answers), row, trigger, tick)
 
     # -- reporting ---------------------------------------------------------------------------

@@ -466,7 +466,8 @@ def _positive(text: str) -> float:
 
 def register(subparsers) -> None:
     """Add ``dualarm ros2`` to the command line."""
-    from dualarm.cli import add_preset_arg
+    from dualarm.cli import add_preset_arg, watchdog_timeout_arg
+    from dualarm.monitor import POLICIES
     from dualarm.presets import SAFETY_PRESET
 
     p = subparsers.add_parser(
@@ -487,7 +488,7 @@ def register(subparsers) -> None:
                    help="message joint names of the left arm's joints 1..7")
     p.add_argument("--right-joints", metavar="N1,..,N7", default=None,
                    help="message joint names of the right arm's joints 1..7")
-    p.add_argument("--timeout", type=_positive, default=0.005, metavar="S",
+    p.add_argument("--timeout", type=watchdog_timeout_arg, default=0.005, metavar="S",
                    help="an arm's data older than this is stale (default 0.005 s)")
     p.add_argument("--idle", type=_positive, default=1.0, metavar="S",
                    help="watchdog ticks stop after this long without data (default 1 s)")
@@ -495,5 +496,5 @@ def register(subparsers) -> None:
                    help="stop after this many seconds (default: until Ctrl-C / SIGTERM)")
     p.add_argument("--config", metavar="FILE", help="TOML system description")
     add_preset_arg(p, default=SAFETY_PRESET)
-    p.add_argument("--policy", choices=("paper", "hysteresis", "smooth"), default=None)
+    p.add_argument("--policy", choices=POLICIES, default=None)
     p.set_defaults(func=_cmd_ros2)

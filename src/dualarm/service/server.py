@@ -175,13 +175,13 @@ class _LogSink:
     def put(self, row: tuple) -> bool:
         """Queue one row; never blocks. False (counted, reported) if it cannot be kept."""
         (tick, t, ql, qr, d, dc, pair, state, k_l, k_r, fault, sl, sr, el, er, tsl, tsr,
-         trig, lat) = row
+         trig, df, fl, fr, lat) = row
         bits = (1 if ql is not None else 0) | (2 if qr is not None else 0)
         rec = self._rec.pack(tick, t, *(ql if ql is not None else _NAN7),
                              *(qr if qr is not None else _NAN7), bits, d, dc, pair[0],
                              pair[1], _STATE_CODE[state], _FAULT_CODE[fault],
                              _TRIGGER_CODE[trig], k_l, k_r, sl, sr, el or 0, er or 0, tsl,
-                             tsr, lat)
+                             tsr, df, *fl, *fr, lat)
         self.queued += 1
         if self._broken:
             self._lost(1, "the log writer process is gone")
@@ -265,7 +265,7 @@ class MonitorServer:
     ----------
     system : DualArmSystem
     policy : str or StiffnessPolicy
-        Stiffness policy of the CollisionMonitor ("paper", "hysteresis", "smooth").
+        Policy of the CollisionMonitor (a name in dualarm.monitor.POLICIES).
     listen : (host, port)
         Address to bind; port 0 picks a free one (see :attr:`address`). Default
         ("127.0.0.1", DEFAULT_PORT).
@@ -292,6 +292,9 @@ class MonitorServer:
         Where status lines go (default sys.stderr).
     kernel_timestamps : bool
         Arrival time from the kernel's receive timestamp (default True where available).
+    publisher : dualarm.service.status_stream.StatusPublisher or None
+        Offered every tick (after the answers are sent); it decimates to its own rate and
+        sends on its own socket (docs/view.md). The caller owns and closes it.
 
     Use :meth:`serve` (blocking; :meth:`stop` from another thread or a signal ends it),
     then :meth:`summary`. The socket is opened in the constructor; :meth:`close` (or the
@@ -304,7 +307,8 @@ class MonitorServer:
                  allow_remote: bool = False, timeout: float = DEFAULT_TIMEOUT,
                  idle: float = 1.0, log: str | os.PathLike | None = None,
                  log_queue: int = 120_000, status_interval: float | None = 1.0,
-                 status_stream=None, kernel_timestamps: bool = True) -> None:
+                 status_stream=None, kernel_timestamps: bool = True,
+                 publisher=None) -> None:
         if not isinstance(system, DualArmSystem):
             raise ValueError(f"Expected `system` to be a DualArmSystem, got "
                              f"{type(system).__name__}")
@@ -354,6 +358,7 @@ class MonitorServer:
         self.timeout = self.engine.timeout
         self.idle = self.engine.idle
         self.epoch = epoch
+        self.publisher = publisher
         fam = socket.AF_INET6 if ":" in host else socket.AF_INET
         self._sock = socket.socket(fam, socket.SOCK_DGRAM)
         try:
@@ -398,6 +403,11 @@ class MonitorServer:
         return self.engine.ticks_by_trigger
 
     @property
+    def faults(self) -> dict[str, int]:
+        """Fault ticks by reason."""
+        return self.engine.faults
+
+    @property
     def state(self) -> str:
         """State of the last tick ("" before the first)."""
         return self.engine.state
@@ -438,6 +448,9 @@ class MonitorServer:
             self.engine.record_latency(lat)
         if self._sink is not None:
             self._sink.put((*out.row, lat))
+        if self.publisher is not None:  # decimated status for viewers (docs/view.md)
+            self.publisher.offer(time.perf_counter_ns(), self, out.result, out.row[2],
+                                 out.row[3])
 
     def serve(self, *, duration: float | None = None, install_signals: bool = False) -> dict:
         """Run until :meth:`stop`, SIGINT/SIGTERM (with ``install_signals``) or ``duration``.
