@@ -17,10 +17,11 @@ Per run (one row of ``campaign.csv``):
     capsules the minimum over the 15 left-right capsule pairs that can move (all but
     AB-A'B', a constant 0.096 m on the paper mounting), not only the monitor's pairs, from
     the logged joint angles (negative = MuJoCo's soft-contact penetration); for meshes the
-    smallest hull-to-hull distance between a left and a right link that can move
-    (all but base-base', a constant 0.065 m for the LBR iiwa 14 on the paper mounting;
-    MuJoCo's ``mj_geomDistance`` every 10th tick, ``SimResult.min_geom_distance``; 0 or
-    slightly negative when they touch).
+    smallest hull-to-hull distance between a left and a right link whose gap the motion
+    can change (all but the shoulder pairs: base and link 1 of each arm for the LBR
+    iiwa 14, ``dualarm.sim.model.shoulder_bodies``, whose gaps are constants of the
+    mounting, 0.065-0.338 m); MuJoCo's ``mj_geomDistance`` every 10th tick,
+    ``SimResult.min_geom_distance``; 0 or slightly negative when they touch).
 ``contact``
     MuJoCo reported a contact between a left and a right geom in some tick.
 ``peak_force_N``
