@@ -129,5 +129,8 @@ def test_quick_campaign_on_the_iiwa14_meshes(tmp_path):
         # the hull gap (every 10th tick) agrees with MuJoCo's contacts (every tick)
         assert r["contact"] == (r["min_clearance_m"] < 0.0)
         assert 0.0 < r["peak_force_N"] <= 150.0 + 1e-9
+        # the fitted capsules contain the links' meshes, hence their hulls: the hull gap
+        # of links that move is never below the monitor's dc (every moving pair)
+        assert r["min_clearance_m"] >= r["dc_min_m"] - 1e-9
     assert "system: preset iiwa14; contact geometry: meshes" in (tmp_path /
                                                                    "campaign.md").read_text()
