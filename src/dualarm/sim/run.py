@@ -34,7 +34,13 @@ import numpy as np
 from dualarm.logs import Log, pair_code, write_log
 from dualarm.monitor import CollisionMonitor, StiffnessPolicy
 from dualarm.sim.controller import CartesianImpedance, ImpedanceGains
-from dualarm.sim.model import ModelSpec, build_model, segment_bodies
+from dualarm.sim.model import (
+    ModelSpec,
+    build_model,
+    default_geometry,
+    segment_bodies,
+    shoulder_bodies,
+)
 from dualarm.sim.motions import Motion, get_motion
 from dualarm.sim.tester import HandParams, TesterHand
 from dualarm.system import DualArmSystem
@@ -98,8 +104,15 @@ class SimResult:
         geometry, "link5-link6'" (left body - right body).
     geometry : "capsules" or "meshes"
     min_geom_distance : float, m
-        Meshes: the smallest distance between a left and a right mesh geom (MuJoCo's
-        ``mj_geomDistance`` on the convex hulls, every 10th tick; NaN for capsules).
+        Meshes: the smallest distance between a left and a right mesh geom whose gap the
+        motion can change (every pair but those of two shoulder links, the base and
+        links turning only about AB: ``dualarm.sim.model.shoulder_bodies``, a constant of
+        the mounting); MuJoCo's ``mj_geomDistance`` on the convex hulls, every 10th tick,
+        capped at 1 m; NaN for capsules. A hull contains its mesh, so this is <= the
+        true mesh-to-mesh distance of those links.
+    min_geom_pair : str
+        The links at ``min_geom_distance``, e.g. "link1-base'" (left - right; "" for
+        capsules).
     max_penetration : float, m
         Deepest left-right contact (0 when none).
     reactions : int
@@ -122,6 +135,7 @@ class SimResult:
     reactions: int = 0
     geometry: str = "capsules"
     min_geom_distance: float = math.nan
+    min_geom_pair: str = ""
     threshold: np.ndarray = field(default_factory=lambda: np.zeros(0))
     repulsion_left: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     repulsion_right: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
@@ -173,6 +187,9 @@ class SimResult:
                               if self.repulsion_left.size else 0.0),
             "reactions": self.reactions,
             "max_penetration": self.max_penetration,
+            "geometry": self.geometry,
+            "min_geom_distance": self.min_geom_distance,
+            "min_geom_pair": self.min_geom_pair,
         }
 
 
@@ -235,14 +252,16 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
              progress: bool = True, log_path: str | Path | None = None,
              hand: HandParams | None = None, gains: ImpedanceGains | None = None,
              spec: ModelSpec | None = None, repulsion_at: str = "ee",
-             geometry: str = "capsules") -> SimResult:
+             geometry: str | None = None) -> SimResult:
     """Simulate one motion of the seed paper's test.
 
     Parameters
     ----------
     system : DualArmSystem
         Arms, mounting, radii (capsules), threshold df and pairs of the monitor.
-    motion : "I", "II", "III" or Motion
+    motion : "I", "II", "III", a session "I1".."III4", or Motion
+        By name: from the motion table for the system's arms
+        (dualarm.sim.motions.motion_table: the iiwa 7 or the iiwa 14 one).
     policy : a name in dualarm.monitor.POLICIES or StiffnessPolicy
         The monitor's policy.
     monitor : bool
@@ -256,9 +275,10 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
     hand, gains, spec : optional
         Tester hand, impedance controller and model parameters (defaults documented in
         dualarm.sim.tester, .controller and .model).
-    geometry : "capsules" or "meshes"
+    geometry : "capsules", "meshes" or None
         Contact geometry of the MuJoCo model (dualarm.sim.model): meshes need arms with
-        collision meshes (``Arm.links``, URDF arms).
+        collision meshes (``Arm.links``, URDF arms). None (default): meshes when both
+        arms have them, else capsules (dualarm.sim.model.default_geometry).
     repulsion_at : "ee" or "witness"
         Where the repulsion force is applied: at each end effector (default), through the
         impedance controller's own position Jacobian, or at the witness points. Measured
@@ -278,13 +298,15 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
     if repulsion_at not in ("ee", "witness"):
         raise ValueError(f"Expected `repulsion_at` to be 'ee' or 'witness', got "
                          f"{repulsion_at!r}")
-    mo = get_motion(motion)
+    mo = get_motion(motion, system=system)
     pol = policy if isinstance(policy, StiffnessPolicy) else StiffnessPolicy(kind=policy)
     if duration is None:
         duration = mo.duration
     duration = float(duration)
     if not (duration > 0 and math.isfinite(duration)):
         raise ValueError(f"Expected `duration` > 0 s, got {duration!r}")
+    if geometry is None:
+        geometry = default_geometry(system)
     model = build_model(system, spec, geometry=geometry)
     data = mujoco.MjData(model)
     ctl = [CartesianImpedance(model, s, gains) for s in ("left", "right")]
@@ -301,8 +323,20 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
     mon = CollisionMonitor(system, pol)
     side_of = contact_geoms(model)
     seg_index = {s: i for i, s in enumerate(("AB", "BC", "CD", "DE"))}
-    mesh_l = [g for g, (sd, _) in side_of.items() if sd == "L"]
-    mesh_r = [g for g, (sd, _) in side_of.items() if sd == "R"]
+    # left-right geom pairs whose gap the motion can change: a pair of geoms both on
+    # shoulder bodies (the base, and links that only turn about the line AB:
+    # dualarm.sim.model.shoulder_bodies) is a constant of the mounting; it is left out of
+    # min_geom_distance (MuJoCo still reports its contacts; the two bases, both welded to
+    # the world, it never collides)
+    shoulder = set()
+    for side, arm in (("left", system.left), ("right", system.right)):
+        for b in shoulder_bodies(arm):
+            bname = f"{side}_base" if b == 0 else f"{side}_link{b}"
+            shoulder.add(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, bname))
+    on_shoulder = {g: int(model.geom_bodyid[g]) in shoulder for g in side_of}
+    moving = [(ga, gb) for ga, (sa, _) in side_of.items() if sa == "L"
+              for gb, (sb, _) in side_of.items() if sb == "R"
+              and not (on_shoulder[ga] and on_shoulder[gb])]
     fromto = np.zeros(6)
     dt = float(model.opt.timestep)
     n = round(duration / dt) + 1
@@ -404,11 +438,11 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
                     res.first_contact = t
                 res.contact_ticks += 1
             if geometry == "meshes" and k % 10 == 0:
-                for ga in mesh_l:
-                    for gb in mesh_r:
-                        dist = mujoco.mj_geomDistance(model, data, ga, gb, 1.0, fromto)
-                        if math.isnan(res.min_geom_distance) or dist < res.min_geom_distance:
-                            res.min_geom_distance = float(dist)
+                for ga, gb in moving:
+                    dist = mujoco.mj_geomDistance(model, data, ga, gb, 1.0, fromto)
+                    if math.isnan(res.min_geom_distance) or dist < res.min_geom_distance:
+                        res.min_geom_distance = float(dist)
+                        res.min_geom_pair = f"{side_of[ga][1]}-{side_of[gb][1]}'"
             mujoco.mj_step2(model, data)
             if k % 50 == 0:
                 bar.update(t)
