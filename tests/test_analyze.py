@@ -198,3 +198,26 @@ def test_full_logs_with_and_without_the_command_columns(tmp_path, local_schedule
     back = read_log(tmp_path / "sim.parquet")
     np.testing.assert_allclose(back.threshold, full.threshold, atol=5e-7)
     assert np.isnan(read_log(tmp_path / "old.parquet").threshold).all()
+
+
+@pytest.mark.parametrize("ext", ["csv", "parquet"])
+def test_a_schema_log_never_judged_is_replayed_not_reported_clean(tmp_path, ext):
+    """write_log of a joint log has dc/state columns but empty: it must be judged (replayed),
+    not summarised as a session with no detections; a log judged only in part is an error."""
+    from dualarm.analyze import analyze_session
+
+    joints = read_log(DATA / "replay_small.csv")
+    path = tmp_path / f"unjudged.{ext}"
+    write_log(path, joints)
+    got = analyze_session(path, SYSTEM)
+    ref = Summary(threshold=SYSTEM.threshold)
+    ref.add(replay(joints, SYSTEM))
+    ref = ref.result()
+    assert got["error"] == "" and got["replayed"]
+    assert got["min_dc"] == ref["min_dc"] and got["detections"] == ref["detections"] > 0
+    part = replay(joints, SYSTEM)
+    part.state[100:] = ""
+    path2 = tmp_path / f"part.{ext}"
+    write_log(path2, part)
+    bad = analyze_session(path2, SYSTEM, chunk_rows=50)
+    assert "have no state although others were judged" in bad["error"]

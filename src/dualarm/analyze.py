@@ -112,12 +112,23 @@ def analyze_session(path: str | os.PathLike, system: DualArmSystem,
     try:
         reader = open_log(path, required=("t",), chunk_rows=chunk_rows)
         full = "dc" in reader.columns and "state" in reader.columns
+        if full:
+            # a schema log whose rows were never judged (empty state, e.g. write_log of a
+            # joint log) is replayed like a joint-only log, not summarised as "no
+            # detections"; a log judged only in part is an error for that session
+            first = next(iter(open_log(path, required=("t",), chunk_rows=chunk_rows)), None)
+            if first is not None and len(first) and np.all(first.state == ""):
+                full = False
         if not full:
             reader = open_log(path, chunk_rows=chunk_rows)  # needs the joint angles
         chunks = iter(reader) if full else replay_stream(reader, system, policy,
                                                          degrees=degrees)
         acc = Summary(threshold=system.threshold)
         for chunk in chunks:
+            if full and np.any(chunk.state == ""):
+                raise ValueError(f"{path}: {int(np.count_nonzero(chunk.state == ''))} rows "
+                                 "have no state although others were judged: replay the "
+                                 "log (dualarm replay) or give it as joint angles only")
             acc.add(chunk)
         res.update(acc.result(), replayed=not full)
     except (LogFormatError, ImportError, ValueError, OSError) as exc:
