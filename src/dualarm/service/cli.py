@@ -232,8 +232,9 @@ def _cmd_keygen(args: argparse.Namespace) -> int:
         raise CLIError(f"{args.out} exists; a key file is never overwritten") from None
     except OSError as exc:
         raise CLIError(f"cannot write {args.out}: {exc.strerror or exc}") from None
-    print(f"dualarm keygen: wrote the left and right keys to {args.out} (mode 0600); give "
-          "the same file to the monitor and to both controllers", flush=True)
+    print(f"dualarm keygen: wrote the left and right keys to {args.out} (mode 0600); the "
+          "monitor needs both, each controller only its own line (docs/protocol.md)",
+          flush=True)
     return 0
 
 
