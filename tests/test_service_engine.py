@@ -194,8 +194,8 @@ def _rss() -> int:
         return int(f.read().split()[1]) * 4096
 
 
-def test_rss_is_flat_over_a_million_ticks():
-    """The memory growth of issue 8 (16 B per tick): 10^6 ticks within 1 MB of RSS."""
+def rss_growth_over_a_million_ticks() -> tuple[int, int]:
+    """(RSS growth in B, ticks) of one engine over 10^6 ticks after a warm-up."""
     e = engine()
     qs = {"left": QL, "right": QR}
     now = 0
@@ -217,8 +217,26 @@ def test_rss_is_flat_over_a_million_ticks():
     run(1, 50_001)  # warm-up: caches, first allocations
     before = _rss()
     run(50_001, 1_050_001)
-    grown = _rss() - before
-    assert e.ticks >= 1_000_000
+    return _rss() - before, e.ticks
+
+
+def test_rss_is_flat_over_a_million_ticks():
+    """The memory growth of issue 8 (16 B per tick): 10^6 ticks within 1 MB of RSS.
+
+    Measured in a fresh interpreter: in the test process the allocator's state after
+    hundreds of other tests (numba, MuJoCo, pyarrow) moves RSS by more than the engine does.
+    """
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    here = Path(__file__).resolve().parent
+    code = ("import sys; sys.path.insert(0, sys.argv[1]); import test_service_engine as t; "
+            "print(*t.rss_growth_over_a_million_ticks())")
+    out = subprocess.run([sys.executable, "-c", code, str(here)], capture_output=True,
+                         text=True, timeout=600, check=True).stdout.split()
+    grown, ticks = int(out[0]), int(out[1])
+    assert ticks >= 1_000_000
     assert grown < 1 << 20, f"RSS grew by {grown} B over 10^6 ticks"
 
 
