@@ -462,19 +462,9 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     return 0
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return v
-
-
 def register(subparsers) -> None:
     """Add the ``analyze`` command to the ``dualarm`` command line."""
-    from dualarm.cli import add_preset_arg
+    from dualarm.cli import add_preset_arg, positive_int_arg
     from dualarm.monitor import POLICIES
     from dualarm.presets import SAFETY_PRESET
 
@@ -489,7 +479,7 @@ def register(subparsers) -> None:
     a.add_argument("--out", required=True, metavar="DIR", help="output directory")
     a.add_argument("--scheduler", metavar="ADDRESS", help="a running dask.distributed "
                    "scheduler, e.g. tcp://10.0.0.5:8786 (default: a local cluster)")
-    a.add_argument("--workers", type=_positive_int, metavar="N",
+    a.add_argument("--workers", type=positive_int_arg, metavar="N",
                    help="worker processes of the local cluster (default: 2 or the CPUs)")
     a.add_argument("--degrees", action="store_true", help="joint angles are in degrees")
     a.add_argument("--config", metavar="FILE", help="TOML system description (default: "

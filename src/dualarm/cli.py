@@ -46,6 +46,28 @@ def parse_joints(text: str, name: str, *, degrees: bool) -> np.ndarray:
     return np.radians(q) if degrees else q
 
 
+def positive_arg(text: str) -> float:
+    """argparse type: a finite number > 0 (a duration, a rate)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v) or v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return v
+
+
+def positive_int_arg(text: str) -> int:
+    """argparse type: an integer >= 1 (a count)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return v
+
+
 def watchdog_timeout_arg(text: str) -> float:
     """argparse type of a ``--timeout S`` watchdog: > 0 and at most the plausible
     dualarm.config.MAX_TIMEOUT s, as in a config file (5 meant as ms would let a 5 s old
@@ -282,4 +304,5 @@ if __name__ == "__main__":  # pragma: no cover
 
 
 __all__ = ["CLIError", "add_preset_arg", "build_parser", "check_limits_arg", "check_out_dir",
-           "load_system_arg", "main", "pair_code", "parse_joints", "preset_arg"]
+           "load_system_arg", "main", "pair_code", "parse_joints", "positive_arg",
+           "positive_int_arg", "preset_arg", "watchdog_timeout_arg"]

@@ -562,19 +562,9 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return v
-
-
 def register(subparsers) -> None:
     """Add the ``replay`` and ``plot`` commands to the ``dualarm`` command line."""
-    from dualarm.cli import add_preset_arg
+    from dualarm.cli import add_preset_arg, positive_int_arg
     from dualarm.monitor import POLICIES
     from dualarm.presets import SAFETY_PRESET
 
@@ -596,7 +586,7 @@ def register(subparsers) -> None:
     r.add_argument("--no-plots", action="store_true", help="write only the replayed log")
     r.add_argument("--format", choices=("csv", "parquet"), default=None,
                    help="format of DIR/replay.<format> (default: the input's)")
-    r.add_argument("--chunk-rows", type=_positive_int, default=CHUNK_ROWS, metavar="N",
+    r.add_argument("--chunk-rows", type=positive_int_arg, default=CHUNK_ROWS, metavar="N",
                    help="rows per chunk (memory is about 1 KB per row of a chunk)")
     from dualarm.bags import add_bag_arguments  # --left-topic, --right-topic, ...
 

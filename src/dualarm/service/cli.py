@@ -61,16 +61,6 @@ def _keys_arg(path: str | None, arms: tuple[str, ...]):
         raise CLIError(str(exc)) from None
 
 
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(v) or v <= 0:
-        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
-    return v
-
-
 def set_realtime(priority: int | None, who: str) -> str:
     """Try SCHED_FIFO at ``priority`` for the calling thread; returns what happened."""
     import os
@@ -271,7 +261,7 @@ def _cmd_loadtest(args: argparse.Namespace) -> int:
 
 def register(subparsers) -> None:
     """Add the service commands to the ``dualarm`` parser."""
-    from dualarm.cli import add_preset_arg, watchdog_timeout_arg
+    from dualarm.cli import add_preset_arg, positive_arg, watchdog_timeout_arg
     from dualarm.monitor import POLICIES
     from dualarm.presets import SAFETY_PRESET
 
@@ -296,7 +286,7 @@ def register(subparsers) -> None:
                    help="watchdog timeout in s (default 0.005)")
     m.add_argument("--policy", choices=POLICIES,
                    help="stiffness policy (default: [monitor] of the config, else paper)")
-    m.add_argument("--duration", type=_positive, metavar="S", help="stop after S seconds")
+    m.add_argument("--duration", type=positive_arg, metavar="S", help="stop after S seconds")
     m.add_argument("--stats-json", metavar="FILE", help="write the final counts as JSON")
     m.add_argument("--quiet", action="store_true", help="no status line")
     m.add_argument("--no-kernel-timestamps", action="store_true",
@@ -308,7 +298,7 @@ def register(subparsers) -> None:
     m.add_argument("--publish", "--view-port", metavar="HOST:PORT",
                    help="publish a decimated status stream for `dualarm view --monitor` on "
                         "this UDP address (its own socket; docs/view.md)")
-    m.add_argument("--publish-rate", type=_positive, default=50.0, metavar="HZ",
+    m.add_argument("--publish-rate", type=positive_arg, default=50.0, metavar="HZ",
                    help="status stream rate (default 50 Hz, 1..1000)")
     m.set_defaults(func=_cmd_monitor)
 
@@ -325,21 +315,21 @@ def register(subparsers) -> None:
     f.add_argument("--key-file", metavar="FILE", help="key file with this arm's key")
     f.add_argument("--protocol", type=int, choices=(1, 2),
                    help="2 (default, needs --key-file) or 1 (unauthenticated, loopback)")
-    f.add_argument("--timeout", type=_positive, default=0.1, metavar="S",
+    f.add_argument("--timeout", type=positive_arg, default=0.1, metavar="S",
                    help="link fault when the server does not answer for S s (default 0.1); "
                         "reported, and the exit status is 1")
-    f.add_argument("--rate", type=_positive, metavar="HZ", help="fixed rate instead of t")
+    f.add_argument("--rate", type=positive_arg, metavar="HZ", help="fixed rate instead of t")
     f.add_argument("--loop", action="store_true", help="start again after the last row")
-    f.add_argument("--duration", type=_positive, metavar="S",
+    f.add_argument("--duration", type=positive_arg, metavar="S",
                    help="stop after S seconds (default: end of log; 600 with --loop)")
     f.set_defaults(func=_cmd_feed)
 
     lt = subparsers.add_parser("loadtest", help="load and fault test of the monitor service",
                                description="Start a monitor server process and drive two "
                                            "arms at --rate Hz each on loopback.")
-    lt.add_argument("--duration", type=_positive, default=60.0, metavar="S",
+    lt.add_argument("--duration", type=positive_arg, default=60.0, metavar="S",
                     help="load test length (default 60 s)")
-    lt.add_argument("--rate", type=_positive, default=1000.0, metavar="HZ",
+    lt.add_argument("--rate", type=positive_arg, default=1000.0, metavar="HZ",
                     help="joint states per second per arm (default 1000)")
     lt.add_argument("--timeout", type=watchdog_timeout_arg, default=0.005, metavar="S",
                     help="server watchdog timeout (default 0.005 s)")

@@ -452,21 +452,9 @@ def _cmd_ros2(args) -> int:
     return 0
 
 
-def _positive(text: str) -> float:
-    import argparse
-
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(v) or v <= 0:
-        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
-    return v
-
-
 def register(subparsers) -> None:
     """Add ``dualarm ros2`` to the command line."""
-    from dualarm.cli import add_preset_arg, watchdog_timeout_arg
+    from dualarm.cli import add_preset_arg, positive_arg, watchdog_timeout_arg
     from dualarm.monitor import POLICIES
     from dualarm.presets import SAFETY_PRESET
 
@@ -490,9 +478,9 @@ def register(subparsers) -> None:
                    help="message joint names of the right arm's joints 1..7")
     p.add_argument("--timeout", type=watchdog_timeout_arg, default=0.005, metavar="S",
                    help="an arm's data older than this is stale (default 0.005 s)")
-    p.add_argument("--idle", type=_positive, default=1.0, metavar="S",
+    p.add_argument("--idle", type=positive_arg, default=1.0, metavar="S",
                    help="watchdog ticks stop after this long without data (default 1 s)")
-    p.add_argument("--duration", type=_positive, default=None, metavar="S",
+    p.add_argument("--duration", type=positive_arg, default=None, metavar="S",
                    help="stop after this many seconds (default: until Ctrl-C / SIGTERM)")
     p.add_argument("--config", metavar="FILE", help="TOML system description")
     add_preset_arg(p, default=SAFETY_PRESET)
