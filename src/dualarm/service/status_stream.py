@@ -249,17 +249,6 @@ def decode_status(data: bytes) -> Status:
                   recv_errors=re_, stream_lost=lost)
 
 
-def _is_loopback(host: str) -> bool:
-    import ipaddress
-
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
 def _floats(q):
     return q.tolist() if hasattr(q, "tolist") else list(q)
 
@@ -293,7 +282,9 @@ class StatusPublisher:
                              f"{address!r}") from None
         if not 0 <= port < 65536:
             raise ValueError(f"Expected the status port in 0..65535, got {port}")
-        if not _is_loopback(host) and not allow_remote:
+        from dualarm.service.server import is_loopback  # the monitor's own rule
+
+        if not is_loopback(host) and not allow_remote:
             raise ValueError(f"status stream host {host!r} is not a loopback address: pass "
                              "allow_remote=True (CLI: --allow-remote) to publish elsewhere")
         self.period_ns = int(1e9 / rate)
