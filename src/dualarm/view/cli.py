@@ -24,16 +24,6 @@ STALE_AFTER = 0.5
 _FPS = 30.0
 
 
-def _finite_pos(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(v) or v <= 0:
-        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
-    return v
-
-
 def _finite(text: str) -> float:
     try:
         v = float(text)
@@ -276,7 +266,7 @@ def _live(args, cfg) -> int:
 
 def register(subparsers) -> None:
     """Add ``dualarm view`` to the ``dualarm`` command line."""
-    from dualarm.cli import add_preset_arg
+    from dualarm.cli import add_preset_arg, positive_arg
     from dualarm.monitor import POLICIES
     from dualarm.presets import SAFETY_PRESET
 
@@ -302,5 +292,5 @@ def register(subparsers) -> None:
                    help="policy for replaying a joint log (default: [monitor] of --config)")
     v.add_argument("--degrees", action="store_true", help="the log's angles are in degrees")
     v.add_argument("--at", type=_finite, metavar="T", help="replay: start at time T (s)")
-    v.add_argument("--duration", type=_finite_pos, metavar="S", help="stop after S seconds")
+    v.add_argument("--duration", type=positive_arg, metavar="S", help="stop after S seconds")
     v.set_defaults(func=_cmd_view)
