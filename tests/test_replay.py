@@ -482,3 +482,14 @@ def test_cli_replay_says_the_protective_stops(tmp_path, capsys):
     assert "policy combined" in out
     back = read_log(tmp_path / "replay.csv")
     assert np.abs(back.repulsion_left).max() > 1.0 and "stop" in set(back.state)
+
+
+def test_a_radians_log_read_with_degrees_says_so(tmp_path, capsys):
+    """--degrees on a log in radians shrinks every angle below 6.3 deg: the summary says the
+    log is probably in radians (the mirror of the 'probably in degrees' note)."""
+    assert main(["replay", str(RAD), "--preset", "paper", "--degrees", "--no-plots",
+                 "--out", str(tmp_path / "a")]) == 0
+    assert "probably in radians" in capsys.readouterr().out
+    assert main(["replay", str(DEG), "--preset", "paper", "--degrees", "--no-plots",
+                 "--out", str(tmp_path / "b")]) == 0
+    assert "probably in radians" not in capsys.readouterr().out

@@ -192,6 +192,9 @@ def replay(log: Log, system: DualArmSystem, policy: str | StiffnessPolicy = "pap
 DC_BIN_EDGES = np.round(np.arange(-50, 201) * 0.01, 2)
 #: A log whose rows fault on joint limits more often than this is probably in degrees.
 DEGREES_SUSPECT_FRACTION = 0.5
+#: A log read with ``--degrees`` whose every angle is within this (rad, after conversion;
+#: = 2 pi degrees) is probably in radians: a session moves its joints further than 6.3 deg.
+RADIANS_SUSPECT_MAX = math.radians(2 * math.pi)
 
 
 class Summary:
@@ -222,6 +225,7 @@ class Summary:
         self.below_ns = 0
         self.hist = np.zeros(DC_BIN_EDGES.size - 1, dtype=np.int64)
         self.near_misses: list[tuple[float, float, str]] = []
+        self.max_abs_q = 0.0  # largest finite |joint angle| of any row, rad
         self._episode: list | None = None  # [start t, min dc, pair] of an open episode
         self._pending_t: float | None = None  # time of a last row below df
 
@@ -233,6 +237,11 @@ class Summary:
         if n == 0:
             return
         self.rows += n
+        for q in (log.q_left, log.q_right):
+            a = np.abs(np.asarray(q, dtype=np.float64))
+            a = a[np.isfinite(a)]
+            if a.size:
+                self.max_abs_q = max(self.max_abs_q, float(a.max()))
         state = log.state
         stp = state == "stop"
         det = (state == "detected") | stp  # the monitor acts (a stop is stiff and holds)
@@ -308,6 +317,7 @@ class Summary:
                "limit_fault_rows": self.limit_rows,
                "probably_degrees": self.rows > 0
                and self.limit_rows > DEGREES_SUSPECT_FRACTION * self.rows,
+               "max_abs_q": self.max_abs_q,
                "near_misses": misses,
                "near_misses_by_pair": dict(sorted(Counter(p for _, _, p in misses).items())),
                "dc_hist": self.hist.copy()}
@@ -527,6 +537,9 @@ def _print_summary(s: dict, system: DualArmSystem, policy: StiffnessPolicy, src,
                 "the log is probably in degrees: replay it with --degrees")
         print(f"note: {s['limit_fault_rows']} of {s['rows']} rows fault on joint limits; "
               f"{hint}")
+    if degrees and s["rows"] and s["max_abs_q"] < RADIANS_SUSPECT_MAX:
+        print(f"note: every joint angle is within ±{math.degrees(RADIANS_SUSPECT_MAX):.1f}° "
+              "after --degrees: the log is probably in radians; replay it without --degrees")
     if math.isfinite(s["min_dc"]):
         print(f"min dc = {s['min_dc']:.4f} m at t = {fmt_time(s['min_dc_t'])} s "
               f"(pair {s['min_dc_pair'] or '?'}; rows that are not faults)")
