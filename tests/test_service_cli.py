@@ -116,3 +116,25 @@ def test_monitor_rejects_unknown_service_keys(tmp_path, capsys):
     cfg.write_text("[service]\ntimeout = 0.01\nlisten_port = 5\n")
     assert main(["monitor", "--config", str(cfg)]) == 2
     assert "listen_port" in capsys.readouterr().err
+
+
+def test_feed_of_a_degrees_log_without_degrees_says_so(tmp_path, capsys):
+    """Angles in degrees sent as rad are all dropped by the monitor as out of limits; feed
+    says why up front instead of only 'no answer'."""
+    with LogWriter(tmp_path / "deg.csv") as w:
+        for i in range(20):
+            w.append(t=i * 0.002, q_left=np.full(7, 30.0 + i), q_right=np.full(7, -30.0))
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:  # a port nobody serves
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    rc = main(["feed", "--arm", "left", "--from", str(tmp_path / "deg.csv"), "--protocol", "1",
+               "--server", f"127.0.0.1:{port}", "--timeout", "0.05", "--rate", "1000"])
+    err = capsys.readouterr().err
+    assert rc == 1  # nobody answered
+    assert "20 of 20 rows have an angle beyond ±π rad" in err and "--degrees" in err
+    rc = main(["feed", "--arm", "left", "--from", str(tmp_path / "deg.csv"), "--protocol", "1",
+               "--server", f"127.0.0.1:{port}", "--timeout", "0.05", "--rate", "1000",
+               "--degrees"])
+    assert "beyond ±π rad" not in capsys.readouterr().err

@@ -178,6 +178,8 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
 
 
 def _cmd_feed(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from dualarm.cli import CLIError
     from dualarm.logs import LogFormatError
     from dualarm.service.client import Client
@@ -193,6 +195,12 @@ def _cmd_feed(args: argparse.Namespace) -> int:
         t, q = load_feed(args.source, args.arm, degrees=args.degrees)
     except (LogFormatError, ValueError) as exc:
         raise CLIError(str(exc)) from exc
+    beyond = int(np.count_nonzero(np.any(np.abs(q) > math.pi, axis=1)))
+    if beyond > len(q) // 2:  # no revolute joint of an LBR iiwa turns beyond pi
+        print(f"dualarm feed: note: {beyond} of {len(q)} rows have an angle beyond ±π rad; "
+              f"the monitor drops them as out of limits"
+              + ("" if args.degrees else ": is the log in degrees? (--degrees)"),
+              file=sys.stderr, flush=True)
     with Client(args.arm, server, key=keys, timeout=args.timeout) as c:
         print(f"dualarm feed: {args.arm} arm, {len(t)} rows from {args.source} -> "
               f"{server[0]}:{server[1]} (protocol {c.version}, epoch {c.epoch})", flush=True)
