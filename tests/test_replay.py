@@ -354,9 +354,21 @@ def test_degrees_log_without_degrees_says_so(capsys, tmp_path):
     assert "probably in degrees: replay it with --degrees" in out
     assert "min dc: no row could be judged" in out and "min dc =" not in out
     assert main(["replay", str(DEG), "--preset", "paper",
-                 "--degrees", "--out", str(tmp_path), "--no-plots"]) == 0
+                 "--degrees", "--out", str(tmp_path / "deg"), "--no-plots"]) == 0
     out = capsys.readouterr().out
     assert "probably in degrees" not in out and "min dc = -0.0586 m" in out
+
+
+def test_replay_never_overwrites_its_log(tmp_path, capsys):
+    assert main(["replay", str(RAD), "--preset", "paper", "--no-plots",
+                 "--out", str(tmp_path)]) == 0
+    before = (tmp_path / "replay.csv").read_bytes()
+    capsys.readouterr()
+    assert main(["replay", str(DEG), "--preset", "paper", "--degrees", "--no-plots",
+                 "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "exists; a log is never overwritten" in err and err.count("\n") == 1
+    assert (tmp_path / "replay.csv").read_bytes() == before
 
 
 def test_live_missing_row_stays_missing(tmp_path):

@@ -471,6 +471,9 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         source = _log_source(args.log, chunk_rows=args.chunk_rows)
     fmt = args.format or getattr(source, "format", "csv")  # a non-log source: CSV
     out = out_dir / f"replay.{fmt}"
+    if out.exists():  # a log is never overwritten (the same rule as monitor --log)
+        raise CLIError(f"{out} exists; a log is never overwritten: choose another --out or "
+                       "remove it")
     ph = _Phases(enabled=size > 20_000_000
                  or (getattr(source, "num_rows", None) or 0) >= PROGRESS_ROWS)
     figures = None
