@@ -220,7 +220,7 @@ def test_client_drops_answers_with_a_bad_tag_and_from_an_older_server_epoch():
             _, addr = srv_sock.recvfrom(2048)
 
             def cmd(epoch, seq, key=KEYS.left):
-                return P._command_fast(0, seq, epoch, 1.0, 0.3, 0.1, 0.2, 3000.0, 3000.0,
+                return P.pack_state_command(0, seq, epoch, 1.0, 0.3, 0.1, 0.2, 3000.0, 3000.0,
                                        0.5, 1, 1, seq, (1, 1), "detected", "", "left",
                                        (0.0,) * 3, (0.0,) * 3, key)
 

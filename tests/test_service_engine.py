@@ -138,7 +138,7 @@ def test_the_answer_carries_what_the_policy_commands():
     fl = getattr(res, "force_left", None)
     assert a.force_left == (tuple(float(x) for x in fl) if fl is not None else (0.0,) * 3)
     # the wire carries state "stop" (code 3) and forces exactly
-    d = P._command_fast(0, 1, 9, 0.5, 0.3, 0.1, 0.15, 3000.0, 3000.0, 0.4, 1, 1, 1, (2, 3),
+    d = P.pack_state_command(0, 1, 9, 0.5, 0.3, 0.1, 0.15, 3000.0, 3000.0, 0.4, 1, 1, 1, (2, 3),
                         "stop", "", "left", (1.5, -2.0, 0.25), (0.0, 0.0, -4.0), KEYS.left)
     m = P.decode(d, keys=KEYS)
     assert m.state == "stop" and m.force_left == (1.5, -2.0, 0.25)

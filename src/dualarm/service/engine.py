@@ -283,7 +283,7 @@ class Engine:
                 continue
             a.seq += 1
             a.sent += 1
-            answers.append((a.addr, P._command_fast(
+            answers.append((a.addr, P.pack_state_command(
                 arm_id, a.seq, self.epoch, t_srv, res.distance, res.clearance, df,
                 res.stiffness_left, res.stiffness_right, a.msg.t, seq_l, seq_r, tick,
                 res.pair, res.state, res.fault, trigger, fl, fr, self._key[arm_id])))

@@ -73,6 +73,7 @@ __all__ = [
     "generate_keys",
     "load_keys",
     "new_epoch",
+    "pack_state_command",
     "write_keys",
 ]
 
@@ -533,12 +534,19 @@ _FAULT_IDX = {v: i for i, v in enumerate(FAULTS)}
 _TRIGGER_IDX = {v: i for i, v in enumerate(TRIGGERS)}
 
 
-def _command_fast(arm_id: int, seq: int, epoch: int, t: float, d: float, dc: float,
+def pack_state_command(arm_id: int, seq: int, epoch: int, t: float, d: float, dc: float,
                   df: float, kl: float, kr: float, t_echo: float, seq_left: int,
                   seq_right: int, tick: int, pair, state: str, fault: str,
                   trigger: str, force_left=_ZERO3, force_right=_ZERO3,
                   key: bytes | None = None) -> bytes:
-    """encode_state_command without argument checks, for the server's own values."""
+    """The fast path of :func:`encode_state_command`: positional, no argument checks.
+
+    For values the caller computed itself (the engine's own tick), where validating again
+    would cost more than packing: ``arm_id`` 0/1, ``pair`` (left, right) segment or
+    (-1, -1), ``state``/``fault``/``trigger`` names as in :class:`StateCommand`, ``key``
+    the addressed arm's key bytes (None: version 1). A bad value raises KeyError or
+    struct.error instead of a ValueError naming it.
+    """
     if key is None:
         body = _CMD.pack(MAGIC, 1, MSG_STATE_COMMAND, arm_id, 0, seq, epoch, 0, t, d, dc,
                          df, kl, kr, t_echo, seq_left, seq_right, tick, pair[0], pair[1],
