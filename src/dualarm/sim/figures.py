@@ -28,6 +28,15 @@ def _plt():
     return plt
 
 
+def _save(plt, fig, path) -> Path:
+    """Lay out, write (110 dpi) and close one figure; the path written."""
+    path = Path(path)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def force_vs_clearance(log, path, *, threshold: float, title: str = "") -> Path:
     """|F| of each hand (N) against dc (mm, decreasing to the right), coloured by state."""
     plt = _plt()
@@ -50,11 +59,7 @@ def force_vs_clearance(log, path, *, threshold: float, title: str = "") -> Path:
     ax.set_title(title or "force against dc", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    path = Path(path)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def top_view(log, system, path, *, title: str = "") -> Path:
@@ -84,11 +89,7 @@ def top_view(log, system, path, *, title: str = "") -> Path:
     ax.set_title(title or "top view", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="best")
-    path = Path(path)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def force_curves(log, path, *, title: str = "") -> Path:
@@ -107,11 +108,7 @@ def force_curves(log, path, *, title: str = "") -> Path:
     ax.set_title(title or "hand forces", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    path = Path(path)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def write_run_figures(log, system, out, *, prefix: str = "", title: str = "") -> list[Path]:
