@@ -360,6 +360,46 @@ def test_mesh_model_follows_the_urdf_arm():
         build_mjcf(SYSTEM, geometry="meshes")
 
 
+def test_iiwa14_model_has_the_iiwa14_torque_limits_and_the_urdf_inertials():
+    """The iiwa14 preset's MuJoCo model: the LBR iiwa 14 R820's torque limits (KUKA data
+    sheet) in the actuators' ctrlrange, and each link's mass, centre of mass and inertia
+    from the URDF's <inertial> (read here with ElementTree, not yourdfpy); the paper
+    preset keeps the LBR iiwa 7's."""
+    import xml.etree.ElementTree as ET
+
+    from dualarm.presets import iiwa14_urdf
+    from dualarm.sim.model import LINK_MASSES, TORQUE_LIMITS, ModelSpec
+
+    sysm = _iiwa14_pair()
+    model = build_model(sysm, geometry="meshes")
+    want = np.array([320, 320, 176, 176, 110, 40, 40], dtype=float)
+    np.testing.assert_array_equal(model.actuator_ctrlrange, np.stack(
+        [-np.r_[want, want], np.r_[want, want]], axis=1))
+    root = ET.parse(iiwa14_urdf()).getroot()
+    for i in range(1, 8):
+        ine = root.find(f"link[@name='lbr_iiwa_link_{i}']/inertial")
+        mass = float(ine.find("mass").get("value"))
+        xyz = [float(v) for v in ine.find("origin").get("xyz").split()]
+        ia = ine.find("inertia")
+        diag = sorted(float(ia.get(k)) for k in ("ixx", "iyy", "izz"))
+        for side in ("left", "right"):
+            b = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"{side}_link{i}")
+            assert model.body_mass[b] == pytest.approx(mass, abs=1e-12)
+            np.testing.assert_allclose(model.body_ipos[b], xyz, atol=1e-12)
+            np.testing.assert_allclose(sorted(model.body_inertia[b]), diag, atol=1e-12)
+    paper = build_model(SYSTEM)
+    np.testing.assert_array_equal(paper.actuator_ctrlrange[:7, 1], TORQUE_LIMITS)
+    masses = [paper.body_mass[mujoco.mj_name2id(paper, mujoco.mjtObj.mjOBJ_BODY,
+                                                f"left_link{i}")] for i in range(1, 8)]
+    np.testing.assert_allclose(masses, LINK_MASSES)
+    # given explicitly, ModelSpec's masses and limits hold for every arm
+    spec = ModelSpec(link_masses=LINK_MASSES, torque_limits=TORQUE_LIMITS)
+    m7 = build_model(sysm, spec, geometry="meshes")
+    np.testing.assert_array_equal(m7.actuator_ctrlrange[:7, 1], TORQUE_LIMITS)
+    assert m7.body_mass[mujoco.mj_name2id(m7, mujoco.mjtObj.mjOBJ_BODY, "left_link7")] == \
+        pytest.approx(LINK_MASSES[6])
+
+
 def test_mesh_hull_distance_is_conservative():
     """MuJoCo's distance between two mesh geoms (their convex hulls) never exceeds the
     exact mesh-to-mesh distance (coal, non-convex BVH): a hull contact is conservative."""

@@ -40,11 +40,28 @@ in the MJCF (their distance is a constant of the mounting: 0.065 m between the L
 base-link hulls, 0.096 m between the AB capsules of the paper preset). The hands have
 ``contype=conaffinity=0``.
 
-Masses (kg) per link follow the LBR iiwa 7 R800 (about 22 kg in total, ``LINK_MASSES``);
-each link's centre of mass is midway between its joint (body origin) and the next joint, with
-the inertia of a solid cylinder (radius 0.06 m, length 0.2 m). Joint damping 0.5 N m s/rad,
-armature 0.1 kg m^2 (rotor inertia reflected through the gear), torque limits of the
-LBR iiwa 7 (``TORQUE_LIMITS``). Timestep 1 ms (the 1 kHz control rate), gravity on.
+Physics per arm (``ModelSpec``; ``None`` fields are taken from the arm, :func:`arm_model`):
+
+- **Torque limits** (N m, joints 1..7, the actuators' ``ctrlrange``): the LBR iiwa 7 R800's
+  176, 176, 110, 110, 110, 40, 40 (``TORQUE_LIMITS``, KUKA's LBR iiwa data sheet) for the
+  paper's DH arm and any arm not recognised; the LBR iiwa 14 R820's 320, 320, 176, 176,
+  110, 40, 40 (``TORQUE_LIMITS_IIWA14``, KUKA's LBR iiwa data sheet, the same source) for
+  an arm whose key segments are the iiwa 14's (|AB|, |BC|, |CD| = 0.36, 0.42, 0.40 m:
+  ``ARM_LENGTHS``), e.g. the ``iiwa14`` preset (pybullet_data's ``kuka_iiwa/model.urdf``
+  says ``effort="300"`` for every joint, which is not the robot's figure, so the URDF's
+  efforts are not used).
+- **Masses and inertias**: for an arm built from a URDF whose moving links all have a
+  positive ``<inertial>`` mass, each body gets the mass, centre of mass and full inertia
+  tensor of the URDF links fixed in it (``<inertial>`` read with yourdfpy, moved into the
+  body frame, combined by the parallel-axis theorem): for pybullet_data's LBR iiwa 14
+  links 1..7: 4, 4, 3, 2.7, 1.7, 1.8, 0.3 kg (17.5 kg). Otherwise (DH arms such as the
+  paper preset, or ``ModelSpec(link_masses=...)`` given) the LBR iiwa 7 R800's masses
+  (``LINK_MASSES``, kg, from the iiwa_stack description; about 22 kg in total), each
+  link's centre of mass midway between its joint (body origin) and the next joint, with
+  the inertia of a solid cylinder (radius 0.06 m, length 0.2 m).
+
+Joint damping 0.5 N m s/rad, armature 0.1 kg m^2 (rotor inertia reflected through the
+gear), for every arm. Timestep 1 ms (the 1 kHz control rate), gravity on.
 """
 
 from __future__ import annotations
@@ -58,14 +75,19 @@ from dualarm.system import DualArmSystem
 
 __all__ = [
     "ARMS",
+    "ARM_LENGTHS",
     "GEOMETRIES",
     "LINK_MASSES",
     "TORQUE_LIMITS",
+    "TORQUE_LIMITS_BY_ARM",
+    "TORQUE_LIMITS_IIWA14",
     "ModelSpec",
+    "arm_model",
     "build_mjcf",
     "build_model",
     "default_geometry",
     "has_meshes",
+    "link_inertials",
     "segment_bodies",
     "shoulder_bodies",
 ]
@@ -75,8 +97,28 @@ ARMS: tuple[str, ...] = ("left", "right")
 GEOMETRIES: tuple[str, ...] = ("capsules", "meshes")
 #: kg, links 1..7 of the LBR iiwa 7 R800 (iiwa_stack description; base 3.4 kg not moving).
 LINK_MASSES: tuple[float, ...] = (3.4525, 3.4821, 4.05623, 3.4822, 2.1633, 2.3466, 3.129)
-#: N m, joints 1..7 of the LBR iiwa 7 R800 (KUKA data sheet).
+#: N m, joints 1..7 of the LBR iiwa 7 R800 (KUKA's LBR iiwa data sheet: max. torque).
 TORQUE_LIMITS: tuple[float, ...] = (176.0, 176.0, 110.0, 110.0, 110.0, 40.0, 40.0)
+#: N m, joints 1..7 of the LBR iiwa 14 R820 (KUKA's LBR iiwa data sheet: max. torque).
+TORQUE_LIMITS_IIWA14: tuple[float, ...] = (320.0, 320.0, 176.0, 176.0, 110.0, 40.0, 40.0)
+#: Torque limits by arm model (:func:`arm_model`).
+TORQUE_LIMITS_BY_ARM: dict[str, tuple[float, ...]] = {"iiwa7": TORQUE_LIMITS,
+                                                      "iiwa14": TORQUE_LIMITS_IIWA14}
+#: Key segment lengths |AB|, |BC|, |CD| (m) at q = 0 that identify an arm model: the
+#: paper's LBR iiwa 7 R800 (Table 1) and pybullet_data's LBR iiwa 14.
+ARM_LENGTHS: dict[str, tuple[float, float, float]] = {"iiwa7": (0.34, 0.40, 0.40),
+                                                      "iiwa14": (0.36, 0.42, 0.40)}
+
+
+def arm_model(arm) -> str:
+    """The arm model ("iiwa7" or "iiwa14") whose |AB|, |BC|, |CD| (:data:`ARM_LENGTHS`)
+    match ``arm``'s key segments at q = 0 within 1 mm; "iiwa7" for any other arm."""
+    kp = np.asarray(arm.key_points(np.zeros(arm.n_joints), check_limits=False))
+    lengths = np.linalg.norm(np.diff(kp[:4], axis=0), axis=1)
+    for name, ref in ARM_LENGTHS.items():
+        if np.allclose(lengths, ref, atol=1e-3):
+            return name
+    return "iiwa7"
 
 
 @dataclass(frozen=True)
@@ -89,10 +131,15 @@ class ModelSpec:
         Integration step (1 ms = the control period).
     joint_damping : float, N m s/rad
     armature : float, kg m^2
-    link_masses : tuple of 7 floats, kg
-    torque_limits : tuple of 7 floats, N m
+    link_masses : tuple of 7 floats, kg, or None
+        None (default): the URDF's ``<inertial>`` elements for a URDF arm that has them,
+        else :data:`LINK_MASSES` (module docstring). Given: these masses with the
+        cylinder inertia, for every arm.
+    torque_limits : tuple of 7 floats, N m, or None
+        None (default): :data:`TORQUE_LIMITS_BY_ARM` of :func:`arm_model` (the iiwa 14's
+        for the iiwa14 preset, the iiwa 7's otherwise). Given: these, for every arm.
     inertia_radius, inertia_length : float, m
-        Solid cylinder used for each link's inertia.
+        Solid cylinder used for each link's inertia (when the masses are not the URDF's).
     gravity : float, m/s^2
         Magnitude, along -z of O_base.
     """
@@ -100,8 +147,8 @@ class ModelSpec:
     timestep: float = 0.001
     joint_damping: float = 0.5
     armature: float = 0.1
-    link_masses: tuple[float, ...] = LINK_MASSES
-    torque_limits: tuple[float, ...] = TORQUE_LIMITS
+    link_masses: tuple[float, ...] | None = None
+    torque_limits: tuple[float, ...] | None = None
     inertia_radius: float = 0.06
     inertia_length: float = 0.2
     gravity: float = 9.81
@@ -209,6 +256,52 @@ def shoulder_bodies(arm, *, tol: float = 1e-9) -> tuple[int, ...]:
     return tuple(out)
 
 
+def link_inertials(arm) -> list[tuple[float, np.ndarray, np.ndarray]] | None:
+    """Mass, centre of mass and inertia of each moving body from the arm's URDF.
+
+    For a URDF arm (``arm.source["kind"] == "urdf"``): for bodies 1..n (chain frames), the
+    ``<inertial>`` elements of the URDF links fixed in that body (``Arm.links``: name,
+    frame, pose), read with yourdfpy, moved into the body frame and summed (parallel-axis
+    theorem). Returns a list of n tuples (mass kg, centre of mass (3,) m in the body frame,
+    inertia (3, 3) kg m^2 about the centre of mass, body axes), or None when the arm is
+    not a URDF arm or some moving body has no positive mass there.
+    """
+    src = getattr(arm, "source", None)
+    if not src or src.get("kind") != "urdf" or not getattr(arm, "links", ()):
+        return None
+    import yourdfpy
+
+    urdf = yourdfpy.URDF.load(str(src["urdf"]), build_scene_graph=False, load_meshes=False,
+                              build_collision_scene_graph=False,
+                              load_collision_meshes=False)
+    by_name = {lk.name: lk for lk in urdf.robot.links}
+    n = arm.n_joints
+    parts: list[list[tuple[float, np.ndarray, np.ndarray]]] = [[] for _ in range(n + 1)]
+    for link in arm.links:
+        ul = by_name.get(link.name)
+        ine = getattr(ul, "inertial", None)
+        if ine is None or ine.mass is None or not float(ine.mass) > 0:
+            continue
+        body, T = _body_of_frame(arm, int(link.frame))
+        To = np.asarray(T) @ np.asarray(link.origin) @ (
+            np.asarray(ine.origin, dtype=np.float64) if ine.origin is not None else np.eye(4))
+        Ic = np.asarray(ine.inertia, dtype=np.float64)
+        parts[body].append((float(ine.mass), To[:3, 3].copy(),
+                            To[:3, :3] @ Ic @ To[:3, :3].T))
+    out = []
+    for body in range(1, n + 1):
+        if not parts[body]:
+            return None
+        m = sum(p[0] for p in parts[body])
+        c = sum(p[0] * p[1] for p in parts[body]) / m
+        inertia = np.zeros((3, 3))
+        for mi, ci, Ii in parts[body]:
+            r = ci - c
+            inertia += Ii + mi * (np.dot(r, r) * np.eye(3) - np.outer(r, r))
+        out.append((m, c, inertia))
+    return out
+
+
 def _mesh_assets(arm, side: str) -> tuple[list[str], dict[int, list[str]]]:
     """MJCF mesh assets of ``arm.links`` and, per body, the mesh geoms' (name, pose) lines.
 
@@ -277,9 +370,13 @@ def build_mjcf(system: DualArmSystem, spec: ModelSpec | None = None, *,
     for a_idx, side in enumerate(ARMS):
         arm, base = arms[side], bases[side]
         n = arm.n_joints
-        if n != len(spec.link_masses) or n != len(spec.torque_limits):
+        inertials = None if spec.link_masses is not None else link_inertials(arm)
+        masses = spec.link_masses if spec.link_masses is not None else LINK_MASSES
+        limits = (spec.torque_limits if spec.torque_limits is not None
+                  else TORQUE_LIMITS_BY_ARM[arm_model(arm)])
+        if (inertials is None and n != len(masses)) or n != len(limits):
             raise ValueError(f"the {side} arm has {n} joints; ModelSpec gives masses and "
-                             f"torque limits for {len(spec.link_masses)}")
+                             f"torque limits for {len(masses)} and {len(limits)}")
         contype, conaff = (1, 2) if side == "left" else (2, 1)
         rgba = "0.85 0.45 0.2 1" if side == "left" else "0.2 0.45 0.85 1"
         seg_body = segment_bodies(arm)
@@ -329,17 +426,23 @@ def build_mjcf(system: DualArmSystem, spec: ModelSpec | None = None, *,
         for i in range(n):
             # body i+1 = chain frame i+1: origins[i] @ M(axis, offset) in body i at q = 0
             T = np.linalg.inv(F0[i]) @ F0[i + 1]
-            nxt = F0[i + 2] if i + 2 <= n + 1 else F0[n + 1]
-            com = 0.5 * (np.linalg.inv(F0[i + 1]) @ nxt[:, 3])[:3]
-            mass = spec.link_masses[i]
-            r, L = spec.inertia_radius, spec.inertia_length
-            it = mass * (3 * r * r + L * L) / 12.0
-            ia = mass * r * r / 2.0
             parts.append(f'{indent}<body name="{side}_link{i + 1}" pos="{_fmt(T[:3, 3])}" '
                          f'quat="{_fmt(_quat(T[:3, :3]))}">')
             ind2 = indent + "  "
-            parts.append(f'{ind2}<inertial pos="{_fmt(com)}" mass="{mass:.17g}" '
-                         f'diaginertia="{it:.17g} {it:.17g} {ia:.17g}"/>')
+            if inertials is not None:
+                mass, com, Ib = inertials[i]
+                full = (Ib[0, 0], Ib[1, 1], Ib[2, 2], Ib[0, 1], Ib[0, 2], Ib[1, 2])
+                parts.append(f'{ind2}<inertial pos="{_fmt(com)}" mass="{mass:.17g}" '
+                             f'fullinertia="{_fmt(full)}"/>')
+            else:
+                nxt = F0[i + 2] if i + 2 <= n + 1 else F0[n + 1]
+                com = 0.5 * (np.linalg.inv(F0[i + 1]) @ nxt[:, 3])[:3]
+                mass = masses[i]
+                r, L = spec.inertia_radius, spec.inertia_length
+                it = mass * (3 * r * r + L * L) / 12.0
+                ia = mass * r * r / 2.0
+                parts.append(f'{ind2}<inertial pos="{_fmt(com)}" mass="{mass:.17g}" '
+                             f'diaginertia="{it:.17g} {it:.17g} {ia:.17g}"/>')
             lo, up = arm.lower[i], arm.upper[i]
             rng = f' range="{lo:.17g} {up:.17g}"' if np.isfinite(lo) and np.isfinite(up) else ""
             jt = "slide" if arm.joint_types[i] == "prismatic" else "hinge"
@@ -352,7 +455,7 @@ def build_mjcf(system: DualArmSystem, spec: ModelSpec | None = None, *,
         for i in range(n, -1, -1):
             parts.append("      " + "  " * i + "</body>")
         for i in range(n):
-            tl = spec.torque_limits[i]
+            tl = limits[i]
             actuators.append(f'    <motor name="{side}_m{i + 1}" joint="{side}_j{i + 1}" '
                              f'ctrlrange="{-tl:.17g} {tl:.17g}"/>')
         e0 = (base @ F0[n + 1])[:3, 3]

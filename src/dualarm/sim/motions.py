@@ -41,6 +41,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dualarm.sim.model import ARM_LENGTHS, arm_model
+
 __all__ = ["ARM_LENGTHS", "MOTIONS", "MOTIONS_IIWA14", "MOTION_TABLES", "POSE_CHANGES",
            "Motion", "get_motion", "min_jerk", "motion_table", "session"]
 
@@ -220,24 +222,13 @@ MOTIONS_IIWA14: dict[str, Motion] = {
 
 #: Motion tables by arm.
 MOTION_TABLES: dict[str, dict[str, Motion]] = {"iiwa7": MOTIONS, "iiwa14": MOTIONS_IIWA14}
-#: Key segment lengths |AB|, |BC|, |CD| (m) of the arm each table was written for.
-ARM_LENGTHS: dict[str, tuple[float, float, float]] = {"iiwa7": (0.34, 0.40, 0.40),
-                                                      "iiwa14": (0.36, 0.42, 0.40)}
-
-
 def motion_table(system=None) -> str:
-    """Name of the motion table (MOTION_TABLES) for ``system``'s arms: the one whose
-    |AB|, |BC|, |CD| (ARM_LENGTHS) match the left arm's key segments (at q = 0) within
-    1 mm; "iiwa7" for ``None`` or any other arm."""
+    """Name of the motion table (MOTION_TABLES) for ``system``'s arms: the left arm's model
+    (:func:`dualarm.sim.model.arm_model`: |AB|, |BC|, |CD| of ``ARM_LENGTHS`` within
+    1 mm); "iiwa7" for ``None`` or any other arm."""
     if system is None:
         return "iiwa7"
-    arm = system.left
-    kp = np.asarray(arm.key_points(np.zeros(arm.n_joints), check_limits=False))
-    lengths = np.linalg.norm(np.diff(kp[:4], axis=0), axis=1)
-    for name, ref in ARM_LENGTHS.items():
-        if np.allclose(lengths, ref, atol=1e-3):
-            return name
-    return "iiwa7"
+    return arm_model(system.left)
 
 
 #: Joint-angle changes (deg, added to both arms' initial poses) of the sessions' initial
