@@ -28,8 +28,16 @@ def test_grid_is_the_issue_grid():
     assert GRID.approaches == ("nominal", "fast")
     assert set(GRID.policies) - {"none"} <= set(POLICIES)
     assert len(GRID.specs()) == 3 * 4 * 2 * 7
-    assert RunSpec("I", "paper", 32.0, "nominal").duration == pytest.approx(7.5)
-    assert RunSpec("I", "paper", 32.0, "fast").duration == pytest.approx(2.6)
+    # each run is the motion's whole cycle: rest, approach, hold, the way back, rest
+    from dualarm.sim.campaign import APPROACH_TIMES
+    from dualarm.sim.motions import get_motion
+
+    for m in GRID.motions:
+        for a, t_in in APPROACH_TIMES.items():
+            mo = get_motion(m).variant(approach_time=t_in)
+            assert RunSpec(m, "paper", 32.0, a).duration == pytest.approx(mo.duration)
+    assert RunSpec("I", "paper", 32.0, "nominal").duration == pytest.approx(13.5)
+    assert RunSpec("I", "paper", 32.0, "fast").duration == pytest.approx(8.6)
 
 
 def test_quick_campaign_writes_rows_and_refuses_to_overwrite(tmp_path):

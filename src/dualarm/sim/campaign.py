@@ -5,10 +5,10 @@ approach nominal (the push takes 5.5 s) or fast (0.6 s) x policies ``none`` (mon
 applied: K stays 100 N/m), ``paper``, ``hysteresis``, ``smooth``, ``speed-aware``,
 ``repulsion``, ``combined`` (dualarm.monitor). Each run is one push of the motion by the
 reacting tester (:meth:`HandParams.person` with that force limit; hand offsets x3, so the
-force limit, not the scripted path, bounds the push): 0.5 s at rest, the approach, 1.5 s
-of holding (nominal 7.5 s, fast 2.6 s simulated). The rest of the paper's 13.5 s cycle
-moves the hands apart; it is cut to keep the campaign within 10 minutes on 2 cores (a
-contact while the hands withdraw is therefore not measured).
+force limit, not the scripted path, bounds the push), the paper's whole cycle: 0.5 s at
+rest, the approach, 1.5 s of holding, 5 s bringing the hands back to the start, 1 s at
+rest (nominal 13.5 s, fast 8.6 s simulated), so the clearance and contact columns cover
+the way back too.
 
 Per run (one row of ``campaign.csv``):
 
@@ -60,8 +60,9 @@ __all__ = ["APPROACH_TIMES", "CAMPAIGN_COLUMNS", "GRID", "QUICK_GRID", "Grid", "
 
 #: Approach (push) durations, s.
 APPROACH_TIMES: dict[str, float] = {"nominal": 5.5, "fast": 0.6}
-#: Times of a run around the approach: rest before, hold after, part of the way back, s.
-_REST, _HOLD, _BACK = 0.5, 1.5, 0.0
+#: Times of a run around the approach, s: rest before, hold after, the way back (5 s
+#: return + 1 s at rest: the rest of the motion's cycle, dualarm.sim.motions).
+_REST, _HOLD, _BACK = 0.5, 1.5, 6.0
 #: Hand offsets times this (the anchor overshoots: the force limit bounds the push).
 OFFSET_SCALE = 3.0
 

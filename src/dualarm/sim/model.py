@@ -155,7 +155,8 @@ class ModelSpec:
 
 
 def _fmt(v) -> str:
-    return " ".join(f"{float(x):.17g}" for x in np.ravel(v))
+    # repr of a Python float is the shortest text that reads back to the same double
+    return " ".join(map(repr, np.ravel(np.asarray(v, dtype=np.float64)).tolist()))
 
 
 def _quat(R: np.ndarray) -> np.ndarray:
@@ -347,6 +348,28 @@ def build_mjcf(system: DualArmSystem, spec: ModelSpec | None = None, *,
     if geometry not in GEOMETRIES:
         raise ValueError(f"Expected `geometry` to be one of {GEOMETRIES}, got {geometry!r}")
     spec = spec or ModelSpec()
+    key = (id(system), spec, geometry)
+    try:
+        hit = _MJCF_CACHE.get(key)
+    except TypeError:  # a spec with unhashable fields (lists): not cached
+        return _build_mjcf(system, spec, geometry)
+    if hit is not None and hit[0] is system:
+        return hit[1]
+    text = _build_mjcf(system, spec, geometry)
+    if len(_MJCF_CACHE) >= 8:
+        _MJCF_CACHE.pop(next(iter(_MJCF_CACHE)))
+    _MJCF_CACHE[key] = (system, text)
+    return text
+
+
+#: MJCF texts already generated: (id(system), spec, geometry) -> (system, text). A
+#: DualArmSystem and its arms are immutable (frozen, read-only arrays), so the same system
+#: object gives the same text; the campaign builds one model per run from the same system
+#: (the iiwa 14's mesh vertices are 5.5 MB of MJCF, about 0.35 s to write).
+_MJCF_CACHE: dict = {}
+
+
+def _build_mjcf(system: DualArmSystem, spec: ModelSpec, geometry: str) -> str:
     radii = np.asarray(system.radii, dtype=np.float64)
     arms = {"left": system.left, "right": system.right}
     bases = {"left": system.base_left, "right": system.base_right}

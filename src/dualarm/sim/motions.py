@@ -126,13 +126,21 @@ class Motion:
         (n, 3), m and m/s.
         """
         t = np.asarray(t, dtype=np.float64)
-        out = [np.empty((t.shape[0], 3)) for _ in range(4)]
-        for k, tk in enumerate(t):
-            res = self.offsets(float(tk))
-            for o, r in zip(out, res, strict=True):
-                o[k] = r
-        return out[0], out[1], out[2], out[3]
-
+        ts = np.array([w[0] for w in self.waypoints])
+        lv = np.array([w[1] for w in self.waypoints], dtype=np.float64)
+        rv = np.array([w[2] for w in self.waypoints], dtype=np.float64)
+        # segment k runs from waypoint k to k + 1 (as in offsets: the first t1 > t)
+        k = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, len(ts) - 2)
+        h = ts[k + 1] - ts[k]
+        s, ds = min_jerk((t - ts[k]) / h)
+        inside = (t > ts[0]) & (t < ts[-1])
+        s = np.where(t >= ts[-1], 1.0, np.where(inside, s, 0.0))[:, None]
+        ds = np.where(inside, ds / h, 0.0)[:, None]
+        out = []
+        for v in (lv, rv):
+            a, b = v[k], v[k + 1]
+            out.append((a + (b - a) * s, (b - a) * ds))
+        return out[0][0], out[1][0], out[0][1], out[1][1]
 
     def variant(self, *, approach_time: float | None = None, scale: float = 1.0,
                 cycles: int = 1, name: str | None = None) -> Motion:

@@ -16,9 +16,9 @@ at time t):
    sets its joint torques;
 4. MuJoCo contacts between a left and a right geom are counted.
 
-The log gets the extra columns ``threshold`` (m, df in effect) and ``repulsion_left_x``,
-``_y``, ``_z``, ``repulsion_right_x``, ``_y``, ``_z`` (N, O_base), the commanded repulsion
-force (what was applied only with ``monitor=True``).
+The log's command columns (dualarm.logs) hold ``threshold`` (m, df in effect) and
+``repulsion_left``, ``repulsion_right`` (N, O_base), the commanded repulsion force (what
+was applied only with ``monitor=True``).
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ from dualarm.sim.motions import Motion, get_motion
 from dualarm.sim.tester import HandParams, TesterHand
 from dualarm.system import DualArmSystem
 
-__all__ = ["EXTRA_COLUMNS", "SimResult", "arm_geoms", "contact_geoms", "simulate"]
+__all__ = ["SimResult", "arm_geoms", "contact_geoms", "simulate"]
 
 
 def arm_geoms(model) -> tuple[np.ndarray, np.ndarray]:
@@ -225,26 +225,6 @@ class _Progress:
         if self.enabled and self._tty:
             sys.stderr.write("\n")
             sys.stderr.flush()
-
-
-#: Extra log columns of a simulation (name, unit), after the dualarm.logs schema.
-EXTRA_COLUMNS: tuple[tuple[str, str], ...] = (
-    ("threshold", "m"), ("repulsion_left_x", "N"), ("repulsion_left_y", "N"),
-    ("repulsion_left_z", "N"), ("repulsion_right_x", "N"), ("repulsion_right_y", "N"),
-    ("repulsion_right_z", "N"))
-
-
-def _extra_columns(thr: np.ndarray, rep: np.ndarray) -> dict:
-    """The EXTRA_COLUMNS as text arrays (0.1 mm and 1 mN, empty for NaN)."""
-    def fmt(v, f):
-        return np.array(["" if not math.isfinite(x) else format(x, f) for x in v],
-                        dtype=object)
-
-    out = {"threshold": fmt(thr, ".6f")}
-    for side, sign in (("left", 1.0), ("right", -1.0)):
-        for a, ax in enumerate("xyz"):
-            out[f"repulsion_{side}_{ax}"] = fmt(sign * rep[:, a] + 0.0, ".3f")
-    return out
 
 
 def simulate(system: DualArmSystem, motion: str | Motion, policy: str | StiffnessPolicy =
@@ -457,7 +437,7 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
     log = Log(t=T, q_left=ql, q_right=qr, key_left=key_l[:, 1:], key_right=key_r[:, 1:],
               force_left=fl, force_right=fr, d=d, dc=dc, pair=pair, state=state,
               stiffness_left=kl, stiffness_right=kr, fault=fault,
-              extra=_extra_columns(thr, rep))
+              threshold=thr, repulsion_left=rep, repulsion_right=-rep + 0.0)
     res.log = log
     res.wall_time = time.perf_counter() - t_wall
     if log_path is not None:

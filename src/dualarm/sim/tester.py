@@ -127,7 +127,9 @@ class TesterHand:
         self._felt = 0.0  # time the felt stiffness has been above the threshold, s
         self._dt = dt
         self.reactions: list[float] = []  # times (s) the hand backed off
-        self._back: tuple | None = None  # (t0, anchor at reaction, x at reaction)
+        # (t0, anchor at reaction, x at reaction, |x - home| then)
+        self._back: tuple | None = None
+        self._mag = 0.0  # |F| of the previous tick, N
         self._t = 0.0
 
     def _reaction(self, anchor, anchor_vel, x, mag, home):
@@ -139,9 +141,9 @@ class TesterHand:
             f_old = self._hist_f[i]
             x_old = self._hist_x[i]
             push = anchor - home
-            npush = float(np.linalg.norm(push))
+            npush = _norm(push)
             if npush > 1e-9 and self._back is None:
-                dx = float(np.dot(x - x_old, push / npush))
+                dx = float((x - x_old) @ push) / npush
                 df = mag - f_old
                 stiff = df > 0 and (dx <= 0 or df / dx > p.react_stiffness)
                 if stiff and mag >= p.react_force:
@@ -149,7 +151,7 @@ class TesterHand:
                 else:
                     self._felt = 0.0
                 if self._felt >= p.reaction_time:
-                    self._back = (t, anchor.copy(), x.copy())
+                    self._back = (t, anchor.copy(), x.copy(), _norm(x - home))
                     self.reactions.append(t)
                     self._felt = 0.0
         self._hist_f[i] = mag
@@ -157,8 +159,8 @@ class TesterHand:
         self._k += 1
         if self._back is None:
             return anchor, anchor_vel
-        t0, a0, x0 = self._back
-        if np.linalg.norm(anchor - home) <= np.linalg.norm(x0 - home):
+        t0, a0, x0, r0 = self._back
+        if _norm(anchor - home) <= r0:
             self._back = None  # the script has come back past where the hand let go
             return anchor, anchor_vel
         s = min(1.0, (t - t0) / p.back_off_time) if p.back_off_time > 0 else 1.0
@@ -183,14 +185,19 @@ class TesterHand:
             self._t = float(t) if t is not None else self._t + self._dt
             anchor, anchor_vel = self._reaction(np.asarray(anchor, float),
                                                 np.asarray(anchor_vel, float), x.copy(),
-                                                float(np.linalg.norm(self.force)),
-                                                np.asarray(home, float))
+                                                self._mag, np.asarray(home, float))
         F = p.stiffness * (anchor - x) + p.damping * (anchor_vel - xdot)
-        mag = float(np.linalg.norm(F))
+        mag = _norm(F)
         if mag > p.f_max:
             F *= p.f_max / mag
             mag = p.f_max
         self.force = F
+        self._mag = mag
         data.qfrc_applied += self._jacp.T @ F
         data.mocap_pos[self.mocap] = anchor
         return mag
+
+
+def _norm(v: np.ndarray) -> float:
+    """Euclidean norm of a (3,) vector (a scalar sqrt: no np.linalg overhead per tick)."""
+    return math.sqrt(float(v @ v))
