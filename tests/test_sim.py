@@ -128,10 +128,19 @@ def test_bad_arguments():
         ImpedanceGains(setpoint="drift")
 
 
+#: Start dc (m) of each motion on the paper preset (docs/simulation.md, "The motions"):
+#: near the seed's 0.55 m where the geometry allows it (II's crossing forearms: 0.448 m).
+START_DC = {"I": (0.50, 0.53), "II": (0.44, 0.46), "III": (0.54, 0.56)}
+
+
 def test_motion_poses_within_limits_and_apart():
+    from dualarm.logs import pair_code
+
     for m in MOTIONS.values():
         res = SYSTEM.min_distance(m.q_left, m.q_right)  # raises if out of limits
-        assert 0.35 < float(res.clearance) < 0.55, m.name
+        lo, hi = START_DC[m.name]
+        assert lo < float(res.clearance) < hi, m.name
+        assert pair_code(*(int(v) for v in res.pair)) in m.intended_pairs, m.name
         assert m.offsets(0.0)[0].tolist() == [0.0, 0.0, 0.0]
         assert np.allclose(m.offsets(m.duration)[0], 0.0)
 
@@ -156,10 +165,11 @@ def test_monitor_keeps_arms_apart_and_without_it_they_touch(name):
     assert set(np.unique(on.log.stiffness_left)) == {100.0, 3000.0}
     assert set(np.unique(off.log.stiffness_left)) == {100.0}
     assert "detected" in set(off.log.state)
-    # the tester pushes harder once the arm stiffens
+    # the tester pushes harder once the arm stiffens (up to its 60 N cap; from the farther
+    # starts the force at detection is up to 34 N, motion II)
     det = np.asarray(on.log.state) == "detected"
-    assert on.log.force_left[det].max() > 2 * on.log.force_left[~det].max() or \
-        on.log.force_right[det].max() > 2 * on.log.force_right[~det].max()
+    assert on.log.force_left[det].max() > 1.5 * on.log.force_left[~det].max() or \
+        on.log.force_right[det].max() > 1.5 * on.log.force_right[~det].max()
 
 
 def test_mujoco_geom_distance_agrees_with_clearance(model):
@@ -296,8 +306,11 @@ def test_repulsion_is_applied_and_keeps_the_arms_farther_apart():
 
 
 def test_protective_stop_holds_the_arms():
+    from dualarm.sim.motions import _FIRST
+
+    # the first motion III pose (start dc 0.419 m): one stop episode at 0.3 m
     pol = StiffnessPolicy("stop", stop_distance=0.3, hold_time=0.8)
-    res = simulate(SYSTEM, "III", pol, duration=4.0, progress=False,
+    res = simulate(SYSTEM, _FIRST["III"], pol, duration=4.0, progress=False,
                    hand=HandParams.person(32.0))
     st_ = np.asarray(res.log.state)
     stop = np.flatnonzero(st_ == "stop")
@@ -310,7 +323,7 @@ def test_protective_stop_holds_the_arms():
     dq = np.abs(np.diff(res.log.q_left[seg], axis=0)).max()
     assert dq < 1e-4  # rad per 1 ms tick (0.1 rad/s)
     # without the stop (paper policy) the same push goes on closing below that
-    paper = simulate(SYSTEM, "III", "paper", duration=4.0, progress=False,
+    paper = simulate(SYSTEM, _FIRST["III"], "paper", duration=4.0, progress=False,
                      hand=HandParams.person(32.0))
     assert paper.log.dc.min() < res.log.dc[seg].min() - 0.02
     assert not res.contact
@@ -465,7 +478,7 @@ def test_sessions_start_apart_with_the_intended_pair_closest():
         for k in range(1, 5):
             mo = get_motion(f"{m}{k}")
             res = SYSTEM.min_distance(mo.q_left, mo.q_right)  # raises if out of limits
-            assert 0.3 < float(res.clearance) < 0.5, mo.name
+            assert 0.4 < float(res.clearance) < 0.6, mo.name
             assert pair_code(*(int(v) for v in res.pair)) in mo.intended_pairs, mo.name
             assert mo.duration == pytest.approx(40.5)
             starts.add(round(float(res.clearance), 4))
@@ -503,10 +516,13 @@ def test_motion_tables_per_arm():
     sysm = _iiwa14_pair()
     assert motion_table(SYSTEM) == motion_table(None) == "iiwa7"
     assert motion_table(sysm) == "iiwa14"
-    assert get_motion("II", system=sysm) is MOTIONS["II"]
+    from dualarm.sim.motions import _FIRST
+
+    assert get_motion("II", system=sysm) is MOTIONS_IIWA14["II"] is _FIRST["II"]
+    assert get_motion("II", system=SYSTEM) is MOTIONS["II"]
     m = get_motion("I", system=sysm)
     assert m is MOTIONS_IIWA14["I"]
-    np.testing.assert_allclose(m.waypoints[2][1], 1.3 * np.asarray(MOTIONS["I"].waypoints[2][1]))
+    np.testing.assert_allclose(m.waypoints[2][1], 1.3 * np.asarray(_FIRST["I"].waypoints[2][1]))
     s3 = get_motion("III2", system=sysm)  # a session from the iiwa 14 table
     np.testing.assert_allclose(s3.waypoints[2][2], MOTIONS_IIWA14["III"].waypoints[2][2])
     for mo in MOTIONS_IIWA14.values():

@@ -191,7 +191,9 @@ def _cycle(t_hold: float, t_in: float, t_stay: float, t_out: float, left, right)
             (t4 + 1.0, z, z))
 
 
-MOTIONS: dict[str, Motion] = {
+#: The first poses (start dc 0.39-0.42 m on the paper system), kept for the LBR iiwa 14,
+#: whose start is set by its shoulders (see the module docstring).
+_FIRST: dict[str, Motion] = {
     "I": Motion(
         name="I", situation="end effector - link",
         intended_pairs=("DE-B'C'", "DE-C'D'", "BC-D'E'", "CD-D'E'"),
@@ -213,6 +215,30 @@ MOTIONS: dict[str, Motion] = {
 }
 
 
+#: The paper's iiwa 7 table: poses starting nearer the seed's dc = 0.55 m (measured in
+#: docs/simulation.md: I 0.515 m, II 0.448 m, III 0.552 m).
+MOTIONS: dict[str, Motion] = {
+    "I": Motion(
+        name="I", situation="end effector - link",
+        intended_pairs=("DE-B'C'", "DE-C'D'", "BC-D'E'", "CD-D'E'"),
+        q_left_deg=(76.9, -27.5, 3.8, -92.2, 1.7, 71.5, -4.4),
+        q_right_deg=(-82.5, -62.6, 10.3, -42.9, 6.7, 97.7, 0.2),
+        waypoints=_cycle(0.5, 5.5, 1.5, 5.0, (0.65, 0.0, 0.0), (-0.15, 0.0, 0.0))),
+    "II": Motion(
+        name="II", situation="link - link",
+        intended_pairs=("BC-B'C'", "BC-C'D'", "CD-B'C'", "CD-C'D'"),
+        q_left_deg=(38.7, 95.7, -83.9, 38.5, -7.9, 70.6, 0.0),
+        q_right_deg=(38.7, 95.7, 96.1, -38.5, -7.9, -70.6, 0.0),
+        waypoints=_cycle(0.5, 5.5, 1.5, 5.0, (0.0, 0.0, -0.55), (0.0, 0.0, 0.55))),
+    "III": Motion(
+        name="III", situation="end effector - end effector",
+        intended_pairs=("DE-D'E'",),
+        q_left_deg=(90.0, 10.1, 0.0, -40.9, 0.0, 80.4, 0.0),
+        q_right_deg=(-90.0, -10.1, 0.0, 40.9, 0.0, -80.4, 0.0),
+        waypoints=_cycle(0.5, 5.5, 1.5, 5.0, (0.42, 0.0, 0.0), (-0.42, 0.0, 0.0))),
+}
+
+
 def _scaled(m: Motion, k: float) -> Motion:
     """Motion ``m`` with every hand offset times ``k`` (same poses, same times)."""
     return Motion(name=m.name, situation=m.situation, intended_pairs=m.intended_pairs,
@@ -223,9 +249,9 @@ def _scaled(m: Motion, k: float) -> Motion:
 #: Motions for the LBR iiwa 14 (pybullet_data): see the module docstring for why I and III
 #: push 1.3x farther.
 MOTIONS_IIWA14: dict[str, Motion] = {
-    "I": _scaled(MOTIONS["I"], 1.3),
-    "II": MOTIONS["II"],
-    "III": _scaled(MOTIONS["III"], 1.3),
+    "I": _scaled(_FIRST["I"], 1.3),
+    "II": _FIRST["II"],
+    "III": _scaled(_FIRST["III"], 1.3),
 }
 
 #: Motion tables by arm.
@@ -292,5 +318,5 @@ def _check_motion(m: Motion) -> None:
         raise ValueError(f"motion {m.name}: initial pose is not finite")
 
 
-for _m in (*MOTIONS.values(), *MOTIONS_IIWA14.values()):
+for _m in (*_FIRST.values(), *MOTIONS.values(), *MOTIONS_IIWA14.values()):
     _check_motion(_m)
