@@ -306,11 +306,11 @@ def test_repulsion_is_applied_and_keeps_the_arms_farther_apart():
 
 
 def test_protective_stop_holds_the_arms():
-    from dualarm.sim.motions import _FIRST
+    from dualarm.sim.motions import MOTIONS_FIRST
 
     # the first motion III pose (start dc 0.419 m): one stop episode at 0.3 m
     pol = StiffnessPolicy("stop", stop_distance=0.3, hold_time=0.8)
-    res = simulate(SYSTEM, _FIRST["III"], pol, duration=4.0, progress=False,
+    res = simulate(SYSTEM, MOTIONS_FIRST["III"], pol, duration=4.0, progress=False,
                    hand=HandParams.person(32.0))
     st_ = np.asarray(res.log.state)
     stop = np.flatnonzero(st_ == "stop")
@@ -323,7 +323,7 @@ def test_protective_stop_holds_the_arms():
     dq = np.abs(np.diff(res.log.q_left[seg], axis=0)).max()
     assert dq < 1e-4  # rad per 1 ms tick (0.1 rad/s)
     # without the stop (paper policy) the same push goes on closing below that
-    paper = simulate(SYSTEM, _FIRST["III"], "paper", duration=4.0, progress=False,
+    paper = simulate(SYSTEM, MOTIONS_FIRST["III"], "paper", duration=4.0, progress=False,
                      hand=HandParams.person(32.0))
     assert paper.log.dc.min() < res.log.dc[seg].min() - 0.02
     assert not res.contact
@@ -516,13 +516,14 @@ def test_motion_tables_per_arm():
     sysm = _iiwa14_pair()
     assert motion_table(SYSTEM) == motion_table(None) == "iiwa7"
     assert motion_table(sysm) == "iiwa14"
-    from dualarm.sim.motions import _FIRST
+    from dualarm.sim.motions import MOTIONS_FIRST
 
-    assert get_motion("II", system=sysm) is MOTIONS_IIWA14["II"] is _FIRST["II"]
+    assert get_motion("II", system=sysm) is MOTIONS_IIWA14["II"] is MOTIONS_FIRST["II"]
     assert get_motion("II", system=SYSTEM) is MOTIONS["II"]
     m = get_motion("I", system=sysm)
     assert m is MOTIONS_IIWA14["I"]
-    np.testing.assert_allclose(m.waypoints[2][1], 1.3 * np.asarray(_FIRST["I"].waypoints[2][1]))
+    np.testing.assert_allclose(m.waypoints[2][1],
+                               1.3 * np.asarray(MOTIONS_FIRST["I"].waypoints[2][1]))
     s3 = get_motion("III2", system=sysm)  # a session from the iiwa 14 table
     np.testing.assert_allclose(s3.waypoints[2][2], MOTIONS_IIWA14["III"].waypoints[2][2])
     for mo in MOTIONS_IIWA14.values():

@@ -22,15 +22,22 @@ key segment lengths match the system's arms, :func:`get_motion` takes ``system=`
 
 ``"iiwa7"`` (:data:`MOTIONS`)
     The paper's LBR iiwa 7 R800 (Table 1, |AB|, |BC|, |CD| = 0.34, 0.40, 0.40 m, E 0.2 m
-    past the flange on the handle); the default for any other arm.
+    past the flange on the handle); the default for any other arm. Poses chosen to start
+    near the seed's dc = 0.55 m with the intended pair closest (on the paper system:
+    I 0.515 m, II 0.448 m - the crossing forearms of II cannot start farther while the
+    hands stay above each other, the upper arms BC-B'C' close in at about 0.47 m -,
+    III 0.552 m).
 ``"iiwa14"`` (:data:`MOTIONS_IIWA14`)
-    The LBR iiwa 14 of pybullet_data (0.36, 0.42, 0.40 m, E at the flange): the same
-    initial poses and motion II's path; the hand offsets of motions I and III are 1.3x
-    the iiwa 7's, because with the paper's offsets and the monitor off the iiwa 14's
-    meshes do not touch (measured: motion I ends at 0.056 m between the link hulls,
-    motion III at 0.07 m) - E sits 0.2 m nearer the wrist, so the hands must travel
-    farther to bring the wrists together. With 1.3x, monitor off, they touch with the
-    intended links (I: left link 7 on right link 5, III: link 7 on link 7').
+    The LBR iiwa 14 of pybullet_data (0.36, 0.42, 0.40 m, E at the flange): the first
+    poses (:data:`MOTIONS_FIRST`, start dc 0.39-0.42 m on the paper system) and motion
+    II's path; the hand offsets of motions I and III are 1.3x those, because with the
+    first offsets and the monitor off the iiwa 14's meshes do not touch (measured: motion
+    I ends at 0.056 m between the link hulls, motion III at 0.07 m) - E sits 0.2 m nearer
+    the wrist, so the hands must travel farther to bring the wrists together. With 1.3x,
+    monitor off, they touch with the intended links (I: left link 7 on right link 5, III:
+    link 7 on link 7'). No pose of the iiwa 14 on the paper mounting starts near 0.55 m:
+    dc <= 0.2705 m for every configuration (AB-B'C' cannot be farther than the segment AB
+    from the fixed point B', 0.5529 m, minus the radii 0.150 + 0.132 m).
 """
 
 from __future__ import annotations
@@ -43,8 +50,8 @@ import numpy as np
 
 from dualarm.sim.model import ARM_LENGTHS, arm_model
 
-__all__ = ["ARM_LENGTHS", "MOTIONS", "MOTIONS_IIWA14", "MOTION_TABLES", "POSE_CHANGES",
-           "Motion", "get_motion", "min_jerk", "motion_table", "session"]
+__all__ = ["ARM_LENGTHS", "MOTIONS", "MOTIONS_FIRST", "MOTIONS_IIWA14", "MOTION_TABLES",
+           "POSE_CHANGES", "Motion", "get_motion", "min_jerk", "motion_table", "session"]
 
 
 def min_jerk(s: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
@@ -191,9 +198,10 @@ def _cycle(t_hold: float, t_in: float, t_stay: float, t_out: float, left, right)
             (t4 + 1.0, z, z))
 
 
-#: The first poses (start dc 0.39-0.42 m on the paper system), kept for the LBR iiwa 14,
-#: whose start is set by its shoulders (see the module docstring).
-_FIRST: dict[str, Motion] = {
+#: The first poses (start dc 0.389, 0.404, 0.419 m on the paper system), the base of the
+#: LBR iiwa 14 table (whose start is set by its shoulders, module docstring) and of the
+#: measurements made with them (issue 9's 150 N contact, docs/simulation.md).
+MOTIONS_FIRST: dict[str, Motion] = {
     "I": Motion(
         name="I", situation="end effector - link",
         intended_pairs=("DE-B'C'", "DE-C'D'", "BC-D'E'", "CD-D'E'"),
@@ -249,9 +257,9 @@ def _scaled(m: Motion, k: float) -> Motion:
 #: Motions for the LBR iiwa 14 (pybullet_data): see the module docstring for why I and III
 #: push 1.3x farther.
 MOTIONS_IIWA14: dict[str, Motion] = {
-    "I": _scaled(_FIRST["I"], 1.3),
-    "II": _FIRST["II"],
-    "III": _scaled(_FIRST["III"], 1.3),
+    "I": _scaled(MOTIONS_FIRST["I"], 1.3),
+    "II": MOTIONS_FIRST["II"],
+    "III": _scaled(MOTIONS_FIRST["III"], 1.3),
 }
 
 #: Motion tables by arm.
@@ -318,5 +326,5 @@ def _check_motion(m: Motion) -> None:
         raise ValueError(f"motion {m.name}: initial pose is not finite")
 
 
-for _m in (*_FIRST.values(), *MOTIONS.values(), *MOTIONS_IIWA14.values()):
+for _m in (*MOTIONS_FIRST.values(), *MOTIONS.values(), *MOTIONS_IIWA14.values()):
     _check_motion(_m)
