@@ -86,9 +86,12 @@ def paper_base_transforms(*, L: float = PAPER_L, theta: float = PAPER_THETA,
                           tilt: float = PAPER_MOUNT_TILT) -> tuple[np.ndarray, np.ndarray]:
     """Transforms O_base -> O_L0 and O_base -> O_R0 (each (4, 4)).
 
-    O_base: x to the patient's right, y forward (away from the patient), z up, origin
-    midway between the two robot bases. Eqs. (1)-(2) with the signs restored so that the
-    two robots are mirror images about the x = 0 plane:
+    O_base: x to the patient's right, y forward (away from the patient), z up. The origin
+    is the point each base is ``L/2`` from, not the midpoint of the bases: the bases sit
+    at (-L/2 cos theta, L/2 sin theta, 0) and (L/2 cos theta, L/2 sin theta, 0), i.e.
+    (-0.118, 0.118, 0) and (0.118, 0.118, 0) m for the paper's values, so the origin is
+    0.118 m behind the midpoint of the bases (docs/model.md). Eqs. (1)-(2) with the signs
+    restored so that the two robots are mirror images about the x = 0 plane:
 
         T_base^L = Rot(Z, -theta) Tran(-L/2, 0, 0),  T_base^R = Rot(Z, theta) Tran(L/2, 0, 0)
 
