@@ -171,7 +171,10 @@ def test_bridge_answers_equal_min_distance():
             v = values(s)
             assert player.got["state"][i].data == v["state"]
             c = player.got["clearance"][i]
-            assert c.layout.dim[0].label == ros2.CLEARANCE_LABEL and len(c.data) == 7
+            assert c.layout.dim[0].label == ros2.CLEARANCE_LABEL and len(c.data) == 13
+            assert list(c.data[7:]) == [0.0] * 6  # the paper policy has no repulsion
+            for key in ("repulsion_left", "repulsion_right"):
+                assert [float(x) for x in v[key].split(",")] == [0.0] * 3
             for x, key in zip(c.data[:3], ("d", "dc", "df"), strict=True):
                 assert (math.isnan(x) and v[key] == "nan") or x == float(v[key])
             assert pair_code(int(c.data[3]), int(c.data[4])) == v["pair"]
@@ -218,6 +221,68 @@ def test_silent_arm_is_stale_and_watchdog_answers():
         bridge.stop()
         th.join(WAIT)
         bridge.close()
+
+
+def test_bridge_logs_every_tick_and_publishes_the_policy_commands(tmp_path):
+    """With ``log=``, every tick is a log row (the monitor's writer and columns); the
+    published df and repulsion forces are the policy's and equal the log's; a replay of the
+    bridge's log gives the states the bridge published; a protective stop is level ERROR."""
+    from dualarm.logs import read_log
+    from dualarm.replay import replay
+
+    system = DualArmSystem.paper()
+    rng = np.random.default_rng(5)
+    det = [p for p in _poses(system, rng, n_det=12, n_safe=0)
+           if float(system.min_distance(*p).clearance) < 0.05][:3]
+    assert det, "no close pose pair drawn"
+    path = tmp_path / "ros.csv"
+    dom = DOMAIN + 35
+    bridge = ros2.Ros2Bridge(system, "combined", domain_id=dom, timeout=5.0, idle=30.0,
+                             log=path)
+    player = Player(dom)
+    th = _run_bridge(bridge)
+    try:
+        player.wait_matched()
+        stamp = 1_800_000_000_000_000_000
+        for k, (ql, qr) in enumerate(det):
+            player.send("left", DH, ql, stamp + 10 * k + 1)
+            player.send("right", DH, qr, stamp + 10 * k + 2)
+            player.wait_status(lambda v, s=stamp + 10 * k + 2: v["stamp_right"] == str(s))
+        end = time.monotonic() + WAIT
+        while time.monotonic() < end and len(player.got["clearance"]) < \
+                len(player.got["status"]):
+            player.poll()
+            time.sleep(0.005)
+    finally:
+        bridge.stop()
+        th.join(WAIT)
+        bridge.close()
+    s = bridge.summary()
+    assert s["log"]["written"] == s["log"]["queued"] == s["ticks"] and s["log"]["not_logged"] == 0
+    log = read_log(path)
+    assert len(log) == s["ticks"]
+    assert [int(x) for x in log.extra["tick"]] == list(range(1, s["ticks"] + 1))
+    assert np.all(np.diff(log.t) > 0)
+    by_tick = {int(values(st)["tick"]): (values(st), c)
+               for st, c in zip(player.got["status"], player.got["clearance"], strict=True)}
+    seen_stop = False
+    for i in range(len(log)):
+        v, c = by_tick[int(log.extra["tick"][i])]
+        assert v["state"] == log.state[i] and v["fault"] == log.fault[i]
+        assert c.data[2] == pytest.approx(log.threshold[i], abs=1e-6)
+        assert np.allclose(c.data[7:10], log.repulsion_left[i], atol=5e-5)  # 4 decimals
+        assert np.allclose(c.data[10:13], log.repulsion_right[i], atol=5e-5)
+        if log.state[i] == "stop":
+            seen_stop = True
+            assert v["_level"] == 2
+    judged = log.fault == ""
+    assert judged.sum() >= len(det) and log.dc[judged].min() < 0.05
+    # the combined policy pushes the arms apart here: a repulsion force was published
+    assert np.abs(log.repulsion_left[judged]).max() > 0.0 and seen_stop
+    again = replay(log, system, policy="combined")
+    assert list(again.state) == list(log.state)
+    with pytest.raises(ValueError, match="never overwritten"):
+        ros2.Ros2Bridge(system, "paper", domain_id=dom, log=path)
 
 
 def test_wire_layout_equals_ros2_cdr():
@@ -299,17 +364,23 @@ def test_topic_names():
             ros2.dds_topic(bad)
 
 
-def test_cli_ros2_runs_and_refuses_bad_options(capsys):
+def test_cli_ros2_runs_and_refuses_bad_options(capsys, tmp_path):
     import json
 
     from dualarm.cli import main
 
+    log = tmp_path / "bridge.csv"
     rc = main(["ros2", "--loopback", "--domain", str(DOMAIN + 140), "--duration", "0.3",
-               "--namespace", "/cli"])
+               "--namespace", "/cli", "--log", str(log)])
     out = capsys.readouterr()
     assert rc == 0
     s = json.loads(out.out.strip().splitlines()[-1])
-    assert s["ticks"] == 0 and s["states"] == {"detected": 0, "fault": 0, "safe": 0}
+    assert s["log"]["written"] == 0 and log.read_text().startswith("t,")
+    rc = main(["ros2", "--loopback", "--duration", "0.1", "--log", str(log)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "never overwritten" in err and "Traceback" not in err
+    assert s["ticks"] == 0 and s["states"] == {"detected": 0, "fault": 0, "safe": 0,
+                                               "stop": 0}
     assert s["topics"]["status"] == "rt/cli/status"
     for bad, msg in ((["--domain", "300"], "0..232"), (["--left-topic", "/a b"], "topic name"),
                      (["--left-topic", "/x", "--right-topic", "/x"], "must all differ")):

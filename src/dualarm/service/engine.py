@@ -160,11 +160,15 @@ class Engine:
         Protocol 2 (authenticated) with these keys; None: protocol 1.
     t0_ns : int
         Time origin of the log's ``t`` column, ns.
+    answers : bool
+        Build the StateCommand datagrams of each tick (the UDP server); False for a shell
+        that publishes the verdict otherwise (the ROS 2 bridge): ``TickOutput.answers`` is
+        then empty.
     """
 
     def __init__(self, system: DualArmSystem, policy: str | StiffnessPolicy = "paper", *,
                  timeout: float, idle: float = 1.0, epoch: int = 1, keys=None,
-                 t0_ns: int = 0) -> None:
+                 t0_ns: int = 0, answers: bool = True) -> None:
         self.system = system
         self.monitor = CollisionMonitor(system, policy)
         self.monitor.step(0.0, [0.0] * 7, [0.0] * 7)  # compile / load kernels now
@@ -177,6 +181,7 @@ class Engine:
         self.keys = keys
         self.version = 1 if keys is None else 2
         self._key = (None, None) if keys is None else (keys.left, keys.right)
+        self._answers = bool(answers)
         self.receiver = P.JointStateReceiver.for_system(system, keys=keys)
         self._arms = {"left": _Arm(), "right": _Arm()}
         self._t0 = int(t0_ns)
@@ -279,7 +284,7 @@ class Engine:
         t_srv = now_ns / 1e9
         answers = []
         for arm_id, a in ((0, L), (1, R)):
-            if not a.heard:
+            if not (a.heard and self._answers):
                 continue
             a.seq += 1
             a.sent += 1

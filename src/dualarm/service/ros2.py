@@ -11,16 +11,26 @@ Published (``NS`` = ``--namespace``, default ``/dualarm``), one sample on each p
 ``NS/status``  diagnostic_msgs/msg/DiagnosticArray
     header.stamp = the header stamp of the JointState that made the tick (the bridge's
     clock for a watchdog tick); one DiagnosticStatus ``name = "dualarm/monitor"``, level
-    OK (safe), WARN (detected) or ERROR (fault), message = the state (``"fault: <reason>"``),
-    values: t, d, dc, df, pair, state, fault, stiffness_left, stiffness_right, trigger,
-    tick, stamp_left, stamp_right (integer ns of the JointStates used, "" if none).
-``NS/state``  std_msgs/msg/String: ``safe`` | ``detected`` | ``fault``.
-``NS/clearance``  std_msgs/msg/Float64MultiArray, 7 values in this order (the layout's
-    one dimension is labelled with these names): d, dc, df (m), pair_left, pair_right
-    (segment index 0..3: AB, BC, CD, DE; -1 unknown), stiffness_left, stiffness_right (N/m).
-    NaN where unknown.
+    OK (safe), WARN (detected) or ERROR (fault or stop), message = the state
+    (``"fault: <reason>"``), values: t, d, dc, df, pair, state, fault, stiffness_left,
+    stiffness_right, trigger, tick, stamp_left, stamp_right (integer ns of the JointStates
+    used, "" if none), repulsion_left, repulsion_right ("x,y,z", N, O_base).
+``NS/state``  std_msgs/msg/String: ``safe`` | ``detected`` | ``fault`` | ``stop``.
+``NS/clearance``  std_msgs/msg/Float64MultiArray, 13 values in this order (the layout's
+    one dimension is labelled with these names, :data:`CLEARANCE_LABEL`): d, dc, df (m; df
+    is the policy's threshold of this tick, e.g. the speed-aware one), pair_left,
+    pair_right (segment index 0..3: AB, BC, CD, DE; -1 unknown), stiffness_left,
+    stiffness_right (N/m), repulsion_left_x/y/z, repulsion_right_x/y/z (N, O_base; zero
+    for policies without repulsion). NaN where unknown.
 ``NS/left/stiffness``, ``NS/right/stiffness``  std_msgs/msg/Float64: the commanded
     Cartesian stiffness per axis of that arm, N/m.
+
+The decisions are those of the UDP monitor: one :class:`dualarm.service.engine.Engine`
+(watchdog, monitor step, whole-microsecond tick times, counts), fed by this shell instead
+of a socket; with ``log=`` every tick is logged through the monitor's log writer
+(:class:`dualarm.service.server.LogSink`: same columns, never overwrites, never blocks,
+lost rows counted). In the log, ``seq_*`` is the bridge's count of accepted messages of that
+arm, ``epoch_*`` is 0 and ``t_sent_*`` the JointState's header stamp (s).
 
 Ticks and faults follow the UDP server (dualarm.service.server): each wake-up of the bridge
 that takes accepted JointStates of an arm makes one tick with the latest accepted state of
@@ -60,8 +70,12 @@ LOOPBACK_URI = (
     "<ParticipantIndex>auto</ParticipantIndex><MaxAutoParticipantIndex>50"
     "</MaxAutoParticipantIndex><Peers><Peer address='127.0.0.1'/></Peers></Discovery>"
     "</Domain></CycloneDDS>")
-STATUS_LEVEL = {"safe": 0, "detected": 1, "fault": 2}  # DiagnosticStatus OK, WARN, ERROR
-CLEARANCE_LABEL = "d,dc,df,pair_left,pair_right,stiffness_left,stiffness_right"
+#: DiagnosticStatus level of each state: OK, WARN, ERROR (a fault, or a protective stop: the
+#: arms are held and the session needs the therapist).
+STATUS_LEVEL = {"safe": 0, "detected": 1, "fault": 2, "stop": 2}
+CLEARANCE_LABEL = ("d,dc,df,pair_left,pair_right,stiffness_left,stiffness_right,"
+                   "repulsion_left_x,repulsion_left_y,repulsion_left_z,"
+                   "repulsion_right_x,repulsion_right_y,repulsion_right_z")
 
 
 def dds_topic(ros_name: str) -> str:
@@ -112,9 +126,7 @@ def _fmt(v: float) -> str:
 
 @dataclass
 class _ArmState:
-    q: np.ndarray | None = None
     stamp_ns: int = -1
-    taken_ns: int = 0
     heard: bool = False
     accepted: int = 0
     rejected: int = 0
@@ -149,9 +161,10 @@ class Ros2Bridge:
     def __init__(self, system, policy="paper", *, domain_id: int = 0,
                  left_topic: str = "/left/joint_states",
                  right_topic: str = "/right/joint_states", namespace: str = "/dualarm",
-                 timeout: float = 0.005, idle: float = 1.0, joint_names: dict | None = None
-                 ) -> None:
-        from dualarm.monitor import CollisionMonitor
+                 timeout: float = 0.005, idle: float = 1.0, joint_names: dict | None = None,
+                 log=None, log_queue: int = 120_000) -> None:
+        from dualarm.service.engine import Engine
+        from dualarm.service.server import LogSink
 
         if isinstance(domain_id, bool) or not isinstance(domain_id, int) \
                 or not 0 <= domain_id <= 232:
@@ -160,7 +173,10 @@ class Ros2Bridge:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
                     or v <= 0:
                 raise ValueError(f"Expected `{nm}` to be a finite number > 0 (s), got {v!r}")
-        self.monitor = CollisionMonitor(system, policy)
+        self._t0 = time.perf_counter_ns()
+        self.engine = Engine(system, policy, timeout=float(timeout), idle=float(idle),
+                             t0_ns=self._t0, answers=False)
+        self.monitor = self.engine.monitor
         self.system = system
         self.timeout = float(timeout)
         self.idle = float(idle)
@@ -219,19 +235,24 @@ class Ros2Bridge:
         self._R = R
         self._arms = {"left": _ArmState(), "right": _ArmState()}
         self._stop = threading.Event()
-        self._t0 = time.perf_counter_ns()
-        self._last_tick_ns = self._t0
-        self._t_prev = -math.inf
-        self.ticks = 0
-        self.ticks_by_trigger = {"left": 0, "right": 0, "watchdog": 0}
-        self.states = {"safe": 0, "detected": 0, "fault": 0}
-        self.faults: dict[str, int] = {}
-        self.latency_ns: list[int] = []
         self.write_errors = 0
-        self._dims = [R.MultiArrayDimension(label=CLEARANCE_LABEL, size=7, stride=7)]
+        n = len(CLEARANCE_LABEL.split(","))
+        self._dims = [R.MultiArrayDimension(label=CLEARANCE_LABEL, size=n, stride=n)]
+        # last: a log that cannot be created must not leave DDS entities behind
+        self._sink = None
+        self._sink_closed = False
+        if log is not None:
+            try:
+                self._sink = LogSink(log, system, int(log_queue), who="dualarm ros2")
+            except Exception:
+                self.close()
+                raise
 
     # ------------------------------------------------------------------ input
-    def _accept(self, side: str, msg, now_ns: int) -> bool:
+    def _accept(self, side: str, msg):
+        """The JointState of ``side`` as the engine's message, or None (rejected, counted)."""
+        from dualarm.service.protocol import JointState
+
         a = self._arms[side]
         try:
             names = tuple(msg.name)
@@ -247,52 +268,36 @@ class Ros2Bridge:
             pos = np.asarray(msg.position, dtype=np.float64)
             if pos.shape != (len(names),):
                 raise ValueError("positions do not match names")
-            a.q = pos[idx]
-            a.stamp_ns = _stamp_ns(msg.header)
+            stamp = _stamp_ns(msg.header)
+            q = tuple(float(x) for x in pos[idx])
         except Exception:  # a bad message is rejected and counted, never judged
             a.rejected += 1
-            return False
-        a.taken_ns = now_ns
+            return None
+        a.stamp_ns = stamp
         a.heard = True
         a.accepted += 1
-        return True
+        # seq: the bridge's count of accepted messages of that arm; t: the header stamp, s
+        return JointState(arm=side, seq=a.accepted, epoch=0, t=stamp / 1e9, q=q)
 
     # ------------------------------------------------------------------ one tick
-    def _tick(self, trigger: str, now_ns: int) -> None:
-        L, Rt = self._arms["left"], self._arms["right"]
-        fault = ""
-        if L.q is None:
-            fault = "missing_left"
-        elif Rt.q is None:
-            fault = "missing_right"
-        elif now_ns - L.taken_ns > self.timeout * 1e9:
-            fault = "stale_left"
-        elif now_ns - Rt.taken_ns > self.timeout * 1e9:
-            fault = "stale_right"
-        t = (now_ns - self._t0) / 1e9
-        if t <= self._t_prev:
-            t = self._t_prev + 1e-9
-        self._t_prev = t
-        res = self.monitor.step(t, L.q, Rt.q, fault=fault)
-        self.ticks += 1
-        self.ticks_by_trigger[trigger] += 1
-        self.states[res.state] += 1
-        if res.fault:
-            self.faults[res.fault] = self.faults.get(res.fault, 0) + 1
-        self._last_tick_ns = now_ns
-        if trigger == "watchdog":
-            stamp = time.time_ns()
-        else:
-            stamp = self._arms[trigger].stamp_ns
-        self._publish(res, trigger, stamp)
+    def _emit(self, out, now_ns: int) -> None:
+        """Publish one tick of the engine, log it, count its latency."""
+        trigger = out.trigger
+        stamp = time.time_ns() if trigger == "watchdog" else self._arms[trigger].stamp_ns
+        self._publish(out, stamp)
+        lat = -1
         if trigger != "watchdog":
-            self.latency_ns.append(time.perf_counter_ns() - now_ns)
+            lat = time.perf_counter_ns() - now_ns
+            self.engine.record_latency(lat)
+        if self._sink is not None:
+            self._sink.put((*out.row, lat))
 
-    def _publish(self, res, trigger: str, stamp_ns: int) -> None:
+    def _publish(self, out, stamp_ns: int) -> None:
         from dualarm.logs import pair_code
 
         R = self._R
-        df = self.system.threshold
+        res, trigger, row = out.result, out.trigger, out.row
+        df, fl, fr = row[18], row[19], row[20]
         pl, pr = res.pair
         message = res.state if not res.fault else f"fault: {res.fault}"
         L, Rt = self._arms["left"], self._arms["right"]
@@ -300,9 +305,11 @@ class Ros2Bridge:
                 ("df", _fmt(df)), ("pair", pair_code(pl, pr)), ("state", res.state),
                 ("fault", res.fault), ("stiffness_left", _fmt(res.stiffness_left)),
                 ("stiffness_right", _fmt(res.stiffness_right)), ("trigger", trigger),
-                ("tick", str(self.ticks)),
+                ("tick", str(out.tick)),
                 ("stamp_left", str(L.stamp_ns) if L.heard else ""),
-                ("stamp_right", str(Rt.stamp_ns) if Rt.heard else "")]
+                ("stamp_right", str(Rt.stamp_ns) if Rt.heard else ""),
+                ("repulsion_left", ",".join(_fmt(x) for x in fl)),
+                ("repulsion_right", ",".join(_fmt(x) for x in fr))]
         status = R.DiagnosticStatus(level=STATUS_LEVEL[res.state], name="dualarm/monitor",
                                     message=message, hardware_id="",
                                     values=[R.KeyValue(key=k, value=v) for k, v in vals])
@@ -313,13 +320,13 @@ class Ros2Bridge:
             ("clearance", R.Float64MultiArray(
                 layout=R.MultiArrayLayout(dim=self._dims, data_offset=0),
                 data=[res.distance, res.clearance, df, float(pl), float(pr),
-                      res.stiffness_left, res.stiffness_right])),
+                      res.stiffness_left, res.stiffness_right, *fl, *fr])),
             ("left/stiffness", R.Float64(data=res.stiffness_left)),
             ("right/stiffness", R.Float64(data=res.stiffness_right)),
         )
-        for k, s in samples:
+        for k, smp in samples:
             try:
-                self._writers[k].write(s)
+                self._writers[k].write(smp)
             except Exception:  # a DDS error must not stop the monitor; counted
                 self.write_errors += 1
 
@@ -331,18 +338,16 @@ class Ros2Bridge:
     def run(self, *, duration: float | None = None) -> dict:
         """Serve until :meth:`stop` (or ``duration`` s); returns :meth:`summary`."""
         end = None if duration is None else time.perf_counter_ns() + int(duration * 1e9)
-        timeout_ns = int(self.timeout * 1e9)
-        idle_ns = int(self.idle * 1e9)
+        eng = self.engine
         arms = self._arms
         while not self._stop.is_set():
             now = time.perf_counter_ns()
             if end is not None and now >= end:
                 break
-            heard = [a.taken_ns for a in arms.values() if a.heard]
-            active = bool(heard) and now - max(heard) < idle_ns
             wait_ns = 50_000_000
-            if active:
-                wait_ns = max(0, min(wait_ns, self._last_tick_ns + timeout_ns - now))
+            due = eng.next_timer_ns(now)
+            if due is not None:
+                wait_ns = max(0, min(wait_ns, due - now))
             if end is not None:
                 wait_ns = max(0, min(wait_ns, end - now))
             self._ws.wait(wait_ns)
@@ -353,37 +358,51 @@ class Ros2Bridge:
                     arms[side].rejected += 1
                     continue
                 now = time.perf_counter_ns()
-                fresh = 0
-                for s in samples:  # in order: the newest accepted one stays
-                    if isinstance(s, self._R.JointState) and self._accept(side, s, now):
-                        fresh += 1
+                newest, fresh = None, 0
+                for smp in samples:  # in order: the newest accepted one stays
+                    if isinstance(smp, self._R.JointState):
+                        msg = self._accept(side, smp)
+                        if msg is not None:
+                            newest, fresh = msg, fresh + 1
                     # (dispose / no-writers notifications carry no data: skipped)
-                if fresh:  # one tick per arm and wake-up: older samples are superseded
+                if newest is not None:  # one tick per arm and wake-up: older are superseded
                     arms[side].superseded += fresh - 1
-                    self._tick(side, now)
+                    self._emit(eng.on_joint_state(newest, now), now)
             now = time.perf_counter_ns()
-            if active and now - self._last_tick_ns >= timeout_ns:
-                self._tick("watchdog", now)
+            out = eng.on_timer(now)
+            if out is not None:
+                self._emit(out, now)
+            if self._sink is not None:
+                self._sink.pump()
         return self.summary()
 
     def summary(self) -> dict:
         """Counts (ticks by trigger, states, faults, accepted/rejected/superseded per arm,
-        write errors) and the bridge's own latency, take -> last write, in us (p50, p99, max)."""
-        lat = np.asarray(self.latency_ns, dtype=np.float64) / 1e3
-        pct = {}
-        if lat.size:
-            pct = {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
-                   "max": float(lat.max())}
-        return {"ticks": self.ticks, "ticks_by_trigger": dict(self.ticks_by_trigger),
-                "states": dict(self.states), "faults": dict(sorted(self.faults.items())),
-                "accepted": {k: a.accepted for k, a in self._arms.items()},
-                "rejected": {k: a.rejected for k, a in self._arms.items()},
-                "superseded": {k: a.superseded for k, a in self._arms.items()},
-                "write_errors": self.write_errors, "latency_us": pct,
-                "domain_id": self.domain_id, "topics": dict(self.topics)}
+        write errors), the bridge's own latency, take -> last write, in us (p50, p99, max,
+        mean, count; None without samples) and, with a log, its counts (as the monitor's)."""
+        e = self.engine
+        lat = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+               for k, v in e.latency.percentiles().items()}
+        out = {"ticks": e.ticks, "ticks_by_trigger": dict(e.ticks_by_trigger),
+               "states": dict(e.states),
+               "faults": dict(sorted((k, v) for k, v in e.faults.items() if v)),
+               "accepted": {k: a.accepted for k, a in self._arms.items()},
+               "rejected": {k: a.rejected for k, a in self._arms.items()},
+               "superseded": {k: a.superseded for k, a in self._arms.items()},
+               "write_errors": self.write_errors, "latency_us": lat,
+               "domain_id": self.domain_id, "topics": dict(self.topics)}
+        if self._sink is not None:
+            out["log"] = self._sink.counts()
+        return out
 
     def close(self) -> None:
-        """Delete the DDS entities (writers, readers, waitset, topics, participant)."""
+        """Close the log (every queued row written, flush + fsync; its counts stay in
+        :meth:`summary`) and delete the DDS entities (writers, readers, waitset, topics,
+        participant). Idempotent."""
+        sink = getattr(self, "_sink", None)
+        if sink is not None and not self._sink_closed:
+            self._sink_closed = True
+            sink.close()
         if self._dp is None:
             return
         ents = [*self._writers.values(), *self._conds.values(), *self._readers.values(),
@@ -431,7 +450,8 @@ def _cmd_ros2(args) -> int:
         policy = StiffnessPolicy.from_dict(mon) if mon else StiffnessPolicy()
         bridge = Ros2Bridge(cfg.system, policy, domain_id=domain, left_topic=args.left_topic,
                             right_topic=args.right_topic, namespace=args.namespace,
-                            timeout=args.timeout, idle=args.idle, joint_names=names)
+                            timeout=args.timeout, idle=args.idle, joint_names=names,
+                            log=args.log)
     except (ImportError, TypeError, ValueError) as exc:
         raise CLIError(str(exc)) from exc
     except Exception as exc:  # DDS could not start (e.g. a bad CYCLONEDDS_URI)
@@ -448,7 +468,13 @@ def _cmd_ros2(args) -> int:
         for sig, h in old.items():
             signal.signal(sig, h)
         bridge.close()
+    s = bridge.summary()  # after close: the log counts are final
     print(json.dumps(s, sort_keys=True, allow_nan=False))
+    log = s.get("log")
+    if log and (log["not_logged"] or log["written"] != log["queued"]):
+        print(f"dualarm ros2: WARNING: {log['queued'] - log['written']} ticks are NOT in the "
+              f"log {log['path']}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -482,6 +508,9 @@ def register(subparsers) -> None:
                    help="watchdog ticks stop after this long without data (default 1 s)")
     p.add_argument("--duration", type=positive_arg, default=None, metavar="S",
                    help="stop after this many seconds (default: until Ctrl-C / SIGTERM)")
+    p.add_argument("--log", metavar="FILE",
+                   help="CSV log of every tick, as `dualarm monitor --log` (an existing "
+                        "file is never overwritten)")
     p.add_argument("--config", metavar="FILE", help="TOML system description")
     add_preset_arg(p, default=SAFETY_PRESET)
     p.add_argument("--policy", choices=POLICIES, default=None)

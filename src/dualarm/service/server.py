@@ -43,7 +43,8 @@ from dualarm.service import protocol as P
 from dualarm.service.engine import Engine
 from dualarm.system import DualArmSystem
 
-__all__ = ["DEFAULT_PORT", "DEFAULT_TIMEOUT", "EXTRA_COLUMNS", "MonitorServer", "percentiles"]
+__all__ = ["DEFAULT_PORT", "DEFAULT_TIMEOUT", "EXTRA_COLUMNS", "LogSink", "MonitorServer",
+           "percentiles"]
 
 DEFAULT_PORT = 47474
 #: Watchdog timeout, s: five cycles of a 1 kHz controller.
@@ -102,7 +103,7 @@ def is_loopback(host: str) -> bool:
         return False
 
 
-class _LogSink:
+class LogSink:
     """A bounded, never-blocking queue of log rows in front of a writer process.
 
     Rows are packed into fixed-size binary records (``_logproc.RECORD``) and written to a
@@ -110,15 +111,21 @@ class _LogSink:
     which formats them with dualarm.logs.LogWriter. When the pipe is full, records wait in
     a local deque of at most ``maxlen`` rows, retried by :meth:`pump` from the server loop;
     beyond that a row is counted in ``overflow`` and reported on stderr (never silent).
+
+    A row is :attr:`dualarm.service.engine.TickOutput.row` followed by the tick's latency
+    (ns, -1 for a watchdog tick); the log has the columns of dualarm.logs plus
+    :data:`EXTRA_COLUMNS`. ``who`` starts its messages on stderr.
     """
 
-    def __init__(self, path, system: DualArmSystem, maxlen: int) -> None:
+    def __init__(self, path, system: DualArmSystem, maxlen: int, *,
+                 who: str = "dualarm monitor") -> None:
         import pickle
         import subprocess
 
         from dualarm.service._logproc import _LEN, RECORD
 
         self.path = Path(path)
+        self.who = who
         self.maxlen = int(maxlen)
         self._rec = RECORD
         self._pending: deque = deque()
@@ -160,6 +167,13 @@ class _LogSink:
             pass
         os.set_blocking(self._fd, False)
 
+    def counts(self) -> dict:
+        """``path, queued, written, overflow, failed, not_logged, error`` (JSON-ready);
+        final after :meth:`close`."""
+        return {"path": str(self.path), "queued": self.queued, "written": self.written,
+                "overflow": self.overflow, "failed": self.failed,
+                "not_logged": self.overflow + self.failed, "error": self.error}
+
     @property
     def backlog(self) -> int:
         """Rows waiting in this process (the pipe was full)."""
@@ -169,7 +183,7 @@ class _LogSink:
         self.overflow += n
         k = self.overflow
         if k & (k - 1) == 0 or n > 1:  # 1, 2, 4, 8, ...: loud but not a flood
-            print(f"dualarm monitor: LOG ROWS LOST: {k} row(s) NOT logged so far ({why}); "
+            print(f"{self.who}: LOG ROWS LOST: {k} row(s) NOT logged so far ({why}); "
                   f"log {self.path}", file=sys.stderr, flush=True)
 
     def put(self, row: tuple) -> bool:
@@ -248,7 +262,7 @@ class _LogSink:
             self.error = self.error or f"log writer exited with code {self._proc.returncode}"
             self.failed = self.queued - self.overflow
         if self.failed or self.error:
-            print(f"dualarm monitor: LOG WRITER REPORTED: {self.failed} row(s) failed "
+            print(f"{self.who}: LOG WRITER REPORTED: {self.failed} row(s) failed "
                   f"({self.error})", file=sys.stderr, flush=True)
 
 
@@ -378,7 +392,7 @@ class MonitorServer:
                 pass
         self.address: tuple[str, int] = self._sock.getsockname()[:2]
         try:
-            self._sink = _LogSink(log, system, log_queue) if log is not None else None
+            self._sink = LogSink(log, system, log_queue) if log is not None else None
         except BaseException:
             self._sock.close()
             raise
@@ -571,8 +585,5 @@ class MonitorServer:
         out["latency_us"] = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
                              for k, v in out["latency_us"].items()}
         if self._sink is not None:
-            s = self._sink
-            out["log"] = {"path": str(s.path), "queued": s.queued, "written": s.written,
-                          "overflow": s.overflow, "failed": s.failed,
-                          "not_logged": s.overflow + s.failed, "error": s.error}
+            out["log"] = self._sink.counts()
         return out
