@@ -244,6 +244,48 @@ def test_log_frames_of_a_full_log_use_its_columns(tmp_path):
         np.testing.assert_allclose(f.key_left, kl, atol=2e-6)
 
 
+def test_frames_and_status_carry_the_policys_threshold(tmp_path):
+    """The speed-aware df varies tick by tick: the view draws the logged df (and the stream
+    sends the tick's df), not the system's constant df."""
+    from dualarm.logs import write_log
+    from dualarm.replay import replay
+    from dualarm.view.frames import LogFrames
+
+    joint = read_log(DATA / "replay_small.csv")
+    write_log(tmp_path / "sa.csv", replay(joint, SYSTEM, "speed-aware"))
+    full = read_log(tmp_path / "sa.csv", required=("t",))
+    fr = LogFrames(full, SYSTEM)
+    df = fr.series("threshold")
+    assert np.all(np.isfinite(df)) and df.max() > SYSTEM.threshold + 1e-3  # it moved
+    for k in range(len(fr)):
+        assert fr.frame(k).df == df[k] == full.threshold[int(fr.rows[k])]
+    # a log without the column: the system's df
+    write_log(tmp_path / "old.csv", joint)
+    old = LogFrames(read_log(tmp_path / "old.csv"), SYSTEM)
+    assert old.frame(0).df == SYSTEM.threshold
+    # the stream: the tick's df
+    mon = CollisionMonitor(SYSTEM, "speed-aware")
+    res = None
+    for i in range(len(joint)):
+        r = mon.step(float(joint.t[i]), joint.q_left[i], joint.q_right[i])
+        if r.threshold > SYSTEM.threshold + 1e-3:
+            res = r
+            break
+    assert res is not None
+    srv = MonitorServer(SYSTEM, keys=KEYS, listen=("127.0.0.1", 0), status_interval=None)
+    pub = S.StatusPublisher(("127.0.0.1", 0), rate=50.0, system=SYSTEM)
+    sub = S.StatusSubscriber(pub.address)
+    try:
+        sub.poll(0.0)                 # SUBSCRIBE
+        pub.offer(0, srv, res, joint.q_left[i], joint.q_right[i])
+        got = sub.poll(2.0)
+        assert got is not None and got.df == res.threshold != SYSTEM.threshold
+    finally:
+        sub.close()
+        pub.close()
+        srv.close()
+
+
 def test_capsule_mesh_is_the_capsule():
     """Every vertex is in or on a capsule (distance <= r from its segment, brute force), and
     each drawn capsule has vertices on its surface (distance = r)."""

@@ -315,7 +315,8 @@ class StatusPublisher:
         ----------
         now_ns : int, ns (time.perf_counter_ns of the tick)
         server : the MonitorServer (read only: ``ticks``, ``receiver``, ``faults``,
-            ``send_errors``, ``recv_errors``, ``system.threshold``, if present)
+            ``send_errors``, ``recv_errors``, ``system.threshold`` (the df sent when
+            ``result.threshold`` is missing), if present)
         result : dualarm.monitor.TickResult of the tick
         q_left, q_right : (7,) rad or None
         """
@@ -361,7 +362,7 @@ class StatusPublisher:
             None if q_left is None else _floats(q_left),
             None if q_right is None else _floats(q_right),
             result.distance, result.clearance,
-            float(sys_.threshold) if sys_ is not None else math.nan, result.stiffness_left,
+            _threshold(result, sys_), result.stiffness_left,
             result.stiffness_right, result.pair, result.state, result.fault,
             int(getattr(rc, "received", 0)), int(getattr(rc, "dropped", 0)),
             int(getattr(server, "send_errors", 0)), int(getattr(server, "recv_errors", 0)),
@@ -376,6 +377,14 @@ class StatusPublisher:
     def close(self) -> None:
         """Close the socket (idempotent)."""
         self._sock.close()
+
+
+def _threshold(result, system) -> float:
+    """The tick's df (m): the policy's (speed-aware: varies), else the system's, else NaN."""
+    df = getattr(result, "threshold", None)
+    if df is not None and math.isfinite(float(df)):
+        return float(df)
+    return float(system.threshold) if system is not None else math.nan
 
 
 class StatusSubscriber:

@@ -147,7 +147,8 @@ def _replay(args, cfg) -> int:
     page = _open_page(args, cfg.system, title,
                       replay=(float(t[0]), float(t[-1]), dt))
     notes = _log_notes(frames)
-    series = {"dc": frames.series("dc"), "k_left": frames.series("stiffness_left"),
+    series = {"dc": frames.series("dc"), "df": frames.series("threshold"),
+              "k_left": frames.series("stiffness_left"),
               "k_right": frames.series("stiffness_right")}
     t_cur = float(t[0]) if args.at is None else min(max(args.at, float(t[0])), float(t[-1]))
     page.slider.value = t_cur
@@ -231,7 +232,7 @@ def _live(args, cfg) -> int:
                 if st.t < last_t:       # the monitor restarted
                     hist.clear()
                 last_t = st.t
-                hist.append((st.t, st.dc, st.stiffness_left, st.stiffness_right))
+                hist.append((st.t, st.dc, st.stiffness_left, st.stiffness_right, st.df))
                 if st.system_id not in (0, mine):
                     problem = ("the monitor runs a different system description than this "
                                "viewer's --config: the arms are drawn from the viewer's "
@@ -241,7 +242,7 @@ def _live(args, cfg) -> int:
                     h = np.array(hist)
                     h = h[h[:, 0] >= st.t - WINDOW]
                     page.draw(fr, history={"t": h[:, 0], "dc": h[:, 1], "k_left": h[:, 2],
-                                           "k_right": h[:, 3]})
+                                           "k_right": h[:, 3], "df": h[:, 4]})
             else:
                 since = now - (last_seen if last_seen is not None else started)
                 if since > STALE_AFTER:

@@ -157,10 +157,13 @@ class LogFrames:
             keys.append(kp)
         pair = (int(log.pair[r, 0]), int(log.pair[r, 1]))
         wl, wr = witness_points(keys[0], keys[1], pair)
+        df = float(log.threshold[r])  # the policy's df of this row (speed-aware: varies)
+        if not math.isfinite(df):     # a log without the column: the system's df
+            df = float(sysm.threshold)
         ql, qr = log.q_left[r], log.q_right[r]
         return Frame(
             t=float(log.t[r]), key_left=keys[0], key_right=keys[1], d=float(log.d[r]),
-            dc=float(log.dc[r]), df=float(sysm.threshold), pair=pair, witness_left=wl,
+            dc=float(log.dc[r]), df=df, pair=pair, witness_left=wl,
             witness_right=wr, state=str(log.state[r]) or "unknown", fault=str(log.fault[r]),
             stiffness_left=float(log.stiffness_left[r]),
             stiffness_right=float(log.stiffness_right[r]),
@@ -169,10 +172,14 @@ class LogFrames:
             extras={n: float(v[r]) for n, v in self.extra_columns.items()})
 
     def series(self, name: str) -> np.ndarray:
-        """(m,) values of a numeric column in time order (dc, d, stiffness_left, ...)."""
+        """(m,) values of a numeric column in time order (dc, d, stiffness_left, ...;
+        ``threshold``: the log's df, the system's df where the log has none)."""
         if name in self.extra_columns:
             return self.extra_columns[name][self.rows]
-        return np.asarray(getattr(self.log, name), dtype=np.float64)[self.rows]
+        v = np.asarray(getattr(self.log, name), dtype=np.float64)[self.rows]
+        if name == "threshold":
+            v = np.where(np.isfinite(v), v, float(self.system.threshold))
+        return v
 
 
 def frame_from_status(st, system) -> Frame:

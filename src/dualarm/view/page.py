@@ -318,7 +318,8 @@ class ViewPage:
     def draw(self, fr: Frame, *, history: dict | None = None, notes: str = "") -> None:
         """Put a frame on the page.
 
-        history : {"t": (m,) s, "dc": (m,) m, "k_left": (m,), "k_right": (m,) N/m} over the
+        history : {"t": (m,) s, "dc": (m,) m, "k_left": (m,), "k_right": (m,) N/m, and
+            optionally "df": (m,) m, the threshold in effect (default: the frame's df)} over the
         strip chart window; notes : markdown shown under the counters.
         """
         with self.server.atomic():
@@ -339,13 +340,16 @@ class ViewPage:
             self.big.content = self._big_html(fr)
             self.details.content = self._details_md(fr)
             if history is not None:
-                t, dc, kl, kr = _decimate(history["t"], history["dc"], history["k_left"],
-                                          history["k_right"])
+                df = history.get("df")
+                if df is None:
+                    df = np.full_like(np.asarray(history["t"], dtype=np.float64), fr.df)
+                t, dc, kl, kr, df = _decimate(history["t"], history["dc"], history["k_left"],
+                                              history["k_right"], df)
                 if t.size < 2:
                     t = np.r_[t, t + 1e-3] if t.size else np.zeros(2)
-                    dc, kl, kr = (np.resize(x, 2) if x.size else np.full(2, np.nan)
-                                  for x in (dc, kl, kr))
-                self.chart_dc.data = (t, dc, np.full_like(t, fr.df))
+                    dc, kl, kr, df = (np.resize(x, 2) if x.size else np.full(2, np.nan)
+                                      for x in (dc, kl, kr, df))
+                self.chart_dc.data = (t, dc, df)
                 self.chart_k.data = (t, kl, kr)
             self.counters.content = self._counters_md(fr) + (("\n\n" + notes) if notes else "")
 
