@@ -76,9 +76,9 @@ def one_run(mode: str, duration: float, rate: float) -> dict:
                 viewer = subprocess.Popen(cmd, stdout=subprocess.DEVNULL,
                                           stderr=subprocess.DEVNULL)
                 time.sleep(3.0)   # up and subscribed before the load starts
-            gen = LT._drive(addr, duration, rate, LT.Scenario(np.random.default_rng(0)), keys=keys,
-                            stop=lambda: proc.send_signal(signal.SIGINT),
-                            stopped=lambda: proc.poll() is not None)
+            gen = LT.drive_arms(addr, duration, rate, LT.Scenario(np.random.default_rng(0)),
+                                keys=keys, stop=lambda: proc.send_signal(signal.SIGINT),
+                                stopped=lambda: proc.poll() is not None)
         finally:
             srv = LT.stop_server(proc, stats)
             if viewer is not None:

@@ -29,8 +29,8 @@ import numpy as np
 from dualarm.service import protocol as P
 from dualarm.service.client import Client
 
-__all__ = ["SCENARIOS", "format_fault_table", "format_load_table", "run_faults", "run_load",
-           "start_server", "temporary_keys"]
+__all__ = ["SCENARIOS", "Scenario", "drive_arms", "format_fault_table", "format_load_table",
+           "run_faults", "run_load", "start_server", "stop_server", "temporary_keys"]
 
 # a path from the zero pose (dc 0.577 m) to a pose with dc 0.099 m, crossing df = 0.2 m
 _QL = np.array([1.31, 1.28, 0.33, -0.8, -0.02, 1.35, 0.0])
@@ -340,7 +340,7 @@ SCENARIOS: dict[str, type[Scenario]] = {c.name: c for c in (
     Loss, Duplicates, Reorder, Corrupt, Stall, Restart, Garbage, Malformed)}
 
 
-def _drive(addr: tuple[str, int], duration: float, rate: float, scenario: Scenario,
+def drive_arms(addr: tuple[str, int], duration: float, rate: float, scenario: Scenario,
            *, status_interval: float | None = None, stop=None, stopped=None,
            keys: P.ArmKeys | None = None, gap: float = 0.005) -> dict:
     """Both arms at ``rate`` Hz each for ``duration`` s, then collect the last answers.
@@ -536,7 +536,7 @@ def run_load(*, duration: float = 60.0, rate: float = 1000.0, timeout: float = 0
                                          extra=tuple(server_args))
         try:
             with _generator_priority(realtime) as prio:
-                gen = _drive(addr, duration, rate, Scenario(np.random.default_rng(0)),
+                gen = drive_arms(addr, duration, rate, Scenario(np.random.default_rng(0)),
                              status_interval=5.0 if status else None,
                              stop=lambda: proc.send_signal(signal.SIGINT),
                              stopped=lambda: proc.poll() is not None, keys=keys,
@@ -569,7 +569,7 @@ def run_faults(*, rate: float = 1000.0, timeout: float = 0.005, seed: int = 0,
                                                  realtime=realtime, key_file=kf)
                 try:
                     with _generator_priority(realtime):
-                        gen = _drive(addr, 4.0, rate, sc,
+                        gen = drive_arms(addr, 4.0, rate, sc,
                                      stop=lambda p=proc: p.send_signal(signal.SIGINT),
                                      stopped=lambda p=proc: p.poll() is not None, keys=keys)
                 finally:
