@@ -4,8 +4,21 @@ States (``STATES``): ``"safe"`` (dc >= df, or released by the policy), ``"detect
 (dc < df: stiffen), ``"fault"`` (the input could not be judged: NaN, out-of-limit joints,
 a missing arm, a wrong shape or type, time not increasing, a fault reported upstream),
 ``"stop"`` (a protective stop: the robots must hold, see below). A fault always commands
-the stiff value, ramps any repulsion force down to zero (its direction is unknown) and is
-never reported as safe. When several faults apply to one tick the reason is the first of:
+the stiff value and is never reported as safe. The repulsion force on a fault depends on
+whether the geometry is known:
+
+- *joint-limit fault* (``limit_left``/``limit_right``: finite angles beyond a limit; the
+  distance kernel still computes d, dc and the witness points, and ``TickResult`` reports
+  them): the repulsion keeps being computed from that geometry with the same law, rate
+  limit and bound as without a fault (the arm is where it should not be: dropping the
+  protection there would remove it when it is needed most); the closing speed and the
+  speed-aware threshold are computed as usual too;
+- *geometry unknown* (non-finite angles, a missing or malformed arm, a time fault, a
+  fault reported upstream such as ``stale_left``, an internal error): the force ramps to
+  zero at the rate limit ``rep_rate`` (its direction is unknown; never a jump).
+
+A fault ends a protective stop (the state is ``"fault"``). When several faults apply to one
+tick the reason is the first of:
 upstream, missing/shape, time, non-finite / out-of-limit angles (the same in ``step`` and
 ``run``); an unknown upstream reason or any unforeseen error is reported as ``"internal"``.
 
@@ -107,6 +120,10 @@ _FAULT_CODE = {name: i for i, name in enumerate(FAULTS)}
 _F64 = np.dtype(np.float64)
 # kernel status (SystemKernel.STATUS_*) -> fault code
 _STATUS_TO_FAULT = np.array([0, 1, 2, 3, 4], dtype=np.int64)
+#: fault codes with known geometry (out-of-limit angles: finite, dc and witness points known)
+_LIMIT_LEFT = _FAULT_CODE["limit_left"]
+_LIMIT_RIGHT = _FAULT_CODE["limit_right"]
+_GEOMETRY_FAULTS = (_LIMIT_LEFT, _LIMIT_RIGHT)
 _KIND = {name: i for i, name in enumerate(POLICIES)}
 _FLOAT_FIELDS = ("k_safe", "k_stiff", "band", "width", "rate", "reaction_time",
                  "brake_decel", "margin", "rep_distance", "rep_full", "rep_force",
@@ -240,7 +257,9 @@ def _policy_kernel(pv, dt, dc, fault, vq, sat, u, carry, state_out, k_out, f_out
 
     pv: policy vector (StiffnessPolicy._vector); dt, dc: (n,) s, m; fault: (n,) int (0 =
     none); vq: (n,) closing speed of the closest pair from the joint velocities, m/s (NaN:
-    unknown, then the rate of fall of dc is used); sat: (n,) int, 1 = a torque limit
+    unknown, then the rate of fall of dc is used); dc, vq and u are used on a tick without
+    fault and on a joint-limit fault (fault code limit_left/limit_right: the geometry is
+    known), ignored on any other fault; sat: (n,) int, 1 = a torque limit
     saturated; u: (n, 3) unit witness direction left point - right point (NaN: unknown);
     carry (_CARRY,): [detected, K, previous dc, F_x, F_y, F_z, time in stop (NaN: not
     stopped), spare, spare], updated in place. Writes state_out (n,) int (index into
@@ -281,9 +300,12 @@ def _policy_kernel(pv, dt, dc, fault, vq, sat, u, carry, state_out, k_out, f_out
         c = dc[i]
         h = max(dt[i], 0.0)
         ok = fault[i] == 0 and math.isfinite(c)
+        # the geometry is known: no fault, or a joint-limit fault (the angles are finite,
+        # the kernel still computed dc and the witness points)
+        geo = math.isfinite(c) and (ok or fault[i] == _LIMIT_LEFT or fault[i] == _LIMIT_RIGHT)
         # closing speed of the closest pair (m/s, > 0 when approaching)
         vc = 0.0
-        if ok:
+        if geo:
             if math.isfinite(vq[i]):
                 vc = vq[i]
             elif math.isfinite(dc_prev) and h > 0.0:
@@ -333,16 +355,18 @@ def _policy_kernel(pv, dt, dc, fault, vq, sat, u, carry, state_out, k_out, f_out
                     state_out[i] = 3
                     detected = True
                     target = k_stiff
-            if use_rep and math.isfinite(u[i, 0]) and math.isfinite(u[i, 1]) \
-                    and math.isfinite(u[i, 2]):
-                x = (r_on - c) / (r_on - r_full)
-                if x > 0.0:
-                    s = 1.0 if x >= 1.0 else x * x * (3.0 - 2.0 * x)
-                    mag = s * (r_force + r_damp * vc)
-                    mag = min(max(mag, 0.0), r_force)
-                    tx = mag * u[i, 0]
-                    ty = mag * u[i, 1]
-                    tz = mag * u[i, 2]
+        # repulsion: whenever the geometry is known, also during a joint-limit fault (the
+        # arm is where it should not be; the state stays "fault", never "safe")
+        if use_rep and geo and math.isfinite(u[i, 0]) and math.isfinite(u[i, 1]) \
+                and math.isfinite(u[i, 2]):
+            x = (r_on - c) / (r_on - r_full)
+            if x > 0.0:
+                s = 1.0 if x >= 1.0 else x * x * (3.0 - 2.0 * x)
+                mag = s * (r_force + r_damp * vc)
+                mag = min(max(mag, 0.0), r_force)
+                tx = mag * u[i, 0]
+                ty = mag * u[i, 1]
+                tz = mag * u[i, 2]
         if use_smooth and math.isfinite(k_prev) and state_out[i] != 2:
             step = rate * h
             if target > k_prev + step:
@@ -368,7 +392,7 @@ def _policy_kernel(pv, dt, dc, fault, vq, sat, u, carry, state_out, k_out, f_out
         f_out[i, 0] = fx
         f_out[i, 1] = fy
         f_out[i, 2] = fz
-        dc_prev = c if ok else math.nan
+        dc_prev = c if geo else math.nan
     carry[0] = 1.0 if detected else 0.0
     carry[1] = k_prev
     carry[2] = dc_prev
@@ -718,7 +742,7 @@ class CollisionMonitor:
                 d, dc, pair = float(dd), float(cc), (int(i), int(j))
                 if status:
                     code = code or int(_STATUS_TO_FAULT[status])
-                if self._needs_speed and code == 0:
+                if self._needs_speed and (code == 0 or code in _GEOMETRY_FAULTS):
                     pl = self._buf[2:5].copy()
                     pr = self._buf[5:8].copy()
                     u = tuple(_direction(pl, pr))
@@ -742,7 +766,7 @@ class CollisionMonitor:
             self._t_prev = t
         dt1, dc1, code1, vq1, sat1, u1, state1, k1, f1, df1 = self._tick_arrays
         dt1[0] = dt
-        dc1[0] = dc if code == 0 else math.nan
+        dc1[0] = dc if code == 0 or code in _GEOMETRY_FAULTS else math.nan
         code1[0] = code
         vq1[0] = vq
         sat1[0] = 1 if saturated else 0
@@ -792,7 +816,8 @@ class CollisionMonitor:
         dt = np.empty(n)
         self._t_prev = float(_time_check(t, self._t_prev, bad_t, dt))
         fault = np.where(bad_t, _FAULT_CODE["time"], _STATUS_TO_FAULT[status])
-        dc = np.where(fault == 0, outf[:, 1], np.nan)
+        geo = (fault == 0) | np.isin(fault, _GEOMETRY_FAULTS)  # dc and witness points known
+        dc = np.where(geo, outf[:, 1], np.nan)
         nonfinite = ((status == SystemKernel.STATUS_LEFT_NONFINITE)
                      | (status == SystemKernel.STATUS_RIGHT_NONFINITE))
         d = np.where(nonfinite, np.nan, outf[:, 0])
@@ -802,7 +827,7 @@ class CollisionMonitor:
         wr = np.where(nonfinite[:, None], np.nan, outf[:, 5:8])
         vq = u = None
         if self._needs_speed:
-            u = np.where((fault == 0)[:, None], _direction(wl, wr), np.nan)
+            u = np.where(geo[:, None], _direction(wl, wr), np.nan)
             if qdot_left is not None:
                 vl = np.asarray(qdot_left, dtype=np.float64)
                 vr = np.asarray(qdot_right, dtype=np.float64)
