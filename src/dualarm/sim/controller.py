@@ -36,9 +36,13 @@ The set point ``x_d`` (``setpoint`` option):
 The monitor's repulsion force F_r (policies "repulsion", "combined") is added as
 ``J_w^T F_r`` with J_w the position Jacobian of the witness point on its link
 (:meth:`CartesianImpedance.repulsion_torque`), before the torques are clipped. A protective
-stop replaces the impedance law by :meth:`CartesianImpedance.hold`: a joint-space PD on a
-braking reference whose velocity goes to zero at ``brake_decel``, gravity compensated and
-clipped to the torque limits (so a push beyond what the motors can hold still moves the arm).
+stop replaces the impedance law by :meth:`CartesianImpedance.hold`: a joint-space PD that
+holds the joint angles of the stop's onset (zero reference velocity), gravity compensated,
+plus the repulsion, clipped to the torque limits (so a push beyond what the motors can hold
+still moves the arm). The hold does not extrapolate the joint velocity at the onset: that
+velocity is the tester's push (the set point is static), and a braking reference starting
+from it made the hold follow a fast push into contact (docs/simulation.md, "Why combined's
+protective stop gave way").
 """
 
 from __future__ import annotations
@@ -214,11 +218,9 @@ class ImpedanceGains:
     setpoint : "continuous" or "fixed"
     lambda_min, lambda_max : float, kg
         Clip range of the task-space inertia eigenvalues used for D.
-    brake_decel : float, rad/s^2
-        Joint deceleration of the protective stop's braking reference (:meth:`hold`); an
-        assumption (5 rad/s^2), not a KUKA figure.
     hold_stiffness, hold_damping : float, N m/rad and N m s/rad
-        Joint PD gains that track the braking reference and then hold.
+        Joint PD gains of the protective stop's hold (:meth:`CartesianImpedance.hold`):
+        they hold the joint angles of the stop's onset and brake the joint velocity.
     """
 
     zeta: float = 0.7
@@ -228,7 +230,6 @@ class ImpedanceGains:
     setpoint: str = "continuous"
     lambda_min: float = 0.2
     lambda_max: float = 50.0
-    brake_decel: float = 5.0
     hold_stiffness: float = 1500.0
     hold_damping: float = 80.0
 
@@ -237,7 +238,7 @@ class ImpedanceGains:
             raise ValueError(f"Expected `setpoint` to be one of {SETPOINT_MODES}, got "
                              f"{self.setpoint!r}")
         for name in ("zeta", "null_damping", "null_stiffness", "tau_home", "lambda_min",
-                     "lambda_max", "brake_decel", "hold_stiffness", "hold_damping"):
+                     "lambda_max", "hold_stiffness", "hold_damping"):
             v = getattr(self, name)
             if not math.isfinite(v) or v < 0:
                 raise ValueError(f"Expected `{name}` to be finite and >= 0, got {v!r}")
@@ -288,8 +289,7 @@ class CartesianImpedance:
         self.force = np.zeros(3)  # last commanded impedance force F, N
         self.saturated = False  # a joint torque was clipped in the last tick
         self._jacw = np.zeros((3, model.nv))
-        self._hold_q = None
-        self._hold_qd = None
+        self._hold_q = None  # the protective stop's latched joint angles (hold)
         self._gv = np.array([self.gains.zeta, self.gains.null_damping,
                              self.gains.null_stiffness, self.gains.lambda_min,
                              self.gains.lambda_max])
@@ -313,27 +313,29 @@ class CartesianImpedance:
                         np.ascontiguousarray(point, dtype=np.float64), int(body))
         return self._jacw[:, self._ds].T @ np.asarray(force, dtype=np.float64)
 
-    def hold(self, data, dt: float) -> np.ndarray:
-        """Protective stop: joint velocities to zero at ``gains.brake_decel`` rad/s^2, then
-        hold (joint PD on a braking reference, gravity compensated, clipped to the torque
-        limits). Returns the torques (7,), N m; also sets data.ctrl. The first call after
-        :meth:`torque` starts the braking from the current joint velocities."""
+    def hold(self, data, tau_extra=None) -> np.ndarray:
+        """Protective stop: hold the joint angles of the stop's onset.
+
+        A joint PD on the angles latched at the first call after :meth:`torque`, with zero
+        reference velocity, gravity compensated, plus ``tau_extra`` (7,) N m (the
+        monitor's repulsion, :meth:`repulsion_torque`), clipped to the torque limits::
+
+            tau = b(q, qdot) + hold_stiffness (q_hold - q) - hold_damping qdot + tau_extra
+
+        The arm is pushed, not driven: its set point is static, so the joint velocity at
+        the onset is the push's, and the hold brakes it as hard as the gains and the
+        torque limits allow (a push beyond what the motors hold still moves the arm).
+        Returns the torques (7,), N m; also sets data.ctrl and ``saturated``.
+        """
         g = self.gains
         q = data.qpos[self._qs]
         qd = data.qvel[self._ds]
         if self._hold_q is None:
             self._hold_q = q.copy()
-            self._hold_qd = qd.copy()
-        v = self._hold_qd
-        nv = float(np.max(np.abs(v)))
-        dv = g.brake_decel * dt
-        if nv > dv:
-            v -= v * (dv / nv)  # all joints reach zero together
-        else:
-            v[:] = 0.0
-        self._hold_q += v * dt
         tau = (data.qfrc_bias[self._ds] + g.hold_stiffness * (self._hold_q - q)
-               + g.hold_damping * (v - qd))
+               - g.hold_damping * qd)
+        if tau_extra is not None:
+            tau = tau + np.asarray(tau_extra, dtype=np.float64)
         tau = np.clip(tau, -self.tau_max, self.tau_max)
         self.saturated = bool(np.any(np.abs(tau) >= self.tau_max * (1 - 1e-9)))
         self.force[:] = 0.0

@@ -9,7 +9,8 @@ at time t):
 2. the commands are applied (``monitor=True``): the stiffness, the repulsion force
    (``J^T F`` at the end effectors by default, or at the witness points, added to the
    impedance torques), and in state ``"stop"`` the protective stop hold
-   (:meth:`CartesianImpedance.hold`) instead of the impedance law; with
+   (:meth:`CartesianImpedance.hold`, which keeps the repulsion) instead of the impedance
+   law; with
    ``monitor=False`` both arms keep ``k_safe`` = 100 N/m and nothing else (the monitor is
    still computed and logged, so the log shows what it would have done);
 3. each tester hand adds its spring-damper force at its end effector; each controller
@@ -388,27 +389,27 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
             f_rep = tick.force_left
             rep[k] = f_rep
             thr[k] = tick.threshold
-            if monitor and tick.state == "stop":
-                ctl[0].hold(data, dt)
-                ctl[1].hold(data, dt)
+            extra = [None, None]
+            if monitor and (f_rep[0] or f_rep[1] or f_rep[2]):
+                w = i = j = None
+                if repulsion_at == "witness":
+                    w = system.min_distance(ql[k], qr[k], check_limits=False)
+                    i, j = (int(v) for v in w.pair)
+                F = np.asarray(f_rep)
+                if repulsion_at == "witness":
+                    extra[0] = ctl[0].repulsion_torque(data, F, w.left_point,
+                                                       seg_body[0][i])
+                    extra[1] = ctl[1].repulsion_torque(data, -F, w.right_point,
+                                                       seg_body[1][j])
+                else:
+                    extra[0] = ctl[0].repulsion_torque(data, F, ctl[0].position(data),
+                                                       ctl[0].ee_body)
+                    extra[1] = ctl[1].repulsion_torque(data, -F, ctl[1].position(data),
+                                                       ctl[1].ee_body)
+            if monitor and tick.state == "stop":  # the hold keeps the repulsion
+                ctl[0].hold(data, extra[0])
+                ctl[1].hold(data, extra[1])
             else:
-                extra = [None, None]
-                if monitor and (f_rep[0] or f_rep[1] or f_rep[2]):
-                    w = i = j = None
-                    if repulsion_at == "witness":
-                        w = system.min_distance(ql[k], qr[k], check_limits=False)
-                        i, j = (int(v) for v in w.pair)
-                    F = np.asarray(f_rep)
-                    if repulsion_at == "witness":
-                        extra[0] = ctl[0].repulsion_torque(data, F, w.left_point,
-                                                           seg_body[0][i])
-                        extra[1] = ctl[1].repulsion_torque(data, -F, w.right_point,
-                                                           seg_body[1][j])
-                    else:
-                        extra[0] = ctl[0].repulsion_torque(data, F, ctl[0].position(data),
-                                                           ctl[0].ee_body)
-                        extra[1] = ctl[1].repulsion_torque(data, -F, ctl[1].position(data),
-                                                           ctl[1].ee_body)
                 ctl[0].torque(data, K[0], dt, extra[0])
                 ctl[1].torque(data, K[1], dt, extra[1])
             saturated = ctl[0].saturated or ctl[1].saturated
