@@ -334,7 +334,11 @@ def test_settings_are_frozen_dataclasses_with_defaults():
     from dualarm.config import MonitorSettings
     from dualarm.sim.cli import SIM_KEYS
     assert set(SIM_KEYS) == {f for f in cfg.sim.__dataclass_fields__}
-    assert MonitorSettings.__dataclass_fields__["policy"].metadata["key"].choices == POLICIES
+    assert MonitorSettings.__dataclass_fields__["policy"].metadata["key"].allowed() == POLICIES
+    from dualarm.config import SimSettings
+    from dualarm.sim.controller import SETPOINT_MODES
+    assert SimSettings.__dataclass_fields__["setpoint"].metadata["key"].allowed() == \
+        SETPOINT_MODES
 
 
 def test_config_show_prints_every_section_with_defaults(tmp_path, capsys):

@@ -8,12 +8,36 @@ functions broadcast over leading dimensions and return 0-d results for single in
 Units are SI everywhere.
 """
 
-from dualarm.distance import sampled_segment_distance, segment_distance
+from dualarm._aot import kernel_info
 from dualarm.kinematics import KEY_POINTS, SEGMENTS, Arm
-from dualarm.monitor import CollisionMonitor, StiffnessPolicy
 from dualarm.system import DistanceResult, DualArmSystem, pair_name
 
 __version__ = "0.1.0"
+
+# Names whose modules import numba at import time: loaded on first use, so that
+# `import dualarm` and a distance from the ahead-of-time kernel never import numba
+# (dualarm._aot).
+_LAZY = {
+    "CollisionMonitor": "dualarm.monitor",
+    "StiffnessPolicy": "dualarm.monitor",
+    "sampled_segment_distance": "dualarm.distance",
+    "segment_distance": "dualarm.distance",
+}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'dualarm' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
+
 
 __all__ = [
     "KEY_POINTS",
@@ -24,6 +48,7 @@ __all__ = [
     "DualArmSystem",
     "StiffnessPolicy",
     "__version__",
+    "kernel_info",
     "pair_name",
     "sampled_segment_distance",
     "segment_distance",

@@ -211,8 +211,15 @@ def _parts(text: str) -> tuple[int, int]:
     return m, n
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser with every available command."""
+#: Commands defined in this module: ``dualarm distance ...`` and ``dualarm config ...`` parse
+#: without importing the other command modules (some of them import numba, which the
+#: ahead-of-time distance kernel does not need; see dualarm._aot).
+_CORE_COMMANDS = ("distance", "config")
+
+
+def build_parser(*, core_only: bool = False) -> argparse.ArgumentParser:
+    """The argument parser with every available command (``core_only``: only those of
+    this module, :data:`_CORE_COMMANDS`)."""
     p = argparse.ArgumentParser(
         prog="dualarm",
         description="Self-collision monitoring for dual-arm rehabilitation robots "
@@ -242,7 +249,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_preset_arg(c)
     c.set_defaults(func=_cmd_config)
 
-    for name in _COMMAND_MODULES:
+    for name in () if core_only else _COMMAND_MODULES:
         try:
             mod = importlib.import_module(name)
         except ModuleNotFoundError as exc:
@@ -280,8 +287,8 @@ _JOINT_FLAGS = ("--left", "--right")
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``dualarm`` command; returns the exit code."""
-    parser = build_parser()
-    argv = sys.argv[1:] if argv is None else argv
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(core_only=bool(argv) and argv[0] in _CORE_COMMANDS)
     args = parser.parse_args(_join_negative_values(argv))
     try:
         return int(args.func(args) or 0)

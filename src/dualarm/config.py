@@ -67,8 +67,6 @@ import numpy as np
 
 from dualarm import presets as P
 from dualarm.kinematics import Arm
-from dualarm.monitor import POLICIES, StiffnessPolicy
-from dualarm.sim.controller import SETPOINT_MODES
 from dualarm.system import DualArmSystem
 
 __all__ = ["Config", "Key", "MonitorSettings", "ServiceSettings", "SimSettings",
@@ -100,6 +98,9 @@ class Key:
     lo : hard lower bound (inclusive; ``lo_open``: exclusive)
     hi : plausibility upper bound (waived by ``allow_out_of_range``)
     finite : whether inf is refused
+    choices : the allowed strings of a "choice", or ``"module:NAME"`` of a tuple defined
+        there (imported when a value is checked: dualarm.monitor and dualarm.sim import
+        numba, which loading a config must not)
     """
 
     kind: str = "number"
@@ -107,8 +108,17 @@ class Key:
     lo: float | None = None
     lo_open: bool = False
     hi: float | None = None
-    choices: tuple[str, ...] = ()
+    choices: tuple[str, ...] | str = ()
     finite: bool = True
+
+    def allowed(self) -> tuple[str, ...]:
+        """The allowed strings of a "choice" (``choices`` resolved)."""
+        if isinstance(self.choices, str):
+            import importlib
+
+            modname, _, attr = self.choices.partition(":")
+            return tuple(getattr(importlib.import_module(modname), attr))
+        return self.choices
 
 
 def _where(source: str, where: str) -> str:
@@ -151,8 +161,10 @@ def check_value(value, key: Key, where: str, *, source: str = "config",
     if key.kind in ("str", "choice"):
         if not isinstance(value, str):
             raise ValueError(f"{loc} must be a string, got {_show(value)}")
-        if key.kind == "choice" and value not in key.choices:
-            raise ValueError(f"{loc} must be one of {list(key.choices)}, got {value!r}")
+        if key.kind == "choice":
+            choices = key.allowed()
+            if value not in choices:
+                raise ValueError(f"{loc} must be one of {list(choices)}, got {value!r}")
         return value
     raise AssertionError(key.kind)  # pragma: no cover
 
@@ -187,7 +199,7 @@ class MonitorSettings:
     names, units and defaults; the policy's own cross-checks, e.g. rep_distance >
     rep_full, are applied by :func:`parse_config`)."""
 
-    policy: str = _k("paper", kind="choice", choices=POLICIES)
+    policy: str = _k("paper", kind="choice", choices="dualarm.monitor:POLICIES")
     k_safe: float = _k(100.0, unit="N/m", lo=0.0, hi=1e5)
     k_stiff: float = _k(3000.0, unit="N/m", lo=0.0, hi=1e5)
     band: float = _k(0.02, unit="m", lo=0.0, hi=1.0)
@@ -229,7 +241,8 @@ class SimSettings:
     null_damping: float = _k(2.0, unit="N m s/rad", lo=0.0)
     null_stiffness: float = _k(5.0, unit="N m/rad", lo=0.0)
     tau_home: float = _k(1.0, unit="s", lo=0.0, hi=3600.0)
-    setpoint: str = _k("continuous", kind="choice", choices=SETPOINT_MODES)
+    setpoint: str = _k("continuous", kind="choice",
+                       choices="dualarm.sim.controller:SETPOINT_MODES")
     joint_damping: float = _k(0.5, unit="N m s/rad", lo=0.0)
     armature: float = _k(0.1, unit="kg m^2", lo=0.0)
 
@@ -494,10 +507,13 @@ def parse_config(data: dict, *, source: str = "config",
     if mon.k_stiff < mon.k_safe:
         raise ValueError(f"{source}: [monitor] k_stiff ({mon.k_stiff:g} N/m) must be >= "
                          f"k_safe ({mon.k_safe:g} N/m)")
-    try:  # the policy's own constraints (rep_distance > rep_full, smooth: width > 0, ...)
-        StiffnessPolicy.from_dict(settings_table(mon))
-    except ValueError as exc:
-        raise ValueError(f"{source}: [monitor] {exc}") from None
+    if "monitor" in sections:  # the defaults are StiffnessPolicy's (tests/test_config.py)
+        from dualarm.monitor import StiffnessPolicy
+
+        try:  # the policy's own constraints (rep_distance > rep_full, smooth: width > 0...)
+            StiffnessPolicy.from_dict(settings_table(mon))
+        except ValueError as exc:
+            raise ValueError(f"{source}: [monitor] {exc}") from None
     order = [k for k in data if k in _SECTIONS]  # keep file order
     sections = {k: sections[k] for k in order + [k for k in sections if k not in order]}
     return Config(system=system, sections=sections, preset=preset_name, **settings)

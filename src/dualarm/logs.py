@@ -51,7 +51,6 @@ from pathlib import Path
 import numpy as np
 
 from dualarm.kinematics import SEGMENTS
-from dualarm.monitor import STATES as _STATES
 
 __all__ = [
     "COMMAND_COLUMNS",
@@ -396,8 +395,9 @@ class LogWriter:
         for kp in (key_left, key_right):
             num += (np.full(12, np.nan) if kp is None
                     else np.asarray(kp, dtype=float).reshape(12)).tolist()
-        if state not in ("", *_STATES):
-            raise ValueError(f"Expected `state` to be one of {_STATES} or \"\", got {state!r}")
+        if state and state not in _states():
+            raise ValueError(f"Expected `state` to be one of {_states()} or \"\", got "
+                             f"{state!r}")
         num += [float(force_left), float(force_right), float(d), float(dc),
                 float(stiffness_left), float(stiffness_right), float(threshold)]
         for f in (repulsion_left, repulsion_right):
@@ -997,10 +997,11 @@ def _log_from_columns(n: int, header: tuple[str, ...], num: dict, text: dict,
             continue
         if c == "state":
             first = _first_rows(codes, len(words))
-            wrong = [(first[k], w) for k, w in enumerate(words) if w not in ("", *_STATES)]
+            states = _states()
+            wrong = [(first[k], w) for k, w in enumerate(words) if w not in ("", *states)]
             if wrong:
                 r, w = min(wrong)
-                bad(r, c, f"expected {_STATES_TEXT}, got {w!r}")
+                bad(r, c, f"expected {', '.join(states[:-1])} or {states[-1]}, got {w!r}")
         table = np.empty(len(words), dtype=object)
         table[:] = words
         values = table[codes]
@@ -1133,7 +1134,12 @@ def _first_rows(codes: np.ndarray, nwords: int) -> list[int]:
     return first.tolist()
 
 
-_STATES_TEXT = ", ".join(_STATES[:-1]) + f" or {_STATES[-1]}"
+def _states() -> tuple[str, ...]:
+    """dualarm.monitor.STATES, imported when a state is checked: the monitor module
+    imports numba, which naming a pair (``dualarm distance``) must not."""
+    from dualarm.monitor import STATES
+
+    return STATES
 
 
 def _numbers_from_text(values, name: str) -> np.ndarray:

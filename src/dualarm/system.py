@@ -11,7 +11,8 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from dualarm import _kernels as K
+from dualarm import _aot
+from dualarm import _pack as KP
 from dualarm._checks import check_nonnegative, check_rigid_transform
 from dualarm._tolerances import TOL
 from dualarm.kinematics import SEGMENTS, Arm
@@ -138,32 +139,36 @@ class SystemKernel:
     2 right non-finite, 3 left out of limits, 4 right out of limits.
     """
 
-    STATUS_OK = K.STATUS_OK
-    STATUS_LEFT_NONFINITE = K.STATUS_LEFT_NONFINITE
-    STATUS_RIGHT_NONFINITE = K.STATUS_RIGHT_NONFINITE
-    STATUS_LEFT_LIMIT = K.STATUS_LEFT_LIMIT
-    STATUS_RIGHT_LIMIT = K.STATUS_RIGHT_LIMIT
+    STATUS_OK = KP.STATUS_OK
+    STATUS_LEFT_NONFINITE = KP.STATUS_LEFT_NONFINITE
+    STATUS_RIGHT_NONFINITE = KP.STATUS_RIGHT_NONFINITE
+    STATUS_LEFT_LIMIT = KP.STATUS_LEFT_LIMIT
+    STATUS_RIGHT_LIMIT = KP.STATUS_RIGHT_LIMIT
 
     def __init__(self, left: Arm, right: Arm, base_left, base_right, radii,
                  pairs: tuple[tuple[int, int], ...]) -> None:
         self.n_left = left.n_joints
         self.n_right = right.n_joints
         #: float64 values of a buffer for :attr:`evaluate_one`.
-        self.buffer_size = K.one_buffer_size(self.n_left, self.n_right)
-        self._params = K.pack_params(left, right, base_left, base_right, radii,
+        self.buffer_size = KP.one_buffer_size(self.n_left, self.n_right)
+        self._params = KP.pack_params(left, right, base_left, base_right, radii,
                                      TOL.joint_limit)
         self._pairs = np.ascontiguousarray(pairs, dtype=np.int64)
         self._single = {
-            flag: K.pack_single(self._params, self._pairs,
+            flag: KP.pack_single(self._params, self._pairs,
                                 np.array([0, 1, 1, int(flag)], dtype=np.int64))
             for flag in (False, True)}
 
-    #: The compiled single-configuration call: ``evaluate_one(ql, qr, config, buffer)``
-    #: with ql (n_left,), qr (n_right,) float64, ``config = single_config(...)`` and
-    #: ``buffer = new_buffer()``; returns (d, dc, left segment, right segment, status,
-    #: joint) and leaves d, dc, left witness, right witness in ``buffer[0:8]``. Allocates
-    #: nothing: the monitor's tick.
-    evaluate_one = staticmethod(K.evaluate_one)
+    @property
+    def evaluate_one(self):
+        """The compiled single-configuration call: ``evaluate_one(ql, qr, config, buffer)``
+        with ql (n_left,), qr (n_right,) float64 (any strides), ``config =
+        single_config(...)`` and ``buffer = new_buffer()``; returns (d, dc, left segment,
+        right segment, status, joint) and leaves d, dc, left witness, right witness in
+        ``buffer[0:8]``. Allocates nothing: the monitor's tick. The ahead-of-time build
+        when it matches the installed sources, else numba's JIT (``dualarm.kernel_info()``);
+        both give the same bits."""
+        return _aot.kernels().evaluate_one
 
     def single_config(self, *, check_limits: bool = True) -> np.ndarray:
         """The packed constants of :attr:`evaluate_one` (do not modify)."""
@@ -222,6 +227,8 @@ class SystemKernel:
         N = ql2.shape[0]
         outf = np.empty((N, 8))
         outi = np.empty((N, 4), dtype=np.int64)
+        from dualarm import _kernels as K  # numba: batches are always JIT
+
         run = K.evaluate_parallel if N >= _PARALLEL_MIN else K.evaluate_serial
         run(ql2, qr2, self._params, self._pairs, ints, outf, outi)
         return shape, outf, outi
@@ -238,7 +245,7 @@ class SystemKernel:
         if flat.ndim != 2 or flat.shape[1] != nj:
             raise ValueError(f"Expected `q_{side}` to have shape (N, {nj}), got {flat.shape}")
         kp = np.empty((flat.shape[0], 5, 3))
-        K.key_points_serial(flat, self._params, k, kp)
+        _aot.kernels().key_points_serial(flat, self._params, k, kp)
         return kp
 
 
@@ -388,7 +395,7 @@ class DualArmSystem:
             # low-latency path for the control loop: one compiled call that allocates
             # nothing, the result's arrays are views into one buffer
             w = np.empty(self._kernel.buffer_size)
-            d, dc, i, j, status, joint = K.evaluate_one(
+            d, dc, i, j, status, joint = _aot.kernels().evaluate_one(
                 ql, qr, self._single[bool(check_limits)], w)
             if status:
                 self._raise_status(np.array([[i, j, status, joint]]), ())
@@ -421,11 +428,11 @@ class DualArmSystem:
         index = tuple(int(i) for i in np.unravel_index(k, shape))
         where = f" at index {index}" if shape else ""
         code, joint = int(outi[k, 2]), int(outi[k, 3])
-        if code == K.STATUS_LEFT_NONFINITE:
+        if code == KP.STATUS_LEFT_NONFINITE:
             raise ValueError(f"`q_left` contains NaN or inf{where}")
-        if code == K.STATUS_RIGHT_NONFINITE:
+        if code == KP.STATUS_RIGHT_NONFINITE:
             raise ValueError(f"`q_right` contains NaN or inf{where}")
-        arm = self._left if code == K.STATUS_LEFT_LIMIT else self._right
+        arm = self._left if code == KP.STATUS_LEFT_LIMIT else self._right
         unit = "m" if arm.joint_types[joint - 1] == "prismatic" else "rad"
         raise ValueError(
             f"{arm.name} arm joint {joint} is outside its limits "
