@@ -44,7 +44,8 @@ EXPORTS = {
 ENV = "DUALARM_KERNEL"
 
 _PACKAGE_DIR = Path(__file__).resolve().parent
-_choice: tuple[ModuleType, str, str] | None = None
+_choice: tuple[ModuleType | None, str, str] | None = None
+_impl: ModuleType | None = None
 
 
 def source_hash(package_dir: str | os.PathLike | None = None) -> int:
@@ -85,7 +86,8 @@ def build(output_dir: str | os.PathLike, output_file: str | None = None) -> Path
     return Path(output_dir) / cc.output_file
 
 
-def _choose() -> tuple[ModuleType, str, str]:
+def _choose() -> tuple[ModuleType | None, str, str]:
+    """(the AOT module or None for JIT, "aot" or "jit", why)."""
     mode = os.environ.get(ENV, "").strip().lower()
     if mode == "jit":
         why = f"JIT (numba): forced by {ENV}=jit"
@@ -106,10 +108,10 @@ def _choose() -> tuple[ModuleType, str, str]:
             why = ("JIT (numba): the ahead-of-time module was built from other sources "
                    "than the installed ones; rebuild it with `python setup.py build_ext "
                    "--inplace` (editable install) or reinstall")
-    return importlib.import_module("dualarm._kernels"), "jit", why
+    return None, "jit", why
 
 
-def _chosen() -> tuple[ModuleType, str, str]:
+def _chosen() -> tuple[ModuleType | None, str, str]:
     global _choice
     if _choice is None:
         _choice = _choose()
@@ -120,7 +122,13 @@ def kernels() -> ModuleType:
     """The module whose ``evaluate_one`` and ``key_points_serial`` this process uses:
     ``dualarm._kernels_aot`` when it matches the installed sources, else
     ``dualarm._kernels`` (which imports numba). Chosen once per process."""
-    return _chosen()[0]
+    global _impl
+    if _impl is None:
+        mod = _chosen()[0]
+        if mod is None:
+            from dualarm import _kernels as mod
+        _impl = mod
+    return _impl
 
 
 def kernel_info() -> dict[str, str]:

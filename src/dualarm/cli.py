@@ -194,10 +194,13 @@ def _cmd_distance(args: argparse.Namespace) -> int:
 
 
 def _cmd_config(args: argparse.Namespace) -> int:
+    from dualarm import kernel_info
     from dualarm.config import config_to_toml
 
     cfg = load_system_arg(args.config, preset=args.preset)
-    sys.stdout.write(config_to_toml(cfg))
+    info = kernel_info()
+    sys.stdout.write(f"# kernel of one configuration: {info['detail']}; batches: JIT "
+                     "(numba)\n" + config_to_toml(cfg))
     return 0
 
 
