@@ -234,6 +234,36 @@ def test_cli_simulate(tmp_path, capsys):
     assert "--duration must be > 0" in capsys.readouterr().err
 
 
+def test_cli_simulate_never_overwrites_a_run(tmp_path, capsys):
+    """A second run into the same DIR is refused (one line naming the files and the way
+    out), nothing is touched; --overwrite replaces them; other motions' files do not count."""
+    from dualarm.cli import main
+
+    argv = ["simulate", "--motion", "III", "--duration", "0.05", "--out", str(tmp_path),
+            "--quiet", "--no-figures", "--preset", "paper"]
+    assert main(argv) == 0
+    log = tmp_path / "motion_III.csv"
+    fig = tmp_path / "motion_III_distance.png"
+    fig.write_bytes(b"an earlier figure")
+    (tmp_path / "motion_II_distance.png").write_bytes(b"another motion's")
+    before = log.read_bytes()
+    capsys.readouterr()
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert str(log) in err and "--out" in err and "--overwrite" in err
+    assert str(fig) not in err  # --no-figures: the figures are not outputs of this run
+    with_figures = [a for a in argv if a != "--no-figures"]
+    assert main(with_figures) == 2  # with figures: those of this motion named too
+    err = capsys.readouterr().err
+    assert str(log) in err and str(fig) in err and "motion_II_" not in err
+    assert log.read_bytes() == before and fig.read_bytes() == b"an earlier figure"
+    assert main([*argv, "--overwrite", "--duration", "0.1"]) == 0
+    assert len(read_log(log)) == 101
+    assert main(["simulate", "--motion", "II", "--duration", "0.05", "--out", str(tmp_path),
+                 "--quiet", "--no-figures", "--preset", "paper"]) == 0
+
+
 def test_sim_config_table():
     from dualarm.sim.cli import sim_options
 
@@ -408,11 +438,12 @@ def test_cli_simulate_new_options(tmp_path, capsys):
                "--force-limit", "150", "--approach-time", "0.6", "--offset-scale", "3"])
     assert rc == 0
     assert "| III | on (combined) |" in capsys.readouterr().out
-    rc = main(["simulate", "--motion", "III", "--duration", "0.3", "--out", str(tmp_path),
+    rc = main(["simulate", "--motion", "III", "--duration", "0.3", "--out", str(tmp_path / "b"),
                "--quiet", "--no-figures", "--preset", "paper", "--geometry", "meshes"])
     assert rc == 2
     assert "no collision meshes" in capsys.readouterr().err
-    rc = main(["simulate", "--motion", "III", "--out", str(tmp_path), "--approach-time", "0"])
+    rc = main(["simulate", "--motion", "III", "--out", str(tmp_path / "b"), "--approach-time",
+               "0"])
     assert rc == 2
     assert "`approach_time` > 0" in capsys.readouterr().err
 

@@ -39,7 +39,8 @@ def register(subparsers) -> None:
         description="Simulate two impedance-controlled arms moved toward each other by a "
                     "tester (motions I, II, III of the seed paper), with the collision "
                     "monitor commanding the stiffness every 1 ms. Writes "
-                    "DIR/motion_<M>.csv and the figures, and prints a summary.")
+                    "DIR/motion_<M>.csv and the figures DIR/motion_<M>_*.png, and prints "
+                    "a summary. Refuses to replace existing ones unless --overwrite.")
     sessions = tuple(f"{m}{k}" for m in ("I", "II", "III") for k in range(1, 5))
     p.add_argument("--motion", default="all", type=str.upper,
                    choices=("I", "II", "III", "ALL", *sessions),
@@ -58,6 +59,9 @@ def register(subparsers) -> None:
     p.add_argument("--duration", type=float, metavar="S",
                    help="simulated seconds per motion (default: the whole motion)")
     p.add_argument("--out", default="runs", metavar="DIR", help="output directory (runs/)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace this run's files already in DIR (motion_<M>.csv and "
+                        "motion_<M>_*.png); without it they are never overwritten")
     p.add_argument("--geometry", choices=("capsules", "meshes"), default=None,
                    help="MuJoCo contact geometry: the arms' collision meshes (convex hulls; "
                         "the default when the arms have meshes, e.g. the iiwa14 preset) or "
@@ -134,6 +138,13 @@ def format_summary(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _outputs(out: Path, name: str, *, figures: bool) -> list[Path]:
+    """The files of motion ``name`` already in ``out``: its log and (``figures``) every
+    ``motion_<name>_*.png``."""
+    found = [out / f"motion_{name}.csv"] if (out / f"motion_{name}.csv").exists() else []
+    return found + (sorted(out.glob(f"motion_{name}_*.png")) if figures else [])
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from dualarm.cli import CLIError, load_system_arg, preset_arg
 
@@ -173,6 +184,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise CLIError(f"cannot create {out}: {exc.strerror}") from exc
+    existing = [f for name in names for f in _outputs(out, name, figures=not args.no_figures)]
+    if existing and not args.overwrite:
+        more = f" and {len(existing) - 3} more" if len(existing) > 3 else ""
+        raise CLIError(f"{', '.join(str(f) for f in existing[:3])}{more} already exist (a run "
+                       "is never overwritten): choose another --out DIR or pass --overwrite")
     write_figures = write_run_figures = None
     if not args.no_figures:
         try:
