@@ -716,12 +716,12 @@ def evaluate_one(ql, qr, cfg, buf):
 
 
 def warm_up() -> None:
-    """Compile (or load from numba's cache) every kernel for the argument types the public
-    API passes. After ``python -c "from dualarm._kernels import warm_up; warm_up()"`` has
-    run once (e.g. right after installing; the cache lives in the package's __pycache__,
-    or NUMBA_CACHE_DIR), the first ``dualarm distance`` loads compiled code instead of
-    compiling: measured 1.2 s CPU for the whole command instead of about 8 s, on a machine
-    with 10+ other processes busy.
+    """Compile (or load from numba's cache) every JIT kernel for the argument types the
+    public API passes. After ``python -c "from dualarm._kernels import warm_up; warm_up()"``
+    has run once (the cache lives in the package's __pycache__, or NUMBA_CACHE_DIR), the
+    first batch call of a process loads compiled code instead of compiling. (The first
+    ``dualarm distance`` needs none of it when the ahead-of-time module is built:
+    dualarm._aot.)
     """
     from dualarm.system import _PARALLEL_MIN, DualArmSystem
 
