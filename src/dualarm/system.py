@@ -152,11 +152,11 @@ class SystemKernel:
         #: float64 values of a buffer for :attr:`evaluate_one`.
         self.buffer_size = KP.one_buffer_size(self.n_left, self.n_right)
         self._params = KP.pack_params(left, right, base_left, base_right, radii,
-                                     TOL.joint_limit)
+                                      TOL.joint_limit)
         self._pairs = np.ascontiguousarray(pairs, dtype=np.int64)
         self._single = {
             flag: KP.pack_single(self._params, self._pairs,
-                                np.array([0, 1, 1, int(flag)], dtype=np.int64))
+                                 np.array([0, 1, 1, int(flag)], dtype=np.int64))
             for flag in (False, True)}
 
     @property
