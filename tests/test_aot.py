@@ -124,6 +124,8 @@ def test_key_points_same_bits_as_jit(name):
 
 @needs_aot
 def test_the_public_api_uses_it_and_the_results_match_the_batch():
+    if os.environ.get(_aot.ENV, "").strip().lower() not in ("", "auto"):
+        pytest.skip(f"{_aot.ENV} is set: the JIT kernel is chosen")
     assert dualarm.kernel_info()["single"] == "aot"
     system = DualArmSystem.paper()
     assert system.kernel.evaluate_one is AOT.evaluate_one
