@@ -75,7 +75,10 @@ def test_format_and_withstands_on_synthetic_rows():
     assert w == {"a": ["I/32 N/nominal"], "b": ["I/32 N/nominal", "I/150 N/nominal"]}
     md = format_campaign(rows)
     assert "| a | 0.100 / 32 | **TOUCH** / 150 |" in md
-    assert "- **a**: 1 of 2" in md and "- **b**: 2 of 2" in md
+    assert "- **a**: 1 of 2; touches in I/150 N/nominal\n" in md
+    assert "- **b**: 2 of 2\n" in md
+    rows.append(dict(rows[1], force_limit_N=300.0, peak_force_N=300.0))  # a: 1 of 3
+    assert "- **a**: 1 of 3: I/32 N/nominal\n" in format_campaign(rows)
     assert not math.isnan(Grid(("I",), (1.0,), ("fast",), ("paper",)).specs()[0].duration)
 
 

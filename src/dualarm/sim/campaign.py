@@ -328,8 +328,14 @@ def format_campaign(rows: list[dict], *, wall: float | None = None,
     total = len(motions) * len(forces) * len(approaches)
     for p in policies:
         ok = w.get(p, [])
-        lines.append(f"- **{p}**: {len(ok)} of {total}" + (f": {', '.join(ok)}" if ok and
-                                                            len(ok) < total else ""))
+        cells = [f"{r['motion']}/{r['force_limit_N']:g} N/{r['approach']}" for r in rows
+                 if r["policy"] == p]
+        lost = [c for c in cells if c not in ok]
+        text = f"- **{p}**: {len(ok)} of {total}"
+        if ok and lost:  # name the shorter list
+            text += (f"; touches in {', '.join(lost)}" if len(lost) <= len(ok)
+                     else f": {', '.join(ok)}")
+        lines.append(text)
     lines.append("")
     return "\n".join(lines)
 

@@ -220,7 +220,12 @@ class ImpedanceGains:
         Clip range of the task-space inertia eigenvalues used for D.
     hold_stiffness, hold_damping : float, N m/rad and N m s/rad
         Joint PD gains of the protective stop's hold (:meth:`CartesianImpedance.hold`):
-        they hold the joint angles of the stop's onset and brake the joint velocity.
+        they hold the joint angles of the stop's onset and brake the joint velocity. The
+        hold must not be softer than the stiffened impedance it replaces: 6000 N m/rad is
+        above 3000 N/m x (1.3 m)^2 = 5070 N m/rad, the joint-space stiffness of the stiff
+        Cartesian spring at the longest lever of an LBR (shoulder to flange stretched).
+        With the earlier 1500 N m/rad the hold gave way where stiffening alone held
+        (docs/simulation.md, "The hold's stiffness").
     """
 
     zeta: float = 0.7
@@ -230,7 +235,7 @@ class ImpedanceGains:
     setpoint: str = "continuous"
     lambda_min: float = 0.2
     lambda_max: float = 50.0
-    hold_stiffness: float = 1500.0
+    hold_stiffness: float = 6000.0
     hold_damping: float = 80.0
 
     def __post_init__(self) -> None:
