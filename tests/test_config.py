@@ -334,10 +334,10 @@ def test_settings_are_frozen_dataclasses_with_defaults():
     from dualarm.config import MonitorSettings
     from dualarm.sim.cli import SIM_KEYS
     assert set(SIM_KEYS) == {f for f in cfg.sim.__dataclass_fields__}
-    assert MonitorSettings.__dataclass_fields__["policy"].metadata["key"].allowed() == POLICIES
+    assert MonitorSettings.__dataclass_fields__["policy"].metadata["key"].choices == POLICIES
     from dualarm.config import SimSettings
     from dualarm.sim.controller import SETPOINT_MODES
-    assert SimSettings.__dataclass_fields__["setpoint"].metadata["key"].allowed() == \
+    assert SimSettings.__dataclass_fields__["setpoint"].metadata["key"].choices == \
         SETPOINT_MODES
 
 

@@ -430,10 +430,10 @@ def test_parquet_without_pyarrow_is_one_line(tmp_path, monkeypatch):
 
 # ------------------------------------------------------------------ schema 2: commands
 def test_states_are_the_monitors():
-    from dualarm.logs import _states
+    from dualarm import logs
     from dualarm.monitor import STATES
 
-    assert _states() is STATES and "stop" in STATES
+    assert logs.STATES is STATES and "stop" in STATES
 
 
 def test_command_columns_at_the_end_with_units(tmp_path):

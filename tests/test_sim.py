@@ -290,10 +290,13 @@ def test_sim_config_table():
 # --------------------------------------------------------------------------- policies and the
 # reacting tester in the simulation
 def test_policy_names_of_the_cli_are_the_monitors():
+    from dualarm.cli import build_parser
     from dualarm.monitor import POLICIES
-    from dualarm.sim.cli import POLICY_NAMES
 
-    assert POLICY_NAMES == POLICIES
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    for name in ("simulate", "replay", "monitor"):
+        act = next(a for a in sub.choices[name]._actions if a.dest == "policy")
+        assert tuple(act.choices) == POLICIES, name
 
 
 def test_person_backs_off_when_the_arm_stiffens():

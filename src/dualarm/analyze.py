@@ -464,8 +464,8 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
 
 def register(subparsers) -> None:
     """Add the ``analyze`` command to the ``dualarm`` command line."""
+    from dualarm._names import POLICIES
     from dualarm.cli import add_preset_arg, positive_int_arg
-    from dualarm.monitor import POLICIES
     from dualarm.presets import SAFETY_PRESET
 
     a = subparsers.add_parser(

@@ -66,6 +66,7 @@ from pathlib import Path
 import numpy as np
 
 from dualarm import presets as P
+from dualarm._names import POLICIES, SETPOINT_MODES
 from dualarm.kinematics import Arm
 from dualarm.system import DualArmSystem
 
@@ -98,9 +99,7 @@ class Key:
     lo : hard lower bound (inclusive; ``lo_open``: exclusive)
     hi : plausibility upper bound (waived by ``allow_out_of_range``)
     finite : whether inf is refused
-    choices : the allowed strings of a "choice", or ``"module:NAME"`` of a tuple defined
-        there (imported when a value is checked: dualarm.monitor and dualarm.sim import
-        numba, which loading a config must not)
+    choices : the allowed strings of a "choice"
     """
 
     kind: str = "number"
@@ -108,17 +107,8 @@ class Key:
     lo: float | None = None
     lo_open: bool = False
     hi: float | None = None
-    choices: tuple[str, ...] | str = ()
+    choices: tuple[str, ...] = ()
     finite: bool = True
-
-    def allowed(self) -> tuple[str, ...]:
-        """The allowed strings of a "choice" (``choices`` resolved)."""
-        if isinstance(self.choices, str):
-            import importlib
-
-            modname, _, attr = self.choices.partition(":")
-            return tuple(getattr(importlib.import_module(modname), attr))
-        return self.choices
 
 
 def _where(source: str, where: str) -> str:
@@ -161,10 +151,8 @@ def check_value(value, key: Key, where: str, *, source: str = "config",
     if key.kind in ("str", "choice"):
         if not isinstance(value, str):
             raise ValueError(f"{loc} must be a string, got {_show(value)}")
-        if key.kind == "choice":
-            choices = key.allowed()
-            if value not in choices:
-                raise ValueError(f"{loc} must be one of {list(choices)}, got {value!r}")
+        if key.kind == "choice" and value not in key.choices:
+            raise ValueError(f"{loc} must be one of {list(key.choices)}, got {value!r}")
         return value
     raise AssertionError(key.kind)  # pragma: no cover
 
@@ -199,7 +187,7 @@ class MonitorSettings:
     names, units and defaults; the policy's own cross-checks, e.g. rep_distance >
     rep_full, are applied by :func:`parse_config`)."""
 
-    policy: str = _k("paper", kind="choice", choices="dualarm.monitor:POLICIES")
+    policy: str = _k("paper", kind="choice", choices=POLICIES)
     k_safe: float = _k(100.0, unit="N/m", lo=0.0, hi=1e5)
     k_stiff: float = _k(3000.0, unit="N/m", lo=0.0, hi=1e5)
     band: float = _k(0.02, unit="m", lo=0.0, hi=1.0)
@@ -242,7 +230,7 @@ class SimSettings:
     null_stiffness: float = _k(5.0, unit="N m/rad", lo=0.0)
     tau_home: float = _k(1.0, unit="s", lo=0.0, hi=3600.0)
     setpoint: str = _k("continuous", kind="choice",
-                       choices="dualarm.sim.controller:SETPOINT_MODES")
+                       choices=SETPOINT_MODES)
     joint_damping: float = _k(0.5, unit="N m s/rad", lo=0.0)
     armature: float = _k(0.1, unit="kg m^2", lo=0.0)
 

@@ -50,6 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dualarm._names import STATES
 from dualarm.kinematics import SEGMENTS
 
 __all__ = [
@@ -395,8 +396,8 @@ class LogWriter:
         for kp in (key_left, key_right):
             num += (np.full(12, np.nan) if kp is None
                     else np.asarray(kp, dtype=float).reshape(12)).tolist()
-        if state and state not in _states():
-            raise ValueError(f"Expected `state` to be one of {_states()} or \"\", got "
+        if state and state not in STATES:
+            raise ValueError(f"Expected `state` to be one of {STATES} or \"\", got "
                              f"{state!r}")
         num += [float(force_left), float(force_right), float(d), float(dc),
                 float(stiffness_left), float(stiffness_right), float(threshold)]
@@ -997,7 +998,7 @@ def _log_from_columns(n: int, header: tuple[str, ...], num: dict, text: dict,
             continue
         if c == "state":
             first = _first_rows(codes, len(words))
-            states = _states()
+            states = STATES
             wrong = [(first[k], w) for k, w in enumerate(words) if w not in ("", *states)]
             if wrong:
                 r, w = min(wrong)
@@ -1132,14 +1133,6 @@ def _first_rows(codes: np.ndarray, nwords: int) -> list[int]:
     first = np.full(nwords, len(codes), dtype=np.int64)
     np.minimum.at(first, codes, np.arange(len(codes)))
     return first.tolist()
-
-
-def _states() -> tuple[str, ...]:
-    """dualarm.monitor.STATES, imported when a state is checked: the monitor module
-    imports numba, which naming a pair (``dualarm distance``) must not."""
-    from dualarm.monitor import STATES
-
-    return STATES
 
 
 def _numbers_from_text(values, name: str) -> np.ndarray:

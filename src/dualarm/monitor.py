@@ -94,6 +94,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from dualarm._names import FAULTS, POLICIES, STATES
 from dualarm.system import DualArmSystem, SystemKernel
 
 __all__ = [
@@ -107,15 +108,6 @@ __all__ = [
     "closing_speed",
 ]
 
-STATES: tuple[str, ...] = ("safe", "detected", "fault", "stop")
-POLICIES: tuple[str, ...] = ("paper", "hysteresis", "smooth", "speed-aware", "repulsion",
-                             "stop", "combined")
-#: Fault codes (index = code); 0 means no fault.
-FAULTS: tuple[str, ...] = (
-    "", "nonfinite_left", "nonfinite_right", "limit_left", "limit_right", "missing_left",
-    "missing_right", "shape_left", "shape_right", "time", "stale_left", "stale_right",
-    "internal",
-)
 _FAULT_CODE = {name: i for i, name in enumerate(FAULTS)}
 _F64 = np.dtype(np.float64)
 # kernel status (SystemKernel.STATUS_*) -> fault code

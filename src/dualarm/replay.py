@@ -580,8 +580,8 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 def register(subparsers) -> None:
     """Add the ``replay`` and ``plot`` commands to the ``dualarm`` command line."""
+    from dualarm._names import POLICIES
     from dualarm.cli import add_preset_arg, positive_int_arg
-    from dualarm.monitor import POLICIES
     from dualarm.presets import SAFETY_PRESET
 
     r = subparsers.add_parser(

@@ -269,8 +269,8 @@ def _cmd_loadtest(args: argparse.Namespace) -> int:
 
 def register(subparsers) -> None:
     """Add the service commands to the ``dualarm`` parser."""
+    from dualarm._names import POLICIES
     from dualarm.cli import add_preset_arg, positive_arg, watchdog_timeout_arg
-    from dualarm.monitor import POLICIES
     from dualarm.presets import SAFETY_PRESET
 
     m = subparsers.add_parser(

@@ -480,8 +480,8 @@ def _cmd_ros2(args) -> int:
 
 def register(subparsers) -> None:
     """Add ``dualarm ros2`` to the command line."""
+    from dualarm._names import POLICIES
     from dualarm.cli import add_preset_arg, positive_arg, watchdog_timeout_arg
-    from dualarm.monitor import POLICIES
     from dualarm.presets import SAFETY_PRESET
 
     p = subparsers.add_parser(

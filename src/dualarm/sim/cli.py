@@ -10,12 +10,9 @@ import math
 import sys
 from pathlib import Path
 
-__all__ = ["POLICY_NAMES", "SIM_KEYS", "format_summary", "register", "sim_options"]
+from dualarm._names import POLICIES
 
-#: The monitor's policies (dualarm.monitor.POLICIES; a test keeps them equal), repeated
-#: here so that building the CLI parser does not import numba.
-POLICY_NAMES: tuple[str, ...] = ("paper", "hysteresis", "smooth", "speed-aware", "repulsion",
-                                 "stop", "combined")
+__all__ = ["SIM_KEYS", "format_summary", "register", "sim_options"]
 
 #: Keys of a config file's ``[sim]`` table (SI units) and where they go.
 SIM_KEYS = {
@@ -47,7 +44,7 @@ def register(subparsers) -> None:
                    metavar="{I,II,III,all,I1..III4}",
                    help="which motion (default all); I1..III4: the 40.5 s three-cycle "
                         "sessions from four initial poses per motion")
-    p.add_argument("--policy", default=None, choices=POLICY_NAMES,
+    p.add_argument("--policy", default=None, choices=POLICIES,
                    help="monitor policy (default: [monitor] of --config, else paper)")
     p.add_argument("--no-monitor", action="store_true",
                    help="keep K = 100 N/m whatever the monitor says (it is still logged)")

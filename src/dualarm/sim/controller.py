@@ -53,9 +53,10 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from dualarm._names import SETPOINT_MODES
+
 __all__ = ["SETPOINT_MODES", "CartesianImpedance", "ImpedanceGains", "impedance_reference"]
 
-SETPOINT_MODES: tuple[str, ...] = ("continuous", "fixed")
 
 
 @njit(cache=True)

@@ -267,8 +267,8 @@ def _live(args, cfg) -> int:
 
 def register(subparsers) -> None:
     """Add ``dualarm view`` to the ``dualarm`` command line."""
+    from dualarm._names import POLICIES
     from dualarm.cli import add_preset_arg, positive_arg
-    from dualarm.monitor import POLICIES
     from dualarm.presets import SAFETY_PRESET
 
     v = subparsers.add_parser(
