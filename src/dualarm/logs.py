@@ -473,6 +473,7 @@ def _text(v) -> str:
 
 def _text_codes(values, name: str) -> tuple[np.ndarray, list[str]]:
     """Code a text column: (n,) int64 codes and the list of distinct values."""
+    words = None
     pa = _pyarrow()
     if pa is not None:  # dictionary encoding in C++ (a Python loop is ~5 s per 10^6 x 2)
         try:
@@ -483,16 +484,11 @@ def _text_codes(values, name: str) -> tuple[np.ndarray, list[str]]:
         if enc is not None and enc.null_count == 0:
             codes = np.asarray(enc.indices, dtype=np.int64)
             words = enc.dictionary.to_pylist()
-            for w in words:
-                try:
-                    _text(w)
-                except ValueError as exc:
-                    raise ValueError(f"log column `{name}`: {exc}") from None
-            return codes, words
-    vocab: dict = {}
-    codes = np.array([vocab.setdefault(v, len(vocab)) for v in np.asarray(values).tolist()],
-                     dtype=np.int64)
-    words = [w if isinstance(w, str) else str(w) for w in vocab]
+    if words is None:
+        vocab: dict = {}
+        codes = np.array([vocab.setdefault(v, len(vocab))
+                          for v in np.asarray(values).tolist()], dtype=np.int64)
+        words = [w if isinstance(w, str) else str(w) for w in vocab]
     for w in words:
         try:
             _text(w)
