@@ -122,6 +122,10 @@ class TickOutput(NamedTuple):
         answers (m; (3,) N each, O_base), logged as ``threshold`` and ``repulsion_*``.
     trigger : "left", "right" or "watchdog"
     tick : int
+    threshold : float, m
+        The df sent in the answers and logged (the policy's, else the system's).
+    force_left, force_right : tuple of 3 floats, N, O_base
+        The repulsion forces sent and logged (zeros when the policy has none).
     """
 
     result: object
@@ -129,6 +133,9 @@ class TickOutput(NamedTuple):
     row: tuple
     trigger: str
     tick: int
+    threshold: float
+    force_left: tuple
+    force_right: tuple
 
 
 class _Arm:
@@ -316,7 +323,7 @@ class Engine:
                lm.epoch if lm is not None else "", rm.epoch if rm is not None else "",
                lm.t if lm is not None else math.nan, rm.t if rm is not None else math.nan,
                trigger, df, fl, fr)
-        return TickOutput(res, tuple(answers), row, trigger, tick)
+        return TickOutput(res, tuple(answers), row, trigger, tick, df, fl, fr)
 
     # -- reporting ---------------------------------------------------------------------------
     @property

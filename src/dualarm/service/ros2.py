@@ -296,8 +296,8 @@ class Ros2Bridge:
         from dualarm.logs import pair_code
 
         R = self._R
-        res, trigger, row = out.result, out.trigger, out.row
-        df, fl, fr = row[18], row[19], row[20]
+        res, trigger = out.result, out.trigger
+        df, fl, fr = out.threshold, out.force_left, out.force_right
         pl, pr = res.pair
         message = res.state if not res.fault else f"fault: {res.fault}"
         L, Rt = self._arms["left"], self._arms["right"]
