@@ -598,3 +598,27 @@ def test_mesh_run_touches_without_the_monitor_not_with_it():
     assert s["geometry"] == "meshes" and s["pair_at_min"] in MOTIONS["II"].intended_pairs
     # the smallest hull gap of the run is a pair that can move (never base-base')
     assert on.min_geom_distance > 0.1 and on.min_geom_pair != "base-base'"
+
+
+def test_iiwa14_start_dc_is_bounded_by_the_fixed_shoulder():
+    """docs/simulation.md: on the paper mounting no iiwa 14 pose starts above 0.2705 m,
+    because AB (left) and B' (the right shoulder point) are fixed: dc <= dc(AB, B'C') <=
+    dist(AB, B') - r_AB - r_B'C'. The bound, and that random in-limit poses never exceed it
+    while the best come close."""
+    from dualarm.distance import segment_distance
+
+    sysm = _iiwa14_pair()
+    rng = np.random.default_rng(27)
+    n = 2000
+    ql = rng.uniform(sysm.left.lower, sysm.left.upper, (n, 7))
+    qr = rng.uniform(sysm.right.lower, sysm.right.upper, (n, 7))
+    kl, kr = sysm.key_points(ql, qr)               # (n, 5, 3): A..E in O_base
+    np.testing.assert_allclose(kl[:, :2], np.broadcast_to(kl[0, :2], (n, 2, 3)), atol=1e-12)
+    np.testing.assert_allclose(kr[:, 1], np.broadcast_to(kr[0, 1], (n, 3)), atol=1e-12)
+    A, B, Bp = kl[0, 0], kl[0, 1], kr[0, 1]
+    d_ab_bp = float(segment_distance(A, B, Bp, Bp)[0])
+    bound = d_ab_bp - sysm.radii[0, 0] - sysm.radii[1, 1]
+    assert bound == pytest.approx(0.2705, abs=5e-4)
+    dc = np.asarray(sysm.min_distance(ql, qr).clearance)
+    assert dc.max() <= bound + 1e-12
+    assert dc.max() > bound - 0.05  # the bound is reached closely by random poses
