@@ -1,7 +1,7 @@
 """Build step of dualarm: the single-configuration kernel compiled ahead of time.
 
-Everything else is in pyproject.toml. ``build_ext`` compiles ``dualarm._kernels_aot`` with
-numba.pycc (``dualarm._aot.build``), so that the first ``dualarm distance`` after an install
+Everything else is in pyproject.toml. ``build_ext`` compiles ``dualarm.distance._kernels_aot`` with
+numba.pycc (``dualarm.distance._aot.build``), so that the first ``dualarm distance`` after an install
 neither compiles nor imports numba. If that fails (no C compiler, no numba.pycc), the
 install goes on with a one-line warning and dualarm uses numba's JIT kernel, which gives
 the same bits. Editable install, after editing a kernel: ``python setup.py build_ext
@@ -26,9 +26,9 @@ class BuildKernels(build_ext):
         target = Path(self.get_ext_fullpath(ext.name))
         try:
             sys.path.insert(0, str(SRC))
-            from dualarm import _aot
+            from dualarm.distance import _aot
 
-            if Path(_aot.__file__).resolve().parent != SRC / "dualarm":
+            if Path(_aot.__file__).resolve().parent != SRC / "dualarm" / "distance":
                 raise RuntimeError(f"imported dualarm from {_aot.__file__}, not from {SRC}")
             _aot.build(target.parent, target.name)
         except Exception as exc:  # any failure: JIT instead, said in one line
@@ -42,6 +42,6 @@ class BuildKernels(build_ext):
 
 
 setup(
-    ext_modules=[Extension("dualarm._kernels_aot", sources=[])],
+    ext_modules=[Extension("dualarm.distance._kernels_aot", sources=[])],
     cmdclass={"build_ext": BuildKernels},
 )

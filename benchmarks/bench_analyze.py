@@ -1,4 +1,4 @@
-"""Fleet analysis throughput: synthetic sessions through ``dualarm.analyze`` on Dask.
+"""Fleet analysis throughput: synthetic sessions through ``dualarm.analysis.fleet`` on Dask.
 
     python benchmarks/bench_analyze.py [--rows-total 100000000] [--sessions 100]
                                        [--workers 1,2] [--check] [--keep DIR]
@@ -7,7 +7,7 @@ Generates ``--sessions`` joint-only Parquet session logs (t and the 14 joint ang
 smooth random motion within 90 % of the limits of the paper's arms, as
 benchmarks/bench_replay.py) with ``--rows-total`` rows in all into a temporary directory
 (after checking the free disk space: about 125 bytes a row), then runs
-:func:`dualarm.analyze.analyze` on a local Dask cluster of 1 and 2 worker processes
+:func:`dualarm.analysis.fleet.analyze` on a local Dask cluster of 1 and 2 worker processes
 (one thread each) and reports rows/s and the peak resident memory of each worker
 (``ru_maxrss``, queried on the workers after the run). ``--check`` also replays every
 session alone in this process and compares the per-session numbers (rows, min dc and its
@@ -31,9 +31,9 @@ from pathlib import Path
 import numpy as np
 
 from dualarm import DualArmSystem
-from dualarm.analyze import analyze
+from dualarm.analysis.fleet import analyze
+from dualarm.analysis.replay import Summary, replay
 from dualarm.logs import REPLAY_COLUMNS, LogFileWriter, open_log, read_log
-from dualarm.replay import Summary, replay
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))

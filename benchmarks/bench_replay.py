@@ -7,7 +7,7 @@ recorder) of smooth random joint trajectories within the limits of the paper's a
 1 kHz, then times separately, in this process:
 
 - read: ``dualarm.logs.read_log`` of the input CSV,
-- compute: ``dualarm.replay.replay`` (key points, d, dc, pair, state, stiffness, faults),
+- compute: ``dualarm.analysis.replay.replay`` (key points, d, dc, pair, state, stiffness, faults),
 - write: ``dualarm.logs.write_log`` of the full log (every schema column),
 - figures: ``dualarm.plots.write_figures`` (three PNGs),
 
@@ -36,9 +36,9 @@ from pathlib import Path
 import numpy as np
 
 from dualarm import DualArmSystem
+from dualarm.analysis.replay import replay
 from dualarm.logs import REPLAY_COLUMNS, Log, read_log, write_log
 from dualarm.plots import write_figures
-from dualarm.replay import replay
 
 HERE = Path(__file__).resolve().parent
 

@@ -62,7 +62,7 @@ def main() -> int:
     R = ros2.ros_types()
     env = dict(os.environ)
     bridge = subprocess.Popen(
-        [sys.executable, "-m", "dualarm.cli", "ros2", "--loopback", "--domain",
+        [sys.executable, "-m", "dualarm", "ros2", "--loopback", "--domain",
          str(args.domain), "--timeout", str(args.timeout)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     q_rel = Qos(Policy.Reliability.Reliable(duration(milliseconds=100)),
@@ -157,7 +157,7 @@ def bench_bag(n: int) -> int:
     from rosbags.typesys import Stores, get_typestore
 
     from dualarm import DualArmSystem
-    from dualarm.bags import read_bag, replay_bag
+    from dualarm.analysis.bags import read_bag, replay_bag
 
     ts = get_typestore(Stores.ROS2_HUMBLE)
     JS = ts.types["sensor_msgs/msg/JointState"]

@@ -70,7 +70,7 @@ def one_run(mode: str, duration: float, rate: float) -> dict:
         proc, addr, stats = LT.start_server(wd, extra=extra, key_file=key_file)
         try:
             if mode != "none":
-                cmd = ([sys.executable, "-m", "dualarm.cli", "view", "--monitor",
+                cmd = ([sys.executable, "-m", "dualarm", "view", "--monitor",
                         f"127.0.0.1:{pport}", "--listen", "127.0.0.1:0"] if mode == "viewer"
                        else [sys.executable, "-c", _SUBSCRIBER, str(pport)])
                 viewer = subprocess.Popen(cmd, stdout=subprocess.DEVNULL,
@@ -91,10 +91,10 @@ def one_run(mode: str, duration: float, rate: float) -> dict:
 
 
 def micro(n: int = 20000) -> None:
+    from dualarm.distance.system import DualArmSystem
     from dualarm.monitor import CollisionMonitor
     from dualarm.service.server import MonitorServer
     from dualarm.service.status_stream import StatusPublisher, StatusSubscriber
-    from dualarm.system import DualArmSystem
 
     system = DualArmSystem.paper()
     from dualarm.service.protocol import generate_keys

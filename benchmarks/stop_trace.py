@@ -29,7 +29,7 @@ def main() -> None:
     ap.add_argument("--every", type=float, default=0.05, metavar="S")
     args = ap.parse_args()
 
-    from dualarm.presets import preset
+    from dualarm.geometry.presets import preset
     from dualarm.sim import controller
     from dualarm.sim.campaign import OFFSET_SCALE, RunSpec
     from dualarm.sim.motions import get_motion

@@ -12,7 +12,9 @@ import pytest
 
 from dualarm import Arm, DualArmSystem
 from dualarm.config import Config, config_to_toml, load_config, parse_config
-from dualarm.presets import paper_base_transforms, trans
+from dualarm.model.paper import paper_base_transforms
+from dualarm.model.transforms import trans
+from tests.support import ROOT
 
 PAPER = DualArmSystem.paper()
 
@@ -332,7 +334,7 @@ def test_settings_are_frozen_dataclasses_with_defaults():
                                   g.setpoint)
     assert (cfg.sim.joint_damping, cfg.sim.armature) == (m.joint_damping, m.armature)
     from dualarm.config import MonitorSettings
-    from dualarm.sim.cli import SIM_KEYS
+    from dualarm.sim.options import SIM_KEYS
     assert set(SIM_KEYS) == {f for f in cfg.sim.__dataclass_fields__}
     assert MonitorSettings.__dataclass_fields__["policy"].metadata["key"].choices == POLICIES
     from dualarm.config import SimSettings
@@ -373,7 +375,7 @@ def test_cli_unit_mistakes_exit_2_one_line(tmp_path, capsys, text, command):
 
 
 def test_preset_option_and_key():
-    from dualarm.presets import IIWA7_COVERED_RADII
+    from dualarm.geometry.presets import IIWA7_COVERED_RADII
 
     cfg = load_config(None, preset="iiwa7-covered")
     assert np.allclose(cfg.system.radii, [IIWA7_COVERED_RADII] * 2)
@@ -389,7 +391,7 @@ def test_urdf_arm_in_a_config_file(tmp_path):
     pytest.importorskip("pybullet_data")
     import shutil
 
-    from dualarm.presets import iiwa14_urdf
+    from dualarm.geometry.presets import iiwa14_urdf
 
     src = Path(iiwa14_urdf()).parent
     shutil.copytree(src, tmp_path / "kuka_iiwa")
@@ -416,8 +418,8 @@ def test_urdf_arm_in_a_config_file(tmp_path):
 
 def test_iiwa14_preset_is_the_fit_of_the_pybullet_urdf():
     pytest.importorskip("pybullet_data")
-    from dualarm.geometry import fit_system
-    from dualarm.presets import IIWA14_BASE_LINK, IIWA14_TIP_LINK, iiwa14_urdf, preset
+    from dualarm.geometry.fit import fit_system
+    from dualarm.geometry.presets import IIWA14_BASE_LINK, IIWA14_TIP_LINK, iiwa14_urdf, preset
 
     s = preset("iiwa14").system
     arm = Arm.from_urdf(iiwa14_urdf(), IIWA14_BASE_LINK, IIWA14_TIP_LINK, name="left")
@@ -438,6 +440,6 @@ def test_base_origins_are_not_midway_as_docs_model_says():
     np.testing.assert_allclose(T_l[:3, 3], want * [-1, 1, 1], atol=1e-12)
     np.testing.assert_allclose(T_r[:3, 3], want, atol=1e-12)
     assert round(float(want[0]), 3) == 0.118
-    text = (Path(__file__).resolve().parents[1] / "docs" / "model.md").read_text("utf-8")
+    text = (ROOT / "docs" / "model.md").read_text("utf-8")
     assert "(∓0.118, 0.118, 0) m in O_base" in text
     assert "origin midway between the two robot bases" not in text

@@ -8,20 +8,20 @@ functions broadcast over leading dimensions and return 0-d results for single in
 Units are SI everywhere.
 """
 
-from dualarm._aot import kernel_info
-from dualarm.kinematics import KEY_POINTS, SEGMENTS, Arm
-from dualarm.system import DistanceResult, DualArmSystem, pair_name
+from dualarm.distance._aot import kernel_info
+from dualarm.distance.system import DistanceResult, DualArmSystem, pair_name
+from dualarm.model.arm import KEY_POINTS, SEGMENTS, Arm
 
 __version__ = "0.1.0"
 
 # Names whose modules import numba at import time: loaded on first use, so that
 # `import dualarm` and a distance from the ahead-of-time kernel never import numba
-# (dualarm._aot).
+# (dualarm.distance._aot).
 _LAZY = {
     "CollisionMonitor": "dualarm.monitor",
     "StiffnessPolicy": "dualarm.monitor",
-    "sampled_segment_distance": "dualarm.distance",
-    "segment_distance": "dualarm.distance",
+    "sampled_segment_distance": "dualarm.distance.segment",
+    "segment_distance": "dualarm.distance.segment",
 }
 
 

@@ -1,8 +1,9 @@
 """Every numerical tolerance of dualarm, in one place.
 
 Each value is documented with its unit and the reason for its size. Change them here only,
-then delete the numba cache (src/dualarm/__pycache__/*.nbi, *.nbc): the compiled kernels
-bake these values in and numba does not track this module as a dependency.
+then delete the numba cache (``*.nbi`` and ``*.nbc`` in src/dualarm/distance/__pycache__ and
+src/dualarm/monitor/__pycache__): the compiled kernels bake these values in and numba does
+not track this module as a dependency.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ class Tolerances:
         eps / angle (cancellation), the parallel branch's (overlap midpoint) like
         angle * length / 2. 1e-8 rad ~ sqrt(eps) balances the two, for a worst distance error
         of about 5e-9 m per metre of segment (measured against exact rational arithmetic,
-        tests/test_distance.py). The earlier value 1e-14 (1e-7 rad) gave 3.4e-8 m per metre.
+        tests/distance/test_segment.py). The earlier value 1e-14 (1e-7 rad) gave 3.4e-8 m per metre.
         For exactly parallel segments the parallel branch is exact.
     joint_limit : float, rad
         How far a joint angle may lie outside its limit before it is rejected (1e-6 rad).

@@ -2,7 +2,7 @@
 
 A config file overrides any part of a preset (default: the paper preset,
 :meth:`DualArmSystem.paper`; ``[system] preset = "..."`` picks another one from
-:data:`dualarm.presets.PRESETS`); what it does not name keeps the preset's value. Lengths
+:data:`dualarm.geometry.presets.PRESETS`); what it does not name keeps the preset's value. Lengths
 are in metres; angles are in degrees in the file, in keys that end in ``_deg``, and
 converted to radians once, here.
 
@@ -65,10 +65,12 @@ from pathlib import Path
 
 import numpy as np
 
-from dualarm import presets as P
-from dualarm._names import POLICIES, SETPOINT_MODES
-from dualarm.kinematics import Arm
-from dualarm.system import DualArmSystem
+from dualarm.distance.system import DualArmSystem
+from dualarm.geometry import presets as P
+from dualarm.model.arm import Arm
+from dualarm.model.paper import PAPER_L, PAPER_MOUNT_TILT, PAPER_THETA, iiwa7, paper_base_transforms
+from dualarm.model.transforms import trans
+from dualarm.names import POLICIES, SETPOINT_MODES
 
 __all__ = ["Config", "Key", "MonitorSettings", "ServiceSettings", "SimSettings",
            "build_settings", "check_value", "config_to_toml", "load_config", "parse_config"]
@@ -220,7 +222,7 @@ class ServiceSettings:
 
 @dataclass(frozen=True)
 class SimSettings:
-    """``[sim]``: the MuJoCo simulation (dualarm.sim.cli.SIM_KEYS)."""
+    """``[sim]``: the MuJoCo simulation (dualarm.sim.options.SIM_KEYS)."""
 
     hand_stiffness: float = _k(500.0, unit="N/m", lo=0.0, hi=1e5)
     hand_damping: float = _k(30.0, unit="N s/m", lo=0.0, hi=1e4)
@@ -304,7 +306,7 @@ def _tool(table: dict, base_tool, name: str, source: str, allow) -> np.ndarray:
     if "tool" in table:
         return _numbers(table["tool"], f"[{name}] tool", source)
     if "tool_length" in table:
-        return P.trans(0.0, 0.0, float(_numbers(table["tool_length"], f"[{name}] tool_length",
+        return trans(0.0, 0.0, float(_numbers(table["tool_length"], f"[{name}] tool_length",
                                                 source, unit="m")))
     return base_tool
 
@@ -378,7 +380,7 @@ def _arm_from_table(table: dict, base: Arm, name: str, source: str, allow: Colle
 
     tool = _tool(table, base.tool, name, source, allow)
     if not all(hasattr(base, k) for k in ("d", "a", "alpha")):
-        base = P.iiwa7(name=name)  # the base preset's arm is not a DH table: Table 1's
+        base = iiwa7(name=name)  # the base preset's arm is not a DH table: Table 1's
     kw = dict(d=get("d", base.d), a=get("a", base.a),
               alpha=get("alpha_deg", base.alpha, deg=True),
               theta_offset=get("theta_offset_deg", base.theta_offset, deg=True),
@@ -437,10 +439,10 @@ def parse_config(data: dict, *, source: str = "config",
                                     else None, hi=MAX_MOUNT_OFFSET if k == "L" else None),
                              f"[mounting] {k}", source=source, allow=allow)
               for k, v in mount.items()}
-        T_l, T_r = P.paper_base_transforms(
-            L=mk.get("L", P.PAPER_L),
-            theta=math.radians(mk.get("theta_deg", math.degrees(P.PAPER_THETA))),
-            tilt=math.radians(mk.get("tilt_deg", math.degrees(P.PAPER_MOUNT_TILT))))
+        T_l, T_r = paper_base_transforms(
+            L=mk.get("L", PAPER_L),
+            theta=math.radians(mk.get("theta_deg", math.degrees(PAPER_THETA))),
+            tilt=math.radians(mk.get("tilt_deg", math.degrees(PAPER_MOUNT_TILT))))
         kw["base_left"], kw["base_right"] = T_l, T_r
     for key in ("base_left", "base_right"):
         if key in data:
@@ -510,7 +512,7 @@ def parse_config(data: dict, *, source: str = "config",
 def load_config(path: str | Path | None, *, preset: str | None = None) -> Config:
     """Read a TOML config file (``None``: the preset alone). Errors name the file and line.
 
-    ``preset``: a name of :data:`dualarm.presets.PRESETS` used as the base (the file's
+    ``preset``: a name of :data:`dualarm.geometry.presets.PRESETS` used as the base (the file's
     ``[system] preset`` must agree if it gives one); default the paper preset.
     """
     if path is None:

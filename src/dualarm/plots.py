@@ -26,8 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dualarm.distance.system import DualArmSystem
 from dualarm.logs import Log, read_log
-from dualarm.system import DualArmSystem
 
 __all__ = ["FIGURE_NAMES", "FigureData", "plot_log_file", "write_figures"]
 
@@ -158,7 +158,7 @@ def _instants(log: Log) -> list[tuple[str, int]]:
 def _threshold(system: DualArmSystem | None) -> tuple[float, str]:
     if system is not None:
         return float(system.threshold), ""
-    from dualarm.presets import PAPER_THRESHOLD
+    from dualarm.model.paper import PAPER_THRESHOLD
 
     return float(PAPER_THRESHOLD), " (paper preset)"
 
@@ -226,7 +226,7 @@ def _fig_model3d(Figure, log: Log, system: DualArmSystem | None, title: str,
         i, j = (int(v) for v in snap.pair[r])
         dc = snap.dc[r] if snap.state[r] != "fault" else np.nan
         if i >= 0 and j >= 0:
-            from dualarm.distance import segment_distance
+            from dualarm.distance.segment import segment_distance
 
             p0, p1, q0, q1 = kl[r, i], kl[r, i + 1], kr[r, j], kr[r, j + 1]
             if np.isfinite([p0, p1, q0, q1]).all():

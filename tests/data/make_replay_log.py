@@ -1,4 +1,4 @@
-"""Generate the small recorded joint logs used by tests/test_replay.py (run once, commit).
+"""Generate the small recorded joint logs used by tests/analysis/test_replay.py (run once, commit).
 
     python tests/data/make_replay_log.py
 

@@ -11,7 +11,7 @@ clock; ``time.perf_counter_ns`` in the server, anything increasing in a test):
 Both return a :class:`TickOutput` (the monitor's result, the answers to send as
 ``(address, datagram)`` pairs, the log row) or None. Nothing here reads a clock, touches a
 socket or a file, so the watchdog and fault logic is tested deterministically
-(tests/test_service_engine.py). :class:`dualarm.service.server.MonitorServer` is the thin
+(tests/service/test_engine.py). :class:`dualarm.service.server.MonitorServer` is the thin
 socket shell around it.
 
 Watchdog rules (docs/protocol.md, *Timing, ticks and the watchdog*): an arm never heard
@@ -26,9 +26,9 @@ import array
 import math
 from typing import NamedTuple
 
+from dualarm.distance.system import DualArmSystem
 from dualarm.monitor import FAULTS, CollisionMonitor, StiffnessPolicy
 from dualarm.service import protocol as P
-from dualarm.system import DualArmSystem
 
 __all__ = ["Engine", "LatencyHistogram", "TickOutput"]
 

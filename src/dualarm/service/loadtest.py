@@ -64,7 +64,7 @@ def start_server(workdir: str | os.PathLike, *, timeout: float = 0.005, log: boo
     workdir = Path(workdir)
     stats = workdir / "server_stats.json"
     auth = ["--key-file", str(key_file)] if key_file is not None else ["--protocol", "1"]
-    cmd = [sys.executable, "-m", "dualarm.cli", "monitor", "--listen", "127.0.0.1:0",
+    cmd = [sys.executable, "-m", "dualarm", "monitor", "--listen", "127.0.0.1:0",
            "--timeout", repr(timeout), "--stats-json", str(stats), *auth, *extra]
     if log:
         cmd += ["--log", str(workdir / "server_log.csv")]
@@ -505,7 +505,7 @@ def _generator_priority(realtime: int | None):
         if realtime is None:
             yield "normal priority"
             return
-        from dualarm.service.cli import set_realtime
+        from dualarm.service.realtime import set_realtime
 
         old = os.sched_getscheduler(0), os.sched_getparam(0)
         try:

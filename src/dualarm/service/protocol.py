@@ -46,7 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dualarm.monitor import FAULTS
+from dualarm.names import FAULTS, STATES
 
 __all__ = [
     "ARMS",
@@ -84,7 +84,7 @@ VERSIONS = (1, 2)
 #: Bytes of the truncated HMAC-SHA256 tag that ends every version-2 datagram.
 TAG_SIZE = 16
 #: State codes on the wire (index = code); "stop" is sent by policies that stop the arms.
-WIRE_STATES: tuple[str, ...] = ("safe", "detected", "fault", "stop")
+WIRE_STATES: tuple[str, ...] = STATES
 MSG_JOINT_STATE = 1
 MSG_STATE_COMMAND = 2
 #: Arm ids on the wire (index = id).
@@ -361,7 +361,7 @@ class StateCommand:
         Closest (left, right) segment, 0 = AB .. 3 = DE, (-1, -1) unknown.
     state : "safe", "detected", "fault" or "stop"
     fault : str
-        Fault reason, one of dualarm.monitor.FAULTS ("" = none).
+        Fault reason, one of dualarm.names.FAULTS ("" = none).
     trigger : "left", "right" or "watchdog"
         What made the server compute this tick.
     force_left, force_right : tuple of 3 float, N

@@ -4,7 +4,7 @@
 publishes the monitor's answer on ROS 2 topics, speaking ROS 2's own wire format: DDS topic
 ``rt/<ros topic>``, type names ``<pkg>::msg::dds_::<Type>_``, CDR (XCDR1, as
 rmw_cyclonedds), the ROS 2 ``std_msgs/Header`` and ``builtin_interfaces/Time`` layout. The
-byte layout of every type is checked against rosbags' CDR serializer (tests/test_ros2.py).
+byte layout of every type is checked against rosbags' CDR serializer (tests/service/test_ros2.py).
 
 Published (``NS`` = ``--namespace``, default ``/dualarm``), one sample on each per tick:
 
@@ -40,7 +40,7 @@ both arms (samples of that arm taken in the same wake-up are older: counted as
 gives ``stale_<arm>`` (bridge clock, never the senders' stamps); with no tick for
 ``timeout`` while an arm was heard in the last ``idle`` seconds, a watchdog tick is
 published. A JointState whose names do not map onto the arm's joints (the rules of
-dualarm.bags) or whose positions are fewer than its names is not accepted (counted as
+dualarm.analysis.bags) or whose positions are fewer than its names is not accepted (counted as
 rejected), so that arm goes stale: never judged safe.
 
 QoS: subscriptions best effort, keep last 100 (they match reliable and best-effort
@@ -51,17 +51,15 @@ keep last 10, volatile (the ROS 2 default profile, readable by either kind of su
 from __future__ import annotations
 
 import math
-import os
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from dualarm.bags import arm_joint_names, map_joint_names
+from dualarm.analysis.bags import arm_joint_names, map_joint_names
 
-__all__ = ["LOOPBACK_URI", "Ros2Bridge", "dds_topic", "register", "ros_types"]
+__all__ = ["LOOPBACK_URI", "Ros2Bridge", "dds_topic", "ros_types"]
 
 #: CYCLONEDDS_URI for loopback only (``--loopback``, the tests): no traffic leaves the host.
 LOOPBACK_URI = (
@@ -152,7 +150,7 @@ class Ros2Bridge:
     idle : float, s
         Watchdog ticks stop when no arm was heard for this long.
     joint_names : dict, optional
-        ``{"left": [7 message names], "right": [...]}`` (see dualarm.bags).
+        ``{"left": [7 message names], "right": [...]}`` (see dualarm.analysis.bags).
 
     The DDS configuration comes from ``CYCLONEDDS_URI`` (see :data:`LOOPBACK_URI`); it must
     be set before the first bridge of the process is built.
@@ -419,99 +417,5 @@ class Ros2Bridge:
         self.close()
 
 
-# ---------------------------------------------------------------------- command line
-def _cmd_ros2(args) -> int:
-    import json
-    import signal
-
-    from dualarm.cli import CLIError, load_system_arg, preset_arg
-    from dualarm.monitor import StiffnessPolicy
-
-    if args.loopback:
-        os.environ["CYCLONEDDS_URI"] = LOOPBACK_URI
-    cfg = load_system_arg(args.config, preset=preset_arg(args))
-    mon = dict(cfg.sections.get("monitor", {}))
-    if args.policy:
-        mon.pop("kind", None)
-        mon["policy"] = args.policy
-    names = {}
-    for side in ("left", "right"):
-        text = getattr(args, f"{side}_joints")
-        if text is not None:
-            names[side] = [s.strip() for s in text.split(",") if s.strip()]
-    domain = args.domain
-    if domain is None:
-        env = os.environ.get("ROS_DOMAIN_ID", "0")
-        try:
-            domain = int(env)
-        except ValueError:
-            raise CLIError(f"ROS_DOMAIN_ID must be an integer, got {env!r}") from None
-    try:
-        policy = StiffnessPolicy.from_dict(mon) if mon else StiffnessPolicy()
-        bridge = Ros2Bridge(cfg.system, policy, domain_id=domain, left_topic=args.left_topic,
-                            right_topic=args.right_topic, namespace=args.namespace,
-                            timeout=args.timeout, idle=args.idle, joint_names=names,
-                            log=args.log)
-    except (ImportError, TypeError, ValueError) as exc:
-        raise CLIError(str(exc)) from exc
-    except Exception as exc:  # DDS could not start (e.g. a bad CYCLONEDDS_URI)
-        raise CLIError(f"cannot start DDS: {' '.join(str(exc).split())}") from exc
-    old = {s: signal.signal(s, lambda *_: bridge.stop()) for s in (signal.SIGINT,
-                                                                    signal.SIGTERM)}
-    print(f"dualarm ros2: domain {domain}, subscribed {args.left_topic}, {args.right_topic}; "
-          f"publishing {args.namespace}/status, /state, /clearance, /left/stiffness, "
-          f"/right/stiffness; policy {policy.kind}; Ctrl-C to stop", file=sys.stderr,
-          flush=True)
-    try:
-        s = bridge.run(duration=args.duration)
-    finally:
-        for sig, h in old.items():
-            signal.signal(sig, h)
-        bridge.close()
-    s = bridge.summary()  # after close: the log counts are final
-    print(json.dumps(s, sort_keys=True, allow_nan=False))
-    log = s.get("log")
-    if log and (log["not_logged"] or log["written"] != log["queued"]):
-        print(f"dualarm ros2: WARNING: {log['queued'] - log['written']} ticks are NOT in the "
-              f"log {log['path']}", file=sys.stderr)
-        return 1
-    return 0
 
 
-def register(subparsers) -> None:
-    """Add ``dualarm ros2`` to the command line."""
-    from dualarm._names import POLICIES
-    from dualarm.cli import add_preset_arg, positive_arg, watchdog_timeout_arg
-    from dualarm.presets import SAFETY_PRESET
-
-    p = subparsers.add_parser(
-        "ros2", help="the monitor on ROS 2 topics over DDS (no ROS installation)",
-        description="Subscribe to the two arms' sensor_msgs/JointState topics and publish "
-                    "the monitor's answer (diagnostic_msgs/DiagnosticArray, std_msgs/String, "
-                    "Float64MultiArray, Float64 stiffness per arm) over DDS (cyclonedds), "
-                    "ROS 2 wire format; docs/ros2.md. Prints a JSON summary at exit.")
-    p.add_argument("--left-topic", default="/left/joint_states", metavar="TOPIC")
-    p.add_argument("--right-topic", default="/right/joint_states", metavar="TOPIC")
-    p.add_argument("--namespace", default="/dualarm", metavar="NS",
-                   help="prefix of the published topics (default /dualarm)")
-    p.add_argument("--domain", type=int, default=None, metavar="ID",
-                   help="ROS 2 domain id (default: $ROS_DOMAIN_ID, else 0)")
-    p.add_argument("--loopback", action="store_true",
-                   help="DDS on the loopback interface only (sets CYCLONEDDS_URI)")
-    p.add_argument("--left-joints", metavar="N1,..,N7", default=None,
-                   help="message joint names of the left arm's joints 1..7")
-    p.add_argument("--right-joints", metavar="N1,..,N7", default=None,
-                   help="message joint names of the right arm's joints 1..7")
-    p.add_argument("--timeout", type=watchdog_timeout_arg, default=0.005, metavar="S",
-                   help="an arm's data older than this is stale (default 0.005 s)")
-    p.add_argument("--idle", type=positive_arg, default=1.0, metavar="S",
-                   help="watchdog ticks stop after this long without data (default 1 s)")
-    p.add_argument("--duration", type=positive_arg, default=None, metavar="S",
-                   help="stop after this many seconds (default: until Ctrl-C / SIGTERM)")
-    p.add_argument("--log", metavar="FILE",
-                   help="CSV log of every tick, as `dualarm monitor --log` (an existing "
-                        "file is never overwritten)")
-    p.add_argument("--config", metavar="FILE", help="TOML system description")
-    add_preset_arg(p, default=SAFETY_PRESET)
-    p.add_argument("--policy", choices=POLICIES, default=None)
-    p.set_defaults(func=_cmd_ros2)

@@ -38,10 +38,10 @@ from pathlib import Path
 
 import numpy as np
 
+from dualarm.distance.system import DualArmSystem
 from dualarm.monitor import FAULTS, StiffnessPolicy
 from dualarm.service import protocol as P
 from dualarm.service.engine import Engine
-from dualarm.system import DualArmSystem
 
 __all__ = ["DEFAULT_PORT", "DEFAULT_TIMEOUT", "EXTRA_COLUMNS", "LogSink", "MonitorServer",
            "percentiles"]

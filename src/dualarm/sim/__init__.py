@@ -17,7 +17,7 @@ __all__ = ["MOTIONS", "SimResult", "simulate"]
 
 
 def __getattr__(name: str):
-    """Lazy re-exports, so that ``import dualarm.sim.cli`` stays cheap for the CLI."""
+    """Lazy re-exports, so that ``import dualarm.cli.sim`` stays cheap for the CLI."""
     if name in ("simulate", "SimResult"):
         from dualarm.sim import run
 

@@ -44,7 +44,6 @@ stderr counts finished runs.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import itertools
 import math
@@ -56,7 +55,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 __all__ = ["APPROACH_TIMES", "CAMPAIGN_COLUMNS", "GRID", "QUICK_GRID", "Grid", "RunSpec",
-           "register", "run_campaign", "run_one"]
+           "run_campaign", "run_one"]
 
 #: Approach (push) durations, s.
 APPROACH_TIMES: dict[str, float] = {"nominal": 5.5, "fast": 0.6}
@@ -127,12 +126,12 @@ def _all_pairs_clearance(system, ql, qr):
 def run_one(spec: RunSpec, system=None) -> dict:
     """Simulate one run of the grid; returns its row (CAMPAIGN_COLUMNS).
 
-    ``system``: default the preset ``spec.preset`` (dualarm.presets; built once per
+    ``system``: default the preset ``spec.preset`` (dualarm.geometry.presets; built once per
     process). The motion comes from that system's motion table (iiwa 7 or iiwa 14)."""
     import numpy as np
 
+    from dualarm.geometry.presets import preset
     from dualarm.logs import pair_code
-    from dualarm.presets import preset
     from dualarm.sim.motions import get_motion
     from dualarm.sim.run import simulate
     from dualarm.sim.tester import HandParams
@@ -209,7 +208,7 @@ def run_campaign(out: str | os.PathLike, grid: Grid = GRID, *, jobs: int | None 
     geometry : "capsules", "meshes" or None
         None: meshes when the preset's arms have them, else capsules
         (dualarm.sim.model.default_geometry).
-    preset : a name in dualarm.presets.PRESETS
+    preset : a name in dualarm.geometry.presets.PRESETS
         The system every run simulates (default "iiwa14"; meshes need URDF arms).
     tester : "person" (reacting, the default) or "scripted" (the same hand without the
         reaction: it pushes at its force limit whatever it feels)
@@ -227,11 +226,11 @@ def run_campaign(out: str | os.PathLike, grid: Grid = GRID, *, jobs: int | None 
                               "overwritten)")
     if tester not in ("person", "scripted"):
         raise ValueError(f"Expected `tester` to be 'person' or 'scripted', got {tester!r}")
-    from dualarm.presets import PRESETS
+    from dualarm.geometry.presets import PRESETS
 
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; expected one of {sorted(PRESETS)}")
-    from dualarm.presets import preset as get_preset
+    from dualarm.geometry.presets import preset as get_preset
     from dualarm.sim.model import GEOMETRIES, default_geometry, has_meshes
 
     system = get_preset(preset).system
@@ -390,79 +389,5 @@ def write_campaign_figure(rows: list[dict], path) -> Path:
     return path
 
 
-def register(subparsers) -> None:
-    """Add the ``campaign`` command to the ``dualarm`` parser."""
-    p = subparsers.add_parser(
-        "campaign", help="every monitor policy against every push, in the simulation",
-        description="Simulate motions I, II, III x tester force limits 32, 60, 150, 300 N x "
-                    "approach nominal/fast x policies none, paper, hysteresis, smooth, "
-                    "speed-aware, repulsion, combined, in parallel. Writes "
-                    "DIR/campaign.csv, DIR/campaign.md and DIR/campaign.png.")
-    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
-    p.add_argument("--jobs", type=int, default=None, metavar="N",
-                   help="worker processes (default: the CPU count)")
-    p.add_argument("--quick", action="store_true",
-                   help="a 3-run subset (motion III, 150 N, fast; none/paper/combined)")
-    from dualarm.presets import PRESETS
-
-    p.add_argument("--preset", choices=sorted(PRESETS), default="iiwa14",
-                   help="system of every run (default iiwa14: two LBR iiwa 14 with radii "
-                        "fitted to their meshes; paper: the seed's capsules)")
-    p.add_argument("--geometry", choices=("capsules", "meshes"), default=None,
-                   help="contact geometry of the MuJoCo model (default: meshes when the "
-                        "preset's arms have them, else capsules)")
-    p.add_argument("--tester", choices=("person", "scripted"), default="person",
-                   help="person: backs off when the arm stiffens (default); scripted: "
-                        "pushes at its force limit whatever it feels")
-    p.add_argument("--motions", metavar="M,...", help="subset of motions, e.g. II,III")
-    p.add_argument("--forces", metavar="N,...", help="subset of force limits, e.g. 150,300")
-    p.add_argument("--approaches", metavar="A,...", help="subset: nominal,fast")
-    p.add_argument("--no-figure", action="store_true", help="no campaign.png")
-    p.add_argument("--quiet", action="store_true", help="no progress line")
-    p.set_defaults(func=_cmd_campaign)
 
 
-def _cmd_campaign(args: argparse.Namespace) -> int:
-    from dualarm.cli import CLIError
-
-    try:
-        import mujoco  # noqa: F401
-    except ImportError:
-        raise CLIError('MuJoCo is not installed: pip install "dualarm[sim]"') from None
-    if args.jobs is not None and args.jobs < 1:
-        raise CLIError(f"--jobs must be >= 1, got {args.jobs}")
-    grid = QUICK_GRID if args.quick else GRID
-    try:
-        sub = {}
-        if args.motions:
-            sub["motions"] = tuple(m.strip().upper() for m in args.motions.split(","))
-            bad = set(sub["motions"]) - set(GRID.motions)
-            if bad:
-                raise CLIError(f"--motions: unknown {sorted(bad)}; expected some of I,II,III")
-        if args.forces:
-            try:
-                sub["forces"] = tuple(float(f) for f in args.forces.split(","))
-            except ValueError:
-                raise CLIError(f"--forces: expected numbers, got {args.forces!r}") from None
-            if not all(f > 0 and math.isfinite(f) for f in sub["forces"]):
-                raise CLIError("--forces must be > 0 N")
-        if args.approaches:
-            sub["approaches"] = tuple(a.strip() for a in args.approaches.split(","))
-            bad = set(sub["approaches"]) - set(APPROACH_TIMES)
-            if bad:
-                raise CLIError(f"--approaches: unknown {sorted(bad)}; expected nominal,fast")
-        if sub:
-            grid = Grid(**{**grid.__dict__, **sub})
-        rows = run_campaign(args.out, grid, jobs=args.jobs, geometry=args.geometry,
-                            tester=args.tester, preset=args.preset, progress=not args.quiet,
-                            figure=not args.no_figure)
-    except FileExistsError as exc:
-        raise CLIError(str(exc)) from exc
-    except OSError as exc:
-        raise CLIError(f"cannot write to {args.out}: {exc.strerror}") from exc
-    except ValueError as exc:
-        raise CLIError(str(exc)) from exc
-    print(format_campaign(rows))
-    print(f"wrote {Path(args.out) / 'campaign.csv'}, campaign.md"
-          + ("" if args.no_figure else ", campaign.png"))
-    return 0

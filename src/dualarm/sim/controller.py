@@ -53,7 +53,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from dualarm._names import SETPOINT_MODES
+from dualarm.names import SETPOINT_MODES
 
 __all__ = ["SETPOINT_MODES", "CartesianImpedance", "ImpedanceGains", "impedance_reference"]
 

@@ -1,7 +1,7 @@
 """A MuJoCo model (MJCF) of both arms, generated from a :class:`~dualarm.DualArmSystem`.
 
 Layout per arm (``p`` = ``"left"`` or ``"right"``), from the arm's chain
-(:class:`dualarm.kinematics.Arm`: ``origins``, ``axes``, ``offsets``, ``tool``)::
+(:class:`dualarm.model.arm.Arm`: ``origins``, ``axes``, ``offsets``, ``tool``)::
 
     worldbody
       body  {p}_base      fixed, pose = system.base_{p} (O_base -> arm base, chain frame 0)
@@ -70,8 +70,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dualarm.kinematics import SEGMENTS
-from dualarm.system import DualArmSystem
+from dualarm.distance.system import DualArmSystem
+from dualarm.model.arm import SEGMENTS
 
 __all__ = [
     "ARMS",

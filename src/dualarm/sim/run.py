@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dualarm.distance.system import DualArmSystem
 from dualarm.logs import Log, pair_code, write_log
 from dualarm.monitor import CollisionMonitor, StiffnessPolicy
 from dualarm.sim.controller import CartesianImpedance, ImpedanceGains
@@ -44,7 +45,6 @@ from dualarm.sim.model import (
 )
 from dualarm.sim.motions import Motion, get_motion
 from dualarm.sim.tester import HandParams, TesterHand
-from dualarm.system import DualArmSystem
 
 __all__ = ["SimResult", "arm_geoms", "contact_geoms", "simulate"]
 

@@ -4,11 +4,11 @@
   (:class:`LogFrames`) or from the monitor's status stream (:func:`frame_from_status`);
   numpy only.
 * :mod:`dualarm.view.page` — the viser page (extra "view", imported when a page is made).
-* :mod:`dualarm.view.cli` — the command (``register``) and its replay / live loops.
+* :mod:`dualarm.cli.view` — the command (``register``) and its replay / live loops.
 
 Stream format and page: docs/view.md.
 
 
 Nothing is imported here: ``dualarm`` builds its command line from
-:mod:`dualarm.view.cli`, which must stay light until the command runs.
+:mod:`dualarm.cli.view`, which must stay light until the command runs.
 """

@@ -66,7 +66,7 @@ class Frame:
 def witness_points(key_left, key_right, pair) -> tuple[np.ndarray | None, np.ndarray | None]:
     """Witness points (3,) m of ``pair`` on the key segments (5, 3) m; (None, None) when the
     pair is unknown or a key point is not finite."""
-    from dualarm.distance import segment_distance
+    from dualarm.distance.segment import segment_distance
 
     i, j = (int(v) for v in pair)
     if key_left is None or key_right is None or i < 0 or j < 0:
@@ -98,7 +98,7 @@ class LogFrames:
     ----------
     log : Log
         A full log (with ``dc``), or a joint log (t and the 14 angles): then it is replayed
-        with :func:`dualarm.replay.replay` and ``computed`` says so.
+        with :func:`dualarm.analysis.replay.replay` and ``computed`` says so.
     system : DualArmSystem
     policy : policy for the replay of a joint log
 
@@ -113,7 +113,7 @@ class LogFrames:
         self.system = system
         self.computed = ""
         if "dc" not in log.present:
-            from dualarm.replay import replay
+            from dualarm.analysis.replay import replay
 
             pol = policy if isinstance(policy, str) else getattr(policy, "kind", "policy")
             log = replay(log, system, policy)

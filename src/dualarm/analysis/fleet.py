@@ -1,0 +1,438 @@
+"""Fleet analysis: many session logs at once, on Dask (docs/fleet.md).
+
+``analyze(paths, out_dir, system=...)`` summarises every session log (CSV or Parquet,
+files, directories or glob patterns) with the same streaming code as ``dualarm replay``
+(:func:`dualarm.analysis.replay.replay_stream` and
+:class:`dualarm.analysis.replay.Summary`): a joint-only
+log is replayed first; a full log (with ``dc`` and ``state``, e.g. from ``dualarm replay``,
+``simulate`` or the service) is summarised as recorded. One Dask task per session, on a
+local cluster of worker processes by default or on a running ``dask.distributed``
+scheduler; each task reads its log chunk by chunk, so a worker's memory does not grow with
+the length of a session. A session that cannot be read is reported by name (its error in
+the ``error`` column) and the others go on.
+
+Writes into ``out_dir``:
+
+``sessions.parquet``, ``sessions.md``
+    One row per session: session, path, rows, min_dc_m, min_dc_t_s, min_dc_pair,
+    time_below_df_s, detections, detected_rows, stop_rows, faults (fault rows),
+    faults_by_reason
+    (JSON), probably_degrees, replayed, error.
+``fleet.md``
+    Totals: time below df, detections, near misses per closest pair, minimum dc (and the
+    distribution of the sessions' minima), faults by reason, failed sessions.
+``dc_histograms.png``, ``near_misses.png``
+    The dc histogram of each session (one row of a heat map per session) and the near
+    misses over the sessions (count per session, and each one's time and smallest dc).
+
+Command line (registered into ``dualarm`` by :func:`register`)::
+
+    dualarm analyze PATHS... --out DIR [--scheduler ADDRESS] [--workers N] [--degrees]
+                             [--config FILE] [--policy P] [--no-figures]
+"""
+
+from __future__ import annotations
+
+import glob
+import json
+import math
+import os
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from dualarm.distance.system import DualArmSystem
+    from dualarm.monitor import StiffnessPolicy
+
+__all__ = ["LOG_SUFFIXES", "SESSION_COLUMNS", "analyze", "analyze_session", "expand_paths",]
+
+#: File name endings taken from a directory.
+LOG_SUFFIXES = (".csv", ".parquet", ".pq")
+#: Columns of sessions.parquet / sessions.md.
+SESSION_COLUMNS = ("session", "path", "rows", "min_dc_m", "min_dc_t_s", "min_dc_pair",
+                   "time_below_df_s", "detections", "detected_rows", "stop_rows", "faults",
+                   "faults_by_reason", "probably_degrees", "replayed", "error")
+
+
+def _need_dask():
+    try:
+        import dask  # noqa: F401
+        import distributed
+    except ImportError as exc:
+        raise ImportError('dualarm analyze needs Dask: pip install "dualarm[fleet]"') from exc
+    return distributed
+
+
+def expand_paths(paths: list[str]) -> list[Path]:
+    """Session logs from files, directories (their *.csv, *.parquet, *.pq, sorted) and glob
+    patterns, in the order given, without duplicates. A name that matches nothing is
+    kept (its session then reports that it cannot be read)."""
+    out: list[Path] = []
+    for p in paths:
+        path = Path(p)
+        if path.is_dir():
+            found = sorted(q for q in path.iterdir()
+                           if q.is_file() and q.suffix.lower() in LOG_SUFFIXES)
+        elif any(ch in p for ch in "*?["):
+            found = sorted(Path(q) for q in glob.glob(p, recursive=True) if Path(q).is_file())
+        else:
+            found = [path]
+        for q in found:
+            if q not in out:
+                out.append(q)
+    return out
+
+
+def _session_names(paths: list[Path]) -> list[str]:
+    """The file stems, made unique with the parent directories where two are equal."""
+    names = [p.stem for p in paths]
+    counts = Counter(names)
+    return [f"{p.parent.name}/{p.stem}" if counts[p.stem] > 1 else p.stem for p in paths]
+
+
+def analyze_session(path: str | os.PathLike, system: DualArmSystem,
+                    policy: str | StiffnessPolicy = "paper", *, degrees: bool = False,
+                    chunk_rows: int = 65_536) -> dict:
+    """The :class:`dualarm.analysis.replay.Summary` of one session log, streamed.
+
+    A log with ``dc`` and ``state`` columns is summarised as recorded; a joint-only log is
+    replayed with ``system`` and ``policy`` (angles in degrees with ``degrees``). Never
+    raises for a bad log: the result then holds ``error`` (one line) and zero rows.
+    """
+    from dualarm.analysis.replay import Summary, replay_stream
+    from dualarm.logs import LogFormatError, open_log
+
+    res: dict = {"path": str(path), "error": "", "replayed": False}
+    try:
+        reader = open_log(path, required=("t",), chunk_rows=chunk_rows)
+        full = "dc" in reader.columns and "state" in reader.columns
+        if full:
+            # a schema log whose rows were never judged (empty state, e.g. write_log of a
+            # joint log) is replayed like a joint-only log, not summarised as "no
+            # detections"; a log judged only in part is an error for that session
+            first = next(iter(open_log(path, required=("t",), chunk_rows=chunk_rows)), None)
+            if first is not None and len(first) and np.all(first.state == ""):
+                full = False
+        if not full:
+            reader = open_log(path, chunk_rows=chunk_rows)  # needs the joint angles
+        chunks = iter(reader) if full else replay_stream(reader, system, policy,
+                                                         degrees=degrees)
+        acc = Summary(threshold=system.threshold)
+        for chunk in chunks:
+            if full and np.any(chunk.state == ""):
+                raise ValueError(f"{path}: {int(np.count_nonzero(chunk.state == ''))} rows "
+                                 "have no state although others were judged: replay the "
+                                 "log (dualarm replay) or give it as joint angles only")
+            acc.add(chunk)
+        res.update(acc.result(), replayed=not full)
+    except (LogFormatError, ImportError, ValueError, OSError) as exc:
+        res.update(Summary(threshold=system.threshold).result(),
+                   error=str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
+    return res
+
+
+def _row(name: str, r: dict) -> dict:
+    return {"session": name, "path": r["path"], "rows": int(r["rows"]),
+            "min_dc_m": float(r["min_dc"]), "min_dc_t_s": float(r["min_dc_t"]),
+            "min_dc_pair": r["min_dc_pair"], "time_below_df_s": float(r["time_below_df_s"]),
+            "detections": int(r["detections"]), "detected_rows": int(r["detected_rows"]),
+            "stop_rows": int(r["stop_rows"]),
+            "faults": int(r["fault_rows"]), "faults_by_reason": json.dumps(r["faults"]),
+            "probably_degrees": bool(r["probably_degrees"]), "replayed": bool(r["replayed"]),
+            "error": r["error"]}
+
+
+class _Progress:
+    """Sessions done / total on stderr (one updating line on a terminal, else a line per
+    10 % of the sessions)."""
+
+    def __init__(self, total: int, enabled: bool) -> None:
+        self.total, self.done, self.rows = total, 0, 0
+        self.enabled = enabled
+        self.tty = sys.stderr.isatty()
+        self.t0 = time.perf_counter()
+        self._next = 0.0
+
+    def step(self, rows: int, name: str, error: str) -> None:
+        self.done += 1
+        self.rows += rows
+        if not self.enabled:
+            return
+        if error:
+            print(("\n" if self.tty else "") + f"  {name}: {error}", file=sys.stderr,
+                  flush=True)
+        frac = self.done / self.total
+        dt = time.perf_counter() - self.t0
+        line = (f"  analyze {self.done}/{self.total} sessions, {self.rows:,} rows, "
+                f"{dt:.1f} s, {self.rows / max(dt, 1e-9):,.0f} rows/s")
+        if self.tty:
+            bar = "#" * int(30 * frac)
+            print(f"\r  [{bar:<30}]{line}", end="\n" if self.done == self.total else "",
+                  file=sys.stderr, flush=True)
+        elif frac >= self._next or self.done == self.total:
+            print(line, file=sys.stderr, flush=True)
+            self._next = frac + 0.1
+
+
+def _client(scheduler: str | None, workers: int | None, processes: bool):
+    """(client, cluster or None). An unreachable scheduler: ConnectionError, one line."""
+    distributed = _need_dask()
+    if scheduler:
+        try:
+            return distributed.Client(scheduler, timeout="5s"), None
+        except (OSError, TimeoutError, ValueError) as exc:
+            msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise ConnectionError(f"cannot reach the Dask scheduler at {scheduler}: "
+                                  f"{msg}") from None
+    import dask
+
+    n = int(workers) if workers else min(2, os.cpu_count() or 1)
+    with dask.config.set({"distributed.worker.daemon": False,
+                          "logging.distributed": "error"}):
+        cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1,
+                                           processes=processes, dashboard_address=None,
+                                           silence_logs=50)
+    return distributed.Client(cluster), cluster
+
+
+def analyze(paths: list[str], out_dir: str | os.PathLike, *, system: DualArmSystem,
+            policy: str | StiffnessPolicy = "paper", degrees: bool = False,
+            scheduler: str | None = None, workers: int | None = None,
+            processes: bool = True, figures: bool = True, progress: bool = False,
+            chunk_rows: int = 65_536) -> list[dict]:
+    """Summarise many sessions on Dask and write the fleet reports into ``out_dir``.
+
+    Parameters
+    ----------
+    paths : files, directories or glob patterns of CSV / Parquet session logs
+    out_dir : directory, created if needed
+    system, policy, degrees : as for ``dualarm replay`` (joint-only logs)
+    scheduler : address of a running ``dask.distributed`` scheduler (e.g.
+        "tcp://10.0.0.5:8786"); None: a local cluster of ``workers`` processes
+        (``processes=False``: threads, for tests)
+    figures : write dc_histograms.png and near_misses.png (needs matplotlib)
+    progress : sessions done on stderr
+
+    Returns
+    -------
+    list of dict, one per session in the order of the paths (keys SESSION_COLUMNS).
+
+    Raises
+    ------
+    ValueError
+        No session log in ``paths``.
+    ConnectionError
+        The scheduler cannot be reached.
+    ImportError
+        Dask (``dualarm[fleet]``) or pyarrow is not installed.
+    """
+    files = expand_paths(list(paths))
+    if not files:
+        raise ValueError(f"no session log in {' '.join(map(str, paths))}")
+    _need_dask()
+    try:
+        import pyarrow  # noqa: F401
+    except ImportError as exc:
+        raise ImportError('dualarm analyze needs pyarrow: pip install "dualarm[fleet]"') from exc
+    names = _session_names(files)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    client, cluster = _client(scheduler, workers, processes)
+    bar = _Progress(len(files), progress)
+    results: list[dict | None] = [None] * len(files)
+    try:
+        from distributed import as_completed
+
+        futures = client.map(analyze_session, [str(f) for f in files], system=system,
+                             policy=policy, degrees=degrees, chunk_rows=chunk_rows,
+                             pure=False)
+        index = {f.key: i for i, f in enumerate(futures)}
+        for fut in as_completed(futures):
+            i = index[fut.key]
+            try:
+                r = fut.result()
+            except Exception as exc:  # a worker lost or a task that failed: that session
+                from dualarm.analysis.replay import Summary
+
+                r = {"path": str(files[i]), "replayed": False,
+                     "error": f"task failed: {type(exc).__name__}: {exc}".splitlines()[0],
+                     **Summary(threshold=system.threshold).result()}
+            results[i] = r
+            bar.step(r["rows"], names[i], r["error"])
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    full = [r for r in results if r is not None]
+    rows = [_row(n, r) for n, r in zip(names, full, strict=True)]
+    _write_sessions(out, rows)
+    _write_fleet(out, rows, full, system, policy)
+    if figures:
+        _write_figures(out, names, full, system.threshold)
+    return rows
+
+
+# ------------------------------------------------------------------------------ reports
+def _write_sessions(out: Path, rows: list[dict]) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    types = {"session": pa.string(), "path": pa.string(), "rows": pa.int64(),
+             "min_dc_m": pa.float64(), "min_dc_t_s": pa.float64(),
+             "min_dc_pair": pa.string(), "time_below_df_s": pa.float64(),
+             "detections": pa.int64(), "detected_rows": pa.int64(),
+             "stop_rows": pa.int64(), "faults": pa.int64(),
+             "faults_by_reason": pa.string(), "probably_degrees": pa.bool_(),
+             "replayed": pa.bool_(), "error": pa.string()}
+    units = {"min_dc_m": "m", "min_dc_t_s": "s", "time_below_df_s": "s"}
+    schema = pa.schema([pa.field(c, types[c], metadata={"unit": units[c]} if c in units
+                                 else None) for c in SESSION_COLUMNS])
+    table = pa.table({c: [r[c] for r in rows] for c in SESSION_COLUMNS}, schema=schema)
+    pq.write_table(table, out / "sessions.parquet")
+    lines = ["# Sessions", "",
+             "| session | rows | min dc (m) | at t (s) | pair | time below df (s) | "
+             "detections | fault rows | faults | note |",
+             "|---|---:|---:|---:|---|---:|---:|---:|---|---|"]
+    for r in rows:
+        note = r["error"] or ("probably in degrees (most rows fault on limits)"
+                              if r["probably_degrees"] else "")
+        faults = ", ".join(f"{k}: {v}" for k, v in json.loads(r["faults_by_reason"]).items())
+        lines.append(f"| {r['session']} | {r['rows']} | {_f(r['min_dc_m'], 4)} | "
+                     f"{_f(r['min_dc_t_s'], 3)} | {r['min_dc_pair']} | "
+                     f"{_f(r['time_below_df_s'], 3)} | {r['detections']} | {r['faults']} | "
+                     f"{faults} | {note.replace('|', '/')} |")
+    (out / "sessions.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def _f(x: float, dec: int) -> str:
+    if not math.isfinite(x):
+        return "—"
+    return f"{x:.{dec}f}" if abs(x) < 1e9 else f"{x:.6g}"
+
+
+def _write_fleet(out: Path, rows: list[dict], full: list[dict], system: DualArmSystem,
+                 policy) -> None:
+    from dualarm.analysis.replay import DC_BIN_EDGES
+
+    ok = [(r, f) for r, f in zip(rows, full, strict=True) if not r["error"]]
+    failed = [r for r in rows if r["error"]]
+    n_rows = sum(r["rows"] for r, _ in ok)
+    below = sum(r["time_below_df_s"] for r, _ in ok)
+    dets = sum(r["detections"] for r, _ in ok)
+    by_pair: Counter = Counter()
+    faults: Counter = Counter()
+    hist = np.zeros(DC_BIN_EDGES.size - 1, dtype=np.int64)
+    for _, f in ok:
+        by_pair.update(f["near_misses_by_pair"])
+        faults.update(f["faults"])
+        hist += f["dc_hist"]
+    minima = np.array([r["min_dc_m"] for r, _ in ok if math.isfinite(r["min_dc_m"])])
+    kind = policy if isinstance(policy, str) else policy.kind
+    lines = ["# Fleet", "",
+             f"{len(rows)} sessions ({len(failed)} could not be read), {n_rows:,} rows; "
+             f"df = {system.threshold:.3f} m, policy {kind} (joint-only logs replayed).", "",
+             f"- time below df: {below:.3f} s",
+             f"- detections (near misses): {dets}"]
+    if minima.size:
+        best = min((r for r, _ in ok if math.isfinite(r["min_dc_m"])),
+                   key=lambda r: r["min_dc_m"])
+        q = np.percentile(minima, [0, 5, 50, 95, 100])
+        lines += [f"- minimum dc: {best['min_dc_m']:.4f} m in {best['session']} at "
+                  f"t = {_f(best['min_dc_t_s'], 3)} s (pair {best['min_dc_pair'] or '?'})",
+                  f"- per-session minimum dc (m), {minima.size} sessions: min "
+                  f"{q[0]:.4f}, p5 {q[1]:.4f}, median {q[2]:.4f}, p95 {q[3]:.4f}, "
+                  f"max {q[4]:.4f}"]
+    else:
+        lines.append("- minimum dc: no row could be judged")
+    deg = [r["session"] for r, _ in ok if r["probably_degrees"]]
+    if deg:
+        lines.append(f"- probably in degrees (most rows fault on limits; replay with "
+                     f"--degrees): {', '.join(deg)}")
+    lines += ["", "## Near misses per closest pair", "", "| pair | near misses |",
+              "|---|---:|"]
+    lines += [f"| {p or '?'} | {c} |" for p, c in sorted(by_pair.items(),
+                                                          key=lambda kv: (-kv[1], kv[0]))]
+    lines += ["", "## Faults by reason (rows)", "", "| reason | rows |", "|---|---:|"]
+    lines += [f"| {k or 'unknown'} | {v} |" for k, v in sorted(faults.items())] or []
+    if not faults:
+        lines.append("| none | 0 |")
+    lines += ["", "## dc over all judged rows", "", "| dc (m) | rows |", "|---|---:|"]
+    nz = np.flatnonzero(hist)
+    if nz.size:
+        # 10 cm groups of the 1 cm histogram (first / last bins: everything beyond)
+        groups: Counter = Counter()
+        for k in nz:
+            groups[math.floor(DC_BIN_EDGES[k] * 10 + 1e-9) / 10] += int(hist[k])
+        lines += [f"| {g:.1f} .. {g + 0.1:.1f} | {c:,} |" for g, c in sorted(groups.items())]
+    if failed:
+        lines += ["", "## Sessions that could not be read", ""]
+        lines += [f"- {r['session']}: {r['error']}" for r in failed]
+    (out / "fleet.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def _write_figures(out: Path, names: list[str], full: list[dict], threshold: float
+                   ) -> list[Path]:
+    try:
+        from matplotlib.figure import Figure
+    except ImportError as exc:
+        raise ImportError('figures need matplotlib: pip install "dualarm[plot]"') from exc
+    from dualarm.analysis.replay import DC_BIN_EDGES
+
+    ok = [(n, f) for n, f in zip(names, full, strict=True) if not f["error"]]
+    paths = []
+    h = np.array([f["dc_hist"] for _, f in ok]) if ok else np.zeros((0, DC_BIN_EDGES.size - 1))
+    fig = Figure(figsize=(10, min(2 + 0.18 * max(len(ok), 8), 10)), dpi=110,
+                 layout="constrained")
+    ax = fig.add_subplot()
+    if len(ok):
+        used = np.flatnonzero(h.sum(axis=0))
+        lo, hi = (used[0], used[-1] + 1) if used.size else (0, h.shape[1])
+        img = ax.imshow(np.log10(1 + h[:, lo:hi]), aspect="auto", cmap="viridis",
+                        extent=(DC_BIN_EDGES[lo], DC_BIN_EDGES[hi], len(ok) - 0.5, -0.5),
+                        interpolation="nearest")
+        fig.colorbar(img, ax=ax, label="log10(1 + rows)")
+        ax.axvline(threshold, color="#c0392b", ls="--", lw=1.2, label=f"df = {threshold:.3f} m")
+        ax.legend(loc="lower left", fontsize=8)
+        if len(ok) <= 40:
+            ax.set_yticks(range(len(ok)), [n for n, _ in ok], fontsize=7)
+    ax.set_xlabel("dc (m), 1 cm bins; rows that are not faults")
+    ax.set_ylabel("session")
+    ax.set_title("dc histogram per session")
+    p = out / "dc_histograms.png"
+    fig.savefig(p)
+    paths.append(p)
+
+    fig = Figure(figsize=(10, 6.5), dpi=110, layout="constrained")
+    a1, a2 = fig.subplots(2, 1)
+    counts = [f["detections"] for _, f in ok]
+    a1.bar(range(len(ok)), counts, color="#d9730d", label="near misses per session")
+    a1b = a1.twinx()
+    a1b.plot(range(len(ok)), np.cumsum(counts), color="k", lw=1.2, label="cumulative")
+    a1.set_xlabel("session (in the order given)")
+    a1.set_ylabel("near misses")
+    a1b.set_ylabel("cumulative")
+    a1.set_title("near misses (detection episodes, dc < df) over the sessions")
+    for k, (_, f) in enumerate(ok):
+        m = f["near_misses"]
+        if m:
+            a2.scatter([k + 0.8 * (x[0] - f.get("t_start", 0.0)) / max(
+                f.get("t_end", 1.0) - f.get("t_start", 0.0), 1e-9) for x in m],
+                [x[1] for x in m], s=8, color="#1f6fb4")
+    a2.axhline(threshold, color="#c0392b", ls="--", lw=1.2, label=f"df = {threshold:.3f} m")
+    a2.legend(loc="lower right", fontsize=8)
+    a2.set_xlabel("session + fraction of the session's duration")
+    a2.set_ylabel("smallest dc of the near miss (m)")
+    a2.grid(alpha=0.3)
+    p = out / "near_misses.png"
+    fig.savefig(p)
+    paths.append(p)
+    return paths
+
+
+
+

@@ -1,0 +1,405 @@
+"""Replay recorded joint logs: key points, distances, states, stiffness, figures.
+
+``replay(log, system)`` computes, for every row of a log that has at least ``t`` and the
+14 joint angles, what the monitor would have said: key points B..E of both arms (O_base),
+d, dc, the closest pair, the state and the commanded stiffness under a policy
+(:meth:`dualarm.monitor.CollisionMonitor.run`, the same compiled loop as the live monitor).
+Rows that cannot be judged (NaN, out-of-limit angles, time not increasing) become faults;
+they never raise. Forces and extra columns of the input are kept.
+
+Command line (registered into ``dualarm`` by :func:`register`)::
+
+    dualarm replay LOG --out DIR [--degrees] [--config FILE] [--policy P] [--no-plots]
+    dualarm plot LOG --out DIR [--config FILE] [--prefix P] [--title T]
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:  # the command line imports this module: keep numba out until a command runs
+    from dualarm.distance.system import DualArmSystem
+    from dualarm.logs import Log
+    from dualarm.monitor import CollisionMonitor, StiffnessPolicy
+
+__all__ = ["DC_BIN_EDGES", "Summary", "replay", "replay_stream",
+           "summarize"]
+
+#: Rows per chunk of ``dualarm replay`` (memory about 1 KB per row of a chunk).
+CHUNK_ROWS = 16_384
+#: Inputs at least this long print phase timings to stderr.
+PROGRESS_ROWS = 100_000
+
+
+def _key_points(system: DualArmSystem, q: np.ndarray, side: str) -> np.ndarray:
+    """Key points B..E, (n, 4, 3) m, NaN for rows with non-finite angles."""
+    n = q.shape[0]
+    out = np.full((n, 4, 3), np.nan)
+    ok = np.isfinite(q).all(axis=1)
+    if ok.any():
+        rows = q if ok.all() else q[ok]
+        kp = system.kernel.key_points(side, rows)
+        if ok.all():
+            out = np.ascontiguousarray(kp[:, 1:])
+        else:
+            out[ok] = kp[:, 1:]
+    return out
+
+
+def _replay_chunk(log: Log, mon: CollisionMonitor, system: DualArmSystem, degrees: bool
+                  ) -> Log:
+    """One chunk through the monitor (continuing its state): the full log of those rows."""
+    from dualarm.logs import LOG_COLUMNS, Log
+
+    log.validate()
+    n = len(log)
+    t = np.ascontiguousarray(log.t, dtype=np.float64)
+    ql = np.ascontiguousarray(log.q_left, dtype=np.float64)
+    qr = np.ascontiguousarray(log.q_right, dtype=np.float64)
+    if degrees:
+        ql = np.radians(ql)
+        qr = np.radians(qr)
+    tr = mon.run(t, ql, qr)
+    out = Log.empty(n)
+    out.t = t.copy()
+    out.q_left = ql if degrees else ql.copy()
+    out.q_right = qr if degrees else qr.copy()
+    out.key_left = _key_points(system, ql, "left")
+    out.key_right = _key_points(system, qr, "right")
+    out.force_left = np.asarray(log.force_left, dtype=np.float64).copy()
+    out.force_right = np.asarray(log.force_right, dtype=np.float64).copy()
+    out.d = tr.distance
+    out.dc = tr.clearance
+    out.pair = np.ascontiguousarray(tr.pair, dtype=np.int64)
+    out.state = tr.state_names
+    out.stiffness_left = tr.stiffness_left
+    out.stiffness_right = tr.stiffness_right
+    out.threshold = np.asarray(tr.threshold, dtype=np.float64)
+    out.repulsion_left = np.asarray(tr.force_left, dtype=np.float64)
+    out.repulsion_right = np.asarray(tr.force_right, dtype=np.float64)
+    fault = tr.fault_names
+    if "fault" in log.present and n:
+        # a live row whose arm was missing or stale was logged with empty angles: it keeps
+        # that reason (the upstream fault) instead of nonfinite_*
+        rec = np.asarray(log.fault, dtype=object)
+        nonfinite = (fault == "nonfinite_left") | (fault == "nonfinite_right")
+        for side, q in (("left", ql), ("right", qr)):
+            for reason in (f"missing_{side}", f"stale_{side}"):
+                m = nonfinite & (rec == reason)
+                if m.any():
+                    m &= np.isnan(q).all(axis=1)
+                    fault[m] = reason
+    out.fault = fault
+    out.extra = {c: np.asarray(v, dtype=object) for c, v in log.extra.items()}
+    out.present = LOG_COLUMNS + tuple(out.extra)
+    return out
+
+
+def _as_chunk(chunk) -> Log:
+    """A source's chunk: a Log, or a tuple (t, q_left, q_right[, fault]) of arrays
+    (n,) s, (n, 7), (n, 7), (n,) str."""
+    from dualarm.logs import REPLAY_COLUMNS, Log
+
+    if isinstance(chunk, Log):
+        return chunk
+    if not isinstance(chunk, tuple) or len(chunk) not in (3, 4):
+        raise ValueError(f"Expected a chunk to be a Log or (t, q_left, q_right[, fault]), "
+                         f"got {type(chunk).__name__}")
+    t = np.asarray(chunk[0], dtype=np.float64)
+    log = Log.empty(t.shape[0])
+    log.t = t
+    log.q_left = np.asarray(chunk[1], dtype=np.float64)
+    log.q_right = np.asarray(chunk[2], dtype=np.float64)
+    log.present = REPLAY_COLUMNS
+    if len(chunk) == 4 and chunk[3] is not None:
+        log.fault = np.asarray(chunk[3], dtype=object)
+        log.present = (*REPLAY_COLUMNS, "fault")
+    return log
+
+
+def replay_stream(chunks: Iterable, system: DualArmSystem,
+                  policy: str | StiffnessPolicy = "paper", *, degrees: bool = False
+                  ) -> Iterator[Log]:
+    """:func:`replay` chunk by chunk: yields one computed Log per input chunk.
+
+    ``chunks`` is any input source: an iterable of :class:`Log` chunks (e.g.
+    :func:`dualarm.logs.open_log`) or of tuples ``(t, q_left, q_right[, fault])``
+    ((n,) s, (n, 7) rad or degrees, (n, 7), (n,) str). One monitor runs across the
+    chunks, so the rows are exactly those of ``replay`` of the whole log, and memory is
+    that of one chunk whatever the length.
+    """
+    from dualarm.distance.system import DualArmSystem
+    from dualarm.monitor import CollisionMonitor
+
+    if not isinstance(system, DualArmSystem):
+        raise ValueError(f"Expected `system` to be a DualArmSystem, got "
+                         f"{type(system).__name__}")
+    mon = CollisionMonitor(system, policy)
+    for chunk in chunks:
+        yield _replay_chunk(_as_chunk(chunk), mon, system, degrees)
+
+
+def replay(log: Log, system: DualArmSystem, policy: str | StiffnessPolicy = "paper", *,
+           degrees: bool = False) -> Log:
+    """What the monitor computes for a recorded log, row by row.
+
+    Parameters
+    ----------
+    log : Log
+        n rows with ``t`` (n,) s and ``q_left``, ``q_right`` (n, 7) (rad, or degrees with
+        ``degrees=True``). Other fields are ignored except forces and extra columns, which
+        are kept, and a recorded ``missing_*`` or ``stale_*`` fault of a row whose angles
+        are all empty, which stays that fault (instead of ``nonfinite_left/right``).
+    system : DualArmSystem
+    policy : a name in dualarm.monitor.POLICIES or a StiffnessPolicy
+    degrees : bool
+        The joint angles of ``log`` are in degrees (converted once, here).
+
+    Returns
+    -------
+    Log
+        A new log with every schema column: t (s), q (rad), key points B..E (n, 4, 3) m
+        (also for out-of-limit rows; NaN where the angles are not finite), d, dc (m), pair,
+        state, stiffness_left/right (N/m), threshold (m, df in effect), repulsion_left/right
+        (n, 3) N and fault from :meth:`CollisionMonitor.run` (out-of-limit and
+        non-increasing-time rows are faults), force_left/right (N) and extra columns as in
+        the input.
+
+    Raises
+    ------
+    ValueError
+        ``system`` or ``policy`` of the wrong kind, or a log field of the wrong shape.
+    """
+    from dualarm.logs import Log
+
+    if not isinstance(log, Log):
+        raise ValueError(f"Expected `log` to be a Log, got {type(log).__name__}")
+    (out,) = replay_stream([log], system, policy, degrees=degrees)
+    return out
+
+
+#: Edges of the dc histogram of :class:`Summary` (m): 1 cm bins from -0.5 to 2.0 m;
+#: values outside fall into the first / last bin.
+DC_BIN_EDGES = np.round(np.arange(-50, 201) * 0.01, 2)
+#: A log whose rows fault on joint limits more often than this is probably in degrees.
+DEGREES_SUSPECT_FRACTION = 0.5
+#: A log read with ``--degrees`` whose every angle is within this (rad, after conversion;
+#: = 2 pi degrees) is probably in radians: a session moves its joints further than 6.3 deg.
+RADIANS_SUSPECT_MAX = math.radians(2 * math.pi)
+
+
+class Summary:
+    """Counts and extremes of a computed log, accumulated chunk by chunk.
+
+    ``add(chunk)`` for each chunk of a full log (t, dc, pair, state, fault), in order;
+    ``result()`` gives the same dict whatever the chunking (integer counts, the first
+    minimum, time in integer nanoseconds): rows, detections (episodes of rows in which the
+    monitor acts: "detected" or "stop"), detected rows and protective-stop rows ("stop"),
+    faults by reason, the smallest dc (m) over rows that are not faults
+    with its time (s) and pair, the time below df (s; rows with dc < df, each lasting
+    until the next row's time, gaps capped at MAX_GAP_S; needs ``threshold``), near misses
+    (one per detection episode: its start time, smallest dc and that row's pair), a dc
+    histogram over
+    ``DC_BIN_EDGES`` and whether the log is probably in degrees (most rows fault on limits).
+    """
+
+    def __init__(self, *, threshold: float | None = None) -> None:
+        self.threshold = math.nan if threshold is None else float(threshold)
+        self.rows = self.detected_rows = self.stop_rows = self.fault_rows = self.limit_rows = 0
+        self.faults: Counter = Counter()
+        self.first_detection_t = math.nan
+        self.min_dc = math.nan
+        self.min_dc_t = math.nan
+        self.min_dc_pair = ""
+        self.t_start = math.inf
+        self.t_end = -math.inf
+        self.below_ns = 0
+        self.hist = np.zeros(DC_BIN_EDGES.size - 1, dtype=np.int64)
+        self.near_misses: list[tuple[float, float, str]] = []
+        self.max_abs_q = 0.0  # largest finite |joint angle| of any row, rad
+        self._episode: list | None = None  # [start t, min dc, pair] of an open episode
+        self._pending_t: float | None = None  # time of a last row below df
+
+    def add(self, log: Log) -> None:
+        """Account the rows of one chunk (a full log's columns; after the previous one)."""
+        from dualarm.logs import pair_code
+
+        n = len(log)
+        if n == 0:
+            return
+        self.rows += n
+        for q in (log.q_left, log.q_right):
+            a = np.abs(np.asarray(q, dtype=np.float64))
+            a = a[np.isfinite(a)]
+            if a.size:
+                self.max_abs_q = max(self.max_abs_q, float(a.max()))
+        state = log.state
+        stp = state == "stop"
+        det = (state == "detected") | stp  # the monitor acts (a stop is stiff and holds)
+        flt = state == "fault"
+        self.stop_rows += int(np.count_nonzero(stp))
+        self.detected_rows += int(np.count_nonzero(det)) - int(np.count_nonzero(stp))
+        self.fault_rows += int(np.count_nonzero(flt))
+        if flt.any():
+            fr = log.fault[flt]
+            self.faults.update(Counter(str(f) for f in fr))
+            self.limit_rows += int(np.count_nonzero((fr == "limit_left")
+                                                    | (fr == "limit_right")))
+        if det.any() and not math.isfinite(self.first_detection_t):
+            self.first_detection_t = float(log.t[np.argmax(det)])
+        t = log.t
+        ft = np.isfinite(t)
+        if ft.any():
+            self.t_start = min(self.t_start, float(np.min(t[ft])))
+            self.t_end = max(self.t_end, float(np.max(t[ft])))
+        dc = np.where(flt, np.nan, log.dc)
+        ok = np.isfinite(dc)
+        if ok.any():
+            k = int(np.flatnonzero(ok)[np.argmin(dc[ok])])
+            if not dc[k] >= self.min_dc:  # strictly smaller (or the first): first minimum
+                self.min_dc, self.min_dc_t = float(dc[k]), float(t[k])
+                self.min_dc_pair = pair_code(int(log.pair[k, 0]), int(log.pair[k, 1]))
+            idx = np.clip(np.searchsorted(DC_BIN_EDGES, dc[ok], side="right") - 1, 0,
+                          self.hist.size - 1)
+            self.hist += np.bincount(idx, minlength=self.hist.size)
+        # time below df: row i (dc < df, not a fault) lasts until row i + 1
+        if math.isfinite(self.threshold):
+            below = ok & (dc < self.threshold)
+            if self._pending_t is not None:
+                self.below_ns += _ns(t[0] - self._pending_t)
+            nxt = t[1:] - t[:-1]
+            self.below_ns += _ns_sum(nxt[below[:-1]])
+            self._pending_t = float(t[-1]) if below[-1] else None
+        # detection episodes (near misses), continued across chunks
+        edges = np.diff(np.concatenate([[0], det.astype(np.int8), [0]]))
+        starts = np.flatnonzero(edges == 1)
+        stops = np.flatnonzero(edges == -1) - 1  # last row of each run
+        if self._episode is not None and not det[0]:
+            self._close()
+        for s, e in zip(starts.tolist(), stops.tolist(), strict=True):
+            seg = log.dc[s:e + 1]
+            j = s + int(np.nanargmin(seg)) if np.isfinite(seg).any() else s
+            pj = pair_code(int(log.pair[j, 0]), int(log.pair[j, 1]))
+            if s == 0 and self._episode is not None:  # the open episode goes on
+                if not log.dc[j] >= self._episode[1]:
+                    self._episode[1:] = [float(log.dc[j]), pj]
+            else:
+                self._episode = [float(t[s]), float(log.dc[j]), pj]
+            if e < n - 1:
+                self._close()
+
+    def _close(self) -> None:
+        if self._episode is not None:
+            self.near_misses.append(tuple(self._episode))
+            self._episode = None
+
+    def result(self) -> dict:
+        """The summary so far (see the class docstring)."""
+        misses = [*self.near_misses, *([tuple(self._episode)] if self._episode else [])]
+        res = {"rows": self.rows, "detected_rows": self.detected_rows,
+               "stop_rows": self.stop_rows,
+               "detections": len(misses), "fault_rows": self.fault_rows,
+               "faults": dict(sorted(self.faults.items())),
+               "first_detection_t": self.first_detection_t,
+               "min_dc": self.min_dc, "min_dc_t": self.min_dc_t,
+               "min_dc_pair": self.min_dc_pair,
+               "time_below_df_s": self.below_ns / 1e9 if math.isfinite(self.threshold)
+               else math.nan,
+               "limit_fault_rows": self.limit_rows,
+               "probably_degrees": self.rows > 0
+               and self.limit_rows > DEGREES_SUSPECT_FRACTION * self.rows,
+               "max_abs_q": self.max_abs_q,
+               "near_misses": misses,
+               "near_misses_by_pair": dict(sorted(Counter(p for _, _, p in misses).items())),
+               "dc_hist": self.hist.copy()}
+        if self.rows and self.t_start <= self.t_end:
+            res["t_start"], res["t_end"] = self.t_start, self.t_end
+        elif self.rows:
+            res["t_start"] = res["t_end"] = math.nan
+        return res
+
+
+#: Longest gap between two rows that counts in full towards the time below df (s).
+MAX_GAP_S = 1e5
+
+
+def _ns(x: float) -> int:
+    """A time step in integer ns (0 if not positive, capped at MAX_GAP_S)."""
+    return round(min(x, MAX_GAP_S) * 1e9) if math.isfinite(x) and x > 0 else 0
+
+
+def _ns_sum(x: np.ndarray) -> int:
+    """Sum of the time steps x (s) in integer ns, as :func:`_ns` of each (exact)."""
+    ok = np.isfinite(x) & (x > 0)
+    ns = np.rint(np.minimum(np.where(ok, x, 0.0), MAX_GAP_S) * 1e9).astype(np.int64)
+    return sum(int(ns[i:i + 65_536].sum()) for i in range(0, ns.size, 65_536))
+
+
+def summarize(log: Log, *, threshold: float | None = None) -> dict:
+    """Counts and extremes of a computed log (:class:`Summary` of one chunk): rows,
+    detections (rows and episodes), faults by reason, the smallest dc (m) of the rows that
+    are not faults with its time (s) and pair, time below df (s, with ``threshold``, m)."""
+    acc = Summary(threshold=threshold)
+    acc.add(log)
+    return acc.result()
+
+
+
+
+
+
+
+
+def run_replay(source: Iterable, out_path: Path | None, system: DualArmSystem,
+               policy: str | StiffnessPolicy = "paper", *, degrees: bool = False,
+               figures=None, progress=None) -> dict:
+    """Replay a source chunk by chunk into ``out_path`` (CSV or Parquet by its name; None:
+    no log) and return its :class:`Summary` result.
+
+    ``figures``, if given, is a :class:`dualarm.plots.FigureData` that collects what the
+    figures need. The log is written to a temporary file beside ``out_path`` and renamed
+    when complete, so an error in the input leaves no partial output. Memory is that of
+    one chunk (plus ``figures``' curves).
+    """
+    from dualarm.logs import LogFileWriter
+
+    acc = Summary(threshold=system.threshold)
+    writer = None
+    tmp = None
+    try:
+        for res in replay_stream(source, system, policy, degrees=degrees):
+            if out_path is not None and writer is None:
+                tmp = out_path.with_name(f".{out_path.stem}.partial{out_path.suffix}")
+                writer = LogFileWriter(tmp, extra_columns=tuple(res.extra))
+            if writer is not None:
+                writer.write(res)
+            acc.add(res)
+            if figures is not None:
+                figures.add(res)
+            if progress is not None:
+                progress(acc.rows)
+        if writer is not None:
+            writer.close()
+            tmp.replace(out_path)
+    except BaseException:
+        if writer is not None:
+            writer.abort()
+        raise
+    return acc.result()
+
+
+
+
+
+
+
+
+
+
+

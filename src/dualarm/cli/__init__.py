@@ -1,0 +1,78 @@
+"""The ``dualarm`` command line: thin over the library.
+
+Each module of this package adds its commands through ``register(subparsers)`` and imports
+the library inside its command bodies, so building the parser imports neither numba nor
+an optional extra. The library never imports this package.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+from collections.abc import Sequence
+
+from dualarm.cli import analysis, core, geometry, ros2, service, sim, view
+from dualarm.cli._common import CLIError
+
+#: The command modules, in the order their commands appear in ``dualarm --help``.
+_COMMAND_MODULES = (core, sim, analysis, service, ros2, geometry, view)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with every command."""
+    p = argparse.ArgumentParser(
+        prog="dualarm",
+        description="Self-collision monitoring for dual-arm rehabilitation robots "
+                    "(key point-key line segment model, exact minimum distance).")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for mod in _COMMAND_MODULES:
+        mod.register(sub)
+    return p
+
+
+_NEGATIVE_LIST = re.compile(r"^-[0-9.]")
+_JOINT_FLAGS = ("--left", "--right")
+
+
+def _join_negative_values(argv: Sequence[str]) -> list[str]:
+    """``--left -0.5,0,..`` -> ``--left=-0.5,0,..``: argparse would read the value as an
+    option because it starts with '-'."""
+    out: list[str] = []
+    it = iter(argv)
+    for tok in it:
+        if tok in _JOINT_FLAGS:
+            nxt = next(it, None)
+            if nxt is not None and _NEGATIVE_LIST.match(nxt):
+                out.append(f"{tok}={nxt}")
+                continue
+            out.append(tok)
+            if nxt is not None:
+                out.append(nxt)
+            continue
+        out.append(tok)
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``dualarm`` command; returns the exit code."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser()
+    args = parser.parse_args(_join_negative_values(argv))
+    try:
+        return int(args.func(args) or 0)
+    except CLIError as exc:
+        print(f"dualarm {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"dualarm {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # e.g. `dualarm distance ... | head`: the reader left
+        import os
+
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0
+
+
+__all__ = ["CLIError", "build_parser", "main"]

@@ -1,0 +1,185 @@
+"""``dualarm fit`` and ``dualarm validate`` (registered by dualarm.cli).
+
+    dualarm fit URDF --base-link L --tip-link L [--config FILE | --preset P] --out FILE
+    dualarm validate [--config FILE | --preset P] [--urdf URDF --base-link L --tip-link L]
+                     [--samples N | --log FILE] [--seed S] [--out DIR]
+
+Heavy imports (yourdfpy, trimesh, scipy, coal, matplotlib) happen only when a command runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+__all__ = ["register"]
+
+
+def register(subparsers) -> None:
+    """Add the ``fit`` and ``validate`` commands to the ``dualarm`` parser."""
+    from dualarm.cli._common import add_preset_arg
+
+    f = subparsers.add_parser(
+        "fit", help="radii fitted to a URDF's collision meshes -> a system TOML",
+        description="Fit one radius per key segment so that each capsule contains its "
+                    "links' collision meshes for every joint configuration in the limits "
+                    "(docs/geometry.md), and write a complete system description.")
+    f.add_argument("urdf", metavar="URDF", help="the robot description (expanded URDF)")
+    _chain_args(f, required=True)
+    f.add_argument("--config", metavar="FILE",
+                   help="mounting, threshold and [monitor]/[service]/[sim] from this file")
+    add_preset_arg(f)
+    f.add_argument("--out", required=True, metavar="FILE", help="system TOML to write")
+    f.add_argument("--force", action="store_true", help="overwrite --out if it exists")
+    f.add_argument("--step-deg", type=float, default=0.25, metavar="DEG",
+                   help="joint sampling step for links that turn about a joint (0.25)")
+    f.set_defaults(func=_cmd_fit)
+
+    v = subparsers.add_parser(
+        "validate", help="the model's dc against exact mesh distances (coal)",
+        description="Compare dc with the exact distance between the two arms' collision "
+                    "meshes (coal, non-convex BVH) on random in-limit configurations or on "
+                    "every row of a log. Exit 1 if dc ever over-estimated the distance.")
+    v.add_argument("--config", metavar="FILE", help="system TOML (e.g. from dualarm fit)")
+    add_preset_arg(v)
+    v.add_argument("--urdf", metavar="URDF",
+                   help="meshes and kinematics of both arms (replace the config's arms; "
+                        "radii, pairs, mounting and df are kept)")
+    _chain_args(v, required=False)
+    g = v.add_mutually_exclusive_group()
+    g.add_argument("--samples", type=int, metavar="N",
+                   help="random in-limit configurations (default 1000)")
+    g.add_argument("--log", metavar="FILE", help="every row of this CSV log")
+    v.add_argument("--seed", type=int, default=0, help="RNG seed (default 0)")
+    v.add_argument("--out", metavar="DIR", help="write validate.png and validate.md here")
+    v.set_defaults(func=_cmd_validate)
+
+
+def _chain_args(p, *, required: bool) -> None:
+    p.add_argument("--base-link", required=required, metavar="L", help="first link of the chain")
+    p.add_argument("--tip-link", required=required, metavar="L", help="last link of the chain")
+    p.add_argument("--package-dir", action="append", default=[], metavar="DIR",
+                   help="where package:// mesh paths are looked up (repeatable)")
+    p.add_argument("--key-links", metavar="A,B,C,D,E",
+                   help="5 link names: key points A..E at those links' origins (default: "
+                        "where consecutive joint axes meet, docs/model.md)")
+
+
+def _load_arms(args):
+    from dualarm.cli._common import CLIError
+    from dualarm.model.arm import Arm
+
+    try:
+        import trimesh  # noqa: F401
+        import yourdfpy  # noqa: F401
+    except ImportError:
+        raise CLIError('reading URDF files needs pip install "dualarm[urdf]"') from None
+    key_links = None
+    if args.key_links:
+        key_links = [k.strip() for k in args.key_links.split(",")]
+        if len(key_links) != 5 or not all(key_links):
+            raise CLIError(f"--key-links needs 5 comma-separated link names, got "
+                           f"{args.key_links!r}")
+    arms = []
+    for side in ("left", "right"):
+        try:
+            arms.append(Arm.from_urdf(args.urdf, args.base_link, args.tip_link,
+                                      key_links=key_links,
+                                      package_dirs=tuple(args.package_dir), name=side))
+        except (ValueError, OSError) as exc:
+            raise CLIError(str(exc)) from exc
+    return arms
+
+
+def _cmd_fit(args: argparse.Namespace) -> int:
+    from dualarm.cli._common import CLIError, load_system_arg
+    from dualarm.config import Config, config_to_toml, load_config
+    from dualarm.geometry.fit import fit_system, format_fit_table
+
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        raise CLIError(f"{out} exists (use --force to overwrite)")
+    if not (args.step_deg > 0 and math.isfinite(args.step_deg)):
+        raise CLIError(f"--step-deg must be > 0, got {args.step_deg}")
+    cfg = load_system_arg(args.config, preset=args.preset)
+    left, right = _load_arms(args)
+    try:
+        fit = fit_system(left, right, template=cfg.system, step=math.radians(args.step_deg))
+    except ValueError as exc:
+        raise CLIError(str(exc)) from exc
+    print(format_fit_table(fit))
+    if fit.base_overlap:
+        print(f"dualarm fit: WARNING: the AB and A'B' capsules overlap (clearance "
+              f"{fit.base_clearance:.4f} m): the base and shoulder links are not proven apart "
+              "by the capsules (that pair is not monitored; `dualarm validate` reports their "
+              "mesh distance)", file=sys.stderr)
+    text = config_to_toml(Config(system=fit.system, sections=cfg.sections,
+                                 monitor=cfg.monitor, service=cfg.service, sim=cfg.sim))
+    text = text.replace("# dualarm system description",
+                        f"# fitted by `dualarm fit {args.urdf}` (docs/geometry.md)\n"
+                        "# dualarm system description", 1)
+    try:
+        out.write_text(text, encoding="utf-8")
+    except OSError as exc:
+        raise CLIError(f"cannot write {out}: {exc.strerror}") from exc
+    try:
+        load_config(out)  # what we wrote must load
+    except ValueError as exc:  # pragma: no cover - a bug, not a user error
+        raise CLIError(f"the written file does not load back: {exc}") from exc
+    print(f"wrote {out}")
+    return 0
+
+
+def _cmd_validate(args: argparse.Namespace) -> int:
+    from dualarm.cli._common import CLIError, load_system_arg
+    from dualarm.geometry.fit import format_validation, scatter_plot, validate
+
+    kw: dict = {}
+    if args.log:
+        from dualarm.logs import LogFormatError, read_log
+
+        try:
+            log = read_log(args.log)
+        except LogFormatError as exc:
+            raise CLIError(str(exc)) from exc
+        kw = {"q_left": log.q_left, "q_right": log.q_right}
+    else:
+        n = 1000 if args.samples is None else args.samples
+        if n < 1:
+            raise CLIError(f"--samples must be >= 1, got {n}")
+        kw = {"samples": n, "seed": args.seed}
+    cfg = load_system_arg(args.config, preset=args.preset)
+    system = cfg.system
+    if args.urdf:
+        if not (args.base_link and args.tip_link):
+            raise CLIError("--urdf needs --base-link and --tip-link")
+        left, right = _load_arms(args)
+        try:
+            system = system.replace(left=left, right=right)
+        except ValueError as exc:
+            raise CLIError(str(exc)) from exc
+    elif not (system.left.links and system.right.links):
+        raise CLIError("the config's arms have no collision meshes (DH arms): pass --urdf "
+                       "URDF --base-link L --tip-link L")
+    try:
+        rep = validate(system, **kw)
+    except ValueError as exc:
+        raise CLIError(str(exc)) from exc
+    title = args.config or f"preset {cfg.preset}"
+    text = format_validation(rep, title=title)
+    print(text)
+    if args.out:
+        d = Path(args.out)
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+            (d / "validate.md").write_text(text + "\n", encoding="utf-8")
+        except OSError as exc:
+            raise CLIError(f"cannot write to {d}: {exc.strerror}") from exc
+        try:
+            scatter_plot(rep, d / "validate.png", title=title)
+        except ImportError:
+            print('dualarm validate: no plot (pip install "dualarm[plot]")', file=sys.stderr)
+        print(f"wrote {d / 'validate.md'}, {d / 'validate.png'}")
+    return 0 if rep.over == 0 else 1

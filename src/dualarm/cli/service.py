@@ -1,0 +1,351 @@
+"""``dualarm monitor``, ``feed``, ``loadtest`` and ``keygen`` (heavy imports in handlers)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+__all__ = ["parse_hostport", "register"]
+
+_SERVICE_KEYS = {"listen", "timeout", "idle", "log_queue", "allow_remote", "status_interval"}
+
+
+def parse_hostport(text: str, name: str) -> tuple[str, int]:
+    """``"HOST:PORT"`` (IPv6 as ``[::1]:PORT``) -> (host, port); CLIError on a bad value."""
+    from dualarm.cli._common import CLIError
+
+    t = str(text).strip()
+    if t.startswith("["):
+        host, _, rest = t[1:].partition("]")
+        port = rest[1:] if rest.startswith(":") else ""
+    else:
+        host, _, port = t.rpartition(":")
+    try:
+        p = int(port)
+    except ValueError:
+        raise CLIError(f"{name} expects HOST:PORT, got {text!r}") from None
+    if not host or not 0 <= p < 65536:
+        raise CLIError(f"{name} expects HOST:PORT with a port in 0..65535, got {text!r}")
+    return host, p
+
+
+def jsonable(x):
+    """``x`` with every non-finite float replaced by None (valid JSON, no bare NaN)."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [jsonable(v) for v in x]
+    return x
+
+
+def write_json(path: str, obj) -> None:
+    """Write ``obj`` as strict JSON (NaN/inf as null)."""
+    with open(path, "w", encoding="utf-8") as f:
+        json.dump(jsonable(obj), f, indent=1, allow_nan=False)
+        f.write("\n")
+
+
+def _keys_arg(path: str | None, arms: tuple[str, ...]):
+    from dualarm.cli._common import CLIError
+    from dualarm.service.protocol import load_keys
+
+    if path is None:
+        return None
+    try:
+        return load_keys(path, arms=arms)
+    except ValueError as exc:
+        raise CLIError(str(exc)) from None
+
+
+
+
+def _radii_text(r) -> str:
+    return "/".join(f"{float(v):.3f}" for v in r)
+
+
+def _cmd_monitor(args: argparse.Namespace) -> int:
+    from dualarm.cli._common import CLIError, load_system_arg, preset_arg
+    from dualarm.monitor import StiffnessPolicy
+    from dualarm.service.server import DEFAULT_PORT, DEFAULT_TIMEOUT, MonitorServer
+
+    cfg = load_system_arg(args.config, preset=preset_arg(args))
+    svc = dict(cfg.sections.get("service", {}))
+    unknown = sorted(set(svc) - _SERVICE_KEYS)
+    if unknown:
+        raise CLIError(f"unknown key(s) {unknown} in [service]; expected some of "
+                       f"{sorted(_SERVICE_KEYS)}")
+    listen = args.listen or svc.get("listen") or f"127.0.0.1:{DEFAULT_PORT}"
+    host, port = parse_hostport(listen, "--listen")
+    keys = _keys_arg(args.key_file, ("left", "right"))
+    if keys is None and args.protocol != 1:
+        raise CLIError("dualarm monitor needs --key-file FILE (make one with `dualarm keygen "
+                       "--out FILE`), or --protocol 1 for the unauthenticated protocol on "
+                       "loopback")
+    if keys is not None and args.protocol == 1:
+        raise CLIError("--protocol 1 is unauthenticated: it takes no --key-file")
+    pub = None
+    if args.publish:
+        from dualarm.service.status_stream import StatusPublisher
+
+        ph, pp = parse_hostport(args.publish, "--publish")
+        try:
+            pub = StatusPublisher((ph, pp), rate=args.publish_rate, system=cfg.system,
+                                  allow_remote=bool(args.allow_remote
+                                                    or svc.get("allow_remote", False)))
+        except ValueError as exc:
+            raise CLIError(str(exc)) from exc
+        except OSError as exc:
+            raise CLIError(f"cannot publish on {args.publish}: {exc.strerror or exc}") from exc
+    try:
+        mon = dict(cfg.sections.get("monitor", {}))
+        if args.policy:
+            mon["policy"] = args.policy
+        policy = StiffnessPolicy.from_dict(mon)
+        srv = MonitorServer(
+            cfg.system, policy, listen=(host, port), keys=keys,
+            protocol=args.protocol or 2,
+            allow_remote=bool(args.allow_remote or svc.get("allow_remote", False)),
+            timeout=float(args.timeout if args.timeout is not None
+                          else svc.get("timeout", DEFAULT_TIMEOUT)),
+            idle=float(svc.get("idle", 1.0)), log=args.log or None,
+            log_queue=int(svc.get("log_queue", 120_000)),
+            status_interval=None if args.quiet else float(svc.get("status_interval", 1.0)),
+            kernel_timestamps=not args.no_kernel_timestamps, publisher=pub)
+    except ValueError as exc:
+        if pub is not None:
+            pub.close()
+        raise CLIError(str(exc)) from exc
+    except OSError as exc:
+        if pub is not None:
+            pub.close()
+        raise CLIError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from exc
+    with srv:
+        from dualarm.service.realtime import set_realtime
+
+        prio = set_realtime(args.realtime, "dualarm monitor")
+        h, p = srv.address
+        shown = f"[{h}]:{p}" if ":" in h else f"{h}:{p}"
+        print(f"dualarm monitor: listening on {shown} (protocol {srv.protocol}"
+              f"{', authenticated' if keys is not None else ', NOT authenticated'}, "
+              f"timeout {srv.timeout * 1e3:g} ms, "
+              f"policy {policy.kind}, log {args.log or 'none'}, {prio}); Ctrl-C to stop",
+              flush=True)
+        src = f"preset {cfg.preset}" + (f" + {args.config}" if args.config else "")
+        print(f"dualarm monitor: system {src}: radii "
+              f"left {_radii_text(cfg.system.radii[0])}, right "
+              f"{_radii_text(cfg.system.radii[1])} m (AB, BC, CD, DE), df "
+              f"{cfg.system.threshold:g} m, {len(cfg.system.pairs)} pairs", flush=True)
+        if pub is not None:
+            print(f"dualarm monitor: status stream on {pub.address[0]}:{pub.address[1]} "
+                  f"(at most {args.publish_rate:g} Hz; `dualarm view --monitor`)", flush=True)
+        try:
+            srv.serve(install_signals=True, duration=args.duration)
+        finally:
+            if pub is not None:
+                pub.close()
+    summary = srv.summary()  # after close: the log counts are final
+    if args.stats_json:
+        write_json(args.stats_json, summary)
+    lat = {k: (math.nan if v is None else v) for k, v in summary["latency_us"].items()}
+    drops = {k: v for k, v in summary["drops"].items() if v}
+    log = summary.get("log")
+    print(f"dualarm monitor: stopped after {summary['duration_s']:.1f} s: received "
+          f"{summary['received']}, ticks {summary['ticks']}, drops {drops or 0}, faults "
+          f"{summary['faults'] or 0}, latency p50 {lat['p50']:.1f} p99 {lat['p99']:.1f} max "
+          f"{lat['max']:.1f} us" + (f", log rows {log['written']}/{log['queued']} "
+                                     f"(not logged: {log['not_logged']})"
+                                     if log else ""), flush=True)
+    if log and (log["not_logged"] or log["written"] != log["queued"]):
+        print(f"dualarm monitor: WARNING: {log['queued'] - log['written']} ticks are NOT in "
+              f"the log {log['path']}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _cmd_feed(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from dualarm.cli._common import CLIError
+    from dualarm.logs import LogFormatError
+    from dualarm.service.client import Client
+    from dualarm.service.feed import feed, load_feed
+    from dualarm.service.server import DEFAULT_PORT
+
+    server = parse_hostport(args.server or f"127.0.0.1:{DEFAULT_PORT}", "--server")
+    keys = _keys_arg(args.key_file, (args.arm,))
+    if keys is None and args.protocol != 1:
+        raise CLIError("dualarm feed needs --key-file FILE (the monitor's key file), or "
+                       "--protocol 1 for a monitor started with --protocol 1")
+    try:
+        t, q = load_feed(args.source, args.arm, degrees=args.degrees)
+    except (LogFormatError, ValueError) as exc:
+        raise CLIError(str(exc)) from exc
+    beyond = int(np.count_nonzero(np.any(np.abs(q) > math.pi, axis=1)))
+    if beyond > len(q) // 2:  # no revolute joint of an LBR iiwa turns beyond pi
+        print(f"dualarm feed: note: {beyond} of {len(q)} rows have an angle beyond ±π rad; "
+              f"the monitor drops them as out of limits"
+              + ("" if args.degrees else ": is the log in degrees? (--degrees)"),
+              file=sys.stderr, flush=True)
+    with Client(args.arm, server, key=keys, timeout=args.timeout) as c:
+        print(f"dualarm feed: {args.arm} arm, {len(t)} rows from {args.source} -> "
+              f"{server[0]}:{server[1]} (protocol {c.version}, epoch {c.epoch})", flush=True)
+        try:
+            r = feed(c, t, q, rate=args.rate, loop=args.loop, duration=args.duration)
+        except ValueError as exc:
+            raise CLIError(str(exc)) from exc
+    print(f"dualarm feed: sent {r['sent']}, answered {r['received']}, last state "
+          f"{r['last_state']} {r['last_fault'] or ''}".rstrip()
+          + f", link faults {r['link_faults']}", flush=True)
+    if r["link_faults"] or r["link_fault"] or not r["received"]:
+        print(f"dualarm feed: FAULT: the server did not answer for more than "
+              f"{args.timeout * 1e3:g} ms ({r['link_faults']} episode(s)"
+              f"{', never answered' if not r['received'] else ''})", file=sys.stderr,
+              flush=True)
+        return 1
+    return 0
+
+
+def _cmd_keygen(args: argparse.Namespace) -> int:
+    from dualarm.cli._common import CLIError
+    from dualarm.service.protocol import generate_keys, write_keys
+
+    try:
+        write_keys(args.out, generate_keys())
+    except FileExistsError:
+        raise CLIError(f"{args.out} exists; a key file is never overwritten") from None
+    except OSError as exc:
+        raise CLIError(f"cannot write {args.out}: {exc.strerror or exc}") from None
+    print(f"dualarm keygen: wrote the left and right keys to {args.out} (mode 0600); the "
+          "monitor needs both, each controller only its own line (docs/protocol.md)",
+          flush=True)
+    return 0
+
+
+def _cmd_loadtest(args: argparse.Namespace) -> int:
+    from dualarm.service import loadtest as LT
+
+    out = []
+    if not args.faults_only:
+        print(f"dualarm loadtest: 2 arms x {args.rate:g} Hz for {args.duration:g} s ...",
+              file=sys.stderr, flush=True)
+        r = LT.run_load(duration=args.duration, rate=args.rate, timeout=args.timeout,
+                        realtime=args.realtime, protocol=args.protocol or 2,
+                        server_args=("--no-kernel-timestamps",)
+                        if args.no_kernel_timestamps else ())
+        out.append(LT.format_load_table(r))
+        if args.json:
+            write_json(args.json, r)
+    if args.faults or args.faults_only:
+        print("dualarm loadtest: fault scenarios (4 s each, fresh server each) ...",
+              file=sys.stderr, flush=True)
+        res = LT.run_faults(rate=args.rate, timeout=args.timeout, realtime=args.realtime,
+                            protocol=args.protocol or 2)
+        out.append(f"Faults: 2 arms x {args.rate:g} Hz, 4 s per scenario, fault window 1-3 s\n\n"
+                   + LT.format_fault_table(res))
+        if args.json:
+            write_json(args.json + ".faults.json", res)
+    text = "\n".join(out)
+    print(text)
+    if args.output:
+        with open(args.output, "a", encoding="utf-8") as f:
+            f.write(text + "\n")
+    return 0
+
+
+def register(subparsers) -> None:
+    """Add the service commands to the ``dualarm`` parser."""
+    from dualarm.cli._common import add_preset_arg, positive_arg, watchdog_timeout_arg
+    from dualarm.geometry.presets import SAFETY_PRESET
+    from dualarm.names import POLICIES
+
+    m = subparsers.add_parser(
+        "monitor", help="run the real-time monitor service (UDP, both arm controllers)",
+        description="Receive both arms' joint states over UDP, compute the minimum distance "
+                    "on every new state, answer each controller with the state and "
+                    "stiffness; watchdog and fail-safe. Protocol: docs/protocol.md.")
+    m.add_argument("--listen", metavar="HOST:PORT",
+                   help="address to bind (default 127.0.0.1:47474; port 0 = any free port)")
+    m.add_argument("--allow-remote", action="store_true",
+                   help="allow binding to a non-loopback address (needs --key-file)")
+    m.add_argument("--key-file", metavar="FILE",
+                   help="both arms' keys (dualarm keygen; mode 0600): protocol 2")
+    m.add_argument("--protocol", type=int, choices=(1, 2),
+                   help="2 (default, needs --key-file) or 1 (unauthenticated, loopback only)")
+    m.add_argument("--config", metavar="FILE", help="TOML system description ([service], "
+                   "[monitor] tables are read too)")
+    add_preset_arg(m, default=SAFETY_PRESET)
+    m.add_argument("--log", metavar="FILE", help="CSV log of every tick")
+    m.add_argument("--timeout", type=watchdog_timeout_arg, metavar="S",
+                   help="watchdog timeout in s (default 0.005)")
+    m.add_argument("--policy", choices=POLICIES,
+                   help="stiffness policy (default: [monitor] of the config, else paper)")
+    m.add_argument("--duration", type=positive_arg, metavar="S", help="stop after S seconds")
+    m.add_argument("--stats-json", metavar="FILE", help="write the final counts as JSON")
+    m.add_argument("--quiet", action="store_true", help="no status line")
+    m.add_argument("--no-kernel-timestamps", action="store_true",
+                   help="arrival time = when the server reads the socket (for comparison; "
+                        "default: the kernel's receive time, SO_TIMESTAMPNS)")
+    m.add_argument("--realtime", type=int, nargs="?", const=50, metavar="PRIO",
+                   help="run the loop under SCHED_FIFO (default priority 50; needs "
+                        "CAP_SYS_NICE); the log writer process keeps normal priority")
+    m.add_argument("--publish", "--view-port", metavar="HOST:PORT",
+                   help="publish a decimated status stream for `dualarm view --monitor` on "
+                        "this UDP address (its own socket; docs/view.md)")
+    m.add_argument("--publish-rate", type=positive_arg, default=50.0, metavar="HZ",
+                   help="status stream rate (default 50 Hz, 1..1000)")
+    m.set_defaults(func=_cmd_monitor)
+
+    f = subparsers.add_parser("feed", help="play one recorded arm to the monitor service",
+                              description="Send one arm's joint angles from a CSV log to the "
+                                          "monitor at the log's own pace (or --rate).")
+    f.add_argument("--arm", required=True, choices=("left", "right"))
+    f.add_argument("--from", dest="source", required=True, metavar="LOG",
+                   help="CSV or Parquet log (dualarm.logs schema; t and q_<arm>_1..7 are "
+                        "used)")
+    f.add_argument("--degrees", action="store_true", help="the log's angles are in degrees")
+    f.add_argument("--server", metavar="HOST:PORT", help="monitor address "
+                   "(default 127.0.0.1:47474)")
+    f.add_argument("--key-file", metavar="FILE", help="key file with this arm's key")
+    f.add_argument("--protocol", type=int, choices=(1, 2),
+                   help="2 (default, needs --key-file) or 1 (unauthenticated, loopback)")
+    f.add_argument("--timeout", type=positive_arg, default=0.1, metavar="S",
+                   help="link fault when the server does not answer for S s (default 0.1); "
+                        "reported, and the exit status is 1")
+    f.add_argument("--rate", type=positive_arg, metavar="HZ", help="fixed rate instead of t")
+    f.add_argument("--loop", action="store_true", help="start again after the last row")
+    f.add_argument("--duration", type=positive_arg, metavar="S",
+                   help="stop after S seconds (default: end of log; 600 with --loop)")
+    f.set_defaults(func=_cmd_feed)
+
+    lt = subparsers.add_parser("loadtest", help="load and fault test of the monitor service",
+                               description="Start a monitor server process and drive two "
+                                           "arms at --rate Hz each on loopback.")
+    lt.add_argument("--duration", type=positive_arg, default=60.0, metavar="S",
+                    help="load test length (default 60 s)")
+    lt.add_argument("--rate", type=positive_arg, default=1000.0, metavar="HZ",
+                    help="joint states per second per arm (default 1000)")
+    lt.add_argument("--timeout", type=watchdog_timeout_arg, default=0.005, metavar="S",
+                    help="server watchdog timeout (default 0.005 s)")
+    lt.add_argument("--faults", action="store_true", help="also run the fault scenarios")
+    lt.add_argument("--realtime", type=int, nargs="?", const=50, metavar="PRIO",
+                    help="run the server loop and the generator under SCHED_FIFO")
+    lt.add_argument("--faults-only", action="store_true", help="only the fault scenarios")
+    lt.add_argument("--protocol", type=int, choices=(1, 2),
+                    help="2 (default: a temporary key file is generated) or 1")
+    lt.add_argument("--no-kernel-timestamps", action="store_true",
+                    help="server without kernel receive timestamps (for comparison)")
+    lt.add_argument("--output", metavar="FILE", help="append the markdown tables to FILE")
+    lt.add_argument("--json", metavar="FILE", help="write the raw results as JSON")
+    lt.set_defaults(func=_cmd_loadtest)
+
+    k = subparsers.add_parser("keygen", help="write a key file for the monitor protocol 2",
+                              description="Write two random 32-byte HMAC-SHA256 keys (left, "
+                                          "right) to a new file with mode 0600. The keys "
+                                          "are never printed.")
+    k.add_argument("--out", required=True, metavar="FILE", help="new key file (not "
+                   "overwritten)")
+    k.set_defaults(func=_cmd_keygen)

@@ -1,0 +1,281 @@
+"""``dualarm simulate``: the seed paper's test in MuJoCo (registered by dualarm.cli).
+
+Heavy imports (mujoco, matplotlib) happen only when the command runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+from dualarm.names import POLICIES
+
+__all__ = ["format_summary", "register"]
+
+
+
+def register(subparsers) -> None:
+    """Add the ``simulate`` command to the ``dualarm`` parser."""
+    p = subparsers.add_parser(
+        "simulate", help="the seed paper's test in MuJoCo: motions I, II, III",
+        description="Simulate two impedance-controlled arms moved toward each other by a "
+                    "tester (motions I, II, III of the seed paper), with the collision "
+                    "monitor commanding the stiffness every 1 ms. Writes "
+                    "DIR/motion_<M>.csv and the figures DIR/motion_<M>_*.png, and prints "
+                    "a summary. Refuses to replace existing ones unless --overwrite.")
+    sessions = tuple(f"{m}{k}" for m in ("I", "II", "III") for k in range(1, 5))
+    p.add_argument("--motion", default="all", type=str.upper,
+                   choices=("I", "II", "III", "ALL", *sessions),
+                   metavar="{I,II,III,all,I1..III4}",
+                   help="which motion (default all); I1..III4: the 40.5 s three-cycle "
+                        "sessions from four initial poses per motion")
+    p.add_argument("--policy", default=None, choices=POLICIES,
+                   help="monitor policy (default: [monitor] of --config, else paper)")
+    p.add_argument("--no-monitor", action="store_true",
+                   help="keep K = 100 N/m whatever the monitor says (it is still logged)")
+    p.add_argument("--config", metavar="FILE",
+                   help="TOML system description; its [monitor] and [sim] tables apply")
+    from dualarm.cli._common import add_preset_arg
+
+    add_preset_arg(p, default="iiwa14")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="simulated seconds per motion (default: the whole motion)")
+    p.add_argument("--out", default="runs", metavar="DIR", help="output directory (runs/)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace this run's files already in DIR (motion_<M>.csv and "
+                        "motion_<M>_*.png); without it they are never overwritten")
+    p.add_argument("--geometry", choices=("capsules", "meshes"), default=None,
+                   help="MuJoCo contact geometry: the arms' collision meshes (convex hulls; "
+                        "the default when the arms have meshes, e.g. the iiwa14 preset) or "
+                        "the key-segment capsules (the default for DH arms, e.g. --preset "
+                        "paper)")
+    p.add_argument("--tester", choices=("scripted", "person"), default="scripted",
+                   help="scripted hand (60 N, pushes whatever it feels; default) or a "
+                        "person (32 N, backs off when the arm stiffens)")
+    p.add_argument("--force-limit", type=float, metavar="N",
+                   help="the tester's force limit, N (default 60 scripted, 32 person)")
+    p.add_argument("--approach-time", type=float, metavar="S",
+                   help="duration of the push, s (default 5.5; the campaign's fast: 0.6)")
+    p.add_argument("--offset-scale", type=float, default=1.0, metavar="K",
+                   help="hand offsets times K (e.g. 3: the force limit bounds the push)")
+    p.add_argument("--no-figures", action="store_true", help="write the logs only")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_simulate)
+    _register_campaign(subparsers)
+
+
+
+
+def _f(v: float, fmt: str) -> str:
+    return "-" if not math.isfinite(v) else format(v, fmt)
+
+
+def format_summary(rows: list[dict]) -> str:
+    """A Markdown table of :meth:`SimResult.summary` rows.
+
+    The last two columns state the MuJoCo contact geometry ("meshes": the convex hulls of
+    the links' collision meshes; "capsules": the key-segment capsules) and, for meshes, the
+    smallest hull-to-hull gap of the run (m) and the links there ("-" for capsules)."""
+    head = ("| motion | monitor | dc start (m) | min dc (m) | at t (s) | closest pair | "
+            "max F left (N) | max F right (N) | detections | first detection (s) | "
+            "F left / right then (N) | arms touch (MuJoCo) | geometry | min gap (m) |")
+    sep = "|" + "---|" * 14
+    lines = [head, sep]
+    for r in rows:
+        touch = (f"yes, from {r['first_contact']:.2f} s ({r['contact_pairs']})"
+                 if r["contact"] else "no")
+        lines.append(
+            f"| {r['motion']} | {r['monitor']} ({r['policy']}) | {r['dc_start']:.3f} | "
+            f"{r['dc_min']:.3f} | {r['t_dc_min']:.2f} | {r['pair_at_min']} | "
+            f"{r['force_left_max']:.1f} | {r['force_right_max']:.1f} | {r['detections']} | "
+            f"{_f(r['first_detection'], '.2f')} | {_f(r['force_left_at_detection'], '.1f')} / "
+            f"{_f(r['force_right_at_detection'], '.1f')} | {touch} | "
+            f"{r.get('geometry', 'capsules')} | "
+            f"{_f(r.get('min_geom_distance', math.nan), '.3f')}"
+            f"{' (' + r['min_geom_pair'] + ')' if r.get('min_geom_pair') else ''} |")
+    return "\n".join(lines)
+
+
+def _outputs(out: Path, name: str, *, figures: bool) -> list[Path]:
+    """The files of motion ``name`` already in ``out``: its log and (``figures``) every
+    ``motion_<name>_*.png``."""
+    found = [out / f"motion_{name}.csv"] if (out / f"motion_{name}.csv").exists() else []
+    return found + (sorted(out.glob(f"motion_{name}_*.png")) if figures else [])
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from dualarm.cli._common import CLIError, load_system_arg, preset_arg
+
+    try:
+        import mujoco  # noqa: F401
+    except ImportError:
+        raise CLIError('MuJoCo is not installed: pip install "dualarm[sim]"') from None
+    from dualarm.monitor import StiffnessPolicy
+    from dualarm.sim.model import default_geometry
+    from dualarm.sim.motions import MOTIONS
+    from dualarm.sim.run import simulate
+
+    cfg = load_system_arg(args.config, preset=preset_arg(args))
+    geometry = args.geometry or default_geometry(cfg.system)
+    try:
+        policy = StiffnessPolicy.from_dict(cfg.sections.get("monitor", {}))
+        if args.policy is not None:
+            policy = StiffnessPolicy(**{**policy.__dict__, "kind": args.policy})
+        from dualarm.sim.options import sim_options
+
+        opts = sim_options(cfg.sections.get("sim", {}))
+    except (TypeError, ValueError) as exc:
+        raise CLIError(f"{args.config}: {exc}") from exc
+    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+        raise CLIError(f"--duration must be > 0 s, got {args.duration}")
+    if args.force_limit is not None and not (args.force_limit > 0):
+        raise CLIError(f"--force-limit must be > 0 N, got {args.force_limit}")
+    from dualarm.sim.motions import get_motion
+    from dualarm.sim.tester import HandParams
+
+    if args.tester == "person" or args.force_limit is not None:
+        base = opts.get("hand", HandParams())
+        fl = args.force_limit if args.force_limit is not None else (
+            32.0 if args.tester == "person" else base.f_max)
+        opts["hand"] = base.with_(f_max=fl, react=args.tester == "person")
+    names = list(MOTIONS) if args.motion == "ALL" else [args.motion]
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CLIError(f"cannot create {out}: {exc.strerror}") from exc
+    existing = [f for name in names for f in _outputs(out, name, figures=not args.no_figures)]
+    if existing and not args.overwrite:
+        more = f" and {len(existing) - 3} more" if len(existing) > 3 else ""
+        raise CLIError(f"{', '.join(str(f) for f in existing[:3])}{more} already exist (a run "
+                       "is never overwritten): choose another --out DIR or pass --overwrite")
+    write_figures = write_run_figures = None
+    if not args.no_figures:
+        try:
+            from dualarm.plots import write_figures
+            from dualarm.sim.figures import write_run_figures
+        except ImportError as exc:
+            print(f"dualarm simulate: no figures ({exc}); logs only", file=sys.stderr)
+    rows = []
+    src = args.config or f"preset {preset_arg(args) or 'paper'}"
+    print(f"system: {src}; MuJoCo contact geometry: {geometry}; policy {policy.kind}"
+          f"{' (not applied: --no-monitor)' if args.no_monitor else ''}")
+    for name in names:
+        csv = out / f"motion_{name}.csv"
+        try:
+            mo = get_motion(name, system=cfg.system)
+            if args.approach_time is not None or args.offset_scale != 1.0:
+                mo = mo.variant(approach_time=args.approach_time, scale=args.offset_scale)
+            res = simulate(cfg.system, mo, policy, monitor=not args.no_monitor,
+                           duration=args.duration, progress=not args.quiet, log_path=csv,
+                           geometry=geometry, **opts)
+        except ValueError as exc:
+            raise CLIError(f"motion {name}: {exc}") from exc
+        files = [csv]
+        if write_figures is not None:
+            label = f"motion {name}" + ("" if not args.no_monitor else " (no monitor)")
+            files += write_figures(res.log, out, system=cfg.system, title=label,
+                                   prefix=f"motion_{name}_")
+            files += write_run_figures(res.log, cfg.system, out, prefix=f"motion_{name}_",
+                                       title=f"{label}, {policy.kind}")
+        s = res.summary()
+        rows.append(s)
+        touch = (f"YES from t = {s['first_contact']:.3f} s ({s['contact_pairs']})"
+                 if s["contact"] else "no")
+        print(f"motion {name:>3}: min dc = {s['dc_min']:.3f} m at t = {s['t_dc_min']:.2f} s "
+              f"({s['pair_at_min']}), max |F| left {s['force_left_max']:.1f} N, right "
+              f"{s['force_right_max']:.1f} N, detections {s['detections']}, "
+              f"arms ({geometry}) touch in MuJoCo: {touch}   [{res.wall_time:.1f} s]")
+        for f in files:
+            print(f"    wrote {f}")
+    print()
+    print(format_summary(rows))
+    return 0
+
+
+def _register_campaign(subparsers) -> None:
+    """Add the ``campaign`` command to the ``dualarm`` parser."""
+    p = subparsers.add_parser(
+        "campaign", help="every monitor policy against every push, in the simulation",
+        description="Simulate motions I, II, III x tester force limits 32, 60, 150, 300 N x "
+                    "approach nominal/fast x policies none, paper, hysteresis, smooth, "
+                    "speed-aware, repulsion, combined, in parallel. Writes "
+                    "DIR/campaign.csv, DIR/campaign.md and DIR/campaign.png.")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.add_argument("--jobs", type=int, default=None, metavar="N",
+                   help="worker processes (default: the CPU count)")
+    p.add_argument("--quick", action="store_true",
+                   help="a 3-run subset (motion III, 150 N, fast; none/paper/combined)")
+    from dualarm.geometry.presets import PRESETS
+
+    p.add_argument("--preset", choices=sorted(PRESETS), default="iiwa14",
+                   help="system of every run (default iiwa14: two LBR iiwa 14 with radii "
+                        "fitted to their meshes; paper: the seed's capsules)")
+    p.add_argument("--geometry", choices=("capsules", "meshes"), default=None,
+                   help="contact geometry of the MuJoCo model (default: meshes when the "
+                        "preset's arms have them, else capsules)")
+    p.add_argument("--tester", choices=("person", "scripted"), default="person",
+                   help="person: backs off when the arm stiffens (default); scripted: "
+                        "pushes at its force limit whatever it feels")
+    p.add_argument("--motions", metavar="M,...", help="subset of motions, e.g. II,III")
+    p.add_argument("--forces", metavar="N,...", help="subset of force limits, e.g. 150,300")
+    p.add_argument("--approaches", metavar="A,...", help="subset: nominal,fast")
+    p.add_argument("--no-figure", action="store_true", help="no campaign.png")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.set_defaults(func=_cmd_campaign)
+
+
+def _cmd_campaign(args: argparse.Namespace) -> int:
+    from dualarm.cli._common import CLIError
+    from dualarm.sim.campaign import (
+        APPROACH_TIMES,
+        GRID,
+        QUICK_GRID,
+        Grid,
+        format_campaign,
+        run_campaign,
+    )
+
+    try:
+        import mujoco  # noqa: F401
+    except ImportError:
+        raise CLIError('MuJoCo is not installed: pip install "dualarm[sim]"') from None
+    if args.jobs is not None and args.jobs < 1:
+        raise CLIError(f"--jobs must be >= 1, got {args.jobs}")
+    grid = QUICK_GRID if args.quick else GRID
+    try:
+        sub = {}
+        if args.motions:
+            sub["motions"] = tuple(m.strip().upper() for m in args.motions.split(","))
+            bad = set(sub["motions"]) - set(GRID.motions)
+            if bad:
+                raise CLIError(f"--motions: unknown {sorted(bad)}; expected some of I,II,III")
+        if args.forces:
+            try:
+                sub["forces"] = tuple(float(f) for f in args.forces.split(","))
+            except ValueError:
+                raise CLIError(f"--forces: expected numbers, got {args.forces!r}") from None
+            if not all(f > 0 and math.isfinite(f) for f in sub["forces"]):
+                raise CLIError("--forces must be > 0 N")
+        if args.approaches:
+            sub["approaches"] = tuple(a.strip() for a in args.approaches.split(","))
+            bad = set(sub["approaches"]) - set(APPROACH_TIMES)
+            if bad:
+                raise CLIError(f"--approaches: unknown {sorted(bad)}; expected nominal,fast")
+        if sub:
+            grid = Grid(**{**grid.__dict__, **sub})
+        rows = run_campaign(args.out, grid, jobs=args.jobs, geometry=args.geometry,
+                            tester=args.tester, preset=args.preset, progress=not args.quiet,
+                            figure=not args.no_figure)
+    except FileExistsError as exc:
+        raise CLIError(str(exc)) from exc
+    except OSError as exc:
+        raise CLIError(f"cannot write to {args.out}: {exc.strerror}") from exc
+    except ValueError as exc:
+        raise CLIError(str(exc)) from exc
+    print(format_campaign(rows))
+    print(f"wrote {Path(args.out) / 'campaign.csv'}, campaign.md"
+          + ("" if args.no_figure else ", campaign.png"))
+    return 0

@@ -1,0 +1,297 @@
+"""``dualarm view LOG`` and ``dualarm view --monitor HOST:PORT`` (heavy imports in handlers).
+
+Both serve one page at ``--listen`` (default 127.0.0.1:8080, loopback unless
+``--allow-remote``). Errors the page can show (a log that fails to read, a monitor that
+does not answer) are printed as one line on stderr AND shown on the page, which keeps being
+served until Ctrl-C (exit code 2 after an unread log); errors that leave no page to show
+(viser missing, the port taken) exit 2 at once.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import threading
+import time
+from collections import deque
+
+__all__ = ["DEFAULT_LISTEN", "STALE_AFTER", "register"]
+
+DEFAULT_LISTEN = "127.0.0.1:8080"
+#: Live mode: no STATUS for this long (s) and the page shows everything as unknown.
+STALE_AFTER = 0.5
+_FPS = 30.0
+
+
+def _finite(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return v
+
+
+def _say(msg: str) -> None:
+    print(f"dualarm view: {msg}", flush=True)
+
+
+def _err(msg: str) -> None:
+    print(f"dualarm view: error: {msg}", file=sys.stderr, flush=True)
+
+
+def _stopper(duration: float | None) -> threading.Event:
+    """An event set by SIGINT/SIGTERM (and after ``duration`` s)."""
+    import signal
+
+    ev = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: ev.set())
+    if duration is not None:
+        timer = threading.Timer(duration, ev.set)
+        timer.daemon = True
+        timer.start()
+    return ev
+
+
+def _open_page(args, system, title: str, replay=None):
+    from dualarm.cli._common import CLIError
+    from dualarm.cli.service import parse_hostport
+    from dualarm.service.server import is_loopback
+    from dualarm.view.page import ViewPage
+
+    host, port = parse_hostport(args.listen, "--listen")
+    if not is_loopback(host) and not args.allow_remote:
+        raise CLIError(f"--listen host {host!r} is not a loopback address; the page would be "
+                       "visible to the network: pass --allow-remote to do it anyway")
+    try:
+        page = ViewPage(system, host=host, port=port, title=title, replay=replay)
+    except ImportError as exc:
+        raise CLIError(str(exc)) from exc
+    except OSError as exc:
+        raise CLIError(f"cannot serve on {args.listen}: {exc.strerror or exc}") from exc
+    if port != 0 and page.port != port:   # viser moves to the next free port silently
+        page.close()
+        raise CLIError(f"cannot serve on {host}:{port}: the port is in use")
+    shown = f"[{host}]" if ":" in host else host
+    _say(f"serving http://{shown}:{page.port}/ (read-only; Ctrl-C to stop)")
+    return page
+
+
+def _window(t, t_now: float, window: float) -> slice:
+    import numpy as np
+
+    lo = int(np.searchsorted(t, t_now - window, side="left"))
+    hi = int(np.searchsorted(t, t_now, side="right"))
+    return slice(lo, hi)
+
+
+def _cmd_view(args: argparse.Namespace) -> int:
+    from dualarm.cli._common import CLIError, load_system_arg, preset_arg
+
+    if (args.log is None) == (args.monitor is None):
+        raise CLIError("give either a LOG or --monitor HOST:PORT (one of them)")
+    cfg = load_system_arg(args.config, preset=preset_arg(args))
+    if args.log is not None:
+        return _replay(args, cfg)
+    return _live(args, cfg)
+
+
+def _replay(args, cfg) -> int:
+    from pathlib import Path
+
+    from dualarm.cli.analysis import policy_arg
+    from dualarm.logs import LogFormatError, read_log
+    from dualarm.view.frames import LogFrames
+    from dualarm.view.page import WINDOW
+
+    policy = policy_arg(args, cfg)
+    error = ""
+    frames = None
+    try:
+        rec = read_log(args.log, required=("t",))
+        if len(rec) == 0:
+            raise LogFormatError(f"{args.log}: no rows after the header")
+        if "dc" not in rec.present:
+            missing = [c for c in ("t", *(f"q_{s}_{i}" for s in ("left", "right")
+                                          for i in range(1, 8))) if c not in rec.present]
+            if missing:
+                raise LogFormatError(f"{args.log}:1: neither dc nor the joint angles "
+                                     f"{missing} to compute it")
+            if args.degrees:
+                import numpy as np
+
+                rec.q_left = np.radians(rec.q_left)
+                rec.q_right = np.radians(rec.q_right)
+        frames = LogFrames(rec, cfg.system, policy)
+        if len(frames) == 0:
+            raise LogFormatError(f"{args.log}: no row with a finite t")
+    except (LogFormatError, ValueError) as exc:
+        error = str(exc)
+    if frames is None:
+        page = _open_page(args, cfg.system, f"dualarm view: {Path(args.log).name}")
+        page.show_error(f"cannot show the log: {error}")
+        page.show_unknown("no data: the log could not be read")
+        page.details.content = ""
+        _err(f"{error} (the page says so too; Ctrl-C to stop)")
+        stop = _stopper(args.duration)
+        stop.wait()
+        page.close()
+        return 2
+    t = frames.t
+    dt = float(max(min(float(abs(t[-1] - t[0])) / 2000.0, 0.1), 1e-6)) if len(t) > 1 else 0.001
+    title = f"dualarm view: {Path(args.log).name} ({len(frames)} rows" + \
+        (f"; {frames.computed})" if frames.computed else ")")
+    page = _open_page(args, cfg.system, title,
+                      replay=(float(t[0]), float(t[-1]), dt))
+    notes = _log_notes(frames)
+    series = {"dc": frames.series("dc"), "df": frames.series("threshold"),
+              "k_left": frames.series("stiffness_left"),
+              "k_right": frames.series("stiffness_right")}
+    t_cur = float(t[0]) if args.at is None else min(max(args.at, float(t[0])), float(t[-1]))
+    page.slider.value = t_cur
+    set_value = page.slider.value
+    stop = _stopper(args.duration)
+    last_k = -1
+    last_wall = time.monotonic()
+    try:
+        while not stop.is_set():
+            now = time.monotonic()
+            if page.slider.value != set_value:    # moved by the user
+                t_cur = float(page.slider.value)
+            elif page.playing:
+                t_cur += page.speed * (now - last_wall)
+                if t_cur >= float(t[-1]):
+                    t_cur = float(t[-1])
+                    page.play_button.label = "Play"
+                    page.playing = False
+                page.slider.value = t_cur
+            set_value = page.slider.value
+            last_wall = now
+            k = frames.index_at(t_cur)
+            if not page.clients():
+                last_k = -1     # nobody looks: draw nothing, redraw for the next browser
+            elif k != last_k:
+                fr = frames.frame(k)
+                w = _window(t, fr.t, WINDOW)
+                page.draw(fr, history={"t": t[w], **{n: v[w] for n, v in series.items()}},
+                          notes=notes)
+                last_k = k
+            stop.wait(1.0 / _FPS)
+    finally:
+        page.close()
+    return 0
+
+
+def _log_notes(frames) -> str:
+    """Markdown: the whole log's detections and faults by reason (counts of rows)."""
+    from collections import Counter
+
+    st = frames.log.state[frames.rows]
+    fa = Counter(str(f) for f in frames.log.fault[frames.rows] if f)
+    det = int((st == "detected").sum())
+    faults = ", ".join(f"{k} {v}" for k, v in sorted(fa.items())) or "none"
+    return (f"**whole log**: {len(frames)} rows, {det} detected, "
+            f"{int((st == 'fault').sum())} fault (by reason: {faults})")
+
+
+def _live(args, cfg) -> int:
+    import numpy as np
+
+    from dualarm.cli._common import CLIError
+    from dualarm.cli.service import parse_hostport
+    from dualarm.service.status_stream import StatusSubscriber, system_id
+    from dualarm.view.frames import frame_from_status
+    from dualarm.view.page import WINDOW
+
+    host, port = parse_hostport(args.monitor, "--monitor")
+    try:
+        sub = StatusSubscriber((host, port))
+    except ValueError as exc:
+        raise CLIError(str(exc)) from exc
+    page = _open_page(args, cfg.system, f"dualarm view: live from {host}:{port}")
+    mine = system_id(cfg.system)
+    hist: deque = deque(maxlen=int(WINDOW * 1000))   # 1000 Hz at most
+    stop = _stopper(args.duration)
+    started = time.monotonic()
+    last_seen = None
+    last_t = -math.inf
+    shown_error = ""
+    ever = False
+    page.show_unknown(f"waiting for the monitor at {host}:{port}")
+    try:
+        while not stop.is_set():
+            st = sub.poll(1.0 / _FPS)
+            now = time.monotonic()
+            problem = ""
+            if st is not None:
+                ever = True
+                last_seen = now
+                if st.t < last_t:       # the monitor restarted
+                    hist.clear()
+                last_t = st.t
+                hist.append((st.t, st.dc, st.stiffness_left, st.stiffness_right, st.df))
+                if st.system_id not in (0, mine):
+                    problem = ("the monitor runs a different system description than this "
+                               "viewer's --config: the arms are drawn from the viewer's "
+                               "configuration; dc and the state are the monitor's")
+                if page.clients():   # nobody looks: keep the history, draw nothing
+                    fr = frame_from_status(st, cfg.system)
+                    h = np.array(hist)
+                    h = h[h[:, 0] >= st.t - WINDOW]
+                    page.draw(fr, history={"t": h[:, 0], "dc": h[:, 1], "k_left": h[:, 2],
+                                           "k_right": h[:, 3], "df": h[:, 4]})
+            else:
+                since = now - (last_seen if last_seen is not None else started)
+                if since > STALE_AFTER:
+                    if sub.error:
+                        problem = sub.error
+                    else:
+                        problem = (f"no status from {host}:{port} for {since:.1f} s: the "
+                                   "monitor is not running with --publish there, or it has "
+                                   "no ticks (no arm connected)")
+                    page.show_unknown(f"no status for {since:.1f} s: unknown")
+            if problem != shown_error:
+                page.show_error(problem)
+                key = problem.split(" for ")[0]
+                if problem and key != shown_error.split(" for ")[0]:
+                    _err(problem)
+                shown_error = problem
+    finally:
+        sub.close()
+        page.close()
+    return 0 if ever else 2
+
+
+def register(subparsers) -> None:
+    """Add ``dualarm view`` to the ``dualarm`` command line."""
+    from dualarm.cli._common import add_preset_arg, positive_arg
+    from dualarm.geometry.presets import SAFETY_PRESET
+    from dualarm.names import POLICIES
+
+    v = subparsers.add_parser(
+        "view", help="browser view of both arms, the closest pair and dc (log or live)",
+        description="Serve a read-only page (viser) with both arms in 3D, the closest pair "
+                    "coloured by state, dc, its strip chart with df, the commanded "
+                    "stiffness, faults and the service's drop counters; from a log (time "
+                    "slider, play/pause, speed) or live from `dualarm monitor --publish`. "
+                    "docs/view.md.")
+    v.add_argument("log", metavar="LOG", nargs="?", help="CSV log (a full log, or a joint "
+                   "log: then replayed with the policy)")
+    v.add_argument("--monitor", metavar="HOST:PORT", help="the status stream of a running "
+                   "`dualarm monitor --publish HOST:PORT`")
+    v.add_argument("--listen", metavar="HOST:PORT", default=DEFAULT_LISTEN,
+                   help=f"where to serve the page (default {DEFAULT_LISTEN}; port 0: any)")
+    v.add_argument("--allow-remote", action="store_true",
+                   help="allow serving on a non-loopback address")
+    v.add_argument("--config", metavar="FILE", help="TOML system description (default: "
+                   "--preset); the same as the monitor's")
+    add_preset_arg(v, default=SAFETY_PRESET)
+    v.add_argument("--policy", choices=POLICIES, default=None,
+                   help="policy for replaying a joint log (default: [monitor] of --config)")
+    v.add_argument("--degrees", action="store_true", help="the log's angles are in degrees")
+    v.add_argument("--at", type=_finite, metavar="T", help="replay: start at time T (s)")
+    v.add_argument("--duration", type=positive_arg, metavar="S", help="stop after S seconds")
+    v.set_defaults(func=_cmd_view)

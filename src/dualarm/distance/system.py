@@ -1,0 +1,475 @@
+"""DualArmSystem: two arms in a common base frame, and their minimum distance.
+
+Shape rule: ``q_left`` and ``q_right`` are ``(..., n_left)`` and ``(..., n_right)`` (rad,
+or m for prismatic joints; 7 and 7 for the paper's arms) and broadcast against each other
+over their leading dimensions; a single configuration of each gives 0-d results.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+
+from dualarm._checks import check_nonnegative, check_rigid_transform
+from dualarm._tolerances import TOL
+from dualarm.distance import _aot
+from dualarm.distance import _layout as KP
+from dualarm.model.arm import SEGMENTS, Arm
+
+__all__ = ["PAIR_SETS", "DistanceResult", "DualArmSystem", "SystemKernel", "pair_name"]
+
+#: The seed paper's 9 pairs (section 3): left BC, CD, DE x right B'C', C'D', D'E'.
+PAPER_PAIRS: tuple[tuple[int, int], ...] = tuple((i, j) for i in (1, 2, 3) for j in (1, 2, 3))
+#: Every left/right pair but AB-A'B' (both fixed, so their distance never changes).
+ALL_PAIRS: tuple[tuple[int, int], ...] = tuple(
+    (i, j) for i in range(4) for j in range(4) if (i, j) != (0, 0))
+PAIR_SETS: dict[str, tuple[tuple[int, int], ...]] = {"paper": PAPER_PAIRS, "all": ALL_PAIRS}
+
+#: Batches at least this large are split over numba's threads.
+PARALLEL_MIN = 4096
+
+
+def pair_name(left_segment: int, right_segment: int) -> str:
+    """Name of a pair of segments, e.g. ``pair_name(2, 2) == "CD – C'D'"``."""
+    ls = SEGMENTS[left_segment]
+    rs = SEGMENTS[right_segment]
+    return f"{ls} – {rs[0]}'{rs[1]}'"
+
+
+class DistanceResult:
+    """Minimum distance between the two arms, for each configuration.
+
+    Attributes
+    ----------
+    distance : ndarray, shape (...), m
+        Centre-line distance d of the closest pair.
+    clearance : ndarray, shape (...), m
+        Radius-compensated distance dc = d - r_i - r_j (= d - 2r for one radius). The
+        closest pair is the one of smallest dc.
+    pair : ndarray, shape (..., 2), int
+        (left segment, right segment) of the closest pair; 0 = AB, 1 = BC, 2 = CD, 3 = DE.
+    left_point, right_point : ndarray, shape (..., 3), m
+        Witness points on the two segments, in O_base; ``|left - right| = distance``.
+    threshold : float, m
+        df of the system that computed it.
+
+    For a single configuration ``distance`` and ``clearance`` are NumPy scalars (0-d).
+    """
+
+    __slots__ = ("clearance", "distance", "left_point", "pair", "right_point", "threshold")
+
+    def __init__(self, distance, clearance, pair, left_point, right_point,
+                 threshold: float) -> None:
+        self.distance = distance
+        self.clearance = clearance
+        self.pair = pair
+        self.left_point = left_point
+        self.right_point = right_point
+        self.threshold = threshold
+
+    def __repr__(self) -> str:
+        return (f"DistanceResult(distance={self.distance!r}, clearance={self.clearance!r}, "
+                f"pair={self.pair!r}, left_point={self.left_point!r}, "
+                f"right_point={self.right_point!r}, threshold={self.threshold!r})")
+
+    @property
+    def below_threshold(self) -> np.ndarray:
+        """dc < df, shape (...), bool."""
+        return np.asarray(self.clearance) < self.threshold
+
+    @property
+    def pair_names(self) -> np.ndarray | str:
+        """Names of the closest pairs, e.g. "CD – C'D'" (str for a single configuration)."""
+        pair = np.asarray(self.pair)
+        names = np.vectorize(pair_name, otypes=[object])(pair[..., 0], pair[..., 1])
+        return str(names) if names.ndim == 0 else names
+
+
+_F64 = np.dtype(np.float64)
+_new_result = object.__new__
+
+
+def _as_float(x, name: str, n: int = 7) -> np.ndarray:
+    try:
+        return np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"Expected `{name}` to be numeric, shape (..., {n}), rad; "
+                         f"got {type(x).__name__}") from exc
+
+
+def _check_pairs(pairs) -> tuple[tuple[int, int], ...]:
+    if isinstance(pairs, str):
+        if pairs not in PAIR_SETS:
+            raise ValueError(f"Expected `pairs` to be one of {sorted(PAIR_SETS)} or a list of "
+                             f"(left, right) segment indices, got {pairs!r}")
+        return PAIR_SETS[pairs]
+    try:
+        out = tuple((int(i), int(j)) for i, j in pairs)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"Expected `pairs` to be a list of (left, right) segment indices, "
+                         f"got {pairs!r}") from exc
+    if not out or any(not (0 <= i < 4 and 0 <= j < 4) for i, j in out):
+        raise ValueError(f"Expected `pairs` to be a non-empty list of index pairs in 0..3, "
+                         f"got {out}")
+    return out
+
+
+def _check_radius(radius) -> tuple[float | np.ndarray, np.ndarray]:
+    arr = np.asarray(radius, dtype=np.float64) if not np.isscalar(radius) else None
+    if arr is None or arr.ndim == 0:
+        r = check_nonnegative(radius, "radius")
+        return r, np.full((2, 4), r)
+    if arr.shape != (2, 4):
+        raise ValueError("Expected `radius` to be a number or have shape (2, 4) (left and "
+                         f"right radii of segments AB, BC, CD, DE), got {arr.shape}")
+    if not np.all(np.isfinite(arr)) or np.any(arr < 0):
+        raise ValueError(f"Expected every `radius` to be finite and >= 0, got {arr.tolist()}")
+    arr = arr.copy()
+    arr.setflags(write=False)
+    return arr, arr
+
+
+class SystemKernel:
+    """The compiled kernel of one :class:`DualArmSystem`: the one internal interface that
+    the monitor, replay, plots and the service use (``system.kernel``).
+
+    Everything is float64 and allocation-free where it says so. ``n_left``, ``n_right``
+    are the arms' joint counts. Status codes (``STATUS_*``): 0 ok, 1 left non-finite,
+    2 right non-finite, 3 left out of limits, 4 right out of limits.
+    """
+
+    STATUS_OK = KP.STATUS_OK
+    STATUS_LEFT_NONFINITE = KP.STATUS_LEFT_NONFINITE
+    STATUS_RIGHT_NONFINITE = KP.STATUS_RIGHT_NONFINITE
+    STATUS_LEFT_LIMIT = KP.STATUS_LEFT_LIMIT
+    STATUS_RIGHT_LIMIT = KP.STATUS_RIGHT_LIMIT
+
+    def __init__(self, left: Arm, right: Arm, base_left, base_right, radii,
+                 pairs: tuple[tuple[int, int], ...]) -> None:
+        self.n_left = left.n_joints
+        self.n_right = right.n_joints
+        #: float64 values of a buffer for :attr:`evaluate_one`.
+        self.buffer_size = KP.one_buffer_size(self.n_left, self.n_right)
+        self._params = KP.pack_params(left, right, base_left, base_right, radii,
+                                      TOL.joint_limit)
+        self._pairs = np.ascontiguousarray(pairs, dtype=np.int64)
+        self._single = {
+            flag: KP.pack_single(self._params, self._pairs,
+                                 np.array([0, 1, 1, int(flag)], dtype=np.int64))
+            for flag in (False, True)}
+
+    @property
+    def evaluate_one(self):
+        """The compiled single-configuration call: ``evaluate_one(ql, qr, config, buffer)``
+        with ql (n_left,), qr (n_right,) float64 (any strides), ``config =
+        single_config(...)`` and ``buffer = new_buffer()``; returns (d, dc, left segment,
+        right segment, status, joint) and leaves d, dc, left witness, right witness in
+        ``buffer[0:8]``. Allocates nothing: the monitor's tick. The ahead-of-time build
+        when it matches the installed sources, else numba's JIT (``dualarm.kernel_info()``);
+        both give the same bits."""
+        return _aot.kernels().evaluate_one
+
+    def single_config(self, *, check_limits: bool = True) -> np.ndarray:
+        """The packed constants of :attr:`evaluate_one` (do not modify)."""
+        return self._single[bool(check_limits)]
+
+    def new_buffer(self) -> np.ndarray:
+        """A scratch/result buffer for :attr:`evaluate_one`, shape (buffer_size,)."""
+        return np.empty(self.buffer_size)
+
+    def evaluate(self, ql: np.ndarray, qr: np.ndarray, *, method: str = "exact", m: int = 1,
+                 n: int = 1, check_limits: bool = True
+                 ) -> tuple[tuple[int, ...], np.ndarray, np.ndarray]:
+        """Run the kernel on float arrays ql (..., n_left), qr (..., n_right) (broadcast);
+        no error is raised for bad rows (their status says why).
+
+        Returns
+        -------
+        shape : tuple
+            The broadcast batch shape (``()`` for one configuration).
+        outf : ndarray, shape (N, 8)
+            d, dc (m), left witness xyz, right witness xyz (m, O_base); NaN for non-finite
+            rows.
+        outi : ndarray, shape (N, 4), int64
+            left segment, right segment (-1 for non-finite rows), status, joint (1-based
+            joint out of limits, 0 if none).
+        """
+        nl, nr = self.n_left, self.n_right
+        if ql.shape == (nl,) and qr.shape == (nr,):
+            shape: tuple[int, ...] = ()
+            ql2 = ql.reshape(1, nl)
+            qr2 = qr.reshape(1, nr)
+        else:
+            if ql.ndim == 0 or ql.shape[-1] != nl:
+                raise ValueError(f"Expected `q_left` to have shape (..., {nl}), got {ql.shape}")
+            if qr.ndim == 0 or qr.shape[-1] != nr:
+                raise ValueError(f"Expected `q_right` to have shape (..., {nr}), got "
+                                 f"{qr.shape}")
+            try:
+                shape = np.broadcast_shapes(ql.shape[:-1], qr.shape[:-1])
+            except ValueError as exc:
+                raise ValueError(f"Expected `q_left` {ql.shape} and `q_right` {qr.shape} to "
+                                 "broadcast over their leading dimensions") from exc
+            ql2 = np.broadcast_to(ql, (*shape, nl)).reshape(-1, nl)
+            qr2 = np.broadcast_to(qr, (*shape, nr)).reshape(-1, nr)
+        ql2 = np.ascontiguousarray(ql2, dtype=np.float64)
+        qr2 = np.ascontiguousarray(qr2, dtype=np.float64)
+        if method == "exact":
+            ints = np.array([0, 1, 1, int(bool(check_limits))], dtype=np.int64)
+        elif method == "sampled":
+            from dualarm.distance.segment import _check_parts
+
+            ints = np.array([1, _check_parts(m, "m"), _check_parts(n, "n"),
+                             int(bool(check_limits))], dtype=np.int64)
+        else:
+            raise ValueError(f"Expected `method` to be 'exact' or 'sampled', got {method!r}")
+        N = ql2.shape[0]
+        outf = np.empty((N, 8))
+        outi = np.empty((N, 4), dtype=np.int64)
+        from dualarm.distance import _kernels as K  # numba: batches are always JIT
+
+        run = K.evaluate_parallel if N >= PARALLEL_MIN else K.evaluate_serial
+        run(ql2, qr2, self._params, self._pairs, ints, outf, outi)
+        return shape, outf, outi
+
+    def key_points(self, side: str, q: np.ndarray) -> np.ndarray:
+        """Key points A..E of one arm ("left" or "right") in O_base, no limit check.
+
+        q : float array, shape (N, n_side). Returns (N, 5, 3) m; NaN rows where q is not
+        finite.
+        """
+        k = 0 if side == "left" else 1
+        flat = np.ascontiguousarray(q, dtype=np.float64)
+        nj = self.n_left if k == 0 else self.n_right
+        if flat.ndim != 2 or flat.shape[1] != nj:
+            raise ValueError(f"Expected `q_{side}` to have shape (N, {nj}), got {flat.shape}")
+        kp = np.empty((flat.shape[0], 5, 3))
+        _aot.kernels().key_points_serial(flat, self._params, k, kp)
+        return kp
+
+
+class DualArmSystem:
+    """Two arms in a common base frame O_base, with the seed's key point model.
+
+    Parameters
+    ----------
+    left, right : Arm
+        The two arms (any chains with key points; the paper's are 7-DOF DH arms).
+    base_left, base_right : array_like, shape (4, 4)
+        Rigid transforms O_base -> each arm's own base frame (the paper's full
+        T_base^L T_L^L0 of eqs. 1-4).
+    radius : float or array_like, shape (2, 4), m
+        Compensation radius r (dc = d - 2r), or one radius per segment (left AB..DE, right
+        A'B'..D'E'), giving dc = d - r_i - r_j.
+    threshold : float, m
+        df: a configuration with dc < df is a detection.
+    pairs : "paper", "all" or sequence of (int, int)
+        Which (left segment, right segment) pairs are checked. "paper" is the seed's 9
+        pairs; "all" every pair but AB-A'B'.
+    """
+
+    def __init__(self, *, left: Arm, right: Arm, base_left, base_right, radius=0.0,
+                 threshold: float = 0.0, pairs: str | Iterable = "paper") -> None:
+        for arm, nm in ((left, "left"), (right, "right")):
+            if not isinstance(arm, Arm):
+                raise ValueError(f"Expected `{nm}` to be an Arm, got {type(arm).__name__}")
+        self._left = left
+        self._right = right
+        self._base_left = check_rigid_transform(base_left, "base_left").copy()
+        self._base_right = check_rigid_transform(base_right, "base_right").copy()
+        self._base_left.setflags(write=False)
+        self._base_right.setflags(write=False)
+        self._radius, self._radii = _check_radius(radius)
+        self._threshold = check_nonnegative(threshold, "threshold")
+        self._pairs_spec = pairs if isinstance(pairs, str) else None
+        self._pairs = _check_pairs(pairs)
+        self._kernel = SystemKernel(left, right, self._base_left, self._base_right,
+                                    self._radii, self._pairs)
+        self._nl = left.n_joints
+        self._nr = right.n_joints
+        # single-configuration fast path: constants packed once, per check_limits value
+        self._single = self._kernel._single
+        self._pair_views = {}
+        for i, j in self._pairs:
+            v = np.array([i, j], dtype=np.int64)
+            v.setflags(write=False)
+            self._pair_views[4 * i + j] = v
+
+    # -- description ---------------------------------------------------------------------
+    left = property(lambda self: self._left, doc="The left Arm.")
+    right = property(lambda self: self._right, doc="The right Arm.")
+    base_left = property(lambda self: self._base_left, doc="O_base -> left base, (4, 4).")
+    base_right = property(lambda self: self._base_right, doc="O_base -> right base, (4, 4).")
+    radius = property(lambda self: self._radius, doc="r (m), a float or a (2, 4) array.")
+    threshold = property(lambda self: self._threshold, doc="df (m).")
+    pairs = property(lambda self: self._pairs, doc="Checked (left, right) segment pairs.")
+    radii = property(lambda self: self._radii, doc="Per-segment radii, (2, 4), m.")
+    kernel = property(lambda self: self._kernel,
+                      doc="The compiled kernel (SystemKernel): internal interface for the "
+                          "monitor, replay, plots and the service.")
+
+    @classmethod
+    def paper(cls, **overrides) -> DualArmSystem:
+        """The seed paper's system: two LBR iiwa 7 R800, mounting and values of docs/model.md.
+
+        Keyword arguments override any constructor argument.
+        """
+        from dualarm.model import paper as P
+
+        T_l, T_r = P.paper_base_transforms()
+        kw = dict(left=P.iiwa7(name="left"), right=P.iiwa7(name="right"), base_left=T_l,
+                  base_right=T_r, radius=P.PAPER_RADIUS, threshold=P.PAPER_THRESHOLD,
+                  pairs="paper")
+        kw.update(overrides)
+        return cls(**kw)
+
+    def replace(self, **overrides) -> DualArmSystem:
+        """A copy with some constructor arguments replaced."""
+        kw = dict(left=self._left, right=self._right, base_left=self._base_left,
+                  base_right=self._base_right, radius=self._radius,
+                  threshold=self._threshold,
+                  pairs=self._pairs_spec if self._pairs_spec else self._pairs)
+        kw.update(overrides)
+        return DualArmSystem(**kw)
+
+    def __repr__(self) -> str:
+        return (f"DualArmSystem(radius={self._radius!r}, threshold={self._threshold!r}, "
+                f"pairs={self._pairs_spec or list(self._pairs)!r})")
+
+    # -- kinematics ----------------------------------------------------------------------
+    def key_points(self, q_left, q_right, *, check_limits: bool = True
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """Key points A..E of both arms in O_base.
+
+        Parameters
+        ----------
+        q_left, q_right : array_like, shape (..., n_left), (..., n_right), rad
+
+        Returns
+        -------
+        left, right : ndarray, shape (..., 5, 3), m
+        """
+        return (self._arm_key_points("left", q_left, check_limits=check_limits),
+                self._arm_key_points("right", q_right, check_limits=check_limits))
+
+    def _arm_key_points(self, side: str, q, *, check_limits: bool = True) -> np.ndarray:
+        """Key points A..E of one arm ("left" or "right") in O_base, (..., 5, 3) m."""
+        arm = self._left if side == "left" else self._right
+        q = arm.check_q(q, check_limits=check_limits, name=f"q_{side}")
+        kp = self._kernel.key_points(side, q.reshape(-1, arm.n_joints))
+        return kp.reshape(*q.shape[:-1], 5, 3)
+
+    # -- distance ------------------------------------------------------------------------
+    def min_distance(self, q_left, q_right, *, method: str = "exact", m: int = 100,
+                     n: int = 100, check_limits: bool = True) -> DistanceResult:
+        """Minimum distance between the two arms' key segments.
+
+        Parameters
+        ----------
+        q_left, q_right : array_like, shape (..., n_left), (..., n_right), rad (m for
+            prismatic joints)
+            Joint values; broadcast against each other.
+        method : "exact" or "sampled"
+            Exact closed form, or the seed's sampled method (eqs. 8-10) with ``m`` and ``n``
+            parts on the left and right segment.
+        check_limits : bool
+            Reject joint angles outside the limits (by more than ``TOL.joint_limit``).
+
+        Returns
+        -------
+        DistanceResult
+            Arrays of shape (...) (0-d for one configuration).
+
+        Raises
+        ------
+        ValueError
+            Wrong shapes, NaN/inf, or (with ``check_limits``) a joint outside its limits.
+        """
+        # float64 arrays pass as they are (the common case in a control loop)
+        ql = q_left if (q_left.__class__ is np.ndarray and q_left.dtype is _F64) \
+            else _as_float(q_left, "q_left", self._nl)
+        qr = q_right if (q_right.__class__ is np.ndarray and q_right.dtype is _F64) \
+            else _as_float(q_right, "q_right", self._nr)
+        if ql.shape == (self._nl,) and qr.shape == (self._nr,) and method == "exact":
+            # low-latency path for the control loop: one compiled call that allocates
+            # nothing, the result's arrays are views into one buffer
+            w = np.empty(self._kernel.buffer_size)
+            d, dc, i, j, status, joint = _aot.kernels().evaluate_one(
+                ql, qr, self._single[bool(check_limits)], w)
+            if status:
+                self._raise_status(np.array([[i, j, status, joint]]), ())
+            res = _new_result(DistanceResult)  # slots set directly: no __init__ call
+            res.distance = np.float64(d)
+            res.clearance = np.float64(dc)
+            res.pair = self._pair_views[4 * i + j]
+            res.left_point = w[2:5]
+            res.right_point = w[5:8]
+            res.threshold = self._threshold
+            return res
+        shape, outf, outi = self._kernel.evaluate(ql, qr, method=method, m=m, n=n,
+                                                  check_limits=check_limits)
+        status = outi[:, 2]
+        if status.any():
+            self._raise_status(outi, shape)
+        if shape == ():  # NumPy scalars, as the fast path gives
+            return DistanceResult(outf[0, 0], outf[0, 1], outi[0, :2], outf[0, 2:5],
+                                  outf[0, 5:8], self._threshold)
+        return DistanceResult(
+            distance=outf[:, 0].reshape(shape),
+            clearance=outf[:, 1].reshape(shape),
+            pair=outi[:, :2].reshape(*shape, 2),
+            left_point=outf[:, 2:5].reshape(*shape, 3),
+            right_point=outf[:, 5:8].reshape(*shape, 3),
+            threshold=self._threshold)
+
+    def _raise_status(self, outi: np.ndarray, shape: tuple[int, ...]) -> None:
+        k = int(np.flatnonzero(outi[:, 2])[0])
+        index = tuple(int(i) for i in np.unravel_index(k, shape))
+        where = f" at index {index}" if shape else ""
+        code, joint = int(outi[k, 2]), int(outi[k, 3])
+        if code == KP.STATUS_LEFT_NONFINITE:
+            raise ValueError(f"`q_left` contains NaN or inf{where}")
+        if code == KP.STATUS_RIGHT_NONFINITE:
+            raise ValueError(f"`q_right` contains NaN or inf{where}")
+        arm = self._left if code == KP.STATUS_LEFT_LIMIT else self._right
+        unit = "m" if arm.joint_types[joint - 1] == "prismatic" else "rad"
+        raise ValueError(
+            f"{arm.name} arm joint {joint} is outside its limits "
+            f"[{arm.lower[joint - 1]:.6g}, {arm.upper[joint - 1]:.6g}] {unit}{where} "
+            "(pass check_limits=False to skip this check)")
+
+    def to_dict(self) -> dict:
+        """Plain description (SI units) of the system, as written by dualarm.config."""
+        def mat(T):
+            return [[float(v) for v in row] for row in T]
+        radius = (float(self._radius) if np.ndim(self._radius) == 0
+                  else mat(self._radius))
+        return {
+            "radius": radius,
+            "threshold": float(self._threshold),
+            "pairs": self._pairs_spec if self._pairs_spec else [list(p) for p in self._pairs],
+            "base_left": mat(self._base_left),
+            "base_right": mat(self._base_right),
+            "left": self._left.to_dict(),
+            "right": self._right.to_dict(),
+        }
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) every JIT kernel for the argument types the
+    public API passes. After
+    ``python -c "from dualarm.distance.system import warm_up; warm_up()"``
+    has run once (the cache lives in the package's __pycache__, or NUMBA_CACHE_DIR), the
+    first batch call of a process loads compiled code instead of compiling. (The first
+    ``dualarm distance`` needs none of it when the ahead-of-time module is built:
+    dualarm.distance._aot.)
+    """
+    system = DualArmSystem.paper()
+    q = np.zeros(7)
+    system.min_distance(q, q)
+    system.min_distance(q[None], q[None])
+    system.min_distance(q[None], q[None], method="sampled", m=2, n=2)
+    qs = np.zeros((PARALLEL_MIN, 7))
+    system.min_distance(qs, qs)
+    system.key_points(q, q)

@@ -1,0 +1,334 @@
+"""The serial chain of a URDF (parsed with yourdfpy, meshes with trimesh), for
+:meth:`dualarm.model.arm.Arm.from_urdf`.
+
+The serial chain from ``base_link`` to ``tip_link`` becomes the chain representation of
+:mod:`dualarm.model.arm`: one movable joint per revolute / continuous / prismatic joint
+(continuous = revolute without limits), fixed joints folded into the neighbouring fixed
+transforms. Frame 0 is the base link's frame, frame i (1..n) the child link of the i-th
+movable joint, frame n + 1 the tip link composed with the tool.
+
+Every link of the chain and every link attached to one by fixed joints (on or off the chain)
+is returned as a :class:`~dualarm.model.links.LinkGeometry` with its collision meshes in the
+link frame (URDF ``<collision><origin>`` and mesh ``scale`` applied; box, cylinder and sphere
+primitives triangulated with trimesh).
+
+Mesh files: ``package://PKG/REST`` is looked up in each of ``package_dirs`` (a directory
+named ``PKG`` itself, or a directory that contains ``PKG``); ``file://`` and plain relative
+paths are taken from the URDF's folder. xacro is not expanded (pass the expanded URDF).
+
+Errors are one-line ``ValueError`` messages naming the file and the element.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from dualarm.model.links import LinkGeometry
+
+__all__ = ["UrdfChain", "read_urdf_chain", "resolve_mesh_path"]
+
+_INSTALL = 'pip install "dualarm[urdf]"'
+
+
+def _import(name: str):
+    try:
+        return __import__(name)
+    except ImportError as exc:
+        raise ImportError(f"URDF arms need {name}: {_INSTALL}") from exc
+
+
+def resolve_mesh_path(filename: str, urdf_dir: Path, package_dirs=()) -> Path | None:
+    """The file a URDF mesh ``filename`` refers to, or None when no candidate exists."""
+    if filename.startswith("package://"):
+        rest = filename[len("package://"):]
+        pkg, _, sub = rest.partition("/")
+        for d in package_dirs:
+            d = Path(d)
+            cands = [d / sub] if d.name == pkg else []
+            cands.append(d / pkg / sub)
+            for c in cands:
+                if c.is_file():
+                    return c
+        return None
+    if filename.startswith("file://"):
+        filename = filename[len("file://"):]
+    p = Path(filename)
+    if not p.is_absolute():
+        p = urdf_dir / p
+    return p if p.is_file() else None
+
+
+def _origin(x) -> np.ndarray:
+    return np.eye(4) if x is None else np.asarray(x, dtype=np.float64)
+
+
+def _collision_meshes(link, path: Path, package_dirs) -> tuple:
+    trimesh = _import("trimesh")
+    out = []
+    for k, col in enumerate(link.collisions):
+        g = col.geometry
+        where = f"{path}: link '{link.name}' collision {k}"
+        if g.mesh is not None:
+            f = resolve_mesh_path(g.mesh.filename, path.parent, package_dirs)
+            if f is None:
+                hint = (" (package:// is resolved from `package_dirs`)"
+                        if g.mesh.filename.startswith("package://") else "")
+                raise ValueError(f"{where}: mesh file '{g.mesh.filename}' not found{hint}")
+            try:
+                m = trimesh.load(str(f), force="mesh", process=False)
+            except Exception as exc:  # any loader failure is a bad file
+                raise ValueError(f"{where}: cannot read mesh '{f}': {exc}") from exc
+            V = np.asarray(getattr(m, "vertices", np.empty((0, 3))), dtype=np.float64)
+            F = np.asarray(getattr(m, "faces", np.empty((0, 3))), dtype=np.int64)
+            if V.size == 0:
+                raise ValueError(f"{where}: mesh '{f}' has no vertices")
+            if g.mesh.scale is not None:
+                V = V * np.broadcast_to(np.asarray(g.mesh.scale, dtype=np.float64), (3,))
+        elif g.box is not None:
+            m = trimesh.creation.box(extents=np.asarray(g.box.size, dtype=np.float64))
+            V, F = np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
+        elif g.cylinder is not None:
+            m = trimesh.creation.cylinder(radius=float(g.cylinder.radius),
+                                          height=float(g.cylinder.length), sections=32)
+            V, F = np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
+        elif g.sphere is not None:
+            m = trimesh.creation.icosphere(subdivisions=2, radius=float(g.sphere.radius))
+            V, F = np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
+        else:
+            raise ValueError(f"{where}: unsupported collision geometry")
+        if not np.all(np.isfinite(V)):
+            raise ValueError(f"{where}: mesh has NaN or inf vertices")
+        T = _origin(col.origin)
+        V = V @ T[:3, :3].T + T[:3, 3]
+        V.setflags(write=False)
+        F = np.ascontiguousarray(F, dtype=np.int64)
+        F.setflags(write=False)
+        out.append((V, F))
+    return tuple(out)
+
+
+@dataclass(frozen=True, eq=False)
+class UrdfChain:
+    """The serial chain of a URDF between two links: the numbers of
+    :meth:`dualarm.model.arm.Arm.from_chain` (``origins`` (n + 1, 4, 4), ``axes`` (n, 3),
+    ``joint_types``, ``lower``/``upper`` (n,) rad or m, ``joint_names``, ``links``,
+    ``key_frames``/``key_offsets`` or None for the default key points) and ``source``, the
+    reference a config file stores."""
+
+    origins: np.ndarray
+    axes: np.ndarray
+    joint_types: tuple[str, ...]
+    lower: tuple[float, ...]
+    upper: tuple[float, ...]
+    joint_names: tuple[str, ...]
+    links: tuple[LinkGeometry, ...]
+    key_frames: tuple[int, ...] | None
+    key_offsets: np.ndarray | None
+    source: dict
+
+
+def read_urdf_chain(path, base_link: str, tip_link: str, *, key_links=None,
+                    package_dirs=()) -> UrdfChain:
+    """Read the serial chain ``base_link`` -> ``tip_link`` of a URDF file.
+
+    Parameters
+    ----------
+    path : str or Path
+        The (expanded) URDF file.
+    base_link, tip_link : str
+        The chain runs from ``base_link`` (frame 0) to ``tip_link`` (frame n + 1).
+    key_links : sequence of 5, optional
+        Key points A..E: each a link name (the link's origin) or ``(link name, (x, y, z))``,
+        a point in that link's frame (m). Default: where joint axes meet
+        (:func:`dualarm.model.arm.default_key_points`, needs n >= 6).
+    package_dirs : sequence of paths
+        Where ``package://`` mesh references are looked up.
+
+    Raises
+    ------
+    ValueError
+        One line naming the file and the element: a link that does not exist, no serial
+        chain between the two links, an unsupported joint type (floating, planar, mimic), a
+        missing mesh file or a mesh with no vertices.
+    """
+    path = Path(path)
+    robot = _load_robot(path)
+    link_map = {lk.name: lk for lk in robot.links}
+    for nm, what in ((base_link, "base_link"), (tip_link, "tip_link")):
+        if nm not in link_map:
+            raise ValueError(f"{path}: {what} '{nm}' is not a link of the URDF "
+                             f"(links: {', '.join(sorted(link_map))})")
+    parent_of, children = _tree(robot, path)
+    chain = _serial_chain(parent_of, base_link, tip_link, path)
+    joints, link_frame = _chain_joints(chain, base_link, tip_link, path)
+    _add_fixed_links(link_frame, children)
+    links = tuple(LinkGeometry(name=ln, frame=fr, origin=_ro(T),
+                               meshes=_collision_meshes(link_map[ln], path, package_dirs))
+                  for ln, (fr, T) in link_frame.items())
+    n = len(joints.axes)
+    key_frames = key_offsets = None
+    if key_links is not None:
+        key_frames, key_offsets = _key_links(list(key_links), link_frame, base_link,
+                                             tip_link, path)
+    elif n < 6:
+        raise ValueError(f"{path}: the chain '{base_link}' -> '{tip_link}' has {n} movable "
+                         "joints; the default key points need 6 or more: pass `key_links`")
+    source = {"kind": "urdf", "urdf": str(path), "base_link": base_link, "tip_link": tip_link,
+              "key_links": None if key_links is None else tuple(
+                  e if isinstance(e, str) else (e[0], tuple(float(v) for v in e[1]))
+                  for e in key_links),
+              "package_dirs": tuple(str(d) for d in package_dirs)}
+    return UrdfChain(origins=np.array(joints.origins), axes=np.array(joints.axes),
+                     joint_types=tuple(joints.types), lower=tuple(joints.lower),
+                     upper=tuple(joints.upper), joint_names=tuple(joints.names), links=links,
+                     key_frames=key_frames, key_offsets=key_offsets, source=source)
+
+
+def _load_robot(path: Path):
+    yourdfpy = _import("yourdfpy")
+    if not path.is_file():
+        raise ValueError(f"{path}: no such URDF file")
+    try:
+        urdf = yourdfpy.URDF.load(str(path), build_scene_graph=False, load_meshes=False,
+                                  build_collision_scene_graph=False,
+                                  load_collision_meshes=False)
+    except Exception as exc:  # yourdfpy raises many types on bad XML
+        raise ValueError(f"{path}: cannot parse URDF: {exc}") from exc
+    return urdf.robot
+
+
+def _tree(robot, path: Path) -> tuple[dict, dict]:
+    """(child link -> its joint, parent link -> its joints); a link with two parents is an
+    error."""
+    parent_of: dict[str, object] = {}
+    children: dict[str, list] = {}
+    for j in robot.joints:
+        if j.child in parent_of:
+            raise ValueError(f"{path}: link '{j.child}' is the child of two joints "
+                             f"('{parent_of[j.child].name}', '{j.name}'): not a tree")
+        parent_of[j.child] = j
+        children.setdefault(j.parent, []).append(j)
+    return parent_of, children
+
+
+def _serial_chain(parent_of: dict, base_link: str, tip_link: str, path: Path) -> list:
+    """The joints from ``base_link`` down to ``tip_link``, in order."""
+    chain = []
+    cur = tip_link
+    seen = set()
+    while cur != base_link:
+        if cur in seen or cur not in parent_of:
+            raise ValueError(f"{path}: no serial chain from base_link '{base_link}' to "
+                             f"tip_link '{tip_link}' ('{tip_link}' does not descend from "
+                             f"'{base_link}')")
+        seen.add(cur)
+        j = parent_of[cur]
+        chain.append(j)
+        cur = j.parent
+    chain.reverse()
+    if not chain:
+        raise ValueError(f"{path}: base_link and tip_link are the same link '{base_link}'")
+    return chain
+
+
+@dataclass
+class _Joints:
+    origins: list = field(default_factory=list)
+    axes: list = field(default_factory=list)
+    types: list = field(default_factory=list)
+    lower: list = field(default_factory=list)
+    upper: list = field(default_factory=list)
+    names: list = field(default_factory=list)
+
+
+def _chain_joints(chain: list, base_link: str, tip_link: str, path: Path
+                  ) -> tuple[_Joints, dict[str, tuple[int, np.ndarray]]]:
+    """The movable joints of the chain (fixed joints folded into the next origin) and each
+    chain link's (frame index, transform in that frame)."""
+    out = _Joints()
+    link_frame: dict[str, tuple[int, np.ndarray]] = {base_link: (0, np.eye(4))}
+    acc = np.eye(4)
+    for j in chain:
+        T = _origin(j.origin)
+        if j.mimic is not None:
+            raise ValueError(f"{path}: joint '{j.name}' is a mimic joint (not supported in "
+                             "the arm chain)")
+        if j.type == "fixed":
+            acc = acc @ T
+            link_frame[j.child] = (len(out.axes), acc.copy())
+            continue
+        if j.type not in ("revolute", "continuous", "prismatic"):
+            raise ValueError(f"{path}: joint '{j.name}' has type '{j.type}'; supported: "
+                             "revolute, continuous, prismatic, fixed")
+        ax = np.asarray(j.axis if j.axis is not None else (1.0, 0.0, 0.0), dtype=np.float64)
+        if not np.all(np.isfinite(ax)) or np.linalg.norm(ax) < 1e-12:
+            raise ValueError(f"{path}: joint '{j.name}' has a zero or invalid axis {ax}")
+        out.origins.append(acc @ T)
+        out.axes.append(ax / np.linalg.norm(ax))
+        out.types.append("prismatic" if j.type == "prismatic" else "revolute")
+        lo, up = -np.inf, np.inf
+        if j.type != "continuous" and j.limit is not None:
+            if j.limit.lower is not None:
+                lo = float(j.limit.lower)
+            if j.limit.upper is not None:
+                up = float(j.limit.upper)
+        out.lower.append(lo)
+        out.upper.append(up)
+        out.names.append(j.name)
+        acc = np.eye(4)
+        link_frame[j.child] = (len(out.axes), np.eye(4))
+    out.origins.append(acc)
+    if not out.axes:
+        raise ValueError(f"{path}: the chain '{base_link}' -> '{tip_link}' has no movable "
+                         "joint")
+    return out, link_frame
+
+
+def _add_fixed_links(link_frame: dict, children: dict) -> None:
+    """Add the links fixed to a chain link, off the chain, to ``link_frame``."""
+    stack = list(link_frame)
+    while stack:
+        ln = stack.pop()
+        fr, T = link_frame[ln]
+        for j in children.get(ln, []):
+            if j.type == "fixed" and j.child not in link_frame:
+                link_frame[j.child] = (fr, T @ _origin(j.origin))
+                stack.append(j.child)
+
+
+def _key_links(key_links: list, link_frame: dict, base_link: str, tip_link: str,
+               path: Path) -> tuple[tuple[int, ...], np.ndarray]:
+    """Frames and offsets (5, 3) m of the key points named by ``key_links``."""
+    if len(key_links) != 5:
+        raise ValueError(f"Expected `key_links` to have 5 entries (A..E), got "
+                         f"{len(key_links)}")
+    frames, offsets = [], []
+    for k, entry in enumerate(key_links):
+        if isinstance(entry, str):
+            ln, p = entry, np.zeros(3)
+        else:
+            try:
+                ln, p = entry
+                p = np.asarray(p, dtype=np.float64).reshape(3)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"Expected `key_links[{k}]` to be a link name or "
+                                 f"(link name, (x, y, z)), got {entry!r}") from exc
+            if not np.all(np.isfinite(p)):
+                raise ValueError(f"`key_links[{k}]` contains NaN or inf")
+        if ln not in link_frame:
+            raise ValueError(f"{path}: key_links[{k}] link '{ln}' is not on the chain "
+                             f"'{base_link}' -> '{tip_link}' nor fixed to it")
+        fr, T = link_frame[ln]
+        frames.append(fr)
+        offsets.append(T[:3, :3] @ p + T[:3, 3])
+    return tuple(frames), np.array(offsets)
+
+
+def _ro(T: np.ndarray) -> np.ndarray:
+    T = np.array(T, dtype=np.float64)
+    T.setflags(write=False)
+    return T
+

@@ -1,0 +1,225 @@
+"""Fleet analysis on Dask equals replaying each session alone; bad sessions, bad schedulers."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dualarm import DualArmSystem
+from dualarm.analysis.fleet import SESSION_COLUMNS, analyze, expand_paths
+from dualarm.analysis.replay import Summary, replay
+from dualarm.cli import main
+from dualarm.logs import REPLAY_COLUMNS, Log, read_log, write_log
+
+pytest.importorskip("distributed")
+pa = pytest.importorskip("pyarrow")
+import pyarrow.parquet as pq  # noqa: E402
+
+from tests.support import DATA  # noqa: E402
+
+SYSTEM = DualArmSystem.paper()
+
+
+
+def session(rng: np.random.Generator, n: int) -> Log:
+    """Smooth random joint motion within the limits, 1 kHz, that comes close sometimes."""
+    log = Log.empty(n)
+    log.t = np.arange(n) * 1e-3
+    for side in ("left", "right"):
+        arm = getattr(SYSTEM, side)
+        mid, half = 0.5 * (arm.lower + arm.upper), 0.45 * (arm.upper - arm.lower)
+        f = rng.uniform(0.5, 3.0, 7)
+        ph = rng.uniform(0, 2 * np.pi, 7)
+        setattr(log, f"q_{side}", mid + half * np.sin(2 * np.pi * f * log.t[:, None] + ph))
+    log.present = REPLAY_COLUMNS
+    return log
+
+
+@pytest.fixture(scope="module")
+def sessions(tmp_path_factory):
+    d = tmp_path_factory.mktemp("sessions")
+    rng = np.random.default_rng(42)
+    for k in range(5):
+        ext = "parquet" if k % 2 else "csv"
+        write_log(d / f"s{k}.{ext}", session(rng, 1500 + 300 * k), columns=REPLAY_COLUMNS)
+    # a full log (as `dualarm replay` writes it) is taken as recorded
+    write_log(d / "full.csv", replay(read_log(DATA / "replay_small.csv"), SYSTEM))
+    (d / "broken.csv").write_text(",".join(REPLAY_COLUMNS) + "\n1,2,3\n")
+    cols = {c: pa.array([0.0, 1.0]) for c in REPLAY_COLUMNS}
+    cols["q_left_2"] = pa.array(["a", "b"])
+    pq.write_table(pa.table(cols), d / "schema.parquet")
+    (d / "notes.txt").write_text("not a log")
+    return d
+
+
+@pytest.fixture(scope="module")
+def local_scheduler():
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+                      dashboard_address=None) as cluster:
+        yield cluster.scheduler_address
+
+
+def alone(path: Path) -> dict:
+    """Reference: the session replayed alone in this process, in one piece."""
+    log = read_log(path, required=("t",))
+    if "dc" not in log.present:
+        log = replay(read_log(path), SYSTEM)
+    acc = Summary(threshold=SYSTEM.threshold)
+    acc.add(log)
+    return acc.result()
+
+
+def test_sessions_equal_replaying_each_alone(sessions, tmp_path, local_scheduler):
+    rows = analyze([str(sessions)], tmp_path, system=SYSTEM, scheduler=local_scheduler,
+                   chunk_rows=700)  # several chunks per session
+    names = [r["session"] for r in rows]
+    assert names == ["broken", "full", "s0", "s1", "s2", "s3", "s4", "schema"]
+    by = {r["session"]: r for r in rows}
+    for name in ("full", "s0", "s1", "s2", "s3", "s4"):
+        path = next(sessions.glob(f"{name}.*"))
+        ref = alone(path)
+        r = by[name]
+        assert r["error"] == ""
+        assert r["rows"] == ref["rows"]
+        assert r["min_dc_m"] == ref["min_dc"] and r["min_dc_t_s"] == ref["min_dc_t"]
+        assert r["min_dc_pair"] == ref["min_dc_pair"]
+        assert r["time_below_df_s"] == ref["time_below_df_s"]
+        assert r["detections"] == ref["detections"]
+        assert r["faults"] == ref["fault_rows"]
+        assert json.loads(r["faults_by_reason"]) == ref["faults"]
+        assert r["replayed"] == (name != "full")
+    assert sum(by[n]["detections"] for n in by) >= 3  # the data has near misses
+    # bad sessions: named, one line, nothing else lost
+    assert re.search(r"broken\.csv:2: expected 15 fields, got 3", by["broken"]["error"])
+    assert re.search(r"schema\.parquet: column 'q_left_2' has type string",
+                     by["schema"]["error"])
+    assert by["broken"]["rows"] == 0
+    # the files
+    table = pq.read_table(tmp_path / "sessions.parquet")
+    assert table.column_names == list(SESSION_COLUMNS)
+    assert table.column("session").to_pylist() == names
+    assert table.column("min_dc_m").to_pylist()[2] == by["s0"]["min_dc_m"]
+    md = (tmp_path / "sessions.md").read_text()
+    assert "| s3 |" in md and "broken.csv:2" in md
+    fleet = (tmp_path / "fleet.md").read_text()
+    total = sum(r["detections"] for r in rows)
+    assert f"- detections (near misses): {total}" in fleet
+    below = sum(r["time_below_df_s"] for r in rows)
+    assert f"- time below df: {below:.3f} s" in fleet
+    best = min((r for r in rows if math.isfinite(r["min_dc_m"])), key=lambda r: r["min_dc_m"])
+    assert f"- minimum dc: {best['min_dc_m']:.4f} m in {best['session']}" in fleet
+    assert "8 sessions (2 could not be read)" in fleet
+    for fig in ("dc_histograms.png", "near_misses.png"):
+        assert (tmp_path / fig).stat().st_size > 10_000
+
+
+def test_near_misses_per_pair_add_up(sessions, tmp_path, local_scheduler):
+    rows = analyze([str(sessions / "s*.*")], tmp_path, system=SYSTEM,
+                   scheduler=local_scheduler, figures=False)
+    assert [r["session"] for r in rows] == ["s0", "s1", "s2", "s3", "s4", "schema"]
+    fleet = (tmp_path / "fleet.md").read_text()
+    table = fleet.split("## Near misses per closest pair")[1].split("##")[0]
+    counts = [int(m) for m in re.findall(r"^\| [^|]+ \| (\d+) \|$", table, re.M)]
+    assert sum(counts) == sum(r["detections"] for r in rows) > 0
+
+
+def test_cli_analyze_with_a_scheduler(sessions, tmp_path, local_scheduler, capsys):
+    rc = main(["analyze", str(sessions / "s0.csv"), str(sessions / "s1.parquet"),
+               str(sessions / "broken.csv"), "--out", str(tmp_path),
+               "--scheduler", local_scheduler, "--no-figures"])
+    assert rc == 0
+    out = capsys.readouterr()
+    assert "analyzed 2 of 3 sessions" in out.out
+    assert "could not read broken: " in out.out
+    assert "analyze 3/3 sessions" in out.err  # the progress line
+    assert (tmp_path / "sessions.parquet").exists()
+
+
+def test_unreachable_scheduler_is_one_line(sessions, tmp_path, capsys):
+    rc = main(["analyze", str(sessions / "s0.csv"), "--out", str(tmp_path),
+               "--scheduler", "tcp://127.0.0.1:9"])
+    assert rc == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert err.startswith("dualarm analyze: error: cannot reach the Dask scheduler at "
+                          "tcp://127.0.0.1:9")
+
+
+def test_no_sessions_and_out_a_file(tmp_path, capsys):
+    assert main(["analyze", str(tmp_path / "none*.csv"), "--out", str(tmp_path / "o")]) == 2
+    assert "no session log in" in capsys.readouterr().err
+    (tmp_path / "f").write_text("")
+    assert main(["analyze", str(tmp_path), "--out", str(tmp_path / "f")]) == 2
+    assert "is a file, expected a directory" in capsys.readouterr().err
+
+
+def test_expand_paths(sessions):
+    got = expand_paths([str(sessions / "s1.parquet"), str(sessions), "missing.csv"])
+    assert got[0].name == "s1.parquet" and got[-1] == Path("missing.csv")
+    assert sum(p.name == "s1.parquet" for p in got) == 1
+    assert not any(p.suffix == ".txt" for p in got)
+
+
+def test_full_logs_with_and_without_the_command_columns(tmp_path, local_scheduler):
+    """Schema 2 logs (threshold, repulsion_*) and schema 1 logs (48 columns, also the
+    simulation's Parquet with the command columns as text) are all summarised as recorded,
+    CSV and Parquet alike, with the same result."""
+    from dualarm.logs import COMMAND_COLUMNS, LOG_COLUMNS
+
+    full = replay(read_log(DATA / "replay_small.csv"), SYSTEM, "combined")
+    assert "stop" in set(full.state) and np.abs(full.repulsion_left).max() > 1.0
+    old = tuple(c for c in LOG_COLUMNS if c not in COMMAND_COLUMNS)
+    for ext in ("csv", "parquet"):
+        write_log(tmp_path / f"new.{ext}", full)
+        write_log(tmp_path / f"old.{ext}", full, columns=old)
+    table = pq.read_table(tmp_path / "old.parquet")
+    for c in COMMAND_COLUMNS:  # as the simulation wrote them before schema 2
+        v = full.threshold if c == "threshold" else full.repulsion_left[:, "xyz".index(c[-1])]
+        table = table.append_column(c, pa.array([f"{x:.6f}" for x in v], type=pa.string()))
+    pq.write_table(table, tmp_path / "sim.parquet")
+    assert set(pq.read_schema(tmp_path / "old.parquet").names) == {*old, "seq"}
+    rows = analyze([str(tmp_path / "*.*")], tmp_path / "out", system=SYSTEM,
+                   scheduler=local_scheduler, figures=False)
+    assert sorted(Path(r["path"]).name for r in rows) == ["new.csv", "new.parquet", "old.csv",
+                                                          "old.parquet", "sim.parquet"]
+    ref = alone(tmp_path / "new.csv")
+    assert ref["rows"] == 200 and ref["detections"] >= 1
+    for r in rows:
+        assert r["error"] == "" and not r["replayed"], r
+        assert r["rows"] == ref["rows"] and r["detections"] == ref["detections"]
+        assert r["stop_rows"] == ref["stop_rows"] > 50
+        assert r["min_dc_m"] == pytest.approx(ref["min_dc"], abs=5e-7)
+        assert r["faults"] == ref["fault_rows"]
+    back = read_log(tmp_path / "sim.parquet")
+    np.testing.assert_allclose(back.threshold, full.threshold, atol=5e-7)
+    assert np.isnan(read_log(tmp_path / "old.parquet").threshold).all()
+
+
+@pytest.mark.parametrize("ext", ["csv", "parquet"])
+def test_a_schema_log_never_judged_is_replayed_not_reported_clean(tmp_path, ext):
+    """write_log of a joint log has dc/state columns but empty: it must be judged (replayed),
+    not summarised as a session with no detections; a log judged only in part is an error."""
+    from dualarm.analysis.fleet import analyze_session
+
+    joints = read_log(DATA / "replay_small.csv")
+    path = tmp_path / f"unjudged.{ext}"
+    write_log(path, joints)
+    got = analyze_session(path, SYSTEM)
+    ref = Summary(threshold=SYSTEM.threshold)
+    ref.add(replay(joints, SYSTEM))
+    ref = ref.result()
+    assert got["error"] == "" and got["replayed"]
+    assert got["min_dc"] == ref["min_dc"] and got["detections"] == ref["detections"] > 0
+    part = replay(joints, SYSTEM)
+    part.state[100:] = ""
+    path2 = tmp_path / f"part.{ext}"
+    write_log(path2, part)
+    bad = analyze_session(path2, SYSTEM, chunk_rows=50)
+    assert "have no state although others were judged" in bad["error"]

@@ -1,0 +1,213 @@
+"""The ahead-of-time kernel (dualarm.distance._kernels_aot, built by setup.py) against
+numba's JIT one:
+the same bits on random, out-of-limit and non-finite configurations; the choice between
+them (source hash, DUALARM_KERNEL); and that a distance from it never imports numba."""
+
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import dualarm
+from dualarm.distance import _aot
+from dualarm.distance import _kernels as K
+from dualarm.distance import _layout as KP
+from dualarm.distance.system import DualArmSystem
+
+
+def _aot_module():
+    """(the current AOT module or None, why not)."""
+    try:
+        mod = importlib.import_module(_aot.MODULE)
+    except ImportError as exc:
+        return None, (f"the ahead-of-time kernel is not built ({exc}): `pip install -e .` "
+                      "or `python setup.py build_ext --inplace`")
+    if mod.source_hash() != _aot.source_hash():
+        return None, ("the ahead-of-time kernel was built from other sources: rebuild with "
+                      "`python setup.py build_ext --inplace`")
+    return mod, ""
+
+
+AOT, WHY_NOT = _aot_module()
+needs_aot = pytest.mark.skipif(AOT is None, reason=WHY_NOT)
+SRC = str(Path(dualarm.__file__).resolve().parents[1])
+
+
+def _iiwa14():
+    pytest.importorskip("pybullet_data")
+    pytest.importorskip("yourdfpy")
+    from dualarm.geometry.presets import preset
+
+    return preset("iiwa14").system
+
+
+SYSTEMS = {
+    "paper": lambda: DualArmSystem.paper(),
+    "paper-all-radii": lambda: DualArmSystem.paper(
+        pairs="all", radius=[[0.13, 0.115, 0.115, 0.099], [0.12, 0.11, 0.1, 0.09]]),
+    "iiwa14": _iiwa14,
+}
+
+
+def _configs(rng, system, n):
+    """n (left, right) rows: uniform over the limits widened by 0.3 rad (some outside),
+    then a tenth with NaN/inf/-inf at a random joint of either arm or both, a few far
+    beyond the sin/cos range (1e6 rad), and exact zeros."""
+    lo = np.minimum(system.left.lower, system.right.lower) - 0.3
+    up = np.maximum(system.left.upper, system.right.upper) + 0.3
+    ql = rng.uniform(lo, up, (n, system.left.n_joints))
+    qr = rng.uniform(lo, up, (n, system.right.n_joints))
+    bad = rng.random(n) < 0.1
+    for k in np.flatnonzero(bad):
+        which = rng.integers(3)
+        v = rng.choice([np.nan, np.inf, -np.inf])
+        if which in (0, 2):
+            ql[k, rng.integers(ql.shape[1])] = v
+        if which in (1, 2):
+            qr[k, rng.integers(qr.shape[1])] = v
+    ql[:3] = 0.0
+    qr[:3] = 0.0
+    ql[3, 2] = 1e6
+    qr[4, 5] = -1e6
+    return ql, qr
+
+
+@needs_aot
+@pytest.mark.parametrize("name", sorted(SYSTEMS))
+def test_evaluate_one_same_bits_as_jit(name):
+    system = SYSTEMS[name]()
+    kern = system.kernel
+    rng = np.random.default_rng(71)
+    ql, qr = _configs(rng, system, 1500)
+    # strided joint vectors too (the monitor passes views): every other row via a view
+    wide_l = np.zeros((ql.shape[0], ql.shape[1], 2))
+    wide_l[..., 0] = ql
+    sampled = KP.pack_single(kern._params, kern._pairs, np.array([1, 5, 7, 1]))
+    cfgs = [kern.single_config(check_limits=True), kern.single_config(check_limits=False),
+            sampled]
+    statuses = set()
+    for k in range(ql.shape[0]):
+        left = wide_l[k, :, 0] if k % 2 else ql[k]
+        for cfg in cfgs:
+            ba = np.full(kern.buffer_size, 7.0)
+            bj = np.full(kern.buffer_size, 7.0)
+            ra = AOT.evaluate_one(left, qr[k], cfg, ba)
+            rj = K.evaluate_one(left, qr[k], cfg, bj)
+            assert np.array(ra[:2]).tobytes() == np.array(rj[:2]).tobytes(), (k, ra, rj)
+            assert ra[2:] == rj[2:], (k, ra, rj)
+            assert ba[:8].tobytes() == bj[:8].tobytes(), k
+            statuses.add(ra[4])
+    assert statuses == {0, 1, 2, 3, 4}  # ok, both non-finite, both out of limits: all seen
+
+
+@needs_aot
+@pytest.mark.parametrize("name", sorted(SYSTEMS))
+def test_key_points_same_bits_as_jit(name):
+    system = SYSTEMS[name]()
+    rng = np.random.default_rng(72)
+    ql, qr = _configs(rng, system, 300)
+    for side, q in ((0, ql), (1, qr)):
+        oa = np.empty((q.shape[0], 5, 3))
+        oj = np.empty((q.shape[0], 5, 3))
+        na = AOT.key_points_serial(q, system.kernel._params, side, oa)
+        nj = K.key_points_serial(q, system.kernel._params, side, oj)
+        assert na == nj == int((~np.isfinite(q).all(axis=1)).sum()) > 0
+        assert oa.tobytes() == oj.tobytes()
+
+
+@needs_aot
+def test_the_public_api_uses_it_and_the_results_match_the_batch():
+    if os.environ.get(_aot.ENV, "").strip().lower() not in ("", "auto"):
+        pytest.skip(f"{_aot.ENV} is set: the JIT kernel is chosen")
+    assert dualarm.kernel_info()["single"] == "aot"
+    system = DualArmSystem.paper()
+    assert system.kernel.evaluate_one is AOT.evaluate_one
+    q = np.random.default_rng(73).uniform(-1, 1, (50, 2, 7))
+    batch = system.min_distance(q[:, 0], q[:, 1])  # JIT batch: same bits as single calls
+    for k in range(q.shape[0]):
+        one = system.min_distance(q[k, 0], q[k, 1])
+        assert one.distance == batch.distance[k] and one.clearance == batch.clearance[k]
+        assert (one.left_point == batch.left_point[k]).all()
+
+
+def _run(code: str, **env) -> subprocess.CompletedProcess:
+    e = {k: v for k, v in os.environ.items() if k != _aot.ENV}
+    e.update(PYTHONPATH=SRC, **env)
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env=e, timeout=120, check=False)
+
+
+DISTANCE = ("import sys\nfrom dualarm.cli import main\n"
+            "main(['distance', '--left', '0,30,0,-60,0,45,0', '--right', '0,-30,0,60,0,-45,0',"
+            " '--degrees', '--json'])\n"
+            "print('numba' in sys.modules)\n")
+
+
+@needs_aot
+def test_dualarm_distance_never_imports_numba_with_it():
+    p = _run(DISTANCE)
+    assert p.returncode == 0, p.stderr
+    out, numba_loaded = p.stdout.splitlines()
+    assert numba_loaded == "False"
+    forced = _run(DISTANCE, DUALARM_KERNEL="jit")
+    assert forced.returncode == 0, forced.stderr
+    out_jit, numba_loaded = forced.stdout.splitlines()
+    assert numba_loaded == "True"
+    assert json.loads(out) == json.loads(out_jit)  # same numbers, repr for repr
+
+
+def test_import_dualarm_does_not_import_numba():
+    p = _run("import sys, dualarm\nprint('numba' in sys.modules)\n"
+             "dualarm.CollisionMonitor\nprint('numba' in sys.modules)\n")
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split() == ["False", "True"]  # until a name that needs it is used
+
+
+def test_choice_env_and_stale_module(monkeypatch):
+    monkeypatch.setenv(_aot.ENV, "jit")
+    mod, kind, why = _aot._choose()
+    assert (mod, kind) == (None, "jit") and "DUALARM_KERNEL=jit" in why
+    monkeypatch.setenv(_aot.ENV, "fast")
+    mod, kind, why = _aot._choose()
+    assert (mod, kind) == (None, "jit") and "'fast'" in why
+    monkeypatch.delenv(_aot.ENV)
+    mod, kind, why = _aot._choose()
+    assert kind == ("aot" if AOT is not None else "jit")
+    real = _aot.source_hash()
+    monkeypatch.setattr(_aot, "source_hash", lambda *a: real ^ 1)  # the sources changed
+    mod, kind, why = _aot._choose()
+    assert (mod, kind) == (None, "jit")
+    assert ("other sources" in why) if AOT is not None else ("not built" in why)
+
+
+def test_source_hash_covers_every_source_file(tmp_path):
+    pkg = Path(_aot.__file__).parents[1]
+    for name in _aot.SOURCES:
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(pkg / name, tmp_path / name)
+    base = _aot.source_hash(tmp_path)
+    assert base == _aot.source_hash() and 0 <= base < 2**63
+    for name in _aot.SOURCES:
+        data = (tmp_path / name).read_bytes()
+        (tmp_path / name).write_bytes(data + b"# edit\n")
+        assert _aot.source_hash(tmp_path) != base, name
+        (tmp_path / name).write_bytes(data)
+    assert _aot.source_hash(tmp_path) == base
+
+
+def test_config_show_names_the_kernel(capsys):
+    from dualarm.cli import main
+
+    assert main(["config", "--show"]) == 0
+    first = capsys.readouterr().out.splitlines()[0]
+    assert first.startswith("# kernel of one configuration: ")
+    assert first.endswith("batches: JIT (numba)")
+    assert dualarm.kernel_info()["detail"] in first

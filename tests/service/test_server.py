@@ -1,0 +1,333 @@
+"""A real MonitorServer on loopback: watchdog, fail-safe, drops, restart, log without loss.
+
+No timing assertions: the watchdog timeout is generous (0.2 s) and every wait is a poll
+with a long deadline.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import select
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from dualarm.distance.system import DualArmSystem
+from dualarm.logs import read_log
+from dualarm.service import Client, MonitorServer
+from dualarm.service import protocol as P
+from tests.service.test_protocol import EXPECTED, _bad_datagrams
+
+SYSTEM = DualArmSystem.paper()
+KEYS = P.generate_keys()
+TIMEOUT = 0.2   # s, watchdog of the servers in these tests
+K_STIFF = 3000.0
+Q0 = np.zeros(7)
+
+
+@contextlib.contextmanager
+def running(tmp_path, **kw):
+    if kw.get("protocol") != 1:
+        kw.setdefault("keys", KEYS)
+    srv = MonitorServer(SYSTEM, listen=("127.0.0.1", 0), timeout=kw.pop("timeout", TIMEOUT),
+                        log=tmp_path / "service.csv", status_interval=None, **kw)
+    th = threading.Thread(target=srv.serve, daemon=True)
+    th.start()
+    try:
+        yield srv
+    finally:
+        srv.stop()
+        th.join(30)
+        srv.close()
+
+
+def wait_for(pred, timeout: float = 20.0) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.005)
+    return pred()
+
+
+def recv_until(client: Client, pred, timeout: float = 20.0) -> list[P.StateCommand]:
+    """Commands received until one satisfies pred (or the timeout)."""
+    out = []
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        c = client.receive(0.05)
+        if c is not None:
+            out.append(c)
+            if pred(c):
+                break
+    return out
+
+
+def drain(client: Client, quiet: float = 0.1) -> list[P.StateCommand]:
+    out = []
+    while (c := client.receive(quiet)) is not None:
+        out.append(c)
+    return out
+
+
+def exchange(L: Client, R: Client, n: int) -> None:
+    """n cycles of both arms; waits for each tick's answers so nothing goes stale."""
+    for _ in range(n):
+        for c in (L, R):
+            s = c.send_joint_state(Q0)
+            recv_until(c, lambda m, c=c, s=s: getattr(m, f"seq_{c.arm}") == s, 5.0)
+
+
+def assert_fail_safe(cmd: P.StateCommand, fault: str) -> None:
+    assert cmd.state == "fault" and cmd.fault == fault and not cmd.safe
+    assert cmd.stiffness_left == K_STIFF and cmd.stiffness_right == K_STIFF
+
+
+def test_normal_cycle_answers_both_arms(tmp_path):
+    with running(tmp_path) as srv, Client("left", srv.address, key=KEYS) as L, \
+            Client("right", srv.address, key=KEYS) as R:
+        s1 = L.send_joint_state(Q0)
+        first = recv_until(L, lambda m: True)[-1]
+        assert_fail_safe(first, "missing_right")  # the partner never connected
+        assert first.seq_left == s1 and first.seq_right == 0 and first.trigger == "left"
+        s2 = R.send_joint_state(Q0, qdot=np.ones(7))
+        cl = recv_until(L, lambda m: m.seq_right == s2)[-1]
+        cr = recv_until(R, lambda m: m.seq_right == s2)[-1]
+        for c in (cl, cr):
+            assert c.state == "safe" and c.fault == "" and c.trigger == "right"
+            assert c.stiffness_left == 100.0 and c.stiffness_right == 100.0
+            assert c.seq_left == s1 and c.seq_right == s2 and c.tick == 2
+            assert math.isclose(c.clearance, float(SYSTEM.min_distance(Q0, Q0).clearance))
+            assert c.threshold == SYSTEM.threshold
+        assert cl.arm == "left" and cr.arm == "right"
+        assert cr.t_echo > 0 and cl.t_echo > 0
+
+
+def test_never_connected_arm_is_missing_and_fail_safe(tmp_path):
+    with running(tmp_path) as srv, Client("right", srv.address, key=KEYS) as R:
+        for _ in range(5):
+            R.send_joint_state(Q0)
+        got = recv_until(R, lambda m: m.seq_right == 5)
+        assert len(got) >= 5
+        for c in got:
+            assert_fail_safe(c, "missing_left")
+        assert srv.summary()["states"]["safe"] == 0
+
+
+def test_watchdog_stale_arm_fault_and_recovery(tmp_path):
+    with running(tmp_path) as srv, Client("left", srv.address, key=KEYS) as L, \
+            Client("right", srv.address, key=KEYS) as R:
+        exchange(L, R, 3)
+        drain(L)
+        drain(R)
+        # right goes silent: the watchdog ticks on its own timer, both arms hear the fault
+        got = recv_until(L, lambda m: m.trigger == "watchdog")
+        assert_fail_safe(got[-1], "stale_left")  # both stale: the left is named first
+        time.sleep(2 * TIMEOUT)
+        drain(L)
+        drain(R)
+        # left talks, right still silent: every answer to left is the stale_right fault
+        for _ in range(3):
+            s = L.send_joint_state(Q0)
+            c = recv_until(L, lambda m, s=s: m.seq_left == s)[-1]
+            assert_fail_safe(c, "stale_right")
+        # fresh data from both again: the fault clears (never "safe" before that)
+        s = R.send_joint_state(Q0)
+        c = recv_until(R, lambda m: m.seq_right == s)[-1]
+        assert c.state == "safe" and c.fault == ""
+        summ = srv.summary()
+        assert summ["faults"]["stale_right"] >= 3
+        assert summ["from_fault"] >= 1 and summ["to_fault"] >= 1
+        assert summ["ticks_by_trigger"]["watchdog"] >= 1
+
+
+def test_watchdog_stops_after_idle(tmp_path):
+    with running(tmp_path, timeout=0.02, idle=0.2) as srv, \
+            Client("left", srv.address, key=KEYS) as L:
+        L.send_joint_state(Q0)
+        assert wait_for(lambda: srv.ticks_by_trigger["watchdog"] >= 1)
+        time.sleep(0.5)
+        n = srv.ticks
+        time.sleep(0.3)
+        assert srv.ticks == n  # nobody heard for > idle: no more watchdog ticks
+        assert srv.state == "fault"
+
+
+def test_every_drop_reason_is_counted_and_changes_nothing(tmp_path):
+    # protocol 1: the datagrams of test_service_protocol (v2: test_service_auth.py)
+    bad = _bad_datagrams()
+    with running(tmp_path, protocol=1) as srv, Client("left", srv.address) as L, \
+            Client("right", srv.address) as R:
+        exchange(L, R, 2)
+        ticks = srv.ticks
+        for data in bad.values():
+            L.send_raw(data)
+        # stale rules on the left arm (epoch and seq of L's session)
+        L.send_raw(P.encode_joint_state(arm="left", seq=L.seq, epoch=L.epoch, t=0.0, q=Q0))
+        L.send_raw(P.encode_joint_state(arm="left", seq=L.seq - 1, epoch=L.epoch, t=0.0,
+                                        q=Q0))
+        old_epoch = L.epoch
+        L.restart()
+        L.send_joint_state(Q0)
+        L.send_raw(P.encode_joint_state(arm="left", seq=99, epoch=old_epoch, t=0.0, q=Q0))
+        want = {r: 0 for r in P.DROP_REASONS}
+        v2_only = {"tag"}
+        for case in bad:
+            want[EXPECTED[case]] += 1
+        want["duplicate"] += 1
+        want["old"] += 1
+        want["old_epoch"] += 1
+        assert wait_for(lambda: srv.receiver.dropped == sum(want.values()))
+        assert srv.receiver.drops == want
+        assert set(want) == set(P.DROP_REASONS)
+        assert all(v for k, v in want.items() if k not in v2_only)
+        assert srv.ticks == ticks + 1  # only the restart's datagram made a tick
+        assert srv.receiver.tracks["left"].restarts == 1
+
+
+def test_restart_of_an_arm(tmp_path):
+    with running(tmp_path) as srv, Client("left", srv.address, key=KEYS) as L, \
+            Client("right", srv.address, key=KEYS) as R:
+        exchange(L, R, 5)
+        e0 = L.epoch
+        L.restart()
+        assert L.epoch != e0 and L.seq == 0
+        s = L.send_joint_state(Q0)
+        assert s == 1
+        c = recv_until(L, lambda m: m.seq_left == 1)[-1]
+        assert c.state == "safe"  # a restart with a new epoch is fresh data, not a fault
+        R.send_joint_state(Q0)
+        L.send_raw(P.encode_joint_state(arm="left", seq=6, epoch=e0, t=0.0, q=Q0, key=KEYS))
+        assert wait_for(lambda: srv.receiver.drops["old_epoch"] == 1)
+        summ = srv.summary()
+        assert summ["restarts"] == {"left": 1, "right": 0}
+        assert summ["accepted"]["left"] == 6
+
+
+def test_log_has_every_tick(tmp_path):
+    with running(tmp_path) as srv, Client("left", srv.address, key=KEYS) as L, \
+            Client("right", srv.address, key=KEYS) as R:
+        exchange(L, R, 150)
+        assert wait_for(lambda: srv.ticks_by_trigger["watchdog"] >= 2)
+        srv.stop()
+        assert wait_for(lambda: srv.stopped_ns > 0)
+    summ = srv.summary()
+    log = read_log(tmp_path / "service.csv")
+    assert len(log) == srv.ticks == summ["log"]["written"] == summ["log"]["queued"]
+    assert summ["log"]["overflow"] == 0 and summ["log"]["failed"] == 0
+    assert [int(x) for x in log.extra["tick"]] == list(range(1, srv.ticks + 1))
+    trig = list(log.extra["trigger"])
+    assert trig.count("left") == 150 and trig.count("right") == 150
+    assert trig.count("watchdog") == summ["ticks_by_trigger"]["watchdog"]
+    assert log.state[0] == "fault" and log.fault[0] == "missing_right"
+    assert np.all(np.diff(log.t) > 0)
+    ok = log.fault == ""
+    assert np.all(log.state[ok] == "safe") and np.all(log.stiffness_left[~ok] == K_STIFF)
+    assert np.all(np.isfinite(log.key_left[ok]))
+    seq_l = np.array([int(x) for x in log.extra["seq_left"]])
+    assert seq_l.max() == 150 and np.all(np.diff(seq_l) >= 0)
+
+
+def test_bind_elsewhere_needs_explicit_choice():
+    with pytest.raises(ValueError, match="allow_remote"):
+        MonitorServer(SYSTEM, listen=("0.0.0.0", 0), keys=KEYS)
+    with pytest.raises(ValueError, match="allow_remote needs keys"):
+        MonitorServer(SYSTEM, listen=("0.0.0.0", 0), protocol=1, allow_remote=True)
+    with pytest.raises(ValueError, match="protocol 2 needs"):
+        MonitorServer(SYSTEM, listen=("127.0.0.1", 0))
+    with pytest.raises(ValueError, match="`timeout`"):
+        MonitorServer(SYSTEM, listen=("127.0.0.1", 0), timeout=0, keys=KEYS)
+
+
+def test_cli_monitor_sigint_flushes_the_log(tmp_path):
+    log = tmp_path / "cli.csv"
+    stats = tmp_path / "stats.json"
+    keyfile = tmp_path / "keys"
+    P.write_keys(keyfile, KEYS)
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "dualarm", "monitor", "--listen", "127.0.0.1:0",
+         "--log", str(log), "--stats-json", str(stats), "--timeout", "0.2", "--quiet",
+         "--key-file", str(keyfile)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        r, _, _ = select.select((proc.stdout,), (), (), 60)
+        assert r, "server did not start"
+        line = proc.stdout.readline()
+        host, port = line.split("listening on ")[1].split()[0].rsplit(":", 1)
+        with Client("left", (host, int(port)), key=KEYS) as L, \
+                Client("right", (host, int(port)), key=KEYS) as R:
+            exchange(L, R, 100)
+        proc.send_signal(signal.SIGINT)
+        proc.wait(60)
+        out = proc.stdout.read()
+        err = proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        proc.stdout.close()
+        proc.stderr.close()
+    assert proc.returncode == 0, err
+    assert "stopped after" in out
+    summ = json.loads(stats.read_text())
+    assert summ["accepted"] == {"left": 100, "right": 100}
+    assert len(read_log(log)) == summ["ticks"] == summ["log"]["written"]
+
+
+def test_full_log_queue_is_counted_and_loud_never_silent(tmp_path, monkeypatch, capsys):
+    import dualarm.service.server as S
+
+    srv = MonitorServer(SYSTEM, listen=("127.0.0.1", 0), log=tmp_path / "q.csv",
+                        log_queue=3, status_interval=None, keys=KEYS)
+    try:
+        sink = srv._sink
+        real_write = os.write
+
+        def full(fd, data):
+            if fd == sink._fd:
+                raise BlockingIOError  # the pipe to the writer is full
+            return real_write(fd, data)
+
+        monkeypatch.setattr(S.os, "write", full)
+        row = (1, 0.5, tuple(Q0), None, math.nan, math.nan, (-1, -1), "fault", K_STIFF,
+               K_STIFF, "missing_right", 1, 0, 7, "", 0.1, math.nan, "left", 0.2,
+               (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 1000)
+        kept = [sink.put((i + 1, *row[1:])) for i in range(5)]
+        assert kept == [True, True, True, False, False]
+        assert sink.backlog == 3 and sink.overflow == 2
+        assert "LOG ROWS LOST" in capsys.readouterr().err
+        monkeypatch.setattr(S.os, "write", real_write)
+    finally:
+        srv.close()
+    assert sink.written == 3 and sink.queued == 5 and sink.failed == 0
+    assert len(read_log(tmp_path / "q.csv")) == 3
+
+
+def test_a_flood_of_bad_datagrams_does_not_starve_the_watchdog(tmp_path):
+    rng = np.random.default_rng(11)
+    with running(tmp_path, timeout=0.02) as srv, Client("left", srv.address, key=KEYS) as L, \
+            Client("right", srv.address, key=KEYS) as R, \
+            Client("left", srv.address, key=KEYS) as junk:
+        exchange(L, R, 3)
+        w0 = srv.ticks_by_trigger["watchdog"]
+        # both arms silent, garbage arriving faster than the watchdog timeout
+        end = time.monotonic() + 0.5
+        n = 0
+        while time.monotonic() < end and n < 20000:
+            junk.send_raw(rng.bytes(int(rng.integers(0, 200))))
+            n += 1
+            if n % 50 == 0:
+                time.sleep(0.001)
+        assert wait_for(lambda: srv.receiver.dropped > 0)  # (the kernel may drop some)
+        assert srv.ticks_by_trigger["watchdog"] > w0
+        got = [c for c in drain(L) if c.trigger == "watchdog"]
+        assert got and all(c.state == "fault" for c in got)
