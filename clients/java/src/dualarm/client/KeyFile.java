@@ -1,0 +1,278 @@
+package dualarm.client;
+
+import java.io.IOException;
+import java.nio.file.Files;
+import java.nio.file.NoSuchFileException;
+import java.nio.file.Path;
+import java.nio.file.attribute.BasicFileAttributes;
+import java.nio.file.attribute.PosixFileAttributeView;
+import java.nio.file.attribute.PosixFilePermission;
+import java.util.Arrays;
+import java.util.Set;
+
+/**
+ * A dualarm key file ({@code dualarm keygen --out FILE}): the per-arm HMAC keys of protocol 2.
+ *
+ * <p>Grammar (the same files as the Python loader {@code dualarm.service.protocol.load_keys}
+ * accepts): ASCII text; lines end in LF, CR LF or CR (and, as in Python's
+ * {@code str.splitlines}, VT, FF and the bytes 0x1C-0x1E); blanks (space, TAB, VT, FF, CR
+ * and 0x1C-0x1F) around and between fields are ignored; an empty line or one whose first
+ * non-blank character is {@code #} is a comment; every other line is {@code left HEX} or
+ * {@code right HEX}, the arm name in lower case, each arm at most once, HEX 64 hex digits of
+ * either case (32 bytes) with nothing after it (no trailing comment). Any other byte, a
+ * UTF-8 byte-order mark included, makes the file invalid.
+ *
+ * <p>Loading refuses a file that is not a regular file and, on a file system with POSIX
+ * permissions, one that group or others may access ({@code chmod 600}). Where the file
+ * system has no POSIX permissions (Windows) that check cannot be made: protect the file
+ * with the system's access control lists. Errors are {@link KeyFileException}s with a
+ * one-line message naming the file (and line) that never contains key material;
+ * {@link #toString()} hides the keys.
+ */
+public final class KeyFile {
+    /** Bytes of one key. */
+    public static final int KEY_SIZE = 32;
+
+    private final byte[] left;
+    private final byte[] right;
+
+    private KeyFile(byte[] left, byte[] right) {
+        this.left = left;
+        this.right = right;
+    }
+
+    /**
+     * The key of {@code arm} from the key file at {@code path} (every line is checked).
+     *
+     * @throws KeyFileException if the file is missing, unreadable, not a regular file,
+     *     accessible by group or others, malformed, or has no key for {@code arm}
+     */
+    public static byte[] load(Path path, Arm arm) throws KeyFileException {
+        KeyFile kf = read(path);
+        byte[] k = kf.key(arm);
+        if (k == null) {
+            throw new KeyFileException("the key file " + path + " has no key for the " + arm
+                + " arm");
+        }
+        return k;
+    }
+
+    /**
+     * Read and check a key file holding one or both arms' keys.
+     *
+     * @throws KeyFileException as {@link #load(Path, Arm)}, or if it holds no key at all
+     */
+    public static KeyFile read(Path path) throws KeyFileException {
+        BasicFileAttributes attrs;
+        try {
+            attrs = Files.readAttributes(path, BasicFileAttributes.class);
+        } catch (NoSuchFileException e) {
+            throw new KeyFileException("cannot read the key file " + path
+                + ": No such file or directory");
+        } catch (IOException | SecurityException e) {
+            throw new KeyFileException("cannot read the key file " + path + ": " + oneLine(e));
+        }
+        if (!attrs.isRegularFile()) {
+            throw new KeyFileException("the key file " + path + " is not a regular file");
+        }
+        PosixFileAttributeView posix = Files.getFileAttributeView(path,
+            PosixFileAttributeView.class);
+        if (posix != null) {
+            Set<PosixFilePermission> perms;
+            try {
+                perms = posix.readAttributes().permissions();
+            } catch (IOException | SecurityException e) {
+                throw new KeyFileException("cannot read the key file " + path + ": "
+                    + oneLine(e));
+            }
+            int mode = mode(perms);
+            if ((mode & 077) != 0) {
+                throw new KeyFileException("the key file " + path + " is accessible by group or "
+                    + "others (mode " + String.format("%04o", mode) + "); run `chmod 600 "
+                    + path + "`");
+            }
+        }
+        byte[] text;
+        try {
+            text = Files.readAllBytes(path);
+        } catch (IOException | SecurityException e) {
+            throw new KeyFileException("cannot read the key file " + path + ": " + oneLine(e));
+        }
+        try {
+            return parse(text, path.toString());
+        } finally {
+            Arrays.fill(text, (byte) 0);
+        }
+    }
+
+    /** Parse the bytes of a key file; {@code name} names it in errors. */
+    static KeyFile parse(byte[] text, String name) throws KeyFileException {
+        for (int i = 0; i < text.length; i++) {
+            int c = text[i] & 0xFF;
+            if (c >= 0x80) {
+                String what = i == 0 && text.length >= 3 && c == 0xEF && (text[1] & 0xFF) == 0xBB
+                    && (text[2] & 0xFF) == 0xBF ? " (a UTF-8 byte-order mark: save it as plain "
+                    + "ASCII)" : "";
+                throw new KeyFileException("the key file " + name + " is not ASCII text (byte 0x"
+                    + Integer.toHexString(c).toUpperCase() + " at offset " + i + what + ")");
+            }
+        }
+        byte[][] found = new byte[2][];
+        int lineNo = 0;
+        int pos = 0;
+        int n = text.length;
+        while (pos < n) {
+            int start = pos;
+            while (pos < n && !isLineBreak(text[pos])) {
+                pos++;
+            }
+            int end = pos;
+            if (pos < n) {
+                if (text[pos] == '\r' && pos + 1 < n && text[pos + 1] == '\n') {
+                    pos += 2;
+                } else {
+                    pos += 1;
+                }
+            }
+            lineNo++;
+            parseLine(text, start, end, lineNo, name, found);
+        }
+        if (found[0] == null && found[1] == null) {
+            throw new KeyFileException("the key file " + name + " holds no key");
+        }
+        return new KeyFile(found[0], found[1]);
+    }
+
+    private static void parseLine(byte[] text, int start, int end, int lineNo, String name,
+                                  byte[][] found) throws KeyFileException {
+        // fields separated by blanks, as Python's str.split()
+        int[] fs = new int[3];
+        int[] fe = new int[3];
+        int nf = 0;
+        int i = start;
+        while (i < end) {
+            while (i < end && isBlank(text[i])) {
+                i++;
+            }
+            if (i >= end) {
+                break;
+            }
+            int s = i;
+            while (i < end && !isBlank(text[i])) {
+                i++;
+            }
+            if (nf < 3) {
+                fs[nf] = s;
+                fe[nf] = i;
+            }
+            nf++;
+        }
+        if (nf == 0 || text[fs[0]] == '#') {
+            return;
+        }
+        int armIdx = -1;
+        if (nf == 2) {
+            if (equalsAscii(text, fs[0], fe[0], "left")) {
+                armIdx = 0;
+            } else if (equalsAscii(text, fs[0], fe[0], "right")) {
+                armIdx = 1;
+            }
+        }
+        if (armIdx < 0 || found[armIdx] != null) {
+            throw new KeyFileException("key file " + name + ", line " + lineNo
+                + ": expected `left HEX` or `right HEX` once each");
+        }
+        int len = fe[1] - fs[1];
+        byte[] key = new byte[KEY_SIZE];
+        boolean ok = len == 2 * KEY_SIZE;
+        for (int k = 0; ok && k < KEY_SIZE; k++) {
+            int hi = hexValue(text[fs[1] + 2 * k]);
+            int lo = hexValue(text[fs[1] + 2 * k + 1]);
+            if (hi < 0 || lo < 0) {
+                ok = false;
+            } else {
+                key[k] = (byte) (hi << 4 | lo);
+            }
+        }
+        if (!ok) {
+            Arrays.fill(key, (byte) 0);
+            throw new KeyFileException("key file " + name + ", line " + lineNo + ": expected "
+                + KEY_SIZE + " bytes as " + 2 * KEY_SIZE + " hex digits");
+        }
+        found[armIdx] = key;
+    }
+
+    /** Python's str.splitlines() line boundaries within ASCII. */
+    private static boolean isLineBreak(byte b) {
+        return b == '\n' || b == '\r' || b == 0x0B || b == 0x0C || b == 0x1C || b == 0x1D
+            || b == 0x1E;
+    }
+
+    /** Python's str.isspace() within ASCII. */
+    private static boolean isBlank(byte b) {
+        return b == ' ' || b == '\t' || b == '\n' || b == '\r' || b == 0x0B || b == 0x0C
+            || (b >= 0x1C && b <= 0x1F);
+    }
+
+    private static int hexValue(byte b) {
+        if (b >= '0' && b <= '9') {
+            return b - '0';
+        }
+        if (b >= 'a' && b <= 'f') {
+            return b - 'a' + 10;
+        }
+        if (b >= 'A' && b <= 'F') {
+            return b - 'A' + 10;
+        }
+        return -1;
+    }
+
+    private static boolean equalsAscii(byte[] text, int s, int e, String word) {
+        if (e - s != word.length()) {
+            return false;
+        }
+        for (int i = 0; i < word.length(); i++) {
+            if (text[s + i] != word.charAt(i)) {
+                return false;
+            }
+        }
+        return true;
+    }
+
+    private static int mode(Set<PosixFilePermission> p) {
+        int m = 0;
+        PosixFilePermission[] order = {
+            PosixFilePermission.OWNER_READ, PosixFilePermission.OWNER_WRITE,
+            PosixFilePermission.OWNER_EXECUTE, PosixFilePermission.GROUP_READ,
+            PosixFilePermission.GROUP_WRITE, PosixFilePermission.GROUP_EXECUTE,
+            PosixFilePermission.OTHERS_READ, PosixFilePermission.OTHERS_WRITE,
+            PosixFilePermission.OTHERS_EXECUTE};
+        for (int i = 0; i < order.length; i++) {
+            if (p.contains(order[i])) {
+                m |= 1 << (8 - i);
+            }
+        }
+        return m;
+    }
+
+    private static String oneLine(Exception e) {
+        String m = e.getMessage();
+        if (m == null || m.isEmpty()) {
+            m = e.getClass().getSimpleName();
+        }
+        return m.replace('\n', ' ').replace('\r', ' ');
+    }
+
+    /** A copy of the key of {@code arm}, or null if the file has none. */
+    public byte[] key(Arm arm) {
+        byte[] k = arm == Arm.LEFT ? left : right;
+        return k == null ? null : k.clone();
+    }
+
+    /** Which arms' keys the file holds, never the keys. */
+    @Override
+    public String toString() {
+        return "KeyFile(" + (left != null ? "left" : "") + (left != null && right != null ? ", "
+            : "") + (right != null ? "right" : "") + ": hidden)";
+    }
+}
