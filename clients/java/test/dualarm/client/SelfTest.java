@@ -50,6 +50,7 @@ public final class SelfTest {
         sessionRules(ck, ex.get(2));
         keyFiles(ck);
         linkWatchdog(ck);
+        guard(ck);
         loopback(ck);
         System.exit(ck.finish("SelfTest"));
     }
@@ -491,6 +492,47 @@ public final class SelfTest {
                 ck.equal("", c.linkFault(t2 + 200_000_000L), "0.2 s after the answer: alive");
                 ck.equal("no_answer", c.linkFault(t2 + 300_000_000L), "0.3 s after: no_answer");
             }
+        }
+    }
+
+    static void guard(Check ck) {
+        Guard g = new Guard(5000.0);
+        Codec right = new Codec(Arm.RIGHT, RIGHT_KEY);
+        Guard.Decision d = g.update(null, "", false);
+        ck.that(d.failSafe() && d.hold() && d.changed() && d.stiffness() == 5000.0
+            && d.reason().equals("no answer yet"), "before the first answer: fail-safe " + d);
+        TestCodec.Cmd w = workedCommand();
+        StateCommand det = right.decodeStateCommand(TestCodec.encode(w, RIGHT_KEY), 176).command();
+        d = g.update(det, "", true);
+        ck.that(!d.failSafe() && !d.hold() && d.changed() && d.stiffness() == 1500.0
+            && d.force()[0] == 1.5 && d.reason().isEmpty(), "detected: the right arm's 1500 " + d);
+        d = g.update(det, "", true);
+        ck.that(!d.changed(), "the same stiffness again: not changed");
+        d = g.update(det, "no_answer", true);
+        ck.that(d.failSafe() && d.hold() && d.changed() && d.stiffness() == 5000.0
+            && d.force()[0] == 0.0 && d.reason().equals("no_answer"), "silent server " + d);
+        w.state = StateCommand.FAULT;
+        w.fault = 10;
+        w.kl = 3000.0;
+        w.kr = 3000.0;
+        StateCommand flt = right.decodeStateCommand(TestCodec.encode(w, RIGHT_KEY), 176).command();
+        d = g.update(flt, "", true);
+        ck.that(!d.failSafe() && d.hold() && d.stiffness() == 3000.0
+            && d.reason().equals("fault stale_left"), "a fault: hold, stiff " + d);
+        w.state = StateCommand.STOP;
+        w.fault = 0;
+        d = g.update(right.decodeStateCommand(TestCodec.encode(w, RIGHT_KEY), 176).command(), "",
+            true);
+        ck.that(d.hold() && !d.changed() && d.reason().equals("stop"), "stop: hold " + d);
+        StateCommand v1 = new Codec(Arm.RIGHT, null).decodeStateCommand(
+            TestCodec.encode(workedCommand(), null), 116).command();
+        d = g.update(v1, "", true);
+        ck.that(d.force()[0] == 0.0 && d.force()[2] == 0.0, "version 1: no force " + d);
+        try {
+            new Guard(Double.NaN);
+            ck.that(false, "a NaN fail-safe stiffness is refused");
+        } catch (IllegalArgumentException e) {
+            ck.that(e.getMessage().contains("failSafeStiffness"), e.getMessage());
         }
     }
 
