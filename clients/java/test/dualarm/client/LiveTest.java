@@ -42,6 +42,7 @@ public final class LiveTest {
     final MonitorClient[] cl = new MonitorClient[2];
     final byte[][] keys = new byte[2][];
     final Codec[] codecs = new Codec[2];
+    final Guard[] guards = {new Guard(5000.0), new Guard(5000.0)};
     final PrintWriter sentCsv;
     final PrintWriter answersCsv;
     /** t sent per arm, per epoch and seq: "epoch/seq" -> t. */
@@ -134,6 +135,7 @@ public final class LiveTest {
             long[] dropsBefore = {cl[0].dropped(), cl[1].dropped()};
             ck.equal(0L, dropsBefore[0] + dropsBefore[1], "no genuine answer was dropped");
             forgeToClient();
+            silentServer();
             // the monitor's answers to both arms were all received, none twice
             for (Arm a : Arm.values()) {
                 ck.equal(lastSeqAnswer[a.id()], answers[a.id()], a + ": answers seq 1.."
@@ -174,6 +176,10 @@ public final class LiveTest {
         if (own == null) {
             return false;
         }
+        Guard.Decision d = guards[a.id()].update(c);
+        ck.that(!d.failSafe() && d.stiffness() == own.stiffness()
+            && d.hold() == (own.state() == StateCommand.FAULT), a + ": the guard follows the "
+            + "answer: " + d + " for " + own);
         Arm o = a.other();
         if (genuine[o.id()] > 0) {
             return awaitAnswer(o, -1, own.tick()) != null;
@@ -274,6 +280,24 @@ public final class LiveTest {
     void note(Map<String, Integer> m, String reason) {
         Integer k = m.get(reason);
         m.put(reason, k == null ? 1 : k + 1);
+    }
+
+    /** The monitor goes silent (no more joint states): both links time out, both guards fail safe. */
+    void silentServer() throws Exception {
+        for (MonitorClient c : cl) {
+            c.poll();
+        }
+        long t0 = System.nanoTime();
+        Thread.sleep(700);  // > the clients' 0.5 s link watchdog, measured on the same clock
+        for (Arm a : Arm.values()) {
+            MonitorClient c = cl[a.id()];
+            ck.that(System.nanoTime() - t0 > 500_000_000L, "slept past the watchdog");
+            ck.equal("no_answer", c.linkFault(), a + ": a silent monitor is a link fault");
+            ck.that(!c.linkUp(), a + ": link down");
+            Guard.Decision d = guards[a.id()].update(c);
+            ck.that(d.failSafe() && d.hold() && d.stiffness() == 5000.0
+                && d.reason().equals("no_answer"), a + ": the guard fails safe: " + d);
+        }
     }
 
     /** Forged and altered joint states: the monitor must drop each (checked by the caller). */
