@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from dualarm.presets import preset
+from dualarm.geometry.presets import preset
 from dualarm.service import protocol as P
 from dualarm.service.loadtest import start_server, stop_server
 
@@ -146,7 +146,7 @@ def test_the_java_key_file_grammar_is_the_python_loaders(classes, tmp_path):
 
 def test_the_java_client_against_a_live_monitor(classes, tmp_path):
     keys_path = tmp_path / "keys"
-    r = subprocess.run([sys.executable, "-m", "dualarm.cli", "keygen", "--out",
+    r = subprocess.run([sys.executable, "-m", "dualarm", "keygen", "--out",
                         str(keys_path)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     keys = P.load_keys(keys_path)
