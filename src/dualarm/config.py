@@ -16,7 +16,7 @@ Layout (every key optional)::
     [system]
     preset = "paper"           # the base the rest of the file overrides
 
-    [mounting]                 # eqs. (1)-(2) + the mounting tilt (docs/model.md)
+    [mounting]                 # eqs. (1)-(2) + the mounting tilt (docs/concepts/model.md)
     L = 0.3341                 # m
     theta_deg = 45.0
     tilt_deg = 90.0

@@ -20,7 +20,7 @@ from dualarm.logs import (
     write_log,
 )
 
-# documented precision (docs/logs.md): half a unit of the last written decimal
+# documented precision (docs/reference/logs.md): half a unit of the last written decimal
 PREC = {"t": 5e-7, "q_left": 5e-10, "q_right": 5e-10, "key_left": 5e-7, "key_right": 5e-7,
         "force_left": 5e-5, "force_right": 5e-5, "d": 5e-7, "dc": 5e-7,
         "stiffness_left": 5e-4, "stiffness_right": 5e-4, "threshold": 5e-7,

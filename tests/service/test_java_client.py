@@ -1,4 +1,4 @@
-"""The Java robot-side client (clients/java) against docs/protocol.md and a live monitor.
+"""The Java robot-side client (clients/java) against docs/reference/protocol.md and a live monitor.
 
 Compiled with ``javac --release 8`` (the LBR Sunrise controller's language level); skipped
 when the JDK is absent (``.ci/run`` installs Debian's ``default-jdk-headless``).

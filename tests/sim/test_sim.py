@@ -128,7 +128,7 @@ def test_bad_arguments():
         ImpedanceGains(setpoint="drift")
 
 
-#: Start dc (m) of each motion on the paper preset (docs/simulation.md, "The motions"):
+#: Start dc (m) of each motion on the paper preset (docs/guides/simulation.md, "The motions"):
 #: near the seed's 0.55 m where the geometry allows it (II's crossing forearms: 0.448 m).
 START_DC = {"I": (0.50, 0.53), "II": (0.44, 0.46), "III": (0.54, 0.56)}
 
@@ -602,7 +602,7 @@ def test_mesh_run_touches_without_the_monitor_not_with_it():
 
 
 def test_iiwa14_start_dc_is_bounded_by_the_fixed_shoulder():
-    """docs/simulation.md: on the paper mounting no iiwa 14 pose starts above 0.2705 m,
+    """docs/guides/simulation.md: on the paper mounting no iiwa 14 pose starts above 0.2705 m,
     because AB (left) and B' (the right shoulder point) are fixed: dc <= dc(AB, B'C') <=
     dist(AB, B') - r_AB - r_B'C'. The bound, and that random in-limit poses never exceed it
     while the best come close."""

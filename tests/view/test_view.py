@@ -78,7 +78,7 @@ def test_status_roundtrip_is_exact():
 
 
 def test_status_layout_matches_docs():
-    """docs/view.md: header 16 bytes, fixed body, then the u32 counts, then the CRC."""
+    """docs/guides/view.md: header 16 bytes, fixed body, then the u32 counts, then the CRC."""
     import struct
     import zlib
 

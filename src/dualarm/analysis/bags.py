@@ -1,6 +1,6 @@
 """ROS 2 bags (sqlite3 and MCAP storage) of two ``sensor_msgs/msg/JointState`` topics.
 
-Read with the ``rosbags`` library (no ROS installation; extra ``ros``). docs/ros2.md states
+Read with the ``rosbags`` library (no ROS installation; extra ``ros``). docs/guides/ros2.md states
 the rules; in short:
 
 **Joint names** (per arm, by name, never by position). The arm's joints are
@@ -320,7 +320,7 @@ def read_bag(path, *, left_topic: str, right_topic: str, system: DualArmSystem,
                                if side in joint_names else f"the {side} arm's joints "
                                f"{list(arm_names)}")
                         raise BagError(f"{path}: {topics[side]!r} message {k}: joint names "
-                                       f"{list(names)} do not map onto {how} (docs/ros2.md)")
+                                       f"{list(names)} do not map onto {how} (docs/guides/ros2.md)")
                     maps[key] = idx
                 pos = np.asarray(m.position, dtype=np.float64)
                 if pos.shape != (len(names),):

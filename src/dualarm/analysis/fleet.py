@@ -1,4 +1,4 @@
-"""Fleet analysis: many session logs at once, on Dask (docs/fleet.md).
+"""Fleet analysis: many session logs at once, on Dask (docs/guides/fleet.md).
 
 ``analyze(paths, out_dir, system=...)`` summarises every session log (CSV or Parquet,
 files, directories or glob patterns) with the same streaming code as ``dualarm replay``

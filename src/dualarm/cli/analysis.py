@@ -218,8 +218,8 @@ def register(subparsers) -> None:
                     "(rad unless --degrees), compute key points, d, dc, the closest pair, "
                     "the state and the commanded stiffness for every row, chunk by chunk, "
                     "write DIR/replay.csv (or .parquet) in the full log format "
-                    "(docs/logs.md) and the figures.")
-    r.add_argument("log", metavar="LOG", help="CSV or Parquet log (see docs/logs.md)")
+                    "(docs/reference/logs.md) and the figures.")
+    r.add_argument("log", metavar="LOG", help="CSV or Parquet log (see docs/reference/logs.md)")
     r.add_argument("--out", required=True, metavar="DIR", help="output directory")
     r.add_argument("--degrees", action="store_true", help="joint angles are in degrees")
     r.add_argument("--config", metavar="FILE", help="TOML system description "
@@ -281,7 +281,7 @@ def _register_analyze(subparsers) -> None:
         description="Summarise session logs (CSV or Parquet; files, directories, globs) on "
                     "a Dask cluster: joint-only logs are replayed, full logs taken as "
                     "recorded. Writes DIR/sessions.parquet, sessions.md, fleet.md and "
-                    "figures (docs/fleet.md).")
+                    "figures (docs/guides/fleet.md).")
     a.add_argument("paths", nargs="+", metavar="PATHS", help="session logs, directories, "
                    "glob patterns")
     a.add_argument("--out", required=True, metavar="DIR", help="output directory")
@@ -301,7 +301,7 @@ def _register_analyze(subparsers) -> None:
 
 def add_bag_arguments(parser) -> None:
     """The ``dualarm replay`` options of a ROS 2 bag."""
-    g = parser.add_argument_group("ROS 2 bags (LOG is a bag directory; docs/ros2.md)")
+    g = parser.add_argument_group("ROS 2 bags (LOG is a bag directory; docs/guides/ros2.md)")
     g.add_argument("--left-topic", metavar="TOPIC", help="sensor_msgs/JointState topic of "
                    "the left arm; with --right-topic, LOG is read as a ROS 2 bag")
     g.add_argument("--right-topic", metavar="TOPIC", help="JointState topic of the right arm")

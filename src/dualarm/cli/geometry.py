@@ -25,7 +25,7 @@ def register(subparsers) -> None:
         "fit", help="radii fitted to a URDF's collision meshes -> a system TOML",
         description="Fit one radius per key segment so that each capsule contains its "
                     "links' collision meshes for every joint configuration in the limits "
-                    "(docs/geometry.md), and write a complete system description.")
+                    "(docs/concepts/geometry.md), and write a complete system description.")
     f.add_argument("urdf", metavar="URDF", help="the robot description (expanded URDF)")
     _chain_args(f, required=True)
     f.add_argument("--config", metavar="FILE",
@@ -64,7 +64,7 @@ def _chain_args(p, *, required: bool) -> None:
                    help="where package:// mesh paths are looked up (repeatable)")
     p.add_argument("--key-links", metavar="A,B,C,D,E",
                    help="5 link names: key points A..E at those links' origins (default: "
-                        "where consecutive joint axes meet, docs/model.md)")
+                        "where consecutive joint axes meet, docs/concepts/model.md)")
 
 
 def _load_arms(args):
@@ -118,7 +118,7 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     text = config_to_toml(Config(system=fit.system, sections=cfg.sections,
                                  monitor=cfg.monitor, service=cfg.service, sim=cfg.sim))
     text = text.replace("# dualarm system description",
-                        f"# fitted by `dualarm fit {args.urdf}` (docs/geometry.md)\n"
+                        f"# fitted by `dualarm fit {args.urdf}` (docs/concepts/geometry.md)\n"
                         "# dualarm system description", 1)
     try:
         out.write_text(text, encoding="utf-8")

@@ -77,7 +77,7 @@ def register(subparsers) -> None:
         description="Subscribe to the two arms' sensor_msgs/JointState topics and publish "
                     "the monitor's answer (diagnostic_msgs/DiagnosticArray, std_msgs/String, "
                     "Float64MultiArray, Float64 stiffness per arm) over DDS (cyclonedds), "
-                    "ROS 2 wire format; docs/ros2.md. Prints a JSON summary at exit.")
+                    "ROS 2 wire format; docs/guides/ros2.md. Prints a JSON summary at exit.")
     p.add_argument("--left-topic", default="/left/joint_states", metavar="TOPIC")
     p.add_argument("--right-topic", default="/right/joint_states", metavar="TOPIC")
     p.add_argument("--namespace", default="/dualarm", metavar="NS",

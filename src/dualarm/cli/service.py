@@ -220,7 +220,7 @@ def _cmd_keygen(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise CLIError(f"cannot write {args.out}: {exc.strerror or exc}") from None
     print(f"dualarm keygen: wrote the left and right keys to {args.out} (mode 0600); the "
-          "monitor needs both, each controller only its own line (docs/protocol.md)",
+          "monitor needs both, each controller only its own line (docs/reference/protocol.md)",
           flush=True)
     return 0
 
@@ -266,7 +266,7 @@ def register(subparsers) -> None:
         "monitor", help="run the real-time monitor service (UDP, both arm controllers)",
         description="Receive both arms' joint states over UDP, compute the minimum distance "
                     "on every new state, answer each controller with the state and "
-                    "stiffness; watchdog and fail-safe. Protocol: docs/protocol.md.")
+                    "stiffness; watchdog and fail-safe. Protocol: docs/reference/protocol.md.")
     m.add_argument("--listen", metavar="HOST:PORT",
                    help="address to bind (default 127.0.0.1:47474; port 0 = any free port)")
     m.add_argument("--allow-remote", action="store_true",
@@ -294,7 +294,7 @@ def register(subparsers) -> None:
                         "CAP_SYS_NICE); the log writer process keeps normal priority")
     m.add_argument("--publish", "--view-port", metavar="HOST:PORT",
                    help="publish a decimated status stream for `dualarm view --monitor` on "
-                        "this UDP address (its own socket; docs/view.md)")
+                        "this UDP address (its own socket; docs/guides/view.md)")
     m.add_argument("--publish-rate", type=positive_arg, default=50.0, metavar="HZ",
                    help="status stream rate (default 50 Hz, 1..1000)")
     m.set_defaults(func=_cmd_monitor)

@@ -277,7 +277,7 @@ def register(subparsers) -> None:
                     "coloured by state, dc, its strip chart with df, the commanded "
                     "stiffness, faults and the service's drop counters; from a log (time "
                     "slider, play/pause, speed) or live from `dualarm monitor --publish`. "
-                    "docs/view.md.")
+                    "docs/guides/view.md.")
     v.add_argument("log", metavar="LOG", nargs="?", help="CSV log (a full log, or a joint "
                    "log: then replayed with the policy)")
     v.add_argument("--monitor", metavar="HOST:PORT", help="the status stream of a running "

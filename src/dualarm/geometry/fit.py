@@ -4,7 +4,7 @@
 the capsule (segment, radius) contains every collision-mesh vertex of every link it covers
 for EVERY joint configuration within the limits; :func:`fit_system` does it for both arms
 of a :class:`~dualarm.distance.system.DualArmSystem`. The method and its proof are in
-docs/geometry.md; in short:
+docs/concepts/geometry.md; in short:
 
 - key point k (fixed in frame ``key_frames[k]``) is also fixed in a neighbouring frame when
   the revolute joint between them has its axis through the point; a segment is fixed in
@@ -238,7 +238,7 @@ def fit_radii(arm: Arm, *, step: float = FIT_STEP, epsilon: float = FIT_EPSILON)
     ----------
     arm : Arm with ``links`` (a URDF arm)
     step : joint sampling step, rad (m for prismatic joints), for links one joint away
-        from their segment's frame; the bound adds rho*step/2 (docs/geometry.md)
+        from their segment's frame; the bound adds rho*step/2 (docs/concepts/geometry.md)
     epsilon : m, added to each radius
 
     Raises ValueError when the arm has no link geometry or a link is more than one joint

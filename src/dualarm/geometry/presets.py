@@ -1,4 +1,4 @@
-"""The seed paper's robots and mounting (see docs/model.md for every choice and why).
+"""The seed paper's robots and mounting (see docs/concepts/model.md for every choice and why).
 
 - :data:`PRESETS` names the systems a config can start from (``[system] preset``):
   "paper" (r = 0.07 m, the paper's 9 pairs), "iiwa7-covered" (Table 1 with the radii that
@@ -31,7 +31,7 @@ __all__ = [
 
 #: Per-segment radii (m) that cover the LBR iiwa 7 R800 collision meshes of the
 #: ``lbr_description`` package (issue 7's measurement: AB, BC, CD, DE). Those meshes are not
-#: installable here, so this preset is NOT validated in this repository (docs/geometry.md).
+#: installable here, so this preset is NOT validated in this repository (docs/concepts/geometry.md).
 IIWA7_COVERED_RADII = (0.130, 0.115, 0.115, 0.099)
 
 

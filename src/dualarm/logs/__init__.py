@@ -1,4 +1,4 @@
-"""Session logs: the schema, CSV and Parquet files, readers and writers (docs/logs.md)."""
+"""Session logs: the schema, CSV and Parquet files, readers and writers (docs/reference/logs.md)."""
 
 from dualarm.logs._logs import (
     COMMAND_COLUMNS,

@@ -1,4 +1,4 @@
-"""The log schema (docs/logs.md), CSV and Parquet: read, write, validate.
+"""The log schema (docs/reference/logs.md), CSV and Parquet: read, write, validate.
 
 One row per tick. Columns, in this order (units in brackets)::
 
@@ -552,14 +552,14 @@ def parquet_schema(columns: tuple[str, ...] | None = None,
             fields_.append(pa.field(c, pa.float64(), metadata={"unit": UNITS[c]}))
         else:
             fields_.append(pa.field(c, pa.string()))
-    return pa.schema(fields_, metadata={"dualarm_log": "2", "docs": "docs/logs.md"})
+    return pa.schema(fields_, metadata={"dualarm_log": "2", "docs": "docs/reference/logs.md"})
 
 
 class LogFileWriter:
     """Write a log chunk by chunk, CSV or Parquet by the file name (:func:`log_format`).
 
     ``write(log)`` appends the rows of a :class:`Log` (any number); memory is that of one
-    chunk. CSV: the schema's text with the precision of docs/logs.md (the formatter of
+    chunk. CSV: the schema's text with the precision of docs/reference/logs.md (the formatter of
     :class:`LogWriter`); Parquet: the same columns and units, float64 (null for NaN/inf),
     strings, row groups of ``row_group_rows`` rows. ``columns`` selects schema columns
     (e.g. REPLAY_COLUMNS); ``extra_columns`` come after them, as text. Use as a context
@@ -868,7 +868,7 @@ class LogReader:
                 want = "a string"
             if not ok:
                 raise LogFormatError(f"{path}: column {f.name!r} has type {t}, expected "
-                                     f"{want} (docs/logs.md)")
+                                     f"{want} (docs/reference/logs.md)")
         self.num_rows = int(self._pf.metadata.num_rows)
 
     def _iter_parquet(self):

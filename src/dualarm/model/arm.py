@@ -27,7 +27,7 @@ Key points (the seed paper's A..E), in the arm's base frame: each is a point
 ``key_offsets[k]`` fixed in chain frame ``key_frames[k]``. For a DH arm they are the
 paper's: A = base origin, B = origin of DH frame 2 (shoulder), C = DH frame 4 (elbow),
 D = DH frame 6 (wrist), E = DH frame 7 composed with the tool (chain frames 0, 3, 5, 7, 8,
-offsets 0). For a URDF arm see :func:`default_key_points` (docs/model.md).
+offsets 0). For a URDF arm see :func:`default_key_points` (docs/concepts/model.md).
 """
 
 from __future__ import annotations
@@ -252,6 +252,8 @@ class Arm:
         name : str
             Name used in error messages (e.g. ``"left"``).
 
+        Notes
+        -----
         Key points need DH frames 2, 4, 6 and 7, so ``n`` must be 7.
         """
         d = check_finite_array(d, "d", ndim=1)

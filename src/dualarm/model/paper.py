@@ -1,5 +1,5 @@
 """The paper's robot and mounting: the KUKA LBR iiwa 7 R800 of Table 1 and eqs. (1)-(2)
-(see docs/model.md for every choice the paper leaves open and why)."""
+(see docs/concepts/model.md for every choice the paper leaves open and why)."""
 
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ IIWA7_LIMIT_DEG = (170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 175.0)
 
 PAPER_L = 0.3341  # m, eqs. (1)-(2)
 PAPER_THETA = math.radians(45.0)  # rad, eqs. (1)-(2)
-# The choices below are ours (docs/model.md): the paper leaves them open.
+# The choices below are ours (docs/concepts/model.md): the paper leaves them open.
 PAPER_MOUNT_TILT = math.radians(90.0)  # rad, T_L^L0 / T_R^R0: base z-axis horizontal
 PAPER_TOOL_LENGTH = 0.200  # m, frame 7 -> E: 0.126 m flange + handle
 PAPER_RADIUS = 0.070  # m, largest link radius of an LBR iiwa 7
@@ -43,7 +43,7 @@ def paper_base_transforms(*, L: float = PAPER_L, theta: float = PAPER_THETA,
     is the point each base is ``L/2`` from, not the midpoint of the bases: the bases sit
     at (-L/2 cos theta, L/2 sin theta, 0) and (L/2 cos theta, L/2 sin theta, 0), i.e.
     (-0.118, 0.118, 0) and (0.118, 0.118, 0) m for the paper's values, so the origin is
-    0.118 m behind the midpoint of the bases (docs/model.md). Eqs. (1)-(2) with the signs
+    0.118 m behind the midpoint of the bases (docs/concepts/model.md). Eqs. (1)-(2) with the signs
     restored so that the two robots are mirror images about the x = 0 plane:
 
         T_base^L = Rot(Z, -theta) Tran(-L/2, 0, 0),  T_base^R = Rot(Z, theta) Tran(L/2, 0, 0)

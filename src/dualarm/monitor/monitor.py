@@ -624,6 +624,8 @@ class CollisionMonitor:
     check_limits : bool
         Treat out-of-limit joint angles as a fault (default True).
 
+    Notes
+    -----
     ``step`` never raises on bad joint data: it returns the fault state with the stiff
     value and the reason. Only a wrong ``system``/``policy`` at construction raises.
     """

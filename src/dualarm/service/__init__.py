@@ -1,6 +1,6 @@
 """The real-time monitor service: UDP link between the two arm controllers.
 
-``protocol`` (wire format and keys, docs/protocol.md; imports neither numba nor the
+``protocol`` (wire format and keys, docs/reference/protocol.md; imports neither numba nor the
 monitor), ``client`` (Client for Python controllers), ``engine`` (Engine: ticks, watchdog,
 statistics, no sockets), ``server`` (MonitorServer: the socket shell and the log),
 ``feed`` (play a recorded arm), ``loadtest`` (load and fault injection), ``ros2`` (the

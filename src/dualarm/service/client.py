@@ -33,6 +33,8 @@ class Client:
         Link watchdog: :meth:`link_fault` reports a fault when the server has not answered
         for longer than this since the first joint state (default 0.1 s).
 
+    Notes
+    -----
     The client numbers its datagrams 1, 2, 3, ... within an epoch. Use as a context
     manager or call :meth:`close`.
     """
@@ -128,7 +130,7 @@ class Client:
     def link_fault(self, now: float | None = None) -> str:
         """"" while the link is alive, else why not: "no_answer" (the server has not
         answered for more than ``timeout`` s since the first joint state or the last
-        answer). A controller must then go to its own fail-safe (docs/protocol.md).
+        answer). A controller must then go to its own fail-safe (docs/reference/protocol.md).
 
         ``now`` is ``time.monotonic()`` by default. Before the first send: "".
         """

@@ -14,7 +14,7 @@ socket or a file, so the watchdog and fault logic is tested deterministically
 (tests/service/test_engine.py). :class:`dualarm.service.server.MonitorServer` is the thin
 socket shell around it.
 
-Watchdog rules (docs/protocol.md, *Timing, ticks and the watchdog*): an arm never heard
+Watchdog rules (docs/reference/protocol.md, *Timing, ticks and the watchdog*): an arm never heard
 gives ``missing_<arm>``; an arm whose last *accepted* datagram arrived more than
 ``timeout`` before the tick's time gives ``stale_<arm>`` (checked in the order
 missing_left, missing_right, stale_left, stale_right). Either forces the fail-safe state.
@@ -336,7 +336,7 @@ class Engine:
         return {k: a.sent for k, a in self._arms.items()}
 
     def counts(self) -> dict:
-        """The engine's part of the server summary (JSON-ready; see docs/protocol.md)."""
+        """The engine's part of the server summary (JSON-ready; see docs/reference/protocol.md)."""
         rc = self.receiver
         return {
             "protocol": self.version,

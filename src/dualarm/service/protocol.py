@@ -1,6 +1,6 @@
 """The UDP wire protocol between the two arm controllers and the monitor server.
 
-Every datagram is little-endian with a fixed layout per message type (docs/protocol.md is
+Every datagram is little-endian with a fixed layout per message type (docs/reference/protocol.md is
 the complete reference, written so that a controller in another language can be built from
 it alone)::
 
@@ -95,7 +95,7 @@ TRIGGERS: tuple[str, ...] = ("left", "right", "watchdog")
 FLAG_VELOCITY = 0x01
 _KNOWN_FLAGS = {MSG_JOINT_STATE: FLAG_VELOCITY, MSG_STATE_COMMAND: 0}
 
-#: Why a datagram was dropped, in the order the checks run (docs/protocol.md).
+#: Why a datagram was dropped, in the order the checks run (docs/reference/protocol.md).
 DROP_REASONS: tuple[str, ...] = (
     "short",      # fewer bytes than the header + CRC, or than its message type needs
     "magic",      # first 4 bytes are not b"DARM"

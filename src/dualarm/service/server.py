@@ -308,8 +308,10 @@ class MonitorServer:
         Arrival time from the kernel's receive timestamp (default True where available).
     publisher : dualarm.service.status_stream.StatusPublisher or None
         Offered every tick (after the answers are sent); it decimates to its own rate and
-        sends on its own socket (docs/view.md). The caller owns and closes it.
+        sends on its own socket (docs/guides/view.md). The caller owns and closes it.
 
+    Notes
+    -----
     Use :meth:`serve` (blocking; :meth:`stop` from another thread or a signal ends it),
     then :meth:`summary`. The socket is opened in the constructor; :meth:`close` (or the
     end of a ``with`` block) releases it and flushes the log.
@@ -462,7 +464,7 @@ class MonitorServer:
             self.engine.record_latency(lat)
         if self._sink is not None:
             self._sink.put((*out.row, lat))
-        if self.publisher is not None:  # decimated status for viewers (docs/view.md)
+        if self.publisher is not None:  # decimated status for viewers (docs/guides/view.md)
             self.publisher.offer(time.perf_counter_ns(), self, out.result, out.row[2],
                                  out.row[3])
 
@@ -569,7 +571,7 @@ class MonitorServer:
     def summary(self) -> dict:
         """Counts and latency of the run so far, JSON-ready (latencies in microseconds).
 
-        Keys are documented in docs/protocol.md (*Server log and statistics*); a quantity
+        Keys are documented in docs/reference/protocol.md (*Server log and statistics*); a quantity
         that is not known (a latency without samples) is None, never NaN.
         """
         out = {

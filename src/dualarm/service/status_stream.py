@@ -10,7 +10,7 @@ arms is never touched, and nothing a subscriber sends can change the monitor (th
 datagrams the publisher reads are SUBSCRIBE and BYE).
 
 Datagrams (version 1, little-endian, CRC-32/ISO-HDLC of everything before the last 4 bytes,
-as in docs/protocol.md; full table in docs/view.md)::
+as in docs/reference/protocol.md; full table in docs/guides/view.md)::
 
     header  (16 bytes): magic b"DAST", u8 version = 1, u8 type, u8 flags, u8 reserved,
                         u64 seq (the sender's, +1 per datagram)

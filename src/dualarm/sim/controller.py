@@ -41,7 +41,7 @@ holds the joint angles of the stop's onset (zero reference velocity), gravity co
 plus the repulsion, clipped to the torque limits (so a push beyond what the motors can hold
 still moves the arm). The hold does not extrapolate the joint velocity at the onset: that
 velocity is the tester's push (the set point is static), and a braking reference starting
-from it made the hold follow a fast push into contact (docs/simulation.md, "Why combined's
+from it made the hold follow a fast push into contact (docs/guides/simulation.md, "Why combined's
 protective stop gave way").
 """
 
@@ -226,7 +226,7 @@ class ImpedanceGains:
         above 3000 N/m x (1.3 m)^2 = 5070 N m/rad, the joint-space stiffness of the stiff
         Cartesian spring at the longest lever of an LBR (shoulder to flange stretched).
         With the earlier 1500 N m/rad the hold gave way where stiffening alone held
-        (docs/simulation.md, "The hold's stiffness").
+        (docs/guides/simulation.md, "The hold's stiffness").
     """
 
     zeta: float = 0.7

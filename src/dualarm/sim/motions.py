@@ -15,7 +15,7 @@ III      end effector - end effector            the two hands pushed together
 =======  =====================================  ============================================
 
 Paths are in O_base (x to the patient's right, y forward, z up). Poses and the pair that
-is actually closest are listed in docs/simulation.md.
+is actually closest are listed in docs/guides/simulation.md.
 
 Two tables, one per arm (:data:`MOTION_TABLES`; :func:`motion_table` picks the one whose
 key segment lengths match the system's arms, :func:`get_motion` takes ``system=``):
@@ -200,7 +200,7 @@ def _cycle(t_hold: float, t_in: float, t_stay: float, t_out: float, left, right)
 
 #: The first poses (start dc 0.389, 0.404, 0.419 m on the paper system), the base of the
 #: LBR iiwa 14 table (whose start is set by its shoulders, module docstring) and of the
-#: measurements made with them (issue 9's 150 N contact, docs/simulation.md).
+#: measurements made with them (issue 9's 150 N contact, docs/guides/simulation.md).
 MOTIONS_FIRST: dict[str, Motion] = {
     "I": Motion(
         name="I", situation="end effector - link",
@@ -224,7 +224,7 @@ MOTIONS_FIRST: dict[str, Motion] = {
 
 
 #: The paper's iiwa 7 table: poses starting nearer the seed's dc = 0.55 m (measured in
-#: docs/simulation.md: I 0.515 m, II 0.448 m, III 0.552 m).
+#: docs/guides/simulation.md: I 0.515 m, II 0.448 m, III 0.552 m).
 MOTIONS: dict[str, Motion] = {
     "I": Motion(
         name="I", situation="end effector - link",

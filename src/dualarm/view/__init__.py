@@ -6,7 +6,7 @@
 * :mod:`dualarm.view.page` — the viser page (extra "view", imported when a page is made).
 * :mod:`dualarm.cli.view` — the command (``register``) and its replay / live loops.
 
-Stream format and page: docs/view.md.
+Stream format and page: docs/guides/view.md.
 
 
 Nothing is imported here: ``dualarm`` builds its command line from

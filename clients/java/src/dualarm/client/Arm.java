@@ -20,7 +20,7 @@ public enum Arm {
         return id;
     }
 
-    /** "left" or "right", as in the key file and docs/protocol.md. */
+    /** "left" or "right", as in the key file and docs/reference/protocol.md. */
     public String wireName() {
         return wireName;
     }

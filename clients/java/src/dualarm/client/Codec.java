@@ -10,7 +10,7 @@ import javax.crypto.ShortBufferException;
 import javax.crypto.spec.SecretKeySpec;
 
 /**
- * One arm's wire format (docs/protocol.md): JointState encoding with its HMAC tag (version 2)
+ * One arm's wire format (docs/reference/protocol.md): JointState encoding with its HMAC tag (version 2)
  * or CRC-32 (version 1), and the structural checks and decoding of a StateCommand.
  *
  * <p>With a key the codec speaks version 2 (HMAC-SHA256 truncated to 16 bytes), without

@@ -1,7 +1,7 @@
 package dualarm.client;
 
 /**
- * Why a received StateCommand was dropped (docs/protocol.md), in the order the client checks.
+ * Why a received StateCommand was dropped (docs/reference/protocol.md), in the order the client checks.
  *
  * <p>The client checks, and a datagram is dropped with the first that fails: {@link #SHORT}
  * (fewer than 36 bytes), {@link #MAGIC}, {@link #VERSION}, {@link #TYPE} (not a StateCommand),
@@ -47,7 +47,7 @@ public enum Drop {
         this.reason = reason;
     }
 
-    /** The reason as docs/protocol.md and the Python client name it ("short", "tag", ...). */
+    /** The reason as docs/reference/protocol.md and the Python client name it ("short", "tag", ...). */
     public String reason() {
         return reason;
     }

@@ -4,7 +4,7 @@ package dualarm.client;
  * The per-cycle decision of a controller from its link to the monitor: which Cartesian
  * stiffness to command, whether to hold the motion, and which force to add.
  *
- * <p>Rules (docs/protocol.md): until the first valid answer, and whenever the link watchdog
+ * <p>Rules (docs/reference/protocol.md): until the first valid answer, and whenever the link watchdog
  * reports {@code no_answer}, the controller is in its own fail-safe: the fail-safe
  * stiffness, hold, no force. With a live link it applies the stiffness and force addressed
  * to it by the newest valid answer; in the {@code fault} and {@code stop} states it also
@@ -54,7 +54,7 @@ public final class Guard {
             return failSafe;
         }
 
-        /** Force to add (x, y, z), N, in O_base (docs/protocol.md mounting); zeros when none. A copy. */
+        /** Force to add (x, y, z), N, in O_base (docs/reference/protocol.md mounting); zeros when none. A copy. */
         public double[] force() {
             return force.clone();
         }

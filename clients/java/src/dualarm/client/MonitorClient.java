@@ -17,7 +17,7 @@ import java.util.EnumMap;
 import java.util.Map;
 
 /**
- * One arm controller's end of the dualarm monitor link (docs/protocol.md).
+ * One arm controller's end of the dualarm monitor link (docs/reference/protocol.md).
  *
  * <p>Each control cycle: {@link #send(double[], double[])} the joint state, then
  * {@link #poll()} (or {@link #receive(double)}) the server's answers, and check

@@ -24,7 +24,7 @@ public final class StateCommand {
 
     /** State names by code. */
     static final String[] STATES = {"safe", "detected", "fault", "stop"};
-    /** Fault names by code (0: none), docs/protocol.md "States and fault codes". */
+    /** Fault names by code (0: none), docs/reference/protocol.md "States and fault codes". */
     static final String[] FAULTS = {"", "nonfinite_left", "nonfinite_right", "limit_left",
         "limit_right", "missing_left", "missing_right", "shape_left", "shape_right", "time",
         "stale_left", "stale_right", "internal"};
@@ -201,7 +201,7 @@ public final class StateCommand {
         return state == SAFE;
     }
 
-    /** Fault code, 0 = none (docs/protocol.md table). */
+    /** Fault code, 0 = none (docs/reference/protocol.md table). */
     public int fault() {
         return fault;
     }

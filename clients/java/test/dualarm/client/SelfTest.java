@@ -17,7 +17,7 @@ import java.util.Map;
 import java.util.zip.CRC32;
 
 /**
- * Offline tests of the Java client: docs/protocol.md's worked examples byte for byte, every
+ * Offline tests of the Java client: docs/reference/protocol.md's worked examples byte for byte, every
  * drop reason, the session rules, the key file grammar, the link watchdog, and one loopback
  * exchange with a stand-in server. Exits 0 when every check passes, 1 otherwise.
  *
@@ -36,12 +36,12 @@ public final class SelfTest {
 
     public static void main(String[] args) throws Exception {
         if (args.length != 1) {
-            System.err.println("usage: java -cp build dualarm.client.SelfTest docs/protocol.md");
+            System.err.println("usage: java -cp build dualarm.client.SelfTest docs/reference/protocol.md");
             System.exit(2);
         }
         Check ck = new Check();
         List<byte[]> ex = dumps(Paths.get(args[0]));
-        ck.equal(4, ex.size(), "hex dumps in docs/protocol.md (v2 left, v2 right, v2 answer, v1)");
+        ck.equal(4, ex.size(), "hex dumps in docs/reference/protocol.md (v2 left, v2 right, v2 answer, v1)");
         if (ex.size() != 4) {
             System.exit(ck.finish("SelfTest"));
         }
@@ -55,7 +55,7 @@ public final class SelfTest {
         System.exit(ck.finish("SelfTest"));
     }
 
-    /** The hex dumps of docs/protocol.md (blocks whose first line is "0000  44 41 52 4d"), in order. */
+    /** The hex dumps of docs/reference/protocol.md (blocks whose first line is "0000  44 41 52 4d"), in order. */
     static List<byte[]> dumps(Path doc) throws IOException {
         List<String> lines = Files.readAllLines(doc, StandardCharsets.UTF_8);
         List<byte[]> out = new ArrayList<byte[]>();

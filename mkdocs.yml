@@ -1,0 +1,31 @@
+site_name: dualarm
+site_description: Self-collision monitoring for dual-arm upper-limb rehabilitation robots
+docs_dir: docs
+strict: true
+nav:
+  - Home: index.md
+  - Concepts:
+      - The model: concepts/model.md
+      - Geometry and its proof: concepts/geometry.md
+  - Guides:
+      - Simulation: guides/simulation.md
+      - ROS 2: guides/ros2.md
+      - Fleet analysis: guides/fleet.md
+      - Live view: guides/view.md
+      - Sunrise (Java) client: guides/sunrise-java.md
+  - Reference:
+      - Log format: reference/logs.md
+      - Monitor protocol: reference/protocol.md
+      - Python API: reference/api.md
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: [src]
+          options:
+            docstring_style: numpy
+            show_source: false
+            show_root_heading: true
+            members_order: source
+            heading_level: 2
