@@ -311,7 +311,8 @@ class DualArmSystem:
 
     @classmethod
     def paper(cls, **overrides) -> DualArmSystem:
-        """The seed paper's system: two LBR iiwa 7 R800, mounting and values of docs/concepts/model.md.
+        """The paper's system: two LBR iiwa 7 R800, mounting and values of
+        docs/concepts/model.md.
 
         Keyword arguments override any constructor argument.
         """
