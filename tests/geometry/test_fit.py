@@ -277,7 +277,7 @@ def test_panda_key_links_tighten_the_fit():
 
 @pytest.mark.parametrize("which", ["iiwa14", "panda-keys"])
 def test_validate_fitted_model_never_over_estimates(which):
-    from dualarm.geometry.fit import validate
+    from dualarm.geometry.validate import validate
 
     fit = fitted(which)
     rep = validate(fit.system, samples=500, seed=3, fits=(fit.left, fit.right))
@@ -286,7 +286,7 @@ def test_validate_fitted_model_never_over_estimates(which):
 
 
 def test_paper_radius_fails_on_iiwa14_meshes():
-    from dualarm.geometry.fit import validate
+    from dualarm.geometry.validate import validate
 
     fit = fitted("iiwa14")
     paper = fit.system.replace(radius=0.07, pairs="paper")
@@ -296,7 +296,7 @@ def test_paper_radius_fails_on_iiwa14_meshes():
 
 def test_true_distance_matches_brute_force_coal():
     """The pruned minimum equals the minimum of coal.distance over every link pair."""
-    from dualarm.geometry.fit import _covering, _mesh_arm, _set, _true_distance
+    from dualarm.geometry.validate import _covering, _mesh_arm, _set, _true_distance
 
     fit = fitted("iiwa14")
     s = fit.system
@@ -325,7 +325,7 @@ def test_property_dc_never_exceeds_the_mesh_distance():
     from hypothesis import given, settings
     from hypothesis import strategies as st
 
-    from dualarm.geometry.fit import validate
+    from dualarm.geometry.validate import validate
 
     fit = fitted("iiwa14")
     arm = fit.system.left

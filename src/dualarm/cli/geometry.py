@@ -134,7 +134,7 @@ def _cmd_fit(args: argparse.Namespace) -> int:
 
 def _cmd_validate(args: argparse.Namespace) -> int:
     from dualarm.cli._common import CLIError, load_system_arg
-    from dualarm.geometry.fit import format_validation, scatter_plot, validate
+    from dualarm.geometry.validate import format_validation, scatter_plot, validate
 
     kw: dict = {}
     if args.log:

@@ -34,7 +34,8 @@ MODULE = "dualarm.distance._kernels_aot"
 #: Files of the package the module is compiled from, in hash order: the kernels, the
 #: constants they bake in, and this file (which holds the exported signatures).
 #: Paths are relative to the package ``dualarm``.
-SOURCES = ("distance/_kernels.py", "distance/_layout.py", "distance/segment.py",
+SOURCES = ("distance/_kernels.py", "distance/_layout.py", "distance/_gjk.py",
+           "distance/segment.py",
            "_tolerances.py", "distance/_aot.py")
 #: Exported functions of dualarm.distance._kernels and their numba signatures. Joint vectors may
 #: have any strides (the monitor passes views); config, buffers and outputs are contiguous.

@@ -1,25 +1,36 @@
-"""Compiled kernel of DualArmSystem: kinematics of both arms + all pair distances.
+"""Compiled kernel of DualArmSystem: kinematics of both arms + the distance of every pair.
 
 One call evaluates a batch of configurations with no allocation in the loop. The constant
-description of the system is packed into one float vector
-(:func:`dualarm.distance._layout.pack_params`, whose docstring gives the layout of
-``params``, ``ints``, the outputs and the status codes) so the numba dispatcher checks few
-arguments (a single configuration costs a few
+description of the system is packed into one float vector (:func:`_layout.pack_params`,
+whose docstring gives the layout of ``params``, ``ints``, the outputs and the status codes)
+so the numba dispatcher checks few arguments (a single configuration costs a few
 microseconds in all).
 
 Kinematics is the chain of :mod:`dualarm.model.arm` (DH and URDF arms alike), with every
 joint axis turned onto z at pack time: with ``R_j`` a rotation taking z to ``axes[j]``,
 kernel frame ``j + 1`` is chain frame ``j + 1`` rotated by ``R_j`` (same origin), so each
 joint is ``P_j`` (fixed, ``R_(j-1)^T origins[j] R_j``) followed by ``Rz(q_j + offset_j)`` or
-``Tz(q_j + offset_j)``. The base transform is folded into ``P_0``; a key point is a point
-fixed in one kernel frame (key points of frame 0 are constants in O_base, the tip and tool
-are folded into key points of frame n).
+``Tz(q_j + offset_j)``. The base transform is folded into ``P_0``; a point is fixed in one
+kernel frame (points of frame 0 are constants in O_base, the tip and tool are folded into
+points of frame n).
+
+Distance: each pair (left element, right element) has the capsule clearance c = d - r_i -
+r_j (d the distance between the elements' segments). A pair in which an element carries a
+polytope and whose c is below the refinement limit K is *refined*: its value is
+v = max(c, min(g, K)), g the certified GJK lower bound of the distance between the two
+elements' cores (polytope, or segment with its radius subtracted) minus the polytopes'
+inflation (:mod:`dualarm.distance._gjk`); every other pair's value is c. The result is the
+pair of smallest value, the first in pair order among equal values. The single
+configuration path finds it best first from bounding-sphere lower bounds, the batch
+path from the capsule clearances of every pair; both visit every pair that could be the
+answer, so they give the same pair and the same bits.
 
 The single-configuration functions (:func:`evaluate_one`, :func:`key_points_serial`) are
-also compiled ahead of time at install (:mod:`dualarm.distance._aot`); importing this module imports
-numba, so code that does not need a JIT kernel reaches them through ``dualarm.distance._aot``.
+also compiled ahead of time at install (:mod:`dualarm.distance._aot`); importing this
+module imports numba, so code that does not need a JIT kernel reaches them through
+``_aot``.
 
-Code outside this module, _aot.py and system.py uses :class:`dualarm.distance.system.SystemKernel`
+Code outside the distance package uses :class:`dualarm.distance.system.SystemKernel`
 (``DualArmSystem.kernel``), never these functions.
 """
 
@@ -30,8 +41,48 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from dualarm.distance._gjk import gjk
 from dualarm.distance._layout import (
-    H_RADII,
+    A_ELEM,
+    A_KEY,
+    A_PT0,
+    A_PT1,
+    BUF_FIXED,
+    CAND,
+    E_A,
+    E_B,
+    E_ETA,
+    E_FRAME,
+    E_NV,
+    E_R,
+    E_V0,
+    ELEMENT,
+    H_BUFFER,
+    H_DENSE,
+    H_E_LEFT,
+    H_E_RIGHT,
+    H_GJK_ITERS,
+    H_GJK_TOL,
+    H_LIMIT,
+    H_POSES,
+    H_VERTS,
+    J_LOWER,
+    J_OFFSET,
+    J_PT0,
+    J_PT1,
+    J_TYPE,
+    J_UPPER,
+    JOINT_BLOCK,
+    P_HULL,
+    P_I,
+    P_J,
+    P_LA,
+    P_LB,
+    P_RA,
+    P_RB,
+    P_RI,
+    P_RJ,
+    PAIR_COLS,
     STATUS_LEFT_LIMIT,
     STATUS_LEFT_NONFINITE,
     STATUS_OK,
@@ -40,17 +91,16 @@ from dualarm.distance._layout import (
 )
 from dualarm.distance.segment import _EPS_LEN, _EPS_PAR, _seg_seg_exact, _seg_seg_sampled
 
-# The segment kernels of dualarm.distance.segment and the constants of
-# dualarm.distance._layout are compiled into these (cache=True): numba does not notice when
-# a callee or a constant of another module changes, so after such a change delete
-# src/dualarm/distance/__pycache__/*.nbi and *.nbc.
-# (The ahead-of-time module is keyed on a hash of all these files: dualarm.distance._aot.)
+# The segment kernels, the GJK routine and the layout constants are compiled into these
+# (cache=True): numba does not notice when a callee or a constant of another module
+# changes, so after such a change delete the package's __pycache__/*.nbi and *.nbc.
+# (The ahead-of-time module is keyed on a hash of all these files: _aot.)
 
 # -- sin and cos, vectorised ----------------------------------------------------------------
 # fdlibm's argument reduction (x - k pi/2 with pi/2 split in three 33-bit parts, so k * part
 # is exact for |k| < 2^20) and its minimax polynomials on [-pi/4, pi/4] (__kernel_sin,
 # __kernel_cos), written without branches so that LLVM vectorises the loop across
-# configurations. Error bound (tested in tests/distance/test_system.py): absolute error <= 4.5e-16
+# configurations. Error bound (tested in tests/test_system.py): absolute error <= 4.5e-16
 # against np.sin / np.cos for |x| <= SINCOS_MAX (measured maximum 2.2e-16, one ulp of 1, on
 # 5 * 10^5 points); beyond SINCOS_MAX (1e5 rad, never a joint angle) it falls back to
 # math.sin / math.cos, and inf gives NaN. The kernel's FK amplifies an angle error by the
@@ -129,9 +179,10 @@ def sincos1(x):
 
 
 @njit(cache=True, error_model="numpy")
-def _fk_one(q, params, side, kp, check, tol):
-    """Gather, check and key points of one configuration, scalar: the same operations in
-    the same order as _gather + _fk_block, so the same bits. kp (5, 3, B), lane 0.
+def _fk_one(q, params, side, kp, P, check, tol):
+    """Gather, check, points and frame poses of one configuration, scalar: the same
+    operations in the same order as _gather + _fk_block, so the same bits. kp (K, 3, B)
+    and P (n + 1, 12, B) (poses, written when params[H_POSES]), lane 0.
 
     Returns -1 (non-finite q), the 1-based first joint outside its limits, or 0."""
     n = int(params[2 * side])
@@ -141,15 +192,23 @@ def _fk_one(q, params, side, kp, check, tol):
         x = q[j]
         if not math.isfinite(x):
             return -1
-        b = o + 16 * j
-        if check and code == 0 and (x < params[b + 14] - tol or x > params[b + 15] + tol):
+        b = o + JOINT_BLOCK * j
+        if check and code == 0 and (x < params[b + J_LOWER] - tol
+                                    or x > params[b + J_UPPER] + tol):
             code = j + 1
-    ko = o + 16 * n
-    for k in range(5):
-        if params[ko + 4 * k] == 0.0:
-            kp[k, 0, 0] = params[ko + 4 * k + 1]
-            kp[k, 1, 0] = params[ko + 4 * k + 2]
-            kp[k, 2, 0] = params[ko + 4 * k + 3]
+    ah = o + JOINT_BLOCK * n
+    pt = ah + 9
+    for k in range(int(params[ah + A_PT0]), int(params[ah + A_PT1])):
+        kp[k, 0, 0] = params[pt + 3 * k]
+        kp[k, 1, 0] = params[pt + 3 * k + 1]
+        kp[k, 2, 0] = params[pt + 3 * k + 2]
+    poses = params[H_POSES] != 0.0
+    if poses:
+        for c in range(12):
+            P[0, c, 0] = 0.0
+        P[0, 0, 0] = 1.0
+        P[0, 5, 0] = 1.0
+        P[0, 10, 0] = 1.0
     r00 = params[o]
     r01 = params[o + 1]
     r02 = params[o + 2]
@@ -163,8 +222,8 @@ def _fk_one(q, params, side, kp, check, tol):
     r22 = params[o + 10]
     pz = params[o + 11]
     for j in range(n):
-        bb = o + 16 * j
-        flags = int(params[bb + 12])
+        bb = o + JOINT_BLOCK * j
+        flags = int(params[bb + J_TYPE])
         if j > 0:
             tx = params[bb + 3]
             ty = params[bb + 7]
@@ -206,7 +265,7 @@ def _fk_one(q, params, side, kp, check, tol):
                 r00, r01, r02 = n00, n01, n02
                 r10, r11, r12 = n10, n11, n12
                 r20, r21, r22 = n20, n21, n22
-        x = q[j] + params[bb + 13]
+        x = q[j] + params[bb + J_OFFSET]
         if flags & 1:
             px += r02 * x
             py += r12 * x
@@ -222,16 +281,27 @@ def _fk_one(q, params, side, kp, check, tol):
             r00, r01 = n00, n01
             r10, r11 = n10, n11
             r20, r21 = n20, n21
-        mask = flags >> 2
-        if mask:
-            for k in range(5):
-                if (mask >> k) & 1:
-                    ox = params[ko + 4 * k + 1]
-                    oy = params[ko + 4 * k + 2]
-                    oz = params[ko + 4 * k + 3]
-                    kp[k, 0, 0] = px + r00 * ox + r01 * oy + r02 * oz
-                    kp[k, 1, 0] = py + r10 * ox + r11 * oy + r12 * oz
-                    kp[k, 2, 0] = pz + r20 * ox + r21 * oy + r22 * oz
+        for k in range(int(params[bb + J_PT0]), int(params[bb + J_PT1])):
+            ox = params[pt + 3 * k]
+            oy = params[pt + 3 * k + 1]
+            oz = params[pt + 3 * k + 2]
+            kp[k, 0, 0] = px + r00 * ox + r01 * oy + r02 * oz
+            kp[k, 1, 0] = py + r10 * ox + r11 * oy + r12 * oz
+            kp[k, 2, 0] = pz + r20 * ox + r21 * oy + r22 * oz
+        if poses:
+            f = j + 1
+            P[f, 0, 0] = r00
+            P[f, 1, 0] = r01
+            P[f, 2, 0] = r02
+            P[f, 3, 0] = px
+            P[f, 4, 0] = r10
+            P[f, 5, 0] = r11
+            P[f, 6, 0] = r12
+            P[f, 7, 0] = py
+            P[f, 8, 0] = r20
+            P[f, 9, 0] = r21
+            P[f, 10, 0] = r22
+            P[f, 11, 0] = pz
     return code
 
 
@@ -253,29 +323,37 @@ def _gather(q, params, side, A, lane, check, tol):
         x = q[j]
         if not math.isfinite(x):
             return -1
-        b = o + 16 * j
-        if check and code == 0 and (x < params[b + 14] - tol or x > params[b + 15] + tol):
+        b = o + JOINT_BLOCK * j
+        if check and code == 0 and (x < params[b + J_LOWER] - tol
+                                    or x > params[b + J_UPPER] + tol):
             code = j + 1
-        A[j, lane] = x + params[b + 13]
+        A[j, lane] = x + params[b + J_OFFSET]
     return code
 
 
 @njit(cache=True, error_model="numpy")
-def _fk_block(A, params, side, m, S, sn, cs, kp):
-    """Key points of one arm for m configurations: A (n, B) joint values + offsets,
-    kp (5, 3, B) out, in O_base. S (12, B), sn, cs (B,) scratch."""
+def _fk_block(A, params, side, m, S, sn, cs, kp, P):
+    """Points of one arm for m configurations: A (n, B) joint values + offsets, kp (K, 3,
+    B) out, in O_base; P (n + 1, 12, B) frame poses out when params[H_POSES]. S (12, B),
+    sn, cs (B,) scratch."""
     n = int(params[2 * side])
     o = int(params[2 * side + 1])
-    ko = o + 16 * n
-    for k in range(5):
-        if params[ko + 4 * k] == 0.0:
-            for c in range(3):
-                v = params[ko + 4 * k + 1 + c]
-                for b in range(m):
-                    kp[k, c, b] = v
+    ah = o + JOINT_BLOCK * n
+    pt = ah + 9
+    for k in range(int(params[ah + A_PT0]), int(params[ah + A_PT1])):
+        for c in range(3):
+            v = params[pt + 3 * k + c]
+            for b in range(m):
+                kp[k, c, b] = v
+    poses = params[H_POSES] != 0.0
+    if poses:
+        for c in range(12):
+            v = 1.0 if (c == 0 or c == 5 or c == 10) else 0.0
+            for b in range(m):
+                P[0, c, b] = v
     for j in range(n):
-        bb = o + 16 * j
-        flags = int(params[bb + 12])
+        bb = o + JOINT_BLOCK * j
+        flags = int(params[bb + J_TYPE])
         if j == 0:
             for r in range(3):
                 for c in range(3):
@@ -368,115 +446,350 @@ def _fk_block(A, params, side, m, S, sn, cs, kp):
                 S[4, b] = r11 * ct - r10 * st
                 S[6, b] = r20 * ct + r21 * st
                 S[7, b] = r21 * ct - r20 * st
-        mask = flags >> 2
-        for k in range(5):
-            if (mask >> k) & 1:
-                ox = params[ko + 4 * k + 1]
-                oy = params[ko + 4 * k + 2]
-                oz = params[ko + 4 * k + 3]
-                for b in range(m):
-                    kp[k, 0, b] = S[9, b] + S[0, b] * ox + S[1, b] * oy + S[2, b] * oz
-                    kp[k, 1, b] = S[10, b] + S[3, b] * ox + S[4, b] * oy + S[5, b] * oz
-                    kp[k, 2, b] = S[11, b] + S[6, b] * ox + S[7, b] * oy + S[8, b] * oz
+        for k in range(int(params[bb + J_PT0]), int(params[bb + J_PT1])):
+            ox = params[pt + 3 * k]
+            oy = params[pt + 3 * k + 1]
+            oz = params[pt + 3 * k + 2]
+            for b in range(m):
+                kp[k, 0, b] = S[9, b] + S[0, b] * ox + S[1, b] * oy + S[2, b] * oz
+                kp[k, 1, b] = S[10, b] + S[3, b] * ox + S[4, b] * oy + S[5, b] * oz
+                kp[k, 2, b] = S[11, b] + S[6, b] * ox + S[7, b] * oy + S[8, b] * oz
+        if poses:
+            f = j + 1
+            for b in range(m):
+                P[f, 0, b] = S[0, b]
+                P[f, 1, b] = S[1, b]
+                P[f, 2, b] = S[2, b]
+                P[f, 3, b] = S[9, b]
+                P[f, 4, b] = S[3, b]
+                P[f, 5, b] = S[4, b]
+                P[f, 6, b] = S[5, b]
+                P[f, 7, b] = S[10, b]
+                P[f, 8, b] = S[6, b]
+                P[f, 9, b] = S[7, b]
+                P[f, 10, b] = S[8, b]
+                P[f, 11, b] = S[11, b]
+
+
+# -- pairs -----------------------------------------------------------------------------------
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _elem(params, side, e):
+    """Offset in params of element e of arm ``side``."""
+    o = int(params[2 * side + 1])
+    return int(params[o + JOINT_BLOCK * int(params[2 * side]) + A_ELEM]) + ELEMENT * e
+
+
+#: Scratch values of _refine: result 8, simplex 40, GJK output 8, two segments 12, two
+#: poses 24.
+REFINE_SCRATCH = 92
 
 
 @njit(cache=True, error_model="numpy")
-def _pairs_lane(kpl, kpr, b, params, pairs, method, m, n, outf, outi, k, sph):
-    """Closest pair of configuration (lane) b: writes outf[k] (d, dc, witnesses) and
-    outi[k, 0:2] (segments). kpl, kpr (5, 3, B); sph (8, 4) scratch."""
-    rad = H_RADII
-    best_c = np.inf
-    best_d = np.inf
-    bi = -1
-    bj = -1
-    bs = 0.0
-    bt = 0.0
-    # Bounding spheres (midpoint, half length + radius) give a lower bound on each pair's
-    # clearance, |m_i - m_j| - rho_i - rho_j, so a pair that cannot beat the best so far is
-    # skipped without changing the result (the bound is conservative).
-    for g in range(8):
-        i = g % 4
-        if g < 4:
-            hx = 0.5 * (kpl[i + 1, 0, b] - kpl[i, 0, b])
-            hy = 0.5 * (kpl[i + 1, 1, b] - kpl[i, 1, b])
-            hz = 0.5 * (kpl[i + 1, 2, b] - kpl[i, 2, b])
-            sph[g, 0] = kpl[i, 0, b] + hx
-            sph[g, 1] = kpl[i, 1, b] + hy
-            sph[g, 2] = kpl[i, 2, b] + hz
+def _core(kp, b, P, params, e, V, Vs, T):
+    """The GJK core of element at params[e] in lane b: (vertex table, first vertex, count,
+    inflation); T (12,) receives its pose. Vs (6,): scratch for a segment."""
+    if params[e + E_V0] >= 0.0:
+        f = int(params[e + E_FRAME])
+        if f == 0:
+            for c in range(12):
+                T[c] = 0.0
+            T[0] = 1.0
+            T[5] = 1.0
+            T[10] = 1.0
         else:
-            hx = 0.5 * (kpr[i + 1, 0, b] - kpr[i, 0, b])
-            hy = 0.5 * (kpr[i + 1, 1, b] - kpr[i, 1, b])
-            hz = 0.5 * (kpr[i + 1, 2, b] - kpr[i, 2, b])
-            sph[g, 0] = kpr[i, 0, b] + hx
-            sph[g, 1] = kpr[i, 1, b] + hy
-            sph[g, 2] = kpr[i, 2, b] + hz
-        sph[g, 3] = math.sqrt(hx * hx + hy * hy + hz * hz) + params[rad + g]
-    for p in range(pairs.shape[0]):
-        i = int(pairs[p, 0])
-        j = int(pairs[p, 1])
-        if best_c < np.inf:
-            x = best_c + sph[i, 3] + sph[4 + j, 3]
-            if x <= 0.0:
-                continue
-            mx = sph[i, 0] - sph[4 + j, 0]
-            my = sph[i, 1] - sph[4 + j, 1]
-            mz = sph[i, 2] - sph[4 + j, 2]
-            if mx * mx + my * my + mz * mz >= x * x:
-                continue
+            for c in range(12):
+                T[c] = P[f, c, b]
+        return V, int(params[e + E_V0]), int(params[e + E_NV]), params[e + E_ETA]
+    ia = int(params[e + E_A])
+    ib = int(params[e + E_B])
+    for c in range(3):
+        Vs[c] = kp[ia, c, b]
+        Vs[3 + c] = kp[ib, c, b]
+    for c in range(12):
+        T[c] = 0.0
+    T[0] = 1.0
+    T[5] = 1.0
+    T[10] = 1.0
+    return Vs, 0, 2, params[e + E_R]
+
+
+@njit(cache=True, error_model="numpy")
+def _refine(kpl, kpr, b, Pl, Pr, params, ei, ej, dx, dy, dz, W):
+    """The GJK value of the pair (left element at params[ei], right element at params[ej])
+    in lane b: W[0] = g, the certified lower bound of the distance between the two cores
+    minus their inflations (a segment core's inflation is its radius), m; W[1] = the
+    distance between the cores' witness points (m); W[2:8] = the witnesses (left, right,
+    O_base). (dx, dy, dz): GJK's first direction (the capsules' witness direction). W
+    (REFINE_SCRATCH,): the rest is scratch."""
+    V = params[int(params[H_VERTS]):]
+    Va, va, na, ia = _core(kpl, b, Pl, params, ei, V, W[56:62], W[68:80])
+    Vb, vb, nb, ib = _core(kpr, b, Pr, params, ej, V, W[62:68], W[80:92])
+    out = W[48:56]
+    gjk(Va, va, na, W[68:80], 0, Vb, vb, nb, W[80:92], 0, dx, dy, dz, params[H_GJK_TOL],
+        int(params[H_GJK_ITERS]), W[8:48].reshape(4, 10), out)
+    W[0] = out[0] - ia - ib
+    W[1] = out[1]
+    for c in range(6):
+        W[2 + c] = out[2 + c]
+
+
+@njit(cache=True, error_model="numpy")
+def _spheres(kpl, kpr, b, params, sph):
+    """Bounding sphere (midpoint, half length + radius) of every element's capsule in lane
+    b: sph (E_left + E_right, 4), left elements first."""
+    el = int(params[H_E_LEFT])
+    er = int(params[H_E_RIGHT])
+    for g in range(el + er):
+        side = 0 if g < el else 1
+        e = _elem(params, side, g if side == 0 else g - el)
+        ia = int(params[e + E_A])
+        ib = int(params[e + E_B])
+        kp = kpl if side == 0 else kpr
+        hx = 0.5 * (kp[ib, 0, b] - kp[ia, 0, b])
+        hy = 0.5 * (kp[ib, 1, b] - kp[ia, 1, b])
+        hz = 0.5 * (kp[ib, 2, b] - kp[ia, 2, b])
+        sph[g, 0] = kp[ia, 0, b] + hx
+        sph[g, 1] = kp[ia, 1, b] + hy
+        sph[g, 2] = kp[ia, 2, b] + hz
+        sph[g, 3] = math.sqrt(hx * hx + hy * hy + hz * hz) + params[e + E_R]
+
+
+@njit(cache=True, error_model="numpy")
+def _best_first(kpl, kpr, b, Pl, Pr, params, pt, cand, nc, W):
+    """Among the nc candidates cand[:nc] (pair index, key, d, s, t, state, witnesses),
+    refine best first until the smallest key is final; returns its row. State 0: final
+    (the capsule value), 1: to refine, 2: refined (witnesses in cand[r, 6:12])."""
+    limit = params[H_LIMIT]
+    while True:
+        best = np.inf
+        r = 0
+        for c in range(nc):
+            if cand[c, 1] < best:
+                best = cand[c, 1]
+                r = c
+        if cand[r, 5] != 1.0:
+            return r
+        p = int(cand[r, 0])
+        ei = _elem(params, 0, int(pt[p, P_I]))
+        ej = _elem(params, 1, int(pt[p, P_J]))
+        la = int(pt[p, P_LA])
+        lb = int(pt[p, P_LB])
+        ra = int(pt[p, P_RA])
+        rb = int(pt[p, P_RB])
+        s = cand[r, 3]
+        t = cand[r, 4]
+        dx = (kpl[la, 0, b] + s * (kpl[lb, 0, b] - kpl[la, 0, b])
+              - kpr[ra, 0, b] - t * (kpr[rb, 0, b] - kpr[ra, 0, b]))
+        dy = (kpl[la, 1, b] + s * (kpl[lb, 1, b] - kpl[la, 1, b])
+              - kpr[ra, 1, b] - t * (kpr[rb, 1, b] - kpr[ra, 1, b]))
+        dz = (kpl[la, 2, b] + s * (kpl[lb, 2, b] - kpl[la, 2, b])
+              - kpr[ra, 2, b] - t * (kpr[rb, 2, b] - kpr[ra, 2, b]))
+        _refine(kpl, kpr, b, Pl, Pr, params, ei, ej, dx, dy, dz, W)
+        g = W[0] if W[0] < limit else limit
+        if g > cand[r, 1]:  # else the capsule value stands, with its witnesses
+            cand[r, 5] = 2.0
+            cand[r, 1] = g
+            cand[r, 2] = W[1]
+            for c in range(6):
+                cand[r, 6 + c] = W[2 + c]
+        else:
+            cand[r, 5] = 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def _write(kpl, kpr, b, pt, p, d, dc, s, t, outf, outi, k):
+    """outf[k], outi[k, 0:2] of pair p with its capsule witnesses at s, t."""
+    la = int(pt[p, P_LA])
+    lb = int(pt[p, P_LB])
+    ra = int(pt[p, P_RA])
+    rb = int(pt[p, P_RB])
+    outf[k, 0] = d
+    outf[k, 1] = dc
+    for c in range(3):
+        outf[k, 2 + c] = kpl[la, c, b] + s * (kpl[lb, c, b] - kpl[la, c, b])
+        outf[k, 5 + c] = kpr[ra, c, b] + t * (kpr[rb, c, b] - kpr[ra, c, b])
+    outi[k, 0] = int(pt[p, P_I])
+    outi[k, 1] = int(pt[p, P_J])
+
+
+@njit(cache=True, error_model="numpy")
+def _write_cand(kpl, kpr, b, pt, cand, r, outf, outi, k):
+    """outf[k], outi[k, 0:2] from candidate row r."""
+    p = int(cand[r, 0])
+    if cand[r, 5] == 2.0:
+        outf[k, 0] = cand[r, 2]
+        outf[k, 1] = cand[r, 1]
+        for c in range(6):
+            outf[k, 2 + c] = cand[r, 6 + c]
+        outi[k, 0] = int(pt[p, P_I])
+        outi[k, 1] = int(pt[p, P_J])
+    else:
+        _write(kpl, kpr, b, pt, p, cand[r, 2], cand[r, 1], cand[r, 3], cand[r, 4], outf,
+               outi, k)
+
+
+@njit(cache=True, error_model="numpy")
+def _bounds(params, pt, sph, lbs):
+    """Pass 1 of a lane: lbs[p] = the bounding-sphere lower bound of pair p's capsule
+    clearance; returns U, an upper bound of the answer: the smallest over pairs of
+    |m_i - m_j| - r_i - r_j (>= the capsule clearance: the midpoints are on the segments),
+    or max(that, K) for a pair that would be refined."""
+    el = int(params[H_E_LEFT])
+    limit = params[H_LIMIT]
+    U = np.inf
+    for p in range(pt.shape[0]):
+        i = int(pt[p, P_I])
+        g = el + int(pt[p, P_J])
+        mx = sph[i, 0] - sph[g, 0]
+        my = sph[i, 1] - sph[g, 1]
+        mz = sph[i, 2] - sph[g, 2]
+        dm = math.sqrt(mx * mx + my * my + mz * mz)
+        lbs[p] = dm - sph[i, 3] - sph[g, 3]
+        ub = (dm - pt[p, P_RI]) - pt[p, P_RJ]
+        if pt[p, P_HULL] != 0.0 and ub < limit:
+            ub = limit
+        if ub < U:
+            U = ub
+    return U
+
+
+@njit(cache=True, error_model="numpy")
+def _candidates(kpl, kpr, b, params, pt, method, m, n, lbs, U, cand):
+    """Pass 2 of a lane: the capsule clearance of every pair whose lower bound lbs[p] is
+    not above U (which tightens as exact values come in) into cand; returns their count.
+    A pair skipped has a value > U >= the answer: it cannot be the answer, nor tie it."""
+    limit = params[H_LIMIT]
+    nc = 0
+    for p in range(pt.shape[0]):
+        if lbs[p] > U:
+            continue
+        la = int(pt[p, P_LA])
+        lb = int(pt[p, P_LB])
+        ra = int(pt[p, P_RA])
+        rb = int(pt[p, P_RB])
         if method == 0:
             dd, s, t = _seg_seg_exact(
-                kpl[i, 0, b], kpl[i, 1, b], kpl[i, 2, b],
-                kpl[i + 1, 0, b], kpl[i + 1, 1, b], kpl[i + 1, 2, b],
-                kpr[j, 0, b], kpr[j, 1, b], kpr[j, 2, b],
-                kpr[j + 1, 0, b], kpr[j + 1, 1, b], kpr[j + 1, 2, b])
+                kpl[la, 0, b], kpl[la, 1, b], kpl[la, 2, b],
+                kpl[lb, 0, b], kpl[lb, 1, b], kpl[lb, 2, b],
+                kpr[ra, 0, b], kpr[ra, 1, b], kpr[ra, 2, b],
+                kpr[rb, 0, b], kpr[rb, 1, b], kpr[rb, 2, b])
         else:
             dd, s, t = _seg_seg_sampled(
-                kpl[i, 0, b], kpl[i, 1, b], kpl[i, 2, b],
-                kpl[i + 1, 0, b], kpl[i + 1, 1, b], kpl[i + 1, 2, b],
-                kpr[j, 0, b], kpr[j, 1, b], kpr[j, 2, b],
-                kpr[j + 1, 0, b], kpr[j + 1, 1, b], kpr[j + 1, 2, b], m, n)
-        cc = dd - params[rad + i] - params[rad + 4 + j]
+                kpl[la, 0, b], kpl[la, 1, b], kpl[la, 2, b],
+                kpl[lb, 0, b], kpl[lb, 1, b], kpl[lb, 2, b],
+                kpr[ra, 0, b], kpr[ra, 1, b], kpr[ra, 2, b],
+                kpr[rb, 0, b], kpr[rb, 1, b], kpr[rb, 2, b], m, n)
+        cc = dd - pt[p, P_RI] - pt[p, P_RJ]
+        refine = pt[p, P_HULL] != 0.0 and cc < limit
+        ub = (cc if cc > limit else limit) if refine else cc
+        if ub < U:
+            U = ub
+        cand[nc, 0] = p
+        cand[nc, 1] = cc
+        cand[nc, 2] = dd
+        cand[nc, 3] = s
+        cand[nc, 4] = t
+        cand[nc, 5] = 1.0 if refine else 0.0
+        nc += 1
+    return nc
+
+
+@njit(cache=True, error_model="numpy")
+def _plain_lane(kpl, kpr, b, params, pt, method, m, n, outf, outi, k, sph):
+    """Closest pair of lane b of a system without polytopes, in pair order: a pair whose
+    bounding-sphere bound is no smaller than the best capsule clearance so far is skipped
+    (it cannot be smaller, and the first of equal values wins)."""
+    _spheres(kpl, kpr, b, params, sph)
+    el = int(params[H_E_LEFT])
+    best_c = np.inf
+    best_d = np.inf
+    bp = 0
+    bs = 0.0
+    bt = 0.0
+    for p in range(pt.shape[0]):
+        i = int(pt[p, P_I])
+        g = el + int(pt[p, P_J])
+        if best_c < np.inf:
+            x = best_c + sph[i, 3] + sph[g, 3]
+            if x <= 0.0:
+                continue
+            mx = sph[i, 0] - sph[g, 0]
+            my = sph[i, 1] - sph[g, 1]
+            mz = sph[i, 2] - sph[g, 2]
+            if mx * mx + my * my + mz * mz >= x * x:
+                continue
+        la = int(pt[p, P_LA])
+        lb = int(pt[p, P_LB])
+        ra = int(pt[p, P_RA])
+        rb = int(pt[p, P_RB])
+        if method == 0:
+            dd, s, t = _seg_seg_exact(
+                kpl[la, 0, b], kpl[la, 1, b], kpl[la, 2, b],
+                kpl[lb, 0, b], kpl[lb, 1, b], kpl[lb, 2, b],
+                kpr[ra, 0, b], kpr[ra, 1, b], kpr[ra, 2, b],
+                kpr[rb, 0, b], kpr[rb, 1, b], kpr[rb, 2, b])
+        else:
+            dd, s, t = _seg_seg_sampled(
+                kpl[la, 0, b], kpl[la, 1, b], kpl[la, 2, b],
+                kpl[lb, 0, b], kpl[lb, 1, b], kpl[lb, 2, b],
+                kpr[ra, 0, b], kpr[ra, 1, b], kpr[ra, 2, b],
+                kpr[rb, 0, b], kpr[rb, 1, b], kpr[rb, 2, b], m, n)
+        cc = dd - pt[p, P_RI] - pt[p, P_RJ]
         if cc < best_c:
             best_c = cc
             best_d = dd
-            bi = i
-            bj = j
+            bp = p
             bs = s
             bt = t
-    outf[k, 0] = best_d
-    outf[k, 1] = best_c
-    for c in range(3):
-        outf[k, 2 + c] = kpl[bi, c, b] + bs * (kpl[bi + 1, c, b] - kpl[bi, c, b])
-        outf[k, 5 + c] = kpr[bj, c, b] + bt * (kpr[bj + 1, c, b] - kpr[bj, c, b])
-    outi[k, 0] = bi
-    outi[k, 1] = bj
+    _write(kpl, kpr, b, pt, bp, best_d, best_c, bs, bt, outf, outi, k)
 
 
 @njit(cache=True, error_model="numpy")
-def _exact_block(kpl, kpr, m, pairs, D, Sv, Tv, deg):
+def _pairs_lane(kpl, kpr, b, Pl, Pr, params, pt, method, m, n, outf, outi, k, sph, lbs,
+                cand, W):
+    """Closest pair of configuration (lane) b: writes outf[k] (d, dc, witnesses) and
+    outi[k, 0:2] (elements). sph (E_left + E_right, 4), lbs (P,), cand (P, CAND), W
+    (REFINE_SCRATCH,) scratch. Bounds (_bounds), the pairs that could be the answer
+    (_candidates), then best first (_best_first); systems without polytopes and with few
+    pairs (params[H_DENSE]) in one pass (_plain_lane)."""
+    if params[H_DENSE] != 0.0:
+        _plain_lane(kpl, kpr, b, params, pt, method, m, n, outf, outi, k, sph)
+        return
+    _spheres(kpl, kpr, b, params, sph)
+    U = _bounds(params, pt, sph, lbs)
+    nc = _candidates(kpl, kpr, b, params, pt, method, m, n, lbs, U, cand)
+    r = _best_first(kpl, kpr, b, Pl, Pr, params, pt, cand, nc, W)
+    _write_cand(kpl, kpr, b, pt, cand, r, outf, outi, k)
+
+
+@njit(cache=True, error_model="numpy")
+def _exact_block(kpl, kpr, m, pt, D, Sv, Tv, deg):
     """Exact distances of every pair for m configurations at once (the vector loop runs
     across configurations): D, Sv, Tv (P, B) receive d, s, t of pair p.
 
-    The general case of dualarm.distance.segment._seg_seg_exact, written with selects instead of
-    branches and the same operations in the same order, so the same bits. Where that
-    function would take another branch (a point-like segment, parallel segments) deg[p, b]
-    is set and the caller calls _seg_seg_exact itself."""
-    for p in range(pairs.shape[0]):
-        i = int(pairs[p, 0])
-        j = int(pairs[p, 1])
+    The general case of dualarm.distance.segment._seg_seg_exact, written with selects
+    instead of branches and the same operations in the same order, so the same bits.
+    Where that function would take another branch (a point-like segment, parallel
+    segments) deg[p, b] is set and the caller calls _seg_seg_exact itself."""
+    for p in range(pt.shape[0]):
+        la = int(pt[p, P_LA])
+        lb = int(pt[p, P_LB])
+        ra = int(pt[p, P_RA])
+        rb = int(pt[p, P_RB])
         for b in range(m):
-            p0x = kpl[i, 0, b]
-            p0y = kpl[i, 1, b]
-            p0z = kpl[i, 2, b]
-            q0x = kpr[j, 0, b]
-            q0y = kpr[j, 1, b]
-            q0z = kpr[j, 2, b]
-            d1x = kpl[i + 1, 0, b] - p0x
-            d1y = kpl[i + 1, 1, b] - p0y
-            d1z = kpl[i + 1, 2, b] - p0z
-            d2x = kpr[j + 1, 0, b] - q0x
-            d2y = kpr[j + 1, 1, b] - q0y
-            d2z = kpr[j + 1, 2, b] - q0z
+            p0x = kpl[la, 0, b]
+            p0y = kpl[la, 1, b]
+            p0z = kpl[la, 2, b]
+            q0x = kpr[ra, 0, b]
+            q0y = kpr[ra, 1, b]
+            q0z = kpr[ra, 2, b]
+            d1x = kpl[lb, 0, b] - p0x
+            d1y = kpl[lb, 1, b] - p0y
+            d1z = kpl[lb, 2, b] - p0z
+            d2x = kpr[rb, 0, b] - q0x
+            d2y = kpr[rb, 1, b] - q0y
+            d2z = kpr[rb, 2, b] - q0z
             rx = p0x - q0x
             ry = p0y - q0y
             rz = p0z - q0z
@@ -510,30 +823,32 @@ def _exact_block(kpl, kpr, m, pairs, D, Sv, Tv, deg):
 
 
 @njit(cache=True, error_model="numpy")
-def _select_block(kpl, kpr, m, params, pairs, D, Sv, Tv, deg, best):
-    """The closest pair of each of m configurations from _exact_block's results, in pair
-    order with the first of equal dc winning (as in _pairs_lane): best (2, B) receives dc
-    and the pair index p. Pairs flagged in deg are first recomputed by _seg_seg_exact."""
-    rad = H_RADII
-    for p in range(pairs.shape[0]):
-        i = int(pairs[p, 0])
-        j = int(pairs[p, 1])
+def _select_block(kpl, kpr, m, pt, D, Sv, Tv, deg, best):
+    """The pair of smallest capsule clearance of each of m configurations from
+    _exact_block's results, the first of equal values winning: best (2, B) receives the
+    clearance and the pair index p. Pairs flagged in deg are first recomputed by
+    _seg_seg_exact."""
+    for p in range(pt.shape[0]):
+        la = int(pt[p, P_LA])
+        lb = int(pt[p, P_LB])
+        ra = int(pt[p, P_RA])
+        rb = int(pt[p, P_RB])
         for b in range(m):
             if deg[p, b]:
                 dd, s, t = _seg_seg_exact(
-                    kpl[i, 0, b], kpl[i, 1, b], kpl[i, 2, b],
-                    kpl[i + 1, 0, b], kpl[i + 1, 1, b], kpl[i + 1, 2, b],
-                    kpr[j, 0, b], kpr[j, 1, b], kpr[j, 2, b],
-                    kpr[j + 1, 0, b], kpr[j + 1, 1, b], kpr[j + 1, 2, b])
+                    kpl[la, 0, b], kpl[la, 1, b], kpl[la, 2, b],
+                    kpl[lb, 0, b], kpl[lb, 1, b], kpl[lb, 2, b],
+                    kpr[ra, 0, b], kpr[ra, 1, b], kpr[ra, 2, b],
+                    kpr[rb, 0, b], kpr[rb, 1, b], kpr[rb, 2, b])
                 D[p, b] = dd
                 Sv[p, b] = s
                 Tv[p, b] = t
     for b in range(m):
         best[0, b] = np.inf
         best[1, b] = -1.0
-    for p in range(pairs.shape[0]):
-        ri = params[rad + int(pairs[p, 0])]
-        rj = params[rad + 4 + int(pairs[p, 1])]
+    for p in range(pt.shape[0]):
+        ri = pt[p, P_RI]
+        rj = pt[p, P_RJ]
         fp = float(p)
         for b in range(m):
             cc = D[p, b] - ri - rj
@@ -543,37 +858,66 @@ def _select_block(kpl, kpr, m, params, pairs, D, Sv, Tv, deg, best):
 
 
 @njit(cache=True, error_model="numpy")
-def _write_lane(kpl, kpr, b, pairs, D, Sv, Tv, best, outf, outi, k):
-    """outf[k], outi[k, 0:2] of configuration b from _select_block's choice."""
-    p = int(best[1, b])
-    bi = int(pairs[p, 0])
-    bj = int(pairs[p, 1])
-    bs = Sv[p, b]
-    bt = Tv[p, b]
-    outf[k, 0] = D[p, b]
-    outf[k, 1] = best[0, b]
-    for c in range(3):
-        outf[k, 2 + c] = kpl[bi, c, b] + bs * (kpl[bi + 1, c, b] - kpl[bi, c, b])
-        outf[k, 5 + c] = kpr[bj, c, b] + bt * (kpr[bj + 1, c, b] - kpr[bj, c, b])
-    outi[k, 0] = bi
-    outi[k, 1] = bj
+def _bounds_block(kpl, kpr, m, params, pt, sph, LB, UB):
+    """Pass 1 (_bounds) for m configurations at once: LB (P, B) the bounding-sphere lower
+    bounds, UB (B,) the upper bound of the answer. sph (E_left + E_right, 4, B) scratch."""
+    el = int(params[H_E_LEFT])
+    er = int(params[H_E_RIGHT])
+    limit = params[H_LIMIT]
+    for g in range(el + er):
+        side = 0 if g < el else 1
+        e = _elem(params, side, g if side == 0 else g - el)
+        ia = int(params[e + E_A])
+        ib = int(params[e + E_B])
+        r = params[e + E_R]
+        kp = kpl if side == 0 else kpr
+        for b in range(m):
+            hx = 0.5 * (kp[ib, 0, b] - kp[ia, 0, b])
+            hy = 0.5 * (kp[ib, 1, b] - kp[ia, 1, b])
+            hz = 0.5 * (kp[ib, 2, b] - kp[ia, 2, b])
+            sph[g, 0, b] = kp[ia, 0, b] + hx
+            sph[g, 1, b] = kp[ia, 1, b] + hy
+            sph[g, 2, b] = kp[ia, 2, b] + hz
+            sph[g, 3, b] = math.sqrt(hx * hx + hy * hy + hz * hz) + r
+    for b in range(m):
+        UB[b] = np.inf
+    for p in range(pt.shape[0]):
+        i = int(pt[p, P_I])
+        g = el + int(pt[p, P_J])
+        ri = pt[p, P_RI]
+        rj = pt[p, P_RJ]
+        hull = pt[p, P_HULL] != 0.0
+        for b in range(m):
+            mx = sph[i, 0, b] - sph[g, 0, b]
+            my = sph[i, 1, b] - sph[g, 1, b]
+            mz = sph[i, 2, b] - sph[g, 2, b]
+            dm = math.sqrt(mx * mx + my * my + mz * mz)
+            LB[p, b] = dm - sph[i, 3, b] - sph[g, 3, b]
+            ub = (dm - ri) - rj
+            ub = limit if (hull and ub < limit) else ub
+            UB[b] = ub if ub < UB[b] else UB[b]
 
 
 @njit(cache=True, error_model="numpy")
-def _finish_block(AL, AR, code, m, params, pairs, ints, outf, outi, k0, S, sn, cs, kpl, kpr,
-                  sph, D, Sv, Tv, deg):
-    """Key points and distances of configurations k0 .. k0 + m - 1 whose joint values are
+def _finish_block(AL, AR, code, m, params, pt, ints, outf, outi, k0, S, sn, cs, kpl, kpr,
+                  Pl, Pr, sph, sphb, lbs, D, Sv, Tv, deg, best, cand, W):
+    """Points and distances of configurations k0 .. k0 + m - 1 whose joint values are
     gathered in AL, AR; code (2, B): the _gather results (left, right). D, Sv, Tv, deg
-    (P, B) scratch of _exact_block; sph: (8, 4) for the sampled method, (2, B) or larger
-    for the exact one."""
+    (P, B) scratch of _exact_block (D holds the lower bounds of _bounds_block when the
+    system is not dense), best (2, B), sph (E_left + E_right, 4), sphb (E_left + E_right,
+    4, B), lbs (P,), cand (P, CAND), W (REFINE_SCRATCH,)."""
     method = int(ints[0])
     mm = int(ints[1])
     nn = int(ints[2])
-    _fk_block(AL, params, 0, m, S, sn, cs, kpl)
-    _fk_block(AR, params, 1, m, S, sn, cs, kpr)
+    dense = params[H_DENSE] != 0.0
+    _fk_block(AL, params, 0, m, S, sn, cs, kpl, Pl)
+    _fk_block(AR, params, 1, m, S, sn, cs, kpr, Pr)
     if method == 0:
-        _exact_block(kpl, kpr, m, pairs, D, Sv, Tv, deg)
-        _select_block(kpl, kpr, m, params, pairs, D, Sv, Tv, deg, sph)
+        if dense:
+            _exact_block(kpl, kpr, m, pt, D, Sv, Tv, deg)
+            _select_block(kpl, kpr, m, pt, D, Sv, Tv, deg, best)
+        else:
+            _bounds_block(kpl, kpr, m, params, pt, sphb, D, best[0])
     for b in range(m):
         k = k0 + b
         cl = code[0, b]
@@ -594,14 +938,27 @@ def _finish_block(AL, AR, code, m, params, pairs, ints, outf, outi, k0, S, sn, c
             outi[k, 3] = cr
         else:
             outi[k, 2] = STATUS_OK
-        if method == 0:
-            _write_lane(kpl, kpr, b, pairs, D, Sv, Tv, sph, outf, outi, k)
+        if method == 0 and dense:  # no polytopes: the capsule minimum is the answer
+            p0 = int(best[1, b])
+            _write(kpl, kpr, b, pt, p0, D[p0, b], best[0, b], Sv[p0, b], Tv[p0, b], outf,
+                   outi, k)
+        elif method == 0:
+            nc = _candidates(kpl, kpr, b, params, pt, 0, 1, 1, D[:, b], best[0, b], cand)
+            r = _best_first(kpl, kpr, b, Pl, Pr, params, pt, cand, nc, W)
+            _write_cand(kpl, kpr, b, pt, cand, r, outf, outi, k)
         else:
-            _pairs_lane(kpl, kpr, b, params, pairs, method, mm, nn, outf, outi, k, sph)
+            _pairs_lane(kpl, kpr, b, Pl, Pr, params, pt, method, mm, nn, outf, outi, k,
+                        sph, lbs, cand, W)
 
 
 @njit(cache=True, error_model="numpy")
-def _range(qL, qR, k_start, k_stop, params, pairs, ints, outf, outi):
+def _n_points(params, side):
+    o = int(params[2 * side + 1])
+    return int(params[o + JOINT_BLOCK * int(params[2 * side])])
+
+
+@njit(cache=True, error_model="numpy")
+def _range(qL, qR, k_start, k_stop, params, pt, ints, outf, outi):
     """Configurations k_start .. k_stop - 1, block by block (allocates its scratch once)."""
     nl = int(params[0])
     nr = int(params[2])
@@ -613,47 +970,63 @@ def _range(qL, qR, k_start, k_stop, params, pairs, ints, outf, outi):
     S = np.empty((12, BLOCK))
     sn = np.empty(BLOCK)
     cs = np.empty(BLOCK)
-    kpl = np.empty((5, 3, BLOCK))
-    kpr = np.empty((5, 3, BLOCK))
-    sph = np.empty((8, max(4, BLOCK)))
-    npairs = pairs.shape[0]
+    kpl = np.empty((_n_points(params, 0), 3, BLOCK))
+    kpr = np.empty((_n_points(params, 1), 3, BLOCK))
+    npose = BLOCK if params[H_POSES] != 0.0 else 1
+    Pl = np.empty((nl + 1, 12, npose))
+    Pr = np.empty((nr + 1, 12, npose))
+    ne = int(params[H_E_LEFT]) + int(params[H_E_RIGHT])
+    sph = np.empty((ne, 4))
+    sphb = np.empty((ne, 4, BLOCK))
+    npairs = pt.shape[0]
     D = np.empty((npairs, BLOCK))
     Sv = np.empty((npairs, BLOCK))
     Tv = np.empty((npairs, BLOCK))
     deg = np.empty((npairs, BLOCK), dtype=np.bool_)
+    best = np.empty((2, BLOCK))
+    cand = np.empty((npairs, CAND))
+    lbs = np.empty(npairs)
+    W = np.empty(REFINE_SCRATCH)
     for k0 in range(k_start, k_stop, BLOCK):
         m = min(BLOCK, k_stop - k0)
         for b in range(m):
             code[0, b] = _gather(qL[k0 + b], params, 0, AL, b, check, tol)
             code[1, b] = _gather(qR[k0 + b], params, 1, AR, b, check, tol)
-        _finish_block(AL, AR, code, m, params, pairs, ints, outf, outi, k0, S, sn, cs, kpl,
-                      kpr, sph, D, Sv, Tv, deg)
+        _finish_block(AL, AR, code, m, params, pt, ints, outf, outi, k0, S, sn, cs, kpl,
+                      kpr, Pl, Pr, sph, sphb, lbs, D, Sv, Tv, deg, best, cand, W)
+
+
 @njit(cache=True, error_model="numpy")
-def evaluate_serial(qL, qR, params, pairs, ints, outf, outi):
-    """Evaluate all N configurations on one thread. qL (N, n_left), qR (N, n_right)."""
-    _range(qL, qR, 0, qL.shape[0], params, pairs, ints, outf, outi)
+def evaluate_serial(qL, qR, params, pt, ints, outf, outi):
+    """Evaluate all N configurations on one thread. qL (N, n_left), qR (N, n_right); pt
+    the pair table (P, PAIR_COLS)."""
+    _range(qL, qR, 0, qL.shape[0], params, pt, ints, outf, outi)
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def evaluate_parallel(qL, qR, params, pairs, ints, outf, outi):
+def evaluate_parallel(qL, qR, params, pt, ints, outf, outi):
     """As evaluate_serial, split over numba's threads in chunks of 4 blocks."""
     N = qL.shape[0]
     chunk = 4 * BLOCK
     nchunks = (N + chunk - 1) // chunk
     for c in prange(nchunks):
-        _range(qL, qR, c * chunk, min(N, (c + 1) * chunk), params, pairs, ints, outf, outi)
+        _range(qL, qR, c * chunk, min(N, (c + 1) * chunk), params, pt, ints, outf, outi)
 
 
 @njit(cache=True, error_model="numpy")
 def key_points_serial(q, params, side, out):
-    """Key points of one arm (side 0 left, 1 right) for N configurations into out (N, 5, 3),
-    in O_base; returns the number of rows with non-finite q (their key points are NaN)."""
+    """Key points A..E of one arm (side 0 left, 1 right) for N configurations into out (N,
+    5, 3), in O_base; returns the number of rows with non-finite q (their key points are
+    NaN)."""
     n = int(params[2 * side])
+    o = int(params[2 * side + 1])
+    ah = o + JOINT_BLOCK * n
     A = np.empty((n, BLOCK))
     S = np.empty((12, BLOCK))
     sn = np.empty(BLOCK)
     cs = np.empty(BLOCK)
-    kp = np.empty((5, 3, BLOCK))
+    kp = np.empty((_n_points(params, side), 3, BLOCK))
+    P = np.empty((n + 1, 12, BLOCK if params[H_POSES] != 0.0 else 1))
     ok = np.empty(BLOCK, dtype=np.bool_)
     bad = 0
     N = q.shape[0]
@@ -661,12 +1034,13 @@ def key_points_serial(q, params, side, out):
         m = min(BLOCK, N - k0)
         for b in range(m):
             ok[b] = _gather(q[k0 + b], params, side, A, b, False, 0.0) == 0
-        _fk_block(A, params, side, m, S, sn, cs, kp)
+        _fk_block(A, params, side, m, S, sn, cs, kp, P)
         for b in range(m):
             if ok[b]:
                 for i in range(5):
+                    r = int(params[ah + A_KEY + i])
                     for c in range(3):
-                        out[k0 + b, i, c] = kp[i, c, b]
+                        out[k0 + b, i, c] = kp[r, c, b]
             else:
                 bad += 1
                 for i in range(5):
@@ -681,20 +1055,42 @@ def evaluate_one(ql, qr, cfg, buf):
     as the batch (scalar instead of across configurations), so the same bits.
 
     ql (n_left,), qr (n_right,) any strides; cfg from pack_single; buf float64 of at least
-    ``one_buffer_size(n_left, n_right)``: buf[0:8] receives d, dc, the left and the right
-    witness point, the rest is scratch. Returns (d, dc, left segment, right segment, status,
-    joint).
+    ``params[H_BUFFER]`` values (``one_buffer_size``): buf[0:8] receives d, dc, the left
+    and the right witness point, the rest is scratch. Returns (d, dc, left element, right
+    element, status, joint).
     """
-    if buf.shape[0] < 74 or ql.shape[0] != int(cfg[0]) or qr.shape[0] != int(cfg[2]):
-        raise ValueError("evaluate_one: buffer or joint vector of the wrong size")
     npar = int(cfg[5])
     params = cfg[:npar]
+    if (buf.shape[0] < int(params[H_BUFFER]) or ql.shape[0] != int(params[0])
+            or qr.shape[0] != int(params[2])):
+        raise ValueError("evaluate_one: buffer or joint vector of the wrong size")
     check = cfg[npar + 3] != 0.0
     tol = params[4]
-    kpl = buf[12:27].reshape(5, 3, 1)
-    kpr = buf[27:42].reshape(5, 3, 1)
-    cl = _fk_one(ql, params, 0, kpl, check, tol)
-    cr = _fk_one(qr, params, 1, kpr, check, tol) if cl >= 0 else 0
+    nl = int(params[0])
+    nr = int(params[2])
+    kl = _n_points(params, 0)
+    kr = _n_points(params, 1)
+    el = int(params[H_E_LEFT])
+    er = int(params[H_E_RIGHT])
+    npairs = (cfg.shape[0] - npar - 4) // PAIR_COLS
+    o = BUF_FIXED
+    kpl = buf[o:o + 3 * kl].reshape(kl, 3, 1)
+    o += 3 * kl
+    kpr = buf[o:o + 3 * kr].reshape(kr, 3, 1)
+    o += 3 * kr
+    sph = buf[o:o + 4 * (el + er)].reshape(el + er, 4)
+    o += 4 * (el + er)
+    dense = params[H_DENSE] != 0.0
+    if dense:  # no polytopes: no frame poses (the point arrays stand in, never written)
+        Pl = kpl
+        Pr = kpr
+    else:
+        Pl = buf[o:o + 12 * (nl + 1)].reshape(nl + 1, 12, 1)
+        o += 12 * (nl + 1)
+        Pr = buf[o:o + 12 * (nr + 1)].reshape(nr + 1, 12, 1)
+        o += 12 * (nr + 1)
+    cl = _fk_one(ql, params, 0, kpl, Pl, check, tol)
+    cr = _fk_one(qr, params, 1, kpr, Pr, check, tol) if cl >= 0 else 0
     if cl < 0 or cr < 0:
         for c in range(8):
             buf[c] = np.nan
@@ -709,9 +1105,16 @@ def evaluate_one(ql, qr, cfg, buf):
         status = STATUS_RIGHT_LIMIT
         joint = cr
     ints = cfg[npar:npar + 4]
-    pairs = cfg[npar + 4:].reshape(-1, 2)
+    pt = cfg[npar + 4:].reshape(-1, PAIR_COLS)
     outf = buf[0:8].reshape(1, 8)
     outi = buf[8:12].reshape(1, 4)
-    _pairs_lane(kpl, kpr, 0, params, pairs, int(ints[0]), int(ints[1]), int(ints[2]), outf,
-                outi, 0, buf[42:74].reshape(8, 4))
+    if dense:
+        _plain_lane(kpl, kpr, 0, params, pt, int(ints[0]), int(ints[1]), int(ints[2]), outf,
+                    outi, 0, sph)
+    else:
+        cand = buf[o:o + CAND * npairs].reshape(npairs, CAND)
+        o += CAND * npairs
+        lbs = buf[o:o + npairs]
+        _pairs_lane(kpl, kpr, 0, Pl, Pr, params, pt, int(ints[0]), int(ints[1]),
+                    int(ints[2]), outf, outi, 0, sph, lbs, cand, buf[12:12 + REFINE_SCRATCH])
     return outf[0, 0], outf[0, 1], int(outi[0, 0]), int(outi[0, 1]), status, joint

@@ -7,6 +7,7 @@ over their leading dimensions; a single configuration of each gives 0-d results.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 
 import numpy as np
@@ -16,8 +17,13 @@ from dualarm._tolerances import TOL
 from dualarm.distance import _aot
 from dualarm.distance import _layout as KP
 from dualarm.model.arm import SEGMENTS, Arm
+from dualarm.model.links import LinkCapsule
 
-__all__ = ["PAIR_SETS", "DistanceResult", "DualArmSystem", "SystemKernel", "pair_name"]
+__all__ = ["MODELS", "PAIR_SETS", "DistanceResult", "DualArmSystem", "SystemKernel",
+           "pair_name"]
+
+#: The distance models: one capsule per key segment (the paper's), or per link.
+MODELS: tuple[str, ...] = ("key-segments", "per-link")
 
 #: The seed paper's 9 pairs (section 3): left BC, CD, DE x right B'C', C'D', D'E'.
 PAPER_PAIRS: tuple[tuple[int, int], ...] = tuple((i, j) for i in (1, 2, 3) for j in (1, 2, 3))
@@ -37,36 +43,53 @@ def pair_name(left_segment: int, right_segment: int) -> str:
     return f"{ls} – {rs[0]}'{rs[1]}'"
 
 
+def _segment_label(s: int, right: bool) -> str:
+    n = SEGMENTS[s]
+    return f"{n[0]}'{n[1]}'" if right else n
+
+
 class DistanceResult:
     """Minimum distance between the two arms, for each configuration.
 
     Attributes
     ----------
     distance : ndarray, shape (...), m
-        Centre-line distance d of the closest pair.
+        Distance d between the cores of the closest pair: the two segments (key segments,
+        or the link capsules' segments), or a segment and a polytope, or two polytopes
+        when the per-link model refined the pair (docs/concepts/geometry.md).
     clearance : ndarray, shape (...), m
-        Radius-compensated distance dc = d - r_i - r_j (= d - 2r for one radius). The
+        dc, a lower bound of the distance between the two arms: d - r_i - r_j for two
+        capsules (= d - 2r for one radius), the refined bound for a refined pair. The
         closest pair is the one of smallest dc.
     pair : ndarray, shape (..., 2), int
-        (left segment, right segment) of the closest pair; 0 = AB, 1 = BC, 2 = CD, 3 = DE.
+        (left segment, right segment) of the closest pair in the paper's key segments;
+        0 = AB, 1 = BC, 2 = CD, 3 = DE (per-link model: the segments its links belong to).
+    elements : ndarray, shape (..., 2), int
+        The closest pair in the model's own terms: the key segments again, or (left link,
+        right link) indices into ``names`` for the per-link model.
+    names : tuple of (tuple of str, tuple of str)
+        The model's element names (left, right): "AB".."DE", or the links.
     left_point, right_point : ndarray, shape (..., 3), m
-        Witness points on the two segments, in O_base; ``|left - right| = distance``.
+        Witness points on the two cores, in O_base; ``|left - right| = distance``.
     threshold : float, m
         df of the system that computed it.
 
     For a single configuration ``distance`` and ``clearance`` are NumPy scalars (0-d).
     """
 
-    __slots__ = ("clearance", "distance", "left_point", "pair", "right_point", "threshold")
+    __slots__ = ("clearance", "distance", "elements", "left_point", "names", "pair",
+                 "right_point", "threshold")
 
     def __init__(self, distance, clearance, pair, left_point, right_point,
-                 threshold: float) -> None:
+                 threshold: float, elements=None, names=None) -> None:
         self.distance = distance
         self.clearance = clearance
         self.pair = pair
         self.left_point = left_point
         self.right_point = right_point
         self.threshold = threshold
+        self.elements = pair if elements is None else elements
+        self.names = (SEGMENTS, SEGMENTS) if names is None else names
 
     def __repr__(self) -> str:
         return (f"DistanceResult(distance={self.distance!r}, clearance={self.clearance!r}, "
@@ -80,9 +103,27 @@ class DistanceResult:
 
     @property
     def pair_names(self) -> np.ndarray | str:
-        """Names of the closest pairs, e.g. "CD – C'D'" (str for a single configuration)."""
+        """Names of the closest pairs in the paper's key segments, e.g. "CD – C'D'" (str
+        for a single configuration)."""
         pair = np.asarray(self.pair)
         names = np.vectorize(pair_name, otypes=[object])(pair[..., 0], pair[..., 1])
+        return str(names) if names.ndim == 0 else names
+
+    @property
+    def element_names(self) -> np.ndarray | str:
+        """Names of the closest pairs in the model's own terms: "CD – C'D'" for the
+        key-segment model, the links for the per-link model, e.g. "link_5 – link_6'"
+        (the right arm's element primed; str for a single configuration)."""
+        left, right = self.names
+        el = np.asarray(self.elements)
+
+        def one(i, j):
+            if i < 0 or j < 0:
+                return ""
+            if left is SEGMENTS and right is SEGMENTS:
+                return pair_name(i, j)
+            return f"{left[i]} – {right[j]}'"
+        names = np.vectorize(one, otypes=[object])(el[..., 0], el[..., 1])
         return str(names) if names.ndim == 0 else names
 
 
@@ -145,15 +186,17 @@ class SystemKernel:
     STATUS_LEFT_LIMIT = KP.STATUS_LEFT_LIMIT
     STATUS_RIGHT_LIMIT = KP.STATUS_RIGHT_LIMIT
 
-    def __init__(self, left: Arm, right: Arm, base_left, base_right, radii,
-                 pairs: tuple[tuple[int, int], ...]) -> None:
+    def __init__(self, left: Arm, right: Arm, base_left, base_right,
+                 layouts: tuple[KP.ArmLayout, KP.ArmLayout],
+                 pairs: tuple[tuple[int, int], ...], *, limit: float = math.inf) -> None:
         self.n_left = left.n_joints
         self.n_right = right.n_joints
+        pairs = np.ascontiguousarray(pairs, dtype=np.int64).reshape(-1, 2)
+        self._params = KP.pack_params(left, right, base_left, base_right, layouts,
+                                      TOL.joint_limit, len(pairs), limit=limit)
+        self._pairs = np.ascontiguousarray(KP.pair_table(self._params, pairs))
         #: float64 values of a buffer for :attr:`evaluate_one`.
-        self.buffer_size = KP.one_buffer_size(self.n_left, self.n_right)
-        self._params = KP.pack_params(left, right, base_left, base_right, radii,
-                                      TOL.joint_limit)
-        self._pairs = np.ascontiguousarray(pairs, dtype=np.int64)
+        self.buffer_size = int(self._params[KP.H_BUFFER])
         self._single = {
             flag: KP.pack_single(self._params, self._pairs,
                                  np.array([0, 1, 1, int(flag)], dtype=np.int64))
@@ -163,8 +206,8 @@ class SystemKernel:
     def evaluate_one(self):
         """The compiled single-configuration call: ``evaluate_one(ql, qr, config, buffer)``
         with ql (n_left,), qr (n_right,) float64 (any strides), ``config =
-        single_config(...)`` and ``buffer = new_buffer()``; returns (d, dc, left segment,
-        right segment, status, joint) and leaves d, dc, left witness, right witness in
+        single_config(...)`` and ``buffer = new_buffer()``; returns (d, dc, left element,
+        right element, status, joint) and leaves d, dc, left witness, right witness in
         ``buffer[0:8]``. Allocates nothing: the monitor's tick. The ahead-of-time build
         when it matches the installed sources, else numba's JIT (``dualarm.kernel_info()``);
         both give the same bits."""
@@ -192,7 +235,7 @@ class SystemKernel:
             d, dc (m), left witness xyz, right witness xyz (m, O_base); NaN for non-finite
             rows.
         outi : ndarray, shape (N, 4), int64
-            left segment, right segment (-1 for non-finite rows), status, joint (1-based
+            left element, right element (-1 for non-finite rows), status, joint (1-based
             joint out of limits, 0 if none).
         """
         nl, nr = self.n_left, self.n_right
@@ -249,8 +292,45 @@ class SystemKernel:
         return kp
 
 
+def _check_links(links, left: Arm, right: Arm) -> tuple[tuple, tuple]:
+    try:
+        ll, rl = (tuple(x) for x in links)
+    except (TypeError, ValueError):
+        raise ValueError("Expected `links` to be (left capsules, right capsules), each a "
+                         "sequence of LinkCapsule") from None
+    for caps, arm in ((ll, left), (rl, right)):
+        if not caps:
+            raise ValueError(f"the {arm.name} arm's `links` is empty")
+        names = set()
+        for c in caps:
+            if not isinstance(c, LinkCapsule):
+                raise ValueError(f"Expected `links` of LinkCapsule, got {type(c).__name__}")
+            if not 0 <= c.frame <= arm.n_joints + 1:
+                raise ValueError(f"the {arm.name} arm's link {c.link!r} is in frame {c.frame}; "
+                                 f"the arm has frames 0..{arm.n_joints + 1}")
+            if c.link in names:
+                raise ValueError(f"the {arm.name} arm's link {c.link!r} is given twice")
+            names.add(c.link)
+    return ll, rl
+
+
+def _link_layout(arm: Arm, caps: tuple) -> KP.ArmLayout:
+    """Kernel layout of the per-link model of one arm: each capsule's ends, then A..E."""
+    pts, els = [], []
+    for c in caps:
+        pts.append((int(c.frame), np.asarray(c.start, dtype=np.float64)))
+        pts.append((int(c.frame), np.asarray(c.end, dtype=np.float64)))
+        els.append(KP.Element(a=len(pts) - 2, b=len(pts) - 1, radius=float(c.radius),
+                              hull=c.hull, frame=int(c.frame), eta=float(c.hull_slack),
+                              segment=int(c.segment)))
+    k0 = len(pts)
+    pts.extend((int(f), np.asarray(o, dtype=np.float64))
+               for f, o in zip(arm.key_frames, arm.key_offsets, strict=True))
+    return KP.ArmLayout(points=tuple(pts), key=tuple(range(k0, k0 + 5)), elements=tuple(els))
+
+
 class DualArmSystem:
-    """Two arms in a common base frame O_base, with the seed's key point model.
+    """Two arms in a common base frame O_base, and the model of their distance.
 
     Parameters
     ----------
@@ -267,10 +347,21 @@ class DualArmSystem:
     pairs : "paper", "all" or sequence of (int, int)
         Which (left segment, right segment) pairs are checked. "paper" is the seed's 9
         pairs; "all" every pair but AB-A'B'.
+    links : (sequence of LinkCapsule, sequence of LinkCapsule), optional
+        The per-link model (:func:`dualarm.geometry.links.fit_links`): dc is then taken
+        over every pair of a left and a right link but those of two links fixed to the
+        bases (frame 0; their distance is a constant of the mounting), and ``radius`` and
+        ``pairs`` describe only the key segments that names and views still use.
+    refine_band : float, m
+        Per-link model: a pair with a polytope is refined (its exact polytope distance,
+        GJK) when its capsule clearance is below df + ``refine_band``; dc is then exact to
+        the polytopes up to df + ``refine_band`` and the capsule bound above
+        (docs/concepts/geometry.md). ``inf`` (default): always.
     """
 
     def __init__(self, *, left: Arm, right: Arm, base_left, base_right, radius=0.0,
-                 threshold: float = 0.0, pairs: str | Iterable = "paper") -> None:
+                 threshold: float = 0.0, pairs: str | Iterable = "paper", links=None,
+                 refine_band: float = math.inf) -> None:
         for arm, nm in ((left, "left"), (right, "right")):
             if not isinstance(arm, Arm):
                 raise ValueError(f"Expected `{nm}` to be an Arm, got {type(arm).__name__}")
@@ -284,17 +375,47 @@ class DualArmSystem:
         self._threshold = check_nonnegative(threshold, "threshold")
         self._pairs_spec = pairs if isinstance(pairs, str) else None
         self._pairs = _check_pairs(pairs)
-        self._kernel = SystemKernel(left, right, self._base_left, self._base_right,
-                                    self._radii, self._pairs)
+        if isinstance(refine_band, bool) or not isinstance(refine_band, (int, float)) or not (
+                refine_band >= 0):
+            raise ValueError(f"Expected `refine_band` to be a number >= 0 (m) or inf, got "
+                             f"{refine_band!r}")
+        self._refine_band = float(refine_band)
+        if links is None:
+            self._links = None
+            layouts = (KP.key_segment_layout(left, self._radii[0]),
+                       KP.key_segment_layout(right, self._radii[1]))
+            kpairs = self._pairs
+            self._names = (SEGMENTS, SEGMENTS)
+            seg_l = seg_r = np.arange(4)
+        else:
+            self._links = _check_links(links, left, right)
+            ll, rl = self._links
+            layouts = (_link_layout(left, ll), _link_layout(right, rl))
+            kpairs = tuple((i, j) for i in range(len(ll)) for j in range(len(rl))
+                           if not (ll[i].frame == 0 and rl[j].frame == 0))
+            if not kpairs:
+                raise ValueError("every link of both arms is fixed to its base: no pair moves")
+            self._names = (tuple(c.link for c in ll), tuple(c.link for c in rl))
+            seg_l = np.array([c.segment for c in ll])
+            seg_r = np.array([c.segment for c in rl])
+        self._element_pairs = kpairs
+        self._seg_l = np.asarray(seg_l, dtype=np.int64)
+        self._seg_r = np.asarray(seg_r, dtype=np.int64)
+        limit = self._threshold + self._refine_band
+        self._kernel = SystemKernel(left, right, self._base_left, self._base_right, layouts,
+                                    kpairs, limit=limit)
         self._nl = left.n_joints
         self._nr = right.n_joints
         # single-configuration fast path: constants packed once, per check_limits value
         self._single = self._kernel._single
+        self._n_right_el = len(self._names[1])
         self._pair_views = {}
-        for i, j in self._pairs:
-            v = np.array([i, j], dtype=np.int64)
+        for i, j in kpairs:
+            v = np.array([self._seg_l[i], self._seg_r[j]], dtype=np.int64)
+            e = np.array([i, j], dtype=np.int64)
             v.setflags(write=False)
-            self._pair_views[4 * i + j] = v
+            e.setflags(write=False)
+            self._pair_views[self._n_right_el * i + j] = (v, e)
 
     # -- description ---------------------------------------------------------------------
     left = property(lambda self: self._left, doc="The left Arm.")
@@ -303,8 +424,21 @@ class DualArmSystem:
     base_right = property(lambda self: self._base_right, doc="O_base -> right base, (4, 4).")
     radius = property(lambda self: self._radius, doc="r (m), a float or a (2, 4) array.")
     threshold = property(lambda self: self._threshold, doc="df (m).")
-    pairs = property(lambda self: self._pairs, doc="Checked (left, right) segment pairs.")
+    pairs = property(lambda self: self._pairs,
+                     doc="The (left, right) key-segment pairs of the key-segment model "
+                         "(checked by it; the per-link model checks ``element_pairs``).")
     radii = property(lambda self: self._radii, doc="Per-segment radii, (2, 4), m.")
+    model = property(lambda self: "key-segments" if self._links is None else "per-link",
+                     doc="The distance model, one of MODELS.")
+    links = property(lambda self: self._links,
+                     doc="(left, right) tuples of LinkCapsule of the per-link model, or None.")
+    refine_band = property(lambda self: self._refine_band,
+                           doc="m: per-link pairs are refined below df + refine_band.")
+    element_names = property(lambda self: self._names,
+                             doc="(left, right) names of the model's elements: the key "
+                                 "segments or the links.")
+    element_pairs = property(lambda self: self._element_pairs,
+                             doc="The checked (left element, right element) pairs.")
     kernel = property(lambda self: self._kernel,
                       doc="The compiled kernel (SystemKernel): internal interface for the "
                           "monitor, replay, plots and the service.")
@@ -330,11 +464,16 @@ class DualArmSystem:
         kw = dict(left=self._left, right=self._right, base_left=self._base_left,
                   base_right=self._base_right, radius=self._radius,
                   threshold=self._threshold,
-                  pairs=self._pairs_spec if self._pairs_spec else self._pairs)
+                  pairs=self._pairs_spec if self._pairs_spec else self._pairs,
+                  links=self._links, refine_band=self._refine_band)
         kw.update(overrides)
         return DualArmSystem(**kw)
 
     def __repr__(self) -> str:
+        if self._links is not None:
+            return (f"DualArmSystem(model='per-link', links={len(self._links[0])} + "
+                    f"{len(self._links[1])}, threshold={self._threshold!r}, "
+                    f"refine_band={self._refine_band!r})")
         return (f"DualArmSystem(radius={self._radius!r}, threshold={self._threshold!r}, "
                 f"pairs={self._pairs_spec or list(self._pairs)!r})")
 
@@ -364,7 +503,8 @@ class DualArmSystem:
     # -- distance ------------------------------------------------------------------------
     def min_distance(self, q_left, q_right, *, method: str = "exact", m: int = 100,
                      n: int = 100, check_limits: bool = True) -> DistanceResult:
-        """Minimum distance between the two arms' key segments.
+        """Minimum distance between the two arms (their key segments' capsules, or their
+        links for the per-link model).
 
         Parameters
         ----------
@@ -403,7 +543,8 @@ class DualArmSystem:
             res = _new_result(DistanceResult)  # slots set directly: no __init__ call
             res.distance = np.float64(d)
             res.clearance = np.float64(dc)
-            res.pair = self._pair_views[4 * i + j]
+            res.pair, res.elements = self._pair_views[self._n_right_el * i + j]
+            res.names = self._names
             res.left_point = w[2:5]
             res.right_point = w[5:8]
             res.threshold = self._threshold
@@ -413,16 +554,23 @@ class DualArmSystem:
         status = outi[:, 2]
         if status.any():
             self._raise_status(outi, shape)
+        elements = outi[:, :2]
+        if self._links is None:
+            pair = elements
+        else:
+            pair = np.stack([self._seg_l[elements[:, 0]], self._seg_r[elements[:, 1]]], axis=1)
         if shape == ():  # NumPy scalars, as the fast path gives
-            return DistanceResult(outf[0, 0], outf[0, 1], outi[0, :2], outf[0, 2:5],
-                                  outf[0, 5:8], self._threshold)
+            return DistanceResult(outf[0, 0], outf[0, 1], pair[0], outf[0, 2:5],
+                                  outf[0, 5:8], self._threshold, elements=elements[0],
+                                  names=self._names)
         return DistanceResult(
             distance=outf[:, 0].reshape(shape),
             clearance=outf[:, 1].reshape(shape),
-            pair=outi[:, :2].reshape(*shape, 2),
+            pair=pair.reshape(*shape, 2),
             left_point=outf[:, 2:5].reshape(*shape, 3),
             right_point=outf[:, 5:8].reshape(*shape, 3),
-            threshold=self._threshold)
+            threshold=self._threshold, elements=elements.reshape(*shape, 2),
+            names=self._names)
 
     def _raise_status(self, outi: np.ndarray, shape: tuple[int, ...]) -> None:
         k = int(np.flatnonzero(outi[:, 2])[0])
@@ -446,7 +594,7 @@ class DualArmSystem:
             return [[float(v) for v in row] for row in T]
         radius = (float(self._radius) if np.ndim(self._radius) == 0
                   else mat(self._radius))
-        return {
+        out = {
             "radius": radius,
             "threshold": float(self._threshold),
             "pairs": self._pairs_spec if self._pairs_spec else [list(p) for p in self._pairs],
@@ -455,6 +603,12 @@ class DualArmSystem:
             "left": self._left.to_dict(),
             "right": self._right.to_dict(),
         }
+        if self._links is not None:
+            out["model"] = "per-link"
+            out["refine_band"] = self._refine_band
+            out["links"] = {"left": [c.to_dict() for c in self._links[0]],
+                            "right": [c.to_dict() for c in self._links[1]]}
+        return out
 
 
 def warm_up() -> None:
@@ -474,3 +628,13 @@ def warm_up() -> None:
     qs = np.zeros((PARALLEL_MIN, 7))
     system.min_distance(qs, qs)
     system.key_points(q, q)
+    # the per-link model's kernels (polytopes in moving frames): a small synthetic model
+    links = tuple(LinkCapsule(link=f"link_{k}", frame=k, start=np.zeros(3),
+                              end=np.array([0.0, 0.0, 0.1]), radius=0.05,
+                              hull=np.array([[0.0, 0.0, 0.0], [0.05, 0.0, 0.0],
+                                             [0.0, 0.05, 0.0], [0.0, 0.0, 0.1]]))
+                  for k in range(8))
+    linked = system.replace(links=(links, links), refine_band=0.05)
+    linked.min_distance(q, q)
+    linked.min_distance(q[None], q[None])
+    linked.min_distance(qs, qs)

@@ -1,4 +1,4 @@
-"""Segment radii fitted to an arm's collision meshes, and an independent check with coal.
+"""Segment radii fitted to an arm's collision meshes (the key-segment model).
 
 :func:`fit_radii` gives each key segment (AB, BC, CD, DE) of a URDF arm a radius such that
 the capsule (segment, radius) contains every collision-mesh vertex of every link it covers
@@ -19,15 +19,13 @@ docs/concepts/geometry.md; in short:
 - a capsule is convex, so it contains a mesh when it contains the vertices of the mesh's
   convex hull (only those are used), and then it contains the hull too.
 
-:func:`validate` measures, on random in-limit configurations or the rows of a log, the
-exact distance between the two arms' collision meshes (coal, non-convex BVH models) and
-compares it with the model's dc.
+:func:`dualarm.geometry.validate.validate` checks the result against exact mesh distances;
+:mod:`dualarm.geometry.links` fits the per-link model.
 """
 
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -35,17 +33,15 @@ import numpy as np
 from dualarm.model.arm import Arm
 from dualarm.model.transforms import apply_transform, invert_transform, rotations_about
 
-__all__ = ["FitResult", "LinkFit", "SystemFit", "ValidationReport", "fit_radii",
-           "fit_system", "format_fit_table", "format_validation", "hull_vertices",
-           "point_segment_distance", "segment_frames", "validate"]
+__all__ = ["FIT_EPSILON", "FitResult", "LinkFit", "SystemFit", "fit_radii", "fit_system",
+           "format_fit_table", "hull_vertices", "link_hull_points", "point_segment_distance",
+           "segment_frames"]
 
 SEGMENTS = ("AB", "BC", "CD", "DE")
 #: Added to every fitted radius (m): absorbs the floating-point error of the kinematics.
 FIT_EPSILON = 1e-6
 #: Default joint-angle sampling step (rad) for links one joint away from their segment.
 FIT_STEP = math.radians(0.25)
-#: Slack (m) on the convex-hull lower bound used to skip exact mesh distances in validate.
-HULL_TOL = 1e-6
 #: A key point is on a joint axis when closer than this (m).
 ON_AXIS_TOL = 1e-9
 
@@ -164,7 +160,7 @@ class FitResult:
         return float(self.radii[link.segment] - link.radius)
 
 
-def _link_points(link) -> np.ndarray:
+def link_hull_points(link) -> np.ndarray:
     """Hull vertices of all of a link's meshes, in the link's chain frame (V, 3)."""
     verts = [np.asarray(v, dtype=np.float64) for v, _f in link.meshes if len(v)]
     if not verts:
@@ -255,7 +251,7 @@ def fit_radii(arm: Arm, *, step: float = FIT_STEP, epsilon: float = FIT_EPSILON)
     n = arm.n_joints
     fits = []
     for link in arm.links:
-        pts = _link_points(link)
+        pts = link_hull_points(link)
         g = int(link.frame)
         cand: dict[int, tuple[float, str]] = {}
         if len(pts) == 0:
@@ -389,267 +385,3 @@ def format_fit_table(fit: SystemFit) -> str:
     lines.append(f"constant AB-A'B' clearance: {fit.base_clearance:.4f} m ({verdict}; this "
                  "pair is not checked by the monitor)")
     return "\n".join(lines)
-
-
-# -- validation against the meshes ------------------------------------------------------
-
-@dataclass(frozen=True)
-class ValidationReport:
-    """Model dc against the exact mesh-to-mesh distance.
-
-    n : configurations; over : how many had dc > true distance (+ ``tolerance``)
-    worst_over : m, max(dc - true) (negative: never over)
-    conservatism_mean, conservatism_p95 : m, true - dc among configurations with dc < df
-        (nan if none); n_near : their count
-    base_group_min : m, min true distance between the links both covered by AB / A'B'
-        (not part of the model's dc; nan if no such links)
-    throughput : configurations per second (coal + model)
-    dc, true : ndarray (n,), m
-    """
-
-    n: int
-    over: int
-    worst_over: float
-    n_near: int
-    conservatism_mean: float
-    conservatism_p95: float
-    base_group_min: float
-    throughput: float
-    threshold: float
-    tolerance: float
-    dc: np.ndarray = field(repr=False)
-    true: np.ndarray = field(repr=False)
-
-    @property
-    def over_fraction(self) -> float:
-        """Fraction of configurations where dc over-estimates the true distance."""
-        return self.over / self.n if self.n else math.nan
-
-
-def _coal():
-    try:
-        import coal
-    except ImportError:
-        raise ValueError('validate needs coal: pip install "dualarm[urdf]"') from None
-    return coal
-
-
-class _MeshArm:
-    """coal BVH models of one arm's links (built once), with bounding spheres."""
-
-    def __init__(self, arm: Arm, covering: dict[str, int]):
-        coal = _coal()
-        self.arm = arm
-        self.objs, self.idx, self.centres, self.radii, self.ab = [], [], [], [], []
-        self.hulls = []
-        for i, link in enumerate(arm.links):
-            verts = [np.asarray(v, dtype=np.float64) for v, _f in link.meshes if len(v)]
-            if not verts:
-                continue
-            allv, allf, off = [], [], 0
-            for v, f in link.meshes:
-                if len(v) == 0:
-                    continue
-                allv.append(np.asarray(v, dtype=np.float64))
-                allf.append(np.asarray(f, dtype=np.int64) + off)
-                off += len(v)
-            allv = np.ascontiguousarray(np.concatenate(allv))
-            allf = np.ascontiguousarray(np.concatenate(allf))
-            m = coal.BVHModelOBBRSS()
-            m.beginModel(len(allf), len(allv))
-            m.addVertices(allv)
-            m.addTriangles(allf)
-            m.endModel()
-            m.buildConvexHull(False, "Qt")
-            self.hulls.append(coal.CollisionObject(m.convex, coal.Transform3s()))
-            c = 0.5 * (allv.min(axis=0) + allv.max(axis=0))
-            self.objs.append(coal.CollisionObject(m, coal.Transform3s()))
-            self.idx.append(i)
-            self.centres.append(c)
-            self.radii.append(float(np.linalg.norm(allv - c, axis=1).max()))
-            self.ab.append(covering.get(link.name) == 0)
-        self.centres = np.array(self.centres)
-        self.radii = np.array(self.radii)
-        self.ab = np.array(self.ab, dtype=bool)
-
-    def poses(self, base: np.ndarray, q: np.ndarray) -> np.ndarray:
-        return base @ self.arm.link_poses(q, check_limits=False)[..., self.idx, :, :]
-
-
-_MESH_CACHE: dict = {}
-
-
-def _mesh_arm(arm: Arm, covering: dict[str, int]) -> _MeshArm:
-    """coal models of ``arm``'s links, built once per arm object (they are immutable)."""
-    key = (id(arm), tuple(sorted(covering.items())))
-    hit = _MESH_CACHE.get(key)
-    if hit is None or hit.arm is not arm:
-        if len(_MESH_CACHE) > 16:
-            _MESH_CACHE.clear()
-        hit = _MESH_CACHE[key] = _MeshArm(arm, covering)
-    return hit
-
-
-_COVER_CACHE: dict = {}
-
-
-def _covering(arm: Arm, fit: FitResult | None) -> dict[str, int]:
-    """{link name: covering segment} (from ``fit``, else from a coarse fit, cached)."""
-    if fit is None:
-        hit = _COVER_CACHE.get(id(arm))
-        if hit is not None and hit[0] is arm:
-            return hit[1]
-        try:
-            fit = fit_radii(arm)  # the default step: the assignment `dualarm fit` makes
-        except ValueError:
-            return {}
-        out = {lf.link: lf.segment for lf in fit.links}
-        if len(_COVER_CACHE) > 16:
-            _COVER_CACHE.clear()
-        _COVER_CACHE[id(arm)] = (arm, out)
-        return out
-    return {lf.link: lf.segment for lf in fit.links}
-
-
-def _set(obj, T: np.ndarray) -> None:
-    coal = _coal()
-    obj.setTransform(coal.Transform3s(np.ascontiguousarray(T[:3, :3]),
-                                      np.ascontiguousarray(T[:3, 3])))
-
-
-def _true_distance(L: _MeshArm, R: _MeshArm, Tl: np.ndarray, Tr: np.ndarray
-                   ) -> tuple[float, float]:
-    """(min distance over the checked link pairs, min over the AB x A'B' group), m."""
-    coal = _coal()
-    cl = np.einsum("kij,kj->ki", Tl[:, :3, :3], L.centres) + Tl[:, :3, 3]
-    cr = np.einsum("kij,kj->ki", Tr[:, :3, :3], R.centres) + Tr[:, :3, 3]
-    lower = (np.linalg.norm(cl[:, None] - cr[None], axis=2) - L.radii[:, None]
-             - R.radii[None])
-    group = L.ab[:, None] & R.ab[None]
-    best = {False: math.inf, True: math.inf}
-    present = [g for g in (False, True) if (group == g).any()]
-    for i, j in zip(*np.unravel_index(np.argsort(lower, axis=None), lower.shape), strict=True):
-        if lower[i, j] >= max(best[g] for g in present):
-            break  # no pair left can lower either minimum
-        g = bool(group[i, j])
-        if lower[i, j] >= best[g]:
-            continue
-        # the convex hulls' distance is a lower bound of the meshes' (GJK, to HULL_TOL)
-        _set(L.hulls[i], Tl[i])
-        _set(R.hulls[j], Tr[j])
-        dh = coal.distance(L.hulls[i], R.hulls[j], coal.DistanceRequest(), coal.DistanceResult())
-        if dh - HULL_TOL >= best[g]:
-            continue
-        _set(L.objs[i], Tl[i])
-        _set(R.objs[j], Tr[j])
-        d = coal.distance(L.objs[i], R.objs[j], coal.DistanceRequest(), coal.DistanceResult())
-        best[g] = min(best[g], max(float(d), 0.0))
-    return best[False], best[True]
-
-
-def validate(system, *, samples: int | None = None, q_left=None, q_right=None,
-             seed: int = 0, fits: tuple[FitResult, FitResult] | None = None,
-             tolerance: float = 1e-9) -> ValidationReport:
-    """Compare the model's dc with the exact distance between the arms' collision meshes.
-
-    Parameters
-    ----------
-    system : DualArmSystem whose arms are URDF arms (with ``links``)
-    samples : N random configurations, uniform within the joint limits (seeded), or
-    q_left, q_right : array_like (N, n) rad, e.g. the rows of a log
-    fits : the FitResult of each arm, to know which links the AB segments cover (default:
-        computed); the AB x A'B' link group is reported apart (``base_group_min``)
-    tolerance : m; dc > true + tolerance counts as an over-estimate
-
-    The true distance is the minimum of coal.distance over every left-link x right-link
-    pair (non-convex BVHModelOBBRSS), pairs pruned only by a bounding-sphere lower bound
-    that cannot hide a smaller distance.
-    """
-    left, right = system.left, system.right
-    for arm in (left, right):
-        if not arm.links:
-            raise ValueError(f"the {arm.name} arm has no collision meshes (a DH arm): "
-                             "validate needs URDF arms")
-    if (samples is None) == (q_left is None):
-        raise ValueError("give either `samples` or `q_left` and `q_right`")
-    if samples is not None:
-        if isinstance(samples, bool) or int(samples) != samples or samples < 1:
-            raise ValueError(f"Expected `samples` to be an integer >= 1, got {samples!r}")
-        rng = np.random.default_rng(seed)
-
-        def draw(arm):
-            lo = np.where(np.isfinite(arm.lower), arm.lower, -math.pi)
-            hi = np.where(np.isfinite(arm.upper), arm.upper, math.pi)
-            return rng.uniform(lo, hi, (int(samples), arm.n_joints))
-        ql, qr = draw(left), draw(right)
-    else:
-        ql = left.check_q(q_left, name="q_left")
-        qr = right.check_q(q_right, name="q_right")
-        ql, qr = np.broadcast_arrays(ql, qr)
-        ql = ql.reshape(-1, left.n_joints)
-        qr = qr.reshape(-1, right.n_joints)
-    fl, fr = fits if fits is not None else (None, None)
-    L = _mesh_arm(left, _covering(left, fl))
-    R = _mesh_arm(right, _covering(right, fr))
-    t0 = time.perf_counter()
-    dc = np.asarray(system.min_distance(ql, qr).clearance, dtype=np.float64).reshape(-1)
-    Pl = L.poses(np.asarray(system.base_left), ql)
-    Pr = R.poses(np.asarray(system.base_right), qr)
-    true = np.empty(len(ql))
-    group = np.empty(len(ql))
-    for k in range(len(ql)):
-        true[k], group[k] = _true_distance(L, R, Pl[k], Pr[k])
-    elapsed = time.perf_counter() - t0
-    diff = dc - true
-    near = dc < system.threshold
-    cons = (true - dc)[near]
-    gmin = float(np.min(group)) if np.isfinite(group).any() else math.nan
-    return ValidationReport(
-        n=len(ql), over=int(np.sum(diff > tolerance)), worst_over=float(diff.max()),
-        n_near=int(near.sum()),
-        conservatism_mean=float(cons.mean()) if len(cons) else math.nan,
-        conservatism_p95=float(np.percentile(cons, 95)) if len(cons) else math.nan,
-        base_group_min=gmin, throughput=len(ql) / elapsed if elapsed > 0 else math.inf,
-        threshold=float(system.threshold), tolerance=tolerance, dc=dc, true=true)
-
-
-def format_validation(rep: ValidationReport, *, title: str = "model") -> str:
-    """The report as Markdown lines."""
-    verdict = ("CONSERVATIVE: dc never exceeded the mesh distance" if rep.over == 0 else
-               "NOT CONSERVATIVE: dc over-estimated the mesh distance")
-    return "\n".join([
-        f"## {title}: {verdict}",
-        f"- configurations: {rep.n}",
-        f"- dc > true distance: {rep.over} ({100 * rep.over_fraction:.2f} %), worst "
-        f"over-estimate {rep.worst_over * 1e3:+.1f} mm (max dc - true)",
-        f"- conservatism (true - dc) among the {rep.n_near} configurations with dc < df = "
-        f"{rep.threshold:g} m: mean {rep.conservatism_mean * 1e3:.1f} mm, 95th percentile "
-        f"{rep.conservatism_p95 * 1e3:.1f} mm",
-        f"- AB x A'B' link group (not in dc): min mesh distance {rep.base_group_min:.4f} m",
-        f"- throughput: {rep.throughput:.0f} configurations/s (coal + model)",
-    ])
-
-
-def scatter_plot(rep: ValidationReport, path, *, title: str = "model") -> None:
-    """Write a PNG scatter plot of dc against the true mesh distance."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5, 5), dpi=120)
-    over = rep.dc > rep.true + rep.tolerance
-    ax.scatter(rep.true[~over], rep.dc[~over], s=2, c="tab:blue", label="dc <= true")
-    if over.any():
-        ax.scatter(rep.true[over], rep.dc[over], s=2, c="tab:red", label="dc > true")
-    hi = float(max(rep.true.max(), rep.dc.max(), 0.1))
-    lo = float(min(rep.dc.min(), 0.0))
-    ax.plot([lo, hi], [lo, hi], "k--", lw=0.8, label="dc = true")
-    ax.axhline(rep.threshold, color="tab:orange", lw=0.8, label=f"df = {rep.threshold:g} m")
-    ax.set_xlabel("true mesh distance (m, coal)")
-    ax.set_ylabel("model dc (m)")
-    ax.set_title(f"{title}: {rep.over}/{rep.n} over-estimates")
-    ax.legend(loc="upper left", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)

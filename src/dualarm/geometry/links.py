@@ -1,0 +1,400 @@
+"""The per-link model fitted to an arm's collision meshes: one capsule per link, fixed in the
+link's own frame, and a convex polytope around each link.
+
+:func:`fit_links` gives every link with collision geometry
+
+- a *capsule* (segment and radius) in the chain frame the link is rigid in: the segment
+  is chosen to make the capsule small (least volume, :func:`fit_capsule`), and the radius
+  is then computed exactly as the largest distance of the link's convex-hull vertices to
+  that segment, plus ``epsilon``. The capsule and the link turn together, so it contains
+  the link for every joint configuration with no sampling and no Lipschitz term;
+- optionally a *polytope* (:func:`outer_polytope`): the intersection of half-spaces that
+  each contain every hull vertex (their support planes), so it contains the hull, with at
+  most ``max_vertices`` vertices (the hull itself when it has that few). Its vertices are
+  computed in floating point and checked: every hull vertex is within ``slack`` of the
+  polytope (GJK), and the kernel subtracts ``slack`` + ``epsilon`` from every distance to
+  it.
+
+The kernel (:mod:`dualarm.distance._kernels`) takes the capsules' clearance for every pair
+and, for a pair with a polytope whose capsule clearance is below df + refine band, the
+certified GJK lower bound of the distance between the polytopes (or a polytope and the
+other link's capsule). The proof is in docs/concepts/geometry.md.
+
+:func:`fit_links_system` fits both arms and builds the
+:class:`~dualarm.distance.system.DualArmSystem`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dualarm.distance._gjk import gjk
+from dualarm.geometry.fit import (
+    FIT_EPSILON,
+    fit_radii,
+    link_hull_points,
+    point_segment_distance,
+    segment_frames,
+)
+from dualarm.model.arm import SEGMENTS, Arm
+from dualarm.model.links import LinkCapsule
+from dualarm.model.transforms import apply_transform
+
+__all__ = ["HULLS", "LinksFit", "fit_capsule", "fit_links", "fit_links_system",
+           "format_links_table", "outer_polytope", "polytope_distance"]
+
+#: Which links get a polytope: every link, only those fixed to the base (frame 0), none.
+HULLS: tuple[str, ...] = ("all", "fixed", "none")
+#: Default most vertices of a link's polytope.
+MAX_VERTICES = 64
+#: Default refine band (m) of a fitted per-link system: pairs are refined below df + band.
+REFINE_BAND = 0.10
+
+
+# -- capsule ------------------------------------------------------------------------------
+
+def _line_capsule(X: np.ndarray, c: np.ndarray, u: np.ndarray, grid: int = 48
+                  ) -> tuple[float, float, float, float]:
+    """The least-volume capsule with its axis on the line c + t u that contains X, over a
+    grid of radii: (volume, radius, t0, t1)."""
+    w = X - c
+    t = w @ u
+    rho2 = np.maximum(np.einsum("ij,ij->i", w, w) - t * t, 0.0)
+    rmin = math.sqrt(float(rho2.max()))
+    span = max(float(t.max() - t.min()), 1e-9)
+    rs = rmin + (np.linspace(0.0, 1.0, grid) ** 2) * 0.75 * span
+    s = np.sqrt(np.maximum(rs[:, None] ** 2 - rho2[None], 0.0))
+    t0 = (t[None] + s).min(axis=1)
+    t1 = (t[None] - s).max(axis=1)
+    vol = math.pi * rs ** 2 * (np.maximum(t1 - t0, 0.0) + 4.0 * rs / 3.0)
+    k = int(np.argmin(vol))
+    return float(vol[k]), float(rs[k]), float(t0[k]), float(t1[k])
+
+
+def _basis(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    u = u / np.linalg.norm(u)
+    a = np.array([1.0, 0.0, 0.0]) if abs(u[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(u, a)
+    e1 /= np.linalg.norm(e1)
+    return u, e1, np.cross(u, e1)
+
+
+def _spread(X: np.ndarray, k: int) -> np.ndarray:
+    """k points of X spread over it (farthest-point order from the first point)."""
+    if len(X) <= k:
+        return X
+    idx = [0]
+    d = np.linalg.norm(X - X[0], axis=1)
+    for _ in range(k - 1):
+        i = int(np.argmax(d))
+        idx.append(i)
+        d = np.minimum(d, np.linalg.norm(X - X[i], axis=1))
+    return X[idx]
+
+
+#: Points the capsule's search uses at first (the final search and the radius use all).
+_SEARCH_POINTS = 500
+
+
+def fit_capsule(points, *, epsilon: float = FIT_EPSILON) -> tuple[np.ndarray, np.ndarray,
+                                                                 float]:
+    """A small capsule that contains ``points`` (V, 3), m: (start (3,), end (3,), radius).
+
+    The segment minimises the capsule's volume (Nelder-Mead over the axis direction and
+    position from the three principal axes, a grid over the radius); whatever it finds,
+    the radius returned is the exact largest distance of the points to the segment plus
+    ``epsilon``, so the capsule contains every point.
+    """
+    from scipy.optimize import minimize
+
+    X = np.asarray(points, dtype=np.float64)
+    if X.ndim != 2 or X.shape[1] != 3 or len(X) == 0:
+        raise ValueError(f"Expected `points` to have shape (V, 3) with V >= 1, got {X.shape}")
+    c0 = X.mean(axis=0)
+    size = float(np.linalg.norm(X - c0, axis=1).max())  # m, the scale of the first steps
+    best: tuple | None = None
+    if len(X) >= 2:
+        Xs = _spread(X, _SEARCH_POINTS)
+        _, _, vt = np.linalg.svd(X - c0, full_matrices=False)
+        for k in range(min(3, len(vt))):
+            u0, e1, e2 = _basis(vt[k])
+
+            def line(x, u0=u0, e1=e1, e2=e2):
+                u = u0 + x[0] * e1 + x[1] * e2
+                return c0 + x[2] * e1 + x[3] * e2, u / np.linalg.norm(u)
+
+            simplex = np.vstack([np.zeros(4), np.diag([0.3, 0.3, 0.3 * size, 0.3 * size])])
+            res = minimize(lambda x, line=line: _line_capsule(Xs, *line(x))[0], np.zeros(4),
+                           method="Nelder-Mead",
+                           options={"xatol": 1e-7, "fatol": 1e-13, "maxiter": 2000,
+                                    "initial_simplex": simplex})
+            if len(Xs) < len(X):  # polish on every point
+                simplex = np.vstack([res.x, res.x + np.diag([0.02, 0.02, 0.02 * size,
+                                                             0.02 * size])])
+                res = minimize(lambda x, line=line: _line_capsule(X, *line(x))[0], res.x,
+                               method="Nelder-Mead",
+                               options={"xatol": 1e-7, "fatol": 1e-13, "maxiter": 400,
+                                        "initial_simplex": simplex})
+            if best is None or res.fun < best[0]:
+                best = (float(res.fun), line(res.x))
+    if best is None:
+        a = b = c0
+    else:
+        c, u = best[1]
+        _, _, t0, t1 = _line_capsule(X, c, u, grid=400)
+        if t0 > t1:
+            t0 = t1 = 0.5 * (t0 + t1)
+        a, b = c + t0 * u, c + t1 * u
+    r = float(point_segment_distance(X, a, b).max()) + epsilon
+    return np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64), r
+
+
+# -- polytope -----------------------------------------------------------------------------
+
+def _fibonacci(k: int) -> np.ndarray:
+    i = np.arange(k) + 0.5
+    phi = np.arccos(1.0 - 2.0 * i / k)
+    th = math.pi * (1.0 + 5.0 ** 0.5) * i
+    return np.stack([np.cos(th) * np.sin(phi), np.sin(th) * np.sin(phi), np.cos(phi)], axis=1)
+
+
+_IDENTITY = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0])
+
+
+def polytope_distance(A, B, *, pose_a=None, pose_b=None) -> tuple[float, float]:
+    """(certified lower bound, upper bound) of the distance (m) between conv(A) and
+    conv(B), vertices (k, 3) each, optionally posed by (4, 4) transforms (GJK,
+    :mod:`dualarm.distance._gjk`)."""
+    def pose(T):
+        if T is None:
+            return _IDENTITY.copy()
+        return np.ascontiguousarray(np.asarray(T, dtype=np.float64)[:3].ravel())
+    Va = np.ascontiguousarray(np.asarray(A, dtype=np.float64).ravel())
+    Vb = np.ascontiguousarray(np.asarray(B, dtype=np.float64).ravel())
+    out = np.empty(8)
+    gjk(Va, 0, len(Va) // 3, pose(pose_a), 0, Vb, 0, len(Vb) // 3, pose(pose_b), 0, 1.0, 0.0,
+        0.0, 1e-12, 200, np.empty((4, 10)), out)
+    return float(out[0]), float(out[1])
+
+
+def outer_polytope(points, *, max_vertices: int = MAX_VERTICES) -> tuple[np.ndarray, float]:
+    """Vertices (k, 3), k <= ``max_vertices``, of a convex polytope that contains the
+    convex hull of ``points`` (V, 3), and its containment slack (m): the largest distance
+    of a hull vertex from the polytope as computed (floating point; about 1e-16 m).
+
+    The polytope is the intersection of support half-spaces {x : n . x <= max_v n . v}:
+    14 evenly spread directions, then, greedily, the facet plane of the hull that the
+    polytope's vertices violate most, while the vertex count stays within
+    ``max_vertices``. When the hull has at most ``max_vertices`` vertices it is returned
+    itself (slack 0).
+    """
+    from scipy.spatial import ConvexHull, HalfspaceIntersection
+
+    X = np.asarray(points, dtype=np.float64)
+    if isinstance(max_vertices, bool) or int(max_vertices) != max_vertices or max_vertices < 8:
+        raise ValueError(f"Expected `max_vertices` to be an integer >= 8, got {max_vertices!r}")
+    hull = ConvexHull(X)
+    H = X[hull.vertices]
+    if len(H) <= max_vertices:
+        return H.copy(), 0.0
+    c = H.mean(axis=0)
+    Y = H - c
+    eq = hull.equations
+    _, idx = np.unique(np.round(eq, 9), axis=0, return_index=True)
+    Fn = eq[idx, :3] / np.linalg.norm(eq[idx, :3], axis=1)[:, None]
+    Fh = (Y @ Fn.T).max(axis=0)
+    normals = list(_fibonacci(14))
+    offsets = [float((Y @ d).max()) for d in normals]
+
+    def vertices(ns, hs):
+        A = np.column_stack([np.asarray(ns), -np.asarray(hs)])
+        W = HalfspaceIntersection(A, np.zeros(3)).intersections
+        return W[ConvexHull(W).vertices]
+
+    W = vertices(normals, offsets)
+    while True:
+        viol = W @ Fn.T - Fh
+        i, f = np.unravel_index(int(np.argmax(viol)), viol.shape)
+        if viol[i, f] <= 1e-9:
+            break
+        W2 = vertices([*normals, Fn[f]], [*offsets, Fh[f]])
+        if len(W2) > max_vertices:
+            break
+        normals.append(Fn[f])
+        offsets.append(float(Fh[f]))
+        W = W2
+    # the check: each hull vertex outside a facet plane of conv(W) gets its distance to
+    # conv(W) bounded from above by GJK (the upper bound is the length of a segment from it
+    # to a point of conv(W))
+    Wh = ConvexHull(W)
+    out = (Y @ Wh.equations[:, :3].T + Wh.equations[:, 3]).max(axis=1)
+    slack = 0.0
+    for k in np.flatnonzero(out > 0.0):
+        slack = max(slack, polytope_distance(Y[k][None], W)[1])
+    return W + c, slack
+
+
+# -- the fit ------------------------------------------------------------------------------
+
+def _segment_of(arm: Arm, frame: int, seg_frames: list) -> int:
+    """The key segment a link of chain frame ``frame`` belongs to: the first one fixed in
+    that frame, else the last one whose start point is in a frame at or below it."""
+    for s in range(4):
+        if frame in seg_frames[s]:
+            return s
+    below = [s for s in range(4) if arm.key_frames[s] <= frame]
+    return max(below) if below else 0
+
+
+def fit_links(arm: Arm, *, hulls: str = "all", max_vertices: int = MAX_VERTICES,
+              epsilon: float = FIT_EPSILON) -> tuple[LinkCapsule, ...]:
+    """One :class:`~dualarm.model.links.LinkCapsule` per link of ``arm`` that has collision
+    geometry, in the order of ``arm.links``.
+
+    Parameters
+    ----------
+    arm : Arm with ``links`` (a URDF arm)
+    hulls : "all" (every link gets a polytope), "fixed" (only links rigid in frame 0, the
+        base) or "none"
+    max_vertices : most vertices of a polytope
+    epsilon : m, added to every radius and every polytope's slack (absorbs the
+        floating-point error of the kinematics)
+    """
+    if not isinstance(arm, Arm):
+        raise ValueError(f"Expected an Arm, got {type(arm).__name__}")
+    if not arm.links:
+        raise ValueError(f"the {arm.name} arm has no link geometry (a DH arm): fit needs a "
+                         "URDF arm")
+    if hulls not in HULLS:
+        raise ValueError(f"Expected `hulls` to be one of {HULLS}, got {hulls!r}")
+    if not (epsilon >= 0 and math.isfinite(epsilon)):
+        raise ValueError(f"Expected `epsilon` >= 0, got {epsilon!r}")
+    seg_frames = segment_frames(arm)
+    out = []
+    for link in arm.links:
+        X = link_hull_points(link)
+        if len(X) == 0:
+            continue
+        a, b, r = fit_capsule(X, epsilon=epsilon)
+        g = int(link.frame)
+        hull, slack = None, 0.0
+        if hulls == "all" or (hulls == "fixed" and g == 0):
+            if len(X) >= 4:
+                hull, slack = outer_polytope(X, max_vertices=max_vertices)
+            else:
+                hull = X.copy()
+            slack += epsilon
+        out.append(LinkCapsule(link=link.name, frame=g, start=a, end=b, radius=r, hull=hull,
+                               hull_slack=slack, segment=_segment_of(arm, g, seg_frames)))
+    if not out:
+        raise ValueError(f"the {arm.name} arm's links have no collision meshes")
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class LinksFit:
+    """Result of :func:`fit_links_system`.
+
+    system : the per-link DualArmSystem
+    left, right : tuples of LinkCapsule
+    base_clearance : m, the constant distance between the two arms' links fixed to their
+        bases (not checked by the monitor: it never changes); < 0: they overlap; nan when
+        an arm has no such link
+    key_segments : the key-segment fit (FitResult of each arm) that gave the system's
+        ``radius``, or None when it failed (the template's radius is kept)
+    """
+
+    system: object
+    left: tuple
+    right: tuple
+    base_clearance: float
+    key_segments: tuple | None = field(default=None, repr=False)
+
+    @property
+    def base_overlap(self) -> bool:
+        """Whether the two bases' geometry overlaps (the bases are mounted too close)."""
+        return self.base_clearance < 0
+
+
+def _fixed_shape(c: LinkCapsule, base: np.ndarray) -> tuple[np.ndarray, float]:
+    """(points in O_base whose hull covers the link, inflation m) of a frame-0 link."""
+    if c.hull is not None:
+        return apply_transform(base, np.asarray(c.hull)), c.hull_slack
+    return apply_transform(base, np.array([c.start, c.end])), c.radius
+
+
+def fit_links_system(left: Arm, right: Arm | None = None, *, template=None,
+                     hulls: str = "all", max_vertices: int = MAX_VERTICES,
+                     refine_band: float = REFINE_BAND, epsilon: float = FIT_EPSILON,
+                     key_segments: bool = True) -> LinksFit:
+    """Both arms' per-link model on ``template``'s mounting and threshold (default: the
+    paper preset). ``right`` defaults to ``left`` renamed "right" (and then shares its
+    fit). With ``key_segments`` the key-segment radii are fitted too (for the views and the
+    simulation's capsules; kept from the template when that fit fails).
+    """
+    from dataclasses import replace
+
+    from dualarm.distance.system import DualArmSystem
+
+    if right is None:
+        right = replace(left, name="right")
+    template = template if template is not None else DualArmSystem.paper()
+    ll = fit_links(left, hulls=hulls, max_vertices=max_vertices, epsilon=epsilon)
+    same = (left.kind == "urdf" and right.kind == "urdf"
+            and {k: v for k, v in left.source.items() if k != "name"}
+            == {k: v for k, v in right.source.items() if k != "name"})
+    rl = ll if same else fit_links(right, hulls=hulls, max_vertices=max_vertices,
+                                   epsilon=epsilon)
+    base_clearance = math.nan
+    for cl in (c for c in ll if c.frame == 0):
+        for cr in (c for c in rl if c.frame == 0):
+            A, ia = _fixed_shape(cl, np.asarray(template.base_left))
+            B, ib = _fixed_shape(cr, np.asarray(template.base_right))
+            d = polytope_distance(A, B)[0] - ia - ib
+            base_clearance = d if math.isnan(base_clearance) else min(base_clearance, d)
+    kw = {}
+    fits = None
+    if key_segments:
+        try:
+            fl = fit_radii(left, epsilon=epsilon)
+            fr = fl if same else fit_radii(right, epsilon=epsilon)
+        except ValueError:
+            pass
+        else:
+            fits = (fl, fr)
+            kw["radius"] = np.stack([fl.radii, fr.radii])
+            kw["pairs"] = "all"
+    system = template.replace(left=left, right=right, links=(ll, rl), refine_band=refine_band,
+                              **kw)
+    return LinksFit(system=system, left=ll, right=rl, base_clearance=base_clearance,
+                    key_segments=fits)
+
+
+def format_links_table(fit: LinksFit) -> str:
+    """A Markdown table per link: frame, key segment, capsule radius and length, polytope
+    vertices and slack."""
+    lines = ["| arm | link | frame | key segment | capsule radius (m) | segment length (m) | "
+             "polytope vertices | polytope slack (m) |",
+             "|---|---|---|---|---|---|---|---|"]
+    for side, caps in (("left", fit.left), ("right", fit.right)):
+        for c in caps:
+            length = float(np.linalg.norm(np.asarray(c.end) - np.asarray(c.start)))
+            nv = "-" if c.hull is None else str(len(c.hull))
+            slack = "-" if c.hull is None else f"{c.hull_slack:.1e}"
+            lines.append(f"| {side} | {c.link} | {c.frame} | {SEGMENTS[c.segment]} | "
+                         f"{c.radius:.4f} | {length:.4f} | {nv} | {slack} |")
+    lines.append("")
+    s = fit.system
+    lines.append(f"model per-link: {len(s.element_pairs)} pairs, refined below df + "
+                 f"{s.refine_band:g} m = {s.threshold + s.refine_band:g} m")
+    if math.isnan(fit.base_clearance):
+        lines.append("no link is fixed to both bases")
+    else:
+        verdict = "OVERLAP: the bases are mounted too close" if fit.base_overlap else "ok"
+        lines.append(f"constant clearance between the links fixed to the bases: "
+                     f"{fit.base_clearance:.4f} m ({verdict}; this pair is not checked by "
+                     "the monitor)")
+    return "\n".join(lines)
