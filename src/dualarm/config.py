@@ -12,6 +12,18 @@ Layout (every key optional)::
     threshold = 0.2            # m, df
     pairs = "paper"            # "paper", "all", or [[left, right], ...] segment indices
     allow_out_of_range = []    # keys whose plausibility bound is waived, e.g. ["radius"]
+    model = "key-segments"     # or "per-link" (then [[links.left]] / [[links.right]])
+    refine_band = inf          # m, per-link: pairs are refined below df + refine_band
+
+    [[links.left]]             # per-link model, one table per link (written by dualarm fit
+    link = "link_1"            # --model per-link; docs/concepts/geometry.md)
+    frame = 1                  # the chain frame the link is rigid in
+    start = [0, 0, 0.1]        # m: the capsule's segment and radius, in that frame
+    end = [0, 0, 0.3]
+    radius = 0.08
+    segment = 1                # key segment it belongs to (0 = AB .. 3 = DE), for names
+    hull = [[...], ...]        # optional: vertices of a polytope around the link (m)
+    hull_slack = 1e-06         # m, subtracted from every distance to the polytope
 
     [system]
     preset = "paper"           # the base the rest of the file overrides
@@ -83,7 +95,7 @@ MAX_MOUNT_OFFSET = 5.0  # m: distance of an arm base from O_base
 MAX_TIMEOUT = 1.0  # s
 
 _TOP_KEYS = {"radius", "threshold", "pairs", "mounting", "base_left", "base_right", "left",
-             "right", "system", "allow_out_of_range"}
+             "right", "system", "allow_out_of_range", "model", "refine_band", "links"}
 _SECTIONS = ("monitor", "service", "sim")
 _MOUNT_KEYS = {"L", "theta_deg", "tilt_deg"}
 _ARM_KEYS = {"d", "a", "alpha_deg", "theta_offset_deg", "lower_deg", "upper_deg", "tool",
@@ -465,6 +477,7 @@ def parse_config(data: dict, *, source: str = "config",
                                  f"or a list of [left, right] integer index pairs in 0..3, "
                                  f"got {pairs!r}")
         kw["pairs"] = pairs
+    kw.update(_links_model(data, source, allow))
     for side in ("left", "right"):
         if side in data:
             table = data[side]
@@ -507,6 +520,46 @@ def parse_config(data: dict, *, source: str = "config",
     order = [k for k in data if k in _SECTIONS]  # keep file order
     sections = {k: sections[k] for k in order + [k for k in sections if k not in order]}
     return Config(system=system, sections=sections, preset=preset_name, **settings)
+
+
+def _links_model(data: dict, source: str, allow) -> dict:
+    """``model``, ``refine_band`` and ``[[links.left]]``/``[[links.right]]`` as
+    DualArmSystem keywords (only those the file gives)."""
+    from dualarm.distance.system import MODELS
+    from dualarm.model.links import LinkCapsule
+
+    kw: dict = {}
+    model = data.get("model")
+    if model is not None:
+        model = check_value(model, Key(kind="choice", choices=MODELS), "model", source=source)
+    if "refine_band" in data:
+        v = data["refine_band"]
+        if isinstance(v, float) and math.isinf(v) and v > 0:
+            kw["refine_band"] = math.inf
+        else:
+            kw["refine_band"] = check_value(v, Key(unit="m", lo=0.0, hi=MAX_THRESHOLD),
+                                            "refine_band", source=source, allow=allow)
+    links = data.get("links")
+    if links is not None and model != "per-link":
+        raise ValueError(f'{source}: [[links.*]] tables need model = "per-link"')
+    if model == "key-segments":
+        kw["links"] = None
+    elif model == "per-link":
+        if not isinstance(links, dict) or set(links) != {"left", "right"}:
+            raise ValueError(f'{source}: model = "per-link" needs [[links.left]] and '
+                             "[[links.right]] tables (one per link), e.g. from `dualarm fit "
+                             "--model per-link`")
+        sides = []
+        for side in ("left", "right"):
+            rows = links[side]
+            if not isinstance(rows, list) or not rows:
+                raise ValueError(f"{source}: [[links.{side}]] must be a non-empty array of "
+                                 "tables")
+            sides.append(tuple(LinkCapsule.from_dict(
+                row, where=f"{source}: [[links.{side}]] #{k + 1}")
+                for k, row in enumerate(rows)))
+        kw["links"] = tuple(sides)
+    return kw
 
 
 def load_config(path: str | Path | None, *, preset: str | None = None) -> Config:
@@ -594,6 +647,9 @@ def config_to_toml(config: Config | DualArmSystem, *, defaults: bool = True) -> 
     d = s.to_dict()
     out: dict = {"radius": d["radius"], "threshold": d["threshold"], "pairs": d["pairs"],
                  "base_left": d["base_left"], "base_right": d["base_right"]}
+    if "links" in d:
+        out["model"] = d["model"]
+        out["refine_band"] = d["refine_band"]
     for side in ("left", "right"):
         arm = getattr(s, side)
         if arm.kind == "urdf":
@@ -609,4 +665,10 @@ def config_to_toml(config: Config | DualArmSystem, *, defaults: bool = True) -> 
             out[name] = dict(config.sections[name])
     head = ("# dualarm system description (SI units; angles in degrees in *_deg keys)\n"
             "# radius, threshold: m; base_*: 4 x 4 transforms O_base -> arm base frame\n")
-    return head + _emit(out)
+    text = head + _emit(out)
+    if "links" in d:
+        for side in ("left", "right"):
+            for row in d["links"][side]:
+                text += f"\n[[links.{side}]]\n" + "".join(
+                    f"{k} = {_fmt(v)}\n" for k, v in row.items())
+    return text

@@ -34,19 +34,33 @@ def _cmd_distance(args: argparse.Namespace) -> int:
         out = {"d": float(res.distance), "dc": float(res.clearance),
                "threshold": system.threshold, "below_threshold": below,
                "pair": [int(v) for v in res.pair], "pair_name": pair_code(*res.pair),
+               "model": system.model,
                "left_point": [float(v) for v in res.left_point],
                "right_point": [float(v) for v in res.right_point],
                "method": args.method, "units": "m"}
+        if system.model == "per-link":
+            i, j = (int(v) for v in res.elements)
+            out["links"] = [i, j]
+            out["link_pair"] = f"{system.element_names[0][i]}-{system.element_names[1][j]}'"
         print(json.dumps(out, ensure_ascii=False))
         return 0
 
     def vec(p):
         return "[" + ", ".join(f"{v:+.4f}" for v in p) + "] m"
     verdict = "BELOW THRESHOLD (detection: stiffen)" if below else "above threshold"
-    print(f"d  = {float(res.distance):.4f} m   centre-line distance ({args.method})")
-    print(f"dc = {float(res.clearance):.4f} m   d - r_i - r_j; df = {system.threshold:.4f} m:"
-          f" {verdict}")
-    print(f"closest pair : {pair_code(*res.pair)}")
+    if system.model == "per-link":
+        i, j = (int(v) for v in res.elements)
+        print(f"d  = {float(res.distance):.4f} m   distance between the closest pair's cores "
+              f"({args.method})")
+        print(f"dc = {float(res.clearance):.4f} m   lower bound of the links' distance; df = "
+              f"{system.threshold:.4f} m: {verdict}")
+        print(f"closest pair : {system.element_names[0][i]}-{system.element_names[1][j]}' "
+              f"(key segments {pair_code(*res.pair)})")
+    else:
+        print(f"d  = {float(res.distance):.4f} m   centre-line distance ({args.method})")
+        print(f"dc = {float(res.clearance):.4f} m   d - r_i - r_j; df = "
+              f"{system.threshold:.4f} m: {verdict}")
+        print(f"closest pair : {pair_code(*res.pair)}")
     print(f"left witness : {vec(res.left_point)}  (O_base)")
     print(f"right witness: {vec(res.right_point)}  (O_base)")
     return 0

@@ -1,8 +1,10 @@
 """``dualarm fit`` and ``dualarm validate`` (registered by dualarm.cli).
 
     dualarm fit URDF --base-link L --tip-link L [--config FILE | --preset P] --out FILE
+                [--model key-segments|per-link] [--hulls all|fixed|none]
+                [--hull-vertices N] [--refine-band M]
     dualarm validate [--config FILE | --preset P] [--urdf URDF --base-link L --tip-link L]
-                     [--samples N | --log FILE] [--seed S] [--out DIR]
+                     [--samples N | --log FILE] [--seed S] [--out DIR [--overwrite]]
 
 Heavy imports (yourdfpy, trimesh, scipy, coal, matplotlib) happen only when a command runs.
 """
@@ -22,19 +24,34 @@ def register(subparsers) -> None:
     from dualarm.cli._common import add_preset_arg
 
     f = subparsers.add_parser(
-        "fit", help="radii fitted to a URDF's collision meshes -> a system TOML",
-        description="Fit one radius per key segment so that each capsule contains its "
-                    "links' collision meshes for every joint configuration in the limits "
-                    "(docs/concepts/geometry.md), and write a complete system description.")
+        "fit", help="a distance model fitted to a URDF's collision meshes -> a system TOML",
+        description="Fit the distance model to the arms' collision meshes so that it "
+                    "contains them for every joint configuration in the limits "
+                    "(docs/concepts/geometry.md), and write a complete system description. "
+                    "key-segments: one radius per key segment; per-link: one capsule per "
+                    "link fixed in the link's frame, and a convex polytope per link for the "
+                    "pairs refined near df.")
     f.add_argument("urdf", metavar="URDF", help="the robot description (expanded URDF)")
     _chain_args(f, required=True)
     f.add_argument("--config", metavar="FILE",
                    help="mounting, threshold and [monitor]/[service]/[sim] from this file")
     add_preset_arg(f)
     f.add_argument("--out", required=True, metavar="FILE", help="system TOML to write")
-    f.add_argument("--force", action="store_true", help="overwrite --out if it exists")
+    f.add_argument("--overwrite", "--force", dest="force", action="store_true",
+                   help="overwrite --out if it exists")
+    f.add_argument("--model", choices=("key-segments", "per-link"), default="key-segments",
+                   help="the distance model (default key-segments)")
     f.add_argument("--step-deg", type=float, default=0.25, metavar="DEG",
-                   help="joint sampling step for links that turn about a joint (0.25)")
+                   help="key-segments: joint sampling step for links that turn about a joint "
+                        "(0.25)")
+    f.add_argument("--hulls", choices=("all", "fixed", "none"), default="all",
+                   help="per-link: which links get a polytope: all (default), fixed (those "
+                        "fixed to the base), none (capsules only)")
+    f.add_argument("--hull-vertices", type=int, default=64, metavar="N",
+                   help="per-link: most vertices of a link's polytope (default 64)")
+    f.add_argument("--refine-band", default="0.1", metavar="M",
+                   help="per-link: refine a pair with its polytopes when its capsule "
+                        "clearance is below df + M (m, default 0.1; inf: always)")
     f.set_defaults(func=_cmd_fit)
 
     v = subparsers.add_parser(
@@ -54,6 +71,8 @@ def register(subparsers) -> None:
     g.add_argument("--log", metavar="FILE", help="every row of this CSV log")
     v.add_argument("--seed", type=int, default=0, help="RNG seed (default 0)")
     v.add_argument("--out", metavar="DIR", help="write validate.png and validate.md here")
+    v.add_argument("--overwrite", action="store_true",
+                   help="replace validate.md / validate.png in --out if they exist")
     v.set_defaults(func=_cmd_validate)
 
 
@@ -93,6 +112,19 @@ def _load_arms(args):
     return arms
 
 
+def _refine_band(text: str) -> float:
+    from dualarm.cli._common import CLIError
+
+    try:
+        v = float(text)
+    except ValueError:
+        raise CLIError(f"--refine-band must be a number of metres or inf, got {text!r}") \
+            from None
+    if not v >= 0:
+        raise CLIError(f"--refine-band must be >= 0 (m), got {text}")
+    return v
+
+
 def _cmd_fit(args: argparse.Namespace) -> int:
     from dualarm.cli._common import CLIError, load_system_arg
     from dualarm.config import Config, config_to_toml, load_config
@@ -100,26 +132,45 @@ def _cmd_fit(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     if out.exists() and not args.force:
-        raise CLIError(f"{out} exists (use --force to overwrite)")
+        raise CLIError(f"{out} exists (use --overwrite to replace it)")
     if not (args.step_deg > 0 and math.isfinite(args.step_deg)):
         raise CLIError(f"--step-deg must be > 0, got {args.step_deg}")
+    if args.hull_vertices < 8:
+        raise CLIError(f"--hull-vertices must be >= 8, got {args.hull_vertices}")
+    band = _refine_band(args.refine_band)
     cfg = load_system_arg(args.config, preset=args.preset)
     left, right = _load_arms(args)
-    try:
-        fit = fit_system(left, right, template=cfg.system, step=math.radians(args.step_deg))
-    except ValueError as exc:
-        raise CLIError(str(exc)) from exc
-    print(format_fit_table(fit))
-    if fit.base_overlap:
-        print(f"dualarm fit: WARNING: the AB and A'B' capsules overlap (clearance "
-              f"{fit.base_clearance:.4f} m): the base and shoulder links are not proven apart "
-              "by the capsules (that pair is not monitored; `dualarm validate` reports their "
-              "mesh distance)", file=sys.stderr)
+    if args.model == "per-link":
+        from dualarm.geometry.links import fit_links_system, format_links_table
+
+        try:
+            fit = fit_links_system(left, right, template=cfg.system, hulls=args.hulls,
+                                   max_vertices=args.hull_vertices, refine_band=band)
+        except ValueError as exc:
+            raise CLIError(str(exc)) from exc
+        print(format_links_table(fit))
+        if fit.base_overlap:
+            print(f"dualarm fit: WARNING: the links fixed to the two bases overlap "
+                  f"(clearance {fit.base_clearance:.4f} m): the bases are mounted too close "
+                  "(that pair is not monitored; `dualarm validate` reports their mesh "
+                  "distance)", file=sys.stderr)
+    else:
+        try:
+            fit = fit_system(left, right, template=cfg.system,
+                             step=math.radians(args.step_deg))
+        except ValueError as exc:
+            raise CLIError(str(exc)) from exc
+        print(format_fit_table(fit))
+        if fit.base_overlap:
+            print(f"dualarm fit: WARNING: the AB and A'B' capsules overlap (clearance "
+                  f"{fit.base_clearance:.4f} m): the base and shoulder links are not proven "
+                  "apart by the capsules (that pair is not monitored; `dualarm validate` "
+                  "reports their mesh distance)", file=sys.stderr)
     text = config_to_toml(Config(system=fit.system, sections=cfg.sections,
                                  monitor=cfg.monitor, service=cfg.service, sim=cfg.sim))
     text = text.replace("# dualarm system description",
-                        f"# fitted by `dualarm fit {args.urdf}` (docs/concepts/geometry.md)\n"
-                        "# dualarm system description", 1)
+                        f"# fitted by `dualarm fit {args.urdf} --model {args.model}` "
+                        "(docs/concepts/geometry.md)\n# dualarm system description", 1)
     try:
         out.write_text(text, encoding="utf-8")
     except OSError as exc:
@@ -150,6 +201,11 @@ def _cmd_validate(args: argparse.Namespace) -> int:
         if n < 1:
             raise CLIError(f"--samples must be >= 1, got {n}")
         kw = {"samples": n, "seed": args.seed}
+    if args.out and not args.overwrite:
+        for name in ("validate.md", "validate.png"):
+            if (Path(args.out) / name).exists():
+                raise CLIError(f"{Path(args.out) / name} exists (use --overwrite to replace "
+                               "it)")
     cfg = load_system_arg(args.config, preset=args.preset)
     system = cfg.system
     if args.urdf:

@@ -301,6 +301,7 @@ def _check_links(links, left: Arm, right: Arm) -> tuple[tuple, tuple]:
     for caps, arm in ((ll, left), (rl, right)):
         if not caps:
             raise ValueError(f"the {arm.name} arm's `links` is empty")
+        frames = {lk.name: lk.frame for lk in arm.links}
         names = set()
         for c in caps:
             if not isinstance(c, LinkCapsule):
@@ -310,6 +311,12 @@ def _check_links(links, left: Arm, right: Arm) -> tuple[tuple, tuple]:
                                  f"the arm has frames 0..{arm.n_joints + 1}")
             if c.link in names:
                 raise ValueError(f"the {arm.name} arm's link {c.link!r} is given twice")
+            if frames and frames.get(c.link, c.frame) != c.frame:
+                raise ValueError(f"the {arm.name} arm's link {c.link!r} is in frame "
+                                 f"{frames[c.link]} of the arm, not {c.frame}")
+            if frames and c.link not in frames:
+                raise ValueError(f"the {arm.name} arm has no link {c.link!r} (its links: "
+                                 f"{', '.join(frames)})")
             names.add(c.link)
     return ll, rl
 
