@@ -18,3 +18,31 @@ def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def box_links(arm, *, hulls: str = "all", seed: int = 0):
+    """A per-link model of ``arm`` for tests: in every chain frame 0..n one link, a box
+    (its 8 corners are the link's polytope) with the capsule along its longest side that
+    contains it exactly (radius = largest corner distance + 1e-6 m). hulls: "all",
+    "fixed" (frame 0 only) or "none". Returns a tuple of LinkCapsule."""
+    import numpy as np
+
+    from dualarm.model.links import LinkCapsule
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for f in range(arm.n_joints + 1):
+        half = rng.uniform([0.03, 0.03, 0.05], [0.06, 0.06, 0.12])
+        centre = rng.uniform(-0.02, 0.02, 3) + np.array([0.0, 0.0, half[2]])
+        corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
+        box = centre + corners * half
+        a = centre - np.array([0.0, 0.0, half[2] - half[:2].max()])
+        b = centre + np.array([0.0, 0.0, half[2] - half[:2].max()])
+        ab = b - a
+        t = np.clip((box - a) @ ab / (ab @ ab), 0.0, 1.0)
+        r = float(np.linalg.norm(box - a - t[:, None] * ab, axis=1).max()) + 1e-6
+        hull = box if (hulls == "all" or (hulls == "fixed" and f == 0)) else None
+        out.append(LinkCapsule(link=f"box_{f}", frame=f, start=a, end=b, radius=r,
+                               hull=hull, hull_slack=1e-6 if hull is not None else 0.0,
+                               segment=min(3, f // 2)))
+    return tuple(out)

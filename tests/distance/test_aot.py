@@ -1,6 +1,7 @@
 """The ahead-of-time kernel (dualarm.distance._kernels_aot, built by setup.py) against
 numba's JIT one:
-the same bits on random, out-of-limit and non-finite configurations; the choice between
+the same bits on random, out-of-limit and non-finite configurations (key-segment and
+per-link systems); the choice between
 them (source hash, DUALARM_KERNEL); and that a distance from it never imports numba."""
 
 from __future__ import annotations
@@ -49,8 +50,19 @@ def _iiwa14():
     return preset("iiwa14").system
 
 
+def _linked(hulls: str, band: float):
+    from tests.support import box_links
+
+    paper = DualArmSystem.paper()
+    return paper.replace(links=(box_links(paper.left, hulls=hulls),
+                                box_links(paper.right, hulls=hulls, seed=1)),
+                         refine_band=band)
+
+
 SYSTEMS = {
     "paper": lambda: DualArmSystem.paper(),
+    "per-link-polytopes": lambda: _linked("all", 0.05),
+    "per-link-fixed": lambda: _linked("fixed", float("inf")),
     "paper-all-radii": lambda: DualArmSystem.paper(
         pairs="all", radius=[[0.13, 0.115, 0.115, 0.099], [0.12, 0.11, 0.1, 0.09]]),
     "iiwa14": _iiwa14,

@@ -154,13 +154,6 @@ def fit_capsule(points, *, epsilon: float = FIT_EPSILON) -> tuple[np.ndarray, np
 
 # -- polytope -----------------------------------------------------------------------------
 
-def _fibonacci(k: int) -> np.ndarray:
-    i = np.arange(k) + 0.5
-    phi = np.arccos(1.0 - 2.0 * i / k)
-    th = math.pi * (1.0 + 5.0 ** 0.5) * i
-    return np.stack([np.cos(th) * np.sin(phi), np.sin(th) * np.sin(phi), np.cos(phi)], axis=1)
-
-
 _IDENTITY = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0])
 
 
@@ -186,7 +179,7 @@ def outer_polytope(points, *, max_vertices: int = MAX_VERTICES) -> tuple[np.ndar
     of a hull vertex from the polytope as computed (floating point; about 1e-16 m).
 
     The polytope is the intersection of support half-spaces {x : n . x <= max_v n . v}:
-    14 evenly spread directions, then, greedily, the facet plane of the hull that the
+    the bounding box's six, then, greedily, the facet plane of the hull that the
     polytope's vertices violate most, while the vertex count stays within
     ``max_vertices``. When the hull has at most ``max_vertices`` vertices it is returned
     itself (slack 0).
@@ -206,7 +199,7 @@ def outer_polytope(points, *, max_vertices: int = MAX_VERTICES) -> tuple[np.ndar
     _, idx = np.unique(np.round(eq, 9), axis=0, return_index=True)
     Fn = eq[idx, :3] / np.linalg.norm(eq[idx, :3], axis=1)[:, None]
     Fh = (Y @ Fn.T).max(axis=0)
-    normals = list(_fibonacci(14))
+    normals = list(np.vstack([np.eye(3), -np.eye(3)]))  # the bounding box first
     offsets = [float((Y @ d).max()) for d in normals]
 
     def vertices(ns, hs):

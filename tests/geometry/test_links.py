@@ -1,0 +1,196 @@
+"""The per-link model fitted to collision meshes (dualarm.geometry.links): every hull vertex
+inside its link's capsule for random configurations and inside its polytope (up to the
+slack), never an over-estimate against coal on the LBR iiwa 14 and Panda of pybullet_data
+and on the LBR iiwa 7 meshes of ../shared/data, and the fit/validate commands."""
+
+from __future__ import annotations
+
+import functools
+import os
+import tomllib
+
+import numpy as np
+import pytest
+
+trimesh = pytest.importorskip("trimesh")
+pybullet_data = pytest.importorskip("pybullet_data")
+pytest.importorskip("coal")
+
+from dualarm import Arm  # noqa: E402
+from dualarm.geometry.fit import link_hull_points, point_segment_distance  # noqa: E402
+from dualarm.geometry.links import (  # noqa: E402
+    fit_capsule,
+    fit_links,
+    fit_links_system,
+    outer_polytope,
+    polytope_distance,
+)
+from tests.support import SHARED_DATA  # noqa: E402
+
+DATA = pybullet_data.getDataPath()
+IIWA14 = os.path.join(DATA, "kuka_iiwa", "model.urdf")
+PANDA = os.path.join(DATA, "franka_panda", "panda.urdf")
+IIWA7 = SHARED_DATA / "lbr_iiwa7" / "iiwa7.urdf"
+
+
+def _arm(which: str, name: str) -> Arm:
+    if which == "iiwa14":
+        return Arm.from_urdf(IIWA14, "lbr_iiwa_link_0", "lbr_iiwa_link_7", name=name)
+    if which == "panda":
+        return Arm.from_urdf(PANDA, "panda_link0", "panda_link8", name=name,
+                             package_dirs=(os.path.join(DATA, "franka_panda"),))
+    if not IIWA7.is_file():
+        pytest.skip(f"the LBR iiwa 7 meshes are absent: {IIWA7}")
+    return Arm.from_urdf(str(IIWA7), "lbr_link_0", "lbr_link_ee", name=name)
+
+
+@functools.cache
+def arms(which: str) -> tuple[Arm, Arm]:
+    return _arm(which, "left"), _arm(which, "right")
+
+
+@functools.cache
+def fitted(which: str):
+    left, right = arms(which)
+    return fit_links_system(left, right, key_segments=False)
+
+
+ROBOTS = ("iiwa14", "panda", "iiwa7")
+
+
+def test_capsule_radius_is_the_exact_largest_distance():
+    rng = np.random.default_rng(1)
+    X = rng.normal(size=(300, 3)) * (0.05, 0.05, 0.2)
+    a, b, r = fit_capsule(X, epsilon=0.0)
+    assert r == pytest.approx(float(point_segment_distance(X, a, b).max()), abs=0)
+    # an elongated cloud gets a long segment, not a sphere
+    assert np.linalg.norm(b - a) > 0.3
+    # one point: a sphere of radius epsilon around it
+    a, b, r = fit_capsule(X[:1], epsilon=1e-6)
+    assert np.array_equal(a, b) and r == 1e-6
+    with pytest.raises(ValueError, match=r"shape \(V, 3\)"):
+        fit_capsule(np.zeros((0, 3)))
+
+
+def test_outer_polytope_contains_the_points_and_keeps_its_size():
+    rng = np.random.default_rng(2)
+    X = rng.normal(size=(2000, 3)) * (0.05, 0.08, 0.15)
+    for k in (8, 16, 64):
+        W, slack = outer_polytope(X, max_vertices=k)
+        assert len(W) <= k and slack < 1e-12
+        # every point inside (a point's distance to the polytope, GJK's upper bound)
+        worst = max(polytope_distance(x[None], W)[1] for x in X[::7])
+        assert worst <= slack + 1e-12
+    small = X[:6]
+    W, slack = outer_polytope(small, max_vertices=64)  # few vertices: the hull itself
+    assert slack == 0.0 and len(W) <= 6
+    with pytest.raises(ValueError, match="max_vertices"):
+        outer_polytope(X, max_vertices=4)
+
+
+@pytest.mark.parametrize("which", ROBOTS)
+def test_every_hull_vertex_is_inside_its_capsule_and_polytope(which):
+    left, _ = arms(which)
+    caps = {c.link: c for c in fitted(which).left}
+    rng = np.random.default_rng(3)
+    q = rng.uniform(left.lower, left.upper, (200, left.n_joints))
+    poses = left.link_poses(q)  # (k, L, 4, 4): from the arm's own kinematics
+    frames = left.frames(q)
+    n_checked = 0
+    for li, link in enumerate(left.links):
+        X = link_hull_points(link)  # in the link's chain frame
+        if link.name not in caps:
+            assert len(X) == 0
+            continue
+        c = caps[link.name]
+        v = np.concatenate([m[0] for m in link.meshes])  # the raw mesh, link frame
+        w = np.einsum("kij,vj->kvi", poses[:, li, :3, :3], v) + poses[:, li, None, :3, 3]
+        F = frames[:, c.frame]
+        a = np.einsum("kij,j->ki", F[:, :3, :3], c.start) + F[:, :3, 3]
+        b = np.einsum("kij,j->ki", F[:, :3, :3], c.end) + F[:, :3, 3]
+        d = point_segment_distance(w, a[:, None], b[:, None])
+        assert float(d.max()) <= c.radius, (link.name, float(d.max()) - c.radius)
+        # the polytope holds the hull (static: both are in the link's chain frame)
+        worst = max(polytope_distance(x[None], c.hull)[1] for x in X[::3])
+        assert worst <= c.hull_slack, (link.name, worst)
+        n_checked += 1
+    assert n_checked >= 7
+
+
+@pytest.mark.parametrize("which", ROBOTS)
+def test_per_link_dc_never_over_estimates_the_mesh_distance(which):
+    from dualarm.geometry.validate import validate
+
+    fit = fitted(which)
+    for system in (fit.system, fit.system.replace(refine_band=0.0)):
+        rep = validate(system, samples=150, seed=11)
+        assert rep.model == "per-link"
+        assert rep.over == 0, (which, rep.worst_over)
+        assert rep.worst_over <= 0.0
+        assert 0 <= rep.false_stiffening_far <= rep.false_stiffening <= 1
+    # the constant distance of the links fixed to the two bases is their mesh distance's
+    # lower bound
+    assert fit.base_clearance <= rep.base_group_min + 1e-9
+
+
+def test_fixed_hulls_only_give_frame_zero_polytopes():
+    left, _ = arms("iiwa14")
+    caps = fit_links(left, hulls="fixed")
+    assert [c.hull is not None for c in caps] == [c.frame == 0 for c in caps]
+    assert all(c.hull is None for c in fit_links(left, hulls="none"))
+    with pytest.raises(ValueError, match="hulls"):
+        fit_links(left, hulls="some")
+
+
+def test_fit_links_needs_meshes():
+    from dualarm.model.paper import iiwa7
+
+    with pytest.raises(ValueError, match="no link geometry"):
+        fit_links(iiwa7())
+
+
+def test_cli_fit_per_link_then_distance_and_validate(tmp_path, capsys):
+    from dualarm.cli import main
+
+    out = tmp_path / "links.toml"
+    assert main(["fit", IIWA14, "--base-link", "lbr_iiwa_link_0", "--tip-link",
+                 "lbr_iiwa_link_7", "--model", "per-link", "--hull-vertices", "32",
+                 "--refine-band", "0.05", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "| left | lbr_iiwa_link_4 | 4 | CD |" in text
+    data = tomllib.loads(out.read_text())
+    assert data["model"] == "per-link" and data["refine_band"] == 0.05
+    assert len(data["links"]["left"]) == 8 and len(data["links"]["left"][0]["hull"]) <= 32
+    # never replaced without --overwrite
+    assert main(["fit", IIWA14, "--base-link", "lbr_iiwa_link_0", "--tip-link",
+                 "lbr_iiwa_link_7", "--model", "per-link", "--out", str(out)]) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    assert main(["distance", "--config", str(out), "--left", "0,0.5,0,-1,0,1,0",
+                 "--right", "0,0.5,0,-1,0,1,0", "--json"]) == 0
+    import json
+
+    got = json.loads(capsys.readouterr().out)
+    assert got["model"] == "per-link" and got["link_pair"].endswith("'")
+    vdir = tmp_path / "val"
+    assert main(["validate", "--config", str(out), "--samples", "40", "--out",
+                 str(vdir)]) == 0
+    assert "false stiffening" in (vdir / "validate.md").read_text()
+    assert (vdir / "validate.png").stat().st_size > 1000
+    assert main(["validate", "--config", str(out), "--samples", "5", "--out",
+                 str(vdir)]) == 2
+    assert "--overwrite" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("extra", "match"), [
+    (["--refine-band", "-1"], "--refine-band must be >= 0"),
+    (["--refine-band", "wide"], "--refine-band must be a number"),
+    (["--hull-vertices", "3"], "--hull-vertices must be >= 8"),
+])
+def test_cli_fit_bad_options(tmp_path, capsys, extra, match):
+    from dualarm.cli import main
+
+    argv = ["fit", IIWA14, "--base-link", "lbr_iiwa_link_0", "--tip-link", "lbr_iiwa_link_7",
+            "--model", "per-link", "--out", str(tmp_path / "x.toml"), *extra]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert match in err and err.count("\n") == 1
