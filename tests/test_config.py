@@ -443,3 +443,52 @@ def test_base_origins_are_not_midway_as_docs_model_says():
     text = (ROOT / "docs" / "model.md").read_text("utf-8")
     assert "(∓0.118, 0.118, 0) m in O_base" in text
     assert "origin midway between the two robot bases" not in text
+
+
+# -- per-link presets: stored fits -----------------------------------------------------------
+
+def _same_links(a, b, atol=1e-12):
+    assert [c.link for c in a] == [c.link for c in b]
+    for x, y in zip(a, b, strict=True):
+        assert (x.frame, x.segment) == (y.frame, y.segment)
+        np.testing.assert_allclose([*x.start, *x.end, x.radius], [*y.start, *y.end, y.radius],
+                                   rtol=0, atol=atol)
+        np.testing.assert_allclose(x.hull, y.hull, rtol=0, atol=atol)
+        assert x.hull_slack == pytest.approx(y.hull_slack, abs=atol)
+
+
+def test_iiwa14_links_preset_is_its_stored_fit():
+    pytest.importorskip("pybullet_data")
+    pytest.importorskip("yourdfpy")
+    from dualarm.geometry.presets import fit_preset_links, preset, preset_links
+
+    s = preset("iiwa14-links").system
+    assert s.model == "per-link" and s.refine_band == 0.1 and len(s.element_pairs) == 63
+    assert s.links[0] is s.links[1]
+    _same_links(s.links[0], preset_links("iiwa14-links"), atol=0)
+    _same_links(fit_preset_links("iiwa14-links"), s.links[0])
+
+
+def test_iiwa7_links_preset_is_the_fit_of_the_lbr_iiwa7_meshes():
+    from tests.support import SHARED_DATA
+
+    urdf = SHARED_DATA / "lbr_iiwa7" / "iiwa7.urdf"
+    if not urdf.is_file():
+        pytest.skip(f"the LBR iiwa 7 meshes are absent: {urdf}")
+    pytest.importorskip("yourdfpy")
+    from dualarm.geometry.links import fit_links
+    from dualarm.geometry.presets import PRESET_FIT, fit_preset_links, preset
+
+    s = preset("iiwa7-links").system
+    assert s.left.kind == "dh" and np.array_equal(s.base_left, PAPER.base_left)
+    _same_links(fit_preset_links("iiwa7-links", urdf=str(urdf)), s.links[0])
+    # the same model on the URDF's own chain (its kinematics are Table 1's): the same dc
+    left = Arm.from_urdf(str(urdf), "lbr_link_0", "lbr_link_ee", name="left")
+    right = Arm.from_urdf(str(urdf), "lbr_link_0", "lbr_link_ee", name="right")
+    caps = fit_links(left, **PRESET_FIT)
+    on_urdf = s.replace(left=left, right=right, links=(caps, caps))
+    rng = np.random.default_rng(8)
+    ql = rng.uniform(s.left.lower, s.left.upper, (300, 7))
+    qr = rng.uniform(s.right.lower, s.right.upper, (300, 7))
+    np.testing.assert_allclose(on_urdf.min_distance(ql, qr).clearance,
+                               s.min_distance(ql, qr).clearance, rtol=0, atol=2e-6)

@@ -44,7 +44,7 @@ from dualarm.model.links import LinkCapsule
 from dualarm.model.transforms import apply_transform
 
 __all__ = ["HULLS", "LinksFit", "fit_capsule", "fit_links", "fit_links_system",
-           "format_links_table", "outer_polytope", "polytope_distance"]
+           "format_links_table", "outer_polytope", "polytope_distance", "transfer_links"]
 
 #: Which links get a polytope: every link, only those fixed to the base (frame 0), none.
 HULLS: tuple[str, ...] = ("all", "fixed", "none")
@@ -391,3 +391,40 @@ def format_links_table(fit: LinksFit) -> str:
                      f"{fit.base_clearance:.4f} m ({verdict}; this pair is not checked by "
                      "the monitor)")
     return "\n".join(lines)
+
+
+def transfer_links(caps, source: Arm, target: Arm, *, samples: int = 64,
+                   tol: float = 1e-12) -> tuple[LinkCapsule, ...]:
+    """``caps`` fitted in the chain frames of ``source`` re-expressed in the chain frames of
+    ``target``, an arm with the same kinematics described another way (e.g. a URDF and a DH
+    table of one robot): chain frame k of ``source`` is then a constant transform of chain
+    frame k of ``target``. That is checked on ``samples`` random in-limit configurations
+    (ValueError if the transform moves by more than ``tol`` m); the key segments are those
+    of ``target``.
+    """
+    from dataclasses import replace
+
+    if source.n_joints != target.n_joints:
+        raise ValueError(f"the arms have {source.n_joints} and {target.n_joints} joints")
+    rng = np.random.default_rng(0)
+    lo = np.maximum(np.where(np.isfinite(target.lower), target.lower, -math.pi),
+                    np.where(np.isfinite(source.lower), source.lower, -math.pi))
+    hi = np.minimum(np.where(np.isfinite(target.upper), target.upper, math.pi),
+                    np.where(np.isfinite(source.upper), source.upper, math.pi))
+    q = np.vstack([np.zeros(target.n_joints), rng.uniform(lo, hi, (samples, target.n_joints))])
+    T = np.linalg.inv(target.frames(q, check_limits=False)) @ source.frames(q,
+                                                                            check_limits=False)
+    moved = float(np.abs(T - T[0]).max())
+    if moved > tol:
+        raise ValueError(f"the two arms' kinematics differ: a chain frame of one moves by "
+                         f"{moved:.3g} against the other's")
+    seg_frames = segment_frames(target)
+    out = []
+    for c in caps:
+        M = T[0, c.frame]
+        out.append(replace(
+            c, start=apply_transform(M, np.asarray(c.start)),
+            end=apply_transform(M, np.asarray(c.end)),
+            hull=None if c.hull is None else apply_transform(M, np.asarray(c.hull)),
+            segment=_segment_of(target, c.frame, seg_frames)))
+    return tuple(out)

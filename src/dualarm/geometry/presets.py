@@ -3,28 +3,43 @@
 - :data:`PRESETS` names the systems a config can start from (``[system] preset``):
   "paper" (r = 0.07 m, the paper's 9 pairs), "iiwa7-covered" (Table 1 with the radii that
   cover the LBR iiwa 7 housings, every pair), "iiwa14" (the pybullet_data LBR iiwa 14 URDF
-  on the paper mounting, radii fitted to its meshes).
+  on the paper mounting, radii fitted to its meshes), and the per-link models
+  "iiwa7-links" (Table 1's arms, one capsule and one polytope per link fitted to the LBR
+  iiwa 7 R800 collision meshes of lbr_description) and "iiwa14-links" (the pybullet_data
+  iiwa 14).
+- Fitted parameters are data, not re-fitted when a preset is used: the iiwa 14's radii
+  (:data:`IIWA14_FITTED_RADII`) and the per-link models' JSON files in ``data/``
+  (:func:`fit_preset_links` re-fits them; tests/test_config.py checks that a re-fit gives
+  the stored numbers). Regenerate a file with
+  ``python -c "from dualarm.geometry.presets import write_preset_links as w; w('iiwa7-links',
+  urdf='../shared/data/lbr_iiwa7/iiwa7.urdf')"``.
 - The paper's arm and mounting are in :mod:`dualarm.model.paper`.
 """
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from dualarm.distance.system import DualArmSystem
-from dualarm.geometry.fit import fit_system
 from dualarm.model.arm import Arm
+from dualarm.model.links import LinkCapsule
 
 __all__ = [
     "IIWA7_COVERED_RADII",
+    "IIWA14_FITTED_RADII",
     "PRESETS",
+    "PRESET_LINKS",
     "SAFETY_PRESET",
     "Preset",
+    "fit_preset_links",
     "iiwa14_urdf",
     "preset",
+    "preset_links",
+    "write_preset_links",
 ]
 
 # -- named presets ---------------------------------------------------------------------------
@@ -72,12 +87,109 @@ IIWA14_BASE_LINK = "lbr_iiwa_link_0"
 IIWA14_TIP_LINK = "lbr_iiwa_link_7"
 
 
-def _iiwa14() -> Preset:
+#: Key-segment radii AB, BC, CD, DE (m) of the "iiwa14" preset: ``fit_system`` of the
+#: pybullet_data LBR iiwa 14 URDF at its defaults (joint step 0.25 deg, epsilon 1e-6 m), as
+#: ``dualarm fit`` computes them; stored so that the preset is not re-fitted on every use.
+IIWA14_FITTED_RADII = (0.15014142768865654, 0.13224706346159876, 0.11453103869038732,
+                       0.09246675535895577)
+
+
+def _iiwa14_arms() -> tuple[Arm, Arm]:
     path = iiwa14_urdf()
-    left = Arm.from_urdf(path, IIWA14_BASE_LINK, IIWA14_TIP_LINK, name="left")
-    right = Arm.from_urdf(path, IIWA14_BASE_LINK, IIWA14_TIP_LINK, name="right")
-    system = fit_system(left, right, template=DualArmSystem.paper()).system
-    return Preset("iiwa14", system)
+    return (Arm.from_urdf(path, IIWA14_BASE_LINK, IIWA14_TIP_LINK, name="left"),
+            Arm.from_urdf(path, IIWA14_BASE_LINK, IIWA14_TIP_LINK, name="right"))
+
+
+def _iiwa14() -> Preset:
+    left, right = _iiwa14_arms()
+    radius = np.array([IIWA14_FITTED_RADII, IIWA14_FITTED_RADII])
+    return Preset("iiwa14", DualArmSystem.paper(left=left, right=right, radius=radius,
+                                                pairs="all"))
+
+
+# -- per-link presets ------------------------------------------------------------------------
+
+#: Folder of the per-link presets' fitted parameters.
+PRESET_DATA = Path(__file__).resolve().parent / "data"
+#: The per-link presets: name -> (data file, robot, how the meshes are fitted).
+PRESET_LINKS: dict[str, dict] = {
+    "iiwa7-links": {
+        "file": "iiwa7_links.json",
+        "robot": "KUKA LBR iiwa 7 R800, Table 1's kinematics (dualarm.model.paper.iiwa7)",
+        "meshes": "collision meshes of lbr_description (lbr-stack/lbr_fri_ros2_stack, "
+                  "Apache-2.0, commit 218d723), chain lbr_link_0 -> lbr_link_ee of the "
+                  "flattened iiwa7.urdf",
+        "base_link": "lbr_link_0", "tip_link": "lbr_link_ee"},
+    "iiwa14-links": {
+        "file": "iiwa14_links.json",
+        "robot": "KUKA LBR iiwa 14 of pybullet_data (kuka_iiwa/model.urdf)",
+        "meshes": "pybullet_data kuka_iiwa/model.urdf collision meshes, chain "
+                  "lbr_iiwa_link_0 -> lbr_iiwa_link_7",
+        "base_link": IIWA14_BASE_LINK, "tip_link": IIWA14_TIP_LINK},
+}
+#: How the per-link presets are fitted (geometry.links.fit_links) and refined.
+PRESET_FIT = {"hulls": "all", "max_vertices": 64, "epsilon": 1e-6}
+PRESET_REFINE_BAND = 0.10
+
+
+def fit_preset_links(name: str, *, urdf: str | None = None) -> tuple[LinkCapsule, ...]:
+    """Re-fit the per-link model of preset ``name`` from the robot's meshes: ``urdf`` is
+    the LBR iiwa 7's flattened URDF for "iiwa7-links" (the meshes are not shipped),
+    pybullet_data's for "iiwa14-links" (default). Slow (tens of seconds)."""
+    from dualarm.geometry.links import fit_links, transfer_links
+    from dualarm.model.paper import iiwa7
+
+    spec = PRESET_LINKS[name]
+    if name == "iiwa14-links":
+        urdf = urdf or iiwa14_urdf()
+    elif urdf is None:
+        raise ValueError(f"fit_preset_links({name!r}) needs the `urdf` of the meshes")
+    arm = Arm.from_urdf(urdf, spec["base_link"], spec["tip_link"], name="left")
+    caps = fit_links(arm, **PRESET_FIT)
+    if name == "iiwa7-links":  # the URDF's chain frames as Table 1's (same kinematics)
+        caps = transfer_links(caps, arm, iiwa7(name="left"))
+    return caps
+
+
+def write_preset_links(name: str, *, urdf: str | None = None, path=None) -> Path:
+    """Fit (:func:`fit_preset_links`) and write the data file of preset ``name``."""
+    caps = fit_preset_links(name, urdf=urdf)
+    spec = PRESET_LINKS[name]
+    out = Path(path) if path is not None else PRESET_DATA / spec["file"]
+    doc = {"preset": name, "robot": spec["robot"], "meshes": spec["meshes"],
+           "fit": PRESET_FIT, "units": "m, chain frames of the preset's arms",
+           "links": [c.to_dict() for c in caps]}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+    return out
+
+
+def preset_links(name: str) -> tuple[LinkCapsule, ...]:
+    """The stored per-link model (one arm's links) of preset ``name``."""
+    spec = PRESET_LINKS[name]
+    path = PRESET_DATA / spec["file"]
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"the {name} preset's data {path} does not read: {exc}") from exc
+    return tuple(LinkCapsule.from_dict(row, where=f"{path} link {k + 1}")
+                 for k, row in enumerate(doc["links"]))
+
+
+def _iiwa7_links() -> Preset:
+    caps = preset_links("iiwa7-links")
+    radius = np.array([IIWA7_COVERED_RADII, IIWA7_COVERED_RADII])
+    return Preset("iiwa7-links", DualArmSystem.paper(
+        radius=radius, pairs="all", links=(caps, caps), refine_band=PRESET_REFINE_BAND))
+
+
+def _iiwa14_links() -> Preset:
+    left, right = _iiwa14_arms()
+    caps = preset_links("iiwa14-links")
+    radius = np.array([IIWA14_FITTED_RADII, IIWA14_FITTED_RADII])
+    return Preset("iiwa14-links", DualArmSystem.paper(
+        left=left, right=right, radius=radius, pairs="all", links=(caps, caps),
+        refine_band=PRESET_REFINE_BAND))
 
 
 #: The preset of the commands that claim safety (``monitor``, ``ros2``) when neither
@@ -85,7 +197,8 @@ def _iiwa14() -> Preset:
 SAFETY_PRESET = "iiwa7-covered"
 
 #: Named presets: name -> builder (``[system] preset = "..."``, ``--preset``).
-PRESETS: dict = {"paper": _paper, "iiwa7-covered": _iiwa7_covered, "iiwa14": _iiwa14}
+PRESETS: dict = {"paper": _paper, "iiwa7-covered": _iiwa7_covered, "iiwa14": _iiwa14,
+                 "iiwa7-links": _iiwa7_links, "iiwa14-links": _iiwa14_links}
 
 _CACHE: dict[str, Preset] = {}
 
