@@ -41,7 +41,7 @@ def _run(A, TA, B, TB, tol=1e-9, d=(1.0, 0.0, 0.0)):
     out = np.empty(8)
     it = gjk(np.ascontiguousarray(A.ravel()), 0, len(A), np.ascontiguousarray(TA.ravel()), 0,
              np.ascontiguousarray(B.ravel()), 0, len(B), np.ascontiguousarray(TB.ravel()), 0,
-             *d, tol, 100, np.empty((4, 10)), out)
+             *d, tol, 100, np.inf, np.empty((4, 10)), out)
     return out, it
 
 

@@ -197,20 +197,27 @@ def _reduce(S, n):
 
 
 @njit(cache=True, error_model="numpy")
-def gjk(VA, a0, na, TA, ta, VB, b0, nb, TB, tb, dx, dy, dz, tol, maxit, S, out):
+def gjk(VA, a0, na, TA, ta, VB, b0, nb, TB, tb, dx, dy, dz, tol, maxit, stop, S, out):
     """Distance between polytope A (vertices VA[3 a0 ...], na of them, posed by TA[ta:ta +
     12]) and polytope B. (dx, dy, dz): a guess of the direction from B to A (e.g. from
     bounding shapes; any non-zero vector, zero: x), which only changes how fast it
-    converges. S: (4, 10) scratch. out (8,) receives the certified lower bound (m), the
-    upper bound |v| (m), and the witness points on A and on B of the upper bound (world
-    coordinates). Returns the number of iterations."""
+    converges. It stops when the bounds are within ``tol``, after ``maxit`` iterations, or
+    as soon as the lower bound reaches ``stop`` (m; inf: never). S: (4, 10) scratch. out (8,)
+    receives the certified lower bound (m), the upper bound |v| (m), and the witness points
+    on A and on B of the upper bound (world coordinates). Returns the number of
+    iterations."""
     if dx == 0.0 and dy == 0.0 and dz == 0.0:
         dx = 1.0
+    # the first support, in the guessed direction d: it is the first simplex and its
+    # bound d . w / |d| the first certified lower bound
     ax, ay, az = _support(VA, a0, na, TA, ta, -dx, -dy, -dz)
     bx, by, bz = _support(VB, b0, nb, TB, tb, dx, dy, dz)
     vx = ax - bx
     vy = ay - by
     vz = az - bz
+    S[0, 0] = vx
+    S[0, 1] = vy
+    S[0, 2] = vz
     S[0, 3] = ax
     S[0, 4] = ay
     S[0, 5] = az
@@ -218,8 +225,10 @@ def gjk(VA, a0, na, TA, ta, VB, b0, nb, TB, tb, dx, dy, dz, tol, maxit, S, out):
     S[0, 7] = by
     S[0, 8] = bz
     S[0, 9] = 1.0
-    n = 0  # rows of S holding the simplex; 0 until the first support is added
-    lb = 0.0
+    n = 1  # rows of S holding the simplex
+    lb = (dx * vx + dy * vy + dz * vz) / math.sqrt(dx * dx + dy * dy + dz * dz)
+    if not lb > 0.0:  # also NaN-safe
+        lb = 0.0
     it = 0
     inside = False
     while it < maxit:
@@ -237,7 +246,7 @@ def gjk(VA, a0, na, TA, ta, VB, b0, nb, TB, tb, dx, dy, dz, tol, maxit, S, out):
         if low > lb:
             lb = low
         it += 1
-        if vn - lb <= tol:
+        if vn - lb <= tol or lb >= stop:
             break
         S[n, 0] = wx
         S[n, 1] = wy
@@ -254,8 +263,8 @@ def gjk(VA, a0, na, TA, ta, VB, b0, nb, TB, tb, dx, dy, dz, tol, maxit, S, out):
             inside = True
             n = 3  # witnesses from the first three rows' weights (unused: distance 0)
             break
-    if inside:
-        lb = 0.0
+    # inside: the origin is in the Minkowski difference (or the simplex degenerated): the
+    # lower bound found so far (0 at an intersection) still holds
     m = max(n, 1)
     px = 0.0
     py = 0.0
@@ -272,7 +281,7 @@ def gjk(VA, a0, na, TA, ta, VB, b0, nb, TB, tb, dx, dy, dz, tol, maxit, S, out):
         qy += w * S[r, 7]
         qz += w * S[r, 8]
     out[0] = lb
-    out[1] = 0.0 if inside else math.sqrt(vx * vx + vy * vy + vz * vz)
+    out[1] = lb if inside else math.sqrt(vx * vx + vy * vy + vz * vz)
     out[2] = px
     out[3] = py
     out[4] = pz

@@ -515,23 +515,28 @@ def _core(kp, b, P, params, e, V, Vs, T):
 
 
 @njit(cache=True, error_model="numpy")
-def _refine(kpl, kpr, b, Pl, Pr, params, ei, ej, dx, dy, dz, W):
+def _refine(kpl, kpr, b, Pl, Pr, params, ei, ej, dx, dy, dz, stop, W) -> bool:
     """The GJK value of the pair (left element at params[ei], right element at params[ej])
     in lane b: W[0] = g, the certified lower bound of the distance between the two cores
     minus their inflations (a segment core's inflation is its radius), m; W[1] = the
     distance between the cores' witness points (m); W[2:8] = the witnesses (left, right,
-    O_base). (dx, dy, dz): GJK's first direction (the capsules' witness direction). W
-    (REFINE_SCRATCH,): the rest is scratch."""
+    O_base). (dx, dy, dz): GJK's first direction (the capsules' witness direction). GJK
+    stops once g reaches ``stop`` (W[0] is then a lower bound of the value, not the value);
+    returns whether W[0] is the converged value. W (REFINE_SCRATCH,): the rest is
+    scratch."""
     V = params[int(params[H_VERTS]):]
     Va, va, na, ia = _core(kpl, b, Pl, params, ei, V, W[56:62], W[68:80])
     Vb, vb, nb, ib = _core(kpr, b, Pr, params, ej, V, W[62:68], W[80:92])
     out = W[48:56]
-    gjk(Va, va, na, W[68:80], 0, Vb, vb, nb, W[80:92], 0, dx, dy, dz, params[H_GJK_TOL],
-        int(params[H_GJK_ITERS]), W[8:48].reshape(4, 10), out)
+    tol = params[H_GJK_TOL]
+    gjk(Va, va, na, W[68:80], 0, Vb, vb, nb, W[80:92], 0, dx, dy, dz, tol,
+        int(params[H_GJK_ITERS]), stop + ia + ib, W[8:48].reshape(4, 10), out)
     W[0] = out[0] - ia - ib
     W[1] = out[1]
     for c in range(6):
         W[2 + c] = out[2 + c]
+    # whether the value is GJK's converged one (else it stopped at ``stop``)
+    return out[0] - ia - ib < stop or out[1] - out[0] <= tol
 
 
 @njit(cache=True, error_model="numpy")
@@ -557,18 +562,30 @@ def _spheres(kpl, kpr, b, params, sph):
 
 @njit(cache=True, error_model="numpy")
 def _best_first(kpl, kpr, b, Pl, Pr, params, pt, cand, nc, W):
-    """Among the nc candidates cand[:nc] (pair index, key, d, s, t, state, witnesses),
-    refine best first until the smallest key is final; returns its row. State 0: final
-    (the capsule value), 1: to refine, 2: refined (witnesses in cand[r, 6:12])."""
+    """Among the nc candidates cand[:nc] (pair index, key, d, s, t, state, witnesses, the
+    capsule clearance, the capsule d), refine best first until the smallest key is final;
+    returns its row. The key is always
+    a lower bound of the pair's value. State 0: final (the capsule value), 1: to refine,
+    2: refined (witnesses in cand[r, 6:12]), 3: partly refined (GJK stopped once its bound
+    passed the next smallest key, or K: the key is that bound; K is then the value).
+
+    The first of equal smallest keys is taken: a pair of lower index and the same value
+    has a key no larger, so it is taken (and made final) first."""
     limit = params[H_LIMIT]
     while True:
         best = np.inf
+        second = np.inf
         r = 0
         for c in range(nc):
-            if cand[c, 1] < best:
-                best = cand[c, 1]
+            k = cand[c, 1]
+            if k < best:
+                second = best
+                best = k
                 r = c
-        if cand[r, 5] != 1.0:
+            elif k < second:
+                second = k
+        state = cand[r, 5]
+        if state == 0.0 or state == 2.0:
             return r
         p = int(cand[r, 0])
         ei = _elem(params, 0, int(pt[p, P_I]))
@@ -585,16 +602,24 @@ def _best_first(kpl, kpr, b, Pl, Pr, params, pt, cand, nc, W):
               - kpr[ra, 1, b] - t * (kpr[rb, 1, b] - kpr[ra, 1, b]))
         dz = (kpl[la, 2, b] + s * (kpl[lb, 2, b] - kpl[la, 2, b])
               - kpr[ra, 2, b] - t * (kpr[rb, 2, b] - kpr[ra, 2, b]))
-        _refine(kpl, kpr, b, Pl, Pr, params, ei, ej, dx, dy, dz, W)
-        g = W[0] if W[0] < limit else limit
-        if g > cand[r, 1]:  # else the capsule value stands, with its witnesses
-            cand[r, 5] = 2.0
+        # a first pass may stop at the next key (it only has to show that this pair is not
+        # the smallest); a pair that comes back (state 3) is refined in full
+        stop = limit if state == 3.0 or second > limit else second
+        full = _refine(kpl, kpr, b, Pl, Pr, params, ei, ej, dx, dy, dz, stop, W)
+        g = W[0]
+        if g >= limit:  # the value is max(c, K) = K: final
+            g = limit
+            full = True
+        if g > cand[r, 12]:  # above the capsule value: the polytopes' bound
             cand[r, 1] = g
             cand[r, 2] = W[1]
             for c in range(6):
                 cand[r, 6 + c] = W[2 + c]
-        else:
-            cand[r, 5] = 0.0
+            cand[r, 5] = 2.0 if full else 3.0
+        else:  # the capsule value stands, with its witnesses (if final)
+            cand[r, 1] = cand[r, 12]
+            cand[r, 2] = cand[r, 13]
+            cand[r, 5] = 0.0 if full else 3.0
 
 
 @njit(cache=True, error_model="numpy")
@@ -691,6 +716,8 @@ def _candidates(kpl, kpr, b, params, pt, method, m, n, lbs, U, cand):
         cand[nc, 3] = s
         cand[nc, 4] = t
         cand[nc, 5] = 1.0 if refine else 0.0
+        cand[nc, 12] = cc
+        cand[nc, 13] = dd
         nc += 1
     return nc
 
@@ -859,8 +886,9 @@ def _select_block(kpl, kpr, m, pt, D, Sv, Tv, deg, best):
 
 @njit(cache=True, error_model="numpy")
 def _bounds_block(kpl, kpr, m, params, pt, sph, LB, UB):
-    """Pass 1 (_bounds) for m configurations at once: LB (P, B) the bounding-sphere lower
-    bounds, UB (B,) the upper bound of the answer. sph (E_left + E_right, 4, B) scratch."""
+    """Pass 1 (_bounds) for m configurations at once: LB (B, P) the bounding-sphere lower
+    bounds (configuration-major, for pass 2), UB (B,) the upper bound of the answer. sph
+    (E_left + E_right, 4, B) scratch."""
     el = int(params[H_E_LEFT])
     er = int(params[H_E_RIGHT])
     limit = params[H_LIMIT]
@@ -892,7 +920,7 @@ def _bounds_block(kpl, kpr, m, params, pt, sph, LB, UB):
             my = sph[i, 1, b] - sph[g, 1, b]
             mz = sph[i, 2, b] - sph[g, 2, b]
             dm = math.sqrt(mx * mx + my * my + mz * mz)
-            LB[p, b] = dm - sph[i, 3, b] - sph[g, 3, b]
+            LB[b, p] = dm - sph[i, 3, b] - sph[g, 3, b]
             ub = (dm - ri) - rj
             ub = limit if (hull and ub < limit) else ub
             UB[b] = ub if ub < UB[b] else UB[b]
@@ -900,12 +928,12 @@ def _bounds_block(kpl, kpr, m, params, pt, sph, LB, UB):
 
 @njit(cache=True, error_model="numpy")
 def _finish_block(AL, AR, code, m, params, pt, ints, outf, outi, k0, S, sn, cs, kpl, kpr,
-                  Pl, Pr, sph, sphb, lbs, D, Sv, Tv, deg, best, cand, W):
+                  Pl, Pr, sph, sphb, lbs, LBT, D, Sv, Tv, deg, best, cand, W):
     """Points and distances of configurations k0 .. k0 + m - 1 whose joint values are
     gathered in AL, AR; code (2, B): the _gather results (left, right). D, Sv, Tv, deg
-    (P, B) scratch of _exact_block (D holds the lower bounds of _bounds_block when the
-    system is not dense), best (2, B), sph (E_left + E_right, 4), sphb (E_left + E_right,
-    4, B), lbs (P,), cand (P, CAND), W (REFINE_SCRATCH,)."""
+    (P, B) scratch of _exact_block, best (2, B), sph (E_left + E_right, 4), sphb (E_left +
+    E_right, 4, B), lbs (P,), LBT (B, P) (the lower bounds of _bounds_block), cand (P,
+    CAND), W (REFINE_SCRATCH,)."""
     method = int(ints[0])
     mm = int(ints[1])
     nn = int(ints[2])
@@ -917,7 +945,7 @@ def _finish_block(AL, AR, code, m, params, pt, ints, outf, outi, k0, S, sn, cs, 
             _exact_block(kpl, kpr, m, pt, D, Sv, Tv, deg)
             _select_block(kpl, kpr, m, pt, D, Sv, Tv, deg, best)
         else:
-            _bounds_block(kpl, kpr, m, params, pt, sphb, D, best[0])
+            _bounds_block(kpl, kpr, m, params, pt, sphb, LBT, best[0])
     for b in range(m):
         k = k0 + b
         cl = code[0, b]
@@ -943,7 +971,7 @@ def _finish_block(AL, AR, code, m, params, pt, ints, outf, outi, k0, S, sn, cs, 
             _write(kpl, kpr, b, pt, p0, D[p0, b], best[0, b], Sv[p0, b], Tv[p0, b], outf,
                    outi, k)
         elif method == 0:
-            nc = _candidates(kpl, kpr, b, params, pt, 0, 1, 1, D[:, b], best[0, b], cand)
+            nc = _candidates(kpl, kpr, b, params, pt, 0, 1, 1, LBT[b], best[0, b], cand)
             r = _best_first(kpl, kpr, b, Pl, Pr, params, pt, cand, nc, W)
             _write_cand(kpl, kpr, b, pt, cand, r, outf, outi, k)
         else:
@@ -986,6 +1014,7 @@ def _range(qL, qR, k_start, k_stop, params, pt, ints, outf, outi):
     best = np.empty((2, BLOCK))
     cand = np.empty((npairs, CAND))
     lbs = np.empty(npairs)
+    LBT = np.empty((BLOCK, npairs))
     W = np.empty(REFINE_SCRATCH)
     for k0 in range(k_start, k_stop, BLOCK):
         m = min(BLOCK, k_stop - k0)
@@ -993,7 +1022,7 @@ def _range(qL, qR, k_start, k_stop, params, pt, ints, outf, outi):
             code[0, b] = _gather(qL[k0 + b], params, 0, AL, b, check, tol)
             code[1, b] = _gather(qR[k0 + b], params, 1, AR, b, check, tol)
         _finish_block(AL, AR, code, m, params, pt, ints, outf, outi, k0, S, sn, cs, kpl,
-                      kpr, Pl, Pr, sph, sphb, lbs, D, Sv, Tv, deg, best, cand, W)
+                      kpr, Pl, Pr, sph, sphb, lbs, LBT, D, Sv, Tv, deg, best, cand, W)
 
 
 @njit(cache=True, error_model="numpy")

@@ -124,7 +124,7 @@ GJK_ITERS = 64
 #: Fixed part of the buffer of evaluate_one: outf 8, outi 4, the refinement scratch 92.
 BUF_FIXED = 8 + 4 + 92
 #: Values per computed pair in evaluate_one's candidate list.
-CAND = 12
+CAND = 14
 
 
 class Element(NamedTuple):

@@ -169,7 +169,7 @@ def polytope_distance(A, B, *, pose_a=None, pose_b=None) -> tuple[float, float]:
     Vb = np.ascontiguousarray(np.asarray(B, dtype=np.float64).ravel())
     out = np.empty(8)
     gjk(Va, 0, len(Va) // 3, pose(pose_a), 0, Vb, 0, len(Vb) // 3, pose(pose_b), 0, 1.0, 0.0,
-        0.0, 1e-12, 200, np.empty((4, 10)), out)
+        0.0, 1e-12, 200, np.inf, np.empty((4, 10)), out)
     return float(out[0]), float(out[1])
 
 
