@@ -406,8 +406,10 @@ class DualArmSystem:
             seg_l = np.array([c.segment for c in ll])
             seg_r = np.array([c.segment for c in rl])
         self._element_pairs = kpairs
-        self._seg_l = np.asarray(seg_l, dtype=np.int64)
-        self._seg_r = np.asarray(seg_r, dtype=np.int64)
+        self._seg_l = np.array(seg_l, dtype=np.int64)
+        self._seg_r = np.array(seg_r, dtype=np.int64)
+        self._seg_l.setflags(write=False)
+        self._seg_r.setflags(write=False)
         limit = self._threshold + self._refine_band
         self._kernel = SystemKernel(left, right, self._base_left, self._base_right, layouts,
                                     kpairs, limit=limit)
@@ -446,6 +448,10 @@ class DualArmSystem:
                                  "segments or the links.")
     element_pairs = property(lambda self: self._element_pairs,
                              doc="The checked (left element, right element) pairs.")
+    element_segments = property(lambda self: (self._seg_l, self._seg_r),
+                                doc="(left, right) int arrays: the key segment (0..3) of "
+                                    "each element (the identity for the key-segment "
+                                    "model).")
     kernel = property(lambda self: self._kernel,
                       doc="The compiled kernel (SystemKernel): internal interface for the "
                           "monitor, replay, plots and the service.")

@@ -439,17 +439,20 @@ def closing_speed(system: DualArmSystem, q_left, q_right, qdot_left, qdot_right,
                   left_point, right_point, *, h: float = 1e-6) -> np.ndarray:
     """Closing speed of the closest pair from the joint velocities, m/s (> 0: approaching).
 
-    Each witness point is held at its parameter along its key segment, and its velocity
-    is the directional derivative of the key points along qdot (central difference with
-    step ``h`` s: ``(K(q + h qdot) - K(q - h qdot)) / 2h`` = J(q) qdot to O(h^2)), through
-    :meth:`DualArmSystem.key_points`. The closing speed is ``-u . (v_left - v_right)`` with
-    ``u`` the unit witness direction left point - right point (the rate of fall of d).
+    Key-segment model: each witness point is held at its parameter along its key segment,
+    and its velocity is the directional derivative of the key points along qdot (central
+    difference with step ``h`` s: ``(K(q + h qdot) - K(q - h qdot)) / 2h`` = J(q) qdot to
+    O(h^2)), through :meth:`DualArmSystem.key_points`. Per-link model: each witness point is
+    held fixed in its link's frame, and its velocity is the same central difference of that
+    frame (:meth:`Arm.frames`). The closing speed is ``-u . (v_left - v_right)`` with ``u``
+    the unit witness direction left point - right point (the rate of fall of d).
 
     Parameters
     ----------
     q_left, q_right, qdot_left, qdot_right : array_like, shape (..., 7), rad and rad/s
     pair : array_like of int, shape (..., 2)
-        Closest (left, right) segment.
+        Closest (left, right) element of the system's model: key segments, or links of the
+        per-link model (``DistanceResult.elements``, ``TickResult.elements``).
     left_point, right_point : array_like, shape (..., 3), m, O_base
         Witness points.
 
@@ -465,6 +468,8 @@ def closing_speed(system: DualArmSystem, q_left, q_right, qdot_left, qdot_right,
     pair = np.asarray(pair, dtype=np.int64)
     pl = np.asarray(left_point, dtype=np.float64)
     pr = np.asarray(right_point, dtype=np.float64)
+    if getattr(system, "model", "key-segments") == "per-link":
+        return _closing_speed_links(system, ql, qr, vl, vr, pair, pl, pr, h)
     if pl.ndim == 1:  # one tick: the monitor's step (no fancy indexing)
         return np.float64(_closing_speed_one(system, ql, qr, vl, vr, int(pair[0]),
                                              int(pair[1]), pl, pr, h))
@@ -490,6 +495,44 @@ def closing_speed(system: DualArmSystem, q_left, q_right, qdot_left, qdot_right,
         unknown = (bad_q | ~(dist > 0) | (pair[..., 0] < 0) | (pair[..., 1] < 0)
                    | ~np.isfinite(vc))
     return np.where(unknown, np.nan, vc).reshape(shape)
+
+
+def _link_point_velocity(arm, base, frames, q, v, e, p, h):
+    """Velocity (..., 3) of the points p (..., 3) held fixed in chain frame ``frames[e]``
+    of ``arm`` (mounted by ``base``) at q moving with qdot = v; NaN where e < 0."""
+    qq = np.stack([q, q + h * v, q - h * v], axis=-2)  # (..., 3, n)
+    F = arm.frames(qq, check_limits=False)  # (..., 3, n + 2, 4, 4)
+    f = np.asarray(frames)[np.clip(e, 0, len(frames) - 1)]
+    W = base @ np.take_along_axis(F, f[..., None, None, None, None], axis=-3)[..., 0, :, :]
+    R0, t0 = W[..., 0, :3, :3], W[..., 0, :3, 3]
+    local = np.einsum("...ji,...j->...i", R0, p - t0)  # R0^T (p - t0)
+    moved = np.einsum("...kij,...j->...ki", W[..., 1:, :3, :3], local) + W[..., 1:, :3, 3]
+    vel = (moved[..., 0, :] - moved[..., 1, :]) / (2.0 * h)
+    return np.where((e < 0)[..., None], np.nan, vel)
+
+
+def _closing_speed_links(system, ql, qr, vl, vr, pair, pl, pr, h):
+    """closing_speed of a per-link system (witness points fixed in their links' frames)."""
+    pair = np.asarray(pair, dtype=np.int64)
+    shape = pl.shape[:-1]
+    with np.errstate(invalid="ignore"):
+        ok = (np.isfinite(ql).all(axis=-1) & np.isfinite(qr).all(axis=-1)
+              & np.isfinite(vl).all(axis=-1) & np.isfinite(vr).all(axis=-1))
+        z = ~ok[..., None]
+        args = [np.where(z, 0.0, x) for x in (ql, vl, qr, vr)]
+        fl = [c.frame for c in system.links[0]]
+        fr = [c.frame for c in system.links[1]]
+        v_l = _link_point_velocity(system.left, np.asarray(system.base_left), fl, args[0],
+                                   args[1], pair[..., 0], pl, h)
+        v_r = _link_point_velocity(system.right, np.asarray(system.base_right), fr, args[2],
+                                   args[3], pair[..., 1], pr, h)
+        w = pl - pr
+        dist = np.sqrt(np.einsum("...i,...i", w, w))
+        u = w / np.where(dist > 0, dist, 1.0)[..., None]
+        vc = -np.einsum("...i,...i", u, v_l - v_r)
+        unknown = ~ok | ~(dist > 0) | ~np.isfinite(vc)
+    out = np.where(unknown, np.nan, vc).reshape(shape)
+    return np.float64(out) if out.ndim == 0 else out
 
 
 def _point_velocity(a_p, a_m, b_p, b_m, p, h):
@@ -547,7 +590,7 @@ class TickResult(NamedTuple):
     distance, clearance : float, m
         d and dc (NaN when they could not be computed).
     pair : tuple[int, int]
-        Closest (left, right) segment, (-1, -1) when unknown.
+        Closest (left, right) key segment, (-1, -1) when unknown.
     state : str
         One of STATES ("stop": a protective stop, hold both arms).
     stiffness_left, stiffness_right : float, N/m
@@ -559,6 +602,10 @@ class TickResult(NamedTuple):
     force_left, force_right : tuple of 3 floats, N, O_base
         Commanded repulsion force on each arm at its witness point (zero for policies
         without repulsion); force_right = -force_left.
+    elements : tuple[int, int]
+        The closest pair in the distance model's own terms (``system.element_names``):
+        the key segments again, or the (left, right) links of the per-link model;
+        (-1, -1) when unknown.
     """
 
     t: float
@@ -572,6 +619,7 @@ class TickResult(NamedTuple):
     threshold: float = math.nan
     force_left: tuple[float, float, float] = _ZERO3
     force_right: tuple[float, float, float] = _ZERO3
+    elements: tuple[int, int] = (-1, -1)
 
     @property
     def safe(self) -> bool:
@@ -585,8 +633,9 @@ def _empty_f(n: int = 0) -> np.ndarray:
 
 @dataclass(frozen=True)
 class MonitorTrace:
-    """The monitor over a recording: arrays of shape (n,) (pair: (n, 2), points and
-    forces: (n, 3))."""
+    """The monitor over a recording: arrays of shape (n,) (pair, elements: (n, 2), points
+    and forces: (n, 3)). ``pair`` is in key segments, ``elements`` in the model's own terms
+    (see TickResult)."""
 
     t: np.ndarray
     distance: np.ndarray
@@ -601,6 +650,7 @@ class MonitorTrace:
     threshold: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)  # m
     force_left: np.ndarray = field(default_factory=_empty_f, repr=False)  # N, (n, 3)
     force_right: np.ndarray = field(default_factory=_empty_f, repr=False)  # N, (n, 3)
+    elements: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def state_names(self) -> np.ndarray:
@@ -645,6 +695,7 @@ class CollisionMonitor:
         self.check_limits = bool(check_limits)
         self._pv = policy._vector(system.threshold)
         self._kern = system.kernel
+        self._seg_l, self._seg_r = (tuple(int(v) for v in a) for a in system.element_segments)
         self._cfg = self._kern.single_config(check_limits=self.check_limits)
         self._buf = self._kern.new_buffer()  # scratch of the compiled tick (a monitor is stateful)
         # dt, dc, fault code, closing speed, saturation, direction; state, K, force, df
@@ -724,7 +775,7 @@ class CollisionMonitor:
         if not math.isfinite(t) or (math.isfinite(self._t_prev) and t <= self._t_prev):
             code = code or _FAULT_CODE["time"]
         d = dc = math.nan
-        pair = (-1, -1)
+        pair = elements = (-1, -1)
         vq = math.nan
         u = (math.nan, math.nan, math.nan)
         if ql is not None and qr is not None:
@@ -733,7 +784,9 @@ class CollisionMonitor:
                           SystemKernel.STATUS_RIGHT_NONFINITE):
                 code = code or int(_STATUS_TO_FAULT[status])
             else:
-                d, dc, pair = float(dd), float(cc), (int(i), int(j))
+                d, dc = float(dd), float(cc)
+                elements = (int(i), int(j))
+                pair = (self._seg_l[elements[0]], self._seg_r[elements[1]])
                 if status:
                     code = code or int(_STATUS_TO_FAULT[status])
                 if self._needs_speed and (code == 0 or code in _GEOMETRY_FAULTS):
@@ -745,14 +798,14 @@ class CollisionMonitor:
                             vql = np.asarray(qdot_left, dtype=np.float64)
                             vqr = np.asarray(qdot_right, dtype=np.float64)
                             if vql.shape == ql.shape and vqr.shape == qr.shape:
-                                vq = float(closing_speed(self.system, ql, qr, vql, vqr, pair,
-                                                         pl, pr))
+                                vq = float(closing_speed(self.system, ql, qr, vql, vqr,
+                                                         elements, pl, pr))
                         except (TypeError, ValueError):
                             vq = math.nan
-        return self._emit(t, d, dc, pair, code, vq, u, bool(saturated))
+        return self._emit(t, d, dc, pair, code, vq, u, bool(saturated), elements)
 
     def _emit(self, t, d, dc, pair, code, vq=math.nan, u=(math.nan,) * 3,
-              saturated=False) -> TickResult:
+              saturated=False, elements=(-1, -1)) -> TickResult:
         dt = 0.0
         if math.isfinite(t) and math.isfinite(self._t_prev) and t > self._t_prev:
             dt = t - self._t_prev
@@ -770,7 +823,7 @@ class CollisionMonitor:
         kk = float(k1[0])
         fx, fy, fz = float(f1[0, 0]), float(f1[0, 1]), float(f1[0, 2])
         return TickResult(t, d, dc, pair, STATES[state1[0]], kk, kk, FAULTS[code],
-                          float(df1[0]), (fx, fy, fz), (-fx, -fy, -fz))
+                          float(df1[0]), (fx, fy, fz), (-fx, -fy, -fz), elements)
 
     # -- a whole recording ---------------------------------------------------------------
     def run(self, t, q_left, q_right, *, qdot_left=None, qdot_right=None,
@@ -816,7 +869,11 @@ class CollisionMonitor:
                      | (status == SystemKernel.STATUS_RIGHT_NONFINITE))
         d = np.where(nonfinite, np.nan, outf[:, 0])
         dcv = np.where(nonfinite, np.nan, outf[:, 1])
-        pair = np.where(nonfinite[:, None], -1, outi[:, :2])
+        elements = np.where(nonfinite[:, None], -1, outi[:, :2])
+        seg_l, seg_r = self.system.element_segments
+        pair = np.where(nonfinite[:, None], -1,
+                        np.stack([seg_l[np.maximum(elements[:, 0], 0)],
+                                  seg_r[np.maximum(elements[:, 1], 0)]], axis=1))
         wl = np.where(nonfinite[:, None], np.nan, outf[:, 2:5])
         wr = np.where(nonfinite[:, None], np.nan, outf[:, 5:8])
         vq = u = None
@@ -830,7 +887,7 @@ class CollisionMonitor:
                     if v.shape != (n, nj):
                         raise ValueError(f"Expected `{nm}` to have shape ({n}, {nj}), got "
                                          f"{v.shape}")
-                vq = closing_speed(self.system, ql, qr, vl, vr, pair, wl, wr)
+                vq = closing_speed(self.system, ql, qr, vl, vr, elements, wl, wr)
         sat = None
         if saturated is not None:
             sat = np.asarray(saturated).astype(np.int64)
@@ -840,4 +897,4 @@ class CollisionMonitor:
         return MonitorTrace(t=t, distance=d, clearance=dcv, pair=pair, state=state,
                             stiffness_left=k, stiffness_right=k.copy(), fault=fault,
                             left_point=wl, right_point=wr, threshold=df, force_left=f,
-                            force_right=-f)
+                            force_right=-f, elements=elements)
