@@ -1,7 +1,8 @@
-"""The collision monitor: stiffness policies and the fail-safe tick (see
-:class:`CollisionMonitor`)."""
+"""The collision monitor: stiffness policies (:mod:`dualarm.monitor.policy`) and the
+fail-safe tick (:class:`CollisionMonitor`, :mod:`dualarm.monitor.monitor`)."""
 
 from dualarm.monitor.monitor import (
+    DEFAULT_FAULT_HOLD,
     FAULTS,
     POLICIES,
     STATES,
@@ -13,6 +14,7 @@ from dualarm.monitor.monitor import (
 )
 
 __all__ = [
+    "DEFAULT_FAULT_HOLD",
     "FAULTS",
     "POLICIES",
     "STATES",

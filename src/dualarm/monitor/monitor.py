@@ -2,10 +2,10 @@
 
 States (``STATES``): ``"safe"`` (dc >= df, or released by the policy), ``"detected"``
 (dc < df: stiffen), ``"fault"`` (the input could not be judged: NaN, out-of-limit joints,
-a missing arm, a wrong shape or type, time not increasing, a fault reported upstream),
-``"stop"`` (a protective stop: the robots must hold, see below). A fault always commands
-the stiff value and is never reported as safe. The repulsion force on a fault depends on
-whether the geometry is known:
+a missing arm, a wrong shape or type, time not increasing, a fault reported upstream; or
+the fault hold after a fault, see below), ``"stop"`` (a protective stop: the robots must
+hold). A fault always commands the stiff value and is never reported as safe. The
+repulsion force on a fault depends on whether the geometry is known:
 
 - *joint-limit fault* (``limit_left``/``limit_right``: finite angles beyond a limit; the
   distance kernel still computes d, dc and the witness points, and ``TickResult`` reports
@@ -22,67 +22,22 @@ tick the reason is the first of:
 upstream, missing/shape, time, non-finite / out-of-limit angles (the same in ``step`` and
 ``run``); an unknown upstream reason or any unforeseen error is reported as ``"internal"``.
 
-Policies (``POLICIES``), all with ``k_safe`` = 100 N/m and ``k_stiff`` = 3000 N/m by default:
+**Fault hold** (``fault_hold`` s, default 0): after a fault clears, the ticks keep the
+state ``"fault"``, the stiff value and the held fault's reason, with ``held = True``, until
+``fault_hold`` s have passed since the first tick without the fault; see
+:mod:`dualarm.monitor.policy`. The commands hold :data:`DEFAULT_FAULT_HOLD` s.
 
-``"paper"``
-    The seed paper: K = k_stiff while dc < df, else k_safe. The stiffness jumps in one tick.
-``"hysteresis"``
-    Detection starts when dc < df and ends only when dc > df + ``band``, so sensor noise at
-    dc ~ df does not toggle the stiffness every cycle.
-``"smooth"``
-    The target stiffness rises from k_safe at dc = df + ``width`` to k_stiff at dc = df
-    (a smoothstep in dc), and the commanded stiffness follows the target at most ``rate``
-    N/m per second. An instant jump of 2900 N/m at a displacement dx makes the spring force
-    jump by 2900 dx in one cycle; ramping before df keeps the force continuous while still
-    reaching k_stiff at df for approach speeds below ``rate * width / (k_stiff - k_safe)``.
-    A fault is not ramped: the fail-safe stiffness applies at once.
-``"speed-aware"``
-    The hysteresis switch on a threshold that grows with the closing speed v (m/s, > 0
-    when approaching) of the closest pair, in the form of ISO/TS 15066 speed-and-separation
-    monitoring::
-
-        df_eff = df + reaction_time * v + v**2 / (2 * brake_decel) + margin
-
-    ``df`` the system's threshold (the paper's 0.2 m, which already holds the arms'
-    protective separation); ``reaction_time`` T_r = 0.1 s (monitor tick, communication and
-    the controllers' reaction: the distance covered before anything happens);
-    ``v**2 / (2 brake_decel)`` the stopping distance S_s with ``brake_decel`` = 2 m/s^2
-    (a modelling choice for the stiffened arms against a pushing tester, not KUKA's
-    braking figure; set it from the robots' measured stopping); ``margin`` C = 0 m (measurement
-    uncertainty; dc's own conservatism is in the radii). v comes from the witness points
-    and the joint velocities (:func:`closing_speed`) when ``qdot_left``/``qdot_right`` are
-    given, else from the fall of dc since the previous tick.
-``"repulsion"``
-    The paper's switch plus a Cartesian force on each arm along the witness direction
-    u = (left point - right point) / d (left arm +F u, right arm -F u), applied by the
-    controller at the witness point::
-
-        F = clip(s(x) * (rep_force + rep_damping * v), 0, rep_force),
-        x = (rep_distance - dc) / (rep_distance - rep_full),  s = smoothstep(clip(x, 0, 1))
-
-    zero at dc >= ``rep_distance`` (0.30 m), full ``rep_force`` (100 N) at ``rep_full``
-    (0.05 m), damping ``rep_damping`` (200 N s/m) on the closing speed (more force while
-    approaching, less while separating, never pulling), and the force vector changes by
-    at most ``rep_rate`` (2000 N/s) per second from zero, so it is continuous in time even
-    when the closest pair changes.
-``"stop"``
-    The paper's switch plus a protective stop: when dc < ``stop_distance`` (0.10 m) or a
-    joint torque saturates (``saturated=True``) while dc keeps falling (closing speed above
-    ``stop_speed``, 5 mm/s), the state is ``"stop"`` with K = k_stiff: the robots must hold
-    (joint velocity to zero at their braking deceleration). The stop lasts at least
-    ``hold_time`` (1 s) and ends when dc no longer falls; it then reads ``"detected"``.
-``"combined"``
-    All of them: the smooth stiffness ramp on the speed-aware threshold (with hysteresis),
-    the repulsion force and the protective stop.
+The policies (``POLICIES``) and their parameters are :class:`StiffnessPolicy`
+(:mod:`dualarm.monitor.policy`).
 
 The monitor computes commands; it does not move the robots. It runs beside, never instead
 of, each robot's certified safety functions (on the LBR iiwa: the Sunrise safety
 configuration, e.g. Cartesian velocity and workspace monitoring and collision detection
 from the joint torques).
 
-The policy logic is one compiled loop (``_policy_run``) used both tick by tick
-(:meth:`CollisionMonitor.step`) and over whole recordings (:meth:`CollisionMonitor.run`),
-so a replayed log and a live run give identical results.
+The policy logic is one compiled loop (:func:`dualarm.monitor.policy.policy_kernel`) used
+both tick by tick (:meth:`CollisionMonitor.step`) and over whole recordings
+(:meth:`CollisionMonitor.run`), so a replayed log and a live run give identical results.
 """
 
 from __future__ import annotations
@@ -95,9 +50,18 @@ import numpy as np
 from numba import njit
 
 from dualarm.distance.system import DualArmSystem, SystemKernel
+from dualarm.monitor.policy import (
+    DEFAULT_FAULT_HOLD,
+    PolicyOutput,
+    StiffnessPolicy,
+    new_carry,
+    policy_kernel,
+    run_policy,
+)
 from dualarm.names import FAULTS, POLICIES, STATES
 
 __all__ = [
+    "DEFAULT_FAULT_HOLD",
     "FAULTS",
     "POLICIES",
     "STATES",
@@ -113,307 +77,18 @@ _F64 = np.dtype(np.float64)
 # kernel status (SystemKernel.STATUS_*) -> fault code
 _STATUS_TO_FAULT = np.array([0, 1, 2, 3, 4], dtype=np.int64)
 #: fault codes with known geometry (out-of-limit angles: finite, dc and witness points known)
-_LIMIT_LEFT = _FAULT_CODE["limit_left"]
-_LIMIT_RIGHT = _FAULT_CODE["limit_right"]
-_GEOMETRY_FAULTS = (_LIMIT_LEFT, _LIMIT_RIGHT)
-_KIND = {name: i for i, name in enumerate(POLICIES)}
-_FLOAT_FIELDS = ("k_safe", "k_stiff", "band", "width", "rate", "reaction_time",
-                 "brake_decel", "margin", "rep_distance", "rep_full", "rep_force",
-                 "rep_damping", "rep_rate", "stop_distance", "hold_time", "stop_speed")
-#: length of the policy kernel's carried state (see _policy_kernel)
-_CARRY = 9
-
-
-@dataclass(frozen=True)
-class StiffnessPolicy:
-    """How the monitor's commands (stiffness, threshold, repulsion, stop) follow dc.
-
-    Attributes
-    ----------
-    kind : one of POLICIES
-    k_safe, k_stiff : float, N/m
-        Stiffness per axis when far / when detected (paper: 100 and 3000).
-    band : float, m
-        Hysteresis band above df ("hysteresis", "speed-aware", "combined").
-    width : float, m
-        Ramp width above df ("smooth", "combined").
-    rate : float, N/m/s
-        Largest change of the commanded stiffness per second ("smooth", "combined").
-    reaction_time : float, s
-        T_r of the speed-aware threshold: time from a measurement to the robots' reaction
-        (monitor tick + communication + controller), default 0.1 s.
-    brake_decel : float, m/s^2
-        Deceleration a of the closing motion once the robots react; the stopping distance
-        is v^2 / (2 a), default 2.0 m/s^2.
-    margin : float, m
-        Extra distance added to the speed-aware threshold (C in ISO/TS 15066), default 0.
-    rep_distance, rep_full : float, m
-        Repulsion starts at dc = rep_distance (0.30 m) and reaches ``rep_force`` at
-        dc = rep_full (0.05 m).
-    rep_force : float, N
-        Largest repulsion force on each arm (default 100 N).
-    rep_damping : float, N s/m
-        Damping of the closing speed along the witness direction (default 200 N s/m).
-    rep_rate : float, N/s
-        Largest change of the repulsion force vector per second (default 2000 N/s).
-    stop_distance : float, m
-        Protective stop when dc falls below it while closing (default 0.10 m).
-    hold_time : float, s
-        Shortest time a protective stop is held (default 1.0 s).
-    stop_speed : float, m/s
-        dc counts as "falling" when the closing speed exceeds this (default 0.005 m/s).
-    """
-
-    kind: str = "paper"
-    k_safe: float = 100.0
-    k_stiff: float = 3000.0
-    band: float = 0.02
-    width: float = 0.05
-    rate: float = 30000.0
-    reaction_time: float = 0.1
-    brake_decel: float = 2.0
-    margin: float = 0.0
-    rep_distance: float = 0.30
-    rep_full: float = 0.05
-    rep_force: float = 100.0
-    rep_damping: float = 200.0
-    rep_rate: float = 2000.0
-    stop_distance: float = 0.10
-    hold_time: float = 1.0
-    stop_speed: float = 0.005
-
-    def __post_init__(self) -> None:
-        if self.kind not in POLICIES:
-            raise ValueError(f"Expected policy `kind` to be one of {POLICIES}, got {self.kind!r}")
-        for name in _FLOAT_FIELDS:
-            v = getattr(self, name)
-            if (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
-                    or v < 0):
-                raise ValueError(f"Expected policy `{name}` to be a finite number >= 0, "
-                                 f"got {v!r}")
-        if self.k_stiff < self.k_safe:
-            raise ValueError(f"Expected `k_stiff` >= `k_safe`, got {self.k_stiff} < "
-                             f"{self.k_safe}")
-        if self.kind in ("smooth", "combined") and (self.width <= 0 or self.rate <= 0):
-            raise ValueError(f"the {self.kind} policy needs `width` > 0 and `rate` > 0")
-        if self.brake_decel <= 0:
-            raise ValueError("Expected policy `brake_decel` > 0 m/s^2")
-        if self.rep_distance <= self.rep_full:
-            raise ValueError(f"Expected `rep_distance` > `rep_full`, got {self.rep_distance} "
-                             f"<= {self.rep_full}")
-
-    @classmethod
-    def from_dict(cls, d: dict) -> StiffnessPolicy:
-        """From a config table (e.g. ``[monitor]`` with ``policy = "smooth"``)."""
-        d = dict(d)
-        if "policy" in d:
-            d["kind"] = d.pop("policy")
-        allowed = {"kind", *_FLOAT_FIELDS}
-        extra = sorted(set(d) - allowed)
-        if extra:
-            raise ValueError(f"unknown key(s) {extra} in [monitor]; expected some of "
-                             f"{sorted(allowed | {'policy'})}")
-        return cls(**d)
-
-    def threshold(self, df: float, closing_speed: float) -> float:
-        """The speed-aware threshold, m (ISO/TS 15066 speed-and-separation form).
-
-        ``df + reaction_time * v + v**2 / (2 * brake_decel) + margin`` with
-        v = max(closing_speed, 0) m/s; for policies without it: df.
-        """
-        if self.kind not in ("speed-aware", "combined"):
-            return float(df)
-        v = max(float(closing_speed), 0.0)
-        return float(df + self.reaction_time * v + v * v / (2.0 * self.brake_decel)
-                     + self.margin)
-
-    def _vector(self, threshold: float) -> np.ndarray:
-        return np.array([_KIND[self.kind], self.k_safe, self.k_stiff, self.band, self.width,
-                         self.rate, threshold, self.reaction_time, self.brake_decel,
-                         self.margin, self.rep_distance, self.rep_full, self.rep_force,
-                         self.rep_damping, self.rep_rate, self.stop_distance,
-                         self.hold_time, self.stop_speed], dtype=np.float64)
-
-
-def _new_carry() -> np.ndarray:
-    c = np.zeros(_CARRY)
-    c[1] = np.nan  # no previous stiffness
-    c[2] = np.nan  # no previous dc
-    c[6] = np.nan  # not stopped
-    return c
-
-
-@njit(cache=True, error_model="numpy")
-def _policy_kernel(pv, dt, dc, fault, vq, sat, u, carry, state_out, k_out, f_out, df_out):
-    """Run the policy over n ticks (one compiled loop for step and run).
-
-    pv: policy vector (StiffnessPolicy._vector); dt, dc: (n,) s, m; fault: (n,) int (0 =
-    none); vq: (n,) closing speed of the closest pair from the joint velocities, m/s (NaN:
-    unknown, then the rate of fall of dc is used); dc, vq and u are used on a tick without
-    fault and on a joint-limit fault (fault code limit_left/limit_right: the geometry is
-    known), ignored on any other fault; sat: (n,) int, 1 = a torque limit
-    saturated; u: (n, 3) unit witness direction left point - right point (NaN: unknown);
-    carry (_CARRY,): [detected, K, previous dc, F_x, F_y, F_z, time in stop (NaN: not
-    stopped), spare, spare], updated in place. Writes state_out (n,) int (index into
-    STATES), k_out (n,) N/m, f_out (n, 3) N (repulsion on the left arm; the right arm gets
-    -f), df_out (n,) m (threshold in effect).
-    """
-    kind = int(pv[0])
-    k_safe = pv[1]
-    k_stiff = pv[2]
-    band = pv[3]
-    width = pv[4]
-    rate = pv[5]
-    df = pv[6]
-    t_react = pv[7]
-    decel = pv[8]
-    margin = pv[9]
-    r_on = pv[10]
-    r_full = pv[11]
-    r_force = pv[12]
-    r_damp = pv[13]
-    r_rate = pv[14]
-    d_stop = pv[15]
-    hold = pv[16]
-    v_stop = pv[17]
-    use_hyst = kind == 1 or kind == 3 or kind == 6
-    use_smooth = kind == 2 or kind == 6
-    use_speed = kind == 3 or kind == 6
-    use_rep = kind == 4 or kind == 6
-    use_stop = kind == 5 or kind == 6
-    detected = carry[0] != 0.0
-    k_prev = carry[1]
-    dc_prev = carry[2]
-    fx = carry[3]
-    fy = carry[4]
-    fz = carry[5]
-    t_stop = carry[6]
-    for i in range(dc.shape[0]):
-        c = dc[i]
-        h = max(dt[i], 0.0)
-        ok = fault[i] == 0 and math.isfinite(c)
-        # the geometry is known: no fault, or a joint-limit fault (the angles are finite,
-        # the kernel still computed dc and the witness points)
-        geo = math.isfinite(c) and (ok or fault[i] == _LIMIT_LEFT or fault[i] == _LIMIT_RIGHT)
-        # closing speed of the closest pair (m/s, > 0 when approaching)
-        vc = 0.0
-        if geo:
-            if math.isfinite(vq[i]):
-                vc = vq[i]
-            elif math.isfinite(dc_prev) and h > 0.0:
-                vc = (dc_prev - c) / h
-        dfe = df
-        if use_speed:
-            v = max(vc, 0.0)
-            dfe = df + t_react * v + v * v / (2.0 * decel) + margin
-        df_out[i] = dfe
-        # repulsion target (N, on the left arm)
-        tx = 0.0
-        ty = 0.0
-        tz = 0.0
-        if not ok:
-            state_out[i] = 2
-            detected = True  # after a fault, release only by the normal rule
-            t_stop = math.nan
-            target = k_stiff
-        else:
-            if use_hyst:
-                if detected:
-                    detected = not (c > dfe + band)
-                else:
-                    detected = c < dfe
-            else:
-                detected = c < dfe
-            state_out[i] = 1 if detected else 0
-            if use_smooth:  # smoothstep from dfe + width (k_safe) to dfe (k_stiff)
-                x = (dfe + width - c) / width
-                if x <= 0.0:
-                    target = k_safe
-                elif x >= 1.0:
-                    target = k_stiff
-                else:
-                    target = k_safe + (k_stiff - k_safe) * x * x * (3.0 - 2.0 * x)
-            else:
-                target = k_stiff if detected else k_safe
-            if use_stop:
-                falling = vc > v_stop
-                if math.isfinite(t_stop):
-                    t_stop += h
-                    if t_stop >= hold and not falling:
-                        t_stop = math.nan
-                elif falling and (c < d_stop or sat[i] != 0):
-                    t_stop = 0.0
-                if math.isfinite(t_stop):
-                    state_out[i] = 3
-                    detected = True
-                    target = k_stiff
-        # repulsion: whenever the geometry is known, also during a joint-limit fault (the
-        # arm is where it should not be; the state stays "fault", never "safe")
-        if use_rep and geo and math.isfinite(u[i, 0]) and math.isfinite(u[i, 1]) \
-                and math.isfinite(u[i, 2]):
-            x = (r_on - c) / (r_on - r_full)
-            if x > 0.0:
-                s = 1.0 if x >= 1.0 else x * x * (3.0 - 2.0 * x)
-                mag = s * (r_force + r_damp * vc)
-                mag = min(max(mag, 0.0), r_force)
-                tx = mag * u[i, 0]
-                ty = mag * u[i, 1]
-                tz = mag * u[i, 2]
-        if use_smooth and math.isfinite(k_prev) and state_out[i] != 2:
-            step = rate * h
-            if target > k_prev + step:
-                target = k_prev + step
-            elif target < k_prev - step:
-                target = k_prev - step
-        k_out[i] = target
-        k_prev = target
-        # the repulsion force follows its target at most r_rate N/s (from zero)
-        ex = tx - fx
-        ey = ty - fy
-        ez = tz - fz
-        e = math.sqrt(ex * ex + ey * ey + ez * ez)
-        lim = r_rate * h
-        if e > lim:
-            sc = lim / e
-            ex *= sc
-            ey *= sc
-            ez *= sc
-        fx += ex
-        fy += ey
-        fz += ez
-        f_out[i, 0] = fx
-        f_out[i, 1] = fy
-        f_out[i, 2] = fz
-        dc_prev = c if geo else math.nan
-    carry[0] = 1.0 if detected else 0.0
-    carry[1] = k_prev
-    carry[2] = dc_prev
-    carry[3] = fx
-    carry[4] = fy
-    carry[5] = fz
-    carry[6] = t_stop
+_GEOMETRY_FAULTS = (_FAULT_CODE["limit_left"], _FAULT_CODE["limit_right"])
+#: upstream faults a recording may carry (a watchdog's verdict: not recomputed from angles)
+UPSTREAM_FAULTS: tuple[str, ...] = ("missing_left", "missing_right", "stale_left",
+                                    "stale_right")
 
 
 def _policy_run(pv, dt, dc, fault, carry=None, vq=None, sat=None, u=None):
-    """The policy kernel on arrays (NumPy in, NumPy out; for run() and the tests).
-
-    Returns (state (n,) int, stiffness (n,) N/m, force_left (n, 3) N, threshold (n,) m);
-    ``carry`` (from _new_carry) is updated in place when given.
-    """
-    n = dc.shape[0]
-    carry = _new_carry() if carry is None else carry
-    vq = np.full(n, np.nan) if vq is None else np.ascontiguousarray(vq, dtype=np.float64)
-    sat = np.zeros(n, np.int64) if sat is None else np.ascontiguousarray(sat, dtype=np.int64)
-    u = np.full((n, 3), np.nan) if u is None else np.ascontiguousarray(u, dtype=np.float64)
-    state = np.empty(n, dtype=np.int64)
-    k = np.empty(n)
-    f = np.empty((n, 3))
-    df = np.empty(n)
-    _policy_kernel(pv, np.ascontiguousarray(dt, dtype=np.float64),
-                   np.ascontiguousarray(dc, dtype=np.float64),
-                   np.ascontiguousarray(fault, dtype=np.int64), vq, sat, u, carry, state, k,
-                   f, df)
-    return state, k, f, df
+    """The policy kernel on arrays: (state (n,) int, stiffness (n,) N/m, force_left (n, 3)
+    N, threshold (n,) m); ``pv`` from :meth:`StiffnessPolicy.params`, ``carry`` (from
+    :func:`dualarm.monitor.policy.new_carry`) updated in place when given."""
+    out = run_policy(pv, dt, dc, fault, carry, vq, sat, u)
+    return out.state, out.stiffness, out.force, out.threshold
 
 
 @njit(cache=True)
@@ -559,6 +234,9 @@ class TickResult(NamedTuple):
     force_left, force_right : tuple of 3 floats, N, O_base
         Commanded repulsion force on each arm at its witness point (zero for policies
         without repulsion); force_right = -force_left.
+    held : bool
+        The tick is in the fault hold: its own input was judged, but a fault cleared less
+        than ``fault_hold`` s ago (state "fault", ``fault`` the held fault's reason).
     """
 
     t: float
@@ -572,6 +250,7 @@ class TickResult(NamedTuple):
     threshold: float = math.nan
     force_left: tuple[float, float, float] = _ZERO3
     force_right: tuple[float, float, float] = _ZERO3
+    held: bool = False
 
     @property
     def safe(self) -> bool:
@@ -601,6 +280,8 @@ class MonitorTrace:
     threshold: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)  # m
     force_left: np.ndarray = field(default_factory=_empty_f, repr=False)  # N, (n, 3)
     force_right: np.ndarray = field(default_factory=_empty_f, repr=False)  # N, (n, 3)
+    #: (n,) bool: the row is in the fault hold (state fault, the held fault's reason)
+    held: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.bool_), repr=False)
 
     @property
     def state_names(self) -> np.ndarray:
@@ -623,13 +304,18 @@ class CollisionMonitor:
         A name in POLICIES or a configured StiffnessPolicy.
     check_limits : bool
         Treat out-of-limit joint angles as a fault (default True).
+    fault_hold : float, s
+        After a fault clears, keep the fault state and the stiff command this long (from
+        the first tick without the fault; default 0: none). See
+        :mod:`dualarm.monitor.policy`; the commands use :data:`DEFAULT_FAULT_HOLD`.
 
     ``step`` never raises on bad joint data: it returns the fault state with the stiff
-    value and the reason. Only a wrong ``system``/``policy`` at construction raises.
+    value and the reason. Only a wrong ``system``/``policy``/``fault_hold`` at construction
+    raises.
     """
 
     def __init__(self, system: DualArmSystem, policy: str | StiffnessPolicy = "paper", *,
-                 check_limits: bool = True) -> None:
+                 check_limits: bool = True, fault_hold: float = 0.0) -> None:
         if not isinstance(system, DualArmSystem):
             raise ValueError(f"Expected `system` to be a DualArmSystem, got "
                              f"{type(system).__name__}")
@@ -641,21 +327,25 @@ class CollisionMonitor:
         self.system = system
         self.policy = policy
         self.check_limits = bool(check_limits)
-        self._pv = policy._vector(system.threshold)
+        self._pv = policy.params(system.threshold, fault_hold=fault_hold)
+        self.fault_hold = float(self._pv["fault_hold"])
         self._kern = system.kernel
         self._cfg = self._kern.single_config(check_limits=self.check_limits)
         self._buf = self._kern.new_buffer()  # scratch of the compiled tick (a monitor is stateful)
-        # dt, dc, fault code, closing speed, saturation, direction; state, K, force, df
+        # dt, dc, fault code, closing speed, saturation, direction; state, K, force, df,
+        # reported fault code, held
         self._tick_arrays = (np.empty(1), np.empty(1), np.empty(1, dtype=np.int64),
                              np.empty(1), np.zeros(1, dtype=np.int64), np.empty((1, 3)),
                              np.empty(1, dtype=np.int64), np.empty(1), np.empty((1, 3)),
-                             np.empty(1))
-        self._needs_speed = policy.kind in ("speed-aware", "repulsion", "stop", "combined")
+                             np.empty(1), np.empty(1, dtype=np.int64),
+                             np.empty(1, dtype=np.bool_))
+        self._needs_speed = bool(policy.features & {"speed_aware", "repulsion", "stop"})
         self.reset()
 
     def reset(self) -> None:
-        """Forget the previous tick (hysteresis memory, ramp, force, stop, last time)."""
-        self._carry = _new_carry()
+        """Forget the previous tick (hysteresis memory, ramp, force, stop, fault hold, last
+        time)."""
+        self._carry = new_carry()
         self._t_prev = math.nan
 
     # -- one tick ------------------------------------------------------------------------
@@ -756,23 +446,23 @@ class CollisionMonitor:
             dt = t - self._t_prev
         if math.isfinite(t) and (not math.isfinite(self._t_prev) or t > self._t_prev):
             self._t_prev = t
-        dt1, dc1, code1, vq1, sat1, u1, state1, k1, f1, df1 = self._tick_arrays
+        dt1, dc1, code1, vq1, sat1, u1, state1, k1, f1, df1, fo1, held1 = self._tick_arrays
         dt1[0] = dt
         dc1[0] = dc if code == 0 or code in _GEOMETRY_FAULTS else math.nan
         code1[0] = code
         vq1[0] = vq
         sat1[0] = 1 if saturated else 0
         u1[0] = u
-        _policy_kernel(self._pv, dt1, dc1, code1, vq1, sat1, u1, self._carry, state1, k1, f1,
-                       df1)
+        policy_kernel(self._pv, dt1, dc1, code1, vq1, sat1, u1, self._carry, state1, k1, f1,
+                      df1, fo1, held1)
         kk = float(k1[0])
         fx, fy, fz = float(f1[0, 0]), float(f1[0, 1]), float(f1[0, 2])
-        return TickResult(t, d, dc, pair, STATES[state1[0]], kk, kk, FAULTS[code],
-                          float(df1[0]), (fx, fy, fz), (-fx, -fy, -fz))
+        return TickResult(t, d, dc, pair, STATES[state1[0]], kk, kk, FAULTS[fo1[0]],
+                          float(df1[0]), (fx, fy, fz), (-fx, -fy, -fz), bool(held1[0]))
 
     # -- a whole recording ---------------------------------------------------------------
     def run(self, t, q_left, q_right, *, qdot_left=None, qdot_right=None,
-            saturated=None) -> MonitorTrace:
+            saturated=None, fault=None) -> MonitorTrace:
         """Judge a recording, tick by tick, as ``step`` would (continuing its state).
 
         Parameters
@@ -783,6 +473,9 @@ class CollisionMonitor:
         qdot_left, qdot_right : array_like, shape (n, 7), rad/s, optional
             Joint velocities (as in ``step``).
         saturated : array_like of bool, shape (n,), optional
+        fault : array_like of str, shape (n,), optional
+            Faults found upstream, as ``step``'s ``fault`` ("" for none; e.g. the
+            ``stale_left`` of a recorded watchdog).
 
         Returns
         -------
@@ -800,14 +493,26 @@ class CollisionMonitor:
                 raise ValueError(f"Expected `{nm}` to have shape ({n}, {nj}), got {q.shape}")
         if (qdot_left is None) != (qdot_right is None):
             raise ValueError("give both `qdot_left` and `qdot_right` or neither")
+        upstream = None
+        if fault is not None:
+            names = np.asarray(fault, dtype=object)
+            if names.shape != (n,):
+                raise ValueError(f"Expected `fault` to have shape ({n},), got {names.shape}")
+            try:
+                upstream = np.fromiter((_FAULT_CODE[str(f)] for f in names), np.int64, n)
+            except KeyError as exc:
+                raise ValueError(f"Expected `fault` names in {FAULTS}, got {exc.args[0]!r}"
+                                 ) from None
         _, outf, outi = self._kern.evaluate(ql, qr, check_limits=self.check_limits)
         status = outi[:, 2]
         # time must be finite and strictly increase from the last good time (as in step);
-        # a time fault takes precedence over the kernel's status, as in step
+        # an upstream fault comes first, then a time fault, then the kernel's status
         bad_t = np.empty(n, dtype=np.bool_)
         dt = np.empty(n)
         self._t_prev = float(_time_check(t, self._t_prev, bad_t, dt))
         fault = np.where(bad_t, _FAULT_CODE["time"], _STATUS_TO_FAULT[status])
+        if upstream is not None:
+            fault = np.where(upstream != 0, upstream, fault)
         geo = (fault == 0) | np.isin(fault, _GEOMETRY_FAULTS)  # dc and witness points known
         dc = np.where(geo, outf[:, 1], np.nan)
         nonfinite = ((status == SystemKernel.STATUS_LEFT_NONFINITE)
@@ -834,8 +539,10 @@ class CollisionMonitor:
             sat = np.asarray(saturated).astype(np.int64)
             if sat.shape != (n,):
                 raise ValueError(f"Expected `saturated` to have shape ({n},), got {sat.shape}")
-        state, k, f, df = _policy_run(self._pv, dt, dc, fault, self._carry, vq, sat, u)
-        return MonitorTrace(t=t, distance=d, clearance=dcv, pair=pair, state=state,
-                            stiffness_left=k, stiffness_right=k.copy(), fault=fault,
-                            left_point=wl, right_point=wr, threshold=df, force_left=f,
-                            force_right=-f)
+        out: PolicyOutput = run_policy(self._pv, dt, dc, fault, self._carry, vq, sat, u)
+        f = out.force
+        k = out.stiffness
+        return MonitorTrace(t=t, distance=d, clearance=dcv, pair=pair, state=out.state,
+                            stiffness_left=k, stiffness_right=k.copy(), fault=out.fault,
+                            left_point=wl, right_point=wr, threshold=out.threshold,
+                            force_left=f, force_right=-f, held=out.held)
