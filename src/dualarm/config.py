@@ -38,7 +38,8 @@ Layout (every key optional)::
     [monitor]  policy, k_safe, k_stiff, band, width, rate,   (MonitorSettings)
                reaction_time, brake_decel, margin, rep_distance, rep_full, rep_force,
                rep_damping, rep_rate, stop_distance, hold_time, stop_speed
-    [service]  listen, timeout, idle, log_queue, allow_remote, status_interval
+    [service]  listen, timeout, idle, log_queue, allow_remote, status_interval,
+               fault_hold
     [sim]      hand_stiffness, ..., joint_damping, armature  (SimSettings)
 
 Every value of every section goes through one checker (:func:`check_value`), driven by
@@ -210,7 +211,8 @@ class MonitorSettings:
 
 @dataclass(frozen=True)
 class ServiceSettings:
-    """``[service]``: the UDP monitor service (dualarm monitor)."""
+    """``[service]``: the UDP monitor service (dualarm monitor; ``fault_hold`` also for
+    dualarm ros2 and replay, whose default is dualarm.monitor.DEFAULT_FAULT_HOLD)."""
 
     listen: str = _k("127.0.0.1:47474", kind="str")
     timeout: float = _k(0.005, unit="s", lo=0.0, lo_open=True, hi=MAX_TIMEOUT)
@@ -218,6 +220,7 @@ class ServiceSettings:
     log_queue: int = _k(120_000, kind="int", lo=1)
     allow_remote: bool = _k(False, kind="bool")
     status_interval: float = _k(1.0, unit="s", lo=0.0, lo_open=True, hi=3600.0)
+    fault_hold: float = _k(0.25, unit="s", lo=0.0, hi=10.0)
 
 
 @dataclass(frozen=True)

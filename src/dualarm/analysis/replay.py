@@ -65,7 +65,8 @@ def _replay_chunk(log: Log, mon: CollisionMonitor, system: DualArmSystem, degree
     if degrees:
         ql = np.radians(ql)
         qr = np.radians(qr)
-    tr = mon.run(t, ql, qr)
+    upstream = _upstream_faults(log, n)
+    tr = mon.run(t, ql, qr, fault=upstream)
     out = Log.empty(n)
     out.t = t.copy()
     out.q_left = ql if degrees else ql.copy()
@@ -97,8 +98,27 @@ def _replay_chunk(log: Log, mon: CollisionMonitor, system: DualArmSystem, degree
                     fault[m] = reason
     out.fault = fault
     out.extra = {c: np.asarray(v, dtype=object) for c, v in log.extra.items()}
+    if mon.fault_hold > 0 or "held" in out.extra:  # the rows of the fault hold, recomputed
+        out.extra["held"] = np.where(tr.held, "1", "0").astype(object)
     out.present = LOG_COLUMNS + tuple(out.extra)
     return out
+
+
+def _upstream_faults(log: Log, n: int):
+    """The recorded watchdog faults of a log (``missing_*``/``stale_*``, not the rows of a
+    fault hold, per its ``held`` column), as :meth:`CollisionMonitor.run`'s ``fault``
+    (n,), or None: a live log replays with the faults its watchdog found."""
+    from dualarm.monitor import UPSTREAM_FAULTS
+
+    if "fault" not in log.present or not n:
+        return None
+    rec = np.asarray(log.fault, dtype=object)
+    up = np.isin(rec, UPSTREAM_FAULTS)
+    if "held" in log.extra:
+        up &= np.asarray(log.extra["held"]).astype(str) != "1"
+    if not up.any():
+        return None
+    return np.where(up, rec, "")
 
 
 def _as_chunk(chunk) -> Log:
@@ -124,15 +144,16 @@ def _as_chunk(chunk) -> Log:
 
 
 def replay_stream(chunks: Iterable, system: DualArmSystem,
-                  policy: str | StiffnessPolicy = "paper", *, degrees: bool = False
-                  ) -> Iterator[Log]:
+                  policy: str | StiffnessPolicy = "paper", *, degrees: bool = False,
+                  fault_hold: float = 0.0) -> Iterator[Log]:
     """:func:`replay` chunk by chunk: yields one computed Log per input chunk.
 
     ``chunks`` is any input source: an iterable of :class:`Log` chunks (e.g.
     :func:`dualarm.logs.open_log`) or of tuples ``(t, q_left, q_right[, fault])``
     ((n,) s, (n, 7) rad or degrees, (n, 7), (n,) str). One monitor runs across the
     chunks, so the rows are exactly those of ``replay`` of the whole log, and memory is
-    that of one chunk whatever the length.
+    that of one chunk whatever the length. ``fault_hold`` (s) is the monitor's
+    (:class:`dualarm.monitor.CollisionMonitor`).
     """
     from dualarm.distance.system import DualArmSystem
     from dualarm.monitor import CollisionMonitor
@@ -140,13 +161,13 @@ def replay_stream(chunks: Iterable, system: DualArmSystem,
     if not isinstance(system, DualArmSystem):
         raise ValueError(f"Expected `system` to be a DualArmSystem, got "
                          f"{type(system).__name__}")
-    mon = CollisionMonitor(system, policy)
+    mon = CollisionMonitor(system, policy, fault_hold=fault_hold)
     for chunk in chunks:
         yield _replay_chunk(_as_chunk(chunk), mon, system, degrees)
 
 
 def replay(log: Log, system: DualArmSystem, policy: str | StiffnessPolicy = "paper", *,
-           degrees: bool = False) -> Log:
+           degrees: bool = False, fault_hold: float = 0.0) -> Log:
     """What the monitor computes for a recorded log, row by row.
 
     Parameters
@@ -154,12 +175,17 @@ def replay(log: Log, system: DualArmSystem, policy: str | StiffnessPolicy = "pap
     log : Log
         n rows with ``t`` (n,) s and ``q_left``, ``q_right`` (n, 7) (rad, or degrees with
         ``degrees=True``). Other fields are ignored except forces and extra columns, which
-        are kept, and a recorded ``missing_*`` or ``stale_*`` fault of a row whose angles
-        are all empty, which stays that fault (instead of ``nonfinite_left/right``).
+        are kept, and a recorded ``missing_*`` or ``stale_*`` fault (a watchdog's verdict,
+        e.g. of ``dualarm monitor --log``; not on the rows its ``held`` column marks),
+        which stays that fault.
     system : DualArmSystem
     policy : a name in dualarm.monitor.POLICIES or a StiffnessPolicy
     degrees : bool
         The joint angles of ``log`` are in degrees (converted once, here).
+    fault_hold : float, s
+        The monitor's fault hold (default 0; ``dualarm replay`` uses
+        :data:`dualarm.monitor.DEFAULT_FAULT_HOLD`); with it > 0 the output has the
+        extra column ``held`` ("1" on the rows of the hold).
 
     Returns
     -------
@@ -180,7 +206,7 @@ def replay(log: Log, system: DualArmSystem, policy: str | StiffnessPolicy = "pap
 
     if not isinstance(log, Log):
         raise ValueError(f"Expected `log` to be a Log, got {type(log).__name__}")
-    (out,) = replay_stream([log], system, policy, degrees=degrees)
+    (out,) = replay_stream([log], system, policy, degrees=degrees, fault_hold=fault_hold)
     return out
 
 
@@ -358,7 +384,7 @@ def summarize(log: Log, *, threshold: float | None = None) -> dict:
 
 def run_replay(source: Iterable, out_path: Path | None, system: DualArmSystem,
                policy: str | StiffnessPolicy = "paper", *, degrees: bool = False,
-               figures=None, progress=None) -> dict:
+               figures=None, progress=None, fault_hold: float = 0.0) -> dict:
     """Replay a source chunk by chunk into ``out_path`` (CSV or Parquet by its name; None:
     no log) and return its :class:`Summary` result.
 
@@ -373,7 +399,8 @@ def run_replay(source: Iterable, out_path: Path | None, system: DualArmSystem,
     writer = None
     tmp = None
     try:
-        for res in replay_stream(source, system, policy, degrees=degrees):
+        for res in replay_stream(source, system, policy, degrees=degrees,
+                                 fault_hold=fault_hold):
             if out_path is not None and writer is None:
                 tmp = out_path.with_name(f".{out_path.stem}.partial{out_path.suffix}")
                 writer = LogFileWriter(tmp, extra_columns=tuple(res.extra))

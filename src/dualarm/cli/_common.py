@@ -76,6 +76,37 @@ def watchdog_timeout_arg(text: str) -> float:
     return v
 
 
+def add_fault_hold_arg(parser) -> None:
+    """Add ``--fault-hold S`` (the monitor's fault hold; read it with :func:`fault_hold_of`)."""
+    parser.add_argument(
+        "--fault-hold", type=fault_hold_type, default=None, metavar="S",
+        help="after a fault clears, keep the fault state and the stiff command S s "
+             "(default: [service] fault_hold of --config, else 0.25; 0: none)")
+
+
+def fault_hold_type(text: str) -> float:
+    """argparse type of ``--fault-hold S``: a finite number of seconds in [0, 10]."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") \
+            from None
+    if not math.isfinite(v) or v < 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number of seconds >= 0, got "
+                                         f"{text!r}")
+    if v > 10:
+        raise argparse.ArgumentTypeError(f"{text} s is above the plausible 10 s for a fault "
+                                         "hold (the unit is s: 250 ms is 0.25)")
+    return v
+
+
+def fault_hold_of(args: argparse.Namespace, cfg) -> float:
+    """The fault hold of a command with :func:`add_fault_hold_arg`, s: ``--fault-hold``,
+    else the config's ``[service] fault_hold`` (its default: DEFAULT_FAULT_HOLD)."""
+    v = getattr(args, "fault_hold", None)
+    return float(cfg.service.fault_hold if v is None else v)
+
+
 def check_out_dir(path) -> Path:
     """The ``--out DIR`` of a command, created if missing; a clear error if it is a file."""
     p = Path(path)

@@ -15,8 +15,10 @@ from dualarm.analysis.bags import DEFAULT_MAX_SKEW, read_bag
 from dualarm.analysis.replay import CHUNK_ROWS, PROGRESS_ROWS, RADIANS_SUSPECT_MAX, run_replay
 from dualarm.cli._common import (
     CLIError,
+    add_fault_hold_arg,
     add_preset_arg,
     check_out_dir,
+    fault_hold_of,
     load_system_arg,
     positive_int_arg,
     preset_arg,
@@ -116,7 +118,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         figures = FigureData()
     try:
         s = run_replay(source, out, cfg.system, policy, degrees=args.degrees,
-                       figures=figures, progress=ph.row_progress())
+                       figures=figures, progress=ph.row_progress(),
+                       fault_hold=fault_hold_of(args, cfg))
     except LogFormatError as exc:
         raise CLIError(str(exc)) from exc
     except ImportError as exc:
@@ -136,7 +139,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise CLIError(f"cannot write the figures into {out_dir}: {exc.strerror}") from exc
         ph.done("figures", ", ".join(p.name for p in written[1:]))
-    _print_summary(s, cfg.system, policy, args.log, degrees=args.degrees)
+    _print_summary(s, cfg.system, policy, args.log, degrees=args.degrees,
+                   fault_hold=fault_hold_of(args, cfg))
     print("wrote " + ", ".join(str(p) for p in written))
     return 0
 
@@ -149,12 +153,13 @@ def fmt_time(t: float) -> str:
 
 
 def _print_summary(s: dict, system: DualArmSystem, policy: StiffnessPolicy, src, *,
-                   degrees: bool = False) -> None:
+                   degrees: bool = False, fault_hold: float | None = None) -> None:
     span = (f" (t = {fmt_time(s['t_start'])} .. {fmt_time(s['t_end'])} s)" if "t_start" in s
             and math.isfinite(s["t_start"]) else "")
     print(f"replayed {s['rows']} rows{span} from {src}")
+    hold = "" if fault_hold is None else f", fault hold {fault_hold:g} s"
     print(f"policy {policy.kind}, df = {system.threshold:.3f} m, K = {policy.k_safe:g} / "
-          f"{policy.k_stiff:g} N/m")
+          f"{policy.k_stiff:g} N/m{hold}")
     if s["detections"]:
         rows = (f"{s['detected_rows']} rows" if not s["stop_rows"] else
                 f"{s['detected_rows']} rows detected, {s['stop_rows']} rows protective stop")
@@ -227,6 +232,7 @@ def register(subparsers) -> None:
     add_preset_arg(r, default=SAFETY_PRESET)
     r.add_argument("--policy", choices=POLICIES, default=None,
                    help="stiffness policy (default: [monitor] of --config, else paper)")
+    add_fault_hold_arg(r)
     r.add_argument("--no-plots", action="store_true", help="write only the replayed log")
     r.add_argument("--format", choices=("csv", "parquet"), default=None,
                    help="format of DIR/replay.<format> (default: the input's)")

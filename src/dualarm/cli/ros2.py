@@ -11,7 +11,7 @@ def _cmd_ros2(args) -> int:
     import json
     import signal
 
-    from dualarm.cli._common import CLIError, load_system_arg, preset_arg
+    from dualarm.cli._common import CLIError, fault_hold_of, load_system_arg, preset_arg
     from dualarm.monitor import StiffnessPolicy
     from dualarm.service.ros2 import LOOPBACK_URI, Ros2Bridge
 
@@ -39,7 +39,7 @@ def _cmd_ros2(args) -> int:
         bridge = Ros2Bridge(cfg.system, policy, domain_id=domain, left_topic=args.left_topic,
                             right_topic=args.right_topic, namespace=args.namespace,
                             timeout=args.timeout, idle=args.idle, joint_names=names,
-                            log=args.log)
+                            log=args.log, fault_hold=fault_hold_of(args, cfg))
     except (ImportError, TypeError, ValueError) as exc:
         raise CLIError(str(exc)) from exc
     except Exception as exc:  # DDS could not start (e.g. a bad CYCLONEDDS_URI)
@@ -48,7 +48,8 @@ def _cmd_ros2(args) -> int:
                                                                     signal.SIGTERM)}
     print(f"dualarm ros2: domain {domain}, subscribed {args.left_topic}, {args.right_topic}; "
           f"publishing {args.namespace}/status, /state, /clearance, /left/stiffness, "
-          f"/right/stiffness; policy {policy.kind}; Ctrl-C to stop", file=sys.stderr,
+          f"/right/stiffness; policy {policy.kind}, fault hold {bridge.engine.fault_hold:g} s; "
+          "Ctrl-C to stop", file=sys.stderr,
           flush=True)
     try:
         s = bridge.run(duration=args.duration)
@@ -68,7 +69,12 @@ def _cmd_ros2(args) -> int:
 
 def register(subparsers) -> None:
     """Add ``dualarm ros2`` to the command line."""
-    from dualarm.cli._common import add_preset_arg, positive_arg, watchdog_timeout_arg
+    from dualarm.cli._common import (
+        add_fault_hold_arg,
+        add_preset_arg,
+        positive_arg,
+        watchdog_timeout_arg,
+    )
     from dualarm.geometry.presets import SAFETY_PRESET
     from dualarm.names import POLICIES
 
@@ -102,4 +108,5 @@ def register(subparsers) -> None:
     p.add_argument("--config", metavar="FILE", help="TOML system description")
     add_preset_arg(p, default=SAFETY_PRESET)
     p.add_argument("--policy", choices=POLICIES, default=None)
+    add_fault_hold_arg(p)
     p.set_defaults(func=_cmd_ros2)

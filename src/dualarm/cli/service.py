@@ -9,7 +9,8 @@ import sys
 
 __all__ = ["parse_hostport", "register"]
 
-_SERVICE_KEYS = {"listen", "timeout", "idle", "log_queue", "allow_remote", "status_interval"}
+_SERVICE_KEYS = {"listen", "timeout", "idle", "log_queue", "allow_remote", "status_interval",
+                 "fault_hold"}
 
 
 def parse_hostport(text: str, name: str) -> tuple[str, int]:
@@ -68,7 +69,7 @@ def _radii_text(r) -> str:
 
 
 def _cmd_monitor(args: argparse.Namespace) -> int:
-    from dualarm.cli._common import CLIError, load_system_arg, preset_arg
+    from dualarm.cli._common import CLIError, fault_hold_of, load_system_arg, preset_arg
     from dualarm.monitor import StiffnessPolicy
     from dualarm.service.server import DEFAULT_PORT, DEFAULT_TIMEOUT, MonitorServer
 
@@ -111,7 +112,8 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
             allow_remote=bool(args.allow_remote or svc.get("allow_remote", False)),
             timeout=float(args.timeout if args.timeout is not None
                           else svc.get("timeout", DEFAULT_TIMEOUT)),
-            idle=float(svc.get("idle", 1.0)), log=args.log or None,
+            idle=float(svc.get("idle", 1.0)), fault_hold=fault_hold_of(args, cfg),
+            log=args.log or None,
             log_queue=int(svc.get("log_queue", 120_000)),
             status_interval=None if args.quiet else float(svc.get("status_interval", 1.0)),
             kernel_timestamps=not args.no_kernel_timestamps, publisher=pub)
@@ -131,7 +133,7 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
         shown = f"[{h}]:{p}" if ":" in h else f"{h}:{p}"
         print(f"dualarm monitor: listening on {shown} (protocol {srv.protocol}"
               f"{', authenticated' if keys is not None else ', NOT authenticated'}, "
-              f"timeout {srv.timeout * 1e3:g} ms, "
+              f"timeout {srv.timeout * 1e3:g} ms, fault hold {srv.engine.fault_hold:g} s, "
               f"policy {policy.kind}, log {args.log or 'none'}, {prio}); Ctrl-C to stop",
               flush=True)
         src = f"preset {cfg.preset}" + (f" + {args.config}" if args.config else "")
@@ -229,13 +231,17 @@ def _cmd_loadtest(args: argparse.Namespace) -> int:
     from dualarm.service import loadtest as LT
 
     out = []
+    server_args: tuple[str, ...] = ()
+    if args.no_kernel_timestamps:
+        server_args += ("--no-kernel-timestamps",)
+    if args.fault_hold is not None:
+        server_args += ("--fault-hold", repr(args.fault_hold))
     if not args.faults_only:
         print(f"dualarm loadtest: 2 arms x {args.rate:g} Hz for {args.duration:g} s ...",
               file=sys.stderr, flush=True)
         r = LT.run_load(duration=args.duration, rate=args.rate, timeout=args.timeout,
                         realtime=args.realtime, protocol=args.protocol or 2,
-                        server_args=("--no-kernel-timestamps",)
-                        if args.no_kernel_timestamps else ())
+                        server_args=server_args)
         out.append(LT.format_load_table(r))
         if args.json:
             write_json(args.json, r)
@@ -243,7 +249,7 @@ def _cmd_loadtest(args: argparse.Namespace) -> int:
         print("dualarm loadtest: fault scenarios (4 s each, fresh server each) ...",
               file=sys.stderr, flush=True)
         res = LT.run_faults(rate=args.rate, timeout=args.timeout, realtime=args.realtime,
-                            protocol=args.protocol or 2)
+                            protocol=args.protocol or 2, server_args=server_args)
         out.append(f"Faults: 2 arms x {args.rate:g} Hz, 4 s per scenario, fault window 1-3 s\n\n"
                    + LT.format_fault_table(res))
         if args.json:
@@ -258,7 +264,13 @@ def _cmd_loadtest(args: argparse.Namespace) -> int:
 
 def register(subparsers) -> None:
     """Add the service commands to the ``dualarm`` parser."""
-    from dualarm.cli._common import add_preset_arg, positive_arg, watchdog_timeout_arg
+    from dualarm.cli._common import (
+        add_fault_hold_arg,
+        add_preset_arg,
+        fault_hold_type,
+        positive_arg,
+        watchdog_timeout_arg,
+    )
     from dualarm.geometry.presets import SAFETY_PRESET
     from dualarm.names import POLICIES
 
@@ -283,6 +295,7 @@ def register(subparsers) -> None:
                    help="watchdog timeout in s (default 0.005)")
     m.add_argument("--policy", choices=POLICIES,
                    help="stiffness policy (default: [monitor] of the config, else paper)")
+    add_fault_hold_arg(m)
     m.add_argument("--duration", type=positive_arg, metavar="S", help="stop after S seconds")
     m.add_argument("--stats-json", metavar="FILE", help="write the final counts as JSON")
     m.add_argument("--quiet", action="store_true", help="no status line")
@@ -338,6 +351,8 @@ def register(subparsers) -> None:
                     help="2 (default: a temporary key file is generated) or 1")
     lt.add_argument("--no-kernel-timestamps", action="store_true",
                     help="server without kernel receive timestamps (for comparison)")
+    lt.add_argument("--fault-hold", type=fault_hold_type, default=None, metavar="S",
+                    help="the server's --fault-hold (default: the server's, 0.25 s)")
     lt.add_argument("--output", metavar="FILE", help="append the markdown tables to FILE")
     lt.add_argument("--json", metavar="FILE", help="write the raw results as JSON")
     lt.set_defaults(func=_cmd_loadtest)

@@ -65,6 +65,7 @@ __all__ = [
     "FAULTS",
     "POLICIES",
     "STATES",
+    "UPSTREAM_FAULTS",
     "CollisionMonitor",
     "MonitorTrace",
     "StiffnessPolicy",

@@ -30,9 +30,10 @@ import time
 
 import numpy as np
 
-#: tick, t, q_left[7], q_right[7], present bits, d, dc, pair[2], state, fault, trigger,
-#: k_left, k_right, seq_left, seq_right, epoch_left, epoch_right, t_sent_left,
-#: t_sent_right, threshold, force_left[3], force_right[3], latency_ns
+#: tick, t, q_left[7], q_right[7], bits (1: left present, 2: right present, 4: held), d, dc,
+#: pair[2], state, fault, trigger, k_left, k_right, seq_left, seq_right, epoch_left,
+#: epoch_right, t_sent_left, t_sent_right, threshold, force_left[3], force_right[3],
+#: latency_ns
 RECORD = struct.Struct("<Qd7d7dBddbbBBBddQQIIdd7dq")
 _LEN = struct.Struct("<Q")
 
@@ -143,7 +144,8 @@ def main() -> int:
                               seq_left=sl, seq_right=sr, epoch_left=el if hl else "",
                               epoch_right=er if hr else "", t_sent_left=_fmt(tsl),
                               t_sent_right=_fmt(tsr),
-                              latency_us="" if lat < 0 else f"{lat / 1e3:.1f}")
+                              latency_us="" if lat < 0 else f"{lat / 1e3:.1f}",
+                              held=1 if bits & 4 else 0)
             except OSError as exc:  # disk full: LogWriter counted the rows of that write
                 error = error or f"{type(exc).__name__}: {exc}"
                 report(exc)

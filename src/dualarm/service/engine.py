@@ -6,7 +6,8 @@ clock; ``time.perf_counter_ns`` in the server, anything increasing in a test):
 * :meth:`Engine.on_datagram` / :meth:`Engine.on_joint_state`: an accepted JointState makes
   one tick;
 * :meth:`Engine.on_timer`: a watchdog tick when no tick was made for ``timeout`` and an arm
-  was heard within ``idle``.
+  was heard within ``idle``; the time given is the instant up to which every datagram has
+  been passed in (:meth:`Engine.drain` reads a socket-like source that way).
 
 Both return a :class:`TickOutput` (the monitor's result, the answers to send as
 ``(address, datagram)`` pairs, the log row) or None. Nothing here reads a clock, touches a
@@ -16,8 +17,16 @@ socket shell around it.
 
 Watchdog rules (docs/protocol.md, *Timing, ticks and the watchdog*): an arm never heard
 gives ``missing_<arm>``; an arm whose last *accepted* datagram arrived more than
-``timeout`` before the tick's time gives ``stale_<arm>`` (checked in the order
-missing_left, missing_right, stale_left, stale_right). Either forces the fail-safe state.
+``timeout`` before the tick's instant gives ``stale_<arm>`` (checked in the order
+missing_left, missing_right, stale_left, stale_right). Either forces the fail-safe state,
+held for ``fault_hold`` s after it clears (:class:`dualarm.monitor.CollisionMonitor`).
+
+**The tick's instant** (ns on the server's monotonic clock): the arrival time of the
+datagram that made it, or the time given to :meth:`Engine.on_timer`; never before the
+instant of the previous tick (a datagram whose arrival is earlier, e.g. stamped by the
+kernel before the socket was found empty but queued after, is judged at the previous
+tick's instant and counted in ``late_arrivals``). The answers' ``t`` is the instant in
+seconds; the log's ``t`` is the instant since ``t0_ns`` in whole microseconds.
 """
 
 from __future__ import annotations
@@ -167,6 +176,9 @@ class Engine:
         Protocol 2 (authenticated) with these keys; None: protocol 1.
     t0_ns : int
         Time origin of the log's ``t`` column, ns.
+    fault_hold : float, s
+        The monitor's fault hold (default 0: none; the commands use
+        :data:`dualarm.monitor.DEFAULT_FAULT_HOLD`).
     answers : bool
         Build the StateCommand datagrams of each tick (the UDP server); False for a shell
         that publishes the verdict otherwise (the ROS 2 bridge): ``TickOutput.answers`` is
@@ -175,9 +187,10 @@ class Engine:
 
     def __init__(self, system: DualArmSystem, policy: str | StiffnessPolicy = "paper", *,
                  timeout: float, idle: float = 1.0, epoch: int = 1, keys=None,
-                 t0_ns: int = 0, answers: bool = True) -> None:
+                 t0_ns: int = 0, fault_hold: float = 0.0, answers: bool = True) -> None:
         self.system = system
-        self.monitor = CollisionMonitor(system, policy)
+        self.monitor = CollisionMonitor(system, policy, fault_hold=fault_hold)
+        self.fault_hold = self.monitor.fault_hold
         self.monitor.step(0.0, [0.0] * 7, [0.0] * 7)  # compile / load kernels now
         self.monitor.reset()
         self.timeout = float(timeout)
@@ -193,7 +206,9 @@ class Engine:
         self._arms = {"left": _Arm(), "right": _Arm()}
         self._t0 = int(t0_ns)
         self._t_prev_us = -1  # t of the last tick, us
-        self._last_tick_ns: int | None = None
+        self._last_tick_ns: int | None = None  # instant of the last tick
+        self.late_arrivals = 0
+        self.held_ticks = 0
         self.ticks = 0
         self.ticks_by_trigger = dict.fromkeys(P.TRIGGERS, 0)
         self.states = dict.fromkeys(P.WIRE_STATES, 0)
@@ -228,11 +243,51 @@ class Engine:
         return self._tick(msg.arm, now_ns)
 
     def on_timer(self, now_ns: int) -> TickOutput | None:
-        """A watchdog tick if one is due at ``now_ns`` (see :meth:`next_timer_ns`)."""
+        """A watchdog tick if one is due at ``now_ns`` (see :meth:`next_timer_ns`).
+
+        ``now_ns`` must be an instant up to which every datagram that arrived has been
+        given to :meth:`on_datagram` (else a queued datagram that arrived on time would
+        be judged missing): :meth:`drain` calls it so.
+        """
         due = self.next_timer_ns(now_ns)
         if due is None or now_ns < due:
             return None
         return self._tick("watchdog", now_ns)
+
+    def drain(self, recv, clock_ns, emit, *, budget: int = 256) -> int:
+        """Read what is queued, then look at the watchdog: one pass of a server loop.
+
+        ``recv()`` returns the next queued datagram as ``(data, arrival_ns, addr)``,
+        ``None`` when nothing is queued, or ``()`` for a read that failed (counted by the
+        caller); ``clock_ns()`` is the clock of the arrival times; ``emit(out, arrival_ns)``
+        gets every tick (``arrival_ns`` -1 for a watchdog tick). Up to ``budget`` reads;
+        then :meth:`on_timer` at the instant up to which the source is known to be read:
+        the clock just before the read that found it empty, or, when the budget ran out
+        first (a backlog, a flood), the arrival time of the last datagram read. So a
+        backlog of datagrams that arrived on time is judged on their arrival times and
+        never makes a watchdog tick look at a moment before them. Returns the reads made.
+        """
+        horizon = -1
+        n = 0
+        while n < budget:
+            before = clock_ns()
+            item = recv()
+            if item is None:
+                horizon = before  # every datagram that arrived before `before` was read
+                break
+            n += 1
+            if not item:
+                continue
+            data, arrival, addr = item
+            horizon = arrival
+            out = self.on_datagram(data, arrival, addr)
+            if out is not None:
+                emit(out, arrival)
+        if horizon >= 0:
+            out = self.on_timer(horizon)
+            if out is not None:
+                emit(out, -1)
+        return n
 
     def next_timer_ns(self, now_ns: int) -> int | None:
         """When the next watchdog tick is due, ns; None while idle (no arm heard lately)."""
@@ -265,6 +320,10 @@ class Engine:
 
     def _tick(self, trigger: str, now_ns: int) -> TickOutput:
         L, R = self._arms["left"], self._arms["right"]
+        last = self._last_tick_ns
+        if last is not None and now_ns < last:  # never before the previous tick's instant
+            self.late_arrivals += 1
+            now_ns = last
         fault = self.watchdog_fault(now_ns)
         # whole microseconds, the log's resolution, strictly increasing: two ticks within
         # 1 us would otherwise log the same t and replay as a time fault
@@ -280,8 +339,7 @@ class Engine:
         self.last_result = res
         self.ticks += 1
         tick = self.ticks
-        self._last_tick_ns = now_ns if self._last_tick_ns is None else \
-            max(now_ns, self._last_tick_ns)
+        self._last_tick_ns = now_ns
         seq_l = lm.seq if lm is not None else 0
         seq_r = rm.seq if rm is not None else 0
         df = getattr(res, "threshold", None)
@@ -303,7 +361,10 @@ class Engine:
         self.ticks_by_trigger[trigger] += 1
         st = res.state
         self.states[st] = self.states.get(st, 0) + 1
-        if res.fault:
+        held = res.held
+        if held:
+            self.held_ticks += 1
+        elif res.fault:
             self.faults[res.fault] += 1
             if trigger == "watchdog":
                 self.watchdog_faults[res.fault] += 1
@@ -312,7 +373,7 @@ class Engine:
                 self.to_fault += 1
             elif self._state == "fault" and st != "fault":
                 self.from_fault += 1
-            if res.fault:
+            if res.fault and not held:
                 self.fault_episodes[res.fault] += 1
             if len(self.transitions) < 10_000:
                 self.transitions.append((t, self._state, st, res.fault))
@@ -341,6 +402,7 @@ class Engine:
         return {
             "protocol": self.version,
             "timeout_s": self.timeout,
+            "fault_hold_s": self.fault_hold,
             "received": rc.received,
             "accepted": {k: tr.accepted for k, tr in rc.tracks.items()},
             "dropped": rc.dropped,
@@ -355,6 +417,8 @@ class Engine:
             "to_fault": self.to_fault,
             "from_fault": self.from_fault,
             "fault_episodes": {k: v for k, v in self.fault_episodes.items() if v},
+            "held_ticks": self.held_ticks,
+            "late_arrivals": self.late_arrivals,
             "transitions": [list(x) for x in self.transitions[:200]],
             "latency_us": self.latency.percentiles(),
         }

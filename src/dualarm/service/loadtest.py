@@ -29,8 +29,9 @@ import numpy as np
 from dualarm.service import protocol as P
 from dualarm.service.client import Client
 
-__all__ = ["SCENARIOS", "Scenario", "drive_arms", "format_fault_table", "format_load_table",
-           "run_faults", "run_load", "start_server", "stop_server", "temporary_keys"]
+__all__ = ["SCENARIOS", "Scenario", "command_check", "drive_arms", "format_fault_table",
+           "format_load_table", "run_faults", "run_load", "start_server", "stop_server",
+           "temporary_keys"]
 
 # a path from the zero pose (dc 0.577 m) to a pose with dc 0.099 m, crossing df = 0.2 m
 _QL = np.array([1.31, 1.28, 0.33, -0.8, -0.02, 1.35, 0.0])
@@ -117,6 +118,7 @@ class _ArmGen:
     last: P.StateCommand | None = None
     last_in_run: P.StateCommand | None = None
     cmd_states: dict = field(default_factory=dict)
+    t_back: int = 0        # answers whose header t is below the previous answer's
 
 
 class Scenario:
@@ -215,6 +217,36 @@ class Stall(Scenario):
             self.count("silent_cycles")
             return False
         return True
+
+
+class ServerStall(Scenario):
+    name = "server_stall"
+    what = ("the server process stopped (SIGSTOP) for 0.3 s at t = 2 s while both arms keep "
+            "sending, then continued (SIGCONT)")
+
+    def __init__(self, rng):
+        super().__init__(rng)
+        self.server_pid: int | None = None   # set by run_faults
+        self._stopped = False
+        self._done = False
+
+    def extra(self, t, garbage):
+        if self.server_pid is None or self._done:
+            return
+        if not self._stopped and t >= 2.0:
+            os.kill(self.server_pid, signal.SIGSTOP)
+            self._stopped = True
+            self.count("sigstop")
+        elif self._stopped and t >= 2.3:
+            os.kill(self.server_pid, signal.SIGCONT)
+            self._done = True
+            self.count("sigcont")
+
+    def release(self) -> None:
+        """SIGCONT the server if it is still stopped (the run ended early)."""
+        if self.server_pid is not None and self._stopped and not self._done:
+            os.kill(self.server_pid, signal.SIGCONT)
+            self._done = True
 
 
 class Restart(Scenario):
@@ -337,7 +369,7 @@ class Malformed(Scenario):
 
 
 SCENARIOS: dict[str, type[Scenario]] = {c.name: c for c in (
-    Loss, Duplicates, Reorder, Corrupt, Stall, Restart, Garbage, Malformed)}
+    Loss, Duplicates, Reorder, Corrupt, Stall, ServerStall, Restart, Garbage, Malformed)}
 
 
 def drive_arms(addr: tuple[str, int], duration: float, rate: float, scenario: Scenario,
@@ -376,6 +408,8 @@ def drive_arms(addr: tuple[str, int], duration: float, rate: float, scenario: Sc
                 while cmd is not None:
                     now_ns = time.monotonic_ns()
                     g.answers += 1
+                    if g.last is not None and cmd.t < g.last.t:
+                        g.t_back += 1
                     g.last = cmd
                     if running[0]:
                         g.last_in_run = cmd
@@ -446,6 +480,7 @@ def drive_arms(addr: tuple[str, int], duration: float, rate: float, scenario: Sc
         out[arm] = {
             "states": g.states, "sent": g.sent, "answers": g.answers,
             "own_answers": g.own_answers, "client_drops": dict(g.client.drops),
+            "answers_t_back": g.t_back,
             "cmd_states": g.cmd_states,
             "last_state": None if g.last is None else g.last.state,
             "last_fault": None if g.last is None else g.last.fault,
@@ -488,6 +523,53 @@ def stale_check(path: str | os.PathLike, timeout: float) -> dict:
             j = int(change[k])
             if ts[j] - ts[i] <= timeout:
                 out["false"] += 1
+    return out
+
+
+def command_check(path: str | os.PathLike) -> dict:
+    """How calm the commanded stiffness of a server log was.
+
+    ``flips``: ticks whose stiffness differs from the previous tick's (the policy
+    ``paper`` commands k_safe or k_stiff only); ``flips_per_s`` over the log's span;
+    ``stiff_episodes``: runs of ticks at the stiff value that end at a compliant tick (a
+    run at the log's end is not counted); ``shortest_stiff_s``: the shortest of them, from
+    its first stiff tick to the first compliant one (the log's ``t``), None without any;
+    ``fault_ticks``: ticks that are faults themselves, ``held_ticks``: ticks of the fault
+    hold (``held`` column), ``stale_ticks``: ticks with a ``stale_*`` fault (not held),
+    ``t_back``: rows whose ``t`` is not above the previous row's.
+    """
+    from dualarm.logs import read_log
+
+    log = read_log(path)
+    n = len(log)
+    t = np.asarray(log.t, dtype=np.float64)
+    k = np.asarray(log.stiffness_left, dtype=np.float64)
+    fault = np.asarray(log.fault).astype(str)
+    held = (np.asarray(log.extra["held"]).astype(str) == "1") if "held" in log.extra \
+        else np.zeros(n, dtype=bool)
+    out = {"rows": n, "flips": 0, "flips_per_s": 0.0, "stiff_episodes": 0,
+           "shortest_stiff_s": None, "fault_ticks": int(np.count_nonzero((fault != "") & ~held)),
+           "held_ticks": int(np.count_nonzero(held)),
+           "stale_ticks": int(np.count_nonzero(np.char.startswith(fault, "stale_") & ~held)),
+           "t_back": int(np.count_nonzero(np.diff(t) <= 0)) if n > 1 else 0}
+    if n < 2:
+        return out
+    change = np.flatnonzero(k[1:] != k[:-1]) + 1
+    out["flips"] = int(change.size)
+    span = float(t[-1] - t[0])
+    out["flips_per_s"] = out["flips"] / span if span > 0 else 0.0
+    stiff = k >= k.max()
+    starts = [int(i) for i in change if stiff[i]]
+    ends = [int(i) for i in change if not stiff[i]]
+    lengths = []
+    for s0 in starts:
+        j = np.searchsorted(ends, s0)
+        if j < len(ends):
+            lengths.append(float(t[ends[j]] - t[s0]))
+    if stiff[0] and ends:  # stiff from the first row (the start-up fault)
+        lengths.append(float(t[ends[0]] - t[0]))
+    out["stiff_episodes"] = len(lengths)
+    out["shortest_stiff_s"] = min(lengths) if lengths else None
     return out
 
 
@@ -546,7 +628,8 @@ def run_load(*, duration: float = 60.0, rate: float = 1000.0, timeout: float = 0
             srv = stop_server(proc, stats)
         rows = _log_rows(wd / "server_log.csv")
         check = stale_check(wd / "server_log.csv", timeout)
-    return {"stale_check": check, "duration_s": duration, "rate_hz": rate,
+        cmd = command_check(wd / "server_log.csv")
+    return {"stale_check": check, "command": cmd, "duration_s": duration, "rate_hz": rate,
             "timeout_s": timeout, "generator": gen,
             "server": srv, "log_rows": rows, "realtime": realtime, "protocol": protocol,
             "server_args": list(server_args)}
@@ -554,8 +637,11 @@ def run_load(*, duration: float = 60.0, rate: float = 1000.0, timeout: float = 0
 
 def run_faults(*, rate: float = 1000.0, timeout: float = 0.005, seed: int = 0,
                only: tuple[str, ...] | None = None, realtime: int | None = None,
-               protocol: int = 2) -> dict:
-    """Each fault scenario against a fresh server process for 4 s (fault window 1-3 s)."""
+               protocol: int = 2, server_args: tuple[str, ...] = ()) -> dict:
+    """Each fault scenario against a fresh server process for 4 s (fault window 1-3 s).
+
+    Each result has the generator's and the server's counts and ``command`` (the
+    :func:`command_check` of the server's log)."""
     results = {}
     names = only or tuple(SCENARIOS)
     for i, name in enumerate(names):
@@ -566,22 +652,33 @@ def run_faults(*, rate: float = 1000.0, timeout: float = 0.005, seed: int = 0,
             kf, keys = temporary_keys(tmp) if protocol == 2 else (None, None)
             with open(Path(tmp) / "server.err", "w") as err:
                 proc, addr, stats = start_server(tmp, timeout=timeout, stderr=err,
-                                                 realtime=realtime, key_file=kf)
+                                                 realtime=realtime, key_file=kf,
+                                                 extra=tuple(server_args))
+                if isinstance(sc, ServerStall):
+                    sc.server_pid = proc.pid
                 try:
                     with _generator_priority(realtime):
                         gen = drive_arms(addr, 4.0, rate, sc,
                                      stop=lambda p=proc: p.send_signal(signal.SIGINT),
                                      stopped=lambda p=proc: p.poll() is not None, keys=keys)
                 finally:
+                    if isinstance(sc, ServerStall):
+                        sc.release()
                     srv = stop_server(proc, stats)
             rows = _log_rows(Path(tmp) / "server_log.csv")
-        results[name] = {"what": sc.what, "generator": gen, "server": srv, "log_rows": rows}
+            cmd = command_check(Path(tmp) / "server_log.csv")
+        results[name] = {"what": sc.what, "generator": gen, "server": srv, "log_rows": rows,
+                         "command": cmd}
     return results
 
 
 # -- reporting ------------------------------------------------------------------------------
 def _fmt(x: float) -> str:
     return "–" if not math.isfinite(x) else f"{x:.0f}" if x >= 100 else f"{x:.1f}"
+
+
+def _pct(a: int, b: int) -> str:
+    return f"{100.0 * a / b:.2f} %" if b else "–"
 
 
 def format_load_table(r: dict) -> str:
@@ -632,6 +729,22 @@ def format_load_table(r: dict) -> str:
         rows.append(("stale episodes: false (the arm's next state was sent within the "
                      "timeout) / after the generator stopped / all",
                      f"{c['false']} / {c['at_end']} / {c['episodes']}"))
+    if "command" in r:
+        c = r["command"]
+        rows += [
+            ("fault hold (s)", f"{s.get('fault_hold_s', 0):g}"),
+            ("stale ticks (not held) / ticks",
+             f"{c['stale_ticks']} / {c['rows']} ({_pct(c['stale_ticks'], c['rows'])})"),
+            ("ticks in the fault hold", f"{c['held_ticks']}"),
+            ("stiffness changes (per s)", f"{c['flips']} ({c['flips_per_s']:.2f}/s)"),
+            ("shortest stiff episode (s; of episodes that ended)",
+             "–" if c["shortest_stiff_s"] is None else f"{c['shortest_stiff_s']:.3f}"),
+            ("answers with a t below the previous one (left / right)",
+             f"{g['left'].get('answers_t_back', '–')} / "
+             f"{g['right'].get('answers_t_back', '–')}"),
+            ("ticks judged at the previous tick's instant (late arrival stamps)",
+             f"{s.get('late_arrivals', '–')}"),
+        ]
     prio = "SCHED_FIFO " + str(r["realtime"]) if r.get("realtime") is not None else \
         "normal priority"
     head = (f"Load: 2 arms x {r['rate_hz']:g} Hz for {r['duration_s']:g} s on loopback, "
@@ -663,12 +776,18 @@ def fault_episodes(transitions: list) -> str:
     return text + "; all recovered"
 
 
+def _cmd(r: dict, key: str) -> str:
+    v = r.get("command", {}).get(key)
+    return "–" if v is None else f"{v:.3f}" if isinstance(v, float) else str(v)
+
+
 def format_fault_table(res: dict) -> str:
     """Markdown table of a run_faults result: one row per scenario."""
     lines = ["| scenario | injected | server drops by reason | seq gaps L/R | restarts L/R | "
              "fault ticks by code | fault episodes | generator late sends | state at end of "
-             "load L/R | log rows / ticks |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "load L/R | log rows / ticks | held ticks | stiffness changes | shortest stiff "
+             "(s) | answers t back L/R |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, r in res.items():
         s, g = r["server"], r["generator"]
         drops = ", ".join(f"{k} {v}" for k, v in s["drops"].items() if v) or "0"
@@ -679,6 +798,9 @@ def format_fault_table(res: dict) -> str:
             f" {s['restarts']['left']}/{s['restarts']['right']} | {faults} | "
             f"{fault_episodes(s['transitions'])} | {g['late_sends']} | "
             f"{g['left']['state_at_end']} / "
-            f"{g['right']['state_at_end']} | {r['log_rows']} / {s['ticks']} |")
+            f"{g['right']['state_at_end']} | {r['log_rows']} / {s['ticks']} | "
+            f"{s.get('held_ticks', '–')} | {_cmd(r, 'flips')} | "
+            f"{_cmd(r, 'shortest_stiff_s')} | {g['left'].get('answers_t_back', '–')}/"
+            f"{g['right'].get('answers_t_back', '–')} |")
     desc = "\n".join(f"- **{n}**: {r['what']}" for n, r in res.items())
     return "\n".join(lines) + "\n\n" + desc + "\n"

@@ -151,6 +151,9 @@ class Ros2Bridge:
         Watchdog ticks stop when no arm was heard for this long.
     joint_names : dict, optional
         ``{"left": [7 message names], "right": [...]}`` (see dualarm.analysis.bags).
+    fault_hold : float, s
+        The monitor's fault hold (default 0; ``dualarm ros2`` uses
+        :data:`dualarm.monitor.DEFAULT_FAULT_HOLD`).
 
     The DDS configuration comes from ``CYCLONEDDS_URI`` (see :data:`LOOPBACK_URI`); it must
     be set before the first bridge of the process is built.
@@ -160,7 +163,7 @@ class Ros2Bridge:
                  left_topic: str = "/left/joint_states",
                  right_topic: str = "/right/joint_states", namespace: str = "/dualarm",
                  timeout: float = 0.005, idle: float = 1.0, joint_names: dict | None = None,
-                 log=None, log_queue: int = 120_000) -> None:
+                 log=None, log_queue: int = 120_000, fault_hold: float = 0.0) -> None:
         from dualarm.service.engine import Engine
         from dualarm.service.server import LogSink
 
@@ -173,7 +176,7 @@ class Ros2Bridge:
                 raise ValueError(f"Expected `{nm}` to be a finite number > 0 (s), got {v!r}")
         self._t0 = time.perf_counter_ns()
         self.engine = Engine(system, policy, timeout=float(timeout), idle=float(idle),
-                             t0_ns=self._t0, answers=False)
+                             t0_ns=self._t0, fault_hold=fault_hold, answers=False)
         self.monitor = self.engine.monitor
         self.system = system
         self.timeout = float(timeout)
@@ -288,7 +291,7 @@ class Ros2Bridge:
             lat = time.perf_counter_ns() - now_ns
             self.engine.record_latency(lat)
         if self._sink is not None:
-            self._sink.put((*out.row, lat))
+            self._sink.put((*out.row, lat), held=out.result.held)
 
     def _publish(self, out, stamp_ns: int) -> None:
         from dualarm.logs import pair_code

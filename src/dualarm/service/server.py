@@ -51,7 +51,8 @@ DEFAULT_PORT = 47474
 DEFAULT_TIMEOUT = 0.005
 #: Log columns after the dualarm.logs schema.
 EXTRA_COLUMNS: tuple[str, ...] = ("tick", "trigger", "seq_left", "seq_right", "epoch_left",
-                                  "epoch_right", "t_sent_left", "t_sent_right", "latency_us")
+                                  "epoch_right", "t_sent_left", "t_sent_right", "latency_us",
+                                  "held")
 _RCVBUF = 4 << 20
 
 
@@ -59,6 +60,10 @@ _RCVBUF = 4 << 20
 _SO_TIMESTAMPNS = 35
 _TIMESPEC = struct.Struct("@qq")
 _DRAIN = 256
+#: How far before the server's last empty read of the socket a kernel receive stamp may lie
+#: and still be taken (the kernel stamps a datagram before it queues it), ns; a stamp
+#: outside [last empty read - this, read time] means the wall clock was stepped.
+_STAMP_SLACK = 100_000_000
 
 
 def _clock_offset() -> int:
@@ -186,11 +191,15 @@ class LogSink:
             print(f"{self.who}: LOG ROWS LOST: {k} row(s) NOT logged so far ({why}); "
                   f"log {self.path}", file=sys.stderr, flush=True)
 
-    def put(self, row: tuple) -> bool:
-        """Queue one row; never blocks. False (counted, reported) if it cannot be kept."""
+    def put(self, row: tuple, *, held: bool = False) -> bool:
+        """Queue one row; never blocks. False (counted, reported) if it cannot be kept.
+
+        ``held``: the tick is in the fault hold (the log's ``held`` column).
+        """
         (tick, t, ql, qr, d, dc, pair, state, k_l, k_r, fault, sl, sr, el, er, tsl, tsr,
          trig, df, fl, fr, lat) = row
-        bits = (1 if ql is not None else 0) | (2 if qr is not None else 0)
+        bits = (1 if ql is not None else 0) | (2 if qr is not None else 0) | \
+            (4 if held else 0)
         rec = self._rec.pack(tick, t, *(ql if ql is not None else _NAN7),
                              *(qr if qr is not None else _NAN7), bits, d, dc, pair[0],
                              pair[1], _STATE_CODE[state], _FAULT_CODE[fault],
@@ -295,6 +304,9 @@ class MonitorServer:
         Watchdog timeout (default 0.005 s): data older than this is stale.
     idle : float, s
         Watchdog ticks stop when neither arm was heard for this long (default 1 s).
+    fault_hold : float, s
+        After a fault clears, keep the fault state and the stiff command this long (default
+        0; ``dualarm monitor`` uses :data:`dualarm.monitor.DEFAULT_FAULT_HOLD`).
     log : path or None
         CSV log of every tick (dualarm.logs schema + EXTRA_COLUMNS). Must not exist: an
         existing file is never overwritten (ValueError).
@@ -319,10 +331,10 @@ class MonitorServer:
                  listen: tuple[str, int] = ("127.0.0.1", DEFAULT_PORT),
                  keys: P.ArmKeys | None = None, protocol: int | None = None,
                  allow_remote: bool = False, timeout: float = DEFAULT_TIMEOUT,
-                 idle: float = 1.0, log: str | os.PathLike | None = None,
-                 log_queue: int = 120_000, status_interval: float | None = 1.0,
-                 status_stream=None, kernel_timestamps: bool = True,
-                 publisher=None) -> None:
+                 idle: float = 1.0, fault_hold: float = 0.0,
+                 log: str | os.PathLike | None = None, log_queue: int = 120_000,
+                 status_interval: float | None = 1.0, status_stream=None,
+                 kernel_timestamps: bool = True, publisher=None) -> None:
         if not isinstance(system, DualArmSystem):
             raise ValueError(f"Expected `system` to be a DualArmSystem, got "
                              f"{type(system).__name__}")
@@ -366,7 +378,7 @@ class MonitorServer:
         self._t0 = time.perf_counter_ns()
         epoch = P.new_epoch("server") if protocol == 2 else (secrets.randbits(32) or 1)
         self.engine = Engine(system, policy, timeout=timeout, idle=idle, epoch=epoch,
-                             keys=keys, t0_ns=self._t0)
+                             keys=keys, t0_ns=self._t0, fault_hold=fault_hold)
         self.monitor = self.engine.monitor
         self.receiver = self.engine.receiver
         self.timeout = self.engine.timeout
@@ -399,6 +411,7 @@ class MonitorServer:
         self._stop = threading.Event()
         self.send_errors = 0
         self.recv_errors = 0
+        self.stamp_fallbacks = 0
         self.started_ns = 0
         self.stopped_ns = 0
         self.last: bytes | None = None
@@ -461,7 +474,7 @@ class MonitorServer:
             lat = time.perf_counter_ns() - lat
             self.engine.record_latency(lat)
         if self._sink is not None:
-            self._sink.put((*out.row, lat))
+            self._sink.put((*out.row, lat), held=out.result.held)
         if self.publisher is not None:  # decimated status for viewers (docs/view.md)
             self.publisher.offer(time.perf_counter_ns(), self, out.result, out.row[2],
                                  out.row[3])
@@ -476,22 +489,53 @@ class MonitorServer:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 old[sig] = signal.signal(sig, lambda *_: self._stop.set())
         pc = time.perf_counter_ns
-        offset = _clock_offset()
-        next_offset = self.started_ns + 500_000_000
         self.started_ns = pc()
         end_ns = None if duration is None else self.started_ns + int(duration * 1e9)
         sock = self._sock
-        buf = bytearray(2048)
-        view = memoryview(buf)
-        bufs = [buf]
+        bufs = [bytearray(2048)]
+        view = memoryview(bufs[0])
         anc = socket.CMSG_SPACE(_TIMESPEC.size) if self.kernel_timestamps else 0
         status_ns = None if self.status_interval is None else int(self.status_interval * 1e9)
         next_status = self.started_ns + (status_ns or 0)
         eng = self.engine
-        on_datagram = eng.on_datagram
         sink = self._sink
         send = self._send
         unpack_ts = _TIMESPEC.unpack_from
+        recvmsg_into = sock.recvmsg_into
+        # CLOCK_REALTIME - CLOCK_MONOTONIC, measured again every 0.5 s; `floor`: the time
+        # just before the last read that found the socket empty (every datagram read later
+        # arrived after it, give or take the kernel's stamp-to-queue time)
+        clock = {"offset": _clock_offset(), "next": self.started_ns + 500_000_000,
+                 "floor": self.started_ns}
+
+        def recv():
+            try:
+                n, ancdata, _fl, addr = recvmsg_into(bufs, anc)
+            except (BlockingIOError, InterruptedError):
+                clock["floor"] = pc()
+                return None
+            except OSError:  # e.g. ICMP port unreachable from a gone controller
+                self.recv_errors += 1
+                return ()
+            arrival = pc()
+            if ancdata:
+                if arrival >= clock["next"]:
+                    clock["offset"] = _clock_offset()
+                    clock["next"] = arrival + 500_000_000
+                sec, nsec = unpack_ts(ancdata[0][2])
+                stamp = sec * 1_000_000_000 + nsec
+                k = stamp - clock["offset"]
+                if not clock["floor"] - _STAMP_SLACK <= k <= arrival:
+                    # the wall clock was stepped since the offset was measured: again
+                    clock["offset"] = _clock_offset()
+                    clock["next"] = arrival + 500_000_000
+                    k = stamp - clock["offset"]
+                if clock["floor"] - _STAMP_SLACK <= k <= arrival:
+                    arrival = k
+                else:  # pragma: no cover - a clock step within the read
+                    self.stamp_fallbacks += 1
+            return bytes(view[:n]), arrival, addr
+
         try:
             while not self._stop.is_set():
                 now = pc()
@@ -506,33 +550,13 @@ class MonitorServer:
                 if sink is not None and sink.backlog:
                     sink.pump()
                     wait = min(wait, 0.001)
-                r, _, _ = select.select((sock,), (), (), wait)
-                for _ in range(_DRAIN if r else 0):
-                    try:
-                        n, ancdata, _fl, addr = sock.recvmsg_into(bufs, anc)
-                    except (BlockingIOError, InterruptedError):
-                        break
-                    except OSError:  # e.g. ICMP port unreachable from a gone controller
-                        self.recv_errors += 1
-                        continue
-                    arrival = pc()
-                    if ancdata:
-                        if arrival >= next_offset:
-                            offset = _clock_offset()
-                            next_offset = arrival + 500_000_000
-                        sec, nsec = unpack_ts(ancdata[0][2])
-                        k = sec * 1_000_000_000 + nsec - offset
-                        if 0 <= arrival - k < 1_000_000_000:  # else: a clock step; use now
-                            arrival = k
-                    out = on_datagram(bytes(view[:n]), arrival, addr)
-                    if out is not None:
-                        send(out, arrival)
-                # the timers are checked after every batch too: a flood of bad datagrams
-                # must not starve the watchdog
+                select.select((sock,), (), (), wait)
+                # every queued datagram is judged on its arrival time before the watchdog
+                # looks at the clock; the watchdog then judges at the instant up to which
+                # the socket is read (a flood of bad datagrams cannot starve it for more
+                # than _DRAIN reads)
+                eng.drain(recv, pc, send, budget=_DRAIN)
                 now = pc()
-                out = eng.on_timer(now)
-                if out is not None:
-                    send(out, -1)
                 if status_ns is not None and now >= next_status:
                     self._status(now)
                     next_status = now + status_ns
@@ -581,6 +605,7 @@ class MonitorServer:
             "answers": self.engine.answers_sent(),
             "send_errors": self.send_errors,
             "recv_errors": self.recv_errors,
+            "stamp_fallbacks": self.stamp_fallbacks,
         }
         out["latency_us"] = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
                              for k, v in out["latency_us"].items()}
