@@ -5,6 +5,7 @@ Every time here is an explicit integer (ns); nothing reads a clock or opens a so
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -288,3 +289,170 @@ def test_the_log_row_carries_the_commands_sent():
             pushed += any(abs(x) > 1.0 for x in fl)
             raised += df > SYSTEM.threshold + 1e-3
     assert pushed > 5 and raised > 5
+
+
+# --------------------------------------------------------------------------- a backlog, the
+# fault hold, time (the socket-free versions of tests/service/test_server.py's)
+class _Queue:
+    """A socket-like source for Engine.drain: datagrams with their arrival times, and a
+    clock that reads `now` (the server woke up late: everything queued arrived before)."""
+
+    def __init__(self, items, now):
+        self.items = list(items)
+        self.now = now
+        self.reads = 0
+
+    def recv(self):
+        self.reads += 1
+        return self.items.pop(0) if self.items else None
+
+    def clock(self):
+        return self.now
+
+
+def _stream(t0_ns: int, n: int, period_ns: int = MS, start_seq: int = 1):
+    """Both arms at 1 kHz from t0 (right half a period after left), encoded, in arrival
+    order: [(data, arrival_ns, addr)]."""
+    out = []
+    for k in range(n):
+        for arm, off in (("left", 0), ("right", period_ns // 2)):
+            seq = start_seq + k
+            data = P.encode_joint_state(arm=arm, seq=seq, epoch=1, t=seq * 1e-3,
+                                        q=QL if arm == "left" else QR, key=KEYS)
+            out.append((data, t0_ns + k * period_ns + off, ("addr", arm)))
+    return out
+
+
+def test_a_backlog_after_a_stall_is_read_before_the_watchdog_judges():
+    """300 ms of both arms queued while the server was stopped: read in budgets of 256,
+    no stale tick and no watchdog tick, answers' t non-decreasing."""
+    e = engine()
+    outs = []
+
+    def emit(out, arrival):
+        outs.append(out)
+
+    q = _Queue(_stream(0, 10), 10 * MS)
+    while q.items:
+        e.drain(q.recv, q.clock, emit)
+    q = _Queue(_stream(10 * MS, 300, start_seq=11), 310 * MS)  # the stall: all queued
+    passes = 0
+    while True:
+        passes += 1
+        if e.drain(q.recv, q.clock, emit) == 0:
+            break
+    assert passes >= 3  # the 600 datagrams took more than one budget
+    judged = outs[2:]   # after the first tick (missing_right)
+    assert len(outs) == 620 and e.ticks_by_trigger["watchdog"] == 0
+    assert all(o.result.fault == "" for o in judged)
+    assert e.counts()["faults"] == {"missing_right": 1} and e.late_arrivals == 0
+    ts = [answers(o)[a].t for o in outs for a in answers(o)]
+    assert all(b >= a for a, b in itertools.pairwise(ts))
+    rows = [o.row[1] for o in outs]
+    assert all(b > a for a, b in itertools.pairwise(rows))
+    # the log's t is the arrival time of the datagram that made the tick
+    assert rows[-1] == pytest.approx((310 * MS - MS // 2) / 1e9, abs=1e-6)
+
+
+def test_the_watchdog_at_the_read_time_before_the_backlog_would_be_stale():
+    """Why drain() judges at the instant up to which the socket is read: a timer at the
+    wake-up time with the backlog still queued says stale_left for on-time data."""
+    e = engine()
+    for data, arr, addr in _stream(0, 5):
+        e.on_datagram(data, arr, addr)
+    early = e.on_timer(300 * MS)            # the queued 300 ms not read yet
+    assert early.result.fault == "stale_left"
+    e2 = engine()
+    q = _Queue(_stream(0, 300), 300 * MS)
+    got = []
+    e2.drain(q.recv, q.clock, lambda out, a: got.append(out), budget=256)
+    # the budget ran out with data still queued: the watchdog judged at the last arrival
+    # read (127.5 ms), not at the wake-up time (300 ms): no watchdog tick, nothing stale
+    assert len(got) == 256 and len(q.items) == 344
+    assert e2.ticks_by_trigger["watchdog"] == 0 and not e2.counts()["faults"].get("stale_left")
+
+
+def test_a_late_stamp_is_judged_at_the_previous_instant_and_counted():
+    e = engine()
+    a = e.on_joint_state(js("left", 1), 10 * MS, ("addr", "left"))
+    b = e.on_joint_state(js("right", 1), 9 * MS, ("addr", "right"))  # stamped earlier
+    assert e.late_arrivals == 1 and e.counts()["late_arrivals"] == 1
+    assert answers(b)["right"].t >= answers(a)["left"].t
+    assert b.row[1] > a.row[1]
+
+
+def test_one_stale_tick_holds_the_stiff_answers_for_the_hold():
+    hold = 0.25
+    e = engine(fault_hold=hold)
+    outs = []
+    k = 0
+    for i in range(1000):
+        if 400 <= i < 407:  # the right arm misses 7 cycles: stale after 5 ms
+            outs.append(e.on_joint_state(js("left", i + 1), i * MS, ("addr", "left")))
+            continue
+        outs.append(e.on_joint_state(js("left", i + 1), i * MS, ("addr", "left")))
+        k += 1
+        outs.append(e.on_joint_state(js("right", k), i * MS + MS // 2, ("addr", "right")))
+    res = [o.result for o in outs]
+    start_hold = [i for i, r in enumerate(res) if r.held and r.fault == "missing_right"]
+    assert start_hold and res[start_hold[-1] + 1].state == "safe"  # the start-up fault too
+    stale = [i for i, r in enumerate(res) if r.fault == "stale_right" and not r.held]
+    assert len(stale) >= 1
+    clear = stale[-1] + 1
+    held = [i for i, r in enumerate(res) if r.held and i > stale[0]]
+    assert held[0] == clear and held == list(range(clear, held[-1] + 1))
+    t = [o.row[1] for o in outs]
+    release = held[-1] + 1
+    assert t[release] - t[clear] >= hold - 1e-9 and t[release - 1] - t[clear] < hold
+    # every answer from the stale tick to the release is the stiff fault state
+    for o in outs[stale[0]:release]:
+        for c in answers(o).values():
+            assert c.state == "fault" and c.stiffness == K_STIFF and c.fault == "stale_right"
+    assert res[release].state == "safe"
+    c = e.counts()
+    assert c["held_ticks"] == len(held) + len(start_hold)
+    assert c["faults"]["stale_right"] == len(stale)
+    assert c["fault_hold_s"] == hold
+    assert c["fault_episodes"] == {"missing_right": 1, "stale_right": 1}
+
+
+def test_the_engine_log_replays_to_the_same_states_with_the_hold(tmp_path):
+    """A live run with stale ticks and the fault hold, logged as the server does, replays
+    to the same state, fault, hold and stiffness on every row."""
+    from dualarm.analysis.replay import replay
+    from dualarm.logs import LogWriter, read_log
+    from dualarm.service.server import EXTRA_COLUMNS
+
+    hold = 0.05
+    e = engine(fault_hold=hold)
+    rng = np.random.default_rng(2)
+    outs = []
+    kl = kr = 0
+    now = 0
+    for i in range(3000):
+        now += MS // 2
+        arm = ("left", "right")[i % 2]
+        if (arm == "right" and 1000 <= i < 1040) or rng.random() < 0.01:
+            continue  # gaps: stale ticks
+        if arm == "left":
+            kl += 1
+        else:
+            kr += 1
+        q = np.array(QL if arm == "left" else QR) * (1 + 0.3 * math.sin(i / 300))
+        outs.append(e.on_joint_state(js(arm, kl if arm == "left" else kr, q=tuple(q)), now,
+                                     ("addr", arm)))
+    path = tmp_path / "live.csv"
+    with LogWriter(path, extra_columns=EXTRA_COLUMNS) as w:
+        for o in outs:
+            (tick, t, ql, qr, d, dc, pair, st, k_l, k_r, fault, *_rest) = o.row
+            w.append(t=t, q_left=ql, q_right=qr, d=d, dc=dc, pair=pair, state=st,
+                     stiffness_left=k_l, stiffness_right=k_r, fault=fault, tick=tick,
+                     held=1 if o.result.held else 0)
+    live = read_log(path)
+    out = replay(live, SYSTEM, fault_hold=hold)
+    assert sum(o.result.held for o in outs) > 20 and "stale_right" in set(live.fault)
+    np.testing.assert_array_equal(out.state, live.state)
+    np.testing.assert_array_equal(out.fault, live.fault)
+    np.testing.assert_array_equal(out.stiffness_left, live.stiffness_left)
+    np.testing.assert_array_equal(out.extra["held"].astype(str),
+                                  live.extra["held"].astype(str))

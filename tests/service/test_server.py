@@ -331,3 +331,89 @@ def test_a_flood_of_bad_datagrams_does_not_starve_the_watchdog(tmp_path):
         assert srv.ticks_by_trigger["watchdog"] > w0
         got = [c for c in drain(L) if c.trigger == "watchdog"]
         assert got and all(c.state == "fault" for c in got)
+
+
+def test_a_stopped_server_reads_its_backlog_on_arrival_times(tmp_path):
+    """SIGSTOP of a real `dualarm monitor` for 0.3 s while both arms send at 1 kHz: the
+    queued datagrams arrived on time, so no stale fault of an on-time datagram (judged from
+    the senders' own times), answers whose t never goes back, a log t that increases."""
+    from dualarm.service import loadtest as LT
+
+    kf, keys = LT.temporary_keys(tmp_path)
+    proc, addr, stats = LT.start_server(tmp_path, timeout=0.1, key_file=kf,
+                                        stderr=subprocess.DEVNULL)
+    log_path = tmp_path / "server_log.csv"
+    sc = LT.ServerStall(np.random.default_rng(0), at=0.5, length=0.3, server_pid=proc.pid)
+    wait = {"sigint": False, "next": 0.0, "deadline": math.inf}
+
+    def stopped() -> bool:
+        """SIGINT once the server has logged a tick for every datagram (a loaded server
+        may lag behind the senders; SIGINT ends its reading), then wait for its exit."""
+        if not wait["sigint"]:
+            now = time.monotonic()
+            wait["deadline"] = min(wait["deadline"], now + 25.0)
+            if now < wait["next"]:
+                return False
+            wait["next"] = now + 0.2
+            with open(log_path, "rb") as f:
+                rows = sum(1 for _ in f) - 1
+            if rows < 2600 and now < wait["deadline"]:
+                return False
+            proc.send_signal(signal.SIGINT)
+            wait["sigint"] = True
+        return proc.poll() is not None
+
+    try:
+        gen = LT.drive_arms(addr, 1.3, 1000.0, sc, keys=keys, stop=lambda: None,
+                            stopped=stopped, gap=0.1)
+    finally:
+        sc.release()
+        summ = LT.stop_server(proc, stats)
+    assert gen["injected"] == {"sigstop": 1, "sigcont": 1}
+    assert summ["accepted"] == {"left": 1300, "right": 1300} and summ["dropped"] == 0
+    log_path = tmp_path / "server_log.csv"
+    check = LT.stale_check(log_path, 0.1)
+    assert check["false"] == 0, check
+    assert gen["left"]["answers_t_back"] == 0 and gen["right"]["answers_t_back"] == 0
+    assert gen["left"]["answers"] > 1000 and gen["right"]["answers"] > 1000
+    log = read_log(log_path)
+    assert len(log) == summ["ticks"] and np.all(np.diff(log.t) > 0)
+    cmd = LT.command_check(log_path)
+    assert cmd["t_back"] == 0
+
+
+def test_one_stale_episode_holds_the_stiff_command_for_the_fault_hold(tmp_path):
+    """A real server with the fault hold: after one stale episode the answers and the log
+    stay in the fault state, stiff, until fault_hold s (the log's t) after it cleared."""
+    hold = 0.25
+    with running(tmp_path, fault_hold=hold) as srv, Client("left", srv.address, key=KEYS) as L, \
+            Client("right", srv.address, key=KEYS) as R:
+        exchange(L, R, 3)
+        # both silent for longer than the watchdog timeout: stale
+        assert wait_for(lambda: srv.ticks_by_trigger["watchdog"] >= 1)
+        got = []
+        while True:  # back on time: stiff until the hold has passed, then compliant
+            for c in (L, R):
+                s = c.send_joint_state(Q0)
+                got += recv_until(c, lambda m, c=c, s=s: getattr(m, f"seq_{c.arm}") == s, 5)
+            if got and got[-1].state == "safe":
+                break
+            assert len(got) < 100_000
+        srv.stop()
+        assert wait_for(lambda: srv.stopped_ns > 0)
+    assert srv.summary()["held_ticks"] > 0
+    log = read_log(tmp_path / "service.csv")
+    held = np.asarray(log.extra["held"]).astype(str) == "1"
+    stale = np.char.startswith(np.asarray(log.fault).astype(str), "stale_") & ~held
+    last_stale = int(np.flatnonzero(stale)[-1])
+    release = last_stale + 1 + int(np.argmax(~held[last_stale + 1:]))
+    assert held[last_stale + 1:release].all() and release > last_stale + 1
+    assert log.t[release] - log.t[last_stale + 1] >= hold - 1e-6
+    assert np.all(log.state[last_stale:release] == "fault")
+    assert np.all(log.stiffness_left[last_stale:release] == K_STIFF)
+    assert log.state[release] == "safe"
+    # what the arms were told: fault (stiff) on every answer of the episode, never safe
+    first_fault = next(i for i, c in enumerate(got) if c.state == "fault")
+    first_safe = next(i for i, c in enumerate(got) if c.state == "safe")
+    assert all(c.state == "fault" and c.stiffness_left == K_STIFF
+               for c in got[first_fault:first_safe])

@@ -29,9 +29,9 @@ import numpy as np
 from dualarm.service import protocol as P
 from dualarm.service.client import Client
 
-__all__ = ["SCENARIOS", "Scenario", "command_check", "drive_arms", "format_fault_table",
-           "format_load_table", "run_faults", "run_load", "start_server", "stop_server",
-           "temporary_keys"]
+__all__ = ["SCENARIOS", "Scenario", "ServerStall", "command_check", "drive_arms",
+           "format_fault_table", "format_load_table", "run_faults", "run_load", "stale_check",
+           "start_server", "stop_server", "temporary_keys"]
 
 # a path from the zero pose (dc 0.577 m) to a pose with dc 0.099 m, crossing df = 0.2 m
 _QL = np.array([1.31, 1.28, 0.33, -0.8, -0.02, 1.35, 0.0])
@@ -224,20 +224,23 @@ class ServerStall(Scenario):
     what = ("the server process stopped (SIGSTOP) for 0.3 s at t = 2 s while both arms keep "
             "sending, then continued (SIGCONT)")
 
-    def __init__(self, rng):
+    def __init__(self, rng, *, at: float = 2.0, length: float = 0.3,
+                 server_pid: int | None = None):
         super().__init__(rng)
-        self.server_pid: int | None = None   # set by run_faults
+        self.server_pid = server_pid   # set by run_faults
+        self.at = float(at)
+        self.length = float(length)
         self._stopped = False
         self._done = False
 
     def extra(self, t, garbage):
         if self.server_pid is None or self._done:
             return
-        if not self._stopped and t >= 2.0:
+        if not self._stopped and t >= self.at:
             os.kill(self.server_pid, signal.SIGSTOP)
             self._stopped = True
             self.count("sigstop")
-        elif self._stopped and t >= 2.3:
+        elif self._stopped and t >= self.at + self.length:
             os.kill(self.server_pid, signal.SIGCONT)
             self._done = True
             self.count("sigcont")
