@@ -187,6 +187,7 @@ def test_the_java_client_against_a_live_monitor(classes, tmp_path):
     t_by_tick: dict[int, float] = {}
     states = set()
     judged = 0
+    held = 0  # answers of the fault hold after the first ticks' missing_right (0.25 s)
     for a in answers:
         raw = bytes.fromhex(a["raw"])
         # the Python decoder reads the same datagram as the Java one did, field by field
@@ -225,6 +226,9 @@ def test_the_java_client_against_a_live_monitor(classes, tmp_path):
         js = sent[(m.arm, ep, getattr(m, f"seq_{m.arm}"))]
         assert _same(m.t_echo, _bits(js["t"]))
         states.add(m.state)
+        if row["held"] == "1":  # the fault hold: the fault state, stiff, the held reason
+            assert m.state == "fault" and m.fault and m.stiffness == 3000.0
+            held += 1
         if m.fault:
             continue
         # the verdict, recomputed in Python from the joint angles the Java client sent
@@ -241,5 +245,5 @@ def test_the_java_client_against_a_live_monitor(classes, tmp_path):
         assert m.stiffness == (3000.0 if detected else 100.0)
         judged += 1
     assert states >= {"safe", "detected", "fault"}        # the first tick: missing_right
-    assert judged >= len(answers) - 4
+    assert judged >= len(answers) - 4 - held
     assert max(offsets) - min(offsets) <= 2e-6

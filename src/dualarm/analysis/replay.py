@@ -98,7 +98,7 @@ def _replay_chunk(log: Log, mon: CollisionMonitor, system: DualArmSystem, degree
                     fault[m] = reason
     out.fault = fault
     out.extra = {c: np.asarray(v, dtype=object) for c, v in log.extra.items()}
-    if mon.fault_hold > 0 or "held" in out.extra:  # the rows of the fault hold, recomputed
+    if "held" in out.extra:  # a live log's rows of the fault hold: recomputed
         out.extra["held"] = np.where(tr.held, "1", "0").astype(object)
     out.present = LOG_COLUMNS + tuple(out.extra)
     return out
@@ -184,8 +184,8 @@ def replay(log: Log, system: DualArmSystem, policy: str | StiffnessPolicy = "pap
         The joint angles of ``log`` are in degrees (converted once, here).
     fault_hold : float, s
         The monitor's fault hold (default 0; ``dualarm replay`` uses
-        :data:`dualarm.monitor.DEFAULT_FAULT_HOLD`); with it > 0 the output has the
-        extra column ``held`` ("1" on the rows of the hold).
+        :data:`dualarm.monitor.DEFAULT_FAULT_HOLD`). A ``held`` column of the input (a
+        live log's) is recomputed: "1" on the rows of the hold.
 
     Returns
     -------
