@@ -195,8 +195,9 @@ def _rss() -> int:
         return int(f.read().split()[1]) * 4096
 
 
-def rss_growth_over_a_million_ticks() -> tuple[int, int]:
-    """(RSS growth in B, ticks) of one engine over 10^6 ticks after a warm-up."""
+def rss_growth(ticks: int) -> tuple[int, int]:
+    """(RSS growth in B, ticks) of one engine over ``ticks`` ticks after a warm-up of
+    50 000 (``benchmarks/bench_engine_memory.py`` runs it over 10^6 and more)."""
     e = engine()
     qs = {"left": QL, "right": QR}
     now = 0
@@ -217,12 +218,13 @@ def rss_growth_over_a_million_ticks() -> tuple[int, int]:
 
     run(1, 50_001)  # warm-up: caches, first allocations
     before = _rss()
-    run(50_001, 1_050_001)
+    run(50_001, 50_001 + ticks)
     return _rss() - before, e.ticks
 
 
-def test_rss_is_flat_over_a_million_ticks():
-    """The memory growth of issue 8 (16 B per tick): 10^6 ticks within 1 MB of RSS.
+def test_rss_is_flat_over_ticks():
+    """An engine keeps no per-tick memory: 10^5 ticks within 1 MB of RSS (a leak of 16 B
+    per tick would grow it by 1.6 MB).
 
     Measured in a fresh interpreter: in the test process the allocator's state after
     hundreds of other tests (numba, MuJoCo, pyarrow) moves RSS by more than the engine does.
@@ -231,12 +233,12 @@ def test_rss_is_flat_over_a_million_ticks():
     import sys
 
     code = ("import sys; sys.path.insert(0, sys.argv[1]); import tests.service.test_engine as t; "
-            "print(*t.rss_growth_over_a_million_ticks())")
+            "print(*t.rss_growth(100_000))")
     out = subprocess.run([sys.executable, "-c", code, str(ROOT)], capture_output=True,
                          text=True, timeout=600, check=True).stdout.split()
     grown, ticks = int(out[0]), int(out[1])
-    assert ticks >= 1_000_000
-    assert grown < 1 << 20, f"RSS grew by {grown} B over 10^6 ticks"
+    assert ticks >= 100_000
+    assert grown < 1 << 20, f"RSS grew by {grown} B over {ticks} ticks"
 
 
 def test_tick_times_are_whole_microseconds_and_strictly_increasing():
