@@ -187,7 +187,7 @@ def test_toml_is_documented_and_in_degrees():
     assert data["radius"] == PAPER.radius and data["pairs"] == "paper"
 
 
-# -- issue 7, item 5: unit mistakes a new user makes ----------------------------------------
+# -- unit mistakes a new user makes --------------------------------------------------------
 
 MM_DH = "[left]\nd = [340, 0, 400, 0, 400, 0, 0]\n"
 

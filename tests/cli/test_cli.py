@@ -154,7 +154,7 @@ def test_parse_joints():
                        np.radians([0, 90, 0, 0, 0, 0, 180]))
     assert np.array_equal(parse_joints("1,2,3,4,5,6,7", "--x", degrees=False),
                           np.arange(1.0, 8.0))
-    with pytest.raises(CLIError, match="--x: empty field 8"):  # issue 10: not silently
+    with pytest.raises(CLIError, match="--x: empty field 8"):  # not silently
         parse_joints("1,2,3,4,5,6,7,", "--x", degrees=False)
 
 

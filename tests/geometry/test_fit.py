@@ -235,7 +235,7 @@ def test_fit_contains_every_vertex_on_random_configurations(which):
 
 def test_iiwa14_fit_values():
     fit = fitted_arm("iiwa14")
-    # the links reach 0.09 - 0.15 m from the centre line (issue 7: "links reach 0.13 m")
+    # the links reach 0.09 - 0.15 m from the centre line
     assert np.all((fit.radii > 0.05) & (fit.radii < 0.16))
     assert [SEGMENTS[lf.segment] for lf in fit.links] == ["AB", "AB", "BC", "BC", "CD", "CD",
                                                          "DE", "DE"]

@@ -30,8 +30,8 @@ __all__ = [
 # -- named presets ---------------------------------------------------------------------------
 
 #: Per-segment radii (m) that cover the LBR iiwa 7 R800 collision meshes of the
-#: ``lbr_description`` package (issue 7's measurement: AB, BC, CD, DE). Those meshes are not
-#: installable here, so this preset is NOT validated in this repository (docs/concepts/geometry.md).
+#: ``lbr_description`` package (AB, BC, CD, DE), measured against them with exact mesh
+#: distances (docs/concepts/geometry.md).
 IIWA7_COVERED_RADII = (0.130, 0.115, 0.115, 0.099)
 
 

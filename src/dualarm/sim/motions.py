@@ -200,7 +200,7 @@ def _cycle(t_hold: float, t_in: float, t_stay: float, t_out: float, left, right)
 
 #: The first poses (start dc 0.389, 0.404, 0.419 m on the paper system), the base of the
 #: LBR iiwa 14 table (whose start is set by its shoulders, module docstring) and of the
-#: measurements made with them (issue 9's 150 N contact, docs/guides/simulation.md).
+#: measurements made with them (the 150 N scripted push, docs/guides/simulation.md).
 MOTIONS_FIRST: dict[str, Motion] = {
     "I": Motion(
         name="I", situation="end effector - link",

@@ -93,7 +93,7 @@ public final class Guard {
      *
      * @param last the newest valid answer (null: none yet)
      * @param linkFault "" while the link is alive, else why not ({@link MonitorClient#linkFault()})
-     * @param answered whether any valid answer came in this session
+     * @param answered whether any valid answer came since the client opened
      */
     public Decision update(StateCommand last, String linkFault, boolean answered) {
         double k;
