@@ -17,6 +17,7 @@ nav:
       - Log format: reference/logs.md
       - Monitor protocol: reference/protocol.md
       - Python API: reference/api.md
+  - Results: results.md
 plugins:
   - search
   - mkdocstrings:

@@ -8,8 +8,8 @@ arm, which control law ran (the impedance law or the stop's hold), the largest
 |tau| / tau_max over the joints and the largest joint speed. Prints the state changes, a
 line every ``--every`` s (state, fault, dc, K, hand forces, commanded repulsion, largest
 |tau|/tau_max, largest |qdot|) and, per arm, the fraction of hold ticks with each joint at
-its torque limit. A measurement (docs/guides/simulation.md, "Why combined's protective stop gave
-way"), not a test.
+its torque limit. A measurement (docs/guides/simulation.md, "The protective stop's hold"),
+not a test.
 """
 
 from __future__ import annotations

@@ -41,8 +41,8 @@ holds the joint angles of the stop's onset (zero reference velocity), gravity co
 plus the repulsion, clipped to the torque limits (so a push beyond what the motors can hold
 still moves the arm). The hold does not extrapolate the joint velocity at the onset: that
 velocity is the tester's push (the set point is static), and a braking reference starting
-from it made the hold follow a fast push into contact (docs/guides/simulation.md, "Why combined's
-protective stop gave way").
+from it would follow a fast push into contact (docs/guides/simulation.md, "The protective
+stop's hold").
 """
 
 from __future__ import annotations
@@ -225,8 +225,8 @@ class ImpedanceGains:
         hold must not be softer than the stiffened impedance it replaces: 6000 N m/rad is
         above 3000 N/m x (1.3 m)^2 = 5070 N m/rad, the joint-space stiffness of the stiff
         Cartesian spring at the longest lever of an LBR (shoulder to flange stretched).
-        With the earlier 1500 N m/rad the hold gave way where stiffening alone held
-        (docs/guides/simulation.md, "The hold's stiffness").
+        At 1500 N m/rad the hold gives way where stiffening alone holds (docs/results.md,
+        "The protective stop's hold stiffness").
     """
 
     zeta: float = 0.7

@@ -200,7 +200,7 @@ def _cycle(t_hold: float, t_in: float, t_stay: float, t_out: float, left, right)
 
 #: The first poses (start dc 0.389, 0.404, 0.419 m on the paper system), the base of the
 #: LBR iiwa 14 table (whose start is set by its shoulders, module docstring) and of the
-#: measurements made with them (the 150 N scripted push, docs/guides/simulation.md).
+#: force-against-dc figure (docs/results.md).
 MOTIONS_FIRST: dict[str, Motion] = {
     "I": Motion(
         name="I", situation="end effector - link",
@@ -223,8 +223,8 @@ MOTIONS_FIRST: dict[str, Motion] = {
 }
 
 
-#: The paper's iiwa 7 table: poses starting nearer the seed's dc = 0.55 m (measured in
-#: docs/guides/simulation.md: I 0.515 m, II 0.448 m, III 0.552 m).
+#: The paper's iiwa 7 table: poses starting nearer the paper's dc = 0.55 m (measured in
+#: docs/results.md: I 0.515 m, II 0.448 m, III 0.552 m).
 MOTIONS: dict[str, Motion] = {
     "I": Motion(
         name="I", situation="end effector - link",
