@@ -440,6 +440,6 @@ def test_base_origins_are_not_midway_as_docs_model_says():
     np.testing.assert_allclose(T_l[:3, 3], want * [-1, 1, 1], atol=1e-12)
     np.testing.assert_allclose(T_r[:3, 3], want, atol=1e-12)
     assert round(float(want[0]), 3) == 0.118
-    text = (ROOT / "docs" / "model.md").read_text("utf-8")
+    text = (ROOT / "docs" / "concepts" / "model.md").read_text("utf-8")
     assert "(∓0.118, 0.118, 0) m in O_base" in text
     assert "origin midway between the two robot bases" not in text

@@ -77,7 +77,7 @@ def _pair_name(left: int, right: int) -> str:
 
 
 def test_the_java_encoder_and_decoder_reproduce_the_worked_examples_byte_for_byte(classes):
-    out = _java(classes, "SelfTest", str(ROOT / "docs" / "protocol.md"))
+    out = _java(classes, "SelfTest", str(ROOT / "docs" / "reference" / "protocol.md"))
     assert out.strip().endswith("0 failed"), out
     assert "FAIL" not in out
 

@@ -239,7 +239,7 @@ def test_fuzz_mutated_streams_keep_counts_and_state_consistent(items):
     assert sum(t.accepted for t in rc.tracks.values()) == accepted
 
 
-DOC = ROOT / "docs" / "protocol.md"
+DOC = ROOT / "docs" / "reference" / "protocol.md"
 
 
 def _doc_blocks(section: str) -> list[bytes]:
