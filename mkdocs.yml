@@ -8,6 +8,7 @@ nav:
       - The model: concepts/model.md
       - Geometry and its proof: concepts/geometry.md
   - Guides:
+      - A lab set-up with two LBRs: guides/lab-setup.md
       - Simulation: guides/simulation.md
       - ROS 2: guides/ros2.md
       - Fleet analysis: guides/fleet.md
