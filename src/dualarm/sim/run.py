@@ -288,104 +288,39 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
         raise ValueError(f"Expected `duration` > 0 s, got {duration!r}")
     if geometry is None:
         geometry = default_geometry(system)
-    model = build_model(system, spec, geometry=geometry)
-    data = mujoco.MjData(model)
-    ctl = [CartesianImpedance(model, s, gains) for s in ("left", "right")]
-    hands = [TesterHand(model, s, hand) for s in ("left", "right")]
-    q0 = (mo.q_left, mo.q_right)
-    system.left.check_q(q0[0], name=f"motion {mo.name} q_left")
-    system.right.check_q(q0[1], name=f"motion {mo.name} q_right")
-    for c, q in zip(ctl, q0, strict=True):
-        data.qpos[c.qadr] = q
-    mujoco.mj_forward(model, data)
-    for c in ctl:
-        c.reset(data)
-    x0 = [c.x_home.copy() for c in ctl]
+    scene = _Scene.build(system, mo, spec, gains, hand, geometry)
+    model, data, ctl = scene.model, scene.data, scene.ctl
     mon = CollisionMonitor(system, pol)
-    side_of = contact_geoms(model)
-    seg_index = {s: i for i, s in enumerate(("AB", "BC", "CD", "DE"))}
-    # left-right geom pairs whose gap the motion can change: a pair of geoms both on
-    # shoulder bodies (the base, and links that only turn about the line AB:
-    # dualarm.sim.model.shoulder_bodies) is a constant of the mounting; it is left out of
-    # min_geom_distance (MuJoCo still reports its contacts; the two bases, both welded to
-    # the world, it never collides)
-    shoulder = set()
-    for side, arm in (("left", system.left), ("right", system.right)):
-        for b in shoulder_bodies(arm):
-            bname = f"{side}_base" if b == 0 else f"{side}_link{b}"
-            shoulder.add(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, bname))
-    on_shoulder = {g: int(model.geom_bodyid[g]) in shoulder for g in side_of}
-    moving = [(ga, gb) for ga, (sa, _) in side_of.items() if sa == "L"
-              for gb, (sb, _) in side_of.items() if sb == "R"
-              and not (on_shoulder[ga] and on_shoulder[gb])]
-    fromto = np.zeros(6)
     dt = float(model.opt.timestep)
     n = round(duration / dt) + 1
     T = np.arange(n) * dt
     anchor_l, anchor_r, vel_l, vel_r = mo.paths(T)
-    anchor_l += x0[0]
-    anchor_r += x0[1]
-    ql = np.empty((n, 7))
-    qr = np.empty((n, 7))
-    fl = np.empty(n)
-    fr = np.empty(n)
-    d = np.empty(n)
-    dc = np.empty(n)
-    pair = np.empty((n, 2), dtype=np.int64)
-    state = np.empty(n, dtype=object)
-    kl = np.empty(n)
-    kr = np.empty(n)
-    fault = np.empty(n, dtype=object)
-    thr = np.empty(n)
-    rep = np.zeros((n, 3))
+    anchor_l += scene.x0[0]
+    anchor_r += scene.x0[1]
+    rec = _Record(n)
     res = SimResult(motion=mo.name, log=Log.empty(0), monitor_applied=bool(monitor),
                     policy=pol.kind, geometry=geometry)
     bar = _Progress(f"motion {mo.name:>3}{'' if monitor else ' (no monitor)'}", duration,
                     progress)
-    seg_body = []
-    for side, arm in (("left", system.left), ("right", system.right)):
-        ids = []
-        for m in segment_bodies(arm):
-            bname = f"{side}_base" if m == 0 else f"{side}_link{m}"
-            ids.append(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, bname))
-        seg_body.append(ids)
     saturated = False
     t_wall = time.perf_counter()
     try:
         for k in range(n):
             t = float(T[k])
             mujoco.mj_step1(model, data)
-            ql[k] = data.qpos[ctl[0].qadr]
-            qr[k] = data.qpos[ctl[1].qadr]
-            tick = mon.step(t, ql[k], qr[k], qdot_left=data.qvel[ctl[0].dof],
+            rec.ql[k] = data.qpos[ctl[0].qadr]
+            rec.qr[k] = data.qpos[ctl[1].qadr]
+            tick = mon.step(t, rec.ql[k], rec.qr[k], qdot_left=data.qvel[ctl[0].dof],
                             qdot_right=data.qvel[ctl[1].dof], saturated=saturated)
-            if monitor:
-                K = (tick.stiffness_left, tick.stiffness_right)
-            else:
-                K = (pol.k_safe, pol.k_safe)
+            K = (tick.stiffness_left, tick.stiffness_right) if monitor else \
+                (pol.k_safe, pol.k_safe)
             data.qfrc_applied[:] = 0.0
-            fl[k] = hands[0].apply(data, anchor_l[k], vel_l[k], home=x0[0], t=t)
-            fr[k] = hands[1].apply(data, anchor_r[k], vel_r[k], home=x0[1], t=t)
-            f_rep = tick.force_left
-            rep[k] = f_rep
-            thr[k] = tick.threshold
-            extra = [None, None]
-            if monitor and (f_rep[0] or f_rep[1] or f_rep[2]):
-                w = i = j = None
-                if repulsion_at == "witness":
-                    w = system.min_distance(ql[k], qr[k], check_limits=False)
-                    i, j = (int(v) for v in w.pair)
-                F = np.asarray(f_rep)
-                if repulsion_at == "witness":
-                    extra[0] = ctl[0].repulsion_torque(data, F, w.left_point,
-                                                       seg_body[0][i])
-                    extra[1] = ctl[1].repulsion_torque(data, -F, w.right_point,
-                                                       seg_body[1][j])
-                else:
-                    extra[0] = ctl[0].repulsion_torque(data, F, ctl[0].position(data),
-                                                       ctl[0].ee_body)
-                    extra[1] = ctl[1].repulsion_torque(data, -F, ctl[1].position(data),
-                                                       ctl[1].ee_body)
+            rec.fl[k] = scene.hands[0].apply(data, anchor_l[k], vel_l[k], home=scene.x0[0],
+                                             t=t)
+            rec.fr[k] = scene.hands[1].apply(data, anchor_r[k], vel_r[k], home=scene.x0[1],
+                                             t=t)
+            extra = (scene.repulsion_torques(tick.force_left, rec.ql[k], rec.qr[k],
+                                             repulsion_at) if monitor else (None, None))
             if monitor and tick.state == "stop":  # the hold keeps the repulsion
                 ctl[0].hold(data, extra[0])
                 ctl[1].hold(data, extra[1])
@@ -393,55 +328,178 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
                 ctl[0].torque(data, K[0], dt, extra[0])
                 ctl[1].torque(data, K[1], dt, extra[1])
             saturated = ctl[0].saturated or ctl[1].saturated
-            d[k], dc[k] = tick.distance, tick.clearance
-            pair[k] = tick.pair
-            state[k] = tick.state
-            kl[k], kr[k] = K
-            fault[k] = tick.fault
-            touched = False
-            for c in range(data.ncon):
-                con = data.contact[c]
-                a = side_of.get(int(con.geom1))
-                b = side_of.get(int(con.geom2))
-                if a is None or b is None or a[0] == b[0]:
-                    continue
-                if con.dist > 0:
-                    continue
-                touched = True
-                left, right = (a, b) if a[0] == "L" else (b, a)
-                if geometry == "capsules":
-                    res.contact_pairs.add(pair_code(seg_index[left[1]], seg_index[right[1]]))
-                else:
-                    res.contact_pairs.add(f"{left[1]}-{right[1]}'")
-                res.max_penetration = max(res.max_penetration, -float(con.dist))
-            if touched:
-                if res.contact_ticks == 0:
-                    res.first_contact = t
-                res.contact_ticks += 1
+            rec.store(k, tick, K)
+            scene.record_contacts(res, t)
             if geometry == "meshes" and k % 10 == 0:
-                for ga, gb in moving:
-                    dist = mujoco.mj_geomDistance(model, data, ga, gb, 1.0, fromto)
-                    if math.isnan(res.min_geom_distance) or dist < res.min_geom_distance:
-                        res.min_geom_distance = float(dist)
-                        res.min_geom_pair = f"{side_of[ga][1]}-{side_of[gb][1]}'"
+                scene.record_min_gap(res)
             mujoco.mj_step2(model, data)
             if k % 50 == 0:
                 bar.update(t)
         bar.update(duration)
     finally:
         bar.close()
-    res.threshold = thr
-    res.repulsion_left = rep
-    res.repulsion_right = -rep
-    res.reactions = len(hands[0].reactions) + len(hands[1].reactions)
-    key_l, key_r = system.key_points(ql, qr, check_limits=False)
-    log = Log(t=T, q_left=ql, q_right=qr, key_left=key_l[:, 1:], key_right=key_r[:, 1:],
-              force_left=fl, force_right=fr, d=d, dc=dc, pair=pair, state=state,
-              stiffness_left=kl, stiffness_right=kr, fault=fault,
-              threshold=thr, repulsion_left=rep, repulsion_right=-rep + 0.0)
-    res.log = log
+    res.threshold = rec.thr
+    res.repulsion_left = rec.rep
+    res.repulsion_right = -rec.rep
+    res.reactions = len(scene.hands[0].reactions) + len(scene.hands[1].reactions)
+    res.log = rec.log(system, T)
     res.wall_time = time.perf_counter() - t_wall
     if log_path is not None:
-        write_log(log_path, log)
+        write_log(log_path, res.log)
         res.path = Path(log_path)
     return res
+
+
+_SEGMENT_INDEX = {s: i for i, s in enumerate(("AB", "BC", "CD", "DE"))}
+
+
+def _body_id(model, side: str, m: int) -> int:
+    """MuJoCo id of chain body ``m`` of one arm (0: the base)."""
+    import mujoco
+
+    name = f"{side}_base" if m == 0 else f"{side}_link{m}"
+    return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
+
+
+@dataclass
+class _Scene:
+    """The MuJoCo model of one run, its controllers and hands, and the geom bookkeeping
+    the loop needs."""
+
+    system: DualArmSystem
+    geometry: str
+    model: object
+    data: object
+    ctl: list
+    hands: list
+    x0: list
+    side_of: dict
+    moving: list
+    seg_body: list
+    fromto: np.ndarray = field(default_factory=lambda: np.zeros(6))
+
+    @classmethod
+    def build(cls, system: DualArmSystem, mo: Motion, spec, gains, hand,
+              geometry: str) -> _Scene:
+        import mujoco
+
+        model = build_model(system, spec, geometry=geometry)
+        data = mujoco.MjData(model)
+        ctl = [CartesianImpedance(model, s, gains) for s in ("left", "right")]
+        hands = [TesterHand(model, s, hand) for s in ("left", "right")]
+        q0 = (mo.q_left, mo.q_right)
+        system.left.check_q(q0[0], name=f"motion {mo.name} q_left")
+        system.right.check_q(q0[1], name=f"motion {mo.name} q_right")
+        for c, q in zip(ctl, q0, strict=True):
+            data.qpos[c.qadr] = q
+        mujoco.mj_forward(model, data)
+        for c in ctl:
+            c.reset(data)
+        side_of = contact_geoms(model)
+        arms = (("left", system.left), ("right", system.right))
+        # left-right geom pairs whose gap the motion can change: a pair of geoms both on
+        # shoulder bodies (the base, and links that only turn about the line AB:
+        # dualarm.sim.model.shoulder_bodies) is a constant of the mounting; it is left out
+        # of min_geom_distance (MuJoCo still reports its contacts; the two bases, both
+        # welded to the world, it never collides)
+        shoulder = {_body_id(model, side, b) for side, arm in arms
+                    for b in shoulder_bodies(arm)}
+        on_shoulder = {g: int(model.geom_bodyid[g]) in shoulder for g in side_of}
+        moving = [(ga, gb) for ga, (sa, _) in side_of.items() if sa == "L"
+                  for gb, (sb, _) in side_of.items() if sb == "R"
+                  and not (on_shoulder[ga] and on_shoulder[gb])]
+        seg_body = [[_body_id(model, side, m) for m in segment_bodies(arm)]
+                    for side, arm in arms]
+        return cls(system=system, geometry=geometry, model=model, data=data, ctl=ctl,
+                   hands=hands, x0=[c.x_home.copy() for c in ctl], side_of=side_of,
+                   moving=moving, seg_body=seg_body)
+
+    def repulsion_torques(self, f_rep, ql, qr, repulsion_at: str) -> tuple:
+        """The joint torques (left, right) of the commanded repulsion ``f_rep`` (3,) N on
+        the left arm (its opposite on the right), at the end effectors or the witness
+        points; (None, None) when it is zero."""
+        if not (f_rep[0] or f_rep[1] or f_rep[2]):
+            return None, None
+        ctl, data = self.ctl, self.data
+        F = np.asarray(f_rep)
+        if repulsion_at == "witness":
+            w = self.system.min_distance(ql, qr, check_limits=False)
+            i, j = (int(v) for v in w.pair)
+            return (ctl[0].repulsion_torque(data, F, w.left_point, self.seg_body[0][i]),
+                    ctl[1].repulsion_torque(data, -F, w.right_point, self.seg_body[1][j]))
+        return (ctl[0].repulsion_torque(data, F, ctl[0].position(data), ctl[0].ee_body),
+                ctl[1].repulsion_torque(data, -F, ctl[1].position(data), ctl[1].ee_body))
+
+    def record_contacts(self, res: SimResult, t: float) -> None:
+        """Add this tick's left-right contacts to ``res``."""
+        data = self.data
+        touched = False
+        for c in range(data.ncon):
+            con = data.contact[c]
+            a = self.side_of.get(int(con.geom1))
+            b = self.side_of.get(int(con.geom2))
+            if a is None or b is None or a[0] == b[0]:
+                continue
+            if con.dist > 0:
+                continue
+            touched = True
+            left, right = (a, b) if a[0] == "L" else (b, a)
+            if self.geometry == "capsules":
+                res.contact_pairs.add(pair_code(_SEGMENT_INDEX[left[1]],
+                                                _SEGMENT_INDEX[right[1]]))
+            else:
+                res.contact_pairs.add(f"{left[1]}-{right[1]}'")
+            res.max_penetration = max(res.max_penetration, -float(con.dist))
+        if touched:
+            if res.contact_ticks == 0:
+                res.first_contact = t
+            res.contact_ticks += 1
+
+    def record_min_gap(self, res: SimResult) -> None:
+        """Lower ``res.min_geom_distance`` to this tick's smallest moving hull gap."""
+        import mujoco
+
+        for ga, gb in self.moving:
+            dist = mujoco.mj_geomDistance(self.model, self.data, ga, gb, 1.0, self.fromto)
+            if math.isnan(res.min_geom_distance) or dist < res.min_geom_distance:
+                res.min_geom_distance = float(dist)
+                res.min_geom_pair = f"{self.side_of[ga][1]}-{self.side_of[gb][1]}'"
+
+
+class _Record:
+    """The per-tick columns of one run (n ticks)."""
+
+    def __init__(self, n: int) -> None:
+        self.ql = np.empty((n, 7))
+        self.qr = np.empty((n, 7))
+        self.fl = np.empty(n)
+        self.fr = np.empty(n)
+        self.d = np.empty(n)
+        self.dc = np.empty(n)
+        self.pair = np.empty((n, 2), dtype=np.int64)
+        self.state = np.empty(n, dtype=object)
+        self.kl = np.empty(n)
+        self.kr = np.empty(n)
+        self.fault = np.empty(n, dtype=object)
+        self.thr = np.empty(n)
+        self.rep = np.zeros((n, 3))
+
+    def store(self, k: int, tick, K: tuple[float, float]) -> None:
+        """Row ``k`` from the monitor's tick and the applied stiffness ``K``."""
+        self.rep[k] = tick.force_left
+        self.thr[k] = tick.threshold
+        self.d[k], self.dc[k] = tick.distance, tick.clearance
+        self.pair[k] = tick.pair
+        self.state[k] = tick.state
+        self.kl[k], self.kr[k] = K
+        self.fault[k] = tick.fault
+
+    def log(self, system: DualArmSystem, T: np.ndarray) -> Log:
+        """The run's log (key points B..E from the recorded joint angles)."""
+        key_l, key_r = system.key_points(self.ql, self.qr, check_limits=False)
+        return Log(t=T, q_left=self.ql, q_right=self.qr, key_left=key_l[:, 1:],
+                   key_right=key_r[:, 1:], force_left=self.fl, force_right=self.fr,
+                   d=self.d, dc=self.dc, pair=self.pair, state=self.state,
+                   stiffness_left=self.kl, stiffness_right=self.kr, fault=self.fault,
+                   threshold=self.thr, repulsion_left=self.rep,
+                   repulsion_right=-self.rep + 0.0)
