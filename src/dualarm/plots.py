@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dualarm._optional import require
 from dualarm.distance.system import DualArmSystem
 from dualarm.logs import Log, read_log
 
@@ -44,12 +45,9 @@ _MAX_POINTS = 4000        # envelope buckets per curve for long logs
 
 def _mpl():
     """(Figure, mplot3d) or a one-line ImportError that says what to install."""
-    try:
-        import mpl_toolkits.mplot3d  # noqa: F401  (registers the 3d projection)
-        from matplotlib.figure import Figure
-    except ImportError as exc:
-        raise ImportError('figures need matplotlib: pip install "dualarm[plot]"') from exc
-    return Figure
+    require("mpl_toolkits.mplot3d", extra="plot", what="figures",  # the 3d projection
+            package="matplotlib")
+    return require("matplotlib.figure", extra="plot", what="figures").Figure
 
 
 # ------------------------------------------------------------------------------ helpers

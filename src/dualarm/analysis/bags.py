@@ -44,6 +44,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from dualarm._optional import require
+
 if TYPE_CHECKING:
     from dualarm.distance.system import DualArmSystem
     from dualarm.logs import Log
@@ -67,13 +69,10 @@ class BagError(ValueError):
 
 
 def _ros_import():
-    try:
-        from rosbags.highlevel import AnyReader, AnyReaderError
-        from rosbags.typesys import Stores, get_typestore
-    except ImportError:
-        raise ImportError('reading ROS 2 bags needs rosbags: pip install "dualarm[ros]"') \
-            from None
-    return AnyReader, AnyReaderError, Stores, get_typestore
+    highlevel = require("rosbags.highlevel", extra="ros", what="reading ROS 2 bags")
+    typesys = require("rosbags.typesys", extra="ros", what="reading ROS 2 bags")
+    return (highlevel.AnyReader, highlevel.AnyReaderError, typesys.Stores,
+            typesys.get_typestore)
 
 
 # ------------------------------------------------------------------------ joint names

@@ -45,6 +45,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from dualarm._optional import require
+
 if TYPE_CHECKING:
     from dualarm.distance.system import DualArmSystem
     from dualarm.monitor import StiffnessPolicy
@@ -60,12 +62,8 @@ SESSION_COLUMNS = ("session", "path", "rows", "min_dc_m", "min_dc_t_s", "min_dc_
 
 
 def _need_dask():
-    try:
-        import dask  # noqa: F401
-        import distributed
-    except ImportError as exc:
-        raise ImportError('dualarm analyze needs Dask: pip install "dualarm[fleet]"') from exc
-    return distributed
+    require("dask", extra="fleet", what="dualarm analyze", package="Dask")
+    return require("distributed", extra="fleet", what="dualarm analyze", package="Dask")
 
 
 def expand_paths(paths: list[str]) -> list[Path]:
@@ -235,10 +233,7 @@ def analyze(paths: list[str], out_dir: str | os.PathLike, *, system: DualArmSyst
     if not files:
         raise ValueError(f"no session log in {' '.join(map(str, paths))}")
     _need_dask()
-    try:
-        import pyarrow  # noqa: F401
-    except ImportError as exc:
-        raise ImportError('dualarm analyze needs pyarrow: pip install "dualarm[fleet]"') from exc
+    require("pyarrow", extra="fleet", what="dualarm analyze")
     names = _session_names(files)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -377,10 +372,7 @@ def _write_fleet(out: Path, rows: list[dict], full: list[dict], system: DualArmS
 
 def _write_figures(out: Path, names: list[str], full: list[dict], threshold: float
                    ) -> list[Path]:
-    try:
-        from matplotlib.figure import Figure
-    except ImportError as exc:
-        raise ImportError('figures need matplotlib: pip install "dualarm[plot]"') from exc
+    Figure = require("matplotlib.figure", extra="plot", what="figures").Figure
     from dualarm.analysis.replay import DC_BIN_EDGES
 
     ok = [(n, f) for n, f in zip(names, full, strict=True) if not f["error"]]

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from dualarm._optional import require
 from dualarm.model.arm import Arm
 from dualarm.model.transforms import apply_transform, invert_transform, rotations_about
 
@@ -427,11 +428,7 @@ class ValidationReport:
 
 
 def _coal():
-    try:
-        import coal
-    except ImportError:
-        raise ValueError('validate needs coal: pip install "dualarm[urdf]"') from None
-    return coal
+    return require("coal", extra="urdf", what="validate")
 
 
 class _MeshArm:
@@ -632,8 +629,7 @@ def format_validation(rep: ValidationReport, *, title: str = "model") -> str:
 
 def scatter_plot(rep: ValidationReport, path, *, title: str = "model") -> None:
     """Write a PNG scatter plot of dc against the true mesh distance."""
-    import matplotlib
-
+    matplotlib = require("matplotlib", extra="plot", what="figures")
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 

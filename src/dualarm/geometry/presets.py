@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dualarm._optional import require
 from dualarm.distance.system import DualArmSystem
 from dualarm.geometry.fit import fit_system
 from dualarm.model.arm import Arm
@@ -60,10 +61,10 @@ def _iiwa7_covered() -> Preset:
 def iiwa14_urdf() -> str:
     """Path of the LBR iiwa 14 URDF shipped with pybullet (``pybullet_data``)."""
     try:
-        import pybullet_data
-    except ImportError:
-        raise ValueError('the iiwa14 preset needs pybullet_data: pip install pybullet') \
-            from None
+        pybullet_data = require("pybullet_data", extra=None, what="the iiwa14 preset",
+                                install="pip install pybullet")
+    except ImportError as exc:  # a preset that cannot be built is a config error
+        raise ValueError(str(exc)) from None
     return str(Path(pybullet_data.getDataPath()) / "kuka_iiwa" / "model.urdf")
 
 

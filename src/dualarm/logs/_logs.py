@@ -50,6 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dualarm._optional import install_hint, optional
 from dualarm.model.arm import SEGMENTS
 from dualarm.names import STATES
 
@@ -271,19 +272,15 @@ def log_format(path: str | os.PathLike) -> str:
 
 def _pyarrow():
     """pyarrow, or None when the ``logs`` extra is not installed."""
-    try:
-        import pyarrow
-        import pyarrow.csv
-        import pyarrow.parquet
-    except ImportError:
+    if optional("pyarrow.csv") is None or optional("pyarrow.parquet") is None:
         return None
-    return pyarrow
+    return optional("pyarrow")
 
 
 def _need_pyarrow(what: str):
     pa = _pyarrow()
     if pa is None:
-        raise ImportError(f'{what} needs pyarrow: pip install "dualarm[logs]"')
+        raise ImportError(f"{what} needs pyarrow: {install_hint('logs')}")
     return pa
 
 

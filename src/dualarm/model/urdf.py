@@ -26,18 +26,13 @@ from pathlib import Path
 
 import numpy as np
 
+from dualarm._optional import require
 from dualarm.model.links import LinkGeometry
 
 __all__ = ["UrdfChain", "read_urdf_chain", "resolve_mesh_path"]
 
-_INSTALL = 'pip install "dualarm[urdf]"'
-
-
 def _import(name: str):
-    try:
-        return __import__(name)
-    except ImportError as exc:
-        raise ImportError(f"URDF arms need {name}: {_INSTALL}") from exc
+    return require(name, extra="urdf", what="URDF arms")
 
 
 def resolve_mesh_path(filename: str, urdf_dir: Path, package_dirs=()) -> Path | None:

@@ -57,6 +57,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from dualarm._optional import require
 from dualarm.analysis.bags import arm_joint_names, map_joint_names
 
 __all__ = ["LOOPBACK_URI", "Ros2Bridge", "dds_topic", "ros_types"]
@@ -96,13 +97,9 @@ def ros_types():
     """The ROS 2 message types as cyclonedds IDL structs (:mod:`dualarm.service._ros2_types`,
     imported on first use): Time, Header, JointState, String, Float64, MultiArrayDimension,
     MultiArrayLayout, Float64MultiArray, KeyValue, DiagnosticStatus, DiagnosticArray."""
-    try:
-        from dualarm.service import _ros2_types
-    except ImportError as exc:
-        if exc.name is not None and exc.name.startswith("cyclonedds"):
-            raise ImportError('the ROS 2 bridge needs cyclonedds: pip install '
-                              '"dualarm[ros]"') from None
-        raise
+    require("cyclonedds.idl", extra="ros", what="the ROS 2 bridge", package="cyclonedds")
+    from dualarm.service import _ros2_types
+
     return _ros2_types
 
 

@@ -16,12 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
+from dualarm._optional import require
+
 __all__ = ["force_curves", "force_vs_clearance", "top_view", "write_run_figures"]
 
 
 def _plt():
-    import matplotlib
-
+    matplotlib = require("matplotlib", extra="plot", what="figures")
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 

@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 
+from dualarm._optional import require
 from dualarm.view.frames import STATE_COLORS, Frame
 
 __all__ = ["ViewPage", "capsule_mesh", "import_viser"]
@@ -26,11 +27,7 @@ MAX_POINTS = 1000
 
 def import_viser():
     """The viser module, or ImportError with the one-line install hint."""
-    try:
-        import viser
-    except ImportError as exc:
-        raise ImportError('the viewer needs viser: pip install "dualarm[view]"') from exc
-    return viser
+    return require("viser", extra="view", what="the viewer")
 
 
 def _sphere(n_lat: int = 8, n_lon: int = 14) -> tuple[np.ndarray, np.ndarray]:
