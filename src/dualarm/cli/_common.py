@@ -1,17 +1,54 @@
-"""What every command shares: the one-line user error, argument types, the system and
-preset options, output directories."""
+"""What every command shares: the one-line user error, argument types, the option groups
+every command spells the same way (the system, figures, overwriting, JSON output), output
+directories and the overwrite rule.
+
+One word per idea on the command line: ``--config``/``--preset``/``--policy`` (the system
+and policy that judge), ``--no-figures`` (older ``--no-plots``/``--no-figure`` accepted),
+``--overwrite`` (older ``--force`` of ``fit`` accepted), ``--json`` (machine-readable output
+on stdout) and ``--json-file FILE`` (the same written to FILE). One overwrite rule: an
+output that exists is refused, naming the files, unless ``--overwrite``; a live log
+(``monitor --log``, ``ros2 --log``) and a key file are never replaced.
+"""
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
+import re
+from collections.abc import Iterable, Mapping
 from pathlib import Path
+from types import ModuleType
 
 import numpy as np
+
+#: ``help=`` of an older spelling kept as an alias: accepted, not shown by ``--help``.
+HIDDEN = argparse.SUPPRESS
 
 
 class CLIError(Exception):
     """A user error: printed as one line, exit code 2."""
+
+
+def flag_words(message: str, flags: Mapping[str, str]) -> str:
+    """``message`` (a library error) with the parameter names of ``flags`` written as the
+    command-line flags that set them: ```name``` (back-quoted) and, for a snake_case name,
+    ``name[i]`` and a bare ``name`` before a quoted value, "and", "are" or "to be"
+    (``key_links`` -> ``--key-links``). Names inside a list of values (e.g. link names)
+    are left alone."""
+    for name, flag in flags.items():
+        message = message.replace(f"`{name}`", flag)
+        if "_" in name:
+            message = re.sub(rf"(?<![\w'\"-]){re.escape(name)}(?=\[| '| and | are | to be )",
+                             flag, message)
+    return message
+
+
+def user_error(exc: BaseException, flags: Mapping[str, str] | None = None, *,
+               prefix: str = "") -> CLIError:
+    """A library error as a one-line :class:`CLIError` whose parameter names are the
+    command's flags (:func:`flag_words`)."""
+    return CLIError(prefix + flag_words(" ".join(str(exc).split()), flags or {}))
 
 
 def parse_joints(text: str, name: str, *, degrees: bool) -> np.ndarray:
@@ -144,3 +181,108 @@ def pair_code(left_segment, right_segment) -> str:
     from dualarm.logs import pair_code as code
 
     return code(int(left_segment), int(right_segment))
+
+
+def need(module: str, *, extra: str, what: str, package: str | None = None,
+         plural: bool = False) -> ModuleType:
+    """:func:`dualarm._optional.require` as a one-line :class:`CLIError`."""
+    from dualarm._optional import require
+
+    try:
+        return require(module, extra=extra, what=what, package=package, plural=plural)
+    except ImportError as exc:
+        raise CLIError(str(exc)) from None
+
+
+def add_system_args(parser, *, default_preset: str | None = None,
+                    config_help: str = "TOML system description (docs: config keys)",
+                    policy: bool = False,
+                    policy_help: str = "stiffness policy (default: [monitor] of --config, "
+                                       "else paper)"):
+    """The system (and policy) options every command that judges spells the same way:
+    ``--config FILE``, ``--preset NAME`` and, with ``policy``, ``--policy P`` (one of
+    dualarm.names.POLICIES), in one group "system". Returns the group.
+
+    ``default_preset``: the preset when neither ``--preset`` nor ``--config`` is given (read
+    it back with :func:`preset_arg`).
+    """
+    g = parser.add_argument_group("system", "what judges: the system description and the "
+                                  "stiffness policy")
+    g.add_argument("--config", metavar="FILE", help=config_help)
+    add_preset_arg(g, default=default_preset)
+    parser.set_defaults(_preset_default=default_preset)
+    if policy:
+        from dualarm.names import POLICIES
+
+        g.add_argument("--policy", choices=POLICIES, default=None, help=policy_help)
+    return g
+
+
+def add_figures_arg(parser, *, help: str) -> None:
+    """``--no-figures`` (dest ``no_figures``); the older ``--no-plots`` and ``--no-figure``
+    are accepted and hidden from ``--help``."""
+    parser.add_argument("--no-figures", action="store_true", help=help)
+    for old in ("--no-plots", "--no-figure"):
+        parser.add_argument(old, dest="no_figures", action="store_true", help=HIDDEN)
+
+
+def add_overwrite_arg(parser, *, help: str, aliases: tuple[str, ...] = ()) -> None:
+    """``--overwrite`` (dest ``overwrite``); ``aliases`` (older spellings, e.g. ``--force``)
+    are accepted and hidden from ``--help``."""
+    parser.add_argument("--overwrite", action="store_true", help=help)
+    for old in aliases:
+        parser.add_argument(old, dest="overwrite", action="store_true", help=HIDDEN)
+
+
+def add_json_file_arg(parser, *, help: str, aliases: tuple[str, ...] = ()) -> None:
+    """``--json-file FILE`` (dest ``json_file``); ``aliases`` (older spellings, e.g.
+    ``--stats-json``) are accepted and hidden from ``--help``."""
+    parser.add_argument("--json-file", metavar="FILE", default=None, help=help)
+    for old in aliases:
+        parser.add_argument(old, dest="json_file", metavar="FILE", help=HIDDEN)
+
+
+def refuse_existing(paths: Iterable[str | os.PathLike], *, overwrite: bool,
+                    noun: str = "an output", hint: str = "choose another --out") -> None:
+    """The one overwrite rule: a one-line CLIError naming the files of ``paths`` that exist
+    and ``--overwrite``, unless ``overwrite``.
+
+    ``noun``: what the files are ("a log", "a report"); ``hint``: the other way out.
+    """
+    if overwrite:
+        return
+    existing = [Path(p) for p in paths if Path(p).exists()]
+    if existing:
+        more = f" and {len(existing) - 3} more" if len(existing) > 3 else ""
+        verb = "exists" if len(existing) == 1 else "exist"
+        raise CLIError(f"{', '.join(str(f) for f in existing[:3])}{more} {verb}; {noun} is "
+                       f"never overwritten unless you pass --overwrite (or {hint})")
+
+
+def git_worktree_of(path: str | os.PathLike) -> Path | None:
+    """The git working tree that contains ``path`` (a folder above it with ``.git``), or
+    None. A cheap check: no git command is run."""
+    p = Path(path).expanduser().absolute().parent
+    for d in (p, *p.parents):
+        if (d / ".git").exists():
+            return d
+    return None
+
+
+def add_joint_names_args(parser) -> None:
+    """``--left-joints`` / ``--right-joints``: the JointState names of each arm's joints
+    (``replay`` of a bag, ``ros2``); read them back with :func:`joint_names_arg`."""
+    for side in ("left", "right"):
+        parser.add_argument(f"--{side}-joints", metavar="N1,..,N7", default=None,
+                            help=f"JointState names of the {side} arm's joints 1..7 (default: "
+                                 "matched by name, docs/ros2.md)")
+
+
+def joint_names_arg(args: argparse.Namespace) -> dict[str, list[str]]:
+    """``{"left": [...], "right": [...]}`` of the sides given by :func:`add_joint_names_args`."""
+    names = {}
+    for side in ("left", "right"):
+        text = getattr(args, f"{side}_joints", None)
+        if text is not None:
+            names[side] = [s.strip() for s in text.split(",") if s.strip()]
+    return names

@@ -15,14 +15,19 @@ from dualarm.analysis.bags import DEFAULT_MAX_SKEW, read_bag
 from dualarm.analysis.replay import CHUNK_ROWS, PROGRESS_ROWS, RADIANS_SUSPECT_MAX, run_replay
 from dualarm.cli._common import (
     CLIError,
-    add_preset_arg,
+    add_figures_arg,
+    add_joint_names_args,
+    add_overwrite_arg,
+    add_system_args,
     check_out_dir,
+    joint_names_arg,
     load_system_arg,
     positive_int_arg,
     preset_arg,
+    refuse_existing,
+    user_error,
 )
 from dualarm.geometry.presets import SAFETY_PRESET
-from dualarm.names import POLICIES
 
 if TYPE_CHECKING:
     from dualarm.distance.system import DualArmSystem
@@ -104,13 +109,17 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         source = _log_source(args.log, chunk_rows=args.chunk_rows)
     fmt = args.format or getattr(source, "format", "csv")  # a non-log source: CSV
     out = out_dir / f"replay.{fmt}"
-    if out.exists():  # a log is never overwritten (the same rule as monitor --log)
-        raise CLIError(f"{out} exists; a log is never overwritten: choose another --out or "
-                       "remove it")
+    from dualarm.plots import FIGURE_NAMES
+
+    outputs = [out] + ([] if args.no_figures else [out_dir / n for n in FIGURE_NAMES])
+    refuse_existing(outputs, overwrite=args.overwrite,
+                    noun="a log" if out.exists() else "a figure")
+    if args.overwrite:
+        out.unlink(missing_ok=True)  # the log writer never replaces a file
     ph = _Phases(enabled=size > 20_000_000
                  or (getattr(source, "num_rows", None) or 0) >= PROGRESS_ROWS)
     figures = None
-    if not args.no_plots:
+    if not args.no_figures:
         from dualarm.plots import FigureData
 
         figures = FigureData()
@@ -196,14 +205,17 @@ def _cmd_plot(args: argparse.Namespace) -> int:
         raise CLIError(msg) from exc
     if len(log) == 0:
         raise CLIError(f"{args.log}: no rows after the header")
-    from dualarm.plots import write_figures
+    from dualarm.plots import FIGURE_NAMES, write_figures
 
+    refuse_existing([Path(args.out) / f"{args.prefix}{n}" for n in FIGURE_NAMES],
+                    overwrite=args.overwrite, noun="a figure",
+                    hint="choose another --out or --prefix")
     try:
         paths = write_figures(log, args.out, system=cfg.system,
                               title=args.title if args.title is not None else Path(args.log).stem,
                               prefix=args.prefix)
     except (ImportError, ValueError) as exc:
-        raise CLIError(str(exc)) from exc
+        raise user_error(exc, {"prefix": "--prefix", "title": "--title"}) from exc
     except OSError as exc:
         raise CLIError(f"cannot write the figures into {args.out}: {exc.strerror}") from exc
     print("wrote " + ", ".join(str(p) for p in paths))
@@ -219,15 +231,17 @@ def register(subparsers) -> None:
                     "the state and the commanded stiffness for every row, chunk by chunk, "
                     "write DIR/replay.csv (or .parquet) in the full log format "
                     "(docs/logs.md) and the figures.")
-    r.add_argument("log", metavar="LOG", help="CSV or Parquet log (see docs/logs.md)")
-    r.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    r.add_argument("log", metavar="LOG", help="CSV or Parquet log, or a ROS 2 bag directory "
+                   "with --left-topic/--right-topic (docs/logs.md)")
+    r.add_argument("--out", required=True, metavar="DIR",
+                   help="output directory (created if missing)")
     r.add_argument("--degrees", action="store_true", help="joint angles are in degrees")
-    r.add_argument("--config", metavar="FILE", help="TOML system description "
-                   "(default: --preset); its [monitor] table sets the policy")
-    add_preset_arg(r, default=SAFETY_PRESET)
-    r.add_argument("--policy", choices=POLICIES, default=None,
-                   help="stiffness policy (default: [monitor] of --config, else paper)")
-    r.add_argument("--no-plots", action="store_true", help="write only the replayed log")
+    add_system_args(r, default_preset=SAFETY_PRESET, policy=True,
+                    config_help="TOML system description (default: --preset); its "
+                                "[monitor] table sets the policy")
+    add_figures_arg(r, help="write only the replayed log")
+    add_overwrite_arg(r, help="replace DIR/replay.<format> and the figures if they exist "
+                              "(without it they are never overwritten)")
     r.add_argument("--format", choices=("csv", "parquet"), default=None,
                    help="format of DIR/replay.<format> (default: the input's)")
     r.add_argument("--chunk-rows", type=positive_int_arg, default=CHUNK_ROWS, metavar="N",
@@ -240,11 +254,14 @@ def register(subparsers) -> None:
         description="Write model3d.png, distance.png and force.png of a full log (with at "
                     "least t and dc, e.g. from `dualarm replay` or `dualarm simulate`).")
     p.add_argument("log", metavar="LOG", help="CSV or Parquet log with t and dc")
-    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
-    p.add_argument("--config", metavar="FILE", help="TOML system description (df, bases)")
-    add_preset_arg(p, default=SAFETY_PRESET)
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="output directory (created if missing)")
+    add_system_args(p, default_preset=SAFETY_PRESET,
+                    config_help="TOML system description (df, bases; default: --preset)")
     p.add_argument("--prefix", default="", help="file name prefix, e.g. motion_I_")
     p.add_argument("--title", default=None, help="figure title (default: the log's name)")
+    add_overwrite_arg(p, help="replace the figures if they exist (without it they are never "
+                              "overwritten)")
     p.set_defaults(func=_cmd_plot)
     _register_analyze(subparsers)
 
@@ -255,6 +272,8 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     cfg = load_system_arg(args.config, preset=preset_arg(args))
     policy = policy_arg(args, cfg)
     out = check_out_dir(args.out)
+    refuse_existing([out / n for n in ANALYZE_OUTPUTS[: None if not args.no_figures else 3]],
+                    overwrite=args.overwrite, noun="a report")
     try:
         rows = analyze(args.paths, out, system=cfg.system, policy=policy,
                        degrees=args.degrees, scheduler=args.scheduler, workers=args.workers,
@@ -274,6 +293,11 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     return 0
 
 
+#: What ``dualarm analyze`` writes into ``--out``: the tables, then the figures.
+ANALYZE_OUTPUTS = ("sessions.parquet", "sessions.md", "fleet.md", "dc_histograms.png",
+                   "near_misses.png")
+
+
 def _register_analyze(subparsers) -> None:
     """Add the ``analyze`` command to the ``dualarm`` command line."""
     a = subparsers.add_parser(
@@ -284,18 +308,19 @@ def _register_analyze(subparsers) -> None:
                     "figures (docs/fleet.md).")
     a.add_argument("paths", nargs="+", metavar="PATHS", help="session logs, directories, "
                    "glob patterns")
-    a.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    a.add_argument("--out", required=True, metavar="DIR",
+                   help="output directory (created if missing)")
     a.add_argument("--scheduler", metavar="ADDRESS", help="a running dask.distributed "
                    "scheduler, e.g. tcp://10.0.0.5:8786 (default: a local cluster)")
     a.add_argument("--workers", type=positive_int_arg, metavar="N",
                    help="worker processes of the local cluster (default: 2 or the CPUs)")
     a.add_argument("--degrees", action="store_true", help="joint angles are in degrees")
-    a.add_argument("--config", metavar="FILE", help="TOML system description (default: "
-                   "--preset); its [monitor] table sets the policy")
-    add_preset_arg(a, default=SAFETY_PRESET)
-    a.add_argument("--policy", choices=POLICIES, default=None,
-                   help="stiffness policy (default: [monitor] of --config, else paper)")
-    a.add_argument("--no-figures", action="store_true", help="write only the tables")
+    add_system_args(a, default_preset=SAFETY_PRESET, policy=True,
+                    config_help="TOML system description (default: --preset); its "
+                                "[monitor] table sets the policy")
+    add_figures_arg(a, help="write only the tables")
+    add_overwrite_arg(a, help="replace the reports and figures in DIR if they exist "
+                              "(without it they are never overwritten)")
     a.set_defaults(func=_cmd_analyze)
 
 
@@ -305,15 +330,18 @@ def add_bag_arguments(parser) -> None:
     g.add_argument("--left-topic", metavar="TOPIC", help="sensor_msgs/JointState topic of "
                    "the left arm; with --right-topic, LOG is read as a ROS 2 bag")
     g.add_argument("--right-topic", metavar="TOPIC", help="JointState topic of the right arm")
-    g.add_argument("--left-joints", metavar="N1,..,N7", default=None,
-                   help="message joint names of the left arm's joints 1..7")
-    g.add_argument("--right-joints", metavar="N1,..,N7", default=None,
-                   help="message joint names of the right arm's joints 1..7")
+    add_joint_names_args(g)
     g.add_argument("--max-skew", type=float, default=DEFAULT_MAX_SKEW, metavar="S",
                    help=f"largest age of an arm's latest message at a row, s (default "
                         f"{DEFAULT_MAX_SKEW}); older: a stale fault row")
     g.add_argument("--stamp", choices=("bag", "header"), default="bag",
                    help="row times from the bag's receive time (default) or header.stamp")
+
+
+#: The parameter names of dualarm.analysis.bags.read_bag and the flags that set them.
+_BAG_FLAGS = {"max_skew": "--max-skew", "joint_names['left']": "--left-joints",
+              "joint_names['right']": "--right-joints", "stamp": "--stamp",
+              "left_topic": "--left-topic", "right_topic": "--right-topic"}
 
 
 def bag_source_args(args, system: DualArmSystem) -> list[Log]:
@@ -325,17 +353,13 @@ def bag_source_args(args, system: DualArmSystem) -> list[Log]:
         raise CLIError("a ROS 2 bag needs both --left-topic and --right-topic")
     if args.degrees:
         raise CLIError("--degrees does not apply to a ROS 2 bag (JointState is in rad)")
-    names = {}
-    for side in ("left", "right"):
-        text = getattr(args, f"{side}_joints")
-        if text is not None:
-            names[side] = [s.strip() for s in text.split(",") if s.strip()]
+    names = joint_names_arg(args)
     try:
         bag = read_bag(args.log, left_topic=args.left_topic, right_topic=args.right_topic,
                        system=system, max_skew=args.max_skew, joint_names=names,
                        stamp=args.stamp)
     except (ImportError, ValueError) as exc:
-        raise CLIError(str(exc)) from exc
+        raise user_error(exc, _BAG_FLAGS) from exc
     print(f"read {bag.n_left} + {bag.n_right} JointState messages ({args.left_topic}, "
           f"{args.right_topic}) -> {len(bag)} rows, {int(np.count_nonzero(bag.fault != ''))} "
           f"alignment faults (max skew {bag.max_skew:g} s, {bag.stamp} time)")

@@ -8,7 +8,7 @@ import sys
 
 from dualarm.cli._common import (
     CLIError,
-    add_preset_arg,
+    add_system_args,
     check_limits_arg,
     load_system_arg,
     pair_code,
@@ -79,22 +79,29 @@ def register(subparsers) -> None:
         "distance", help="minimum distance between the two arms at one pose",
         description="Minimum distance d, clearance dc = d - 2r, the closest pair and the "
                     "witness points for one configuration.")
-    d.add_argument("--left", required=True, metavar="Q1,..,Q7", help="left joint angles")
-    d.add_argument("--right", required=True, metavar="Q1,..,Q7", help="right joint angles")
+    d.add_argument("--left", required=True, metavar="Q1,..,Q7",
+                   help="left joint angles 1..7, comma-separated (rad unless --degrees)")
+    d.add_argument("--right", required=True, metavar="Q1,..,Q7",
+                   help="right joint angles 1..7, comma-separated (rad unless --degrees)")
     d.add_argument("--degrees", action="store_true", help="angles are in degrees (default rad)")
-    d.add_argument("--config", metavar="FILE", help="TOML system description (default: paper)")
-    add_preset_arg(d)
-    d.add_argument("--json", action="store_true", help="print JSON")
-    d.add_argument("--method", choices=("exact", "sampled"), default="exact")
+    add_system_args(d, config_help="TOML system description (default: --preset)")
+    d.add_argument("--json", action="store_true",
+                   help="print the result as one JSON object on stdout")
+    d.add_argument("--method", choices=("exact", "sampled"), default="exact",
+                   help="exact segment-segment distance (default) or the paper's sampling "
+                        "of each segment into --parts points")
     d.add_argument("--parts", type=_parts, default=(100, 100), metavar="M,N",
                    help="parts per segment for --method sampled (default 100,100)")
     d.add_argument("--no-check-limits", action="store_true",
                    help="accept joint angles outside the limits")
     d.set_defaults(func=_cmd_distance)
 
-    c = subparsers.add_parser("config", help="print the system description in effect "
-                                             "(TOML), every section, defaults included")
+    c = subparsers.add_parser(
+        "config", help="print the system description in effect (TOML), every section, "
+                       "defaults included",
+        description="Print the system description in effect as TOML that --config reads "
+                    "back: the preset, overridden by --config, with every [monitor], "
+                    "[service] and [sim] key (defaults included).")
     c.add_argument("--show", action="store_true", help="print it (the default action)")
-    c.add_argument("--config", metavar="FILE", help="TOML file that overrides the paper preset")
-    add_preset_arg(c)
+    add_system_args(c, config_help="TOML file that overrides the preset")
     c.set_defaults(func=_cmd_config)

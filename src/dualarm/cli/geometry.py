@@ -1,8 +1,9 @@
 """``dualarm fit`` and ``dualarm validate`` (registered by dualarm.cli).
 
     dualarm fit URDF --base-link L --tip-link L [--config FILE | --preset P] --out FILE
+                [--overwrite]
     dualarm validate [--config FILE | --preset P] [--urdf URDF --base-link L --tip-link L]
-                     [--samples N | --log FILE] [--seed S] [--out DIR]
+                     [--samples N | --log FILE] [--seed S] [--out DIR [--overwrite]]
 
 Heavy imports (yourdfpy, trimesh, scipy, coal, matplotlib) happen only when a command runs.
 """
@@ -19,7 +20,7 @@ __all__ = ["register"]
 
 def register(subparsers) -> None:
     """Add the ``fit`` and ``validate`` commands to the ``dualarm`` parser."""
-    from dualarm.cli._common import add_preset_arg
+    from dualarm.cli._common import add_overwrite_arg, add_system_args
 
     f = subparsers.add_parser(
         "fit", help="radii fitted to a URDF's collision meshes -> a system TOML",
@@ -28,11 +29,11 @@ def register(subparsers) -> None:
                     "(docs/geometry.md), and write a complete system description.")
     f.add_argument("urdf", metavar="URDF", help="the robot description (expanded URDF)")
     _chain_args(f, required=True)
-    f.add_argument("--config", metavar="FILE",
-                   help="mounting, threshold and [monitor]/[service]/[sim] from this file")
-    add_preset_arg(f)
+    add_system_args(f, config_help="mounting, threshold and [monitor]/[service]/[sim] from "
+                                   "this file")
     f.add_argument("--out", required=True, metavar="FILE", help="system TOML to write")
-    f.add_argument("--force", action="store_true", help="overwrite --out if it exists")
+    add_overwrite_arg(f, help="replace --out if it exists (without it, it is never "
+                              "overwritten)", aliases=("--force",))
     f.add_argument("--step-deg", type=float, default=0.25, metavar="DEG",
                    help="joint sampling step for links that turn about a joint (0.25)")
     f.set_defaults(func=_cmd_fit)
@@ -42,8 +43,7 @@ def register(subparsers) -> None:
         description="Compare dc with the exact distance between the two arms' collision "
                     "meshes (coal, non-convex BVH) on random in-limit configurations or on "
                     "every row of a log. Exit 1 if dc ever over-estimated the distance.")
-    v.add_argument("--config", metavar="FILE", help="system TOML (e.g. from dualarm fit)")
-    add_preset_arg(v)
+    add_system_args(v, config_help="system TOML (e.g. from dualarm fit)")
     v.add_argument("--urdf", metavar="URDF",
                    help="meshes and kinematics of both arms (replace the config's arms; "
                         "radii, pairs, mounting and df are kept)")
@@ -54,6 +54,8 @@ def register(subparsers) -> None:
     g.add_argument("--log", metavar="FILE", help="every row of this CSV log")
     v.add_argument("--seed", type=int, default=0, help="RNG seed (default 0)")
     v.add_argument("--out", metavar="DIR", help="write validate.png and validate.md here")
+    add_overwrite_arg(v, help="replace validate.md and validate.png in --out if they exist "
+                              "(without it they are never overwritten)")
     v.set_defaults(func=_cmd_validate)
 
 
@@ -67,15 +69,17 @@ def _chain_args(p, *, required: bool) -> None:
                         "where consecutive joint axes meet, docs/model.md)")
 
 
+#: The library's parameter names of a URDF chain and the flags that set them.
+_CHAIN_FLAGS = {"key_links": "--key-links", "base_link": "--base-link",
+                "tip_link": "--tip-link", "package_dirs": "--package-dir"}
+
+
 def _load_arms(args):
-    from dualarm.cli._common import CLIError
+    from dualarm.cli._common import CLIError, need, user_error
     from dualarm.model.arm import Arm
 
-    try:
-        import trimesh  # noqa: F401
-        import yourdfpy  # noqa: F401
-    except ImportError:
-        raise CLIError('reading URDF files needs pip install "dualarm[urdf]"') from None
+    for module in ("trimesh", "yourdfpy"):
+        need(module, extra="urdf", what="URDF files", plural=True)
     key_links = None
     if args.key_links:
         key_links = [k.strip() for k in args.key_links.split(",")]
@@ -89,18 +93,18 @@ def _load_arms(args):
                                       key_links=key_links,
                                       package_dirs=tuple(args.package_dir), name=side))
         except (ValueError, OSError) as exc:
-            raise CLIError(str(exc)) from exc
+            raise user_error(exc, _CHAIN_FLAGS) from exc
     return arms
 
 
 def _cmd_fit(args: argparse.Namespace) -> int:
-    from dualarm.cli._common import CLIError, load_system_arg
+    from dualarm.cli._common import CLIError, load_system_arg, refuse_existing
     from dualarm.config import Config, config_to_toml, load_config
     from dualarm.geometry.fit import fit_system, format_fit_table
 
     out = Path(args.out)
-    if out.exists() and not args.force:
-        raise CLIError(f"{out} exists (use --force to overwrite)")
+    refuse_existing([out], overwrite=args.overwrite, noun="a system description",
+                    hint="choose another --out")
     if not (args.step_deg > 0 and math.isfinite(args.step_deg)):
         raise CLIError(f"--step-deg must be > 0, got {args.step_deg}")
     cfg = load_system_arg(args.config, preset=args.preset)
@@ -133,8 +137,12 @@ def _cmd_fit(args: argparse.Namespace) -> int:
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
-    from dualarm.cli._common import CLIError, load_system_arg
+    from dualarm.cli._common import CLIError, load_system_arg, refuse_existing
     from dualarm.geometry.fit import format_validation, scatter_plot, validate
+
+    if args.out:
+        refuse_existing([Path(args.out) / n for n in ("validate.md", "validate.png")],
+                        overwrite=args.overwrite, noun="a report")
 
     kw: dict = {}
     if args.log:
@@ -165,7 +173,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
                        "URDF --base-link L --tip-link L")
     try:
         rep = validate(system, **kw)
-    except ValueError as exc:
+    except (ImportError, ValueError) as exc:
         raise CLIError(str(exc)) from exc
     title = args.config or f"preset {cfg.preset}"
     text = format_validation(rep, title=title)
@@ -179,7 +187,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
             raise CLIError(f"cannot write to {d}: {exc.strerror}") from exc
         try:
             scatter_plot(rep, d / "validate.png", title=title)
-        except ImportError:
-            print('dualarm validate: no plot (pip install "dualarm[plot]")', file=sys.stderr)
+        except ImportError as exc:
+            print(f"dualarm validate: no plot ({exc})", file=sys.stderr)
         print(f"wrote {d / 'validate.md'}, {d / 'validate.png'}")
     return 0 if rep.over == 0 else 1

@@ -5,13 +5,25 @@ from __future__ import annotations
 import os
 import sys
 
-
 # ---------------------------------------------------------------------- command line
+#: Parameters of dualarm.service.ros2.Ros2Bridge and the flags that set them.
+_ROS2_FLAGS = {"domain_id": "--domain", "timeout": "--timeout", "idle": "--idle",
+               "log": "--log", "joint_names['left']": "--left-joints",
+               "joint_names['right']": "--right-joints", "left_topic": "--left-topic",
+               "right_topic": "--right-topic", "namespace": "--namespace"}
+
+
 def _cmd_ros2(args) -> int:
     import json
     import signal
 
-    from dualarm.cli._common import CLIError, load_system_arg, preset_arg
+    from dualarm.cli._common import (
+        CLIError,
+        joint_names_arg,
+        load_system_arg,
+        preset_arg,
+        user_error,
+    )
     from dualarm.monitor import StiffnessPolicy
     from dualarm.service.ros2 import LOOPBACK_URI, Ros2Bridge
 
@@ -22,11 +34,7 @@ def _cmd_ros2(args) -> int:
     if args.policy:
         mon.pop("kind", None)
         mon["policy"] = args.policy
-    names = {}
-    for side in ("left", "right"):
-        text = getattr(args, f"{side}_joints")
-        if text is not None:
-            names[side] = [s.strip() for s in text.split(",") if s.strip()]
+    names = joint_names_arg(args)
     domain = args.domain
     if domain is None:
         env = os.environ.get("ROS_DOMAIN_ID", "0")
@@ -41,7 +49,7 @@ def _cmd_ros2(args) -> int:
                             timeout=args.timeout, idle=args.idle, joint_names=names,
                             log=args.log)
     except (ImportError, TypeError, ValueError) as exc:
-        raise CLIError(str(exc)) from exc
+        raise user_error(exc, _ROS2_FLAGS) from exc
     except Exception as exc:  # DDS could not start (e.g. a bad CYCLONEDDS_URI)
         raise CLIError(f"cannot start DDS: {' '.join(str(exc).split())}") from exc
     old = {s: signal.signal(s, lambda *_: bridge.stop()) for s in (signal.SIGINT,
@@ -68,9 +76,13 @@ def _cmd_ros2(args) -> int:
 
 def register(subparsers) -> None:
     """Add ``dualarm ros2`` to the command line."""
-    from dualarm.cli._common import add_preset_arg, positive_arg, watchdog_timeout_arg
+    from dualarm.cli._common import (
+        add_joint_names_args,
+        add_system_args,
+        positive_arg,
+        watchdog_timeout_arg,
+    )
     from dualarm.geometry.presets import SAFETY_PRESET
-    from dualarm.names import POLICIES
 
     p = subparsers.add_parser(
         "ros2", help="the monitor on ROS 2 topics over DDS (no ROS installation)",
@@ -78,18 +90,19 @@ def register(subparsers) -> None:
                     "the monitor's answer (diagnostic_msgs/DiagnosticArray, std_msgs/String, "
                     "Float64MultiArray, Float64 stiffness per arm) over DDS (cyclonedds), "
                     "ROS 2 wire format; docs/ros2.md. Prints a JSON summary at exit.")
-    p.add_argument("--left-topic", default="/left/joint_states", metavar="TOPIC")
-    p.add_argument("--right-topic", default="/right/joint_states", metavar="TOPIC")
+    p.add_argument("--left-topic", default="/left/joint_states", metavar="TOPIC",
+                   help="sensor_msgs/JointState topic of the left arm (default "
+                        "/left/joint_states)")
+    p.add_argument("--right-topic", default="/right/joint_states", metavar="TOPIC",
+                   help="sensor_msgs/JointState topic of the right arm (default "
+                        "/right/joint_states)")
     p.add_argument("--namespace", default="/dualarm", metavar="NS",
                    help="prefix of the published topics (default /dualarm)")
     p.add_argument("--domain", type=int, default=None, metavar="ID",
                    help="ROS 2 domain id (default: $ROS_DOMAIN_ID, else 0)")
     p.add_argument("--loopback", action="store_true",
                    help="DDS on the loopback interface only (sets CYCLONEDDS_URI)")
-    p.add_argument("--left-joints", metavar="N1,..,N7", default=None,
-                   help="message joint names of the left arm's joints 1..7")
-    p.add_argument("--right-joints", metavar="N1,..,N7", default=None,
-                   help="message joint names of the right arm's joints 1..7")
+    add_joint_names_args(p)
     p.add_argument("--timeout", type=watchdog_timeout_arg, default=0.005, metavar="S",
                    help="an arm's data older than this is stale (default 0.005 s)")
     p.add_argument("--idle", type=positive_arg, default=1.0, metavar="S",
@@ -97,9 +110,9 @@ def register(subparsers) -> None:
     p.add_argument("--duration", type=positive_arg, default=None, metavar="S",
                    help="stop after this many seconds (default: until Ctrl-C / SIGTERM)")
     p.add_argument("--log", metavar="FILE",
-                   help="CSV log of every tick, as `dualarm monitor --log` (an existing "
-                        "file is never overwritten)")
-    p.add_argument("--config", metavar="FILE", help="TOML system description")
-    add_preset_arg(p, default=SAFETY_PRESET)
-    p.add_argument("--policy", choices=POLICIES, default=None)
+                   help="CSV log of every tick, as `dualarm monitor --log`; a live log is "
+                        "never replaced: an existing FILE is refused")
+    add_system_args(p, default_preset=SAFETY_PRESET, policy=True,
+                    config_help="TOML system description (default: --preset); its "
+                                "[monitor] table sets the policy")
     p.set_defaults(func=_cmd_ros2)

@@ -67,19 +67,28 @@ def _radii_text(r) -> str:
     return "/".join(f"{float(v):.3f}" for v in r)
 
 
-def _cmd_monitor(args: argparse.Namespace) -> int:
-    from dualarm.cli._common import CLIError, load_system_arg, preset_arg
-    from dualarm.monitor import StiffnessPolicy
-    from dualarm.service.server import DEFAULT_PORT, DEFAULT_TIMEOUT, MonitorServer
+#: Parameters of the server and the status stream and the flags of ``dualarm monitor``.
+_MONITOR_FLAGS = {"log": "--log", "rate": "--publish-rate", "timeout": "--timeout",
+                  "allow_remote": "--allow-remote", "keys": "--key-file",
+                  "protocol": "--protocol"}
 
-    cfg = load_system_arg(args.config, preset=preset_arg(args))
+
+def _service_table(cfg) -> dict:
+    """The config's ``[service]`` table (as given), unknown keys refused."""
+    from dualarm.cli._common import CLIError
+
     svc = dict(cfg.sections.get("service", {}))
     unknown = sorted(set(svc) - _SERVICE_KEYS)
     if unknown:
         raise CLIError(f"unknown key(s) {unknown} in [service]; expected some of "
                        f"{sorted(_SERVICE_KEYS)}")
-    listen = args.listen or svc.get("listen") or f"127.0.0.1:{DEFAULT_PORT}"
-    host, port = parse_hostport(listen, "--listen")
+    return svc
+
+
+def _monitor_keys(args: argparse.Namespace):
+    """The keys of ``--key-file`` (None for ``--protocol 1``); CLIError on a bad pairing."""
+    from dualarm.cli._common import CLIError
+
     keys = _keys_arg(args.key_file, ("left", "right"))
     if keys is None and args.protocol != 1:
         raise CLIError("dualarm monitor needs --key-file FILE (make one with `dualarm keygen "
@@ -87,69 +96,96 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
                        "loopback")
     if keys is not None and args.protocol == 1:
         raise CLIError("--protocol 1 is unauthenticated: it takes no --key-file")
-    pub = None
-    if args.publish:
-        from dualarm.service.status_stream import StatusPublisher
+    return keys
 
-        ph, pp = parse_hostport(args.publish, "--publish")
-        try:
-            pub = StatusPublisher((ph, pp), rate=args.publish_rate, system=cfg.system,
-                                  allow_remote=bool(args.allow_remote
-                                                    or svc.get("allow_remote", False)))
-        except ValueError as exc:
-            raise CLIError(str(exc)) from exc
-        except OSError as exc:
-            raise CLIError(f"cannot publish on {args.publish}: {exc.strerror or exc}") from exc
+
+def _allow_remote(args: argparse.Namespace, svc: dict) -> bool:
+    return bool(args.allow_remote or svc.get("allow_remote", False))
+
+
+def _status_publisher(args: argparse.Namespace, cfg, svc: dict):
+    """The status stream of ``--publish HOST:PORT`` (None without it)."""
+    from dualarm.cli._common import CLIError, user_error
+
+    if not args.publish:
+        return None
+    from dualarm.service.status_stream import StatusPublisher
+
+    ph, pp = parse_hostport(args.publish, "--publish")
     try:
-        mon = dict(cfg.sections.get("monitor", {}))
-        if args.policy:
-            mon["policy"] = args.policy
-        policy = StiffnessPolicy.from_dict(mon)
+        return StatusPublisher((ph, pp), rate=args.publish_rate, system=cfg.system,
+                               allow_remote=_allow_remote(args, svc))
+    except ValueError as exc:
+        raise user_error(exc, _MONITOR_FLAGS) from exc
+    except OSError as exc:
+        raise CLIError(f"cannot publish on {args.publish}: {exc.strerror or exc}") from exc
+
+
+def _monitor_policy(args: argparse.Namespace, cfg):
+    from dualarm.monitor import StiffnessPolicy
+
+    mon = dict(cfg.sections.get("monitor", {}))
+    if args.policy:
+        mon["policy"] = args.policy
+    return StiffnessPolicy.from_dict(mon)
+
+
+def _listen_address(args: argparse.Namespace, svc: dict) -> tuple[str, int]:
+    """``--listen``, else ``[service] listen``, else 127.0.0.1:DEFAULT_PORT."""
+    from dualarm.service.server import DEFAULT_PORT
+
+    return parse_hostport(args.listen or svc.get("listen") or f"127.0.0.1:{DEFAULT_PORT}",
+                          "--listen")
+
+
+def _monitor_server(args: argparse.Namespace, cfg, svc: dict, address: tuple[str, int],
+                    keys, pub):
+    """(MonitorServer, policy) of the options and the config; closes ``pub`` on an error."""
+    from dualarm.cli._common import CLIError, user_error
+    from dualarm.service.server import DEFAULT_TIMEOUT, MonitorServer
+
+    host, port = address
+    timeout = args.timeout if args.timeout is not None else svc.get("timeout", DEFAULT_TIMEOUT)
+    try:
+        policy = _monitor_policy(args, cfg)
         srv = MonitorServer(
             cfg.system, policy, listen=(host, port), keys=keys,
-            protocol=args.protocol or 2,
-            allow_remote=bool(args.allow_remote or svc.get("allow_remote", False)),
-            timeout=float(args.timeout if args.timeout is not None
-                          else svc.get("timeout", DEFAULT_TIMEOUT)),
-            idle=float(svc.get("idle", 1.0)), log=args.log or None,
-            log_queue=int(svc.get("log_queue", 120_000)),
+            protocol=args.protocol or 2, allow_remote=_allow_remote(args, svc),
+            timeout=float(timeout), idle=float(svc.get("idle", 1.0)),
+            log=args.log or None, log_queue=int(svc.get("log_queue", 120_000)),
             status_interval=None if args.quiet else float(svc.get("status_interval", 1.0)),
             kernel_timestamps=not args.no_kernel_timestamps, publisher=pub)
-    except ValueError as exc:
+    except (ValueError, OSError) as exc:
         if pub is not None:
             pub.close()
-        raise CLIError(str(exc)) from exc
-    except OSError as exc:
-        if pub is not None:
-            pub.close()
+        if isinstance(exc, ValueError):
+            raise user_error(exc, _MONITOR_FLAGS) from exc
         raise CLIError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from exc
-    with srv:
-        from dualarm.service.realtime import set_realtime
+    return srv, policy
 
-        prio = set_realtime(args.realtime, "dualarm monitor")
-        h, p = srv.address
-        shown = f"[{h}]:{p}" if ":" in h else f"{h}:{p}"
-        print(f"dualarm monitor: listening on {shown} (protocol {srv.protocol}"
-              f"{', authenticated' if keys is not None else ', NOT authenticated'}, "
-              f"timeout {srv.timeout * 1e3:g} ms, "
-              f"policy {policy.kind}, log {args.log or 'none'}, {prio}); Ctrl-C to stop",
-              flush=True)
-        src = f"preset {cfg.preset}" + (f" + {args.config}" if args.config else "")
-        print(f"dualarm monitor: system {src}: radii "
-              f"left {_radii_text(cfg.system.radii[0])}, right "
-              f"{_radii_text(cfg.system.radii[1])} m (AB, BC, CD, DE), df "
-              f"{cfg.system.threshold:g} m, {len(cfg.system.pairs)} pairs", flush=True)
-        if pub is not None:
-            print(f"dualarm monitor: status stream on {pub.address[0]}:{pub.address[1]} "
-                  f"(at most {args.publish_rate:g} Hz; `dualarm view --monitor`)", flush=True)
-        try:
-            srv.serve(install_signals=True, duration=args.duration)
-        finally:
-            if pub is not None:
-                pub.close()
-    summary = srv.summary()  # after close: the log counts are final
-    if args.stats_json:
-        write_json(args.stats_json, summary)
+
+def _print_monitor_start(args: argparse.Namespace, cfg, srv, policy, keys, pub,
+                         prio: str) -> None:
+    h, p = srv.address
+    shown = f"[{h}]:{p}" if ":" in h else f"{h}:{p}"
+    print(f"dualarm monitor: listening on {shown} (protocol {srv.protocol}"
+          f"{', authenticated' if keys is not None else ', NOT authenticated'}, "
+          f"timeout {srv.timeout * 1e3:g} ms, "
+          f"policy {policy.kind}, log {args.log or 'none'}, {prio}); Ctrl-C to stop",
+          flush=True)
+    src = f"preset {cfg.preset}" + (f" + {args.config}" if args.config else "")
+    print(f"dualarm monitor: system {src}: radii "
+          f"left {_radii_text(cfg.system.radii[0])}, right "
+          f"{_radii_text(cfg.system.radii[1])} m (AB, BC, CD, DE), df "
+          f"{cfg.system.threshold:g} m, {len(cfg.system.pairs)} pairs", flush=True)
+    if pub is not None:
+        print(f"dualarm monitor: status stream on {pub.address[0]}:{pub.address[1]} "
+              f"(at most {args.publish_rate:g} Hz; `dualarm view --monitor`)", flush=True)
+
+
+def _report_monitor_summary(summary: dict) -> int:
+    """Print the final line (and a warning if ticks are missing from the log); the exit
+    status: 1 if some tick is not in the log."""
     lat = {k: (math.nan if v is None else v) for k, v in summary["latency_us"].items()}
     drops = {k: v for k, v in summary["drops"].items() if v}
     log = summary.get("log")
@@ -164,6 +200,33 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
               f"the log {log['path']}", file=sys.stderr)
         return 1
     return 0
+
+
+def _cmd_monitor(args: argparse.Namespace) -> int:
+    from dualarm.cli._common import load_system_arg, preset_arg, refuse_existing
+    from dualarm.service.realtime import set_realtime
+
+    if args.json_file:  # refused now, not after the run (the counts would be lost)
+        refuse_existing([args.json_file], overwrite=args.overwrite, noun="a JSON file",
+                        hint="choose another --json-file")
+    cfg = load_system_arg(args.config, preset=preset_arg(args))
+    svc = _service_table(cfg)
+    address = _listen_address(args, svc)
+    keys = _monitor_keys(args)
+    pub = _status_publisher(args, cfg, svc)
+    srv, policy = _monitor_server(args, cfg, svc, address, keys, pub)
+    with srv:
+        prio = set_realtime(args.realtime, "dualarm monitor")
+        _print_monitor_start(args, cfg, srv, policy, keys, pub, prio)
+        try:
+            srv.serve(install_signals=True, duration=args.duration)
+        finally:
+            if pub is not None:
+                pub.close()
+    summary = srv.summary()  # after close: the log counts are final
+    if args.json_file:
+        write_json(args.json_file, summary)
+    return _report_monitor_summary(summary)
 
 
 def _cmd_feed(args: argparse.Namespace) -> int:
@@ -209,47 +272,75 @@ def _cmd_feed(args: argparse.Namespace) -> int:
     return 0
 
 
+#: Where ``dualarm keygen`` suggests the key file: outside any working tree.
+SUGGESTED_KEY_FILE = "~/.config/dualarm/keys"
+
+
 def _cmd_keygen(args: argparse.Namespace) -> int:
-    from dualarm.cli._common import CLIError
+    from pathlib import Path
+
+    from dualarm.cli._common import CLIError, git_worktree_of
     from dualarm.service.protocol import generate_keys, write_keys
 
+    out = Path(args.out).expanduser()
+    tree = git_worktree_of(out)
+    if tree is not None:
+        print(f"dualarm keygen: warning: {out} is inside the git working tree {tree}; keep "
+              f"the secret out of it (e.g. {SUGGESTED_KEY_FILE} or /etc/dualarm/keys)",
+              file=sys.stderr, flush=True)
     try:
-        write_keys(args.out, generate_keys())
+        if not out.parent.exists():
+            out.parent.mkdir(parents=True, mode=0o700)
+        write_keys(out, generate_keys())
     except FileExistsError:
-        raise CLIError(f"{args.out} exists; a key file is never overwritten") from None
+        raise CLIError(f"{out} exists; a key file is never overwritten (remove it first to "
+                       "replace the keys)") from None
     except OSError as exc:
-        raise CLIError(f"cannot write {args.out}: {exc.strerror or exc}") from None
-    print(f"dualarm keygen: wrote the left and right keys to {args.out} (mode 0600); the "
+        raise CLIError(f"cannot write {out}: {exc.strerror or exc}") from None
+    print(f"dualarm keygen: wrote the left and right keys to {out} (mode 0600); the "
           "monitor needs both, each controller only its own line (docs/protocol.md)",
           flush=True)
     return 0
 
 
+#: ``dualarm loadtest --json`` without FILE: print the results on stdout.
+_STDOUT = "-"
+
+
 def _cmd_loadtest(args: argparse.Namespace) -> int:
+    from dualarm.cli._common import refuse_existing
     from dualarm.service import loadtest as LT
 
-    out = []
+    to_stdout = args.json == _STDOUT
+    json_file = args.json_file or (None if args.json in (None, _STDOUT) else args.json)
+    if json_file:
+        refuse_existing([json_file], overwrite=args.overwrite, noun="a JSON file",
+                        hint="choose another --json-file")
+    out, results = [], {}
     if not args.faults_only:
         print(f"dualarm loadtest: 2 arms x {args.rate:g} Hz for {args.duration:g} s ...",
               file=sys.stderr, flush=True)
-        r = LT.run_load(duration=args.duration, rate=args.rate, timeout=args.timeout,
-                        realtime=args.realtime, protocol=args.protocol or 2,
-                        server_args=("--no-kernel-timestamps",)
-                        if args.no_kernel_timestamps else ())
+        results["load"] = r = LT.run_load(
+            duration=args.duration, rate=args.rate, timeout=args.timeout,
+            realtime=args.realtime, protocol=args.protocol or 2,
+            server_args=("--no-kernel-timestamps",) if args.no_kernel_timestamps else ())
         out.append(LT.format_load_table(r))
-        if args.json:
-            write_json(args.json, r)
     if args.faults or args.faults_only:
         print("dualarm loadtest: fault scenarios (4 s each, fresh server each) ...",
               file=sys.stderr, flush=True)
-        res = LT.run_faults(rate=args.rate, timeout=args.timeout, realtime=args.realtime,
-                            protocol=args.protocol or 2)
+        results["faults"] = res = LT.run_faults(rate=args.rate, timeout=args.timeout,
+                                                realtime=args.realtime,
+                                                protocol=args.protocol or 2)
         out.append(f"Faults: 2 arms x {args.rate:g} Hz, 4 s per scenario, fault window 1-3 s\n\n"
                    + LT.format_fault_table(res))
-        if args.json:
-            write_json(args.json + ".faults.json", res)
     text = "\n".join(out)
-    print(text)
+    if to_stdout:  # stdout is the JSON alone; the tables go to stderr
+        print(json.dumps(jsonable(results), allow_nan=False), flush=True)
+        print(text, file=sys.stderr)
+    else:
+        print(text)
+    if json_file:
+        write_json(json_file, results)
     if args.output:
         with open(args.output, "a", encoding="utf-8") as f:
             f.write(text + "\n")
@@ -258,9 +349,14 @@ def _cmd_loadtest(args: argparse.Namespace) -> int:
 
 def register(subparsers) -> None:
     """Add the service commands to the ``dualarm`` parser."""
-    from dualarm.cli._common import add_preset_arg, positive_arg, watchdog_timeout_arg
+    from dualarm.cli._common import (
+        add_json_file_arg,
+        add_overwrite_arg,
+        add_system_args,
+        positive_arg,
+        watchdog_timeout_arg,
+    )
     from dualarm.geometry.presets import SAFETY_PRESET
-    from dualarm.names import POLICIES
 
     m = subparsers.add_parser(
         "monitor", help="run the real-time monitor service (UDP, both arm controllers)",
@@ -275,16 +371,20 @@ def register(subparsers) -> None:
                    help="both arms' keys (dualarm keygen; mode 0600): protocol 2")
     m.add_argument("--protocol", type=int, choices=(1, 2),
                    help="2 (default, needs --key-file) or 1 (unauthenticated, loopback only)")
-    m.add_argument("--config", metavar="FILE", help="TOML system description ([service], "
-                   "[monitor] tables are read too)")
-    add_preset_arg(m, default=SAFETY_PRESET)
-    m.add_argument("--log", metavar="FILE", help="CSV log of every tick")
+    add_system_args(m, default_preset=SAFETY_PRESET, policy=True,
+                    config_help="TOML system description ([service], [monitor] tables are "
+                                "read too)",
+                    policy_help="stiffness policy (default: [monitor] of the config, else "
+                                "paper)")
+    m.add_argument("--log", metavar="FILE",
+                   help="CSV log of every tick; a live log is never replaced: an existing "
+                        "FILE is refused, even with --overwrite")
     m.add_argument("--timeout", type=watchdog_timeout_arg, metavar="S",
                    help="watchdog timeout in s (default 0.005)")
-    m.add_argument("--policy", choices=POLICIES,
-                   help="stiffness policy (default: [monitor] of the config, else paper)")
     m.add_argument("--duration", type=positive_arg, metavar="S", help="stop after S seconds")
-    m.add_argument("--stats-json", metavar="FILE", help="write the final counts as JSON")
+    add_json_file_arg(m, help="write the final counts as JSON to FILE at exit",
+                      aliases=("--stats-json",))
+    add_overwrite_arg(m, help="replace an existing --json-file (a --log is never replaced)")
     m.add_argument("--quiet", action="store_true", help="no status line")
     m.add_argument("--no-kernel-timestamps", action="store_true",
                    help="arrival time = when the server reads the socket (for comparison; "
@@ -302,7 +402,8 @@ def register(subparsers) -> None:
     f = subparsers.add_parser("feed", help="play one recorded arm to the monitor service",
                               description="Send one arm's joint angles from a CSV log to the "
                                           "monitor at the log's own pace (or --rate).")
-    f.add_argument("--arm", required=True, choices=("left", "right"))
+    f.add_argument("--arm", required=True, choices=("left", "right"),
+                   help="the arm this feed plays (its key and its q_<arm>_1..7 columns)")
     f.add_argument("--from", dest="source", required=True, metavar="LOG",
                    help="CSV or Parquet log (dualarm.logs schema; t and q_<arm>_1..7 are "
                         "used)")
@@ -338,14 +439,23 @@ def register(subparsers) -> None:
                     help="2 (default: a temporary key file is generated) or 1")
     lt.add_argument("--no-kernel-timestamps", action="store_true",
                     help="server without kernel receive timestamps (for comparison)")
-    lt.add_argument("--output", metavar="FILE", help="append the markdown tables to FILE")
-    lt.add_argument("--json", metavar="FILE", help="write the raw results as JSON")
+    lt.add_argument("--output", metavar="FILE",
+                    help="append the markdown tables to FILE (appended, never replaced)")
+    lt.add_argument("--json", nargs="?", const=_STDOUT, default=None, metavar="FILE",
+                    help="print the raw results as one JSON object on stdout (the tables go "
+                         "to stderr); --json FILE: the older spelling of --json-file FILE")
+    add_json_file_arg(lt, help="write the raw results as one JSON object to FILE")
+    add_overwrite_arg(lt, help="replace an existing --json-file")
     lt.set_defaults(func=_cmd_loadtest)
 
-    k = subparsers.add_parser("keygen", help="write a key file for the monitor protocol 2",
-                              description="Write two random 32-byte HMAC-SHA256 keys (left, "
-                                          "right) to a new file with mode 0600. The keys "
-                                          "are never printed.")
-    k.add_argument("--out", required=True, metavar="FILE", help="new key file (not "
-                   "overwritten)")
+    k = subparsers.add_parser(
+        "keygen", help="write a key file for the monitor protocol 2",
+        description="Write two random 32-byte HMAC-SHA256 keys (left, right) to a new file "
+                    "with mode 0600 (missing folders are created with mode 0700). The keys "
+                    f"are never printed. Keep the file outside any source tree, e.g. "
+                    f"{SUGGESTED_KEY_FILE} or /etc/dualarm/keys: a key file inside a git "
+                    "working tree is written with a warning.")
+    k.add_argument("--out", required=True, metavar="FILE",
+                   help=f"new key file, e.g. {SUGGESTED_KEY_FILE} (never overwritten: remove "
+                        "it first to replace the keys)")
     k.set_defaults(func=_cmd_keygen)

@@ -1,4 +1,4 @@
-"""``dualarm simulate``: the seed paper's test in MuJoCo (registered by dualarm.cli).
+"""``dualarm simulate``: the paper's test in MuJoCo (registered by dualarm.cli).
 
 Heavy imports (mujoco, matplotlib) happen only when the command runs.
 """
@@ -10,8 +10,6 @@ import math
 import sys
 from pathlib import Path
 
-from dualarm.names import POLICIES
-
 __all__ = ["format_summary", "register"]
 
 
@@ -19,9 +17,9 @@ __all__ = ["format_summary", "register"]
 def register(subparsers) -> None:
     """Add the ``simulate`` command to the ``dualarm`` parser."""
     p = subparsers.add_parser(
-        "simulate", help="the seed paper's test in MuJoCo: motions I, II, III",
+        "simulate", help="the paper's test in MuJoCo: motions I, II, III",
         description="Simulate two impedance-controlled arms moved toward each other by a "
-                    "tester (motions I, II, III of the seed paper), with the collision "
+                    "tester (motions I, II, III of the paper), with the collision "
                     "monitor commanding the stiffness every 1 ms. Writes "
                     "DIR/motion_<M>.csv and the figures DIR/motion_<M>_*.png, and prints "
                     "a summary. Refuses to replace existing ones unless --overwrite.")
@@ -31,21 +29,19 @@ def register(subparsers) -> None:
                    metavar="{I,II,III,all,I1..III4}",
                    help="which motion (default all); I1..III4: the 40.5 s three-cycle "
                         "sessions from four initial poses per motion")
-    p.add_argument("--policy", default=None, choices=POLICIES,
-                   help="monitor policy (default: [monitor] of --config, else paper)")
+    from dualarm.cli._common import add_figures_arg, add_overwrite_arg, add_system_args
+
+    add_system_args(p, default_preset="iiwa14", policy=True,
+                    config_help="TOML system description; its [monitor] and [sim] tables "
+                                "apply",
+                    policy_help="monitor policy (default: [monitor] of --config, else paper)")
     p.add_argument("--no-monitor", action="store_true",
                    help="keep K = 100 N/m whatever the monitor says (it is still logged)")
-    p.add_argument("--config", metavar="FILE",
-                   help="TOML system description; its [monitor] and [sim] tables apply")
-    from dualarm.cli._common import add_preset_arg
-
-    add_preset_arg(p, default="iiwa14")
     p.add_argument("--duration", type=float, metavar="S",
                    help="simulated seconds per motion (default: the whole motion)")
     p.add_argument("--out", default="runs", metavar="DIR", help="output directory (runs/)")
-    p.add_argument("--overwrite", action="store_true",
-                   help="replace this run's files already in DIR (motion_<M>.csv and "
-                        "motion_<M>_*.png); without it they are never overwritten")
+    add_overwrite_arg(p, help="replace this run's files already in DIR (motion_<M>.csv and "
+                              "motion_<M>_*.png); without it they are never overwritten")
     p.add_argument("--geometry", choices=("capsules", "meshes"), default=None,
                    help="MuJoCo contact geometry: the arms' collision meshes (convex hulls; "
                         "the default when the arms have meshes, e.g. the iiwa14 preset) or "
@@ -60,7 +56,7 @@ def register(subparsers) -> None:
                    help="duration of the push, s (default 5.5; the campaign's fast: 0.6)")
     p.add_argument("--offset-scale", type=float, default=1.0, metavar="K",
                    help="hand offsets times K (e.g. 3: the force limit bounds the push)")
-    p.add_argument("--no-figures", action="store_true", help="write the logs only")
+    add_figures_arg(p, help="write the logs only")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_simulate)
     _register_campaign(subparsers)
@@ -105,13 +101,22 @@ def _outputs(out: Path, name: str, *, figures: bool) -> list[Path]:
     return found + (sorted(out.glob(f"motion_{name}_*.png")) if figures else [])
 
 
-def _cmd_simulate(args: argparse.Namespace) -> int:
-    from dualarm.cli._common import CLIError, load_system_arg, preset_arg
+#: Parameters of the simulation and the flags of ``dualarm simulate`` that set them.
+_SIM_FLAGS = {"approach_time": "--approach-time", "scale": "--offset-scale",
+              "duration": "--duration", "geometry": "--geometry", "f_max": "--force-limit"}
 
-    try:
-        import mujoco  # noqa: F401
-    except ImportError:
-        raise CLIError('MuJoCo is not installed: pip install "dualarm[sim]"') from None
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from dualarm.cli._common import (
+        CLIError,
+        load_system_arg,
+        need,
+        preset_arg,
+        refuse_existing,
+        user_error,
+    )
+
+    need("mujoco", extra="sim", what="dualarm simulate", package="MuJoCo")
     from dualarm.monitor import StiffnessPolicy
     from dualarm.sim.model import default_geometry
     from dualarm.sim.motions import MOTIONS
@@ -146,11 +151,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise CLIError(f"cannot create {out}: {exc.strerror}") from exc
-    existing = [f for name in names for f in _outputs(out, name, figures=not args.no_figures)]
-    if existing and not args.overwrite:
-        more = f" and {len(existing) - 3} more" if len(existing) > 3 else ""
-        raise CLIError(f"{', '.join(str(f) for f in existing[:3])}{more} already exist (a run "
-                       "is never overwritten): choose another --out DIR or pass --overwrite")
+    refuse_existing([f for name in names for f in _outputs(out, name,
+                                                           figures=not args.no_figures)],
+                    overwrite=args.overwrite, noun="a run")
     write_figures = write_run_figures = None
     if not args.no_figures:
         try:
@@ -172,7 +175,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
                            duration=args.duration, progress=not args.quiet, log_path=csv,
                            geometry=geometry, **opts)
         except ValueError as exc:
-            raise CLIError(f"motion {name}: {exc}") from exc
+            raise user_error(exc, _SIM_FLAGS, prefix=f"motion {name}: ") from exc
         files = [csv]
         if write_figures is not None:
             label = f"motion {name}" + ("" if not args.no_monitor else " (no monitor)")
@@ -208,11 +211,12 @@ def _register_campaign(subparsers) -> None:
                    help="worker processes (default: the CPU count)")
     p.add_argument("--quick", action="store_true",
                    help="a 3-run subset (motion III, 150 N, fast; none/paper/combined)")
+    from dualarm.cli._common import add_figures_arg, add_overwrite_arg
     from dualarm.geometry.presets import PRESETS
 
     p.add_argument("--preset", choices=sorted(PRESETS), default="iiwa14",
                    help="system of every run (default iiwa14: two LBR iiwa 14 with radii "
-                        "fitted to their meshes; paper: the seed's capsules)")
+                        "fitted to their meshes; paper: the paper's capsules)")
     p.add_argument("--geometry", choices=("capsules", "meshes"), default=None,
                    help="contact geometry of the MuJoCo model (default: meshes when the "
                         "preset's arms have them, else capsules)")
@@ -222,13 +226,15 @@ def _register_campaign(subparsers) -> None:
     p.add_argument("--motions", metavar="M,...", help="subset of motions, e.g. II,III")
     p.add_argument("--forces", metavar="N,...", help="subset of force limits, e.g. 150,300")
     p.add_argument("--approaches", metavar="A,...", help="subset: nominal,fast")
-    p.add_argument("--no-figure", action="store_true", help="no campaign.png")
+    add_figures_arg(p, help="no campaign.png")
+    add_overwrite_arg(p, help="replace campaign.csv, campaign.md and campaign.png in DIR if "
+                              "they exist (without it they are never overwritten)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=_cmd_campaign)
 
 
 def _cmd_campaign(args: argparse.Namespace) -> int:
-    from dualarm.cli._common import CLIError
+    from dualarm.cli._common import CLIError, need, refuse_existing
     from dualarm.sim.campaign import (
         APPROACH_TIMES,
         GRID,
@@ -238,12 +244,12 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
         run_campaign,
     )
 
-    try:
-        import mujoco  # noqa: F401
-    except ImportError:
-        raise CLIError('MuJoCo is not installed: pip install "dualarm[sim]"') from None
+    need("mujoco", extra="sim", what="dualarm campaign", package="MuJoCo")
     if args.jobs is not None and args.jobs < 1:
         raise CLIError(f"--jobs must be >= 1, got {args.jobs}")
+    refuse_existing([Path(args.out) / n for n in ("campaign.csv", "campaign.md")
+                     + (() if args.no_figures else ("campaign.png",))],
+                    overwrite=args.overwrite, noun="a campaign")
     grid = QUICK_GRID if args.quick else GRID
     try:
         sub = {}
@@ -268,7 +274,7 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
             grid = Grid(**{**grid.__dict__, **sub})
         rows = run_campaign(args.out, grid, jobs=args.jobs, geometry=args.geometry,
                             tester=args.tester, preset=args.preset, progress=not args.quiet,
-                            figure=not args.no_figure)
+                            figure=not args.no_figures, overwrite=args.overwrite)
     except FileExistsError as exc:
         raise CLIError(str(exc)) from exc
     except OSError as exc:
@@ -277,5 +283,5 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
         raise CLIError(str(exc)) from exc
     print(format_campaign(rows))
     print(f"wrote {Path(args.out) / 'campaign.csv'}, campaign.md"
-          + ("" if args.no_figure else ", campaign.png"))
+          + ("" if args.no_figures else ", campaign.png"))
     return 0

@@ -267,9 +267,8 @@ def _live(args, cfg) -> int:
 
 def register(subparsers) -> None:
     """Add ``dualarm view`` to the ``dualarm`` command line."""
-    from dualarm.cli._common import add_preset_arg, positive_arg
+    from dualarm.cli._common import add_system_args, positive_arg
     from dualarm.geometry.presets import SAFETY_PRESET
-    from dualarm.names import POLICIES
 
     v = subparsers.add_parser(
         "view", help="browser view of both arms, the closest pair and dc (log or live)",
@@ -286,11 +285,11 @@ def register(subparsers) -> None:
                    help=f"where to serve the page (default {DEFAULT_LISTEN}; port 0: any)")
     v.add_argument("--allow-remote", action="store_true",
                    help="allow serving on a non-loopback address")
-    v.add_argument("--config", metavar="FILE", help="TOML system description (default: "
-                   "--preset); the same as the monitor's")
-    add_preset_arg(v, default=SAFETY_PRESET)
-    v.add_argument("--policy", choices=POLICIES, default=None,
-                   help="policy for replaying a joint log (default: [monitor] of --config)")
+    add_system_args(v, default_preset=SAFETY_PRESET, policy=True,
+                    config_help="TOML system description (default: --preset); the same as "
+                                "the monitor's",
+                    policy_help="policy for replaying a joint log (default: [monitor] of "
+                                "--config)")
     v.add_argument("--degrees", action="store_true", help="the log's angles are in degrees")
     v.add_argument("--at", type=_finite, metavar="T", help="replay: start at time T (s)")
     v.add_argument("--duration", type=positive_arg, metavar="S", help="stop after S seconds")

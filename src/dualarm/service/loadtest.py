@@ -65,7 +65,7 @@ def start_server(workdir: str | os.PathLike, *, timeout: float = 0.005, log: boo
     stats = workdir / "server_stats.json"
     auth = ["--key-file", str(key_file)] if key_file is not None else ["--protocol", "1"]
     cmd = [sys.executable, "-m", "dualarm", "monitor", "--listen", "127.0.0.1:0",
-           "--timeout", repr(timeout), "--stats-json", str(stats), *auth, *extra]
+           "--timeout", repr(timeout), "--json-file", str(stats), *auth, *extra]
     if log:
         cmd += ["--log", str(workdir / "server_log.csv")]
     if realtime is not None:

@@ -54,6 +54,8 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
+from dualarm._optional import require
+
 __all__ = ["APPROACH_TIMES", "CAMPAIGN_COLUMNS", "GRID", "QUICK_GRID", "Grid", "RunSpec",
            "run_campaign", "run_one"]
 
@@ -195,13 +197,14 @@ def _progress(done: int, total: int, t0: float) -> None:
 def run_campaign(out: str | os.PathLike, grid: Grid = GRID, *, jobs: int | None = None,
                  geometry: str | None = None, tester: str = "person",
                  preset: str = "iiwa14", progress: bool = True,
-                 figure: bool = True) -> list[dict]:
+                 figure: bool = True, overwrite: bool = False) -> list[dict]:
     """Run the grid in parallel, write DIR/campaign.csv, DIR/campaign.md (and the figure).
 
     Parameters
     ----------
     out : path
-        Output directory (created; an existing campaign.csv is not overwritten).
+        Output directory (created; an existing campaign.csv is not overwritten unless
+        ``overwrite``).
     grid : Grid
     jobs : int, optional
         Worker processes (default ``os.cpu_count()``).
@@ -213,6 +216,8 @@ def run_campaign(out: str | os.PathLike, grid: Grid = GRID, *, jobs: int | None 
     tester : "person" (reacting, the default) or "scripted" (the same hand without the
         reaction: it pushes at its force limit whatever it feels)
     progress, figure : bool
+    overwrite : bool
+        Replace campaign.csv, campaign.md and campaign.png if they exist (``--overwrite``).
 
     Returns
     -------
@@ -221,9 +226,9 @@ def run_campaign(out: str | os.PathLike, grid: Grid = GRID, *, jobs: int | None 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "campaign.csv"
-    if csv_path.exists():
-        raise FileExistsError(f"{csv_path} exists; choose another --out (nothing is "
-                              "overwritten)")
+    if csv_path.exists() and not overwrite:
+        raise FileExistsError(f"{csv_path} exists; a campaign is never overwritten unless "
+                              "overwrite=True (`dualarm campaign --overwrite`)")
     if tester not in ("person", "scripted"):
         raise ValueError(f"Expected `tester` to be 'person' or 'scripted', got {tester!r}")
     from dualarm.geometry.presets import PRESETS
@@ -263,7 +268,7 @@ def run_campaign(out: str | os.PathLike, grid: Grid = GRID, *, jobs: int | None 
                 if progress:
                     _progress(done, len(specs), t0)
     wall = time.perf_counter() - t0
-    with open(csv_path, "x", newline="") as fh:
+    with open(csv_path, "w" if overwrite else "x", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(CAMPAIGN_COLUMNS)
         for r in rows:
@@ -342,8 +347,7 @@ def format_campaign(rows: list[dict], *, wall: float | None = None,
 def write_campaign_figure(rows: list[dict], path) -> Path:
     """Per policy: min true clearance (colour; x = contact) over motion/approach x force,
     and the peak hand force."""
-    import matplotlib
-
+    matplotlib = require("matplotlib", extra="plot", what="figures", plural=True)
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np

@@ -1,0 +1,223 @@
+"""The command-line reference (docs/reference/cli.md), generated from the argparse
+definitions, and an audit of their help texts.
+
+    python -m dualarm.cli._reference            # print the reference (Markdown)
+    python -m dualarm.cli._reference --write    # write docs/reference/cli.md
+    python -m dualarm.cli._reference --audit    # every command, option and help text;
+                                                # exit 1 if a help text is missing
+
+tests/cli/test_reference.py fails when the committed file differs from the generated one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import NamedTuple
+
+__all__ = ["CommandOption", "iter_options", "reference", "undocumented"]
+
+#: Width of the usage blocks (independent of the terminal, so the file is reproducible).
+WIDTH = 100
+#: The file written by ``--write``, relative to the repository root.
+REFERENCE_PATH = Path("docs") / "reference" / "cli.md"
+
+_HEAD = """\
+# Command-line reference
+
+Every `dualarm` command and option, generated from the argparse definitions by
+`python -m dualarm.cli._reference --write` (do not edit by hand: `tests/cli/test_reference.py`
+fails when this file differs from the generated one). `dualarm COMMAND --help` prints the
+same.
+
+**One word per idea.** `--config FILE` / `--preset NAME` / `--policy P`: the system and the
+stiffness policy that judge. `--no-figures`: write no figures. `--overwrite`: replace
+outputs that exist. `--json`: print machine-readable output on stdout; `--json-file FILE`:
+write it to FILE. `--degrees`: joint angles in degrees (default rad). Older spellings are
+accepted and listed under each command ("older spelling"); they do not appear in `--help`.
+
+**One overwrite rule.** An output that exists is refused, with one line naming the files
+and `--overwrite`, unless `--overwrite` is given. Two kinds of file are never replaced,
+even with `--overwrite`: a live log (`dualarm monitor --log`, `dualarm ros2 --log`), which
+is the only record of what the monitor did, and a key file (`dualarm keygen --out`), which
+the arm controllers hold a copy of (remove it first to make new keys). `loadtest --output`
+appends to its file.
+
+**Errors** are one line on stderr, `dualarm COMMAND: error: ...`, naming the flag, file,
+line or key at fault; the exit status is 2.
+"""
+
+
+class CommandOption(NamedTuple):
+    """One option (or positional argument) of one command."""
+
+    command: str
+    flags: tuple[str, ...]
+    metavar: str
+    help: str
+    group: str
+    dest: str
+
+    @property
+    def hidden(self) -> bool:
+        """An older spelling, accepted but not shown by ``--help``."""
+        return self.help == argparse.SUPPRESS
+
+
+def _subcommands(parser: argparse.ArgumentParser
+                 ) -> Iterator[tuple[str, str, argparse.ArgumentParser]]:
+    """(name, one-line help, parser) of every command, in ``dualarm --help`` order."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            helps = {a.dest: a.help or "" for a in action._choices_actions}
+            for name, sub in action.choices.items():
+                yield name, helps.get(name, ""), sub
+
+
+def _metavar(action: argparse.Action) -> str:
+    if action.nargs == 0:
+        return ""
+    if action.metavar is not None:
+        m = action.metavar if isinstance(action.metavar, str) else " ".join(action.metavar)
+    elif action.choices is not None:
+        m = "{" + ",".join(str(c) for c in action.choices) + "}"
+    else:
+        m = action.dest.upper() if action.option_strings else action.dest
+    if action.nargs == "?":
+        return f"[{m}]"
+    if action.nargs in ("+", "*"):
+        return f"{m} [{m} ...]"
+    return m
+
+
+def iter_options(parser: argparse.ArgumentParser) -> Iterator[CommandOption]:
+    """Every option and positional argument of every command (``-h`` excluded)."""
+    for name, _, sub in _subcommands(parser):
+        for group in sub._action_groups:
+            for action in group._group_actions:
+                if isinstance(action, argparse._HelpAction):
+                    continue
+                yield CommandOption(name, tuple(action.option_strings), _metavar(action),
+                                    action.help or "", group.title or "", action.dest)
+
+
+def undocumented(parser: argparse.ArgumentParser) -> list[str]:
+    """What has no description: commands without help or description, options with an
+    empty help, hidden options that are no older spelling of a shown one."""
+    bad = []
+    for name, helptext, sub in _subcommands(parser):
+        if not helptext.strip():
+            bad.append(f"dualarm {name}: no one-line help")
+        if not (sub.description or "").strip():
+            bad.append(f"dualarm {name}: no description")
+    opts = list(iter_options(parser))
+    shown = {(o.command, o.dest) for o in opts if not o.hidden}
+    for o in opts:
+        what = f"dualarm {o.command} {' '.join(o.flags) or o.dest}"
+        if o.hidden:
+            if (o.command, o.dest) not in shown:
+                bad.append(f"{what}: hidden, and no shown option has its dest {o.dest!r}")
+        elif not o.help.strip():
+            bad.append(f"{what}: no help text")
+    return bad
+
+
+def _cell(text: str) -> str:
+    return " ".join(text.split()).replace("|", "\\|")
+
+
+def _sentence(text: str) -> str:
+    text = _cell(text)
+    return (text[:1].upper() + text[1:] + ("" if text.endswith(".") else ".")) if text else ""
+
+
+def _usage(sub: argparse.ArgumentParser) -> str:
+    formatter = argparse.HelpFormatter(sub.prog, width=WIDTH)
+    formatter.add_usage(sub.usage, sub._actions, sub._mutually_exclusive_groups)
+    return formatter.format_help().strip()
+
+
+def _command_section(name: str, helptext: str, sub: argparse.ArgumentParser,
+                     opts: list[CommandOption]) -> list[str]:
+    lines = [f"## `dualarm {name}`", "", _sentence(helptext), ""]
+    if sub.description:
+        lines += [" ".join(sub.description.split()), ""]
+    lines += ["```", _usage(sub), "```", ""]
+    older = {}
+    for o in opts:
+        if o.hidden:
+            older.setdefault(o.dest, []).extend(o.flags)
+    group = None
+    for o in opts:
+        if o.hidden:
+            continue
+        if o.group != group:
+            group = o.group
+            lines += ["", f"**{group}**", "", "| option | description |", "|---|---|"]
+        inv = ", ".join(f"`{f}{' ' + o.metavar if o.metavar else ''}`" for f in o.flags) \
+            or f"`{o.metavar}`"
+        old = older.get(o.dest) if o.flags else None
+        text = _cell(o.help) + (f" (older spelling: {', '.join(f'`{f}`' for f in old)})"
+                                if old else "")
+        lines.append(f"| {inv} | {text} |")
+    return [*lines, ""]
+
+
+def reference(parser: argparse.ArgumentParser | None = None) -> str:
+    """docs/reference/cli.md as text."""
+    if parser is None:
+        from dualarm.cli import build_parser
+
+        parser = build_parser()
+    commands = list(_subcommands(parser))
+    opts = list(iter_options(parser))
+    lines = [_HEAD, "## Commands", "", "| command | what it does |", "|---|---|"]
+    lines += [f"| [`{n}`](#dualarm-{n}) | {_cell(h)} |" for n, h, _ in commands]
+    lines.append("")
+    for name, helptext, sub in commands:
+        lines += _command_section(name, helptext, sub, [o for o in opts if o.command == name])
+    text = "\n".join(lines)
+    while "\n\n\n" in text:
+        text = text.replace("\n\n\n", "\n\n")
+    return text.rstrip() + "\n"
+
+
+def _audit(parser: argparse.ArgumentParser) -> int:
+    for o in iter_options(parser):
+        flags = ", ".join(o.flags) or o.dest
+        shown = "(older spelling, hidden)" if o.hidden else o.help
+        print(f"{o.command:<9} {flags + ' ' + o.metavar:<44} {shown}")
+    bad = undocumented(parser)
+    for b in bad:
+        print(f"MISSING: {b}", file=sys.stderr)
+    return 1 if bad else 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m dualarm.cli._reference [--write | --audit]``."""
+    from dualarm.cli import build_parser
+
+    p = argparse.ArgumentParser(prog="python -m dualarm.cli._reference",
+                                description="The generated command-line reference.")
+    p.add_argument("--write", action="store_true",
+                   help=f"write {REFERENCE_PATH} under the current directory")
+    p.add_argument("--audit", action="store_true",
+                   help="list every option with its help; exit 1 if one has none")
+    args = p.parse_args(argv)
+    parser = build_parser()
+    if args.audit:
+        return _audit(parser)
+    text = reference(parser)
+    if args.write:
+        REFERENCE_PATH.parent.mkdir(parents=True, exist_ok=True)
+        REFERENCE_PATH.write_text(text, encoding="utf-8")
+        print(f"wrote {REFERENCE_PATH}")
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,259 @@
+"""One overwrite rule for every command that writes, key files kept out of source trees,
+and errors that name the command's flags."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import stat
+
+import pytest
+
+from dualarm.cli import main
+from dualarm.cli._common import flag_words, git_worktree_of
+from tests.support import DATA
+
+RAD = DATA / "replay_small.csv"
+DEG = DATA / "replay_small_deg.csv"
+
+
+def run(capsys, *argv):
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def _refused(code: int, err: str, *paths) -> None:
+    """The rule's one line: exit 2, the files named, --overwrite named."""
+    assert code == 2, err
+    assert len(err.strip().splitlines()) == 1, err
+    assert "--overwrite" in err and "never overwritten" in err, err
+    for p in paths:
+        assert str(p) in err, (p, err)
+
+
+# ------------------------------------------------------------------- the overwrite rule
+def test_replay_replaces_its_log_only_with_overwrite(tmp_path, capsys):
+    argv = ["replay", RAD, "--preset", "paper", "--no-figures", "--out", tmp_path]
+    assert run(capsys, *argv)[0] == 0
+    first = (tmp_path / "replay.csv").read_bytes()
+    deg = ["replay", DEG, "--degrees", "--preset", "paper", "--no-figures", "--out", tmp_path]
+    code, _, err = run(capsys, *deg)
+    _refused(code, err, tmp_path / "replay.csv")
+    assert (tmp_path / "replay.csv").read_bytes() == first
+    assert run(capsys, *deg, "--overwrite")[0] == 0
+    assert (tmp_path / "replay.csv").read_bytes() != first  # the degrees log's rows
+
+
+def test_replay_refuses_figures_that_exist(tmp_path, capsys):
+    (tmp_path / "distance.png").write_bytes(b"an earlier figure")
+    code, _, err = run(capsys, "replay", RAD, "--out", tmp_path)
+    _refused(code, err, tmp_path / "distance.png")
+    assert not (tmp_path / "replay.csv").exists()
+    assert (tmp_path / "distance.png").read_bytes() == b"an earlier figure"
+    # without figures the figure is no output of the run
+    assert run(capsys, "replay", RAD, "--out", tmp_path, "--no-figures")[0] == 0
+
+
+def test_plot_refuses_to_replace_figures_unless_overwrite(tmp_path, capsys):
+    assert run(capsys, "replay", RAD, "--no-figures", "--out", tmp_path / "r")[0] == 0
+    full = tmp_path / "r" / "replay.csv"
+    out = tmp_path / "fig"
+    out.mkdir()
+    (out / "run_force.png").write_bytes(b"an earlier figure")
+    code, _, err = run(capsys, "plot", full, "--out", out, "--prefix", "run_")
+    _refused(code, err, out / "run_force.png")
+    assert "--prefix" in err
+    assert (out / "run_force.png").read_bytes() == b"an earlier figure"
+    assert run(capsys, "plot", full, "--out", out, "--prefix", "run_", "--overwrite")[0] == 0
+    assert (out / "run_force.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_analyze_refuses_reports_that_exist(tmp_path, capsys):
+    (tmp_path / "fleet.md").write_text("an earlier report\n")
+    code, _, err = run(capsys, "analyze", RAD, "--out", tmp_path, "--no-figures")
+    _refused(code, err, tmp_path / "fleet.md")
+    assert (tmp_path / "fleet.md").read_text() == "an earlier report\n"
+
+
+def test_validate_refuses_a_report_that_exists(tmp_path, capsys):
+    (tmp_path / "validate.md").write_text("an earlier report\n")
+    code, _, err = run(capsys, "validate", "--out", tmp_path, "--samples", "1")
+    _refused(code, err, tmp_path / "validate.md")
+
+
+def test_fit_names_overwrite_and_accepts_force(tmp_path, capsys):
+    out = tmp_path / "fitted.toml"
+    out.write_text("# an earlier fit\n")
+    for flag in ("--overwrite", "--force"):  # parsed, then refused at the URDF: not found
+        code, _, err = run(capsys, "fit", tmp_path / "none.urdf", "--base-link", "a",
+                           "--tip-link", "b", "--out", out, flag)
+        assert code == 2 and "exists" not in err
+    code, _, err = run(capsys, "fit", tmp_path / "none.urdf", "--base-link", "a",
+                       "--tip-link", "b", "--out", out)
+    _refused(code, err, out)
+    assert out.read_text() == "# an earlier fit\n"
+
+
+def test_monitor_json_file_is_refused_before_the_run(tmp_path, capsys):
+    stats = tmp_path / "stats.json"
+    stats.write_text("{}\n")
+    for flag in ("--json-file", "--stats-json"):
+        code, _, err = run(capsys, "monitor", "--protocol", "1", flag, stats,
+                           "--duration", "0.1")
+        _refused(code, err, stats)
+    assert stats.read_text() == "{}\n"
+
+
+def test_monitor_json_file_with_overwrite(tmp_path, capsys):
+    stats = tmp_path / "stats.json"
+    stats.write_text("{}\n")
+    code, _, err = run(capsys, "monitor", "--protocol", "1", "--listen", "127.0.0.1:0",
+                       "--json-file", stats, "--overwrite", "--duration", "0.2", "--quiet")
+    assert code == 0, err
+    summary = json.loads(stats.read_text())
+    assert summary["received"] == 0 and "latency_us" in summary
+
+
+def test_a_live_log_is_never_replaced_even_with_overwrite(tmp_path, capsys):
+    log = tmp_path / "run.csv"
+    log.write_text("an earlier session\n")
+    code, _, err = run(capsys, "monitor", "--protocol", "1", "--listen", "127.0.0.1:0",
+                       "--log", log, "--overwrite", "--duration", "0.1")
+    assert code == 2 and "--log" in err and "never overwritten" in err
+    assert log.read_text() == "an earlier session\n"
+
+
+def test_loadtest_json_file_is_refused_before_the_run(tmp_path, capsys):
+    res = tmp_path / "load.json"
+    res.write_text("{}\n")
+    for argv in (["--json-file", res], ["--json", res]):
+        code, _, err = run(capsys, "loadtest", "--duration", "1", *argv)
+        _refused(code, err, res)
+
+
+def test_campaign_refuses_its_report_unless_overwrite(tmp_path, capsys):
+    (tmp_path / "campaign.md").write_text("an earlier campaign\n")
+    code, _, err = run(capsys, "campaign", "--quick", "--out", tmp_path, "--quiet")
+    _refused(code, err, tmp_path / "campaign.md")
+
+
+# ------------------------------------------------------------------------------ keygen
+def test_keygen_warns_inside_a_git_working_tree(tmp_path, capsys):
+    repo = tmp_path / "repo"
+    (repo / ".git").mkdir(parents=True)
+    code, out, err = run(capsys, "keygen", "--out", repo / "keys")
+    assert code == 0 and "wrote the left and right keys" in out
+    assert len(err.strip().splitlines()) == 1
+    assert "inside the git working tree" in err and str(repo) in err
+    assert "~/.config/dualarm/keys" in err
+
+
+def test_keygen_outside_a_working_tree_creates_a_private_folder(tmp_path, capsys):
+    if git_worktree_of(tmp_path / "x") is not None:
+        pytest.skip(f"the temporary folder {tmp_path} is inside a git working tree")
+    path = tmp_path / "config" / "dualarm" / "keys"
+    code, _, err = run(capsys, "keygen", "--out", path)
+    assert code == 0 and err == ""
+    assert stat.S_IMODE(os.stat(path).st_mode) == 0o600
+    assert stat.S_IMODE(os.stat(path.parent).st_mode) == 0o700
+    code, _, err = run(capsys, "keygen", "--out", path)
+    assert code == 2 and "never overwritten" in err
+
+
+def test_git_worktree_of():
+    from tests.support import ROOT
+
+    if (ROOT / ".git").exists():
+        assert git_worktree_of(ROOT / "keys") == ROOT
+        assert git_worktree_of(ROOT / "a" / "b" / "keys") == ROOT
+
+
+def test_keygen_help_suggests_a_path_outside_the_tree(capsys):
+    with pytest.raises(SystemExit):
+        main(["keygen", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "~/.config/dualarm/keys" in text and "/etc/dualarm/keys" in text
+
+
+def test_gitignore_ignores_key_files():
+    from tests.support import ROOT
+
+    lines = (ROOT / ".gitignore").read_text().splitlines()
+    assert "*.keys" in lines and "keys" in lines
+
+
+# ------------------------------------------------------------------ errors name flags
+def test_flag_words():
+    flags = {"base_link": "--base-link", "key_links": "--key-links",
+             "joint_names['left']": "--left-joints", "log": "--log"}
+    assert flag_words("a.urdf: base_link 'x' is not a link (links: base_link, l1)",
+                      flags) == "a.urdf: --base-link 'x' is not a link (links: base_link, l1)"
+    assert flag_words("a.urdf: key_links[2] link 'y'", flags) == "a.urdf: --key-links[2] link 'y'"
+    assert flag_words("`joint_names['left']` needs 7", flags) == "--left-joints needs 7"
+    assert flag_words("the `log` file x exists; a log is", flags) == \
+        "the --log file x exists; a log is"
+
+
+def test_bag_errors_name_the_flags(tmp_path, capsys):
+    code, _, err = run(capsys, "replay", tmp_path, "--left-topic", "/l", "--right-topic", "/r",
+                       "--max-skew", "-1", "--out", tmp_path / "o")
+    assert code == 2 and "--max-skew" in err and "max_skew" not in err
+
+
+def test_simulate_errors_name_the_flags(tmp_path, capsys):
+    pytest.importorskip("mujoco")
+    code, _, err = run(capsys, "simulate", "--motion", "I", "--preset", "paper",
+                       "--approach-time", "-1", "--out", tmp_path, "--quiet", "--no-figures")
+    assert code == 2 and "--approach-time" in err and "approach_time" not in err
+
+
+def test_plot_errors_name_the_flags(tmp_path, capsys):
+    assert run(capsys, "replay", RAD, "--no-figures", "--out", tmp_path)[0] == 0
+    code, _, err = run(capsys, "plot", tmp_path / "replay.csv", "--out", tmp_path / "f",
+                       "--prefix", "a/b")
+    assert code == 2 and "--prefix" in err and "`prefix`" not in err
+
+
+def test_ros2_errors_name_the_flags(capsys):
+    pytest.importorskip("cyclonedds")
+    code, _, err = run(capsys, "ros2", "--domain", "999", "--duration", "0.1", "--loopback")
+    assert code == 2 and "--domain" in err and "domain_id" not in err
+
+
+def test_urdf_errors_name_the_flags(tmp_path, capsys):
+    pytest.importorskip("yourdfpy")
+    from dualarm.geometry.presets import IIWA14_BASE_LINK, iiwa14_urdf
+
+    try:
+        urdf = iiwa14_urdf()
+    except ValueError as exc:
+        pytest.skip(str(exc))
+    code, _, err = run(capsys, "fit", urdf, "--base-link", IIWA14_BASE_LINK, "--tip-link",
+                       "no_such_link", "--out", tmp_path / "x.toml")
+    assert code == 2 and "--tip-link 'no_such_link'" in err
+    code, _, err = run(capsys, "validate", "--urdf", urdf, "--base-link", IIWA14_BASE_LINK,
+                       "--tip-link", "lbr_iiwa_link_7", "--key-links", "a,b,c,d,e",
+                       "--samples", "1")
+    assert code == 2 and "--key-links" in err and "key_links" not in err
+
+
+def test_loadtest_json_prints_one_object_on_stdout(tmp_path, capsys, monkeypatch):
+    """--json: stdout is the JSON alone (the tables go to stderr); --json-file FILE and the
+    older --json FILE write the same object (NaN as null)."""
+    from dualarm.service import loadtest as LT
+
+    monkeypatch.setattr(LT, "run_load", lambda **kw: {"rate_hz": kw["rate"], "p99": math.nan})
+    monkeypatch.setattr(LT, "run_faults", lambda **kw: {"scenarios": []})
+    monkeypatch.setattr(LT, "format_load_table", lambda r: "| load table |")
+    monkeypatch.setattr(LT, "format_fault_table", lambda r: "| fault table |")
+    code, out, err = run(capsys, "loadtest", "--rate", "10", "--faults", "--json")
+    assert code == 0
+    assert json.loads(out) == {"load": {"rate_hz": 10.0, "p99": None},
+                               "faults": {"scenarios": []}}
+    assert "| load table |" in err and "| fault table |" in err
+    for argv in (["--json-file", tmp_path / "a.json"], ["--json", tmp_path / "b.json"]):
+        code, out, _ = run(capsys, "loadtest", "--rate", "10", *argv)
+        assert code == 0 and "| load table |" in out
+        assert json.loads(argv[1].read_text()) == {"load": {"rate_hz": 10.0, "p99": None}}
