@@ -30,7 +30,7 @@ def optional(module: str) -> ModuleType | None:
 
 
 def require(module: str, *, extra: str | None, what: str, package: str | None = None,
-            install: str | None = None) -> ModuleType:
+            install: str | None = None, plural: bool = False) -> ModuleType:
     """Import ``module`` (dotted name) or raise a one-line ImportError.
 
     Parameters
@@ -41,17 +41,19 @@ def require(module: str, *, extra: str | None, what: str, package: str | None = 
     what : what needs it, e.g. ``"a Parquet log"`` (the start of the message)
     package : the name shown (default: the first part of ``module``)
     install : the install command (default: ``pip install "dualarm[EXTRA]"``)
+    plural : ``what`` is plural ("figures need", not "figures needs")
 
     Raises
     ------
     ImportError
-        ``"{what} needs {package}: {install}"``, with ``name`` set to the module that
-        could not be imported (no chained traceback).
+        ``"{what} needs {package}: {install}"`` ("need" if ``plural``), with ``name``
+        set to the module that could not be imported (no chained traceback).
     """
     try:
         return importlib.import_module(module)
     except ImportError as exc:
         shown = package or module.split(".")[0]
         hint = install or install_hint(extra or "all")
-        err = ImportError(f"{what} needs {shown}: {hint}", name=exc.name or module)
+        verb = "need" if plural else "needs"
+        err = ImportError(f"{what} {verb} {shown}: {hint}", name=exc.name or module)
     raise err from None

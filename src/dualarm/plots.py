@@ -46,8 +46,8 @@ _MAX_POINTS = 4000        # envelope buckets per curve for long logs
 def _mpl():
     """(Figure, mplot3d) or a one-line ImportError that says what to install."""
     require("mpl_toolkits.mplot3d", extra="plot", what="figures",  # the 3d projection
-            package="matplotlib")
-    return require("matplotlib.figure", extra="plot", what="figures").Figure
+            package="matplotlib", plural=True)
+    return require("matplotlib.figure", extra="plot", what="figures", plural=True).Figure
 
 
 # ------------------------------------------------------------------------------ helpers

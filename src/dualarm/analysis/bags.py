@@ -69,8 +69,8 @@ class BagError(ValueError):
 
 
 def _ros_import():
-    highlevel = require("rosbags.highlevel", extra="ros", what="reading ROS 2 bags")
-    typesys = require("rosbags.typesys", extra="ros", what="reading ROS 2 bags")
+    highlevel = require("rosbags.highlevel", extra="ros", what="ROS 2 bags", plural=True)
+    typesys = require("rosbags.typesys", extra="ros", what="ROS 2 bags", plural=True)
     return (highlevel.AnyReader, highlevel.AnyReaderError, typesys.Stores,
             typesys.get_typestore)
 

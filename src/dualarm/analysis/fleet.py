@@ -372,7 +372,7 @@ def _write_fleet(out: Path, rows: list[dict], full: list[dict], system: DualArmS
 
 def _write_figures(out: Path, names: list[str], full: list[dict], threshold: float
                    ) -> list[Path]:
-    Figure = require("matplotlib.figure", extra="plot", what="figures").Figure
+    Figure = require("matplotlib.figure", extra="plot", what="figures", plural=True).Figure
     from dualarm.analysis.replay import DC_BIN_EDGES
 
     ok = [(n, f) for n, f in zip(names, full, strict=True) if not f["error"]]

@@ -629,7 +629,7 @@ def format_validation(rep: ValidationReport, *, title: str = "model") -> str:
 
 def scatter_plot(rep: ValidationReport, path, *, title: str = "model") -> None:
     """Write a PNG scatter plot of dc against the true mesh distance."""
-    matplotlib = require("matplotlib", extra="plot", what="figures")
+    matplotlib = require("matplotlib", extra="plot", what="figures", plural=True)
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 

@@ -32,7 +32,7 @@ from dualarm.model.links import LinkGeometry
 __all__ = ["UrdfChain", "read_urdf_chain", "resolve_mesh_path"]
 
 def _import(name: str):
-    return require(name, extra="urdf", what="URDF arms")
+    return require(name, extra="urdf", what="URDF arms", plural=True)
 
 
 def resolve_mesh_path(filename: str, urdf_dir: Path, package_dirs=()) -> Path | None:

@@ -22,7 +22,7 @@ __all__ = ["force_curves", "force_vs_clearance", "top_view", "write_run_figures"
 
 
 def _plt():
-    matplotlib = require("matplotlib", extra="plot", what="figures")
+    matplotlib = require("matplotlib", extra="plot", what="figures", plural=True)
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
