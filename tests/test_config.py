@@ -252,6 +252,69 @@ def test_override_key_accepts_implausible_values():
         parse_config({"radius": 0.6, "threshold": 3.0, "allow_out_of_range": ["radius"]})
 
 
+RAD_DH = "[left]\nalpha_deg = [-1.5708, 1.5708, 1.5708, -1.5708, -1.5708, 1.5708, 0]\n"
+
+
+@pytest.mark.parametrize("text, match", [
+    ("radius = 0.007\n", r"radius = 0\.007 m is below the plausible 0\.02 m \(it under-covers "
+                         r"any arm link: values are in m, 0\.07 is 7 cm\); add \"radius\" to "
+                         r"allow_out_of_range"),
+    ("radius = 0\n", r"radius = 0 m is below the plausible 0\.02 m"),
+    ("radius = [[0.1, 0.1, 0.1, 0.1], [0.1, 0.1, 0.007, 0.1]]\n",
+     r"radius = 0\.007 m is below"),
+    ("threshold = 0\n", r"threshold = 0 m is below the plausible 0\.02 m \(the monitor would "
+                        r"stiffen the arms only at contact\); add \"threshold\""),
+    ("threshold = 0.005\n", r"threshold = 0\.005 m is below the plausible 0\.02 m"),
+    (RAD_DH, r"\[left\] alpha_deg: every value is within ±6\.283 \(largest 1\.5708\): radians "
+             r"in a degree key\? .*add \"left\" to allow_out_of_range"),
+    ("[right]\nlower_deg = [-2.96, -2.09, -2.96, -2.09, -2.96, -2.09, -3.05]\n",
+     r"\[right\] lower_deg: every value is within ±6\.283"),
+    ("[right]\nupper_deg = [2.96, 2.09, 2.96, 2.09, 2.96, 2.09, 3.05]\n",
+     r"\[right\] upper_deg: every value is within"),
+    ("[mounting]\ntheta_deg = 0.785\n", r"\[mounting\] theta_deg: every value is within ±6\.283 "
+                                        r"\(largest 0\.785\).*add \"mounting\""),
+    ("[mounting]\ntilt_deg = 1.5708\n", r"\[mounting\] tilt_deg: every value is within"),
+])
+def test_too_small_values_are_one_line_errors(tmp_path, text, match):
+    """A cm/m slip in a radius (0.007 m under-covers), a threshold of 0 and radians in a
+    *_deg key are refused like the too-large values, unless allow_out_of_range names them."""
+    path = tmp_path / "user.toml"
+    path.write_text(text, encoding="utf-8")
+    with pytest.raises(ValueError, match=match) as info:
+        load_config(path)
+    msg = str(info.value)
+    assert msg.startswith(str(path) + ": ") and "\n" not in msg
+    key = re.search(r'add "([^"]+)" to allow_out_of_range', msg).group(1)
+    path.write_text(f"allow_out_of_range = [{key!r}]\n".replace("'", '"') + text,
+                    encoding="utf-8")
+    assert load_config(path).allow_out_of_range == {key}
+
+
+def test_degree_keys_in_degrees_and_zeros_pass():
+    s = parse_config({"left": {"alpha_deg": [-90, 90, 90, -90, -90, 90, 0],
+                               "theta_offset_deg": [0, 0, 0, 0, 0, 0, 1.5]},
+                      "mounting": {"theta_deg": 45.0, "tilt_deg": 0.0}}).system
+    assert np.allclose(s.left.alpha, PAPER.left.alpha)
+    assert s.left.theta_offset[6] == pytest.approx(math.radians(1.5))  # not a degree key
+    s = parse_config({"radius": 0.02, "threshold": 0.02}).system  # the floors are allowed
+    assert s.radius == 0.02 and s.threshold == 0.02
+
+
+def test_a_system_beyond_the_bounds_is_written_so_that_it_loads_back():
+    """config_to_toml of a system built in Python (r = 0, df = 0, radian-looking DH angles)
+    names those keys in allow_out_of_range, so what `dualarm config` prints loads back."""
+    # twist angles of a few degrees each: their alpha_deg values are all within ±2π
+    arm = Arm.from_dh(d=PAPER.left.d, a=PAPER.left.a, alpha=np.radians(PAPER.left.alpha),
+                      name="left")
+    system = PAPER.replace(radius=0.0, threshold=0.0, left=arm)
+    text = config_to_toml(system)
+    assert 'allow_out_of_range = ["left", "radius", "threshold"]' in text
+    back = round_trip(system)
+    assert_same_system(back.system, system, atol=1e-9)
+    assert back.allow_out_of_range == {"left", "radius", "threshold"}
+    assert "allow_out_of_range" not in config_to_toml(PAPER)
+
+
 COMBINED = """\
 [monitor]
 policy = "combined"

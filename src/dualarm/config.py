@@ -43,11 +43,15 @@ Layout (every key optional)::
 
 Every value of every section goes through one checker (:func:`check_value`), driven by
 the :class:`Key` metadata of the section's frozen dataclass: booleans and strings are not
-numbers, values have hard bounds (e.g. >= 0) and *plausibility* bounds (an arm longer than
-5 m, a radius above 0.5 m, a watchdog timeout above 1 s) that catch unit mistakes
-(millimetres for metres, milliseconds for seconds). A value beyond a plausibility bound is
-rejected with the unit named unless its key is listed in ``allow_out_of_range`` (``"radius"``,
-``"threshold"``, ``"left"`` / ``"right"`` for the arm lengths, ``"mounting"``,
+numbers, values have hard bounds (e.g. >= 0) and *plausibility* bounds that catch unit
+mistakes: too large (an arm longer than 5 m, a radius above 0.5 m, a watchdog timeout above
+1 s: millimetres for metres, milliseconds for seconds) and too small (a radius below
+0.02 m, which under-covers any arm link: 0.007 written for 0.07; a threshold below 0.02 m,
+which leaves no distance to stiffen in, e.g. ``threshold = 0``; radians in a ``*_deg`` key:
+every value of ``alpha_deg``, ``lower_deg``, ``upper_deg``, ``[mounting] theta_deg`` or
+``tilt_deg`` within ±2π while some is not 0). A value beyond a plausibility bound is rejected
+with the unit named unless its key is listed in ``allow_out_of_range`` (``"radius"``,
+``"threshold"``, ``"left"`` / ``"right"`` for the arms' lengths and angles, ``"mounting"``,
 ``"service.timeout"``, ...).
 
 The checked sections are in :attr:`Config.monitor`, :attr:`Config.service`,
@@ -81,6 +85,13 @@ MAX_RADIUS = 0.5  # m
 MAX_THRESHOLD = 1.0  # m
 MAX_MOUNT_OFFSET = 5.0  # m: distance of an arm base from O_base
 MAX_TIMEOUT = 1.0  # s
+#: Plausibility floors (SI). Below them a value is taken for a slip that under-protects.
+MIN_RADIUS = 0.02  # m: no moving link of an industrial arm is thinner than 4 cm
+MIN_THRESHOLD = 0.02  # m: df; below it the monitor stiffens too late to matter
+#: Degree keys whose values are tens of degrees: all within ±DEG_KEY_RADIANS_MAX (and not
+#: all 0) is taken for radians written into them.
+DEGREE_KEYS = ("alpha_deg", "lower_deg", "upper_deg", "theta_deg", "tilt_deg")
+DEG_KEY_RADIANS_MAX = 2 * math.pi
 
 _TOP_KEYS = {"radius", "threshold", "pairs", "mounting", "base_left", "base_right", "left",
              "right", "system", "allow_out_of_range"}
@@ -100,6 +111,8 @@ class Key:
     unit : SI unit named in messages ("m", "s", "N/m", ...)
     lo : hard lower bound (inclusive; ``lo_open``: exclusive)
     hi : plausibility upper bound (waived by ``allow_out_of_range``)
+    low : plausibility lower bound (waived by ``allow_out_of_range``); ``low_why``: what a
+        smaller value means, for the message
     finite : whether inf is refused
     choices : the allowed strings of a "choice"
     """
@@ -111,6 +124,8 @@ class Key:
     hi: float | None = None
     choices: tuple[str, ...] = ()
     finite: bool = True
+    low: float | None = None
+    low_why: str = ""
 
 
 def _where(source: str, where: str) -> str:
@@ -127,24 +142,8 @@ def check_value(value, key: Key, where: str, *, source: str = "config",
     """
     loc = _where(source, where)
     if key.kind in ("number", "int"):
-        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer,
-                                                             np.floating)):
-            what = "a number" if key.kind == "number" else "an integer"
-            unit = f" (in {key.unit})" if key.unit else ""
-            raise ValueError(f"{loc} must be {what}{unit}, got {_show(value)}")
-        if key.kind == "int" and not isinstance(value, (int, np.integer)):
-            raise ValueError(f"{loc} must be an integer, got {value!r}")
-        v = float(value) if key.kind == "number" else int(value)
-        if math.isnan(v) or (key.finite and math.isinf(v)):
-            raise ValueError(f"{loc} must be finite, got {v}")
-        if key.lo is not None and (v < key.lo or (key.lo_open and v == key.lo)):
-            op = ">" if key.lo_open else ">="
-            raise ValueError(f"{loc} must be {op} {key.lo:g}{_unit(key)}, got {v:g}")
-        if key.hi is not None and v > key.hi and where_key(where) not in allow:
-            raise ValueError(
-                f"{loc} = {v:g}{_unit(key)} is above the plausible {key.hi:g}{_unit(key)} "
-                f"(values are in {key.unit or 'SI units'}: a unit mistake?); add "
-                f'"{where_key(where)}" to allow_out_of_range to accept it')
+        v = _number(value, key, loc)
+        _check_bounds(v, key, loc, where_key(where), allow)
         return v
     if key.kind == "bool":
         if not isinstance(value, bool):
@@ -157,6 +156,55 @@ def check_value(value, key: Key, where: str, *, source: str = "config",
             raise ValueError(f"{loc} must be one of {list(key.choices)}, got {value!r}")
         return value
     raise AssertionError(key.kind)  # pragma: no cover
+
+
+def _number(value, key: Key, loc: str) -> float | int:
+    """``value`` as the float (or int) of a "number" (or "int") key; finite unless the key
+    takes inf."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer,
+                                                         np.floating)):
+        what = "a number" if key.kind == "number" else "an integer"
+        unit = f" (in {key.unit})" if key.unit else ""
+        raise ValueError(f"{loc} must be {what}{unit}, got {_show(value)}")
+    if key.kind == "int" and not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{loc} must be an integer, got {value!r}")
+    v = float(value) if key.kind == "number" else int(value)
+    if math.isnan(v) or (key.finite and math.isinf(v)):
+        raise ValueError(f"{loc} must be finite, got {v}")
+    return v
+
+
+def _check_bounds(v: float, key: Key, loc: str, name: str, allow: Collection[str]) -> None:
+    """The hard lower bound, then the plausibility bounds (waived when ``name`` is in
+    ``allow``)."""
+    if key.lo is not None and (v < key.lo or (key.lo_open and v == key.lo)):
+        op = ">" if key.lo_open else ">="
+        raise ValueError(f"{loc} must be {op} {key.lo:g}{_unit(key)}, got {v:g}")
+    if name in allow:
+        return
+    waive = f'add "{name}" to allow_out_of_range to accept it'
+    if key.hi is not None and v > key.hi:
+        raise ValueError(
+            f"{loc} = {v:g}{_unit(key)} is above the plausible {key.hi:g}{_unit(key)} "
+            f"(values are in {key.unit or 'SI units'}: a unit mistake?); {waive}")
+    if key.low is not None and v < key.low:
+        why = f" ({key.low_why})" if key.low_why else ""
+        raise ValueError(f"{loc} = {v:g}{_unit(key)} is below the plausible "
+                         f"{key.low:g}{_unit(key)}{why}; {waive}")
+
+
+def _check_degrees(values, where: str, source: str, allow: Collection[str]) -> None:
+    """Radians written into a degree key (:data:`DEGREE_KEYS`): every value within
+    ±DEG_KEY_RADIANS_MAX and some value not 0. ``values`` in degrees as written."""
+    v = np.abs(np.asarray(values, dtype=np.float64)).ravel()
+    v = v[np.isfinite(v)]
+    name = where_key(where)
+    if v.size and 0 < float(v.max()) <= DEG_KEY_RADIANS_MAX and name not in allow:
+        raise ValueError(
+            f"{_where(source, where)}: every value is within ±{DEG_KEY_RADIANS_MAX:.4g} "
+            f"(largest {float(v.max()):g}): radians in a degree key? (*_deg keys are in "
+            f'degrees, e.g. 90 for a right angle); add "{name}" to allow_out_of_range to '
+            "accept it")
 
 
 def where_key(where: str) -> str:
@@ -266,6 +314,8 @@ class Config:
         (checked), for the modules that own them
     monitor, service, sim : the same sections as checked dataclasses, defaults filled in
     preset : name of the preset the file overrides
+    allow_out_of_range : the file's ``allow_out_of_range`` (keys whose plausibility bounds
+        are waived)
     """
 
     system: DualArmSystem
@@ -274,6 +324,7 @@ class Config:
     service: ServiceSettings = field(default_factory=ServiceSettings)
     sim: SimSettings = field(default_factory=SimSettings)
     preset: str = "paper"
+    allow_out_of_range: frozenset[str] = frozenset()
 
 
 def _unknown(keys, allowed, where: str, source: str) -> None:
@@ -376,6 +427,8 @@ def _arm_from_table(table: dict, base: Arm, name: str, source: str, allow: Colle
             return default
         v = _numbers(table[key], f"[{name}] {key}", source, unit="deg" if deg else unit,
                      finite=key not in ("lower_deg", "upper_deg"))
+        if key in DEGREE_KEYS:
+            _check_degrees(v, f"[{name}] {key}", source, allow)
         return np.radians(v) if deg else v
 
     tool = _tool(table, base.tool, name, source, allow)
@@ -412,79 +465,153 @@ def parse_config(data: dict, *, source: str = "config",
     if not isinstance(data, dict):
         raise ValueError(f"{source}: expected a table at the top level")
     _unknown(data, _TOP_KEYS | set(_SECTIONS), "the top level", source)
-    base_dir = Path(base_dir) if base_dir is not None else None
+    allow = _allow_list(data, source)
+    preset_name, preset = _preset_of(data, source)
+    kw = {**_mounting_kw(data, source, allow), **_placement_kw(data, source, allow)}
+    kw.update(_arms_kw(data, preset.system, source, allow,
+                       Path(base_dir) if base_dir is not None else None))
+    system = _checked_system(preset.system, kw, source, allow)
+    sections, settings = _settings(data, preset, source, allow)
+    return Config(system=system, sections=sections, preset=preset_name,
+                  allow_out_of_range=allow, **settings)
+
+
+def _allow_list(data: dict, source: str) -> frozenset[str]:
+    """``allow_out_of_range``: the keys whose plausibility bounds are waived."""
     allow_list = data.get("allow_out_of_range", [])
     if not isinstance(allow_list, list) or not all(isinstance(a, str) for a in allow_list):
         raise ValueError(f"{source}: allow_out_of_range must be a list of key names, got "
                          f"{_show(allow_list)}")
-    allow = frozenset(allow_list)
-    sys_table = data.get("system", {})
-    if not isinstance(sys_table, dict):
-        raise ValueError(f"{source}: [system] must be a table, got {_show(sys_table)}")
+    return frozenset(allow_list)
+
+
+def _table(data: dict, name: str, source: str) -> dict:
+    """The table ``[name]`` of ``data`` ({} when absent)."""
+    table = data.get(name, {})
+    if not isinstance(table, dict):
+        raise ValueError(f"{source}: [{name}] must be a table, got {_show(table)}")
+    return table
+
+
+def _preset_of(data: dict, source: str) -> tuple[str, P.Preset]:
+    """``[system] preset`` (default "paper") and the preset it names."""
+    sys_table = _table(data, "system", source)
     _unknown(sys_table, {"preset"}, "[system]", source)
-    preset_name = check_value(sys_table.get("preset", "paper"),
-                              Key(kind="choice", choices=tuple(P.PRESETS)),
-                              "[system] preset", source=source)
+    name = check_value(sys_table.get("preset", "paper"),
+                       Key(kind="choice", choices=tuple(P.PRESETS)), "[system] preset",
+                       source=source)
     try:
-        preset = P.preset(preset_name)
+        return name, P.preset(name)
     except ValueError as exc:
         raise ValueError(f"{source}: [system] preset: {exc}") from exc
-    kw: dict = {}
-    mount = data.get("mounting", {})
-    if not isinstance(mount, dict):
-        raise ValueError(f"{source}: [mounting] must be a table, got {_show(mount)}")
+
+
+def _mounting_kw(data: dict, source: str, allow: Collection[str]) -> dict:
+    """``base_left``/``base_right`` of ``[mounting]`` (eqs. 1-2; {} when absent)."""
+    mount = _table(data, "mounting", source)
     _unknown(mount, _MOUNT_KEYS, "[mounting]", source)
-    if mount:
-        mk = {k: check_value(v, Key(unit="m" if k == "L" else "deg", lo=0.0 if k == "L"
-                                    else None, hi=MAX_MOUNT_OFFSET if k == "L" else None),
-                             f"[mounting] {k}", source=source, allow=allow)
-              for k, v in mount.items()}
-        T_l, T_r = paper_base_transforms(
-            L=mk.get("L", PAPER_L),
-            theta=math.radians(mk.get("theta_deg", math.degrees(PAPER_THETA))),
-            tilt=math.radians(mk.get("tilt_deg", math.degrees(PAPER_MOUNT_TILT))))
-        kw["base_left"], kw["base_right"] = T_l, T_r
+    if not mount:
+        return {}
+    mk = {}
+    for k, v in mount.items():
+        key = (Key(unit="m", lo=0.0, hi=MAX_MOUNT_OFFSET) if k == "L" else Key(unit="deg"))
+        mk[k] = check_value(v, key, f"[mounting] {k}", source=source, allow=allow)
+        if k in DEGREE_KEYS:
+            _check_degrees(mk[k], f"[mounting] {k}", source, allow)
+    T_l, T_r = paper_base_transforms(
+        L=mk.get("L", PAPER_L),
+        theta=math.radians(mk.get("theta_deg", math.degrees(PAPER_THETA))),
+        tilt=math.radians(mk.get("tilt_deg", math.degrees(PAPER_MOUNT_TILT))))
+    return {"base_left": T_l, "base_right": T_r}
+
+
+#: ``radius`` and ``threshold``: m, >= 0, within the plausibility bounds.
+_RADIUS_KEY = Key(unit="m", lo=0.0, hi=MAX_RADIUS, low=MIN_RADIUS,
+                  low_why="it under-covers any arm link: values are in m, 0.07 is 7 cm")
+_THRESHOLD_KEY = Key(unit="m", lo=0.0, hi=MAX_THRESHOLD, low=MIN_THRESHOLD,
+                     low_why="the monitor would stiffen the arms only at contact")
+
+
+def _placement_kw(data: dict, source: str, allow: Collection[str]) -> dict:
+    """``base_left``/``base_right`` given as transforms, ``radius``, ``threshold``,
+    ``pairs`` (the keys present)."""
+    kw: dict = {}
     for key in ("base_left", "base_right"):
         if key in data:
             kw[key] = _numbers(data[key], key, source)
     if "radius" in data:
-        r = _numbers(data["radius"], "radius", source, unit="m", lo=0.0, hi=MAX_RADIUS,
-                     allow=allow)
+        r = _checked_numbers(data["radius"], _RADIUS_KEY, "radius", source, allow)
         kw["radius"] = float(r) if r.ndim == 0 else r
     if "threshold" in data:
-        kw["threshold"] = float(_numbers(data["threshold"], "threshold", source, unit="m",
-                                         lo=0.0, hi=MAX_THRESHOLD, allow=allow))
+        kw["threshold"] = float(_checked_numbers(data["threshold"], _THRESHOLD_KEY,
+                                                 "threshold", source, allow))
     if "pairs" in data:
-        pairs = data["pairs"]
-        if not isinstance(pairs, str):
-            if not isinstance(pairs, list) or not all(
-                    isinstance(p, list) and len(p) == 2
-                    and all(isinstance(i, int) and not isinstance(i, bool) for i in p)
-                    for p in pairs):
-                raise ValueError(f"{source}: Expected `pairs` to be one of ['all', 'paper'] "
-                                 f"or a list of [left, right] integer index pairs in 0..3, "
-                                 f"got {pairs!r}")
-        kw["pairs"] = pairs
+        kw["pairs"] = _pairs_value(data["pairs"], source)
+    return kw
+
+
+def _checked_numbers(value, key: Key, where: str, source: str,
+                     allow: Collection[str]) -> np.ndarray:
+    """A number or a (nested) list of numbers, each checked against ``key``."""
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    if isinstance(value, (list, tuple)):
+        out = [_checked_numbers(v, key, where, source, allow) for v in value]
+        try:
+            return np.array(out, dtype=np.float64)
+        except ValueError as exc:
+            raise ValueError(f"{source}: {where} is a ragged array") from exc
+    return np.asarray(check_value(value, key, where, source=source, allow=allow))
+
+
+def _pairs_value(pairs, source: str):
+    """``pairs``: a name or a list of [left, right] integer index pairs."""
+    if isinstance(pairs, str):
+        return pairs
+    if not isinstance(pairs, list) or not all(
+            isinstance(p, list) and len(p) == 2
+            and all(isinstance(i, int) and not isinstance(i, bool) for i in p)
+            for p in pairs):
+        raise ValueError(f"{source}: Expected `pairs` to be one of ['all', 'paper'] "
+                         f"or a list of [left, right] integer index pairs in 0..3, "
+                         f"got {pairs!r}")
+    return pairs
+
+
+def _arms_kw(data: dict, base: DualArmSystem, source: str, allow: Collection[str],
+             base_dir: Path | None) -> dict:
+    """The ``[left]`` / ``[right]`` arms given (a DH table over the preset's, or a URDF)."""
+    kw = {}
     for side in ("left", "right"):
-        if side in data:
-            table = data[side]
-            if not isinstance(table, dict):
-                raise ValueError(f"{source}: [{side}] must be a table, got {_show(table)}")
-            if "urdf" in table:
-                kw[side] = _arm_from_urdf(table, side, source, allow, base_dir)
-            else:
-                kw[side] = _arm_from_table(table, getattr(preset.system, side), side,
-                                           source, allow)
+        if side not in data:
+            continue
+        table = _table(data, side, source)
+        if "urdf" in table:
+            kw[side] = _arm_from_urdf(table, side, source, allow, base_dir)
+        else:
+            kw[side] = _arm_from_table(table, getattr(base, side), side, source, allow)
+    return kw
+
+
+def _checked_system(base: DualArmSystem, kw: dict, source: str,
+                    allow: Collection[str]) -> DualArmSystem:
+    """The preset's system with ``kw`` replaced, its arms' lengths and bases checked."""
     try:
-        system = preset.system.replace(**kw)
+        system = base.replace(**kw)
     except ValueError as exc:
         raise ValueError(f"{source}: {exc}") from exc
     for side in ("left", "right"):
         _check_arm_length(getattr(system, side), side, source, allow)
     _check_mount(system.base_left, "base_left", source, allow)
     _check_mount(system.base_right, "base_right", source, allow)
-    sections = {}
-    settings = {}
+    return system
+
+
+def _settings(data: dict, preset: P.Preset, source: str, allow: Collection[str]
+              ) -> tuple[dict[str, dict], dict]:
+    """(the ``[monitor]``/``[service]``/``[sim]`` tables as given, in file order; their
+    checked dataclasses, defaults filled in)."""
+    sections, settings = {}, {}
     for name in _SECTIONS:
         table = data.get(name, preset.sections.get(name))
         if table is None:
@@ -493,20 +620,24 @@ def parse_config(data: dict, *, source: str = "config",
         settings[name] = build_settings(_SETTINGS[name], table, section=name, source=source,
                                         allow=allow)
         sections[name] = dict(table)
-    mon = settings["monitor"]
+    _check_monitor(settings["monitor"], "monitor" in sections, source)
+    order = [k for k in data if k in _SECTIONS]  # keep file order
+    return {k: sections[k] for k in order + [k for k in sections if k not in order]}, settings
+
+
+def _check_monitor(mon: MonitorSettings, given: bool, source: str) -> None:
+    """k_stiff >= k_safe and, for a ``[monitor]`` table given, the policy's own
+    constraints (rep_distance > rep_full, smooth: width > 0, ...)."""
     if mon.k_stiff < mon.k_safe:
         raise ValueError(f"{source}: [monitor] k_stiff ({mon.k_stiff:g} N/m) must be >= "
                          f"k_safe ({mon.k_safe:g} N/m)")
-    if "monitor" in sections:  # the defaults are StiffnessPolicy's (tests/test_config.py)
+    if given:  # the defaults are StiffnessPolicy's (tests/test_config.py)
         from dualarm.monitor import StiffnessPolicy
 
-        try:  # the policy's own constraints (rep_distance > rep_full, smooth: width > 0...)
+        try:
             StiffnessPolicy.from_dict(settings_table(mon))
         except ValueError as exc:
             raise ValueError(f"{source}: [monitor] {exc}") from None
-    order = [k for k in data if k in _SECTIONS]  # keep file order
-    sections = {k: sections[k] for k in order + [k for k in sections if k not in order]}
-    return Config(system=system, sections=sections, preset=preset_name, **settings)
 
 
 def load_config(path: str | Path | None, *, preset: str | None = None) -> Config:
@@ -582,6 +713,33 @@ def _emit(table: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _implausible_keys(system: DualArmSystem) -> set[str]:
+    """The ``allow_out_of_range`` names a file describing ``system`` needs to load: its
+    values beyond the plausibility bounds (e.g. a system built in Python with r = 0)."""
+    keys = set()
+    r = np.asarray(system.radii, dtype=np.float64)
+    if np.any(r > MAX_RADIUS) or np.any(r < MIN_RADIUS):
+        keys.add("radius")
+    if not MIN_THRESHOLD <= system.threshold <= MAX_THRESHOLD:
+        keys.add("threshold")
+    for side in ("left", "right"):
+        arm = getattr(system, side)
+        try:
+            _check_arm_length(arm, side, "", ())
+            if arm.kind != "urdf":
+                for key, v in _arm_table(arm).items():
+                    if key in DEGREE_KEYS:
+                        _check_degrees(v, f"[{side}] {key}", "", ())
+        except ValueError:
+            keys.add(side)
+    for name in ("base_left", "base_right"):
+        try:
+            _check_mount(getattr(system, name), name, "", ())
+        except ValueError:
+            keys.add(name)
+    return keys
+
+
 def config_to_toml(config: Config | DualArmSystem, *, defaults: bool = True) -> str:
     """The full description in effect, as TOML that :func:`load_config` reads back.
 
@@ -594,6 +752,9 @@ def config_to_toml(config: Config | DualArmSystem, *, defaults: bool = True) -> 
     d = s.to_dict()
     out: dict = {"radius": d["radius"], "threshold": d["threshold"], "pairs": d["pairs"],
                  "base_left": d["base_left"], "base_right": d["base_right"]}
+    allow = sorted(set(config.allow_out_of_range) | _implausible_keys(s))
+    if allow:  # what is written loads back, whatever the system
+        out["allow_out_of_range"] = allow
     for side in ("left", "right"):
         arm = getattr(s, side)
         if arm.kind == "urdf":
