@@ -13,7 +13,7 @@ recorder) of smooth random joint trajectories within the limits of the paper's a
 
 - read: ``read_log`` of the same log as Parquet,
 
-and the whole command ``dualarm replay LOG --out DIR --no-plots`` (and with figures) as a
+and the whole command ``dualarm replay LOG --out DIR --no-figures`` (and with figures) as a
 fresh process, from the CSV and from the Parquet input, with the process's peak resident
 memory (``os.wait4``), which includes interpreter start-up, numba's cache and pyarrow
 (about 220 MB for a 10^3-row log, also measured). The numba kernels are compiled (cached)
@@ -118,9 +118,9 @@ def main() -> None:
 
     cli = {}
     for name, argv in (
-            ("small", ["replay", str(small), "--out", str(work / "c0"), "--no-plots"]),
-            ("csv", ["replay", str(inp), "--out", str(work / "c1"), "--no-plots"]),
-            ("parquet", ["replay", str(inp_pq), "--out", str(work / "c2"), "--no-plots"]),
+            ("small", ["replay", str(small), "--out", str(work / "c0"), "--no-figures"]),
+            ("csv", ["replay", str(inp), "--out", str(work / "c1"), "--no-figures"]),
+            ("parquet", ["replay", str(inp_pq), "--out", str(work / "c2"), "--no-figures"]),
             ("csv_fig", ["replay", str(inp), "--out", str(work / "c3")]),
             ("parquet_fig", ["replay", str(inp_pq), "--out", str(work / "c4")])):
         cli[name] = run_cli(argv)
@@ -154,8 +154,8 @@ def main() -> None:
         ("write_log (full log, CSV)", t_write, None, f"{out_mb:.0f} MB, 48 columns"),
         ("write_figures (3 PNGs)", t_fig, None, ""),
         ("`dualarm replay` of 10^3 rows (start-up)", *cli["small"], "baseline"),
-        ("`dualarm replay CSV --no-plots`", *cli["csv"], "streamed, writes replay.csv"),
-        ("`dualarm replay PARQUET --no-plots`", *cli["parquet"],
+        ("`dualarm replay CSV --no-figures`", *cli["csv"], "streamed, writes replay.csv"),
+        ("`dualarm replay PARQUET --no-figures`", *cli["parquet"],
          "streamed, writes replay.parquet"),
         ("`dualarm replay CSV` with figures", *cli["csv_fig"], ""),
         ("`dualarm replay PARQUET` with figures", *cli["parquet_fig"], ""),

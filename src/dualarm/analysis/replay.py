@@ -9,7 +9,7 @@ they never raise. Forces and extra columns of the input are kept.
 
 Command line (registered into ``dualarm`` by :func:`register`)::
 
-    dualarm replay LOG --out DIR [--degrees] [--config FILE] [--policy P] [--no-plots]
+    dualarm replay LOG --out DIR [--degrees] [--config FILE] [--policy P] [--no-figures]
     dualarm plot LOG --out DIR [--config FILE] [--prefix P] [--title T]
 """
 
