@@ -187,7 +187,7 @@ def test_toml_is_documented_and_in_degrees():
     assert data["radius"] == PAPER.radius and data["pairs"] == "paper"
 
 
-# -- issue 7, item 5: unit mistakes a new user makes ----------------------------------------
+# -- unit mistakes a new user makes --------------------------------------------------------
 
 MM_DH = "[left]\nd = [340, 0, 400, 0, 400, 0, 0]\n"
 
@@ -503,6 +503,6 @@ def test_base_origins_are_not_midway_as_docs_model_says():
     np.testing.assert_allclose(T_l[:3, 3], want * [-1, 1, 1], atol=1e-12)
     np.testing.assert_allclose(T_r[:3, 3], want, atol=1e-12)
     assert round(float(want[0]), 3) == 0.118
-    text = (ROOT / "docs" / "model.md").read_text("utf-8")
+    text = (ROOT / "docs" / "concepts" / "model.md").read_text("utf-8")
     assert "(∓0.118, 0.118, 0) m in O_base" in text
     assert "origin midway between the two robot bases" not in text

@@ -275,7 +275,7 @@ def add_joint_names_args(parser) -> None:
     for side in ("left", "right"):
         parser.add_argument(f"--{side}-joints", metavar="N1,..,N7", default=None,
                             help=f"JointState names of the {side} arm's joints 1..7 (default: "
-                                 "matched by name, docs/ros2.md)")
+                                 "matched by name, docs/guides/ros2.md)")
 
 
 def joint_names_arg(args: argparse.Namespace) -> dict[str, list[str]]:
