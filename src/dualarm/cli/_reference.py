@@ -125,7 +125,11 @@ def undocumented(parser: argparse.ArgumentParser) -> list[str]:
 
 
 def _cell(text: str) -> str:
-    return " ".join(text.split()).replace("|", "\\|")
+    """Help text as one line of Markdown: ``|``, ``*``, ``<`` and ``>`` escaped."""
+    text = " ".join(text.split())
+    for ch, esc in (("|", "\\|"), ("*", "\\*"), ("<", "&lt;"), (">", "&gt;")):
+        text = text.replace(ch, esc)
+    return text
 
 
 def _sentence(text: str) -> str:
@@ -143,7 +147,7 @@ def _command_section(name: str, helptext: str, sub: argparse.ArgumentParser,
                      opts: list[CommandOption]) -> list[str]:
     lines = [f"## `dualarm {name}`", "", _sentence(helptext), ""]
     if sub.description:
-        lines += [" ".join(sub.description.split()), ""]
+        lines += [_cell(sub.description), ""]
     lines += ["```", _usage(sub), "```", ""]
     older = {}
     for o in opts:
