@@ -64,6 +64,9 @@ def test_quick_campaign_writes_rows_and_refuses_to_overwrite(tmp_path):
     with pytest.raises(FileExistsError, match="nothing is overwritten"):
         run_campaign(tmp_path, QUICK_GRID, jobs=1, progress=False, figure=False,
                      preset="paper", geometry="capsules")
+    with pytest.raises(ValueError, match="`tester`"):  # overwrite=True: past the check
+        run_campaign(tmp_path, QUICK_GRID, jobs=1, progress=False, figure=False,
+                     preset="paper", geometry="capsules", tester="robot", overwrite=True)
 
 
 def test_format_and_withstands_on_synthetic_rows():

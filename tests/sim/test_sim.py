@@ -501,7 +501,7 @@ def test_cli_simulate_new_options(tmp_path, capsys):
     rc = main(["simulate", "--motion", "III", "--out", str(tmp_path / "b"), "--approach-time",
                "0"])
     assert rc == 2
-    assert "`approach_time` > 0" in capsys.readouterr().err
+    assert "--approach-time > 0" in capsys.readouterr().err  # the flag, not the parameter
 
 
 def test_sessions_start_apart_with_the_intended_pair_closest():

@@ -227,7 +227,7 @@ def run_campaign(out: str | os.PathLike, grid: Grid = GRID, *, jobs: int | None 
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "campaign.csv"
     if csv_path.exists() and not overwrite:
-        raise FileExistsError(f"{csv_path} exists; a campaign is never overwritten unless "
+        raise FileExistsError(f"{csv_path} exists; nothing is overwritten unless "
                               "overwrite=True (`dualarm campaign --overwrite`)")
     if tester not in ("person", "scripted"):
         raise ValueError(f"Expected `tester` to be 'person' or 'scripted', got {tester!r}")
