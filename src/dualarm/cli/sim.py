@@ -233,16 +233,36 @@ def _register_campaign(subparsers) -> None:
     p.set_defaults(func=_cmd_campaign)
 
 
+def _campaign_grid(args: argparse.Namespace):
+    """The grid of ``--quick`` narrowed by ``--motions``, ``--forces``, ``--approaches``."""
+    from dualarm.cli._common import CLIError
+    from dualarm.sim.campaign import APPROACH_TIMES, GRID, QUICK_GRID, Grid
+
+    sub = {}
+    if args.motions:
+        sub["motions"] = tuple(m.strip().upper() for m in args.motions.split(","))
+        bad = set(sub["motions"]) - set(GRID.motions)
+        if bad:
+            raise CLIError(f"--motions: unknown {sorted(bad)}; expected some of I,II,III")
+    if args.forces:
+        try:
+            sub["forces"] = tuple(float(f) for f in args.forces.split(","))
+        except ValueError:
+            raise CLIError(f"--forces: expected numbers, got {args.forces!r}") from None
+        if not all(f > 0 and math.isfinite(f) for f in sub["forces"]):
+            raise CLIError("--forces must be > 0 N")
+    if args.approaches:
+        sub["approaches"] = tuple(a.strip() for a in args.approaches.split(","))
+        bad = set(sub["approaches"]) - set(APPROACH_TIMES)
+        if bad:
+            raise CLIError(f"--approaches: unknown {sorted(bad)}; expected nominal,fast")
+    grid = QUICK_GRID if args.quick else GRID
+    return Grid(**{**grid.__dict__, **sub}) if sub else grid
+
+
 def _cmd_campaign(args: argparse.Namespace) -> int:
     from dualarm.cli._common import CLIError, need, refuse_existing
-    from dualarm.sim.campaign import (
-        APPROACH_TIMES,
-        GRID,
-        QUICK_GRID,
-        Grid,
-        format_campaign,
-        run_campaign,
-    )
+    from dualarm.sim.campaign import format_campaign, run_campaign
 
     need("mujoco", extra="sim", what="dualarm campaign", package="MuJoCo")
     if args.jobs is not None and args.jobs < 1:
@@ -250,28 +270,8 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     refuse_existing([Path(args.out) / n for n in ("campaign.csv", "campaign.md")
                      + (() if args.no_figures else ("campaign.png",))],
                     overwrite=args.overwrite, noun="a campaign")
-    grid = QUICK_GRID if args.quick else GRID
+    grid = _campaign_grid(args)
     try:
-        sub = {}
-        if args.motions:
-            sub["motions"] = tuple(m.strip().upper() for m in args.motions.split(","))
-            bad = set(sub["motions"]) - set(GRID.motions)
-            if bad:
-                raise CLIError(f"--motions: unknown {sorted(bad)}; expected some of I,II,III")
-        if args.forces:
-            try:
-                sub["forces"] = tuple(float(f) for f in args.forces.split(","))
-            except ValueError:
-                raise CLIError(f"--forces: expected numbers, got {args.forces!r}") from None
-            if not all(f > 0 and math.isfinite(f) for f in sub["forces"]):
-                raise CLIError("--forces must be > 0 N")
-        if args.approaches:
-            sub["approaches"] = tuple(a.strip() for a in args.approaches.split(","))
-            bad = set(sub["approaches"]) - set(APPROACH_TIMES)
-            if bad:
-                raise CLIError(f"--approaches: unknown {sorted(bad)}; expected nominal,fast")
-        if sub:
-            grid = Grid(**{**grid.__dict__, **sub})
         rows = run_campaign(args.out, grid, jobs=args.jobs, geometry=args.geometry,
                             tester=args.tester, preset=args.preset, progress=not args.quiet,
                             figure=not args.no_figures, overwrite=args.overwrite)
