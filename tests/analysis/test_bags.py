@@ -234,3 +234,237 @@ def test_name_rules():
     assert map_joint_names(["A1", "B2"], ["shoulder", "elbow"]) is None
     np.testing.assert_array_equal(map_joint_names(["r/elbow", "r/shoulder"],
                                                   ["shoulder", "elbow"]), [1, 0])
+
+
+def _write_raw(path, streams, *, storage=StoragePlugin.SQLITE3):
+    """streams: {topic: [(t_ns, CDR bytes), ...]} written as they are."""
+    with Writer(path, version=9, storage_plugin=storage) as w:
+        conns = {tp: w.add_connection(tp, "sensor_msgs/msg/JointState", typestore=TS)
+                 for tp in streams}
+        for t, tp, raw in sorted((t, tp, raw) for tp, msgs in streams.items()
+                                 for t, raw in msgs):
+            w.write(conns[tp], t, raw)
+    return path
+
+
+@pytest.mark.parametrize("storage", STORAGES, ids=lambda s: s.name.lower())
+def test_a_lone_storage_file_is_a_bag(tmp_path, storage, capsys):
+    """A .mcap / .db3 file without metadata.yaml reads as its bag directory does; a
+    storage file inside a bag directory stands for the bag."""
+    import shutil
+
+    system = DualArmSystem.paper()
+    rng = np.random.default_rng(5)
+    left = _motion(rng, 30, 2_000_000, 0, DH_NAMES, np.arange(7), system, "left")
+    right = _motion(rng, 30, 2_000_000, 700_000, DH_NAMES, np.arange(7), system, "right")
+    bag = _write_bag(tmp_path / "bag", {"/a": [m[:3] for m in left],
+                                        "/b": [m[:3] for m in right]}, storage=storage)
+    data = next(p for p in bag.iterdir() if p.suffix in (".db3", ".mcap"))
+    (tmp_path / "lone").mkdir()
+    lone = tmp_path / "lone" / data.name
+    shutil.copy(data, lone)
+    ref = read_bag(bag, left_topic="/a", right_topic="/b", system=system)
+    for p in (lone, data):
+        got = read_bag(p, left_topic="/a", right_topic="/b", system=system)
+        assert len(got) == len(ref) == 60
+        np.testing.assert_array_equal(got.t, ref.t)
+        np.testing.assert_array_equal(got.q_left, ref.q_left)
+        np.testing.assert_array_equal(got.q_right, ref.q_right)
+        assert list(got.fault) == list(ref.fault)
+    assert main(["replay", str(lone), "--left-topic", "/a", "--right-topic", "/b", "--out",
+                 str(tmp_path / "o"), "--no-plots"]) == 0
+    assert "60 rows" in capsys.readouterr().out
+    other = tmp_path / "lone" / "x.txt"
+    other.write_text("x")
+    with pytest.raises(BagError, match=r"not a ROS 2 bag \(a directory with metadata.yaml, "
+                                       r"or a .mcap / .db3 file\)"):
+        read_bag(other, left_topic="/a", right_topic="/b", system=system)
+
+
+@pytest.mark.parametrize("storage", STORAGES, ids=lambda s: s.name.lower())
+def test_trailing_bytes_are_read_and_an_unreadable_message_is_a_fault_row(
+        tmp_path, storage, capsys):
+    """Bytes after the declared fields are ignored (as rmw_fastrtps' deserializer does);
+    a message that cannot be read is a fault row of its arm naming topic and index, and
+    the rest of the bag goes on."""
+    system = DualArmSystem.paper()
+    rng = np.random.default_rng(11)
+    left = _motion(rng, 12, 1_000_000, 0, DH_NAMES, np.arange(7), system, "left")
+    right = _motion(rng, 12, 1_000_000, 400_000, DH_NAMES, np.arange(7), system, "right")
+    raw_l = [(t, _msg(t, nm, p)) for t, nm, p, _q in left]
+    raw_r = [(t, _msg(t, nm, p) + b"\xe4\x7f\0\0\xa0\0\0\x74") for t, nm, p, _q in right]
+    good = raw_l[3][1]
+    raw_l[3] = (raw_l[3][0], good[: len(good) // 2])  # cut: a field runs past the end
+    raw_l[6] = (raw_l[6][0], b"\x07\x07\0\0" + good[4:])  # not a CDR encapsulation
+    fewer = _msg(left[8][0], DH_NAMES, left[8][2][:5])  # 5 positions for 7 names
+    raw_l[8] = (raw_l[8][0], fewer)
+    bag = _write_raw(tmp_path / "b", {"/l": raw_l, "/r": raw_r}, storage=storage)
+    got = read_bag(bag, left_topic="/l", right_topic="/r", system=system, max_skew=0.005)
+    assert got.n_left == got.n_right == 12 and len(got) == 24
+    assert got.trailing_right == 12 and got.trailing_left == 0 and got.trailing_bytes == 8
+    assert [(b.side, b.topic, b.index) for b in got.unreadable] == [
+        ("left", "/l", 3), ("left", "/l", 6), ("left", "/l", 8)]
+    assert "positions for 7 names" in got.unreadable[2].reason
+    assert "encapsulation 07070000" in got.unreadable[1].reason
+    # the reference: rows at every message time; a row of an unreadable message is its
+    # arm's fault; the others use the latest readable message of each arm
+    bad_t = {left[k][0] for k in (3, 6, 8)}
+    ok_left = [m for m in left if m[0] not in bad_t]
+    exp = _expected(ok_left, right, 5_000_000)
+    times = sorted({m[0] for m in left} | {m[0] for m in right})
+    assert len(times) == len(got)
+    by_t = {r[0]: r for r in exp}
+    res = replay_bag(got, system)
+    log = got.to_log()
+    for k, t in enumerate(times):
+        assert got.t[k] == pytest.approx((t - T0) / 1e9, abs=1e-12)
+        if t in bad_t:
+            assert got.fault[k] == res.fault[k] == "shape_left"
+            assert log.extra["bag_fault"][k] == "unreadable_left"
+            assert np.isnan(got.q_left[k]).all() and res.state[k] == "fault"
+            continue
+        ref = by_t.get(t)
+        if ref is None:  # a right row while the left's latest readable one is older
+            assert got.trigger[k] == "right"
+            continue
+        assert got.fault[k] == ref[3]
+        if not ref[3]:
+            np.testing.assert_array_equal(got.q_left[k], ref[1])
+            np.testing.assert_array_equal(got.q_right[k], ref[2])  # trailing bytes ignored
+    assert main(["replay", str(bag), "--left-topic", "/l", "--right-topic", "/r", "--out",
+                 str(tmp_path / "o"), "--no-plots"]) == 0
+    out = capsys.readouterr().out
+    assert ("note: 12 messages of /r carry bytes after the JointState fields (up to 8); "
+            "read as ROS 2 reads them") in out
+    line = next(x for x in out.splitlines() if x.startswith("unreadable:"))
+    assert line.startswith("unreadable: 3 messages, each a fault row of its arm")
+    assert "/l message 3:" in line and "/l message 6:" in line and "/l message 8:" in line
+    assert "shape_left: 3" in out
+    # header stamps: an unreadable message has none, so it makes no row (still listed)
+    hdr = read_bag(bag, left_topic="/l", right_topic="/r", system=system, stamp="header")
+    assert len(hdr) == 21 and len(hdr.unreadable) == 3 and "shape_left" not in set(hdr.fault)
+    # a topic none of whose messages can be read: an error naming the first
+    cut = _write_raw(tmp_path / "cut", {"/l": [(t, r[:20]) for t, r in raw_l], "/r": raw_r},
+                     storage=storage)
+    with pytest.raises(BagError, match=r"'/l' \(left arm\) has none of its 12 messages can be "
+                                       r"read \(message 0: "):
+        read_bag(cut, left_topic="/l", right_topic="/r", system=system)
+
+
+def test_the_same_topic_for_both_arms(tmp_path, capsys):
+    """A single-arm bag judged against itself: both arms get every message of the topic."""
+    system = DualArmSystem.paper()
+    rng = np.random.default_rng(2)
+    msgs = _motion(rng, 25, 2_500_000, 0, [f"lbr_joint_{k}" for k in range(7)],
+                   np.array([1, 2, 3, 0, 4, 5, 6]), system, "left")
+    # zero-based names lbr_joint_0..6 in the order 1,2,3,0,4,5,6 (the lbr_fri_ros2_stack's)
+    bag = _write_bag(tmp_path / "one", {"/joint_states": [m[:3] for m in msgs]})
+    got = read_bag(bag, left_topic="/joint_states", right_topic="/joint_states",
+                   system=system)
+    assert got.same_topic and got.n_left == got.n_right == 25 and len(got) == 25
+    assert list(got.trigger) == ["both"] * 25 and list(got.fault) == [""] * 25
+    for k, m in enumerate(msgs):  # lbr_joint_i is arm joint i + 1: q in arm order
+        np.testing.assert_array_equal(got.q_left[k], m[3])
+    np.testing.assert_array_equal(got.q_left, got.q_right)
+    assert main(["replay", str(bag), "--left-topic", "/joint_states", "--right-topic",
+                 "/joint_states", "--out", str(tmp_path / "o"), "--no-plots"]) == 0
+    out = capsys.readouterr().out
+    assert ("read 25 JointState messages (/joint_states, the same topic for both arms) -> "
+            "25 rows, 0 alignment faults") in out
+
+
+def test_the_skew_default_follows_the_recorded_rates(tmp_path, capsys):
+    """Two 100 Hz arms 5 ms apart: the derived default (3 median periods) gives no stale
+    row; --max-skew 0.005 gives one on about every other row and says it is below the
+    message period."""
+    from dualarm.analysis.bags import (
+        MAX_SKEW_CEILING,
+        MAX_SKEW_FLOOR,
+        derived_max_skew,
+    )
+
+    assert derived_max_skew(0.001, 0.001) == MAX_SKEW_FLOOR
+    assert derived_max_skew(0.010, 0.0025) == pytest.approx(0.030)
+    assert derived_max_skew(0.5, float("nan")) == MAX_SKEW_CEILING
+    assert derived_max_skew(float("nan"), float("nan")) == MAX_SKEW_FLOOR
+    system = DualArmSystem.paper()
+    rng = np.random.default_rng(4)
+    left = _motion(rng, 200, 10_000_000, 0, DH_NAMES, np.arange(7), system, "left")
+    right = _motion(rng, 200, 10_000_000, 5_500_000, DH_NAMES, np.arange(7), system, "right")
+    bag = _write_bag(tmp_path / "b100", {"/l": [m[:3] for m in left],
+                                         "/r": [m[:3] for m in right]})
+    got = read_bag(bag, left_topic="/l", right_topic="/r", system=system)
+    assert got.max_skew_derived and got.max_skew == pytest.approx(0.030)
+    assert got.period_left == got.period_right == pytest.approx(0.010)
+    assert list(got.fault) == _faults(left, right, 30_000_000) == ["missing_right"] + [""] * 399
+    tight = read_bag(bag, left_topic="/l", right_topic="/r", system=system, max_skew=0.005)
+    assert not tight.max_skew_derived
+    assert list(tight.fault) == _faults(left, right, 5_000_000)
+    # every right row (5.5 ms after the left message) is stale_left: every other row
+    assert list(tight.fault).count("stale_left") == 200
+    assert list(tight.fault).count("") == 199
+    assert main(["replay", str(bag), "--left-topic", "/l", "--right-topic", "/r", "--out",
+                 str(tmp_path / "a"), "--no-plots"]) == 0
+    out = capsys.readouterr().out
+    assert ("max skew 0.03 s: 3 median message periods of the slower topic (median period "
+            "left 10.000 ms, right 10.000 ms), within 0.005..0.1 s; --max-skew overrides") in out
+    assert "faults: 1 rows (missing_right: 1)" in out and "below the" not in out
+    assert main(["replay", str(bag), "--left-topic", "/l", "--right-topic", "/r", "--out",
+                 str(tmp_path / "b"), "--no-plots", "--max-skew", "0.005"]) == 0
+    out = capsys.readouterr().out
+    assert "max skew 0.005 s (--max-skew; median message period" in out
+    assert ("note: the max skew 0.005 s is below the left arm's median message period "
+            "0.01 s: rows between the two arms' messages are stale faults") in out
+
+
+def _faults(left, right, max_skew_ns):
+    return [r[3] for r in _expected(left, right, max_skew_ns)]
+
+
+def test_zero_based_and_ambiguous_numbered_names():
+    arm = DH_NAMES
+    zero = [f"lbr_joint_{k}" for k in (1, 2, 3, 0, 4, 5, 6)]
+    np.testing.assert_array_equal(map_joint_names(zero, arm), [3, 0, 1, 2, 4, 5, 6])
+    np.testing.assert_array_equal(map_joint_names([f"A{k}" for k in range(7)], arm),
+                                  np.arange(7))
+    # 0..7 fits both numberings (and the suffix rule would take 1..7): refused
+    assert map_joint_names([f"lbr_joint_{k}" for k in range(8)], arm) is None
+    # a joint 0 of another stem does not make 1-based names ambiguous
+    np.testing.assert_array_equal(
+        map_joint_names([*(f"left_joint_{k}" for k in range(1, 8)), "gripper_0"], arm),
+        np.arange(7))
+
+
+def _limit_bag(tmp_path, scale):
+    """A bag whose left arm sits beyond the iiwa's joint 4 limit (2.5 rad), x scale."""
+    q = np.zeros(7)
+    q[3] = 2.5 * scale
+    msgs = [(T0 + k * 10**6, DH_NAMES, q) for k in range(10)]
+    return _write_bag(tmp_path / f"limit{scale}", {"/l": msgs, "/r": [
+        (T0 + k * 10**6, DH_NAMES, np.zeros(7)) for k in range(10)]})
+
+
+def test_limit_notes_tell_degrees_from_another_robot(tmp_path, capsys):
+    """Most rows faulting on joint limits: within 2 pi rad it is probably another robot;
+    beyond, degrees for a log, never --degrees for a bag."""
+    args = ["--left-topic", "/l", "--right-topic", "/r", "--no-plots"]
+    assert main(["replay", str(_limit_bag(tmp_path, 1)), *args, "--out",
+                 str(tmp_path / "a")]) == 0
+    out = capsys.readouterr().out
+    assert ("note: 10 of 10 rows fault on joint limits (largest |angle| 2.500 rad); every "
+            "angle is within ±2π rad, so the data is probably of another robot than the one "
+            "judged (preset iiwa7-covered)") in out
+    assert "--degrees" not in out
+    assert main(["replay", str(_limit_bag(tmp_path, 30)), *args, "--out",
+                 str(tmp_path / "b")]) == 0
+    out = capsys.readouterr().out
+    assert "beyond ±2π: not revolute joint angles in rad" in out and "--degrees" not in out
+    # a radian CSV log of another robot: the same note, no --degrees either
+    log = tmp_path / "rad.csv"
+    cols = ["t", *(f"q_left_{k}" for k in range(1, 8)), *(f"q_right_{k}" for k in range(1, 8))]
+    rows = [[0.01 * i, 0, 0, 0, -2.5, 0, 2.3, 0, 0, 0, 0, -2.5, 0, 2.3, 0] for i in range(20)]
+    log.write_text(",".join(cols) + "\n" + "\n".join(",".join(map(str, r)) for r in rows)
+                   + "\n")
+    assert main(["replay", str(log), "--out", str(tmp_path / "c"), "--no-plots"]) == 0
+    out = capsys.readouterr().out
+    assert "probably of another robot" in out and "--degrees" not in out

@@ -85,12 +85,13 @@ def _replay_chunk(log: Log, mon: CollisionMonitor, system: DualArmSystem, degree
     out.repulsion_right = np.asarray(tr.force_right, dtype=np.float64)
     fault = tr.fault_names
     if "fault" in log.present and n:
-        # a live row whose arm was missing or stale was logged with empty angles: it keeps
-        # that reason (the upstream fault) instead of nonfinite_*
+        # a live row whose arm was missing or stale was logged with empty angles (and a
+        # bag's row of an unreadable message, shape_*): it keeps that reason (the
+        # upstream fault) instead of nonfinite_*
         rec = np.asarray(log.fault, dtype=object)
         nonfinite = (fault == "nonfinite_left") | (fault == "nonfinite_right")
         for side, q in (("left", ql), ("right", qr)):
-            for reason in (f"missing_{side}", f"stale_{side}"):
+            for reason in (f"missing_{side}", f"stale_{side}", f"shape_{side}"):
                 m = nonfinite & (rec == reason)
                 if m.any():
                     m &= np.isnan(q).all(axis=1)
@@ -154,8 +155,9 @@ def replay(log: Log, system: DualArmSystem, policy: str | StiffnessPolicy = "pap
     log : Log
         n rows with ``t`` (n,) s and ``q_left``, ``q_right`` (n, 7) (rad, or degrees with
         ``degrees=True``). Other fields are ignored except forces and extra columns, which
-        are kept, and a recorded ``missing_*`` or ``stale_*`` fault of a row whose angles
-        are all empty, which stays that fault (instead of ``nonfinite_left/right``).
+        are kept, and a recorded ``missing_*``, ``stale_*`` or ``shape_*`` fault of a row
+        whose angles are all empty, which stays that fault (instead of
+        ``nonfinite_left/right``).
     system : DualArmSystem
     policy : a name in dualarm.monitor.POLICIES or a StiffnessPolicy
     degrees : bool
@@ -187,8 +189,11 @@ def replay(log: Log, system: DualArmSystem, policy: str | StiffnessPolicy = "pap
 #: Edges of the dc histogram of :class:`Summary` (m): 1 cm bins from -0.5 to 2.0 m;
 #: values outside fall into the first / last bin.
 DC_BIN_EDGES = np.round(np.arange(-50, 201) * 0.01, 2)
-#: A log whose rows fault on joint limits more often than this is probably in degrees.
+#: A log whose rows fault on joint limits more often than this is probably in degrees
+#: (when an angle exceeds DEGREES_SUSPECT_MIN) or of another robot (when none does).
 DEGREES_SUSPECT_FRACTION = 0.5
+#: A largest |joint angle| above this (rad) is no revolute joint angle in rad: 2 pi.
+DEGREES_SUSPECT_MIN = 2 * math.pi
 #: A log read with ``--degrees`` whose every angle is within this (rad, after conversion;
 #: = 2 pi degrees) is probably in radians: a session moves its joints further than 6.3 deg.
 RADIANS_SUSPECT_MAX = math.radians(2 * math.pi)
@@ -206,7 +211,9 @@ class Summary:
     until the next row's time, gaps capped at MAX_GAP_S; needs ``threshold``), near misses
     (one per detection episode: its start time, smallest dc and that row's pair), a dc
     histogram over
-    ``DC_BIN_EDGES`` and whether the log is probably in degrees (most rows fault on limits).
+    ``DC_BIN_EDGES``, the largest |joint angle| (rad) and, when most rows fault on joint
+    limits, whether the log is probably in degrees (an angle beyond 2 pi) or probably of
+    another robot (every angle within 2 pi).
     """
 
     def __init__(self, *, threshold: float | None = None) -> None:
@@ -302,6 +309,7 @@ class Summary:
     def result(self) -> dict:
         """The summary so far (see the class docstring)."""
         misses = [*self.near_misses, *([tuple(self._episode)] if self._episode else [])]
+        limits = self.rows > 0 and self.limit_rows > DEGREES_SUSPECT_FRACTION * self.rows
         res = {"rows": self.rows, "detected_rows": self.detected_rows,
                "stop_rows": self.stop_rows,
                "detections": len(misses), "fault_rows": self.fault_rows,
@@ -312,8 +320,8 @@ class Summary:
                "time_below_df_s": self.below_ns / 1e9 if math.isfinite(self.threshold)
                else math.nan,
                "limit_fault_rows": self.limit_rows,
-               "probably_degrees": self.rows > 0
-               and self.limit_rows > DEGREES_SUSPECT_FRACTION * self.rows,
+               "probably_degrees": limits and self.max_abs_q > DEGREES_SUSPECT_MIN,
+               "probably_other_robot": limits and self.max_abs_q <= DEGREES_SUSPECT_MIN,
                "max_abs_q": self.max_abs_q,
                "near_misses": misses,
                "near_misses_by_pair": dict(sorted(Counter(p for _, _, p in misses).items())),

@@ -11,7 +11,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from dualarm.analysis.bags import DEFAULT_MAX_SKEW, read_bag
+from dualarm.analysis.bags import (
+    MAX_SKEW_CEILING,
+    MAX_SKEW_FLOOR,
+    MAX_SKEW_PERIODS,
+    BagJoints,
+    read_bag,
+)
 from dualarm.analysis.replay import CHUNK_ROWS, PROGRESS_ROWS, RADIANS_SUSPECT_MAX, run_replay
 from dualarm.cli._common import (
     CLIError,
@@ -136,7 +142,9 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise CLIError(f"cannot write the figures into {out_dir}: {exc.strerror}") from exc
         ph.done("figures", ", ".join(p.name for p in written[1:]))
-    _print_summary(s, cfg.system, policy, args.log, degrees=args.degrees)
+    _print_summary(s, cfg.system, policy, args.log, degrees=args.degrees,
+                   bag=args.left_topic is not None,
+                   judged_by=args.config or f"preset {cfg.preset}")
     print("wrote " + ", ".join(str(p) for p in written))
     return 0
 
@@ -148,8 +156,29 @@ def fmt_time(t: float) -> str:
     return f"{t:.3f}" if abs(t) < 1e9 else f"{t:.6g}"
 
 
+def _limit_notes(s: dict, judged_by: str, *, degrees: bool, bag: bool) -> list[str]:
+    """Why most rows fault on joint limits: degrees (an angle beyond 2 pi rad) or another
+    robot than the one judged (every angle within 2 pi); never --degrees for a bag."""
+    if not (s.get("probably_degrees") or s.get("probably_other_robot")):
+        return []
+    head = (f"note: {s['limit_fault_rows']} of {s['rows']} rows fault on joint limits "
+            f"(largest |angle| {s['max_abs_q']:.3f} rad)")
+    if s.get("probably_other_robot"):
+        return [f"{head}; every angle is within ±2π rad, so the data is probably of another "
+                f"robot than the one judged ({judged_by}): replay it with that "
+                "robot's --config or --preset"]
+    if bag:
+        return [f"{head}, beyond ±2π: not revolute joint angles in rad (JointState positions "
+                "are rad): check the topics and the joint mapping (--left-joints, "
+                "--right-joints)"]
+    if degrees:
+        return [f"{head}; the angles may be in another unit or the wrong arm model"]
+    return [f"{head}; the log is probably in degrees: replay it with --degrees"]
+
+
 def _print_summary(s: dict, system: DualArmSystem, policy: StiffnessPolicy, src, *,
-                   degrees: bool = False) -> None:
+                   degrees: bool = False, bag: bool = False,
+                   judged_by: str = "the given system") -> None:
     span = (f" (t = {fmt_time(s['t_start'])} .. {fmt_time(s['t_end'])} s)" if "t_start" in s
             and math.isfinite(s["t_start"]) else "")
     print(f"replayed {s['rows']} rows{span} from {src}")
@@ -168,11 +197,8 @@ def _print_summary(s: dict, system: DualArmSystem, policy: StiffnessPolicy, src,
         print(f"faults: {s['fault_rows']} rows ({by})")
     else:
         print("faults: none")
-    if s["probably_degrees"]:
-        hint = ("the angles may be in another unit or the wrong arm model" if degrees else
-                "the log is probably in degrees: replay it with --degrees")
-        print(f"note: {s['limit_fault_rows']} of {s['rows']} rows fault on joint limits; "
-              f"{hint}")
+    for line in _limit_notes(s, judged_by, degrees=degrees, bag=bag):
+        print(line)
     if degrees and s["rows"] and s["max_abs_q"] < RADIANS_SUSPECT_MAX:
         print(f"note: every joint angle is within ±{math.degrees(RADIANS_SUSPECT_MAX):.1f}° "
               "after --degrees: the log is probably in radians; replay it without --degrees")
@@ -301,25 +327,28 @@ def _register_analyze(subparsers) -> None:
 
 def add_bag_arguments(parser) -> None:
     """The ``dualarm replay`` options of a ROS 2 bag."""
-    g = parser.add_argument_group("ROS 2 bags (LOG is a bag directory; docs/guides/ros2.md)")
+    g = parser.add_argument_group("ROS 2 bags (LOG is a bag directory or a .mcap / .db3 "
+                                  "file; docs/guides/ros2.md)")
     g.add_argument("--left-topic", metavar="TOPIC", help="sensor_msgs/JointState topic of "
                    "the left arm; with --right-topic, LOG is read as a ROS 2 bag")
-    g.add_argument("--right-topic", metavar="TOPIC", help="JointState topic of the right arm")
+    g.add_argument("--right-topic", metavar="TOPIC", help="JointState topic of the right arm "
+                   "(may be the left's: a single-arm bag judged against itself)")
     g.add_argument("--left-joints", metavar="N1,..,N7", default=None,
                    help="message joint names of the left arm's joints 1..7")
     g.add_argument("--right-joints", metavar="N1,..,N7", default=None,
                    help="message joint names of the right arm's joints 1..7")
-    g.add_argument("--max-skew", type=float, default=DEFAULT_MAX_SKEW, metavar="S",
-                   help=f"largest age of an arm's latest message at a row, s (default "
-                        f"{DEFAULT_MAX_SKEW}); older: a stale fault row")
+    g.add_argument("--max-skew", type=float, default=None, metavar="S",
+                   help=f"largest age of an arm's latest message at a row, s; older: a stale "
+                        f"fault row (default: {MAX_SKEW_PERIODS} median message periods of the "
+                        f"slower topic, within {MAX_SKEW_FLOOR:g}..{MAX_SKEW_CEILING:g} s)")
     g.add_argument("--stamp", choices=("bag", "header"), default="bag",
                    help="row times from the bag's receive time (default) or header.stamp")
 
 
 def bag_source_args(args, system: DualArmSystem) -> list[Log]:
     """The input source (one Log chunk, for :func:`dualarm.analysis.replay.run_replay`) of
-    ``dualarm replay BAG --left-topic .. --right-topic ..``; raises dualarm.cli.CLIError
-    with a one-line message on a bad bag or option."""
+    ``dualarm replay BAG --left-topic .. --right-topic ..``; prints what was read; raises
+    dualarm.cli.CLIError with a one-line message on a bad bag or option."""
 
     if args.left_topic is None or args.right_topic is None:
         raise CLIError("a ROS 2 bag needs both --left-topic and --right-topic")
@@ -336,7 +365,52 @@ def bag_source_args(args, system: DualArmSystem) -> list[Log]:
                        stamp=args.stamp)
     except (ImportError, ValueError) as exc:
         raise CLIError(str(exc)) from exc
-    print(f"read {bag.n_left} + {bag.n_right} JointState messages ({args.left_topic}, "
-          f"{args.right_topic}) -> {len(bag)} rows, {int(np.count_nonzero(bag.fault != ''))} "
-          f"alignment faults (max skew {bag.max_skew:g} s, {bag.stamp} time)")
+    for line in bag_report(bag):
+        print(line)
     return [bag.to_log()]
+
+
+def _skew_lines(bag: BagJoints) -> list[str]:
+    """The maximum skew, its rule, and whether it is below the slower topic's period."""
+    known = {s: p for s, p in (("left", bag.period_left), ("right", bag.period_right))
+             if math.isfinite(p)}
+    if bag.same_topic and known:
+        median = f"{1e3 * known['left']:.3f} ms"
+    else:
+        median = ", ".join(f"{s} {1e3 * p:.3f} ms" for s, p in known.items()) or "unknown"
+    if bag.max_skew_derived:
+        lines = [f"max skew {bag.max_skew:.3g} s: {MAX_SKEW_PERIODS} median message periods of "
+                 f"the slower topic (median period {median}), within "
+                 f"{MAX_SKEW_FLOOR:g}..{MAX_SKEW_CEILING:g} s; --max-skew overrides"]
+    else:
+        lines = [f"max skew {bag.max_skew:g} s (--max-skew; median message period {median})"]
+    slow = max(known.items(), key=lambda kv: kv[1], default=None)
+    if slow is not None and not bag.same_topic and bag.max_skew < slow[1]:
+        lines.append(f"note: the max skew {bag.max_skew:g} s is below the {slow[0]} arm's "
+                     f"median message period {slow[1]:g} s: rows between the two arms' "
+                     "messages are stale faults")
+    return lines
+
+
+def bag_report(bag: BagJoints) -> list[str]:
+    """The lines ``dualarm replay`` prints about a read bag: messages and rows, the maximum
+    skew and its rule, trailing bytes, unreadable messages."""
+    counts = (f"{bag.n_left} JointState messages ({bag.left_topic}, the same topic for both "
+              "arms)" if bag.same_topic else
+              f"{bag.n_left} + {bag.n_right} JointState messages ({bag.left_topic}, "
+              f"{bag.right_topic})")
+    lines = [f"read {counts} -> {len(bag)} rows, "
+             f"{int(np.count_nonzero(bag.fault != ''))} alignment faults ({bag.stamp} time)",
+             *_skew_lines(bag)]
+    for side, n in (("left", bag.trailing_left), ("right", bag.trailing_right)):
+        if n and not (side == "right" and bag.same_topic):
+            lines.append(f"note: {n} messages of {getattr(bag, f'{side}_topic')} carry bytes "
+                         f"after the JointState fields (up to {bag.trailing_bytes}); read as "
+                         "ROS 2 reads them (the declared fields, the rest ignored)")
+    bad = [b for b in bag.unreadable if not (bag.same_topic and b.side == "right")]
+    if bad:
+        shown = "; ".join(f"{b.topic} message {b.index}: {b.reason}" for b in bad[:3])
+        more = f"; and {len(bad) - 3} more" if len(bad) > 3 else ""
+        lines.append(f"unreadable: {len(bad)} messages, each a fault row of its arm "
+                     f"(shape_left/right): {shown}{more}")
+    return lines
