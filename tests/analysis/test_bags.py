@@ -181,6 +181,9 @@ def test_bad_bags_one_line_exit_2(tmp_path, capsys):
     err = _bad(tmp_path, [str(bag), "--left-topic", "/l", "--right-topic", "/s"], capsys)
     assert "std_msgs/msg/String" in err and "expected sensor_msgs/msg/JointState" in err
     assert "needs both" in _bad(tmp_path, [str(bag), "--left-topic", "/l"], capsys)
+    assert "--max-skew: expected a finite number of seconds >= 0, got -1" in _bad(
+        tmp_path, [str(bag), "--left-topic", "/l", "--right-topic", "/r", "--max-skew", "-1"],
+        capsys)
     assert "No such file" in _bad(tmp_path, [str(tmp_path / "nope"), "--left-topic", "/l",
                                              "--right-topic", "/r"], capsys)
     with pytest.raises(BagError, match="no such bag"):

@@ -354,6 +354,9 @@ def bag_source_args(args, system: DualArmSystem) -> list[Log]:
         raise CLIError("a ROS 2 bag needs both --left-topic and --right-topic")
     if args.degrees:
         raise CLIError("--degrees does not apply to a ROS 2 bag (JointState is in rad)")
+    if args.max_skew is not None and not (math.isfinite(args.max_skew) and args.max_skew >= 0):
+        raise CLIError(f"--max-skew: expected a finite number of seconds >= 0, got "
+                       f"{args.max_skew:g}")
     names = {}
     for side in ("left", "right"):
         text = getattr(args, f"{side}_joints")
