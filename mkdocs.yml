@@ -15,6 +15,7 @@ nav:
       - Live view: guides/view.md
       - Sunrise (Java) client: guides/sunrise-java.md
   - Reference:
+      - Command line: reference/cli.md
       - Log format: reference/logs.md
       - Monitor protocol: reference/protocol.md
       - Python API: reference/api.md
