@@ -310,6 +310,8 @@ class CollisionMonitor:
         the first tick without the fault; default 0: none). See
         :mod:`dualarm.monitor.policy`; the commands use :data:`DEFAULT_FAULT_HOLD`.
 
+    Notes
+    -----
     ``step`` never raises on bad joint data: it returns the fault state with the stiff
     value and the reason. Only a wrong ``system``/``policy``/``fault_hold`` at construction
     raises.

@@ -88,7 +88,7 @@ __all__ = ["CARRY_DTYPE", "DEFAULT_FAULT_HOLD", "FEATURES", "PARAMS_DTYPE", "Pol
            "StiffnessPolicy", "new_carry", "policy_kernel", "run_policy"]
 
 #: The fault hold of the commands (``dualarm monitor``, ``ros2``, ``replay``, ``analyze``;
-#: ``[service] fault_hold``, ``--fault-hold``), s. See docs/protocol.md, *Under load*.
+#: ``[service] fault_hold``, ``--fault-hold``), s. See docs/reference/protocol.md, *Under load*.
 DEFAULT_FAULT_HOLD = 0.25
 
 #: What each policy does, as feature flags (the fields of :data:`PARAMS_DTYPE` of the
