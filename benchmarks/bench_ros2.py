@@ -11,6 +11,15 @@ five writes, from its JSON summary), the answers per message sent, and the fault
     python benchmarks/bench_ros2.py [--rate 500] [--seconds 10] [--domain 150]
     python benchmarks/bench_ros2.py --bag 20000     # read_bag + replay of a written bag
 
+Against a Fast DDS node set up as rmw_fastrtps does (tests/service/fastdds/ros2_arms.cpp,
+built here with g++; needs Debian's libfastrtps-dev and libfastcdr-dev):
+
+    python benchmarks/bench_ros2.py --fastdds [--rate 100] [--qos system] [--seconds 20]
+        # stale ticks while both arms publish, the detection of a silent arm, the data
+        # lost at the start; the bridge with default options plus --localhost
+    python benchmarks/bench_ros2.py --discovery 5 [--node-localhost humble|jazzy]
+        # both start orders, 5 tries each: the time until data flows both ways
+
 Figures depend on the machine's load: state the number of other busy processes with them.
 """
 
@@ -37,9 +46,26 @@ def main() -> int:
     ap.add_argument("--bag", type=int, default=0, metavar="N",
                     help="instead: write a bag of N JointState per arm (1 kHz, sqlite3 and "
                          "MCAP) and time read_bag and replay_bag")
+    ap.add_argument("--fastdds", action="store_true",
+                    help="instead: the bridge against the Fast DDS node (stale share, "
+                         "detection, start loss)")
+    ap.add_argument("--discovery", type=int, default=0, metavar="N",
+                    help="instead: N discovery tries in each start order with the Fast DDS "
+                         "node")
+    ap.add_argument("--qos", default="system", choices=("system", "sensor", "default"),
+                    help="the Fast DDS node's QoS (--fastdds, --discovery)")
+    ap.add_argument("--node-localhost", default="humble", choices=("humble", "jazzy"),
+                    help="the Fast DDS node's localhost setup (ROS_LOCALHOST_ONLY=1 on Humble "
+                         "or ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST on Jazzy)")
+    ap.add_argument("--bridge-timeout", type=float, default=None,
+                    help="give the bridge --timeout (default: its period-derived watchdog)")
     args = ap.parse_args()
     if args.bag:
         return bench_bag(args.bag)
+    if args.fastdds:
+        return bench_fastdds(args)
+    if args.discovery:
+        return bench_discovery(args)
 
     from dualarm.service import ros2
 
@@ -145,6 +171,158 @@ def main() -> int:
     print(f"bridge (take -> last write), us: {summary.get('latency_us')}")
     print(f"faults in the answers: {dict(sorted(faults.items())) or 'none'}; bridge "
           f"faults {summary.get('faults')}; write errors {summary.get('write_errors')}")
+    return 0
+
+
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+NODE_SRC = ROOT / "tests" / "service" / "fastdds" / "ros2_arms.cpp"
+
+
+def build_node():
+    """Compile the Fast DDS node into build/fastdds/ (again when the source is newer)."""
+    out = ROOT / "build" / "fastdds" / "ros2_arms"
+    if not out.exists() or out.stat().st_mtime < NODE_SRC.stat().st_mtime:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        subprocess.run(["g++", "-std=c++17", "-O2", str(NODE_SRC), "-o", str(out),
+                        "-lfastrtps", "-lfastcdr", "-lpthread"], check=True)
+    return out
+
+
+def start_bridge(domain: int, log, *extra) -> tuple:
+    """``dualarm ros2 --localhost`` in its own process; returns (process, wall ns when its
+    DDS participant existed: the moment it printed its second line)."""
+    bridge = subprocess.Popen(
+        [sys.executable, "-m", "dualarm", "ros2", "--localhost", "--domain", str(domain),
+         *(["--log", str(log)] if log else []), *extra],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines = []
+    while True:
+        line = bridge.stderr.readline()
+        if not line:
+            raise RuntimeError("the bridge did not start: " + "".join(lines))
+        lines.append(line)
+        if "watchdog:" in line:
+            ready = time.time_ns()
+            break
+    threading.Thread(target=lambda: lines.extend(bridge.stderr), daemon=True).start()
+    return bridge, ready, lines
+
+
+def stop_bridge(bridge) -> dict:
+    bridge.send_signal(signal.SIGTERM)
+    out, _ = bridge.communicate(timeout=60)
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def node_events(text: str) -> list:
+    return [json.loads(x) for x in text.splitlines() if x.startswith("{")]
+
+
+def bench_fastdds(args) -> int:
+    """The bridge (default options, --localhost) against the Fast DDS node: the share of
+    stale ticks while both arms publish, the detection of the left arm falling silent
+    (the right arm goes on for 1 s), the data not taken at the start."""
+    import csv
+    import tempfile
+    from collections import Counter
+
+    node = build_node()
+    with tempfile.TemporaryDirectory() as tmp:
+        log = os.path.join(tmp, "bridge.csv")
+        extra = [] if args.bridge_timeout is None else ["--timeout", str(args.bridge_timeout)]
+        load0 = os.getloadavg()
+        bridge, _, err = start_bridge(args.domain, log, *extra)
+        res = subprocess.run(
+            [str(node), "--domain", str(args.domain), "--localhost", args.node_localhost,
+             "--rate", str(args.rate), "--seconds", str(args.seconds), "--left-seconds",
+             str(args.seconds - 1.0), "--qos", args.qos, "--listen", "/dualarm",
+             "--wait-match", "--linger", "1"], capture_output=True, text=True, timeout=600)
+        load1 = os.getloadavg()
+        summary = stop_bridge(bridge)
+        ev = node_events(res.stdout)
+        rows = list(csv.DictReader(open(log)))
+    nsum = [e for e in ev if e["event"] == "summary"][-1]
+    t = np.array([float(r["t"]) for r in rows])
+    fault = np.array([r["fault"] for r in rows])
+    seq_l = np.array([int(r["seq_left"] or 0) for r in rows])
+    seq_r = np.array([int(r["seq_right"] or 0) for r in rows])
+    both = np.flatnonzero((seq_l > 0) & (seq_r > 0))
+    i0 = int(both[0]) if both.size else 0
+    i_last_l = int(np.argmax(seq_l == seq_l.max()))  # the tick that took the last left one
+    win = slice(i0, i_last_l + 1)
+    stale = np.char.startswith(fault[win].astype(str), "stale_")
+    after = np.flatnonzero((np.arange(len(rows)) > i_last_l) & (fault == "stale_left"))
+    detect = (t[after[0]] - t[i_last_l]) * 1e3 if after.size else float("nan")
+    t_sent_l = np.array([float(r["t_sent_left"] or "nan") for r in rows])
+    first_taken = np.nanmin(t_sent_l) * 1e9 if np.isfinite(t_sent_l).any() else float("nan")
+    lost_ms = (first_taken - nsum["first_stamp"]["left"]) / 1e6
+    print(f"Fast DDS node ({args.node_localhost} localhost, {args.qos} QoS) at {args.rate:g} "
+          f"Hz per arm for {args.seconds:g} s (left stops 1 s earlier) -> dualarm ros2 "
+          f"--localhost {' '.join(extra)}; load average {load0[0]:.2f} before, "
+          f"{load1[0]:.2f} after, {os.cpu_count()} cores")
+    print(f"sent {nsum['sent']}, accepted {summary['accepted']}, superseded "
+          f"{summary['superseded']}; watchdog {summary['watchdog']}")
+    print(f"while both arms publish: {int(stale.sum())} stale of {stale.size} ticks "
+          f"({100 * stale.mean():.2f} %); all faults in the window: "
+          f"{dict(Counter(str(x) for x in fault[win] if x))}")
+    ts = t[win][stale] - t[i0]
+    print(f"  their times after both arms were first heard, s: "
+          f"{', '.join(f'{x:.3f}' for x in ts[:20])}{' ...' if ts.size > 20 else ''}")
+    print(f"left arm silent: stale_left {detect:.1f} ms after the tick that took its last "
+          f"message")
+    print(f"start: the first left message taken was written {lost_ms:.0f} ms after the "
+          f"node's first one (node waited for its writers to match)")
+    print("bridge lines:", "".join(x for x in err if "period" in x).strip())
+    return 0
+
+
+def bench_discovery(args) -> int:
+    """Both start orders, ``args.discovery`` tries each: the time from the later start
+    until the bridge takes the node's data and until the node receives the bridge's
+    status (bridge participant creation and node start as wall clock)."""
+    node = build_node()
+    res = {"bridge first": [], "node first": []}
+    load0 = os.getloadavg()
+    for k in range(args.discovery):
+        for order in res:
+            dom = (args.domain + 7 * k + (order == "node first")) % 233
+            if order == "bridge first":
+                bridge, ready, _ = start_bridge(dom, None)
+                time.sleep(1.0)
+                r = subprocess.run([str(node), "--domain", str(dom), "--localhost",
+                                    args.node_localhost, "--rate", str(args.rate), "--seconds",
+                                    "8", "--qos", args.qos, "--listen", "/dualarm", "--linger",
+                                    "0.5"], capture_output=True, text=True, timeout=120)
+                ev = node_events(r.stdout)
+                start = ev[0]["wall_ns"]
+            else:
+                p = subprocess.Popen([str(node), "--domain", str(dom), "--localhost",
+                                      args.node_localhost, "--rate", str(args.rate),
+                                      "--seconds", "14", "--qos", args.qos, "--listen",
+                                      "/dualarm", "--linger", "0.5"],
+                                     stdout=subprocess.PIPE, text=True)
+                time.sleep(2.0)
+                bridge, ready, _ = start_bridge(dom, None)
+                out, _ = p.communicate(timeout=120)
+                ev = node_events(out)
+                start = ready
+            summary = stop_bridge(bridge)
+            st = [e for e in ev if e["event"] == "summary"][-1]["status"]
+            t0 = ev[0]["wall_ns"]
+            to_node = (t0 + st["first_t"] * 1e9 - start) / 1e9 if st["first_t"] >= 0 else None
+            ml = st["min_stamp_left"]
+            to_bridge = (ml - start) / 1e9 if ml > 0 else None
+            res[order].append((to_bridge, to_node, summary["accepted"]))
+    print(f"discovery, Fast DDS node {args.node_localhost} localhost ({args.qos} QoS, "
+          f"{args.rate:g} Hz) and dualarm ros2 --localhost, {args.discovery} tries per order; "
+          f"load average {load0[0]:.2f} before, {os.getloadavg()[0]:.2f} after")
+    for order, xs in res.items():
+        print(f"  {order}: s from the later start until the bridge judged the node's data / "
+              f"the node had the bridge's status:")
+        for a, b, acc in xs:
+            fa = "never" if a is None else f"{a:.2f}"
+            fb = "never" if b is None else f"{b:.2f}"
+            print(f"    {fa} / {fb}  (accepted {acc})")
     return 0
 
 

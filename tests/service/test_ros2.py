@@ -9,10 +9,15 @@ timing: the test waits (up to a generous limit) for the answer that echoes its s
 
 from __future__ import annotations
 
+import json
 import math
 import os
+import shutil
+import signal
+import subprocess
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -74,12 +79,15 @@ class Player:
             time.sleep(0.01)
         raise AssertionError("the bridge was not discovered on loopback")
 
-    def send(self, side: str, names, q, stamp_ns: int) -> None:
+    def send(self, side: str, names, q, stamp_ns: int, source_ns: int | None = None) -> None:
+        """One JointState with header stamp ``stamp_ns``; ``source_ns``: its DDS source
+        timestamp (default: the writer's clock now)."""
         R = self.R
         sec, nsec = divmod(stamp_ns, 10**9)
         self.w[side].write(R.JointState(
             header=R.Header(stamp=R.Time(sec=sec, nanosec=nsec), frame_id=""),
-            name=list(names), position=[float(v) for v in q], velocity=[], effort=[]))
+            name=list(names), position=[float(v) for v in q], velocity=[], effort=[]),
+            timestamp=source_ns)
 
     def poll(self) -> None:
         for k, r in self.r.items():
@@ -387,3 +395,337 @@ def test_cli_ros2_runs_and_refuses_bad_options(capsys, tmp_path):
         rc = main(["ros2", "--loopback", "--duration", "0.1", *bad])
         err = capsys.readouterr().err
         assert rc == 2 and msg in err and "Traceback" not in err
+    # the discovery and the watchdog are printed at start; --timeout fixes the watchdog
+    rc = main(["ros2", "--localhost", "--domain", str(DOMAIN + 140), "--duration", "0.1",
+               "--timeout", "0.02", "--node-name", "bridge_b", "--distro", "jazzy"])
+    out = capsys.readouterr()
+    s = json.loads(out.out.strip().splitlines()[-1])
+    assert rc == 0 and "discovery localhost" in out.err and "fixed 20 ms" in out.err
+    assert "node /bridge_b on ros_discovery_info (16-octet GIDs)" in out.err
+    assert s["watchdog"]["mode"] == "fixed" and s["watchdog"]["timeout_s"] == {
+        "left": 0.02, "right": 0.02}
+    assert s["discovery"] == {"range": "localhost", "static_peers": [],
+                              "source": "--localhost"}
+    assert s["node"] == {"name": "bridge_b", "namespace": "/", "gid_octets": 16}
+    for bad, msg in ((["--distro", "noetic"], "ROS 2 distribution"),
+                     (["--node-name", "9x"], "node name")):
+        rc = main(["ros2", "--localhost", "--duration", "0.1", *bad])
+        err = capsys.readouterr().err
+        assert rc == 2 and msg in err and "Traceback" not in err
+
+
+def test_cli_ros2_takes_discovery_from_the_ros_environment(capsys, monkeypatch):
+    import json
+
+    from dualarm.cli import main
+
+    monkeypatch.setenv("ROS_LOCALHOST_ONLY", "1")
+    rc = main(["ros2", "--domain", str(DOMAIN + 5), "--duration", "0.1"])
+    out = capsys.readouterr()
+    s = json.loads(out.out.strip().splitlines()[-1])
+    assert rc == 0 and s["discovery"]["source"] == "ROS_LOCALHOST_ONLY=1"
+    assert "watchdog: 4 x the median of the last 64 intervals" in out.err
+    assert s["watchdog"]["mode"] == "period"
+    monkeypatch.delenv("ROS_LOCALHOST_ONLY")
+    for var, val, msg in (("ROS_AUTOMATIC_DISCOVERY_RANGE", "OFF", "discover no other"),
+                          ("ROS_AUTOMATIC_DISCOVERY_RANGE", "LAN", "must be SUBNET"),
+                          ("ROS_STATIC_PEERS", "a b;c", "not a host name"),
+                          ("ROS_DISTRO", "noetic", "ROS 2 distribution")):
+        monkeypatch.setenv(var, val)
+        rc = main(["ros2", "--duration", "0.1"])
+        err = capsys.readouterr().err
+        assert rc == 2 and msg in err and "Traceback" not in err
+        monkeypatch.delenv(var)
+
+
+# ---------------------------------------------------------------- discovery, socket-free
+def test_discovery_follows_rcl_reading_of_the_environment():
+    D = ros2.Discovery.from_env
+    assert D({}) == ros2.Discovery("subnet", (), "default")
+    assert D({}, localhost=True) == ros2.Discovery("localhost", (), "--localhost")
+    assert D({"ROS_LOCALHOST_ONLY": "1"}).range == "localhost"
+    assert D({"ROS_LOCALHOST_ONLY": "0"}).range == "subnet"
+    # ROS_LOCALHOST_ONLY=1 prevails and drops the static peers (rcl, Jazzy)
+    d = D({"ROS_LOCALHOST_ONLY": "1", "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET",
+           "ROS_STATIC_PEERS": "10.0.0.2"})
+    assert (d.range, d.static_peers) == ("localhost", ())
+    d = D({"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+           "ROS_STATIC_PEERS": "10.0.0.2; robot-b.local;"})
+    assert d == ros2.Discovery("localhost", ("10.0.0.2", "robot-b.local"),
+                               "ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST")
+    assert D({"ROS_STATIC_PEERS": "10.0.0.2"}) == ros2.Discovery("subnet", ("10.0.0.2",),
+                                                               "ROS_STATIC_PEERS")
+    d = D({"ROS_AUTOMATIC_DISCOVERY_RANGE": "SYSTEM_DEFAULT", "ROS_STATIC_PEERS": "10.0.0.2"})
+    assert (d.range, d.static_peers, d.config()) == ("system_default", (), "")
+    assert D({"ROS_AUTOMATIC_DISCOVERY_RANGE": "subnet"}).range == "subnet"
+    with pytest.raises(ValueError, match="OFF: the bridge would discover no other"):
+        D({"ROS_AUTOMATIC_DISCOVERY_RANGE": "OFF"})
+    with pytest.raises(ValueError, match="must be SUBNET, LOCALHOST or SYSTEM_DEFAULT"):
+        D({"ROS_AUTOMATIC_DISCOVERY_RANGE": "LAN"})
+    with pytest.raises(ValueError, match="ROS_STATIC_PEERS: '<x>' is not a host name"):
+        D({"ROS_STATIC_PEERS": "<x>"})
+    with pytest.raises(ValueError, match="discovery range"):
+        ros2.Discovery("off")
+
+
+def test_discovery_configuration_is_the_documented_cyclone_xml():
+    import xml.etree.ElementTree as ET
+
+    assert ros2.Discovery("subnet").config() == ""
+    x = ET.fromstring(ros2.Discovery("localhost", ("10.0.0.2",)).config())
+    dom = x.find("Domain")
+    ni = dom.find("General/Interfaces/NetworkInterface")
+    assert ni.attrib == {"address": "127.0.0.1", "multicast": "true"}
+    assert dom.findtext("General/AllowMulticast") == "spdp"
+    assert dom.findtext("Discovery/ParticipantIndex") == "auto"
+    assert dom.findtext("Discovery/MaxAutoParticipantIndex") == "32"
+    assert dom.findtext("Discovery/SPDPInterval") == "100ms"
+    assert [p.get("address") for p in dom.findall("Discovery/Peers/Peer")] == [
+        "127.0.0.1", "10.0.0.2"]
+    x = ET.fromstring(ros2.Discovery("subnet", ("10.0.0.2",)).config())
+    assert x.find("Domain/General") is None
+    assert [p.get("address") for p in x.findall("Domain/Discovery/Peers/Peer")] == [
+        "10.0.0.2"]
+    assert ros2.LOOPBACK_URI == ros2.LOCALHOST_URI == ros2.Discovery("localhost").config()
+
+
+def test_gid_size_by_distribution():
+    assert ros2.gid_size(None) == ros2.gid_size("") == ros2.gid_size("humble") == 24
+    assert ros2.gid_size("Jazzy") == ros2.gid_size("iron") == 16
+    with pytest.raises(ValueError, match="ROS 2 distribution"):
+        ros2.gid_size("noetic")
+
+
+@pytest.mark.parametrize(("store", "octets"), [("ROS2_HUMBLE", 24), ("ROS2_JAZZY", 16)])
+def test_ros_discovery_info_layout_equals_ros2_cdr(store, octets):
+    """ParticipantEntitiesInfo serializes to the bytes rosbags writes for that distribution's
+    rmw_dds_common definitions (Gid char[24] in Humble, char[16] from Iron)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(getattr(Stores, store))
+    T = ts.types
+    Gid, Node, Info = ros2.ros_types().PARTICIPANT_ENTITIES_INFO[octets]
+    rng = np.random.default_rng(octets)
+    g = [bytes(rng.integers(0, 256, 16, dtype=np.uint8)).ljust(octets, b"\0")
+         for _ in range(4)]
+    ours = Info(gid=Gid(data=list(g[0])), node_entities_info_seq=[Node(
+        node_namespace="/", node_name="dualarm_monitor", reader_gid_seq=[Gid(data=list(g[1]))],
+        writer_gid_seq=[Gid(data=list(g[2])), Gid(data=list(g[3]))])])
+    TG = T["rmw_dds_common/msg/Gid"]
+    theirs = T["rmw_dds_common/msg/ParticipantEntitiesInfo"](
+        gid=TG(data=np.frombuffer(g[0], dtype=np.uint8)), node_entities_info_seq=[
+            T["rmw_dds_common/msg/NodeEntitiesInfo"](
+                node_namespace="/", node_name="dualarm_monitor",
+                reader_gid_seq=[TG(data=np.frombuffer(g[1], dtype=np.uint8))],
+                writer_gid_seq=[TG(data=np.frombuffer(x, dtype=np.uint8)) for x in g[2:]])])
+    assert ours.serialize(use_version_2=False) == bytes(
+        ts.serialize_cdr(theirs, "rmw_dds_common/msg/ParticipantEntitiesInfo"))
+
+
+# ---------------------------------------------------------------- watchdog and graph, DDS
+def test_bridge_timeout_follows_the_senders_period():
+    """The player stamps its messages 10 ms apart (DDS source timestamps, written at once):
+    the bridge's timeout for that arm becomes 4 x 10 ms, published in the status; until
+    the eighth interval it is the 5 ms floor."""
+    system = DualArmSystem.paper()
+    dom = DOMAIN + 15
+    told = []
+    bridge = ros2.Ros2Bridge(system, "paper", domain_id=dom, idle=30.0, notify=told.append)
+    player = Player(dom)
+    th = _run_bridge(bridge)
+    try:
+        player.wait_matched()
+        t0 = 1_700_000_000_000_000_000
+        q = np.zeros(7)
+        for side, k0 in (("left", 1), ("right", 1000)):
+            player.send(side, DH, q, k0, source_ns=t0)
+        _, v = player.wait_status(lambda v: v["stamp_right"] == "1000")
+        assert float(v["timeout_left"]) == 0.005 and v["period_left"] == ""
+        for k in range(1, 30):
+            player.send("left", DH, q, 1 + k, source_ns=t0 + k * 10_000_000)
+            player.send("right", DH, q, 1000 + k, source_ns=t0 + k * 2_000_000)
+        _, v = player.wait_status(lambda v: v["stamp_left"] == "30" and
+                                  v["stamp_right"] == "1029")
+        assert float(v["timeout_left"]) == pytest.approx(0.040)
+        assert float(v["period_left"]) == pytest.approx(0.010)
+        assert float(v["timeout_right"]) == pytest.approx(0.008)  # 4 x 2 ms
+        assert float(v["period_right"]) == pytest.approx(0.002)
+    finally:
+        bridge.stop()
+        th.join(WAIT)
+        bridge.close()
+    wd = bridge.summary()["watchdog"]
+    assert wd["mode"] == "period" and wd["timeout_s"]["left"] == pytest.approx(0.040)
+    assert any(m.startswith("left: period 10 ms") and "stale after 40 ms" in m for m in told)
+
+
+def test_bridge_announces_its_node_on_ros_discovery_info():
+    """A reader of ros_discovery_info (as the ROS 2 graph cache reads it: reliable, transient
+    local) gets one sample: the bridge participant's GID, node /dualarm_monitor, and as its
+    readers and writers the GIDs of the endpoints DDS discovery reports for the bridge."""
+    from cyclonedds.builtin import (
+        BuiltinDataReader,
+        BuiltinTopicDcpsPublication,
+        BuiltinTopicDcpsSubscription,
+    )
+    from cyclonedds.core import Policy, Qos
+    from cyclonedds.sub import DataReader
+    from cyclonedds.topic import Topic
+    from cyclonedds.util import duration
+
+    system = DualArmSystem.paper()
+    dom = DOMAIN + 25
+    bridge = ros2.Ros2Bridge(system, "paper", domain_id=dom, distro="humble")
+    player = Player(dom)
+    try:
+        _, _, Info = ros2.ros_types().PARTICIPANT_ENTITIES_INFO[24]
+        rd = DataReader(player.dp, Topic(player.dp, "ros_discovery_info", Info), qos=Qos(
+            Policy.Reliability.Reliable(duration(seconds=1)), Policy.History.KeepLast(10),
+            Policy.Durability.TransientLocal,
+            Policy.DataRepresentation(use_cdrv0_representation=True)))
+        pubs = BuiltinDataReader(player.dp, BuiltinTopicDcpsPublication)
+        subs = BuiltinDataReader(player.dp, BuiltinTopicDcpsSubscription)
+        got, ends = [], {}
+
+        def named():
+            n = got[0].node_entities_info_seq[0]
+            return [bytes(g.data)[:16] for g in (*n.reader_gid_seq, *n.writer_gid_seq)]
+
+        end = time.monotonic() + WAIT
+        while time.monotonic() < end and not (got and all(k in ends for k in named())):
+            got += [s for s in rd.take(N=10) if isinstance(s, Info)]
+            for r in (pubs, subs):
+                for s in r.take(N=100):
+                    ends[bytes(s.key.bytes)] = (s.topic_name, s.participant_key)
+            time.sleep(0.01)
+    finally:
+        bridge.close()
+    assert len(got) == 1
+    info = got[0]
+    ppant = bridge.participant_guid
+    assert len(ppant) == 16 and bytes(info.gid.data) == ppant + b"\0" * 8
+    (node,) = info.node_entities_info_seq
+    assert (node.node_namespace, node.node_name) == ("/", "dualarm_monitor")
+    assert len(node.reader_gid_seq) == 2 and len(node.writer_gid_seq) == 5
+    topics = {}
+    for g in [*node.reader_gid_seq, *node.writer_gid_seq]:
+        raw = bytes(g.data)
+        assert raw[16:] == b"\0" * 8
+        topic, pp = ends[raw[:16]]  # an endpoint DDS discovery reports ...
+        assert bytes(pp.bytes) == ppant  # ... of the bridge's participant
+        topics[topic] = raw
+    assert sorted(topics) == sorted(bridge.topics.values())
+
+
+# ---------------------------------------------------------------- against Fast DDS
+FASTDDS_SRC = Path(__file__).resolve().parent / "fastdds" / "ros2_arms.cpp"
+FASTDDS_HEADER = Path("/usr/include/fastdds/dds/domain/DomainParticipant.hpp")
+
+
+@pytest.fixture(scope="module")
+def fastdds_node(tmp_path_factory):
+    """The ROS 2-like Fast DDS node (tests/service/fastdds/ros2_arms.cpp), compiled."""
+    if not FASTDDS_HEADER.exists() or shutil.which("g++") is None:
+        pytest.skip("Fast DDS headers absent: apt-get install libfastrtps-dev libfastcdr-dev "
+                    "g++ (.ci/run installs them)")
+    exe = tmp_path_factory.mktemp("fastdds") / "ros2_arms"
+    subprocess.run(["g++", "-std=c++17", "-O2", str(FASTDDS_SRC), "-o", str(exe),
+                    "-lfastrtps", "-lfastcdr", "-lpthread"], check=True, timeout=900)
+    return exe
+
+
+def _node_events(text: str) -> list[dict]:
+    return [json.loads(x) for x in text.splitlines() if x.startswith("{")]
+
+
+@pytest.mark.parametrize(("setup", "order"), [("humble", "bridge first"),
+                                              ("humble", "node first"),
+                                              ("jazzy", "bridge first"),
+                                              ("jazzy", "node first")])
+def test_fastdds_localhost_node_and_bridge_find_each_other(fastdds_node, setup, order):
+    """A Fast DDS node set up as ROS_LOCALHOST_ONLY=1 on Humble (multicast discovery on
+    127.0.0.1, no initial peer) or ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST on Jazzy
+    (unicast to 127.0.0.1 only) and the bridge in localhost mode, started in either order:
+    the bridge judges both arms' data, the node reads the bridge's status and its
+    ros_discovery_info, whose GIDs are the bridge's participant and the readers the node's
+    writers matched. Counts only; the waits are generous."""
+    system = DualArmSystem.paper()
+    dom = DOMAIN + {"humble": 45, "jazzy": 55}[setup] + (order == "node first") * 50
+    cmd = [str(fastdds_node), "--domain", str(dom), "--localhost", setup, "--rate", "100",
+           "--seconds", "120", "--qos", "system", "--listen", "/dualarm", "--info",
+           "--linger", "0", "--left-prefix", "lbr", "--right-prefix", "right"]
+    node = bridge = th = None
+    try:
+        if order == "node first":
+            node = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+            time.sleep(1.0)  # the node is up and publishing before the bridge exists
+        bridge = ros2.Ros2Bridge(system, "paper", domain_id=dom, idle=30.0,
+                                 discovery=ros2.Discovery("localhost"))
+        th = _run_bridge(bridge)
+        if node is None:
+            node = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+        end = time.monotonic() + 3 * WAIT
+        while time.monotonic() < end:
+            acc = bridge.summary()["accepted"]
+            if min(acc.values()) >= 50:
+                break
+            time.sleep(0.05)
+        time.sleep(0.5)  # answers on their way to the node
+    finally:
+        if node is not None:
+            node.send_signal(signal.SIGTERM)
+            out, _ = node.communicate(timeout=WAIT)
+        if bridge is not None:
+            bridge.stop()
+            th.join(WAIT)
+            bridge.close()
+    s = bridge.summary()
+    assert min(s["accepted"].values()) >= 50 and s["rejected"] == {"left": 0, "right": 0}
+    ev = _node_events(out)
+    summ = [e for e in ev if e["event"] == "summary"][-1]
+    assert summ["status"]["count"] > 0 and summ["status"]["states"].get("safe", 0) > 0
+    info = [e for e in ev if e["event"] == "discovery_info"]
+    assert info, "the node read no ros_discovery_info"
+    gid = bridge.participant_guid.hex() + "00" * 8
+    (mine,) = [e for e in info if e["gid"] == gid]
+    (node_info,) = mine["nodes"]
+    assert (node_info["namespace"], node_info["name"]) == ("/", "dualarm_monitor")
+    matched = {e["remote"] + "00" * 8 for e in ev
+               if e["event"] == "matched" and e["kind"] == "writer" and e["count"] > 0}
+    assert len(matched) == 2 and matched <= set(node_info["readers"])
+    status_writer = {e["remote"] + "00" * 8 for e in ev
+                     if e["event"] == "matched" and e["kind"] == "reader" and
+                     e["topic"] == "rt/dualarm/status" and e["count"] > 0}
+    assert len(status_writer) == 1 and status_writer <= set(node_info["writers"])
+
+
+def test_fastdds_100_hz_system_defaults_stream_gets_its_own_timeout(fastdds_node):
+    """lbr_fri_ros2_stack's default: joint_state_broadcaster at 100 Hz with
+    SystemDefaultsQoS (reliable, transient local, keep last 1) and names <robot>_A1..A7.
+    With default options the bridge measures a period near 10 ms for each arm and watches
+    it with a timeout near 40 ms (generous bounds: the sender's timer jitters under load)."""
+    system = DualArmSystem.paper()
+    dom = DOMAIN + 65
+    bridge = ros2.Ros2Bridge(system, "paper", domain_id=dom, idle=30.0,
+                             discovery=ros2.Discovery("localhost"))
+    th = _run_bridge(bridge)
+    node = subprocess.Popen([str(fastdds_node), "--domain", str(dom), "--localhost", "humble",
+                             "--rate", "100", "--seconds", "120", "--qos", "system",
+                             "--linger", "0", "--left-prefix", "lbr", "--right-prefix",
+                             "lbr_b"], stdout=subprocess.PIPE, text=True)
+    try:
+        end = time.monotonic() + 3 * WAIT
+        while time.monotonic() < end and min(bridge.summary()["accepted"].values()) < 200:
+            time.sleep(0.05)
+    finally:
+        node.send_signal(signal.SIGTERM)
+        node.communicate(timeout=WAIT)
+        bridge.stop()
+        th.join(WAIT)
+        bridge.close()
+    s = bridge.summary()
+    assert min(s["accepted"].values()) >= 200
+    for side in ("left", "right"):
+        assert 0.005 <= s["watchdog"]["period_s"][side] <= 0.020
+        assert s["watchdog"]["timeout_s"][side] == pytest.approx(
+            4 * s["watchdog"]["period_s"][side])

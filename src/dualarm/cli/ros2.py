@@ -13,10 +13,13 @@ def _cmd_ros2(args) -> int:
 
     from dualarm.cli._common import CLIError, load_system_arg, preset_arg
     from dualarm.monitor import StiffnessPolicy
-    from dualarm.service.ros2 import LOOPBACK_URI, Ros2Bridge
+    from dualarm.service.ros2 import Discovery, Ros2Bridge, gid_size
 
-    if args.loopback:
-        os.environ["CYCLONEDDS_URI"] = LOOPBACK_URI
+    try:
+        discovery = Discovery.from_env(localhost=args.localhost)
+        gid_size(args.distro if args.distro is not None else os.environ.get("ROS_DISTRO"))
+    except ValueError as exc:
+        raise CLIError(str(exc)) from None
     cfg = load_system_arg(args.config, preset=preset_arg(args))
     mon = dict(cfg.sections.get("monitor", {}))
     if args.policy:
@@ -39,7 +42,10 @@ def _cmd_ros2(args) -> int:
         bridge = Ros2Bridge(cfg.system, policy, domain_id=domain, left_topic=args.left_topic,
                             right_topic=args.right_topic, namespace=args.namespace,
                             timeout=args.timeout, idle=args.idle, joint_names=names,
-                            log=args.log)
+                            log=args.log, discovery=discovery, node_name=args.node_name,
+                            distro=args.distro,
+                            notify=lambda m: print(f"dualarm ros2: {m}", file=sys.stderr,
+                                                   flush=True))
     except (ImportError, TypeError, ValueError) as exc:
         raise CLIError(str(exc)) from exc
     except Exception as exc:  # DDS could not start (e.g. a bad CYCLONEDDS_URI)
@@ -50,6 +56,10 @@ def _cmd_ros2(args) -> int:
           f"publishing {args.namespace}/status, /state, /clearance, /left/stiffness, "
           f"/right/stiffness; policy {policy.kind}; Ctrl-C to stop", file=sys.stderr,
           flush=True)
+    wd = bridge.watchdog()
+    print(f"dualarm ros2: discovery {discovery.describe()}; node /{bridge.node_name} on "
+          f"ros_discovery_info ({bridge.gid_size}-octet GIDs); watchdog: {wd['rule']}",
+          file=sys.stderr, flush=True)
     try:
         s = bridge.run(duration=args.duration)
     finally:
@@ -68,6 +78,8 @@ def _cmd_ros2(args) -> int:
 
 def register(subparsers) -> None:
     """Add ``dualarm ros2`` to the command line."""
+    import argparse
+
     from dualarm.cli._common import add_preset_arg, positive_arg, watchdog_timeout_arg
     from dualarm.geometry.presets import SAFETY_PRESET
     from dualarm.names import POLICIES
@@ -84,14 +96,27 @@ def register(subparsers) -> None:
                    help="prefix of the published topics (default /dualarm)")
     p.add_argument("--domain", type=int, default=None, metavar="ID",
                    help="ROS 2 domain id (default: $ROS_DOMAIN_ID, else 0)")
-    p.add_argument("--loopback", action="store_true",
-                   help="DDS on the loopback interface only (sets CYCLONEDDS_URI)")
+    p.add_argument("--localhost", action="store_true",
+                   help="discover on this host only, as ROS_LOCALHOST_ONLY=1 / "
+                        "ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (also taken from those "
+                        "variables when set; docs/ros2.md)")
+    p.add_argument("--loopback", dest="localhost", action="store_true",
+                   help=argparse.SUPPRESS)
+    p.add_argument("--node-name", default="dualarm_monitor", metavar="NAME",
+                   help="ROS 2 node name announced on ros_discovery_info (default "
+                        "dualarm_monitor)")
+    p.add_argument("--distro", default=None, metavar="NAME",
+                   help="ROS 2 distribution of the peers, for the GID layout of "
+                        "ros_discovery_info: humble (24 octets) or jazzy (16) ... "
+                        "(default: $ROS_DISTRO, else humble)")
     p.add_argument("--left-joints", metavar="N1,..,N7", default=None,
                    help="message joint names of the left arm's joints 1..7")
     p.add_argument("--right-joints", metavar="N1,..,N7", default=None,
                    help="message joint names of the right arm's joints 1..7")
-    p.add_argument("--timeout", type=watchdog_timeout_arg, default=0.005, metavar="S",
-                   help="an arm's data older than this is stale (default 0.005 s)")
+    p.add_argument("--timeout", type=watchdog_timeout_arg, default=None, metavar="S",
+                   help="an arm's data older than this is stale (default: each arm's "
+                        "timeout follows its stream: 4 x the median interval, within "
+                        "5 ms .. 1 s, 5 ms until the period is known)")
     p.add_argument("--idle", type=positive_arg, default=1.0, metavar="S",
                    help="watchdog ticks stop after this long without data (default 1 s)")
     p.add_argument("--duration", type=positive_arg, default=None, metavar="S",

@@ -14,9 +14,20 @@ from dataclasses import dataclass, field
 from cyclonedds.idl import IdlStruct
 from cyclonedds.idl import types as T
 
-__all__ = ["DiagnosticArray", "DiagnosticStatus", "Float64", "Float64MultiArray", "Header",
-           "JointState", "KeyValue", "MultiArrayDimension", "MultiArrayLayout", "String",
-           "Time"]
+__all__ = [
+    "PARTICIPANT_ENTITIES_INFO",
+    "DiagnosticArray",
+    "DiagnosticStatus",
+    "Float64",
+    "Float64MultiArray",
+    "Header",
+    "JointState",
+    "KeyValue",
+    "MultiArrayDimension",
+    "MultiArrayLayout",
+    "String",
+    "Time",
+]
 
 
 @dataclass
@@ -132,3 +143,55 @@ def _encode_array(msg: DiagnosticArray) -> bytes:
             _string(out, kv.key)
             _string(out, kv.value)
     return bytes(out)
+
+
+# rmw_dds_common/msg: what the ROS 2 tools read from the DDS topic ``ros_discovery_info`` to
+# name the nodes of a participant (``ros2 node list``). Gid is ``uint8[24] data`` up to
+# Humble and ``uint8[16] data`` from Iron on (an RTPS GUID, 16 octets, zero-padded to 24 in
+# Humble); the two layouts share the DDS type names, so a participant uses one of them.
+# Field order: Gid gid, NodeEntitiesInfo[] node_entities_info_seq; NodeEntitiesInfo:
+# string<=256 node_namespace, string<=256 node_name, Gid[] reader_gid_seq, Gid[] writer_gid_seq.
+
+@dataclass
+class Gid24(IdlStruct, typename="rmw_dds_common::msg::dds_::Gid_"):
+    data: T.array[T.uint8, 24] = field(default_factory=lambda: [0] * 24)
+
+
+@dataclass
+class NodeEntitiesInfo24(IdlStruct, typename="rmw_dds_common::msg::dds_::NodeEntitiesInfo_"):
+    node_namespace: T.bounded_str[256] = ""
+    node_name: T.bounded_str[256] = ""
+    reader_gid_seq: T.sequence[Gid24] = field(default_factory=list)
+    writer_gid_seq: T.sequence[Gid24] = field(default_factory=list)
+
+
+@dataclass
+class ParticipantEntitiesInfo24(
+        IdlStruct, typename="rmw_dds_common::msg::dds_::ParticipantEntitiesInfo_"):
+    gid: Gid24 = field(default_factory=Gid24)
+    node_entities_info_seq: T.sequence[NodeEntitiesInfo24] = field(default_factory=list)
+
+
+@dataclass
+class Gid16(IdlStruct, typename="rmw_dds_common::msg::dds_::Gid_"):
+    data: T.array[T.uint8, 16] = field(default_factory=lambda: [0] * 16)
+
+
+@dataclass
+class NodeEntitiesInfo16(IdlStruct, typename="rmw_dds_common::msg::dds_::NodeEntitiesInfo_"):
+    node_namespace: T.bounded_str[256] = ""
+    node_name: T.bounded_str[256] = ""
+    reader_gid_seq: T.sequence[Gid16] = field(default_factory=list)
+    writer_gid_seq: T.sequence[Gid16] = field(default_factory=list)
+
+
+@dataclass
+class ParticipantEntitiesInfo16(
+        IdlStruct, typename="rmw_dds_common::msg::dds_::ParticipantEntitiesInfo_"):
+    gid: Gid16 = field(default_factory=Gid16)
+    node_entities_info_seq: T.sequence[NodeEntitiesInfo16] = field(default_factory=list)
+
+
+#: Gid size (octets) -> (Gid, NodeEntitiesInfo, ParticipantEntitiesInfo).
+PARTICIPANT_ENTITIES_INFO = {24: (Gid24, NodeEntitiesInfo24, ParticipantEntitiesInfo24),
+                             16: (Gid16, NodeEntitiesInfo16, ParticipantEntitiesInfo16)}

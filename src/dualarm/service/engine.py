@@ -183,6 +183,7 @@ class Engine:
         self.timeout = float(timeout)
         self.idle = float(idle)
         self._timeout_ns = round(self.timeout * 1e9)
+        self._arm_timeout_ns = {"left": self._timeout_ns, "right": self._timeout_ns}
         self._idle_ns = round(self.idle * 1e9)
         self.epoch = int(epoch)
         self.keys = keys
@@ -220,12 +221,19 @@ class Engine:
 
     def on_joint_state(self, msg: P.JointState, now_ns: int, addr=None) -> TickOutput:
         """One tick for an accepted JointState that arrived at ``now_ns``, from ``addr``."""
+        self.hold(msg, now_ns, addr)
+        return self._tick(msg.arm, now_ns)
+
+    def hold(self, msg: P.JointState, now_ns: int, addr=None) -> None:
+        """Take an accepted JointState that arrived at ``now_ns`` as its arm's latest state
+        without a tick: a shell that takes both arms' messages in one wake-up holds the
+        first and ticks on the second, so one tick judges both and neither looks late by
+        the time the shell took to wake up (the ROS 2 bridge)."""
         a = self._arms[msg.arm]
         a.msg = msg
         a.arrival_ns = now_ns
         a.addr = addr
         a.heard = True
-        return self._tick(msg.arm, now_ns)
 
     def on_timer(self, now_ns: int) -> TickOutput | None:
         """A watchdog tick if one is due at ``now_ns`` (see :meth:`next_timer_ns`)."""
@@ -241,7 +249,24 @@ class Engine:
             return None
         if now_ns - max(L.arrival_ns, R.arrival_ns) >= self._idle_ns:
             return None
-        return self._last_tick_ns + self._timeout_ns
+        return self._last_tick_ns + min(self._arm_timeout_ns.values())
+
+    def set_arm_timeout(self, arm: str, seconds: float) -> None:
+        """From now on, ``arm`` ("left" / "right") is stale when its last accepted datagram
+        is older than ``seconds`` (> 0) at a tick; the watchdog tick is due after the
+        shorter of the two arms' timeouts without a tick. The UDP server keeps ``timeout``
+        for both; the ROS 2 bridge sets each from its stream's period
+        (:mod:`dualarm.service.adaptive`)."""
+        if arm not in self._arm_timeout_ns:
+            raise ValueError(f"Expected `arm` 'left' or 'right', got {arm!r}")
+        v = float(seconds)
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"Expected a timeout > 0 s, got {seconds!r}")
+        self._arm_timeout_ns[arm] = round(v * 1e9)
+
+    def arm_timeouts(self) -> dict[str, float]:
+        """The watchdog timeout of each arm, s."""
+        return {k: v / 1e9 for k, v in self._arm_timeout_ns.items()}
 
     def record_latency(self, ns: int) -> None:
         """Count the latency of one joint-state tick (arrival -> answers sent), ns."""
@@ -256,10 +281,10 @@ class Engine:
             return "missing_left"
         if R.msg is None:
             return "missing_right"
-        tn = self._timeout_ns
-        if now_ns - L.arrival_ns > tn:
+        tn = self._arm_timeout_ns
+        if now_ns - L.arrival_ns > tn["left"]:
             return "stale_left"
-        if now_ns - R.arrival_ns > tn:
+        if now_ns - R.arrival_ns > tn["right"]:
             return "stale_right"
         return ""
 

@@ -14,7 +14,9 @@ Published (``NS`` = ``--namespace``, default ``/dualarm``), one sample on each p
     OK (safe), WARN (detected) or ERROR (fault or stop), message = the state
     (``"fault: <reason>"``), values: t, d, dc, df, pair, state, fault, stiffness_left,
     stiffness_right, trigger, tick, stamp_left, stamp_right (integer ns of the JointStates
-    used, "" if none), repulsion_left, repulsion_right ("x,y,z", N, O_base).
+    used, "" if none), repulsion_left, repulsion_right ("x,y,z", N, O_base), timeout_left,
+    timeout_right (s, the watchdog timeout of each arm at this tick), period_left,
+    period_right (s, the measured period of each arm's stream, "" while unknown).
 ``NS/state``  std_msgs/msg/String: ``safe`` | ``detected`` | ``fault`` | ``stop``.
 ``NS/clearance``  std_msgs/msg/Float64MultiArray, 13 values in this order (the layout's
     one dimension is labelled with these names, :data:`CLEARANCE_LABEL`): d, dc, df (m; df
@@ -36,38 +38,60 @@ Ticks and faults follow the UDP server (dualarm.service.server): each wake-up of
 that takes accepted JointStates of an arm makes one tick with the latest accepted state of
 both arms (samples of that arm taken in the same wake-up are older: counted as
 ``superseded``, not judged; one per wake-up unless the bridge fell behind); an arm never heard gives
-``missing_<arm>``, an arm whose last accepted message was taken more than ``timeout`` ago
-gives ``stale_<arm>`` (bridge clock, never the senders' stamps); with no tick for
-``timeout`` while an arm was heard in the last ``idle`` seconds, a watchdog tick is
-published. A JointState whose names do not map onto the arm's joints (the rules of
+``missing_<arm>``, an arm whose last accepted message was taken more than its timeout ago
+gives ``stale_<arm>`` (bridge clock, never the senders' stamps); with no tick for the
+shorter of the two timeouts while an arm was heard in the last ``idle`` seconds, a watchdog
+tick is published. Each arm's timeout is ``timeout`` when given, else derived from the
+measured period of that arm's stream (:mod:`dualarm.service.adaptive`: 4 x the median of
+its last 64 intervals, within 5 ms .. 1 s, 5 ms until 8 intervals are measured), so a
+100 Hz ``joint_state_broadcaster`` and a 1 kHz controller are both watched at a few of
+their own periods. A JointState whose names do not map onto the arm's joints (the rules of
 dualarm.analysis.bags) or whose positions are fewer than its names is not accepted (counted as
 rejected), so that arm goes stale: never judged safe.
 
 QoS: subscriptions best effort, keep last 100 (they match reliable and best-effort
 publishers, e.g. the ROS 2 default and the sensor-data profile); publications reliable,
 keep last 10, volatile (the ROS 2 default profile, readable by either kind of subscriber).
+
+Discovery (:class:`Discovery`): the ROS 2 environment (``ROS_LOCALHOST_ONLY``,
+``ROS_AUTOMATIC_DISCOVERY_RANGE``, ``ROS_STATIC_PEERS``) as rcl reads it, turned into a
+Cyclone DDS configuration put before ``CYCLONEDDS_URI`` as rmw_cyclonedds does. The ROS 2
+graph: the bridge publishes rmw_dds_common/ParticipantEntitiesInfo on ``ros_discovery_info``
+(reliable, transient local, keep last 1: the participant's GID and one node,
+``/dualarm_monitor``, owning the two readers and five writers), which is what
+``ros2 node list`` reads.
 """
 
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from dualarm.analysis.bags import arm_joint_names, map_joint_names
+from dualarm.service.adaptive import StreamTimeout, TimeoutRule
 
-__all__ = ["LOOPBACK_URI", "Ros2Bridge", "dds_topic", "ros_types"]
+__all__ = ["DISCOVERY_RANGES", "GID_SIZES", "LOCALHOST_URI", "LOOPBACK_URI", "NODE_NAME",
+           "Discovery", "Ros2Bridge", "dds_topic", "gid_size", "ros_types"]
 
-#: CYCLONEDDS_URI for loopback only (``--loopback``, the tests): no traffic leaves the host.
-LOOPBACK_URI = (
-    "<CycloneDDS><Domain id='any'><General><Interfaces><NetworkInterface name='lo'/>"
-    "</Interfaces><AllowMulticast>false</AllowMulticast></General><Discovery>"
-    "<ParticipantIndex>auto</ParticipantIndex><MaxAutoParticipantIndex>50"
-    "</MaxAutoParticipantIndex><Peers><Peer address='127.0.0.1'/></Peers></Discovery>"
-    "</Domain></CycloneDDS>")
+#: ROS 2's automatic discovery ranges (``ROS_AUTOMATIC_DISCOVERY_RANGE``, lower case).
+DISCOVERY_RANGES = ("subnet", "localhost", "system_default", "off")
+#: Octets of rmw_dds_common/Gid by ROS 2 distribution (24 up to Humble, 16 from Iron on).
+GID_SIZES = {"foxy": 24, "galactic": 24, "humble": 24, "iron": 16, "jazzy": 16,
+             "kilted": 16, "rolling": 16}
+#: The ROS 2 node name the bridge announces on ``ros_discovery_info`` (``ros2 node list``).
+NODE_NAME = "dualarm_monitor"
+_MAX_AUTO_INDEX = 32  # participants probed per host by unicast (as rmw_cyclonedds)
+# SPDP period on localhost (Cyclone's default 30 s, directed answers every 1 s): a node
+# that misses the bridge's first announcement, e.g. one that starts just after it, hears
+# the next one within 100 ms instead of 1 s; 34 datagrams per period on the loopback
+# while the unanswered peer ports are probed (30 s), then one multicast.
+_SPDP_INTERVAL = "100ms"
 #: DiagnosticStatus level of each state: OK, WARN, ERROR (a fault, or a protective stop: the
 #: arms are held and the session needs the therapist).
 STATUS_LEVEL = {"safe": 0, "detected": 1, "fault": 2, "stop": 2}
@@ -90,6 +114,133 @@ def dds_topic(ros_name: str) -> str:
         raise ValueError(f"Expected a ROS 2 topic name like '/left/joint_states', got "
                          f"{ros_name!r}")
     return "rt" + full
+
+
+def gid_size(distro: str | None) -> int:
+    """Octets of a ROS 2 GID for a distribution name (``ROS_DISTRO``): 24 up to Humble,
+    16 from Iron on; None or "" -> Humble's 24. Raises ValueError for an unknown name."""
+    if not distro:
+        return 24
+    try:
+        return GID_SIZES[str(distro).strip().lower()]
+    except KeyError:
+        raise ValueError(f"Expected a ROS 2 distribution ({', '.join(GID_SIZES)}), got "
+                         f"{distro!r}") from None
+
+
+def _xml_attr(text: str, what: str) -> str:
+    if not text or any(c in text for c in "<>&\"'") or any(c.isspace() for c in text):
+        raise ValueError(f"{what}: {text!r} is not a host name or address")
+    return text
+
+
+@dataclass(frozen=True)
+class Discovery:
+    """Which DDS participants the bridge discovers, as ROS 2 puts it.
+
+    Attributes
+    ----------
+    range : str
+        ``"subnet"`` (Cyclone DDS's default: multicast on the selected interface, the ROS 2
+        default), ``"localhost"`` (this host only, see :meth:`config`) or
+        ``"system_default"`` (nothing added to ``CYCLONEDDS_URI``).
+    static_peers : tuple of str
+        Extra unicast discovery peers (``ROS_STATIC_PEERS``), host names or addresses.
+    source : str
+        Where the choice came from, for messages (``"--localhost"``,
+        ``"ROS_LOCALHOST_ONLY=1"``, ...).
+    """
+
+    range: str = "subnet"
+    static_peers: tuple[str, ...] = ()
+    source: str = "default"
+
+    def __post_init__(self) -> None:
+        if self.range not in DISCOVERY_RANGES or self.range == "off":
+            raise ValueError(f"Expected a discovery range in subnet, localhost, "
+                             f"system_default, got {self.range!r}")
+        for p in self.static_peers:
+            _xml_attr(p, "static peer")
+
+    @classmethod
+    def from_env(cls, env: Mapping[str, str] | None = None, *,
+                 localhost: bool = False) -> Discovery:
+        """The discovery ROS 2 (rcl, Humble and Jazzy) derives from the environment.
+
+        ``localhost=True`` (``--localhost``) forces the localhost range. Otherwise, as rcl:
+        ``ROS_LOCALHOST_ONLY=1`` gives localhost and ignores the other two variables; else
+        ``ROS_AUTOMATIC_DISCOVERY_RANGE`` (``SUBNET``, ``LOCALHOST``, ``SYSTEM_DEFAULT``;
+        unset or empty: subnet); ``ROS_STATIC_PEERS`` (``;``-separated) adds peers to the
+        subnet and localhost ranges. ``OFF`` (no discovery beyond the process) and unknown
+        values raise ValueError naming the variable: a bridge that discovers nothing
+        would only ever report missing data.
+        """
+        env = os.environ if env is None else env
+        peers = tuple(p.strip() for p in env.get("ROS_STATIC_PEERS", "").split(";")
+                      if p.strip())
+        for p in peers:
+            _xml_attr(p, "ROS_STATIC_PEERS")
+        if localhost:
+            return cls("localhost", peers, "--localhost")
+        if env.get("ROS_LOCALHOST_ONLY", "") == "1":
+            return cls("localhost", (), "ROS_LOCALHOST_ONLY=1")
+        rng = env.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "").strip()
+        if not rng:
+            return cls("subnet", peers, "ROS_STATIC_PEERS" if peers else "default")
+        key = rng.lower()
+        if key == "off":
+            raise ValueError("ROS_AUTOMATIC_DISCOVERY_RANGE=OFF: the bridge would discover "
+                             "no other process; use LOCALHOST or SUBNET")
+        if key not in DISCOVERY_RANGES:
+            raise ValueError(f"ROS_AUTOMATIC_DISCOVERY_RANGE must be SUBNET, LOCALHOST or "
+                             f"SYSTEM_DEFAULT, got {rng!r}")
+        return cls(key, peers if key != "system_default" else (),
+                   f"ROS_AUTOMATIC_DISCOVERY_RANGE={rng}")
+
+    def config(self) -> str:
+        """The Cyclone DDS configuration put before ``CYCLONEDDS_URI`` ("" for none).
+
+        localhost: the loopback interface only, with SPDP multicast forced on it (the
+        discovery of Humble's ``ROS_LOCALHOST_ONLY=1`` nodes: Fast DDS multicasts on
+        127.0.0.1 and has no initial peer) and unicast SPDP to 127.0.0.1 for participant
+        indices 0..32 (Jazzy's ``LOCALHOST`` nodes: no multicast, initial peer
+        127.0.0.1), user data by unicast; the participant index is chosen automatically so
+        that unicast-only nodes find the bridge. subnet: Cyclone's default, plus the
+        static peers if any. system_default: nothing.
+        """
+        peers = "".join(f'<Peer address="{p}"/>' for p in self.static_peers)
+        if self.range == "localhost":
+            return ('<CycloneDDS><Domain Id="any"><General><Interfaces>'
+                    '<NetworkInterface address="127.0.0.1" multicast="true"/></Interfaces>'
+                    '<AllowMulticast>spdp</AllowMulticast></General><Discovery>'
+                    f'<SPDPInterval>{_SPDP_INTERVAL}</SPDPInterval>'
+                    '<ParticipantIndex>auto</ParticipantIndex>'
+                    f'<MaxAutoParticipantIndex>{_MAX_AUTO_INDEX}</MaxAutoParticipantIndex>'
+                    f'<Peers><Peer address="127.0.0.1"/>{peers}</Peers></Discovery>'
+                    '</Domain></CycloneDDS>')
+        if self.range == "subnet" and self.static_peers:
+            return ('<CycloneDDS><Domain Id="any"><Discovery>'
+                    '<ParticipantIndex>auto</ParticipantIndex>'
+                    f'<MaxAutoParticipantIndex>{_MAX_AUTO_INDEX}</MaxAutoParticipantIndex>'
+                    f'<Peers>{peers}</Peers></Discovery></Domain></CycloneDDS>')
+        return ""
+
+    def describe(self) -> str:
+        """One line for a user."""
+        what = {"subnet": "subnet (Cyclone DDS's interface and multicast)",
+                "localhost": "localhost (127.0.0.1: SPDP multicast on the loopback and "
+                             f"unicast to participant indices 0..{_MAX_AUTO_INDEX})",
+                "system_default": "system default (CYCLONEDDS_URI only)"}[self.range]
+        peers = f", static peers {', '.join(self.static_peers)}" if self.static_peers else ""
+        return f"{what}{peers} [{self.source}]"
+
+
+#: The localhost configuration as a CYCLONEDDS_URI (what ``--localhost`` adds): nothing
+#: leaves the host; ROS 2 nodes set up with ROS_LOCALHOST_ONLY=1 (Humble) or
+#: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (Jazzy) find it and are found in either order.
+LOCALHOST_URI = Discovery("localhost").config()
+#: The same (the tests' name for it).
+LOOPBACK_URI = LOCALHOST_URI
 
 
 def ros_types():
@@ -145,22 +296,44 @@ class Ros2Bridge:
         The arms' JointState topics (ROS 2 names).
     namespace : str
         Prefix of the published topics.
-    timeout : float, s
-        An arm whose last accepted JointState is older than this is stale.
+    timeout : float, s, or None
+        An arm whose last accepted JointState is older than this is stale. None (the
+        default): each arm's timeout follows the measured period of its stream by
+        ``rule`` (:mod:`dualarm.service.adaptive`: 4 x the median interval, within
+        5 ms .. 1 s, 5 ms until the period is known).
+    rule : TimeoutRule, optional
+        The rule of the period-derived timeout (ignored with a fixed ``timeout``).
     idle : float, s
         Watchdog ticks stop when no arm was heard for this long.
     joint_names : dict, optional
         ``{"left": [7 message names], "right": [...]}`` (see dualarm.analysis.bags).
+    discovery : Discovery, optional
+        Which participants to discover; default :meth:`Discovery.from_env` (ROS 2's
+        environment variables). Its configuration goes before ``CYCLONEDDS_URI``, as
+        rmw_cyclonedds does.
+    node_name : str
+        The node name announced on ``ros_discovery_info`` (namespace ``/``).
+    distro : str, optional
+        ROS 2 distribution of the peers, for the GID layout of ``ros_discovery_info``
+        (24 octets up to Humble, 16 from Iron); default ``$ROS_DISTRO``, else Humble.
+    notify : callable, optional
+        Called with one line of text when an arm's period-derived timeout becomes known or
+        changes by 25 % or more (at most once a second per arm).
 
-    The DDS configuration comes from ``CYCLONEDDS_URI`` (see :data:`LOOPBACK_URI`); it must
-    be set before the first bridge of the process is built.
+    Without a ``discovery`` configuration of its own (the subnet range without static
+    peers), the DDS configuration comes from ``CYCLONEDDS_URI`` alone (see
+    :data:`LOCALHOST_URI`); it must then be set before the first bridge of the process is
+    built.
     """
 
     def __init__(self, system, policy="paper", *, domain_id: int = 0,
                  left_topic: str = "/left/joint_states",
                  right_topic: str = "/right/joint_states", namespace: str = "/dualarm",
-                 timeout: float = 0.005, idle: float = 1.0, joint_names: dict | None = None,
-                 log=None, log_queue: int = 120_000) -> None:
+                 timeout: float | None = None, rule: TimeoutRule | None = None,
+                 idle: float = 1.0, joint_names: dict | None = None, log=None,
+                 log_queue: int = 120_000, discovery: Discovery | None = None,
+                 node_name: str = NODE_NAME, distro: str | None = None,
+                 notify: Callable[[str], None] | None = None) -> None:
         from dualarm.service.engine import Engine
         from dualarm.service.server import LogSink
 
@@ -168,17 +341,32 @@ class Ros2Bridge:
                 or not 0 <= domain_id <= 232:
             raise ValueError(f"Expected `domain_id` in 0..232, got {domain_id!r}")
         for v, nm in ((timeout, "timeout"), (idle, "idle")):
+            if v is None and nm == "timeout":
+                continue
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
                     or v <= 0:
                 raise ValueError(f"Expected `{nm}` to be a finite number > 0 (s), got {v!r}")
+        if not (isinstance(node_name, str) and node_name and node_name[0].isalpha()
+                and all(c.isascii() and (c.isalnum() or c == "_") for c in node_name)):
+            raise ValueError(f"Expected a ROS 2 node name like 'dualarm_monitor', got "
+                             f"{node_name!r}")
+        gsize = gid_size(os.environ.get("ROS_DISTRO") if distro is None else distro)
+        discovery = Discovery.from_env() if discovery is None else discovery
+        self.discovery = discovery
+        self.rule = rule if rule is not None else TimeoutRule()
         self._t0 = time.perf_counter_ns()
-        self.engine = Engine(system, policy, timeout=float(timeout), idle=float(idle),
-                             t0_ns=self._t0, answers=False)
+        self.engine = Engine(system, policy,
+                             timeout=float(timeout) if timeout is not None else self.rule.floor,
+                             idle=float(idle), t0_ns=self._t0, answers=False)
         self.monitor = self.engine.monitor
         self.system = system
-        self.timeout = float(timeout)
+        self.timeout = None if timeout is None else float(timeout)
         self.idle = float(idle)
         self.joint_names = dict(joint_names or {})
+        self.node_name = node_name
+        self._notify = notify
+        self._periods = {k: StreamTimeout(self.rule) for k in ("left", "right")}
+        self._told = {k: (None, -math.inf) for k in ("left", "right")}  # (timeout, when)
         topics = {"left": dds_topic(left_topic), "right": dds_topic(right_topic)}
         ns = namespace.rstrip("/") or ""
         out = {k: dds_topic(f"{ns}/{k}") for k in ("status", "state", "clearance",
@@ -187,19 +375,7 @@ class Ros2Bridge:
             raise ValueError("the left, right and published topics must all differ")
         self.topics = {**topics, **out}
         R = ros_types()
-        from cyclonedds.core import (
-            InstanceState,
-            Policy,
-            Qos,
-            ReadCondition,
-            SampleState,
-            ViewState,
-            WaitSet,
-        )
-        from cyclonedds.domain import DomainParticipant
-        from cyclonedds.pub import DataWriter
-        from cyclonedds.sub import DataReader
-        from cyclonedds.topic import Topic
+        from cyclonedds.core import Policy, Qos
         from cyclonedds.util import duration
 
         xcdr1 = Policy.DataRepresentation(use_cdrv0_representation=True)
@@ -207,29 +383,16 @@ class Ros2Bridge:
                  Policy.Durability.Volatile, xcdr1)
         wq = Qos(Policy.Reliability.Reliable(duration(milliseconds=100)),
                  Policy.History.KeepLast(10), Policy.Durability.Volatile, xcdr1)
-        self._dp = DomainParticipant(domain_id)
-        self.domain_id = domain_id
-        self._readers = {}
-        self._ws = WaitSet(self._dp)
-        self._conds = {}
-        mask = SampleState.Any | ViewState.Any | InstanceState.Any
-        self._topics = []
-        for side in ("left", "right"):
-            tp = Topic(self._dp, topics[side], R.JointState)
-            self._topics.append(tp)
-            rd = DataReader(self._dp, tp, qos=rq)
-            self._readers[side] = rd
-            cond = ReadCondition(rd, mask)
-            self._conds[side] = cond
-            self._ws.attach(cond)
-        types = {"status": R.DiagnosticArray, "state": R.String,
-                 "clearance": R.Float64MultiArray, "left/stiffness": R.Float64,
-                 "right/stiffness": R.Float64}
-        self._writers = {}
-        for k in out:
-            tp = Topic(self._dp, out[k], types[k])
-            self._topics.append(tp)
-            self._writers[k] = DataWriter(self._dp, tp, qos=wq)
+        self._domain = None
+        self._dp = None
+        self._writers, self._conds, self._readers, self._topics = {}, {}, {}, []
+        self._ws = None
+        self._info_writer = None
+        try:
+            self._open(domain_id, discovery, gsize, node_name, topics, out, rq, wq, xcdr1)
+        except BaseException:
+            self.close()
+            raise
         self._R = R
         self._arms = {"left": _ArmState(), "right": _ArmState()}
         self._stop = threading.Event()
@@ -245,6 +408,77 @@ class Ros2Bridge:
             except Exception:
                 self.close()
                 raise
+
+    def _open(self, domain_id, discovery, gsize, node_name, topics, out, rq, wq, xcdr1):
+        """Create the DDS entities (domain with the discovery configuration, participant,
+        readers, writers, the ros_discovery_info writer and its one sample)."""
+        from cyclonedds.core import (
+            InstanceState,
+            Policy,
+            Qos,
+            ReadCondition,
+            SampleState,
+            ViewState,
+            WaitSet,
+        )
+        from cyclonedds.domain import Domain, DomainParticipant
+        from cyclonedds.pub import DataWriter
+        from cyclonedds.sub import DataReader
+        from cyclonedds.topic import Topic
+        from cyclonedds.util import duration
+
+        R = ros_types()
+        frag = discovery.config()
+        if frag:
+            env_uri = os.environ.get("CYCLONEDDS_URI", "").strip()
+            cfg = frag if env_uri in ("", frag) else frag + "," + env_uri
+            try:
+                self._domain = Domain(domain_id, cfg)
+            except Exception as exc:
+                why = ("CYCLONEDDS_URI selects a network interface too, or the domain "
+                       "already exists in this process" if cfg != frag else
+                       "the domain may already exist in this process")
+                raise ValueError(
+                    f"cannot configure DDS domain {domain_id} for {discovery.range} "
+                    f"discovery ({why}): {' '.join(str(exc).split())}") from None
+        self._dp = DomainParticipant(domain_id, qos=Qos(Policy.Userdata(data=b"enclave=/;")))
+        self.domain_id = domain_id
+        self._ws = WaitSet(self._dp)
+        mask = SampleState.Any | ViewState.Any | InstanceState.Any
+        for side in ("left", "right"):
+            tp = Topic(self._dp, topics[side], R.JointState)
+            self._topics.append(tp)
+            rd = DataReader(self._dp, tp, qos=rq)
+            self._readers[side] = rd
+            cond = ReadCondition(rd, mask)
+            self._conds[side] = cond
+            self._ws.attach(cond)
+        types = {"status": R.DiagnosticArray, "state": R.String,
+                 "clearance": R.Float64MultiArray, "left/stiffness": R.Float64,
+                 "right/stiffness": R.Float64}
+        for k in out:
+            tp = Topic(self._dp, out[k], types[k])
+            self._topics.append(tp)
+            self._writers[k] = DataWriter(self._dp, tp, qos=wq)
+        # the ROS 2 graph: one node owning the two readers and five writers
+        Gid, NodeInfo, Info = R.PARTICIPANT_ENTITIES_INFO[gsize]
+
+        def gid(entity):
+            return Gid(data=list(entity.guid.bytes.ljust(gsize, b"\0")))
+
+        self.gid_size = gsize
+        #: The DDS GUID of the bridge's participant (16 octets: prefix and entity id).
+        self.participant_guid = bytes(self._dp.guid.bytes)
+        self.discovery_info = Info(gid=gid(self._dp), node_entities_info_seq=[NodeInfo(
+            node_namespace="/", node_name=node_name,
+            reader_gid_seq=[gid(r) for r in self._readers.values()],
+            writer_gid_seq=[gid(w) for w in self._writers.values()])])
+        tp = Topic(self._dp, "ros_discovery_info", Info)
+        self._topics.append(tp)
+        self._info_writer = DataWriter(self._dp, tp, qos=Qos(
+            Policy.Reliability.Reliable(duration(milliseconds=100)),
+            Policy.History.KeepLast(1), Policy.Durability.TransientLocal, xcdr1))
+        self._info_writer.write(self.discovery_info)
 
     # ------------------------------------------------------------------ input
     def _accept(self, side: str, msg):
@@ -299,6 +533,8 @@ class Ros2Bridge:
         pl, pr = res.pair
         message = res.state if not res.fault else f"fault: {res.fault}"
         L, Rt = self._arms["left"], self._arms["right"]
+        tmo = self.engine.arm_timeouts()
+        pl_, pr_ = self._periods["left"].period, self._periods["right"].period
         vals = [("t", _fmt(res.t)), ("d", _fmt(res.distance)), ("dc", _fmt(res.clearance)),
                 ("df", _fmt(df)), ("pair", pair_code(pl, pr)), ("state", res.state),
                 ("fault", res.fault), ("stiffness_left", _fmt(res.stiffness_left)),
@@ -307,7 +543,10 @@ class Ros2Bridge:
                 ("stamp_left", str(L.stamp_ns) if L.heard else ""),
                 ("stamp_right", str(Rt.stamp_ns) if Rt.heard else ""),
                 ("repulsion_left", ",".join(_fmt(x) for x in fl)),
-                ("repulsion_right", ",".join(_fmt(x) for x in fr))]
+                ("repulsion_right", ",".join(_fmt(x) for x in fr)),
+                ("timeout_left", _fmt(tmo["left"])), ("timeout_right", _fmt(tmo["right"])),
+                ("period_left", "" if pl_ is None else _fmt(pl_)),
+                ("period_right", "" if pr_ is None else _fmt(pr_))]
         status = R.DiagnosticStatus(level=STATUS_LEVEL[res.state], name="dualarm/monitor",
                                     message=message, hardware_id="",
                                     values=[R.KeyValue(key=k, value=v) for k, v in vals])
@@ -349,23 +588,32 @@ class Ros2Bridge:
             if end is not None:
                 wait_ns = max(0, min(wait_ns, end - now))
             self._ws.wait(wait_ns)
+            taken = {}
             for side in ("left", "right"):
                 try:
                     samples = self._readers[side].take(N=100)
                 except Exception:  # undecodable data: that arm goes stale, never judged
                     arms[side].rejected += 1
                     continue
+                got = self._take(side, samples)
+                if got is not None:
+                    taken[side] = got
+            if taken:
                 now = time.perf_counter_ns()
-                newest, fresh = None, 0
-                for smp in samples:  # in order: the newest accepted one stays
-                    if isinstance(smp, self._R.JointState):
-                        msg = self._accept(side, smp)
-                        if msg is not None:
-                            newest, fresh = msg, fresh + 1
-                    # (dispose / no-writers notifications carry no data: skipped)
-                if newest is not None:  # one tick per arm and wake-up: older are superseded
+                for side, (_, fresh, _, unstamped) in taken.items():
+                    if unstamped:
+                        self._periods[side].observe(now, count=unstamped, kind="arrival")
+                    if self.timeout is None:
+                        self._follow_period(side, now)
                     arms[side].superseded += fresh - 1
-                    self._emit(eng.on_joint_state(newest, now), now)
+                # both arms taken in one wake-up: one tick judges both, triggered by the
+                # arm whose newest message was written last (right on a tie)
+                order = list(taken)
+                if len(order) == 2 and taken["left"][2] > taken["right"][2] > 0:
+                    order.reverse()
+                for side in order[:-1]:
+                    eng.hold(taken[side][0], now)
+                self._emit(eng.on_joint_state(taken[order[-1]][0], now), now)
             now = time.perf_counter_ns()
             out = eng.on_timer(now)
             if out is not None:
@@ -373,6 +621,52 @@ class Ros2Bridge:
             if self._sink is not None:
                 self._sink.pump()
         return self.summary()
+
+    def _take(self, side: str, samples) -> tuple | None:
+        """The accepted JointStates among ``samples`` (in order) of ``side``: ``(newest
+        message, count, its DDS source timestamp or 0, count without a source timestamp)``
+        or None; the period estimate sees every sender-stamped one."""
+        newest, fresh, unstamped, last_src = None, 0, 0, 0
+        per = self._periods[side]
+        for smp in samples:  # in order: the newest accepted one stays
+            if not isinstance(smp, self._R.JointState):
+                continue  # dispose / no-writers notifications carry no data
+            msg = self._accept(side, smp)
+            if msg is None:
+                continue
+            newest, fresh = msg, fresh + 1
+            src = getattr(getattr(smp, "sample_info", None), "source_timestamp", 0)
+            if isinstance(src, int) and src > 0:
+                per.observe(src, kind="source")
+                last_src = src
+            else:
+                unstamped += 1
+                last_src = 0
+        return None if newest is None else (newest, fresh, last_src, unstamped)
+
+    def _follow_period(self, side: str, now_ns: int) -> None:
+        """Give the engine the arm's period-derived timeout; tell when it changed a lot."""
+        per = self._periods[side]
+        eng_t = self.engine.arm_timeouts()[side]
+        if per.timeout != eng_t:
+            self.engine.set_arm_timeout(side, per.timeout)
+        told, when = self._told[side]
+        if self._notify is None or per.period is None:
+            return
+        if told is not None and (0.8 < per.timeout / told < 1.25 or now_ns - when < 1e9):
+            return
+        self._told[side] = (per.timeout, now_ns)
+        self._notify(f"{side}: period {per.period * 1e3:.3g} ms (median of {per.intervals}), "
+                     f"stale after {per.timeout * 1e3:.3g} ms")
+
+    def watchdog(self) -> dict:
+        """The watchdog now: ``{"mode": "period" | "fixed", "rule": str, "timeout_s":
+        {"left": s, "right": s}, "period_s": {"left": s or None, "right": ...}}``."""
+        return {"mode": "fixed" if self.timeout is not None else "period",
+                "rule": (f"fixed {self.timeout * 1e3:g} ms" if self.timeout is not None
+                         else self.rule.describe()),
+                "timeout_s": self.engine.arm_timeouts(),
+                "period_s": {k: p.period for k, p in self._periods.items()}}
 
     def summary(self) -> dict:
         """Counts (ticks by trigger, states, faults, accepted/rejected/superseded per arm,
@@ -388,7 +682,13 @@ class Ros2Bridge:
                "rejected": {k: a.rejected for k, a in self._arms.items()},
                "superseded": {k: a.superseded for k, a in self._arms.items()},
                "write_errors": self.write_errors, "latency_us": lat,
-               "domain_id": self.domain_id, "topics": dict(self.topics)}
+               "domain_id": self.domain_id, "topics": dict(self.topics),
+               "watchdog": self.watchdog(),
+               "discovery": {"range": self.discovery.range,
+                             "static_peers": list(self.discovery.static_peers),
+                             "source": self.discovery.source},
+               "node": {"name": self.node_name, "namespace": "/",
+                        "gid_octets": self.gid_size}}
         if self._sink is not None:
             out["log"] = self._sink.counts()
         return out
@@ -401,14 +701,15 @@ class Ros2Bridge:
         if sink is not None and not self._sink_closed:
             self._sink_closed = True
             sink.close()
-        if self._dp is None:
+        if getattr(self, "_dp", None) is None and getattr(self, "_domain", None) is None:
             return
-        ents = [*self._writers.values(), *self._conds.values(), *self._readers.values(),
-                self._ws, *self._topics, self._dp]
+        ents = [*self._writers.values(), self._info_writer, *self._conds.values(),
+                *self._readers.values(), self._ws, *self._topics, self._dp, self._domain]
         self._writers, self._conds, self._readers, self._topics = {}, {}, {}, []
-        self._ws = self._dp = None
+        self._ws = self._dp = self._domain = self._info_writer = None
         for e in ents:  # children first; an entity deletes once (cyclonedds tracks it)
-            e.__del__()
+            if e is not None:
+                e.__del__()
 
     def __enter__(self) -> Ros2Bridge:
         return self
