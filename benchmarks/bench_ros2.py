@@ -1,6 +1,6 @@
 """Latency of the ROS 2 bridge on loopback: JointState published -> monitor answer received.
 
-Starts ``dualarm ros2 --loopback`` in a subprocess (its own interpreter, as in use), plays
+Starts ``dualarm ros2 --localhost`` in a subprocess (its own interpreter, as in use), plays
 two arms from this process (left and right alternately, ``--rate`` Hz per arm, each
 JointState stamped with CLOCK_REALTIME at the write) and takes the bridge's
 ``/dualarm/status`` answers in a thread; the answer's header.stamp is the stamp of the
@@ -88,7 +88,7 @@ def main() -> int:
     R = ros2.ros_types()
     env = dict(os.environ)
     bridge = subprocess.Popen(
-        [sys.executable, "-m", "dualarm", "ros2", "--loopback", "--domain",
+        [sys.executable, "-m", "dualarm", "ros2", "--localhost", "--domain",
          str(args.domain), "--timeout", str(args.timeout)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     q_rel = Qos(Policy.Reliability.Reliable(duration(milliseconds=100)),

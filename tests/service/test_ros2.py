@@ -472,10 +472,14 @@ def test_discovery_configuration_is_the_documented_cyclone_xml():
     import xml.etree.ElementTree as ET
 
     assert ros2.Discovery("subnet").config() == ""
+    x = ET.fromstring(ros2.Discovery("localhost").config())
+    assert [n.attrib for n in x.findall("Domain/General/Interfaces/NetworkInterface")] == [
+        {"address": "127.0.0.1", "multicast": "true"}]
     x = ET.fromstring(ros2.Discovery("localhost", ("10.0.0.2",)).config())
     dom = x.find("Domain")
-    ni = dom.find("General/Interfaces/NetworkInterface")
-    assert ni.attrib == {"address": "127.0.0.1", "multicast": "true"}
+    assert [n.attrib for n in dom.findall("General/Interfaces/NetworkInterface")] == [
+        {"address": "127.0.0.1", "multicast": "true"},
+        {"autodetermine": "true", "multicast": "false"}]  # to reach the peer, no multicast
     assert dom.findtext("General/AllowMulticast") == "spdp"
     assert dom.findtext("Discovery/ParticipantIndex") == "auto"
     assert dom.findtext("Discovery/MaxAutoParticipantIndex") == "32"

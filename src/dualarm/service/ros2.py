@@ -200,18 +200,25 @@ class Discovery:
     def config(self) -> str:
         """The Cyclone DDS configuration put before ``CYCLONEDDS_URI`` ("" for none).
 
-        localhost: the loopback interface only, with SPDP multicast forced on it (the
+        localhost: the loopback interface, with SPDP multicast forced on it (the
         discovery of Humble's ``ROS_LOCALHOST_ONLY=1`` nodes: Fast DDS multicasts on
         127.0.0.1 and has no initial peer) and unicast SPDP to 127.0.0.1 for participant
         indices 0..32 (Jazzy's ``LOCALHOST`` nodes: no multicast, initial peer
-        127.0.0.1), user data by unicast; the participant index is chosen automatically so
-        that unicast-only nodes find the bridge. subnet: Cyclone's default, plus the
-        static peers if any. system_default: nothing.
+        127.0.0.1), user data by unicast, SPDP every 100 ms; the participant index is
+        chosen automatically so that unicast-only nodes find the bridge. With static
+        peers, also the network interface Cyclone DDS selects, without multicast, to reach
+        them. subnet: Cyclone's default, plus the static peers if any. system_default:
+        nothing.
         """
         peers = "".join(f'<Peer address="{p}"/>' for p in self.static_peers)
         if self.range == "localhost":
+            # static peers on other hosts need a network interface too: the one Cyclone
+            # DDS selects, without multicast (nothing is multicast beyond this host)
+            other = ('<NetworkInterface autodetermine="true" multicast="false"/>'
+                     if self.static_peers else "")
             return ('<CycloneDDS><Domain Id="any"><General><Interfaces>'
-                    '<NetworkInterface address="127.0.0.1" multicast="true"/></Interfaces>'
+                    f'<NetworkInterface address="127.0.0.1" multicast="true"/>{other}'
+                    '</Interfaces>'
                     '<AllowMulticast>spdp</AllowMulticast></General><Discovery>'
                     f'<SPDPInterval>{_SPDP_INTERVAL}</SPDPInterval>'
                     '<ParticipantIndex>auto</ParticipantIndex>'
