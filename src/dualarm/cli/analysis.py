@@ -11,18 +11,29 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from dualarm.analysis.bags import DEFAULT_MAX_SKEW, read_bag
+from dualarm.analysis.bags import (
+    MAX_SKEW_CEILING,
+    MAX_SKEW_FLOOR,
+    MAX_SKEW_PERIODS,
+    BagJoints,
+    read_bag,
+)
 from dualarm.analysis.replay import CHUNK_ROWS, PROGRESS_ROWS, RADIANS_SUSPECT_MAX, run_replay
 from dualarm.cli._common import (
     CLIError,
-    add_preset_arg,
+    add_figures_arg,
+    add_joint_names_args,
+    add_overwrite_arg,
+    add_system_args,
     check_out_dir,
+    joint_names_arg,
     load_system_arg,
     positive_int_arg,
     preset_arg,
+    refuse_existing,
+    user_error,
 )
 from dualarm.geometry.presets import SAFETY_PRESET
-from dualarm.names import POLICIES
 
 if TYPE_CHECKING:
     from dualarm.distance.system import DualArmSystem
@@ -104,13 +115,17 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         source = _log_source(args.log, chunk_rows=args.chunk_rows)
     fmt = args.format or getattr(source, "format", "csv")  # a non-log source: CSV
     out = out_dir / f"replay.{fmt}"
-    if out.exists():  # a log is never overwritten (the same rule as monitor --log)
-        raise CLIError(f"{out} exists; a log is never overwritten: choose another --out or "
-                       "remove it")
+    from dualarm.plots import FIGURE_NAMES
+
+    outputs = [out] + ([] if args.no_figures else [out_dir / n for n in FIGURE_NAMES])
+    refuse_existing(outputs, overwrite=args.overwrite,
+                    noun="a log" if out.exists() else "a figure")
+    if args.overwrite:
+        out.unlink(missing_ok=True)  # the log writer never replaces a file
     ph = _Phases(enabled=size > 20_000_000
                  or (getattr(source, "num_rows", None) or 0) >= PROGRESS_ROWS)
     figures = None
-    if not args.no_plots:
+    if not args.no_figures:
         from dualarm.plots import FigureData
 
         figures = FigureData()
@@ -136,7 +151,9 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise CLIError(f"cannot write the figures into {out_dir}: {exc.strerror}") from exc
         ph.done("figures", ", ".join(p.name for p in written[1:]))
-    _print_summary(s, cfg.system, policy, args.log, degrees=args.degrees)
+    _print_summary(s, cfg.system, policy, args.log, degrees=args.degrees,
+                   bag=args.left_topic is not None,
+                   judged_by=args.config or f"preset {cfg.preset}")
     print("wrote " + ", ".join(str(p) for p in written))
     return 0
 
@@ -148,8 +165,29 @@ def fmt_time(t: float) -> str:
     return f"{t:.3f}" if abs(t) < 1e9 else f"{t:.6g}"
 
 
+def _limit_notes(s: dict, judged_by: str, *, degrees: bool, bag: bool) -> list[str]:
+    """Why most rows fault on joint limits: degrees (an angle beyond 2 pi rad) or another
+    robot than the one judged (every angle within 2 pi); never --degrees for a bag."""
+    if not (s.get("probably_degrees") or s.get("probably_other_robot")):
+        return []
+    head = (f"note: {s['limit_fault_rows']} of {s['rows']} rows fault on joint limits "
+            f"(largest |angle| {s['max_abs_q']:.3f} rad)")
+    if s.get("probably_other_robot"):
+        return [f"{head}; every angle is within ±2π rad, so the data is probably of another "
+                f"robot than the one judged ({judged_by}): replay it with that "
+                "robot's --config or --preset"]
+    if bag:
+        return [f"{head}, beyond ±2π: not revolute joint angles in rad (JointState positions "
+                "are rad): check the topics and the joint mapping (--left-joints, "
+                "--right-joints)"]
+    if degrees:
+        return [f"{head}; the angles may be in another unit or the wrong arm model"]
+    return [f"{head}; the log is probably in degrees: replay it with --degrees"]
+
+
 def _print_summary(s: dict, system: DualArmSystem, policy: StiffnessPolicy, src, *,
-                   degrees: bool = False) -> None:
+                   degrees: bool = False, bag: bool = False,
+                   judged_by: str = "the given system") -> None:
     span = (f" (t = {fmt_time(s['t_start'])} .. {fmt_time(s['t_end'])} s)" if "t_start" in s
             and math.isfinite(s["t_start"]) else "")
     print(f"replayed {s['rows']} rows{span} from {src}")
@@ -168,11 +206,8 @@ def _print_summary(s: dict, system: DualArmSystem, policy: StiffnessPolicy, src,
         print(f"faults: {s['fault_rows']} rows ({by})")
     else:
         print("faults: none")
-    if s["probably_degrees"]:
-        hint = ("the angles may be in another unit or the wrong arm model" if degrees else
-                "the log is probably in degrees: replay it with --degrees")
-        print(f"note: {s['limit_fault_rows']} of {s['rows']} rows fault on joint limits; "
-              f"{hint}")
+    for line in _limit_notes(s, judged_by, degrees=degrees, bag=bag):
+        print(line)
     if degrees and s["rows"] and s["max_abs_q"] < RADIANS_SUSPECT_MAX:
         print(f"note: every joint angle is within ±{math.degrees(RADIANS_SUSPECT_MAX):.1f}° "
               "after --degrees: the log is probably in radians; replay it without --degrees")
@@ -196,14 +231,17 @@ def _cmd_plot(args: argparse.Namespace) -> int:
         raise CLIError(msg) from exc
     if len(log) == 0:
         raise CLIError(f"{args.log}: no rows after the header")
-    from dualarm.plots import write_figures
+    from dualarm.plots import FIGURE_NAMES, write_figures
 
+    refuse_existing([Path(args.out) / f"{args.prefix}{n}" for n in FIGURE_NAMES],
+                    overwrite=args.overwrite, noun="a figure",
+                    hint="choose another --out or --prefix")
     try:
         paths = write_figures(log, args.out, system=cfg.system,
                               title=args.title if args.title is not None else Path(args.log).stem,
                               prefix=args.prefix)
     except (ImportError, ValueError) as exc:
-        raise CLIError(str(exc)) from exc
+        raise user_error(exc, {"prefix": "--prefix", "title": "--title"}) from exc
     except OSError as exc:
         raise CLIError(f"cannot write the figures into {args.out}: {exc.strerror}") from exc
     print("wrote " + ", ".join(str(p) for p in paths))
@@ -218,16 +256,18 @@ def register(subparsers) -> None:
                     "(rad unless --degrees), compute key points, d, dc, the closest pair, "
                     "the state and the commanded stiffness for every row, chunk by chunk, "
                     "write DIR/replay.csv (or .parquet) in the full log format "
-                    "(docs/logs.md) and the figures.")
-    r.add_argument("log", metavar="LOG", help="CSV or Parquet log (see docs/logs.md)")
-    r.add_argument("--out", required=True, metavar="DIR", help="output directory")
+                    "(docs/reference/logs.md) and the figures.")
+    r.add_argument("log", metavar="LOG", help="CSV or Parquet log (docs/reference/logs.md), or "
+                   "a ROS 2 bag (folder, .mcap or .db3) with --left-topic/--right-topic")
+    r.add_argument("--out", required=True, metavar="DIR",
+                   help="output directory (created if missing)")
     r.add_argument("--degrees", action="store_true", help="joint angles are in degrees")
-    r.add_argument("--config", metavar="FILE", help="TOML system description "
-                   "(default: --preset); its [monitor] table sets the policy")
-    add_preset_arg(r, default=SAFETY_PRESET)
-    r.add_argument("--policy", choices=POLICIES, default=None,
-                   help="stiffness policy (default: [monitor] of --config, else paper)")
-    r.add_argument("--no-plots", action="store_true", help="write only the replayed log")
+    add_system_args(r, default_preset=SAFETY_PRESET, policy=True,
+                    config_help="TOML system description (default: --preset); its "
+                                "[monitor] table sets the policy")
+    add_figures_arg(r, help="write only the replayed log")
+    add_overwrite_arg(r, help="replace DIR/replay.<format> and the figures if they exist "
+                              "(without it they are never overwritten)")
     r.add_argument("--format", choices=("csv", "parquet"), default=None,
                    help="format of DIR/replay.<format> (default: the input's)")
     r.add_argument("--chunk-rows", type=positive_int_arg, default=CHUNK_ROWS, metavar="N",
@@ -240,11 +280,14 @@ def register(subparsers) -> None:
         description="Write model3d.png, distance.png and force.png of a full log (with at "
                     "least t and dc, e.g. from `dualarm replay` or `dualarm simulate`).")
     p.add_argument("log", metavar="LOG", help="CSV or Parquet log with t and dc")
-    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
-    p.add_argument("--config", metavar="FILE", help="TOML system description (df, bases)")
-    add_preset_arg(p, default=SAFETY_PRESET)
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="output directory (created if missing)")
+    add_system_args(p, default_preset=SAFETY_PRESET,
+                    config_help="TOML system description (df, bases; default: --preset)")
     p.add_argument("--prefix", default="", help="file name prefix, e.g. motion_I_")
     p.add_argument("--title", default=None, help="figure title (default: the log's name)")
+    add_overwrite_arg(p, help="replace the figures if they exist (without it they are never "
+                              "overwritten)")
     p.set_defaults(func=_cmd_plot)
     _register_analyze(subparsers)
 
@@ -255,6 +298,8 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     cfg = load_system_arg(args.config, preset=preset_arg(args))
     policy = policy_arg(args, cfg)
     out = check_out_dir(args.out)
+    refuse_existing([out / n for n in ANALYZE_OUTPUTS[: None if not args.no_figures else 3]],
+                    overwrite=args.overwrite, noun="a report")
     try:
         rows = analyze(args.paths, out, system=cfg.system, policy=policy,
                        degrees=args.degrees, scheduler=args.scheduler, workers=args.workers,
@@ -274,6 +319,11 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     return 0
 
 
+#: What ``dualarm analyze`` writes into ``--out``: the tables, then the figures.
+ANALYZE_OUTPUTS = ("sessions.parquet", "sessions.md", "fleet.md", "dc_histograms.png",
+                   "near_misses.png")
+
+
 def _register_analyze(subparsers) -> None:
     """Add the ``analyze`` command to the ``dualarm`` command line."""
     a = subparsers.add_parser(
@@ -281,62 +331,113 @@ def _register_analyze(subparsers) -> None:
         description="Summarise session logs (CSV or Parquet; files, directories, globs) on "
                     "a Dask cluster: joint-only logs are replayed, full logs taken as "
                     "recorded. Writes DIR/sessions.parquet, sessions.md, fleet.md and "
-                    "figures (docs/fleet.md).")
+                    "figures (docs/guides/fleet.md).")
     a.add_argument("paths", nargs="+", metavar="PATHS", help="session logs, directories, "
                    "glob patterns")
-    a.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    a.add_argument("--out", required=True, metavar="DIR",
+                   help="output directory (created if missing)")
     a.add_argument("--scheduler", metavar="ADDRESS", help="a running dask.distributed "
                    "scheduler, e.g. tcp://10.0.0.5:8786 (default: a local cluster)")
     a.add_argument("--workers", type=positive_int_arg, metavar="N",
                    help="worker processes of the local cluster (default: 2 or the CPUs)")
     a.add_argument("--degrees", action="store_true", help="joint angles are in degrees")
-    a.add_argument("--config", metavar="FILE", help="TOML system description (default: "
-                   "--preset); its [monitor] table sets the policy")
-    add_preset_arg(a, default=SAFETY_PRESET)
-    a.add_argument("--policy", choices=POLICIES, default=None,
-                   help="stiffness policy (default: [monitor] of --config, else paper)")
-    a.add_argument("--no-figures", action="store_true", help="write only the tables")
+    add_system_args(a, default_preset=SAFETY_PRESET, policy=True,
+                    config_help="TOML system description (default: --preset); its "
+                                "[monitor] table sets the policy")
+    add_figures_arg(a, help="write only the tables")
+    add_overwrite_arg(a, help="replace the reports and figures in DIR if they exist "
+                              "(without it they are never overwritten)")
     a.set_defaults(func=_cmd_analyze)
 
 
 def add_bag_arguments(parser) -> None:
     """The ``dualarm replay`` options of a ROS 2 bag."""
-    g = parser.add_argument_group("ROS 2 bags (LOG is a bag directory; docs/ros2.md)")
+    g = parser.add_argument_group("ROS 2 bags (LOG is a bag directory or a .mcap / .db3 "
+                                  "file; docs/guides/ros2.md)")
     g.add_argument("--left-topic", metavar="TOPIC", help="sensor_msgs/JointState topic of "
                    "the left arm; with --right-topic, LOG is read as a ROS 2 bag")
-    g.add_argument("--right-topic", metavar="TOPIC", help="JointState topic of the right arm")
-    g.add_argument("--left-joints", metavar="N1,..,N7", default=None,
-                   help="message joint names of the left arm's joints 1..7")
-    g.add_argument("--right-joints", metavar="N1,..,N7", default=None,
-                   help="message joint names of the right arm's joints 1..7")
-    g.add_argument("--max-skew", type=float, default=DEFAULT_MAX_SKEW, metavar="S",
-                   help=f"largest age of an arm's latest message at a row, s (default "
-                        f"{DEFAULT_MAX_SKEW}); older: a stale fault row")
+    g.add_argument("--right-topic", metavar="TOPIC", help="JointState topic of the right arm "
+                   "(may be the left's: a single-arm bag judged against itself)")
+    add_joint_names_args(g)
+    g.add_argument("--max-skew", type=float, default=None, metavar="S",
+                   help=f"largest age of an arm's latest message at a row, s; older: a stale "
+                        f"fault row (default: {MAX_SKEW_PERIODS} median message periods of the "
+                        f"slower topic, within {MAX_SKEW_FLOOR:g}..{MAX_SKEW_CEILING:g} s)")
     g.add_argument("--stamp", choices=("bag", "header"), default="bag",
                    help="row times from the bag's receive time (default) or header.stamp")
 
 
+#: The parameter names of dualarm.analysis.bags.read_bag and the flags that set them.
+_BAG_FLAGS = {"max_skew": "--max-skew", "joint_names['left']": "--left-joints",
+              "joint_names['right']": "--right-joints", "stamp": "--stamp",
+              "left_topic": "--left-topic", "right_topic": "--right-topic"}
+
+
 def bag_source_args(args, system: DualArmSystem) -> list[Log]:
     """The input source (one Log chunk, for :func:`dualarm.analysis.replay.run_replay`) of
-    ``dualarm replay BAG --left-topic .. --right-topic ..``; raises dualarm.cli.CLIError
-    with a one-line message on a bad bag or option."""
+    ``dualarm replay BAG --left-topic .. --right-topic ..``; prints what was read; raises
+    dualarm.cli.CLIError with a one-line message on a bad bag or option."""
 
     if args.left_topic is None or args.right_topic is None:
         raise CLIError("a ROS 2 bag needs both --left-topic and --right-topic")
     if args.degrees:
         raise CLIError("--degrees does not apply to a ROS 2 bag (JointState is in rad)")
-    names = {}
-    for side in ("left", "right"):
-        text = getattr(args, f"{side}_joints")
-        if text is not None:
-            names[side] = [s.strip() for s in text.split(",") if s.strip()]
+    if args.max_skew is not None and not (math.isfinite(args.max_skew) and args.max_skew >= 0):
+        raise CLIError(f"--max-skew: expected a finite number of seconds >= 0, got "
+                       f"{args.max_skew:g}")
+    names = joint_names_arg(args)
     try:
         bag = read_bag(args.log, left_topic=args.left_topic, right_topic=args.right_topic,
                        system=system, max_skew=args.max_skew, joint_names=names,
                        stamp=args.stamp)
     except (ImportError, ValueError) as exc:
-        raise CLIError(str(exc)) from exc
-    print(f"read {bag.n_left} + {bag.n_right} JointState messages ({args.left_topic}, "
-          f"{args.right_topic}) -> {len(bag)} rows, {int(np.count_nonzero(bag.fault != ''))} "
-          f"alignment faults (max skew {bag.max_skew:g} s, {bag.stamp} time)")
+        raise user_error(exc, _BAG_FLAGS) from exc
+    for line in bag_report(bag):
+        print(line)
     return [bag.to_log()]
+
+
+def _skew_lines(bag: BagJoints) -> list[str]:
+    """The maximum skew, its rule, and whether it is below the slower topic's period."""
+    known = {s: p for s, p in (("left", bag.period_left), ("right", bag.period_right))
+             if math.isfinite(p)}
+    if bag.same_topic and known:
+        median = f"{1e3 * known['left']:.3f} ms"
+    else:
+        median = ", ".join(f"{s} {1e3 * p:.3f} ms" for s, p in known.items()) or "unknown"
+    if bag.max_skew_derived:
+        lines = [f"max skew {bag.max_skew:.3g} s: {MAX_SKEW_PERIODS} median message periods of "
+                 f"the slower topic (median period {median}), within "
+                 f"{MAX_SKEW_FLOOR:g}..{MAX_SKEW_CEILING:g} s; --max-skew overrides"]
+    else:
+        lines = [f"max skew {bag.max_skew:g} s (--max-skew; median message period {median})"]
+    slow = max(known.items(), key=lambda kv: kv[1], default=None)
+    if slow is not None and not bag.same_topic and bag.max_skew < slow[1]:
+        lines.append(f"note: the max skew {bag.max_skew:g} s is below the {slow[0]} arm's "
+                     f"median message period {slow[1]:g} s: rows between the two arms' "
+                     "messages are stale faults")
+    return lines
+
+
+def bag_report(bag: BagJoints) -> list[str]:
+    """The lines ``dualarm replay`` prints about a read bag: messages and rows, the maximum
+    skew and its rule, trailing bytes, unreadable messages."""
+    counts = (f"{bag.n_left} JointState messages ({bag.left_topic}, the same topic for both "
+              "arms)" if bag.same_topic else
+              f"{bag.n_left} + {bag.n_right} JointState messages ({bag.left_topic}, "
+              f"{bag.right_topic})")
+    lines = [f"read {counts} -> {len(bag)} rows, "
+             f"{int(np.count_nonzero(bag.fault != ''))} alignment faults ({bag.stamp} time)",
+             *_skew_lines(bag)]
+    for side, n in (("left", bag.trailing_left), ("right", bag.trailing_right)):
+        if n and not (side == "right" and bag.same_topic):
+            lines.append(f"note: {n} messages of {getattr(bag, f'{side}_topic')} carry bytes "
+                         f"after the JointState fields (up to {bag.trailing_bytes}); read as "
+                         "ROS 2 reads them (the declared fields, the rest ignored)")
+    bad = [b for b in bag.unreadable if not (bag.same_topic and b.side == "right")]
+    if bad:
+        shown = "; ".join(f"{b.topic} message {b.index}: {b.reason}" for b in bad[:3])
+        more = f"; and {len(bad) - 3} more" if len(bad) > 3 else ""
+        lines.append(f"unreadable: {len(bad)} messages, each a fault row of its arm "
+                     f"(shape_left/right): {shown}{more}")
+    return lines

@@ -5,13 +5,26 @@ from __future__ import annotations
 import os
 import sys
 
-
 # ---------------------------------------------------------------------- command line
+#: Parameters of dualarm.service.ros2.Ros2Bridge and the flags that set them.
+_ROS2_FLAGS = {"domain_id": "--domain", "timeout": "--timeout", "idle": "--idle",
+               "log": "--log", "joint_names['left']": "--left-joints",
+               "joint_names['right']": "--right-joints", "left_topic": "--left-topic",
+               "right_topic": "--right-topic", "namespace": "--namespace",
+               "node_name": "--node-name", "distro": "--distro"}
+
+
 def _cmd_ros2(args) -> int:
     import json
     import signal
 
-    from dualarm.cli._common import CLIError, load_system_arg, preset_arg
+    from dualarm.cli._common import (
+        CLIError,
+        joint_names_arg,
+        load_system_arg,
+        preset_arg,
+        user_error,
+    )
     from dualarm.monitor import StiffnessPolicy
     from dualarm.service.ros2 import Discovery, Ros2Bridge, gid_size
 
@@ -25,11 +38,7 @@ def _cmd_ros2(args) -> int:
     if args.policy:
         mon.pop("kind", None)
         mon["policy"] = args.policy
-    names = {}
-    for side in ("left", "right"):
-        text = getattr(args, f"{side}_joints")
-        if text is not None:
-            names[side] = [s.strip() for s in text.split(",") if s.strip()]
+    names = joint_names_arg(args)
     domain = args.domain
     if domain is None:
         env = os.environ.get("ROS_DOMAIN_ID", "0")
@@ -47,7 +56,7 @@ def _cmd_ros2(args) -> int:
                             notify=lambda m: print(f"dualarm ros2: {m}", file=sys.stderr,
                                                    flush=True))
     except (ImportError, TypeError, ValueError) as exc:
-        raise CLIError(str(exc)) from exc
+        raise user_error(exc, _ROS2_FLAGS) from exc
     except Exception as exc:  # DDS could not start (e.g. a bad CYCLONEDDS_URI)
         raise CLIError(f"cannot start DDS: {' '.join(str(exc).split())}") from exc
     old = {s: signal.signal(s, lambda *_: bridge.stop()) for s in (signal.SIGINT,
@@ -78,20 +87,27 @@ def _cmd_ros2(args) -> int:
 
 def register(subparsers) -> None:
     """Add ``dualarm ros2`` to the command line."""
-    import argparse
-
-    from dualarm.cli._common import add_preset_arg, positive_arg, watchdog_timeout_arg
+    from dualarm.cli._common import (
+        HIDDEN,
+        add_joint_names_args,
+        add_system_args,
+        positive_arg,
+        watchdog_timeout_arg,
+    )
     from dualarm.geometry.presets import SAFETY_PRESET
-    from dualarm.names import POLICIES
 
     p = subparsers.add_parser(
         "ros2", help="the monitor on ROS 2 topics over DDS (no ROS installation)",
         description="Subscribe to the two arms' sensor_msgs/JointState topics and publish "
                     "the monitor's answer (diagnostic_msgs/DiagnosticArray, std_msgs/String, "
                     "Float64MultiArray, Float64 stiffness per arm) over DDS (cyclonedds), "
-                    "ROS 2 wire format; docs/ros2.md. Prints a JSON summary at exit.")
-    p.add_argument("--left-topic", default="/left/joint_states", metavar="TOPIC")
-    p.add_argument("--right-topic", default="/right/joint_states", metavar="TOPIC")
+                    "ROS 2 wire format; docs/guides/ros2.md. Prints a JSON summary at exit.")
+    p.add_argument("--left-topic", default="/left/joint_states", metavar="TOPIC",
+                   help="sensor_msgs/JointState topic of the left arm (default "
+                        "/left/joint_states)")
+    p.add_argument("--right-topic", default="/right/joint_states", metavar="TOPIC",
+                   help="sensor_msgs/JointState topic of the right arm (default "
+                        "/right/joint_states)")
     p.add_argument("--namespace", default="/dualarm", metavar="NS",
                    help="prefix of the published topics (default /dualarm)")
     p.add_argument("--domain", type=int, default=None, metavar="ID",
@@ -99,9 +115,8 @@ def register(subparsers) -> None:
     p.add_argument("--localhost", action="store_true",
                    help="discover on this host only, as ROS_LOCALHOST_ONLY=1 / "
                         "ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (also taken from those "
-                        "variables when set; docs/ros2.md)")
-    p.add_argument("--loopback", dest="localhost", action="store_true",
-                   help=argparse.SUPPRESS)
+                        "variables when set; docs/guides/ros2.md)")
+    p.add_argument("--loopback", dest="localhost", action="store_true", help=HIDDEN)
     p.add_argument("--node-name", default="dualarm_monitor", metavar="NAME",
                    help="ROS 2 node name announced on ros_discovery_info (default "
                         "dualarm_monitor)")
@@ -109,10 +124,7 @@ def register(subparsers) -> None:
                    help="ROS 2 distribution of the peers, for the GID layout of "
                         "ros_discovery_info: humble (24 octets) or jazzy (16) ... "
                         "(default: $ROS_DISTRO, else humble)")
-    p.add_argument("--left-joints", metavar="N1,..,N7", default=None,
-                   help="message joint names of the left arm's joints 1..7")
-    p.add_argument("--right-joints", metavar="N1,..,N7", default=None,
-                   help="message joint names of the right arm's joints 1..7")
+    add_joint_names_args(p)
     p.add_argument("--timeout", type=watchdog_timeout_arg, default=None, metavar="S",
                    help="an arm's data older than this is stale (default: each arm's "
                         "timeout follows its stream: 4 x the median interval, within "
@@ -122,9 +134,9 @@ def register(subparsers) -> None:
     p.add_argument("--duration", type=positive_arg, default=None, metavar="S",
                    help="stop after this many seconds (default: until Ctrl-C / SIGTERM)")
     p.add_argument("--log", metavar="FILE",
-                   help="CSV log of every tick, as `dualarm monitor --log` (an existing "
-                        "file is never overwritten)")
-    p.add_argument("--config", metavar="FILE", help="TOML system description")
-    add_preset_arg(p, default=SAFETY_PRESET)
-    p.add_argument("--policy", choices=POLICIES, default=None)
+                   help="CSV log of every tick, as `dualarm monitor --log`; a live log is "
+                        "never replaced: an existing FILE is refused")
+    add_system_args(p, default_preset=SAFETY_PRESET, policy=True,
+                    config_help="TOML system description (default: --preset); its "
+                                "[monitor] table sets the policy")
     p.set_defaults(func=_cmd_ros2)

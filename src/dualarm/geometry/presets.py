@@ -1,4 +1,4 @@
-"""The seed paper's robots and mounting (see docs/model.md for every choice and why).
+"""The seed paper's robots and mounting (see docs/concepts/model.md for every choice and why).
 
 - :data:`PRESETS` names the systems a config can start from (``[system] preset``):
   "paper" (r = 0.07 m, the paper's 9 pairs), "iiwa7-covered" (Table 1 with the radii that
@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dualarm._optional import require
 from dualarm.distance.system import DualArmSystem
 from dualarm.geometry.fit import fit_system
 from dualarm.model.arm import Arm
@@ -30,8 +31,8 @@ __all__ = [
 # -- named presets ---------------------------------------------------------------------------
 
 #: Per-segment radii (m) that cover the LBR iiwa 7 R800 collision meshes of the
-#: ``lbr_description`` package (issue 7's measurement: AB, BC, CD, DE). Those meshes are not
-#: installable here, so this preset is NOT validated in this repository (docs/geometry.md).
+#: ``lbr_description`` package (AB, BC, CD, DE), measured against them with exact mesh
+#: distances (docs/concepts/geometry.md).
 IIWA7_COVERED_RADII = (0.130, 0.115, 0.115, 0.099)
 
 
@@ -60,10 +61,10 @@ def _iiwa7_covered() -> Preset:
 def iiwa14_urdf() -> str:
     """Path of the LBR iiwa 14 URDF shipped with pybullet (``pybullet_data``)."""
     try:
-        import pybullet_data
-    except ImportError:
-        raise ValueError('the iiwa14 preset needs pybullet_data: pip install pybullet') \
-            from None
+        pybullet_data = require("pybullet_data", extra=None, what="the iiwa14 preset",
+                                install="pip install pybullet")
+    except ImportError as exc:  # a preset that cannot be built is a config error
+        raise ValueError(str(exc)) from None
     return str(Path(pybullet_data.getDataPath()) / "kuka_iiwa" / "model.urdf")
 
 

@@ -1,4 +1,4 @@
-"""The log schema (docs/logs.md), CSV and Parquet: read, write, validate.
+"""The log schema (docs/reference/logs.md), CSV and Parquet: read, write, validate.
 
 One row per tick. Columns, in this order (units in brackets)::
 
@@ -50,6 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dualarm._optional import install_hint, optional
 from dualarm.model.arm import SEGMENTS
 from dualarm.names import STATES
 
@@ -271,19 +272,15 @@ def log_format(path: str | os.PathLike) -> str:
 
 def _pyarrow():
     """pyarrow, or None when the ``logs`` extra is not installed."""
-    try:
-        import pyarrow
-        import pyarrow.csv
-        import pyarrow.parquet
-    except ImportError:
+    if optional("pyarrow.csv") is None or optional("pyarrow.parquet") is None:
         return None
-    return pyarrow
+    return optional("pyarrow")
 
 
 def _need_pyarrow(what: str):
     pa = _pyarrow()
     if pa is None:
-        raise ImportError(f'{what} needs pyarrow: pip install "dualarm[logs]"')
+        raise ImportError(f"{what} needs pyarrow: {install_hint('logs')}")
     return pa
 
 
@@ -552,14 +549,14 @@ def parquet_schema(columns: tuple[str, ...] | None = None,
             fields_.append(pa.field(c, pa.float64(), metadata={"unit": UNITS[c]}))
         else:
             fields_.append(pa.field(c, pa.string()))
-    return pa.schema(fields_, metadata={"dualarm_log": "2", "docs": "docs/logs.md"})
+    return pa.schema(fields_, metadata={"dualarm_log": "2", "docs": "docs/reference/logs.md"})
 
 
 class LogFileWriter:
     """Write a log chunk by chunk, CSV or Parquet by the file name (:func:`log_format`).
 
     ``write(log)`` appends the rows of a :class:`Log` (any number); memory is that of one
-    chunk. CSV: the schema's text with the precision of docs/logs.md (the formatter of
+    chunk. CSV: the schema's text with the precision of docs/reference/logs.md (the formatter of
     :class:`LogWriter`); Parquet: the same columns and units, float64 (null for NaN/inf),
     strings, row groups of ``row_group_rows`` rows. ``columns`` selects schema columns
     (e.g. REPLAY_COLUMNS); ``extra_columns`` come after them, as text. Use as a context
@@ -868,7 +865,7 @@ class LogReader:
                 want = "a string"
             if not ok:
                 raise LogFormatError(f"{path}: column {f.name!r} has type {t}, expected "
-                                     f"{want} (docs/logs.md)")
+                                     f"{want} (docs/reference/logs.md)")
         self.num_rows = int(self._pf.metadata.num_rows)
 
     def _iter_parquet(self):
