@@ -371,6 +371,7 @@ class Ros2Bridge:
         self._notify = notify
         self._periods = {k: StreamTimeout(self.rule) for k in ("left", "right")}
         self._told = {k: (None, -math.inf) for k in ("left", "right")}  # (timeout, when)
+        self._applied = {k: self.rule.floor for k in ("left", "right")}  # given the engine
         topics = {"left": dds_topic(left_topic), "right": dds_topic(right_topic)}
         ns = namespace.rstrip("/") or ""
         out = {k: dds_topic(f"{ns}/{k}") for k in ("status", "state", "clearance",
@@ -651,9 +652,9 @@ class Ros2Bridge:
     def _follow_period(self, side: str, now_ns: int) -> None:
         """Give the engine the arm's period-derived timeout; tell when it changed a lot."""
         per = self._periods[side]
-        eng_t = self.engine.arm_timeouts()[side]
-        if per.timeout != eng_t:
+        if per.timeout != self._applied[side]:
             self.engine.set_arm_timeout(side, per.timeout)
+            self._applied[side] = per.timeout
         told, when = self._told[side]
         if self._notify is None or per.period is None:
             return
