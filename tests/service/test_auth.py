@@ -220,9 +220,9 @@ def test_client_drops_answers_with_a_bad_tag_and_from_an_older_server_epoch():
             _, addr = srv_sock.recvfrom(2048)
 
             def cmd(epoch, seq, key=KEYS.left):
-                return P.pack_state_command(0, seq, epoch, 1.0, 0.3, 0.1, 0.2, 3000.0, 3000.0,
-                                       0.5, 1, 1, seq, (1, 1), "detected", "", "left",
-                                       (0.0,) * 3, (0.0,) * 3, key)
+                v = P.TickVerdict(epoch, 1.0, 0.3, 0.1, 0.2, 3000.0, 3000.0, 1, 1, seq, (1, 1),
+                                  "detected", "", "left", (0.0,) * 3, (0.0,) * 3)
+                return P.pack_state_command(v, arm_id=0, seq=seq, t_echo=0.5, key=key)
 
             srv_sock.sendto(cmd(50, 1), addr)
             assert c.receive(5.0).epoch == 50

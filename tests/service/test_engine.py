@@ -139,8 +139,9 @@ def test_the_answer_carries_what_the_policy_commands():
     fl = getattr(res, "force_left", None)
     assert a.force_left == (tuple(float(x) for x in fl) if fl is not None else (0.0,) * 3)
     # the wire carries state "stop" (code 3) and forces exactly
-    d = P.pack_state_command(0, 1, 9, 0.5, 0.3, 0.1, 0.15, 3000.0, 3000.0, 0.4, 1, 1, 1, (2, 3),
-                        "stop", "", "left", (1.5, -2.0, 0.25), (0.0, 0.0, -4.0), KEYS.left)
+    v = P.TickVerdict(9, 0.5, 0.3, 0.1, 0.15, 3000.0, 3000.0, 1, 1, 1, (2, 3), "stop", "",
+                      "left", (1.5, -2.0, 0.25), (0.0, 0.0, -4.0))
+    d = P.pack_state_command(v, arm_id=0, seq=1, t_echo=0.4, key=KEYS.left)
     m = P.decode(d, keys=KEYS)
     assert m.state == "stop" and m.force_left == (1.5, -2.0, 0.25)
     assert m.force == (1.5, -2.0, 0.25) and m.force_right == (0.0, 0.0, -4.0)

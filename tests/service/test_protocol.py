@@ -264,8 +264,11 @@ def test_fast_command_packer_equals_the_checked_encoder():
               threshold=0.2, stiffness_left=100.0, stiffness_right=3000.0, t_echo=0.9,
               seq_left=1, seq_right=2, tick=4, pair=(1, 3), state="fault",
               fault="stale_left", trigger="watchdog")
-    fast = P.pack_state_command(1, 3, 5, 1.0, 0.3, 0.16, 0.2, 100.0, 3000.0, 0.9, 1, 2, 4, (1, 3),
-                           "fault", "stale_left", "watchdog")
+    verdict = P.TickVerdict(epoch=5, t=1.0, distance=0.3, clearance=0.16, threshold=0.2,
+                            stiffness_left=100.0, stiffness_right=3000.0, seq_left=1,
+                            seq_right=2, tick=4, pair=(1, 3), state="fault",
+                            fault="stale_left", trigger="watchdog")
+    fast = P.pack_state_command(verdict, arm_id=1, seq=3, t_echo=0.9, key=None)
     assert fast == P.encode_state_command(**kw)
 
 

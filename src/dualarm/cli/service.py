@@ -87,15 +87,23 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
                        "loopback")
     if keys is not None and args.protocol == 1:
         raise CLIError("--protocol 1 is unauthenticated: it takes no --key-file")
+    if args.epoch_file is not None and keys is None:
+        raise CLIError("--epoch-file belongs to protocol 2 (--key-file)")
+    epoch_file = None if keys is None else (args.epoch_file or f"{args.key_file}.epochs")
     pub = None
     if args.publish:
         from dualarm.service.status_stream import StatusPublisher
 
+        if keys is not None and keys.status is None:
+            raise CLIError(f"the key file {args.key_file} has no `status` key to sign the "
+                           "status stream (--publish): make a new key file with `dualarm "
+                           "keygen`, or add a line `status HEX` (64 hex digits)")
         ph, pp = parse_hostport(args.publish, "--publish")
         try:
             pub = StatusPublisher((ph, pp), rate=args.publish_rate, system=cfg.system,
                                   allow_remote=bool(args.allow_remote
-                                                    or svc.get("allow_remote", False)))
+                                                    or svc.get("allow_remote", False)),
+                                  key=None if keys is None else keys.status)
         except ValueError as exc:
             raise CLIError(str(exc)) from exc
         except OSError as exc:
@@ -114,7 +122,8 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
             idle=float(svc.get("idle", 1.0)), log=args.log or None,
             log_queue=int(svc.get("log_queue", 120_000)),
             status_interval=None if args.quiet else float(svc.get("status_interval", 1.0)),
-            kernel_timestamps=not args.no_kernel_timestamps, publisher=pub)
+            kernel_timestamps=not args.no_kernel_timestamps, publisher=pub,
+            epoch_file=epoch_file)
     except ValueError as exc:
         if pub is not None:
             pub.close()
@@ -141,7 +150,8 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
               f"{cfg.system.threshold:g} m, {len(cfg.system.pairs)} pairs", flush=True)
         if pub is not None:
             print(f"dualarm monitor: status stream on {pub.address[0]}:{pub.address[1]} "
-                  f"(at most {args.publish_rate:g} Hz; `dualarm view --monitor`)", flush=True)
+                  f"({'signed with the status key' if pub.signed else 'UNSIGNED'}, at most "
+                  f"{args.publish_rate:g} Hz; `dualarm view --monitor`)", flush=True)
         try:
             srv.serve(install_signals=True, duration=args.duration)
         finally:
@@ -201,10 +211,10 @@ def _cmd_feed(args: argparse.Namespace) -> int:
           f"{r['last_state']} {r['last_fault'] or ''}".rstrip()
           + f", link faults {r['link_faults']}", flush=True)
     if r["link_faults"] or r["link_fault"] or not r["received"]:
-        print(f"dualarm feed: FAULT: the server did not answer for more than "
+        print(f"dualarm feed: FAULT: no valid answer for more than "
               f"{args.timeout * 1e3:g} ms ({r['link_faults']} episode(s)"
-              f"{', never answered' if not r['received'] else ''})", file=sys.stderr,
-              flush=True)
+              f"{', never answered' if not r['received'] else ''}): {r['why']}",
+              file=sys.stderr, flush=True)
         return 1
     return 0
 
@@ -219,9 +229,9 @@ def _cmd_keygen(args: argparse.Namespace) -> int:
         raise CLIError(f"{args.out} exists; a key file is never overwritten") from None
     except OSError as exc:
         raise CLIError(f"cannot write {args.out}: {exc.strerror or exc}") from None
-    print(f"dualarm keygen: wrote the left and right keys to {args.out} (mode 0600); the "
-          "monitor needs both, each controller only its own line (docs/protocol.md)",
-          flush=True)
+    print(f"dualarm keygen: wrote the left, right and status keys to {args.out} (mode 0600);"
+          " the monitor needs all three, each controller only its own line, a viewer only "
+          "the status line (docs/protocol.md)", flush=True)
     return 0
 
 
@@ -275,6 +285,10 @@ def register(subparsers) -> None:
                    help="both arms' keys (dualarm keygen; mode 0600): protocol 2")
     m.add_argument("--protocol", type=int, choices=(1, 2),
                    help="2 (default, needs --key-file) or 1 (unauthenticated, loopback only)")
+    m.add_argument("--epoch-file", metavar="FILE",
+                   help="protocol 2: where the server keeps its last epoch and the arms' "
+                        "high-water marks across restarts (default: the key file + "
+                        "'.epochs'; docs/protocol.md)")
     m.add_argument("--config", metavar="FILE", help="TOML system description ([service], "
                    "[monitor] tables are read too)")
     add_preset_arg(m, default=SAFETY_PRESET)
@@ -285,7 +299,8 @@ def register(subparsers) -> None:
                    help="stiffness policy (default: [monitor] of the config, else paper)")
     m.add_argument("--duration", type=positive_arg, metavar="S", help="stop after S seconds")
     m.add_argument("--stats-json", metavar="FILE", help="write the final counts as JSON")
-    m.add_argument("--quiet", action="store_true", help="no status line")
+    m.add_argument("--quiet", action="store_true", help="no status line (datagrams that fail "
+                   "authentication are still reported)")
     m.add_argument("--no-kernel-timestamps", action="store_true",
                    help="arrival time = when the server reads the socket (for comparison; "
                         "default: the kernel's receive time, SO_TIMESTAMPNS)")
@@ -343,9 +358,9 @@ def register(subparsers) -> None:
     lt.set_defaults(func=_cmd_loadtest)
 
     k = subparsers.add_parser("keygen", help="write a key file for the monitor protocol 2",
-                              description="Write two random 32-byte HMAC-SHA256 keys (left, "
-                                          "right) to a new file with mode 0600. The keys "
-                                          "are never printed.")
+                              description="Write three random 32-byte HMAC-SHA256 keys (left, "
+                                          "right, status) to a new file with mode 0600. The "
+                                          "keys are never printed.")
     k.add_argument("--out", required=True, metavar="FILE", help="new key file (not "
                    "overwritten)")
     k.set_defaults(func=_cmd_keygen)

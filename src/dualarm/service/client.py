@@ -138,6 +138,28 @@ class Client:
         ref = self._first_send if self.last_answer is None else self.last_answer
         return "no_answer" if now - ref > self.timeout else ""
 
+    def no_answer_reason(self) -> str:
+        """Why no valid answer came, in one line (for a link fault): answers that failed
+        authentication (a wrong key), ICMP "port unreachable" (nothing listens at the
+        server's address), answers dropped for another reason, or none at all."""
+        h, p = self.server
+        where = f"[{h}]:{p}" if ":" in h else f"{h}:{p}"
+        tag = self.drops.get("tag", 0)
+        if tag:
+            return (f"no valid answer: {tag} answers failed authentication (wrong key?): "
+                    f"the answers from {where} are not tagged with this arm's key")
+        if self.refused and not self.received:
+            return (f"no answer: nothing listens at {where} (ICMP port unreachable "
+                    f"{self.refused} time(s))")
+        other = {k: v for k, v in self.drops.items() if v}
+        if other:
+            return f"no valid answer: {sum(other.values())} answers dropped ({other})"
+        if self.received:
+            return f"the server at {where} stopped answering"
+        return (f"the server at {where} did not answer: not running, unreachable, or it "
+                f"does not know this arm's key (a monitor drops joint states with a wrong "
+                f"key as `tag` and prints a line naming their sender)")
+
     def send_raw(self, data: bytes) -> None:
         """Send bytes as they are (fault injection, tests)."""
         try:
@@ -152,10 +174,15 @@ class Client:
     def receive(self, timeout: float = 0.0) -> P.StateCommand | None:
         """The next valid StateCommand for this arm, waiting at most ``timeout`` s.
 
-        Datagrams that fail to decode (with a key: also a wrong or missing tag, "tag"),
-        are addressed to the other arm, are not newer than the last command of the same
-        server epoch ("old"), or (with a key) come from an earlier server epoch
-        ("old_epoch"), are counted in :attr:`drops` and skipped. Returns None on timeout.
+        Each datagram is checked in the order of docs/protocol.md (*What a controller
+        checks*): :func:`dualarm.service.wire.decode` (short, magic, version, type, short,
+        long; v2: arm, tag; v1: crc, arm; flags, nonfinite), then addressed to this arm
+        ("arm"), then the session rules: the first valid answer is accepted whatever its
+        server epoch and seq; after it, one with the same server epoch needs a higher seq
+        ("old"), and (with a key) one with a lower server epoch is dropped ("old_epoch"); a
+        higher epoch (a server restart) is accepted. Dropped datagrams are counted in
+        :attr:`drops` and skipped. The sender's address and ``t_echo`` are not checked.
+        Returns None on timeout.
         """
         deadline = time.monotonic() + max(0.0, float(timeout))
         while True:

@@ -171,11 +171,14 @@ class Engine:
         Build the StateCommand datagrams of each tick (the UDP server); False for a shell
         that publishes the verdict otherwise (the ROS 2 bridge): ``TickOutput.answers`` is
         then empty.
+    marks : dict or None
+        The arms' high-water marks (epoch, seq) from an earlier run (the epoch file), given
+        to the JointStateReceiver: a datagram recorded before a restart stays dropped.
     """
 
     def __init__(self, system: DualArmSystem, policy: str | StiffnessPolicy = "paper", *,
                  timeout: float, idle: float = 1.0, epoch: int = 1, keys=None,
-                 t0_ns: int = 0, answers: bool = True) -> None:
+                 t0_ns: int = 0, answers: bool = True, marks: dict | None = None) -> None:
         self.system = system
         self.monitor = CollisionMonitor(system, policy)
         self.monitor.step(0.0, [0.0] * 7, [0.0] * 7)  # compile / load kernels now
@@ -189,7 +192,9 @@ class Engine:
         self.version = 1 if keys is None else 2
         self._key = (None, None) if keys is None else (keys.left, keys.right)
         self._answers = bool(answers)
-        self.receiver = P.JointStateReceiver.for_system(system, keys=keys)
+        self.receiver = P.JointStateReceiver.for_system(system, keys=keys, marks=marks)
+        #: Senders whose datagrams failed authentication (lines for the console).
+        self.auth_failures = P.AuthFailures()
         self._arms = {"left": _Arm(), "right": _Arm()}
         self._t0 = int(t0_ns)
         self._t_prev_us = -1  # t of the last tick, us
@@ -216,6 +221,8 @@ class Engine:
         msg = self.receiver.accept(data)
         if type(msg) is P.JointState:
             return self.on_joint_state(msg, now_ns, addr)
+        if msg.reason == "tag":
+            self.auth_failures.note(addr, data[6], now_ns)
         return None
 
     def on_joint_state(self, msg: P.JointState, now_ns: int, addr=None) -> TickOutput:
@@ -288,17 +295,19 @@ class Engine:
         df = self.system.threshold if df is None else float(df)
         fl = _force(getattr(res, "force_left", None))
         fr = _force(getattr(res, "force_right", None))
-        t_srv = now_ns / 1e9
         answers = []
-        for arm_id, a in ((0, L), (1, R)):
-            if not (a.heard and self._answers):
-                continue
-            a.seq += 1
-            a.sent += 1
-            answers.append((a.addr, P.pack_state_command(
-                arm_id, a.seq, self.epoch, t_srv, res.distance, res.clearance, df,
-                res.stiffness_left, res.stiffness_right, a.msg.t, seq_l, seq_r, tick,
-                res.pair, res.state, res.fault, trigger, fl, fr, self._key[arm_id])))
+        if self._answers:
+            verdict = P.TickVerdict(self.epoch, now_ns / 1e9, res.distance, res.clearance, df,
+                                    res.stiffness_left, res.stiffness_right, seq_l, seq_r,
+                                    tick, res.pair, res.state, res.fault, trigger, fl, fr)
+            for arm_id, a in ((0, L), (1, R)):
+                if not a.heard:
+                    continue
+                a.seq += 1
+                a.sent += 1
+                answers.append((a.addr, P.pack_state_command(
+                    verdict, arm_id=arm_id, seq=a.seq, t_echo=a.msg.t,
+                    key=self._key[arm_id])))
         self.window_ticks += 1
         self.ticks_by_trigger[trigger] += 1
         st = res.state
@@ -370,4 +379,4 @@ def _force(v) -> tuple[float, float, float]:
         return _ZERO3
     if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
         return _ZERO3
-    return (x, y, z)
+    return (x + 0.0, y + 0.0, z + 0.0)   # + 0.0: no -0.0 (a negated zero) in log or answer

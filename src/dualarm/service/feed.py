@@ -72,7 +72,8 @@ def feed(client: Client, t: np.ndarray, q: np.ndarray, *, rate: float | None = N
     (us, over the last 100000 answers), ``link_faults`` (episodes of the server not
     answering for longer than ``client.timeout``: each one is reported on the status
     stream when it starts, as a controller would go to its fail-safe) and ``link_fault``
-    (the link's state at the end: "" or "no_answer").
+    (the link's state at the end: "" or "no_answer"), ``why`` (after a link fault:
+    :meth:`Client.no_answer_reason`, e.g. answers that failed authentication).
     """
     t = np.asarray(t, dtype=np.float64)
     q = np.asarray(q, dtype=np.float64)
@@ -113,10 +114,11 @@ def feed(client: Client, t: np.ndarray, q: np.ndarray, *, rate: float | None = N
         if why and not in_fault:
             link_faults += 1
             ref = client.last_answer
-            print(f"dualarm feed: FAULT ({why}): the server has not answered "
-                  f"{client.arm} for more than {client.timeout * 1e3:g} ms"
+            print(f"dualarm feed: FAULT ({why}): no valid answer to {client.arm} for "
+                  f"more than {client.timeout * 1e3:g} ms"
                   f"{'' if ref is not None else ' (never answered)'}; a controller goes "
-                  "to its fail-safe now", file=out, flush=True)
+                  f"to its fail-safe now ({client.no_answer_reason()})", file=out,
+                  flush=True)
         elif not why and in_fault:
             print(f"dualarm feed: link to the server back ({client.arm})", file=out,
                   flush=True)
@@ -173,4 +175,5 @@ def feed(client: Client, t: np.ndarray, q: np.ndarray, *, rate: float | None = N
             "last_state": None if last is None else last.state,
             "last_fault": None if last is None else last.fault,
             "rtt_p50_us": float(r[0]), "rtt_p99_us": float(r[1]),
-            "link_faults": link_faults, "link_fault": end_fault}
+            "link_faults": link_faults, "link_fault": end_fault,
+            "why": client.no_answer_reason() if end_fault or link_faults else ""}

@@ -1,72 +1,92 @@
 """The UDP wire protocol between the two arm controllers and the monitor server.
 
-Every datagram is little-endian with a fixed layout per message type (docs/protocol.md is
-the complete reference, written so that a controller in another language can be built from
-it alone)::
+docs/protocol.md is the complete reference. This module is its documented Python name and
+re-exports the four modules that implement it:
 
-    version 2:  header (32 bytes) | payload (fixed per type) | HMAC-SHA256 tag (16 bytes)
-    version 1:  header (32 bytes) | payload (fixed per type) | CRC32 (4 bytes)
+* :mod:`dualarm.service.wire`: the bytes (layouts, :func:`encode_joint_state`,
+  :func:`encode_state_command`, :func:`pack_state_command` with :class:`TickVerdict`,
+  :func:`decode`, the HMAC tag);
+* :mod:`dualarm.service.keys`: key files (:class:`ArmKeys`, :func:`load_keys`,
+  :func:`write_keys`, :func:`generate_keys`);
+* :mod:`dualarm.service.epochs`: epochs that never repeat (:func:`new_epoch`, the
+  monitor's :class:`EpochFile`);
+* :mod:`dualarm.service.receiver`: the receiver's state (:class:`JointStateReceiver`,
+  :class:`AuthFailures`).
 
-Version 2 (the default) authenticates every datagram: the tag is HMAC-SHA256, truncated to
-its first 16 bytes, over every byte before it, with the key of the arm named in the header
-(per-arm keys from a key file, :func:`load_keys`). It replaces the CRC (the tag detects
-corruption as well). Version 1 is unauthenticated and meant for loopback only.
-
-Header: magic ``b"DARM"``, version, message type, arm id (0 left, 1 right), flags, seq
-(uint64, +1 per datagram within an epoch), epoch (the sender's session id, uint32),
-reserved, sender timestamp (float64, s, the sender's monotonic clock).
-
-Messages:
-
-``JointState`` (type 1, arm -> server, 160 bytes in v2, 148 in v1)
-    q (7,) rad and qdot (7,) rad/s (valid only with flag bit 0 set).
-``StateCommand`` (type 2, server -> arm, 176 bytes in v2, 116 in v1)
-    d, dc, df (m), commanded stiffness of both arms (N/m), the echoed sender timestamp of
-    the receiving arm's last accepted joint state, the two sequence numbers the tick was
-    computed from, the tick number, the closest pair, the state, the fault code, what
-    triggered the tick, and (v2) the commanded force of each arm (3 floats, N).
-
-:func:`decode` checks the structure of one datagram and returns a message or a
-:class:`Drop`; :class:`JointStateReceiver` adds the checks that need state (joint limits,
-sequence numbers and epochs) and counts every drop by reason. Neither ever raises on
-bad input.
+None of them imports numba or the monitor: ``import dualarm.service.protocol`` and
+``from dualarm.service import Client`` are what a robot-side Python program needs.
 """
 
 from __future__ import annotations
 
-import hmac
-import math
-import os
-import secrets
-import stat
-import struct
-import zlib
-from dataclasses import dataclass, field
-from pathlib import Path
-
-import numpy as np
-
-from dualarm.names import FAULTS, STATES
+from dualarm.service.epochs import EpochFile, new_epoch
+from dualarm.service.keys import (
+    KEY_NAMES,
+    KEY_SIZE,
+    ArmKeys,
+    generate_keys,
+    load_keys,
+    parse_keys,
+    write_keys,
+)
+from dualarm.service.receiver import AuthFailures, JointStateReceiver
+from dualarm.service.wire import (
+    ARMS,
+    COMMAND_SIZE,
+    COMMAND_SIZE_V2,
+    DROP_REASONS,
+    DROPS,
+    FLAG_VELOCITY,
+    HEADER_SIZE,
+    JOINT_STATE_SIZE,
+    JOINT_STATE_SIZE_V2,
+    MAGIC,
+    MSG_JOINT_STATE,
+    MSG_STATE_COMMAND,
+    TAG_SIZE,
+    TRIGGERS,
+    VERSION,
+    VERSIONS,
+    WIRE_STATES,
+    Drop,
+    JointState,
+    StateCommand,
+    TickVerdict,
+    decode,
+    encode_joint_state,
+    encode_state_command,
+    pack_state_command,
+    tag,
+)
 
 __all__ = [
     "ARMS",
     "COMMAND_SIZE",
+    "COMMAND_SIZE_V2",
+    "DROPS",
     "DROP_REASONS",
     "FLAG_VELOCITY",
     "HEADER_SIZE",
     "JOINT_STATE_SIZE",
+    "JOINT_STATE_SIZE_V2",
+    "KEY_NAMES",
+    "KEY_SIZE",
     "MAGIC",
     "MSG_JOINT_STATE",
     "MSG_STATE_COMMAND",
     "TAG_SIZE",
     "TRIGGERS",
     "VERSION",
+    "VERSIONS",
     "WIRE_STATES",
     "ArmKeys",
+    "AuthFailures",
     "Drop",
+    "EpochFile",
     "JointState",
     "JointStateReceiver",
     "StateCommand",
+    "TickVerdict",
     "decode",
     "encode_joint_state",
     "encode_state_command",
@@ -74,695 +94,7 @@ __all__ = [
     "load_keys",
     "new_epoch",
     "pack_state_command",
+    "parse_keys",
+    "tag",
     "write_keys",
 ]
-
-MAGIC = b"DARM"
-#: The current (authenticated) protocol version; 1 is the unauthenticated one (loopback).
-VERSION = 2
-VERSIONS = (1, 2)
-#: Bytes of the truncated HMAC-SHA256 tag that ends every version-2 datagram.
-TAG_SIZE = 16
-#: State codes on the wire (index = code); "stop" is sent by policies that stop the arms.
-WIRE_STATES: tuple[str, ...] = STATES
-MSG_JOINT_STATE = 1
-MSG_STATE_COMMAND = 2
-#: Arm ids on the wire (index = id).
-ARMS: tuple[str, ...] = ("left", "right")
-#: What triggered a tick (index = code in StateCommand.trigger).
-TRIGGERS: tuple[str, ...] = ("left", "right", "watchdog")
-#: Flag bit 0 of a JointState: the qdot field holds velocities.
-FLAG_VELOCITY = 0x01
-_KNOWN_FLAGS = {MSG_JOINT_STATE: FLAG_VELOCITY, MSG_STATE_COMMAND: 0}
-
-#: Why a datagram was dropped, in the order the checks run (docs/protocol.md).
-DROP_REASONS: tuple[str, ...] = (
-    "short",      # fewer bytes than the header + CRC, or than its message type needs
-    "magic",      # first 4 bytes are not b"DARM"
-    "version",    # version byte is not the receiver's protocol version
-    "type",       # unknown message type, or a type this receiver does not accept
-    "long",       # more bytes than its message type
-    "crc",        # CRC32 mismatch (version 1)
-    "tag",        # HMAC tag mismatch: forged, corrupted or wrong key (version 2)
-    "arm",        # arm id not 0 (left) or 1 (right)
-    "flags",      # unknown flag bits or non-zero reserved field
-    "nonfinite",  # NaN or inf in a float field
-    "limit",      # a joint angle outside its limit (JointStateReceiver only)
-    "old_epoch",  # an epoch this arm has already left behind (JointStateReceiver only)
-    "duplicate",  # sequence number equal to the last accepted one (JointStateReceiver only)
-    "old",        # sequence number below the last accepted one (JointStateReceiver only)
-)
-
-# -- layouts --------------------------------------------------------------------------------
-_HEADER = struct.Struct("<4sBBBBQIId")      # magic ver type arm flags seq epoch reserved t
-HEADER_SIZE = _HEADER.size                  # 32
-_CRC = struct.Struct("<I")
-_JS_PAYLOAD = struct.Struct("<14d")         # q[7], qdot[7]
-_SC_PAYLOAD = struct.Struct("<6d3Q2bBBBBH")  # d dc df kL kR t_echo seqL seqR tick pair...
-_SC_FORCES = struct.Struct("<6d")           # version 2 only: force_left[3], force_right[3]
-#: Sizes of version 1 (CRC32) and version 2 (forces in the StateCommand, 16-byte tag).
-JOINT_STATE_SIZE = HEADER_SIZE + _JS_PAYLOAD.size + _CRC.size      # 148
-COMMAND_SIZE = HEADER_SIZE + _SC_PAYLOAD.size + _CRC.size         # 116
-JOINT_STATE_SIZE_V2 = HEADER_SIZE + _JS_PAYLOAD.size + TAG_SIZE   # 160
-COMMAND_SIZE_V2 = HEADER_SIZE + _SC_PAYLOAD.size + _SC_FORCES.size + TAG_SIZE  # 176
-_SIZES = {1: {MSG_JOINT_STATE: JOINT_STATE_SIZE, MSG_STATE_COMMAND: COMMAND_SIZE},
-          2: {MSG_JOINT_STATE: JOINT_STATE_SIZE_V2, MSG_STATE_COMMAND: COMMAND_SIZE_V2}}
-_U32 = 0xFFFFFFFF
-_U64 = 0xFFFFFFFFFFFFFFFF
-_NAN3 = (math.nan, math.nan, math.nan)
-_ZERO3 = (0.0, 0.0, 0.0)
-
-
-# -- keys -----------------------------------------------------------------------------------
-KEY_SIZE = 32
-_KEY_HEAD = ("# dualarm key file: protocol 2 HMAC-SHA256 keys, one per arm (hex).\n"
-             "# Secret: keep it mode 0600; give each controller the file (or its own line).\n")
-
-
-class ArmKeys:
-    """The per-arm HMAC keys of protocol 2 (32 bytes each; None: that arm has no key).
-
-    The server needs both; a controller needs only its own. The key bytes are never part
-    of ``repr``/``str`` (so they cannot reach a log or a console by accident).
-    """
-
-    __slots__ = ("left", "right")
-
-    def __init__(self, left: bytes | None = None, right: bytes | None = None) -> None:
-        for k, nm in ((left, "left"), (right, "right")):
-            if k is not None and (not isinstance(k, bytes) or len(k) < 16):
-                raise ValueError(f"Expected the `{nm}` key to be bytes of length >= 16")
-        if left is None and right is None:
-            raise ValueError("Expected at least one arm's key")
-        self.left = left
-        self.right = right
-
-    def get(self, arm: str) -> bytes | None:
-        """The key of ``arm`` ("left"/"right"), or None."""
-        return self.left if arm == "left" else self.right if arm == "right" else None
-
-    def only(self, arm: str) -> ArmKeys:
-        """The keys restricted to one arm (what that arm's controller holds)."""
-        k = self.get(arm)
-        if k is None:
-            raise ValueError(f"the key file has no key for the {arm} arm")
-        return ArmKeys(left=k) if arm == "left" else ArmKeys(right=k)
-
-    def __repr__(self) -> str:
-        have = [a for a in ARMS if self.get(a) is not None]
-        return f"ArmKeys({', '.join(have)}: hidden)"
-
-    __str__ = __repr__
-
-    def __reduce__(self):
-        raise TypeError("ArmKeys are not picklable (they would leave the process)")
-
-
-def generate_keys() -> ArmKeys:
-    """Two fresh random keys (``secrets.token_bytes(32)`` each)."""
-    return ArmKeys(secrets.token_bytes(KEY_SIZE), secrets.token_bytes(KEY_SIZE))
-
-
-def write_keys(path: str | os.PathLike, keys: ArmKeys) -> Path:
-    """Write a key file with mode 0600; refuses to overwrite an existing file.
-
-    Raises FileExistsError if ``path`` exists, OSError if it cannot be written.
-    """
-    path = Path(path)
-    text = _KEY_HEAD + "".join(f"{a} {keys.get(a).hex()}\n" for a in ARMS
-                               if keys.get(a) is not None)
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-    try:
-        os.fchmod(fd, 0o600)
-        os.write(fd, text.encode("ascii"))
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-    return path
-
-
-def load_keys(path: str | os.PathLike, *, arms: tuple[str, ...] = ()) -> ArmKeys:
-    """Read a key file (``dualarm keygen``): lines ``left HEX`` / ``right HEX``, ``#`` comments.
-
-    Parameters
-    ----------
-    path : path of the key file
-    arms : tuple of "left"/"right"
-        Arms whose key must be present.
-
-    Raises
-    ------
-    ValueError
-        With a one-line message (never containing key material): the file is missing, not
-        a regular file, readable or writable by group or others, or malformed.
-    """
-    path = Path(path)
-    try:
-        st = os.stat(path)
-    except OSError as exc:
-        raise ValueError(f"cannot read the key file {path}: {exc.strerror or exc}") from None
-    if not stat.S_ISREG(st.st_mode):
-        raise ValueError(f"the key file {path} is not a regular file")
-    if st.st_mode & 0o077:
-        raise ValueError(f"the key file {path} is accessible by group or others (mode "
-                         f"{stat.S_IMODE(st.st_mode):04o}); run `chmod 600 {path}`")
-    try:
-        text = path.read_text(encoding="ascii")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ValueError(f"cannot read the key file {path}: "
-                         f"{getattr(exc, 'strerror', None) or type(exc).__name__}") from None
-    found: dict[str, bytes] = {}
-    for n, line in enumerate(text.splitlines(), 1):
-        line = line.strip()
-        if not line or line.startswith("#"):
-            continue
-        parts = line.split()
-        if len(parts) != 2 or parts[0] not in ARMS or parts[0] in found:
-            raise ValueError(f"key file {path}, line {n}: expected `left HEX` or `right HEX` "
-                             "once each")
-        try:
-            k = bytes.fromhex(parts[1])
-        except ValueError:
-            k = b""
-        if len(k) != KEY_SIZE:
-            raise ValueError(f"key file {path}, line {n}: expected {KEY_SIZE} bytes as "
-                             f"{2 * KEY_SIZE} hex digits")
-        found[parts[0]] = k
-    for a in arms:
-        if a not in found:
-            raise ValueError(f"the key file {path} has no key for the {a} arm")
-    if not found:
-        raise ValueError(f"the key file {path} holds no key")
-    return ArmKeys(found.get("left"), found.get("right"))
-
-
-_last_epoch: dict[str, int] = {}
-
-
-def new_epoch(role: str = "") -> int:
-    """A version-2 epoch: the Unix time in s, and above the last one this process made for
-    ``role`` (so two sessions started within one second still increase). Never 0."""
-    import time
-
-    e = max(int(time.time()) & _U32, _last_epoch.get(role, 0) + 1, 1) & _U32
-    _last_epoch[role] = e
-    return e
-
-
-_MACS: dict[bytes, tuple] = {}
-
-
-def _pads(key: bytes) -> tuple:
-    """SHA-256 states after HMAC's inner and outer key pads (RFC 2104), cached per key:
-    a tag then costs two hash copies instead of re-keying (about 2 us instead of 5)."""
-    m = _MACS.get(key)
-    if m is None:
-        import hashlib
-
-        k = hashlib.sha256(key).digest() if len(key) > 64 else key
-        k = k.ljust(64, b"\0")
-        m = (hashlib.sha256(bytes(x ^ 0x36 for x in k)),
-             hashlib.sha256(bytes(x ^ 0x5C for x in k)))
-        if len(_MACS) > 64:
-            _MACS.clear()
-        _MACS[key] = m
-    return m
-
-
-def _tag(key: bytes, body) -> bytes:
-    """HMAC-SHA256(key, body) truncated to TAG_SIZE bytes."""
-    inner, outer = _pads(key)
-    h = inner.copy()
-    h.update(body)
-    o = outer.copy()
-    o.update(h.digest())
-    return o.digest()[:TAG_SIZE]
-
-
-@dataclass(frozen=True, slots=True)
-class Drop:
-    """A datagram that was not accepted: ``reason`` is one of DROP_REASONS."""
-
-    reason: str
-    detail: str = ""
-
-
-@dataclass(frozen=True, slots=True)
-class JointState:
-    """One arm's joint state, as sent by its controller.
-
-    Attributes
-    ----------
-    arm : "left" or "right"
-    seq : int
-        Sequence number, uint64, increasing by one per datagram within an epoch.
-    epoch : int
-        The sender's session id, uint32; a new one after every restart of the controller.
-    t : float, s
-        Sender timestamp (the sender's monotonic clock).
-    q : tuple of 7 float, rad
-    qdot : tuple of 7 float, rad/s, or None
-    """
-
-    arm: str
-    seq: int
-    epoch: int
-    t: float
-    q: tuple[float, ...]
-    qdot: tuple[float, ...] | None = None
-
-
-@dataclass(frozen=True, slots=True)
-class StateCommand:
-    """The server's answer to an arm: the monitor's verdict and the stiffness to command.
-
-    Attributes
-    ----------
-    arm : "left" or "right"
-        The arm this command is addressed to.
-    seq : int
-        The server's sequence number towards this arm (uint64, +1 per datagram).
-    epoch : int
-        The server's session id (uint32).
-    t : float, s
-        Server timestamp (the server's monotonic clock) when the command was built.
-    distance, clearance, threshold : float, m
-        d, dc = d - r_i - r_j and df (NaN when d could not be computed).
-    stiffness_left, stiffness_right : float, N/m
-        Commanded Cartesian stiffness per axis for each arm.
-    t_echo : float, s
-        Sender timestamp of the last joint state accepted from the addressed arm (NaN if
-        none): lets the controller measure its round trip.
-    seq_left, seq_right : int
-        Sequence numbers of the joint states the tick was computed from (0: none).
-    tick : int
-        Server tick number (1, 2, ...).
-    pair : tuple[int, int]
-        Closest (left, right) segment, 0 = AB .. 3 = DE, (-1, -1) unknown.
-    state : "safe", "detected", "fault" or "stop"
-    fault : str
-        Fault reason, one of dualarm.names.FAULTS ("" = none).
-    trigger : "left", "right" or "watchdog"
-        What made the server compute this tick.
-    force_left, force_right : tuple of 3 float, N
-        Repulsion force to command to each arm, in O_base (version 2; zeros when the
-        policy commands none; NaN in a version-1 command, which does not carry them).
-    version : int
-        Protocol version of the datagram (1 or 2).
-    """
-
-    arm: str
-    seq: int
-    epoch: int
-    t: float
-    distance: float
-    clearance: float
-    threshold: float
-    stiffness_left: float
-    stiffness_right: float
-    t_echo: float
-    seq_left: int
-    seq_right: int
-    tick: int
-    pair: tuple[int, int]
-    state: str
-    fault: str
-    trigger: str
-    force_left: tuple[float, float, float] = _NAN3
-    force_right: tuple[float, float, float] = _NAN3
-    version: int = VERSION
-
-    @property
-    def force(self) -> tuple[float, float, float]:
-        """The force commanded to the addressed arm, N, in O_base."""
-        return self.force_left if self.arm == "left" else self.force_right
-
-    @property
-    def stiffness(self) -> float:
-        """The stiffness commanded to the addressed arm, N/m."""
-        return self.stiffness_left if self.arm == "left" else self.stiffness_right
-
-    @property
-    def safe(self) -> bool:
-        """True only for the "safe" state."""
-        return self.state == "safe"
-
-
-# -- encoding -------------------------------------------------------------------------------
-def _arm_id(arm: str) -> int:
-    try:
-        return ARMS.index(arm)
-    except ValueError:
-        raise ValueError(f"Expected `arm` to be 'left' or 'right', got {arm!r}") from None
-
-
-def _check_uint(v: int, bits: int, name: str) -> int:
-    if not isinstance(v, (int, np.integer)) or not 0 <= int(v) < (1 << bits):
-        raise ValueError(f"Expected `{name}` to be an integer in [0, 2**{bits}), got {v!r}")
-    return int(v)
-
-
-def _seal(body: bytes, key: bytes | None) -> bytes:
-    if key is None:
-        return body + _CRC.pack(zlib.crc32(body) & _U32)
-    return body + _tag(key, body)
-
-
-def _key_bytes(key, arm: str) -> bytes | None:
-    if key is None or isinstance(key, bytes):
-        return key
-    if isinstance(key, ArmKeys):
-        k = key.get(arm)
-        if k is None:
-            raise ValueError(f"Expected a key for the {arm} arm")
-        return k
-    raise ValueError(f"Expected `key` to be bytes, ArmKeys or None, got {type(key).__name__}")
-
-
-def encode_joint_state(*, arm: str, seq: int, epoch: int, t: float, q,
-                       qdot=None, key=None) -> bytes:
-    """Pack a JointState datagram: version 2 (160 bytes) with ``key``, else version 1 (148).
-
-    Parameters
-    ----------
-    arm : "left" or "right"
-    seq : int, uint64
-    epoch : int, uint32
-    t : float, s, sender timestamp
-    q : array_like, shape (7,), rad
-    qdot : array_like, shape (7,), rad/s, or None (no velocities: sent as zeros, flag 0)
-    key : bytes, ArmKeys or None
-        The arm's HMAC key (version 2: the datagram ends with a 16-byte HMAC-SHA256 tag);
-        None packs version 1 (CRC32, no authentication).
-
-    The values are not range-checked here (a test may send NaN on purpose); the server
-    does that.
-    """
-    a = _arm_id(arm)
-    k = _key_bytes(key, arm)
-    seq = _check_uint(seq, 64, "seq")
-    epoch = _check_uint(epoch, 32, "epoch")
-    qa = np.asarray(q, dtype=np.float64).reshape(-1)
-    if qa.shape != (7,):
-        raise ValueError(f"Expected `q` to have shape (7,), got {np.shape(q)}")
-    flags = 0
-    if qdot is None:
-        va = np.zeros(7)
-    else:
-        va = np.asarray(qdot, dtype=np.float64).reshape(-1)
-        if va.shape != (7,):
-            raise ValueError(f"Expected `qdot` to have shape (7,), got {np.shape(qdot)}")
-        flags = FLAG_VELOCITY
-    body = _HEADER.pack(MAGIC, 1 if k is None else 2, MSG_JOINT_STATE, a, flags, seq, epoch,
-                        0, float(t))
-    return _seal(body + _JS_PAYLOAD.pack(*qa.tolist(), *va.tolist()), k)
-
-
-def _vec3(v, name: str) -> tuple[float, float, float]:
-    a = np.asarray(v, dtype=np.float64).reshape(-1)
-    if a.shape != (3,):
-        raise ValueError(f"Expected `{name}` to have shape (3,), got {np.shape(v)}")
-    return tuple(a.tolist())
-
-
-def encode_state_command(*, arm: str, seq: int, epoch: int, t: float, distance: float,
-                         clearance: float, threshold: float, stiffness_left: float,
-                         stiffness_right: float, t_echo: float, seq_left: int,
-                         seq_right: int, tick: int, pair=(-1, -1), state: str,
-                         fault: str = "", trigger: str, force_left=_ZERO3,
-                         force_right=_ZERO3, key=None) -> bytes:
-    """Pack a StateCommand: version 2 (176 bytes, with forces) with ``key``, else 1 (116).
-
-    Arguments as in :class:`StateCommand`; ``key`` is the addressed arm's key. Version 1
-    does not carry the forces.
-    """
-    a = _arm_id(arm)
-    k = _key_bytes(key, arm)
-    try:
-        s = WIRE_STATES.index(state)
-    except ValueError:
-        raise ValueError(f"Expected `state` to be one of {WIRE_STATES}, got {state!r}"
-                         ) from None
-    try:
-        f = FAULTS.index(fault)
-    except ValueError:
-        raise ValueError(f"Expected `fault` to be one of {FAULTS}, got {fault!r}") from None
-    try:
-        tr = TRIGGERS.index(trigger)
-    except ValueError:
-        raise ValueError(f"Expected `trigger` to be one of {TRIGGERS}, got {trigger!r}"
-                         ) from None
-    pl, pr = (int(pair[0]), int(pair[1]))
-    body = _HEADER.pack(MAGIC, 1 if k is None else 2, MSG_STATE_COMMAND, a, 0,
-                        _check_uint(seq, 64, "seq"), _check_uint(epoch, 32, "epoch"), 0,
-                        float(t))
-    payload = _SC_PAYLOAD.pack(float(distance), float(clearance), float(threshold),
-                               float(stiffness_left), float(stiffness_right), float(t_echo),
-                               _check_uint(seq_left, 64, "seq_left"),
-                               _check_uint(seq_right, 64, "seq_right"),
-                               _check_uint(tick, 64, "tick"), pl, pr, s, f, tr, 0, 0)
-    if k is not None:
-        payload += _SC_FORCES.pack(*_vec3(force_left, "force_left"),
-                                   *_vec3(force_right, "force_right"))
-    return _seal(body + payload, k)
-
-
-_CMD = struct.Struct("<" + _HEADER.format[1:] + _SC_PAYLOAD.format[1:])
-_CMD2 = struct.Struct("<" + _HEADER.format[1:] + _SC_PAYLOAD.format[1:] + _SC_FORCES.format[1:])
-_STATE_IDX = {v: i for i, v in enumerate(WIRE_STATES)}
-_FAULT_IDX = {v: i for i, v in enumerate(FAULTS)}
-_TRIGGER_IDX = {v: i for i, v in enumerate(TRIGGERS)}
-
-
-def pack_state_command(arm_id: int, seq: int, epoch: int, t: float, d: float, dc: float,
-                  df: float, kl: float, kr: float, t_echo: float, seq_left: int,
-                  seq_right: int, tick: int, pair, state: str, fault: str,
-                  trigger: str, force_left=_ZERO3, force_right=_ZERO3,
-                  key: bytes | None = None) -> bytes:
-    """The fast path of :func:`encode_state_command`: positional, no argument checks.
-
-    For values the caller computed itself (the engine's own tick), where validating again
-    would cost more than packing: ``arm_id`` 0/1, ``pair`` (left, right) segment or
-    (-1, -1), ``state``/``fault``/``trigger`` names as in :class:`StateCommand`, ``key``
-    the addressed arm's key bytes (None: version 1). A bad value raises KeyError or
-    struct.error instead of a ValueError naming it.
-    """
-    if key is None:
-        body = _CMD.pack(MAGIC, 1, MSG_STATE_COMMAND, arm_id, 0, seq, epoch, 0, t, d, dc,
-                         df, kl, kr, t_echo, seq_left, seq_right, tick, pair[0], pair[1],
-                         _STATE_IDX[state], _FAULT_IDX[fault], _TRIGGER_IDX[trigger], 0, 0)
-        return body + _CRC.pack(zlib.crc32(body))
-    body = _CMD2.pack(MAGIC, 2, MSG_STATE_COMMAND, arm_id, 0, seq, epoch, 0, t, d, dc,
-                      df, kl, kr, t_echo, seq_left, seq_right, tick, pair[0], pair[1],
-                      _STATE_IDX[state], _FAULT_IDX[fault], _TRIGGER_IDX[trigger], 0, 0,
-                      *force_left, *force_right)
-    return body + _tag(key, body)
-
-
-# -- decoding -------------------------------------------------------------------------------
-_MIN = HEADER_SIZE + _CRC.size
-_DROP_CACHE = {r: Drop(r) for r in DROP_REASONS}
-_isfinite = math.isfinite
-_cmpd = hmac.compare_digest
-
-
-def decode(data: bytes, *, accept: tuple[int, ...] = (MSG_JOINT_STATE, MSG_STATE_COMMAND),
-           keys: ArmKeys | None = None) -> JointState | StateCommand | Drop:
-    """Check one datagram's structure (and its tag) and unpack it.
-
-    Parameters
-    ----------
-    data : bytes
-        The datagram as received.
-    accept : tuple of int
-        Message types this receiver accepts (others: ``Drop("type")``).
-    keys : ArmKeys or None
-        Version 2 with these keys (the arm byte selects the key; an arm without a key is
-        dropped as "arm"); None: version 1 only. A receiver accepts exactly one version.
-
-    Returns
-    -------
-    JointState, StateCommand or Drop
-        Version 1 checks: short, magic, version, type, short, long, crc, arm, flags,
-        nonfinite; version 2: short, magic, version, type, short, long, arm, tag, flags,
-        nonfinite. The first failing one is the reason. Never raises on ``bytes`` input.
-    """
-    n = len(data)
-    ver = 1 if keys is None else 2
-    if n < _MIN:
-        return _DROP_CACHE["short"]
-    if data[:4] != MAGIC:
-        return _DROP_CACHE["magic"]
-    if data[4] != ver:
-        return _DROP_CACHE["version"]
-    mtype = data[5]
-    sizes = _SIZES[ver]
-    if mtype not in sizes or mtype not in accept:
-        return _DROP_CACHE["type"]
-    size = sizes[mtype]
-    if n < size:
-        return _DROP_CACHE["short"]
-    if n > size:
-        return _DROP_CACHE["long"]
-    arm = data[6]
-    if ver == 1:
-        (crc,) = _CRC.unpack_from(data, n - 4)
-        if zlib.crc32(memoryview(data)[:n - 4]) & _U32 != crc:
-            return _DROP_CACHE["crc"]
-        if arm > 1:
-            return _DROP_CACHE["arm"]
-    else:
-        key = keys.left if arm == 0 else keys.right if arm == 1 else None
-        if key is None:
-            return _DROP_CACHE["arm"]
-        mv = memoryview(data)
-        if not _cmpd(_tag(key, mv[:n - TAG_SIZE]), mv[n - TAG_SIZE:]):
-            return _DROP_CACHE["tag"]
-    _m, _v, _t, arm, flags, seq, epoch, reserved, t = _HEADER.unpack_from(data, 0)
-    if flags & ~_KNOWN_FLAGS[mtype] or reserved:
-        return _DROP_CACHE["flags"]
-    if not _isfinite(t):
-        return _DROP_CACHE["nonfinite"]
-    if mtype == MSG_JOINT_STATE:
-        v = _JS_PAYLOAD.unpack_from(data, HEADER_SIZE)
-        q = v[:7]
-        has_v = bool(flags & FLAG_VELOCITY)
-        for x in (v if has_v else q):
-            if not _isfinite(x):
-                return _DROP_CACHE["nonfinite"]
-        return JointState(ARMS[arm], seq, epoch, t, q, v[7:] if has_v else None)
-    (d, dc, df, kl, kr, techo, sl, sr, tick, pl, pr, s, f, tr, r1, r2
-     ) = _SC_PAYLOAD.unpack_from(data, HEADER_SIZE)
-    if s >= len(WIRE_STATES) or f >= len(FAULTS) or tr >= len(TRIGGERS) or r1 or r2:
-        return _DROP_CACHE["flags"]
-    if not (-1 <= pl <= 3 and -1 <= pr <= 3):
-        return _DROP_CACHE["flags"]
-    for x in (df, kl, kr):
-        if not _isfinite(x):
-            return _DROP_CACHE["nonfinite"]
-    fl = fr = _NAN3
-    if ver == 2:
-        fv = _SC_FORCES.unpack_from(data, HEADER_SIZE + _SC_PAYLOAD.size)
-        for x in fv:
-            if not _isfinite(x):
-                return _DROP_CACHE["nonfinite"]
-        fl, fr = fv[:3], fv[3:]
-    return StateCommand(ARMS[arm], seq, epoch, t, d, dc, df, kl, kr, techo, sl, sr, tick,
-                        (pl, pr), WIRE_STATES[s], FAULTS[f], TRIGGERS[tr], fl, fr, ver)
-
-
-# -- stateful acceptance of joint states ----------------------------------------------------
-@dataclass
-class _ArmTrack:
-    epoch: int | None = None
-    seq: int = 0
-    retired: list = field(default_factory=list)
-    accepted: int = 0
-    restarts: int = 0
-    gaps: int = 0          # datagrams missing between accepted ones (loss or reordering)
-
-
-class JointStateReceiver:
-    """Accept or drop joint-state datagrams, per arm, and count every drop by reason.
-
-    Parameters
-    ----------
-    lower, upper : array_like, shape (2, 7), rad
-        Joint limits of the left (row 0) and right (row 1) arm; an angle outside
-        ``[lower - tol, upper + tol]`` is dropped with reason "limit".
-    tol : float, rad
-        Limit tolerance (default dualarm's TOL.joint_limit).
-    retired_epochs : int
-        How many previous epochs per arm are remembered (and rejected as "old_epoch").
-    keys : ArmKeys or None
-        Protocol 2 (every datagram authenticated with its arm's key) with keys; None:
-        protocol 1 (CRC only, for loopback).
-
-    Version 2 epoch rule (per arm): epochs must increase. A datagram with an epoch above
-    the current one is a restart (accepted whatever its seq); one below it is dropped as
-    "old_epoch" (so a recorded earlier session replayed later cannot displace the arm).
-
-    Version 1 sequence and epoch rules (per arm): the first datagram is accepted whatever its seq.
-    Within the current epoch a datagram is accepted only if ``seq > last accepted seq``
-    (equal: "duplicate", lower: "old"). A datagram with a different epoch that is not one
-    of the retired epochs starts a new session (a controller restart): it is accepted, the
-    previous epoch is retired, and ``restarts`` is counted. A datagram of a retired epoch
-    is dropped as "old_epoch" (a late datagram from before the restart).
-
-    A dropped datagram never changes any state except the drop counter.
-    """
-
-    def __init__(self, lower, upper, *, tol: float | None = None,
-                 retired_epochs: int = 16, keys: ArmKeys | None = None) -> None:
-        from dualarm._tolerances import TOL
-
-        if keys is not None and not isinstance(keys, ArmKeys):
-            raise ValueError(f"Expected `keys` to be ArmKeys or None, got {type(keys).__name__}")
-        self.keys = keys
-        self.version = 1 if keys is None else 2
-        lo = np.asarray(lower, dtype=np.float64)
-        up = np.asarray(upper, dtype=np.float64)
-        for arr, nm in ((lo, "lower"), (up, "upper")):
-            if arr.shape != (2, 7):
-                raise ValueError(f"Expected `{nm}` to have shape (2, 7), got {arr.shape}")
-        t = TOL.joint_limit if tol is None else float(tol)
-        if not math.isfinite(t) or t < 0:
-            raise ValueError(f"Expected `tol` to be finite and >= 0, got {tol!r}")
-        self._lo = [tuple((lo[k] - t).tolist()) for k in range(2)]
-        self._up = [tuple((up[k] + t).tolist()) for k in range(2)]
-        self._keep = int(retired_epochs)
-        self.tracks = {"left": _ArmTrack(), "right": _ArmTrack()}
-        self.drops: dict[str, int] = dict.fromkeys(DROP_REASONS, 0)
-        self.received = 0
-
-    @classmethod
-    def for_system(cls, system, **kw) -> JointStateReceiver:
-        """Limits taken from a DualArmSystem's two arms."""
-        return cls(np.stack([system.left.lower, system.right.lower]),
-                   np.stack([system.left.upper, system.right.upper]), **kw)
-
-    def accept(self, data: bytes) -> JointState | Drop:
-        """Judge one datagram; on success the arm's sequence state is updated."""
-        self.received += 1
-        try:
-            msg = decode(data, accept=(MSG_JOINT_STATE,), keys=self.keys)
-        except Exception:  # pragma: no cover - decode is total; belt and braces
-            msg = Drop("short", "decoder error")
-        if isinstance(msg, Drop):
-            self.drops[msg.reason] += 1
-            return msg
-        k = 0 if msg.arm == "left" else 1
-        lo = self._lo[k]
-        up = self._up[k]
-        q = msg.q
-        for j in range(7):
-            if not lo[j] <= q[j] <= up[j]:
-                self.drops["limit"] += 1
-                return _DROP_CACHE["limit"]
-        tr = self.tracks[msg.arm]
-        if tr.epoch is None:
-            pass
-        elif msg.epoch == tr.epoch:
-            if msg.seq == tr.seq:
-                self.drops["duplicate"] += 1
-                return _DROP_CACHE["duplicate"]
-            if msg.seq < tr.seq:
-                self.drops["old"] += 1
-                return _DROP_CACHE["old"]
-            tr.gaps += msg.seq - tr.seq - 1
-        elif msg.epoch in tr.retired or (self.version == 2 and msg.epoch < tr.epoch):
-            self.drops["old_epoch"] += 1
-            return _DROP_CACHE["old_epoch"]
-        else:
-            tr.retired.append(tr.epoch)
-            del tr.retired[:-self._keep]
-            tr.restarts += 1
-        tr.epoch = msg.epoch
-        tr.seq = msg.seq
-        tr.accepted += 1
-        return msg
-
-    @property
-    def dropped(self) -> int:
-        """Total datagrams dropped."""
-        return sum(self.drops.values())

@@ -309,6 +309,17 @@ class MonitorServer:
     publisher : dualarm.service.status_stream.StatusPublisher or None
         Offered every tick (after the answers are sent); it decimates to its own rate and
         sends on its own socket (docs/view.md). The caller owns and closes it.
+    epoch_file : path or None
+        Protocol 2: the file that keeps the server's last epoch and the arms' high-water
+        marks across restarts (:class:`dualarm.service.epochs.EpochFile`; the CLI's
+        default is the key file's path + ``.epochs``). The server's epoch is then
+        ``max(Unix time, last + 1)``, never reused or lowered, and a datagram recorded in
+        an earlier run stays dropped. None: the epoch is the Unix time (above the last one
+        of this process) and nothing is remembered across restarts.
+
+    Datagrams that fail authentication are reported on ``status_stream`` (at most one
+    line a second per sender, naming its address and the arm it claims), with or without
+    status lines.
 
     Use :meth:`serve` (blocking; :meth:`stop` from another thread or a signal ends it),
     then :meth:`summary`. The socket is opened in the constructor; :meth:`close` (or the
@@ -322,7 +333,7 @@ class MonitorServer:
                  idle: float = 1.0, log: str | os.PathLike | None = None,
                  log_queue: int = 120_000, status_interval: float | None = 1.0,
                  status_stream=None, kernel_timestamps: bool = True,
-                 publisher=None) -> None:
+                 publisher=None, epoch_file: str | os.PathLike | None = None) -> None:
         if not isinstance(system, DualArmSystem):
             raise ValueError(f"Expected `system` to be a DualArmSystem, got "
                              f"{type(system).__name__}")
@@ -364,9 +375,16 @@ class MonitorServer:
         self.status_interval = status_interval
         self.status_stream = status_stream
         self._t0 = time.perf_counter_ns()
-        epoch = P.new_epoch("server") if protocol == 2 else (secrets.randbits(32) or 1)
+        self.epoch_file = None
+        marks = None
+        if protocol == 2 and epoch_file is not None:
+            self.epoch_file = P.EpochFile(epoch_file)   # ValueError: one line
+            epoch = self.epoch_file.next_server_epoch()
+            marks = dict(self.epoch_file.marks)
+        else:
+            epoch = P.new_epoch("server") if protocol == 2 else (secrets.randbits(32) or 1)
         self.engine = Engine(system, policy, timeout=timeout, idle=idle, epoch=epoch,
-                             keys=keys, t0_ns=self._t0)
+                             keys=keys, t0_ns=self._t0, marks=marks)
         self.monitor = self.engine.monitor
         self.receiver = self.engine.receiver
         self.timeout = self.engine.timeout
@@ -404,6 +422,7 @@ class MonitorServer:
         self.last: bytes | None = None
         self._window_t = self._t0
         self._closed = False
+        self._following = False
 
     # -- engine counters, as attributes (read-only views) ------------------------------------
     @property
@@ -439,6 +458,8 @@ class MonitorServer:
         self._sock.close()
         if self._sink is not None:
             self._sink.close()
+        if self.epoch_file is not None:
+            self.epoch_file.close()   # the final marks, fsynced
 
     def __enter__(self) -> MonitorServer:
         return self
@@ -492,6 +513,10 @@ class MonitorServer:
         sink = self._sink
         send = self._send
         unpack_ts = _TIMESPEC.unpack_from
+        auth = eng.auth_failures
+        if self.epoch_file is not None and not self._following:
+            self._following = True
+            self.epoch_file.follow(self.receiver.marks, on_error=self._epoch_error)
         try:
             while not self._stop.is_set():
                 now = pc()
@@ -533,6 +558,8 @@ class MonitorServer:
                 out = eng.on_timer(now)
                 if out is not None:
                     send(out, -1)
+                if auth.pending:
+                    self._auth_lines(now)
                 if status_ns is not None and now >= next_status:
                     self._status(now)
                     next_status = now + status_ns
@@ -543,6 +570,15 @@ class MonitorServer:
         return self.summary()
 
     # -- reporting -----------------------------------------------------------------------
+    def _auth_lines(self, now_ns: int) -> None:
+        out = self.status_stream or sys.stderr
+        for line in self.engine.auth_failures.lines(now_ns):
+            print(f"dualarm monitor: {line}", file=out, flush=True)
+
+    def _epoch_error(self, message: str) -> None:
+        print(f"dualarm monitor: WARNING: {message}; the arms' marks are not kept",
+              file=self.status_stream or sys.stderr, flush=True)
+
     def _status(self, now_ns: int) -> None:
         eng = self.engine
         dt = (now_ns - self._window_t) / 1e9
@@ -577,6 +613,7 @@ class MonitorServer:
             "duration_s": ((self.stopped_ns or time.perf_counter_ns()) - self.started_ns) / 1e9
             if self.started_ns else 0.0,
             "kernel_timestamps": self.kernel_timestamps,
+            "epoch": self.epoch,
             **self.engine.counts(),
             "answers": self.engine.answers_sent(),
             "send_errors": self.send_errors,

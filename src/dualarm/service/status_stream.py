@@ -9,15 +9,25 @@ lost, never waited for). The stream uses its own socket and port: the control so
 arms is never touched, and nothing a subscriber sends can change the monitor (the only
 datagrams the publisher reads are SUBSCRIBE and BYE).
 
-Datagrams (version 1, little-endian, CRC-32/ISO-HDLC of everything before the last 4 bytes,
-as in docs/protocol.md; full table in docs/view.md)::
+Datagrams (little-endian; full tables in docs/view.md). Version 1 is unsigned (a
+CRC-32/ISO-HDLC of everything before the last 4 bytes, as in docs/protocol.md); version 2
+is signed (an HMAC-SHA256 tag truncated to 16 bytes, with the key file's ``status`` key,
+over everything before it) and is what a monitor with keys publishes::
 
-    header  (16 bytes): magic b"DAST", u8 version = 1, u8 type, u8 flags, u8 reserved,
-                        u64 seq (the sender's, +1 per datagram)
-    SUBSCRIBE (type 1, viewer -> monitor, 20 bytes): header + CRC; renews a lease of
-                        LEASE seconds (a viewer sends one every second)
-    BYE       (type 3, viewer -> monitor, 20 bytes): header + CRC; ends the lease now
-    STATUS    (type 2, monitor -> viewer): header + the fields of :class:`Status` + CRC
+    header v1 (16 bytes): magic b"DAST", u8 version = 1, u8 type, u8 flags, u8 reserved,
+                          u64 seq (the sender's, +1 per datagram)
+    header v2 (32 bytes): the same with version = 2, then u64 nonce (the viewer's session
+                          nonce: chosen by the viewer in SUBSCRIBE, echoed in each STATUS
+                          to it), u32 epoch (STATUS: the monitor's epoch), u32 reserved
+    SUBSCRIBE (type 1, viewer -> monitor): header + CRC/tag; renews a lease of LEASE
+                          seconds (a viewer sends one every second)
+    BYE       (type 3, viewer -> monitor): header + CRC/tag; ends the lease now
+    STATUS    (type 2, monitor -> viewer): header + the fields of :class:`Status` + CRC/tag
+
+A viewer with the status key accepts only version-2 STATUS datagrams whose tag verifies,
+whose nonce is its own and whose (epoch, seq) is above the last one it accepted: a forged
+or replayed "safe" is refused. A viewer without the key accepts version 1 and says that
+the stream is unsigned.
 
 Pure functions :func:`encode_status` / :func:`decode_status` / :func:`encode_control` /
 :func:`decode_control` define the format; :class:`StatusPublisher` (monitor side) and
@@ -26,24 +36,31 @@ Pure functions :func:`encode_status` / :func:`decode_status` / :func:`encode_con
 
 from __future__ import annotations
 
+import hmac
 import math
 import operator
+import secrets
 import socket
 import struct
 import time
 import zlib
 from dataclasses import dataclass
+from typing import NamedTuple
 
-from dualarm.monitor import FAULTS, STATES
-from dualarm.service.protocol import DROP_REASONS
+from dualarm.names import FAULTS, STATES
+from dualarm.service.wire import DROP_REASONS, TAG_SIZE
+from dualarm.service.wire import tag as _tag
 
 __all__ = ["DEFAULT_RATE", "LEASE", "MAGIC", "MAX_SUBSCRIBERS", "MSG_BYE", "MSG_STATUS",
-           "MSG_SUBSCRIBE", "VERSION", "Status", "StatusFormatError", "StatusPublisher",
-           "StatusSubscriber", "decode_control", "decode_status", "encode_control",
-           "encode_status", "system_id"]
+           "MSG_SUBSCRIBE", "SIGNED_VERSION", "VERSION", "Control", "Status",
+           "StatusFormatError", "StatusPublisher", "StatusSubscriber", "decode_control",
+           "decode_status", "encode_control", "encode_status", "read_control", "system_id"]
 
 MAGIC = b"DAST"
+#: The unsigned version (CRC-32); a monitor without keys publishes it.
 VERSION = 1
+#: The signed version (HMAC-SHA256 tag with the key file's ``status`` key, nonce, epoch).
+SIGNED_VERSION = 2
 MSG_SUBSCRIBE = 1
 MSG_STATUS = 2
 MSG_BYE = 3
@@ -55,16 +72,28 @@ LEASE = 5.0
 MAX_SUBSCRIBERS = 8
 
 _HEADER = struct.Struct("<4sBBBBQ")     # 16 bytes
+_HEADER2 = struct.Struct("<4sBBBBQQII")  # 32 bytes: ... seq, nonce, epoch, reserved
 _CRC = struct.Struct("<I")
 # t, tick, system_id, q_left[7], q_right[7], d, dc, df, k_left, k_right,
 # pair_left, pair_right, state, fault, valid, n_drops, n_faults, reserved,
 # received, dropped, send_errors, recv_errors, stream_lost
 _BODY = struct.Struct("<dQQ7d7d5dbbBBBBBBQQIII")
 _CONTROL_SIZE = _HEADER.size + _CRC.size
+_CONTROL_SIZE2 = _HEADER2.size + TAG_SIZE
+_NONCE = struct.Struct("<Q")
 
 
 class StatusFormatError(ValueError):
-    """A datagram that is not a valid status-stream message (the message says why)."""
+    """A datagram that is not a valid status-stream message (the message says why).
+
+    ``reason``: "format" (malformed), "unsigned" (version 1 where a signature is
+    required), "signed" (version 2 but no key to verify it), "signature" (the tag does
+    not verify: a wrong key or a forgery).
+    """
+
+    def __init__(self, message: str, reason: str = "format") -> None:
+        super().__init__(message)
+        self.reason = reason
 
 
 @dataclass(frozen=True)
@@ -88,6 +117,9 @@ class Status:
     faults : dict[str, int]        ticks in each fault so far (only reasons with a count)
     send_errors, recv_errors : int socket errors of the server
     stream_lost : int              STATUS datagrams the publisher could not send
+    signed : bool        the datagram was signed (version 2) and its tag verified
+    epoch : int          version 2: the monitor's epoch (0 in version 1)
+    nonce : int          version 2: the nonce of the viewer it was sent to (0 in version 1)
     """
 
     seq: int
@@ -111,6 +143,20 @@ class Status:
     send_errors: int = 0
     recv_errors: int = 0
     stream_lost: int = 0
+    signed: bool = False
+    epoch: int = 0
+    nonce: int = 0
+
+
+class Control(NamedTuple):
+    """A SUBSCRIBE or BYE: ``kind`` (MSG_SUBSCRIBE/MSG_BYE), the sender's ``seq``, its
+    session ``nonce`` (0 in version 1) and whether it was ``signed`` (version 2, tag
+    verified)."""
+
+    kind: int
+    seq: int
+    nonce: int
+    signed: bool
 
 
 def system_id(system) -> int:
@@ -127,43 +173,88 @@ def system_id(system) -> int:
     return v or 1
 
 
-def _seal(body: bytes) -> bytes:
+def _seal(body: bytes, key: bytes | None = None) -> bytes:
+    if key is not None:
+        return body + _tag(key, body)
     return body + _CRC.pack(zlib.crc32(body))
 
 
-def _open(data: bytes) -> tuple[int, int]:
-    """Check magic, version, CRC; return (type, seq)."""
+class _Head(NamedTuple):
+    version: int
+    mtype: int
+    seq: int
+    nonce: int
+    epoch: int
+    size: int       # header bytes
+    trailer: int    # CRC or tag bytes
+
+
+def _open(data: bytes, key: bytes | None = None, *, verify: bool = True) -> _Head:
+    """Check magic, version, CRC (v1) or tag (v2, when ``verify``; needs ``key``)."""
     n = len(data)
     if n < _CONTROL_SIZE:
         raise StatusFormatError(f"short datagram ({n} bytes, at least {_CONTROL_SIZE})")
     magic, version, mtype, _flags, _res, seq = _HEADER.unpack_from(data, 0)
     if magic != MAGIC:
         raise StatusFormatError(f"bad magic {magic!r}, expected {MAGIC!r}")
-    if version != VERSION:
+    if version == VERSION:
+        (crc,) = _CRC.unpack_from(data, n - 4)
+        if zlib.crc32(memoryview(data)[:n - 4]) != crc:
+            raise StatusFormatError("CRC mismatch")
+        return _Head(VERSION, mtype, seq, 0, 0, _HEADER.size, _CRC.size)
+    if version != SIGNED_VERSION:
         raise StatusFormatError(f"status stream version {version}, this viewer reads "
-                                f"version {VERSION}")
-    (crc,) = _CRC.unpack_from(data, n - 4)
-    if zlib.crc32(memoryview(data)[:n - 4]) != crc:
-        raise StatusFormatError("CRC mismatch")
-    return mtype, seq
+                                f"versions {VERSION} and {SIGNED_VERSION}")
+    if n < _CONTROL_SIZE2:
+        raise StatusFormatError(f"short signed datagram ({n} bytes, at least "
+                                f"{_CONTROL_SIZE2})")
+    _m, _v, _t, _f, _r, _s, nonce, epoch, _r2 = _HEADER2.unpack_from(data, 0)
+    if verify:
+        if key is None:
+            raise StatusFormatError("signed status datagram (version 2): the viewer needs "
+                                    "the key file's status key to verify it (--key-file)",
+                                    "signed")
+        mv = memoryview(data)
+        if not hmac.compare_digest(_tag(key, mv[:n - TAG_SIZE]), mv[n - TAG_SIZE:]):
+            raise StatusFormatError("the signature does not verify (a different status key, "
+                                    "or a forged datagram)", "signature")
+    return _Head(SIGNED_VERSION, mtype, seq, nonce, epoch, _HEADER2.size, TAG_SIZE)
 
 
-def encode_control(kind: int, seq: int) -> bytes:
-    """A SUBSCRIBE (``kind`` = MSG_SUBSCRIBE) or BYE (MSG_BYE) datagram, 20 bytes."""
+def encode_control(kind: int, seq: int, *, key: bytes | None = None, nonce: int = 0) -> bytes:
+    """A SUBSCRIBE (``kind`` = MSG_SUBSCRIBE) or BYE (MSG_BYE) datagram: version 1 (20
+    bytes, CRC) without ``key``, version 2 (48 bytes, signed, carrying the viewer's session
+    ``nonce``, u64) with it."""
     if kind not in (MSG_SUBSCRIBE, MSG_BYE):
         raise ValueError(f"Expected `kind` MSG_SUBSCRIBE or MSG_BYE, got {kind!r}")
-    return _seal(_HEADER.pack(MAGIC, VERSION, kind, 0, 0, int(seq) & (2**64 - 1)))
+    seq = int(seq) & (2**64 - 1)
+    if key is None:
+        return _seal(_HEADER.pack(MAGIC, VERSION, kind, 0, 0, seq))
+    return _seal(_HEADER2.pack(MAGIC, SIGNED_VERSION, kind, 0, 0, seq,
+                               int(nonce) & (2**64 - 1), 0, 0), key)
+
+
+def read_control(data: bytes, *, key: bytes | None = None, verify: bool = True) -> Control:
+    """The :class:`Control` of a SUBSCRIBE or BYE of either version; StatusFormatError
+    otherwise. A version-2 datagram is verified with ``key`` unless ``verify`` is False (a
+    publisher without a key, which cannot verify and publishes unsigned)."""
+    h = _open(data, key, verify=verify)
+    if h.mtype not in (MSG_SUBSCRIBE, MSG_BYE):
+        raise StatusFormatError(f"message type {h.mtype} is not SUBSCRIBE (1) or BYE (3)")
+    want = _CONTROL_SIZE if h.version == VERSION else _CONTROL_SIZE2
+    if len(data) != want:
+        raise StatusFormatError(f"control datagram of {len(data)} bytes, expected {want}")
+    return Control(h.mtype, h.seq, h.nonce, h.version == SIGNED_VERSION and verify)
 
 
 def decode_control(data: bytes) -> tuple[int, int]:
-    """(kind, seq) of a SUBSCRIBE or BYE datagram; StatusFormatError otherwise."""
-    mtype, seq = _open(data)
-    if mtype not in (MSG_SUBSCRIBE, MSG_BYE):
-        raise StatusFormatError(f"message type {mtype} is not SUBSCRIBE (1) or BYE (3)")
+    """(kind, seq) of an unsigned (version 1) SUBSCRIBE or BYE; StatusFormatError
+    otherwise (:func:`read_control` reads both versions)."""
+    c = read_control(data, verify=False)
     if len(data) != _CONTROL_SIZE:
         raise StatusFormatError(f"control datagram of {len(data)} bytes, expected "
                                 f"{_CONTROL_SIZE}")
-    return mtype, seq
+    return c.kind, c.seq
 
 
 _NAN7 = (math.nan,) * 7
@@ -173,8 +264,10 @@ _FAULT_CODE = {f: i for i, f in enumerate(FAULTS)}
 
 _ND = len(DROP_REASONS)
 _NF = len(FAULTS) - 1
-# the whole STATUS of this version but its CRC, packed in one call (the publisher's path)
+# the whole STATUS but its CRC/tag, packed in one call (the publisher's path): version 1
+# (16-byte header) and version 2 (32-byte header with nonce and epoch)
 _FULL = struct.Struct("<4sBBBBQ" + _BODY.format[1:] + f"{_ND + _NF}I")
+_FULL2 = struct.Struct("<4sBBBBQQII" + _BODY.format[1:] + f"{_ND + _NF}I")
 _U32 = 0xFFFFFFFF
 _GET_DROPS = operator.itemgetter(*DROP_REASONS)
 _GET_FAULTS = operator.itemgetter(*FAULTS[1:])
@@ -194,38 +287,62 @@ def _counts(drops: dict, faults: dict) -> tuple:
 
 
 def _encode(seq, t, tick, sid, ql, qr, d, dc, df, kl, kr, pair, state, fault, received,
-            dropped, send_errors, recv_errors, lost, drops, faults) -> bytes:
+            dropped, send_errors, recv_errors, lost, drops, faults, *, signed: bool = False,
+            epoch: int = 0) -> bytes:
+    """The STATUS without its CRC (version 1) or tag (``signed``: version 2, nonce 0 at
+    bytes 16..23 for the caller to fill in per subscriber)."""
     valid = (1 if ql is not None else 0) | (2 if qr is not None else 0)
-    body = _FULL.pack(
-        MAGIC, VERSION, MSG_STATUS, 0, 0, seq & 0xFFFFFFFFFFFFFFFF, t, tick, sid,
-        *(_NAN7 if ql is None else ql), *(_NAN7 if qr is None else qr), d, dc, df, kl, kr,
-        pair[0], pair[1], _STATE_CODE[state], _FAULT_CODE[fault], valid, _ND, _NF, 0,
-        received, dropped, send_errors & _U32, recv_errors & _U32, lost & _U32,
-        *_counts(drops, faults))
-    return body + _CRC.pack(zlib.crc32(body))
+    fields = (t, tick, sid, *(_NAN7 if ql is None else ql), *(_NAN7 if qr is None else qr),
+              d, dc, df, kl, kr, pair[0], pair[1], _STATE_CODE[state], _FAULT_CODE[fault],
+              valid, _ND, _NF, 0, received, dropped, send_errors & _U32, recv_errors & _U32,
+              lost & _U32, *_counts(drops, faults))
+    if signed:
+        return _FULL2.pack(MAGIC, SIGNED_VERSION, MSG_STATUS, 0, 0, seq & 0xFFFFFFFFFFFFFFFF,
+                           0, epoch & _U32, 0, *fields)
+    return _FULL.pack(MAGIC, VERSION, MSG_STATUS, 0, 0, seq & 0xFFFFFFFFFFFFFFFF, *fields)
 
 
-def encode_status(s: Status) -> bytes:
+def _sign_for(body: bytes, nonce: int, key: bytes) -> bytes:
+    """A version-2 STATUS body addressed to the viewer of ``nonce``, with its tag."""
+    b = bytearray(body)
+    _NONCE.pack_into(b, 16, nonce)
+    return bytes(b) + _tag(key, b)
+
+
+def encode_status(s: Status, *, key: bytes | None = None) -> bytes:
     """The STATUS datagram of ``s`` (drops in DROP_REASONS order, fault counts in FAULTS
-    order without the empty reason)."""
-    return _encode(int(s.seq), float(s.t), int(s.tick), int(s.system_id),
+    order without the empty reason): version 1 (CRC) without ``key``; version 2 signed
+    with ``key`` (the status key), carrying ``s.nonce`` and ``s.epoch``."""
+    body = _encode(int(s.seq), float(s.t), int(s.tick), int(s.system_id),
                    None if s.q_left is None else [float(v) for v in s.q_left],
                    None if s.q_right is None else [float(v) for v in s.q_right],
                    float(s.d), float(s.dc), float(s.df), float(s.stiffness_left),
                    float(s.stiffness_right), (int(s.pair[0]), int(s.pair[1])), s.state,
                    s.fault, int(s.received), int(s.dropped), int(s.send_errors),
-                   int(s.recv_errors), int(s.stream_lost), s.drops or {}, s.faults or {})
+                   int(s.recv_errors), int(s.stream_lost), s.drops or {}, s.faults or {},
+                   signed=key is not None, epoch=int(s.epoch))
+    if key is None:
+        return _seal(body)
+    return _sign_for(body, int(s.nonce) & 0xFFFFFFFFFFFFFFFF, key)
 
 
-def decode_status(data: bytes) -> Status:
-    """Inverse of :func:`encode_status`; StatusFormatError on any malformed datagram."""
-    mtype, seq = _open(data)
-    if mtype != MSG_STATUS:
-        raise StatusFormatError(f"message type {mtype} is not STATUS (2)")
-    need = _HEADER.size + _BODY.size + _CRC.size
+def decode_status(data: bytes, *, key: bytes | None = None) -> Status:
+    """Inverse of :func:`encode_status`; StatusFormatError on any malformed datagram.
+
+    Without ``key`` only version 1 (unsigned) is read (version 2: reason "signed"); with
+    ``key`` only version 2 whose tag verifies (version 1: reason "unsigned"; a bad tag:
+    "signature"). The nonce and the (epoch, seq) order are the subscriber's to check.
+    """
+    h = _open(data, key)
+    if key is not None and h.version == VERSION:
+        raise StatusFormatError("unsigned status datagram (version 1) refused: this viewer "
+                                "verifies the stream with the status key", "unsigned")
+    if h.mtype != MSG_STATUS:
+        raise StatusFormatError(f"message type {h.mtype} is not STATUS (2)")
+    need = h.size + _BODY.size + h.trailer
     if len(data) < need:
         raise StatusFormatError(f"STATUS of {len(data)} bytes, at least {need}")
-    v = _BODY.unpack_from(data, _HEADER.size)
+    v = _BODY.unpack_from(data, h.size)
     t, tick, sid = v[0], v[1], v[2]
     ql, qr = v[3:10], v[10:17]
     d, dc, df, kl, kr = v[17:22]
@@ -237,16 +354,17 @@ def decode_status(data: bytes) -> Status:
         raise StatusFormatError(f"unknown state code {state}")
     if fault >= len(FAULTS):
         raise StatusFormatError(f"unknown fault code {fault}")
-    counts = struct.unpack_from(f"<{nd + nf}I", data, _HEADER.size + _BODY.size)
+    counts = struct.unpack_from(f"<{nd + nf}I", data, h.size + _BODY.size)
     drops = {r: c for r, c in zip(DROP_REASONS, counts[:nd], strict=False)}
     faults = {f: c for f, c in zip(FAULTS[1:], counts[nd:], strict=False) if c}
-    return Status(seq=seq, t=t, tick=tick, system_id=sid,
+    return Status(seq=h.seq, t=t, tick=tick, system_id=sid,
                   q_left=tuple(ql) if valid & 1 else None,
                   q_right=tuple(qr) if valid & 2 else None, d=d, dc=dc, df=df,
                   stiffness_left=kl, stiffness_right=kr, pair=(pl, pr),
                   state=STATES[state], fault=FAULTS[fault], received=received,
                   dropped=dropped, drops=drops, faults=faults, send_errors=se,
-                  recv_errors=re_, stream_lost=lost)
+                  recv_errors=re_, stream_lost=lost, signed=h.version == SIGNED_VERSION,
+                  epoch=h.epoch, nonce=h.nonce)
 
 
 def _floats(q):
@@ -266,12 +384,20 @@ class StatusPublisher:
         A non-loopback ``address`` raises ValueError unless this is True.
     system : DualArmSystem or None
         Its :func:`system_id` goes into every STATUS (None: 0, unknown).
+    key : bytes or None
+        The status key (the key file's ``status`` line): the stream is signed (version 2),
+        and only signed SUBSCRIBE/BYE datagrams are obeyed (others count in ``bad``).
+        None: unsigned (version 1); SUBSCRIBEs of either version are obeyed.
 
     :meth:`offer` is the only call the server's loop makes, once per tick.
     """
 
     def __init__(self, address: tuple[str, int] = ("127.0.0.1", 0), *,
-                 rate: float = DEFAULT_RATE, allow_remote: bool = False, system=None) -> None:
+                 rate: float = DEFAULT_RATE, allow_remote: bool = False, system=None,
+                 key: bytes | None = None) -> None:
+        if key is not None and (not isinstance(key, bytes) or len(key) < 16):
+            raise ValueError("Expected the status `key` to be bytes of length >= 16")
+        self._key = key
         if not isinstance(rate, (int, float)) or not math.isfinite(rate) or \
                 not 1 <= rate <= 1000:
             raise ValueError(f"Expected the status `rate` in 1..1000 Hz, got {rate!r}")
@@ -302,6 +428,7 @@ class StatusPublisher:
         self._next_control_ns = 0
         self._lease_ns = int(LEASE * 1e9)
         self.subscribers: dict = {}   # address -> ns of the last SUBSCRIBE
+        self._nonces: dict = {}       # address -> its session nonce (version 2)
         self.seq = 0
         self.sent = 0
         self.lost = 0
@@ -335,18 +462,30 @@ class StatusPublisher:
             except OSError:
                 continue
             try:
-                kind, _seq = decode_control(data)
+                c = read_control(data, key=self._key, verify=self._key is not None)
             except StatusFormatError:
                 self.bad += 1
                 continue
-            if kind == MSG_BYE:
-                subs.pop(addr, None)
+            if self._key is not None and not c.signed:
+                self.bad += 1       # an unsigned SUBSCRIBE/BYE to a signed stream
+                continue
+            if c.kind == MSG_BYE:
+                if self._key is None or self._nonces.get(addr) == c.nonce:
+                    subs.pop(addr, None)
+                    self._nonces.pop(addr, None)
             elif addr in subs or len(subs) < MAX_SUBSCRIBERS:
                 subs[addr] = now_ns
+                self._nonces[addr] = c.nonce
             else:
                 self.refused += 1
         for a in [a for a, t in subs.items() if now_ns - t > self._lease_ns]:
             del subs[a]
+            self._nonces.pop(a, None)
+
+    @property
+    def signed(self) -> bool:
+        """True when the stream is signed (a status key was given)."""
+        return self._key is not None
 
     def _publish(self, now_ns: int, server, result, q_left, q_right) -> None:
         if now_ns >= self._next_control_ns:   # SUBSCRIBE/BYE: read at most 10 times a second
@@ -357,7 +496,8 @@ class StatusPublisher:
         rc = getattr(server, "receiver", None)
         sys_ = getattr(server, "system", None)
         self.seq += 1
-        data = _encode(
+        key = self._key
+        body = _encode(
             self.seq, float(result.t), int(getattr(server, "ticks", 0)), self.system_id,
             None if q_left is None else _floats(q_left),
             None if q_right is None else _floats(q_right),
@@ -366,8 +506,12 @@ class StatusPublisher:
             result.stiffness_right, result.pair, result.state, result.fault,
             int(getattr(rc, "received", 0)), int(getattr(rc, "dropped", 0)),
             int(getattr(server, "send_errors", 0)), int(getattr(server, "recv_errors", 0)),
-            self.lost, getattr(rc, "drops", None) or {}, getattr(server, "faults", None) or {})
+            self.lost, getattr(rc, "drops", None) or {}, getattr(server, "faults", None) or {},
+            signed=key is not None, epoch=int(getattr(server, "epoch", 0) or 0))
+        data = _seal(body) if key is None else None
         for addr in self.subscribers:
+            if key is not None:
+                data = _sign_for(body, self._nonces.get(addr, 0), key)
             try:
                 self._sock.sendto(data, addr)
                 self.sent += 1
@@ -394,12 +538,20 @@ class StatusSubscriber:
     ----------
     address : (host, port)   the monitor's status address (``dualarm monitor --publish``)
     renew : float, s         a SUBSCRIBE goes out this often (default 1 s; lease LEASE s)
+    key : bytes or None      the status key: only signed STATUS datagrams addressed to this
+                             subscriber's session (its nonce), with an (epoch, seq) above
+                             the last accepted, are returned; None: unsigned ones only
 
-    :meth:`poll` never raises on network trouble: it returns None and sets :attr:`error`
-    to a one-line description (e.g. nothing listening at the address).
+    Refused datagrams are counted by reason in :attr:`drops` ("format", "unsigned",
+    "signed", "signature", "nonce", "old"). :meth:`poll` never raises on network trouble:
+    it returns None and sets :attr:`error` to a one-line description (e.g. nothing
+    listening at the address, or why the datagrams that came were refused).
     """
 
-    def __init__(self, address: tuple[str, int], *, renew: float = 1.0) -> None:
+    def __init__(self, address: tuple[str, int], *, renew: float = 1.0,
+                 key: bytes | None = None) -> None:
+        if key is not None and (not isinstance(key, bytes) or len(key) < 16):
+            raise ValueError("Expected the status `key` to be bytes of length >= 16")
         host, port = address[0], int(address[1])
         try:
             infos = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
@@ -408,16 +560,26 @@ class StatusSubscriber:
                              ) from None
         fam, _, _, _, sa = infos[0]
         self.address = (host, port)
+        self._key = key
+        #: This viewer session's nonce (u64, non-zero), sent in every signed SUBSCRIBE.
+        self.nonce = secrets.randbits(64) | 1
         self._sock = socket.socket(fam, socket.SOCK_DGRAM)
         self._sock.connect(sa)   # connected: ICMP "port unreachable" reaches us
         self._renew_ns = int(renew * 1e9)
         self._next_ns = 0
         self._seq = 0
+        self._last: tuple[int, int] | None = None   # (epoch, seq) of the last accepted
         self.error = ""
         self.bad = 0
+        self.drops: dict[str, int] = {}
         self.received = 0
         self.last: Status | None = None
         self.last_ns = 0
+
+    @property
+    def verifies(self) -> bool:
+        """True when this subscriber checks signatures (it has the status key)."""
+        return self._key is not None
 
     def _subscribe(self, now_ns: int) -> None:
         if now_ns < self._next_ns:
@@ -425,7 +587,8 @@ class StatusSubscriber:
         self._next_ns = now_ns + self._renew_ns
         self._seq += 1
         try:
-            self._sock.send(encode_control(MSG_SUBSCRIBE, self._seq))
+            self._sock.send(encode_control(MSG_SUBSCRIBE, self._seq, key=self._key,
+                                           nonce=self.nonce))
         except OSError as exc:
             self.error = self._why(exc)
 
@@ -436,9 +599,38 @@ class StatusSubscriber:
                     f"`dualarm monitor --publish {h}:{p}`")
         return f"cannot reach the monitor's status stream at {h}:{p}: {exc.strerror or exc}"
 
+    def _refuse(self, reason: str, why: str) -> None:
+        self.bad += 1
+        self.drops[reason] = self.drops.get(reason, 0) + 1
+        self.error = f"refused a STATUS datagram from {self.address[0]}:" \
+                     f"{self.address[1]}: {why}"
+
+    def _judge(self, data: bytes) -> Status | None:
+        try:
+            st = decode_status(data, key=self._key)
+        except StatusFormatError as exc:
+            self._refuse(exc.reason, str(exc))
+            return None
+        if st.signed:
+            if st.nonce != self.nonce:
+                self._refuse("nonce", "it is not addressed to this viewer session (another "
+                                      "nonce): a replay of an earlier session")
+                return None
+            if self._last is not None and (st.epoch, st.seq) <= self._last:
+                if st.epoch < self._last[0]:
+                    why = (f"its monitor epoch {st.epoch} is below the current "
+                           f"{self._last[0]} (a replay, or a monitor restarted with a lower "
+                           "epoch: restart the viewer)")
+                else:
+                    why = "its seq is not above the last one (a replay or reordering)"
+                self._refuse("old", why)
+                return None
+            self._last = (st.epoch, st.seq)
+        return st
+
     def poll(self, timeout: float = 0.0) -> Status | None:
         """Renew the subscription when due; wait up to ``timeout`` s for datagrams and return
-        the newest STATUS received (None if none arrived)."""
+        the newest STATUS accepted (None if none arrived)."""
         import select
 
         now = time.perf_counter_ns()
@@ -458,12 +650,8 @@ class StatusSubscriber:
             except OSError as exc:
                 self.error = self._why(exc)
                 break
-            try:
-                st = decode_status(data)
-            except StatusFormatError as exc:
-                self.bad += 1
-                self.error = f"bad STATUS datagram from {self.address[0]}:" \
-                             f"{self.address[1]}: {exc}"
+            st = self._judge(data)
+            if st is None:
                 continue
             newest = st   # the last to arrive is the newest (loopback does not reorder)
             self.received += 1
@@ -476,7 +664,8 @@ class StatusSubscriber:
     def close(self) -> None:
         """Send BYE (best effort) and close the socket."""
         try:
-            self._sock.send(encode_control(MSG_BYE, self._seq + 1))
+            self._sock.send(encode_control(MSG_BYE, self._seq + 1, key=self._key,
+                                           nonce=self.nonce))
         except OSError:
             pass
         self._sock.close()

@@ -1,0 +1,241 @@
+"""The receiving end's state: which joint states are accepted, and who fails authentication.
+
+:class:`JointStateReceiver` adds to :func:`dualarm.service.wire.decode` the checks that
+need state (joint limits, sequence numbers and epochs, per arm) and counts every drop by
+reason; it never raises on bad input. Its per-arm high-water marks (epoch, seq) can be
+given at start and read at any time (:meth:`JointStateReceiver.marks`), which is how the
+monitor remembers them across restarts (:class:`dualarm.service.epochs.EpochFile`).
+
+:class:`AuthFailures` turns the datagrams that fail authentication into rate-limited lines
+naming the sender (at most one a second per sender), so a wrong key is visible on the
+monitor's console instead of only in a counter.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from dualarm.service.keys import ArmKeys
+from dualarm.service.wire import (
+    ARMS,
+    DROP_REASONS,
+    DROPS,
+    MSG_JOINT_STATE,
+    Drop,
+    JointState,
+    decode,
+)
+
+__all__ = ["AuthFailures", "JointStateReceiver"]
+
+
+@dataclass
+class _ArmTrack:
+    epoch: int | None = None
+    seq: int = 0
+    retired: list = field(default_factory=list)
+    accepted: int = 0
+    restarts: int = 0
+    gaps: int = 0          # datagrams missing between accepted ones (loss or reordering)
+    mark: tuple[int, int] | None = None   # (epoch, seq), assigned at once (read by threads)
+
+
+class JointStateReceiver:
+    """Accept or drop joint-state datagrams, per arm, and count every drop by reason.
+
+    Parameters
+    ----------
+    lower, upper : array_like, shape (2, 7), rad
+        Joint limits of the left (row 0) and right (row 1) arm; an angle outside
+        ``[lower - tol, upper + tol]`` is dropped with reason "limit".
+    tol : float, rad
+        Limit tolerance (default dualarm's TOL.joint_limit).
+    retired_epochs : int
+        How many previous epochs per arm are remembered (and rejected as "old_epoch").
+    keys : ArmKeys or None
+        Protocol 2 (every datagram authenticated with its arm's key) with keys; None:
+        protocol 1 (CRC only, for loopback).
+    marks : dict "left"/"right" -> (epoch, seq) or None, optional
+        High-water marks carried over from an earlier run of the server (its epoch file):
+        the arm is then treated as if its last accepted datagram had that epoch and seq,
+        so a datagram recorded before the restart is dropped ("old_epoch", "duplicate",
+        "old") instead of being accepted as a first datagram.
+
+    Version 2 epoch rule (per arm): epochs must increase. A datagram with an epoch above
+    the current one is a restart (accepted whatever its seq); one below it is dropped as
+    "old_epoch" (so a recorded earlier session replayed later cannot displace the arm).
+
+    Version 1 sequence and epoch rules (per arm): the first datagram is accepted whatever
+    its seq. Within the current epoch a datagram is accepted only if ``seq > last accepted
+    seq`` (equal: "duplicate", lower: "old"). A datagram with a different epoch that is not
+    one of the retired epochs starts a new session (a controller restart): it is accepted,
+    the previous epoch is retired, and ``restarts`` is counted. A datagram of a retired
+    epoch is dropped as "old_epoch" (a late datagram from before the restart).
+
+    A dropped datagram never changes any state except the drop counter.
+    """
+
+    def __init__(self, lower, upper, *, tol: float | None = None,
+                 retired_epochs: int = 16, keys: ArmKeys | None = None,
+                 marks: dict | None = None) -> None:
+        import numpy as np
+
+        from dualarm._tolerances import TOL
+
+        if keys is not None and not isinstance(keys, ArmKeys):
+            raise ValueError(f"Expected `keys` to be ArmKeys or None, got {type(keys).__name__}")
+        self.keys = keys
+        self.version = 1 if keys is None else 2
+        lo = np.asarray(lower, dtype=np.float64)
+        up = np.asarray(upper, dtype=np.float64)
+        for arr, nm in ((lo, "lower"), (up, "upper")):
+            if arr.shape != (2, 7):
+                raise ValueError(f"Expected `{nm}` to have shape (2, 7), got {arr.shape}")
+        t = TOL.joint_limit if tol is None else float(tol)
+        if not math.isfinite(t) or t < 0:
+            raise ValueError(f"Expected `tol` to be finite and >= 0, got {tol!r}")
+        self._lo = [tuple((lo[k] - t).tolist()) for k in range(2)]
+        self._up = [tuple((up[k] + t).tolist()) for k in range(2)]
+        self._keep = int(retired_epochs)
+        self.tracks = {"left": _ArmTrack(), "right": _ArmTrack()}
+        for arm, m in (marks or {}).items():
+            if arm not in self.tracks:
+                raise ValueError(f"Expected `marks` keys 'left'/'right', got {arm!r}")
+            if m is not None:
+                tr = self.tracks[arm]
+                tr.epoch, tr.seq = int(m[0]), int(m[1])
+                tr.mark = (tr.epoch, tr.seq)
+        self.drops: dict[str, int] = dict.fromkeys(DROP_REASONS, 0)
+        self.received = 0
+
+    @classmethod
+    def for_system(cls, system, **kw) -> JointStateReceiver:
+        """Limits taken from a DualArmSystem's two arms."""
+        import numpy as np
+
+        return cls(np.stack([system.left.lower, system.right.lower]),
+                   np.stack([system.left.upper, system.right.upper]), **kw)
+
+    def accept(self, data: bytes) -> JointState | Drop:
+        """Judge one datagram; on success the arm's sequence state is updated."""
+        self.received += 1
+        try:
+            msg = decode(data, accept=(MSG_JOINT_STATE,), keys=self.keys)
+        except Exception:  # pragma: no cover - decode is total; belt and braces
+            msg = Drop("short", "decoder error")
+        if isinstance(msg, Drop):
+            self.drops[msg.reason] += 1
+            return msg
+        k = 0 if msg.arm == "left" else 1
+        lo = self._lo[k]
+        up = self._up[k]
+        q = msg.q
+        for j in range(7):
+            if not lo[j] <= q[j] <= up[j]:
+                self.drops["limit"] += 1
+                return DROPS["limit"]
+        tr = self.tracks[msg.arm]
+        if tr.epoch is None:
+            pass
+        elif msg.epoch == tr.epoch:
+            if msg.seq == tr.seq:
+                self.drops["duplicate"] += 1
+                return DROPS["duplicate"]
+            if msg.seq < tr.seq:
+                self.drops["old"] += 1
+                return DROPS["old"]
+            tr.gaps += msg.seq - tr.seq - 1
+        elif msg.epoch in tr.retired or (self.version == 2 and msg.epoch < tr.epoch):
+            self.drops["old_epoch"] += 1
+            return DROPS["old_epoch"]
+        else:
+            tr.retired.append(tr.epoch)
+            del tr.retired[:-self._keep]
+            tr.restarts += 1
+        tr.epoch = msg.epoch
+        tr.seq = msg.seq
+        tr.mark = (msg.epoch, msg.seq)
+        tr.accepted += 1
+        return msg
+
+    def marks(self) -> dict[str, tuple[int, int] | None]:
+        """Each arm's high-water mark (epoch, seq) of its last accepted datagram, or None
+        (safe to call from another thread: each pair is one object)."""
+        return {a: tr.mark for a, tr in self.tracks.items()}
+
+    @property
+    def dropped(self) -> int:
+        """Total datagrams dropped."""
+        return sum(self.drops.values())
+
+
+class AuthFailures:
+    """Datagrams that failed authentication, by sender, as rate-limited console lines.
+
+    Parameters
+    ----------
+    interval : float, s
+        At most one line per sender (address and claimed arm) this often (default 1 s).
+    max_senders : int
+        Senders tracked one by one; beyond that they are counted together as "other
+        senders" (a spoofing flood cannot grow memory or the console without bound).
+
+    :meth:`note` is called for each datagram dropped as ``tag``; :meth:`lines` returns the
+    lines due (each names the sender's address, the arm its datagrams claim, how many
+    failed since its last line and in all).
+    """
+
+    def __init__(self, *, interval: float = 1.0, max_senders: int = 64) -> None:
+        self._interval_ns = int(interval * 1e9)
+        self._max = int(max_senders)
+        self._senders: dict = {}     # (addr, arm byte) -> [since last line, total, last ns]
+        self.total = 0
+        self.pending = False
+
+    def note(self, addr, arm_byte: int, now_ns: int) -> None:
+        """Count one datagram from ``addr`` (its header's arm byte ``arm_byte``) whose tag
+        did not verify."""
+        self.total += 1
+        key = (addr, arm_byte)
+        s = self._senders.get(key)
+        if s is None:
+            if len(self._senders) >= self._max:
+                key = ("other senders", -1)
+                s = self._senders.get(key)
+            if s is None:
+                s = self._senders[key] = [0, 0, None]
+        s[0] += 1
+        s[1] += 1
+        self.pending = True
+
+    def lines(self, now_ns: int) -> list[str]:
+        """The lines due at ``now_ns`` (a sender's first at once, then at most one per
+        ``interval``); empty when nothing is due."""
+        if not self.pending:
+            return []
+        out = []
+        waiting = False
+        for (addr, arm), s in self._senders.items():
+            if not s[0]:
+                continue
+            if s[2] is not None and now_ns - s[2] < self._interval_ns:
+                waiting = True
+                continue
+            who = _sender(addr)
+            what = (f"claiming the {ARMS[arm]} arm" if 0 <= arm < len(ARMS)
+                    else f"with arm byte {arm}" if arm >= 0 else "")
+            out.append(f"AUTHENTICATION FAILED: {s[0]} datagram(s) from {who} {what} "
+                       f"({s[1]} in all) did not carry a valid tag: a wrong key file on "
+                       "that controller, or a forgery; they are dropped".replace("  ", " "))
+            s[0] = 0
+            s[2] = now_ns
+        self.pending = waiting
+        return out
+
+
+def _sender(addr) -> str:
+    if isinstance(addr, tuple) and len(addr) >= 2:
+        h, p = addr[0], addr[1]
+        return f"[{h}]:{p}" if ":" in str(h) else f"{h}:{p}"
+    return str(addr)
