@@ -93,9 +93,16 @@ def _key_file_cases() -> list[bytes]:
         b"left " + hexa + b"\x0cright " + hexb, b"left " + hexa + b"\x00\n", b"",
         b"  # only a comment\n\n", b"left " + hexa + b"\nleft " + hexa + b"\n",
         b"left " + hexa + b"\xc2\xa0\n", b"right\t" + hexb + b"\x1c",
+        # the status stream's key (keygen's third line), BOM-free and with a BOM later on
+        b"left " + hexa + b"\nright " + hexb + b"\nstatus " + hexa.upper() + b"\n",
+        b"status " + hexb + b"\n", b"status " + hexb + b"\nstatus " + hexb + b"\n",
+        b"Status " + hexb + b"\n", b"left " + hexa + b"\n\xef\xbb\xbf# x\n",
+        b"\xef\xbb\xbf", b"# comment with printable ~!@\t\n\tleft\t" + hexa + b"\t\r\n",
+        b"left " + hexa + b"\x7f\n", b"left " + hexa + b"\n\x00",
     ]
     rng = random.Random(20251214)
-    words = [b"left", b"right", b"Left", b"#", b"# x", hexa, hexb, hexa[:62], b"0x" + hexa[2:],
+    words = [b"left", b"right", b"status", b"Left", b"#", b"# x", hexa, hexb, hexa[:62],
+             b"0x" + hexa[2:],
              b"zz" + hexa[2:], b" ", b"\t", b"\r", b"\n", b"\r\n", b"\x0b", b"\x1d", b"\x1f",
              b"\x00", b"\xef\xbb\xbf"]
     fuzz = []
@@ -104,7 +111,7 @@ def _key_file_cases() -> list[bytes]:
     # a third of them shaped like real files: "ARM<blank>HEX<line break>" with variations
     for _ in range(150):
         lines = []
-        for arm in rng.sample([b"left", b"right"], rng.randint(1, 2)):
+        for arm in rng.sample([b"left", b"right", b"status"], rng.randint(1, 3)):
             lines.append(rng.choice([b"", b" ", b"\t"]) + arm + rng.choice([b" ", b"\t", b"  "])
                          + rng.choice([hexa, hexb, hexa.upper(), hexa[:-2]])
                          + rng.choice([b"", b" ", b"\t"]) + rng.choice([b"\n", b"\r\n", b"\r"]))
@@ -133,9 +140,14 @@ def test_the_java_key_file_grammar_is_the_python_loaders(classes, tmp_path):
             continue
         accepted += 1
         want = " ".join("-" if k is None else hashlib.sha256(k).hexdigest()
-                        for k in (keys.left, keys.right))
+                        for k in (keys.left, keys.right, keys.status))
         assert line == f"OK {want}", (data, line)
     assert 50 < accepted < len(cases) - 50       # both outcomes are well represented
+    # a byte-order mark gets the same one-line explanation from both
+    bom = next(i for i, c in enumerate(cases) if c.startswith(b"\xef\xbb\xbfleft"))
+    assert "byte-order mark" in lines[bom] and "\n" not in lines[bom]
+    with pytest.raises(ValueError, match="byte-order mark"):
+        P.load_keys(paths[bom])
     # a group-readable file is refused by both
     os.chmod(paths[0], 0o640)
     line = _java(classes, "KeyCheck", str(paths[0])).strip()

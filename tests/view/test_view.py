@@ -548,12 +548,69 @@ def test_browser_live_from_a_monitor(browser, tmp_path):
 
         th = threading.Thread(target=feed, daemon=True)
         th.start()
-        with _view("--monitor", f"127.0.0.1:{pport}") as (proc, url):
+        # the monitor signs its stream: the viewer verifies it with the status key alone
+        viewer_keys = P.write_keys(tmp_path / "viewer-keys", KEYS.only("status"))
+        with _view("--monitor", f"127.0.0.1:{pport}", "--key-file", str(viewer_keys)) as (
+                proc, url):
             browser.call("Page.navigate", url=url)
             txt = browser.wait_text(expect)
             assert "received" in txt and "dropped 0" in txt and "state safe" in txt
+            assert "status stream signed and verified" in txt and "UNSIGNED" not in txt
             rc, _ = _stop(proc, browser)
         assert rc == 0
+    finally:
+        stop.set()
+        mon.send_signal(signal.SIGINT)
+        mon.wait(60)
+        mon.stdout.close()
+
+
+@needs_browser
+def test_browser_says_when_the_status_stream_is_unsigned(browser, tmp_path):
+    """A monitor without keys (protocol 1) publishes an unsigned stream: a viewer without a
+    key shows it under an UNSIGNED banner; a viewer with the status key refuses it."""
+    pport = free_udp_port()
+    env = dict(os.environ, PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    mon = subprocess.Popen([sys.executable, "-m", "dualarm", "monitor", "--listen",
+                            "127.0.0.1:0", "--timeout", "0.2", "--quiet", "--preset", "paper",
+                            "--protocol", "1", "--publish", f"127.0.0.1:{pport}"],
+                           stdout=subprocess.PIPE, text=True, env=env)
+    ql, qr = np.full(7, 0.3), np.full(7, -0.2)
+    expect = f"dc = {float(SYSTEM.min_distance(ql, qr).clearance):.4f} m"
+    stop = threading.Event()
+    try:
+        line = mon.stdout.readline()
+        host, port = line.split("listening on ", 1)[1].split()[0].rsplit(":", 1)
+        assert "UNSIGNED" in mon.stdout.readline() + mon.stdout.readline()
+
+        def feed():
+            with Client("left", (host, int(port))) as cl, \
+                    Client("right", (host, int(port))) as cr:
+                while not stop.is_set():
+                    cl.send_joint_state(ql)
+                    cr.send_joint_state(qr)
+                    cl.receive(0.0)
+                    cr.receive(0.0)
+                    time.sleep(0.005)
+
+        th = threading.Thread(target=feed, daemon=True)
+        th.start()
+        with _view("--monitor", f"127.0.0.1:{pport}") as (proc, url):
+            browser.call("Page.navigate", url=url)
+            browser.wait_text(expect)
+            txt = browser.wait_text("UNSIGNED status stream")
+            assert "not authenticated" in txt and "signed and verified" not in txt
+            rc, _ = _stop(proc, browser)
+        assert rc == 0
+        viewer_keys = P.write_keys(tmp_path / "viewer-keys", KEYS.only("status"))
+        with _view("--monitor", f"127.0.0.1:{pport}", "--key-file", str(viewer_keys)) as (
+                proc, url):
+            browser.call("Page.navigate", url=url)
+            txt = browser.wait_text("REFUSED")
+            assert "unsigned status datagram" in txt and "dc unknown" in txt
+            assert expect not in txt and "state safe" not in txt
+            rc, err = _stop(proc, browser)
+        assert rc == 2 and "REFUSED" in err and "Traceback" not in err
     finally:
         stop.set()
         mon.send_signal(signal.SIGINT)
@@ -585,6 +642,16 @@ def test_page_in_process_draws_a_frame_and_never_shares():
         assert page.error.visible and "x &lt; y" in page.error.content
         page.show_error("")
         assert not page.error.visible
+        # whether the live stream is authenticated, said on the page
+        assert not page.trust.visible
+        page.show_trust("unsigned")
+        assert page.trust.visible and "UNSIGNED status stream" in page.trust.content
+        page.show_trust("verified")
+        assert "signed and verified" in page.trust.content
+        page.show_trust("")
+        assert not page.trust.visible
+        with pytest.raises(ValueError, match="kind"):
+            page.show_trust("maybe")
     finally:
         page.close()
 

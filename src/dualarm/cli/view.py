@@ -22,6 +22,8 @@ DEFAULT_LISTEN = "127.0.0.1:8080"
 #: Live mode: no STATUS for this long (s) and the page shows everything as unknown.
 STALE_AFTER = 0.5
 _FPS = 30.0
+#: Live mode: a refused (forged, replayed, unsigned) status is reported for this long, s.
+_REFUSED_SHOWN = 5.0
 
 
 def _finite(text: str) -> float:
@@ -93,6 +95,8 @@ def _cmd_view(args: argparse.Namespace) -> int:
 
     if (args.log is None) == (args.monitor is None):
         raise CLIError("give either a LOG or --monitor HOST:PORT (one of them)")
+    if args.key_file is not None and args.monitor is None:
+        raise CLIError("--key-file verifies the status stream of --monitor; a LOG needs none")
     cfg = load_system_arg(args.config, preset=preset_arg(args))
     if args.log is not None:
         return _replay(args, cfg)
@@ -207,8 +211,16 @@ def _live(args, cfg) -> int:
     from dualarm.view.page import WINDOW
 
     host, port = parse_hostport(args.monitor, "--monitor")
+    key = None
+    if args.key_file is not None:
+        from dualarm.service.keys import load_keys
+
+        try:
+            key = load_keys(args.key_file, arms=("status",)).status
+        except ValueError as exc:
+            raise CLIError(str(exc)) from None
     try:
-        sub = StatusSubscriber((host, port))
+        sub = StatusSubscriber((host, port), key=key)
     except ValueError as exc:
         raise CLIError(str(exc)) from exc
     page = _open_page(args, cfg.system, f"dualarm view: live from {host}:{port}")
@@ -220,20 +232,31 @@ def _live(args, cfg) -> int:
     last_t = -math.inf
     shown_error = ""
     ever = False
+    refused_seen = 0
+    refused_until = -math.inf
+    refused_msg = ""
     page.show_unknown(f"waiting for the monitor at {host}:{port}")
     try:
         while not stop.is_set():
             st = sub.poll(1.0 / _FPS)
             now = time.monotonic()
             problem = ""
+            if sub.bad > refused_seen:     # forged, replayed, unsigned: said for 5 s
+                refused_seen = sub.bad
+                refused_until = now + _REFUSED_SHOWN
+                refused_msg = (f"{sub.bad} status datagram(s) REFUSED so far (not shown): "
+                               f"{sub.last_refusal}")
             if st is not None:
                 ever = True
                 last_seen = now
+                page.show_trust("verified" if st.signed else "unsigned")
+                if now < refused_until:
+                    problem = refused_msg
                 if st.t < last_t:       # the monitor restarted
                     hist.clear()
                 last_t = st.t
                 hist.append((st.t, st.dc, st.stiffness_left, st.stiffness_right, st.df))
-                if st.system_id not in (0, mine):
+                if st.system_id not in (0, mine) and not problem:
                     problem = ("the monitor runs a different system description than this "
                                "viewer's --config: the arms are drawn from the viewer's "
                                "configuration; dc and the state are the monitor's")
@@ -246,12 +269,17 @@ def _live(args, cfg) -> int:
             else:
                 since = now - (last_seen if last_seen is not None else started)
                 if since > STALE_AFTER:
-                    if sub.error:
+                    if now < refused_until:
+                        problem = refused_msg
+                    elif sub.error:
                         problem = sub.error
                     else:
                         problem = (f"no status from {host}:{port} for {since:.1f} s: the "
-                                   "monitor is not running with --publish there, or it has "
-                                   "no ticks (no arm connected)")
+                                   "monitor is not running with --publish there, it has "
+                                   "no ticks (no arm connected), or it signs its stream and "
+                                   + ("this viewer's status key is not its own"
+                                      if key is not None else
+                                      "this viewer has no --key-file (its status key)"))
                     page.show_unknown(f"no status for {since:.1f} s: unknown")
             if problem != shown_error:
                 page.show_error(problem)
@@ -282,6 +310,9 @@ def register(subparsers) -> None:
                    "log: then replayed with the policy)")
     v.add_argument("--monitor", metavar="HOST:PORT", help="the status stream of a running "
                    "`dualarm monitor --publish HOST:PORT`")
+    v.add_argument("--key-file", metavar="FILE", help="--monitor: a key file with the "
+                   "status key (its `status` line): only signed, verified statuses are "
+                   "shown; without it the stream must be unsigned and the page says so")
     v.add_argument("--listen", metavar="HOST:PORT", default=DEFAULT_LISTEN,
                    help=f"where to serve the page (default {DEFAULT_LISTEN}; port 0: any)")
     v.add_argument("--allow-remote", action="store_true",

@@ -571,6 +571,7 @@ class StatusSubscriber:
         self._last: tuple[int, int] | None = None   # (epoch, seq) of the last accepted
         self.error = ""
         self.bad = 0
+        self.last_refusal = ""
         self.drops: dict[str, int] = {}
         self.received = 0
         self.last: Status | None = None
@@ -604,6 +605,7 @@ class StatusSubscriber:
         self.drops[reason] = self.drops.get(reason, 0) + 1
         self.error = f"refused a STATUS datagram from {self.address[0]}:" \
                      f"{self.address[1]}: {why}"
+        self.last_refusal = why
 
     def _judge(self, data: bytes) -> Status | None:
         try:

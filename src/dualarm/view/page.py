@@ -186,6 +186,8 @@ class ViewPage:
         self.header = gui.add_markdown(f"**{html.escape(title)}** · read-only: this page "
                                        "cannot change the monitor")
         self.error = gui.add_html("", visible=False)
+        self.trust = gui.add_html("", visible=False)
+        self.trust_kind = ""
         self.big = gui.add_html(self._big_html(None))
         self.details = gui.add_markdown("waiting for data ...")
         self.playing = False
@@ -307,6 +309,31 @@ class ViewPage:
             'solid #c62828;padding:8px;font-family:sans-serif;font-size:15px">'
             f"<b>Error:</b> {html.escape(message)}</div>")
         self.error.visible = True
+
+    def show_trust(self, kind: str) -> None:
+        """Say whether the live status stream is authenticated: ``kind`` "verified" (signed
+        with the status key and checked), "unsigned" (not authenticated: a warning that
+        stays on the page) or "" (hidden: replay, or nothing received yet)."""
+        if kind == self.trust_kind:
+            return
+        self.trust_kind = kind
+        if not kind:
+            self.trust.visible = False
+            return
+        if kind == "verified":
+            self.trust.content = (
+                '<div id="dualarm-trust" style="color:#1b5e20;font-family:sans-serif;'
+                'font-size:14px">status stream signed and verified (status key)</div>')
+        elif kind == "unsigned":
+            self.trust.content = (
+                '<div id="dualarm-trust" style="background:#fff3cd;color:#7a4b00;border:2px '
+                'solid #e0a800;padding:8px;font-family:sans-serif;font-size:15px">'
+                "<b>UNSIGNED status stream:</b> not authenticated. Any process that can send "
+                "to this viewer could show a forged state. Run the monitor with --key-file "
+                "and this viewer with --key-file (the status key).</div>")
+        else:
+            raise ValueError(f"Expected `kind` 'verified', 'unsigned' or '', got {kind!r}")
+        self.trust.visible = True
 
     def show_unknown(self, why: str) -> None:
         """Mark everything unknown (stale stream, no data): grey, never 'safe'."""

@@ -11,16 +11,22 @@ import java.util.Arrays;
 import java.util.Set;
 
 /**
- * A dualarm key file ({@code dualarm keygen --out FILE}): the per-arm HMAC keys of protocol 2.
+ * A dualarm key file ({@code dualarm keygen --out FILE}): the per-arm HMAC keys of protocol 2
+ * (and the status stream's key, which a controller does not use).
  *
- * <p>Grammar (the same files as the Python loader {@code dualarm.service.protocol.load_keys}
- * accepts): ASCII text; lines end in LF, CR LF or CR (and, as in Python's
- * {@code str.splitlines}, VT, FF and the bytes 0x1C-0x1E); blanks (space, TAB, VT, FF, CR
- * and 0x1C-0x1F) around and between fields are ignored; an empty line or one whose first
- * non-blank character is {@code #} is a comment; every other line is {@code left HEX} or
- * {@code right HEX}, the arm name in lower case, each arm at most once, HEX 64 hex digits of
- * either case (32 bytes) with nothing after it (no trailing comment). Any other byte, a
- * UTF-8 byte-order mark included, makes the file invalid.
+ * <p>Grammar (docs/protocol.md, <i>Key file</i>; the same files as the Python loader
+ * {@code dualarm.service.keys.load_keys} accepts):
+ * <pre>
+ * file    = *line
+ * line    = *blank [entry / comment] *blank (LF / CR LF / CR / end of file)
+ * entry   = name 1*blank hex64
+ * name    = "left" / "right" / "status"        ; lower case, each at most once
+ * hex64   = 64 hex digits, either case         ; 32 bytes
+ * comment = "#" *(printable ASCII / blank)     ; "#" the first non-blank character
+ * blank   = SP / HTAB
+ * </pre>
+ * Any other byte (a control character, DEL, a byte of 0x80 or more, a UTF-8 byte-order
+ * mark) makes the file invalid; a file with no key is invalid.
  *
  * <p>Loading refuses a file that is not a regular file and, on a file system with POSIX
  * permissions, one that group or others may access ({@code chmod 600}). Where the file
@@ -33,12 +39,16 @@ public final class KeyFile {
     /** Bytes of one key. */
     public static final int KEY_SIZE = 32;
 
+    private static final String[] NAMES = {"left", "right", "status"};
+
     private final byte[] left;
     private final byte[] right;
+    private final byte[] status;
 
-    private KeyFile(byte[] left, byte[] right) {
+    private KeyFile(byte[] left, byte[] right, byte[] status) {
         this.left = left;
         this.right = right;
+        this.status = status;
     }
 
     /**
@@ -107,23 +117,18 @@ public final class KeyFile {
 
     /** Parse the bytes of a key file; {@code name} names it in errors. */
     static KeyFile parse(byte[] text, String name) throws KeyFileException {
-        for (int i = 0; i < text.length; i++) {
-            int c = text[i] & 0xFF;
-            if (c >= 0x80) {
-                String what = i == 0 && text.length >= 3 && c == 0xEF && (text[1] & 0xFF) == 0xBB
-                    && (text[2] & 0xFF) == 0xBF ? " (a UTF-8 byte-order mark: save it as plain "
-                    + "ASCII)" : "";
-                throw new KeyFileException("the key file " + name + " is not ASCII text (byte 0x"
-                    + Integer.toHexString(c).toUpperCase() + " at offset " + i + what + ")");
-            }
+        if (text.length >= 3 && (text[0] & 0xFF) == 0xEF && (text[1] & 0xFF) == 0xBB
+                && (text[2] & 0xFF) == 0xBF) {
+            throw new KeyFileException("the key file " + name + " starts with a UTF-8 "
+                + "byte-order mark (bytes EF BB BF): save it as plain ASCII without one");
         }
-        byte[][] found = new byte[2][];
+        byte[][] found = new byte[3][];
         int lineNo = 0;
         int pos = 0;
         int n = text.length;
         while (pos < n) {
             int start = pos;
-            while (pos < n && !isLineBreak(text[pos])) {
+            while (pos < n && text[pos] != '\n' && text[pos] != '\r') {
                 pos++;
             }
             int end = pos;
@@ -137,15 +142,23 @@ public final class KeyFile {
             lineNo++;
             parseLine(text, start, end, lineNo, name, found);
         }
-        if (found[0] == null && found[1] == null) {
+        if (found[0] == null && found[1] == null && found[2] == null) {
             throw new KeyFileException("the key file " + name + " holds no key");
         }
-        return new KeyFile(found[0], found[1]);
+        return new KeyFile(found[0], found[1], found[2]);
     }
 
     private static void parseLine(byte[] text, int start, int end, int lineNo, String name,
                                   byte[][] found) throws KeyFileException {
-        // fields separated by blanks, as Python's str.split()
+        for (int i = start; i < end; i++) {
+            int c = text[i] & 0xFF;
+            if (!(c == '\t' || (c >= 0x20 && c <= 0x7E))) {
+                throw new KeyFileException("key file " + name + ", line " + lineNo + ": byte 0x"
+                    + String.format("%02X", c) + " is not allowed (ASCII text: printable "
+                    + "characters, space, TAB, line breaks)");
+            }
+        }
+        // fields separated by runs of blanks (SP, HTAB)
         int[] fs = new int[3];
         int[] fe = new int[3];
         int nf = 0;
@@ -170,17 +183,17 @@ public final class KeyFile {
         if (nf == 0 || text[fs[0]] == '#') {
             return;
         }
-        int armIdx = -1;
+        int idx = -1;
         if (nf == 2) {
-            if (equalsAscii(text, fs[0], fe[0], "left")) {
-                armIdx = 0;
-            } else if (equalsAscii(text, fs[0], fe[0], "right")) {
-                armIdx = 1;
+            for (int k = 0; k < NAMES.length; k++) {
+                if (equalsAscii(text, fs[0], fe[0], NAMES[k])) {
+                    idx = k;
+                }
             }
         }
-        if (armIdx < 0 || found[armIdx] != null) {
+        if (idx < 0 || found[idx] != null) {
             throw new KeyFileException("key file " + name + ", line " + lineNo
-                + ": expected `left HEX` or `right HEX` once each");
+                + ": expected `left HEX`, `right HEX` or `status HEX`, each at most once");
         }
         int len = fe[1] - fs[1];
         byte[] key = new byte[KEY_SIZE];
@@ -199,19 +212,12 @@ public final class KeyFile {
             throw new KeyFileException("key file " + name + ", line " + lineNo + ": expected "
                 + KEY_SIZE + " bytes as " + 2 * KEY_SIZE + " hex digits");
         }
-        found[armIdx] = key;
+        found[idx] = key;
     }
 
-    /** Python's str.splitlines() line boundaries within ASCII. */
-    private static boolean isLineBreak(byte b) {
-        return b == '\n' || b == '\r' || b == 0x0B || b == 0x0C || b == 0x1C || b == 0x1D
-            || b == 0x1E;
-    }
-
-    /** Python's str.isspace() within ASCII. */
+    /** The blanks of the grammar: space and horizontal TAB. */
     private static boolean isBlank(byte b) {
-        return b == ' ' || b == '\t' || b == '\n' || b == '\r' || b == 0x0B || b == 0x0C
-            || (b >= 0x1C && b <= 0x1F);
+        return b == ' ' || b == '\t';
     }
 
     private static int hexValue(byte b) {
@@ -269,10 +275,23 @@ public final class KeyFile {
         return k == null ? null : k.clone();
     }
 
-    /** Which arms' keys the file holds, never the keys. */
+    /** A copy of the status stream's key (viewers; not used by a controller), or null. */
+    public byte[] statusKey() {
+        return status == null ? null : status.clone();
+    }
+
+    /** Which keys the file holds, never the keys. */
     @Override
     public String toString() {
-        return "KeyFile(" + (left != null ? "left" : "") + (left != null && right != null ? ", "
-            : "") + (right != null ? "right" : "") + ": hidden)";
+        StringBuilder b = new StringBuilder("KeyFile(");
+        byte[][] all = {left, right, status};
+        String sep = "";
+        for (int k = 0; k < all.length; k++) {
+            if (all[k] != null) {
+                b.append(sep).append(NAMES[k]);
+                sep = ", ";
+            }
+        }
+        return b.append(": hidden)").toString();
     }
 }

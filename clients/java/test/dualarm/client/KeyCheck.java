@@ -4,8 +4,8 @@ import java.nio.file.Paths;
 import java.security.MessageDigest;
 
 /**
- * Load each key file given and print one line per file: {@code OK LEFT RIGHT} with the
- * SHA-256 of each key (or {@code -}), or {@code ERR message}. For the differential test of
+ * Load each key file given and print one line per file: {@code OK LEFT RIGHT STATUS} with
+ * the SHA-256 of each key (or {@code -}), or {@code ERR message}. For the differential test of
  * the key file grammar against the Python loader; the keys themselves are never printed.
  *
  * <p>Usage: {@code java -cp build dualarm.client.KeyCheck FILE...}
@@ -19,7 +19,7 @@ public final class KeyCheck {
             try {
                 KeyFile kf = KeyFile.read(Paths.get(a));
                 System.out.println("OK " + digest(kf.key(Arm.LEFT)) + " "
-                    + digest(kf.key(Arm.RIGHT)));
+                    + digest(kf.key(Arm.RIGHT)) + " " + digest(kf.statusKey()));
             } catch (KeyFileException e) {
                 System.out.println("ERR " + e.getMessage());
             }

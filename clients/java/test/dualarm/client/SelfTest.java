@@ -380,8 +380,13 @@ public final class SelfTest {
             {"tabs and blanks", "\t left\t\t" + h + "  \n", "left"},
             {"upper-case hex", "right " + h2.toUpperCase() + "\n", "right"},
             {"indented comment", "   # c\nleft " + h + "\n", "left"},
-            {"form feed is a line break", "left " + h + "\fright " + h2, "left+right"},
-            {"0x1f is a blank", "left\u001f" + h + "\n", "left"},
+            {"a form feed is not a line break", "left " + h + "\fright " + h2,
+                "line 1: byte 0x0C is not allowed"},
+            {"0x1f is not a blank", "left\u001f" + h + "\n", "line 1: byte 0x1F is not allowed"},
+            {"a status line", "left " + h + "\nstatus " + h2 + "\n", "left"},
+            {"status twice", "status " + h + "\nstatus " + h + "\n",
+                "line 2: expected `left HEX`, `right HEX` or `status HEX`"},
+            {"DEL in a comment", "# x\u007f\nleft " + h + "\n", "line 1: byte 0x7F"},
             {"no final newline", "left " + h, "left"},
             {"upper-case arm", "LEFT " + h + "\n", "line 1: expected `left HEX`"},
             {"trailing comment", "left " + h + " # c\n", "line 1: expected `left HEX`"},
@@ -389,7 +394,7 @@ public final class SelfTest {
             {"twice", "left " + h + "\nleft " + h + "\n", "line 2: expected `left HEX`"},
             {"63 digits", "left " + h.substring(1) + "\n", "line 1: expected 32 bytes"},
             {"0x prefix", "left 0x" + h.substring(2) + "\n", "line 1: expected 32 bytes"},
-            {"NUL after", "left " + h + "\u0000\n", "line 1: expected 32 bytes"},
+            {"NUL after", "left " + h + "\u0000\n", "line 1: byte 0x00 is not allowed"},
             {"g", "\n\nright " + h.substring(1) + "g\n", "line 3: expected 32 bytes"},
             {"empty", "", "holds no key"},
             {"comments only", "# nothing\n\n", "holds no key"},
@@ -427,6 +432,15 @@ public final class SelfTest {
             ck.that(false, "a BOM is refused");
         } catch (KeyFileException e) {
             ck.that(e.getMessage().contains("byte-order mark"), "BOM message: " + e.getMessage());
+        }
+        try {
+            KeyFile kf = KeyFile.parse(("left " + h + "\nright " + h2 + "\nstatus " + h
+                + "\n").getBytes(StandardCharsets.US_ASCII), "K");
+            ck.equal(h, TestCodec.hex(kf.statusKey()), "the status key");
+            ck.that(kf.toString().equals("KeyFile(left, right, status: hidden)"),
+                "toString names the keys: " + kf);
+        } catch (KeyFileException e) {
+            ck.that(false, "keygen's three lines: " + e.getMessage());
         }
         // files: permissions, not a regular file, missing, the arm's key missing
         Path dir = Files.createTempDirectory("dualarm-keys");
