@@ -16,7 +16,8 @@ Prints one markdown row per run, then the medians of p99 with / without.
     python benchmarks/bench_view_stream.py --micro
 
 times ``StatusPublisher.offer`` itself in this process (a MonitorServer, one subscriber):
-the cost on a tick that does not publish and on one that does (encode + one sendto).
+the cost on a tick that does not publish and on one that does (encode + one sendto), for
+the unsigned stream and the signed one (+ one HMAC tag per subscriber).
 """
 
 from __future__ import annotations
@@ -46,8 +47,10 @@ def _free_udp_port() -> int:
 
 _SUBSCRIBER = """
 import sys, signal
+from dualarm.service.keys import load_keys
 from dualarm.service.status_stream import StatusSubscriber
-sub = StatusSubscriber(("127.0.0.1", int(sys.argv[1])))
+sub = StatusSubscriber(("127.0.0.1", int(sys.argv[1])),
+                       key=load_keys(sys.argv[2], arms=("status",)).status)
 run = [True]
 signal.signal(signal.SIGINT, lambda *_: run.__setitem__(0, False))
 while run[0]:
@@ -71,8 +74,9 @@ def one_run(mode: str, duration: float, rate: float) -> dict:
         try:
             if mode != "none":
                 cmd = ([sys.executable, "-m", "dualarm", "view", "--monitor",
-                        f"127.0.0.1:{pport}", "--listen", "127.0.0.1:0"] if mode == "viewer"
-                       else [sys.executable, "-c", _SUBSCRIBER, str(pport)])
+                        f"127.0.0.1:{pport}", "--listen", "127.0.0.1:0", "--key-file",
+                        str(key_file)] if mode == "viewer"
+                       else [sys.executable, "-c", _SUBSCRIBER, str(pport), str(key_file)])
                 viewer = subprocess.Popen(cmd, stdout=subprocess.DEVNULL,
                                           stderr=subprocess.DEVNULL)
                 time.sleep(3.0)   # up and subscribed before the load starts
@@ -90,7 +94,7 @@ def one_run(mode: str, duration: float, rate: float) -> dict:
                                               gen["right"]["rtt_us"]["p99"])}
 
 
-def micro(n: int = 20000) -> None:
+def micro(n: int = 20000, *, signed: bool = False) -> None:
     from dualarm.distance.system import DualArmSystem
     from dualarm.monitor import CollisionMonitor
     from dualarm.service.server import MonitorServer
@@ -99,10 +103,12 @@ def micro(n: int = 20000) -> None:
     system = DualArmSystem.paper()
     from dualarm.service.protocol import generate_keys
 
-    srv = MonitorServer(system, keys=generate_keys(), listen=("127.0.0.1", 0),
+    keys = generate_keys()
+    srv = MonitorServer(system, keys=keys, listen=("127.0.0.1", 0),
                         status_interval=None)
-    pub = StatusPublisher(("127.0.0.1", 0), rate=1000.0, system=system)
-    sub = StatusSubscriber(pub.address, renew=0.0)   # renews on every poll
+    key = keys.status if signed else None
+    pub = StatusPublisher(("127.0.0.1", 0), rate=1000.0, system=system, key=key)
+    sub = StatusSubscriber(pub.address, renew=0.0, key=key)   # renews on every poll
     q = np.full(7, 0.2)
     res = CollisionMonitor(system).step(0.0, q, -q)
     sub.poll(0.0)
@@ -119,7 +125,8 @@ def micro(n: int = 20000) -> None:
         if k % 500 == 0:
             sub.poll(0.0)                    # drain, renew
     assert pub.sent >= n - 1, (pub.sent, pub.lost)
-    for name, v in (("not publishing", idle), ("publishing (1 subscriber)", busy)):
+    kind = "signed" if signed else "unsigned"
+    for name, v in (("not publishing", idle), (f"publishing {kind} (1 subscriber)", busy)):
         a = np.asarray(v) / 1e3
         print(f"offer() {name}: median {np.median(a):.2f} us, p99 "
               f"{np.percentile(a, 99):.2f} us, n = {a.size}")
@@ -138,6 +145,7 @@ def main() -> None:
     a = ap.parse_args()
     if a.micro:
         micro()
+        micro(signed=True)
         return
     load = os.getloadavg()[0]
     print(f"2 arms x {a.rate:g} Hz, {a.duration:g} s per run, {a.rounds} rounds of 3 runs, "

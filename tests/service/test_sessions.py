@@ -356,3 +356,23 @@ def test_feed_with_a_wrong_key_says_so_and_the_monitor_names_it(tmp_path, capsys
     assert "FAULT" in err and "never answered" in err
     assert "does not know this arm's key" in err
     assert "claiming the left arm" in out.getvalue()
+
+
+def test_the_servers_packer_reproduces_the_worked_answer_byte_for_byte():
+    """The engine's fast path (pack_state_command with a TickVerdict) and the checked
+    encoder both give the answer of docs/protocol.md's worked example, +0.0 forces and
+    all."""
+    from tests.service.test_protocol import _doc_blocks
+
+    keys = P.ArmKeys(bytes(range(32)), bytes(range(32, 64)))
+    _left, _right, cmd = _doc_blocks("## Worked example (version 2, asymmetric)")
+    d, dc = 0.23836281036902893, 0.23836281036902893 - 0.14
+    v = P.TickVerdict(1765700100, 100.125, d, dc, 0.2, 3000.0, 1500.0, 42, 17, 1234, (3, 1),
+                      "detected", "", "right", (-0.0, -0.0, -0.0), (1.5, -2.0, 0.25))
+    assert P.pack_state_command(v, arm_id=1, seq=9, t_echo=8.5, key=keys.right) == cmd
+    assert P.encode_state_command(
+        arm="right", seq=9, epoch=1765700100, t=100.125, distance=d, clearance=dc,
+        threshold=0.2, stiffness_left=3000.0, stiffness_right=1500.0, t_echo=8.5,
+        seq_left=42, seq_right=17, tick=1234, pair=(3, 1), state="detected",
+        trigger="right", force_left=(-0.0, 0.0, -0.0), force_right=(1.5, -2.0, 0.25),
+        key=keys) == cmd

@@ -1,7 +1,9 @@
 """The real-time monitor service: UDP link between the two arm controllers.
 
-``protocol`` (wire format and keys, docs/protocol.md; imports neither numba nor the
-monitor), ``client`` (Client for Python controllers), ``engine`` (Engine: ticks, watchdog,
+``protocol`` (the documented name of the wire protocol, docs/protocol.md; it re-exports
+``wire`` (the bytes), ``keys`` (key files), ``epochs`` (epochs that never repeat, the
+monitor's epoch file) and ``receiver`` (the receiver's state); none of them imports numba
+or the monitor), ``client`` (Client for Python controllers), ``engine`` (Engine: ticks, watchdog,
 statistics, no sockets), ``server`` (MonitorServer: the socket shell and the log),
 ``feed`` (play a recorded arm), ``loadtest`` (load and fault injection), ``ros2`` (the
 bridge to ROS 2 topics), ``status_stream`` (the viewers' feed).
