@@ -258,3 +258,24 @@ def test_the_monitor_cli_needs_a_status_key_to_publish(tmp_path, capsys):
                  "--publish", "127.0.0.1:0"]) == 2
     err = capsys.readouterr().err
     assert "no `status` key" in err and err.count("\n") == 1
+
+
+def test_keygen_copies_one_key_into_a_new_file(tmp_path, capsys):
+    full = tmp_path / "keys"
+    assert main(["keygen", "--out", str(full)]) == 0
+    viewer = tmp_path / "viewer"
+    assert main(["keygen", "--only", "status", "--from", str(full), "--out", str(viewer)]) == 0
+    keys, v = P.load_keys(full), P.load_keys(viewer)
+    assert (v.left, v.right, v.status) == (None, None, keys.status)
+    assert oct(viewer.stat().st_mode & 0o777) == "0o600"
+    left = tmp_path / "left"
+    assert main(["keygen", "--only", "left", "--from", str(full), "--out", str(left)]) == 0
+    assert P.load_keys(left).left == keys.left and P.load_keys(left).status is None
+    capsys.readouterr()
+    assert main(["keygen", "--only", "left", "--out", str(tmp_path / "x")]) == 2
+    assert "--only NAME and --from FILE go together" in capsys.readouterr().err
+    assert main(["keygen", "--only", "status", "--from", str(left), "--out",
+                 str(tmp_path / "y")]) == 2
+    err = capsys.readouterr().err
+    assert "no key for the status stream" in err and keys.left.hex() not in err
+    assert not (tmp_path / "y").exists()

@@ -127,7 +127,9 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
     except ValueError as exc:
         if pub is not None:
             pub.close()
-        raise CLIError(str(exc)) from exc
+        hint = ("; put it elsewhere with --epoch-file PATH"
+                if str(exc).startswith("cannot write the epoch file") else "")
+        raise CLIError(f"{exc}{hint}") from exc
     except OSError as exc:
         if pub is not None:
             pub.close()
@@ -221,14 +223,23 @@ def _cmd_feed(args: argparse.Namespace) -> int:
 
 def _cmd_keygen(args: argparse.Namespace) -> int:
     from dualarm.cli._common import CLIError
-    from dualarm.service.protocol import generate_keys, write_keys
+    from dualarm.service.protocol import generate_keys, load_keys, write_keys
 
+    if (args.only is None) != (args.source is None):
+        raise CLIError("--only NAME and --from FILE go together (copy one key of FILE)")
+    keys = generate_keys() if args.only is None else \
+        _keys_arg(args.source, (args.only,)).only(args.only)
     try:
-        write_keys(args.out, generate_keys())
+        write_keys(args.out, keys)
     except FileExistsError:
         raise CLIError(f"{args.out} exists; a key file is never overwritten") from None
     except OSError as exc:
         raise CLIError(f"cannot write {args.out}: {exc.strerror or exc}") from None
+    if args.only is not None:
+        load_keys(args.out, arms=(args.only,))   # what was written reads back
+        print(f"dualarm keygen: wrote the {args.only} key of {args.source} to {args.out} "
+              "(mode 0600)", flush=True)
+        return 0
     print(f"dualarm keygen: wrote the left, right and status keys to {args.out} (mode 0600);"
           " the monitor needs all three, each controller only its own line, a viewer only "
           "the status line (docs/protocol.md)", flush=True)
@@ -363,4 +374,9 @@ def register(subparsers) -> None:
                                           "keys are never printed.")
     k.add_argument("--out", required=True, metavar="FILE", help="new key file (not "
                    "overwritten)")
+    k.add_argument("--only", choices=("left", "right", "status"),
+                   help="with --from: copy only this key (a controller's own line, or the "
+                        "status line for a viewer) into the new file")
+    k.add_argument("--from", dest="source", metavar="FILE",
+                   help="with --only: the key file to copy the key from")
     k.set_defaults(func=_cmd_keygen)
