@@ -1,6 +1,6 @@
 """Sessions across restarts, the epoch file, wrong-key diagnostics, the module layout.
 
-docs/protocol.md: *Sequence numbers and epochs*, *The monitor's epoch file*, *What a
+docs/reference/protocol.md: *Sequence numbers and epochs*, *The monitor's epoch file*, *What a
 controller checks*, *Diagnosing a wrong key*.
 """
 
@@ -360,7 +360,7 @@ def test_feed_with_a_wrong_key_says_so_and_the_monitor_names_it(tmp_path, capsys
 
 def test_the_servers_packer_reproduces_the_worked_answer_byte_for_byte():
     """The engine's fast path (pack_state_command with a TickVerdict) and the checked
-    encoder both give the answer of docs/protocol.md's worked example, +0.0 forces and
+    encoder both give the answer of docs/reference/protocol.md's worked example, +0.0 forces and
     all."""
     from tests.service.test_protocol import _doc_blocks
 

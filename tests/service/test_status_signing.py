@@ -1,6 +1,6 @@
 """The signed status stream (version 2): a viewer with the status key shows nothing forged.
 
-docs/view.md, *The status stream*: HMAC-SHA256 tag with the key file's ``status`` key, the
+docs/guides/view.md, *The status stream*: HMAC-SHA256 tag with the key file's ``status`` key, the
 viewer's session nonce echoed in every STATUS, (epoch, seq) increasing.
 """
 

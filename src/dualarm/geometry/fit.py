@@ -4,7 +4,7 @@
 the capsule (segment, radius) contains every collision-mesh vertex of every link it covers
 for EVERY joint configuration within the limits; :func:`fit_system` does it for both arms
 of a :class:`~dualarm.distance.system.DualArmSystem`. The method and its proof are in
-docs/geometry.md; in short:
+docs/concepts/geometry.md; in short:
 
 - key point k (fixed in frame ``key_frames[k]``) is also fixed in a neighbouring frame when
   the revolute joint between them has its axis through the point; a segment is fixed in
@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from dualarm._optional import require
 from dualarm.model.arm import Arm
 from dualarm.model.transforms import apply_transform, invert_transform, rotations_about
 
@@ -238,7 +239,7 @@ def fit_radii(arm: Arm, *, step: float = FIT_STEP, epsilon: float = FIT_EPSILON)
     ----------
     arm : Arm with ``links`` (a URDF arm)
     step : joint sampling step, rad (m for prismatic joints), for links one joint away
-        from their segment's frame; the bound adds rho*step/2 (docs/geometry.md)
+        from their segment's frame; the bound adds rho*step/2 (docs/concepts/geometry.md)
     epsilon : m, added to each radius
 
     Raises ValueError when the arm has no link geometry or a link is more than one joint
@@ -427,11 +428,7 @@ class ValidationReport:
 
 
 def _coal():
-    try:
-        import coal
-    except ImportError:
-        raise ValueError('validate needs coal: pip install "dualarm[urdf]"') from None
-    return coal
+    return require("coal", extra="urdf", what="validate")
 
 
 class _MeshArm:
@@ -632,8 +629,7 @@ def format_validation(rep: ValidationReport, *, title: str = "model") -> str:
 
 def scatter_plot(rep: ValidationReport, path, *, title: str = "model") -> None:
     """Write a PNG scatter plot of dc against the true mesh distance."""
-    import matplotlib
-
+    matplotlib = require("matplotlib", extra="plot", what="figures", plural=True)
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 

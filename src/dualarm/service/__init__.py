@@ -1,6 +1,6 @@
 """The real-time monitor service: UDP link between the two arm controllers.
 
-``protocol`` (the documented name of the wire protocol, docs/protocol.md; it re-exports
+``protocol`` (the documented name of the wire protocol, docs/reference/protocol.md; it re-exports
 ``wire`` (the bytes), ``keys`` (key files), ``epochs`` (epochs that never repeat, the
 monitor's epoch file) and ``receiver`` (the receiver's state); none of them imports numba
 or the monitor), ``client`` (Client for Python controllers), ``engine`` (Engine: ticks, watchdog,

@@ -1,6 +1,6 @@
 """Epochs that never repeat: the clock rule of protocol 2 and the monitor's epoch file.
 
-Version-2 epochs must increase (docs/protocol.md, *Sequence numbers and epochs*). A sender
+Version-2 epochs must increase (docs/reference/protocol.md, *Sequence numbers and epochs*). A sender
 takes the Unix time in seconds at start, and the last epoch + 1 when that is not above it
 (:func:`new_epoch`). Within one process that needs no file; across restarts of the
 monitor it does: two runs started within one second, or a run started after the wall
@@ -34,7 +34,7 @@ __all__ = ["EpochFile", "new_epoch"]
 _U32 = 0xFFFFFFFF
 _U64 = 0xFFFFFFFFFFFFFFFF
 _last_epoch: dict[str, int] = {}
-_HEAD = ("# dualarm monitor epochs (docs/protocol.md): the server's last epoch and each\n"
+_HEAD = ("# dualarm monitor epochs (docs/reference/protocol.md): the server's last epoch and each\n"
          "# arm's last accepted (epoch, seq). Written by the monitor; do not edit while it\n"
          "# runs. Deleting it lets datagrams recorded before the next start be replayed\n"
          "# until the genuine arm speaks.\n")

@@ -1,7 +1,7 @@
 """Key files of the monitor protocol: the per-arm HMAC keys and the status stream's key.
 
 A key file (``dualarm keygen --out FILE``) is ASCII text, one key per line; the grammar is
-defined in docs/protocol.md (*Key file*) and implemented identically by the Java client
+defined in docs/reference/protocol.md (*Key file*) and implemented identically by the Java client
 (clients/java, ``KeyFile``)::
 
     file    = *line
@@ -37,7 +37,7 @@ KEY_SIZE = 32
 KEY_NAMES: tuple[str, ...] = ("left", "right", "status")
 _KEY_HEAD = ("# dualarm key file: HMAC-SHA256 keys, hex: one per arm (protocol 2) and one\n"
              "# for the status stream. Secret: keep it mode 0600. Give each controller only\n"
-             "# its own line and a viewer only the status line (docs/protocol.md).\n")
+             "# its own line and a viewer only the status line (docs/reference/protocol.md).\n")
 _BOM = b"\xef\xbb\xbf"
 _HEX = frozenset(b"0123456789abcdefABCDEF")
 _ALLOWED = frozenset(range(0x20, 0x7F)) | {0x09, 0x0A, 0x0D}
@@ -47,7 +47,7 @@ class ArmKeys:
     """The keys of protocol 2 (32 bytes each; None: not held).
 
     ``left``, ``right``: the arms' HMAC keys (datagrams of and to that arm); ``status``:
-    the key that signs the status stream for viewers (docs/view.md). The server needs the
+    the key that signs the status stream for viewers (docs/guides/view.md). The server needs the
     arms' keys; a controller holds only its own, a viewer only ``status``. The key bytes
     are never part of ``repr``/``str`` (so they cannot reach a log or a console by
     accident) and the object refuses pickling.
@@ -165,7 +165,7 @@ def parse_keys(data: bytes, name: str = "<key file>") -> ArmKeys:
 
 def load_keys(path: str | os.PathLike, *, arms: tuple[str, ...] = ()) -> ArmKeys:
     """Read a key file (``dualarm keygen``): lines ``left HEX``, ``right HEX``,
-    ``status HEX``, ``#`` comments (grammar: this module's docstring, docs/protocol.md).
+    ``status HEX``, ``#`` comments (grammar: this module's docstring, docs/reference/protocol.md).
 
     Parameters
     ----------

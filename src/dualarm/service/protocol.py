@@ -1,6 +1,6 @@
 """The UDP wire protocol between the two arm controllers and the monitor server.
 
-docs/protocol.md is the complete reference. This module is its documented Python name and
+docs/reference/protocol.md is the complete reference. This module is its documented Python name and
 re-exports the four modules that implement it:
 
 * :mod:`dualarm.service.wire`: the bytes (layouts, :func:`encode_joint_state`,

@@ -308,7 +308,7 @@ class MonitorServer:
         Arrival time from the kernel's receive timestamp (default True where available).
     publisher : dualarm.service.status_stream.StatusPublisher or None
         Offered every tick (after the answers are sent); it decimates to its own rate and
-        sends on its own socket (docs/view.md). The caller owns and closes it.
+        sends on its own socket (docs/guides/view.md). The caller owns and closes it.
     epoch_file : path or None
         Protocol 2: the file that keeps the server's last epoch and the arms' high-water
         marks across restarts (:class:`dualarm.service.epochs.EpochFile`; the CLI's
@@ -317,6 +317,8 @@ class MonitorServer:
         an earlier run stays dropped. None: the epoch is the Unix time (above the last one
         of this process) and nothing is remembered across restarts.
 
+    Notes
+    -----
     Datagrams that fail authentication are reported on ``status_stream`` (at most one
     line a second per sender, naming its address and the arm it claims), with or without
     status lines.
@@ -483,7 +485,7 @@ class MonitorServer:
             self.engine.record_latency(lat)
         if self._sink is not None:
             self._sink.put((*out.row, lat))
-        if self.publisher is not None:  # decimated status for viewers (docs/view.md)
+        if self.publisher is not None:  # decimated status for viewers (docs/guides/view.md)
             self.publisher.offer(time.perf_counter_ns(), self, out.result, out.row[2],
                                  out.row[3])
 
@@ -605,7 +607,7 @@ class MonitorServer:
     def summary(self) -> dict:
         """Counts and latency of the run so far, JSON-ready (latencies in microseconds).
 
-        Keys are documented in docs/protocol.md (*Server log and statistics*); a quantity
+        Keys are documented in docs/reference/protocol.md (*Server log and statistics*); a quantity
         that is not known (a latency without samples) is None, never NaN.
         """
         out = {

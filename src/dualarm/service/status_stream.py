@@ -9,8 +9,8 @@ lost, never waited for). The stream uses its own socket and port: the control so
 arms is never touched, and nothing a subscriber sends can change the monitor (the only
 datagrams the publisher reads are SUBSCRIBE and BYE).
 
-Datagrams (little-endian; full tables in docs/view.md). Version 1 is unsigned (a
-CRC-32/ISO-HDLC of everything before the last 4 bytes, as in docs/protocol.md); version 2
+Datagrams (little-endian; full tables in docs/guides/view.md). Version 1 is unsigned (a
+CRC-32/ISO-HDLC of everything before the last 4 bytes, as in docs/reference/protocol.md); version 2
 is signed (an HMAC-SHA256 tag truncated to 16 bytes, with the key file's ``status`` key,
 over everything before it) and is what a monitor with keys publishes::
 

@@ -1,8 +1,8 @@
-"""The bytes of the monitor protocol: layouts, encoding, decoding, tags (docs/protocol.md).
+"""The bytes of the monitor protocol: layouts, encoding, decoding, tags.
 
-Every datagram is little-endian with a fixed layout per message type (docs/protocol.md is
-the complete reference, written so that a controller in another language can be built from
-it alone)::
+Every datagram is little-endian with a fixed layout per message type
+(docs/reference/protocol.md is the complete reference, written so that a controller in
+another language can be built from it alone)::
 
     version 2:  header (32 bytes) | payload (fixed per type) | HMAC-SHA256 tag (16 bytes)
     version 1:  header (32 bytes) | payload (fixed per type) | CRC32 (4 bytes)
@@ -94,7 +94,7 @@ TRIGGERS: tuple[str, ...] = ("left", "right", "watchdog")
 FLAG_VELOCITY = 0x01
 _KNOWN_FLAGS = {MSG_JOINT_STATE: FLAG_VELOCITY, MSG_STATE_COMMAND: 0}
 
-#: Why a datagram was dropped, in the order the checks run (docs/protocol.md).
+#: Why a datagram was dropped, in the order the checks run (docs/reference/protocol.md).
 DROP_REASONS: tuple[str, ...] = (
     "short",      # fewer bytes than the header + CRC, or than its message type needs
     "magic",      # first 4 bytes are not b"DARM"
@@ -152,7 +152,7 @@ def _pads(key: bytes) -> tuple:
 
 def tag(key: bytes, body) -> bytes:
     """HMAC-SHA256(key, body) truncated to TAG_SIZE (16) bytes: the tag of protocol 2
-    (and of the signed status stream, docs/view.md). ``body``: bytes-like."""
+    (and of the signed status stream, docs/guides/view.md). ``body``: bytes-like."""
     inner, outer = _pads(key)
     h = inner.copy()
     h.update(body)

@@ -14,7 +14,7 @@ import java.util.Set;
  * A dualarm key file ({@code dualarm keygen --out FILE}): the per-arm HMAC keys of protocol 2
  * (and the status stream's key, which a controller does not use).
  *
- * <p>Grammar (docs/protocol.md, <i>Key file</i>; the same files as the Python loader
+ * <p>Grammar (docs/reference/protocol.md, <i>Key file</i>; the same files as the Python loader
  * {@code dualarm.service.keys.load_keys} accepts):
  * <pre>
  * file    = *line
