@@ -279,3 +279,14 @@ def test_keygen_copies_one_key_into_a_new_file(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "no key for the status stream" in err and keys.left.hex() not in err
     assert not (tmp_path / "y").exists()
+
+
+def test_view_takes_a_key_file_only_for_a_monitor_and_needs_its_status_line(tmp_path,
+                                                                            capsys):
+    log = tmp_path / "none.csv"
+    assert main(["view", str(log), "--key-file", str(tmp_path / "k")]) == 2
+    assert "--key-file verifies the status stream of --monitor" in capsys.readouterr().err
+    arms = P.write_keys(tmp_path / "arms", P.ArmKeys(KEYS.left, KEYS.right))
+    assert main(["view", "--monitor", "127.0.0.1:1", "--key-file", str(arms)]) == 2
+    err = capsys.readouterr().err
+    assert "no key for the status stream" in err and err.count("\n") == 1

@@ -297,6 +297,7 @@ class Engine:
         fr = _force(getattr(res, "force_right", None))
         answers = []
         if self._answers:
+            pack = P.pack_state_command
             verdict = P.TickVerdict(self.epoch, now_ns / 1e9, res.distance, res.clearance, df,
                                     res.stiffness_left, res.stiffness_right, seq_l, seq_r,
                                     tick, res.pair, res.state, res.fault, trigger, fl, fr)
@@ -305,9 +306,8 @@ class Engine:
                     continue
                 a.seq += 1
                 a.sent += 1
-                answers.append((a.addr, P.pack_state_command(
-                    verdict, arm_id=arm_id, seq=a.seq, t_echo=a.msg.t,
-                    key=self._key[arm_id])))
+                answers.append((a.addr, pack(verdict, arm_id, a.seq, a.msg.t,
+                                             self._key[arm_id])))
         self.window_ticks += 1
         self.ticks_by_trigger[trigger] += 1
         st = res.state

@@ -448,7 +448,7 @@ _FAULT_IDX = {v: i for i, v in enumerate(FAULTS)}
 _TRIGGER_IDX = {v: i for i, v in enumerate(TRIGGERS)}
 
 
-def pack_state_command(verdict: TickVerdict, *, arm_id: int, seq: int, t_echo: float,
+def pack_state_command(verdict: TickVerdict, arm_id: int, seq: int, t_echo: float,
                        key: bytes | None) -> bytes:
     """The fast path of :func:`encode_state_command`: one tick's verdict for one arm.
 
