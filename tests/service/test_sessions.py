@@ -376,3 +376,22 @@ def test_the_servers_packer_reproduces_the_worked_answer_byte_for_byte():
         seq_left=42, seq_right=17, tick=1234, pair=(3, 1), state="detected",
         trigger="right", force_left=(-0.0, 0.0, -0.0), force_right=(1.5, -2.0, 0.25),
         key=keys) == cmd
+
+
+def test_a_failing_epoch_file_write_is_reported_and_retried(tmp_path):
+    path = tmp_path / "ep"
+    ef = E.EpochFile(path)
+    ef.next_server_epoch()
+    said = []
+    marks = {"left": None, "right": None}
+    ef.follow(lambda: dict(marks), period=3600.0, poll=0.01, on_error=said.append)
+    path.unlink()
+    path.mkdir()                               # a directory where the file goes: no write
+    marks["left"] = (9, 1)
+    _wait(lambda: said, "the error")
+    assert "cannot write the epoch file" in said[0] and "\n" not in said[0]
+    path.rmdir()                               # writable again: the new epoch is written
+    _wait(lambda: path.is_file() and E.EpochFile(path).marks["left"] == (9, 1),
+          "the retried write")
+    ef.close()
+    assert E.EpochFile(path).marks["left"] == (9, 1)

@@ -206,11 +206,13 @@ class EpochFile:
                 changed = any(cur[a] != self.marks[a] for a in ("left", "right"))
                 if not (new_epoch_seen or (changed and now - last_save >= period)):
                     continue
+                before = dict(self.marks)
                 self._merge(cur)
                 try:
                     self.save(sync=new_epoch_seen)
                     last_save = now
                 except ValueError as exc:
+                    self.marks = before        # not written: tried again next time
                     if on_error is not None and str(exc) != said:
                         on_error(str(exc))
                     said = str(exc)
