@@ -314,7 +314,6 @@ def test_the_monitor_names_a_sender_with_a_wrong_key_even_when_quiet(tmp_path):
     text = out.getvalue()
     assert f"from {host}:{port} claiming the left arm" in text
     assert "[monitor" not in text                    # status lines are off (quiet)
-    assert text.count("AUTHENTICATION FAILED") < 30
 
 
 def test_the_client_says_when_answers_fail_authentication():

@@ -240,11 +240,12 @@ def test_a_signing_monitor_serves_only_viewers_with_the_key():
             ref = SYSTEM.min_distance(np.full(7, 0.3), np.full(7, -0.2))
             last = _poll_until(a, lambda st: st is not None and st.q_right is not None)
             assert math.isclose(last.dc, float(ref.clearance), abs_tol=1e-12)
-            for _ in range(20):
+            end = time.monotonic() + 30
+            while pub.bad < 2 and time.monotonic() < end:   # both SUBSCRIBEs read ...
                 keyless.poll(0.02)
                 wrong.poll(0.02)
-            assert keyless.received == 0 and wrong.received == 0   # never subscribed
-            assert pub.bad >= 2 and len(pub.subscribers) == 2
+            assert pub.bad >= 2 and len(pub.subscribers) == 2   # ... and refused
+            assert keyless.received == 0 and wrong.received == 0
         finally:
             stop.set()
             th.join(30)
