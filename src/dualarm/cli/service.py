@@ -103,18 +103,24 @@ def _allow_remote(args: argparse.Namespace, svc: dict) -> bool:
     return bool(args.allow_remote or svc.get("allow_remote", False))
 
 
-def _status_publisher(args: argparse.Namespace, cfg, svc: dict):
-    """The status stream of ``--publish HOST:PORT`` (None without it)."""
+def _status_publisher(args: argparse.Namespace, cfg, svc: dict, keys):
+    """The status stream of ``--publish HOST:PORT`` (None without it), signed with the
+    key file's status key (unsigned for protocol 1)."""
     from dualarm.cli._common import CLIError, user_error
 
     if not args.publish:
         return None
     from dualarm.service.status_stream import StatusPublisher
 
+    if keys is not None and keys.status is None:
+        raise CLIError(f"the key file {args.key_file} has no `status` key to sign the "
+                       "status stream (--publish): make a new key file with `dualarm "
+                       "keygen`, or add a line `status HEX` (64 hex digits)")
     ph, pp = parse_hostport(args.publish, "--publish")
     try:
         return StatusPublisher((ph, pp), rate=args.publish_rate, system=cfg.system,
-                               allow_remote=_allow_remote(args, svc))
+                               allow_remote=_allow_remote(args, svc),
+                               key=None if keys is None else keys.status)
     except ValueError as exc:
         raise user_error(exc, _MONITOR_FLAGS) from exc
     except OSError as exc:
@@ -146,6 +152,11 @@ def _monitor_server(args: argparse.Namespace, cfg, svc: dict, address: tuple[str
 
     host, port = address
     timeout = args.timeout if args.timeout is not None else svc.get("timeout", DEFAULT_TIMEOUT)
+    if args.epoch_file is not None and keys is None:
+        if pub is not None:
+            pub.close()
+        raise CLIError("--epoch-file belongs to protocol 2 (--key-file)")
+    epoch_file = None if keys is None else (args.epoch_file or f"{args.key_file}.epochs")
     try:
         policy = _monitor_policy(args, cfg)
         srv = MonitorServer(
@@ -154,12 +165,15 @@ def _monitor_server(args: argparse.Namespace, cfg, svc: dict, address: tuple[str
             timeout=float(timeout), idle=float(svc.get("idle", 1.0)),
             log=args.log or None, log_queue=int(svc.get("log_queue", 120_000)),
             status_interval=None if args.quiet else float(svc.get("status_interval", 1.0)),
-            kernel_timestamps=not args.no_kernel_timestamps, publisher=pub)
+            kernel_timestamps=not args.no_kernel_timestamps, publisher=pub,
+            epoch_file=epoch_file)
     except (ValueError, OSError) as exc:
         if pub is not None:
             pub.close()
         if isinstance(exc, ValueError):
-            raise user_error(exc, _MONITOR_FLAGS) from exc
+            hint = ("; put it elsewhere with --epoch-file PATH"
+                    if str(exc).startswith("cannot write the epoch file") else "")
+            raise CLIError(f"{user_error(exc, _MONITOR_FLAGS)}{hint}") from exc
         raise CLIError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from exc
     return srv, policy
 
@@ -180,7 +194,8 @@ def _print_monitor_start(args: argparse.Namespace, cfg, srv, policy, keys, pub,
           f"{cfg.system.threshold:g} m, {len(cfg.system.pairs)} pairs", flush=True)
     if pub is not None:
         print(f"dualarm monitor: status stream on {pub.address[0]}:{pub.address[1]} "
-              f"(at most {args.publish_rate:g} Hz; `dualarm view --monitor`)", flush=True)
+              f"({'signed with the status key' if pub.signed else 'UNSIGNED'}, at most "
+              f"{args.publish_rate:g} Hz; `dualarm view --monitor`)", flush=True)
 
 
 def _report_monitor_summary(summary: dict) -> int:
@@ -213,7 +228,7 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
     svc = _service_table(cfg)
     address = _listen_address(args, svc)
     keys = _monitor_keys(args)
-    pub = _status_publisher(args, cfg, svc)
+    pub = _status_publisher(args, cfg, svc, keys)
     srv, policy = _monitor_server(args, cfg, svc, address, keys, pub)
     with srv:
         prio = set_realtime(args.realtime, "dualarm monitor")
@@ -264,10 +279,10 @@ def _cmd_feed(args: argparse.Namespace) -> int:
           f"{r['last_state']} {r['last_fault'] or ''}".rstrip()
           + f", link faults {r['link_faults']}", flush=True)
     if r["link_faults"] or r["link_fault"] or not r["received"]:
-        print(f"dualarm feed: FAULT: the server did not answer for more than "
+        print(f"dualarm feed: FAULT: no valid answer for more than "
               f"{args.timeout * 1e3:g} ms ({r['link_faults']} episode(s)"
-              f"{', never answered' if not r['received'] else ''})", file=sys.stderr,
-              flush=True)
+              f"{', never answered' if not r['received'] else ''}): {r['why']}",
+              file=sys.stderr, flush=True)
         return 1
     return 0
 
@@ -280,8 +295,12 @@ def _cmd_keygen(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from dualarm.cli._common import CLIError, git_worktree_of
-    from dualarm.service.protocol import generate_keys, write_keys
+    from dualarm.service.protocol import generate_keys, load_keys, write_keys
 
+    if (args.only is None) != (args.source is None):
+        raise CLIError("--only NAME and --from FILE go together (copy one key of FILE)")
+    keys = generate_keys() if args.only is None else \
+        _keys_arg(str(Path(args.source).expanduser()), (args.only,)).only(args.only)
     out = Path(args.out).expanduser()
     tree = git_worktree_of(out)
     if tree is not None:
@@ -291,15 +310,20 @@ def _cmd_keygen(args: argparse.Namespace) -> int:
     try:
         if not out.parent.exists():
             out.parent.mkdir(parents=True, mode=0o700)
-        write_keys(out, generate_keys())
+        write_keys(out, keys)
     except FileExistsError:
         raise CLIError(f"{out} exists; a key file is never overwritten (remove it first to "
                        "replace the keys)") from None
     except OSError as exc:
         raise CLIError(f"cannot write {out}: {exc.strerror or exc}") from None
-    print(f"dualarm keygen: wrote the left and right keys to {out} (mode 0600); the "
-          "monitor needs both, each controller only its own line (docs/reference/protocol.md)",
-          flush=True)
+    if args.only is not None:
+        load_keys(out, arms=(args.only,))   # what was written reads back
+        print(f"dualarm keygen: wrote the {args.only} key of {args.source} to {out} "
+              "(mode 0600)", flush=True)
+        return 0
+    print(f"dualarm keygen: wrote the left, right and status keys to {out} (mode 0600); "
+          "the monitor needs all three, each controller only its own line, a viewer only "
+          "the status line (docs/reference/protocol.md)", flush=True)
     return 0
 
 
@@ -376,6 +400,10 @@ def register(subparsers) -> None:
                                 "read too)",
                     policy_help="stiffness policy (default: [monitor] of the config, else "
                                 "paper)")
+    m.add_argument("--epoch-file", metavar="FILE",
+                   help="protocol 2: where the server keeps its last epoch and the arms' "
+                        "high-water marks across restarts (default: the key file + "
+                        "'.epochs'; docs/reference/protocol.md)")
     m.add_argument("--log", metavar="FILE",
                    help="CSV log of every tick; a live log is never replaced: an existing "
                         "FILE is refused, even with --overwrite")
@@ -385,7 +413,8 @@ def register(subparsers) -> None:
     add_json_file_arg(m, help="write the final counts as JSON to FILE at exit",
                       aliases=("--stats-json",))
     add_overwrite_arg(m, help="replace an existing --json-file (a --log is never replaced)")
-    m.add_argument("--quiet", action="store_true", help="no status line")
+    m.add_argument("--quiet", action="store_true", help="no status line (datagrams that fail "
+                   "authentication are still reported)")
     m.add_argument("--no-kernel-timestamps", action="store_true",
                    help="arrival time = when the server reads the socket (for comparison; "
                         "default: the kernel's receive time, SO_TIMESTAMPNS)")
@@ -450,12 +479,17 @@ def register(subparsers) -> None:
 
     k = subparsers.add_parser(
         "keygen", help="write a key file for the monitor protocol 2",
-        description="Write two random 32-byte HMAC-SHA256 keys (left, right) to a new file "
-                    "with mode 0600 (missing folders are created with mode 0700). The keys "
-                    f"are never printed. Keep the file outside any source tree, e.g. "
+        description="Write three random 32-byte HMAC-SHA256 keys (left, right, status) to a "
+                    "new file with mode 0600 (missing folders are created with mode 0700). "
+                    f"The keys are never printed. Keep the file outside any source tree, e.g. "
                     f"{SUGGESTED_KEY_FILE} or /etc/dualarm/keys: a key file inside a git "
                     "working tree is written with a warning.")
     k.add_argument("--out", required=True, metavar="FILE",
                    help=f"new key file, e.g. {SUGGESTED_KEY_FILE} (never overwritten: remove "
                         "it first to replace the keys)")
+    k.add_argument("--only", choices=("left", "right", "status"),
+                   help="with --from: copy only this key (a controller's own line, or the "
+                        "status line for a viewer) into the new file")
+    k.add_argument("--from", dest="source", metavar="FILE",
+                   help="with --only: the key file to copy the key from")
     k.set_defaults(func=_cmd_keygen)
