@@ -183,11 +183,15 @@ class Engine:
         Build the StateCommand datagrams of each tick (the UDP server); False for a shell
         that publishes the verdict otherwise (the ROS 2 bridge): ``TickOutput.answers`` is
         then empty.
+    marks : dict or None
+        The arms' high-water marks (epoch, seq) from an earlier run (the epoch file), given
+        to the JointStateReceiver: a datagram recorded before a restart stays dropped.
     """
 
     def __init__(self, system: DualArmSystem, policy: str | StiffnessPolicy = "paper", *,
                  timeout: float, idle: float = 1.0, epoch: int = 1, keys=None,
-                 t0_ns: int = 0, fault_hold: float = 0.0, answers: bool = True) -> None:
+                 t0_ns: int = 0, fault_hold: float = 0.0, answers: bool = True,
+                 marks: dict | None = None) -> None:
         self.system = system
         self.monitor = CollisionMonitor(system, policy, fault_hold=fault_hold)
         self.fault_hold = self.monitor.fault_hold
@@ -196,13 +200,16 @@ class Engine:
         self.timeout = float(timeout)
         self.idle = float(idle)
         self._timeout_ns = round(self.timeout * 1e9)
+        self._arm_timeout_ns = {"left": self._timeout_ns, "right": self._timeout_ns}
         self._idle_ns = round(self.idle * 1e9)
         self.epoch = int(epoch)
         self.keys = keys
         self.version = 1 if keys is None else 2
         self._key = (None, None) if keys is None else (keys.left, keys.right)
         self._answers = bool(answers)
-        self.receiver = P.JointStateReceiver.for_system(system, keys=keys)
+        self.receiver = P.JointStateReceiver.for_system(system, keys=keys, marks=marks)
+        #: Senders whose datagrams failed authentication (lines for the console).
+        self.auth_failures = P.AuthFailures()
         self._arms = {"left": _Arm(), "right": _Arm()}
         self._t0 = int(t0_ns)
         self._t_prev_us = -1  # t of the last tick, us
@@ -231,16 +238,25 @@ class Engine:
         msg = self.receiver.accept(data)
         if type(msg) is P.JointState:
             return self.on_joint_state(msg, now_ns, addr)
+        if msg.reason == "tag":
+            self.auth_failures.note(addr, data[6], now_ns)
         return None
 
     def on_joint_state(self, msg: P.JointState, now_ns: int, addr=None) -> TickOutput:
         """One tick for an accepted JointState that arrived at ``now_ns``, from ``addr``."""
+        self.hold(msg, now_ns, addr)
+        return self._tick(msg.arm, now_ns)
+
+    def hold(self, msg: P.JointState, now_ns: int, addr=None) -> None:
+        """Take an accepted JointState that arrived at ``now_ns`` as its arm's latest state
+        without a tick: a shell that takes both arms' messages in one wake-up holds the
+        first and ticks on the second, so one tick judges both and neither looks late by
+        the time the shell took to wake up (the ROS 2 bridge)."""
         a = self._arms[msg.arm]
         a.msg = msg
         a.arrival_ns = now_ns
         a.addr = addr
         a.heard = True
-        return self._tick(msg.arm, now_ns)
 
     def on_timer(self, now_ns: int) -> TickOutput | None:
         """A watchdog tick if one is due at ``now_ns`` (see :meth:`next_timer_ns`).
@@ -296,7 +312,24 @@ class Engine:
             return None
         if now_ns - max(L.arrival_ns, R.arrival_ns) >= self._idle_ns:
             return None
-        return self._last_tick_ns + self._timeout_ns
+        return self._last_tick_ns + min(self._arm_timeout_ns.values())
+
+    def set_arm_timeout(self, arm: str, seconds: float) -> None:
+        """From now on, ``arm`` ("left" / "right") is stale when its last accepted datagram
+        is older than ``seconds`` (> 0) at a tick; the watchdog tick is due after the
+        shorter of the two arms' timeouts without a tick. The UDP server keeps ``timeout``
+        for both; the ROS 2 bridge sets each from its stream's period
+        (:mod:`dualarm.service.adaptive`)."""
+        if arm not in self._arm_timeout_ns:
+            raise ValueError(f"Expected `arm` 'left' or 'right', got {arm!r}")
+        v = float(seconds)
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"Expected a timeout > 0 s, got {seconds!r}")
+        self._arm_timeout_ns[arm] = round(v * 1e9)
+
+    def arm_timeouts(self) -> dict[str, float]:
+        """The watchdog timeout of each arm, s."""
+        return {k: v / 1e9 for k, v in self._arm_timeout_ns.items()}
 
     def record_latency(self, ns: int) -> None:
         """Count the latency of one joint-state tick (arrival -> answers sent), ns."""
@@ -311,10 +344,10 @@ class Engine:
             return "missing_left"
         if R.msg is None:
             return "missing_right"
-        tn = self._timeout_ns
-        if now_ns - L.arrival_ns > tn:
+        tn = self._arm_timeout_ns
+        if now_ns - L.arrival_ns > tn["left"]:
             return "stale_left"
-        if now_ns - R.arrival_ns > tn:
+        if now_ns - R.arrival_ns > tn["right"]:
             return "stale_right"
         return ""
 
@@ -346,17 +379,19 @@ class Engine:
         df = self.system.threshold if df is None else float(df)
         fl = _force(getattr(res, "force_left", None))
         fr = _force(getattr(res, "force_right", None))
-        t_srv = now_ns / 1e9
         answers = []
-        for arm_id, a in ((0, L), (1, R)):
-            if not (a.heard and self._answers):
-                continue
-            a.seq += 1
-            a.sent += 1
-            answers.append((a.addr, P.pack_state_command(
-                arm_id, a.seq, self.epoch, t_srv, res.distance, res.clearance, df,
-                res.stiffness_left, res.stiffness_right, a.msg.t, seq_l, seq_r, tick,
-                res.pair, res.state, res.fault, trigger, fl, fr, self._key[arm_id])))
+        if self._answers:
+            pack = P.pack_state_command
+            verdict = P.TickVerdict(self.epoch, now_ns / 1e9, res.distance, res.clearance, df,
+                                    res.stiffness_left, res.stiffness_right, seq_l, seq_r,
+                                    tick, res.pair, res.state, res.fault, trigger, fl, fr)
+            for arm_id, a in ((0, L), (1, R)):
+                if not a.heard:
+                    continue
+                a.seq += 1
+                a.sent += 1
+                answers.append((a.addr, pack(verdict, arm_id, a.seq, a.msg.t,
+                                             self._key[arm_id])))
         self.window_ticks += 1
         self.ticks_by_trigger[trigger] += 1
         st = res.state
@@ -434,4 +469,4 @@ def _force(v) -> tuple[float, float, float]:
         return _ZERO3
     if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
         return _ZERO3
-    return (x, y, z)
+    return (x + 0.0, y + 0.0, z + 0.0)   # + 0.0: no -0.0 (a negated zero) in log or answer
