@@ -305,7 +305,8 @@ def _smooth_target(p, c, dfe):
         return p.k_safe
     if x >= 1.0:
         return p.k_stiff
-    return p.k_safe + (p.k_stiff - p.k_safe) * x * x * (3.0 - 2.0 * x)
+    # x just below 1 can round the smoothstep one ulp above k_stiff: never command more
+    return min(p.k_safe + (p.k_stiff - p.k_safe) * x * x * (3.0 - 2.0 * x), p.k_stiff)
 
 
 @njit(cache=True, error_model="numpy")
