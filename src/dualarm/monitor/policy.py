@@ -355,6 +355,52 @@ def _fault_hold(p, in_fault, t_hold, h):
 
 
 @njit(cache=True, error_model="numpy")
+def _judge(p, detected, t_stop, c, dfe, vc, saturated, h):
+    """A tick whose input is judged (no fault, not held): (state, detected, target K N/m,
+    time in the protective stop s or NaN)."""
+    detected = _detect(p, detected, c, dfe)
+    state = _DETECTED if detected else _SAFE
+    if p.smooth:
+        target = _smooth_target(p, c, dfe)
+    else:
+        target = p.k_stiff if detected else p.k_safe
+    if p.stop:
+        t_stop = _stop_timer(p, t_stop, vc, c, saturated, h)
+        if math.isfinite(t_stop):
+            state = _STOP
+            detected = True
+            target = p.k_stiff
+    return state, detected, target, t_stop
+
+
+@njit(cache=True, error_model="numpy")
+def _closing_speed(vq, dc_prev, c, h):
+    """Closing speed of the closest pair, m/s (> 0 when approaching): from the joint
+    velocities when known, else the rate of fall of dc, else 0."""
+    if math.isfinite(vq):
+        return vq
+    if math.isfinite(dc_prev) and h > 0.0:
+        return (dc_prev - c) / h
+    return 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def _follow_force(p, fx, fy, fz, tx, ty, tz, h):
+    """The repulsion force moves toward its target at most rep_rate N/s: the new force, N."""
+    ex = tx - fx
+    ey = ty - fy
+    ez = tz - fz
+    e = math.sqrt(ex * ex + ey * ey + ez * ez)
+    lim = p.rep_rate * h
+    if e > lim:
+        sc = lim / e
+        ex *= sc
+        ey *= sc
+        ez *= sc
+    return fx + ex, fy + ey, fz + ez
+
+
+@njit(cache=True, error_model="numpy")
 def policy_kernel(p, dt, dc, fault, vq, sat, u, carry, state_out, k_out, f_out, df_out,
                   fault_out, held_out):
     """Run the policy over n ticks (one compiled loop for step and run).
@@ -389,13 +435,7 @@ def policy_kernel(p, dt, dc, fault, vq, sat, u, carry, state_out, k_out, f_out, 
         # the geometry is known: no fault, or a joint-limit fault (the angles are finite,
         # the kernel still computed dc and the witness points)
         geo = math.isfinite(c) and (ok or fault[i] == _LIMIT_LEFT or fault[i] == _LIMIT_RIGHT)
-        # closing speed of the closest pair (m/s, > 0 when approaching)
-        vc = 0.0
-        if geo:
-            if math.isfinite(vq[i]):
-                vc = vq[i]
-            elif math.isfinite(dc_prev) and h > 0.0:
-                vc = (dc_prev - c) / h
+        vc = _closing_speed(vq[i], dc_prev, c, h) if geo else 0.0
         dfe = _speed_threshold(p, vc) if p.speed_aware else p.df
         df_out[i] = dfe
         held = False
@@ -418,18 +458,8 @@ def policy_kernel(p, dt, dc, fault, vq, sat, u, carry, state_out, k_out, f_out, 
             t_stop = math.nan
             target = p.k_stiff
         else:
-            detected = _detect(p, detected, c, dfe)
-            state_out[i] = _DETECTED if detected else _SAFE
-            if p.smooth:
-                target = _smooth_target(p, c, dfe)
-            else:
-                target = p.k_stiff if detected else p.k_safe
-            if p.stop:
-                t_stop = _stop_timer(p, t_stop, vc, c, sat[i] != 0, h)
-                if math.isfinite(t_stop):
-                    state_out[i] = _STOP
-                    detected = True
-                    target = p.k_stiff
+            state_out[i], detected, target, t_stop = _judge(p, detected, t_stop, c, dfe, vc,
+                                                            sat[i] != 0, h)
         held_out[i] = held
         # repulsion: whenever the geometry is known, also during a joint-limit fault and
         # the fault hold (the state stays "fault", never "safe")
@@ -444,19 +474,7 @@ def policy_kernel(p, dt, dc, fault, vq, sat, u, carry, state_out, k_out, f_out, 
         k_out[i] = target
         k_prev = target
         # the repulsion force follows its target at most rep_rate N/s (from zero)
-        ex = tx - fx
-        ey = ty - fy
-        ez = tz - fz
-        e = math.sqrt(ex * ex + ey * ey + ez * ez)
-        lim = p.rep_rate * h
-        if e > lim:
-            sc = lim / e
-            ex *= sc
-            ey *= sc
-            ez *= sc
-        fx += ex
-        fy += ey
-        fz += ez
+        fx, fy, fz = _follow_force(p, fx, fy, fz, tx, ty, tz, h)
         f_out[i, 0] = fx
         f_out[i, 1] = fy
         f_out[i, 2] = fz
