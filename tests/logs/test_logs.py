@@ -214,8 +214,6 @@ HEADER = ",".join(REPLAY_COLUMNS)
     ("", r"bad\.csv:1: empty file"),
     (HEADER.replace("q_left_3", "q_left_2") + "\n", r":1: duplicate column.*q_left_2"),
     (HEADER.replace(",q_right_7", "") + "\n", r":1: missing required column.*q_right_7"),
-    (HEADER + "\n" + "\n".join(_good_rows(3)) + "\n0.9,1,2", r":5: expected 15 fields, got 3 "
-     r"\(truncated last line\?\)"),
     (HEADER + "\n" + "\n".join(_good_rows(3)) + "\n1,2,3\n" + "\n".join(_good_rows(2)) + "\n",
      r":5: expected 15 fields, got 3$"),
     (HEADER + "\n" + "\n".join(_good_rows(2)) + "\n" + "0.5," * 6 + "abc" + ",0.5" * 8 + "\n",
@@ -227,6 +225,14 @@ HEADER = ",".join(REPLAY_COLUMNS)
 def test_malformed_files_name_line_and_column(tmp_path, text, match):
     with pytest.raises(LogFormatError, match=match):
         read_log(_write(tmp_path, text))
+
+
+def test_a_cut_last_line_is_dropped_with_a_warning_naming_it(tmp_path):
+    path = _write(tmp_path, HEADER + "\n" + "\n".join(_good_rows(3)) + "\n0.9,1,2")
+    with pytest.warns(UserWarning, match=r"bad\.csv:5: dropped the last line: the file ends "
+                      r"inside it \(3 of 15 fields\)"):
+        log = read_log(path)
+    assert len(log) == 3 and len(log.warnings) == 1
 
 
 def test_unknown_pair_and_state_name_line_and_column(tmp_path):
@@ -369,14 +375,14 @@ def test_parquet_wrong_schema_is_one_line(tmp_path):
 
 def test_reader_without_pyarrow_gives_the_same_log_and_errors(tmp_path, monkeypatch):
     """The core install (no pyarrow) reads CSV line by line: same values, same errors."""
-    import dualarm.logs._logs as logs_mod
+    import dualarm.logs._arrow as arrow
 
     log = random_log(np.random.default_rng(11), 150)
     log.dc[4] = np.nan
     log.extra = {"note": np.array(["x", " y "] * 75, dtype=object)}
     write_log(tmp_path / "a.csv", log)
     fast = read_log(tmp_path / "a.csv")
-    monkeypatch.setattr(logs_mod, "_pyarrow", lambda: None)
+    monkeypatch.setattr(arrow, "pyarrow", lambda: None)
     slow = read_log(tmp_path / "a.csv")
     np.testing.assert_array_equal(fast.numeric_matrix(), slow.numeric_matrix())
     np.testing.assert_array_equal(fast.pair, slow.pair)
@@ -391,9 +397,9 @@ def test_reader_without_pyarrow_gives_the_same_log_and_errors(tmp_path, monkeypa
 
 
 def test_error_in_a_late_chunk_names_its_line(tmp_path, monkeypatch):
-    import dualarm.logs._logs as logs_mod
+    import dualarm.logs.csv as csv_mod
 
-    monkeypatch.setattr(logs_mod, "CSV_BLOCK_BYTES", 4096)
+    monkeypatch.setattr(csv_mod, "CSV_BLOCK_BYTES", 4096)
     rows = _good_rows(2000)
     rows[1500] = rows[1500].replace("0.5", "0.5x", 1)
     path = _write(tmp_path, HEADER + "\n" + "\n".join(rows) + "\n")
@@ -421,19 +427,19 @@ def test_row_writer_refuses_a_parquet_name(tmp_path):
 
 
 def test_parquet_without_pyarrow_is_one_line(tmp_path, monkeypatch):
-    import dualarm.logs._logs as logs_mod
+    import dualarm.logs._arrow as arrow
 
-    monkeypatch.setattr(logs_mod, "_pyarrow", lambda: None)
+    monkeypatch.setattr(arrow, "pyarrow", lambda: None)
     with pytest.raises(ImportError, match=r'pip install "dualarm\[logs\]"'):
         write_log(tmp_path / "a.parquet", random_log(np.random.default_rng(12), 3))
 
 
 # ------------------------------------------------------------------ schema 2: commands
 def test_states_are_the_monitors():
-    from dualarm.logs import _logs
+    from dualarm.logs import table
     from dualarm.monitor import STATES
 
-    assert _logs.STATES is STATES and "stop" in STATES
+    assert table.STATES is STATES and "stop" in STATES
 
 
 def test_command_columns_at_the_end_with_units(tmp_path):

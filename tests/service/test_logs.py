@@ -17,7 +17,7 @@ import time
 import numpy as np
 import pytest
 
-import dualarm.logs._logs as L
+import dualarm.logs.csv as L
 from dualarm.cli import main
 from dualarm.distance.system import DualArmSystem
 from dualarm.logs import LogWriter, read_log

@@ -19,10 +19,12 @@ from dualarm.geometry.fit import fit_system
 from dualarm.model.arm import Arm
 
 __all__ = [
+    "DEFAULT_PRESET",
     "IIWA7_COVERED_RADII",
     "PRESETS",
     "SAFETY_PRESET",
     "Preset",
+    "built_presets",
     "iiwa14_urdf",
     "preset",
 ]
@@ -80,9 +82,13 @@ def _iiwa14() -> Preset:
     return Preset("iiwa14", system)
 
 
-#: The preset of the commands that claim safety (``monitor``, ``ros2``) when neither
-#: ``--preset`` nor ``--config`` is given: radii that cover the LBR iiwa 7 housings.
-SAFETY_PRESET = "iiwa7-covered"
+#: The system of every command when neither ``--preset`` nor ``--config`` is given (and
+#: the base of a config file without ``[system] preset`` on the command line): the
+#: paper's LBR iiwa 7 R800, Table 1, the paper mounting, radii that cover its housings,
+#: every moving pair.
+DEFAULT_PRESET = "iiwa7-covered"
+#: The same name as :data:`DEFAULT_PRESET`.
+SAFETY_PRESET = DEFAULT_PRESET
 
 #: Named presets: name -> builder (``[system] preset = "..."``, ``--preset``).
 PRESETS: dict = {"paper": _paper, "iiwa7-covered": _iiwa7_covered, "iiwa14": _iiwa14}
@@ -97,3 +103,8 @@ def preset(name: str) -> Preset:
     if name not in _CACHE:
         _CACHE[name] = PRESETS[name]()
     return _CACHE[name]
+
+
+def built_presets() -> tuple[str, ...]:
+    """The names of the presets already built in this process (cheap to compare with)."""
+    return tuple(_CACHE)

@@ -1,6 +1,15 @@
-"""Session logs: the schema, CSV and Parquet files, readers and writers (docs/logs.md)."""
+"""Session logs: the schema, CSV and Parquet files, readers and writers (docs/logs.md).
 
-from dualarm.logs._logs import (
+Modules: :mod:`~dualarm.logs.schema` (columns, units, pair codes, errors),
+:mod:`~dualarm.logs.table` (the :class:`Log` in memory), :mod:`~dualarm.logs.system` (the
+system a log carries), :mod:`~dualarm.logs.csv`, :mod:`~dualarm.logs.parquet`, and
+:mod:`~dualarm.logs.io` (read and write by the file name).
+"""
+
+from dualarm.logs.csv import CSV_BLOCK_BYTES, LogWriter
+from dualarm.logs.io import LogFileWriter, LogReader, open_log, read_log, write_log
+from dualarm.logs.parquet import parquet_schema
+from dualarm.logs.schema import (
     COMMAND_COLUMNS,
     KEY_COLUMNS,
     LOG_COLUMNS,
@@ -9,40 +18,40 @@ from dualarm.logs._logs import (
     REPLAY_COLUMNS,
     ROW_GROUP_ROWS,
     UNITS,
-    Log,
-    LogFileWriter,
     LogFormatError,
-    LogReader,
-    LogWriter,
-    concat_logs,
+    LogWarning,
     log_format,
-    open_log,
     pair_code,
-    parquet_schema,
     parse_pair_code,
-    read_log,
-    write_log,
 )
+from dualarm.logs.system import SYSTEM_KEY, LogSystem, log_system, parse_log_system
+from dualarm.logs.table import Log, concat_logs
 
 __all__ = [
     "COMMAND_COLUMNS",
+    "CSV_BLOCK_BYTES",
     "KEY_COLUMNS",
     "LOG_COLUMNS",
     "Q_LEFT",
     "Q_RIGHT",
     "REPLAY_COLUMNS",
     "ROW_GROUP_ROWS",
+    "SYSTEM_KEY",
     "UNITS",
     "Log",
     "LogFileWriter",
     "LogFormatError",
     "LogReader",
+    "LogSystem",
+    "LogWarning",
     "LogWriter",
     "concat_logs",
     "log_format",
+    "log_system",
     "open_log",
     "pair_code",
     "parquet_schema",
+    "parse_log_system",
     "parse_pair_code",
     "read_log",
     "write_log",

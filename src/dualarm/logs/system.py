@@ -1,0 +1,182 @@
+"""The system a log carries: the complete description of the DualArmSystem that judged it.
+
+Every log that dualarm writes with a system records it (docs/logs.md): the JSON document of
+:func:`log_system` under the Parquet file metadata key ``dualarm.system``, or on one
+leading CSV comment line ``# dualarm.system {...}`` before the header. The document::
+
+    {"format": "dualarm.system/1", "name": "iiwa7-covered", "sha256": "<64 hex>",
+     "system": {radius, threshold, pairs, base_left, base_right, left, right}}
+
+``system`` is :meth:`DualArmSystem.to_dict` (SI units, angles in rad) with every arm
+self-contained: a DH arm as its DH table, any other arm (e.g. one read from a URDF) as its
+kinematic chain, so the log does not depend on a file of the machine that wrote it.
+Floats are written with Python's shortest round-trip repr (unlimited joints as
+``Infinity``), so reading it back gives the same system, bit for bit. ``sha256`` is the
+SHA-256 of the canonical JSON of ``system`` (sorted keys, no spaces); a reader checks it.
+``name`` is the preset it equals ("" when it is no preset).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+from dualarm.logs.schema import LogFormatError
+
+if TYPE_CHECKING:
+    from dualarm.distance.system import DualArmSystem
+
+__all__ = ["SYSTEM_FORMAT", "SYSTEM_KEY", "LogSystem", "as_log_system", "log_system",
+           "parse_log_system", "system_description"]
+
+#: Parquet file metadata key and CSV comment word of the recorded system.
+SYSTEM_KEY = "dualarm.system"
+#: The ``format`` of the document.
+SYSTEM_FORMAT = "dualarm.system/1"
+
+_WORDS = {"radius": "radii", "threshold": "df", "pairs": "pairs", "base_left": "mounting",
+          "base_right": "mounting", "left": "left arm", "right": "right arm"}
+
+
+@dataclass(frozen=True)
+class LogSystem:
+    """A system as a log records it.
+
+    Attributes
+    ----------
+    system : DualArmSystem
+    name : str, the preset it equals ("" when none)
+    digest : str, SHA-256 (hex) of the canonical description
+    description : dict, the ``system`` part of the document (plain JSON values)
+    """
+
+    system: DualArmSystem
+    name: str
+    digest: str
+    description: dict
+
+    @property
+    def label(self) -> str:
+        """One-line name for messages, e.g. ``iiwa7-covered (sha256 1a2b3c4d5e6f)``."""
+        who = f"preset {self.name}" if self.name else "a system that is no preset"
+        return f"{who} (sha256 {self.digest[:12]})"
+
+    def text(self) -> str:
+        """The JSON document (one line) stored in a log."""
+        return json.dumps({"format": SYSTEM_FORMAT, "name": self.name,
+                           "sha256": self.digest, "system": self.description},
+                          separators=(",", ":"))
+
+    def differences(self, other: LogSystem) -> list[str]:
+        """What differs from ``other``: words among radii, df, pairs, mounting, left arm,
+        right arm (empty when the two are the same system)."""
+        if other.digest == self.digest:
+            return []
+        a, b = self.description, other.description
+        keys = [*_WORDS, *sorted((set(a) | set(b)) - set(_WORDS))]
+        out = [_WORDS.get(k, k) for k in keys if a.get(k) != b.get(k)]
+        return list(dict.fromkeys(out)) or ["description"]
+
+
+def _arm_description(arm) -> dict:
+    """A self-contained arm table: the DH table of a DH arm, else the kinematic chain."""
+    if arm.kind == "dh":
+        return arm.to_dict()
+
+    def lst(x):
+        return [float(v) for v in x]
+
+    def mat(T):
+        return [lst(row) for row in T]
+
+    return {"name": arm.name, "origins": [mat(T) for T in arm.origins],
+            "axes": mat(arm.axes), "joint_types": list(arm.joint_types),
+            "offsets": lst(arm.offsets), "lower": lst(arm.lower), "upper": lst(arm.upper),
+            "tool": mat(arm.tool), "key_frames": [int(k) for k in arm.key_frames],
+            "key_offsets": mat(arm.key_offsets), "joint_names": list(arm.joint_names)}
+
+
+def system_description(system: DualArmSystem) -> dict:
+    """The ``system`` part of the document: plain JSON values, every arm self-contained."""
+    d = system.to_dict()
+    d["left"] = _arm_description(system.left)
+    d["right"] = _arm_description(system.right)
+    return d
+
+
+def _digest(description: dict) -> str:
+    text = json.dumps(description, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def _preset_name(digest: str) -> str:
+    """The preset whose system has this digest, among the default preset and those built
+    in this process ("" if none)."""
+    from dualarm.geometry import presets as P
+
+    names = dict.fromkeys((P.DEFAULT_PRESET, "paper", *P.built_presets()))
+    for name in names:
+        if _digest(system_description(P.preset(name).system)) == digest:
+            return name
+    return ""
+
+
+def log_system(system: DualArmSystem, *, name: str | None = None) -> LogSystem:
+    """The record of ``system``; ``name``: its preset (None: found among the presets)."""
+    desc = system_description(system)
+    digest = _digest(desc)
+    return LogSystem(system=system, name=_preset_name(digest) if name is None else str(name),
+                     digest=digest, description=desc)
+
+
+def as_log_system(value) -> LogSystem | None:
+    """None, a LogSystem, or a DualArmSystem (recorded with :func:`log_system`)."""
+    if value is None or isinstance(value, LogSystem):
+        return value
+    from dualarm.distance.system import DualArmSystem
+
+    if isinstance(value, DualArmSystem):
+        return log_system(value)
+    raise TypeError(f"Expected `system` to be a DualArmSystem, a LogSystem or None, got "
+                    f"{type(value).__name__}")
+
+
+def _build(desc: dict) -> DualArmSystem:
+    import numpy as np
+
+    from dualarm.distance.system import DualArmSystem
+    from dualarm.model.arm import Arm
+
+    radius = desc["radius"]
+    return DualArmSystem(left=Arm.from_dict(desc["left"]), right=Arm.from_dict(desc["right"]),
+                         base_left=np.array(desc["base_left"], dtype=np.float64),
+                         base_right=np.array(desc["base_right"], dtype=np.float64),
+                         radius=radius if isinstance(radius, float)
+                         else np.array(radius, dtype=np.float64),
+                         threshold=float(desc["threshold"]), pairs=desc["pairs"])
+
+
+def parse_log_system(text: str, *, where: str) -> LogSystem:
+    """The LogSystem of a stored document; LogFormatError (one line naming ``where``) if
+    it is not a valid document or its sha256 does not match its description."""
+    try:
+        doc = json.loads(text)
+    except ValueError as exc:
+        raise LogFormatError(f"{where}: the recorded system is not JSON ({exc})") from None
+    if not isinstance(doc, dict) or doc.get("format") != SYSTEM_FORMAT:
+        got = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
+        raise LogFormatError(f"{where}: the recorded system has format {got!r}, expected "
+                             f"{SYSTEM_FORMAT!r}")
+    desc = doc.get("system")
+    if not isinstance(desc, dict) or _digest(desc) != doc.get("sha256"):
+        raise LogFormatError(f"{where}: the recorded system does not match its sha256 (the "
+                             "description is damaged)")
+    try:
+        system = _build(desc)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise LogFormatError(f"{where}: the recorded system cannot be built: "
+                             f"{str(exc).splitlines()[0] if str(exc) else exc!r}") from None
+    return LogSystem(system=system, name=str(doc.get("name") or ""), digest=doc["sha256"],
+                     description=desc)
