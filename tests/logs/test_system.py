@@ -1,0 +1,150 @@
+"""The system a log carries: recorded by every writer, read back bit for bit."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from dualarm.distance.system import DualArmSystem
+from dualarm.geometry.presets import DEFAULT_PRESET, SAFETY_PRESET, preset
+from dualarm.logs import (
+    SYSTEM_KEY,
+    LogFileWriter,
+    LogFormatError,
+    LogWriter,
+    log_system,
+    open_log,
+    parse_log_system,
+    read_log,
+    write_log,
+)
+from tests.logs.test_logs import random_log
+
+
+def _urdf_system() -> DualArmSystem:
+    pybullet_data = pytest.importorskip("pybullet_data")
+    from pathlib import Path
+
+    from dualarm.model.arm import Arm
+
+    path = Path(pybullet_data.getDataPath()) / "kuka_iiwa" / "model.urdf"
+    arms = [Arm.from_urdf(path, "lbr_iiwa_link_0", "lbr_iiwa_link_7", name=n)
+            for n in ("left", "right")]
+    return DualArmSystem.paper(left=arms[0], right=arms[1], radius=0.06, pairs="all")
+
+
+def _distances(system: DualArmSystem, seed: int = 5) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    lo, hi = system.left.lower, system.left.upper
+    ql = rng.uniform(np.maximum(lo, -2.5), np.minimum(hi, 2.5), (300, 7))
+    qr = rng.uniform(np.maximum(lo, -2.5), np.minimum(hi, 2.5), (300, 7))
+    r = system.min_distance(ql, qr)
+    return np.asarray(r.distance), np.asarray(r.clearance)
+
+
+def test_the_default_preset_is_the_covered_iiwa7():
+    assert DEFAULT_PRESET == SAFETY_PRESET == "iiwa7-covered"
+
+
+@pytest.mark.parametrize("which", ["paper", "iiwa7-covered", "urdf", "custom"])
+def test_the_record_gives_the_same_distances_bit_for_bit(which):
+    if which == "urdf":
+        system = _urdf_system()
+    elif which == "custom":
+        system = preset("paper").system.replace(
+            radius=np.array([[0.11, 0.1, 0.09, 0.081], [0.12, 0.1, 0.1, 0.0799]]),
+            threshold=0.123456789, pairs=[[2, 2], [3, 1], [1, 3]])
+    else:
+        system = preset(which).system
+    rec = log_system(system)
+    back = parse_log_system(rec.text(), where="x")
+    assert back.digest == rec.digest and back.name == rec.name
+    assert back.name == ("" if which in ("urdf", "custom") else which)
+    for a, b in zip(_distances(system), _distances(back.system), strict=True):
+        assert np.array_equal(a, b)
+    assert back.differences(rec) == []
+
+
+def test_what_differs_is_named():
+    a = log_system(preset("paper").system)
+    b = log_system(preset(DEFAULT_PRESET).system)
+    assert a.name == "paper" and b.name == DEFAULT_PRESET
+    assert a.differences(b) == ["radii", "pairs"]
+    c = log_system(preset("paper").system.replace(threshold=0.3))
+    assert c.differences(a) == ["df"] and c.name == ""
+    assert c.label.startswith("a system that is no preset (sha256 ")
+    assert b.label == f"preset {DEFAULT_PRESET} (sha256 {b.digest[:12]})"
+
+
+@pytest.mark.parametrize("suffix", ["csv", "parquet"])
+def test_every_writer_records_the_system(tmp_path, suffix):
+    system = preset(DEFAULT_PRESET).system
+    log = random_log(np.random.default_rng(1), 20)
+    write_log(tmp_path / f"a.{suffix}", log, system=system)
+    with LogFileWriter(tmp_path / f"b.{suffix}", system=system) as w:
+        w.write(log)
+    paths = [tmp_path / f"a.{suffix}", tmp_path / f"b.{suffix}"]
+    if suffix == "csv":
+        with LogWriter(tmp_path / "c.csv", system=system) as w:
+            w.append(t=0.0, q_left=np.zeros(7), q_right=np.zeros(7))
+        paths.append(tmp_path / "c.csv")
+    want = log_system(system)
+    for p in paths:
+        back = read_log(p)
+        assert back.system is not None and back.system.digest == want.digest, p
+        assert back.system.name == DEFAULT_PRESET
+        assert open_log(p).system.digest == want.digest
+        assert back.take(slice(0, 1)).system is back.system
+    # a log read back and written again keeps its system
+    write_log(tmp_path / f"d.{suffix}", read_log(paths[0]))
+    assert read_log(tmp_path / f"d.{suffix}").system.digest == want.digest
+
+
+def test_a_log_without_a_system_records_none(tmp_path):
+    write_log(tmp_path / "a.csv", random_log(np.random.default_rng(2), 5))
+    assert read_log(tmp_path / "a.csv").system is None
+    assert not (tmp_path / "a.csv").read_text().startswith("#")
+
+
+def test_the_csv_system_line_is_skipped_by_other_readers(tmp_path):
+    import pyarrow.csv as pc
+    import pyarrow.parquet as pq
+
+    log = random_log(np.random.default_rng(3), 30)
+    write_log(tmp_path / "a.csv", log, system=preset("paper").system)
+    lines = (tmp_path / "a.csv").read_text().splitlines()
+    assert lines[0].startswith(f"# {SYSTEM_KEY} {{") and not lines[1].startswith("#")
+    table = pc.read_csv(tmp_path / "a.csv", read_options=pc.ReadOptions(skip_rows=1))
+    assert table.num_rows == 30 and table.column_names[0] == "t"
+    np.testing.assert_allclose(table.column("t").to_numpy(), log.t, atol=5e-7)
+    write_log(tmp_path / "a.parquet", log, system=preset("paper").system)
+    meta = pq.ParquetFile(tmp_path / "a.parquet").metadata.metadata
+    doc = json.loads(meta[SYSTEM_KEY.encode()])
+    assert doc["format"] == "dualarm.system/1" and doc["name"] == "paper"
+
+
+def test_errors_after_the_system_line_count_it(tmp_path):
+    write_log(tmp_path / "a.csv", random_log(np.random.default_rng(4), 5),
+              system=preset("paper").system)
+    text = (tmp_path / "a.csv").read_text().splitlines()
+    text[4] = text[4].replace(",", ",x", 1)   # line 5 of the file: the 3rd row
+    (tmp_path / "b.csv").write_text("\n".join(text) + "\n")
+    with pytest.raises(LogFormatError, match=r"b\.csv:5: column 2 \(q_left_1\): not a number"):
+        read_log(tmp_path / "b.csv")
+
+
+def test_a_damaged_system_description_is_refused(tmp_path):
+    write_log(tmp_path / "a.csv", random_log(np.random.default_rng(5), 5),
+              system=preset("paper").system)
+    text = (tmp_path / "a.csv").read_text()
+    (tmp_path / "b.csv").write_text(text.replace('"threshold":0.2,', '"threshold":0.25,', 1))
+    with pytest.raises(LogFormatError, match=r"b\.csv:1: the recorded system does not match "
+                       r"its sha256"):
+        read_log(tmp_path / "b.csv")
+    (tmp_path / "c.csv").write_text(text.replace("# dualarm.system {", "# dualarm.system [", 1))
+    with pytest.raises(LogFormatError, match=r"c\.csv:1: the recorded system is not JSON"):
+        open_log(tmp_path / "c.csv")
+    with pytest.raises(LogFormatError, match="format 'x'"):
+        parse_log_system('{"format": "x"}', where="w")
