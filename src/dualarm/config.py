@@ -403,11 +403,13 @@ def _check_mount(T: np.ndarray, name: str, source: str, allow: Collection[str]) 
 
 
 def parse_config(data: dict, *, source: str = "config",
-                 base_dir: str | Path | None = None) -> Config:
+                 base_dir: str | Path | None = None, default_preset: str = "paper") -> Config:
     """Build a :class:`Config` from a parsed TOML table, over a preset.
 
-    ``base_dir``: folder that relative URDF paths are resolved from. Raises ValueError (one
-    line) naming ``source`` and the key at fault.
+    ``base_dir``: folder that relative URDF paths are resolved from. ``default_preset``:
+    the base when the table has no ``[system] preset`` (the command line passes
+    dualarm.geometry.presets.DEFAULT_PRESET). Raises ValueError (one line) naming
+    ``source`` and the key at fault.
     """
     if not isinstance(data, dict):
         raise ValueError(f"{source}: expected a table at the top level")
@@ -422,7 +424,7 @@ def parse_config(data: dict, *, source: str = "config",
     if not isinstance(sys_table, dict):
         raise ValueError(f"{source}: [system] must be a table, got {_show(sys_table)}")
     _unknown(sys_table, {"preset"}, "[system]", source)
-    preset_name = check_value(sys_table.get("preset", "paper"),
+    preset_name = check_value(sys_table.get("preset", default_preset),
                               Key(kind="choice", choices=tuple(P.PRESETS)),
                               "[system] preset", source=source)
     try:
@@ -509,11 +511,14 @@ def parse_config(data: dict, *, source: str = "config",
     return Config(system=system, sections=sections, preset=preset_name, **settings)
 
 
-def load_config(path: str | Path | None, *, preset: str | None = None) -> Config:
+def load_config(path: str | Path | None, *, preset: str | None = None,
+                default_preset: str = "paper") -> Config:
     """Read a TOML config file (``None``: the preset alone). Errors name the file and line.
 
     ``preset``: a name of :data:`dualarm.geometry.presets.PRESETS` used as the base (the file's
-    ``[system] preset`` must agree if it gives one); default the paper preset.
+    ``[system] preset`` must agree if it gives one); else the file's ``[system] preset``,
+    else ``default_preset`` (the command line's is
+    :data:`dualarm.geometry.presets.DEFAULT_PRESET`).
     """
     if path is None:
         data: dict = {}
@@ -536,7 +541,8 @@ def load_config(path: str | Path | None, *, preset: str | None = None) -> Config
             raise ValueError(f"{source}: [system] preset = {given!r} disagrees with "
                              f"--preset {preset}")
         data = {**data, "system": {**data.get("system", {}), "preset": preset}}
-    return parse_config(data, source=source, base_dir=base_dir)
+    return parse_config(data, source=source, base_dir=base_dir,
+                        default_preset=default_preset)
 
 
 def _arm_table(arm: Arm) -> dict:

@@ -12,12 +12,15 @@ from dualarm import DualArmSystem
 from dualarm.cli import CLIError, main
 from dualarm.cli._common import parse_joints
 from dualarm.config import parse_config
+from dualarm.geometry.presets import DEFAULT_PRESET, preset
 from dualarm.logs import pair_code
 from tests.support import DATA
 
 LEFT_DEG = "0,30,0,-60,0,45,0"
 RIGHT_DEG = "0,-30,0,60,0,-45,0"
 PAPER = DualArmSystem.paper()
+#: The system of every command without --preset/--config.
+DEFAULT = preset(DEFAULT_PRESET).system
 
 
 def run(capsys, *argv):
@@ -30,7 +33,7 @@ def test_distance_text_degrees(capsys):
     code, out, err = run(capsys, "distance", "--left", LEFT_DEG, "--right", RIGHT_DEG,
                          "--degrees")
     assert code == 0 and err == ""
-    res = PAPER.min_distance(np.radians([0, 30, 0, -60, 0, 45, 0]),
+    res = DEFAULT.min_distance(np.radians([0, 30, 0, -60, 0, 45, 0]),
                              np.radians([0, -30, 0, 60, 0, -45, 0]))
     assert f"d  = {float(res.distance):.4f} m" in out
     assert f"dc = {float(res.clearance):.4f} m" in out
@@ -48,7 +51,7 @@ def test_distance_json_matches_library(capsys):
                        "--right", ",".join(repr(float(v)) for v in qr), "--json")
     assert code == 0
     data = json.loads(out)
-    res = PAPER.min_distance(ql, qr)
+    res = DEFAULT.min_distance(ql, qr)
     assert data["d"] == float(res.distance)
     assert data["dc"] == float(res.clearance)
     assert data["pair"] == [int(v) for v in res.pair]
@@ -56,7 +59,7 @@ def test_distance_json_matches_library(capsys):
     assert data["left_point"] == [float(v) for v in res.left_point]
     assert data["right_point"] == [float(v) for v in res.right_point]
     assert data["below_threshold"] == bool(res.below_threshold)
-    assert data["threshold"] == PAPER.threshold
+    assert data["threshold"] == DEFAULT.threshold
     assert data["method"] == "exact" and data["units"] == "m"
 
 
@@ -119,7 +122,7 @@ def test_config_show_loads_back(capsys):
         system = parse_config(tomllib.loads(out)).system
         q = np.random.default_rng(50).uniform(-1, 1, (10, 7))
         assert np.allclose(system.min_distance(q, q[::-1]).clearance,
-                           PAPER.min_distance(q, q[::-1]).clearance, atol=1e-12)
+                           DEFAULT.min_distance(q, q[::-1]).clearance, atol=1e-12)
 
 
 def test_config_override(tmp_path, capsys):
@@ -212,9 +215,35 @@ def test_safety_commands_default_to_the_covered_preset(command, tmp_path):
     cfg = tmp_path / "system.toml"
     cfg.write_text("threshold = 0.25\n")
     assert preset_arg(parser.parse_args([command, "--config", str(cfg)])) is None
-    # commands that reproduce the paper keep its preset
-    assert preset_arg(parser.parse_args(["distance", "--left", "0,0,0,0,0,0,0",
-                                         "--right", "0,0,0,0,0,0,0"])) is None
+    # a file without [system] preset starts from the same default system
+    fsys = load_system_arg(str(cfg), preset=None)
+    assert fsys.preset == SAFETY_PRESET and fsys.system.threshold == 0.25
+    np.testing.assert_array_equal(fsys.system.radii, system.radii)
+
+
+_EVERY_COMMAND = [
+    ["distance", "--left", "0,0,0,0,0,0,0", "--right", "0,0,0,0,0,0,0"], ["config"],
+    ["fit", "U", "--base-link", "a", "--tip-link", "b", "--out", "F"], ["validate"],
+    ["simulate"], ["campaign", "--out", "D"], ["monitor"], ["ros2"],
+    ["replay", "LOG", "--out", "D"], ["plot", "LOG", "--out", "D"],
+    ["analyze", "LOG", "--out", "D"], ["view", "LOG"]]
+
+
+@pytest.mark.parametrize("argv", _EVERY_COMMAND, ids=lambda a: a[0])
+def test_every_command_defaults_to_one_system(argv):
+    """One default system: every command without --preset/--config judges with
+    DEFAULT_PRESET (feed sends joint angles; the monitor it feeds judges)."""
+    from dualarm.cli import build_parser
+    from dualarm.cli._common import load_system_arg, preset_arg
+    from dualarm.geometry.presets import DEFAULT_PRESET
+
+    args = build_parser().parse_args(argv)
+    if argv[0] == "campaign":
+        assert args.preset == DEFAULT_PRESET
+        return
+    name = preset_arg(args) or args.preset
+    assert load_system_arg(getattr(args, "config", None), preset=name).preset == \
+        DEFAULT_PRESET == "iiwa7-covered"
 
 
 def test_monitor_timeout_in_ms_is_refused_like_in_a_config(capsys):

@@ -114,11 +114,12 @@ def test_scripted_tester_column_and_fixed_base_pair_left_out():
     assert 0.1 < r["min_clearance_m"] <= r["dc_min_m"] + 1e-9
 
 
-def test_campaign_defaults_to_the_iiwa14_meshes(tmp_path):
+def test_campaign_defaults_to_the_default_preset(tmp_path):
     from dualarm.cli import build_parser
+    from dualarm.geometry.presets import DEFAULT_PRESET
 
     args = build_parser().parse_args(["campaign", "--out", str(tmp_path)])
-    assert args.preset == "iiwa14" and args.geometry is None  # None: meshes if the arms have
+    assert args.preset == DEFAULT_PRESET and args.geometry is None  # None: by the arms
     with pytest.raises(ValueError, match="no collision meshes"):
         run_campaign(tmp_path / "p", QUICK_GRID, jobs=1, preset="paper", geometry="meshes",
                      progress=False, figure=False)
@@ -126,11 +127,12 @@ def test_campaign_defaults_to_the_iiwa14_meshes(tmp_path):
 
 
 def test_quick_campaign_on_the_iiwa14_meshes(tmp_path):
-    """The default campaign system: the iiwa14 preset, MuJoCo contacts between the links'
-    mesh hulls. Motion III at 150 N fast: without the monitor the hands' links touch
-    (link 7 on link 7'), the paper's switch keeps them apart."""
+    """The iiwa14 preset, MuJoCo contacts between the links' mesh hulls. Motion III at
+    150 N fast: without the monitor the hands' links touch (link 7 on link 7'), the
+    paper's switch keeps them apart."""
     pytest.importorskip("pybullet_data")
-    rows = run_campaign(tmp_path, QUICK_GRID, jobs=1, progress=False, figure=False)
+    rows = run_campaign(tmp_path, QUICK_GRID, jobs=1, progress=False, figure=False,
+                        preset="iiwa14")
     by = {r["policy"]: r for r in rows}
     assert {r["geometry"] for r in rows} == {"meshes"}
     assert {r["preset"] for r in rows} == {"iiwa14"}

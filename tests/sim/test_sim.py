@@ -522,23 +522,32 @@ def test_sessions_start_apart_with_the_intended_pair_closest():
 
 
 # --------------------------------------------------------------------------- the default:
-# the LBR iiwa 14 on its meshes
-def test_simulate_defaults_to_the_iiwa14_meshes(tmp_path, capsys):
-    """`dualarm simulate` claims safety: without --preset/--config it runs the iiwa14
-    preset on its collision meshes; --preset paper keeps the paper's capsules."""
+# the covered LBR iiwa 7 on capsules; --preset iiwa14 on its meshes
+def test_simulate_defaults_to_the_default_preset_and_iiwa14_to_its_meshes(tmp_path, capsys):
+    """`dualarm simulate` without --preset/--config runs the one default system
+    (DEFAULT_PRESET, DH arms: capsule contacts); --preset iiwa14 runs the LBR iiwa 14 on
+    its collision meshes; --preset paper the paper's capsules."""
     from dualarm.cli import build_parser, main
     from dualarm.cli._common import load_system_arg, preset_arg
+    from dualarm.geometry.presets import DEFAULT_PRESET
     from dualarm.sim.model import default_geometry
 
     parser = build_parser()
     args = parser.parse_args(["simulate"])
-    assert preset_arg(args) == "iiwa14" and args.geometry is None
+    assert preset_arg(args) == DEFAULT_PRESET and args.geometry is None
     system = load_system_arg(args.config, preset=preset_arg(args)).system
-    assert default_geometry(system) == "meshes"
+    assert default_geometry(system) == "capsules"
     assert default_geometry(SYSTEM) == "capsules"
     assert preset_arg(parser.parse_args(["simulate", "--preset", "paper"])) == "paper"
+    iiwa14 = load_system_arg(None, preset="iiwa14").system
+    assert default_geometry(iiwa14) == "meshes"
     rc = main(["simulate", "--motion", "II", "--duration", "0.2", "--out", str(tmp_path),
                "--quiet", "--no-figures"])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert f"system: preset {DEFAULT_PRESET}; MuJoCo contact geometry: capsules" in out
+    rc = main(["simulate", "--motion", "II", "--duration", "0.2", "--out",
+               str(tmp_path / "m"), "--quiet", "--no-figures", "--preset", "iiwa14"])
     out = capsys.readouterr().out
     assert rc == 0
     assert "system: preset iiwa14; MuJoCo contact geometry: meshes" in out

@@ -90,11 +90,13 @@ def check_out_dir(path) -> Path:
 
 def load_system_arg(path, *, preset: str | None = None):
     """The config in effect for ``--config PATH`` over ``--preset NAME`` (None: the file's
-    ``[system] preset``, else the paper preset)."""
+    ``[system] preset``, else dualarm.geometry.presets.DEFAULT_PRESET, the one default
+    system of every command)."""
     from dualarm.config import load_config
+    from dualarm.geometry.presets import DEFAULT_PRESET
 
     try:
-        return load_config(path, preset=preset)
+        return load_config(path, preset=preset, default_preset=DEFAULT_PRESET)
     except ValueError as exc:
         raise CLIError(str(exc)) from exc
 
@@ -103,13 +105,14 @@ def add_preset_arg(parser, *, default: str | None = None) -> None:
     """Add ``--preset NAME`` (dualarm.geometry.presets.PRESETS) to a command's parser.
 
     ``default``: the preset used when neither ``--preset`` nor ``--config`` is given
-    (None: paper); read it back with :func:`preset_arg`.
+    (None: dualarm.geometry.presets.DEFAULT_PRESET); read it back with :func:`preset_arg`.
     """
-    from dualarm.geometry.presets import PRESETS
+    from dualarm.geometry.presets import DEFAULT_PRESET, PRESETS
 
+    default = default or DEFAULT_PRESET
     parser.add_argument("--preset", choices=sorted(PRESETS), default=None,
                         help="system the config starts from (default: the file's "
-                             f"[system] preset, else {default or 'paper'})")
+                             f"[system] preset, else {default})")
     parser.set_defaults(_preset_default=default)
 
 

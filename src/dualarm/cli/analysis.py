@@ -21,7 +21,7 @@ from dualarm.cli._common import (
     positive_int_arg,
     preset_arg,
 )
-from dualarm.geometry.presets import SAFETY_PRESET
+from dualarm.geometry.presets import DEFAULT_PRESET
 from dualarm.names import POLICIES
 
 if TYPE_CHECKING:
@@ -224,7 +224,7 @@ def register(subparsers) -> None:
     r.add_argument("--degrees", action="store_true", help="joint angles are in degrees")
     r.add_argument("--config", metavar="FILE", help="TOML system description "
                    "(default: --preset); its [monitor] table sets the policy")
-    add_preset_arg(r, default=SAFETY_PRESET)
+    add_preset_arg(r, default=DEFAULT_PRESET)
     r.add_argument("--policy", choices=POLICIES, default=None,
                    help="stiffness policy (default: [monitor] of --config, else paper)")
     r.add_argument("--no-plots", action="store_true", help="write only the replayed log")
@@ -242,7 +242,7 @@ def register(subparsers) -> None:
     p.add_argument("log", metavar="LOG", help="CSV or Parquet log with t and dc")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.add_argument("--config", metavar="FILE", help="TOML system description (df, bases)")
-    add_preset_arg(p, default=SAFETY_PRESET)
+    add_preset_arg(p, default=DEFAULT_PRESET)
     p.add_argument("--prefix", default="", help="file name prefix, e.g. motion_I_")
     p.add_argument("--title", default=None, help="figure title (default: the log's name)")
     p.set_defaults(func=_cmd_plot)
@@ -292,7 +292,7 @@ def _register_analyze(subparsers) -> None:
     a.add_argument("--degrees", action="store_true", help="joint angles are in degrees")
     a.add_argument("--config", metavar="FILE", help="TOML system description (default: "
                    "--preset); its [monitor] table sets the policy")
-    add_preset_arg(a, default=SAFETY_PRESET)
+    add_preset_arg(a, default=DEFAULT_PRESET)
     a.add_argument("--policy", choices=POLICIES, default=None,
                    help="stiffness policy (default: [monitor] of --config, else paper)")
     a.add_argument("--no-figures", action="store_true", help="write only the tables")

@@ -82,7 +82,8 @@ def register(subparsers) -> None:
     d.add_argument("--left", required=True, metavar="Q1,..,Q7", help="left joint angles")
     d.add_argument("--right", required=True, metavar="Q1,..,Q7", help="right joint angles")
     d.add_argument("--degrees", action="store_true", help="angles are in degrees (default rad)")
-    d.add_argument("--config", metavar="FILE", help="TOML system description (default: paper)")
+    d.add_argument("--config", metavar="FILE", help="TOML system description (default: "
+                   "--preset)")
     add_preset_arg(d)
     d.add_argument("--json", action="store_true", help="print JSON")
     d.add_argument("--method", choices=("exact", "sampled"), default="exact")
@@ -95,6 +96,7 @@ def register(subparsers) -> None:
     c = subparsers.add_parser("config", help="print the system description in effect "
                                              "(TOML), every section, defaults included")
     c.add_argument("--show", action="store_true", help="print it (the default action)")
-    c.add_argument("--config", metavar="FILE", help="TOML file that overrides the paper preset")
+    c.add_argument("--config", metavar="FILE", help="TOML file that overrides a preset (its "
+                   "[system] preset, else --preset)")
     add_preset_arg(c)
     c.set_defaults(func=_cmd_config)

@@ -69,7 +69,7 @@ def _cmd_ros2(args) -> int:
 def register(subparsers) -> None:
     """Add ``dualarm ros2`` to the command line."""
     from dualarm.cli._common import add_preset_arg, positive_arg, watchdog_timeout_arg
-    from dualarm.geometry.presets import SAFETY_PRESET
+    from dualarm.geometry.presets import DEFAULT_PRESET
     from dualarm.names import POLICIES
 
     p = subparsers.add_parser(
@@ -100,6 +100,6 @@ def register(subparsers) -> None:
                    help="CSV log of every tick, as `dualarm monitor --log` (an existing "
                         "file is never overwritten)")
     p.add_argument("--config", metavar="FILE", help="TOML system description")
-    add_preset_arg(p, default=SAFETY_PRESET)
+    add_preset_arg(p, default=DEFAULT_PRESET)
     p.add_argument("--policy", choices=POLICIES, default=None)
     p.set_defaults(func=_cmd_ros2)

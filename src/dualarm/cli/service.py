@@ -259,7 +259,7 @@ def _cmd_loadtest(args: argparse.Namespace) -> int:
 def register(subparsers) -> None:
     """Add the service commands to the ``dualarm`` parser."""
     from dualarm.cli._common import add_preset_arg, positive_arg, watchdog_timeout_arg
-    from dualarm.geometry.presets import SAFETY_PRESET
+    from dualarm.geometry.presets import DEFAULT_PRESET
     from dualarm.names import POLICIES
 
     m = subparsers.add_parser(
@@ -277,7 +277,7 @@ def register(subparsers) -> None:
                    help="2 (default, needs --key-file) or 1 (unauthenticated, loopback only)")
     m.add_argument("--config", metavar="FILE", help="TOML system description ([service], "
                    "[monitor] tables are read too)")
-    add_preset_arg(m, default=SAFETY_PRESET)
+    add_preset_arg(m, default=DEFAULT_PRESET)
     m.add_argument("--log", metavar="FILE", help="CSV log of every tick")
     m.add_argument("--timeout", type=watchdog_timeout_arg, metavar="S",
                    help="watchdog timeout in s (default 0.005)")

@@ -39,7 +39,7 @@ def register(subparsers) -> None:
                    help="TOML system description; its [monitor] and [sim] tables apply")
     from dualarm.cli._common import add_preset_arg
 
-    add_preset_arg(p, default="iiwa14")
+    add_preset_arg(p)
     p.add_argument("--duration", type=float, metavar="S",
                    help="simulated seconds per motion (default: the whole motion)")
     p.add_argument("--out", default="runs", metavar="DIR", help="output directory (runs/)")
@@ -48,9 +48,9 @@ def register(subparsers) -> None:
                         "motion_<M>_*.png); without it they are never overwritten")
     p.add_argument("--geometry", choices=("capsules", "meshes"), default=None,
                    help="MuJoCo contact geometry: the arms' collision meshes (convex hulls; "
-                        "the default when the arms have meshes, e.g. the iiwa14 preset) or "
-                        "the key-segment capsules (the default for DH arms, e.g. --preset "
-                        "paper)")
+                        "the default when the arms have meshes, e.g. --preset iiwa14) or "
+                        "the key-segment capsules (the default for DH arms, e.g. the default "
+                        "preset iiwa7-covered)")
     p.add_argument("--tester", choices=("scripted", "person"), default="scripted",
                    help="scripted hand (60 N, pushes whatever it feels; default) or a "
                         "person (32 N, backs off when the arm stiffens)")
@@ -159,7 +159,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         except ImportError as exc:
             print(f"dualarm simulate: no figures ({exc}); logs only", file=sys.stderr)
     rows = []
-    src = args.config or f"preset {preset_arg(args) or 'paper'}"
+    src = args.config or f"preset {cfg.preset}"
     print(f"system: {src}; MuJoCo contact geometry: {geometry}; policy {policy.kind}"
           f"{' (not applied: --no-monitor)' if args.no_monitor else ''}")
     for name in names:
@@ -208,11 +208,12 @@ def _register_campaign(subparsers) -> None:
                    help="worker processes (default: the CPU count)")
     p.add_argument("--quick", action="store_true",
                    help="a 3-run subset (motion III, 150 N, fast; none/paper/combined)")
-    from dualarm.geometry.presets import PRESETS
+    from dualarm.geometry.presets import DEFAULT_PRESET, PRESETS
 
-    p.add_argument("--preset", choices=sorted(PRESETS), default="iiwa14",
-                   help="system of every run (default iiwa14: two LBR iiwa 14 with radii "
-                        "fitted to their meshes; paper: the seed's capsules)")
+    p.add_argument("--preset", choices=sorted(PRESETS), default=DEFAULT_PRESET,
+                   help=f"system of every run (default {DEFAULT_PRESET}, capsule contacts; "
+                        "iiwa14: two LBR iiwa 14 with radii fitted to their meshes, mesh "
+                        "contacts)")
     p.add_argument("--geometry", choices=("capsules", "meshes"), default=None,
                    help="contact geometry of the MuJoCo model (default: meshes when the "
                         "preset's arms have them, else capsules)")

@@ -268,7 +268,7 @@ def _live(args, cfg) -> int:
 def register(subparsers) -> None:
     """Add ``dualarm view`` to the ``dualarm`` command line."""
     from dualarm.cli._common import add_preset_arg, positive_arg
-    from dualarm.geometry.presets import SAFETY_PRESET
+    from dualarm.geometry.presets import DEFAULT_PRESET
     from dualarm.names import POLICIES
 
     v = subparsers.add_parser(
@@ -288,7 +288,7 @@ def register(subparsers) -> None:
                    help="allow serving on a non-loopback address")
     v.add_argument("--config", metavar="FILE", help="TOML system description (default: "
                    "--preset); the same as the monitor's")
-    add_preset_arg(v, default=SAFETY_PRESET)
+    add_preset_arg(v, default=DEFAULT_PRESET)
     v.add_argument("--policy", choices=POLICIES, default=None,
                    help="policy for replaying a joint log (default: [monitor] of --config)")
     v.add_argument("--degrees", action="store_true", help="the log's angles are in degrees")

@@ -34,9 +34,11 @@ Per run (one row of ``campaign.csv``):
     machine is: its sum over the runs / the number of cores estimates an idle machine's
     wall time).
 
-The system is a preset (``--preset``, default ``iiwa14``: two LBR iiwa 14 with radii
-fitted to their meshes; ``paper``: the seed's iiwa 7 capsules) and the contact geometry
-its meshes when it has them (``--geometry``).
+The system is a preset (``--preset``, default
+:data:`dualarm.geometry.presets.DEFAULT_PRESET`, ``iiwa7-covered``: the paper's LBR iiwa 7
+with radii that cover its housings, capsule contacts; ``iiwa14``: two LBR iiwa 14 with
+radii fitted to their meshes) and the contact geometry its meshes when it has them
+(``--geometry``).
 
 Runs are spread over processes (``--jobs``, default: the CPU count); a progress line on
 stderr counts finished runs.
@@ -194,7 +196,7 @@ def _progress(done: int, total: int, t0: float) -> None:
 
 def run_campaign(out: str | os.PathLike, grid: Grid = GRID, *, jobs: int | None = None,
                  geometry: str | None = None, tester: str = "person",
-                 preset: str = "iiwa14", progress: bool = True,
+                 preset: str = "iiwa7-covered", progress: bool = True,
                  figure: bool = True) -> list[dict]:
     """Run the grid in parallel, write DIR/campaign.csv, DIR/campaign.md (and the figure).
 
@@ -209,7 +211,8 @@ def run_campaign(out: str | os.PathLike, grid: Grid = GRID, *, jobs: int | None 
         None: meshes when the preset's arms have them, else capsules
         (dualarm.sim.model.default_geometry).
     preset : a name in dualarm.geometry.presets.PRESETS
-        The system every run simulates (default "iiwa14"; meshes need URDF arms).
+        The system every run simulates (default "iiwa7-covered", DEFAULT_PRESET; meshes
+        need URDF arms, e.g. "iiwa14").
     tester : "person" (reacting, the default) or "scripted" (the same hand without the
         reaction: it pushes at its force limit whatever it feels)
     progress, figure : bool
