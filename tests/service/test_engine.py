@@ -249,7 +249,7 @@ def test_tick_times_are_whole_microseconds_and_strictly_increasing():
         now += 300 if k % 3 else 1   # many ticks well under 1 us apart
         out = e.on_joint_state(js(("left", "right")[k % 2], k // 2 + 1), now)
         assert out is not None
-        ts.append(out.row[1])
+        ts.append(out.row.t)
     ts = np.array(ts)
     assert np.all(np.diff(ts) > 0)
     assert np.all(np.abs(ts * 1e6 - np.round(ts * 1e6)) < 1e-6)   # whole microseconds
@@ -277,7 +277,7 @@ def test_the_log_row_carries_the_commands_sent():
             out = e.on_joint_state(js(arm, k + 1, q=ql if arm == "left" else qr), now,
                                    ("addr", arm))
             res = out.result
-            df, fl, fr = out.row[-3:]
+            df, fl, fr = out.row.threshold, out.row.force_left, out.row.force_right
             assert df == res.threshold and fl == res.force_left and fr == res.force_right
             a = answers(out)
             assert a[arm].threshold == df and a[arm].force_left == fl

@@ -298,10 +298,15 @@ def test_full_log_queue_is_counted_and_loud_never_silent(tmp_path, monkeypatch, 
             return real_write(fd, data)
 
         monkeypatch.setattr(S.os, "write", full)
-        row = (1, 0.5, tuple(Q0), None, math.nan, math.nan, (-1, -1), "fault", K_STIFF,
-               K_STIFF, "missing_right", 1, 0, 7, "", 0.1, math.nan, "left", 0.2,
-               (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 1000)
-        kept = [sink.put((i + 1, *row[1:])) for i in range(5)]
+        from dualarm.service.logrow import LogRow
+
+        row = LogRow(tick=1, t=0.5, q_left=tuple(Q0), q_right=None, d=math.nan, dc=math.nan,
+                     pair=(-1, -1), state="fault", stiffness_left=K_STIFF,
+                     stiffness_right=K_STIFF, fault="missing_right", seq_left=1, seq_right=0,
+                     epoch_left=7, epoch_right="", t_sent_left=0.1, t_sent_right=math.nan,
+                     trigger="left", threshold=0.2, force_left=(0.0, 0.0, 0.0),
+                     force_right=(0.0, 0.0, 0.0))
+        kept = [sink.put(row._replace(tick=i + 1), 1000) for i in range(5)]
         assert kept == [True, True, True, False, False]
         assert sink.backlog == 3 and sink.overflow == 2
         assert "LOG ROWS LOST" in capsys.readouterr().err

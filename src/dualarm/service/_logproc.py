@@ -1,13 +1,14 @@
 """The monitor's log writer, a child process fed through a pipe of fixed-size records.
 
 The server's loop must never wait for the disk nor share its GIL with CSV formatting, so
-the rows travel as binary records (``RECORD``, ``RECORD.size`` bytes, far below PIPE_BUF,
-so every non-blocking write is all-or-nothing) to this process, which formats them with
-:class:`dualarm.logs.LogWriter` in batches (key points computed batched).
+the rows travel as binary records (:mod:`dualarm.service.logrow`, ``RECORD.size`` bytes,
+far below PIPE_BUF, so every non-blocking write is all-or-nothing) to this process, which
+formats them with :class:`dualarm.logs.LogWriter` in batches (key points computed batched).
 
-Started as ``python -m dualarm.service._logproc``; stdin: an 8-byte length, a pickled
-``(system, path, extra_columns)``, then records until EOF. It creates the log (never over
-an existing file) and prints ``ready`` (or the reason it cannot) on stdout. On EOF it
+Started as ``python -m dualarm.service._logproc``; stdin: an 8-byte length
+(``HEAD_LENGTH``), a pickled ``(system, path, extra_columns)`` (``system``: the
+dualarm.logs.LogSystem the log records), then records until EOF. It creates the log
+(never over an existing file) and prints ``ready`` (or the reason it cannot) on stdout. On EOF it
 closes (flush + fsync) the log and prints ``{"written": n, "failed": m, "error": "..."}``
 on stdout, where ``failed`` counts exactly the rows that are not in the file (a failed
 write is cut back to the last complete row by LogWriter: no partial row). While rows are
@@ -30,11 +31,8 @@ import time
 
 import numpy as np
 
-#: tick, t, q_left[7], q_right[7], present bits, d, dc, pair[2], state, fault, trigger,
-#: k_left, k_right, seq_left, seq_right, epoch_left, epoch_right, t_sent_left,
-#: t_sent_right, threshold, force_left[3], force_right[3], latency_ns
-RECORD = struct.Struct("<Qd7d7dBddbbBBBddQQIIdd7dq")
-_LEN = struct.Struct("<Q")
+#: The length of the pickled head, before it.
+HEAD_LENGTH = struct.Struct("<Q")
 
 
 def _fmt(x: float) -> str:
@@ -52,12 +50,48 @@ def _say(stream, text: str) -> None:
             pass
 
 
+def _append(writer, system, recs, report) -> tuple[int, str]:
+    """Append the records (dualarm.service.logrow.LogRecord) to the LogWriter, key points
+    computed in one batch; (rows that failed before the writer, the first error)."""
+    m = len(recs)
+    ql = np.array([r.q_left for r in recs], dtype=np.float64).reshape(m, 7)
+    qr = np.array([r.q_right for r in recs], dtype=np.float64).reshape(m, 7)
+    try:
+        kl, kr = system.key_points(np.nan_to_num(ql), np.nan_to_num(qr), check_limits=False)
+    except Exception as exc:  # pragma: no cover - key points of finite angles
+        report(exc)
+        return m, f"{type(exc).__name__}: {exc}"
+    failed, error = 0, ""
+    for i, r in enumerate(recs):
+        try:
+            writer.append(
+                t=r.t, q_left=ql[i] if r.has_left else None,
+                q_right=qr[i] if r.has_right else None,
+                key_left=kl[i, 1:] if r.has_left else None,
+                key_right=kr[i, 1:] if r.has_right else None, d=r.d, dc=r.dc, pair=r.pair,
+                state=r.state, stiffness_left=r.stiffness_left,
+                stiffness_right=r.stiffness_right, fault=r.fault, threshold=r.threshold,
+                repulsion_left=r.force_left, repulsion_right=r.force_right, tick=r.tick,
+                trigger=r.trigger, seq_left=r.seq_left, seq_right=r.seq_right,
+                epoch_left=r.epoch_left if r.has_left else "",
+                epoch_right=r.epoch_right if r.has_right else "",
+                t_sent_left=_fmt(r.t_sent_left), t_sent_right=_fmt(r.t_sent_right),
+                latency_us="" if r.latency_ns < 0 else f"{r.latency_ns / 1e3:.1f}")
+        except OSError as exc:  # disk full: LogWriter counted the rows of that write
+            error = error or f"{type(exc).__name__}: {exc}"
+            report(exc)
+        except Exception as exc:  # a row that cannot be formatted: that row only
+            failed += 1
+            error = error or f"{type(exc).__name__}: {exc}"
+            report(exc)
+    return failed, error
+
+
 def main() -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     from dualarm.logs import LogWriter
-    from dualarm.monitor import FAULTS
-    from dualarm.service.protocol import TRIGGERS, WIRE_STATES
+    from dualarm.service.logrow import RECORD, unpack_records
 
     fd = sys.stdin.buffer.fileno()
 
@@ -71,14 +105,14 @@ def main() -> int:
         return bytes(out)
 
     try:
-        (n,) = _LEN.unpack(read_exact(_LEN.size))
+        (n,) = HEAD_LENGTH.unpack(read_exact(HEAD_LENGTH.size))
         system, path, extra = pickle.loads(read_exact(n))
     except EOFError:
         return 0
     error = ""
     other_failed = 0   # rows lost before they reached the writer (formatting errors)
     try:
-        writer = LogWriter(path, extra_columns=extra)
+        writer = LogWriter(path, extra_columns=extra, system=system)
     except OSError as exc:
         _say(sys.stdout, f"error: {exc.strerror or exc}" if isinstance(exc, OSError)
              and exc.strerror else f"error: {exc}")
@@ -111,46 +145,11 @@ def main() -> int:
         k = len(buf) // size * size
         if k == 0:
             continue
-        recs = list(RECORD.iter_unpack(buf[:k]))
+        recs = unpack_records(buf[:k])
         buf = buf[k:]
-        m = len(recs)
-        ql = np.empty((m, 7))
-        qr = np.empty((m, 7))
-        for i, r in enumerate(recs):
-            ql[i] = r[2:9]
-            qr[i] = r[9:16]
-        try:
-            kl, kr = system.key_points(np.nan_to_num(ql), np.nan_to_num(qr),
-                                       check_limits=False)
-        except Exception as exc:  # pragma: no cover - key points of finite angles
-            other_failed += m
-            error = error or f"{type(exc).__name__}: {exc}"
-            report(exc)
-            continue
-        for i, r in enumerate(recs):
-            bits = r[16]
-            hl, hr = bits & 1, bits & 2
-            (d, dc, pl, pr, st, fa, tr, k_l, k_r, sl, sr, el, er, tsl, tsr) = r[17:32]
-            df, lat = r[32], r[39]
-            try:
-                writer.append(t=r[1], q_left=ql[i] if hl else None,
-                              q_right=qr[i] if hr else None,
-                              key_left=kl[i, 1:] if hl else None,
-                              key_right=kr[i, 1:] if hr else None, d=d, dc=dc, pair=(pl, pr),
-                              state=WIRE_STATES[st], stiffness_left=k_l, stiffness_right=k_r,
-                              fault=FAULTS[fa], threshold=df, repulsion_left=r[33:36],
-                              repulsion_right=r[36:39], tick=r[0], trigger=TRIGGERS[tr],
-                              seq_left=sl, seq_right=sr, epoch_left=el if hl else "",
-                              epoch_right=er if hr else "", t_sent_left=_fmt(tsl),
-                              t_sent_right=_fmt(tsr),
-                              latency_us="" if lat < 0 else f"{lat / 1e3:.1f}")
-            except OSError as exc:  # disk full: LogWriter counted the rows of that write
-                error = error or f"{type(exc).__name__}: {exc}"
-                report(exc)
-            except Exception as exc:  # a row that cannot be formatted: that row only
-                other_failed += 1
-                error = error or f"{type(exc).__name__}: {exc}"
-                report(exc)
+        failed, why = _append(writer, system.system, recs, report)
+        other_failed += failed
+        error = error or why
         try:
             writer.flush()
         except OSError as exc:

@@ -29,6 +29,7 @@ from typing import NamedTuple
 from dualarm.distance.system import DualArmSystem
 from dualarm.monitor import FAULTS, CollisionMonitor, StiffnessPolicy
 from dualarm.service import protocol as P
+from dualarm.service.logrow import LogRow
 
 __all__ = ["Engine", "LatencyHistogram", "TickOutput"]
 
@@ -114,12 +115,10 @@ class TickOutput(NamedTuple):
     answers : tuple of (address, bytes)
         One StateCommand per arm ever heard, to the address of its last accepted datagram
         (None when the engine is fed without addresses, as in a test).
-    row : tuple
-        The log row (see :class:`dualarm.service.server.MonitorServer`), without latency:
-        ``(tick, t, q_left, q_right, d, dc, pair, state, k_left, k_right, fault,
-        seq_left, seq_right, epoch_left, epoch_right, t_sent_left, t_sent_right, trigger,
-        threshold, force_left, force_right)``; the last three are the commands sent in the
-        answers (m; (3,) N each, O_base), logged as ``threshold`` and ``repulsion_*``.
+    row : dualarm.service.logrow.LogRow
+        The log row (see :class:`dualarm.service.server.MonitorServer`), without latency;
+        its ``threshold`` and ``force_*`` are the commands sent in the answers (m; (3,) N
+        each, O_base), logged as ``threshold`` and ``repulsion_*``.
     trigger : "left", "right" or "watchdog"
     tick : int
     threshold : float, m
@@ -130,7 +129,7 @@ class TickOutput(NamedTuple):
 
     result: object
     answers: tuple
-    row: tuple
+    row: LogRow
     trigger: str
     tick: int
     threshold: float
@@ -318,11 +317,15 @@ class Engine:
                 self.transitions.append((t, self._state, st, res.fault))
             self._state = st
             self._fault = res.fault
-        row = (tick, t, ql, qr, res.distance, res.clearance, res.pair, st,
-               res.stiffness_left, res.stiffness_right, res.fault, seq_l, seq_r,
-               lm.epoch if lm is not None else "", rm.epoch if rm is not None else "",
-               lm.t if lm is not None else math.nan, rm.t if rm is not None else math.nan,
-               trigger, df, fl, fr)
+        row = LogRow(tick=tick, t=t, q_left=ql, q_right=qr, d=res.distance,
+                     dc=res.clearance, pair=res.pair, state=st,
+                     stiffness_left=res.stiffness_left, stiffness_right=res.stiffness_right,
+                     fault=res.fault, seq_left=seq_l, seq_right=seq_r,
+                     epoch_left=lm.epoch if lm is not None else "",
+                     epoch_right=rm.epoch if rm is not None else "",
+                     t_sent_left=lm.t if lm is not None else math.nan,
+                     t_sent_right=rm.t if rm is not None else math.nan, trigger=trigger,
+                     threshold=df, force_left=fl, force_right=fr)
         return TickOutput(res, tuple(answers), row, trigger, tick, df, fl, fr)
 
     # -- reporting ---------------------------------------------------------------------------

@@ -288,7 +288,7 @@ class Ros2Bridge:
             lat = time.perf_counter_ns() - now_ns
             self.engine.record_latency(lat)
         if self._sink is not None:
-            self._sink.put((*out.row, lat))
+            self._sink.put(out.row, lat)
 
     def _publish(self, out, stamp_ns: int) -> None:
         from dualarm.logs import pair_code

@@ -39,9 +39,10 @@ from pathlib import Path
 import numpy as np
 
 from dualarm.distance.system import DualArmSystem
-from dualarm.monitor import FAULTS, StiffnessPolicy
+from dualarm.monitor import StiffnessPolicy
 from dualarm.service import protocol as P
 from dualarm.service.engine import Engine
+from dualarm.service.logrow import LogRow, pack_row
 
 __all__ = ["DEFAULT_PORT", "DEFAULT_TIMEOUT", "EXTRA_COLUMNS", "LogSink", "MonitorServer",
            "percentiles"]
@@ -106,23 +107,27 @@ def is_loopback(host: str) -> bool:
 class LogSink:
     """A bounded, never-blocking queue of log rows in front of a writer process.
 
-    Rows are packed into fixed-size binary records (``_logproc.RECORD``) and written to a
+    Rows are packed into fixed-size binary records (dualarm.service.logrow) and written to a
     non-blocking pipe (enlarged to 1 MiB) read by ``python -m dualarm.service._logproc``,
     which formats them with dualarm.logs.LogWriter. When the pipe is full, records wait in
     a local deque of at most ``maxlen`` rows, retried by :meth:`pump` from the server loop;
     beyond that a row is counted in ``overflow`` and reported on stderr (never silent).
 
-    A row is :attr:`dualarm.service.engine.TickOutput.row` followed by the tick's latency
-    (ns, -1 for a watchdog tick); the log has the columns of dualarm.logs plus
-    :data:`EXTRA_COLUMNS`. ``who`` starts its messages on stderr.
+    A row is :attr:`dualarm.service.engine.TickOutput.row` (a
+    :class:`dualarm.service.logrow.LogRow`), given with the tick's latency (ns, -1 for a
+    watchdog tick); the log has the columns of dualarm.logs plus :data:`EXTRA_COLUMNS` and
+    records ``system`` (a DualArmSystem, or a dualarm.logs.LogSystem naming its preset).
+    ``who`` starts its messages on stderr.
     """
 
-    def __init__(self, path, system: DualArmSystem, maxlen: int, *,
+    def __init__(self, path, system, maxlen: int, *,
                  who: str = "dualarm monitor") -> None:
         import pickle
         import subprocess
 
-        from dualarm.service._logproc import _LEN, RECORD
+        from dualarm.logs import LogSystem, log_system
+        from dualarm.service._logproc import HEAD_LENGTH
+        from dualarm.service.logrow import RECORD
 
         self.path = Path(path)
         self.who = who
@@ -145,9 +150,10 @@ class LogSink:
                              f"{exc.strerror or exc}") from None
         self._proc = subprocess.Popen([sys.executable, "-m", "dualarm.service._logproc"],
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE)
-        head = pickle.dumps((system, str(self.path), EXTRA_COLUMNS))
+        rec = system if isinstance(system, LogSystem) else log_system(system)
+        head = pickle.dumps((rec, str(self.path), EXTRA_COLUMNS))
         try:
-            self._proc.stdin.write(_LEN.pack(len(head)) + head)
+            self._proc.stdin.write(HEAD_LENGTH.pack(len(head)) + head)
             self._proc.stdin.flush()
             ready = self._proc.stdout.readline()  # the writer created the file, or not
         except OSError:
@@ -186,16 +192,10 @@ class LogSink:
             print(f"{self.who}: LOG ROWS LOST: {k} row(s) NOT logged so far ({why}); "
                   f"log {self.path}", file=sys.stderr, flush=True)
 
-    def put(self, row: tuple) -> bool:
-        """Queue one row; never blocks. False (counted, reported) if it cannot be kept."""
-        (tick, t, ql, qr, d, dc, pair, state, k_l, k_r, fault, sl, sr, el, er, tsl, tsr,
-         trig, df, fl, fr, lat) = row
-        bits = (1 if ql is not None else 0) | (2 if qr is not None else 0)
-        rec = self._rec.pack(tick, t, *(ql if ql is not None else _NAN7),
-                             *(qr if qr is not None else _NAN7), bits, d, dc, pair[0],
-                             pair[1], _STATE_CODE[state], _FAULT_CODE[fault],
-                             _TRIGGER_CODE[trig], k_l, k_r, sl, sr, el or 0, er or 0, tsl,
-                             tsr, df, *fl, *fr, lat)
+    def put(self, row: LogRow, latency_ns: int = -1) -> bool:
+        """Queue one row with its tick's latency (ns, -1: none); never blocks. False
+        (counted, reported) if it cannot be kept."""
+        rec = pack_row(row, latency_ns)
         self.queued += 1
         if self._broken:
             self._lost(1, "the log writer process is gone")
@@ -266,10 +266,6 @@ class LogSink:
                   f"({self.error})", file=sys.stderr, flush=True)
 
 
-_NAN7 = (math.nan,) * 7
-_STATE_CODE = {s: i for i, s in enumerate(P.WIRE_STATES)}
-_FAULT_CODE = {f: i for i, f in enumerate(FAULTS)}
-_TRIGGER_CODE = {s: i for i, s in enumerate(P.TRIGGERS)}
 
 
 class MonitorServer:
@@ -461,10 +457,10 @@ class MonitorServer:
             lat = time.perf_counter_ns() - lat
             self.engine.record_latency(lat)
         if self._sink is not None:
-            self._sink.put((*out.row, lat))
+            self._sink.put(out.row, lat)
         if self.publisher is not None:  # decimated status for viewers (docs/view.md)
-            self.publisher.offer(time.perf_counter_ns(), self, out.result, out.row[2],
-                                 out.row[3])
+            self.publisher.offer(time.perf_counter_ns(), self, out.result, out.row.q_left,
+                                 out.row.q_right)
 
     def serve(self, *, duration: float | None = None, install_signals: bool = False) -> dict:
         """Run until :meth:`stop`, SIGINT/SIGTERM (with ``install_signals``) or ``duration``.
