@@ -156,12 +156,17 @@ def test_cli_replay_bag(tmp_path, storage, capsys):
     rc = main(["replay", str(bag), "--left-topic", "/a", "--right-topic", "/b", "--out",
                str(out), "--no-plots"])
     assert rc == 0
-    text = (out / "replay.csv").read_text().splitlines()
+    system_line, *text = (out / "replay.csv").read_text().splitlines()
     assert len(text) == 1 + 40  # header + one row per message (offset 0.5 ms)
     header = text[0].split(",")
     assert header[-4:] == ["trigger", "age_left", "age_right", "bag_fault"]
     assert "missing_right" in text[1]
-    assert "40 rows" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "40 rows" in out
+    # a bag records no system: the default judged it, and the output records it
+    assert system_line.startswith('# dualarm.system {"format":"dualarm.system/1",'
+                                  '"name":"iiwa7-covered"')
+    assert "the default: bag records no system" in out
 
 
 def _bad(tmp_path, args, capsys):

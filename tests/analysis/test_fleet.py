@@ -134,10 +134,11 @@ def test_cli_analyze_with_a_scheduler(sessions, tmp_path, local_scheduler, capsy
     rc = main(["analyze", str(sessions / "s0.csv"), str(sessions / "s1.parquet"),
                str(sessions / "broken.csv"), "--out", str(tmp_path),
                "--scheduler", local_scheduler, "--no-figures"])
-    assert rc == 0
+    assert rc == 1  # a session could not be read
     out = capsys.readouterr()
     assert "analyzed 2 of 3 sessions" in out.out
-    assert "could not read broken: " in out.out
+    assert f"could not read broken: {sessions / 'broken.csv'}:2: expected 15 fields" in out.out
+    assert "1 of 3 sessions could not be read (exit status 1)" in out.err
     assert "analyze 3/3 sessions" in out.err  # the progress line
     assert (tmp_path / "sessions.parquet").exists()
 

@@ -187,7 +187,10 @@ def test_cli_replay_config_monitor_table(tmp_path):
                  "--out", str(tmp_path / "o")]) == 0
     back = read_log(tmp_path / "o" / "replay.csv")
     rec = read_log(RAD)
-    tr = CollisionMonitor(SYSTEM.replace(threshold=0.25),
+    from dualarm.geometry.presets import DEFAULT_PRESET, preset
+
+    # a file without [system] preset starts from the default preset
+    tr = CollisionMonitor(preset(DEFAULT_PRESET).system.replace(threshold=0.25),
                           StiffnessPolicy("hysteresis", band=0.03)).run(
         rec.t, rec.q_left, rec.q_right)
     assert list(back.state) == list(tr.state_names)
@@ -346,9 +349,11 @@ def test_summary_against_a_loop_and_whatever_the_chunks(recorded):
 
 
 def test_degrees_log_without_degrees_says_so(capsys, tmp_path):
+    # every row a fault: nothing was judged, exit status 1
     assert main(["replay", str(DEG), "--preset", "paper",
-                 "--out", str(tmp_path), "--no-plots"]) == 0
-    out = capsys.readouterr().out
+                 "--out", str(tmp_path), "--no-plots"]) == 1
+    out, err = capsys.readouterr()
+    assert "every row is a fault: nothing was judged (exit status 1)" in err
     assert "faults: 200 rows (limit_left: 200)" in out
     assert "probably in degrees: replay it with --degrees" in out
     assert "min dc: no row could be judged" in out and "min dc =" not in out

@@ -269,6 +269,16 @@ def test_the_service_log_has_the_commands_it_sent(tmp_path):
         th.join(30)
         srv.close()
     log = read_log(path)
+    # the log records the system that judged it, and a replay of it with that system
+    # gives the monitor's dc
+    from dualarm.analysis.replay import replay
+    from dualarm.logs import log_system
+
+    assert log.system is not None and log.system.digest == log_system(SYSTEM).digest
+    assert log.system.name == "paper"
+    ok = log.fault == ""
+    again = replay(log, log.system.system, "combined")
+    np.testing.assert_allclose(again.dc[ok], log.dc[ok], atol=5e-7)
     assert len(log) == srv.ticks and set(got) <= {int(x) for x in log.extra["tick"]}
     row = {int(x): i for i, x in enumerate(log.extra["tick"])}
     idx = np.array([row[t] for t in sorted(got)])

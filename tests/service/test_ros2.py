@@ -373,9 +373,11 @@ def test_cli_ros2_runs_and_refuses_bad_options(capsys, tmp_path):
     rc = main(["ros2", "--loopback", "--domain", str(DOMAIN + 140), "--duration", "0.3",
                "--namespace", "/cli", "--log", str(log)])
     out = capsys.readouterr()
-    assert rc == 0
+    assert rc == 1 and "no joint state was received" in out.err  # nothing was judged
     s = json.loads(out.out.strip().splitlines()[-1])
-    assert s["log"]["written"] == 0 and log.read_text().startswith("t,")
+    head = log.read_text().splitlines()
+    assert s["log"]["written"] == 0 and head[1].startswith("t,") and len(head) == 2
+    assert head[0].startswith("# dualarm.system {")  # the system it would have judged with
     rc = main(["ros2", "--loopback", "--duration", "0.1", "--log", str(log)])
     err = capsys.readouterr().err
     assert rc == 2 and "never overwritten" in err and "Traceback" not in err

@@ -1,12 +1,14 @@
 """Fleet analysis: many session logs at once, on Dask (docs/fleet.md).
 
-``analyze(paths, out_dir, system=...)`` summarises every session log (CSV or Parquet,
-files, directories or glob patterns) with the same streaming code as ``dualarm replay``
+``analyze(paths, out_dir)`` summarises every session log (CSV or Parquet, files,
+directories or glob patterns) with the same streaming code as ``dualarm replay``
 (:func:`dualarm.analysis.replay.replay_stream` and
-:class:`dualarm.analysis.replay.Summary`): a joint-only
-log is replayed first; a full log (with ``dc`` and ``state``, e.g. from ``dualarm replay``,
-``simulate`` or the service) is summarised as recorded. One Dask task per session, on a
-local cluster of worker processes by default or on a running ``dask.distributed``
+:class:`dualarm.analysis.replay.Summary`): a joint-only log is replayed first; a full log
+(with ``dc`` and ``state``, e.g. from ``dualarm replay``, ``simulate`` or the service) is
+summarised as recorded. Each session is judged with the system its log records (the
+default preset when it records none); ``system=`` judges every session with one system
+instead (a full log that records another one is then replayed with it). One Dask task
+per session, on a local cluster of worker processes by default or on a running ``dask.distributed``
 scheduler; each task reads its log chunk by chunk, so a worker's memory does not grow with
 the length of a session. A session that cannot be read is reported by name (its error in
 the ``error`` column) and the others go on.
@@ -16,8 +18,8 @@ Writes into ``out_dir``:
 ``sessions.parquet``, ``sessions.md``
     One row per session: session, path, rows, min_dc_m, min_dc_t_s, min_dc_pair,
     time_below_df_s, detections, detected_rows, stop_rows, faults (fault rows),
-    faults_by_reason
-    (JSON), probably_degrees, replayed, error.
+    faults_by_reason (JSON), probably_degrees, replayed, system (the system judged with,
+    e.g. "preset iiwa7-covered (sha256 ...)"), error.
 ``fleet.md``
     Totals: time below df, detections, near misses per closest pair, minimum dc (and the
     distribution of the sessions' minima), faults by reason, failed sessions.
@@ -46,7 +48,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from dualarm.distance.system import DualArmSystem
     from dualarm.monitor import StiffnessPolicy
 
 __all__ = ["LOG_SUFFIXES", "SESSION_COLUMNS", "analyze", "analyze_session", "expand_paths",]
@@ -56,7 +57,7 @@ LOG_SUFFIXES = (".csv", ".parquet", ".pq")
 #: Columns of sessions.parquet / sessions.md.
 SESSION_COLUMNS = ("session", "path", "rows", "min_dc_m", "min_dc_t_s", "min_dc_pair",
                    "time_below_df_s", "detections", "detected_rows", "stop_rows", "faults",
-                   "faults_by_reason", "probably_degrees", "replayed", "error")
+                   "faults_by_reason", "probably_degrees", "replayed", "system", "error")
 
 
 def _need_dask():
@@ -95,22 +96,61 @@ def _session_names(paths: list[Path]) -> list[str]:
     return [f"{p.parent.name}/{p.stem}" if counts[p.stem] > 1 else p.stem for p in paths]
 
 
-def analyze_session(path: str | os.PathLike, system: DualArmSystem,
+def _session_system(given, recorded):
+    """(the LogSystem a session is judged with, a note where it is not the recorded one)."""
+    from dualarm.logs import log_system
+
+    if given is None:
+        if recorded is not None:
+            return recorded, ""
+        from dualarm.geometry.presets import DEFAULT_PRESET, preset
+
+        return (log_system(preset(DEFAULT_PRESET).system, name=DEFAULT_PRESET),
+                "records no system: judged with the default preset")
+    if recorded is None:
+        return given, "records no system"
+    diffs = recorded.differences(given)
+    if not diffs:
+        return given, ""
+    return given, (f"records {recorded.label}; judged with the given system: they differ "
+                   f"in {', '.join(diffs)}")
+
+
+def analyze_session(path: str | os.PathLike, system=None,
                     policy: str | StiffnessPolicy = "paper", *, degrees: bool = False,
                     chunk_rows: int = 65_536) -> dict:
     """The :class:`dualarm.analysis.replay.Summary` of one session log, streamed.
 
-    A log with ``dc`` and ``state`` columns is summarised as recorded; a joint-only log is
-    replayed with ``system`` and ``policy`` (angles in degrees with ``degrees``). Never
-    raises for a bad log: the result then holds ``error`` (one line) and zero rows.
+    ``system``: None (the system the log records, else
+    dualarm.geometry.presets.DEFAULT_PRESET), or a DualArmSystem / dualarm.logs.LogSystem
+    for every log. A log with ``dc`` and ``state`` columns is summarised as recorded
+    (unless it records a system other than ``system``: then it is replayed with it); a
+    joint-only log is replayed with the system and ``policy`` (angles in degrees with
+    ``degrees``). Never raises for a bad log: the result then holds ``error`` (one line
+    naming the file) and zero rows. The result also holds ``system`` (the label of the
+    system judged with), ``threshold`` (its df, m), ``system_note`` (where it is not the
+    recorded one, or the log records none), ``system_differs`` (the log records another
+    system) and ``warnings`` (what the reader left out, e.g. a cut last line).
     """
     from dualarm.analysis.replay import Summary, replay_stream
-    from dualarm.logs import LogFormatError, open_log
+    from dualarm.logs import LogFormatError, as_log_system, open_log
 
-    res: dict = {"path": str(path), "error": "", "replayed": False}
+    given = as_log_system(system)
+    res: dict = {"path": str(path), "error": "", "replayed": False,
+                 "system": given.label if given is not None else "", "system_note": "",
+                 "system_differs": False, "warnings": []}
+    threshold = given.system.threshold if given is not None else math.nan
     try:
         reader = open_log(path, required=("t",), chunk_rows=chunk_rows)
+        judge, note = _session_system(given, reader.system)
+        threshold = judge.system.threshold
+        res.update(system=judge.label, system_note=note, threshold=threshold,
+                   system_differs=reader.system is not None and judge is not reader.system
+                   and judge.digest != reader.system.digest)
         full = "dc" in reader.columns and "state" in reader.columns
+        if full and reader.system is not None and given is not None and \
+                reader.system.digest != given.digest:
+            full = False   # judged with another system than recorded: replay it
         if full:
             # a schema log whose rows were never judged (empty state, e.g. write_log of a
             # joint log) is replayed like a joint-only log, not summarised as "no
@@ -120,19 +160,21 @@ def analyze_session(path: str | os.PathLike, system: DualArmSystem,
                 full = False
         if not full:
             reader = open_log(path, chunk_rows=chunk_rows)  # needs the joint angles
-        chunks = iter(reader) if full else replay_stream(reader, system, policy,
+        chunks = iter(reader) if full else replay_stream(reader, judge.system, policy,
                                                          degrees=degrees)
-        acc = Summary(threshold=system.threshold)
+        acc = Summary(threshold=threshold)
         for chunk in chunks:
             if full and np.any(chunk.state == ""):
                 raise ValueError(f"{path}: {int(np.count_nonzero(chunk.state == ''))} rows "
                                  "have no state although others were judged: replay the "
                                  "log (dualarm replay) or give it as joint angles only")
             acc.add(chunk)
-        res.update(acc.result(), replayed=not full)
+        res.update(acc.result(), replayed=not full, warnings=list(reader.warnings))
     except (LogFormatError, ImportError, ValueError, OSError) as exc:
-        res.update(Summary(threshold=system.threshold).result(),
-                   error=str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        if str(path) not in msg:
+            msg = f"{path}: {msg}"
+        res.update(Summary(threshold=threshold).result(), error=msg, threshold=threshold)
     return res
 
 
@@ -144,7 +186,9 @@ def _row(name: str, r: dict) -> dict:
             "stop_rows": int(r["stop_rows"]),
             "faults": int(r["fault_rows"]), "faults_by_reason": json.dumps(r["faults"]),
             "probably_degrees": bool(r["probably_degrees"]), "replayed": bool(r["replayed"]),
-            "error": r["error"]}
+            "system": r.get("system", ""), "system_note": r.get("system_note", ""),
+            "system_differs": bool(r.get("system_differs", False)),
+            "warnings": list(r.get("warnings", ())), "error": r["error"]}
 
 
 class _Progress:
@@ -200,7 +244,7 @@ def _client(scheduler: str | None, workers: int | None, processes: bool):
     return distributed.Client(cluster), cluster
 
 
-def analyze(paths: list[str], out_dir: str | os.PathLike, *, system: DualArmSystem,
+def analyze(paths: list[str], out_dir: str | os.PathLike, *, system=None,
             policy: str | StiffnessPolicy = "paper", degrees: bool = False,
             scheduler: str | None = None, workers: int | None = None,
             processes: bool = True, figures: bool = True, progress: bool = False,
@@ -211,7 +255,9 @@ def analyze(paths: list[str], out_dir: str | os.PathLike, *, system: DualArmSyst
     ----------
     paths : files, directories or glob patterns of CSV / Parquet session logs
     out_dir : directory, created if needed
-    system, policy, degrees : as for ``dualarm replay`` (joint-only logs)
+    system : None (each session's recorded system, else the default preset), or a
+        DualArmSystem / dualarm.logs.LogSystem for every session (see analyze_session)
+    policy, degrees : as for ``dualarm replay`` (joint-only logs)
     scheduler : address of a running ``dask.distributed`` scheduler (e.g.
         "tcp://10.0.0.5:8786"); None: a local cluster of ``workers`` processes
         (``processes=False``: threads, for tests)
@@ -239,6 +285,9 @@ def analyze(paths: list[str], out_dir: str | os.PathLike, *, system: DualArmSyst
         import pyarrow  # noqa: F401
     except ImportError as exc:
         raise ImportError('dualarm analyze needs pyarrow: pip install "dualarm[fleet]"') from exc
+    from dualarm.logs import as_log_system
+
+    system = as_log_system(system)
     names = _session_names(files)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -259,9 +308,9 @@ def analyze(paths: list[str], out_dir: str | os.PathLike, *, system: DualArmSyst
             except Exception as exc:  # a worker lost or a task that failed: that session
                 from dualarm.analysis.replay import Summary
 
-                r = {"path": str(files[i]), "replayed": False,
-                     "error": f"task failed: {type(exc).__name__}: {exc}".splitlines()[0],
-                     **Summary(threshold=system.threshold).result()}
+                why = f"task failed: {type(exc).__name__}: {exc}".splitlines()[0]
+                r = {"path": str(files[i]), "replayed": False, "error": f"{files[i]}: {why}",
+                     **Summary().result()}
             results[i] = r
             bar.step(r["rows"], names[i], r["error"])
     finally:
@@ -270,11 +319,25 @@ def analyze(paths: list[str], out_dir: str | os.PathLike, *, system: DualArmSyst
             cluster.close()
     full = [r for r in results if r is not None]
     rows = [_row(n, r) for n, r in zip(names, full, strict=True)]
+    df = _fleet_threshold(full, system)
     _write_sessions(out, rows)
-    _write_fleet(out, rows, full, system, policy)
+    _write_fleet(out, rows, full, df, policy)
     if figures:
-        _write_figures(out, names, full, system.threshold)
+        _write_figures(out, names, full, df)
     return rows
+
+
+def _fleet_threshold(results: list[dict], system) -> float:
+    """The df of the reports (m): the given system's, else the sessions' when they share
+    one, else the default preset's."""
+    if system is not None:
+        return float(system.system.threshold)
+    seen = {r["threshold"] for r in results if not r["error"] and "threshold" in r}
+    if len(seen) == 1:
+        return float(seen.pop())
+    from dualarm.geometry.presets import DEFAULT_PRESET, preset
+
+    return float(preset(DEFAULT_PRESET).system.threshold)
 
 
 # ------------------------------------------------------------------------------ reports
@@ -288,7 +351,7 @@ def _write_sessions(out: Path, rows: list[dict]) -> None:
              "detections": pa.int64(), "detected_rows": pa.int64(),
              "stop_rows": pa.int64(), "faults": pa.int64(),
              "faults_by_reason": pa.string(), "probably_degrees": pa.bool_(),
-             "replayed": pa.bool_(), "error": pa.string()}
+             "replayed": pa.bool_(), "system": pa.string(), "error": pa.string()}
     units = {"min_dc_m": "m", "min_dc_t_s": "s", "time_below_df_s": "s"}
     schema = pa.schema([pa.field(c, types[c], metadata={"unit": units[c]} if c in units
                                  else None) for c in SESSION_COLUMNS])
@@ -299,8 +362,10 @@ def _write_sessions(out: Path, rows: list[dict]) -> None:
              "detections | fault rows | faults | note |",
              "|---|---:|---:|---:|---|---:|---:|---:|---|---|"]
     for r in rows:
-        note = r["error"] or ("probably in degrees (most rows fault on limits)"
-                              if r["probably_degrees"] else "")
+        note = r["error"] or "; ".join(
+            x for x in (r.get("system_note", ""), *r.get("warnings", ()),
+                        "probably in degrees (most rows fault on limits)"
+                        if r["probably_degrees"] else "") if x)
         faults = ", ".join(f"{k}: {v}" for k, v in json.loads(r["faults_by_reason"]).items())
         lines.append(f"| {r['session']} | {r['rows']} | {_f(r['min_dc_m'], 4)} | "
                      f"{_f(r['min_dc_t_s'], 3)} | {r['min_dc_pair']} | "
@@ -315,7 +380,7 @@ def _f(x: float, dec: int) -> str:
     return f"{x:.{dec}f}" if abs(x) < 1e9 else f"{x:.6g}"
 
 
-def _write_fleet(out: Path, rows: list[dict], full: list[dict], system: DualArmSystem,
+def _write_fleet(out: Path, rows: list[dict], full: list[dict], threshold: float,
                  policy) -> None:
     from dualarm.analysis.replay import DC_BIN_EDGES
 
@@ -335,7 +400,9 @@ def _write_fleet(out: Path, rows: list[dict], full: list[dict], system: DualArmS
     kind = policy if isinstance(policy, str) else policy.kind
     lines = ["# Fleet", "",
              f"{len(rows)} sessions ({len(failed)} could not be read), {n_rows:,} rows; "
-             f"df = {system.threshold:.3f} m, policy {kind} (joint-only logs replayed).", "",
+             f"df = {threshold:.3f} m, policy {kind} (joint-only logs replayed).", "",
+             *(f"- system: {label}: {k} session(s)" for label, k in
+               Counter(r["system"] for r in rows if not r["error"]).items()), "",
              f"- time below df: {below:.3f} s",
              f"- detections (near misses): {dets}"]
     if minima.size:

@@ -362,13 +362,18 @@ def run_replay(source: Iterable, out_path: Path | None, system: DualArmSystem,
     """Replay a source chunk by chunk into ``out_path`` (CSV or Parquet by its name; None:
     no log) and return its :class:`Summary` result.
 
+    ``system``: a DualArmSystem, or the dualarm.logs.LogSystem to judge with and record in
+    the output (a DualArmSystem is recorded as :func:`dualarm.logs.log_system` names it).
     ``figures``, if given, is a :class:`dualarm.plots.FigureData` that collects what the
     figures need. The log is written to a temporary file beside ``out_path`` and renamed
     when complete, so an error in the input leaves no partial output. Memory is that of
     one chunk (plus ``figures``' curves).
     """
-    from dualarm.logs import LogFileWriter
+    from dualarm.logs import LogFileWriter, LogSystem
 
+    record = system
+    if isinstance(system, LogSystem):
+        system = system.system
     acc = Summary(threshold=system.threshold)
     writer = None
     tmp = None
@@ -376,7 +381,7 @@ def run_replay(source: Iterable, out_path: Path | None, system: DualArmSystem,
         for res in replay_stream(source, system, policy, degrees=degrees):
             if out_path is not None and writer is None:
                 tmp = out_path.with_name(f".{out_path.stem}.partial{out_path.suffix}")
-                writer = LogFileWriter(tmp, extra_columns=tuple(res.extra))
+                writer = LogFileWriter(tmp, extra_columns=tuple(res.extra), system=record)
             if writer is not None:
                 writer.write(res)
             acc.add(res)

@@ -21,6 +21,7 @@ from dualarm.cli._common import (
     positive_int_arg,
     preset_arg,
 )
+from dualarm.cli._system import judging_system, read_log_arg, say_warnings
 from dualarm.geometry.presets import DEFAULT_PRESET
 from dualarm.names import POLICIES
 
@@ -99,9 +100,11 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise CLIError(f"cannot read log {args.log}: {exc.strerror}") from exc
     if args.left_topic is not None or args.right_topic is not None:  # a ROS 2 bag
-        source = bag_source_args(args, cfg.system)
+        judge = judging_system(args, cfg, None, source=args.log)
+        source = bag_source_args(args, judge.system)
     else:
         source = _log_source(args.log, chunk_rows=args.chunk_rows)
+        judge = judging_system(args, cfg, source.system, source=args.log)
     fmt = args.format or getattr(source, "format", "csv")  # a non-log source: CSV
     out = out_dir / f"replay.{fmt}"
     if out.exists():  # a log is never overwritten (the same rule as monitor --log)
@@ -115,14 +118,15 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
         figures = FigureData()
     try:
-        s = run_replay(source, out, cfg.system, policy, degrees=args.degrees,
+        s = run_replay(source, out, judge.record, policy, degrees=args.degrees,
                        figures=figures, progress=ph.row_progress())
     except LogFormatError as exc:
         raise CLIError(str(exc)) from exc
     except ImportError as exc:
         raise CLIError(str(exc)) from exc
     except OSError as exc:
-        raise CLIError(f"cannot write {out}: {exc.strerror}") from exc
+        raise CLIError(f"cannot write {out}: {exc.strerror or exc}") from exc
+    say_warnings("replay", getattr(source, "warnings", ()))
     if s["rows"] == 0:
         out.unlink(missing_ok=True)
         raise CLIError(f"{args.log}: no rows after the header")
@@ -130,14 +134,19 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     written = [out]
     if figures is not None:
         try:
-            written += figures.write(out_dir, system=cfg.system, title=Path(args.log).stem)
+            written += figures.write(out_dir, system=judge.system, title=Path(args.log).stem)
         except ImportError as exc:
             raise CLIError(str(exc)) from exc
         except OSError as exc:
             raise CLIError(f"cannot write the figures into {out_dir}: {exc.strerror}") from exc
         ph.done("figures", ", ".join(p.name for p in written[1:]))
-    _print_summary(s, cfg.system, policy, args.log, degrees=args.degrees)
+    print(judge.line)
+    _print_summary(s, judge.system, policy, args.log, degrees=args.degrees)
     print("wrote " + ", ".join(str(p) for p in written))
+    if s["fault_rows"] == s["rows"]:
+        print(f"dualarm replay: {args.log}: every row is a fault: nothing was judged (exit "
+              "status 1)", file=sys.stderr, flush=True)
+        return 1
     return 0
 
 
@@ -184,22 +193,22 @@ def _print_summary(s: dict, system: DualArmSystem, policy: StiffnessPolicy, src,
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
-    from dualarm.logs import LogFormatError, read_log
-
     cfg = load_system_arg(args.config, preset=preset_arg(args))
     try:
-        log = read_log(args.log, required=("t", "dc"))
-    except LogFormatError as exc:
+        log = read_log_arg(args.log, required=("t", "dc"), who="plot")
+    except CLIError as exc:
         msg = str(exc)
         if "missing required column" in msg and "'dc'" in msg:
             msg += "; run `dualarm replay` on a joint log first"
         raise CLIError(msg) from exc
     if len(log) == 0:
         raise CLIError(f"{args.log}: no rows after the header")
+    judge = judging_system(args, cfg, log.system, source=args.log)
+    print(judge.line)
     from dualarm.plots import write_figures
 
     try:
-        paths = write_figures(log, args.out, system=cfg.system,
+        paths = write_figures(log, args.out, system=judge.system,
                               title=args.title if args.title is not None else Path(args.log).stem,
                               prefix=args.prefix)
     except (ImportError, ValueError) as exc:
@@ -251,12 +260,16 @@ def register(subparsers) -> None:
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
     from dualarm.analysis.fleet import analyze
+    from dualarm.logs import log_system
 
     cfg = load_system_arg(args.config, preset=preset_arg(args))
     policy = policy_arg(args, cfg)
     out = check_out_dir(args.out)
+    given = None   # each session's recorded system, else the default preset
+    if args.config is not None or args.preset is not None:
+        given = log_system(cfg.system, name=cfg.preset if args.config is None else None)
     try:
-        rows = analyze(args.paths, out, system=cfg.system, policy=policy,
+        rows = analyze(args.paths, out, system=given, policy=policy,
                        degrees=args.degrees, scheduler=args.scheduler, workers=args.workers,
                        figures=not args.no_figures, progress=True)
     except (ValueError, ConnectionError, ImportError) as exc:
@@ -266,12 +279,35 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     failed = [r for r in rows if r["error"]]
     n = sum(r["rows"] for r in rows)
     print(f"analyzed {len(rows) - len(failed)} of {len(rows)} sessions, {n:,} rows")
+    for line in _system_lines(rows, given):
+        print(line)
     for r in failed:
-        print(f"  could not read {r['session']}: {r['error']}")
+        print(f"  could not read {r['session']}: {r['error']}")  # the error names the file
     print(f"wrote {out / 'sessions.parquet'}, {out / 'sessions.md'}, {out / 'fleet.md'}"
           + ("" if args.no_figures else
              f", {out / 'dc_histograms.png'}, {out / 'near_misses.png'}"))
+    if failed:
+        print(f"dualarm analyze: {len(failed)} of {len(rows)} sessions could not be read "
+              "(exit status 1)", file=sys.stderr, flush=True)
+        return 1
     return 0
+
+
+def _system_lines(rows: list[dict], given) -> list[str]:
+    """One line per system the sessions were judged with (and the sessions whose recorded
+    system differs from --config/--preset)."""
+    from collections import Counter
+
+    ok = [r for r in rows if not r["error"]]
+    used = Counter(r["system"] for r in ok)
+    lines = [f"system: {label}: {k} session(s)" for label, k in used.items()]
+    differ = [r["session"] for r in ok if r.get("system_differs")]
+    if differ:
+        lines.append(f"note: {len(differ)} session(s) record another system than "
+                     f"{given.label if given is not None else 'the one used'}: "
+                     f"{', '.join(differ[:5])}{' ...' if len(differ) > 5 else ''} "
+                     "(sessions.md says what differs)")
+    return lines
 
 
 def _register_analyze(subparsers) -> None:

@@ -63,6 +63,10 @@ def _cmd_ros2(args) -> int:
         print(f"dualarm ros2: WARNING: {log['queued'] - log['written']} ticks are NOT in the "
               f"log {log['path']}", file=sys.stderr)
         return 1
+    if not any(s.get("accepted", {}).values()):
+        print(f"dualarm ros2: no joint state was received on {args.left_topic} or "
+              f"{args.right_topic}: nothing was judged (exit status 1)", file=sys.stderr)
+        return 1
     return 0
 
 

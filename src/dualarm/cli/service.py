@@ -134,8 +134,11 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
               f"timeout {srv.timeout * 1e3:g} ms, "
               f"policy {policy.kind}, log {args.log or 'none'}, {prio}); Ctrl-C to stop",
               flush=True)
+        from dualarm.logs import log_system
+
+        rec = log_system(cfg.system, name=cfg.preset if args.config is None else None)
         src = f"preset {cfg.preset}" + (f" + {args.config}" if args.config else "")
-        print(f"dualarm monitor: system {src}: radii "
+        print(f"dualarm monitor: system {src} (sha256 {rec.digest[:12]}): radii "
               f"left {_radii_text(cfg.system.radii[0])}, right "
               f"{_radii_text(cfg.system.radii[1])} m (AB, BC, CD, DE), df "
               f"{cfg.system.threshold:g} m, {len(cfg.system.pairs)} pairs", flush=True)
@@ -170,9 +173,10 @@ def _cmd_feed(args: argparse.Namespace) -> int:
     import numpy as np
 
     from dualarm.cli._common import CLIError
+    from dualarm.cli._system import say_warnings
     from dualarm.logs import LogFormatError
     from dualarm.service.client import Client
-    from dualarm.service.feed import feed, load_feed
+    from dualarm.service.feed import feed, feed_source
     from dualarm.service.server import DEFAULT_PORT
 
     server = parse_hostport(args.server or f"127.0.0.1:{DEFAULT_PORT}", "--server")
@@ -181,9 +185,14 @@ def _cmd_feed(args: argparse.Namespace) -> int:
         raise CLIError("dualarm feed needs --key-file FILE (the monitor's key file), or "
                        "--protocol 1 for a monitor started with --protocol 1")
     try:
-        t, q = load_feed(args.source, args.arm, degrees=args.degrees)
-    except (LogFormatError, ValueError) as exc:
+        src = feed_source(args.source, args.arm, degrees=args.degrees)
+    except (LogFormatError, ValueError, ImportError) as exc:
         raise CLIError(str(exc)) from exc
+    t, q = src.t, src.q
+    say_warnings("feed", src.warnings)
+    print(f"dualarm feed: {args.source} records "
+          + (f"the system {src.system.label}" if src.system is not None else "no system")
+          + "; the monitor judges with its own (its start-up line names it)", flush=True)
     beyond = int(np.count_nonzero(np.any(np.abs(q) > math.pi, axis=1)))
     if beyond > len(q) // 2:  # no revolute joint of an LBR iiwa turns beyond pi
         print(f"dualarm feed: note: {beyond} of {len(q)} rows have an angle beyond ±π rad; "

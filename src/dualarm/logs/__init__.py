@@ -24,7 +24,13 @@ from dualarm.logs.schema import (
     pair_code,
     parse_pair_code,
 )
-from dualarm.logs.system import SYSTEM_KEY, LogSystem, log_system, parse_log_system
+from dualarm.logs.system import (
+    SYSTEM_KEY,
+    LogSystem,
+    as_log_system,
+    log_system,
+    parse_log_system,
+)
 from dualarm.logs.table import Log, concat_logs
 
 __all__ = [
@@ -45,6 +51,7 @@ __all__ = [
     "LogSystem",
     "LogWarning",
     "LogWriter",
+    "as_log_system",
     "concat_logs",
     "log_format",
     "log_system",

@@ -7,12 +7,49 @@ import os
 import select
 import sys
 import time
+import warnings
+from typing import NamedTuple
 
 import numpy as np
 
 from dualarm.service.client import Client
 
-__all__ = ["feed", "load_feed"]
+__all__ = ["FeedSource", "feed", "feed_source", "load_feed"]
+
+
+class FeedSource(NamedTuple):
+    """One arm of a log, ready to feed.
+
+    t : (n,) s; q : (n, 7) rad (rows with a non-finite time or angle left out);
+    system : dualarm.logs.LogSystem or None, the system the log records;
+    warnings : tuple of str, what the reader left out (one line each)
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    system: object
+    warnings: tuple
+
+
+def feed_source(path: str | os.PathLike, arm: str, *, degrees: bool = False) -> FeedSource:
+    """One arm's times and joint angles of a CSV or Parquet log (dualarm.logs schema),
+    with the system the log records; ``degrees``: the log's angles are in degrees
+    (converted here). Raises as :func:`load_feed`; the reader's warnings are returned,
+    not issued."""
+    from dualarm.logs import LogWarning, read_log
+
+    if arm not in ("left", "right"):
+        raise ValueError(f"Expected `arm` to be 'left' or 'right', got {arm!r}")
+    cols = ("t", *(f"q_{arm}_{i}" for i in range(1, 8)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", LogWarning)
+        log = read_log(path, required=cols)
+    q = log.q_left if arm == "left" else log.q_right
+    ok = np.isfinite(log.t) & np.all(np.isfinite(q), axis=1)
+    if not ok.any():
+        raise ValueError(f"log {path} has no row with finite t and q_{arm}_1..7")
+    return FeedSource(log.t[ok], np.radians(q[ok]) if degrees else q[ok], log.system,
+                      log.warnings)
 
 
 def load_feed(path: str | os.PathLike, arm: str, *, degrees: bool = False
@@ -29,21 +66,12 @@ def load_feed(path: str | os.PathLike, arm: str, *, degrees: bool = False
     Raises
     ------
     dualarm.logs.LogFormatError
-        The file cannot be read or lacks ``t`` or the arm's joint columns.
+        The file cannot be read (damaged, or it lacks ``t`` or the arm's joint columns).
     ValueError
         ``arm`` is not "left"/"right", or no usable row is left.
     """
-    from dualarm.logs import read_log
-
-    if arm not in ("left", "right"):
-        raise ValueError(f"Expected `arm` to be 'left' or 'right', got {arm!r}")
-    cols = ("t", *(f"q_{arm}_{i}" for i in range(1, 8)))
-    log = read_log(path, required=cols)
-    q = log.q_left if arm == "left" else log.q_right
-    ok = np.isfinite(log.t) & np.all(np.isfinite(q), axis=1)
-    if not ok.any():
-        raise ValueError(f"log {path} has no row with finite t and q_{arm}_1..7")
-    return log.t[ok], (np.radians(q[ok]) if degrees else q[ok])
+    src = feed_source(path, arm, degrees=degrees)
+    return src.t, src.q
 
 
 def feed(client: Client, t: np.ndarray, q: np.ndarray, *, rate: float | None = None,

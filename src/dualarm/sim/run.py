@@ -442,6 +442,6 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
     res.log = log
     res.wall_time = time.perf_counter() - t_wall
     if log_path is not None:
-        write_log(log_path, log)
+        write_log(log_path, log, system=system)
         res.path = Path(log_path)
     return res

@@ -1,0 +1,82 @@
+"""Which system a command judges a log with, and the one line that says so.
+
+A log that records its system (dualarm.logs.LogSystem) is judged with it by default;
+``--config`` / ``--preset`` on such a log is used, and the line says what differs from
+the recorded one. A log that records none (a bag, a CSV from elsewhere) is judged with the
+command's system (the default preset unless ``--config`` / ``--preset``), and the line says
+which.
+"""
+
+from __future__ import annotations
+
+import sys
+import warnings
+from typing import NamedTuple
+
+from dualarm.cli._common import CLIError
+
+
+class Judge(NamedTuple):
+    """system: the DualArmSystem to judge with; record: its dualarm.logs.LogSystem (what
+    an output log records); line: the one-line statement for the user."""
+
+    system: object
+    record: object
+    line: str
+
+
+def _flag(args) -> str:
+    if getattr(args, "config", None) is not None:
+        return f"--config {args.config}"
+    if getattr(args, "preset", None) is not None:
+        return f"--preset {args.preset}"
+    return ""
+
+
+def judging_system(args, cfg, recorded, *, source) -> Judge:
+    """The system of a command reading ``source`` whose file records ``recorded`` (a
+    LogSystem or None); ``cfg``: the command's dualarm.config.Config (from --config /
+    --preset / the default preset). The line names the file by its name (the command's
+    other lines give the path)."""
+    from pathlib import Path
+
+    from dualarm.logs import log_system
+
+    source = Path(source).name
+    flag = _flag(args)
+    if recorded is not None and not flag:
+        return Judge(recorded.system, recorded,
+                     f"system: {recorded.label}, recorded in {source}")
+    mine = log_system(cfg.system, name=cfg.preset if args.config is None else None)
+    who = f"from {flag}" if flag else "the default"
+    if recorded is None:
+        return Judge(cfg.system, mine, f"system: {mine.label}, {who}: {source} records no "
+                                       "system")
+    diffs = recorded.differences(mine)
+    if not diffs:
+        return Judge(cfg.system, mine, f"system: {mine.label}, {who}, as recorded in "
+                                       f"{source}")
+    return Judge(cfg.system, mine, f"system: {mine.label}, {who}, NOT the one recorded in "
+                                   f"{source} ({recorded.label}): they differ in "
+                                   f"{', '.join(diffs)}")
+
+
+def say_warnings(who: str, notes) -> None:
+    """Each reader warning (a dropped line, ...) as one line on stderr."""
+    for w in notes:
+        print(f"dualarm {who}: warning: {w}", file=sys.stderr, flush=True)
+
+
+def read_log_arg(path, *, required, who: str):
+    """dualarm.logs.read_log for a command: CLIError (one line) for a bad file, each
+    warning printed as one line (not as a Python warning)."""
+    from dualarm.logs import LogFormatError, LogWarning, read_log
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", LogWarning)
+            log = read_log(path, required=required)
+    except (LogFormatError, ImportError) as exc:
+        raise CLIError(str(exc)) from exc
+    say_warnings(who, log.warnings)
+    return log
