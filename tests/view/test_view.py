@@ -633,3 +633,89 @@ def test_page_places_urdf_link_meshes(tmp_path):
                 assert min(np.abs(got - ref).max(), np.abs(got + ref).max()) < 1e-6
     finally:
         page.close()
+
+
+# ------------------------------------------------------------ the monitor's system on the stream
+def test_system_datagram_roundtrip_and_rejects():
+    from dualarm.logs import log_system
+
+    rec = log_system(SYSTEM)
+    data = S.encode_system(3, S.system_id(SYSTEM), rec.text())
+    msg = S.decode_system(data)
+    assert (msg.seq, msg.system_id) == (3, S.system_id(SYSTEM))
+    assert msg.log_system().digest == rec.digest and msg.log_system().name == "paper"
+    assert len(data) < 1500  # one Ethernet frame for a DH system
+    with pytest.raises(S.StatusFormatError, match="CRC"):
+        S.decode_system(data[:-5] + bytes([data[-5] ^ 1]) + data[-4:])
+    with pytest.raises(S.StatusFormatError, match="not SYSTEM"):
+        S.decode_system(S.encode_status(_status()))
+    assert S.decode_control(S.encode_control(S.MSG_SUBSCRIBE, 1,
+                                             flags=S.FLAG_WANT_SYSTEM)) == (S.MSG_SUBSCRIBE, 1)
+
+
+def test_a_subscriber_gets_the_monitors_system_and_asks_again_when_it_changes():
+    """New subscribers get the SYSTEM; the STATUS stays as small as before; a viewer whose
+    SYSTEM does not describe the STATUS system_id asks for it in its renewals."""
+    srv = MonitorServer(SYSTEM, keys=KEYS, listen=("127.0.0.1", 0), status_interval=None)
+    pub = S.StatusPublisher(("127.0.0.1", 0), rate=50.0, system=SYSTEM)
+    sub = S.StatusSubscriber(pub.address, renew=0.0)
+    try:
+        mon = CollisionMonitor(SYSTEM)
+        ql, qr = np.full(7, 0.1), np.full(7, 0.2)
+        res = mon.step(0.0, ql, qr)
+        sub.poll(0.0)
+        for k in range(100):         # 0.1 s by the tick clock: 5 STATUS, 1 SYSTEM
+            pub.offer(1_000_000 * k, srv, res, ql, qr)
+        assert pub.seq == 5 and pub.systems_sent == 1
+        while sub.poll(1.0) is not None and sub.received < 5:
+            pass
+        assert sub.system_message is not None
+        assert sub.system_message.system_id == sub.last.system_id == S.system_id(SYSTEM)
+        assert sub.system_message.log_system().digest == pub_digest(SYSTEM)
+        # a viewer holding another system's document asks for the SYSTEM again
+        sub.system_message = S.SystemMessage(seq=0, system_id=1, text="")
+        sub.poll(0.0)                                   # SUBSCRIBE with FLAG_WANT_SYSTEM
+        pub.offer(200_000_000, srv, res, ql, qr)        # reads it, answers at once
+        assert pub.systems_sent == 2
+        sub.poll(1.0)
+        assert sub.system_message.system_id == S.system_id(SYSTEM)
+    finally:
+        sub.close()
+        pub.close()
+        srv.close()
+
+
+def pub_digest(system) -> str:
+    from dualarm.logs import log_system
+
+    return log_system(system).digest
+
+
+def test_live_view_switches_to_the_monitors_system():
+    """dualarm view --monitor draws the viewer's own system until the monitor's SYSTEM
+    describes the system_id of its STATUS, then the monitor's (the scene rebuilt)."""
+    from dualarm.cli.view import _Drawn
+    from dualarm.geometry.presets import DEFAULT_PRESET, preset
+    from dualarm.logs import log_system
+    from dualarm.view.page import ViewPage
+
+    own = preset(DEFAULT_PRESET).system
+    page = ViewPage(own, host="127.0.0.1", port=0, title="t")
+
+    class Sub:
+        system_message = None
+
+    try:
+        drawn = _Drawn(own, S.system_id(own))
+        st = _status()      # the monitor runs SYSTEM (paper)
+        assert "not known yet" in drawn.follow(Sub, st, page)
+        assert page.system is own
+        Sub.system_message = S.decode_system(
+            S.encode_system(1, S.system_id(SYSTEM), log_system(SYSTEM).text()))
+        assert drawn.follow(Sub, st, page) == ""
+        assert log_system(page.system).digest == log_system(SYSTEM).digest
+        np.testing.assert_array_equal(page._radii, SYSTEM.radii)
+        assert drawn.follow(Sub, st, page) == ""   # no rebuild while it stays the same
+        assert "capsules" in page._arms["left"]
+    finally:
+        page.close()

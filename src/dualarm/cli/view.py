@@ -99,19 +99,38 @@ def _cmd_view(args: argparse.Namespace) -> int:
     return _live(args, cfg)
 
 
+def _read(path):
+    """The log (or LogFormatError), its warnings printed as one line each."""
+    import warnings
+
+    from dualarm.cli._system import say_warnings
+    from dualarm.logs import LogWarning, read_log
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", LogWarning)
+        rec = read_log(path, required=("t",))
+    say_warnings("view", rec.warnings)
+    return rec
+
+
 def _replay(args, cfg) -> int:
     from pathlib import Path
 
+    from dualarm.cli._system import judging_system
     from dualarm.cli.analysis import policy_arg
-    from dualarm.logs import LogFormatError, read_log
+    from dualarm.logs import LogFormatError
     from dualarm.view.frames import LogFrames
     from dualarm.view.page import WINDOW
 
     policy = policy_arg(args, cfg)
     error = ""
     frames = None
+    system = cfg.system
     try:
-        rec = read_log(args.log, required=("t",))
+        rec = _read(args.log)
+        judge = judging_system(args, cfg, rec.system, source=args.log)
+        system = judge.system
+        _say(judge.line)
         if len(rec) == 0:
             raise LogFormatError(f"{args.log}: no rows after the header")
         if "dc" not in rec.present:
@@ -125,13 +144,13 @@ def _replay(args, cfg) -> int:
 
                 rec.q_left = np.radians(rec.q_left)
                 rec.q_right = np.radians(rec.q_right)
-        frames = LogFrames(rec, cfg.system, policy)
+        frames = LogFrames(rec, system, policy)
         if len(frames) == 0:
             raise LogFormatError(f"{args.log}: no row with a finite t")
-    except (LogFormatError, ValueError) as exc:
+    except (LogFormatError, ValueError, ImportError) as exc:
         error = str(exc)
     if frames is None:
-        page = _open_page(args, cfg.system, f"dualarm view: {Path(args.log).name}")
+        page = _open_page(args, system, f"dualarm view: {Path(args.log).name}")
         page.show_error(f"cannot show the log: {error}")
         page.show_unknown("no data: the log could not be read")
         page.details.content = ""
@@ -144,7 +163,7 @@ def _replay(args, cfg) -> int:
     dt = float(max(min(float(abs(t[-1] - t[0])) / 2000.0, 0.1), 1e-6)) if len(t) > 1 else 0.001
     title = f"dualarm view: {Path(args.log).name} ({len(frames)} rows" + \
         (f"; {frames.computed})" if frames.computed else ")")
-    page = _open_page(args, cfg.system, title,
+    page = _open_page(args, system, title,
                       replay=(float(t[0]), float(t[-1]), dt))
     notes = _log_notes(frames)
     series = {"dc": frames.series("dc"), "df": frames.series("threshold"),
@@ -212,7 +231,7 @@ def _live(args, cfg) -> int:
     except ValueError as exc:
         raise CLIError(str(exc)) from exc
     page = _open_page(args, cfg.system, f"dualarm view: live from {host}:{port}")
-    mine = system_id(cfg.system)
+    drawn = _Drawn(cfg.system, system_id(cfg.system))
     hist: deque = deque(maxlen=int(WINDOW * 1000))   # 1000 Hz at most
     stop = _stopper(args.duration)
     started = time.monotonic()
@@ -233,12 +252,9 @@ def _live(args, cfg) -> int:
                     hist.clear()
                 last_t = st.t
                 hist.append((st.t, st.dc, st.stiffness_left, st.stiffness_right, st.df))
-                if st.system_id not in (0, mine):
-                    problem = ("the monitor runs a different system description than this "
-                               "viewer's --config: the arms are drawn from the viewer's "
-                               "configuration; dc and the state are the monitor's")
+                problem = drawn.follow(sub, st, page)
                 if page.clients():   # nobody looks: keep the history, draw nothing
-                    fr = frame_from_status(st, cfg.system)
+                    fr = frame_from_status(st, drawn.system)
                     h = np.array(hist)
                     h = h[h[:, 0] >= st.t - WINDOW]
                     page.draw(fr, history={"t": h[:, 0], "dc": h[:, 1], "k_left": h[:, 2],
@@ -263,6 +279,37 @@ def _live(args, cfg) -> int:
         sub.close()
         page.close()
     return 0 if ever else 2
+
+
+class _Drawn:
+    """The system the live page draws: the viewer's own until the monitor's SYSTEM datagram
+    describes the one its STATUS names, then the monitor's."""
+
+    def __init__(self, system, sid: int) -> None:
+        self.system = system
+        self.sid = sid
+        self._failed = -1
+
+    def follow(self, sub, st, page) -> str:
+        """Switch to the monitor's system when known; the banner text ("" when fine)."""
+        msg = sub.system_message
+        if st.system_id in (0, self.sid):
+            return ""
+        if msg is not None and msg.system_id == st.system_id and msg.seq != self._failed:
+            from dualarm.logs import LogFormatError
+
+            try:
+                rec = msg.log_system()
+            except LogFormatError as exc:
+                self._failed = msg.seq
+                return f"cannot draw the monitor's system: {exc}"
+            page.set_system(rec.system)
+            self.system, self.sid = rec.system, st.system_id
+            _say(f"drawing the monitor's system: {rec.label}")
+            return ""
+        return ("the monitor's system is not known yet (no SYSTEM datagram from it): the arms "
+                "are drawn from this viewer's --config / --preset; dc and the state are the "
+                "monitor's")
 
 
 def register(subparsers) -> None:

@@ -15,13 +15,19 @@ as in docs/protocol.md; full table in docs/view.md)::
     header  (16 bytes): magic b"DAST", u8 version = 1, u8 type, u8 flags, u8 reserved,
                         u64 seq (the sender's, +1 per datagram)
     SUBSCRIBE (type 1, viewer -> monitor, 20 bytes): header + CRC; renews a lease of
-                        LEASE seconds (a viewer sends one every second)
+                        LEASE seconds (a viewer sends one every second); flags bit 0
+                        (FLAG_WANT_SYSTEM): send me the SYSTEM
     BYE       (type 3, viewer -> monitor, 20 bytes): header + CRC; ends the lease now
     STATUS    (type 2, monitor -> viewer): header + the fields of :class:`Status` + CRC
+    SYSTEM    (type 4, monitor -> viewer): header + u64 system_id + u32 n + n bytes of
+                        zlib-compressed UTF-8 JSON (the system document a log records,
+                        dualarm.logs.system) + CRC; sent to a new subscriber, to one that
+                        asks (FLAG_WANT_SYSTEM) and to every subscriber each SYSTEM_PERIOD
 
 Pure functions :func:`encode_status` / :func:`decode_status` / :func:`encode_control` /
-:func:`decode_control` define the format; :class:`StatusPublisher` (monitor side) and
-:class:`StatusSubscriber` (viewer side) move datagrams.
+:func:`decode_control` / :func:`encode_system` / :func:`decode_system` define the format;
+:class:`StatusPublisher` (monitor side) and :class:`StatusSubscriber` (viewer side) move
+datagrams.
 """
 
 from __future__ import annotations
@@ -37,16 +43,22 @@ from dataclasses import dataclass
 from dualarm.monitor import FAULTS, STATES
 from dualarm.service.protocol import DROP_REASONS
 
-__all__ = ["DEFAULT_RATE", "LEASE", "MAGIC", "MAX_SUBSCRIBERS", "MSG_BYE", "MSG_STATUS",
-           "MSG_SUBSCRIBE", "VERSION", "Status", "StatusFormatError", "StatusPublisher",
-           "StatusSubscriber", "decode_control", "decode_status", "encode_control",
-           "encode_status", "system_id"]
+__all__ = ["DEFAULT_RATE", "FLAG_WANT_SYSTEM", "LEASE", "MAGIC", "MAX_SUBSCRIBERS",
+           "MSG_BYE", "MSG_STATUS", "MSG_SUBSCRIBE", "MSG_SYSTEM", "SYSTEM_PERIOD", "VERSION",
+           "Status", "StatusFormatError", "StatusPublisher", "StatusSubscriber",
+           "SystemMessage", "decode_control", "decode_status", "decode_system",
+           "encode_control", "encode_status", "encode_system", "system_id"]
 
 MAGIC = b"DAST"
 VERSION = 1
 MSG_SUBSCRIBE = 1
 MSG_STATUS = 2
 MSG_BYE = 3
+MSG_SYSTEM = 4
+#: SUBSCRIBE flag: the viewer asks for the SYSTEM (it has none of the STATUS system_id).
+FLAG_WANT_SYSTEM = 1
+#: The publisher re-sends the SYSTEM to every subscriber this often, s.
+SYSTEM_PERIOD = 5.0
 #: Default publishing rate, Hz.
 DEFAULT_RATE = 50.0
 #: A subscription lasts this long after the subscriber's last SUBSCRIBE, s.
@@ -148,15 +160,18 @@ def _open(data: bytes) -> tuple[int, int]:
     return mtype, seq
 
 
-def encode_control(kind: int, seq: int) -> bytes:
-    """A SUBSCRIBE (``kind`` = MSG_SUBSCRIBE) or BYE (MSG_BYE) datagram, 20 bytes."""
+def encode_control(kind: int, seq: int, *, flags: int = 0) -> bytes:
+    """A SUBSCRIBE (``kind`` = MSG_SUBSCRIBE) or BYE (MSG_BYE) datagram, 20 bytes;
+    ``flags``: FLAG_WANT_SYSTEM in a SUBSCRIBE asks for the SYSTEM."""
     if kind not in (MSG_SUBSCRIBE, MSG_BYE):
         raise ValueError(f"Expected `kind` MSG_SUBSCRIBE or MSG_BYE, got {kind!r}")
-    return _seal(_HEADER.pack(MAGIC, VERSION, kind, 0, 0, int(seq) & (2**64 - 1)))
+    return _seal(_HEADER.pack(MAGIC, VERSION, kind, int(flags) & 0xFF, 0,
+                              int(seq) & (2**64 - 1)))
 
 
 def decode_control(data: bytes) -> tuple[int, int]:
-    """(kind, seq) of a SUBSCRIBE or BYE datagram; StatusFormatError otherwise."""
+    """(kind, seq) of a SUBSCRIBE or BYE datagram; StatusFormatError otherwise (the flags:
+    :func:`control_flags`)."""
     mtype, seq = _open(data)
     if mtype not in (MSG_SUBSCRIBE, MSG_BYE):
         raise StatusFormatError(f"message type {mtype} is not SUBSCRIBE (1) or BYE (3)")
@@ -164,6 +179,76 @@ def decode_control(data: bytes) -> tuple[int, int]:
         raise StatusFormatError(f"control datagram of {len(data)} bytes, expected "
                                 f"{_CONTROL_SIZE}")
     return mtype, seq
+
+
+# -- SYSTEM: the monitor's system description ------------------------------------------
+_SYSTEM_HEAD = struct.Struct("<QI")     # system_id, length of the compressed document
+#: Largest compressed document sent (a UDP datagram holds at most 65 507 bytes).
+MAX_SYSTEM_BYTES = 60_000
+
+
+@dataclass(frozen=True)
+class SystemMessage:
+    """One SYSTEM datagram: seq, system_id (as in every STATUS), text (the JSON document of
+    dualarm.logs.LogSystem.text(); :meth:`log_system` builds it)."""
+
+    seq: int
+    system_id: int
+    text: str
+
+    def log_system(self):
+        """The dualarm.logs.LogSystem of the document (dualarm.logs.LogFormatError if it
+        is not a valid one)."""
+        from dualarm.logs import parse_log_system
+
+        return parse_log_system(self.text, where="the monitor's SYSTEM datagram")
+
+
+def control_flags(data: bytes) -> int:
+    """The flags byte of a (checked) control datagram."""
+    return data[6] if len(data) > 6 else 0
+
+
+def _system_blob(text: str) -> bytes:
+    blob = zlib.compress(text.encode("utf-8"), 9)
+    if len(blob) > MAX_SYSTEM_BYTES:
+        raise ValueError(f"the system description is {len(blob)} bytes compressed, more "
+                         f"than {MAX_SYSTEM_BYTES} for one datagram")
+    return blob
+
+
+def _seal_system(seq: int, sid: int, blob: bytes) -> bytes:
+    return _seal(_HEADER.pack(MAGIC, VERSION, MSG_SYSTEM, 0, 0, int(seq) & (2**64 - 1))
+                 + _SYSTEM_HEAD.pack(int(sid), len(blob)) + blob)
+
+
+def encode_system(seq: int, sid: int, text: str) -> bytes:
+    """The SYSTEM datagram of a system document (``text``) whose STATUS id is ``sid``."""
+    return _seal_system(seq, sid, _system_blob(text))
+
+
+def decode_system(data: bytes) -> SystemMessage:
+    """Inverse of :func:`encode_system`; StatusFormatError on any malformed datagram."""
+    mtype, seq = _open(data)
+    if mtype != MSG_SYSTEM:
+        raise StatusFormatError(f"message type {mtype} is not SYSTEM ({MSG_SYSTEM})")
+    start = _HEADER.size + _SYSTEM_HEAD.size
+    if len(data) < start + _CRC.size:
+        raise StatusFormatError(f"SYSTEM of {len(data)} bytes, at least {start + _CRC.size}")
+    sid, n = _SYSTEM_HEAD.unpack_from(data, _HEADER.size)
+    if len(data) != start + n + _CRC.size:
+        raise StatusFormatError(f"SYSTEM of {len(data)} bytes, expected "
+                                f"{start + n + _CRC.size} for a {n}-byte document")
+    try:
+        text = zlib.decompress(data[start:start + n]).decode("utf-8")
+    except (zlib.error, UnicodeDecodeError) as exc:
+        raise StatusFormatError(f"SYSTEM document cannot be read: {exc}") from None
+    return SystemMessage(seq=seq, system_id=sid, text=text)
+
+
+def message_type(data: bytes) -> int:
+    """The type byte of a datagram's header (0 if too short; not checked)."""
+    return data[5] if len(data) > 5 else 0
 
 
 _NAN7 = (math.nan,) * 7
@@ -264,8 +349,9 @@ class StatusPublisher:
         At most this many STATUS datagrams per second per subscriber (1..1000, default 50).
     allow_remote : bool
         A non-loopback ``address`` raises ValueError unless this is True.
-    system : DualArmSystem or None
-        Its :func:`system_id` goes into every STATUS (None: 0, unknown).
+    system : DualArmSystem, dualarm.logs.LogSystem or None
+        Its :func:`system_id` goes into every STATUS (None: 0, unknown) and its
+        description into the SYSTEM datagrams.
 
     :meth:`offer` is the only call the server's loop makes, once per tick.
     """
@@ -288,7 +374,7 @@ class StatusPublisher:
             raise ValueError(f"status stream host {host!r} is not a loopback address: pass "
                              "allow_remote=True (CLI: --allow-remote) to publish elsewhere")
         self.period_ns = int(1e9 / rate)
-        self.system_id = system_id(system) if system is not None else 0
+        self._init_system(system)
         fam = socket.AF_INET6 if ":" in host else socket.AF_INET
         self._sock = socket.socket(fam, socket.SOCK_DGRAM)
         try:
@@ -307,6 +393,40 @@ class StatusPublisher:
         self.lost = 0
         self.refused = 0
         self.bad = 0
+
+    def _init_system(self, system) -> None:
+        """system_id of the STATUS datagrams and the compressed SYSTEM document."""
+        from dualarm.logs import as_log_system
+
+        rec = as_log_system(system)
+        self.system_id = system_id(rec.system) if rec is not None else 0
+        self._system_blob = _system_blob(rec.text()) if rec is not None else b""
+        self._want_system: set = set()   # subscribers that get the SYSTEM next
+        self._next_system_ns = 0
+        self.systems_sent = 0
+        self.system_seq = 0
+
+    def _send_systems(self, now_ns: int) -> None:
+        """The SYSTEM to the subscribers that are new or asked, and to all of them every
+        SYSTEM_PERIOD."""
+        if not self._system_blob:
+            return
+        if now_ns >= self._next_system_ns:
+            self._next_system_ns = now_ns + int(SYSTEM_PERIOD * 1e9)
+            self._want_system.update(self.subscribers)
+        if not self._want_system:
+            return
+        self.system_seq += 1   # SYSTEM datagrams are numbered apart from the STATUS
+        data = _seal_system(self.system_seq, self.system_id, self._system_blob)
+        for addr in self._want_system:
+            if addr not in self.subscribers:
+                continue
+            try:
+                self._sock.sendto(data, addr)
+                self.systems_sent += 1
+            except OSError:
+                self.lost += 1
+        self._want_system.clear()
 
     def offer(self, now_ns: int, server, result, q_left, q_right) -> None:
         """Called once per tick by the server: publish if a period has passed.
@@ -342,6 +462,8 @@ class StatusPublisher:
             if kind == MSG_BYE:
                 subs.pop(addr, None)
             elif addr in subs or len(subs) < MAX_SUBSCRIBERS:
+                if addr not in subs or control_flags(data) & FLAG_WANT_SYSTEM:
+                    self._want_system.add(addr)
                 subs[addr] = now_ns
             else:
                 self.refused += 1
@@ -373,6 +495,7 @@ class StatusPublisher:
                 self.sent += 1
             except OSError:   # full buffer, gone viewer (ICMP), ...: lost, never waited for
                 self.lost += 1
+        self._send_systems(now_ns)
 
     def close(self) -> None:
         """Close the socket (idempotent)."""
@@ -396,7 +519,10 @@ class StatusSubscriber:
     renew : float, s         a SUBSCRIBE goes out this often (default 1 s; lease LEASE s)
 
     :meth:`poll` never raises on network trouble: it returns None and sets :attr:`error`
-    to a one-line description (e.g. nothing listening at the address).
+    to a one-line description (e.g. nothing listening at the address). The monitor's
+    SYSTEM datagrams are kept in :attr:`system_message` (the newest); while the newest
+    STATUS names a system_id that no SYSTEM has described, the SUBSCRIBE renewals ask for
+    it (FLAG_WANT_SYSTEM).
     """
 
     def __init__(self, address: tuple[str, int], *, renew: float = 1.0) -> None:
@@ -418,14 +544,19 @@ class StatusSubscriber:
         self.received = 0
         self.last: Status | None = None
         self.last_ns = 0
+        self.system_message: SystemMessage | None = None
 
     def _subscribe(self, now_ns: int) -> None:
         if now_ns < self._next_ns:
             return
         self._next_ns = now_ns + self._renew_ns
         self._seq += 1
+        sm, st = self.system_message, self.last
+        want = st is not None and st.system_id != 0 and (sm is None
+                                                          or sm.system_id != st.system_id)
         try:
-            self._sock.send(encode_control(MSG_SUBSCRIBE, self._seq))
+            self._sock.send(encode_control(MSG_SUBSCRIBE, self._seq,
+                                           flags=FLAG_WANT_SYSTEM if want else 0))
         except OSError as exc:
             self.error = self._why(exc)
 
@@ -458,6 +589,9 @@ class StatusSubscriber:
             except OSError as exc:
                 self.error = self._why(exc)
                 break
+            if message_type(data) == MSG_SYSTEM:
+                self._take_system(data)
+                continue
             try:
                 st = decode_status(data)
             except StatusFormatError as exc:
@@ -472,6 +606,13 @@ class StatusSubscriber:
             self.last = newest
             self.last_ns = time.perf_counter_ns()
         return newest
+
+    def _take_system(self, data: bytes) -> None:
+        try:
+            self.system_message = decode_system(data)
+        except StatusFormatError as exc:
+            self.bad += 1
+            self.error = f"bad SYSTEM datagram from {self.address[0]}:{self.address[1]}: {exc}"
 
     def close(self) -> None:
         """Send BYE (best effort) and close the socket."""

@@ -230,6 +230,20 @@ class ViewPage:
         self.counters = gui.add_markdown("")
 
     # -- scene --------------------------------------------------------------------------
+    def set_system(self, system) -> None:
+        """Draw another system from now on (e.g. the monitor's, once it is known): the
+        arms, capsules and meshes of the scene are rebuilt."""
+        for h in self._arms.values():
+            for key in ("axis", "points", "capsules"):
+                if key in h:
+                    h[key].remove()
+            for _, mh in h["meshes"]:
+                mh.remove()
+        self._closest.remove()
+        self._witness.remove()
+        self.system = system
+        self._setup_scene()
+
     def _setup_scene(self) -> None:
         sc = self.server.scene
         sysm = self.system

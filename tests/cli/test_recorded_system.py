@@ -1,0 +1,153 @@
+"""One system per recording: the simulation's log replayed, analysed, plotted, viewed and
+fed with no options gives the simulation's dc; --preset on it says what differs."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from dualarm.cli import main
+from dualarm.geometry.presets import DEFAULT_PRESET
+from dualarm.logs import read_log, write_log
+
+pytest.importorskip("mujoco")
+
+
+@pytest.fixture(scope="module")
+def sim_log(tmp_path_factory):
+    """``dualarm simulate --motion I --duration 1.5 --approach-time 0.6`` with no system
+    option: the arms come close, the monitor detects."""
+    out = tmp_path_factory.mktemp("sim")
+    assert main(["simulate", "--motion", "I", "--duration", "1.5", "--approach-time", "0.6",
+                 "--out", str(out), "--quiet", "--no-figures"]) == 0
+    return out / "motion_I.csv"
+
+
+def test_the_simulation_records_the_default_system(sim_log):
+    log = read_log(sim_log)
+    assert log.system is not None and log.system.name == DEFAULT_PRESET
+    assert len(np.unique(log.dc)) > 100 and "detected" in set(log.state)
+    assert sim_log.read_text().startswith("# dualarm.system {")
+
+
+def test_replay_with_no_options_reproduces_the_simulations_dc(sim_log, tmp_path, capsys):
+    assert main(["replay", str(sim_log), "--out", str(tmp_path), "--no-plots"]) == 0
+    out = capsys.readouterr().out
+    assert (f"system: preset {DEFAULT_PRESET} (sha256 " in out
+            and "recorded in motion_I.csv" in out)
+    sim, rep = read_log(sim_log), read_log(tmp_path / "replay.csv")
+    assert len(rep) == len(sim) > 900
+    np.testing.assert_array_equal(rep.dc, sim.dc)          # the CSV text, exactly
+    # (the closest pair may differ where two pairs that share a key point tie: same dc)
+    assert list(rep.state) == list(sim.state)
+    assert rep.system.digest == sim.system.digest          # and it records the same system
+    # the same log as Parquet (full float64 there, the CSV's 6 decimals here)
+    write_log(tmp_path / "sim.parquet", sim)
+    assert main(["replay", str(tmp_path / "sim.parquet"), "--out", str(tmp_path / "p"),
+                 "--no-plots"]) == 0
+    np.testing.assert_allclose(read_log(tmp_path / "p" / "replay.parquet").dc, sim.dc,
+                               atol=5e-7, rtol=0)
+
+
+def test_another_preset_on_a_recorded_log_says_what_differs(sim_log, tmp_path, capsys):
+    assert main(["replay", str(sim_log), "--out", str(tmp_path), "--no-plots",
+                 "--preset", "paper"]) == 0
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("system:")]
+    assert len(lines) == 1
+    assert lines[0].startswith("system: preset paper (sha256 ")
+    assert (f"NOT the one recorded in motion_I.csv (preset {DEFAULT_PRESET} (sha256 "
+            in lines[0] and lines[0].endswith("they differ in radii, pairs"))
+    assert read_log(tmp_path / "replay.csv").system.name == "paper"
+    assert main(["replay", str(sim_log), "--out", str(tmp_path / "same"), "--no-plots",
+                 "--preset", DEFAULT_PRESET]) == 0
+    assert "as recorded in motion_I.csv" in capsys.readouterr().out
+
+
+def test_analyze_and_plot_with_no_options_use_the_recorded_system(sim_log, tmp_path, capsys):
+    pytest.importorskip("distributed")
+    from dualarm.analysis.fleet import analyze
+
+    sim = read_log(sim_log)
+    rows = analyze([str(sim_log)], tmp_path, processes=False, workers=1, figures=False)
+    ok = sim.fault == ""
+    assert rows[0]["min_dc_m"] == float(np.min(sim.dc[ok]))
+    assert rows[0]["system"] == sim.system.label and not rows[0]["replayed"]
+    # a joint-only copy that records no system (as from elsewhere) is replayed with the
+    # default and gives the same minimum (to the CSV's 6 decimals)
+    joints = sim.take(slice(None))
+    joints.system = None
+    write_log(tmp_path / "joints.csv", joints, columns=("t", *[c for c in sim.present
+                                                              if c.startswith("q_")]))
+    assert read_log(tmp_path / "joints.csv").system is None
+    rows = analyze([str(tmp_path / "joints.csv")], tmp_path / "j", processes=False,
+                   workers=1, figures=False)
+    assert rows[0]["replayed"]
+    assert rows[0]["min_dc_m"] == pytest.approx(float(np.min(sim.dc[ok])), abs=5e-7)
+    assert rows[0]["system_note"] == "records no system: judged with the default preset"
+    assert main(["plot", str(sim_log), "--out", str(tmp_path / "fig")]) == 0
+    assert "recorded in motion_I.csv" in capsys.readouterr().out
+
+
+def test_view_of_the_log_draws_its_recorded_system(sim_log, capsys):
+    pytest.importorskip("viser")
+    assert main(["view", str(sim_log), "--listen", "127.0.0.1:0", "--duration", "0.2"]) == 0
+    assert "recorded in motion_I.csv" in capsys.readouterr().out
+
+
+def test_the_default_monitor_fed_the_log_gives_the_simulations_dc(sim_log, tmp_path, capsys):
+    """Both arms of the log sent to a monitor started with no system option (the default
+    preset), row by row in lockstep: its answers carry the dc of the recording."""
+    from dualarm.analysis.replay import replay
+    from dualarm.cli._common import load_system_arg
+    from dualarm.service import Client, MonitorServer
+    from dualarm.service import protocol as P
+
+    keys = P.generate_keys()
+    system = load_system_arg(None).system      # what `dualarm monitor` judges with
+    sim = read_log(sim_log)
+    want = replay(sim, sim.system.system).dc  # the recording's dc, unrounded
+    srv = MonitorServer(system, listen=("127.0.0.1", 0), timeout=0.5, keys=keys,
+                        status_interval=None)
+    th = threading.Thread(target=srv.serve, daemon=True)
+    th.start()
+    got = {}
+    try:
+        with Client("left", srv.address, key=keys) as left, \
+                Client("right", srv.address, key=keys) as right:
+            for k in range(0, len(sim), 10):
+                left.send_joint_state(sim.q_left[k])
+                right.send_joint_state(sim.q_right[k])
+                end = time.monotonic() + 10
+                while time.monotonic() < end:   # the answer that judged both of row k
+                    m = right.receive(0.05)
+                    if m is not None and m.seq_right == right.seq and m.seq_left == left.seq:
+                        got[k] = m.clearance
+                        break
+                while left.receive(0.0) is not None:
+                    pass
+    finally:
+        srv.stop()
+        th.join(30)
+        srv.close()
+    assert len(got) == len(range(0, len(sim), 10))
+    k = np.array(sorted(got))
+    np.testing.assert_array_equal([got[i] for i in k], want[k])
+    np.testing.assert_allclose([got[i] for i in k], sim.dc[k], atol=5e-7)  # CSV decimals
+    # dualarm feed says which system the log records
+    srv2 = MonitorServer(system, listen=("127.0.0.1", 0), timeout=0.5, protocol=1,
+                         status_interval=None)
+    th2 = threading.Thread(target=srv2.serve, daemon=True)
+    th2.start()
+    try:
+        h, p = srv2.address
+        main(["feed", "--arm", "left", "--from", str(sim_log), "--protocol", "1",
+              "--server", f"{h}:{p}", "--duration", "0.05"])
+    finally:
+        srv2.stop()
+        th2.join(30)
+        srv2.close()
+    out = capsys.readouterr().out
+    assert f"records the system preset {DEFAULT_PRESET} (sha256 " in out
