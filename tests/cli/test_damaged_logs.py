@@ -1,0 +1,97 @@
+"""Damaged logs in every command that reads one: one line naming the file, never a
+traceback; a cut last line keeps the complete rows and says which line was dropped."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dualarm.cli import main
+from dualarm.logs import read_log, write_log
+from tests.support import DATA
+
+
+def _full_log():
+    """A full log (t, angles, dc, state, ...) of 200 rows."""
+    from dualarm.analysis.replay import replay
+    from dualarm.distance.system import DualArmSystem
+
+    return replay(read_log(DATA / "replay_small.csv"), DualArmSystem.paper())
+
+
+def _damaged_parquet(tmp_path):
+    """A Parquet log with a valid footer and a corrupt data page."""
+    log = _full_log()
+    p = tmp_path / "bad.parquet"
+    write_log(p, log)
+    data = bytearray(p.read_bytes())
+    mid = len(data) // 3
+    data[mid:mid + 64] = bytes(b ^ 0x5A for b in data[mid:mid + 64])
+    p.write_bytes(bytes(data))
+    return p
+
+
+def _damaged_csv(tmp_path):
+    write_log(tmp_path / "good.csv", _full_log())
+    lines = (tmp_path / "good.csv").read_text().splitlines()
+    lines[50] = lines[50].replace(",", ",\x00x", 1)
+    p = tmp_path / "bad.csv"
+    p.write_text("\n".join(lines) + "\n")
+    return p
+
+
+def _argv(command: str, path, tmp_path) -> list[str]:
+    return {"replay": ["replay", str(path), "--out", str(tmp_path / "o"), "--no-plots"],
+            "plot": ["plot", str(path), "--out", str(tmp_path / "f")],
+            "feed": ["feed", "--arm", "left", "--from", str(path), "--protocol", "1"],
+            "analyze": ["analyze", str(path), "--out", str(tmp_path / "a"), "--no-figures",
+                        "--workers", "1"],
+            "view": ["view", str(path), "--listen", "127.0.0.1:0", "--duration", "0.2"],
+            }[command]
+
+
+@pytest.mark.parametrize("kind", ["parquet", "csv"])
+@pytest.mark.parametrize("command", ["replay", "plot", "feed", "analyze", "view"])
+def test_a_damaged_log_is_one_line_naming_the_file(command, kind, tmp_path, capsys):
+    if command == "analyze":
+        pytest.importorskip("distributed")
+    if command == "view":
+        pytest.importorskip("viser")
+    path = _damaged_parquet(tmp_path) if kind == "parquet" else _damaged_csv(tmp_path)
+    rc = main(_argv(command, path, tmp_path))
+    out, err = capsys.readouterr()
+    assert "Traceback" not in out + err
+    if command == "analyze":     # the session's line, and exit 1
+        assert rc == 1
+        line = [ln for ln in out.splitlines() if "could not read" in ln]
+        assert len(line) == 1 and str(path) in line[0], out
+        return
+    assert rc == 2
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and str(path) in lines[0], err
+    assert ("row group 1 of 1 is damaged" if kind == "parquet" else
+            "bad.csv:51: column 2 (q_left_1): not a number") in lines[0]
+    assert not (tmp_path / "o" / "replay.parquet").exists()
+
+
+@pytest.mark.parametrize("command", ["replay", "plot", "feed", "view"])
+def test_a_cut_last_line_is_dropped_and_said_in_one_line(command, tmp_path, capsys):
+    if command == "view":
+        pytest.importorskip("viser")
+    src = tmp_path / "src"
+    assert main(["replay", str(DATA / "replay_small.csv"), "--out", str(src),
+                 "--no-plots", "--preset", "paper"]) == 0
+    full = (src / "replay.csv").read_bytes()
+    cut = tmp_path / "cut.csv"
+    cut.write_bytes(full[:-30])
+    capsys.readouterr()
+    main(_argv(command, cut, tmp_path))
+    out, err = capsys.readouterr()
+    warn = [ln for ln in err.splitlines() if "dropped the last line" in ln]
+    assert len(warn) == 1 and "Traceback" not in err
+    assert warn[0].startswith(f"dualarm {command}: warning: {cut}:202: dropped the last "
+                              "line: the file ends inside it")
+    if command == "replay":
+        assert "replayed 199 rows" in out
+        back = read_log(tmp_path / "o" / "replay.csv")
+        np.testing.assert_array_equal(back.t, read_log(src / "replay.csv").t[:199])
