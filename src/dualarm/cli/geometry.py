@@ -138,12 +138,10 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 
     kw: dict = {}
     if args.log:
-        from dualarm.logs import LogFormatError, read_log
+        from dualarm.cli._system import read_log_arg
+        from dualarm.logs import REPLAY_COLUMNS
 
-        try:
-            log = read_log(args.log)
-        except LogFormatError as exc:
-            raise CLIError(str(exc)) from exc
+        log = read_log_arg(args.log, required=REPLAY_COLUMNS, who="validate")
         kw = {"q_left": log.q_left, "q_right": log.q_right}
     else:
         n = 1000 if args.samples is None else args.samples
