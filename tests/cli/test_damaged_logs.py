@@ -41,7 +41,7 @@ def _damaged_csv(tmp_path):
 
 
 def _argv(command: str, path, tmp_path) -> list[str]:
-    return {"replay": ["replay", str(path), "--out", str(tmp_path / "o"), "--no-plots"],
+    return {"replay": ["replay", str(path), "--out", str(tmp_path / "o"), "--no-figures"],
             "plot": ["plot", str(path), "--out", str(tmp_path / "f")],
             "feed": ["feed", "--arm", "left", "--from", str(path), "--protocol", "1"],
             "analyze": ["analyze", str(path), "--out", str(tmp_path / "a"), "--no-figures",
@@ -80,7 +80,7 @@ def test_a_cut_last_line_is_dropped_and_said_in_one_line(command, tmp_path, caps
         pytest.importorskip("viser")
     src = tmp_path / "src"
     assert main(["replay", str(DATA / "replay_small.csv"), "--out", str(src),
-                 "--no-plots", "--preset", "paper"]) == 0
+                 "--no-figures", "--preset", "paper"]) == 0
     full = (src / "replay.csv").read_bytes()
     cut = tmp_path / "cut.csv"
     cut.write_bytes(full[:-30])

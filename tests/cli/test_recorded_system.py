@@ -34,7 +34,7 @@ def test_the_simulation_records_the_default_system(sim_log):
 
 
 def test_replay_with_no_options_reproduces_the_simulations_dc(sim_log, tmp_path, capsys):
-    assert main(["replay", str(sim_log), "--out", str(tmp_path), "--no-plots"]) == 0
+    assert main(["replay", str(sim_log), "--out", str(tmp_path), "--no-figures"]) == 0
     out = capsys.readouterr().out
     assert (f"system: preset {DEFAULT_PRESET} (sha256 " in out
             and "recorded in motion_I.csv" in out)
@@ -47,13 +47,13 @@ def test_replay_with_no_options_reproduces_the_simulations_dc(sim_log, tmp_path,
     # the same log as Parquet (full float64 there, the CSV's 6 decimals here)
     write_log(tmp_path / "sim.parquet", sim)
     assert main(["replay", str(tmp_path / "sim.parquet"), "--out", str(tmp_path / "p"),
-                 "--no-plots"]) == 0
+                 "--no-figures"]) == 0
     np.testing.assert_allclose(read_log(tmp_path / "p" / "replay.parquet").dc, sim.dc,
                                atol=5e-7, rtol=0)
 
 
 def test_another_preset_on_a_recorded_log_says_what_differs(sim_log, tmp_path, capsys):
-    assert main(["replay", str(sim_log), "--out", str(tmp_path), "--no-plots",
+    assert main(["replay", str(sim_log), "--out", str(tmp_path), "--no-figures",
                  "--preset", "paper"]) == 0
     lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("system:")]
     assert len(lines) == 1
@@ -61,7 +61,7 @@ def test_another_preset_on_a_recorded_log_says_what_differs(sim_log, tmp_path, c
     assert (f"NOT the one recorded in motion_I.csv (preset {DEFAULT_PRESET} (sha256 "
             in lines[0] and lines[0].endswith("they differ in radii, pairs"))
     assert read_log(tmp_path / "replay.csv").system.name == "paper"
-    assert main(["replay", str(sim_log), "--out", str(tmp_path / "same"), "--no-plots",
+    assert main(["replay", str(sim_log), "--out", str(tmp_path / "same"), "--no-figures",
                  "--preset", DEFAULT_PRESET]) == 0
     assert "as recorded in motion_I.csv" in capsys.readouterr().out
 

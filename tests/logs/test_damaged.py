@@ -13,7 +13,7 @@ import pytest
 from dualarm.logs import LogFormatError, LogWarning, open_log, read_log, write_log
 from tests.logs.test_logs import random_log
 
-#: Mutated files per format in the test (the measurement in docs/logs.md uses more).
+#: Mutated files per format in the test (the measurement in docs/reference/logs.md uses more).
 MUTANTS = 120
 MUTATIONS = ("truncate", "flip", "zero_page", "cut_footer")
 

@@ -1,4 +1,4 @@
-"""The Java robot-side client (clients/java) against docs/protocol.md and a live monitor.
+"""The Java robot-side client (clients/java) against docs/reference/protocol.md and a live monitor.
 
 Compiled with ``javac --release 8`` (the LBR Sunrise controller's language level); skipped
 when the JDK is absent (``.ci/run`` installs Debian's ``default-jdk-headless``).
@@ -77,7 +77,7 @@ def _pair_name(left: int, right: int) -> str:
 
 
 def test_the_java_encoder_and_decoder_reproduce_the_worked_examples_byte_for_byte(classes):
-    out = _java(classes, "SelfTest", str(ROOT / "docs" / "protocol.md"))
+    out = _java(classes, "SelfTest", str(ROOT / "docs" / "reference" / "protocol.md"))
     assert out.strip().endswith("0 failed"), out
     assert "FAIL" not in out
 

@@ -1,4 +1,5 @@
-"""Session logs: the schema, CSV and Parquet files, readers and writers (docs/logs.md).
+"""Session logs: the schema, CSV and Parquet files, readers and writers
+(docs/reference/logs.md).
 
 Modules: :mod:`~dualarm.logs.schema` (columns, units, pair codes, errors),
 :mod:`~dualarm.logs.table` (the :class:`Log` in memory), :mod:`~dualarm.logs.system` (the

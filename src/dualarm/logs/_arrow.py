@@ -2,21 +2,19 @@
 
 from __future__ import annotations
 
+from dualarm._optional import install_hint, optional
+
 
 def pyarrow():
     """pyarrow (with its csv and parquet modules loaded), or None without the extra."""
-    try:
-        import pyarrow
-        import pyarrow.csv
-        import pyarrow.parquet
-    except ImportError:
+    if optional("pyarrow.csv") is None or optional("pyarrow.parquet") is None:
         return None
-    return pyarrow
+    return optional("pyarrow")
 
 
 def need_pyarrow(what: str):
     """pyarrow, or ImportError naming ``what`` and the extra to install."""
     pa = pyarrow()
     if pa is None:
-        raise ImportError(f'{what} needs pyarrow: pip install "dualarm[logs]"')
+        raise ImportError(f"{what} needs pyarrow: {install_hint('logs')}")
     return pa

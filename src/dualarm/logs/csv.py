@@ -1,4 +1,4 @@
-"""CSV logs (docs/logs.md): the formatter, the row writer, the chunk writer, the reader.
+"""CSV logs (docs/reference/logs.md): the formatter, the row writer, the chunk writer, the reader.
 
 A CSV log is UTF-8 text: optional leading comment lines (``#`` first), the header line,
 then one row per tick. The comment line ``# dualarm.system {...}`` holds the system that

@@ -35,7 +35,7 @@ class LogFileWriter:
     """Write a log chunk by chunk, CSV or Parquet by the file name (:func:`log_format`).
 
     ``write(log)`` appends the rows of a :class:`Log` (any number); memory is that of one
-    chunk. CSV: the schema's text with the precision of docs/logs.md (the formatter of
+    chunk. CSV: the schema's text with the precision of docs/reference/logs.md (the formatter of
     :class:`LogWriter`); Parquet: the same columns and units, float64 (null for NaN/inf),
     strings, row groups of ``row_group_rows`` rows. ``columns`` selects schema columns
     (e.g. REPLAY_COLUMNS); ``extra_columns`` come after them, as text. ``system`` (a

@@ -1,4 +1,4 @@
-"""Parquet logs (docs/logs.md): the schema, the chunk writer, the reader.
+"""Parquet logs (docs/reference/logs.md): the schema, the chunk writer, the reader.
 
 The same columns, units and meaning as CSV: float64 numbers with their unit in the field
 metadata (null where a CSV field is empty), string text columns, row groups of
@@ -43,7 +43,7 @@ def parquet_schema(columns: tuple[str, ...] | None = None,
             fields_.append(pa.field(c, pa.float64(), metadata={"unit": UNITS[c]}))
         else:
             fields_.append(pa.field(c, pa.string()))
-    meta = {"dualarm_log": "2", "docs": "docs/logs.md"}
+    meta = {"dualarm_log": "2", "docs": "docs/reference/logs.md"}
     if system is not None:
         meta[SYSTEM_KEY] = system.text()
     return pa.schema(fields_, metadata=meta)
@@ -212,4 +212,4 @@ def _check_types(path: Path, schema) -> None:
             want = "a string"
         if not ok:
             raise LogFormatError(f"{path}: column {f.name!r} has type {t}, expected "
-                                 f"{want} (docs/logs.md)")
+                                 f"{want} (docs/reference/logs.md)")

@@ -1,4 +1,4 @@
-"""The log schema (docs/logs.md): column names, units, precision, pair codes, errors.
+"""The log schema (docs/reference/logs.md): column names, units, precision, pair codes, errors.
 
 One row per tick. Columns, in this order (units in brackets)::
 

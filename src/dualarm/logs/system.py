@@ -1,8 +1,8 @@
 """The system a log carries: the complete description of the DualArmSystem that judged it.
 
-Every log that dualarm writes with a system records it (docs/logs.md): the JSON document of
-:func:`log_system` under the Parquet file metadata key ``dualarm.system``, or on one
-leading CSV comment line ``# dualarm.system {...}`` before the header. The document::
+Every log that dualarm writes with a system records it (docs/reference/logs.md): the JSON
+document of :func:`log_system` under the Parquet file metadata key ``dualarm.system``, or on
+one leading CSV comment line ``# dualarm.system {...}`` before the header. The document::
 
     {"format": "dualarm.system/1", "name": "iiwa7-covered", "sha256": "<64 hex>",
      "system": {radius, threshold, pairs, base_left, base_right, left, right}}
