@@ -456,15 +456,16 @@ def test_limit_notes_tell_degrees_from_another_robot(tmp_path, capsys):
     """Most rows faulting on joint limits: within 2 pi rad it is probably another robot;
     beyond, degrees for a log, never --degrees for a bag."""
     args = ["--left-topic", "/l", "--right-topic", "/r", "--no-plots"]
+    # every row a fault: nothing was judged, exit status 1
     assert main(["replay", str(_limit_bag(tmp_path, 1)), *args, "--out",
-                 str(tmp_path / "a")]) == 0
+                 str(tmp_path / "a")]) == 1
     out = capsys.readouterr().out
     assert ("note: 10 of 10 rows fault on joint limits (largest |angle| 2.500 rad); every "
             "angle is within ±2π rad, so the data is probably of another robot than the one "
             "judged (preset iiwa7-covered)") in out
     assert "--degrees" not in out
     assert main(["replay", str(_limit_bag(tmp_path, 30)), *args, "--out",
-                 str(tmp_path / "b")]) == 0
+                 str(tmp_path / "b")]) == 1
     out = capsys.readouterr().out
     assert "beyond ±2π: not revolute joint angles in rad" in out and "--degrees" not in out
     # a radian CSV log of another robot: the same note, no --degrees either
@@ -473,6 +474,6 @@ def test_limit_notes_tell_degrees_from_another_robot(tmp_path, capsys):
     rows = [[0.01 * i, 0, 0, 0, -2.5, 0, 2.3, 0, 0, 0, 0, -2.5, 0, 2.3, 0] for i in range(20)]
     log.write_text(",".join(cols) + "\n" + "\n".join(",".join(map(str, r)) for r in rows)
                    + "\n")
-    assert main(["replay", str(log), "--out", str(tmp_path / "c"), "--no-plots"]) == 0
+    assert main(["replay", str(log), "--out", str(tmp_path / "c"), "--no-plots"]) == 1
     out = capsys.readouterr().out
     assert "probably of another robot" in out and "--degrees" not in out

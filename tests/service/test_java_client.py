@@ -175,7 +175,9 @@ def test_the_java_client_against_a_live_monitor(classes, tmp_path):
     assert sum(summary["client_forgeries"].values()) >= 12
 
     with open(tmp_path / "server_log.csv", newline="", encoding="utf-8") as f:
-        log = {int(row["tick"]): row for row in csv.DictReader(f)}
+        # the monitor's log: the system comment line, then the header and the rows
+        log = {int(row["tick"]): row
+               for row in csv.DictReader(ln for ln in f if not ln.startswith("#"))}
     with open(tmp_path / "sent.csv", newline="", encoding="ascii") as f:
         sent = {(row["arm"], int(row["epoch"]), int(row["seq"])): row
                 for row in csv.DictReader(f)}

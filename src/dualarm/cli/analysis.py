@@ -157,7 +157,9 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         ph.done("figures", ", ".join(p.name for p in written[1:]))
     print(judge.line)
     _print_summary(s, judge.system, policy, args.log, degrees=args.degrees,
-                   bag=args.left_topic is not None, judged_by=judge.record.label)
+                   bag=args.left_topic is not None,
+                   judged_by=(f"preset {judge.record.name}" if judge.record.name
+                              else args.config or judge.record.label))
     print("wrote " + ", ".join(str(p) for p in written))
     if s["fault_rows"] == s["rows"]:
         print(f"dualarm replay: {args.log}: every row is a fault: nothing was judged (exit "

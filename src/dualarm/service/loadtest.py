@@ -492,8 +492,10 @@ def stale_check(path: str | os.PathLike, timeout: float) -> dict:
 
 
 def _log_rows(path: Path) -> int:
+    """Data rows of a CSV log: its lines but the comment lines (the system) and the
+    header."""
     with open(path, "rb") as f:
-        return sum(1 for _ in f) - 1
+        return sum(1 for line in f if not line.startswith(b"#")) - 1
 
 
 def _generator_priority(realtime: int | None):
