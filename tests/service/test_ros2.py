@@ -402,7 +402,8 @@ def test_cli_ros2_runs_and_refuses_bad_options(capsys, tmp_path):
                "--timeout", "0.02", "--node-name", "bridge_b", "--distro", "jazzy"])
     out = capsys.readouterr()
     s = json.loads(out.out.strip().splitlines()[-1])
-    assert rc == 0 and "discovery localhost" in out.err and "fixed 20 ms" in out.err
+    # exit status 1: no joint state was received, nothing was judged
+    assert rc == 1 and "discovery localhost" in out.err and "fixed 20 ms" in out.err
     assert "node /bridge_b on ros_discovery_info (16-octet GIDs)" in out.err
     assert s["watchdog"]["mode"] == "fixed" and s["watchdog"]["timeout_s"] == {
         "left": 0.02, "right": 0.02}
@@ -425,7 +426,7 @@ def test_cli_ros2_takes_discovery_from_the_ros_environment(capsys, monkeypatch):
     rc = main(["ros2", "--domain", str(DOMAIN + 5), "--duration", "0.1"])
     out = capsys.readouterr()
     s = json.loads(out.out.strip().splitlines()[-1])
-    assert rc == 0 and s["discovery"]["source"] == "ROS_LOCALHOST_ONLY=1"
+    assert rc == 1 and s["discovery"]["source"] == "ROS_LOCALHOST_ONLY=1"
     assert "watchdog: 4 x the median of the last 64 intervals" in out.err
     assert s["watchdog"]["mode"] == "period"
     monkeypatch.delenv("ROS_LOCALHOST_ONLY")
