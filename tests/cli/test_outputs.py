@@ -144,7 +144,7 @@ def test_keygen_warns_inside_a_git_working_tree(tmp_path, capsys):
     repo = tmp_path / "repo"
     (repo / ".git").mkdir(parents=True)
     code, out, err = run(capsys, "keygen", "--out", repo / "keys")
-    assert code == 0 and "wrote the left and right keys" in out
+    assert code == 0 and "wrote the left, right and status keys" in out
     assert len(err.strip().splitlines()) == 1
     assert "inside the git working tree" in err and str(repo) in err
     assert "~/.config/dualarm/keys" in err
