@@ -459,17 +459,19 @@ def _check_mount(T: np.ndarray, name: str, source: str, allow: Collection[str]) 
 
 
 def parse_config(data: dict, *, source: str = "config",
-                 base_dir: str | Path | None = None) -> Config:
+                 base_dir: str | Path | None = None, default_preset: str = "paper") -> Config:
     """Build a :class:`Config` from a parsed TOML table, over a preset.
 
-    ``base_dir``: folder that relative URDF paths are resolved from. Raises ValueError (one
-    line) naming ``source`` and the key at fault.
+    ``base_dir``: folder that relative URDF paths are resolved from. ``default_preset``:
+    the base when the table has no ``[system] preset`` (the command line passes
+    dualarm.geometry.presets.DEFAULT_PRESET). Raises ValueError (one line) naming
+    ``source`` and the key at fault.
     """
     if not isinstance(data, dict):
         raise ValueError(f"{source}: expected a table at the top level")
     _unknown(data, _TOP_KEYS | set(_SECTIONS), "the top level", source)
     allow = _allow_list(data, source)
-    preset_name, preset = _preset_of(data, source)
+    preset_name, preset = _preset_of(data, source, default_preset)
     kw = {**_mounting_kw(data, source, allow), **_placement_kw(data, source, allow)}
     kw.update(_arms_kw(data, preset.system, source, allow,
                        Path(base_dir) if base_dir is not None else None))
@@ -496,11 +498,11 @@ def _table(data: dict, name: str, source: str) -> dict:
     return table
 
 
-def _preset_of(data: dict, source: str) -> tuple[str, P.Preset]:
-    """``[system] preset`` (default "paper") and the preset it names."""
+def _preset_of(data: dict, source: str, default_preset: str) -> tuple[str, P.Preset]:
+    """``[system] preset`` (default ``default_preset``) and the preset it names."""
     sys_table = _table(data, "system", source)
     _unknown(sys_table, {"preset"}, "[system]", source)
-    name = check_value(sys_table.get("preset", "paper"),
+    name = check_value(sys_table.get("preset", default_preset),
                        Key(kind="choice", choices=tuple(P.PRESETS)), "[system] preset",
                        source=source)
     try:
@@ -643,11 +645,14 @@ def _check_monitor(mon: MonitorSettings, given: bool, source: str) -> None:
             raise ValueError(f"{source}: [monitor] {exc}") from None
 
 
-def load_config(path: str | Path | None, *, preset: str | None = None) -> Config:
+def load_config(path: str | Path | None, *, preset: str | None = None,
+                default_preset: str = "paper") -> Config:
     """Read a TOML config file (``None``: the preset alone). Errors name the file and line.
 
     ``preset``: a name of :data:`dualarm.geometry.presets.PRESETS` used as the base (the file's
-    ``[system] preset`` must agree if it gives one); default the paper preset.
+    ``[system] preset`` must agree if it gives one); else the file's ``[system] preset``,
+    else ``default_preset`` (the command line's is
+    :data:`dualarm.geometry.presets.DEFAULT_PRESET`).
     """
     if path is None:
         data: dict = {}
@@ -670,7 +675,8 @@ def load_config(path: str | Path | None, *, preset: str | None = None) -> Config
             raise ValueError(f"{source}: [system] preset = {given!r} disagrees with "
                              f"--preset {preset}")
         data = {**data, "system": {**data.get("system", {}), "preset": preset}}
-    return parse_config(data, source=source, base_dir=base_dir)
+    return parse_config(data, source=source, base_dir=base_dir,
+                        default_preset=default_preset)
 
 
 def _arm_table(arm: Arm) -> dict:

@@ -253,7 +253,7 @@ def test_tick_times_are_whole_microseconds_and_strictly_increasing():
         now += 300 if k % 3 else 1   # many ticks well under 1 us apart
         out = e.on_joint_state(js(("left", "right")[k % 2], k // 2 + 1), now)
         assert out is not None
-        ts.append(out.row[1])
+        ts.append(out.row.t)
     ts = np.array(ts)
     assert np.all(np.diff(ts) > 0)
     assert np.all(np.abs(ts * 1e6 - np.round(ts * 1e6)) < 1e-6)   # whole microseconds
@@ -281,7 +281,7 @@ def test_the_log_row_carries_the_commands_sent():
             out = e.on_joint_state(js(arm, k + 1, q=ql if arm == "left" else qr), now,
                                    ("addr", arm))
             res = out.result
-            df, fl, fr = out.row[-3:]
+            df, fl, fr = out.row.threshold, out.row.force_left, out.row.force_right
             assert df == res.threshold and fl == res.force_left and fr == res.force_right
             a = answers(out)
             assert a[arm].threshold == df and a[arm].force_left == fl
@@ -351,7 +351,7 @@ def test_a_backlog_after_a_stall_is_read_before_the_watchdog_judges():
     assert e.counts()["faults"] == {"missing_right": 1} and e.late_arrivals == 0
     ts = [answers(o)[a].t for o in outs for a in answers(o)]
     assert all(b >= a for a, b in itertools.pairwise(ts))
-    rows = [o.row[1] for o in outs]
+    rows = [o.row.t for o in outs]
     assert all(b > a for a, b in itertools.pairwise(rows))
     # the log's t is the arrival time of the datagram that made the tick
     assert rows[-1] == pytest.approx((310 * MS - MS // 2) / 1e9, abs=1e-6)
@@ -381,7 +381,7 @@ def test_a_late_stamp_is_judged_at_the_previous_instant_and_counted():
     b = e.on_joint_state(js("right", 1), 9 * MS, ("addr", "right"))  # stamped earlier
     assert e.late_arrivals == 1 and e.counts()["late_arrivals"] == 1
     assert answers(b)["right"].t >= answers(a)["left"].t
-    assert b.row[1] > a.row[1]
+    assert b.row.t > a.row.t
 
 
 def test_one_stale_tick_holds_the_stiff_answers_for_the_hold():
@@ -404,7 +404,7 @@ def test_one_stale_tick_holds_the_stiff_answers_for_the_hold():
     clear = stale[-1] + 1
     held = [i for i, r in enumerate(res) if r.held and i > stale[0]]
     assert held[0] == clear and held == list(range(clear, held[-1] + 1))
-    t = [o.row[1] for o in outs]
+    t = [o.row.t for o in outs]
     release = held[-1] + 1
     assert t[release] - t[clear] >= hold - 1e-9 and t[release - 1] - t[clear] < hold
     # every answer from the stale tick to the release is the stiff fault state
@@ -447,10 +447,11 @@ def test_the_engine_log_replays_to_the_same_states_with_the_hold(tmp_path):
     path = tmp_path / "live.csv"
     with LogWriter(path, extra_columns=EXTRA_COLUMNS) as w:
         for o in outs:
-            (tick, t, ql, qr, d, dc, pair, st, k_l, k_r, fault, *_rest) = o.row
-            w.append(t=t, q_left=ql, q_right=qr, d=d, dc=dc, pair=pair, state=st,
-                     stiffness_left=k_l, stiffness_right=k_r, fault=fault, tick=tick,
-                     held=1 if o.result.held else 0)
+            r = o.row
+            w.append(t=r.t, q_left=r.q_left, q_right=r.q_right, d=r.d, dc=r.dc, pair=r.pair,
+                     state=r.state, stiffness_left=r.stiffness_left,
+                     stiffness_right=r.stiffness_right, fault=r.fault, tick=r.tick,
+                     held=1 if r.held else 0)
     live = read_log(path)
     out = replay(live, SYSTEM, fault_hold=hold)
     assert sum(o.result.held for o in outs) > 20 and "stale_right" in set(live.fault)

@@ -34,7 +34,8 @@ from dualarm.cli._common import (
     refuse_existing,
     user_error,
 )
-from dualarm.geometry.presets import SAFETY_PRESET
+from dualarm.cli._system import judging_system, read_log_arg, say_warnings
+from dualarm.geometry.presets import DEFAULT_PRESET
 
 if TYPE_CHECKING:
     from dualarm.distance.system import DualArmSystem
@@ -111,9 +112,11 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise CLIError(f"cannot read log {args.log}: {exc.strerror}") from exc
     if args.left_topic is not None or args.right_topic is not None:  # a ROS 2 bag
-        source = bag_source_args(args, cfg.system)
+        judge = judging_system(args, cfg, None, source=args.log)
+        source = bag_source_args(args, judge.system)
     else:
         source = _log_source(args.log, chunk_rows=args.chunk_rows)
+        judge = judging_system(args, cfg, source.system, source=args.log)
     fmt = args.format or getattr(source, "format", "csv")  # a non-log source: CSV
     out = out_dir / f"replay.{fmt}"
     from dualarm.plots import FIGURE_NAMES
@@ -131,7 +134,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
         figures = FigureData()
     try:
-        s = run_replay(source, out, cfg.system, policy, degrees=args.degrees,
+        s = run_replay(source, out, judge.record, policy, degrees=args.degrees,
                        figures=figures, progress=ph.row_progress(),
                        fault_hold=fault_hold_of(args, cfg))
     except LogFormatError as exc:
@@ -139,7 +142,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     except ImportError as exc:
         raise CLIError(str(exc)) from exc
     except OSError as exc:
-        raise CLIError(f"cannot write {out}: {exc.strerror}") from exc
+        raise CLIError(f"cannot write {out}: {exc.strerror or exc}") from exc
+    say_warnings("replay", getattr(source, "warnings", ()))
     if s["rows"] == 0:
         out.unlink(missing_ok=True)
         raise CLIError(f"{args.log}: no rows after the header")
@@ -147,17 +151,23 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     written = [out]
     if figures is not None:
         try:
-            written += figures.write(out_dir, system=cfg.system, title=Path(args.log).stem)
+            written += figures.write(out_dir, system=judge.system, title=Path(args.log).stem)
         except ImportError as exc:
             raise CLIError(str(exc)) from exc
         except OSError as exc:
             raise CLIError(f"cannot write the figures into {out_dir}: {exc.strerror}") from exc
         ph.done("figures", ", ".join(p.name for p in written[1:]))
-    _print_summary(s, cfg.system, policy, args.log, degrees=args.degrees,
+    print(judge.line)
+    _print_summary(s, judge.system, policy, args.log, degrees=args.degrees,
                    bag=args.left_topic is not None,
-                   judged_by=args.config or f"preset {cfg.preset}",
+                   judged_by=(f"preset {judge.record.name}" if judge.record.name
+                              else args.config or judge.record.label),
                    fault_hold=fault_hold_of(args, cfg))
     print("wrote " + ", ".join(str(p) for p in written))
+    if s["fault_rows"] == s["rows"]:
+        print(f"dualarm replay: {args.log}: every row is a fault: nothing was judged (exit "
+              "status 1)", file=sys.stderr, flush=True)
+        return 1
     return 0
 
 
@@ -224,25 +234,25 @@ def _print_summary(s: dict, system: DualArmSystem, policy: StiffnessPolicy, src,
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
-    from dualarm.logs import LogFormatError, read_log
-
     cfg = load_system_arg(args.config, preset=preset_arg(args))
     try:
-        log = read_log(args.log, required=("t", "dc"))
-    except LogFormatError as exc:
+        log = read_log_arg(args.log, required=("t", "dc"), who="plot")
+    except CLIError as exc:
         msg = str(exc)
         if "missing required column" in msg and "'dc'" in msg:
             msg += "; run `dualarm replay` on a joint log first"
         raise CLIError(msg) from exc
     if len(log) == 0:
         raise CLIError(f"{args.log}: no rows after the header")
+    judge = judging_system(args, cfg, log.system, source=args.log)
+    print(judge.line)
     from dualarm.plots import FIGURE_NAMES, write_figures
 
     refuse_existing([Path(args.out) / f"{args.prefix}{n}" for n in FIGURE_NAMES],
                     overwrite=args.overwrite, noun="a figure",
                     hint="choose another --out or --prefix")
     try:
-        paths = write_figures(log, args.out, system=cfg.system,
+        paths = write_figures(log, args.out, system=judge.system,
                               title=args.title if args.title is not None else Path(args.log).stem,
                               prefix=args.prefix)
     except (ImportError, ValueError) as exc:
@@ -267,7 +277,7 @@ def register(subparsers) -> None:
     r.add_argument("--out", required=True, metavar="DIR",
                    help="output directory (created if missing)")
     r.add_argument("--degrees", action="store_true", help="joint angles are in degrees")
-    add_system_args(r, default_preset=SAFETY_PRESET, policy=True, fault_hold=True,
+    add_system_args(r, default_preset=DEFAULT_PRESET, policy=True, fault_hold=True,
                     config_help="TOML system description (default: --preset); its "
                                 "[monitor] table sets the policy")
     add_figures_arg(r, help="write only the replayed log")
@@ -287,7 +297,7 @@ def register(subparsers) -> None:
     p.add_argument("log", metavar="LOG", help="CSV or Parquet log with t and dc")
     p.add_argument("--out", required=True, metavar="DIR",
                    help="output directory (created if missing)")
-    add_system_args(p, default_preset=SAFETY_PRESET,
+    add_system_args(p, default_preset=DEFAULT_PRESET,
                     config_help="TOML system description (df, bases; default: --preset)")
     p.add_argument("--prefix", default="", help="file name prefix, e.g. motion_I_")
     p.add_argument("--title", default=None, help="figure title (default: the log's name)")
@@ -299,14 +309,18 @@ def register(subparsers) -> None:
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
     from dualarm.analysis.fleet import analyze
+    from dualarm.logs import log_system
 
     cfg = load_system_arg(args.config, preset=preset_arg(args))
     policy = policy_arg(args, cfg)
     out = check_out_dir(args.out)
     refuse_existing([out / n for n in ANALYZE_OUTPUTS[: None if not args.no_figures else 3]],
                     overwrite=args.overwrite, noun="a report")
+    given = None   # each session's recorded system, else the default preset
+    if args.config is not None or args.preset is not None:
+        given = log_system(cfg.system, name=cfg.preset if args.config is None else None)
     try:
-        rows = analyze(args.paths, out, system=cfg.system, policy=policy,
+        rows = analyze(args.paths, out, system=given, policy=policy,
                        degrees=args.degrees, scheduler=args.scheduler, workers=args.workers,
                        figures=not args.no_figures, progress=True)
     except (ValueError, ConnectionError, ImportError) as exc:
@@ -316,12 +330,35 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     failed = [r for r in rows if r["error"]]
     n = sum(r["rows"] for r in rows)
     print(f"analyzed {len(rows) - len(failed)} of {len(rows)} sessions, {n:,} rows")
+    for line in _system_lines(rows, given):
+        print(line)
     for r in failed:
-        print(f"  could not read {r['session']}: {r['error']}")
+        print(f"  could not read {r['session']}: {r['error']}")  # the error names the file
     print(f"wrote {out / 'sessions.parquet'}, {out / 'sessions.md'}, {out / 'fleet.md'}"
           + ("" if args.no_figures else
              f", {out / 'dc_histograms.png'}, {out / 'near_misses.png'}"))
+    if failed:
+        print(f"dualarm analyze: {len(failed)} of {len(rows)} sessions could not be read "
+              "(exit status 1)", file=sys.stderr, flush=True)
+        return 1
     return 0
+
+
+def _system_lines(rows: list[dict], given) -> list[str]:
+    """One line per system the sessions were judged with (and the sessions whose recorded
+    system differs from --config/--preset)."""
+    from collections import Counter
+
+    ok = [r for r in rows if not r["error"]]
+    used = Counter(r["system"] for r in ok)
+    lines = [f"system: {label}: {k} session(s)" for label, k in used.items()]
+    differ = [r["session"] for r in ok if r.get("system_differs")]
+    if differ:
+        lines.append(f"note: {len(differ)} session(s) record another system than "
+                     f"{given.label if given is not None else 'the one used'}: "
+                     f"{', '.join(differ[:5])}{' ...' if len(differ) > 5 else ''} "
+                     "(sessions.md says what differs)")
+    return lines
 
 
 #: What ``dualarm analyze`` writes into ``--out``: the tables, then the figures.
@@ -346,7 +383,7 @@ def _register_analyze(subparsers) -> None:
     a.add_argument("--workers", type=positive_int_arg, metavar="N",
                    help="worker processes of the local cluster (default: 2 or the CPUs)")
     a.add_argument("--degrees", action="store_true", help="joint angles are in degrees")
-    add_system_args(a, default_preset=SAFETY_PRESET, policy=True,
+    add_system_args(a, default_preset=DEFAULT_PRESET, policy=True,
                     config_help="TOML system description (default: --preset); its "
                                 "[monitor] table sets the policy")
     add_figures_arg(a, help="write only the tables")

@@ -85,6 +85,10 @@ def _cmd_ros2(args) -> int:
         print(f"dualarm ros2: WARNING: {log['queued'] - log['written']} ticks are NOT in the "
               f"log {log['path']}", file=sys.stderr)
         return 1
+    if not any(s.get("accepted", {}).values()):
+        print(f"dualarm ros2: no joint state was received on {args.left_topic} or "
+              f"{args.right_topic}: nothing was judged (exit status 1)", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -97,7 +101,7 @@ def register(subparsers) -> None:
         positive_arg,
         watchdog_timeout_arg,
     )
-    from dualarm.geometry.presets import SAFETY_PRESET
+    from dualarm.geometry.presets import DEFAULT_PRESET
 
     p = subparsers.add_parser(
         "ros2", help="the monitor on ROS 2 topics over DDS (no ROS installation)",
@@ -139,7 +143,7 @@ def register(subparsers) -> None:
     p.add_argument("--log", metavar="FILE",
                    help="CSV log of every tick, as `dualarm monitor --log`; a live log is "
                         "never replaced: an existing FILE is refused")
-    add_system_args(p, default_preset=SAFETY_PRESET, policy=True, fault_hold=True,
+    add_system_args(p, default_preset=DEFAULT_PRESET, policy=True, fault_hold=True,
                     config_help="TOML system description (default: --preset); its "
                                 "[monitor] table sets the policy")
     p.set_defaults(func=_cmd_ros2)

@@ -20,9 +20,15 @@ over everything before it) and is what a monitor with keys publishes::
                           nonce: chosen by the viewer in SUBSCRIBE, echoed in each STATUS
                           to it), u32 epoch (STATUS: the monitor's epoch), u32 reserved
     SUBSCRIBE (type 1, viewer -> monitor): header + CRC/tag; renews a lease of LEASE
-                          seconds (a viewer sends one every second)
+                          seconds (a viewer sends one every second); flags bit 0
+                          (FLAG_WANT_SYSTEM): send me the SYSTEM
     BYE       (type 3, viewer -> monitor): header + CRC/tag; ends the lease now
     STATUS    (type 2, monitor -> viewer): header + the fields of :class:`Status` + CRC/tag
+    SYSTEM    (type 4, monitor -> viewer): header + u64 system_id + u32 n + n bytes of
+                          zlib-compressed UTF-8 JSON (the system document a log records,
+                          dualarm.logs.system) + CRC/tag; sent to a new subscriber, to one
+                          that asks (FLAG_WANT_SYSTEM) and to every subscriber each
+                          SYSTEM_PERIOD; signed and addressed (nonce) like a STATUS
 
 A viewer with the status key accepts only version-2 STATUS datagrams whose tag verifies,
 whose nonce is its own and whose (epoch, seq) is above the last one it accepted: a forged
@@ -30,8 +36,9 @@ or replayed "safe" is refused. A viewer without the key accepts version 1 and sa
 the stream is unsigned.
 
 Pure functions :func:`encode_status` / :func:`decode_status` / :func:`encode_control` /
-:func:`decode_control` define the format; :class:`StatusPublisher` (monitor side) and
-:class:`StatusSubscriber` (viewer side) move datagrams.
+:func:`decode_control` / :func:`encode_system` / :func:`decode_system` define the format;
+:class:`StatusPublisher` (monitor side) and :class:`StatusSubscriber` (viewer side) move
+datagrams.
 """
 
 from __future__ import annotations
@@ -51,10 +58,12 @@ from dualarm.names import FAULTS, STATES
 from dualarm.service.wire import DROP_REASONS, TAG_SIZE
 from dualarm.service.wire import tag as _tag
 
-__all__ = ["DEFAULT_RATE", "LEASE", "MAGIC", "MAX_SUBSCRIBERS", "MSG_BYE", "MSG_STATUS",
-           "MSG_SUBSCRIBE", "SIGNED_VERSION", "VERSION", "Control", "Status",
-           "StatusFormatError", "StatusPublisher", "StatusSubscriber", "decode_control",
-           "decode_status", "encode_control", "encode_status", "read_control", "system_id"]
+__all__ = ["DEFAULT_RATE", "FLAG_WANT_SYSTEM", "LEASE", "MAGIC", "MAX_SUBSCRIBERS",
+           "MSG_BYE", "MSG_STATUS", "MSG_SUBSCRIBE", "MSG_SYSTEM", "SIGNED_VERSION",
+           "SYSTEM_PERIOD", "VERSION", "Control", "Status", "StatusFormatError",
+           "StatusPublisher", "StatusSubscriber", "SystemMessage", "decode_control",
+           "decode_status", "decode_system", "encode_control", "encode_status",
+           "encode_system", "read_control", "system_id"]
 
 MAGIC = b"DAST"
 #: The unsigned version (CRC-32); a monitor without keys publishes it.
@@ -64,6 +73,11 @@ SIGNED_VERSION = 2
 MSG_SUBSCRIBE = 1
 MSG_STATUS = 2
 MSG_BYE = 3
+MSG_SYSTEM = 4
+#: SUBSCRIBE flag: the viewer asks for the SYSTEM (it has none of the STATUS system_id).
+FLAG_WANT_SYSTEM = 1
+#: The publisher re-sends the SYSTEM to every subscriber this often, s.
+SYSTEM_PERIOD = 5.0
 #: Default publishing rate, Hz.
 DEFAULT_RATE = 50.0
 #: A subscription lasts this long after the subscriber's last SUBSCRIBE, s.
@@ -150,13 +164,14 @@ class Status:
 
 class Control(NamedTuple):
     """A SUBSCRIBE or BYE: ``kind`` (MSG_SUBSCRIBE/MSG_BYE), the sender's ``seq``, its
-    session ``nonce`` (0 in version 1) and whether it was ``signed`` (version 2, tag
-    verified)."""
+    session ``nonce`` (0 in version 1), whether it was ``signed`` (version 2, tag
+    verified) and its header ``flags`` (FLAG_WANT_SYSTEM)."""
 
     kind: int
     seq: int
     nonce: int
     signed: bool
+    flags: int = 0
 
 
 def system_id(system) -> int:
@@ -221,16 +236,19 @@ def _open(data: bytes, key: bytes | None = None, *, verify: bool = True) -> _Hea
     return _Head(SIGNED_VERSION, mtype, seq, nonce, epoch, _HEADER2.size, TAG_SIZE)
 
 
-def encode_control(kind: int, seq: int, *, key: bytes | None = None, nonce: int = 0) -> bytes:
+def encode_control(kind: int, seq: int, *, key: bytes | None = None, nonce: int = 0,
+                   flags: int = 0) -> bytes:
     """A SUBSCRIBE (``kind`` = MSG_SUBSCRIBE) or BYE (MSG_BYE) datagram: version 1 (20
     bytes, CRC) without ``key``, version 2 (48 bytes, signed, carrying the viewer's session
-    ``nonce``, u64) with it."""
+    ``nonce``, u64) with it; ``flags``: FLAG_WANT_SYSTEM in a SUBSCRIBE asks for the
+    SYSTEM."""
     if kind not in (MSG_SUBSCRIBE, MSG_BYE):
         raise ValueError(f"Expected `kind` MSG_SUBSCRIBE or MSG_BYE, got {kind!r}")
     seq = int(seq) & (2**64 - 1)
+    flags = int(flags) & 0xFF
     if key is None:
-        return _seal(_HEADER.pack(MAGIC, VERSION, kind, 0, 0, seq))
-    return _seal(_HEADER2.pack(MAGIC, SIGNED_VERSION, kind, 0, 0, seq,
+        return _seal(_HEADER.pack(MAGIC, VERSION, kind, flags, 0, seq))
+    return _seal(_HEADER2.pack(MAGIC, SIGNED_VERSION, kind, flags, 0, seq,
                                int(nonce) & (2**64 - 1), 0, 0), key)
 
 
@@ -244,7 +262,7 @@ def read_control(data: bytes, *, key: bytes | None = None, verify: bool = True) 
     want = _CONTROL_SIZE if h.version == VERSION else _CONTROL_SIZE2
     if len(data) != want:
         raise StatusFormatError(f"control datagram of {len(data)} bytes, expected {want}")
-    return Control(h.mtype, h.seq, h.nonce, h.version == SIGNED_VERSION and verify)
+    return Control(h.mtype, h.seq, h.nonce, h.version == SIGNED_VERSION and verify, data[6])
 
 
 def decode_control(data: bytes) -> tuple[int, int]:
@@ -255,6 +273,87 @@ def decode_control(data: bytes) -> tuple[int, int]:
         raise StatusFormatError(f"control datagram of {len(data)} bytes, expected "
                                 f"{_CONTROL_SIZE}")
     return c.kind, c.seq
+
+
+# -- SYSTEM: the monitor's system description ------------------------------------------
+_SYSTEM_HEAD = struct.Struct("<QI")     # system_id, length of the compressed document
+#: Largest compressed document sent (a UDP datagram holds at most 65 507 bytes).
+MAX_SYSTEM_BYTES = 60_000
+
+
+@dataclass(frozen=True)
+class SystemMessage:
+    """One SYSTEM datagram: seq, system_id (as in every STATUS), text (the JSON document of
+    dualarm.logs.LogSystem.text(); :meth:`log_system` builds it), signed (version 2, its
+    tag verified), nonce (the viewer session it is addressed to; 0 unsigned)."""
+
+    seq: int
+    system_id: int
+    text: str
+    signed: bool = False
+    nonce: int = 0
+
+    def log_system(self):
+        """The dualarm.logs.LogSystem of the document (dualarm.logs.LogFormatError if it
+        is not a valid one)."""
+        from dualarm.logs import parse_log_system
+
+        return parse_log_system(self.text, where="the monitor's SYSTEM datagram")
+
+
+def _system_blob(text: str) -> bytes:
+    blob = zlib.compress(text.encode("utf-8"), 9)
+    if len(blob) > MAX_SYSTEM_BYTES:
+        raise ValueError(f"the system description is {len(blob)} bytes compressed, more "
+                         f"than {MAX_SYSTEM_BYTES} for one datagram")
+    return blob
+
+
+def _seal_system(seq: int, sid: int, blob: bytes, *, key: bytes | None = None,
+                 nonce: int = 0, epoch: int = 0) -> bytes:
+    seq = int(seq) & (2**64 - 1)
+    tail = _SYSTEM_HEAD.pack(int(sid), len(blob)) + blob
+    if key is None:
+        return _seal(_HEADER.pack(MAGIC, VERSION, MSG_SYSTEM, 0, 0, seq) + tail)
+    head = _HEADER2.pack(MAGIC, SIGNED_VERSION, MSG_SYSTEM, 0, 0, seq,
+                         int(nonce) & (2**64 - 1), int(epoch) & _U32, 0)
+    return _seal(head + tail, key)
+
+
+def encode_system(seq: int, sid: int, text: str, *, key: bytes | None = None,
+                  nonce: int = 0) -> bytes:
+    """The SYSTEM datagram of a system document (``text``) whose STATUS id is ``sid``:
+    version 1 (CRC) without ``key``, version 2 signed and addressed to ``nonce`` with it."""
+    return _seal_system(seq, sid, _system_blob(text), key=key, nonce=nonce)
+
+
+def decode_system(data: bytes, *, key: bytes | None = None) -> SystemMessage:
+    """Inverse of :func:`encode_system`; StatusFormatError on any malformed datagram (with
+    ``key`` only a signed one whose tag verifies, as :func:`decode_status`)."""
+    h = _open(data, key)
+    if key is not None and h.version == VERSION:
+        raise StatusFormatError("unsigned SYSTEM datagram (version 1) refused: this viewer "
+                                "verifies the stream with the status key", "unsigned")
+    if h.mtype != MSG_SYSTEM:
+        raise StatusFormatError(f"message type {h.mtype} is not SYSTEM ({MSG_SYSTEM})")
+    start = h.size + _SYSTEM_HEAD.size
+    if len(data) < start + h.trailer:
+        raise StatusFormatError(f"SYSTEM of {len(data)} bytes, at least {start + h.trailer}")
+    sid, n = _SYSTEM_HEAD.unpack_from(data, h.size)
+    if len(data) != start + n + h.trailer:
+        raise StatusFormatError(f"SYSTEM of {len(data)} bytes, expected "
+                                f"{start + n + h.trailer} for a {n}-byte document")
+    try:
+        text = zlib.decompress(data[start:start + n]).decode("utf-8")
+    except (zlib.error, UnicodeDecodeError) as exc:
+        raise StatusFormatError(f"SYSTEM document cannot be read: {exc}") from None
+    return SystemMessage(seq=h.seq, system_id=sid, text=text,
+                         signed=h.version == SIGNED_VERSION, nonce=h.nonce)
+
+
+def message_type(data: bytes) -> int:
+    """The type byte of a datagram's header (0 if too short; not checked)."""
+    return data[5] if len(data) > 5 else 0
 
 
 _NAN7 = (math.nan,) * 7
@@ -382,8 +481,9 @@ class StatusPublisher:
         At most this many STATUS datagrams per second per subscriber (1..1000, default 50).
     allow_remote : bool
         A non-loopback ``address`` raises ValueError unless this is True.
-    system : DualArmSystem or None
-        Its :func:`system_id` goes into every STATUS (None: 0, unknown).
+    system : DualArmSystem, dualarm.logs.LogSystem or None
+        Its :func:`system_id` goes into every STATUS (None: 0, unknown) and its
+        description into the SYSTEM datagrams.
     key : bytes or None
         The status key (the key file's ``status`` line): the stream is signed (version 2),
         and only signed SUBSCRIBE/BYE datagrams are obeyed (others count in ``bad``).
@@ -414,7 +514,7 @@ class StatusPublisher:
             raise ValueError(f"status stream host {host!r} is not a loopback address: pass "
                              "allow_remote=True (CLI: --allow-remote) to publish elsewhere")
         self.period_ns = int(1e9 / rate)
-        self.system_id = system_id(system) if system is not None else 0
+        self._init_system(system)
         fam = socket.AF_INET6 if ":" in host else socket.AF_INET
         self._sock = socket.socket(fam, socket.SOCK_DGRAM)
         try:
@@ -434,6 +534,44 @@ class StatusPublisher:
         self.lost = 0
         self.refused = 0
         self.bad = 0
+
+    def _init_system(self, system) -> None:
+        """system_id of the STATUS datagrams and the compressed SYSTEM document."""
+        from dualarm.logs import as_log_system
+
+        rec = as_log_system(system)
+        self.system_id = system_id(rec.system) if rec is not None else 0
+        self._system_blob = _system_blob(rec.text()) if rec is not None else b""
+        self._want_system: set = set()   # subscribers that get the SYSTEM next
+        self._next_system_ns = 0
+        self.systems_sent = 0
+        self.system_seq = 0
+
+    def _send_systems(self, now_ns: int, epoch: int) -> None:
+        """The SYSTEM to the subscribers that are new or asked, and to all of them every
+        SYSTEM_PERIOD (signed and addressed like the STATUS)."""
+        if not self._system_blob:
+            return
+        if now_ns >= self._next_system_ns:
+            self._next_system_ns = now_ns + int(SYSTEM_PERIOD * 1e9)
+            self._want_system.update(self.subscribers)
+        if not self._want_system:
+            return
+        self.system_seq += 1   # SYSTEM datagrams are numbered apart from the STATUS
+        data = None
+        for addr in self._want_system:
+            if addr not in self.subscribers:
+                continue
+            if data is None or self._key is not None:
+                data = _seal_system(self.system_seq, self.system_id, self._system_blob,
+                                    key=self._key, nonce=self._nonces.get(addr, 0),
+                                    epoch=epoch)
+            try:
+                self._sock.sendto(data, addr)
+                self.systems_sent += 1
+            except OSError:
+                self.lost += 1
+        self._want_system.clear()
 
     def offer(self, now_ns: int, server, result, q_left, q_right) -> None:
         """Called once per tick by the server: publish if a period has passed.
@@ -474,6 +612,8 @@ class StatusPublisher:
                     subs.pop(addr, None)
                     self._nonces.pop(addr, None)
             elif addr in subs or len(subs) < MAX_SUBSCRIBERS:
+                if addr not in subs or c.flags & FLAG_WANT_SYSTEM:
+                    self._want_system.add(addr)
                 subs[addr] = now_ns
                 self._nonces[addr] = c.nonce
             else:
@@ -517,6 +657,7 @@ class StatusPublisher:
                 self.sent += 1
             except OSError:   # full buffer, gone viewer (ICMP), ...: lost, never waited for
                 self.lost += 1
+        self._send_systems(now_ns, int(getattr(server, "epoch", 0) or 0))
 
     def close(self) -> None:
         """Close the socket (idempotent)."""
@@ -545,7 +686,10 @@ class StatusSubscriber:
     Refused datagrams are counted by reason in :attr:`drops` ("format", "unsigned",
     "signed", "signature", "nonce", "old"). :meth:`poll` never raises on network trouble:
     it returns None and sets :attr:`error` to a one-line description (e.g. nothing
-    listening at the address, or why the datagrams that came were refused).
+    listening at the address, or why the datagrams that came were refused). The monitor's
+    SYSTEM datagrams (checked like a STATUS) are kept in :attr:`system_message` (the
+    newest); while the newest STATUS names a system_id that no SYSTEM has described, the
+    SUBSCRIBE renewals ask for it (FLAG_WANT_SYSTEM).
     """
 
     def __init__(self, address: tuple[str, int], *, renew: float = 1.0,
@@ -576,6 +720,7 @@ class StatusSubscriber:
         self.received = 0
         self.last: Status | None = None
         self.last_ns = 0
+        self.system_message: SystemMessage | None = None
 
     @property
     def verifies(self) -> bool:
@@ -587,9 +732,13 @@ class StatusSubscriber:
             return
         self._next_ns = now_ns + self._renew_ns
         self._seq += 1
+        sm, st = self.system_message, self.last
+        want = st is not None and st.system_id != 0 and (sm is None
+                                                          or sm.system_id != st.system_id)
         try:
             self._sock.send(encode_control(MSG_SUBSCRIBE, self._seq, key=self._key,
-                                           nonce=self.nonce))
+                                           nonce=self.nonce,
+                                           flags=FLAG_WANT_SYSTEM if want else 0))
         except OSError as exc:
             self.error = self._why(exc)
 
@@ -652,6 +801,9 @@ class StatusSubscriber:
             except OSError as exc:
                 self.error = self._why(exc)
                 break
+            if message_type(data) == MSG_SYSTEM:
+                self._take_system(data)
+                continue
             st = self._judge(data)
             if st is None:
                 continue
@@ -662,6 +814,18 @@ class StatusSubscriber:
             self.last = newest
             self.last_ns = time.perf_counter_ns()
         return newest
+
+    def _take_system(self, data: bytes) -> None:
+        """Keep a SYSTEM datagram that passes the checks of a STATUS (signature, nonce)."""
+        try:
+            msg = decode_system(data, key=self._key)
+        except StatusFormatError as exc:
+            self._refuse(exc.reason, f"(a SYSTEM datagram) {exc}")
+            return
+        if msg.signed and msg.nonce != self.nonce:
+            self._refuse("nonce", "a SYSTEM datagram not addressed to this viewer session")
+            return
+        self.system_message = msg
 
     def close(self) -> None:
         """Send BYE (best effort) and close the socket."""

@@ -345,7 +345,7 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
     res.log = rec.log(system, T)
     res.wall_time = time.perf_counter() - t_wall
     if log_path is not None:
-        write_log(log_path, res.log)
+        write_log(log_path, res.log, system=system)
         res.path = Path(log_path)
     return res
 
