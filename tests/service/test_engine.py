@@ -460,3 +460,49 @@ def test_the_engine_log_replays_to_the_same_states_with_the_hold(tmp_path):
     np.testing.assert_array_equal(out.stiffness_left, live.stiffness_left)
     np.testing.assert_array_equal(out.extra["held"].astype(str),
                                   live.extra["held"].astype(str))
+
+
+def test_cli_replay_of_a_live_log_takes_the_monitors_fault_hold(tmp_path, capsys):
+    """`dualarm replay` of a monitor's live log (it has the held column) judges with the
+    monitor's default fault hold and reproduces the live states; another log gets none."""
+    from dualarm.cli import main
+    from dualarm.logs import LogWriter, read_log
+    from dualarm.monitor import DEFAULT_FAULT_HOLD
+    from dualarm.service.server import EXTRA_COLUMNS
+
+    e = engine(fault_hold=DEFAULT_FAULT_HOLD)
+    outs, now = [], 0
+    for i in range(2400):
+        now += MS // 2
+        arm = ("left", "right")[i % 2]
+        if arm == "right" and 1200 <= i < 1230:
+            continue  # a 15 ms gap of the right arm: stale ticks, then the hold
+        outs.append(e.on_joint_state(js(arm, i // 2 + 1), now, ("addr", arm)))
+    live = tmp_path / "live.csv"
+    with LogWriter(live, extra_columns=EXTRA_COLUMNS) as w:
+        for o in outs:
+            r = o.row
+            w.append(t=r.t, q_left=r.q_left, q_right=r.q_right, d=r.d, dc=r.dc, pair=r.pair,
+                     state=r.state, stiffness_left=r.stiffness_left,
+                     stiffness_right=r.stiffness_right, fault=r.fault, tick=r.tick,
+                     held=1 if r.held else 0)
+    assert main(["replay", str(live), "--preset", "paper", "--out", str(tmp_path / "a"),
+                 "--no-figures"]) == 0
+    out = capsys.readouterr().out
+    assert "fault hold 0.25 s (a monitor's live log" in out
+    a, b = read_log(live), read_log(tmp_path / "a" / "replay.csv")
+    assert sum(o.row.held for o in outs) > 100
+    np.testing.assert_array_equal(b.state, a.state)
+    np.testing.assert_array_equal(b.fault, a.fault)
+    np.testing.assert_array_equal(b.stiffness_left, a.stiffness_left)
+    # --fault-hold 0: every row on its own (the stale rows stay faults, the hold is gone)
+    assert main(["replay", str(live), "--preset", "paper", "--out", str(tmp_path / "b"),
+                 "--no-figures", "--fault-hold", "0"]) == 0
+    assert "fault hold 0 s" in capsys.readouterr().out
+    c = read_log(tmp_path / "b" / "replay.csv")
+    held = np.asarray(a.extra["held"]).astype(str) == "1"
+    assert np.all(c.state[held] != "fault") and np.all(c.fault[~held] == a.fault[~held])
+    # a log that is not a monitor's live log: no hold by default
+    assert main(["replay", str(DATA / "replay_small.csv"), "--preset", "paper", "--out",
+                 str(tmp_path / "c"), "--no-figures"]) == 0
+    assert "fault hold 0 s" in capsys.readouterr().out

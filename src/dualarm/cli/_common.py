@@ -113,12 +113,14 @@ def watchdog_timeout_arg(text: str) -> float:
     return v
 
 
-def add_fault_hold_arg(parser) -> None:
+_FAULT_HOLD_HELP = ("after a fault clears, keep the fault state and the stiff command S s "
+                    "(default: [service] fault_hold of --config, else 0.25; 0: none)")
+
+
+def add_fault_hold_arg(parser, *, help: str = _FAULT_HOLD_HELP) -> None:
     """Add ``--fault-hold S`` (the monitor's fault hold; read it with :func:`fault_hold_of`)."""
-    parser.add_argument(
-        "--fault-hold", type=fault_hold_type, default=None, metavar="S",
-        help="after a fault clears, keep the fault state and the stiff command S s "
-             "(default: [service] fault_hold of --config, else 0.25; 0: none)")
+    parser.add_argument("--fault-hold", type=fault_hold_type, default=None, metavar="S",
+                        help=help)
 
 
 def fault_hold_type(text: str) -> float:
@@ -233,7 +235,7 @@ def add_system_args(parser, *, default_preset: str | None = None,
                     policy: bool = False,
                     policy_help: str = "stiffness policy (default: [monitor] of --config, "
                                        "else paper)",
-                    fault_hold: bool = False):
+                    fault_hold: bool = False, fault_hold_help: str = _FAULT_HOLD_HELP):
     """The system (and policy) options every command that judges spells the same way:
     ``--config FILE``, ``--preset NAME`` and, with ``policy``, ``--policy P`` (one of
     dualarm.names.POLICIES), with ``fault_hold`` ``--fault-hold S``
@@ -255,7 +257,7 @@ def add_system_args(parser, *, default_preset: str | None = None,
 
         g.add_argument("--policy", choices=POLICIES, default=None, help=policy_help)
     if fault_hold:
-        add_fault_hold_arg(g)
+        add_fault_hold_arg(g, help=fault_hold_help)
     return g
 
 

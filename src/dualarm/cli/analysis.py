@@ -26,7 +26,6 @@ from dualarm.cli._common import (
     add_overwrite_arg,
     add_system_args,
     check_out_dir,
-    fault_hold_of,
     joint_names_arg,
     load_system_arg,
     positive_int_arg,
@@ -101,6 +100,22 @@ def _log_source(path: str, *, chunk_rows: int):
         raise CLIError(str(exc)) from exc
 
 
+def _replay_fault_hold(args: argparse.Namespace, cfg, source) -> tuple[float, str]:
+    """(fault hold s, why) of ``dualarm replay``: ``--fault-hold``, else the config file's
+    ``[service] fault_hold``, else the monitor's default for a live log of the monitor (it
+    has the ``held`` column: it replays as the monitor judged it), else 0 (every row
+    judged on its own)."""
+    from dualarm.monitor import DEFAULT_FAULT_HOLD
+
+    if args.fault_hold is not None:
+        return float(args.fault_hold), "--fault-hold"
+    if "fault_hold" in cfg.sections.get("service", {}):
+        return float(cfg.service.fault_hold), "[service] fault_hold of --config"
+    if "held" in getattr(source, "columns", ()):
+        return DEFAULT_FAULT_HOLD, "a monitor's live log: the monitor's default"
+    return 0.0, "none"
+
+
 def _cmd_replay(args: argparse.Namespace) -> int:
     from dualarm.logs import LogFormatError
 
@@ -117,6 +132,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     else:
         source = _log_source(args.log, chunk_rows=args.chunk_rows)
         judge = judging_system(args, cfg, source.system, source=args.log)
+    hold, hold_why = _replay_fault_hold(args, cfg, source)
     fmt = args.format or getattr(source, "format", "csv")  # a non-log source: CSV
     out = out_dir / f"replay.{fmt}"
     from dualarm.plots import FIGURE_NAMES
@@ -136,7 +152,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     try:
         s = run_replay(source, out, judge.record, policy, degrees=args.degrees,
                        figures=figures, progress=ph.row_progress(),
-                       fault_hold=fault_hold_of(args, cfg))
+                       fault_hold=hold)
     except LogFormatError as exc:
         raise CLIError(str(exc)) from exc
     except ImportError as exc:
@@ -162,7 +178,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
                    bag=args.left_topic is not None,
                    judged_by=(f"preset {judge.record.name}" if judge.record.name
                               else args.config or judge.record.label),
-                   fault_hold=fault_hold_of(args, cfg))
+                   fault_hold=hold, fault_hold_why=hold_why)
     print("wrote " + ", ".join(str(p) for p in written))
     if s["fault_rows"] == s["rows"]:
         print(f"dualarm replay: {args.log}: every row is a fault: nothing was judged (exit "
@@ -201,11 +217,12 @@ def _limit_notes(s: dict, judged_by: str, *, degrees: bool, bag: bool) -> list[s
 def _print_summary(s: dict, system: DualArmSystem, policy: StiffnessPolicy, src, *,
                    degrees: bool = False, bag: bool = False,
                    judged_by: str = "the given system",
-                   fault_hold: float | None = None) -> None:
+                   fault_hold: float | None = None, fault_hold_why: str = "") -> None:
     span = (f" (t = {fmt_time(s['t_start'])} .. {fmt_time(s['t_end'])} s)" if "t_start" in s
             and math.isfinite(s["t_start"]) else "")
     print(f"replayed {s['rows']} rows{span} from {src}")
-    hold = "" if fault_hold is None else f", fault hold {fault_hold:g} s"
+    hold = "" if fault_hold is None else f", fault hold {fault_hold:g} s" + (
+        f" ({fault_hold_why})" if fault_hold and fault_hold_why else "")
     print(f"policy {policy.kind}, df = {system.threshold:.3f} m, K = {policy.k_safe:g} / "
           f"{policy.k_stiff:g} N/m{hold}")
     if s["detections"]:
@@ -278,6 +295,10 @@ def register(subparsers) -> None:
                    help="output directory (created if missing)")
     r.add_argument("--degrees", action="store_true", help="joint angles are in degrees")
     add_system_args(r, default_preset=DEFAULT_PRESET, policy=True, fault_hold=True,
+                    fault_hold_help="after a fault clears, keep the fault state and the "
+                                    "stiff command S s (default: [service] fault_hold of "
+                                    "--config, else 0.25 for a live log of the monitor (it "
+                                    "has the held column), else 0: every row on its own)",
                     config_help="TOML system description (default: --preset); its "
                                 "[monitor] table sets the policy")
     add_figures_arg(r, help="write only the replayed log")
