@@ -8,15 +8,18 @@ nav:
       - The model: concepts/model.md
       - Geometry and its proof: concepts/geometry.md
   - Guides:
+      - A lab set-up with two LBRs: guides/lab-setup.md
       - Simulation: guides/simulation.md
       - ROS 2: guides/ros2.md
       - Fleet analysis: guides/fleet.md
       - Live view: guides/view.md
       - Sunrise (Java) client: guides/sunrise-java.md
   - Reference:
+      - Command line: reference/cli.md
       - Log format: reference/logs.md
       - Monitor protocol: reference/protocol.md
       - Python API: reference/api.md
+  - Results: results.md
 plugins:
   - search
   - mkdocstrings:

@@ -5,6 +5,7 @@ Every time here is an explicit integer (ns); nothing reads a clock or opens a so
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -139,8 +140,9 @@ def test_the_answer_carries_what_the_policy_commands():
     fl = getattr(res, "force_left", None)
     assert a.force_left == (tuple(float(x) for x in fl) if fl is not None else (0.0,) * 3)
     # the wire carries state "stop" (code 3) and forces exactly
-    d = P.pack_state_command(0, 1, 9, 0.5, 0.3, 0.1, 0.15, 3000.0, 3000.0, 0.4, 1, 1, 1, (2, 3),
-                        "stop", "", "left", (1.5, -2.0, 0.25), (0.0, 0.0, -4.0), KEYS.left)
+    v = P.TickVerdict(9, 0.5, 0.3, 0.1, 0.15, 3000.0, 3000.0, 1, 1, 1, (2, 3), "stop", "",
+                      "left", (1.5, -2.0, 0.25), (0.0, 0.0, -4.0))
+    d = P.pack_state_command(v, arm_id=0, seq=1, t_echo=0.4, key=KEYS.left)
     m = P.decode(d, keys=KEYS)
     assert m.state == "stop" and m.force_left == (1.5, -2.0, 0.25)
     assert m.force == (1.5, -2.0, 0.25) and m.force_right == (0.0, 0.0, -4.0)
@@ -195,8 +197,9 @@ def _rss() -> int:
         return int(f.read().split()[1]) * 4096
 
 
-def rss_growth_over_a_million_ticks() -> tuple[int, int]:
-    """(RSS growth in B, ticks) of one engine over 10^6 ticks after a warm-up."""
+def rss_growth(ticks: int) -> tuple[int, int]:
+    """(RSS growth in B, ticks) of one engine over ``ticks`` ticks after a warm-up of
+    50 000 (``benchmarks/bench_engine_memory.py`` runs it over 10^6 and more)."""
     e = engine()
     qs = {"left": QL, "right": QR}
     now = 0
@@ -217,12 +220,13 @@ def rss_growth_over_a_million_ticks() -> tuple[int, int]:
 
     run(1, 50_001)  # warm-up: caches, first allocations
     before = _rss()
-    run(50_001, 1_050_001)
+    run(50_001, 50_001 + ticks)
     return _rss() - before, e.ticks
 
 
-def test_rss_is_flat_over_a_million_ticks():
-    """The memory growth of issue 8 (16 B per tick): 10^6 ticks within 1 MB of RSS.
+def test_rss_is_flat_over_ticks():
+    """An engine keeps no per-tick memory: 10^5 ticks within 1 MB of RSS (a leak of 16 B
+    per tick would grow it by 1.6 MB).
 
     Measured in a fresh interpreter: in the test process the allocator's state after
     hundreds of other tests (numba, MuJoCo, pyarrow) moves RSS by more than the engine does.
@@ -231,12 +235,12 @@ def test_rss_is_flat_over_a_million_ticks():
     import sys
 
     code = ("import sys; sys.path.insert(0, sys.argv[1]); import tests.service.test_engine as t; "
-            "print(*t.rss_growth_over_a_million_ticks())")
+            "print(*t.rss_growth(100_000))")
     out = subprocess.run([sys.executable, "-c", code, str(ROOT)], capture_output=True,
                          text=True, timeout=600, check=True).stdout.split()
     grown, ticks = int(out[0]), int(out[1])
-    assert ticks >= 1_000_000
-    assert grown < 1 << 20, f"RSS grew by {grown} B over 10^6 ticks"
+    assert ticks >= 100_000
+    assert grown < 1 << 20, f"RSS grew by {grown} B over {ticks} ticks"
 
 
 def test_tick_times_are_whole_microseconds_and_strictly_increasing():
@@ -249,7 +253,7 @@ def test_tick_times_are_whole_microseconds_and_strictly_increasing():
         now += 300 if k % 3 else 1   # many ticks well under 1 us apart
         out = e.on_joint_state(js(("left", "right")[k % 2], k // 2 + 1), now)
         assert out is not None
-        ts.append(out.row[1])
+        ts.append(out.row.t)
     ts = np.array(ts)
     assert np.all(np.diff(ts) > 0)
     assert np.all(np.abs(ts * 1e6 - np.round(ts * 1e6)) < 1e-6)   # whole microseconds
@@ -277,7 +281,7 @@ def test_the_log_row_carries_the_commands_sent():
             out = e.on_joint_state(js(arm, k + 1, q=ql if arm == "left" else qr), now,
                                    ("addr", arm))
             res = out.result
-            df, fl, fr = out.row[-3:]
+            df, fl, fr = out.row.threshold, out.row.force_left, out.row.force_right
             assert df == res.threshold and fl == res.force_left and fr == res.force_right
             a = answers(out)
             assert a[arm].threshold == df and a[arm].force_left == fl
@@ -288,3 +292,217 @@ def test_the_log_row_carries_the_commands_sent():
             pushed += any(abs(x) > 1.0 for x in fl)
             raised += df > SYSTEM.threshold + 1e-3
     assert pushed > 5 and raised > 5
+
+
+# --------------------------------------------------------------------------- a backlog, the
+# fault hold, time (the socket-free versions of tests/service/test_server.py's)
+class _Queue:
+    """A socket-like source for Engine.drain: datagrams with their arrival times, and a
+    clock that reads `now` (the server woke up late: everything queued arrived before)."""
+
+    def __init__(self, items, now):
+        self.items = list(items)
+        self.now = now
+        self.reads = 0
+
+    def recv(self):
+        self.reads += 1
+        return self.items.pop(0) if self.items else None
+
+    def clock(self):
+        return self.now
+
+
+def _stream(t0_ns: int, n: int, period_ns: int = MS, start_seq: int = 1):
+    """Both arms at 1 kHz from t0 (right half a period after left), encoded, in arrival
+    order: [(data, arrival_ns, addr)]."""
+    out = []
+    for k in range(n):
+        for arm, off in (("left", 0), ("right", period_ns // 2)):
+            seq = start_seq + k
+            data = P.encode_joint_state(arm=arm, seq=seq, epoch=1, t=seq * 1e-3,
+                                        q=QL if arm == "left" else QR, key=KEYS)
+            out.append((data, t0_ns + k * period_ns + off, ("addr", arm)))
+    return out
+
+
+def test_a_backlog_after_a_stall_is_read_before_the_watchdog_judges():
+    """300 ms of both arms queued while the server was stopped: read in budgets of 256,
+    no stale tick and no watchdog tick, answers' t non-decreasing."""
+    e = engine()
+    outs = []
+
+    def emit(out, arrival):
+        outs.append(out)
+
+    q = _Queue(_stream(0, 10), 10 * MS)
+    while q.items:
+        e.drain(q.recv, q.clock, emit)
+    q = _Queue(_stream(10 * MS, 300, start_seq=11), 310 * MS)  # the stall: all queued
+    passes = 0
+    while True:
+        passes += 1
+        if e.drain(q.recv, q.clock, emit) == 0:
+            break
+    assert passes >= 3  # the 600 datagrams took more than one budget
+    judged = outs[2:]   # after the first tick (missing_right)
+    assert len(outs) == 620 and e.ticks_by_trigger["watchdog"] == 0
+    assert all(o.result.fault == "" for o in judged)
+    assert e.counts()["faults"] == {"missing_right": 1} and e.late_arrivals == 0
+    ts = [answers(o)[a].t for o in outs for a in answers(o)]
+    assert all(b >= a for a, b in itertools.pairwise(ts))
+    rows = [o.row.t for o in outs]
+    assert all(b > a for a, b in itertools.pairwise(rows))
+    # the log's t is the arrival time of the datagram that made the tick
+    assert rows[-1] == pytest.approx((310 * MS - MS // 2) / 1e9, abs=1e-6)
+
+
+def test_the_watchdog_at_the_read_time_before_the_backlog_would_be_stale():
+    """Why drain() judges at the instant up to which the socket is read: a timer at the
+    wake-up time with the backlog still queued says stale_left for on-time data."""
+    e = engine()
+    for data, arr, addr in _stream(0, 5):
+        e.on_datagram(data, arr, addr)
+    early = e.on_timer(300 * MS)            # the queued 300 ms not read yet
+    assert early.result.fault == "stale_left"
+    e2 = engine()
+    q = _Queue(_stream(0, 300), 300 * MS)
+    got = []
+    e2.drain(q.recv, q.clock, lambda out, a: got.append(out), budget=256)
+    # the budget ran out with data still queued: the watchdog judged at the last arrival
+    # read (127.5 ms), not at the wake-up time (300 ms): no watchdog tick, nothing stale
+    assert len(got) == 256 and len(q.items) == 344
+    assert e2.ticks_by_trigger["watchdog"] == 0 and not e2.counts()["faults"].get("stale_left")
+
+
+def test_a_late_stamp_is_judged_at_the_previous_instant_and_counted():
+    e = engine()
+    a = e.on_joint_state(js("left", 1), 10 * MS, ("addr", "left"))
+    b = e.on_joint_state(js("right", 1), 9 * MS, ("addr", "right"))  # stamped earlier
+    assert e.late_arrivals == 1 and e.counts()["late_arrivals"] == 1
+    assert answers(b)["right"].t >= answers(a)["left"].t
+    assert b.row.t > a.row.t
+
+
+def test_one_stale_tick_holds_the_stiff_answers_for_the_hold():
+    hold = 0.25
+    e = engine(fault_hold=hold)
+    outs = []
+    k = 0
+    for i in range(1000):
+        if 400 <= i < 407:  # the right arm misses 7 cycles: stale after 5 ms
+            outs.append(e.on_joint_state(js("left", i + 1), i * MS, ("addr", "left")))
+            continue
+        outs.append(e.on_joint_state(js("left", i + 1), i * MS, ("addr", "left")))
+        k += 1
+        outs.append(e.on_joint_state(js("right", k), i * MS + MS // 2, ("addr", "right")))
+    res = [o.result for o in outs]
+    start_hold = [i for i, r in enumerate(res) if r.held and r.fault == "missing_right"]
+    assert start_hold and res[start_hold[-1] + 1].state == "safe"  # the start-up fault too
+    stale = [i for i, r in enumerate(res) if r.fault == "stale_right" and not r.held]
+    assert len(stale) >= 1
+    clear = stale[-1] + 1
+    held = [i for i, r in enumerate(res) if r.held and i > stale[0]]
+    assert held[0] == clear and held == list(range(clear, held[-1] + 1))
+    t = [o.row.t for o in outs]
+    release = held[-1] + 1
+    assert t[release] - t[clear] >= hold - 1e-9 and t[release - 1] - t[clear] < hold
+    # every answer from the stale tick to the release is the stiff fault state
+    for o in outs[stale[0]:release]:
+        for c in answers(o).values():
+            assert c.state == "fault" and c.stiffness == K_STIFF and c.fault == "stale_right"
+    assert res[release].state == "safe"
+    c = e.counts()
+    assert c["held_ticks"] == len(held) + len(start_hold)
+    assert c["faults"]["stale_right"] == len(stale)
+    assert c["fault_hold_s"] == hold
+    assert c["fault_episodes"] == {"missing_right": 1, "stale_right": 1}
+
+
+def test_the_engine_log_replays_to_the_same_states_with_the_hold(tmp_path):
+    """A live run with stale ticks and the fault hold, logged as the server does, replays
+    to the same state, fault, hold and stiffness on every row."""
+    from dualarm.analysis.replay import replay
+    from dualarm.logs import LogWriter, read_log
+    from dualarm.service.server import EXTRA_COLUMNS
+
+    hold = 0.05
+    e = engine(fault_hold=hold)
+    rng = np.random.default_rng(2)
+    outs = []
+    kl = kr = 0
+    now = 0
+    for i in range(3000):
+        now += MS // 2
+        arm = ("left", "right")[i % 2]
+        if (arm == "right" and 1000 <= i < 1040) or rng.random() < 0.01:
+            continue  # gaps: stale ticks
+        if arm == "left":
+            kl += 1
+        else:
+            kr += 1
+        q = np.array(QL if arm == "left" else QR) * (1 + 0.3 * math.sin(i / 300))
+        outs.append(e.on_joint_state(js(arm, kl if arm == "left" else kr, q=tuple(q)), now,
+                                     ("addr", arm)))
+    path = tmp_path / "live.csv"
+    with LogWriter(path, extra_columns=EXTRA_COLUMNS) as w:
+        for o in outs:
+            r = o.row
+            w.append(t=r.t, q_left=r.q_left, q_right=r.q_right, d=r.d, dc=r.dc, pair=r.pair,
+                     state=r.state, stiffness_left=r.stiffness_left,
+                     stiffness_right=r.stiffness_right, fault=r.fault, tick=r.tick,
+                     held=1 if r.held else 0)
+    live = read_log(path)
+    out = replay(live, SYSTEM, fault_hold=hold)
+    assert sum(o.result.held for o in outs) > 20 and "stale_right" in set(live.fault)
+    np.testing.assert_array_equal(out.state, live.state)
+    np.testing.assert_array_equal(out.fault, live.fault)
+    np.testing.assert_array_equal(out.stiffness_left, live.stiffness_left)
+    np.testing.assert_array_equal(out.extra["held"].astype(str),
+                                  live.extra["held"].astype(str))
+
+
+def test_cli_replay_of_a_live_log_takes_the_monitors_fault_hold(tmp_path, capsys):
+    """`dualarm replay` of a monitor's live log (it has the held column) judges with the
+    monitor's default fault hold and reproduces the live states; another log gets none."""
+    from dualarm.cli import main
+    from dualarm.logs import LogWriter, read_log
+    from dualarm.monitor import DEFAULT_FAULT_HOLD
+    from dualarm.service.server import EXTRA_COLUMNS
+
+    e = engine(fault_hold=DEFAULT_FAULT_HOLD)
+    outs, now = [], 0
+    for i in range(2400):
+        now += MS // 2
+        arm = ("left", "right")[i % 2]
+        if arm == "right" and 1200 <= i < 1230:
+            continue  # a 15 ms gap of the right arm: stale ticks, then the hold
+        outs.append(e.on_joint_state(js(arm, i // 2 + 1), now, ("addr", arm)))
+    live = tmp_path / "live.csv"
+    with LogWriter(live, extra_columns=EXTRA_COLUMNS) as w:
+        for o in outs:
+            r = o.row
+            w.append(t=r.t, q_left=r.q_left, q_right=r.q_right, d=r.d, dc=r.dc, pair=r.pair,
+                     state=r.state, stiffness_left=r.stiffness_left,
+                     stiffness_right=r.stiffness_right, fault=r.fault, tick=r.tick,
+                     held=1 if r.held else 0)
+    assert main(["replay", str(live), "--preset", "paper", "--out", str(tmp_path / "a"),
+                 "--no-figures"]) == 0
+    out = capsys.readouterr().out
+    assert "fault hold 0.25 s (a monitor's live log" in out
+    a, b = read_log(live), read_log(tmp_path / "a" / "replay.csv")
+    assert sum(o.row.held for o in outs) > 100
+    np.testing.assert_array_equal(b.state, a.state)
+    np.testing.assert_array_equal(b.fault, a.fault)
+    np.testing.assert_array_equal(b.stiffness_left, a.stiffness_left)
+    # --fault-hold 0: every row on its own (the stale rows stay faults, the hold is gone)
+    assert main(["replay", str(live), "--preset", "paper", "--out", str(tmp_path / "b"),
+                 "--no-figures", "--fault-hold", "0"]) == 0
+    assert "fault hold 0 s" in capsys.readouterr().out
+    c = read_log(tmp_path / "b" / "replay.csv")
+    held = np.asarray(a.extra["held"]).astype(str) == "1"
+    assert np.all(c.state[held] != "fault") and np.all(c.fault[~held] == a.fault[~held])
+    # a log that is not a monitor's live log: no hold by default
+    assert main(["replay", str(DATA / "replay_small.csv"), "--preset", "paper", "--out",
+                 str(tmp_path / "c"), "--no-figures"]) == 0
+    assert "fault hold 0 s" in capsys.readouterr().out

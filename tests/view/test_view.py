@@ -548,12 +548,69 @@ def test_browser_live_from_a_monitor(browser, tmp_path):
 
         th = threading.Thread(target=feed, daemon=True)
         th.start()
-        with _view("--monitor", f"127.0.0.1:{pport}") as (proc, url):
+        # the monitor signs its stream: the viewer verifies it with the status key alone
+        viewer_keys = P.write_keys(tmp_path / "viewer-keys", KEYS.only("status"))
+        with _view("--monitor", f"127.0.0.1:{pport}", "--key-file", str(viewer_keys)) as (
+                proc, url):
             browser.call("Page.navigate", url=url)
             txt = browser.wait_text(expect)
             assert "received" in txt and "dropped 0" in txt and "state safe" in txt
+            assert "status stream signed and verified" in txt and "UNSIGNED" not in txt
             rc, _ = _stop(proc, browser)
         assert rc == 0
+    finally:
+        stop.set()
+        mon.send_signal(signal.SIGINT)
+        mon.wait(60)
+        mon.stdout.close()
+
+
+@needs_browser
+def test_browser_says_when_the_status_stream_is_unsigned(browser, tmp_path):
+    """A monitor without keys (protocol 1) publishes an unsigned stream: a viewer without a
+    key shows it under an UNSIGNED banner; a viewer with the status key refuses it."""
+    pport = free_udp_port()
+    env = dict(os.environ, PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    mon = subprocess.Popen([sys.executable, "-m", "dualarm", "monitor", "--listen",
+                            "127.0.0.1:0", "--timeout", "0.2", "--quiet", "--preset", "paper",
+                            "--protocol", "1", "--publish", f"127.0.0.1:{pport}"],
+                           stdout=subprocess.PIPE, text=True, env=env)
+    ql, qr = np.full(7, 0.3), np.full(7, -0.2)
+    expect = f"dc = {float(SYSTEM.min_distance(ql, qr).clearance):.4f} m"
+    stop = threading.Event()
+    try:
+        line = mon.stdout.readline()
+        host, port = line.split("listening on ", 1)[1].split()[0].rsplit(":", 1)
+        assert "UNSIGNED" in mon.stdout.readline() + mon.stdout.readline()
+
+        def feed():
+            with Client("left", (host, int(port))) as cl, \
+                    Client("right", (host, int(port))) as cr:
+                while not stop.is_set():
+                    cl.send_joint_state(ql)
+                    cr.send_joint_state(qr)
+                    cl.receive(0.0)
+                    cr.receive(0.0)
+                    time.sleep(0.005)
+
+        th = threading.Thread(target=feed, daemon=True)
+        th.start()
+        with _view("--monitor", f"127.0.0.1:{pport}") as (proc, url):
+            browser.call("Page.navigate", url=url)
+            browser.wait_text(expect)
+            txt = browser.wait_text("UNSIGNED status stream")
+            assert "not authenticated" in txt and "signed and verified" not in txt
+            rc, _ = _stop(proc, browser)
+        assert rc == 0
+        viewer_keys = P.write_keys(tmp_path / "viewer-keys", KEYS.only("status"))
+        with _view("--monitor", f"127.0.0.1:{pport}", "--key-file", str(viewer_keys)) as (
+                proc, url):
+            browser.call("Page.navigate", url=url)
+            txt = browser.wait_text("REFUSED")
+            assert "unsigned status datagram" in txt and "dc unknown" in txt
+            assert expect not in txt and "state safe" not in txt
+            rc, err = _stop(proc, browser)
+        assert rc == 2 and "REFUSED" in err and "Traceback" not in err
     finally:
         stop.set()
         mon.send_signal(signal.SIGINT)
@@ -585,6 +642,16 @@ def test_page_in_process_draws_a_frame_and_never_shares():
         assert page.error.visible and "x &lt; y" in page.error.content
         page.show_error("")
         assert not page.error.visible
+        # whether the live stream is authenticated, said on the page
+        assert not page.trust.visible
+        page.show_trust("unsigned")
+        assert page.trust.visible and "UNSIGNED status stream" in page.trust.content
+        page.show_trust("verified")
+        assert "signed and verified" in page.trust.content
+        page.show_trust("")
+        assert not page.trust.visible
+        with pytest.raises(ValueError, match="kind"):
+            page.show_trust("maybe")
     finally:
         page.close()
 
@@ -633,3 +700,121 @@ def test_page_places_urdf_link_meshes(tmp_path):
                 assert min(np.abs(got - ref).max(), np.abs(got + ref).max()) < 1e-6
     finally:
         page.close()
+
+
+# ------------------------------------------------------------ the monitor's system on the stream
+def test_system_datagram_roundtrip_and_rejects():
+    from dualarm.logs import log_system
+
+    rec = log_system(SYSTEM)
+    data = S.encode_system(3, S.system_id(SYSTEM), rec.text())
+    msg = S.decode_system(data)
+    assert (msg.seq, msg.system_id) == (3, S.system_id(SYSTEM))
+    assert msg.log_system().digest == rec.digest and msg.log_system().name == "paper"
+    assert len(data) < 1500  # one Ethernet frame for a DH system
+    with pytest.raises(S.StatusFormatError, match="CRC"):
+        S.decode_system(data[:-5] + bytes([data[-5] ^ 1]) + data[-4:])
+    with pytest.raises(S.StatusFormatError, match="not SYSTEM"):
+        S.decode_system(S.encode_status(_status()))
+    assert S.decode_control(S.encode_control(S.MSG_SUBSCRIBE, 1,
+                                             flags=S.FLAG_WANT_SYSTEM)) == (S.MSG_SUBSCRIBE, 1)
+
+
+def test_a_subscriber_gets_the_monitors_system_and_asks_again_when_it_changes():
+    """New subscribers get the SYSTEM; the STATUS stays as small as before; a viewer whose
+    SYSTEM does not describe the STATUS system_id asks for it in its renewals."""
+    srv = MonitorServer(SYSTEM, keys=KEYS, listen=("127.0.0.1", 0), status_interval=None)
+    pub = S.StatusPublisher(("127.0.0.1", 0), rate=50.0, system=SYSTEM)
+    sub = S.StatusSubscriber(pub.address, renew=0.0)
+    try:
+        mon = CollisionMonitor(SYSTEM)
+        ql, qr = np.full(7, 0.1), np.full(7, 0.2)
+        res = mon.step(0.0, ql, qr)
+        sub.poll(0.0)
+        for k in range(100):         # 0.1 s by the tick clock: 5 STATUS, 1 SYSTEM
+            pub.offer(1_000_000 * k, srv, res, ql, qr)
+        assert pub.seq == 5 and pub.systems_sent == 1
+        while sub.poll(1.0) is not None and sub.received < 5:
+            pass
+        assert sub.system_message is not None
+        assert sub.system_message.system_id == sub.last.system_id == S.system_id(SYSTEM)
+        assert sub.system_message.log_system().digest == pub_digest(SYSTEM)
+        # a viewer holding another system's document asks for the SYSTEM again
+        sub.system_message = S.SystemMessage(seq=0, system_id=1, text="")
+        sub.poll(0.0)                                   # SUBSCRIBE with FLAG_WANT_SYSTEM
+        pub.offer(200_000_000, srv, res, ql, qr)        # reads it, answers at once
+        assert pub.systems_sent == 2
+        sub.poll(1.0)
+        assert sub.system_message.system_id == S.system_id(SYSTEM)
+    finally:
+        sub.close()
+        pub.close()
+        srv.close()
+
+
+def pub_digest(system) -> str:
+    from dualarm.logs import log_system
+
+    return log_system(system).digest
+
+
+def test_live_view_switches_to_the_monitors_system():
+    """dualarm view --monitor draws the viewer's own system until the monitor's SYSTEM
+    describes the system_id of its STATUS, then the monitor's (the scene rebuilt)."""
+    from dualarm.cli.view import _Drawn
+    from dualarm.geometry.presets import DEFAULT_PRESET, preset
+    from dualarm.logs import log_system
+    from dualarm.view.page import ViewPage
+
+    own = preset(DEFAULT_PRESET).system
+    page = ViewPage(own, host="127.0.0.1", port=0, title="t")
+
+    class Sub:
+        system_message = None
+
+    try:
+        drawn = _Drawn(own, S.system_id(own))
+        st = _status()      # the monitor runs SYSTEM (paper)
+        assert "not known yet" in drawn.follow(Sub, st, page)
+        assert page.system is own
+        Sub.system_message = S.decode_system(
+            S.encode_system(1, S.system_id(SYSTEM), log_system(SYSTEM).text()))
+        assert drawn.follow(Sub, st, page) == ""
+        assert log_system(page.system).digest == log_system(SYSTEM).digest
+        np.testing.assert_array_equal(page._radii, SYSTEM.radii)
+        assert drawn.follow(Sub, st, page) == ""   # no rebuild while it stays the same
+        assert "capsules" in page._arms["left"]
+    finally:
+        page.close()
+
+
+def test_a_signed_stream_signs_and_addresses_its_system():
+    """With the status key the SYSTEM is signed and addressed to the viewer's nonce; an
+    unsigned or forged SYSTEM is refused, never drawn."""
+    from dualarm.logs import log_system
+
+    key = b"s" * 32
+    text = log_system(SYSTEM).text()
+    data = S.encode_system(1, S.system_id(SYSTEM), text, key=key, nonce=77)
+    msg = S.decode_system(data, key=key)
+    assert msg.signed and msg.nonce == 77 and msg.log_system().name == "paper"
+    with pytest.raises(S.StatusFormatError, match="unsigned SYSTEM"):
+        S.decode_system(S.encode_system(1, 5, text), key=key)
+    with pytest.raises(S.StatusFormatError, match="signature"):
+        S.decode_system(data[:40] + bytes([data[40] ^ 1]) + data[41:], key=key)
+    srv = MonitorServer(SYSTEM, keys=KEYS, listen=("127.0.0.1", 0), status_interval=None)
+    pub = S.StatusPublisher(("127.0.0.1", 0), rate=50.0, system=SYSTEM, key=key)
+    sub = S.StatusSubscriber(pub.address, key=key)
+    try:
+        res = CollisionMonitor(SYSTEM).step(0.0, np.full(7, 0.1), np.full(7, 0.2))
+        sub.poll(0.0)
+        for k in range(100):
+            pub.offer(1_000_000 * k, srv, res, np.full(7, 0.1), np.full(7, 0.2))
+        while sub.poll(1.0) is not None and sub.received < 5:
+            pass
+        assert sub.system_message is not None and sub.system_message.signed
+        assert sub.system_message.nonce == sub.nonce
+    finally:
+        sub.close()
+        pub.close()
+        srv.close()

@@ -9,7 +9,7 @@ they never raise. Forces and extra columns of the input are kept.
 
 Command line (registered into ``dualarm`` by :func:`register`)::
 
-    dualarm replay LOG --out DIR [--degrees] [--config FILE] [--policy P] [--no-plots]
+    dualarm replay LOG --out DIR [--degrees] [--config FILE] [--policy P] [--no-figures]
     dualarm plot LOG --out DIR [--config FILE] [--prefix P] [--title T]
 """
 
@@ -65,7 +65,8 @@ def _replay_chunk(log: Log, mon: CollisionMonitor, system: DualArmSystem, degree
     if degrees:
         ql = np.radians(ql)
         qr = np.radians(qr)
-    tr = mon.run(t, ql, qr)
+    upstream = _upstream_faults(log, n)
+    tr = mon.run(t, ql, qr, fault=upstream)
     out = Log.empty(n)
     out.t = t.copy()
     out.q_left = ql if degrees else ql.copy()
@@ -85,20 +86,40 @@ def _replay_chunk(log: Log, mon: CollisionMonitor, system: DualArmSystem, degree
     out.repulsion_right = np.asarray(tr.force_right, dtype=np.float64)
     fault = tr.fault_names
     if "fault" in log.present and n:
-        # a live row whose arm was missing or stale was logged with empty angles: it keeps
-        # that reason (the upstream fault) instead of nonfinite_*
+        # a live row whose arm was missing or stale was logged with empty angles (and a
+        # bag's row of an unreadable message, shape_*): it keeps that reason (the
+        # upstream fault) instead of nonfinite_*
         rec = np.asarray(log.fault, dtype=object)
         nonfinite = (fault == "nonfinite_left") | (fault == "nonfinite_right")
         for side, q in (("left", ql), ("right", qr)):
-            for reason in (f"missing_{side}", f"stale_{side}"):
+            for reason in (f"missing_{side}", f"stale_{side}", f"shape_{side}"):
                 m = nonfinite & (rec == reason)
                 if m.any():
                     m &= np.isnan(q).all(axis=1)
                     fault[m] = reason
     out.fault = fault
     out.extra = {c: np.asarray(v, dtype=object) for c, v in log.extra.items()}
+    if "held" in out.extra:  # a live log's rows of the fault hold: recomputed
+        out.extra["held"] = np.where(tr.held, "1", "0").astype(object)
     out.present = LOG_COLUMNS + tuple(out.extra)
     return out
+
+
+def _upstream_faults(log: Log, n: int):
+    """The recorded watchdog faults of a log (``missing_*``/``stale_*``, not the rows of a
+    fault hold, per its ``held`` column), as :meth:`CollisionMonitor.run`'s ``fault``
+    (n,), or None: a live log replays with the faults its watchdog found."""
+    from dualarm.monitor import UPSTREAM_FAULTS
+
+    if "fault" not in log.present or not n:
+        return None
+    rec = np.asarray(log.fault, dtype=object)
+    up = np.isin(rec, UPSTREAM_FAULTS)
+    if "held" in log.extra:
+        up &= np.asarray(log.extra["held"]).astype(str) != "1"
+    if not up.any():
+        return None
+    return np.where(up, rec, "")
 
 
 def _as_chunk(chunk) -> Log:
@@ -124,15 +145,16 @@ def _as_chunk(chunk) -> Log:
 
 
 def replay_stream(chunks: Iterable, system: DualArmSystem,
-                  policy: str | StiffnessPolicy = "paper", *, degrees: bool = False
-                  ) -> Iterator[Log]:
+                  policy: str | StiffnessPolicy = "paper", *, degrees: bool = False,
+                  fault_hold: float = 0.0) -> Iterator[Log]:
     """:func:`replay` chunk by chunk: yields one computed Log per input chunk.
 
     ``chunks`` is any input source: an iterable of :class:`Log` chunks (e.g.
     :func:`dualarm.logs.open_log`) or of tuples ``(t, q_left, q_right[, fault])``
     ((n,) s, (n, 7) rad or degrees, (n, 7), (n,) str). One monitor runs across the
     chunks, so the rows are exactly those of ``replay`` of the whole log, and memory is
-    that of one chunk whatever the length.
+    that of one chunk whatever the length. ``fault_hold`` (s) is the monitor's
+    (:class:`dualarm.monitor.CollisionMonitor`).
     """
     from dualarm.distance.system import DualArmSystem
     from dualarm.monitor import CollisionMonitor
@@ -140,13 +162,13 @@ def replay_stream(chunks: Iterable, system: DualArmSystem,
     if not isinstance(system, DualArmSystem):
         raise ValueError(f"Expected `system` to be a DualArmSystem, got "
                          f"{type(system).__name__}")
-    mon = CollisionMonitor(system, policy)
+    mon = CollisionMonitor(system, policy, fault_hold=fault_hold)
     for chunk in chunks:
         yield _replay_chunk(_as_chunk(chunk), mon, system, degrees)
 
 
 def replay(log: Log, system: DualArmSystem, policy: str | StiffnessPolicy = "paper", *,
-           degrees: bool = False) -> Log:
+           degrees: bool = False, fault_hold: float = 0.0) -> Log:
     """What the monitor computes for a recorded log, row by row.
 
     Parameters
@@ -154,12 +176,19 @@ def replay(log: Log, system: DualArmSystem, policy: str | StiffnessPolicy = "pap
     log : Log
         n rows with ``t`` (n,) s and ``q_left``, ``q_right`` (n, 7) (rad, or degrees with
         ``degrees=True``). Other fields are ignored except forces and extra columns, which
-        are kept, and a recorded ``missing_*`` or ``stale_*`` fault of a row whose angles
-        are all empty, which stays that fault (instead of ``nonfinite_left/right``).
+        are kept, a recorded ``missing_*`` or ``stale_*`` fault (a watchdog's verdict,
+        e.g. of ``dualarm monitor --log``; not on the rows its ``held`` column marks),
+        which stays that fault, and a recorded ``shape_*`` fault of a row whose angles are
+        all empty (a bag's unreadable message), which stays that fault (instead of
+        ``nonfinite_left/right``).
     system : DualArmSystem
     policy : a name in dualarm.monitor.POLICIES or a StiffnessPolicy
     degrees : bool
         The joint angles of ``log`` are in degrees (converted once, here).
+    fault_hold : float, s
+        The monitor's fault hold (default 0; ``dualarm replay`` uses
+        :data:`dualarm.monitor.DEFAULT_FAULT_HOLD`). A ``held`` column of the input (a
+        live log's) is recomputed: "1" on the rows of the hold.
 
     Returns
     -------
@@ -180,15 +209,18 @@ def replay(log: Log, system: DualArmSystem, policy: str | StiffnessPolicy = "pap
 
     if not isinstance(log, Log):
         raise ValueError(f"Expected `log` to be a Log, got {type(log).__name__}")
-    (out,) = replay_stream([log], system, policy, degrees=degrees)
+    (out,) = replay_stream([log], system, policy, degrees=degrees, fault_hold=fault_hold)
     return out
 
 
 #: Edges of the dc histogram of :class:`Summary` (m): 1 cm bins from -0.5 to 2.0 m;
 #: values outside fall into the first / last bin.
 DC_BIN_EDGES = np.round(np.arange(-50, 201) * 0.01, 2)
-#: A log whose rows fault on joint limits more often than this is probably in degrees.
+#: A log whose rows fault on joint limits more often than this is probably in degrees
+#: (when an angle exceeds DEGREES_SUSPECT_MIN) or of another robot (when none does).
 DEGREES_SUSPECT_FRACTION = 0.5
+#: A largest |joint angle| above this (rad) is no revolute joint angle in rad: 2 pi.
+DEGREES_SUSPECT_MIN = 2 * math.pi
 #: A log read with ``--degrees`` whose every angle is within this (rad, after conversion;
 #: = 2 pi degrees) is probably in radians: a session moves its joints further than 6.3 deg.
 RADIANS_SUSPECT_MAX = math.radians(2 * math.pi)
@@ -206,7 +238,9 @@ class Summary:
     until the next row's time, gaps capped at MAX_GAP_S; needs ``threshold``), near misses
     (one per detection episode: its start time, smallest dc and that row's pair), a dc
     histogram over
-    ``DC_BIN_EDGES`` and whether the log is probably in degrees (most rows fault on limits).
+    ``DC_BIN_EDGES``, the largest |joint angle| (rad) and, when most rows fault on joint
+    limits, whether the log is probably in degrees (an angle beyond 2 pi) or probably of
+    another robot (every angle within 2 pi).
     """
 
     def __init__(self, *, threshold: float | None = None) -> None:
@@ -302,6 +336,7 @@ class Summary:
     def result(self) -> dict:
         """The summary so far (see the class docstring)."""
         misses = [*self.near_misses, *([tuple(self._episode)] if self._episode else [])]
+        limits = self.rows > 0 and self.limit_rows > DEGREES_SUSPECT_FRACTION * self.rows
         res = {"rows": self.rows, "detected_rows": self.detected_rows,
                "stop_rows": self.stop_rows,
                "detections": len(misses), "fault_rows": self.fault_rows,
@@ -312,8 +347,8 @@ class Summary:
                "time_below_df_s": self.below_ns / 1e9 if math.isfinite(self.threshold)
                else math.nan,
                "limit_fault_rows": self.limit_rows,
-               "probably_degrees": self.rows > 0
-               and self.limit_rows > DEGREES_SUSPECT_FRACTION * self.rows,
+               "probably_degrees": limits and self.max_abs_q > DEGREES_SUSPECT_MIN,
+               "probably_other_robot": limits and self.max_abs_q <= DEGREES_SUSPECT_MIN,
                "max_abs_q": self.max_abs_q,
                "near_misses": misses,
                "near_misses_by_pair": dict(sorted(Counter(p for _, _, p in misses).items())),
@@ -358,25 +393,31 @@ def summarize(log: Log, *, threshold: float | None = None) -> dict:
 
 def run_replay(source: Iterable, out_path: Path | None, system: DualArmSystem,
                policy: str | StiffnessPolicy = "paper", *, degrees: bool = False,
-               figures=None, progress=None) -> dict:
+               figures=None, progress=None, fault_hold: float = 0.0) -> dict:
     """Replay a source chunk by chunk into ``out_path`` (CSV or Parquet by its name; None:
     no log) and return its :class:`Summary` result.
 
+    ``system``: a DualArmSystem, or the dualarm.logs.LogSystem to judge with and record in
+    the output (a DualArmSystem is recorded as :func:`dualarm.logs.log_system` names it).
     ``figures``, if given, is a :class:`dualarm.plots.FigureData` that collects what the
     figures need. The log is written to a temporary file beside ``out_path`` and renamed
     when complete, so an error in the input leaves no partial output. Memory is that of
     one chunk (plus ``figures``' curves).
     """
-    from dualarm.logs import LogFileWriter
+    from dualarm.logs import LogFileWriter, LogSystem
 
+    record = system
+    if isinstance(system, LogSystem):
+        system = system.system
     acc = Summary(threshold=system.threshold)
     writer = None
     tmp = None
     try:
-        for res in replay_stream(source, system, policy, degrees=degrees):
+        for res in replay_stream(source, system, policy, degrees=degrees,
+                                 fault_hold=fault_hold):
             if out_path is not None and writer is None:
                 tmp = out_path.with_name(f".{out_path.stem}.partial{out_path.suffix}")
-                writer = LogFileWriter(tmp, extra_columns=tuple(res.extra))
+                writer = LogFileWriter(tmp, extra_columns=tuple(res.extra), system=record)
             if writer is not None:
                 writer.write(res)
             acc.add(res)

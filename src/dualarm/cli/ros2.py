@@ -5,28 +5,41 @@ from __future__ import annotations
 import os
 import sys
 
-
 # ---------------------------------------------------------------------- command line
+#: Parameters of dualarm.service.ros2.Ros2Bridge and the flags that set them.
+_ROS2_FLAGS = {"domain_id": "--domain", "timeout": "--timeout", "idle": "--idle",
+               "log": "--log", "joint_names['left']": "--left-joints",
+               "joint_names['right']": "--right-joints", "left_topic": "--left-topic",
+               "right_topic": "--right-topic", "namespace": "--namespace",
+               "node_name": "--node-name", "distro": "--distro"}
+
+
 def _cmd_ros2(args) -> int:
     import json
     import signal
 
-    from dualarm.cli._common import CLIError, load_system_arg, preset_arg
+    from dualarm.cli._common import (
+        CLIError,
+        fault_hold_of,
+        joint_names_arg,
+        load_system_arg,
+        preset_arg,
+        user_error,
+    )
     from dualarm.monitor import StiffnessPolicy
-    from dualarm.service.ros2 import LOOPBACK_URI, Ros2Bridge
+    from dualarm.service.ros2 import Discovery, Ros2Bridge, gid_size
 
-    if args.loopback:
-        os.environ["CYCLONEDDS_URI"] = LOOPBACK_URI
+    try:
+        discovery = Discovery.from_env(localhost=args.localhost)
+        gid_size(args.distro if args.distro is not None else os.environ.get("ROS_DISTRO"))
+    except ValueError as exc:
+        raise CLIError(str(exc)) from None
     cfg = load_system_arg(args.config, preset=preset_arg(args))
     mon = dict(cfg.sections.get("monitor", {}))
     if args.policy:
         mon.pop("kind", None)
         mon["policy"] = args.policy
-    names = {}
-    for side in ("left", "right"):
-        text = getattr(args, f"{side}_joints")
-        if text is not None:
-            names[side] = [s.strip() for s in text.split(",") if s.strip()]
+    names = joint_names_arg(args)
     domain = args.domain
     if domain is None:
         env = os.environ.get("ROS_DOMAIN_ID", "0")
@@ -39,17 +52,26 @@ def _cmd_ros2(args) -> int:
         bridge = Ros2Bridge(cfg.system, policy, domain_id=domain, left_topic=args.left_topic,
                             right_topic=args.right_topic, namespace=args.namespace,
                             timeout=args.timeout, idle=args.idle, joint_names=names,
-                            log=args.log)
+                            log=args.log, discovery=discovery, node_name=args.node_name,
+                            distro=args.distro,
+                            notify=lambda m: print(f"dualarm ros2: {m}", file=sys.stderr,
+                                                   flush=True),
+                            fault_hold=fault_hold_of(args, cfg))
     except (ImportError, TypeError, ValueError) as exc:
-        raise CLIError(str(exc)) from exc
+        raise user_error(exc, _ROS2_FLAGS) from exc
     except Exception as exc:  # DDS could not start (e.g. a bad CYCLONEDDS_URI)
         raise CLIError(f"cannot start DDS: {' '.join(str(exc).split())}") from exc
     old = {s: signal.signal(s, lambda *_: bridge.stop()) for s in (signal.SIGINT,
                                                                     signal.SIGTERM)}
     print(f"dualarm ros2: domain {domain}, subscribed {args.left_topic}, {args.right_topic}; "
           f"publishing {args.namespace}/status, /state, /clearance, /left/stiffness, "
-          f"/right/stiffness; policy {policy.kind}; Ctrl-C to stop", file=sys.stderr,
+          f"/right/stiffness; policy {policy.kind}, fault hold {bridge.engine.fault_hold:g} s; "
+          "Ctrl-C to stop", file=sys.stderr,
           flush=True)
+    wd = bridge.watchdog()
+    print(f"dualarm ros2: discovery {discovery.describe()}; node /{bridge.node_name} on "
+          f"ros_discovery_info ({bridge.gid_size}-octet GIDs); watchdog: {wd['rule']}",
+          file=sys.stderr, flush=True)
     try:
         s = bridge.run(duration=args.duration)
     finally:
@@ -63,14 +85,23 @@ def _cmd_ros2(args) -> int:
         print(f"dualarm ros2: WARNING: {log['queued'] - log['written']} ticks are NOT in the "
               f"log {log['path']}", file=sys.stderr)
         return 1
+    if not any(s.get("accepted", {}).values()):
+        print(f"dualarm ros2: no joint state was received on {args.left_topic} or "
+              f"{args.right_topic}: nothing was judged (exit status 1)", file=sys.stderr)
+        return 1
     return 0
 
 
 def register(subparsers) -> None:
     """Add ``dualarm ros2`` to the command line."""
-    from dualarm.cli._common import add_preset_arg, positive_arg, watchdog_timeout_arg
-    from dualarm.geometry.presets import SAFETY_PRESET
-    from dualarm.names import POLICIES
+    from dualarm.cli._common import (
+        HIDDEN,
+        add_joint_names_args,
+        add_system_args,
+        positive_arg,
+        watchdog_timeout_arg,
+    )
+    from dualarm.geometry.presets import DEFAULT_PRESET
 
     p = subparsers.add_parser(
         "ros2", help="the monitor on ROS 2 topics over DDS (no ROS installation)",
@@ -78,28 +109,41 @@ def register(subparsers) -> None:
                     "the monitor's answer (diagnostic_msgs/DiagnosticArray, std_msgs/String, "
                     "Float64MultiArray, Float64 stiffness per arm) over DDS (cyclonedds), "
                     "ROS 2 wire format; docs/guides/ros2.md. Prints a JSON summary at exit.")
-    p.add_argument("--left-topic", default="/left/joint_states", metavar="TOPIC")
-    p.add_argument("--right-topic", default="/right/joint_states", metavar="TOPIC")
+    p.add_argument("--left-topic", default="/left/joint_states", metavar="TOPIC",
+                   help="sensor_msgs/JointState topic of the left arm (default "
+                        "/left/joint_states)")
+    p.add_argument("--right-topic", default="/right/joint_states", metavar="TOPIC",
+                   help="sensor_msgs/JointState topic of the right arm (default "
+                        "/right/joint_states)")
     p.add_argument("--namespace", default="/dualarm", metavar="NS",
                    help="prefix of the published topics (default /dualarm)")
     p.add_argument("--domain", type=int, default=None, metavar="ID",
                    help="ROS 2 domain id (default: $ROS_DOMAIN_ID, else 0)")
-    p.add_argument("--loopback", action="store_true",
-                   help="DDS on the loopback interface only (sets CYCLONEDDS_URI)")
-    p.add_argument("--left-joints", metavar="N1,..,N7", default=None,
-                   help="message joint names of the left arm's joints 1..7")
-    p.add_argument("--right-joints", metavar="N1,..,N7", default=None,
-                   help="message joint names of the right arm's joints 1..7")
-    p.add_argument("--timeout", type=watchdog_timeout_arg, default=0.005, metavar="S",
-                   help="an arm's data older than this is stale (default 0.005 s)")
+    p.add_argument("--localhost", action="store_true",
+                   help="discover on this host only, as ROS_LOCALHOST_ONLY=1 / "
+                        "ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (also taken from those "
+                        "variables when set; docs/guides/ros2.md)")
+    p.add_argument("--loopback", dest="localhost", action="store_true", help=HIDDEN)
+    p.add_argument("--node-name", default="dualarm_monitor", metavar="NAME",
+                   help="ROS 2 node name announced on ros_discovery_info (default "
+                        "dualarm_monitor)")
+    p.add_argument("--distro", default=None, metavar="NAME",
+                   help="ROS 2 distribution of the peers, for the GID layout of "
+                        "ros_discovery_info: humble (24 octets) or jazzy (16) ... "
+                        "(default: $ROS_DISTRO, else humble)")
+    add_joint_names_args(p)
+    p.add_argument("--timeout", type=watchdog_timeout_arg, default=None, metavar="S",
+                   help="an arm's data older than this is stale (default: each arm's "
+                        "timeout follows its stream: 4 x the median interval, within "
+                        "5 ms .. 1 s, 5 ms until the period is known)")
     p.add_argument("--idle", type=positive_arg, default=1.0, metavar="S",
                    help="watchdog ticks stop after this long without data (default 1 s)")
     p.add_argument("--duration", type=positive_arg, default=None, metavar="S",
                    help="stop after this many seconds (default: until Ctrl-C / SIGTERM)")
     p.add_argument("--log", metavar="FILE",
-                   help="CSV log of every tick, as `dualarm monitor --log` (an existing "
-                        "file is never overwritten)")
-    p.add_argument("--config", metavar="FILE", help="TOML system description")
-    add_preset_arg(p, default=SAFETY_PRESET)
-    p.add_argument("--policy", choices=POLICIES, default=None)
+                   help="CSV log of every tick, as `dualarm monitor --log`; a live log is "
+                        "never replaced: an existing FILE is refused")
+    add_system_args(p, default_preset=DEFAULT_PRESET, policy=True, fault_hold=True,
+                    config_help="TOML system description (default: --preset); its "
+                                "[monitor] table sets the policy")
     p.set_defaults(func=_cmd_ros2)

@@ -22,6 +22,8 @@ DEFAULT_LISTEN = "127.0.0.1:8080"
 #: Live mode: no STATUS for this long (s) and the page shows everything as unknown.
 STALE_AFTER = 0.5
 _FPS = 30.0
+#: Live mode: a refused (forged, replayed, unsigned) status is reported for this long, s.
+_REFUSED_SHOWN = 5.0
 
 
 def _finite(text: str) -> float:
@@ -93,25 +95,46 @@ def _cmd_view(args: argparse.Namespace) -> int:
 
     if (args.log is None) == (args.monitor is None):
         raise CLIError("give either a LOG or --monitor HOST:PORT (one of them)")
+    if args.key_file is not None and args.monitor is None:
+        raise CLIError("--key-file verifies the status stream of --monitor; a LOG needs none")
     cfg = load_system_arg(args.config, preset=preset_arg(args))
     if args.log is not None:
         return _replay(args, cfg)
     return _live(args, cfg)
 
 
+def _read(path):
+    """The log (or LogFormatError), its warnings printed as one line each."""
+    import warnings
+
+    from dualarm.cli._system import say_warnings
+    from dualarm.logs import LogWarning, read_log
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", LogWarning)
+        rec = read_log(path, required=("t",))
+    say_warnings("view", rec.warnings)
+    return rec
+
+
 def _replay(args, cfg) -> int:
     from pathlib import Path
 
+    from dualarm.cli._system import judging_system
     from dualarm.cli.analysis import policy_arg
-    from dualarm.logs import LogFormatError, read_log
+    from dualarm.logs import LogFormatError
     from dualarm.view.frames import LogFrames
     from dualarm.view.page import WINDOW
 
     policy = policy_arg(args, cfg)
     error = ""
     frames = None
+    system = cfg.system
     try:
-        rec = read_log(args.log, required=("t",))
+        rec = _read(args.log)
+        judge = judging_system(args, cfg, rec.system, source=args.log)
+        system = judge.system
+        _say(judge.line)
         if len(rec) == 0:
             raise LogFormatError(f"{args.log}: no rows after the header")
         if "dc" not in rec.present:
@@ -125,13 +148,13 @@ def _replay(args, cfg) -> int:
 
                 rec.q_left = np.radians(rec.q_left)
                 rec.q_right = np.radians(rec.q_right)
-        frames = LogFrames(rec, cfg.system, policy)
+        frames = LogFrames(rec, system, policy)
         if len(frames) == 0:
             raise LogFormatError(f"{args.log}: no row with a finite t")
-    except (LogFormatError, ValueError) as exc:
+    except (LogFormatError, ValueError, ImportError) as exc:
         error = str(exc)
     if frames is None:
-        page = _open_page(args, cfg.system, f"dualarm view: {Path(args.log).name}")
+        page = _open_page(args, system, f"dualarm view: {Path(args.log).name}")
         page.show_error(f"cannot show the log: {error}")
         page.show_unknown("no data: the log could not be read")
         page.details.content = ""
@@ -144,7 +167,7 @@ def _replay(args, cfg) -> int:
     dt = float(max(min(float(abs(t[-1] - t[0])) / 2000.0, 0.1), 1e-6)) if len(t) > 1 else 0.001
     title = f"dualarm view: {Path(args.log).name} ({len(frames)} rows" + \
         (f"; {frames.computed})" if frames.computed else ")")
-    page = _open_page(args, cfg.system, title,
+    page = _open_page(args, system, title,
                       replay=(float(t[0]), float(t[-1]), dt))
     notes = _log_notes(frames)
     series = {"dc": frames.series("dc"), "df": frames.series("threshold"),
@@ -207,12 +230,20 @@ def _live(args, cfg) -> int:
     from dualarm.view.page import WINDOW
 
     host, port = parse_hostport(args.monitor, "--monitor")
+    key = None
+    if args.key_file is not None:
+        from dualarm.service.keys import load_keys
+
+        try:
+            key = load_keys(args.key_file, arms=("status",)).status
+        except ValueError as exc:
+            raise CLIError(str(exc)) from None
     try:
-        sub = StatusSubscriber((host, port))
+        sub = StatusSubscriber((host, port), key=key)
     except ValueError as exc:
         raise CLIError(str(exc)) from exc
     page = _open_page(args, cfg.system, f"dualarm view: live from {host}:{port}")
-    mine = system_id(cfg.system)
+    drawn = _Drawn(cfg.system, system_id(cfg.system))
     hist: deque = deque(maxlen=int(WINDOW * 1000))   # 1000 Hz at most
     stop = _stopper(args.duration)
     started = time.monotonic()
@@ -220,25 +251,34 @@ def _live(args, cfg) -> int:
     last_t = -math.inf
     shown_error = ""
     ever = False
+    refused_seen = 0
+    refused_until = -math.inf
+    refused_msg = ""
     page.show_unknown(f"waiting for the monitor at {host}:{port}")
     try:
         while not stop.is_set():
             st = sub.poll(1.0 / _FPS)
             now = time.monotonic()
             problem = ""
+            if sub.bad > refused_seen:     # forged, replayed, unsigned: said for 5 s
+                refused_seen = sub.bad
+                refused_until = now + _REFUSED_SHOWN
+                refused_msg = (f"{sub.bad} status datagram(s) REFUSED so far (not shown): "
+                               f"{sub.last_refusal}")
             if st is not None:
                 ever = True
                 last_seen = now
+                page.show_trust("verified" if st.signed else "unsigned")
+                if now < refused_until:
+                    problem = refused_msg
                 if st.t < last_t:       # the monitor restarted
                     hist.clear()
                 last_t = st.t
                 hist.append((st.t, st.dc, st.stiffness_left, st.stiffness_right, st.df))
-                if st.system_id not in (0, mine):
-                    problem = ("the monitor runs a different system description than this "
-                               "viewer's --config: the arms are drawn from the viewer's "
-                               "configuration; dc and the state are the monitor's")
+                drawn_problem = drawn.follow(sub, st, page)
+                problem = problem or drawn_problem
                 if page.clients():   # nobody looks: keep the history, draw nothing
-                    fr = frame_from_status(st, cfg.system)
+                    fr = frame_from_status(st, drawn.system)
                     h = np.array(hist)
                     h = h[h[:, 0] >= st.t - WINDOW]
                     page.draw(fr, history={"t": h[:, 0], "dc": h[:, 1], "k_left": h[:, 2],
@@ -246,12 +286,17 @@ def _live(args, cfg) -> int:
             else:
                 since = now - (last_seen if last_seen is not None else started)
                 if since > STALE_AFTER:
-                    if sub.error:
+                    if now < refused_until:
+                        problem = refused_msg
+                    elif sub.error:
                         problem = sub.error
                     else:
                         problem = (f"no status from {host}:{port} for {since:.1f} s: the "
-                                   "monitor is not running with --publish there, or it has "
-                                   "no ticks (no arm connected)")
+                                   "monitor is not running with --publish there, it has "
+                                   "no ticks (no arm connected), or it signs its stream and "
+                                   + ("this viewer's status key is not its own"
+                                      if key is not None else
+                                      "this viewer has no --key-file (its status key)"))
                     page.show_unknown(f"no status for {since:.1f} s: unknown")
             if problem != shown_error:
                 page.show_error(problem)
@@ -265,11 +310,41 @@ def _live(args, cfg) -> int:
     return 0 if ever else 2
 
 
+class _Drawn:
+    """The system the live page draws: the viewer's own until the monitor's SYSTEM datagram
+    describes the one its STATUS names, then the monitor's."""
+
+    def __init__(self, system, sid: int) -> None:
+        self.system = system
+        self.sid = sid
+        self._failed = -1
+
+    def follow(self, sub, st, page) -> str:
+        """Switch to the monitor's system when known; the banner text ("" when fine)."""
+        msg = sub.system_message
+        if st.system_id in (0, self.sid):
+            return ""
+        if msg is not None and msg.system_id == st.system_id and msg.seq != self._failed:
+            from dualarm.logs import LogFormatError
+
+            try:
+                rec = msg.log_system()
+            except LogFormatError as exc:
+                self._failed = msg.seq
+                return f"cannot draw the monitor's system: {exc}"
+            page.set_system(rec.system)
+            self.system, self.sid = rec.system, st.system_id
+            _say(f"drawing the monitor's system: {rec.label}")
+            return ""
+        return ("the monitor's system is not known yet (no SYSTEM datagram from it): the arms "
+                "are drawn from this viewer's --config / --preset; dc and the state are the "
+                "monitor's")
+
+
 def register(subparsers) -> None:
     """Add ``dualarm view`` to the ``dualarm`` command line."""
-    from dualarm.cli._common import add_preset_arg, positive_arg
-    from dualarm.geometry.presets import SAFETY_PRESET
-    from dualarm.names import POLICIES
+    from dualarm.cli._common import add_system_args, positive_arg
+    from dualarm.geometry.presets import DEFAULT_PRESET
 
     v = subparsers.add_parser(
         "view", help="browser view of both arms, the closest pair and dc (log or live)",
@@ -282,15 +357,18 @@ def register(subparsers) -> None:
                    "log: then replayed with the policy)")
     v.add_argument("--monitor", metavar="HOST:PORT", help="the status stream of a running "
                    "`dualarm monitor --publish HOST:PORT`")
+    v.add_argument("--key-file", metavar="FILE", help="--monitor: a key file with the "
+                   "status key (its `status` line): only signed, verified statuses are "
+                   "shown; without it the stream must be unsigned and the page says so")
     v.add_argument("--listen", metavar="HOST:PORT", default=DEFAULT_LISTEN,
                    help=f"where to serve the page (default {DEFAULT_LISTEN}; port 0: any)")
     v.add_argument("--allow-remote", action="store_true",
                    help="allow serving on a non-loopback address")
-    v.add_argument("--config", metavar="FILE", help="TOML system description (default: "
-                   "--preset); the same as the monitor's")
-    add_preset_arg(v, default=SAFETY_PRESET)
-    v.add_argument("--policy", choices=POLICIES, default=None,
-                   help="policy for replaying a joint log (default: [monitor] of --config)")
+    add_system_args(v, default_preset=DEFAULT_PRESET, policy=True,
+                    config_help="TOML system description (default: --preset); the same as "
+                                "the monitor's",
+                    policy_help="policy for replaying a joint log (default: [monitor] of "
+                                "--config)")
     v.add_argument("--degrees", action="store_true", help="the log's angles are in degrees")
     v.add_argument("--at", type=_finite, metavar="T", help="replay: start at time T (s)")
     v.add_argument("--duration", type=positive_arg, metavar="S", help="stop after S seconds")

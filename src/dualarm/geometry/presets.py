@@ -24,17 +24,20 @@ from pathlib import Path
 
 import numpy as np
 
+from dualarm._optional import require
 from dualarm.distance.system import DualArmSystem
 from dualarm.model.arm import Arm
 from dualarm.model.links import LinkCapsule
 
 __all__ = [
+    "DEFAULT_PRESET",
     "IIWA7_COVERED_RADII",
     "IIWA14_FITTED_RADII",
     "PRESETS",
     "PRESET_LINKS",
     "SAFETY_PRESET",
     "Preset",
+    "built_presets",
     "fit_preset_links",
     "iiwa14_urdf",
     "preset",
@@ -45,8 +48,8 @@ __all__ = [
 # -- named presets ---------------------------------------------------------------------------
 
 #: Per-segment radii (m) that cover the LBR iiwa 7 R800 collision meshes of the
-#: ``lbr_description`` package (issue 7's measurement: AB, BC, CD, DE). Those meshes are not
-#: installable here, so this preset is NOT validated in this repository (docs/concepts/geometry.md).
+#: ``lbr_description`` package (AB, BC, CD, DE), measured against them with exact mesh
+#: distances (docs/concepts/geometry.md).
 IIWA7_COVERED_RADII = (0.130, 0.115, 0.115, 0.099)
 
 
@@ -75,10 +78,10 @@ def _iiwa7_covered() -> Preset:
 def iiwa14_urdf() -> str:
     """Path of the LBR iiwa 14 URDF shipped with pybullet (``pybullet_data``)."""
     try:
-        import pybullet_data
-    except ImportError:
-        raise ValueError('the iiwa14 preset needs pybullet_data: pip install pybullet') \
-            from None
+        pybullet_data = require("pybullet_data", extra=None, what="the iiwa14 preset",
+                                install="pip install pybullet")
+    except ImportError as exc:  # a preset that cannot be built is a config error
+        raise ValueError(str(exc)) from None
     return str(Path(pybullet_data.getDataPath()) / "kuka_iiwa" / "model.urdf")
 
 
@@ -192,9 +195,13 @@ def _iiwa14_links() -> Preset:
         refine_band=PRESET_REFINE_BAND))
 
 
-#: The preset of the commands that claim safety (``monitor``, ``ros2``) when neither
-#: ``--preset`` nor ``--config`` is given: radii that cover the LBR iiwa 7 housings.
-SAFETY_PRESET = "iiwa7-covered"
+#: The system of every command when neither ``--preset`` nor ``--config`` is given (and
+#: the base of a config file without ``[system] preset`` on the command line): the
+#: paper's LBR iiwa 7 R800, Table 1, the paper mounting, radii that cover its housings,
+#: every moving pair.
+DEFAULT_PRESET = "iiwa7-covered"
+#: The same name as :data:`DEFAULT_PRESET`.
+SAFETY_PRESET = DEFAULT_PRESET
 
 #: Named presets: name -> builder (``[system] preset = "..."``, ``--preset``).
 PRESETS: dict = {"paper": _paper, "iiwa7-covered": _iiwa7_covered, "iiwa14": _iiwa14,
@@ -210,3 +217,8 @@ def preset(name: str) -> Preset:
     if name not in _CACHE:
         _CACHE[name] = PRESETS[name]()
     return _CACHE[name]
+
+
+def built_presets() -> tuple[str, ...]:
+    """The names of the presets already built in this process (cheap to compare with)."""
+    return tuple(_CACHE)

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from dualarm._optional import require
 from dualarm.geometry.fit import FitResult, fit_radii
 from dualarm.model.arm import Arm
 
@@ -72,11 +73,7 @@ class ValidationReport:
 
 
 def _coal():
-    try:
-        import coal
-    except ImportError:
-        raise ValueError('validate needs coal: pip install "dualarm[urdf]"') from None
-    return coal
+    return require("coal", extra="urdf", what="validate")
 
 
 class _MeshArm:
@@ -298,8 +295,7 @@ def scatter_plot(rep: ValidationReport, path, *, title: str = "model") -> None:
     """Write a PNG: dc against the true mesh distance (left), and the true distance of the
     configurations with dc < df, where the monitor stiffens (right: the false stiffenings
     are those at or beyond df)."""
-    import matplotlib
-
+    matplotlib = require("matplotlib", extra="plot", what="figures", plural=True)
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 

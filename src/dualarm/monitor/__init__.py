@@ -1,10 +1,12 @@
-"""The collision monitor: stiffness policies and the fail-safe tick (see
-:class:`CollisionMonitor`)."""
+"""The collision monitor: stiffness policies (:mod:`dualarm.monitor.policy`) and the
+fail-safe tick (:class:`CollisionMonitor`, :mod:`dualarm.monitor.monitor`)."""
 
 from dualarm.monitor.monitor import (
+    DEFAULT_FAULT_HOLD,
     FAULTS,
     POLICIES,
     STATES,
+    UPSTREAM_FAULTS,
     CollisionMonitor,
     MonitorTrace,
     StiffnessPolicy,
@@ -13,9 +15,11 @@ from dualarm.monitor.monitor import (
 )
 
 __all__ = [
+    "DEFAULT_FAULT_HOLD",
     "FAULTS",
     "POLICIES",
     "STATES",
+    "UPSTREAM_FAULTS",
     "CollisionMonitor",
     "MonitorTrace",
     "StiffnessPolicy",

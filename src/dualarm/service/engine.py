@@ -6,7 +6,8 @@ clock; ``time.perf_counter_ns`` in the server, anything increasing in a test):
 * :meth:`Engine.on_datagram` / :meth:`Engine.on_joint_state`: an accepted JointState makes
   one tick;
 * :meth:`Engine.on_timer`: a watchdog tick when no tick was made for ``timeout`` and an arm
-  was heard within ``idle``.
+  was heard within ``idle``; the time given is the instant up to which every datagram has
+  been passed in (:meth:`Engine.drain` reads a socket-like source that way).
 
 Both return a :class:`TickOutput` (the monitor's result, the answers to send as
 ``(address, datagram)`` pairs, the log row) or None. Nothing here reads a clock, touches a
@@ -16,8 +17,16 @@ socket shell around it.
 
 Watchdog rules (docs/reference/protocol.md, *Timing, ticks and the watchdog*): an arm never heard
 gives ``missing_<arm>``; an arm whose last *accepted* datagram arrived more than
-``timeout`` before the tick's time gives ``stale_<arm>`` (checked in the order
-missing_left, missing_right, stale_left, stale_right). Either forces the fail-safe state.
+``timeout`` before the tick's instant gives ``stale_<arm>`` (checked in the order
+missing_left, missing_right, stale_left, stale_right). Either forces the fail-safe state,
+held for ``fault_hold`` s after it clears (:class:`dualarm.monitor.CollisionMonitor`).
+
+**The tick's instant** (ns on the server's monotonic clock): the arrival time of the
+datagram that made it, or the time given to :meth:`Engine.on_timer`; never before the
+instant of the previous tick (a datagram whose arrival is earlier, e.g. stamped by the
+kernel before the socket was found empty but queued after, is judged at the previous
+tick's instant and counted in ``late_arrivals``). The answers' ``t`` is the instant in
+seconds; the log's ``t`` is the instant since ``t0_ns`` in whole microseconds.
 """
 
 from __future__ import annotations
@@ -29,6 +38,7 @@ from typing import NamedTuple
 from dualarm.distance.system import DualArmSystem
 from dualarm.monitor import FAULTS, CollisionMonitor, StiffnessPolicy
 from dualarm.service import protocol as P
+from dualarm.service.logrow import LogRow
 
 __all__ = ["Engine", "LatencyHistogram", "TickOutput"]
 
@@ -114,12 +124,10 @@ class TickOutput(NamedTuple):
     answers : tuple of (address, bytes)
         One StateCommand per arm ever heard, to the address of its last accepted datagram
         (None when the engine is fed without addresses, as in a test).
-    row : tuple
-        The log row (see :class:`dualarm.service.server.MonitorServer`), without latency:
-        ``(tick, t, q_left, q_right, d, dc, pair, state, k_left, k_right, fault,
-        seq_left, seq_right, epoch_left, epoch_right, t_sent_left, t_sent_right, trigger,
-        threshold, force_left, force_right)``; the last three are the commands sent in the
-        answers (m; (3,) N each, O_base), logged as ``threshold`` and ``repulsion_*``.
+    row : dualarm.service.logrow.LogRow
+        The log row (see :class:`dualarm.service.server.MonitorServer`), without latency;
+        its ``threshold`` and ``force_*`` are the commands sent in the answers (m; (3,) N
+        each, O_base), logged as ``threshold`` and ``repulsion_*``.
     trigger : "left", "right" or "watchdog"
     tick : int
     threshold : float, m
@@ -130,7 +138,7 @@ class TickOutput(NamedTuple):
 
     result: object
     answers: tuple
-    row: tuple
+    row: LogRow
     trigger: str
     tick: int
     threshold: float
@@ -167,33 +175,46 @@ class Engine:
         Protocol 2 (authenticated) with these keys; None: protocol 1.
     t0_ns : int
         Time origin of the log's ``t`` column, ns.
+    fault_hold : float, s
+        The monitor's fault hold (default 0: none; the commands use
+        :data:`dualarm.monitor.DEFAULT_FAULT_HOLD`).
     answers : bool
         Build the StateCommand datagrams of each tick (the UDP server); False for a shell
         that publishes the verdict otherwise (the ROS 2 bridge): ``TickOutput.answers`` is
         then empty.
+    marks : dict or None
+        The arms' high-water marks (epoch, seq) from an earlier run (the epoch file), given
+        to the JointStateReceiver: a datagram recorded before a restart stays dropped.
     """
 
     def __init__(self, system: DualArmSystem, policy: str | StiffnessPolicy = "paper", *,
                  timeout: float, idle: float = 1.0, epoch: int = 1, keys=None,
-                 t0_ns: int = 0, answers: bool = True) -> None:
+                 t0_ns: int = 0, fault_hold: float = 0.0, answers: bool = True,
+                 marks: dict | None = None) -> None:
         self.system = system
-        self.monitor = CollisionMonitor(system, policy)
+        self.monitor = CollisionMonitor(system, policy, fault_hold=fault_hold)
+        self.fault_hold = self.monitor.fault_hold
         self.monitor.step(0.0, [0.0] * 7, [0.0] * 7)  # compile / load kernels now
         self.monitor.reset()
         self.timeout = float(timeout)
         self.idle = float(idle)
         self._timeout_ns = round(self.timeout * 1e9)
+        self._arm_timeout_ns = {"left": self._timeout_ns, "right": self._timeout_ns}
         self._idle_ns = round(self.idle * 1e9)
         self.epoch = int(epoch)
         self.keys = keys
         self.version = 1 if keys is None else 2
         self._key = (None, None) if keys is None else (keys.left, keys.right)
         self._answers = bool(answers)
-        self.receiver = P.JointStateReceiver.for_system(system, keys=keys)
+        self.receiver = P.JointStateReceiver.for_system(system, keys=keys, marks=marks)
+        #: Senders whose datagrams failed authentication (lines for the console).
+        self.auth_failures = P.AuthFailures()
         self._arms = {"left": _Arm(), "right": _Arm()}
         self._t0 = int(t0_ns)
         self._t_prev_us = -1  # t of the last tick, us
-        self._last_tick_ns: int | None = None
+        self._last_tick_ns: int | None = None  # instant of the last tick
+        self.late_arrivals = 0
+        self.held_ticks = 0
         self.ticks = 0
         self.ticks_by_trigger = dict.fromkeys(P.TRIGGERS, 0)
         self.states = dict.fromkeys(P.WIRE_STATES, 0)
@@ -216,23 +237,72 @@ class Engine:
         msg = self.receiver.accept(data)
         if type(msg) is P.JointState:
             return self.on_joint_state(msg, now_ns, addr)
+        if msg.reason == "tag":
+            self.auth_failures.note(addr, data[6], now_ns)
         return None
 
     def on_joint_state(self, msg: P.JointState, now_ns: int, addr=None) -> TickOutput:
         """One tick for an accepted JointState that arrived at ``now_ns``, from ``addr``."""
+        self.hold(msg, now_ns, addr)
+        return self._tick(msg.arm, now_ns)
+
+    def hold(self, msg: P.JointState, now_ns: int, addr=None) -> None:
+        """Take an accepted JointState that arrived at ``now_ns`` as its arm's latest state
+        without a tick: a shell that takes both arms' messages in one wake-up holds the
+        first and ticks on the second, so one tick judges both and neither looks late by
+        the time the shell took to wake up (the ROS 2 bridge)."""
         a = self._arms[msg.arm]
         a.msg = msg
         a.arrival_ns = now_ns
         a.addr = addr
         a.heard = True
-        return self._tick(msg.arm, now_ns)
 
     def on_timer(self, now_ns: int) -> TickOutput | None:
-        """A watchdog tick if one is due at ``now_ns`` (see :meth:`next_timer_ns`)."""
+        """A watchdog tick if one is due at ``now_ns`` (see :meth:`next_timer_ns`).
+
+        ``now_ns`` must be an instant up to which every datagram that arrived has been
+        given to :meth:`on_datagram` (else a queued datagram that arrived on time would
+        be judged missing): :meth:`drain` calls it so.
+        """
         due = self.next_timer_ns(now_ns)
         if due is None or now_ns < due:
             return None
         return self._tick("watchdog", now_ns)
+
+    def drain(self, recv, clock_ns, emit, *, budget: int = 256) -> int:
+        """Read what is queued, then look at the watchdog: one pass of a server loop.
+
+        ``recv()`` returns the next queued datagram as ``(data, arrival_ns, addr)``,
+        ``None`` when nothing is queued, or ``()`` for a read that failed (counted by the
+        caller); ``clock_ns()`` is the clock of the arrival times; ``emit(out, arrival_ns)``
+        gets every tick (``arrival_ns`` -1 for a watchdog tick). Up to ``budget`` reads;
+        then :meth:`on_timer` at the instant up to which the source is known to be read:
+        the clock just before the read that found it empty, or, when the budget ran out
+        first (a backlog, a flood), the arrival time of the last datagram read. So a
+        backlog of datagrams that arrived on time is judged on their arrival times and
+        never makes a watchdog tick look at a moment before them. Returns the reads made.
+        """
+        horizon = -1
+        n = 0
+        while n < budget:
+            before = clock_ns()
+            item = recv()
+            if item is None:
+                horizon = before  # every datagram that arrived before `before` was read
+                break
+            n += 1
+            if not item:
+                continue
+            data, arrival, addr = item
+            horizon = arrival
+            out = self.on_datagram(data, arrival, addr)
+            if out is not None:
+                emit(out, arrival)
+        if horizon >= 0:
+            out = self.on_timer(horizon)
+            if out is not None:
+                emit(out, -1)
+        return n
 
     def next_timer_ns(self, now_ns: int) -> int | None:
         """When the next watchdog tick is due, ns; None while idle (no arm heard lately)."""
@@ -241,7 +311,24 @@ class Engine:
             return None
         if now_ns - max(L.arrival_ns, R.arrival_ns) >= self._idle_ns:
             return None
-        return self._last_tick_ns + self._timeout_ns
+        return self._last_tick_ns + min(self._arm_timeout_ns.values())
+
+    def set_arm_timeout(self, arm: str, seconds: float) -> None:
+        """From now on, ``arm`` ("left" / "right") is stale when its last accepted datagram
+        is older than ``seconds`` (> 0) at a tick; the watchdog tick is due after the
+        shorter of the two arms' timeouts without a tick. The UDP server keeps ``timeout``
+        for both; the ROS 2 bridge sets each from its stream's period
+        (:mod:`dualarm.service.adaptive`)."""
+        if arm not in self._arm_timeout_ns:
+            raise ValueError(f"Expected `arm` 'left' or 'right', got {arm!r}")
+        v = float(seconds)
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"Expected a timeout > 0 s, got {seconds!r}")
+        self._arm_timeout_ns[arm] = round(v * 1e9)
+
+    def arm_timeouts(self) -> dict[str, float]:
+        """The watchdog timeout of each arm, s."""
+        return {k: v / 1e9 for k, v in self._arm_timeout_ns.items()}
 
     def record_latency(self, ns: int) -> None:
         """Count the latency of one joint-state tick (arrival -> answers sent), ns."""
@@ -256,15 +343,19 @@ class Engine:
             return "missing_left"
         if R.msg is None:
             return "missing_right"
-        tn = self._timeout_ns
-        if now_ns - L.arrival_ns > tn:
+        tn = self._arm_timeout_ns
+        if now_ns - L.arrival_ns > tn["left"]:
             return "stale_left"
-        if now_ns - R.arrival_ns > tn:
+        if now_ns - R.arrival_ns > tn["right"]:
             return "stale_right"
         return ""
 
     def _tick(self, trigger: str, now_ns: int) -> TickOutput:
         L, R = self._arms["left"], self._arms["right"]
+        last = self._last_tick_ns
+        if last is not None and now_ns < last:  # never before the previous tick's instant
+            self.late_arrivals += 1
+            now_ns = last
         fault = self.watchdog_fault(now_ns)
         # whole microseconds, the log's resolution, strictly increasing: two ticks within
         # 1 us would otherwise log the same t and replay as a time fault
@@ -280,30 +371,34 @@ class Engine:
         self.last_result = res
         self.ticks += 1
         tick = self.ticks
-        self._last_tick_ns = now_ns if self._last_tick_ns is None else \
-            max(now_ns, self._last_tick_ns)
+        self._last_tick_ns = now_ns
         seq_l = lm.seq if lm is not None else 0
         seq_r = rm.seq if rm is not None else 0
         df = getattr(res, "threshold", None)
         df = self.system.threshold if df is None else float(df)
         fl = _force(getattr(res, "force_left", None))
         fr = _force(getattr(res, "force_right", None))
-        t_srv = now_ns / 1e9
         answers = []
-        for arm_id, a in ((0, L), (1, R)):
-            if not (a.heard and self._answers):
-                continue
-            a.seq += 1
-            a.sent += 1
-            answers.append((a.addr, P.pack_state_command(
-                arm_id, a.seq, self.epoch, t_srv, res.distance, res.clearance, df,
-                res.stiffness_left, res.stiffness_right, a.msg.t, seq_l, seq_r, tick,
-                res.pair, res.state, res.fault, trigger, fl, fr, self._key[arm_id])))
+        if self._answers:
+            pack = P.pack_state_command
+            verdict = P.TickVerdict(self.epoch, now_ns / 1e9, res.distance, res.clearance, df,
+                                    res.stiffness_left, res.stiffness_right, seq_l, seq_r,
+                                    tick, res.pair, res.state, res.fault, trigger, fl, fr)
+            for arm_id, a in ((0, L), (1, R)):
+                if not a.heard:
+                    continue
+                a.seq += 1
+                a.sent += 1
+                answers.append((a.addr, pack(verdict, arm_id, a.seq, a.msg.t,
+                                             self._key[arm_id])))
         self.window_ticks += 1
         self.ticks_by_trigger[trigger] += 1
         st = res.state
         self.states[st] = self.states.get(st, 0) + 1
-        if res.fault:
+        held = res.held
+        if held:
+            self.held_ticks += 1
+        elif res.fault:
             self.faults[res.fault] += 1
             if trigger == "watchdog":
                 self.watchdog_faults[res.fault] += 1
@@ -312,17 +407,21 @@ class Engine:
                 self.to_fault += 1
             elif self._state == "fault" and st != "fault":
                 self.from_fault += 1
-            if res.fault:
+            if res.fault and not held:
                 self.fault_episodes[res.fault] += 1
             if len(self.transitions) < 10_000:
                 self.transitions.append((t, self._state, st, res.fault))
             self._state = st
             self._fault = res.fault
-        row = (tick, t, ql, qr, res.distance, res.clearance, res.pair, st,
-               res.stiffness_left, res.stiffness_right, res.fault, seq_l, seq_r,
-               lm.epoch if lm is not None else "", rm.epoch if rm is not None else "",
-               lm.t if lm is not None else math.nan, rm.t if rm is not None else math.nan,
-               trigger, df, fl, fr)
+        row = LogRow(tick=tick, t=t, q_left=ql, q_right=qr, d=res.distance,
+                     dc=res.clearance, pair=res.pair, state=st,
+                     stiffness_left=res.stiffness_left, stiffness_right=res.stiffness_right,
+                     fault=res.fault, seq_left=seq_l, seq_right=seq_r,
+                     epoch_left=lm.epoch if lm is not None else "",
+                     epoch_right=rm.epoch if rm is not None else "",
+                     t_sent_left=lm.t if lm is not None else math.nan,
+                     t_sent_right=rm.t if rm is not None else math.nan, trigger=trigger,
+                     threshold=df, force_left=fl, force_right=fr, held=res.held)
         return TickOutput(res, tuple(answers), row, trigger, tick, df, fl, fr)
 
     # -- reporting ---------------------------------------------------------------------------
@@ -341,6 +440,7 @@ class Engine:
         return {
             "protocol": self.version,
             "timeout_s": self.timeout,
+            "fault_hold_s": self.fault_hold,
             "received": rc.received,
             "accepted": {k: tr.accepted for k, tr in rc.tracks.items()},
             "dropped": rc.dropped,
@@ -355,6 +455,8 @@ class Engine:
             "to_fault": self.to_fault,
             "from_fault": self.from_fault,
             "fault_episodes": {k: v for k, v in self.fault_episodes.items() if v},
+            "held_ticks": self.held_ticks,
+            "late_arrivals": self.late_arrivals,
             "transitions": [list(x) for x in self.transitions[:200]],
             "latency_us": self.latency.percentiles(),
         }
@@ -370,4 +472,4 @@ def _force(v) -> tuple[float, float, float]:
         return _ZERO3
     if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
         return _ZERO3
-    return (x, y, z)
+    return (x + 0.0, y + 0.0, z + 0.0)   # + 0.0: no -0.0 (a negated zero) in log or answer

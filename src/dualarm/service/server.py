@@ -39,9 +39,10 @@ from pathlib import Path
 import numpy as np
 
 from dualarm.distance.system import DualArmSystem
-from dualarm.monitor import FAULTS, StiffnessPolicy
+from dualarm.monitor import StiffnessPolicy
 from dualarm.service import protocol as P
 from dualarm.service.engine import Engine
+from dualarm.service.logrow import LogRow, pack_row
 
 __all__ = ["DEFAULT_PORT", "DEFAULT_TIMEOUT", "EXTRA_COLUMNS", "LogSink", "MonitorServer",
            "percentiles"]
@@ -51,7 +52,8 @@ DEFAULT_PORT = 47474
 DEFAULT_TIMEOUT = 0.005
 #: Log columns after the dualarm.logs schema.
 EXTRA_COLUMNS: tuple[str, ...] = ("tick", "trigger", "seq_left", "seq_right", "epoch_left",
-                                  "epoch_right", "t_sent_left", "t_sent_right", "latency_us")
+                                  "epoch_right", "t_sent_left", "t_sent_right", "latency_us",
+                                  "held")
 _RCVBUF = 4 << 20
 
 
@@ -59,6 +61,10 @@ _RCVBUF = 4 << 20
 _SO_TIMESTAMPNS = 35
 _TIMESPEC = struct.Struct("@qq")
 _DRAIN = 256
+#: How far before the server's last empty read of the socket a kernel receive stamp may lie
+#: and still be taken (the kernel stamps a datagram before it queues it), ns; a stamp
+#: outside [last empty read - this, read time] means the wall clock was stepped.
+_STAMP_SLACK = 100_000_000
 
 
 def _clock_offset() -> int:
@@ -106,23 +112,27 @@ def is_loopback(host: str) -> bool:
 class LogSink:
     """A bounded, never-blocking queue of log rows in front of a writer process.
 
-    Rows are packed into fixed-size binary records (``_logproc.RECORD``) and written to a
+    Rows are packed into fixed-size binary records (dualarm.service.logrow) and written to a
     non-blocking pipe (enlarged to 1 MiB) read by ``python -m dualarm.service._logproc``,
     which formats them with dualarm.logs.LogWriter. When the pipe is full, records wait in
     a local deque of at most ``maxlen`` rows, retried by :meth:`pump` from the server loop;
     beyond that a row is counted in ``overflow`` and reported on stderr (never silent).
 
-    A row is :attr:`dualarm.service.engine.TickOutput.row` followed by the tick's latency
-    (ns, -1 for a watchdog tick); the log has the columns of dualarm.logs plus
-    :data:`EXTRA_COLUMNS`. ``who`` starts its messages on stderr.
+    A row is :attr:`dualarm.service.engine.TickOutput.row` (a
+    :class:`dualarm.service.logrow.LogRow`), given with the tick's latency (ns, -1 for a
+    watchdog tick); the log has the columns of dualarm.logs plus :data:`EXTRA_COLUMNS` and
+    records ``system`` (a DualArmSystem, or a dualarm.logs.LogSystem naming its preset).
+    ``who`` starts its messages on stderr.
     """
 
-    def __init__(self, path, system: DualArmSystem, maxlen: int, *,
+    def __init__(self, path, system, maxlen: int, *,
                  who: str = "dualarm monitor") -> None:
         import pickle
         import subprocess
 
-        from dualarm.service._logproc import _LEN, RECORD
+        from dualarm.logs import LogSystem, log_system
+        from dualarm.service._logproc import HEAD_LENGTH
+        from dualarm.service.logrow import RECORD
 
         self.path = Path(path)
         self.who = who
@@ -145,9 +155,10 @@ class LogSink:
                              f"{exc.strerror or exc}") from None
         self._proc = subprocess.Popen([sys.executable, "-m", "dualarm.service._logproc"],
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE)
-        head = pickle.dumps((system, str(self.path), EXTRA_COLUMNS))
+        rec = system if isinstance(system, LogSystem) else log_system(system)
+        head = pickle.dumps((rec, str(self.path), EXTRA_COLUMNS))
         try:
-            self._proc.stdin.write(_LEN.pack(len(head)) + head)
+            self._proc.stdin.write(HEAD_LENGTH.pack(len(head)) + head)
             self._proc.stdin.flush()
             ready = self._proc.stdout.readline()  # the writer created the file, or not
         except OSError:
@@ -186,16 +197,10 @@ class LogSink:
             print(f"{self.who}: LOG ROWS LOST: {k} row(s) NOT logged so far ({why}); "
                   f"log {self.path}", file=sys.stderr, flush=True)
 
-    def put(self, row: tuple) -> bool:
-        """Queue one row; never blocks. False (counted, reported) if it cannot be kept."""
-        (tick, t, ql, qr, d, dc, pair, state, k_l, k_r, fault, sl, sr, el, er, tsl, tsr,
-         trig, df, fl, fr, lat) = row
-        bits = (1 if ql is not None else 0) | (2 if qr is not None else 0)
-        rec = self._rec.pack(tick, t, *(ql if ql is not None else _NAN7),
-                             *(qr if qr is not None else _NAN7), bits, d, dc, pair[0],
-                             pair[1], _STATE_CODE[state], _FAULT_CODE[fault],
-                             _TRIGGER_CODE[trig], k_l, k_r, sl, sr, el or 0, er or 0, tsl,
-                             tsr, df, *fl, *fr, lat)
+    def put(self, row: LogRow, latency_ns: int = -1) -> bool:
+        """Queue one row with its tick's latency (ns, -1: none); never blocks. False
+        (counted, reported) if it cannot be kept."""
+        rec = pack_row(row, latency_ns)
         self.queued += 1
         if self._broken:
             self._lost(1, "the log writer process is gone")
@@ -266,10 +271,6 @@ class LogSink:
                   f"({self.error})", file=sys.stderr, flush=True)
 
 
-_NAN7 = (math.nan,) * 7
-_STATE_CODE = {s: i for i, s in enumerate(P.WIRE_STATES)}
-_FAULT_CODE = {f: i for i, f in enumerate(FAULTS)}
-_TRIGGER_CODE = {s: i for i, s in enumerate(P.TRIGGERS)}
 
 
 class MonitorServer:
@@ -295,6 +296,9 @@ class MonitorServer:
         Watchdog timeout (default 0.005 s): data older than this is stale.
     idle : float, s
         Watchdog ticks stop when neither arm was heard for this long (default 1 s).
+    fault_hold : float, s
+        After a fault clears, keep the fault state and the stiff command this long (default
+        0; ``dualarm monitor`` uses :data:`dualarm.monitor.DEFAULT_FAULT_HOLD`).
     log : path or None
         CSV log of every tick (dualarm.logs schema + EXTRA_COLUMNS). Must not exist: an
         existing file is never overwritten (ValueError).
@@ -309,9 +313,20 @@ class MonitorServer:
     publisher : dualarm.service.status_stream.StatusPublisher or None
         Offered every tick (after the answers are sent); it decimates to its own rate and
         sends on its own socket (docs/guides/view.md). The caller owns and closes it.
+    epoch_file : path or None
+        Protocol 2: the file that keeps the server's last epoch and the arms' high-water
+        marks across restarts (:class:`dualarm.service.epochs.EpochFile`; the CLI's
+        default is the key file's path + ``.epochs``). The server's epoch is then
+        ``max(Unix time, last + 1)``, never reused or lowered, and a datagram recorded in
+        an earlier run stays dropped. None: the epoch is the Unix time (above the last one
+        of this process) and nothing is remembered across restarts.
 
     Notes
     -----
+    Datagrams that fail authentication are reported on ``status_stream`` (at most one
+    line a second per sender, naming its address and the arm it claims), with or without
+    status lines.
+
     Use :meth:`serve` (blocking; :meth:`stop` from another thread or a signal ends it),
     then :meth:`summary`. The socket is opened in the constructor; :meth:`close` (or the
     end of a ``with`` block) releases it and flushes the log.
@@ -321,10 +336,11 @@ class MonitorServer:
                  listen: tuple[str, int] = ("127.0.0.1", DEFAULT_PORT),
                  keys: P.ArmKeys | None = None, protocol: int | None = None,
                  allow_remote: bool = False, timeout: float = DEFAULT_TIMEOUT,
-                 idle: float = 1.0, log: str | os.PathLike | None = None,
-                 log_queue: int = 120_000, status_interval: float | None = 1.0,
-                 status_stream=None, kernel_timestamps: bool = True,
-                 publisher=None) -> None:
+                 idle: float = 1.0, fault_hold: float = 0.0,
+                 log: str | os.PathLike | None = None, log_queue: int = 120_000,
+                 status_interval: float | None = 1.0, status_stream=None,
+                 kernel_timestamps: bool = True, publisher=None,
+                 epoch_file: str | os.PathLike | None = None) -> None:
         if not isinstance(system, DualArmSystem):
             raise ValueError(f"Expected `system` to be a DualArmSystem, got "
                              f"{type(system).__name__}")
@@ -366,9 +382,17 @@ class MonitorServer:
         self.status_interval = status_interval
         self.status_stream = status_stream
         self._t0 = time.perf_counter_ns()
-        epoch = P.new_epoch("server") if protocol == 2 else (secrets.randbits(32) or 1)
+        self.epoch_file = None
+        marks = None
+        if protocol == 2 and epoch_file is not None:
+            self.epoch_file = P.EpochFile(epoch_file)   # ValueError: one line
+            epoch = self.epoch_file.next_server_epoch()
+            marks = dict(self.epoch_file.marks)
+        else:
+            epoch = P.new_epoch("server") if protocol == 2 else (secrets.randbits(32) or 1)
         self.engine = Engine(system, policy, timeout=timeout, idle=idle, epoch=epoch,
-                             keys=keys, t0_ns=self._t0)
+                             keys=keys, t0_ns=self._t0, fault_hold=fault_hold,
+                             marks=marks)
         self.monitor = self.engine.monitor
         self.receiver = self.engine.receiver
         self.timeout = self.engine.timeout
@@ -401,11 +425,13 @@ class MonitorServer:
         self._stop = threading.Event()
         self.send_errors = 0
         self.recv_errors = 0
+        self.stamp_fallbacks = 0
         self.started_ns = 0
         self.stopped_ns = 0
         self.last: bytes | None = None
         self._window_t = self._t0
         self._closed = False
+        self._following = False
 
     # -- engine counters, as attributes (read-only views) ------------------------------------
     @property
@@ -441,6 +467,8 @@ class MonitorServer:
         self._sock.close()
         if self._sink is not None:
             self._sink.close()
+        if self.epoch_file is not None:
+            self.epoch_file.close()   # the final marks, fsynced
 
     def __enter__(self) -> MonitorServer:
         return self
@@ -463,10 +491,10 @@ class MonitorServer:
             lat = time.perf_counter_ns() - lat
             self.engine.record_latency(lat)
         if self._sink is not None:
-            self._sink.put((*out.row, lat))
+            self._sink.put(out.row, lat)
         if self.publisher is not None:  # decimated status for viewers (docs/guides/view.md)
-            self.publisher.offer(time.perf_counter_ns(), self, out.result, out.row[2],
-                                 out.row[3])
+            self.publisher.offer(time.perf_counter_ns(), self, out.result, out.row.q_left,
+                                 out.row.q_right)
 
     def serve(self, *, duration: float | None = None, install_signals: bool = False) -> dict:
         """Run until :meth:`stop`, SIGINT/SIGTERM (with ``install_signals``) or ``duration``.
@@ -478,22 +506,57 @@ class MonitorServer:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 old[sig] = signal.signal(sig, lambda *_: self._stop.set())
         pc = time.perf_counter_ns
-        offset = _clock_offset()
-        next_offset = self.started_ns + 500_000_000
         self.started_ns = pc()
         end_ns = None if duration is None else self.started_ns + int(duration * 1e9)
         sock = self._sock
-        buf = bytearray(2048)
-        view = memoryview(buf)
-        bufs = [buf]
+        bufs = [bytearray(2048)]
+        view = memoryview(bufs[0])
         anc = socket.CMSG_SPACE(_TIMESPEC.size) if self.kernel_timestamps else 0
         status_ns = None if self.status_interval is None else int(self.status_interval * 1e9)
         next_status = self.started_ns + (status_ns or 0)
         eng = self.engine
-        on_datagram = eng.on_datagram
         sink = self._sink
         send = self._send
         unpack_ts = _TIMESPEC.unpack_from
+        recvmsg_into = sock.recvmsg_into
+        # CLOCK_REALTIME - CLOCK_MONOTONIC, measured again every 0.5 s; `floor`: the time
+        # just before the last read that found the socket empty (every datagram read later
+        # arrived after it, give or take the kernel's stamp-to-queue time)
+        clock = {"offset": _clock_offset(), "next": self.started_ns + 500_000_000,
+                 "floor": self.started_ns}
+
+        def recv():
+            try:
+                n, ancdata, _fl, addr = recvmsg_into(bufs, anc)
+            except (BlockingIOError, InterruptedError):
+                clock["floor"] = pc()
+                return None
+            except OSError:  # e.g. ICMP port unreachable from a gone controller
+                self.recv_errors += 1
+                return ()
+            arrival = pc()
+            if ancdata:
+                if arrival >= clock["next"]:
+                    clock["offset"] = _clock_offset()
+                    clock["next"] = arrival + 500_000_000
+                sec, nsec = unpack_ts(ancdata[0][2])
+                stamp = sec * 1_000_000_000 + nsec
+                k = stamp - clock["offset"]
+                if not clock["floor"] - _STAMP_SLACK <= k <= arrival:
+                    # the wall clock was stepped since the offset was measured: again
+                    clock["offset"] = _clock_offset()
+                    clock["next"] = arrival + 500_000_000
+                    k = stamp - clock["offset"]
+                if clock["floor"] - _STAMP_SLACK <= k <= arrival:
+                    arrival = k
+                else:  # pragma: no cover - a clock step within the read
+                    self.stamp_fallbacks += 1
+            return bytes(view[:n]), arrival, addr
+
+        auth = eng.auth_failures
+        if self.epoch_file is not None and not self._following:
+            self._following = True
+            self.epoch_file.follow(self.receiver.marks, on_error=self._epoch_error)
         try:
             while not self._stop.is_set():
                 now = pc()
@@ -508,33 +571,15 @@ class MonitorServer:
                 if sink is not None and sink.backlog:
                     sink.pump()
                     wait = min(wait, 0.001)
-                r, _, _ = select.select((sock,), (), (), wait)
-                for _ in range(_DRAIN if r else 0):
-                    try:
-                        n, ancdata, _fl, addr = sock.recvmsg_into(bufs, anc)
-                    except (BlockingIOError, InterruptedError):
-                        break
-                    except OSError:  # e.g. ICMP port unreachable from a gone controller
-                        self.recv_errors += 1
-                        continue
-                    arrival = pc()
-                    if ancdata:
-                        if arrival >= next_offset:
-                            offset = _clock_offset()
-                            next_offset = arrival + 500_000_000
-                        sec, nsec = unpack_ts(ancdata[0][2])
-                        k = sec * 1_000_000_000 + nsec - offset
-                        if 0 <= arrival - k < 1_000_000_000:  # else: a clock step; use now
-                            arrival = k
-                    out = on_datagram(bytes(view[:n]), arrival, addr)
-                    if out is not None:
-                        send(out, arrival)
-                # the timers are checked after every batch too: a flood of bad datagrams
-                # must not starve the watchdog
+                select.select((sock,), (), (), wait)
+                # every queued datagram is judged on its arrival time before the watchdog
+                # looks at the clock; the watchdog then judges at the instant up to which
+                # the socket is read (a flood of bad datagrams cannot starve it for more
+                # than _DRAIN reads)
+                eng.drain(recv, pc, send, budget=_DRAIN)
                 now = pc()
-                out = eng.on_timer(now)
-                if out is not None:
-                    send(out, -1)
+                if auth.pending:
+                    self._auth_lines(now)
                 if status_ns is not None and now >= next_status:
                     self._status(now)
                     next_status = now + status_ns
@@ -545,6 +590,15 @@ class MonitorServer:
         return self.summary()
 
     # -- reporting -----------------------------------------------------------------------
+    def _auth_lines(self, now_ns: int) -> None:
+        out = self.status_stream or sys.stderr
+        for line in self.engine.auth_failures.lines(now_ns):
+            print(f"dualarm monitor: {line}", file=out, flush=True)
+
+    def _epoch_error(self, message: str) -> None:
+        print(f"dualarm monitor: WARNING: {message}; the arms' marks are not kept",
+              file=self.status_stream or sys.stderr, flush=True)
+
     def _status(self, now_ns: int) -> None:
         eng = self.engine
         dt = (now_ns - self._window_t) / 1e9
@@ -579,10 +633,12 @@ class MonitorServer:
             "duration_s": ((self.stopped_ns or time.perf_counter_ns()) - self.started_ns) / 1e9
             if self.started_ns else 0.0,
             "kernel_timestamps": self.kernel_timestamps,
+            "epoch": self.epoch,
             **self.engine.counts(),
             "answers": self.engine.answers_sent(),
             "send_errors": self.send_errors,
             "recv_errors": self.recv_errors,
+            "stamp_fallbacks": self.stamp_fallbacks,
         }
         out["latency_us"] = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
                              for k, v in out["latency_us"].items()}

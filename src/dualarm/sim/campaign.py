@@ -34,9 +34,11 @@ Per run (one row of ``campaign.csv``):
     machine is: its sum over the runs / the number of cores estimates an idle machine's
     wall time).
 
-The system is a preset (``--preset``, default ``iiwa14``: two LBR iiwa 14 with radii
-fitted to their meshes; ``paper``: the seed's iiwa 7 capsules) and the contact geometry
-its meshes when it has them (``--geometry``).
+The system is a preset (``--preset``, default
+:data:`dualarm.geometry.presets.DEFAULT_PRESET`, ``iiwa7-covered``: the paper's LBR iiwa 7
+with radii that cover its housings, capsule contacts; ``iiwa14``: two LBR iiwa 14 with
+radii fitted to their meshes) and the contact geometry its meshes when it has them
+(``--geometry``).
 
 Runs are spread over processes (``--jobs``, default: the CPU count); a progress line on
 stderr counts finished runs.
@@ -53,6 +55,8 @@ import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
+
+from dualarm._optional import require
 
 __all__ = ["APPROACH_TIMES", "CAMPAIGN_COLUMNS", "GRID", "QUICK_GRID", "Grid", "RunSpec",
            "run_campaign", "run_one"]
@@ -194,14 +198,15 @@ def _progress(done: int, total: int, t0: float) -> None:
 
 def run_campaign(out: str | os.PathLike, grid: Grid = GRID, *, jobs: int | None = None,
                  geometry: str | None = None, tester: str = "person",
-                 preset: str = "iiwa14", progress: bool = True,
-                 figure: bool = True) -> list[dict]:
+                 preset: str = "iiwa7-covered", progress: bool = True,
+                 figure: bool = True, overwrite: bool = False) -> list[dict]:
     """Run the grid in parallel, write DIR/campaign.csv, DIR/campaign.md (and the figure).
 
     Parameters
     ----------
     out : path
-        Output directory (created; an existing campaign.csv is not overwritten).
+        Output directory (created; an existing campaign.csv is not overwritten unless
+        ``overwrite``).
     grid : Grid
     jobs : int, optional
         Worker processes (default ``os.cpu_count()``).
@@ -209,10 +214,13 @@ def run_campaign(out: str | os.PathLike, grid: Grid = GRID, *, jobs: int | None 
         None: meshes when the preset's arms have them, else capsules
         (dualarm.sim.model.default_geometry).
     preset : a name in dualarm.geometry.presets.PRESETS
-        The system every run simulates (default "iiwa14"; meshes need URDF arms).
+        The system every run simulates (default "iiwa7-covered", DEFAULT_PRESET; meshes
+        need URDF arms, e.g. "iiwa14").
     tester : "person" (reacting, the default) or "scripted" (the same hand without the
         reaction: it pushes at its force limit whatever it feels)
     progress, figure : bool
+    overwrite : bool
+        Replace campaign.csv, campaign.md and campaign.png if they exist (``--overwrite``).
 
     Returns
     -------
@@ -221,9 +229,9 @@ def run_campaign(out: str | os.PathLike, grid: Grid = GRID, *, jobs: int | None 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "campaign.csv"
-    if csv_path.exists():
-        raise FileExistsError(f"{csv_path} exists; choose another --out (nothing is "
-                              "overwritten)")
+    if csv_path.exists() and not overwrite:
+        raise FileExistsError(f"{csv_path} exists; nothing is overwritten unless "
+                              "overwrite=True (`dualarm campaign --overwrite`)")
     if tester not in ("person", "scripted"):
         raise ValueError(f"Expected `tester` to be 'person' or 'scripted', got {tester!r}")
     from dualarm.geometry.presets import PRESETS
@@ -263,7 +271,7 @@ def run_campaign(out: str | os.PathLike, grid: Grid = GRID, *, jobs: int | None 
                 if progress:
                     _progress(done, len(specs), t0)
     wall = time.perf_counter() - t0
-    with open(csv_path, "x", newline="") as fh:
+    with open(csv_path, "w" if overwrite else "x", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(CAMPAIGN_COLUMNS)
         for r in rows:
@@ -342,8 +350,7 @@ def format_campaign(rows: list[dict], *, wall: float | None = None,
 def write_campaign_figure(rows: list[dict], path) -> Path:
     """Per policy: min true clearance (colour; x = contact) over motion/approach x force,
     and the peak hand force."""
-    import matplotlib
-
+    matplotlib = require("matplotlib", extra="plot", what="figures", plural=True)
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np

@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 
+from dualarm._optional import require
 from dualarm.view.frames import STATE_COLORS, Frame
 
 __all__ = ["ViewPage", "capsule_mesh", "import_viser"]
@@ -26,11 +27,7 @@ MAX_POINTS = 1000
 
 def import_viser():
     """The viser module, or ImportError with the one-line install hint."""
-    try:
-        import viser
-    except ImportError as exc:
-        raise ImportError('the viewer needs viser: pip install "dualarm[view]"') from exc
-    return viser
+    return require("viser", extra="view", what="the viewer")
 
 
 def _sphere(n_lat: int = 8, n_lon: int = 14) -> tuple[np.ndarray, np.ndarray]:
@@ -186,6 +183,8 @@ class ViewPage:
         self.header = gui.add_markdown(f"**{html.escape(title)}** · read-only: this page "
                                        "cannot change the monitor")
         self.error = gui.add_html("", visible=False)
+        self.trust = gui.add_html("", visible=False)
+        self.trust_kind = ""
         self.big = gui.add_html(self._big_html(None))
         self.details = gui.add_markdown("waiting for data ...")
         self.playing = False
@@ -230,6 +229,20 @@ class ViewPage:
         self.counters = gui.add_markdown("")
 
     # -- scene --------------------------------------------------------------------------
+    def set_system(self, system) -> None:
+        """Draw another system from now on (e.g. the monitor's, once it is known): the
+        arms, capsules and meshes of the scene are rebuilt."""
+        for h in self._arms.values():
+            for key in ("axis", "points", "capsules"):
+                if key in h:
+                    h[key].remove()
+            for _, mh in h["meshes"]:
+                mh.remove()
+        self._closest.remove()
+        self._witness.remove()
+        self.system = system
+        self._setup_scene()
+
     def _setup_scene(self) -> None:
         sc = self.server.scene
         sysm = self.system
@@ -307,6 +320,31 @@ class ViewPage:
             'solid #c62828;padding:8px;font-family:sans-serif;font-size:15px">'
             f"<b>Error:</b> {html.escape(message)}</div>")
         self.error.visible = True
+
+    def show_trust(self, kind: str) -> None:
+        """Say whether the live status stream is authenticated: ``kind`` "verified" (signed
+        with the status key and checked), "unsigned" (not authenticated: a warning that
+        stays on the page) or "" (hidden: replay, or nothing received yet)."""
+        if kind == self.trust_kind:
+            return
+        self.trust_kind = kind
+        if not kind:
+            self.trust.visible = False
+            return
+        if kind == "verified":
+            self.trust.content = (
+                '<div id="dualarm-trust" style="color:#1b5e20;font-family:sans-serif;'
+                'font-size:14px">status stream signed and verified (status key)</div>')
+        elif kind == "unsigned":
+            self.trust.content = (
+                '<div id="dualarm-trust" style="background:#fff3cd;color:#7a4b00;border:2px '
+                'solid #e0a800;padding:8px;font-family:sans-serif;font-size:15px">'
+                "<b>UNSIGNED status stream:</b> not authenticated. Any process that can send "
+                "to this viewer could show a forged state. Run the monitor with --key-file "
+                "and this viewer with --key-file (the status key).</div>")
+        else:
+            raise ValueError(f"Expected `kind` 'verified', 'unsigned' or '', got {kind!r}")
+        self.trust.visible = True
 
     def show_unknown(self, why: str) -> None:
         """Mark everything unknown (stale stream, no data): grey, never 'safe'."""
