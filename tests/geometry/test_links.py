@@ -86,6 +86,9 @@ def test_outer_polytope_contains_the_points_and_keeps_its_size():
     assert slack == 0.0 and len(W) <= 6
     with pytest.raises(ValueError, match="max_vertices"):
         outer_polytope(X, max_vertices=4)
+    flat = np.column_stack([rng.normal(size=(100, 2)), np.zeros(100)])  # a planar mesh
+    W, slack = outer_polytope(flat, max_vertices=16)
+    assert slack == 0.0 and len(W) == 100
 
 
 @pytest.mark.parametrize("which", ROBOTS)
@@ -194,3 +197,18 @@ def test_cli_fit_bad_options(tmp_path, capsys, extra, match):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert match in err and err.count("\n") == 1
+
+
+def test_cli_validate_carries_a_preset_model_onto_the_urdf_chain(tmp_path, capsys):
+    from dualarm.cli import main
+
+    # Table 1's arms are not the iiwa 14's: a one-line error, exit 2
+    assert main(["validate", "--preset", "iiwa7-links", "--urdf", IIWA14, "--base-link",
+                 "lbr_iiwa_link_0", "--tip-link", "lbr_iiwa_link_7", "--samples", "5"]) == 2
+    err = capsys.readouterr().err
+    assert "--urdf: the two arms' kinematics differ" in err and err.count("\n") == 1
+    if not IIWA7.is_file():
+        pytest.skip(f"the LBR iiwa 7 meshes are absent: {IIWA7}")
+    assert main(["validate", "--preset", "iiwa7-links", "--urdf", str(IIWA7), "--base-link",
+                 "lbr_link_0", "--tip-link", "lbr_link_ee", "--samples", "60"]) == 0
+    assert "CONSERVATIVE" in capsys.readouterr().out

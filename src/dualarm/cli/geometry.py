@@ -61,7 +61,9 @@ def register(subparsers) -> None:
     add_system_args(v, config_help="system TOML (e.g. from dualarm fit)")
     v.add_argument("--urdf", metavar="URDF",
                    help="meshes and kinematics of both arms (replace the config's arms; "
-                        "radii, pairs, mounting and df are kept)")
+                        "radii, pairs, mounting and df are kept; a per-link model's links "
+                        "are carried onto the new chain, which must have the same "
+                        "kinematics)")
     _chain_args(v, required=False)
     g = v.add_mutually_exclusive_group()
     g.add_argument("--samples", type=int, metavar="N",
@@ -210,9 +212,15 @@ def _cmd_validate(args: argparse.Namespace) -> int:
             raise CLIError("--urdf needs --base-link and --tip-link")
         left, right = _load_arms(args)
         try:
-            system = system.replace(left=left, right=right)
+            moved = {}
+            if system.model == "per-link":  # the links' frames carried onto the new chain
+                from dualarm.geometry.links import transfer_links
+
+                moved["links"] = (transfer_links(system.links[0], system.left, left),
+                                  transfer_links(system.links[1], system.right, right))
+            system = system.replace(left=left, right=right, **moved)
         except ValueError as exc:
-            raise CLIError(str(exc)) from exc
+            raise CLIError(f"--urdf: {exc}") from exc
     elif not (system.left.links and system.right.links):
         raise CLIError("the config's arms have no collision meshes (DH arms): pass --urdf "
                        "URDF --base-link L --tip-link L")

@@ -182,14 +182,17 @@ def outer_polytope(points, *, max_vertices: int = MAX_VERTICES) -> tuple[np.ndar
     the bounding box's six, then, greedily, the facet plane of the hull that the
     polytope's vertices violate most, while the vertex count stays within
     ``max_vertices``. When the hull has at most ``max_vertices`` vertices it is returned
-    itself (slack 0).
+    itself (slack 0); a flat or degenerate point set is returned whole (slack 0).
     """
     from scipy.spatial import ConvexHull, HalfspaceIntersection
 
     X = np.asarray(points, dtype=np.float64)
     if isinstance(max_vertices, bool) or int(max_vertices) != max_vertices or max_vertices < 8:
         raise ValueError(f"Expected `max_vertices` to be an integer >= 8, got {max_vertices!r}")
-    hull = ConvexHull(X)
+    try:
+        hull = ConvexHull(X)
+    except Exception:  # flat or degenerate: every point is kept (the support is still exact)
+        return np.unique(X, axis=0), 0.0
     H = X[hull.vertices]
     if len(H) <= max_vertices:
         return H.copy(), 0.0
