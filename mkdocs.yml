@@ -16,6 +16,7 @@ nav:
       - Sunrise (Java) client: guides/sunrise-java.md
   - Reference:
       - Command line: reference/cli.md
+      - Config keys: reference/config.md
       - Log format: reference/logs.md
       - Monitor protocol: reference/protocol.md
       - Python API: reference/api.md

@@ -116,6 +116,7 @@ class Key:
         smaller value means, for the message
     finite : whether inf is refused
     choices : the allowed strings of a "choice"
+    doc : what the value means, for docs/reference/config.md
     """
 
     kind: str = "number"
@@ -127,6 +128,7 @@ class Key:
     finite: bool = True
     low: float | None = None
     low_why: str = ""
+    doc: str = ""
 
 
 def _where(source: str, where: str) -> str:
@@ -238,23 +240,41 @@ class MonitorSettings:
     names, units and defaults; the policy's own cross-checks, e.g. rep_distance >
     rep_full, are applied by :func:`parse_config`)."""
 
-    policy: str = _k("paper", kind="choice", choices=POLICIES)
-    k_safe: float = _k(100.0, unit="N/m", lo=0.0, hi=1e5)
-    k_stiff: float = _k(3000.0, unit="N/m", lo=0.0, hi=1e5)
-    band: float = _k(0.02, unit="m", lo=0.0, hi=1.0)
-    width: float = _k(0.05, unit="m", lo=0.0, hi=1.0)
-    rate: float = _k(30000.0, unit="N/m/s", lo=0.0)
-    reaction_time: float = _k(0.1, unit="s", lo=0.0, hi=2.0)
-    brake_decel: float = _k(2.0, unit="m/s^2", lo=0.0, lo_open=True, hi=100.0)
-    margin: float = _k(0.0, unit="m", lo=0.0, hi=1.0)
-    rep_distance: float = _k(0.30, unit="m", lo=0.0, hi=2.0)
-    rep_full: float = _k(0.05, unit="m", lo=0.0, hi=2.0)
-    rep_force: float = _k(100.0, unit="N", lo=0.0, hi=1000.0)
-    rep_damping: float = _k(200.0, unit="N s/m", lo=0.0, hi=1e4)
-    rep_rate: float = _k(2000.0, unit="N/s", lo=0.0, hi=1e6)
-    stop_distance: float = _k(0.10, unit="m", lo=0.0, hi=1.0)
-    hold_time: float = _k(1.0, unit="s", lo=0.0, hi=3600.0)
-    stop_speed: float = _k(0.005, unit="m/s", lo=0.0, hi=1.0)
+    policy: str = _k("paper", kind="choice", choices=POLICIES,
+        doc="stiffness policy (docs/guides/simulation.md, policies)")
+    k_safe: float = _k(100.0, unit="N/m", lo=0.0, hi=1e5,
+        doc="stiffness per axis while safe (the paper's 100 N/m)")
+    k_stiff: float = _k(3000.0, unit="N/m", lo=0.0, hi=1e5,
+        doc="stiffness per axis when detected or at a fault (the paper's 3000 N/m)")
+    band: float = _k(0.02, unit="m", lo=0.0, hi=1.0,
+        doc="hysteresis band above df (`hysteresis`, `speed-aware`, `combined`)")
+    width: float = _k(0.05, unit="m", lo=0.0, hi=1.0,
+        doc="ramp width above df (`smooth`, `combined`)")
+    rate: float = _k(30000.0, unit="N/m/s", lo=0.0,
+        doc="largest change of the commanded stiffness per second (`smooth`, `combined`)")
+    reaction_time: float = _k(0.1, unit="s", lo=0.0, hi=2.0,
+        doc="T_r of the speed-aware threshold: measurement to the robots' reaction")
+    brake_decel: float = _k(2.0, unit="m/s^2", lo=0.0, lo_open=True, hi=100.0,
+        doc="deceleration a of the closing motion once the robots react (stopping "
+        "distance v²/2a)")
+    margin: float = _k(0.0, unit="m", lo=0.0, hi=1.0,
+        doc="extra distance C added to the speed-aware threshold")
+    rep_distance: float = _k(0.30, unit="m", lo=0.0, hi=2.0,
+        doc="dc at which the repulsion force starts")
+    rep_full: float = _k(0.05, unit="m", lo=0.0, hi=2.0,
+        doc="dc at which the repulsion reaches `rep_force`")
+    rep_force: float = _k(100.0, unit="N", lo=0.0, hi=1000.0,
+        doc="largest repulsion force on each arm")
+    rep_damping: float = _k(200.0, unit="N s/m", lo=0.0, hi=1e4,
+        doc="damping of the closing speed along the witness direction")
+    rep_rate: float = _k(2000.0, unit="N/s", lo=0.0, hi=1e6,
+        doc="largest change of the repulsion force vector per second")
+    stop_distance: float = _k(0.10, unit="m", lo=0.0, hi=1.0,
+        doc="protective stop when dc falls below it while closing")
+    hold_time: float = _k(1.0, unit="s", lo=0.0, hi=3600.0,
+        doc="shortest time a protective stop is held")
+    stop_speed: float = _k(0.005, unit="m/s", lo=0.0, hi=1.0,
+        doc="dc counts as falling when the closing speed exceeds this")
 
 
 @dataclass(frozen=True)
@@ -262,33 +282,52 @@ class ServiceSettings:
     """``[service]``: the UDP monitor service (dualarm monitor; ``fault_hold`` also for
     dualarm ros2 and replay, whose default is dualarm.monitor.DEFAULT_FAULT_HOLD)."""
 
-    listen: str = _k("127.0.0.1:47474", kind="str")
-    timeout: float = _k(0.005, unit="s", lo=0.0, lo_open=True, hi=MAX_TIMEOUT)
-    idle: float = _k(1.0, unit="s", lo=0.0, lo_open=True, hi=3600.0)
-    log_queue: int = _k(120_000, kind="int", lo=1)
-    allow_remote: bool = _k(False, kind="bool")
-    status_interval: float = _k(1.0, unit="s", lo=0.0, lo_open=True, hi=3600.0)
-    fault_hold: float = _k(0.25, unit="s", lo=0.0, hi=10.0)
+    listen: str = _k("127.0.0.1:47474", kind="str",
+        doc="HOST:PORT the monitor binds (port 0: any free port)")
+    timeout: float = _k(0.005, unit="s", lo=0.0, lo_open=True, hi=MAX_TIMEOUT,
+        doc="watchdog: an arm whose last joint state is older than this is `fault` (stiff)")
+    idle: float = _k(1.0, unit="s", lo=0.0, lo_open=True, hi=3600.0,
+        doc="watchdog ticks stop when neither arm was heard for this long")
+    log_queue: int = _k(120_000, kind="int", lo=1,
+        doc="capacity of the log queue in rows (a full queue is counted and reported)")
+    allow_remote: bool = _k(False, kind="bool",
+        doc="bind to a non-loopback address (needs keys)")
+    status_interval: float = _k(1.0, unit="s", lo=0.0, lo_open=True, hi=3600.0,
+        doc="period of the status line on stderr")
+    fault_hold: float = _k(0.25, unit="s", lo=0.0, hi=10.0,
+        doc="a fault keeps the stiff command at least this long after it clears")
 
 
 @dataclass(frozen=True)
 class SimSettings:
     """``[sim]``: the MuJoCo simulation (dualarm.sim.options.SIM_KEYS)."""
 
-    hand_stiffness: float = _k(500.0, unit="N/m", lo=0.0, hi=1e5)
-    hand_damping: float = _k(30.0, unit="N s/m", lo=0.0, hi=1e4)
-    hand_f_max: float = _k(60.0, unit="N", lo=0.0, finite=False)
-    zeta: float = _k(0.7, lo=0.0, hi=10.0)
-    null_damping: float = _k(2.0, unit="N m s/rad", lo=0.0)
-    null_stiffness: float = _k(5.0, unit="N m/rad", lo=0.0)
-    tau_home: float = _k(1.0, unit="s", lo=0.0, hi=3600.0)
+    hand_stiffness: float = _k(500.0, unit="N/m", lo=0.0, hi=1e5,
+        doc="stiffness of the tester's hand")
+    hand_damping: float = _k(30.0, unit="N s/m", lo=0.0, hi=1e4,
+        doc="damping of the tester's hand")
+    hand_f_max: float = _k(60.0, unit="N", lo=0.0, finite=False,
+        doc="largest force the tester exerts (inf: unbounded)")
+    zeta: float = _k(0.7, lo=0.0, hi=10.0,
+        doc="damping ratio of the Cartesian impedance")
+    null_damping: float = _k(2.0, unit="N m s/rad", lo=0.0,
+        doc="joint damping in the null space")
+    null_stiffness: float = _k(5.0, unit="N m/rad", lo=0.0,
+        doc="posture spring towards the initial joint angles, in the null space")
+    tau_home: float = _k(1.0, unit="s", lo=0.0, hi=3600.0,
+        doc="relaxation time of the set point back to the initial one (`continuous`)")
     setpoint: str = _k("continuous", kind="choice",
-                       choices=SETPOINT_MODES)
-    joint_damping: float = _k(0.5, unit="N m s/rad", lo=0.0)
-    armature: float = _k(0.1, unit="kg m^2", lo=0.0)
+                       choices=SETPOINT_MODES,
+        doc="impedance set point: `continuous` (shifted so the force does not jump "
+        "at a switch) or `fixed`")
+    joint_damping: float = _k(0.5, unit="N m s/rad", lo=0.0,
+        doc="MuJoCo joint damping")
+    armature: float = _k(0.1, unit="kg m^2", lo=0.0,
+        doc="MuJoCo joint armature (rotor inertia)")
 
 
-_SETTINGS = {"monitor": MonitorSettings, "service": ServiceSettings, "sim": SimSettings}
+#: The checked sections and their settings records.
+SETTINGS = {"monitor": MonitorSettings, "service": ServiceSettings, "sim": SimSettings}
 
 
 def build_settings(cls, table, *, section: str, source: str = "config",
@@ -620,9 +659,9 @@ def _settings(data: dict, preset: P.Preset, source: str, allow: Collection[str]
     for name in _SECTIONS:
         table = data.get(name, preset.sections.get(name))
         if table is None:
-            settings[name] = _SETTINGS[name]()
+            settings[name] = SETTINGS[name]()
             continue
-        settings[name] = build_settings(_SETTINGS[name], table, section=name, source=source,
+        settings[name] = build_settings(SETTINGS[name], table, section=name, source=source,
                                         allow=allow)
         sections[name] = dict(table)
     _check_monitor(settings["monitor"], "monitor" in sections, source)

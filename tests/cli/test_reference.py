@@ -98,3 +98,29 @@ def test_reference_lists_every_command_and_shown_option():
             assert f"`{o.flags[0]}" in text, o
     assert "older spelling: `--no-plots`, `--no-figure`" in text
     assert "older spelling: `--force`" in text and "older spelling: `--stats-json`" in text
+
+
+def test_the_committed_config_reference_is_the_generated_one():
+    from dualarm.cli._reference import CONFIG_REFERENCE_PATH, config_reference
+
+    path = ROOT / CONFIG_REFERENCE_PATH
+    assert path.read_text(encoding="utf-8") == config_reference(), (
+        f"{CONFIG_REFERENCE_PATH} is stale: run `python -m dualarm.cli._reference --write`")
+
+
+def test_the_config_reference_names_every_key_the_checker_knows():
+    from dataclasses import fields
+
+    from dualarm import config as C
+    from dualarm.cli._reference import config_reference
+
+    text = config_reference()
+    known = set(C._TOP_KEYS) | C._MOUNT_KEYS | C._ARM_KEYS | C._URDF_KEYS | {"preset"}
+    missing = sorted(k for k in known if f"`{k}`" not in text and f"[{k}]" not in text)
+    assert missing == []
+    for section, cls in C.SETTINGS.items():
+        assert f"## `[{section}]`" in text
+        for f in fields(cls):
+            key = f.metadata["key"]
+            assert key.doc, f"[{section}] {f.name} has no description"
+            assert f"| `{f.name}` |" in text
