@@ -222,8 +222,17 @@ CONFIG_SYSTEM_KEYS = (
     ("`pairs`", '`"paper"` (the paper\'s 9 pairs), `"all"`, or `[[left, right], ...]` '
                 "segment indices 0..3"),
     ("`allow_out_of_range`", "keys whose plausibility bound is waived"),
+    ("`model`", '`"key-segments"` (one capsule per key segment, `radius` and `pairs`) or '
+                '`"per-link"` (then `[[links.left]]` and `[[links.right]]`; '
+                "docs/concepts/geometry.md)"),
+    ("`refine_band`", "m, per-link: a pair with a polytope is refined (GJK) when its "
+                      "capsule clearance is below df + refine_band; `inf`: always"),
+    ("`links`: `[[links.left]]`, `[[links.right]]`",
+     "per-link: one table per link: `link`, `frame` (its chain frame), `start`, `end`, "
+     "`radius` (m, the capsule in that frame), `segment` (0..3, for names), optional "
+     "`hull` (polytope vertices, m) and `hull_slack` (m)"),
     ("`[system]` `preset`", "the system this file starts from: `paper`, `iiwa7-covered`, "
-                          "`iiwa14`"),
+                          "`iiwa14`, `iiwa7-links`, `iiwa14-links`"),
     ("`[mounting]` `L`, `theta_deg`, `tilt_deg`", "eqs. (1)–(2) and the mounting tilt (m, deg; "
                                                 "docs/concepts/model.md)"),
     ("`base_left`, `base_right`", "4 × 4 transforms O_base → arm base (they win over "
