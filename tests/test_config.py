@@ -539,16 +539,20 @@ def test_iiwa7_links_preset_is_the_fit_of_the_lbr_iiwa7_meshes():
     if not urdf.is_file():
         pytest.skip(f"the LBR iiwa 7 meshes are absent: {urdf}")
     pytest.importorskip("yourdfpy")
-    from dualarm.geometry.links import fit_links
-    from dualarm.geometry.presets import PRESET_FIT, fit_preset_links, preset
+    from dualarm.geometry.links import fit_links, transfer_links
+    from dualarm.geometry.presets import PRESET_FIT, PRESET_LINKS, preset
+    from dualarm.model.paper import iiwa7
 
     s = preset("iiwa7-links").system
     assert s.left.kind == "dh" and np.array_equal(s.base_left, PAPER.base_left)
-    _same_links(fit_preset_links("iiwa7-links", urdf=str(urdf)), s.links[0])
-    # the same model on the URDF's own chain (its kinematics are Table 1's): the same dc
-    left = Arm.from_urdf(str(urdf), "lbr_link_0", "lbr_link_ee", name="left")
-    right = Arm.from_urdf(str(urdf), "lbr_link_0", "lbr_link_ee", name="right")
+    spec = PRESET_LINKS["iiwa7-links"]
+    left = Arm.from_urdf(str(urdf), spec["base_link"], spec["tip_link"], name="left")
+    right = Arm.from_urdf(str(urdf), spec["base_link"], spec["tip_link"], name="right")
+    # one fit of the meshes (what fit_preset_links does, its tail spelled out): carried
+    # onto Table 1's chain frames it is the stored preset
     caps = fit_links(left, **PRESET_FIT)
+    _same_links(transfer_links(caps, left, iiwa7(name="left")), s.links[0])
+    # the same model on the URDF's own chain (its kinematics are Table 1's): the same dc
     on_urdf = s.replace(left=left, right=right, links=(caps, caps))
     rng = np.random.default_rng(8)
     ql = rng.uniform(s.left.lower, s.left.upper, (300, 7))
