@@ -452,7 +452,8 @@ def test_cli_out_is_a_file_and_huge_times(tmp_path, capsys):
     assert main(["replay", str(tmp_path / "huge.csv"), "--out", str(tmp_path / "h"),
                  "--no-plots"]) == 0
     out = capsys.readouterr().out
-    assert "t = 1e+300 .. 1e+300 s" in out and max(len(s) for s in out.splitlines()) < 120
+    times = [s for s in out.splitlines() if str(tmp_path) not in s]  # not the output's path
+    assert "t = 1e+300 .. 1e+300 s" in out and max(len(s) for s in times) < 120
 
 
 def test_feed_degrees_reads_the_degrees_log_in_rad(recorded):

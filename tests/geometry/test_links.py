@@ -96,7 +96,9 @@ def test_every_hull_vertex_is_inside_its_capsule_and_polytope(which):
     left, _ = arms(which)
     caps = {c.link: c for c in fitted(which).left}
     rng = np.random.default_rng(3)
-    q = rng.uniform(left.lower, left.upper, (200, left.n_joints))
+    # the capsule is fixed in its link's frame, so any configuration tests the same
+    # containment; 50 random ones catch a wrong frame or transform
+    q = rng.uniform(left.lower, left.upper, (50, left.n_joints))
     poses = left.link_poses(q)  # (k, L, 4, 4): from the arm's own kinematics
     frames = left.frames(q)
     n_checked = 0

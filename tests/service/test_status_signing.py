@@ -82,7 +82,7 @@ def test_a_signed_status_round_trips_and_its_tag_covers_every_byte():
     (lambda: S.encode_status(_status()), SK, "unsigned"),
     (lambda: S.encode_status(_status(), key=SK), None, "signed"),
     (lambda: S.encode_status(_status(), key=SK)[:-1], SK, "signature"),
-])
+], ids=["another-key", "unsigned", "no-key", "cut-tag"])
 def test_forged_unsigned_and_unverifiable_statuses_are_refused_by_reason(make, key, reason):
     with pytest.raises(S.StatusFormatError) as ei:
         S.decode_status(make(), key=key)

@@ -236,8 +236,10 @@ def _client(scheduler: str | None, workers: int | None, processes: bool):
     n = int(workers) if workers else min(2, os.cpu_count() or 1)
     with dask.config.set({"distributed.worker.daemon": False,
                           "logging.distributed": "error"}):
+        # the cluster's HTTP server on a free port: two analyses on one machine do not
+        # both want 8787
         cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1,
-                                           processes=processes, dashboard_address=None,
+                                           processes=processes, dashboard_address=":0",
                                            silence_logs=50)
     return distributed.Client(cluster), cluster
 
