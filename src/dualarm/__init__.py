@@ -1,6 +1,6 @@
 """dualarm: self-collision monitoring for dual-arm upper-limb rehabilitation robots.
 
-Implements the key point-key line segment model of the seed paper (two 7-DOF arms reduced
+Implements the key point-key line segment model of the paper (two 7-DOF arms reduced
 to key points A..E and segments AB, BC, CD, DE) with an exact, batched minimum distance.
 
 Shape rule: joint angles are ``(..., 7)`` arrays in rad, points ``(..., 3)`` in metres;

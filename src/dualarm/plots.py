@@ -1,4 +1,4 @@
-"""Figures of a log, as in section 4 of the seed paper (figs. 13-15), as PNG files.
+"""Figures of a log, as in section 4 of the paper (figs. 13-15), as PNG files.
 
 ``write_figures`` writes three files into a directory (with an optional name prefix):
 

@@ -129,7 +129,7 @@ def test_bad_arguments():
 
 
 #: Start dc (m) of each motion on the paper preset (docs/guides/simulation.md, "The motions"):
-#: near the seed's 0.55 m where the geometry allows it (II's crossing forearms: 0.448 m).
+#: near the paper's 0.55 m where the geometry allows it (II's crossing forearms: 0.448 m).
 START_DC = {"I": (0.50, 0.53), "II": (0.44, 0.46), "III": (0.54, 0.56)}
 
 
@@ -301,7 +301,7 @@ def test_policy_names_of_the_cli_are_the_monitors():
 
 def test_person_backs_off_when_the_arm_stiffens():
     """A 150 N person pushing motion III: the paper's switch stiffens the arms, the hands
-    feel it and back off well below their limit (the seed's tester at t = 6 s)."""
+    feel it and back off well below their limit (the paper's tester at t = 6 s)."""
     mo = get_motion("III").variant(scale=3.0)
     hand = HandParams.person(150.0)
     res = simulate(SYSTEM, mo, "paper", duration=7.5, progress=False, hand=hand)

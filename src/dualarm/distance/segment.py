@@ -1,4 +1,4 @@
-"""Segment-segment distance: the exact closed form and the seed paper's sampled method.
+"""Segment-segment distance: the exact closed form and the paper's sampled method.
 
 Shape rule: every function broadcasts over leading dimensions like NumPy. Points are
 ``(..., 3)`` arrays in metres; results are ``(...)`` arrays (0-d for single segments).
@@ -9,7 +9,7 @@ names (``d1, d2, r, a, b, c, e, f``), plus an exact branch for parallel segments
 closest points are not unique, the midpoint of the overlap is returned, which makes the
 witness points independent of the order of the two segments.
 
-The sampled method is the seed paper's eqs. (8)-(10): segment 1 is split into ``m`` equal
+The sampled method is the paper's eqs. (8)-(10): segment 1 is split into ``m`` equal
 parts and segment 2 into ``n``, and the minimum of the ``(m + 1)(n + 1)`` point distances is
 taken. It can only overestimate the exact distance.
 
@@ -210,7 +210,7 @@ def _check_parts(m: int, name: str) -> int:
 
 def sampled_segment_distance(p0, p1, q0, q1, *, m: int = 100, n: int = 100
                              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The seed paper's sampled distance (eqs. 8-10): min over (m+1)(n+1) point pairs.
+    """The paper's sampled distance (eqs. 8-10): min over (m+1)(n+1) point pairs.
 
     Parameters and results as :func:`segment_distance`; ``m`` and ``n`` are the numbers of
     equal parts the first and the second segment are divided into. ``dist`` is never below

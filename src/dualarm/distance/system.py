@@ -25,7 +25,7 @@ __all__ = ["MODELS", "PAIR_SETS", "DistanceResult", "DualArmSystem", "SystemKern
 #: The distance models: one capsule per key segment (the paper's), or per link.
 MODELS: tuple[str, ...] = ("key-segments", "per-link")
 
-#: The seed paper's 9 pairs (section 3): left BC, CD, DE x right B'C', C'D', D'E'.
+#: The paper's 9 pairs (section 3): left BC, CD, DE x right B'C', C'D', D'E'.
 PAPER_PAIRS: tuple[tuple[int, int], ...] = tuple((i, j) for i in (1, 2, 3) for j in (1, 2, 3))
 #: Every left/right pair but AB-A'B' (both fixed, so their distance never changes).
 ALL_PAIRS: tuple[tuple[int, int], ...] = tuple(
@@ -352,7 +352,7 @@ class DualArmSystem:
     threshold : float, m
         df: a configuration with dc < df is a detection.
     pairs : "paper", "all" or sequence of (int, int)
-        Which (left segment, right segment) pairs are checked. "paper" is the seed's 9
+        Which (left segment, right segment) pairs are checked. "paper" is the paper's 9
         pairs; "all" every pair but AB-A'B'.
     links : (sequence of LinkCapsule, sequence of LinkCapsule), optional
         The per-link model (:func:`dualarm.geometry.links.fit_links`): dc is then taken
@@ -525,7 +525,7 @@ class DualArmSystem:
             prismatic joints)
             Joint values; broadcast against each other.
         method : "exact" or "sampled"
-            Exact closed form, or the seed's sampled method (eqs. 8-10) with ``m`` and ``n``
+            Exact closed form, or the paper's sampled method (eqs. 8-10) with ``m`` and ``n``
             parts on the left and right segment.
         check_limits : bool
             Reject joint angles outside the limits (by more than ``TOL.joint_limit``).

@@ -1,4 +1,4 @@
-"""The seed paper's robots and mounting (see docs/concepts/model.md for every choice and why).
+"""The paper's robots and mounting (see docs/concepts/model.md for every choice and why).
 
 - :data:`PRESETS` names the systems a config can start from (``[system] preset``):
   "paper" (r = 0.07 m, the paper's 9 pairs), "iiwa7-covered" (Table 1 with the radii that

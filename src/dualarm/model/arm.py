@@ -23,7 +23,7 @@ frame ``k - 1`` rotated by joint ``k`` (``frames[k] @ origins[k]`` is DH frame `
 
 Shape rule: ``q`` is ``(..., n_joints)`` (rad or m); results keep the leading dimensions.
 
-Key points (the seed paper's A..E), in the arm's base frame: each is a point
+Key points (the paper's A..E), in the arm's base frame: each is a point
 ``key_offsets[k]`` fixed in chain frame ``key_frames[k]``. For a DH arm they are the
 paper's: A = base origin, B = origin of DH frame 2 (shoulder), C = DH frame 4 (elbow),
 D = DH frame 6 (wrist), E = DH frame 7 composed with the tool (chain frames 0, 3, 5, 7, 8,

@@ -29,7 +29,7 @@ PAPER_THRESHOLD = 0.200  # m, df
 
 
 def iiwa7(*, tool_length: float = PAPER_TOOL_LENGTH, name: str = "arm") -> Arm:
-    """KUKA LBR iiwa 7 R800 from the seed's Table 1, with a tool ``Tz(tool_length)``."""
+    """KUKA LBR iiwa 7 R800 from the paper's Table 1, with a tool ``Tz(tool_length)``."""
     lim = np.radians(IIWA7_LIMIT_DEG)
     return Arm.from_dh(d=IIWA7_D, a=np.zeros(7), alpha=np.radians(IIWA7_ALPHA_DEG),
                        lower=-lim, upper=lim, tool=trans(0.0, 0.0, tool_length), name=name)

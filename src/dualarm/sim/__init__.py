@@ -1,4 +1,4 @@
-"""MuJoCo reproduction of the seed paper's test (section 4).
+"""MuJoCo reproduction of the paper's test (section 4).
 
 Two arms under torque-level Cartesian impedance control, a simulated tester hand on each
 end effector, scripted motions I, II, III, and the collision monitor commanding the

@@ -1,4 +1,4 @@
-"""Figures of a simulated run that the seed paper would have wanted (needs matplotlib).
+"""Figures of a simulated run that the paper would have wanted (needs matplotlib).
 
 - :func:`force_vs_clearance`: the pushing hands' force against dc. The slope of |F| over
   the fall of dc is the stiffness the tester feels: about 0.1 N/mm at K = 100 N/m, about

@@ -1,4 +1,4 @@
-"""Motions I, II, III of the seed paper's test (section 4, figs. 12-21), scripted.
+"""Motions I, II, III of the paper's test (section 4, figs. 12-21), scripted.
 
 Each motion starts both arms in its own initial pose and moves the tester's two hands (the
 anchors of :class:`~dualarm.sim.tester.TesterHand`) along straight lines from the initial
@@ -23,7 +23,7 @@ key segment lengths match the system's arms, :func:`get_motion` takes ``system=`
 ``"iiwa7"`` (:data:`MOTIONS`)
     The paper's LBR iiwa 7 R800 (Table 1, |AB|, |BC|, |CD| = 0.34, 0.40, 0.40 m, E 0.2 m
     past the flange on the handle); the default for any other arm. Poses chosen to start
-    near the seed's dc = 0.55 m with the intended pair closest (on the paper system:
+    near the paper's dc = 0.55 m with the intended pair closest (on the paper system:
     I 0.515 m, II 0.448 m - the crossing forearms of II cannot start farther while the
     hands stay above each other, the upper arms BC-B'C' close in at about 0.47 m -,
     III 0.552 m).
@@ -285,7 +285,7 @@ POSE_CHANGES: tuple[tuple[float, ...], ...] = (
 
 def session(name: str, pose: int, *, cycles: int = 3, system=None) -> Motion:
     """The paper's multi-cycle runs: motion ``name`` from initial pose ``pose`` (1..4),
-    ``cycles`` push cycles (3: 40.5 s, like the seed's I1-I4, II1-II4, III1-III4 of about
+    ``cycles`` push cycles (3: 40.5 s, like the paper's I1-I4, II1-II4, III1-III4 of about
     37 s). Named e.g. "I2". The poses differ by POSE_CHANGES from the motion's own (of the
     table of ``system``, :func:`motion_table`)."""
     base = get_motion(name, system=system)

@@ -234,7 +234,7 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
              hand: HandParams | None = None, gains: ImpedanceGains | None = None,
              spec: ModelSpec | None = None, repulsion_at: str = "ee",
              geometry: str | None = None) -> SimResult:
-    """Simulate one motion of the seed paper's test.
+    """Simulate one motion of the paper's test.
 
     Parameters
     ----------

@@ -16,7 +16,7 @@ Two testers (both :class:`HandParams`):
 ``HandParams()`` (the default of :func:`dualarm.sim.run.simulate`)
     The scripted hand: f_max = 60 N, pushes along its path whatever it feels.
 ``HandParams.person(f_max=32.0)`` (the campaign's)
-    A person: f_max defaults to the seed's observed maxima (motion I: F_left = 32.14 N,
+    A person: f_max defaults to the paper's observed maxima (motion I: F_left = 32.14 N,
     F_right = 30.85 N at t = 6 s), and a reaction. The hand estimates the stiffness it
     feels, ``k_felt = d|F| / dx`` over the last ``window`` (50 ms; dx = the end
     effector's travel along the push direction); when k_felt stays above
@@ -87,7 +87,7 @@ class HandParams:
 
     @classmethod
     def person(cls, f_max: float = 32.0, **kw) -> HandParams:
-        """A person's hand: reacting, force limit ``f_max`` N (default: the seed's maxima)."""
+        """A person's hand: reacting, force limit ``f_max`` N (default: the paper's maxima)."""
         return cls(f_max=f_max, react=True, **kw)
 
     def with_(self, **kw) -> HandParams:
