@@ -37,7 +37,7 @@ def test_public_names_not_in_all_are_modules_only():
     assert extra == set()
 
 
-def test_fixed_names_of_the_core_issue():
+def test_the_names_other_programs_use_stay():
     from dualarm import Arm, DualArmSystem, segment_distance  # noqa: F401
 
     system = DualArmSystem.paper()

@@ -22,7 +22,7 @@ from dualarm.sim.campaign import (  # noqa: E402
 )
 
 
-def test_grid_is_the_issue_grid():
+def test_grid_is_motions_forces_approaches_and_policies():
     assert GRID.motions == ("I", "II", "III")
     assert GRID.forces == (32.0, 60.0, 150.0, 300.0)
     assert GRID.approaches == ("nominal", "fast")

@@ -147,8 +147,9 @@ def test_motion_poses_within_limits_and_apart():
 
 @pytest.mark.parametrize("name", ["I", "II", "III"])
 def test_monitor_keeps_arms_apart_and_without_it_they_touch(name):
-    """The issue's evidence: with the monitor the arms never touch in MuJoCo; with K kept at
-    100 N/m the same motion drives them into contact (5 s: past the first contact)."""
+    """The evidence that detection works: with the monitor the arms never touch in MuJoCo;
+    with K kept at 100 N/m the same motion drives them into contact (5 s: past the first
+    contact)."""
     m = get_motion(name)
     on = simulate(SYSTEM, m, monitor=True, duration=5.0, progress=False)
     off = simulate(SYSTEM, m, monitor=False, duration=5.0, progress=False)
