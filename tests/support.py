@@ -1,9 +1,11 @@
-"""Paths and small helpers shared by the tests (fixtures are in conftest.py)."""
+"""Paths and small helpers shared by the tests."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
+import threading
 from pathlib import Path
 
 #: The repository root.
@@ -64,3 +66,20 @@ def box_links(arm, *, hulls: str = "all", seed: int = 0):
                                hull=hull, hull_slack=1e-6 if hull is not None else 0.0,
                                segment=min(3, f // 2)))
     return tuple(out)
+
+
+@contextlib.contextmanager
+def server_in_thread(system, **kw):
+    """A :class:`dualarm.service.MonitorServer` of ``system`` (keyword arguments as its
+    constructor's) serving in a daemon thread; stopped, joined and closed on exit."""
+    from dualarm.service import MonitorServer
+
+    srv = MonitorServer(system, **kw)
+    th = threading.Thread(target=srv.serve, daemon=True)
+    th.start()
+    try:
+        yield srv
+    finally:
+        srv.stop()
+        th.join(30)
+        srv.close()

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import hmac
 import os
 import stat
@@ -14,8 +13,9 @@ import pytest
 
 from dualarm.cli import main
 from dualarm.distance.system import DualArmSystem
-from dualarm.service import Client, MonitorServer
+from dualarm.service import Client
 from dualarm.service import protocol as P
+from tests.support import server_in_thread
 
 SYSTEM = DualArmSystem.paper()
 KEYS = P.generate_keys()
@@ -156,18 +156,9 @@ def test_monitor_refuses_a_group_readable_key_file(tmp_path, capsys):
 
 
 # -- a real server on loopback ------------------------------------------------------------
-@contextlib.contextmanager
 def running(tmp_path, **kw):
-    srv = MonitorServer(SYSTEM, listen=("127.0.0.1", 0), timeout=0.5, keys=KEYS,
-                        log=tmp_path / "auth.csv", status_interval=None, **kw)
-    th = threading.Thread(target=srv.serve, daemon=True)
-    th.start()
-    try:
-        yield srv
-    finally:
-        srv.stop()
-        th.join(30)
-        srv.close()
+    return server_in_thread(SYSTEM, listen=("127.0.0.1", 0), timeout=0.5, keys=KEYS,
+                            log=tmp_path / "auth.csv", status_interval=None, **kw)
 
 
 def recv_seq(c: Client, arm: str, seq: int, timeout: float = 20.0) -> P.StateCommand:

@@ -6,7 +6,6 @@ with a long deadline.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
@@ -14,7 +13,6 @@ import select
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
@@ -25,6 +23,7 @@ from dualarm.logs import read_log
 from dualarm.service import Client, MonitorServer
 from dualarm.service import protocol as P
 from tests.service.test_protocol import EXPECTED, _bad_datagrams
+from tests.support import server_in_thread
 
 SYSTEM = DualArmSystem.paper()
 KEYS = P.generate_keys()
@@ -33,20 +32,12 @@ K_STIFF = 3000.0
 Q0 = np.zeros(7)
 
 
-@contextlib.contextmanager
 def running(tmp_path, **kw):
     if kw.get("protocol") != 1:
         kw.setdefault("keys", KEYS)
-    srv = MonitorServer(SYSTEM, listen=("127.0.0.1", 0), timeout=kw.pop("timeout", TIMEOUT),
-                        log=tmp_path / "service.csv", status_interval=None, **kw)
-    th = threading.Thread(target=srv.serve, daemon=True)
-    th.start()
-    try:
-        yield srv
-    finally:
-        srv.stop()
-        th.join(30)
-        srv.close()
+    return server_in_thread(SYSTEM, listen=("127.0.0.1", 0),
+                            timeout=kw.pop("timeout", TIMEOUT), log=tmp_path / "service.csv",
+                            status_interval=None, **kw)
 
 
 def wait_for(pred, timeout: float = 20.0) -> bool:

@@ -6,14 +6,12 @@ controller checks*, *Diagnosing a wrong key*.
 
 from __future__ import annotations
 
-import contextlib
 import io
 import os
 import socket
 import stat
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
@@ -21,10 +19,10 @@ import pytest
 
 from dualarm.cli import main
 from dualarm.distance.system import DualArmSystem
-from dualarm.service import Client, MonitorServer
+from dualarm.service import Client
 from dualarm.service import epochs as E
 from dualarm.service import protocol as P
-from tests.support import ROOT
+from tests.support import ROOT, server_in_thread
 
 SYSTEM = DualArmSystem.paper()
 KEYS = P.generate_keys()
@@ -189,18 +187,9 @@ def test_the_epoch_file_follows_the_receiver_and_keeps_the_final_marks(tmp_path)
 
 
 # -- a real server restarted with its epoch file -------------------------------------------
-@contextlib.contextmanager
 def serving(epoch_file, **kw):
-    srv = MonitorServer(SYSTEM, listen=("127.0.0.1", 0), timeout=0.5, keys=KEYS,
-                        status_interval=None, epoch_file=epoch_file, **kw)
-    th = threading.Thread(target=srv.serve, daemon=True)
-    th.start()
-    try:
-        yield srv
-    finally:
-        srv.stop()
-        th.join(30)
-        srv.close()
+    return server_in_thread(SYSTEM, listen=("127.0.0.1", 0), timeout=0.5, keys=KEYS,
+                            status_interval=None, epoch_file=epoch_file, **kw)
 
 
 def _wait(cond, what: str, timeout: float = 30.0) -> None:

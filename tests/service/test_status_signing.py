@@ -19,9 +19,10 @@ import pytest
 
 from dualarm.cli import main
 from dualarm.distance.system import DualArmSystem
-from dualarm.service import Client, MonitorServer
+from dualarm.service import Client
 from dualarm.service import protocol as P
 from dualarm.service import status_stream as S
+from tests.support import server_in_thread
 
 SYSTEM = DualArmSystem.paper()
 KEYS = P.generate_keys()
@@ -196,16 +197,11 @@ def test_a_viewer_without_the_key_reads_only_unsigned_statuses():
 
 @contextlib.contextmanager
 def _serving(pub):
-    srv = MonitorServer(SYSTEM, keys=KEYS, listen=("127.0.0.1", 0), status_interval=None,
-                        timeout=0.5, publisher=pub)
-    th = threading.Thread(target=srv.serve, daemon=True)
-    th.start()
     try:
-        yield srv
+        with server_in_thread(SYSTEM, keys=KEYS, listen=("127.0.0.1", 0),
+                              status_interval=None, timeout=0.5, publisher=pub) as srv:
+            yield srv
     finally:
-        srv.stop()
-        th.join(30)
-        srv.close()
         pub.close()
 
 
