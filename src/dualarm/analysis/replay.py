@@ -55,7 +55,7 @@ def _key_points(system: DualArmSystem, q: np.ndarray, side: str) -> np.ndarray:
 def _replay_chunk(log: Log, mon: CollisionMonitor, system: DualArmSystem, degrees: bool
                   ) -> Log:
     """One chunk through the monitor (continuing its state): the full log of those rows."""
-    from dualarm.logs import LOG_COLUMNS, Log
+    from dualarm.logs import LINK_PAIR, LOG_COLUMNS, Log, link_pair_names
 
     log.validate()
     n = len(log)
@@ -101,8 +101,13 @@ def _replay_chunk(log: Log, mon: CollisionMonitor, system: DualArmSystem, degree
     out.extra = {c: np.asarray(v, dtype=object) for c, v in log.extra.items()}
     if "held" in out.extra:  # a live log's rows of the fault hold: recomputed
         out.extra["held"] = np.where(tr.held, "1", "0").astype(object)
-    out.present = LOG_COLUMNS + tuple(out.extra)
+    links = ()
+    if system.model == "per-link":
+        out.link_pair = link_pair_names(system, tr.elements)
+        links = (LINK_PAIR,)
+    out.present = LOG_COLUMNS + links + tuple(out.extra)
     return out
+
 
 
 def _upstream_faults(log: Log, n: int):
@@ -234,7 +239,8 @@ class Summary:
     minimum, time in integer nanoseconds): rows, detections (episodes of rows in which the
     monitor acts: "detected" or "stop"), detected rows and protective-stop rows ("stop"),
     faults by reason, the smallest dc (m) over rows that are not faults
-    with its time (s) and pair, the time below df (s; rows with dc < df, each lasting
+    with its time (s) and pair (and, for the log of a per-link system, its link pair,
+    ``min_dc_link_pair``; "" otherwise), the time below df (s; rows with dc < df, each lasting
     until the next row's time, gaps capped at MAX_GAP_S; needs ``threshold``), near misses
     (one per detection episode: its start time, smallest dc and that row's pair), a dc
     histogram over
@@ -251,6 +257,7 @@ class Summary:
         self.min_dc = math.nan
         self.min_dc_t = math.nan
         self.min_dc_pair = ""
+        self.min_dc_link_pair = ""
         self.t_start = math.inf
         self.t_end = -math.inf
         self.below_ns = 0
@@ -299,6 +306,7 @@ class Summary:
             if not dc[k] >= self.min_dc:  # strictly smaller (or the first): first minimum
                 self.min_dc, self.min_dc_t = float(dc[k]), float(t[k])
                 self.min_dc_pair = pair_code(int(log.pair[k, 0]), int(log.pair[k, 1]))
+                self.min_dc_link_pair = str(log.link_pair[k])
             idx = np.clip(np.searchsorted(DC_BIN_EDGES, dc[ok], side="right") - 1, 0,
                           self.hist.size - 1)
             self.hist += np.bincount(idx, minlength=self.hist.size)
@@ -344,6 +352,7 @@ class Summary:
                "first_detection_t": self.first_detection_t,
                "min_dc": self.min_dc, "min_dc_t": self.min_dc_t,
                "min_dc_pair": self.min_dc_pair,
+               "min_dc_link_pair": self.min_dc_link_pair,
                "time_below_df_s": self.below_ns / 1e9 if math.isfinite(self.threshold)
                else math.nan,
                "limit_fault_rows": self.limit_rows,

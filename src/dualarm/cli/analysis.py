@@ -244,8 +244,11 @@ def _print_summary(s: dict, system: DualArmSystem, policy: StiffnessPolicy, src,
         print(f"note: every joint angle is within ±{math.degrees(RADIANS_SUSPECT_MAX):.1f}° "
               "after --degrees: the log is probably in radians; replay it without --degrees")
     if math.isfinite(s["min_dc"]):
+        pair = s["min_dc_pair"] or "?"
+        if s.get("min_dc_link_pair"):  # a per-link system: its links, then key segments
+            pair = f"{s['min_dc_link_pair']}, key segments {pair}"
         print(f"min dc = {s['min_dc']:.4f} m at t = {fmt_time(s['min_dc_t'])} s "
-              f"(pair {s['min_dc_pair'] or '?'}; rows that are not faults)")
+              f"(pair {pair}; rows that are not faults)")
     else:
         print("min dc: no row could be judged (every row is a fault)")
 

@@ -13,6 +13,7 @@ from dualarm.logs.parquet import parquet_schema
 from dualarm.logs.schema import (
     COMMAND_COLUMNS,
     KEY_COLUMNS,
+    LINK_PAIR,
     LOG_COLUMNS,
     Q_LEFT,
     Q_RIGHT,
@@ -21,6 +22,7 @@ from dualarm.logs.schema import (
     UNITS,
     LogFormatError,
     LogWarning,
+    link_pair_code,
     log_format,
     pair_code,
     parse_pair_code,
@@ -29,15 +31,17 @@ from dualarm.logs.system import (
     SYSTEM_KEY,
     LogSystem,
     as_log_system,
+    link_columns,
     log_system,
     parse_log_system,
 )
-from dualarm.logs.table import Log, concat_logs
+from dualarm.logs.table import Log, concat_logs, link_pair_names
 
 __all__ = [
     "COMMAND_COLUMNS",
     "CSV_BLOCK_BYTES",
     "KEY_COLUMNS",
+    "LINK_PAIR",
     "LOG_COLUMNS",
     "Q_LEFT",
     "Q_RIGHT",
@@ -54,6 +58,9 @@ __all__ = [
     "LogWriter",
     "as_log_system",
     "concat_logs",
+    "link_columns",
+    "link_pair_code",
+    "link_pair_names",
     "log_format",
     "log_system",
     "open_log",

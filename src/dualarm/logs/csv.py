@@ -26,15 +26,23 @@ import numpy as np
 
 from dualarm.logs import _arrow
 from dualarm.logs.schema import (
+    LINK_PAIR,
     LOG_COLUMNS,
     NUMERIC,
     LogFormatError,
     check_text,
     decimals,
+    link_pair_code,
     log_format,
     pair_code,
 )
-from dualarm.logs.system import SYSTEM_KEY, LogSystem, as_log_system, parse_log_system
+from dualarm.logs.system import (
+    SYSTEM_KEY,
+    LogSystem,
+    as_log_system,
+    link_columns,
+    parse_log_system,
+)
 from dualarm.logs.table import (
     Log,
     Relocate,
@@ -121,7 +129,9 @@ class LogWriter:
     Use as a context manager. Each :meth:`append` formats one row into a buffer; the rows
     reach the file on :meth:`flush` (also by itself every 256 KiB) and :meth:`close`.
     Non-finite numbers are written as empty fields. ``system`` (a DualArmSystem or
-    LogSystem, None: none) is recorded on the comment line before the header.
+    LogSystem, None: none) is recorded on the comment line before the header; a per-link
+    system's log has the ``link_pair`` column after the schema's (named from the
+    ``elements`` of each row), any other log has exactly LOG_COLUMNS and the extras.
 
     Nothing is overwritten and nothing is half written: the file must not exist
     (FileExistsError), and when a write fails (a full disk) the file is cut back to the
@@ -135,14 +145,18 @@ class LogWriter:
                  system=None) -> None:
         self.path = Path(path)
         self.extra_columns = tuple(extra_columns)
-        clash = set(self.extra_columns) & set(LOG_COLUMNS)
+        clash = set(self.extra_columns) & {*LOG_COLUMNS, LINK_PAIR}
         if clash:
             raise ValueError(f"extra columns {sorted(clash)} clash with the log schema")
-        self._fmt = CsvFormat(LOG_COLUMNS + self.extra_columns)
         if log_format(self.path) != "csv":  # row by row is CSV; Parquet: LogFileWriter
             raise ValueError(f"LogWriter writes CSV, got {self.path.name!r}; write Parquet "
                              "with LogFileWriter or convert with write_log(read_log(...))")
         self.system = as_log_system(system)
+        #: The schema columns written: LOG_COLUMNS, and ``link_pair`` for a per-link system.
+        self.columns = LOG_COLUMNS + link_columns(self.system)
+        self._names = self.system.system.element_names if len(self.columns) > len(
+            LOG_COLUMNS) else None
+        self._fmt = CsvFormat(self.columns + self.extra_columns)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         try:
             self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
@@ -152,7 +166,7 @@ class LogWriter:
         self._closed = False
         self._good = 0           # file size after the last complete write
         self._buf: list[str] = [system_comment(self.system)
-                                + ",".join(LOG_COLUMNS + self.extra_columns) + "\n"]
+                                + ",".join(self.columns + self.extra_columns) + "\n"]
         self._size = len(self._buf[0])
         self._pending_rows = 0
         self.rows = 0
@@ -169,9 +183,12 @@ class LogWriter:
                d: float = math.nan, dc: float = math.nan, pair=(-1, -1), state: str = "",
                stiffness_left: float = math.nan, stiffness_right: float = math.nan,
                fault: str = "", threshold: float = math.nan, repulsion_left=None,
-               repulsion_right=None, **extra) -> None:
+               repulsion_right=None, elements=(-1, -1), **extra) -> None:
         """Buffer one row. Arrays: q (7,) rad; key points (4, 3) m (B..E) or None;
-        threshold m (df in effect); repulsion (3,) N in O_base or None (unknown: empty).
+        threshold m (df in effect); repulsion (3,) N in O_base or None (unknown: empty);
+        elements (left, right): the closest pair in the system's own elements
+        (``TickResult.elements``; (-1, -1) unknown), written as ``link_pair`` in the log
+        of a per-link system (the key-segment model's are ``pair`` itself).
 
         May raise OSError from an automatic :meth:`flush` (rows counted in ``lost``).
         """
@@ -185,8 +202,11 @@ class LogWriter:
                *_vector(key_right, 12), float(force_left), float(force_right), float(d),
                float(dc), float(stiffness_left), float(stiffness_right), float(threshold),
                *_vector(repulsion_left, 3), *_vector(repulsion_right, 3)]
-        texts = [pair_code(int(pair[0]), int(pair[1])), str(state), check_text(fault),
-                 *(check_text(extra.get(c, "")) for c in self.extra_columns)]
+        texts = [pair_code(int(pair[0]), int(pair[1])), str(state), check_text(fault)]
+        if self._names is not None:
+            texts.append(check_text(link_pair_code(self._names, int(elements[0]),
+                                                   int(elements[1]))))
+        texts += [check_text(extra.get(c, "")) for c in self.extra_columns]
         line = self._fmt.row(num, texts)
         self._buf.append(line)
         self._size += len(line)

@@ -19,13 +19,14 @@ import numpy as np
 from dualarm.logs.csv import CsvFileWriter, CsvReader
 from dualarm.logs.parquet import ParquetFileWriter, ParquetReader
 from dualarm.logs.schema import (
+    LINK_PAIR,
     LOG_COLUMNS,
     REPLAY_COLUMNS,
     ROW_GROUP_ROWS,
     LogWarning,
     log_format,
 )
-from dualarm.logs.system import LogSystem, as_log_system
+from dualarm.logs.system import LogSystem, as_log_system, link_columns
 from dualarm.logs.table import Log, concat_logs, schema_columns, text_codes
 
 __all__ = ["LogFileWriter", "LogReader", "open_log", "read_log", "write_log"]
@@ -38,9 +39,10 @@ class LogFileWriter:
     chunk. CSV: the schema's text with the precision of docs/reference/logs.md (the formatter of
     :class:`LogWriter`); Parquet: the same columns and units, float64 (null for NaN/inf),
     strings, row groups of ``row_group_rows`` rows. ``columns`` selects schema columns
-    (e.g. REPLAY_COLUMNS); ``extra_columns`` come after them, as text. ``system`` (a
-    DualArmSystem or LogSystem; None: none) is recorded in the file. Use as a context
-    manager; on an exception the partial file is removed.
+    (e.g. REPLAY_COLUMNS; None: LOG_COLUMNS, and ``link_pair`` when ``system`` is
+    per-link); ``extra_columns`` come after them, as text. ``system`` (a DualArmSystem or
+    LogSystem; None: none) is recorded in the file. Use as a context manager; on an
+    exception the partial file is removed.
     """
 
     def __init__(self, path: str | os.PathLike, *, columns: tuple[str, ...] | None = None,
@@ -49,18 +51,21 @@ class LogFileWriter:
         self.path = Path(path)
         self.format = log_format(self.path)
         self.extra_columns = tuple(extra_columns)
-        clash = set(self.extra_columns) & set(LOG_COLUMNS)
+        clash = set(self.extra_columns) & {*LOG_COLUMNS, LINK_PAIR}
         if clash:
             raise ValueError(f"extra columns {sorted(clash)} clash with the log schema")
-        self.columns = schema_columns(columns) + self.extra_columns
         self.system: LogSystem | None = as_log_system(system)
+        schema = schema_columns(columns)
+        if columns is None:
+            schema += link_columns(self.system)
+        self.columns = schema + self.extra_columns
         self.rows = 0
         if self.format == "parquet":
             from dualarm.logs import _arrow
 
             _arrow.need_pyarrow("a Parquet log")
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._out = ParquetFileWriter(self.path, columns, self.extra_columns,
+            self._out = ParquetFileWriter(self.path, schema, self.extra_columns,
                                           self.system, max(1, int(row_group_rows)))
         else:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -107,10 +112,11 @@ def write_log(path: str | os.PathLike, log: Log, *, chunk: int = 50_000,
     CSV or Parquet by the file name (``.parquet`` / ``.pq``: Parquet, else CSV; see
     :class:`LogFileWriter`). ``columns``, if given, writes only those schema columns (in
     schema order), e.g. ``REPLAY_COLUMNS`` for a joint log like a real robot's; extra
-    columns are always kept. NaN/inf are written as empty fields (CSV) or null (Parquet).
-    ``system`` (a DualArmSystem or LogSystem) is recorded in the file (None: ``log.system``
-    if it has one, else none). ``progress``, if given, is called as
-    ``progress(rows_done, rows)`` after each chunk of ``chunk`` rows.
+    columns are always kept; ``link_pair`` is written (after the schema's) when the system
+    is per-link or the log has the column (``log.present``). NaN/inf are written as empty
+    fields (CSV) or null (Parquet). ``system`` (a DualArmSystem or LogSystem) is recorded
+    in the file (None: ``log.system`` if it has one, else none). ``progress``, if given, is
+    called as ``progress(rows_done, rows)`` after each chunk of ``chunk`` rows.
 
     Raises
     ------
@@ -126,11 +132,14 @@ def write_log(path: str | os.PathLike, log: Log, *, chunk: int = 50_000,
         if np.shape(log.extra[c]) != (n,):
             raise ValueError(f"Expected extra column `{c}` to have shape ({n},), got "
                              f"{np.shape(log.extra[c])}")
-    for c in ("state", "fault"):  # check the text before creating the file
+    for c in ("state", "fault", "link_pair"):  # check the text before creating the file
         text_codes(getattr(log, c), c)
     chunk = max(1, int(chunk))
+    record = as_log_system(system if system is not None else log.system)
+    if columns is None and LINK_PAIR in log.present and not link_columns(record):
+        columns = (*LOG_COLUMNS, LINK_PAIR)
     with LogFileWriter(path, columns=columns, extra_columns=extra_cols,
-                       system=system if system is not None else log.system) as w:
+                       system=record) as w:
         for start in range(0, n, chunk):
             stop = min(n, start + chunk)
             w.write(log.take(slice(start, stop)))

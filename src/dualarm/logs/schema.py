@@ -14,6 +14,8 @@ One row per tick. Columns, in this order (units in brackets)::
     threshold [m]                     df in effect (the speed-aware policies raise it)
     repulsion_left_x .. _z, repulsion_right_x .. _z [N, O_base]
                                       commanded repulsion force on each arm
+    link_pair                         only in the log of a per-link system: the closest
+                                      pair in its links, e.g. lbr_link_5-lbr_link_6'
 
 Extra columns after these are allowed and kept as text (e.g. sequence numbers from the
 service). A log of a real robot may hold only ``t`` and the joint angles
@@ -39,10 +41,10 @@ from pathlib import Path
 from dualarm.model.arm import SEGMENTS
 
 __all__ = [
-    "COMMAND_COLUMNS", "KEY_COLUMNS", "KEY_LEFT", "KEY_RIGHT", "LOG_COLUMNS", "NUMERIC",
-    "Q_LEFT", "Q_RIGHT", "REPLAY_COLUMNS", "REP_LEFT", "REP_RIGHT", "ROW_GROUP_ROWS",
-    "TEXT_COLUMNS", "UNITS", "LogFormatError", "LogWarning", "check_text", "decimals",
-    "log_format", "pair_code", "parse_pair_code",
+    "COMMAND_COLUMNS", "KEY_COLUMNS", "KEY_LEFT", "KEY_RIGHT", "LINK_PAIR", "LOG_COLUMNS",
+    "NUMERIC", "Q_LEFT", "Q_RIGHT", "REPLAY_COLUMNS", "REP_LEFT", "REP_RIGHT",
+    "ROW_GROUP_ROWS", "TEXT_COLUMNS", "UNITS", "LogFormatError", "LogWarning", "check_text",
+    "decimals", "link_pair_code", "log_format", "pair_code", "parse_pair_code",
 ]
 
 Q_LEFT = tuple(f"q_left_{i}" for i in range(1, 8))
@@ -62,6 +64,11 @@ LOG_COLUMNS: tuple[str, ...] = (
     "state", "stiffness_left", "stiffness_right", "fault", *COMMAND_COLUMNS)
 #: The numeric schema columns (every schema column but TEXT_COLUMNS).
 NUMERIC = frozenset(c for c in LOG_COLUMNS if c not in TEXT_COLUMNS)
+#: The column of the closest pair in the links of a per-link system (text, e.g.
+#: ``lbr_link_5-lbr_link_6'``; "" when unknown). A schema column that only the log of a
+#: per-link system has, after ``LOG_COLUMNS`` and before the extra columns: the log of a
+#: key-segment system is LOG_COLUMNS alone, as it always was.
+LINK_PAIR = "link_pair"
 
 #: Row group size of Parquet logs (and the default chunk of streaming reads/writes): about
 #: 25 MB of a full log in memory, so reading or writing one at a time stays bounded.
@@ -70,6 +77,7 @@ ROW_GROUP_ROWS = 65_536
 UNITS: dict[str, str] = {"t": "s", "force_left": "N", "force_right": "N", "d": "m",
                          "dc": "m", "stiffness_left": "N/m", "stiffness_right": "N/m",
                          "pair": "", "state": "", "fault": "", "threshold": "m",
+                         LINK_PAIR: "",
                          **dict.fromkeys(REP_LEFT + REP_RIGHT, "N"),
                          **dict.fromkeys(Q_LEFT + Q_RIGHT, "rad"),
                          **dict.fromkeys(KEY_COLUMNS, "m")}
@@ -109,6 +117,15 @@ def pair_code(left_segment: int, right_segment: int) -> str:
         return ""
     r = SEGMENTS[right_segment]
     return f"{SEGMENTS[left_segment]}-{r[0]}'{r[1]}'"
+
+
+def link_pair_code(names: tuple, left: int, right: int) -> str:
+    """ASCII name of a pair of elements of a per-link system for logs and live outputs:
+    ``names`` = ``system.element_names`` (left, right), ``left``/``right`` indices into
+    them; e.g. ``"lbr_link_5-lbr_link_6'"`` (the right arm's element primed); "" if < 0."""
+    if left < 0 or right < 0:
+        return ""
+    return f"{names[0][left]}-{names[1][right]}'"
 
 
 _PAIR_CODES = {pair_code(i, j): (i, j) for i in range(4) for j in range(4)}

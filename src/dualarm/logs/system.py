@@ -31,8 +31,8 @@ from dualarm.logs.schema import LogFormatError
 if TYPE_CHECKING:
     from dualarm.distance.system import DualArmSystem
 
-__all__ = ["SYSTEM_FORMAT", "SYSTEM_KEY", "LogSystem", "as_log_system", "log_system",
-           "parse_log_system", "system_description"]
+__all__ = ["SYSTEM_FORMAT", "SYSTEM_KEY", "LogSystem", "as_log_system", "link_columns",
+           "log_system", "parse_log_system", "system_description"]
 
 #: Parquet file metadata key and CSV comment word of the recorded system.
 SYSTEM_KEY = "dualarm.system"
@@ -145,6 +145,16 @@ def as_log_system(value) -> LogSystem | None:
         return log_system(value)
     raise TypeError(f"Expected `system` to be a DualArmSystem, a LogSystem or None, got "
                     f"{type(value).__name__}")
+
+
+def link_columns(system) -> tuple[str, ...]:
+    """``("link_pair",)`` for a per-link system (a DualArmSystem or LogSystem), else ``()``:
+    the schema columns a log of ``system`` has after LOG_COLUMNS."""
+    if isinstance(system, LogSystem):
+        system = system.system
+    from dualarm.logs.schema import LINK_PAIR
+
+    return (LINK_PAIR,) if getattr(system, "model", "") == "per-link" else ()
 
 
 def _build(desc: dict) -> DualArmSystem:

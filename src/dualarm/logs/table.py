@@ -18,6 +18,7 @@ from dualarm.logs.schema import (
     COMMAND_COLUMNS,
     KEY_LEFT,
     KEY_RIGHT,
+    LINK_PAIR,
     LOG_COLUMNS,
     NUMERIC,
     Q_LEFT,
@@ -26,6 +27,7 @@ from dualarm.logs.schema import (
     REP_RIGHT,
     LogFormatError,
     check_text,
+    link_pair_code,
     pair_code,
     parse_pair_code,
 )
@@ -35,13 +37,14 @@ if TYPE_CHECKING:
     from dualarm.logs.system import LogSystem
 
 __all__ = ["ARRAY_FIELDS", "Log", "Relocate", "column_values", "concat_logs",
-           "is_text_type", "log_from_arrow", "log_from_columns", "numbers_from_text",
-           "pair_index", "schema_columns", "text_codes"]
+           "is_text_type", "link_pair_names", "log_from_arrow", "log_from_columns",
+           "numbers_from_text", "pair_index", "schema_columns", "text_codes"]
 
 #: The per-row array fields of :class:`Log`, in schema order.
 ARRAY_FIELDS = ("t", "q_left", "q_right", "key_left", "key_right", "force_left",
                 "force_right", "d", "dc", "pair", "state", "stiffness_left",
-                "stiffness_right", "fault", "threshold", "repulsion_left", "repulsion_right")
+                "stiffness_right", "fault", "threshold", "repulsion_left", "repulsion_right",
+                "link_pair")
 
 
 @dataclass
@@ -61,6 +64,10 @@ class Log:
     threshold : (n,) m, df in effect (None when constructing: NaN, unknown)
     repulsion_left, repulsion_right : (n, 3) N, O_base, commanded repulsion force on each
         arm (None when constructing: NaN, unknown)
+    link_pair : (n,) str (object array), the closest pair in the links of a per-link
+        system, e.g. ``lbr_link_5-lbr_link_6'`` ("" where unknown, and in the log of a
+        key-segment system; None when constructing: ""). Written as the ``link_pair``
+        column when the log's system is per-link (or the column is present)
     extra : dict of str -> (n,) str arrays, columns beyond the schema
     present : the columns that the file (or the producer) actually had
     system : dualarm.logs.LogSystem or None, the system recorded in the file (None: the
@@ -90,6 +97,7 @@ class Log:
     threshold: np.ndarray | None = None
     repulsion_left: np.ndarray | None = None
     repulsion_right: np.ndarray | None = None
+    link_pair: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
     present: tuple = LOG_COLUMNS
     system: LogSystem | None = None
@@ -114,6 +122,14 @@ class Log:
             setattr(self, name, arr[:, 0] if name == "threshold" else arr)
         if moved:
             self.extra = {c: v for c, v in self.extra.items() if c not in moved}
+        if LINK_PAIR in self.extra:  # a producer that gives it as an extra column
+            if self.link_pair is not None:
+                raise ValueError("log column `link_pair` given both as `link_pair` and in "
+                                 "`extra`")
+            self.link_pair = np.asarray(self.extra[LINK_PAIR], dtype=object)
+            self.extra = {c: v for c, v in self.extra.items() if c != LINK_PAIR}
+        if self.link_pair is None:
+            self.link_pair = np.full(n, "", dtype=object)
 
     def __len__(self) -> int:
         return int(self.t.shape[0])
@@ -129,7 +145,8 @@ class Log:
                    state=np.full(n, "", dtype=object), stiffness_left=nan.copy(),
                    stiffness_right=nan.copy(), fault=np.full(n, "", dtype=object),
                    threshold=nan.copy(), repulsion_left=np.full((n, 3), np.nan),
-                   repulsion_right=np.full((n, 3), np.nan), present=())
+                   repulsion_right=np.full((n, 3), np.nan),
+                   link_pair=np.full(n, "", dtype=object), present=())
 
     def take(self, rows) -> Log:
         """The rows ``rows`` (a slice, index array or boolean mask) as a new Log."""
@@ -153,7 +170,7 @@ class Log:
                 "key_right": (n, 4, 3), "force_left": (n,), "force_right": (n,), "d": (n,),
                 "dc": (n,), "pair": (n, 2), "state": (n,), "stiffness_left": (n,),
                 "stiffness_right": (n,), "fault": (n,), "threshold": (n,),
-                "repulsion_left": (n, 3), "repulsion_right": (n, 3)}
+                "repulsion_left": (n, 3), "repulsion_right": (n, 3), "link_pair": (n,)}
         for name in ARRAY_FIELDS:
             got = np.shape(getattr(self, name))
             if got != want[name]:
@@ -173,13 +190,14 @@ def concat_logs(parts: list[Log]) -> Log:
                warnings=notes)
 
 def schema_columns(columns: tuple[str, ...] | None) -> tuple[str, ...]:
-    """The schema columns of ``columns`` in schema order (None: all of them)."""
+    """The schema columns of ``columns`` in schema order (None: all of LOG_COLUMNS;
+    ``link_pair``, of a per-link system, comes after them)."""
     if columns is None:
         return LOG_COLUMNS
-    unknown = sorted(set(columns) - set(LOG_COLUMNS))
+    unknown = sorted(set(columns) - set(LOG_COLUMNS) - {LINK_PAIR})
     if unknown:
         raise ValueError(f"Expected `columns` to be log schema columns, got {unknown}")
-    return tuple(c for c in LOG_COLUMNS if c in set(columns))
+    return tuple(c for c in (*LOG_COLUMNS, LINK_PAIR) if c in set(columns))
 
 def column_values(log: Log, c: str) -> np.ndarray:
     """One schema column of a Log as an (n,) array (float, or object for text)."""
@@ -204,6 +222,19 @@ def pair_index(pair: np.ndarray) -> np.ndarray:
     """Codes 0..24 of (n, 2) pairs into the table of pair_code(i, j), i, j in -1..3."""
     pc = np.asarray(pair, dtype=np.int64)
     return (np.clip(pc[:, 0], -1, 3) + 1) * 5 + (np.clip(pc[:, 1], -1, 3) + 1)
+
+
+def link_pair_names(system, elements) -> np.ndarray:
+    """The ``link_pair`` texts, (n,) object array, of (n, 2) element indices of a per-link
+    ``system`` (a DualArmSystem: ``system.element_names``), e.g. ``lbr_link_5-lbr_link_6'``
+    ("" where an index is -1)."""
+    names = system.element_names
+    el = np.asarray(elements, dtype=np.int64).reshape(-1, 2)
+    nl, nr = len(names[0]), len(names[1])
+    table = np.array([link_pair_code(names, i, j) for i in range(-1, nl)
+                      for j in range(-1, nr)], dtype=object)
+    code = (np.clip(el[:, 0], -1, nl - 1) + 1) * (nr + 1) + np.clip(el[:, 1], -1, nr - 1) + 1
+    return table[code]
 
 
 _Q_INDEX = {c: (side, k) for side, cols in (("left", Q_LEFT), ("right", Q_RIGHT))
@@ -292,6 +323,8 @@ def log_from_columns(n: int, header: tuple[str, ...], num: dict, text: dict,
             log.state = values
         elif c == "fault":
             log.fault = values
+        elif c == LINK_PAIR:
+            log.link_pair = values
         else:
             log.extra[c] = values
     return log

@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from dualarm.distance.system import DualArmSystem
-from dualarm.logs import Log, pair_code, write_log
+from dualarm.logs import LOG_COLUMNS, Log, link_columns, link_pair_names, pair_code, write_log
 from dualarm.monitor import CollisionMonitor, StiffnessPolicy
 from dualarm.sim.controller import CartesianImpedance, ImpedanceGains
 from dualarm.sim.model import (
@@ -477,6 +477,7 @@ class _Record:
         self.d = np.empty(n)
         self.dc = np.empty(n)
         self.pair = np.empty((n, 2), dtype=np.int64)
+        self.elements = np.full((n, 2), -1, dtype=np.int64)
         self.state = np.empty(n, dtype=object)
         self.kl = np.empty(n)
         self.kr = np.empty(n)
@@ -490,16 +491,21 @@ class _Record:
         self.thr[k] = tick.threshold
         self.d[k], self.dc[k] = tick.distance, tick.clearance
         self.pair[k] = tick.pair
+        self.elements[k] = tick.elements
         self.state[k] = tick.state
         self.kl[k], self.kr[k] = K
         self.fault[k] = tick.fault
 
     def log(self, system: DualArmSystem, T: np.ndarray) -> Log:
-        """The run's log (key points B..E from the recorded joint angles)."""
+        """The run's log (key points B..E from the recorded joint angles; the closest links,
+        ``link_pair``, for a per-link system)."""
         key_l, key_r = system.key_points(self.ql, self.qr, check_limits=False)
+        links = link_columns(system)
         return Log(t=T, q_left=self.ql, q_right=self.qr, key_left=key_l[:, 1:],
                    key_right=key_r[:, 1:], force_left=self.fl, force_right=self.fr,
                    d=self.d, dc=self.dc, pair=self.pair, state=self.state,
                    stiffness_left=self.kl, stiffness_right=self.kr, fault=self.fault,
                    threshold=self.thr, repulsion_left=self.rep,
-                   repulsion_right=-self.rep + 0.0)
+                   repulsion_right=-self.rep + 0.0,
+                   link_pair=link_pair_names(system, self.elements) if links else None,
+                   present=LOG_COLUMNS + links)
