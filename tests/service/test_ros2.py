@@ -293,6 +293,62 @@ def test_bridge_logs_every_tick_and_publishes_the_policy_commands(tmp_path):
         ros2.Ros2Bridge(system, "paper", domain_id=dom, log=path)
 
 
+def test_bridge_of_a_per_link_system_names_the_closest_links(tmp_path):
+    """A per-link system's status ends with ``link_pair`` (its closest links, as the log's
+    column), its clearance with their indices (15 values); the key-segment status and
+    clearance above are unchanged."""
+    from dualarm.geometry.presets import preset
+    from dualarm.logs import LINK_PAIR, link_pair_code, read_log
+
+    system = preset("iiwa7-links").system
+    rng = np.random.default_rng(12)
+    poses = _poses(system, rng, n_det=1, n_safe=1)
+    path = tmp_path / "links.csv"
+    dom = DOMAIN + 120
+    bridge = ros2.Ros2Bridge(system, "paper", domain_id=dom, timeout=5.0, idle=30.0,
+                             log=path)
+    player = Player(dom)
+    th = _run_bridge(bridge)
+    got = []
+    try:
+        player.wait_matched()
+        stamp = 1_900_000_000_000_000_000
+        for k, (ql, qr) in enumerate(poses):
+            player.send("left", DH, ql, stamp + 10 * k + 1)
+            player.send("right", DH, qr, stamp + 10 * k + 2)
+            _, v = player.wait_status(lambda v, s=stamp + 10 * k + 2:
+                                      v["stamp_right"] == str(s))
+            got.append((v, system.min_distance(ql, qr)))
+        end = time.monotonic() + WAIT
+        while time.monotonic() < end and len(player.got["clearance"]) < \
+                len(player.got["status"]):
+            player.poll()
+            time.sleep(0.005)
+    finally:
+        bridge.stop()
+        th.join(WAIT)
+        bridge.close()
+    for v, ref in got:
+        i, j = (int(x) for x in ref.elements)
+        assert v["link_pair"] == link_pair_code(system.element_names, i, j) != ""
+        assert v["pair"] == pair_code(*(int(x) for x in ref.pair))
+        assert float(v["dc"]) == pytest.approx(float(ref.clearance), abs=1e-12)
+    keys = [kv.key for kv in player.got["status"][-1].status[0].values]
+    assert keys[-1] == "link_pair" and keys[:-1][-2:] == ["period_left", "period_right"]
+    by_tick = {values(st)["tick"]: c for st, c in zip(player.got["status"],
+                                                      player.got["clearance"], strict=True)}
+    for v, ref in got:
+        c = by_tick[v["tick"]]
+        assert c.layout.dim[0].label == ros2.CLEARANCE_LINKS_LABEL and len(c.data) == 15
+        assert c.layout.dim[0].label.startswith(ros2.CLEARANCE_LABEL + ",")
+        assert list(c.data[13:]) == [float(x) for x in ref.elements]
+    log = read_log(path)
+    assert LINK_PAIR in log.present
+    row = {x: k for k, x in enumerate(log.extra["tick"])}
+    for v, _ in got:
+        assert log.link_pair[row[v["tick"]]] == v["link_pair"]
+
+
 def test_wire_layout_equals_ros2_cdr():
     """Each IDL struct serializes (XCDR1) to the bytes rosbags writes for the ROS 2 type."""
     from rosbags.typesys import Stores, get_typestore

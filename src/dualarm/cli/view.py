@@ -278,7 +278,8 @@ def _live(args, cfg) -> int:
                 drawn_problem = drawn.follow(sub, st, page)
                 problem = problem or drawn_problem
                 if page.clients():   # nobody looks: keep the history, draw nothing
-                    fr = frame_from_status(st, drawn.system)
+                    fr = frame_from_status(st, drawn.system,
+                                           same_system=st.system_id == drawn.sid)
                     h = np.array(hist)
                     h = h[h[:, 0] >= st.t - WINDOW]
                     page.draw(fr, history={"t": h[:, 0], "dc": h[:, 1], "k_left": h[:, 2],

@@ -69,6 +69,7 @@ def _append(writer, system, recs, report) -> tuple[int, str]:
                 q_right=qr[i] if r.has_right else None,
                 key_left=kl[i, 1:] if r.has_left else None,
                 key_right=kr[i, 1:] if r.has_right else None, d=r.d, dc=r.dc, pair=r.pair,
+                elements=r.elements,
                 state=r.state, stiffness_left=r.stiffness_left,
                 stiffness_right=r.stiffness_right, fault=r.fault, threshold=r.threshold,
                 repulsion_left=r.force_left, repulsion_right=r.force_right, tick=r.tick,

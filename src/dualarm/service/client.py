@@ -32,6 +32,11 @@ class Client:
     timeout : float, s
         Link watchdog: :meth:`link_fault` reports a fault when the server has not answered
         for longer than this since the first joint state (default 0.1 s).
+    want_elements : bool
+        Ask for the closest pair in the system's own elements (flag bit 2 of every joint
+        state): a per-link system's server then puts its closest links into the answers
+        (``StateCommand.elements``). A server that predates the flag drops these joint
+        states (as "flags"): ask only of one that knows it.
 
     Notes
     -----
@@ -40,7 +45,7 @@ class Client:
     """
 
     def __init__(self, arm: str, server: tuple[str, int], *, epoch: int | None = None,
-                 key=None, timeout: float = 0.1) -> None:
+                 key=None, timeout: float = 0.1, want_elements: bool = False) -> None:
         if arm not in P.ARMS:
             raise ValueError(f"Expected `arm` to be 'left' or 'right', got {arm!r}")
         try:
@@ -62,6 +67,7 @@ class Client:
         self._key = None if self._keys is None else self._keys.get(arm)
         self.version = 1 if self._key is None else 2
         self.timeout = float(timeout)
+        self.want_elements = bool(want_elements)
         self.arm = arm
         self.server = (host, port)
         fam = socket.AF_INET6 if ":" in host else socket.AF_INET
@@ -121,7 +127,7 @@ class Client:
         self.seq += 1
         data = P.encode_joint_state(arm=self.arm, seq=self.seq, epoch=self.epoch,
                                     t=time.monotonic() if t is None else t, q=q, qdot=qdot,
-                                    key=self._key)
+                                    key=self._key, want_elements=self.want_elements)
         self.send_raw(data)
         if self._first_send is None:
             self._first_send = time.monotonic()

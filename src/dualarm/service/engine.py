@@ -192,6 +192,8 @@ class Engine:
                  t0_ns: int = 0, fault_hold: float = 0.0, answers: bool = True,
                  marks: dict | None = None) -> None:
         self.system = system
+        #: The answers can carry the closest links (flag bit 2): a per-link system.
+        self._links = system.model == "per-link"
         self.monitor = CollisionMonitor(system, policy, fault_hold=fault_hold)
         self.fault_hold = self.monitor.fault_hold
         self.monitor.step(0.0, [0.0] * 7, [0.0] * 7)  # compile / load kernels now
@@ -389,8 +391,11 @@ class Engine:
                     continue
                 a.seq += 1
                 a.sent += 1
+                # the closest links, to a controller that asked (flag bit 2) of a per-link
+                # system; every other answer is the same bytes as without the flag
+                el = res.elements if self._links and a.msg.want_elements else None
                 answers.append((a.addr, pack(verdict, arm_id, a.seq, a.msg.t,
-                                             self._key[arm_id])))
+                                             self._key[arm_id], el)))
         self.window_ticks += 1
         self.ticks_by_trigger[trigger] += 1
         st = res.state
@@ -421,7 +426,8 @@ class Engine:
                      epoch_right=rm.epoch if rm is not None else "",
                      t_sent_left=lm.t if lm is not None else math.nan,
                      t_sent_right=rm.t if rm is not None else math.nan, trigger=trigger,
-                     threshold=df, force_left=fl, force_right=fr, held=res.held)
+                     threshold=df, force_left=fl, force_right=fr, held=res.held,
+                     elements=res.elements)
         return TickOutput(res, tuple(answers), row, trigger, tick, df, fl, fr)
 
     # -- reporting ---------------------------------------------------------------------------

@@ -39,6 +39,9 @@ class LogRow(NamedTuple):
     threshold : float, m, the df sent
     force_left, force_right : (3,) N, O_base, the repulsion forces sent
     held : bool, the tick is in the fault hold (the log's ``held`` column)
+    elements : (int, int), the closest pair in the system's own elements
+        (``TickResult.elements``: the links of a per-link system, the log's ``link_pair``),
+        -1 unknown
     """
 
     tick: int
@@ -63,6 +66,7 @@ class LogRow(NamedTuple):
     force_left: tuple
     force_right: tuple
     held: bool = False
+    elements: tuple = (-1, -1)
 
 
 #: The binary record, field by field (name, struct code); ``present``: bit 0 q_left,
@@ -73,7 +77,8 @@ RECORD_FIELDS: tuple[tuple[str, str], ...] = (
     ("fault", "B"), ("trigger", "B"), ("stiffness_left", "d"), ("stiffness_right", "d"),
     ("seq_left", "Q"), ("seq_right", "Q"), ("epoch_left", "I"), ("epoch_right", "I"),
     ("t_sent_left", "d"), ("t_sent_right", "d"), ("threshold", "d"), ("force_left", "3d"),
-    ("force_right", "3d"), ("latency_ns", "q"), ("held", "?"))
+    ("force_right", "3d"), ("latency_ns", "q"), ("held", "?"), ("element_left", "h"),
+    ("element_right", "h"))
 RECORD = struct.Struct("<" + "".join(code for _, code in RECORD_FIELDS))
 
 
@@ -118,6 +123,7 @@ class LogRecord(NamedTuple):
     force_right: tuple
     latency_ns: int
     held: bool
+    elements: tuple = (-1, -1)
 
 
 _NAN7 = (math.nan,) * 7
@@ -137,7 +143,7 @@ def pack_row(row: LogRow, latency_ns: int) -> bytes:
         _TRIGGER_CODE[row.trigger], row.stiffness_left, row.stiffness_right, row.seq_left,
         row.seq_right, row.epoch_left or 0, row.epoch_right or 0, row.t_sent_left,
         row.t_sent_right, row.threshold, *row.force_left, *row.force_right, latency_ns,
-        bool(row.held))
+        bool(row.held), row.elements[0], row.elements[1])
 
 
 def unpack_records(data: bytes) -> list[LogRecord]:
@@ -157,5 +163,5 @@ def unpack_records(data: bytes) -> list[LogRecord]:
             t_sent_left=v[a["t_sent_left"]], t_sent_right=v[a["t_sent_right"]],
             threshold=v[a["threshold"]], force_left=v[a["force_left"]],
             force_right=v[a["force_right"]], latency_ns=v[a["latency_ns"]],
-            held=v[a["held"]]))
+            held=v[a["held"]], elements=(v[a["element_left"]], v[a["element_right"]])))
     return out

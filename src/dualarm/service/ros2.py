@@ -16,14 +16,18 @@ Published (``NS`` = ``--namespace``, default ``/dualarm``), one sample on each p
     stiffness_right, trigger, tick, stamp_left, stamp_right (integer ns of the JointStates
     used, "" if none), repulsion_left, repulsion_right ("x,y,z", N, O_base), timeout_left,
     timeout_right (s, the watchdog timeout of each arm at this tick), period_left,
-    period_right (s, the measured period of each arm's stream, "" while unknown).
+    period_right (s, the measured period of each arm's stream, "" while unknown); for a
+    per-link system one more, last: link_pair (the closest pair in its links, e.g.
+    ``lbr_link_5-lbr_link_6'``, "" unknown; ``pair`` stays in key segments).
 ``NS/state``  std_msgs/msg/String: ``safe`` | ``detected`` | ``fault`` | ``stop``.
 ``NS/clearance``  std_msgs/msg/Float64MultiArray, 13 values in this order (the layout's
     one dimension is labelled with these names, :data:`CLEARANCE_LABEL`): d, dc, df (m; df
     is the policy's threshold of this tick, e.g. the speed-aware one), pair_left,
     pair_right (segment index 0..3: AB, BC, CD, DE; -1 unknown), stiffness_left,
     stiffness_right (N/m), repulsion_left_x/y/z, repulsion_right_x/y/z (N, O_base; zero
-    for policies without repulsion). NaN where unknown.
+    for policies without repulsion). NaN where unknown. A per-link system appends two,
+    link_left, link_right (the closest links: indices into ``system.element_names``, -1
+    unknown; 15 values, labelled :data:`CLEARANCE_LINKS_LABEL`).
 ``NS/left/stiffness``, ``NS/right/stiffness``  std_msgs/msg/Float64: the commanded
     Cartesian stiffness per axis of that arm, N/m.
 
@@ -99,6 +103,8 @@ STATUS_LEVEL = {"safe": 0, "detected": 1, "fault": 2, "stop": 2}
 CLEARANCE_LABEL = ("d,dc,df,pair_left,pair_right,stiffness_left,stiffness_right,"
                    "repulsion_left_x,repulsion_left_y,repulsion_left_z,"
                    "repulsion_right_x,repulsion_right_y,repulsion_right_z")
+#: The label of ``NS/clearance`` for a per-link system: two more values, the closest links.
+CLEARANCE_LINKS_LABEL = CLEARANCE_LABEL + ",link_left,link_right"
 
 
 def dds_topic(ros_name: str) -> str:
@@ -407,8 +413,10 @@ class Ros2Bridge:
         self._arms = {"left": _ArmState(), "right": _ArmState()}
         self._stop = threading.Event()
         self.write_errors = 0
-        n = len(CLEARANCE_LABEL.split(","))
-        self._dims = [R.MultiArrayDimension(label=CLEARANCE_LABEL, size=n, stride=n)]
+        self._links = system.element_names if system.model == "per-link" else None
+        label = CLEARANCE_LABEL if self._links is None else CLEARANCE_LINKS_LABEL
+        n = len(label.split(","))
+        self._dims = [R.MultiArrayDimension(label=label, size=n, stride=n)]
         # last: a log that cannot be created must not leave DDS entities behind
         self._sink = None
         self._sink_closed = False
@@ -535,7 +543,7 @@ class Ros2Bridge:
             self._sink.put(out.row, lat)
 
     def _publish(self, out, stamp_ns: int) -> None:
-        from dualarm.logs import pair_code
+        from dualarm.logs import link_pair_code, pair_code
 
         R = self._R
         res, trigger = out.result, out.trigger
@@ -557,6 +565,12 @@ class Ros2Bridge:
                 ("timeout_left", _fmt(tmo["left"])), ("timeout_right", _fmt(tmo["right"])),
                 ("period_left", "" if pl_ is None else _fmt(pl_)),
                 ("period_right", "" if pr_ is None else _fmt(pr_))]
+        values = [res.distance, res.clearance, df, float(pl), float(pr),
+                  res.stiffness_left, res.stiffness_right, *fl, *fr]
+        if self._links is not None:
+            el, er = res.elements
+            vals.append(("link_pair", link_pair_code(self._links, el, er)))
+            values += [float(el), float(er)]
         status = R.DiagnosticStatus(level=STATUS_LEVEL[res.state], name="dualarm/monitor",
                                     message=message, hardware_id="",
                                     values=[R.KeyValue(key=k, value=v) for k, v in vals])
@@ -565,9 +579,7 @@ class Ros2Bridge:
                                          status=[status])),
             ("state", R.String(data=res.state)),
             ("clearance", R.Float64MultiArray(
-                layout=R.MultiArrayLayout(dim=self._dims, data_offset=0),
-                data=[res.distance, res.clearance, df, float(pl), float(pr),
-                      res.stiffness_left, res.stiffness_right, *fl, *fr])),
+                layout=R.MultiArrayLayout(dim=self._dims, data_offset=0), data=values)),
             ("left/stiffness", R.Float64(data=res.stiffness_left)),
             ("right/stiffness", R.Float64(data=res.stiffness_right)),
         )

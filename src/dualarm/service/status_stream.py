@@ -23,7 +23,9 @@ over everything before it) and is what a monitor with keys publishes::
                           seconds (a viewer sends one every second); flags bit 0
                           (FLAG_WANT_SYSTEM): send me the SYSTEM
     BYE       (type 3, viewer -> monitor): header + CRC/tag; ends the lease now
-    STATUS    (type 2, monitor -> viewer): header + the fields of :class:`Status` + CRC/tag
+    STATUS    (type 2, monitor -> viewer): header + the fields of :class:`Status` + CRC/tag;
+                          header flags bit 0 (FLAG_ELEMENTS, a per-link system's monitor):
+                          two i8 after the counts, the closest pair in the system's links
     SYSTEM    (type 4, monitor -> viewer): header + u64 system_id + u32 n + n bytes of
                           zlib-compressed UTF-8 JSON (the system document a log records,
                           dualarm.logs.system) + CRC/tag; sent to a new subscriber, to one
@@ -58,7 +60,8 @@ from dualarm.names import FAULTS, STATES
 from dualarm.service.wire import DROP_REASONS, TAG_SIZE
 from dualarm.service.wire import tag as _tag
 
-__all__ = ["DEFAULT_RATE", "FLAG_WANT_SYSTEM", "LEASE", "MAGIC", "MAX_SUBSCRIBERS",
+__all__ = ["DEFAULT_RATE", "FLAG_ELEMENTS", "FLAG_WANT_SYSTEM", "LEASE", "MAGIC",
+           "MAX_SUBSCRIBERS",
            "MSG_BYE", "MSG_STATUS", "MSG_SUBSCRIBE", "MSG_SYSTEM", "SIGNED_VERSION",
            "SYSTEM_PERIOD", "VERSION", "Control", "Status", "StatusFormatError",
            "StatusPublisher", "StatusSubscriber", "SystemMessage", "decode_control",
@@ -76,6 +79,9 @@ MSG_BYE = 3
 MSG_SYSTEM = 4
 #: SUBSCRIBE flag: the viewer asks for the SYSTEM (it has none of the STATUS system_id).
 FLAG_WANT_SYSTEM = 1
+#: STATUS flag: the monitor's system is per-link; the counts are followed by two i8, the
+#: closest (left, right) link (indices into the SYSTEM's links, -1 unknown).
+FLAG_ELEMENTS = 1
 #: The publisher re-sends the SYSTEM to every subscriber this often, s.
 SYSTEM_PERIOD = 5.0
 #: Default publishing rate, Hz.
@@ -95,6 +101,7 @@ _BODY = struct.Struct("<dQQ7d7d5dbbBBBBBBQQIII")
 _CONTROL_SIZE = _HEADER.size + _CRC.size
 _CONTROL_SIZE2 = _HEADER2.size + TAG_SIZE
 _NONCE = struct.Struct("<Q")
+_ELEMENTS = struct.Struct("<bb")   # after the counts, with FLAG_ELEMENTS
 
 
 class StatusFormatError(ValueError):
@@ -134,6 +141,9 @@ class Status:
     signed : bool        the datagram was signed (version 2) and its tag verified
     epoch : int          version 2: the monitor's epoch (0 in version 1)
     nonce : int          version 2: the nonce of the viewer it was sent to (0 in version 1)
+    elements : (int, int) or None   a per-link system's monitor: the closest (left, right)
+                         link, indices into the system's ``element_names`` (-1 unknown);
+                         None for a key-segment system (its elements are ``pair``)
     """
 
     seq: int
@@ -160,6 +170,7 @@ class Status:
     signed: bool = False
     epoch: int = 0
     nonce: int = 0
+    elements: tuple[int, int] | None = None
 
 
 class Control(NamedTuple):
@@ -387,18 +398,32 @@ def _counts(drops: dict, faults: dict) -> tuple:
 
 def _encode(seq, t, tick, sid, ql, qr, d, dc, df, kl, kr, pair, state, fault, received,
             dropped, send_errors, recv_errors, lost, drops, faults, *, signed: bool = False,
-            epoch: int = 0) -> bytes:
+            epoch: int = 0, elements=None) -> bytes:
     """The STATUS without its CRC (version 1) or tag (``signed``: version 2, nonce 0 at
-    bytes 16..23 for the caller to fill in per subscriber)."""
+    bytes 16..23 for the caller to fill in per subscriber); ``elements`` (a per-link
+    system's closest links) sets FLAG_ELEMENTS and follows the counts."""
     valid = (1 if ql is not None else 0) | (2 if qr is not None else 0)
     fields = (t, tick, sid, *(_NAN7 if ql is None else ql), *(_NAN7 if qr is None else qr),
               d, dc, df, kl, kr, pair[0], pair[1], _STATE_CODE[state], _FAULT_CODE[fault],
               valid, _ND, _NF, 0, received, dropped, send_errors & _U32, recv_errors & _U32,
               lost & _U32, *_counts(drops, faults))
+    flags, tail = 0, b""
+    if elements is not None:
+        flags, tail = FLAG_ELEMENTS, _ELEMENTS.pack(*_elements(elements))
     if signed:
-        return _FULL2.pack(MAGIC, SIGNED_VERSION, MSG_STATUS, 0, 0, seq & 0xFFFFFFFFFFFFFFFF,
-                           0, epoch & _U32, 0, *fields)
-    return _FULL.pack(MAGIC, VERSION, MSG_STATUS, 0, 0, seq & 0xFFFFFFFFFFFFFFFF, *fields)
+        return _FULL2.pack(MAGIC, SIGNED_VERSION, MSG_STATUS, flags, 0,
+                           seq & 0xFFFFFFFFFFFFFFFF, 0, epoch & _U32, 0, *fields) + tail
+    return _FULL.pack(MAGIC, VERSION, MSG_STATUS, flags, 0, seq & 0xFFFFFFFFFFFFFFFF,
+                      *fields) + tail
+
+
+def _elements(elements) -> tuple[int, int]:
+    """(left, right) element indices as i8 values: -1 (unknown) for anything out of range."""
+    out = []
+    for v in elements:
+        i = int(v)
+        out.append(i if -1 <= i <= 127 else -1)
+    return out[0], out[1]
 
 
 def _sign_for(body: bytes, nonce: int, key: bytes) -> bytes:
@@ -419,7 +444,7 @@ def encode_status(s: Status, *, key: bytes | None = None) -> bytes:
                    float(s.stiffness_right), (int(s.pair[0]), int(s.pair[1])), s.state,
                    s.fault, int(s.received), int(s.dropped), int(s.send_errors),
                    int(s.recv_errors), int(s.stream_lost), s.drops or {}, s.faults or {},
-                   signed=key is not None, epoch=int(s.epoch))
+                   signed=key is not None, epoch=int(s.epoch), elements=s.elements)
     if key is None:
         return _seal(body)
     return _sign_for(body, int(s.nonce) & 0xFFFFFFFFFFFFFFFF, key)
@@ -438,7 +463,9 @@ def decode_status(data: bytes, *, key: bytes | None = None) -> Status:
                                 "verifies the stream with the status key", "unsigned")
     if h.mtype != MSG_STATUS:
         raise StatusFormatError(f"message type {h.mtype} is not STATUS (2)")
-    need = h.size + _BODY.size + h.trailer
+    flags = data[6]
+    tail = _ELEMENTS.size if flags & FLAG_ELEMENTS else 0
+    need = h.size + _BODY.size + h.trailer + tail
     if len(data) < need:
         raise StatusFormatError(f"STATUS of {len(data)} bytes, at least {need}")
     v = _BODY.unpack_from(data, h.size)
@@ -448,7 +475,8 @@ def decode_status(data: bytes, *, key: bytes | None = None) -> Status:
     pl, pr, state, fault, valid, nd, nf, _res, received, dropped, se, re_, lost = v[22:]
     if len(data) != need + 4 * (nd + nf):
         raise StatusFormatError(f"STATUS of {len(data)} bytes, expected "
-                                f"{need + 4 * (nd + nf)} for {nd} drop and {nf} fault counts")
+                                f"{need + 4 * (nd + nf)} for {nd} drop and {nf} fault counts"
+                                + (" and the closest links" if tail else ""))
     if state >= len(STATES):
         raise StatusFormatError(f"unknown state code {state}")
     if fault >= len(FAULTS):
@@ -456,6 +484,11 @@ def decode_status(data: bytes, *, key: bytes | None = None) -> Status:
     counts = struct.unpack_from(f"<{nd + nf}I", data, h.size + _BODY.size)
     drops = {r: c for r, c in zip(DROP_REASONS, counts[:nd], strict=False)}
     faults = {f: c for f, c in zip(FAULTS[1:], counts[nd:], strict=False) if c}
+    elements = None
+    if tail:
+        elements = _ELEMENTS.unpack_from(data, h.size + _BODY.size + 4 * (nd + nf))
+        if min(elements) < -1:
+            raise StatusFormatError(f"element index {min(elements)} below -1")
     return Status(seq=h.seq, t=t, tick=tick, system_id=sid,
                   q_left=tuple(ql) if valid & 1 else None,
                   q_right=tuple(qr) if valid & 2 else None, d=d, dc=dc, df=df,
@@ -463,7 +496,7 @@ def decode_status(data: bytes, *, key: bytes | None = None) -> Status:
                   state=STATES[state], fault=FAULTS[fault], received=received,
                   dropped=dropped, drops=drops, faults=faults, send_errors=se,
                   recv_errors=re_, stream_lost=lost, signed=h.version == SIGNED_VERSION,
-                  epoch=h.epoch, nonce=h.nonce)
+                  epoch=h.epoch, nonce=h.nonce, elements=elements)
 
 
 def _floats(q):
@@ -541,6 +574,8 @@ class StatusPublisher:
 
         rec = as_log_system(system)
         self.system_id = system_id(rec.system) if rec is not None else 0
+        #: The STATUS carries the closest links (FLAG_ELEMENTS): a per-link system.
+        self.elements = rec is not None and rec.system.model == "per-link"
         self._system_blob = _system_blob(rec.text()) if rec is not None else b""
         self._want_system: set = set()   # subscribers that get the SYSTEM next
         self._next_system_ns = 0
@@ -647,7 +682,8 @@ class StatusPublisher:
             int(getattr(rc, "received", 0)), int(getattr(rc, "dropped", 0)),
             int(getattr(server, "send_errors", 0)), int(getattr(server, "recv_errors", 0)),
             self.lost, getattr(rc, "drops", None) or {}, getattr(server, "faults", None) or {},
-            signed=key is not None, epoch=int(getattr(server, "epoch", 0) or 0))
+            signed=key is not None, epoch=int(getattr(server, "epoch", 0) or 0),
+            elements=getattr(result, "elements", (-1, -1)) if self.elements else None)
         data = _seal(body) if key is None else None
         for addr in self.subscribers:
             if key is not None:

@@ -26,6 +26,12 @@ Messages:
     computed from, the tick number, the closest pair, the state, the fault code, what
     triggered the tick, and (v2) the commanded force of each arm (3 floats, N).
 
+Flag bit 2 (``FLAG_ELEMENTS``, both types): in a JointState the controller asks for the
+closest pair in the system's own elements; the server then sets it in that arm's answers
+when its system is per-link, with the closest (left, right) link in bytes 109 and 110 (i8
+each, indices into the system's links, -1 unknown). A controller that never asks gets
+exactly the bytes it always got.
+
 :func:`decode` checks the structure of one datagram (and its tag) and returns a message or
 a :class:`Drop`; it never raises on bad input. This module needs only the standard library
 (``struct``, ``hmac``/``hashlib``, ``zlib``) and :mod:`dualarm.names`: no numpy, no files,
@@ -53,6 +59,7 @@ __all__ = [
     "COMMAND_SIZE_V2",
     "DROPS",
     "DROP_REASONS",
+    "FLAG_ELEMENTS",
     "FLAG_VELOCITY",
     "HEADER_SIZE",
     "JOINT_STATE_SIZE",
@@ -92,7 +99,11 @@ ARMS: tuple[str, ...] = ("left", "right")
 TRIGGERS: tuple[str, ...] = ("left", "right", "watchdog")
 #: Flag bit 0 of a JointState: the qdot field holds velocities.
 FLAG_VELOCITY = 0x01
-_KNOWN_FLAGS = {MSG_JOINT_STATE: FLAG_VELOCITY, MSG_STATE_COMMAND: 0}
+#: Flag bit 2: in a JointState "send me the elements" (the closest pair in the system's own
+#: elements); in a StateCommand "bytes 109, 110 hold them" (a per-link system's links).
+FLAG_ELEMENTS = 0x04
+_KNOWN_FLAGS = {MSG_JOINT_STATE: FLAG_VELOCITY | FLAG_ELEMENTS,
+                MSG_STATE_COMMAND: FLAG_ELEMENTS}
 
 #: Why a datagram was dropped, in the order the checks run (docs/reference/protocol.md).
 DROP_REASONS: tuple[str, ...] = (
@@ -117,7 +128,9 @@ _HEADER = struct.Struct("<4sBBBBQIId")      # magic ver type arm flags seq epoch
 HEADER_SIZE = _HEADER.size                  # 32
 _CRC = struct.Struct("<I")
 _JS_PAYLOAD = struct.Struct("<14d")         # q[7], qdot[7]
-_SC_PAYLOAD = struct.Struct("<6d3Q2bBBBBH")  # d dc df kL kR t_echo seqL seqR tick pair...
+# d dc df kL kR t_echo seqL seqR tick, pair (2 i8), state fault trigger (u8), elements
+# (2 i8: 0 unless FLAG_ELEMENTS), reserved u8
+_SC_PAYLOAD = struct.Struct("<6d3Q2bBBBbbB")
 _SC_FORCES = struct.Struct("<6d")           # version 2 only: force_left[3], force_right[3]
 #: Sizes of version 1 (CRC32) and version 2 (forces in the StateCommand, 16-byte tag).
 JOINT_STATE_SIZE = HEADER_SIZE + _JS_PAYLOAD.size + _CRC.size      # 148
@@ -188,6 +201,9 @@ class JointState:
         Sender timestamp (the sender's monotonic clock).
     q : tuple of 7 float, rad
     qdot : tuple of 7 float, rad/s, or None
+    want_elements : bool
+        The controller asks for the closest pair in the system's own elements in its
+        answers (flag bit 2, FLAG_ELEMENTS).
     """
 
     arm: str
@@ -196,6 +212,7 @@ class JointState:
     t: float
     q: tuple[float, ...]
     qdot: tuple[float, ...] | None = None
+    want_elements: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -241,6 +258,10 @@ class StateCommand:
         carry them).
     version : int
         Protocol version of the datagram (1 or 2).
+    elements : tuple[int, int] or None
+        The closest (left, right) element of a per-link system (indices into its links,
+        ``system.element_names``; -1 unknown), sent with flag bit 2 (FLAG_ELEMENTS) to a
+        controller that asked for it; None when the datagram carries none.
     """
 
     arm: str
@@ -263,6 +284,7 @@ class StateCommand:
     force_left: tuple[float, float, float] = _NAN3
     force_right: tuple[float, float, float] = _NAN3
     version: int = VERSION
+    elements: tuple[int, int] | None = None
 
     @property
     def force(self) -> tuple[float, float, float]:
@@ -360,7 +382,7 @@ def _key_bytes(key, arm: str) -> bytes | None:
 
 
 def encode_joint_state(*, arm: str, seq: int, epoch: int, t: float, q,
-                       qdot=None, key=None) -> bytes:
+                       qdot=None, key=None, want_elements: bool = False) -> bytes:
     """Pack a JointState datagram: version 2 (160 bytes) with ``key``, else version 1 (148).
 
     Parameters
@@ -374,6 +396,9 @@ def encode_joint_state(*, arm: str, seq: int, epoch: int, t: float, q,
     key : bytes, ArmKeys or None
         The arm's HMAC key (version 2: the datagram ends with a 16-byte HMAC-SHA256 tag);
         None packs version 1 (CRC32, no authentication).
+    want_elements : bool
+        Ask for the closest pair in the system's own elements in the answers (flag bit 2,
+        FLAG_ELEMENTS; a server that predates it drops the datagram as "flags").
 
     The values are not range-checked here (a test may send NaN on purpose); the server
     does that.
@@ -389,6 +414,8 @@ def encode_joint_state(*, arm: str, seq: int, epoch: int, t: float, q,
     else:
         va = _floats(qdot, 7, "qdot")
         flags = FLAG_VELOCITY
+    if want_elements:
+        flags |= FLAG_ELEMENTS
     body = _HEADER.pack(MAGIC, 1 if k is None else 2, MSG_JOINT_STATE, a, flags, seq, epoch,
                         0, float(t))
     return _seal(body + _JS_PAYLOAD.pack(*qa, *va), k)
@@ -404,11 +431,12 @@ def encode_state_command(*, arm: str, seq: int, epoch: int, t: float, distance: 
                          stiffness_right: float, t_echo: float, seq_left: int,
                          seq_right: int, tick: int, pair=(-1, -1), state: str,
                          fault: str = "", trigger: str, force_left=_ZERO3,
-                         force_right=_ZERO3, key=None) -> bytes:
+                         force_right=_ZERO3, key=None, elements=None) -> bytes:
     """Pack a StateCommand: version 2 (176 bytes, with forces) with ``key``, else 1 (116).
 
     Arguments as in :class:`StateCommand`; ``key`` is the addressed arm's key. Version 1
-    does not carry the forces; a force component of zero is sent as +0.0.
+    does not carry the forces; a force component of zero is sent as +0.0. ``elements``
+    ((left, right) in -1..127, or None: none) sets flag bit 2 and fills bytes 109, 110.
     """
     a = _arm_id(arm)
     k = _key_bytes(key, arm)
@@ -427,14 +455,20 @@ def encode_state_command(*, arm: str, seq: int, epoch: int, t: float, distance: 
         raise ValueError(f"Expected `trigger` to be one of {TRIGGERS}, got {trigger!r}"
                          ) from None
     pl, pr = (int(pair[0]), int(pair[1]))
-    body = _HEADER.pack(MAGIC, 1 if k is None else 2, MSG_STATE_COMMAND, a, 0,
+    flags, el, er = 0, 0, 0
+    if elements is not None:
+        el, er = (int(elements[0]), int(elements[1]))
+        if not (-1 <= el <= 127 and -1 <= er <= 127):
+            raise ValueError(f"Expected `elements` in -1..127, got {tuple(elements)!r}")
+        flags = FLAG_ELEMENTS
+    body = _HEADER.pack(MAGIC, 1 if k is None else 2, MSG_STATE_COMMAND, a, flags,
                         _check_uint(seq, 64, "seq"), _check_uint(epoch, 32, "epoch"), 0,
                         float(t))
     payload = _SC_PAYLOAD.pack(float(distance), float(clearance), float(threshold),
                                float(stiffness_left), float(stiffness_right), float(t_echo),
                                _check_uint(seq_left, 64, "seq_left"),
                                _check_uint(seq_right, 64, "seq_right"),
-                               _check_uint(tick, 64, "tick"), pl, pr, s, f, tr, 0, 0)
+                               _check_uint(tick, 64, "tick"), pl, pr, s, f, tr, el, er, 0)
     if k is not None:
         payload += _SC_FORCES.pack(*_vec3(force_left, "force_left"),
                                    *_vec3(force_right, "force_right"))
@@ -449,7 +483,7 @@ _TRIGGER_IDX = {v: i for i, v in enumerate(TRIGGERS)}
 
 
 def pack_state_command(verdict: TickVerdict, arm_id: int, seq: int, t_echo: float,
-                       key: bytes | None) -> bytes:
+                       key: bytes | None, elements: tuple[int, int] | None = None) -> bytes:
     """The fast path of :func:`encode_state_command`: one tick's verdict for one arm.
 
     Parameters
@@ -464,6 +498,9 @@ def pack_state_command(verdict: TickVerdict, arm_id: int, seq: int, t_echo: floa
         The addressee's ``t`` of the last joint state accepted from it.
     key : bytes or None
         The addressee's key (version 2, with forces); None: version 1.
+    elements : (int, int) or None
+        The closest pair in a per-link system's links, for an addressee that asked for it
+        (flag bit 2, bytes 109 and 110; -1..127); None: the bytes of an answer without it.
 
     No argument checks: for values the caller computed itself (the engine's own tick),
     where validating again would cost more than packing. A bad value raises KeyError or
@@ -472,14 +509,16 @@ def pack_state_command(verdict: TickVerdict, arm_id: int, seq: int, t_echo: floa
     """
     (epoch, t, d, dc, df, kl, kr, seq_l, seq_r, tick, pair, state, fault, trigger, fl,
      fr) = verdict
+    flags, el, er = (0, 0, 0) if elements is None else (FLAG_ELEMENTS, *elements)
     if key is None:
-        body = _CMD.pack(MAGIC, 1, MSG_STATE_COMMAND, arm_id, 0, seq, epoch, 0, t, d, dc,
+        body = _CMD.pack(MAGIC, 1, MSG_STATE_COMMAND, arm_id, flags, seq, epoch, 0, t, d, dc,
                          df, kl, kr, t_echo, seq_l, seq_r, tick, pair[0], pair[1],
-                         _STATE_IDX[state], _FAULT_IDX[fault], _TRIGGER_IDX[trigger], 0, 0)
+                         _STATE_IDX[state], _FAULT_IDX[fault], _TRIGGER_IDX[trigger], el, er,
+                         0)
         return body + _CRC.pack(zlib.crc32(body))
-    body = _CMD2.pack(MAGIC, 2, MSG_STATE_COMMAND, arm_id, 0, seq, epoch, 0, t, d, dc,
+    body = _CMD2.pack(MAGIC, 2, MSG_STATE_COMMAND, arm_id, flags, seq, epoch, 0, t, d, dc,
                       df, kl, kr, t_echo, seq_l, seq_r, tick, pair[0], pair[1],
-                      _STATE_IDX[state], _FAULT_IDX[fault], _TRIGGER_IDX[trigger], 0, 0,
+                      _STATE_IDX[state], _FAULT_IDX[fault], _TRIGGER_IDX[trigger], el, er, 0,
                       fl[0] + 0.0, fl[1] + 0.0, fl[2] + 0.0, fr[0] + 0.0, fr[1] + 0.0,
                       fr[2] + 0.0)
     return body + _tag(key, body)
@@ -558,11 +597,20 @@ def decode(data: bytes, *, accept: tuple[int, ...] = (MSG_JOINT_STATE, MSG_STATE
         for x in (v if has_v else q):
             if not _isfinite(x):
                 return _DROP_CACHE["nonfinite"]
-        return JointState(ARMS[arm], seq, epoch, t, q, v[7:] if has_v else None)
-    (d, dc, df, kl, kr, techo, sl, sr, tick, pl, pr, s, f, tr, r1, r2
+        return JointState(ARMS[arm], seq, epoch, t, q, v[7:] if has_v else None,
+                          bool(flags & FLAG_ELEMENTS))
+    (d, dc, df, kl, kr, techo, sl, sr, tick, pl, pr, s, f, tr, el, er, r3
      ) = _SC_PAYLOAD.unpack_from(data, HEADER_SIZE)
-    if s >= len(WIRE_STATES) or f >= len(FAULTS) or tr >= len(TRIGGERS) or r1 or r2:
+    if s >= len(WIRE_STATES) or f >= len(FAULTS) or tr >= len(TRIGGERS) or r3:
         return _DROP_CACHE["flags"]
+    if flags & FLAG_ELEMENTS:
+        if el < -1 or er < -1:
+            return _DROP_CACHE["flags"]
+        elements = (el, er)
+    elif el or er:
+        return _DROP_CACHE["flags"]
+    else:
+        elements = None
     if not (-1 <= pl <= 3 and -1 <= pr <= 3):
         return _DROP_CACHE["flags"]
     for x in (df, kl, kr):
@@ -576,6 +624,7 @@ def decode(data: bytes, *, accept: tuple[int, ...] = (MSG_JOINT_STATE, MSG_STATE
                 return _DROP_CACHE["nonfinite"]
         fl, fr = fv[:3], fv[3:]
     return StateCommand(ARMS[arm], seq, epoch, t, d, dc, df, kl, kr, techo, sl, sr, tick,
-                        (pl, pr), WIRE_STATES[s], FAULTS[f], TRIGGERS[tr], fl, fr, ver)
+                        (pl, pr), WIRE_STATES[s], FAULTS[f], TRIGGERS[tr], fl, fr, ver,
+                        elements)
 
 

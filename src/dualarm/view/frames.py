@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dualarm.logs import Log, pair_code
+from dualarm.logs import Log, link_pair_code, pair_code
 
 __all__ = ["STATE_COLORS", "Frame", "LogFrames", "frame_from_status", "witness_points"]
 
@@ -37,6 +37,8 @@ class Frame:
     q_left, q_right : ndarray (7,), rad, or None
     extras : dict of column name -> float, other numeric log columns at this row
     counters : dict or None, the service's counters (live)
+    link_pair : str     the closest pair in the links of a per-link system, e.g.
+                        ``lbr_link_5-lbr_link_6'`` ("" for a key-segment system or unknown)
     """
 
     t: float
@@ -56,6 +58,7 @@ class Frame:
     q_right: np.ndarray | None = None
     extras: dict = field(default_factory=dict)
     counters: dict | None = None
+    link_pair: str = ""
 
     @property
     def pair_name(self) -> str:
@@ -169,7 +172,8 @@ class LogFrames:
             stiffness_right=float(log.stiffness_right[r]),
             q_left=ql if np.isfinite(ql).all() else None,
             q_right=qr if np.isfinite(qr).all() else None,
-            extras={n: float(v[r]) for n, v in self.extra_columns.items()})
+            extras={n: float(v[r]) for n, v in self.extra_columns.items()},
+            link_pair=str(log.link_pair[r]))
 
     def series(self, name: str) -> np.ndarray:
         """(m,) values of a numeric column in time order (dc, d, stiffness_left, ...;
@@ -182,13 +186,25 @@ class LogFrames:
         return v
 
 
-def frame_from_status(st, system) -> Frame:
+def frame_from_status(st, system, *, same_system: bool = True) -> Frame:
     """The frame of a status-stream datagram (:class:`dualarm.service.status_stream.Status`);
-    the key points are computed from its joint angles with ``system``."""
+    the key points are computed from its joint angles with ``system``. The closest links
+    of a per-link monitor (``st.elements``) are named with ``system``'s links when
+    ``same_system`` (the status's system_id is ``system``'s), else by their indices
+    (e.g. ``#5-#6'``)."""
     kl = _key_points(system, "left", st.q_left)
     kr = _key_points(system, "right", st.q_right)
     wl, wr = witness_points(kl, kr, st.pair)
     drops = {k: v for k, v in (st.drops or {}).items() if v}
+    link_pair = ""
+    el = getattr(st, "elements", None)
+    if el is not None and min(el) >= 0:
+        names = system.element_names if system.model == "per-link" else None
+        if same_system and names is not None and el[0] < len(names[0]) \
+                and el[1] < len(names[1]):
+            link_pair = link_pair_code(names, int(el[0]), int(el[1]))
+        else:
+            link_pair = f"#{int(el[0])}-#{int(el[1])}'"
     return Frame(
         t=st.t, key_left=kl, key_right=kr, d=st.d, dc=st.dc, df=st.df, pair=tuple(st.pair),
         witness_left=wl, witness_right=wr, state=st.state, fault=st.fault,
@@ -198,4 +214,5 @@ def frame_from_status(st, system) -> Frame:
         counters={"tick": st.tick, "received": st.received, "dropped": st.dropped,
                   "drops": drops, "faults": dict(st.faults or {}),
                   "send_errors": st.send_errors, "recv_errors": st.recv_errors,
-                  "stream_lost": st.stream_lost, "seq": st.seq})
+                  "stream_lost": st.stream_lost, "seq": st.seq},
+        link_pair=link_pair)

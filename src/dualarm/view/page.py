@@ -427,7 +427,8 @@ class ViewPage:
     def _details_md(fr: Frame) -> str:
         lines = [
             f"t = {fr.t:.3f} s · d = {_num(fr.d, '.4f', 'm')} · df = {_num(fr.df, '.3f', 'm')}",
-            f"closest pair: {fr.pair_name or 'unknown'}",
+            (f"closest pair: {fr.link_pair} (key segments {fr.pair_name or 'unknown'})"
+             if fr.link_pair else f"closest pair: {fr.pair_name or 'unknown'}"),
             f"stiffness: left {_num(fr.stiffness_left, '.0f', 'N/m')}, right "
             f"{_num(fr.stiffness_right, '.0f', 'N/m')}",
             f"fault: {fr.fault or 'none'}",

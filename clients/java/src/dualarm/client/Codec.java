@@ -43,12 +43,19 @@ public final class Codec {
     public static final int TYPE_STATE_COMMAND = 2;
     /** JointState flag bit 0: the qdot field holds velocities. */
     public static final int FLAG_VELOCITY = 0x01;
+    /**
+     * Flag bit 2: in a JointState "send me the elements" (the closest pair in the system's own
+     * elements); in a StateCommand "bytes 109 and 110 hold them" (the closest left and right
+     * link of a per-link system, i8 each, -1 unknown).
+     */
+    public static final int FLAG_ELEMENTS = 0x04;
     /** Joints per arm. */
     public static final int JOINTS = 7;
 
     private final Arm arm;
     private final int version;
     private final Mac mac;
+    private boolean wantElements;
     private final CRC32 crc = new CRC32();
     private final byte[] tagOut = new byte[32];
     private final byte[] buf = new byte[JOINT_STATE_SIZE_V2];
@@ -94,6 +101,22 @@ public final class Codec {
     /** The arm of this codec. */
     public Arm arm() {
         return arm;
+    }
+
+    /**
+     * Ask for the closest pair in the system's own elements (flag bit 2 of every JointState
+     * encoded from now on): a server with a per-link system then sends its closest links
+     * ({@link StateCommand#elementLeft()}). A server that predates the flag drops these joint
+     * states (reason "flags"): ask only of one that knows it. Default: false (the bytes of
+     * a client that never asks).
+     */
+    public void setWantElements(boolean want) {
+        this.wantElements = want;
+    }
+
+    /** True when the JointStates ask for the elements ({@link #setWantElements}). */
+    public boolean wantElements() {
+        return wantElements;
     }
 
     /** 2 with a key, 1 without. */
@@ -199,7 +222,7 @@ public final class Codec {
         bb.put((byte) version);
         bb.put((byte) TYPE_JOINT_STATE);
         bb.put((byte) arm.id());
-        bb.put((byte) (qdot != null ? FLAG_VELOCITY : 0));
+        bb.put((byte) ((qdot != null ? FLAG_VELOCITY : 0) | (wantElements ? FLAG_ELEMENTS : 0)));
         bb.putLong(seq);
         bb.putInt((int) epoch);
         bb.putInt(0);
@@ -228,7 +251,8 @@ public final class Codec {
      * Check one received datagram {@code data[0..n)} as a StateCommand for this arm and decode
      * it. Checks (the first that fails is the reason): short, magic, version, type, short,
      * long; version 2: arm, tag; version 1: crc, arm (0 or 1); then flags, nonfinite (t),
-     * flags (codes, reserved, pair), nonfinite (df, stiffness, forces); version 1: arm (this
+     * flags (codes, reserved, pair, elements), nonfinite (df, stiffness, forces); version 1:
+     * arm (this
      * arm). Sequence numbers and epochs are not checked here ({@link MonitorClient}).
      * Never throws for any bytes (n is clamped to data.length).
      */
@@ -281,7 +305,7 @@ public final class Codec {
         long epoch = b.getInt(16) & 0xFFFFFFFFL;
         int reserved = b.getInt(20);
         double t = b.getDouble(24);
-        if (flags != 0 || reserved != 0) {
+        if ((flags & ~FLAG_ELEMENTS) != 0 || reserved != 0) {
             return Decoded.of(Drop.FLAGS);
         }
         if (!Double.isFinite(t)) {
@@ -301,9 +325,16 @@ public final class Codec {
         int state = data[106] & 0xFF;
         int fault = data[107] & 0xFF;
         int trigger = data[108] & 0xFF;
-        int reserved2 = (data[109] & 0xFF) | (data[110] & 0xFF) | (data[111] & 0xFF);
+        boolean hasElements = (flags & FLAG_ELEMENTS) != 0;
+        int elementLeft = hasElements ? data[109] : -1;    // i8
+        int elementRight = hasElements ? data[110] : -1;
+        int reserved2 = hasElements ? (data[111] & 0xFF)
+            : (data[109] & 0xFF) | (data[110] & 0xFF) | (data[111] & 0xFF);
         if (state >= StateCommand.STATES.length || fault >= StateCommand.FAULTS.length
                 || trigger >= StateCommand.TRIGGERS.length || reserved2 != 0) {
+            return Decoded.of(Drop.FLAGS);
+        }
+        if (elementLeft < -1 || elementRight < -1) {
             return Decoded.of(Drop.FLAGS);
         }
         if (pairLeft < -1 || pairLeft > 3 || pairRight < -1 || pairRight > 3) {
@@ -333,6 +364,6 @@ public final class Codec {
         }
         return Decoded.of(new StateCommand(version, Arm.ofId(armId), seq, epoch, t, d, dc, df,
             kl, kr, tEcho, seqLeft, seqRight, tick, pairLeft, pairRight, state, fault, trigger,
-            fl, fr));
+            fl, fr, hasElements, elementLeft, elementRight));
     }
 }

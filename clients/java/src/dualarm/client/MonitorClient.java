@@ -373,6 +373,17 @@ public final class MonitorClient implements Closeable {
         return arm;
     }
 
+    /**
+     * Ask for the closest pair in the system's own elements in every answer from now on (flag
+     * bit 2 of the JointStates; {@link Codec#setWantElements}): {@link StateCommand#hasElements()}
+     * then holds for the answers of a server with a per-link system. Ask only of a server
+     * that knows the flag: an older one drops the joint states and never answers (the
+     * link watchdog then reports "no_answer").
+     */
+    public void setWantElements(boolean want) {
+        codec.setWantElements(want);
+    }
+
     /** The protocol version: 2 with a key, 1 without. */
     public int version() {
         return codec.version();

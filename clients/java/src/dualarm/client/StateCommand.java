@@ -54,12 +54,16 @@ public final class StateCommand {
     private final int trigger;
     private final double[] forceLeft;
     private final double[] forceRight;
+    private final boolean hasElements;
+    private final int elementLeft;
+    private final int elementRight;
 
     StateCommand(int version, Arm arm, long seq, long epoch, double t, double distance,
                  double clearance, double threshold, double stiffnessLeft,
                  double stiffnessRight, double tEcho, long seqLeft, long seqRight, long tick,
                  int pairLeft, int pairRight, int state, int fault, int trigger,
-                 double[] forceLeft, double[] forceRight) {
+                 double[] forceLeft, double[] forceRight, boolean hasElements,
+                 int elementLeft, int elementRight) {
         this.version = version;
         this.arm = arm;
         this.seq = seq;
@@ -81,6 +85,9 @@ public final class StateCommand {
         this.trigger = trigger;
         this.forceLeft = forceLeft.clone();
         this.forceRight = forceRight.clone();
+        this.hasElements = hasElements;
+        this.elementLeft = elementLeft;
+        this.elementRight = elementRight;
     }
 
     /** Protocol version of the datagram (1 or 2). */
@@ -186,6 +193,29 @@ public final class StateCommand {
         return SEGMENTS[pairLeft] + "-" + r.charAt(0) + "'" + r.charAt(1) + "'";
     }
 
+    /**
+     * True when the datagram carries the closest pair in the system's own elements (flag bit
+     * 2: a per-link system's server answering a controller that asked,
+     * {@link Codec#setWantElements}); false otherwise (the pair in key segments is all there is).
+     */
+    public boolean hasElements() {
+        return hasElements;
+    }
+
+    /**
+     * The closest left element of a per-link system: an index into its left links (the order
+     * of the {@code [[links.left]]} tables that {@code dualarm config} prints, the first 0), -1
+     * unknown or not sent ({@link #hasElements()}).
+     */
+    public int elementLeft() {
+        return elementLeft;
+    }
+
+    /** The closest right element: an index into the {@code [[links.right]]}, same coding. */
+    public int elementRight() {
+        return elementRight;
+    }
+
     /** State code: {@link #SAFE}, {@link #DETECTED}, {@link #FAULT} or {@link #STOP}. */
     public int state() {
         return state;
@@ -248,6 +278,7 @@ public final class StateCommand {
             + stateName() + (fault != 0 ? " " + faultName() : "") + ", d " + distance
             + " m, dc " + clearance + " m, df " + threshold + " m, stiffness " + stiffnessLeft
             + "/" + stiffnessRight + " N/m, force " + Arrays.toString(force()) + " N, trigger "
-            + triggerName() + ")";
+            + triggerName() + (hasElements ? ", elements " + elementLeft + "/" + elementRight
+            : "") + ")";
     }
 }

@@ -41,11 +41,13 @@ public final class SelfTest {
         }
         Check ck = new Check();
         List<byte[]> ex = dumps(Paths.get(args[0]));
-        ck.equal(4, ex.size(), "hex dumps in docs/reference/protocol.md (v2 left, v2 right, v2 answer, v1)");
-        if (ex.size() != 4) {
+        ck.equal(6, ex.size(), "hex dumps in docs/reference/protocol.md (v2 left, v2 right, v2 answer, "
+            + "v1, v2 right asking for the links, v2 answer with the links)");
+        if (ex.size() != 6) {
             System.exit(ck.finish("SelfTest"));
         }
         workedExamples(ck, ex);
+        elementsExample(ck, ex.get(4), ex.get(5), ex.get(2));
         decodeDrops(ck, ex.get(2));
         sessionRules(ck, ex.get(2));
         keyFiles(ck);
@@ -142,6 +144,66 @@ public final class SelfTest {
             "v2 answer re-encoded, byte for byte");
         // the left arm's codec cannot read it (addressed to the right arm)
         ck.equal(Drop.ARM, left.decodeStateCommand(a, a.length).drop(), "left codec: arm");
+    }
+
+    /** The worked example of the closest links (flag bit 2): the right JointState that asks
+     * for them, the answer that carries them, and what the codec accepts and drops. */
+    static void elementsExample(Check ck, byte[] js, byte[] answer, byte[] plain) {
+        Codec right = new Codec(Arm.RIGHT, RIGHT_KEY);
+        ck.that(!right.wantElements(), "a codec does not ask for the links by default");
+        right.setWantElements(true);
+        byte[] r = right.encodeJointState(17, 0x693E71A3L, 8.5, QR, null);
+        ck.equal(TestCodec.hex(js), TestCodec.hex(r), "v2 right JointState asking for the links");
+        ck.equal(0x04, r[7] & 0xFF, "flag bit 2");
+        right.setWantElements(false);
+        Decoded dec = right.decodeStateCommand(answer, answer.length);
+        ck.that(dec.ok(), "the answer with the links decodes: " + dec);
+        StateCommand c = dec.command();
+        if (c != null) {
+            ck.that(c.hasElements(), "hasElements");
+            ck.equal(7, c.elementLeft(), "element_left (lbr_link_7)");
+            ck.equal(3, c.elementRight(), "element_right (lbr_link_3')");
+            ck.equal("DE-B'C'", c.pairName(), "key segments of the links");
+            ck.equal("safe", c.stateName(), "state");
+            ck.sameBits(0.20056925485735133, c.distance(), "d");
+            ck.sameBits(0.20056725485735136, c.clearance(), "dc");
+            ck.sameBits(100.0, c.stiffness(), "stiffness");
+            ck.equal(TestCodec.hex(answer), TestCodec.hex(TestCodec.encode(TestCodec.fields(c),
+                RIGHT_KEY)), "the answer with the links re-encoded, byte for byte");
+        }
+        Decoded p = right.decodeStateCommand(plain, plain.length);
+        ck.that(p.ok() && !p.command().hasElements() && p.command().elementLeft() == -1
+            && p.command().elementRight() == -1, "an answer without flag bit 2 has no links");
+        TestCodec.Cmd w = workedCommand();
+        w.flags = Codec.FLAG_ELEMENTS;
+        w.elementLeft = -1;
+        w.elementRight = -1;
+        Decoded u = right.decodeStateCommand(TestCodec.encode(w, RIGHT_KEY), 176);
+        ck.that(u.ok() && u.command().hasElements() && u.command().elementLeft() == -1,
+            "unknown links (-1) are accepted");
+        Object[][] bad = {
+            {"element -2", -2, 0, 0, Codec.FLAG_ELEMENTS},
+            {"element_right -3", 1, -3, 0, Codec.FLAG_ELEMENTS},
+            {"byte 111 with flag bit 2", 1, 1, 1, Codec.FLAG_ELEMENTS},
+            {"links without flag bit 2", 1, 1, 0, 0},
+            {"bit 0 beside bit 2", 1, 1, 0, Codec.FLAG_ELEMENTS | 1},
+        };
+        for (Object[] cs : bad) {
+            TestCodec.Cmd x = workedCommand();
+            x.elementLeft = (Integer) cs[1];
+            x.elementRight = (Integer) cs[2];
+            x.reserved3 = (Integer) cs[3];
+            x.flags = (Integer) cs[4];
+            ck.equal(Drop.FLAGS, dropOf(right, TestCodec.encode(x, RIGHT_KEY)), "drop " + cs[0]);
+        }
+        // version 1 carries them too (bytes 109-110 before the CRC)
+        TestCodec.Cmd v = workedCommand();
+        v.flags = Codec.FLAG_ELEMENTS;
+        v.elementLeft = 5;
+        v.elementRight = 6;
+        Decoded d1 = new Codec(Arm.RIGHT, null).decodeStateCommand(TestCodec.encode(v, null), 116);
+        ck.that(d1.ok() && d1.command().elementLeft() == 5 && d1.command().elementRight() == 6,
+            "v1 answer with the links: " + d1);
     }
 
     static TestCodec.Cmd workedCommand() {

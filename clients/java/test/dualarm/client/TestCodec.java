@@ -37,6 +37,9 @@ final class TestCodec {
         int flags;
         int reserved;
         int reserved2;
+        int elementLeft;
+        int elementRight;
+        int reserved3;
 
         Cmd copy() {
             Cmd c = new Cmd();
@@ -64,6 +67,9 @@ final class TestCodec {
             c.flags = flags;
             c.reserved = reserved;
             c.reserved2 = reserved2;
+            c.elementLeft = elementLeft;
+            c.elementRight = elementRight;
+            c.reserved3 = reserved3;
             return c;
         }
     }
@@ -92,6 +98,11 @@ final class TestCodec {
         c.trigger = m.trigger();
         c.fl = m.forceLeft();
         c.fr = m.forceRight();
+        if (m.hasElements()) {
+            c.flags = Codec.FLAG_ELEMENTS;
+            c.elementLeft = m.elementLeft();
+            c.elementRight = m.elementRight();
+        }
         return c;
     }
 
@@ -123,8 +134,9 @@ final class TestCodec {
         b.put((byte) c.state);
         b.put((byte) c.fault);
         b.put((byte) c.trigger);
-        b.put((byte) c.reserved2);
-        b.putShort((short) 0);
+        b.put((byte) (c.reserved2 | c.elementLeft));   // byte 109: the left element (flag bit 2)
+        b.put((byte) c.elementRight);
+        b.put((byte) c.reserved3);
         if (key != null) {
             for (double x : c.fl) {
                 b.putDouble(x);
