@@ -36,3 +36,16 @@ def test_replay_of_a_key_segment_system_is_as_before(tmp_path, capsys):
     assert log.present == (*LOG_COLUMNS, "seq")
     header = (out / "replay.csv").read_text().splitlines()[1]
     assert header == ",".join((*LOG_COLUMNS, "seq"))
+
+
+def test_monitor_names_the_model_it_judges_with(capsys):
+    assert main(["monitor", "--protocol", "1", "--listen", "127.0.0.1:0", "--preset",
+                 "iiwa7-links", "--duration", "0.2"]) == 0
+    line = capsys.readouterr().out.splitlines()[1]
+    assert line.startswith("dualarm monitor: system preset iiwa7-links (sha256 ")
+    assert line.endswith("per-link model, 8 + 8 links, 63 pairs, df 0.2 m, refine band 0.1 m")
+    assert main(["monitor", "--protocol", "1", "--listen", "127.0.0.1:0", "--preset",
+                 "paper", "--duration", "0.2"]) == 0
+    line = capsys.readouterr().out.splitlines()[1]
+    assert line.endswith("radii left 0.070/0.070/0.070/0.070, right 0.070/0.070/0.070/0.070 "
+                         "m (AB, BC, CD, DE), df 0.2 m, 9 pairs")

@@ -156,6 +156,40 @@ def test_the_java_key_file_grammar_is_the_python_loaders(classes, tmp_path):
         P.load_keys(paths[0])
 
 
+def test_the_java_client_asks_a_per_link_monitor_for_the_closest_links(classes, tmp_path):
+    """The left controller asks for the links (flag bit 2), the right does not: the left's
+    answers carry the links of ``min_distance`` of the angles sent, the right's never."""
+    keys_path = tmp_path / "keys"
+    r = subprocess.run([sys.executable, "-m", "dualarm", "keygen", "--out",
+                        str(keys_path)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    system = preset("iiwa7-links").system
+    proc, (host, port), stats_path = start_server(
+        tmp_path, timeout=1.0, key_file=keys_path,
+        extra=("--quiet", "--preset", "iiwa7-links", "--fault-hold", "0"))
+    try:
+        out = _java(classes, "LiveLinks", host, str(port), str(keys_path), "8")
+    finally:
+        stop_server(proc, stats_path)
+    lines = [ln.split() for ln in out.splitlines()]
+    assert len(lines) == 16
+    judged = 0
+    for arm, _tick, has, el, er, pl, pr, state, *bits in lines:
+        q = [_bits(b.rjust(16, "0")) for b in bits]
+        if arm == "right":
+            assert has == "false" and (el, er) == ("-1", "-1")
+            continue
+        assert arm == "left" and has == "true"
+        if state == "fault":   # the first tick: missing_right, nothing judged
+            assert (el, er) == ("-1", "-1")
+            continue
+        ref = system.min_distance(q[:7], q[7:])
+        assert (int(el), int(er)) == tuple(int(x) for x in ref.elements)
+        assert (int(pl), int(pr)) == tuple(int(x) for x in ref.pair)
+        judged += 1
+    assert judged >= 6
+
+
 def test_the_java_client_against_a_live_monitor(classes, tmp_path):
     keys_path = tmp_path / "keys"
     r = subprocess.run([sys.executable, "-m", "dualarm", "keygen", "--out",

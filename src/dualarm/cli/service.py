@@ -193,10 +193,16 @@ def _print_monitor_start(args: argparse.Namespace, cfg, srv, policy, keys, pub,
 
     rec = log_system(cfg.system, name=cfg.preset if args.config is None else None)
     src = f"preset {cfg.preset}" + (f" + {args.config}" if args.config else "")
-    print(f"dualarm monitor: system {src} (sha256 {rec.digest[:12]}): radii "
-          f"left {_radii_text(cfg.system.radii[0])}, right "
-          f"{_radii_text(cfg.system.radii[1])} m (AB, BC, CD, DE), df "
-          f"{cfg.system.threshold:g} m, {len(cfg.system.pairs)} pairs", flush=True)
+    system = cfg.system
+    if system.model == "per-link":   # its own elements: the links (answers, log, stream)
+        nl, nr = (len(v) for v in system.element_names)
+        what = (f"per-link model, {nl} + {nr} links, {len(system.element_pairs)} pairs, "
+                f"df {system.threshold:g} m, refine band {system.refine_band:g} m")
+    else:
+        what = (f"radii left {_radii_text(system.radii[0])}, right "
+                f"{_radii_text(system.radii[1])} m (AB, BC, CD, DE), df "
+                f"{system.threshold:g} m, {len(system.pairs)} pairs")
+    print(f"dualarm monitor: system {src} (sha256 {rec.digest[:12]}): {what}", flush=True)
     if pub is not None:
         print(f"dualarm monitor: status stream on {pub.address[0]}:{pub.address[1]} "
               f"({'signed with the status key' if pub.signed else 'UNSIGNED'}, at most "

@@ -61,9 +61,8 @@ from dualarm.service.wire import DROP_REASONS, TAG_SIZE
 from dualarm.service.wire import tag as _tag
 
 __all__ = ["DEFAULT_RATE", "FLAG_ELEMENTS", "FLAG_WANT_SYSTEM", "LEASE", "MAGIC",
-           "MAX_SUBSCRIBERS",
-           "MSG_BYE", "MSG_STATUS", "MSG_SUBSCRIBE", "MSG_SYSTEM", "SIGNED_VERSION",
-           "SYSTEM_PERIOD", "VERSION", "Control", "Status", "StatusFormatError",
+           "MAX_SUBSCRIBERS", "MSG_BYE", "MSG_STATUS", "MSG_SUBSCRIBE", "MSG_SYSTEM",
+           "SIGNED_VERSION", "SYSTEM_PERIOD", "VERSION", "Control", "Status", "StatusFormatError",
            "StatusPublisher", "StatusSubscriber", "SystemMessage", "decode_control",
            "decode_status", "decode_system", "encode_control", "encode_status",
            "encode_system", "read_control", "system_id"]
