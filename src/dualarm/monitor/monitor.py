@@ -52,10 +52,13 @@ from numba import njit
 from dualarm.distance.system import DualArmSystem, SystemKernel
 from dualarm.monitor.policy import (
     DEFAULT_FAULT_HOLD,
+    TICK_FIELDS,
+    TICK_SIZE,
     PolicyOutput,
     StiffnessPolicy,
     new_carry,
-    policy_kernel,
+    policy_step,
+    record_bytes,
     run_policy,
 )
 from dualarm.names import FAULTS, POLICIES, STATES
@@ -74,6 +77,7 @@ __all__ = [
 ]
 
 _FAULT_CODE = {name: i for i, name in enumerate(FAULTS)}
+_TICK_OUT = TICK_FIELDS.index("state")  # the policy tick's outputs start here
 _F64 = np.dtype(np.float64)
 # kernel status (SystemKernel.STATUS_*) -> fault code
 _STATUS_TO_FAULT = np.array([0, 1, 2, 3, 4], dtype=np.int64)
@@ -387,13 +391,9 @@ class CollisionMonitor:
         self._seg_l, self._seg_r = (tuple(int(v) for v in a) for a in system.element_segments)
         self._cfg = self._kern.single_config(check_limits=self.check_limits)
         self._buf = self._kern.new_buffer()  # scratch of the compiled tick (a monitor is stateful)
-        # dt, dc, fault code, closing speed, saturation, direction; state, K, force, df,
-        # reported fault code, held
-        self._tick_arrays = (np.empty(1), np.empty(1), np.empty(1, dtype=np.int64),
-                             np.empty(1), np.zeros(1, dtype=np.int64), np.empty((1, 3)),
-                             np.empty(1, dtype=np.int64), np.empty(1), np.empty((1, 3)),
-                             np.empty(1), np.empty(1, dtype=np.int64),
-                             np.empty(1, dtype=np.bool_))
+        # the policy's tick: its parameters' bytes and one buffer in and out (TICK_FIELDS)
+        self._pv_bytes = record_bytes(self._pv)
+        self._tick = np.zeros(TICK_SIZE)
         self._needs_speed = bool(policy.features & {"speed_aware", "repulsion", "stop"})
         self.reset()
 
@@ -401,6 +401,7 @@ class CollisionMonitor:
         """Forget the previous tick (hysteresis memory, ramp, force, stop, fault hold, last
         time)."""
         self._carry = new_carry()
+        self._carry_bytes = record_bytes(self._carry)  # a view: policy_step updates the carry
         self._t_prev = math.nan
 
     # -- one tick ------------------------------------------------------------------------
@@ -503,20 +504,14 @@ class CollisionMonitor:
             dt = t - self._t_prev
         if math.isfinite(t) and (not math.isfinite(self._t_prev) or t > self._t_prev):
             self._t_prev = t
-        dt1, dc1, code1, vq1, sat1, u1, state1, k1, f1, df1, fo1, held1 = self._tick_arrays
-        dt1[0] = dt
-        dc1[0] = dc if code == 0 or code in _GEOMETRY_FAULTS else math.nan
-        code1[0] = code
-        vq1[0] = vq
-        sat1[0] = 1 if saturated else 0
-        u1[0] = u
-        policy_kernel(self._pv, dt1, dc1, code1, vq1, sat1, u1, self._carry, state1, k1, f1,
-                      df1, fo1, held1)
-        kk = float(k1[0])
-        fx, fy, fz = float(f1[0, 0]), float(f1[0, 1]), float(f1[0, 2])
-        return TickResult(t, d, dc, pair, STATES[state1[0]], kk, kk, FAULTS[fo1[0]],
-                          float(df1[0]), (fx, fy, fz), (-fx, -fy, -fz), bool(held1[0]),
-                          elements)
+        tick = self._tick
+        ux, uy, uz = u
+        tick[:_TICK_OUT] = (dt, dc if code == 0 or code in _GEOMETRY_FAULTS else math.nan,
+                            code, vq, 1.0 if saturated else 0.0, ux, uy, uz)
+        policy_step(self._pv_bytes, self._carry_bytes, tick)
+        state, kk, fx, fy, fz, df, fo, held = tick[_TICK_OUT:].tolist()
+        return TickResult(t, d, dc, pair, STATES[int(state)], kk, kk, FAULTS[int(fo)], df,
+                          (fx, fy, fz), (-fx, -fy, -fz), held != 0.0, elements)
 
     # -- a whole recording ---------------------------------------------------------------
     def run(self, t, q_left, q_right, *, qdot_left=None, qdot_right=None,

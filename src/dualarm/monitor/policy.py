@@ -84,8 +84,9 @@ from numba import njit
 
 from dualarm.names import FAULTS, POLICIES, STATES
 
-__all__ = ["CARRY_DTYPE", "DEFAULT_FAULT_HOLD", "FEATURES", "PARAMS_DTYPE", "PolicyOutput",
-           "StiffnessPolicy", "new_carry", "policy_kernel", "run_policy"]
+__all__ = ["CARRY_DTYPE", "DEFAULT_FAULT_HOLD", "FEATURES", "PARAMS_DTYPE", "TICK_FIELDS",
+           "TICK_SIZE", "PolicyOutput", "StiffnessPolicy", "new_carry", "policy_kernel",
+           "policy_step", "record_bytes", "run_policy"]
 
 #: The fault hold of the commands (``dualarm monitor``, ``ros2``, ``replay``, ``analyze``;
 #: ``[service] fault_hold``, ``--fault-hold``), s. See docs/reference/protocol.md, *Under load*.
@@ -489,6 +490,82 @@ def policy_kernel(p, dt, dc, fault, vq, sat, u, carry, state_out, k_out, f_out, 
     cr.in_fault = in_fault
     cr.t_hold = t_hold
     cr.held_fault = held_fault
+
+
+#: The slots of :func:`policy_step`'s tick buffer (float64, named offsets; the codes and
+#: flags as whole numbers): the tick's inputs (``dt`` s, ``dc`` m, ``fault`` code,
+#: ``closing_speed`` m/s, ``saturated`` 0/1, ``u`` the unit witness direction), then its
+#: outputs (``state`` code, ``stiffness`` N/m, ``force`` N on the left arm, ``threshold``
+#: m, the reported ``fault_out`` code, ``held`` 0/1).
+TICK_FIELDS: tuple[str, ...] = ("dt", "dc", "fault", "closing_speed", "saturated", "ux", "uy",
+                                "uz", "state", "stiffness", "force_x", "force_y", "force_z",
+                                "threshold", "fault_out", "held")
+TICK_SIZE = len(TICK_FIELDS)
+_TICK_OUT = TICK_FIELDS.index("state")
+_TICK_DC = TICK_FIELDS.index("dc")
+_TICK_FAULT = TICK_FIELDS.index("fault")
+_TICK_VQ = TICK_FIELDS.index("closing_speed")
+_TICK_SAT = TICK_FIELDS.index("saturated")
+_TICK_U = TICK_FIELDS.index("ux")
+_TICK_K = TICK_FIELDS.index("stiffness")
+_TICK_F = TICK_FIELDS.index("force_x")
+_TICK_DF = TICK_FIELDS.index("threshold")
+_TICK_FO = TICK_FIELDS.index("fault_out")
+_TICK_HELD = TICK_FIELDS.index("held")
+
+
+def record_bytes(rec) -> np.ndarray:
+    """The bytes of a record (a :meth:`StiffnessPolicy.params` record, or the (1,) carry of
+    :func:`new_carry`) as a (itemsize,) uint8 array, for :func:`policy_step`: a copy for a
+    params record, a view (sharing memory) of a carry array."""
+    if isinstance(rec, np.ndarray):
+        return rec.view(np.uint8).reshape(-1)
+    arr = np.empty(1, dtype=rec.dtype)
+    arr[0] = rec
+    return arr.view(np.uint8).reshape(-1)
+
+
+@njit(cache=True, error_model="numpy")
+def policy_step(p_bytes, carry_bytes, tick):
+    """One tick of :func:`policy_kernel` (the monitor's step): the same compiled loop on
+    one tick, called with three flat buffers instead of fourteen arguments.
+
+    p_bytes: the params record as bytes (:func:`record_bytes` of
+    :meth:`StiffnessPolicy.params`); carry_bytes: the carry's bytes (:func:`record_bytes`
+    of :func:`new_carry`, a view: the carry is updated in place); tick: (TICK_SIZE,)
+    float64, the inputs in, the outputs written (:data:`TICK_FIELDS`).
+    """
+    p = p_bytes.view(PARAMS_DTYPE)[0]
+    carry = carry_bytes.view(CARRY_DTYPE)
+    dt = np.empty(1)
+    dc = np.empty(1)
+    fault = np.empty(1, dtype=np.int64)
+    vq = np.empty(1)
+    sat = np.empty(1, dtype=np.int64)
+    u = np.empty((1, 3))
+    state = np.empty(1, dtype=np.int64)
+    k = np.empty(1)
+    f = np.empty((1, 3))
+    df = np.empty(1)
+    fo = np.empty(1, dtype=np.int64)
+    held = np.empty(1, dtype=np.bool_)
+    dt[0] = tick[0]
+    dc[0] = tick[_TICK_DC]
+    fault[0] = np.int64(tick[_TICK_FAULT])
+    vq[0] = tick[_TICK_VQ]
+    sat[0] = np.int64(tick[_TICK_SAT])
+    u[0, 0] = tick[_TICK_U]
+    u[0, 1] = tick[_TICK_U + 1]
+    u[0, 2] = tick[_TICK_U + 2]
+    policy_kernel(p, dt, dc, fault, vq, sat, u, carry, state, k, f, df, fo, held)
+    tick[_TICK_OUT] = state[0]
+    tick[_TICK_K] = k[0]
+    tick[_TICK_F] = f[0, 0]
+    tick[_TICK_F + 1] = f[0, 1]
+    tick[_TICK_F + 2] = f[0, 2]
+    tick[_TICK_DF] = df[0]
+    tick[_TICK_FO] = fo[0]
+    tick[_TICK_HELD] = 1.0 if held[0] else 0.0
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,322 @@
+"""Time of one joint-state datagram through the monitor's tick engine, in process, by stage.
+
+Run:  python benchmarks/bench_engine.py [--n 20000] [--profile] [--against DIR --rounds 5]
+
+20 000 protocol-2 joint-state datagrams (HMAC-SHA256, both arms alternating every 0.5 ms,
+the load test's path on the default system ``iiwa7-covered``, policy ``paper``, the
+commands' fault hold) go through :meth:`Engine.on_datagram`, each followed by the binary
+log record the server queues for its log writer (the row with its latency); no socket, no
+pipe. Prints:
+
+(a) the time of that per datagram: p50 / p99 / max / mean over the 20 000 (each timed
+    with ``time.perf_counter_ns``; the first 2 000 are a warm-up, not counted);
+(b) the stages timed one by one on the same datagrams (the mean of a loop over all of
+    them, best of 5): decode, tag verify, receiver state, monitor step (distance kernel,
+    policy), answers (packing, signing), log row (the engine's row, the record);
+(c) with ``--profile``: cProfile's own time per function over the same loop, summed by
+    stage (cProfile's own overhead inflates small functions: read it as shares);
+(d) with ``--against DIR``: (a)'s p50 of this tree and of the source tree DIR (its
+    ``src``), run alternately in fresh processes ``--rounds`` times each, and the ratio.
+
+The load average (``os.getloadavg``) before and after is printed with the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import math
+import os
+import platform
+import pstats
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+N = 20_000
+WARM = 2_000
+PERIOD_NS = 500_000     # one datagram every 0.5 ms: two arms at 1 kHz
+T0_NS = 10 ** 9
+KEYS = (bytes(range(32)), bytes(range(100, 132)))
+_QL = np.array([1.31, 1.28, 0.33, -0.8, -0.02, 1.35, 0.0])
+_QR = np.array([-0.92, -0.13, 1.03, -0.92, -1.15, -0.35, 1.28])
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def datagrams(n: int) -> list[bytes]:
+    """n joint states, left and right alternating, along the load test's path."""
+    from dualarm.service import protocol as P
+
+    keys = P.ArmKeys(*KEYS)
+    out = []
+    for i in range(n):
+        arm = "left" if i % 2 == 0 else "right"
+        t = i * PERIOD_NS / 1e9
+        s = 0.5 - 0.5 * math.cos(2 * math.pi * t / 4.0)
+        q = ((_QL if arm == "left" else _QR) * s).tolist()
+        out.append(P.encode_joint_state(arm=arm, seq=i // 2 + 1, epoch=7, t=t, q=q,
+                                        key=keys))
+    return out
+
+
+def new_engine():
+    from dualarm.geometry.presets import DEFAULT_PRESET, preset
+    from dualarm.monitor import DEFAULT_FAULT_HOLD
+    from dualarm.service import protocol as P
+    from dualarm.service.engine import Engine
+
+    return Engine(preset(DEFAULT_PRESET).system, "paper", timeout=0.005,
+                  keys=P.ArmKeys(*KEYS), fault_hold=DEFAULT_FAULT_HOLD, epoch=9, t0_ns=T0_NS)
+
+
+def _record_fn():
+    """The server's per-row packing: the record of a row and its latency."""
+    from dualarm.service.logrow import pack_row
+
+    return pack_row
+
+
+def end_to_end(n: int) -> np.ndarray:
+    """Per-datagram time, ns: on_datagram + the log record, (n - WARM,) after the warm-up."""
+    eng = new_engine()
+    data = datagrams(n)
+    record = _record_fn()
+    addrs = (("127.0.0.1", 40001), ("127.0.0.1", 40002))
+    pc = time.perf_counter_ns
+    lat = np.empty(n, dtype=np.int64)
+    on = eng.on_datagram
+    for i, d in enumerate(data):
+        a = pc()
+        out = on(d, T0_NS + i * PERIOD_NS, addrs[i & 1])
+        record(out.row, 50_000)
+        lat[i] = pc() - a
+    if eng.ticks != n:
+        raise SystemExit(f"expected {n} ticks, got {eng.ticks}")
+    return lat[WARM:]
+
+
+def _best_mean(fn, items, repeat: int = 5) -> float:
+    """Mean time per item of ``for x in items: fn(x)``, best of ``repeat``, us."""
+    best = math.inf
+    pc = time.perf_counter_ns
+    for _ in range(repeat):
+        a = pc()
+        for x in items:
+            fn(x)
+        best = min(best, pc() - a)
+    return best / len(items) / 1e3
+
+
+def stages(n: int) -> list[tuple[str, float]]:
+    """Each stage alone on the recorded inputs of the same run: (name, mean us)."""
+    from dualarm.service import protocol as P
+    from dualarm.service import wire
+    from dualarm.service.logrow import LogRow, pack_row
+
+    data = datagrams(n)
+    keys = P.ArmKeys(*KEYS)
+    key_of = (keys.left, keys.right)
+    eng = new_engine()
+    addrs = (("127.0.0.1", 40001), ("127.0.0.1", 40002))
+    outs = [eng.on_datagram(d, T0_NS + i * PERIOD_NS, addrs[i & 1])
+            for i, d in enumerate(data)]
+    msgs = [P.decode(d, accept=(P.MSG_JOINT_STATE,), keys=keys) for d in data]
+    tag, cmp = wire.tag, __import__("hmac").compare_digest
+
+    def verify(d):
+        mv = memoryview(d)
+        cmp(tag(key_of[d[6]], mv[:-16]), mv[-16:])
+
+    def decode(d):
+        wire.decode(d, accept=(P.MSG_JOINT_STATE,), keys=keys)
+
+    rc_items = data
+
+    def receiver_run():
+        rc = P.JointStateReceiver.for_system(eng.system, keys=keys)
+        for d in rc_items:
+            rc.accept(d)
+
+    # the monitor's inputs as the engine gives them: both arms' latest q, the tick's t
+    ql = qr = None
+    steps = []
+    for i, m in enumerate(msgs):
+        if m.arm == "left":
+            ql = m.q
+        else:
+            qr = m.q
+        steps.append((outs[i].row.t, ql, qr, outs[i].row.fault
+                      if outs[i].row.fault.startswith(("missing", "stale")) else ""))
+    mon = eng.monitor
+
+    def monitor_run():
+        mon.reset()
+        for t, a, b, f in steps:
+            mon.step(t, a, b, fault=f)
+
+    kern = eng.system.kernel
+    cfg, buf = kern.single_config(check_limits=True), kern.new_buffer()
+    pairs = [(np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64))
+             for _t, a, b, _f in steps[1:]]
+    ev = kern.evaluate_one
+
+    def distance(p):
+        ev(p[0], p[1], cfg, buf)
+
+    verdicts = []
+    for i, o in enumerate(outs):
+        r = o.result
+        verdicts.append((P.TickVerdict(9, (T0_NS + i * PERIOD_NS) / 1e9, r.distance,
+                                       r.clearance, o.threshold, r.stiffness_left,
+                                       r.stiffness_right, o.row.seq_left, o.row.seq_right,
+                                       o.tick, r.pair, r.state, r.fault, o.trigger,
+                                       o.force_left, o.force_right), o.row.t_sent_left,
+                         o.row.t_sent_right))
+    pack = P.pack_state_command
+
+    def answers(v):
+        pack(v[0], 0, 5, v[1], key_of[0])
+        pack(v[0], 1, 5, v[2], key_of[1])
+
+    bodies = [memoryview(o.answers[0][1])[:-16] for o in outs[1:]]
+
+    def signing(b):
+        tag(key_of[0], b)
+        tag(key_of[1], b)
+
+    rows = [tuple(o.row) for o in outs]
+
+    def row_make(v):
+        LogRow(*v)
+
+    def record(r):
+        pack_row(r, 50_000)
+
+    loop = _best_mean(lambda _x: receiver_run(), [0], 5) / n
+    mon_t = _best_mean(lambda _x: monitor_run(), [0], 5) / n
+    dec = _best_mean(decode, data)
+    ver = _best_mean(verify, data)
+    dist = _best_mean(distance, pairs)
+    ans = _best_mean(answers, verdicts)
+    sig = _best_mean(signing, bodies)
+    mk = _best_mean(row_make, rows)
+    rec = _best_mean(record, [o.row for o in outs])
+    return [("decode (header, payload, JointState)", dec - ver), ("tag verify (HMAC-SHA256)", ver),
+            ("receiver state (limits, seq, epoch)", loop - dec),
+            ("monitor step", mon_t), ("  of which the distance kernel", dist),
+            ("  of which the rest (conversion, policy, result)", mon_t - dist),
+            ("answers, both arms", ans), ("  of which signing (2 tags)", sig),
+            ("log row (the engine's LogRow)", mk), ("log record (pack_row)", rec)]
+
+
+_STAGE_OF = (  # (module path part, function name or "*") -> stage, first match wins
+    (("distance", "*"), "monitor step: distance"),
+    (("_kernels_aot", "*"), "monitor step: distance"),
+    (("evaluate_one", "*"), "monitor step: distance"),
+    (("monitor/policy", "*"), "monitor step: policy"),
+    (("policy_kernel", "*"), "monitor step: policy"),
+    (("monitor/monitor", "*"), "monitor step: conversion, result"),
+    (("service/wire", "tag"), "tag (verify and sign)"),
+    (("service/wire", "_pads"), "tag (verify and sign)"),
+    (("_hashlib", "*"), "tag (verify and sign)"),
+    (("compare_digest", "*"), "tag (verify and sign)"),
+    (("service/wire", "decode"), "decode"),
+    (("service/wire", "pack_state_command"), "answers (packing)"),
+    (("service/receiver", "*"), "receiver state"),
+    (("service/logrow", "*"), "log row, record"),
+    (("service/engine", "*"), "engine (tick, statistics)"),
+)
+
+
+def _stage(key) -> str:
+    path, _line, fn = key
+    where = f"{path}:{fn}"
+    for (part, name), stage in _STAGE_OF:
+        if part in where and (name == "*" or name == fn):
+            return stage
+    if "<string>" in path:
+        return "record construction (generated __init__/__new__)"
+    return "other (builtins: struct, numpy, ...)"
+
+
+def profile(n: int) -> list[tuple[str, float]]:
+    """cProfile's own time per function over end_to_end, summed by stage: (stage, share)."""
+    pr = cProfile.Profile()
+    pr.enable()
+    end_to_end(n)
+    pr.disable()
+    st = pstats.Stats(pr)
+    by: dict[str, float] = {}
+    total = 0.0
+    for key, (_cc, _nc, tt, _ct, _callers) in st.stats.items():
+        if key[2] in ("end_to_end", "datagrams", "new_engine", "encode_joint_state",
+                      "_floats", "_check_uint", "_seal", "_key_bytes", "_arm_id"):
+            continue   # the benchmark's own set-up
+        s = _stage(key)
+        by[s] = by.get(s, 0.0) + tt
+        total += tt
+    return sorted(((k, v / total) for k, v in by.items()), key=lambda kv: -kv[1])
+
+
+def _p50_in(src: Path, n: int) -> float:
+    code = ("import sys; sys.path.insert(0, sys.argv[1]); import bench_engine as b; "
+            "import numpy as np; print(float(np.percentile(b.end_to_end(int(sys.argv[2])), 50)))")
+    env = dict(os.environ, PYTHONPATH=str(src / "src"))
+    out = subprocess.run([sys.executable, "-c", code, str(ROOT / "benchmarks"), str(n)],
+                         env=env, capture_output=True, text=True, check=True)
+    return float(out.stdout.split()[-1]) / 1e3
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=N, help=f"datagrams (default {N})")
+    ap.add_argument("--profile", action="store_true", help="cProfile breakdown by stage")
+    ap.add_argument("--against", type=Path, metavar="DIR",
+                    help="another source tree: p50 of both, alternately, in fresh processes")
+    ap.add_argument("--rounds", type=int, default=5, help="rounds of --against (default 5)")
+    args = ap.parse_args()
+    import dualarm
+
+    load0 = os.getloadavg()
+    lat = end_to_end(args.n)
+    p = np.percentile(lat, [50, 99]) / 1e3
+    print(f"# bench_engine: {time.strftime('%Y-%m-%d %H:%M')} UTC, {cpu_model()}, "
+          f"{os.cpu_count()} cores, Python {platform.python_version()}, kernel "
+          f"{dualarm.kernel_info()['single']}, load {load0[0]:.2f}")
+    print(f"\non_datagram + log record, {lat.size} datagrams after {WARM} warm-up: "
+          f"p50 {p[0]:.1f} us, p99 {p[1]:.1f} us, max {lat.max() / 1e3:.1f} us, "
+          f"mean {lat.mean() / 1e3:.1f} us")
+    print("\n| stage | mean per datagram (us) |\n|---|---|")
+    for name, us in stages(args.n):
+        print(f"| {name} | {us:.2f} |")
+    if args.profile:
+        print("\n| stage (cProfile own time) | share |\n|---|---|")
+        for name, share in profile(args.n):
+            print(f"| {name} | {100 * share:.1f} % |")
+    if args.against is not None:
+        mine, theirs = [], []
+        for _ in range(args.rounds):
+            mine.append(_p50_in(ROOT, args.n))
+            theirs.append(_p50_in(args.against.resolve(), args.n))
+        print(f"\np50 this tree {min(mine):.1f}-{max(mine):.1f} us, {args.against}: "
+              f"{min(theirs):.1f}-{max(theirs):.1f} us ({args.rounds} rounds, alternating); "
+              f"ratio of the medians {np.median(theirs) / np.median(mine):.2f}x")
+    print(f"\nload {load0[0]:.2f} before, {os.getloadavg()[0]:.2f} after")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
