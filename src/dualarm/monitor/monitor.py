@@ -52,11 +52,10 @@ from numba import njit
 from dualarm.distance.system import DualArmSystem, SystemKernel
 from dualarm.monitor.policy import (
     DEFAULT_FAULT_HOLD,
-    TICK_FIELDS,
-    TICK_SIZE,
     PolicyOutput,
     StiffnessPolicy,
     new_carry,
+    new_step_work,
     policy_step,
     record_bytes,
     run_policy,
@@ -77,12 +76,13 @@ __all__ = [
 ]
 
 _FAULT_CODE = {name: i for i, name in enumerate(FAULTS)}
-_TICK_OUT = TICK_FIELDS.index("state")  # the policy tick's outputs start here
 _F64 = np.dtype(np.float64)
 # kernel status (SystemKernel.STATUS_*) -> fault code
 _STATUS_TO_FAULT = np.array([0, 1, 2, 3, 4], dtype=np.int64)
 #: fault codes with known geometry (out-of-limit angles: finite, dc and witness points known)
 _GEOMETRY_FAULTS = (_FAULT_CODE["limit_left"], _FAULT_CODE["limit_right"])
+#: kernel statuses of a non-finite input (d, dc and the witness points unknown)
+_NONFINITE = (SystemKernel.STATUS_LEFT_NONFINITE, SystemKernel.STATUS_RIGHT_NONFINITE)
 #: upstream faults a recording may carry (a watchdog's verdict: not recomputed from angles)
 UPSTREAM_FAULTS: tuple[str, ...] = ("missing_left", "missing_right", "stale_left",
                                     "stale_right")
@@ -390,10 +390,12 @@ class CollisionMonitor:
         self._kern = system.kernel
         self._seg_l, self._seg_r = (tuple(int(v) for v in a) for a in system.element_segments)
         self._cfg = self._kern.single_config(check_limits=self.check_limits)
+        self._evaluate_one = self._kern.evaluate_one  # the compiled call, chosen once a process
+        self._shape_l, self._shape_r = (self._kern.n_left,), (self._kern.n_right,)
         self._buf = self._kern.new_buffer()  # scratch of the compiled tick (a monitor is stateful)
-        # the policy's tick: its parameters' bytes and one buffer in and out (TICK_FIELDS)
+        # the policy's tick: its parameters' bytes and its scratch
         self._pv_bytes = record_bytes(self._pv)
-        self._tick = np.zeros(TICK_SIZE)
+        self._work_f, self._work_i = new_step_work()
         self._needs_speed = bool(policy.features & {"speed_aware", "repulsion", "stop"})
         self.reset()
 
@@ -409,7 +411,7 @@ class CollisionMonitor:
         """(array or None, fault code) for one arm's joint vector."""
         if q is None:
             return None, _FAULT_CODE[f"missing_{name}"]
-        nj = (self._kern.n_left if name == "left" else self._kern.n_right,)
+        nj = self._shape_l if name == "left" else self._shape_r
         if q.__class__ is np.ndarray and q.dtype is _F64 and q.shape == nj:
             return q, 0  # the common case, no copy (the kernel reads any strides)
         try:
@@ -472,9 +474,8 @@ class CollisionMonitor:
         vq = math.nan
         u = (math.nan, math.nan, math.nan)
         if ql is not None and qr is not None:
-            dd, cc, i, j, status, _joint = self._kern.evaluate_one(ql, qr, self._cfg, self._buf)
-            if status in (SystemKernel.STATUS_LEFT_NONFINITE,
-                          SystemKernel.STATUS_RIGHT_NONFINITE):
+            dd, cc, i, j, status, _joint = self._evaluate_one(ql, qr, self._cfg, self._buf)
+            if status in _NONFINITE:
                 code = code or int(_STATUS_TO_FAULT[status])
             else:
                 d, dc = float(dd), float(cc)
@@ -504,14 +505,13 @@ class CollisionMonitor:
             dt = t - self._t_prev
         if math.isfinite(t) and (not math.isfinite(self._t_prev) or t > self._t_prev):
             self._t_prev = t
-        tick = self._tick
         ux, uy, uz = u
-        tick[:_TICK_OUT] = (dt, dc if code == 0 or code in _GEOMETRY_FAULTS else math.nan,
-                            code, vq, 1.0 if saturated else 0.0, ux, uy, uz)
-        policy_step(self._pv_bytes, self._carry_bytes, tick)
-        state, kk, fx, fy, fz, df, fo, held = tick[_TICK_OUT:].tolist()
-        return TickResult(t, d, dc, pair, STATES[int(state)], kk, kk, FAULTS[int(fo)], df,
-                          (fx, fy, fz), (-fx, -fy, -fz), held != 0.0, elements)
+        state, kk, fx, fy, fz, df, fo, held = policy_step(
+            self._pv_bytes, self._carry_bytes, self._work_f, self._work_i, dt,
+            dc if code == 0 or code in _GEOMETRY_FAULTS else math.nan, code, vq,
+            1 if saturated else 0, ux, uy, uz)
+        return TickResult(t, d, dc, pair, STATES[state], kk, kk, FAULTS[fo], df, (fx, fy, fz),
+                          (-fx, -fy, -fz), held, elements)
 
     # -- a whole recording ---------------------------------------------------------------
     def run(self, t, q_left, q_right, *, qdot_left=None, qdot_right=None,

@@ -84,9 +84,9 @@ from numba import njit
 
 from dualarm.names import FAULTS, POLICIES, STATES
 
-__all__ = ["CARRY_DTYPE", "DEFAULT_FAULT_HOLD", "FEATURES", "PARAMS_DTYPE", "TICK_FIELDS",
-           "TICK_SIZE", "PolicyOutput", "StiffnessPolicy", "new_carry", "policy_kernel",
-           "policy_step", "record_bytes", "run_policy"]
+__all__ = ["CARRY_DTYPE", "DEFAULT_FAULT_HOLD", "FEATURES", "PARAMS_DTYPE", "PolicyOutput",
+           "StiffnessPolicy", "new_carry", "new_step_work", "policy_kernel", "policy_step",
+           "record_bytes", "run_policy"]
 
 #: The fault hold of the commands (``dualarm monitor``, ``ros2``, ``replay``, ``analyze``;
 #: ``[service] fault_hold``, ``--fault-hold``), s. See docs/reference/protocol.md, *Under load*.
@@ -492,28 +492,6 @@ def policy_kernel(p, dt, dc, fault, vq, sat, u, carry, state_out, k_out, f_out, 
     cr.held_fault = held_fault
 
 
-#: The slots of :func:`policy_step`'s tick buffer (float64, named offsets; the codes and
-#: flags as whole numbers): the tick's inputs (``dt`` s, ``dc`` m, ``fault`` code,
-#: ``closing_speed`` m/s, ``saturated`` 0/1, ``u`` the unit witness direction), then its
-#: outputs (``state`` code, ``stiffness`` N/m, ``force`` N on the left arm, ``threshold``
-#: m, the reported ``fault_out`` code, ``held`` 0/1).
-TICK_FIELDS: tuple[str, ...] = ("dt", "dc", "fault", "closing_speed", "saturated", "ux", "uy",
-                                "uz", "state", "stiffness", "force_x", "force_y", "force_z",
-                                "threshold", "fault_out", "held")
-TICK_SIZE = len(TICK_FIELDS)
-_TICK_OUT = TICK_FIELDS.index("state")
-_TICK_DC = TICK_FIELDS.index("dc")
-_TICK_FAULT = TICK_FIELDS.index("fault")
-_TICK_VQ = TICK_FIELDS.index("closing_speed")
-_TICK_SAT = TICK_FIELDS.index("saturated")
-_TICK_U = TICK_FIELDS.index("ux")
-_TICK_K = TICK_FIELDS.index("stiffness")
-_TICK_F = TICK_FIELDS.index("force_x")
-_TICK_DF = TICK_FIELDS.index("threshold")
-_TICK_FO = TICK_FIELDS.index("fault_out")
-_TICK_HELD = TICK_FIELDS.index("held")
-
-
 def record_bytes(rec) -> np.ndarray:
     """The bytes of a record (a :meth:`StiffnessPolicy.params` record, or the (1,) carry of
     :func:`new_carry`) as a (itemsize,) uint8 array, for :func:`policy_step`: a copy for a
@@ -525,47 +503,43 @@ def record_bytes(rec) -> np.ndarray:
     return arr.view(np.uint8).reshape(-1)
 
 
+def new_step_work() -> tuple[np.ndarray, np.ndarray]:
+    """The scratch of :func:`policy_step`: a (11,) float64 and a (4,) int64 array."""
+    return np.zeros(11), np.zeros(4, dtype=np.int64)
+
+
 @njit(cache=True, error_model="numpy")
-def policy_step(p_bytes, carry_bytes, tick):
-    """One tick of :func:`policy_kernel` (the monitor's step): the same compiled loop on
-    one tick, called with three flat buffers instead of fourteen arguments.
+def policy_step(p_bytes, carry_bytes, work_f, work_i, dt, dc, fault, vq, saturated, ux, uy,
+                uz):
+    """One tick of :func:`policy_kernel` (the monitor's step): the same compiled loop on one
+    tick, its inputs as numbers and its outputs returned, without allocating arrays.
 
     p_bytes: the params record as bytes (:func:`record_bytes` of
     :meth:`StiffnessPolicy.params`); carry_bytes: the carry's bytes (:func:`record_bytes`
-    of :func:`new_carry`, a view: the carry is updated in place); tick: (TICK_SIZE,)
-    float64, the inputs in, the outputs written (:data:`TICK_FIELDS`).
+    of :func:`new_carry`, a view: the carry is updated in place); work_f, work_i:
+    :func:`new_step_work`; dt s, dc m, fault (int code), vq m/s (closing speed, NaN:
+    unknown), saturated (int, 1: a torque limit saturated), ux, uy, uz (unit witness
+    direction, NaN: unknown), as :func:`policy_kernel` takes them for one tick.
+
+    Returns (state code, stiffness N/m, force x, y, z N on the left arm, threshold m,
+    reported fault code, held).
     """
     p = p_bytes.view(PARAMS_DTYPE)[0]
     carry = carry_bytes.view(CARRY_DTYPE)
-    dt = np.empty(1)
-    dc = np.empty(1)
-    fault = np.empty(1, dtype=np.int64)
-    vq = np.empty(1)
-    sat = np.empty(1, dtype=np.int64)
-    u = np.empty((1, 3))
-    state = np.empty(1, dtype=np.int64)
-    k = np.empty(1)
-    f = np.empty((1, 3))
-    df = np.empty(1)
-    fo = np.empty(1, dtype=np.int64)
+    w = work_f
+    wi = work_i
+    w[0] = dt
+    w[1] = dc
+    w[2] = vq
+    w[3] = ux
+    w[4] = uy
+    w[5] = uz
+    wi[0] = fault
+    wi[1] = saturated
     held = np.empty(1, dtype=np.bool_)
-    dt[0] = tick[0]
-    dc[0] = tick[_TICK_DC]
-    fault[0] = np.int64(tick[_TICK_FAULT])
-    vq[0] = tick[_TICK_VQ]
-    sat[0] = np.int64(tick[_TICK_SAT])
-    u[0, 0] = tick[_TICK_U]
-    u[0, 1] = tick[_TICK_U + 1]
-    u[0, 2] = tick[_TICK_U + 2]
-    policy_kernel(p, dt, dc, fault, vq, sat, u, carry, state, k, f, df, fo, held)
-    tick[_TICK_OUT] = state[0]
-    tick[_TICK_K] = k[0]
-    tick[_TICK_F] = f[0, 0]
-    tick[_TICK_F + 1] = f[0, 1]
-    tick[_TICK_F + 2] = f[0, 2]
-    tick[_TICK_DF] = df[0]
-    tick[_TICK_FO] = fo[0]
-    tick[_TICK_HELD] = 1.0 if held[0] else 0.0
+    policy_kernel(p, w[0:1], w[1:2], wi[0:1], w[2:3], wi[1:2], w[3:6].reshape((1, 3)), carry,
+                  wi[2:3], w[6:7], w[7:10].reshape((1, 3)), w[10:11], wi[3:4], held)
+    return wi[2], w[6], w[7], w[8], w[9], w[10], wi[3], held[0]
 
 
 @dataclass(frozen=True)

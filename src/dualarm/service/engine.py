@@ -35,6 +35,8 @@ import array
 import math
 from typing import NamedTuple
 
+import numpy as np
+
 from dualarm.distance.system import DualArmSystem
 from dualarm.monitor import FAULTS, CollisionMonitor, StiffnessPolicy
 from dualarm.service import protocol as P
@@ -43,6 +45,8 @@ from dualarm.service.logrow import LogRow
 __all__ = ["Engine", "LatencyHistogram", "TickOutput"]
 
 _ZERO3 = (0.0, 0.0, 0.0)
+_isfinite = math.isfinite
+_new_tuple = tuple.__new__   # a named tuple from its fields, without the keyword parsing
 
 
 class LatencyHistogram:
@@ -147,7 +151,7 @@ class TickOutput(NamedTuple):
 
 
 class _Arm:
-    __slots__ = ("addr", "arrival_ns", "heard", "msg", "sent", "seq")
+    __slots__ = ("addr", "arrival_ns", "heard", "msg", "q", "qbuf", "sent", "seq")
 
     def __init__(self) -> None:
         self.msg: P.JointState | None = None
@@ -156,6 +160,10 @@ class _Arm:
         self.seq = 0          # server -> arm sequence number of the last answer
         self.sent = 0         # answers built for this arm
         self.heard = False
+        #: the angles given to the monitor: ``qbuf`` filled from a decoded datagram, else
+        #: the message's own ``q`` (judged by the monitor as it is)
+        self.q = None
+        self.qbuf = np.empty(7)
 
 
 class Engine:
@@ -212,6 +220,10 @@ class Engine:
         #: Senders whose datagrams failed authentication (lines for the console).
         self.auth_failures = P.AuthFailures()
         self._arms = {"left": _Arm(), "right": _Arm()}
+        self._L, self._R = self._arms["left"], self._arms["right"]
+        self._accept = self.receiver.accept
+        self._step = self.monitor.step
+        self._df = float(system.threshold)
         self._t0 = int(t0_ns)
         self._t_prev_us = -1  # t of the last tick, us
         self._last_tick_ns: int | None = None  # instant of the last tick
@@ -236,9 +248,19 @@ class Engine:
     # -- inputs ------------------------------------------------------------------------------
     def on_datagram(self, data: bytes, now_ns: int, addr=None) -> TickOutput | None:
         """Judge one received datagram (arrival time ``now_ns``); a tick if it is accepted."""
-        msg = self.receiver.accept(data)
+        msg = self._accept(data)
         if type(msg) is P.JointState:
-            return self.on_joint_state(msg, now_ns, addr)
+            # the receiver's JointState: 7 finite floats, copied into the arm's own float64
+            # buffer for the monitor (no conversion there)
+            a = self._L if msg.arm == "left" else self._R
+            a.msg = msg
+            a.arrival_ns = now_ns
+            a.addr = addr
+            a.heard = True
+            qb = a.qbuf
+            qb[:] = msg.q
+            a.q = qb
+            return self._tick(msg.arm, now_ns)
         if msg.reason == "tag":
             self.auth_failures.note(addr, data[6], now_ns)
         return None
@@ -258,6 +280,7 @@ class Engine:
         a.arrival_ns = now_ns
         a.addr = addr
         a.heard = True
+        a.q = msg.q
 
     def on_timer(self, now_ns: int) -> TickOutput | None:
         """A watchdog tick if one is due at ``now_ns`` (see :meth:`next_timer_ns`).
@@ -353,7 +376,7 @@ class Engine:
         return ""
 
     def _tick(self, trigger: str, now_ns: int) -> TickOutput:
-        L, R = self._arms["left"], self._arms["right"]
+        L, R = self._L, self._R
         last = self._last_tick_ns
         if last is not None and now_ns < last:  # never before the previous tick's instant
             self.late_arrivals += 1
@@ -367,68 +390,73 @@ class Engine:
         self._t_prev_us = t_us
         t = t_us / 1e6
         lm, rm = L.msg, R.msg
-        ql = lm.q if lm is not None else None
-        qr = rm.q if rm is not None else None
-        res = self.monitor.step(t, ql, qr, fault=fault)
+        res = self._step(t, L.q, R.q, fault=fault)
         self.last_result = res
         self.ticks += 1
         tick = self.ticks
         self._last_tick_ns = now_ns
         seq_l = lm.seq if lm is not None else 0
         seq_r = rm.seq if rm is not None else 0
-        df = getattr(res, "threshold", None)
-        df = self.system.threshold if df is None else float(df)
-        fl = _force(getattr(res, "force_left", None))
-        fr = _force(getattr(res, "force_right", None))
+        df = res.threshold
+        df = self._df if df is None else float(df)
+        fl = _force(res.force_left)
+        fr = _force(res.force_right)
+        dist, dc, pair, st, rfault = res.distance, res.clearance, res.pair, res.state, res.fault
+        k_l, k_r, held, elements = (res.stiffness_left, res.stiffness_right, res.held,
+                                    res.elements)
         answers = []
         if self._answers:
             pack = P.pack_state_command
-            verdict = P.TickVerdict(self.epoch, now_ns / 1e9, res.distance, res.clearance, df,
-                                    res.stiffness_left, res.stiffness_right, seq_l, seq_r,
-                                    tick, res.pair, res.state, res.fault, trigger, fl, fr)
-            for arm_id, a in ((0, L), (1, R)):
-                if not a.heard:
-                    continue
-                a.seq += 1
-                a.sent += 1
+            verdict = _new_tuple(P.TickVerdict, (self.epoch, now_ns / 1e9, dist, dc, df, k_l,
+                                                 k_r, seq_l, seq_r, tick, pair, st, rfault,
+                                                 trigger, fl, fr))
+            links = self._links
+            if L.heard:
+                L.seq += 1
+                L.sent += 1
                 # the closest links, to a controller that asked (flag bit 2) of a per-link
                 # system; every other answer is the same bytes as without the flag
-                el = res.elements if self._links and a.msg.want_elements else None
-                answers.append((a.addr, pack(verdict, arm_id, a.seq, a.msg.t,
-                                             self._key[arm_id], el)))
+                answers.append((L.addr, pack(verdict, 0, L.seq, lm.t, self._key[0],
+                                             elements if links and lm.want_elements
+                                             else None)))
+            if R.heard:
+                R.seq += 1
+                R.sent += 1
+                answers.append((R.addr, pack(verdict, 1, R.seq, rm.t, self._key[1],
+                                             elements if links and rm.want_elements
+                                             else None)))
         self.window_ticks += 1
         self.ticks_by_trigger[trigger] += 1
-        st = res.state
         self.states[st] = self.states.get(st, 0) + 1
-        held = res.held
         if held:
             self.held_ticks += 1
-        elif res.fault:
-            self.faults[res.fault] += 1
+        elif rfault:
+            self.faults[rfault] += 1
             if trigger == "watchdog":
-                self.watchdog_faults[res.fault] += 1
-        if st != self._state or res.fault != self._fault:
+                self.watchdog_faults[rfault] += 1
+        if st != self._state or rfault != self._fault:
             if st == "fault" and self._state not in ("", "fault"):
                 self.to_fault += 1
             elif self._state == "fault" and st != "fault":
                 self.from_fault += 1
-            if res.fault and not held:
-                self.fault_episodes[res.fault] += 1
+            if rfault and not held:
+                self.fault_episodes[rfault] += 1
             if len(self.transitions) < 10_000:
-                self.transitions.append((t, self._state, st, res.fault))
+                self.transitions.append((t, self._state, st, rfault))
             self._state = st
-            self._fault = res.fault
-        row = LogRow(tick=tick, t=t, q_left=ql, q_right=qr, d=res.distance,
-                     dc=res.clearance, pair=res.pair, state=st,
-                     stiffness_left=res.stiffness_left, stiffness_right=res.stiffness_right,
-                     fault=res.fault, seq_left=seq_l, seq_right=seq_r,
-                     epoch_left=lm.epoch if lm is not None else "",
-                     epoch_right=rm.epoch if rm is not None else "",
-                     t_sent_left=lm.t if lm is not None else math.nan,
-                     t_sent_right=rm.t if rm is not None else math.nan, trigger=trigger,
-                     threshold=df, force_left=fl, force_right=fr, held=res.held,
-                     elements=res.elements)
-        return TickOutput(res, tuple(answers), row, trigger, tick, df, fl, fr)
+            self._fault = rfault
+        if lm is not None:
+            ql, ep_l, ts_l = lm.q, lm.epoch, lm.t
+        else:
+            ql, ep_l, ts_l = None, "", math.nan
+        if rm is not None:
+            qr, ep_r, ts_r = rm.q, rm.epoch, rm.t
+        else:
+            qr, ep_r, ts_r = None, "", math.nan
+        row = _new_tuple(LogRow, (tick, t, ql, qr, dist, dc, pair, st, k_l, k_r, rfault, seq_l,
+                                  seq_r, ep_l, ep_r, ts_l, ts_r, trigger, df, fl, fr, held,
+                                  elements))
+        return _new_tuple(TickOutput, (res, tuple(answers), row, trigger, tick, df, fl, fr))
 
     # -- reporting ---------------------------------------------------------------------------
     @property
@@ -473,9 +501,10 @@ def _force(v) -> tuple[float, float, float]:
     if v is None:
         return _ZERO3
     try:
-        x, y, z = (float(c) for c in v)
+        x, y, z = v
+        x, y, z = float(x), float(y), float(z)
     except (TypeError, ValueError):
         return _ZERO3
-    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+    if not (_isfinite(x) and _isfinite(y) and _isfinite(z)):
         return _ZERO3
     return (x + 0.0, y + 0.0, z + 0.0)   # + 0.0: no -0.0 (a negated zero) in log or answer

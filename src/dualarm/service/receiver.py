@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from operator import le as _le
 
 from dualarm.service.keys import ArmKeys
 from dualarm.service.wire import (
@@ -128,13 +129,10 @@ class JointStateReceiver:
             self.drops[msg.reason] += 1
             return msg
         k = 0 if msg.arm == "left" else 1
-        lo = self._lo[k]
-        up = self._up[k]
         q = msg.q
-        for j in range(7):
-            if not lo[j] <= q[j] <= up[j]:
-                self.drops["limit"] += 1
-                return DROPS["limit"]
+        if not (all(map(_le, self._lo[k], q)) and all(map(_le, q, self._up[k]))):
+            self.drops["limit"] += 1
+            return DROPS["limit"]
         tr = self.tracks[msg.arm]
         if tr.epoch is None:
             pass

@@ -186,9 +186,8 @@ class Drop:
     detail: str = ""
 
 
-@dataclass(frozen=True, slots=True)
-class JointState:
-    """One arm's joint state, as sent by its controller.
+class JointState(NamedTuple):
+    """One arm's joint state, as sent by its controller (an immutable named tuple).
 
     Attributes
     ----------
@@ -530,6 +529,7 @@ _MIN = HEADER_SIZE + _CRC.size
 DROPS: dict[str, Drop] = {r: Drop(r) for r in DROP_REASONS}
 _DROP_CACHE = DROPS
 _isfinite = math.isfinite
+_new_tuple = tuple.__new__   # a named tuple from its fields, without the keyword parsing
 _cmpd = hmac.compare_digest
 
 
@@ -594,11 +594,10 @@ def decode(data: bytes, *, accept: tuple[int, ...] = (MSG_JOINT_STATE, MSG_STATE
         v = _JS_PAYLOAD.unpack_from(data, HEADER_SIZE)
         q = v[:7]
         has_v = bool(flags & FLAG_VELOCITY)
-        for x in (v if has_v else q):
-            if not _isfinite(x):
-                return _DROP_CACHE["nonfinite"]
-        return JointState(ARMS[arm], seq, epoch, t, q, v[7:] if has_v else None,
-                          bool(flags & FLAG_ELEMENTS))
+        if not all(map(_isfinite, v if has_v else q)):
+            return _DROP_CACHE["nonfinite"]
+        return _new_tuple(JointState, (ARMS[arm], seq, epoch, t, q, v[7:] if has_v else None,
+                                       bool(flags & FLAG_ELEMENTS)))
     (d, dc, df, kl, kr, techo, sl, sr, tick, pl, pr, s, f, tr, el, er, r3
      ) = _SC_PAYLOAD.unpack_from(data, HEADER_SIZE)
     if s >= len(WIRE_STATES) or f >= len(FAULTS) or tr >= len(TRIGGERS) or r3:
