@@ -2,7 +2,8 @@
 
 The server's loop must never wait for the disk nor share its GIL with CSV formatting, so
 the rows travel as binary records (:mod:`dualarm.service.logrow`, ``RECORD.size`` bytes,
-far below PIPE_BUF, so every non-blocking write is all-or-nothing) to this process, which
+written one by one or in blocks of whole records of at most PIPE_BUF bytes, so every
+non-blocking write is all-or-nothing) to this process, which
 formats them with :class:`dualarm.logs.LogWriter` in batches (key points computed batched).
 
 Started as ``python -m dualarm.service._logproc``; stdin: an 8-byte length

@@ -17,7 +17,8 @@ from typing import NamedTuple
 from dualarm.names import FAULTS
 from dualarm.service.protocol import TRIGGERS, WIRE_STATES
 
-__all__ = ["RECORD", "RECORD_FIELDS", "LogRecord", "LogRow", "pack_row", "unpack_records"]
+__all__ = ["RECORD", "RECORD_FIELDS", "LogRecord", "LogRow", "pack_row", "pack_row_into",
+           "unpack_records"]
 
 
 class LogRow(NamedTuple):
@@ -80,6 +81,7 @@ RECORD_FIELDS: tuple[tuple[str, str], ...] = (
     ("force_right", "3d"), ("latency_ns", "q"), ("held", "?"), ("element_left", "h"),
     ("element_right", "h"))
 RECORD = struct.Struct("<" + "".join(code for _, code in RECORD_FIELDS))
+_pack_into = RECORD.pack_into
 
 
 def _slices() -> dict[str, slice | int]:
@@ -134,10 +136,18 @@ _TRIGGER_CODE = {s: i for i, s in enumerate(TRIGGERS)}
 
 def pack_row(row: LogRow, latency_ns: int) -> bytes:
     """The binary record (RECORD.size bytes) of a row and its latency (ns, -1: none)."""
+    out = bytearray(RECORD.size)
+    pack_row_into(out, 0, row, latency_ns)
+    return bytes(out)
+
+
+def pack_row_into(buffer, offset: int, row: LogRow, latency_ns: int) -> None:
+    """:func:`pack_row` written into ``buffer`` (a writable bytes-like object, e.g. a
+    bytearray block of records) at byte ``offset``: no bytes object per row."""
     ql, qr = row.q_left, row.q_right
     present = (1 if ql is not None else 0) | (2 if qr is not None else 0)
-    return RECORD.pack(
-        row.tick, row.t, *(ql if ql is not None else _NAN7),
+    _pack_into(
+        buffer, offset, row.tick, row.t, *(ql if ql is not None else _NAN7),
         *(qr if qr is not None else _NAN7), present, row.d, row.dc, row.pair[0],
         row.pair[1], _STATE_CODE[row.state], _FAULT_CODE[row.fault],
         _TRIGGER_CODE[row.trigger], row.stiffness_left, row.stiffness_right, row.seq_left,

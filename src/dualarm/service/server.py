@@ -15,7 +15,9 @@ One thread runs a loop over one UDP socket (``select`` + ``recvmsg_into``):
   disk. An existing log file is never overwritten: the server refuses to start.
 
 The latency of a tick is from the datagram's kernel arrival to the send of its answers
-(so it includes the time the datagram waited in the socket). All times are
+(so it includes the time the datagram waited in the socket); the summary gives its two
+parts as well: the **socket wait** (kernel arrival -> the read that returned it; with
+kernel timestamps only) and the **processing** (that read -> the answers sent). All times are
 ``time.perf_counter_ns`` (CLOCK_MONOTONIC on Linux); the senders' timestamps are echoed
 and logged, never trusted for staleness.
 """
@@ -41,8 +43,8 @@ import numpy as np
 from dualarm.distance.system import DualArmSystem
 from dualarm.monitor import StiffnessPolicy
 from dualarm.service import protocol as P
-from dualarm.service.engine import Engine
-from dualarm.service.logrow import LogRow, pack_row
+from dualarm.service.engine import Engine, LatencyHistogram
+from dualarm.service.logrow import RECORD, LogRow, pack_row, pack_row_into
 
 __all__ = ["DEFAULT_PORT", "DEFAULT_TIMEOUT", "EXTRA_COLUMNS", "LogSink", "MonitorServer",
            "percentiles"]
@@ -55,6 +57,10 @@ EXTRA_COLUMNS: tuple[str, ...] = ("tick", "trigger", "seq_left", "seq_right", "e
                                   "epoch_right", "t_sent_left", "t_sent_right", "latency_us",
                                   "held")
 _RCVBUF = 4 << 20
+#: Bytes of a pipe write that is all or nothing (POSIX PIPE_BUF on Linux).
+_PIPE_BUF = 4096
+#: Rows of the UDP server's log block (one pipe write, at most PIPE_BUF bytes).
+_LOG_BATCH = _PIPE_BUF // RECORD.size
 
 
 #: Linux SO_TIMESTAMPNS / SCM_TIMESTAMPNS (not exported by the socket module).
@@ -114,9 +120,15 @@ class LogSink:
 
     Rows are packed into fixed-size binary records (dualarm.service.logrow) and written to a
     non-blocking pipe (enlarged to 1 MiB) read by ``python -m dualarm.service._logproc``,
-    which formats them with dualarm.logs.LogWriter. When the pipe is full, records wait in
-    a local deque of at most ``maxlen`` rows, retried by :meth:`pump` from the server loop;
-    beyond that a row is counted in ``overflow`` and reported on stderr (never silent).
+    which formats them with dualarm.logs.LogWriter. With ``batch`` > 1 the records are
+    packed into a preallocated block of that many rows and the block goes into the pipe in
+    one write when it is full, or when :meth:`pump` is called after its first row has waited
+    ``delay`` s (:attr:`flush_at`; the server's loop does both), so the writer wakes once a
+    block, not once a row; ``batch`` = 1 writes every row at once. When the pipe is full,
+    records wait in a local deque, retried by :meth:`pump` from the server loop; rows
+    waiting in this process (:attr:`backlog`: the block's and the deque's) are at most
+    ``maxlen``, beyond that a row is counted in ``overflow`` and reported on stderr (never
+    silent).
 
     A row is :attr:`dualarm.service.engine.TickOutput.row` (a
     :class:`dualarm.service.logrow.LogRow`), given with the tick's latency (ns, -1 for a
@@ -126,7 +138,7 @@ class LogSink:
     """
 
     def __init__(self, path, system, maxlen: int, *,
-                 who: str = "dualarm monitor") -> None:
+                 who: str = "dualarm monitor", batch: int = 1, delay: float = 0.02) -> None:
         import pickle
         import subprocess
 
@@ -138,6 +150,14 @@ class LogSink:
         self.who = who
         self.maxlen = int(maxlen)
         self._rec = RECORD
+        self._size = RECORD.size
+        # a block no larger than PIPE_BUF: each write of it is all or nothing
+        self._batch = max(1, min(int(batch), _PIPE_BUF // RECORD.size))
+        self._block = bytearray(self._batch * RECORD.size)
+        self._staged = 0            # rows in the block
+        self._delay_ns = int(delay * 1e9)
+        #: When the block's rows are due in the pipe (perf_counter ns; None: no row).
+        self.flush_at: int | None = None
         self._pending: deque = deque()
         self.queued = 0
         self.overflow = 0
@@ -187,8 +207,13 @@ class LogSink:
 
     @property
     def backlog(self) -> int:
-        """Rows waiting in this process (the pipe was full)."""
-        return len(self._pending)
+        """Rows waiting in this process (in the block, or because the pipe was full)."""
+        return self._staged + len(self._pending)
+
+    @property
+    def pipe_full(self) -> bool:
+        """Rows wait because the pipe was full (:meth:`pump` retries)."""
+        return bool(self._pending)
 
     def _lost(self, n: int, why: str) -> None:
         self.overflow += n
@@ -200,15 +225,23 @@ class LogSink:
     def put(self, row: LogRow, latency_ns: int = -1) -> bool:
         """Queue one row with its tick's latency (ns, -1: none); never blocks. False
         (counted, reported) if it cannot be kept."""
-        rec = pack_row(row, latency_ns)
         self.queued += 1
         if self._broken:
             self._lost(1, "the log writer process is gone")
             return False
+        if self._staged + len(self._pending) >= self.maxlen:
+            self._lost(1, f"queue of {self.maxlen} rows full: the disk cannot keep up")
+            return False
+        if self._batch > 1:
+            pack_row_into(self._block, self._staged * self._size, row, latency_ns)
+            if not self._staged:
+                self.flush_at = time.perf_counter_ns() + self._delay_ns
+            self._staged += 1
+            if self._staged == self._batch:
+                self._write_block()
+            return True
+        rec = pack_row(row, latency_ns)
         if self._pending:
-            if len(self._pending) >= self.maxlen:
-                self._lost(1, f"queue of {self.maxlen} rows full: the disk cannot keep up")
-                return False
             self._pending.append(rec)
             self.pump()
             return True
@@ -222,11 +255,42 @@ class LogSink:
             return False
         return True
 
+    def _block_to_pending(self) -> None:
+        size = self._size
+        blk = self._block
+        self._pending.extend(bytes(blk[i:i + size]) for i in range(0, self._staged * size, size))
+        self._staged = 0
+        self.flush_at = None
+
+    def _write_block(self) -> None:
+        """The block into the pipe in one write (all or nothing), else behind the waiting
+        rows."""
+        if self._pending:
+            self._block_to_pending()
+            return
+        n = self._staged
+        try:
+            os.write(self._fd, memoryview(self._block)[:n * self._size])
+        except BlockingIOError:
+            self._block_to_pending()
+            return
+        except OSError:
+            self._broken = True
+            self._staged = 0
+            self.flush_at = None
+            self._lost(n, "the log writer process is gone")
+            return
+        self._staged = 0
+        self.flush_at = None
+
     def pump(self) -> None:
-        """Move waiting rows into the pipe as far as it takes them (never blocks)."""
+        """Move waiting rows (the block's too) into the pipe as far as it takes them (never
+        blocks)."""
+        if self._staged and not self._broken:
+            self._write_block()
         p = self._pending
         while p and not self._broken:
-            batch = b"".join(p[i] for i in range(min(len(p), 4096 // self._rec.size)))
+            batch = b"".join(p[i] for i in range(min(len(p), _PIPE_BUF // self._size)))
             try:
                 os.write(self._fd, batch)
             except BlockingIOError:
@@ -236,13 +300,15 @@ class LogSink:
                 self._lost(len(p), "the log writer process is gone")
                 p.clear()
                 return
-            for _ in range(len(batch) // self._rec.size):
+            for _ in range(len(batch) // self._size):
                 p.popleft()
 
     def close(self) -> None:
         """Send every waiting row, close the pipe, wait for the writer (flush + fsync)."""
         import json
 
+        if self._staged:
+            self._block_to_pending()
         os.set_blocking(self._fd, True)
         try:
             while self._pending and not self._broken:
@@ -269,8 +335,6 @@ class LogSink:
         if self.failed or self.error:
             print(f"{self.who}: LOG WRITER REPORTED: {self.failed} row(s) failed "
                   f"({self.error})", file=sys.stderr, flush=True)
-
-
 
 
 class MonitorServer:
@@ -418,7 +482,8 @@ class MonitorServer:
                 pass
         self.address: tuple[str, int] = self._sock.getsockname()[:2]
         try:
-            self._sink = LogSink(log, system, log_queue) if log is not None else None
+            self._sink = (LogSink(log, system, log_queue, batch=_LOG_BATCH)
+                          if log is not None else None)
         except BaseException:
             self._sock.close()
             raise
@@ -432,6 +497,11 @@ class MonitorServer:
         self._window_t = self._t0
         self._closed = False
         self._following = False
+        #: From a joint state's read to its answers sent, and (with kernel timestamps) from
+        #: its kernel arrival to its read: the two parts of the latency.
+        self.processing = LatencyHistogram()
+        self.socket_wait = LatencyHistogram()
+        self._clock = {"read": 0, "wait": -1}
 
     # -- engine counters, as attributes (read-only views) ------------------------------------
     @property
@@ -488,7 +558,12 @@ class MonitorServer:
                 self.send_errors += 1
             self.last = data
         if lat >= 0:
-            lat = time.perf_counter_ns() - lat
+            sent = time.perf_counter_ns()
+            clock = self._clock
+            self.processing.add(sent - clock["read"])
+            if clock["wait"] >= 0:
+                self.socket_wait.add(clock["wait"])
+            lat = sent - lat
             self.engine.record_latency(lat)
         if self._sink is not None:
             self._sink.put(out.row, lat)
@@ -523,7 +598,8 @@ class MonitorServer:
         # just before the last read that found the socket empty (every datagram read later
         # arrived after it, give or take the kernel's stamp-to-queue time)
         clock = {"offset": _clock_offset(), "next": self.started_ns + 500_000_000,
-                 "floor": self.started_ns}
+                 "floor": self.started_ns, "read": 0, "wait": -1}
+        self._clock = clock   # "read", "wait": the last datagram's read time and socket wait
 
         def recv():
             try:
@@ -534,7 +610,9 @@ class MonitorServer:
             except OSError:  # e.g. ICMP port unreachable from a gone controller
                 self.recv_errors += 1
                 return ()
-            arrival = pc()
+            arrival = read = pc()
+            clock["read"] = read
+            clock["wait"] = -1
             if ancdata:
                 if arrival >= clock["next"]:
                     clock["offset"] = _clock_offset()
@@ -549,6 +627,7 @@ class MonitorServer:
                     k = stamp - clock["offset"]
                 if clock["floor"] - _STAMP_SLACK <= k <= arrival:
                     arrival = k
+                    clock["wait"] = read - k
                 else:  # pragma: no cover - a clock step within the read
                     self.stamp_fallbacks += 1
             return bytes(view[:n]), arrival, addr
@@ -569,8 +648,12 @@ class MonitorServer:
                 if status_ns is not None:
                     wait = min(wait, max(0.0, (next_status - now) / 1e9))
                 if sink is not None and sink.backlog:
-                    sink.pump()
-                    wait = min(wait, 0.001)
+                    if sink.pipe_full or now >= sink.flush_at:
+                        sink.pump()
+                    if sink.pipe_full:
+                        wait = min(wait, 0.001)
+                    elif sink.backlog:
+                        wait = min(wait, max(0.0, (sink.flush_at - now) / 1e9))
                 select.select((sock,), (), (), wait)
                 # every queued datagram is judged on its arrival time before the watchdog
                 # looks at the clock; the watchdog then judges at the instant up to which
@@ -640,8 +723,11 @@ class MonitorServer:
             "recv_errors": self.recv_errors,
             "stamp_fallbacks": self.stamp_fallbacks,
         }
-        out["latency_us"] = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-                             for k, v in out["latency_us"].items()}
+        out["processing_us"] = self.processing.percentiles()
+        out["socket_wait_us"] = self.socket_wait.percentiles()
+        for key in ("latency_us", "processing_us", "socket_wait_us"):
+            out[key] = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                        for k, v in out[key].items()}
         if self._sink is not None:
             out["log"] = self._sink.counts()
         return out
