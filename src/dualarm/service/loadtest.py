@@ -4,8 +4,9 @@ The server runs as a separate process (``python -m dualarm.cli monitor``), so th
 generator does not share its GIL. One generator process drives both arms from a single
 ``select`` loop: left at ``k / rate``, right half a period later, each arm moving along a
 path that crosses df (so the states "safe" and "detected" both occur). The server measures
-the latency from a joint state's arrival to the send of the answers; the generator measures
-the round trip from its send to the answer that tick produced.
+the latency from a joint state's arrival to the send of the answers, and its two parts:
+the wait in the socket (kernel arrival -> read) and the processing (read -> answers sent);
+the generator measures the round trip from its send to the answer that tick produced.
 
 Every loop here is bounded in time and count and ends by itself; only loopback is used.
 """
@@ -609,7 +610,10 @@ def run_load(*, duration: float = 60.0, rate: float = 1000.0, timeout: float = 0
     """The load test: two arms at ``rate`` Hz each for ``duration`` s against a server process.
 
     Protocol 2 (default) with a temporary key file generated for the run. Returns a dict
-    with the generator's and the server's counts (see format_load_table).
+    with the generator's and the server's counts (see format_load_table);
+    ``server_latency_us`` holds the server's latency {p50, p99, max, mean, count}
+    (``arrival_to_sent``) and its two parts, ``socket_wait`` (kernel arrival -> read) and
+    ``processing`` (read -> answers sent).
     """
     if not (math.isfinite(duration) and 0 < duration <= 3600):
         raise ValueError(f"Expected `duration` in (0, 3600] s, got {duration!r}")
@@ -634,8 +638,11 @@ def run_load(*, duration: float = 60.0, rate: float = 1000.0, timeout: float = 0
         rows = _log_rows(wd / "server_log.csv")
         check = stale_check(wd / "server_log.csv", timeout)
         cmd = command_check(wd / "server_log.csv")
+    # the server's latency and its two parts (us; the socket wait only with kernel stamps)
+    parts = {"arrival_to_sent": srv.get("latency_us"),
+             "socket_wait": srv.get("socket_wait_us"), "processing": srv.get("processing_us")}
     return {"stale_check": check, "command": cmd, "duration_s": duration, "rate_hz": rate,
-            "timeout_s": timeout, "generator": gen,
+            "timeout_s": timeout, "generator": gen, "server_latency_us": parts,
             "server": srv, "log_rows": rows, "realtime": realtime, "protocol": protocol,
             "server_args": list(server_args)}
 
@@ -686,6 +693,14 @@ def _pct(a: int, b: int) -> str:
     return f"{100.0 * a / b:.2f} %" if b else "–"
 
 
+def _split(s: dict, key: str) -> str:
+    """p50 / p99 / max of one part of the server's latency (a summary key), or "–"."""
+    v = s.get(key)
+    if not v or not v.get("count"):
+        return "–"
+    return " / ".join(_fmt(math.nan if v[k] is None else v[k]) for k in ("p50", "p99", "max"))
+
+
 def format_load_table(r: dict) -> str:
     """Markdown table of a run_load result."""
     g, s = r["generator"], r["server"]
@@ -710,6 +725,10 @@ def format_load_table(r: dict) -> str:
         ("server latency arrival -> answers sent, p50 / p99 / max (us)",
          f"{_fmt(lat['p50'])} / {_fmt(lat['p99'])} / {_fmt(lat['max'])} "
          f"(n = {lat['count']})"),
+        ("  its wait in the socket: kernel arrival -> read, p50 / p99 / max (us)",
+         _split(s, "socket_wait_us")),
+        ("  its processing: read -> answers sent, p50 / p99 / max (us)",
+         _split(s, "processing_us")),
         ("client round trip, left p50 / p99 / max (us)",
          " / ".join(_fmt(g["left"]["rtt_us"][k]) for k in ("p50", "p99", "max"))),
         ("client round trip, right p50 / p99 / max (us)",
