@@ -229,6 +229,8 @@ def _report_monitor_summary(summary: dict) -> int:
 
 
 def _cmd_monitor(args: argparse.Namespace) -> int:
+    import gc
+
     from dualarm.cli._common import load_system_arg, preset_arg, refuse_existing
     from dualarm.service.realtime import set_realtime
 
@@ -244,6 +246,10 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
     with srv:
         prio = set_realtime(args.realtime, "dualarm monitor")
         _print_monitor_start(args, cfg, srv, policy, keys, pub, prio)
+        # the set-up's objects (numba, the system, ...) out of the cyclic collector's reach:
+        # a full collection over them would stall the loop for tens of ms
+        gc.collect()
+        gc.freeze()
         try:
             srv.serve(install_signals=True, duration=args.duration)
         finally:

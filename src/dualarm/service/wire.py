@@ -166,10 +166,10 @@ def _pads(key: bytes) -> tuple:
 def tag(key: bytes, body) -> bytes:
     """HMAC-SHA256(key, body) truncated to TAG_SIZE (16) bytes: the tag of protocol 2
     (and of the signed status stream, docs/guides/view.md). ``body``: bytes-like."""
-    inner, outer = _pads(key)
-    h = inner.copy()
+    pads = _MACS.get(key) or _pads(key)
+    h = pads[0].copy()
     h.update(body)
-    o = outer.copy()
+    o = pads[1].copy()
     o.update(h.digest())
     return o.digest()[:TAG_SIZE]
 
