@@ -10,9 +10,11 @@ pipe. Prints:
 
 (a) the time of that per datagram: p50 / p99 / max / mean over the 20 000 (each timed
     with ``time.perf_counter_ns``; the first 2 000 are a warm-up, not counted);
-(b) the stages timed one by one on the same datagrams (the mean of a loop over all of
-    them, best of 5): decode, tag verify, receiver state, monitor step (distance kernel,
-    policy), answers (packing, signing), log row (the engine's row, the record);
+(b) the whole and each stage timed alone on the same datagrams, as the fastest mean of a
+    chunk of 50 consecutive datagrams over 3 passes (so a chunk in which the process was
+    preempted on a loaded host does not count): decode, tag verify, receiver state,
+    monitor step (distance kernel, policy), answers (packing, signing), log row (the
+    engine's row, the record), the engine's own tick (the whole less the stages);
 (c) with ``--profile``: cProfile's own time per function over the same loop, summed by
     stage (cProfile's own overhead inflates small functions: read it as shares);
 (d) with ``--against DIR``: (a)'s p50 of this tree and of the source tree DIR (its
@@ -83,10 +85,22 @@ def new_engine():
 
 
 def _record_fn():
-    """The server's per-row packing: the record of a row and its latency."""
-    from dualarm.service.logrow import pack_row
+    """The server's per-row packing: a row and its latency into the log sink's block of
+    records (a tree without blocks, for --against: one record per row)."""
+    from dualarm.service import logrow
 
-    return pack_row
+    into = getattr(logrow, "pack_row_into", None)
+    if into is None:
+        return logrow.pack_row
+    size = logrow.RECORD.size
+    block = bytearray(14 * size)
+    k = [0]
+
+    def record(row, latency_ns):
+        into(block, k[0] * size, row, latency_ns)
+        k[0] = (k[0] + 1) % 14
+
+    return record
 
 
 def end_to_end(n: int) -> np.ndarray:
@@ -108,23 +122,37 @@ def end_to_end(n: int) -> np.ndarray:
     return lat[WARM:]
 
 
-def _best_mean(fn, items, repeat: int = 5) -> float:
-    """Mean time per item of ``for x in items: fn(x)``, best of ``repeat``, us."""
+CHUNK = 50
+
+
+def _min_chunk_mean(fn, items, repeat: int = 3, setup=None) -> float:
+    """Time per item of ``for x in items: fn(x)``, us: the loop timed in chunks of CHUNK
+    items, the smallest chunk mean of ``repeat`` passes (``setup()`` before each pass). A
+    chunk in which the process was preempted or its caches were flushed by another process
+    is slower; the fastest chunk is the cost of the code itself."""
     best = math.inf
     pc = time.perf_counter_ns
     for _ in range(repeat):
-        a = pc()
-        for x in items:
-            fn(x)
-        best = min(best, pc() - a)
-    return best / len(items) / 1e3
+        if setup is not None:
+            setup()
+        for k in range(0, len(items) - CHUNK + 1, CHUNK):
+            chunk = items[k:k + CHUNK]
+            a = pc()
+            for x in chunk:
+                fn(x)
+            best = min(best, (pc() - a) / CHUNK)
+    return best / 1e3
 
 
 def stages(n: int) -> list[tuple[str, float]]:
     """Each stage alone on the recorded inputs of the same run: (name, mean us)."""
+    import hmac
+
+    from dualarm.monitor import DEFAULT_FAULT_HOLD, StiffnessPolicy
+    from dualarm.monitor.policy import new_carry, new_step_work, policy_step, record_bytes
     from dualarm.service import protocol as P
     from dualarm.service import wire
-    from dualarm.service.logrow import LogRow, pack_row
+    from dualarm.service.logrow import LogRow
 
     data = datagrams(n)
     keys = P.ArmKeys(*KEYS)
@@ -134,7 +162,7 @@ def stages(n: int) -> list[tuple[str, float]]:
     outs = [eng.on_datagram(d, T0_NS + i * PERIOD_NS, addrs[i & 1])
             for i, d in enumerate(data)]
     msgs = [P.decode(d, accept=(P.MSG_JOINT_STATE,), keys=keys) for d in data]
-    tag, cmp = wire.tag, __import__("hmac").compare_digest
+    tag, cmp = wire.tag, hmac.compare_digest
 
     def verify(d):
         mv = memoryview(d)
@@ -143,38 +171,36 @@ def stages(n: int) -> list[tuple[str, float]]:
     def decode(d):
         wire.decode(d, accept=(P.MSG_JOINT_STATE,), keys=keys)
 
-    rc_items = data
-
-    def receiver_run():
-        rc = P.JointStateReceiver.for_system(eng.system, keys=keys)
-        for d in rc_items:
-            rc.accept(d)
-
-    # the monitor's inputs as the engine gives them: both arms' latest q, the tick's t
+    # the monitor's inputs as the engine gives them: both arms' latest q (float64 arrays),
+    # the tick's t and the watchdog's fault
     ql = qr = None
     steps = []
     for i, m in enumerate(msgs):
         if m.arm == "left":
-            ql = m.q
+            ql = np.asarray(m.q, dtype=np.float64)
         else:
-            qr = m.q
-        steps.append((outs[i].row.t, ql, qr, outs[i].row.fault
-                      if outs[i].row.fault.startswith(("missing", "stale")) else ""))
+            qr = np.asarray(m.q, dtype=np.float64)
+        f = outs[i].row.fault
+        steps.append((outs[i].row.t, ql, qr, f if f.startswith(("missing", "stale")) else ""))
     mon = eng.monitor
-
-    def monitor_run():
-        mon.reset()
-        for t, a, b, f in steps:
-            mon.step(t, a, b, fault=f)
 
     kern = eng.system.kernel
     cfg, buf = kern.single_config(check_limits=True), kern.new_buffer()
-    pairs = [(np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64))
-             for _t, a, b, _f in steps[1:]]
     ev = kern.evaluate_one
 
     def distance(p):
-        ev(p[0], p[1], cfg, buf)
+        ev(p[1], p[2], cfg, buf)
+
+    pb = record_bytes(StiffnessPolicy(kind="paper").params(eng.system.threshold,
+                                                          fault_hold=DEFAULT_FAULT_HOLD))
+    cb = record_bytes(new_carry())
+    wf, wi = new_step_work()
+    pol_in = [(1e-3, o.result.clearance if not o.result.fault else math.nan,
+               0, math.nan, 0) for o in outs]
+    nan = math.nan
+
+    def policy(x):
+        policy_step(pb, cb, wf, wi, x[0], x[1], x[2], x[3], x[4], nan, nan, nan)
 
     verdicts = []
     for i, o in enumerate(outs):
@@ -198,28 +224,62 @@ def stages(n: int) -> list[tuple[str, float]]:
         tag(key_of[1], b)
 
     rows = [tuple(o.row) for o in outs]
+    new_tuple = tuple.__new__
 
     def row_make(v):
-        LogRow(*v)
+        new_tuple(LogRow, v)
 
-    def record(r):
-        pack_row(r, 50_000)
+    record = _record_fn()
 
-    loop = _best_mean(lambda _x: receiver_run(), [0], 5) / n
-    mon_t = _best_mean(lambda _x: monitor_run(), [0], 5) / n
-    dec = _best_mean(decode, data)
-    ver = _best_mean(verify, data)
-    dist = _best_mean(distance, pairs)
-    ans = _best_mean(answers, verdicts)
-    sig = _best_mean(signing, bodies)
-    mk = _best_mean(row_make, rows)
-    rec = _best_mean(record, [o.row for o in outs])
-    return [("decode (header, payload, JointState)", dec - ver), ("tag verify (HMAC-SHA256)", ver),
-            ("receiver state (limits, seq, epoch)", loop - dec),
-            ("monitor step", mon_t), ("  of which the distance kernel", dist),
-            ("  of which the rest (conversion, policy, result)", mon_t - dist),
-            ("answers, both arms", ans), ("  of which signing (2 tags)", sig),
-            ("log row (the engine's LogRow)", mk), ("log record (pack_row)", rec)]
+    def record_one(r):
+        record(r, 50_000)
+
+    e2e = {}
+
+    def e2e_setup():
+        e2e["eng"] = new_engine()
+        e2e["rec"] = _record_fn()
+
+    def e2e_one(i):
+        out = e2e["eng"].on_datagram(data[i], T0_NS + i * PERIOD_NS, addrs[i & 1])
+        e2e["rec"](out.row, 50_000)
+
+    rc_state = {}
+
+    def rc_setup():
+        rc_state["rc"] = P.JointStateReceiver.for_system(eng.system, keys=keys)
+
+    def rc_one(d):
+        rc_state["rc"].accept(d)
+
+    def mon_one(x):
+        mon.step(x[0], x[1], x[2], fault=x[3])
+
+    m = _min_chunk_mean
+    total = m(e2e_one, list(range(n)), setup=e2e_setup)
+    rec_t = m(rc_one, data, setup=rc_setup)
+    mon_t = m(mon_one, steps, setup=mon.reset)
+    dec = m(decode, data)
+    ver = m(verify, data)
+    dist = m(distance, steps[1:])
+    pol = m(policy, pol_in)
+    ans = m(answers, verdicts)
+    sig = m(signing, bodies)
+    mk = m(row_make, rows)
+    rec = m(record_one, [o.row for o in outs])
+    parts = [("decode (header, payload, JointState)", dec - ver),
+             ("tag verify (HMAC-SHA256)", ver),
+             ("receiver state (limits, seq, epoch)", rec_t - dec),
+             ("monitor step", mon_t), ("  of which the distance kernel", dist),
+             ("  of which the policy (compiled)", pol),
+             ("  of which the rest (checks, result record)", mon_t - dist - pol),
+             ("answers, both arms", ans), ("  of which signing (2 tags)", sig),
+             ("log row (the engine's LogRow)", mk), ("log record (into the sink's block)", rec)]
+    own = rec_t + mon_t + ans + mk + rec
+    parts.append(("the engine's own tick (watchdog, statistics, records; by difference)",
+                  total - own))
+    parts.append(("total: on_datagram + log record", total))
+    return parts
 
 
 _STAGE_OF = (  # (module path part, function name or "*") -> stage, first match wins
@@ -299,7 +359,7 @@ def main() -> int:
     print(f"\non_datagram + log record, {lat.size} datagrams after {WARM} warm-up: "
           f"p50 {p[0]:.1f} us, p99 {p[1]:.1f} us, max {lat.max() / 1e3:.1f} us, "
           f"mean {lat.mean() / 1e3:.1f} us")
-    print("\n| stage | mean per datagram (us) |\n|---|---|")
+    print("\n| stage | time per datagram (us, fastest chunk of 50) |\n|---|---|")
     for name, us in stages(args.n):
         print(f"| {name} | {us:.2f} |")
     if args.profile:

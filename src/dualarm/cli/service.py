@@ -483,7 +483,11 @@ def register(subparsers) -> None:
 
     lt = subparsers.add_parser("loadtest", help="load and fault test of the monitor service",
                                description="Start a monitor server process and drive two "
-                                           "arms at --rate Hz each on loopback.")
+                                           "arms at --rate Hz each on loopback. The summary "
+                                           "gives the server's latency (kernel arrival -> "
+                                           "answers sent) and its two parts: the wait in the "
+                                           "socket (arrival -> read) and the processing (read "
+                                           "-> answers sent).")
     lt.add_argument("--duration", type=positive_arg, default=60.0, metavar="S",
                     help="load test length (default 60 s)")
     lt.add_argument("--rate", type=positive_arg, default=1000.0, metavar="HZ",

@@ -259,6 +259,7 @@ def _direction(left_point, right_point) -> np.ndarray:
 
 
 _ZERO3 = (0.0, 0.0, 0.0)
+_new_tuple = tuple.__new__   # a named tuple from its fields, without the keyword parsing
 
 
 class TickResult(NamedTuple):
@@ -510,8 +511,8 @@ class CollisionMonitor:
             self._pv_bytes, self._carry_bytes, self._work_f, self._work_i, dt,
             dc if code == 0 or code in _GEOMETRY_FAULTS else math.nan, code, vq,
             1 if saturated else 0, ux, uy, uz)
-        return TickResult(t, d, dc, pair, STATES[state], kk, kk, FAULTS[fo], df, (fx, fy, fz),
-                          (-fx, -fy, -fz), held, elements)
+        return _new_tuple(TickResult, (t, d, dc, pair, STATES[state], kk, kk, FAULTS[fo], df,
+                                       (fx, fy, fz), (-fx, -fy, -fz), held, elements))
 
     # -- a whole recording ---------------------------------------------------------------
     def run(self, t, q_left, q_right, *, qdot_left=None, qdot_right=None,

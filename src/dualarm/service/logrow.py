@@ -144,16 +144,16 @@ def pack_row(row: LogRow, latency_ns: int) -> bytes:
 def pack_row_into(buffer, offset: int, row: LogRow, latency_ns: int) -> None:
     """:func:`pack_row` written into ``buffer`` (a writable bytes-like object, e.g. a
     bytearray block of records) at byte ``offset``: no bytes object per row."""
-    ql, qr = row.q_left, row.q_right
+    # the row's fields in LogRow's order (this module defines both layouts)
+    (tick, t, ql, qr, d, dc, pair, state, k_l, k_r, fault, seq_l, seq_r, ep_l, ep_r, ts_l,
+     ts_r, trigger, df, f_l, f_r, held, elements) = row
     present = (1 if ql is not None else 0) | (2 if qr is not None else 0)
     _pack_into(
-        buffer, offset, row.tick, row.t, *(ql if ql is not None else _NAN7),
-        *(qr if qr is not None else _NAN7), present, row.d, row.dc, row.pair[0],
-        row.pair[1], _STATE_CODE[row.state], _FAULT_CODE[row.fault],
-        _TRIGGER_CODE[row.trigger], row.stiffness_left, row.stiffness_right, row.seq_left,
-        row.seq_right, row.epoch_left or 0, row.epoch_right or 0, row.t_sent_left,
-        row.t_sent_right, row.threshold, *row.force_left, *row.force_right, latency_ns,
-        bool(row.held), row.elements[0], row.elements[1])
+        buffer, offset, tick, t, *(ql if ql is not None else _NAN7),
+        *(qr if qr is not None else _NAN7), present, d, dc, pair[0], pair[1],
+        _STATE_CODE[state], _FAULT_CODE[fault], _TRIGGER_CODE[trigger], k_l, k_r, seq_l,
+        seq_r, ep_l or 0, ep_r or 0, ts_l, ts_r, df, *f_l, *f_r, latency_ns, bool(held),
+        elements[0], elements[1])
 
 
 def unpack_records(data: bytes) -> list[LogRecord]:
