@@ -69,7 +69,9 @@ def test_the_load_test_reports_the_socket_wait_and_the_processing(tmp_path):
 
     r = LT.run_load(duration=0.5, rate=200.0, workdir=tmp_path, status=False)
     parts = r["server_latency_us"]
-    assert set(parts) == {"arrival_to_sent", "socket_wait", "processing"}
+    assert set(parts) == {"arrival_to_sent", "socket_wait", "processing", "engine"}
+    assert parts["engine"]["count"] == parts["processing"]["count"]
+    assert parts["engine"]["max"] <= parts["processing"]["max"]
     n = r["server"]["ticks_by_trigger"]["left"] + r["server"]["ticks_by_trigger"]["right"]
     assert parts["processing"]["count"] == parts["arrival_to_sent"]["count"] == n
     assert parts["processing"]["p99"] <= parts["arrival_to_sent"]["p99"]

@@ -613,7 +613,8 @@ def run_load(*, duration: float = 60.0, rate: float = 1000.0, timeout: float = 0
     with the generator's and the server's counts (see format_load_table);
     ``server_latency_us`` holds the server's latency {p50, p99, max, mean, count}
     (``arrival_to_sent``) and its two parts, ``socket_wait`` (kernel arrival -> read) and
-    ``processing`` (read -> answers sent).
+    ``processing`` (read -> answers sent), and of the processing ``engine`` (read ->
+    the answers built; the rest is their ``sendto``).
     """
     if not (math.isfinite(duration) and 0 < duration <= 3600):
         raise ValueError(f"Expected `duration` in (0, 3600] s, got {duration!r}")
@@ -640,7 +641,8 @@ def run_load(*, duration: float = 60.0, rate: float = 1000.0, timeout: float = 0
         cmd = command_check(wd / "server_log.csv")
     # the server's latency and its two parts (us; the socket wait only with kernel stamps)
     parts = {"arrival_to_sent": srv.get("latency_us"),
-             "socket_wait": srv.get("socket_wait_us"), "processing": srv.get("processing_us")}
+             "socket_wait": srv.get("socket_wait_us"), "processing": srv.get("processing_us"),
+             "engine": srv.get("engine_us")}
     return {"stale_check": check, "command": cmd, "duration_s": duration, "rate_hz": rate,
             "timeout_s": timeout, "generator": gen, "server_latency_us": parts,
             "server": srv, "log_rows": rows, "realtime": realtime, "protocol": protocol,
@@ -729,6 +731,8 @@ def format_load_table(r: dict) -> str:
          _split(s, "socket_wait_us")),
         ("  its processing: read -> answers sent, p50 / p99 / max (us)",
          _split(s, "processing_us")),
+        ("    of which the engine: read -> answers built, p50 / p99 / max (us)",
+         _split(s, "engine_us")),
         ("client round trip, left p50 / p99 / max (us)",
          " / ".join(_fmt(g["left"]["rtt_us"][k]) for k in ("p50", "p99", "max"))),
         ("client round trip, right p50 / p99 / max (us)",

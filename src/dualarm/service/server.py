@@ -17,7 +17,8 @@ One thread runs a loop over one UDP socket (``select`` + ``recvmsg_into``):
 The latency of a tick is from the datagram's kernel arrival to the send of its answers
 (so it includes the time the datagram waited in the socket); the summary gives its two
 parts as well: the **socket wait** (kernel arrival -> the read that returned it; with
-kernel timestamps only) and the **processing** (that read -> the answers sent). All times are
+kernel timestamps only) and the **processing** (that read -> the answers sent; of it, the
+engine's part up to the answers built, the rest is their ``sendto``). All times are
 ``time.perf_counter_ns`` (CLOCK_MONOTONIC on Linux); the senders' timestamps are echoed
 and logged, never trusted for staleness.
 """
@@ -501,6 +502,8 @@ class MonitorServer:
         #: its kernel arrival to its read: the two parts of the latency.
         self.processing = LatencyHistogram()
         self.socket_wait = LatencyHistogram()
+        #: The engine's part of the processing: the read -> the tick's answers built.
+        self.engine_time = LatencyHistogram()
         self._clock = {"read": 0, "wait": -1}
 
     # -- engine counters, as attributes (read-only views) ------------------------------------
@@ -548,6 +551,7 @@ class MonitorServer:
 
     # -- the loop ------------------------------------------------------------------------
     def _send(self, out, lat: int) -> None:
+        ready = time.perf_counter_ns()
         sock = self._sock
         for addr, data in out.answers:
             if addr is None:
@@ -561,6 +565,7 @@ class MonitorServer:
             sent = time.perf_counter_ns()
             clock = self._clock
             self.processing.add(sent - clock["read"])
+            self.engine_time.add(ready - clock["read"])
             if clock["wait"] >= 0:
                 self.socket_wait.add(clock["wait"])
             lat = sent - lat
@@ -725,7 +730,8 @@ class MonitorServer:
         }
         out["processing_us"] = self.processing.percentiles()
         out["socket_wait_us"] = self.socket_wait.percentiles()
-        for key in ("latency_us", "processing_us", "socket_wait_us"):
+        out["engine_us"] = self.engine_time.percentiles()
+        for key in ("latency_us", "processing_us", "socket_wait_us", "engine_us"):
             out[key] = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
                         for k, v in out[key].items()}
         if self._sink is not None:
