@@ -1,8 +1,10 @@
-"""Build step of dualarm: the single-configuration kernel compiled ahead of time.
+"""Build step of dualarm: the distance kernels compiled ahead of time.
 
 Everything else is in pyproject.toml. ``build_ext`` compiles ``dualarm.distance._kernels_aot`` with
-numba.pycc (``dualarm.distance._aot.build``), so that the first ``dualarm distance`` after an install
-neither compiles nor imports numba. If that fails (no C compiler, no numba.pycc), the
+numba.pycc (``dualarm.distance._aot.build``), so that the first ``dualarm distance`` or batch
+after an install neither compiles nor imports numba. It is compiled for this machine's CPU
+(``DUALARM_AOT_CPU=generic`` in the environment: the architecture's generic CPU, for a
+build that runs elsewhere). If that fails (no C compiler, no numba.pycc), the
 install goes on with a one-line warning and dualarm uses numba's JIT kernel, which gives
 the same bits. Editable install, after editing a kernel: ``python setup.py build_ext
 --inplace``.
@@ -10,6 +12,7 @@ the same bits. Editable install, after editing a kernel: ``python setup.py build
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -30,7 +33,8 @@ class BuildKernels(build_ext):
 
             if Path(_aot.__file__).resolve().parent != SRC / "dualarm" / "distance":
                 raise RuntimeError(f"imported dualarm from {_aot.__file__}, not from {SRC}")
-            _aot.build(target.parent, target.name)
+            _aot.build(target.parent, target.name,
+                       cpu=os.environ.get("DUALARM_AOT_CPU", "host").strip() or "host")
         except Exception as exc:  # any failure: JIT instead, said in one line
             msg = " ".join(f"{type(exc).__name__}: {exc}".split())[:300]
             print(f"WARNING: dualarm: the ahead-of-time kernel was not built ({msg}); "

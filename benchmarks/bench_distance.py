@@ -3,7 +3,9 @@
 Run:  python benchmarks/bench_distance.py   (needs `pip install pin` for the peer)
 
 Prints a Markdown table and writes it to benchmarks/results/distance.md. Measures:
-(a) one configuration through system.min_distance, reading every result field;
+(a) one configuration through system.min_distance, reading every result field; and through
+    the preallocated fast path ``system.distance_query()`` (and with ``skip_checks=True``),
+    reading every field of its record;
 (b) Pinocchio + coal on the same model (benchmarks/pinocchio_model.py): concatenate q,
     pin.computeDistances, read the closest pair's distance and nearest points; and the bare
     computeDistances call;
@@ -105,6 +107,20 @@ def main() -> int:
     singles = [(QL[i].copy(), QR[i].copy()) for i in range(1000)]
     t_ours = latency(ours_one, singles, N_SINGLE)
 
+    query = system.distance_query()
+    query_fast = system.distance_query(skip_checks=True)
+
+    def query_one(ql, qr):
+        r = query(ql, qr)
+        return r.distance, r.clearance, r.pair, r.left_point, r.right_point
+
+    def query_fast_one(ql, qr):
+        r = query_fast(ql, qr)
+        return r.distance, r.clearance, r.pair, r.left_point, r.right_point
+
+    t_query = latency(query_one, singles, N_SINGLE)
+    t_query_fast = latency(query_fast_one, singles, N_SINGLE)
+
     # -- (b) Pinocchio + coal, one configuration ---------------------------------------------
     results = gdata.distanceResults
 
@@ -171,6 +187,8 @@ def main() -> int:
     med, p99 = np.median(t_ours), np.percentile(t_ours, 99)
     pmed, pp99 = np.median(t_pin), np.percentile(t_pin, 99)
     bmed, bp99 = np.median(t_pin_bare), np.percentile(t_pin_bare, 99)
+    qmed, qp99 = np.median(t_query), np.percentile(t_query, 99)
+    fmed, fp99 = np.median(t_query_fast), np.percentile(t_query_fast, 99)
     ours_rate = N_BATCH / t_batch
     pin_rate_bare = N_BATCH / t_pin_loop_bare
     pin_rate_read = N_BATCH / t_pin_loop_read
@@ -181,6 +199,10 @@ def main() -> int:
     rows = [
         ("(a) one config, `system.min_distance` + read all fields",
          f"median {us(med)}, p99 {us(p99)}", f"{N_SINGLE} calls"),
+        ("(a) one config, `system.distance_query()` + read all fields",
+         f"median {us(qmed)}, p99 {us(qp99)}", f"{N_SINGLE} calls"),
+        ("(a) one config, `system.distance_query(skip_checks=True)` + read all fields",
+         f"median {us(fmed)}, p99 {us(fp99)}", f"{N_SINGLE} calls"),
         ("(b) one config, Pinocchio+coal: concatenate, computeDistances, read min pair",
          f"median {us(pmed)}, p99 {us(pp99)}", f"{N_SINGLE} calls"),
         ("(b) one config, bare `pin.computeDistances`",
@@ -191,6 +213,10 @@ def main() -> int:
         ("target: our median <= bare computeDistances",
          f"{med * 1e6:.2f} vs {bmed * 1e6:.2f} µs: {verdict(med <= bmed)}",
          f"ratio {bmed / med:.2f}x"),
+        ("target: `distance_query` median <= bare computeDistances",
+         f"{qmed * 1e6:.2f} vs {bmed * 1e6:.2f} µs: {verdict(qmed <= bmed)}",
+         f"ratio {bmed / qmed:.2f}x; skip_checks {fmed * 1e6:.2f} µs: "
+         f"{verdict(fmed <= bmed)}"),
         (f"(c) batch of {N_BATCH:,}, `system.min_distance` (best of 5)",
          rate(ours_rate), f"{t_batch * 1e3:.1f} ms, {numba.get_num_threads()} threads"),
         (f"(c) Pinocchio loop over the same {N_BATCH:,}, bare (best of 3)",

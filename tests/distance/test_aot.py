@@ -1,7 +1,7 @@
-"""The ahead-of-time kernel (dualarm.distance._kernels_aot, built by setup.py) against
-numba's JIT one:
+"""The ahead-of-time kernels (dualarm.distance._kernels_aot, built by setup.py) against
+numba's JIT ones:
 the same bits on random, out-of-limit and non-finite configurations (key-segment and
-per-link systems); the choice between
+per-link systems), one configuration and batches split over threads; the choice between
 them (source hash, DUALARM_KERNEL); and that a distance from it never imports numba."""
 
 from __future__ import annotations
@@ -136,10 +136,81 @@ def test_key_points_same_bits_as_jit(name):
 
 
 @needs_aot
+@pytest.mark.parametrize("name", sorted(SYSTEMS))
+def test_batch_same_bits_as_jit(name):
+    system = SYSTEMS[name]()
+    kern = system.kernel
+    rng = np.random.default_rng(74)
+    n = 2 * _aot.CHUNK + 333  # three chunks over two threads, the last one short
+    ql, qr = _configs(rng, system, n)
+    runs = [np.array([0, 1, 1, 1]), np.array([0, 1, 1, 0]), np.array([1, 5, 7, 1])]
+    fn = AOT.evaluate_range
+    for ints in runs:
+        rows = n if ints[0] == 0 else 400  # the sampled method: fewer rows
+        a, b = ql[:rows], qr[:rows]
+        outs = {}
+        for how in ("aot-1", "aot-2", "aot-3", "jit-serial", "jit-parallel"):
+            outf = np.full((rows, 8), 7.0)
+            outi = np.full((rows, 4), 7, dtype=np.int64)
+            if how.startswith("aot"):
+                _aot.run_batch(fn, a, b, kern._params, kern._pairs, ints, outf, outi,
+                               threads=int(how[-1]))
+            else:
+                run = K.evaluate_serial if how == "jit-serial" else K.evaluate_parallel
+                run(a, b, kern._params, kern._pairs, ints, outf, outi)
+            outs[how] = (outf.tobytes(), outi.tobytes())
+        assert len(set(outs.values())) == 1, (ints, {k: hash(v) for k, v in outs.items()})
+    assert set(np.frombuffer(outs["aot-2"][1], dtype=np.int64).reshape(-1, 4)[:, 2]) == {
+        0, 1, 2, 3, 4}
+
+
+@needs_aot
+def test_batch_kernel_releases_the_gil():
+    """With a switch interval far longer than the test, a thread holding the GIL keeps it
+    until it blocks: this thread can run while the other is in the kernel only if the
+    kernel released it."""
+    import threading
+    import time
+
+    system = DualArmSystem.paper()
+    kern = system.kernel
+    q = np.random.default_rng(75).uniform(-1, 1, (20000, 2, 7))
+    ql, qr = np.ascontiguousarray(q[:, 0]), np.ascontiguousarray(q[:, 1])
+    outf = np.empty((q.shape[0], 8))
+    outi = np.empty((q.shape[0], 4), dtype=np.int64)
+    ints = np.array([0, 1, 1, 1])
+    started = threading.Event()
+    done = []
+
+    def run():
+        started.set()
+        for _ in range(20):
+            AOT.evaluate_range(ql, qr, 0, q.shape[0], kern._params, kern._pairs, ints,
+                               outf, outi)
+        done.append(True)
+
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(1000.0)
+    try:
+        t = threading.Thread(target=run)
+        t.start()
+        started.wait()
+        spins = 0
+        while not done:
+            spins += 1
+            time.sleep(0)  # let the other thread take the GIL back
+        t.join()
+    finally:
+        sys.setswitchinterval(old)
+    assert spins > 0
+
+
+@needs_aot
 def test_the_public_api_uses_it_and_the_results_match_the_batch():
     if os.environ.get(_aot.ENV, "").strip().lower() not in ("", "auto"):
         pytest.skip(f"{_aot.ENV} is set: the JIT kernel is chosen")
     assert dualarm.kernel_info()["single"] == "aot"
+    assert dualarm.kernel_info()["batch"] == "aot"
     system = DualArmSystem.paper()
     assert system.kernel.evaluate_one is AOT.evaluate_one
     q = np.random.default_rng(73).uniform(-1, 1, (50, 2, 7))
@@ -221,5 +292,6 @@ def test_config_show_names_the_kernel(capsys):
     assert main(["config", "--show"]) == 0
     first = capsys.readouterr().out.splitlines()[0]
     assert first.startswith("# kernel of one configuration: ")
-    assert first.endswith("batches: JIT (numba)")
+    batch = "ahead-of-time" if dualarm.kernel_info()["batch"] == "aot" else "JIT (numba)"
+    assert first.endswith(f"batches: {batch}")
     assert dualarm.kernel_info()["detail"] in first

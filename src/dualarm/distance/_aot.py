@@ -1,4 +1,4 @@
-"""The single-configuration kernel compiled ahead of time, and the choice between it and JIT.
+"""The distance kernels compiled ahead of time, and the choice between them and JIT.
 
 ``dualarm.distance._kernels`` is compiled by numba just in time; its first call in a process costs
 about 0.8 s even when numba's on-disk cache holds the machine code (importing numba and
@@ -8,14 +8,21 @@ install). So the functions of one configuration, :func:`dualarm.distance._kernel
 :func:`dualarm.distance._kernels.key_points_serial` (``DualArmSystem.key_points``), are also
 compiled at install time by ``numba.pycc`` into the extension module
 ``dualarm.distance._kernels_aot`` (``setup.py``, build step ``build_ext``), which needs
-neither numba nor a compiler at run time.
+neither numba nor a compiler at run time. So is the unit of work of a batch,
+:func:`dualarm.distance._kernels.evaluate_range` (rows k_start .. k_stop - 1), compiled to
+release the GIL: :func:`run_batch` splits a large batch over threads of its own
+(:func:`batch_threads`), as numba's ``evaluate_parallel`` does over numba's.
 
 The module carries :func:`source_hash` of the files it was compiled from (:data:`SOURCES`).
 It is used only when that hash equals the hash of the files installed now, so a module
-built from other sources is never used: the JIT kernel is. :func:`kernels` makes the
+built from other sources is never used: the JIT kernel is. It is compiled for the CPU it is
+built on (``cpu="host"``, as numba's JIT compiles: the batch's loops then use its vector
+width; ``DUALARM_AOT_CPU=generic`` at build time gives the architecture's generic CPU), and
+then carries :func:`cpu_fingerprint` of that CPU: a module built on another CPU is not used
+either. :func:`kernels` makes the
 choice once per process; ``DUALARM_KERNEL=jit`` in the environment forces JIT;
-``dualarm.kernel_info()`` and ``dualarm config --show`` say which runs and why. Batches
-(``evaluate_serial``, ``evaluate_parallel``) and every other kernel are always JIT.
+``dualarm.kernel_info()`` and ``dualarm config --show`` say which runs and why. Every other
+kernel (the sampled method of a batch runs through the same ``evaluate_range``) is JIT.
 
 Rebuild after editing a file of :data:`SOURCES` in an editable install:
 ``python setup.py build_ext --inplace`` (or ``pip install -e .`` again).
@@ -25,7 +32,9 @@ from __future__ import annotations
 
 import hashlib
 import importlib
+import itertools
 import os
+import threading
 from pathlib import Path
 from types import ModuleType
 
@@ -42,7 +51,14 @@ SOURCES = ("distance/_kernels.py", "distance/_layout.py", "distance/_gjk.py",
 EXPORTS = {
     "evaluate_one": "Tuple((f8, f8, i8, i8, i8, i8))(f8[:], f8[:], f8[::1], f8[::1])",
     "key_points_serial": "i8(f8[:, ::1], f8[::1], i8, f8[:, :, ::1])",
+    "evaluate_range": ("void(f8[:, ::1], f8[:, ::1], i8, i8, f8[::1], f8[:, ::1], i8[::1], "
+                       "f8[:, ::1], i8[:, ::1])"),
 }
+#: Exports compiled to release the GIL while they run (several threads call them at once).
+NOGIL = ("evaluate_range",)
+#: Rows a thread takes at a time in :func:`run_batch` (threads take chunks until none is
+#: left, so a thread slowed by another process does less of the batch).
+CHUNK = 2048
 #: Environment variable: "jit" forces the JIT kernel; unset, empty or "auto" chooses.
 ENV = "DUALARM_KERNEL"
 
@@ -63,11 +79,34 @@ def source_hash(package_dir: str | os.PathLike | None = None) -> int:
     return int.from_bytes(h.digest()[:8], "little") & ((1 << 63) - 1)
 
 
-def build(output_dir: str | os.PathLike, output_file: str | None = None) -> Path:
+def cpu_fingerprint() -> int:
+    """63-bit hash (int > 0) of this CPU's model name and feature flags (the first processor
+    of /proc/cpuinfo), or 0 where they cannot be read."""
+    fields = []
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
+            for line in f:
+                if not line.strip():
+                    break
+                key = line.split(":", 1)[0].strip()
+                if key in ("vendor_id", "model name", "flags"):
+                    fields.append(line.strip())
+    except OSError:
+        return 0
+    if not fields:
+        return 0
+    h = hashlib.sha256("\n".join(fields).encode()).digest()
+    return (int.from_bytes(h[:8], "little") & ((1 << 63) - 1)) or 1
+
+
+def build(output_dir: str | os.PathLike, output_file: str | None = None, *,
+          cpu: str = "") -> Path:
     """Compile :data:`EXPORTS` and :func:`source_hash` into an extension module in
     ``output_dir`` (file name ``output_file``, default the platform's name for
-    ``_kernels_aot``). Imports numba.pycc and needs a C compiler; raises on failure.
-    Returns the path of the module."""
+    ``_kernels_aot``), for the LLVM CPU name ``cpu`` ("" or "generic" the architecture's
+    generic CPU, "host" this machine's when :func:`cpu_fingerprint` can tell it, else
+    generic). Imports numba.pycc and needs a C compiler; raises on failure. Returns the path
+    of the module."""
     from numba.pycc import CC
 
     from dualarm.distance import _kernels
@@ -77,15 +116,46 @@ def build(output_dir: str | os.PathLike, output_file: str | None = None) -> Path
     def kernel_source_hash():
         return digest
 
+    cpu = "" if cpu == "generic" else cpu
+    fingerprint = cpu_fingerprint() if cpu == "host" else 0
+    if cpu == "host" and fingerprint == 0:
+        cpu = ""
+
+    def kernel_cpu_fingerprint():
+        return fingerprint
+
+    from numba.pycc import compiler as pycc_compiler
+
     cc = CC(MODULE.rsplit(".", 1)[1], source_module=_kernels)
     cc.output_dir = os.fspath(output_dir)
+    if cpu:
+        import llvmlite.binding as ll
+
+        cc.target_cpu = ll.get_host_cpu_name() if cpu == "host" else cpu
     if output_file is not None:
         cc.output_file = output_file
     for name, sig in EXPORTS.items():
         cc.export(name, sig)(getattr(_kernels, name).py_func)
     cc.export("source_hash", "i8()")(kernel_source_hash)
+    cc.export("cpu_fingerprint", "i8()")(kernel_cpu_fingerprint)
     Path(output_dir).mkdir(parents=True, exist_ok=True)
-    cc.compile()
+    # numba.pycc compiles every export with one set of flags and no way to release the
+    # GIL; the Python wrapper of the NOGIL exports is built as numba's nogil=True builds it
+    nogil = {getattr(_kernels, name).py_func for name in NOGIL}
+    compile_extra = pycc_compiler.compile_extra
+
+    def compile_nogil(typingctx, targetctx, func, args, return_type, flags, locals, **kw):
+        if func in nogil:
+            flags = flags.copy()
+            flags.release_gil = True
+        return compile_extra(typingctx, targetctx, func, args, return_type, flags, locals,
+                             **kw)
+
+    pycc_compiler.compile_extra = compile_nogil
+    try:
+        cc.compile()
+    finally:
+        pycc_compiler.compile_extra = compile_extra
     return Path(output_dir) / cc.output_file
 
 
@@ -106,8 +176,13 @@ def _choose() -> tuple[ModuleType | None, str, str]:
         except Exception as exc:  # built for another NumPy, another layout: never use it
             why = f"JIT (numba): the ahead-of-time module cannot be used ({exc})"
         else:
-            if built == source_hash():
+            fp = int(mod.cpu_fingerprint()) if hasattr(mod, "cpu_fingerprint") else 0
+            if built == source_hash() and fp in (0, cpu_fingerprint()):
                 return mod, "aot", f"ahead-of-time ({Path(mod.__file__).name})"
+            if built == source_hash():
+                return None, "jit", ("JIT (numba): the ahead-of-time module was built for "
+                                     "another CPU; rebuild it with `python setup.py build_ext "
+                                     "--inplace` or reinstall")
             why = ("JIT (numba): the ahead-of-time module was built from other sources "
                    "than the installed ones; rebuild it with `python setup.py build_ext "
                    "--inplace` (editable install) or reinstall")
@@ -119,6 +194,59 @@ def _chosen() -> tuple[ModuleType | None, str, str]:
     if _choice is None:
         _choice = _choose()
     return _choice
+
+
+def batch_kernel():
+    """The ahead-of-time ``evaluate_range`` (releases the GIL) when this process uses the
+    ahead-of-time module and it has one, else None (batches then run numba's JIT kernels)."""
+    mod = _chosen()[0]
+    return getattr(mod, "evaluate_range", None) if mod is not None else None
+
+
+def batch_threads() -> int:
+    """Threads of :func:`run_batch`: ``NUMBA_NUM_THREADS`` when set (the same cap as the
+    JIT kernels'), else the CPUs this process may run on."""
+    v = os.environ.get("NUMBA_NUM_THREADS", "").strip()
+    if v.isdigit() and int(v) > 0:
+        return int(v)
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def run_batch(fn, ql, qr, params, pt, ints, outf, outi, *, threads: int) -> None:
+    """Run ``fn = batch_kernel()`` over every row of ql (N, n_left), qr (N, n_right) into
+    outf (N, 8), outi (N, 4): in this thread, helped by ``threads - 1`` threads started
+    for the call, each taking :data:`CHUNK` rows at a time. Rows are independent: the
+    same bits as one call over all rows."""
+    N = ql.shape[0]
+    if threads <= 1 or N <= CHUNK:
+        fn(ql, qr, 0, N, params, pt, ints, outf, outi)
+        return
+    chunks = itertools.count()  # next() is atomic under the GIL
+    errors: list[BaseException] = []
+
+    def work() -> None:
+        try:
+            while True:
+                k0 = next(chunks) * CHUNK
+                if k0 >= N:
+                    return
+                fn(ql, qr, k0, min(N, k0 + CHUNK), params, pt, ints, outf, outi)
+        except BaseException as exc:  # pragma: no cover - the kernel raises nothing
+            errors.append(exc)
+
+    n_help = min(threads, (N + CHUNK - 1) // CHUNK) - 1
+    helpers = [threading.Thread(target=work, name="dualarm-batch", daemon=True)
+               for _ in range(n_help)]
+    for t in helpers:
+        t.start()
+    work()
+    for t in helpers:
+        t.join()
+    if errors:
+        raise errors[0]
 
 
 def kernels() -> ModuleType:
@@ -142,15 +270,17 @@ def kernel_info() -> dict[str, str]:
     dict
         ``"single"``: "aot" or "jit", the kernel of one configuration
         (``DualArmSystem.min_distance`` of one configuration with the exact method,
-        ``key_points``, the monitor's tick); ``"batch"``: always "jit" (numba);
+        ``distance_query``, ``key_points``, the monitor's tick); ``"batch"``: "aot" or
+        "jit", the kernel of batches (``min_distance`` of arrays, replay, plots);
         ``"detail"``: one sentence saying why (e.g. the ahead-of-time module is missing
         or was built from other sources; ``DUALARM_KERNEL=jit`` forces JIT).
 
     Examples
     --------
     >>> import dualarm
-    >>> dualarm.kernel_info()["batch"]
-    'jit'
+    >>> dualarm.kernel_info()["batch"] in ("aot", "jit")
+    True
     """
     _, kind, why = _chosen()
-    return {"single": kind, "batch": "jit", "detail": why}
+    return {"single": kind, "batch": "aot" if batch_kernel() is not None else "jit",
+            "detail": why}

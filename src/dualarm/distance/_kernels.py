@@ -25,10 +25,10 @@ configuration path finds it best first from bounding-sphere lower bounds, the ba
 path from the capsule clearances of every pair; both visit every pair that could be the
 answer, so they give the same pair and the same bits.
 
-The single-configuration functions (:func:`evaluate_one`, :func:`key_points_serial`) are
-also compiled ahead of time at install (:mod:`dualarm.distance._aot`); importing this
-module imports numba, so code that does not need a JIT kernel reaches them through
-``_aot``.
+The single-configuration functions (:func:`evaluate_one`, :func:`key_points_serial`) and
+the batch's unit of work (:func:`evaluate_range`) are also compiled ahead of time at
+install (:mod:`dualarm.distance._aot`); importing this module imports numba, so code that
+does not need a JIT kernel reaches them through ``_aot``.
 
 Code outside the distance package uses :class:`dualarm.distance.system.SystemKernel`
 (``DualArmSystem.kernel``), never these functions.
@@ -1030,6 +1030,14 @@ def evaluate_serial(qL, qR, params, pt, ints, outf, outi):
     """Evaluate all N configurations on one thread. qL (N, n_left), qR (N, n_right); pt
     the pair table (P, PAIR_COLS)."""
     _range(qL, qR, 0, qL.shape[0], params, pt, ints, outf, outi)
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def evaluate_range(qL, qR, k_start, k_stop, params, pt, ints, outf, outi):
+    """As evaluate_serial for rows k_start .. k_stop - 1 only, without the GIL: the unit of
+    work of one thread when the ahead-of-time build runs a batch (dualarm.distance._aot).
+    Rows are independent, so any split gives the same bits."""
+    _range(qL, qR, k_start, k_stop, params, pt, ints, outf, outi)
 
 
 @njit(cache=True, error_model="numpy", parallel=True)

@@ -19,8 +19,8 @@ from dualarm.distance import _layout as KP
 from dualarm.model.arm import SEGMENTS, Arm
 from dualarm.model.links import LinkCapsule
 
-__all__ = ["MODELS", "PAIR_SETS", "DistanceResult", "DualArmSystem", "SystemKernel",
-           "pair_name"]
+__all__ = ["MODELS", "PAIR_SETS", "DistanceQuery", "DistanceResult", "DistanceSample",
+           "DualArmSystem", "SystemKernel", "pair_name"]
 
 #: The distance models: one capsule per key segment (the paper's), or per link.
 MODELS: tuple[str, ...] = ("key-segments", "per-link")
@@ -32,7 +32,8 @@ ALL_PAIRS: tuple[tuple[int, int], ...] = tuple(
     (i, j) for i in range(4) for j in range(4) if (i, j) != (0, 0))
 PAIR_SETS: dict[str, tuple[tuple[int, int], ...]] = {"paper": PAPER_PAIRS, "all": ALL_PAIRS}
 
-#: Batches at least this large are split over numba's threads.
+#: Batches at least this large are split over threads (numba's, or those of the
+#: ahead-of-time kernel: dualarm.distance._aot.run_batch).
 PARALLEL_MIN = 4096
 
 
@@ -171,6 +172,123 @@ def _check_radius(radius) -> tuple[float | np.ndarray, np.ndarray]:
     return arr, arr
 
 
+class DistanceSample:
+    """The minimum distance of one configuration, as :class:`DistanceQuery` writes it.
+
+    One record per query, overwritten by every call (copy what you keep).
+
+    Attributes
+    ----------
+    distance : float, m
+        d of the closest pair (as :attr:`DistanceResult.distance`).
+    clearance : float, m
+        dc of the closest pair (as :attr:`DistanceResult.clearance`).
+    pair : ndarray, shape (2,), int64, read-only
+        (left key segment, right key segment) of the closest pair.
+    elements : ndarray, shape (2,), int64, read-only
+        The closest pair in the model's own terms (key segments, or link indices).
+    left_point, right_point : ndarray, shape (3,), m
+        Witness points in O_base: views into the query's buffer, rewritten in place.
+    threshold : float, m
+        df of the system.
+    """
+
+    __slots__ = ("clearance", "distance", "elements", "left_point", "pair", "right_point",
+                 "threshold")
+
+    @property
+    def below_threshold(self) -> bool:
+        """dc < df."""
+        return self.clearance < self.threshold
+
+    def __repr__(self) -> str:
+        return (f"DistanceSample(distance={self.distance!r}, clearance={self.clearance!r}, "
+                f"pair={self.pair.tolist()!r}, elements={self.elements.tolist()!r}, "
+                f"left_point={self.left_point.tolist()!r}, "
+                f"right_point={self.right_point.tolist()!r})")
+
+
+class DistanceQuery:
+    """Minimum distance of one configuration at a time into preallocated outputs: the
+    control loop's call (``DualArmSystem.distance_query``).
+
+    ``query(q_left, q_right)`` runs the compiled single-configuration kernel (exact method)
+    with a buffer allocated once and returns :attr:`result`, the same
+    :class:`DistanceSample` every call, rewritten in place; no array is allocated per call.
+    The values are those of ``system.min_distance(q_left, q_right,
+    check_limits=check_limits)``, bit for bit.
+
+    Parameters of a call
+    --------------------
+    q_left, q_right : ndarray, shape (n_left,), (n_right,), float64, rad (m for prismatic
+        joints); any strides.
+
+    Raises
+    ------
+    ValueError
+        NaN/inf in either vector, or (with ``check_limits``) a joint outside its limits,
+        whatever ``skip_checks`` says (the kernel reports it); without ``skip_checks``
+        also a vector of the wrong shape or not numeric.
+    TypeError
+        With ``skip_checks``: an argument that is not a 1-d float64 NumPy array (nothing
+        is converted; the kernel checks the lengths).
+    """
+
+    __slots__ = ("_buf", "_cfg", "_fn", "_nl", "_nr", "_skip", "_system", "_views",
+                 "result", "skip_checks")
+
+    def __init__(self, system: DualArmSystem, *, check_limits: bool = True,
+                 skip_checks: bool = False) -> None:
+        kern = system.kernel
+        self._system = system
+        self._cfg = kern.single_config(check_limits=check_limits)
+        self._buf = kern.new_buffer()
+        self._fn = kern.evaluate_one
+        self._nl = (kern.n_left,)
+        self._nr = (kern.n_right,)
+        self._skip = bool(skip_checks)
+        #: True: the Python-level argument checks are skipped (the kernel's are not).
+        self.skip_checks = self._skip
+        self._views = system._pair_view_list
+        r = DistanceSample()
+        r.distance = math.nan
+        r.clearance = math.nan
+        r.pair = r.elements = np.full(2, -1, dtype=np.int64)
+        r.left_point = self._buf[2:5]
+        r.right_point = self._buf[5:8]
+        r.threshold = system.threshold
+        #: The record every call rewrites (DistanceSample).
+        self.result = r
+
+    def __call__(self, q_left, q_right) -> DistanceSample:
+        if self._skip:  # only what keeps the compiled call memory-safe: 1-d float64 arrays
+            if not (q_left.__class__ is np.ndarray and q_left.dtype is _F64
+                    and q_right.__class__ is np.ndarray and q_right.dtype is _F64
+                    and q_left.ndim == 1 and q_right.ndim == 1):
+                raise TypeError("Expected `q_left` and `q_right` to be 1-d float64 NumPy "
+                                "arrays (skip_checks=True converts nothing)")
+        else:
+            if not (q_left.__class__ is np.ndarray and q_left.dtype is _F64):
+                q_left = _as_float(q_left, "q_left", self._nl[0])
+            if not (q_right.__class__ is np.ndarray and q_right.dtype is _F64):
+                q_right = _as_float(q_right, "q_right", self._nr[0])
+            if q_left.shape != self._nl:
+                raise ValueError(f"Expected `q_left` to have shape {self._nl}, got "
+                                 f"{q_left.shape}")
+            if q_right.shape != self._nr:
+                raise ValueError(f"Expected `q_right` to have shape {self._nr}, got "
+                                 f"{q_right.shape}")
+        d, dc, i, j, status, joint = self._fn(q_left, q_right, self._cfg, self._buf)
+        r = self.result
+        if status:
+            r.distance = r.clearance = math.nan
+            self._system._raise_status(np.array([[i, j, status, joint]]), ())
+        r.distance = d
+        r.clearance = dc
+        r.pair, r.elements = self._views[i][j]
+        return r
+
+
 class SystemKernel:
     """The compiled kernel of one :class:`DualArmSystem`: the one internal interface that
     the monitor, replay, plots and the service use (``system.kernel``).
@@ -270,7 +388,12 @@ class SystemKernel:
         N = ql2.shape[0]
         outf = np.empty((N, 8))
         outi = np.empty((N, 4), dtype=np.int64)
-        from dualarm.distance import _kernels as K  # numba: batches are always JIT
+        fn = _aot.batch_kernel()
+        if fn is not None:  # ahead of time: threads of its own, no numba
+            _aot.run_batch(fn, ql2, qr2, self._params, self._pairs, ints, outf, outi,
+                           threads=_aot.batch_threads() if N >= PARALLEL_MIN else 1)
+            return shape, outf, outi
+        from dualarm.distance import _kernels as K  # numba's JIT
 
         run = K.evaluate_parallel if N >= PARALLEL_MIN else K.evaluate_serial
         run(ql2, qr2, self._params, self._pairs, ints, outf, outi)
@@ -425,6 +548,10 @@ class DualArmSystem:
             v.setflags(write=False)
             e.setflags(write=False)
             self._pair_views[self._n_right_el * i + j] = (v, e)
+        # the same views by [left element][right element], for DistanceQuery
+        self._pair_view_list = [[self._pair_views.get(self._n_right_el * i + j)
+                                 for j in range(self._n_right_el)]
+                                for i in range(len(self._names[0]))]
 
     # -- description ---------------------------------------------------------------------
     left = property(lambda self: self._left, doc="The left Arm.")
@@ -584,6 +711,35 @@ class DualArmSystem:
             right_point=outf[:, 5:8].reshape(*shape, 3),
             threshold=self._threshold, elements=elements.reshape(*shape, 2),
             names=self._names)
+
+    def distance_query(self, *, check_limits: bool = True,
+                       skip_checks: bool = False) -> DistanceQuery:
+        """A preallocated single-configuration query: ``query(q_left, q_right)`` returns
+        the minimum distance (exact method) into one :class:`DistanceSample` that every
+        call rewrites, with no per-call allocation (see :class:`DistanceQuery`).
+
+        Parameters
+        ----------
+        check_limits : bool
+            Reject joint values outside the limits (by more than ``TOL.joint_limit``).
+        skip_checks : bool
+            Skip the Python-level conversion and shape checks: the caller passes 1-d float64
+            NumPy arrays of lengths n_left and n_right (anything else raises TypeError; a
+            wrong length raises ValueError from the kernel). The kernel still checks NaN/inf
+            and the limits, and a bad configuration still raises.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from dualarm import DualArmSystem
+        >>> system = DualArmSystem.paper()
+        >>> query = system.distance_query()
+        >>> r = query(np.zeros(7), np.zeros(7))
+        >>> r is query.result and r.clearance == system.min_distance(
+        ...     np.zeros(7), np.zeros(7)).clearance
+        True
+        """
+        return DistanceQuery(self, check_limits=check_limits, skip_checks=skip_checks)
 
     def _raise_status(self, outi: np.ndarray, shape: tuple[int, ...]) -> None:
         k = int(np.flatnonzero(outi[:, 2])[0])
