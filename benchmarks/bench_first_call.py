@@ -1,4 +1,4 @@
-"""The first ``dualarm distance`` in a fresh process: ahead-of-time kernel vs numba's JIT.
+"""The first run of each command in a fresh process: ahead-of-time kernels vs numba's JIT.
 
     python benchmarks/bench_first_call.py [--repeat 5] [--cold 2]
 
@@ -15,6 +15,11 @@ process, and reports its wall time and CPU time (user + sys of the child, from
   the first call after an install without the AOT module.
 
 Also ``python -c "import dualarm"`` alone, and whether numba was imported in each case.
+Then every command of :data:`COMMANDS` (``distance``, ``config``, ``replay`` of the
+200-row ``tests/data/replay_small.csv`` without figures, and ``--help`` of ``analyze``,
+``validate``, ``simulate``) as a fresh process with an empty ``NUMBA_CACHE_DIR`` (each run
+its own): the first run after an install, with the kernels this install has
+(``dualarm.kernel_info()``), and ``replay`` again with a warm numba cache.
 The machine's load average (1 min) before and after is printed: wall times on a loaded
 machine are longer than on an idle one, CPU times much less so. Prints a Markdown table and
 writes it to benchmarks/results/first_call.md. Not a test: nothing is asserted.
@@ -40,6 +45,32 @@ ARGS = ["distance", "--left", "0,0,0,0,0,0,0", "--right", "0,0,0,0,0,0,0"]
 DISTANCE = (f"import sys\nfrom dualarm.cli import main\nrc = main({ARGS!r})\n"
             "print('numba' in sys.modules, file=sys.stderr)\nraise SystemExit(rc)\n")
 IMPORT = "import sys, dualarm\nprint('numba' in sys.modules, file=sys.stderr)\n"
+ROOT = Path(__file__).resolve().parents[1]
+SMALL_LOG = ROOT / "tests" / "data" / "replay_small.csv"
+#: (name, arguments of dualarm; "{out}" is a new directory for each run).
+COMMANDS = (
+    ("`dualarm distance`", ARGS),
+    ("`dualarm config`", ["config"]),
+    ("`dualarm replay` (200 rows, `--no-figures`)",
+     ["replay", str(SMALL_LOG), "--out", "{out}", "--no-figures"]),
+    ("`dualarm analyze --help`", ["analyze", "--help"]),
+    ("`dualarm validate --help`", ["validate", "--help"]),
+    ("`dualarm simulate --help`", ["simulate", "--help"]),
+)
+
+
+def command_code(argv: list[str]) -> str:
+    """``python -c`` code running ``dualarm ARGV`` as the console script does."""
+    return ("import sys\nfrom dualarm.cli import main\ntry:\n"
+            f"    rc = main({argv!r})\nexcept SystemExit as exc:\n"
+            "    rc = exc.code or 0\nprint('numba' in sys.modules, file=sys.stderr)\n"
+            "raise SystemExit(rc)\n")
+
+
+def run_command(argv: list[str], **env) -> tuple[float, float, bool]:
+    with tempfile.TemporaryDirectory() as out:
+        return run(command_code([a.replace("{out}", str(Path(out) / "o")) for a in argv]),
+                   **env)
 
 
 def run(code: str, **env) -> tuple[float, float, bool]:
@@ -92,6 +123,19 @@ def main() -> None:
                 for _ in range(args.repeat)]
     row("`dualarm distance`, jit, cache warm", warm)
     row("`dualarm distance`, jit, cache cold", cold, "empty NUMBA_CACHE_DIR")
+    kinds = f"single {info['single']}, batch {info['batch']}"
+    cmd_rows = []
+    for name, argv in COMMANDS:
+        samples = []
+        for _ in range(args.cold):
+            with tempfile.TemporaryDirectory() as d:
+                samples.append(run_command(argv, NUMBA_CACHE_DIR=d))
+        cmd_rows.append((name, samples, "empty NUMBA_CACHE_DIR"))
+        if argv[0] == "replay":
+            with tempfile.TemporaryDirectory() as d:
+                run_command(argv, NUMBA_CACHE_DIR=d)
+                warm = [run_command(argv, NUMBA_CACHE_DIR=d) for _ in range(args.cold)]
+            cmd_rows.append((name, warm, "numba cache warm"))
     load1 = os.getloadavg()[0]
     cpu = platform.processor() or platform.machine()
     try:
@@ -101,7 +145,7 @@ def main() -> None:
     except (OSError, StopIteration):
         pass
     lines = [
-        "# First `dualarm distance` in a fresh process",
+        "# First run of a command in a fresh process",
         "",
         f"`python benchmarks/bench_first_call.py --repeat {args.repeat} --cold {args.cold}` "
         f"on {os.cpu_count()} CPUs ({cpu}), Python {platform.python_version()}; load "
@@ -118,6 +162,17 @@ def main() -> None:
         else:
             lines.append(f"| {name} | {n} | {wmin:.2f} | {wmed:.2f} | {cmed:.2f} | {numba} "
                          f"| {note} |")
+    lines += ["", f"Every command's first run in a fresh process, kernels of this install: "
+              f"{kinds}:", "",
+              "| command | runs | wall min (s) | wall median (s) | CPU median (s) "
+              "| numba imported | notes |",
+              "|---|---:|---:|---:|---:|---|---|"]
+    for name, samples, note in cmd_rows:
+        walls = [x[0] for x in samples]
+        cpus = [x[1] for x in samples]
+        lines.append(f"| {name} | {len(samples)} | {min(walls):.2f} | "
+                     f"{statistics.median(walls):.2f} | {statistics.median(cpus):.2f} | "
+                     f"{'yes' if samples[0][2] else 'no'} | {note} |")
     text = "\n".join(lines) + "\n"
     print(text)
     out = HERE / "results" / "first_call.md"

@@ -105,6 +105,9 @@ from dualarm.distance.segment import _EPS_LEN, _EPS_PAR, _seg_seg_exact, _seg_se
 # 5 * 10^5 points); beyond SINCOS_MAX (1e5 rad, never a joint angle) it falls back to
 # math.sin / math.cos, and inf gives NaN. The kernel's FK amplifies an angle error by the
 # lever arm (< 2 m), so key points move by < 1e-15 m per joint against np.sin / np.cos.
+# k and the quadrant are floats (np.floor, a vector instruction), not the integers of
+# math.floor (a scalar conversion per lane): the same values wherever the result is used
+# (|k| < 2^20 below SINCOS_MAX; beyond it the fallback overwrites the lane).
 SINCOS_MAX = 1.0e5
 _TWO_OVER_PI = 6.36619772367581382433e-01
 _PIO2_1 = 1.57079632673412561417e+00
@@ -129,13 +132,13 @@ def sincos(x, s, c, m):
     """s[i], c[i] = sin(x[i]), cos(x[i]) for i < m (x, s, c 1-d float64)."""
     for i in range(m):
         xi = x[i]
-        k = math.floor(xi * _TWO_OVER_PI + 0.5)
+        k = np.floor(xi * _TWO_OVER_PI + 0.5)
         r = ((xi - k * _PIO2_1) - k * _PIO2_2) - k * _PIO2_3
         z = r * r
         sp = r + r * z * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))))
         cp = 1.0 - 0.5 * z + z * z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (
             _C5 + z * _C6)))))
-        qd = k - 4.0 * math.floor(k * 0.25)  # quadrant 0..3
+        qd = k - 4.0 * np.floor(k * 0.25)  # quadrant 0..3
         odd = (qd == 1.0) | (qd == 3.0)
         ss = cp if odd else sp
         cc = sp if odd else cp
@@ -155,13 +158,13 @@ def sincos(x, s, c, m):
 @njit(cache=True, error_model="numpy")
 def sincos1(x):
     """(sin x, cos x) for one x: the same operations as :func:`sincos`, so the same bits."""
-    k = math.floor(x * _TWO_OVER_PI + 0.5)
+    k = np.floor(x * _TWO_OVER_PI + 0.5)
     r = ((x - k * _PIO2_1) - k * _PIO2_2) - k * _PIO2_3
     z = r * r
     sp = r + r * z * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))))
     cp = 1.0 - 0.5 * z + z * z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (
         _C5 + z * _C6)))))
-    qd = k - 4.0 * math.floor(k * 0.25)
+    qd = k - 4.0 * np.floor(k * 0.25)
     odd = (qd == 1.0) | (qd == 3.0)
     ss = cp if odd else sp
     cc = sp if odd else cp
@@ -329,6 +332,30 @@ def _gather(q, params, side, A, lane, check, tol):
             code = j + 1
         A[j, lane] = x + params[b + J_OFFSET]
     return code
+
+
+@njit(cache=True, error_model="numpy")
+def _gather_block(Q, k0, m, params, side, A, code, check, tol):
+    """Rows k0 .. k0 + m - 1 of Q (N, n) + offsets -> A (n, B), joint by joint; code[side,
+    b] receives what _gather returns for row k0 + b: -1 if it has a non-finite value, else
+    the 1-based first joint outside its limits (with ``check``), else 0. (A row with a
+    non-finite value gets A too; its outputs are NaN whatever A holds.)"""
+    n = int(params[2 * side])
+    o = int(params[2 * side + 1])
+    for b in range(m):
+        code[side, b] = 0
+    for j in range(n):
+        bj = o + JOINT_BLOCK * j
+        lo = params[bj + J_LOWER] - tol
+        up = params[bj + J_UPPER] + tol
+        off = params[bj + J_OFFSET]
+        for b in range(m):
+            x = Q[k0 + b, j]
+            A[j, b] = x + off
+            if not math.isfinite(x):
+                code[side, b] = -1
+            elif check and code[side, b] == 0 and (x < lo or x > up):
+                code[side, b] = j + 1
 
 
 @njit(cache=True, error_model="numpy")
@@ -1018,9 +1045,8 @@ def _range(qL, qR, k_start, k_stop, params, pt, ints, outf, outi):
     W = np.empty(REFINE_SCRATCH)
     for k0 in range(k_start, k_stop, BLOCK):
         m = min(BLOCK, k_stop - k0)
-        for b in range(m):
-            code[0, b] = _gather(qL[k0 + b], params, 0, AL, b, check, tol)
-            code[1, b] = _gather(qR[k0 + b], params, 1, AR, b, check, tol)
+        _gather_block(qL, k0, m, params, 0, AL, code, check, tol)
+        _gather_block(qR, k0, m, params, 1, AR, code, check, tol)
         _finish_block(AL, AR, code, m, params, pt, ints, outf, outi, k0, S, sn, cs, kpl,
                       kpr, Pl, Pr, sph, sphb, lbs, LBT, D, Sv, Tv, deg, best, cand, W)
 
