@@ -8,10 +8,15 @@
   ``pin.computeDistances`` (if Pinocchio is installed). Each step is a Python function
   timed over the same configurations; the steps are interleaved round by round and the
   median of per-round medians is printed. Also a cProfile of 20000 ``min_distance`` calls.
-- ``batch``: 10^5 configurations on one thread, split into the kernel's phases by
-  compiled drivers that run the phases cumulatively (gather; + kinematics; + the exact
-  distance of every pair; + the selection of the closest; + the output rows, i.e. the full
-  kernel), and the full kernel on numba's threads.
+- ``batch``: 10^5 configurations on one thread (CPU time of the thread), split into the
+  kernel's phases by compiled drivers that run the phases cumulatively (gather; +
+  kinematics; + the exact distance of every pair; + the selection of the closest; + the
+  output rows, i.e. the full kernel), the JIT and the ahead-of-time kernel alone; then, wall
+  time interleaved round by round, ``min_distance`` of the 10^5 (the public call, on its
+  threads) against a bare Pinocchio loop over the same configurations, with the ratio of
+  each round. For a breakdown by function of the ahead-of-time kernel (whose symbols
+  perf can read) run ``perf record -e cpu-clock`` on a loop of
+  ``dualarm.distance._aot.batch_kernel()``.
 - ``first``: a fresh process (empty ``NUMBA_CACHE_DIR``): ``import dualarm``, importing
   numba, compiling the batch kernel, and the same with a warm cache.
 
@@ -164,9 +169,10 @@ def single(rounds: int) -> None:
 
 
 def batch(rounds: int) -> None:
-    import numba
     from numba import njit
 
+    import dualarm
+    from dualarm.distance import _aot
     from dualarm.distance import _kernels as K
 
     BLOCK = K.BLOCK
@@ -196,9 +202,8 @@ def batch(rounds: int) -> None:
         N = qL.shape[0]
         for k0 in range(0, N, BLOCK):
             m = min(BLOCK, N - k0)
-            for b in range(m):
-                code[0, b] = K._gather(qL[k0 + b], params, 0, AL, b, True, tol)
-                code[1, b] = K._gather(qR[k0 + b], params, 1, AR, b, True, tol)
+            K._gather_block(qL, k0, m, params, 0, AL, code, True, tol)
+            K._gather_block(qR, k0, m, params, 1, AR, code, True, tol)
             if upto >= 1:
                 K._fk_block(AL, params, 0, m, S, sn, cs, kpl, Pl)
                 K._fk_block(AR, params, 1, m, S, sn, cs, kpr, Pr)
@@ -228,29 +233,63 @@ def batch(rounds: int) -> None:
     for u in range(5):
         phases(QL[:100], QR[:100], params, pt, u, outf, outi)
     K.evaluate_serial(QL[:100], QR[:100], params, pt, ints, outf, outi)
-    K.evaluate_parallel(QL[:100], QR[:100], params, pt, ints, outf, outi)
+    system.min_distance(QL[:5000], QR[:5000])
     names = ["gather + limit check", "+ kinematics (both arms)",
              "+ exact distance of the 9 pairs", "+ closest pair (select)",
              "+ output rows (= the kernel's work)"]
     res = {n: [] for n in names}
-    res["evaluate_serial (the kernel, 1 thread)"] = []
-    res[f"evaluate_parallel ({numba.get_num_threads()} threads)"] = []
+    res["evaluate_serial (the JIT kernel, 1 thread)"] = []
+    fn = _aot.batch_kernel()
+    if fn is not None:
+        res["evaluate_range (the ahead-of-time kernel, 1 thread)"] = []
+    try:
+        import pinocchio as pin
+        sys.path.insert(0, str(HERE))
+        import pinocchio_model
+
+        model, data, geom, gdata = pinocchio_model.build(system)
+        Q = np.ascontiguousarray(np.concatenate((QL, QR), axis=1))
+    except ModuleNotFoundError:
+        pin = None
+    walls = {"`min_distance` of the 10^5 (wall)": [], "bare Pinocchio loop (wall)": [],
+             "preallocated": [], "ours cpu": [], "pin cpu": []}
+    pre_f = np.empty((N, 8))
+    pre_i = np.empty((N, 4), dtype=np.int64)
     l0 = load()
-    clock = time.perf_counter
+    cpu = time.thread_time
     for _ in range(rounds):
         for u, n in enumerate(names):
-            t0 = clock()
+            t0 = cpu()
             phases(QL, QR, params, pt, u, outf, outi)
-            res[n].append(clock() - t0)
-        t0 = clock()
+            res[n].append(cpu() - t0)
+        t0 = cpu()
         K.evaluate_serial(QL, QR, params, pt, ints, outf, outi)
-        res["evaluate_serial (the kernel, 1 thread)"].append(clock() - t0)
-        t0 = clock()
-        K.evaluate_parallel(QL, QR, params, pt, ints, outf, outi)
-        res[f"evaluate_parallel ({numba.get_num_threads()} threads)"].append(clock() - t0)
+        res["evaluate_serial (the JIT kernel, 1 thread)"].append(cpu() - t0)
+        if fn is not None:
+            t0 = cpu()
+            fn(QL, QR, 0, N, params, pt, ints, outf, outi)
+            res["evaluate_range (the ahead-of-time kernel, 1 thread)"].append(cpu() - t0)
+        c0 = time.process_time()  # every thread of the process
+        t0 = time.perf_counter()
+        system.min_distance(QL, QR)
+        walls["`min_distance` of the 10^5 (wall)"].append(time.perf_counter() - t0)
+        walls["ours cpu"].append(time.process_time() - c0)
+        if fn is not None:
+            t0 = time.perf_counter()
+            _aot.run_batch(fn, QL, QR, params, pt, ints, pre_f, pre_i,
+                           threads=_aot.batch_threads())
+            walls["preallocated"].append(time.perf_counter() - t0)
+        if pin is not None:
+            c0 = cpu()
+            t0 = time.perf_counter()
+            for i in range(N):
+                pin.computeDistances(model, data, geom, gdata, Q[i])
+            walls["bare Pinocchio loop (wall)"].append(time.perf_counter() - t0)
+            walls["pin cpu"].append(cpu() - c0)
     l1 = load()
-    print(f"### batch of {N:,} ({rounds} rounds, best and median; {l0} before, {l1} after)\n")
-    print("| phases run | best | median | ns per configuration (best) | added (best) |")
+    print(f"### batch of {N:,} ({rounds} rounds; {l0} before, {l1} after)\n")
+    print("CPU time of this thread (time.thread_time), so other processes count little:\n")
+    print("| phases run | CPU best | CPU median | ns per configuration (best) | added (best) |")
     print("|---|---:|---:|---:|---:|")
     prev = 0.0
     for n, v in res.items():
@@ -259,7 +298,30 @@ def batch(rounds: int) -> None:
         print(f"| {n} | {b * 1e3:.1f} ms | {np.median(v) * 1e3:.1f} ms | "
               f"{b / N * 1e9:.0f} | {add} |")
         prev = b
-    print()
+    ours = np.array(walls["`min_distance` of the 10^5 (wall)"])
+    print(f"\nWall time, interleaved round by round (kernels: {dualarm.kernel_info()['batch']}, "
+          f"{_aot.batch_threads()} threads):\n")
+    print("| round | `min_distance` 10^5 | M cfg/s | its CPU (all threads) | kernel alone, "
+          "outputs preallocated | bare Pinocchio loop | its CPU | wall ratio | CPU ratio |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    theirs = np.array(walls["bare Pinocchio loop (wall)"]) if pin is not None else None
+    pre = walls["preallocated"]
+    for r in range(rounds):
+        t = f"{theirs[r]:.3f} s" if theirs is not None else "-"
+        tc = f"{walls['pin cpu'][r]:.3f} s" if theirs is not None else "-"
+        ratio = f"{theirs[r] / ours[r]:.1f}x" if theirs is not None else "-"
+        cr = (f"{walls['pin cpu'][r] / walls['ours cpu'][r]:.1f}x" if theirs is not None
+              else "-")
+        pr = f"{pre[r] * 1e3:.1f} ms" if pre else "-"
+        print(f"| {r + 1} | {ours[r] * 1e3:.1f} ms | {N / ours[r] / 1e6:.2f} | "
+              f"{walls['ours cpu'][r] * 1e3:.1f} ms | {pr} | {t} | {tc} | {ratio} | {cr} |")
+    if theirs is not None:
+        ratios = theirs / ours
+        cratios = np.array(walls["pin cpu"]) / np.array(walls["ours cpu"])
+        print(f"\nwall ratio: median {np.median(ratios):.1f}x, min {ratios.min():.1f}x, "
+              f"max {ratios.max():.1f}x over {rounds} rounds; CPU ratio (Pinocchio's CPU / "
+              f"ours, all threads): median {np.median(cratios):.1f}x, min "
+              f"{cratios.min():.1f}x, max {cratios.max():.1f}x\n")
 
 
 FIRST = r"""

@@ -349,13 +349,13 @@ def _gather_block(Q, k0, m, params, side, A, code, check, tol):
         lo = params[bj + J_LOWER] - tol
         up = params[bj + J_UPPER] + tol
         off = params[bj + J_OFFSET]
-        for b in range(m):
+        for b in range(m):  # selects, not branches: a vector loop
             x = Q[k0 + b, j]
             A[j, b] = x + off
-            if not math.isfinite(x):
-                code[side, b] = -1
-            elif check and code[side, b] == 0 and (x < lo or x > up):
-                code[side, b] = j + 1
+            c = code[side, b]
+            out = check & (c == 0) & ((x < lo) | (x > up))
+            c = j + 1 if out else c
+            code[side, b] = c if math.isfinite(x) else -1
 
 
 @njit(cache=True, error_model="numpy")
