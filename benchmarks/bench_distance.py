@@ -111,11 +111,11 @@ def main() -> int:
     query_fast = system.distance_query(skip_checks=True)
 
     def query_one(ql, qr):
-        r = query(ql, qr)
+        r = query.run(ql, qr)
         return r.distance, r.clearance, r.pair, r.left_point, r.right_point
 
     def query_fast_one(ql, qr):
-        r = query_fast(ql, qr)
+        r = query_fast.run(ql, qr)
         return r.distance, r.clearance, r.pair, r.left_point, r.right_point
 
     t_query = latency(query_one, singles, N_SINGLE)

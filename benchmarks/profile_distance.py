@@ -6,8 +6,9 @@
   compiled call alone (preallocated buffer), + the buffer allocation, + the kernel lookup
   and the argument checks, + the result object, + reading every field; beside it the bare
   ``pin.computeDistances`` (if Pinocchio is installed). Each step is a Python function
-  timed over the same configurations; the steps are interleaved round by round and the
-  median of per-round medians is printed. Also a cProfile of 20000 ``min_distance`` calls.
+  timed (CPU time of the thread) over the same configurations; the steps are interleaved
+  round by round and the median of per-round medians is printed. Also a cProfile of
+  20000 ``min_distance`` calls.
 - ``batch``: 10^5 configurations on one thread (CPU time of the thread), split into the
   kernel's phases by compiled drivers that run the phases cumulatively (gather; +
   kinematics; + the exact distance of every pair; + the selection of the closest; + the
@@ -51,8 +52,9 @@ def load() -> str:
 
 
 def per_call(fn, args, reps: int) -> float:
-    """Median over reps passes of the mean time (s) of fn(*a) over args."""
-    clock = time.perf_counter_ns
+    """Median over reps passes of the mean CPU time of this thread (s) of fn(*a) over args
+    (time.thread_time: a pass descheduled by another process does not count)."""
+    clock = time.thread_time_ns
     out = []
     for _ in range(reps):
         t0 = clock()
@@ -110,11 +112,11 @@ def single(rounds: int) -> None:
         qf = query(skip_checks=True)
 
         def s6_query(ql, qr):
-            r = qa(ql, qr)
+            r = qa.run(ql, qr)
             return r.distance, r.clearance, r.pair, r.left_point, r.right_point
 
         def s7_query_fast(ql, qr):
-            r = qf(ql, qr)
+            r = qf.run(ql, qr)
             return r.distance, r.clearance, r.pair, r.left_point, r.right_point
 
         steps += [("`distance_query()` + read all fields", s6_query),

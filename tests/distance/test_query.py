@@ -43,7 +43,7 @@ def test_same_bits_as_min_distance(seed, name, skip, check):
         if rng.random() < 0.3:  # a strided view, as the monitor passes
             ql = np.repeat(ql, 2)[::2]
         res = system.min_distance(ql, qr, check_limits=check)
-        sample = query(ql, qr)
+        sample = query.run(ql, qr) if rng.random() < 0.5 else query(ql, qr)
         assert _same(sample, res), (seed, ql, qr)
         assert sample.below_threshold == bool(res.below_threshold)
 
@@ -100,7 +100,7 @@ def test_outputs_are_preallocated():
     left, right, buf = first.left_point, first.right_point, query._buf
     for _ in range(50):
         q = rng.uniform(LINKED.left.lower, LINKED.left.upper, (2, 7))
-        r = query(q[0], q[1])
+        r = query.run(q[0], q[1])
         assert r is first is query.result
         assert r.left_point is left and r.right_point is right and query._buf is buf
         assert np.shares_memory(r.left_point, buf) and np.shares_memory(r.right_point, buf)

@@ -212,26 +212,12 @@ class DistanceQuery:
     """Minimum distance of one configuration at a time into preallocated outputs: the
     control loop's call (``DualArmSystem.distance_query``).
 
-    ``query(q_left, q_right)`` runs the compiled single-configuration kernel (exact method)
-    with a buffer allocated once and returns :attr:`result`, the same
-    :class:`DistanceSample` every call, rewritten in place; no array is allocated per call.
-    The values are those of ``system.min_distance(q_left, q_right,
-    check_limits=check_limits)``, bit for bit.
-
-    Parameters of a call
-    --------------------
-    q_left, q_right : ndarray, shape (n_left,), (n_right,), float64, rad (m for prismatic
-        joints); any strides.
-
-    Raises
-    ------
-    ValueError
-        NaN/inf in either vector, or (with ``check_limits``) a joint outside its limits,
-        whatever ``skip_checks`` says (the kernel reports it); without ``skip_checks``
-        also a vector of the wrong shape or not numeric.
-    TypeError
-        With ``skip_checks``: an argument that is not a 1-d float64 NumPy array (nothing
-        is converted; the kernel checks the lengths).
+    ``query.run(q_left, q_right)`` (or ``query(q_left, q_right)``) runs the compiled
+    single-configuration kernel (exact method) with a buffer allocated once and returns
+    :attr:`result`, the same :class:`DistanceSample` every call, rewritten in place; no
+    array is allocated per call. The values are those of ``system.min_distance(q_left,
+    q_right, check_limits=check_limits)``, bit for bit. Options (keyword-only, fixed for the
+    query): ``check_limits`` and ``skip_checks`` (:meth:`DualArmSystem.distance_query`).
     """
 
     __slots__ = ("_buf", "_cfg", "_fn", "_nl", "_nr", "_skip", "_system", "_views",
@@ -260,7 +246,30 @@ class DistanceQuery:
         #: The record every call rewrites (DistanceSample).
         self.result = r
 
-    def __call__(self, q_left, q_right) -> DistanceSample:
+    def run(self, q_left, q_right) -> DistanceSample:
+        """The minimum distance of one configuration into :attr:`result` (returned).
+
+        Parameters
+        ----------
+        q_left, q_right : ndarray, shape (n_left,), (n_right,), float64, rad (m for
+            prismatic joints); any strides (array_like without ``skip_checks``).
+
+        Returns
+        -------
+        DistanceSample
+            :attr:`result`, rewritten: d, dc (m), the pair, the witness points (m, O_base).
+
+        Raises
+        ------
+        ValueError
+            NaN/inf in either vector, or (with ``check_limits``) a joint outside its
+            limits, whatever ``skip_checks`` says (the kernel reports it; d and dc of
+            :attr:`result` are then NaN); without ``skip_checks`` also a vector of the wrong
+            shape or not numeric.
+        TypeError
+            With ``skip_checks``: an argument that is not a 1-d float64 NumPy array
+            (nothing is converted; the kernel checks the lengths).
+        """
         if self._skip:  # only what keeps the compiled call memory-safe: 1-d float64 arrays
             if not (q_left.__class__ is np.ndarray and q_left.dtype is _F64
                     and q_right.__class__ is np.ndarray and q_right.dtype is _F64
@@ -287,6 +296,10 @@ class DistanceQuery:
         r.clearance = dc
         r.pair, r.elements = self._views[i][j]
         return r
+
+    #: ``query(q_left, q_right)`` is ``query.run(q_left, q_right)`` (``run`` is the faster
+    #: call in CPython, about 0.3 µs less).
+    __call__ = run
 
 
 class SystemKernel:
@@ -714,7 +727,7 @@ class DualArmSystem:
 
     def distance_query(self, *, check_limits: bool = True,
                        skip_checks: bool = False) -> DistanceQuery:
-        """A preallocated single-configuration query: ``query(q_left, q_right)`` returns
+        """A preallocated single-configuration query: ``query.run(q_left, q_right)`` returns
         the minimum distance (exact method) into one :class:`DistanceSample` that every
         call rewrites, with no per-call allocation (see :class:`DistanceQuery`).
 
@@ -734,9 +747,9 @@ class DualArmSystem:
         >>> from dualarm import DualArmSystem
         >>> system = DualArmSystem.paper()
         >>> query = system.distance_query()
-        >>> r = query(np.zeros(7), np.zeros(7))
-        >>> r is query.result and r.clearance == system.min_distance(
-        ...     np.zeros(7), np.zeros(7)).clearance
+        >>> r = query.run(np.zeros(7), np.zeros(7))
+        >>> r is query.result and bool(r.clearance == system.min_distance(
+        ...     np.zeros(7), np.zeros(7)).clearance)
         True
         """
         return DistanceQuery(self, check_limits=check_limits, skip_checks=skip_checks)
