@@ -196,6 +196,12 @@ def _reduce(S, n):
     return m, x, y, z
 
 
+#: Values of the record of :func:`gjk_resumable` (``st``): 1.0 when the run stopped at
+#: ``stop`` only (it can be resumed), the simplex size n, the iterations done, the lower
+#: bound, the direction v (3).
+GJK_STATE = 7
+
+
 @njit(cache=True, error_model="numpy")
 def gjk(VA, a0, na, TA, ta, VB, b0, nb, TB, tb, dx, dy, dz, tol, maxit, stop, S, out):
     """Distance between polytope A (vertices VA[3 a0 ...], na of them, posed by TA[ta:ta +
@@ -206,6 +212,43 @@ def gjk(VA, a0, na, TA, ta, VB, b0, nb, TB, tb, dx, dy, dz, tol, maxit, stop, S,
     receives the certified lower bound (m), the upper bound |v| (m), and the witness points
     on A and on B of the upper bound (world coordinates). Returns the number of
     iterations."""
+    lb, vx, vy, vz = _gjk_start(VA, a0, na, TA, ta, VB, b0, nb, TB, tb, dx, dy, dz, S)
+    return _gjk_loop(VA, a0, na, TA, ta, VB, b0, nb, TB, tb, tol, maxit, stop, S, out, out,
+                     False, True, 1, 0, lb, vx, vy, vz, False)
+
+
+@njit(cache=True, error_model="numpy")
+def gjk_resumable(VA, a0, na, TA, ta, VB, b0, nb, TB, tb, dx, dy, dz, tol, maxit, stop, S,
+                  st, out, resume):
+    """:func:`gjk` that can go on where a run stopped at its ``stop``. st (GJK_STATE,)
+    receives the run's record: st[0] = 1.0 when it stopped at ``stop`` only (not
+    converged), S then holding its simplex and, in the next row, the pending support
+    point. With ``resume`` (S and st as such a run left them; dx, dy, dz unused) it takes
+    the steps that a run from the start with the new ``stop`` takes after that point (the
+    iterations do not depend on ``stop``), so it returns the same bits as that run, and the
+    iterations of both runs together."""
+    if resume:
+        n = int(st[1])
+        it = int(st[2])
+        lb = st[3]
+        if lb >= stop:  # the new stop ends the run at the same step: the same result
+            return _gjk_loop(VA, a0, na, TA, ta, VB, b0, nb, TB, tb, tol, maxit, stop, S,
+                             st, out, True, False, n, it, lb, st[4], st[5], st[6], False)
+        # the step the stopped run left out: the pending support point into the simplex
+        n, vx, vy, vz = _reduce(S, n + 1)
+        inside = n == 4
+        if inside:
+            n = 3
+        return _gjk_loop(VA, a0, na, TA, ta, VB, b0, nb, TB, tb, tol, maxit, stop, S, st,
+                         out, True, True, n, it, lb, vx, vy, vz, inside)
+    lb, vx, vy, vz = _gjk_start(VA, a0, na, TA, ta, VB, b0, nb, TB, tb, dx, dy, dz, S)
+    return _gjk_loop(VA, a0, na, TA, ta, VB, b0, nb, TB, tb, tol, maxit, stop, S, st, out,
+                     True, True, 1, 0, lb, vx, vy, vz, False)
+
+
+@njit(cache=True, error_model="numpy")
+def _gjk_start(VA, a0, na, TA, ta, VB, b0, nb, TB, tb, dx, dy, dz, S):
+    """GJK's first support (the simplex S[0]): (lower bound, v)."""
     if dx == 0.0 and dy == 0.0 and dz == 0.0:
         dx = 1.0
     # the first support, in the guessed direction d: it is the first simplex and its
@@ -225,13 +268,21 @@ def gjk(VA, a0, na, TA, ta, VB, b0, nb, TB, tb, dx, dy, dz, tol, maxit, stop, S,
     S[0, 7] = by
     S[0, 8] = bz
     S[0, 9] = 1.0
-    n = 1  # rows of S holding the simplex
     lb = (dx * vx + dy * vy + dz * vz) / math.sqrt(dx * dx + dy * dy + dz * dz)
     if not lb > 0.0:  # also NaN-safe
         lb = 0.0
-    it = 0
-    inside = False
-    while it < maxit:
+    return lb, vx, vy, vz
+
+
+@njit(cache=True, error_model="numpy")
+def _gjk_loop(VA, a0, na, TA, ta, VB, b0, nb, TB, tb, tol, maxit, stop, S, st, out, record,
+              go, n, it, lb, vx, vy, vz, inside):
+    """GJK's iterations from the simplex S[:n] (n rows), v, the lower bound lb and ``it``
+    iterations done (none unless ``go``), and its result; with ``record`` the record st
+    (gjk_resumable)."""
+    if record and go:
+        st[0] = 0.0
+    while go and not inside and it < maxit:
         vv = vx * vx + vy * vy + vz * vz
         if vv <= 1e-30:
             inside = True
@@ -247,6 +298,23 @@ def gjk(VA, a0, na, TA, ta, VB, b0, nb, TB, tb, dx, dy, dz, tol, maxit, stop, S,
             lb = low
         it += 1
         if vn - lb <= tol or lb >= stop:
+            if record and not vn - lb <= tol:  # stopped at ``stop`` only: resumable
+                S[n, 0] = wx
+                S[n, 1] = wy
+                S[n, 2] = wz
+                S[n, 3] = ax
+                S[n, 4] = ay
+                S[n, 5] = az
+                S[n, 6] = bx
+                S[n, 7] = by
+                S[n, 8] = bz
+                st[0] = 1.0
+                st[1] = n
+                st[2] = it
+                st[3] = lb
+                st[4] = vx
+                st[5] = vy
+                st[6] = vz
             break
         S[n, 0] = wx
         S[n, 1] = wy

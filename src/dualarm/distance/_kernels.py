@@ -41,7 +41,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from dualarm.distance._gjk import gjk
+from dualarm.distance._gjk import GJK_STATE, gjk_resumable
 from dualarm.distance._layout import (
     A_ELEM,
     A_KEY,
@@ -49,6 +49,7 @@ from dualarm.distance._layout import (
     A_PT1,
     BUF_FIXED,
     CAND,
+    CAND_GJK,
     E_A,
     E_B,
     E_ETA,
@@ -480,7 +481,7 @@ def _elem(params, side, e):
     return int(params[o + JOINT_BLOCK * int(params[2 * side]) + A_ELEM]) + ELEMENT * e
 
 
-#: Scratch values of _refine: result 8, simplex 40, GJK output 8, two segments 12, two
+#: Scratch values of _refine: result 8, 40 spare, GJK output 8, two segments 12, two
 #: poses 24.
 REFINE_SCRATCH = 92
 
@@ -515,7 +516,7 @@ def _core(kp, b, P, params, e, V, Vs, T):
 
 
 @njit(cache=True, error_model="numpy")
-def _refine(kpl, kpr, b, Pl, Pr, params, ei, ej, dx, dy, dz, stop, W) -> bool:
+def _refine(kpl, kpr, b, Pl, Pr, params, ei, ej, dx, dy, dz, stop, W, G, resume) -> bool:
     """The GJK value of the pair (left element at params[ei], right element at params[ej])
     in lane b: W[0] = g, the certified lower bound of the distance between the two cores
     minus their inflations (a segment core's inflation is its radius), m; W[1] = the
@@ -523,14 +524,17 @@ def _refine(kpl, kpr, b, Pl, Pr, params, ei, ej, dx, dy, dz, stop, W) -> bool:
     O_base). (dx, dy, dz): GJK's first direction (the capsules' witness direction). GJK
     stops once g reaches ``stop`` (W[0] is then a lower bound of the value, not the value);
     returns whether W[0] is the converged value. W (REFINE_SCRATCH,): the rest is
-    scratch."""
+    scratch. G (40 + GJK_STATE,): GJK's simplex and record (_gjk.gjk_resumable); with
+    ``resume`` the run that left G, stopped early, goes on (dx, dy, dz unused), with the
+    same bits as a run from the start."""
     V = params[int(params[H_VERTS]):]
     Va, va, na, ia = _core(kpl, b, Pl, params, ei, V, W[56:62], W[68:80])
     Vb, vb, nb, ib = _core(kpr, b, Pr, params, ej, V, W[62:68], W[80:92])
     out = W[48:56]
     tol = params[H_GJK_TOL]
-    gjk(Va, va, na, W[68:80], 0, Vb, vb, nb, W[80:92], 0, dx, dy, dz, tol,
-        int(params[H_GJK_ITERS]), stop + ia + ib, W[8:48].reshape(4, 10), out)
+    gjk_resumable(Va, va, na, W[68:80], 0, Vb, vb, nb, W[80:92], 0, dx, dy, dz, tol,
+                  int(params[H_GJK_ITERS]), stop + ia + ib, G[0:40].reshape(4, 10),
+                  G[40:40 + GJK_STATE], out, resume)
     W[0] = out[0] - ia - ib
     W[1] = out[1]
     for c in range(6):
@@ -603,9 +607,12 @@ def _best_first(kpl, kpr, b, Pl, Pr, params, pt, cand, nc, W):
         dz = (kpl[la, 2, b] + s * (kpl[lb, 2, b] - kpl[la, 2, b])
               - kpr[ra, 2, b] - t * (kpr[rb, 2, b] - kpr[ra, 2, b]))
         # a first pass may stop at the next key (it only has to show that this pair is not
-        # the smallest); a pair that comes back (state 3) is refined in full
+        # the smallest); a pair that comes back (state 3) is refined in full, going on from
+        # where the first pass stopped
         stop = limit if state == 3.0 or second > limit else second
-        full = _refine(kpl, kpr, b, Pl, Pr, params, ei, ej, dx, dy, dz, stop, W)
+        G = cand[r, CAND_GJK:CAND]
+        resume = state == 3.0 and G[40] == 1.0
+        full = _refine(kpl, kpr, b, Pl, Pr, params, ei, ej, dx, dy, dz, stop, W, G, resume)
         g = W[0]
         if g >= limit:  # the value is max(c, K) = K: final
             g = limit

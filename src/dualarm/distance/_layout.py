@@ -123,8 +123,11 @@ GJK_TOL = 1e-6
 GJK_ITERS = 64
 #: Fixed part of the buffer of evaluate_one: outf 8, outi 4, the refinement scratch 92.
 BUF_FIXED = 8 + 4 + 92
-#: Values per computed pair in evaluate_one's candidate list.
-CAND = 14
+#: Values per computed pair in the candidate list (_kernels._best_first): 14, then the
+#: state of a GJK run that stopped early (simplex 4 x 10 and its record of
+#: _gjk.GJK_STATE = 7 values, from column CAND_GJK) so that it can go on.
+CAND_GJK = 14
+CAND = CAND_GJK + 40 + 7
 
 
 class Element(NamedTuple):
