@@ -532,12 +532,8 @@ def test_iiwa14_links_preset_is_its_stored_fit():
     _same_links(fit_preset_links("iiwa14-links"), s.links[0])
 
 
-def test_iiwa7_links_preset_is_the_fit_of_the_lbr_iiwa7_meshes():
-    from tests.support import SHARED_DATA
-
-    urdf = SHARED_DATA / "lbr_iiwa7" / "iiwa7.urdf"
-    if not urdf.is_file():
-        pytest.skip(f"the LBR iiwa 7 meshes are absent: {urdf}")
+def test_iiwa7_links_preset_is_the_fit_of_the_lbr_iiwa7_meshes(lbr_iiwa7_urdf):
+    urdf = lbr_iiwa7_urdf
     pytest.importorskip("yourdfpy")
     from dualarm.geometry.links import fit_links, transfer_links
     from dualarm.geometry.presets import PRESET_FIT, PRESET_LINKS, preset

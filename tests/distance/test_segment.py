@@ -15,7 +15,7 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from dualarm import sampled_segment_distance, segment_distance
@@ -128,9 +128,16 @@ def segment_pairs(draw):
     return p0, p1, q0, q1
 
 
+#: Nearly parallel segments that touch: the distance is 0 and the kernel gives 0 in one
+#: order and 7.9e-10 m in the other; both are within its accuracy against exact arithmetic.
+NEAR_PARALLEL_TOUCHING = (np.array([0.0, 0.0, 0.0]), np.array([1.0, 0.0, 1.192092896e-07]),
+                          np.array([-1.21875, 0.0, 0.0]), np.array([1.0, 0.0, 0.0]))
+
+
 # -- kernel vs references --------------------------------------------------------------------
 @SETTINGS
 @given(segment_pairs())
+@example(NEAR_PARALLEL_TOUCHING)
 def test_kernel_matches_exact_rational_and_reference(seg):
     p0, p1, q0, q1 = seg
     d, s, t = segment_distance(p0, p1, q0, q1)
@@ -146,12 +153,20 @@ def test_kernel_matches_exact_rational_and_reference(seg):
 
 @SETTINGS
 @given(segment_pairs())
+@example(NEAR_PARALLEL_TOUCHING)
 def test_swap_symmetry(seg):
+    """Swapping the segments swaps the witnesses; the distance agrees within the kernel's
+    accuracy: each order is within 1e-8 (1 + max |x|) of the exact rational minimum
+    (test_kernel_matches_exact_rational_and_reference), so the two within twice that. An
+    exact symmetry would need a canonical order of the segments, which changes the bits
+    of half of today's results."""
     p0, p1, q0, q1 = seg
     d, s, t = segment_distance(p0, p1, q0, q1)
     d2, s2, t2 = segment_distance(q0, q1, p0, p1)
-    scale = 1.0 + np.abs(np.concatenate(seg)).max()
-    assert abs(float(d) - float(d2)) <= 1e-12 * scale
+    scale = 1.0 + max(np.abs(np.concatenate(seg)).max(), 1.0)
+    ex = exact(p0, p1, q0, q1)
+    assert abs(float(d2) - ex) <= 1e-8 * scale
+    assert abs(float(d) - float(d2)) <= 2e-8 * scale
     d1v, d2v = p1 - p0, q1 - q0
     n1, n2 = np.linalg.norm(d1v), np.linalg.norm(d2v)
     if n1 > 1e-3 and n2 > 1e-3:

@@ -216,15 +216,14 @@ def test_cli_validate_carries_a_preset_model_onto_the_urdf_chain(tmp_path, capsy
     assert "CONSERVATIVE" in capsys.readouterr().out
 
 
-def test_the_default_preset_never_over_estimates_the_lbr_iiwa7_meshes(capsys):
+def test_the_default_preset_never_over_estimates_the_lbr_iiwa7_meshes(capsys, lbr_iiwa7_urdf):
     """The default system (iiwa7-covered: Table 1's key segments with covering radii) on
     the LBR iiwa 7 R800's own collision meshes: dc never above coal's exact distance."""
     from dualarm.cli import main
     from dualarm.geometry.presets import DEFAULT_PRESET
 
-    if not IIWA7.is_file():
-        pytest.skip(f"the LBR iiwa 7 meshes are absent: {IIWA7}")
-    code = main(["validate", "--preset", DEFAULT_PRESET, "--urdf", str(IIWA7), "--base-link",
+    code = main(["validate", "--preset", DEFAULT_PRESET, "--urdf", str(lbr_iiwa7_urdf),
+                 "--base-link",
                  "lbr_link_0", "--tip-link", "lbr_link_ee", "--samples", "200", "--seed", "7"])
     out = capsys.readouterr().out
     assert code == 0, out

@@ -26,6 +26,7 @@ other link's capsule). The proof is in docs/concepts/geometry.md.
 
 from __future__ import annotations
 
+import hashlib
 import math
 from dataclasses import dataclass, field
 
@@ -245,6 +246,25 @@ def _segment_of(arm: Arm, frame: int, seg_frames: list) -> int:
     return max(below) if below else 0
 
 
+#: Fits already made in this process, by the points' bytes: the same link (the left and
+#: the right arm of one robot, a re-fit with other options) is fitted once. Bounded.
+_FITS: dict[tuple, tuple] = {}
+_FITS_MAX = 512
+
+
+def _memo(kind: tuple, X: np.ndarray, fit):
+    """``fit(X)`` (a tuple of arrays and floats), computed once per ``kind`` and points;
+    every call gets its own copies of the arrays."""
+    key = (*kind, X.shape, hashlib.sha256(np.ascontiguousarray(X).tobytes()).digest())
+    got = _FITS.get(key)
+    if got is None:
+        got = tuple(fit(X))
+        if len(_FITS) >= _FITS_MAX:
+            _FITS.clear()
+        _FITS[key] = got
+    return tuple(v.copy() if isinstance(v, np.ndarray) else v for v in got)
+
+
 def fit_links(arm: Arm, *, hulls: str = "all", max_vertices: int = MAX_VERTICES,
               epsilon: float = FIT_EPSILON) -> tuple[LinkCapsule, ...]:
     """One :class:`~dualarm.model.links.LinkCapsule` per link of ``arm`` that has collision
@@ -274,12 +294,13 @@ def fit_links(arm: Arm, *, hulls: str = "all", max_vertices: int = MAX_VERTICES,
         X = link_hull_points(link)
         if len(X) == 0:
             continue
-        a, b, r = fit_capsule(X, epsilon=epsilon)
+        a, b, r = _memo(("capsule", epsilon), X, lambda X: fit_capsule(X, epsilon=epsilon))
         g = int(link.frame)
         hull, slack = None, 0.0
         if hulls == "all" or (hulls == "fixed" and g == 0):
             if len(X) >= 4:
-                hull, slack = outer_polytope(X, max_vertices=max_vertices)
+                hull, slack = _memo(("polytope", max_vertices), X,
+                                    lambda X: outer_polytope(X, max_vertices=max_vertices))
             else:
                 hull = X.copy()
             slack += epsilon

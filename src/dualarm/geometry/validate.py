@@ -9,6 +9,7 @@ are in truth at least df apart). docs/concepts/geometry.md.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import time
 from dataclasses import dataclass, field
@@ -16,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dualarm._optional import require
-from dualarm.geometry.fit import FitResult, fit_radii
+from dualarm.geometry.fit import FitResult, fit_radii, link_hull_points
 from dualarm.model.arm import Arm
 
 __all__ = ["FALSE_STIFFENING_MARGIN", "ValidationReport", "format_validation", "scatter_plot",
@@ -135,12 +136,27 @@ def _mesh_arm(arm: Arm, covering: dict[str, int]) -> _MeshArm:
 _COVER_CACHE: dict = {}
 
 
+def _arm_fingerprint(arm: Arm) -> bytes:
+    """sha256 of what a fit of ``arm`` depends on: its chain, limits, key points and the
+    links' hull points (two arms of one robot share it)."""
+    h = hashlib.sha256(repr((arm.joint_types, arm.key_frames)).encode())
+    for a in (arm.origins, arm.axes, arm.offsets, arm.lower, arm.upper, arm.tool,
+              arm.key_offsets):
+        h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+    for link in arm.links:
+        h.update(repr((link.name, int(link.frame))).encode())
+        h.update(np.ascontiguousarray(link_hull_points(link)).tobytes())
+    return h.digest()
+
+
 def _covering(arm: Arm, fit: FitResult | None) -> dict[str, int]:
-    """{link name: covering segment} (from ``fit``, else from a coarse fit, cached)."""
+    """{link name: covering segment} (from ``fit``, else from a coarse fit, made once per
+    robot in a process)."""
     if fit is None:
-        hit = _COVER_CACHE.get(id(arm))
-        if hit is not None and hit[0] is arm:
-            return hit[1]
+        key = _arm_fingerprint(arm)
+        hit = _COVER_CACHE.get(key)
+        if hit is not None:
+            return dict(hit)
         try:
             fit = fit_radii(arm)  # the default step: the assignment `dualarm fit` makes
         except ValueError:
@@ -148,8 +164,8 @@ def _covering(arm: Arm, fit: FitResult | None) -> dict[str, int]:
         out = {lf.link: lf.segment for lf in fit.links}
         if len(_COVER_CACHE) > 16:
             _COVER_CACHE.clear()
-        _COVER_CACHE[id(arm)] = (arm, out)
-        return out
+        _COVER_CACHE[key] = out
+        return dict(out)
     return {lf.link: lf.segment for lf in fit.links}
 
 
