@@ -264,6 +264,13 @@ def test_choice_env_and_stale_module(monkeypatch):
     monkeypatch.delenv(_aot.ENV)
     mod, kind, why = _aot._choose()
     assert kind == ("aot" if AOT is not None else "jit")
+    if AOT is not None and AOT.cpu_fingerprint() != 0:  # built for this CPU, not another
+        assert AOT.cpu_fingerprint() == _aot.cpu_fingerprint()
+        here = _aot.cpu_fingerprint()
+        monkeypatch.setattr(_aot, "cpu_fingerprint", lambda: here ^ 1)
+        mod, kind, why = _aot._choose()
+        assert (mod, kind) == (None, "jit") and "another CPU" in why
+        monkeypatch.setattr(_aot, "cpu_fingerprint", lambda: here)
     real = _aot.source_hash()
     monkeypatch.setattr(_aot, "source_hash", lambda *a: real ^ 1)  # the sources changed
     mod, kind, why = _aot._choose()
