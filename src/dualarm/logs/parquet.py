@@ -3,7 +3,8 @@
 The same columns, units and meaning as CSV: float64 numbers with their unit in the field
 metadata (null where a CSV field is empty), string text columns, row groups of
 ``ROW_GROUP_ROWS`` rows, snappy pages with CRC-32 page checksums (verified when read, so a
-damaged page is refused instead of read as other numbers). The file metadata holds
+damaged page is refused instead of read as other numbers), dictionary encoding for the
+text columns only. The file metadata holds
 ``dualarm_log = 2`` and, when the writer knows it, ``dualarm.system`` (the system that
 judged the rows, :mod:`dualarm.logs.system`).
 
@@ -66,8 +67,11 @@ class ParquetFileWriter:
         self._schema = parquet_schema(schema_columns(columns), extra_columns, system=system)
         self.columns = tuple(self._schema.names)
         self._row_group = row_group_rows
+        # dictionary pages for the text columns only: a float column of a log has few
+        # repeated values, and trying a dictionary first takes most of the writing time
+        text = [c for c in self.columns if c not in NUMERIC]
         self._pq = pq.ParquetWriter(path, self._schema, compression="snappy",
-                                    write_page_checksum=True)
+                                    write_page_checksum=True, use_dictionary=text)
         self._pending: list = []
         self._pending_rows = 0
 

@@ -334,7 +334,6 @@ def log_from_arrow(batch, header: tuple[str, ...], *, trim: bool, where) -> Log:
     """A Log from a pyarrow RecordBatch; where = (path, first row) for Parquet messages,
     None for CSV (a rejected value raises Relocate: the line reader names its line)."""
     import pyarrow as pa
-    import pyarrow.compute as pcomp
 
     n = batch.num_rows
     num, text = {}, {}
@@ -352,12 +351,15 @@ def log_from_arrow(batch, header: tuple[str, ...], *, trim: bool, where) -> Log:
                         raise Relocate from None
                     raise LogFormatError(f"{where[0]}: column {c!r}: {exc}") from None
                 continue
-            col = col.cast(pa.float64())
+            if col.type != pa.float64():  # (cast imports pyarrow.compute: 0.3 s)
+                col = col.cast(pa.float64())
             num[c] = np.array(col.to_numpy(zero_copy_only=False), dtype=np.float64)  # null: NaN
         else:
             if pa.types.is_dictionary(col.type):
                 col = col.cast(pa.string())
             if trim:
+                import pyarrow.compute as pcomp  # only for text columns
+
                 col = pcomp.utf8_trim(col, characters=" \t")
             col = col.fill_null("")
             enc = col.dictionary_encode()
