@@ -143,6 +143,26 @@ def test_cli_analyze_with_a_scheduler(sessions, tmp_path, local_scheduler, capsy
     assert (tmp_path / "sessions.parquet").exists()
 
 
+def test_scheduler_of_worker_processes_gives_the_same_sessions(sessions, tmp_path,
+                                                                local_scheduler):
+    from distributed import LocalCluster
+
+    paths = [str(sessions / "s0.csv"), str(sessions / "s3.parquet"), str(sessions / "full.csv")]
+    threads = analyze(paths, tmp_path / "threads", system=SYSTEM, scheduler=local_scheduler,
+                      figures=False)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=":0", silence_logs=50) as cluster:
+        rc = main(["analyze", *paths, "--out", str(tmp_path / "procs"), "--preset", "paper",
+                   "--scheduler", cluster.scheduler_address, "--no-figures"])
+    assert rc == 0
+    got = pq.read_table(tmp_path / "procs" / "sessions.parquet").to_pylist()
+    assert [r["session"] for r in got] == ["s0", "s3", "full"]
+    for r, ref in zip(got, threads, strict=True):
+        for c in ("rows", "min_dc_m", "min_dc_t_s", "min_dc_pair", "time_below_df_s",
+                  "detections", "faults", "faults_by_reason", "replayed", "error"):
+            assert r[c] == ref[c], c
+
+
 def test_unreachable_scheduler_is_one_line(sessions, tmp_path, capsys):
     rc = main(["analyze", str(sessions / "s0.csv"), "--out", str(tmp_path),
                "--scheduler", "tcp://127.0.0.1:9"])

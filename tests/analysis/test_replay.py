@@ -295,6 +295,31 @@ def test_stream_in_chunks_equals_whole_replay(recorded, policy):
     _assert_logs_equal(got, whole)
 
 
+@pytest.mark.parametrize("policy", ["paper", "smooth"])
+def test_summary_fast_path_without_key_points(recorded, policy):
+    from dualarm.analysis.replay import Summary, replay_stream
+    from dualarm.logs import concat_logs
+
+    whole = replay(recorded, SYSTEM, policy)
+    parts = list(replay_stream(_chunks(recorded, 64), SYSTEM, policy, key_points=False))
+    for p in parts:
+        assert np.isnan(p.key_left).all() and np.isnan(p.key_right).all()
+        assert not p.key_left.flags.writeable  # views, no memory
+    fast = concat_logs(parts)
+    assert np.isfinite(whole.key_left).all()  # the full path computes them
+    fast.key_left, fast.key_right = whole.key_left, whole.key_right
+    _assert_logs_equal(fast, whole)
+    np.testing.assert_array_equal(fast.threshold, whole.threshold)
+    np.testing.assert_array_equal(fast.repulsion_left, whole.repulsion_left)
+    a, b = Summary(threshold=SYSTEM.threshold), Summary(threshold=SYSTEM.threshold)
+    for p in parts:
+        a.add(p)
+    b.add(whole)
+    ra, rb = a.result(), b.result()
+    np.testing.assert_array_equal(ra.pop("dc_hist"), rb.pop("dc_hist"))
+    assert ra == rb and ra["rows"] == 200
+
+
 def _brute_summary(log, df):
     """Reference: a plain loop over rows."""
     rows = len(log)

@@ -159,7 +159,7 @@ def analyze_session(path: str | os.PathLike, system=None,
         if not full:
             reader = open_log(path, chunk_rows=chunk_rows)  # needs the joint angles
         chunks = iter(reader) if full else replay_stream(reader, judge.system, policy,
-                                                         degrees=degrees)
+                                                         degrees=degrees, key_points=False)
         acc = Summary(threshold=threshold)
         for chunk in chunks:
             if full and np.any(chunk.state == ""):

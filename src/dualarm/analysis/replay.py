@@ -52,9 +52,10 @@ def _key_points(system: DualArmSystem, q: np.ndarray, side: str) -> np.ndarray:
     return out
 
 
-def _replay_chunk(log: Log, mon: CollisionMonitor, system: DualArmSystem, degrees: bool
-                  ) -> Log:
-    """One chunk through the monitor (continuing its state): the full log of those rows."""
+def _replay_chunk(log: Log, mon: CollisionMonitor, system: DualArmSystem, degrees: bool,
+                  key_points: bool = True) -> Log:
+    """One chunk through the monitor (continuing its state): the full log of those rows
+    (``key_points=False``: key points NaN, read-only views that take no memory)."""
     from dualarm.logs import LINK_PAIR, LOG_COLUMNS, Log, link_pair_names
 
     log.validate()
@@ -67,23 +68,6 @@ def _replay_chunk(log: Log, mon: CollisionMonitor, system: DualArmSystem, degree
         qr = np.radians(qr)
     upstream = _upstream_faults(log, n)
     tr = mon.run(t, ql, qr, fault=upstream)
-    out = Log.empty(n)
-    out.t = t.copy()
-    out.q_left = ql if degrees else ql.copy()
-    out.q_right = qr if degrees else qr.copy()
-    out.key_left = _key_points(system, ql, "left")
-    out.key_right = _key_points(system, qr, "right")
-    out.force_left = np.asarray(log.force_left, dtype=np.float64).copy()
-    out.force_right = np.asarray(log.force_right, dtype=np.float64).copy()
-    out.d = tr.distance
-    out.dc = tr.clearance
-    out.pair = np.ascontiguousarray(tr.pair, dtype=np.int64)
-    out.state = tr.state_names
-    out.stiffness_left = tr.stiffness_left
-    out.stiffness_right = tr.stiffness_right
-    out.threshold = np.asarray(tr.threshold, dtype=np.float64)
-    out.repulsion_left = np.asarray(tr.force_left, dtype=np.float64)
-    out.repulsion_right = np.asarray(tr.force_right, dtype=np.float64)
     fault = tr.fault_names
     if "fault" in log.present and n:
         # a live row whose arm was missing or stale was logged with empty angles (and a
@@ -97,7 +81,21 @@ def _replay_chunk(log: Log, mon: CollisionMonitor, system: DualArmSystem, degree
                 if m.any():
                     m &= np.isnan(q).all(axis=1)
                     fault[m] = reason
-    out.fault = fault
+    if key_points:
+        key_left, key_right = _key_points(system, ql, "left"), _key_points(system, qr, "right")
+    else:
+        key_left = key_right = np.broadcast_to(np.nan, (n, 4, 3))
+    out = Log(t=t.copy(), q_left=ql if degrees else ql.copy(),
+              q_right=qr if degrees else qr.copy(), key_left=key_left, key_right=key_right,
+              force_left=np.asarray(log.force_left, dtype=np.float64).copy(),
+              force_right=np.asarray(log.force_right, dtype=np.float64).copy(),
+              d=tr.distance, dc=tr.clearance,
+              pair=np.ascontiguousarray(tr.pair, dtype=np.int64), state=tr.state_names,
+              stiffness_left=tr.stiffness_left, stiffness_right=tr.stiffness_right,
+              fault=fault, threshold=np.asarray(tr.threshold, dtype=np.float64),
+              repulsion_left=np.asarray(tr.force_left, dtype=np.float64),
+              repulsion_right=np.asarray(tr.force_right, dtype=np.float64),
+              link_pair=np.full(n, "", dtype=object), present=())
     out.extra = {c: np.asarray(v, dtype=object) for c, v in log.extra.items()}
     if "held" in out.extra:  # a live log's rows of the fault hold: recomputed
         out.extra["held"] = np.where(tr.held, "1", "0").astype(object)
@@ -151,7 +149,7 @@ def _as_chunk(chunk) -> Log:
 
 def replay_stream(chunks: Iterable, system: DualArmSystem,
                   policy: str | StiffnessPolicy = "paper", *, degrees: bool = False,
-                  fault_hold: float = 0.0) -> Iterator[Log]:
+                  fault_hold: float = 0.0, key_points: bool = True) -> Iterator[Log]:
     """:func:`replay` chunk by chunk: yields one computed Log per input chunk.
 
     ``chunks`` is any input source: an iterable of :class:`Log` chunks (e.g.
@@ -159,7 +157,9 @@ def replay_stream(chunks: Iterable, system: DualArmSystem,
     ((n,) s, (n, 7) rad or degrees, (n, 7), (n,) str). One monitor runs across the
     chunks, so the rows are exactly those of ``replay`` of the whole log, and memory is
     that of one chunk whatever the length. ``fault_hold`` (s) is the monitor's
-    (:class:`dualarm.monitor.CollisionMonitor`).
+    (:class:`dualarm.monitor.CollisionMonitor`). ``key_points=False`` is the fast path of a
+    summary (:class:`Summary`, ``dualarm analyze``): the key points are not computed and
+    ``key_left``/``key_right`` are read-only NaN views; every other column is the same.
     """
     from dualarm.distance.system import DualArmSystem
     from dualarm.monitor import CollisionMonitor
@@ -169,7 +169,7 @@ def replay_stream(chunks: Iterable, system: DualArmSystem,
                          f"{type(system).__name__}")
     mon = CollisionMonitor(system, policy, fault_hold=fault_hold)
     for chunk in chunks:
-        yield _replay_chunk(_as_chunk(chunk), mon, system, degrees)
+        yield _replay_chunk(_as_chunk(chunk), mon, system, degrees, key_points)
 
 
 def replay(log: Log, system: DualArmSystem, policy: str | StiffnessPolicy = "paper", *,
