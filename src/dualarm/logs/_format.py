@@ -2,16 +2,14 @@
 
 ``format_rows`` writes rows of numbers and coded text into a byte buffer (a plain loop
 over bytes, numba): the one number formatter of the CSV logs, used by
-:class:`dualarm.logs.LogWriter` one row at a time; ``format_blocks`` runs the same loop on
-blocks of rows on numba's threads, for :func:`dualarm.logs.write_log` and
-:class:`dualarm.logs.LogFileWriter` (whole chunks). Reading goes through a library
-(pyarrow's CSV reader, see csv.py).
+:func:`dualarm.logs.write_log` for whole logs and by :class:`dualarm.logs.LogWriter` one
+row at a time. Reading goes through a library (pyarrow's CSV reader, see logs.py).
 """
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 _POW10 = np.array([10.0 ** k for k in range(23)])
 _IPOW10 = np.array([10 ** k for k in range(19)], dtype=np.uint64)
@@ -102,13 +100,20 @@ def _write_float(out, p, x, dec, trim, pow10, ipow10):
 
 
 @njit(cache=True)
-def _format_range(num, plan_kind, plan_index, dec, trim, codes, vocab_bytes, vocab_span,
-                  vocab_off, out, r0, r1, p):
-    """Rows r0 .. r1 - 1 into out from byte p (see format_rows); returns the new p."""
+def format_rows(num, plan_kind, plan_index, dec, trim, codes, vocab_bytes, vocab_span,
+                vocab_off, out):
+    """Format rows into out (uint8); returns the number of bytes written.
+
+    num: (n, k) float64; codes: (n, m) int64, codes[r, j] indexes the vocabulary of text
+    column j, whose entry vocab_span[vocab_off[j] + code] = (start, end) in vocab_bytes.
+    Column c of the output is numeric column plan_index[c] of num with dec[c] decimals
+    (plan_kind[c] == 0) or text column plan_index[c] of codes (plan_kind[c] == 1).
+    """
     pow10 = _POW10
     ipow10 = _IPOW10
+    p = 0
     ncol = plan_kind.shape[0]
-    for r in range(r0, r1):
+    for r in range(num.shape[0]):
         for c in range(ncol):
             if c > 0:
                 out[p] = 44
@@ -124,36 +129,3 @@ def _format_range(num, plan_kind, plan_index, dec, trim, codes, vocab_bytes, voc
         out[p] = 10
         p += 1
     return p
-
-
-@njit(cache=True)
-def format_rows(num, plan_kind, plan_index, dec, trim, codes, vocab_bytes, vocab_span,
-                vocab_off, out):
-    """Format rows into out (uint8); returns the number of bytes written.
-
-    num: (n, k) float64; codes: (n, m) int64, codes[r, j] indexes the vocabulary of text
-    column j, whose entry vocab_span[vocab_off[j] + code] = (start, end) in vocab_bytes.
-    Column c of the output is numeric column plan_index[c] of num with dec[c] decimals
-    (plan_kind[c] == 0) or text column plan_index[c] of codes (plan_kind[c] == 1).
-    """
-    return _format_range(num, plan_kind, plan_index, dec, trim, codes, vocab_bytes,
-                         vocab_span, vocab_off, out, 0, num.shape[0], 0)
-
-
-@njit(cache=True, parallel=True)
-def format_blocks(num, plan_kind, plan_index, dec, trim, codes, vocab_bytes, vocab_span,
-                  vocab_off, out, width, block, ends):
-    """:func:`format_rows` of many rows on numba's threads, the same bytes.
-
-    Rows are formatted in blocks of ``block`` rows, block b into out from byte
-    ``b * block * width`` (``width``: bytes a row can take at most); ``ends[b]`` (int64,
-    one per block) receives the byte where block b ends. The text of the rows is the
-    concatenation of ``out[b * block * width:ends[b]]`` over the blocks in order.
-    """
-    n = num.shape[0]
-    nb = (n + block - 1) // block
-    for b in prange(nb):
-        r0 = b * block
-        r1 = min(n, r0 + block)
-        ends[b] = _format_range(num, plan_kind, plan_index, dec, trim, codes, vocab_bytes,
-                                vocab_span, vocab_off, out, r0, r1, r0 * width)

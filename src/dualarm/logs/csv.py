@@ -58,8 +58,6 @@ __all__ = ["CSV_BLOCK_BYTES", "CsvFileWriter", "CsvFormat", "CsvReader", "LogWri
 
 #: Bytes per block of the streaming CSV reader (about 45 000 rows of the replay minimum).
 CSV_BLOCK_BYTES = 8 << 20
-#: Rows per block of the parallel CSV formatter (:meth:`CsvFormat.write_blocks`).
-FORMAT_BLOCK_ROWS = 1024
 _COMMENT = "# " + SYSTEM_KEY + " "
 #: Numeric schema columns in Log.numeric_matrix order, then stiffness and the commands.
 _NUM_ORDER = [c for c in LOG_COLUMNS if c in NUMERIC]
@@ -88,8 +86,11 @@ class CsvFormat:
                                                                   strict=True)
                              if c in NUMERIC) + len(self.columns)
 
-    def _plan(self, num: np.ndarray, codes: np.ndarray, words: list[list[bytes]]):
-        """(arguments of the compiled formatter before ``out``, bytes a row takes at most)."""
+    def format(self, num: np.ndarray, codes: np.ndarray, words: list[list[bytes]]) -> bytes:
+        """Rows as CSV text: num (n, len(num_names)) float, codes (n, len(text_names)) int
+        indexing ``words[j]`` for text column j."""
+        from dualarm.logs import _format
+
         n = num.shape[0]
         vocab_bytes = np.frombuffer(b"".join(w for ws in words for w in ws) or b"\0",
                                     dtype=np.uint8)
@@ -100,40 +101,13 @@ class CsvFormat:
                 spans.append((pos, pos + len(w)))
                 pos += len(w)
         width = self.num_width + sum(max((len(w) for w in ws), default=0) for ws in words)
-        args = (np.ascontiguousarray(num, dtype=np.float64), self.kind, self.index, self.dec,
-                self.trim, np.ascontiguousarray(codes, dtype=np.int64).reshape(n, -1),
-                vocab_bytes, np.array(spans, dtype=np.int64).reshape(-1, 2),
-                np.array(offs, dtype=np.int64))
-        return args, width
-
-    def format(self, num: np.ndarray, codes: np.ndarray, words: list[list[bytes]]) -> bytes:
-        """Rows as CSV text: num (n, len(num_names)) float, codes (n, len(text_names)) int
-        indexing ``words[j]`` for text column j."""
-        from dualarm.logs import _format
-
-        args, width = self._plan(num, codes, words)
-        out = np.empty(max(num.shape[0], 1) * width, dtype=np.uint8)
-        m = _format.format_rows(*args, out)
+        out = np.empty(max(n, 1) * width, dtype=np.uint8)
+        m = _format.format_rows(np.ascontiguousarray(num, dtype=np.float64), self.kind,
+                                self.index, self.dec, self.trim,
+                                np.ascontiguousarray(codes, dtype=np.int64).reshape(n, -1),
+                                vocab_bytes, np.array(spans, dtype=np.int64).reshape(-1, 2),
+                                np.array(offs, dtype=np.int64), out)
         return out[:m].tobytes()
-
-    def write_blocks(self, f, num: np.ndarray, codes: np.ndarray, words: list[list[bytes]]
-                     ) -> None:
-        """Write the rows of :meth:`format` (the same bytes) to the binary file ``f``,
-        formatted in blocks of FORMAT_BLOCK_ROWS rows on numba's threads
-        (:func:`dualarm.logs._format.format_blocks`): the fast path of whole chunks."""
-        from dualarm.logs import _format
-
-        n = num.shape[0]
-        if n == 0:
-            return
-        args, width = self._plan(num, codes, words)
-        block = FORMAT_BLOCK_ROWS
-        nb = -(-n // block)
-        out = np.empty(n * width, dtype=np.uint8)
-        ends = np.empty(nb, dtype=np.int64)
-        _format.format_blocks(*args, out, width, block, ends)
-        for b in range(nb):
-            f.write(out[b * block * width:ends[b]].data)
 
     def row(self, num: list[float], texts: list[str]) -> str:
         """One row (ending in a newline) from its numbers and texts in column order."""
@@ -319,9 +293,9 @@ class CsvFileWriter:
                 words.append([w.encode("utf-8") for w in ww])
         code_arr = (np.stack(codes, axis=1) if codes
                     else np.zeros((len(log), 0), dtype=np.int64))
-        step = 16_384  # rows per formatting buffer (about 1.3 KB a row of a full log)
+        step = 8192  # rows per formatting buffer (about 1.3 KB a row of a full log)
         for s in range(0, len(log), step):
-            fmt.write_blocks(self._f, num[s:s + step], code_arr[s:s + step], words)
+            self._f.write(fmt.format(num[s:s + step], code_arr[s:s + step], words))
 
     def close(self) -> None:
         """Close the file (idempotent)."""
