@@ -245,11 +245,12 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
     srv, policy = _monitor_server(args, cfg, svc, address, keys, pub)
     with srv:
         prio = set_realtime(args.realtime, "dualarm monitor")
-        _print_monitor_start(args, cfg, srv, policy, keys, pub, prio)
         # the set-up's objects (numba, the system, ...) out of the cyclic collector's reach:
-        # a full collection over them would stall the loop for tens of ms
+        # a full collection over them would stall the loop for tens of ms. Before the start
+        # line: a controller starts sending when it reads it
         gc.collect()
         gc.freeze()
+        _print_monitor_start(args, cfg, srv, policy, keys, pub, prio)
         try:
             srv.serve(install_signals=True, duration=args.duration)
         finally:
