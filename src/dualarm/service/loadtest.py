@@ -381,9 +381,11 @@ def drive_arms(addr: tuple[str, int], duration: float, rate: float, scenario: Sc
            keys: P.ArmKeys | None = None, gap: float = 0.005) -> dict:
     """Both arms at ``rate`` Hz each for ``duration`` s, then collect the last answers.
 
-    ``stop()`` is called 0.1 s after the last joint state (the server shuts down), and
-    answers are collected until ``stopped()`` is true (at most 30 s) plus 0.1 s, so every
-    answer the server sent, its watchdog ticks included, reaches an open socket.
+    ``stop()`` is called once no answer to a joint state has come for 0.25 s after the last
+    one (so a server that is behind reads its backlog first; at most 10 s), and answers are
+    collected
+    until ``stopped()`` is true (at most 30 s) plus 0.1 s, so every answer the server sent,
+    its watchdog ticks included, reaches an open socket.
     """
     scenario.keys = keys
     gens = {arm: _ArmGen(Client(arm, addr, key=keys)) for arm in ("left", "right")}
@@ -461,9 +463,19 @@ def drive_arms(addr: tuple[str, int], duration: float, rate: float, scenario: Sc
                 next_status = now + status_interval
         elapsed = time.monotonic() - start
         running[0] = False
-        end = time.monotonic() + 0.1
-        while time.monotonic() < end:
-            collect(end - time.monotonic())
+        # the server may still be reading a backlog (a loaded machine): collect until no
+        # answer has come for 0.25 s (at least 0.1 s, at most 10 s), then stop it
+        first = time.monotonic()
+        quiet_since = first
+        seen = sum(g.own_answers for g in gens.values())
+        while True:
+            now = time.monotonic()
+            if now - first >= 10.0 or (now - first >= 0.1 and now - quiet_since >= 0.25):
+                break
+            collect(0.01)
+            got = sum(g.own_answers for g in gens.values())
+            if got != seen:
+                seen, quiet_since = got, time.monotonic()
         if stop is not None:
             stop()
             end = time.monotonic() + 30.0
