@@ -14,6 +14,8 @@ Layout (every key optional)::
     allow_out_of_range = []    # keys whose plausibility bound is waived, e.g. ["radius"]
     model = "key-segments"     # or "per-link" (then [[links.left]] / [[links.right]])
     refine_band = inf          # m, per-link: pairs are refined below df + refine_band
+    skip_pairs = []            # per-link: [[left link, right link], ...] not checked, e.g.
+                               # [["lbr_link_0", "lbr_link_1"], ...] (the shoulder pairs)
 
     [[links.left]]             # per-link model, one table per link (written by dualarm fit
     link = "link_1"            # --model per-link; docs/concepts/geometry.md)
@@ -107,7 +109,8 @@ DEGREE_KEYS = ("alpha_deg", "lower_deg", "upper_deg", "theta_deg", "tilt_deg")
 DEG_KEY_RADIANS_MAX = 2 * math.pi
 
 _TOP_KEYS = {"radius", "threshold", "pairs", "mounting", "base_left", "base_right", "left",
-             "right", "system", "allow_out_of_range", "model", "refine_band", "links"}
+             "right", "system", "allow_out_of_range", "model", "refine_band", "links",
+             "skip_pairs"}
 _SECTIONS = ("monitor", "service", "sim")
 _MOUNT_KEYS = {"L", "theta_deg", "tilt_deg"}
 _ARM_KEYS = {"d", "a", "alpha_deg", "theta_offset_deg", "lower_deg", "upper_deg", "tool",
@@ -635,9 +638,21 @@ def _pairs_value(pairs, source: str):
     return pairs
 
 
+def _skip_pairs_value(value, source: str) -> tuple[tuple[str, str], ...]:
+    """``skip_pairs``: a list of [left link, right link] name pairs."""
+    if not isinstance(value, list) or not all(
+            isinstance(p, list) and len(p) == 2 and all(isinstance(n, str) and n for n in p)
+            for p in value):
+        raise ValueError(f"{source}: skip_pairs must be a list of [left link, right link] "
+                         f"name pairs, e.g. [[\"lbr_link_1\", \"lbr_link_1\"]], got "
+                         f"{_show(value)}")
+    return tuple((a, b) for a, b in value)
+
+
 def _links_model(data: dict, source: str, allow) -> dict:
-    """``model``, ``refine_band`` and ``[[links.left]]``/``[[links.right]]`` as
-    DualArmSystem keywords (only those the file gives)."""
+    """``model``, ``refine_band``, ``skip_pairs`` and ``[[links.left]]``/``[[links.right]]``
+    as DualArmSystem keywords (only those the file gives; a file that gives its own links
+    leaves out only the pairs its ``skip_pairs`` names)."""
     from dualarm.distance.system import MODELS
     from dualarm.model.links import LinkCapsule
 
@@ -655,7 +670,11 @@ def _links_model(data: dict, source: str, allow) -> dict:
     links = data.get("links")
     if links is not None and model != "per-link":
         raise ValueError(f'{source}: [[links.*]] tables need model = "per-link"')
+    skip = _skip_pairs_value(data["skip_pairs"], source) if "skip_pairs" in data else None
     if model == "key-segments":
+        if skip:
+            raise ValueError(f'{source}: skip_pairs needs model = "per-link" (key segments: '
+                             "use `pairs`)")
         kw["links"] = None
     elif model == "per-link":
         if not isinstance(links, dict) or set(links) != {"left", "right"}:
@@ -672,6 +691,9 @@ def _links_model(data: dict, source: str, allow) -> dict:
                 row, where=f"{source}: [[links.{side}]] #{k + 1}")
                 for k, row in enumerate(rows)))
         kw["links"] = tuple(sides)
+        kw["skip_pairs"] = skip or ()
+    elif skip is not None:
+        kw["skip_pairs"] = skip
     return kw
 
 
@@ -856,6 +878,7 @@ def config_to_toml(config: Config | DualArmSystem, *, defaults: bool = True) -> 
     if "links" in d:
         out["model"] = d["model"]
         out["refine_band"] = d["refine_band"]
+        out["skip_pairs"] = d.get("skip_pairs", [])
     allow = sorted(set(config.allow_out_of_range) | _implausible_keys(s))
     if allow:  # what is written loads back, whatever the system
         out["allow_out_of_range"] = allow

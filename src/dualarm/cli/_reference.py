@@ -227,6 +227,11 @@ CONFIG_SYSTEM_KEYS = (
                 "docs/concepts/geometry.md)"),
     ("`refine_band`", "m, per-link: a pair with a polytope is refined (GJK) when its "
                       "capsule clearance is below df + refine_band; `inf`: always"),
+    ("`skip_pairs`", "per-link: `[[left link, right link], ...]`, pairs not checked besides "
+                     "those of two links fixed to the bases, e.g. the shoulder pairs of a "
+                     "fixed mounting (`dualarm fit --skip-pairs`, which prints their smallest "
+                     "distance); a file with its own `[[links.*]]` leaves out only those it "
+                     "names"),
     ("`links`: `[[links.left]]`, `[[links.right]]`",
      "per-link: one table per link: `link`, `frame` (its chain frame), `start`, `end`, "
      "`radius` (m, the capsule in that frame), `segment` (0..3, for names), optional "

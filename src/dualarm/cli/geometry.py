@@ -2,7 +2,7 @@
 
     dualarm fit URDF --base-link L --tip-link L [--config FILE | --preset P] --out FILE
                 [--overwrite] [--model key-segments|per-link] [--hulls all|fixed|none]
-                [--hull-vertices N] [--refine-band M]
+                [--hull-vertices N] [--refine-band M] [--skip-pairs none|shoulders|L:R,...]
     dualarm validate [--config FILE | --preset P] [--urdf URDF --base-link L --tip-link L]
                      [--samples N | --log FILE] [--seed S] [--out DIR [--overwrite]]
 
@@ -51,6 +51,11 @@ def register(subparsers) -> None:
     f.add_argument("--refine-band", default="0.1", metavar="M",
                    help="per-link: refine a pair with its polytopes when its capsule "
                         "clearance is below df + M (m, default 0.1; inf: always)")
+    f.add_argument("--skip-pairs", default="none", metavar="PAIRS",
+                   help="per-link: link pairs the monitor leaves out besides the two bases: "
+                        "none (default), shoulders (the pairs only the joints about AB and "
+                        "A'B' move; fit prints their smallest distance over the limits), or "
+                        "LEFT:RIGHT,... link names")
     f.set_defaults(func=_cmd_fit)
 
     v = subparsers.add_parser(
@@ -127,6 +132,25 @@ def _refine_band(text: str) -> float:
     return v
 
 
+def _skip_pairs(text: str):
+    """``--skip-pairs``: () for none, "shoulders", or a tuple of (left, right) names."""
+    from dualarm.cli._common import CLIError
+
+    text = text.strip()
+    if text in ("", "none"):
+        return ()
+    if text == "shoulders":
+        return "shoulders"
+    out = []
+    for item in text.split(","):
+        a, sep, b = item.strip().partition(":")
+        if not sep or not a.strip() or not b.strip():
+            raise CLIError(f"--skip-pairs: expected none, shoulders or LEFT:RIGHT,... link "
+                           f"names, got {item.strip()!r}")
+        out.append((a.strip(), b.strip()))
+    return tuple(out)
+
+
 def _cmd_fit(args: argparse.Namespace) -> int:
     from dualarm.cli._common import CLIError, load_system_arg, refuse_existing
     from dualarm.config import Config, config_to_toml, load_config
@@ -140,6 +164,9 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     if args.hull_vertices < 8:
         raise CLIError(f"--hull-vertices must be >= 8, got {args.hull_vertices}")
     band = _refine_band(args.refine_band)
+    skip = _skip_pairs(args.skip_pairs)
+    if skip and args.model != "per-link":
+        raise CLIError("--skip-pairs needs --model per-link (key segments leave out AB-A'B')")
     cfg = load_system_arg(args.config, preset=args.preset)
     left, right = _load_arms(args)
     if args.model == "per-link":
@@ -147,9 +174,11 @@ def _cmd_fit(args: argparse.Namespace) -> int:
 
         try:
             fit = fit_links_system(left, right, template=cfg.system, hulls=args.hulls,
-                                   max_vertices=args.hull_vertices, refine_band=band)
+                                   max_vertices=args.hull_vertices, refine_band=band,
+                                   skip_pairs=skip)
         except ValueError as exc:
-            raise CLIError(str(exc)) from exc
+            raise CLIError(f"--skip-pairs: {exc}" if "skip_pairs" in str(exc)
+                           else str(exc)) from exc
         print(format_links_table(fit))
         if fit.base_overlap:
             print(f"dualarm fit: WARNING: the links fixed to the two bases overlap "

@@ -42,11 +42,14 @@ def register(subparsers) -> None:
     p.add_argument("--out", default="runs", metavar="DIR", help="output directory (runs/)")
     add_overwrite_arg(p, help="replace this run's files already in DIR (motion_<M>.csv and "
                               "motion_<M>_*.png); without it they are never overwritten")
-    p.add_argument("--geometry", choices=("capsules", "meshes"), default=None,
+    p.add_argument("--geometry", choices=("capsules", "meshes", "links"), default=None,
                    help="MuJoCo contact geometry: the arms' collision meshes (convex hulls; "
-                        "the default when the arms have meshes, e.g. --preset iiwa14) or "
-                        "the key-segment capsules (the default for DH arms, e.g. the default "
-                        "preset iiwa7-covered)")
+                        "the default when the arms have meshes, e.g. --preset iiwa14), the "
+                        "per-link model's shapes (the default for a per-link system with DH "
+                        "arms, e.g. --preset iiwa7-links; for a key-segment system those of "
+                        "the per-link preset of the same arms) or the key-segment capsules "
+                        "(the default for other DH arms, e.g. the default preset "
+                        "iiwa7-covered)")
     p.add_argument("--tester", choices=("scripted", "person"), default="scripted",
                    help="scripted hand (60 N, pushes whatever it feels; default) or a "
                         "person (32 N, backs off when the arm stiffens)")
@@ -72,8 +75,9 @@ def format_summary(rows: list[dict]) -> str:
     """A Markdown table of :meth:`SimResult.summary` rows.
 
     The last two columns state the MuJoCo contact geometry ("meshes": the convex hulls of
-    the links' collision meshes; "capsules": the key-segment capsules) and, for meshes, the
-    smallest hull-to-hull gap of the run (m) and the links there ("-" for capsules)."""
+    the links' collision meshes; "links": the per-link model's shapes; "capsules": the
+    key-segment capsules) and, for meshes and links, the smallest gap between those shapes
+    over the run (m) and the links there ("-" for capsules)."""
     head = ("| motion | monitor | dc start (m) | min dc (m) | at t (s) | closest pair | "
             "max F left (N) | max F right (N) | detections | first detection (s) | "
             "F left / right then (N) | arms touch (MuJoCo) | geometry | min gap (m) |")
@@ -218,9 +222,14 @@ def _register_campaign(subparsers) -> None:
                    help=f"system of every run (default {DEFAULT_PRESET}, capsule contacts; "
                         "iiwa14: two LBR iiwa 14 with radii fitted to their meshes, mesh "
                         "contacts)")
-    p.add_argument("--geometry", choices=("capsules", "meshes"), default=None,
+    p.add_argument("--geometry", choices=("capsules", "meshes", "links"), default=None,
                    help="contact geometry of the MuJoCo model (default: meshes when the "
-                        "preset's arms have them, else capsules)")
+                        "preset's arms have them, else the per-link shapes for a per-link "
+                        "preset, else capsules; links on a key-segment preset: the shapes of "
+                        "the per-link preset of the same arms, e.g. iiwa7-links for "
+                        "iiwa7-covered)")
+    p.add_argument("--threshold", type=float, default=None, metavar="M",
+                   help="df of every run, m (default: the preset's, 0.2)")
     p.add_argument("--tester", choices=("person", "scripted"), default="person",
                    help="person: backs off when the arm stiffens (default); scripted: "
                         "pushes at its force limit whatever it feels")
@@ -268,14 +277,17 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     need("mujoco", extra="sim", what="dualarm campaign", package="MuJoCo")
     if args.jobs is not None and args.jobs < 1:
         raise CLIError(f"--jobs must be >= 1, got {args.jobs}")
+    if args.threshold is not None and not 0.02 <= args.threshold <= 1.0:
+        raise CLIError(f"--threshold must be within 0.02..1 m, got {args.threshold}")
     refuse_existing([Path(args.out) / n for n in ("campaign.csv", "campaign.md")
                      + (() if args.no_figures else ("campaign.png",))],
                     overwrite=args.overwrite, noun="a campaign")
     grid = _campaign_grid(args)
     try:
         rows = run_campaign(args.out, grid, jobs=args.jobs, geometry=args.geometry,
-                            tester=args.tester, preset=args.preset, progress=not args.quiet,
-                            figure=not args.no_figures, overwrite=args.overwrite)
+                            tester=args.tester, preset=args.preset, threshold=args.threshold,
+                            progress=not args.quiet, figure=not args.no_figures,
+                            overwrite=args.overwrite)
     except FileExistsError as exc:
         raise CLIError(str(exc)) from exc
     except OSError as exc:

@@ -321,6 +321,24 @@ def _check_links(links, left: Arm, right: Arm) -> tuple[tuple, tuple]:
     return ll, rl
 
 
+def _check_skip_pairs(skip) -> tuple[tuple[str, str], ...]:
+    """``skip_pairs`` as a tuple of (left link, right link) name pairs, in the order given,
+    without repeats."""
+    if isinstance(skip, (str, bytes)):
+        raise ValueError(f"Expected `skip_pairs` to be a list of [left link, right link] "
+                         f"names, got {skip!r}")
+    try:
+        rows = [tuple(p) for p in skip]
+    except TypeError:
+        raise ValueError(f"Expected `skip_pairs` to be a list of [left link, right link] "
+                         f"names, got {skip!r}") from None
+    for p in rows:
+        if len(p) != 2 or not all(isinstance(n, str) and n for n in p):
+            raise ValueError(f"Expected each of `skip_pairs` to be [left link, right link] "
+                             f"(two names), got {list(p)!r}")
+    return tuple(dict.fromkeys(rows))
+
+
 def _link_layout(arm: Arm, caps: tuple) -> KP.ArmLayout:
     """Kernel layout of the per-link model of one arm: each capsule's ends, then A..E."""
     pts, els = [], []
@@ -357,18 +375,25 @@ class DualArmSystem:
     links : (sequence of LinkCapsule, sequence of LinkCapsule), optional
         The per-link model (:func:`dualarm.geometry.links.fit_links`): dc is then taken
         over every pair of a left and a right link but those of two links fixed to the
-        bases (frame 0; their distance is a constant of the mounting), and ``radius`` and
+        bases (frame 0; their distance is a constant of the mounting) and those of
+        ``skip_pairs``, and ``radius`` and
         ``pairs`` describe only the key segments that names and views still use.
     refine_band : float, m
         Per-link model: a pair with a polytope is refined (its exact polytope distance,
         GJK) when its capsule clearance is below df + ``refine_band``; dc is then exact to
         the polytopes up to df + ``refine_band`` and the capsule bound above
         (docs/concepts/geometry.md). ``inf`` (default): always.
+    skip_pairs : sequence of (str, str), optional
+        Per-link model: (left link, right link) names of pairs that are not checked
+        either, e.g. the shoulder pairs of a fixed mounting, whose distance only the
+        rotation of joint 1 changes (:func:`dualarm.geometry.links.shoulder_pairs`;
+        ``dualarm fit`` prints their smallest distance). Default none. A key-segment
+        system has none (ValueError when given).
     """
 
     def __init__(self, *, left: Arm, right: Arm, base_left, base_right, radius=0.0,
                  threshold: float = 0.0, pairs: str | Iterable = "paper", links=None,
-                 refine_band: float = math.inf) -> None:
+                 refine_band: float = math.inf, skip_pairs: Iterable = ()) -> None:
         for arm, nm in ((left, "left"), (right, "right")):
             if not isinstance(arm, Arm):
                 raise ValueError(f"Expected `{nm}` to be an Arm, got {type(arm).__name__}")
@@ -387,7 +412,11 @@ class DualArmSystem:
             raise ValueError(f"Expected `refine_band` to be a number >= 0 (m) or inf, got "
                              f"{refine_band!r}")
         self._refine_band = float(refine_band)
+        skip = _check_skip_pairs(skip_pairs)
         if links is None:
+            if skip:
+                raise ValueError("`skip_pairs` names link pairs of the per-link model; this "
+                                 "system has no `links` (key segments: use `pairs`)")
             self._links = None
             layouts = (KP.key_segment_layout(left, self._radii[0]),
                        KP.key_segment_layout(right, self._radii[1]))
@@ -398,13 +427,24 @@ class DualArmSystem:
             self._links = _check_links(links, left, right)
             ll, rl = self._links
             layouts = (_link_layout(left, ll), _link_layout(right, rl))
+            lnames = [c.link for c in ll]
+            rnames = [c.link for c in rl]
+            for a, b in skip:
+                if a not in lnames or b not in rnames:
+                    side, name, names = (("left", a, lnames) if a not in lnames
+                                         else ("right", b, rnames))
+                    raise ValueError(f"`skip_pairs` [{a!r}, {b!r}]: the {side} arm has no "
+                                     f"link {name!r} (its links: {', '.join(names)})")
             kpairs = tuple((i, j) for i in range(len(ll)) for j in range(len(rl))
-                           if not (ll[i].frame == 0 and rl[j].frame == 0))
+                           if not (ll[i].frame == 0 and rl[j].frame == 0)
+                           and (lnames[i], rnames[j]) not in skip)
             if not kpairs:
-                raise ValueError("every link of both arms is fixed to its base: no pair moves")
+                raise ValueError("no pair of links is left to check (every pair is fixed to "
+                                 "the bases or in `skip_pairs`)")
             self._names = (tuple(c.link for c in ll), tuple(c.link for c in rl))
             seg_l = np.array([c.segment for c in ll])
             seg_r = np.array([c.segment for c in rl])
+        self._skip_pairs = skip
         self._element_pairs = kpairs
         self._seg_l = np.array(seg_l, dtype=np.int64)
         self._seg_r = np.array(seg_r, dtype=np.int64)
@@ -448,6 +488,10 @@ class DualArmSystem:
                                  "segments or the links.")
     element_pairs = property(lambda self: self._element_pairs,
                              doc="The checked (left element, right element) pairs.")
+    skip_pairs = property(lambda self: self._skip_pairs,
+                          doc="Per-link model: the (left link, right link) names of the "
+                              "pairs left out besides those fixed to the bases (a tuple, "
+                              "empty for none).")
     element_segments = property(lambda self: (self._seg_l, self._seg_r),
                                 doc="(left, right) int arrays: the key segment (0..3) of "
                                     "each element (the identity for the key-segment "
@@ -473,20 +517,26 @@ class DualArmSystem:
         return cls(**kw)
 
     def replace(self, **overrides) -> DualArmSystem:
-        """A copy with some constructor arguments replaced."""
+        """A copy with some constructor arguments replaced. ``skip_pairs`` is kept (its
+        link names must be in new ``links``) unless ``links=None`` makes a key-segment
+        system, which has none."""
         kw = dict(left=self._left, right=self._right, base_left=self._base_left,
                   base_right=self._base_right, radius=self._radius,
                   threshold=self._threshold,
                   pairs=self._pairs_spec if self._pairs_spec else self._pairs,
-                  links=self._links, refine_band=self._refine_band)
+                  links=self._links, refine_band=self._refine_band,
+                  skip_pairs=self._skip_pairs)
+        if "links" in overrides and overrides["links"] is None:
+            kw["skip_pairs"] = ()
         kw.update(overrides)
         return DualArmSystem(**kw)
 
     def __repr__(self) -> str:
         if self._links is not None:
+            skip = f", skip_pairs={len(self._skip_pairs)}" if self._skip_pairs else ""
             return (f"DualArmSystem(model='per-link', links={len(self._links[0])} + "
                     f"{len(self._links[1])}, threshold={self._threshold!r}, "
-                    f"refine_band={self._refine_band!r})")
+                    f"refine_band={self._refine_band!r}{skip})")
         return (f"DualArmSystem(radius={self._radius!r}, threshold={self._threshold!r}, "
                 f"pairs={self._pairs_spec or list(self._pairs)!r})")
 
@@ -621,6 +671,8 @@ class DualArmSystem:
             out["refine_band"] = self._refine_band
             out["links"] = {"left": [c.to_dict() for c in self._links[0]],
                             "right": [c.to_dict() for c in self._links[1]]}
+            if self._skip_pairs:
+                out["skip_pairs"] = [list(p) for p in self._skip_pairs]
         return out
 
 

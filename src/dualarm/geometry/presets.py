@@ -32,6 +32,7 @@ from dualarm.model.links import LinkCapsule
 __all__ = [
     "DEFAULT_PRESET",
     "IIWA7_COVERED_RADII",
+    "IIWA7_LINKS_SKIP_PAIRS",
     "IIWA14_FITTED_RADII",
     "PRESETS",
     "PRESET_LINKS",
@@ -179,11 +180,22 @@ def preset_links(name: str) -> tuple[LinkCapsule, ...]:
                  for k, row in enumerate(doc["links"]))
 
 
+#: The link pairs the "iiwa7-links" preset leaves out besides the two bases: its shoulder
+#: pairs (dualarm.geometry.links.shoulder_pairs), which only joint 1 of each arm moves. On
+#: the paper mounting their polytopes are at least 0.235 m apart (link 0 - link 1') and
+#: 0.352 m (link 1 - link 1') over the joint limits (``shoulder_pair_distances``,
+#: docs/concepts/geometry.md): above df, so they can never start a detection, but checked
+#: they would hold dc at or below 0.243 m in every configuration.
+IIWA7_LINKS_SKIP_PAIRS = (("lbr_link_0", "lbr_link_1"), ("lbr_link_1", "lbr_link_0"),
+                          ("lbr_link_1", "lbr_link_1"))
+
+
 def _iiwa7_links() -> Preset:
     caps = preset_links("iiwa7-links")
     radius = np.array([IIWA7_COVERED_RADII, IIWA7_COVERED_RADII])
     return Preset("iiwa7-links", DualArmSystem.paper(
-        radius=radius, pairs="all", links=(caps, caps), refine_band=PRESET_REFINE_BAND))
+        radius=radius, pairs="all", links=(caps, caps), refine_band=PRESET_REFINE_BAND,
+        skip_pairs=IIWA7_LINKS_SKIP_PAIRS))
 
 
 def _iiwa14_links() -> Preset:

@@ -44,7 +44,8 @@ class ValidationReport:
         ``FALSE_STIFFENING_MARGIN`` (0.05 m)
     base_group_min : m, min true distance between the links not in dc because both are
         fixed relative to each other (key segments: the links both covered by AB / A'B';
-        per-link: the links fixed to the two bases); nan if no such links
+        per-link: the links fixed to the two bases, and the system's ``skip_pairs``); nan
+        if no such links
     throughput : configurations per second (coal + model)
     model : the system's distance model ("key-segments" or "per-link")
     dc, true : ndarray (n,), m
@@ -159,15 +160,19 @@ def _set(obj, T: np.ndarray) -> None:
                                       np.ascontiguousarray(T[:3, 3])))
 
 
-def _true_distance(L: _MeshArm, R: _MeshArm, Tl: np.ndarray, Tr: np.ndarray
-                   ) -> tuple[float, float]:
-    """(min distance over the checked link pairs, min over the AB x A'B' group), m."""
+def _true_distance(L: _MeshArm, R: _MeshArm, Tl: np.ndarray, Tr: np.ndarray,
+                   group: np.ndarray | None = None) -> tuple[float, float]:
+    """(min distance over the checked link pairs, min over the pairs not checked), m.
+
+    ``group`` (links of L x links of R, bool): the pairs not checked; default the AB x
+    A'B' group (``_MeshArm.ab``)."""
     coal = _coal()
     cl = np.einsum("kij,kj->ki", Tl[:, :3, :3], L.centres) + Tl[:, :3, 3]
     cr = np.einsum("kij,kj->ki", Tr[:, :3, :3], R.centres) + Tr[:, :3, 3]
     lower = (np.linalg.norm(cl[:, None] - cr[None], axis=2) - L.radii[:, None]
              - R.radii[None])
-    group = L.ab[:, None] & R.ab[None]
+    if group is None:
+        group = L.ab[:, None] & R.ab[None]
     best = {False: math.inf, True: math.inf}
     present = [g for g in (False, True) if (group == g).any()]
     for i, j in zip(*np.unravel_index(np.argsort(lower, axis=None), lower.shape), strict=True):
@@ -201,8 +206,8 @@ def validate(system, *, samples: int | None = None, q_left=None, q_right=None,
     q_left, q_right : array_like (N, n) rad, e.g. the rows of a log
     fits : the FitResult of each arm, to know which links the AB segments cover (default:
         computed; key-segment model only); the AB x A'B' link group is reported apart
-        (``base_group_min``). For the per-link model the group is the links fixed to the
-        two bases (frame 0).
+        (``base_group_min``). For the per-link model the group is the pairs of links fixed
+        to the two bases (frame 0) and the system's ``skip_pairs``.
     tolerance : m; dc > true + tolerance counts as an over-estimate
 
     The true distance is the minimum of coal.distance over every left-link x right-link
@@ -232,7 +237,8 @@ def validate(system, *, samples: int | None = None, q_left=None, q_right=None,
         ql, qr = np.broadcast_arrays(ql, qr)
         ql = ql.reshape(-1, left.n_joints)
         qr = qr.reshape(-1, right.n_joints)
-    if getattr(system, "model", "key-segments") == "per-link":
+    per_link = getattr(system, "model", "key-segments") == "per-link"
+    if per_link:
         cover_l = {lk.name: 0 for lk in left.links if lk.frame == 0}
         cover_r = {lk.name: 0 for lk in right.links if lk.frame == 0}
     else:
@@ -240,14 +246,20 @@ def validate(system, *, samples: int | None = None, q_left=None, q_right=None,
         cover_l, cover_r = _covering(left, fl), _covering(right, fr)
     L = _mesh_arm(left, cover_l)
     R = _mesh_arm(right, cover_r)
+    group = None
+    if per_link:  # the bases' pairs and the system's skip_pairs are not in dc
+        skip = set(getattr(system, "skip_pairs", ()))
+        group = (L.ab[:, None] & R.ab[None]) | np.array(
+            [[(left.links[i].name, right.links[j].name) in skip for j in R.idx]
+             for i in L.idx], dtype=bool).reshape(len(L.idx), len(R.idx))
     t0 = time.perf_counter()
     dc = np.asarray(system.min_distance(ql, qr).clearance, dtype=np.float64).reshape(-1)
     Pl = L.poses(np.asarray(system.base_left), ql)
     Pr = R.poses(np.asarray(system.base_right), qr)
     true = np.empty(len(ql))
-    group = np.empty(len(ql))
+    gmin = np.empty(len(ql))
     for k in range(len(ql)):
-        true[k], group[k] = _true_distance(L, R, Pl[k], Pr[k])
+        true[k], gmin[k] = _true_distance(L, R, Pl[k], Pr[k], group)
     elapsed = time.perf_counter() - t0
     diff = dc - true
     near = dc < system.threshold
@@ -256,7 +268,7 @@ def validate(system, *, samples: int | None = None, q_left=None, q_right=None,
     fs = float(np.mean(true[near] >= df)) if near.any() else math.nan
     fs_far = (float(np.mean(true[near] >= df + FALSE_STIFFENING_MARGIN)) if near.any()
               else math.nan)
-    gmin = float(np.min(group)) if np.isfinite(group).any() else math.nan
+    gmin = float(np.min(gmin)) if np.isfinite(gmin).any() else math.nan
     return ValidationReport(
         n=len(ql), over=int(np.sum(diff > tolerance)), worst_over=float(diff.max()),
         n_near=int(near.sum()),
@@ -271,7 +283,7 @@ def format_validation(rep: ValidationReport, *, title: str = "model") -> str:
     """The report as Markdown lines."""
     verdict = ("CONSERVATIVE: dc never exceeded the mesh distance" if rep.over == 0 else
                "NOT CONSERVATIVE: dc over-estimated the mesh distance")
-    group = ("links fixed to the two bases" if rep.model == "per-link"
+    group = ("link pairs fixed to the two bases or in skip_pairs" if rep.model == "per-link"
              else "AB x A'B' link group")
     return "\n".join([
         f"## {title}: {verdict}",

@@ -8,7 +8,7 @@ one leading CSV comment line ``# dualarm.system {...}`` before the header. The d
      "system": {radius, threshold, pairs, base_left, base_right, left, right}}
 
 (a per-link system adds ``model``, ``refine_band`` and ``links``: its capsules and
-polytopes, :meth:`LinkCapsule.to_dict`).
+polytopes, :meth:`LinkCapsule.to_dict`; and ``skip_pairs`` when it leaves link pairs out).
 
 ``system`` is :meth:`DualArmSystem.to_dict` (SI units, angles in rad) with every arm
 self-contained: a DH arm as its DH table, any other arm (e.g. one read from a URDF) as its
@@ -41,7 +41,8 @@ SYSTEM_FORMAT = "dualarm.system/1"
 
 _WORDS = {"radius": "radii", "threshold": "df", "pairs": "pairs", "base_left": "mounting",
           "base_right": "mounting", "left": "left arm", "right": "right arm",
-          "model": "model", "refine_band": "refine band", "links": "links"}
+          "model": "model", "refine_band": "refine band", "links": "links",
+          "skip_pairs": "skipped pairs"}
 
 
 @dataclass(frozen=True)
@@ -162,6 +163,7 @@ def _build(desc: dict) -> DualArmSystem:
                                   for k, row in enumerate(desc["links"][side]))
                             for side in ("left", "right"))
         kw["refine_band"] = float(desc["refine_band"])
+        kw["skip_pairs"] = tuple(tuple(p) for p in desc.get("skip_pairs", ()))
     return DualArmSystem(left=Arm.from_dict(desc["left"]), right=Arm.from_dict(desc["right"]),
                          base_left=np.array(desc["base_left"], dtype=np.float64),
                          base_right=np.array(desc["base_right"], dtype=np.float64),

@@ -21,7 +21,11 @@ Per run (one row of ``campaign.csv``):
     can change (all but the shoulder pairs: base and link 1 of each arm for the LBR
     iiwa 14, ``dualarm.sim.model.shoulder_bodies``, whose gaps are constants of the
     mounting, 0.065-0.338 m); MuJoCo's ``mj_geomDistance`` every 10th tick,
-    ``SimResult.min_geom_distance``; 0 or slightly negative when they touch).
+    ``SimResult.min_geom_distance``; 0 or slightly negative when they touch); for the
+    per-link shapes ("links") the same over those shapes (the shoulder pairs left out
+    likewise: link 0 and link 1 of each LBR iiwa 7).
+``df_m``
+    df of the run (m): the preset's, or ``--threshold``.
 ``contact``
     MuJoCo reported a contact between a left and a right geom in some tick.
 ``peak_force_N``
@@ -37,8 +41,12 @@ Per run (one row of ``campaign.csv``):
 The system is a preset (``--preset``, default
 :data:`dualarm.geometry.presets.DEFAULT_PRESET`, ``iiwa7-covered``: the paper's LBR iiwa 7
 with radii that cover its housings, capsule contacts; ``iiwa14``: two LBR iiwa 14 with
-radii fitted to their meshes) and the contact geometry its meshes when it has them
-(``--geometry``).
+radii fitted to their meshes; ``iiwa7-links``: the per-link model of the LBR iiwa 7, its
+shapes as contacts), optionally with another df (``--threshold``), and the contact
+geometry (``--geometry``) its meshes when it has them, else its per-link shapes when it
+has them, else its capsules; ``--geometry links`` gives a key-segment preset the shapes of
+the per-link preset of the same arms, so two models can be compared on one contact
+geometry.
 
 Runs are spread over processes (``--jobs``, default: the CPU count); a progress line on
 stderr counts finished runs.
@@ -70,7 +78,7 @@ _REST, _HOLD, _BACK = 0.5, 1.5, 6.0
 OFFSET_SCALE = 3.0
 
 CAMPAIGN_COLUMNS: tuple[str, ...] = (
-    "motion", "policy", "force_limit_N", "approach", "preset", "geometry", "tester",
+    "motion", "policy", "force_limit_N", "approach", "preset", "geometry", "tester", "df_m",
     "min_clearance_m", "min_clearance_pair",
     "contact", "peak_force_N", "dc_min_m", "reactions", "stop_s", "repulsion_max_N",
     "threshold_max_m", "first_contact_s", "duration_s", "wall_s", "cpu_s")
@@ -86,8 +94,9 @@ class Grid:
     policies: tuple[str, ...]
 
     def specs(self, geometry: str = "capsules", tester: str = "person",
-              preset: str = "paper") -> list[RunSpec]:
-        return [RunSpec(m, p, float(f), a, geometry, tester, preset) for m, f, a, p in
+              preset: str = "paper", threshold: float | None = None) -> list[RunSpec]:
+        return [RunSpec(m, p, float(f), a, geometry, tester, preset, threshold)
+                for m, f, a, p in
                 itertools.product(self.motions, self.forces, self.approaches, self.policies)]
 
 
@@ -108,6 +117,7 @@ class RunSpec:
     geometry: str = "capsules"
     tester: str = "person"
     preset: str = "paper"
+    threshold: float | None = None  # m: df of the run; None: the preset's
 
     @property
     def duration(self) -> float:
@@ -127,20 +137,35 @@ def _all_pairs_clearance(system, ql, qr):
     return system.replace(pairs=MOVING_PAIRS).min_distance(ql, qr, check_limits=False).clearance
 
 
+_SYSTEMS: dict = {}
+
+
+def campaign_system(name: str, threshold: float | None = None):
+    """The system of a campaign's runs: preset ``name``, with df = ``threshold`` (m) when
+    given; built once per process (so its MuJoCo model text is generated once)."""
+    from dualarm.geometry.presets import preset
+
+    key = (name, threshold)
+    if key not in _SYSTEMS:
+        system = preset(name).system
+        _SYSTEMS[key] = system if threshold is None else system.replace(threshold=threshold)
+    return _SYSTEMS[key]
+
+
 def run_one(spec: RunSpec, system=None) -> dict:
     """Simulate one run of the grid; returns its row (CAMPAIGN_COLUMNS).
 
-    ``system``: default the preset ``spec.preset`` (dualarm.geometry.presets; built once per
-    process). The motion comes from that system's motion table (iiwa 7 or iiwa 14)."""
+    ``system``: default :func:`campaign_system` of ``spec.preset`` and ``spec.threshold``
+    (dualarm.geometry.presets; built once per process). The motion comes from that
+    system's motion table (iiwa 7 or iiwa 14)."""
     import numpy as np
 
-    from dualarm.geometry.presets import preset
     from dualarm.logs import pair_code
     from dualarm.sim.motions import get_motion
     from dualarm.sim.run import simulate
     from dualarm.sim.tester import HandParams
 
-    system = system or preset(spec.preset).system
+    system = system or campaign_system(spec.preset, spec.threshold)
     t0 = time.perf_counter()
     c0 = time.process_time()
     mo = get_motion(spec.motion, system=system).variant(approach_time=APPROACH_TIMES[spec.approach],
@@ -164,7 +189,8 @@ def run_one(spec: RunSpec, system=None) -> dict:
     return {
         "motion": spec.motion, "policy": spec.policy, "force_limit_N": spec.force_limit,
         "approach": spec.approach, "preset": spec.preset, "geometry": spec.geometry,
-        "tester": spec.tester, "min_clearance_m": clear, "min_clearance_pair": where,
+        "tester": spec.tester, "df_m": float(system.threshold),
+        "min_clearance_m": clear, "min_clearance_pair": where,
         "contact": bool(res.contact),
         "peak_force_N": float(max(s["force_left_max"], s["force_right_max"])),
         "dc_min_m": s["dc_min"], "reactions": s["reactions"], "stop_s": s["stop_time"],
@@ -198,8 +224,9 @@ def _progress(done: int, total: int, t0: float) -> None:
 
 def run_campaign(out: str | os.PathLike, grid: Grid = GRID, *, jobs: int | None = None,
                  geometry: str | None = None, tester: str = "person",
-                 preset: str = "iiwa7-covered", progress: bool = True,
-                 figure: bool = True, overwrite: bool = False) -> list[dict]:
+                 preset: str = "iiwa7-covered", threshold: float | None = None,
+                 progress: bool = True, figure: bool = True,
+                 overwrite: bool = False) -> list[dict]:
     """Run the grid in parallel, write DIR/campaign.csv, DIR/campaign.md (and the figure).
 
     Parameters
@@ -210,12 +237,16 @@ def run_campaign(out: str | os.PathLike, grid: Grid = GRID, *, jobs: int | None 
     grid : Grid
     jobs : int, optional
         Worker processes (default ``os.cpu_count()``).
-    geometry : "capsules", "meshes" or None
-        None: meshes when the preset's arms have them, else capsules
-        (dualarm.sim.model.default_geometry).
+    geometry : "capsules", "meshes", "links" or None
+        None: meshes when the preset's arms have them, else links for a per-link preset,
+        else capsules (dualarm.sim.model.default_geometry). "links" on a key-segment
+        preset: the shapes of the per-link preset of the same arms
+        (dualarm.sim.model.link_shapes; ``iiwa7-links`` for ``iiwa7-covered``).
     preset : a name in dualarm.geometry.presets.PRESETS
         The system every run simulates (default "iiwa7-covered", DEFAULT_PRESET; meshes
         need URDF arms, e.g. "iiwa14").
+    threshold : float, m, optional
+        df of every run (default: the preset's).
     tester : "person" (reacting, the default) or "scripted" (the same hand without the
         reaction: it pushes at its force limit whatever it feels)
     progress, figure : bool
@@ -238,10 +269,15 @@ def run_campaign(out: str | os.PathLike, grid: Grid = GRID, *, jobs: int | None 
 
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; expected one of {sorted(PRESETS)}")
-    from dualarm.geometry.presets import preset as get_preset
-    from dualarm.sim.model import GEOMETRIES, default_geometry, has_meshes
+    from dualarm.sim.model import GEOMETRIES, default_geometry, has_meshes, link_shapes
 
-    system = get_preset(preset).system
+    if threshold is not None and not (isinstance(threshold, (int, float))
+                                      and not isinstance(threshold, bool)
+                                      and 0 < threshold < 1):
+        raise ValueError(f"Expected `threshold` (df) to be a number in (0, 1) m, got "
+                         f"{threshold!r}")
+    threshold = None if threshold is None else float(threshold)
+    system = campaign_system(preset, threshold)
     if geometry is None:
         geometry = default_geometry(system)
     if geometry not in GEOMETRIES:
@@ -249,7 +285,9 @@ def run_campaign(out: str | os.PathLike, grid: Grid = GRID, *, jobs: int | None 
     if geometry == "meshes" and not (has_meshes(system.left) and has_meshes(system.right)):
         raise ValueError(f"the {preset} preset's arms have no collision meshes: use "
                          "geometry 'capsules' or a URDF preset (iiwa14)")
-    specs = grid.specs(geometry, tester, preset)
+    if geometry == "links":
+        link_shapes(system)  # ValueError when there is no per-link model of these arms
+    specs = grid.specs(geometry, tester, preset, threshold)
     jobs = max(1, int(jobs or os.cpu_count() or 1))
     rows: list[dict | None] = [None] * len(specs)
     t0 = time.perf_counter()
@@ -304,14 +342,18 @@ def format_campaign(rows: list[dict], *, wall: float | None = None,
     approaches = list(dict.fromkeys(r["approach"] for r in rows))
     geo = rows[0]["geometry"] if rows else "capsules"
     pre = rows[0].get("preset", "paper") if rows else "paper"
+    df = rows[0].get("df_m") if rows else None
     tester = rows[0].get("tester", "person") if rows else "person"
     idx = {(r["policy"], r["motion"], r["force_limit_N"], r["approach"]): r for r in rows}
     lines = ["# Campaign: policies against pushes", ""]
     if wall is not None:
         cpu = sum(r.get("cpu_s", 0.0) for r in rows)
         lines += [f"{len(rows)} runs, {wall:.0f} s wall on {jobs} process(es) ({cpu:.0f} s CPU "
-                  f"in the runs); system: preset {pre}; contact "
-                  f"geometry: {geo}; tester: {tester}. Cell: min true clearance (m) over the run, "
+                  f"in the runs); system: preset {pre}"
+                  f"{f', df = {df:g} m' if df is not None else ''}; contact "
+                  f"geometry: {geo}; tester: {tester}"
+                  f"{f'; df = {df:g} m' if df is not None else ''}. Cell: min true clearance "
+                  "(m) over the run, "
                   "**TOUCH** if MuJoCo reported a left-right contact; then the peak hand "
                   "force (N).", ""]
     for a in approaches:

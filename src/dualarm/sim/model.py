@@ -31,6 +31,18 @@ Contact geometry (``geometry``):
     hull* of a mesh; the hull contains the mesh, so a hull contact is conservative: "the
     arms touch" may be reported a little early (by at most the hull's bulge over the mesh's
     concave parts), never late.
+``"links"``
+    The shapes of the per-link model (:func:`link_shapes`: ``system.links``, or, for a
+    system without them, those of the per-link preset with the same arms and mounting,
+    e.g. ``iiwa7-links`` for ``iiwa7-covered``): each link with a polytope gets one convex
+    mesh geom, its polytope cut by support planes of its capsule until no vertex is more
+    than :data:`CLIP_TOLERANCE` (0.5 mm) outside the capsule (:func:`link_contact_shape`);
+    a link without a polytope gets its capsule. Each shape contains the link's convex hull,
+    so a contact is conservative with respect to the housings; and it lies within the
+    link's polytope and within 0.5 mm of its capsule, the region the per-link dc bounds, so
+    when two shapes touch the per-link dc of that pair is at most the two overhangs
+    (<= 1 mm): "the arms touch" means the model's shapes touch. The key-segment capsules
+    stay as visual geoms (no contact).
 
 Contacts: left geoms have ``contype=1, conaffinity=2``, right geoms ``contype=2,
 conaffinity=1``, so MuJoCo generates left-right contacts only (no self contacts within an
@@ -76,6 +88,7 @@ from dualarm.model.arm import SEGMENTS
 __all__ = [
     "ARMS",
     "ARM_LENGTHS",
+    "CLIP_TOLERANCE",
     "GEOMETRIES",
     "LINK_MASSES",
     "TORQUE_LIMITS",
@@ -87,14 +100,19 @@ __all__ = [
     "build_model",
     "default_geometry",
     "has_meshes",
+    "link_contact_shape",
     "link_inertials",
+    "link_shapes",
     "segment_bodies",
     "shoulder_bodies",
 ]
 
 ARMS: tuple[str, ...] = ("left", "right")
-#: Contact geometry of the model: key-segment capsules or the links' collision meshes.
-GEOMETRIES: tuple[str, ...] = ("capsules", "meshes")
+#: Contact geometry of the model: key-segment capsules, the links' collision meshes, or the
+#: per-link model's shapes.
+GEOMETRIES: tuple[str, ...] = ("capsules", "meshes", "links")
+#: m: how far the "links" contact shapes may reach outside their capsules.
+CLIP_TOLERANCE = 5e-4
 #: kg, links 1..7 of the LBR iiwa 7 R800 (iiwa_stack description; base 3.4 kg not moving).
 LINK_MASSES: tuple[float, ...] = (3.4525, 3.4821, 4.05623, 3.4822, 2.1633, 2.3466, 3.129)
 #: N m, joints 1..7 of the LBR iiwa 7 R800 (KUKA's LBR iiwa data sheet: max. torque).
@@ -224,7 +242,8 @@ def segment_bodies(arm) -> tuple[int, ...]:
 
 def shoulder_bodies(arm, *, tol: float = 1e-9) -> tuple[int, ...]:
     """The bodies (chain frame indices) that only turn about the line AB: the base (0) and
-    links 1..j when joints 1..j all have their axes on the line through A and B.
+    links 1..j when joints 1..j all have their axes on the line through A and B
+    (:func:`dualarm.geometry.links.shoulder_frames`).
 
     Their hull-to-hull gap to the other arm's shoulder bodies can change only by the links'
     asymmetry about that axis: a constant of the mounting, like the AB-A'B' capsule pair
@@ -232,29 +251,9 @@ def shoulder_bodies(arm, *, tol: float = 1e-9) -> tuple[int, ...]:
     0.2191-0.2195 m, link 1 - link 1' 0.3372-0.3384 m over 400 random configurations).
     Prismatic joints end the run.
     """
-    n = arm.n_joints
-    q0 = np.zeros(n)
-    F = _arm_frames(arm, q0)
-    kp = arm.key_points(q0, check_limits=False)
-    a, b = kp[0], kp[1]
-    u = b - a
-    L = float(np.linalg.norm(u))
-    out = [0]
-    if L <= tol:
-        return tuple(out)
-    u = u / L
-    for i in range(n):
-        if arm.joint_types[i] == "prismatic":
-            break
-        T = F[i] @ np.asarray(arm.origins[i])
-        axis = T[:3, :3] @ np.asarray(arm.axes[i], dtype=np.float64)
-        axis = axis / np.linalg.norm(axis)
-        p = T[:3, 3] - a
-        if (np.linalg.norm(np.cross(axis, u)) > 1e-6
-                or np.linalg.norm(p - np.dot(p, u) * u) > 1e-6):
-            break
-        out.append(i + 1)
-    return tuple(out)
+    from dualarm.geometry.links import shoulder_frames
+
+    return shoulder_frames(arm, tol=tol)
 
 
 def link_inertials(arm) -> list[tuple[float, np.ndarray, np.ndarray]] | None:
@@ -325,6 +324,32 @@ def _mesh_assets(arm, side: str) -> tuple[list[str], dict[int, list[str]]]:
     return assets, geoms
 
 
+def _link_assets(arm, caps, side: str) -> tuple[list[str], dict[int, list[str]]]:
+    """MJCF mesh assets of the per-link model ``caps`` of one arm, and per body the geom
+    lines' parts (name, attributes): a convex mesh per polytope (:func:`link_contact_shape`),
+    a capsule per link without one. Names: ``{side}_poly_{link}``, ``{side}_cap_{link}``."""
+    assets: list[str] = []
+    geoms: dict[int, list[tuple[str, str]]] = {}
+    for c in caps:
+        body, T = _body_of_frame(arm, int(c.frame))
+        if c.hull is not None and len(c.hull) >= 4:
+            V, _ = link_contact_shape(c)
+            name = f"{side}_poly_{c.link}"
+            vb = (T[:3, :3] @ V.T).T + T[:3, 3]
+            assets.append(f'    <mesh name="{name}" vertex="{_fmt(vb)}"/>')
+            geoms.setdefault(body, []).append((name, f'type="mesh" mesh="{name}"'))
+        else:
+            a = (T @ np.r_[np.asarray(c.start, dtype=np.float64), 1.0])[:3]
+            b = (T @ np.r_[np.asarray(c.end, dtype=np.float64), 1.0])[:3]
+            if np.allclose(a, b, rtol=0, atol=1e-12):
+                shape = f'type="sphere" pos="{_fmt(a)}" size="{float(c.radius):.17g}"'
+            else:
+                shape = (f'type="capsule" fromto="{_fmt(a)} {_fmt(b)}" '
+                         f'size="{float(c.radius):.17g}"')
+            geoms.setdefault(body, []).append((f"{side}_cap_{c.link}", shape))
+    return assets, geoms
+
+
 def has_meshes(arm) -> bool:
     """True if ``arm`` has collision meshes (``Arm.links``; URDF arms)."""
     return any(len(lk.meshes) for lk in getattr(arm, "links", ()))
@@ -332,8 +357,96 @@ def has_meshes(arm) -> bool:
 
 def default_geometry(system) -> str:
     """The contact geometry the commands use when none is asked for: "meshes" when both
-    arms have collision meshes (the real shapes), else "capsules"."""
-    return "meshes" if has_meshes(system.left) and has_meshes(system.right) else "capsules"
+    arms have collision meshes (the real shapes), else "links" for a per-link system (its
+    model's shapes), else "capsules"."""
+    if has_meshes(system.left) and has_meshes(system.right):
+        return "meshes"
+    return "links" if getattr(system, "links", None) is not None else "capsules"
+
+
+def _same_chain(a, b) -> bool:
+    """Whether arms ``a`` and ``b`` have the same chain frames (8 random configurations)."""
+    if a.n_joints != b.n_joints:
+        return False
+    rng = np.random.default_rng(0)
+    lo = np.maximum(np.where(np.isfinite(a.lower), a.lower, -np.pi),
+                    np.where(np.isfinite(b.lower), b.lower, -np.pi))
+    hi = np.minimum(np.where(np.isfinite(a.upper), a.upper, np.pi),
+                    np.where(np.isfinite(b.upper), b.upper, np.pi))
+    q = np.vstack([np.zeros(a.n_joints), rng.uniform(lo, hi, (8, a.n_joints))])
+    return bool(np.allclose(a.frames(q, check_limits=False), b.frames(q, check_limits=False),
+                            rtol=0, atol=1e-12))
+
+
+def link_shapes(system) -> tuple[tuple, tuple]:
+    """The per-link model whose shapes the "links" contact geometry uses: (left, right)
+    tuples of LinkCapsule.
+
+    ``system.links`` for a per-link system; otherwise the links of the per-link preset
+    (dualarm.geometry.presets.PRESET_LINKS) whose arms have the same chain frames and
+    whose mounting is the same (``iiwa7-links`` for Table 1's arms on the paper mounting:
+    ``paper``, ``iiwa7-covered``). ValueError when there is none.
+    """
+    if getattr(system, "links", None) is not None:
+        return system.links
+    from dualarm.geometry.presets import PRESET_LINKS, preset
+
+    for name in PRESET_LINKS:
+        if name == "iiwa14-links" and system.left.kind != "urdf":
+            continue  # its arms are the iiwa 14 URDF's (reading it costs a second)
+        try:
+            other = preset(name).system
+        except ValueError:  # a preset that cannot be built here (pybullet_data absent)
+            continue
+        if (np.allclose(other.base_left, system.base_left, rtol=0, atol=1e-12)
+                and np.allclose(other.base_right, system.base_right, rtol=0, atol=1e-12)
+                and _same_chain(other.left, system.left)
+                and _same_chain(other.right, system.right)):
+            return other.links
+    raise ValueError("contact geometry 'links' needs a per-link model of these arms: a "
+                     "per-link system (`dualarm fit --model per-link`, or a preset such as "
+                     "iiwa7-links) or arms and a mounting of such a preset")
+
+
+def link_contact_shape(c, *, tol: float = CLIP_TOLERANCE) -> tuple[np.ndarray, float]:
+    """The convex contact shape of one link of the per-link model (a LinkCapsule with a
+    polytope): vertices (k, 3), m, in the link's chain frame, and its overhang (m): how far
+    its farthest vertex is outside the link's capsule (<= ``tol``).
+
+    The shape is the link's polytope cut by support planes of its capsule: while a vertex
+    is more than ``tol`` outside the capsule, the plane through the capsule's surface point
+    nearest to it, normal to the capsule there, is added (it contains the capsule, since
+    the segment lies on its side of the plane through the vertex's nearest segment point).
+    So the shape contains the polytope's intersection with the capsule, hence the link's
+    hull, and lies within the polytope and within the overhang of the capsule.
+    """
+    from scipy.spatial import ConvexHull, HalfspaceIntersection
+
+    from dualarm.geometry.fit import point_segment_distance
+
+    H = np.asarray(c.hull, dtype=np.float64)
+    a, b = np.asarray(c.start, dtype=np.float64), np.asarray(c.end, dtype=np.float64)
+    r = float(c.radius)
+    centre = H.mean(axis=0)
+    halfspaces = [ConvexHull(H).equations]
+    W = H
+    for _ in range(200):
+        W = W[ConvexHull(W).vertices]
+        out = point_segment_distance(W, a, b) - r
+        worst = float(out.max())
+        if worst <= tol:
+            return W, max(worst, 0.0)
+        ab = b - a
+        L2 = float(ab @ ab)
+        rows = []
+        for v in W[out > tol]:
+            s = 0.0 if L2 == 0.0 else min(1.0, max(0.0, float((v - a) @ ab) / L2))
+            p = a + s * ab
+            n = (v - p) / np.linalg.norm(v - p)
+            rows.append(np.r_[n, -(n @ p + r)])
+        halfspaces.append(np.array(rows))
+        W = HalfspaceIntersection(np.vstack(halfspaces), centre).intersections
+    raise ValueError(f"link {c.link}: its polytope could not be cut to its capsule")  # pragma: no cover
 
 
 def build_mjcf(system: DualArmSystem, spec: ModelSpec | None = None, *,
@@ -341,9 +454,10 @@ def build_mjcf(system: DualArmSystem, spec: ModelSpec | None = None, *,
     """MJCF text of both arms of ``system`` (see the module docstring for the layout).
 
     ``geometry``: "capsules" (contact geoms = the key-segment capsules of radius
-    ``system.radii``) or "meshes" (contact geoms = the convex hulls of the arms' collision
-    meshes, ``Arm.links`` of URDF arms; the capsules are kept as visual geoms without
-    contact).
+    ``system.radii``), "meshes" (contact geoms = the convex hulls of the arms' collision
+    meshes, ``Arm.links`` of URDF arms) or "links" (contact geoms = the per-link model's
+    shapes, :func:`link_shapes`); with meshes or links the capsules are kept as visual geoms
+    without contact.
     """
     if geometry not in GEOMETRIES:
         raise ValueError(f"Expected `geometry` to be one of {GEOMETRIES}, got {geometry!r}")
@@ -378,6 +492,7 @@ def _build_mjcf(system: DualArmSystem, spec: ModelSpec, geometry: str) -> str:
             if not has_meshes(arm):
                 raise ValueError(f"the {side} arm has no collision meshes (Arm.links is empty "
                                  "for DH arms): use geometry='capsules' or a URDF arm")
+    shapes = dict(zip(ARMS, link_shapes(system), strict=True)) if geometry == "links" else {}
     asset_lines: list[str] = []
     parts = [
         '<mujoco model="dualarm">',
@@ -406,14 +521,18 @@ def _build_mjcf(system: DualArmSystem, spec: ModelSpec, geometry: str) -> str:
         keys = _key_local(arm)
         F0 = _arm_frames(arm, np.zeros(n))  # chain frames at q = 0, in the arm base
         meshes: dict[int, list] = {}
+        links: dict[int, list] = {}
         if geometry == "meshes":
             assets, meshes = _mesh_assets(arm, side)
+            asset_lines += assets
+        elif geometry == "links":
+            assets, links = _link_assets(arm, shapes[side], side)
             asset_lines += assets
         cap_contact = geometry == "capsules"
 
         def geoms_for(body: int, indent: str, *, side=side, F0=F0, seg_body=seg_body,
                       contype=contype, conaff=conaff, rgba=rgba, a_idx=a_idx, keys=keys,
-                      meshes=meshes, cap_contact=cap_contact) -> list[str]:
+                      meshes=meshes, links=links, cap_contact=cap_contact) -> list[str]:
             lines = []
             inv = np.linalg.inv(F0[body])
             for s, m in enumerate(seg_body):
@@ -434,6 +553,9 @@ def _build_mjcf(system: DualArmSystem, spec: ModelSpec, geometry: str) -> str:
                 lines.append(f'{indent}<geom name="{name}" type="mesh" mesh="{name}" '
                              f'contype="{contype}" conaffinity="{conaff}" rgba="{rgba}" '
                              f'mass="0"/><!-- {link} -->')
+            for name, shape in links.get(body, []):
+                lines.append(f'{indent}<geom name="{name}" {shape} contype="{contype}" '
+                             f'conaffinity="{conaff}" rgba="{rgba}" mass="0"/>')
             return lines
 
         def sites_for(body: int, indent: str, *, side=side, keys=keys) -> list[str]:

@@ -63,7 +63,8 @@ def arm_geoms(model) -> tuple[np.ndarray, np.ndarray]:
 
 def contact_geoms(model) -> dict[int, tuple[str, str]]:
     """Every left/right contact geom: id -> ("L" or "R", label); the label is the segment
-    (e.g. "CD") of a capsule or the link name of a mesh geom."""
+    (e.g. "CD") of a capsule, the body of a mesh geom (e.g. "link5") or the link of a
+    per-link shape (e.g. "lbr_link_5")."""
     import mujoco
 
     out = {}
@@ -78,6 +79,8 @@ def contact_geoms(model) -> dict[int, tuple[str, str]]:
             body = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY,
                                      int(model.geom_bodyid[g])) or rest
             label = body.partition("_")[2]
+        elif rest.startswith(("poly_", "cap_")):
+            label = rest.partition("_")[2]
         else:
             label = rest
         out[g] = ("L" if side == "left" else "R", label)
@@ -101,16 +104,19 @@ class SimResult:
     first_contact : float, s
         Time of the first such tick (NaN: never).
     contact_pairs : set of str
-        Pairs of the geoms that touched: capsule pair codes (e.g. "DE-D'E'") or, for mesh
-        geometry, "link5-link6'" (left body - right body).
-    geometry : "capsules" or "meshes"
+        Pairs of the geoms that touched: capsule pair codes (e.g. "DE-D'E'"), for mesh
+        geometry "link5-link6'" (left body - right body), for the per-link shapes the
+        links, e.g. "lbr_link_5-lbr_link_6'".
+    touching : ndarray, (n,) bool
+        Per tick: MuJoCo reported a left-right contact.
+    geometry : "capsules", "meshes" or "links"
     min_geom_distance : float, m
-        Meshes: the smallest distance between a left and a right mesh geom whose gap the
-        motion can change (every pair but those of two shoulder links, the base and
-        links turning only about AB: ``dualarm.sim.model.shoulder_bodies``, a constant of
-        the mounting); MuJoCo's ``mj_geomDistance`` on the convex hulls, every 10th tick,
-        capped at 1 m; NaN for capsules. A hull contains its mesh, so this is <= the
-        true mesh-to-mesh distance of those links.
+        Meshes and links: the smallest distance between a left and a right contact geom
+        whose gap the motion can change (every pair but those of two shoulder links, the
+        base and links turning only about AB: ``dualarm.sim.model.shoulder_bodies``, a
+        constant of the mounting); MuJoCo's ``mj_geomDistance`` on the convex shapes,
+        every 10th tick, capped at 1 m; NaN for capsules. A hull contains its mesh, so for
+        meshes this is <= the true mesh-to-mesh distance of those links.
     min_geom_pair : str
         The links at ``min_geom_distance``, e.g. "link1-base'" (left - right; "" for
         capsules).
@@ -132,6 +138,7 @@ class SimResult:
     contact_ticks: int = 0
     first_contact: float = math.nan
     contact_pairs: set = field(default_factory=set)
+    touching: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     max_penetration: float = 0.0
     reactions: int = 0
     geometry: str = "capsules"
@@ -256,10 +263,12 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
     hand, gains, spec : optional
         Tester hand, impedance controller and model parameters (defaults documented in
         dualarm.sim.tester, .controller and .model).
-    geometry : "capsules", "meshes" or None
+    geometry : "capsules", "meshes", "links" or None
         Contact geometry of the MuJoCo model (dualarm.sim.model): meshes need arms with
-        collision meshes (``Arm.links``, URDF arms). None (default): meshes when both
-        arms have them, else capsules (dualarm.sim.model.default_geometry).
+        collision meshes (``Arm.links``, URDF arms), links a per-link model of the arms
+        (``dualarm.sim.model.link_shapes``). None (default): meshes when both arms have
+        them, else links for a per-link system, else capsules
+        (dualarm.sim.model.default_geometry).
     repulsion_at : "ee" or "witness"
         Where the repulsion force is applied: at each end effector (default), through the
         impedance controller's own position Jacobian, or at the witness points. Measured
@@ -329,8 +338,8 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
                 ctl[1].torque(data, K[1], dt, extra[1])
             saturated = ctl[0].saturated or ctl[1].saturated
             rec.store(k, tick, K)
-            scene.record_contacts(res, t)
-            if geometry == "meshes" and k % 10 == 0:
+            rec.touch[k] = scene.record_contacts(res, t)
+            if geometry != "capsules" and k % 10 == 0:
                 scene.record_min_gap(res)
             mujoco.mj_step2(model, data)
             if k % 50 == 0:
@@ -339,6 +348,7 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
     finally:
         bar.close()
     res.threshold = rec.thr
+    res.touching = rec.touch
     res.repulsion_left = rec.rep
     res.repulsion_right = -rec.rep
     res.reactions = len(scene.hands[0].reactions) + len(scene.hands[1].reactions)
@@ -430,8 +440,8 @@ class _Scene:
         return (ctl[0].repulsion_torque(data, F, ctl[0].position(data), ctl[0].ee_body),
                 ctl[1].repulsion_torque(data, -F, ctl[1].position(data), ctl[1].ee_body))
 
-    def record_contacts(self, res: SimResult, t: float) -> None:
-        """Add this tick's left-right contacts to ``res``."""
+    def record_contacts(self, res: SimResult, t: float) -> bool:
+        """Add this tick's left-right contacts to ``res``; whether there was one."""
         data = self.data
         touched = False
         for c in range(data.ncon):
@@ -454,6 +464,7 @@ class _Scene:
             if res.contact_ticks == 0:
                 res.first_contact = t
             res.contact_ticks += 1
+        return touched
 
     def record_min_gap(self, res: SimResult) -> None:
         """Lower ``res.min_geom_distance`` to this tick's smallest moving hull gap."""
@@ -483,6 +494,7 @@ class _Record:
         self.fault = np.empty(n, dtype=object)
         self.thr = np.empty(n)
         self.rep = np.zeros((n, 3))
+        self.touch = np.zeros(n, dtype=bool)
 
     def store(self, k: int, tick, K: tuple[float, float]) -> None:
         """Row ``k`` from the monitor's tick and the applied stiffness ``K``."""
