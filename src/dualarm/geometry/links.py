@@ -480,7 +480,7 @@ def _shoulder_angles(arm: Arm, frame: int, step: float) -> tuple[np.ndarray, np.
                                    math.pi)))
         if hi - lo >= 2 * math.pi:
             lo, hi = -math.pi, math.pi
-        k = max(2, int(math.ceil((hi - lo) / step)) + 1)
+        k = max(2, math.ceil((hi - lo) / step) + 1)
         theta = np.linspace(lo, hi, k)
     q = np.zeros((len(theta), n))
     q[:, 0] = theta

@@ -349,8 +349,7 @@ def format_campaign(rows: list[dict], *, wall: float | None = None,
     if wall is not None:
         cpu = sum(r.get("cpu_s", 0.0) for r in rows)
         lines += [f"{len(rows)} runs, {wall:.0f} s wall on {jobs} process(es) ({cpu:.0f} s CPU "
-                  f"in the runs); system: preset {pre}"
-                  f"{f', df = {df:g} m' if df is not None else ''}; contact "
+                  f"in the runs); system: preset {pre}; contact "
                   f"geometry: {geo}; tester: {tester}"
                   f"{f'; df = {df:g} m' if df is not None else ''}. Cell: min true clearance "
                   "(m) over the run, "

@@ -446,7 +446,8 @@ def link_contact_shape(c, *, tol: float = CLIP_TOLERANCE) -> tuple[np.ndarray, f
             rows.append(np.r_[n, -(n @ p + r)])
         halfspaces.append(np.array(rows))
         W = HalfspaceIntersection(np.vstack(halfspaces), centre).intersections
-    raise ValueError(f"link {c.link}: its polytope could not be cut to its capsule")  # pragma: no cover
+    raise ValueError(  # pragma: no cover - each cut removes the worst vertex
+        f"link {c.link}: its polytope could not be cut to its capsule")
 
 
 def build_mjcf(system: DualArmSystem, spec: ModelSpec | None = None, *,
