@@ -15,7 +15,8 @@ Layout (every key optional)::
     model = "key-segments"     # or "per-link" (then [[links.left]] / [[links.right]])
     refine_band = inf          # m, per-link: pairs are refined below df + refine_band
     skip_pairs = []            # per-link: [[left link, right link], ...] not checked, e.g.
-                               # [["lbr_link_0", "lbr_link_1"], ...] (the shoulder pairs)
+                               # [["lbr_link_0", "lbr_link_1"], ...]: shoulder pairs only,
+                               # proven farther apart than df (else refused)
 
     [[links.left]]             # per-link model, one table per link (written by dualarm fit
     link = "link_1"            # --model per-link; docs/concepts/geometry.md)

@@ -166,7 +166,7 @@ def test_bad_links_are_one_line_errors():
         paper.replace(links=((replace(good[0], frame=9),), good))
     with pytest.raises(ValueError, match="given twice"):
         paper.replace(links=((good[1], good[1]), good))
-    with pytest.raises(ValueError, match="no pair moves"):
+    with pytest.raises(ValueError, match="no pair of links is left to check"):
         paper.replace(links=((good[0],), (good[0],)))
     with pytest.raises(ValueError, match="refine_band"):
         paper.replace(links=(good, good), refine_band=-0.1)

@@ -26,6 +26,13 @@ def _links():
     return preset("iiwa7-links").system
 
 
+def _only(system, left, right):
+    """The system that checks only the pair (left link, right link), always refined."""
+    ll = tuple(c for c in system.links[0] if c.link == left)
+    rl = tuple(c for c in system.links[1] if c.link == right)
+    return system.replace(links=(ll, rl), skip_pairs=(), refine_band=math.inf)
+
+
 def _configs(system, n, seed):
     rng = np.random.default_rng(seed)
     return (rng.uniform(system.left.lower, system.left.upper, (n, 7)),
@@ -63,11 +70,22 @@ def test_skip_pairs_errors_and_replace():
         s.replace(skip_pairs="lbr_link_1")
     with pytest.raises(ValueError, match="this system has no `links`"):
         DualArmSystem.paper(skip_pairs=[("a", "b")])
-    ln, rn = s.element_names
-    every = [(a, b) for a in ln for b in rn]
+    with pytest.raises(ValueError, match=r"\['lbr_link_5', 'lbr_link_5'\] is not a shoulder "
+                                         "pair .* it must be checked"):
+        s.replace(skip_pairs=[("lbr_link_5", "lbr_link_5")])
+    # only the shoulder links: every pair is fixed to the bases or skipped
     with pytest.raises(ValueError, match="no pair of links is left to check"):
-        s.replace(skip_pairs=every)
-    assert s.replace(threshold=0.3).skip_pairs == SHOULDERS  # kept
+        s.replace(links=(s.links[0][:2], s.links[1][:2]))
+    assert s.replace(threshold=0.22).skip_pairs == SHOULDERS  # kept
+    # df at or above the proven 0.2341 m of link 0 - link 1': refused, never silently out
+    for df in (0.2341, 0.25, 0.3):
+        with pytest.raises(ValueError, match=r"\['lbr_link_0', 'lbr_link_1'\]: these links "
+                                             r"can come within 0\.2341 m .* not more than df"):
+            s.replace(threshold=df)
+    assert s.replace(threshold=0.3, skip_pairs=()).threshold == 0.3
+    assert [(p.left, p.right) for p in s.skipped] == list(SHOULDERS)
+    assert all(p.lower_bound > s.threshold for p in s.skipped)
+    assert s.replace(skip_pairs=()).skipped == ()
     assert s.replace(links=None).skip_pairs == ()  # a key-segment system has none
     assert s.replace(skip_pairs=[*SHOULDERS, SHOULDERS[0]]).skip_pairs == SHOULDERS
     d = s.to_dict()
@@ -127,11 +145,8 @@ def test_shoulder_pairs_of_the_lbr_iiwa7_and_their_proven_distance():
     # random configurations of both arms: each shoulder pair's distance, as the model's
     # dc over that pair alone, never below the proven bound and close to the grid's min
     ql, qr = _configs(s, 3000, 5)
-    names = s.element_names
-    every = [(a, b) for a in names[0] for b in names[1]]
     for pair, p in got.items():
-        only = s.replace(skip_pairs=[q for q in every if q != pair], refine_band=math.inf)
-        d = np.asarray(only.min_distance(ql, qr).clearance)
+        d = np.asarray(_only(s, *pair).min_distance(ql, qr).clearance)
         assert d.min() >= p.lower_bound
         assert d.min() <= p.min_distance + 0.01
 
@@ -139,10 +154,7 @@ def test_shoulder_pairs_of_the_lbr_iiwa7_and_their_proven_distance():
 def test_a_shoulder_pair_depends_on_the_angle_of_joint_1_only():
     s = _links()
     ql, qr = _configs(s, 50, 9)
-    pair = [("lbr_link_1", "lbr_link_1")]
-    names = s.element_names
-    only = s.replace(skip_pairs=[(a, b) for a in names[0] for b in names[1]
-                                 if (a, b) != pair[0]], refine_band=math.inf)
+    only = _only(s, "lbr_link_1", "lbr_link_1")
     q1l, q1r = np.zeros_like(ql), np.zeros_like(qr)
     q1l[:, 0], q1r[:, 0] = ql[:, 0], qr[:, 0]
     np.testing.assert_allclose(only.min_distance(ql, qr).clearance,
@@ -189,7 +201,13 @@ def test_cli_fit_skip_pairs(tmp_path, capsys):
     urdf = os.path.join(pybullet_data.getDataPath(), "kuka_iiwa", "model.urdf")
     chain = [urdf, "--base-link", "lbr_iiwa_link_0", "--tip-link", "lbr_iiwa_link_7"]
     out = tmp_path / "links.toml"
+    # link 1 by its capsule alone (no polytope) can come within 0.194 m of link 0': refused
     assert main(["fit", *chain, "--model", "per-link", "--hulls", "fixed",
+                 "--skip-pairs", "shoulders", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "can come within 0.19" in err and "not more than df" in err
+    assert not out.exists()
+    assert main(["fit", *chain, "--model", "per-link", "--hulls", "all",
                  "--skip-pairs", "shoulders", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "shoulder pairs (only the rotation about AB / A'B' moves them" in text
@@ -211,3 +229,25 @@ def test_cli_fit_skip_pairs(tmp_path, capsys):
     assert main(["fit", *chain, "--skip-pairs", "shoulders", "--out",
                  str(tmp_path / "z.toml")]) == 2
     assert "--skip-pairs needs --model per-link" in capsys.readouterr().err
+
+
+def test_what_is_left_out_is_said_with_its_bound():
+    from dualarm.distance.shoulders import skipped_text
+
+    text = skipped_text(_links())
+    assert text.startswith("leaves out 3 shoulder pairs, proven over the joint limits")
+    assert "lbr_link_0-lbr_link_1' 0.2341 m" in text and text.endswith("(df 0.2 m)")
+    assert skipped_text(_links().replace(skip_pairs=())) == ""
+    assert skipped_text(preset("iiwa7-covered").system) == ""
+
+
+def test_cli_refuses_a_df_the_skipped_pairs_do_not_clear(tmp_path, capsys):
+    from dualarm.cli import main
+
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('threshold = 0.25\n\n[system]\npreset = "iiwa7-links"\n')
+    assert main(["config", "--show", "--config", str(cfg)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "c.toml: `skip_pairs` ['lbr_link_0', 'lbr_link_1']" in err
+    cfg.write_text('threshold = 0.25\nskip_pairs = []\n\n[system]\npreset = "iiwa7-links"\n')
+    assert main(["config", "--show", "--config", str(cfg)]) == 0

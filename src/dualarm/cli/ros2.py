@@ -68,6 +68,11 @@ def _cmd_ros2(args) -> int:
           f"/right/stiffness; policy {policy.kind}, fault hold {bridge.engine.fault_hold:g} s; "
           "Ctrl-C to stop", file=sys.stderr,
           flush=True)
+    from dualarm.distance.shoulders import skipped_text
+
+    if skipped_text(cfg.system):
+        print(f"dualarm ros2: the system {skipped_text(cfg.system)}", file=sys.stderr,
+              flush=True)
     wd = bridge.watchdog()
     print(f"dualarm ros2: discovery {discovery.describe()}; node /{bridge.node_name} on "
           f"ros_discovery_info ({bridge.gid_size}-octet GIDs); watchdog: {wd['rule']}",

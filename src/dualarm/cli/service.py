@@ -198,6 +198,10 @@ def _print_monitor_start(args: argparse.Namespace, cfg, srv, policy, keys, pub,
         nl, nr = (len(v) for v in system.element_names)
         what = (f"per-link model, {nl} + {nr} links, {len(system.element_pairs)} pairs, "
                 f"df {system.threshold:g} m, refine band {system.refine_band:g} m")
+        from dualarm.distance.shoulders import skipped_text
+
+        skipped = skipped_text(system)
+        what += f"; {skipped}" if skipped else ""
     else:
         what = (f"radii left {_radii_text(system.radii[0])}, right "
                 f"{_radii_text(system.radii[1])} m (AB, BC, CD, DE), df "

@@ -167,8 +167,12 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             print(f"dualarm simulate: no figures ({exc}); logs only", file=sys.stderr)
     rows = []
     src = args.config or f"preset {cfg.preset}"
+    from dualarm.distance.shoulders import skipped_text
+
+    skipped = skipped_text(cfg.system)
     print(f"system: {src}; MuJoCo contact geometry: {geometry}; policy {policy.kind}"
-          f"{' (not applied: --no-monitor)' if args.no_monitor else ''}")
+          f"{' (not applied: --no-monitor)' if args.no_monitor else ''}"
+          f"{f'; the system {skipped}' if skipped else ''}")
     for name in names:
         csv = out / f"motion_{name}.csv"
         try:
@@ -229,7 +233,9 @@ def _register_campaign(subparsers) -> None:
                         "the per-link preset of the same arms, e.g. iiwa7-links for "
                         "iiwa7-covered)")
     p.add_argument("--threshold", type=float, default=None, metavar="M",
-                   help="df of every run, m (default: the preset's, 0.2)")
+                   help="df of every run, m (default: the preset's, 0.2; refused when the "
+                        "preset leaves out a pair not proven farther apart, e.g. iiwa7-links "
+                        "above 0.234)")
     p.add_argument("--tester", choices=("person", "scripted"), default="person",
                    help="person: backs off when the arm stiffens (default); scripted: "
                         "pushes at its force limit whatever it feels")
@@ -284,6 +290,12 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
                     overwrite=args.overwrite, noun="a campaign")
     grid = _campaign_grid(args)
     try:
+        from dualarm.distance.shoulders import skipped_text
+        from dualarm.sim.campaign import campaign_system
+
+        skipped = skipped_text(campaign_system(args.preset, args.threshold))
+        if skipped:
+            print(f"dualarm campaign: the system {skipped}", file=sys.stderr, flush=True)
         rows = run_campaign(args.out, grid, jobs=args.jobs, geometry=args.geometry,
                             tester=args.tester, preset=args.preset, threshold=args.threshold,
                             progress=not args.quiet, figure=not args.no_figures,

@@ -16,6 +16,7 @@ from dualarm._checks import check_nonnegative, check_rigid_transform
 from dualarm._tolerances import TOL
 from dualarm.distance import _aot
 from dualarm.distance import _layout as KP
+from dualarm.distance.shoulders import check_skip_pairs
 from dualarm.model.arm import SEGMENTS, Arm
 from dualarm.model.links import LinkCapsule
 
@@ -385,10 +386,13 @@ class DualArmSystem:
         (docs/concepts/geometry.md). ``inf`` (default): always.
     skip_pairs : sequence of (str, str), optional
         Per-link model: (left link, right link) names of pairs that are not checked
-        either, e.g. the shoulder pairs of a fixed mounting, whose distance only the
-        rotation of joint 1 changes (:func:`dualarm.geometry.links.shoulder_pairs`;
-        ``dualarm fit`` prints their smallest distance). Default none. A key-segment
-        system has none (ValueError when given).
+        either. Only shoulder pairs may be left out, those whose distance only the
+        rotation about AB / A'B' changes (:func:`dualarm.distance.shoulders.shoulder_frames`;
+        on the LBR iiwa joint 1), and only when their distance over the joint limits is
+        proven above ``threshold`` (:func:`dualarm.distance.shoulders.check_skip_pairs`;
+        the bounds are in :attr:`skipped`): ValueError otherwise, so no pair that could be
+        nearer than df is ever out of dc. Default none. A key-segment system has none
+        (ValueError when given).
     """
 
     def __init__(self, *, left: Arm, right: Arm, base_left, base_right, radius=0.0,
@@ -413,6 +417,7 @@ class DualArmSystem:
                              f"{refine_band!r}")
         self._refine_band = float(refine_band)
         skip = _check_skip_pairs(skip_pairs)
+        skipped = ()
         if links is None:
             if skip:
                 raise ValueError("`skip_pairs` names link pairs of the per-link model; this "
@@ -435,6 +440,8 @@ class DualArmSystem:
                                          else ("right", b, rnames))
                     raise ValueError(f"`skip_pairs` [{a!r}, {b!r}]: the {side} arm has no "
                                      f"link {name!r} (its links: {', '.join(names)})")
+            skipped = check_skip_pairs(left, right, self._base_left, self._base_right,
+                                       (ll, rl), skip, self._threshold)
             kpairs = tuple((i, j) for i in range(len(ll)) for j in range(len(rl))
                            if not (ll[i].frame == 0 and rl[j].frame == 0)
                            and (lnames[i], rnames[j]) not in skip)
@@ -445,6 +452,7 @@ class DualArmSystem:
             seg_l = np.array([c.segment for c in ll])
             seg_r = np.array([c.segment for c in rl])
         self._skip_pairs = skip
+        self._skipped = skipped
         self._element_pairs = kpairs
         self._seg_l = np.array(seg_l, dtype=np.int64)
         self._seg_r = np.array(seg_r, dtype=np.int64)
@@ -492,6 +500,11 @@ class DualArmSystem:
                           doc="Per-link model: the (left link, right link) names of the "
                               "pairs left out besides those fixed to the bases (a tuple, "
                               "empty for none).")
+    skipped = property(lambda self: self._skipped,
+                       doc="Per-link model: a ShoulderPair (dualarm.distance.shoulders) per "
+                           "pair of ``skip_pairs`` that is not fixed to both bases, with the "
+                           "proven lower bound of its distance over the joint limits, which "
+                           "is above df (a tuple, empty for none).")
     element_segments = property(lambda self: (self._seg_l, self._seg_r),
                                 doc="(left, right) int arrays: the key segment (0..3) of "
                                     "each element (the identity for the key-segment "

@@ -33,6 +33,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dualarm.distance._gjk import gjk
+from dualarm.distance.shoulders import (
+    SHOULDER_STEP,
+    ShoulderPair,
+    shoulder_bounds,
+    shoulder_frames,
+    shoulder_link_pairs,
+)
 from dualarm.geometry.fit import (
     FIT_EPSILON,
     fit_radii,
@@ -54,8 +61,6 @@ HULLS: tuple[str, ...] = ("all", "fixed", "none")
 MAX_VERTICES = 64
 #: Default refine band (m) of a fitted per-link system: pairs are refined below df + band.
 REFINE_BAND = 0.10
-#: rad, grid step of :func:`shoulder_pair_distances` (1 degree).
-SHOULDER_STEP = math.radians(1.0)
 
 
 # -- capsule ------------------------------------------------------------------------------
@@ -391,41 +396,6 @@ def fit_links_system(left: Arm, right: Arm | None = None, *, template=None,
 
 # -- the shoulder pairs ---------------------------------------------------------------------
 
-def shoulder_frames(arm: Arm, *, tol: float = 1e-9) -> tuple[int, ...]:
-    """The chain frames of ``arm`` that only turn about the line AB: the base (0) and
-    frames 1..j when joints 1..j all have their axes on the line through A and B (for the
-    LBR iiwa: 0 and 1). Prismatic joints end the run.
-
-    A link in one of them is posed by one angle, the sum of those joints' values, about
-    that line: its distance to the other arm's shoulder links is a function of two angles
-    (one when the other is the base), bounded over the joint limits
-    (:func:`shoulder_pair_distances`).
-    """
-    n = arm.n_joints
-    q0 = np.zeros(n)
-    F = arm.frames(q0, check_limits=False)
-    kp = arm.key_points(q0, check_limits=False)
-    a, b = kp[0], kp[1]
-    u = b - a
-    L = float(np.linalg.norm(u))
-    out = [0]
-    if L <= tol:
-        return tuple(out)
-    u = u / L
-    for i in range(n):
-        if arm.joint_types[i] == "prismatic":
-            break
-        T = F[i] @ np.asarray(arm.origins[i])
-        axis = T[:3, :3] @ np.asarray(arm.axes[i], dtype=np.float64)
-        axis = axis / np.linalg.norm(axis)
-        p = T[:3, 3] - a
-        if (np.linalg.norm(np.cross(axis, u)) > 1e-6
-                or np.linalg.norm(p - np.dot(p, u) * u) > 1e-6):
-            break
-        out.append(i + 1)
-    return tuple(out)
-
-
 def shoulder_pairs(system) -> tuple[tuple[str, str], ...]:
     """(left link, right link) names of the per-link ``system``'s shoulder pairs: both
     links in a shoulder frame (:func:`shoulder_frames`) but not both fixed to the bases
@@ -434,108 +404,18 @@ def shoulder_pairs(system) -> tuple[tuple[str, str], ...]:
     if system.links is None:
         raise ValueError("shoulder pairs are link pairs of a per-link system; this one has "
                          "key segments")
-    fl, fr = shoulder_frames(system.left), shoulder_frames(system.right)
-    ll, rl = system.links
-    return tuple((a.link, b.link) for a in ll for b in rl
-                 if a.frame in fl and b.frame in fr and not (a.frame == 0 and b.frame == 0))
-
-
-@dataclass(frozen=True)
-class ShoulderPair:
-    """The distance of one shoulder pair over the joint limits (:func:`shoulder_pair_distances`).
-
-    left, right : link names
-    min_distance, max_distance : m, smallest and largest over the grid of angles
-    lower_bound : m, proven: no angle within the limits gives less (the grid's minimum
-        minus how far the links can move between grid points)
-    checked : whether the system checks it (not in ``skip_pairs``)
-    """
-
-    left: str
-    right: str
-    min_distance: float
-    max_distance: float
-    lower_bound: float
-    checked: bool
-
-
-def _shoulder_shape(c: LinkCapsule) -> tuple[np.ndarray, float]:
-    """(points in the link's chain frame whose hull covers the link, inflation m)."""
-    if c.hull is not None:
-        return np.asarray(c.hull, dtype=np.float64), float(c.hull_slack)
-    return np.array([c.start, c.end], dtype=np.float64), float(c.radius)
-
-
-def _shoulder_angles(arm: Arm, frame: int, step: float) -> tuple[np.ndarray, np.ndarray]:
-    """Grid of the angle that poses chain ``frame`` (the sum of joints 1..frame), and the
-    poses (k, 4, 4) of that frame in the arm base for it (joint 1 = the angle, the others
-    0: the joints turn about one line, so only the sum matters)."""
-    n = arm.n_joints
-    if frame == 0:
-        theta = np.zeros(1)
-    else:
-        lo = float(np.sum(np.where(np.isfinite(arm.lower[:frame]), arm.lower[:frame],
-                                   -math.pi)))
-        hi = float(np.sum(np.where(np.isfinite(arm.upper[:frame]), arm.upper[:frame],
-                                   math.pi)))
-        if hi - lo >= 2 * math.pi:
-            lo, hi = -math.pi, math.pi
-        k = max(2, math.ceil((hi - lo) / step) + 1)
-        theta = np.linspace(lo, hi, k)
-    q = np.zeros((len(theta), n))
-    q[:, 0] = theta
-    return theta, arm.frames(q, check_limits=False)[:, frame]
+    return shoulder_link_pairs(system.left, system.right, system.links)
 
 
 def shoulder_pair_distances(system, *, step: float = SHOULDER_STEP
                             ) -> tuple[ShoulderPair, ...]:
     """The distance of each shoulder pair (:func:`shoulder_pairs`) of the per-link
-    ``system`` over the joint limits, m.
-
-    Each link's shape is its polytope (its capsule when it has none), the distance the
-    certified GJK lower bound minus the slacks. The pose of a shoulder link depends on one
-    angle (:func:`shoulder_frames`); the angles are gridded with ``step`` (rad, at most) over
-    the sums of the joints' limits, and since a point at distance rho from the line AB moves
-    by at most rho |delta| when the angle changes by delta, ``lower_bound`` = the grid's
-    minimum - (rho_left h_left + rho_right h_right) / 2 (h: the grids' steps, rho: the
-    shape's farthest reach from the line, its inflation added) holds for every angle in the
-    limits.
-    """
-    if not (step > 0 and math.isfinite(step)):
-        raise ValueError(f"Expected `step` > 0 (rad), got {step!r}")
+    ``system`` over the joint limits, m, checked or not
+    (:func:`dualarm.distance.shoulders.shoulder_bounds`: a grid of ``step`` rad and a
+    proven lower bound)."""
     pairs = shoulder_pairs(system)
-    if not pairs:
-        return ()
-    ll = {c.link: c for c in system.links[0]}
-    rl = {c.link: c for c in system.links[1]}
-    skip = set(system.skip_pairs)
-
-    def reach(arm, c, P):
-        kp = arm.key_points(np.zeros(arm.n_joints), check_limits=False)
-        a, u = kp[0], kp[1] - kp[0]
-        u = u / np.linalg.norm(u)
-        X = apply_transform(arm.frames(np.zeros(arm.n_joints), check_limits=False)[c.frame],
-                            P[0]) - a
-        return float(np.linalg.norm(X - np.outer(X @ u, u), axis=1).max()) + P[1]
-
-    out = []
-    for a, b in pairs:
-        cl, cr = ll[a], rl[b]
-        Pl, Pr = _shoulder_shape(cl), _shoulder_shape(cr)
-        tl, Tl = _shoulder_angles(system.left, cl.frame, step)
-        tr, Tr = _shoulder_angles(system.right, cr.frame, step)
-        Tl = np.asarray(system.base_left) @ Tl
-        Tr = np.asarray(system.base_right) @ Tr
-        d = np.array([[polytope_distance(Pl[0], Pr[0], pose_a=A, pose_b=B)[0]
-                       for B in Tr] for A in Tl]) - Pl[1] - Pr[1]
-        hl = float(tl[1] - tl[0]) if len(tl) > 1 else 0.0
-        hr = float(tr[1] - tr[0]) if len(tr) > 1 else 0.0
-        lip = (reach(system.left, cl, Pl) * hl + reach(system.right, cr, Pr) * hr) / 2
-        out.append(ShoulderPair(left=a, right=b, min_distance=float(d.min()),
-                                max_distance=float(d.max()),
-                                lower_bound=float(d.min()) - lip,
-                                checked=(a, b) not in skip))
-    return tuple(out)
+    return shoulder_bounds(system.left, system.right, system.base_left, system.base_right,
+                           system.links, pairs=pairs, skip=system.skip_pairs, step=step)
 
 
 def format_links_table(fit: LinksFit) -> str:

@@ -185,7 +185,8 @@ def preset_links(name: str) -> tuple[LinkCapsule, ...]:
 #: the paper mounting their polytopes are at least 0.235 m apart (link 0 - link 1') and
 #: 0.352 m (link 1 - link 1') over the joint limits (``shoulder_pair_distances``,
 #: docs/concepts/geometry.md): above df, so they can never start a detection, but checked
-#: they would hold dc at or below 0.243 m in every configuration.
+#: they would hold dc at or below 0.243 m in every configuration. The system proves the
+#: bound when it is built and refuses a df at or above it (``DualArmSystem.skipped``).
 IIWA7_LINKS_SKIP_PAIRS = (("lbr_link_0", "lbr_link_1"), ("lbr_link_1", "lbr_link_0"),
                           ("lbr_link_1", "lbr_link_1"))
 

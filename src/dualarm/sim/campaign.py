@@ -30,6 +30,11 @@ Per run (one row of ``campaign.csv``):
     MuJoCo reported a contact between a left and a right geom in some tick.
 ``peak_force_N``
     The largest resultant force of either hand of the tester.
+``detections``, ``detected_s``, ``stiff_s``
+    The monitor's entries into "detected", the time in that state and the time either
+    arm was commanded stiffer than k_safe (s; the policy's own: the smooth ramp and the
+    hysteresis release are stiff outside "detected" too; ``none``: the monitor runs but is
+    not applied, so ``stiff_s`` is 0).
 ``dc_min_m``, ``reactions``, ``stop_s``, ``repulsion_max_N``, ``threshold_max_m``,
 ``first_contact_s``, ``wall_s``
     The monitor's own dc minimum (its pairs), the hands' back-offs, time in protective
@@ -67,6 +72,7 @@ from pathlib import Path
 from dualarm._optional import require
 
 __all__ = ["APPROACH_TIMES", "CAMPAIGN_COLUMNS", "GRID", "QUICK_GRID", "Grid", "RunSpec",
+           "campaign_system",
            "run_campaign", "run_one"]
 
 #: Approach (push) durations, s.
@@ -80,7 +86,8 @@ OFFSET_SCALE = 3.0
 CAMPAIGN_COLUMNS: tuple[str, ...] = (
     "motion", "policy", "force_limit_N", "approach", "preset", "geometry", "tester", "df_m",
     "min_clearance_m", "min_clearance_pair",
-    "contact", "peak_force_N", "dc_min_m", "reactions", "stop_s", "repulsion_max_N",
+    "contact", "peak_force_N", "dc_min_m", "detections", "detected_s", "stiff_s",
+    "reactions", "stop_s", "repulsion_max_N",
     "threshold_max_m", "first_contact_s", "duration_s", "wall_s", "cpu_s")
 
 
@@ -161,6 +168,7 @@ def run_one(spec: RunSpec, system=None) -> dict:
     import numpy as np
 
     from dualarm.logs import pair_code
+    from dualarm.monitor.policy import StiffnessPolicy
     from dualarm.sim.motions import get_motion
     from dualarm.sim.run import simulate
     from dualarm.sim.tester import HandParams
@@ -177,6 +185,7 @@ def run_one(spec: RunSpec, system=None) -> dict:
                    geometry=spec.geometry)
     s = res.summary()
     log = res.log
+    k_safe = StiffnessPolicy(kind=spec.policy if applied else "paper").k_safe
     if spec.geometry == "capsules":
         c = _all_pairs_clearance(system, log.q_left, log.q_right)
         k = int(np.argmin(c))
@@ -193,11 +202,23 @@ def run_one(spec: RunSpec, system=None) -> dict:
         "min_clearance_m": clear, "min_clearance_pair": where,
         "contact": bool(res.contact),
         "peak_force_N": float(max(s["force_left_max"], s["force_right_max"])),
-        "dc_min_m": s["dc_min"], "reactions": s["reactions"], "stop_s": s["stop_time"],
+        "dc_min_m": s["dc_min"], "detections": s["detections"],
+        "detected_s": s["detected_time"], "stiff_s": _stiff_time(log, k_safe),
+        "reactions": s["reactions"], "stop_s": s["stop_time"],
         "repulsion_max_N": s["repulsion_max"], "threshold_max_m": s["threshold_max"],
         "first_contact_s": s["first_contact"], "duration_s": spec.duration,
         "wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
     }
+
+
+def _stiff_time(log, k_safe: float) -> float:
+    """Seconds of the run in which either arm was commanded stiffer than ``k_safe``."""
+    import numpy as np
+
+    if len(log) < 2:
+        return 0.0
+    stiff = np.maximum(log.stiffness_left, log.stiffness_right) > k_safe + 1e-9
+    return float(np.count_nonzero(stiff) * (log.t[1] - log.t[0]))
 
 
 def _fmt_cell(v) -> str:
@@ -385,6 +406,20 @@ def format_campaign(rows: list[dict], *, wall: float | None = None,
                      else f": {', '.join(ok)}")
         lines.append(text)
     lines.append("")
+    if rows and "stiff_s" in rows[0]:
+        lines += ["## Per policy", "",
+                  "| policy | runs | contacts | min clearance (m) | peak force (N) | "
+                  "detections (mean) | time stiff (s, mean) |", "|---|---|---|---|---|---|---|"]
+        for p in policies:
+            rs = [r for r in rows if r["policy"] == p]
+            n = len(rs)
+            lines.append(
+                f"| {p} | {n} | {sum(bool(r['contact']) for r in rs)} | "
+                f"{min(r['min_clearance_m'] for r in rs):.3f} | "
+                f"{max(r['peak_force_N'] for r in rs):.0f} | "
+                f"{sum(r['detections'] for r in rs) / n:.1f} | "
+                f"{sum(r['stiff_s'] for r in rs) / n:.2f} |")
+        lines.append("")
     return "\n".join(lines)
 
 

@@ -243,7 +243,7 @@ def segment_bodies(arm) -> tuple[int, ...]:
 def shoulder_bodies(arm, *, tol: float = 1e-9) -> tuple[int, ...]:
     """The bodies (chain frame indices) that only turn about the line AB: the base (0) and
     links 1..j when joints 1..j all have their axes on the line through A and B
-    (:func:`dualarm.geometry.links.shoulder_frames`).
+    (:func:`dualarm.distance.shoulders.shoulder_frames`).
 
     Their hull-to-hull gap to the other arm's shoulder bodies can change only by the links'
     asymmetry about that axis: a constant of the mounting, like the AB-A'B' capsule pair
@@ -251,7 +251,7 @@ def shoulder_bodies(arm, *, tol: float = 1e-9) -> tuple[int, ...]:
     0.2191-0.2195 m, link 1 - link 1' 0.3372-0.3384 m over 400 random configurations).
     Prismatic joints end the run.
     """
-    from dualarm.geometry.links import shoulder_frames
+    from dualarm.distance.shoulders import shoulder_frames
 
     return shoulder_frames(arm, tol=tol)
 
