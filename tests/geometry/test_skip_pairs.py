@@ -189,6 +189,14 @@ def test_validate_leaves_the_skipped_pairs_out_of_the_truth():
     assert np.all(skip.true >= full.true)
     differ = skip.true > full.true
     assert differ.any() and full.true[differ].min() >= 0.234
+    # the skipped pairs' own meshes: reported apart, never nearer than their proven bound
+    assert skip.skipped_min >= min(p.lower_bound for p in on.skipped) > on.threshold
+    assert math.isnan(full.skipped_min)
+    from dualarm.geometry.validate import format_validation
+
+    assert "link pairs of skip_pairs (not in dc; proven farther apart than df): min mesh " \
+        "distance" in format_validation(skip)
+    assert "skip_pairs" not in format_validation(full)
 
 
 def test_cli_fit_skip_pairs(tmp_path, capsys):

@@ -230,8 +230,9 @@ CONFIG_SYSTEM_KEYS = (
     ("`skip_pairs`", "per-link: `[[left link, right link], ...]`, pairs not checked besides "
                      "those of two links fixed to the bases, e.g. the shoulder pairs of a "
                      "fixed mounting (`dualarm fit --skip-pairs`, which prints their smallest "
-                     "distance); a file with its own `[[links.*]]` leaves out only those it "
-                     "names"),
+                     "distance); only shoulder pairs whose proven distance over the joint "
+                     "limits is above df, else the file is refused; a file with its own "
+                     "`[[links.*]]` leaves out only those it names"),
     ("`links`: `[[links.left]]`, `[[links.right]]`",
      "per-link: one table per link: `link`, `frame` (its chain frame), `start`, `end`, "
      "`radius` (m, the capsule in that frame), `segment` (0..3, for names), optional "

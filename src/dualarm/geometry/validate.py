@@ -44,8 +44,10 @@ class ValidationReport:
         ``FALSE_STIFFENING_MARGIN`` (0.05 m)
     base_group_min : m, min true distance between the links not in dc because both are
         fixed relative to each other (key segments: the links both covered by AB / A'B';
-        per-link: the links fixed to the two bases, and the system's ``skip_pairs``); nan
-        if no such links
+        per-link: the links fixed to the two bases); nan if no such links
+    skipped_min : m, per-link: min true distance over the pairs of the system's
+        ``skip_pairs`` (not in dc either; the system proves them above df,
+        ``DualArmSystem.skipped``); nan if it has none
     throughput : configurations per second (coal + model)
     model : the system's distance model ("key-segments" or "per-link")
     dc, true : ndarray (n,), m
@@ -66,6 +68,7 @@ class ValidationReport:
     false_stiffening: float = math.nan
     false_stiffening_far: float = math.nan
     model: str = "key-segments"
+    skipped_min: float = math.nan
 
     @property
     def over_fraction(self) -> float:
@@ -161,24 +164,25 @@ def _set(obj, T: np.ndarray) -> None:
 
 
 def _true_distance(L: _MeshArm, R: _MeshArm, Tl: np.ndarray, Tr: np.ndarray,
-                   group: np.ndarray | None = None) -> tuple[float, float]:
-    """(min distance over the checked link pairs, min over the pairs not checked), m.
+                   group: np.ndarray | None = None) -> tuple[float, float, float]:
+    """(min distance over the checked link pairs, min over the pairs fixed relative to
+    each other, min over the skipped pairs), m.
 
-    ``group`` (links of L x links of R, bool): the pairs not checked; default the AB x
-    A'B' group (``_MeshArm.ab``)."""
+    ``group`` (links of L x links of R, int): 0 checked, 1 fixed relative to each other,
+    2 skipped (``skip_pairs``); default the AB x A'B' group (``_MeshArm.ab``) as 1."""
     coal = _coal()
     cl = np.einsum("kij,kj->ki", Tl[:, :3, :3], L.centres) + Tl[:, :3, 3]
     cr = np.einsum("kij,kj->ki", Tr[:, :3, :3], R.centres) + Tr[:, :3, 3]
     lower = (np.linalg.norm(cl[:, None] - cr[None], axis=2) - L.radii[:, None]
              - R.radii[None])
     if group is None:
-        group = L.ab[:, None] & R.ab[None]
-    best = {False: math.inf, True: math.inf}
-    present = [g for g in (False, True) if (group == g).any()]
+        group = (L.ab[:, None] & R.ab[None]).astype(np.int8)
+    best = {0: math.inf, 1: math.inf, 2: math.inf}
+    present = [g for g in best if (group == g).any()]
     for i, j in zip(*np.unravel_index(np.argsort(lower, axis=None), lower.shape), strict=True):
         if lower[i, j] >= max(best[g] for g in present):
             break  # no pair left can lower either minimum
-        g = bool(group[i, j])
+        g = int(group[i, j])
         if lower[i, j] >= best[g]:
             continue
         # the convex hulls' distance is a lower bound of the meshes' (GJK, to HULL_TOL)
@@ -191,7 +195,7 @@ def _true_distance(L: _MeshArm, R: _MeshArm, Tl: np.ndarray, Tr: np.ndarray,
         _set(R.objs[j], Tr[j])
         d = coal.distance(L.objs[i], R.objs[j], coal.DistanceRequest(), coal.DistanceResult())
         best[g] = min(best[g], max(float(d), 0.0))
-    return best[False], best[True]
+    return best[0], best[1], best[2]
 
 
 def validate(system, *, samples: int | None = None, q_left=None, q_right=None,
@@ -249,17 +253,20 @@ def validate(system, *, samples: int | None = None, q_left=None, q_right=None,
     group = None
     if per_link:  # the bases' pairs and the system's skip_pairs are not in dc
         skip = set(getattr(system, "skip_pairs", ()))
-        group = (L.ab[:, None] & R.ab[None]) | np.array(
-            [[(left.links[i].name, right.links[j].name) in skip for j in R.idx]
-             for i in L.idx], dtype=bool).reshape(len(L.idx), len(R.idx))
+        skipped = np.array([[(left.links[i].name, right.links[j].name) in skip
+                             for j in R.idx] for i in L.idx],
+                           dtype=bool).reshape(len(L.idx), len(R.idx))
+        group = np.where(L.ab[:, None] & R.ab[None], 1, np.where(skipped, 2, 0)
+                         ).astype(np.int8)
     t0 = time.perf_counter()
     dc = np.asarray(system.min_distance(ql, qr).clearance, dtype=np.float64).reshape(-1)
     Pl = L.poses(np.asarray(system.base_left), ql)
     Pr = R.poses(np.asarray(system.base_right), qr)
     true = np.empty(len(ql))
     gmin = np.empty(len(ql))
+    smin = np.empty(len(ql))
     for k in range(len(ql)):
-        true[k], gmin[k] = _true_distance(L, R, Pl[k], Pr[k], group)
+        true[k], gmin[k], smin[k] = _true_distance(L, R, Pl[k], Pr[k], group)
     elapsed = time.perf_counter() - t0
     diff = dc - true
     near = dc < system.threshold
@@ -269,6 +276,7 @@ def validate(system, *, samples: int | None = None, q_left=None, q_right=None,
     fs_far = (float(np.mean(true[near] >= df + FALSE_STIFFENING_MARGIN)) if near.any()
               else math.nan)
     gmin = float(np.min(gmin)) if np.isfinite(gmin).any() else math.nan
+    smin = float(np.min(smin)) if np.isfinite(smin).any() else math.nan
     return ValidationReport(
         n=len(ql), over=int(np.sum(diff > tolerance)), worst_over=float(diff.max()),
         n_near=int(near.sum()),
@@ -276,15 +284,19 @@ def validate(system, *, samples: int | None = None, q_left=None, q_right=None,
         conservatism_p95=float(np.percentile(cons, 95)) if len(cons) else math.nan,
         base_group_min=gmin, throughput=len(ql) / elapsed if elapsed > 0 else math.inf,
         threshold=df, tolerance=tolerance, dc=dc, true=true, false_stiffening=fs,
-        false_stiffening_far=fs_far, model=getattr(system, "model", "key-segments"))
+        false_stiffening_far=fs_far, model=getattr(system, "model", "key-segments"),
+        skipped_min=smin)
 
 
 def format_validation(rep: ValidationReport, *, title: str = "model") -> str:
     """The report as Markdown lines."""
     verdict = ("CONSERVATIVE: dc never exceeded the mesh distance" if rep.over == 0 else
                "NOT CONSERVATIVE: dc over-estimated the mesh distance")
-    group = ("link pairs fixed to the two bases or in skip_pairs" if rep.model == "per-link"
+    group = ("link pairs fixed to the two bases" if rep.model == "per-link"
              else "AB x A'B' link group")
+    skipped = ([] if math.isnan(rep.skipped_min) else
+               [f"- link pairs of skip_pairs (not in dc; proven farther apart than df): min "
+                f"mesh distance {rep.skipped_min:.4f} m"])
     return "\n".join([
         f"## {title}: {verdict}",
         f"- model: {rep.model}",
@@ -299,6 +311,7 @@ def format_validation(rep: ValidationReport, *, title: str = "model") -> str:
         f"{100 * rep.false_stiffening_far:.1f} % >= df + "
         f"{FALSE_STIFFENING_MARGIN * 100:g} cm",
         f"- {group} (not in dc): min mesh distance {rep.base_group_min:.4f} m",
+        *skipped,
         f"- throughput: {rep.throughput:.0f} configurations/s (coal + model)",
     ])
 
