@@ -233,6 +233,8 @@ def _report_monitor_summary(summary: dict) -> int:
 
 
 def _cmd_monitor(args: argparse.Namespace) -> int:
+    import gc
+
     from dualarm.cli._common import load_system_arg, preset_arg, refuse_existing
     from dualarm.service.realtime import set_realtime
 
@@ -247,6 +249,11 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
     srv, policy = _monitor_server(args, cfg, svc, address, keys, pub)
     with srv:
         prio = set_realtime(args.realtime, "dualarm monitor")
+        # the set-up's objects (numba, the system, ...) out of the cyclic collector's reach:
+        # a full collection over them would stall the loop for tens of ms. Before the start
+        # line: a controller starts sending when it reads it
+        gc.collect()
+        gc.freeze()
         _print_monitor_start(args, cfg, srv, policy, keys, pub, prio)
         try:
             srv.serve(install_signals=True, duration=args.duration)
@@ -481,7 +488,11 @@ def register(subparsers) -> None:
 
     lt = subparsers.add_parser("loadtest", help="load and fault test of the monitor service",
                                description="Start a monitor server process and drive two "
-                                           "arms at --rate Hz each on loopback.")
+                                           "arms at --rate Hz each on loopback. The summary "
+                                           "gives the server's latency (kernel arrival -> "
+                                           "answers sent) and its two parts: the wait in the "
+                                           "socket (arrival -> read) and the processing (read "
+                                           "-> answers sent).")
     lt.add_argument("--duration", type=positive_arg, default=60.0, metavar="S",
                     help="load test length (default 60 s)")
     lt.add_argument("--rate", type=positive_arg, default=1000.0, metavar="HZ",

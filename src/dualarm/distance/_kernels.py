@@ -25,10 +25,10 @@ configuration path finds it best first from bounding-sphere lower bounds, the ba
 path from the capsule clearances of every pair; both visit every pair that could be the
 answer, so they give the same pair and the same bits.
 
-The single-configuration functions (:func:`evaluate_one`, :func:`key_points_serial`) are
-also compiled ahead of time at install (:mod:`dualarm.distance._aot`); importing this
-module imports numba, so code that does not need a JIT kernel reaches them through
-``_aot``.
+The single-configuration functions (:func:`evaluate_one`, :func:`key_points_serial`) and
+the batch's unit of work (:func:`evaluate_range`) are also compiled ahead of time at
+install (:mod:`dualarm.distance._aot`); importing this module imports numba, so code that
+does not need a JIT kernel reaches them through ``_aot``.
 
 Code outside the distance package uses :class:`dualarm.distance.system.SystemKernel`
 (``DualArmSystem.kernel``), never these functions.
@@ -41,7 +41,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from dualarm.distance._gjk import gjk
+from dualarm.distance._gjk import GJK_STATE, gjk_resumable
 from dualarm.distance._layout import (
     A_ELEM,
     A_KEY,
@@ -49,6 +49,7 @@ from dualarm.distance._layout import (
     A_PT1,
     BUF_FIXED,
     CAND,
+    CAND_GJK,
     E_A,
     E_B,
     E_ETA,
@@ -105,6 +106,9 @@ from dualarm.distance.segment import _EPS_LEN, _EPS_PAR, _seg_seg_exact, _seg_se
 # 5 * 10^5 points); beyond SINCOS_MAX (1e5 rad, never a joint angle) it falls back to
 # math.sin / math.cos, and inf gives NaN. The kernel's FK amplifies an angle error by the
 # lever arm (< 2 m), so key points move by < 1e-15 m per joint against np.sin / np.cos.
+# k and the quadrant are floats (np.floor, a vector instruction), not the integers of
+# math.floor (a scalar conversion per lane): the same values wherever the result is used
+# (|k| < 2^20 below SINCOS_MAX; beyond it the fallback overwrites the lane).
 SINCOS_MAX = 1.0e5
 _TWO_OVER_PI = 6.36619772367581382433e-01
 _PIO2_1 = 1.57079632673412561417e+00
@@ -129,13 +133,13 @@ def sincos(x, s, c, m):
     """s[i], c[i] = sin(x[i]), cos(x[i]) for i < m (x, s, c 1-d float64)."""
     for i in range(m):
         xi = x[i]
-        k = math.floor(xi * _TWO_OVER_PI + 0.5)
+        k = np.floor(xi * _TWO_OVER_PI + 0.5)
         r = ((xi - k * _PIO2_1) - k * _PIO2_2) - k * _PIO2_3
         z = r * r
         sp = r + r * z * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))))
         cp = 1.0 - 0.5 * z + z * z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (
             _C5 + z * _C6)))))
-        qd = k - 4.0 * math.floor(k * 0.25)  # quadrant 0..3
+        qd = k - 4.0 * np.floor(k * 0.25)  # quadrant 0..3
         odd = (qd == 1.0) | (qd == 3.0)
         ss = cp if odd else sp
         cc = sp if odd else cp
@@ -155,13 +159,13 @@ def sincos(x, s, c, m):
 @njit(cache=True, error_model="numpy")
 def sincos1(x):
     """(sin x, cos x) for one x: the same operations as :func:`sincos`, so the same bits."""
-    k = math.floor(x * _TWO_OVER_PI + 0.5)
+    k = np.floor(x * _TWO_OVER_PI + 0.5)
     r = ((x - k * _PIO2_1) - k * _PIO2_2) - k * _PIO2_3
     z = r * r
     sp = r + r * z * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))))
     cp = 1.0 - 0.5 * z + z * z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (
         _C5 + z * _C6)))))
-    qd = k - 4.0 * math.floor(k * 0.25)
+    qd = k - 4.0 * np.floor(k * 0.25)
     odd = (qd == 1.0) | (qd == 3.0)
     ss = cp if odd else sp
     cc = sp if odd else cp
@@ -332,6 +336,30 @@ def _gather(q, params, side, A, lane, check, tol):
 
 
 @njit(cache=True, error_model="numpy")
+def _gather_block(Q, k0, m, params, side, A, code, check, tol):
+    """Rows k0 .. k0 + m - 1 of Q (N, n) + offsets -> A (n, B), joint by joint; code[side,
+    b] receives what _gather returns for row k0 + b: -1 if it has a non-finite value, else
+    the 1-based first joint outside its limits (with ``check``), else 0. (A row with a
+    non-finite value gets A too; its outputs are NaN whatever A holds.)"""
+    n = int(params[2 * side])
+    o = int(params[2 * side + 1])
+    for b in range(m):
+        code[side, b] = 0
+    for j in range(n):
+        bj = o + JOINT_BLOCK * j
+        lo = params[bj + J_LOWER] - tol
+        up = params[bj + J_UPPER] + tol
+        off = params[bj + J_OFFSET]
+        for b in range(m):  # selects, not branches: a vector loop
+            x = Q[k0 + b, j]
+            A[j, b] = x + off
+            c = code[side, b]
+            out = check & (c == 0) & ((x < lo) | (x > up))
+            c = j + 1 if out else c
+            code[side, b] = c if math.isfinite(x) else -1
+
+
+@njit(cache=True, error_model="numpy")
 def _fk_block(A, params, side, m, S, sn, cs, kp, P):
     """Points of one arm for m configurations: A (n, B) joint values + offsets, kp (K, 3,
     B) out, in O_base; P (n + 1, 12, B) frame poses out when params[H_POSES]. S (12, B),
@@ -480,7 +508,7 @@ def _elem(params, side, e):
     return int(params[o + JOINT_BLOCK * int(params[2 * side]) + A_ELEM]) + ELEMENT * e
 
 
-#: Scratch values of _refine: result 8, simplex 40, GJK output 8, two segments 12, two
+#: Scratch values of _refine: result 8, 40 spare, GJK output 8, two segments 12, two
 #: poses 24.
 REFINE_SCRATCH = 92
 
@@ -515,7 +543,7 @@ def _core(kp, b, P, params, e, V, Vs, T):
 
 
 @njit(cache=True, error_model="numpy")
-def _refine(kpl, kpr, b, Pl, Pr, params, ei, ej, dx, dy, dz, stop, W) -> bool:
+def _refine(kpl, kpr, b, Pl, Pr, params, ei, ej, dx, dy, dz, stop, W, G, resume) -> bool:
     """The GJK value of the pair (left element at params[ei], right element at params[ej])
     in lane b: W[0] = g, the certified lower bound of the distance between the two cores
     minus their inflations (a segment core's inflation is its radius), m; W[1] = the
@@ -523,14 +551,17 @@ def _refine(kpl, kpr, b, Pl, Pr, params, ei, ej, dx, dy, dz, stop, W) -> bool:
     O_base). (dx, dy, dz): GJK's first direction (the capsules' witness direction). GJK
     stops once g reaches ``stop`` (W[0] is then a lower bound of the value, not the value);
     returns whether W[0] is the converged value. W (REFINE_SCRATCH,): the rest is
-    scratch."""
+    scratch. G (40 + GJK_STATE,): GJK's simplex and record (_gjk.gjk_resumable); with
+    ``resume`` the run that left G, stopped early, goes on (dx, dy, dz unused), with the
+    same bits as a run from the start."""
     V = params[int(params[H_VERTS]):]
     Va, va, na, ia = _core(kpl, b, Pl, params, ei, V, W[56:62], W[68:80])
     Vb, vb, nb, ib = _core(kpr, b, Pr, params, ej, V, W[62:68], W[80:92])
     out = W[48:56]
     tol = params[H_GJK_TOL]
-    gjk(Va, va, na, W[68:80], 0, Vb, vb, nb, W[80:92], 0, dx, dy, dz, tol,
-        int(params[H_GJK_ITERS]), stop + ia + ib, W[8:48].reshape(4, 10), out)
+    gjk_resumable(Va, va, na, W[68:80], 0, Vb, vb, nb, W[80:92], 0, dx, dy, dz, tol,
+                  int(params[H_GJK_ITERS]), stop + ia + ib, G[0:40].reshape(4, 10),
+                  G[40:40 + GJK_STATE], out, resume)
     W[0] = out[0] - ia - ib
     W[1] = out[1]
     for c in range(6):
@@ -603,9 +634,12 @@ def _best_first(kpl, kpr, b, Pl, Pr, params, pt, cand, nc, W):
         dz = (kpl[la, 2, b] + s * (kpl[lb, 2, b] - kpl[la, 2, b])
               - kpr[ra, 2, b] - t * (kpr[rb, 2, b] - kpr[ra, 2, b]))
         # a first pass may stop at the next key (it only has to show that this pair is not
-        # the smallest); a pair that comes back (state 3) is refined in full
+        # the smallest); a pair that comes back (state 3) is refined in full, going on from
+        # where the first pass stopped
         stop = limit if state == 3.0 or second > limit else second
-        full = _refine(kpl, kpr, b, Pl, Pr, params, ei, ej, dx, dy, dz, stop, W)
+        G = cand[r, CAND_GJK:CAND]
+        resume = state == 3.0 and G[40] == 1.0
+        full = _refine(kpl, kpr, b, Pl, Pr, params, ei, ej, dx, dy, dz, stop, W, G, resume)
         g = W[0]
         if g >= limit:  # the value is max(c, K) = K: final
             g = limit
@@ -1018,9 +1052,8 @@ def _range(qL, qR, k_start, k_stop, params, pt, ints, outf, outi):
     W = np.empty(REFINE_SCRATCH)
     for k0 in range(k_start, k_stop, BLOCK):
         m = min(BLOCK, k_stop - k0)
-        for b in range(m):
-            code[0, b] = _gather(qL[k0 + b], params, 0, AL, b, check, tol)
-            code[1, b] = _gather(qR[k0 + b], params, 1, AR, b, check, tol)
+        _gather_block(qL, k0, m, params, 0, AL, code, check, tol)
+        _gather_block(qR, k0, m, params, 1, AR, code, check, tol)
         _finish_block(AL, AR, code, m, params, pt, ints, outf, outi, k0, S, sn, cs, kpl,
                       kpr, Pl, Pr, sph, sphb, lbs, LBT, D, Sv, Tv, deg, best, cand, W)
 
@@ -1030,6 +1063,14 @@ def evaluate_serial(qL, qR, params, pt, ints, outf, outi):
     """Evaluate all N configurations on one thread. qL (N, n_left), qR (N, n_right); pt
     the pair table (P, PAIR_COLS)."""
     _range(qL, qR, 0, qL.shape[0], params, pt, ints, outf, outi)
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def evaluate_range(qL, qR, k_start, k_stop, params, pt, ints, outf, outi):
+    """As evaluate_serial for rows k_start .. k_stop - 1 only, without the GIL: the unit of
+    work of one thread when the ahead-of-time build runs a batch (dualarm.distance._aot).
+    Rows are independent, so any split gives the same bits."""
+    _range(qL, qR, k_start, k_stop, params, pt, ints, outf, outi)
 
 
 @njit(cache=True, error_model="numpy", parallel=True)

@@ -55,7 +55,9 @@ from dualarm.monitor.policy import (
     PolicyOutput,
     StiffnessPolicy,
     new_carry,
-    policy_kernel,
+    new_step_work,
+    policy_step,
+    record_bytes,
     run_policy,
 )
 from dualarm.names import FAULTS, POLICIES, STATES
@@ -79,6 +81,8 @@ _F64 = np.dtype(np.float64)
 _STATUS_TO_FAULT = np.array([0, 1, 2, 3, 4], dtype=np.int64)
 #: fault codes with known geometry (out-of-limit angles: finite, dc and witness points known)
 _GEOMETRY_FAULTS = (_FAULT_CODE["limit_left"], _FAULT_CODE["limit_right"])
+#: kernel statuses of a non-finite input (d, dc and the witness points unknown)
+_NONFINITE = (SystemKernel.STATUS_LEFT_NONFINITE, SystemKernel.STATUS_RIGHT_NONFINITE)
 #: upstream faults a recording may carry (a watchdog's verdict: not recomputed from angles)
 UPSTREAM_FAULTS: tuple[str, ...] = ("missing_left", "missing_right", "stale_left",
                                     "stale_right")
@@ -255,6 +259,7 @@ def _direction(left_point, right_point) -> np.ndarray:
 
 
 _ZERO3 = (0.0, 0.0, 0.0)
+_new_tuple = tuple.__new__   # a named tuple from its fields, without the keyword parsing
 
 
 class TickResult(NamedTuple):
@@ -386,14 +391,12 @@ class CollisionMonitor:
         self._kern = system.kernel
         self._seg_l, self._seg_r = (tuple(int(v) for v in a) for a in system.element_segments)
         self._cfg = self._kern.single_config(check_limits=self.check_limits)
+        self._evaluate_one = self._kern.evaluate_one  # the compiled call, chosen once a process
+        self._shape_l, self._shape_r = (self._kern.n_left,), (self._kern.n_right,)
         self._buf = self._kern.new_buffer()  # scratch of the compiled tick (a monitor is stateful)
-        # dt, dc, fault code, closing speed, saturation, direction; state, K, force, df,
-        # reported fault code, held
-        self._tick_arrays = (np.empty(1), np.empty(1), np.empty(1, dtype=np.int64),
-                             np.empty(1), np.zeros(1, dtype=np.int64), np.empty((1, 3)),
-                             np.empty(1, dtype=np.int64), np.empty(1), np.empty((1, 3)),
-                             np.empty(1), np.empty(1, dtype=np.int64),
-                             np.empty(1, dtype=np.bool_))
+        # the policy's tick: its parameters' bytes and its scratch
+        self._pv_bytes = record_bytes(self._pv)
+        self._work_f, self._work_i = new_step_work()
         self._needs_speed = bool(policy.features & {"speed_aware", "repulsion", "stop"})
         self.reset()
 
@@ -401,6 +404,7 @@ class CollisionMonitor:
         """Forget the previous tick (hysteresis memory, ramp, force, stop, fault hold, last
         time)."""
         self._carry = new_carry()
+        self._carry_bytes = record_bytes(self._carry)  # a view: policy_step updates the carry
         self._t_prev = math.nan
 
     # -- one tick ------------------------------------------------------------------------
@@ -408,7 +412,7 @@ class CollisionMonitor:
         """(array or None, fault code) for one arm's joint vector."""
         if q is None:
             return None, _FAULT_CODE[f"missing_{name}"]
-        nj = (self._kern.n_left if name == "left" else self._kern.n_right,)
+        nj = self._shape_l if name == "left" else self._shape_r
         if q.__class__ is np.ndarray and q.dtype is _F64 and q.shape == nj:
             return q, 0  # the common case, no copy (the kernel reads any strides)
         try:
@@ -471,9 +475,8 @@ class CollisionMonitor:
         vq = math.nan
         u = (math.nan, math.nan, math.nan)
         if ql is not None and qr is not None:
-            dd, cc, i, j, status, _joint = self._kern.evaluate_one(ql, qr, self._cfg, self._buf)
-            if status in (SystemKernel.STATUS_LEFT_NONFINITE,
-                          SystemKernel.STATUS_RIGHT_NONFINITE):
+            dd, cc, i, j, status, _joint = self._evaluate_one(ql, qr, self._cfg, self._buf)
+            if status in _NONFINITE:
                 code = code or int(_STATUS_TO_FAULT[status])
             else:
                 d, dc = float(dd), float(cc)
@@ -503,20 +506,13 @@ class CollisionMonitor:
             dt = t - self._t_prev
         if math.isfinite(t) and (not math.isfinite(self._t_prev) or t > self._t_prev):
             self._t_prev = t
-        dt1, dc1, code1, vq1, sat1, u1, state1, k1, f1, df1, fo1, held1 = self._tick_arrays
-        dt1[0] = dt
-        dc1[0] = dc if code == 0 or code in _GEOMETRY_FAULTS else math.nan
-        code1[0] = code
-        vq1[0] = vq
-        sat1[0] = 1 if saturated else 0
-        u1[0] = u
-        policy_kernel(self._pv, dt1, dc1, code1, vq1, sat1, u1, self._carry, state1, k1, f1,
-                      df1, fo1, held1)
-        kk = float(k1[0])
-        fx, fy, fz = float(f1[0, 0]), float(f1[0, 1]), float(f1[0, 2])
-        return TickResult(t, d, dc, pair, STATES[state1[0]], kk, kk, FAULTS[fo1[0]],
-                          float(df1[0]), (fx, fy, fz), (-fx, -fy, -fz), bool(held1[0]),
-                          elements)
+        ux, uy, uz = u
+        state, kk, fx, fy, fz, df, fo, held = policy_step(
+            self._pv_bytes, self._carry_bytes, self._work_f, self._work_i, dt,
+            dc if code == 0 or code in _GEOMETRY_FAULTS else math.nan, code, vq,
+            1 if saturated else 0, ux, uy, uz)
+        return _new_tuple(TickResult, (t, d, dc, pair, STATES[state], kk, kk, FAULTS[fo], df,
+                                       (fx, fy, fz), (-fx, -fy, -fz), held, elements))
 
     # -- a whole recording ---------------------------------------------------------------
     def run(self, t, q_left, q_right, *, qdot_left=None, qdot_right=None,

@@ -85,7 +85,8 @@ from numba import njit
 from dualarm.names import FAULTS, POLICIES, STATES
 
 __all__ = ["CARRY_DTYPE", "DEFAULT_FAULT_HOLD", "FEATURES", "PARAMS_DTYPE", "PolicyOutput",
-           "StiffnessPolicy", "new_carry", "policy_kernel", "run_policy"]
+           "StiffnessPolicy", "new_carry", "new_step_work", "policy_kernel", "policy_step",
+           "record_bytes", "run_policy"]
 
 #: The fault hold of the commands (``dualarm monitor``, ``ros2``, ``replay``, ``analyze``;
 #: ``[service] fault_hold``, ``--fault-hold``), s. See docs/reference/protocol.md, *Under load*.
@@ -489,6 +490,56 @@ def policy_kernel(p, dt, dc, fault, vq, sat, u, carry, state_out, k_out, f_out, 
     cr.in_fault = in_fault
     cr.t_hold = t_hold
     cr.held_fault = held_fault
+
+
+def record_bytes(rec) -> np.ndarray:
+    """The bytes of a record (a :meth:`StiffnessPolicy.params` record, or the (1,) carry of
+    :func:`new_carry`) as a (itemsize,) uint8 array, for :func:`policy_step`: a copy for a
+    params record, a view (sharing memory) of a carry array."""
+    if isinstance(rec, np.ndarray):
+        return rec.view(np.uint8).reshape(-1)
+    arr = np.empty(1, dtype=rec.dtype)
+    arr[0] = rec
+    return arr.view(np.uint8).reshape(-1)
+
+
+def new_step_work() -> tuple[np.ndarray, np.ndarray]:
+    """The scratch of :func:`policy_step`: a (11,) float64 and a (4,) int64 array."""
+    return np.zeros(11), np.zeros(4, dtype=np.int64)
+
+
+@njit(cache=True, error_model="numpy")
+def policy_step(p_bytes, carry_bytes, work_f, work_i, dt, dc, fault, vq, saturated, ux, uy,
+                uz):
+    """One tick of :func:`policy_kernel` (the monitor's step): the same compiled loop on one
+    tick, its inputs as numbers and its outputs returned, without allocating arrays.
+
+    p_bytes: the params record as bytes (:func:`record_bytes` of
+    :meth:`StiffnessPolicy.params`); carry_bytes: the carry's bytes (:func:`record_bytes`
+    of :func:`new_carry`, a view: the carry is updated in place); work_f, work_i:
+    :func:`new_step_work`; dt s, dc m, fault (int code), vq m/s (closing speed, NaN:
+    unknown), saturated (int, 1: a torque limit saturated), ux, uy, uz (unit witness
+    direction, NaN: unknown), as :func:`policy_kernel` takes them for one tick.
+
+    Returns (state code, stiffness N/m, force x, y, z N on the left arm, threshold m,
+    reported fault code, held).
+    """
+    p = p_bytes.view(PARAMS_DTYPE)[0]
+    carry = carry_bytes.view(CARRY_DTYPE)
+    w = work_f
+    wi = work_i
+    w[0] = dt
+    w[1] = dc
+    w[2] = vq
+    w[3] = ux
+    w[4] = uy
+    w[5] = uz
+    wi[0] = fault
+    wi[1] = saturated
+    held = np.empty(1, dtype=np.bool_)
+    policy_kernel(p, w[0:1], w[1:2], wi[0:1], w[2:3], wi[1:2], w[3:6].reshape((1, 3)), carry,
+                  wi[2:3], w[6:7], w[7:10].reshape((1, 3)), w[10:11], wi[3:4], held)
+    return wi[2], w[6], w[7], w[8], w[9], w[10], wi[3], held[0]
 
 
 @dataclass(frozen=True)
