@@ -26,6 +26,7 @@ other link's capsule). The proof is in docs/concepts/geometry.md.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 from dataclasses import dataclass, field
@@ -33,6 +34,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dualarm.distance._gjk import gjk
+from dualarm.distance.shoulders import (
+    SHOULDER_STEP,
+    ShoulderPair,
+    shoulder_bounds,
+    shoulder_frames,
+    shoulder_link_pairs,
+)
 from dualarm.geometry.fit import (
     FIT_EPSILON,
     fit_radii,
@@ -44,8 +52,9 @@ from dualarm.model.arm import SEGMENTS, Arm
 from dualarm.model.links import LinkCapsule
 from dualarm.model.transforms import apply_transform
 
-__all__ = ["HULLS", "LinksFit", "fit_capsule", "fit_links", "fit_links_system",
-           "format_links_table", "outer_polytope", "polytope_distance", "transfer_links"]
+__all__ = ["HULLS", "SHOULDER_STEP", "LinksFit", "ShoulderPair", "fit_capsule", "fit_links",
+           "fit_links_system", "format_links_table", "outer_polytope", "polytope_distance",
+           "shoulder_frames", "shoulder_pair_distances", "shoulder_pairs", "transfer_links"]
 
 #: Which links get a polytope: every link, only those fixed to the base (frame 0), none.
 HULLS: tuple[str, ...] = ("all", "fixed", "none")
@@ -322,6 +331,9 @@ class LinksFit:
         an arm has no such link
     key_segments : the key-segment fit (FitResult of each arm) that gave the system's
         ``radius``, or None when it failed (the template's radius is kept)
+    shoulders : tuple of ShoulderPair, the distances of the shoulder pairs
+        (:func:`shoulder_pair_distances`, computed when first read, about a second),
+        checked or not (``system.skip_pairs``)
     """
 
     system: object
@@ -329,6 +341,10 @@ class LinksFit:
     right: tuple
     base_clearance: float
     key_segments: tuple | None = field(default=None, repr=False)
+
+    @functools.cached_property
+    def shoulders(self) -> tuple:
+        return shoulder_pair_distances(self.system)
 
     @property
     def base_overlap(self) -> bool:
@@ -346,11 +362,13 @@ def _fixed_shape(c: LinkCapsule, base: np.ndarray) -> tuple[np.ndarray, float]:
 def fit_links_system(left: Arm, right: Arm | None = None, *, template=None,
                      hulls: str = "all", max_vertices: int = MAX_VERTICES,
                      refine_band: float = REFINE_BAND, epsilon: float = FIT_EPSILON,
-                     key_segments: bool = True) -> LinksFit:
+                     key_segments: bool = True, skip_pairs=()) -> LinksFit:
     """Both arms' per-link model on ``template``'s mounting and threshold (default: the
     paper preset). ``right`` defaults to ``left`` renamed "right" (and then shares its
     fit). With ``key_segments`` the key-segment radii are fitted too (for the views and the
-    simulation's capsules; kept from the template when that fit fails).
+    simulation's capsules; kept from the template when that fit fails). ``skip_pairs``:
+    the link pairs the system leaves out (``DualArmSystem``), or "shoulders" for
+    :func:`shoulder_pairs` (default: none; the template's are not carried over).
     """
     from dataclasses import replace
 
@@ -385,9 +403,40 @@ def fit_links_system(left: Arm, right: Arm | None = None, *, template=None,
             kw["radius"] = np.stack([fl.radii, fr.radii])
             kw["pairs"] = "all"
     system = template.replace(left=left, right=right, links=(ll, rl), refine_band=refine_band,
-                              **kw)
+                              skip_pairs=(), **kw)
+    if isinstance(skip_pairs, str):
+        if skip_pairs != "shoulders":
+            raise ValueError(f"Expected `skip_pairs` to be 'shoulders' or a list of (left "
+                             f"link, right link) names, got {skip_pairs!r}")
+        skip_pairs = shoulder_pairs(system)
+    if skip_pairs:
+        system = system.replace(skip_pairs=skip_pairs)
     return LinksFit(system=system, left=ll, right=rl, base_clearance=base_clearance,
                     key_segments=fits)
+
+
+# -- the shoulder pairs ---------------------------------------------------------------------
+
+def shoulder_pairs(system) -> tuple[tuple[str, str], ...]:
+    """(left link, right link) names of the per-link ``system``'s shoulder pairs: both
+    links in a shoulder frame (:func:`shoulder_frames`) but not both fixed to the bases
+    (those are never checked). On the paper mounting of two LBR iiwa: link 0 - link 1',
+    link 1 - link 0', link 1 - link 1'. ValueError for a key-segment system."""
+    if system.links is None:
+        raise ValueError("shoulder pairs are link pairs of a per-link system; this one has "
+                         "key segments")
+    return shoulder_link_pairs(system.left, system.right, system.links)
+
+
+def shoulder_pair_distances(system, *, step: float = SHOULDER_STEP
+                            ) -> tuple[ShoulderPair, ...]:
+    """The distance of each shoulder pair (:func:`shoulder_pairs`) of the per-link
+    ``system`` over the joint limits, m, checked or not
+    (:func:`dualarm.distance.shoulders.shoulder_bounds`: a grid of ``step`` rad and a
+    proven lower bound)."""
+    pairs = shoulder_pairs(system)
+    return shoulder_bounds(system.left, system.right, system.base_left, system.base_right,
+                           system.links, pairs=pairs, skip=system.skip_pairs, step=step)
 
 
 def format_links_table(fit: LinksFit) -> str:
@@ -414,6 +463,15 @@ def format_links_table(fit: LinksFit) -> str:
         lines.append(f"constant clearance between the links fixed to the bases: "
                      f"{fit.base_clearance:.4f} m ({verdict}; this pair is not checked by "
                      "the monitor)")
+    if fit.shoulders:
+        lines += ["", "shoulder pairs (only the rotation about AB / A'B' moves them; "
+                  f"distance over the joint limits, grid {math.degrees(SHOULDER_STEP):g} deg):",
+                  "", "| left link | right link | min (m) | max (m) | proven at least (m) | "
+                  "checked |", "|---|---|---|---|---|---|"]
+        for sp in fit.shoulders:
+            lines.append(f"| {sp.left} | {sp.right}' | {sp.min_distance:.4f} | "
+                         f"{sp.max_distance:.4f} | {sp.lower_bound:.4f} | "
+                         f"{'yes' if sp.checked else 'no (skip_pairs)'} |")
     return "\n".join(lines)
 
 

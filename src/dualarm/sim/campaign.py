@@ -21,11 +21,20 @@ Per run (one row of ``campaign.csv``):
     can change (all but the shoulder pairs: base and link 1 of each arm for the LBR
     iiwa 14, ``dualarm.sim.model.shoulder_bodies``, whose gaps are constants of the
     mounting, 0.065-0.338 m); MuJoCo's ``mj_geomDistance`` every 10th tick,
-    ``SimResult.min_geom_distance``; 0 or slightly negative when they touch).
+    ``SimResult.min_geom_distance``; 0 or slightly negative when they touch); for the
+    per-link shapes ("links") the same over those shapes (the shoulder pairs left out
+    likewise: link 0 and link 1 of each LBR iiwa 7).
+``df_m``
+    df of the run (m): the preset's, or ``--threshold``.
 ``contact``
     MuJoCo reported a contact between a left and a right geom in some tick.
 ``peak_force_N``
     The largest resultant force of either hand of the tester.
+``detections``, ``detected_s``, ``stiff_s``
+    The monitor's entries into "detected", the time in that state and the time either
+    arm was commanded stiffer than k_safe (s; the policy's own: the smooth ramp and the
+    hysteresis release are stiff outside "detected" too; ``none``: the monitor runs but is
+    not applied, so ``stiff_s`` is 0).
 ``dc_min_m``, ``reactions``, ``stop_s``, ``repulsion_max_N``, ``threshold_max_m``,
 ``first_contact_s``, ``wall_s``
     The monitor's own dc minimum (its pairs), the hands' back-offs, time in protective
@@ -37,8 +46,12 @@ Per run (one row of ``campaign.csv``):
 The system is a preset (``--preset``, default
 :data:`dualarm.geometry.presets.DEFAULT_PRESET`, ``iiwa7-covered``: the paper's LBR iiwa 7
 with radii that cover its housings, capsule contacts; ``iiwa14``: two LBR iiwa 14 with
-radii fitted to their meshes) and the contact geometry its meshes when it has them
-(``--geometry``).
+radii fitted to their meshes; ``iiwa7-links``: the per-link model of the LBR iiwa 7, its
+shapes as contacts), optionally with another df (``--threshold``), and the contact
+geometry (``--geometry``) its meshes when it has them, else its per-link shapes when it
+has them, else its capsules; ``--geometry links`` gives a key-segment preset the shapes of
+the per-link preset of the same arms, so two models can be compared on one contact
+geometry.
 
 Runs are spread over processes (``--jobs``, default: the CPU count); a progress line on
 stderr counts finished runs.
@@ -59,6 +72,7 @@ from pathlib import Path
 from dualarm._optional import require
 
 __all__ = ["APPROACH_TIMES", "CAMPAIGN_COLUMNS", "GRID", "QUICK_GRID", "Grid", "RunSpec",
+           "campaign_system",
            "run_campaign", "run_one"]
 
 #: Approach (push) durations, s.
@@ -70,9 +84,10 @@ _REST, _HOLD, _BACK = 0.5, 1.5, 6.0
 OFFSET_SCALE = 3.0
 
 CAMPAIGN_COLUMNS: tuple[str, ...] = (
-    "motion", "policy", "force_limit_N", "approach", "preset", "geometry", "tester",
+    "motion", "policy", "force_limit_N", "approach", "preset", "geometry", "tester", "df_m",
     "min_clearance_m", "min_clearance_pair",
-    "contact", "peak_force_N", "dc_min_m", "reactions", "stop_s", "repulsion_max_N",
+    "contact", "peak_force_N", "dc_min_m", "detections", "detected_s", "stiff_s",
+    "reactions", "stop_s", "repulsion_max_N",
     "threshold_max_m", "first_contact_s", "duration_s", "wall_s", "cpu_s")
 
 
@@ -86,8 +101,9 @@ class Grid:
     policies: tuple[str, ...]
 
     def specs(self, geometry: str = "capsules", tester: str = "person",
-              preset: str = "paper") -> list[RunSpec]:
-        return [RunSpec(m, p, float(f), a, geometry, tester, preset) for m, f, a, p in
+              preset: str = "paper", threshold: float | None = None) -> list[RunSpec]:
+        return [RunSpec(m, p, float(f), a, geometry, tester, preset, threshold)
+                for m, f, a, p in
                 itertools.product(self.motions, self.forces, self.approaches, self.policies)]
 
 
@@ -108,6 +124,7 @@ class RunSpec:
     geometry: str = "capsules"
     tester: str = "person"
     preset: str = "paper"
+    threshold: float | None = None  # m: df of the run; None: the preset's
 
     @property
     def duration(self) -> float:
@@ -127,20 +144,36 @@ def _all_pairs_clearance(system, ql, qr):
     return system.replace(pairs=MOVING_PAIRS).min_distance(ql, qr, check_limits=False).clearance
 
 
+_SYSTEMS: dict = {}
+
+
+def campaign_system(name: str, threshold: float | None = None):
+    """The system of a campaign's runs: preset ``name``, with df = ``threshold`` (m) when
+    given; built once per process (so its MuJoCo model text is generated once)."""
+    from dualarm.geometry.presets import preset
+
+    key = (name, threshold)
+    if key not in _SYSTEMS:
+        system = preset(name).system
+        _SYSTEMS[key] = system if threshold is None else system.replace(threshold=threshold)
+    return _SYSTEMS[key]
+
+
 def run_one(spec: RunSpec, system=None) -> dict:
     """Simulate one run of the grid; returns its row (CAMPAIGN_COLUMNS).
 
-    ``system``: default the preset ``spec.preset`` (dualarm.geometry.presets; built once per
-    process). The motion comes from that system's motion table (iiwa 7 or iiwa 14)."""
+    ``system``: default :func:`campaign_system` of ``spec.preset`` and ``spec.threshold``
+    (dualarm.geometry.presets; built once per process). The motion comes from that
+    system's motion table (iiwa 7 or iiwa 14)."""
     import numpy as np
 
-    from dualarm.geometry.presets import preset
     from dualarm.logs import pair_code
+    from dualarm.monitor.policy import StiffnessPolicy
     from dualarm.sim.motions import get_motion
     from dualarm.sim.run import simulate
     from dualarm.sim.tester import HandParams
 
-    system = system or preset(spec.preset).system
+    system = system or campaign_system(spec.preset, spec.threshold)
     t0 = time.perf_counter()
     c0 = time.process_time()
     mo = get_motion(spec.motion, system=system).variant(approach_time=APPROACH_TIMES[spec.approach],
@@ -152,6 +185,7 @@ def run_one(spec: RunSpec, system=None) -> dict:
                    geometry=spec.geometry)
     s = res.summary()
     log = res.log
+    k_safe = StiffnessPolicy(kind=spec.policy if applied else "paper").k_safe
     if spec.geometry == "capsules":
         c = _all_pairs_clearance(system, log.q_left, log.q_right)
         k = int(np.argmin(c))
@@ -164,14 +198,27 @@ def run_one(spec: RunSpec, system=None) -> dict:
     return {
         "motion": spec.motion, "policy": spec.policy, "force_limit_N": spec.force_limit,
         "approach": spec.approach, "preset": spec.preset, "geometry": spec.geometry,
-        "tester": spec.tester, "min_clearance_m": clear, "min_clearance_pair": where,
+        "tester": spec.tester, "df_m": float(system.threshold),
+        "min_clearance_m": clear, "min_clearance_pair": where,
         "contact": bool(res.contact),
         "peak_force_N": float(max(s["force_left_max"], s["force_right_max"])),
-        "dc_min_m": s["dc_min"], "reactions": s["reactions"], "stop_s": s["stop_time"],
+        "dc_min_m": s["dc_min"], "detections": s["detections"],
+        "detected_s": s["detected_time"], "stiff_s": _stiff_time(log, k_safe),
+        "reactions": s["reactions"], "stop_s": s["stop_time"],
         "repulsion_max_N": s["repulsion_max"], "threshold_max_m": s["threshold_max"],
         "first_contact_s": s["first_contact"], "duration_s": spec.duration,
         "wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
     }
+
+
+def _stiff_time(log, k_safe: float) -> float:
+    """Seconds of the run in which either arm was commanded stiffer than ``k_safe``."""
+    import numpy as np
+
+    if len(log) < 2:
+        return 0.0
+    stiff = np.maximum(log.stiffness_left, log.stiffness_right) > k_safe + 1e-9
+    return float(np.count_nonzero(stiff) * (log.t[1] - log.t[0]))
 
 
 def _fmt_cell(v) -> str:
@@ -198,8 +245,9 @@ def _progress(done: int, total: int, t0: float) -> None:
 
 def run_campaign(out: str | os.PathLike, grid: Grid = GRID, *, jobs: int | None = None,
                  geometry: str | None = None, tester: str = "person",
-                 preset: str = "iiwa7-covered", progress: bool = True,
-                 figure: bool = True, overwrite: bool = False) -> list[dict]:
+                 preset: str = "iiwa7-covered", threshold: float | None = None,
+                 progress: bool = True, figure: bool = True,
+                 overwrite: bool = False) -> list[dict]:
     """Run the grid in parallel, write DIR/campaign.csv, DIR/campaign.md (and the figure).
 
     Parameters
@@ -210,12 +258,16 @@ def run_campaign(out: str | os.PathLike, grid: Grid = GRID, *, jobs: int | None 
     grid : Grid
     jobs : int, optional
         Worker processes (default ``os.cpu_count()``).
-    geometry : "capsules", "meshes" or None
-        None: meshes when the preset's arms have them, else capsules
-        (dualarm.sim.model.default_geometry).
+    geometry : "capsules", "meshes", "links" or None
+        None: meshes when the preset's arms have them, else links for a per-link preset,
+        else capsules (dualarm.sim.model.default_geometry). "links" on a key-segment
+        preset: the shapes of the per-link preset of the same arms
+        (dualarm.sim.model.link_shapes; ``iiwa7-links`` for ``iiwa7-covered``).
     preset : a name in dualarm.geometry.presets.PRESETS
         The system every run simulates (default "iiwa7-covered", DEFAULT_PRESET; meshes
         need URDF arms, e.g. "iiwa14").
+    threshold : float, m, optional
+        df of every run (default: the preset's).
     tester : "person" (reacting, the default) or "scripted" (the same hand without the
         reaction: it pushes at its force limit whatever it feels)
     progress, figure : bool
@@ -238,10 +290,15 @@ def run_campaign(out: str | os.PathLike, grid: Grid = GRID, *, jobs: int | None 
 
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; expected one of {sorted(PRESETS)}")
-    from dualarm.geometry.presets import preset as get_preset
-    from dualarm.sim.model import GEOMETRIES, default_geometry, has_meshes
+    from dualarm.sim.model import GEOMETRIES, default_geometry, has_meshes, link_shapes
 
-    system = get_preset(preset).system
+    if threshold is not None and not (isinstance(threshold, (int, float))
+                                      and not isinstance(threshold, bool)
+                                      and 0 < threshold < 1):
+        raise ValueError(f"Expected `threshold` (df) to be a number in (0, 1) m, got "
+                         f"{threshold!r}")
+    threshold = None if threshold is None else float(threshold)
+    system = campaign_system(preset, threshold)
     if geometry is None:
         geometry = default_geometry(system)
     if geometry not in GEOMETRIES:
@@ -249,7 +306,9 @@ def run_campaign(out: str | os.PathLike, grid: Grid = GRID, *, jobs: int | None 
     if geometry == "meshes" and not (has_meshes(system.left) and has_meshes(system.right)):
         raise ValueError(f"the {preset} preset's arms have no collision meshes: use "
                          "geometry 'capsules' or a URDF preset (iiwa14)")
-    specs = grid.specs(geometry, tester, preset)
+    if geometry == "links":
+        link_shapes(system)  # ValueError when there is no per-link model of these arms
+    specs = grid.specs(geometry, tester, preset, threshold)
     jobs = max(1, int(jobs or os.cpu_count() or 1))
     rows: list[dict | None] = [None] * len(specs)
     t0 = time.perf_counter()
@@ -304,6 +363,7 @@ def format_campaign(rows: list[dict], *, wall: float | None = None,
     approaches = list(dict.fromkeys(r["approach"] for r in rows))
     geo = rows[0]["geometry"] if rows else "capsules"
     pre = rows[0].get("preset", "paper") if rows else "paper"
+    df = rows[0].get("df_m") if rows else None
     tester = rows[0].get("tester", "person") if rows else "person"
     idx = {(r["policy"], r["motion"], r["force_limit_N"], r["approach"]): r for r in rows}
     lines = ["# Campaign: policies against pushes", ""]
@@ -311,7 +371,9 @@ def format_campaign(rows: list[dict], *, wall: float | None = None,
         cpu = sum(r.get("cpu_s", 0.0) for r in rows)
         lines += [f"{len(rows)} runs, {wall:.0f} s wall on {jobs} process(es) ({cpu:.0f} s CPU "
                   f"in the runs); system: preset {pre}; contact "
-                  f"geometry: {geo}; tester: {tester}. Cell: min true clearance (m) over the run, "
+                  f"geometry: {geo}; tester: {tester}"
+                  f"{f'; df = {df:g} m' if df is not None else ''}. Cell: min true clearance "
+                  "(m) over the run, "
                   "**TOUCH** if MuJoCo reported a left-right contact; then the peak hand "
                   "force (N).", ""]
     for a in approaches:
@@ -344,6 +406,20 @@ def format_campaign(rows: list[dict], *, wall: float | None = None,
                      else f": {', '.join(ok)}")
         lines.append(text)
     lines.append("")
+    if rows and "stiff_s" in rows[0]:
+        lines += ["## Per policy", "",
+                  "| policy | runs | contacts | min clearance (m) | peak force (N) | "
+                  "detections (mean) | time stiff (s, mean) |", "|---|---|---|---|---|---|---|"]
+        for p in policies:
+            rs = [r for r in rows if r["policy"] == p]
+            n = len(rs)
+            lines.append(
+                f"| {p} | {n} | {sum(bool(r['contact']) for r in rs)} | "
+                f"{min(r['min_clearance_m'] for r in rs):.3f} | "
+                f"{max(r['peak_force_N'] for r in rs):.0f} | "
+                f"{sum(r['detections'] for r in rs) / n:.1f} | "
+                f"{sum(r['stiff_s'] for r in rs) / n:.2f} |")
+        lines.append("")
     return "\n".join(lines)
 
 
