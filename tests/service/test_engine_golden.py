@@ -116,7 +116,12 @@ def _result_text(res) -> str:
 def run(name: str) -> dict:
     """Feed the scenario through a fresh Engine; per call a hash of what came out."""
     pre, pol, version, hold, _velo, _want = SCENARIOS[name]
-    eng = Engine(preset(pre).system, pol, timeout=0.005, idle=1.0, epoch=4242,
+    system = preset(pre).system
+    if system.model == "per-link":
+        # the golden file was recorded with every moving link pair checked (the preset
+        # leaves out its shoulder pairs, proven beyond df): the same system here
+        system = system.replace(skip_pairs=())
+    eng = Engine(system, pol, timeout=0.005, idle=1.0, epoch=4242,
                  keys=KEYS if version == 2 else None, t0_ns=1 * MS, fault_hold=hold)
     hashes = []
     for kind, data, t, addr in datagrams(name):

@@ -17,7 +17,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dualarm.distance._gjk import gjk
 from dualarm.model.arm import Arm
 from dualarm.model.links import LinkCapsule
 from dualarm.model.transforms import apply_transform
@@ -132,6 +131,8 @@ def _angles(arm: Arm, frame: int, step: float) -> tuple[np.ndarray, np.ndarray]:
 def _lower_distance(A: np.ndarray, B: np.ndarray, Ta: np.ndarray, Tb: np.ndarray) -> float:
     """Certified GJK lower bound of the distance (m) between conv(A) and conv(B) posed by
     the (4, 4) transforms Ta, Tb."""
+    from dualarm.distance._gjk import gjk  # numba: only a per-link system with skip_pairs
+
     out = np.empty(8)
     gjk(np.ascontiguousarray(A.ravel()), 0, len(A), np.ascontiguousarray(Ta[:3].ravel()), 0,
         np.ascontiguousarray(B.ravel()), 0, len(B), np.ascontiguousarray(Tb[:3].ravel()), 0,
