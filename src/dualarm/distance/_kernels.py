@@ -714,6 +714,27 @@ def _bounds(params, pt, sph, lbs):
 
 
 @njit(cache=True, error_model="numpy")
+def _pair_segments(kpl, kpr, b, pt, p, method, m, n):
+    """(distance, s, t) of the two segments of pair p in lane b: exact (method 0) or the
+    paper's sampled method with m and n parts."""
+    la = int(pt[p, P_LA])
+    lb = int(pt[p, P_LB])
+    ra = int(pt[p, P_RA])
+    rb = int(pt[p, P_RB])
+    if method == 0:
+        return _seg_seg_exact(
+            kpl[la, 0, b], kpl[la, 1, b], kpl[la, 2, b],
+            kpl[lb, 0, b], kpl[lb, 1, b], kpl[lb, 2, b],
+            kpr[ra, 0, b], kpr[ra, 1, b], kpr[ra, 2, b],
+            kpr[rb, 0, b], kpr[rb, 1, b], kpr[rb, 2, b])
+    return _seg_seg_sampled(
+        kpl[la, 0, b], kpl[la, 1, b], kpl[la, 2, b],
+        kpl[lb, 0, b], kpl[lb, 1, b], kpl[lb, 2, b],
+        kpr[ra, 0, b], kpr[ra, 1, b], kpr[ra, 2, b],
+        kpr[rb, 0, b], kpr[rb, 1, b], kpr[rb, 2, b], m, n)
+
+
+@njit(cache=True, error_model="numpy")
 def _candidates(kpl, kpr, b, params, pt, method, m, n, lbs, U, cand):
     """Pass 2 of a lane: the capsule clearance of every pair whose lower bound lbs[p] is
     not above U (which tightens as exact values come in) into cand; returns their count.
@@ -723,22 +744,7 @@ def _candidates(kpl, kpr, b, params, pt, method, m, n, lbs, U, cand):
     for p in range(pt.shape[0]):
         if lbs[p] > U:
             continue
-        la = int(pt[p, P_LA])
-        lb = int(pt[p, P_LB])
-        ra = int(pt[p, P_RA])
-        rb = int(pt[p, P_RB])
-        if method == 0:
-            dd, s, t = _seg_seg_exact(
-                kpl[la, 0, b], kpl[la, 1, b], kpl[la, 2, b],
-                kpl[lb, 0, b], kpl[lb, 1, b], kpl[lb, 2, b],
-                kpr[ra, 0, b], kpr[ra, 1, b], kpr[ra, 2, b],
-                kpr[rb, 0, b], kpr[rb, 1, b], kpr[rb, 2, b])
-        else:
-            dd, s, t = _seg_seg_sampled(
-                kpl[la, 0, b], kpl[la, 1, b], kpl[la, 2, b],
-                kpl[lb, 0, b], kpl[lb, 1, b], kpl[lb, 2, b],
-                kpr[ra, 0, b], kpr[ra, 1, b], kpr[ra, 2, b],
-                kpr[rb, 0, b], kpr[rb, 1, b], kpr[rb, 2, b], m, n)
+        dd, s, t = _pair_segments(kpl, kpr, b, pt, p, method, m, n)
         cc = dd - pt[p, P_RI] - pt[p, P_RJ]
         refine = pt[p, P_HULL] != 0.0 and cc < limit
         ub = (cc if cc > limit else limit) if refine else cc
@@ -780,22 +786,7 @@ def _plain_lane(kpl, kpr, b, params, pt, method, m, n, outf, outi, k, sph):
             mz = sph[i, 2] - sph[g, 2]
             if mx * mx + my * my + mz * mz >= x * x:
                 continue
-        la = int(pt[p, P_LA])
-        lb = int(pt[p, P_LB])
-        ra = int(pt[p, P_RA])
-        rb = int(pt[p, P_RB])
-        if method == 0:
-            dd, s, t = _seg_seg_exact(
-                kpl[la, 0, b], kpl[la, 1, b], kpl[la, 2, b],
-                kpl[lb, 0, b], kpl[lb, 1, b], kpl[lb, 2, b],
-                kpr[ra, 0, b], kpr[ra, 1, b], kpr[ra, 2, b],
-                kpr[rb, 0, b], kpr[rb, 1, b], kpr[rb, 2, b])
-        else:
-            dd, s, t = _seg_seg_sampled(
-                kpl[la, 0, b], kpl[la, 1, b], kpl[la, 2, b],
-                kpl[lb, 0, b], kpl[lb, 1, b], kpl[lb, 2, b],
-                kpr[ra, 0, b], kpr[ra, 1, b], kpr[ra, 2, b],
-                kpr[rb, 0, b], kpr[rb, 1, b], kpr[rb, 2, b], m, n)
+        dd, s, t = _pair_segments(kpl, kpr, b, pt, p, method, m, n)
         cc = dd - pt[p, P_RI] - pt[p, P_RJ]
         if cc < best_c:
             best_c = cc
