@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numba
 import numpy as np
+from _host import cpu_model  # benchmarks/ is the script's directory
 
 from dualarm import DualArmSystem
 
@@ -34,16 +35,6 @@ N_SINGLE = 20000
 N_BATCH = 100_000
 N_SAMPLED_BATCH = 2000
 SEED = 12345
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def import_pinocchio():

@@ -37,6 +37,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _host import cpu_model  # benchmarks/ is the script's directory
 
 ROOT = Path(__file__).resolve().parents[1]
 N = 20_000
@@ -46,16 +47,6 @@ T0_NS = 10 ** 9
 KEYS = (bytes(range(32)), bytes(range(100, 132)))
 _QL = np.array([1.31, 1.28, 0.33, -0.8, -0.02, 1.35, 0.0])
 _QR = np.array([-0.92, -0.13, 1.03, -0.92, -1.15, -0.35, 1.28])
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def datagrams(n: int) -> list[bytes]:

@@ -83,3 +83,20 @@ def server_in_thread(system, **kw):
         srv.stop()
         th.join(30)
         srv.close()
+
+
+def coal_convex(points):
+    """coal's convex shape of the convex hull of ``points`` (V, 3), m (an exact reference
+    for distances between convex polytopes)."""
+    import coal
+    import numpy as np
+    from scipy.spatial import ConvexHull
+
+    h = ConvexHull(points)
+    m = coal.BVHModelOBBRSS()
+    m.beginModel(len(h.simplices), len(points))
+    m.addVertices(np.ascontiguousarray(points))
+    m.addTriangles(np.ascontiguousarray(h.simplices, dtype=np.int64))
+    m.endModel()
+    m.buildConvexHull(False, "Qt")
+    return m.convex

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from dualarm.distance._gjk import gjk
+from tests.support import coal_convex
 
 coal = pytest.importorskip("coal")
 
@@ -18,22 +19,9 @@ def _pose(rng, spread: float) -> np.ndarray:
     return np.hstack([q, rng.normal(size=(3, 1)) * spread])
 
 
-def _convex(points: np.ndarray):
-    from scipy.spatial import ConvexHull
-
-    h = ConvexHull(points)
-    m = coal.BVHModelOBBRSS()
-    m.beginModel(len(h.simplices), len(points))
-    m.addVertices(np.ascontiguousarray(points))
-    m.addTriangles(np.ascontiguousarray(h.simplices, dtype=np.int64))
-    m.endModel()
-    m.buildConvexHull(False, "Qt")
-    return m.convex
-
-
 def _coal_distance(A, TA, B, TB) -> float:
-    oa = coal.CollisionObject(_convex(A), coal.Transform3s(TA[:, :3], TA[:, 3]))
-    ob = coal.CollisionObject(_convex(B), coal.Transform3s(TB[:, :3], TB[:, 3]))
+    oa = coal.CollisionObject(coal_convex(A), coal.Transform3s(TA[:, :3], TA[:, 3]))
+    ob = coal.CollisionObject(coal_convex(B), coal.Transform3s(TB[:, :3], TB[:, 3]))
     return coal.distance(oa, ob, coal.DistanceRequest(), coal.DistanceResult())
 
 

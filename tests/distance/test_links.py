@@ -12,7 +12,7 @@ import pytest
 
 from dualarm.distance.segment import segment_distance_reference
 from dualarm.distance.system import DualArmSystem
-from tests.support import box_links
+from tests.support import box_links, coal_convex
 
 coal = pytest.importorskip("coal")
 
@@ -28,19 +28,6 @@ def linked(hulls: str = "all", band: float = math.inf, seed: int = 0) -> DualArm
                          refine_band=band)
 
 
-def _convex(points):
-    from scipy.spatial import ConvexHull
-
-    h = ConvexHull(points)
-    m = coal.BVHModelOBBRSS()
-    m.beginModel(len(h.simplices), len(points))
-    m.addVertices(np.ascontiguousarray(points))
-    m.addTriangles(np.ascontiguousarray(h.simplices, dtype=np.int64))
-    m.endModel()
-    m.buildConvexHull(False, "Qt")
-    return m.convex
-
-
 def truth(system: DualArmSystem, ql: np.ndarray, qr: np.ndarray) -> np.ndarray:
     """min over the checked link pairs of the exact distance between the posed boxes."""
     ll, rl = system.links
@@ -48,9 +35,9 @@ def truth(system: DualArmSystem, ql: np.ndarray, qr: np.ndarray) -> np.ndarray:
     boxes = ({c.link: c.hull for c in full.links[0]}, {c.link: c.hull for c in full.links[1]})
     Fl = system.base_left @ system.left.frames(ql, check_limits=False)
     Fr = system.base_right @ system.right.frames(qr, check_limits=False)
-    objs = [{c.link: coal.CollisionObject(_convex(boxes[0][c.link]), coal.Transform3s())
+    objs = [{c.link: coal.CollisionObject(coal_convex(boxes[0][c.link]), coal.Transform3s())
              for c in ll},
-            {c.link: coal.CollisionObject(_convex(boxes[1][c.link]), coal.Transform3s())
+            {c.link: coal.CollisionObject(coal_convex(boxes[1][c.link]), coal.Transform3s())
              for c in rl}]
     out = np.full(len(ql), np.inf)
     for k in range(len(ql)):
