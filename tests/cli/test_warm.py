@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 
-def test_warm_runs_the_formatter_the_policy_loop_and_the_tick_check(capsys):
+def test_warm_runs_the_formatter_the_policy_loop_the_tick_check_and_the_fit(capsys):
     from dualarm.cli.warm import warm
+    from dualarm.geometry.links import _radius_grid
     from dualarm.logs._format import format_rows
     from dualarm.monitor.monitor import _time_check
     from dualarm.monitor.policy import policy_kernel
@@ -12,6 +13,6 @@ def test_warm_runs_the_formatter_the_policy_loop_and_the_tick_check(capsys):
     seconds = warm()
     assert seconds > 0
     assert "numba's cache filled in" in capsys.readouterr().out
-    for kernel in (format_rows, policy_kernel, _time_check):
+    for kernel in (format_rows, policy_kernel, _time_check, _radius_grid):
         assert kernel.signatures, kernel.__name__  # compiled (or loaded from the cache)
 

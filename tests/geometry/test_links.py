@@ -1,11 +1,13 @@
 """The per-link model fitted to collision meshes (dualarm.geometry.links): every hull vertex
 inside its link's capsule for random configurations and inside its polytope (up to the
 slack), never an over-estimate against coal on the LBR iiwa 14 and Panda of pybullet_data
-and on the LBR iiwa 7 meshes of ../shared/data, and the fit/validate commands."""
+and on the LBR iiwa 7 meshes of ../shared/data, the fit/validate commands, and the stored
+per-link presets equal to a fit of their meshes (in one file, so the fits are made once)."""
 
 from __future__ import annotations
 
 import functools
+import math
 import os
 import tomllib
 
@@ -70,6 +72,41 @@ def test_capsule_radius_is_the_exact_largest_distance():
     assert np.array_equal(a, b) and r == 1e-6
     with pytest.raises(ValueError, match=r"shape \(V, 3\)"):
         fit_capsule(np.zeros((0, 3)))
+
+
+def _line_capsule_every_point(X, c, u, grid=48):
+    """The capsule search's grid evaluated at every point and radius (no shortcut)."""
+    w = X - c
+    t = w @ u
+    rho2 = np.maximum(np.einsum("ij,ij->i", w, w) - t * t, 0.0)
+    rmin = math.sqrt(float(rho2.max()))
+    span = max(float(t.max() - t.min()), 1e-9)
+    rs = rmin + (np.linspace(0.0, 1.0, grid) ** 2) * 0.75 * span
+    s = np.sqrt(np.maximum(rs[:, None] ** 2 - rho2[None], 0.0))
+    t0 = (t[None] + s).min(axis=1)
+    t1 = (t[None] - s).max(axis=1)
+    vol = math.pi * rs ** 2 * (np.maximum(t1 - t0, 0.0) + 4.0 * rs / 3.0)
+    k = int(np.argmin(vol))
+    return float(vol[k]), float(rs[k]), float(t0[k]), float(t1[k])
+
+
+def test_the_capsule_search_shortcuts_are_exact():
+    """The compiled radius grid skips points and radii that cannot matter: the same
+    volume, radius and ends, bit for bit, as evaluating all of them (also with ties in t
+    and a single point)."""
+    from dualarm.geometry.links import _line_capsule
+
+    rng = np.random.default_rng(5)
+    for trial in range(300):
+        n = int(rng.integers(1, 400))
+        X = rng.normal(size=(n, 3)) * rng.uniform(0.01, 0.3, 3)
+        if trial % 3 == 0:
+            X = np.round(X, 2)  # many equal projections
+        c = X.mean(axis=0) + rng.normal(size=3) * 0.02
+        u = rng.normal(size=3)
+        u /= np.linalg.norm(u)
+        for grid in (48, 400):
+            assert _line_capsule(X, c, u, grid) == _line_capsule_every_point(X, c, u, grid)
 
 
 def test_outer_polytope_contains_the_points_and_keeps_its_size():
@@ -229,3 +266,54 @@ def test_the_default_preset_never_over_estimates_the_lbr_iiwa7_meshes(capsys, lb
     assert code == 0, out
     assert "CONSERVATIVE" in out and "configurations: 200" in out, out
     assert "dc > true distance: 0 (0.00 %)" in out, out
+
+
+# -- per-link presets: stored fits -----------------------------------------------------------
+
+def _same_links(a, b, atol=1e-12):
+    assert [c.link for c in a] == [c.link for c in b]
+    for x, y in zip(a, b, strict=True):
+        assert (x.frame, x.segment) == (y.frame, y.segment)
+        np.testing.assert_allclose([*x.start, *x.end, x.radius], [*y.start, *y.end, y.radius],
+                                   rtol=0, atol=atol)
+        np.testing.assert_allclose(x.hull, y.hull, rtol=0, atol=atol)
+        assert x.hull_slack == pytest.approx(y.hull_slack, abs=atol)
+
+
+def test_iiwa14_links_preset_is_its_stored_fit():
+    pytest.importorskip("pybullet_data")
+    pytest.importorskip("yourdfpy")
+    from dualarm.geometry.presets import fit_preset_links, preset, preset_links
+
+    s = preset("iiwa14-links").system
+    assert s.model == "per-link" and s.refine_band == 0.1 and len(s.element_pairs) == 63
+    assert s.links[0] is s.links[1]
+    _same_links(s.links[0], preset_links("iiwa14-links"), atol=0)
+    _same_links(fit_preset_links("iiwa14-links"), s.links[0])
+
+
+def test_iiwa7_links_preset_is_the_fit_of_the_lbr_iiwa7_meshes(lbr_iiwa7_urdf):
+    urdf = lbr_iiwa7_urdf
+    pytest.importorskip("yourdfpy")
+    from dualarm import DualArmSystem
+    from dualarm.geometry.links import fit_links, transfer_links
+    from dualarm.geometry.presets import PRESET_FIT, PRESET_LINKS, preset
+    from dualarm.model.paper import iiwa7
+
+    s = preset("iiwa7-links").system
+    assert s.left.kind == "dh" and np.array_equal(s.base_left,
+                                                  DualArmSystem.paper().base_left)
+    spec = PRESET_LINKS["iiwa7-links"]
+    left = Arm.from_urdf(str(urdf), spec["base_link"], spec["tip_link"], name="left")
+    right = Arm.from_urdf(str(urdf), spec["base_link"], spec["tip_link"], name="right")
+    # one fit of the meshes (what fit_preset_links does, its tail spelled out): carried
+    # onto Table 1's chain frames it is the stored preset
+    caps = fit_links(left, **PRESET_FIT)
+    _same_links(transfer_links(caps, left, iiwa7(name="left")), s.links[0])
+    # the same model on the URDF's own chain (its kinematics are Table 1's): the same dc
+    on_urdf = s.replace(left=left, right=right, links=(caps, caps))
+    rng = np.random.default_rng(8)
+    ql = rng.uniform(s.left.lower, s.left.upper, (300, 7))
+    qr = rng.uniform(s.right.lower, s.right.upper, (300, 7))
+    np.testing.assert_allclose(on_urdf.min_distance(ql, qr).clearance,
+                               s.min_distance(ql, qr).clearance, rtol=0, atol=2e-6)

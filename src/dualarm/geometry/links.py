@@ -32,6 +32,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from dualarm.distance._gjk import gjk
 from dualarm.distance.shoulders import (
@@ -75,13 +76,67 @@ def _line_capsule(X: np.ndarray, c: np.ndarray, u: np.ndarray, grid: int = 48
     rho2 = np.maximum(np.einsum("ij,ij->i", w, w) - t * t, 0.0)
     rmin = math.sqrt(float(rho2.max()))
     span = max(float(t.max() - t.min()), 1e-9)
-    rs = rmin + (np.linspace(0.0, 1.0, grid) ** 2) * 0.75 * span
-    s = np.sqrt(np.maximum(rs[:, None] ** 2 - rho2[None], 0.0))
-    t0 = (t[None] + s).min(axis=1)
-    t1 = (t[None] - s).max(axis=1)
-    vol = math.pi * rs ** 2 * (np.maximum(t1 - t0, 0.0) + 4.0 * rs / 3.0)
-    k = int(np.argmin(vol))
-    return float(vol[k]), float(rs[k]), float(t0[k]), float(t1[k])
+    rs = rmin + _grid_squares(grid) * 0.75 * span
+    vol, k, t0, t1 = _radius_grid(t, rho2, rs)
+    return vol, float(rs[k]), t0, t1
+
+
+@functools.cache
+def _grid_squares(grid: int) -> np.ndarray:
+    """linspace(0, 1, grid) ** 2 (read-only): the radii's grid, from rmin upwards."""
+    g = np.linspace(0.0, 1.0, grid) ** 2
+    g.flags.writeable = False
+    return g
+
+
+@njit(cache=True, nogil=True)
+def _radius_grid(t, rho2, rs):  # pragma: no cover - compiled
+    """For each radius r of ``rs``: the capsule's ends t0 = min(t + s), t1 = max(t - s)
+    with s = sqrt(max(r^2 - rho2, 0)), and its volume; the first radius of least volume.
+
+    With the points in ascending t, two exact shortcuts give the same result, bit for
+    bit, as evaluating every point at every radius:
+
+    - a point with t_i >= the current minimum cannot lower it (s >= 0), so each scan
+      stops there (and likewise for the maximum);
+    - t0 <= t_min + r and t1 >= t_max - r, so pi r^2 (max(t_max - t_min - 2 r, 0) + 4 r / 3)
+      bounds the volume from below: a radius whose bound is not below the best volume
+      found (with a margin of 1e-9 for rounding) cannot be the first of least volume.
+    """
+    order = np.argsort(t)
+    t = t[order]
+    rho2 = rho2[order]
+    n = t.shape[0]
+    t_min = t[0]
+    t_max = t[n - 1]
+    best_v = np.inf
+    best_k = 0
+    best_0 = 0.0
+    best_1 = 0.0
+    for k in range(rs.shape[0]):
+        r = rs[k]
+        r2 = r * r
+        bound = math.pi * r2 * (max((t_max - r) - (t_min + r), 0.0) + 4.0 * r / 3.0)
+        if bound * (1.0 - 1e-9) >= best_v:
+            continue
+        t0 = np.inf
+        for i in range(n):
+            if t[i] >= t0:
+                break
+            v = t[i] + math.sqrt(max(r2 - rho2[i], 0.0))
+            if v < t0:
+                t0 = v
+        t1 = -np.inf
+        for i in range(n - 1, -1, -1):
+            if t[i] <= t1:
+                break
+            v = t[i] - math.sqrt(max(r2 - rho2[i], 0.0))
+            if v > t1:
+                t1 = v
+        vol = math.pi * r2 * (max(t1 - t0, 0.0) + 4.0 * r / 3.0)
+        if vol < best_v:
+            best_v, best_k, best_0, best_1 = vol, k, t0, t1
+    return best_v, best_k, best_0, best_1
 
 
 def _basis(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

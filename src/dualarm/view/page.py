@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import html
 import math
+import threading
 
 import numpy as np
 
@@ -170,6 +171,7 @@ class ViewPage:
         self.system = system
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.port = int(self.server.get_port())
+        self._stop_thread: threading.Thread | None = None
         srv = self.server
         # viser answers a client's "share" request by opening a public tunnel through its
         # share server: never from this page (read-only, loopback, no network)
@@ -454,6 +456,16 @@ class ViewPage:
         """Browsers connected now (the loops draw only when there is one)."""
         return len(self.server.get_clients())
 
-    def close(self) -> None:
-        """Stop the web server."""
-        self.server.stop()
+    def close(self, *, timeout: float = 0.5) -> None:
+        """Stop the web server, waiting at most ``timeout`` s (idempotent).
+
+        viser's stop waits until every connection of a browser has closed, and a browser
+        keeps idle connections to a page it has left open for minutes (viser then gives
+        up after 6 s). The server stops accepting at once; connections still open after
+        ``timeout`` are dropped when the process exits.
+        """
+        if self._stop_thread is None:
+            self._stop_thread = threading.Thread(target=self.server.stop, daemon=True,
+                                                 name="dualarm-view-stop")
+            self._stop_thread.start()
+        self._stop_thread.join(timeout)
