@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 
-def test_warm_runs_the_formatter_the_policy_loop_the_tick_check_and_the_fit(capsys):
+def test_warm_runs_every_kernel_a_command_compiles(capsys):
     from dualarm.cli.warm import warm
+    from dualarm.distance._gjk import gjk
     from dualarm.geometry.links import _radius_grid
     from dualarm.logs._format import format_rows
     from dualarm.monitor.monitor import _time_check
@@ -13,6 +14,6 @@ def test_warm_runs_the_formatter_the_policy_loop_the_tick_check_and_the_fit(caps
     seconds = warm()
     assert seconds > 0
     assert "numba's cache filled in" in capsys.readouterr().out
-    for kernel in (format_rows, policy_kernel, _time_check, _radius_grid):
+    for kernel in (format_rows, policy_kernel, _time_check, _radius_grid, gjk):
         assert kernel.signatures, kernel.__name__  # compiled (or loaded from the cache)
 

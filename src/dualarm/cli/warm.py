@@ -5,10 +5,11 @@ an install loads compiled code instead of compiling it.
 
 The distance kernels are built ahead of time (dualarm.distance._aot); what is left for
 numba's JIT is the log formatter, the policy loop, the monitor's tick, the capsule fit's
-radius grid and the JIT fallbacks of the distance kernels. This runs each of them once
-through the public calls the commands use (a replay of a small generated log, a monitor
-tick of every policy, a capsule fit of a few points, ``dualarm.distance.system.warm_up``),
-with ``cache=True`` writing the result next to the
+radius grid, GJK (a per-link preset proves its left-out pairs with it when it is built) and
+the JIT fallbacks of the distance kernels. This runs each of them once through the public
+calls the commands use (a replay of a small generated log, a monitor tick of every policy,
+a capsule fit of a few points, one distance on every preset whose robot is installed,
+``dualarm.distance.system.warm_up``), with ``cache=True`` writing the result next to the
 sources (``__pycache__``) or into ``NUMBA_CACHE_DIR``. Numba re-validates each entry
 against its source file, so an edited kernel is compiled again on its next call.
 """
@@ -42,7 +43,7 @@ def warm(*, quiet: bool = False) -> float:
     from dualarm.cli import main
     from dualarm.distance.system import warm_up
     from dualarm.geometry.links import fit_capsule
-    from dualarm.geometry.presets import DEFAULT_PRESET, preset
+    from dualarm.geometry.presets import DEFAULT_PRESET, PRESETS, preset
     from dualarm.monitor import CollisionMonitor
     from dualarm.names import POLICIES
 
@@ -55,6 +56,12 @@ def warm(*, quiet: bool = False) -> float:
         mon.step(0.0, q, q)
         mon.step(0.001, q, q)
     fit_capsule(np.random.default_rng(0).normal(size=(40, 3)) * (0.05, 0.05, 0.2))
+    for name in PRESETS:
+        try:
+            built = preset(name).system
+        except (ImportError, OSError, ValueError):  # its robot's files are not installed
+            continue
+        built.min_distance(q, q)
     with tempfile.TemporaryDirectory(prefix="dualarm-warm-") as tmp:
         log = Path(tmp) / "joints.csv"
         _joint_log(log)
