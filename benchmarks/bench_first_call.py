@@ -15,11 +15,12 @@ process, and reports its wall time and CPU time (user + sys of the child, from
   the first call after an install without the AOT module.
 
 Also ``python -c "import dualarm"`` alone, and whether numba was imported in each case.
-Then every command of :data:`COMMANDS` (``distance``, ``config``, ``replay`` of the
-200-row ``tests/data/replay_small.csv`` without figures, and ``--help`` of ``analyze``,
+Then every command of :data:`COMMANDS` (``distance`` on the default and on the
+``iiwa7-links`` preset, ``config``, ``replay`` of the 200-row
+``tests/data/replay_small.csv`` without figures, and ``--help`` of ``analyze``,
 ``validate``, ``simulate``) as a fresh process with an empty ``NUMBA_CACHE_DIR`` (each run
 its own): the first run after an install, with the kernels this install has
-(``dualarm.kernel_info()``), and ``replay`` again with a warm numba cache.
+(``dualarm.kernel_info()``), and those that run JIT kernels again with a warm numba cache.
 The machine's load average (1 min) before and after is printed: wall times on a loaded
 machine are longer than on an idle one, CPU times much less so. Prints a Markdown table and
 writes it to benchmarks/results/first_call.md. Not a test: nothing is asserted.
@@ -47,15 +48,17 @@ DISTANCE = (f"import sys\nfrom dualarm.cli import main\nrc = main({ARGS!r})\n"
 IMPORT = "import sys, dualarm\nprint('numba' in sys.modules, file=sys.stderr)\n"
 ROOT = Path(__file__).resolve().parents[1]
 SMALL_LOG = ROOT / "tests" / "data" / "replay_small.csv"
-#: (name, arguments of dualarm; "{out}" is a new directory for each run).
+#: (name, arguments of dualarm ("{out}" is a new directory for each run), whether it runs
+#: JIT kernels: then also timed with a warm numba cache, as after the install's warm step).
 COMMANDS = (
-    ("`dualarm distance`", ARGS),
-    ("`dualarm config`", ["config"]),
+    ("`dualarm distance`", ARGS, False),
+    ("`dualarm distance --preset iiwa7-links`", [*ARGS, "--preset", "iiwa7-links"], True),
+    ("`dualarm config`", ["config"], False),
     ("`dualarm replay` (200 rows, `--no-figures`)",
-     ["replay", str(SMALL_LOG), "--out", "{out}", "--no-figures"]),
-    ("`dualarm analyze --help`", ["analyze", "--help"]),
-    ("`dualarm validate --help`", ["validate", "--help"]),
-    ("`dualarm simulate --help`", ["simulate", "--help"]),
+     ["replay", str(SMALL_LOG), "--out", "{out}", "--no-figures"], True),
+    ("`dualarm analyze --help`", ["analyze", "--help"], False),
+    ("`dualarm validate --help`", ["validate", "--help"], False),
+    ("`dualarm simulate --help`", ["simulate", "--help"], False),
 )
 
 
@@ -125,13 +128,13 @@ def main() -> None:
     row("`dualarm distance`, jit, cache cold", cold, "empty NUMBA_CACHE_DIR")
     kinds = f"single {info['single']}, batch {info['batch']}"
     cmd_rows = []
-    for name, argv in COMMANDS:
+    for name, argv, jit in COMMANDS:
         samples = []
         for _ in range(args.cold):
             with tempfile.TemporaryDirectory() as d:
                 samples.append(run_command(argv, NUMBA_CACHE_DIR=d))
         cmd_rows.append((name, samples, "empty NUMBA_CACHE_DIR"))
-        if argv[0] == "replay":
+        if jit:
             with tempfile.TemporaryDirectory() as d:
                 run_command(argv, NUMBA_CACHE_DIR=d)
                 warm = [run_command(argv, NUMBA_CACHE_DIR=d) for _ in range(args.cold)]
