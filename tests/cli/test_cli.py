@@ -33,6 +33,11 @@ def test_distance_text_degrees(capsys):
     code, out, err = run(capsys, "distance", "--left", LEFT_DEG, "--right", RIGHT_DEG,
                          "--degrees")
     assert code == 0 and err == ""
+    from dualarm.logs import log_system
+
+    digest = log_system(DEFAULT, name=DEFAULT_PRESET).digest
+    # the first line names the system judged with, as monitor, ros2 and the log readers do
+    assert out.splitlines()[0] == f"system       : preset {DEFAULT_PRESET} (sha256 {digest[:12]})"
     res = DEFAULT.min_distance(np.radians([0, 30, 0, -60, 0, 45, 0]),
                              np.radians([0, -30, 0, 60, 0, -45, 0]))
     assert f"d  = {float(res.distance):.4f} m" in out
@@ -61,6 +66,11 @@ def test_distance_json_matches_library(capsys):
     assert data["below_threshold"] == bool(res.below_threshold)
     assert data["threshold"] == DEFAULT.threshold
     assert data["method"] == "exact" and data["units"] == "m"
+    from dualarm.logs import log_system
+
+    digest = log_system(DEFAULT, name=DEFAULT_PRESET).digest
+    assert data["system_sha256"] == digest
+    assert data["system"] == f"preset {DEFAULT_PRESET} (sha256 {digest[:12]})"
 
 
 def test_degrees_flag_converts(capsys):

@@ -438,6 +438,7 @@ def test_cli_ros2_runs_and_refuses_bad_options(capsys, tmp_path):
                "--namespace", "/cli", "--log", str(log)])
     out = capsys.readouterr()
     assert rc == 1 and "no joint state was received" in out.err  # nothing was judged
+    assert "dualarm ros2: system preset iiwa7-covered (sha256 " in out.err  # what it judges with
     s = json.loads(out.out.strip().splitlines()[-1])
     head = log.read_text().splitlines()
     assert s["log"]["written"] == 0 and head[1].startswith("t,") and len(head) == 2

@@ -61,6 +61,34 @@ def judging_system(args, cfg, recorded, *, source) -> Judge:
                                    f"{', '.join(diffs)}")
 
 
+def _radii_text(r) -> str:
+    return "/".join(f"{float(v):.3f}" for v in r)
+
+
+def system_summary(args, cfg) -> tuple[str, str, str]:
+    """The system a command without a log judges with (``monitor``, ``ros2``,
+    ``distance``): (where it comes from and its digest, e.g. ``preset iiwa7-covered
+    (sha256 1a2b3c4d5e6f)``; what it is, e.g. its radii, df and pairs; its full sha256)."""
+    from dualarm.logs import log_system
+
+    rec = log_system(cfg.system, name=cfg.preset if args.config is None else None)
+    src = f"preset {cfg.preset}" + (f" + {args.config}" if args.config else "")
+    system = cfg.system
+    if system.model == "per-link":   # its own elements: the links (answers, log, stream)
+        from dualarm.distance.shoulders import skipped_text
+
+        nl, nr = (len(v) for v in system.element_names)
+        what = (f"per-link model, {nl} + {nr} links, {len(system.element_pairs)} pairs, "
+                f"df {system.threshold:g} m, refine band {system.refine_band:g} m")
+        skipped = skipped_text(system)
+        what += f"; {skipped}" if skipped else ""
+    else:
+        what = (f"radii left {_radii_text(system.radii[0])}, right "
+                f"{_radii_text(system.radii[1])} m (AB, BC, CD, DE), df "
+                f"{system.threshold:g} m, {len(system.pairs)} pairs")
+    return f"{src} (sha256 {rec.digest[:12]})", what, rec.digest
+
+
 def say_warnings(who: str, notes) -> None:
     """Each reader warning (a dropped line, ...) as one line on stderr."""
     for w in notes:

@@ -14,6 +14,7 @@ from dualarm.cli._common import (
     pair_code,
     parse_joints,
 )
+from dualarm.cli._system import system_summary
 
 
 def _cmd_distance(args: argparse.Namespace) -> int:
@@ -30,8 +31,10 @@ def _cmd_distance(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise CLIError(str(exc)) from exc
     below = bool(res.below_threshold)
+    head, _, digest = system_summary(args, cfg)
     if args.json:
-        out = {"d": float(res.distance), "dc": float(res.clearance),
+        out = {"system": head, "system_sha256": digest,
+               "d": float(res.distance), "dc": float(res.clearance),
                "threshold": system.threshold, "below_threshold": below,
                "pair": [int(v) for v in res.pair], "pair_name": pair_code(*res.pair),
                "model": system.model,
@@ -48,6 +51,7 @@ def _cmd_distance(args: argparse.Namespace) -> int:
     def vec(p):
         return "[" + ", ".join(f"{v:+.4f}" for v in p) + "] m"
     verdict = "BELOW THRESHOLD (detection: stiffen)" if below else "above threshold"
+    print(f"system       : {head}")
     if system.model == "per-link":
         i, j = (int(v) for v in res.elements)
         print(f"d  = {float(res.distance):.4f} m   distance between the closest pair's cores "

@@ -68,11 +68,10 @@ def _cmd_ros2(args) -> int:
           f"/right/stiffness; policy {policy.kind}, fault hold {bridge.engine.fault_hold:g} s; "
           "Ctrl-C to stop", file=sys.stderr,
           flush=True)
-    from dualarm.distance.shoulders import skipped_text
+    from dualarm.cli._system import system_summary
 
-    if skipped_text(cfg.system):
-        print(f"dualarm ros2: the system {skipped_text(cfg.system)}", file=sys.stderr,
-              flush=True)
+    head, what, _ = system_summary(args, cfg)
+    print(f"dualarm ros2: system {head}: {what}", file=sys.stderr, flush=True)
     wd = bridge.watchdog()
     print(f"dualarm ros2: discovery {discovery.describe()}; node /{bridge.node_name} on "
           f"ros_discovery_info ({bridge.gid_size}-octet GIDs); watchdog: {wd['rule']}",

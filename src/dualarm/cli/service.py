@@ -64,10 +64,6 @@ def _keys_arg(path: str | None, arms: tuple[str, ...]):
 
 
 
-def _radii_text(r) -> str:
-    return "/".join(f"{float(v):.3f}" for v in r)
-
-
 #: Parameters of the server and the status stream and the flags of ``dualarm monitor``.
 _MONITOR_FLAGS = {"log": "--log", "rate": "--publish-rate", "timeout": "--timeout",
                   "allow_remote": "--allow-remote", "keys": "--key-file",
@@ -189,24 +185,10 @@ def _print_monitor_start(args: argparse.Namespace, cfg, srv, policy, keys, pub,
           f"timeout {srv.timeout * 1e3:g} ms, fault hold {srv.engine.fault_hold:g} s, "
           f"policy {policy.kind}, log {args.log or 'none'}, {prio}); Ctrl-C to stop",
           flush=True)
-    from dualarm.logs import log_system
+    from dualarm.cli._system import system_summary
 
-    rec = log_system(cfg.system, name=cfg.preset if args.config is None else None)
-    src = f"preset {cfg.preset}" + (f" + {args.config}" if args.config else "")
-    system = cfg.system
-    if system.model == "per-link":   # its own elements: the links (answers, log, stream)
-        nl, nr = (len(v) for v in system.element_names)
-        what = (f"per-link model, {nl} + {nr} links, {len(system.element_pairs)} pairs, "
-                f"df {system.threshold:g} m, refine band {system.refine_band:g} m")
-        from dualarm.distance.shoulders import skipped_text
-
-        skipped = skipped_text(system)
-        what += f"; {skipped}" if skipped else ""
-    else:
-        what = (f"radii left {_radii_text(system.radii[0])}, right "
-                f"{_radii_text(system.radii[1])} m (AB, BC, CD, DE), df "
-                f"{system.threshold:g} m, {len(system.pairs)} pairs")
-    print(f"dualarm monitor: system {src} (sha256 {rec.digest[:12]}): {what}", flush=True)
+    head, what, _ = system_summary(args, cfg)
+    print(f"dualarm monitor: system {head}: {what}", flush=True)
     if pub is not None:
         print(f"dualarm monitor: status stream on {pub.address[0]}:{pub.address[1]} "
               f"({'signed with the status key' if pub.signed else 'UNSIGNED'}, at most "
