@@ -266,6 +266,35 @@ def test_the_default_preset_never_over_estimates_the_lbr_iiwa7_meshes(capsys, lb
     assert code == 0, out
     assert "CONSERVATIVE" in out and "configurations: 200" in out, out
     assert "dc > true distance: 0 (0.00 %)" in out, out
+    assert "on the system's own arms (its chain, tool and key points" in out, out
+
+
+def test_validate_judges_with_the_monitors_dc(lbr_iiwa7_urdf):
+    """validate --urdf on the same robot keeps the system's arms (Table 1, its tool to E)
+    and only carries the URDF's meshes onto their chain frames: the meshes sit where the
+    URDF puts them, and dc is the monitor's dc, bit for bit."""
+    from dualarm.geometry.links import carry_meshes
+    from dualarm.geometry.presets import DEFAULT_PRESET, preset
+    from dualarm.geometry.validate import validate
+
+    system = preset(DEFAULT_PRESET).system
+    urdf_left, urdf_right = arms("iiwa7")
+    left = carry_meshes(urdf_left, system.left)
+    right = carry_meshes(urdf_right, system.right)
+    assert np.array_equal(left.tool, system.left.tool) and left.links
+    rng = np.random.default_rng(4)
+    q = rng.uniform(system.left.lower, system.left.upper, (40, 7))
+    np.testing.assert_allclose(left.link_poses(q), urdf_left.link_poses(q), rtol=0, atol=1e-12)
+    judged = system.replace(left=left, right=right)
+    qr = rng.uniform(system.right.lower, system.right.upper, (40, 7))
+    rep = validate(judged, q_left=q, q_right=qr)
+    assert np.array_equal(rep.dc, system.min_distance(q, qr).clearance)
+    assert rep.over == 0
+    # E is 0.2 m beyond frame 7 on Table 1's arms, at the flange on the URDF's chain
+    assert not np.allclose(urdf_left.tool, system.left.tool) or \
+        not np.allclose(urdf_left.frames(q)[:, 8], system.left.frames(q)[:, 8])
+    with pytest.raises(ValueError, match="kinematics differ"):
+        carry_meshes(arms("iiwa14")[0], system.left)
 
 
 # -- per-link presets: stored fits -----------------------------------------------------------

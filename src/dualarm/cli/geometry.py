@@ -65,10 +65,11 @@ def register(subparsers) -> None:
                     "every row of a log. Exit 1 if dc ever over-estimated the distance.")
     add_system_args(v, config_help="system TOML (e.g. from dualarm fit)")
     v.add_argument("--urdf", metavar="URDF",
-                   help="meshes and kinematics of both arms (replace the config's arms; "
-                        "radii, pairs, mounting and df are kept; a per-link model's links "
-                        "are carried onto the new chain, which must have the same "
-                        "kinematics)")
+                   help="the collision meshes of both arms: on the system's own arms when "
+                        "the URDF's chain has their kinematics (dc is then the monitor's); "
+                        "for another robot, the system's radii, pairs, mounting and df on "
+                        "the URDF's chain and key points (a per-link model only on its own "
+                        "robot)")
     _chain_args(v, required=False)
     g = v.add_mutually_exclusive_group()
     g.add_argument("--samples", type=int, metavar="N",
@@ -240,16 +241,21 @@ def _cmd_validate(args: argparse.Namespace) -> int:
         if not (args.base_link and args.tip_link):
             raise CLIError("--urdf needs --base-link and --tip-link")
         left, right = _load_arms(args)
-        try:
-            moved = {}
-            if system.model == "per-link":  # the links' frames carried onto the new chain
-                from dualarm.geometry.links import transfer_links
+        from dualarm.geometry.links import carry_meshes
 
-                moved["links"] = (transfer_links(system.links[0], system.left, left),
-                                  transfer_links(system.links[1], system.right, right))
-            system = system.replace(left=left, right=right, **moved)
+        try:   # the same robot: the system's own arms (chain, tool, key points) judge
+            system = system.replace(left=carry_meshes(left, system.left),
+                                    right=carry_meshes(right, system.right))
+            print(f"dualarm validate: the meshes of {args.urdf} on the system's own arms "
+                  "(its chain, tool and key points: the monitor's dc)")
         except ValueError as exc:
-            raise CLIError(f"--urdf: {exc}") from exc
+            if system.model == "per-link":
+                raise CLIError(f"--urdf: {exc}: a per-link system's capsules belong to its "
+                               "own robot") from exc
+            # another robot: the system's radii, df and pairs on the URDF's chain
+            system = system.replace(left=left, right=right)
+            print(f"dualarm validate: {args.urdf} is not the system's robot ({exc}): its "
+                  "radii, df and pairs are judged on the URDF's chain and key points")
     elif not (system.left.links and system.right.links):
         raise CLIError("the config's arms have no collision meshes (DH arms): pass --urdf "
                        "URDF --base-link L --tip-link L")

@@ -53,7 +53,8 @@ from dualarm.model.arm import SEGMENTS, Arm
 from dualarm.model.links import LinkCapsule
 from dualarm.model.transforms import apply_transform
 
-__all__ = ["HULLS", "SHOULDER_STEP", "LinksFit", "ShoulderPair", "fit_capsule", "fit_links",
+__all__ = ["HULLS", "SHOULDER_STEP", "LinksFit", "ShoulderPair", "carry_meshes",
+           "chain_transforms", "fit_capsule", "fit_links",
            "fit_links_system", "format_links_table", "outer_polytope", "polytope_distance",
            "shoulder_frames", "shoulder_pair_distances", "shoulder_pairs", "transfer_links"]
 
@@ -530,17 +531,13 @@ def format_links_table(fit: LinksFit) -> str:
     return "\n".join(lines)
 
 
-def transfer_links(caps, source: Arm, target: Arm, *, samples: int = 64,
-                   tol: float = 1e-12) -> tuple[LinkCapsule, ...]:
-    """``caps`` fitted in the chain frames of ``source`` re-expressed in the chain frames of
-    ``target``, an arm with the same kinematics described another way (e.g. a URDF and a DH
-    table of one robot): chain frame k of ``source`` is then a constant transform of chain
-    frame k of ``target``. That is checked on ``samples`` random in-limit configurations
-    (ValueError if the transform moves by more than ``tol`` m); the key segments are those
-    of ``target``.
-    """
-    from dataclasses import replace
-
+def chain_transforms(source: Arm, target: Arm, *, samples: int = 64,
+                     tol: float = 1e-12) -> np.ndarray:
+    """The constant transforms T (n + 2, 4, 4) with chain frame k of ``source`` = chain
+    frame k of ``target`` @ T[k], for two arms with the same kinematics described in two
+    ways (a URDF and a DH table of one robot; their tools may differ). Checked on
+    ``samples`` random in-limit configurations: ValueError if a T moves by more than ``tol``
+    m, i.e. the arms are not the same robot."""
     if source.n_joints != target.n_joints:
         raise ValueError(f"the arms have {source.n_joints} and {target.n_joints} joints")
     rng = np.random.default_rng(0)
@@ -555,10 +552,40 @@ def transfer_links(caps, source: Arm, target: Arm, *, samples: int = 64,
     if moved > tol:
         raise ValueError(f"the two arms' kinematics differ: a chain frame of one moves by "
                          f"{moved:.3g} against the other's")
+    return T[0]
+
+
+def carry_meshes(source: Arm, target: Arm, **kw) -> Arm:
+    """``target`` with the collision meshes of ``source`` (a URDF arm of the same robot):
+    each link re-expressed in ``target``'s chain frames (:func:`chain_transforms`, ``kw``
+    passed on), so the meshes sit where ``source`` puts them while the chain, tool and key
+    points stay ``target``'s. ``validate --urdf`` judges a system with its own arms this
+    way."""
+    from dataclasses import replace
+
+    if not source.links:
+        raise ValueError(f"the {source.name} arm has no link geometry (a DH arm)")
+    T = chain_transforms(source, target, **kw)
+    links = tuple(replace(lk, origin=T[lk.frame] @ np.asarray(lk.origin))
+                  for lk in source.links)
+    return replace(target, links=links)
+
+
+def transfer_links(caps, source: Arm, target: Arm, *, samples: int = 64,
+                   tol: float = 1e-12) -> tuple[LinkCapsule, ...]:
+    """``caps`` fitted in the chain frames of ``source`` re-expressed in the chain frames of
+    ``target``, an arm with the same kinematics described another way (e.g. a URDF and a DH
+    table of one robot): chain frame k of ``source`` is then a constant transform of chain
+    frame k of ``target`` (:func:`chain_transforms`; ValueError if it is not); the key
+    segments are those of ``target``.
+    """
+    from dataclasses import replace
+
+    T = chain_transforms(source, target, samples=samples, tol=tol)
     seg_frames = segment_frames(target)
     out = []
     for c in caps:
-        M = T[0, c.frame]
+        M = T[c.frame]
         out.append(replace(
             c, start=apply_transform(M, np.asarray(c.start)),
             end=apply_transform(M, np.asarray(c.end)),
