@@ -300,3 +300,23 @@ def test_default_replay_equals_the_default_monitor(tmp_path):
     rec = read_log(log)
     ref = preset(SAFETY_PRESET).system.min_distance(rec.q_left, rec.q_right)
     np.testing.assert_allclose(out.dc, ref.clearance, atol=1e-6)
+
+
+@pytest.mark.parametrize("argv, want", [
+    (["replay", "x.csv", "--out", "o", "--overwirte"],
+     "dualarm replay: error: unrecognized arguments: --overwirte (--overwirte: did you mean "
+     "--overwrite?)"),
+    (["simulate", "--moton", "I"], "dualarm simulate: error: unrecognized arguments: --moton I"),
+    (["distance", "--preset", "iiwa7", "--left", "0,0,0,0,0,0,0", "--right", "0,0,0,0,0,0,0"],
+     "dualarm distance: error: argument --preset: invalid choice: 'iiwa7'"),
+    (["simulate", "--motion", "IV"],
+     "dualarm simulate: error: argument --motion: expected I, II, III, all or a session"),
+    (["frobnicate"], "dualarm: error: argument COMMAND: invalid choice: 'frobnicate'"),
+])
+def test_argument_errors_are_one_line_naming_the_command(capsys, argv, want):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    err = capsys.readouterr().err
+    assert exc.value.code == 2
+    assert err.count("\n") == 1 and err.startswith(want), err
+    assert "usage:" not in err and err.rstrip().endswith("--help`)")

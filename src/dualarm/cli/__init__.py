@@ -11,6 +11,7 @@ import argparse
 import re
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from dualarm.cli import analysis, core, geometry, ros2, service, sim, view
 from dualarm.cli._common import CLIError
@@ -19,15 +20,40 @@ from dualarm.cli._common import CLIError
 _COMMAND_MODULES = (core, sim, analysis, service, ros2, geometry, view)
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with the commands' one-line errors: ``dualarm COMMAND: error: MESSAGE``
+    (exit 2), the usage left to ``--help``. ``commands``: the command parsers by name."""
+
+    commands: dict[str, argparse.ArgumentParser]
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
+
+    def unrecognized(self, extra: list[str]) -> NoReturn:
+        """The error for arguments the command does not know, with the closest option."""
+        import difflib
+
+        known = [o for a in self._actions for o in a.option_strings]
+        hints = []
+        for tok in extra:
+            if tok.startswith("--"):
+                close = difflib.get_close_matches(tok.split("=", 1)[0], known, n=1)
+                if close:
+                    hints.append(f"{tok}: did you mean {close[0]}?")
+        self.error("unrecognized arguments: " + " ".join(extra)
+                   + (f" ({'; '.join(hints)})" if hints else ""))
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every command."""
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="dualarm",
         description="Self-collision monitoring for dual-arm rehabilitation robots "
                     "(key point-key line segment model, exact minimum distance).")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for mod in _COMMAND_MODULES:
         mod.register(sub)
+    p.commands = dict(sub.choices)
     return p
 
 
@@ -58,7 +84,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``dualarm`` command; returns the exit code."""
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser()
-    args = parser.parse_args(_join_negative_values(argv))
+    args, extra = parser.parse_known_args(_join_negative_values(argv))
+    if extra:
+        parser.commands[args.command].unrecognized(extra)
     try:
         return int(args.func(args) or 0)
     except CLIError as exc:

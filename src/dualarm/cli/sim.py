@@ -14,6 +14,18 @@ __all__ = ["format_summary", "register"]
 
 
 
+_SESSIONS = tuple(f"{m}{k}" for m in ("I", "II", "III") for k in range(1, 5))
+
+
+def _motion_arg(text: str) -> str:
+    """--motion: I, II, III, all (any case) or a session I1..III4; upper-cased."""
+    v = text.strip().upper()
+    if v not in ("I", "II", "III", "ALL", *_SESSIONS):
+        raise argparse.ArgumentTypeError(f"expected I, II, III, all or a session I1..III4, "
+                                         f"got {text!r}")
+    return v
+
+
 def register(subparsers) -> None:
     """Add the ``simulate`` command to the ``dualarm`` parser."""
     p = subparsers.add_parser(
@@ -23,9 +35,7 @@ def register(subparsers) -> None:
                     "monitor commanding the stiffness every 1 ms. Writes "
                     "DIR/motion_<M>.csv and the figures DIR/motion_<M>_*.png, and prints "
                     "a summary. Refuses to replace existing ones unless --overwrite.")
-    sessions = tuple(f"{m}{k}" for m in ("I", "II", "III") for k in range(1, 5))
-    p.add_argument("--motion", default="all", type=str.upper,
-                   choices=("I", "II", "III", "ALL", *sessions),
+    p.add_argument("--motion", default="ALL", type=_motion_arg,
                    metavar="{I,II,III,all,I1..III4}",
                    help="which motion (default all); I1..III4: the 40.5 s three-cycle "
                         "sessions from four initial poses per motion")
