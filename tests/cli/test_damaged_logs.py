@@ -74,10 +74,12 @@ def test_a_damaged_log_is_one_line_naming_the_file(command, kind, tmp_path, caps
     assert not (tmp_path / "o" / "replay.parquet").exists()
 
 
-@pytest.mark.parametrize("command", ["replay", "plot", "feed", "view"])
+@pytest.mark.parametrize("command", ["replay", "plot", "feed", "analyze", "view"])
 def test_a_cut_last_line_is_dropped_and_said_in_one_line(command, tmp_path, capsys):
     if command == "view":
         pytest.importorskip("viser")
+    if command == "analyze":
+        pytest.importorskip("distributed")
     src = tmp_path / "src"
     assert main(["replay", str(DATA / "replay_small.csv"), "--out", str(src),
                  "--no-figures", "--preset", "paper"]) == 0
@@ -95,3 +97,27 @@ def test_a_cut_last_line_is_dropped_and_said_in_one_line(command, tmp_path, caps
         assert "replayed 199 rows" in out
         back = read_log(tmp_path / "o" / "replay.csv")
         np.testing.assert_array_equal(back.t, read_log(src / "replay.csv").t[:199])
+    if command == "analyze":
+        assert "analyzed 1 of 1 sessions, 199 rows" in out
+
+
+def test_analyze_says_which_sessions_are_probably_in_degrees(tmp_path, capsys):
+    """A session in degrees read as rad faults on joint limits in most rows: analyze names
+    it, suggests --degrees and exits 1, as replay does; with --degrees it is judged."""
+    pytest.importorskip("distributed")
+    from dualarm.logs import LogWriter
+
+    path = tmp_path / "deg.csv"
+    with LogWriter(path) as w:
+        for i in range(100):
+            w.append(t=i * 0.002, q_left=np.full(7, 30.0 + 0.01 * i), q_right=np.full(7, -30.0))
+    rc = main(["analyze", str(path), "--out", str(tmp_path / "a"), "--no-figures",
+               "--workers", "1"])
+    out, err = capsys.readouterr()
+    assert rc == 1
+    assert "deg: most rows fault on joint limits" in out and "--degrees" in out
+    assert "1 of 1 sessions fault on joint limits in most rows" in err
+    rc = main(["analyze", str(path), "--out", str(tmp_path / "b"), "--no-figures",
+               "--workers", "1", "--degrees"])
+    out, _ = capsys.readouterr()
+    assert rc == 0 and "probably in degrees" not in out

@@ -191,7 +191,7 @@ def _row(name: str, r: dict) -> dict:
 
 class _Progress:
     """Sessions done / total on stderr (one updating line on a terminal, else a line per
-    10 % of the sessions)."""
+    10 % of the sessions). The sessions that could not be read are the caller's to list."""
 
     def __init__(self, total: int, enabled: bool) -> None:
         self.total, self.done, self.rows = total, 0, 0
@@ -205,9 +205,6 @@ class _Progress:
         self.rows += rows
         if not self.enabled:
             return
-        if error:
-            print(("\n" if self.tty else "") + f"  {name}: {error}", file=sys.stderr,
-                  flush=True)
         frac = self.done / self.total
         dt = time.perf_counter() - self.t0
         line = (f"  analyze {self.done}/{self.total} sessions, {self.rows:,} rows, "

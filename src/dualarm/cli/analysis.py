@@ -358,12 +358,24 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         print(line)
     for r in failed:
         print(f"  could not read {r['session']}: {r['error']}")  # the error names the file
+    for r in rows:   # what the readers left out (e.g. a cut last line), one line each
+        say_warnings("analyze", r["warnings"])
+    degrees = [r for r in rows if r["probably_degrees"] and not r["error"]]
+    for r in degrees:
+        print(f"  note: {r['session']}: most rows fault on joint limits, angles beyond ±2π "
+              "rad: probably in degrees (analyze it with --degrees)")
     print(f"wrote {out / 'sessions.parquet'}, {out / 'sessions.md'}, {out / 'fleet.md'}"
           + ("" if args.no_figures else
              f", {out / 'dc_histograms.png'}, {out / 'near_misses.png'}"))
+    why = []
     if failed:
-        print(f"dualarm analyze: {len(failed)} of {len(rows)} sessions could not be read "
-              "(exit status 1)", file=sys.stderr, flush=True)
+        why.append(f"{len(failed)} of {len(rows)} sessions could not be read")
+    if degrees:
+        why.append(f"{len(degrees)} of {len(rows)} sessions fault on joint limits in most "
+                   "rows (probably in degrees)")
+    if why:
+        print(f"dualarm analyze: {'; '.join(why)} (exit status 1)", file=sys.stderr,
+              flush=True)
         return 1
     return 0
 
