@@ -96,7 +96,7 @@ def register(subparsers) -> None:
     """Add ``distance`` and ``config`` to the ``dualarm`` command line."""
     d = subparsers.add_parser(
         "distance", help="minimum distance between the two arms at one pose",
-        description="Minimum distance d, clearance dc = d - 2r, the closest pair and the "
+        description="Minimum distance d, clearance dc = d - r_i - r_j, the closest pair and the "
                     "witness points for one configuration.")
     d.add_argument("--left", required=True, metavar="Q1,..,Q7",
                    help="left joint angles 1..7, comma-separated (rad unless --degrees)")

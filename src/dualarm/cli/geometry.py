@@ -74,7 +74,7 @@ def register(subparsers) -> None:
     g = v.add_mutually_exclusive_group()
     g.add_argument("--samples", type=int, metavar="N",
                    help="random in-limit configurations (default 1000)")
-    g.add_argument("--log", metavar="FILE", help="every row of this CSV log")
+    g.add_argument("--log", metavar="FILE", help="every row of this log (CSV or Parquet)")
     v.add_argument("--seed", type=int, default=0, help="RNG seed (default 0)")
     v.add_argument("--out", metavar="DIR", help="write validate.png and validate.md here")
     add_overwrite_arg(v, help="replace validate.md and validate.png in --out if they exist "

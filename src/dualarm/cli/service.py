@@ -390,6 +390,7 @@ def _cmd_loadtest(args: argparse.Namespace) -> int:
 def register(subparsers) -> None:
     """Add the service commands to the ``dualarm`` parser."""
     from dualarm.cli._common import (
+        HIDDEN,
         add_json_file_arg,
         add_overwrite_arg,
         add_system_args,
@@ -438,16 +439,18 @@ def register(subparsers) -> None:
     m.add_argument("--realtime", type=int, nargs="?", const=50, metavar="PRIO",
                    help="run the loop under SCHED_FIFO (default priority 50; needs "
                         "CAP_SYS_NICE); the log writer process keeps normal priority")
-    m.add_argument("--publish", "--view-port", metavar="HOST:PORT",
+    m.add_argument("--publish", metavar="HOST:PORT",
                    help="publish a decimated status stream for `dualarm view --monitor` on "
                         "this UDP address (its own socket; docs/guides/view.md)")
+    m.add_argument("--view-port", dest="publish", metavar="HOST:PORT", help=HIDDEN)
     m.add_argument("--publish-rate", type=positive_arg, default=50.0, metavar="HZ",
                    help="status stream rate (default 50 Hz, 1..1000)")
     m.set_defaults(func=_cmd_monitor)
 
     f = subparsers.add_parser("feed", help="play one recorded arm to the monitor service",
-                              description="Send one arm's joint angles from a CSV log to the "
-                                          "monitor at the log's own pace (or --rate).")
+                              description="Send one arm's joint angles from a log (CSV or "
+                                          "Parquet) to the monitor at the log's own pace "
+                                          "(or --rate).")
     f.add_argument("--arm", required=True, choices=("left", "right"),
                    help="the arm this feed plays (its key and its q_<arm>_1..7 columns)")
     f.add_argument("--from", dest="source", required=True, metavar="LOG",

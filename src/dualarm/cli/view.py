@@ -354,8 +354,8 @@ def register(subparsers) -> None:
                     "stiffness, faults and the service's drop counters; from a log (time "
                     "slider, play/pause, speed) or live from `dualarm monitor --publish`. "
                     "docs/guides/view.md.")
-    v.add_argument("log", metavar="LOG", nargs="?", help="CSV log (a full log, or a joint "
-                   "log: then replayed with the policy)")
+    v.add_argument("log", metavar="LOG", nargs="?", help="CSV or Parquet log (a full log, or a "
+                   "joint log: then replayed with the policy)")
     v.add_argument("--monitor", metavar="HOST:PORT", help="the status stream of a running "
                    "`dualarm monitor --publish HOST:PORT`")
     v.add_argument("--key-file", metavar="FILE", help="--monitor: a key file with the "
