@@ -379,7 +379,7 @@ def test_degrees_log_without_degrees_says_so(capsys, tmp_path):
                  "--out", str(tmp_path), "--no-plots"]) == 1
     out, err = capsys.readouterr()
     assert "every row is a fault: nothing was judged (exit status 1)" in err
-    assert "faults: 200 rows (limit_left: 200)" in out
+    assert "faults: 200 rows, the fault hold's included (limit_left: 200)" in out
     assert "probably in degrees: replay it with --degrees" in out
     assert "min dc: no row could be judged" in out and "min dc =" not in out
     assert main(["replay", str(DEG), "--preset", "paper",

@@ -235,7 +235,7 @@ def _print_summary(s: dict, system: DualArmSystem, policy: StiffnessPolicy, src,
         print("detections: none")
     if s["fault_rows"]:
         by = ", ".join(f"{k or 'unknown'}: {v}" for k, v in s["faults"].items())
-        print(f"faults: {s['fault_rows']} rows ({by})")
+        print(f"faults: {s['fault_rows']} rows, the fault hold's included ({by})")
     else:
         print("faults: none")
     for line in _limit_notes(s, judged_by, degrees=degrees, bag=bag):

@@ -202,11 +202,11 @@ def _report_monitor_summary(summary: dict) -> int:
     drops = {k: v for k, v in summary["drops"].items() if v}
     log = summary.get("log")
     print(f"dualarm monitor: stopped after {summary['duration_s']:.1f} s: received "
-          f"{summary['received']}, ticks {summary['ticks']}, drops {drops or 0}, faults "
-          f"{summary['faults'] or 0}, latency p50 {lat['p50']:.1f} p99 {lat['p99']:.1f} max "
-          f"{lat['max']:.1f} us" + (f", log rows {log['written']}/{log['queued']} "
-                                     f"(not logged: {log['not_logged']})"
-                                     if log else ""), flush=True)
+          f"{summary['received']}, ticks {summary['ticks']}, drops {drops or 0}, fault ticks "
+          f"{summary['faults'] or 0} (the fault hold's not counted), latency p50 "
+          f"{lat['p50']:.1f} p99 {lat['p99']:.1f} max {lat['max']:.1f} us"
+          + (f", log rows {log['written']}/{log['queued']} (not logged: {log['not_logged']})"
+             if log else ""), flush=True)
     if log and (log["not_logged"] or log["written"] != log["queued"]):
         print(f"dualarm monitor: WARNING: {log['queued'] - log['written']} ticks are NOT in "
               f"the log {log['path']}", file=sys.stderr)
