@@ -12,7 +12,8 @@ benchmarks/bench_replay.py) with ``--rows-total`` rows in all into a temporary d
 (``ru_maxrss``, queried on the workers after the run). ``--check`` also replays every
 session alone in this process and compares the per-session numbers (rows, min dc and its
 time and pair, time below df, detections, faults): they must be identical.
-Prints a Markdown table and writes it to benchmarks/results/analyze.md. Not a test.
+Prints a Markdown table and writes it to benchmarks/results/analyze.md (an existing one
+only with ``--overwrite``). Not a test.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from dualarm.logs import REPLAY_COLUMNS, LogFileWriter, open_log, read_log
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
+from _host import save_result  # noqa: E402  (benchmarks/ is the script's directory)
 from bench_replay import trajectories  # noqa: E402
 
 BYTES_PER_ROW = 125  # Parquet, 15 float64 columns, snappy (measured: 124 B/row)
@@ -97,6 +99,8 @@ def main() -> None:
     ap.add_argument("--keep", metavar="DIR", help="generate into DIR and keep it")
     ap.add_argument("--result", default="analyze.md", metavar="NAME",
                     help="file name in benchmarks/results/ (default analyze.md)")
+    ap.add_argument("--overwrite", action="store_true",
+                    help="replace the results file with this run")
     args = ap.parse_args()
     system = DualArmSystem.paper()
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_analyze_"))
@@ -155,8 +159,7 @@ def main() -> None:
         lines += ["", check]
     text = "\n".join(lines) + "\n"
     print(text)
-    (HERE / "results").mkdir(exist_ok=True)
-    (HERE / "results" / args.result).write_text(text)
+    save_result(args.result, text, overwrite=args.overwrite)
     if not args.keep:
         shutil.rmtree(work, ignore_errors=True)
 

@@ -2,7 +2,8 @@
 
 Run:  python benchmarks/bench_distance.py   (needs `pip install pin` for the peer)
 
-Prints a Markdown table and writes it to benchmarks/results/distance.md. Measures:
+Prints a Markdown table and writes it to benchmarks/results/distance.md (an existing one
+only with ``--overwrite``). Measures:
 (a) one configuration through system.min_distance, reading every result field; and through
     the preallocated fast path ``system.distance_query()`` (and with ``skip_checks=True``),
     reading every field of its record;
@@ -26,7 +27,7 @@ from pathlib import Path
 
 import numba
 import numpy as np
-from _host import cpu_model  # benchmarks/ is the script's directory
+from _host import cpu_model, save_result  # benchmarks/ is the script's directory
 
 from dualarm import DualArmSystem
 
@@ -250,8 +251,7 @@ def main() -> int:
     lines += [f"| {a} | {b} | {c} |" for a, b, c in rows]
     text = "\n".join(lines) + "\n"
     print(text)
-    (HERE / "results").mkdir(exist_ok=True)
-    (HERE / "results" / "distance.md").write_text(text, encoding="utf-8")
+    save_result("distance.md", text, overwrite="--overwrite" in sys.argv[1:])
     return 0
 
 

@@ -23,7 +23,8 @@ its own): the first run after an install, with the kernels this install has
 (``dualarm.kernel_info()``), and those that run JIT kernels again with a warm numba cache.
 The machine's load average (1 min) before and after is printed: wall times on a loaded
 machine are longer than on an idle one, CPU times much less so. Prints a Markdown table and
-writes it to benchmarks/results/first_call.md. Not a test: nothing is asserted.
+writes it to benchmarks/results/first_call.md (an existing one only with ``--overwrite``).
+Not a test: nothing is asserted.
 """
 
 from __future__ import annotations
@@ -37,6 +38,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from _host import save_result  # benchmarks/ is the script's directory
 
 import dualarm
 
@@ -98,6 +101,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeat", type=int, default=5, help="runs of the warm cases")
     ap.add_argument("--cold", type=int, default=2, help="runs with an empty numba cache")
+    ap.add_argument("--overwrite", action="store_true",
+                    help="replace benchmarks/results/first_call.md with this run")
     args = ap.parse_args()
     load0 = os.getloadavg()[0]
     rows = []
@@ -178,10 +183,7 @@ def main() -> None:
                      f"{'yes' if samples[0][2] else 'no'} | {note} |")
     text = "\n".join(lines) + "\n"
     print(text)
-    out = HERE / "results" / "first_call.md"
-    out.parent.mkdir(exist_ok=True)
-    out.write_text(text, encoding="utf-8")
-    print(f"wrote {out}")
+    save_result("first_call.md", text, overwrite=args.overwrite)
 
 
 if __name__ == "__main__":

@@ -18,7 +18,8 @@ fresh process, from the CSV and from the Parquet input, with the process's peak 
 memory (``os.wait4``), which includes interpreter start-up, numba's cache and pyarrow
 (about 220 MB for a 10^3-row log, also measured). The numba kernels are compiled (cached)
 and matplotlib imported by a warm-up on a small log first. Prints a Markdown table and
-writes it to benchmarks/results/replay.md. Not a test: nothing is asserted.
+writes it to benchmarks/results/replay.md (an existing one only with ``--overwrite``).
+Not a test: nothing is asserted.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _host import save_result
 
 from dualarm import DualArmSystem
 from dualarm.analysis.replay import replay
@@ -92,6 +94,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rows", type=int, default=1_000_000)
     ap.add_argument("--keep", metavar="DIR", help="keep the files in DIR")
+    ap.add_argument("--overwrite", action="store_true",
+                    help="replace benchmarks/results/replay.md with this run")
     args = ap.parse_args()
     system = DualArmSystem.paper()
     rng = np.random.default_rng(0)
@@ -172,9 +176,7 @@ def main() -> None:
         lines.append(f"| {name} | {sec:.2f} | {rate} | {mem_txt} | {note} |")
     text = "\n".join(lines) + "\n"
     print(text)
-    res_dir = HERE / "results"
-    res_dir.mkdir(exist_ok=True)
-    (res_dir / "replay.md").write_text(text)
+    save_result("replay.md", text, overwrite=args.overwrite)
     if not args.keep:
         shutil.rmtree(work, ignore_errors=True)
 
