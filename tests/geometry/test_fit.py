@@ -411,3 +411,17 @@ def test_cli_validate_on_a_log(tmp_path, capsys):
     assert "configurations: 4" in text and "dc > true distance: 0 (0.00 %)" in text
     assert (out / "validate.png").stat().st_size > 1000
     assert "CONSERVATIVE" in (out / "validate.md").read_text()
+
+
+def test_a_validation_without_close_configurations_says_so_instead_of_nan():
+    import math
+
+    from dualarm.geometry.validate import ValidationReport, format_validation
+
+    rep = ValidationReport(n=10, over=0, worst_over=-0.05, n_near=0,
+                           conservatism_mean=math.nan, conservatism_p95=math.nan,
+                           base_group_min=0.09, throughput=100.0, threshold=0.2,
+                           tolerance=1e-9, dc=np.zeros(10), true=np.ones(10))
+    text = format_validation(rep, title="t")
+    assert "nan" not in text.lower()
+    assert "- conservatism and false stiffening: no configuration with dc < df = 0.2 m" in text

@@ -313,19 +313,24 @@ def format_validation(rep: ValidationReport, *, title: str = "model") -> str:
     skipped = ([] if math.isnan(rep.skipped_min) else
                [f"- link pairs of skip_pairs (not in dc; proven farther apart than df): min "
                 f"mesh distance {rep.skipped_min:.4f} m"])
+    if rep.n_near:
+        near = [f"- conservatism (true - dc) among the {rep.n_near} configurations with dc < "
+                f"df = {rep.threshold:g} m: mean {rep.conservatism_mean * 1e3:.1f} mm, 95th "
+                f"percentile {rep.conservatism_p95 * 1e3:.1f} mm",
+                f"- false stiffening: of the {rep.n_near} configurations with dc < df, "
+                f"{100 * rep.false_stiffening:.1f} % have a true distance >= df and "
+                f"{100 * rep.false_stiffening_far:.1f} % >= df + "
+                f"{FALSE_STIFFENING_MARGIN * 100:g} cm"]
+    else:   # nothing to average: say so instead of "nan"
+        near = [f"- conservatism and false stiffening: no configuration with dc < df = "
+                f"{rep.threshold:g} m"]
     return "\n".join([
         f"## {title}: {verdict}",
         f"- model: {rep.model}",
         f"- configurations: {rep.n}",
         f"- dc > true distance: {rep.over} ({100 * rep.over_fraction:.2f} %), worst "
         f"over-estimate {rep.worst_over * 1e3:+.1f} mm (max dc - true)",
-        f"- conservatism (true - dc) among the {rep.n_near} configurations with dc < df = "
-        f"{rep.threshold:g} m: mean {rep.conservatism_mean * 1e3:.1f} mm, 95th percentile "
-        f"{rep.conservatism_p95 * 1e3:.1f} mm",
-        f"- false stiffening: of the {rep.n_near} configurations with dc < df, "
-        f"{100 * rep.false_stiffening:.1f} % have a true distance >= df and "
-        f"{100 * rep.false_stiffening_far:.1f} % >= df + "
-        f"{FALSE_STIFFENING_MARGIN * 100:g} cm",
+        *near,
         f"- {group} (not in dc): min mesh distance {rep.base_group_min:.4f} m",
         *skipped,
         f"- throughput: {rep.throughput:.0f} configurations/s (coal + model)",
