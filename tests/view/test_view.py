@@ -311,6 +311,20 @@ def test_cli_errors_are_one_line(capsys, argv, match):
     assert match in err and err.count("\n") == 1 and "Traceback" not in err
 
 
+def test_view_of_a_log_in_degrees_says_so(capsys):
+    """A joint log in degrees read as rad: the view says so (and on the page), as replay
+    does, and suggests --degrees; with --degrees it does not."""
+    log = str(DATA / "replay_small_deg.csv")
+    assert main(["view", log, "--preset", "paper", "--listen", "127.0.0.1:0",
+                 "--duration", "0.2"]) == 0
+    out = capsys.readouterr().out
+    assert "200 of 200 rows fault on joint limits" in out
+    assert "the log is probably in degrees: view it with --degrees" in out
+    assert main(["view", log, "--preset", "paper", "--listen", "127.0.0.1:0",
+                 "--duration", "0.2", "--degrees"]) == 0
+    assert "probably in degrees" not in capsys.readouterr().out
+
+
 def test_monitor_cli_refuses_a_remote_publish_address(capsys):
     # protocol 1 needs no key file, so the publish address is what is refused
     assert main(["monitor", "--protocol", "1", "--publish", "0.0.0.0:0", "--duration",

@@ -194,7 +194,8 @@ def fmt_time(t: float) -> str:
     return f"{t:.3f}" if abs(t) < 1e9 else f"{t:.6g}"
 
 
-def _limit_notes(s: dict, judged_by: str, *, degrees: bool, bag: bool) -> list[str]:
+def _limit_notes(s: dict, judged_by: str, *, degrees: bool, bag: bool,
+                 command: str = "replay") -> list[str]:
     """Why most rows fault on joint limits: degrees (an angle beyond 2 pi rad) or another
     robot than the one judged (every angle within 2 pi); never --degrees for a bag."""
     if not (s.get("probably_degrees") or s.get("probably_other_robot")):
@@ -203,7 +204,7 @@ def _limit_notes(s: dict, judged_by: str, *, degrees: bool, bag: bool) -> list[s
             f"(largest |angle| {s['max_abs_q']:.3f} rad)")
     if s.get("probably_other_robot"):
         return [f"{head}; every angle is within ±2π rad, so the data is probably of another "
-                f"robot than the one judged ({judged_by}): replay it with that "
+                f"robot than the one judged ({judged_by}): {command} it with that "
                 "robot's --config or --preset"]
     if bag:
         return [f"{head}, beyond ±2π: not revolute joint angles in rad (JointState positions "
@@ -211,7 +212,7 @@ def _limit_notes(s: dict, judged_by: str, *, degrees: bool, bag: bool) -> list[s
                 "--right-joints)"]
     if degrees:
         return [f"{head}; the angles may be in another unit or the wrong arm model"]
-    return [f"{head}; the log is probably in degrees: replay it with --degrees"]
+    return [f"{head}; the log is probably in degrees: {command} it with --degrees"]
 
 
 def _print_summary(s: dict, system: DualArmSystem, policy: StiffnessPolicy, src, *,

@@ -170,6 +170,16 @@ def _replay(args, cfg) -> int:
     page = _open_page(args, system, title,
                       replay=(float(t[0]), float(t[-1]), dt))
     notes = _log_notes(frames)
+    if frames.computed:   # a joint log: say, as replay does, when its angles look wrong
+        from dualarm.analysis.replay import Summary
+        from dualarm.cli.analysis import _limit_notes
+
+        summary = Summary(threshold=system.threshold)
+        summary.add(frames.log)
+        for line in _limit_notes(summary.result(), judge.record.label,
+                                 degrees=args.degrees, bag=False, command="view"):
+            _say(line)
+            notes += f"  \n{line}"
     series = {"dc": frames.series("dc"), "df": frames.series("threshold"),
               "k_left": frames.series("stiffness_left"),
               "k_right": frames.series("stiffness_right")}
