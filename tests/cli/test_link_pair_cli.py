@@ -43,7 +43,7 @@ def test_monitor_names_the_model_it_judges_with(capsys):
                  "iiwa7-links", "--duration", "0.2"]) == 0
     line = capsys.readouterr().out.splitlines()[1]
     assert line.startswith("dualarm monitor: system preset iiwa7-links (sha256 ")
-    assert ("per-link model, 8 + 8 links, 60 pairs, df 0.2 m, refine band 0.1 m; leaves out 3 "
+    assert ("per-link model, 9 + 9 links, 77 pairs, df 0.2 m, refine band 0.1 m; leaves out 3 "
             "shoulder pairs, proven over the joint limits at least lbr_link_0-lbr_link_1' "
             "0.2341 m, ") in line and line.endswith(" apart (df 0.2 m)")
     assert main(["monitor", "--protocol", "1", "--listen", "127.0.0.1:0", "--preset",

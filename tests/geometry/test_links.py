@@ -197,12 +197,16 @@ def test_cli_fit_per_link_then_distance_and_validate(tmp_path, capsys):
     out = tmp_path / "links.toml"
     assert main(["fit", IIWA14, "--base-link", "lbr_iiwa_link_0", "--tip-link",
                  "lbr_iiwa_link_7", "--model", "per-link", "--hull-vertices", "32",
-                 "--refine-band", "0.05", "--out", str(out)]) == 0
+                 "--refine-band", "0.05", "--handle", "0.06,0.05", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "| left | lbr_iiwa_link_4 | 4 | CD |" in text
+    assert "handle: link 'handle' in frame 8 (the tip link lbr_iiwa_link_7), z 0 .. 0.06 m, " \
+           "radius 0.05 m" in text
     data = tomllib.loads(out.read_text())
     assert data["model"] == "per-link" and data["refine_band"] == 0.05
-    assert len(data["links"]["left"]) == 8 and len(data["links"]["left"][0]["hull"]) <= 32
+    assert len(data["links"]["left"]) == 9 and len(data["links"]["left"][0]["hull"]) <= 32
+    assert data["links"]["right"][-1] == {"link": "handle", "frame": 8, "start": [0, 0, 0],
+                                          "end": [0, 0, 0.06], "radius": 0.05, "segment": 3}
     # never replaced without --overwrite
     assert main(["fit", IIWA14, "--base-link", "lbr_iiwa_link_0", "--tip-link",
                  "lbr_iiwa_link_7", "--model", "per-link", "--out", str(out)]) == 2
@@ -227,6 +231,11 @@ def test_cli_fit_per_link_then_distance_and_validate(tmp_path, capsys):
     (["--refine-band", "-1"], "--refine-band must be >= 0"),
     (["--refine-band", "wide"], "--refine-band must be a number"),
     (["--hull-vertices", "3"], "--hull-vertices must be >= 8"),
+    (["--handle", "0.07"], "--handle: expected LENGTH,RADIUS"),
+    (["--handle", "0.07,wide"], "--handle: expected LENGTH,RADIUS"),
+    (["--handle", "0,0.1"], "--handle: LENGTH and RADIUS must be finite numbers > 0"),
+    (["--handle", "0.07,inf"], "--handle: LENGTH and RADIUS must be finite numbers > 0"),
+    (["--model", "key-segments", "--handle", "0.07,0.1"], "--handle needs --model per-link"),
 ])
 def test_cli_fit_bad_options(tmp_path, capsys, extra, match):
     from dualarm.cli import main
@@ -296,8 +305,14 @@ def test_iiwa7_links_preset_is_the_fit_of_the_lbr_iiwa7_meshes(lbr_iiwa7_urdf):
     urdf = lbr_iiwa7_urdf
     pytest.importorskip("yourdfpy")
     from dualarm import DualArmSystem
-    from dualarm.geometry.links import fit_links, transfer_links
-    from dualarm.geometry.presets import PRESET_FIT, PRESET_LINKS, preset
+    from dualarm.geometry.links import fit_links, handle_link, transfer_links
+    from dualarm.geometry.presets import (
+        IIWA7_HANDLE_RADIUS,
+        PRESET_FIT,
+        PRESET_LINKS,
+        preset,
+        preset_links,
+    )
     from dualarm.model.paper import iiwa7
 
     s = preset("iiwa7-links").system
@@ -307,10 +322,23 @@ def test_iiwa7_links_preset_is_the_fit_of_the_lbr_iiwa7_meshes(lbr_iiwa7_urdf):
     left = Arm.from_urdf(str(urdf), spec["base_link"], spec["tip_link"], name="left")
     right = Arm.from_urdf(str(urdf), spec["base_link"], spec["tip_link"], name="right")
     # one fit of the meshes (what fit_preset_links does, its tail spelled out): carried
-    # onto Table 1's chain frames it is the stored preset
+    # onto Table 1's chain frames it is the stored data; the preset is that fit and, on
+    # top of it, the handle (no mesh)
     caps = fit_links(left, **PRESET_FIT)
-    _same_links(transfer_links(caps, left, iiwa7(name="left")), s.links[0])
-    # the same model on the URDF's own chain (its kinematics are Table 1's): the same dc
+    _same_links(transfer_links(caps, left, iiwa7(name="left")), preset_links("iiwa7-links"))
+    *fitted_links, handle = s.links[0]
+    _same_links(preset_links("iiwa7-links"), fitted_links, atol=0)
+    assert handle.link == "handle" and handle.hull is None
+    # the same model on the URDF's own chain (its kinematics are Table 1's): the same dc;
+    # its tip link lbr_link_ee is 0.126 m beyond frame 7 (the mesh's flange face 0.1265 m),
+    # so the handle is z 0.0005 .. 0.074 m there: within what `dualarm fit --handle
+    # 0.074,0.099` adds
+    (h,) = transfer_links((handle,), iiwa7(name="left"), left)
+    np.testing.assert_allclose([*h.start, *h.end], [0, 0, 0.0005, 0, 0, 0.074], atol=1e-12)
+    wider = handle_link(left, length=0.074, radius=IIWA7_HANDLE_RADIUS)
+    assert wider.frame == h.frame and wider.start[2] <= h.start[2]
+    assert wider.end[2] == pytest.approx(h.end[2], abs=1e-12)
+    caps = (*caps, h)
     on_urdf = s.replace(left=left, right=right, links=(caps, caps))
     rng = np.random.default_rng(8)
     ql = rng.uniform(s.left.lower, s.left.upper, (300, 7))

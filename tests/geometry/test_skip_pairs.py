@@ -43,7 +43,8 @@ def test_skipped_pairs_are_not_checked():
     s = _links()
     full = s.replace(skip_pairs=())
     assert s.skip_pairs == SHOULDERS == IIWA7_LINKS_SKIP_PAIRS
-    assert len(full.element_pairs) == 63 and len(s.element_pairs) == 60
+    # 9 x 9 links (8 fitted and the handle), less the bases (and the 3 shoulder pairs)
+    assert len(full.element_pairs) == 80 and len(s.element_pairs) == 77
     ln, rn = s.element_names
     checked = {(ln[i], rn[j]) for i, j in s.element_pairs}
     assert not checked & set(SHOULDERS)
@@ -97,7 +98,7 @@ def test_config_key_loads_writes_and_is_checked():
     s = parse_config({"system": {"preset": "iiwa7-links"}}).system
     assert s.skip_pairs == SHOULDERS
     s = parse_config({"system": {"preset": "iiwa7-links"}, "skip_pairs": []}).system
-    assert s.skip_pairs == () and len(s.element_pairs) == 63
+    assert s.skip_pairs == () and len(s.element_pairs) == 80
     s = parse_config({"system": {"preset": "iiwa7-links"},
                       "skip_pairs": [["lbr_link_1", "lbr_link_1"]]}).system
     assert s.skip_pairs == (("lbr_link_1", "lbr_link_1"),)

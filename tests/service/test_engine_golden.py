@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dualarm.geometry.presets import preset
+from dualarm.geometry.presets import preset, preset_links
 from dualarm.service import protocol as P
 from dualarm.service.engine import Engine
 from dualarm.service.logrow import pack_row
@@ -119,8 +119,11 @@ def run(name: str) -> dict:
     system = preset(pre).system
     if system.model == "per-link":
         # the golden file was recorded with every moving link pair checked (the preset
-        # leaves out its shoulder pairs, proven beyond df): the same system here
-        system = system.replace(skip_pairs=())
+        # leaves out its shoulder pairs, proven beyond df) and the meshes' fit alone (the
+        # preset adds the handle on top): the same system here, so the file stays a
+        # regression test of the kernel
+        fitted = preset_links(pre)
+        system = system.replace(skip_pairs=(), links=(fitted, fitted))
     eng = Engine(system, pol, timeout=0.005, idle=1.0, epoch=4242,
                  keys=KEYS if version == 2 else None, t0_ns=1 * MS, fault_hold=hold)
     hashes = []

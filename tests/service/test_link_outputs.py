@@ -55,25 +55,25 @@ def test_worked_example_of_the_closest_links():
     assert isinstance(msg, P.JointState) and msg.want_elements and msg.qdot is None
     ref = LINKS.min_distance(np.array(QL), np.array(QR))
     c = P.decode(cmd, keys=DOC_KEYS.only("right"))
-    assert isinstance(c, P.StateCommand) and c.elements == (7, 3)
+    assert isinstance(c, P.StateCommand) and c.elements == (8, 3)
     assert c.elements == tuple(int(v) for v in ref.elements)
-    assert LINKS.element_names[0][7] == "lbr_link_7" and LINKS.element_names[1][3] == \
+    assert LINKS.element_names[0][8] == "handle" and LINKS.element_names[1][3] == \
         "lbr_link_3"
     assert c.pair == tuple(int(v) for v in ref.pair) == (3, 1)
     assert math.isclose(c.distance, float(ref.distance), abs_tol=1e-12)
     assert math.isclose(c.clearance, float(ref.clearance), abs_tol=1e-12)
-    assert c.clearance >= c.threshold == 0.2 and c.state == "safe"
-    assert (c.stiffness_left, c.stiffness_right) == (100.0, 100.0)
+    assert c.clearance < c.threshold == 0.2 and c.state == "detected"
+    assert (c.stiffness_left, c.stiffness_right) == (3000.0, 3000.0)
     assert c.force == (0.0, 0.0, 0.0) and (c.tick, c.seq, c.t) == (1234, 9, 100.125)
     again = P.encode_state_command(
         arm="right", seq=9, epoch=1765700100, t=100.125, distance=c.distance,
-        clearance=c.clearance, threshold=0.2, stiffness_left=100.0, stiffness_right=100.0,
-        t_echo=8.5, seq_left=42, seq_right=17, tick=1234, pair=(3, 1), state="safe",
-        trigger="right", key=DOC_KEYS, elements=(7, 3))
+        clearance=c.clearance, threshold=0.2, stiffness_left=3000.0, stiffness_right=3000.0,
+        t_echo=8.5, seq_left=42, seq_right=17, tick=1234, pair=(3, 1), state="detected",
+        trigger="right", key=DOC_KEYS, elements=(8, 3))
     assert again == cmd
-    verdict = P.TickVerdict(1765700100, 100.125, c.distance, c.clearance, 0.2, 100.0, 100.0,
-                            42, 17, 1234, (3, 1), "safe", "", "right")
-    assert P.pack_state_command(verdict, 1, 9, 8.5, DOC_KEYS.right, (7, 3)) == cmd
+    verdict = P.TickVerdict(1765700100, 100.125, c.distance, c.clearance, 0.2, 3000.0, 3000.0,
+                            42, 17, 1234, (3, 1), "detected", "", "right")
+    assert P.pack_state_command(verdict, 1, 9, 8.5, DOC_KEYS.right, (8, 3)) == cmd
     # without the links: bytes 109..111 zero, flags 0
     bare = P.pack_state_command(verdict, 1, 9, 8.5, DOC_KEYS.right)
     assert bare[7] == 0 and bare[109:112] == b"\0\0\0" and bare[:7] == cmd[:7]

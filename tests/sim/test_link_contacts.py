@@ -43,16 +43,22 @@ def test_links_model_holds_one_convex_shape_per_link_and_visual_capsules():
     labels = sorted(lab for _, lab in geoms.values())
     names = [c.link for c in s.links[0]]
     assert labels == sorted(names * 2)
-    for g in geoms:
-        assert model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH
+    assert "handle" in names
+    for g, (_, lab) in geoms.items():  # the handle (no polytope) is its capsule
+        assert model.geom_type[g] == (mujoco.mjtGeom.mjGEOM_CAPSULE if lab == "handle"
+                                      else mujoco.mjtGeom.mjGEOM_MESH)
+        if lab == "handle":
+            assert model.geom_size[g][0] == pytest.approx(0.099, abs=1e-12)
+            assert 2 * model.geom_size[g][1] == pytest.approx(0.0735, abs=1e-12)
     # the key-segment capsules are still drawn, without contact
     for side in ("left", "right"):
         g = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"{side}_DE")
         assert g >= 0 and model.geom_contype[g] == model.geom_conaffinity[g] == 0
-    # each shape is in the body of its link's chain frame (link k in body k)
+    # each shape is in the body of its link's chain frame (link k in body k; the handle,
+    # in frame 8 = E, in link 7's body)
     for g, (side, lab) in geoms.items():
         body = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, int(model.geom_bodyid[g]))
-        k = int(lab.rsplit("_", 1)[1])
+        k = 7 if lab == "handle" else int(lab.rsplit("_", 1)[1])
         assert body == (f"{'left' if side == 'L' else 'right'}_" +
                         ("base" if k == 0 else f"link{k}"))
     # the other presets' models do not change with the new geometry
@@ -63,6 +69,8 @@ def test_a_shape_covers_its_link_and_stays_in_the_polytope_and_near_the_capsule(
     from scipy.spatial import ConvexHull
 
     for c in _links().links[0]:
+        if c.hull is None:  # the handle: a capsule geom, nothing to cut
+            continue
         V, over = link_contact_shape(c)
         assert 0.0 <= over <= CLIP_TOLERANCE
         # within the capsule up to the overhang
@@ -92,7 +100,7 @@ def test_a_key_segment_system_takes_the_shapes_of_its_arms_per_link_preset():
                 d=[0.36, 0, 0.42, 0, 0.4, 0, 0], a=[0] * 7,
                 alpha=np.radians([-90, 90, 90, -90, -90, 90, 0]), name="left")))
     model = build_model(preset("iiwa7-covered").system, geometry="links")
-    assert len(contact_geoms(model)) == 16
+    assert len(contact_geoms(model)) == 18  # 8 links and the handle per arm
 
 
 def test_the_arms_touch_only_when_dc_is_zero():
@@ -111,7 +119,8 @@ def test_the_arms_touch_only_when_dc_is_zero():
     assert res.touching[k] and not res.touching[:k].any()
     assert dc[:k].min() > -1e-5  # dc falls to ~0 (the polytopes' slacks) as they meet
     assert res.min_geom_distance <= 0.0 and res.min_geom_pair.endswith("'")
-    assert all("lbr_link" in p for p in res.contact_pairs)
+    assert all(set(p.replace("'", "").split("-")) <= {*(c.link for c in s.links[0])}
+               for p in res.contact_pairs)
 
 
 def test_with_the_monitor_the_shapes_keep_apart_and_the_gap_follows_dc():

@@ -3,6 +3,7 @@
     dualarm fit URDF --base-link L --tip-link L [--config FILE | --preset P] --out FILE
                 [--overwrite] [--model key-segments|per-link] [--hulls all|fixed|none]
                 [--hull-vertices N] [--refine-band M] [--skip-pairs none|shoulders|L:R,...]
+                [--handle LENGTH,RADIUS]
     dualarm validate [--config FILE | --preset P] [--urdf URDF --base-link L --tip-link L]
                      [--samples N | --log FILE] [--seed S] [--out DIR [--overwrite]]
 
@@ -56,6 +57,11 @@ def register(subparsers) -> None:
                         "none (default), shoulders (the pairs only the joints about AB and "
                         "A'B' move; fit prints their smallest distance over the limits), or "
                         "LEFT:RIGHT,... link names")
+    f.add_argument("--handle", metavar="LENGTH,RADIUS",
+                   help="per-link: add a link 'handle' to each arm, a capsule (no polytope, no "
+                        "mesh: a model choice) on the tip link's z axis from its origin to "
+                        "LENGTH beyond it, of RADIUS (m), e.g. 0.074,0.099 on the LBR "
+                        "iiwa 7's lbr_link_ee: the region of the iiwa7-links handle")
     f.set_defaults(func=_cmd_fit)
 
     v = subparsers.add_parser(
@@ -151,6 +157,22 @@ def _skip_pairs(text: str):
     return tuple(out)
 
 
+def _handle(text: str) -> tuple[float, float]:
+    """``--handle LENGTH,RADIUS``: two finite numbers > 0 (m)."""
+    from dualarm.cli._common import CLIError
+
+    parts = text.split(",")
+    try:
+        length, radius = (float(v) for v in parts)
+    except ValueError:
+        raise CLIError(f"--handle: expected LENGTH,RADIUS (two numbers, m), got {text!r}") \
+            from None
+    if not (math.isfinite(length) and length > 0 and math.isfinite(radius) and radius > 0):
+        raise CLIError(f"--handle: LENGTH and RADIUS must be finite numbers > 0 (m), got "
+                       f"{text!r}")
+    return length, radius
+
+
 def _cmd_fit(args: argparse.Namespace) -> int:
     from dualarm.cli._common import CLIError, load_system_arg, refuse_existing
     from dualarm.config import Config, config_to_toml, load_config
@@ -167,6 +189,10 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     skip = _skip_pairs(args.skip_pairs)
     if skip and args.model != "per-link":
         raise CLIError("--skip-pairs needs --model per-link (key segments leave out AB-A'B')")
+    handle = _handle(args.handle) if args.handle is not None else None
+    if handle and args.model != "per-link":
+        raise CLIError("--handle needs --model per-link (the key segments' DE reaches the "
+                       "tool point)")
     cfg = load_system_arg(args.config, preset=args.preset)
     left, right = _load_arms(args)
     if args.model == "per-link":
@@ -180,6 +206,19 @@ def _cmd_fit(args: argparse.Namespace) -> int:
             raise CLIError(f"--skip-pairs: {exc}" if "skip_pairs" in str(exc)
                            else str(exc)) from exc
         print(format_links_table(fit))
+        system = fit.system
+        if handle:
+            from dualarm.geometry.links import handle_link
+
+            hl, hr = (handle_link(arm, length=handle[0], radius=handle[1])
+                      for arm in (left, right))
+            try:
+                system = system.replace(links=((*fit.left, hl), (*fit.right, hr)))
+            except ValueError as exc:  # e.g. the URDF has a link of that name
+                raise CLIError(f"--handle: {exc}") from exc
+            print(f"handle: link {hl.link!r} in frame {hl.frame} (the tip link "
+                  f"{args.tip_link}), z 0 .. {handle[0]:g} m, radius {handle[1]:g} m: a capsule "
+                  "with no mesh (a model choice, not fitted)")
         if fit.base_overlap:
             print(f"dualarm fit: WARNING: the links fixed to the two bases overlap "
                   f"(clearance {fit.base_clearance:.4f} m): the bases are mounted too close "
@@ -191,13 +230,14 @@ def _cmd_fit(args: argparse.Namespace) -> int:
                              step=math.radians(args.step_deg))
         except ValueError as exc:
             raise CLIError(str(exc)) from exc
+        system = fit.system
         print(format_fit_table(fit))
         if fit.base_overlap:
             print(f"dualarm fit: WARNING: the AB and A'B' capsules overlap (clearance "
                   f"{fit.base_clearance:.4f} m): the base and shoulder links are not proven "
                   "apart by the capsules (that pair is not monitored; `dualarm validate` "
                   "reports their mesh distance)", file=sys.stderr)
-    text = config_to_toml(Config(system=fit.system, sections=cfg.sections,
+    text = config_to_toml(Config(system=system, sections=cfg.sections,
                                  monitor=cfg.monitor, service=cfg.service, sim=cfg.sim))
     text = text.replace("# dualarm system description",
                         f"# fitted by `dualarm fit {args.urdf} --model {args.model}` "

@@ -451,7 +451,10 @@ def _check_links(links, left: Arm, right: Arm) -> tuple[tuple, tuple]:
             if frames and frames.get(c.link, c.frame) != c.frame:
                 raise ValueError(f"the {arm.name} arm's link {c.link!r} is in frame "
                                  f"{frames[c.link]} of the arm, not {c.frame}")
-            if frames and c.link not in frames:
+            if frames and c.link not in frames and c.hull is not None:
+                # a capsule-only link the URDF does not have is a shape without a mesh
+                # (a handle, geometry.links.handle_link); one with a polytope was fitted
+                # to a mesh, so its name must be the URDF's
                 raise ValueError(f"the {arm.name} arm has no link {c.link!r} (its links: "
                                  f"{', '.join(frames)})")
             names.add(c.link)

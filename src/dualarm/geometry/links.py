@@ -53,9 +53,10 @@ from dualarm.model.arm import SEGMENTS, Arm
 from dualarm.model.links import LinkCapsule
 from dualarm.model.transforms import apply_transform
 
-__all__ = ["HULLS", "SHOULDER_STEP", "LinksFit", "ShoulderPair", "fit_capsule", "fit_links",
-           "fit_links_system", "format_links_table", "outer_polytope", "polytope_distance",
-           "shoulder_frames", "shoulder_pair_distances", "shoulder_pairs", "transfer_links"]
+__all__ = ["HANDLE_LINK", "HULLS", "SHOULDER_STEP", "LinksFit", "ShoulderPair", "fit_capsule",
+           "fit_links", "fit_links_system", "format_links_table", "handle_link",
+           "outer_polytope", "polytope_distance", "shoulder_frames", "shoulder_pair_distances",
+           "shoulder_pairs", "transfer_links"]
 
 #: Which links get a polytope: every link, only those fixed to the base (frame 0), none.
 HULLS: tuple[str, ...] = ("all", "fixed", "none")
@@ -63,6 +64,8 @@ HULLS: tuple[str, ...] = ("all", "fixed", "none")
 MAX_VERTICES = 64
 #: Default refine band (m) of a fitted per-link system: pairs are refined below df + band.
 REFINE_BAND = 0.10
+#: Name of the handle link (:func:`handle_link`); the right arm's is printed ``handle'``.
+HANDLE_LINK = "handle"
 
 
 # -- capsule ------------------------------------------------------------------------------
@@ -308,6 +311,34 @@ def _segment_of(arm: Arm, frame: int, seg_frames: list) -> int:
             return s
     below = [s for s in range(4) if arm.key_frames[s] <= frame]
     return max(below) if below else 0
+
+
+def handle_link(arm: Arm, *, length: float, radius: float, offset: float = 0.0,
+                name: str = HANDLE_LINK) -> LinkCapsule:
+    """A link with no mesh on the arm's tool axis: the handle the patient holds and the hand
+    on it, as a capsule only (no polytope: its distance is the capsule's, a lower bound of
+    the distance of anything inside it).
+
+    The capsule is in the arm's last chain frame (index ``n_joints + 1``: E of a DH arm
+    with a tool, the tip link of a URDF chain), its segment from z = ``offset`` to
+    z = ``offset + length`` (m) on that frame's z axis, radius ``radius`` (m). Its radius is
+    a model choice, not a fit: it holds only for a handle and hand within ``radius`` of the
+    tool axis over that length. ValueError (one line) on a bad value.
+    """
+    for key, v in (("length", length), ("radius", radius)):
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not (
+                math.isfinite(v) and v > 0):
+            raise ValueError(f"the handle's {key} must be a finite number > 0 (m), got {v!r}")
+    if isinstance(offset, bool) or not isinstance(offset, (int, float, np.floating)) or \
+            not math.isfinite(offset):
+        raise ValueError(f"the handle's offset must be a finite number (m), got {offset!r}")
+    frame = arm.n_joints + 1
+    start = np.array([0.0, 0.0, float(offset)])
+    end = np.array([0.0, 0.0, float(offset) + float(length)])
+    start.setflags(write=False)
+    end.setflags(write=False)
+    return LinkCapsule(link=name, frame=frame, start=start, end=end, radius=float(radius),
+                       segment=_segment_of(arm, frame, segment_frames(arm)))
 
 
 #: Fits already made in this process, by the points' bytes: the same link (the left and

@@ -32,6 +32,8 @@ from dualarm.model.links import LinkCapsule
 __all__ = [
     "DEFAULT_PRESET",
     "IIWA7_COVERED_RADII",
+    "IIWA7_FLANGE_FACE",
+    "IIWA7_HANDLE_RADIUS",
     "IIWA7_LINKS_SKIP_PAIRS",
     "IIWA14_FITTED_RADII",
     "PRESETS",
@@ -40,6 +42,7 @@ __all__ = [
     "Preset",
     "built_presets",
     "fit_preset_links",
+    "iiwa7_handle",
     "iiwa14_urdf",
     "preset",
     "preset_links",
@@ -169,7 +172,8 @@ def write_preset_links(name: str, *, urdf: str | None = None, path=None) -> Path
 
 
 def preset_links(name: str) -> tuple[LinkCapsule, ...]:
-    """The stored per-link model (one arm's links) of preset ``name``."""
+    """The stored per-link model (one arm's links) of preset ``name``: the fit of the
+    meshes, without the handle that ``iiwa7-links`` adds on top (:func:`iiwa7_handle`)."""
     spec = PRESET_LINKS[name]
     path = PRESET_DATA / spec["file"]
     try:
@@ -191,8 +195,37 @@ IIWA7_LINKS_SKIP_PAIRS = (("lbr_link_0", "lbr_link_1"), ("lbr_link_1", "lbr_link
                           ("lbr_link_1", "lbr_link_1"))
 
 
+#: m beyond chain frame 7 where the LBR iiwa 7's link 7 ends: the media flange's face (the
+#: farthest point of the lbr_description link 7 collision mesh along the tool axis; the
+#: URDF's lbr_link_ee is 0.126 m beyond frame 7). The fitted links of ``iiwa7-links`` end
+#: here; on Table 1's arms E is ``PAPER_TOOL_LENGTH`` = 0.200 m beyond frame 7, so 0.0735 m
+#: of the tool is beyond it.
+IIWA7_FLANGE_FACE = 0.1265
+#: m, radius of the handle link of ``iiwa7-links`` (geometry.links.handle_link, link
+#: "handle" in frame 8, E's frame: from the flange face to E). A model choice, not a fit:
+#: there is no mesh of the handle or of the hand on it. It is the radius of the DE capsule
+#: of ``iiwa7-covered`` (the default system), which covers the same region, so beyond the
+#: flange face the per-link model is nowhere looser than the default. It holds for a
+#: handle and hand within 0.099 m of the tool axis between the flange face and E (and
+#: within 0.099 m of E beyond it); a wider hand, a longer handle or a held object is not
+#: covered, by either model.
+IIWA7_HANDLE_RADIUS = IIWA7_COVERED_RADII[3]
+
+
+def iiwa7_handle() -> LinkCapsule:
+    """The handle link of ``iiwa7-links``: a capsule of radius
+    :data:`IIWA7_HANDLE_RADIUS` in frame 8 (E) of Table 1's arm, from the flange face
+    (:data:`IIWA7_FLANGE_FACE` beyond frame 7) to E; no polytope."""
+    from dualarm.geometry.links import handle_link
+    from dualarm.model.paper import PAPER_TOOL_LENGTH, iiwa7
+
+    length = PAPER_TOOL_LENGTH - IIWA7_FLANGE_FACE
+    return handle_link(iiwa7(), length=length, radius=IIWA7_HANDLE_RADIUS, offset=-length)
+
+
 def _iiwa7_links() -> Preset:
-    caps = preset_links("iiwa7-links")
+    # the meshes' fit (data/iiwa7_links.json) and, on top of it, the handle (no mesh)
+    caps = (*preset_links("iiwa7-links"), iiwa7_handle())
     radius = np.array([IIWA7_COVERED_RADII, IIWA7_COVERED_RADII])
     return Preset("iiwa7-links", DualArmSystem.paper(
         radius=radius, pairs="all", links=(caps, caps), refine_band=PRESET_REFINE_BAND,

@@ -161,13 +161,13 @@ public final class SelfTest {
         StateCommand c = dec.command();
         if (c != null) {
             ck.that(c.hasElements(), "hasElements");
-            ck.equal(7, c.elementLeft(), "element_left (lbr_link_7)");
+            ck.equal(8, c.elementLeft(), "element_left (handle)");
             ck.equal(3, c.elementRight(), "element_right (lbr_link_3')");
             ck.equal("DE-B'C'", c.pairName(), "key segments of the links");
-            ck.equal("safe", c.stateName(), "state");
-            ck.sameBits(0.20056925485735133, c.distance(), "d");
-            ck.sameBits(0.20056725485735136, c.clearance(), "dc");
-            ck.sameBits(100.0, c.stiffness(), "stiffness");
+            ck.equal("detected", c.stateName(), "state");
+            ck.sameBits(0.1607721547866143, c.distance(), "d");
+            ck.sameBits(0.06177115478661424, c.clearance(), "dc");
+            ck.sameBits(3000.0, c.stiffness(), "stiffness");
             ck.equal(TestCodec.hex(answer), TestCodec.hex(TestCodec.encode(TestCodec.fields(c),
                 RIGHT_KEY)), "the answer with the links re-encoded, byte for byte");
         }
