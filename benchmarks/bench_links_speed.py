@@ -5,7 +5,8 @@ Run:  python benchmarks/bench_links_speed.py [--runs 5] [--batch 100000] [--sing
 
 Systems: the preset ``iiwa7-covered`` (key segments, the reference) and the per-link
 presets ``iiwa7-links`` and ``iiwa14-links`` at each refinement band B (``DualArmSystem(...,
-refine_band=B)``, the presets' default 0.1 m), and their capsules alone (no polytope).
+refine_band=B)``, the presets' default 0.1 m), and their capsules alone (no polytope);
+``iiwa7-links`` also without its handle link (the meshes' fit alone) at its band.
 Configurations: uniform in the joint limits of each system's arms (seed 1), the paper
 mounting. Each run times, interleaved (system after system, repeat after repeat), the
 compiled single-configuration call (``SystemKernel.evaluate_one``, ahead-of-time build when
@@ -30,7 +31,7 @@ import numpy as np
 
 
 def systems(bands):
-    from dualarm.geometry.presets import preset
+    from dualarm.geometry.presets import preset, preset_links
 
     out = [("iiwa7-covered (key segments)", preset("iiwa7-covered").system)]
     for name in ("iiwa7-links", "iiwa14-links"):
@@ -39,6 +40,10 @@ def systems(bands):
         out.append((f"{name} capsules", s.replace(links=caps)))
         for b in bands:
             out.append((f"{name} B={b:g}", s.replace(refine_band=b)))
+        if name == "iiwa7-links":  # its meshes' fit without the handle link, preset band
+            fitted = preset_links(name)
+            out.append((f"{name} fit alone (no handle) B={s.refine_band:g}",
+                        s.replace(links=(fitted, fitted))))
     return out
 
 
