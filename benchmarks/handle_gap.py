@@ -7,10 +7,11 @@ Runs each cell of ``dualarm campaign`` (the preset's own contact geometry, ``lin
 ``iiwa7-links``; reacting person, hand offsets x3: :func:`dualarm.sim.campaign.run_one`'s
 setup) and evaluates the key segments of ``iiwa7-covered`` on the run's joint angles: the
 smallest clearance of its covering capsules and where, and the smallest distance between
-the two tool axes D-E and D'-E' (radius 0). The per-link model and its contact shapes end
-at the flange; the key segments' DE reaches E, 0.074 m beyond it (the handle), so this
-shows what the per-link model does not see. A measurement (docs/results.md, "Campaign on
-`iiwa7-links` beside `iiwa7-covered`"), not a test.
+the two tool axes D-E and D'-E' (radius 0). The per-link model's fitted links end at the
+flange face; its handle link (a capsule to E, 0.0735 m beyond it) and the key segments' DE
+cover the handle, so the shape gap's pair shows whether the handles are what the per-link
+monitor sees. A measurement (docs/results.md, "Campaign on `iiwa7-links` beside
+`iiwa7-covered`"), not a test.
 """
 
 from __future__ import annotations
