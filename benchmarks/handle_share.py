@@ -64,15 +64,15 @@ def main() -> None:
         return
     import math
 
-    from dualarm.geometry.links import transfer_links
+    from dualarm.geometry.links import carry_meshes
     from dualarm.geometry.validate import validate
     from dualarm.model.arm import Arm
 
     left = Arm.from_urdf(str(urdf), "lbr_link_0", "lbr_link_ee", name="left")
     right = Arm.from_urdf(str(urdf), "lbr_link_0", "lbr_link_ee", name="right")
-    on_urdf = s.replace(left=left, right=right,
-                        links=(transfer_links(s.links[0], s.left, left),
-                               transfer_links(s.links[1], s.right, right)))
+    # what `dualarm validate --urdf` does on the system's own robot: the URDF's meshes on
+    # the system's arms
+    on_urdf = s.replace(left=carry_meshes(left, s.left), right=carry_meshes(right, s.right))
     rep = validate(on_urdf, samples=args.validate, seed=0)
     rng = np.random.default_rng(0)  # validate's draw, to know each configuration's pair
 
@@ -81,7 +81,7 @@ def main() -> None:
         hi = np.where(np.isfinite(arm.upper), arm.upper, math.pi)
         return rng.uniform(lo, hi, (args.validate, arm.n_joints))
 
-    vl, vr = draw(left), draw(right)
+    vl, vr = draw(on_urdf.left), draw(on_urdf.right)
     r = on_urdf.min_distance(vl, vr)
     assert np.array_equal(np.asarray(r.clearance), rep.dc)
     el = np.asarray(r.elements)
