@@ -152,3 +152,20 @@ def test_key_segment_log_is_the_schema_alone_byte_for_byte(tmp_path):
     assert log.present == (*LOG_COLUMNS, "seq") and set(log.link_pair) == {""}
     write_log(tmp_path / "copy.csv", log)
     assert (tmp_path / "copy.csv").read_bytes() == p.read_bytes()
+
+
+def test_the_handle_is_named_in_the_log_and_kept_in_its_system(tmp_path):
+    names = LINKS.element_names
+    assert names[0][8] == names[1][8] == "handle"
+    assert link_pair_code(names, 8, 8) == "handle-handle'"
+    assert link_pair_code(names, 8, 3) == "handle-lbr_link_3'"
+    p = tmp_path / "handle.csv"
+    with LogWriter(p, system=LINKS) as w:
+        w.append(t=0.001, q_left=Q, q_right=-Q, d=0.01, dc=-0.19, pair=(3, 3),
+                 elements=(8, 8), state="detected", stiffness_left=3000,
+                 stiffness_right=3000, threshold=0.2)
+    log = read_log(p)
+    assert list(log.link_pair) == ["handle-handle'"]
+    back = log.system.system
+    assert back.element_names == names and back.links[0][8].hull is None
+    assert back.links[0][8].to_dict() == LINKS.links[0][8].to_dict()

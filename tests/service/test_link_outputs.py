@@ -322,6 +322,9 @@ def test_frame_of_a_status_names_the_links_of_the_same_system():
     assert "closest pair: lbr_link_7-lbr_link_3' (key segments CD-D'E')" in \
         ViewPage._details_md(fr)
     assert frame_from_status(st, LINKS, same_system=False).link_pair == "#7-#3'"
+    handle = frame_from_status(_status(q_left=tuple(QL), q_right=tuple(QR), elements=(8, 3)),
+                               LINKS)
+    assert handle.link_pair == "handle-lbr_link_3'"
     assert frame_from_status(st, PAPER).link_pair == "#7-#3'"
     assert frame_from_status(_status(elements=(-1, -1)), LINKS).link_pair == ""
     bare = frame_from_status(_status(), PAPER)

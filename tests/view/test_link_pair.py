@@ -37,3 +37,19 @@ def test_frames_of_a_key_segment_log_name_the_key_segments():
     fr = frames.frame(len(frames) // 2)
     assert fr.link_pair == "" and fr.pair_name
     assert f"closest pair: {fr.pair_name}  \n" in ViewPage._details_md(fr)
+
+
+def test_frames_name_the_handles_where_they_meet_head_on():
+    """Two rows at the tick where the handles meet head-on (tests/geometry/test_handle.py):
+    the view names the handle pair."""
+    from dualarm.logs import Log
+    from tests.geometry.test_handle import Q_HEAD_ON
+
+    log = Log.empty(2)
+    log.t = np.array([0.0, 0.001])
+    log.q_left = np.tile(Q_HEAD_ON, (2, 1))
+    log.q_right = -log.q_left
+    frames = LogFrames(replay(log, LINKS), LINKS)
+    fr = frames.frame(0)
+    assert fr.link_pair == "handle-handle'" and fr.pair_name == "DE-D'E'"
+    assert "closest pair: handle-handle' (key segments DE-D'E')" in ViewPage._details_md(fr)
