@@ -123,6 +123,22 @@ def test_the_arms_touch_only_when_dc_is_zero():
                for p in res.contact_pairs)
 
 
+def test_the_handles_touch_head_on_only_when_dc_is_zero():
+    """Motion III, fast and three times as far, without the monitor: the handles (capsules,
+    no overhang) meet head-on, MuJoCo names them, and the per-link dc is <= 0 (to 1 mm)
+    in every tick it reports the contact, on the handle pair."""
+    s = _links()
+    mo = get_motion("III", system=s).variant(approach_time=0.6, scale=3.0)
+    res = simulate(s, mo, "paper", monitor=False, duration=1.6, progress=False)
+    assert res.contact and res.contact_pairs == {"handle-handle'"}
+    dc = np.asarray(res.log.dc)
+    assert dc[res.touching].max() <= 1e-3
+    k = round(res.first_contact / 0.001)
+    assert dc[:k].min() > -1e-3 and res.min_geom_pair == "handle-handle'"
+    el = np.asarray(res.log.link_pair)[res.touching]
+    assert set(el) == {"handle-handle'"}
+
+
 def test_with_the_monitor_the_shapes_keep_apart_and_the_gap_follows_dc():
     s = _links()
     res = simulate(s, "I", "paper", duration=5.0, progress=False)
