@@ -121,3 +121,18 @@ def test_analyze_says_which_sessions_are_probably_in_degrees(tmp_path, capsys):
                "--workers", "1", "--degrees"])
     out, _ = capsys.readouterr()
     assert rc == 0 and "probably in degrees" not in out
+
+
+def test_a_failed_command_leaves_no_empty_out_directory(tmp_path, capsys):
+    """--out DIR is created for the outputs; when the command fails before writing any, the
+    directories it created are removed again (one that existed stays)."""
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,dc\n0.0,0.5\n0.1,abc\n")
+    out = tmp_path / "new" / "deeper"
+    assert main(["replay", str(bad), "--out", str(out)]) == 2
+    assert "bad.csv" in capsys.readouterr().err
+    assert not (tmp_path / "new").exists()
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    assert main(["replay", str(bad), "--out", str(kept)]) == 2
+    assert kept.is_dir()

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from typing import NoReturn
 
 from dualarm.cli import analysis, core, geometry, ros2, service, sim, view
-from dualarm.cli._common import CLIError
+from dualarm.cli._common import CLIError, remove_unused_out_dirs
 
 #: The command modules, in the order their commands appear in ``dualarm --help``.
 _COMMAND_MODULES = (core, sim, analysis, service, ros2, geometry, view)
@@ -90,6 +90,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except CLIError as exc:
+        remove_unused_out_dirs()
         print(f"dualarm {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -146,16 +146,32 @@ def fault_hold_of(args: argparse.Namespace, cfg) -> float:
     return float(cfg.service.fault_hold if v is None else v)
 
 
+#: The ``--out`` directories this process created (see :func:`remove_unused_out_dirs`).
+_CREATED_DIRS: list[Path] = []
+
+
 def check_out_dir(path) -> Path:
     """The ``--out DIR`` of a command, created if missing; a clear error if it is a file."""
     p = Path(path)
     if p.exists() and not p.is_dir():
         raise CLIError(f"--out {path}: is a file, expected a directory (created if missing)")
+    missing = [d for d in (p, *p.parents) if not d.exists()][::-1]   # outermost first
     try:
         p.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise CLIError(f"--out {path}: cannot create the directory: {exc.strerror}") from exc
+    _CREATED_DIRS.extend(missing)
     return p
+
+
+def remove_unused_out_dirs() -> None:
+    """Remove the ``--out`` directories this process created and left empty (a command
+    that failed before writing anything leaves no trace)."""
+    while _CREATED_DIRS:
+        try:
+            _CREATED_DIRS.pop().rmdir()   # only if empty
+        except OSError:
+            pass
 
 
 def load_system_arg(path, *, preset: str | None = None):
