@@ -259,6 +259,10 @@ def _direction(left_point, right_point) -> np.ndarray:
 
 
 _ZERO3 = (0.0, 0.0, 0.0)
+_NAN3 = (math.nan, math.nan, math.nan)
+_UNKNOWN_PAIR = (-1, -1)
+_TIME = _FAULT_CODE["time"]
+_isfinite = math.isfinite
 _new_tuple = tuple.__new__   # a named tuple from its fields, without the keyword parsing
 
 
@@ -449,6 +453,60 @@ class CollisionMonitor:
         """
         try:
             return self._step(t, q_left, q_right, fault, qdot_left, qdot_right, saturated)
+        except Exception:  # a monitor never crashes on input: anything unforeseen is a fault
+            try:
+                tf = float(t)
+            except (TypeError, ValueError):
+                tf = math.nan
+            return self._emit(tf, math.nan, math.nan, (-1, -1), _FAULT_CODE["internal"])
+
+    def step_arrays(self, t: float, q_left: np.ndarray, q_right: np.ndarray,
+                    fault: str = "") -> TickResult:
+        """:meth:`step` for a caller that holds its angles in float64 arrays: the fast path
+        of the monitor service's tick (its own buffers, filled from decoded datagrams).
+
+        ``t`` must be a float (s), ``q_left`` and ``q_right`` float64 arrays of shape
+        (n_left,) and (n_right,) (any strides), ``fault`` as in :meth:`step`; they are not
+        converted or checked for type and shape (the caller's guarantee: anything else,
+        None included, goes to :meth:`step`). No joint velocities, not saturated. The
+        result is the one :meth:`step` gives for the same arguments; never raises (an
+        unforeseen error is an ``"internal"`` fault, as in :meth:`step`).
+        """
+        try:
+            code = _FAULT_CODE[fault] if fault else 0   # unknown: KeyError, an internal fault
+            tp = self._t_prev
+            if not _isfinite(t) or (_isfinite(tp) and t <= tp):
+                code = code or _TIME
+            d = dc = math.nan
+            pair = elements = _UNKNOWN_PAIR
+            u = _NAN3
+            dd, cc, i, j, status, _joint = self._evaluate_one(q_left, q_right, self._cfg,
+                                                              self._buf)
+            if status in _NONFINITE:
+                code = code or int(_STATUS_TO_FAULT[status])
+            else:
+                d, dc = float(dd), float(cc)
+                elements = (int(i), int(j))
+                pair = (self._seg_l[elements[0]], self._seg_r[elements[1]])
+                if status:
+                    code = code or int(_STATUS_TO_FAULT[status])
+                if self._needs_speed and (code == 0 or code in _GEOMETRY_FAULTS):
+                    u = tuple(_direction(self._buf[2:5].copy(), self._buf[5:8].copy()))
+            # _emit, inline
+            dt = 0.0
+            if _isfinite(t):
+                if not _isfinite(tp):
+                    self._t_prev = t
+                elif t > tp:
+                    dt = t - tp
+                    self._t_prev = t
+            ux, uy, uz = u
+            state, kk, fx, fy, fz, df, fo, held = policy_step(
+                self._pv_bytes, self._carry_bytes, self._work_f, self._work_i, dt,
+                dc if code == 0 or code in _GEOMETRY_FAULTS else math.nan, code, math.nan, 0,
+                ux, uy, uz)
+            return _new_tuple(TickResult, (t, d, dc, pair, STATES[state], kk, kk, FAULTS[fo],
+                                           df, (fx, fy, fz), (-fx, -fy, -fz), held, elements))
         except Exception:  # a monitor never crashes on input: anything unforeseen is a fault
             try:
                 tf = float(t)

@@ -33,6 +33,8 @@ from __future__ import annotations
 
 import array
 import math
+import sys
+from operator import attrgetter
 from typing import NamedTuple
 
 import numpy as np
@@ -47,6 +49,17 @@ __all__ = ["Engine", "LatencyHistogram", "TickOutput"]
 _ZERO3 = (0.0, 0.0, 0.0)
 _isfinite = math.isfinite
 _new_tuple = tuple.__new__   # a named tuple from its fields, without the keyword parsing
+_JointState = P.JointState
+_TickVerdict = P.TickVerdict
+#: the fields of the monitor's TickResult that a tick sends and logs, by name
+_result_fields = attrgetter("distance", "clearance", "pair", "state", "stiffness_left",
+                            "stiffness_right", "fault", "threshold", "force_left",
+                            "force_right", "held", "elements")
+#: q of an accepted datagram, bytes [_Q0, _Q1): 7 little-endian float64, copied as they are
+#: into the arm's float64 buffer on a little-endian host (the bits decode unpacked)
+_Q0 = P.JOINT_STATE_Q_OFFSET
+_Q1 = _Q0 + 7 * 8
+_COPY_Q_BYTES = sys.byteorder == "little"
 
 
 class LatencyHistogram:
@@ -151,7 +164,7 @@ class TickOutput(NamedTuple):
 
 
 class _Arm:
-    __slots__ = ("addr", "arrival_ns", "heard", "msg", "q", "qbuf", "sent", "seq")
+    __slots__ = ("addr", "arrival_ns", "heard", "msg", "q", "qbuf", "qbytes", "sent", "seq")
 
     def __init__(self) -> None:
         self.msg: P.JointState | None = None
@@ -163,7 +176,10 @@ class _Arm:
         #: the angles given to the monitor: ``qbuf`` filled from a decoded datagram, else
         #: the message's own ``q`` (judged by the monitor as it is)
         self.q = None
-        self.qbuf = np.empty(7)
+        raw = bytearray(7 * 8)
+        #: float64 (7,) over ``raw``; ``qbytes`` writes its bytes
+        self.qbuf = np.frombuffer(raw, dtype=np.float64)
+        self.qbytes = memoryview(raw)
 
 
 class Engine:
@@ -223,6 +239,8 @@ class Engine:
         self._L, self._R = self._arms["left"], self._arms["right"]
         self._accept = self.receiver.accept
         self._step = self.monitor.step
+        self._step_arrays = self.monitor.step_arrays
+        self._pack2 = P.pack_state_commands
         self._df = float(system.threshold)
         self._t0 = int(t0_ns)
         self._t_prev_us = -1  # t of the last tick, us
@@ -249,18 +267,21 @@ class Engine:
     def on_datagram(self, data: bytes, now_ns: int, addr=None) -> TickOutput | None:
         """Judge one received datagram (arrival time ``now_ns``); a tick if it is accepted."""
         msg = self._accept(data)
-        if type(msg) is P.JointState:
+        if msg.__class__ is _JointState:
             # the receiver's JointState: 7 finite floats, copied into the arm's own float64
             # buffer for the monitor (no conversion there)
-            a = self._L if msg.arm == "left" else self._R
+            arm = msg.arm
+            a = self._L if arm == "left" else self._R
             a.msg = msg
             a.arrival_ns = now_ns
             a.addr = addr
             a.heard = True
-            qb = a.qbuf
-            qb[:] = msg.q
-            a.q = qb
-            return self._tick(msg.arm, now_ns)
+            if _COPY_Q_BYTES:
+                a.qbytes[:] = memoryview(data)[_Q0:_Q1]
+            else:  # pragma: no cover - a big-endian host
+                a.qbuf[:] = msg.q
+            a.q = a.qbuf
+            return self._tick(arm, now_ns)
         if msg.reason == "tag":
             self.auth_failures.note(addr, data[6], now_ns)
         return None
@@ -381,7 +402,20 @@ class Engine:
         if last is not None and now_ns < last:  # never before the previous tick's instant
             self.late_arrivals += 1
             now_ns = last
-        fault = self.watchdog_fault(now_ns)
+        lm, rm = L.msg, R.msg
+        # the watchdog's verdict (watchdog_fault, inline)
+        if lm is None:
+            fault = "missing_left"
+        elif rm is None:
+            fault = "missing_right"
+        else:
+            tn = self._arm_timeout_ns
+            if now_ns - L.arrival_ns > tn["left"]:
+                fault = "stale_left"
+            elif now_ns - R.arrival_ns > tn["right"]:
+                fault = "stale_right"
+            else:
+                fault = ""
         # whole microseconds, the log's resolution, strictly increasing: two ticks within
         # 1 us would otherwise log the same t and replay as a time fault
         t_us = (now_ns - self._t0 + 500) // 1000
@@ -389,45 +423,63 @@ class Engine:
             t_us = self._t_prev_us + 1
         self._t_prev_us = t_us
         t = t_us / 1e6
-        lm, rm = L.msg, R.msg
-        res = self._step(t, L.q, R.q, fault=fault)
+        ql, qr = L.q, R.q
+        if ql is L.qbuf and qr is R.qbuf:  # both from decoded datagrams: float64 (7,)
+            res = self._step_arrays(t, ql, qr, fault)
+        else:
+            res = self._step(t, ql, qr, fault=fault)
         self.last_result = res
         self.ticks += 1
         tick = self.ticks
         self._last_tick_ns = now_ns
-        seq_l = lm.seq if lm is not None else 0
-        seq_r = rm.seq if rm is not None else 0
-        df = res.threshold
+        (dist, dc, pair, st, k_l, k_r, rfault, df, fl, fr, held, elements) = _result_fields(res)
         df = self._df if df is None else float(df)
-        fl = _force(res.force_left)
-        fr = _force(res.force_right)
-        dist, dc, pair, st, rfault = res.distance, res.clearance, res.pair, res.state, res.fault
-        k_l, k_r, held, elements = (res.stiffness_left, res.stiffness_right, res.held,
-                                    res.elements)
-        answers = []
+        # the forces as sent and logged: finite, +0.0 for a zero (the monitor's zero force
+        # is the common case)
+        fl = _ZERO3 if fl.__class__ is tuple and fl == _ZERO3 else _force(fl)
+        fr = _ZERO3 if fr.__class__ is tuple and fr == _ZERO3 else _force(fr)
+        if lm is not None:
+            seq_l, ep_l, ts_l = lm.seq, lm.epoch, lm.t
+        else:
+            seq_l, ep_l, ts_l = 0, "", math.nan
+        if rm is not None:
+            seq_r, ep_r, ts_r = rm.seq, rm.epoch, rm.t
+        else:
+            seq_r, ep_r, ts_r = 0, "", math.nan
+        answers = ()
         if self._answers:
-            pack = P.pack_state_command
-            verdict = _new_tuple(P.TickVerdict, (self.epoch, now_ns / 1e9, dist, dc, df, k_l,
-                                                 k_r, seq_l, seq_r, tick, pair, st, rfault,
-                                                 trigger, fl, fr))
+            verdict = _new_tuple(_TickVerdict, (self.epoch, now_ns / 1e9, dist, dc, df, k_l,
+                                                k_r, seq_l, seq_r, tick, pair, st, rfault,
+                                                trigger, fl, fr))
+            # the closest links, to a controller that asked (flag bit 2) of a per-link
+            # system; every other answer is the same bytes as without the flag
             links = self._links
-            if L.heard:
+            if L.heard and R.heard:
                 L.seq += 1
                 L.sent += 1
-                # the closest links, to a controller that asked (flag bit 2) of a per-link
-                # system; every other answer is the same bytes as without the flag
-                answers.append((L.addr, pack(verdict, 0, L.seq, lm.t, self._key[0],
-                                             elements if links and lm.want_elements
-                                             else None)))
-            if R.heard:
                 R.seq += 1
                 R.sent += 1
-                answers.append((R.addr, pack(verdict, 1, R.seq, rm.t, self._key[1],
-                                             elements if links and rm.want_elements
-                                             else None)))
+                a_l, a_r = self._pack2(verdict, L.seq, ts_l, self._key[0],
+                                       elements if links and lm.want_elements else None,
+                                       R.seq, ts_r, self._key[1],
+                                       elements if links and rm.want_elements else None)
+                answers = ((L.addr, a_l), (R.addr, a_r))
+            elif L.heard:
+                L.seq += 1
+                L.sent += 1
+                answers = ((L.addr, P.pack_state_command(
+                    verdict, 0, L.seq, ts_l, self._key[0],
+                    elements if links and lm.want_elements else None)),)
+            elif R.heard:
+                R.seq += 1
+                R.sent += 1
+                answers = ((R.addr, P.pack_state_command(
+                    verdict, 1, R.seq, ts_r, self._key[1],
+                    elements if links and rm.want_elements else None)),)
         self.window_ticks += 1
         self.ticks_by_trigger[trigger] += 1
-        self.states[st] = self.states.get(st, 0) + 1
+        states = self.states
+        states[st] = states.get(st, 0) + 1
         if held:
             self.held_ticks += 1
         elif rfault:
@@ -445,18 +497,11 @@ class Engine:
                 self.transitions.append((t, self._state, st, rfault))
             self._state = st
             self._fault = rfault
-        if lm is not None:
-            ql, ep_l, ts_l = lm.q, lm.epoch, lm.t
-        else:
-            ql, ep_l, ts_l = None, "", math.nan
-        if rm is not None:
-            qr, ep_r, ts_r = rm.q, rm.epoch, rm.t
-        else:
-            qr, ep_r, ts_r = None, "", math.nan
-        row = _new_tuple(LogRow, (tick, t, ql, qr, dist, dc, pair, st, k_l, k_r, rfault, seq_l,
-                                  seq_r, ep_l, ep_r, ts_l, ts_r, trigger, df, fl, fr, held,
-                                  elements))
-        return _new_tuple(TickOutput, (res, tuple(answers), row, trigger, tick, df, fl, fr))
+        row = _new_tuple(LogRow, (tick, t, lm.q if lm is not None else None,
+                                  rm.q if rm is not None else None, dist, dc, pair, st, k_l,
+                                  k_r, rfault, seq_l, seq_r, ep_l, ep_r, ts_l, ts_r, trigger,
+                                  df, fl, fr, held, elements))
+        return _new_tuple(TickOutput, (res, answers, row, trigger, tick, df, fl, fr))
 
     # -- reporting ---------------------------------------------------------------------------
     @property

@@ -15,17 +15,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from operator import le as _le
 
 from dualarm.service.keys import ArmKeys
 from dualarm.service.wire import (
     ARMS,
     DROP_REASONS,
     DROPS,
-    MSG_JOINT_STATE,
     Drop,
     JointState,
-    decode,
+    decode_joint_state,
 )
 
 __all__ = ["AuthFailures", "JointStateReceiver"]
@@ -122,38 +120,43 @@ class JointStateReceiver:
         """Judge one datagram; on success the arm's sequence state is updated."""
         self.received += 1
         try:
-            msg = decode(data, accept=(MSG_JOINT_STATE,), keys=self.keys)
+            msg = decode_joint_state(data, keys=self.keys)
         except Exception:  # pragma: no cover - decode is total; belt and braces
             msg = Drop("short", "decoder error")
-        if isinstance(msg, Drop):
+        if msg.__class__ is not JointState:   # a Drop (decode returns nothing else)
             self.drops[msg.reason] += 1
             return msg
-        k = 0 if msg.arm == "left" else 1
-        q = msg.q
-        if not (all(map(_le, self._lo[k], q)) and all(map(_le, q, self._up[k]))):
+        arm, seq, epoch, q = msg.arm, msg.seq, msg.epoch, msg.q
+        # 7 angles (the layout's), finite (decode checked): lo <= q <= up, unrolled
+        lo0, lo1, lo2, lo3, lo4, lo5, lo6 = self._lo[0 if arm == "left" else 1]
+        up0, up1, up2, up3, up4, up5, up6 = self._up[0 if arm == "left" else 1]
+        q0, q1, q2, q3, q4, q5, q6 = q
+        if not (lo0 <= q0 <= up0 and lo1 <= q1 <= up1 and lo2 <= q2 <= up2
+                and lo3 <= q3 <= up3 and lo4 <= q4 <= up4 and lo5 <= q5 <= up5
+                and lo6 <= q6 <= up6):
             self.drops["limit"] += 1
             return DROPS["limit"]
-        tr = self.tracks[msg.arm]
+        tr = self.tracks[arm]
         if tr.epoch is None:
             pass
-        elif msg.epoch == tr.epoch:
-            if msg.seq == tr.seq:
+        elif epoch == tr.epoch:
+            if seq == tr.seq:
                 self.drops["duplicate"] += 1
                 return DROPS["duplicate"]
-            if msg.seq < tr.seq:
+            if seq < tr.seq:
                 self.drops["old"] += 1
                 return DROPS["old"]
-            tr.gaps += msg.seq - tr.seq - 1
-        elif msg.epoch in tr.retired or (self.version == 2 and msg.epoch < tr.epoch):
+            tr.gaps += seq - tr.seq - 1
+        elif epoch in tr.retired or (self.version == 2 and epoch < tr.epoch):
             self.drops["old_epoch"] += 1
             return DROPS["old_epoch"]
         else:
             tr.retired.append(tr.epoch)
             del tr.retired[:-self._keep]
             tr.restarts += 1
-        tr.epoch = msg.epoch
-        tr.seq = msg.seq
-        tr.mark = (msg.epoch, msg.seq)
+        tr.epoch = epoch
+        tr.seq = seq
+        tr.mark = (epoch, seq)
         tr.accepted += 1
         return msg
 

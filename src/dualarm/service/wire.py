@@ -62,6 +62,7 @@ __all__ = [
     "FLAG_ELEMENTS",
     "FLAG_VELOCITY",
     "HEADER_SIZE",
+    "JOINT_STATE_Q_OFFSET",
     "JOINT_STATE_SIZE",
     "JOINT_STATE_SIZE_V2",
     "MAGIC",
@@ -77,9 +78,11 @@ __all__ = [
     "StateCommand",
     "TickVerdict",
     "decode",
+    "decode_joint_state",
     "encode_joint_state",
     "encode_state_command",
     "pack_state_command",
+    "pack_state_commands",
     "tag",
 ]
 
@@ -523,6 +526,53 @@ def pack_state_command(verdict: TickVerdict, arm_id: int, seq: int, t_echo: floa
     return body + _tag(key, body)
 
 
+def pack_state_commands(verdict: TickVerdict, seq_left: int, t_echo_left: float,
+                        key_left: bytes | None, elements_left: tuple[int, int] | None,
+                        seq_right: int, t_echo_right: float, key_right: bytes | None,
+                        elements_right: tuple[int, int] | None) -> tuple[bytes, bytes]:
+    """Both arms' answers of one tick: ``(pack_state_command(verdict, 0, seq_left,
+    t_echo_left, key_left, elements_left), pack_state_command(verdict, 1, seq_right,
+    t_echo_right, key_right, elements_right))``, the same bytes, with the verdict's
+    fields read and its names coded once. No argument checks (as
+    :func:`pack_state_command`)."""
+    (epoch, t, d, dc, df, kl, kr, seq_l, seq_r, tick, pair, state, fault, trigger, fl,
+     fr) = verdict
+    s, f, tr = _STATE_IDX[state], _FAULT_IDX[fault], _TRIGGER_IDX[trigger]
+    pl, pr = pair
+    if elements_left is None:
+        flags, el, er = 0, 0, 0
+    else:
+        flags, (el, er) = FLAG_ELEMENTS, elements_left
+    if key_left is None:
+        body = _CMD.pack(MAGIC, 1, MSG_STATE_COMMAND, 0, flags, seq_left, epoch, 0, t, d, dc,
+                         df, kl, kr, t_echo_left, seq_l, seq_r, tick, pl, pr, s, f, tr, el,
+                         er, 0)
+        left = body + _CRC.pack(zlib.crc32(body))
+    else:
+        fl0, fl1, fl2, fr0, fr1, fr2 = (fl[0] + 0.0, fl[1] + 0.0, fl[2] + 0.0, fr[0] + 0.0,
+                                        fr[1] + 0.0, fr[2] + 0.0)
+        body = _CMD2.pack(MAGIC, 2, MSG_STATE_COMMAND, 0, flags, seq_left, epoch, 0, t, d,
+                          dc, df, kl, kr, t_echo_left, seq_l, seq_r, tick, pl, pr, s, f, tr,
+                          el, er, 0, fl0, fl1, fl2, fr0, fr1, fr2)
+        left = body + _tag(key_left, body)
+    if elements_right is None:
+        flags, el, er = 0, 0, 0
+    else:
+        flags, (el, er) = FLAG_ELEMENTS, elements_right
+    if key_right is None:
+        body = _CMD.pack(MAGIC, 1, MSG_STATE_COMMAND, 1, flags, seq_right, epoch, 0, t, d,
+                         dc, df, kl, kr, t_echo_right, seq_l, seq_r, tick, pl, pr, s, f, tr,
+                         el, er, 0)
+        return left, body + _CRC.pack(zlib.crc32(body))
+    if key_left is None:
+        fl0, fl1, fl2, fr0, fr1, fr2 = (fl[0] + 0.0, fl[1] + 0.0, fl[2] + 0.0, fr[0] + 0.0,
+                                        fr[1] + 0.0, fr[2] + 0.0)
+    body = _CMD2.pack(MAGIC, 2, MSG_STATE_COMMAND, 1, flags, seq_right, epoch, 0, t, d, dc,
+                      df, kl, kr, t_echo_right, seq_l, seq_r, tick, pl, pr, s, f, tr, el, er,
+                      0, fl0, fl1, fl2, fr0, fr1, fr2)
+    return left, body + _tag(key_right, body)
+
+
 # -- decoding -------------------------------------------------------------------------------
 _MIN = HEADER_SIZE + _CRC.size
 #: The Drop of each reason (one shared instance per reason; ``decode`` returns these).
@@ -627,3 +677,47 @@ def decode(data: bytes, *, accept: tuple[int, ...] = (MSG_JOINT_STATE, MSG_STATE
                         elements)
 
 
+_JS_V2_PREFIX = MAGIC + bytes((2, MSG_JOINT_STATE))     # magic, version 2, type 1
+_JS_ALL = struct.Struct("<" + _HEADER.format[1:] + _JS_PAYLOAD.format[1:])
+_JS_BODY = JOINT_STATE_SIZE_V2 - TAG_SIZE
+_JS_FLAGS = _KNOWN_FLAGS[MSG_JOINT_STATE]
+#: Byte offset of q (7 float64, little-endian) in a JointState datagram (both versions).
+JOINT_STATE_Q_OFFSET = HEADER_SIZE
+
+
+def decode_joint_state(data: bytes, *, keys: ArmKeys | None) -> JointState | Drop:
+    """``decode(data, accept=(MSG_JOINT_STATE,), keys=keys)`` for a receiver of joint
+    states: the same result (the same JointState, or the same Drop) for every input.
+
+    A version-2 datagram of the joint state's exact size and header prefix (magic,
+    version 2, type 1) is checked in one pass (arm, tag, flags, non-finite values, in
+    :func:`decode`'s order) with one unpack of header and payload; anything else, and
+    version 1 (``keys`` None), goes through :func:`decode`. Never raises on ``bytes``.
+    """
+    if keys is None or len(data) != JOINT_STATE_SIZE_V2 or data[:6] != _JS_V2_PREFIX:
+        return decode(data, accept=(MSG_JOINT_STATE,), keys=keys)
+    arm = data[6]
+    key = keys.left if arm == 0 else keys.right if arm == 1 else None
+    if key is None:
+        return _DROP_CACHE["arm"]
+    mv = memoryview(data)
+    if not _cmpd(_tag(key, mv[:_JS_BODY]), mv[_JS_BODY:]):
+        return _DROP_CACHE["tag"]
+    v = _JS_ALL.unpack_from(data, 0)
+    flags = v[4]
+    if flags & ~_JS_FLAGS or v[7]:
+        return _DROP_CACHE["flags"]
+    t = v[8]
+    if not _isfinite(t):
+        return _DROP_CACHE["nonfinite"]
+    q = v[9:16]
+    if flags & FLAG_VELOCITY:
+        qdot = v[16:23]
+        if not all(map(_isfinite, v[9:23])):
+            return _DROP_CACHE["nonfinite"]
+    else:
+        qdot = None
+        if not all(map(_isfinite, q)):
+            return _DROP_CACHE["nonfinite"]
+    return _new_tuple(JointState, (ARMS[arm], v[5], v[6], t, q, qdot,
+                                   bool(flags & FLAG_ELEMENTS)))
