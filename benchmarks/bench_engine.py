@@ -159,8 +159,8 @@ def stages(n: int) -> list[tuple[str, float]]:
         mv = memoryview(d)
         cmp(tag(key_of[d[6]], mv[:-16]), mv[-16:])
 
-    def decode(d):
-        wire.decode(d, accept=(P.MSG_JOINT_STATE,), keys=keys)
+    def decode(d):  # the receiver's decode
+        wire.decode_joint_state(d, keys=keys)
 
     # the monitor's inputs as the engine gives them: both arms' latest q (float64 arrays),
     # the tick's t and the watchdog's fault
@@ -202,11 +202,10 @@ def stages(n: int) -> list[tuple[str, float]]:
                                        o.tick, r.pair, r.state, r.fault, o.trigger,
                                        o.force_left, o.force_right), o.row.t_sent_left,
                          o.row.t_sent_right))
-    pack = P.pack_state_command
+    pack2 = P.pack_state_commands
 
-    def answers(v):
-        pack(v[0], 0, 5, v[1], key_of[0])
-        pack(v[0], 1, 5, v[2], key_of[1])
+    def answers(v):  # both at once, as the engine packs them
+        pack2(v[0], 5, v[1], key_of[0], None, 5, v[2], key_of[1], None)
 
     bodies = [memoryview(o.answers[0][1])[:-16] for o in outs[1:]]
 
@@ -243,8 +242,8 @@ def stages(n: int) -> list[tuple[str, float]]:
     def rc_one(d):
         rc_state["rc"].accept(d)
 
-    def mon_one(x):
-        mon.step(x[0], x[1], x[2], fault=x[3])
+    def mon_one(x):  # the engine's step on its float64 buffers
+        mon.step_arrays(x[0], x[1], x[2], x[3])
 
     m = _min_chunk_mean
     total = m(e2e_one, list(range(n)), setup=e2e_setup)
@@ -285,7 +284,9 @@ _STAGE_OF = (  # (module path part, function name or "*") -> stage, first match 
     (("_hashlib", "*"), "tag (verify and sign)"),
     (("compare_digest", "*"), "tag (verify and sign)"),
     (("service/wire", "decode"), "decode"),
+    (("service/wire", "decode_joint_state"), "decode"),
     (("service/wire", "pack_state_command"), "answers (packing)"),
+    (("service/wire", "pack_state_commands"), "answers (packing)"),
     (("service/receiver", "*"), "receiver state"),
     (("service/logrow", "*"), "log row, record"),
     (("service/engine", "*"), "engine (tick, statistics)"),
