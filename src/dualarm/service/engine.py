@@ -277,7 +277,7 @@ class Engine:
             a.addr = addr
             a.heard = True
             if _COPY_Q_BYTES:
-                a.qbytes[:] = memoryview(data)[_Q0:_Q1]
+                a.qbytes[:] = data[_Q0:_Q1]
             else:  # pragma: no cover - a big-endian host
                 a.qbuf[:] = msg.q
             a.q = a.qbuf

@@ -700,8 +700,7 @@ def decode_joint_state(data: bytes, *, keys: ArmKeys | None) -> JointState | Dro
     key = keys.left if arm == 0 else keys.right if arm == 1 else None
     if key is None:
         return _DROP_CACHE["arm"]
-    mv = memoryview(data)
-    if not _cmpd(_tag(key, mv[:_JS_BODY]), mv[_JS_BODY:]):
+    if not _cmpd(_tag(key, data[:_JS_BODY]), data[_JS_BODY:]):   # slices: 160 bytes
         return _DROP_CACHE["tag"]
     v = _JS_ALL.unpack_from(data, 0)
     flags = v[4]
