@@ -248,7 +248,7 @@ def stages(n: int) -> list[tuple[str, float]]:
     m = _min_chunk_mean
     total = m(e2e_one, list(range(n)), setup=e2e_setup)
     rec_t = m(rc_one, data, setup=rc_setup)
-    mon_t = m(mon_one, steps, setup=mon.reset)
+    mon_t = m(mon_one, steps[1:], setup=mon.reset)  # steps[0]: the right arm not heard yet
     dec = m(decode, data)
     ver = m(verify, data)
     dist = m(distance, steps[1:])

@@ -187,6 +187,19 @@ def test_step_arrays_equals_step(policy):
     assert any(h for _s, _f, h in seen) and any(f == "time" for _s, f, _h in seen)
 
 
+@pytest.mark.parametrize("q", [None, [0.0] * 7, np.zeros(7, dtype=np.int64), np.zeros(6),
+                               np.zeros((1, 7)), np.zeros(7, dtype=np.float32), "abc",
+                               np.full(7, np.nan)])
+@pytest.mark.parametrize("t", [0.5, 1, math.nan, "x"])
+def test_step_arrays_equals_step_on_any_argument(q, t):
+    a, b = CollisionMonitor(SYSTEM, "paper"), CollisionMonitor(SYSTEM, "paper")
+    for qq in ((q, np.zeros(7)), (np.zeros(7), q)):
+        ra, rb = a.step_arrays(t, *qq, "stale_left"), b.step(t, *qq, fault="stale_left")
+        assert _same(ra, rb) and not ra.safe
+        ra, rb = a.step_arrays(t, *qq), b.step(t, *qq)
+        assert _same(ra, rb)
+
+
 def test_step_arrays_never_raises_on_an_unknown_fault_name():
     m = CollisionMonitor(SYSTEM, "paper")
     r = m.step_arrays(0.1, np.zeros(7), np.zeros(7), "no such fault")

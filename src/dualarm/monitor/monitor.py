@@ -263,6 +263,7 @@ _NAN3 = (math.nan, math.nan, math.nan)
 _UNKNOWN_PAIR = (-1, -1)
 _TIME = _FAULT_CODE["time"]
 _isfinite = math.isfinite
+_NDARRAY = np.ndarray
 _new_tuple = tuple.__new__   # a named tuple from its fields, without the keyword parsing
 
 
@@ -465,13 +466,18 @@ class CollisionMonitor:
         """:meth:`step` for a caller that holds its angles in float64 arrays: the fast path
         of the monitor service's tick (its own buffers, filled from decoded datagrams).
 
-        ``t`` must be a float (s), ``q_left`` and ``q_right`` float64 arrays of shape
-        (n_left,) and (n_right,) (any strides), ``fault`` as in :meth:`step`; they are not
-        converted or checked for type and shape (the caller's guarantee: anything else,
-        None included, goes to :meth:`step`). No joint velocities, not saturated. The
-        result is the one :meth:`step` gives for the same arguments; never raises (an
-        unforeseen error is an ``"internal"`` fault, as in :meth:`step`).
+        ``t`` a float (s), ``q_left`` and ``q_right`` float64 arrays of shape (n_left,)
+        and (n_right,) (any strides), ``fault`` as in :meth:`step`; no joint velocities,
+        not saturated. Arguments of any other type, dtype or shape (None included) are
+        judged by :meth:`step` itself; so the result is always the one :meth:`step` gives
+        for the same arguments, and it never raises (an unforeseen error is an
+        ``"internal"`` fault).
         """
+        if not (t.__class__ is float and q_left.__class__ is _NDARRAY
+                and q_right.__class__ is _NDARRAY and q_left.dtype is _F64
+                and q_right.dtype is _F64 and q_left.shape == self._shape_l
+                and q_right.shape == self._shape_r):
+            return self.step(t, q_left, q_right, fault=fault)
         try:
             code = _FAULT_CODE[fault] if fault else 0   # unknown: KeyError, an internal fault
             tp = self._t_prev

@@ -238,7 +238,6 @@ class Engine:
         self._arms = {"left": _Arm(), "right": _Arm()}
         self._L, self._R = self._arms["left"], self._arms["right"]
         self._accept = self.receiver.accept
-        self._step = self.monitor.step
         self._step_arrays = self.monitor.step_arrays
         self._pack2 = P.pack_state_commands
         self._df = float(system.threshold)
@@ -423,11 +422,8 @@ class Engine:
             t_us = self._t_prev_us + 1
         self._t_prev_us = t_us
         t = t_us / 1e6
-        ql, qr = L.q, R.q
-        if ql is L.qbuf and qr is R.qbuf:  # both from decoded datagrams: float64 (7,)
-            res = self._step_arrays(t, ql, qr, fault)
-        else:
-            res = self._step(t, ql, qr, fault=fault)
+        # the fast path for the arms' float64 buffers (step itself for a message's own q)
+        res = self._step_arrays(t, L.q, R.q, fault)
         self.last_result = res
         self.ticks += 1
         tick = self.ticks
