@@ -17,8 +17,9 @@ pipe. Prints:
     engine's row, the record), the engine's own tick (the whole less the stages);
 (c) with ``--profile``: cProfile's own time per function over the same loop, summed by
     stage (cProfile's own overhead inflates small functions: read it as shares);
-(d) with ``--against DIR``: (a)'s p50 of this tree and of the source tree DIR (its
-    ``src``), run alternately in fresh processes ``--rounds`` times each, and the ratio.
+(d) with ``--against DIR``: (a)'s p50 and p99 of this tree and of the source tree DIR
+    (its ``src``), run alternately in fresh processes ``--rounds`` times each, with the
+    load after each round, and the ratios of the medians.
 
 The load average (``os.getloadavg``) before and after is printed with the figures.
 """
@@ -323,13 +324,16 @@ def profile(n: int) -> list[tuple[str, float]]:
     return sorted(((k, v / total) for k, v in by.items()), key=lambda kv: -kv[1])
 
 
-def _p50_in(src: Path, n: int) -> float:
+def _p50_p99_in(src: Path, n: int) -> tuple[float, float]:
+    """(a)'s p50 and p99, us, of the source tree ``src`` in a fresh process."""
     code = ("import sys; sys.path.insert(0, sys.argv[1]); import bench_engine as b; "
-            "import numpy as np; print(float(np.percentile(b.end_to_end(int(sys.argv[2])), 50)))")
+            "import numpy as np; lat = b.end_to_end(int(sys.argv[2])); "
+            "print(*np.percentile(lat, [50, 99]))")
     env = dict(os.environ, PYTHONPATH=str(src / "src"))
     out = subprocess.run([sys.executable, "-c", code, str(ROOT / "benchmarks"), str(n)],
                          env=env, capture_output=True, text=True, check=True)
-    return float(out.stdout.split()[-1]) / 1e3
+    p50, p99 = out.stdout.split()[-2:]
+    return float(p50) / 1e3, float(p99) / 1e3
 
 
 def main() -> int:
@@ -359,13 +363,18 @@ def main() -> int:
         for name, share in profile(args.n):
             print(f"| {name} | {100 * share:.1f} % |")
     if args.against is not None:
+        print(f"\n| round | this tree p50 / p99 (us) | {args.against} p50 / p99 (us) | load |"
+              "\n|---|---|---|---|")
         mine, theirs = [], []
-        for _ in range(args.rounds):
-            mine.append(_p50_in(ROOT, args.n))
-            theirs.append(_p50_in(args.against.resolve(), args.n))
-        print(f"\np50 this tree {min(mine):.1f}-{max(mine):.1f} us, {args.against}: "
-              f"{min(theirs):.1f}-{max(theirs):.1f} us ({args.rounds} rounds, alternating); "
-              f"ratio of the medians {np.median(theirs) / np.median(mine):.2f}x")
+        for k in range(args.rounds):
+            mine.append(_p50_p99_in(ROOT, args.n))
+            theirs.append(_p50_p99_in(args.against.resolve(), args.n))
+            print(f"| {k + 1} | {mine[-1][0]:.1f} / {mine[-1][1]:.1f} | {theirs[-1][0]:.1f} / "
+                  f"{theirs[-1][1]:.1f} | {os.getloadavg()[0]:.2f} |")
+        a, b = np.median(mine, axis=0), np.median(theirs, axis=0)
+        print(f"\nmedians over {args.rounds} rounds (alternating): this tree p50 {a[0]:.1f} / "
+              f"p99 {a[1]:.1f} us, {args.against} p50 {b[0]:.1f} / p99 {b[1]:.1f} us; "
+              f"ratio {b[0] / a[0]:.2f}x (p50), {b[1] / a[1]:.2f}x (p99)")
     print(f"\nload {load0[0]:.2f} before, {os.getloadavg()[0]:.2f} after")
     return 0
 
