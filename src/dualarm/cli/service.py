@@ -64,10 +64,6 @@ def _keys_arg(path: str | None, arms: tuple[str, ...]):
 
 
 
-def _radii_text(r) -> str:
-    return "/".join(f"{float(v):.3f}" for v in r)
-
-
 #: Parameters of the server and the status stream and the flags of ``dualarm monitor``.
 _MONITOR_FLAGS = {"log": "--log", "rate": "--publish-rate", "timeout": "--timeout",
                   "allow_remote": "--allow-remote", "keys": "--key-file",
@@ -189,24 +185,10 @@ def _print_monitor_start(args: argparse.Namespace, cfg, srv, policy, keys, pub,
           f"timeout {srv.timeout * 1e3:g} ms, fault hold {srv.engine.fault_hold:g} s, "
           f"policy {policy.kind}, log {args.log or 'none'}, {prio}); Ctrl-C to stop",
           flush=True)
-    from dualarm.logs import log_system
+    from dualarm.cli._system import system_summary
 
-    rec = log_system(cfg.system, name=cfg.preset if args.config is None else None)
-    src = f"preset {cfg.preset}" + (f" + {args.config}" if args.config else "")
-    system = cfg.system
-    if system.model == "per-link":   # its own elements: the links (answers, log, stream)
-        nl, nr = (len(v) for v in system.element_names)
-        what = (f"per-link model, {nl} + {nr} links, {len(system.element_pairs)} pairs, "
-                f"df {system.threshold:g} m, refine band {system.refine_band:g} m")
-        from dualarm.distance.shoulders import skipped_text
-
-        skipped = skipped_text(system)
-        what += f"; {skipped}" if skipped else ""
-    else:
-        what = (f"radii left {_radii_text(system.radii[0])}, right "
-                f"{_radii_text(system.radii[1])} m (AB, BC, CD, DE), df "
-                f"{system.threshold:g} m, {len(system.pairs)} pairs")
-    print(f"dualarm monitor: system {src} (sha256 {rec.digest[:12]}): {what}", flush=True)
+    head, what, _ = system_summary(args, cfg)
+    print(f"dualarm monitor: system {head}: {what}", flush=True)
     if pub is not None:
         print(f"dualarm monitor: status stream on {pub.address[0]}:{pub.address[1]} "
               f"({'signed with the status key' if pub.signed else 'UNSIGNED'}, at most "
@@ -408,6 +390,7 @@ def _cmd_loadtest(args: argparse.Namespace) -> int:
 def register(subparsers) -> None:
     """Add the service commands to the ``dualarm`` parser."""
     from dualarm.cli._common import (
+        HIDDEN,
         add_json_file_arg,
         add_overwrite_arg,
         add_system_args,
@@ -456,16 +439,18 @@ def register(subparsers) -> None:
     m.add_argument("--realtime", type=int, nargs="?", const=50, metavar="PRIO",
                    help="run the loop under SCHED_FIFO (default priority 50; needs "
                         "CAP_SYS_NICE); the log writer process keeps normal priority")
-    m.add_argument("--publish", "--view-port", metavar="HOST:PORT",
+    m.add_argument("--publish", metavar="HOST:PORT",
                    help="publish a decimated status stream for `dualarm view --monitor` on "
                         "this UDP address (its own socket; docs/guides/view.md)")
+    m.add_argument("--view-port", dest="publish", metavar="HOST:PORT", help=HIDDEN)
     m.add_argument("--publish-rate", type=positive_arg, default=50.0, metavar="HZ",
                    help="status stream rate (default 50 Hz, 1..1000)")
     m.set_defaults(func=_cmd_monitor)
 
     f = subparsers.add_parser("feed", help="play one recorded arm to the monitor service",
-                              description="Send one arm's joint angles from a CSV log to the "
-                                          "monitor at the log's own pace (or --rate).")
+                              description="Send one arm's joint angles from a log (CSV or "
+                                          "Parquet) to the monitor at the log's own pace "
+                                          "(or --rate).")
     f.add_argument("--arm", required=True, choices=("left", "right"),
                    help="the arm this feed plays (its key and its q_<arm>_1..7 columns)")
     f.add_argument("--from", dest="source", required=True, metavar="LOG",
