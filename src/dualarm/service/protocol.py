@@ -4,8 +4,9 @@ docs/reference/protocol.md is the complete reference. This module is its documen
 re-exports the four modules that implement it:
 
 * :mod:`dualarm.service.wire`: the bytes (layouts, :func:`encode_joint_state`,
-  :func:`encode_state_command`, :func:`pack_state_command` with :class:`TickVerdict`,
-  :func:`decode`, the HMAC tag);
+  :func:`encode_state_command`, :func:`pack_state_command` and, for both arms at once,
+  :func:`pack_state_commands` with :class:`TickVerdict`, :func:`decode` and the joint-state
+  receiver's :func:`decode_joint_state`, the HMAC tag);
 * :mod:`dualarm.service.keys`: key files (:class:`ArmKeys`, :func:`load_keys`,
   :func:`write_keys`, :func:`generate_keys`);
 * :mod:`dualarm.service.epochs`: epochs that never repeat (:func:`new_epoch`, the
