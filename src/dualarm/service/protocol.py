@@ -4,8 +4,9 @@ docs/reference/protocol.md is the complete reference. This module is its documen
 re-exports the four modules that implement it:
 
 * :mod:`dualarm.service.wire`: the bytes (layouts, :func:`encode_joint_state`,
-  :func:`encode_state_command`, :func:`pack_state_command` with :class:`TickVerdict`,
-  :func:`decode`, the HMAC tag);
+  :func:`encode_state_command`, :func:`pack_state_command` and, for both arms at once,
+  :func:`pack_state_commands` with :class:`TickVerdict`, :func:`decode` and the joint-state
+  receiver's :func:`decode_joint_state`, the HMAC tag);
 * :mod:`dualarm.service.keys`: key files (:class:`ArmKeys`, :func:`load_keys`,
   :func:`write_keys`, :func:`generate_keys`);
 * :mod:`dualarm.service.epochs`: epochs that never repeat (:func:`new_epoch`, the
@@ -39,6 +40,7 @@ from dualarm.service.wire import (
     FLAG_ELEMENTS,
     FLAG_VELOCITY,
     HEADER_SIZE,
+    JOINT_STATE_Q_OFFSET,
     JOINT_STATE_SIZE,
     JOINT_STATE_SIZE_V2,
     MAGIC,
@@ -54,9 +56,11 @@ from dualarm.service.wire import (
     StateCommand,
     TickVerdict,
     decode,
+    decode_joint_state,
     encode_joint_state,
     encode_state_command,
     pack_state_command,
+    pack_state_commands,
     tag,
 )
 
@@ -69,6 +73,7 @@ __all__ = [
     "FLAG_ELEMENTS",
     "FLAG_VELOCITY",
     "HEADER_SIZE",
+    "JOINT_STATE_Q_OFFSET",
     "JOINT_STATE_SIZE",
     "JOINT_STATE_SIZE_V2",
     "KEY_NAMES",
@@ -90,12 +95,14 @@ __all__ = [
     "StateCommand",
     "TickVerdict",
     "decode",
+    "decode_joint_state",
     "encode_joint_state",
     "encode_state_command",
     "generate_keys",
     "load_keys",
     "new_epoch",
     "pack_state_command",
+    "pack_state_commands",
     "parse_keys",
     "tag",
     "write_keys",
