@@ -506,3 +506,20 @@ def test_cli_replay_of_a_live_log_takes_the_monitors_fault_hold(tmp_path, capsys
     assert main(["replay", str(DATA / "replay_small.csv"), "--preset", "paper", "--out",
                  str(tmp_path / "c"), "--no-figures"]) == 0
     assert "fault hold 0 s" in capsys.readouterr().out
+
+
+def test_a_tick_judges_with_the_watchdogs_verdict():
+    """The tick's watchdog check (inline, for speed) gives watchdog_fault's verdict at the
+    tick's instant: missing, stale on either side, or none, over random arrivals."""
+    rng = np.random.default_rng(21)
+    for trial in range(20):
+        e = engine(timeout=0.004, fault_hold=0.0)
+        now, seq = 10 * MS, {"left": 0, "right": 0}
+        for _ in range(60):
+            arm = "left" if rng.random() < 0.5 else "right"
+            now += int(rng.choice([0.2, 1.0, 3.0, 4.5, 9.0]) * MS)
+            seq[arm] += 1
+            out = e.on_joint_state(js(arm, seq[arm]), now, ("addr", arm))
+            want = e.watchdog_fault(now)
+            got = out.result.fault
+            assert got == want, (trial, arm, got, want)
