@@ -89,6 +89,27 @@ def system_summary(args, cfg) -> tuple[str, str, str]:
     return f"{src} (sha256 {rec.digest[:12]})", what, rec.digest
 
 
+def limit_notes(s: dict, judged_by: str, *, degrees: bool, bag: bool,
+                command: str = "replay") -> list[str]:
+    """Why most rows fault on joint limits: degrees (an angle beyond 2 pi rad) or another
+    robot than the one judged (every angle within 2 pi); never --degrees for a bag."""
+    if not (s.get("probably_degrees") or s.get("probably_other_robot")):
+        return []
+    head = (f"note: {s['limit_fault_rows']} of {s['rows']} rows fault on joint limits "
+            f"(largest |angle| {s['max_abs_q']:.3f} rad)")
+    if s.get("probably_other_robot"):
+        return [f"{head}; every angle is within ±2π rad, so the data is probably of another "
+                f"robot than the one judged ({judged_by}): {command} it with that "
+                "robot's --config or --preset"]
+    if bag:
+        return [f"{head}, beyond ±2π: not revolute joint angles in rad (JointState positions "
+                "are rad): check the topics and the joint mapping (--left-joints, "
+                "--right-joints)"]
+    if degrees:
+        return [f"{head}; the angles may be in another unit or the wrong arm model"]
+    return [f"{head}; the log is probably in degrees: {command} it with --degrees"]
+
+
 def say_warnings(who: str, notes) -> None:
     """Each reader warning (a dropped line, ...) as one line on stderr."""
     for w in notes:

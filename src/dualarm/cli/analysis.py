@@ -33,7 +33,7 @@ from dualarm.cli._common import (
     refuse_existing,
     user_error,
 )
-from dualarm.cli._system import judging_system, read_log_arg, say_warnings
+from dualarm.cli._system import judging_system, limit_notes, read_log_arg, say_warnings
 from dualarm.geometry.presets import DEFAULT_PRESET
 
 if TYPE_CHECKING:
@@ -194,27 +194,6 @@ def fmt_time(t: float) -> str:
     return f"{t:.3f}" if abs(t) < 1e9 else f"{t:.6g}"
 
 
-def _limit_notes(s: dict, judged_by: str, *, degrees: bool, bag: bool,
-                 command: str = "replay") -> list[str]:
-    """Why most rows fault on joint limits: degrees (an angle beyond 2 pi rad) or another
-    robot than the one judged (every angle within 2 pi); never --degrees for a bag."""
-    if not (s.get("probably_degrees") or s.get("probably_other_robot")):
-        return []
-    head = (f"note: {s['limit_fault_rows']} of {s['rows']} rows fault on joint limits "
-            f"(largest |angle| {s['max_abs_q']:.3f} rad)")
-    if s.get("probably_other_robot"):
-        return [f"{head}; every angle is within ±2π rad, so the data is probably of another "
-                f"robot than the one judged ({judged_by}): {command} it with that "
-                "robot's --config or --preset"]
-    if bag:
-        return [f"{head}, beyond ±2π: not revolute joint angles in rad (JointState positions "
-                "are rad): check the topics and the joint mapping (--left-joints, "
-                "--right-joints)"]
-    if degrees:
-        return [f"{head}; the angles may be in another unit or the wrong arm model"]
-    return [f"{head}; the log is probably in degrees: {command} it with --degrees"]
-
-
 def _print_summary(s: dict, system: DualArmSystem, policy: StiffnessPolicy, src, *,
                    degrees: bool = False, bag: bool = False,
                    judged_by: str = "the given system",
@@ -239,7 +218,7 @@ def _print_summary(s: dict, system: DualArmSystem, policy: StiffnessPolicy, src,
         print(f"faults: {s['fault_rows']} rows, the fault hold's included ({by})")
     else:
         print("faults: none")
-    for line in _limit_notes(s, judged_by, degrees=degrees, bag=bag):
+    for line in limit_notes(s, judged_by, degrees=degrees, bag=bag):
         print(line)
     if degrees and s["rows"] and s["max_abs_q"] < RADIANS_SUSPECT_MAX:
         print(f"note: every joint angle is within ±{math.degrees(RADIANS_SUSPECT_MAX):.1f}° "

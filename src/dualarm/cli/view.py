@@ -172,11 +172,11 @@ def _replay(args, cfg) -> int:
     notes = _log_notes(frames)
     if frames.computed:   # a joint log: say, as replay does, when its angles look wrong
         from dualarm.analysis.replay import Summary
-        from dualarm.cli.analysis import _limit_notes
+        from dualarm.cli._system import limit_notes
 
         summary = Summary(threshold=system.threshold)
         summary.add(frames.log)
-        for line in _limit_notes(summary.result(), judge.record.label,
+        for line in limit_notes(summary.result(), judge.record.label,
                                  degrees=args.degrees, bag=False, command="view"):
             _say(line)
             notes += f"  \n{line}"
