@@ -3,6 +3,8 @@ key segments, and a key-segment log as before."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from dualarm.analysis.replay import replay
@@ -53,3 +55,34 @@ def test_frames_name_the_handles_where_they_meet_head_on():
     fr = frames.frame(0)
     assert fr.link_pair == "handle-handle'" and fr.pair_name == "DE-D'E'"
     assert "closest pair: handle-handle' (key segments DE-D'E')" in ViewPage._details_md(fr)
+
+
+def test_a_per_link_page_draws_the_links_capsules():
+    """A per-link system's page draws the capsules the monitor judges with (one per link,
+    the handle included), posed by the frame's joint angles: every vertex of an arm's mesh
+    is in or on one of its link capsules, and every capsule has vertices on its surface."""
+    from dualarm.geometry.fit import point_segment_distance
+
+    frames = LogFrames(read_log(DATA / "replay_small.csv"), LINKS)
+    fr = frames.frame(frames.index_at(12.75))
+    page = ViewPage(LINKS, host="127.0.0.1", port=0, title="t")
+    try:
+        page.draw(fr)
+        for side, arm, base, q, caps in (
+                ("left", LINKS.left, LINKS.base_left, fr.q_left, LINKS.links[0]),
+                ("right", LINKS.right, LINKS.base_right, fr.q_right, LINKS.links[1])):
+            mesh = page._arms[side]["capsules"]
+            assert mesh.visible
+            v = np.asarray(mesh.vertices, dtype=np.float64)
+            F = base @ arm.frames(q)
+            a = np.array([F[c.frame, :3, :3] @ c.start + F[c.frame, :3, 3] for c in caps])
+            b = np.array([F[c.frame, :3, :3] @ c.end + F[c.frame, :3, 3] for c in caps])
+            r = np.array([c.radius for c in caps])
+            d = point_segment_distance(v[:, None], a[None], b[None])   # (V, links)
+            assert (d <= r[None] + 1e-5).any(axis=1).all()   # each vertex in or on a capsule
+            assert (np.isclose(d, r[None], atol=1e-5)).any(axis=0).all()   # each drawn
+            assert any(c.link == "handle" for c in caps)
+        page.draw(dataclasses.replace(fr, q_left=None))   # angles unknown: not drawn
+        assert not page._arms["left"]["capsules"].visible
+    finally:
+        page.close()

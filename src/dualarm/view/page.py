@@ -16,7 +16,7 @@ import numpy as np
 from dualarm._optional import require
 from dualarm.view.frames import STATE_COLORS, Frame
 
-__all__ = ["ViewPage", "capsule_mesh", "import_viser"]
+__all__ = ["ViewPage", "capsule_mesh", "capsules_mesh", "import_viser"]
 
 LEFT_COLOR = (217, 115, 13)    # the simulation's and the figures' left arm (orange)
 RIGHT_COLOR = (31, 111, 180)   # and right arm (blue)
@@ -92,13 +92,24 @@ def capsule_mesh(points: np.ndarray, radii) -> tuple[np.ndarray, np.ndarray]:
     -------
     vertices (V, 3) float32 m, faces (F, 3) uint32
     """
+    points = np.asarray(points, dtype=np.float64)
+    return capsules_mesh(points[:-1], points[1:], radii)
+
+
+def capsules_mesh(starts: np.ndarray, ends: np.ndarray, radii) -> tuple[np.ndarray,
+                                                                        np.ndarray]:
+    """Triangle mesh of k capsules (tubes and end spheres): segment starts[i]..ends[i]
+    ((k, 3) each, m) of radius radii[i] ((k,), m; r <= 0 or a non-finite end is skipped).
+
+    Returns vertices (V, 3) float32 m, faces (F, 3) uint32.
+    """
     vs, fs = [], []
     off = 0
     sv, sf = _SPHERE
     tv, tf = _TUBE
-    for k in range(4):
+    for k in range(len(radii)):
         r = float(radii[k])
-        p0, p1 = points[k], points[k + 1]
+        p0, p1 = starts[k], ends[k]
         if r <= 0 or not np.isfinite([p0, p1]).all():
             continue
         d = p1 - p0
@@ -266,7 +277,14 @@ class ViewPage:
             h["points"] = sc.add_point_cloud(
                 f"/{side}/key_points", points=np.zeros((5, 3), np.float32),
                 colors=color, point_size=0.035, point_shape="circle", visible=False)
-            if (self._radii[k] > 0).any():
+            caps = sysm.links[k] if sysm.model == "per-link" else ()
+            if caps:   # the shapes a per-link system judges: one capsule per link
+                h["link_caps"] = caps
+                v, f = capsules_mesh(np.zeros((len(caps), 3)), np.zeros((len(caps), 3)),
+                                     [c.radius for c in caps])
+                h["capsules"] = sc.add_mesh_simple(f"/{side}/link_capsules", v, f,
+                                                   color=color, opacity=0.35, visible=False)
+            elif (self._radii[k] > 0).any():
                 v, f = capsule_mesh(np.zeros((5, 3)), self._radii[k])
                 h["capsules"] = sc.add_mesh_simple(f"/{side}/capsules", v, f, color=color,
                                                    opacity=0.35, visible=False)
@@ -408,7 +426,14 @@ class ViewPage:
         h["axis"].visible = True
         h["points"].points = kp.astype(np.float32)
         h["points"].visible = True
-        if "capsules" in h:
+        if "link_caps" in h:   # the links' capsules where the arm's angles are known
+            mesh = self.link_capsules(side, q)
+            if mesh is None:
+                h["capsules"].visible = False
+            else:
+                h["capsules"].vertices, h["capsules"].faces = mesh
+                h["capsules"].visible = True
+        elif "capsules" in h:
             v, f = capsule_mesh(kp, self._radii[0 if side == "left" else 1])
             h["capsules"].vertices = v
             h["capsules"].faces = f
@@ -424,6 +449,23 @@ class ViewPage:
                 mh.position = T[:3, 3]
                 mh.wxyz = _wxyz(T[:3, :3])
                 mh.visible = True
+
+    def link_capsules(self, side: str, q) -> tuple[np.ndarray, np.ndarray] | None:
+        """The mesh (vertices (V, 3) float32 m in O_base, faces (F, 3) uint32) of a per-link
+        system's capsules of one arm at joint angles ``q`` ((n,), rad), each fixed in its
+        link's chain frame; None when ``q`` is unknown or not finite, or the system has no
+        links."""
+        h = self._arms[side]
+        caps = h.get("link_caps")
+        if not caps or q is None:
+            return None
+        q = np.asarray(q, dtype=np.float64)
+        if q.shape != (h["arm"].n_joints,) or not np.isfinite(q).all():
+            return None
+        F = h["base"] @ h["arm"].frames(q, check_limits=False)
+        starts = np.array([F[c.frame, :3, :3] @ c.start + F[c.frame, :3, 3] for c in caps])
+        ends = np.array([F[c.frame, :3, :3] @ c.end + F[c.frame, :3, 3] for c in caps])
+        return capsules_mesh(starts, ends, [c.radius for c in caps])
 
     @staticmethod
     def _details_md(fr: Frame) -> str:
