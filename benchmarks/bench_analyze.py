@@ -9,7 +9,7 @@ benchmarks/bench_replay.py) with ``--rows-total`` rows in all into a temporary d
 (after checking the free disk space: about 125 bytes a row), then runs
 :func:`dualarm.analysis.fleet.analyze` on a local Dask cluster of 1 and 2 worker processes
 (one thread each) and reports rows/s and the peak resident memory of each worker
-(``ru_maxrss``, queried on the workers after the run). ``--check`` also replays every
+(VmHWM, queried on the workers after the run). ``--check`` also replays every
 session alone in this process and compares the per-session numbers (rows, min dc and its
 time and pair, time below df, detections, faults): they must be identical.
 Prints a Markdown table and writes it to benchmarks/results/analyze.md (an existing one
@@ -70,6 +70,15 @@ def _warm() -> int:
 
 
 def _worker_peak_mb() -> float:
+    """The worker's peak resident memory, MB: VmHWM of its address space on Linux (reset
+    by exec; ``ru_maxrss`` is kept across exec, so a worker started by a process holding a
+    generated session would report that process's peak), else ``ru_maxrss``."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
