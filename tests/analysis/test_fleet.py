@@ -108,6 +108,10 @@ def test_sessions_equal_replaying_each_alone(sessions, tmp_path, local_scheduler
     assert table.column("min_dc_m").to_pylist()[2] == by["s0"]["min_dc_m"]
     md = (tmp_path / "sessions.md").read_text()
     assert "| s3 |" in md and "broken.csv:2" in md
+    # each session's line names the system it was judged with, as sessions.parquet does
+    assert "| judged with |" in md
+    s0 = next(r for r in rows if r["session"] == "s0")
+    assert s0["system"] and f"| {s0['system']} |" in md
     fleet = (tmp_path / "fleet.md").read_text()
     total = sum(r["detections"] for r in rows)
     assert f"- detections (near misses): {total}" in fleet

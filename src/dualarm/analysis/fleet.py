@@ -353,8 +353,8 @@ def _write_sessions(out: Path, rows: list[dict]) -> None:
     pq.write_table(table, out / "sessions.parquet")
     lines = ["# Sessions", "",
              "| session | rows | min dc (m) | at t (s) | pair | time below df (s) | "
-             "detections | fault rows | faults | note |",
-             "|---|---:|---:|---:|---|---:|---:|---:|---|---|"]
+             "detections | fault rows | faults | judged with | note |",
+             "|---|---:|---:|---:|---|---:|---:|---:|---|---|---|"]
     for r in rows:
         note = r["error"] or "; ".join(
             x for x in (r.get("system_note", ""), *r.get("warnings", ()),
@@ -364,7 +364,8 @@ def _write_sessions(out: Path, rows: list[dict]) -> None:
         lines.append(f"| {r['session']} | {r['rows']} | {_f(r['min_dc_m'], 4)} | "
                      f"{_f(r['min_dc_t_s'], 3)} | {r['min_dc_pair']} | "
                      f"{_f(r['time_below_df_s'], 3)} | {r['detections']} | {r['faults']} | "
-                     f"{faults} | {note.replace('|', '/')} |")
+                     f"{faults} | {(r['system'] or '—').replace('|', '/')} | "
+                     f"{note.replace('|', '/')} |")
     (out / "sessions.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
