@@ -76,8 +76,9 @@ def _unpruned(ql, qr, cfg, buf):
     kpr = np.empty((K._n_points(params, 1), 3, 1))
     Pl = np.empty((nl + 1, 12, 1))
     Pr = np.empty((nr + 1, 12, 1))
-    K._fk_one(ql, params, 0, kpl, Pl, False, 0.0)
-    K._fk_one(qr, params, 1, kpr, Pr, False, 0.0)
+    sc = np.empty(3 * max(nl, nr))
+    K._fk_one(ql, params, 0, kpl, Pl, False, 0.0, sc)
+    K._fk_one(qr, params, 1, kpr, Pr, False, 0.0, sc)
     pt = cfg[npar + 4:].reshape(-1, KP.PAIR_COLS)
     limit = params[KP.H_LIMIT]
     W = np.empty(K.REFINE_SCRATCH)

@@ -213,13 +213,19 @@ def test_rigid_motion_invariance(seg, seed):
 
 @SETTINGS
 @given(segment_pairs())
+@example((np.zeros(3), np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 2.087572321298175e-09]),
+          np.array([0.0, 1.0, 0.0])))  # 2e-9 rad apart, touching at one end
 def test_never_above_endpoint_distances_or_sampled(seg):
+    """Not above the end points' distances nor the sampled method, within the kernel's
+    accuracy against exact arithmetic (1e-8 m per metre of scale: below the parallel
+    threshold the overlap's midpoint is taken, up to angle * length / 2 above the minimum)."""
     p0, p1, q0, q1 = seg
+    scale = 1.0 + max(np.abs(np.concatenate(seg)).max(), 1.0)
     d, _, _ = segment_distance(p0, p1, q0, q1)
     ends = min(np.linalg.norm(u - v) for u in (p0, p1) for v in (q0, q1))
-    assert float(d) <= ends + 1e-12
+    assert float(d) <= ends + 1e-8 * scale
     ds, ss, _ = sampled_segment_distance(p0, p1, q0, q1, m=7, n=5)
-    assert float(d) <= float(ds) + 1e-12
+    assert float(d) <= float(ds) + 1e-8 * scale
     assert float(ds) <= ends + 1e-12  # the sampled method includes the end points
     assert abs(float(ss) * 7 - round(float(ss) * 7)) < 1e-12
 

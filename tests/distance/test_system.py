@@ -542,7 +542,7 @@ def test_paper_kernel_equals_numpy_sin_cos_reference():
 def test_vectorised_sincos_error_bound():
     """dualarm.distance._kernels.sincos (fdlibm reduction + polynomials, vectorised): absolute error
     <= 4.5e-16 against np.sin / np.cos for |x| <= SINCOS_MAX, libm beyond, NaN for inf/NaN;
-    the scalar sincos1 gives the same bits."""
+    a short call (the 7 joints of one configuration) gives the same bits as a long one."""
     from dualarm.distance import _kernels as K
 
     rng = np.random.default_rng(93)
@@ -554,8 +554,10 @@ def test_vectorised_sincos_error_bound():
     K.sincos(x, s, c, x.shape[0])
     assert np.abs(s - np.sin(x)).max() <= 4.5e-16
     assert np.abs(c - np.cos(x)).max() <= 4.5e-16
-    for k in range(0, x.shape[0], 997):
-        assert K.sincos1(x[k]) == (s[k], c[k])
+    for k in range(0, x.shape[0] - 7, 997):
+        s7, c7 = np.empty(7), np.empty(7)
+        K.sincos(x[k:k + 7], s7, c7, 7)
+        assert np.array_equal(s7, s[k:k + 7]) and np.array_equal(c7, c[k:k + 7])
     bad = np.array([np.inf, -np.inf, np.nan])
     sb, cb = np.empty(3), np.empty(3)
     K.sincos(bad, sb, cb, 3)

@@ -39,7 +39,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, types
+from numba.core import cgutils
+from numba.extending import intrinsic
+from numba.np.arrayobj import make_array, populate_array
 
 from dualarm.distance._gjk import GJK_STATE, gjk_resumable
 from dualarm.distance._layout import (
@@ -96,6 +99,39 @@ from dualarm.distance.segment import _EPS_LEN, _EPS_PAR, _seg_seg_exact, _seg_se
 # (cache=True): numba does not notice when a callee or a constant of another module
 # changes, so after such a change delete the package's __pycache__/*.nbi and *.nbc.
 # (The ahead-of-time module is keyed on a hash of all these files: _aot.)
+
+# -- views of the single configuration's buffer ---------------------------------------------
+@intrinsic
+def _view(typingctx, arr, start, shape):
+    """``arr[start:start + prod(shape)].reshape(shape)`` of a 1-d C-contiguous float64
+    array, without numba's run-time reshape helper and without a reference count: the view
+    must not outlive ``arr`` (it lives for one call of :func:`evaluate_one`, which has
+    checked that the buffer is long enough). ``shape`` a tuple of ints."""
+    if not (isinstance(arr, types.Array) and arr.ndim == 1 and arr.layout == "C"
+            and isinstance(shape, types.UniTuple) and isinstance(shape.dtype, types.Integer)):
+        return None
+    rettype = types.Array(arr.dtype, shape.count, "C")
+
+    def codegen(context, builder, sig, args):
+        src = make_array(sig.args[0])(context, builder, value=args[0])
+        out = make_array(sig.return_type)(context, builder)
+        intp = context.get_value_type(types.intp)
+        dims = [builder.sext(d, intp) if d.type.width < intp.width else d
+                for d in cgutils.unpack_tuple(builder, args[2], shape.count)]
+        itemsize = context.get_constant(types.intp, context.get_abi_sizeof(
+            context.get_data_type(arr.dtype)))
+        strides = [itemsize]
+        for d in reversed(dims[1:]):
+            strides.insert(0, builder.mul(strides[0], d))
+        first = builder.sext(args[1], intp) if args[1].type.width < intp.width else args[1]
+        populate_array(out, data=builder.gep(src.data, [first]),
+                       shape=cgutils.pack_array(builder, dims),
+                       strides=cgutils.pack_array(builder, strides),
+                       itemsize=itemsize, meminfo=None)
+        return out._getvalue()
+
+    return rettype(arr, start, shape), codegen
+
 
 # -- sin and cos, vectorised ----------------------------------------------------------------
 # fdlibm's argument reduction (x - k pi/2 with pi/2 split in three 33-bit parts, so k * part
@@ -156,37 +192,13 @@ def sincos(x, s, c, m):
                 c[i] = math.cos(x[i])
 
 
-@njit(cache=True, error_model="numpy")
-def sincos1(x):
-    """(sin x, cos x) for one x: the same operations as :func:`sincos`, so the same bits."""
-    k = np.floor(x * _TWO_OVER_PI + 0.5)
-    r = ((x - k * _PIO2_1) - k * _PIO2_2) - k * _PIO2_3
-    z = r * r
-    sp = r + r * z * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))))
-    cp = 1.0 - 0.5 * z + z * z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (
-        _C5 + z * _C6)))))
-    qd = k - 4.0 * np.floor(k * 0.25)
-    odd = (qd == 1.0) | (qd == 3.0)
-    ss = cp if odd else sp
-    cc = sp if odd else cp
-    sv = -ss if qd >= 2.0 else ss
-    cv = -cc if ((qd == 1.0) | (qd == 2.0)) else cc
-    ax = abs(x)
-    if ax > SINCOS_MAX:
-        if ax == math.inf:
-            sv = np.nan
-            cv = np.nan
-        else:
-            sv = math.sin(x)
-            cv = math.cos(x)
-    return sv, cv
-
-
-@njit(cache=True, error_model="numpy")
-def _fk_one(q, params, side, kp, P, check, tol):
+@njit(cache=True, error_model="numpy", inline="always")
+def _fk_one(q, params, side, kp, P, check, tol, W):
     """Gather, check, points and frame poses of one configuration, scalar: the same
     operations in the same order as _gather + _fk_block, so the same bits. kp (K, 3, B)
-    and P (n + 1, 12, B) (poses, written when params[H_POSES]), lane 0.
+    and P (n + 1, 12, B) (poses, written when params[H_POSES]), lane 0. W (>= 3 n,)
+    scratch: the joint angles, then their sines and cosines, computed in one vector loop
+    (:func:`sincos`) before the chain of frames needs them.
 
     Returns -1 (non-finite q), the 1-based first joint outside its limits, or 0."""
     n = int(params[2 * side])
@@ -200,6 +212,8 @@ def _fk_one(q, params, side, kp, P, check, tol):
         if check and code == 0 and (x < params[b + J_LOWER] - tol
                                     or x > params[b + J_UPPER] + tol):
             code = j + 1
+        W[j] = x + params[b + J_OFFSET]
+    sincos(_view(W, 0, (n,)), _view(W, n, (n,)), _view(W, 2 * n, (n,)), n)
     ah = o + JOINT_BLOCK * n
     pt = ah + 9
     for k in range(int(params[ah + A_PT0]), int(params[ah + A_PT1])):
@@ -269,13 +283,14 @@ def _fk_one(q, params, side, kp, P, check, tol):
                 r00, r01, r02 = n00, n01, n02
                 r10, r11, r12 = n10, n11, n12
                 r20, r21, r22 = n20, n21, n22
-        x = q[j] + params[bb + J_OFFSET]
         if flags & 1:
+            x = W[j]
             px += r02 * x
             py += r12 * x
             pz += r22 * x
         else:
-            st, ct = sincos1(x)
+            st = W[n + j]
+            ct = W[2 * n + j]
             n00 = r00 * ct + r01 * st
             n01 = r01 * ct - r00 * st
             n10 = r10 * ct + r11 * st
@@ -1121,7 +1136,7 @@ def evaluate_one(ql, qr, cfg, buf):
     element, status, joint).
     """
     npar = int(cfg[5])
-    params = cfg[:npar]
+    params = _view(cfg, 0, (npar,))
     if (buf.shape[0] < int(params[H_BUFFER]) or ql.shape[0] != int(params[0])
             or qr.shape[0] != int(params[2])):
         raise ValueError("evaluate_one: buffer or joint vector of the wrong size")
@@ -1135,23 +1150,25 @@ def evaluate_one(ql, qr, cfg, buf):
     er = int(params[H_E_RIGHT])
     npairs = (cfg.shape[0] - npar - 4) // PAIR_COLS
     o = BUF_FIXED
-    kpl = buf[o:o + 3 * kl].reshape(kl, 3, 1)
+    kpl = _view(buf, o, (kl, 3, 1))
     o += 3 * kl
-    kpr = buf[o:o + 3 * kr].reshape(kr, 3, 1)
+    kpr = _view(buf, o, (kr, 3, 1))
     o += 3 * kr
-    sph = buf[o:o + 4 * (el + er)].reshape(el + er, 4)
+    sph = _view(buf, o, (el + er, 4))
     o += 4 * (el + er)
     dense = params[H_DENSE] != 0.0
     if dense:  # no polytopes: no frame poses (the point arrays stand in, never written)
         Pl = kpl
         Pr = kpr
     else:
-        Pl = buf[o:o + 12 * (nl + 1)].reshape(nl + 1, 12, 1)
+        Pl = _view(buf, o, (nl + 1, 12, 1))
         o += 12 * (nl + 1)
-        Pr = buf[o:o + 12 * (nr + 1)].reshape(nr + 1, 12, 1)
+        Pr = _view(buf, o, (nr + 1, 12, 1))
         o += 12 * (nr + 1)
-    cl = _fk_one(ql, params, 0, kpl, Pl, check, tol)
-    cr = _fk_one(qr, params, 1, kpr, Pr, check, tol) if cl >= 0 else 0
+    end = int(params[H_BUFFER])
+    W = _view(buf, end - 3 * max(nl, nr), (3 * max(nl, nr),))
+    cl = _fk_one(ql, params, 0, kpl, Pl, check, tol, W)
+    cr = _fk_one(qr, params, 1, kpr, Pr, check, tol, W) if cl >= 0 else 0
     if cl < 0 or cr < 0:
         for c in range(8):
             buf[c] = np.nan
@@ -1165,17 +1182,17 @@ def evaluate_one(ql, qr, cfg, buf):
     elif cr > 0:
         status = STATUS_RIGHT_LIMIT
         joint = cr
-    ints = cfg[npar:npar + 4]
-    pt = cfg[npar + 4:].reshape(-1, PAIR_COLS)
-    outf = buf[0:8].reshape(1, 8)
-    outi = buf[8:12].reshape(1, 4)
+    ints = _view(cfg, npar, (4,))
+    pt = _view(cfg, npar + 4, (npairs, PAIR_COLS))
+    outf = _view(buf, 0, (1, 8))
+    outi = _view(buf, 8, (1, 4))
     if dense:
         _plain_lane(kpl, kpr, 0, params, pt, int(ints[0]), int(ints[1]), int(ints[2]), outf,
                     outi, 0, sph)
     else:
-        cand = buf[o:o + CAND * npairs].reshape(npairs, CAND)
+        cand = _view(buf, o, (npairs, CAND))
         o += CAND * npairs
-        lbs = buf[o:o + npairs]
+        lbs = _view(buf, o, (npairs,))
         _pairs_lane(kpl, kpr, 0, Pl, Pr, params, pt, int(ints[0]), int(ints[1]),
-                    int(ints[2]), outf, outi, 0, sph, lbs, cand, buf[12:12 + REFINE_SCRATCH])
+                    int(ints[2]), outf, outi, 0, sph, lbs, cand, _view(buf, 12, (REFINE_SCRATCH,)))
     return outf[0, 0], outf[0, 1], int(outi[0, 0]), int(outi[0, 1]), status, joint

@@ -306,7 +306,7 @@ def one_buffer_size(params: np.ndarray) -> int:
     k_r = int(params[int(params[H_RIGHT]) + JOINT_BLOCK * n_r + A_NPTS])
     e = int(params[H_E_LEFT]) + int(params[H_E_RIGHT])
     return (BUF_FIXED + 3 * (k_l + k_r) + 4 * e + 12 * (n_l + 1 + n_r + 1)
-            + (CAND + 1) * int(params[H_PAIRS]))
+            + (CAND + 1) * int(params[H_PAIRS]) + 3 * max(n_l, n_r))
 
 
 def _element(params: np.ndarray, side: int, e: int) -> int:

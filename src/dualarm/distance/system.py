@@ -130,6 +130,7 @@ class DistanceResult:
 
 
 _F64 = np.dtype(np.float64)
+_NDARRAY = np.ndarray
 _new_result = object.__new__
 
 
@@ -272,15 +273,14 @@ class DistanceQuery:
             (nothing is converted; the kernel checks the lengths).
         """
         if self._skip:  # only what keeps the compiled call memory-safe: 1-d float64 arrays
-            if not (q_left.__class__ is np.ndarray and q_left.dtype is _F64
-                    and q_right.__class__ is np.ndarray and q_right.dtype is _F64
-                    and q_left.ndim == 1 and q_right.ndim == 1):
+            if not (q_left.__class__ is _NDARRAY is q_right.__class__
+                    and q_left.dtype is _F64 is q_right.dtype and q_left.ndim == 1 == q_right.ndim):
                 raise TypeError("Expected `q_left` and `q_right` to be 1-d float64 NumPy "
                                 "arrays (skip_checks=True converts nothing)")
         else:
-            if not (q_left.__class__ is np.ndarray and q_left.dtype is _F64):
+            if not (q_left.__class__ is _NDARRAY and q_left.dtype is _F64):
                 q_left = _as_float(q_left, "q_left", self._nl[0])
-            if not (q_right.__class__ is np.ndarray and q_right.dtype is _F64):
+            if not (q_right.__class__ is _NDARRAY and q_right.dtype is _F64):
                 q_right = _as_float(q_right, "q_right", self._nr[0])
             if q_left.shape != self._nl:
                 raise ValueError(f"Expected `q_left` to have shape {self._nl}, got "
