@@ -57,8 +57,8 @@ EXPORTS = {
 #: Exports compiled to release the GIL while they run (several threads call them at once).
 NOGIL = ("evaluate_range",)
 #: Rows a thread takes at a time in :func:`run_batch` (threads take chunks until none is
-#: left, so a thread slowed by another process does less of the batch).
-CHUNK = 2048
+#: left, so a thread slowed by another process does less of the batch): 10 kernel blocks.
+CHUNK = 1920
 #: Environment variable: "jit" forces the JIT kernel; unset, empty or "auto" chooses.
 ENV = "DUALARM_KERNEL"
 
