@@ -103,11 +103,11 @@ from dualarm.distance.segment import _EPS_LEN, _EPS_PAR, _seg_seg_exact, _seg_se
 # -- views of the single configuration's buffer ---------------------------------------------
 @intrinsic
 def _view(typingctx, arr, start, shape):
-    """``arr[start:start + prod(shape)].reshape(shape)`` of a 1-d C-contiguous float64
-    array, without numba's run-time reshape helper and without a reference count: the view
-    must not outlive ``arr`` (it lives for one call of :func:`evaluate_one`, which has
-    checked that the buffer is long enough). ``shape`` a tuple of ints."""
-    if not (isinstance(arr, types.Array) and arr.ndim == 1 and arr.layout == "C"
+    """``arr.ravel()[start:start + prod(shape)].reshape(shape)`` of a C-contiguous array,
+    without numba's run-time reshape helper and without a reference count: the caller
+    keeps ``arr`` alive while the view is used and has checked that the elements exist
+    (nothing is checked here). ``start`` a flat element index, ``shape`` a tuple of ints."""
+    if not (isinstance(arr, types.Array) and arr.layout == "C"
             and isinstance(shape, types.UniTuple) and isinstance(shape.dtype, types.Integer)):
         return None
     rettype = types.Array(arr.dtype, shape.count, "C")
@@ -575,14 +575,17 @@ def _refine(kpl, kpr, b, Pl, Pr, params, ei, ej, dx, dy, dz, stop, W, G, resume)
     scratch. G (40 + GJK_STATE,): GJK's simplex and record (_gjk.gjk_resumable); with
     ``resume`` the run that left G, stopped early, goes on (dx, dy, dz unused), with the
     same bits as a run from the start."""
-    V = params[int(params[H_VERTS]):]
-    Va, va, na, ia = _core(kpl, b, Pl, params, ei, V, W[56:62], W[68:80])
-    Vb, vb, nb, ib = _core(kpr, b, Pr, params, ej, V, W[62:68], W[80:92])
-    out = W[48:56]
+    v0 = int(params[H_VERTS])
+    V = _view(params, v0, (params.shape[0] - v0,))
+    Ta = _view(W, 68, (12,))
+    Tb = _view(W, 80, (12,))
+    Va, va, na, ia = _core(kpl, b, Pl, params, ei, V, _view(W, 56, (6,)), Ta)
+    Vb, vb, nb, ib = _core(kpr, b, Pr, params, ej, V, _view(W, 62, (6,)), Tb)
+    out = _view(W, 48, (8,))
     tol = params[H_GJK_TOL]
-    gjk_resumable(Va, va, na, W[68:80], 0, Vb, vb, nb, W[80:92], 0, dx, dy, dz, tol,
-                  int(params[H_GJK_ITERS]), stop + ia + ib, G[0:40].reshape(4, 10),
-                  G[40:40 + GJK_STATE], out, resume)
+    gjk_resumable(Va, va, na, Ta, 0, Vb, vb, nb, Tb, 0, dx, dy, dz, tol,
+                  int(params[H_GJK_ITERS]), stop + ia + ib, _view(G, 0, (4, 10)),
+                  _view(G, 40, (GJK_STATE,)), out, resume)
     W[0] = out[0] - ia - ib
     W[1] = out[1]
     for c in range(6):
@@ -658,7 +661,7 @@ def _best_first(kpl, kpr, b, Pl, Pr, params, pt, cand, nc, W):
         # the smallest); a pair that comes back (state 3) is refined in full, going on from
         # where the first pass stopped
         stop = limit if state == 3.0 or second > limit else second
-        G = cand[r, CAND_GJK:CAND]
+        G = _view(cand, r * CAND + CAND_GJK, (CAND - CAND_GJK,))
         resume = state == 3.0 and G[40] == 1.0
         full = _refine(kpl, kpr, b, Pl, Pr, params, ei, ej, dx, dy, dz, stop, W, G, resume)
         g = W[0]
@@ -1017,7 +1020,8 @@ def _finish_block(AL, AR, code, m, params, pt, ints, outf, outi, k0, S, sn, cs, 
             _write(kpl, kpr, b, pt, p0, D[p0, b], best[0, b], Sv[p0, b], Tv[p0, b], outf,
                    outi, k)
         elif method == 0:
-            nc = _candidates(kpl, kpr, b, params, pt, 0, 1, 1, LBT[b], best[0, b], cand)
+            nc = _candidates(kpl, kpr, b, params, pt, 0, 1, 1,
+                             _view(LBT, b * LBT.shape[1], (LBT.shape[1],)), best[0, b], cand)
             r = _best_first(kpl, kpr, b, Pl, Pr, params, pt, cand, nc, W)
             _write_cand(kpl, kpr, b, pt, cand, r, outf, outi, k)
         else:
