@@ -204,8 +204,8 @@ def batch(rounds: int) -> None:
         N = qL.shape[0]
         for k0 in range(0, N, BLOCK):
             m = min(BLOCK, N - k0)
-            K._gather_block(qL, k0, m, params, 0, AL, code, True, tol)
-            K._gather_block(qR, k0, m, params, 1, AR, code, True, tol)
+            K._gather_block(qL, k0, m, params, 0, AL, code, True, tol, sn)
+            K._gather_block(qR, k0, m, params, 1, AR, code, True, tol, sn)
             if upto >= 1:
                 K._fk_block(AL, params, 0, m, S, sn, cs, kpl, Pl)
                 K._fk_block(AR, params, 1, m, S, sn, cs, kpr, Pr)

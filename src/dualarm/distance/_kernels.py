@@ -680,7 +680,7 @@ def _best_first(kpl, kpr, b, Pl, Pr, params, pt, cand, nc, W):
             cand[r, 5] = 0.0 if full else 3.0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _write(kpl, kpr, b, pt, p, d, dc, s, t, outf, outi, k):
     """outf[k], outi[k, 0:2] of pair p with its capsule witnesses at s, t."""
     la = int(pt[p, P_LA])
