@@ -1,10 +1,10 @@
-"""Build step of dualarm: the distance kernels compiled ahead of time.
+"""Build step of dualarm: the distance kernels and the policy loop compiled ahead of time.
 
-Everything else is in pyproject.toml. ``build_ext`` compiles ``dualarm.distance._kernels_aot`` with
-numba.pycc (``dualarm.distance._aot.build``), so that the first ``dualarm distance`` or batch
-after an install neither compiles nor imports numba. It is compiled for this machine's CPU
-(``DUALARM_AOT_CPU=generic`` in the environment: the architecture's generic CPU, for a
-build that runs elsewhere). If that fails (no C compiler, no numba.pycc), the
+Everything else is in pyproject.toml. ``build_ext`` compiles ``dualarm._kernels_aot`` with
+numba.pycc (``dualarm._aot.build``), so that the first ``dualarm distance``, batch, monitor
+tick or replay after an install neither compiles nor imports numba. It is compiled for
+this machine's CPU (``DUALARM_AOT_CPU=generic`` in the environment: the architecture's
+generic CPU, for a build that runs elsewhere). If that fails (no C compiler, no numba.pycc), the
 install goes on with a one-line warning and dualarm uses numba's JIT kernel, which gives
 the same bits. Editable install, after editing a kernel: ``python setup.py build_ext
 --inplace``.
@@ -29,9 +29,9 @@ class BuildKernels(build_ext):
         target = Path(self.get_ext_fullpath(ext.name))
         try:
             sys.path.insert(0, str(SRC))
-            from dualarm.distance import _aot
+            from dualarm import _aot
 
-            if Path(_aot.__file__).resolve().parent != SRC / "dualarm" / "distance":
+            if Path(_aot.__file__).resolve().parent != SRC / "dualarm":
                 raise RuntimeError(f"imported dualarm from {_aot.__file__}, not from {SRC}")
             _aot.build(target.parent, target.name,
                        cpu=os.environ.get("DUALARM_AOT_CPU", "host").strip() or "host")
@@ -46,6 +46,6 @@ class BuildKernels(build_ext):
 
 
 setup(
-    ext_modules=[Extension("dualarm.distance._kernels_aot", sources=[])],
+    ext_modules=[Extension("dualarm._kernels_aot", sources=[])],
     cmdclass={"build_ext": BuildKernels},
 )

@@ -279,6 +279,7 @@ _STAGE_OF = (  # (module path part, function name or "*") -> stage, first match 
     (("evaluate_one", "*"), "monitor step: distance"),
     (("monitor/policy", "*"), "monitor step: policy"),
     (("policy_kernel", "*"), "monitor step: policy"),
+    (("monitor/_kernels", "*"), "monitor step: policy"),
     (("monitor/monitor", "*"), "monitor step: conversion, result"),
     (("service/wire", "tag"), "tag (verify and sign)"),
     (("service/wire", "_pads"), "tag (verify and sign)"),

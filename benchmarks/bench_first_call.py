@@ -7,7 +7,7 @@ Runs ``dualarm distance --left 0,0,0,0,0,0,0 --right 0,0,0,0,0,0,0`` (through
 process, and reports its wall time and CPU time (user + sys of the child, from
 ``os.wait4``):
 
-- ``aot``: the ahead-of-time module ``dualarm.distance._kernels_aot`` (built at install;
+- ``aot``: the ahead-of-time module ``dualarm._kernels_aot`` (built at install;
   the row says "not built" and is skipped when ``dualarm.kernel_info()`` does not report it);
 - ``jit, cache warm``: ``DUALARM_KERNEL=jit`` with a numba cache that already holds the
   kernel (a temporary ``NUMBA_CACHE_DIR`` filled by the first cold run);

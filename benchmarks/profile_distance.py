@@ -17,7 +17,7 @@
   threads) against a bare Pinocchio loop over the same configurations, with the ratio of
   each round. For a breakdown by function of the ahead-of-time kernel (whose symbols
   perf can read) run ``perf record -e cpu-clock`` on a loop of
-  ``dualarm.distance._aot.batch_kernel()``.
+  ``dualarm._aot.batch_kernel()``.
 - ``first``: a fresh process (empty ``NUMBA_CACHE_DIR``): ``import dualarm``, importing
   numba, compiling the batch kernel, and the same with a warm cache.
 
@@ -65,7 +65,7 @@ def per_call(fn, args, reps: int) -> float:
 
 
 def single(rounds: int) -> None:
-    from dualarm.distance import _aot
+    from dualarm import _aot
 
     system = DualArmSystem.paper()
     rng = np.random.default_rng(SEED)
@@ -174,7 +174,7 @@ def batch(rounds: int) -> None:
     from numba import njit
 
     import dualarm
-    from dualarm.distance import _aot
+    from dualarm import _aot
     from dualarm.distance import _kernels as K
 
     BLOCK = K.BLOCK

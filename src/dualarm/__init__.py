@@ -8,15 +8,16 @@ functions broadcast over leading dimensions and return 0-d results for single in
 Units are SI everywhere.
 """
 
-from dualarm.distance._aot import kernel_info
+from dualarm._aot import kernel_info
 from dualarm.distance.system import DistanceResult, DualArmSystem, pair_name
 from dualarm.model.arm import KEY_POINTS, SEGMENTS, Arm
 
 __version__ = "0.1.0"
 
-# Names whose modules import numba at import time: loaded on first use, so that
-# `import dualarm` and a distance from the ahead-of-time kernel never import numba
-# (dualarm.distance._aot).
+# Names loaded on first use: their modules import numba (the segment functions) or the
+# monitor with its policy loop (numba's JIT when the ahead-of-time module is not built),
+# so that `import dualarm` and a distance from the ahead-of-time kernel never import numba
+# (dualarm._aot).
 _LAZY = {
     "CollisionMonitor": "dualarm.monitor",
     "StiffnessPolicy": "dualarm.monitor",

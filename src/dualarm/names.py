@@ -3,7 +3,7 @@
 ``dualarm.monitor`` (policies, states, fault reasons) and ``dualarm.sim.controller``
 (set-point modes) re-export these; the config checker and the log reader read them from
 here, so loading a config or a log (and ``dualarm distance``, which the ahead-of-time
-kernel serves without numba, see dualarm.distance._aot) never imports numba.
+kernel serves without numba, see dualarm._aot) never imports numba.
 """
 
 from __future__ import annotations

@@ -2,18 +2,22 @@
 
 from __future__ import annotations
 
+import dualarm
+
 
 def test_warm_runs_every_kernel_a_command_compiles(capsys):
     from dualarm.cli.warm import warm
     from dualarm.distance._gjk import gjk
     from dualarm.geometry.links import _radius_grid
     from dualarm.logs._format import format_rows
-    from dualarm.monitor.monitor import _time_check
-    from dualarm.monitor.policy import policy_kernel
+    from dualarm.monitor import _kernels as policy
 
     seconds = warm()
     assert seconds > 0
     assert "numba's cache filled in" in capsys.readouterr().out
-    for kernel in (format_rows, policy_kernel, _time_check, _radius_grid, gjk):
+    kernels = [format_rows, _radius_grid, gjk]
+    if dualarm.kernel_info()["policy"] == "jit":  # else the commands run the ahead-of-time loop
+        kernels += [policy.policy_step, policy.policy_run, policy.time_check]
+    for kernel in kernels:
         assert kernel.signatures, kernel.__name__  # compiled (or loaded from the cache)
 

@@ -1,4 +1,4 @@
-"""The ahead-of-time kernels (dualarm.distance._kernels_aot, built by setup.py) against
+"""The ahead-of-time kernels (dualarm._kernels_aot, built by setup.py) against
 numba's JIT ones:
 the same bits on random, out-of-limit and non-finite configurations (key-segment and
 per-link systems), one configuration and batches split over threads; the choice between
@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import dualarm
-from dualarm.distance import _aot
+from dualarm import _aot
 from dualarm.distance import _kernels as K
 from dualarm.distance import _layout as KP
 from dualarm.distance.system import DualArmSystem
@@ -251,7 +251,8 @@ def test_import_dualarm_does_not_import_numba():
     p = _run("import sys, dualarm\nprint('numba' in sys.modules)\n"
              "dualarm.CollisionMonitor\nprint('numba' in sys.modules)\n")
     assert p.returncode == 0, p.stderr
-    assert p.stdout.split() == ["False", "True"]  # until a name that needs it is used
+    # the monitor's policy loop: ahead of time when built, else numba's JIT
+    assert p.stdout.split() == ["False", "False" if AOT is not None else "True"]
 
 
 def test_choice_env_and_stale_module(monkeypatch):
@@ -279,7 +280,7 @@ def test_choice_env_and_stale_module(monkeypatch):
 
 
 def test_source_hash_covers_every_source_file(tmp_path):
-    pkg = Path(_aot.__file__).parents[1]
+    pkg = Path(_aot.__file__).parent
     for name in _aot.SOURCES:
         (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy(pkg / name, tmp_path / name)
@@ -299,6 +300,8 @@ def test_config_show_names_the_kernel(capsys):
     assert main(["config", "--show"]) == 0
     first = capsys.readouterr().out.splitlines()[0]
     assert first.startswith("# kernel of one configuration: ")
-    batch = "ahead-of-time" if dualarm.kernel_info()["batch"] == "aot" else "JIT (numba)"
-    assert first.endswith(f"batches: {batch}")
+    info = dualarm.kernel_info()
+    batch = "ahead-of-time" if info["batch"] == "aot" else "JIT (numba)"
+    policy = "ahead-of-time" if info["policy"] == "aot" else "JIT (numba)"
+    assert first.endswith(f"batches: {batch}; policy loop: {policy}")
     assert dualarm.kernel_info()["detail"] in first

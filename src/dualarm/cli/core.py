@@ -77,8 +77,9 @@ def _cmd_config(args: argparse.Namespace) -> int:
     cfg = load_system_arg(args.config, preset=args.preset)
     info = kernel_info()
     batch = "ahead-of-time" if info["batch"] == "aot" else "JIT (numba)"
-    sys.stdout.write(f"# kernel of one configuration: {info['detail']}; batches: {batch}\n"
-                     + config_to_toml(cfg))
+    policy = "ahead-of-time" if info["policy"] == "aot" else "JIT (numba)"
+    sys.stdout.write(f"# kernel of one configuration: {info['detail']}; batches: {batch}; "
+                     f"policy loop: {policy}\n" + config_to_toml(cfg))
     return 0
 
 

@@ -2,5 +2,5 @@
 its compiled kernels.
 
 This package's ``__init__`` imports nothing, so that ``dualarm.distance.system`` served by
-the ahead-of-time kernel (:mod:`dualarm.distance._aot`) never imports numba.
+the ahead-of-time kernel (:mod:`dualarm._aot`) never imports numba.
 """

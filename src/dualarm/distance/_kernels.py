@@ -27,7 +27,7 @@ answer, so they give the same pair and the same bits.
 
 The single-configuration functions (:func:`evaluate_one`, :func:`key_points_serial`) and
 the batch's unit of work (:func:`evaluate_range`) are also compiled ahead of time at
-install (:mod:`dualarm.distance._aot`); importing this module imports numba, so code that
+install (:mod:`dualarm._aot`); importing this module imports numba, so code that
 does not need a JIT kernel reaches them through ``_aot``.
 
 Code outside the distance package uses :class:`dualarm.distance.system.SystemKernel`
@@ -1084,7 +1084,7 @@ def evaluate_serial(qL, qR, params, pt, ints, outf, outi):
 @njit(cache=True, error_model="numpy", nogil=True)
 def evaluate_range(qL, qR, k_start, k_stop, params, pt, ints, outf, outi):
     """As evaluate_serial for rows k_start .. k_stop - 1 only, without the GIL: the unit of
-    work of one thread when the ahead-of-time build runs a batch (dualarm.distance._aot).
+    work of one thread when the ahead-of-time build runs a batch (dualarm._aot).
     Rows are independent, so any split gives the same bits."""
     _range(qL, qR, k_start, k_stop, params, pt, ints, outf, outi)
 

@@ -12,9 +12,9 @@ from collections.abc import Iterable
 
 import numpy as np
 
+from dualarm import _aot
 from dualarm._checks import check_nonnegative, check_rigid_transform
 from dualarm._tolerances import TOL
-from dualarm.distance import _aot
 from dualarm.distance import _layout as KP
 from dualarm.distance.shoulders import check_skip_pairs
 from dualarm.model.arm import SEGMENTS, Arm
@@ -34,7 +34,7 @@ ALL_PAIRS: tuple[tuple[int, int], ...] = tuple(
 PAIR_SETS: dict[str, tuple[tuple[int, int], ...]] = {"paper": PAPER_PAIRS, "all": ALL_PAIRS}
 
 #: Batches at least this large are split over threads (numba's, or those of the
-#: ahead-of-time kernel: dualarm.distance._aot.run_batch).
+#: ahead-of-time kernel: dualarm._aot.run_batch).
 PARALLEL_MIN = 4096
 
 
@@ -868,7 +868,7 @@ def warm_up() -> None:
     has run once (the cache lives in the package's __pycache__, or NUMBA_CACHE_DIR), the
     first batch call of a process loads compiled code instead of compiling. (The first
     ``dualarm distance`` needs none of it when the ahead-of-time module is built:
-    dualarm.distance._aot.)
+    dualarm._aot.)
     """
     system = DualArmSystem.paper()
     q = np.zeros(7)

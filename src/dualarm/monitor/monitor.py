@@ -35,8 +35,9 @@ of, each robot's certified safety functions (on the LBR iiwa: the Sunrise safety
 configuration, e.g. Cartesian velocity and workspace monitoring and collision detection
 from the joint torques).
 
-The policy logic is one compiled loop (:func:`dualarm.monitor.policy.policy_kernel`) used
-both tick by tick (:meth:`CollisionMonitor.step`) and over whole recordings
+The policy logic is one compiled loop (:data:`dualarm.monitor.policy.policy_step` and
+:func:`dualarm.monitor.policy.run_policy` run it) used both tick by tick
+(:meth:`CollisionMonitor.step`) and over whole recordings
 (:meth:`CollisionMonitor.run`), so a replayed log and a live run give identical results.
 """
 
@@ -47,7 +48,6 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
 from dualarm.distance.system import DualArmSystem, SystemKernel
 from dualarm.monitor.policy import (
@@ -59,6 +59,7 @@ from dualarm.monitor.policy import (
     policy_step,
     record_bytes,
     run_policy,
+    time_check,
 )
 from dualarm.names import FAULTS, POLICIES, STATES
 
@@ -94,25 +95,6 @@ def _policy_run(pv, dt, dc, fault, carry=None, vq=None, sat=None, u=None):
     :func:`dualarm.monitor.policy.new_carry`) updated in place when given."""
     out = run_policy(pv, dt, dc, fault, carry, vq, sat, u)
     return out.state, out.stiffness, out.force, out.threshold
-
-
-@njit(cache=True)
-def _time_check(t, last, bad, dt):
-    """Time faults and steps over a recording, continuing from the last good time `last`.
-
-    bad[i]: t[i] is not finite or not after the last good time; dt[i]: t[i] - last good
-    time (0 for a bad time or the first tick). Returns the new last good time.
-    """
-    for i in range(t.shape[0]):
-        ti = t[i]
-        if not math.isfinite(ti) or (math.isfinite(last) and ti <= last):
-            bad[i] = True
-            dt[i] = 0.0
-        else:
-            bad[i] = False
-            dt[i] = ti - last if math.isfinite(last) else 0.0
-            last = ti
-    return last
 
 
 def closing_speed(system: DualArmSystem, q_left, q_right, qdot_left, qdot_right, pair,
@@ -627,7 +609,8 @@ class CollisionMonitor:
         # an upstream fault comes first, then a time fault, then the kernel's status
         bad_t = np.empty(n, dtype=np.bool_)
         dt = np.empty(n)
-        self._t_prev = float(_time_check(t, self._t_prev, bad_t, dt))
+        self._t_prev = float(time_check(
+            np.ascontiguousarray(t, dtype=np.float64), self._t_prev, bad_t, dt))
         fault = np.where(bad_t, _FAULT_CODE["time"], _STATUS_TO_FAULT[status])
         if upstream is not None:
             fault = np.where(upstream != 0, upstream, fault)

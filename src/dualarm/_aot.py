@@ -1,28 +1,32 @@
-"""The distance kernels compiled ahead of time, and the choice between them and JIT.
+"""The kernels compiled ahead of time, and the choice between them and numba's JIT.
 
-``dualarm.distance._kernels`` is compiled by numba just in time; its first call in a process costs
-about 0.8 s even when numba's on-disk cache holds the machine code (importing numba and
-its target context) and several seconds when the cache is empty (first run after an
-install). So the functions of one configuration, :func:`dualarm.distance._kernels.evaluate_one`
-(``DualArmSystem.min_distance`` of one configuration, the monitor's tick) and
-:func:`dualarm.distance._kernels.key_points_serial` (``DualArmSystem.key_points``), are also
-compiled at install time by ``numba.pycc`` into the extension module
-``dualarm.distance._kernels_aot`` (``setup.py``, build step ``build_ext``), which needs
-neither numba nor a compiler at run time. So is the unit of work of a batch,
-:func:`dualarm.distance._kernels.evaluate_range` (rows k_start .. k_stop - 1), compiled to
-release the GIL: :func:`run_batch` splits a large batch over threads of its own
-(:func:`batch_threads`), as numba's ``evaluate_parallel`` does over numba's.
+The distance kernels (:mod:`dualarm.distance._kernels`) and the policy loop
+(:mod:`dualarm.monitor._kernels`) are compiled by numba just in time; their first call in a
+process costs about 0.6 s even when numba's on-disk cache holds the machine code (importing
+numba and its target context) and several seconds when the cache is empty (first run after
+an install). So the calls that the commands make are also compiled at install time by
+``numba.pycc`` into one extension module, ``dualarm._kernels_aot`` (``setup.py``, build step
+``build_ext``), which needs neither numba nor a compiler at run time (:data:`EXPORTS`):
+
+- distance: ``evaluate_one`` (one configuration: ``DualArmSystem.min_distance``,
+  ``distance_query``, the monitor's tick), ``key_points_serial``
+  (``DualArmSystem.key_points``) and the unit of work of a batch, ``evaluate_range`` (rows
+  k_start .. k_stop - 1), compiled to release the GIL: :func:`run_batch` splits a large
+  batch over threads of its own (:func:`batch_threads`), as numba's ``evaluate_parallel``
+  does over numba's;
+- the policy: ``policy_step`` (one tick), ``policy_run`` (a recording) and ``time_check``
+  (a recording's time faults).
 
 The module carries :func:`source_hash` of the files it was compiled from (:data:`SOURCES`).
 It is used only when that hash equals the hash of the files installed now, so a module
-built from other sources is never used: the JIT kernel is. It is compiled for the CPU it is
-built on (``cpu="host"``, as numba's JIT compiles: the batch's loops then use its vector
+built from other sources is never used: the JIT kernels are. It is compiled for the CPU it
+is built on (``cpu="host"``, as numba's JIT compiles: the batch's loops then use its vector
 width; ``DUALARM_AOT_CPU=generic`` at build time gives the architecture's generic CPU), and
 then carries :func:`cpu_fingerprint` of that CPU: a module built on another CPU is not used
-either. :func:`kernels` makes the
-choice once per process; ``DUALARM_KERNEL=jit`` in the environment forces JIT;
-``dualarm.kernel_info()`` and ``dualarm config --show`` say which runs and why. Every other
-kernel (the sampled method of a batch runs through the same ``evaluate_range``) is JIT.
+either. The choice is made once per process (:func:`kernels`, :func:`policy_kernels`);
+``DUALARM_KERNEL=jit`` in the environment forces JIT; ``dualarm.kernel_info()`` and
+``dualarm config --show`` say which runs and why. Every other kernel (the sampled method of
+a batch runs through the same ``evaluate_range``) is JIT.
 
 Rebuild after editing a file of :data:`SOURCES` in an editable install:
 ``python setup.py build_ext --inplace`` (or ``pip install -e .`` again).
@@ -39,20 +43,30 @@ from pathlib import Path
 from types import ModuleType
 
 #: Full name of the extension module built at install.
-MODULE = "dualarm.distance._kernels_aot"
+MODULE = "dualarm._kernels_aot"
 #: Files of the package the module is compiled from, in hash order: the kernels, the
-#: constants they bake in, and this file (which holds the exported signatures).
+#: constants and records they bake in, and this file (which holds the exported signatures).
 #: Paths are relative to the package ``dualarm``.
 SOURCES = ("distance/_kernels.py", "distance/_layout.py", "distance/_gjk.py",
-           "distance/segment.py",
-           "_tolerances.py", "distance/_aot.py")
-#: Exported functions of dualarm.distance._kernels and their numba signatures. Joint vectors may
-#: have any strides (the monitor passes views); config, buffers and outputs are contiguous.
+           "distance/segment.py", "_tolerances.py", "monitor/_kernels.py",
+           "monitor/_layout.py", "names.py", "_aot.py")
+_DISTANCE = "dualarm.distance._kernels"
+_POLICY = "dualarm.monitor._kernels"
+#: Exported functions: name -> (the module that defines it, its numba signature). Joint
+#: vectors may have any strides (the monitor passes views); config, buffers, records (as
+#: bytes) and outputs are contiguous.
 EXPORTS = {
-    "evaluate_one": "Tuple((f8, f8, i8, i8, i8, i8))(f8[:], f8[:], f8[::1], f8[::1])",
-    "key_points_serial": "i8(f8[:, ::1], f8[::1], i8, f8[:, :, ::1])",
-    "evaluate_range": ("void(f8[:, ::1], f8[:, ::1], i8, i8, f8[::1], f8[:, ::1], i8[::1], "
-                       "f8[:, ::1], i8[:, ::1])"),
+    "evaluate_one": (_DISTANCE,
+                     "Tuple((f8, f8, i8, i8, i8, i8))(f8[:], f8[:], f8[::1], f8[::1])"),
+    "key_points_serial": (_DISTANCE, "i8(f8[:, ::1], f8[::1], i8, f8[:, :, ::1])"),
+    "evaluate_range": (_DISTANCE, "void(f8[:, ::1], f8[:, ::1], i8, i8, f8[::1], f8[:, ::1], "
+                                  "i8[::1], f8[:, ::1], i8[:, ::1])"),
+    "policy_step": (_POLICY, "Tuple((i8, f8, f8, f8, f8, f8, i8, b1))(u1[::1], u1[::1], "
+                             "f8[::1], i8[::1], f8, f8, i8, f8, i8, f8, f8, f8)"),
+    "policy_run": (_POLICY, "void(u1[::1], u1[::1], f8[::1], f8[::1], i8[::1], f8[::1], "
+                            "i8[::1], f8[:, ::1], i8[::1], f8[::1], f8[:, ::1], f8[::1], "
+                            "i8[::1], b1[::1])"),
+    "time_check": (_POLICY, "f8(f8[::1], f8, b1[::1], f8[::1])"),
 }
 #: Exports compiled to release the GIL while they run (several threads call them at once).
 NOGIL = ("evaluate_range",)
@@ -62,9 +76,9 @@ CHUNK = 1920
 #: Environment variable: "jit" forces the JIT kernel; unset, empty or "auto" chooses.
 ENV = "DUALARM_KERNEL"
 
-_PACKAGE_DIR = Path(__file__).resolve().parents[1]
+_PACKAGE_DIR = Path(__file__).resolve().parent
 _choice: tuple[ModuleType | None, str, str] | None = None
-_impl: ModuleType | None = None
+_impl: dict[str, ModuleType] = {}
 
 
 def source_hash(package_dir: str | os.PathLike | None = None) -> int:
@@ -109,7 +123,7 @@ def build(output_dir: str | os.PathLike, output_file: str | None = None, *,
     of the module."""
     from numba.pycc import CC
 
-    from dualarm.distance import _kernels
+    sources = {mod: importlib.import_module(mod) for mod, _ in EXPORTS.values()}
 
     digest = source_hash()
 
@@ -126,7 +140,7 @@ def build(output_dir: str | os.PathLike, output_file: str | None = None, *,
 
     from numba.pycc import compiler as pycc_compiler
 
-    cc = CC(MODULE.rsplit(".", 1)[1], source_module=_kernels)
+    cc = CC(MODULE.rsplit(".", 1)[1], source_module=sources[_DISTANCE])
     cc.output_dir = os.fspath(output_dir)
     if cpu:
         import llvmlite.binding as ll
@@ -134,14 +148,14 @@ def build(output_dir: str | os.PathLike, output_file: str | None = None, *,
         cc.target_cpu = ll.get_host_cpu_name() if cpu == "host" else cpu
     if output_file is not None:
         cc.output_file = output_file
-    for name, sig in EXPORTS.items():
-        cc.export(name, sig)(getattr(_kernels, name).py_func)
+    for name, (mod, sig) in EXPORTS.items():
+        cc.export(name, sig)(getattr(sources[mod], name).py_func)
     cc.export("source_hash", "i8()")(kernel_source_hash)
     cc.export("cpu_fingerprint", "i8()")(kernel_cpu_fingerprint)
     Path(output_dir).mkdir(parents=True, exist_ok=True)
     # numba.pycc compiles every export with one set of flags and no way to release the
     # GIL; the Python wrapper of the NOGIL exports is built as numba's nogil=True builds it
-    nogil = {getattr(_kernels, name).py_func for name in NOGIL}
+    nogil = {getattr(sources[EXPORTS[name][0]], name).py_func for name in NOGIL}
     compile_extra = pycc_compiler.compile_extra
 
     def compile_nogil(typingctx, targetctx, func, args, return_type, flags, locals, **kw):
@@ -251,15 +265,26 @@ def run_batch(fn, ql, qr, params, pt, ints, outf, outi, *, threads: int) -> None
 
 def kernels() -> ModuleType:
     """The module whose ``evaluate_one`` and ``key_points_serial`` this process uses:
-    ``dualarm.distance._kernels_aot`` when it matches the installed sources, else
+    ``dualarm._kernels_aot`` when it matches the installed sources, else
     ``dualarm.distance._kernels`` (which imports numba). Chosen once per process."""
-    global _impl
-    if _impl is None:
+    return _module(_DISTANCE)
+
+
+def policy_kernels() -> ModuleType:
+    """The module whose ``policy_step``, ``policy_run`` and ``time_check`` this process
+    uses: ``dualarm._kernels_aot`` when it matches the installed sources, else
+    ``dualarm.monitor._kernels`` (which imports numba). Chosen once per process."""
+    return _module(_POLICY)
+
+
+def _module(fallback: str) -> ModuleType:
+    mod = _impl.get(fallback)
+    if mod is None:
         mod = _chosen()[0]
         if mod is None:
-            from dualarm.distance import _kernels as mod
-        _impl = mod
-    return _impl
+            mod = importlib.import_module(fallback)
+        _impl[fallback] = mod
+    return mod
 
 
 def kernel_info() -> dict[str, str]:
@@ -272,6 +297,7 @@ def kernel_info() -> dict[str, str]:
         (``DualArmSystem.min_distance`` of one configuration with the exact method,
         ``distance_query``, ``key_points``, the monitor's tick); ``"batch"``: "aot" or
         "jit", the kernel of batches (``min_distance`` of arrays, replay, plots);
+        ``"policy"``: "aot" or "jit", the policy loop (the monitor's step and run);
         ``"detail"``: one sentence saying why (e.g. the ahead-of-time module is missing
         or was built from other sources; ``DUALARM_KERNEL=jit`` forces JIT).
 
@@ -283,4 +309,4 @@ def kernel_info() -> dict[str, str]:
     """
     _, kind, why = _chosen()
     return {"single": kind, "batch": "aot" if batch_kernel() is not None else "jit",
-            "detail": why}
+            "policy": kind, "detail": why}
