@@ -1,7 +1,8 @@
 """The kernels compiled ahead of time, and the choice between them and numba's JIT.
 
-The distance kernels (:mod:`dualarm.distance._kernels`) and the policy loop
-(:mod:`dualarm.monitor._kernels`) are compiled by numba just in time; their first call in a
+The distance kernels (:mod:`dualarm.distance._kernels`), the policy loop
+(:mod:`dualarm.monitor._kernels`) and the CSV formatter (:mod:`dualarm.logs._format`) are
+compiled by numba just in time; their first call in a
 process costs about 0.6 s even when numba's on-disk cache holds the machine code (importing
 numba and its target context) and several seconds when the cache is empty (first run after
 an install). So the calls that the commands make are also compiled at install time by
@@ -15,7 +16,8 @@ an install). So the calls that the commands make are also compiled at install ti
   batch over threads of its own (:func:`batch_threads`), as numba's ``evaluate_parallel``
   does over numba's;
 - the policy: ``policy_step`` (one tick), ``policy_run`` (a recording) and ``time_check``
-  (a recording's time faults).
+  (a recording's time faults);
+- the CSV logs' number formatter, ``format_rows`` (:mod:`dualarm.logs._format`).
 
 The module carries :func:`source_hash` of the files it was compiled from (:data:`SOURCES`).
 It is used only when that hash equals the hash of the files installed now, so a module
@@ -49,9 +51,10 @@ MODULE = "dualarm._kernels_aot"
 #: Paths are relative to the package ``dualarm``.
 SOURCES = ("distance/_kernels.py", "distance/_layout.py", "distance/_gjk.py",
            "distance/segment.py", "_tolerances.py", "monitor/_kernels.py",
-           "monitor/_layout.py", "names.py", "_aot.py")
+           "monitor/_layout.py", "names.py", "logs/_format.py", "_aot.py")
 _DISTANCE = "dualarm.distance._kernels"
 _POLICY = "dualarm.monitor._kernels"
+_FORMAT = "dualarm.logs._format"
 #: Exported functions: name -> (the module that defines it, its numba signature). Joint
 #: vectors may have any strides (the monitor passes views); config, buffers, records (as
 #: bytes) and outputs are contiguous.
@@ -67,6 +70,8 @@ EXPORTS = {
                             "i8[::1], f8[:, ::1], i8[::1], f8[::1], f8[:, ::1], f8[::1], "
                             "i8[::1], b1[::1])"),
     "time_check": (_POLICY, "f8(f8[::1], f8, b1[::1], f8[::1])"),
+    "format_rows": (_FORMAT, "i8(f8[:, ::1], i8[::1], i8[::1], i8[::1], i8[::1], i8[:, ::1], "
+                             "u1[::1], i8[:, ::1], i8[::1], u1[::1])"),
 }
 #: Exports compiled to release the GIL while they run (several threads call them at once).
 NOGIL = ("evaluate_range",)
@@ -277,6 +282,13 @@ def policy_kernels() -> ModuleType:
     return _module(_POLICY)
 
 
+def log_kernels() -> ModuleType:
+    """The module whose ``format_rows`` this process uses: ``dualarm._kernels_aot`` when it
+    matches the installed sources, else ``dualarm.logs._format`` (which imports numba).
+    Chosen once per process."""
+    return _module(_FORMAT)
+
+
 def _module(fallback: str) -> ModuleType:
     mod = _impl.get(fallback)
     if mod is None:
@@ -298,6 +310,7 @@ def kernel_info() -> dict[str, str]:
         ``distance_query``, ``key_points``, the monitor's tick); ``"batch"``: "aot" or
         "jit", the kernel of batches (``min_distance`` of arrays, replay, plots);
         ``"policy"``: "aot" or "jit", the policy loop (the monitor's step and run);
+        ``"csv"``: "aot" or "jit", the CSV logs' number formatter;
         ``"detail"``: one sentence saying why (e.g. the ahead-of-time module is missing
         or was built from other sources; ``DUALARM_KERNEL=jit`` forces JIT).
 
@@ -309,4 +322,4 @@ def kernel_info() -> dict[str, str]:
     """
     _, kind, why = _chosen()
     return {"single": kind, "batch": "aot" if batch_kernel() is not None else "jit",
-            "policy": kind, "detail": why}
+            "policy": kind, "csv": kind, "detail": why}

@@ -15,9 +15,12 @@ def test_warm_runs_every_kernel_a_command_compiles(capsys):
     seconds = warm()
     assert seconds > 0
     assert "numba's cache filled in" in capsys.readouterr().out
-    kernels = [format_rows, _radius_grid, gjk]
-    if dualarm.kernel_info()["policy"] == "jit":  # else the commands run the ahead-of-time loop
+    kernels = [_radius_grid, gjk]
+    info = dualarm.kernel_info()
+    if info["policy"] == "jit":  # else the commands run the ahead-of-time loop
         kernels += [policy.policy_step, policy.policy_run, policy.time_check]
+    if info["csv"] == "jit":  # else the ahead-of-time formatter
+        kernels.append(format_rows)
     for kernel in kernels:
         assert kernel.signatures, kernel.__name__  # compiled (or loaded from the cache)
 

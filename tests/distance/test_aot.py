@@ -303,5 +303,5 @@ def test_config_show_names_the_kernel(capsys):
     info = dualarm.kernel_info()
     batch = "ahead-of-time" if info["batch"] == "aot" else "JIT (numba)"
     policy = "ahead-of-time" if info["policy"] == "aot" else "JIT (numba)"
-    assert first.endswith(f"batches: {batch}; policy loop: {policy}")
+    assert first.endswith(f"batches: {batch}; policy loop and CSV formatter: {policy}")
     assert dualarm.kernel_info()["detail"] in first

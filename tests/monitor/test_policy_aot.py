@@ -1,6 +1,7 @@
-"""The policy loop compiled ahead of time (dualarm._kernels_aot) against numba's JIT one: the
-same bits for every policy over recordings with faults, saturation and unknown speeds, tick
-by tick and over a recording; and a replay that never imports numba with it."""
+"""The policy loop and the CSV formatter compiled ahead of time (dualarm._kernels_aot) against
+numba's JIT ones: the same bits for every policy over recordings with faults, saturation and
+unknown speeds, tick by tick and over a recording, the same CSV bytes; and a replay that never
+imports numba with them."""
 
 from __future__ import annotations
 
@@ -129,13 +130,14 @@ def test_run_policy_refuses_what_the_compiled_loop_cannot_read():
 
 
 REPLAY = ("import sys\nfrom dualarm.cli import main\n"
-          "code = main(['replay', sys.argv[1], '--out', sys.argv[2], '--format', 'parquet', "
+          "code = main(['replay', sys.argv[1], '--out', sys.argv[2], '--format', sys.argv[3], "
           "'--no-figures'])\n"
           "print(code, 'numba' in sys.modules)\n")
 
 
 @needs_aot
-def test_a_parquet_replay_never_imports_numba_with_it(tmp_path):
+@pytest.mark.parametrize("fmt", ["csv", "parquet"])
+def test_a_replay_never_imports_numba_with_it(tmp_path, fmt):
     pytest.importorskip("pyarrow")
     n = 200
     t = 1.0 + np.arange(n) * 1e-3
@@ -147,7 +149,41 @@ def test_a_parquet_replay_never_imports_numba_with_it(tmp_path):
     log.write_text(",".join(cols) + "\n" + "\n".join(rows) + "\n")
     env = {k: v for k, v in os.environ.items() if k != _aot.ENV}
     env["PYTHONPATH"] = str(Path(dualarm.__file__).resolve().parents[1])
-    p = subprocess.run([sys.executable, "-c", REPLAY, str(log), str(tmp_path / "out")],
+    p = subprocess.run([sys.executable, "-c", REPLAY, str(log), str(tmp_path / "out"), fmt],
                        capture_output=True, text=True, env=env, timeout=120, check=False)
     assert p.returncode == 0, p.stderr
     assert p.stdout.split()[-2:] == ["0", "False"], (p.stdout, p.stderr)
+
+
+@needs_aot
+def test_csv_formatter_same_bytes_as_jit():
+    from dualarm.logs import _format
+    from dualarm.logs.schema import decimals
+
+    rng = np.random.default_rng(11)
+    n, k = 500, 6
+    num = rng.normal(0, 10.0, (n, k)) * 10.0 ** rng.integers(-8, 8, (n, k))
+    num[rng.random((n, k)) < 0.05] = np.nan
+    num[0, :3] = (np.inf, -np.inf, -0.0)
+    num[1, :3] = (1e300, -5e-324, 0.5)
+    kind = np.array([0, 0, 1, 0, 0, 1, 0, 0], np.int64)
+    index = np.array([0, 1, 0, 2, 3, 1, 4, 5], np.int64)
+    dec = np.array([decimals(c)[0] for c in ("t", "d", "pair", "dc", "q_left_1", "state",
+                                               "x", "y")], np.int64)
+    trim = np.array([0, 0, 0, 1, 0, 0, 1, 0], np.int64)
+    words = [[b"AB-A'B'", b"DE-D'E'"], [b"safe", b"detected", b"fault"]]
+    codes = np.stack([rng.integers(0, 2, n), rng.integers(0, 3, n)], axis=1)
+    vocab = np.frombuffer(bytearray(b"".join(w for ws in words for w in ws)), np.uint8)
+    spans, offs, pos = [], [], 0
+    for ws in words:
+        offs.append(len(spans))
+        for w in ws:
+            spans.append((pos, pos + len(w)))
+            pos += len(w)
+    spans, offs = np.array(spans, np.int64), np.array(offs, np.int64)
+    outs = []
+    for fn in (AOT.format_rows, _format.format_rows):
+        out = np.zeros(n * 400, np.uint8)
+        m = fn(num, kind, index, dec, trim, codes, vocab, spans, offs, out)
+        outs.append(out[:m].tobytes())
+    assert outs[0] == outs[1] and outs[0].count(b"\n") == n

@@ -171,7 +171,11 @@ def test_monitor_on_a_full_disk_counts_every_lost_row_and_exits_1(tmp_path):
         assert log["failed"] == log["not_logged"] and log["overflow"] == 0
         assert "WRITE FAILED" in err and "NOT logged" in err and "Traceback" not in err
         assert f"{log['not_logged']} ticks are NOT in the log" in err
-        assert [int(x) for x in kept.extra["tick"]] == list(range(1, len(kept) + 1))
+        # whole rows in tick order; a later write that fits the space left is still made,
+        # so the file may have a gap, which its tick column shows
+        ticks = [int(x) for x in kept.extra["tick"]]
+        assert ticks == sorted(set(ticks)) and ticks[0] == 1 and ticks[-1] <= summ["ticks"]
+        assert summ["ticks"] - len(ticks) == log["not_logged"]
         assert "stopped after" in out
 
 

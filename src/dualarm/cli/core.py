@@ -79,7 +79,7 @@ def _cmd_config(args: argparse.Namespace) -> int:
     batch = "ahead-of-time" if info["batch"] == "aot" else "JIT (numba)"
     policy = "ahead-of-time" if info["policy"] == "aot" else "JIT (numba)"
     sys.stdout.write(f"# kernel of one configuration: {info['detail']}; batches: {batch}; "
-                     f"policy loop: {policy}\n" + config_to_toml(cfg))
+                     f"policy loop and CSV formatter: {policy}\n" + config_to_toml(cfg))
     return 0
 
 

@@ -3,8 +3,8 @@ an install loads compiled code instead of compiling it.
 
     python -m dualarm.cli.warm         # once, after `pip install`
 
-The distance kernels and the policy loop are built ahead of time (dualarm._aot); what is
-left for numba's JIT is the CSV log formatter, the capsule fit's radius grid, GJK (a
+The distance kernels, the policy loop and the CSV formatter are built ahead of time
+(dualarm._aot); what is left for numba's JIT is the capsule fit's radius grid, GJK (a
 per-link preset proves its left-out pairs with it when it is built) and the JIT fallbacks
 of the ahead-of-time kernels. This runs each of them once through the public
 calls the commands use (a replay of a small generated log, a monitor tick of every policy,

@@ -7,7 +7,8 @@ exactly that one comment line, so ``pyarrow.csv.read_csv(path,
 read_options=pyarrow.csv.ReadOptions(skip_rows=1))`` or ``pandas.read_csv(path,
 comment="#")`` read it as plain CSV.
 
-Numbers are written by one compiled formatter (:mod:`dualarm.logs._format`), for whole
+Numbers are written by one compiled formatter (:mod:`dualarm.logs._format`, ahead of time
+when built: :mod:`dualarm._aot`), for whole
 logs and for :class:`LogWriter`'s rows. Reading goes through pyarrow's CSV reader (the
 ``logs`` extra) in blocks of whole lines; without pyarrow, and from the first block
 pyarrow rejects, a line-by-line reader gives the same values and names the first bad
@@ -24,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dualarm import _aot
 from dualarm.logs import _arrow
 from dualarm.logs.schema import (
     LINK_PAIR,
@@ -89,11 +91,13 @@ class CsvFormat:
     def format(self, num: np.ndarray, codes: np.ndarray, words: list[list[bytes]]) -> bytes:
         """Rows as CSV text: num (n, len(num_names)) float, codes (n, len(text_names)) int
         indexing ``words[j]`` for text column j."""
-        from dualarm.logs import _format
-
+        num = np.ascontiguousarray(num, dtype=np.float64)
+        if num.ndim != 2 or num.shape[1] != len(self.num_names):
+            raise ValueError(f"Expected `num` to have shape (n, {len(self.num_names)}), got "
+                             f"{num.shape}")
         n = num.shape[0]
-        vocab_bytes = np.frombuffer(b"".join(w for ws in words for w in ws) or b"\0",
-                                    dtype=np.uint8)
+        vocab_bytes = np.frombuffer(bytearray(b"".join(w for ws in words for w in ws)
+                                              or b"\0"), dtype=np.uint8)
         spans, offs, pos = [], [], 0
         for ws in words:
             offs.append(len(spans))
@@ -102,11 +106,14 @@ class CsvFormat:
                 pos += len(w)
         width = self.num_width + sum(max((len(w) for w in ws), default=0) for ws in words)
         out = np.empty(max(n, 1) * width, dtype=np.uint8)
-        m = _format.format_rows(np.ascontiguousarray(num, dtype=np.float64), self.kind,
-                                self.index, self.dec, self.trim,
-                                np.ascontiguousarray(codes, dtype=np.int64).reshape(n, -1),
-                                vocab_bytes, np.array(spans, dtype=np.int64).reshape(-1, 2),
-                                np.array(offs, dtype=np.int64), out)
+        codes = np.ascontiguousarray(codes, dtype=np.int64).reshape(n, -1)
+        if codes.shape[1] != len(words):
+            raise ValueError(f"Expected `codes` to have {len(words)} columns, got "
+                             f"{codes.shape[1]}")
+        m = _aot.log_kernels().format_rows(
+            num, self.kind, self.index, self.dec, self.trim, codes, vocab_bytes,
+            np.array(spans, dtype=np.int64).reshape(-1, 2), np.array(offs, dtype=np.int64),
+            out)
         return out[:m].tobytes()
 
     def row(self, num: list[float], texts: list[str]) -> str:
