@@ -74,7 +74,7 @@ EXPORTS = {
                              "u1[::1], i8[:, ::1], i8[::1], u1[::1])"),
 }
 #: Exports compiled to release the GIL while they run (several threads call them at once).
-NOGIL = ("evaluate_range",)
+NOGIL = ("evaluate_range", "format_rows", "key_points_serial", "policy_run")
 #: Rows a thread takes at a time in :func:`run_batch` (threads take chunks until none is
 #: left, so a thread slowed by another process does less of the batch): 10 kernel blocks.
 CHUNK = 1920

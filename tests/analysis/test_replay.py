@@ -535,3 +535,53 @@ def test_a_radians_log_read_with_degrees_says_so(tmp_path, capsys):
     assert main(["replay", str(DEG), "--preset", "paper", "--degrees", "--no-plots",
                  "--out", str(tmp_path / "b")]) == 0
     assert "probably in radians" not in capsys.readouterr().out
+
+
+def test_write_behind_keeps_the_order_and_raises_the_first_error():
+    from dualarm.analysis.replay import _WriteBehind
+
+    done = []
+    wb = _WriteBehind(done.append, depth=1)
+    for k in range(50):
+        wb.put(k)
+    wb.close()
+    assert done == list(range(50))
+
+    def write(k):
+        if k == 3:
+            raise OSError(28, "No space left on device")
+        done.append(k)
+
+    done.clear()
+    wb = _WriteBehind(write, depth=1)
+    with pytest.raises(OSError, match="No space left"):
+        for k in range(50):
+            wb.put(k)
+        wb.close()
+    with pytest.raises(OSError, match="No space left"):  # and again: the error is kept
+        wb.close()
+    assert done == [0, 1, 2]  # nothing after the failed write
+
+
+def test_a_failed_write_leaves_no_output(tmp_path, monkeypatch):
+    from dualarm.analysis.replay import run_replay
+    from dualarm.logs import REPLAY_COLUMNS, LogFileWriter, open_log
+
+    log = replay(read_log(RAD), SYSTEM)
+    log.extra = {}
+    src = tmp_path / "in.csv"
+    write_log(src, log, columns=REPLAY_COLUMNS)
+    real = LogFileWriter.write
+    calls = []
+
+    def failing(self, chunk):
+        calls.append(len(chunk))
+        if len(calls) == 2:
+            raise OSError(28, "No space left on device")
+        real(self, chunk)
+
+    monkeypatch.setattr(LogFileWriter, "write", failing)
+    out = tmp_path / "out" / "replay.csv"
+    with pytest.raises(OSError, match="No space left"):
+        run_replay(open_log(src, chunk_rows=20), out, SYSTEM)
+    assert not out.exists() and list(out.parent.glob("*")) == []

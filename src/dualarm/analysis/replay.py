@@ -16,6 +16,8 @@ Command line (registered into ``dualarm`` by :func:`register`)::
 from __future__ import annotations
 
 import math
+import queue
+import threading
 from collections import Counter
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -400,6 +402,49 @@ def summarize(log: Log, *, threshold: float | None = None) -> dict:
 
 
 
+class _WriteBehind:
+    """``write(chunk)`` for each chunk put, in order, in one thread of its own, while the
+    caller computes the next chunk (the writers spend most of their time in pyarrow's
+    encoder or the compiled CSV formatter, which release the GIL). At most ``depth``
+    chunks wait. The first error of a write is raised by the next :meth:`put` or by
+    :meth:`close`; no chunk after it is written."""
+
+    _STOP = object()
+
+    def __init__(self, write, *, depth: int = 2) -> None:
+        self._write = write
+        self._queue: queue.Queue = queue.Queue(maxsize=depth)
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="dualarm-replay-writer",
+                                        daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is self._STOP:
+                return
+            if self._error is None:
+                try:
+                    self._write(item)
+                except BaseException as exc:  # raised in the caller's thread
+                    self._error = exc
+
+    def put(self, chunk) -> None:
+        if self._error is not None:
+            raise self._error
+        self._queue.put(chunk)
+
+    def close(self) -> None:
+        """Wait until every chunk put is written (or skipped after an error); raise the
+        first error."""
+        if self._thread.is_alive():
+            self._queue.put(self._STOP)
+            self._thread.join()
+        if self._error is not None:
+            raise self._error
+
+
 def run_replay(source: Iterable, out_path: Path | None, system: DualArmSystem,
                policy: str | StiffnessPolicy = "paper", *, degrees: bool = False,
                figures=None, progress=None, fault_hold: float = 0.0) -> dict:
@@ -410,8 +455,9 @@ def run_replay(source: Iterable, out_path: Path | None, system: DualArmSystem,
     the output (a DualArmSystem is recorded as :func:`dualarm.logs.log_system` names it).
     ``figures``, if given, is a :class:`dualarm.plots.FigureData` that collects what the
     figures need. The log is written to a temporary file beside ``out_path`` and renamed
-    when complete, so an error in the input leaves no partial output. Memory is that of
-    one chunk (plus ``figures``' curves).
+    when complete, so an error in the input leaves no partial output. Chunks are written
+    in a thread of their own while the next is computed; memory is that of at most four
+    chunks (plus ``figures``' curves).
     """
     from dualarm.logs import LogFileWriter, LogSystem
 
@@ -420,6 +466,7 @@ def run_replay(source: Iterable, out_path: Path | None, system: DualArmSystem,
         system = system.system
     acc = Summary(threshold=system.threshold)
     writer = None
+    behind = None
     tmp = None
     try:
         for res in replay_stream(source, system, policy, degrees=degrees,
@@ -427,17 +474,24 @@ def run_replay(source: Iterable, out_path: Path | None, system: DualArmSystem,
             if out_path is not None and writer is None:
                 tmp = out_path.with_name(f".{out_path.stem}.partial{out_path.suffix}")
                 writer = LogFileWriter(tmp, extra_columns=tuple(res.extra), system=record)
-            if writer is not None:
-                writer.write(res)
+                behind = _WriteBehind(writer.write)
+            if behind is not None:
+                behind.put(res)
             acc.add(res)
             if figures is not None:
                 figures.add(res)
             if progress is not None:
                 progress(acc.rows)
         if writer is not None:
+            behind.close()
             writer.close()
             tmp.replace(out_path)
     except BaseException:
+        if behind is not None:
+            try:
+                behind.close()
+            except BaseException:  # the error being raised is the one to report
+                pass
         if writer is not None:
             writer.abort()
         raise

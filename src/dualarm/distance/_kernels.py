@@ -1099,7 +1099,7 @@ def evaluate_parallel(qL, qR, params, pt, ints, outf, outi):
         _range(qL, qR, c * chunk, min(N, (c + 1) * chunk), params, pt, ints, outf, outi)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def key_points_serial(q, params, side, out):
     """Key points A..E of one arm (side 0 left, 1 right) for N configurations into out (N,
     5, 3), in O_base; returns the number of rows with non-finite q (their key points are

@@ -99,7 +99,7 @@ def _write_float(out, p, x, dec, trim, pow10, ipow10):
     return p
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def format_rows(num, plan_kind, plan_index, dec, trim, codes, vocab_bytes, vocab_span,
                 vocab_off, out):
     """Format rows into out (uint8); returns the number of bytes written.

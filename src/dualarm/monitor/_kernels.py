@@ -270,7 +270,7 @@ def policy_step(p_bytes, carry_bytes, work_f, work_i, dt, dc, fault, vq, saturat
     return wi[2], w[6], w[7], w[8], w[9], w[10], wi[3], held[0]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def policy_run(p_bytes, carry_bytes, dt, dc, fault, vq, sat, u, state_out, k_out, f_out,
                df_out, fault_out, held_out):
     """:func:`policy_kernel` over n ticks with the records as bytes (as :func:`policy_step`
