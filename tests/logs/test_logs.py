@@ -544,3 +544,20 @@ def test_stop_state_round_trips(tmp_path):
     back = read_log(tmp_path / "s.csv")
     assert back.state[0] == "stop" and back.threshold[0] == 0.2
     np.testing.assert_array_equal(back.repulsion_right[0], [0.0, -3.0, 0.0])
+
+
+def test_the_csv_formatter_refuses_what_its_compiled_loop_cannot_read():
+    from dualarm.logs.csv import CsvFormat
+
+    fmt = CsvFormat(("t", "d", "state"))
+    words = [[b"safe", b"fault"]]
+    assert fmt.format(np.array([[0.5, 0.25]]), np.array([[1]]), words) == b"0.5,0.250000,fault\n"
+    with pytest.raises(ValueError, match="shape"):
+        fmt.format(np.array([0.5, 0.25]), np.array([[1]]), words)
+    with pytest.raises(ValueError, match="shape"):
+        fmt.format(np.array([[0.5, 0.25, 1.0]]), np.array([[1]]), words)
+    with pytest.raises(ValueError, match="columns"):
+        fmt.format(np.array([[0.5, 0.25]]), np.array([[1, 0]]), words)
+    for bad in (2, -1):
+        with pytest.raises(ValueError, match="text code"):
+            fmt.format(np.array([[0.5, 0.25]]), np.array([[bad]]), words)

@@ -110,6 +110,10 @@ class CsvFormat:
         if codes.shape[1] != len(words):
             raise ValueError(f"Expected `codes` to have {len(words)} columns, got "
                              f"{codes.shape[1]}")
+        if n and words:  # the compiled loop reads words[j][codes[r, j]] unchecked
+            sizes = np.array([len(ws) for ws in words], dtype=np.int64)
+            if codes.min() < 0 or (codes >= sizes).any():
+                raise ValueError("Expected every text code to index its column's words")
         m = _aot.log_kernels().format_rows(
             num, self.kind, self.index, self.dec, self.trim, codes, vocab_bytes,
             np.array(spans, dtype=np.int64).reshape(-1, 2), np.array(offs, dtype=np.int64),

@@ -13,8 +13,8 @@ FEATURE_NAMES = ("hysteresis", "smooth", "speed_aware", "repulsion", "stop")
 
 #: The numeric parameters of :class:`StiffnessPolicy` (the ``[monitor]`` keys but ``policy``).
 FLOAT_FIELDS = ("k_safe", "k_stiff", "band", "width", "rate", "reaction_time",
-                 "brake_decel", "margin", "rep_distance", "rep_full", "rep_force",
-                 "rep_damping", "rep_rate", "stop_distance", "hold_time", "stop_speed")
+                "brake_decel", "margin", "rep_distance", "rep_full", "rep_force",
+                "rep_damping", "rep_rate", "stop_distance", "hold_time", "stop_speed")
 
 #: The compiled loop's parameters, one record: the feature flags, the policy's numbers,
 #: ``df`` (the system's threshold, m) and ``fault_hold`` (s).
@@ -34,6 +34,7 @@ CARRY_DTYPE = np.dtype([("detected", np.bool_), ("stiffness", np.float64),
                         ("t_stop", np.float64), ("in_fault", np.bool_),
                         ("t_hold", np.float64), ("held_fault", np.int64)], align=True)
 
+#: state codes (indices into STATES) the loop writes
 SAFE = STATES.index("safe")
 DETECTED = STATES.index("detected")
 FAULT = STATES.index("fault")
