@@ -83,11 +83,18 @@ def _worker_peak_mb() -> float:
 
 
 def run(paths: list[Path], out: Path, system: DualArmSystem, workers: int) -> dict:
-    """analyze on a fresh local cluster; wall time and the workers' peak memory."""
+    """analyze on a fresh local cluster with the workers' environment of ``dualarm analyze``
+    (worker_environ); wall time and the workers' peak memory."""
+    import dask
     from distributed import Client, LocalCluster
 
-    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                      dashboard_address=None, silence_logs=50) as cluster, \
+    from dualarm.analysis.fleet import worker_environ
+
+    environ = {f"distributed.nanny.pre-spawn-environ.{k}": v
+               for k, v in worker_environ(workers).items()}
+    with dask.config.set(environ), \
+            LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                         dashboard_address=None, silence_logs=50) as cluster, \
             Client(cluster) as client:
         client.run(_warm)  # workers up and kernels loaded before the clock starts
         t0 = time.perf_counter()

@@ -248,3 +248,29 @@ def test_a_schema_log_never_judged_is_replayed_not_reported_clean(tmp_path, ext)
     write_log(path2, part)
     bad = analyze_session(path2, SYSTEM, chunk_rows=50)
     assert "have no state although others were judged" in bad["error"]
+
+
+def test_worker_environ_keeps_chunks_on_the_heap_and_shares_the_cpus():
+    from dualarm.analysis.fleet import worker_environ
+
+    assert worker_environ(2, cpus=2) == {"MALLOC_MMAP_THRESHOLD_": 64 << 20,
+                                         "NUMBA_NUM_THREADS": 1}
+    assert worker_environ(1, cpus=2)["NUMBA_NUM_THREADS"] == 2
+    assert worker_environ(4, cpus=2)["NUMBA_NUM_THREADS"] == 1
+    assert worker_environ(2, cpus=8)["NUMBA_NUM_THREADS"] == 4
+
+
+def test_the_local_clusters_workers_get_that_environment():
+    import os
+
+    from dualarm.analysis.fleet import _client, worker_environ
+
+    client, cluster = _client(None, 1, True)
+    try:
+        got = client.run(lambda: {k: os.environ.get(k) for k in
+                                  ("MALLOC_MMAP_THRESHOLD_", "NUMBA_NUM_THREADS")})
+    finally:
+        client.close()
+        cluster.close()
+    want = {k: str(v) for k, v in worker_environ(1).items()}
+    assert list(got.values()) == [want]

@@ -52,7 +52,28 @@ from dualarm._optional import require
 if TYPE_CHECKING:
     from dualarm.monitor import StiffnessPolicy
 
-__all__ = ["LOG_SUFFIXES", "SESSION_COLUMNS", "analyze", "analyze_session", "expand_paths",]
+__all__ = ["LOG_SUFFIXES", "SESSION_COLUMNS", "analyze", "analyze_session", "expand_paths",
+           "worker_environ"]
+
+def worker_environ(workers: int, *, cpus: int | None = None) -> dict[str, int]:
+    """The environment of the local cluster's worker processes (one thread each), on top
+    of Dask's own (``distributed.nanny.pre-spawn-environ``).
+
+    Dask sets ``MALLOC_TRIM_THRESHOLD_``, which also fixes glibc's mmap threshold at 128
+    KiB: every chunk's arrays are then mapped and page-faulted afresh, and a session of
+    10^6 rows took 1.8 s instead of 0.75 s in a worker. ``MALLOC_MMAP_THRESHOLD_`` = 64 MiB
+    keeps them on the heap, reused. ``NUMBA_NUM_THREADS`` shares the CPUs (``cpus``,
+    default this process's) among the ``workers``, so the workers' batch kernels do not
+    run more threads than there are CPUs. Workers of a cluster started elsewhere
+    (``scheduler=``) should be started with the same variables.
+    """
+    if cpus is None:
+        try:
+            cpus = len(os.sched_getaffinity(0))
+        except AttributeError:  # not on Linux
+            cpus = os.cpu_count() or 1
+    return {"MALLOC_MMAP_THRESHOLD_": 64 << 20,
+            "NUMBA_NUM_THREADS": max(1, int(cpus) // max(1, int(workers)))}
 
 #: File name endings taken from a directory.
 LOG_SUFFIXES = (".csv", ".parquet", ".pq")
@@ -231,8 +252,10 @@ def _client(scheduler: str | None, workers: int | None, processes: bool):
     import dask
 
     n = int(workers) if workers else min(2, os.cpu_count() or 1)
+    environ = {f"distributed.nanny.pre-spawn-environ.{k}": v
+               for k, v in worker_environ(n).items()}
     with dask.config.set({"distributed.worker.daemon": False,
-                          "logging.distributed": "error"}):
+                          "logging.distributed": "error", **environ}):
         # the cluster's HTTP server on a free port: two analyses on one machine do not
         # both want 8787
         cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1,
