@@ -150,6 +150,26 @@ def fault_hold_of(args: argparse.Namespace, cfg) -> float:
 _CREATED_DIRS: list[Path] = []
 
 
+def keep_chunks_on_heap() -> None:
+    """For a command that streams a long log in chunks (replay): ask glibc's malloc to keep
+    blocks up to 64 MiB on the heap and not to return freed memory below 256 MiB to the
+    system, so that every chunk's arrays reuse the previous chunk's pages instead of being
+    mapped and page-faulted afresh (a 10^6-row CSV replay spent 0.9-1.3 s of system time
+    on them, 0.4 s with these settings). Nothing happens where malloc is not glibc's or
+    the call is refused."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return
+    mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
+    mallopt(-1, 256 << 20)  # M_TRIM_THRESHOLD
+    mallopt(-3, 64 << 20)   # M_MMAP_THRESHOLD
+
+
 def check_out_dir(path) -> Path:
     """The ``--out DIR`` of a command, created if missing; a clear error if it is a file."""
     p = Path(path)

@@ -27,6 +27,7 @@ from dualarm.cli._common import (
     add_system_args,
     check_out_dir,
     joint_names_arg,
+    keep_chunks_on_heap,
     load_system_arg,
     positive_int_arg,
     preset_arg,
@@ -119,6 +120,7 @@ def _replay_fault_hold(args: argparse.Namespace, cfg, source) -> tuple[float, st
 def _cmd_replay(args: argparse.Namespace) -> int:
     from dualarm.logs import LogFormatError
 
+    keep_chunks_on_heap()
     cfg = load_system_arg(args.config, preset=preset_arg(args))
     policy = policy_arg(args, cfg)
     out_dir = check_out_dir(args.out)
