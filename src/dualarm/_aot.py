@@ -2,12 +2,12 @@
 
 The distance kernels (:mod:`dualarm.distance._kernels`), the policy loop
 (:mod:`dualarm.monitor._kernels`) and the CSV formatter (:mod:`dualarm.logs._format`) are
-compiled by numba just in time; their first call in a
-process costs about 0.6 s even when numba's on-disk cache holds the machine code (importing
-numba and its target context) and several seconds when the cache is empty (first run after
-an install). So the calls that the commands make are also compiled at install time by
-``numba.pycc`` into one extension module, ``dualarm._kernels_aot`` (``setup.py``, build step
-``build_ext``), which needs neither numba nor a compiler at run time (:data:`EXPORTS`):
+compiled by numba just in time; their first call in a process costs about 0.6 s even when
+numba's on-disk cache holds the machine code (importing numba and its target context) and
+several seconds when the cache is empty (first run after an install). So the calls that
+the commands make are also compiled at install time by ``numba.pycc`` into one extension
+module, ``dualarm._kernels_aot`` (``setup.py``, build step ``build_ext``), which needs
+neither numba nor a compiler at run time (:data:`EXPORTS`):
 
 - distance: ``evaluate_one`` (one configuration: ``DualArmSystem.min_distance``,
   ``distance_query``, the monitor's tick), ``key_points_serial``
@@ -25,7 +25,8 @@ built from other sources is never used: the JIT kernels are. It is compiled for 
 is built on (``cpu="host"``, as numba's JIT compiles: the batch's loops then use its vector
 width; ``DUALARM_AOT_CPU=generic`` at build time gives the architecture's generic CPU), and
 then carries :func:`cpu_fingerprint` of that CPU: a module built on another CPU is not used
-either. The choice is made once per process (:func:`kernels`, :func:`policy_kernels`);
+either. The choice is made once per process (:func:`kernels`, :func:`policy_kernels`,
+:func:`log_kernels`);
 ``DUALARM_KERNEL=jit`` in the environment forces JIT; ``dualarm.kernel_info()`` and
 ``dualarm config --show`` say which runs and why. Every other kernel (the sampled method of
 a batch runs through the same ``evaluate_range``) is JIT.

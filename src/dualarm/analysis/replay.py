@@ -109,7 +109,6 @@ def _replay_chunk(log: Log, mon: CollisionMonitor, system: DualArmSystem, degree
     return out
 
 
-
 def _upstream_faults(log: Log, n: int):
     """The recorded watchdog faults of a log (``missing_*``/``stale_*``, not the rows of a
     fault hold, per its ``held`` column), as :meth:`CollisionMonitor.run`'s ``fault``
@@ -396,12 +395,6 @@ def summarize(log: Log, *, threshold: float | None = None) -> dict:
     return acc.result()
 
 
-
-
-
-
-
-
 class _WriteBehind:
     """``write(chunk)`` for each chunk put, in order, in one thread of its own, while the
     caller computes the next chunk (the writers spend most of their time in pyarrow's
@@ -496,14 +489,3 @@ def run_replay(source: Iterable, out_path: Path | None, system: DualArmSystem,
             writer.abort()
         raise
     return acc.result()
-
-
-
-
-
-
-
-
-
-
-
