@@ -141,7 +141,12 @@ def stages(n: int) -> list[tuple[str, float]]:
     import hmac
 
     from dualarm.monitor import DEFAULT_FAULT_HOLD, StiffnessPolicy
-    from dualarm.monitor.policy import new_carry, new_step_work, policy_step, record_bytes
+    from dualarm.monitor.policy import (
+        new_carry,
+        new_step_work,
+        record_bytes,
+        unchecked_policy_step,
+    )
     from dualarm.service import protocol as P
     from dualarm.service import wire
     from dualarm.service.logrow import LogRow
@@ -192,7 +197,7 @@ def stages(n: int) -> list[tuple[str, float]]:
     nan = math.nan
 
     def policy(x):
-        policy_step(pb, cb, wf, wi, x[0], x[1], x[2], x[3], x[4], nan, nan, nan)
+        unchecked_policy_step(pb, cb, wf, wi, x[0], x[1], x[2], x[3], x[4], nan, nan, nan)
 
     verdicts = []
     for i, o in enumerate(outs):

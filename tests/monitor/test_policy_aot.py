@@ -187,3 +187,36 @@ def test_csv_formatter_same_bytes_as_jit():
         m = fn(num, kind, index, dec, trim, codes, vocab, spans, offs, out)
         outs.append(out[:m].tobytes())
     assert outs[0] == outs[1] and outs[0].count(b"\n") == n
+
+
+def test_policy_step_and_time_check_refuse_what_the_compiled_loop_cannot_read():
+    from dualarm.monitor.policy import policy_step, time_check, unchecked_policy_step
+
+    params = StiffnessPolicy().params(0.2)
+    pb = record_bytes(params)
+    wf, wi = new_step_work()
+    good = (pb, record_bytes(new_carry()), wf, wi)
+    args = (1e-3, 0.15, 0, math.nan, 0, math.nan, math.nan, math.nan)
+    want = unchecked_policy_step(pb, record_bytes(new_carry()), *new_step_work(), *args)
+    assert policy_step(*good, *args) == want
+    bad_cases = [
+        ((pb[:-1], *good[1:]), "p_bytes"),
+        ((pb.astype(np.int64), *good[1:]), "p_bytes"),
+        ((pb, pb, wf, wi), "carry_bytes"),
+        ((*good[:2], wf[:5], wi), "work_f"),
+        ((*good[:2], wf.astype(np.float32), wi), "work_f"),
+        ((*good[:3], wi[::2]), "work_i"),
+        ((*good[:2], wf, [0, 0, 0, 0]), "work_i"),
+    ]
+    for bad, name in bad_cases:
+        with pytest.raises(ValueError, match=name):
+            policy_step(*bad, *args)
+    t = np.array([0.0, 1e-3, 2e-3])
+    bad, dt = np.empty(3, np.bool_), np.empty(3)
+    assert time_check(t, math.nan, bad, dt) == 2e-3 and not bad.any()
+    for args_bad, name in (((t[::2], math.nan, bad[:2], dt[:2]), "`t`"),
+                           ((t, math.nan, bad[:2], dt), "bad"),
+                           ((t, math.nan, bad, dt.astype(np.float32)), "dt"),
+                           ((t.reshape(3, 1), math.nan, bad, dt), "1-d")):
+        with pytest.raises(ValueError, match=name):
+            time_check(*args_bad)

@@ -35,7 +35,7 @@ of, each robot's certified safety functions (on the LBR iiwa: the Sunrise safety
 configuration, e.g. Cartesian velocity and workspace monitoring and collision detection
 from the joint torques).
 
-The policy logic is one compiled loop (:data:`dualarm.monitor.policy.policy_step` and
+The policy logic is one compiled loop (:func:`dualarm.monitor.policy.policy_step` and
 :func:`dualarm.monitor.policy.run_policy` run it) used both tick by tick
 (:meth:`CollisionMonitor.step`) and over whole recordings
 (:meth:`CollisionMonitor.run`), so a replayed log and a live run give identical results.
@@ -56,10 +56,10 @@ from dualarm.monitor.policy import (
     StiffnessPolicy,
     new_carry,
     new_step_work,
-    policy_step,
     record_bytes,
     run_policy,
     time_check,
+    unchecked_policy_step,
 )
 from dualarm.names import FAULTS, POLICIES, STATES
 
@@ -489,7 +489,7 @@ class CollisionMonitor:
                     dt = t - tp
                     self._t_prev = t
             ux, uy, uz = u
-            state, kk, fx, fy, fz, df, fo, held = policy_step(
+            state, kk, fx, fy, fz, df, fo, held = unchecked_policy_step(
                 self._pv_bytes, self._carry_bytes, self._work_f, self._work_i, dt,
                 dc if code == 0 or code in _GEOMETRY_FAULTS else math.nan, code, math.nan, 0,
                 ux, uy, uz)
@@ -553,7 +553,7 @@ class CollisionMonitor:
         if math.isfinite(t) and (not math.isfinite(self._t_prev) or t > self._t_prev):
             self._t_prev = t
         ux, uy, uz = u
-        state, kk, fx, fy, fz, df, fo, held = policy_step(
+        state, kk, fx, fy, fz, df, fo, held = unchecked_policy_step(
             self._pv_bytes, self._carry_bytes, self._work_f, self._work_i, dt,
             dc if code == 0 or code in _GEOMETRY_FAULTS else math.nan, code, vq,
             1 if saturated else 0, ux, uy, uz)
@@ -609,8 +609,8 @@ class CollisionMonitor:
         # an upstream fault comes first, then a time fault, then the kernel's status
         bad_t = np.empty(n, dtype=np.bool_)
         dt = np.empty(n)
-        self._t_prev = float(time_check(
-            np.ascontiguousarray(t, dtype=np.float64), self._t_prev, bad_t, dt))
+        self._t_prev = time_check(np.ascontiguousarray(t, dtype=np.float64), self._t_prev,
+                                  bad_t, dt)
         fault = np.where(bad_t, _FAULT_CODE["time"], _STATUS_TO_FAULT[status])
         if upstream is not None:
             fault = np.where(upstream != 0, upstream, fault)

@@ -89,7 +89,7 @@ from dualarm.names import POLICIES
 
 __all__ = ["CARRY_DTYPE", "DEFAULT_FAULT_HOLD", "FEATURES", "PARAMS_DTYPE", "PolicyOutput",
            "StiffnessPolicy", "new_carry", "new_step_work", "policy_step",
-           "record_bytes", "run_policy", "time_check"]
+           "record_bytes", "run_policy", "time_check", "unchecked_policy_step"]
 
 #: The fault hold of the commands (``dualarm monitor``, ``ros2``, ``replay``, ``analyze``;
 #: ``[service] fault_hold``, ``--fault-hold``), s. See docs/reference/protocol.md, *Under load*.
@@ -267,25 +267,67 @@ def new_step_work() -> tuple[np.ndarray, np.ndarray]:
     return np.zeros(11), np.zeros(4, dtype=np.int64)
 
 
-#: One tick of the compiled policy loop, without allocating arrays (the monitor's step):
-#: ``policy_step(p_bytes, carry_bytes, work_f, work_i, dt, dc, fault, vq, saturated, ux,
-#: uy, uz)`` with p_bytes the params record as bytes (:func:`record_bytes` of
-#: :meth:`StiffnessPolicy.params`), carry_bytes the carry's bytes (:func:`record_bytes` of
-#: :func:`new_carry`, a view: the carry is updated in place), work_f, work_i from
-#: :func:`new_step_work`; dt s, dc m, fault (int code), vq m/s (closing speed, NaN:
-#: unknown), saturated (int, 1: a torque limit saturated), ux, uy, uz (unit witness
-#: direction, NaN: unknown). Returns (state code, stiffness N/m, force x, y, z N on the left
-#: arm, threshold m, reported fault code, held). The ahead-of-time build when it matches the
-#: installed sources, else numba's JIT (``dualarm.kernel_info()["policy"]``); the same bits.
-#: No argument is checked: the arrays must be those of :func:`record_bytes` and
-#: :func:`new_step_work`.
-policy_step = _aot.policy_kernels().policy_step
-#: ``time_check(t, last, bad, dt) -> last``: the time faults and steps of a recording, t (n,)
-#: float64 s (contiguous), continuing from the last good time ``last`` (NaN: none); writes
-#: bad (n,) bool (t[i] not finite or not after the last good time) and dt (n,) float64 s
-#: (t[i] - the last good time, 0 for a bad time or the first tick); returns the new last
-#: good time. Compiled as :data:`policy_step` is; nothing is checked.
-time_check = _aot.policy_kernels().time_check
+_COMPILED = _aot.policy_kernels()
+#: :func:`policy_step` without its checks: the monitor's per-tick call, for arrays made by
+#: :func:`record_bytes` and :func:`new_step_work` only. The ahead-of-time build when it
+#: matches the installed sources (it reads its arrays unchecked: anything else may crash
+#: the process), else numba's JIT (``dualarm.kernel_info()["policy"]``); the same bits.
+unchecked_policy_step = _COMPILED.policy_step
+
+
+def _bytes_of(x, dtype: np.dtype, name: str) -> None:
+    if not (isinstance(x, np.ndarray) and x.dtype == np.uint8 and x.ndim == 1
+            and x.flags.c_contiguous and x.shape[0] == dtype.itemsize):
+        raise ValueError(f"Expected `{name}` to be record_bytes() of a {name[:-6]} record "
+                         f"({dtype.itemsize} contiguous uint8)")
+
+
+def _vector_of(x, dtype, n: int, name: str) -> None:
+    if not (isinstance(x, np.ndarray) and x.dtype == dtype and x.ndim == 1
+            and x.flags.c_contiguous and x.shape[0] >= n):
+        raise ValueError(f"Expected `{name}` to be a contiguous {np.dtype(dtype).name} array "
+                         f"of at least {n} values (new_step_work() / the recording's length)")
+
+
+def policy_step(p_bytes, carry_bytes, work_f, work_i, dt, dc, fault, vq, saturated, ux, uy,
+                uz) -> tuple:
+    """One tick of the compiled policy loop, without allocating arrays.
+
+    p_bytes: the params record as bytes (:func:`record_bytes` of
+    :meth:`StiffnessPolicy.params`); carry_bytes: the carry's bytes (:func:`record_bytes`
+    of :func:`new_carry`, a view: the carry is updated in place); work_f, work_i:
+    :func:`new_step_work`; dt s, dc m, fault (int code), vq m/s (closing speed, NaN:
+    unknown), saturated (int, 1: a torque limit saturated), ux, uy, uz (unit witness
+    direction, NaN: unknown).
+
+    Returns (state code, stiffness N/m, force x, y, z N on the left arm, threshold m,
+    reported fault code, held). Raises ValueError for arrays the compiled loop cannot read
+    (:data:`unchecked_policy_step` is the same call without these checks).
+    """
+    _bytes_of(p_bytes, PARAMS_DTYPE, "p_bytes")
+    _bytes_of(carry_bytes, CARRY_DTYPE, "carry_bytes")
+    _vector_of(work_f, np.float64, 11, "work_f")
+    _vector_of(work_i, np.int64, 4, "work_i")
+    return unchecked_policy_step(p_bytes, carry_bytes, work_f, work_i, float(dt), float(dc),
+                                 int(fault), float(vq), int(saturated), float(ux), float(uy),
+                                 float(uz))
+
+
+def time_check(t: np.ndarray, last: float, bad: np.ndarray, dt: np.ndarray) -> float:
+    """The time faults and steps of a recording, continuing from the last good time.
+
+    t (n,) float64 s, contiguous; last: the last good time before it, s (NaN: none).
+    Writes bad (n,) bool (t[i] not finite or not after the last good time) and dt (n,)
+    float64 s (t[i] - the last good time, 0 for a bad time or the first tick); returns the
+    new last good time. Raises ValueError for arrays the compiled loop cannot read.
+    """
+    if not (isinstance(t, np.ndarray) and t.ndim == 1):
+        raise ValueError("Expected `t` to be a 1-d array")
+    n = t.shape[0]
+    _vector_of(t, np.float64, n, "t")
+    _vector_of(bad, np.bool_, n, "bad")
+    _vector_of(dt, np.float64, n, "dt")
+    return float(_COMPILED.time_check(t, float(last), bad, dt))
 
 
 @dataclass(frozen=True)
@@ -304,7 +346,7 @@ class PolicyOutput:
 
 def run_policy(params, dt, dc, fault, carry=None, vq=None, sat=None, u=None) -> PolicyOutput:
     """The compiled policy loop on arrays (NumPy in, NumPy out; the arrays are checked and
-    made contiguous here, then the loop runs as :data:`policy_step` does).
+    made contiguous here, then the loop runs as :func:`policy_step` does).
 
     ``params``: :meth:`StiffnessPolicy.params`; dt, dc (n,) s, m; fault (n,) int codes;
     ``carry`` (:func:`new_carry`) is updated in place when given; vq (n,) m/s, sat (n,)
@@ -330,7 +372,7 @@ def run_policy(params, dt, dc, fault, carry=None, vq=None, sat=None, u=None) -> 
         raise ValueError("Expected `carry` to be new_carry()'s (1,) array")
     out = PolicyOutput(np.empty(n, dtype=np.int64), np.empty(n), np.empty((n, 3)),
                        np.empty(n), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.bool_))
-    _aot.policy_kernels().policy_run(
+    _COMPILED.policy_run(
         record_bytes(params), record_bytes(carry), dt, dc, fault, vq, sat, u, out.state,
         out.stiffness, out.force, out.threshold, out.fault, out.held)
     return out
