@@ -305,3 +305,18 @@ def test_config_show_names_the_kernel(capsys):
     policy = "ahead-of-time" if info["policy"] == "aot" else "JIT (numba)"
     assert first.endswith(f"batches: {batch}; policy loop and CSV formatter: {policy}")
     assert dualarm.kernel_info()["detail"] in first
+
+
+@pytest.mark.parametrize("kind", ["aot", "jit"])
+def test_evaluate_one_refuses_a_config_it_cannot_read(kind):
+    if kind == "aot" and AOT is None:
+        pytest.skip(WHY_NOT)
+    fn = AOT.evaluate_one if kind == "aot" else K.evaluate_one
+    kern = DualArmSystem.paper().kernel
+    cfg, buf, q = kern.single_config(), kern.new_buffer(), np.zeros(7)
+    assert np.isfinite(fn(q, q, cfg, buf)[1])
+    for bad in (cfg[:20].copy(), cfg[:int(cfg[5]) + 2].copy()):
+        with pytest.raises(ValueError, match="config of the wrong size"):
+            fn(q, q, bad, buf)
+    with pytest.raises(ValueError, match="buffer or joint vector"):
+        fn(q, q, cfg, buf[:10].copy())

@@ -70,6 +70,7 @@ from dualarm.distance._layout import (
     H_LIMIT,
     H_POSES,
     H_VERTS,
+    HEADER,
     J_LOWER,
     J_OFFSET,
     J_PT0,
@@ -1146,6 +1147,8 @@ def evaluate_one(ql, qr, cfg, buf):
     element, status, joint).
     """
     npar = int(cfg[5])
+    if not HEADER <= npar <= cfg.shape[0] - 4:
+        raise ValueError("evaluate_one: config of the wrong size")
     params = _view(cfg, 0, (npar,))
     if (buf.shape[0] < int(params[H_BUFFER]) or ql.shape[0] != int(params[0])
             or qr.shape[0] != int(params[2])):
