@@ -15,14 +15,14 @@ _POW10 = np.array([10.0 ** k for k in range(23)])
 _IPOW10 = np.array([10 ** k for k in range(19)], dtype=np.uint64)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _write_uint(out, p, v, width):
     """Write the non-negative integer v (uint64) with at least `width` digits; new p."""
     nd = 1
-    t = v // np.uint64(10)
-    while t > 0:
+    while nd < 19 and v >= _IPOW10[nd]:  # comparisons, not a chain of divisions
         nd += 1
-        t = t // np.uint64(10)
+    if nd == 19 and v >= np.uint64(10000000000000000000):
+        nd = 20
     if nd < width:
         nd = width
     for j in range(nd - 1, -1, -1):
@@ -31,7 +31,7 @@ def _write_uint(out, p, v, width):
     return p + nd
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _write_float(out, p, x, dec, trim, pow10, ipow10):
     """Fixed-point x with `dec` decimals (trailing zeros removed if trim); exponent form with
     15 significant digits when |x| * 10**dec >= 2**53. NaN/inf write nothing."""
