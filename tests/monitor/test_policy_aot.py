@@ -158,6 +158,7 @@ def test_a_replay_never_imports_numba_with_it(tmp_path, fmt):
 @needs_aot
 def test_csv_formatter_same_bytes_as_jit():
     from dualarm.logs import _format
+    from dualarm.logs.csv import _vocabulary
     from dualarm.logs.schema import decimals
 
     rng = np.random.default_rng(11)
@@ -173,14 +174,7 @@ def test_csv_formatter_same_bytes_as_jit():
     trim = np.array([0, 0, 0, 1, 0, 0, 1, 0], np.int64)
     words = [[b"AB-A'B'", b"DE-D'E'"], [b"safe", b"detected", b"fault"]]
     codes = np.stack([rng.integers(0, 2, n), rng.integers(0, 3, n)], axis=1)
-    vocab = np.frombuffer(bytearray(b"".join(w for ws in words for w in ws)), np.uint8)
-    spans, offs, pos = [], [], 0
-    for ws in words:
-        offs.append(len(spans))
-        for w in ws:
-            spans.append((pos, pos + len(w)))
-            pos += len(w)
-    spans, offs = np.array(spans, np.int64), np.array(offs, np.int64)
+    vocab, spans, offs = _vocabulary(words)
     outs = []
     for fn in (AOT.format_rows, _format.format_rows):
         out = np.zeros(n * 400, np.uint8)

@@ -96,14 +96,7 @@ class CsvFormat:
             raise ValueError(f"Expected `num` to have shape (n, {len(self.num_names)}), got "
                              f"{num.shape}")
         n = num.shape[0]
-        vocab_bytes = np.frombuffer(bytearray(b"".join(w for ws in words for w in ws)
-                                              or b"\0"), dtype=np.uint8)
-        spans, offs, pos = [], [], 0
-        for ws in words:
-            offs.append(len(spans))
-            for w in ws:
-                spans.append((pos, pos + len(w)))
-                pos += len(w)
+        vocab_bytes, spans, offs = _vocabulary(words)
         width = self.num_width + sum(max((len(w) for w in ws), default=0) for ws in words)
         out = np.empty(max(n, 1) * width, dtype=np.uint8)
         codes = np.ascontiguousarray(codes, dtype=np.int64).reshape(n, -1)
@@ -115,8 +108,7 @@ class CsvFormat:
             if codes.min() < 0 or (codes >= sizes).any():
                 raise ValueError("Expected every text code to index its column's words")
         m = _aot.log_kernels().format_rows(
-            num, self.kind, self.index, self.dec, self.trim, codes, vocab_bytes,
-            np.array(spans, dtype=np.int64).reshape(-1, 2), np.array(offs, dtype=np.int64),
+            num, self.kind, self.index, self.dec, self.trim, codes, vocab_bytes, spans, offs,
             out)
         return out[:m].tobytes()
 
@@ -125,6 +117,22 @@ class CsvFormat:
         codes = np.zeros((1, len(texts)), dtype=np.int64)
         return self.format(np.array([num], dtype=np.float64), codes,
                            [[t.encode("utf-8")] for t in texts]).decode("utf-8")
+
+
+def _vocabulary(words: list[list[bytes]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The text columns' words as the compiled formatter reads them: every word's bytes
+    (uint8, writable, at least one byte), spans (n_words, 2) int64 (start, end) into them,
+    and offs (n_columns,) int64, the first span of each column."""
+    vocab = np.frombuffer(bytearray(b"".join(w for ws in words for w in ws) or b"\0"),
+                          dtype=np.uint8)
+    spans, offs, pos = [], [], 0
+    for ws in words:
+        offs.append(len(spans))
+        for w in ws:
+            spans.append((pos, pos + len(w)))
+            pos += len(w)
+    return (vocab, np.array(spans, dtype=np.int64).reshape(-1, 2),
+            np.array(offs, dtype=np.int64))
 
 
 def _vector(v, n: int) -> list[float]:
