@@ -31,44 +31,15 @@ def _write_uint(out, p, v, width):
     return p + nd
 
 
-@njit(cache=True, inline="always")
-def _write_float(out, p, x, dec, trim, pow10, ipow10):
-    """Fixed-point x with `dec` decimals (trailing zeros removed if trim); exponent form with
-    15 significant digits when |x| * 10**dec >= 2**53. NaN/inf write nothing."""
-    if not np.isfinite(x):
-        return p
+#: "00" .. "99": the digits are written two per division by 100
+_PAIRS = np.frombuffer(b"".join(b"%02d" % k for k in range(100)), dtype=np.uint8).copy()
+
+
+@njit(cache=True)
+def _write_exponent(out, p, x):
+    """x (finite, nonzero) in exponent form with 15 significant digits,
+    ``-d.dddddddddddddde+XX``; returns the new p."""
     ax = abs(x)
-    scaled = ax * pow10[dec]
-    if scaled < 9007199254740992.0:
-        v = np.uint64(np.rint(scaled))
-        if v == 0:
-            out[p] = 48
-            p += 1
-            if dec > 0 and not trim:
-                out[p] = 46
-                p += 1
-                for _ in range(dec):
-                    out[p] = 48
-                    p += 1
-            return p
-        if x < 0:
-            out[p] = 45
-            p += 1
-        ip = v // ipow10[dec]
-        fp = v - ip * ipow10[dec]
-        p = _write_uint(out, p, ip, 1)
-        if dec > 0:
-            nd = dec
-            if trim:
-                while nd > 0 and fp % np.uint64(10) == 0:
-                    fp = fp // np.uint64(10)
-                    nd -= 1
-            if nd > 0:
-                out[p] = 46
-                p += 1
-                p = _write_uint(out, p, fp, nd)
-        return p
-    # exponent form d.dddddddddddddde+XX
     e10 = int(np.floor(np.log10(ax)))
     m = ax / 10.0 ** e10
     if m >= 10.0:
@@ -108,9 +79,16 @@ def format_rows(num, plan_kind, plan_index, dec, trim, codes, vocab_bytes, vocab
     column j, whose entry vocab_span[vocab_off[j] + code] = (start, end) in vocab_bytes.
     Column c of the output is numeric column plan_index[c] of num with dec[c] decimals
     (plan_kind[c] == 0) or text column plan_index[c] of codes (plan_kind[c] == 1).
+
+    A number is written in fixed point with dec[c] decimals (trailing zeros dropped where
+    trim[c]; zero as "0" or "0.000..."), in exponent form with 15 significant digits when
+    |x| * 10**dec[c] >= 2**53, and as nothing when it is NaN or infinite. The fixed-point
+    path is written out here rather than in a helper: a helper taking the arrays counts
+    their references at every call (a quarter of the time).
     """
     pow10 = _POW10
     ipow10 = _IPOW10
+    pairs = _PAIRS
     p = 0
     ncol = plan_kind.shape[0]
     for r in range(num.shape[0]):
@@ -119,13 +97,64 @@ def format_rows(num, plan_kind, plan_index, dec, trim, codes, vocab_bytes, vocab
                 out[p] = 44
                 p += 1
             j = plan_index[c]
-            if plan_kind[c] == 0:
-                p = _write_float(out, p, num[r, j], dec[c], trim[c] != 0, pow10, ipow10)
-            else:
+            if plan_kind[c] != 0:
                 k = vocab_off[j] + codes[r, j]
                 for b in range(vocab_span[k, 0], vocab_span[k, 1]):
                     out[p] = vocab_bytes[b]
                     p += 1
+                continue
+            x = num[r, j]
+            if not np.isfinite(x):
+                continue
+            d = dec[c]
+            scaled = abs(x) * pow10[d]
+            if scaled >= 9007199254740992.0:
+                p = _write_exponent(out, p, x)
+                continue
+            v = np.uint64(np.rint(scaled))
+            if v == 0:
+                out[p] = 48
+                p += 1
+                if d > 0 and trim[c] == 0:
+                    out[p] = 46
+                    p += 1
+                    for _ in range(d):
+                        out[p] = 48
+                        p += 1
+                continue
+            if x < 0:
+                out[p] = 45
+                p += 1
+            if trim[c] != 0:
+                while d > 0 and v % np.uint64(10) == 0:
+                    v = v // np.uint64(10)
+                    d -= 1
+            # digits: `top` in all (at least one before the point; v < 2**53 < 10**16),
+            # written from the last one back, the d decimals first, then the point
+            top = d + 1
+            while top < 16 and v >= ipow10[top]:
+                top += 1
+            end = p + top + (1 if d > 0 else 0)
+            q = end
+            for part in range(2):
+                k = d if part == 0 else top - d
+                while k >= 2:
+                    h = v // np.uint64(100)
+                    two = 2 * (v - h * np.uint64(100))
+                    q -= 2
+                    out[q] = pairs[two]
+                    out[q + 1] = pairs[two + np.uint64(1)]
+                    v = h
+                    k -= 2
+                if k == 1:
+                    h = v // np.uint64(10)
+                    q -= 1
+                    out[q] = 48 + np.uint8(v - h * np.uint64(10))
+                    v = h
+                if part == 0 and d > 0:
+                    q -= 1
+                    out[q] = 46
+            p = end
         out[p] = 10
         p += 1
     return p
