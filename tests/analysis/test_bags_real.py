@@ -227,7 +227,7 @@ def test_panda_logs_judged_on_the_default_say_another_robot(tmp_path, capsys):
     assert main(["fit", f"{root}/franka_panda/panda.urdf", "--base-link", "panda_link0",
                  "--tip-link", "panda_link8", "--package-dir", f"{root}/franka_panda",
                  "--key-links", "panda_link0,panda_link2,panda_link4,panda_link5,panda_link8",
-                 "--out", str(cfg)]) == 0
+                 "--model", "key-segments", "--out", str(cfg)]) == 0
     capsys.readouterr()
     out = _replay(tmp_path, capsys, log, "--config", cfg, "--out", tmp_path / "b").out
     assert f"replayed {n} rows" in out and "faults: none" in out

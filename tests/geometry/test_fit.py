@@ -352,7 +352,7 @@ def test_cli_fit_writes_a_config_that_loads(tmp_path, capsys):
 
     out = tmp_path / "iiwa14.toml"
     assert main(["fit", IIWA, "--base-link", "lbr_iiwa_link_0", "--tip-link",
-                 "lbr_iiwa_link_7", "--out", str(out)]) == 0
+                 "lbr_iiwa_link_7", "--model", "key-segments", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "| left | lbr_iiwa_link_3 | 3 | BC |" in text and "AB-A'B' clearance" in text
     data = tomllib.loads(out.read_text())
@@ -362,7 +362,7 @@ def test_cli_fit_writes_a_config_that_loads(tmp_path, capsys):
     assert np.allclose(cfg.system.radii, fitted("iiwa14").system.radii)
     # refuses to overwrite
     assert main(["fit", IIWA, "--base-link", "lbr_iiwa_link_0", "--tip-link",
-                 "lbr_iiwa_link_7", "--out", str(out)]) == 2
+                 "lbr_iiwa_link_7", "--model", "key-segments", "--out", str(out)]) == 2
     assert "exists" in capsys.readouterr().err
 
 

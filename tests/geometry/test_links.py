@@ -191,12 +191,12 @@ def test_fit_links_needs_meshes():
         fit_links(iiwa7())
 
 
-def test_cli_fit_per_link_then_distance_and_validate(tmp_path, capsys):
+def test_cli_fit_per_link_by_default_then_distance_and_validate(tmp_path, capsys):
     from dualarm.cli import main
 
     out = tmp_path / "links.toml"
     assert main(["fit", IIWA14, "--base-link", "lbr_iiwa_link_0", "--tip-link",
-                 "lbr_iiwa_link_7", "--model", "per-link", "--hull-vertices", "32",
+                 "lbr_iiwa_link_7", "--hull-vertices", "32",
                  "--refine-band", "0.05", "--handle", "0.06,0.05", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "| left | lbr_iiwa_link_4 | 4 | CD |" in text

@@ -235,8 +235,8 @@ def test_cli_fit_skip_pairs(tmp_path, capsys):
         import re
 
         assert re.search(match, err), err
-    assert main(["fit", *chain, "--skip-pairs", "shoulders", "--out",
-                 str(tmp_path / "z.toml")]) == 2
+    assert main(["fit", *chain, "--model", "key-segments", "--skip-pairs", "shoulders",
+                 "--out", str(tmp_path / "z.toml")]) == 2
     assert "--skip-pairs needs --model per-link" in capsys.readouterr().err
 
 

@@ -1,7 +1,7 @@
 """``dualarm fit`` and ``dualarm validate`` (registered by dualarm.cli).
 
     dualarm fit URDF --base-link L --tip-link L [--config FILE | --preset P] --out FILE
-                [--overwrite] [--model key-segments|per-link] [--hulls all|fixed|none]
+                [--overwrite] [--model per-link|key-segments] [--hulls all|fixed|none]
                 [--hull-vertices N] [--refine-band M] [--skip-pairs none|shoulders|L:R,...]
                 [--handle LENGTH,RADIUS]
     dualarm validate [--config FILE | --preset P] [--urdf URDF --base-link L --tip-link L]
@@ -39,8 +39,9 @@ def register(subparsers) -> None:
     f.add_argument("--out", required=True, metavar="FILE", help="system TOML to write")
     add_overwrite_arg(f, help="replace --out if it exists (without it, it is never "
                               "overwritten)", aliases=("--force",))
-    f.add_argument("--model", choices=("key-segments", "per-link"), default="key-segments",
-                   help="the distance model (default key-segments)")
+    f.add_argument("--model", choices=("key-segments", "per-link"), default="per-link",
+                   help="the distance model (default per-link: it validates tighter on "
+                        "every robot measured, docs/concepts/geometry.md, \"Which model\")")
     f.add_argument("--step-deg", type=float, default=0.25, metavar="DEG",
                    help="key-segments: joint sampling step for links that turn about a joint "
                         "(0.25)")
