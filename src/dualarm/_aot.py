@@ -14,7 +14,8 @@ neither numba nor a compiler at run time (:data:`EXPORTS`):
   (``DualArmSystem.key_points``) and the unit of work of a batch, ``evaluate_range`` (rows
   k_start .. k_stop - 1), compiled to release the GIL: :func:`run_batch` splits a large
   batch over threads of its own (:func:`batch_threads`), as numba's ``evaluate_parallel``
-  does over numba's;
+  does over numba's; ``hull_distance_grid`` (GJK over a grid of poses: the proof of the
+  shoulder pairs a per-link system leaves out, :mod:`dualarm.distance.shoulders`);
 - the policy: ``policy_step`` (one tick), ``policy_run`` (a recording) and ``time_check``
   (a recording's time faults);
 - the CSV logs' number formatter, ``format_rows`` (:mod:`dualarm.logs._format`).
@@ -63,6 +64,7 @@ EXPORTS = {
     "evaluate_one": (_DISTANCE,
                      "Tuple((f8, f8, i8, i8, i8, i8))(f8[:], f8[:], f8[::1], f8[::1])"),
     "key_points_serial": (_DISTANCE, "i8(f8[:, ::1], f8[::1], i8, f8[:, :, ::1])"),
+    "hull_distance_grid": (_DISTANCE, "void(f8[::1], f8[::1], f8[::1], f8[::1], f8[:, ::1])"),
     "evaluate_range": (_DISTANCE, "void(f8[:, ::1], f8[:, ::1], i8, i8, f8[::1], f8[:, ::1], "
                                   "i8[::1], f8[:, ::1], i8[:, ::1])"),
     "policy_step": (_POLICY, "Tuple((i8, f8, f8, f8, f8, f8, i8, b1))(u1[::1], u1[::1], "

@@ -8,14 +8,14 @@ import dualarm
 def test_warm_runs_every_kernel_a_command_compiles(capsys):
     from dualarm.cli.warm import warm
     from dualarm.distance._gjk import gjk
-    from dualarm.geometry.links import _radius_grid
+    from dualarm.geometry.links import _radius_grid_kernel
     from dualarm.logs._format import format_rows
     from dualarm.monitor import _kernels as policy
 
     seconds = warm()
     assert seconds > 0
     assert "numba's cache filled in" in capsys.readouterr().out
-    kernels = [_radius_grid, gjk]
+    kernels = [_radius_grid_kernel(), gjk]
     info = dualarm.kernel_info()
     if info["policy"] == "jit":  # else the commands run the ahead-of-time loop
         kernels += [policy.policy_step, policy.policy_run, policy.time_check]

@@ -165,6 +165,29 @@ def test_batch_same_bits_as_jit(name):
 
 
 @needs_aot
+def test_hull_distance_grid_same_bits_as_jit():
+    """The shoulder pairs' proof (GJK over a grid of poses) ahead of time and JIT."""
+    from dualarm.model.transforms import rotations_about
+
+    rng = np.random.default_rng(4)
+    A = rng.normal(0, 0.1, (40, 3))
+    B = rng.normal(0, 0.1, (25, 3))
+    TA = np.tile(np.eye(4), (7, 1, 1))
+    TA[:, :3, :3] = rotations_about(np.array([0.0, 0.0, 1.0]), np.linspace(-3, 3, 7))
+    TB = np.tile(np.eye(4), (5, 1, 1))
+    TB[:, :3, 3] = np.array([0.3, 0.0, 0.0]) + rng.normal(0, 0.2, (5, 3))
+    TB[0, :3, 3] = 0.0  # overlapping hulls: a bound of 0
+    flat = [np.ascontiguousarray(x.reshape(-1)) for x in (A, TA[:, :3], B, TB[:, :3])]
+    outs = []
+    for fn in (AOT.hull_distance_grid, K.hull_distance_grid):
+        out = np.full((7, 5), np.nan)
+        fn(*flat, out)
+        outs.append(out)
+    assert outs[0].tobytes() == outs[1].tobytes()
+    assert np.all(np.isfinite(outs[0])) and outs[0].min() <= 1e-9 < outs[0].max()
+
+
+@needs_aot
 def test_batch_kernel_releases_the_gil():
     """With a switch interval far longer than the test, a thread holding the GIL keeps it
     until it blocks: this thread can run while the other is in the kernel only if the

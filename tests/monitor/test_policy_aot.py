@@ -131,13 +131,16 @@ def test_run_policy_refuses_what_the_compiled_loop_cannot_read():
 
 REPLAY = ("import sys\nfrom dualarm.cli import main\n"
           "code = main(['replay', sys.argv[1], '--out', sys.argv[2], '--format', sys.argv[3], "
-          "'--no-figures'])\n"
+          "'--no-figures', *sys.argv[4:]])\n"
           "print(code, 'numba' in sys.modules)\n")
 
 
 @needs_aot
-@pytest.mark.parametrize("fmt", ["csv", "parquet"])
-def test_a_replay_never_imports_numba_with_it(tmp_path, fmt):
+@pytest.mark.parametrize(("fmt", "system"), [("csv", ()), ("parquet", ()),
+                                             ("csv", ("--preset", "iiwa7-links"))])
+def test_a_replay_never_imports_numba_with_it(tmp_path, fmt, system):
+    """Nor with a per-link preset, whose left-out shoulder pairs are proven at load (GJK,
+    compiled ahead of time)."""
     pytest.importorskip("pyarrow")
     n = 200
     t = 1.0 + np.arange(n) * 1e-3
@@ -149,7 +152,8 @@ def test_a_replay_never_imports_numba_with_it(tmp_path, fmt):
     log.write_text(",".join(cols) + "\n" + "\n".join(rows) + "\n")
     env = {k: v for k, v in os.environ.items() if k != _aot.ENV}
     env["PYTHONPATH"] = str(Path(dualarm.__file__).resolve().parents[1])
-    p = subprocess.run([sys.executable, "-c", REPLAY, str(log), str(tmp_path / "out"), fmt],
+    p = subprocess.run([sys.executable, "-c", REPLAY, str(log), str(tmp_path / "out"), fmt,
+                        *system],
                        capture_output=True, text=True, env=env, timeout=120, check=False)
     assert p.returncode == 0, p.stderr
     assert p.stdout.split()[-2:] == ["0", "False"], (p.stdout, p.stderr)

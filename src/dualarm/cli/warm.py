@@ -4,14 +4,16 @@ an install loads compiled code instead of compiling it.
     python -m dualarm.cli.warm         # once, after `pip install`
 
 The distance kernels, the policy loop and the CSV formatter are built ahead of time
-(dualarm._aot); what is left for numba's JIT is the capsule fit's radius grid, GJK (a
-per-link preset proves its left-out pairs with it when it is built) and the JIT fallbacks
-of the ahead-of-time kernels. This runs each of them once through the public
-calls the commands use (a replay of a small generated log, a monitor tick of every policy,
-a capsule fit of a few points, one distance on every preset whose robot is installed,
-``dualarm.distance.system.warm_up``), with ``cache=True`` writing the result next to the
-sources (``__pycache__``) or into ``NUMBA_CACHE_DIR``. Numba re-validates each entry
-against its source file, so an edited kernel is compiled again on its next call.
+(dualarm._aot), so is the proof of the shoulder pairs a per-link preset leaves out; what
+is left for numba's JIT is the fit's capsule radius grid and GJK (``dualarm fit``,
+``dualarm validate``) and the JIT fallbacks of the ahead-of-time kernels. This runs each
+of them once through the public calls the commands use (a replay of a small generated log,
+a monitor tick of every policy, a capsule fit of a few points, the distance of two cubes,
+one distance on every preset whose robot is installed, ``dualarm.distance.system.warm_up``),
+with ``cache=True`` writing the result next to the sources (``__pycache__``) or into
+``NUMBA_CACHE_DIR``.
+Numba re-validates each entry against its source file, so an edited kernel is compiled
+again on its next call.
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ def warm(*, quiet: bool = False) -> float:
     """Run every JIT kernel once; returns the seconds it took."""
     from dualarm.cli import main
     from dualarm.distance.system import warm_up
-    from dualarm.geometry.links import fit_capsule
+    from dualarm.geometry.links import fit_capsule, polytope_distance
     from dualarm.geometry.presets import DEFAULT_PRESET, PRESETS, preset
     from dualarm.monitor import CollisionMonitor
     from dualarm.names import POLICIES
@@ -56,6 +58,8 @@ def warm(*, quiet: bool = False) -> float:
         mon.step(0.0, q, q)
         mon.step(0.001, q, q)
     fit_capsule(np.random.default_rng(0).normal(size=(40, 3)) * (0.05, 0.05, 0.2))
+    cube = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float)
+    polytope_distance(cube, cube + 2.0)  # GJK of `fit` and `validate`
     for name in PRESETS:
         try:
             built = preset(name).system

@@ -44,7 +44,7 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 from numba.np.arrayobj import make_array, populate_array
 
-from dualarm.distance._gjk import GJK_STATE, gjk_resumable
+from dualarm.distance._gjk import GJK_STATE, gjk, gjk_resumable
 from dualarm.distance._layout import (
     A_ELEM,
     A_KEY,
@@ -1209,3 +1209,20 @@ def evaluate_one(ql, qr, cfg, buf):
         _pairs_lane(kpl, kpr, 0, Pl, Pr, params, pt, int(ints[0]), int(ints[1]),
                     int(ints[2]), outf, outi, 0, sph, lbs, cand, _view(buf, 12, (REFINE_SCRATCH,)))
     return outf[0, 0], outf[0, 1], int(outi[0, 0]), int(outi[0, 1]), status, joint
+
+
+@njit(cache=True, error_model="numpy")
+def hull_distance_grid(VA, TA, VB, TB, out):
+    """out[i, j] = the certified GJK lower bound of the distance (m) between the convex hull
+    of the points VA (3 n_a,) posed by TA[12 i:12 i + 12] and that of VB (3 n_b,) posed by
+    TB[12 j:12 j + 12] (a pose: the first three rows of a (4, 4) transform, row-major); out
+    (k_a, k_b). The proof of the shoulder pairs (dualarm.distance.shoulders) in one call."""
+    na = VA.shape[0] // 3
+    nb = VB.shape[0] // 3
+    S = np.empty((4, 10))
+    w = np.empty(8)
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            gjk(VA, 0, na, TA, 12 * i, VB, 0, nb, TB, 12 * j, 1.0, 0.0, 0.0, 1e-12, 200,
+                np.inf, S, w)
+            out[i, j] = w[0]

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dualarm import _aot
 from dualarm.model.arm import Arm
 from dualarm.model.links import LinkCapsule
 from dualarm.model.transforms import apply_transform
@@ -128,16 +129,20 @@ def _angles(arm: Arm, frame: int, step: float) -> tuple[np.ndarray, np.ndarray]:
     return theta, arm.frames(q, check_limits=False)[:, frame]
 
 
-def _lower_distance(A: np.ndarray, B: np.ndarray, Ta: np.ndarray, Tb: np.ndarray) -> float:
-    """Certified GJK lower bound of the distance (m) between conv(A) and conv(B) posed by
-    the (4, 4) transforms Ta, Tb."""
-    from dualarm.distance._gjk import gjk  # numba: only a per-link system with skip_pairs
-
-    out = np.empty(8)
-    gjk(np.ascontiguousarray(A.ravel()), 0, len(A), np.ascontiguousarray(Ta[:3].ravel()), 0,
-        np.ascontiguousarray(B.ravel()), 0, len(B), np.ascontiguousarray(Tb[:3].ravel()), 0,
-        1.0, 0.0, 0.0, 1e-12, 200, np.inf, np.empty((4, 10)), out)
-    return float(out[0])
+def _lower_distances(A: np.ndarray, B: np.ndarray, Ta: np.ndarray, Tb: np.ndarray
+                     ) -> np.ndarray:
+    """Certified GJK lower bounds of the distance (m) between conv(A) posed by each of the
+    transforms Ta (k_a, 4, 4) and conv(B) posed by each of Tb (k_b, 4, 4): (k_a, k_b). A (n_a,
+    3), B (n_b, 3) points. One compiled call (ahead of time where installed: no numba)."""
+    VA = np.ascontiguousarray(A, dtype=np.float64).reshape(-1)
+    VB = np.ascontiguousarray(B, dtype=np.float64).reshape(-1)
+    TA = np.ascontiguousarray(np.asarray(Ta, dtype=np.float64)[:, :3, :]).reshape(-1)
+    TB = np.ascontiguousarray(np.asarray(Tb, dtype=np.float64)[:, :3, :]).reshape(-1)
+    if VA.size == 0 or VB.size == 0 or VA.size % 3 or VB.size % 3:
+        raise ValueError("Expected two non-empty point sets of shape (n, 3)")
+    out = np.empty((TA.size // 12, TB.size // 12))
+    _aot.kernels().hull_distance_grid(VA, TA, VB, TB, out)
+    return out
 
 
 def _reach(arm: Arm, c: LinkCapsule, P: tuple[np.ndarray, float]) -> float:
@@ -157,8 +162,7 @@ def _bound(left: Arm, right: Arm, base_left, base_right, cl: LinkCapsule, cr: Li
     tr, Tr = _angles(right, cr.frame, step)
     Tl = np.asarray(base_left, dtype=np.float64) @ Tl
     Tr = np.asarray(base_right, dtype=np.float64) @ Tr
-    d = np.array([[_lower_distance(Pl[0], Pr[0], A, B) for B in Tr] for A in Tl]
-                 ) - Pl[1] - Pr[1]
+    d = _lower_distances(Pl[0], Pr[0], Tl, Tr) - Pl[1] - Pr[1]
     hl = float(tl[1] - tl[0]) if len(tl) > 1 else 0.0
     hr = float(tr[1] - tr[0]) if len(tr) > 1 else 0.0
     lip = (_reach(left, cl, Pl) * hl + _reach(right, cr, Pr) * hr) / 2

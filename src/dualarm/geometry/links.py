@@ -32,9 +32,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
 
-from dualarm.distance._gjk import gjk
 from dualarm.distance.shoulders import (
     SHOULDER_STEP,
     ShoulderPair,
@@ -80,7 +78,7 @@ def _line_capsule(X: np.ndarray, c: np.ndarray, u: np.ndarray, grid: int = 48
     rmin = math.sqrt(float(rho2.max()))
     span = max(float(t.max() - t.min()), 1e-9)
     rs = rmin + _grid_squares(grid) * 0.75 * span
-    vol, k, t0, t1 = _radius_grid(t, rho2, rs)
+    vol, k, t0, t1 = _radius_grid_kernel()(t, rho2, rs)
     return vol, float(rs[k]), t0, t1
 
 
@@ -92,7 +90,15 @@ def _grid_squares(grid: int) -> np.ndarray:
     return g
 
 
-@njit(cache=True, nogil=True)
+@functools.cache
+def _radius_grid_kernel():
+    """:func:`_radius_grid` compiled by numba, imported on the first fit (a preset or a
+    fitted file loads without it)."""
+    from numba import njit
+
+    return njit(cache=True, nogil=True)(_radius_grid)
+
+
 def _radius_grid(t, rho2, rs):  # pragma: no cover - compiled
     """For each radius r of ``rs``: the capsule's ends t0 = min(t + s), t1 = max(t - s)
     with s = sqrt(max(r^2 - rho2, 0)), and its volume; the first radius of least volume.
@@ -229,6 +235,8 @@ def polytope_distance(A, B, *, pose_a=None, pose_b=None) -> tuple[float, float]:
     """(certified lower bound, upper bound) of the distance (m) between conv(A) and
     conv(B), vertices (k, 3) each, optionally posed by (4, 4) transforms (GJK,
     :mod:`dualarm.distance._gjk`)."""
+    from dualarm.distance._gjk import gjk  # numba: fitting and checks only
+
     def pose(T):
         if T is None:
             return _IDENTITY.copy()
