@@ -6,12 +6,13 @@
 Generates ``--sessions`` joint-only Parquet session logs (t and the 14 joint angles, 1 kHz,
 smooth random motion within 90 % of the limits of the paper's arms, as
 benchmarks/bench_replay.py) with ``--rows-total`` rows in all into a temporary directory
-(after checking the free disk space: about 125 bytes a row), then runs
-:func:`dualarm.analysis.fleet.analyze` on a local Dask cluster of 1 and 2 worker processes
-(one thread each) and reports rows/s and the peak resident memory of each worker
-(VmHWM, queried on the workers after the run). ``--check`` also replays every
-session alone in this process and compares the per-session numbers (rows, min dc and its
-time and pair, time below df, detections, faults): they must be identical.
+(after checking the free disk space: about 125 bytes a row), waits for the kernel to write
+them back to disk (``os.sync``), then runs :func:`dualarm.analysis.fleet.analyze` on a
+local Dask cluster of 1 and 2 worker processes (one thread each) and reports rows/s and
+the peak resident memory of each worker (VmHWM, queried on the workers after the run).
+``--check`` also replays every session alone in this process and compares the per-session
+numbers (rows, min dc and its time and pair, time below df, detections, faults): they must
+be identical.
 Prints a Markdown table and writes it to benchmarks/results/analyze.md (an existing one
 only with ``--overwrite``). Not a test.
 """
@@ -129,6 +130,12 @@ def main() -> None:
     t0 = time.perf_counter()
     paths = generate(work / "sessions", args.sessions, args.rows_total, system)
     t_gen = time.perf_counter() - t0
+    # the kernel writes the new files back to disk for a while after they are closed:
+    # let it finish first, so the analysis does not share the cores with that write-back
+    # (an analysis reads sessions recorded long before)
+    t0 = time.perf_counter()
+    os.sync()
+    t_sync = time.perf_counter() - t0
     size = sum(p.stat().st_size for p in paths)
     n = sum(int(open_log(p).num_rows) for p in paths)
     results = {}
@@ -165,7 +172,8 @@ def main() -> None:
              f"`{cmd}` on {os.cpu_count()} CPUs ({platform.processor() or platform.machine()}"
              f"), Python {platform.python_version()}; load average {load:.1f} at the end "
              f"(other processes busy). Input: {size / 1e9:.2f} GB of Parquet "
-             f"(generated in {t_gen:.0f} s).", "",
+             f"(generated in {t_gen:.0f} s, written back to disk in {t_sync:.0f} s before "
+             "the runs).", "",
              "| workers | time (s) | rows/s | peak memory per worker (MB) |",
              "|---:|---:|---:|---|"]
     for w, r in results.items():
