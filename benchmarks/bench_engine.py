@@ -1,9 +1,11 @@
 """Time of one joint-state datagram through the monitor's tick engine, in process, by stage.
 
-Run:  python benchmarks/bench_engine.py [--n 20000] [--profile] [--against DIR --rounds 5]
+Run:  python benchmarks/bench_engine.py [--n 20000] [--preset NAME] [--profile]
+                                        [--against DIR --rounds 5]
 
 20 000 protocol-2 joint-state datagrams (HMAC-SHA256, both arms alternating every 0.5 ms,
-the load test's path on the default system ``iiwa7-covered``, policy ``paper``, the
+the load test's path on the default system ``iiwa7-covered`` or ``--preset``, policy
+``paper``, the
 commands' fault hold) go through :meth:`Engine.on_datagram`, each followed by the binary
 log record the server queues for its log writer (the row with its latency); no socket, no
 pipe. Prints:
@@ -66,13 +68,13 @@ def datagrams(n: int) -> list[bytes]:
     return out
 
 
-def new_engine():
+def new_engine(system: str | None = None):
     from dualarm.geometry.presets import DEFAULT_PRESET, preset
     from dualarm.monitor import DEFAULT_FAULT_HOLD
     from dualarm.service import protocol as P
     from dualarm.service.engine import Engine
 
-    return Engine(preset(DEFAULT_PRESET).system, "paper", timeout=0.005,
+    return Engine(preset(system or DEFAULT_PRESET).system, "paper", timeout=0.005,
                   keys=P.ArmKeys(*KEYS), fault_hold=DEFAULT_FAULT_HOLD, epoch=9, t0_ns=T0_NS)
 
 
@@ -95,9 +97,9 @@ def _record_fn():
     return record
 
 
-def end_to_end(n: int) -> np.ndarray:
+def end_to_end(n: int, system: str | None = None) -> np.ndarray:
     """Per-datagram time, ns: on_datagram + the log record, (n - WARM,) after the warm-up."""
-    eng = new_engine()
+    eng = new_engine(system)
     data = datagrams(n)
     record = _record_fn()
     addrs = (("127.0.0.1", 40001), ("127.0.0.1", 40002))
@@ -136,7 +138,7 @@ def _min_chunk_mean(fn, items, repeat: int = 3, setup=None) -> float:
     return best / 1e3
 
 
-def stages(n: int) -> list[tuple[str, float]]:
+def stages(n: int, system: str | None = None) -> list[tuple[str, float]]:
     """Each stage alone on the recorded inputs of the same run: (name, mean us)."""
     import hmac
 
@@ -154,7 +156,7 @@ def stages(n: int) -> list[tuple[str, float]]:
     data = datagrams(n)
     keys = P.ArmKeys(*KEYS)
     key_of = (keys.left, keys.right)
-    eng = new_engine()
+    eng = new_engine(system)
     addrs = (("127.0.0.1", 40001), ("127.0.0.1", 40002))
     outs = [eng.on_datagram(d, T0_NS + i * PERIOD_NS, addrs[i & 1])
             for i, d in enumerate(data)]
@@ -233,7 +235,7 @@ def stages(n: int) -> list[tuple[str, float]]:
     e2e = {}
 
     def e2e_setup():
-        e2e["eng"] = new_engine()
+        e2e["eng"] = new_engine(system)
         e2e["rec"] = _record_fn()
 
     def e2e_one(i):
@@ -311,11 +313,11 @@ def _stage(key) -> str:
     return "other (builtins: struct, numpy, ...)"
 
 
-def profile(n: int) -> list[tuple[str, float]]:
+def profile(n: int, system: str | None = None) -> list[tuple[str, float]]:
     """cProfile's own time per function over end_to_end, summed by stage: (stage, share)."""
     pr = cProfile.Profile()
     pr.enable()
-    end_to_end(n)
+    end_to_end(n, system)
     pr.disable()
     st = pstats.Stats(pr)
     by: dict[str, float] = {}
@@ -349,24 +351,27 @@ def main() -> int:
     ap.add_argument("--against", type=Path, metavar="DIR",
                     help="another source tree: p50 of both, alternately, in fresh processes")
     ap.add_argument("--rounds", type=int, default=5, help="rounds of --against (default 5)")
+    ap.add_argument("--preset", metavar="NAME",
+                    help="the system (a preset; default the commands' default system)")
     args = ap.parse_args()
     import dualarm
 
     load0 = os.getloadavg()
-    lat = end_to_end(args.n)
+    lat = end_to_end(args.n, args.preset)
     p = np.percentile(lat, [50, 99]) / 1e3
     print(f"# bench_engine: {time.strftime('%Y-%m-%d %H:%M')} UTC, {cpu_model()}, "
           f"{os.cpu_count()} cores, Python {platform.python_version()}, kernel "
-          f"{dualarm.kernel_info()['single']}, load {load0[0]:.2f}")
+          f"{dualarm.kernel_info()['single']}, system {args.preset or 'default'}, load "
+          f"{load0[0]:.2f}")
     print(f"\non_datagram + log record, {lat.size} datagrams after {WARM} warm-up: "
           f"p50 {p[0]:.1f} us, p99 {p[1]:.1f} us, max {lat.max() / 1e3:.1f} us, "
           f"mean {lat.mean() / 1e3:.1f} us")
     print("\n| stage | time per datagram (us, fastest chunk of 50) |\n|---|---|")
-    for name, us in stages(args.n):
+    for name, us in stages(args.n, args.preset):
         print(f"| {name} | {us:.2f} |")
     if args.profile:
         print("\n| stage (cProfile own time) | share |\n|---|---|")
-        for name, share in profile(args.n):
+        for name, share in profile(args.n, args.preset):
             print(f"| {name} | {100 * share:.1f} % |")
     if args.against is not None:
         print(f"\n| round | this tree p50 / p99 (us) | {args.against} p50 / p99 (us) | load |"
