@@ -48,6 +48,7 @@ from dualarm.logs.system import (
 from dualarm.logs.table import (
     Log,
     Relocate,
+    column_values,
     log_from_arrow,
     log_from_columns,
     pair_index,
@@ -61,8 +62,6 @@ __all__ = ["CSV_BLOCK_BYTES", "CsvFileWriter", "CsvFormat", "CsvReader", "LogWri
 #: Bytes per block of the streaming CSV reader (about 45 000 rows of the replay minimum).
 CSV_BLOCK_BYTES = 8 << 20
 _COMMENT = "# " + SYSTEM_KEY + " "
-#: Numeric schema columns in Log.numeric_matrix order, then stiffness and the commands.
-_NUM_ORDER = [c for c in LOG_COLUMNS if c in NUMERIC]
 
 
 def system_comment(system: LogSystem | None) -> str:
@@ -296,10 +295,10 @@ class CsvFileWriter:
     def write(self, log: Log) -> None:
         """Append the rows of ``log`` (validated by the caller)."""
         fmt = self._fmt
-        full = np.concatenate([log.numeric_matrix(), log.stiffness_left[:, None],
-                               log.stiffness_right[:, None], log.threshold[:, None],
-                               log.repulsion_left, log.repulsion_right], axis=1)
-        num = full[:, [_NUM_ORDER.index(c) for c in fmt.num_names]]
+        # the formatter's rows: each numeric column copied once into its place
+        num = np.empty((len(log), len(fmt.num_names)))
+        for k, c in enumerate(fmt.num_names):
+            num[:, k] = column_values(log, c)
         codes, words = [], []
         for c in fmt.text_names:
             if c == "pair":
