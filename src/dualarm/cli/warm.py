@@ -11,9 +11,8 @@ of them once through the public calls the commands use (a replay of a small gene
 a monitor tick of every policy, a capsule fit of a few points, the distance of two cubes,
 one distance on every preset whose robot is installed, ``dualarm.distance.system.warm_up``),
 with ``cache=True`` writing the result next to the sources (``__pycache__``) or into
-``NUMBA_CACHE_DIR``.
-Numba re-validates each entry against its source file, so an edited kernel is compiled
-again on its next call.
+``NUMBA_CACHE_DIR``. Numba re-validates each entry against its source file, so an edited
+kernel is compiled again on its next call.
 """
 
 from __future__ import annotations
