@@ -138,6 +138,19 @@ def format_rows(num, plan_kind, plan_index, dec, trim, codes, vocab_bytes, vocab
             q = end
             for part in range(2):
                 k = d if part == 0 else top - d
+                while k >= 4:  # four digits a step: the two pairs' divisions overlap
+                    h = v // np.uint64(10000)
+                    r4 = v - h * np.uint64(10000)
+                    a = r4 // np.uint64(100)
+                    two_a = 2 * a
+                    two_b = 2 * (r4 - a * np.uint64(100))
+                    q -= 4
+                    out[q] = pairs[two_a]
+                    out[q + 1] = pairs[two_a + np.uint64(1)]
+                    out[q + 2] = pairs[two_b]
+                    out[q + 3] = pairs[two_b + np.uint64(1)]
+                    v = h
+                    k -= 4
                 while k >= 2:
                     h = v // np.uint64(100)
                     two = 2 * (v - h * np.uint64(100))
