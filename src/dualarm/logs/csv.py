@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -439,9 +440,13 @@ def _header(path: Path, head: bytes, lineno: int, required: tuple[str, ...]
     return tuple(header)
 
 
+_NOT_BLANK = re.compile(rb"\S")
+
+
 def _line_blocks(path: Path, start: int, size: int):
     """The bytes of ``path`` from ``start`` in blocks of about ``size`` that end at a line
-    end (the last one may not); blocks of blank lines only are skipped."""
+    end (the last one may not), as memoryviews (no copy of a block); blocks of blank lines
+    only are skipped."""
     with open(path, "rb") as f:
         f.seek(start)
         rest = b""
@@ -449,16 +454,16 @@ def _line_blocks(path: Path, start: int, size: int):
             data = f.read(size)
             if not data:
                 if rest.strip():
-                    yield rest
+                    yield memoryview(rest)
                 return
-            buf = rest + data
+            buf = rest + data if rest else data
             cut = buf.rfind(b"\n") + 1
             if cut == 0:
                 rest = buf
                 continue
             rest = buf[cut:]
-            if buf[:cut].strip():
-                yield buf[:cut]
+            if _NOT_BLANK.search(buf, 0, cut):
+                yield memoryview(buf)[:cut]
 
 
 class _Lines:
