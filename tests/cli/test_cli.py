@@ -29,6 +29,26 @@ def run(capsys, *argv):
     return code, out, err
 
 
+def test_a_config_file_is_named_as_a_log_records_it(tmp_path, capsys):
+    """A file's system is a preset when it equals one, else "a system that is no preset",
+    the words of a replay's record (not the base preset it was built on)."""
+    from dualarm.logs import log_system
+
+    same = tmp_path / "same.toml"
+    same.write_text('[system]\npreset = "paper"\n')
+    other = tmp_path / "other.toml"
+    other.write_text('threshold = 0.25\n')
+    for path, want in ((same, "preset paper"), (other, "a system that is no preset")):
+        code, out, _ = run(capsys, "distance", "--config", str(path), "--left", LEFT_DEG,
+                           "--right", RIGHT_DEG, "--degrees")
+        assert code == 0
+        assert out.splitlines()[0].startswith(f"system       : {path}: {want} (sha256 ")
+    digest = log_system(DualArmSystem.paper(), name="paper").digest
+    assert f"(sha256 {digest[:12]})" in run(capsys, "distance", "--config", str(same),
+                                            "--left", LEFT_DEG, "--right", RIGHT_DEG,
+                                            "--degrees")[1]
+
+
 def test_distance_text_degrees(capsys):
     code, out, err = run(capsys, "distance", "--left", LEFT_DEG, "--right", RIGHT_DEG,
                          "--degrees")

@@ -67,12 +67,13 @@ def _radii_text(r) -> str:
 
 def system_summary(args, cfg) -> tuple[str, str, str]:
     """The system a command without a log judges with (``monitor``, ``ros2``,
-    ``distance``): (where it comes from and its digest, e.g. ``preset iiwa7-covered
-    (sha256 1a2b3c4d5e6f)``; what it is, e.g. its radii, df and pairs; its full sha256)."""
+    ``distance``): (where it comes from and its digest, in the words a log's record uses,
+    e.g. ``preset iiwa7-covered (sha256 1a2b3c4d5e6f)`` or ``fitted.toml: a system that is
+    no preset (sha256 ...)``; what it is, e.g. its radii, df and pairs; its full sha256)."""
     from dualarm.logs import log_system
 
     rec = log_system(cfg.system, name=cfg.preset if args.config is None else None)
-    src = f"preset {cfg.preset}" + (f" + {args.config}" if args.config else "")
+    head = f"{args.config}: {rec.label}" if args.config else rec.label
     system = cfg.system
     if system.model == "per-link":   # its own elements: the links (answers, log, stream)
         from dualarm.distance.shoulders import skipped_text
@@ -86,7 +87,7 @@ def system_summary(args, cfg) -> tuple[str, str, str]:
         what = (f"radii left {_radii_text(system.radii[0])}, right "
                 f"{_radii_text(system.radii[1])} m (AB, BC, CD, DE), df "
                 f"{system.threshold:g} m, {len(system.pairs)} pairs")
-    return f"{src} (sha256 {rec.digest[:12]})", what, rec.digest
+    return head, what, rec.digest
 
 
 def limit_notes(s: dict, judged_by: str, *, degrees: bool, bag: bool,
