@@ -204,6 +204,11 @@ def test_cli_fit_per_link_by_default_then_distance_and_validate(tmp_path, capsys
            "radius 0.05 m" in text
     data = tomllib.loads(out.read_text())
     assert data["model"] == "per-link" and data["refine_band"] == 0.05
+    head = out.read_text().splitlines()[0]  # the command that writes the same file
+    assert head.startswith(f"# fitted by `dualarm fit {IIWA14} --base-link lbr_iiwa_link_0 "
+                           "--tip-link lbr_iiwa_link_7 --model per-link --hulls all "
+                           "--hull-vertices 32 --refine-band 0.05 --skip-pairs none "
+                           "--handle 0.06,0.05 --out FILE`")
     assert len(data["links"]["left"]) == 9 and len(data["links"]["left"][0]["hull"]) <= 32
     assert data["links"]["right"][-1] == {"link": "handle", "frame": 8, "start": [0, 0, 0],
                                           "end": [0, 0, 0.06], "radius": 0.05, "segment": 3}

@@ -175,6 +175,30 @@ def _handle(text: str) -> tuple[float, float]:
     return length, radius
 
 
+def _fit_command(args: argparse.Namespace) -> str:
+    """The ``dualarm fit`` command that writes the same file (for its header comment)."""
+    import shlex
+
+    words = ["dualarm", "fit", args.urdf, "--base-link", args.base_link, "--tip-link",
+             args.tip_link]
+    for d in args.package_dir:
+        words += ["--package-dir", d]
+    for flag, value in (("--key-links", args.key_links), ("--config", args.config),
+                        ("--preset", args.preset)):
+        if value:
+            words += [flag, value]
+    words += ["--model", args.model]
+    if args.model == "per-link":
+        words += ["--hulls", args.hulls, "--hull-vertices", str(args.hull_vertices),
+                  "--refine-band", str(args.refine_band)]
+        for flag, value in (("--skip-pairs", args.skip_pairs), ("--handle", args.handle)):
+            if value is not None:
+                words += [flag, value]
+    else:
+        words += ["--step-deg", f"{args.step_deg:g}"]
+    return " ".join(shlex.quote(str(w)) for w in words) + " --out FILE"
+
+
 def _cmd_fit(args: argparse.Namespace) -> int:
     from dualarm.cli._common import CLIError, load_system_arg, refuse_existing
     from dualarm.config import Config, config_to_toml, load_config
@@ -242,8 +266,8 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     text = config_to_toml(Config(system=system, sections=cfg.sections,
                                  monitor=cfg.monitor, service=cfg.service, sim=cfg.sim))
     text = text.replace("# dualarm system description",
-                        f"# fitted by `dualarm fit {args.urdf} --model {args.model}` "
-                        "(docs/concepts/geometry.md)\n# dualarm system description", 1)
+                        f"# fitted by `{_fit_command(args)}` (docs/concepts/geometry.md)\n"
+                        "# dualarm system description", 1)
     try:
         out.write_text(text, encoding="utf-8")
     except OSError as exc:
