@@ -258,8 +258,9 @@ def _fig_distance(Figure, log: Log, system: DualArmSystem | None, title: str):
     _shade(ax, t, rows, log)
     dc = _judged_dc(log, rows)
     tt, yy = _envelope(t, dc)
-    ax.plot(tt, yy, color="k", lw=1.4, label="dc = d − r_i − r_j (not drawn for fault rows)",
-            zorder=3)
+    per_link = system is not None and system.model == "per-link"
+    what = ("dc, the links' clearance" if per_link else "dc = d − r_i − r_j")
+    ax.plot(tt, yy, color="k", lw=1.4, label=f"{what} (not drawn for fault rows)", zorder=3)
     ax.axhline(df, color=_FAULT_COLOR, ls="--", lw=1.4, label=f"df = {df:.3f} m{df_note}",
                zorder=2)
     if np.isfinite(dc).any():
