@@ -225,7 +225,12 @@ def test_cli_fit_per_link_by_default_then_distance_and_validate(tmp_path, capsys
     vdir = tmp_path / "val"
     assert main(["validate", "--config", str(out), "--samples", "40", "--out",
                  str(vdir)]) == 0
-    assert "false stiffening" in (vdir / "validate.md").read_text()
+    md = (vdir / "validate.md").read_text()
+    assert "false stiffening" in md
+    # how it was made: the command, when, where
+    assert md.splitlines()[-1].startswith(f"`dualarm validate --config {out} --samples 40 "
+                                          "--seed 0 --out DIR` — ")
+    assert " UTC, " in md.splitlines()[-1] and "CPUs, load " in md.splitlines()[-1]
     assert (vdir / "validate.png").stat().st_size > 1000
     assert main(["validate", "--config", str(out), "--samples", "5", "--out",
                  str(vdir)]) == 2

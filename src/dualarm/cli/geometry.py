@@ -280,6 +280,33 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     return 0
 
 
+def _provenance(args: argparse.Namespace) -> str:
+    """The line of validate.md that says how it was made: the command (``--out DIR``
+    standing for the directory), the time (UTC), the host and its load."""
+    import os
+    import platform
+    import shlex
+    import time
+
+    words = ["dualarm", "validate"]
+    for flag, value in (("--config", args.config), ("--preset", args.preset),
+                        ("--urdf", args.urdf), ("--base-link", args.base_link),
+                        ("--tip-link", args.tip_link), ("--key-links", args.key_links),
+                        ("--samples", args.samples), ("--log", args.log)):
+        if value is not None:
+            words += [flag, str(value)]
+    for d in args.package_dir:
+        words += ["--package-dir", d]
+    words += ["--seed", str(args.seed)]
+    try:
+        load = f"load {os.getloadavg()[0]:.2f}"
+    except OSError:  # pragma: no cover - no load average on this platform
+        load = "load unknown"
+    return (f"`{' '.join(shlex.quote(w) for w in words)} --out DIR` — "
+            f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {platform.machine()}, "
+            f"{os.cpu_count()} CPUs, {load}")
+
+
 def _cmd_validate(args: argparse.Namespace) -> int:
     from dualarm.cli._common import CLIError, load_system_arg, refuse_existing
     from dualarm.geometry.validate import format_validation, scatter_plot, validate
@@ -335,7 +362,8 @@ def _cmd_validate(args: argparse.Namespace) -> int:
         d = Path(args.out)
         try:
             d.mkdir(parents=True, exist_ok=True)
-            (d / "validate.md").write_text(text + "\n", encoding="utf-8")
+            (d / "validate.md").write_text(f"{text}\n\n{_provenance(args)}\n",
+                                           encoding="utf-8")
         except OSError as exc:
             raise CLIError(f"cannot write to {d}: {exc.strerror}") from exc
         try:
