@@ -175,28 +175,30 @@ def _handle(text: str) -> tuple[float, float]:
     return length, radius
 
 
-def _fit_command(args: argparse.Namespace) -> str:
-    """The ``dualarm fit`` command that writes the same file (for its header comment)."""
+def _command(words: list[str], args: argparse.Namespace, dests: tuple[str, ...]) -> str:
+    """``words`` and then ``--flag value`` for each option of ``dests`` that is set (its
+    flag is the dest's name with dashes; every ``--package-dir`` repeated), shell-quoted:
+    the command line of a run, for the files it writes."""
     import shlex
 
-    words = ["dualarm", "fit", args.urdf, "--base-link", args.base_link, "--tip-link",
-             args.tip_link]
-    for d in args.package_dir:
-        words += ["--package-dir", d]
-    for flag, value in (("--key-links", args.key_links), ("--config", args.config),
-                        ("--preset", args.preset)):
-        if value:
-            words += [flag, value]
-    words += ["--model", args.model]
-    if args.model == "per-link":
-        words += ["--hulls", args.hulls, "--hull-vertices", str(args.hull_vertices),
-                  "--refine-band", str(args.refine_band)]
-        for flag, value in (("--skip-pairs", args.skip_pairs), ("--handle", args.handle)):
-            if value is not None:
-                words += [flag, value]
-    else:
-        words += ["--step-deg", f"{args.step_deg:g}"]
-    return " ".join(shlex.quote(str(w)) for w in words) + " --out FILE"
+    words = list(words)
+    for dest in dests:
+        value = getattr(args, dest)
+        for v in (value if dest == "package_dir" else [value]):
+            if v is not None and v != "":
+                words += ["--" + dest.replace("_", "-"), str(v)]
+    return " ".join(shlex.quote(str(w)) for w in words)
+
+
+_CHAIN_DESTS = ("base_link", "tip_link", "package_dir", "key_links", "config", "preset")
+
+
+def _fit_command(args: argparse.Namespace) -> str:
+    """The ``dualarm fit`` command that writes the same file (for its header comment)."""
+    model = (("hulls", "hull_vertices", "refine_band", "skip_pairs", "handle")
+             if args.model == "per-link" else ("step_deg",))
+    return _command(["dualarm", "fit", args.urdf], args,
+                    (*_CHAIN_DESTS, "model", *model)) + " --out FILE"
 
 
 def _cmd_fit(args: argparse.Namespace) -> int:
@@ -285,26 +287,16 @@ def _provenance(args: argparse.Namespace) -> str:
     standing for the directory), the time (UTC), the host and its load."""
     import os
     import platform
-    import shlex
     import time
 
-    words = ["dualarm", "validate"]
-    for flag, value in (("--config", args.config), ("--preset", args.preset),
-                        ("--urdf", args.urdf), ("--base-link", args.base_link),
-                        ("--tip-link", args.tip_link), ("--key-links", args.key_links),
-                        ("--samples", args.samples), ("--log", args.log)):
-        if value is not None:
-            words += [flag, str(value)]
-    for d in args.package_dir:
-        words += ["--package-dir", d]
-    words += ["--seed", str(args.seed)]
+    cmd = _command(["dualarm", "validate", *(["--urdf", args.urdf] if args.urdf else [])],
+                   args, (*_CHAIN_DESTS, "samples", "log", "seed"))
     try:
         load = f"load {os.getloadavg()[0]:.2f}"
     except OSError:  # pragma: no cover - no load average on this platform
         load = "load unknown"
-    return (f"`{' '.join(shlex.quote(w) for w in words)} --out DIR` — "
-            f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {platform.machine()}, "
-            f"{os.cpu_count()} CPUs, {load}")
+    return (f"`{cmd} --out DIR` — {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
+            f"{platform.machine()}, {os.cpu_count()} CPUs, {load}")
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
