@@ -86,6 +86,18 @@ def test_round_trip_chunks_and_progress(tmp_path):
     assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
 
 
+def test_a_chunk_of_several_formatter_blocks_writes_the_bytes_of_small_chunks(tmp_path):
+    from dualarm.logs.csv import _WRITE_ROWS
+
+    n = 2 * _WRITE_ROWS + 37  # three blocks, the last one short
+    log = random_log(np.random.default_rng(4), n)
+    log.dc[_WRITE_ROWS - 1:_WRITE_ROWS + 1] = np.nan  # empty fields at a block's edge
+    write_log(tmp_path / "one.csv", log, chunk=n)
+    write_log(tmp_path / "small.csv", log, chunk=97)
+    assert (tmp_path / "one.csv").read_bytes() == (tmp_path / "small.csv").read_bytes()
+    assert_logs_close(log, read_log(tmp_path / "one.csv"))
+
+
 def test_writer_rows_equal_write_log(tmp_path):
     rng = np.random.default_rng(3)
     log = random_log(rng, 40)
@@ -561,3 +573,29 @@ def test_the_csv_formatter_refuses_what_its_compiled_loop_cannot_read():
     for bad in (2, -1):
         with pytest.raises(ValueError, match="text code"):
             fmt.format(np.array([[0.5, 0.25]]), np.array([[bad]]), words)
+
+
+def test_the_csv_formatters_fast_path_writes_the_same_bytes_and_checks_its_arrays():
+    from dualarm.logs.csv import CsvFormat
+
+    fmt = CsvFormat(("t", "d", "state"))
+    words = [[b"safe", b"fault"]]
+    vocab = fmt.vocabulary(words)
+    num = np.array([[0.5, 0.25], [1.0, -0.125]])
+    codes = np.array([[1], [0]])
+    out = np.empty(2 * vocab.row_bytes, dtype=np.uint8)
+    m = fmt.format_into(num, codes, vocab, out)
+    assert out[:m].tobytes() == fmt.format(num, codes, words) == (
+        b"0.5,0.250000,fault\n1,-0.125000,safe\n")
+    with pytest.raises(ValueError, match="at least"):
+        fmt.format_into(num, codes, vocab, out[:vocab.row_bytes])
+    with pytest.raises(ValueError, match="C-contiguous float64"):
+        fmt.format_into(np.asfortranarray(num), codes, vocab, out)
+    with pytest.raises(ValueError, match="C-contiguous float64"):
+        fmt.format_into(num.astype(np.float32), codes, vocab, out)
+    with pytest.raises(ValueError, match="text columns"):
+        fmt.format_into(num, codes.astype(np.int32), vocab, out)
+    with pytest.raises(ValueError, match="text code"):
+        fmt.format_into(num, codes + 1, vocab, out)
+    with pytest.raises(ValueError, match="text columns"):
+        fmt.vocabulary([])

@@ -23,6 +23,7 @@ import math
 import os
 import re
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -57,11 +58,15 @@ from dualarm.logs.table import (
 )
 from dualarm.names import STATES
 
-__all__ = ["CSV_BLOCK_BYTES", "CsvFileWriter", "CsvFormat", "CsvReader", "LogWriter",
-           "system_comment"]
+__all__ = ["CSV_BLOCK_BYTES", "CsvFileWriter", "CsvFormat", "CsvReader", "CsvVocabulary",
+           "LogWriter", "system_comment"]
 
 #: Bytes per block of the streaming CSV reader (about 45 000 rows of the replay minimum).
 CSV_BLOCK_BYTES = 8 << 20
+#: Rows per block of :class:`CsvFileWriter` (a full log's block, numbers and text, is about
+#: 3 MB; of 256 .. 4096, 2048 gave the writer thread of a 10^6-row replay the least CPU
+#: time, 2 runs each on the 2-core host).
+_WRITE_ROWS = 2048
 _COMMENT = "# " + SYSTEM_KEY + " "
 
 
@@ -96,27 +101,68 @@ class CsvFormat:
             raise ValueError(f"Expected `num` to have shape (n, {len(self.num_names)}), got "
                              f"{num.shape}")
         n = num.shape[0]
-        vocab_bytes, spans, offs = _vocabulary(words)
-        width = self.num_width + sum(max((len(w) for w in ws), default=0) for ws in words)
-        out = np.empty(max(n, 1) * width, dtype=np.uint8)
         codes = np.ascontiguousarray(codes, dtype=np.int64).reshape(n, -1)
-        if codes.shape[1] != len(words):
-            raise ValueError(f"Expected `codes` to have {len(words)} columns, got "
-                             f"{codes.shape[1]}")
-        if n and words:  # the compiled loop reads words[j][codes[r, j]] unchecked
-            sizes = np.array([len(ws) for ws in words], dtype=np.int64)
-            if codes.min() < 0 or (codes >= sizes).any():
-                raise ValueError("Expected every text code to index its column's words")
-        m = _aot.log_kernels().format_rows(
-            num, self.kind, self.index, self.dec, self.trim, codes, vocab_bytes, spans, offs,
-            out)
-        return out[:m].tobytes()
+        vocab = self.vocabulary(words)
+        out = np.empty(max(n, 1) * vocab.row_bytes, dtype=np.uint8)
+        return out[:self.format_into(num, codes, vocab, out)].tobytes()
+
+    def vocabulary(self, words: list[list[bytes]]) -> CsvVocabulary:
+        """``words`` (one list of encoded words per text column) as :meth:`format_into`
+        reads them, with the most bytes a row can take."""
+        if len(words) != len(self.text_names):
+            raise ValueError(f"Expected words of {len(self.text_names)} text columns, got "
+                             f"{len(words)}")
+        data, spans, offs = _vocabulary(words)
+        return CsvVocabulary(data, spans, offs,
+                             np.array([len(ws) for ws in words], dtype=np.int64),
+                             self.num_width + sum(max((len(w) for w in ws), default=0)
+                                                  for ws in words))
+
+    def format_into(self, num: np.ndarray, codes: np.ndarray, vocab: CsvVocabulary,
+                    out: np.ndarray) -> int:
+        """The fast path of :meth:`format`: rows into ``out`` (uint8, C-contiguous, at
+        least ``n * vocab.row_bytes``); returns the bytes written. num (n, len(num_names))
+        float64 C-contiguous, codes (n, len(text_names)) int64 C-contiguous, each indexing
+        its column's words in ``vocab`` (:meth:`vocabulary`); both are checked."""
+        n = num.shape[0]
+        if (num.dtype != np.float64 or num.ndim != 2 or num.shape[1] != len(self.num_names)
+                or not num.flags.c_contiguous):
+            raise ValueError(f"Expected `num` to be C-contiguous float64 (n, "
+                             f"{len(self.num_names)}), got {num.dtype} {num.shape}")
+        if (codes.dtype != np.int64 or codes.shape != (n, vocab.sizes.shape[0])
+                or not codes.flags.c_contiguous):
+            raise ValueError(f"Expected `codes` of {vocab.sizes.shape[0]} text columns, "
+                             f"C-contiguous int64 ({n}, {vocab.sizes.shape[0]}), got "
+                             f"{codes.dtype} {codes.shape}")
+        if out.dtype != np.uint8 or out.ndim != 1 or out.shape[0] < n * vocab.row_bytes:
+            raise ValueError(f"Expected `out` to be uint8 of at least {n * vocab.row_bytes} "
+                             f"bytes, got {out.dtype} {out.shape}")
+        # the compiled loop reads words[j][codes[r, j]] unchecked
+        if n and vocab.sizes.shape[0] and (codes.min() < 0 or (codes >= vocab.sizes).any()):
+            raise ValueError("Expected every text code to index its column's words")
+        return _aot.log_kernels().format_rows(
+            num, self.kind, self.index, self.dec, self.trim, codes, vocab.data, vocab.spans,
+            vocab.offs, out)
 
     def row(self, num: list[float], texts: list[str]) -> str:
         """One row (ending in a newline) from its numbers and texts in column order."""
         codes = np.zeros((1, len(texts)), dtype=np.int64)
         return self.format(np.array([num], dtype=np.float64), codes,
                            [[t.encode("utf-8")] for t in texts]).decode("utf-8")
+
+
+class CsvVocabulary(NamedTuple):
+    """The text columns' words as the compiled formatter reads them
+    (:meth:`CsvFormat.vocabulary`): every word's bytes ``data`` (uint8), ``spans``
+    (n_words, 2) int64 (start, end) into them, ``offs`` (n_columns,) int64 the first span of
+    each column, ``sizes`` (n_columns,) int64 the words per column, and ``row_bytes`` the
+    most bytes one row can take."""
+
+    data: np.ndarray
+    spans: np.ndarray
+    offs: np.ndarray
+    sizes: np.ndarray
+    row_bytes: int
 
 
 def _vocabulary(words: list[list[bytes]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -289,6 +335,7 @@ class CsvFileWriter:
                  ) -> None:
         self.columns = tuple(columns)
         self._fmt = CsvFormat(self.columns)
+        self._scratch = _Scratch()
         self._f = open(path, "wb")
         self._f.write((system_comment(system) + ",".join(self.columns) + "\n")
                       .encode("utf-8"))
@@ -296,10 +343,8 @@ class CsvFileWriter:
     def write(self, log: Log) -> None:
         """Append the rows of ``log`` (validated by the caller)."""
         fmt = self._fmt
-        # the formatter's rows: each numeric column copied once into its place
-        num = np.empty((len(log), len(fmt.num_names)))
-        for k, c in enumerate(fmt.num_names):
-            num[:, k] = column_values(log, c)
+        n = len(log)
+        cols = [column_values(log, c) for c in fmt.num_names]
         codes, words = [], []
         for c in fmt.text_names:
             if c == "pair":
@@ -310,16 +355,50 @@ class CsvFileWriter:
                 cc, ww = text_codes(log.extra[c] if c in log.extra else getattr(log, c), c)
                 codes.append(cc)
                 words.append([w.encode("utf-8") for w in ww])
-        code_arr = (np.stack(codes, axis=1) if codes
-                    else np.zeros((len(log), 0), dtype=np.int64))
-        step = 8192  # rows per formatting buffer (about 1.3 KB a row of a full log)
-        for s in range(0, len(log), step):
-            self._f.write(fmt.format(num[s:s + step], code_arr[s:s + step], words))
+        code_arr = (np.stack(codes, axis=1) if codes else np.zeros((n, 0), dtype=np.int64))
+        _format_range(fmt, cols, code_arr, fmt.vocabulary(words), n, self._scratch,
+                      self._f.write)
 
     def close(self) -> None:
         """Close the file (idempotent)."""
         if not self._f.closed:
             self._f.close()
+
+
+class _Scratch:
+    """The buffers of a CsvFileWriter's blocks, grown as needed."""
+
+    __slots__ = ("rows", "text")
+
+    def __init__(self) -> None:
+        self.rows = np.empty((0, 0))
+        self.text = np.empty(0, dtype=np.uint8)
+
+    def get(self, nrows: int, ncols: int, nbytes: int) -> tuple[np.ndarray, np.ndarray]:
+        """rows (nrows, ncols) float64, text (nbytes,) uint8: views of the buffers."""
+        if self.rows.shape[0] < nrows or self.rows.shape[1] != ncols:
+            self.rows = np.empty((nrows, ncols))
+        if self.text.shape[0] < nbytes:
+            self.text = np.empty(nbytes, dtype=np.uint8)
+        return self.rows[:nrows], self.text[:nbytes]
+
+
+def _format_range(fmt: CsvFormat, cols: list[np.ndarray], codes: np.ndarray,
+                  vocab: CsvVocabulary, n: int, scratch: _Scratch, write) -> None:
+    """Rows ``0 .. n - 1`` of a chunk as CSV text to ``write``, block by block: a block's
+    numbers (columns ``cols``, each (n,)) are copied once into the formatter's rows, so
+    they and the block's text stay in the cache of one core between the copy, the
+    formatter and the write."""
+    step = _WRITE_ROWS
+    m = min(step, n)
+    rows, out = scratch.get(m, len(cols), max(1, m) * vocab.row_bytes)
+    view = memoryview(out)
+    for s in range(0, n, step):
+        e = min(s + step, n)
+        block = rows[:e - s]
+        for k, col in enumerate(cols):
+            block[:, k] = col[s:e]
+        write(view[:fmt.format_into(block, codes[s:e], vocab, out)])
 
 
 # ---------------------------------------------------------------------------- reading
