@@ -7,6 +7,9 @@ samples, and polls with long deadlines.
 from __future__ import annotations
 
 import math
+import os
+
+import pytest
 
 from dualarm.service import Client
 from dualarm.service.logrow import RECORD
@@ -78,3 +81,62 @@ def test_the_load_test_reports_the_socket_wait_and_the_processing(tmp_path):
     table = LT.format_load_table(r)
     assert "its wait in the socket: kernel arrival -> read" in table
     assert "its processing: read -> answers sent" in table
+
+
+_TWO_CPUS = hasattr(os, "sched_getaffinity") and len(os.sched_getaffinity(0)) >= 2
+
+
+@pytest.mark.skipif(not _TWO_CPUS, reason="needs two CPUs this process may use (Linux)")
+def test_separate_cpus_gives_the_servers_main_thread_a_cpu_and_moves_the_rest():
+    import subprocess
+    import sys
+    import time
+
+    from dualarm.service.loadtest import separate_cpus
+
+    # a stand-in server: a main thread, a second thread and a child process
+    code = ("import subprocess, sys, threading, time\n"
+            "threading.Thread(target=time.sleep, args=(30,), daemon=True).start()\n"
+            "c = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(30)'])\n"
+            "print(c.pid, flush=True)\n"
+            "time.sleep(30)\n")
+    mine = os.sched_getaffinity(0)
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        child = int(proc.stdout.readline())
+        deadline = time.monotonic() + 10
+        while len(os.listdir(f"/proc/{proc.pid}/task")) < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        cpus = separate_cpus(proc.pid)
+        first, rest = {min(mine)}, mine - {min(mine)}
+        assert cpus == {"server_loop": sorted(first), "others": sorted(rest)}
+        assert os.sched_getaffinity(proc.pid) == first
+        others = [int(t) for t in os.listdir(f"/proc/{proc.pid}/task") if int(t) != proc.pid]
+        assert others and all(os.sched_getaffinity(t) == rest for t in others)
+        assert os.sched_getaffinity(child) == rest
+        assert os.sched_getaffinity(0) == rest
+    finally:
+        os.sched_setaffinity(0, mine)
+        proc.kill()
+        proc.wait()
+        proc.stdout.close()
+        try:
+            os.kill(child, 9)
+        except (OSError, UnboundLocalError):
+            pass
+
+
+def test_the_load_test_restores_its_own_cpus_and_names_the_placement(tmp_path):
+    from dualarm.service import loadtest as LT
+
+    mine = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    r = LT.run_load(duration=0.3, rate=200.0, workdir=tmp_path / "a", status=False)
+    if mine is not None:
+        assert os.sched_getaffinity(0) == mine
+    if _TWO_CPUS:
+        assert r["cpus"]["server_loop"] == [min(mine)]
+        assert "CPUs: the server's loop" in LT.format_load_table(r)
+    shared = LT.run_load(duration=0.3, rate=200.0, workdir=tmp_path / "b", status=False,
+                         separate=False)
+    assert shared["cpus"] is None
+    assert "shared (as the scheduler places them)" in LT.format_load_table(shared)

@@ -278,9 +278,11 @@ class Summary:
         self.rows += n
         for q in (log.q_left, log.q_right):
             a = np.abs(np.asarray(q, dtype=np.float64))
-            a = a[np.isfinite(a)]
-            if a.size:
-                self.max_abs_q = max(self.max_abs_q, float(a.max()))
+            top = float(a.max()) if a.size else 0.0
+            if not math.isfinite(top):  # the largest finite one (NaN or inf rows)
+                a = a[np.isfinite(a)]
+                top = float(a.max()) if a.size else 0.0
+            self.max_abs_q = max(self.max_abs_q, top)
         state = log.state
         stp = state == "stop"
         det = (state == "detected") | stp  # the monitor acts (a stop is stiff and holds)

@@ -362,7 +362,7 @@ def _cmd_loadtest(args: argparse.Namespace) -> int:
         results["load"] = r = LT.run_load(
             duration=args.duration, rate=args.rate, timeout=args.timeout,
             realtime=args.realtime, protocol=args.protocol or 2,
-            server_args=server_args)
+            server_args=server_args, separate=not args.shared_cpus)
         out.append(LT.format_load_table(r))
     if args.faults or args.faults_only:
         print("dualarm loadtest: fault scenarios (4 s each, fresh server each) ...",
@@ -370,7 +370,8 @@ def _cmd_loadtest(args: argparse.Namespace) -> int:
         results["faults"] = res = LT.run_faults(rate=args.rate, timeout=args.timeout,
                                                 realtime=args.realtime,
                                                 protocol=args.protocol or 2,
-                                                server_args=server_args)
+                                                server_args=server_args,
+                                                separate=not args.shared_cpus)
         out.append(f"Faults: 2 arms x {args.rate:g} Hz, 4 s per scenario, fault window 1-3 s\n\n"
                    + LT.format_fault_table(res))
     text = "\n".join(out)
@@ -488,6 +489,10 @@ def register(subparsers) -> None:
     lt.add_argument("--realtime", type=int, nargs="?", const=50, metavar="PRIO",
                     help="run the server loop and the generator under SCHED_FIFO")
     lt.add_argument("--faults-only", action="store_true", help="only the fault scenarios")
+    lt.add_argument("--shared-cpus", action="store_true",
+                    help="let the server's loop share its CPU with the generator and the log "
+                         "writer (default: a CPU of its own when there are two or more, as "
+                         "arm controllers on other machines)")
     lt.add_argument("--protocol", type=int, choices=(1, 2),
                     help="2 (default: a temporary key file is generated) or 1")
     lt.add_argument("--no-kernel-timestamps", action="store_true",

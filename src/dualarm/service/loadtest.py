@@ -31,8 +31,8 @@ from dualarm.service import protocol as P
 from dualarm.service.client import Client
 
 __all__ = ["SCENARIOS", "Scenario", "ServerStall", "command_check", "drive_arms",
-           "format_fault_table", "format_load_table", "run_faults", "run_load", "stale_check",
-           "start_server", "stop_server", "temporary_keys"]
+           "format_fault_table", "format_load_table", "run_faults", "run_load",
+           "separate_cpus", "stale_check", "start_server", "stop_server", "temporary_keys"]
 
 # a path from the zero pose (dc 0.577 m) to a pose with dc 0.099 m, crossing df = 0.2 m
 _QL = np.array([1.31, 1.28, 0.33, -0.8, -0.02, 1.35, 0.0])
@@ -89,6 +89,48 @@ def start_server(workdir: str | os.PathLike, *, timeout: float = 0.005, log: boo
         raise RuntimeError(f"the monitor server did not start (said {line!r})")
     host, port = line.split("listening on ", 1)[1].split()[0].rsplit(":", 1)
     return proc, (host, int(port)), stats
+
+
+def separate_cpus(server_pid: int) -> dict | None:
+    """Give the server's loop a CPU of its own, as a lab's arm controllers run on other
+    machines: the server's main thread (its loop) on the first CPU this process may use;
+    every other thread of the server, its child processes (the log writer) and this
+    process (the load generator) on the others. Returns ``{"server_loop": [cpu],
+    "others": [cpus]}``, or None when fewer than two CPUs are allowed or Linux refuses
+    (nothing is changed then). The caller restores its own affinity
+    (``os.sched_setaffinity(0, before)``)."""
+    if not hasattr(os, "sched_setaffinity"):  # pragma: no cover - not Linux
+        return None
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) < 2:
+        return None
+    loop, rest = {cpus[0]}, set(cpus[1:])
+    try:
+        tasks = [int(t) for t in os.listdir(f"/proc/{server_pid}/task") if int(t) != server_pid]
+        for pid in _children(server_pid):
+            tasks += [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+        for t in tasks:
+            os.sched_setaffinity(t, rest)
+        os.sched_setaffinity(server_pid, loop)
+        os.sched_setaffinity(0, rest)
+    except OSError:
+        return None
+    return {"server_loop": sorted(loop), "others": sorted(rest)}
+
+
+def _children(pid: int) -> list[int]:
+    """The processes whose parent is ``pid`` (from /proc)."""
+    out = []
+    for name in os.listdir("/proc"):
+        if name.isdigit():
+            try:
+                with open(f"/proc/{name}/stat") as f:
+                    fields = f.read().rsplit(")", 1)[1].split()
+            except OSError:  # ended meanwhile
+                continue
+            if int(fields[1]) == pid:
+                out.append(int(name))
+    return out
 
 
 def stop_server(proc: subprocess.Popen, stats: Path) -> dict:
@@ -618,10 +660,12 @@ def _generator_priority(realtime: int | None):
 def run_load(*, duration: float = 60.0, rate: float = 1000.0, timeout: float = 0.005,
              workdir: str | os.PathLike | None = None, status: bool = True,
              realtime: int | None = None, protocol: int = 2,
-             server_args: tuple[str, ...] = ()) -> dict:
+             server_args: tuple[str, ...] = (), separate: bool = True) -> dict:
     """The load test: two arms at ``rate`` Hz each for ``duration`` s against a server process.
 
-    Protocol 2 (default) with a temporary key file generated for the run. Returns a dict
+    Protocol 2 (default) with a temporary key file generated for the run. With
+    ``separate`` (default) the server's loop gets a CPU of its own (:func:`separate_cpus`;
+    ``cpus`` in the result, None when shared). Returns a dict
     with the generator's and the server's counts (see format_load_table);
     ``server_latency_us`` holds the server's latency {p50, p99, max, mean, count}
     (``arrival_to_sent``) and its two parts, ``socket_wait`` (kernel arrival -> read) and
@@ -638,7 +682,9 @@ def run_load(*, duration: float = 60.0, rate: float = 1000.0, timeout: float = 0
         kf, keys = temporary_keys(tmp) if protocol == 2 else (None, None)
         proc, addr, stats = start_server(wd, timeout=timeout, realtime=realtime, key_file=kf,
                                          extra=tuple(server_args))
+        mine = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
         try:
+            cpus = separate_cpus(proc.pid) if separate else None
             with _generator_priority(realtime) as prio:
                 gen = drive_arms(addr, duration, rate, Scenario(np.random.default_rng(0)),
                              status_interval=5.0 if status else None,
@@ -647,6 +693,8 @@ def run_load(*, duration: float = 60.0, rate: float = 1000.0, timeout: float = 0
                              gap=timeout)
             gen["priority"] = prio
         finally:
+            if mine is not None:
+                os.sched_setaffinity(0, mine)
             srv = stop_server(proc, stats)
         rows = _log_rows(wd / "server_log.csv")
         check = stale_check(wd / "server_log.csv", timeout)
@@ -658,13 +706,15 @@ def run_load(*, duration: float = 60.0, rate: float = 1000.0, timeout: float = 0
     return {"stale_check": check, "command": cmd, "duration_s": duration, "rate_hz": rate,
             "timeout_s": timeout, "generator": gen, "server_latency_us": parts,
             "server": srv, "log_rows": rows, "realtime": realtime, "protocol": protocol,
-            "server_args": list(server_args)}
+            "server_args": list(server_args), "cpus": cpus}
 
 
 def run_faults(*, rate: float = 1000.0, timeout: float = 0.005, seed: int = 0,
                only: tuple[str, ...] | None = None, realtime: int | None = None,
-               protocol: int = 2, server_args: tuple[str, ...] = ()) -> dict:
-    """Each fault scenario against a fresh server process for 4 s (fault window 1-3 s).
+               protocol: int = 2, server_args: tuple[str, ...] = (),
+               separate: bool = True) -> dict:
+    """Each fault scenario against a fresh server process for 4 s (fault window 1-3 s),
+    the server's loop on a CPU of its own with ``separate`` (as :func:`run_load`).
 
     Each result has the generator's and the server's counts and ``command`` (the
     :func:`command_check` of the server's log)."""
@@ -682,19 +732,23 @@ def run_faults(*, rate: float = 1000.0, timeout: float = 0.005, seed: int = 0,
                                                  extra=tuple(server_args))
                 if isinstance(sc, ServerStall):
                     sc.server_pid = proc.pid
+                mine = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
                 try:
+                    cpus = separate_cpus(proc.pid) if separate else None
                     with _generator_priority(realtime):
                         gen = drive_arms(addr, 4.0, rate, sc,
                                      stop=lambda p=proc: p.send_signal(signal.SIGINT),
                                      stopped=lambda p=proc: p.poll() is not None, keys=keys)
                 finally:
+                    if mine is not None:
+                        os.sched_setaffinity(0, mine)
                     if isinstance(sc, ServerStall):
                         sc.release()
                     srv = stop_server(proc, stats)
             rows = _log_rows(Path(tmp) / "server_log.csv")
             cmd = command_check(Path(tmp) / "server_log.csv")
         results[name] = {"what": sc.what, "generator": gen, "server": srv, "log_rows": rows,
-                         "command": cmd}
+                         "command": cmd, "cpus": cpus}
     return results
 
 
@@ -715,6 +769,10 @@ def _split(s: dict, key: str) -> str:
     return " / ".join(_fmt(math.nan if v[k] is None else v[k]) for k in ("p50", "p99", "max"))
 
 
+def _cpu_list(cpus: list[int]) -> str:
+    return ", ".join(str(c) for c in cpus)
+
+
 def format_load_table(r: dict) -> str:
     """Markdown table of a run_load result."""
     g, s = r["generator"], r["server"]
@@ -724,7 +782,11 @@ def format_load_table(r: dict) -> str:
     ans_sent = s["answers"]["left"] + s["answers"]["right"]
     ans_recv = g["left"]["answers"] + g["right"]["answers"]
     drops = {k: v for k, v in s["drops"].items() if v}
+    cpus = r.get("cpus")
     rows += [
+        ("CPUs: the server's loop / its other threads, its log writer and the generator",
+         f"{_cpu_list(cpus['server_loop'])} / {_cpu_list(cpus['others'])}" if cpus
+         else "shared (as the scheduler places them)"),
         ("joint states sent (left / right)", f"{g['left']['sent']} / {g['right']['sent']}"),
         ("received by the server", f"{s['received']}"),
         ("accepted (left / right)", f"{s['accepted']['left']} / {s['accepted']['right']}"),
