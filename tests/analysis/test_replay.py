@@ -373,6 +373,30 @@ def test_summary_against_a_loop_and_whatever_the_chunks(recorded):
         assert got == {k: v for k, v in ref.items() if k != "dc_hist"}
 
 
+def test_summary_largest_angle_is_the_largest_finite_one(recorded):
+    from dualarm.analysis.replay import Summary
+
+    rec = recorded.take(slice(0, 40))
+    rec.q_left = rec.q_left.copy()
+    rec.q_right = rec.q_right.copy()
+    rec.q_left[3, 2] = np.nan
+    rec.q_left[5, 4] = -np.inf
+    rec.q_right[7, 1] = 2.75
+    out = replay(rec, SYSTEM)
+    want = float(np.max(np.abs(np.where(np.isfinite(out.q_left), out.q_left, 0.0))))
+    want = max(want, 2.75)
+    acc = Summary(threshold=SYSTEM.threshold)
+    for c in _chunks(out, 4):  # chunks with and without the non-finite rows
+        acc.add(c)
+    assert acc.result()["max_abs_q"] == want
+    empty = Summary()
+    nan_only = out.take(slice(3, 4))
+    nan_only.q_left = np.full((1, 7), np.nan)
+    nan_only.q_right = np.full((1, 7), np.inf)
+    empty.add(nan_only)
+    assert empty.result()["max_abs_q"] == 0.0
+
+
 def test_degrees_log_without_degrees_says_so(capsys, tmp_path):
     # every row a fault: nothing was judged, exit status 1
     assert main(["replay", str(DEG), "--preset", "paper",
