@@ -535,7 +535,7 @@ def _elem(params, side, e):
 REFINE_SCRATCH = 92
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _core(kp, b, P, params, e, V, Vs, T):
     """The GJK core of element at params[e] in lane b: (vertex table, first vertex, count,
     inflation); T (12,) receives its pose. Vs (6,): scratch for a segment."""
@@ -595,7 +595,7 @@ def _refine(kpl, kpr, b, Pl, Pr, params, ei, ej, dx, dy, dz, stop, W, G, resume)
     return out[0] - ia - ib < stop or out[1] - out[0] <= tol
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _spheres(kpl, kpr, b, params, sph):
     """Bounding sphere (midpoint, half length + radius) of every element's capsule in lane
     b: sph (E_left + E_right, 4), left elements first."""
@@ -697,7 +697,7 @@ def _write(kpl, kpr, b, pt, p, d, dc, s, t, outf, outi, k):
     outi[k, 1] = int(pt[p, P_J])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _write_cand(kpl, kpr, b, pt, cand, r, outf, outi, k):
     """outf[k], outi[k, 0:2] from candidate row r."""
     p = int(cand[r, 0])
@@ -713,7 +713,7 @@ def _write_cand(kpl, kpr, b, pt, cand, r, outf, outi, k):
                outi, k)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _bounds(params, pt, sph, lbs):
     """Pass 1 of a lane: lbs[p] = the bounding-sphere lower bound of pair p's capsule
     clearance; returns U, an upper bound of the answer: the smallest over pairs of
@@ -738,7 +738,7 @@ def _bounds(params, pt, sph, lbs):
     return U
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _pair_segments(kpl, kpr, b, pt, p, method, m, n):
     """(distance, s, t) of the two segments of pair p in lane b: exact (method 0) or the
     paper's sampled method with m and n parts."""
@@ -759,7 +759,7 @@ def _pair_segments(kpl, kpr, b, pt, p, method, m, n):
         kpr[rb, 0, b], kpr[rb, 1, b], kpr[rb, 2, b], m, n)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _candidates(kpl, kpr, b, params, pt, method, m, n, lbs, U, cand):
     """Pass 2 of a lane: the capsule clearance of every pair whose lower bound lbs[p] is
     not above U (which tightens as exact values come in) into cand; returns their count.
