@@ -1,6 +1,6 @@
 """Replay speed and memory: 10^6 rows of a recorded joint log, CSV and Parquet.
 
-    python benchmarks/bench_replay.py [--rows 1000000] [--keep DIR]
+    python benchmarks/bench_replay.py [--rows 1000000] [--repeat 5] [--keep DIR]
 
 Generates a replay-minimum log (t and the 14 joint angles, 9 decimals, like a real robot's
 recorder) of smooth random joint trajectories within the limits of the paper's arms at
@@ -14,7 +14,9 @@ recorder) of smooth random joint trajectories within the limits of the paper's a
 - read: ``read_log`` of the same log as Parquet,
 
 and the whole command ``dualarm replay LOG --out DIR --no-figures`` (and with figures) as a
-fresh process, from the CSV and from the Parquet input, with the process's peak resident
+fresh process, from the CSV and from the Parquet input, ``--repeat`` times in interleaved
+rounds (the median with the minimum and maximum; each output removed and the disk cache
+written back with ``os.sync()`` between runs, outside the timing), with the process's peak resident
 memory (``os.wait4``), which includes interpreter start-up, numba's cache and pyarrow
 (about 220 MB for a 10^3-row log, also measured). The numba kernels are compiled (cached)
 and matplotlib imported by a warm-up on a small log first. Prints a Markdown table and
@@ -25,6 +27,7 @@ Not a test: nothing is asserted.
 from __future__ import annotations
 
 import argparse
+import datetime
 import os
 import platform
 import shutil
@@ -93,10 +96,13 @@ def run_cli(args: list[str]) -> tuple[float, float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rows", type=int, default=1_000_000)
+    ap.add_argument("--repeat", type=int, default=5,
+                    help="runs of each command, in interleaved rounds (default 5)")
     ap.add_argument("--keep", metavar="DIR", help="keep the files in DIR")
     ap.add_argument("--overwrite", action="store_true",
                     help="replace benchmarks/results/replay.md with this run")
     args = ap.parse_args()
+    load_before = os.getloadavg()[0]
     system = DualArmSystem.paper()
     rng = np.random.default_rng(0)
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_replay_"))
@@ -120,14 +126,22 @@ def main() -> None:
     pq_mb = inp_pq.stat().st_size / 1e6
     del src, warm_in, warm
 
-    cli = {}
-    for name, argv in (
-            ("small", ["replay", str(small), "--out", str(work / "c0"), "--no-figures"]),
-            ("csv", ["replay", str(inp), "--out", str(work / "c1"), "--no-figures"]),
-            ("parquet", ["replay", str(inp_pq), "--out", str(work / "c2"), "--no-figures"]),
-            ("csv_fig", ["replay", str(inp), "--out", str(work / "c3")]),
-            ("parquet_fig", ["replay", str(inp_pq), "--out", str(work / "c4")])):
-        cli[name] = run_cli(argv)
+    commands = (
+        ("small", ["replay", str(small), "--no-figures"]),
+        ("csv", ["replay", str(inp), "--no-figures"]),
+        ("parquet", ["replay", str(inp_pq), "--no-figures"]),
+        ("csv_fig", ["replay", str(inp)]),
+        ("parquet_fig", ["replay", str(inp_pq)]))
+    runs: dict[str, list[tuple[float, float]]] = {name: [] for name, _ in commands}
+    for r in range(max(1, args.repeat)):
+        for name, argv in commands:
+            out_dir = work / f"{name}_{r}"
+            runs[name].append(run_cli([*argv, "--out", str(out_dir)]))
+            if not args.keep:
+                shutil.rmtree(out_dir, ignore_errors=True)
+            os.sync()  # the next run does not share the disk with this one's write-back
+    cli = {name: (float(np.median([w for w, _ in v])), min(w for w, _ in v),
+                  max(w for w, _ in v), max(m for _, m in v)) for name, v in runs.items()}
 
     rec, t_read = timed(read_log, inp)
     _, t_read_pq = timed(read_log, inp_pq)
@@ -149,14 +163,16 @@ def main() -> None:
     except OSError:
         pass
     load = os.getloadavg()[0]
-    # (step, seconds, peak memory MB or None, notes)
+    # (step, seconds, min, max or None, peak memory MB or None, notes)
     rows = [
-        ("read_log (input CSV)", t_read, None, f"{in_mb:.0f} MB, 15 columns"),
-        ("read_log (input Parquet)", t_read_pq, None, f"{pq_mb:.0f} MB, 15 columns"),
-        ("replay (key points, distances, monitor)", t_comp, None,
+        ("read_log (input CSV)", t_read, None, None, None, f"{in_mb:.0f} MB, 15 columns"),
+        ("read_log (input Parquet)", t_read_pq, None, None, None,
+         f"{pq_mb:.0f} MB, 15 columns"),
+        ("replay (key points, distances, monitor)", t_comp, None, None, None,
          f"{det} detected, {flt} fault rows"),
-        ("write_log (full log, CSV)", t_write, None, f"{out_mb:.0f} MB, 48 columns"),
-        ("write_figures (3 PNGs)", t_fig, None, ""),
+        ("write_log (full log, CSV)", t_write, None, None, None,
+         f"{out_mb:.0f} MB, 48 columns"),
+        ("write_figures (3 PNGs)", t_fig, None, None, None, ""),
         ("`dualarm replay` of 10^3 rows (start-up)", *cli["small"], "baseline"),
         ("`dualarm replay CSV --no-figures`", *cli["csv"], "streamed, writes replay.csv"),
         ("`dualarm replay PARQUET --no-figures`", *cli["parquet"],
@@ -164,16 +180,20 @@ def main() -> None:
         ("`dualarm replay CSV` with figures", *cli["csv_fig"], ""),
         ("`dualarm replay PARQUET` with figures", *cli["parquet_fig"], ""),
     ]
+    when = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
     lines = [f"# Replay benchmark: {n:,} rows", "",
-             f"`python benchmarks/bench_replay.py --rows {n}` on {os.cpu_count()} CPUs "
-             f"({cpu}), Python {platform.python_version()}, NumPy {np.__version__}; load "
-             f"average {load:.1f} at the end (other processes busy).", "",
-             "| step | time (s) | rows/s | peak memory (MB) | notes |",
-             "|---|---:|---:|---:|---|"]
-    for name, sec, mem, note in rows:
+             f"`python benchmarks/bench_replay.py --rows {n} --repeat {args.repeat}`, "
+             f"{when}, on {os.cpu_count()} CPUs ({cpu}), Python {platform.python_version()}, "
+             f"NumPy {np.__version__}; load average {load_before:.1f} before, {load:.1f} at "
+             f"the end. The steps in this process ran once; each command "
+             f"{args.repeat} times in interleaved rounds (median, min–max).", "",
+             "| step | time (s) | min–max (s) | rows/s (median) | peak memory (MB) | notes |",
+             "|---|---:|---:|---:|---:|---|"]
+    for name, sec, lo, hi, mem, note in rows:
         rate = f"{(1000 if 'start-up' in name else n) / sec:,.0f}"
         mem_txt = "" if mem is None else f"{mem:.0f}"
-        lines.append(f"| {name} | {sec:.2f} | {rate} | {mem_txt} | {note} |")
+        spread = "" if lo is None else f"{lo:.2f}–{hi:.2f}"
+        lines.append(f"| {name} | {sec:.2f} | {spread} | {rate} | {mem_txt} | {note} |")
     text = "\n".join(lines) + "\n"
     print(text)
     save_result("replay.md", text, overwrite=args.overwrite)
