@@ -113,7 +113,8 @@ def timing(system):
     outf = np.empty((N_TIME, 8))
     outi = np.empty((N_TIME, 4), dtype=np.int64)
     one(ql[0], qr[0], cfg, buf)
-    K.evaluate_serial(ql[:10], qr[:10], k._params, k._pairs, ints, outf, outi)
+    K.evaluate_serial(ql[:10], qr[:10], k._params, k._pairs, ints, outf, outi,
+                      np.empty((0, 2, 5, 3)))
     ts, tb = [], []
     for _ in range(5):
         t0 = time.thread_time()
@@ -121,7 +122,8 @@ def timing(system):
             one(ql[i], qr[i], cfg, buf)
         ts.append((time.thread_time() - t0) / 5000)
         t0 = time.thread_time()
-        K.evaluate_serial(ql, qr, k._params, k._pairs, ints, outf, outi)
+        K.evaluate_serial(ql, qr, k._params, k._pairs, ints, outf, outi,
+                          np.empty((0, 2, 5, 3)))
         tb.append((time.thread_time() - t0) / N_TIME)
     return min(ts), min(tb)
 

@@ -29,6 +29,9 @@ import time
 import numba
 import numpy as np
 
+#: the kernel's key-point output, not wanted
+NO_KEYS = np.empty((0, 2, 5, 3))
+
 
 def systems(bands):
     from dualarm.geometry.presets import preset, preset_links
@@ -82,7 +85,7 @@ def main() -> int:
     for r in rows:  # compile / warm up
         r["one"](r["ql"][0], r["qr"][0], r["cfg"], r["buf"])
         K.evaluate_serial(r["ql"][:10], r["qr"][:10], r["params"], r["pairs"], ints,
-                          r["outf"], r["outi"])
+                          r["outf"], r["outi"], NO_KEYS)
     ns = min(args.single, args.batch)
     for _ in range(args.runs):
         best = {id(r): [math.inf, math.inf] for r in rows}
@@ -96,7 +99,7 @@ def main() -> int:
                 best[id(r)][0] = min(best[id(r)][0], t)
                 t0 = time.thread_time()
                 K.evaluate_serial(ql, qr, r["params"], r["pairs"], ints, r["outf"],
-                                  r["outi"])
+                                  r["outi"], NO_KEYS)
                 t = (time.thread_time() - t0) / args.batch
                 best[id(r)][1] = min(best[id(r)][1], t)
         for r in rows:

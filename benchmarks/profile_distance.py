@@ -232,9 +232,10 @@ def batch(rounds: int) -> None:
     outf = np.empty((N, 8))
     outi = np.empty((N, 4), dtype=np.int64)
     ints = np.array([0, 1, 1, 1], dtype=np.int64)
+    no_keys = np.empty((0, 2, 5, 3))  # the kernel's key-point output, not wanted
     for u in range(5):
         phases(QL[:100], QR[:100], params, pt, u, outf, outi)
-    K.evaluate_serial(QL[:100], QR[:100], params, pt, ints, outf, outi)
+    K.evaluate_serial(QL[:100], QR[:100], params, pt, ints, outf, outi, no_keys)
     system.min_distance(QL[:5000], QR[:5000])
     names = ["gather + limit check", "+ kinematics (both arms)",
              "+ exact distance of the 9 pairs", "+ closest pair (select)",
@@ -265,11 +266,11 @@ def batch(rounds: int) -> None:
             phases(QL, QR, params, pt, u, outf, outi)
             res[n].append(cpu() - t0)
         t0 = cpu()
-        K.evaluate_serial(QL, QR, params, pt, ints, outf, outi)
+        K.evaluate_serial(QL, QR, params, pt, ints, outf, outi, no_keys)
         res["evaluate_serial (the JIT kernel, 1 thread)"].append(cpu() - t0)
         if fn is not None:
             t0 = cpu()
-            fn(QL, QR, 0, N, params, pt, ints, outf, outi)
+            fn(QL, QR, 0, N, params, pt, ints, outf, outi, no_keys)
             res["evaluate_range (the ahead-of-time kernel, 1 thread)"].append(cpu() - t0)
         c0 = time.process_time()  # every thread of the process
         t0 = time.perf_counter()

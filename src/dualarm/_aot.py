@@ -66,7 +66,7 @@ EXPORTS = {
     "key_points_serial": (_DISTANCE, "i8(f8[:, ::1], f8[::1], i8, f8[:, :, ::1])"),
     "hull_distance_grid": (_DISTANCE, "void(f8[::1], f8[::1], f8[::1], f8[::1], f8[:, ::1])"),
     "evaluate_range": (_DISTANCE, "void(f8[:, ::1], f8[:, ::1], i8, i8, f8[::1], f8[:, ::1], "
-                                  "i8[::1], f8[:, ::1], i8[:, ::1])"),
+                                  "i8[::1], f8[:, ::1], i8[:, ::1], f8[:, :, :, ::1])"),
     "policy_step": (_POLICY, "Tuple((i8, f8, f8, f8, f8, f8, i8, b1))(u1[::1], u1[::1], "
                              "f8[::1], i8[::1], f8, f8, i8, f8, i8, f8, f8, f8)"),
     "policy_run": (_POLICY, "void(u1[::1], u1[::1], f8[::1], f8[::1], i8[::1], f8[::1], "
@@ -237,14 +237,15 @@ def batch_threads() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def run_batch(fn, ql, qr, params, pt, ints, outf, outi, *, threads: int) -> None:
+def run_batch(fn, ql, qr, params, pt, ints, outf, outi, outk, *, threads: int) -> None:
     """Run ``fn = batch_kernel()`` over every row of ql (N, n_left), qr (N, n_right) into
-    outf (N, 8), outi (N, 4): in this thread, helped by ``threads - 1`` threads started
-    for the call, each taking :data:`CHUNK` rows at a time. Rows are independent: the
-    same bits as one call over all rows."""
+    outf (N, 8), outi (N, 4) and outk (N, 2, 5, 3) (key points; no rows: not wanted): in
+    this thread, helped by ``threads - 1`` threads started for the call, each taking
+    :data:`CHUNK` rows at a time. Rows are independent: the same bits as one call over all
+    rows."""
     N = ql.shape[0]
     if threads <= 1 or N <= CHUNK:
-        fn(ql, qr, 0, N, params, pt, ints, outf, outi)
+        fn(ql, qr, 0, N, params, pt, ints, outf, outi, outk)
         return
     chunks = itertools.count()  # next() is atomic under the GIL
     errors: list[BaseException] = []
@@ -255,7 +256,7 @@ def run_batch(fn, ql, qr, params, pt, ints, outf, outi, *, threads: int) -> None
                 k0 = next(chunks) * CHUNK
                 if k0 >= N:
                     return
-                fn(ql, qr, k0, min(N, k0 + CHUNK), params, pt, ints, outf, outi)
+                fn(ql, qr, k0, min(N, k0 + CHUNK), params, pt, ints, outf, outi, outk)
         except BaseException as exc:  # pragma: no cover - the kernel raises nothing
             errors.append(exc)
 

@@ -152,13 +152,14 @@ def test_batch_same_bits_as_jit(name):
         for how in ("aot-1", "aot-2", "aot-3", "jit-serial", "jit-parallel"):
             outf = np.full((rows, 8), 7.0)
             outi = np.full((rows, 4), 7, dtype=np.int64)
+            outk = np.full((rows, 2, 5, 3), 7.0)
             if how.startswith("aot"):
-                _aot.run_batch(fn, a, b, kern._params, kern._pairs, ints, outf, outi,
+                _aot.run_batch(fn, a, b, kern._params, kern._pairs, ints, outf, outi, outk,
                                threads=int(how[-1]))
             else:
                 run = K.evaluate_serial if how == "jit-serial" else K.evaluate_parallel
-                run(a, b, kern._params, kern._pairs, ints, outf, outi)
-            outs[how] = (outf.tobytes(), outi.tobytes())
+                run(a, b, kern._params, kern._pairs, ints, outf, outi, outk)
+            outs[how] = (outf.tobytes(), outi.tobytes(), outk.tobytes())
         assert len(set(outs.values())) == 1, (ints, {k: hash(v) for k, v in outs.items()})
     assert set(np.frombuffer(outs["aot-2"][1], dtype=np.int64).reshape(-1, 4)[:, 2]) == {
         0, 1, 2, 3, 4}
@@ -209,7 +210,7 @@ def test_batch_kernel_releases_the_gil():
         started.set()
         for _ in range(20):
             AOT.evaluate_range(ql, qr, 0, q.shape[0], kern._params, kern._pairs, ints,
-                               outf, outi)
+                               outf, outi, np.empty((0, 2, 5, 3)))
         done.append(True)
 
     old = sys.getswitchinterval()
@@ -343,3 +344,36 @@ def test_evaluate_one_refuses_a_config_it_cannot_read(kind):
             fn(q, q, bad, buf)
     with pytest.raises(ValueError, match="buffer or joint vector"):
         fn(q, q, cfg, buf[:10].copy())
+
+
+@pytest.mark.parametrize("name", sorted(SYSTEMS))
+def test_the_batch_gives_the_key_points_with_the_bits_of_key_points(name):
+    """SystemKernel.evaluate(key_points=...) fills both arms' key points from the
+    kinematics of the distance: the bits of SystemKernel.key_points (NaN rows included),
+    over several chunks and threads, and the distances are those without the output."""
+    system = SYSTEMS[name]()
+    kern = system.kernel
+    rng = np.random.default_rng(76)
+    n = 2 * _aot.CHUNK + 333
+    ql, qr = _configs(rng, system, n)
+    kp = np.full((n, 2, 5, 3), 7.0)
+    _, outf, outi = kern.evaluate(ql, qr, key_points=kp)
+    _, outf0, outi0 = kern.evaluate(ql, qr)
+    assert outf.tobytes() == outf0.tobytes() and outi.tobytes() == outi0.tobytes()
+    assert kp[:, 0].tobytes() == kern.key_points("left", ql).tobytes()
+    assert kp[:, 1].tobytes() == kern.key_points("right", qr).tobytes()
+    assert np.isnan(kp[:, 0]).any() and np.isfinite(kp).any()
+
+
+@pytest.mark.parametrize("bad", [np.empty((5, 2, 5, 3)), np.empty((4, 2, 5, 3), np.float32),
+                                 np.empty((4, 5, 2, 3)), np.empty((4, 2, 5, 3, 1)),
+                                 np.asfortranarray(np.empty((4, 2, 5, 3)))])
+def test_the_batch_refuses_a_key_point_output_it_cannot_fill(bad):
+    kern = DualArmSystem.paper().kernel
+    q = np.zeros((4, 7))
+    with pytest.raises(ValueError, match="key_points"):
+        kern.evaluate(q, q, key_points=bad)
+    ro = np.empty((4, 2, 5, 3))
+    ro.flags.writeable = False
+    with pytest.raises(ValueError, match="writable"):
+        kern.evaluate(q, q, key_points=ro)

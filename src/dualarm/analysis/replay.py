@@ -39,21 +39,6 @@ CHUNK_ROWS = 16_384
 PROGRESS_ROWS = 100_000
 
 
-def _key_points(system: DualArmSystem, q: np.ndarray, side: str) -> np.ndarray:
-    """Key points B..E, (n, 4, 3) m, NaN for rows with non-finite angles."""
-    n = q.shape[0]
-    out = np.full((n, 4, 3), np.nan)
-    ok = np.isfinite(q).all(axis=1)
-    if ok.any():
-        rows = q if ok.all() else q[ok]
-        kp = system.kernel.key_points(side, rows)
-        if ok.all():
-            out = np.ascontiguousarray(kp[:, 1:])
-        else:
-            out[ok] = kp[:, 1:]
-    return out
-
-
 def _replay_chunk(log: Log, mon: CollisionMonitor, system: DualArmSystem, degrees: bool,
                   key_points: bool = True) -> Log:
     """One chunk through the monitor (continuing its state): the full log of those rows
@@ -69,7 +54,9 @@ def _replay_chunk(log: Log, mon: CollisionMonitor, system: DualArmSystem, degree
         ql = np.radians(ql)
         qr = np.radians(qr)
     upstream = _upstream_faults(log, n)
-    tr = mon.run(t, ql, qr, fault=upstream)
+    # the key points come from the kinematics of the distance (A..E of both arms)
+    kp = np.empty((n, 2, 5, 3)) if key_points else None
+    tr = mon.run(t, ql, qr, fault=upstream, key_points=kp)
     fault = tr.fault_names
     if "fault" in log.present and n:
         # a live row whose arm was missing or stale was logged with empty angles (and a
@@ -84,7 +71,7 @@ def _replay_chunk(log: Log, mon: CollisionMonitor, system: DualArmSystem, degree
                     m &= np.isnan(q).all(axis=1)
                     fault[m] = reason
     if key_points:
-        key_left, key_right = _key_points(system, ql, "left"), _key_points(system, qr, "right")
+        key_left, key_right = kp[:, 0, 1:], kp[:, 1, 1:]  # B..E
     else:
         key_left = key_right = np.broadcast_to(np.nan, (n, 4, 3))
     out = Log(t=t.copy(), q_left=ql if degrees else ql.copy(),

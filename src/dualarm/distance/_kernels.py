@@ -977,19 +977,31 @@ def _bounds_block(kpl, kpr, m, params, pt, sph, LB, UB):
 
 
 @njit(cache=True, error_model="numpy")
-def _finish_block(AL, AR, code, m, params, pt, ints, outf, outi, k0, S, sn, cs, kpl, kpr,
-                  Pl, Pr, sph, sphb, lbs, LBT, D, Sv, Tv, deg, best, cand, W):
+def _finish_block(AL, AR, code, m, params, pt, ints, outf, outi, outk, k0, S, sn, cs, kpl,
+                  kpr, Pl, Pr, sph, sphb, lbs, LBT, D, Sv, Tv, deg, best, cand, W):
     """Points and distances of configurations k0 .. k0 + m - 1 whose joint values are
-    gathered in AL, AR; code (2, B): the _gather results (left, right). D, Sv, Tv, deg
-    (P, B) scratch of _exact_block, best (2, B), sph (E_left + E_right, 4), sphb (E_left +
-    E_right, 4, B), lbs (P,), LBT (B, P) (the lower bounds of _bounds_block), cand (P,
-    CAND), W (REFINE_SCRATCH,)."""
+    gathered in AL, AR; code (2, B): the _gather results (left, right). outk (N, 2, 5, 3)
+    receives both arms' key points A..E (as key_points_serial: NaN for an arm whose angles
+    are not finite), or has no rows (not wanted). D, Sv, Tv, deg (P, B) scratch of
+    _exact_block, best (2, B), sph (E_left + E_right, 4), sphb (E_left + E_right, 4, B),
+    lbs (P,), LBT (B, P) (the lower bounds of _bounds_block), cand (P, CAND), W
+    (REFINE_SCRATCH,)."""
     method = int(ints[0])
     mm = int(ints[1])
     nn = int(ints[2])
     dense = params[H_DENSE] != 0.0
     _fk_block(AL, params, 0, m, S, sn, cs, kpl, Pl)
     _fk_block(AR, params, 1, m, S, sn, cs, kpr, Pr)
+    if outk.shape[0] > 0:
+        for side in range(2):
+            ah = int(params[2 * side + 1]) + JOINT_BLOCK * int(params[2 * side])
+            kp = kpl if side == 0 else kpr
+            for b in range(m):
+                nan = code[side, b] < 0
+                for i in range(5):
+                    r = int(params[ah + A_KEY + i])
+                    for c in range(3):
+                        outk[k0 + b, side, i, c] = np.nan if nan else kp[r, c, b]
     if method == 0:
         if dense:
             _exact_block(kpl, kpr, m, pt, D, Sv, Tv, deg)
@@ -1037,7 +1049,7 @@ def _n_points(params, side):
 
 
 @njit(cache=True, error_model="numpy")
-def _range(qL, qR, k_start, k_stop, params, pt, ints, outf, outi):
+def _range(qL, qR, k_start, k_stop, params, pt, ints, outf, outi, outk):
     """Configurations k_start .. k_stop - 1, block by block (allocates its scratch once)."""
     nl = int(params[0])
     nr = int(params[2])
@@ -1071,33 +1083,35 @@ def _range(qL, qR, k_start, k_stop, params, pt, ints, outf, outi):
         m = min(BLOCK, k_stop - k0)
         _gather_block(qL, k0, m, params, 0, AL, code, check, tol, sn)
         _gather_block(qR, k0, m, params, 1, AR, code, check, tol, sn)
-        _finish_block(AL, AR, code, m, params, pt, ints, outf, outi, k0, S, sn, cs, kpl,
-                      kpr, Pl, Pr, sph, sphb, lbs, LBT, D, Sv, Tv, deg, best, cand, W)
+        _finish_block(AL, AR, code, m, params, pt, ints, outf, outi, outk, k0, S, sn, cs,
+                      kpl, kpr, Pl, Pr, sph, sphb, lbs, LBT, D, Sv, Tv, deg, best, cand, W)
 
 
 @njit(cache=True, error_model="numpy")
-def evaluate_serial(qL, qR, params, pt, ints, outf, outi):
+def evaluate_serial(qL, qR, params, pt, ints, outf, outi, outk):
     """Evaluate all N configurations on one thread. qL (N, n_left), qR (N, n_right); pt
-    the pair table (P, PAIR_COLS)."""
-    _range(qL, qR, 0, qL.shape[0], params, pt, ints, outf, outi)
+    the pair table (P, PAIR_COLS); outf (N, 8), outi (N, 4); outk (N, 2, 5, 3) the key
+    points A..E of both arms (m, O_base), or (0, 2, 5, 3): not wanted."""
+    _range(qL, qR, 0, qL.shape[0], params, pt, ints, outf, outi, outk)
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def evaluate_range(qL, qR, k_start, k_stop, params, pt, ints, outf, outi):
+def evaluate_range(qL, qR, k_start, k_stop, params, pt, ints, outf, outi, outk):
     """As evaluate_serial for rows k_start .. k_stop - 1 only, without the GIL: the unit of
     work of one thread when the ahead-of-time build runs a batch (dualarm._aot).
     Rows are independent, so any split gives the same bits."""
-    _range(qL, qR, k_start, k_stop, params, pt, ints, outf, outi)
+    _range(qL, qR, k_start, k_stop, params, pt, ints, outf, outi, outk)
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def evaluate_parallel(qL, qR, params, pt, ints, outf, outi):
+def evaluate_parallel(qL, qR, params, pt, ints, outf, outi, outk):
     """As evaluate_serial, split over numba's threads in chunks of 4 blocks."""
     N = qL.shape[0]
     chunk = 4 * BLOCK
     nchunks = (N + chunk - 1) // chunk
     for c in prange(nchunks):
-        _range(qL, qR, c * chunk, min(N, (c + 1) * chunk), params, pt, ints, outf, outi)
+        _range(qL, qR, c * chunk, min(N, (c + 1) * chunk), params, pt, ints, outf, outi,
+               outk)
 
 
 @njit(cache=True, error_model="numpy", nogil=True)

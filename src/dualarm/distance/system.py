@@ -303,6 +303,10 @@ class DistanceQuery:
     __call__ = run
 
 
+#: The kernel's key-point output when none is wanted (no rows: never written; writable,
+#: as the compiled signature asks).
+_NO_KEY_POINTS = np.empty((0, 2, 5, 3))
+
 class SystemKernel:
     """The compiled kernel of one :class:`DualArmSystem`: the one internal interface that
     the monitor, replay, plots and the service use (``system.kernel``).
@@ -354,10 +358,15 @@ class SystemKernel:
         return np.empty(self.buffer_size)
 
     def evaluate(self, ql: np.ndarray, qr: np.ndarray, *, method: str = "exact", m: int = 1,
-                 n: int = 1, check_limits: bool = True
+                 n: int = 1, check_limits: bool = True, key_points: np.ndarray | None = None
                  ) -> tuple[tuple[int, ...], np.ndarray, np.ndarray]:
         """Run the kernel on float arrays ql (..., n_left), qr (..., n_right) (broadcast);
         no error is raised for bad rows (their status says why).
+
+        ``key_points``, if given, is a preallocated output of shape (N, 2, 5, 3), float64,
+        C-contiguous: it receives both arms' key points A..E (m, O_base; ``[:, 0]`` left,
+        ``[:, 1]`` right) from the kinematics the distance uses, the same bits as
+        :meth:`key_points` (NaN for an arm whose angles are not finite, no limit check).
 
         Returns
         -------
@@ -400,17 +409,28 @@ class SystemKernel:
         else:
             raise ValueError(f"Expected `method` to be 'exact' or 'sampled', got {method!r}")
         N = ql2.shape[0]
+        if key_points is None:
+            outk = _NO_KEY_POINTS
+        else:
+            outk = key_points
+            if not (isinstance(outk, np.ndarray) and outk.dtype == np.float64
+                    and outk.shape == (N, 2, 5, 3) and outk.flags.c_contiguous
+                    and outk.flags.writeable):
+                raise ValueError(f"Expected `key_points` to be a writable C-contiguous float64 "
+                                 f"array of shape ({N}, 2, 5, 3), got "
+                                 f"{getattr(outk, 'dtype', type(outk).__name__)} "
+                                 f"{getattr(outk, 'shape', '')}")
         outf = np.empty((N, 8))
         outi = np.empty((N, 4), dtype=np.int64)
         fn = _aot.batch_kernel()
         if fn is not None:  # ahead of time: threads of its own, no numba
-            _aot.run_batch(fn, ql2, qr2, self._params, self._pairs, ints, outf, outi,
+            _aot.run_batch(fn, ql2, qr2, self._params, self._pairs, ints, outf, outi, outk,
                            threads=_aot.batch_threads() if N >= PARALLEL_MIN else 1)
             return shape, outf, outi
         from dualarm.distance import _kernels as K  # numba's JIT
 
         run = K.evaluate_parallel if N >= PARALLEL_MIN else K.evaluate_serial
-        run(ql2, qr2, self._params, self._pairs, ints, outf, outi)
+        run(ql2, qr2, self._params, self._pairs, ints, outf, outi, outk)
         return shape, outf, outi
 
     def key_points(self, side: str, q: np.ndarray) -> np.ndarray:

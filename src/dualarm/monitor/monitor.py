@@ -562,7 +562,8 @@ class CollisionMonitor:
 
     # -- a whole recording ---------------------------------------------------------------
     def run(self, t, q_left, q_right, *, qdot_left=None, qdot_right=None,
-            saturated=None, fault=None) -> MonitorTrace:
+            saturated=None, fault=None, key_points: np.ndarray | None = None
+            ) -> MonitorTrace:
         """Judge a recording, tick by tick, as ``step`` would (continuing its state).
 
         Parameters
@@ -576,6 +577,10 @@ class CollisionMonitor:
         fault : array_like of str, shape (n,), optional
             Faults found upstream, as ``step``'s ``fault`` ("" for none; e.g. the
             ``stale_left`` of a recorded watchdog).
+        key_points : ndarray, shape (n, 2, 5, 3), float64, C-contiguous, optional
+            A preallocated output: both arms' key points A..E (m, O_base; ``[:, 0]`` left)
+            from the kinematics of the distance (``SystemKernel.evaluate``); NaN for an arm
+            whose angles are not finite.
 
         Returns
         -------
@@ -603,7 +608,8 @@ class CollisionMonitor:
             except KeyError as exc:
                 raise ValueError(f"Expected `fault` names in {FAULTS}, got {exc.args[0]!r}"
                                  ) from None
-        _, outf, outi = self._kern.evaluate(ql, qr, check_limits=self.check_limits)
+        _, outf, outi = self._kern.evaluate(ql, qr, check_limits=self.check_limits,
+                                            key_points=key_points)
         status = outi[:, 2]
         # time must be finite and strictly increase from the last good time (as in step);
         # an upstream fault comes first, then a time fault, then the kernel's status
