@@ -13,6 +13,7 @@ Every loop here is bounded in time and count and ends by itself; only loopback i
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -96,9 +97,9 @@ def separate_cpus(server_pid: int) -> dict | None:
     machines: the server's main thread (its loop) on the first CPU this process may use;
     every other thread of the server, its child processes (the log writer) and this
     process (the load generator) on the others. Returns ``{"server_loop": [cpu],
-    "others": [cpus]}``, or None when fewer than two CPUs are allowed or Linux refuses
-    (nothing is changed then). The caller restores its own affinity
-    (``os.sched_setaffinity(0, before)``)."""
+    "others": [cpus]}``; None when fewer than two CPUs are allowed (nothing changed) or
+    when Linux refuses a change (what was set before it stays). :func:`_cpus_for` restores
+    the caller's own affinity afterwards."""
     if not hasattr(os, "sched_setaffinity"):  # pragma: no cover - not Linux
         return None
     cpus = sorted(os.sched_getaffinity(0))
@@ -116,6 +117,19 @@ def separate_cpus(server_pid: int) -> dict | None:
     except OSError:
         return None
     return {"server_loop": sorted(loop), "others": sorted(rest)}
+
+
+@contextlib.contextmanager
+def _cpus_for(server_pid: int, separate: bool):
+    """Context of a run against the server: :func:`separate_cpus` if ``separate``
+    (yields its result, None when shared); this process's own affinity is restored on
+    exit."""
+    mine = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    try:
+        yield separate_cpus(server_pid) if separate else None
+    finally:
+        if mine is not None:
+            os.sched_setaffinity(0, mine)
 
 
 def _children(pid: int) -> list[int]:
@@ -640,7 +654,6 @@ def _log_rows(path: Path) -> int:
 
 def _generator_priority(realtime: int | None):
     """Context: the generator under SCHED_FIFO (like a robot controller), restored after."""
-    import contextlib
 
     @contextlib.contextmanager
     def cm():
@@ -682,10 +695,8 @@ def run_load(*, duration: float = 60.0, rate: float = 1000.0, timeout: float = 0
         kf, keys = temporary_keys(tmp) if protocol == 2 else (None, None)
         proc, addr, stats = start_server(wd, timeout=timeout, realtime=realtime, key_file=kf,
                                          extra=tuple(server_args))
-        mine = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
         try:
-            cpus = separate_cpus(proc.pid) if separate else None
-            with _generator_priority(realtime) as prio:
+            with _cpus_for(proc.pid, separate) as cpus, _generator_priority(realtime) as prio:
                 gen = drive_arms(addr, duration, rate, Scenario(np.random.default_rng(0)),
                              status_interval=5.0 if status else None,
                              stop=lambda: proc.send_signal(signal.SIGINT),
@@ -693,8 +704,6 @@ def run_load(*, duration: float = 60.0, rate: float = 1000.0, timeout: float = 0
                              gap=timeout)
             gen["priority"] = prio
         finally:
-            if mine is not None:
-                os.sched_setaffinity(0, mine)
             srv = stop_server(proc, stats)
         rows = _log_rows(wd / "server_log.csv")
         check = stale_check(wd / "server_log.csv", timeout)
@@ -732,16 +741,12 @@ def run_faults(*, rate: float = 1000.0, timeout: float = 0.005, seed: int = 0,
                                                  extra=tuple(server_args))
                 if isinstance(sc, ServerStall):
                     sc.server_pid = proc.pid
-                mine = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
                 try:
-                    cpus = separate_cpus(proc.pid) if separate else None
-                    with _generator_priority(realtime):
+                    with _cpus_for(proc.pid, separate) as cpus, _generator_priority(realtime):
                         gen = drive_arms(addr, 4.0, rate, sc,
                                      stop=lambda p=proc: p.send_signal(signal.SIGINT),
                                      stopped=lambda p=proc: p.poll() is not None, keys=keys)
                 finally:
-                    if mine is not None:
-                        os.sched_setaffinity(0, mine)
                     if isinstance(sc, ServerStall):
                         sc.release()
                     srv = stop_server(proc, stats)
