@@ -599,3 +599,41 @@ def test_the_csv_formatters_fast_path_writes_the_same_bytes_and_checks_its_array
         fmt.format_into(num, codes + 1, vocab, out)
     with pytest.raises(ValueError, match="text columns"):
         fmt.vocabulary([])
+
+
+def test_a_writer_takes_the_producers_codes_only_when_they_give_the_names(tmp_path):
+    from dualarm.logs.table import coded_text
+
+    rng = np.random.default_rng(8)
+    log = random_log(rng, 300)
+    words = ("safe", "detected", "fault", "stop", "")
+    codes = rng.integers(0, 5, 300)
+    log.state = np.asarray(words, dtype=object)[codes]
+    log.coded = {"state": (codes, words)}
+    got_codes, got_words = coded_text(log, "state")
+    assert got_codes is not None and got_words == list(words)
+    np.testing.assert_array_equal(got_codes, codes)
+    write_log(tmp_path / "coded.csv", log)
+    write_log(tmp_path / "coded.parquet", log)
+    plain = log.take(slice(None))  # take does not carry the codes
+    assert plain.coded == {}
+    write_log(tmp_path / "plain.csv", plain)
+    assert (tmp_path / "coded.csv").read_bytes() == (tmp_path / "plain.csv").read_bytes()
+    assert list(read_log(tmp_path / "coded.parquet").state) == list(log.state)
+    # a stale entry (the names changed after), codes out of range, the wrong length: the
+    # names are coded instead, so the file still has the names
+    for stale in ((codes, ("safe", "detected", "fault", "stop", "x")),
+                  (np.full(300, 7), words), (codes[:10], words), (codes.astype(float), words)):
+        log.coded = {"state": stale}
+        write_log(tmp_path / "stale.csv", log)
+        write_log(tmp_path / "stale.parquet", log)
+        assert (tmp_path / "stale.csv").read_bytes() == (tmp_path / "plain.csv").read_bytes()
+        assert list(read_log(tmp_path / "stale.parquet").state) == list(log.state)
+        (tmp_path / "stale.csv").unlink()
+        (tmp_path / "stale.parquet").unlink()
+    log.state = log.state.copy()
+    log.state[0] = "a,b"
+    log.coded = {"state": (np.zeros(300, dtype=np.int64), ("a,b",))}
+    log.state[:] = "a,b"
+    with pytest.raises(ValueError, match="state"):
+        write_log(tmp_path / "comma.csv", log)

@@ -25,6 +25,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from dualarm.names import FAULTS, STATES
+
 if TYPE_CHECKING:  # the command line imports this module: keep numba out until a command runs
     from dualarm.distance.system import DualArmSystem
     from dualarm.logs import Log
@@ -37,6 +39,10 @@ __all__ = ["DC_BIN_EDGES", "Summary", "replay", "replay_stream",
 CHUNK_ROWS = 16_384
 #: Inputs at least this long print phase timings to stderr.
 PROGRESS_ROWS = 100_000
+#: The monitor's state and fault codes as names (object arrays to index with the codes).
+_STATE_WORDS = np.asarray(STATES, dtype=object)
+_FAULT_WORDS = np.asarray(FAULTS, dtype=object)
+_FAULT_INDEX = {f: k for k, f in enumerate(FAULTS)}
 
 
 def _replay_chunk(log: Log, mon: CollisionMonitor, system: DualArmSystem, degrees: bool,
@@ -57,19 +63,24 @@ def _replay_chunk(log: Log, mon: CollisionMonitor, system: DualArmSystem, degree
     # the key points come from the kinematics of the distance (A..E of both arms)
     kp = np.empty((n, 2, 5, 3)) if key_points else None
     tr = mon.run(t, ql, qr, fault=upstream, key_points=kp)
-    fault = tr.fault_names
+    fcode = tr.fault  # int codes into FAULTS (names are made from codes, so they agree)
     if "fault" in log.present and n:
         # a live row whose arm was missing or stale was logged with empty angles (and a
         # bag's row of an unreadable message, shape_*): it keeps that reason (the
         # upstream fault) instead of nonfinite_*
         rec = np.asarray(log.fault, dtype=object)
-        nonfinite = (fault == "nonfinite_left") | (fault == "nonfinite_right")
+        nonfinite = (fcode == _FAULT_INDEX["nonfinite_left"]) | (
+            fcode == _FAULT_INDEX["nonfinite_right"])
         for side, q in (("left", ql), ("right", qr)):
             for reason in (f"missing_{side}", f"stale_{side}", f"shape_{side}"):
                 m = nonfinite & (rec == reason)
                 if m.any():
                     m &= np.isnan(q).all(axis=1)
-                    fault[m] = reason
+                    if fcode is tr.fault:
+                        fcode = fcode.copy()
+                    fcode[m] = _FAULT_INDEX[reason]
+    state_names = _STATE_WORDS[tr.state]
+    fault = _FAULT_WORDS[fcode]
     if key_points:
         key_left, key_right = kp[:, 0, 1:], kp[:, 1, 1:]  # B..E
     else:
@@ -79,12 +90,13 @@ def _replay_chunk(log: Log, mon: CollisionMonitor, system: DualArmSystem, degree
               force_left=np.asarray(log.force_left, dtype=np.float64).copy(),
               force_right=np.asarray(log.force_right, dtype=np.float64).copy(),
               d=tr.distance, dc=tr.clearance,
-              pair=np.ascontiguousarray(tr.pair, dtype=np.int64), state=tr.state_names,
+              pair=np.ascontiguousarray(tr.pair, dtype=np.int64), state=state_names,
               stiffness_left=tr.stiffness_left, stiffness_right=tr.stiffness_right,
               fault=fault, threshold=np.asarray(tr.threshold, dtype=np.float64),
               repulsion_left=np.asarray(tr.force_left, dtype=np.float64),
               repulsion_right=np.asarray(tr.force_right, dtype=np.float64),
               link_pair=np.full(n, "", dtype=object), present=())
+    out.coded = {"state": (tr.state, STATES), "fault": (fcode, FAULTS)}
     out.extra = {c: np.asarray(v, dtype=object) for c, v in log.extra.items()}
     if "held" in out.extra:  # a live log's rows of the fault hold: recomputed
         out.extra["held"] = np.where(tr.held, "1", "0").astype(object)

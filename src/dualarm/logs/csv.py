@@ -50,11 +50,11 @@ from dualarm.logs.system import (
 from dualarm.logs.table import (
     Log,
     Relocate,
+    coded_text,
     column_values,
     log_from_arrow,
     log_from_columns,
     pair_index,
-    text_codes,
 )
 from dualarm.names import STATES
 
@@ -352,7 +352,7 @@ class CsvFileWriter:
                 words.append([pair_code(i, j).encode() for i in range(-1, 4)
                               for j in range(-1, 4)])
             else:
-                cc, ww = text_codes(log.extra[c] if c in log.extra else getattr(log, c), c)
+                cc, ww = coded_text(log, c)
                 codes.append(cc)
                 words.append([w.encode("utf-8") for w in ww])
         code_arr = (np.stack(codes, axis=1) if codes else np.zeros((n, 0), dtype=np.int64))

@@ -23,6 +23,7 @@ from dualarm.logs.schema import COMMAND_COLUMNS, NUMERIC, UNITS, LogFormatError,
 from dualarm.logs.system import SYSTEM_KEY, LogSystem, parse_log_system
 from dualarm.logs.table import (
     Log,
+    coded_text,
     column_values,
     is_text_type,
     log_from_arrow,
@@ -84,6 +85,10 @@ class ParquetFileWriter:
             if c in NUMERIC:
                 v = np.asarray(column_values(log, c), dtype=np.float64)
                 arrays.append(pa.array(v, mask=~np.isfinite(v), type=pa.float64()))
+            elif c in log.coded:  # the producer's codes (checked): no coding of the names
+                codes, words = coded_text(log, c)
+                arrays.append(pa.array(words, type=pa.string()).take(pa.array(codes)))
+                continue
             else:
                 v = log.extra[c] if c in log.extra else column_values(log, c)
                 arr = pa.array(np.asarray(v, dtype=object), type=pa.string())

@@ -36,7 +36,7 @@ from dualarm.names import STATES
 if TYPE_CHECKING:
     from dualarm.logs.system import LogSystem
 
-__all__ = ["ARRAY_FIELDS", "Log", "Relocate", "column_values", "concat_logs",
+__all__ = ["ARRAY_FIELDS", "Log", "Relocate", "coded_text", "column_values", "concat_logs",
            "is_text_type", "link_pair_names", "log_from_arrow", "log_from_columns",
            "numbers_from_text", "pair_index", "schema_columns", "text_codes"]
 
@@ -74,6 +74,11 @@ class Log:
         file records none, or the log was not read from a file)
     warnings : tuple of str, one line each: what the reader left out (e.g. a CSV's cut
         last line), naming the file and the line
+    coded : dict of str -> (codes, words), optional: text columns also given as (n,) int
+        codes into a sequence of words, by a producer that has them (the replay's state
+        and fault); a writer takes them instead of coding the names when they give the
+        same names (:func:`coded_text`, checked), so a stale entry costs time, never a
+        wrong file. ``take`` and ``concat_logs`` do not carry it.
 
     A producer that still passes the threshold or repulsion columns as text in ``extra``
     (the simulation's columns before they joined the schema) gets them converted to
@@ -102,6 +107,7 @@ class Log:
     present: tuple = LOG_COLUMNS
     system: LogSystem | None = None
     warnings: tuple = ()
+    coded: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         n = int(np.shape(self.t)[0])
@@ -268,6 +274,32 @@ def text_codes(values, name: str) -> tuple[np.ndarray, list[str]]:
         except ValueError as exc:
             raise ValueError(f"log column `{name}`: {exc}") from None
     return codes, words
+
+def coded_text(log: Log, name: str) -> tuple[np.ndarray, list[str]]:
+    """Text column ``name`` of ``log`` (a schema field or an extra column) as ``(codes,
+    words)``: (n,) int64 codes into the list of words, as :func:`text_codes`. From
+    ``log.coded`` when its entry gives the column's names (checked: words[codes] equal to
+    the column, element by element), else coded from the names."""
+    values = log.extra[name] if name in log.extra else getattr(log, name)
+    given = log.coded.get(name)
+    if given is not None:
+        codes, words = given
+        codes = np.asarray(codes)
+        words = list(words)
+        n = len(values)
+        if (codes.shape == (n,) and codes.dtype.kind in "iu" and words
+                and (n == 0 or (0 <= codes.min() and codes.max() < len(words)))):
+            codes = codes.astype(np.int64, copy=False)
+            if np.array_equal(np.asarray(words, dtype=object)[codes],
+                              np.asarray(values, dtype=object)):
+                for w in words:
+                    try:
+                        check_text(w)
+                    except ValueError as exc:
+                        raise ValueError(f"log column `{name}`: {exc}") from None
+                return codes, words
+    return text_codes(values, name)
+
 
 def is_text_type(pa, t) -> bool:
     """A pyarrow string, large string or dictionary-of-string type."""
