@@ -72,7 +72,8 @@ def test_skip_pairs_errors_and_replace():
     with pytest.raises(ValueError, match="this system has no `links`"):
         DualArmSystem.paper(skip_pairs=[("a", "b")])
     with pytest.raises(ValueError, match=r"\['lbr_link_5', 'lbr_link_5'\] is not a shoulder "
-                                         "pair .* it must be checked"):
+                                         "pair .* it must be checked; the shoulder pairs of "
+                                         "these arms: lbr_link_0-lbr_link_1', "):
         s.replace(skip_pairs=[("lbr_link_5", "lbr_link_5")])
     # only the shoulder links: every pair is fixed to the bases or skipped
     with pytest.raises(ValueError, match="no pair of links is left to check"):

@@ -243,11 +243,11 @@ def check_skip_pairs(left: Arm, right: Arm, base_left, base_right, links, skip,
     out = []
     for a, b in skip:
         if (a, b) not in every and not (ll[a].frame == 0 and rl[b].frame == 0):
+            named = ", ".join(f"{x}-{y}'" for x, y in every) or "none"  # the right one primed
             raise ValueError(
                 f"`skip_pairs` [{a!r}, {b!r}] is not a shoulder pair (its distance changes "
                 "with joints that do not turn about AB, so nothing bounds it): it must be "
-                f"checked; the shoulder pairs of these arms: "
-                f"{', '.join(f'{x}-{y}' for x, y in every) or 'none'}")
+                f"checked; the shoulder pairs of these arms: {named}")
         cl, cr = ll[a], rl[b]
         if cl.frame == 0 and cr.frame == 0:
             continue  # fixed to the two bases: never checked anyway
