@@ -637,3 +637,25 @@ def test_a_writer_takes_the_producers_codes_only_when_they_give_the_names(tmp_pa
     log.state[:] = "a,b"
     with pytest.raises(ValueError, match="state"):
         write_log(tmp_path / "comma.csv", log)
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_a_read_log_gives_absent_columns_as_read_only_nan_and_its_own_arrays(tmp_path, suffix):
+    log = random_log(np.random.default_rng(9), 50)
+    path = tmp_path / f"joints{suffix}"
+    write_log(path, log, columns=REPLAY_COLUMNS)
+    back = read_log(path)
+    for name in ("key_left", "d", "dc", "force_left", "threshold", "repulsion_right"):
+        arr = getattr(back, name)
+        assert np.isnan(arr).all() and not arr.flags.writeable, name
+    assert (back.pair == -1).all() and list(back.state) == [""] * 50
+    for name in ("t", "q_left", "q_right"):  # the file's columns: writable, the log's own
+        arr = getattr(back, name)
+        assert arr.flags.writeable, name
+        arr[0] = 0.0
+    mine = back.take(np.arange(50))
+    assert mine.dc.flags.writeable  # an index array copies
+    mine.dc[0] = 1.0
+    write_log(tmp_path / f"again{suffix}", back)  # the views are written as NaN / ""
+    again = read_log(tmp_path / f"again{suffix}")
+    assert np.isnan(again.dc).all() and again.q_left[0, 0] == 0.0

@@ -50,6 +50,8 @@ ARRAY_FIELDS = ("t", "q_left", "q_right", "key_left", "key_right", "force_left",
 @dataclass
 class Log:
     """A log in memory; n rows. Missing numeric values are NaN, missing text is "".
+    Read from a file, the fields of columns the file does not have are read-only arrays
+    that take no memory (copy one to write into it); the others are the log's own.
 
     Attributes
     ----------
@@ -312,16 +314,27 @@ class Relocate(Exception):
 def log_from_columns(n: int, header: tuple[str, ...], num: dict, text: dict,
                       bad) -> Log:
     """Assemble a Log from numeric columns (name -> (n,) float) and text columns
-    (name -> (codes (n,) int, words list[str])). ``bad(row, column, message)`` raises."""
-    log = Log.empty(n)
-    log.present = tuple(header)
-    if "t" in num:
-        log.t = num["t"]
+    (name -> (codes (n,) int, words list[str])). ``bad(row, column, message)`` raises.
+
+    The fields of columns the file does not have are read-only NaN (-1, "") arrays that
+    take no memory (``np.broadcast_to``; copy one to write into it)."""
+    log = Log(t=num["t"] if "t" in num else _missing(np.nan, (n,)),
+              q_left=_missing(np.nan, (n, 7)), q_right=_missing(np.nan, (n, 7)),
+              key_left=_missing(np.nan, (n, 4, 3)), key_right=_missing(np.nan, (n, 4, 3)),
+              force_left=_missing(np.nan, (n,)), force_right=_missing(np.nan, (n,)),
+              d=_missing(np.nan, (n,)), dc=_missing(np.nan, (n,)),
+              pair=_missing(np.int64(-1), (n, 2)), state=_missing(_EMPTY_TEXT, (n,)),
+              stiffness_left=_missing(np.nan, (n,)), stiffness_right=_missing(np.nan, (n,)),
+              fault=_missing(_EMPTY_TEXT, (n,)), threshold=_missing(np.nan, (n,)),
+              repulsion_left=_missing(np.nan, (n, 3)),
+              repulsion_right=_missing(np.nan, (n, 3)),
+              link_pair=_missing(_EMPTY_TEXT, (n,)), present=tuple(header))
     for name, cols in (("q_left", Q_LEFT), ("q_right", Q_RIGHT), ("key_left", KEY_LEFT),
                        ("key_right", KEY_RIGHT), ("repulsion_left", REP_LEFT),
                        ("repulsion_right", REP_RIGHT)):
         if any(c in num for c in cols):
-            arr = np.full((n, len(cols)), np.nan)
+            every = all(c in num for c in cols)
+            arr = np.empty((n, len(cols))) if every else np.full((n, len(cols)), np.nan)
             for k, c in enumerate(cols):
                 if c in num:
                     arr[:, k] = num[c]
@@ -360,6 +373,14 @@ def log_from_columns(n: int, header: tuple[str, ...], num: dict, text: dict,
         else:
             log.extra[c] = values
     return log
+
+
+_EMPTY_TEXT = np.array("", dtype=object)
+
+
+def _missing(value, shape: tuple[int, ...]) -> np.ndarray:
+    """A read-only array of ``value`` of ``shape`` that takes no memory."""
+    return np.broadcast_to(value, shape)
 
 
 def log_from_arrow(batch, header: tuple[str, ...], *, trim: bool, where) -> Log:
