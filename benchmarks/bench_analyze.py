@@ -20,6 +20,7 @@ only with ``--overwrite``). Not a test.
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
 import os
 import platform
@@ -168,10 +169,12 @@ def main() -> None:
     cmd = (f"python benchmarks/bench_analyze.py --rows-total {args.rows_total} "
            f"--sessions {args.sessions} --workers {args.workers}"
            + (" --check" if args.check else ""))
+    when = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
     lines = [f"# Fleet analysis benchmark: {n:,} rows in {len(paths)} sessions", "",
-             f"`{cmd}` on {os.cpu_count()} CPUs ({platform.processor() or platform.machine()}"
-             f"), Python {platform.python_version()}; load average {load:.1f} at the end "
-             f"(other processes busy). Input: {size / 1e9:.2f} GB of Parquet "
+             f"`{cmd}`, ended {when}, on {os.cpu_count()} CPUs "
+             f"({platform.processor() or platform.machine()}), Python "
+             f"{platform.python_version()}; load average {load:.1f} at the end. Input: "
+             f"{size / 1e9:.2f} GB of Parquet "
              f"(generated in {t_gen:.0f} s, written back to disk in {t_sync:.0f} s before "
              "the runs).", "",
              "| workers | time (s) | rows/s | peak memory per worker (MB) |",
