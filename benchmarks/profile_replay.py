@@ -11,8 +11,8 @@ inclusive time of the functions that make it (median over the runs):
   (``Dispatcher._compile_for_args``; inside "monitor" and "write" as well),
 - read: iterating the log reader (pyarrow's CSV reader or the Parquet row groups, and the
   conversion to Log chunks),
-- monitor: ``CollisionMonitor.run`` (distance kernel, policy kernel, fault codes),
-- key points: ``dualarm.analysis.replay._key_points`` (both arms, B..E),
+- monitor: ``CollisionMonitor.run`` (distance kernel with the key points of both arms,
+  policy kernel, fault codes),
 - chunk rest: the rest of ``_replay_chunk`` (copies, fault names, the output Log),
 - summary: ``Summary.add``,
 - write: ``LogFileWriter.write`` and ``close`` (formatting and writing replay.csv / .parquet),
@@ -42,7 +42,6 @@ PHASES = {
     "numba cache": [("numba/core/dispatcher.py", "_compile_for_args")],
     "read": [("dualarm/logs/io.py", "__iter__")],
     "monitor": [("dualarm/monitor/monitor.py", "run")],
-    "key points": [("dualarm/analysis/replay.py", "_key_points")],
     "chunk rest": [("dualarm/analysis/replay.py", "_replay_chunk")],
     "summary": [("dualarm/analysis/replay.py", "add")],
     "write": [("dualarm/logs/io.py", "write"), ("dualarm/logs/io.py", "close")],
@@ -58,7 +57,7 @@ def phase_times(path: Path) -> dict[str, float]:
         for phase, keys in PHASES.items():
             if any(fname.endswith(end) and func == name for end, name in keys):
                 out[phase] += ct
-    out["chunk rest"] -= out["monitor"] + out["key points"]
+    out["chunk rest"] -= out["monitor"]
     out["total"] = max(ct for (_f, _l, func), (_c, _n, _t, ct, _cl) in st.items()
                        if func == "<module>")
     return out
