@@ -17,7 +17,7 @@ process, and reports its wall time and CPU time (user + sys of the child, from
 Also ``python -c "import dualarm"`` alone, and whether numba was imported in each case.
 Then every command of :data:`COMMANDS` (``distance`` on the default and on the
 ``iiwa7-links`` preset, ``config``, ``replay`` of the 200-row
-``tests/data/replay_small.csv`` without figures, and ``--help`` of ``analyze``,
+``tests/data/replay_small.csv`` without and with its figures, and ``--help`` of ``analyze``,
 ``validate``, ``simulate``) as a fresh process with an empty ``NUMBA_CACHE_DIR`` (each run
 its own): the first run after an install, with the kernels this install has
 (``dualarm.kernel_info()``), and those that run JIT kernels again with a warm numba cache.
@@ -59,6 +59,8 @@ COMMANDS = (
     ("`dualarm config`", ["config"], False),
     ("`dualarm replay` (200 rows, `--no-figures`)",
      ["replay", str(SMALL_LOG), "--out", "{out}", "--no-figures"], True),
+    ("`dualarm replay` (200 rows, with its 3 figures)",
+     ["replay", str(SMALL_LOG), "--out", "{out}"], True),
     ("`dualarm analyze --help`", ["analyze", "--help"], False),
     ("`dualarm validate --help`", ["validate", "--help"], False),
     ("`dualarm simulate --help`", ["simulate", "--help"], False),

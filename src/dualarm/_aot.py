@@ -65,6 +65,8 @@ EXPORTS = {
                      "Tuple((f8, f8, i8, i8, i8, i8))(f8[:], f8[:], f8[::1], f8[::1])"),
     "key_points_serial": (_DISTANCE, "i8(f8[:, ::1], f8[::1], i8, f8[:, :, ::1])"),
     "hull_distance_grid": (_DISTANCE, "void(f8[::1], f8[::1], f8[::1], f8[::1], f8[:, ::1])"),
+    "segment_pair": (_DISTANCE, "UniTuple(f8, 3)(f8, f8, f8, f8, f8, f8, f8, f8, f8, f8, f8, "
+                                "f8)"),
     "evaluate_range": (_DISTANCE, "void(f8[:, ::1], f8[:, ::1], i8, i8, f8[::1], f8[:, ::1], "
                                   "i8[::1], f8[:, ::1], i8[:, ::1], f8[:, :, :, ::1])"),
     "policy_step": (_POLICY, "Tuple((i8, f8, f8, f8, f8, f8, i8, b1))(u1[::1], u1[::1], "

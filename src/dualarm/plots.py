@@ -224,11 +224,12 @@ def _fig_model3d(Figure, log: Log, system: DualArmSystem | None, title: str,
         i, j = (int(v) for v in snap.pair[r])
         dc = snap.dc[r] if snap.state[r] != "fault" else np.nan
         if i >= 0 and j >= 0:
-            from dualarm.distance.segment import segment_distance
+            from dualarm import _aot  # the compiled segment distance, without numba
 
             p0, p1, q0, q1 = kl[r, i], kl[r, i + 1], kr[r, j], kr[r, j + 1]
             if np.isfinite([p0, p1, q0, q1]).all():
-                _, s, u = segment_distance(p0, p1, q0, q1)
+                _, s, u = _aot.kernels().segment_pair(*(float(v) for v in (*p0, *p1, *q0,
+                                                                            *q1)))
                 wl = p0 + float(s) * (p1 - p0)
                 wr = q0 + float(u) * (q1 - q0)
                 ax.plot(*np.stack([wl, wr]).T, "--", color="k", lw=1.2,

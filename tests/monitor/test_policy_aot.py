@@ -131,17 +131,22 @@ def test_run_policy_refuses_what_the_compiled_loop_cannot_read():
 
 REPLAY = ("import sys\nfrom dualarm.cli import main\n"
           "code = main(['replay', sys.argv[1], '--out', sys.argv[2], '--format', sys.argv[3], "
-          "'--no-figures', *sys.argv[4:]])\n"
+          "*sys.argv[4:]])\n"
           "print(code, 'numba' in sys.modules)\n")
 
 
 @needs_aot
-@pytest.mark.parametrize(("fmt", "system"), [("csv", ()), ("parquet", ()),
-                                             ("csv", ("--preset", "iiwa7-links"))])
+@pytest.mark.parametrize(("fmt", "system"), [
+    ("csv", ("--no-figures",)), ("parquet", ("--no-figures",)),
+    ("csv", ("--no-figures", "--preset", "iiwa7-links")),
+    ("csv", ()),  # the figures too (the 3D one draws the closest pair's witness points)
+])
 def test_a_replay_never_imports_numba_with_it(tmp_path, fmt, system):
     """Nor with a per-link preset, whose left-out shoulder pairs are proven at load (GJK,
-    compiled ahead of time)."""
+    compiled ahead of time), nor with its figures."""
     pytest.importorskip("pyarrow")
+    if "--no-figures" not in system:
+        pytest.importorskip("matplotlib")
     n = 200
     t = 1.0 + np.arange(n) * 1e-3
     q = np.outer(np.sin(np.linspace(0, 3, n)), [0.3, 0.9, 0.0, -1.2, 0.0, 0.8, 0.0])

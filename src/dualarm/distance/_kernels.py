@@ -1226,6 +1226,14 @@ def evaluate_one(ql, qr, cfg, buf):
 
 
 @njit(cache=True, error_model="numpy")
+def segment_pair(p0x, p0y, p0z, p1x, p1y, p1z, q0x, q0y, q0z, q1x, q1y, q1z):
+    """(distance m, s, t) of the segments P0P1 and Q0Q1, exact: the one segment distance of
+    dualarm.distance.segment for one pair, exported ahead of time so that code which must
+    not import numba (the replay's figures) reaches it through ``dualarm._aot.kernels()``."""
+    return _seg_seg_exact(p0x, p0y, p0z, p1x, p1y, p1z, q0x, q0y, q0z, q1x, q1y, q1z)
+
+
+@njit(cache=True, error_model="numpy")
 def hull_distance_grid(VA, TA, VB, TB, out):
     """out[i, j] = the certified GJK lower bound of the distance (m) between the convex hull
     of the points VA (3 n_a,) posed by TA[12 i:12 i + 12] and that of VB (3 n_b,) posed by
