@@ -19,10 +19,11 @@ from pathlib import Path
 import numpy as np
 
 from dualarm.logs import _arrow
-from dualarm.logs.schema import COMMAND_COLUMNS, NUMERIC, UNITS, LogFormatError, check_text
+from dualarm.logs.schema import COMMAND_COLUMNS, NUMERIC, UNITS, LogFormatError
 from dualarm.logs.system import SYSTEM_KEY, LogSystem, parse_log_system
 from dualarm.logs.table import (
     Log,
+    check_words,
     coded_text,
     column_values,
     is_text_type,
@@ -92,11 +93,8 @@ class ParquetFileWriter:
             else:
                 v = log.extra[c] if c in log.extra else column_values(log, c)
                 arr = pa.array(np.asarray(v, dtype=object), type=pa.string())
-                for w in arr.unique().to_pylist():  # the CSV rule: no commas, quotes, newlines
-                    try:
-                        check_text(w)
-                    except ValueError as exc:
-                        raise ValueError(f"log column `{c}`: {exc}") from None
+                # the CSV rule: no commas, quotes, newlines
+                check_words(arr.unique().to_pylist(), c)
                 arrays.append(arr)
         self._pending.append(pa.Table.from_arrays(arrays, schema=self._schema))
         self._pending_rows += len(log)

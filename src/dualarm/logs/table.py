@@ -36,9 +36,10 @@ from dualarm.names import STATES
 if TYPE_CHECKING:
     from dualarm.logs.system import LogSystem
 
-__all__ = ["ARRAY_FIELDS", "Log", "Relocate", "coded_text", "column_values", "concat_logs",
-           "is_text_type", "link_pair_names", "log_from_arrow", "log_from_columns",
-           "numbers_from_text", "pair_index", "schema_columns", "text_codes"]
+__all__ = ["ARRAY_FIELDS", "Log", "Relocate", "check_words", "coded_text", "column_values",
+           "concat_logs", "is_text_type", "link_pair_names", "log_from_arrow",
+           "log_from_columns", "numbers_from_text", "pair_index", "schema_columns",
+           "text_codes"]
 
 #: The per-row array fields of :class:`Log`, in schema order.
 ARRAY_FIELDS = ("t", "q_left", "q_right", "key_left", "key_right", "force_left",
@@ -270,12 +271,18 @@ def text_codes(values, name: str) -> tuple[np.ndarray, list[str]]:
         codes = np.array([vocab.setdefault(v, len(vocab))
                           for v in np.asarray(values).tolist()], dtype=np.int64)
         words = [w if isinstance(w, str) else str(w) for w in vocab]
+    check_words(words, name)
+    return codes, words
+
+
+def check_words(words, name: str) -> None:
+    """Raise ValueError naming column ``name`` if a word breaks the CSV text rule
+    (:func:`dualarm.logs.schema.check_text`)."""
     for w in words:
         try:
             check_text(w)
         except ValueError as exc:
             raise ValueError(f"log column `{name}`: {exc}") from None
-    return codes, words
 
 def coded_text(log: Log, name: str) -> tuple[np.ndarray, list[str]]:
     """Text column ``name`` of ``log`` (a schema field or an extra column) as ``(codes,
@@ -294,11 +301,7 @@ def coded_text(log: Log, name: str) -> tuple[np.ndarray, list[str]]:
             codes = codes.astype(np.int64, copy=False)
             if np.array_equal(np.asarray(words, dtype=object)[codes],
                               np.asarray(values, dtype=object)):
-                for w in words:
-                    try:
-                        check_text(w)
-                    except ValueError as exc:
-                        raise ValueError(f"log column `{name}`: {exc}") from None
+                check_words(words, name)
                 return codes, words
     return text_codes(values, name)
 
