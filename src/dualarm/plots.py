@@ -36,6 +36,9 @@ __all__ = ["FIGURE_NAMES", "FigureData", "plot_log_file", "write_figures"]
 FIGURE_NAMES: tuple[str, ...] = ("model3d.png", "distance.png", "force.png")
 
 DPI = 120
+#: zlib level of the PNG files: 1 writes them in about half the time of the default 6,
+#: and they are no larger (a figure of lines and flat colours compresses well either way)
+_PNG = {"compress_level": 1}
 _LEFT_COLOR = "#d9730d"   # the simulation's left arm (orange)
 _RIGHT_COLOR = "#1f6fb4"  # and right arm (blue)
 _DETECT_COLOR = "#f4a259"
@@ -198,6 +201,8 @@ def _fig_model3d(Figure, log: Log, system: DualArmSystem | None, title: str,
     rows = [r for _, r in picks]
     snap = log.take(rows) if snapshot is None else snapshot(rows)
     kl, kr = _key_points_full(snap, system)
+    from matplotlib.ticker import MaxNLocator
+
     ncols = 2 if len(picks) > 1 else 1
     nrows = (len(picks) + 1) // 2
     fig = Figure(figsize=(11, 5.2 * nrows), dpi=DPI, layout="constrained")
@@ -245,6 +250,8 @@ def _fig_model3d(Figure, log: Log, system: DualArmSystem | None, title: str,
         ax.set_ylabel("y (m)")
         ax.set_zlabel("z (m)")
         ax.tick_params(labelsize=7)
+        for axis in (ax.xaxis, ax.yaxis, ax.zaxis):  # each label is laid out twice a save
+            axis.set_major_locator(MaxNLocator(4))
         if k == 0:
             ax.legend(loc="upper left", fontsize=8)
     fig.suptitle(_suptitle(title, "key point model in O_base" + a_note), fontsize=12)
@@ -374,7 +381,7 @@ def write_figures(log: Log, out_dir: str | os.PathLike, *, system: DualArmSystem
         fig = (make(Figure, log, system, title, snapshot) if make is _fig_model3d
                else make(Figure, log, system, title))
         p = out / f"{prefix}{name}"
-        fig.savefig(p, dpi=DPI)
+        fig.savefig(p, dpi=DPI, pil_kwargs=_PNG)
         paths.append(p)
     return paths
 

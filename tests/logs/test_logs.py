@@ -202,6 +202,19 @@ def test_columns_in_any_order_blank_lines_and_no_final_newline(tmp_path):
     assert log.q_right[0, 6] == 0.0
 
 
+def test_text_values_are_read_without_surrounding_blanks(tmp_path):
+    # " safe", "safe" and "safe\t" are one word, in the order the words first occur
+    path = tmp_path / "a.csv"
+    rows = [",".join([f"{i * 0.001:.3f}"] + ["0.5"] * 14) for i in range(5)]
+    notes = [" b", "a", "b\t", "\t a ", ""]
+    states = [" detected", "safe", "safe ", "detected", " "]
+    path.write_text(HEADER + ",state,note\n" + "\n".join(
+        f"{r},{s},{n}" for r, s, n in zip(rows, states, notes, strict=True)) + "\n")
+    log = read_log(path)
+    assert list(log.state) == ["detected", "safe", "safe", "detected", ""]
+    assert list(log.extra["note"]) == ["b", "a", "b", "a", ""]
+
+
 def test_header_only_gives_empty_log(tmp_path):
     path = tmp_path / "a.csv"
     path.write_text(",".join(LOG_COLUMNS) + "\n")

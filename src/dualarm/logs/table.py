@@ -407,20 +407,25 @@ def log_from_arrow(batch, header: tuple[str, ...], *, trim: bool, where) -> Log:
                         raise Relocate from None
                     raise LogFormatError(f"{where[0]}: column {c!r}: {exc}") from None
                 continue
-            if col.type != pa.float64():  # (cast imports pyarrow.compute: 0.3 s)
+            # integers convert in NumPy (nulls: NaN); any other type by pyarrow's cast,
+            # which imports pyarrow.compute (40 ms on a first call, 0.3 s on a slow disk)
+            if col.type != pa.float64() and not pa.types.is_integer(col.type):
                 col = col.cast(pa.float64())
             num[c] = np.array(col.to_numpy(zero_copy_only=False), dtype=np.float64)  # null: NaN
         else:
             if pa.types.is_dictionary(col.type):
                 col = col.cast(pa.string())
-            if trim:
-                import pyarrow.compute as pcomp  # only for text columns
-
-                col = pcomp.utf8_trim(col, characters=" \t")
-            col = col.fill_null("")
-            enc = col.dictionary_encode()
-            text[c] = (np.asarray(enc.indices, dtype=np.int64),
-                       [str(w) for w in enc.dictionary.to_pylist()])
+            enc = col.fill_null("").dictionary_encode()
+            codes = np.asarray(enc.indices, dtype=np.int64)
+            words = [str(w) for w in enc.dictionary.to_pylist()]
+            if trim:  # trimmed word by word: " a" and "a" become one word, in the order
+                # of first occurrence (pyarrow.compute's utf8_trim costs its import)
+                kept: dict[str, int] = {}
+                remap = np.array([kept.setdefault(w.strip(" \t"), len(kept))
+                                  for w in words], dtype=np.int64)
+                if list(kept) != words:
+                    codes, words = remap[codes], list(kept)
+            text[c] = (codes, words)
 
     def bad(r: int, c: str, msg: str):
         if where is None:
