@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dualarm._figures import new_figure, save_png
 from dualarm._optional import require
 from dualarm.distance.system import DualArmSystem
 from dualarm.logs import Log, read_log
@@ -36,9 +37,6 @@ __all__ = ["FIGURE_NAMES", "FigureData", "plot_log_file", "write_figures"]
 FIGURE_NAMES: tuple[str, ...] = ("model3d.png", "distance.png", "force.png")
 
 DPI = 120
-#: zlib level of the PNG files: 1 writes them in about half the time of the default 6,
-#: and they are no larger (a figure of lines and flat colours compresses well either way)
-_PNG = {"compress_level": 1}
 _LEFT_COLOR = "#d9730d"   # the simulation's left arm (orange)
 _RIGHT_COLOR = "#1f6fb4"  # and right arm (blue)
 _DETECT_COLOR = "#f4a259"
@@ -47,10 +45,11 @@ _MAX_POINTS = 4000        # envelope buckets per curve for long logs
 
 
 def _mpl():
-    """(Figure, mplot3d) or a one-line ImportError that says what to install."""
+    """:func:`dualarm._figures.new_figure`, with the 3d projection registered, or a
+    one-line ImportError that says what to install."""
     require("mpl_toolkits.mplot3d", extra="plot", what="figures",  # the 3d projection
             package="matplotlib", plural=True)
-    return require("matplotlib.figure", extra="plot", what="figures", plural=True).Figure
+    return new_figure
 
 
 # ------------------------------------------------------------------------------ helpers
@@ -380,9 +379,7 @@ def write_figures(log: Log, out_dir: str | os.PathLike, *, system: DualArmSystem
                           strict=True):
         fig = (make(Figure, log, system, title, snapshot) if make is _fig_model3d
                else make(Figure, log, system, title))
-        p = out / f"{prefix}{name}"
-        fig.savefig(p, dpi=DPI, pil_kwargs=_PNG)
-        paths.append(p)
+        paths.append(save_png(fig, out / f"{prefix}{name}"))
     return paths
 
 

@@ -462,13 +462,13 @@ def _write_fleet(out: Path, rows: list[dict], full: list[dict], threshold: float
 
 def _write_figures(out: Path, names: list[str], full: list[dict], threshold: float
                    ) -> list[Path]:
-    Figure = require("matplotlib.figure", extra="plot", what="figures", plural=True).Figure
+    from dualarm._figures import new_figure, save_png
     from dualarm.analysis.replay import DC_BIN_EDGES
 
     ok = [(n, f) for n, f in zip(names, full, strict=True) if not f["error"]]
     paths = []
     h = np.array([f["dc_hist"] for _, f in ok]) if ok else np.zeros((0, DC_BIN_EDGES.size - 1))
-    fig = Figure(figsize=(10, min(2 + 0.18 * max(len(ok), 8), 10)), dpi=110,
+    fig = new_figure(figsize=(10, min(2 + 0.18 * max(len(ok), 8), 10)), dpi=110,
                  layout="constrained")
     ax = fig.add_subplot()
     if len(ok):
@@ -486,10 +486,10 @@ def _write_figures(out: Path, names: list[str], full: list[dict], threshold: flo
     ax.set_ylabel("session")
     ax.set_title("dc histogram per session")
     p = out / "dc_histograms.png"
-    fig.savefig(p)
+    save_png(fig, p)
     paths.append(p)
 
-    fig = Figure(figsize=(10, 6.5), dpi=110, layout="constrained")
+    fig = new_figure(figsize=(10, 6.5), dpi=110, layout="constrained")
     a1, a2 = fig.subplots(2, 1)
     counts = [f["detections"] for _, f in ok]
     a1.bar(range(len(ok)), counts, color="#d9730d", label="near misses per session")
@@ -511,7 +511,7 @@ def _write_figures(out: Path, names: list[str], full: list[dict], threshold: flo
     a2.set_ylabel("smallest dc of the near miss (m)")
     a2.grid(alpha=0.3)
     p = out / "near_misses.png"
-    fig.savefig(p)
+    save_png(fig, p)
     paths.append(p)
     return paths
 

@@ -341,11 +341,10 @@ def scatter_plot(rep: ValidationReport, path, *, title: str = "model") -> None:
     """Write a PNG: dc against the true mesh distance (left), and the true distance of the
     configurations with dc < df, where the monitor stiffens (right: the false stiffenings
     are those at or beyond df)."""
-    matplotlib = require("matplotlib", extra="plot", what="figures", plural=True)
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from dualarm._figures import new_figure, save_png
 
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(10, 5), dpi=120)
+    fig = new_figure(figsize=(10, 5), dpi=120)
+    ax, bx = fig.subplots(1, 2)
     df = rep.threshold
     over = rep.dc > rep.true + rep.tolerance
     ax.scatter(rep.true[~over], rep.dc[~over], s=2, c="tab:blue", label="dc <= true")
@@ -376,5 +375,4 @@ def scatter_plot(rep: ValidationReport, path, *, title: str = "model") -> None:
                  f"{FALSE_STIFFENING_MARGIN * 100:g} cm) of {rep.n_near}", fontsize=9)
     bx.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save_png(fig, path)

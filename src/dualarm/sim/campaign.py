@@ -69,8 +69,6 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
-from dualarm._optional import require
-
 __all__ = ["APPROACH_TIMES", "CAMPAIGN_COLUMNS", "GRID", "QUICK_GRID", "Grid", "RunSpec",
            "campaign_system",
            "run_campaign", "run_one"]
@@ -426,10 +424,9 @@ def format_campaign(rows: list[dict], *, wall: float | None = None,
 def write_campaign_figure(rows: list[dict], path) -> Path:
     """Per policy: min true clearance (colour; x = contact) over motion/approach x force,
     and the peak hand force."""
-    matplotlib = require("matplotlib", extra="plot", what="figures", plural=True)
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
+
+    from dualarm._figures import new_figure, save_png
 
     policies = list(dict.fromkeys(r["policy"] for r in rows))
     motions = list(dict.fromkeys(r["motion"] for r in rows))
@@ -437,8 +434,8 @@ def write_campaign_figure(rows: list[dict], path) -> Path:
     approaches = list(dict.fromkeys(r["approach"] for r in rows))
     ylab = [f"{m} {a}" for m in motions for a in approaches]
     idx = {(r["policy"], r["motion"], r["force_limit_N"], r["approach"]): r for r in rows}
-    fig, axes = plt.subplots(2, len(policies), figsize=(2.3 * len(policies) + 1, 6.5),
-                             squeeze=False, sharey=True)
+    fig = new_figure(figsize=(2.3 * len(policies) + 1, 6.5))
+    axes = fig.subplots(2, len(policies), squeeze=False, sharey=True)
     for c, p in enumerate(policies):
         clr = np.full((len(ylab), len(forces)), np.nan)
         pk = np.full_like(clr, np.nan)
@@ -466,10 +463,7 @@ def write_campaign_figure(rows: list[dict], path) -> Path:
     fig.colorbar(im2, ax=axes[1, :].tolist(), label="peak hand force (N)")
     fig.suptitle("Campaign: min true clearance and contact (top), peak force on the "
                  "tester's hand (bottom)", fontsize=10)
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_png(fig, path, dpi=110)
 
 
 

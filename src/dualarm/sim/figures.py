@@ -16,32 +16,26 @@ from pathlib import Path
 
 import numpy as np
 
-from dualarm._optional import require
+from dualarm._figures import new_figure, save_png
 
 __all__ = ["force_curves", "force_vs_clearance", "top_view", "write_run_figures"]
 
 
-def _plt():
-    matplotlib = require("matplotlib", extra="plot", what="figures", plural=True)
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+def _figure(figsize):
+    """A new figure and its one axes."""
+    fig = new_figure(figsize=figsize)
+    return fig, fig.add_subplot()
 
 
-def _save(plt, fig, path) -> Path:
-    """Lay out, write (110 dpi) and close one figure; the path written."""
-    path = Path(path)
+def _save(fig, path) -> Path:
+    """Lay out and write (110 dpi) one figure; the path written."""
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_png(fig, path, dpi=110)
 
 
 def force_vs_clearance(log, path, *, threshold: float, title: str = "") -> Path:
     """|F| of each hand (N) against dc (mm, decreasing to the right), coloured by state."""
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    fig, ax = _figure((6.4, 4.2))
     dc = np.asarray(log.dc) * 1e3
     st = np.asarray(log.state, dtype=object)
     # the approach only: up to the closest approach
@@ -60,19 +54,18 @@ def force_vs_clearance(log, path, *, threshold: float, title: str = "") -> Path:
     ax.set_title(title or "force against dc", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    return _save(plt, fig, path)
+    return _save(fig, path)
 
 
 def top_view(log, system, path, *, title: str = "") -> Path:
     """x-y view of both arms' key points at the start and at the closest approach, and the
     closest pair's witness points along the run."""
-    plt = _plt()
     kl, kr = system.key_points(log.q_left, log.q_right, check_limits=False)
     res = system.min_distance(log.q_left, log.q_right, check_limits=False)
     wl = np.asarray(res.left_point)
     wr = np.asarray(res.right_point)
     k = int(np.nanargmin(log.dc))
-    fig, ax = plt.subplots(figsize=(5.6, 5.6))
+    fig, ax = _figure((5.6, 5.6))
     for idx, alpha, lab in ((0, 0.35, "start"), (k, 1.0, f"closest, t = {log.t[k]:.2f} s")):
         for pts, c in ((kl[idx], "tab:orange"), (kr[idx], "tab:blue")):
             ax.plot(pts[:, 0], pts[:, 1], "o-", color=c, alpha=alpha, lw=2)
@@ -90,13 +83,12 @@ def top_view(log, system, path, *, title: str = "") -> Path:
     ax.set_title(title or "top view", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="best")
-    return _save(plt, fig, path)
+    return _save(fig, path)
 
 
 def force_curves(log, path, *, title: str = "") -> Path:
     """|F| of both hands over time: left thick solid, right thin dashed (both visible)."""
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    fig, ax = _figure((6.4, 3.6))
     ax.plot(log.t, log.force_left, "-", lw=3.0, color="tab:orange", label="left hand")
     ax.plot(log.t, log.force_right, "--", lw=1.2, color="tab:blue", label="right hand")
     st = np.asarray(log.state, dtype=object)
@@ -109,7 +101,7 @@ def force_curves(log, path, *, title: str = "") -> Path:
     ax.set_title(title or "hand forces", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    return _save(plt, fig, path)
+    return _save(fig, path)
 
 
 def write_run_figures(log, system, out, *, prefix: str = "", title: str = "") -> list[Path]:
