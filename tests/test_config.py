@@ -42,10 +42,26 @@ def round_trip(cfg):
     return parse_config(tomllib.loads(config_to_toml(cfg)), source="round trip")
 
 
-def test_none_is_the_paper_preset():
+def test_none_is_the_default_preset_of_every_command():
+    from dualarm.geometry.presets import DEFAULT_PRESET, preset
+
     cfg = load_config(None)
     assert isinstance(cfg, Config) and cfg.sections == {}
-    assert_same_system(cfg.system, PAPER, atol=0)
+    assert cfg.preset == DEFAULT_PRESET
+    assert_same_system(cfg.system, preset(DEFAULT_PRESET).system, atol=0)
+    assert_same_system(load_config(None, default_preset="paper").system, PAPER, atol=0)
+
+
+def test_a_file_without_a_preset_starts_from_the_default_preset(tmp_path):
+    # the library and the commands read the same file as the same system
+    from dualarm.geometry.presets import DEFAULT_PRESET, preset
+
+    path = tmp_path / "t.toml"
+    path.write_text("threshold = 0.25\n", encoding="utf-8")
+    s = load_config(path).system
+    base = preset(DEFAULT_PRESET).system
+    assert s.threshold == 0.25
+    assert_same_system(s.replace(threshold=base.threshold), base, atol=0)
 
 
 def test_round_trip_paper():
@@ -89,20 +105,20 @@ def test_round_trip_unlimited_arm():
 
 
 def test_single_key_override_keeps_the_preset():
-    s = parse_config({"radius": 0.05}).system
+    s = parse_config(default_preset="paper", data={"radius": 0.05}).system
     assert s.radius == 0.05
     assert_same_system(s.replace(radius=PAPER.radius), PAPER, atol=0)
-    s = parse_config({"threshold": 0.3}).system
+    s = parse_config(default_preset="paper", data={"threshold": 0.3}).system
     assert s.threshold == 0.3 and s.radius == PAPER.radius
-    s = parse_config({"pairs": "all"}).system
+    s = parse_config(default_preset="paper", data={"pairs": "all"}).system
     assert len(s.pairs) == 15
-    s = parse_config({"pairs": [[1, 2], [2, 1]]}).system
+    s = parse_config(default_preset="paper", data={"pairs": [[1, 2], [2, 1]]}).system
     assert s.pairs == ((1, 2), (2, 1))
-    s = parse_config({"left": {"tool_length": 0.1}}).system
+    s = parse_config(default_preset="paper", data={"left": {"tool_length": 0.1}}).system
     assert np.allclose(s.left.tool, trans(0, 0, 0.1))
     assert np.array_equal(s.left.d, PAPER.left.d) and np.array_equal(s.right.tool,
                                                                       PAPER.right.tool)
-    s = parse_config({"right": {"upper_deg": [10] * 7}}).system
+    s = parse_config(default_preset="paper", data={"right": {"upper_deg": [10] * 7}}).system
     assert np.allclose(s.right.upper, math.radians(10))
     assert np.array_equal(s.right.lower, PAPER.right.lower)
 
@@ -445,7 +461,7 @@ def test_preset_option_and_key():
     assert len(cfg.system.pairs) == 15 and cfg.preset == "iiwa7-covered"
     cfg2 = parse_config({"system": {"preset": "iiwa7-covered"}, "threshold": 0.25})
     assert np.allclose(cfg2.system.radii, cfg.system.radii) and cfg2.system.threshold == 0.25
-    assert load_config(None).system.radius == PAPER.radius
+    assert load_config(None, default_preset="paper").system.radius == PAPER.radius
 
 
 # -- URDF arms and the iiwa14 preset -----------------------------------------------------
@@ -508,3 +524,36 @@ def test_base_origins_are_not_midway_as_docs_model_says():
     assert "origin midway between the two robot bases" not in text
 
 
+
+
+@pytest.mark.parametrize("name", ["paper", "iiwa7-covered", "iiwa7-links", "iiwa14",
+                                  "iiwa14-links"])
+def test_what_config_show_prints_reads_back_as_the_same_system_bit_for_bit(tmp_path, name):
+    # `dualarm config --show > system.toml` then `--config system.toml`: the same preset
+    from dualarm.geometry.presets import preset
+    from dualarm.logs.system import log_system
+
+    system = preset(name).system
+    path = tmp_path / "system.toml"
+    path.write_text(config_to_toml(system), encoding="utf-8")
+    back = log_system(load_config(path).system)
+    assert back.digest == log_system(system).digest
+    assert back.name == name
+
+
+def test_degrees_read_back_within_one_ulp_of_the_radians_and_the_rest_exactly():
+    # a degree value is a double too: about 9 % of arbitrary radians have no degree value
+    # whose radians are the same bits; the nearest is written (presets' angles are exact)
+    from dualarm import Arm
+
+    rng = np.random.default_rng(7)
+    arm = Arm.from_dh(d=PAPER.left.d, a=PAPER.left.a, alpha=rng.uniform(-3, 3, 7),
+                      theta_offset=rng.uniform(-1, 1, 7), lower=rng.uniform(-3, -1, 7),
+                      upper=rng.uniform(1, 3, 7), name="left")
+    system = PAPER.replace(left=arm, base_left=PAPER.base_left * (1 + 1e-16))
+    back = round_trip(system).system
+    for key in ("alpha", "theta_offset", "lower", "upper"):
+        want = getattr(arm, key)
+        assert np.all(np.abs(getattr(back.left, key) - want) <= np.spacing(np.abs(want))), key
+    assert np.array_equal(back.left.d, arm.d) and np.array_equal(back.left.a, arm.a)
+    assert np.array_equal(back.base_left, system.base_left)

@@ -514,13 +514,14 @@ def _check_mount(T: np.ndarray, name: str, source: str, allow: Collection[str]) 
 
 
 def parse_config(data: dict, *, source: str = "config",
-                 base_dir: str | Path | None = None, default_preset: str = "paper") -> Config:
+                 base_dir: str | Path | None = None,
+                 default_preset: str = P.DEFAULT_PRESET) -> Config:
     """Build a :class:`Config` from a parsed TOML table, over a preset.
 
     ``base_dir``: folder that relative URDF paths are resolved from. ``default_preset``:
-    the base when the table has no ``[system] preset`` (the command line passes
-    dualarm.geometry.presets.DEFAULT_PRESET). Raises ValueError (one line) naming
-    ``source`` and the key at fault.
+    the base when the table has no ``[system] preset`` (default
+    :data:`dualarm.geometry.presets.DEFAULT_PRESET`, the default system of every
+    command). Raises ValueError (one line) naming ``source`` and the key at fault.
     """
     if not isinstance(data, dict):
         raise ValueError(f"{source}: expected a table at the top level")
@@ -761,13 +762,13 @@ def _check_monitor(mon: MonitorSettings, given: bool, source: str) -> None:
 
 
 def load_config(path: str | Path | None, *, preset: str | None = None,
-                default_preset: str = "paper") -> Config:
+                default_preset: str = P.DEFAULT_PRESET) -> Config:
     """Read a TOML config file (``None``: the preset alone). Errors name the file and line.
 
     ``preset``: a name of :data:`dualarm.geometry.presets.PRESETS` used as the base (the file's
     ``[system] preset`` must agree if it gives one); else the file's ``[system] preset``,
-    else ``default_preset`` (the command line's is
-    :data:`dualarm.geometry.presets.DEFAULT_PRESET`).
+    else ``default_preset`` (default :data:`dualarm.geometry.presets.DEFAULT_PRESET`, as
+    on the command line).
     """
     if path is None:
         data: dict = {}
@@ -794,9 +795,21 @@ def load_config(path: str | Path | None, *, preset: str | None = None,
                         default_preset=default_preset)
 
 
+def _degrees(v: float) -> float:
+    """v (rad) in degrees: the shortest of a few nearby values whose radians (as the
+    reader converts them) are v bit for bit, else the nearest (about 9 % of arbitrary
+    radians have no such degree value: they read back within one ulp; an angle given in
+    degrees, as in every preset, reads back exactly)."""
+    dg = math.degrees(v)
+    for c in (round(dg, 12), dg, math.nextafter(dg, -math.inf), math.nextafter(dg, math.inf)):
+        if float(np.radians(c)) == v:
+            return c
+    return dg
+
+
 def _arm_table(arm: Arm) -> dict:
     def deg(x):
-        return [round(math.degrees(float(v)), 12) for v in x]
+        return [_degrees(float(v)) for v in x]
     return {"d": [float(v) for v in arm.d], "a": [float(v) for v in arm.a],
             "alpha_deg": deg(arm.alpha), "theta_offset_deg": deg(arm.theta_offset),
             "lower_deg": deg(arm.lower), "upper_deg": deg(arm.upper),
@@ -814,8 +827,7 @@ def _fmt(v) -> str:
             return "inf" if v > 0 else "-inf"
         if math.isnan(v):
             return "nan"
-        v = round(v, 15) + 0.0  # drop -0.0 and 1e-17 round-off
-        return repr(v)
+        return repr(v)  # the shortest form that reads back as the same bits
     if isinstance(v, str):
         return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
     if isinstance(v, np.ndarray):

@@ -322,8 +322,10 @@ def test_config_show_names_the_kernel(capsys):
     from dualarm.cli import main
 
     assert main(["config", "--show"]) == 0
-    first = capsys.readouterr().out.splitlines()[0]
+    cap = capsys.readouterr()
+    first = cap.err.splitlines()[0]   # on stderr: stdout is the description alone
     assert first.startswith("# kernel of one configuration: ")
+    assert cap.out.startswith("# dualarm system description") and "kernel" not in cap.out
     info = dualarm.kernel_info()
     batch = "ahead-of-time" if info["batch"] == "aot" else "JIT (numba)"
     policy = "ahead-of-time" if info["policy"] == "aot" else "JIT (numba)"

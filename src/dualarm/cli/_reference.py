@@ -197,11 +197,13 @@ _CONFIG_HEAD = """\
 
 A system description is a TOML file: `dualarm config --show` prints the one in effect,
 every key with its value; `--config FILE` reads one; `dualarm fit` writes a complete one.
-A file overrides any part of the system it starts from (`[system] preset`, or the
-command's default preset `iiwa7-covered`; in the library `dualarm.config.load_config`
-starts from `paper` unless told `preset=`); what it does not name keeps that system's
-value. Lengths are in metres, angles in degrees in the keys that end in `_deg` (converted to
-radians once, when the file is read), everything else SI.
+A file overrides any part of the system it starts from (`[system] preset`, else the
+default preset `iiwa7-covered`, in every command and in `dualarm.config.load_config`);
+what it does not name keeps that system's value. Lengths are in metres, angles in degrees
+in the keys that end in `_deg` (converted to radians once, when the file is read),
+everything else SI. Numbers are written in their shortest exact form, so what `config
+--show` or `fit` writes reads back as the same system, bit for bit (a DH angle set in
+radians in Python, within one ulp).
 
 Every value goes through one checker: booleans and strings are not numbers, values have
 hard bounds, and *plausibility* bounds catch unit mistakes (millimetres for metres,

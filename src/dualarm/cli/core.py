@@ -78,8 +78,10 @@ def _cmd_config(args: argparse.Namespace) -> int:
     info = kernel_info()
     batch = "ahead-of-time" if info["batch"] == "aot" else "JIT (numba)"
     policy = "ahead-of-time" if info["policy"] == "aot" else "JIT (numba)"
-    sys.stdout.write(f"# kernel of one configuration: {info['detail']}; batches: {batch}; "
-                     f"policy loop and CSV formatter: {policy}\n" + config_to_toml(cfg))
+    # the machine's state on stderr: stdout is the description alone, to save as a file
+    print(f"# kernel of one configuration: {info['detail']}; batches: {batch}; "
+          f"policy loop and CSV formatter: {policy}", file=sys.stderr)
+    sys.stdout.write(config_to_toml(cfg))
     return 0
 
 
@@ -121,7 +123,8 @@ def register(subparsers) -> None:
                        "defaults included",
         description="Print the system description in effect as TOML that --config reads "
                     "back: the preset, overridden by --config, with every [monitor], "
-                    "[service] and [sim] key (defaults included).")
+                    "[service] and [sim] key (defaults included), on stdout; which kernels "
+                    "this install runs, on stderr.")
     c.add_argument("--show", action="store_true", help="print it (the default action)")
     add_system_args(c, config_help="TOML file that overrides the preset")
     c.set_defaults(func=_cmd_config)
