@@ -416,7 +416,7 @@ def test_the_skew_default_follows_the_recorded_rates(tmp_path, capsys):
     out = capsys.readouterr().out
     assert ("max skew 0.03 s: 3 median message periods of the slower topic (median period "
             "left 10.000 ms, right 10.000 ms), within 0.005..0.1 s; --max-skew overrides") in out
-    assert "faults: 1 rows, the fault hold's included (missing_right: 1)" in out
+    assert "faults: 1 row, the fault hold's included (missing_right: 1)" in out
     assert "below the" not in out
     assert main(["replay", str(bag), "--left-topic", "/l", "--right-topic", "/r", "--out",
                  str(tmp_path / "b"), "--no-plots", "--max-skew", "0.005"]) == 0

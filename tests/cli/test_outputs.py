@@ -33,6 +33,32 @@ def _refused(code: int, err: str, *paths) -> None:
         assert str(p) in err, (p, err)
 
 
+# ------------------------------------------------------------------- --out DIR
+@pytest.mark.parametrize("argv", [
+    ["simulate", "--motion", "I", "--duration", "0.1"],
+    ["campaign", "--quick"],
+    ["plot", "{full}"],
+    ["validate", "--samples", "5"],
+    ["replay", str(RAD), "--no-figures"],
+    ["analyze", str(RAD), "--no-figures"],
+], ids=lambda a: a[0])
+def test_an_out_dir_that_is_a_file_is_refused_at_once_in_one_line(tmp_path, capsys, argv):
+    full = tmp_path / "r" / "replay.csv"
+    if "{full}" in argv:
+        assert run(capsys, "replay", RAD, "--no-figures", "--out", tmp_path / "r")[0] == 0
+    afile = tmp_path / "afile"
+    afile.write_bytes(b"not a directory")
+    code, out, err = run(capsys, *[str(full) if a == "{full}" else a for a in argv],
+                         "--out", afile)
+    assert code == 2, err
+    assert err.strip().splitlines() == [
+        f"dualarm {argv[0]}: error: --out {afile}: is a file, expected a directory "
+        "(created if missing)"], err
+    assert afile.read_bytes() == b"not a directory"
+    if argv[0] == "validate":   # refused before the work: no report printed
+        assert "over-estimate" not in out
+
+
 # ------------------------------------------------------------------- the overwrite rule
 def test_replay_replaces_its_log_only_with_overwrite(tmp_path, capsys):
     argv = ["replay", RAD, "--preset", "paper", "--no-figures", "--out", tmp_path]

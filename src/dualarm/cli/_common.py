@@ -283,8 +283,8 @@ def add_system_args(parser, *, default_preset: str | None = None,
     from dualarm.geometry.presets import DEFAULT_PRESET
 
     default_preset = default_preset or DEFAULT_PRESET
-    g = parser.add_argument_group("system", "what judges: the system description and the "
-                                  "stiffness policy")
+    g = parser.add_argument_group("system", "what judges: the system description" + (
+        " and the stiffness policy" if policy else ""))
     g.add_argument("--config", metavar="FILE", help=config_help)
     add_preset_arg(g, default=default_preset)
     parser.set_defaults(_preset_default=default_preset)

@@ -202,14 +202,18 @@ def _print_summary(s: dict, system: DualArmSystem, policy: StiffnessPolicy, src,
                    fault_hold: float | None = None, fault_hold_why: str = "") -> None:
     span = (f" (t = {fmt_time(s['t_start'])} .. {fmt_time(s['t_end'])} s)" if "t_start" in s
             and math.isfinite(s["t_start"]) else "")
-    print(f"replayed {s['rows']} rows{span} from {src}")
+    def rows_of(n: int) -> str:
+        return f"{n} row" if n == 1 else f"{n} rows"
+
+    print(f"replayed {rows_of(s['rows'])}{span} from {src}")
     hold = "" if fault_hold is None else f", fault hold {fault_hold:g} s" + (
         f" ({fault_hold_why})" if fault_hold and fault_hold_why else "")
     print(f"policy {policy.kind}, df = {system.threshold:.3f} m, K = {policy.k_safe:g} / "
           f"{policy.k_stiff:g} N/m{hold}")
     if s["detections"]:
-        rows = (f"{s['detected_rows']} rows" if not s["stop_rows"] else
-                f"{s['detected_rows']} rows detected, {s['stop_rows']} rows protective stop")
+        rows = (rows_of(s['detected_rows']) if not s["stop_rows"] else
+                f"{rows_of(s['detected_rows'])} detected, {rows_of(s['stop_rows'])} "
+                "protective stop")
         print(f"detections: {s['detections']} ({rows}), first at "
               f"t = {fmt_time(s['first_detection_t'])} s; "
               f"{s['time_below_df_s']:.3f} s below df")
@@ -217,7 +221,7 @@ def _print_summary(s: dict, system: DualArmSystem, policy: StiffnessPolicy, src,
         print("detections: none")
     if s["fault_rows"]:
         by = ", ".join(f"{k or 'unknown'}: {v}" for k, v in s["faults"].items())
-        print(f"faults: {s['fault_rows']} rows, the fault hold's included ({by})")
+        print(f"faults: {rows_of(s['fault_rows'])}, the fault hold's included ({by})")
     else:
         print("faults: none")
     for line in limit_notes(s, judged_by, degrees=degrees, bag=bag):
@@ -250,6 +254,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     print(judge.line)
     from dualarm.plots import FIGURE_NAMES, write_figures
 
+    check_out_dir(args.out)
     refuse_existing([Path(args.out) / f"{args.prefix}{n}" for n in FIGURE_NAMES],
                     overwrite=args.overwrite, noun="a figure",
                     hint="choose another --out or --prefix")
@@ -486,8 +491,9 @@ def bag_report(bag: BagJoints) -> list[str]:
               "arms)" if bag.same_topic else
               f"{bag.n_left} + {bag.n_right} JointState messages ({bag.left_topic}, "
               f"{bag.right_topic})")
-    lines = [f"read {counts} -> {len(bag)} rows, "
-             f"{int(np.count_nonzero(bag.fault != ''))} alignment faults ({bag.stamp} time)",
+    nf = int(np.count_nonzero(bag.fault != ""))
+    lines = [f"read {counts} -> {len(bag)} row{'' if len(bag) == 1 else 's'}, "
+             f"{nf} alignment fault{'' if nf == 1 else 's'} ({bag.stamp} time)",
              *_skew_lines(bag)]
     for side, n in (("left", bag.trailing_left), ("right", bag.trailing_right)):
         if n and not (side == "right" and bag.same_topic):

@@ -300,10 +300,11 @@ def _provenance(args: argparse.Namespace) -> str:
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
-    from dualarm.cli._common import CLIError, load_system_arg, refuse_existing
+    from dualarm.cli._common import CLIError, check_out_dir, load_system_arg, refuse_existing
     from dualarm.geometry.validate import format_validation, scatter_plot, validate
 
-    if args.out:
+    if args.out:  # before the work: a file in the way or a report there is refused at once
+        check_out_dir(args.out)
         refuse_existing([Path(args.out) / n for n in ("validate.md", "validate.png")],
                         overwrite=args.overwrite, noun="a report")
 
@@ -353,7 +354,6 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     if args.out:
         d = Path(args.out)
         try:
-            d.mkdir(parents=True, exist_ok=True)
             (d / "validate.md").write_text(f"{text}\n\n{_provenance(args)}\n",
                                            encoding="utf-8")
         except OSError as exc:

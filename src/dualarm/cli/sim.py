@@ -123,6 +123,7 @@ _SIM_FLAGS = {"approach_time": "--approach-time", "scale": "--offset-scale",
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from dualarm.cli._common import (
         CLIError,
+        check_out_dir,
         load_system_arg,
         need,
         preset_arg,
@@ -160,11 +161,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             32.0 if args.tester == "person" else base.f_max)
         opts["hand"] = base.with_(f_max=fl, react=args.tester == "person")
     names = list(MOTIONS) if args.motion == "ALL" else [args.motion]
-    out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise CLIError(f"cannot create {out}: {exc.strerror}") from exc
+    out = check_out_dir(args.out)
     refuse_existing([f for name in names for f in _outputs(out, name,
                                                            figures=not args.no_figures)],
                     overwrite=args.overwrite, noun="a run")
@@ -200,7 +197,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             files += write_figures(res.log, out, system=cfg.system, title=label,
                                    prefix=f"motion_{name}_")
             files += write_run_figures(res.log, cfg.system, out, prefix=f"motion_{name}_",
-                                       title=f"{label}, {policy.kind}")
+                                       title=f"{label}, policy {policy.kind}")
         s = res.summary()
         rows.append(s)
         touch = (f"YES from t = {s['first_contact']:.3f} s ({s['contact_pairs']})"
@@ -287,7 +284,7 @@ def _campaign_grid(args: argparse.Namespace):
 
 
 def _cmd_campaign(args: argparse.Namespace) -> int:
-    from dualarm.cli._common import CLIError, need, refuse_existing
+    from dualarm.cli._common import CLIError, check_out_dir, need, refuse_existing
     from dualarm.sim.campaign import format_campaign, run_campaign
 
     need("mujoco", extra="sim", what="dualarm campaign", package="MuJoCo")
@@ -295,6 +292,7 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
         raise CLIError(f"--jobs must be >= 1, got {args.jobs}")
     if args.threshold is not None and not 0.02 <= args.threshold <= 1.0:
         raise CLIError(f"--threshold must be within 0.02..1 m, got {args.threshold}")
+    check_out_dir(args.out)
     refuse_existing([Path(args.out) / n for n in ("campaign.csv", "campaign.md")
                      + (() if args.no_figures else ("campaign.png",))],
                     overwrite=args.overwrite, noun="a campaign")

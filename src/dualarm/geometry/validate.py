@@ -328,8 +328,9 @@ def format_validation(rep: ValidationReport, *, title: str = "model") -> str:
         f"## {title}: {verdict}",
         f"- model: {rep.model}",
         f"- configurations: {rep.n}",
-        f"- dc > true distance: {rep.over} ({100 * rep.over_fraction:.2f} %), worst "
-        f"over-estimate {rep.worst_over * 1e3:+.1f} mm (max dc - true)",
+        f"- dc > true distance: {rep.over} ({100 * rep.over_fraction:.2f} %); largest "
+        f"dc - true {rep.worst_over * 1e3:+.1f} mm"
+        + (" (no over-estimate)" if rep.worst_over <= rep.tolerance else ""),
         *near,
         f"- {group} (not in dc): min mesh distance {rep.base_group_min:.4f} m",
         *skipped,
@@ -341,6 +342,8 @@ def scatter_plot(rep: ValidationReport, path, *, title: str = "model") -> None:
     """Write a PNG: dc against the true mesh distance (left), and the true distance of the
     configurations with dc < df, where the monitor stiffens (right: the false stiffenings
     are those at or beyond df)."""
+    from matplotlib.ticker import MaxNLocator
+
     from dualarm._figures import new_figure, save_png
 
     fig = new_figure(figsize=(10, 5), dpi=120)
@@ -370,6 +373,7 @@ def scatter_plot(rep: ValidationReport, path, *, title: str = "model") -> None:
                label=f"df + {FALSE_STIFFENING_MARGIN * 100:g} cm")
     bx.set_xlabel("true mesh distance (m) where dc < df")
     bx.set_ylabel("configurations")
+    bx.yaxis.set_major_locator(MaxNLocator(integer=True))  # counts
     bx.set_title(f"false stiffening {100 * rep.false_stiffening:.1f} % (>= df), "
                  f"{100 * rep.false_stiffening_far:.1f} % (>= df + "
                  f"{FALSE_STIFFENING_MARGIN * 100:g} cm) of {rep.n_near}", fontsize=9)

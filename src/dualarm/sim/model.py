@@ -492,7 +492,7 @@ def _build_mjcf(system: DualArmSystem, spec: ModelSpec, geometry: str) -> str:
         for side, arm in arms.items():
             if not has_meshes(arm):
                 raise ValueError(f"the {side} arm has no collision meshes (Arm.links is empty "
-                                 "for DH arms): use geometry='capsules' or a URDF arm")
+                                 "for DH arms): use `geometry` capsules or links, or a URDF arm")
     shapes = dict(zip(ARMS, link_shapes(system), strict=True)) if geometry == "links" else {}
     asset_lines: list[str] = []
     parts = [
