@@ -71,3 +71,16 @@ def _small_log():
     from pathlib import Path
 
     return Path(__file__).parent / "data" / "replay_small.csv"
+
+
+def test_ticks_at_whole_numbers_and_at_most_n():
+    from dualarm._figures import new_figure, ticks
+
+    ax = new_figure().add_subplot()
+    ax.set_ylim(0, 2.2)
+    ax.yaxis.set_major_locator(ticks(integer=True))
+    values = [v for v in ax.get_yticks() if 0 <= v <= 2.2]
+    assert values == [0.0, 1.0, 2.0]
+    ax.set_xlim(-0.7, 0.7)
+    ax.xaxis.set_major_locator(ticks(most=4))
+    assert len([v for v in ax.get_xticks() if -0.7 <= v <= 0.7]) <= 5

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from dualarm._optional import require
 
-__all__ = ["PNG_OPTIONS", "new_figure", "save_png"]
+__all__ = ["PNG_OPTIONS", "new_figure", "save_png", "ticks"]
 
 #: Options of the PNG writer: zlib level 1 writes a figure of lines and flat colours in
 #: about half the time of the default 6, the same pixels in a file 13-16 % larger.
@@ -31,6 +31,13 @@ def new_figure(**kwargs):
     is missing."""
     figure = require("matplotlib.figure", extra="plot", what="figures", plural=True)
     return figure.Figure(**kwargs)
+
+
+def ticks(*, most: int | str = "auto", integer: bool = False):
+    """A tick locator for an axis (``axis.set_major_locator(ticks(...))``): at most
+    ``most`` intervals, at whole numbers with ``integer`` (counts)."""
+    ticker = require("matplotlib.ticker", extra="plot", what="figures", plural=True)
+    return ticker.MaxNLocator(most, integer=integer)
 
 
 def save_png(fig, path: str | os.PathLike, *, dpi: float | None = None) -> Path:

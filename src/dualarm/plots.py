@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dualarm._figures import new_figure, save_png
+from dualarm._figures import new_figure, save_png, ticks
 from dualarm._optional import require
 from dualarm.distance.system import DualArmSystem
 from dualarm.logs import Log, read_log
@@ -200,8 +200,6 @@ def _fig_model3d(Figure, log: Log, system: DualArmSystem | None, title: str,
     rows = [r for _, r in picks]
     snap = log.take(rows) if snapshot is None else snapshot(rows)
     kl, kr = _key_points_full(snap, system)
-    from matplotlib.ticker import MaxNLocator
-
     ncols = 2 if len(picks) > 1 else 1
     nrows = (len(picks) + 1) // 2
     fig = Figure(figsize=(11, 5.2 * nrows), dpi=DPI, layout="constrained")
@@ -250,7 +248,7 @@ def _fig_model3d(Figure, log: Log, system: DualArmSystem | None, title: str,
         ax.set_zlabel("z (m)")
         ax.tick_params(labelsize=7)
         for axis in (ax.xaxis, ax.yaxis, ax.zaxis):  # each label is laid out twice a save
-            axis.set_major_locator(MaxNLocator(4))
+            axis.set_major_locator(ticks(most=4))
         if k == 0:
             ax.legend(loc="upper left", fontsize=8)
     fig.suptitle(_suptitle(title, "key point model in O_base" + a_note), fontsize=12)

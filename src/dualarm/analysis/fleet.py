@@ -462,9 +462,7 @@ def _write_fleet(out: Path, rows: list[dict], full: list[dict], threshold: float
 
 def _write_figures(out: Path, names: list[str], full: list[dict], threshold: float
                    ) -> list[Path]:
-    from matplotlib.ticker import MaxNLocator
-
-    from dualarm._figures import new_figure, save_png
+    from dualarm._figures import new_figure, save_png, ticks
     from dualarm.analysis.replay import DC_BIN_EDGES
 
     ok = [(n, f) for n, f in zip(names, full, strict=True) if not f["error"]]
@@ -502,14 +500,14 @@ def _write_figures(out: Path, names: list[str], full: list[dict], threshold: flo
     a1b.set_ylabel("cumulative")
     a1b.set_ylim(bottom=0)
     for ax in (a1, a1b):   # counts: whole numbers on the axes
-        ax.yaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.yaxis.set_major_locator(ticks(integer=True))
     if 0 < len(ok) <= 40:  # few sessions: each by name, under its bar and its column
         for ax in (a1, a2):
             ax.set_xticks(range(len(ok)), [n for n, _ in ok], fontsize=7, rotation=30,
                           ha="right")
     else:
         for ax in (a1, a2):
-            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+            ax.xaxis.set_major_locator(ticks(integer=True))
     a1.set_title("near misses (detection episodes, dc < df) over the sessions")
     for k, (_, f) in enumerate(ok):
         m = f["near_misses"]

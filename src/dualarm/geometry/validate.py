@@ -342,9 +342,7 @@ def scatter_plot(rep: ValidationReport, path, *, title: str = "model") -> None:
     """Write a PNG: dc against the true mesh distance (left), and the true distance of the
     configurations with dc < df, where the monitor stiffens (right: the false stiffenings
     are those at or beyond df)."""
-    from matplotlib.ticker import MaxNLocator
-
-    from dualarm._figures import new_figure, save_png
+    from dualarm._figures import new_figure, save_png, ticks
 
     fig = new_figure(figsize=(10, 5), dpi=120)
     ax, bx = fig.subplots(1, 2)
@@ -373,7 +371,7 @@ def scatter_plot(rep: ValidationReport, path, *, title: str = "model") -> None:
                label=f"df + {FALSE_STIFFENING_MARGIN * 100:g} cm")
     bx.set_xlabel("true mesh distance (m) where dc < df")
     bx.set_ylabel("configurations")
-    bx.yaxis.set_major_locator(MaxNLocator(integer=True))  # counts
+    bx.yaxis.set_major_locator(ticks(integer=True))  # counts
     bx.set_title(f"false stiffening {100 * rep.false_stiffening:.1f} % (>= df), "
                  f"{100 * rep.false_stiffening_far:.1f} % (>= df + "
                  f"{FALSE_STIFFENING_MARGIN * 100:g} cm) of {rep.n_near}", fontsize=9)
