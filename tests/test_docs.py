@@ -59,8 +59,8 @@ def test_the_lab_guides_python_client_runs_against_a_monitor(tmp_path):
         assert ours in code
         # a loaded test machine may answer later than a real controller's cycle: the same
         # code with a longer wait, so the test does not depend on timing
-        assert "client.receive(timeout=0.005)" in code
-        code = code.replace("client.receive(timeout=0.005)", "client.receive(timeout=10.0)")
+        assert "client.latest(timeout=0.005)" in code
+        code = code.replace("client.latest(timeout=0.005)", "client.latest(timeout=10.0)")
         scope: dict = {}
         try:
             exec(compile(code, "lab-setup.md", "exec"), scope)

@@ -523,3 +523,25 @@ def test_a_tick_judges_with_the_watchdogs_verdict():
             want = e.watchdog_fault(now)
             got = out.result.fault
             assert got == want, (trial, arm, got, want)
+
+
+def test_joint_states_outside_the_limits_give_a_line_naming_sender_and_joint():
+    eng = engine()
+    q = list(QL)
+    q[0] = 3.1                     # beyond 170 deg = 2.967 rad
+    bad = P.encode_joint_state(arm="left", seq=1, epoch=1, t=0.001, q=q, key=KEYS)
+    for k in range(3):
+        assert eng.on_datagram(bad, (k + 1) * MS, ("10.0.0.7", 4000)) is None
+    assert eng.receiver.drops["limit"] == 3
+    lines = eng.limit_drops.lines(3 * MS)
+    assert lines == ["OUT OF LIMITS: 3 joint state(s) from 10.0.0.7:4000 claiming the left "
+                     "arm (3 in all) had a joint outside the system's limits (the last: "
+                     "joint 1 = 3.100 rad, limits -2.967..2.967): they are dropped, so the "
+                     "arm is stale (a fault) until its angles are within the limits"]
+    assert eng.limit_drops.lines(4 * MS) == []          # at most one line a second
+    # an accepted joint state of the same arm: no new line; the watchdog faults meanwhile
+    ok = P.encode_joint_state(arm="left", seq=2, epoch=1, t=0.002, q=QL, key=KEYS)
+    out = eng.on_datagram(ok, 5 * MS, ("10.0.0.7", 4000))
+    assert out is not None and out.result.state == "fault"   # the right arm is missing
+    assert not eng.limit_drops.pending
+    assert eng.auth_failures.total == 0

@@ -230,7 +230,7 @@ def test_log_has_every_tick(tmp_path):
 def test_bind_elsewhere_needs_explicit_choice():
     with pytest.raises(ValueError, match="allow_remote"):
         MonitorServer(SYSTEM, listen=("0.0.0.0", 0), keys=KEYS)
-    with pytest.raises(ValueError, match="allow_remote needs keys"):
+    with pytest.raises(ValueError, match="`allow_remote` needs `keys`"):
         MonitorServer(SYSTEM, listen=("0.0.0.0", 0), protocol=1, allow_remote=True)
     with pytest.raises(ValueError, match="protocol 2 needs"):
         MonitorServer(SYSTEM, listen=("127.0.0.1", 0))

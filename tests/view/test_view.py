@@ -311,6 +311,20 @@ def test_cli_errors_are_one_line(capsys, argv, match):
     assert match in err and err.count("\n") == 1 and "Traceback" not in err
 
 
+def test_a_port_in_use_is_refused_before_the_page_starts(capsys):
+    import socket
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        assert main(["view", str(DATA / "replay_small.csv"), "--listen",
+                     f"127.0.0.1:{port}", "--duration", "0.1"]) == 2
+    out, err = capsys.readouterr()
+    assert err == f"dualarm view: error: cannot serve on 127.0.0.1:{port}: the port is in use\n"
+    assert "http" not in out   # no server banner, no page address
+
+
 def test_view_of_a_log_in_degrees_says_so(capsys):
     """A joint log in degrees read as rad: the view says so (and on the page), as replay
     does, and suggests --degrees; with --degrees it does not."""

@@ -27,7 +27,10 @@ def parse_hostport(text: str, name: str) -> tuple[str, int]:
         p = int(port)
     except ValueError:
         raise CLIError(f"{name} expects HOST:PORT, got {text!r}") from None
-    if not host or not 0 <= p < 65536:
+    if not host:
+        raise CLIError(f"{name} expects HOST:PORT, got {text!r}: the host is empty (e.g. "
+                       f"127.0.0.1:{p})")
+    if not 0 <= p < 65536:
         raise CLIError(f"{name} expects HOST:PORT with a port in 0..65535, got {text!r}")
     return host, p
 
@@ -67,7 +70,7 @@ def _keys_arg(path: str | None, arms: tuple[str, ...]):
 #: Parameters of the server and the status stream and the flags of ``dualarm monitor``.
 _MONITOR_FLAGS = {"log": "--log", "rate": "--publish-rate", "timeout": "--timeout",
                   "allow_remote": "--allow-remote", "keys": "--key-file",
-                  "protocol": "--protocol"}
+                  "protocol": "--protocol", "listen": "--listen"}
 
 
 def _service_table(cfg) -> dict:
@@ -199,12 +202,14 @@ def _report_monitor_summary(summary: dict) -> int:
     """Print the final line (and a warning if ticks are missing from the log); the exit
     status: 1 if some tick is not in the log."""
     lat = {k: (math.nan if v is None else v) for k, v in summary["latency_us"].items()}
+    lat_txt = ("latency -" if not all(math.isfinite(lat[k]) for k in ("p50", "p99", "max"))
+               else f"latency p50 {lat['p50']:.1f} p99 {lat['p99']:.1f} max "
+                    f"{lat['max']:.1f} us")
     drops = {k: v for k, v in summary["drops"].items() if v}
     log = summary.get("log")
     print(f"dualarm monitor: stopped after {summary['duration_s']:.1f} s: received "
           f"{summary['received']}, ticks {summary['ticks']}, drops {drops or 0}, fault ticks "
-          f"{summary['faults'] or 0} (the fault hold's not counted), latency p50 "
-          f"{lat['p50']:.1f} p99 {lat['p99']:.1f} max {lat['max']:.1f} us"
+          f"{summary['faults'] or 0} (the fault hold's not counted), {lat_txt}"
           + (f", log rows {log['written']}/{log['queued']} (not logged: {log['not_logged']})"
              if log else ""), flush=True)
     if log and (log["not_logged"] or log["written"] != log["queued"]):
@@ -504,7 +509,7 @@ def register(subparsers) -> None:
     lt.add_argument("--output", dest="output", metavar="FILE", help=HIDDEN)  # older spelling
     lt.add_argument("--json", nargs="?", const=_STDOUT, default=None, metavar="FILE",
                     help="print the raw results as one JSON object on stdout (the tables go "
-                         "to stderr)")
+                         "to stderr); with FILE, the older spelling of --json-file FILE")
     add_json_file_arg(lt, help="write the raw results as one JSON object to FILE")
     add_overwrite_arg(lt, help="replace an existing --json-file")
     lt.set_defaults(func=_cmd_loadtest)

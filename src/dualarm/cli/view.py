@@ -68,6 +68,8 @@ def _open_page(args, system, title: str, replay=None):
     if not is_loopback(host) and not args.allow_remote:
         raise CLIError(f"--listen host {host!r} is not a loopback address; the page would be "
                        "visible to the network: pass --allow-remote to do it anyway")
+    if port != 0 and _port_taken(host, port):   # before viser, which prints a banner
+        raise CLIError(f"cannot serve on {host}:{port}: the port is in use")
     try:
         page = ViewPage(system, host=host, port=port, title=title, replay=replay)
     except ImportError as exc:
@@ -80,6 +82,21 @@ def _open_page(args, system, title: str, replay=None):
     shown = f"[{host}]" if ":" in host else host
     _say(f"serving http://{shown}:{page.port}/ (read-only; Ctrl-C to stop)")
     return page
+
+
+def _port_taken(host: str, port: int) -> bool:
+    """Whether a TCP listener holds ``host:port`` (a bind that fails with EADDRINUSE)."""
+    import errno
+    import socket
+
+    fam = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(fam, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError as exc:
+            return exc.errno == errno.EADDRINUSE
+    return False
 
 
 def _window(t, t_now: float, window: float) -> slice:

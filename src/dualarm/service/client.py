@@ -148,8 +148,9 @@ class Client:
 
     def no_answer_reason(self) -> str:
         """Why no valid answer came, in one line (for a link fault): answers that failed
-        authentication (a wrong key), ICMP "port unreachable" (nothing listens at the
-        server's address), answers dropped for another reason, or none at all."""
+        authentication (a wrong key), a "connection refused" the system reported (where
+        it reports one for a datagram socket), answers dropped for another reason, or
+        none at all."""
         h, p = self.server
         where = f"[{h}]:{p}" if ":" in h else f"{h}:{p}"
         tag = self.drops.get("tag", 0)
@@ -164,9 +165,10 @@ class Client:
             return f"no valid answer: {sum(other.values())} answers dropped ({other})"
         if self.received:
             return f"the server at {where} stopped answering"
-        return (f"the server at {where} did not answer: not running, unreachable, or it "
-                f"does not know this arm's key (a monitor drops joint states with a wrong "
-                f"key as `tag` and prints a line naming their sender)")
+        return (f"the server at {where} did not answer: not running, unreachable, it "
+                f"does not know this arm's key, or this arm's angles are outside the joint "
+                f"limits (e.g. degrees); a monitor drops such joint states as `tag` or "
+                f"`limit` and prints a line naming their sender")
 
     def send_raw(self, data: bytes) -> None:
         """Send bytes as they are (fault injection, tests)."""
@@ -190,7 +192,8 @@ class Client:
         ("old"), and (with a key) one with a lower server epoch is dropped ("old_epoch"); a
         higher epoch (a server restart) is accepted. Dropped datagrams are counted in
         :attr:`drops` and skipped. The sender's address and ``t_echo`` are not checked.
-        Returns None on timeout.
+        Returns None on timeout. A control loop that wants this cycle's answer calls
+        :meth:`latest` instead.
         """
         deadline = time.monotonic() + max(0.0, float(timeout))
         while True:
@@ -224,6 +227,28 @@ class Client:
             self.received += 1
             self.last_answer = time.monotonic()
             return msg
+
+    def latest(self, timeout: float = 0.0, *, budget: int = 256) -> P.StateCommand | None:
+        """The newest valid StateCommand for this arm: the call of a control loop, once a
+        cycle.
+
+        Waits at most ``timeout`` s for a valid answer when none is queued, then reads
+        the answers already queued (up to ``budget`` more) and returns the last valid
+        one; the older ones are checked and counted as :meth:`receive` does, then left
+        unused. The monitor answers each arm on every tick and ticks on each arm's joint
+        state, so about two answers arrive per cycle: :meth:`receive`, which returns them
+        one by one, oldest first, read once a cycle would fall one answer further behind
+        every cycle. Returns None when no valid answer came in time.
+        """
+        cmd = self.receive(timeout)
+        if cmd is None:
+            return None
+        for _ in range(max(0, int(budget))):
+            nxt = self.receive(0.0)
+            if nxt is None:
+                break
+            cmd = nxt
+        return cmd
 
     def close(self) -> None:
         """Close the socket (idempotent)."""

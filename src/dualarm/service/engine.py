@@ -235,6 +235,8 @@ class Engine:
         self.receiver = P.JointStateReceiver.for_system(system, keys=keys, marks=marks)
         #: Senders whose datagrams failed authentication (lines for the console).
         self.auth_failures = P.AuthFailures()
+        #: Senders whose joint states were outside the joint limits (lines for the console).
+        self.limit_drops = P.LimitDrops()
         self._arms = {"left": _Arm(), "right": _Arm()}
         self._L, self._R = self._arms["left"], self._arms["right"]
         self._accept = self.receiver.accept
@@ -283,6 +285,8 @@ class Engine:
             return self._tick(arm, now_ns)
         if msg.reason == "tag":
             self.auth_failures.note(addr, data[6], now_ns)
+        elif msg.reason == "limit":
+            self.limit_drops.note(addr, data[6], now_ns, self.receiver.limit_detail(data))
         return None
 
     def on_joint_state(self, msg: P.JointState, now_ns: int, addr=None) -> TickOutput:

@@ -12,7 +12,7 @@ re-exports the four modules that implement it:
 * :mod:`dualarm.service.epochs`: epochs that never repeat (:func:`new_epoch`, the
   monitor's :class:`EpochFile`);
 * :mod:`dualarm.service.receiver`: the receiver's state (:class:`JointStateReceiver`,
-  :class:`AuthFailures`).
+  :class:`AuthFailures`, :class:`LimitDrops`).
 
 None of them imports numba or the monitor: ``import dualarm.service.protocol`` and
 ``from dualarm.service import Client`` are what a robot-side Python program needs.
@@ -30,7 +30,7 @@ from dualarm.service.keys import (
     parse_keys,
     write_keys,
 )
-from dualarm.service.receiver import AuthFailures, JointStateReceiver
+from dualarm.service.receiver import AuthFailures, JointStateReceiver, LimitDrops
 from dualarm.service.wire import (
     ARMS,
     COMMAND_SIZE,
@@ -92,6 +92,7 @@ __all__ = [
     "EpochFile",
     "JointState",
     "JointStateReceiver",
+    "LimitDrops",
     "StateCommand",
     "TickVerdict",
     "decode",

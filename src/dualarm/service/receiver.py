@@ -6,9 +6,10 @@ reason; it never raises on bad input. Its per-arm high-water marks (epoch, seq) 
 given at start and read at any time (:meth:`JointStateReceiver.marks`), which is how the
 monitor remembers them across restarts (:class:`dualarm.service.epochs.EpochFile`).
 
-:class:`AuthFailures` turns the datagrams that fail authentication into rate-limited lines
-naming the sender (at most one a second per sender), so a wrong key is visible on the
-monitor's console instead of only in a counter.
+:class:`AuthFailures` and :class:`LimitDrops` turn the datagrams that fail authentication
+and the joint states outside the joint limits into rate-limited lines naming the sender
+(at most one a second per sender), so a wrong key or a controller sending degrees is
+visible on the monitor's console instead of only in a counter.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from dualarm.service.wire import (
     decode_joint_state,
 )
 
-__all__ = ["AuthFailures", "JointStateReceiver"]
+__all__ = ["AuthFailures", "JointStateReceiver", "LimitDrops", "SenderReports"]
 
 
 @dataclass
@@ -160,6 +161,19 @@ class JointStateReceiver:
         tr.accepted += 1
         return msg
 
+    def limit_detail(self, data: bytes) -> str:
+        """For a datagram dropped as "limit": its first joint outside the limits, e.g.
+        ``"joint 1 = 3.100 rad, limits -2.967..2.967"`` ("" for any other datagram).
+        Changes no state."""
+        msg = decode_joint_state(data, keys=self.keys)
+        if msg.__class__ is not JointState:
+            return ""
+        k = 0 if msg.arm == "left" else 1
+        for j, (x, lo, up) in enumerate(zip(msg.q, self._lo[k], self._up[k], strict=True)):
+            if not lo <= x <= up:
+                return f"joint {j + 1} = {x:.3f} rad, limits {lo:.3f}..{up:.3f}"
+        return ""
+
     def marks(self) -> dict[str, tuple[int, int] | None]:
         """Each arm's high-water mark (epoch, seq) of its last accepted datagram, or None
         (safe to call from another thread: each pair is one object)."""
@@ -171,8 +185,8 @@ class JointStateReceiver:
         return sum(self.drops.values())
 
 
-class AuthFailures:
-    """Datagrams that failed authentication, by sender, as rate-limited console lines.
+class SenderReports:
+    """Dropped datagrams of one kind, by sender, as rate-limited console lines.
 
     Parameters
     ----------
@@ -180,23 +194,25 @@ class AuthFailures:
         At most one line per sender (address and claimed arm) this often (default 1 s).
     max_senders : int
         Senders tracked one by one; beyond that they are counted together as "other
-        senders" (a spoofing flood cannot grow memory or the console without bound).
+        senders" (a flood cannot grow memory or the console without bound).
 
-    :meth:`note` is called for each datagram dropped as ``tag``; :meth:`lines` returns the
-    lines due (each names the sender's address, the arm its datagrams claim, how many
-    failed since its last line and in all).
+    :meth:`note` is called for each datagram dropped for this kind's reason; :meth:`lines`
+    returns the lines due (each names the sender's address, the arm its datagrams claim,
+    how many since its last line and in all, and the last one's detail). A subclass gives
+    the wording (:meth:`_line`).
     """
 
     def __init__(self, *, interval: float = 1.0, max_senders: int = 64) -> None:
         self._interval_ns = int(interval * 1e9)
         self._max = int(max_senders)
-        self._senders: dict = {}     # (addr, arm byte) -> [since last line, total, last ns]
+        # (addr, arm byte) -> [since last line, total, last line ns, last detail]
+        self._senders: dict = {}
         self.total = 0
         self.pending = False
 
-    def note(self, addr, arm_byte: int, now_ns: int) -> None:
-        """Count one datagram from ``addr`` (its header's arm byte ``arm_byte``) whose tag
-        did not verify."""
+    def note(self, addr, arm_byte: int, now_ns: int, detail: str = "") -> None:
+        """Count one datagram from ``addr`` (its header's arm byte ``arm_byte``);
+        ``detail``: what was wrong with it, for the line."""
         self.total += 1
         key = (addr, arm_byte)
         s = self._senders.get(key)
@@ -205,9 +221,10 @@ class AuthFailures:
                 key = ("other senders", -1)
                 s = self._senders.get(key)
             if s is None:
-                s = self._senders[key] = [0, 0, None]
+                s = self._senders[key] = [0, 0, None, ""]
         s[0] += 1
         s[1] += 1
+        s[3] = detail
         self.pending = True
 
     def lines(self, now_ns: int) -> list[str]:
@@ -226,13 +243,38 @@ class AuthFailures:
             who = _sender(addr)
             what = (f"claiming the {ARMS[arm]} arm" if 0 <= arm < len(ARMS)
                     else f"with arm byte {arm}" if arm >= 0 else "")
-            out.append(f"AUTHENTICATION FAILED: {s[0]} datagram(s) from {who} {what} "
-                       f"({s[1]} in all) did not carry a valid tag: a wrong key file on "
-                       "that controller, or a forgery; they are dropped".replace("  ", " "))
+            out.append(self._line(f"{who} {what}".strip(), s[0], s[1], s[3]))
             s[0] = 0
             s[2] = now_ns
         self.pending = waiting
         return out
+
+    def _line(self, sender: str, n: int, total: int, detail: str) -> str:
+        raise NotImplementedError
+
+
+class AuthFailures(SenderReports):
+    """Datagrams that failed authentication, by sender, as rate-limited console lines
+    (:class:`SenderReports`): a wrong key is visible on the monitor's console, not only in
+    a counter."""
+
+    def _line(self, sender: str, n: int, total: int, detail: str) -> str:
+        return (f"AUTHENTICATION FAILED: {n} datagram(s) from {sender} ({total} in all) did "
+                "not carry a valid tag: a wrong key file on that controller, or a forgery; "
+                "they are dropped")
+
+
+class LimitDrops(SenderReports):
+    """Joint states dropped for an angle outside the system's joint limits, by sender, as
+    rate-limited console lines (:class:`SenderReports`): the arm is judged stale, and the
+    console says why (a controller sending degrees, another robot's limits, a wrong
+    zero offset)."""
+
+    def _line(self, sender: str, n: int, total: int, detail: str) -> str:
+        last = f" (the last: {detail})" if detail else ""
+        return (f"OUT OF LIMITS: {n} joint state(s) from {sender} ({total} in all) had a "
+                f"joint outside the system's limits{last}: they are dropped, so the arm is "
+                "stale (a fault) until its angles are within the limits")
 
 
 def _sender(addr) -> str:

@@ -438,10 +438,10 @@ class MonitorServer:
             if not allow_remote:
                 raise ValueError(f"`listen` host {host!r} is not a loopback address; binding "
                                  "elsewhere exposes the robots' safety link: pass "
-                                 "allow_remote=True (CLI: --allow-remote) to do it anyway")
+                                 "`allow_remote` to do it anyway")
             if keys is None:
-                raise ValueError("allow_remote needs keys (--allow-remote needs --key-file): "
-                                 "an unauthenticated remote link lets any host pose as an arm")
+                raise ValueError("`allow_remote` needs `keys`: an unauthenticated remote link "
+                                 "lets any host pose as an arm")
         self.system = system
         self.protocol = protocol
         self.status_interval = status_interval
@@ -637,7 +637,7 @@ class MonitorServer:
                     self.stamp_fallbacks += 1
             return bytes(view[:n]), arrival, addr
 
-        auth = eng.auth_failures
+        auth, limits = eng.auth_failures, eng.limit_drops
         if self.epoch_file is not None and not self._following:
             self._following = True
             self.epoch_file.follow(self.receiver.marks, on_error=self._epoch_error)
@@ -666,8 +666,8 @@ class MonitorServer:
                 # than _DRAIN reads)
                 eng.drain(recv, pc, send, budget=_DRAIN)
                 now = pc()
-                if auth.pending:
-                    self._auth_lines(now)
+                if auth.pending or limits.pending:
+                    self._drop_lines(now)
                 if status_ns is not None and now >= next_status:
                     self._status(now)
                     next_status = now + status_ns
@@ -678,9 +678,10 @@ class MonitorServer:
         return self.summary()
 
     # -- reporting -----------------------------------------------------------------------
-    def _auth_lines(self, now_ns: int) -> None:
+    def _drop_lines(self, now_ns: int) -> None:
         out = self.status_stream or sys.stderr
-        for line in self.engine.auth_failures.lines(now_ns):
+        eng = self.engine
+        for line in (*eng.auth_failures.lines(now_ns), *eng.limit_drops.lines(now_ns)):
             print(f"dualarm monitor: {line}", file=out, flush=True)
 
     def _epoch_error(self, message: str) -> None:
