@@ -539,9 +539,15 @@ def test_joint_states_outside_the_limits_give_a_line_naming_sender_and_joint():
                      "joint 1 = 3.100 rad, limits -2.967..2.967): they are dropped, so the "
                      "arm is stale (a fault) until its angles are within the limits"]
     assert eng.limit_drops.lines(4 * MS) == []          # at most one line a second
+    eng.on_datagram(bad, 4 * MS, ("10.0.0.7", 4000))
+    assert eng.limit_drops.lines(5 * MS) == []
+    final = eng.limit_drops.lines(5 * MS, final=True)   # what the end of a run prints
+    assert len(final) == 1 and final[0].startswith("OUT OF LIMITS: 1 joint state(s) from "
+                                                   "10.0.0.7:4000 claiming the left arm "
+                                                   "(4 in all)")
     # an accepted joint state of the same arm: no new line; the watchdog faults meanwhile
     ok = P.encode_joint_state(arm="left", seq=2, epoch=1, t=0.002, q=QL, key=KEYS)
-    out = eng.on_datagram(ok, 5 * MS, ("10.0.0.7", 4000))
+    out = eng.on_datagram(ok, 6 * MS, ("10.0.0.7", 4000))
     assert out is not None and out.result.state == "fault"   # the right arm is missing
     assert not eng.limit_drops.pending
     assert eng.auth_failures.total == 0

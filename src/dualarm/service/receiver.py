@@ -227,9 +227,10 @@ class SenderReports:
         s[3] = detail
         self.pending = True
 
-    def lines(self, now_ns: int) -> list[str]:
+    def lines(self, now_ns: int, *, final: bool = False) -> list[str]:
         """The lines due at ``now_ns`` (a sender's first at once, then at most one per
-        ``interval``); empty when nothing is due."""
+        ``interval``; ``final``: every sender with datagrams not yet in a line, as at the
+        end of a run); empty when nothing is due."""
         if not self.pending:
             return []
         out = []
@@ -237,7 +238,7 @@ class SenderReports:
         for (addr, arm), s in self._senders.items():
             if not s[0]:
                 continue
-            if s[2] is not None and now_ns - s[2] < self._interval_ns:
+            if not final and s[2] is not None and now_ns - s[2] < self._interval_ns:
                 waiting = True
                 continue
             who = _sender(addr)

@@ -673,15 +673,18 @@ class MonitorServer:
                     next_status = now + status_ns
         finally:
             self.stopped_ns = pc()
+            if auth.pending or limits.pending:   # what the rate limit held back
+                self._drop_lines(self.stopped_ns, final=True)
             for sig, h in old.items():
                 signal.signal(sig, h)
         return self.summary()
 
     # -- reporting -----------------------------------------------------------------------
-    def _drop_lines(self, now_ns: int) -> None:
+    def _drop_lines(self, now_ns: int, *, final: bool = False) -> None:
         out = self.status_stream or sys.stderr
         eng = self.engine
-        for line in (*eng.auth_failures.lines(now_ns), *eng.limit_drops.lines(now_ns)):
+        for line in (*eng.auth_failures.lines(now_ns, final=final),
+                     *eng.limit_drops.lines(now_ns, final=final)):
             print(f"dualarm monitor: {line}", file=out, flush=True)
 
     def _epoch_error(self, message: str) -> None:
