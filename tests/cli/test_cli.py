@@ -116,8 +116,10 @@ def test_sampled_method(capsys):
 
 
 @pytest.mark.parametrize("left, match", [
-    ("1,2,3", r"--left needs 7 comma-separated joint angles, got 3"),
-    ("1,2,3,4,5,6,7,8", r"--left needs 7 comma-separated joint angles, got 8"),
+    ("1,2,3", r"--left needs 7 comma-separated joint angles \(the system.s arm has 7 "
+              r"joints\), got 3"),
+    ("1,2,3,4,5,6,7,8", r"--left needs 7 comma-separated joint angles \(the system.s arm "
+                        r"has 7 joints\), got 8"),
     ("a,b,c,d,e,f,g", r"--left: not a number"),
     ("0,0,0,nan,0,0,0", r"--left: NaN or inf"),
     ("0,0,0,inf,0,0,0", r"--left: NaN or inf"),

@@ -283,3 +283,26 @@ def test_loadtest_json_prints_one_object_on_stdout(tmp_path, capsys, monkeypatch
         code, out, _ = run(capsys, "loadtest", "--rate", "10", *argv)
         assert code == 0 and "| load table |" in out
         assert json.loads(argv[1].read_text()) == {"load": {"rate_hz": 10.0, "p99": None}}
+
+
+def test_a_six_joint_robot_is_fitted_and_measured_but_not_monitored(tmp_path, capsys):
+    # the logs and the protocol carry 7 angles per arm: one clear line, no traceback
+    pybullet_data = pytest.importorskip("pybullet_data")
+    root = os.path.join(pybullet_data.getDataPath(), "xarm")
+    cfg = tmp_path / "xarm.toml"
+    assert run(capsys, "fit", os.path.join(root, "xarm6_robot.urdf"), "--base-link",
+               "link_base", "--tip-link", "link6", "--package-dir", root, "--hulls", "none",
+               "--out", cfg)[0] == 0
+    code, out, err = run(capsys, "distance", "--config", cfg, "--left", "0,0.5,-1,0,0.8,0",
+                         "--right", "0,0.5,-1,0,0.8,0")
+    assert code == 0 and "dc = " in out, err
+    code, _, err = run(capsys, "distance", "--config", cfg, "--left", "0,0,0,0,0,0,0",
+                       "--right", "0,0,0,0,0,0")
+    assert code == 2 and "--left needs 6 comma-separated joint angles" in err
+    for argv in (["replay", RAD, "--no-figures", "--out", tmp_path / "r"],
+                 ["analyze", RAD, "--no-figures", "--out", tmp_path / "a"],
+                 ["monitor", "--protocol", "1", "--duration", "0.1"]):
+        code, _, err = run(capsys, *argv, "--config", cfg)
+        assert code == 2 and err.count("\n") == 1, err
+        assert "arms have 6 and 6 joints; the logs and the monitor's protocol carry 7" in err
+    assert not (tmp_path / "r").exists() and not (tmp_path / "a").exists()

@@ -425,3 +425,67 @@ def test_a_validation_without_close_configurations_says_so_instead_of_nan():
     text = format_validation(rep, title="t")
     assert "nan" not in text.lower()
     assert "- conservatism and false stiffening: no configuration with dc < df = 0.2 m" in text
+
+
+def _without_collisions(tmp_path) -> str:
+    """The pybullet_data iiwa 14 URDF with every <collision> element removed (its visual
+    meshes stay), next to a copy of its mesh folder."""
+    import re
+    import shutil
+    from pathlib import Path
+
+    text = Path(IIWA).read_text(encoding="utf-8")
+    text = re.sub(r"<collision>.*?</collision>", "", text, flags=re.S)
+    assert "<collision" not in text
+    shutil.copytree(os.path.join(DATA, "kuka_iiwa", "meshes"), tmp_path / "meshes")
+    path = tmp_path / "nocollision.urdf"
+    path.write_text(text, encoding="utf-8")
+    return str(path)
+
+
+def test_a_urdf_without_collision_meshes_is_refused_by_fit_and_validate(tmp_path, capsys):
+    # else the key-segment fit gave every radius 0 (a monitor of points) and exit 0
+    from dualarm.cli import main
+    from dualarm.geometry.fit import fit_system
+
+    urdf = _without_collisions(tmp_path)
+    arm = Arm.from_urdf(urdf, "lbr_iiwa_link_0", "lbr_iiwa_link_7", name="left")
+    assert arm.links and not arm.has_meshes and iiwa14().has_meshes
+    with pytest.raises(ValueError, match="links have no collision meshes"):
+        fit_system(arm)
+    chain = ["--base-link", "lbr_iiwa_link_0", "--tip-link", "lbr_iiwa_link_7"]
+    for model in ("key-segments", "per-link"):
+        out = tmp_path / f"{model}.toml"
+        assert main(["fit", urdf, *chain, "--model", model, "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert "no collision meshes" in err and err.count("\n") == 1, err
+        assert not out.exists()
+    assert main(["validate", "--preset", "paper", "--urdf", urdf, *chain,
+                 "--samples", "3"]) == 2
+    err = capsys.readouterr().err
+    assert "no collision meshes" in err and err.count("\n") == 1, err
+
+
+def test_a_fit_from_a_relative_urdf_path_reads_back_from_any_folder(tmp_path, monkeypatch,
+                                                                   capsys):
+    import shutil
+
+    from dualarm.cli import main
+    from dualarm.config import load_config
+
+    shutil.copytree(os.path.join(DATA, "kuka_iiwa"), tmp_path / "robot",
+                    ignore=shutil.ignore_patterns("*.sdf"))
+    (tmp_path / "out").mkdir()
+    monkeypatch.chdir(tmp_path)
+    argv = ["fit", "robot/model.urdf", "--base-link", "lbr_iiwa_link_0", "--tip-link",
+            "lbr_iiwa_link_7", "--model", "key-segments", "--out", "out/iiwa14.toml"]
+    assert main(argv) == 0, capsys.readouterr().err
+    assert not (tmp_path / "out" / "iiwa14.toml.part").exists()
+    monkeypatch.chdir(tmp_path / "out")
+    system = load_config("iiwa14.toml").system
+    assert system.left.kind == "urdf" and system.left.has_meshes
+    # a directory as --out is refused at once, and nothing is left behind
+    monkeypatch.chdir(tmp_path)
+    assert main([*argv[:-1], "out"]) == 2
+    assert "is a directory, expected a file" in capsys.readouterr().err
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["iiwa14.toml"]

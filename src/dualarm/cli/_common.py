@@ -51,16 +51,17 @@ def user_error(exc: BaseException, flags: Mapping[str, str] | None = None, *,
     return CLIError(prefix + flag_words(" ".join(str(exc).split()), flags or {}))
 
 
-def parse_joints(text: str, name: str, *, degrees: bool) -> np.ndarray:
-    """Parse ``"Q1,..,Q7"`` into a (7,) array in rad (an empty field is an error)."""
+def parse_joints(text: str, name: str, *, degrees: bool, n: int = 7) -> np.ndarray:
+    """Parse ``"Q1,..,Qn"`` into an (n,) array in rad (an empty field is an error)."""
     parts = text.replace(" ", "").split(",")
     if "" in parts and text.strip() != "":
         k = parts.index("")
-        raise CLIError(f"{name}: empty field {k + 1} in {text!r}; expected 7 comma-separated "
-                       "joint angles")
+        raise CLIError(f"{name}: empty field {k + 1} in {text!r}; expected {n} "
+                       "comma-separated joint angles")
     parts = [p for p in parts if p != ""]
-    if len(parts) != 7:
-        raise CLIError(f"{name} needs 7 comma-separated joint angles, got {len(parts)}: {text!r}")
+    if len(parts) != n:
+        raise CLIError(f"{name} needs {n} comma-separated joint angles (the system's arm "
+                       f"has {n} joints), got {len(parts)}: {text!r}")
     try:
         q = np.array([float(p) for p in parts])
     except ValueError as exc:
@@ -230,6 +231,16 @@ def preset_arg(args: argparse.Namespace) -> str | None:
     if getattr(args, "config", None) is None:
         return getattr(args, "_preset_default", None)
     return None
+
+
+def require_seven_joints(system) -> None:
+    """CLIError when an arm of ``system`` has other than 7 joints: the logs (q_*_1..7), the
+    monitor's protocol and its answers carry 7 angles per arm."""
+    n = (system.left.n_joints, system.right.n_joints)
+    if n != (7, 7):
+        raise CLIError(f"this system's arms have {n[0]} and {n[1]} joints; the logs and the "
+                       "monitor's protocol carry 7 angles per arm (`dualarm fit`, `validate` "
+                       "and `distance` take any arm)")
 
 
 def check_limits_arg(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, flag: str, *,

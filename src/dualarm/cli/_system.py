@@ -40,10 +40,13 @@ def judging_system(args, cfg, recorded, *, source) -> Judge:
     other lines give the path)."""
     from pathlib import Path
 
+    from dualarm.cli._common import require_seven_joints
     from dualarm.logs import log_system
 
     source = Path(source).name
     flag = _flag(args)
+    require_seven_joints(recorded.system if recorded is not None and not flag
+                         else cfg.system)
     if recorded is not None and not flag:
         return Judge(recorded.system, recorded,
                      f"system: {recorded.label}, recorded in {source}")

@@ -32,6 +32,7 @@ from dualarm.cli._common import (
     positive_int_arg,
     preset_arg,
     refuse_existing,
+    require_seven_joints,
     user_error,
 )
 from dualarm.cli._system import judging_system, limit_notes, read_log_arg, say_warnings
@@ -323,6 +324,7 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     from dualarm.logs import log_system
 
     cfg = load_system_arg(args.config, preset=preset_arg(args))
+    require_seven_joints(cfg.system)
     policy = policy_arg(args, cfg)
     out = check_out_dir(args.out)
     refuse_existing([out / n for n in ANALYZE_OUTPUTS[: None if not args.no_figures else 3]],

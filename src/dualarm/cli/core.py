@@ -20,8 +20,8 @@ from dualarm.cli._system import system_summary
 def _cmd_distance(args: argparse.Namespace) -> int:
     cfg = load_system_arg(args.config, preset=args.preset)
     system = cfg.system
-    ql = parse_joints(args.left, "--left", degrees=args.degrees)
-    qr = parse_joints(args.right, "--right", degrees=args.degrees)
+    ql = parse_joints(args.left, "--left", degrees=args.degrees, n=system.left.n_joints)
+    qr = parse_joints(args.right, "--right", degrees=args.degrees, n=system.right.n_joints)
     if not args.no_check_limits:
         for flag, arm, q in (("--left", system.left, ql), ("--right", system.right, qr)):
             check_limits_arg(q, arm.lower, arm.upper, flag, degrees=args.degrees)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -116,12 +117,16 @@ def _load_arms(args):
         if len(key_links) != 5 or not all(key_links):
             raise CLIError(f"--key-links needs 5 comma-separated link names, got "
                            f"{args.key_links!r}")
+    # absolute paths: the file `fit` writes reads back from any folder (a relative path in
+    # it is taken from the file's own folder)
+    urdf = os.path.abspath(args.urdf)
+    package_dirs = tuple(os.path.abspath(d) for d in args.package_dir)
     arms = []
     for side in ("left", "right"):
         try:
-            arms.append(Arm.from_urdf(args.urdf, args.base_link, args.tip_link,
-                                      key_links=key_links,
-                                      package_dirs=tuple(args.package_dir), name=side))
+            arms.append(Arm.from_urdf(urdf, args.base_link, args.tip_link,
+                                      key_links=key_links, package_dirs=package_dirs,
+                                      name=side))
         except (ValueError, OSError) as exc:
             raise user_error(exc, _CHAIN_FLAGS) from exc
     return arms
@@ -207,6 +212,9 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     from dualarm.geometry.fit import fit_system, format_fit_table
 
     out = Path(args.out)
+    if out.is_dir():
+        raise CLIError(f"--out {out}: is a directory, expected a file (the system "
+                       "description to write)")
     refuse_existing([out], overwrite=args.overwrite, noun="a system description",
                     hint="choose another --out")
     if not (args.step_deg > 0 and math.isfinite(args.step_deg)):
@@ -270,14 +278,23 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     text = text.replace("# dualarm system description",
                         f"# fitted by `{_fit_command(args)}` (docs/concepts/geometry.md)\n"
                         "# dualarm system description", 1)
+    # written beside `out` and renamed once it loads back: no broken file is left
+    part = out.with_name(out.name + ".part")
     try:
-        out.write_text(text, encoding="utf-8")
+        part.write_text(text, encoding="utf-8")
     except OSError as exc:
+        part.unlink(missing_ok=True)
         raise CLIError(f"cannot write {out}: {exc.strerror}") from exc
     try:
-        load_config(out)  # what we wrote must load
+        load_config(part)  # what we wrote must load
     except ValueError as exc:  # pragma: no cover - a bug, not a user error
+        part.unlink(missing_ok=True)
         raise CLIError(f"the written file does not load back: {exc}") from exc
+    try:
+        part.replace(out)
+    except OSError as exc:
+        part.unlink(missing_ok=True)
+        raise CLIError(f"cannot write {out}: {exc.strerror}") from exc
     print(f"wrote {out}")
     return 0
 

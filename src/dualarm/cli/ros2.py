@@ -24,6 +24,7 @@ def _cmd_ros2(args) -> int:
         joint_names_arg,
         load_system_arg,
         preset_arg,
+        require_seven_joints,
         user_error,
     )
     from dualarm.monitor import StiffnessPolicy
@@ -35,6 +36,7 @@ def _cmd_ros2(args) -> int:
     except ValueError as exc:
         raise CLIError(str(exc)) from None
     cfg = load_system_arg(args.config, preset=preset_arg(args))
+    require_seven_joints(cfg.system)
     mon = dict(cfg.sections.get("monitor", {}))
     if args.policy:
         mon.pop("kind", None)

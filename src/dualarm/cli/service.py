@@ -222,13 +222,19 @@ def _report_monitor_summary(summary: dict) -> int:
 def _cmd_monitor(args: argparse.Namespace) -> int:
     import gc
 
-    from dualarm.cli._common import load_system_arg, preset_arg, refuse_existing
+    from dualarm.cli._common import (
+        load_system_arg,
+        preset_arg,
+        refuse_existing,
+        require_seven_joints,
+    )
     from dualarm.service.realtime import set_realtime
 
     if args.json_file:  # refused now, not after the run (the counts would be lost)
         refuse_existing([args.json_file], overwrite=args.overwrite, noun="a JSON file",
                         hint="choose another --json-file")
     cfg = load_system_arg(args.config, preset=preset_arg(args))
+    require_seven_joints(cfg.system)
     svc = _service_table(cfg)
     address = _listen_address(args, svc)
     keys = _monitor_keys(args)

@@ -245,6 +245,9 @@ def fit_radii(arm: Arm, *, step: float = FIT_STEP, epsilon: float = FIT_EPSILON)
     if not arm.links:
         raise ValueError(f"the {arm.name} arm has no link geometry (a DH arm): fit needs a "
                          "URDF arm")
+    if not arm.has_meshes:  # else every radius would be 0: a monitor of points
+        raise ValueError(f"the {arm.name} arm's links have no collision meshes (the URDF "
+                         "has no <collision> elements): fit needs them")
     if not (step > 0 and math.isfinite(step)):
         raise ValueError(f"Expected `step` > 0, got {step!r}")
     seg_frames = segment_frames(arm)

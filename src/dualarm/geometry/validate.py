@@ -239,6 +239,9 @@ def validate(system, *, samples: int | None = None, q_left=None, q_right=None,
         if not arm.links:
             raise ValueError(f"the {arm.name} arm has no collision meshes (a DH arm): "
                              "validate needs URDF arms")
+        if not arm.has_meshes:
+            raise ValueError(f"the {arm.name} arm's links have no collision meshes (the "
+                             "URDF has no <collision> elements): validate needs them")
     if (samples is None) == (q_left is None):
         raise ValueError("give either `samples` or `q_left` and `q_right`")
     if samples is not None:

@@ -430,6 +430,12 @@ class Arm:
         F = self.frames(q, check_limits=check_limits)[..., list(self.key_frames), :, :]
         return (F[..., :3, :3] @ self.key_offsets[..., None])[..., 0] + F[..., :3, 3]
 
+    @property
+    def has_meshes(self) -> bool:
+        """True when a link of :attr:`links` has collision geometry (a URDF arm whose file
+        has ``<collision>`` elements); a DH arm, or a URDF without them, has none."""
+        return any(len(lk.meshes) for lk in self.links)
+
     def link_poses(self, q, *, check_limits: bool = True) -> np.ndarray:
         """Pose of every link of :attr:`links` in the arm's base frame.
 

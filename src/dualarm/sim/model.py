@@ -351,8 +351,8 @@ def _link_assets(arm, caps, side: str) -> tuple[list[str], dict[int, list[str]]]
 
 
 def has_meshes(arm) -> bool:
-    """True if ``arm`` has collision meshes (``Arm.links``; URDF arms)."""
-    return any(len(lk.meshes) for lk in getattr(arm, "links", ()))
+    """True if ``arm`` has collision meshes (:attr:`dualarm.model.arm.Arm.has_meshes`)."""
+    return bool(getattr(arm, "has_meshes", False))
 
 
 def default_geometry(system) -> str:
