@@ -130,10 +130,14 @@ def test_mounting_table():
     s = parse_config({"mounting": {"theta_deg": 30.0, "tilt_deg": 0.0}}).system
     T_l, T_r = paper_base_transforms(theta=math.radians(30), tilt=0.0)
     assert np.allclose(s.base_left, T_l) and np.allclose(s.base_right, T_r)
-    # explicit transforms win over [mounting]
-    s = parse_config({"mounting": {"L": 0.5}, "base_left": np.eye(4).tolist()}).system
-    assert np.array_equal(s.base_left, np.eye(4))
-    assert np.allclose(s.base_right, paper_base_transforms(L=0.5)[1])
+    # the mounting given twice is refused: one of the two would be ignored (what
+    # `config --show` writes has base_left/base_right; a [mounting] added to it did nothing)
+    with pytest.raises(ValueError, match=r"the mounting is given twice, by \[mounting\] "
+                                         "and by base_left: keep one"):
+        parse_config({"mounting": {"L": 0.5}, "base_left": np.eye(4).tolist()})
+    shown = tomllib.loads(config_to_toml(PAPER))
+    with pytest.raises(ValueError, match="base_left and base_right"):
+        parse_config({**shown, "mounting": {"L": 0.5}})
 
 
 def test_load_config_file(tmp_path):

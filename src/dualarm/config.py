@@ -37,7 +37,7 @@ Layout (every key optional)::
     tilt_deg = 90.0
 
     base_left = [[...], ...]   # or give the 4 x 4 transforms O_base -> arm base directly
-    base_right = [[...], ...]  # (top-level keys; they win over [mounting])
+    base_right = [[...], ...]  # (top-level keys; a file gives these or [mounting])
 
     [left]                     # and [right]: the arm's DH table, or a URDF chain:
                                # urdf = "robot.urdf" (relative: to this file's folder),
@@ -574,6 +574,11 @@ def _mounting_kw(data: dict, source: str, allow: Collection[str]) -> dict:
     _unknown(mount, _MOUNT_KEYS, "[mounting]", source)
     if not mount:
         return {}
+    given = [k for k in ("base_left", "base_right") if k in data]
+    if given:  # one of them would be ignored: say so instead
+        raise ValueError(f"{source}: the mounting is given twice, by [mounting] and by "
+                         f"{' and '.join(given)}: keep one (what `dualarm config --show` "
+                         "writes has base_left/base_right; delete them to use [mounting])")
     mk = {}
     for k, v in mount.items():
         key = (Key(unit="m", lo=0.0, hi=MAX_MOUNT_OFFSET) if k == "L" else Key(unit="deg"))

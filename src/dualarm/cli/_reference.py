@@ -243,8 +243,8 @@ CONFIG_SYSTEM_KEYS = (
                           "`iiwa14`, `iiwa7-links`, `iiwa14-links`"),
     ("`[mounting]` `L`, `theta_deg`, `tilt_deg`", "eqs. (1)–(2) and the mounting tilt (m, deg; "
                                                 "docs/concepts/model.md)"),
-    ("`base_left`, `base_right`", "4 × 4 transforms O_base → arm base (they win over "
-                                  "`[mounting]`)"),
+    ("`base_left`, `base_right`", "4 × 4 transforms O_base → arm base (instead of "
+                                  "`[mounting]`: a file with both is refused)"),
     ("`[left]`, `[right]` (DH)", "`d`, `a` (m), `alpha_deg`, `theta_offset_deg`, `lower_deg`, "
                                  "`upper_deg` (deg), `tool_length` (m, tool = "
                                  "Tz(tool_length)) or `tool` (4 × 4)"),
