@@ -489,3 +489,15 @@ def test_a_fit_from_a_relative_urdf_path_reads_back_from_any_folder(tmp_path, mo
     assert main([*argv[:-1], "out"]) == 2
     assert "is a directory, expected a file" in capsys.readouterr().err
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["iiwa14.toml"]
+
+
+def test_a_per_link_template_gives_the_key_segment_fit_its_mounting_not_its_links():
+    # the template's links and left-out pairs name its own arms' links (lbr_link_0 ...)
+    from dualarm.geometry.fit import fit_system
+    from dualarm.geometry.presets import preset
+
+    template = preset("iiwa7-links").system
+    system = fit_system(iiwa14(), template=template).system
+    assert system.model == "key-segments"
+    assert np.array_equal(system.base_left, template.base_left)
+    assert system.threshold == template.threshold

@@ -207,7 +207,7 @@ def _fit_command(args: argparse.Namespace) -> str:
 
 
 def _cmd_fit(args: argparse.Namespace) -> int:
-    from dualarm.cli._common import CLIError, load_system_arg, refuse_existing
+    from dualarm.cli._common import CLIError, load_system_arg, refuse_existing, user_error
     from dualarm.config import Config, config_to_toml, load_config
     from dualarm.geometry.fit import fit_system, format_fit_table
 
@@ -265,7 +265,7 @@ def _cmd_fit(args: argparse.Namespace) -> int:
             fit = fit_system(left, right, template=cfg.system,
                              step=math.radians(args.step_deg))
         except ValueError as exc:
-            raise CLIError(str(exc)) from exc
+            raise user_error(exc, _CHAIN_FLAGS) from exc
         system = fit.system
         print(format_fit_table(fit))
         if fit.base_overlap:
@@ -364,7 +364,10 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     try:
         rep = validate(system, **kw)
     except (ImportError, ValueError) as exc:
-        raise CLIError(str(exc)) from exc
+        msg = str(exc).replace(" (pass check_limits=False to skip this check)",
+                               ": the --log's angles are not within this system's limits "
+                               "(another robot's log, or degrees?)")
+        raise CLIError(msg) from exc
     title = args.config or f"preset {cfg.preset}"
     text = format_validation(rep, title=title)
     print(text)

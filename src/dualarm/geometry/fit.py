@@ -292,7 +292,7 @@ def fit_radii(arm: Arm, *, step: float = FIT_STEP, epsilon: float = FIT_EPSILON)
             raise ValueError(
                 f"the {arm.name} arm's link {link.name!r} (frame {g}) is more than one joint "
                 "away from every frame a key segment is fixed in: no radius bounds it; choose "
-                "key points (key_links) so that each link is next to a segment")
+                "key points (`key_links`) so that each link is next to a segment")
         s_best = min(cand, key=lambda s: cand[s][0])
         fits.append(LinkFit(link=link.name, frame=g, segment=s_best, radius=cand[s_best][0],
                             how=cand[s_best][1],
@@ -366,8 +366,10 @@ def fit_system(left: Arm, right: Arm | None = None, *, template=None,
         ab_r = [apply_transform(np.asarray(template.base_right), p) for p in kr[0]]
         d = float(np.asarray(segment_distance(ab_l[0], ab_l[1], ab_r[0], ab_r[1])[0]))
         base_clearance = d - fl.radii[0] - fr.radii[0]
+    # the template gives the mounting and df; a per-link template's links (and the link
+    # pairs it leaves out) are its own arms', not these: a key-segment system
     system = template.replace(left=left, right=right, radius=np.stack([fl.radii, fr.radii]),
-                              pairs=pairs)
+                              pairs=pairs, links=None)
     return SystemFit(system=system, left=fl, right=fr, base_clearance=base_clearance)
 
 
