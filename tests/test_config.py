@@ -561,3 +561,25 @@ def test_degrees_read_back_within_one_ulp_of_the_radians_and_the_rest_exactly():
         assert np.all(np.abs(getattr(back.left, key) - want) <= np.spacing(np.abs(want))), key
     assert np.array_equal(back.left.d, arm.d) and np.array_equal(back.left.a, arm.a)
     assert np.array_equal(back.base_left, system.base_left)
+
+
+def test_a_saved_preset_is_named_in_a_process_that_has_not_built_it(tmp_path):
+    # naming builds only the presets made of the same model and arms (presets_like)
+    import subprocess
+    import sys
+
+    from dualarm.geometry.presets import PRESETS, preset, presets_like
+
+    for name in PRESETS:
+        system = preset(name).system
+        joints = None if system.left.kind != "urdf" else system.left.joint_names
+        assert name in presets_like(system.model, joints), name
+        (tmp_path / f"{name}.toml").write_text(config_to_toml(system), encoding="utf-8")
+    code = ("import sys\nfrom dualarm.config import load_config\n"
+            "from dualarm.logs.system import log_system\n"
+            "for p in sys.argv[1:]:\n    print(log_system(load_config(p).system).name)\n")
+    files = [str(tmp_path / f"{n}.toml") for n in PRESETS]
+    r = subprocess.run([sys.executable, "-c", code, *files], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == list(PRESETS)

@@ -36,6 +36,7 @@ __all__ = [
     "IIWA7_HANDLE_RADIUS",
     "IIWA7_LINKS_SKIP_PAIRS",
     "IIWA14_FITTED_RADII",
+    "IIWA14_JOINT_NAMES",
     "PRESETS",
     "PRESET_LINKS",
     "SAFETY_PRESET",
@@ -46,6 +47,7 @@ __all__ = [
     "iiwa14_urdf",
     "preset",
     "preset_links",
+    "presets_like",
     "write_preset_links",
 ]
 
@@ -268,3 +270,19 @@ def preset(name: str) -> Preset:
 def built_presets() -> tuple[str, ...]:
     """The names of the presets already built in this process (cheap to compare with)."""
     return tuple(_CACHE)
+
+
+#: The joint names of the pybullet_data LBR iiwa 14 (``iiwa14``, ``iiwa14-links``).
+IIWA14_JOINT_NAMES = tuple(f"lbr_iiwa_joint_{k}" for k in range(1, 8))
+#: What each preset is made of, known without building it (tests/test_config.py checks it
+#: against the built presets): its model and its arms' joint names (None: DH arms).
+_KINDS = {"paper": ("key-segments", None), "iiwa7-covered": ("key-segments", None),
+          "iiwa7-links": ("per-link", None), "iiwa14": ("key-segments", IIWA14_JOINT_NAMES),
+          "iiwa14-links": ("per-link", IIWA14_JOINT_NAMES)}
+
+
+def presets_like(model: str, joint_names: tuple[str, ...] | None) -> tuple[str, ...]:
+    """The presets whose system has this ``model`` ("key-segments" or "per-link") and arms
+    with these joint names (None: DH arms): the only ones a system like that can equal."""
+    return tuple(n for n, kind in _KINDS.items()
+                 if kind == (model, None if joint_names is None else tuple(joint_names)))

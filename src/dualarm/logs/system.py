@@ -116,12 +116,16 @@ def _digest(description: dict) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
-def _preset_name(digest: str) -> str:
-    """The preset whose system has this digest, among the default preset and those built
-    in this process ("" if none)."""
+def _preset_name(digest: str, description: dict) -> str:
+    """The preset whose system has this digest ("" if none): among the default preset,
+    ``paper``, those built in this process and those made of the same model and arms
+    (:func:`dualarm.geometry.presets.presets_like`; only those are built to compare)."""
     from dualarm.geometry import presets as P
 
-    names = dict.fromkeys((P.DEFAULT_PRESET, "paper", *P.built_presets()))
+    model = "per-link" if "links" in description else "key-segments"
+    joints = description.get("left", {}).get("joint_names")
+    names = dict.fromkeys((P.DEFAULT_PRESET, "paper", *P.built_presets(),
+                           *P.presets_like(model, None if joints is None else tuple(joints))))
     for name in names:
         if _digest(system_description(P.preset(name).system)) == digest:
             return name
@@ -132,7 +136,8 @@ def log_system(system: DualArmSystem, *, name: str | None = None) -> LogSystem:
     """The record of ``system``; ``name``: its preset (None: found among the presets)."""
     desc = system_description(system)
     digest = _digest(desc)
-    return LogSystem(system=system, name=_preset_name(digest) if name is None else str(name),
+    return LogSystem(system=system,
+                     name=_preset_name(digest, desc) if name is None else str(name),
                      digest=digest, description=desc)
 
 
