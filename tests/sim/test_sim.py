@@ -240,9 +240,13 @@ def test_cli_simulate(tmp_path, capsys):
     assert "| III | on (paper) |" in out
     assert "contact geometry: capsules" in out and "| no | capsules | - |" in out
     assert len(read_log(tmp_path / "motion_III.csv")) == 301
-    rc = main(["simulate", "--motion", "I", "--duration", "-1", "--out", str(tmp_path)])
-    assert rc == 2
-    assert "--duration must be > 0" in capsys.readouterr().err
+    for flag, value in (("--duration", "-1"), ("--duration", "inf"),
+                        ("--approach-time", "0"), ("--offset-scale", "0"),
+                        ("--force-limit", "-5")):
+        rc = main(["simulate", "--motion", "I", flag, value, "--out", str(tmp_path)])
+        err = capsys.readouterr().err
+        assert rc == 2 and err.count("\n") == 1, err
+        assert f"{flag} must be a finite number > 0" in err   # before any line of the run
 
 
 def test_cli_simulate_never_overwrites_a_run(tmp_path, capsys):
@@ -502,7 +506,7 @@ def test_cli_simulate_new_options(tmp_path, capsys):
     rc = main(["simulate", "--motion", "III", "--out", str(tmp_path / "b"), "--approach-time",
                "0"])
     assert rc == 2
-    assert "--approach-time > 0" in capsys.readouterr().err  # the flag, not the parameter
+    assert "--approach-time must be a finite number > 0" in capsys.readouterr().err  # the flag
 
 
 def test_sessions_start_apart_with_the_intended_pair_closest():

@@ -148,10 +148,13 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         opts = sim_options(cfg.sections.get("sim", {}))
     except (TypeError, ValueError) as exc:
         raise CLIError(f"{args.config}: {exc}") from exc
-    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
-        raise CLIError(f"--duration must be > 0 s, got {args.duration}")
-    if args.force_limit is not None and not (args.force_limit > 0):
-        raise CLIError(f"--force-limit must be > 0 N, got {args.force_limit}")
+    for flag, v, unit in (("--duration", args.duration, "s"),
+                          ("--force-limit", args.force_limit, "N"),
+                          ("--approach-time", args.approach_time, "s"),
+                          ("--offset-scale", args.offset_scale, "")):
+        if v is not None and not (v > 0 and math.isfinite(v)):
+            raise CLIError(f"{flag} must be a finite number > 0{' ' + unit if unit else ''}, "
+                           f"got {v}")
     from dualarm.sim.motions import get_motion
     from dualarm.sim.tester import HandParams
 
@@ -177,8 +180,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from dualarm.distance.shoulders import skipped_text
 
     skipped = skipped_text(cfg.system)
+    hand = opts.get("hand", HandParams())   # the tester: what the result holds for
+    tester = (f"tester {'person (reacts)' if hand.react else 'scripted'}, force limit "
+              f"{hand.f_max:g} N")
     print(f"system: {src}; MuJoCo contact geometry: {geometry}; policy {policy.kind}"
-          f"{' (not applied: --no-monitor)' if args.no_monitor else ''}"
+          f"{' (not applied: --no-monitor)' if args.no_monitor else ''}; {tester}"
           f"{f'; the system {skipped}' if skipped else ''}")
     for name in names:
         csv = out / f"motion_{name}.csv"
