@@ -306,3 +306,45 @@ def test_a_six_joint_robot_is_fitted_and_measured_but_not_monitored(tmp_path, ca
         assert code == 2 and err.count("\n") == 1, err
         assert "arms have 6 and 6 joints; the logs and the monitor's protocol carry 7" in err
     assert not (tmp_path / "r").exists() and not (tmp_path / "a").exists()
+
+
+def test_replay_overwrite_keeps_the_old_log_until_the_new_one_is_complete(tmp_path, capsys):
+    argv = ["replay", RAD, "--preset", "paper", "--no-figures", "--out", tmp_path]
+    assert run(capsys, *argv)[0] == 0
+    old = (tmp_path / "replay.csv").read_bytes()
+    bad = tmp_path / "bad.csv"
+    lines = RAD.read_text().splitlines()
+    lines[60] = lines[60].replace(lines[60].split(",")[3], "abc", 1)   # row 60: not a number
+    bad.write_text("\n".join(lines) + "\n")
+    code, _, err = run(capsys, "replay", bad, "--preset", "paper", "--no-figures", "--out",
+                       tmp_path, "--overwrite")
+    assert code == 2 and "not a number" in err
+    assert (tmp_path / "replay.csv").read_bytes() == old        # nothing lost
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.csv", "replay.csv"]
+    # a log replayed onto itself is refused, not deleted
+    code, _, err = run(capsys, "replay", tmp_path / "replay.csv", "--no-figures", "--out",
+                       tmp_path, "--overwrite")
+    assert code == 2 and "replaying a log onto itself" in err
+    assert (tmp_path / "replay.csv").read_bytes() == old
+    # a good replay with --overwrite replaces it
+    assert run(capsys, "replay", DEG, "--degrees", "--preset", "paper", "--no-figures",
+               "--out", tmp_path, "--overwrite")[0] == 0
+    assert (tmp_path / "replay.csv").read_bytes() != old
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.csv", "replay.csv"]
+
+
+def test_analyze_says_a_session_without_a_judged_row_is_no_verdict(tmp_path, capsys):
+    lines = RAD.read_text().splitlines()
+    j = lines[0].split(",").index("q_left_2")
+    rows = [lines[0]]
+    for line in lines[1:]:
+        f = line.split(",")
+        f[j] = "nan"            # every row a nonfinite fault
+        rows.append(",".join(f))
+    allnan = tmp_path / "allnan.csv"
+    allnan.write_text("\n".join(rows) + "\n")
+    code, out, err = run(capsys, "analyze", allnan, RAD, "--out", tmp_path / "a",
+                         "--workers", "1", "--no-figures")
+    assert code == 1
+    assert "allnan: every row is a fault: nothing was judged" in out
+    assert "1 of 2 sessions have no judged row" in err

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -118,6 +119,12 @@ def _replay_fault_hold(args: argparse.Namespace, cfg, source) -> tuple[float, st
     return 0.0, "none"
 
 
+def _drop_part(part: Path, final: Path) -> None:
+    """Remove the unfinished log ``part`` written beside ``final`` (never ``final``)."""
+    if part != final:
+        part.unlink(missing_ok=True)
+
+
 def _cmd_replay(args: argparse.Namespace) -> int:
     from dualarm.logs import LogFormatError
 
@@ -143,8 +150,17 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     outputs = [out] + ([] if args.no_figures else [out_dir / n for n in FIGURE_NAMES])
     refuse_existing(outputs, overwrite=args.overwrite,
                     noun="a log" if out.exists() else "a figure")
-    if args.overwrite:
-        out.unlink(missing_ok=True)  # the log writer never replaces a file
+    final = out
+    if out.exists():   # --overwrite: the new log beside it, put in its place when complete
+        try:
+            same = os.path.samefile(args.log, out)
+        except OSError:
+            same = False
+        if same:
+            raise CLIError(f"{args.log} is --out's {out.name}: replaying a log onto itself "
+                           "would replace it; choose another --out")
+        out = out_dir / f".{out.name}.{os.getpid()}.part"
+        out.unlink(missing_ok=True)   # a leftover of a process with this id
     ph = _Phases(enabled=size > 20_000_000
                  or (getattr(source, "num_rows", None) or 0) >= PROGRESS_ROWS)
     figures = None
@@ -157,15 +173,21 @@ def _cmd_replay(args: argparse.Namespace) -> int:
                        figures=figures, progress=ph.row_progress(),
                        fault_hold=hold)
     except LogFormatError as exc:
+        _drop_part(out, final)
         raise CLIError(str(exc)) from exc
     except ImportError as exc:
+        _drop_part(out, final)
         raise CLIError(str(exc)) from exc
     except OSError as exc:
-        raise CLIError(f"cannot write {out}: {exc.strerror or exc}") from exc
+        _drop_part(out, final)
+        raise CLIError(f"cannot write {final}: {exc.strerror or exc}") from exc
     say_warnings("replay", getattr(source, "warnings", ()))
     if s["rows"] == 0:
         out.unlink(missing_ok=True)
         raise CLIError(f"{args.log}: no rows after the header")
+    if out != final:
+        os.replace(out, final)   # the complete log in place of the one --overwrite replaces
+        out = final
     ph.done("replay", f"{s['rows']} rows read, computed and written to {out}")
     written = [out]
     if figures is not None:
@@ -353,6 +375,11 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     for r in degrees:
         print(f"  note: {r['session']}: most rows fault on joint limits, angles beyond ±2π "
               "rad: probably in degrees (analyze it with --degrees)")
+    # a session whose every row is a fault was not judged: its "0 detections" is no verdict
+    unjudged = [r for r in rows if not r["error"] and r["rows"] and r["faults"] == r["rows"]]
+    for r in unjudged:
+        print(f"  note: {r['session']}: every row is a fault: nothing was judged (its 0 "
+              "detections are no verdict)")
     print(f"wrote {out / 'sessions.parquet'}, {out / 'sessions.md'}, {out / 'fleet.md'}"
           + ("" if args.no_figures else
              f", {out / 'dc_histograms.png'}, {out / 'near_misses.png'}"))
@@ -362,6 +389,9 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     if degrees:
         why.append(f"{len(degrees)} of {len(rows)} sessions fault on joint limits in most "
                    "rows (probably in degrees)")
+    if unjudged:
+        why.append(f"{len(unjudged)} of {len(rows)} sessions have no judged row (every row "
+                   "a fault)")
     if why:
         print(f"dualarm analyze: {'; '.join(why)} (exit status 1)", file=sys.stderr,
               flush=True)
