@@ -348,3 +348,22 @@ def test_analyze_says_a_session_without_a_judged_row_is_no_verdict(tmp_path, cap
     assert code == 1
     assert "allnan: every row is a fault: nothing was judged" in out
     assert "1 of 2 sessions have no judged row" in err
+
+
+def test_analyze_refuses_a_full_log_with_verdicts_but_no_dc(tmp_path, capsys):
+    # a row "safe" or "detected" without the dc it was judged on is a damaged log: the
+    # session is an error, never "no detections"
+    assert run(capsys, "replay", RAD, "--no-figures", "--out", tmp_path / "r")[0] == 0
+    lines = (tmp_path / "r" / "replay.csv").read_text().splitlines()
+    head = next(i for i, line in enumerate(lines) if not line.startswith("#"))
+    j = lines[head].split(",").index("dc")
+    for k in range(head + 1, len(lines)):
+        f = lines[k].split(",")
+        f[j] = ""
+        lines[k] = ",".join(f)
+    damaged = tmp_path / "nodc.csv"
+    damaged.write_text("\n".join(lines) + "\n")
+    code, out, err = run(capsys, "analyze", damaged, "--out", tmp_path / "a", "--workers",
+                         "1", "--no-figures")
+    assert code == 1, err
+    assert "rows have a state other than fault and no finite dc" in out

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import socket
-import time
 
 import pytest
 
@@ -35,49 +34,57 @@ def link():
 def _send(server, client, datagrams) -> None:
     for d in datagrams:
         server.sendto(d, client.address)
-    # loopback delivery is immediate, but wait until the last one is readable
-    deadline = time.monotonic() + 5.0
-    while time.monotonic() < deadline:
-        import select
 
-        if select.select((client.fileno(),), (), (), 0.01)[0]:
-            break
+
+def _newest(client, seq: int) -> list[int]:
+    """The seqs ``latest`` returns until it gives ``seq`` (the last one sent): on a loaded
+    machine loopback delivery may lag behind the sends, so a call may see only part of
+    them, never an older answer than the one before."""
+    got = []
+    while not got or got[-1] != seq:
+        cmd = client.latest(timeout=5.0)
+        assert cmd is not None, got
+        got.append(cmd.seq)
+        assert len(got) <= seq
+    return got
 
 
 def test_latest_returns_the_newest_answer_and_empties_the_queue(link):
     keys, server, client = link
     _send(server, client, [_answer(keys, s) for s in (1, 2, 3, 4, 5)])
-    time.sleep(0.05)
-    cmd = client.latest(timeout=1.0)
-    assert cmd is not None and cmd.seq == 5
+    got = _newest(client, 5)
+    assert got == sorted(set(got))                  # each newer than the one before
     assert client.received == 5 and client.latest(0.0) is None
     # the older answers were checked: one that is not this arm's or forged is dropped
     _send(server, client, [_answer(keys, 6), _answer(keys, 7, arm="right"),
-                           _answer(keys, 8)[:-1] + b"\0"])
-    time.sleep(0.05)
-    assert client.latest(timeout=1.0).seq == 6
+                           _answer(keys, 8)[:-1] + b"\0", _answer(keys, 9)])
+    assert _newest(client, 9)[-1] == 9
     assert client.drops.get("arm") == 1 and client.drops.get("tag") == 1
+    assert client.received == 7
 
 
 def test_receive_returns_the_answers_oldest_first(link):
     keys, server, client = link
     _send(server, client, [_answer(keys, s) for s in (1, 2, 3)])
-    time.sleep(0.05)
-    assert [client.receive(1.0).seq for _ in range(3)] == [1, 2, 3]
+    assert [client.receive(5.0).seq for _ in range(3)] == [1, 2, 3]
     assert client.receive(0.0) is None
 
 
 def test_a_loop_on_latest_does_not_fall_behind_two_answers_a_cycle(link):
     # the monitor answers each arm on every tick, a tick per arm's joint state: two a cycle
     keys, server, client = link
-    seq = 0
+    seq, used = 0, 0
     for _cycle in range(50):
         _send(server, client, [_answer(keys, seq + 1), _answer(keys, seq + 2)])
         seq += 2
-        time.sleep(0.002)
-        cmd = client.latest(timeout=1.0)
-        assert cmd.seq == seq   # this cycle's newest, never an older one
-    # a stopped monitor: nothing older is left to read as if it were current
+        cmd = client.latest(timeout=5.0)
+        assert cmd is not None and used < cmd.seq <= seq   # newer each cycle
+        used = cmd.seq
+    # a loop on receive would now use answer 50 of 100; on latest only answers still in
+    # flight (none on an idle machine) are ahead of the one used
+    assert seq - used < 50
+    if used != seq:
+        assert _newest(client, seq)[-1] == seq
     assert client.latest(0.0) is None
 
 

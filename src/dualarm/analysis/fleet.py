@@ -187,6 +187,12 @@ def analyze_session(path: str | os.PathLike, system=None,
                 raise ValueError(f"{path}: {int(np.count_nonzero(chunk.state == ''))} rows "
                                  "have no state although others were judged: replay the "
                                  "log (dualarm replay) or give it as joint angles only")
+            if full:   # a verdict other than fault needs the dc it was made on
+                odd = (chunk.state != "fault") & ~np.isfinite(np.asarray(chunk.dc))
+                if np.any(odd):
+                    raise ValueError(f"{path}: {int(np.count_nonzero(odd))} rows have a state "
+                                     "other than fault and no finite dc (a damaged log): "
+                                     "replay it from its joint angles (dualarm replay)")
             acc.add(chunk)
         res.update(acc.result(), replayed=not full, warnings=list(reader.warnings))
     except (LogFormatError, ImportError, ValueError, OSError) as exc:
