@@ -501,3 +501,19 @@ def test_a_per_link_template_gives_the_key_segment_fit_its_mounting_not_its_link
     assert system.model == "key-segments"
     assert np.array_equal(system.base_left, template.base_left)
     assert system.threshold == template.threshold
+
+
+def test_validate_of_a_log_judges_with_the_system_the_log_records(tmp_path, capsys):
+    from dualarm.cli import main
+
+    small = os.path.join(os.path.dirname(__file__), "..", "data", "replay_small.csv")
+    assert main(["replay", small, "--preset", "iiwa14", "--no-figures", "--out",
+                 str(tmp_path / "r")]) == 0
+    capsys.readouterr()
+    # a log records its arms as chains, without meshes: --urdf gives them
+    assert main(["validate", "--log", str(tmp_path / "r" / "replay.csv"), "--urdf", IIWA,
+                 "--base-link", "lbr_iiwa_link_0", "--tip-link", "lbr_iiwa_link_7"]) == 0
+    out = capsys.readouterr().out
+    assert "dualarm validate: system: preset iiwa14 (sha256 24a2ab44c481), recorded in " \
+           "replay.csv" in out
+    assert "## preset iiwa14 (sha256 24a2ab44c481): CONSERVATIVE" in out

@@ -331,6 +331,8 @@ def _cmd_validate(args: argparse.Namespace) -> int:
         from dualarm.logs import REPLAY_COLUMNS
 
         log = read_log_arg(args.log, required=REPLAY_COLUMNS, who="validate")
+        if len(log) == 0:
+            raise CLIError(f"{args.log}: no rows after the header")
         kw = {"q_left": log.q_left, "q_right": log.q_right}
     else:
         n = 1000 if args.samples is None else args.samples
@@ -339,6 +341,13 @@ def _cmd_validate(args: argparse.Namespace) -> int:
         kw = {"samples": n, "seed": args.seed}
     cfg = load_system_arg(args.config, preset=args.preset)
     system = cfg.system
+    if args.log:   # a log is judged with the system it records, as replay does
+        from dualarm.cli._system import judging_system
+
+        judge = judging_system(args, cfg, log.system, source=args.log)
+        print(f"dualarm validate: {judge.line}")
+        system = judge.system
+        title = judge.record.label
     if args.urdf:
         if not (args.base_link and args.tip_link):
             raise CLIError("--urdf needs --base-link and --tip-link")
@@ -359,16 +368,17 @@ def _cmd_validate(args: argparse.Namespace) -> int:
             print(f"dualarm validate: {args.urdf} is not the system's robot ({exc}): its "
                   "radii, df and pairs are judged on the URDF's chain and key points")
     elif not (system.left.links and system.right.links):
-        raise CLIError("the config's arms have no collision meshes (DH arms): pass --urdf "
-                       "URDF --base-link L --tip-link L")
+        raise CLIError("the system's arms have no collision meshes (DH arms, or the chain a "
+                       "log records): pass --urdf URDF --base-link L --tip-link L")
     try:
         rep = validate(system, **kw)
     except (ImportError, ValueError) as exc:
         msg = str(exc).replace(" (pass check_limits=False to skip this check)",
                                ": the --log's angles are not within this system's limits "
                                "(another robot's log, or degrees?)")
-        raise CLIError(msg) from exc
-    title = args.config or f"preset {cfg.preset}"
+        raise CLIError(f"{args.log}: {msg}" if args.log else msg) from exc
+    if not args.log:
+        title = args.config or f"preset {cfg.preset}"
     text = format_validation(rep, title=title)
     print(text)
     if args.out:
