@@ -367,3 +367,14 @@ def test_analyze_refuses_a_full_log_with_verdicts_but_no_dc(tmp_path, capsys):
                          "1", "--no-figures")
     assert code == 1, err
     assert "rows have a state other than fault and no finite dc" in out
+
+
+def test_analyze_names_a_folder_or_pattern_that_matches_no_log(tmp_path, capsys):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    code, out, err = run(capsys, "analyze", RAD, empty, str(tmp_path / "none*.csv"),
+                         "--out", tmp_path / "a", "--workers", "1", "--no-figures")
+    assert code == 1
+    assert f"note: {empty} matches no session log" in out
+    assert "none*.csv matches no session log" in out
+    assert "2 of 3 PATHS match no session log" in err

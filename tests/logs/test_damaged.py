@@ -136,3 +136,19 @@ def test_a_complete_last_line_without_newline_is_kept(tmp_path):
         warnings.simplefilter("error")
         back = read_log(p)
     assert len(back) == 50 and back.warnings == ()
+
+
+def test_a_parquet_file_with_a_column_twice_is_refused_as_a_csv_is(tmp_path):
+    pa = pytest.importorskip("pyarrow")
+    import pyarrow.parquet as pq
+
+    from dualarm.logs import REPLAY_COLUMNS
+
+    n = 5
+    cols = [pa.array(np.linspace(0, 0.004, n))] + [pa.array(np.zeros(n))] * 14
+    names = list(REPLAY_COLUMNS)
+    table = pa.Table.from_arrays([*cols, pa.array(np.full(n, 9.0))], names=[*names, "q_left_1"])
+    path = tmp_path / "dup.parquet"
+    pq.write_table(table, path)
+    with pytest.raises(LogFormatError, match=r"duplicate column\(s\) \['q_left_1'\]"):
+        read_log(path)

@@ -383,7 +383,14 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     print(f"wrote {out / 'sessions.parquet'}, {out / 'sessions.md'}, {out / 'fleet.md'}"
           + ("" if args.no_figures else
              f", {out / 'dc_histograms.png'}, {out / 'near_misses.png'}"))
+    from dualarm.analysis.fleet import expand_paths
+
+    empty = [p for p in args.paths if not expand_paths([p])]   # a folder or pattern: no log
+    for p in empty:
+        print(f"  note: {p} matches no session log (*.csv, *.parquet, *.pq)")
     why = []
+    if empty:
+        why.append(f"{len(empty)} of {len(args.paths)} PATHS match no session log")
     if failed:
         why.append(f"{len(failed)} of {len(rows)} sessions could not be read")
     if degrees:

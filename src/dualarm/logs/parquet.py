@@ -148,6 +148,9 @@ class ParquetReader:
             raise LogFormatError(f"cannot read log {path}: damaged footer "
                                  f"({_one_line(exc)})") from None
         self.columns = tuple(schema.names)
+        dup = sorted({c for c in self.columns if self.columns.count(c) > 1})
+        if dup:   # as a CSV header: else the first of them would be read, the others not
+            raise LogFormatError(f"{path}: duplicate column(s) {dup}")
         missing = [c for c in required if c not in self.columns]
         if missing:
             raise LogFormatError(f"{path}: missing required column(s) {missing}")
