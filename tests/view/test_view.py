@@ -237,6 +237,22 @@ def test_log_frames_of_a_full_log_use_its_columns(tmp_path):
         np.testing.assert_allclose(f.key_left, kl, atol=2e-6)
 
 
+def test_a_verdict_without_its_dc_is_drawn_unknown_never_safe(tmp_path):
+    from dualarm.analysis.replay import replay
+    from dualarm.logs import write_log
+    from dualarm.view.frames import STATE_COLORS, LogFrames
+
+    full = replay(read_log(DATA / "replay_small.csv"), SYSTEM, "paper")
+    assert full.state[0] == "safe"
+    dc = np.array(full.dc, dtype=np.float64)
+    dc[:10] = np.nan               # a damaged log: "safe" rows without their dc
+    full.dc = dc
+    write_log(tmp_path / "damaged.csv", full)
+    fr = LogFrames(read_log(tmp_path / "damaged.csv", required=("t",)), SYSTEM)
+    assert fr.frame(0).state == "unknown" and "unknown" in STATE_COLORS
+    assert fr.frame(15).state == "safe"
+
+
 def test_frames_and_status_carry_the_policys_threshold(tmp_path):
     """The speed-aware df varies tick by tick: the view draws the logged df (and the stream
     sends the tick's df), not the system's constant df."""

@@ -164,10 +164,14 @@ class LogFrames:
         if not math.isfinite(df):     # a log without the column: the system's df
             df = float(sysm.threshold)
         ql, qr = log.q_left[r], log.q_right[r]
+        dc = float(log.dc[r])
+        state = str(log.state[r]) or "unknown"
+        if state != "fault" and not math.isfinite(dc):
+            state = "unknown"   # a verdict without the dc it was made on (a damaged log)
         return Frame(
             t=float(log.t[r]), key_left=keys[0], key_right=keys[1], d=float(log.d[r]),
-            dc=float(log.dc[r]), df=df, pair=pair, witness_left=wl,
-            witness_right=wr, state=str(log.state[r]) or "unknown", fault=str(log.fault[r]),
+            dc=dc, df=df, pair=pair, witness_left=wl,
+            witness_right=wr, state=state, fault=str(log.fault[r]),
             stiffness_left=float(log.stiffness_left[r]),
             stiffness_right=float(log.stiffness_right[r]),
             q_left=ql if np.isfinite(ql).all() else None,
