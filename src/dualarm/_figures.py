@@ -18,7 +18,11 @@ from pathlib import Path
 
 from dualarm._optional import require
 
-__all__ = ["PNG_OPTIONS", "new_figure", "save_png", "ticks"]
+__all__ = ["LEFT_COLOR", "PNG_OPTIONS", "RIGHT_COLOR", "new_figure", "save_png", "ticks"]
+
+#: The two arms in every figure: left orange, right blue.
+LEFT_COLOR = "#d9730d"
+RIGHT_COLOR = "#1f6fb4"
 
 #: Options of the PNG writer: zlib level 1 writes a figure of lines and flat colours in
 #: about half the time of the default 6, the same pixels in a file 13-16 % larger.

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dualarm._figures import new_figure, save_png, ticks
+from dualarm._figures import LEFT_COLOR, RIGHT_COLOR, new_figure, save_png, ticks
 from dualarm._optional import require
 from dualarm.distance.system import DualArmSystem
 from dualarm.logs import Log, read_log
@@ -37,8 +37,6 @@ __all__ = ["FIGURE_NAMES", "FigureData", "plot_log_file", "write_figures"]
 FIGURE_NAMES: tuple[str, ...] = ("model3d.png", "distance.png", "force.png")
 
 DPI = 120
-_LEFT_COLOR = "#d9730d"   # the simulation's left arm (orange)
-_RIGHT_COLOR = "#1f6fb4"  # and right arm (blue)
 _DETECT_COLOR = "#f4a259"
 _FAULT_COLOR = "#c0392b"
 _MAX_POINTS = 4000        # envelope buckets per curve for long logs
@@ -214,8 +212,8 @@ def _fig_model3d(Figure, log: Log, system: DualArmSystem | None, title: str,
     for k, (label, _) in enumerate(picks):
         r = k  # row of the snapshot
         ax = fig.add_subplot(nrows, ncols, k + 1, projection="3d")
-        for kp, color, names, side in ((kl[r], _LEFT_COLOR, "ABCDE", "left"),
-                                       (kr[r], _RIGHT_COLOR, ["A'", "B'", "C'", "D'", "E'"],
+        for kp, color, names, side in ((kl[r], LEFT_COLOR, "ABCDE", "left"),
+                                       (kr[r], RIGHT_COLOR, ["A'", "B'", "C'", "D'", "E'"],
                                         "right")):
             ok = np.isfinite(kp).all(axis=1)
             ax.plot(kp[:, 0], kp[:, 1], kp[:, 2], "-o", color=color, lw=3, ms=5,
@@ -302,7 +300,7 @@ def _fig_force(Figure, log: Log, system: DualArmSystem | None, title: str):
     has_force = bool(np.isfinite(log.force_left[rows]).any()
                      or np.isfinite(log.force_right[rows]).any())
     if has_force:
-        for side, color in (("left", _LEFT_COLOR), ("right", _RIGHT_COLOR)):
+        for side, color in (("left", LEFT_COLOR), ("right", RIGHT_COLOR)):
             f = getattr(log, f"force_{side}")[rows]
             tt, yy = _envelope(t, f)
             peak = (f" (max {np.nanmax(f):.1f} N)" if np.isfinite(f).any() else "")
@@ -310,7 +308,7 @@ def _fig_force(Figure, log: Log, system: DualArmSystem | None, title: str):
         ax.set_ylabel("resultant end-effector force F (N)")
         what = "resultant end-effector force"
     else:
-        for side, color in (("left", _LEFT_COLOR), ("right", _RIGHT_COLOR)):
+        for side, color in (("left", LEFT_COLOR), ("right", RIGHT_COLOR)):
             tt, yy = _envelope(t, getattr(log, f"stiffness_{side}")[rows])
             ax.plot(tt, yy, color=color, lw=1.4, drawstyle="steps-post",
                     ls="-" if side == "left" else "--", label=f"K {side}")

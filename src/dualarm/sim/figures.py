@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dualarm._figures import new_figure, save_png
+from dualarm._figures import LEFT_COLOR, RIGHT_COLOR, new_figure, save_png
 
 __all__ = ["force_curves", "force_vs_clearance", "top_view", "write_run_figures"]
 
@@ -40,14 +40,14 @@ def force_vs_clearance(log, path, *, threshold: float, title: str = "") -> Path:
     st = np.asarray(log.state, dtype=object)
     # the approach only: up to the closest approach
     k = int(np.nanargmin(log.dc)) + 1
-    for f, lab, ls, lw in ((log.force_left, "left hand", "-", 2.4),
-                           (log.force_right, "right hand", "--", 1.2)):
-        ax.plot(dc[:k], np.asarray(f)[:k], ls, lw=lw, label=lab)
+    for f, lab, ls, lw, color in ((log.force_left, "left hand", "-", 2.4, LEFT_COLOR),
+                                  (log.force_right, "right hand", "--", 1.2, RIGHT_COLOR)):
+        ax.plot(dc[:k], np.asarray(f)[:k], ls, lw=lw, color=color, label=lab)
     det = (st[:k] == "detected") | (st[:k] == "stop")
     if det.any():
         ax.scatter(dc[:k][det], np.asarray(log.force_left)[:k][det], s=4, c="red",
                    label="detected / stop (left)", zorder=3)
-    ax.axvline(threshold * 1e3, color="k", lw=0.8, ls=":", label=f"df = {threshold:.3f} m")
+    ax.axvline(threshold * 1e3, color="k", lw=0.8, ls=":", label=f"df = {threshold * 1e3:.0f} mm")
     ax.invert_xaxis()
     ax.set_xlabel("dc (mm), approach from left to right")
     ax.set_ylabel("|F| of the hand (N)")
@@ -67,15 +67,16 @@ def top_view(log, system, path, *, title: str = "") -> Path:
     k = int(np.nanargmin(log.dc))
     fig, ax = _figure((5.6, 5.6))
     for idx, alpha, lab in ((0, 0.35, "start"), (k, 1.0, f"closest, t = {log.t[k]:.2f} s")):
-        for pts, c in ((kl[idx], "tab:orange"), (kr[idx], "tab:blue")):
+        for pts, c in ((kl[idx], LEFT_COLOR), (kr[idx], RIGHT_COLOR)):
             ax.plot(pts[:, 0], pts[:, 1], "o-", color=c, alpha=alpha, lw=2)
         ax.plot([], [], "o-", color="gray", alpha=alpha, label=lab)
-    ax.plot(wl[:, 0], wl[:, 1], color="tab:orange", lw=0.8, ls=":", label="left witness path")
-    ax.plot(wr[:, 0], wr[:, 1], color="tab:blue", lw=0.8, ls=":", label="right witness path")
+    ax.plot(wl[:, 0], wl[:, 1], color=LEFT_COLOR, lw=0.8, ls=":", label="left witness path")
+    ax.plot(wr[:, 0], wr[:, 1], color=RIGHT_COLOR, lw=0.8, ls=":", label="right witness path")
     ax.plot([wl[k, 0], wr[k, 0]], [wl[k, 1], wr[k, 1]], "r-", lw=1.5,
             label=f"closest pair, dc = {log.dc[k]:.3f} m")
-    for base, c in ((system.base_left, "tab:orange"), (system.base_right, "tab:blue")):
-        ax.plot(base[0, 3], base[1, 3], "s", color=c, ms=8)
+    for base, c, side in ((system.base_left, LEFT_COLOR, "left"),
+                          (system.base_right, RIGHT_COLOR, "right")):
+        ax.plot(base[0, 3], base[1, 3], "s", color=c, ms=8, label=f"{side} base")
     ax.plot(0, 0, "k+", ms=10, label="O_base origin")
     ax.set_aspect("equal")
     ax.set_xlabel("x (m), O_base")
@@ -89,8 +90,8 @@ def top_view(log, system, path, *, title: str = "") -> Path:
 def force_curves(log, path, *, title: str = "") -> Path:
     """|F| of both hands over time: left thick solid, right thin dashed (both visible)."""
     fig, ax = _figure((6.4, 3.6))
-    ax.plot(log.t, log.force_left, "-", lw=3.0, color="tab:orange", label="left hand")
-    ax.plot(log.t, log.force_right, "--", lw=1.2, color="tab:blue", label="right hand")
+    ax.plot(log.t, log.force_left, "-", lw=3.0, color=LEFT_COLOR, label="left hand")
+    ax.plot(log.t, log.force_right, "--", lw=1.2, color=RIGHT_COLOR, label="right hand")
     st = np.asarray(log.state, dtype=object)
     det = (st == "detected") | (st == "stop")
     if det.any():
