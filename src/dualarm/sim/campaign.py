@@ -434,7 +434,7 @@ def write_campaign_figure(rows: list[dict], path) -> Path:
     approaches = list(dict.fromkeys(r["approach"] for r in rows))
     ylab = [f"{m} {a}" for m in motions for a in approaches]
     idx = {(r["policy"], r["motion"], r["force_limit_N"], r["approach"]): r for r in rows}
-    fig = new_figure(figsize=(2.3 * len(policies) + 1, 6.5))
+    fig = new_figure(figsize=(2.3 * len(policies) + 1, 6.5), layout="constrained")
     axes = fig.subplots(2, len(policies), squeeze=False, sharey=True)
     for c, p in enumerate(policies):
         clr = np.full((len(ylab), len(forces)), np.nan)
@@ -455,14 +455,24 @@ def write_campaign_figure(rows: list[dict], path) -> Path:
         ax.set_title(p, fontsize=9)
         ax2 = axes[1, c]
         im2 = ax2.imshow(pk, vmin=0.0, vmax=300.0, cmap="magma", aspect="auto")
+        if clr.size <= 12:   # a small grid: the values in the cells, to read, not guess
+            for i, j in itertools.product(range(clr.shape[0]), range(clr.shape[1])):
+                if np.isfinite(clr[i, j]) and not touch[i, j]:
+                    ax.text(j, i, f"{clr[i, j]:.3f}", ha="center", va="center",
+                            color="w", fontsize=7)
+                if np.isfinite(pk[i, j]):
+                    ax2.text(j, i, f"{pk[i, j]:.0f}", ha="center", va="center",
+                             color="w", fontsize=7)
         for a_ in (ax, ax2):
             a_.set_xticks(range(len(forces)), [f"{f:g}" for f in forces], fontsize=7)
             a_.set_yticks(range(len(ylab)), ylab, fontsize=7)
         ax2.set_xlabel("force limit (N)", fontsize=8)
     fig.colorbar(im, ax=axes[0, :].tolist(), label="min clearance (m); x = contact")
     fig.colorbar(im2, ax=axes[1, :].tolist(), label="peak hand force (N)")
-    fig.suptitle("Campaign: min true clearance and contact (top), peak force on the "
-                 "tester's hand (bottom)", fontsize=10)
+    what = "; ".join(dict.fromkeys(f"{r['preset']}, {r['tester']} tester, df {r['df_m']:g} m"
+                                   for r in rows if {"preset", "tester", "df_m"} <= set(r)))
+    fig.suptitle("Campaign: min true clearance and contact (top),\npeak force on the "
+                 "tester's hand (bottom)" + (f"\n{what}" if what else ""), fontsize=10)
     return save_png(fig, path, dpi=110)
 
 
