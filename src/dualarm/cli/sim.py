@@ -199,7 +199,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             raise user_error(exc, _SIM_FLAGS, prefix=f"motion {name}: ") from exc
         files = [csv]
         if write_figures is not None:
-            label = f"motion {name}" + ("" if not args.no_monitor else " (no monitor)")
+            label = (f"motion {name}, {Path(args.config).name if args.config else cfg.preset}"
+                     + ("" if not args.no_monitor else " (no monitor)"))
             files += write_figures(res.log, out, system=cfg.system, title=label,
                                    prefix=f"motion_{name}_")
             files += write_run_figures(res.log, cfg.system, out, prefix=f"motion_{name}_",
