@@ -148,3 +148,15 @@ def test_a_damaged_system_description_is_refused(tmp_path):
         open_log(tmp_path / "c.csv")
     with pytest.raises(LogFormatError, match="format 'x'"):
         parse_log_system('{"format": "x"}', where="w")
+
+
+def test_the_recorded_name_is_found_from_the_digest_not_taken_from_the_file(tmp_path):
+    # the name is outside the sha256: a file that calls the default system "paper" is read
+    # as what its digest says
+    path = tmp_path / "a.csv"
+    write_log(path, random_log(np.random.default_rng(2), 5),
+              system=preset(DEFAULT_PRESET).system)
+    text = path.read_text(encoding="utf-8")
+    assert f'"name":"{DEFAULT_PRESET}"' in text or f'"name": "{DEFAULT_PRESET}"' in text
+    path.write_text(text.replace(f'"{DEFAULT_PRESET}"', '"paper"', 1), encoding="utf-8")
+    assert read_log(path).system.name == DEFAULT_PRESET

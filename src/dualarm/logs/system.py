@@ -16,7 +16,8 @@ kinematic chain, so the log does not depend on a file of the machine that wrote 
 Floats are written with Python's shortest round-trip repr (unlimited joints as
 ``Infinity``), so reading it back gives the same system, bit for bit. ``sha256`` is the
 SHA-256 of the canonical JSON of ``system`` (sorted keys, no spaces); a reader checks it.
-``name`` is the preset it equals ("" when it is no preset).
+``name`` is the preset it equals ("" when it is no preset); a reader finds it again from
+the digest (it is not covered by the sha256).
 """
 
 from __future__ import annotations
@@ -207,5 +208,7 @@ def parse_log_system(text: str, *, where: str) -> LogSystem:
     except (KeyError, TypeError, ValueError) as exc:
         raise LogFormatError(f"{where}: the recorded system cannot be built: "
                              f"{str(exc).splitlines()[0] if str(exc) else exc!r}") from None
-    return LogSystem(system=system, name=str(doc.get("name") or ""), digest=doc["sha256"],
-                     description=desc)
+    # the name is not covered by the sha256: it is the preset this system equals today,
+    # found by its digest, not what the file says
+    return LogSystem(system=system, name=_preset_name(doc["sha256"], desc),
+                     digest=doc["sha256"], description=desc)
