@@ -341,6 +341,18 @@ def test_a_port_in_use_is_refused_before_the_page_starts(capsys):
     assert "http" not in out   # no server banner, no page address
 
 
+def test_view_says_how_many_rows_it_cannot_place_in_time(tmp_path, capsys):
+    lines = (DATA / "replay_small.csv").read_text().splitlines()
+    for k in range(11, 31):
+        f = lines[k].split(",")
+        f[1] = ""                  # t empty
+        lines[k] = ",".join(f)
+    log = tmp_path / "tnan.csv"
+    log.write_text("\n".join(lines) + "\n")
+    assert main(["view", str(log), "--listen", "127.0.0.1:0", "--duration", "0.2"]) == 0
+    assert "20 of 200 rows have no finite t and are not shown" in capsys.readouterr().out
+
+
 def test_view_of_a_log_in_degrees_says_so(capsys):
     """A joint log in degrees read as rad: the view says so (and on the page), as replay
     does, and suggests --degrees; with --degrees it does not."""

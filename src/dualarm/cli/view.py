@@ -168,6 +168,9 @@ def _replay(args, cfg) -> int:
         frames = LogFrames(rec, system, policy)
         if len(frames) == 0:
             raise LogFormatError(f"{args.log}: no row with a finite t")
+        if len(frames) < len(rec):   # rows it cannot place in time are not drawn: say so
+            _say(f"{len(rec) - len(frames)} of {len(rec)} rows have no finite t and are "
+                 "not shown")
     except (LogFormatError, ValueError, ImportError) as exc:
         error = str(exc)
     if frames is None:
