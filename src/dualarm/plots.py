@@ -268,8 +268,11 @@ def _fig_distance(Figure, log: Log, system: DualArmSystem | None, title: str):
                zorder=2)
     if np.isfinite(dc).any():
         k = int(np.nanargmin(dc))
+        ties = np.flatnonzero(dc == dc[k])   # e.g. a log's 1 um resolution: a plateau
+        at = (f"at t = {t[k]:.3f} s" if ties.size == 1 else
+              f"at t = {t[ties[0]]:.3f} .. {t[ties[-1]]:.3f} s ({ties.size} rows)")
         ax.plot(t[k], dc[k], "v", color="k", ms=8, zorder=4,
-                label=f"min dc = {dc[k]:.3f} m at t = {t[k]:.3f} s")
+                label=f"min dc = {dc[k]:.3f} m {at}")
     ax.set_xlabel("time t (s)")
     ax.set_ylabel("minimum distance dc (m)")
     ax.grid(alpha=0.3)

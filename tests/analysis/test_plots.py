@@ -207,3 +207,25 @@ def test_key_point_a_of_a_urdf_arm_is_its_own_not_the_base_origin():
     np.testing.assert_allclose(got_l, kl, atol=1e-12)
     np.testing.assert_allclose(got_r, kr, atol=1e-12)
     assert not np.allclose(kl[:, 0], T_l[:3, 3])  # A is 0.1 m up the base, not its origin
+
+
+def test_a_plateau_of_the_minimum_is_labelled_as_one(tmp_path, monkeypatch):
+    # a log's dc has 1 um resolution: several rows can share the minimum
+    log = replay(read_log(DATA / "replay_small.csv"), SYSTEM, "paper")
+    dc = np.array(log.dc, dtype=np.float64)
+    k = int(np.nanargmin(dc))
+    dc[k + 1:k + 4] = dc[k]
+    log.dc = dc
+    labels = []
+
+    def keep(fig, path, **kw):
+        labels.extend(t.get_text() for ax in fig.axes for t in
+                      (ax.get_legend().get_texts() if ax.get_legend() else ()))
+        labels.extend(t.get_text() for leg in fig.legends for t in leg.get_texts())
+        return Path(path)
+
+    monkeypatch.setattr(plots, "save_png", keep)
+    plots.write_figures(log, tmp_path, system=SYSTEM)
+    want = (f"min dc = {dc[k]:.3f} m at t = {log.t[k]:.3f} .. {log.t[k + 3]:.3f} s "
+            "(4 rows)")
+    assert want in labels, labels
