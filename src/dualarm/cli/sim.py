@@ -96,8 +96,9 @@ def format_summary(rows: list[dict]) -> str:
     for r in rows:
         touch = (f"yes, from {r['first_contact']:.2f} s ({r['contact_pairs']})"
                  if r["contact"] else "no")
+        mon = r["monitor"] + (f" ({r['policy']})" if r["monitor"] == "on" else "")
         lines.append(
-            f"| {r['motion']} | {r['monitor']} ({r['policy']}) | {r['dc_start']:.3f} | "
+            f"| {r['motion']} | {mon} | {r['dc_start']:.3f} | "
             f"{r['dc_min']:.3f} | {r['t_dc_min']:.2f} | {r['pair_at_min']} | "
             f"{r['force_left_max']:.1f} | {r['force_right_max']:.1f} | {r['detections']} | "
             f"{_f(r['first_detection'], '.2f')} | {_f(r['force_left_at_detection'], '.1f')} / "
