@@ -119,6 +119,11 @@ def _replay_fault_hold(args: argparse.Namespace, cfg, source) -> tuple[float, st
     return 0.0, "none"
 
 
+def _count(n: int, word: str) -> str:
+    """``"1 row"``, ``"2 rows"``: a count and its noun."""
+    return f"{n} {word}" if n == 1 else f"{n} {word}s"
+
+
 def _drop_part(part: Path, final: Path) -> None:
     """Remove the unfinished log ``part`` written beside ``final`` (never ``final``)."""
     if part != final:
@@ -225,18 +230,15 @@ def _print_summary(s: dict, system: DualArmSystem, policy: StiffnessPolicy, src,
                    fault_hold: float | None = None, fault_hold_why: str = "") -> None:
     span = (f" (t = {fmt_time(s['t_start'])} .. {fmt_time(s['t_end'])} s)" if "t_start" in s
             and math.isfinite(s["t_start"]) else "")
-    def rows_of(n: int) -> str:
-        return f"{n} row" if n == 1 else f"{n} rows"
-
-    print(f"replayed {rows_of(s['rows'])}{span} from {src}")
+    print(f"replayed {_count(s['rows'], 'row')}{span} from {src}")
     hold = "" if fault_hold is None else f", fault hold {fault_hold:g} s" + (
         f" ({fault_hold_why})" if fault_hold and fault_hold_why else "")
     print(f"policy {policy.kind}, df = {system.threshold:.3f} m, K = {policy.k_safe:g} / "
           f"{policy.k_stiff:g} N/m{hold}")
     if s["detections"]:
-        rows = (rows_of(s['detected_rows']) if not s["stop_rows"] else
-                f"{rows_of(s['detected_rows'])} detected, {rows_of(s['stop_rows'])} "
-                "protective stop")
+        rows = (_count(s['detected_rows'], 'row') if not s["stop_rows"] else
+                f"{_count(s['detected_rows'], 'row')} detected, "
+                f"{_count(s['stop_rows'], 'row')} protective stop")
         print(f"detections: {s['detections']} ({rows}), first at "
               f"t = {fmt_time(s['first_detection_t'])} s; "
               f"{s['time_below_df_s']:.3f} s below df")
@@ -244,7 +246,7 @@ def _print_summary(s: dict, system: DualArmSystem, policy: StiffnessPolicy, src,
         print("detections: none")
     if s["fault_rows"]:
         by = ", ".join(f"{k or 'unknown'}: {v}" for k, v in s["faults"].items())
-        print(f"faults: {rows_of(s['fault_rows'])}, the fault hold's included ({by})")
+        print(f"faults: {_count(s['fault_rows'], 'row')}, the fault hold's included ({by})")
     else:
         print("faults: none")
     for line in limit_notes(s, judged_by, degrees=degrees, bag=bag):
@@ -531,8 +533,8 @@ def bag_report(bag: BagJoints) -> list[str]:
               f"{bag.n_left} + {bag.n_right} JointState messages ({bag.left_topic}, "
               f"{bag.right_topic})")
     nf = int(np.count_nonzero(bag.fault != ""))
-    lines = [f"read {counts} -> {len(bag)} row{'' if len(bag) == 1 else 's'}, "
-             f"{nf} alignment fault{'' if nf == 1 else 's'} ({bag.stamp} time)",
+    lines = [f"read {counts} -> {_count(len(bag), 'row')}, "
+             f"{_count(nf, 'alignment fault')} ({bag.stamp} time)",
              *_skew_lines(bag)]
     for side, n in (("left", bag.trailing_left), ("right", bag.trailing_right)):
         if n and not (side == "right" and bag.same_topic):
