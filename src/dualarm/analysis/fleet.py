@@ -390,9 +390,15 @@ def _write_sessions(out: Path, rows: list[dict]) -> None:
                         "probably in degrees (most rows fault on limits)"
                         if r["probably_degrees"] else "") if x)
         faults = ", ".join(f"{k}: {v}" for k, v in json.loads(r["faults_by_reason"]).items())
+        # a session not read, or with no judged row, has no verdict: no "0 detections"
+        judged = not r["error"] and r["rows"] and r["faults"] < r["rows"]
+        if r["rows"] and not r["error"] and not judged:
+            note = "; ".join(x for x in (note, "every row is a fault: nothing was judged") if x)
+        dets = r["detections"] if judged else "—"
         lines.append(f"| {r['session']} | {r['rows']} | {_f(r['min_dc_m'], 4)} | "
                      f"{_f(r['min_dc_t_s'], 3)} | {r['min_dc_pair']} | "
-                     f"{_f(r['time_below_df_s'], 3)} | {r['detections']} | {r['faults']} | "
+                     f"{_f(r['time_below_df_s'], 3) if judged else '—'} | {dets} | "
+                     f"{r['faults']} | "
                      f"{faults} | {(r['system'] or '—').replace('|', '/')} | "
                      f"{note.replace('|', '/')} |")
     (out / "sessions.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
