@@ -91,3 +91,17 @@ def test_a_loop_on_latest_does_not_fall_behind_two_answers_a_cycle(link):
 def test_latest_with_no_answer_is_none(link):
     _keys, _server, client = link
     assert client.latest(timeout=0.01) is None
+
+
+def test_a_flood_of_forged_answers_cannot_hold_the_loop(link):
+    keys, server, client = link
+    forged = _answer(keys, 1)[:-1] + b"\0"
+    _send(server, client, [forged] * 40)
+    # a budget of 10 reads: None (as on a timeout), the rest of the flood left queued
+    assert client.receive(5.0, budget=10) is None
+    assert client.drops["tag"] == 10
+    assert client.latest(5.0, budget=10) is None and client.drops["tag"] == 20
+    _send(server, client, [_answer(keys, 2)])
+    # the valid answer behind the flood comes once the flood is read
+    assert _newest(client, 2) == [2]
+    assert client.drops["tag"] == 40

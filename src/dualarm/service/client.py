@@ -181,8 +181,10 @@ class Client:
             return
         self.sent += 1
 
-    def receive(self, timeout: float = 0.0) -> P.StateCommand | None:
-        """The next valid StateCommand for this arm, waiting at most ``timeout`` s.
+    def receive(self, timeout: float = 0.0, *, budget: int = 1024) -> P.StateCommand | None:
+        """The next valid StateCommand for this arm, waiting at most ``timeout`` s and
+        reading at most ``budget`` datagrams (a flood of invalid ones cannot hold the
+        caller past its cycle: after ``budget`` drops it returns None, as on a timeout).
 
         Each datagram is checked in the order of docs/reference/protocol.md (*What a controller
         checks*): :func:`dualarm.service.wire.decode` (short, magic, version, type, short,
@@ -195,19 +197,28 @@ class Client:
         Returns None on timeout. A control loop that wants this cycle's answer calls
         :meth:`latest` instead.
         """
+        return self._next(timeout, max(1, int(budget)))[0]
+
+    def _next(self, timeout: float, reads: int) -> tuple[P.StateCommand | None, int]:
+        """(the next valid answer within ``timeout`` s and ``reads`` datagrams, or None;
+        the reads left)."""
         deadline = time.monotonic() + max(0.0, float(timeout))
         while True:
+            if reads <= 0:
+                return None, 0
             try:
                 data, _addr = self._sock.recvfrom(2048)
             except (BlockingIOError, InterruptedError):
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    return None
+                    return None, reads
                 select.select((self._sock,), (), (), left)
                 continue
             except ConnectionRefusedError:  # ICMP: no server (yet) at that port
                 self.refused += 1
+                reads -= 1
                 continue
+            reads -= 1
             msg = P.decode(data, accept=(P.MSG_STATE_COMMAND,), keys=self._keys)
             reason = None
             if isinstance(msg, P.Drop):
@@ -226,25 +237,24 @@ class Client:
             self._server_seq = msg.seq
             self.received += 1
             self.last_answer = time.monotonic()
-            return msg
+            return msg, reads
 
     def latest(self, timeout: float = 0.0, *, budget: int = 256) -> P.StateCommand | None:
         """The newest valid StateCommand for this arm: the call of a control loop, once a
         cycle.
 
         Waits at most ``timeout`` s for a valid answer when none is queued, then reads
-        the answers already queued (up to ``budget`` more) and returns the last valid
-        one; the older ones are checked and counted as :meth:`receive` does, then left
-        unused. The monitor answers each arm on every tick and ticks on each arm's joint
-        state, so about two answers arrive per cycle: :meth:`receive`, which returns them
-        one by one, oldest first, read once a cycle would fall one answer further behind
-        every cycle. Returns None when no valid answer came in time.
+        the answers already queued and returns the last valid one, reading at most
+        ``budget`` datagrams in all (a flood of invalid ones cannot hold the loop); the
+        older ones are checked and counted as :meth:`receive` does, then left unused.
+        The monitor answers each arm on every tick and ticks on each arm's joint state,
+        so about two answers arrive per cycle: :meth:`receive`, which returns them one by
+        one, oldest first, read once a cycle would fall one answer further behind every
+        cycle. Returns None when no valid answer came in time.
         """
-        cmd = self.receive(timeout)
-        if cmd is None:
-            return None
-        for _ in range(max(0, int(budget))):
-            nxt = self.receive(0.0)
+        cmd, reads = self._next(timeout, max(1, int(budget)))
+        while cmd is not None:
+            nxt, reads = self._next(0.0, reads)
             if nxt is None:
                 break
             cmd = nxt
