@@ -53,7 +53,14 @@ if TYPE_CHECKING:
     from dualarm.monitor import StiffnessPolicy
 
 __all__ = ["LOG_SUFFIXES", "SESSION_COLUMNS", "analyze", "analyze_session", "expand_paths",
-           "worker_environ"]
+           "unjudged", "worker_environ"]
+
+
+def unjudged(row: dict) -> bool:
+    """A session row (of :func:`analyze`) that was read but has no judged row: every row a
+    fault, so its counts (0 detections) are no verdict."""
+    return not row["error"] and bool(row["rows"]) and row["faults"] == row["rows"]
+
 
 def worker_environ(workers: int, *, cpus: int | None = None) -> dict[str, int]:
     """The environment of the local cluster's worker processes (one thread each), on top
@@ -391,8 +398,8 @@ def _write_sessions(out: Path, rows: list[dict]) -> None:
                         if r["probably_degrees"] else "") if x)
         faults = ", ".join(f"{k}: {v}" for k, v in json.loads(r["faults_by_reason"]).items())
         # a session not read, or with no judged row, has no verdict: no "0 detections"
-        judged = not r["error"] and r["rows"] and r["faults"] < r["rows"]
-        if r["rows"] and not r["error"] and not judged:
+        judged = not r["error"] and r["rows"] and not unjudged(r)
+        if unjudged(r):
             note = "; ".join(x for x in (note, "every row is a fault: nothing was judged") if x)
         dets = r["detections"] if judged else "—"
         lines.append(f"| {r['session']} | {r['rows']} | {_f(r['min_dc_m'], 4)} | "

@@ -378,15 +378,15 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         print(f"  note: {r['session']}: most rows fault on joint limits, angles beyond ±2π "
               "rad: probably in degrees (analyze it with --degrees)")
     # a session whose every row is a fault was not judged: its "0 detections" is no verdict
-    unjudged = [r for r in rows if not r["error"] and r["rows"] and r["faults"] == r["rows"]]
-    for r in unjudged:
+    from dualarm.analysis.fleet import expand_paths, unjudged
+
+    not_judged = [r for r in rows if unjudged(r)]
+    for r in not_judged:
         print(f"  note: {r['session']}: every row is a fault: nothing was judged (its 0 "
               "detections are no verdict)")
     print(f"wrote {out / 'sessions.parquet'}, {out / 'sessions.md'}, {out / 'fleet.md'}"
           + ("" if args.no_figures else
              f", {out / 'dc_histograms.png'}, {out / 'near_misses.png'}"))
-    from dualarm.analysis.fleet import expand_paths
-
     empty = [p for p in args.paths if not expand_paths([p])]   # a folder or pattern: no log
     for p in empty:
         print(f"  note: {p} matches no session log (*.csv, *.parquet, *.pq)")
@@ -398,8 +398,8 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     if degrees:
         why.append(f"{len(degrees)} of {len(rows)} sessions fault on joint limits in most "
                    "rows (probably in degrees)")
-    if unjudged:
-        why.append(f"{len(unjudged)} of {len(rows)} sessions have no judged row (every row "
+    if not_judged:
+        why.append(f"{len(not_judged)} of {len(rows)} sessions have no judged row (every row "
                    "a fault)")
     if why:
         print(f"dualarm analyze: {'; '.join(why)} (exit status 1)", file=sys.stderr,
