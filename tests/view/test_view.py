@@ -662,8 +662,11 @@ def test_browser_says_when_the_status_stream_is_unsigned(browser, tmp_path):
         with _view("--monitor", f"127.0.0.1:{pport}", "--key-file", str(viewer_keys)) as (
                 proc, url):
             browser.call("Page.navigate", url=url)
-            txt = browser.wait_text("REFUSED")
-            assert "unsigned status datagram" in txt and "dc unknown" in txt
+            # the banner and its detail are drawn by separate updates: wait for each
+            browser.wait_text("REFUSED")
+            browser.wait_text("unsigned status datagram")
+            txt = browser.wait_text("dc unknown")
+            assert "REFUSED" in txt and "unsigned status datagram" in txt
             assert expect not in txt and "state safe" not in txt
             rc, err = _stop(proc, browser)
         assert rc == 2 and "REFUSED" in err and "Traceback" not in err
