@@ -379,3 +379,23 @@ def test_the_batch_refuses_a_key_point_output_it_cannot_fill(bad):
     ro.flags.writeable = False
     with pytest.raises(ValueError, match="writable"):
         kern.evaluate(q, q, key_points=ro)
+
+
+def test_commands_say_when_they_compute_with_jit_kernels(monkeypatch, capsys, tmp_path):
+    from dualarm.cli import main
+
+    args = ["distance", "--left", "0,30,0,-60,0,45,0", "--right", "0,-30,0,60,0,-45,0",
+            "--degrees"]
+    why = "JIT (numba): the ahead-of-time module is not built (no module named x)"
+    monkeypatch.setattr(_aot, "_choice", (None, "jit", why))
+    monkeypatch.setattr(_aot, "_impl", {})
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    assert err.startswith(f"dualarm distance: note: {why}; the first call of each kernel")
+    assert main(["keygen", "--out", str(tmp_path / "keys")]) == 0  # computes nothing
+    assert "note" not in capsys.readouterr().err
+    monkeypatch.setattr(_aot, "_choice", None)
+    monkeypatch.setattr(_aot, "_impl", {})
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    assert ("note: JIT" in err) == (AOT is None)

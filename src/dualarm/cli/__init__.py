@@ -14,10 +14,13 @@ from collections.abc import Sequence
 from typing import NoReturn
 
 from dualarm.cli import analysis, core, geometry, ros2, service, sim, view
-from dualarm.cli._common import CLIError, remove_unused_out_dirs
+from dualarm.cli._common import CLIError, note_jit_kernels, remove_unused_out_dirs
 
 #: The command modules, in the order their commands appear in ``dualarm --help``.
 _COMMAND_MODULES = (core, sim, analysis, service, ros2, geometry, view)
+
+#: Commands that compute no distance (``config --show`` names the kernels itself).
+_NO_KERNEL = frozenset({"config", "feed", "keygen"})
 
 
 class _Parser(argparse.ArgumentParser):
@@ -87,6 +90,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args, extra = parser.parse_known_args(_join_negative_values(argv))
     if extra:
         parser.commands[args.command].unrecognized(extra)
+    if args.command not in _NO_KERNEL:
+        note_jit_kernels(args.command)
     try:
         return int(args.func(args) or 0)
     except CLIError as exc:

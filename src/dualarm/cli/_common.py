@@ -171,6 +171,22 @@ def keep_chunks_on_heap() -> None:
     mallopt(-3, 64 << 20)   # M_MMAP_THRESHOLD
 
 
+def note_jit_kernels(command: str) -> None:
+    """One line on stderr when this process computes with numba's JIT kernels instead of
+    the ahead-of-time module (missing, stale, built for another CPU, or ``DUALARM_KERNEL=jit``):
+    the first call of each kernel then compiles it, which takes seconds to a minute, and a
+    user waiting on a silent command should know why."""
+    from dualarm import kernel_info
+
+    info = kernel_info()
+    if info["single"] == "jit":
+        import sys
+
+        print(f"dualarm {command}: note: {info['detail']}; the first call of each kernel "
+              "compiles it (seconds to a minute), numba caches it for the next runs",
+              file=sys.stderr)
+
+
 def check_out_dir(path) -> Path:
     """The ``--out DIR`` of a command, created if missing; a clear error if it is a file."""
     p = Path(path)
