@@ -306,6 +306,12 @@ def test_a_six_joint_robot_is_fitted_and_measured_but_not_monitored(tmp_path, ca
         assert code == 2 and err.count("\n") == 1, err
         assert "arms have 6 and 6 joints; the logs and the monitor's protocol carry 7" in err
     assert not (tmp_path / "r").exists() and not (tmp_path / "a").exists()
+    from dualarm.analysis.replay import replay
+    from dualarm.config import load_config
+    from dualarm.logs import read_log
+
+    with pytest.raises(ValueError, match="two 7-joint arms .* arms of 6 and 6 joints"):
+        replay(read_log(RAD), load_config(cfg).system)
 
 
 def test_replay_overwrite_keeps_the_old_log_until_the_new_one_is_complete(tmp_path, capsys):

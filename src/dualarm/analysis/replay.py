@@ -167,6 +167,10 @@ def replay_stream(chunks: Iterable, system: DualArmSystem,
     if not isinstance(system, DualArmSystem):
         raise ValueError(f"Expected `system` to be a DualArmSystem, got "
                          f"{type(system).__name__}")
+    n = (system.left.n_joints, system.right.n_joints)
+    if n != (7, 7):
+        raise ValueError(f"Expected a system of two 7-joint arms (a log carries 7 angles per "
+                         f"arm), got arms of {n[0]} and {n[1]} joints")
     mon = CollisionMonitor(system, policy, fault_hold=fault_hold)
     for chunk in chunks:
         yield _replay_chunk(_as_chunk(chunk), mon, system, degrees, key_points)
