@@ -310,7 +310,7 @@ def test_a_six_joint_robot_is_fitted_and_measured_but_not_monitored(tmp_path, ca
     from dualarm.config import load_config
     from dualarm.logs import read_log
 
-    with pytest.raises(ValueError, match="two 7-joint arms .* arms of 6 and 6 joints"):
+    with pytest.raises(ValueError, match=r"two 7-joint arms .* arms of 6 and 6 joints"):
         replay(read_log(RAD), load_config(cfg).system)
 
 

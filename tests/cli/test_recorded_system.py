@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from dualarm.cli import main
-from dualarm.geometry.presets import DEFAULT_PRESET
+from dualarm.geometry.presets import DEFAULT_PRESET, preset
 from dualarm.logs import read_log, write_log
 
 pytest.importorskip("mujoco")
@@ -50,6 +50,53 @@ def test_replay_with_no_options_reproduces_the_simulations_dc(sim_log, tmp_path,
                  "--no-figures"]) == 0
     np.testing.assert_allclose(read_log(tmp_path / "p" / "replay.parquet").dc, sim.dc,
                                atol=5e-7, rtol=0)
+
+
+def test_replay_with_no_options_uses_the_recorded_policy(tmp_path, capsys):
+    from dualarm.monitor import StiffnessPolicy, settings_from_record
+
+    out = tmp_path / "sim"
+    assert main(["simulate", "--motion", "I", "--duration", "1.5", "--approach-time", "0.6",
+                 "--policy", "smooth", "--out", str(out), "--quiet", "--no-figures"]) == 0
+    sim = read_log(out / "motion_I.csv")
+    assert settings_from_record(sim.system.monitor) == (StiffnessPolicy("smooth"), 0.0)
+    ramp = (sim.stiffness_left > 100) & (sim.stiffness_left < 3000)
+    assert ramp.any()                      # the smooth policy's ramp: not the paper's switch
+    assert main(["replay", str(out / "motion_I.csv"), "--out", str(tmp_path / "r"),
+                 "--no-figures"]) == 0
+    assert "policy smooth (recorded in motion_I.csv)" in capsys.readouterr().out
+    rep = read_log(tmp_path / "r" / "replay.csv")
+    np.testing.assert_array_equal(rep.stiffness_left, sim.stiffness_left)
+    assert list(rep.state) == list(sim.state) and rep.system.monitor == sim.system.monitor
+    # --policy over the recorded one: used, and the line says it is not the recorded one
+    assert main(["replay", str(out / "motion_I.csv"), "--out", str(tmp_path / "p"),
+                 "--no-figures", "--policy", "paper"]) == 0
+    assert ("policy paper (from --policy, NOT the one recorded in motion_I.csv (smooth))"
+            in capsys.readouterr().out)
+    paper = read_log(tmp_path / "p" / "replay.csv")
+    assert set(np.unique(paper.stiffness_left)) <= {100.0, 3000.0}
+    assert settings_from_record(paper.system.monitor)[0].kind == "paper"
+    # a fleet analysis that replays it (another system) replays it with its policy
+    from dualarm.analysis.fleet import analyze_session
+    from dualarm.logs import log_system
+
+    paper_system = log_system(preset("paper").system, name="paper")
+    got = analyze_session(out / "motion_I.csv", system=paper_system)
+    assert got["replayed"] and got["policy"] == "smooth" and not got["error"]
+    smooth = analyze_session(out / "motion_I.csv", system=paper_system, policy="smooth")
+    keys = ("rows", "min_dc", "detections", "detected_rows", "time_below_df_s", "fault_rows")
+    assert [got[k] for k in keys] == [smooth[k] for k in keys]
+    assert analyze_session(out / "motion_I.csv", system=paper_system,
+                           policy="hysteresis")["policy"] == "hysteresis"
+    assert analyze_session(out / "motion_I.csv")["policy"] == ""   # summarised as recorded
+    # a damaged record is one error naming the file, nothing written
+    bad = tmp_path / "bad.csv"
+    bad.write_text((out / "motion_I.csv").read_text().replace('"policy":"smooth"',
+                                                              '"policy":"gentle"', 1))
+    assert main(["replay", str(bad), "--out", str(tmp_path / "b"), "--no-figures"]) == 2
+    err = capsys.readouterr().err
+    assert "bad.csv: the recorded monitor settings: " in err and "'gentle'" in err
+    assert not (tmp_path / "b" / "replay.csv").exists()
 
 
 def test_another_preset_on_a_recorded_log_says_what_differs(sim_log, tmp_path, capsys):

@@ -160,3 +160,30 @@ def test_the_recorded_name_is_found_from_the_digest_not_taken_from_the_file(tmp_
     assert f'"name":"{DEFAULT_PRESET}"' in text or f'"name": "{DEFAULT_PRESET}"' in text
     path.write_text(text.replace(f'"{DEFAULT_PRESET}"', '"paper"', 1), encoding="utf-8")
     assert read_log(path).system.name == DEFAULT_PRESET
+
+
+@pytest.mark.parametrize("suffix", ["csv", "parquet"])
+def test_the_monitor_settings_travel_with_the_system(tmp_path, suffix):
+    from dualarm.monitor import StiffnessPolicy, settings_from_record, settings_record
+
+    pol = StiffnessPolicy("hysteresis", band=0.03, k_stiff=2500.0)
+    rec = log_system(preset("paper").system, monitor=settings_record(pol, 0.25))
+    write_log(tmp_path / f"a.{suffix}", random_log(np.random.default_rng(6), 5), system=rec)
+    back = read_log(tmp_path / f"a.{suffix}").system
+    assert back.digest == rec.digest and back.monitor == rec.monitor
+    assert settings_from_record(back.monitor) == (pol, 0.25)
+    # written again (a copy of a log), the settings stay
+    write_log(tmp_path / f"b.{suffix}", read_log(tmp_path / f"a.{suffix}"))
+    assert read_log(tmp_path / f"b.{suffix}").system.monitor == rec.monitor
+    # a log without them records none; a record that is not a table of numbers is refused
+    assert log_system(preset("paper").system).monitor is None
+    text = rec.text()
+    for bad in ('"monitor":[1]', '"monitor":{"policy":"paper","band":"wide"}',
+                '"monitor":{"policy":"paper","band":true}'):
+        doc = text[:text.index('"monitor":')] + bad + "}"
+        with pytest.raises(LogFormatError, match="the monitor settings are not a table"):
+            parse_log_system(doc, where="w")
+    for bad in ({"policy": "gentle"}, {"policy": "paper", "spring": 1.0},
+                {"policy": "paper", "fault_hold": -1.0}, {"policy": "paper", "band": -0.1}):
+        with pytest.raises(ValueError):
+            settings_from_record(bad)

@@ -280,6 +280,12 @@ def test_the_service_log_has_the_commands_it_sent(tmp_path):
 
     assert log.system is not None and log.system.digest == log_system(SYSTEM).digest
     assert log.system.name == "paper"
+    # ... and the monitor settings it judged with: the server's policy and fault hold
+    from dualarm.monitor import settings_from_record
+
+    assert settings_from_record(log.system.monitor) == (srv.monitor.policy,
+                                                        srv.monitor.fault_hold)
+    assert srv.monitor.policy.kind == "combined"
     ok = log.fault == ""
     again = replay(log, log.system.system, "combined")
     np.testing.assert_allclose(again.dc[ok], log.dc[ok], atol=5e-7)

@@ -143,7 +143,7 @@ def _session_system(given, recorded):
 
 
 def analyze_session(path: str | os.PathLike, system=None,
-                    policy: str | StiffnessPolicy = "paper", *, degrees: bool = False,
+                    policy: str | StiffnessPolicy | None = None, *, degrees: bool = False,
                     chunk_rows: int = 65_536) -> dict:
     """The :class:`dualarm.analysis.replay.Summary` of one session log, streamed.
 
@@ -152,19 +152,24 @@ def analyze_session(path: str | os.PathLike, system=None,
     for every log. A log with ``dc`` and ``state`` columns is summarised as recorded
     (unless it records a system other than ``system``: then it is replayed with it); a
     joint-only log is replayed with the system and ``policy`` (angles in degrees with
-    ``degrees``). Never raises for a bad log: the result then holds ``error`` (one line
-    naming the file) and zero rows. The result also holds ``system`` (the label of the
+    ``degrees``); ``policy`` None: the policy and fault hold the log records
+    (:attr:`dualarm.logs.LogSystem.monitor`), else "paper" without a fault hold. Never
+    raises for a bad log: the result then holds ``error`` (one line naming the file) and
+    zero rows. The result also holds ``system`` (the label of the
     system judged with), ``threshold`` (its df, m), ``system_note`` (where it is not the
     recorded one, or the log records none), ``system_differs`` (the log records another
-    system) and ``warnings`` (what the reader left out, e.g. a cut last line).
+    system), ``policy`` (the policy a replayed log was judged with; "" for a log
+    summarised as recorded) and ``warnings`` (what the reader left out, e.g. a cut last
+    line).
     """
     from dualarm.analysis.replay import Summary, replay_stream
     from dualarm.logs import LogFormatError, as_log_system, open_log
+    from dualarm.monitor import settings_from_record
 
     given = as_log_system(system)
     res: dict = {"path": str(path), "error": "", "replayed": False,
                  "system": given.label if given is not None else "", "system_note": "",
-                 "system_differs": False, "warnings": []}
+                 "system_differs": False, "policy": "", "warnings": []}
     threshold = given.system.threshold if given is not None else math.nan
     try:
         reader = open_log(path, required=("t",), chunk_rows=chunk_rows)
@@ -186,8 +191,16 @@ def analyze_session(path: str | os.PathLike, system=None,
                 full = False
         if not full:
             reader = open_log(path, chunk_rows=chunk_rows)  # needs the joint angles
-        chunks = iter(reader) if full else replay_stream(reader, judge.system, policy,
-                                                         degrees=degrees, key_points=False)
+        pol, hold = policy, 0.0
+        if pol is None:   # the settings the log records, else the paper's policy
+            rec = reader.system
+            pol, hold = (settings_from_record(rec.monitor)
+                         if rec is not None and rec.monitor is not None else ("paper", 0.0))
+        if not full:
+            res["policy"] = pol if isinstance(pol, str) else pol.kind
+        chunks = iter(reader) if full else replay_stream(reader, judge.system, pol,
+                                                         degrees=degrees, fault_hold=hold,
+                                                         key_points=False)
         acc = Summary(threshold=threshold)
         for chunk in chunks:
             if full and np.any(chunk.state == ""):
@@ -278,7 +291,7 @@ def _client(scheduler: str | None, workers: int | None, processes: bool):
 
 
 def analyze(paths: list[str], out_dir: str | os.PathLike, *, system=None,
-            policy: str | StiffnessPolicy = "paper", degrees: bool = False,
+            policy: str | StiffnessPolicy | None = None, degrees: bool = False,
             scheduler: str | None = None, workers: int | None = None,
             processes: bool = True, figures: bool = True, progress: bool = False,
             chunk_rows: int = 65_536) -> list[dict]:
@@ -290,7 +303,9 @@ def analyze(paths: list[str], out_dir: str | os.PathLike, *, system=None,
     out_dir : directory, created if needed
     system : None (each session's recorded system, else the default preset), or a
         DualArmSystem / dualarm.logs.LogSystem for every session (see analyze_session)
-    policy, degrees : as for ``dualarm replay`` (joint-only logs)
+    policy, degrees : as for ``dualarm replay``, for the sessions that are replayed (a
+        joint-only log, a log judged with another system than recorded); policy None:
+        each session's recorded policy and fault hold, else "paper" (see analyze_session)
     scheduler : address of a running ``dask.distributed`` scheduler (e.g.
         "tcp://10.0.0.5:8786"); None: a local cluster of ``workers`` processes
         (``processes=False``: threads, for tests)
@@ -434,10 +449,11 @@ def _write_fleet(out: Path, rows: list[dict], full: list[dict], threshold: float
         faults.update(f["faults"])
         hist += f["dc_hist"]
     minima = np.array([r["min_dc_m"] for r, _ in ok if math.isfinite(r["min_dc_m"])])
-    kind = policy if isinstance(policy, str) else policy.kind
+    kind = ("each session's recorded one, else paper" if policy is None else
+            policy if isinstance(policy, str) else policy.kind)
     lines = ["# Fleet", "",
              f"{len(rows)} sessions ({len(failed)} could not be read), {n_rows:,} rows; "
-             f"df = {threshold:.3f} m, policy {kind} (joint-only logs replayed).", "",
+             f"df = {threshold:.3f} m, policy {kind} (for the logs replayed).", "",
              *(f"- system: {label}: {k} session(s)" for label, k in
                Counter(r["system"] for r in rows if not r["error"]).items()), "",
              f"- time below df: {below:.3f} s",

@@ -450,18 +450,25 @@ def run_replay(source: Iterable, out_path: Path | None, system: DualArmSystem,
     no log) and return its :class:`Summary` result.
 
     ``system``: a DualArmSystem, or the dualarm.logs.LogSystem to judge with and record in
-    the output (a DualArmSystem is recorded as :func:`dualarm.logs.log_system` names it).
+    the output (a DualArmSystem is recorded as :func:`dualarm.logs.log_system` names it),
+    with ``policy`` and ``fault_hold`` as its monitor settings.
     ``figures``, if given, is a :class:`dualarm.plots.FigureData` that collects what the
     figures need. The log is written to a temporary file beside ``out_path`` and renamed
     when complete, so an error in the input leaves no partial output. Chunks are written
     in a thread of their own while the next is computed; memory is that of at most four
     chunks (plus ``figures``' curves).
     """
-    from dualarm.logs import LogFileWriter, LogSystem
+    import dataclasses
 
-    record = system
-    if isinstance(system, LogSystem):
-        system = system.system
+    from dualarm.logs import LogFileWriter, as_log_system
+    from dualarm.monitor import StiffnessPolicy, settings_record
+
+    if isinstance(policy, str):
+        policy = StiffnessPolicy(kind=policy)
+    # the output records the system and the monitor settings that judged its rows
+    record = dataclasses.replace(as_log_system(system),
+                                 monitor=settings_record(policy, fault_hold))
+    system = record.system
     acc = Summary(threshold=system.threshold)
     writer = None
     behind = None

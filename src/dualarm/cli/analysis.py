@@ -75,6 +75,24 @@ class _Phases:
         return cb
 
 
+def policy_given(args, cfg) -> bool:
+    """Whether ``--policy`` or a ``[monitor]`` table of ``--config`` names the policy."""
+    return bool(args.policy) or bool(cfg.sections.get("monitor"))
+
+
+def recorded_settings(recorded, source) -> tuple[StiffnessPolicy, float] | None:
+    """(policy, fault hold s) a log records (``recorded``: its dualarm.logs.LogSystem or
+    None), None when it records none; CLIError naming ``source`` for a damaged record."""
+    from dualarm.monitor import settings_from_record
+
+    if recorded is None or recorded.monitor is None:
+        return None
+    try:
+        return settings_from_record(recorded.monitor)
+    except ValueError as exc:
+        raise CLIError(f"{source}: the recorded monitor settings: {exc}") from None
+
+
 def policy_arg(args, cfg) -> StiffnessPolicy:
     """The policy of ``--policy`` / ``--config``'s [monitor] table (CLI helper)."""
     from dualarm.monitor import StiffnessPolicy
@@ -103,10 +121,12 @@ def _log_source(path: str, *, chunk_rows: int):
         raise CLIError(str(exc)) from exc
 
 
-def _replay_fault_hold(args: argparse.Namespace, cfg, source) -> tuple[float, str]:
+def _replay_fault_hold(args: argparse.Namespace, cfg, source,
+                       recorded: tuple | None) -> tuple[float, str]:
     """(fault hold s, why) of ``dualarm replay``: ``--fault-hold``, else the config file's
-    ``[service] fault_hold``, else the monitor's default for a live log of the monitor (it
-    has the ``held`` column: it replays as the monitor judged it), else 0 (every row
+    ``[service] fault_hold``, else the one the log records (``recorded``: its
+    :func:`recorded_settings`), else the monitor's default for a live log of the monitor
+    (it has the ``held`` column: it replays as the monitor judged it), else 0 (every row
     judged on its own)."""
     from dualarm.monitor import DEFAULT_FAULT_HOLD
 
@@ -114,6 +134,8 @@ def _replay_fault_hold(args: argparse.Namespace, cfg, source) -> tuple[float, st
         return float(args.fault_hold), "--fault-hold"
     if "fault_hold" in cfg.sections.get("service", {}):
         return float(cfg.service.fault_hold), "[service] fault_hold of --config"
+    if recorded is not None:
+        return recorded[1], f"recorded in {Path(args.log).name}"
     if "held" in getattr(source, "columns", ()):
         return DEFAULT_FAULT_HOLD, "a monitor's live log: the monitor's default"
     return 0.0, "none"
@@ -136,6 +158,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     keep_chunks_on_heap()
     cfg = load_system_arg(args.config, preset=preset_arg(args))
     policy = policy_arg(args, cfg)
+    policy_why = ""
     out_dir = check_out_dir(args.out)
     try:
         size = Path(args.log).stat().st_size
@@ -147,7 +170,16 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     else:
         source = _log_source(args.log, chunk_rows=args.chunk_rows)
         judge = judging_system(args, cfg, source.system, source=args.log)
-    hold, hold_why = _replay_fault_hold(args, cfg, source)
+    recorded = recorded_settings(getattr(source, "system", None), args.log)
+    if recorded is not None:   # the log's own policy unless --policy / [monitor] says
+        if not policy_given(args, cfg):
+            policy, policy_why = recorded[0], f"recorded in {Path(args.log).name}"
+        elif policy != recorded[0]:
+            mine = recorded[0].kind + (", other parameters"
+                                       if recorded[0].kind == policy.kind else "")
+            policy_why = (f"from {'--policy' if args.policy else '[monitor] of --config'}, "
+                          f"NOT the one recorded in {Path(args.log).name} ({mine})")
+    hold, hold_why = _replay_fault_hold(args, cfg, source, recorded)
     fmt = args.format or getattr(source, "format", "csv")  # a non-log source: CSV
     out = out_dir / f"replay.{fmt}"
     from dualarm.plots import FIGURE_NAMES
@@ -208,7 +240,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
                    bag=args.left_topic is not None,
                    judged_by=(f"preset {judge.record.name}" if judge.record.name
                               else args.config or judge.record.label),
-                   fault_hold=hold, fault_hold_why=hold_why)
+                   fault_hold=hold, fault_hold_why=hold_why, policy_why=policy_why)
     print("wrote " + ", ".join(str(p) for p in written))
     if s["fault_rows"] == s["rows"]:
         print(f"dualarm replay: {args.log}: every row is a fault: nothing was judged (exit "
@@ -227,13 +259,15 @@ def fmt_time(t: float) -> str:
 def _print_summary(s: dict, system: DualArmSystem, policy: StiffnessPolicy, src, *,
                    degrees: bool = False, bag: bool = False,
                    judged_by: str = "the given system",
-                   fault_hold: float | None = None, fault_hold_why: str = "") -> None:
+                   fault_hold: float | None = None, fault_hold_why: str = "",
+                   policy_why: str = "") -> None:
     span = (f" (t = {fmt_time(s['t_start'])} .. {fmt_time(s['t_end'])} s)" if "t_start" in s
             and math.isfinite(s["t_start"]) else "")
     print(f"replayed {_count(s['rows'], 'row')}{span} from {src}")
     hold = "" if fault_hold is None else f", fault hold {fault_hold:g} s" + (
         f" ({fault_hold_why})" if fault_hold and fault_hold_why else "")
-    print(f"policy {policy.kind}, df = {system.threshold:.3f} m, K = {policy.k_safe:g} / "
+    why = f" ({policy_why})" if policy_why else ""
+    print(f"policy {policy.kind}{why}, df = {system.threshold:.3f} m, K = {policy.k_safe:g} / "
           f"{policy.k_stiff:g} N/m{hold}")
     if s["detections"]:
         rows = (_count(s['detected_rows'], 'row') if not s["stop_rows"] else
@@ -310,10 +344,13 @@ def register(subparsers) -> None:
                    help="output directory (created if missing)")
     r.add_argument("--degrees", action="store_true", help="joint angles are in degrees")
     add_system_args(r, default_preset=DEFAULT_PRESET, policy=True, fault_hold=True,
+                    policy_help="stiffness policy (default: [monitor] of --config, else the "
+                                "one the log records, else paper)",
                     fault_hold_help="after a fault clears, keep the fault state and the "
                                     "stiff command S s (default: [service] fault_hold of "
-                                    "--config, else 0.25 for a live log of the monitor (it "
-                                    "has the held column), else 0: every row on its own)",
+                                    "--config, else the one the log records, else 0.25 for "
+                                    "a live log of the monitor (it has the held column), "
+                                    "else 0: every row on its own)",
                     config_help="TOML system description (default: --preset); its "
                                 "[monitor] table sets the policy")
     add_figures_arg(r, help="write only the replayed log")
@@ -349,7 +386,8 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
 
     cfg = load_system_arg(args.config, preset=preset_arg(args))
     require_seven_joints(cfg.system)
-    policy = policy_arg(args, cfg)
+    # each session's recorded policy unless --policy / [monitor] names one
+    policy = policy_arg(args, cfg) if policy_given(args, cfg) else None
     out = check_out_dir(args.out)
     refuse_existing([out / n for n in ANALYZE_OUTPUTS[: None if not args.no_figures else 3]],
                     overwrite=args.overwrite, noun="a report")
@@ -448,6 +486,8 @@ def _register_analyze(subparsers) -> None:
                    help="worker processes of the local cluster (default: 2 or the CPUs)")
     a.add_argument("--degrees", action="store_true", help="joint angles are in degrees")
     add_system_args(a, default_preset=DEFAULT_PRESET, policy=True,
+                    policy_help="stiffness policy of the sessions replayed (default: [monitor] "
+                                "of --config, else the one each log records, else paper)",
                     config_help="TOML system description (default: --preset); its "
                                 "[monitor] table sets the policy")
     add_figures_arg(a, help="write only the tables")

@@ -5,7 +5,8 @@ document of :func:`log_system` under the Parquet file metadata key ``dualarm.sys
 one leading CSV comment line ``# dualarm.system {...}`` before the header. The document::
 
     {"format": "dualarm.system/1", "name": "iiwa7-covered", "sha256": "<64 hex>",
-     "system": {radius, threshold, pairs, base_left, base_right, left, right}}
+     "system": {radius, threshold, pairs, base_left, base_right, left, right},
+     "monitor": {"policy": "paper", "k_safe": 100.0, ..., "fault_hold": 0.25}}
 
 (a per-link system adds ``model``, ``refine_band`` and ``links``: its capsules and
 polytopes, :meth:`LinkCapsule.to_dict`; and ``skip_pairs`` when it leaves link pairs out).
@@ -17,7 +18,9 @@ Floats are written with Python's shortest round-trip repr (unlimited joints as
 ``Infinity``), so reading it back gives the same system, bit for bit. ``sha256`` is the
 SHA-256 of the canonical JSON of ``system`` (sorted keys, no spaces); a reader checks it.
 ``name`` is the preset it equals ("" when it is no preset); a reader finds it again from
-the digest (it is not covered by the sha256).
+the digest (it is not covered by the sha256). ``monitor``, in a log whose rows a monitor
+judged, holds the settings it judged them with (the policy and its parameters, the fault
+hold); a reader replays with them unless told otherwise.
 """
 
 from __future__ import annotations
@@ -56,12 +59,18 @@ class LogSystem:
     name : str, the preset it equals ("" when none)
     digest : str, SHA-256 (hex) of the canonical description
     description : dict, the ``system`` part of the document (plain JSON values)
+    monitor : dict or None
+        The monitor settings that judged the rows
+        (:func:`dualarm.monitor.settings_record`: the ``[monitor]`` keys, ``policy`` and
+        its parameters in SI units, and ``fault_hold`` in s); None when the log does not
+        say (a log of joint angles, a log written by another program).
     """
 
     system: DualArmSystem
     name: str
     digest: str
     description: dict
+    monitor: dict | None = None
 
     @property
     def label(self) -> str:
@@ -71,9 +80,11 @@ class LogSystem:
 
     def text(self) -> str:
         """The JSON document (one line) stored in a log."""
-        return json.dumps({"format": SYSTEM_FORMAT, "name": self.name,
-                           "sha256": self.digest, "system": self.description},
-                          separators=(",", ":"))
+        doc = {"format": SYSTEM_FORMAT, "name": self.name, "sha256": self.digest,
+               "system": self.description}
+        if self.monitor is not None:
+            doc["monitor"] = self.monitor
+        return json.dumps(doc, separators=(",", ":"))
 
     def differences(self, other: LogSystem) -> list[str]:
         """What differs from ``other``: words among radii, df, pairs, mounting, left arm,
@@ -133,13 +144,29 @@ def _preset_name(digest: str, description: dict) -> str:
     return ""
 
 
-def log_system(system: DualArmSystem, *, name: str | None = None) -> LogSystem:
-    """The record of ``system``; ``name``: its preset (None: found among the presets)."""
+def log_system(system: DualArmSystem, *, name: str | None = None,
+               monitor: dict | None = None) -> LogSystem:
+    """The record of ``system``; ``name``: its preset (None: found among the presets);
+    ``monitor``: the monitor settings that judge the rows (:attr:`LogSystem.monitor`)."""
     desc = system_description(system)
     digest = _digest(desc)
     return LogSystem(system=system,
                      name=_preset_name(digest, desc) if name is None else str(name),
-                     digest=digest, description=desc)
+                     digest=digest, description=desc, monitor=_monitor_of(monitor, "`monitor`"))
+
+
+def _monitor_of(value, where: str) -> dict | None:
+    """``value`` as monitor settings: None, or a table of names and numbers (a policy name
+    for ``policy``); ValueError naming ``where`` otherwise."""
+    if value is None:
+        return None
+    ok = isinstance(value, dict) and all(
+        isinstance(k, str) and (isinstance(v, str) if k == "policy" else
+                                isinstance(v, (int, float)) and not isinstance(v, bool))
+        for k, v in value.items())
+    if not ok:
+        raise ValueError(f"{where}: the monitor settings are not a table of names and numbers")
+    return dict(value)
 
 
 def as_log_system(value) -> LogSystem | None:
@@ -208,7 +235,11 @@ def parse_log_system(text: str, *, where: str) -> LogSystem:
     except (KeyError, TypeError, ValueError) as exc:
         raise LogFormatError(f"{where}: the recorded system cannot be built: "
                              f"{str(exc).splitlines()[0] if str(exc) else exc!r}") from None
+    try:
+        monitor = _monitor_of(doc.get("monitor"), where)
+    except ValueError as exc:
+        raise LogFormatError(str(exc)) from None
     # the name is not covered by the sha256: it is the preset this system equals today,
     # found by its digest, not what the file says
     return LogSystem(system=system, name=_preset_name(doc["sha256"], desc),
-                     digest=doc["sha256"], description=desc)
+                     digest=doc["sha256"], description=desc, monitor=monitor)

@@ -13,6 +13,7 @@ from dualarm.monitor.monitor import (
     TickResult,
     closing_speed,
 )
+from dualarm.monitor.policy import settings_from_record, settings_record
 
 __all__ = [
     "DEFAULT_FAULT_HOLD",
@@ -25,4 +26,6 @@ __all__ = [
     "StiffnessPolicy",
     "TickResult",
     "closing_speed",
+    "settings_from_record",
+    "settings_record",
 ]

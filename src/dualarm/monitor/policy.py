@@ -89,7 +89,8 @@ from dualarm.names import POLICIES
 
 __all__ = ["CARRY_DTYPE", "DEFAULT_FAULT_HOLD", "FEATURES", "PARAMS_DTYPE", "PolicyOutput",
            "StiffnessPolicy", "new_carry", "new_step_work", "policy_step",
-           "record_bytes", "run_policy", "time_check", "unchecked_policy_step"]
+           "record_bytes", "run_policy", "settings_from_record", "settings_record",
+           "time_check", "unchecked_policy_step"]
 
 #: The fault hold of the commands (``dualarm monitor``, ``ros2``, ``replay``, ``analyze``;
 #: ``[service] fault_hold``, ``--fault-hold``), s. See docs/reference/protocol.md, *Under load*.
@@ -197,6 +198,11 @@ class StiffnessPolicy:
                              f"{sorted(allowed | {'policy'})}")
         return cls(**d)
 
+    def to_dict(self) -> dict:
+        """The ``[monitor]`` table of this policy: ``policy`` (its kind) and every parameter
+        (SI units, as the attributes); :meth:`from_dict` reads it back to an equal policy."""
+        return {"policy": self.kind, **{f: float(getattr(self, f)) for f in _FLOAT_FIELDS}}
+
     @property
     def features(self) -> frozenset[str]:
         """The features of this policy (:data:`FEATURES`)."""
@@ -233,6 +239,27 @@ class StiffnessPolicy:
     def _vector(self, threshold: float) -> np.ndarray:
         """:meth:`params` without a fault hold (the tests' name for it)."""
         return self.params(threshold)
+
+
+def settings_record(policy: StiffnessPolicy, fault_hold: float) -> dict:
+    """What a log records of the monitor that judged its rows: :meth:`StiffnessPolicy.to_dict`
+    and ``fault_hold`` (s); :func:`settings_from_record` reads it back."""
+    return {**policy.to_dict(), "fault_hold": _check_fault_hold(fault_hold)}
+
+
+def settings_from_record(record: dict) -> tuple[StiffnessPolicy, float]:
+    """(the policy, the fault hold in s) of a :func:`settings_record`; ValueError (one line)
+    for a record that is not one (an unknown key, a policy that does not exist, a value
+    out of range)."""
+    if not isinstance(record, dict):
+        raise ValueError(f"Expected the monitor settings to be a table, got "
+                         f"{type(record).__name__}")
+    d = dict(record)
+    hold = _check_fault_hold(d.pop("fault_hold", 0.0))
+    try:
+        return StiffnessPolicy.from_dict(d), hold
+    except TypeError as exc:
+        raise ValueError(str(exc)) from None
 
 
 def _check_fault_hold(v) -> float:

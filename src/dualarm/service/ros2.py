@@ -422,7 +422,8 @@ class Ros2Bridge:
         self._sink_closed = False
         if log is not None:
             try:
-                self._sink = LogSink(log, system, int(log_queue), who="dualarm ros2")
+                self._sink = LogSink(log, system, int(log_queue), monitor=self.monitor,
+                                     who="dualarm ros2")
             except Exception:
                 self.close()
                 raise

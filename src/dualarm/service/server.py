@@ -134,12 +134,14 @@ class LogSink:
     A row is :attr:`dualarm.service.engine.TickOutput.row` (a
     :class:`dualarm.service.logrow.LogRow`), given with the tick's latency (ns, -1 for a
     watchdog tick); the log has the columns of dualarm.logs plus :data:`EXTRA_COLUMNS` and
-    records ``system`` (a DualArmSystem, or a dualarm.logs.LogSystem naming its preset).
+    records ``system`` (a DualArmSystem, or a dualarm.logs.LogSystem naming its preset)
+    and the settings of ``monitor`` (the dualarm.monitor.CollisionMonitor judging the rows).
     ``who`` starts its messages on stderr.
     """
 
-    def __init__(self, path, system, maxlen: int, *,
+    def __init__(self, path, system, maxlen: int, *, monitor=None,
                  who: str = "dualarm monitor", batch: int = 1, delay: float = 0.02) -> None:
+        import dataclasses
         import pickle
         import subprocess
 
@@ -177,6 +179,11 @@ class LogSink:
         self._proc = subprocess.Popen([sys.executable, "-m", "dualarm.service._logproc"],
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE)
         rec = system if isinstance(system, LogSystem) else log_system(system)
+        if monitor is not None:   # the settings of the monitor whose rows these are
+            from dualarm.monitor import settings_record
+
+            rec = dataclasses.replace(rec, monitor=settings_record(monitor.policy,
+                                                                   monitor.fault_hold))
         head = pickle.dumps((rec, str(self.path), EXTRA_COLUMNS))
         try:
             self._proc.stdin.write(HEAD_LENGTH.pack(len(head)) + head)
@@ -483,7 +490,8 @@ class MonitorServer:
                 pass
         self.address: tuple[str, int] = self._sock.getsockname()[:2]
         try:
-            self._sink = (LogSink(log, system, log_queue, batch=_LOG_BATCH)
+            self._sink = (LogSink(log, system, log_queue, batch=_LOG_BATCH,
+                                  monitor=self.monitor)
                           if log is not None else None)
         except BaseException:
             self._sock.close()

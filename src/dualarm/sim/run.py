@@ -33,8 +33,16 @@ from pathlib import Path
 import numpy as np
 
 from dualarm.distance.system import DualArmSystem
-from dualarm.logs import LOG_COLUMNS, Log, link_columns, link_pair_names, pair_code, write_log
-from dualarm.monitor import CollisionMonitor, StiffnessPolicy
+from dualarm.logs import (
+    LOG_COLUMNS,
+    Log,
+    link_columns,
+    link_pair_names,
+    log_system,
+    pair_code,
+    write_log,
+)
+from dualarm.monitor import CollisionMonitor, StiffnessPolicy, settings_record
 from dualarm.sim.controller import CartesianImpedance, ImpedanceGains
 from dualarm.sim.model import (
     ModelSpec,
@@ -355,7 +363,8 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
     res.log = rec.log(system, T)
     res.wall_time = time.perf_counter() - t_wall
     if log_path is not None:
-        write_log(log_path, res.log, system=system)
+        # the rows' verdicts are the monitor's (applied or not): the log records its settings
+        write_log(log_path, res.log, system=log_system(system, monitor=settings_record(pol, 0.0)))
         res.path = Path(log_path)
     return res
 
