@@ -1,6 +1,6 @@
 """The distance models against exact mesh distances, and the speed of their kernels.
 
-Run:  python benchmarks/bench_geometry.py [--samples N] [--robots iiwa7,iiwa14,panda,xarm6]
+Run:  python benchmarks/bench_geometry.py [--samples N] [--robots iiwa7,iiwa14,panda,xarm6] [--overwrite]
       (needs coal, pybullet and the LBR iiwa 7 meshes at ../shared/data/lbr_iiwa7 for
       iiwa7; a robot whose data is absent is left out and named)
 
@@ -40,6 +40,7 @@ from pathlib import Path
 
 import numba
 import numpy as np
+from _host import save_result  # benchmarks/ is the script's directory
 
 HERE = Path(__file__).resolve().parent
 SHARED = HERE.parent.parent / "shared" / "data"
@@ -65,8 +66,7 @@ def robots():
                       label="Franka Panda (pybullet_data; key segments with key links)"),
         "xarm6": dict(urdf=d / "xarm" / "xarm6_robot.urdf", base="link_base", tip="link6",
                       dirs=(str(d / "xarm"),), keys=None,
-                      label="UFACTORY xArm 6 (pybullet_data), not used in the project "
-                            "before"),
+                      label="UFACTORY xArm 6 (pybullet_data)"),
     }
 
 
@@ -134,7 +134,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--samples", type=int, default=1000)
     ap.add_argument("--robots", default="iiwa7,iiwa14,panda,xarm6")
-    ap.add_argument("--out", default=str(HERE / "results" / "geometry.md"))
+    ap.add_argument("--overwrite", action="store_true",
+                    help="replace benchmarks/results/geometry.md with this run")
     args = ap.parse_args()
     numba.set_num_threads(1)
     load0 = os.getloadavg()
@@ -186,8 +187,7 @@ def main() -> int:
               f"{load1[0]:.2f} / {load1[1]:.2f} / {load1[2]:.2f}.", ""]
     text = "\n".join(lines)
     print(text)
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(text, encoding="utf-8")
+    save_result("geometry.md", text, overwrite=args.overwrite)
     return 0
 
 
