@@ -1,6 +1,7 @@
 """The distance models against exact mesh distances, and the speed of their kernels.
 
-Run:  python benchmarks/bench_geometry.py [--samples N] [--robots iiwa7,iiwa14,panda,xarm6] [--overwrite]
+Run:  python benchmarks/bench_geometry.py [--samples N] [--robots iiwa7,iiwa14,panda,xarm6]
+      [--overwrite] (without it an existing benchmarks/results/geometry.md is kept)
       (needs coal, pybullet and the LBR iiwa 7 meshes at ../shared/data/lbr_iiwa7 for
       iiwa7; a robot whose data is absent is left out and named)
 
