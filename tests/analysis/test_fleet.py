@@ -95,7 +95,8 @@ def test_sessions_equal_replaying_each_alone(sessions, tmp_path, local_scheduler
         assert r["faults"] == ref["fault_rows"]
         assert json.loads(r["faults_by_reason"]) == ref["faults"]
         assert r["replayed"] == (name != "full")
-    assert sum(by[n]["detections"] for n in by) >= 3  # the data has near misses
+    assert sum(by[n]["detections"] or 0 for n in by) >= 3  # the data has near misses
+    assert by["broken"]["detections"] is None           # not read: no count, not 0
     # bad sessions: named, one line, nothing else lost
     assert re.search(r"broken\.csv:2: expected 15 fields, got 3", by["broken"]["error"])
     assert re.search(r"schema\.parquet: column 'q_left_2' has type string",
@@ -113,13 +114,13 @@ def test_sessions_equal_replaying_each_alone(sessions, tmp_path, local_scheduler
     s0 = next(r for r in rows if r["session"] == "s0")
     assert s0["system"] and f"| {s0['system']} |" in md
     fleet = (tmp_path / "fleet.md").read_text()
-    total = sum(r["detections"] for r in rows)
+    total = sum(r["detections"] or 0 for r in rows)
     assert f"- detections (near misses): {total}" in fleet
-    below = sum(r["time_below_df_s"] for r in rows)
+    below = sum(r["time_below_df_s"] or 0.0 for r in rows)
     assert f"- time below df: {below:.3f} s" in fleet
     best = min((r for r in rows if math.isfinite(r["min_dc_m"])), key=lambda r: r["min_dc_m"])
     assert f"- minimum dc: {best['min_dc_m']:.4f} m in {best['session']}" in fleet
-    assert "8 sessions (2 could not be read)" in fleet
+    assert "8 sessions (2 could not be read, 0 without a verdict or in doubt)" in fleet
     for fig in ("dc_histograms.png", "near_misses.png"):
         assert (tmp_path / fig).stat().st_size > 10_000
 
@@ -131,7 +132,7 @@ def test_near_misses_per_pair_add_up(sessions, tmp_path, local_scheduler):
     fleet = (tmp_path / "fleet.md").read_text()
     table = fleet.split("## Near misses per closest pair")[1].split("##")[0]
     counts = [int(m) for m in re.findall(r"^\| [^|]+ \| (\d+) \|$", table, re.M)]
-    assert sum(counts) == sum(r["detections"] for r in rows) > 0
+    assert sum(counts) == sum(r["detections"] or 0 for r in rows) > 0
 
 
 def test_cli_analyze_with_a_scheduler(sessions, tmp_path, local_scheduler, capsys):
@@ -274,3 +275,101 @@ def test_the_local_clusters_workers_get_that_environment():
         cluster.close()
     want = {k: str(v) for k, v in worker_environ(1).items()}
     assert list(got.values()) == [want]
+
+
+def test_sessions_in_doubt_are_named_and_exit_1(tmp_path, capsys):
+    """Angles of another robot (most rows beyond the iiwa's limits, all within ±2π) and a
+    log in radians given --degrees: named, in sessions.md and fleet.md, exit status 1."""
+    rng = np.random.default_rng(3)
+    ok = session(rng, 400)
+    other = session(rng, 400)
+    other.q_left = other.q_left.copy()
+    other.q_left[:, 1] = 2.6          # joint 2 beyond the iiwa's 2.094 rad, within 2π
+    write_log(tmp_path / "ok.csv", ok, columns=REPLAY_COLUMNS)
+    write_log(tmp_path / "other.csv", other, columns=REPLAY_COLUMNS)
+    rc = main(["analyze", str(tmp_path / "ok.csv"), str(tmp_path / "other.csv"), "--out",
+               str(tmp_path / "a"), "--preset", "paper", "--workers", "1", "--no-figures"])
+    out, err = capsys.readouterr()
+    assert rc == 1 and "1 of 2 sessions have no verdict or one in doubt" in err
+    note = next(line for line in out.splitlines() if line.startswith("  note: other: "))
+    assert "most rows fault on joint limits, every angle within ±2π rad: probably of " \
+           "another robot than the one judged" in note
+    fleet = (tmp_path / "a" / "fleet.md").read_text()
+    assert "## Sessions without a verdict or in doubt" in fleet and "- other: " in fleet
+    assert "probably of another robot" in (tmp_path / "a" / "sessions.md").read_text()
+    t = pq.read_table(tmp_path / "a" / "sessions.parquet").to_pylist()
+    assert [r["probably_other_robot"] for r in t] == [False, True]
+    # the same log in radians, analysed with --degrees: every angle tiny
+    rc = main(["analyze", str(tmp_path / "ok.csv"), "--out", str(tmp_path / "b"), "--preset",
+               "paper", "--workers", "1", "--no-figures", "--degrees"])
+    out, err = capsys.readouterr()
+    assert rc == 1 and "note: ok: every joint angle is within ±6.3° after --degrees: " \
+                       "probably in radians" in out
+    rc = main(["analyze", str(tmp_path / "ok.csv"), "--out", str(tmp_path / "c"), "--preset",
+               "paper", "--workers", "1", "--no-figures"])
+    assert rc == 0 and "note:" not in capsys.readouterr().out
+
+
+def test_a_session_named_twice_counts_once_and_names_are_unique(tmp_path, capsys,
+                                                                 monkeypatch):
+    rng = np.random.default_rng(4)
+    for sub in ("jan", "feb"):
+        (tmp_path / sub / "p1").mkdir(parents=True)
+        write_log(tmp_path / sub / "p1" / "s1.csv", session(rng, 300), columns=REPLAY_COLUMNS)
+    write_log(tmp_path / "jan" / "p1" / "s1.parquet", session(rng, 300),
+              columns=REPLAY_COLUMNS)
+    (tmp_path / "link.csv").symlink_to(tmp_path / "jan" / "p1" / "s1.csv")
+    monkeypatch.chdir(tmp_path)
+    paths = ["jan/p1/s1.csv", str(tmp_path / "jan" / "p1" / "s1.csv"), "./jan/p1/s1.csv",
+             "link.csv", "jan/p1/*", "feb/p1/s1.csv"]
+    assert [str(p) for p in expand_paths(paths)] == ["jan/p1/s1.csv", "jan/p1/s1.parquet",
+                                                     "feb/p1/s1.csv"]
+    rc = main(["analyze", *paths, "--out", "a", "--preset", "paper", "--workers", "1",
+               "--no-figures"])
+    out = capsys.readouterr().out
+    assert rc == 0 and "analyzed 3 of 3 sessions" in out
+    assert "note: 4 of the paths name a session already given (each counted once)" in out
+    t = pq.read_table(tmp_path / "a" / "sessions.parquet").to_pylist()
+    assert [r["session"] for r in t] == ["jan/p1/s1", "s1.parquet", "feb/p1/s1"]
+    assert [r["path"] for r in t] == ["jan/p1/s1.csv", "jan/p1/s1.parquet", "feb/p1/s1.csv"]
+
+
+def test_a_scheduler_that_does_not_answer_or_has_no_worker_is_one_error(monkeypatch,
+                                                                         tmp_path):
+    import socket
+
+    from distributed import LocalCluster
+
+    from dualarm.analysis import fleet
+
+    with pytest.raises(ConnectionError, match="--scheduler is empty"):
+        analyze(["x.csv"], tmp_path, scheduler=" ")
+    monkeypatch.setattr(fleet, "CONNECT_TIMEOUT", 1.0)
+    monkeypatch.setattr(fleet, "WORKER_TIMEOUT", 0.5)
+    with socket.socket() as quiet:     # accepts connections, never speaks Dask
+        quiet.bind(("127.0.0.1", 0))
+        quiet.listen()
+        addr = f"tcp://127.0.0.1:{quiet.getsockname()[1]}"
+        with pytest.raises(ConnectionError, match="nothing there answered as a scheduler"):
+            analyze(["x.csv"], tmp_path, scheduler=addr)
+    with LocalCluster(n_workers=0, processes=False, dashboard_address=":0") as cluster, \
+            pytest.raises(ConnectionError, match=r"has no worker .* `dask worker "):
+        analyze(["x.csv"], tmp_path, scheduler=cluster.scheduler_address)
+
+
+def test_reports_that_exist_are_never_overwritten_unless_asked(tmp_path, capsys):
+    rng = np.random.default_rng(5)
+    write_log(tmp_path / "s.csv", session(rng, 300), columns=REPLAY_COLUMNS)
+    out = tmp_path / "out"
+    analyze([str(tmp_path / "s.csv")], out, system=SYSTEM, processes=False, workers=1)
+    before = (out / "fleet.md").read_bytes()
+    with pytest.raises(FileExistsError, match=r"fleet\.md"):
+        analyze([str(tmp_path / "s.csv")], out, system=SYSTEM, processes=False, workers=1)
+    assert (out / "fleet.md").read_bytes() == before
+    analyze([str(tmp_path / "s.csv")], out, system=SYSTEM, processes=False, workers=1,
+            overwrite=True)
+    # the command: --overwrite --no-figures says the figures beside are not of this run
+    rc = main(["analyze", str(tmp_path / "s.csv"), "--out", str(out), "--preset", "paper",
+               "--workers", "1", "--no-figures", "--overwrite"])
+    assert rc == 0
+    assert "dc_histograms.png, near_misses.png in" in capsys.readouterr().out

@@ -115,8 +115,10 @@ def test_analyze_says_which_sessions_are_probably_in_degrees(tmp_path, capsys):
                "--workers", "1"])
     out, err = capsys.readouterr()
     assert rc == 1
-    assert "deg: most rows fault on joint limits" in out and "--degrees" in out
-    assert "1 of 1 sessions fault on joint limits in most rows" in err
+    note = next(line for line in out.splitlines() if line.startswith("  note: deg: "))
+    assert "most rows fault on joint limits, angles beyond ±2π rad" in note
+    assert "analyze it with --degrees" in note
+    assert "1 of 1 sessions have no verdict or one in doubt" in err
     rc = main(["analyze", str(path), "--out", str(tmp_path / "b"), "--no-figures",
                "--workers", "1", "--degrees"])
     out, _ = capsys.readouterr()

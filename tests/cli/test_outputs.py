@@ -353,11 +353,16 @@ def test_analyze_says_a_session_without_a_judged_row_is_no_verdict(tmp_path, cap
                          "--workers", "1", "--no-figures")
     assert code == 1
     assert "allnan: every row is a fault: nothing was judged" in out
-    assert "1 of 2 sessions have no judged row" in err
+    assert "1 of 2 sessions have no verdict or one in doubt" in err
     md = (tmp_path / "a" / "sessions.md").read_text().splitlines()
     row = next(line for line in md if line.startswith("| allnan |")).split(" | ")
     assert row[5:7] == ["—", "—"]             # time below df, detections: no verdict
     assert "nothing was judged" in row[-1]
+    import pyarrow.parquet as pq
+
+    t = pq.read_table(tmp_path / "a" / "sessions.parquet").to_pylist()
+    assert t[0]["detections"] is None and t[1]["detections"] >= 0   # null, never a 0
+    assert t[0]["time_below_df_s"] is None and t[0]["faults"] == t[0]["rows"] > 0
 
 
 def test_analyze_refuses_a_full_log_with_verdicts_but_no_dc(tmp_path, capsys):

@@ -187,3 +187,18 @@ def test_the_monitor_settings_travel_with_the_system(tmp_path, suffix):
                 {"policy": "paper", "fault_hold": -1.0}, {"policy": "paper", "band": -0.1}):
         with pytest.raises(ValueError):
             settings_from_record(bad)
+
+
+@pytest.mark.parametrize("suffix", ["csv", "parquet"])
+def test_a_log_that_exists_is_never_overwritten_unless_asked(tmp_path, suffix):
+    path = tmp_path / f"a.{suffix}"
+    log = random_log(np.random.default_rng(7), 10)
+    write_log(path, log)
+    before = path.read_bytes()
+    with pytest.raises(FileExistsError, match="never overwritten unless `overwrite=True`"):
+        write_log(path, log.take(slice(0, 1)))
+    with pytest.raises(FileExistsError):
+        LogFileWriter(path)
+    assert path.read_bytes() == before                  # nothing lost
+    write_log(path, log.take(slice(0, 1)), overwrite=True)
+    assert len(read_log(path)) == 1

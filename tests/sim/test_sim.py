@@ -637,3 +637,13 @@ def test_iiwa14_start_dc_is_bounded_by_the_fixed_shoulder():
     dc = np.asarray(sysm.min_distance(ql, qr).clearance)
     assert dc.max() <= bound + 1e-12
     assert dc.max() > bound - 0.05  # the bound is reached closely by random poses
+
+
+def test_simulate_refuses_a_log_that_exists_before_it_runs(tmp_path):
+    from dualarm.sim import simulate
+
+    path = tmp_path / "m.csv"
+    path.write_text("keep\n")
+    with pytest.raises(FileExistsError, match="never overwritten"):
+        simulate(DualArmSystem.paper(), "I", log_path=path, duration=0.01, progress=False)
+    assert path.read_text() == "keep\n"

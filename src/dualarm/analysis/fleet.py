@@ -52,14 +52,38 @@ from dualarm._optional import require
 if TYPE_CHECKING:
     from dualarm.monitor import StiffnessPolicy
 
-__all__ = ["LOG_SUFFIXES", "SESSION_COLUMNS", "analyze", "analyze_session", "expand_paths",
-           "unjudged", "worker_environ"]
+__all__ = ["LOG_SUFFIXES", "REPORT_NAMES", "SESSION_COLUMNS", "analyze", "analyze_session",
+           "expand_paths", "repeated_paths", "session_doubts", "unjudged", "worker_environ"]
 
 
 def unjudged(row: dict) -> bool:
     """A session row (of :func:`analyze`) that was read but has no judged row: every row a
-    fault, so its counts (0 detections) are no verdict."""
+    fault, so it has no verdict (its counts are null)."""
     return not row["error"] and bool(row["rows"]) and row["faults"] == row["rows"]
+
+
+def session_doubts(row: dict) -> list[str]:
+    """Why a session row (of :func:`analyze`) that was read has no verdict or one in doubt,
+    one phrase each ([] for a session judged as it should be; a session not read has its
+    ``error``): every row a fault; most rows faulting on joint limits (angles in degrees,
+    or of another robot than the one judged); every angle tiny after ``degrees`` (a log in
+    radians). ``dualarm analyze`` names each such session and exits with status 1."""
+    if row["error"]:
+        return []
+    out = []
+    if unjudged(row):
+        out.append("every row is a fault: nothing was judged")
+    if row["probably_degrees"]:
+        out.append("most rows fault on joint limits, angles beyond ±2π rad: probably in "
+                   "degrees (analyze it with --degrees)")
+    if row["probably_other_robot"]:
+        out.append("most rows fault on joint limits, every angle within ±2π rad: probably "
+                   "of another robot than the one judged (analyze it with that robot's "
+                   "--config or --preset)")
+    if row["probably_radians"]:
+        out.append("every joint angle is within ±6.3° after --degrees: probably in radians "
+                   "(analyze it without --degrees)")
+    return out
 
 
 def worker_environ(workers: int, *, cpus: int | None = None) -> dict[str, int]:
@@ -84,10 +108,13 @@ def worker_environ(workers: int, *, cpus: int | None = None) -> dict[str, int]:
 
 #: File name endings taken from a directory.
 LOG_SUFFIXES = (".csv", ".parquet", ".pq")
-#: Columns of sessions.parquet / sessions.md.
+#: Columns of sessions.parquet / sessions.md. A session with no verdict (not read, or every
+#: row a fault) has null counts (detections, detected_rows, stop_rows, time_below_df_s;
+#: faults too when not read), never 0.
 SESSION_COLUMNS = ("session", "path", "rows", "min_dc_m", "min_dc_t_s", "min_dc_pair",
                    "time_below_df_s", "detections", "detected_rows", "stop_rows", "faults",
-                   "faults_by_reason", "probably_degrees", "replayed", "system", "error")
+                   "faults_by_reason", "probably_degrees", "probably_other_robot",
+                   "probably_radians", "replayed", "system", "error")
 
 
 def _need_dask():
@@ -95,31 +122,69 @@ def _need_dask():
     return require("distributed", extra="fleet", what="dualarm analyze", package="Dask")
 
 
-def expand_paths(paths: list[str]) -> list[Path]:
-    """Session logs from files, directories (their *.csv, *.parquet, *.pq, sorted) and glob
-    patterns, in the order given, without duplicates. A name that matches nothing is
-    kept (its session then reports that it cannot be read)."""
+def _expand(paths: list[str]) -> tuple[list[Path], list[Path]]:
+    """(the session logs, the paths left out as naming a file already taken)."""
     out: list[Path] = []
+    repeated: list[Path] = []
+    seen: set[str] = set()
     for p in paths:
         path = Path(p)
         if path.is_dir():
             found = sorted(q for q in path.iterdir()
                            if q.is_file() and q.suffix.lower() in LOG_SUFFIXES)
-        elif any(ch in p for ch in "*?["):
-            found = sorted(Path(q) for q in glob.glob(p, recursive=True) if Path(q).is_file())
+        elif any(ch in str(p) for ch in "*?["):
+            found = sorted(Path(q) for q in glob.glob(str(p), recursive=True)
+                           if Path(q).is_file() and Path(q).suffix.lower() in LOG_SUFFIXES)
         else:
             found = [path]
         for q in found:
-            if q not in out:
+            key = os.path.realpath(q)   # the file, however it is named (./a, a link to it)
+            if key in seen:
+                repeated.append(q)
+            else:
+                seen.add(key)
                 out.append(q)
-    return out
+    return out, repeated
+
+
+def expand_paths(paths: list[str]) -> list[Path]:
+    """Session logs from files, directories (their *.csv, *.parquet, *.pq, sorted) and glob
+    patterns (the files they match with those endings), in the order given, each file
+    once however it is named (a relative and an absolute path, a symbolic link to it). A
+    file name that matches nothing is kept (its session then reports that it cannot be
+    read)."""
+    return _expand(paths)[0]
+
+
+def repeated_paths(paths: list[str]) -> list[Path]:
+    """The paths :func:`expand_paths` leaves out because they name a file already taken."""
+    return _expand(paths)[1]
 
 
 def _session_names(paths: list[Path]) -> list[str]:
-    """The file stems, made unique with the parent directories where two are equal."""
-    names = [p.stem for p in paths]
-    counts = Counter(names)
-    return [f"{p.parent.name}/{p.stem}" if counts[p.stem] > 1 else p.stem for p in paths]
+    """A unique name per session: the file stem, where two are equal the file name, then
+    the parent folders one by one (``s1``; ``empty.csv`` / ``empty.parquet``;
+    ``jan/p1/s1`` / ``feb/p1/s1``)."""
+    def levels(p: Path) -> list[str]:
+        parts = Path(os.path.abspath(p)).parts
+        out = []
+        for depth in range(len(parts)):
+            head = "/".join(parts[len(parts) - 1 - depth:-1])
+            for last in (Path(parts[-1]).stem, parts[-1]):
+                out.append(f"{head}/{last}" if head else last)
+        return out
+
+    cands = [levels(p) for p in paths]
+    level = [0] * len(paths)
+    while True:
+        names = [c[min(k, len(c) - 1)] for c, k in zip(cands, level, strict=True)]
+        counts = Counter(names)
+        clash = [i for i, n in enumerate(names)
+                 if counts[n] > 1 and level[i] < len(cands[i]) - 1]
+        if not clash:
+            return names
+        for i in clash:
+            level[i] += 1
 
 
 def _session_system(given, recorded):
@@ -162,7 +227,7 @@ def analyze_session(path: str | os.PathLike, system=None,
     summarised as recorded) and ``warnings`` (what the reader left out, e.g. a cut last
     line).
     """
-    from dualarm.analysis.replay import Summary, replay_stream
+    from dualarm.analysis.replay import RADIANS_SUSPECT_MAX, Summary, replay_stream
     from dualarm.logs import LogFormatError, as_log_system, open_log
     from dualarm.monitor import settings_from_record
 
@@ -215,6 +280,9 @@ def analyze_session(path: str | os.PathLike, system=None,
                                      "replay it from its joint angles (dualarm replay)")
             acc.add(chunk)
         res.update(acc.result(), replayed=not full, warnings=list(reader.warnings))
+        # angles converted from degrees that are all tiny: a log in radians
+        res["probably_radians"] = bool(degrees and not full and res["rows"]
+                                       and res["max_abs_q"] < RADIANS_SUSPECT_MAX)
     except (LogFormatError, ImportError, ValueError, OSError) as exc:
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         if str(path) not in msg:
@@ -224,13 +292,23 @@ def analyze_session(path: str | os.PathLike, system=None,
 
 
 def _row(name: str, r: dict) -> dict:
+    verdict = not r["error"] and int(r["rows"]) > int(r["fault_rows"])
+
+    def count(v, kind=int):   # no verdict: null, never a 0 that reads as "none"
+        return kind(v) if verdict else None
+
     return {"session": name, "path": r["path"], "rows": int(r["rows"]),
             "min_dc_m": float(r["min_dc"]), "min_dc_t_s": float(r["min_dc_t"]),
-            "min_dc_pair": r["min_dc_pair"], "time_below_df_s": float(r["time_below_df_s"]),
-            "detections": int(r["detections"]), "detected_rows": int(r["detected_rows"]),
-            "stop_rows": int(r["stop_rows"]),
-            "faults": int(r["fault_rows"]), "faults_by_reason": json.dumps(r["faults"]),
-            "probably_degrees": bool(r["probably_degrees"]), "replayed": bool(r["replayed"]),
+            "min_dc_pair": r["min_dc_pair"],
+            "time_below_df_s": count(r["time_below_df_s"], float),
+            "detections": count(r["detections"]), "detected_rows": count(r["detected_rows"]),
+            "stop_rows": count(r["stop_rows"]),
+            "faults": None if r["error"] else int(r["fault_rows"]),
+            "faults_by_reason": json.dumps(r["faults"]),
+            "probably_degrees": bool(r["probably_degrees"]),
+            "probably_other_robot": bool(r.get("probably_other_robot", False)),
+            "probably_radians": bool(r.get("probably_radians", False)),
+            "replayed": bool(r["replayed"]),
             "system": r.get("system", ""), "system_note": r.get("system_note", ""),
             "system_differs": bool(r.get("system_differs", False)),
             "warnings": list(r.get("warnings", ())), "error": r["error"]}
@@ -268,13 +346,8 @@ class _Progress:
 def _client(scheduler: str | None, workers: int | None, processes: bool):
     """(client, cluster or None). An unreachable scheduler: ConnectionError, one line."""
     distributed = _need_dask()
-    if scheduler:
-        try:
-            return distributed.Client(scheduler, timeout="5s"), None
-        except (OSError, TimeoutError, ValueError) as exc:
-            msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            raise ConnectionError(f"cannot reach the Dask scheduler at {scheduler}: "
-                                  f"{msg}") from None
+    if scheduler is not None:
+        return _remote_client(distributed, scheduler), None
     import dask
 
     n = int(workers) if workers else min(2, os.cpu_count() or 1)
@@ -290,11 +363,60 @@ def _client(scheduler: str | None, workers: int | None, processes: bool):
     return distributed.Client(cluster), cluster
 
 
+#: What :func:`analyze` writes into its folder: the tables, then the figures.
+REPORT_NAMES = ("sessions.parquet", "sessions.md", "fleet.md", "dc_histograms.png",
+                "near_misses.png")
+
+#: How long a scheduler may take to accept the client, and to have a worker, s.
+CONNECT_TIMEOUT = 15.0
+WORKER_TIMEOUT = 10.0
+
+
+def _remote_client(distributed, scheduler: str):
+    """A client of the running scheduler at ``scheduler`` with at least one worker; else
+    ConnectionError, one line, within CONNECT_TIMEOUT + WORKER_TIMEOUT s (a port that
+    accepts but is no scheduler, e.g. a web server, would hold the handshake forever:
+    the client is made in a thread that is given up on)."""
+    import threading
+
+    if not str(scheduler).strip():
+        raise ConnectionError("--scheduler is empty: give the scheduler's address "
+                              "(tcp://HOST:8786), or leave it out for a local cluster")
+    box: dict = {}
+
+    def connect() -> None:
+        try:
+            box["client"] = distributed.Client(scheduler, timeout="5s")
+        except BaseException as exc:  # reported below, in the caller's thread
+            box["error"] = exc
+
+    t = threading.Thread(target=connect, name="dualarm-connect", daemon=True)
+    t.start()
+    t.join(CONNECT_TIMEOUT)
+    if t.is_alive():
+        raise ConnectionError(f"cannot reach the Dask scheduler at {scheduler}: nothing "
+                              f"there answered as a scheduler within {CONNECT_TIMEOUT:g} s")
+    exc = box.get("error")
+    if exc is not None:
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ConnectionError(f"cannot reach the Dask scheduler at {scheduler}: "
+                              f"{msg}") from None
+    client = box["client"]
+    try:
+        client.wait_for_workers(1, timeout=WORKER_TIMEOUT)
+    except (TimeoutError, OSError) as exc:
+        client.close()
+        raise ConnectionError(f"the Dask scheduler at {scheduler} has no worker (waited "
+                              f"{WORKER_TIMEOUT:g} s): start one with `dask worker "
+                              f"{scheduler}`") from exc
+    return client
+
+
 def analyze(paths: list[str], out_dir: str | os.PathLike, *, system=None,
             policy: str | StiffnessPolicy | None = None, degrees: bool = False,
             scheduler: str | None = None, workers: int | None = None,
             processes: bool = True, figures: bool = True, progress: bool = False,
-            chunk_rows: int = 65_536) -> list[dict]:
+            chunk_rows: int = 65_536, overwrite: bool = False) -> list[dict]:
     """Summarise many sessions on Dask and write the fleet reports into ``out_dir``.
 
     Parameters
@@ -311,6 +433,9 @@ def analyze(paths: list[str], out_dir: str | os.PathLike, *, system=None,
         (``processes=False``: threads, for tests)
     figures : write dc_histograms.png and near_misses.png (needs matplotlib)
     progress : sessions done on stderr
+    chunk_rows : rows a task reads at a time (memory per worker)
+    overwrite : replace reports that exist in ``out_dir`` (else FileExistsError, before
+        any work)
 
     Returns
     -------
@@ -327,14 +452,19 @@ def analyze(paths: list[str], out_dir: str | os.PathLike, *, system=None,
     """
     files = expand_paths(list(paths))
     if not files:
-        raise ValueError(f"no session log in {' '.join(map(str, paths))}")
+        raise ValueError(f"no session log in {' '.join(map(str, paths))} (a folder is read "
+                         "one level deep: 'DIR/**/*.parquet' reads its subfolders)")
+    out = Path(out_dir)
+    there = [out / n for n in REPORT_NAMES[: None if figures else 3] if (out / n).exists()]
+    if there and not overwrite:
+        raise FileExistsError(f"{', '.join(map(str, there))} exist; reports are never "
+                              "overwritten unless `overwrite=True`")
     _need_dask()
     require("pyarrow", extra="fleet", what="dualarm analyze")
     from dualarm.logs import as_log_system
 
     system = as_log_system(system)
     names = _session_names(files)
-    out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     client, cluster = _client(scheduler, workers, processes)
     bar = _Progress(len(files), progress)
@@ -342,7 +472,9 @@ def analyze(paths: list[str], out_dir: str | os.PathLike, *, system=None,
     try:
         from distributed import as_completed
 
-        futures = client.map(analyze_session, [str(f) for f in files], system=system,
+        # absolute paths: a worker runs in a folder of its own, maybe on another machine
+        futures = client.map(analyze_session, [os.path.abspath(f) for f in files],
+                             system=system,
                              policy=policy, degrees=degrees, chunk_rows=chunk_rows,
                              pure=False)
         index = {f.key: i for i, f in enumerate(futures)}
@@ -356,6 +488,7 @@ def analyze(paths: list[str], out_dir: str | os.PathLike, *, system=None,
                 why = f"task failed: {type(exc).__name__}: {exc}".splitlines()[0]
                 r = {"path": str(files[i]), "replayed": False, "error": f"{files[i]}: {why}",
                      **Summary().result()}
+            r["path"] = str(files[i])   # the path as given
             results[i] = r
             bar.step(r["rows"], names[i], r["error"])
     finally:
@@ -368,7 +501,7 @@ def analyze(paths: list[str], out_dir: str | os.PathLike, *, system=None,
     _write_sessions(out, rows)
     _write_fleet(out, rows, full, df, policy)
     if figures:
-        _write_figures(out, names, full, df)
+        _write_figures(out, names, full, rows, df)
     return rows
 
 
@@ -396,6 +529,7 @@ def _write_sessions(out: Path, rows: list[dict]) -> None:
              "detections": pa.int64(), "detected_rows": pa.int64(),
              "stop_rows": pa.int64(), "faults": pa.int64(),
              "faults_by_reason": pa.string(), "probably_degrees": pa.bool_(),
+             "probably_other_robot": pa.bool_(), "probably_radians": pa.bool_(),
              "replayed": pa.bool_(), "system": pa.string(), "error": pa.string()}
     units = {"min_dc_m": "m", "min_dc_t_s": "s", "time_below_df_s": "s"}
     schema = pa.schema([pa.field(c, types[c], metadata={"unit": units[c]} if c in units
@@ -409,18 +543,15 @@ def _write_sessions(out: Path, rows: list[dict]) -> None:
     for r in rows:
         note = r["error"] or "; ".join(
             x for x in (r.get("system_note", ""), *r.get("warnings", ()),
-                        "probably in degrees (most rows fault on limits)"
-                        if r["probably_degrees"] else "") if x)
+                        *session_doubts(r)) if x)
         faults = ", ".join(f"{k}: {v}" for k, v in json.loads(r["faults_by_reason"]).items())
         # a session not read, or with no judged row, has no verdict: no "0 detections"
-        judged = not r["error"] and r["rows"] and not unjudged(r)
-        if unjudged(r):
-            note = "; ".join(x for x in (note, "every row is a fault: nothing was judged") if x)
-        dets = r["detections"] if judged else "—"
+        dets = "—" if r["detections"] is None else r["detections"]
+        below = "—" if r["time_below_df_s"] is None else _f(r["time_below_df_s"], 3)
         lines.append(f"| {r['session']} | {r['rows']} | {_f(r['min_dc_m'], 4)} | "
                      f"{_f(r['min_dc_t_s'], 3)} | {r['min_dc_pair']} | "
-                     f"{_f(r['time_below_df_s'], 3) if judged else '—'} | {dets} | "
-                     f"{r['faults']} | "
+                     f"{below} | {dets} | "
+                     f"{'—' if r['faults'] is None else r['faults']} | "
                      f"{faults} | {(r['system'] or '—').replace('|', '/')} | "
                      f"{note.replace('|', '/')} |")
     (out / "sessions.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
@@ -439,8 +570,9 @@ def _write_fleet(out: Path, rows: list[dict], full: list[dict], threshold: float
     ok = [(r, f) for r, f in zip(rows, full, strict=True) if not r["error"]]
     failed = [r for r in rows if r["error"]]
     n_rows = sum(r["rows"] for r, _ in ok)
-    below = sum(r["time_below_df_s"] for r, _ in ok)
-    dets = sum(r["detections"] for r, _ in ok)
+    below = sum(r["time_below_df_s"] or 0.0 for r, _ in ok)   # None: no verdict
+    dets = sum(r["detections"] or 0 for r, _ in ok)
+    doubtful = [(r, session_doubts(r)) for r, _ in ok if session_doubts(r)]
     by_pair: Counter = Counter()
     faults: Counter = Counter()
     hist = np.zeros(DC_BIN_EDGES.size - 1, dtype=np.int64)
@@ -452,8 +584,9 @@ def _write_fleet(out: Path, rows: list[dict], full: list[dict], threshold: float
     kind = ("each session's recorded one, else paper" if policy is None else
             policy if isinstance(policy, str) else policy.kind)
     lines = ["# Fleet", "",
-             f"{len(rows)} sessions ({len(failed)} could not be read), {n_rows:,} rows; "
-             f"df = {threshold:.3f} m, policy {kind} (for the logs replayed).", "",
+             f"{len(rows)} sessions ({len(failed)} could not be read, {len(doubtful)} "
+             f"without a verdict or in doubt), {n_rows:,} rows; df = {threshold:.3f} m, "
+             f"policy {kind} (for the logs replayed).", "",
              *(f"- system: {label}: {k} session(s)" for label, k in
                Counter(r["system"] for r in rows if not r["error"]).items()), "",
              f"- time below df: {below:.3f} s",
@@ -469,10 +602,6 @@ def _write_fleet(out: Path, rows: list[dict], full: list[dict], threshold: float
                   f"max {q[4]:.4f}"]
     else:
         lines.append("- minimum dc: no row could be judged")
-    deg = [r["session"] for r, _ in ok if r["probably_degrees"]]
-    if deg:
-        lines.append(f"- probably in degrees (most rows fault on limits; replay with "
-                     f"--degrees): {', '.join(deg)}")
     lines += ["", "## Near misses per closest pair", "", "| pair | near misses |",
               "|---|---:|"]
     lines += [f"| {p or '?'} | {c} |" for p, c in sorted(by_pair.items(),
@@ -489,18 +618,27 @@ def _write_fleet(out: Path, rows: list[dict], full: list[dict], threshold: float
         for k in nz:
             groups[math.floor(DC_BIN_EDGES[k] * 10 + 1e-9) / 10] += int(hist[k])
         lines += [f"| {g:.1f} .. {g + 0.1:.1f} | {c:,} |" for g, c in sorted(groups.items())]
+    if doubtful:   # counted above only for what they judged: each is named
+        lines += ["", "## Sessions without a verdict or in doubt", ""]
+        lines += [f"- {r['session']}: {'; '.join(why)}" for r, why in doubtful]
     if failed:
         lines += ["", "## Sessions that could not be read", ""]
         lines += [f"- {r['session']}: {r['error']}" for r in failed]
     (out / "fleet.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
-def _write_figures(out: Path, names: list[str], full: list[dict], threshold: float
-                   ) -> list[Path]:
+def _write_figures(out: Path, names: list[str], full: list[dict], rows: list[dict],
+                   threshold: float) -> list[Path]:
     from dualarm._figures import new_figure, save_png, ticks
     from dualarm.analysis.replay import DC_BIN_EDGES
 
-    ok = [(n, f) for n, f in zip(names, full, strict=True) if not f["error"]]
+    # the sessions with a verdict; one in doubt is marked "(?)"; the others are counted
+    ok = [(n + (" (?)" if session_doubts(r) else ""), f)
+          for n, f, r in zip(names, full, rows, strict=True)
+          if not r["error"] and not unjudged(r)]
+    left_out = len(names) - len(ok)
+    missing = (f"; {left_out} session(s) not read or without a verdict not shown (fleet.md)"
+               if left_out else "")
     paths = []
     h = np.array([f["dc_hist"] for _, f in ok]) if ok else np.zeros((0, DC_BIN_EDGES.size - 1))
     fig = new_figure(figsize=(10, min(2 + 0.18 * max(len(ok), 8), 10)), dpi=110,
@@ -519,7 +657,7 @@ def _write_figures(out: Path, names: list[str], full: list[dict], threshold: flo
             ax.set_yticks(range(len(ok)), [n for n, _ in ok], fontsize=7)
     ax.set_xlabel("dc (m), 1 cm bins; rows that are not faults")
     ax.set_ylabel("session")
-    ax.set_title("dc histogram per session")
+    ax.set_title("dc histogram per session" + missing, fontsize=10 if missing else None)
     p = out / "dc_histograms.png"
     save_png(fig, p)
     paths.append(p)
@@ -543,7 +681,8 @@ def _write_figures(out: Path, names: list[str], full: list[dict], threshold: flo
     else:
         for ax in (a1, a2):
             ax.xaxis.set_major_locator(ticks(integer=True))
-    a1.set_title("near misses (detection episodes, dc < df) over the sessions")
+    a1.set_title("near misses (detection episodes, dc < df) over the sessions" + missing,
+                 fontsize=10 if missing else None)
     for k, (_, f) in enumerate(ok):
         m = f["near_misses"]
         if m:
@@ -551,7 +690,7 @@ def _write_figures(out: Path, names: list[str], full: list[dict], threshold: flo
                 f.get("t_end", 1.0) - f.get("t_start", 0.0), 1e-9) for x in m],
                 [x[1] for x in m], s=8, color="#1f6fb4")
     a2.axhline(threshold, color="#c0392b", ls="--", lw=1.2, label=f"df = {threshold:.3f} m")
-    a2.legend(loc="lower right", fontsize=8)
+    a2.legend(loc="best", fontsize=8)   # never over a point if it can help it
     a2.set_xlabel("session + fraction of the session's duration")
     a2.set_ylabel("smallest dc of the near miss (m)")
     a2.grid(alpha=0.3)

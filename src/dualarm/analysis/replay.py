@@ -478,7 +478,8 @@ def run_replay(source: Iterable, out_path: Path | None, system: DualArmSystem,
                                  fault_hold=fault_hold):
             if out_path is not None and writer is None:
                 tmp = out_path.with_name(f".{out_path.stem}.partial{out_path.suffix}")
-                writer = LogFileWriter(tmp, extra_columns=tuple(res.extra), system=record)
+                writer = LogFileWriter(tmp, extra_columns=tuple(res.extra), system=record,
+                                       overwrite=True)   # its own temporary file
                 behind = _WriteBehind(writer.write)
             if behind is not None:
                 behind.put(res)

@@ -381,7 +381,7 @@ def register(subparsers) -> None:
 
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
-    from dualarm.analysis.fleet import analyze
+    from dualarm.analysis.fleet import REPORT_NAMES, analyze
     from dualarm.logs import log_system
 
     cfg = load_system_arg(args.config, preset=preset_arg(args))
@@ -389,7 +389,7 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     # each session's recorded policy unless --policy / [monitor] names one
     policy = policy_arg(args, cfg) if policy_given(args, cfg) else None
     out = check_out_dir(args.out)
-    refuse_existing([out / n for n in ANALYZE_OUTPUTS[: None if not args.no_figures else 3]],
+    refuse_existing([out / n for n in REPORT_NAMES[: None if not args.no_figures else 3]],
                     overwrite=args.overwrite, noun="a report")
     given = None   # each session's recorded system, else the default preset
     if args.config is not None or args.preset is not None:
@@ -397,7 +397,8 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     try:
         rows = analyze(args.paths, out, system=given, policy=policy,
                        degrees=args.degrees, scheduler=args.scheduler, workers=args.workers,
-                       figures=not args.no_figures, progress=True)
+                       figures=not args.no_figures, progress=True,
+                       overwrite=True)   # refused above unless --overwrite
     except (ValueError, ConnectionError, ImportError) as exc:
         raise CLIError(str(exc)) from exc
     except OSError as exc:
@@ -411,20 +412,26 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         print(f"  could not read {r['session']}: {r['error']}")  # the error names the file
     for r in rows:   # what the readers left out (e.g. a cut last line), one line each
         say_warnings("analyze", r["warnings"])
-    degrees = [r for r in rows if r["probably_degrees"] and not r["error"]]
-    for r in degrees:
-        print(f"  note: {r['session']}: most rows fault on joint limits, angles beyond ±2π "
-              "rad: probably in degrees (analyze it with --degrees)")
-    # a session whose every row is a fault was not judged: its "0 detections" is no verdict
-    from dualarm.analysis.fleet import expand_paths, unjudged
+    # a session with no verdict, or one in doubt (degrees, another robot, radians given
+    # as degrees), is named: its counts are not "no near miss"
+    from dualarm.analysis.fleet import expand_paths, repeated_paths, session_doubts
 
-    not_judged = [r for r in rows if unjudged(r)]
-    for r in not_judged:
-        print(f"  note: {r['session']}: every row is a fault: nothing was judged (its 0 "
-              "detections are no verdict)")
+    doubtful = [(r, session_doubts(r)) for r in rows if session_doubts(r)]
+    for r, why in doubtful:
+        print(f"  note: {r['session']}: {'; '.join(why)}")
+    repeated = repeated_paths(args.paths)
+    if repeated:
+        print(f"  note: {len(repeated)} of the paths name a session already given (each "
+              f"counted once): {', '.join(map(str, repeated[:5]))}"
+              f"{' ...' if len(repeated) > 5 else ''}")
     print(f"wrote {out / 'sessions.parquet'}, {out / 'sessions.md'}, {out / 'fleet.md'}"
           + ("" if args.no_figures else
              f", {out / 'dc_histograms.png'}, {out / 'near_misses.png'}"))
+    if args.no_figures:   # figures of another analysis beside these reports: say so
+        stale = [n for n in REPORT_NAMES[3:] if (out / n).exists()]
+        if stale:
+            print(f"  note: {', '.join(stale)} in {out} are not of these sessions (not "
+                  "written: --no-figures)")
     empty = [p for p in args.paths if not expand_paths([p])]   # a folder or pattern: no log
     for p in empty:
         print(f"  note: {p} matches no session log (*.csv, *.parquet, *.pq)")
@@ -433,12 +440,9 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         why.append(f"{len(empty)} of {len(args.paths)} PATHS match no session log")
     if failed:
         why.append(f"{len(failed)} of {len(rows)} sessions could not be read")
-    if degrees:
-        why.append(f"{len(degrees)} of {len(rows)} sessions fault on joint limits in most "
-                   "rows (probably in degrees)")
-    if not_judged:
-        why.append(f"{len(not_judged)} of {len(rows)} sessions have no judged row (every row "
-                   "a fault)")
+    if doubtful:
+        why.append(f"{len(doubtful)} of {len(rows)} sessions have no verdict or one in doubt "
+                   "(the notes above)")
     if why:
         print(f"dualarm analyze: {'; '.join(why)} (exit status 1)", file=sys.stderr,
               flush=True)
@@ -463,9 +467,6 @@ def _system_lines(rows: list[dict], given) -> list[str]:
     return lines
 
 
-#: What ``dualarm analyze`` writes into ``--out``: the tables, then the figures.
-ANALYZE_OUTPUTS = ("sessions.parquet", "sessions.md", "fleet.md", "dc_histograms.png",
-                   "near_misses.png")
 
 
 def _register_analyze(subparsers) -> None:

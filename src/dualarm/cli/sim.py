@@ -195,7 +195,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
                 mo = mo.variant(approach_time=args.approach_time, scale=args.offset_scale)
             res = simulate(cfg.system, mo, policy, monitor=not args.no_monitor,
                            duration=args.duration, progress=not args.quiet, log_path=csv,
-                           geometry=geometry, **opts)
+                           overwrite=args.overwrite, geometry=geometry, **opts)
         except ValueError as exc:
             raise user_error(exc, _SIM_FLAGS, prefix=f"motion {name}: ") from exc
         files = [csv]

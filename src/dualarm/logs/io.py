@@ -41,15 +41,20 @@ class LogFileWriter:
     strings, row groups of ``row_group_rows`` rows. ``columns`` selects schema columns
     (e.g. REPLAY_COLUMNS; None: LOG_COLUMNS, and ``link_pair`` when ``system`` is
     per-link); ``extra_columns`` come after them, as text. ``system`` (a DualArmSystem or
-    LogSystem; None: none) is recorded in the file. Use as a context manager; on an
-    exception the partial file is removed.
+    LogSystem; None: none) is recorded in the file. A file that exists is refused
+    (FileExistsError) unless ``overwrite=True``: a log is never replaced by accident. Use
+    as a context manager; on an exception the partial file is removed.
     """
 
     def __init__(self, path: str | os.PathLike, *, columns: tuple[str, ...] | None = None,
                  extra_columns: tuple[str, ...] = (),
-                 row_group_rows: int = ROW_GROUP_ROWS, system=None) -> None:
+                 row_group_rows: int = ROW_GROUP_ROWS, system=None,
+                 overwrite: bool = False) -> None:
         self.path = Path(path)
         self.format = log_format(self.path)
+        if not overwrite and os.path.lexists(self.path):
+            raise FileExistsError(f"{self.path} exists; a log is never overwritten unless "
+                                  "`overwrite=True`")
         self.extra_columns = tuple(extra_columns)
         clash = set(self.extra_columns) & {*LOG_COLUMNS, LINK_PAIR}
         if clash:
@@ -106,7 +111,8 @@ class LogFileWriter:
 
 
 def write_log(path: str | os.PathLike, log: Log, *, chunk: int = 50_000,
-              progress=None, columns: tuple[str, ...] | None = None, system=None) -> None:
+              progress=None, columns: tuple[str, ...] | None = None, system=None,
+              overwrite: bool = False) -> None:
     """Write a whole :class:`Log` in the schema's column order, then its extra columns.
 
     CSV or Parquet by the file name (``.parquet`` / ``.pq``: Parquet, else CSV; see
@@ -116,10 +122,13 @@ def write_log(path: str | os.PathLike, log: Log, *, chunk: int = 50_000,
     is per-link or the log has the column (``log.present``). NaN/inf are written as empty
     fields (CSV) or null (Parquet). ``system`` (a DualArmSystem or LogSystem) is recorded
     in the file (None: ``log.system`` if it has one, else none). ``progress``, if given, is
-    called as ``progress(rows_done, rows)`` after each chunk of ``chunk`` rows.
+    called as ``progress(rows_done, rows)`` after each chunk of ``chunk`` rows. A file
+    that exists is refused unless ``overwrite=True``.
 
     Raises
     ------
+    FileExistsError
+        ``path`` exists and ``overwrite`` is False (nothing is written).
     ValueError
         A field of the wrong shape, or text containing a comma, quote or newline.
     ImportError
@@ -139,7 +148,7 @@ def write_log(path: str | os.PathLike, log: Log, *, chunk: int = 50_000,
     if columns is None and LINK_PAIR in log.present and not link_columns(record):
         columns = (*LOG_COLUMNS, LINK_PAIR)
     with LogFileWriter(path, columns=columns, extra_columns=extra_cols,
-                       system=record) as w:
+                       system=record, overwrite=overwrite) as w:
         for start in range(0, n, chunk):
             stop = min(n, start + chunk)
             w.write(log.take(slice(start, stop)))

@@ -246,6 +246,7 @@ class _Progress:
 def simulate(system: DualArmSystem, motion: str | Motion, policy: str | StiffnessPolicy =
              "paper", *, monitor: bool = True, duration: float | None = None,
              progress: bool = True, log_path: str | Path | None = None,
+             overwrite: bool = False,
              hand: HandParams | None = None, gains: ImpedanceGains | None = None,
              spec: ModelSpec | None = None, repulsion_at: str = "ee",
              geometry: str | None = None) -> SimResult:
@@ -267,7 +268,8 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
     progress : bool
         Draw a progress bar on stderr.
     log_path : path, optional
-        Also write the log there (CSV, dualarm.logs format).
+        Also write the log there (CSV, dualarm.logs format); a file that exists is refused
+        (FileExistsError) unless ``overwrite=True``.
     hand, gains, spec : optional
         Tester hand, impedance controller and model parameters (defaults documented in
         dualarm.sim.tester, .controller and .model).
@@ -296,6 +298,9 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
     if repulsion_at not in ("ee", "witness"):
         raise ValueError(f"Expected `repulsion_at` to be 'ee' or 'witness', got "
                          f"{repulsion_at!r}")
+    if log_path is not None and not overwrite and Path(log_path).exists():
+        raise FileExistsError(f"{log_path} exists; a log is never overwritten unless "
+                              "`overwrite=True`")   # before the run, not after it
     mo = get_motion(motion, system=system)
     pol = policy if isinstance(policy, StiffnessPolicy) else StiffnessPolicy(kind=policy)
     if duration is None:
@@ -364,7 +369,8 @@ def simulate(system: DualArmSystem, motion: str | Motion, policy: str | Stiffnes
     res.wall_time = time.perf_counter() - t_wall
     if log_path is not None:
         # the rows' verdicts are the monitor's (applied or not): the log records its settings
-        write_log(log_path, res.log, system=log_system(system, monitor=settings_record(pol, 0.0)))
+        write_log(log_path, res.log, system=log_system(system, monitor=settings_record(pol, 0.0)),
+                  overwrite=overwrite)
         res.path = Path(log_path)
     return res
 
