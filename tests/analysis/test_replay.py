@@ -609,3 +609,16 @@ def test_a_failed_write_leaves_no_output(tmp_path, monkeypatch):
     with pytest.raises(OSError, match="No space left"):
         run_replay(open_log(src, chunk_rows=20), out, SYSTEM)
     assert not out.exists() and list(out.parent.glob("*")) == []
+
+
+def test_a_replayed_log_carries_the_system_and_settings_that_judged_it(tmp_path):
+    from dualarm.logs import log_system, read_log, write_log
+    from dualarm.monitor import StiffnessPolicy, settings_from_record
+
+    recorded = read_log(DATA / "replay_small.csv")
+    out = replay(recorded, SYSTEM, "hysteresis", fault_hold=0.1)
+    assert out.system.digest == log_system(SYSTEM).digest
+    assert settings_from_record(out.system.monitor) == (StiffnessPolicy("hysteresis"), 0.1)
+    write_log(tmp_path / "r.csv", out)          # written with it, read back with it
+    back = read_log(tmp_path / "r.csv").system
+    assert back.digest == out.system.digest and back.monitor == out.system.monitor

@@ -263,7 +263,7 @@ def analyze_session(path: str | os.PathLike, system=None,
                          if rec is not None and rec.monitor is not None else ("paper", 0.0))
         if not full:
             res["policy"] = pol if isinstance(pol, str) else pol.kind
-        chunks = iter(reader) if full else replay_stream(reader, judge.system, pol,
+        chunks = iter(reader) if full else replay_stream(reader, judge, pol,
                                                          degrees=degrees, fault_hold=hold,
                                                          key_points=False)
         acc = Summary(threshold=threshold)

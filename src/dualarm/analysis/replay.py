@@ -156,24 +156,39 @@ def replay_stream(chunks: Iterable, system: DualArmSystem,
     :func:`dualarm.logs.open_log`) or of tuples ``(t, q_left, q_right[, fault])``
     ((n,) s, (n, 7) rad or degrees, (n, 7), (n,) str). One monitor runs across the
     chunks, so the rows are exactly those of ``replay`` of the whole log, and memory is
-    that of one chunk whatever the length. ``fault_hold`` (s) is the monitor's
+    that of one chunk whatever the length. ``system``: a DualArmSystem, or the
+    dualarm.logs.LogSystem naming it; each chunk's ``system`` records it with the
+    monitor's settings (:attr:`dualarm.logs.LogSystem.monitor`). ``fault_hold`` (s) is the monitor's
     (:class:`dualarm.monitor.CollisionMonitor`). ``key_points=False`` is the fast path of a
     summary (:class:`Summary`, ``dualarm analyze``): the key points are not computed and
     ``key_left``/``key_right`` are read-only NaN views; every other column is the same.
     """
-    from dualarm.distance.system import DualArmSystem
-    from dualarm.monitor import CollisionMonitor
+    import dataclasses
 
+    from dualarm.distance.system import DualArmSystem
+    from dualarm.logs import LogSystem, as_log_system
+    from dualarm.monitor import CollisionMonitor, StiffnessPolicy, settings_record
+
+    given = system
+    if isinstance(system, LogSystem):
+        system = system.system
     if not isinstance(system, DualArmSystem):
-        raise ValueError(f"Expected `system` to be a DualArmSystem, got "
+        raise ValueError(f"Expected `system` to be a DualArmSystem or LogSystem, got "
                          f"{type(system).__name__}")
     n = (system.left.n_joints, system.right.n_joints)
     if n != (7, 7):
         raise ValueError(f"Expected a system of two 7-joint arms (a log carries 7 angles per "
                          f"arm), got arms of {n[0]} and {n[1]} joints")
+    if isinstance(policy, str):
+        policy = StiffnessPolicy(kind=policy)
     mon = CollisionMonitor(system, policy, fault_hold=fault_hold)
+    # each chunk records the system and the monitor settings that judged it
+    record = dataclasses.replace(as_log_system(given),
+                                 monitor=settings_record(mon.policy, mon.fault_hold))
     for chunk in chunks:
-        yield _replay_chunk(_as_chunk(chunk), mon, system, degrees, key_points)
+        out = _replay_chunk(_as_chunk(chunk), mon, system, degrees, key_points)
+        out.system = record
+        yield out
 
 
 def replay(log: Log, system: DualArmSystem, policy: str | StiffnessPolicy = "paper", *,
@@ -202,7 +217,9 @@ def replay(log: Log, system: DualArmSystem, policy: str | StiffnessPolicy = "pap
     Returns
     -------
     Log
-        A new log with every schema column: t (s), q (rad), key points B..E (n, 4, 3) m
+        A new log, its ``system`` the one it was judged with and the monitor's settings
+        (written with it by :func:`dualarm.logs.write_log`), with every schema column:
+        t (s), q (rad), key points B..E (n, 4, 3) m
         (also for out-of-limit rows; NaN where the angles are not finite), d, dc (m), pair,
         state, stiffness_left/right (N/m), threshold (m, df in effect), repulsion_left/right
         (n, 3) N and fault from :meth:`CollisionMonitor.run` (out-of-limit and
@@ -474,7 +491,7 @@ def run_replay(source: Iterable, out_path: Path | None, system: DualArmSystem,
     behind = None
     tmp = None
     try:
-        for res in replay_stream(source, system, policy, degrees=degrees,
+        for res in replay_stream(source, record, policy, degrees=degrees,
                                  fault_hold=fault_hold):
             if out_path is not None and writer is None:
                 tmp = out_path.with_name(f".{out_path.stem}.partial{out_path.suffix}")
