@@ -148,9 +148,38 @@ def test_writer_rejects_bad_input(tmp_path):
 
 def test_write_log_rejects_commas_in_text(tmp_path):
     log = random_log(np.random.default_rng(4), 3)
-    log.fault[1] = "a,b"
-    with pytest.raises(ValueError, match=r"`fault`.*commas"):
+    log.extra = {"note": np.array(["x", "a,b", "y"], dtype=object)}
+    with pytest.raises(ValueError, match=r"`note`.*commas"):
         write_log(tmp_path / "a.csv", log)
+    assert not (tmp_path / "a.csv").exists()
+
+
+def test_write_log_refuses_values_it_could_not_read_back(tmp_path):
+    """A pair index beyond the segments, a state or fault that is none of the monitor's,
+    an extra column name with a comma: refused before the file is created."""
+    for field, value, match in (("pair", [5, 5], r"`pair` .* -1 \(none\) to 3, got 5"),
+                                ("pair", [-2, 0], "got -2"),
+                                ("state", "bogus", "`state` .* got 'bogus'"),
+                                ("fault", "gremlins", "`fault` .* got 'gremlins'")):
+        log = random_log(np.random.default_rng(4), 3)
+        getattr(log, field)[1] = value
+        with pytest.raises(ValueError, match=match):
+            write_log(tmp_path / "a.csv", log)
+        assert not (tmp_path / "a.csv").exists()
+    log = random_log(np.random.default_rng(4), 3)
+    log.extra = {"a,b": np.array(["1"] * 3, dtype=object)}
+    with pytest.raises(ValueError, match="extra column name 'a,b'"):
+        write_log(tmp_path / "a.csv", log)
+    # and a fault code that is none of the monitor's is refused on read, naming the line
+    write_log(tmp_path / "b.csv", random_log(np.random.default_rng(4), 3))
+    lines = (tmp_path / "b.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    f = lines[2].split(",")
+    f[header.index("fault")] = "gremlins"
+    lines[2] = ",".join(f)
+    (tmp_path / "b.csv").write_text("\n".join(lines) + "\n")
+    with pytest.raises(LogFormatError, match=r"b\.csv:3: .*fault.*'gremlins'"):
+        read_log(tmp_path / "b.csv")
 
 
 def test_extreme_values_round_trip(tmp_path):
@@ -283,12 +312,12 @@ def test_many_distinct_text_values(tmp_path):
     """Beyond the interned vocabulary text values are read one by one, in order."""
     rng = np.random.default_rng(6)
     log = random_log(rng, 300)
-    log.extra = {"seq": np.array([f"s{i}" for i in range(300)], dtype=object)}
-    log.fault = np.array([f"f{i % 100}" for i in range(300)], dtype=object)
+    log.extra = {"seq": np.array([f"s{i}" for i in range(300)], dtype=object),
+                 "tag": np.array([f"f{i % 100}" for i in range(300)], dtype=object)}
     write_log(tmp_path / "a.csv", log)
     back = read_log(tmp_path / "a.csv")
     assert list(back.extra["seq"]) == list(log.extra["seq"])
-    assert list(back.fault) == list(log.fault)
+    assert list(back.extra["tag"]) == list(log.extra["tag"])
 
 
 def test_pair_codes():

@@ -59,6 +59,10 @@ class LogFileWriter:
         clash = set(self.extra_columns) & {*LOG_COLUMNS, LINK_PAIR}
         if clash:
             raise ValueError(f"extra columns {sorted(clash)} clash with the log schema")
+        for c in self.extra_columns:
+            if any(ch in c for ch in ',\n\r"'):
+                raise ValueError(f"extra column name {c!r} may not contain commas, quotes "
+                                 "or newlines")
         self.system: LogSystem | None = as_log_system(system)
         schema = schema_columns(columns)
         if columns is None:
@@ -134,7 +138,7 @@ def write_log(path: str | os.PathLike, log: Log, *, chunk: int = 50_000,
     ImportError
         A Parquet file name without pyarrow installed.
     """
-    log.validate()
+    log.validate(values=True)   # before the file is created: what is written reads back
     n = len(log)
     extra_cols = tuple(log.extra)
     for c in extra_cols:

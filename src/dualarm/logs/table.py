@@ -31,7 +31,8 @@ from dualarm.logs.schema import (
     pair_code,
     parse_pair_code,
 )
-from dualarm.names import STATES
+from dualarm.model.arm import SEGMENTS
+from dualarm.names import FAULTS, STATES
 
 if TYPE_CHECKING:
     from dualarm.logs.system import LogSystem
@@ -172,8 +173,11 @@ class Log:
                  self.force_right[:, None], self.d[:, None], self.dc[:, None]]
         return np.concatenate(parts, axis=1)
 
-    def validate(self) -> None:
-        """Raise ValueError if an array has the wrong shape."""
+    def validate(self, *, values: bool = False) -> None:
+        """Raise ValueError if an array has the wrong shape; with ``values``, also if a
+        value cannot be written and read back as itself: a ``pair`` index outside -1..3, a
+        ``state`` outside STATES (or ""), a ``fault`` outside FAULTS, an extra column
+        name with a comma, quote or line break."""
         n = len(self)
         want = {"t": (n,), "q_left": (n, 7), "q_right": (n, 7), "key_left": (n, 4, 3),
                 "key_right": (n, 4, 3), "force_left": (n,), "force_right": (n,), "d": (n,),
@@ -185,6 +189,28 @@ class Log:
             if got != want[name]:
                 raise ValueError(f"Expected log field `{name}` to have shape "
                                  f"{want[name]}, got {got}")
+        if not values:
+            return
+        pair = np.asarray(self.pair)
+        if pair.size and (pair.dtype.kind not in "iu" or pair.min() < -1
+                          or pair.max() >= len(SEGMENTS)):
+            bad = pair[(pair < -1) | (pair >= len(SEGMENTS))] if pair.dtype.kind in "iu" \
+                else pair.ravel()
+            raise ValueError(f"Expected log field `pair` to hold segment indices -1 (none) "
+                             f"to {len(SEGMENTS) - 1}, got {bad.ravel()[0].item()!r}")
+        for name, allowed in (("state", ("", *STATES)), ("fault", FAULTS)):
+            words = {str(w) for w in np.unique(np.asarray(getattr(self, name),
+                                                          dtype=object).astype(str))}
+            wrong = sorted(words - set(allowed))
+            if wrong:
+                raise ValueError(f"Expected log field `{name}` to hold only {allowed[1:]} or "
+                                 f"\"\", got {wrong[0]!r}")
+        for c in self.extra:
+            try:
+                check_text(c)
+            except ValueError:
+                raise ValueError(f"extra column name {c!r} may not contain commas, quotes or "
+                                 "newlines") from None
 
 def concat_logs(parts: list[Log]) -> Log:
     """One Log of the rows of ``parts`` in order (their columns as in the first)."""
@@ -364,6 +390,12 @@ def log_from_columns(n: int, header: tuple[str, ...], num: dict, text: dict,
             if wrong:
                 r, w = min(wrong)
                 bad(r, c, f"expected {', '.join(states[:-1])} or {states[-1]}, got {w!r}")
+        if c == "fault":
+            first = first_rows(codes, len(words))
+            wrong = [(first[k], w) for k, w in enumerate(words) if w not in FAULTS]
+            if wrong:
+                r, w = min(wrong)
+                bad(r, c, f"expected a fault code of dualarm.monitor.FAULTS or \"\", got {w!r}")
         table = np.empty(len(words), dtype=object)
         table[:] = words
         values = table[codes]
