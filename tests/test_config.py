@@ -583,3 +583,10 @@ def test_a_saved_preset_is_named_in_a_process_that_has_not_built_it(tmp_path):
                        timeout=300)
     assert r.returncode == 0, r.stderr
     assert r.stdout.split() == list(PRESETS)
+
+
+def test_a_config_that_is_not_utf8_names_the_file_and_line(tmp_path):
+    path = tmp_path / "b.toml"
+    path.write_bytes(b"[system]\nthreshold = 0.2 # \xff\n")
+    with pytest.raises(ValueError, match=r"b\.toml:2: not UTF-8 text \(byte 0xff\)"):
+        load_config(path)

@@ -7,6 +7,27 @@ import numpy as np
 from dualarm._tolerances import TOL
 
 
+def as_real_array(x: object, name: str, *, what: str = "") -> np.ndarray:
+    """Return ``x`` as a float64 array of real numbers: integers and floats are taken;
+    complex numbers, text, booleans and objects that are not numbers raise ValueError
+    naming ``name`` (NumPy would drop an imaginary part with a warning, or read ``"0"`` as
+    0). ``what``, e.g. ``", shape (..., 7), rad"``, ends the message."""
+    try:
+        arr = x if isinstance(x, np.ndarray) else np.asarray(x)
+    except (TypeError, ValueError) as exc:   # ragged nested lists
+        raise ValueError(f"Expected `{name}` to be numeric (real numbers{what}), got "
+                         f"{type(x).__name__}") from exc
+    kind = arr.dtype.kind
+    if kind == "O" and all(isinstance(v, (int, float, np.integer, np.floating))
+                           and not isinstance(v, bool) for v in arr.flat):
+        kind = "f"
+    if kind not in "iuf":
+        got = ("objects that are not all numbers" if arr.dtype.kind == "O"
+               else f"{arr.dtype.name} values")
+        raise ValueError(f"Expected `{name}` to be numeric (real numbers{what}), got {got}")
+    return arr.astype(np.float64, copy=False)
+
+
 def check_finite_array(x: object, name: str, *, last: tuple[int, ...] | None = None,
                        ndim: int | None = None) -> np.ndarray:
     """Return ``x`` as a float64 array; raise if its trailing shape or values are wrong.
@@ -14,10 +35,7 @@ def check_finite_array(x: object, name: str, *, last: tuple[int, ...] | None = N
     ``last`` is the required trailing shape (e.g. ``(7,)`` or ``(4, 4)``); ``ndim`` an exact
     number of dimensions.
     """
-    try:
-        arr = np.asarray(x, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"Expected `{name}` to be numeric, got {type(x).__name__}") from exc
+    arr = as_real_array(x, name)
     if last is not None:
         k = len(last)
         if arr.ndim < k or arr.shape[arr.ndim - k:] != tuple(last):

@@ -784,6 +784,10 @@ def load_config(path: str | Path | None, *, preset: str | None = None,
             text = path.read_text(encoding="utf-8")
         except OSError as exc:
             raise ValueError(f"cannot read config file {path}: {exc.strerror}") from exc
+        except UnicodeDecodeError as exc:   # TOML is UTF-8
+            line = path.read_bytes()[:exc.start].count(b"\n") + 1
+            raise ValueError(f"{path}:{line}: not UTF-8 text (byte {exc.object[exc.start]:#04x}"
+                             "); a TOML file is UTF-8") from None
         try:
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:

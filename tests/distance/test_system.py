@@ -584,3 +584,20 @@ def test_parallel_segments_in_a_batch():
         best, _ = brute_force(system, QL[k], QR[k])
         assert res.distance[k] == pytest.approx(best[1], abs=1e-12)
     assert res.distance[0] == pytest.approx(0.5, abs=1e-12)
+
+
+def test_joint_values_must_be_real_numbers():
+    import warnings
+
+    system = DualArmSystem.paper()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")   # no ComplexWarning: refused before NumPy casts
+        for bad, got in ((np.zeros(7) + 1j, "complex128 values"), (["0"] * 7, "str"),
+                         ([True] * 7, "bool values"),
+                         (np.array([0.0] * 6 + [None], dtype=object), "not all numbers")):
+            with pytest.raises(ValueError,
+                               match=rf"`q_left` to be numeric \(real numbers.*got .*{got}"):
+                system.min_distance(bad, np.zeros(7))
+    one = system.min_distance(np.zeros(7), np.zeros(7)).clearance
+    assert system.min_distance([0] * 7, np.zeros(7, dtype=np.float32)).clearance == one
+    assert system.min_distance(np.zeros(7, dtype=object), np.zeros(7)).clearance == one

@@ -701,3 +701,11 @@ def test_a_read_log_gives_absent_columns_as_read_only_nan_and_its_own_arrays(tmp
     write_log(tmp_path / f"again{suffix}", back)  # the views are written as NaN / ""
     again = read_log(tmp_path / f"again{suffix}")
     assert np.isnan(again.dc).all() and again.q_left[0, 0] == 0.0
+
+
+def test_log_writer_names_a_field_of_the_wrong_shape(tmp_path):
+    with LogWriter(tmp_path / "a.csv") as w:
+        with pytest.raises(ValueError, match=r"`q_left` to have 7 values, got shape \(6,\)"):
+            w.append(t=0.0, q_left=np.zeros(6), q_right=np.zeros(7))
+        w.append(t=0.0, q_left=np.zeros(7), q_right=np.zeros(7))
+    assert len(read_log(tmp_path / "a.csv")) == 1

@@ -521,3 +521,25 @@ def test_new_policy_validation():
     with pytest.raises(ValueError, match="`hold_time`"):
         StiffnessPolicy("stop", hold_time=-1.0)
     assert StiffnessPolicy.from_dict({"policy": "combined", "rep_force": 50}).rep_force == 50
+
+
+def test_velocities_of_the_wrong_shape_are_a_fault_never_ignored():
+    mon = CollisionMonitor(DualArmSystem.paper(), "speed-aware")
+    q = np.zeros(7)
+    for k, (vl, vr, fault) in enumerate(((np.zeros(7), np.zeros(3), "shape_right"),
+                                         (np.zeros(6), np.zeros(7), "shape_left"),
+                                         (np.zeros(7), None, "shape_right"),
+                                         ([0.0] * 7, np.zeros(7), ""))):
+        r = mon.step(0.001 * (k + 1), q, q, qdot_left=vl, qdot_right=vr)
+        assert r.fault == fault, (k, r)
+        assert r.state == ("fault" if fault else "safe")
+
+
+def test_the_speed_aware_threshold_of_an_unknown_speed_is_an_error():
+    from dualarm.monitor import StiffnessPolicy
+
+    pol = StiffnessPolicy("speed-aware")
+    assert pol.threshold(0.2, -1.0) == 0.2 and pol.threshold(0.2, 0.5) > 0.2
+    for v in (math.nan, math.inf):
+        with pytest.raises(ValueError, match="finite `closing_speed`"):
+            pol.threshold(0.2, v)

@@ -13,7 +13,7 @@ from collections.abc import Iterable
 import numpy as np
 
 from dualarm import _aot
-from dualarm._checks import check_nonnegative, check_rigid_transform
+from dualarm._checks import as_real_array, check_nonnegative, check_rigid_transform
 from dualarm._tolerances import TOL
 from dualarm.distance import _layout as KP
 from dualarm.distance.shoulders import check_skip_pairs
@@ -135,11 +135,7 @@ _new_result = object.__new__
 
 
 def _as_float(x, name: str, n: int = 7) -> np.ndarray:
-    try:
-        return np.asarray(x, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"Expected `{name}` to be numeric, shape (..., {n}), rad; "
-                         f"got {type(x).__name__}") from exc
+    return as_real_array(x, name, what=f", shape (..., {n}), rad")
 
 
 def _check_pairs(pairs) -> tuple[tuple[int, int], ...]:
@@ -719,7 +715,8 @@ class DualArmSystem:
     # -- kinematics ----------------------------------------------------------------------
     def key_points(self, q_left, q_right, *, check_limits: bool = True
                    ) -> tuple[np.ndarray, np.ndarray]:
-        """Key points A..E of both arms in O_base.
+        """Key points A..E of both arms in O_base, each arm on its own (the two batch
+        shapes need not match: they are not broadcast against each other).
 
         Parameters
         ----------

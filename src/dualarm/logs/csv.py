@@ -181,11 +181,15 @@ def _vocabulary(words: list[list[bytes]]) -> tuple[np.ndarray, np.ndarray, np.nd
             np.array(offs, dtype=np.int64))
 
 
-def _vector(v, n: int) -> list[float]:
-    """(n,) floats of an array-like, NaN for None."""
+def _vector(v, n: int, name: str) -> list[float]:
+    """(n,) floats of an array-like (n values, or one for all), NaN for None; ValueError
+    naming the field ``name`` for another number of values."""
     if v is None:
         return [math.nan] * n
-    return np.broadcast_to(np.asarray(v, dtype=float).reshape(-1), (n,)).tolist()
+    flat = np.asarray(v, dtype=float).reshape(-1)
+    if flat.size not in (1, n):
+        raise ValueError(f"Expected `{name}` to have {n} values, got shape {np.shape(v)}")
+    return np.broadcast_to(flat, (n,)).tolist()
 
 
 class LogWriter:
@@ -263,10 +267,12 @@ class LogWriter:
         unknown = set(extra) - set(self.extra_columns)
         if unknown:
             raise ValueError(f"unknown extra column(s) {sorted(unknown)}")
-        num = [float(t), *_vector(q_left, 7), *_vector(q_right, 7), *_vector(key_left, 12),
-               *_vector(key_right, 12), float(force_left), float(force_right), float(d),
+        num = [float(t), *_vector(q_left, 7, "q_left"), *_vector(q_right, 7, "q_right"),
+               *_vector(key_left, 12, "key_left"), *_vector(key_right, 12, "key_right"),
+               float(force_left), float(force_right), float(d),
                float(dc), float(stiffness_left), float(stiffness_right), float(threshold),
-               *_vector(repulsion_left, 3), *_vector(repulsion_right, 3)]
+               *_vector(repulsion_left, 3, "repulsion_left"),
+               *_vector(repulsion_right, 3, "repulsion_right")]
         texts = [pair_code(int(pair[0]), int(pair[1])), str(state), check_text(fault)]
         if self._names is not None:
             texts.append(check_text(link_pair_code(self._names, int(elements[0]),

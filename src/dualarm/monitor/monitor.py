@@ -427,9 +427,10 @@ class CollisionMonitor:
             A fault found upstream (e.g. "stale_left" from a watchdog); forces the fault
             state with that reason.
         qdot_left, qdot_right : array_like, shape (7,), rad/s, optional
-            Joint velocities; the closing speed of the closest pair is computed from them
-            (:func:`closing_speed`). Without them (or if not finite) the policies use the
-            rate of fall of dc between ticks.
+            Joint velocities, both or neither; the closing speed of the closest pair is
+            computed from them (:func:`closing_speed`). Without them (or if not finite)
+            the policies use the rate of fall of dc between ticks. One given without the
+            other, or of another shape, is a ``shape_left``/``shape_right`` fault.
         saturated : bool
             A joint torque of either arm is at its limit (protective stop trigger of the
             "stop" and "combined" policies while dc keeps falling).
@@ -514,6 +515,13 @@ class CollisionMonitor:
         if fault and code == 0:
             raise ValueError(f"unknown fault {fault!r}")
         code = code or fl or fr
+        if qdot_left is not None or qdot_right is not None:
+            # velocities given but not one per joint of each arm: a caller's mistake whose
+            # closing speed is unknown, so a fault (stiff), never a silent fallback
+            for v, side, n in ((qdot_left, "left", self._kern.n_left),
+                               (qdot_right, "right", self._kern.n_right)):
+                if v is None or np.shape(v) != (n,):
+                    code = code or _FAULT_CODE[f"shape_{side}"]
         if not math.isfinite(t) or (math.isfinite(self._t_prev) and t <= self._t_prev):
             code = code or _FAULT_CODE["time"]
         d = dc = math.nan

@@ -212,10 +212,14 @@ class StiffnessPolicy:
         """The speed-aware threshold, m (ISO/TS 15066 speed-and-separation form).
 
         ``df + reaction_time * v + v**2 / (2 * brake_decel) + margin`` with
-        v = max(closing_speed, 0) m/s; for policies without it: df.
+        v = max(closing_speed, 0) m/s; for policies without it: df. A closing speed that is
+        not finite is a ValueError: an unknown speed has no threshold (the monitor then
+        uses the rate of fall of dc between ticks).
         """
         if "speed_aware" not in self.features:
             return float(df)
+        if not math.isfinite(float(closing_speed)):
+            raise ValueError(f"Expected a finite `closing_speed` (m/s), got {closing_speed!r}")
         v = max(float(closing_speed), 0.0)
         return float(df + self.reaction_time * v + v * v / (2.0 * self.brake_decel)
                      + self.margin)
