@@ -774,6 +774,20 @@ def load_config(path: str | Path | None, *, preset: str | None = None,
     ``[system] preset`` must agree if it gives one); else the file's ``[system] preset``,
     else ``default_preset`` (default :data:`dualarm.geometry.presets.DEFAULT_PRESET`, as
     on the command line).
+
+    Returns
+    -------
+    Config
+        ``.system`` (the DualArmSystem), ``.preset`` (its base preset's name), the
+        ``[monitor]``, ``[service]`` and ``[sim]`` settings and ``.sections`` (the tables
+        the file gave).
+
+    Raises
+    ------
+    ValueError
+        One line naming the file (and line, where there is one): a file that cannot be
+        read or is not UTF-8 TOML, an unknown key or section, a value of the wrong type,
+        unit or range.
     """
     if path is None:
         data: dict = {}

@@ -203,7 +203,10 @@ def open_log(path: str | os.PathLike, *, required: tuple[str, ...] = REPLAY_COLU
              chunk_rows: int = ROW_GROUP_ROWS) -> LogReader:
     """A :class:`LogReader` of a CSV or Parquet log (by the file name), for streaming.
 
-    The header (CSV) or schema (Parquet) and the recorded system are checked here: a
+    ``required``: the columns the file must have; ``chunk_rows``: about how many rows each
+    chunk of the iteration holds (Parquet: whole row groups; CSV: blocks of
+    ``CSV_BLOCK_BYTES``), which bounds the memory of a reader. The header (CSV) or schema
+    (Parquet) and the recorded system are checked here: a
     missing required column, a duplicate or empty name, a Parquet column of the wrong type,
     a damaged footer or system description raise LogFormatError.
     """

@@ -413,7 +413,16 @@ class Arm:
         return out
 
     def end_effector(self, q, *, check_limits: bool = True) -> np.ndarray:
-        """End-effector pose (tip composed with the tool), shape (..., 4, 4)."""
+        """End-effector pose (tip composed with the tool) in the arm's base frame.
+
+        Parameters
+        ----------
+        q : array_like, shape (..., n), rad (m for prismatic joints)
+
+        Returns
+        -------
+        ndarray, shape (..., 4, 4): homogeneous transforms, translation in m
+        """
         return self.frames(q, check_limits=check_limits)[..., -1, :, :]
 
     def key_points(self, q, *, check_limits: bool = True) -> np.ndarray:
@@ -439,9 +448,13 @@ class Arm:
     def link_poses(self, q, *, check_limits: bool = True) -> np.ndarray:
         """Pose of every link of :attr:`links` in the arm's base frame.
 
+        Parameters
+        ----------
+        q : array_like, shape (..., n), rad (m for prismatic joints)
+
         Returns
         -------
-        ndarray, shape (..., len(links), 4, 4)
+        ndarray, shape (..., len(links), 4, 4): homogeneous transforms, translation in m
         """
         F = self.frames(q, check_limits=check_limits)
         idx = [lk.frame for lk in self.links]

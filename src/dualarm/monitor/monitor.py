@@ -434,6 +434,13 @@ class CollisionMonitor:
         saturated : bool
             A joint torque of either arm is at its limit (protective stop trigger of the
             "stop" and "combined" policies while dc keeps falling).
+
+        Returns
+        -------
+        TickResult
+            dc, the state, the commands of this tick and the fault if any (the attributes
+            and their units: :class:`TickResult`). Never raises: an input it cannot judge
+            is a fault.
         """
         try:
             return self._step(t, q_left, q_right, fault, qdot_left, qdot_right, saturated)

@@ -585,7 +585,8 @@ class MonitorServer:
                                  out.row.q_right)
 
     def serve(self, *, duration: float | None = None, install_signals: bool = False) -> dict:
-        """Run until :meth:`stop`, SIGINT/SIGTERM (with ``install_signals``) or ``duration``.
+        """Run until :meth:`stop`, SIGINT/SIGTERM (with ``install_signals``) or ``duration``
+        (s; None: no limit).
 
         Returns :meth:`summary`. The log is flushed by :meth:`close`.
         """
