@@ -85,13 +85,13 @@ def test_round_trip_modified_system_and_sections():
     system = PAPER.replace(left=left, base_right=G @ PAPER.base_right, radius=radii,
                            threshold=0.123, pairs=[(0, 1), (3, 3)])
     cfg = Config(system=system, sections={"monitor": {"k_safe": 200.0, "policy": "smooth"},
-                                          "service": {"listen": 'a "quoted" \\ str'}})
+                                          "service": {"listen": 'a "quoted" \\ host:1'}})
     back = round_trip(cfg)
     assert_same_system(back.system, system, atol=1e-9)
     # every section is written, defaults included; the given keys win
     assert back.monitor.k_safe == 200.0 and back.monitor.policy == "smooth"
     assert back.monitor.k_stiff == 3000.0
-    assert back.service.listen == 'a "quoted" \\ str'
+    assert back.service.listen == 'a "quoted" \\ host:1'
     assert set(back.sections) == {"monitor", "service", "sim"}
     # and a second trip is a fixed point of the text
     assert config_to_toml(back) == config_to_toml(cfg)
@@ -590,3 +590,22 @@ def test_a_config_that_is_not_utf8_names_the_file_and_line(tmp_path):
     path.write_bytes(b"[system]\nthreshold = 0.2 # \xff\n")
     with pytest.raises(ValueError, match=r"b\.toml:2: not UTF-8 text \(byte 0xff\)"):
         load_config(path)
+
+
+def test_config_refuses_a_misspelt_waiver_a_bad_listen_and_limits_beyond_a_turn(tmp_path):
+    cases = (('allow_out_of_range = ["radiuss"]\n', r"allow_out_of_range names no key: "
+                                                    r"\['radiuss'\]"),
+             ('[service]\nlisten = "nohost"\n', r"\[service\] listen expects HOST:PORT"),
+             ('[service]\nlisten = "127.0.0.1:99999"\n', r"port in 0\.\.65535"),
+             ("[left]\nlower_deg = [-700, -120, -170, -120, -170, -120, -175]\n",
+              r"\[left\] lower_deg: 700 deg is beyond the plausible ±360 deg"))
+    for k, (text, match) in enumerate(cases):
+        path = tmp_path / f"c{k}.toml"
+        path.write_text(text)
+        with pytest.raises(ValueError, match=match):
+            load_config(path)
+    ok = tmp_path / "ok.toml"
+    ok.write_text('allow_out_of_range = ["left", "service.timeout"]\n'
+                  "[left]\nlower_deg = [-700, -120, -170, -120, -170, -120, -175]\n"
+                  '[service]\nlisten = "[::1]:0"\n')
+    assert load_config(ok).system.left.lower[0] == pytest.approx(math.radians(-700))

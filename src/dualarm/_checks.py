@@ -75,3 +75,24 @@ def check_nonnegative(x: object, name: str) -> float:
     if not np.isfinite(v) or v < 0.0:
         raise ValueError(f"Expected `{name}` to be finite and >= 0, got {v}")
     return v
+
+
+def split_hostport(text: object, name: str) -> tuple[str, int]:
+    """``"HOST:PORT"`` (IPv6 as ``[::1]:PORT``) -> (host, port); ValueError naming ``name``
+    for a value without a port, with an empty host, or a port outside 0..65535."""
+    t = str(text).strip()
+    if t.startswith("["):
+        host, _, rest = t[1:].partition("]")
+        port = rest[1:] if rest.startswith(":") else ""
+    else:
+        host, _, port = t.rpartition(":")
+    try:
+        p = int(port)
+    except ValueError:
+        raise ValueError(f"{name} expects HOST:PORT, got {text!r}") from None
+    if not host:
+        raise ValueError(f"{name} expects HOST:PORT, got {text!r}: the host is empty (e.g. "
+                         f"127.0.0.1:{p})")
+    if not 0 <= p < 65536:
+        raise ValueError(f"{name} expects HOST:PORT with a port in 0..65535, got {text!r}")
+    return host, p

@@ -65,10 +65,11 @@ mistakes: too large (an arm longer than 5 m, a radius above 0.5 m, a watchdog ti
 0.02 m, which under-covers any arm link: 0.007 written for 0.07; a threshold below 0.02 m,
 which leaves no distance to stiffen in, e.g. ``threshold = 0``; radians in a ``*_deg`` key:
 every value of ``alpha_deg``, ``lower_deg``, ``upper_deg``, ``[mounting] theta_deg`` or
-``tilt_deg`` within ±2π while some is not 0). A value beyond a plausibility bound is rejected
-with the unit named unless its key is listed in ``allow_out_of_range`` (``"radius"``,
-``"threshold"``, ``"left"`` / ``"right"`` for the arms' lengths and angles, ``"mounting"``,
-``"service.timeout"``, ...).
+``tilt_deg`` within ±2π while some is not 0; a joint limit beyond ±360°). A value beyond a
+plausibility bound is rejected with the unit named unless its key is listed in
+``allow_out_of_range`` (``"radius"``, ``"threshold"``, ``"left"`` / ``"right"`` for the
+arms' lengths and angles, ``"mounting"``, ``"service.timeout"``, ...; a name that is no key
+is refused). ``[service] listen`` must be ``HOST:PORT`` (IPv6 ``[::1]:PORT``).
 
 The checked sections are in :attr:`Config.monitor`, :attr:`Config.service`,
 :attr:`Config.sim` (defaults filled in) and, as written in the file, in
@@ -108,6 +109,8 @@ MIN_THRESHOLD = 0.02  # m: df; below it the monitor stiffens too late to matter
 #: all 0) is taken for radians written into them.
 DEGREE_KEYS = ("alpha_deg", "lower_deg", "upper_deg", "theta_deg", "tilt_deg")
 DEG_KEY_RADIANS_MAX = 2 * math.pi
+#: A joint limit beyond this (deg) is implausible (more than a full turn either way).
+MAX_JOINT_LIMIT_DEG = 360.0
 
 _TOP_KEYS = {"radius", "threshold", "pairs", "mounting", "base_left", "base_right", "left",
              "right", "system", "allow_out_of_range", "model", "refine_band", "links",
@@ -487,6 +490,14 @@ def _arm_from_table(table: dict, base: Arm, name: str, source: str, allow: Colle
                      finite=key not in ("lower_deg", "upper_deg"))
         if key in DEGREE_KEYS:
             _check_degrees(v, f"[{name}] {key}", source, allow)
+        if key in ("lower_deg", "upper_deg") and name not in allow:
+            big = np.abs(np.asarray(v, dtype=np.float64))
+            big = big[np.isfinite(big)]
+            if big.size and float(big.max()) > MAX_JOINT_LIMIT_DEG:
+                raise ValueError(
+                    f"{source}: [{name}] {key}: {float(big.max()):g} deg is beyond the "
+                    f"plausible ±{MAX_JOINT_LIMIT_DEG:g} deg of a joint limit (values are in "
+                    f'degrees); add "{name}" to allow_out_of_range to accept it')
         return np.radians(v) if deg else v
 
     tool = _tool(table, base.tool, name, source, allow)
@@ -544,6 +555,12 @@ def _allow_list(data: dict, source: str) -> frozenset[str]:
     if not isinstance(allow_list, list) or not all(isinstance(a, str) for a in allow_list):
         raise ValueError(f"{source}: allow_out_of_range must be a list of key names, got "
                          f"{_show(allow_list)}")
+    names = (_TOP_KEYS - {"system", "allow_out_of_range"}) | {
+        f"{sec}.{f.name}" for sec, cls in SETTINGS.items() for f in fields(cls)}
+    unknown = sorted(set(allow_list) - names)
+    if unknown:   # a misspelt waiver waives nothing: say so instead of ignoring it
+        raise ValueError(f"{source}: allow_out_of_range names no key: {unknown}; expected "
+                         f'e.g. "radius", "threshold", "left", "mounting", "service.timeout"')
     return frozenset(allow_list)
 
 
@@ -747,6 +764,13 @@ def _settings(data: dict, preset: P.Preset, source: str, allow: Collection[str]
                                         allow=allow)
         sections[name] = dict(table)
     _check_monitor(settings["monitor"], "monitor" in sections, source)
+    if "service" in sections:
+        from dualarm._checks import split_hostport
+
+        try:
+            split_hostport(settings["service"].listen, "[service] listen")
+        except ValueError as exc:
+            raise ValueError(f"{source}: {exc}") from None
     order = [k for k in data if k in _SECTIONS]  # keep file order
     return {k: sections[k] for k in order + [k for k in sections if k not in order]}, settings
 

@@ -15,24 +15,13 @@ _SERVICE_KEYS = {"listen", "timeout", "idle", "log_queue", "allow_remote", "stat
 
 def parse_hostport(text: str, name: str) -> tuple[str, int]:
     """``"HOST:PORT"`` (IPv6 as ``[::1]:PORT``) -> (host, port); CLIError on a bad value."""
+    from dualarm._checks import split_hostport
     from dualarm.cli._common import CLIError
 
-    t = str(text).strip()
-    if t.startswith("["):
-        host, _, rest = t[1:].partition("]")
-        port = rest[1:] if rest.startswith(":") else ""
-    else:
-        host, _, port = t.rpartition(":")
     try:
-        p = int(port)
-    except ValueError:
-        raise CLIError(f"{name} expects HOST:PORT, got {text!r}") from None
-    if not host:
-        raise CLIError(f"{name} expects HOST:PORT, got {text!r}: the host is empty (e.g. "
-                       f"127.0.0.1:{p})")
-    if not 0 <= p < 65536:
-        raise CLIError(f"{name} expects HOST:PORT with a port in 0..65535, got {text!r}")
-    return host, p
+        return split_hostport(text, name)
+    except ValueError as exc:
+        raise CLIError(str(exc)) from None
 
 
 def jsonable(x):
