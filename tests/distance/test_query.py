@@ -70,6 +70,15 @@ def test_bad_configurations_raise_and_leave_no_stale_value(name, skip):
     assert np.isnan(query.result.distance)
     with pytest.raises(ValueError, match="right arm joint 2 is outside its limits"):
         query(ok, far)
+    # after any rejection the whole record is unknown, the same on both paths
+    for args in ((far, ok), (np.full(7, np.nan), ok)) + (() if skip else ((np.zeros(6), ok),)):
+        query(ok, ok)
+        with pytest.raises(ValueError):
+            query(*args)
+        r = query.result
+        assert np.isnan(r.distance) and np.isnan(r.clearance)
+        assert np.isnan(r.left_point).all() and np.isnan(r.right_point).all()
+        assert list(r.pair) == [-1, -1] and list(r.elements) == [-1, -1]
     loose = system.distance_query(check_limits=False, skip_checks=skip)
     assert _same(loose(far, ok), system.min_distance(far, ok, check_limits=False))
 

@@ -218,7 +218,7 @@ class DistanceQuery:
     query): ``check_limits`` and ``skip_checks`` (:meth:`DualArmSystem.distance_query`).
     """
 
-    __slots__ = ("_buf", "_cfg", "_fn", "_nl", "_nr", "_skip", "_system", "_views",
+    __slots__ = ("_buf", "_cfg", "_fn", "_nl", "_none", "_nr", "_skip", "_system", "_views",
                  "result", "skip_checks")
 
     def __init__(self, system: DualArmSystem, *, check_limits: bool = True,
@@ -235,14 +235,22 @@ class DistanceQuery:
         self.skip_checks = self._skip
         self._views = system._pair_view_list
         r = DistanceSample()
-        r.distance = math.nan
-        r.clearance = math.nan
-        r.pair = r.elements = np.full(2, -1, dtype=np.int64)
+        self._none = np.full(2, -1, dtype=np.int64)
+        self._none.flags.writeable = False
         r.left_point = self._buf[2:5]
         r.right_point = self._buf[5:8]
         r.threshold = system.threshold
         #: The record every call rewrites (DistanceSample).
         self.result = r
+        self._unknown()
+
+    def _unknown(self) -> None:
+        """:attr:`result` as after a rejected call: d, dc and the witness points NaN, the
+        pair and elements (-1, -1)."""
+        r = self.result
+        r.distance = r.clearance = math.nan
+        r.pair = r.elements = self._none
+        self._buf[2:8] = math.nan
 
     def run(self, q_left, q_right) -> DistanceSample:
         """The minimum distance of one configuration into :attr:`result` (returned).
@@ -261,33 +269,40 @@ class DistanceQuery:
         ------
         ValueError
             NaN/inf in either vector, or (with ``check_limits``) a joint outside its
-            limits, whatever ``skip_checks`` says (the kernel reports it; d and dc of
-            :attr:`result` are then NaN); without ``skip_checks`` also a vector of the wrong
-            shape or not numeric.
+            limits, whatever ``skip_checks`` says (the kernel reports it); without
+            ``skip_checks`` also a vector of the wrong shape or not numeric.
         TypeError
             With ``skip_checks``: an argument that is not a 1-d float64 NumPy array
             (nothing is converted; the kernel checks the lengths).
+
+        After a raise, :attr:`result` is unknown, never the previous call's: d, dc and
+        the witness points NaN, the pair and elements (-1, -1).
         """
         if self._skip:  # only what keeps the compiled call memory-safe: 1-d float64 arrays
             if not (q_left.__class__ is _NDARRAY is q_right.__class__
                     and q_left.dtype is _F64 is q_right.dtype and q_left.ndim == 1 == q_right.ndim):
+                self._unknown()
                 raise TypeError("Expected `q_left` and `q_right` to be 1-d float64 NumPy "
                                 "arrays (skip_checks=True converts nothing)")
         else:
-            if not (q_left.__class__ is _NDARRAY and q_left.dtype is _F64):
-                q_left = _as_float(q_left, "q_left", self._nl[0])
-            if not (q_right.__class__ is _NDARRAY and q_right.dtype is _F64):
-                q_right = _as_float(q_right, "q_right", self._nr[0])
-            if q_left.shape != self._nl:
-                raise ValueError(f"Expected `q_left` to have shape {self._nl}, got "
-                                 f"{q_left.shape}")
-            if q_right.shape != self._nr:
-                raise ValueError(f"Expected `q_right` to have shape {self._nr}, got "
-                                 f"{q_right.shape}")
+            try:
+                if not (q_left.__class__ is _NDARRAY and q_left.dtype is _F64):
+                    q_left = _as_float(q_left, "q_left", self._nl[0])
+                if not (q_right.__class__ is _NDARRAY and q_right.dtype is _F64):
+                    q_right = _as_float(q_right, "q_right", self._nr[0])
+                if q_left.shape != self._nl:
+                    raise ValueError(f"Expected `q_left` to have shape {self._nl}, got "
+                                     f"{q_left.shape}")
+                if q_right.shape != self._nr:
+                    raise ValueError(f"Expected `q_right` to have shape {self._nr}, got "
+                                     f"{q_right.shape}")
+            except ValueError:
+                self._unknown()
+                raise
         d, dc, i, j, status, joint = self._fn(q_left, q_right, self._cfg, self._buf)
         r = self.result
         if status:
-            r.distance = r.clearance = math.nan
+            self._unknown()
             self._system._raise_status(np.array([[i, j, status, joint]]), ())
         r.distance = d
         r.clearance = dc
