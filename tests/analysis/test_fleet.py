@@ -373,3 +373,9 @@ def test_reports_that_exist_are_never_overwritten_unless_asked(tmp_path, capsys)
                "--workers", "1", "--no-figures", "--overwrite"])
     assert rc == 0
     assert "dc_histograms.png, near_misses.png in" in capsys.readouterr().out
+
+
+def test_workers_with_a_scheduler_is_refused(tmp_path, capsys):
+    rc = main(["analyze", str(tmp_path), "--out", str(tmp_path / "o"), "--workers", "3",
+               "--scheduler", "tcp://127.0.0.1:1"])
+    assert rc == 2 and "--workers is the size of the local cluster" in capsys.readouterr().err

@@ -53,7 +53,8 @@ if TYPE_CHECKING:
     from dualarm.monitor import StiffnessPolicy
 
 __all__ = ["LOG_SUFFIXES", "REPORT_NAMES", "SESSION_COLUMNS", "analyze", "analyze_session",
-           "expand_paths", "repeated_paths", "session_doubts", "unjudged", "worker_environ"]
+           "code_identity", "expand_paths", "repeated_paths", "session_doubts", "unjudged",
+           "worker_environ"]
 
 
 def unjudged(row: dict) -> bool:
@@ -350,7 +351,12 @@ def _client(scheduler: str | None, workers: int | None, processes: bool):
         return _remote_client(distributed, scheduler), None
     import dask
 
-    n = int(workers) if workers else min(2, os.cpu_count() or 1)
+    cpus = os.cpu_count() or 1
+    n = int(workers) if workers else min(2, cpus)
+    if n > cpus:   # more processes than CPUs: slower, not faster, and memory for each
+        print(f"dualarm analyze: note: {n} workers on {cpus} CPUs; each worker is a process "
+              "of one thread, so more than the CPUs only share them", file=sys.stderr,
+              flush=True)
     environ = {f"distributed.nanny.pre-spawn-environ.{k}": v
                for k, v in worker_environ(n).items()}
     with dask.config.set({"distributed.worker.daemon": False,
@@ -409,7 +415,41 @@ def _remote_client(distributed, scheduler: str):
         raise ConnectionError(f"the Dask scheduler at {scheduler} has no worker (waited "
                               f"{WORKER_TIMEOUT:g} s): start one with `dask worker "
                               f"{scheduler}`") from exc
+    try:   # a worker with other dualarm code would judge by other rules
+        theirs = client.run(code_identity)
+    except Exception as exc:  # a worker without dualarm: its reason, one line
+        client.close()
+        why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ConnectionError(f"the workers of {scheduler} cannot run dualarm: {why}"
+                              ) from None
+    other = sorted(w for w, ident in theirs.items() if ident != code_identity())
+    if other:
+        client.close()
+        raise ConnectionError(f"{len(other)} of {len(theirs)} workers of {scheduler} run "
+                              f"other dualarm code than this machine ({', '.join(other[:3])}"
+                              f"{' ...' if len(other) > 3 else ''}): install the same "
+                              "version on every machine and restart the workers")
     return client
+
+
+def _scheduler_lost(exc: BaseException) -> bool:
+    """A task's error that is the connection to the scheduler, not the task."""
+    return (type(exc).__name__ in ("FutureCancelledError", "CancelledError",
+                                   "CommClosedError")
+            or "scheduler-connection-lost" in str(exc))
+
+
+def code_identity() -> str:
+    """SHA-256 (hex, 16 digits) of the dualarm package's Python files here: two machines
+    with the same identity judge by the same code."""
+    import hashlib
+
+    root = Path(__file__).resolve().parent.parent
+    h = hashlib.sha256()
+    for f in sorted(root.rglob("*.py")):
+        h.update(str(f.relative_to(root)).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
 
 
 def analyze(paths: list[str], out_dir: str | os.PathLike, *, system=None,
@@ -484,6 +524,13 @@ def analyze(paths: list[str], out_dir: str | os.PathLike, *, system=None,
                 r = fut.result()
             except Exception as exc:  # a worker lost or a task that failed: that session
                 from dualarm.analysis.replay import Summary
+
+                if _scheduler_lost(exc):   # not the session's fault: the whole run's
+                    done = sum(r is not None for r in results)
+                    raise ConnectionError(
+                        f"lost the Dask scheduler{f' at {scheduler}' if scheduler else ''} "
+                        f"during the run ({done} of {len(files)} sessions done): no "
+                        "report written") from None
 
                 why = f"task failed: {type(exc).__name__}: {exc}".splitlines()[0]
                 r = {"path": str(files[i]), "replayed": False, "error": f"{files[i]}: {why}",

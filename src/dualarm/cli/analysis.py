@@ -384,6 +384,9 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     from dualarm.analysis.fleet import REPORT_NAMES, analyze
     from dualarm.logs import log_system
 
+    if args.scheduler is not None and args.workers:
+        raise CLIError("--workers is the size of the local cluster; a running scheduler "
+                       "(--scheduler) has its own workers: give one of the two")
     cfg = load_system_arg(args.config, preset=preset_arg(args))
     require_seven_joints(cfg.system)
     # each session's recorded policy unless --policy / [monitor] names one
