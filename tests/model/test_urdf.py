@@ -383,5 +383,16 @@ def test_short_chain_needs_key_links(tmp_path):
 def test_unparsable_urdf(tmp_path):
     p = tmp_path / "bad.urdf"
     p.write_text("this is not XML")
-    with pytest.raises(ValueError, match=r"bad\.urdf: cannot parse URDF"):
+    with pytest.raises(ValueError, match=r"bad\.urdf: not a URDF file"):
         Arm.from_urdf(p, "a", "b")
+
+
+def test_a_file_that_is_not_a_urdf_is_one_line(tmp_path, capfd):
+    for name, data in (("cube.obj", b"v 0 0 0\nv 1 0 0\nf 1 2 1\n"),
+                       ("note.xml", b"<?xml version='1.0'?><notes/>")):
+        path = tmp_path / name
+        path.write_bytes(data)
+        with pytest.raises(ValueError, match=r"not a URDF file \(an XML document with a "
+                                             r"<robot> element\)"):
+            Arm.from_urdf(path, "a", "b")
+    assert capfd.readouterr().err == ""     # the parser printed nothing

@@ -186,6 +186,13 @@ def _load_robot(path: Path):
     yourdfpy = _import("yourdfpy")
     if not path.is_file():
         raise ValueError(f"{path}: no such URDF file")
+    try:   # a mesh or another file given by mistake: one line, not the parser's noise
+        with open(path, "rb") as f:
+            data = f.read(64 << 20)
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read: {exc.strerror}") from None
+    if not data.lstrip(b"\xef\xbb\xbf \t\r\n").startswith(b"<") or b"<robot" not in data:
+        raise ValueError(f"{path}: not a URDF file (an XML document with a <robot> element)")
     try:
         urdf = yourdfpy.URDF.load(str(path), build_scene_graph=False, load_meshes=False,
                                   build_collision_scene_graph=False,
