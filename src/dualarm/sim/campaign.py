@@ -157,12 +157,14 @@ def campaign_system(name: str, threshold: float | None = None):
     return _SYSTEMS[key]
 
 
-def run_one(spec: RunSpec, system=None) -> dict:
+def run_one(spec: RunSpec, system=None, *, gains=None) -> dict:
     """Simulate one run of the grid; returns its row (CAMPAIGN_COLUMNS).
 
     ``system``: default :func:`campaign_system` of ``spec.preset`` and ``spec.threshold``
     (dualarm.geometry.presets; built once per process). The motion comes from that
-    system's motion table (iiwa 7 or iiwa 14)."""
+    system's motion table (iiwa 7 or iiwa 14). ``gains``: the impedance controller's
+    (dualarm.sim.controller.ImpedanceGains; None: its defaults), e.g. another
+    ``hold_stiffness`` of the protective stop."""
     import numpy as np
 
     from dualarm.logs import pair_code
@@ -180,7 +182,7 @@ def run_one(spec: RunSpec, system=None) -> dict:
     res = simulate(system, mo, spec.policy if applied else "paper", monitor=applied,
                    duration=spec.duration, progress=False,
                    hand=HandParams.person(spec.force_limit).with_(react=spec.tester == "person"),
-                   geometry=spec.geometry)
+                   gains=gains, geometry=spec.geometry)
     s = res.summary()
     log = res.log
     k_safe = StiffnessPolicy(kind=spec.policy if applied else "paper").k_safe
