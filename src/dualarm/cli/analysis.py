@@ -470,8 +470,6 @@ def _system_lines(rows: list[dict], given) -> list[str]:
     return lines
 
 
-
-
 def _register_analyze(subparsers) -> None:
     """Add the ``analyze`` command to the ``dualarm`` command line."""
     a = subparsers.add_parser(
