@@ -202,3 +202,26 @@ def test_a_log_that_exists_is_never_overwritten_unless_asked(tmp_path, suffix):
     assert path.read_bytes() == before                  # nothing lost
     write_log(path, log.take(slice(0, 1)), overwrite=True)
     assert len(read_log(path)) == 1
+
+
+def test_recorded_monitor_settings_are_never_completed_with_defaults():
+    import json as _json
+
+    from dualarm.monitor import settings_from_record, settings_record
+
+    full = settings_record("hysteresis", 0.1)
+    for bad, match in (({}, "lack band"), ({k: v for k, v in full.items() if k != "band"},
+                                           "lack band "),
+                       ({k: v for k, v in full.items() if k != "policy"}, "lack policy"),
+                       ({k: v for k, v in full.items() if k != "fault_hold"}, "lack fault_hold"),
+                       ({**full, "kind": "paper"}, r"unknown key\(s\) \['kind'\]"),
+                       ({**full, "fault_hold": 1e300}, "above the plausible 10 s"),
+                       ({**full, "policy": "bogus"}, "`policy` to be one of")):
+        with pytest.raises(ValueError, match=match):
+            settings_from_record(bad)
+    # a key given twice in the stored document is refused, not read as its last value
+    text = log_system(preset("paper").system, monitor=full).text()
+    doubled = text.replace('"band":0.02', '"band":0.05,"band":0.02', 1)
+    assert _json.loads(doubled)["monitor"]["band"] == 0.02   # what json alone would do
+    with pytest.raises(LogFormatError, match="the key 'band' is given twice"):
+        parse_log_system(doubled, where="w")

@@ -215,11 +215,22 @@ def _build(desc: dict) -> DualArmSystem:
                          threshold=float(desc["threshold"]), pairs=desc["pairs"], **kw)
 
 
+def _no_repeated_keys(pairs: list) -> dict:
+    """A JSON object whose keys are each given once (json keeps the last of a repeated
+    key silently)."""
+    out = dict(pairs)
+    if len(out) != len(pairs):
+        seen: set = set()
+        twice = next(k for k, _ in pairs if k in seen or seen.add(k))
+        raise ValueError(f"the key {twice!r} is given twice")
+    return out
+
+
 def parse_log_system(text: str, *, where: str) -> LogSystem:
     """The LogSystem of a stored document; LogFormatError (one line naming ``where``) if
     it is not a valid document or its sha256 does not match its description."""
     try:
-        doc = json.loads(text)
+        doc = json.loads(text, object_pairs_hook=_no_repeated_keys)
     except ValueError as exc:
         raise LogFormatError(f"{where}: the recorded system is not JSON ({exc})") from None
     if not isinstance(doc, dict) or doc.get("format") != SYSTEM_FORMAT:

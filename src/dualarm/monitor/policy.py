@@ -245,25 +245,50 @@ class StiffnessPolicy:
         return self.params(threshold)
 
 
-def settings_record(policy: StiffnessPolicy, fault_hold: float) -> dict:
+#: The largest fault hold a log may record, s (the config's plausibility bound).
+MAX_RECORDED_FAULT_HOLD = 10.0
+
+
+def settings_record(policy: StiffnessPolicy | str, fault_hold: float) -> dict:
     """What a log records of the monitor that judged its rows: :meth:`StiffnessPolicy.to_dict`
-    and ``fault_hold`` (s); :func:`settings_from_record` reads it back."""
+    (``policy``: a StiffnessPolicy or a name of POLICIES) and ``fault_hold`` (s);
+    :func:`settings_from_record` reads it back."""
+    if isinstance(policy, str):
+        policy = StiffnessPolicy(kind=policy)
+    if not isinstance(policy, StiffnessPolicy):
+        raise ValueError(f"Expected `policy` to be a StiffnessPolicy or a name of {POLICIES}, "
+                         f"got {type(policy).__name__}")
     return {**policy.to_dict(), "fault_hold": _check_fault_hold(fault_hold)}
 
 
 def settings_from_record(record: dict) -> tuple[StiffnessPolicy, float]:
     """(the policy, the fault hold in s) of a :func:`settings_record`; ValueError (one line)
-    for a record that is not one (an unknown key, a policy that does not exist, a value
-    out of range)."""
+    for a record that is not exactly one: a key missing (a value that is not recorded is
+    not known, and is never filled in with a default), an unknown key, a policy that does
+    not exist, a value out of range, a fault hold above MAX_RECORDED_FAULT_HOLD s."""
     if not isinstance(record, dict):
         raise ValueError(f"Expected the monitor settings to be a table, got "
                          f"{type(record).__name__}")
+    want = {"policy", *_FLOAT_FIELDS, "fault_hold"}
+    missing = sorted(want - set(record))
+    if missing:
+        raise ValueError(f"the monitor settings lack {', '.join(missing)} (a recorded value "
+                         "is never filled in with a default)")
+    extra = sorted(set(record) - want)
+    if extra:
+        raise ValueError(f"unknown key(s) {extra} in the monitor settings; expected "
+                         f"{sorted(want)}")
     d = dict(record)
-    hold = _check_fault_hold(d.pop("fault_hold", 0.0))
+    hold = _check_fault_hold(d.pop("fault_hold"))
+    if hold > MAX_RECORDED_FAULT_HOLD:
+        raise ValueError(f"the recorded fault_hold {hold:g} s is above the plausible "
+                         f"{MAX_RECORDED_FAULT_HOLD:g} s")
+    if not isinstance(d["policy"], str):
+        raise ValueError(f"Expected `policy` to be a name of {POLICIES}, got {d['policy']!r}")
     try:
         return StiffnessPolicy.from_dict(d), hold
-    except TypeError as exc:
-        raise ValueError(str(exc)) from None
+    except (TypeError, ValueError) as exc:
+        raise ValueError(str(exc).replace("policy `kind`", "`policy`")) from None
 
 
 def _check_fault_hold(v) -> float:
