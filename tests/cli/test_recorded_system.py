@@ -198,3 +198,64 @@ def test_the_default_monitor_fed_the_log_gives_the_simulations_dc(sim_log, tmp_p
         srv2.close()
     out = capsys.readouterr().out
     assert f"records the system preset {DEFAULT_PRESET} (sha256 " in out
+
+
+def test_replay_and_view_take_the_same_settings_from_a_log(tmp_path):
+    """One rule for replay and view: the recorded policy and fault hold unless an option
+    says otherwise, an override named NOT the recorded one, the recorded parameters that
+    differ listed."""
+    from dualarm.cli import build_parser
+    from dualarm.cli.analysis import replay_settings
+    from dualarm.config import load_config
+    from dualarm.logs import REPLAY_COLUMNS, log_system
+    from dualarm.monitor import StiffnessPolicy, settings_record
+
+    rec = log_system(preset("paper").system,
+                     monitor=settings_record(StiffnessPolicy("hysteresis", band=0.05), 0.1))
+    from tests.support import DATA
+
+    log = read_log(DATA / "replay_small.csv")
+    write_log(tmp_path / "j.csv", log, columns=REPLAY_COLUMNS, system=rec)
+    path = str(tmp_path / "j.csv")
+    back = read_log(path).system
+    cfg = load_config(None)
+
+    def settings(*argv, command="replay"):
+        args = build_parser().parse_args([command, path, *argv] + (
+            ["--out", str(tmp_path / "o")] if command == "replay" else []))
+        return replay_settings(args, cfg, back, path)
+
+    st = settings()
+    assert st.policy == StiffnessPolicy("hysteresis", band=0.05) and st.fault_hold == 0.1
+    assert st.policy_why == "recorded in j.csv" and st.fault_hold_why == "recorded in j.csv"
+    assert settings(command="view") == st
+    st = settings("--policy", "hysteresis", "--fault-hold", "0")
+    assert st.policy.band == 0.02 and st.fault_hold == 0.0
+    assert st.policy_why == ("from --policy, NOT the one recorded in j.csv (hysteresis, "
+                             "band 0.05)")
+    assert st.fault_hold_why == "--fault-hold, NOT the 0.1 s recorded in j.csv"
+    assert settings("--fault-hold", "0.1").fault_hold_why == "--fault-hold, as recorded"
+
+
+def test_analyze_replays_with_the_recorded_fault_hold_under_another_policy(tmp_path):
+    from dualarm.analysis.fleet import analyze_session
+    from dualarm.analysis.replay import Summary, replay
+    from dualarm.logs import REPLAY_COLUMNS, log_system
+    from dualarm.monitor import settings_record
+    from tests.support import DATA
+
+    system = preset("paper").system
+    rec = log_system(system, monitor=settings_record("hysteresis", 0.1))
+    log = read_log(DATA / "replay_small.csv")
+    log.q_left = log.q_left.copy()
+    log.q_left[40, 2] = np.nan                       # a fault the hold extends
+    write_log(tmp_path / "j.csv", log, columns=REPLAY_COLUMNS, system=rec)
+    for policy in (None, "smooth"):
+        got = analyze_session(tmp_path / "j.csv", policy=policy)
+        acc = Summary(threshold=system.threshold)
+        acc.add(replay(read_log(tmp_path / "j.csv"), system, policy or "hysteresis",
+                       fault_hold=0.1))
+        want = acc.result()
+        assert got["fault_rows"] == want["fault_rows"] > 1        # the hold is kept
+        assert got["detections"] == want["detections"]
+    assert analyze_session(tmp_path / "j.csv", fault_hold=0.0)["fault_rows"] == 1

@@ -210,7 +210,7 @@ def _session_system(given, recorded):
 
 def analyze_session(path: str | os.PathLike, system=None,
                     policy: str | StiffnessPolicy | None = None, *, degrees: bool = False,
-                    chunk_rows: int = 65_536) -> dict:
+                    fault_hold: float | None = None, chunk_rows: int = 65_536) -> dict:
     """The :class:`dualarm.analysis.replay.Summary` of one session log, streamed.
 
     ``system``: None (the system the log records, else
@@ -218,8 +218,9 @@ def analyze_session(path: str | os.PathLike, system=None,
     for every log. A log with ``dc`` and ``state`` columns is summarised as recorded
     (unless it records a system other than ``system``: then it is replayed with it); a
     joint-only log is replayed with the system and ``policy`` (angles in degrees with
-    ``degrees``); ``policy`` None: the policy and fault hold the log records
-    (:attr:`dualarm.logs.LogSystem.monitor`), else "paper" without a fault hold. Never
+    ``degrees``); ``policy`` None: the policy the log records
+    (:attr:`dualarm.logs.LogSystem.monitor`), else "paper"; ``fault_hold`` (s) None: the
+    one the log records, else 0 (the rules of ``dualarm replay``). Never
     raises for a bad log: the result then holds ``error`` (one line naming the file) and
     zero rows. The result also holds ``system`` (the label of the
     system judged with), ``threshold`` (its df, m), ``system_note`` (where it is not the
@@ -257,11 +258,11 @@ def analyze_session(path: str | os.PathLike, system=None,
                 full = False
         if not full:
             reader = open_log(path, chunk_rows=chunk_rows)  # needs the joint angles
-        pol, hold = policy, 0.0
-        if pol is None:   # the settings the log records, else the paper's policy
-            rec = reader.system
-            pol, hold = (settings_from_record(rec.monitor)
-                         if rec is not None and rec.monitor is not None else ("paper", 0.0))
+        rec = reader.system   # the settings the log records, else paper without a hold
+        recorded = (settings_from_record(rec.monitor) if rec is not None
+                    and rec.monitor is not None and not full else ("paper", 0.0))
+        pol = recorded[0] if policy is None else policy
+        hold = recorded[1] if fault_hold is None else float(fault_hold)
         if not full:
             res["policy"] = pol if isinstance(pol, str) else pol.kind
         chunks = iter(reader) if full else replay_stream(reader, judge, pol,
@@ -456,7 +457,8 @@ def analyze(paths: list[str], out_dir: str | os.PathLike, *, system=None,
             policy: str | StiffnessPolicy | None = None, degrees: bool = False,
             scheduler: str | None = None, workers: int | None = None,
             processes: bool = True, figures: bool = True, progress: bool = False,
-            chunk_rows: int = 65_536, overwrite: bool = False) -> list[dict]:
+            chunk_rows: int = 65_536, overwrite: bool = False,
+            fault_hold: float | None = None) -> list[dict]:
     """Summarise many sessions on Dask and write the fleet reports into ``out_dir``.
 
     Parameters
@@ -467,7 +469,8 @@ def analyze(paths: list[str], out_dir: str | os.PathLike, *, system=None,
         DualArmSystem / dualarm.logs.LogSystem for every session (see analyze_session)
     policy, degrees : as for ``dualarm replay``, for the sessions that are replayed (a
         joint-only log, a log judged with another system than recorded); policy None:
-        each session's recorded policy and fault hold, else "paper" (see analyze_session)
+        each session's recorded policy, else "paper" (see analyze_session)
+    fault_hold : s, for the sessions replayed; None: each session's recorded one, else 0
     scheduler : address of a running ``dask.distributed`` scheduler (e.g.
         "tcp://10.0.0.5:8786"); None: a local cluster of ``workers`` processes
         (``processes=False``: threads, for tests)
@@ -514,9 +517,8 @@ def analyze(paths: list[str], out_dir: str | os.PathLike, *, system=None,
 
         # absolute paths: a worker runs in a folder of its own, maybe on another machine
         futures = client.map(analyze_session, [os.path.abspath(f) for f in files],
-                             system=system,
-                             policy=policy, degrees=degrees, chunk_rows=chunk_rows,
-                             pure=False)
+                             system=system, policy=policy, degrees=degrees,
+                             fault_hold=fault_hold, chunk_rows=chunk_rows, pure=False)
         index = {f.key: i for i, f in enumerate(futures)}
         for fut in as_completed(futures):
             i = index[fut.key]

@@ -8,7 +8,7 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -121,24 +121,62 @@ def _log_source(path: str, *, chunk_rows: int):
         raise CLIError(str(exc)) from exc
 
 
-def _replay_fault_hold(args: argparse.Namespace, cfg, source,
-                       recorded: tuple | None) -> tuple[float, str]:
-    """(fault hold s, why) of ``dualarm replay``: ``--fault-hold``, else the config file's
-    ``[service] fault_hold``, else the one the log records (``recorded``: its
-    :func:`recorded_settings`), else the monitor's default for a live log of the monitor
-    (it has the ``held`` column: it replays as the monitor judged it), else 0 (every row
-    judged on its own)."""
+class Settings(NamedTuple):
+    """The monitor settings a command replays a log with, and where each came from (the
+    words of its summary line; "" where there is nothing to say)."""
+
+    policy: StiffnessPolicy
+    policy_why: str
+    fault_hold: float
+    fault_hold_why: str
+
+
+def _differences(mine: StiffnessPolicy, recorded: StiffnessPolicy) -> str:
+    """What differs, e.g. ``hysteresis, band 0.05`` (the recorded values)."""
+    from dataclasses import fields
+
+    diff = [f"{f.name} {getattr(recorded, f.name):g}" for f in fields(recorded)
+            if f.name != "kind" and getattr(recorded, f.name) != getattr(mine, f.name)]
+    return ", ".join([recorded.kind, *diff])
+
+
+def replay_settings(args: argparse.Namespace, cfg, recorded, source, *,
+                    live_log: bool = False) -> Settings:
+    """The policy and fault hold of a command that replays the log ``source`` whose file
+    records ``recorded`` (its dualarm.logs.LogSystem or None). The policy: ``--policy`` /
+    the ``[monitor]`` table of ``--config``, else the one the log records, else paper. The
+    fault hold: ``--fault-hold``, else ``[service] fault_hold`` of ``--config``, else the
+    one the log records, else the monitor's default for a live log of the monitor
+    (``live_log``: it has the ``held`` column), else 0 (every row judged on its own). An
+    option that overrides what the log records is said to be NOT the recorded one."""
     from dualarm.monitor import DEFAULT_FAULT_HOLD
 
-    if args.fault_hold is not None:
-        return float(args.fault_hold), "--fault-hold"
-    if "fault_hold" in cfg.sections.get("service", {}):
-        return float(cfg.service.fault_hold), "[service] fault_hold of --config"
-    if recorded is not None:
-        return recorded[1], f"recorded in {Path(args.log).name}"
-    if "held" in getattr(source, "columns", ()):
-        return DEFAULT_FAULT_HOLD, "a monitor's live log: the monitor's default"
-    return 0.0, "none"
+    name = Path(source).name
+    rec = recorded_settings(recorded, source)
+    policy = policy_arg(args, cfg)
+    why = ""
+    if rec is not None:
+        if not policy_given(args, cfg):
+            policy, why = rec[0], f"recorded in {name}"
+        else:
+            flag = "--policy" if args.policy else "[monitor] of --config"
+            why = (f"from {flag}, as recorded in {name}" if policy == rec[0] else
+                   f"from {flag}, NOT the one recorded in {name} "
+                   f"({_differences(policy, rec[0])})")
+    arg_hold = getattr(args, "fault_hold", None)
+    if arg_hold is not None or "fault_hold" in cfg.sections.get("service", {}):
+        hold, hold_why = ((float(arg_hold), "--fault-hold") if arg_hold is not None else
+                          (float(cfg.service.fault_hold), "[service] fault_hold of --config"))
+        if rec is not None:
+            hold_why += (", as recorded" if hold == rec[1] else
+                         f", NOT the {rec[1]:g} s recorded in {name}")
+    elif rec is not None:
+        hold, hold_why = rec[1], f"recorded in {name}"
+    elif live_log:
+        hold, hold_why = DEFAULT_FAULT_HOLD, "a monitor's live log: the monitor's default"
+    else:
+        hold, hold_why = 0.0, ""
+    return Settings(policy, why, hold, hold_why)
 
 
 def _count(n: int, word: str) -> str:
@@ -157,8 +195,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
     keep_chunks_on_heap()
     cfg = load_system_arg(args.config, preset=preset_arg(args))
-    policy = policy_arg(args, cfg)
-    policy_why = ""
+    policy_arg(args, cfg)   # a bad [monitor] table: refused before the log is read
     out_dir = check_out_dir(args.out)
     try:
         size = Path(args.log).stat().st_size
@@ -170,16 +207,9 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     else:
         source = _log_source(args.log, chunk_rows=args.chunk_rows)
         judge = judging_system(args, cfg, source.system, source=args.log)
-    recorded = recorded_settings(getattr(source, "system", None), args.log)
-    if recorded is not None:   # the log's own policy unless --policy / [monitor] says
-        if not policy_given(args, cfg):
-            policy, policy_why = recorded[0], f"recorded in {Path(args.log).name}"
-        elif policy != recorded[0]:
-            mine = recorded[0].kind + (", other parameters"
-                                       if recorded[0].kind == policy.kind else "")
-            policy_why = (f"from {'--policy' if args.policy else '[monitor] of --config'}, "
-                          f"NOT the one recorded in {Path(args.log).name} ({mine})")
-    hold, hold_why = _replay_fault_hold(args, cfg, source, recorded)
+    st = replay_settings(args, cfg, getattr(source, "system", None), args.log,
+                         live_log="held" in getattr(source, "columns", ()))
+    policy, policy_why, hold, hold_why = st
     fmt = args.format or getattr(source, "format", "csv")  # a non-log source: CSV
     out = out_dir / f"replay.{fmt}"
     from dualarm.plots import FIGURE_NAMES
@@ -265,7 +295,7 @@ def _print_summary(s: dict, system: DualArmSystem, policy: StiffnessPolicy, src,
             and math.isfinite(s["t_start"]) else "")
     print(f"replayed {_count(s['rows'], 'row')}{span} from {src}")
     hold = "" if fault_hold is None else f", fault hold {fault_hold:g} s" + (
-        f" ({fault_hold_why})" if fault_hold and fault_hold_why else "")
+        f" ({fault_hold_why})" if fault_hold_why else "")
     why = f" ({policy_why})" if policy_why else ""
     print(f"policy {policy.kind}{why}, df = {system.threshold:.3f} m, K = {policy.k_safe:g} / "
           f"{policy.k_stiff:g} N/m{hold}")
@@ -401,7 +431,9 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         rows = analyze(args.paths, out, system=given, policy=policy,
                        degrees=args.degrees, scheduler=args.scheduler, workers=args.workers,
                        figures=not args.no_figures, progress=True,
-                       overwrite=True)   # refused above unless --overwrite
+                       overwrite=True,   # refused above unless --overwrite
+                       fault_hold=(cfg.service.fault_hold if "fault_hold"
+                                   in cfg.sections.get("service", {}) else None))
     except (ValueError, ConnectionError, ImportError) as exc:
         raise CLIError(str(exc)) from exc
     except OSError as exc:

@@ -137,13 +137,14 @@ def _read(path):
 def _replay(args, cfg) -> int:
     from pathlib import Path
 
+    from dualarm.cli._common import CLIError
     from dualarm.cli._system import judging_system
-    from dualarm.cli.analysis import policy_arg
+    from dualarm.cli.analysis import policy_arg, replay_settings
     from dualarm.logs import LogFormatError
     from dualarm.view.frames import LogFrames
     from dualarm.view.page import WINDOW
 
-    policy = policy_arg(args, cfg)
+    policy_arg(args, cfg)   # a bad [monitor] table: refused before the log is read
     error = ""
     frames = None
     system = cfg.system
@@ -165,13 +166,21 @@ def _replay(args, cfg) -> int:
 
                 rec.q_left = np.radians(rec.q_left)
                 rec.q_right = np.radians(rec.q_right)
-        frames = LogFrames(rec, system, policy)
+        if "dc" not in rec.present:   # replayed: with the settings the log records, if any
+            st = replay_settings(args, cfg, rec.system, args.log,
+                                 live_log="held" in rec.present)
+            _say(f"policy {st.policy.kind}" + (f" ({st.policy_why})" if st.policy_why else "")
+                 + f", fault hold {st.fault_hold:g} s"
+                 + (f" ({st.fault_hold_why})" if st.fault_hold_why else ""))
+            frames = LogFrames(rec, system, st.policy, fault_hold=st.fault_hold)
+        else:
+            frames = LogFrames(rec, system)
         if len(frames) == 0:
             raise LogFormatError(f"{args.log}: no row with a finite t")
         if len(frames) < len(rec):   # rows it cannot place in time are not drawn: say so
             _say(f"{len(rec) - len(frames)} of {len(rec)} rows have no finite t and are "
                  "not shown")
-    except (LogFormatError, ValueError, ImportError) as exc:
+    except (LogFormatError, ValueError, ImportError, CLIError) as exc:
         error = str(exc)
     if frames is None:
         page = _open_page(args, system, f"dualarm view: {Path(args.log).name}")

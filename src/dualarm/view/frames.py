@@ -104,6 +104,7 @@ class LogFrames:
         with :func:`dualarm.analysis.replay.replay` and ``computed`` says so.
     system : DualArmSystem
     policy : policy for the replay of a joint log
+    fault_hold : s, the fault hold of that replay
 
     Attributes
     ----------
@@ -112,16 +113,17 @@ class LogFrames:
     extra_columns : numeric columns beyond the schema (e.g. other policies' outputs)
     """
 
-    def __init__(self, log: Log, system, policy="paper") -> None:
+    def __init__(self, log: Log, system, policy="paper", *, fault_hold: float = 0.0) -> None:
         self.system = system
         self.computed = ""
         if "dc" not in log.present:
             from dualarm.analysis.replay import replay
 
             pol = policy if isinstance(policy, str) else getattr(policy, "kind", "policy")
-            log = replay(log, system, policy)
+            log = replay(log, system, policy, fault_hold=fault_hold)
+            hold = f", fault hold {fault_hold:g} s" if fault_hold else ""
             self.computed = (f"dc, state and stiffness computed from the joint angles "
-                             f"(replay, {pol} policy)")
+                             f"(replay, {pol} policy{hold})")
         self.log = log
         rows = np.flatnonzero(np.isfinite(log.t))
         self.rows = rows[np.argsort(log.t[rows], kind="stable")]
