@@ -478,3 +478,33 @@ def test_limit_notes_tell_degrees_from_another_robot(tmp_path, capsys):
     assert main(["replay", str(log), "--out", str(tmp_path / "c"), "--no-plots"]) == 1
     out = capsys.readouterr().out
     assert "probably of another robot" in out and "--degrees" not in out
+
+
+def test_two_messages_of_an_arm_at_one_time_are_each_judged_with_their_own_angles(tmp_path):
+    """A right message recorded twice at one bag time, first a pose close to the left arm,
+    then a far one: the first row judges the close pose (never the later message's angles
+    under its time), the second is a time fault; duplicates do not shrink the rates."""
+    system = DualArmSystem.paper()
+    rng = np.random.default_rng(8)
+    ql = rng.uniform(system.left.lower, system.left.upper, (4000, 7)) * 0.8
+    qr = rng.uniform(system.right.lower, system.right.upper, (4000, 7)) * 0.8
+    dc = np.asarray(system.min_distance(ql, qr).clearance)
+    close, far = int(np.argmin(dc)), int(np.argmax(dc))
+    assert dc[close] < system.threshold < dc[far]
+    with Writer(tmp_path / "b", version=9, storage_plugin=StoragePlugin.SQLITE3) as w:
+        cl = w.add_connection("/l", "sensor_msgs/msg/JointState", typestore=TS)
+        cr = w.add_connection("/r", "sensor_msgs/msg/JointState", typestore=TS)
+        for k in range(20):
+            t = T0 + k * 10**7
+            w.write(cl, t, _msg(t, DH_NAMES, ql[close]))
+            w.write(cr, t, _msg(t, DH_NAMES, qr[close]))      # close to the left arm
+            w.write(cr, t, _msg(t, DH_NAMES, qr[far]))        # the same time, far
+    got = read_bag(tmp_path / "b", left_topic="/l", right_topic="/r", system=system)
+    assert len(got) == 40
+    np.testing.assert_array_equal(got.q_right[0::2], np.tile(qr[close], (20, 1)))
+    np.testing.assert_array_equal(got.q_right[1::2], np.tile(qr[far], (20, 1)))
+    assert got.period_right == pytest.approx(0.01)           # not 0: duplicates are one step
+    out = replay_bag(got, system, "paper")
+    assert set(out.state[0::2]) == {"detected"}               # the close pose is judged
+    assert set(out.fault[1::2]) == {"time"} and set(out.state[1::2]) == {"fault"}
+    assert float(np.nanmin(out.dc)) == pytest.approx(dc[close], abs=1e-12)

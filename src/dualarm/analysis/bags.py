@@ -38,7 +38,9 @@ row (it is still listed).
 
 **Alignment** (as the UDP server, dualarm.service.server). One row per message of either
 topic, in time order; two messages of the two topics at the same time make one row. Each
-row holds the latest readable message of each arm at or before the row time. Faults, by
+row holds the latest readable message of each arm in the stream up to and including the
+row's own message (two messages of one arm at one time are two rows, each with its own
+angles; the second is a ``time`` fault of the monitor). Faults, by
 priority: ``shape_left`` / ``shape_right`` (the row's own message of that arm is
 unreadable), ``missing_left`` / ``missing_right`` (no readable message of that arm yet),
 ``stale_left`` / ``stale_right`` (that arm's latest message is more than ``max_skew``
@@ -580,10 +582,13 @@ def read_bag(path, *, left_topic: str, right_topic: str, system: DualArmSystem,
 
 
 def _median_period(t: np.ndarray) -> float:
-    """Median step (s) of message times t (n,) int64 ns, or NaN under two messages."""
-    if t.size < 2:
+    """Median step (s) between the distinct message times t (n,) int64 ns, or NaN under two
+    (messages recorded twice at one time are one step, not a step of 0 that would make
+    every ordinary gap look stale)."""
+    d = np.diff(np.unique(t))
+    if d.size == 0:
         return math.nan
-    return float(np.median(np.diff(np.sort(t)))) / 1e9
+    return float(np.median(d)) / 1e9
 
 
 def _one_line(exc: BaseException) -> str:
@@ -683,11 +688,15 @@ def _align(left: _Side, right: _Side, *, max_skew: float) -> dict:
     bad_l = bad & (src == 0)
     bad_r = bad & (src == 1)
     bad_r[:-1] |= dup & bad_r[1:]  # a joined right message's flag goes to the row
+    # the latest readable message of each arm in the stream so far: a row judges its own
+    # message, never a later one with the same time (two messages of an arm at one time
+    # are two rows, each with its own angles); a joined row takes the right message too
+    cl = np.cumsum((src == 0) & ~bad) - 1
+    cr = np.cumsum((src == 1) & ~bad) - 1
+    cr_row = np.where(both, np.concatenate([cr[1:], cr[-1:]]), cr)
+    il, ir = cl[keep], cr_row[keep]
     t_row, src, both = t_all[keep], src[keep], both[keep]
     bad_l, bad_r = bad_l[keep], bad_r[keep]
-    # latest readable message of each arm at or before the row time
-    il = np.searchsorted(tl, t_row, side="right") - 1
-    ir = np.searchsorted(tr, t_row, side="right") - 1
     skew_ns = round(max_skew * 1e9)
     age_l = np.where(il >= 0, t_row - tl[np.maximum(il, 0)], -1)
     age_r = np.where(ir >= 0, t_row - tr[np.maximum(ir, 0)], -1)
