@@ -793,3 +793,19 @@ def test_fastdds_100_hz_system_defaults_stream_gets_its_own_timeout(fastdds_node
         assert 0.005 <= s["watchdog"]["period_s"][side] <= 0.020
         assert s["watchdog"]["timeout_s"][side] == pytest.approx(
             4 * s["watchdog"]["period_s"][side])
+
+
+def test_a_run_that_judged_nothing_exits_1_naming_why():
+    from dualarm.cli.ros2 import nothing_judged
+
+    def summary(left, right, fault, ticks):
+        return {"accepted": {"left": left, "right": right}, "ticks": ticks,
+                "states": {"safe": ticks - fault, "detected": 0, "fault": fault, "stop": 0}}
+
+    assert "no joint state was received on /l or /r" in nothing_judged(
+        summary(0, 0, 0, 0), "/l", "/r")
+    why = nothing_judged(summary(600, 0, 605, 605), "/l", "/r")
+    assert why.startswith("no joint state was received on /r (the right arm): every tick")
+    assert nothing_judged(summary(600, 600, 1200, 1200), "/l", "/r") == (
+        "every tick was a fault: nothing was judged")
+    assert nothing_judged(summary(600, 600, 3, 1200), "/l", "/r") == ""

@@ -91,11 +91,29 @@ def _cmd_ros2(args) -> int:
         print(f"dualarm ros2: WARNING: {log['queued'] - log['written']} ticks are NOT in the "
               f"log {log['path']}", file=sys.stderr)
         return 1
-    if not any(s.get("accepted", {}).values()):
-        print(f"dualarm ros2: no joint state was received on {args.left_topic} or "
-              f"{args.right_topic}: nothing was judged (exit status 1)", file=sys.stderr)
+    why = nothing_judged(s, args.left_topic, args.right_topic)
+    if why:
+        print(f"dualarm ros2: {why} (exit status 1)", file=sys.stderr)
         return 1
     return 0
+
+
+def nothing_judged(summary: dict, left_topic: str, right_topic: str) -> str:
+    """Why a bridge run with ``summary`` (Ros2Bridge.summary) judged nothing, "" if it
+    judged: no joint state at all, none of one arm (every tick a fault), or every tick a
+    fault. A bridge that judged nothing has not shown that the lab's topics reach it."""
+    acc = summary.get("accepted", {})
+    if not any(acc.values()):
+        return (f"no joint state was received on {left_topic} or {right_topic}: nothing "
+                "was judged")
+    for arm, topic in (("left", left_topic), ("right", right_topic)):
+        if not acc.get(arm):
+            return (f"no joint state was received on {topic} (the {arm} arm): every tick "
+                    "was a fault, nothing was judged")
+    ticks = summary.get("ticks", 0)
+    if ticks and summary.get("states", {}).get("fault", 0) == ticks:
+        return "every tick was a fault: nothing was judged"
+    return ""
 
 
 def register(subparsers) -> None:
