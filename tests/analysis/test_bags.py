@@ -354,7 +354,7 @@ def test_trailing_bytes_are_read_and_an_unreadable_message_is_a_fault_row(
     # a topic none of whose messages can be read: an error naming the first
     cut = _write_raw(tmp_path / "cut", {"/l": [(t, r[:20]) for t, r in raw_l], "/r": raw_r},
                      storage=storage)
-    with pytest.raises(BagError, match=r"'/l' \(left arm\) has none of its 12 messages can be "
+    with pytest.raises(BagError, match=r"'/l' \(left arm\): none of its 12 messages can be "
                                        r"read \(message 0: "):
         read_bag(cut, left_topic="/l", right_topic="/r", system=system)
 
@@ -508,3 +508,31 @@ def test_two_messages_of_an_arm_at_one_time_are_each_judged_with_their_own_angle
     assert set(out.state[0::2]) == {"detected"}               # the close pose is judged
     assert set(out.fault[1::2]) == {"time"} and set(out.state[1::2]) == {"fault"}
     assert float(np.nanmin(out.dc)) == pytest.approx(dc[close], abs=1e-12)
+
+
+def test_a_bag_given_as_a_log_says_how_to_read_it(tmp_path, capsys):
+    from dualarm.logs import LogFormatError, open_log
+
+    bag = _write_bag(tmp_path / "b", {"/l": [(T0, DH_NAMES, np.zeros(7))],
+                                      "/r": [(T0, DH_NAMES, np.zeros(7))]})
+    storage = next(bag.glob("*.db3"))
+    for path in (bag, storage):
+        with pytest.raises(LogFormatError, match=r"is a ROS 2 bag, not a log: `dualarm "
+                                                 r"replay .* --left-topic T --right-topic T"):
+            open_log(path)
+        assert main(["replay", str(path), "--out", str(tmp_path / "o"), "--no-figures"]) == 2
+        assert "is a ROS 2 bag, not a log" in capsys.readouterr().err
+    with pytest.raises(LogFormatError, match="it is a folder, not a CSV or Parquet file"):
+        open_log(tmp_path)
+
+
+def test_an_output_that_exists_is_refused_before_the_bag_is_read(tmp_path, capsys):
+    bag = _write_bag(tmp_path / "b", {"/l": [(T0, DH_NAMES, np.zeros(7))],
+                                      "/r": [(T0, DH_NAMES, np.zeros(7))]})
+    (tmp_path / "o").mkdir()
+    (tmp_path / "o" / "replay.csv").write_text("keep\n")
+    rc = main(["replay", str(bag), "--left-topic", "/l", "--right-topic", "/r", "--out",
+               str(tmp_path / "o"), "--no-figures"])
+    cap = capsys.readouterr()
+    assert rc == 2 and "replay.csv" in cap.err and cap.out == ""   # nothing read or said
+    assert (tmp_path / "o" / "replay.csv").read_text() == "keep\n"

@@ -563,8 +563,8 @@ def read_bag(path, *, left_topic: str, right_topic: str, system: DualArmSystem,
         if not reading.streams[side]:
             bad = [b for b in reading.bad if b.side == side]
             why = (f"none of its {len(bad)} messages can be read (message {bad[0].index}: "
-                   f"{bad[0].reason})" if bad else "no messages")
-            raise BagError(f"{path}: topic {topics[side]!r} ({side} arm) has {why}")
+                   f"{bad[0].reason})" if bad else "has no messages")
+            raise BagError(f"{path}: topic {topics[side]!r} ({side} arm): {why}")
     left = reading.streams["left"].arrays(stamp)
     right = reading.streams["right"].arrays(stamp)
     periods = (_median_period(left.t), _median_period(right.t))

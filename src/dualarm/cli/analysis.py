@@ -201,7 +201,17 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         size = Path(args.log).stat().st_size
     except OSError as exc:
         raise CLIError(f"cannot read log {args.log}: {exc.strerror}") from exc
-    if args.left_topic is not None or args.right_topic is not None:  # a ROS 2 bag
+    from dualarm.logs import log_format
+    from dualarm.plots import FIGURE_NAMES
+
+    bag = args.left_topic is not None or args.right_topic is not None
+    # the outputs are refused before the input is read (a bag can take long to read)
+    fmt = args.format or ("csv" if bag else log_format(args.log))   # a bag's: CSV
+    out = out_dir / f"replay.{fmt}"
+    outputs = [out] + ([] if args.no_figures else [out_dir / n for n in FIGURE_NAMES])
+    refuse_existing(outputs, overwrite=args.overwrite,
+                    noun="a log" if out.exists() else "a figure")
+    if bag:
         judge = judging_system(args, cfg, None, source=args.log)
         source = bag_source_args(args, judge.system)
     else:
@@ -210,13 +220,6 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     st = replay_settings(args, cfg, getattr(source, "system", None), args.log,
                          live_log="held" in getattr(source, "columns", ()))
     policy, policy_why, hold, hold_why = st
-    fmt = args.format or getattr(source, "format", "csv")  # a non-log source: CSV
-    out = out_dir / f"replay.{fmt}"
-    from dualarm.plots import FIGURE_NAMES
-
-    outputs = [out] + ([] if args.no_figures else [out_dir / n for n in FIGURE_NAMES])
-    refuse_existing(outputs, overwrite=args.overwrite,
-                    noun="a log" if out.exists() else "a figure")
     final = out
     if out.exists():   # --overwrite: the new log beside it, put in its place when complete
         try:

@@ -23,6 +23,7 @@ from dualarm.logs.schema import (
     LOG_COLUMNS,
     REPLAY_COLUMNS,
     ROW_GROUP_ROWS,
+    LogFormatError,
     LogWarning,
     log_format,
 )
@@ -160,6 +161,25 @@ def write_log(path: str | os.PathLike, log: Log, *, chunk: int = 50_000,
                 progress(stop, n)
 
 
+#: File name endings of ROS 2 bag storage (a bag is read by dualarm.analysis.bags).
+BAG_SUFFIXES = (".mcap", ".db3")
+
+
+def _refuse_bag(path: Path) -> None:
+    """LogFormatError, one line, for a ROS 2 bag given where a log is read (a bag folder
+    with metadata.yaml or a storage file, or a lone .mcap / .db3 file)."""
+    bag = path.suffix.lower() in BAG_SUFFIXES or (path.is_dir() and (
+        (path / "metadata.yaml").exists()
+        or any(q.suffix.lower() in BAG_SUFFIXES for q in path.iterdir())))
+    if bag:
+        raise LogFormatError(f"{path} is a ROS 2 bag, not a log: `dualarm replay {path} "
+                             "--left-topic T --right-topic T --out DIR` reads it (the "
+                             "JointState topics of the two arms); its replay.csv is a log")
+    if path.is_dir():
+        raise LogFormatError(f"cannot read log {path}: it is a folder, not a CSV or Parquet "
+                             "file")
+
+
 class LogReader:
     """A log file read chunk by chunk: ``for chunk in open_log(path): ...``.
 
@@ -181,6 +201,7 @@ class LogReader:
     def __init__(self, path: str | os.PathLike, *, required: tuple[str, ...] = REPLAY_COLUMNS,
                  chunk_rows: int = ROW_GROUP_ROWS) -> None:
         self.path = Path(path)
+        _refuse_bag(self.path)
         self.format = log_format(self.path)
         self.chunk_rows = max(1, int(chunk_rows))
         self._src = (ParquetReader(self.path, required) if self.format == "parquet"
