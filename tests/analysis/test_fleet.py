@@ -299,6 +299,9 @@ def test_sessions_in_doubt_are_named_and_exit_1(tmp_path, capsys):
     assert "probably of another robot" in (tmp_path / "a" / "sessions.md").read_text()
     t = pq.read_table(tmp_path / "a" / "sessions.parquet").to_pylist()
     assert [r["probably_other_robot"] for r in t] == [False, True]
+    assert [(r["policy"], r["fault_hold_s"]) for r in t] == [("paper", 0.0)] * 2
+    assert "replayed: policy paper, fault hold 0 s" in (tmp_path / "a" / "sessions.md"
+                                                        ).read_text()
     # the same log in radians, analysed with --degrees: every angle tiny
     rc = main(["analyze", str(tmp_path / "ok.csv"), "--out", str(tmp_path / "b"), "--preset",
                "paper", "--workers", "1", "--no-figures", "--degrees"])

@@ -96,7 +96,13 @@ def test_replay_with_no_options_uses_the_recorded_policy(tmp_path, capsys):
     assert main(["replay", str(bad), "--out", str(tmp_path / "b"), "--no-figures"]) == 2
     err = capsys.readouterr().err
     assert "bad.csv: the recorded monitor settings: " in err and "'gentle'" in err
+    assert "give --policy (or a [monitor] table) and --fault-hold" in err
     assert not (tmp_path / "b" / "replay.csv").exists()
+    # with both settings given, it is replayed, and the line says the record was not used
+    assert main(["replay", str(bad), "--out", str(tmp_path / "b"), "--no-figures",
+                 "--policy", "smooth", "--fault-hold", "0"]) == 0
+    assert ("policy smooth (the settings recorded in bad.csv are damaged, not used)"
+            in capsys.readouterr().out)
 
 
 def test_another_preset_on_a_recorded_log_says_what_differs(sim_log, tmp_path, capsys):
@@ -198,6 +204,7 @@ def test_the_default_monitor_fed_the_log_gives_the_simulations_dc(sim_log, tmp_p
         srv2.close()
     out = capsys.readouterr().out
     assert f"records the system preset {DEFAULT_PRESET} (sha256 " in out
+    assert "judged with policy paper, fault hold 0.0 s; the monitor judges with its own" in out
 
 
 def test_replay_and_view_take_the_same_settings_from_a_log(tmp_path):

@@ -115,7 +115,8 @@ LOG_SUFFIXES = (".csv", ".parquet", ".pq")
 SESSION_COLUMNS = ("session", "path", "rows", "min_dc_m", "min_dc_t_s", "min_dc_pair",
                    "time_below_df_s", "detections", "detected_rows", "stop_rows", "faults",
                    "faults_by_reason", "probably_degrees", "probably_other_robot",
-                   "probably_radians", "replayed", "system", "error")
+                   "probably_radians", "replayed", "policy", "fault_hold_s", "system",
+                   "error")
 
 
 def _need_dask():
@@ -259,12 +260,16 @@ def analyze_session(path: str | os.PathLike, system=None,
         if not full:
             reader = open_log(path, chunk_rows=chunk_rows)  # needs the joint angles
         rec = reader.system   # the settings the log records, else paper without a hold
-        recorded = (settings_from_record(rec.monitor) if rec is not None
-                    and rec.monitor is not None and not full else ("paper", 0.0))
+        try:
+            recorded = (settings_from_record(rec.monitor) if rec is not None
+                        and rec.monitor is not None and not full else ("paper", 0.0))
+        except ValueError as exc:   # the words of dualarm replay
+            raise ValueError(f"{path}: the recorded monitor settings: {exc}") from None
         pol = recorded[0] if policy is None else policy
         hold = recorded[1] if fault_hold is None else float(fault_hold)
         if not full:
             res["policy"] = pol if isinstance(pol, str) else pol.kind
+            res["fault_hold"] = hold
         chunks = iter(reader) if full else replay_stream(reader, judge, pol,
                                                          degrees=degrees, fault_hold=hold,
                                                          key_points=False)
@@ -311,6 +316,8 @@ def _row(name: str, r: dict) -> dict:
             "probably_other_robot": bool(r.get("probably_other_robot", False)),
             "probably_radians": bool(r.get("probably_radians", False)),
             "replayed": bool(r["replayed"]),
+            "policy": r.get("policy", ""),
+            "fault_hold_s": r.get("fault_hold") if r.get("policy") else None,
             "system": r.get("system", ""), "system_note": r.get("system_note", ""),
             "system_differs": bool(r.get("system_differs", False)),
             "warnings": list(r.get("warnings", ())), "error": r["error"]}
@@ -579,8 +586,9 @@ def _write_sessions(out: Path, rows: list[dict]) -> None:
              "stop_rows": pa.int64(), "faults": pa.int64(),
              "faults_by_reason": pa.string(), "probably_degrees": pa.bool_(),
              "probably_other_robot": pa.bool_(), "probably_radians": pa.bool_(),
-             "replayed": pa.bool_(), "system": pa.string(), "error": pa.string()}
-    units = {"min_dc_m": "m", "min_dc_t_s": "s", "time_below_df_s": "s"}
+             "replayed": pa.bool_(), "policy": pa.string(), "fault_hold_s": pa.float64(),
+             "system": pa.string(), "error": pa.string()}
+    units = {"min_dc_m": "m", "min_dc_t_s": "s", "time_below_df_s": "s", "fault_hold_s": "s"}
     schema = pa.schema([pa.field(c, types[c], metadata={"unit": units[c]} if c in units
                                  else None) for c in SESSION_COLUMNS])
     table = pa.table({c: [r[c] for r in rows] for c in SESSION_COLUMNS}, schema=schema)
@@ -590,8 +598,10 @@ def _write_sessions(out: Path, rows: list[dict]) -> None:
              "detections | fault rows | faults | judged with | note |",
              "|---|---:|---:|---:|---|---:|---:|---:|---|---|---|"]
     for r in rows:
+        replayed = (f"replayed: policy {r['policy']}, fault hold {r['fault_hold_s']:g} s"
+                    if r["policy"] and not r["error"] else "")
         note = r["error"] or "; ".join(
-            x for x in (r.get("system_note", ""), *r.get("warnings", ()),
+            x for x in (r.get("system_note", ""), replayed, *r.get("warnings", ()),
                         *session_doubts(r)) if x)
         faults = ", ".join(f"{k}: {v}" for k, v in json.loads(r["faults_by_reason"]).items())
         # a session not read, or with no judged row, has no verdict: no "0 detections"

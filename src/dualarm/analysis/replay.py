@@ -210,9 +210,11 @@ def replay(log: Log, system: DualArmSystem, policy: str | StiffnessPolicy = "pap
     degrees : bool
         The joint angles of ``log`` are in degrees (converted once, here).
     fault_hold : float, s
-        The monitor's fault hold (default 0; ``dualarm replay`` uses
-        :data:`dualarm.monitor.DEFAULT_FAULT_HOLD`). A ``held`` column of the input (a
-        live log's) is recomputed: "1" on the rows of the hold.
+        The monitor's fault hold (default 0). ``policy`` and ``fault_hold`` are taken as
+        given, not from ``log.system.monitor``; ``dualarm replay`` chooses them by its
+        rule (the recorded ones unless an option says otherwise: docs/reference/logs.md).
+        A ``held`` column of the input (a live log's) is recomputed: "1" on the rows of the
+        hold.
 
     Returns
     -------

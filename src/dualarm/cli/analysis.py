@@ -152,9 +152,18 @@ def replay_settings(args: argparse.Namespace, cfg, recorded, source, *,
     from dualarm.monitor import DEFAULT_FAULT_HOLD
 
     name = Path(source).name
-    rec = recorded_settings(recorded, source)
+    arg_hold = getattr(args, "fault_hold", None)
+    hold_given = arg_hold is not None or "fault_hold" in cfg.sections.get("service", {})
+    damaged = ""
+    try:
+        rec = recorded_settings(recorded, source)
+    except CLIError as exc:   # replayable only with both settings given by options
+        if not (policy_given(args, cfg) and hold_given):
+            raise CLIError(f"{exc}; give --policy (or a [monitor] table) and --fault-hold "
+                           "to replay it with settings of your own") from None
+        rec, damaged = None, f"the settings recorded in {name} are damaged, not used"
     policy = policy_arg(args, cfg)
-    why = ""
+    why = damaged
     if rec is not None:
         if not policy_given(args, cfg):
             policy, why = rec[0], f"recorded in {name}"
@@ -163,8 +172,7 @@ def replay_settings(args: argparse.Namespace, cfg, recorded, source, *,
             why = (f"from {flag}, as recorded in {name}" if policy == rec[0] else
                    f"from {flag}, NOT the one recorded in {name} "
                    f"({_differences(policy, rec[0])})")
-    arg_hold = getattr(args, "fault_hold", None)
-    if arg_hold is not None or "fault_hold" in cfg.sections.get("service", {}):
+    if hold_given:
         hold, hold_why = ((float(arg_hold), "--fault-hold") if arg_hold is not None else
                           (float(cfg.service.fault_hold), "[service] fault_hold of --config"))
         if rec is not None:

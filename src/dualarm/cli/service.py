@@ -269,8 +269,13 @@ def _cmd_feed(args: argparse.Namespace) -> int:
         raise CLIError(str(exc)) from exc
     t, q = src.t, src.q
     say_warnings("feed", src.warnings)
+    judged = ""
+    if src.system is not None and src.system.monitor is not None:
+        m = src.system.monitor   # what judged the recorded rows (the monitor has its own)
+        judged = f", judged with policy {m.get('policy')}, fault hold {m.get('fault_hold')} s"
     print(f"dualarm feed: {args.source} records "
-          + (f"the system {src.system.label}" if src.system is not None else "no system")
+          + (f"the system {src.system.label}{judged}" if src.system is not None
+             else "no system")
           + "; the monitor judges with its own (its start-up line names it)", flush=True)
     beyond = int(np.count_nonzero(np.any(np.abs(q) > math.pi, axis=1)))
     if beyond > len(q) // 2:  # no revolute joint of an LBR iiwa turns beyond pi
