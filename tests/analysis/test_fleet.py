@@ -347,6 +347,8 @@ def test_a_scheduler_that_does_not_answer_or_has_no_worker_is_one_error(monkeypa
 
     with pytest.raises(ConnectionError, match="--scheduler is empty"):
         analyze(["x.csv"], tmp_path, scheduler=" ")
+    with pytest.raises(ConnectionError, match=r"port in 0\.\.65535"):
+        analyze(["x.csv"], tmp_path, scheduler="tcp://127.0.0.1:99999")
     monkeypatch.setattr(fleet, "CONNECT_TIMEOUT", 1.0)
     monkeypatch.setattr(fleet, "WORKER_TIMEOUT", 0.5)
     with socket.socket() as quiet:     # accepts connections, never speaks Dask

@@ -95,6 +95,9 @@ def test_argument_checks():
         query("abc", np.zeros(7))
     fast = PAPER.distance_query(skip_checks=True)
     assert fast.skip_checks and not query.skip_checks
+    for attr in ("result", "skip_checks"):   # made with the query, not changed after
+        with pytest.raises(AttributeError):
+            setattr(fast, attr, None)
     for bad in ([0.0] * 7, np.zeros(7, dtype=np.float32), np.zeros((1, 7)), 1.0):
         with pytest.raises(TypeError, match="1-d float64 NumPy arrays"):
             fast(bad, np.zeros(7))

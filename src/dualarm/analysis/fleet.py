@@ -396,6 +396,15 @@ def _remote_client(distributed, scheduler: str):
     if not str(scheduler).strip():
         raise ConnectionError("--scheduler is empty: give the scheduler's address "
                               "(tcp://HOST:8786), or leave it out for a local cluster")
+    hostport = str(scheduler).strip().partition("://")[2] or str(scheduler).strip()
+    if ":" in hostport:   # a port out of range is named, not waited for
+        from dualarm._checks import split_hostport
+
+        try:
+            split_hostport(hostport, "the scheduler's address")
+        except ValueError as exc:
+            raise ConnectionError(f"cannot reach the Dask scheduler at {scheduler}: "
+                                  f"{exc}") from None
     box: dict = {}
 
     def connect() -> None:

@@ -218,8 +218,8 @@ class DistanceQuery:
     query): ``check_limits`` and ``skip_checks`` (:meth:`DualArmSystem.distance_query`).
     """
 
-    __slots__ = ("_buf", "_cfg", "_fn", "_nl", "_none", "_nr", "_skip", "_system", "_views",
-                 "result", "skip_checks")
+    __slots__ = ("_buf", "_cfg", "_fn", "_nl", "_none", "_nr", "_result", "_skip", "_system",
+                 "_views")
 
     def __init__(self, system: DualArmSystem, *, check_limits: bool = True,
                  skip_checks: bool = False) -> None:
@@ -231,8 +231,6 @@ class DistanceQuery:
         self._nl = (kern.n_left,)
         self._nr = (kern.n_right,)
         self._skip = bool(skip_checks)
-        #: True: the Python-level argument checks are skipped (the kernel's are not).
-        self.skip_checks = self._skip
         self._views = system._pair_view_list
         r = DistanceSample()
         self._none = np.full(2, -1, dtype=np.int64)
@@ -240,14 +238,24 @@ class DistanceQuery:
         r.left_point = self._buf[2:5]
         r.right_point = self._buf[5:8]
         r.threshold = system.threshold
-        #: The record every call rewrites (DistanceSample).
-        self.result = r
+        self._result = r
         self._unknown()
+
+    @property
+    def result(self) -> DistanceSample:
+        """The record every call rewrites (read-only: the query owns it)."""
+        return self._result
+
+    @property
+    def skip_checks(self) -> bool:
+        """True: the Python-level argument checks are skipped (the kernel's are not); set
+        when the query is made (``system.distance_query(skip_checks=True)``)."""
+        return self._skip
 
     def _unknown(self) -> None:
         """:attr:`result` as after a rejected call: d, dc and the witness points NaN, the
         pair and elements (-1, -1)."""
-        r = self.result
+        r = self._result
         r.distance = r.clearance = math.nan
         r.pair = r.elements = self._none
         self._buf[2:8] = math.nan
@@ -300,7 +308,7 @@ class DistanceQuery:
                 self._unknown()
                 raise
         d, dc, i, j, status, joint = self._fn(q_left, q_right, self._cfg, self._buf)
-        r = self.result
+        r = self._result
         if status:
             self._unknown()
             self._system._raise_status(np.array([[i, j, status, joint]]), ())
