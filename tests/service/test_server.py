@@ -413,3 +413,40 @@ def test_one_stale_episode_holds_the_stiff_command_for_the_fault_hold(tmp_path):
     first_safe = next(i for i, c in enumerate(got) if c.state == "safe")
     assert all(c.state == "fault" and c.stiffness_left == K_STIFF
                for c in got[first_fault:first_safe])
+
+
+def test_datagrams_queued_before_the_server_serves_are_judged_on_their_arrival_times(
+        tmp_path):
+    """A controller that sends before the monitor serves (e.g. while its log writer
+    starts): the queued datagrams are judged on their kernel arrival times, never on the
+    times they are read (packed together: a false stale fault after them)."""
+    import threading
+
+    srv = MonitorServer(SYSTEM, listen=("127.0.0.1", 0), timeout=TIMEOUT, keys=KEYS,
+                        log=tmp_path / "service.csv", status_interval=None)
+    if not srv.kernel_timestamps:
+        srv.close()
+        pytest.skip("no kernel timestamps on this platform")
+    th = None
+    try:
+        with Client("left", srv.address, key=KEYS) as L, \
+                Client("right", srv.address, key=KEYS) as R:
+            for _ in range(10):                      # queued: nobody reads yet
+                L.send_joint_state(Q0)
+                R.send_joint_state(Q0)
+                time.sleep(0.01)                     # at least 10 ms apart
+            th = threading.Thread(target=srv.serve, daemon=True)
+            th.start()
+            assert wait_for(lambda: srv.summary()["ticks"] >= 20)
+            exchange(L, R, 5)
+    finally:
+        srv.stop()
+        if th is not None:
+            th.join(30)
+        srv.close()
+    s = srv.summary()
+    assert s["stamp_fallbacks"] == 0 and s["ticks"] == 30
+    log = read_log(tmp_path / "service.csv")
+    left = log.t[:20][np.asarray(log.extra["trigger"][:20]) == "left"]
+    assert len(left) == 10 and np.min(np.diff(left)) >= 0.009   # the sends' spacing
+    assert not {"stale_left", "stale_right"} & set(log.fault)

@@ -337,8 +337,9 @@ def _cmd_keygen(args: argparse.Namespace) -> int:
               "(mode 0600)", flush=True)
         return 0
     print(f"dualarm keygen: wrote the left, right and status keys to {out} (mode 0600); "
-          "the monitor needs all three, each controller only its own line, a viewer only "
-          "the status line (docs/reference/protocol.md)", flush=True)
+          "the monitor needs left and right (and status to --publish), each controller "
+          "only its own line, a viewer only the status line (docs/reference/protocol.md)",
+          flush=True)
     return 0
 
 

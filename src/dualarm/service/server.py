@@ -473,21 +473,25 @@ class MonitorServer:
         self.publisher = publisher
         fam = socket.AF_INET6 if ":" in host else socket.AF_INET
         self._sock = socket.socket(fam, socket.SOCK_DGRAM)
+        self.kernel_timestamps = False
         try:
             self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RCVBUF)
             self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, _RCVBUF)
+            # stamps from the first datagram on: one that arrives before serve() (while the
+            # log writer starts) is judged on its arrival time, not on the time it is read
+            if kernel_timestamps and sys.platform.startswith("linux"):
+                try:
+                    self._sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+                    self.kernel_timestamps = True
+                except OSError:  # pragma: no cover - old kernel
+                    pass
+            #: perf_counter ns just before the bind: every datagram arrived after it
+            self._bound_ns = time.perf_counter_ns()
             self._sock.bind((host, port))
             self._sock.setblocking(False)
         except OSError:
             self._sock.close()
             raise
-        self.kernel_timestamps = False
-        if kernel_timestamps and sys.platform.startswith("linux"):
-            try:
-                self._sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
-                self.kernel_timestamps = True
-            except OSError:  # pragma: no cover - old kernel
-                pass
         self.address: tuple[str, int] = self._sock.getsockname()[:2]
         try:
             self._sink = (LogSink(log, system, log_queue, batch=_LOG_BATCH,
@@ -611,8 +615,9 @@ class MonitorServer:
         # CLOCK_REALTIME - CLOCK_MONOTONIC, measured again every 0.5 s; `floor`: the time
         # just before the last read that found the socket empty (every datagram read later
         # arrived after it, give or take the kernel's stamp-to-queue time)
+        # the first floor: the bind (a datagram queued before serve() arrived after it)
         clock = {"offset": _clock_offset(), "next": self.started_ns + 500_000_000,
-                 "floor": self.started_ns, "read": 0, "wait": -1}
+                 "floor": self._bound_ns, "read": 0, "wait": -1}
         self._clock = clock   # "read", "wait": the last datagram's read time and socket wait
 
         def recv():
