@@ -536,7 +536,8 @@ def test_joint_states_outside_the_limits_give_a_line_naming_sender_and_joint():
     lines = eng.limit_drops.lines(3 * MS)
     assert lines == ["OUT OF LIMITS: 3 joint state(s) from 10.0.0.7:4000 claiming the left "
                      "arm (3 in all) had a joint outside the system's limits (the last: "
-                     "joint 1 = 3.100 rad, limits -2.967..2.967): they are dropped, so the "
+                     "joint 1 = 3.100 rad, limits -2.967..2.967, beyond by 0.133 rad): they "
+                     "are dropped, so the "
                      "arm is stale (a fault) until its angles are within the limits"]
     assert eng.limit_drops.lines(4 * MS) == []          # at most one line a second
     eng.on_datagram(bad, 4 * MS, ("10.0.0.7", 4000))

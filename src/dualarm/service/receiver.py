@@ -163,15 +163,18 @@ class JointStateReceiver:
 
     def limit_detail(self, data: bytes) -> str:
         """For a datagram dropped as "limit": its first joint outside the limits, e.g.
-        ``"joint 1 = 3.100 rad, limits -2.967..2.967"`` ("" for any other datagram).
+        ``"joint 1 = 3.100 rad, limits -2.967..2.967, beyond by 0.133 rad"`` ("" for any
+        other datagram).
         Changes no state."""
         msg = decode_joint_state(data, keys=self.keys)
         if msg.__class__ is not JointState:
             return ""
         k = 0 if msg.arm == "left" else 1
         for j, (x, lo, up) in enumerate(zip(msg.q, self._lo[k], self._up[k], strict=True)):
-            if not lo <= x <= up:
-                return f"joint {j + 1} = {x:.3f} rad, limits {lo:.3f}..{up:.3f}"
+            if not lo <= x <= up:   # the excess too: 3 decimals can round it away
+                by = (lo - x) if x < lo else (x - up)
+                return (f"joint {j + 1} = {x:.3f} rad, limits {lo:.3f}..{up:.3f}, beyond by "
+                        f"{by:.3g} rad")
         return ""
 
     def marks(self) -> dict[str, tuple[int, int] | None]:
