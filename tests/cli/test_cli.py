@@ -334,6 +334,14 @@ def test_default_replay_equals_the_default_monitor(tmp_path):
     (["simulate", "--motion", "IV"],
      "dualarm simulate: error: argument --motion: expected I, II, III, all or a session"),
     (["frobnicate"], "dualarm: error: argument COMMAND: invalid choice: 'frobnicate'"),
+    # no option prefixes: `--force` is not `--force-limit`, `--json` not `--json-file`
+    (["simulate", "--force", "1"], "dualarm simulate: error: unrecognized arguments: --force "
+     "1 (--force: did you mean --force-limit?)"),
+    (["monitor", "--json", "f"], "dualarm monitor: error: unrecognized arguments: --json f "
+     "(--json: did you mean --json-file?)"),
+    # a hidden older spelling is accepted but never suggested
+    (["replay", "x.csv", "--out", "o", "--no-figur"], "dualarm replay: error: unrecognized "
+     "arguments: --no-figur (--no-figur: did you mean --no-figures?)"),
 ])
 def test_argument_errors_are_one_line_naming_the_command(capsys, argv, want):
     with pytest.raises(SystemExit) as exc:

@@ -450,3 +450,9 @@ def test_datagrams_queued_before_the_server_serves_are_judged_on_their_arrival_t
     left = log.t[:20][np.asarray(log.extra["trigger"][:20]) == "left"]
     assert len(left) == 10 and np.min(np.diff(left)) >= 0.009   # the sends' spacing
     assert not {"stale_left", "stale_right"} & set(log.fault)
+
+
+def test_a_live_log_named_as_parquet_is_one_error_and_no_file(tmp_path):
+    with pytest.raises(ValueError, match="is named as Parquet; the live log is CSV"):
+        MonitorServer(SYSTEM, listen=("127.0.0.1", 0), keys=KEYS, log=tmp_path / "x.parquet")
+    assert not (tmp_path / "x.parquet").exists()

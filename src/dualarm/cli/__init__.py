@@ -29,6 +29,12 @@ class _Parser(argparse.ArgumentParser):
 
     commands: dict[str, argparse.ArgumentParser]
 
+    def __init__(self, *args, **kwargs) -> None:
+        # no prefixes of options: `--force` would be `--force-limit` in one command and
+        # `--forces` in another, `--json` the hidden `--json-file`; each option is spelt out
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
+
     def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
 
@@ -36,7 +42,8 @@ class _Parser(argparse.ArgumentParser):
         """The error for arguments the command does not know, with the closest option."""
         import difflib
 
-        known = [o for a in self._actions for o in a.option_strings]
+        known = [o for a in self._actions if a.help is not argparse.SUPPRESS
+                 for o in a.option_strings]   # hidden older spellings are not suggested
         hints = []
         for tok in extra:
             if tok.startswith("--"):

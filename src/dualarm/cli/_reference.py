@@ -46,7 +46,7 @@ accepted and listed under each command ("older spelling"); they do not appear in
 and `--overwrite`, unless `--overwrite` is given. Two kinds of file are never replaced,
 even with `--overwrite`: a live log (`dualarm monitor --log`, `dualarm ros2 --log`), which
 is the only record of what the monitor did, and a key file (`dualarm keygen --out`), which
-the arm controllers hold a copy of (remove it first to make new keys). `loadtest --output`
+the arm controllers hold a copy of (remove it first to make new keys). `loadtest --markdown-file`
 appends to its file.
 
 **Errors** are one line on stderr, `dualarm COMMAND: error: ...`, naming the flag, file,

@@ -13,6 +13,18 @@ _SERVICE_KEYS = {"listen", "timeout", "idle", "log_queue", "allow_remote", "stat
                  "fault_hold"}
 
 
+def realtime_priority(text: str) -> int:
+    """``--realtime PRIO``: a SCHED_FIFO priority, 1..99 (Linux)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a SCHED_FIFO priority 1..99, got "
+                                         f"{text!r}") from None
+    if not 1 <= v <= 99:
+        raise argparse.ArgumentTypeError(f"expected a SCHED_FIFO priority 1..99, got {v}")
+    return v
+
+
 def parse_hostport(text: str, name: str) -> tuple[str, int]:
     """``"HOST:PORT"`` (IPv6 as ``[::1]:PORT``) -> (host, port); CLIError on a bad value."""
     from dualarm._checks import split_hostport
@@ -443,7 +455,7 @@ def register(subparsers) -> None:
     m.add_argument("--no-kernel-timestamps", action="store_true",
                    help="arrival time = when the server reads the socket (for comparison; "
                         "default: the kernel's receive time, SO_TIMESTAMPNS)")
-    m.add_argument("--realtime", type=int, nargs="?", const=50, metavar="PRIO",
+    m.add_argument("--realtime", type=realtime_priority, nargs="?", const=50, metavar="PRIO",
                    help="run the loop under SCHED_FIFO (default priority 50; needs "
                         "CAP_SYS_NICE); the log writer process keeps normal priority")
     m.add_argument("--publish", metavar="HOST:PORT",
@@ -492,8 +504,9 @@ def register(subparsers) -> None:
     lt.add_argument("--timeout", type=watchdog_timeout_arg, default=0.005, metavar="S",
                     help="server watchdog timeout (default 0.005 s)")
     lt.add_argument("--faults", action="store_true", help="also run the fault scenarios")
-    lt.add_argument("--realtime", type=int, nargs="?", const=50, metavar="PRIO",
-                    help="run the server loop and the generator under SCHED_FIFO")
+    lt.add_argument("--realtime", type=realtime_priority, nargs="?", const=50,
+                    metavar="PRIO", help="run the server loop and the generator under "
+                                         "SCHED_FIFO (default priority 50, 1..99)")
     lt.add_argument("--faults-only", action="store_true", help="only the fault scenarios")
     lt.add_argument("--shared-cpus", action="store_true",
                     help="let the server's loop share its CPU with the generator and the log "

@@ -168,6 +168,12 @@ class LogSink:
         self.failed = 0
         self.error = ""
         self._broken = False
+        from dualarm.logs import log_format
+
+        if log_format(self.path) != "csv":   # the live log is written row by row: CSV
+            raise ValueError(f"the `log` file {self.path} is named as Parquet; the live log "
+                             "is CSV (name it .csv; `dualarm replay LOG --format parquet` "
+                             "converts it afterwards)")
         if os.path.lexists(self.path):
             raise ValueError(f"the `log` file {self.path} exists; a log is never "
                              "overwritten: choose a new path or move the old file")
