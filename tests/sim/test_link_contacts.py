@@ -172,3 +172,8 @@ def test_cli_simulate_and_campaign_on_links(tmp_path, capsys):
         assert (r["contact"] == "true") == (float(r["min_clearance_m"]) < 0.0)
     assert main(["campaign", "--quick", "--threshold", "5", "--out", str(tmp_path / "d")]) == 2
     assert "--threshold must be within" in capsys.readouterr().err
+    # a df the preset's left-out shoulder pairs do not allow: named as the option given
+    assert main(["campaign", "--quick", "--preset", "iiwa7-links", "--threshold", "0.3",
+                 "--out", str(tmp_path / "e")]) == 2
+    assert "--threshold 0.3 m is above what the preset iiwa7-links allows" in \
+        capsys.readouterr().err

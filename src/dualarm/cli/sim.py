@@ -309,7 +309,13 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
         from dualarm.distance.shoulders import skipped_text
         from dualarm.sim.campaign import campaign_system
 
-        skipped = skipped_text(campaign_system(args.preset, args.threshold))
+        try:
+            skipped = skipped_text(campaign_system(args.preset, args.threshold))
+        except ValueError as exc:   # the preset's skipped pairs do not allow this df
+            if args.threshold is None or "skip_pairs" not in str(exc):
+                raise
+            raise CLIError(f"--threshold {args.threshold:g} m is above what the preset "
+                           f"{args.preset} allows: {exc}; give a lower --threshold") from None
         if skipped:
             print(f"dualarm campaign: the system {skipped}", file=sys.stderr, flush=True)
         rows = run_campaign(args.out, grid, jobs=args.jobs, geometry=args.geometry,
