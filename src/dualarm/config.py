@@ -325,7 +325,7 @@ class SimSettings:
         doc="stiffness of the tester's hand")
     hand_damping: float = _k(30.0, unit="N s/m", lo=0.0, hi=1e4,
         doc="damping of the tester's hand")
-    hand_f_max: float = _k(60.0, unit="N", lo=0.0, finite=False,
+    hand_f_max: float = _k(60.0, unit="N", lo=0.0, lo_open=True, finite=False,
         doc="largest force the tester exerts (inf: unbounded)")
     zeta: float = _k(0.7, lo=0.0, hi=10.0,
         doc="damping ratio of the Cartesian impedance")

@@ -242,11 +242,13 @@ def test_cli_simulate(tmp_path, capsys):
     assert len(read_log(tmp_path / "motion_III.csv")) == 301
     for flag, value in (("--duration", "-1"), ("--duration", "inf"),
                         ("--approach-time", "0"), ("--offset-scale", "0"),
-                        ("--force-limit", "-5")):
+                        ("--force-limit", "-5"), ("--force-limit", "0")):
         rc = main(["simulate", "--motion", "I", flag, value, "--out", str(tmp_path)])
         err = capsys.readouterr().err
         assert rc == 2 and err.count("\n") == 1, err
-        assert f"{flag} must be a finite number > 0" in err   # before any line of the run
+        want = ("a number > 0 N (inf: unbounded" if flag == "--force-limit"
+                else "a finite number > 0")
+        assert f"{flag} must be {want}" in err   # before any line of the run
 
 
 def test_cli_simulate_never_overwrites_a_run(tmp_path, capsys):
@@ -647,3 +649,19 @@ def test_simulate_refuses_a_log_that_exists_before_it_runs(tmp_path):
     with pytest.raises(FileExistsError, match="never overwritten"):
         simulate(DualArmSystem.paper(), "I", log_path=path, duration=0.01, progress=False)
     assert path.read_text() == "keep\n"
+
+
+def test_the_force_limit_of_a_config_holds_for_either_tester(tmp_path, capsys):
+    from dualarm.cli import main
+
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[system]\npreset = \"paper\"\n[sim]\nhand_f_max = 45.0\n")
+    for tester in ("scripted", "person"):
+        assert main(["simulate", "--motion", "I", "--duration", "0.02", "--config", str(cfg),
+                     "--tester", tester, "--quiet", "--no-figures", "--overwrite",
+                     "--out", str(tmp_path / tester)]) == 0
+        assert "force limit 45 N" in capsys.readouterr().out
+    cfg.write_text("[sim]\nhand_f_max = 0\n")
+    assert main(["simulate", "--motion", "I", "--config", str(cfg), "--out",
+                 str(tmp_path / "z")]) == 2
+    assert "hand_f_max must be > 0" in capsys.readouterr().err

@@ -64,7 +64,8 @@ def register(subparsers) -> None:
                    help="scripted hand (60 N, pushes whatever it feels; default) or a "
                         "person (32 N, backs off when the arm stiffens)")
     p.add_argument("--force-limit", type=float, metavar="N",
-                   help="the tester's force limit, N (default 60 scripted, 32 person)")
+                   help="the tester's force limit, N, inf: unbounded (default: [sim] "
+                        "hand_f_max of --config, else 60 scripted, 32 person)")
     p.add_argument("--approach-time", type=float, metavar="S",
                    help="duration of the push, s (default 5.5; the campaign's fast: 0.6)")
     p.add_argument("--offset-scale", type=float, default=1.0, metavar="K",
@@ -150,19 +151,23 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     except (TypeError, ValueError) as exc:
         raise CLIError(f"{args.config}: {exc}") from exc
     for flag, v, unit in (("--duration", args.duration, "s"),
-                          ("--force-limit", args.force_limit, "N"),
                           ("--approach-time", args.approach_time, "s"),
                           ("--offset-scale", args.offset_scale, "")):
         if v is not None and not (v > 0 and math.isfinite(v)):
             raise CLIError(f"{flag} must be a finite number > 0{' ' + unit if unit else ''}, "
                            f"got {v}")
+    if args.force_limit is not None and not args.force_limit > 0:   # inf: unbounded
+        raise CLIError(f"--force-limit must be a number > 0 N (inf: unbounded, as "
+                       f"[sim] hand_f_max), got {args.force_limit}")
     from dualarm.sim.motions import get_motion
     from dualarm.sim.tester import HandParams
 
     if args.tester == "person" or args.force_limit is not None:
         base = opts.get("hand", HandParams())
+        # --force-limit, else [sim] hand_f_max of --config, else the tester's default
+        given = "hand_f_max" in cfg.sections.get("sim", {})
         fl = args.force_limit if args.force_limit is not None else (
-            32.0 if args.tester == "person" else base.f_max)
+            32.0 if args.tester == "person" and not given else base.f_max)
         opts["hand"] = base.with_(f_max=fl, react=args.tester == "person")
     names = list(MOTIONS) if args.motion == "ALL" else [args.motion]
     out = check_out_dir(args.out)
