@@ -81,6 +81,12 @@ def test_the_load_test_reports_the_socket_wait_and_the_processing(tmp_path):
     table = LT.format_load_table(r)
     assert "its wait in the socket: kernel arrival -> read" in table
     assert "its processing: read -> answers sent" in table
+    assert "normal priority" in table
+    # a priority asked for but not granted is said so, never reported as in effect
+    denied = {**r, "realtime": 50, "generator": {**r["generator"], "priority":
+              "could not switch to SCHED_FIFO 50 (denied); normal priority"}}
+    assert "SCHED_FIFO 50 requested, not granted (normal priority)" in \
+        LT.format_load_table(denied)
 
 
 _TWO_CPUS = hasattr(os, "sched_getaffinity") and len(os.sched_getaffinity(0)) >= 2

@@ -852,8 +852,10 @@ def format_load_table(r: dict) -> str:
             ("ticks judged at the previous tick's instant (late arrival stamps)",
              f"{s.get('late_arrivals', '–')}"),
         ]
-    prio = "SCHED_FIFO " + str(r["realtime"]) if r.get("realtime") is not None else \
-        "normal priority"
+    granted = str(r.get("generator", {}).get("priority", "")).startswith("SCHED_FIFO")
+    prio = ("normal priority" if r.get("realtime") is None else
+            f"SCHED_FIFO {r['realtime']}" if granted else
+            f"SCHED_FIFO {r['realtime']} requested, not granted (normal priority)")
     head = (f"Load: 2 arms x {r['rate_hz']:g} Hz for {r['duration_s']:g} s on loopback, "
             f"protocol {r.get('protocol', 1)}"
             f"{' (HMAC-SHA256 keys)' if r.get('protocol', 1) == 2 else ''}, "
