@@ -450,7 +450,8 @@ def test_cli_ros2_runs_and_refuses_bad_options(capsys, tmp_path):
                                                "stop": 0}
     assert s["topics"]["status"] == "rt/cli/status"
     for bad, msg in ((["--domain", "300"], "0..232"), (["--left-topic", "/a b"], "topic name"),
-                     (["--left-topic", "/x", "--right-topic", "/x"], "must all differ")):
+                     (["--left-topic", "/x", "--right-topic", "/x"], "must all differ"),
+                     (["--left-joints", "a,b"], "--left-joints needs 7 names")):
         rc = main(["ros2", "--loopback", "--duration", "0.1", *bad])
         err = capsys.readouterr().err
         assert rc == 2 and msg in err and "Traceback" not in err

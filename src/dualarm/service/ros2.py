@@ -364,6 +364,11 @@ class Ros2Bridge:
                 and all(c.isascii() and (c.isalnum() or c == "_") for c in node_name)):
             raise ValueError(f"Expected a ROS 2 node name like 'dualarm_monitor', got "
                              f"{node_name!r}")
+        for side, names in dict(joint_names or {}).items():   # as a bag's: one per joint
+            arm = system.left if side == "left" else system.right
+            if side not in ("left", "right") or len(names) != arm.n_joints:
+                raise ValueError(f"`joint_names[{side!r}]` needs {arm.n_joints} names (one "
+                                 f"per joint of the {side} arm), got {len(names)}")
         gsize = gid_size(os.environ.get("ROS_DISTRO") if distro is None else distro)
         discovery = Discovery.from_env() if discovery is None else discovery
         self.discovery = discovery
