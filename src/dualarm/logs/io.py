@@ -25,6 +25,7 @@ from dualarm.logs.schema import (
     ROW_GROUP_ROWS,
     LogFormatError,
     LogWarning,
+    check_text,
     log_format,
 )
 from dualarm.logs.system import LogSystem, as_log_system, link_columns
@@ -61,9 +62,11 @@ class LogFileWriter:
         if clash:
             raise ValueError(f"extra columns {sorted(clash)} clash with the log schema")
         for c in self.extra_columns:
-            if any(ch in c for ch in ',\n\r"'):
+            try:
+                check_text(c)
+            except ValueError:
                 raise ValueError(f"extra column name {c!r} may not contain commas, quotes "
-                                 "or newlines")
+                                 "or newlines") from None
         self.system: LogSystem | None = as_log_system(system)
         schema = schema_columns(columns)
         if columns is None:
@@ -146,8 +149,7 @@ def write_log(path: str | os.PathLike, log: Log, *, chunk: int = 50_000,
         if np.shape(log.extra[c]) != (n,):
             raise ValueError(f"Expected extra column `{c}` to have shape ({n},), got "
                              f"{np.shape(log.extra[c])}")
-    for c in ("state", "fault", "link_pair"):  # check the text before creating the file
-        text_codes(getattr(log, c), c)
+    text_codes(log.link_pair, "link_pair")  # the text before the file (state, fault: above)
     chunk = max(1, int(chunk))
     record = as_log_system(system if system is not None else log.system)
     if columns is None and LINK_PAIR in log.present and not link_columns(record):

@@ -199,9 +199,8 @@ class Log:
             raise ValueError(f"Expected log field `pair` to hold segment indices -1 (none) "
                              f"to {len(SEGMENTS) - 1}, got {bad.ravel()[0].item()!r}")
         for name, allowed in (("state", ("", *STATES)), ("fault", FAULTS)):
-            words = {str(w) for w in np.unique(np.asarray(getattr(self, name),
-                                                          dtype=object).astype(str))}
-            wrong = sorted(words - set(allowed))
+            words = text_codes(getattr(self, name), name)[1]   # the text rule too
+            wrong = sorted(set(words) - set(allowed))
             if wrong:
                 raise ValueError(f"Expected log field `{name}` to hold only {allowed[1:]} or "
                                  f"\"\", got {wrong[0]!r}")
