@@ -25,7 +25,7 @@ from dualarm.logs.schema import (
     ROW_GROUP_ROWS,
     LogFormatError,
     LogWarning,
-    check_text,
+    check_column_name,
     log_format,
 )
 from dualarm.logs.system import LogSystem, as_log_system, link_columns
@@ -62,11 +62,7 @@ class LogFileWriter:
         if clash:
             raise ValueError(f"extra columns {sorted(clash)} clash with the log schema")
         for c in self.extra_columns:
-            try:
-                check_text(c)
-            except ValueError:
-                raise ValueError(f"extra column name {c!r} may not contain commas, quotes "
-                                 "or newlines") from None
+            check_column_name(c)
         self.system: LogSystem | None = as_log_system(system)
         schema = schema_columns(columns)
         if columns is None:

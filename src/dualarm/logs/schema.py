@@ -43,8 +43,9 @@ from dualarm.model.arm import SEGMENTS
 __all__ = [
     "COMMAND_COLUMNS", "KEY_COLUMNS", "KEY_LEFT", "KEY_RIGHT", "LINK_PAIR", "LOG_COLUMNS",
     "NUMERIC", "Q_LEFT", "Q_RIGHT", "REPLAY_COLUMNS", "REP_LEFT", "REP_RIGHT",
-    "ROW_GROUP_ROWS", "TEXT_COLUMNS", "UNITS", "LogFormatError", "LogWarning", "check_text",
-    "decimals", "link_pair_code", "log_format", "pair_code", "parse_pair_code",
+    "ROW_GROUP_ROWS", "TEXT_COLUMNS", "UNITS", "LogFormatError", "LogWarning",
+    "check_column_name", "check_text", "decimals", "link_pair_code", "log_format", "pair_code",
+    "parse_pair_code",
 ]
 
 Q_LEFT = tuple(f"q_left_{i}" for i in range(1, 8))
@@ -139,6 +140,16 @@ def parse_pair_code(text: str) -> tuple[int, int]:
         return _PAIR_CODES[text]
     except KeyError:
         raise ValueError(f"unknown pair {text!r}; expected e.g. \"CD-C'D'\"") from None
+
+
+def check_column_name(name: str) -> str:
+    """``name`` as a column name; ValueError if it breaks the text rule of
+    :func:`check_text` (a CSV header has no quoting)."""
+    try:
+        return check_text(name)
+    except ValueError:
+        raise ValueError(f"extra column name {name!r} may not contain commas, quotes or "
+                         "newlines") from None
 
 
 def check_text(v) -> str:

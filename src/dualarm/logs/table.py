@@ -26,6 +26,7 @@ from dualarm.logs.schema import (
     REP_LEFT,
     REP_RIGHT,
     LogFormatError,
+    check_column_name,
     check_text,
     link_pair_code,
     pair_code,
@@ -205,11 +206,7 @@ class Log:
                 raise ValueError(f"Expected log field `{name}` to hold only {allowed[1:]} or "
                                  f"\"\", got {wrong[0]!r}")
         for c in self.extra:
-            try:
-                check_text(c)
-            except ValueError:
-                raise ValueError(f"extra column name {c!r} may not contain commas, quotes or "
-                                 "newlines") from None
+            check_column_name(c)
 
 def concat_logs(parts: list[Log]) -> Log:
     """One Log of the rows of ``parts`` in order (their columns as in the first)."""
