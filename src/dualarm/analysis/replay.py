@@ -477,27 +477,21 @@ def run_replay(source: Iterable, out_path: Path | None, system: DualArmSystem,
     in a thread of their own while the next is computed; memory is that of at most four
     chunks (plus ``figures``' curves).
     """
-    import dataclasses
+    from dualarm.logs import LogFileWriter, LogSystem
 
-    from dualarm.logs import LogFileWriter, as_log_system
-    from dualarm.monitor import StiffnessPolicy, settings_record
-
-    if isinstance(policy, str):
-        policy = StiffnessPolicy(kind=policy)
-    # the output records the system and the monitor settings that judged its rows
-    record = dataclasses.replace(as_log_system(system),
-                                 monitor=settings_record(policy, fault_hold))
-    system = record.system
-    acc = Summary(threshold=system.threshold)
+    acc = Summary(threshold=(system.system if isinstance(system, LogSystem)
+                             else system).threshold)
     writer = None
     behind = None
     tmp = None
     try:
-        for res in replay_stream(source, record, policy, degrees=degrees,
+        for res in replay_stream(source, system, policy, degrees=degrees,
                                  fault_hold=fault_hold):
             if out_path is not None and writer is None:
+                # the output records what each chunk records: the system and the monitor
+                # settings that judged its rows (replay_stream)
                 tmp = out_path.with_name(f".{out_path.stem}.partial{out_path.suffix}")
-                writer = LogFileWriter(tmp, extra_columns=tuple(res.extra), system=record,
+                writer = LogFileWriter(tmp, extra_columns=tuple(res.extra), system=res.system,
                                        overwrite=True)   # its own temporary file
                 behind = _WriteBehind(writer.write)
             if behind is not None:
