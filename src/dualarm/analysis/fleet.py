@@ -640,7 +640,7 @@ def _write_fleet(out: Path, rows: list[dict], full: list[dict], threshold: float
     n_rows = sum(r["rows"] for r, _ in ok)
     below = sum(r["time_below_df_s"] or 0.0 for r, _ in ok)   # None: no verdict
     dets = sum(r["detections"] or 0 for r, _ in ok)
-    doubtful = [(r, session_doubts(r)) for r, _ in ok if session_doubts(r)]
+    doubtful = [(r, why) for r, _ in ok if (why := session_doubts(r))]
     by_pair: Counter = Counter()
     faults: Counter = Counter()
     hist = np.zeros(DC_BIN_EDGES.size - 1, dtype=np.int64)

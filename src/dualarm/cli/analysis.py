@@ -462,7 +462,7 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     # as degrees), is named: its counts are not "no near miss"
     from dualarm.analysis.fleet import expand_paths, repeated_paths, session_doubts
 
-    doubtful = [(r, session_doubts(r)) for r in rows if session_doubts(r)]
+    doubtful = [(r, why) for r in rows if (why := session_doubts(r))]
     for r, why in doubtful:
         print(f"  note: {r['session']}: {'; '.join(why)}")
     repeated = repeated_paths(args.paths)
