@@ -461,10 +461,12 @@ def _check_args(system, max_skew, stamp: str, joint_names) -> dict:
 def _bag_path(path) -> Path:
     """What rosbags opens: a bag directory, or a lone storage file (BagError otherwise).
     A storage file inside a bag directory stands for its bag."""
+    from dualarm.logs import BAG_SUFFIXES
+
     p = Path(path)
     if not p.exists():
         raise BagError(f"{path}: no such bag")
-    if p.is_file() and p.suffix in (".db3", ".mcap"):
+    if p.is_file() and p.suffix in BAG_SUFFIXES:
         return p.parent if (p.parent / "metadata.yaml").is_file() else p
     if not p.is_dir() or not (p / "metadata.yaml").is_file():
         raise BagError(f"{path}: not a ROS 2 bag (a directory with metadata.yaml, or a "

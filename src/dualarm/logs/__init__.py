@@ -8,7 +8,14 @@ system a log carries), :mod:`~dualarm.logs.csv`, :mod:`~dualarm.logs.parquet`, a
 """
 
 from dualarm.logs.csv import CSV_BLOCK_BYTES, LogWriter
-from dualarm.logs.io import LogFileWriter, LogReader, open_log, read_log, write_log
+from dualarm.logs.io import (
+    BAG_SUFFIXES,
+    LogFileWriter,
+    LogReader,
+    open_log,
+    read_log,
+    write_log,
+)
 from dualarm.logs.parquet import parquet_schema
 from dualarm.logs.schema import (
     COMMAND_COLUMNS,
@@ -38,6 +45,7 @@ from dualarm.logs.system import (
 from dualarm.logs.table import Log, concat_logs, link_pair_names
 
 __all__ = [
+    "BAG_SUFFIXES",
     "COMMAND_COLUMNS",
     "CSV_BLOCK_BYTES",
     "KEY_COLUMNS",
