@@ -213,8 +213,8 @@ MM_DH = "[left]\nd = [340, 0, 400, 0, 400, 0, 0]\n"
 
 
 @pytest.mark.parametrize("text, match", [
-    (MM_DH, r"\[left\]: the arm is 1140\.2 m long .* above the plausible 5 m \(lengths are in "
-            r"m: millimetres given\?\)"),
+    (MM_DH, r"the left arm is 1140\.2 m long .* above the plausible 5 m \(lengths are in "
+            r"m: millimetres given\?\); add \"left\" to allow_out_of_range"),
     ("radius = true\n", r"radius must be a number \(in m\), got True \(boolean\)"),
     ('radius = "0.06"\n', r"radius must be a number \(in m\), got '0\.06' \(str\)"),
     ("[service]\ntimeout = [1]\n", r"\[service\] timeout must be a number \(in s\), got \[1\]"),

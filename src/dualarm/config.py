@@ -90,17 +90,24 @@ from dualarm.distance.system import DualArmSystem
 from dualarm.geometry import presets as P
 from dualarm.model.arm import Arm
 from dualarm.model.paper import PAPER_L, PAPER_MOUNT_TILT, PAPER_THETA, iiwa7, paper_base_transforms
+from dualarm.model.plausible import (
+    MAX_ANGLE,
+    MAX_MOUNT_OFFSET,
+    MAX_RADIUS,
+    MAX_THRESHOLD,
+    PLAUSIBILITY_NAMES,
+    implausible,
+    waived,
+)
 from dualarm.model.transforms import trans
 from dualarm.names import POLICIES, SETPOINT_MODES
 
 __all__ = ["Config", "Key", "MonitorSettings", "ServiceSettings", "SimSettings",
            "build_settings", "check_value", "config_to_toml", "load_config", "parse_config"]
 
-#: Plausibility bounds (SI). Beyond them a value is taken for a unit mistake.
-MAX_ARM_LENGTH = 5.0  # m: sum of |d|, |a| and the tool offset of one arm
-MAX_RADIUS = 0.5  # m
-MAX_THRESHOLD = 1.0  # m
-MAX_MOUNT_OFFSET = 5.0  # m: distance of an arm base from O_base
+#: Plausibility bounds (SI) beyond which a value is taken for a unit mistake: those of a
+#: system (an arm's length, a base's offset, radii, df, angles) are
+#: :mod:`dualarm.model.plausible`'s, the same for a file and for Python.
 MAX_TIMEOUT = 1.0  # s
 #: Plausibility floors (SI). Below them a value is taken for a slip that under-protects.
 MIN_RADIUS = 0.02  # m: no moving link of an industrial arm is thinner than 4 cm
@@ -110,7 +117,7 @@ MIN_THRESHOLD = 0.02  # m: df; below it the monitor stiffens too late to matter
 DEGREE_KEYS = ("alpha_deg", "lower_deg", "upper_deg", "theta_deg", "tilt_deg")
 DEG_KEY_RADIANS_MAX = 2 * math.pi
 #: A joint limit beyond this (deg) is implausible (more than a full turn either way).
-MAX_JOINT_LIMIT_DEG = 360.0
+MAX_JOINT_LIMIT_DEG = math.degrees(MAX_ANGLE)
 
 _TOP_KEYS = {"radius", "threshold", "pairs", "mounting", "base_left", "base_right", "left",
              "right", "system", "allow_out_of_range", "model", "refine_band", "links",
@@ -423,20 +430,6 @@ def _tool(table: dict, base_tool, name: str, source: str, allow) -> np.ndarray:
     return base_tool
 
 
-def _check_arm_length(arm: Arm, name: str, source: str, allow: Collection[str]) -> None:
-    """Reject an arm whose chain is longer than MAX_ARM_LENGTH (millimetres for metres)."""
-    if hasattr(arm, "origins"):
-        offsets = float(np.sum(np.linalg.norm(np.asarray(arm.origins)[:, :3, 3], axis=1)))
-    else:  # DH table
-        offsets = float(np.sum(np.abs(arm.d)) + np.sum(np.abs(arm.a)))
-    length = offsets + float(np.linalg.norm(np.asarray(arm.tool)[:3, 3]))
-    if length > MAX_ARM_LENGTH and name not in allow:
-        raise ValueError(
-            f"{source}: [{name}]: the arm is {length:g} m long (joint offsets + tool), above "
-            f"the plausible {MAX_ARM_LENGTH:g} m (lengths are in m: millimetres given?); add "
-            f'"{name}" to allow_out_of_range to accept it')
-
-
 def _resolve(path: str, base_dir: Path | None) -> str:
     p = Path(path).expanduser()
     if not p.is_absolute() and base_dir is not None:
@@ -496,7 +489,7 @@ def _arm_from_table(table: dict, base: Arm, name: str, source: str, allow: Colle
             if big.size and float(big.max()) > MAX_JOINT_LIMIT_DEG:
                 raise ValueError(
                     f"{source}: [{name}] {key}: {float(big.max()):g} deg is beyond the "
-                    f"plausible ±{MAX_JOINT_LIMIT_DEG:g} deg of a joint limit (values are in "
+                    f"plausible ±{MAX_JOINT_LIMIT_DEG:.4g} deg of a joint limit (values are in "
                     f'degrees); add "{name}" to allow_out_of_range to accept it')
         return np.radians(v) if deg else v
 
@@ -513,15 +506,6 @@ def _arm_from_table(table: dict, base: Arm, name: str, source: str, allow: Colle
     except ValueError as exc:
         raise ValueError(f"{source}: [{name}]: {exc}") from exc
     return arm
-
-
-def _check_mount(T: np.ndarray, name: str, source: str, allow: Collection[str]) -> None:
-    off = float(np.linalg.norm(np.asarray(T)[:3, 3]))
-    if off > MAX_MOUNT_OFFSET and "mounting" not in allow and name not in allow:
-        raise ValueError(
-            f"{source}: {name}: the arm base is {off:g} m from O_base, above the plausible "
-            f'{MAX_MOUNT_OFFSET:g} m (lengths are in m: millimetres given?); add "{name}" to '
-            "allow_out_of_range to accept it")
 
 
 def parse_config(data: dict, *, source: str = "config",
@@ -738,16 +722,23 @@ def _arms_kw(data: dict, base: DualArmSystem, source: str, allow: Collection[str
 
 def _checked_system(base: DualArmSystem, kw: dict, source: str,
                     allow: Collection[str]) -> DualArmSystem:
-    """The preset's system with ``kw`` replaced, its arms' lengths and bases checked."""
+    """The preset's system with ``kw`` replaced; a value beyond its plausibility bound
+    (:mod:`dualarm.model.plausible`) is refused in the file's words unless ``allow``
+    waives it."""
+    system_allow = frozenset(allow) & set(PLAUSIBILITY_NAMES)
     try:
-        system = base.replace(**kw)
+        return base.replace(**kw, allow_out_of_range=system_allow)
+    except ValueError as exc:
+        first = exc
+    try:  # which plausibility bound, if any, refused it
+        loose = base.replace(**kw, allow_out_of_range=PLAUSIBILITY_NAMES)
     except ValueError as exc:
         raise ValueError(f"{source}: {exc}") from exc
-    for side in ("left", "right"):
-        _check_arm_length(getattr(system, side), side, source, allow)
-    _check_mount(system.base_left, "base_left", source, allow)
-    _check_mount(system.base_right, "base_right", source, allow)
-    return system
+    for name, why in implausible(loose).items():
+        if not waived(name, allow):
+            raise ValueError(f'{source}: {why}; add "{name}" to allow_out_of_range to '
+                             "accept it") from first
+    raise ValueError(f"{source}: {first}") from first  # pragma: no cover
 
 
 def _settings(data: dict, preset: P.Preset, source: str, allow: Collection[str]
@@ -899,27 +890,21 @@ def _emit(table: dict) -> str:
 def _implausible_keys(system: DualArmSystem) -> set[str]:
     """The ``allow_out_of_range`` names a file describing ``system`` needs to load: its
     values beyond the plausibility bounds (e.g. a system built in Python with r = 0)."""
-    keys = set()
+    keys = set(implausible(system))
     r = np.asarray(system.radii, dtype=np.float64)
-    if np.any(r > MAX_RADIUS) or np.any(r < MIN_RADIUS):
+    if np.any(r < MIN_RADIUS):
         keys.add("radius")
-    if not MIN_THRESHOLD <= system.threshold <= MAX_THRESHOLD:
+    if system.threshold < MIN_THRESHOLD:
         keys.add("threshold")
     for side in ("left", "right"):
         arm = getattr(system, side)
-        try:
-            _check_arm_length(arm, side, "", ())
-            if arm.kind != "urdf":
+        if arm.kind != "urdf":
+            try:
                 for key, v in _arm_table(arm).items():
                     if key in DEGREE_KEYS:
                         _check_degrees(v, f"[{side}] {key}", "", ())
-        except ValueError:
-            keys.add(side)
-    for name in ("base_left", "base_right"):
-        try:
-            _check_mount(getattr(system, name), name, "", ())
-        except ValueError:
-            keys.add(name)
+            except ValueError:
+                keys.add(side)
     return keys
 
 

@@ -406,6 +406,48 @@ def test_bad_system():
             DualArmSystem(**{**kw, **over})
 
 
+def _dh_arm(**over):
+    arm = PAPER.left
+    kw = dict(d=arm.d, a=arm.a, alpha=arm.alpha, theta_offset=arm.theta_offset,
+              lower=arm.lower, upper=arm.upper)
+    return Arm.from_dh(**{**kw, **over})
+
+
+def test_unit_mistakes_in_python_are_refused_unless_waived():
+    """Millimetres for metres or degrees for radians in the constructor: refused, naming the
+    value and the waiver; the waived system keeps its waiver through replace()."""
+    T_l = PAPER.base_left.copy()
+    T_l[:3, 3] *= 1000
+    cases = [
+        (dict(radius=70.0), "radius", r"a radius of 70 m is above the plausible 0\.5 m"),
+        (dict(radius=np.full((2, 4), 0.07) * [[1], [1000]]), "radius",
+         r"a radius of 70 m"),
+        (dict(threshold=200.0), "threshold", r"df = 200 m is above the plausible 1 m"),
+        (dict(base_left=T_l), "base_left", r"the left arm's base is [0-9.]+ m from O_base"),
+        (dict(left=_dh_arm(d=PAPER.left.d * 1000)), "left",
+         r"the left arm is 1140 m long \(joint offsets \+ tool\)"),
+        (dict(right=_dh_arm(alpha=np.degrees(PAPER.left.alpha))), "right",
+         r"the right arm's DH alpha of joint 1 is 90 rad, beyond a full turn \(angles are in "
+         r"rad: degrees given\?\)"),
+        (dict(left=_dh_arm(lower=np.degrees(PAPER.left.lower),
+                           upper=np.degrees(PAPER.left.upper))), "left",
+         r"the left arm's lower limit of joint 1 is 170 rad"),
+    ]
+    for over, name, match in cases:
+        with pytest.raises(ValueError, match=match + f".*allow_out_of_range=\\['{name}'\\]"):
+            PAPER.replace(**over)
+        s = PAPER.replace(**over, allow_out_of_range=[name])
+        assert s.allow_out_of_range == {name}
+        assert s.replace(pairs="all").allow_out_of_range == {name}
+    assert PAPER.replace(base_left=T_l, allow_out_of_range=["mounting"]).base_left[0, 3] \
+        == T_l[0, 3]
+    # a rounded 2π joint limit (URDF files write 6.2832) is a full turn, not degrees
+    PAPER.replace(left=_dh_arm(lower=np.full(7, -6.2832), upper=np.full(7, 6.2832)))
+    with pytest.raises(ValueError, match=r"unknown name\(s\) \['raduis'\]"):
+        PAPER.replace(allow_out_of_range=["raduis"])
+    assert PAPER.allow_out_of_range == frozenset()
+
+
 @pytest.mark.parametrize("method, m, n, match", [
     ("fast", 100, 100, r"Expected `method` to be 'exact' or 'sampled', got 'fast'"),
     ("sampled", 0, 100, r"Expected `m` to be an integer >= 1, got 0"),

@@ -48,10 +48,13 @@ def test_the_default_preset_is_the_covered_iiwa7():
     assert DEFAULT_PRESET == SAFETY_PRESET == "iiwa7-covered"
 
 
-@pytest.mark.parametrize("which", ["paper", "iiwa7-covered", "urdf", "custom", "iiwa7-links"])
+@pytest.mark.parametrize("which", ["paper", "iiwa7-covered", "urdf", "custom", "iiwa7-links",
+                                   "waived"])
 def test_the_record_gives_the_same_distances_bit_for_bit(which):
     if which == "urdf":
         system = _urdf_system()
+    elif which == "waived":  # beyond a plausibility bound, waived: read back as recorded
+        system = preset("paper").system.replace(radius=0.6, allow_out_of_range=["radius"])
     elif which == "custom":
         system = preset("paper").system.replace(
             radius=np.array([[0.11, 0.1, 0.09, 0.081], [0.12, 0.1, 0.1, 0.0799]]),
@@ -61,7 +64,7 @@ def test_the_record_gives_the_same_distances_bit_for_bit(which):
     rec = log_system(system)
     back = parse_log_system(rec.text(), where="x")
     assert back.digest == rec.digest and back.name == rec.name
-    assert back.name == ("" if which in ("urdf", "custom") else which)
+    assert back.name == ("" if which in ("urdf", "custom", "waived") else which)
     for a, b in zip(_distances(system), _distances(back.system), strict=True):
         assert np.array_equal(a, b)
     assert back.differences(rec) == []

@@ -19,6 +19,7 @@ from dualarm.distance import _layout as KP
 from dualarm.distance.shoulders import check_skip_pairs
 from dualarm.model.arm import SEGMENTS, Arm
 from dualarm.model.links import LinkCapsule
+from dualarm.model.plausible import PLAUSIBILITY_NAMES, implausible, waived
 
 __all__ = ["MODELS", "PAIR_SETS", "DistanceQuery", "DistanceResult", "DistanceSample",
            "DualArmSystem", "SystemKernel", "pair_name"]
@@ -168,6 +169,27 @@ def _check_radius(radius) -> tuple[float | np.ndarray, np.ndarray]:
     arr = arr.copy()
     arr.setflags(write=False)
     return arr, arr
+
+
+def _check_plausible(system: DualArmSystem, allow) -> frozenset[str]:
+    """The names of ``allow`` (checked), after refusing a value beyond its plausibility
+    bound (:func:`dualarm.model.plausible.implausible`) whose name it does not have."""
+    if isinstance(allow, str):
+        allow = (allow,)
+    try:
+        names = frozenset(allow)
+    except TypeError:
+        raise ValueError("Expected `allow_out_of_range` to be a collection of names, got "
+                         f"{type(allow).__name__}") from None
+    unknown = sorted(str(n) for n in names - set(PLAUSIBILITY_NAMES))
+    if unknown:
+        raise ValueError(f"`allow_out_of_range`: unknown name(s) {unknown} (the names: "
+                         f"{', '.join(PLAUSIBILITY_NAMES)})")
+    for name, why in implausible(system).items():
+        if waived(name, names):
+            continue
+        raise ValueError(f"{why}; pass allow_out_of_range=[{name!r}] to accept it")
+    return names
 
 
 class DistanceSample:
@@ -571,11 +593,19 @@ class DualArmSystem:
         the bounds are in :attr:`skipped`): ValueError otherwise, so no pair that could be
         nearer than df is ever out of dc. Default none. A key-segment system has none
         (ValueError when given).
+    allow_out_of_range : collection of str, optional
+        Values beyond the plausibility bounds of :mod:`dualarm.model.plausible` (an arm
+        longer than 5 m, a base more than 5 m from O_base, a radius above 0.5 m, df above
+        1 m, DH angles or revolute joint limits beyond a full turn) are refused as unit
+        mistakes (millimetres for metres, degrees for radians) unless named here:
+        ``"left"``, ``"right"``, ``"base_left"``, ``"base_right"``, ``"mounting"`` (both
+        bases), ``"radius"``, ``"threshold"``. Kept by :meth:`replace`.
     """
 
     def __init__(self, *, left: Arm, right: Arm, base_left, base_right, radius=0.0,
                  threshold: float = 0.0, pairs: str | Iterable = "paper", links=None,
-                 refine_band: float = math.inf, skip_pairs: Iterable = ()) -> None:
+                 refine_band: float = math.inf, skip_pairs: Iterable = (),
+                 allow_out_of_range: Iterable[str] = ()) -> None:
         for arm, nm in ((left, "left"), (right, "right")):
             if not isinstance(arm, Arm):
                 raise ValueError(f"Expected `{nm}` to be an Arm, got {type(arm).__name__}")
@@ -629,6 +659,7 @@ class DualArmSystem:
             self._names = (tuple(c.link for c in ll), tuple(c.link for c in rl))
             seg_l = np.array([c.segment for c in ll])
             seg_r = np.array([c.segment for c in rl])
+        self._allow = _check_plausible(self, allow_out_of_range)
         self._skip_pairs = skip
         self._skipped = skipped
         self._element_pairs = kpairs
@@ -663,6 +694,9 @@ class DualArmSystem:
     base_right = property(lambda self: self._base_right, doc="O_base -> right base, (4, 4).")
     radius = property(lambda self: self._radius, doc="r (m), a float or a (2, 4) array.")
     threshold = property(lambda self: self._threshold, doc="df (m).")
+    allow_out_of_range = property(
+        lambda self: self._allow,
+        doc="The names whose plausibility bounds this system waives (frozenset of str).")
     pairs = property(lambda self: self._pairs,
                      doc="The (left, right) key-segment pairs of the key-segment model "
                          "(checked by it; the per-link model checks ``element_pairs``).")
@@ -720,7 +754,7 @@ class DualArmSystem:
                   threshold=self._threshold,
                   pairs=self._pairs_spec if self._pairs_spec else self._pairs,
                   links=self._links, refine_band=self._refine_band,
-                  skip_pairs=self._skip_pairs)
+                  skip_pairs=self._skip_pairs, allow_out_of_range=self._allow)
         if "links" in overrides and overrides["links"] is None:
             kw["skip_pairs"] = ()
         kw.update(overrides)

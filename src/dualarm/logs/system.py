@@ -196,6 +196,7 @@ def _build(desc: dict) -> DualArmSystem:
 
     from dualarm.distance.system import DualArmSystem
     from dualarm.model.arm import Arm
+    from dualarm.model.plausible import PLAUSIBILITY_NAMES
 
     radius = desc["radius"]
     kw = {}
@@ -212,7 +213,9 @@ def _build(desc: dict) -> DualArmSystem:
                          base_right=np.array(desc["base_right"], dtype=np.float64),
                          radius=radius if isinstance(radius, float)
                          else np.array(radius, dtype=np.float64),
-                         threshold=float(desc["threshold"]), pairs=desc["pairs"], **kw)
+                         threshold=float(desc["threshold"]), pairs=desc["pairs"],
+                         # as recorded: its plausibility was checked when it was built
+                         allow_out_of_range=PLAUSIBILITY_NAMES, **kw)
 
 
 def _no_repeated_keys(pairs: list) -> dict:

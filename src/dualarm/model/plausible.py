@@ -1,0 +1,108 @@
+"""Plausibility bounds of a system's numbers: beyond them a value is taken for a unit mistake.
+
+The library is in SI units (m, rad). A value far beyond what any arm of this kind has is
+almost always a value in other units: millimetres for metres (an arm 340 m long, a base
+300 m from the origin, a radius of 70 m), degrees for radians (a DH twist of 90, joint
+limits of ±170). Such a system would put the arms far apart, or nowhere, and the monitor
+would judge a robot that is not there. The bounds are defined here once;
+:class:`dualarm.distance.system.DualArmSystem` refuses a value beyond them unless its name
+is in ``allow_out_of_range``, and the config file (:mod:`dualarm.config`) applies the same
+bounds with the file's ``allow_out_of_range``.
+
+Names (the same in Python and in config files): ``"left"`` / ``"right"`` (the arm's chain
+length, its DH twists and offsets, its joint limits), ``"base_left"`` / ``"base_right"``
+(or ``"mounting"`` for both; the base's distance from O_base), ``"radius"`` (every
+compensation and link radius), ``"threshold"`` (df).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["MAX_ANGLE", "MAX_ARM_LENGTH", "MAX_MOUNT_OFFSET", "MAX_RADIUS", "MAX_THRESHOLD",
+           "PLAUSIBILITY_NAMES", "chain_length", "implausible", "waived"]
+
+MAX_ARM_LENGTH = 5.0  # m: the joint offsets and the tool offset of one arm, summed
+MAX_RADIUS = 0.5  # m: a compensation or link radius
+MAX_THRESHOLD = 1.0  # m: df
+MAX_MOUNT_OFFSET = 5.0  # m: distance of an arm base from O_base
+#: rad: a DH twist or offset, a revolute joint limit (a full turn; 1e-4 of it above, for
+#: limits written as a rounded 2π)
+MAX_ANGLE = 2 * math.pi * (1 + 1e-4)
+#: The names that waive a bound.
+PLAUSIBILITY_NAMES = ("left", "right", "base_left", "base_right", "mounting", "radius",
+                      "threshold")
+
+
+def chain_length(arm) -> float:
+    """Sum of the lengths of an arm's joint offsets and its tool offset, m (an upper bound
+    on its reach from its base)."""
+    if arm.kind == "dh":
+        offsets = float(np.sum(np.abs(arm.d)) + np.sum(np.abs(arm.a)))
+    else:
+        offsets = float(np.sum(np.linalg.norm(np.asarray(arm.origins)[:, :3, 3], axis=1)))
+    return offsets + float(np.linalg.norm(np.asarray(arm.tool)[:3, 3]))
+
+
+def _arm(arm, side: str) -> str | None:
+    length = chain_length(arm)
+    if length > MAX_ARM_LENGTH:
+        return (f"the {side} arm is {length:g} m long (joint offsets + tool), above the "
+                f"plausible {MAX_ARM_LENGTH:g} m (lengths are in m: millimetres given?)")
+    if arm.kind == "dh":
+        for key in ("alpha", "theta_offset"):
+            v = np.abs(np.asarray(getattr(arm, key), dtype=np.float64))
+            if v.size and float(v.max()) > MAX_ANGLE:
+                j = int(np.argmax(v)) + 1
+                return (f"the {side} arm's DH {key} of joint {j} is {float(v[j - 1]):g} rad, "
+                        f"beyond a full turn (angles are in rad: degrees given?)")
+    revolute = ~np.asarray(arm.prismatic, dtype=bool)
+    for key in ("lower", "upper"):
+        v = np.abs(np.asarray(getattr(arm, key), dtype=np.float64))
+        bad = revolute & np.isfinite(v) & (v > MAX_ANGLE)
+        if bad.any():
+            j = int(np.argmax(bad)) + 1
+            return (f"the {side} arm's {key} limit of joint {j} is {float(v[j - 1]):g} rad, "
+                    f"beyond a full turn (angles are in rad: degrees given?)")
+    return None
+
+
+def implausible(system) -> dict[str, str]:
+    """The values of ``system`` beyond their plausibility bound: {name: what is wrong}
+    (empty if none).
+
+    ``system``: a :class:`dualarm.distance.system.DualArmSystem` (read: ``left``,
+    ``right``, ``base_left``, ``base_right``, ``radii`` and ``links`` (every compensation
+    and link radius, m), ``threshold``). The names are those of
+    :data:`PLAUSIBILITY_NAMES` (a base under its own name; ``"mounting"`` waives both).
+    """
+    out: dict[str, str] = {}
+    for side in ("left", "right"):
+        why = _arm(getattr(system, side), side)
+        if why:
+            out[side] = why
+    for name in ("base_left", "base_right"):
+        off = float(np.linalg.norm(np.asarray(getattr(system, name))[:3, 3]))
+        if off > MAX_MOUNT_OFFSET:
+            out[name] = (f"the {name.removeprefix('base_')} arm's base is {off:g} m from "
+                         f"O_base, above the plausible {MAX_MOUNT_OFFSET:g} m (lengths are in "
+                         f"m: millimetres given?)")
+    radii = [float(v) for v in np.ravel(system.radii)]
+    for side in system.links or ():
+        radii.extend(float(c.radius) for c in side)
+    if radii and max(radii) > MAX_RADIUS:
+        out["radius"] = (f"a radius of {max(radii):g} m is above the plausible "
+                         f"{MAX_RADIUS:g} m (lengths are in m: millimetres given?)")
+    if system.threshold > MAX_THRESHOLD:
+        out["threshold"] = (f"the threshold df = {system.threshold:g} m is above the "
+                            f"plausible {MAX_THRESHOLD:g} m (lengths are in m: millimetres "
+                            "given?)")
+    return out
+
+
+def waived(name: str, allow) -> bool:
+    """Whether ``allow`` (names) waives the bound of ``name`` (``"mounting"`` waives both
+    bases)."""
+    return name in allow or (name.startswith("base_") and "mounting" in allow)
