@@ -305,8 +305,10 @@ class MonitorSettings:
 
 @dataclass(frozen=True)
 class ServiceSettings:
-    """``[service]``: the UDP monitor service (dualarm monitor; ``fault_hold`` also for
-    dualarm ros2 and replay, whose default is dualarm.monitor.DEFAULT_FAULT_HOLD)."""
+    """``[service]``: the UDP monitor service (dualarm monitor; ``timeout`` and ``idle``
+    also for dualarm ros2, whose watchdog follows each stream where the file has no
+    ``timeout``; ``fault_hold`` also for dualarm ros2 and replay, whose default is
+    dualarm.monitor.DEFAULT_FAULT_HOLD)."""
 
     listen: str = _k("127.0.0.1:47474", kind="str",
         doc="HOST:PORT the monitor binds (port 0: any free port)")

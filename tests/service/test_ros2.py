@@ -810,3 +810,25 @@ def test_a_run_that_judged_nothing_exits_1_naming_why():
     assert nothing_judged(summary(600, 600, 1200, 1200), "/l", "/r") == (
         "every tick was a fault: nothing was judged")
     assert nothing_judged(summary(600, 600, 3, 1200), "/l", "/r") == ""
+
+
+def test_the_watchdog_comes_from_the_flags_then_the_config_then_the_streams(tmp_path):
+    from dualarm.cli import build_parser
+    from dualarm.cli._common import load_system_arg
+    from dualarm.cli.ros2 import watchdog_of
+
+    cfg_file = tmp_path / "lab.toml"
+    cfg_file.write_text("[service]\ntimeout = 0.03\nidle = 5\n", encoding="utf-8")
+    parser = build_parser()
+
+    def watchdog(*argv):
+        args = parser.parse_args(["ros2", *argv])
+        return watchdog_of(args, load_system_arg(args.config, preset=None))
+
+    assert watchdog() == (None, 1.0)  # each arm's timeout follows its stream
+    assert watchdog("--config", str(cfg_file)) == (0.03, 5.0)
+    assert watchdog("--config", str(cfg_file), "--timeout", "0.01", "--idle", "2") == (
+        0.01, 2.0)
+    only_hold = tmp_path / "hold.toml"
+    only_hold.write_text("[service]\nfault_hold = 0.5\n", encoding="utf-8")
+    assert watchdog("--config", str(only_hold)) == (None, 1.0)

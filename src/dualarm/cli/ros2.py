@@ -49,11 +49,12 @@ def _cmd_ros2(args) -> int:
             domain = int(env)
         except ValueError:
             raise CLIError(f"ROS_DOMAIN_ID must be an integer, got {env!r}") from None
+    timeout, idle = watchdog_of(args, cfg)
     try:
         policy = StiffnessPolicy.from_dict(mon) if mon else StiffnessPolicy()
         bridge = Ros2Bridge(cfg.system, policy, domain_id=domain, left_topic=args.left_topic,
                             right_topic=args.right_topic, namespace=args.namespace,
-                            timeout=args.timeout, idle=args.idle, joint_names=names,
+                            timeout=timeout, idle=idle, joint_names=names,
                             log=args.log, discovery=discovery, node_name=args.node_name,
                             distro=args.distro,
                             notify=lambda m: print(f"dualarm ros2: {m}", file=sys.stderr,
@@ -96,6 +97,20 @@ def _cmd_ros2(args) -> int:
         print(f"dualarm ros2: {why} (exit status 1)", file=sys.stderr)
         return 1
     return 0
+
+
+def watchdog_of(args, cfg) -> tuple[float | None, float]:
+    """(timeout, idle) of the bridge, s: ``--timeout`` / ``--idle``, else ``[service]
+    timeout`` / ``idle`` of ``--config`` where the file sets them, else None (each arm's
+    timeout follows its stream) and 1 s."""
+    svc = cfg.sections.get("service", {})
+    timeout = args.timeout
+    if timeout is None and "timeout" in svc:
+        timeout = float(cfg.service.timeout)
+    idle = args.idle
+    if idle is None:
+        idle = float(cfg.service.idle) if "idle" in svc else 1.0
+    return timeout, idle
 
 
 def nothing_judged(summary: dict, left_topic: str, right_topic: str) -> str:
@@ -157,11 +172,13 @@ def register(subparsers) -> None:
                         "(default: $ROS_DISTRO, else humble)")
     add_joint_names_args(p)
     p.add_argument("--timeout", type=watchdog_timeout_arg, default=None, metavar="S",
-                   help="an arm's data older than this is stale (default: each arm's "
-                        "timeout follows its stream: 4 x the median interval, within "
-                        "5 ms .. 1 s, 5 ms until the period is known)")
-    p.add_argument("--idle", type=positive_arg, default=1.0, metavar="S",
-                   help="watchdog ticks stop after this long without data (default 1 s)")
+                   help="an arm's data older than this is stale (default: [service] "
+                        "timeout of --config, else each arm's timeout follows its stream: "
+                        "4 x the median interval, within 5 ms .. 1 s, 5 ms until the "
+                        "period is known)")
+    p.add_argument("--idle", type=positive_arg, default=None, metavar="S",
+                   help="watchdog ticks stop after this long without data (default: "
+                        "[service] idle of --config, else 1 s)")
     p.add_argument("--duration", type=positive_arg, default=None, metavar="S",
                    help="stop after this many seconds (default: until Ctrl-C / SIGTERM)")
     p.add_argument("--log", metavar="FILE",
