@@ -226,6 +226,7 @@ MM_DH = "[left]\nd = [340, 0, 400, 0, 400, 0, 0]\n"
     ("radius = [[0.1, 0.1, 0.1, 0.1], [0.1, 0.1, 0.1, 70]]\n", r"radius = 70 m is above"),
     ("threshold = 200\n", r"threshold = 200 m is above the plausible 1 m"),
     ("[mounting]\nL = 334.1\n", r"\[mounting\] L = 334\.1 m is above the plausible 5 m"),
+    ("[mounting]\ntilt_deg = 900\n", r"\[mounting\] tilt_deg = 900 deg is beyond a full turn"),
     ("[monitor]\npolicy = \"fast\"\n", r"\[monitor\] policy must be one of \['paper', "
                                       r"'hysteresis', 'smooth', 'speed-aware', 'repulsion', "
                                       r"'stop', 'combined'\]"),
@@ -609,3 +610,47 @@ def test_config_refuses_a_misspelt_waiver_a_bad_listen_and_limits_beyond_a_turn(
                   "[left]\nlower_deg = [-700, -120, -170, -120, -170, -120, -175]\n"
                   '[service]\nlisten = "[::1]:0"\n')
     assert load_config(ok).system.left.lower[0] == pytest.approx(math.radians(-700))
+
+
+def test_link_capsules_with_unit_mistakes_are_refused(tmp_path):
+    """A per-link file's [[links.*]] radius of 0.007 (for 0.07) or 99 (mm), a segment end in
+    mm, and per-link keys on a key-segment system: one line each; the waiver "links"
+    accepts the link values, and a file that needs it is written with it."""
+    from dualarm.geometry.presets import preset
+
+    system = preset("iiwa7-links").system
+    text = config_to_toml(Config(system=system, preset="iiwa7-links"))
+    at = text.index('link = "handle"')
+    r = text.index("radius = ", at)
+    end = text.index("\n", r)
+
+    def write(name, body):
+        path = tmp_path / name
+        path.write_text(body, encoding="utf-8")
+        return path
+
+    small = write("small.toml", text[:r] + "radius = 0.007" + text[end:])
+    with pytest.raises(ValueError, match=r"\[\[links\.left\]\] #\d+ \(handle\) radius = "
+                                         r"0\.007 m is below the plausible 0\.02 m"):
+        load_config(small)
+    big = write("big.toml", text[:r] + "radius = 99.0" + text[end:])
+    with pytest.raises(ValueError, match=r"the left link 'handle': radius 99 m is above the "
+                                         r"plausible 0\.5 m .*add \"links\" to "
+                                         r"allow_out_of_range"):
+        load_config(big)
+    s = text.index("start = [", at)
+    far = write("far.toml", text[:s] + "start = [0.0, 0.0, -73.5]" +
+                text[text.index("\n", s):])
+    with pytest.raises(ValueError, match=r"the left link 'handle': segment end 73\.5 m from "
+                                         r"its frame is beyond"):
+        load_config(far)
+    waived = write("waived.toml", 'allow_out_of_range = ["links"]\n' +
+                   text[:r] + "radius = 0.007" + text[end:])
+    cfg = load_config(waived)
+    assert min(c.radius for c in cfg.system.links[0]) == 0.007
+    again = write("again.toml", config_to_toml(cfg))
+    assert load_config(again).system.links[0][-1].radius == cfg.system.links[0][-1].radius
+    for key in ("refine_band = 0.2", "skip_pairs = []"):
+        with pytest.raises(ValueError, match=rf"{key.split()[0]} belongs to the per-link "
+                                             "model; this system has key segments"):
+            load_config(write("ks.toml", key + "\n"))

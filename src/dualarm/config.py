@@ -95,6 +95,8 @@ from dualarm.model.plausible import (
     MAX_MOUNT_OFFSET,
     MAX_RADIUS,
     MAX_THRESHOLD,
+    MIN_RADIUS,
+    MIN_THRESHOLD,
     PLAUSIBILITY_NAMES,
     implausible,
     waived,
@@ -109,9 +111,6 @@ __all__ = ["Config", "Key", "MonitorSettings", "ServiceSettings", "SimSettings",
 #: system (an arm's length, a base's offset, radii, df, angles) are
 #: :mod:`dualarm.model.plausible`'s, the same for a file and for Python.
 MAX_TIMEOUT = 1.0  # s
-#: Plausibility floors (SI). Below them a value is taken for a slip that under-protects.
-MIN_RADIUS = 0.02  # m: no moving link of an industrial arm is thinner than 4 cm
-MIN_THRESHOLD = 0.02  # m: df; below it the monitor stiffens too late to matter
 #: Degree keys whose values are tens of degrees: all within ±DEG_KEY_RADIANS_MAX (and not
 #: all 0) is taken for radians written into them.
 DEGREE_KEYS = ("alpha_deg", "lower_deg", "upper_deg", "theta_deg", "tilt_deg")
@@ -530,6 +529,12 @@ def parse_config(data: dict, *, source: str = "config",
     kw.update(_arms_kw(data, preset.system, source, allow,
                        Path(base_dir) if base_dir is not None else None))
     system = _checked_system(preset.system, kw, source, allow)
+    if system.model != "per-link":
+        given = [k for k in ("refine_band", "skip_pairs") if k in data]
+        if given:
+            raise ValueError(f'{source}: {given[0]} belongs to the per-link model; this system '
+                             'has key segments (model = "per-link" and [[links.*]], or a '
+                             "per-link preset)")
     sections, settings = _settings(data, preset, source, allow)
     return Config(system=system, sections=sections, preset=preset_name,
                   allow_out_of_range=allow, **settings)
@@ -588,6 +593,9 @@ def _mounting_kw(data: dict, source: str, allow: Collection[str]) -> dict:
         mk[k] = check_value(v, key, f"[mounting] {k}", source=source, allow=allow)
         if k in DEGREE_KEYS:
             _check_degrees(mk[k], f"[mounting] {k}", source, allow)
+            if abs(mk[k]) > MAX_JOINT_LIMIT_DEG:
+                raise ValueError(f"{source}: [mounting] {k} = {mk[k]:g} deg is beyond a full "
+                                 "turn (values are in degrees)")
     T_l, T_r = paper_base_transforms(
         L=mk.get("L", PAPER_L),
         theta=math.radians(mk.get("theta_deg", math.degrees(PAPER_THETA))),
@@ -697,9 +705,16 @@ def _links_model(data: dict, source: str, allow) -> dict:
             if not isinstance(rows, list) or not rows:
                 raise ValueError(f"{source}: [[links.{side}]] must be a non-empty array of "
                                  "tables")
-            sides.append(tuple(LinkCapsule.from_dict(
-                row, where=f"{source}: [[links.{side}]] #{k + 1}")
-                for k, row in enumerate(rows)))
+            caps = tuple(LinkCapsule.from_dict(row, where=f"{source}: [[links.{side}]] #{k + 1}")
+                         for k, row in enumerate(rows))
+            for k, c in enumerate(caps):
+                if c.radius < MIN_RADIUS and "links" not in allow:
+                    raise ValueError(
+                        f"{source}: [[links.{side}]] #{k + 1} ({c.link}) radius = {c.radius:g} m "
+                        f"is below the plausible {MIN_RADIUS:g} m (it under-covers any arm "
+                        'link: values are in m, 0.07 is 7 cm); add "links" to '
+                        "allow_out_of_range to accept it")
+            sides.append(caps)
         kw["links"] = tuple(sides)
         kw["skip_pairs"] = skip or ()
     elif skip is not None:
@@ -896,6 +911,8 @@ def _implausible_keys(system: DualArmSystem) -> set[str]:
     r = np.asarray(system.radii, dtype=np.float64)
     if np.any(r < MIN_RADIUS):
         keys.add("radius")
+    if any(c.radius < MIN_RADIUS for side in system.links or () for c in side):
+        keys.add("links")
     if system.threshold < MIN_THRESHOLD:
         keys.add("threshold")
     for side in ("left", "right"):

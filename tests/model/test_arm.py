@@ -223,3 +223,17 @@ def test_tool_translation_only_moves_e():
     k0, k1 = base.key_points(q), arm.key_points(q)
     assert np.array_equal(k0[:4], k1[:4])
     assert np.linalg.norm(k1[4] - k0[4]) == pytest.approx(0.3)
+
+
+def test_mounting_angles_in_degrees_are_refused():
+    from dualarm.model.paper import paper_base_transforms
+
+    for kw, match in ((dict(theta=45), r"`theta` = 45 rad is beyond a full turn .*"
+                                       r"math\.radians\(45\) = 0\.785398"),
+                      (dict(tilt=90.0), r"`tilt` = 90 rad is beyond a full turn"),
+                      (dict(L=float("nan")), r"Expected `L` to be a finite number"),
+                      (dict(theta="1"), r"Expected `theta` to be a finite number")):
+        with pytest.raises(ValueError, match=match):
+            paper_base_transforms(**kw)
+    for T in paper_base_transforms(theta=-6.28, tilt=0.0):
+        assert np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3))

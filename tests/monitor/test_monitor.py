@@ -543,3 +543,20 @@ def test_the_speed_aware_threshold_of_an_unknown_speed_is_an_error():
     for v in (math.nan, math.inf):
         with pytest.raises(ValueError, match="finite `closing_speed`"):
             pol.threshold(0.2, v)
+
+
+def test_a_system_that_cannot_protect_is_refused_unless_waived():
+    """The constructor's defaults (r = 0, df = 0) make a distance query, not a monitor: dc
+    < df could only hold at contact. A monitor refuses them, naming the waiver."""
+    P = DualArmSystem.paper()
+    bare = DualArmSystem(left=P.left, right=P.right, base_left=P.base_left,
+                         base_right=P.base_right)
+    with pytest.raises(ValueError, match=r"df = 0 m is below 0\.02 m: the monitor would "
+                                         r"stiffen only at .*allow_out_of_range=\['threshold'\]"):
+        CollisionMonitor(bare)
+    with pytest.raises(ValueError, match=r"a radius of 0\.007 m is below 0\.02 m: it does "
+                                         r"not cover .*allow_out_of_range=\['radius'\]"):
+        CollisionMonitor(P.replace(radius=0.007))
+    waived = bare.replace(allow_out_of_range=["threshold", "radius"])
+    assert CollisionMonitor(waived).step(0.0, np.zeros(7), np.zeros(7)).state == "safe"
+    CollisionMonitor(P)  # the paper's r = 0.07 m, df = 0.2 m

@@ -8,6 +8,7 @@ import math
 import numpy as np
 
 from dualarm.model.arm import Arm
+from dualarm.model.plausible import MAX_ANGLE
 from dualarm.model.transforms import rot_y, rot_z, trans
 
 __all__ = ["IIWA7_ALPHA_DEG", "IIWA7_D", "IIWA7_LIMIT_DEG", "PAPER_L", "PAPER_MOUNT_TILT",
@@ -50,7 +51,19 @@ def paper_base_transforms(*, L: float = PAPER_L, theta: float = PAPER_THETA,
 
     and the mounting transforms T_L^L0 = Rot(Y, -tilt), T_R^R0 = Rot(Y, tilt), which tilt
     each robot's base z-axis by ``tilt`` away from vertical, outward and forward.
+
+    ``L`` in m, ``theta`` and ``tilt`` in rad: an angle beyond a full turn (e.g. 45 for
+    45 degrees) is refused as a unit mistake (ValueError), as a non-finite value is.
     """
+    for name, v in (("L", L), ("theta", theta), ("tilt", tilt)):
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) \
+                or not math.isfinite(v):
+            raise ValueError(f"Expected `{name}` to be a finite number, got {v!r}")
+    for name, v in (("theta", theta), ("tilt", tilt)):
+        if abs(v) > MAX_ANGLE:
+            raise ValueError(f"`{name}` = {v:g} rad is beyond a full turn (angles are in "
+                             f"rad: degrees given? math.radians({v:g}) = "
+                             f"{math.radians(v):.6g})")
     T_l = rot_z(-theta) @ trans(-L / 2, 0.0, 0.0) @ rot_y(-tilt)
     T_r = rot_z(theta) @ trans(L / 2, 0.0, 0.0) @ rot_y(tilt)
     return T_l, T_r

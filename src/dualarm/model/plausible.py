@@ -7,12 +7,15 @@ limits of ±170). Such a system would put the arms far apart, or nowhere, and th
 would judge a robot that is not there. The bounds are defined here once;
 :class:`dualarm.distance.system.DualArmSystem` refuses a value beyond them unless its name
 is in ``allow_out_of_range``, and the config file (:mod:`dualarm.config`) applies the same
-bounds with the file's ``allow_out_of_range``.
+bounds with the file's ``allow_out_of_range``; a monitor
+(:class:`dualarm.monitor.CollisionMonitor`) also refuses a system that cannot protect
+(:func:`unprotective`: r or df near 0) unless the system waives it.
 
 Names (the same in Python and in config files): ``"left"`` / ``"right"`` (the arm's chain
 length, its DH twists and offsets, its joint limits), ``"base_left"`` / ``"base_right"``
-(or ``"mounting"`` for both; the base's distance from O_base), ``"radius"`` (every
-compensation and link radius), ``"threshold"`` (df).
+(or ``"mounting"`` for both; the base's distance from O_base), ``"radius"`` (the
+compensation radii), ``"threshold"`` (df), ``"links"`` (a per-link system's capsules: their
+radii and segment ends).
 """
 
 from __future__ import annotations
@@ -22,7 +25,8 @@ import math
 import numpy as np
 
 __all__ = ["MAX_ANGLE", "MAX_ARM_LENGTH", "MAX_MOUNT_OFFSET", "MAX_RADIUS", "MAX_THRESHOLD",
-           "PLAUSIBILITY_NAMES", "chain_length", "implausible", "waived"]
+           "MIN_RADIUS", "MIN_THRESHOLD", "PLAUSIBILITY_NAMES", "chain_length", "implausible",
+           "unprotective", "waived"]
 
 MAX_ARM_LENGTH = 5.0  # m: the joint offsets and the tool offset of one arm, summed
 MAX_RADIUS = 0.5  # m: a compensation or link radius
@@ -31,9 +35,15 @@ MAX_MOUNT_OFFSET = 5.0  # m: distance of an arm base from O_base
 #: rad: a DH twist or offset, a revolute joint limit (a full turn; 1e-4 of it above, for
 #: limits written as a rounded 2π)
 MAX_ANGLE = 2 * math.pi * (1 + 1e-4)
+#: Floors of a monitored system (a monitor's system below them cannot protect): a radius
+#: below MIN_RADIUS under-covers any industrial arm's link (0.007 written for 0.07, or the
+#: paper's d uncompensated, r = 0); df below MIN_THRESHOLD leaves no distance to stiffen in
+#: (df = 0 stiffens only at contact).
+MIN_RADIUS = 0.02  # m
+MIN_THRESHOLD = 0.02  # m
 #: The names that waive a bound.
 PLAUSIBILITY_NAMES = ("left", "right", "base_left", "base_right", "mounting", "radius",
-                      "threshold")
+                      "threshold", "links")
 
 
 def chain_length(arm) -> float:
@@ -89,16 +99,42 @@ def implausible(system) -> dict[str, str]:
             out[name] = (f"the {name.removeprefix('base_')} arm's base is {off:g} m from "
                          f"O_base, above the plausible {MAX_MOUNT_OFFSET:g} m (lengths are in "
                          f"m: millimetres given?)")
-    radii = [float(v) for v in np.ravel(system.radii)]
-    for side in system.links or ():
-        radii.extend(float(c.radius) for c in side)
-    if radii and max(radii) > MAX_RADIUS:
-        out["radius"] = (f"a radius of {max(radii):g} m is above the plausible "
-                         f"{MAX_RADIUS:g} m (lengths are in m: millimetres given?)")
+    r = float(np.max(system.radii))
+    if r > MAX_RADIUS:
+        out["radius"] = (f"a radius of {r:g} m is above the plausible {MAX_RADIUS:g} m "
+                         "(lengths are in m: millimetres given?)")
+    for side, caps in zip(("left", "right"), system.links or (), strict=False):
+        for c in caps:
+            far = max(float(np.linalg.norm(c.start)), float(np.linalg.norm(c.end)))
+            if c.radius > MAX_RADIUS or far > MAX_ARM_LENGTH:
+                what = (f"radius {c.radius:g} m is above the plausible {MAX_RADIUS:g} m"
+                        if c.radius > MAX_RADIUS else
+                        f"segment end {far:g} m from its frame is beyond the plausible "
+                        f"{MAX_ARM_LENGTH:g} m")
+                out.setdefault("links", f"the {side} link {c.link!r}: {what} (lengths are "
+                               "in m: millimetres given?)")
     if system.threshold > MAX_THRESHOLD:
         out["threshold"] = (f"the threshold df = {system.threshold:g} m is above the "
                             f"plausible {MAX_THRESHOLD:g} m (lengths are in m: millimetres "
                             "given?)")
+    return out
+
+
+def unprotective(system) -> dict[str, str]:
+    """What makes ``system`` unable to protect as a monitor's system: {name: why}; df below
+    :data:`MIN_THRESHOLD`, a key-segment radius below :data:`MIN_RADIUS` (a per-link
+    system's radii are its fit's, proven to contain the links, and are not checked)."""
+    out: dict[str, str] = {}
+    if system.threshold < MIN_THRESHOLD:
+        out["threshold"] = (f"the threshold df = {system.threshold:g} m is below "
+                            f"{MIN_THRESHOLD:g} m: the monitor would stiffen only at or just "
+                            "before contact")
+    if system.links is None:
+        r = float(np.min(system.radii))
+        if r < MIN_RADIUS:
+            out["radius"] = (f"a radius of {r:g} m is below {MIN_RADIUS:g} m: it does not "
+                             "cover an arm's link (dc = d - 2r would read the arms farther "
+                             "apart than their housings are)")
     return out
 
 

@@ -50,6 +50,7 @@ from typing import NamedTuple
 import numpy as np
 
 from dualarm.distance.system import DualArmSystem, SystemKernel
+from dualarm.model.plausible import unprotective, waived
 from dualarm.monitor.policy import (
     DEFAULT_FAULT_HOLD,
     PolicyOutput,
@@ -357,7 +358,9 @@ class CollisionMonitor:
     -----
     ``step`` never raises on bad joint data: it returns the fault state with the stiff
     value and the reason. Only a wrong ``system``/``policy``/``fault_hold`` at construction
-    raises.
+    raises, and a system that cannot protect (df below 0.02 m, a key-segment radius below
+    0.02 m: :func:`dualarm.model.plausible.unprotective`) unless the system's
+    ``allow_out_of_range`` names it.
     """
 
     def __init__(self, system: DualArmSystem, policy: str | StiffnessPolicy = "paper", *,
@@ -370,6 +373,10 @@ class CollisionMonitor:
         if not isinstance(policy, StiffnessPolicy):
             raise ValueError(f"Expected `policy` to be a name in {POLICIES} or a "
                              f"StiffnessPolicy, got {policy!r}")
+        for name, why in unprotective(system).items():
+            if not waived(name, system.allow_out_of_range):
+                raise ValueError(f"{why}; build the system with allow_out_of_range="
+                                 f"[{name!r}] to monitor it anyway")
         self.system = system
         self.policy = policy
         self.check_limits = bool(check_limits)
