@@ -207,7 +207,7 @@ def test_client_drops_answers_with_a_bad_tag_and_from_an_older_server_epoch():
     srv_sock.bind(("127.0.0.1", 0))
     try:
         with Client("left", srv_sock.getsockname(), key=KEYS) as c:
-            c.send_joint_state(Q0)
+            c.send_joint_state(Q0, t=0.5)
             _, addr = srv_sock.recvfrom(2048)
 
             def cmd(epoch, seq, key=KEYS.left):

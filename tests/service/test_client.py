@@ -24,6 +24,7 @@ def link():
     server = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     server.bind(("127.0.0.1", 0))
     client = Client("left", server.getsockname(), key=keys)
+    client.send_joint_state([0.0] * 7, t=0.0)   # the joint state the answers echo
     try:
         yield keys, server, client
     finally:
@@ -105,3 +106,49 @@ def test_a_flood_of_forged_answers_cannot_hold_the_loop(link):
     # the valid answer behind the flood comes once the flood is read
     assert _newest(client, 2) == [2]
     assert client.drops["tag"] == 40
+
+
+def _echo(keys, seq: int, t_echo: float) -> bytes:
+    return P.encode_state_command(
+        arm="left", seq=seq, epoch=5, t=seq * 1e-3, distance=0.5, clearance=0.3,
+        threshold=0.2, stiffness_left=100.0, stiffness_right=100.0, t_echo=t_echo,
+        seq_left=seq, seq_right=seq, tick=seq, state="safe", trigger="left",
+        key=keys.left)
+
+
+def test_an_answer_to_a_joint_state_this_client_never_sent_is_dropped(link):
+    """A replayed answer (a recording of an earlier session, valid tag) echoes a t this
+    client never sent: dropped as "echo", so it cannot make a new controller read "safe"."""
+    keys, server, client = link
+    _send(server, client, [_echo(keys, 1, 1234.5), _echo(keys, 2, 0.0)])
+    assert client.receive(5.0).seq == 2
+    assert client.drops == {"echo": 1}
+
+
+def test_late_answers_are_a_link_fault_though_they_keep_coming():
+    """The link watchdog measures the age of the joint state the newest answer judged:
+    answers that arrive but judged a state older than the timeout (a delayed network, or
+    this arm's joint states no longer reaching the server) are "stale_answer"."""
+    import time
+
+    keys = generate_keys()
+    server = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    server.bind(("127.0.0.1", 0))
+    with Client("left", server.getsockname(), key=keys, timeout=0.1) as client:
+        client.send_joint_state([0.0] * 7, t=1.0)
+        time.sleep(0.12)                       # the answer comes 0.12 s after the state
+        client.send_joint_state([0.0] * 7, t=2.0)   # this one never reaches the server
+        _send(server, client, [_echo(keys, 1, 1.0)])
+        assert client.receive(5.0).t_echo == 1.0
+        assert client.link_fault(now=client.last_answer) == "stale_answer"
+        _send(server, client, [_echo(keys, 2, 2.0)])
+        assert client.receive(5.0).t_echo == 2.0
+        assert client.link_fault(now=client.last_judged) == ""
+        assert client.link_fault(now=client.last_answer + 0.2) == "no_answer"
+    server.close()
+
+
+@pytest.mark.parametrize("timeout", [100, 1.5, 0, -1, float("nan"), True])
+def test_a_link_watchdog_in_milliseconds_is_refused(timeout):
+    with pytest.raises(ValueError, match=r"Expected `timeout` to be a number in \(0, 1\] s"):
+        Client("left", ("127.0.0.1", 9), timeout=timeout)

@@ -238,9 +238,12 @@ def test_feed_notices_a_server_that_stops_answering(tmp_path):
         srv.stop()
         th.join(30)
         srv.close()
-    assert r["received"] >= 20 and r["link_faults"] == 1 and r["link_fault"] == "no_answer"
+    # the newest answer's joint state grows old first (stale_answer), then no answer
+    # comes either: one episode, reported once
+    assert r["received"] >= 20 and r["link_faults"] == 1
+    assert r["link_fault"] in ("no_answer", "stale_answer")
     text = "".join(lines)
-    assert text.count("FAULT (no_answer)") == 1 and "more than 50 ms" in text
+    assert text.count("FAULT (") == 1 and "more than 50 ms" in text
 
 
 def test_the_service_log_has_the_commands_it_sent(tmp_path):

@@ -481,9 +481,9 @@ def register(subparsers) -> None:
     f.add_argument("--key-file", metavar="FILE", help="key file with this arm's key")
     f.add_argument("--protocol", type=int, choices=(1, 2),
                    help="2 (default, needs --key-file) or 1 (unauthenticated, loopback)")
-    f.add_argument("--timeout", type=positive_arg, default=0.1, metavar="S",
-                   help="link fault when the server does not answer for S s (default 0.1); "
-                        "reported, and the exit status is 1")
+    f.add_argument("--timeout", type=watchdog_timeout_arg, default=0.1, metavar="S",
+                   help="link fault when no answer to a joint state sent in the last S s "
+                        "comes (default 0.1, at most 1); reported, and the exit status is 1")
     f.add_argument("--rate", type=positive_arg, metavar="HZ", help="fixed rate instead of t")
     f.add_argument("--loop", action="store_true", help="start again after the last row")
     f.add_argument("--duration", type=positive_arg, metavar="S",

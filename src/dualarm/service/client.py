@@ -10,7 +10,12 @@ import time
 
 from dualarm.service import protocol as P
 
-__all__ = ["Client"]
+__all__ = ["ECHO_WINDOW", "Client"]
+
+#: s: how long a client remembers the send time of a joint state for the answers that
+#: echo it (and the largest link watchdog it takes: an answer to an older joint state is
+#: stale for any watchdog).
+ECHO_WINDOW = 1.0
 
 
 class Client:
@@ -30,8 +35,9 @@ class Client:
         This arm's key: protocol 2 (authenticated both ways: answers without a valid tag
         are dropped as "tag"). None: protocol 1 (loopback only, unauthenticated).
     timeout : float, s
-        Link watchdog: :meth:`link_fault` reports a fault when the server has not answered
-        for longer than this since the first joint state (default 0.1 s).
+        Link watchdog (default 0.1 s, at most 1 s): :meth:`link_fault` reports a fault when
+        the newest valid answer judged a joint state this client sent more than this long
+        ago, or none came for this long since the first joint state.
     want_elements : bool
         Ask for the closest pair in the system's own elements (flag bit 2 of every joint
         state): a per-link system's server then puts its closest links into the answers
@@ -41,7 +47,11 @@ class Client:
     Notes
     -----
     The client numbers its datagrams 1, 2, 3, ... within an epoch. Use as a context
-    manager or call :meth:`close`.
+    manager or call :meth:`close`. It keeps the send time of each joint state it sent in
+    the last :data:`ECHO_WINDOW` s by its ``t``: an answer's ``t_echo`` must be one of them
+    (else it is dropped as "echo": a replayed answer, or one to another session), and the
+    age of the joint state it judged is what the link watchdog measures. Give every joint
+    state its own ``t`` (the default, ``time.monotonic()``, does).
     """
 
     def __init__(self, arm: str, server: tuple[str, int], *, epoch: int | None = None,
@@ -52,9 +62,10 @@ class Client:
             host, port = str(server[0]), int(server[1])
         except (TypeError, ValueError, IndexError):
             raise ValueError(f"Expected `server` to be (host, port), got {server!r}") from None
-        if not isinstance(timeout, (int, float)) or not math.isfinite(timeout) or timeout <= 0:
-            raise ValueError(f"Expected `timeout` to be a finite number > 0 (s), got "
-                             f"{timeout!r}")
+        if isinstance(timeout, bool) or not isinstance(timeout, (int, float)) or \
+                not math.isfinite(timeout) or not 0 < timeout <= ECHO_WINDOW:
+            raise ValueError(f"Expected `timeout` to be a number in (0, {ECHO_WINDOW:g}] s "
+                             f"(seconds: milliseconds given?), got {timeout!r}")
         if isinstance(key, P.ArmKeys):
             self._keys = key.only(arm)
         elif isinstance(key, bytes):
@@ -90,6 +101,9 @@ class Client:
         self._server_seq = 0
         self._first_send: float | None = None
         self.last_answer: float | None = None
+        #: send time (time.monotonic()) of the joint state the newest valid answer judged
+        self.last_judged: float | None = None
+        self._sent_at: dict[float, float] = {}   # t of a joint state -> its send time
 
     @property
     def address(self) -> tuple[str, int]:
@@ -124,27 +138,53 @@ class Client:
         t : float, s, or None
             Sender timestamp; None uses ``time.monotonic()``.
         """
-        self.seq += 1
-        data = P.encode_joint_state(arm=self.arm, seq=self.seq, epoch=self.epoch,
-                                    t=time.monotonic() if t is None else t, q=q, qdot=qdot,
-                                    key=self._key, want_elements=self.want_elements)
-        self.send_raw(data)
-        if self._first_send is None:
-            self._first_send = time.monotonic()
+        self.send_raw(self.next_joint_state(q, qdot, t))
         return self.seq
 
+    def next_joint_state(self, q, qdot=None, t: float | None = None) -> bytes:
+        """The datagram of the next joint state (the next ``seq``; ``q``, ``qdot``, ``t``
+        as :meth:`send_joint_state`), counted as sent now: its ``t`` is remembered for the
+        answers that echo it. For a caller that sends it itself with :meth:`send_raw`
+        (fault injection: the load test alters some before sending)."""
+        self.seq += 1
+        now = time.monotonic()
+        stamp = now if t is None else float(t)
+        data = P.encode_joint_state(arm=self.arm, seq=self.seq, epoch=self.epoch, t=stamp,
+                                    q=q, qdot=qdot, key=self._key,
+                                    want_elements=self.want_elements)
+        if self._first_send is None:
+            self._first_send = now
+        self._remember(stamp, now)
+        return data
+
+    def _remember(self, stamp: float, now: float) -> None:
+        """Keep the send time of the joint state ``stamp`` (and forget those older than
+        ECHO_WINDOW: the dict is in send order)."""
+        sent = self._sent_at
+        sent.pop(stamp, None)
+        sent[stamp] = now
+        if len(sent) > 64:
+            for k in [k for k, v in sent.items() if now - v > ECHO_WINDOW]:
+                del sent[k]
+
     def link_fault(self, now: float | None = None) -> str:
-        """"" while the link is alive, else why not: "no_answer" (the server has not
-        answered for more than ``timeout`` s since the first joint state or the last
-        answer). A controller must then go to its own fail-safe (docs/reference/protocol.md).
+        """"" while the link is alive, else why not: "no_answer" (no valid answer for more
+        than ``timeout`` s since the first joint state or the last answer) or
+        "stale_answer" (answers come, but the newest judged a joint state sent more than
+        ``timeout`` s ago: the answers are late, or this arm's joint states no longer reach
+        the server). A controller must then go to its own fail-safe
+        (docs/reference/protocol.md).
 
         ``now`` is ``time.monotonic()`` by default. Before the first send: "".
         """
         if self._first_send is None:
             return ""
         now = time.monotonic() if now is None else now
-        ref = self._first_send if self.last_answer is None else self.last_answer
-        return "no_answer" if now - ref > self.timeout else ""
+        if self.last_answer is None:
+            return "no_answer" if now - self._first_send > self.timeout else ""
+        if now - self.last_answer > self.timeout:
+            return "no_answer"
+        return "stale_answer" if now - self.last_judged > self.timeout else ""
 
     def no_answer_reason(self) -> str:
         """Why no valid answer came, in one line (for a link fault): answers that failed
@@ -192,8 +232,10 @@ class Client:
         ("arm"), then the session rules: the first valid answer is accepted whatever its
         server epoch and seq; after it, one with the same server epoch needs a higher seq
         ("old"), and (with a key) one with a lower server epoch is dropped ("old_epoch"); a
-        higher epoch (a server restart) is accepted. Dropped datagrams are counted in
-        :attr:`drops` and skipped. The sender's address and ``t_echo`` are not checked.
+        higher epoch (a server restart) is accepted. Before those, its ``t_echo`` must be
+        the ``t`` of a joint state this client sent in the last ECHO_WINDOW s ("echo").
+        Dropped datagrams are counted in :attr:`drops` and skipped. The sender's address is
+        not checked.
         Returns None on timeout. A control loop that wants this cycle's answer calls
         :meth:`latest` instead.
         """
@@ -225,6 +267,8 @@ class Client:
                 reason = msg.reason
             elif msg.arm != self.arm:
                 reason = "arm"
+            elif msg.t_echo not in self._sent_at:
+                reason = "echo"
             elif msg.epoch == self._server_epoch and msg.seq <= self._server_seq:
                 reason = "old"
             elif (self._key is not None and self._server_epoch is not None
@@ -237,6 +281,7 @@ class Client:
             self._server_seq = msg.seq
             self.received += 1
             self.last_answer = time.monotonic()
+            self.last_judged = self._sent_at[msg.t_echo]
             return msg, reads
 
     def latest(self, timeout: float = 0.0, *, budget: int = 256) -> P.StateCommand | None:

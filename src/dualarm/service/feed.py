@@ -97,10 +97,12 @@ def feed(client: Client, t: np.ndarray, q: np.ndarray, *, rate: float | None = N
     Returns
     -------
     dict with ``sent``, ``received``, ``last_state``, ``last_fault``, round trip p50/p99
-    (us, over the last 100000 answers), ``link_faults`` (episodes of the server not
-    answering for longer than ``client.timeout``: each one is reported on the status
-    stream when it starts, as a controller would go to its fail-safe) and ``link_fault``
-    (the link's state at the end: "" or "no_answer"), ``why`` (after a link fault:
+    (us, over the last 100000 answers), ``link_faults`` (episodes of
+    :meth:`Client.link_fault`: no answer, or none to a joint state sent, within
+    ``client.timeout``; each one is reported on the status stream when it starts, as a
+    controller would go to its fail-safe) and ``link_fault``
+    (the link's state at the end: "", "no_answer" or "stale_answer", as
+    :meth:`Client.link_fault`), ``why`` (after a link fault:
     :meth:`Client.no_answer_reason`, e.g. answers that failed authentication).
     """
     t = np.asarray(t, dtype=np.float64)
@@ -141,12 +143,16 @@ def feed(client: Client, t: np.ndarray, q: np.ndarray, *, rate: float | None = N
         why = client.link_fault()
         if why and not in_fault:
             link_faults += 1
-            ref = client.last_answer
-            print(f"dualarm feed: FAULT ({why}): no valid answer to {client.arm} for "
-                  f"more than {client.timeout * 1e3:g} ms"
-                  f"{'' if ref is not None else ' (never answered)'}; a controller goes "
-                  f"to its fail-safe now ({client.no_answer_reason()})", file=out,
-                  flush=True)
+            ms = f"{client.timeout * 1e3:g} ms"
+            if why == "stale_answer":
+                what = (f"the newest answer to {client.arm} judged a joint state sent more "
+                        f"than {ms} ago (late answers, or this arm's joint states do not "
+                        "reach the server)")
+            else:
+                what = (f"no valid answer to {client.arm} for more than {ms}"
+                        f"{'' if client.last_answer is not None else ' (never answered)'}")
+            print(f"dualarm feed: FAULT ({why}): {what}; a controller goes to its "
+                  f"fail-safe now ({client.no_answer_reason()})", file=out, flush=True)
         elif not why and in_fault:
             print(f"dualarm feed: link to the server back ({client.arm})", file=out,
                   flush=True)
@@ -196,8 +202,9 @@ def feed(client: Client, t: np.ndarray, q: np.ndarray, *, rate: float | None = N
             i = 0
             lap += 1
     drain(max(0.05, 2 * client.timeout), link=False)
-    la = client.last_answer
-    end_fault = "no_answer" if la is None or la < t_last_send - client.timeout else ""
+    la, judged = client.last_answer, client.last_judged
+    end_fault = ("no_answer" if la is None or la < t_last_send - client.timeout else
+                 "stale_answer" if judged < t_last_send - client.timeout else "")
     r = np.percentile(np.array(rtts) * 1e6, [50, 99]) if rtts else (math.nan, math.nan)
     return {"sent": sent, "received": client.received,
             "last_state": None if last is None else last.state,

@@ -501,10 +501,8 @@ def drive_arms(addr: tuple[str, int], duration: float, rate: float, scenario: Sc
             if not scenario.before(arm, g, t):
                 continue
             c = g.client
-            c.seq += 1
             g.states += 1
-            data = P.encode_joint_state(arm=arm, seq=c.seq, epoch=c.epoch, t=time.monotonic(),
-                                        q=_pose(arm, t), key=keys)
+            data = c.next_joint_state(_pose(arm, t))
             for d in scenario.mutate(arm, t, data):
                 c.send_raw(d)
                 g.sent += 1

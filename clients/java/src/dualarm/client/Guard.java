@@ -5,13 +5,18 @@ package dualarm.client;
  * stiffness to command, whether to hold the motion, and which force to add.
  *
  * <p>Rules (docs/reference/protocol.md): until the first valid answer, and whenever the link watchdog
- * reports {@code no_answer}, the controller is in its own fail-safe: the fail-safe
+ * reports a fault ({@code no_answer}, {@code stale_answer}), the controller is in its own fail-safe: the fail-safe
  * stiffness, hold, no force. With a live link it applies the stiffness and force addressed
  * to it by the newest valid answer; in the {@code fault} and {@code stop} states it also
  * holds the motion. Pure logic, no I/O: call {@link #update(MonitorClient)} once per cycle
  * after receiving, then apply the decision.
  */
 public final class Guard {
+    /**
+     * The smallest fail-safe stiffness taken, N/m: the monitor's compliant value (the paper's
+     * 100 N/m); a fail-safe is stiff (3000 N/m by default), so less is a unit mistake.
+     */
+    public static final double MIN_FAIL_SAFE_STIFFNESS = 100.0;
     private final double failSafeStiffness;
     private double applied = Double.NaN;
 
@@ -76,9 +81,11 @@ public final class Guard {
      *     (at least the monitor's stiff value, 3000 N/m by default)
      */
     public Guard(double failSafeStiffness) {
-        if (!(failSafeStiffness > 0) || Double.isInfinite(failSafeStiffness)) {
-            throw new IllegalArgumentException("failSafeStiffness must be a finite number > 0 "
-                + "(N/m), got " + failSafeStiffness);
+        if (!(failSafeStiffness >= MIN_FAIL_SAFE_STIFFNESS)
+                || Double.isInfinite(failSafeStiffness)) {
+            throw new IllegalArgumentException("failSafeStiffness must be a finite number >= "
+                + MIN_FAIL_SAFE_STIFFNESS + " N/m (the monitor's compliant value; kN/m given?), "
+                + "got " + failSafeStiffness);
         }
         this.failSafeStiffness = failSafeStiffness;
     }

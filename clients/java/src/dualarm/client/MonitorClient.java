@@ -27,11 +27,18 @@ import java.util.Map;
  * this arm); it sends from one UDP socket and receives on it.
  *
  * <p>Every received datagram is checked ({@link Codec#decodeStateCommand} and the session
- * rules): the first valid StateCommand is accepted whatever its server epoch and seq; after
- * it, one with the same server epoch must have a seq above the last accepted ({@link
- * Drop#OLD} otherwise), and in version 2 one with a lower server epoch is dropped ({@link
- * Drop#OLD_EPOCH}); a higher epoch (a server restart) is accepted. Drops are counted by
- * reason ({@link #drops()}).
+ * rules): its t_echo must be the t of a joint state this client sent in the last {@link
+ * #ECHO_WINDOW_S} s ({@link Drop#ECHO} otherwise: a replayed answer); the first valid
+ * StateCommand is accepted whatever its server epoch and seq; after it, one with the same
+ * server epoch must have a seq above the last accepted ({@link Drop#OLD} otherwise), and in
+ * version 2 one with a lower server epoch is dropped ({@link Drop#OLD_EPOCH}); a higher
+ * epoch (a server restart) is accepted. Drops are counted by reason ({@link #drops()}).
+ *
+ * <p>The link watchdog ({@link #linkFault()}) measures the age of the joint state the newest
+ * valid answer judged (the send time of its t_echo): answers that come late, or that keep
+ * echoing an old state because this arm's joint states no longer reach the monitor, are a
+ * link fault ("stale_answer") though they keep coming. Give every joint state its own t
+ * ({@link #send(double[], double[])} does).
  *
  * <p>Not thread-safe: call it from one thread (the control loop). Allocates one
  * {@link StateCommand} per accepted answer, nothing per sent datagram.
@@ -42,6 +49,14 @@ public final class MonitorClient implements Closeable {
     /** Default link watchdog, s (as the Python client and {@code dualarm feed}). */
     public static final double DEFAULT_TIMEOUT_S = 0.1;
 
+    /**
+     * How long the client remembers the send time of a joint state for the answers that echo
+     * it, s; also the largest link watchdog it takes (an answer to an older state is stale).
+     */
+    public static final double ECHO_WINDOW_S = 1.0;
+    private static final long ECHO_WINDOW_NS = 1_000_000_000L;
+    /** Joint states remembered (a 1 kHz loop's second, and more). */
+    private static final int ECHO_SLOTS = 2048;
     private static final long[] LAST_EPOCH = new long[2];
 
     private final Arm arm;
@@ -70,6 +85,11 @@ public final class MonitorClient implements Closeable {
     private long firstSendNs;
     private boolean sentAny;
     private long lastAnswerNs;
+    private long lastJudgedNs;
+    private final long[] sentT = new long[ECHO_SLOTS];    // raw bits of each sent t
+    private final long[] sentNs = new long[ECHO_SLOTS];   // its System.nanoTime() at send
+    private int sentNext;
+    private int sentCount;
     private StateCommand last;
     private double lastRoundTrip = Double.NaN;
 
@@ -89,8 +109,10 @@ public final class MonitorClient implements Closeable {
      * @param server the monitor's address (host, port), e.g. 127.0.0.1:47474
      * @param key this arm's key ({@link KeyFile#load}): protocol 2; null: protocol 1
      *     (unauthenticated, loopback only)
-     * @param timeoutS link watchdog, s: {@link #linkFault()} reports "no_answer" when no valid
-     *     answer came for longer than this since the first send or the last answer
+     * @param timeoutS link watchdog, s, in (0, {@value #ECHO_WINDOW_S}]: {@link #linkFault()}
+     *     reports "no_answer" when no valid answer came for longer than this since the first
+     *     send or the last answer, "stale_answer" when the newest valid answer judged a joint
+     *     state sent longer ago than this
      * @param epoch the first epoch (u32), or -1 for a new one ({@link #newEpoch(Arm)}); give
      *     one explicitly when the wall clock cannot be trusted to have advanced since the last
      *     run (version-2 epochs must increase: keep the last one and use it + 1)
@@ -106,9 +128,9 @@ public final class MonitorClient implements Closeable {
             throw new IllegalArgumentException("server must be a resolved host and port, got "
                 + server);
         }
-        if (!(timeoutS > 0) || Double.isInfinite(timeoutS)) {
-            throw new IllegalArgumentException("timeoutS must be a finite number > 0 (s), got "
-                + timeoutS);
+        if (!(timeoutS > 0) || !(timeoutS <= ECHO_WINDOW_S)) {
+            throw new IllegalArgumentException("timeoutS must be a number in (0, "
+                + ECHO_WINDOW_S + "] (s; milliseconds given?), got " + timeoutS);
         }
         if (epoch < -1 || epoch > 0xFFFFFFFFL) {
             throw new IllegalArgumentException("epoch must be in [0, 2^32) or -1, got " + epoch);
@@ -202,12 +224,35 @@ public final class MonitorClient implements Closeable {
         int n = codec.encodeJointState(out, seq + 1, epoch, t, q, qdot);
         seq += 1;
         outBuf.clear().limit(n);
+        long now = System.nanoTime();
+        sentT[sentNext] = Double.doubleToRawLongBits(t);
+        sentNs[sentNext] = now;
+        sentNext = (sentNext + 1) % ECHO_SLOTS;
+        sentCount = Math.min(sentCount + 1, ECHO_SLOTS);
         sendBuffer(outBuf);
         if (!sentAny) {
             sentAny = true;
-            firstSendNs = System.nanoTime();
+            firstSendNs = now;
         }
         return seq;
+    }
+
+    /**
+     * The System.nanoTime() at which the joint state stamped {@code t} was sent, newest
+     * first, within the last ECHO_WINDOW_S s of {@code nowNs}; -1 if none.
+     */
+    private long sentAt(double t, long nowNs) {
+        long bits = Double.doubleToRawLongBits(t);
+        for (int k = 1; k <= sentCount; k++) {
+            int i = (sentNext - k + ECHO_SLOTS) % ECHO_SLOTS;
+            if (nowNs - sentNs[i] > ECHO_WINDOW_NS) {
+                return -1;
+            }
+            if (sentT[i] == bits) {
+                return sentNs[i];
+            }
+        }
+        return -1;
     }
 
     /** Send bytes as they are (tests, fault injection). */
@@ -292,9 +337,13 @@ public final class MonitorClient implements Closeable {
         Decoded d = codec.decodeStateCommand(data, n);
         Drop reason = d.drop();
         StateCommand c = d.command();
+        long now = System.nanoTime();
+        long judgedNs = -1;
         if (c != null) {
             if (c.arm() != arm) {
                 reason = Drop.ARM;
+            } else if ((judgedNs = sentAt(c.tEcho(), now)) < 0) {
+                reason = Drop.ECHO;
             } else if (haveServer && c.epoch() == serverEpoch
                     && Long.compareUnsigned(c.seq(), serverSeq) <= 0) {
                 reason = Drop.OLD;
@@ -311,8 +360,8 @@ public final class MonitorClient implements Closeable {
         serverEpoch = c.epoch();
         serverSeq = c.seq();
         received++;
-        long now = System.nanoTime();
         lastAnswerNs = now;
+        lastJudgedNs = judgedNs;
         last = c;
         lastRawLen = Math.min(n, lastRaw.length);
         System.arraycopy(data, 0, lastRaw, 0, lastRawLen);
@@ -328,10 +377,12 @@ public final class MonitorClient implements Closeable {
     }
 
     /**
-     * "" while the link is alive, else "no_answer": no valid answer for more than the
-     * watchdog timeout since the first send or the last answer. Before the first send: "".
-     * The controller must then be in its own fail-safe (stiff); so must it before its first
-     * valid answer ({@link #linkUp()}).
+     * "" while the link is alive, else why not: "no_answer" (no valid answer for more than
+     * the watchdog timeout since the first send or the last answer) or "stale_answer"
+     * (answers come, but the newest judged a joint state sent more than the timeout ago: late
+     * answers, or this arm's joint states no longer reach the monitor). Before the first
+     * send: "". The controller must then be in its own fail-safe (stiff); so must it before
+     * its first valid answer ({@link #linkUp()}).
      *
      * @param nowNs {@code System.nanoTime()}
      */
@@ -339,8 +390,27 @@ public final class MonitorClient implements Closeable {
         if (!sentAny) {
             return "";
         }
-        long ref = received > 0 ? lastAnswerNs : firstSendNs;
-        return nowNs - ref > timeoutNs ? "no_answer" : "";
+        if (received == 0) {
+            return nowNs - firstSendNs > timeoutNs ? "no_answer" : "";
+        }
+        if (nowNs - lastAnswerNs > timeoutNs) {
+            return "no_answer";
+        }
+        return nowNs - lastJudgedNs > timeoutNs ? "stale_answer" : "";
+    }
+
+    /** {@code System.nanoTime()} when the newest valid answer came (0 before one). */
+    public long lastAnswerNs() {
+        return lastAnswerNs;
+    }
+
+    /**
+     * {@code System.nanoTime()} when this client sent the joint state the newest valid answer
+     * judged (its t_echo; 0 before an answer): {@code now - lastJudgedNs()} is the age of what
+     * the monitor judged, the quantity the link watchdog bounds.
+     */
+    public long lastJudgedNs() {
+        return lastJudgedNs;
     }
 
     /** True once a valid answer came and while {@link #linkFault()} is "". */

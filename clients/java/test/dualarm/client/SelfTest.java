@@ -377,6 +377,11 @@ public final class SelfTest {
         try (MonitorClient c = new MonitorClient(Arm.RIGHT,
                 new InetSocketAddress(InetAddress.getLoopbackAddress(), 9), RIGHT_KEY, 0.1, 5)) {
             TestCodec.Cmd w = workedCommand();
+            // an answer to a joint state this client never sent (a replay of another
+            // session's answer, valid tag) is dropped as echo
+            ck.that(c.judge(good, good.length) == null, "an answer to no state sent: echo");
+            ck.equal(Long.valueOf(1), c.drops().get(Drop.ECHO), "drops echo");
+            c.send(QR, null, 8.5);  // the worked example's t_echo
             // the first valid answer is accepted whatever its epoch and seq
             ck.that(c.judge(good, good.length) != null, "first answer accepted (seq 9)");
             ck.that(c.judge(good, good.length) == null, "the same again: dropped");
@@ -417,6 +422,7 @@ public final class SelfTest {
         try (MonitorClient c = new MonitorClient(Arm.RIGHT,
                 new InetSocketAddress(InetAddress.getLoopbackAddress(), 9), null)) {
             TestCodec.Cmd w = workedCommand();
+            c.send(QR, null, 8.5);
             w.epoch = 100;
             ck.that(c.judge(TestCodec.encode(w, null), 116) != null, "v1 first");
             w.epoch = 99;
@@ -553,7 +559,7 @@ public final class SelfTest {
                 long t0 = System.nanoTime();
                 ck.equal("", c.linkFault(t0), "no fault before the first send");
                 ck.that(!c.linkUp(), "link not up before an answer");
-                c.send(QL, null);
+                c.send(QL, null, 8.5);
                 long t1 = System.nanoTime();
                 ck.equal("", c.linkFault(t1), "no fault right after the first send");
                 ck.equal("no_answer", c.linkFault(t1 + 300_000_000L),
@@ -563,10 +569,38 @@ public final class SelfTest {
                 w.trigger = 0;
                 byte[] ans = TestCodec.encode(w, LEFT_KEY);
                 ck.that(c.judge(ans, ans.length) != null, "an answer");
-                long t2 = System.nanoTime();
                 ck.that(c.linkUp(), "link up after an answer");
-                ck.equal("", c.linkFault(t2 + 200_000_000L), "0.2 s after the answer: alive");
+                long judged = c.lastJudgedNs();
+                long t2 = c.lastAnswerNs();
+                ck.that(judged > 0 && judged <= t2, "the judged state was sent before the answer");
+                ck.equal("", c.linkFault(judged + 200_000_000L), "0.2 s after the state: alive");
                 ck.equal("no_answer", c.linkFault(t2 + 300_000_000L), "0.3 s after: no_answer");
+            }
+            // late answers: they keep coming, but judged a state sent 0.3 s before
+            try (MonitorClient c = new MonitorClient(Arm.LEFT, at, LEFT_KEY, 0.25, -1)) {
+                c.send(QL, null, 8.5);
+                try {
+                    Thread.sleep(300);
+                } catch (InterruptedException e) {
+                    Thread.currentThread().interrupt();
+                }
+                c.send(QL, null, 9.5);  // this one never reaches the monitor
+                TestCodec.Cmd w = workedCommand();
+                w.arm = 0;
+                w.trigger = 0;
+                byte[] ans = TestCodec.encode(w, LEFT_KEY);
+                ck.that(c.judge(ans, ans.length) != null, "a late answer is still an answer");
+                ck.equal("stale_answer", c.linkFault(c.lastAnswerNs()),
+                    "its state is 0.3 s old > 0.25 s: stale_answer");
+                ck.that(!c.linkUp(), "a stale answer is no live link");
+                ck.equal("stale_answer", new Guard(5000.0).update(c).reason(),
+                    "Guard: fail-safe on a stale answer");
+            }
+            try {
+                new MonitorClient(Arm.LEFT, at, LEFT_KEY, 100, -1).close();
+                ck.that(false, "a watchdog of 100 s (ms meant) is refused");
+            } catch (IllegalArgumentException e) {
+                ck.that(e.getMessage().contains("milliseconds given?"), e.getMessage());
             }
         }
     }
@@ -609,6 +643,12 @@ public final class SelfTest {
             ck.that(false, "a NaN fail-safe stiffness is refused");
         } catch (IllegalArgumentException e) {
             ck.that(e.getMessage().contains("failSafeStiffness"), e.getMessage());
+        }
+        try {
+            new Guard(3.0);
+            ck.that(false, "a fail-safe stiffness of 3 N/m (kN/m meant) is refused");
+        } catch (IllegalArgumentException e) {
+            ck.that(e.getMessage().contains("kN/m given?"), e.getMessage());
         }
     }
 
