@@ -654,3 +654,28 @@ def test_link_capsules_with_unit_mistakes_are_refused(tmp_path):
         with pytest.raises(ValueError, match=rf"{key.split()[0]} belongs to the per-link "
                                              "model; this system has key segments"):
             load_config(write("ks.toml", key + "\n"))
+
+
+def test_a_shown_urdf_system_names_the_same_file_from_anywhere(tmp_path, monkeypatch):
+    """A relative `urdf` is read from the file's folder; what config --show writes of it
+    is absolute, so the written file loads the same robot from any folder (a path relative
+    to the working directory would be read relative to the written file's folder: a missing
+    file, or another URDF)."""
+    import shutil
+
+    pybullet_data = pytest.importorskip("pybullet_data")
+    from dualarm.logs import log_system
+
+    shutil.copytree(Path(pybullet_data.getDataPath()) / "kuka_iiwa", tmp_path / "kuka")
+    (tmp_path / "sub" / "sub").mkdir(parents=True)
+    (tmp_path / "sub" / "rel.toml").write_text(
+        '[left]\nurdf = "../kuka/model.urdf"\nbase_link = "lbr_iiwa_link_0"\n'
+        'tip_link = "lbr_iiwa_link_7"\n', encoding="utf-8")
+    monkeypatch.chdir(tmp_path)
+    cfg = load_config("sub/rel.toml")
+    shown = tmp_path / "sub" / "shown.toml"
+    shown.write_text(config_to_toml(cfg), encoding="utf-8")
+    assert f'urdf = "{tmp_path / "kuka" / "model.urdf"}"' in shown.read_text()
+    monkeypatch.chdir(tmp_path / "sub" / "sub")
+    back = load_config(shown)
+    assert log_system(back.system).digest == log_system(cfg.system).digest

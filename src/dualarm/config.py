@@ -79,6 +79,7 @@ The checked sections are in :attr:`Config.monitor`, :attr:`Config.service`,
 from __future__ import annotations
 
 import math
+import os
 import tomllib
 from collections.abc import Collection
 from dataclasses import dataclass, field, fields
@@ -432,10 +433,13 @@ def _tool(table: dict, base_tool, name: str, source: str, allow) -> np.ndarray:
 
 
 def _resolve(path: str, base_dir: Path | None) -> str:
+    """``path`` as an absolute path: relative to ``base_dir`` (the file's folder), else to
+    the working directory. Absolute, so that what ``config --show`` writes of the system
+    names the same file wherever it is read from."""
     p = Path(path).expanduser()
     if not p.is_absolute() and base_dir is not None:
         p = base_dir / p
-    return str(p)
+    return os.path.abspath(p)
 
 
 def _arm_from_urdf(table: dict, name: str, source: str, allow,

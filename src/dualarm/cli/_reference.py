@@ -256,7 +256,8 @@ CONFIG_SYSTEM_KEYS = (
     ("`[left]`, `[right]` (DH)", "`d`, `a` (m), `alpha_deg`, `theta_offset_deg`, `lower_deg`, "
                                  "`upper_deg` (deg), `tool_length` (m, tool = "
                                  "Tz(tool_length)) or `tool` (4 × 4)"),
-    ("`[left]`, `[right]` (URDF)", "`urdf` (a path, relative to the file's folder), "
+    ("`[left]`, `[right]` (URDF)", "`urdf` (a path, relative to the file's folder; "
+                                   "`config --show` writes it absolute), "
                                    "`base_link`, `tip_link`, `key_links`, `package_dirs`, "
                                    "`tool`, `tool_length`"),
 )
