@@ -679,3 +679,21 @@ def test_a_shown_urdf_system_names_the_same_file_from_anywhere(tmp_path, monkeyp
     monkeypatch.chdir(tmp_path / "sub" / "sub")
     back = load_config(shown)
     assert log_system(back.system).digest == log_system(cfg.system).digest
+
+
+def test_one_mounting_angle_can_be_waived_alone(tmp_path):
+    """A real tilt of 5 deg reads like radians in a degree key: "mounting.tilt_deg" accepts
+    it and still checks L (millimetres)."""
+    path = tmp_path / "m.toml"
+    path.write_text("[mounting]\ntilt_deg = 5\n", encoding="utf-8")
+    with pytest.raises(ValueError, match=r'radians in a degree key\? .*"mounting\.tilt_deg", '
+                                         r"this angle alone, if 5 deg is meant"):
+        load_config(path)
+    path.write_text('allow_out_of_range = ["mounting.tilt_deg"]\n[mounting]\ntilt_deg = 5\n',
+                    encoding="utf-8")
+    tilted = load_config(path).system
+    assert tilted.base_left[2, 2] == pytest.approx(math.cos(math.radians(5)))
+    path.write_text('allow_out_of_range = ["mounting.tilt_deg"]\n[mounting]\ntilt_deg = 5\n'
+                    "L = 334\n", encoding="utf-8")
+    with pytest.raises(ValueError, match=r"\[mounting\] L = 334 m is above the plausible 5 m"):
+        load_config(path)

@@ -124,6 +124,9 @@ _TOP_KEYS = {"radius", "threshold", "pairs", "mounting", "base_left", "base_righ
              "skip_pairs"}
 _SECTIONS = ("monitor", "service", "sim")
 _MOUNT_KEYS = {"L", "theta_deg", "tilt_deg"}
+#: The mounting's angles: each may be waived alone (``"mounting.tilt_deg"``: a real tilt of
+#: a few degrees looks like radians) without waiving the check of L.
+_MOUNT_ANGLE_KEYS = ("theta_deg", "tilt_deg")
 _ARM_KEYS = {"d", "a", "alpha_deg", "theta_offset_deg", "lower_deg", "upper_deg", "tool",
              "tool_length"}
 _URDF_KEYS = {"urdf", "base_link", "tip_link", "key_links", "package_dirs", "tool",
@@ -551,7 +554,8 @@ def _allow_list(data: dict, source: str) -> frozenset[str]:
         raise ValueError(f"{source}: allow_out_of_range must be a list of key names, got "
                          f"{_show(allow_list)}")
     names = (_TOP_KEYS - {"system", "allow_out_of_range"}) | {
-        f"{sec}.{f.name}" for sec, cls in SETTINGS.items() for f in fields(cls)}
+        f"{sec}.{f.name}" for sec, cls in SETTINGS.items() for f in fields(cls)} | {
+        f"mounting.{k}" for k in _MOUNT_ANGLE_KEYS}
     unknown = sorted(set(allow_list) - names)
     if unknown:   # a misspelt waiver waives nothing: say so instead of ignoring it
         raise ValueError(f"{source}: allow_out_of_range names no key: {unknown}; expected "
@@ -596,7 +600,12 @@ def _mounting_kw(data: dict, source: str, allow: Collection[str]) -> dict:
         key = (Key(unit="m", lo=0.0, hi=MAX_MOUNT_OFFSET) if k == "L" else Key(unit="deg"))
         mk[k] = check_value(v, key, f"[mounting] {k}", source=source, allow=allow)
         if k in DEGREE_KEYS:
-            _check_degrees(mk[k], f"[mounting] {k}", source, allow)
+            if f"mounting.{k}" not in allow:
+                try:
+                    _check_degrees(mk[k], f"[mounting] {k}", source, allow)
+                except ValueError as exc:
+                    raise ValueError(f'{exc} (or "mounting.{k}", this angle alone, if '
+                                     f"{mk[k]:g} deg is meant)") from None
             if abs(mk[k]) > MAX_JOINT_LIMIT_DEG:
                 raise ValueError(f"{source}: [mounting] {k} = {mk[k]:g} deg is beyond a full "
                                  "turn (values are in degrees)")

@@ -210,7 +210,9 @@ hard bounds, and *plausibility* bounds catch unit mistakes (millimetres for metr
 milliseconds for seconds, radians in a `_deg` key, a joint limit beyond ±360°, a radius of
 0.007 m). A value beyond a plausibility bound is a one-line error naming the key and the
 unit unless the key is listed in `allow_out_of_range` (e.g. `allow_out_of_range =
-["radius", "service.timeout"]`; a name that is no key is refused). The bounds of the
+["radius", "service.timeout"]`; a name that is no key is refused; `"mounting.tilt_deg"` or
+`"mounting.theta_deg"` waives one mounting angle, e.g. a real tilt of 5°, and not the
+check of `L`). The bounds of the
 system's numbers (an arm longer than 5 m, a base more than 5 m from O_base, a radius above
 0.5 m, df above 1 m, angles beyond a full turn) are the same in Python:
 `DualArmSystem(..., allow_out_of_range=["radius"])` waives one, with the same names
