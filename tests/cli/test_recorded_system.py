@@ -71,8 +71,8 @@ def test_replay_with_no_options_uses_the_recorded_policy(tmp_path, capsys):
     # --policy over the recorded one: used, and the line says it is not the recorded one
     assert main(["replay", str(out / "motion_I.csv"), "--out", str(tmp_path / "p"),
                  "--no-figures", "--policy", "paper"]) == 0
-    assert ("policy paper (from --policy, NOT the one recorded in motion_I.csv (smooth))"
-            in capsys.readouterr().out)
+    assert ("policy paper (from --policy with the parameters recorded in motion_I.csv, NOT "
+            "the recorded smooth)" in capsys.readouterr().out)
     paper = read_log(tmp_path / "p" / "replay.csv")
     assert set(np.unique(paper.stiffness_left)) <= {100.0, 3000.0}
     assert settings_from_record(paper.system.monitor)[0].kind == "paper"
@@ -236,11 +236,23 @@ def test_replay_and_view_take_the_same_settings_from_a_log(tmp_path):
     assert st.policy == StiffnessPolicy("hysteresis", band=0.05) and st.fault_hold == 0.1
     assert st.policy_why == "recorded in j.csv" and st.fault_hold_why == "recorded in j.csv"
     assert settings(command="view") == st
+    # a policy name alone is a kind over the recorded parameters (as --policy over a
+    # [monitor] table); a [monitor] table is a policy of its own
     st = settings("--policy", "hysteresis", "--fault-hold", "0")
-    assert st.policy.band == 0.02 and st.fault_hold == 0.0
-    assert st.policy_why == ("from --policy, NOT the one recorded in j.csv (hysteresis, "
-                             "band 0.05)")
+    assert st.policy == StiffnessPolicy("hysteresis", band=0.05) and st.fault_hold == 0.0
+    assert st.policy_why == "from --policy, as recorded in j.csv"
     assert st.fault_hold_why == "--fault-hold, NOT the 0.1 s recorded in j.csv"
+    st = settings("--policy", "smooth")
+    assert st.policy == StiffnessPolicy("smooth", band=0.05)
+    assert st.policy_why == ("from --policy with the parameters recorded in j.csv, NOT the "
+                             "recorded hysteresis")
+    table = tmp_path / "m.toml"
+    table.write_text('[monitor]\npolicy = "hysteresis"\n', encoding="utf-8")
+    args = build_parser().parse_args(["replay", path, "--out", str(tmp_path / "o")])
+    st = replay_settings(args, load_config(table), back, path)
+    assert st.policy.band == 0.02
+    assert st.policy_why == ("from [monitor] of --config, NOT the one recorded in j.csv "
+                             "(hysteresis, band 0.05)")
     assert settings("--fault-hold", "0.1").fault_hold_why == "--fault-hold, as recorded"
 
 
@@ -266,3 +278,26 @@ def test_analyze_replays_with_the_recorded_fault_hold_under_another_policy(tmp_p
         assert got["fault_rows"] == want["fault_rows"] > 1        # the hold is kept
         assert got["detections"] == want["detections"]
     assert analyze_session(tmp_path / "j.csv", fault_hold=0.0)["fault_rows"] == 1
+
+
+def test_analyze_policy_name_keeps_each_sessions_recorded_parameters(tmp_path):
+    """analyze --policy NAME is the kind over each session's recorded parameters, as in
+    replay: a session recorded with a hysteresis band of 0.1 m is judged with that band."""
+    from dualarm.analysis.fleet import analyze_session
+    from dualarm.analysis.replay import replay
+    from dualarm.logs import REPLAY_COLUMNS, log_system
+    from dualarm.monitor import StiffnessPolicy, settings_record
+    from tests.support import DATA
+
+    system = preset("paper").system
+    recorded = StiffnessPolicy("smooth", band=0.1)
+    rec = log_system(system, monitor=settings_record(recorded, 0.0))
+    write_log(tmp_path / "j.csv", read_log(DATA / "replay_small.csv"),
+              columns=REPLAY_COLUMNS, system=rec)
+    got = analyze_session(tmp_path / "j.csv", policy="hysteresis")
+    log = read_log(tmp_path / "j.csv")
+    kept = np.count_nonzero(replay(log, system, recorded.with_kind("hysteresis")).state
+                            == "detected")
+    default = np.count_nonzero(replay(log, system, "hysteresis").state == "detected")
+    assert kept != default                     # the band changes the verdict of this log
+    assert got["detected_rows"] == kept and got["policy"] == "hysteresis"

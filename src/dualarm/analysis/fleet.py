@@ -220,7 +220,9 @@ def analyze_session(path: str | os.PathLike, system=None,
     (unless it records a system other than ``system``: then it is replayed with it); a
     joint-only log is replayed with the system and ``policy`` (angles in degrees with
     ``degrees``); ``policy`` None: the policy the log records
-    (:attr:`dualarm.logs.LogSystem.monitor`), else "paper"; ``fault_hold`` (s) None: the
+    (:attr:`dualarm.logs.LogSystem.monitor`), else "paper"; a name (str): that kind with
+    the parameters the log records (:meth:`StiffnessPolicy.with_kind`), else the defaults;
+    ``fault_hold`` (s) None: the
     one the log records, else 0 (the rules of ``dualarm replay``). Never
     raises for a bad log: the result then holds ``error`` (one line naming the file) and
     zero rows. The result also holds ``system`` (the label of the
@@ -266,6 +268,12 @@ def analyze_session(path: str | os.PathLike, system=None,
         except ValueError as exc:   # the words of dualarm replay
             raise ValueError(f"{path}: the recorded monitor settings: {exc}") from None
         pol = recorded[0] if policy is None else policy
+        if isinstance(policy, str):   # a kind over the recorded parameters
+            from dualarm.monitor import StiffnessPolicy
+
+            base = recorded[0]
+            pol = (base.with_kind(policy) if isinstance(base, StiffnessPolicy)
+                   else StiffnessPolicy(kind=policy))
         hold = recorded[1] if fault_hold is None else float(fault_hold)
         if not full:
             res["policy"] = pol if isinstance(pol, str) else pol.kind

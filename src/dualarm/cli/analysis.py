@@ -169,9 +169,17 @@ def replay_settings(args: argparse.Namespace, cfg, recorded, source, *,
             policy, why = rec[0], f"recorded in {name}"
         else:
             flag = "--policy" if args.policy else "[monitor] of --config"
-            why = (f"from {flag}, as recorded in {name}" if policy == rec[0] else
-                   f"from {flag}, NOT the one recorded in {name} "
-                   f"({_differences(policy, rec[0])})")
+            if args.policy and not cfg.sections.get("monitor"):
+                # a name alone changes the kind, the recorded parameters stay (as --policy
+                # over a [monitor] table)
+                policy = rec[0].with_kind(args.policy)
+                why = (f"from --policy, as recorded in {name}" if policy == rec[0] else
+                       f"from --policy with the parameters recorded in {name}, NOT the "
+                       f"recorded {rec[0].kind}")
+            else:
+                why = (f"from {flag}, as recorded in {name}" if policy == rec[0] else
+                       f"from {flag}, NOT the one recorded in {name} "
+                       f"({_differences(policy, rec[0])})")
     if hold_given:
         hold, hold_why = ((float(arg_hold), "--fault-hold") if arg_hold is not None else
                           (float(cfg.service.fault_hold), "[service] fault_hold of --config"))
@@ -430,8 +438,10 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
                        "(--scheduler) has its own workers: give one of the two")
     cfg = load_system_arg(args.config, preset=preset_arg(args))
     require_seven_joints(cfg.system)
-    # each session's recorded policy unless --policy / [monitor] names one
-    policy = policy_arg(args, cfg) if policy_given(args, cfg) else None
+    # each session's recorded policy unless --policy / [monitor] names one; --policy alone
+    # is a kind over each session's recorded parameters
+    policy = (args.policy if args.policy and not cfg.sections.get("monitor") else
+              policy_arg(args, cfg) if policy_given(args, cfg) else None)
     out = check_out_dir(args.out)
     refuse_existing([out / n for n in REPORT_NAMES[: None if not args.no_figures else 3]],
                     overwrite=args.overwrite, noun="a report")

@@ -203,6 +203,15 @@ class StiffnessPolicy:
         (SI units, as the attributes); :meth:`from_dict` reads it back to an equal policy."""
         return {"policy": self.kind, **{f: float(getattr(self, f)) for f in _FLOAT_FIELDS}}
 
+    def with_kind(self, kind: str) -> StiffnessPolicy:
+        """This policy's parameters under another ``kind`` (a name in POLICIES): what a
+        policy name given alone does to the policy it replaces (``--policy`` over a
+        ``[monitor]`` table, or over the policy a log records). ValueError as the
+        constructor's."""
+        d = self.to_dict()
+        d["policy"] = kind
+        return StiffnessPolicy.from_dict(d)
+
     @property
     def features(self) -> frozenset[str]:
         """The features of this policy (:data:`FEATURES`)."""
