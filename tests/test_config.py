@@ -697,3 +697,23 @@ def test_one_mounting_angle_can_be_waived_alone(tmp_path):
                     "L = 334\n", encoding="utf-8")
     with pytest.raises(ValueError, match=r"\[mounting\] L = 334 m is above the plausible 5 m"):
         load_config(path)
+
+
+def test_the_fault_hold_has_one_bound_that_no_waiver_lifts(tmp_path):
+    """A monitor never runs with a fault hold its own log could not be replayed with: 10 s
+    in the file (waived or not), the flag, the monitor and the record."""
+    from dualarm.monitor import MAX_FAULT_HOLD, CollisionMonitor, settings_record
+
+    path = tmp_path / "h.toml"
+    path.write_text('allow_out_of_range = ["service.fault_hold"]\n[service]\nfault_hold = 60\n',
+                    encoding="utf-8")
+    with pytest.raises(ValueError, match=r"\[service\] fault_hold = 60 s is above the largest "
+                                         r"fault hold, 10 s"):
+        load_config(path)
+    assert MAX_FAULT_HOLD == 10.0
+    system = DualArmSystem.paper()
+    with pytest.raises(ValueError, match=r"`fault_hold` to be a number in \[0, 10\] s"):
+        CollisionMonitor(system, fault_hold=60.0)
+    with pytest.raises(ValueError, match=r"in \[0, 10\] s"):
+        settings_record("paper", 250.0)
+    assert CollisionMonitor(system, fault_hold=10.0).fault_hold == 10.0

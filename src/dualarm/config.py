@@ -103,6 +103,7 @@ from dualarm.model.plausible import (
     waived,
 )
 from dualarm.model.transforms import trans
+from dualarm.monitor.policy import MAX_FAULT_HOLD
 from dualarm.names import POLICIES, SETPOINT_MODES
 
 __all__ = ["Config", "Key", "MonitorSettings", "ServiceSettings", "SimSettings",
@@ -325,8 +326,9 @@ class ServiceSettings:
         doc="bind to a non-loopback address (needs keys)")
     status_interval: float = _k(1.0, unit="s", lo=0.0, lo_open=True, hi=3600.0,
         doc="period of the status line on stderr")
-    fault_hold: float = _k(0.25, unit="s", lo=0.0, hi=10.0,
-        doc="a fault keeps the stiff command at least this long after it clears")
+    fault_hold: float = _k(0.25, unit="s", lo=0.0, hi=MAX_FAULT_HOLD,
+        doc="a fault keeps the stiff command at least this long after it clears (at most "
+            "10 s, not waivable: a log records it and its replay takes the same bound)")
 
 
 @dataclass(frozen=True)
@@ -785,6 +787,10 @@ def _settings(data: dict, preset: P.Preset, source: str, allow: Collection[str]
                                         allow=allow)
         sections[name] = dict(table)
     _check_monitor(settings["monitor"], "monitor" in sections, source)
+    if settings["service"].fault_hold > MAX_FAULT_HOLD:   # a hard bound: never waived
+        raise ValueError(f"{source}: [service] fault_hold = {settings['service'].fault_hold:g}"
+                         f" s is above the largest fault hold, {MAX_FAULT_HOLD:g} s (a log "
+                         "records it, and its replay takes the same bound)")
     if "service" in sections:
         from dualarm._checks import split_hostport
 

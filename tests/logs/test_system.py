@@ -218,7 +218,7 @@ def test_recorded_monitor_settings_are_never_completed_with_defaults():
                        ({k: v for k, v in full.items() if k != "policy"}, "lack policy"),
                        ({k: v for k, v in full.items() if k != "fault_hold"}, "lack fault_hold"),
                        ({**full, "kind": "paper"}, r"unknown key\(s\) \['kind'\]"),
-                       ({**full, "fault_hold": 1e300}, "above the plausible 10 s"),
+                       ({**full, "fault_hold": 1e300}, "above the largest 10 s"),
                        ({**full, "policy": "bogus"}, "`policy` to be one of")):
         with pytest.raises(ValueError, match=match):
             settings_from_record(bad)

@@ -143,9 +143,9 @@ def test_the_hold_of_zero_changes_nothing_and_the_default_of_the_commands():
     assert load_config(None).service.fault_hold == DEFAULT_FAULT_HOLD
 
 
-@pytest.mark.parametrize("bad", [-0.1, math.nan, math.inf, "0.2", True])
+@pytest.mark.parametrize("bad", [-0.1, math.nan, math.inf, "0.2", True, 250.0])
 def test_fault_hold_validation(bad):
-    with pytest.raises(ValueError, match="`fault_hold` to be a finite number >= 0"):
+    with pytest.raises(ValueError, match=r"`fault_hold` to be a number in \[0, 10\] s"):
         CollisionMonitor(SYSTEM, fault_hold=bad)
 
 

@@ -125,7 +125,8 @@ def add_fault_hold_arg(parser, *, help: str = _FAULT_HOLD_HELP) -> None:
 
 
 def fault_hold_type(text: str) -> float:
-    """argparse type of ``--fault-hold S``: a finite number of seconds in [0, 10]."""
+    """argparse type of ``--fault-hold S``: a finite number of seconds in [0,
+    dualarm.monitor.MAX_FAULT_HOLD]."""
     try:
         v = float(text)
     except ValueError:
@@ -134,9 +135,12 @@ def fault_hold_type(text: str) -> float:
     if not math.isfinite(v) or v < 0:
         raise argparse.ArgumentTypeError(f"expected a finite number of seconds >= 0, got "
                                          f"{text!r}")
-    if v > 10:
-        raise argparse.ArgumentTypeError(f"{text} s is above the plausible 10 s for a fault "
-                                         "hold (the unit is s: 250 ms is 0.25)")
+    from dualarm.monitor import MAX_FAULT_HOLD
+
+    if v > MAX_FAULT_HOLD:
+        raise argparse.ArgumentTypeError(f"{text} s is above the largest fault hold, "
+                                         f"{MAX_FAULT_HOLD:g} s (the unit is s: 250 ms is "
+                                         "0.25)")
     return v
 
 

@@ -13,11 +13,12 @@ from dualarm.monitor.monitor import (
     TickResult,
     closing_speed,
 )
-from dualarm.monitor.policy import settings_from_record, settings_record
+from dualarm.monitor.policy import MAX_FAULT_HOLD, settings_from_record, settings_record
 
 __all__ = [
     "DEFAULT_FAULT_HOLD",
     "FAULTS",
+    "MAX_FAULT_HOLD",
     "POLICIES",
     "STATES",
     "UPSTREAM_FAULTS",

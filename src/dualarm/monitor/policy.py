@@ -87,7 +87,8 @@ from dualarm.monitor._layout import FEATURE_NAMES as _FEATURE_NAMES
 from dualarm.monitor._layout import FLOAT_FIELDS as _FLOAT_FIELDS
 from dualarm.names import POLICIES
 
-__all__ = ["CARRY_DTYPE", "DEFAULT_FAULT_HOLD", "FEATURES", "PARAMS_DTYPE", "PolicyOutput",
+__all__ = ["CARRY_DTYPE", "DEFAULT_FAULT_HOLD", "FEATURES", "MAX_FAULT_HOLD", "PARAMS_DTYPE",
+           "PolicyOutput",
            "StiffnessPolicy", "new_carry", "new_step_work", "policy_step",
            "record_bytes", "run_policy", "settings_from_record", "settings_record",
            "time_check", "unchecked_policy_step"]
@@ -254,8 +255,10 @@ class StiffnessPolicy:
         return self.params(threshold)
 
 
-#: The largest fault hold a log may record, s (the config's plausibility bound).
-MAX_RECORDED_FAULT_HOLD = 10.0
+#: The largest fault hold, s: of the monitor, ``--fault-hold``, ``[service] fault_hold`` and
+#: a log's record alike (a larger value is a unit mistake: 250 for 250 ms; one bound, so a
+#: monitor never runs with a hold its own log could not be replayed with).
+MAX_FAULT_HOLD = 10.0
 
 
 def settings_record(policy: StiffnessPolicy | str, fault_hold: float) -> dict:
@@ -274,7 +277,7 @@ def settings_from_record(record: dict) -> tuple[StiffnessPolicy, float]:
     """(the policy, the fault hold in s) of a :func:`settings_record`; ValueError (one line)
     for a record that is not exactly one: a key missing (a value that is not recorded is
     not known, and is never filled in with a default), an unknown key, a policy that does
-    not exist, a value out of range, a fault hold above MAX_RECORDED_FAULT_HOLD s."""
+    not exist, a value out of range, a fault hold above MAX_FAULT_HOLD s."""
     if not isinstance(record, dict):
         raise ValueError(f"Expected the monitor settings to be a table, got "
                          f"{type(record).__name__}")
@@ -288,10 +291,11 @@ def settings_from_record(record: dict) -> tuple[StiffnessPolicy, float]:
         raise ValueError(f"unknown key(s) {extra} in the monitor settings; expected "
                          f"{sorted(want)}")
     d = dict(record)
-    hold = _check_fault_hold(d.pop("fault_hold"))
-    if hold > MAX_RECORDED_FAULT_HOLD:
-        raise ValueError(f"the recorded fault_hold {hold:g} s is above the plausible "
-                         f"{MAX_RECORDED_FAULT_HOLD:g} s")
+    hold = d.pop("fault_hold")
+    if isinstance(hold, (int, float)) and not isinstance(hold, bool) and hold > MAX_FAULT_HOLD:
+        raise ValueError(f"the recorded fault_hold {hold:g} s is above the largest "
+                         f"{MAX_FAULT_HOLD:g} s")
+    hold = _check_fault_hold(hold)
     if not isinstance(d["policy"], str):
         raise ValueError(f"Expected `policy` to be a name of {POLICIES}, got {d['policy']!r}")
     try:
@@ -301,8 +305,10 @@ def settings_from_record(record: dict) -> tuple[StiffnessPolicy, float]:
 
 
 def _check_fault_hold(v) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-        raise ValueError(f"Expected `fault_hold` to be a finite number >= 0 (s), got {v!r}")
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or \
+            not 0 <= v <= MAX_FAULT_HOLD:
+        raise ValueError(f"Expected `fault_hold` to be a number in [0, {MAX_FAULT_HOLD:g}] s "
+                         f"(seconds: milliseconds given?), got {v!r}")
     return float(v)
 
 
