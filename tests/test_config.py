@@ -717,3 +717,16 @@ def test_the_fault_hold_has_one_bound_that_no_waiver_lifts(tmp_path):
     with pytest.raises(ValueError, match=r"in \[0, 10\] s"):
         settings_record("paper", 250.0)
     assert CollisionMonitor(system, fault_hold=10.0).fault_hold == 10.0
+
+
+def test_limits_the_wrong_way_round_and_a_byte_order_mark_are_named(tmp_path):
+    path = tmp_path / "l.toml"
+    path.write_text("[left]\nlower_deg = [10, -120, -170, -120, -170, -120, -175]\n"
+                    "upper_deg = [-10, 120, 170, 120, 170, 120, 175]\n", encoding="utf-8")
+    with pytest.raises(ValueError, match=r"\[left\] lower_deg and upper_deg: joint 1 has "
+                                         r"lower 10 deg above upper -10 deg"):
+        load_config(path)
+    path.write_bytes(b"\xef\xbb\xbfradius = 0.1\n")
+    with pytest.raises(ValueError, match=r"starts with a UTF-8 byte-order mark .* save it as "
+                                         r"UTF-8 without one"):
+        load_config(path)

@@ -511,6 +511,12 @@ def _arm_from_table(table: dict, base: Arm, name: str, source: str, allow: Colle
               theta_offset=get("theta_offset_deg", base.theta_offset, deg=True),
               lower=get("lower_deg", base.lower, deg=True),
               upper=get("upper_deg", base.upper, deg=True))
+    lo, up = np.asarray(kw["lower"]), np.asarray(kw["upper"])
+    if lo.shape == up.shape and np.any(lo > up):
+        j = int(np.argmax(lo > up))
+        where = " and ".join(k for k in ("lower_deg", "upper_deg") if k in table) or "limits"
+        raise ValueError(f"{source}: [{name}] {where}: joint {j + 1} has lower "
+                         f"{math.degrees(lo[j]):g} deg above upper {math.degrees(up[j]):g} deg")
     try:
         arm = Arm.from_dh(**kw, tool=tool, name=name)
     except ValueError as exc:
@@ -853,6 +859,9 @@ def load_config(path: str | Path | None, *, preset: str | None = None,
             line = path.read_bytes()[:exc.start].count(b"\n") + 1
             raise ValueError(f"{path}:{line}: not UTF-8 text (byte {exc.object[exc.start]:#04x}"
                              "); a TOML file is UTF-8") from None
+        if text.startswith("\ufeff"):
+            raise ValueError(f"{path}: the file starts with a UTF-8 byte-order mark (bytes EF BB "
+                             "BF), which TOML does not allow: save it as UTF-8 without one")
         try:
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
