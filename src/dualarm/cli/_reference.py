@@ -199,7 +199,7 @@ A system description is a TOML file: `dualarm config --show` prints the one in e
 every key with its value; `--config FILE` reads one; `dualarm fit` writes a complete one.
 A file overrides any part of the system it starts from (`[system] preset`, else the
 default preset `iiwa7-covered`, in every command that takes `--config` (all but
-`campaign`, which runs its presets' grid, `feed`, `loadtest` and `keygen`) and in
+`campaign`, which takes `--preset`, `feed`, `loadtest` and `keygen`) and in
 `dualarm.config.load_config`);
 what it does not name keeps that system's value. Lengths are in metres, angles in degrees
 in the keys that end in `_deg` (converted to radians once, when the file is read),
