@@ -180,6 +180,10 @@ def replay_settings(args: argparse.Namespace, cfg, recorded, source, *,
                 why = (f"from {flag}, as recorded in {name}" if policy == rec[0] else
                        f"from {flag}, NOT the one recorded in {name} "
                        f"({_differences(policy, rec[0])})")
+    if rec is None and not why:   # nothing recorded: say where the policy came from
+        why = ("from --policy" if args.policy else
+               "from [monitor] of --config" if cfg.sections.get("monitor") else
+               f"the default: {name} records no monitor settings")
     if hold_given:
         hold, hold_why = ((float(arg_hold), "--fault-hold") if arg_hold is not None else
                           (float(cfg.service.fault_hold), "[service] fault_hold of --config"))

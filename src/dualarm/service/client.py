@@ -232,8 +232,8 @@ class Client:
         ("arm"), then the session rules: the first valid answer is accepted whatever its
         server epoch and seq; after it, one with the same server epoch needs a higher seq
         ("old"), and (with a key) one with a lower server epoch is dropped ("old_epoch"); a
-        higher epoch (a server restart) is accepted. Before those, its ``t_echo`` must be
-        the ``t`` of a joint state this client sent in the last ECHO_WINDOW s ("echo").
+        higher epoch (a server restart) is accepted. Last, its ``t_echo`` must be the ``t``
+        of a joint state this client sent in the last ECHO_WINDOW s ("echo").
         Dropped datagrams are counted in :attr:`drops` and skipped. The sender's address is
         not checked.
         Returns None on timeout. A control loop that wants this cycle's answer calls
@@ -267,13 +267,13 @@ class Client:
                 reason = msg.reason
             elif msg.arm != self.arm:
                 reason = "arm"
-            elif msg.t_echo not in self._sent_at:
-                reason = "echo"
             elif msg.epoch == self._server_epoch and msg.seq <= self._server_seq:
                 reason = "old"
             elif (self._key is not None and self._server_epoch is not None
                   and msg.epoch < self._server_epoch):
                 reason = "old_epoch"
+            elif msg.t_echo not in self._sent_at:
+                reason = "echo"
             if reason is not None:
                 self.drops[reason] = self.drops.get(reason, 0) + 1
                 continue

@@ -11,10 +11,10 @@ package dualarm.client;
  * {@link #FLAGS} (header flags or reserved bytes 20-23), {@link #NONFINITE} ({@code t}),
  * {@link #FLAGS} (state, fault, trigger code, reserved bytes 109-111, pair index),
  * {@link #NONFINITE} (df, the stiffness values, the forces); in version 1 {@link #ARM}
- * (addressed to the other arm); {@link #ECHO} (its t_echo is not the t of a joint state this
- * client sent in the last second); and the session checks {@link #OLD} (same server epoch,
- * seq not above the last accepted) and, version 2 only, {@link #OLD_EPOCH} (a server epoch
- * below the current one).
+ * (addressed to the other arm); the session checks {@link #OLD} (same server epoch, seq not
+ * above the last accepted) and, version 2 only, {@link #OLD_EPOCH} (a server epoch below the
+ * current one); and {@link #ECHO} (its t_echo is not the t of a joint state this client sent
+ * in the last second).
  */
 public enum Drop {
     /** Fewer bytes than the header + 4, or than a StateCommand. */
@@ -37,16 +37,16 @@ public enum Drop {
     FLAGS("flags"),
     /** NaN or infinity in t, df, a stiffness or (version 2) a force. */
     NONFINITE("nonfinite"),
+    /** Version 2: a server epoch below the current one (a replay of an earlier server run). */
+    OLD_EPOCH("old_epoch"),
+    /** The same server epoch and a seq not above the last accepted one (a replay or a duplicate). */
+    OLD("old"),
     /**
      * Its t_echo is not the t of a joint state this client sent in the last
      * {@link MonitorClient#ECHO_WINDOW_S} s: a replayed answer (a recording of another
      * session), or one to another controller's session.
      */
-    ECHO("echo"),
-    /** Version 2: a server epoch below the current one (a replay of an earlier server run). */
-    OLD_EPOCH("old_epoch"),
-    /** The same server epoch and a seq not above the last accepted one (a replay or a duplicate). */
-    OLD("old");
+    ECHO("echo");
 
     private final String reason;
 

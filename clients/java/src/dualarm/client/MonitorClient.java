@@ -27,12 +27,13 @@ import java.util.Map;
  * this arm); it sends from one UDP socket and receives on it.
  *
  * <p>Every received datagram is checked ({@link Codec#decodeStateCommand} and the session
- * rules): its t_echo must be the t of a joint state this client sent in the last {@link
- * #ECHO_WINDOW_S} s ({@link Drop#ECHO} otherwise: a replayed answer); the first valid
- * StateCommand is accepted whatever its server epoch and seq; after it, one with the same
- * server epoch must have a seq above the last accepted ({@link Drop#OLD} otherwise), and in
- * version 2 one with a lower server epoch is dropped ({@link Drop#OLD_EPOCH}); a higher
- * epoch (a server restart) is accepted. Drops are counted by reason ({@link #drops()}).
+ * rules): the first valid StateCommand is accepted whatever its server epoch and seq; after
+ * it, one with the same server epoch must have a seq above the last accepted ({@link
+ * Drop#OLD} otherwise), and in version 2 one with a lower server epoch is dropped ({@link
+ * Drop#OLD_EPOCH}); a higher epoch (a server restart) is accepted. Last, its t_echo must be
+ * the t of a joint state this client sent in the last {@link #ECHO_WINDOW_S} s ({@link
+ * Drop#ECHO} otherwise: a replayed answer, the first one a client takes included). Drops are
+ * counted by reason ({@link #drops()}).
  *
  * <p>The link watchdog ({@link #linkFault()}) measures the age of the joint state the newest
  * valid answer judged (the send time of its t_echo): answers that come late, or that keep
@@ -342,13 +343,13 @@ public final class MonitorClient implements Closeable {
         if (c != null) {
             if (c.arm() != arm) {
                 reason = Drop.ARM;
-            } else if ((judgedNs = sentAt(c.tEcho(), now)) < 0) {
-                reason = Drop.ECHO;
             } else if (haveServer && c.epoch() == serverEpoch
                     && Long.compareUnsigned(c.seq(), serverSeq) <= 0) {
                 reason = Drop.OLD;
             } else if (codec.version() == 2 && haveServer && c.epoch() < serverEpoch) {
                 reason = Drop.OLD_EPOCH;
+            } else if ((judgedNs = sentAt(c.tEcho(), now)) < 0) {
+                reason = Drop.ECHO;
             }
         }
         if (reason != null) {
