@@ -301,3 +301,20 @@ def test_analyze_policy_name_keeps_each_sessions_recorded_parameters(tmp_path):
     default = np.count_nonzero(replay(log, system, "hysteresis").state == "detected")
     assert kept != default                     # the band changes the verdict of this log
     assert got["detected_rows"] == kept and got["policy"] == "hysteresis"
+
+
+def test_the_policy_line_names_its_source_when_the_log_records_none(tmp_path):
+    from dualarm.cli import build_parser
+    from dualarm.cli.analysis import replay_settings
+    from dualarm.config import load_config
+    from tests.support import DATA
+
+    path = str(DATA / "replay_small.csv")
+    cfg = load_config(None)
+
+    def why(*argv):
+        args = build_parser().parse_args(["replay", path, "--out", str(tmp_path), *argv])
+        return replay_settings(args, cfg, read_log(path).system, path).policy_why
+
+    assert why() == "the default: replay_small.csv records no monitor settings"
+    assert why("--policy", "smooth") == "from --policy"
