@@ -525,6 +525,20 @@ def test_a_tick_judges_with_the_watchdogs_verdict():
             assert got == want, (trial, arm, got, want)
 
 
+def test_joint_states_with_a_nan_give_a_line_naming_the_sender():
+    eng = engine()
+    bad = P.encode_joint_state(arm="left", seq=1, epoch=1, t=0.001, q=[math.nan, *QL[1:]],
+                               key=KEYS)
+    for k in range(2):
+        assert eng.on_datagram(bad, (k + 1) * MS, ("10.0.0.7", 4000)) is None
+    assert eng.receiver.drops["nonfinite"] == 2
+    assert eng.nonfinite_drops.lines(2 * MS) == [
+        "NOT FINITE: 2 joint state(s) from 10.0.0.7:4000 claiming the left arm (2 in all) "
+        "had a NaN or an infinity in t, q or qdot: they are dropped, so the arm is stale (a "
+        "fault) until its values are finite"]
+    assert eng.sender_reports[-1] is eng.nonfinite_drops
+
+
 def test_joint_states_outside_the_limits_give_a_line_naming_sender_and_joint():
     eng = engine()
     q = list(QL)

@@ -237,6 +237,10 @@ class Engine:
         self.auth_failures = P.AuthFailures()
         #: Senders whose joint states were outside the joint limits (lines for the console).
         self.limit_drops = P.LimitDrops()
+        #: Senders whose joint states had a NaN or an infinity (lines for the console).
+        self.nonfinite_drops = P.NonfiniteDrops()
+        #: The console reports above, in the order their lines are printed.
+        self.sender_reports = (self.auth_failures, self.limit_drops, self.nonfinite_drops)
         self._arms = {"left": _Arm(), "right": _Arm()}
         self._L, self._R = self._arms["left"], self._arms["right"]
         self._accept = self.receiver.accept
@@ -287,6 +291,8 @@ class Engine:
             self.auth_failures.note(addr, data[6], now_ns)
         elif msg.reason == "limit":
             self.limit_drops.note(addr, data[6], now_ns, self.receiver.limit_detail(data))
+        elif msg.reason == "nonfinite":
+            self.nonfinite_drops.note(addr, data[6], now_ns)
         return None
 
     def on_joint_state(self, msg: P.JointState, now_ns: int, addr=None) -> TickOutput:

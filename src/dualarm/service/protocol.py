@@ -12,7 +12,7 @@ re-exports the four modules that implement it:
 * :mod:`dualarm.service.epochs`: epochs that never repeat (:func:`new_epoch`, the
   monitor's :class:`EpochFile`);
 * :mod:`dualarm.service.receiver`: the receiver's state (:class:`JointStateReceiver`,
-  :class:`AuthFailures`, :class:`LimitDrops`).
+  :class:`AuthFailures`, :class:`LimitDrops`, :class:`NonfiniteDrops`).
 
 None of them imports numba or the monitor: ``import dualarm.service.protocol`` and
 ``from dualarm.service import Client`` are what a robot-side Python program needs.
@@ -30,7 +30,12 @@ from dualarm.service.keys import (
     parse_keys,
     write_keys,
 )
-from dualarm.service.receiver import AuthFailures, JointStateReceiver, LimitDrops
+from dualarm.service.receiver import (
+    AuthFailures,
+    JointStateReceiver,
+    LimitDrops,
+    NonfiniteDrops,
+)
 from dualarm.service.wire import (
     ARMS,
     COMMAND_SIZE,
@@ -93,6 +98,7 @@ __all__ = [
     "JointState",
     "JointStateReceiver",
     "LimitDrops",
+    "NonfiniteDrops",
     "StateCommand",
     "TickVerdict",
     "decode",

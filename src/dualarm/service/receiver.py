@@ -27,7 +27,8 @@ from dualarm.service.wire import (
     decode_joint_state,
 )
 
-__all__ = ["AuthFailures", "JointStateReceiver", "LimitDrops", "SenderReports"]
+__all__ = ["AuthFailures", "JointStateReceiver", "LimitDrops", "NonfiniteDrops",
+           "SenderReports"]
 
 
 @dataclass
@@ -266,6 +267,18 @@ class AuthFailures(SenderReports):
         return (f"AUTHENTICATION FAILED: {n} datagram(s) from {sender} ({total} in all) did "
                 "not carry a valid tag: a wrong key file on that controller, or a forgery; "
                 "they are dropped")
+
+
+class NonfiniteDrops(SenderReports):
+    """Joint states dropped for a NaN or an infinity in their angles, rates or time, by
+    sender, as rate-limited console lines (:class:`SenderReports`): the arm is judged
+    stale, and the console says why (a controller whose encoder read failed, an
+    uninitialised vector)."""
+
+    def _line(self, sender: str, n: int, total: int, detail: str) -> str:
+        return (f"NOT FINITE: {n} joint state(s) from {sender} ({total} in all) had a NaN or "
+                "an infinity in t, q or qdot: they are dropped, so the arm is stale (a "
+                "fault) until its values are finite")
 
 
 class LimitDrops(SenderReports):

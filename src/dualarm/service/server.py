@@ -657,7 +657,7 @@ class MonitorServer:
                     self.stamp_fallbacks += 1
             return bytes(view[:n]), arrival, addr
 
-        auth, limits = eng.auth_failures, eng.limit_drops
+        reports = eng.sender_reports
         if self.epoch_file is not None and not self._following:
             self._following = True
             self.epoch_file.follow(self.receiver.marks, on_error=self._epoch_error)
@@ -686,14 +686,14 @@ class MonitorServer:
                 # than _DRAIN reads)
                 eng.drain(recv, pc, send, budget=_DRAIN)
                 now = pc()
-                if auth.pending or limits.pending:
+                if any(r.pending for r in reports):
                     self._drop_lines(now)
                 if status_ns is not None and now >= next_status:
                     self._status(now)
                     next_status = now + status_ns
         finally:
             self.stopped_ns = pc()
-            if auth.pending or limits.pending:   # what the rate limit held back
+            if any(r.pending for r in reports):   # what the rate limit held back
                 self._drop_lines(self.stopped_ns, final=True)
             for sig, h in old.items():
                 signal.signal(sig, h)
@@ -703,9 +703,9 @@ class MonitorServer:
     def _drop_lines(self, now_ns: int, *, final: bool = False) -> None:
         out = self.status_stream or sys.stderr
         eng = self.engine
-        for line in (*eng.auth_failures.lines(now_ns, final=final),
-                     *eng.limit_drops.lines(now_ns, final=final)):
-            print(f"dualarm monitor: {line}", file=out, flush=True)
+        for report in eng.sender_reports:
+            for line in report.lines(now_ns, final=final):
+                print(f"dualarm monitor: {line}", file=out, flush=True)
 
     def _epoch_error(self, message: str) -> None:
         print(f"dualarm monitor: WARNING: {message}; the arms' marks are not kept",
