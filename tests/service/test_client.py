@@ -152,3 +152,26 @@ def test_late_answers_are_a_link_fault_though_they_keep_coming():
 def test_a_link_watchdog_in_milliseconds_is_refused(timeout):
     with pytest.raises(ValueError, match=r"Expected `timeout` to be a number in \(0, 1\] s"):
         Client("left", ("127.0.0.1", 9), timeout=timeout)
+
+
+def test_a_joint_state_time_that_does_not_increase_is_refused(link):
+    """The answers echo t: a repeated t (a constant, 0 each cycle, a coarse clock) would let
+    an old or replayed answer pass for the newest, so it is refused before it is sent."""
+    _keys, _server, client = link          # the fixture sent t = 0.0
+    for t in (0.0, -1.0):
+        with pytest.raises(ValueError, match=r"Expected `t` to increase .* got "):
+            client.send_joint_state([0.0] * 7, t=t)
+    assert client.seq == 1
+    client.send_joint_state([0.0] * 7, t=0.001)
+    assert client.seq == 2
+
+
+def test_an_answer_to_a_joint_state_sent_over_a_second_ago_is_dropped(link, monkeypatch):
+    """The echo window holds however few joint states a slow loop sends."""
+    import time as _time
+
+    keys, server, client = link
+    real = _time.monotonic
+    monkeypatch.setattr(_time, "monotonic", lambda: real() + 2.5)   # 2.5 s later
+    _send(server, client, [_echo(keys, 1, 0.0)])   # t = 0.0 was sent by the fixture
+    assert client.receive(5.0) is None and client.drops == {"echo": 1}

@@ -104,6 +104,7 @@ class Client:
         #: send time (time.monotonic()) of the joint state the newest valid answer judged
         self.last_judged: float | None = None
         self._sent_at: dict[float, float] = {}   # t of a joint state -> its send time
+        self._last_stamp: float | None = None      # t of the last joint state
 
     @property
     def address(self) -> tuple[str, int]:
@@ -136,7 +137,8 @@ class Client:
         q : array_like, shape (7,), rad
         qdot : array_like, shape (7,), rad/s, or None
         t : float, s, or None
-            Sender timestamp; None uses ``time.monotonic()``.
+            Sender timestamp; None uses ``time.monotonic()``. It must increase from one
+            joint state to the next (ValueError otherwise): the answers echo it.
         """
         self.send_raw(self.next_joint_state(q, qdot, t))
         return self.seq
@@ -146,26 +148,29 @@ class Client:
         as :meth:`send_joint_state`), counted as sent now: its ``t`` is remembered for the
         answers that echo it. For a caller that sends it itself with :meth:`send_raw`
         (fault injection: the load test alters some before sending)."""
-        self.seq += 1
         now = time.monotonic()
         stamp = now if t is None else float(t)
+        last = self._last_stamp
+        if last is not None and not stamp > last:
+            raise ValueError(f"Expected `t` to increase from one joint state to the next (s, "
+                             f"a monotonic clock), got {stamp!r} after {last!r}: the answers "
+                             "echo t, and a repeated t would let an old answer pass for a "
+                             "new one")
+        self.seq += 1
         data = P.encode_joint_state(arm=self.arm, seq=self.seq, epoch=self.epoch, t=stamp,
                                     q=q, qdot=qdot, key=self._key,
                                     want_elements=self.want_elements)
         if self._first_send is None:
             self._first_send = now
-        self._remember(stamp, now)
-        return data
-
-    def _remember(self, stamp: float, now: float) -> None:
-        """Keep the send time of the joint state ``stamp`` (and forget those older than
-        ECHO_WINDOW: the dict is in send order)."""
-        sent = self._sent_at
-        sent.pop(stamp, None)
+        self._last_stamp = stamp
+        sent = self._sent_at   # in send order: forget those older than ECHO_WINDOW
         sent[stamp] = now
-        if len(sent) > 64:
-            for k in [k for k, v in sent.items() if now - v > ECHO_WINDOW]:
-                del sent[k]
+        while True:
+            first = next(iter(sent))
+            if now - sent[first] <= ECHO_WINDOW:
+                break
+            del sent[first]
+        return data
 
     def link_fault(self, now: float | None = None) -> str:
         """"" while the link is alive, else why not: "no_answer" (no valid answer for more
@@ -272,7 +277,8 @@ class Client:
             elif (self._key is not None and self._server_epoch is not None
                   and msg.epoch < self._server_epoch):
                 reason = "old_epoch"
-            elif msg.t_echo not in self._sent_at:
+            elif (sent := self._sent_at.get(msg.t_echo)) is None or \
+                    time.monotonic() - sent > ECHO_WINDOW:
                 reason = "echo"
             if reason is not None:
                 self.drops[reason] = self.drops.get(reason, 0) + 1
@@ -281,7 +287,7 @@ class Client:
             self._server_seq = msg.seq
             self.received += 1
             self.last_answer = time.monotonic()
-            self.last_judged = self._sent_at[msg.t_echo]
+            self.last_judged = sent
             return msg, reads
 
     def latest(self, timeout: float = 0.0, *, budget: int = 256) -> P.StateCommand | None:

@@ -87,6 +87,7 @@ public final class MonitorClient implements Closeable {
     private boolean sentAny;
     private long lastAnswerNs;
     private long lastJudgedNs;
+    private double lastT;   // t of the last joint state sent
     private final long[] sentT = new long[ECHO_SLOTS];    // raw bits of each sent t
     private final long[] sentNs = new long[ECHO_SLOTS];   // its System.nanoTime() at send
     private int sentNext;
@@ -219,10 +220,18 @@ public final class MonitorClient implements Closeable {
     /**
      * Send one joint state with sender timestamp {@code t} (s, a monotonic clock of this
      * controller; {@link #lastRoundTripS()} assumes {@code System.nanoTime() / 1e9});
-     * returns its seq.
+     * returns its seq. {@code t} must increase from one joint state to the next
+     * (IllegalArgumentException otherwise): the answers echo it, and the echo check and the
+     * stale-answer watchdog take the echoed t for the joint state the monitor judged.
      */
     public long send(double[] q, double[] qdot, double t) throws IOException {
+        if (sentAny && !(t > lastT)) {
+            throw new IllegalArgumentException("t must increase from one joint state to the "
+                + "next (s, a monotonic clock), got " + t + " after " + lastT + ": the answers "
+                + "echo t, and a repeated t would let an old answer pass for a new one");
+        }
         int n = codec.encodeJointState(out, seq + 1, epoch, t, q, qdot);
+        lastT = t;
         seq += 1;
         outBuf.clear().limit(n);
         long now = System.nanoTime();

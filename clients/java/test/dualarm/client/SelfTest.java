@@ -596,6 +596,16 @@ public final class SelfTest {
                 ck.equal("stale_answer", new Guard(5000.0).update(c).reason(),
                     "Guard: fail-safe on a stale answer");
             }
+            try (MonitorClient c = new MonitorClient(Arm.LEFT, at, LEFT_KEY, 0.25, -1)) {
+                c.send(QL, null, 5.0);
+                try {
+                    c.send(QL, null, 5.0);
+                    ck.that(false, "a repeated t is refused");
+                } catch (IllegalArgumentException e) {
+                    ck.that(e.getMessage().contains("t must increase"), e.getMessage());
+                }
+                ck.equal(1L, c.seq(), "the refused joint state is not sent");
+            }
             try {
                 new MonitorClient(Arm.LEFT, at, LEFT_KEY, 100, -1).close();
                 ck.that(false, "a watchdog of 100 s (ms meant) is refused");
