@@ -65,7 +65,8 @@ mistakes: too large (an arm longer than 5 m, a radius above 0.5 m, a watchdog ti
 0.02 m, which under-covers any arm link: 0.007 written for 0.07; a threshold below 0.02 m,
 which leaves no distance to stiffen in, e.g. ``threshold = 0``; radians in a ``*_deg`` key:
 every value of ``alpha_deg``, ``lower_deg``, ``upper_deg``, ``[mounting] theta_deg`` or
-``tilt_deg`` within ±2π while some is not 0; a joint limit beyond ±360°). A value beyond a
+``tilt_deg`` within ±2π while some is not 0, not ``theta_offset_deg``, where a calibration
+offset of a degree or two is as common; a joint limit beyond ±360°). A value beyond a
 plausibility bound is rejected with the unit named unless its key is listed in
 ``allow_out_of_range`` (``"radius"``, ``"threshold"``, ``"left"`` / ``"right"`` for the
 arms' lengths and angles, ``"mounting"``, ``"service.timeout"``, ...; a name that is no key

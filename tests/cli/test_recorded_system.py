@@ -318,3 +318,17 @@ def test_the_policy_line_names_its_source_when_the_log_records_none(tmp_path):
 
     assert why() == "the default: replay_small.csv records no monitor settings"
     assert why("--policy", "smooth") == "from --policy"
+
+
+def test_a_recorded_system_beyond_the_bounds_is_named_when_it_judges(tmp_path, capsys):
+    from dualarm.cli import main
+    from dualarm.logs import log_system
+    from tests.support import DATA
+
+    waived = preset("paper").system.replace(radius=0.007, allow_out_of_range=["radius"])
+    write_log(tmp_path / "w.csv", read_log(DATA / "replay_small.csv"), system=log_system(waived))
+    assert main(["replay", str(tmp_path / "w.csv"), "--out", str(tmp_path / "o"),
+                 "--no-figures"]) == 0
+    out = capsys.readouterr().out
+    assert ('recorded in w.csv; WARNING: a radius of 0.007 m is below 0.02 m: it does not '
+            'cover an arm\'s link' in out and '(it was built with "radius" waived)' in out)

@@ -643,3 +643,50 @@ def test_joint_values_must_be_real_numbers():
     one = system.min_distance(np.zeros(7), np.zeros(7)).clearance
     assert system.min_distance([0] * 7, np.zeros(7, dtype=np.float32)).clearance == one
     assert system.min_distance(np.zeros(7, dtype=object), np.zeros(7)).clearance == one
+
+
+def test_a_recorded_or_fitted_system_carries_only_the_waivers_its_values_need(tmp_path):
+    """A log's system is read back with exactly the waivers it needs (none for a plausible
+    one: a later replace() with df = 200 m is refused as for any system); a waived one keeps
+    its waiver; a per-link system's key-segment radii (for views) are not checked."""
+    import dataclasses
+
+    from dualarm.geometry.presets import preset
+    from dualarm.logs import log_system, parse_log_system
+    from dualarm.monitor import CollisionMonitor
+
+    plain = parse_log_system(log_system(PAPER.replace(threshold=0.5)).text(), where="x").system
+    assert plain.allow_out_of_range == frozenset()
+    with pytest.raises(ValueError, match=r"df = 200 m is above the plausible 1 m"):
+        plain.replace(threshold=200.0)
+    small = PAPER.replace(radius=0.007, allow_out_of_range=["radius"])
+    back = parse_log_system(log_system(small).text(), where="x").system
+    assert back.allow_out_of_range == {"radius"}
+    with pytest.raises(ValueError, match=r"df = 200 m"):
+        back.replace(threshold=200.0)
+    CollisionMonitor(back)   # waived, as built
+    links = preset("iiwa7-links").system
+    assert links.replace(radius=0.6).radius == 0.6        # views only: not a dc radius
+    thin = [dataclasses.replace(c, radius=c.radius / 10) for c in links.links[0]]
+    with pytest.raises(ValueError, match=r"has a radius of 0\.00\d+ m, below 0\.02 m"):
+        CollisionMonitor(links.replace(links=(tuple(thin), links.links[1]),
+                                       allow_out_of_range=["links"]).replace(
+                                           allow_out_of_range=()))
+    assert links.with_waivers_needed() is links
+
+
+def test_a_fit_carries_the_waivers_of_its_proven_values():
+    """fit_system on the Panda proves a CD radius of 0 (no link on CD): the fitted system
+    waives "radius" and a monitor takes it."""
+    pybullet_data = pytest.importorskip("pybullet_data")
+    from pathlib import Path
+
+    from dualarm.geometry.fit import fit_system
+    from dualarm.monitor import CollisionMonitor
+
+    d = Path(pybullet_data.getDataPath()) / "franka_panda"
+    arm = Arm.from_urdf(d / "panda.urdf", "panda_link0", "panda_link8", package_dirs=(d,))
+    fit = fit_system(arm)
+    assert float(np.min(fit.system.radii)) < 0.02
+    assert "radius" in fit.system.allow_out_of_range
+    CollisionMonitor(fit.system)

@@ -209,7 +209,9 @@ radians in Python, within one ulp).
 
 Every value goes through one checker: booleans and strings are not numbers, values have
 hard bounds, and *plausibility* bounds catch unit mistakes (millimetres for metres,
-milliseconds for seconds, radians in a `_deg` key, a joint limit beyond ±360°, a radius of
+milliseconds for seconds, radians in a `_deg` key (not `theta_offset_deg`, where a
+calibration offset of a degree or two is as common: check offsets by hand), a joint limit
+beyond ±360°, a radius of
 0.007 m). A value beyond a plausibility bound is a one-line error naming the key and the
 unit unless the key is listed in `allow_out_of_range` (e.g. `allow_out_of_range =
 ["radius", "service.timeout"]`; a name that is no key is refused; `"mounting.tilt_deg"` or

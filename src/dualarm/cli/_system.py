@@ -48,8 +48,13 @@ def judging_system(args, cfg, recorded, *, source) -> Judge:
     require_seven_joints(recorded.system if recorded is not None and not flag
                          else cfg.system)
     if recorded is not None and not flag:
+        from dualarm.model.plausible import waivers_needed
+
+        need = waivers_needed(recorded.system)
+        warn = "".join(f"; WARNING: {why} (it was built with \"{name}\" waived)"
+                       for name, why in sorted(need.items()))
         return Judge(recorded.system, recorded,
-                     f"system: {recorded.label}, recorded in {source}")
+                     f"system: {recorded.label}, recorded in {source}{warn}")
     mine = log_system(cfg.system, name=cfg.preset if args.config is None else None)
     who = f"from {flag}" if flag else "the default"
     if recorded is None:

@@ -273,6 +273,11 @@ def _cmd_fit(args: argparse.Namespace) -> int:
                   f"{fit.base_clearance:.4f} m): the base and shoulder links are not proven "
                   "apart by the capsules (that pair is not monitored; `dualarm validate` "
                   "reports their mesh distance)", file=sys.stderr)
+    from dualarm.model.plausible import waivers_needed
+
+    for name, why in sorted(waivers_needed(system).items()):   # proven values, said aloud
+        print(f"dualarm fit: note: {why}: the file waives \"{name}\" (allow_out_of_range), "
+              "which also waives that check for a later edit of those keys")
     text = config_to_toml(Config(system=system, sections=cfg.sections,
                                  monitor=cfg.monitor, service=cfg.service, sim=cfg.sim))
     text = text.replace("# dualarm system description",

@@ -19,7 +19,7 @@ from dualarm.distance import _layout as KP
 from dualarm.distance.shoulders import check_skip_pairs
 from dualarm.model.arm import SEGMENTS, Arm
 from dualarm.model.links import LinkCapsule
-from dualarm.model.plausible import PLAUSIBILITY_NAMES, implausible, waived
+from dualarm.model.plausible import PLAUSIBILITY_NAMES, implausible, waived, waivers_needed
 
 __all__ = ["MODELS", "PAIR_SETS", "DistanceQuery", "DistanceResult", "DistanceSample",
            "DualArmSystem", "SystemKernel", "pair_name"]
@@ -744,6 +744,14 @@ class DualArmSystem:
                   pairs="paper")
         kw.update(overrides)
         return cls(**kw)
+
+    def with_waivers_needed(self) -> DualArmSystem:
+        """A copy whose ``allow_out_of_range`` is exactly the names its values need
+        (:func:`dualarm.model.plausible.waivers_needed`): for a system whose values are
+        computed, not typed (a fit's proven radii; a log's recorded system). Build it with
+        every name waived first (``allow_out_of_range=PLAUSIBILITY_NAMES``)."""
+        need = frozenset(waivers_needed(self))
+        return self if need == self._allow else self.replace(allow_out_of_range=need)
 
     def replace(self, **overrides) -> DualArmSystem:
         """A copy with some constructor arguments replaced. ``skip_pairs`` is kept (its

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dualarm.model.arm import Arm
+from dualarm.model.plausible import PLAUSIBILITY_NAMES
 from dualarm.model.transforms import apply_transform, invert_transform, rotations_about
 
 __all__ = ["FIT_EPSILON", "FitResult", "LinkFit", "SystemFit", "fit_radii", "fit_system",
@@ -368,8 +369,9 @@ def fit_system(left: Arm, right: Arm | None = None, *, template=None,
         base_clearance = d - fl.radii[0] - fr.radii[0]
     # the template gives the mounting and df; a per-link template's links (and the link
     # pairs it leaves out) are its own arms', not these: a key-segment system
-    system = template.replace(left=left, right=right, radius=np.stack([fl.radii, fr.radii]),
-                              pairs=pairs, links=None)
+    system = template.replace(
+        left=left, right=right, radius=np.stack([fl.radii, fr.radii]), pairs=pairs,
+        links=None, allow_out_of_range=PLAUSIBILITY_NAMES).with_waivers_needed()
     return SystemFit(system=system, left=fl, right=fr, base_clearance=base_clearance)
 
 

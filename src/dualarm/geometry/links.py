@@ -49,6 +49,7 @@ from dualarm.geometry.fit import (
 )
 from dualarm.model.arm import SEGMENTS, Arm
 from dualarm.model.links import LinkCapsule
+from dualarm.model.plausible import PLAUSIBILITY_NAMES
 from dualarm.model.transforms import apply_transform
 
 __all__ = ["HANDLE_LINK", "HULLS", "SHOULDER_STEP", "LinksFit", "ShoulderPair", "carry_meshes",
@@ -497,7 +498,7 @@ def fit_links_system(left: Arm, right: Arm | None = None, *, template=None,
             kw["radius"] = np.stack([fl.radii, fr.radii])
             kw["pairs"] = "all"
     system = template.replace(left=left, right=right, links=(ll, rl), refine_band=refine_band,
-                              skip_pairs=(), **kw)
+                              skip_pairs=(), allow_out_of_range=PLAUSIBILITY_NAMES, **kw)
     if isinstance(skip_pairs, str):
         if skip_pairs != "shoulders":
             raise ValueError(f"Expected `skip_pairs` to be 'shoulders' or a list of (left "
@@ -505,6 +506,7 @@ def fit_links_system(left: Arm, right: Arm | None = None, *, template=None,
         skip_pairs = shoulder_pairs(system)
     if skip_pairs:
         system = system.replace(skip_pairs=skip_pairs)
+    system = system.with_waivers_needed()   # its values are proven, not typed
     return LinksFit(system=system, left=ll, right=rl, base_clearance=base_clearance,
                     key_segments=fits)
 

@@ -192,11 +192,13 @@ def link_columns(system) -> tuple[str, ...]:
 
 
 def _build(desc: dict) -> DualArmSystem:
+    from types import SimpleNamespace
+
     import numpy as np
 
     from dualarm.distance.system import DualArmSystem
     from dualarm.model.arm import Arm
-    from dualarm.model.plausible import PLAUSIBILITY_NAMES
+    from dualarm.model.plausible import waivers_needed
 
     radius = desc["radius"]
     kw = {}
@@ -208,14 +210,19 @@ def _build(desc: dict) -> DualArmSystem:
                             for side in ("left", "right"))
         kw["refine_band"] = float(desc["refine_band"])
         kw["skip_pairs"] = tuple(tuple(p) for p in desc.get("skip_pairs", ()))
-    return DualArmSystem(left=Arm.from_dict(desc["left"]), right=Arm.from_dict(desc["right"]),
-                         base_left=np.array(desc["base_left"], dtype=np.float64),
-                         base_right=np.array(desc["base_right"], dtype=np.float64),
-                         radius=radius if isinstance(radius, float)
-                         else np.array(radius, dtype=np.float64),
-                         threshold=float(desc["threshold"]), pairs=desc["pairs"],
-                         # as recorded: its plausibility was checked when it was built
-                         allow_out_of_range=PLAUSIBILITY_NAMES, **kw)
+    left, right = Arm.from_dict(desc["left"]), Arm.from_dict(desc["right"])
+    base_left = np.array(desc["base_left"], dtype=np.float64)
+    base_right = np.array(desc["base_right"], dtype=np.float64)
+    radius = radius if isinstance(radius, float) else np.array(radius, dtype=np.float64)
+    # built as recorded, with exactly the waivers its values need (none for a plausible
+    # system: a later replace() is checked as any other system's), known before the build
+    parts = SimpleNamespace(left=left, right=right, base_left=base_left,
+                            base_right=base_right, links=kw.get("links"),
+                            radii=np.broadcast_to(np.asarray(radius, dtype=np.float64), (2, 4)),
+                            threshold=float(desc["threshold"]))
+    return DualArmSystem(left=left, right=right, base_left=base_left, base_right=base_right,
+                         radius=radius, threshold=float(desc["threshold"]),
+                         pairs=desc["pairs"], allow_out_of_range=waivers_needed(parts), **kw)
 
 
 def _no_repeated_keys(pairs: list) -> dict:

@@ -69,6 +69,45 @@ class LinkCapsule:
     hull_slack: float = 0.0
     segment: int = 0
 
+    def __post_init__(self) -> None:
+        """Every field checked (ValueError, one line naming the link): a NaN or negative
+        radius or slack, or a non-finite segment, would drop the link out of dc or read it
+        farther away than it is."""
+        who = f"link {self.link!r}"
+        if not isinstance(self.link, str) or not self.link:
+            raise ValueError(f"Expected `link` to be a non-empty string, got {self.link!r}")
+        for key, lo, hi in (("frame", 0, 1 << 20), ("segment", 0, 3)):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not lo <= v <= hi:
+                raise ValueError(f"{who}: `{key}` must be an integer in {lo}..{hi}, got {v!r}")
+        for key in ("start", "end"):
+            try:
+                arr = np.array(getattr(self, key), dtype=np.float64)
+            except (TypeError, ValueError):
+                raise ValueError(f"{who}: `{key}` must be 3 numbers (m)") from None
+            if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+                raise ValueError(f"{who}: `{key}` must be 3 finite numbers (m), got "
+                                 f"{arr.tolist()}")
+            arr.setflags(write=False)
+            object.__setattr__(self, key, arr)
+        for key in ("radius", "hull_slack"):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) \
+                    or not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"{who}: `{key}` must be a finite number >= 0 (m), got {v!r}")
+            object.__setattr__(self, key, float(v))
+        if self.hull is not None:
+            try:
+                hull = np.array(self.hull, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise ValueError(f"{who}: `hull` must be numbers (m)") from None
+            if hull.ndim != 2 or hull.shape[1] != 3 or len(hull) < 1 or \
+                    not np.all(np.isfinite(hull)):
+                raise ValueError(f"{who}: `hull` must be (V, 3) finite numbers (m), V >= 1, "
+                                 f"got shape {hull.shape}")
+            hull.setflags(write=False)
+            object.__setattr__(self, "hull", hull)
+
     def to_dict(self) -> dict:
         """Plain description (lists, SI units); :meth:`from_dict` reads it."""
         out = {"link": self.link, "frame": int(self.frame),

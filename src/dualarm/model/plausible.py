@@ -26,7 +26,7 @@ import numpy as np
 
 __all__ = ["MAX_ANGLE", "MAX_ARM_LENGTH", "MAX_MOUNT_OFFSET", "MAX_RADIUS", "MAX_THRESHOLD",
            "MIN_RADIUS", "MIN_THRESHOLD", "PLAUSIBILITY_NAMES", "chain_length", "implausible",
-           "unprotective", "waived"]
+           "unprotective", "waived", "waivers_needed"]
 
 MAX_ARM_LENGTH = 5.0  # m: the joint offsets and the tool offset of one arm, summed
 MAX_RADIUS = 0.5  # m: a compensation or link radius
@@ -100,7 +100,7 @@ def implausible(system) -> dict[str, str]:
                          f"O_base, above the plausible {MAX_MOUNT_OFFSET:g} m (lengths are in "
                          f"m: millimetres given?)")
     r = float(np.max(system.radii))
-    if r > MAX_RADIUS:
+    if r > MAX_RADIUS and system.links is None:   # a per-link system's are for views only
         out["radius"] = (f"a radius of {r:g} m is above the plausible {MAX_RADIUS:g} m "
                          "(lengths are in m: millimetres given?)")
     for side, caps in zip(("left", "right"), system.links or (), strict=False):
@@ -122,8 +122,8 @@ def implausible(system) -> dict[str, str]:
 
 def unprotective(system) -> dict[str, str]:
     """What makes ``system`` unable to protect as a monitor's system: {name: why}; df below
-    :data:`MIN_THRESHOLD`, a key-segment radius below :data:`MIN_RADIUS` (a per-link
-    system's radii are its fit's, proven to contain the links, and are not checked)."""
+    :data:`MIN_THRESHOLD`, a key-segment radius below :data:`MIN_RADIUS`, a per-link
+    system's link radius below it (``"links"``; a fit that proves one adds the waiver)."""
     out: dict[str, str] = {}
     if system.threshold < MIN_THRESHOLD:
         out["threshold"] = (f"the threshold df = {system.threshold:g} m is below "
@@ -135,7 +135,23 @@ def unprotective(system) -> dict[str, str]:
             out["radius"] = (f"a radius of {r:g} m is below {MIN_RADIUS:g} m: it does not "
                              "cover an arm's link (dc = d - 2r would read the arms farther "
                              "apart than their housings are)")
+    else:
+        small = [(side, c) for side, caps in zip(("left", "right"), system.links, strict=True)
+                 for c in caps if c.radius < MIN_RADIUS]
+        if small:
+            side, c = min(small, key=lambda x: x[1].radius)
+            out["links"] = (f"the {side} link {c.link!r} has a radius of {c.radius:g} m, below "
+                            f"{MIN_RADIUS:g} m: a slip (0.007 for 0.07) unless a fit proved "
+                            "it")
     return out
+
+
+def waivers_needed(system) -> dict[str, str]:
+    """The names ``system`` must be built with (``allow_out_of_range``) to be built and
+    monitored: :func:`implausible` and :func:`unprotective`, {name: why}. A fit adds them to
+    what it returns (its values are proven, not typed); a log's recorded system is read
+    back with them."""
+    return {**unprotective(system), **implausible(system)}
 
 
 def waived(name: str, allow) -> bool:
