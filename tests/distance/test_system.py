@@ -427,11 +427,11 @@ def test_unit_mistakes_in_python_are_refused_unless_waived():
         (dict(left=_dh_arm(d=PAPER.left.d * 1000)), "left",
          r"the left arm is 1140 m long \(joint offsets \+ tool\)"),
         (dict(right=_dh_arm(alpha=np.degrees(PAPER.left.alpha))), "right",
-         r"the right arm's DH alpha of joint 1 is 90 rad, beyond a full turn \(angles are in "
+         r"the right arm's DH alpha of joint 1 is -90 rad, beyond a full turn \(angles are in "
          r"rad: degrees given\?\)"),
         (dict(left=_dh_arm(lower=np.degrees(PAPER.left.lower),
                            upper=np.degrees(PAPER.left.upper))), "left",
-         r"the left arm's lower limit of joint 1 is 170 rad"),
+         r"the left arm's lower limit of joint 1 is -170 rad"),
     ]
     for over, name, match in cases:
         with pytest.raises(ValueError, match=match + f".*allow_out_of_range=\\['{name}'\\]"):

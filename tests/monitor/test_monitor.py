@@ -552,8 +552,9 @@ def test_a_system_that_cannot_protect_is_refused_unless_waived():
     bare = DualArmSystem(left=P.left, right=P.right, base_left=P.base_left,
                          base_right=P.base_right)
     with pytest.raises(ValueError, match=r"df = 0 m is below 0\.02 m: the monitor would "
-                                         r"stiffen only at .*allow_out_of_range=\['threshold'\]"):
-        CollisionMonitor(bare)
+                                         r"stiffen only at .*; a radius of 0 m is below .*"
+                                         r"allow_out_of_range=\['radius', 'threshold'\]"):
+        CollisionMonitor(bare)   # both named at once
     with pytest.raises(ValueError, match=r"a radius of 0\.007 m is below 0\.02 m: it does "
                                          r"not cover .*allow_out_of_range=\['radius'\]"):
         CollisionMonitor(P.replace(radius=0.007))

@@ -185,10 +185,10 @@ def _check_plausible(system: DualArmSystem, allow) -> frozenset[str]:
     if unknown:
         raise ValueError(f"`allow_out_of_range`: unknown name(s) {unknown} (the names: "
                          f"{', '.join(PLAUSIBILITY_NAMES)})")
-    for name, why in implausible(system).items():
-        if waived(name, names):
-            continue
-        raise ValueError(f"{why}; pass allow_out_of_range=[{name!r}] to accept it")
+    bad = {n: why for n, why in implausible(system).items() if not waived(n, names)}
+    if bad:   # every one at once, in one line
+        raise ValueError("; ".join(bad.values()) + f"; pass allow_out_of_range="
+                         f"{sorted(bad)!r} to accept {'it' if len(bad) == 1 else 'them'}")
     return names
 
 

@@ -63,15 +63,15 @@ def _arm(arm, side: str) -> str | None:
                 f"plausible {MAX_ARM_LENGTH:g} m (lengths are in m: millimetres given?)")
     if arm.kind == "dh":
         for key in ("alpha", "theta_offset"):
-            v = np.abs(np.asarray(getattr(arm, key), dtype=np.float64))
-            if v.size and float(v.max()) > MAX_ANGLE:
-                j = int(np.argmax(v)) + 1
+            v = np.asarray(getattr(arm, key), dtype=np.float64)
+            if v.size and float(np.abs(v).max()) > MAX_ANGLE:
+                j = int(np.argmax(np.abs(v))) + 1
                 return (f"the {side} arm's DH {key} of joint {j} is {float(v[j - 1]):g} rad, "
                         f"beyond a full turn (angles are in rad: degrees given?)")
     revolute = ~np.asarray(arm.prismatic, dtype=bool)
     for key in ("lower", "upper"):
-        v = np.abs(np.asarray(getattr(arm, key), dtype=np.float64))
-        bad = revolute & np.isfinite(v) & (v > MAX_ANGLE)
+        v = np.asarray(getattr(arm, key), dtype=np.float64)
+        bad = revolute & np.isfinite(v) & (np.abs(v) > MAX_ANGLE)
         if bad.any():
             j = int(np.argmax(bad)) + 1
             return (f"the {side} arm's {key} limit of joint {j} is {float(v[j - 1]):g} rad, "

@@ -373,10 +373,11 @@ class CollisionMonitor:
         if not isinstance(policy, StiffnessPolicy):
             raise ValueError(f"Expected `policy` to be a name in {POLICIES} or a "
                              f"StiffnessPolicy, got {policy!r}")
-        for name, why in unprotective(system).items():
-            if not waived(name, system.allow_out_of_range):
-                raise ValueError(f"{why}; build the system with allow_out_of_range="
-                                 f"[{name!r}] to monitor it anyway")
+        bad = {n: why for n, why in unprotective(system).items()
+               if not waived(n, system.allow_out_of_range)}
+        if bad:   # every one at once, in one line
+            raise ValueError("; ".join(bad.values()) + "; build the system with "
+                             f"allow_out_of_range={sorted(bad)!r} to monitor it anyway")
         self.system = system
         self.policy = policy
         self.check_limits = bool(check_limits)
