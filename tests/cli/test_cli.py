@@ -339,7 +339,7 @@ def test_default_replay_equals_the_default_monitor(tmp_path):
      "1 (--force: did you mean --force-limit?)"),
     (["monitor", "--json", "f"], "dualarm monitor: error: unrecognized arguments: --json f "
      "(--json: did you mean --json-file?)"),
-    # a hidden older spelling is accepted but never suggested
+    # a hidden alias is accepted but never suggested
     (["replay", "x.csv", "--out", "o", "--no-figur"], "dualarm replay: error: unrecognized "
      "arguments: --no-figur (--no-figur: did you mean --no-figures?)"),
 ])

@@ -1,4 +1,4 @@
-"""The command-line vocabulary: every option described, one word per idea, older spellings
+"""The command-line vocabulary: every option described, one word per idea, aliass
 hidden but accepted, and docs/reference/cli.md generated from the parser."""
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ def test_older_spellings_are_accepted_and_hidden(argv, dest, value):
 
 
 def test_one_word_per_idea():
-    """No command shows an older spelling; every no-figures option is --no-figures, every
+    """No command shows an alias; every no-figures option is --no-figures, every
     overwrite option --overwrite, every JSON file option --json-file."""
     opts = [o for o in iter_options(build_parser()) if not o.hidden]
     shown = {f for o in opts for f in o.flags}
@@ -96,8 +96,8 @@ def test_reference_lists_every_command_and_shown_option():
     for o in opts:
         if o.flags and not o.hidden:
             assert f"`{o.flags[0]}" in text, o
-    assert "older spelling: `--no-plots`, `--no-figure`" in text
-    assert "older spelling: `--force`" in text and "older spelling: `--stats-json`" in text
+    assert "alias: `--no-plots`, `--no-figure`" in text
+    assert "alias: `--force`" in text and "alias: `--stats-json`" in text
 
 
 def test_the_committed_config_reference_is_the_generated_one():

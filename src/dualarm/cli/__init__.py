@@ -43,7 +43,7 @@ class _Parser(argparse.ArgumentParser):
         import difflib
 
         known = [o for a in self._actions if a.help is not argparse.SUPPRESS
-                 for o in a.option_strings]   # hidden older spellings are not suggested
+                 for o in a.option_strings]   # hidden aliass are not suggested
         hints = []
         for tok in extra:
             if tok.startswith("--"):

@@ -22,7 +22,7 @@ from types import ModuleType
 
 import numpy as np
 
-#: ``help=`` of an older spelling kept as an alias: accepted, not shown by ``--help``.
+#: ``help=`` of an alias kept as an alias: accepted, not shown by ``--help``.
 HIDDEN = argparse.SUPPRESS
 
 
@@ -337,7 +337,7 @@ def add_figures_arg(parser, *, help: str) -> None:
 
 
 def add_overwrite_arg(parser, *, help: str, aliases: tuple[str, ...] = ()) -> None:
-    """``--overwrite`` (dest ``overwrite``); ``aliases`` (older spellings, e.g. ``--force``)
+    """``--overwrite`` (dest ``overwrite``); ``aliases`` (aliass, e.g. ``--force``)
     are accepted and hidden from ``--help``."""
     parser.add_argument("--overwrite", action="store_true", help=help)
     for old in aliases:
@@ -345,7 +345,7 @@ def add_overwrite_arg(parser, *, help: str, aliases: tuple[str, ...] = ()) -> No
 
 
 def add_json_file_arg(parser, *, help: str, aliases: tuple[str, ...] = ()) -> None:
-    """``--json-file FILE`` (dest ``json_file``); ``aliases`` (older spellings, e.g.
+    """``--json-file FILE`` (dest ``json_file``); ``aliases`` (aliass, e.g.
     ``--stats-json``) are accepted and hidden from ``--help``."""
     parser.add_argument("--json-file", metavar="FILE", default=None, help=help)
     for old in aliases:

@@ -40,7 +40,7 @@ same.
 stiffness policy that judge. `--no-figures`: write no figures. `--overwrite`: replace
 outputs that exist. `--json`: print machine-readable output on stdout; `--json-file FILE`:
 write it to FILE. `--degrees`: joint angles in degrees (default rad). Older spellings are
-accepted and listed under each command ("older spelling"); they do not appear in `--help`.
+accepted and listed under each command ("alias"); they do not appear in `--help`.
 
 **One overwrite rule.** An output that exists is refused, with one line naming the files
 and `--overwrite`, unless `--overwrite` is given. Two kinds of file are never replaced,
@@ -66,7 +66,7 @@ class CommandOption(NamedTuple):
 
     @property
     def hidden(self) -> bool:
-        """An older spelling, accepted but not shown by ``--help``."""
+        """An alias, accepted but not shown by ``--help``."""
         return self.help == argparse.SUPPRESS
 
 
@@ -109,7 +109,7 @@ def iter_options(parser: argparse.ArgumentParser) -> Iterator[CommandOption]:
 
 def undocumented(parser: argparse.ArgumentParser) -> list[str]:
     """What has no description: commands without help or description, options with an
-    empty help, hidden options that are no older spelling of a shown one."""
+    empty help, hidden options that are no alias of a shown one."""
     bad = []
     for name, helptext, sub in _subcommands(parser):
         if not helptext.strip():
@@ -167,7 +167,7 @@ def _command_section(name: str, helptext: str, sub: argparse.ArgumentParser,
         inv = ", ".join(f"`{f}{' ' + o.metavar if o.metavar else ''}`" for f in o.flags) \
             or f"`{o.metavar}`"
         old = older.get(o.dest) if o.flags else None
-        text = _cell(o.help) + (f" (older spelling: {', '.join(f'`{f}`' for f in old)})"
+        text = _cell(o.help) + (f" (alias: {', '.join(f'`{f}`' for f in old)})"
                                 if old else "")
         lines.append(f"| {inv} | {text} |")
     return [*lines, ""]
@@ -318,7 +318,7 @@ def config_reference() -> str:
 def _audit(parser: argparse.ArgumentParser) -> int:
     for o in iter_options(parser):
         flags = ", ".join(o.flags) or o.dest
-        shown = "(older spelling, hidden)" if o.hidden else o.help
+        shown = "(alias, hidden)" if o.hidden else o.help
         print(f"{o.command:<9} {flags + ' ' + o.metavar:<44} {shown}")
     bad = undocumented(parser)
     for b in bad:

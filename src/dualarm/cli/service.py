@@ -520,10 +520,10 @@ def register(subparsers) -> None:
                     help="the server's --fault-hold (default: the server's, 0.25 s)")
     lt.add_argument("--markdown-file", dest="output", metavar="FILE",
                     help="append the markdown tables to FILE (appended, never replaced)")
-    lt.add_argument("--output", dest="output", metavar="FILE", help=HIDDEN)  # older spelling
+    lt.add_argument("--output", dest="output", metavar="FILE", help=HIDDEN)  # alias
     lt.add_argument("--json", nargs="?", const=_STDOUT, default=None, metavar="FILE",
                     help="print the raw results as one JSON object on stdout (the tables go "
-                         "to stderr); with FILE, the older spelling of --json-file FILE")
+                         "to stderr); with FILE, the alias of --json-file FILE")
     add_json_file_arg(lt, help="write the raw results as one JSON object to FILE")
     add_overwrite_arg(lt, help="replace an existing --json-file")
     lt.set_defaults(func=_cmd_loadtest)

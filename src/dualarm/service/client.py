@@ -41,7 +41,7 @@ class Client:
     want_elements : bool
         Ask for the closest pair in the system's own elements (flag bit 2 of every joint
         state): a per-link system's server then puts its closest links into the answers
-        (``StateCommand.elements``). A server that predates the flag drops these joint
+        (``StateCommand.elements``). A server without the flag drops these joint
         states (as "flags"): ask only of one that knows it.
 
     Notes

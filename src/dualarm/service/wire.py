@@ -400,7 +400,7 @@ def encode_joint_state(*, arm: str, seq: int, epoch: int, t: float, q,
         None packs version 1 (CRC32, no authentication).
     want_elements : bool
         Ask for the closest pair in the system's own elements in the answers (flag bit 2,
-        FLAG_ELEMENTS; a server that predates it drops the datagram as "flags").
+        FLAG_ELEMENTS; a server without it drops the datagram as "flags").
 
     The values are not range-checked here (a test may send NaN on purpose); the server
     does that.
