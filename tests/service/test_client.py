@@ -164,6 +164,9 @@ def test_a_joint_state_time_that_does_not_increase_is_refused(link):
     assert client.seq == 1
     client.send_joint_state([0.0] * 7, t=0.001)
     assert client.seq == 2
+    client.send_joint_state([0.0] * 7, t=float("nan"))   # for the server to drop
+    client.send_joint_state([0.0] * 7, t=0.002)          # the order of the others holds
+    assert client.seq == 4
 
 
 def test_an_answer_to_a_joint_state_sent_over_a_second_ago_is_dropped(link, monkeypatch):

@@ -151,7 +151,8 @@ class Client:
         now = time.monotonic()
         stamp = now if t is None else float(t)
         last = self._last_stamp
-        if last is not None and not stamp > last:
+        finite = math.isfinite(stamp)   # a NaN/inf t: sent for the server to drop, no echo
+        if finite and last is not None and not stamp > last:
             raise ValueError(f"Expected `t` to increase from one joint state to the next (s, "
                              f"a monotonic clock), got {stamp!r} after {last!r}: the answers "
                              "echo t, and a repeated t would let an old answer pass for a "
@@ -162,14 +163,15 @@ class Client:
                                     want_elements=self.want_elements)
         if self._first_send is None:
             self._first_send = now
-        self._last_stamp = stamp
-        sent = self._sent_at   # in send order: forget those older than ECHO_WINDOW
-        sent[stamp] = now
-        while True:
-            first = next(iter(sent))
-            if now - sent[first] <= ECHO_WINDOW:
-                break
-            del sent[first]
+        if finite:
+            self._last_stamp = stamp
+            sent = self._sent_at   # in send order: forget those older than ECHO_WINDOW
+            sent[stamp] = now
+            while True:
+                first = next(iter(sent))
+                if now - sent[first] <= ECHO_WINDOW:
+                    break
+                del sent[first]
         return data
 
     def link_fault(self, now: float | None = None) -> str:

@@ -87,7 +87,8 @@ public final class MonitorClient implements Closeable {
     private boolean sentAny;
     private long lastAnswerNs;
     private long lastJudgedNs;
-    private double lastT;   // t of the last joint state sent
+    private double lastT;   // t of the last joint state sent (finite)
+    private boolean haveLastT;
     private final long[] sentT = new long[ECHO_SLOTS];    // raw bits of each sent t
     private final long[] sentNs = new long[ECHO_SLOTS];   // its System.nanoTime() at send
     private int sentNext;
@@ -225,20 +226,24 @@ public final class MonitorClient implements Closeable {
      * stale-answer watchdog take the echoed t for the joint state the monitor judged.
      */
     public long send(double[] q, double[] qdot, double t) throws IOException {
-        if (sentAny && !(t > lastT)) {
+        boolean finite = !Double.isNaN(t) && !Double.isInfinite(t);
+        if (finite && haveLastT && !(t > lastT)) {
             throw new IllegalArgumentException("t must increase from one joint state to the "
                 + "next (s, a monotonic clock), got " + t + " after " + lastT + ": the answers "
                 + "echo t, and a repeated t would let an old answer pass for a new one");
         }
         int n = codec.encodeJointState(out, seq + 1, epoch, t, q, qdot);
-        lastT = t;
         seq += 1;
         outBuf.clear().limit(n);
         long now = System.nanoTime();
-        sentT[sentNext] = Double.doubleToRawLongBits(t);
-        sentNs[sentNext] = now;
-        sentNext = (sentNext + 1) % ECHO_SLOTS;
-        sentCount = Math.min(sentCount + 1, ECHO_SLOTS);
+        if (finite) {  // a NaN/inf t is sent for the monitor to drop: nothing echoes it
+            lastT = t;
+            haveLastT = true;
+            sentT[sentNext] = Double.doubleToRawLongBits(t);
+            sentNs[sentNext] = now;
+            sentNext = (sentNext + 1) % ECHO_SLOTS;
+            sentCount = Math.min(sentCount + 1, ECHO_SLOTS);
+        }
         sendBuffer(outBuf);
         if (!sentAny) {
             sentAny = true;
