@@ -138,3 +138,13 @@ def test_feed_of_a_degrees_log_without_degrees_says_so(tmp_path, capsys):
                "--server", f"127.0.0.1:{port}", "--timeout", "0.05", "--rate", "1000",
                "--degrees"])
     assert "beyond ±π rad" not in capsys.readouterr().err
+
+
+def test_a_config_value_refused_by_the_server_is_named_by_its_key(tmp_path, capsys):
+    from dualarm.cli import main
+
+    cfg = tmp_path / "remote.toml"
+    cfg.write_text('[service]\nlisten = "0.0.0.0:0"\nallow_remote = true\n', encoding="utf-8")
+    assert main(["monitor", "--config", str(cfg), "--protocol", "1", "--quiet"]) == 2
+    assert ("[service] allow_remote of --config needs --key-file"
+            in capsys.readouterr().err)

@@ -142,7 +142,8 @@ def _listen_address(args: argparse.Namespace, svc: dict) -> tuple[str, int]:
     from dualarm.service.server import DEFAULT_PORT
 
     return parse_hostport(args.listen or svc.get("listen") or f"127.0.0.1:{DEFAULT_PORT}",
-                          "--listen")
+                          "--listen" if args.listen or "listen" not in svc
+                          else "[service] listen of --config")
 
 
 def _monitor_server(args: argparse.Namespace, cfg, svc: dict, address: tuple[str, int],
@@ -175,9 +176,21 @@ def _monitor_server(args: argparse.Namespace, cfg, svc: dict, address: tuple[str
         if isinstance(exc, ValueError):
             hint = ("; put it elsewhere with --epoch-file PATH"
                     if str(exc).startswith("cannot write the epoch file") else "")
-            raise CLIError(f"{user_error(exc, _MONITOR_FLAGS)}{hint}") from exc
+            raise CLIError(f"{user_error(exc, _server_words(args, svc))}{hint}") from exc
         raise CLIError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from exc
     return srv, policy
+
+
+def _server_words(args: argparse.Namespace, svc: dict) -> dict[str, str]:
+    """The monitor's parameter names in the words of where each value came from: the flag,
+    or the ``[service]`` key of ``--config`` (a message about a value the file set names
+    the file's key)."""
+    words = dict(_MONITOR_FLAGS)
+    for key, flag in (("listen", "listen"), ("allow_remote", "allow_remote"),
+                      ("timeout", "timeout")):
+        if not getattr(args, flag, None) and key in svc:
+            words[key] = f"[service] {key} of --config"
+    return words
 
 
 def _print_monitor_start(args: argparse.Namespace, cfg, srv, policy, keys, pub,
