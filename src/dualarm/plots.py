@@ -161,16 +161,27 @@ def _threshold(system: DualArmSystem | None) -> tuple[float, str]:
     return float(PAPER_THRESHOLD), " (paper preset)"
 
 
-def _shade(ax, t: np.ndarray, log_rows: np.ndarray, log: Log) -> None:
-    """Shade detected and fault intervals on ax (full height)."""
+def _shade(ax, t: np.ndarray, log_rows: np.ndarray, log: Log, df: float | None = None
+           ) -> None:
+    """Shade detected and fault intervals on ax (full height): the log's own states. When
+    the df drawn (``df``) is not the one the log's rows were judged with (its ``threshold``
+    column), the label says the states are the recorded ones, with their df."""
     if t.size == 0:
         return
     rng = float(t[-1] - t[0]) if t.size > 1 else 1.0
     min_w = max(rng / 1500.0, 1e-9)
     state = log.state[log_rows]
     tr = ax.get_xaxis_transform()
+    detected = "detected (dc < df)"
+    if df is not None and log.threshold is not None:
+        judged = np.asarray(log.threshold, dtype=np.float64)[log_rows]
+        judged = judged[np.isfinite(judged)]
+        if judged.size and not np.allclose(judged, df, rtol=0.0, atol=5e-7):
+            lo, hi = float(judged.min()), float(judged.max())
+            at = f"{lo:.3f} m" if hi - lo < 5e-4 else f"{lo:.3f}–{hi:.3f} m"
+            detected = f"detected as recorded (dc < the log's df, {at})"
     for mask, color, alpha, label in (
-            (state == "detected", _DETECT_COLOR, 0.30, "detected (dc < df)"),
+            (state == "detected", _DETECT_COLOR, 0.30, detected),
             (state == "fault", _FAULT_COLOR, 0.35, "fault (stiff)")):
         mask = np.asarray(mask, dtype=bool)
         spans = _spans(t, mask, min_w)
@@ -258,7 +269,7 @@ def _fig_distance(Figure, log: Log, system: DualArmSystem | None, title: str):
     ax = fig.add_subplot()
     rows, t = _finite_time(log)
     df, df_note = _threshold(system)
-    _shade(ax, t, rows, log)
+    _shade(ax, t, rows, log, df)
     dc = _judged_dc(log, rows)
     tt, yy = _envelope(t, dc)
     per_link = system is not None and system.model == "per-link"

@@ -229,3 +229,18 @@ def test_a_plateau_of_the_minimum_is_labelled_as_one(tmp_path, monkeypatch):
     want = (f"min dc = {dc[k]:.3f} m at t = {log.t[k]:.3f} .. {log.t[k + 3]:.3f} s "
             "(4 rows)")
     assert want in labels, labels
+
+
+def test_shading_judged_with_another_df_than_drawn_says_so(log):
+    """plot --config with another df draws that df; the shading is the log's own states,
+    judged with the log's df, and its label says so."""
+    from matplotlib.figure import Figure
+
+    def shading(system):
+        fig = plots._fig_distance(Figure, log, system, "")
+        return [p.get_label() for p in fig.axes[0].collections
+                if p.get_label().startswith("detected")]
+
+    assert shading(SYSTEM)[0].startswith("detected (dc < df): ")
+    other = shading(SYSTEM.replace(threshold=0.25))[0]
+    assert other.startswith("detected as recorded (dc < the log's df, 0.200 m): ")
