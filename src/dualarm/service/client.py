@@ -196,8 +196,8 @@ class Client:
     def no_answer_reason(self) -> str:
         """Why no valid answer came, in one line (for a link fault): answers that failed
         authentication (a wrong key), a "connection refused" the system reported (where
-        it reports one for a datagram socket), answers dropped for another reason, or
-        none at all."""
+        it reports one for a datagram socket), answers dropped for another reason, answers
+        that judged only old joint states (late), or none at all."""
         h, p = self.server
         where = f"[{h}]:{p}" if ":" in h else f"{h}:{p}"
         tag = self.drops.get("tag", 0)
@@ -210,6 +210,9 @@ class Client:
         other = {k: v for k, v in self.drops.items() if v}
         if other:
             return f"no valid answer: {sum(other.values())} answers dropped ({other})"
+        if self.received and self.link_fault() == "stale_answer":
+            return (f"the answers from {where} judge joint states older than the watchdog: "
+                    "late answers, or this arm's joint states do not reach the monitor")
         if self.received:
             return f"the server at {where} stopped answering"
         return (f"the server at {where} did not answer: not running, unreachable, it "

@@ -428,6 +428,39 @@ public final class MonitorClient implements Closeable {
         return lastJudgedNs;
     }
 
+    /**
+     * Why no valid answer came, in one line, for the operator after a link fault (the words
+     * of the Python client's {@code no_answer_reason}): answers that failed authentication
+     * (a wrong key), a "port unreachable" the system reported, answers dropped for another
+     * reason (with their counts), answers that judged only old joint states, or none at all.
+     */
+    public String noAnswerReason() {
+        String where = server.getAddress().getHostAddress() + ":" + server.getPort();
+        Long tag = drops.get(Drop.TAG);
+        if (tag != null && tag > 0) {
+            return "no valid answer: " + tag + " answers failed authentication (wrong key?): "
+                + "the answers from " + where + " are not tagged with this arm's key";
+        }
+        if (refused > 0 && received == 0) {
+            return "no answer: nothing listens at " + where + " (ICMP port unreachable "
+                + refused + " time(s))";
+        }
+        if (dropped() > 0) {
+            return "no valid answer: " + dropped() + " answers dropped (" + drops + ")";
+        }
+        if (received > 0 && "stale_answer".equals(linkFault())) {
+            return "the answers from " + where + " judge joint states older than the "
+                + "watchdog: late answers, or this arm's joint states do not reach the monitor";
+        }
+        if (received > 0) {
+            return "the server at " + where + " stopped answering";
+        }
+        return "the server at " + where + " did not answer: not running, unreachable, it does "
+            + "not know this arm's key, or this arm's angles are outside the joint limits "
+            + "(e.g. degrees); a monitor drops such joint states as `tag` or `limit` and "
+            + "prints a line naming their sender";
+    }
+
     /** True once a valid answer came and while {@link #linkFault()} is "". */
     public boolean linkUp() {
         return received > 0 && linkFault().isEmpty();

@@ -381,6 +381,8 @@ public final class SelfTest {
             // session's answer, valid tag) is dropped as echo
             ck.that(c.judge(good, good.length) == null, "an answer to no state sent: echo");
             ck.equal(Long.valueOf(1), c.drops().get(Drop.ECHO), "drops echo");
+            ck.that(c.noAnswerReason().startsWith("no valid answer: 1 answers dropped ({echo=1}"),
+                "why: " + c.noAnswerReason());
             c.send(QR, null, 8.5);  // the worked example's t_echo
             // the first valid answer is accepted whatever its epoch and seq
             ck.that(c.judge(good, good.length) != null, "first answer accepted (seq 9)");
@@ -595,6 +597,8 @@ public final class SelfTest {
                 ck.that(!c.linkUp(), "a stale answer is no live link");
                 ck.equal("stale_answer", new Guard(5000.0).update(c).reason(),
                     "Guard: fail-safe on a stale answer");
+                ck.that(c.noAnswerReason().contains("judge joint states older than the "
+                    + "watchdog"), "why: " + c.noAnswerReason());
             }
             try (MonitorClient c = new MonitorClient(Arm.LEFT, at, LEFT_KEY, 0.25, -1)) {
                 c.send(QL, null, 5.0);
