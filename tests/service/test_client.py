@@ -141,8 +141,8 @@ def test_late_answers_are_a_link_fault_though_they_keep_coming():
         _send(server, client, [_echo(keys, 1, 1.0)])
         assert client.receive(5.0).t_echo == 1.0
         assert client.link_fault(now=client.last_answer) == "stale_answer"
-        if client.link_fault() == "stale_answer":   # unless 0.1 s passed since the answer
-            assert "judge joint states older than the watchdog" in client.no_answer_reason()
+        assert "judge joint states older than the watchdog" in client.no_answer_reason(
+            now=client.last_answer)
         _send(server, client, [_echo(keys, 2, 2.0)])
         assert client.receive(5.0).t_echo == 2.0
         assert client.link_fault(now=client.last_judged) == ""

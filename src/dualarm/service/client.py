@@ -193,11 +193,12 @@ class Client:
             return "no_answer"
         return "stale_answer" if now - self.last_judged > self.timeout else ""
 
-    def no_answer_reason(self) -> str:
+    def no_answer_reason(self, now: float | None = None) -> str:
         """Why no valid answer came, in one line (for a link fault): answers that failed
         authentication (a wrong key), a "connection refused" the system reported (where
         it reports one for a datagram socket), answers dropped for another reason, answers
-        that judged only old joint states (late), or none at all."""
+        that judged only old joint states (late, at ``now`` as :meth:`link_fault`), or none
+        at all."""
         h, p = self.server
         where = f"[{h}]:{p}" if ":" in h else f"{h}:{p}"
         tag = self.drops.get("tag", 0)
@@ -210,7 +211,7 @@ class Client:
         other = {k: v for k, v in self.drops.items() if v}
         if other:
             return f"no valid answer: {sum(other.values())} answers dropped ({other})"
-        if self.received and self.link_fault() == "stale_answer":
+        if self.received and self.link_fault(now) == "stale_answer":
             return (f"the answers from {where} judge joint states older than the watchdog: "
                     "late answers, or this arm's joint states do not reach the monitor")
         if self.received:
