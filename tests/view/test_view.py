@@ -811,6 +811,34 @@ def test_a_subscriber_gets_the_monitors_system_and_asks_again_when_it_changes():
         srv.close()
 
 
+def test_a_per_link_system_datagram_arrives_whole_and_verifies():
+    """A per-link system's SYSTEM datagram is tens of kB (iiwa7-links: about 28 kB): the
+    subscriber reads it whole, its tag verifies and the viewer gets the monitor's system."""
+    from dualarm.geometry.presets import preset
+
+    links = preset("iiwa7-links").system
+    srv = MonitorServer(links, keys=KEYS, listen=("127.0.0.1", 0), status_interval=None)
+    pub = S.StatusPublisher(("127.0.0.1", 0), rate=50.0, system=links, key=KEYS.status)
+    sub = S.StatusSubscriber(pub.address, renew=0.0, key=KEYS.status)
+    try:
+        mon = CollisionMonitor(links)
+        ql, qr = np.full(7, 0.1), np.full(7, 0.2)
+        res = mon.step(0.0, ql, qr)
+        sub.poll(0.0)
+        for k in range(100):
+            pub.offer(1_000_000 * k, srv, res, ql, qr)
+        assert pub.systems_sent == 1
+        while sub.poll(1.0) is not None and sub.received < 5:
+            pass
+        assert sub.bad == 0, sub.last_refusal
+        assert sub.system_message is not None
+        assert sub.system_message.log_system().digest == pub_digest(links)
+    finally:
+        sub.close()
+        pub.close()
+        srv.close()
+
+
 def pub_digest(system) -> str:
     from dualarm.logs import log_system
 
@@ -877,3 +905,55 @@ def test_a_signed_stream_signs_and_addresses_its_system():
         sub.close()
         pub.close()
         srv.close()
+
+
+def test_a_live_page_covers_its_dc_in_the_browser_when_it_is_not_updated():
+    """The live dc block carries a cover that a CSS animation shows after PAGE_STALE_AFTER
+    s; every update is a new element (its animation starts again); a replay page has none;
+    a grey page withdraws the details of the last status."""
+    from dualarm.view.page import PAGE_STALE_AFTER, ViewPage
+
+    live = ViewPage(SYSTEM, host="127.0.0.1", port=0, title="t")
+    replay = ViewPage(SYSTEM, host="127.0.0.1", port=0, title="t", replay=(0.0, 1.0, 0.1))
+    try:
+        live.show_unknown("no status for 0.6 s: unknown")
+        first = live.big.content
+        assert f"animation:dualarm-stale 0.01s linear {PAGE_STALE_AFTER:g}s forwards" in first
+        assert "@keyframes dualarm-stale" in first and 'id="dualarm-stale"' in first
+        live.show_unknown("no status for 0.6 s: unknown")
+        assert live.big.content != first           # a new element: the animation restarts
+        assert live.details.content.startswith("d, the closest pair and the commanded "
+                                               "stiffness: unknown")
+        replay.show_unknown("no data")
+        assert "dualarm-stale" not in replay.big.content
+    finally:
+        live.close()
+        replay.close()
+
+
+def test_a_viewer_without_a_key_is_told_so_all_along(capsys, monkeypatch):
+    """No status arrives (nothing answers there): the reason, on the console and in the
+    page's banner, names the missing --key-file every time it is said, never "this
+    viewer's status key is not its own"."""
+    import socket
+
+    from dualarm.view.page import ViewPage
+
+    banners = []
+    show = ViewPage.show_error
+
+    def keep(self, message):
+        banners.append(message)
+        show(self, message)
+
+    monkeypatch.setattr(ViewPage, "show_error", keep)
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))      # a port that takes SUBSCRIBEs and never answers
+        port = s.getsockname()[1]
+        assert main(["view", "--monitor", f"127.0.0.1:{port}", "--listen", "127.0.0.1:0",
+                     "--duration", "1.2"]) == 2
+    err = capsys.readouterr().err
+    assert "this viewer has no --key-file (its status key)" in err
+    said = [b for b in banners if b]
+    assert len(said) > 1 and all("this viewer has no --key-file" in b for b in said), said

@@ -340,8 +340,8 @@ def _live(args, cfg) -> int:
                     page.show_unknown(f"no status for {since:.1f} s: unknown")
             if problem != shown_error:
                 page.show_error(problem)
-                key = problem.split(" for ")[0]
-                if problem and key != shown_error.split(" for ")[0]:
+                gist = problem.split(" for ")[0]   # the problem without its running time
+                if problem and gist != shown_error.split(" for ")[0]:
                     _err(problem)
                 shown_error = problem
     finally:

@@ -289,6 +289,10 @@ def decode_control(data: bytes) -> tuple[int, int]:
 _SYSTEM_HEAD = struct.Struct("<QI")     # system_id, length of the compressed document
 #: Largest compressed document sent (a UDP datagram holds at most 65 507 bytes).
 MAX_SYSTEM_BYTES = 60_000
+#: What a subscriber reads of one datagram: the largest UDP payload, so a SYSTEM datagram
+#: (its document up to MAX_SYSTEM_BYTES) arrives whole (a short read truncated a per-link
+#: system's and its tag failed).
+_RECV_BYTES = 65_535
 
 
 @dataclass(frozen=True)
@@ -830,7 +834,7 @@ class StatusSubscriber:
             if not r:
                 break
             try:
-                data = self._sock.recv(4096)
+                data = self._sock.recv(_RECV_BYTES)   # a SYSTEM datagram: up to 60 kB
             except (BlockingIOError, InterruptedError):
                 continue
             except OSError as exc:

@@ -16,13 +16,16 @@ import numpy as np
 from dualarm._optional import require
 from dualarm.view.frames import STATE_COLORS, Frame
 
-__all__ = ["ViewPage", "capsule_mesh", "capsules_mesh", "import_viser"]
+__all__ = ["PAGE_STALE_AFTER", "ViewPage", "capsule_mesh", "capsules_mesh", "import_viser"]
 
 LEFT_COLOR = (217, 115, 13)    # the simulation's and the figures' left arm (orange)
 RIGHT_COLOR = (31, 111, 180)   # and right arm (blue)
 SPEEDS = ("0.1x", "0.25x", "0.5x", "1x", "2x", "5x", "10x")
 #: Strip chart window, s, and the most points sent per curve.
 WINDOW = 10.0
+#: Live: the browser greys dc and state when this process has not updated them for this
+#: long, s (the live loop updates them several times a second, data or not).
+PAGE_STALE_AFTER = 2.0
 MAX_POINTS = 1000
 
 
@@ -174,12 +177,19 @@ class ViewPage:
     host, port : where to serve (port 0: any free port, see :attr:`port`)
     title : str, shown at the top
     replay : (t_start, t_end, dt) s, or None (live: no controls at all)
+
+    Live, the page greys its own dc and state in the browser when this process has not
+    updated them for :data:`PAGE_STALE_AFTER` s (a CSS animation restarted by every
+    update, so it needs no script and works when this process is frozen or gone): a
+    viewer that stops never leaves "safe" on the page.
     """
 
     def __init__(self, system, *, host: str, port: int, title: str,
                  replay: tuple[float, float, float] | None = None) -> None:
         viser = import_viser()
         self.system = system
+        self.live = replay is None
+        self._updates = 0
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.port = int(self.server.get_port())
         self._stop_thread: threading.Thread | None = None
@@ -314,8 +324,25 @@ class ViewPage:
             visible=False)
 
     # -- text ---------------------------------------------------------------------------
+    def _big_html(self, fr: Frame | None, stale: str = "") -> str:
+        """The dc and state block; live, with the browser-side staleness cover (a new
+        element at every update, so its animation starts again)."""
+        self._updates += 1
+        block = self._dc_html(fr, stale)
+        if not self.live:
+            return block
+        after = f"{PAGE_STALE_AFTER:g}"
+        return ('<style>@keyframes dualarm-stale{from{opacity:0}to{opacity:1}}</style>'
+                f'<div style="position:relative" data-update="{self._updates}">{block}'
+                '<div id="dualarm-stale" style="position:absolute;inset:-2px;opacity:0;'
+                f'animation:dualarm-stale 0.01s linear {after}s forwards;'
+                'background:rgb(225,225,225);color:rgb(80,80,80);font:700 18px sans-serif;'
+                'display:flex;align-items:center;justify-content:center;text-align:center">'
+                f'dc unknown: this page has had no update for {after} s (the viewer '
+                'stopped or is stuck; everything on the page is old)</div></div>')
+
     @staticmethod
-    def _big_html(fr: Frame | None, stale: str = "") -> str:
+    def _dc_html(fr: Frame | None, stale: str = "") -> str:
         if fr is None or stale:
             color, text = STATE_COLORS["unknown"], "dc unknown"
             sub = html.escape(stale or "no data yet")
@@ -367,8 +394,11 @@ class ViewPage:
         self.trust.visible = True
 
     def show_unknown(self, why: str) -> None:
-        """Mark everything unknown (stale stream, no data): grey, never 'safe'."""
+        """Mark everything unknown (stale stream, no data): grey, never 'safe'; the details
+        of the last status (d, the closest pair, the commands) are withdrawn too."""
         self.big.content = self._big_html(None, why)
+        self.details.content = (f"d, the closest pair and the commanded stiffness: unknown "
+                                f"({why})")
         self._closest.visible = False
         self._witness.visible = False
 
