@@ -957,3 +957,13 @@ def test_a_viewer_without_a_key_is_told_so_all_along(capsys, monkeypatch):
     assert "this viewer has no --key-file (its status key)" in err
     said = [b for b in banners if b]
     assert len(said) > 1 and all("this viewer has no --key-file" in b for b in said), said
+
+
+def test_a_refusal_that_only_counts_up_is_said_once_on_the_console():
+    from dualarm.cli.view import _gist
+
+    a = "12 status datagram(s) REFUSED so far (not shown): unsigned (version 1)"
+    b = "853 status datagram(s) REFUSED so far (not shown): unsigned (version 1)"
+    assert _gist(a) == _gist(b)
+    assert _gist(a) != _gist("12 status datagram(s) REFUSED so far (not shown): old")
+    assert _gist("no status from h:1 for 0.6 s") == _gist("no status from h:1 for 12.4 s")

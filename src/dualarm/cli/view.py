@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 import sys
 import threading
 import time
@@ -340,14 +341,19 @@ def _live(args, cfg) -> int:
                     page.show_unknown(f"no status for {since:.1f} s: unknown")
             if problem != shown_error:
                 page.show_error(problem)
-                gist = problem.split(" for ")[0]   # the problem without its running time
-                if problem and gist != shown_error.split(" for ")[0]:
+                if problem and _gist(problem) != _gist(shown_error):   # said once
                     _err(problem)
                 shown_error = problem
     finally:
         sub.close()
         page.close()
     return 0 if ever else 2
+
+
+def _gist(problem: str) -> str:
+    """A problem line without its numbers (its running time, its counts): the console
+    says it again only when something else is wrong, the banner keeps it current."""
+    return re.sub(r"\d+(\.\d+)?", "#", problem)
 
 
 class _Drawn:
