@@ -672,7 +672,7 @@ def test_a_recorded_or_fitted_system_carries_only_the_waivers_its_values_need(tm
         CollisionMonitor(links.replace(links=(tuple(thin), links.links[1]),
                                        allow_out_of_range=["links"]).replace(
                                            allow_out_of_range=()))
-    assert links.with_waivers_needed() is links
+    assert links.with_waivers_needed(("radius", "links")) is links
 
 
 def test_a_fit_carries_the_waivers_of_its_proven_values():
@@ -688,5 +688,10 @@ def test_a_fit_carries_the_waivers_of_its_proven_values():
     arm = Arm.from_urdf(d / "panda.urdf", "panda_link0", "panda_link8", package_dirs=(d,))
     fit = fit_system(arm)
     assert float(np.min(fit.system.radii)) < 0.02
-    assert "radius" in fit.system.allow_out_of_range
+    assert fit.system.allow_out_of_range == {"radius"}
     CollisionMonitor(fit.system)
+    # only what the fit computes is waived: a template's df of 0 stays refused
+    bare = fit_system(arm, template=DualArmSystem.paper(threshold=0.0)).system
+    assert bare.allow_out_of_range == {"radius"}
+    with pytest.raises(ValueError, match=r"df = 0 m is below 0\.02 m"):
+        CollisionMonitor(bare)

@@ -599,7 +599,9 @@ class DualArmSystem:
         1 m, DH angles or revolute joint limits beyond a full turn) are refused as unit
         mistakes (millimetres for metres, degrees for radians) unless named here:
         ``"left"``, ``"right"``, ``"base_left"``, ``"base_right"``, ``"mounting"`` (both
-        bases), ``"radius"``, ``"threshold"``. Kept by :meth:`replace`.
+        bases), ``"radius"``, ``"threshold"``, ``"links"`` (a per-link system's capsules).
+        Kept by :meth:`replace`. A monitor (:class:`dualarm.monitor.CollisionMonitor`) of
+        the system also refuses r or df below 0.02 m unless they are named here.
     """
 
     def __init__(self, *, left: Arm, right: Arm, base_left, base_right, radius=0.0,
@@ -745,12 +747,13 @@ class DualArmSystem:
         kw.update(overrides)
         return cls(**kw)
 
-    def with_waivers_needed(self) -> DualArmSystem:
-        """A copy whose ``allow_out_of_range`` is exactly the names its values need
-        (:func:`dualarm.model.plausible.waivers_needed`): for a system whose values are
-        computed, not typed (a fit's proven radii; a log's recorded system). Build it with
-        every name waived first (``allow_out_of_range=PLAUSIBILITY_NAMES``)."""
-        need = frozenset(waivers_needed(self))
+    def with_waivers_needed(self, computed: Iterable[str]) -> DualArmSystem:
+        """A copy whose waivers of the names in ``computed`` are exactly those its values
+        need (:func:`dualarm.model.plausible.waivers_needed`), the others as they are: for
+        values that are computed, not typed (a fit's proven radii: ``("radius",
+        "links")``). Build it with those names waived first."""
+        computed = frozenset(computed)
+        need = (self._allow - computed) | (frozenset(waivers_needed(self)) & computed)
         return self if need == self._allow else self.replace(allow_out_of_range=need)
 
     def replace(self, **overrides) -> DualArmSystem:

@@ -31,12 +31,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dualarm.model.arm import Arm
-from dualarm.model.plausible import PLAUSIBILITY_NAMES
 from dualarm.model.transforms import apply_transform, invert_transform, rotations_about
 
-__all__ = ["FIT_EPSILON", "FitResult", "LinkFit", "SystemFit", "fit_radii", "fit_system",
-           "format_fit_table", "hull_vertices", "link_hull_points", "point_segment_distance",
-           "segment_frames"]
+#: The plausibility names of what a fit computes (its radii and link capsules): a fitted
+#: system waives those its proven values need, and nothing else.
+FITTED_NAMES = ("radius", "links")
+
+__all__ = ["FITTED_NAMES", "FIT_EPSILON", "FitResult", "LinkFit", "SystemFit", "fit_radii",
+           "fit_system", "format_fit_table", "hull_vertices", "link_hull_points",
+           "point_segment_distance", "segment_frames"]
 
 SEGMENTS = ("AB", "BC", "CD", "DE")
 #: Added to every fitted radius (m): absorbs the floating-point error of the kinematics.
@@ -369,9 +372,12 @@ def fit_system(left: Arm, right: Arm | None = None, *, template=None,
         base_clearance = d - fl.radii[0] - fr.radii[0]
     # the template gives the mounting and df; a per-link template's links (and the link
     # pairs it leaves out) are its own arms', not these: a key-segment system
+    # the fitted radii are proven, not typed: they are waived where the bounds refuse them
+    # (the template's own values are checked as they are)
     system = template.replace(
         left=left, right=right, radius=np.stack([fl.radii, fr.radii]), pairs=pairs,
-        links=None, allow_out_of_range=PLAUSIBILITY_NAMES).with_waivers_needed()
+        links=None, allow_out_of_range=template.allow_out_of_range | set(FITTED_NAMES)
+    ).with_waivers_needed(FITTED_NAMES)
     return SystemFit(system=system, left=fl, right=fr, base_clearance=base_clearance)
 
 

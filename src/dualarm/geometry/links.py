@@ -42,6 +42,7 @@ from dualarm.distance.shoulders import (
 )
 from dualarm.geometry.fit import (
     FIT_EPSILON,
+    FITTED_NAMES,
     fit_radii,
     link_hull_points,
     point_segment_distance,
@@ -49,7 +50,6 @@ from dualarm.geometry.fit import (
 )
 from dualarm.model.arm import SEGMENTS, Arm
 from dualarm.model.links import LinkCapsule
-from dualarm.model.plausible import PLAUSIBILITY_NAMES
 from dualarm.model.transforms import apply_transform
 
 __all__ = ["HANDLE_LINK", "HULLS", "SHOULDER_STEP", "LinksFit", "ShoulderPair", "carry_meshes",
@@ -498,7 +498,8 @@ def fit_links_system(left: Arm, right: Arm | None = None, *, template=None,
             kw["radius"] = np.stack([fl.radii, fr.radii])
             kw["pairs"] = "all"
     system = template.replace(left=left, right=right, links=(ll, rl), refine_band=refine_band,
-                              skip_pairs=(), allow_out_of_range=PLAUSIBILITY_NAMES, **kw)
+                              skip_pairs=(), allow_out_of_range=(template.allow_out_of_range
+                                                                  | set(FITTED_NAMES)), **kw)
     if isinstance(skip_pairs, str):
         if skip_pairs != "shoulders":
             raise ValueError(f"Expected `skip_pairs` to be 'shoulders' or a list of (left "
@@ -506,7 +507,7 @@ def fit_links_system(left: Arm, right: Arm | None = None, *, template=None,
         skip_pairs = shoulder_pairs(system)
     if skip_pairs:
         system = system.replace(skip_pairs=skip_pairs)
-    system = system.with_waivers_needed()   # its values are proven, not typed
+    system = system.with_waivers_needed(FITTED_NAMES)   # proven values, not typed
     return LinksFit(system=system, left=ll, right=rl, base_clearance=base_clearance,
                     key_segments=fits)
 
