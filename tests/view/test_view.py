@@ -575,6 +575,14 @@ def test_browser_says_when_nothing_publishes(browser):
     assert "Traceback" not in err
 
 
+def _cover_opacity(browser) -> float:
+    """The computed opacity of the live page's staleness cover (-1: not on the page)."""
+    r = browser.call("Runtime.evaluate", returnByValue=True, expression=(
+        "(() => { const e = document.getElementById('dualarm-stale'); "
+        "return e ? parseFloat(getComputedStyle(e).opacity) : -1; })()"))
+    return float(r["result"].get("value", -1))
+
+
 @needs_browser
 def test_browser_live_from_a_monitor(browser, tmp_path):
     """dualarm monitor --publish, two arms fed from this test, dualarm view --monitor."""
@@ -612,6 +620,20 @@ def test_browser_live_from_a_monitor(browser, tmp_path):
             txt = browser.wait_text(expect)
             assert "received" in txt and "dropped 0" in txt and "state safe" in txt
             assert "status stream signed and verified" in txt and "UNSIGNED" not in txt
+            end = time.monotonic() + 30   # a live viewer: no cover (after any stall)
+            while _cover_opacity(browser) != 0.0 and time.monotonic() < end:
+                time.sleep(0.3)
+            assert _cover_opacity(browser) == 0.0
+            # the viewer freezes (its page stays in the browser): the browser covers dc
+            # by itself once no update came for PAGE_STALE_AFTER s
+            proc.send_signal(signal.SIGSTOP)
+            try:
+                end = time.monotonic() + 60
+                while _cover_opacity(browser) < 1.0 and time.monotonic() < end:
+                    time.sleep(0.5)
+                assert _cover_opacity(browser) == 1.0, "a frozen viewer's page shows its dc"
+            finally:
+                proc.send_signal(signal.SIGCONT)
             rc, _ = _stop(proc, browser)
         assert rc == 0
     finally:
