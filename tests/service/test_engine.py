@@ -536,7 +536,21 @@ def test_joint_states_with_a_nan_give_a_line_naming_the_sender():
         "NOT FINITE: 2 joint state(s) from 10.0.0.7:4000 claiming the left arm (2 in all) "
         "had a NaN or an infinity in t, q or qdot: they are dropped, so the arm is stale (a "
         "fault) until its values are finite"]
-    assert eng.sender_reports[-1] is eng.nonfinite_drops
+    assert eng.nonfinite_drops in eng.sender_reports
+
+
+def test_a_second_controller_for_one_arm_gives_a_line_naming_both_senders():
+    eng = engine()
+    first = P.encode_joint_state(arm="left", seq=5, epoch=1, t=0.001, q=QL, key=KEYS)
+    assert eng.on_datagram(first, MS, ("10.0.0.7", 4000)) is not None
+    again = P.encode_joint_state(arm="left", seq=3, epoch=1, t=0.002, q=QL, key=KEYS)
+    assert eng.on_datagram(again, 2 * MS, ("10.0.0.8", 4000)) is None    # another sender
+    assert eng.on_datagram(again, 3 * MS, ("10.0.0.7", 4000)) is None    # its own: no line
+    assert eng.arm_conflicts.lines(3 * MS) == [
+        "ARM CONFLICT: 1 joint state(s) from 10.0.0.8:4000 claiming the left arm (1 in all) "
+        "were out of sequence for that arm while the arm is accepted from 10.0.0.7:4000: "
+        "two controllers for one arm, or a recording played at the monitor? They are "
+        "dropped"]
 
 
 def test_joint_states_outside_the_limits_give_a_line_naming_sender_and_joint():

@@ -60,6 +60,8 @@ _result_fields = attrgetter("distance", "clearance", "pair", "state", "stiffness
 _Q0 = P.JOINT_STATE_Q_OFFSET
 _Q1 = _Q0 + 7 * 8
 _COPY_Q_BYTES = sys.byteorder == "little"
+#: Drops of a joint state out of sequence for its arm (checked for a second sender).
+_SEQUENCE_DROPS = frozenset(("old", "duplicate", "old_epoch"))
 
 
 class LatencyHistogram:
@@ -239,8 +241,12 @@ class Engine:
         self.limit_drops = P.LimitDrops()
         #: Senders whose joint states had a NaN or an infinity (lines for the console).
         self.nonfinite_drops = P.NonfiniteDrops()
+        #: Senders whose joint states were out of sequence for an arm accepted from another
+        #: sender (lines for the console: two controllers for one arm).
+        self.arm_conflicts = P.ArmConflicts()
         #: The console reports above, in the order their lines are printed.
-        self.sender_reports = (self.auth_failures, self.limit_drops, self.nonfinite_drops)
+        self.sender_reports = (self.auth_failures, self.limit_drops, self.nonfinite_drops,
+                               self.arm_conflicts)
         self._arms = {"left": _Arm(), "right": _Arm()}
         self._L, self._R = self._arms["left"], self._arms["right"]
         self._accept = self.receiver.accept
@@ -293,6 +299,9 @@ class Engine:
             self.limit_drops.note(addr, data[6], now_ns, self.receiver.limit_detail(data))
         elif msg.reason == "nonfinite":
             self.nonfinite_drops.note(addr, data[6], now_ns)
+        elif msg.reason in _SEQUENCE_DROPS and data[6] in (0, 1):
+            self.arm_conflicts.note_conflict(addr, data[6], now_ns,
+                                             (self._L if data[6] == 0 else self._R).addr)
         return None
 
     def on_joint_state(self, msg: P.JointState, now_ns: int, addr=None) -> TickOutput:

@@ -12,7 +12,8 @@ re-exports the four modules that implement it:
 * :mod:`dualarm.service.epochs`: epochs that never repeat (:func:`new_epoch`, the
   monitor's :class:`EpochFile`);
 * :mod:`dualarm.service.receiver`: the receiver's state (:class:`JointStateReceiver`,
-  :class:`AuthFailures`, :class:`LimitDrops`, :class:`NonfiniteDrops`).
+  :class:`AuthFailures`, :class:`LimitDrops`, :class:`NonfiniteDrops`,
+  :class:`ArmConflicts`).
 
 None of them imports numba or the monitor: ``import dualarm.service.protocol`` and
 ``from dualarm.service import Client`` are what a robot-side Python program needs.
@@ -31,6 +32,7 @@ from dualarm.service.keys import (
     write_keys,
 )
 from dualarm.service.receiver import (
+    ArmConflicts,
     AuthFailures,
     JointStateReceiver,
     LimitDrops,
@@ -91,6 +93,7 @@ __all__ = [
     "VERSION",
     "VERSIONS",
     "WIRE_STATES",
+    "ArmConflicts",
     "ArmKeys",
     "AuthFailures",
     "Drop",

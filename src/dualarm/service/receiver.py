@@ -27,8 +27,8 @@ from dualarm.service.wire import (
     decode_joint_state,
 )
 
-__all__ = ["AuthFailures", "JointStateReceiver", "LimitDrops", "NonfiniteDrops",
-           "SenderReports"]
+__all__ = ["ArmConflicts", "AuthFailures", "JointStateReceiver", "LimitDrops",
+           "NonfiniteDrops", "SenderReports"]
 
 
 @dataclass
@@ -267,6 +267,25 @@ class AuthFailures(SenderReports):
         return (f"AUTHENTICATION FAILED: {n} datagram(s) from {sender} ({total} in all) did "
                 "not carry a valid tag: a wrong key file on that controller, or a forgery; "
                 "they are dropped")
+
+
+class ArmConflicts(SenderReports):
+    """Joint states dropped as out of sequence (``old``, ``duplicate``, ``old_epoch``) that
+    came from another sender than the one the arm was last accepted from, by sender, as
+    rate-limited console lines (:class:`SenderReports`): two controllers configured for
+    the same arm, or a recording played at the monitor."""
+
+    def note_conflict(self, addr, arm_byte: int, now_ns: int, accepted) -> None:
+        """Count one datagram from ``addr`` out of sequence for the arm ``arm_byte`` that
+        is accepted from ``accepted`` (an address), when they differ."""
+        if addr is not None and accepted is not None and addr != accepted:
+            self.note(addr, arm_byte, now_ns, _sender(accepted))
+
+    def _line(self, sender: str, n: int, total: int, detail: str) -> str:
+        other = f" while the arm is accepted from {detail}" if detail else ""
+        return (f"ARM CONFLICT: {n} joint state(s) from {sender} ({total} in all) were out "
+                f"of sequence for that arm{other}: two controllers for one arm, or a "
+                "recording played at the monitor? They are dropped")
 
 
 class NonfiniteDrops(SenderReports):
