@@ -989,3 +989,10 @@ def test_a_refusal_that_only_counts_up_is_said_once_on_the_console():
     assert _gist(a) == _gist(b)
     assert _gist(a) != _gist("12 status datagram(s) REFUSED so far (not shown): old")
     assert _gist("no status from h:1 for 0.6 s") == _gist("no status from h:1 for 12.4 s")
+
+
+def test_an_at_outside_the_log_is_said(capsys):
+    assert main(["view", str(DATA / "replay_small.csv"), "--listen", "127.0.0.1:0",
+                 "--duration", "0.2", "--at", "1000"]) == 0
+    out = capsys.readouterr().out
+    assert "--at 1000 s is outside the log (12.5 .. 13.495 s): showing t = 13.495 s" in out

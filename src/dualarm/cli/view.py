@@ -214,6 +214,9 @@ def _replay(args, cfg) -> int:
               "k_left": frames.series("stiffness_left"),
               "k_right": frames.series("stiffness_right")}
     t_cur = float(t[0]) if args.at is None else min(max(args.at, float(t[0])), float(t[-1]))
+    if args.at is not None and t_cur != args.at:
+        _say(f"--at {args.at:g} s is outside the log ({float(t[0]):g} .. {float(t[-1]):g} s): "
+             f"showing t = {t_cur:g} s")
     page.slider.value = t_cur
     set_value = page.slider.value
     stop = _stopper(args.duration)
