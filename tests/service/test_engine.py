@@ -549,8 +549,8 @@ def test_a_second_controller_for_one_arm_gives_a_line_naming_both_senders():
     assert eng.arm_conflicts.lines(3 * MS) == [
         "ARM CONFLICT: 1 joint state(s) from 10.0.0.8:4000 claiming the left arm (1 in all) "
         "were out of sequence for that arm while the arm is accepted from 10.0.0.7:4000: "
-        "two controllers for one arm, or a recording played at the monitor? They are "
-        "dropped"]
+        "two controllers for one arm, late datagrams of a restarted controller, or a "
+        "recording played at the monitor? They are dropped"]
 
 
 def test_joint_states_outside_the_limits_give_a_line_naming_sender_and_joint():

@@ -284,8 +284,9 @@ class ArmConflicts(SenderReports):
     def _line(self, sender: str, n: int, total: int, detail: str) -> str:
         other = f" while the arm is accepted from {detail}" if detail else ""
         return (f"ARM CONFLICT: {n} joint state(s) from {sender} ({total} in all) were out "
-                f"of sequence for that arm{other}: two controllers for one arm, or a "
-                "recording played at the monitor? They are dropped")
+                f"of sequence for that arm{other}: two controllers for one arm, late "
+                "datagrams of a restarted controller, or a recording played at the "
+                "monitor? They are dropped")
 
 
 class NonfiniteDrops(SenderReports):
