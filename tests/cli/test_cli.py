@@ -339,6 +339,9 @@ def test_default_replay_equals_the_default_monitor(tmp_path):
      "1 (--force: did you mean --force-limit?)"),
     (["monitor", "--json", "f"], "dualarm monitor: error: unrecognized arguments: --json f "
      "(--json: did you mean --json-file?)"),
+    # a far spelling gets no suggestion (`--config` is no `--no-figures`)
+    (["campaign", "--out", "o", "--config", "x.toml"], "dualarm campaign: error: "
+     "unrecognized arguments: --config x.toml (see"),
     # a hidden alias is accepted but never suggested
     (["replay", "x.csv", "--out", "o", "--no-figur"], "dualarm replay: error: unrecognized "
      "arguments: --no-figur (--no-figur: did you mean --no-figures?)"),

@@ -1,4 +1,4 @@
-"""The command-line vocabulary: every option described, one word per idea, aliass
+"""The command-line vocabulary: every option described, one word per idea, aliases
 hidden but accepted, and docs/reference/cli.md generated from the parser."""
 
 from __future__ import annotations

@@ -43,11 +43,13 @@ class _Parser(argparse.ArgumentParser):
         import difflib
 
         known = [o for a in self._actions if a.help is not argparse.SUPPRESS
-                 for o in a.option_strings]   # hidden aliass are not suggested
+                 for o in a.option_strings]   # hidden aliases are not suggested
         hints = []
         for tok in extra:
             if tok.startswith("--"):
-                close = difflib.get_close_matches(tok.split("=", 1)[0], known, n=1)
+                # a close spelling only (`--config` is not `--no-figures`: ratio 0.6)
+                close = difflib.get_close_matches(tok.split("=", 1)[0], known, n=1,
+                                                  cutoff=0.65)
                 if close:
                     hints.append(f"{tok}: did you mean {close[0]}?")
         self.error("unrecognized arguments: " + " ".join(extra)

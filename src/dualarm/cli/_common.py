@@ -337,7 +337,7 @@ def add_figures_arg(parser, *, help: str) -> None:
 
 
 def add_overwrite_arg(parser, *, help: str, aliases: tuple[str, ...] = ()) -> None:
-    """``--overwrite`` (dest ``overwrite``); ``aliases`` (aliass, e.g. ``--force``)
+    """``--overwrite`` (dest ``overwrite``); ``aliases`` (hidden, e.g. ``--force``)
     are accepted and hidden from ``--help``."""
     parser.add_argument("--overwrite", action="store_true", help=help)
     for old in aliases:
@@ -345,7 +345,7 @@ def add_overwrite_arg(parser, *, help: str, aliases: tuple[str, ...] = ()) -> No
 
 
 def add_json_file_arg(parser, *, help: str, aliases: tuple[str, ...] = ()) -> None:
-    """``--json-file FILE`` (dest ``json_file``); ``aliases`` (aliass, e.g.
+    """``--json-file FILE`` (dest ``json_file``); ``aliases`` (hidden, e.g.
     ``--stats-json``) are accepted and hidden from ``--help``."""
     parser.add_argument("--json-file", metavar="FILE", default=None, help=help)
     for old in aliases:
