@@ -22,7 +22,7 @@ from types import ModuleType
 
 import numpy as np
 
-#: ``help=`` of an alias kept as an alias: accepted, not shown by ``--help``.
+#: ``help=`` of an alias: accepted, not shown by ``--help``.
 HIDDEN = argparse.SUPPRESS
 
 
