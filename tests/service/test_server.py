@@ -332,7 +332,9 @@ def test_a_flood_of_bad_datagrams_does_not_starve_the_watchdog(tmp_path):
 def test_a_stopped_server_reads_its_backlog_on_arrival_times(tmp_path):
     """SIGSTOP of a real `dualarm monitor` for 0.3 s while both arms send at 1 kHz: the
     queued datagrams arrived on time, so no stale fault of an on-time datagram (judged from
-    the senders' own times), answers whose t never goes back, a log t that increases."""
+    when the generator stamped and sent them: a generator that falls behind on a loaded
+    host is not the server's fault), answers whose t never goes back, a log t that
+    increases."""
     from dualarm.service import loadtest as LT
 
     kf, keys = LT.temporary_keys(tmp_path)
@@ -368,14 +370,52 @@ def test_a_stopped_server_reads_its_backlog_on_arrival_times(tmp_path):
     assert gen["injected"] == {"sigstop": 1, "sigcont": 1}
     assert summ["accepted"] == {"left": 1300, "right": 1300} and summ["dropped"] == 0
     log_path = tmp_path / "server_log.csv"
-    check = LT.stale_check(log_path, 0.1)
-    assert check["false"] == 0, check
+    check = LT.stale_check(log_path, 0.1, send_done={arm: gen[arm]["send_done"]
+                                                     for arm in ("left", "right")})
+    assert check["false"] == 0, (check, {k: summ.get(k) for k in (
+        "late_arrivals", "stamp_fallbacks")}, gen["wire_gaps"])
     assert gen["left"]["answers_t_back"] == 0 and gen["right"]["answers_t_back"] == 0
     assert gen["left"]["answers"] > 1000 and gen["right"]["answers"] > 1000
     log = read_log(log_path)
     assert len(log) == summ["ticks"] and np.all(np.diff(log.t) > 0)
     cmd = LT.command_check(log_path)
     assert cmd["t_back"] == 0
+
+
+def test_stale_check_tells_a_late_server_from_a_late_sender(tmp_path):
+    """The stale-episode judge of the load tests on a hand-written log: an episode whose
+    next state was stamped and sent within the timeout is false, one whose next state was
+    stamped in time but sent late is the sender's, one with a late stamp is real, one with
+    no later state is at the end."""
+    from dualarm.logs import Log, write_log
+    from dualarm.service import loadtest as LT
+
+    # left: seq 1 at t 0.00, seq 2 at 0.05 (episode at row 1), seq 3 at 0.30 (episode at
+    # row 3, a real gap), seq 4 at 0.35 (episode at row 5); right: seq 1 throughout, its
+    # episode at row 6 has no later state
+    seq_l = [1, 1, 2, 2, 3, 3, 4]
+    t_l = [0.0, 0.0, 0.05, 0.05, 0.30, 0.30, 0.35]
+    fault = ["", "stale_left", "", "stale_left", "", "stale_left", "stale_right"]
+    log = Log.empty(len(fault))
+    log.t[:] = np.arange(len(fault)) * 0.1
+    log.state[:] = ["fault" if f else "safe" for f in fault]
+    log.fault[:] = fault
+    log.extra.update({"seq_left": np.array([str(x) for x in seq_l], dtype=object),
+                      "t_sent_left": np.array([repr(x) for x in t_l], dtype=object),
+                      "seq_right": np.full(len(fault), "1", dtype=object),
+                      "t_sent_right": np.full(len(fault), "0.0", dtype=object)})
+    path = tmp_path / "log.csv"
+    write_log(path, log)
+    on_time = {"left": {1: 0.0, 2: 0.05, 3: 0.30, 4: 0.35}, "right": {1: 0.0}}
+    assert LT.stale_check(path, 0.1, send_done=on_time) == \
+        {"episodes": 4, "false": 2, "sender_late": 0, "at_end": 1}
+    # seq 4 stamped 0.35 but its send returned at 0.50: the generator was behind
+    late = {"left": {**on_time["left"], 4: 0.50}, "right": {1: 0.0}}
+    assert LT.stale_check(path, 0.1, send_done=late) == \
+        {"episodes": 4, "false": 1, "sender_late": 1, "at_end": 1}
+    # without the send records the stamps stand in for the sends
+    assert LT.stale_check(path, 0.1) == {"episodes": 4, "false": 2, "sender_late": 0,
+                                         "at_end": 1}
 
 
 def test_one_stale_episode_holds_the_stiff_command_for_the_fault_hold(tmp_path):

@@ -176,6 +176,7 @@ class _ArmGen:
     last_in_run: P.StateCommand | None = None
     cmd_states: dict = field(default_factory=dict)
     t_back: int = 0        # answers whose header t is below the previous answer's
+    done: dict = field(default_factory=dict)   # seq -> s after start when its send returned
 
 
 class Scenario:
@@ -507,6 +508,7 @@ def drive_arms(addr: tuple[str, int], duration: float, rate: float, scenario: Sc
                 c.send_raw(d)
                 g.sent += 1
             now = time.monotonic()
+            g.done[c.seq] = now - start
             if arm in last_send and now - last_send[arm] > gap:
                 wire_gaps[arm] += 1
             last_send[arm] = now
@@ -551,6 +553,7 @@ def drive_arms(addr: tuple[str, int], duration: float, rate: float, scenario: Sc
             "states": g.states, "sent": g.sent, "answers": g.answers,
             "own_answers": g.own_answers, "client_drops": dict(g.client.drops),
             "answers_t_back": g.t_back,
+            "send_done": g.done,
             "cmd_states": g.cmd_states,
             "last_state": None if g.last is None else g.last.state,
             "last_fault": None if g.last is None else g.last.fault,
@@ -562,23 +565,31 @@ def drive_arms(addr: tuple[str, int], duration: float, rate: float, scenario: Sc
     return out
 
 
-def stale_check(path: str | os.PathLike, timeout: float) -> dict:
-    """Which stale fault episodes of a server log were real, from the senders' timestamps.
+def stale_check(path: str | os.PathLike, timeout: float, *,
+                send_done: dict[str, dict[int, float]] | None = None) -> dict:
+    """Which stale fault episodes of a server log were real, from the senders' records.
 
     An episode of ``stale_<arm>`` starts at a row whose fault is that and the previous
-    row's is not. It is **false** when that arm's next joint state was sent (its ``t``,
-    the generator's monotonic clock, same machine) at most ``timeout`` after the one the
-    row used: the arm was on time and the server judged late. It is **at_end** when no
-    later joint state of that arm exists (the generator had stopped).
+    row's is not. It is **false** when that arm's next joint state reached the wire at most
+    ``timeout`` after the one the row used: the arm was on time and the server judged late.
+    The row's joint state left no earlier than its ``t`` (the generator stamps the time a
+    state was due, its monotonic clock, same machine); the next one left no later than its
+    ``send_done`` entry (``{arm: {seq: s after the generator's start}}``, the time its send
+    returned, :func:`drive_arms` gives it). An episode whose next state was stamped within
+    the timeout but sent later than that is **sender_late**: the generator, not the
+    server, was behind (a loaded host). Without ``send_done`` the next state's own ``t``
+    stands in for its send, and a late generator reads as a false episode. It is
+    **at_end** when no later joint state of that arm exists (the generator had stopped).
     """
     from dualarm.logs import read_log
 
     log = read_log(path)
     fault = np.asarray(log.fault).astype(str)
-    out = {"episodes": 0, "false": 0, "at_end": 0}
+    out = {"episodes": 0, "false": 0, "sender_late": 0, "at_end": 0}
     for arm in ("left", "right"):
         seq = np.array([int(x) if str(x) else 0 for x in log.extra[f"seq_{arm}"]])
         ts = np.array([float(x) if str(x) else math.nan for x in log.extra[f"t_sent_{arm}"]])
+        done = None if send_done is None else send_done[arm]
         code = f"stale_{arm}"
         hit = fault == code
         starts = np.flatnonzero(hit & ~np.concatenate([[False], hit[:-1]]))
@@ -591,8 +602,13 @@ def stale_check(path: str | os.PathLike, timeout: float) -> dict:
                 out["at_end"] += 1
                 continue
             j = int(change[k])
-            if ts[j] - ts[i] <= timeout:
+            if ts[j] - ts[i] > timeout:
+                continue
+            left_by = ts[j] if done is None else done.get(int(seq[j]), math.inf)
+            if left_by - ts[i] <= timeout:
                 out["false"] += 1
+            else:
+                out["sender_late"] += 1
     return out
 
 
@@ -704,7 +720,8 @@ def run_load(*, duration: float = 60.0, rate: float = 1000.0, timeout: float = 0
         finally:
             srv = stop_server(proc, stats)
         rows = _log_rows(wd / "server_log.csv")
-        check = stale_check(wd / "server_log.csv", timeout)
+        check = stale_check(wd / "server_log.csv", timeout,
+                            send_done={arm: gen[arm].pop("send_done") for arm in ("left", "right")})
         cmd = command_check(wd / "server_log.csv")
     # the server's latency and its two parts (us; the socket wait only with kernel stamps)
     parts = {"arrival_to_sent": srv.get("latency_us"),
@@ -750,6 +767,8 @@ def run_faults(*, rate: float = 1000.0, timeout: float = 0.005, seed: int = 0,
                     srv = stop_server(proc, stats)
             rows = _log_rows(Path(tmp) / "server_log.csv")
             cmd = command_check(Path(tmp) / "server_log.csv")
+        for arm in ("left", "right"):
+            gen[arm].pop("send_done")
         results[name] = {"what": sc.what, "generator": gen, "server": srv, "log_rows": rows,
                          "command": cmd, "cpus": cpus}
     return results
@@ -832,8 +851,8 @@ def format_load_table(r: dict) -> str:
     if "stale_check" in r:
         c = r["stale_check"]
         rows.append(("stale episodes: false (the arm's next state was sent within the "
-                     "timeout) / after the generator stopped / all",
-                     f"{c['false']} / {c['at_end']} / {c['episodes']}"))
+                     "timeout) / the generator sent late / after it stopped / all",
+                     f"{c['false']} / {c['sender_late']} / {c['at_end']} / {c['episodes']}"))
     if "command" in r:
         c = r["command"]
         rows += [
