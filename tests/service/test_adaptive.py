@@ -26,11 +26,11 @@ def _feed(st: StreamTimeout, intervals_ns, t0: int = 10**12, kind: str = "source
 
 def test_the_default_rule_is_documented_one():
     r = TimeoutRule()
-    assert (r.factor, r.floor, r.ceiling, r.window, r.min_intervals) == (4.0, 0.005, 1.0,
+    assert (r.factor, r.floor, r.ceiling, r.window, r.min_intervals) == (4.0, 0.005, 0.1,
                                                                          64, 8)
-    assert r.ceiling == MAX_TIMEOUT
+    assert r.ceiling < MAX_TIMEOUT
     assert r.timeout_for(None) == 0.005 and r.timeout_for(0.010) == pytest.approx(0.040)
-    assert r.timeout_for(0.001) == 0.005 and r.timeout_for(2.0) == 1.0
+    assert r.timeout_for(0.001) == 0.005 and r.timeout_for(2.0) == 0.1
     assert "4 x the median of the last 64 intervals" in r.describe()
 
 
@@ -58,7 +58,11 @@ def test_a_1_khz_stream_keeps_the_5_ms_floor_and_a_slow_one_the_ceiling():
     assert st.period == pytest.approx(0.001) and st.timeout == 0.005
     slow = StreamTimeout()
     _feed(slow, [2000 * MS] * 20)  # 0.5 Hz
-    assert slow.period == pytest.approx(2.0) and slow.timeout == 1.0
+    assert slow.period == pytest.approx(2.0) and slow.timeout == 0.1
+    # a 100 Hz stream that slows to 2.5 Hz: the data judged is never older than 0.1 s
+    slowed = StreamTimeout()
+    _feed(slowed, [10 * MS] * 64 + [400 * MS] * 64)
+    assert slowed.period == pytest.approx(0.4) and slowed.timeout == 0.1
 
 
 def test_the_timeout_follows_a_change_of_rate_after_half_a_window():

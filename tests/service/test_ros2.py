@@ -231,6 +231,68 @@ def test_silent_arm_is_stale_and_watchdog_answers():
         bridge.close()
 
 
+def test_two_writers_on_one_arm_topic_are_not_judged_until_one_leaves():
+    """A second publisher on the left arm's topic (a bag being played, a GUI publisher):
+    the bridge cannot tell which is the arm, so neither is judged and the arm goes stale;
+    once the second writer has left the DDS graph the first one is judged again."""
+    from cyclonedds.core import Policy, Qos
+    from cyclonedds.pub import DataWriter
+    from cyclonedds.topic import Topic
+    from cyclonedds.util import duration
+
+    system = DualArmSystem.paper()
+    dom = DOMAIN + 150  # a domain no other test uses
+    told = []
+    bridge = ros2.Ros2Bridge(system, "paper", domain_id=dom, timeout=0.05, idle=30.0,
+                             namespace="/two", notify=told.append)
+    player = Player(dom, ns="/two")
+    th = _run_bridge(bridge)
+    q = np.zeros(7)
+    try:
+        player.wait_matched()
+        player.send("left", DH, q, 1)
+        player.send("right", DH, q, 2)
+        _, v = player.wait_status(lambda v: v["stamp_right"] == "2")
+        assert v["fault"] == "" and v["stamp_left"] == "1"
+        qos = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.History.KeepAll,
+                  Policy.DataRepresentation(use_cdrv0_representation=True))
+        other = DataWriter(player.dp, Topic(player.dp, "rt/left/joint_states",
+                                            player.R.JointState), qos=qos)
+        end = time.monotonic() + WAIT
+        while len(bridge._readers["left"].get_matched_publications()) < 2:
+            assert time.monotonic() < end
+            time.sleep(0.01)
+        sec_w = player.w["left"]
+        player.w["left"] = other
+        player.send("left", DH, q, 3)     # the second writer: not judged
+        player.w["left"] = sec_w
+        player.send("left", DH, q, 4)     # the first writer: not judged either now
+        time.sleep(0.1)                   # > timeout: the left arm is stale
+        player.send("right", DH, q, 5)
+        _, v = player.wait_status(lambda v: v["stamp_right"] == "5")
+        assert v["state"] == "fault" and v["fault"] == "stale_left"
+        assert v["stamp_left"] == "1" and float(v["stiffness_left"]) == 3000.0
+        assert any(m.startswith("left: joint states from 2 writers on /left/joint_states")
+                   for m in told)
+        other.__del__()                   # the second writer leaves the graph
+        while len(bridge._readers["left"].get_matched_publications()) > 1:
+            assert time.monotonic() < end
+            time.sleep(0.01)
+        player.send("left", DH, q, 6)
+        player.send("right", DH, q, 7)
+        _, v = player.wait_status(lambda v: v["stamp_left"] == "6" and
+                                  v["stamp_right"] == "7")
+        assert v["fault"] == ""
+    finally:
+        bridge.stop()
+        th.join(WAIT)
+        bridge.close()
+    s = bridge.summary()
+    assert s["writer_conflicts"] == {"left": 2, "right": 0}
+    assert s["most_writers"] == {"left": 2, "right": 1}
+    assert s["accepted"]["left"] == 2
+
+
 def test_bridge_logs_every_tick_and_publishes_the_policy_commands(tmp_path):
     """With ``log=``, every tick is a log row (the monitor's writer and columns); the
     published df and repulsion forces are the policy's and equal the log's; a replay of the
@@ -615,6 +677,13 @@ def test_bridge_timeout_follows_the_senders_period():
         assert float(v["period_left"]) == pytest.approx(0.010)
         assert float(v["timeout_right"]) == pytest.approx(0.008)  # 4 x 2 ms
         assert float(v["period_right"]) == pytest.approx(0.002)
+        # the right stream slows to 20 Hz: its timeout stops at the 0.1 s ceiling, said
+        t1 = t0 + 29 * 2_000_000
+        for k in range(1, 41):
+            player.send("right", DH, q, 2000 + k, source_ns=t1 + k * 50_000_000)
+        _, v = player.wait_status(lambda v: v["stamp_right"] == "2040")
+        assert float(v["period_right"]) == pytest.approx(0.050)
+        assert float(v["timeout_right"]) == pytest.approx(0.1)
     finally:
         bridge.stop()
         th.join(WAIT)
@@ -622,6 +691,8 @@ def test_bridge_timeout_follows_the_senders_period():
     wd = bridge.summary()["watchdog"]
     assert wd["mode"] == "period" and wd["timeout_s"]["left"] == pytest.approx(0.040)
     assert any(m.startswith("left: period 10 ms") and "stale after 40 ms" in m for m in told)
+    assert any(m.startswith("right: period 50 ms") and "stale after 100 ms (the ceiling" in m
+               for m in told)
 
 
 def test_bridge_announces_its_node_on_ros_discovery_info():

@@ -174,7 +174,7 @@ def register(subparsers) -> None:
     p.add_argument("--timeout", type=watchdog_timeout_arg, default=None, metavar="S",
                    help="an arm's data older than this is stale (default: [service] "
                         "timeout of --config, else each arm's timeout follows its stream: "
-                        "4 x the median interval, within 5 ms .. 1 s, 5 ms until the "
+                        "4 x the median interval, within 5 ms .. 0.1 s, 5 ms until the "
                         "period is known)")
     p.add_argument("--idle", type=positive_arg, default=None, metavar="S",
                    help="watchdog ticks stop after this long without data (default: "

@@ -6,8 +6,12 @@ the period of one arm's stream and derives its timeout by :class:`TimeoutRule`:
 
 * the period is the median of the last ``window`` (64) intervals between consecutive
   messages of that arm;
-* timeout = ``factor`` (4) x period, within [``floor``, ``ceiling``] = [5 ms, 1 s]
-  (``ceiling`` is :data:`dualarm.config.MAX_TIMEOUT`);
+* timeout = ``factor`` (4) x period, within [``floor``, ``ceiling``] = [5 ms, 100 ms]:
+  a stream that slows down (or is slower than 40 Hz from the start) never stretches the
+  age of the data judged beyond 0.1 s, the link timeout of the robot-side clients
+  (dualarm.service.client); below 10 Hz such a stream is stale between its messages
+  (stiff: fail-safe) and needs a fixed timeout (``dualarm ros2 --timeout``, up to
+  :data:`dualarm.config.MAX_TIMEOUT`);
 * until ``min_intervals`` (8) intervals are measured the timeout is the floor: the
   bridge never waits longer than 5 ms on a guess, so a slow stream starts with a few
   stale faults (fail-safe) and never with a "safe" judged on old data.
@@ -49,7 +53,7 @@ class TimeoutRule:
 
     factor: float = 4.0
     floor: float = 0.005
-    ceiling: float = 1.0
+    ceiling: float = 0.1
     window: int = 64
     min_intervals: int = 8
 

@@ -47,11 +47,16 @@ gives ``stale_<arm>`` (bridge clock, never the senders' stamps); with no tick fo
 shorter of the two timeouts while an arm was heard in the last ``idle`` seconds, a watchdog
 tick is published. Each arm's timeout is ``timeout`` when given, else derived from the
 measured period of that arm's stream (:mod:`dualarm.service.adaptive`: 4 x the median of
-its last 64 intervals, within 5 ms .. 1 s, 5 ms until 8 intervals are measured), so a
+its last 64 intervals, within 5 ms .. 100 ms, 5 ms until 8 intervals are measured), so a
 100 Hz ``joint_state_broadcaster`` and a 1 kHz controller are both watched at a few of
 their own periods. A JointState whose names do not map onto the arm's joints (the rules of
 dualarm.analysis.bags) or whose positions are fewer than its names is not accepted (counted as
-rejected), so that arm goes stale: never judged safe.
+rejected), so that arm goes stale: never judged safe. Nor are joint states while more than
+one writer on an arm's topic has published ones that map and is still in the DDS graph (a
+bag being played beside the arm, a joint_state_publisher): the bridge cannot tell which is
+the arm, so the arm goes stale (counted as ``writer_conflicts``, told once a second) until
+one writer is left; a writer that stops without leaving the graph stays in it until its
+lease ends (Cyclone's default: 10 s).
 
 QoS: subscriptions best effort, keep last 100 (they match reliable and best-effort
 publishers, e.g. the ROS 2 default and the sensor-data profile); publications reliable,
@@ -91,6 +96,7 @@ GID_SIZES = {"foxy": 24, "galactic": 24, "humble": 24, "iron": 16, "jazzy": 16,
              "kilted": 16, "rolling": 16}
 #: The ROS 2 node name the bridge announces on ``ros_discovery_info`` (``ros2 node list``).
 NODE_NAME = "dualarm_monitor"
+_U64 = (1 << 64) - 1  # a DDS instance handle
 _MAX_AUTO_INDEX = 32  # participants probed per host by unicast (as rmw_cyclonedds)
 # SPDP period on localhost (Cyclone's default 30 s, directed answers every 1 s): a node
 # that misses the bridge's first announcement, e.g. one that starts just after it, hears
@@ -290,7 +296,11 @@ class _ArmState:
     accepted: int = 0
     rejected: int = 0
     superseded: int = 0
+    conflicts: int = 0       # joint states not judged: more than one writer on the topic
+    most_writers: int = 0    # the most writers of joint states at once
     maps: dict = field(default_factory=dict)
+    writers: set = field(default_factory=set)   # DDS publication handles that wrote one
+    told_ns: int = -(10**18)                    # the last conflict line, bridge clock
 
 
 class Ros2Bridge:
@@ -310,7 +320,7 @@ class Ros2Bridge:
         An arm whose last accepted JointState is older than this is stale. None (the
         default): each arm's timeout follows the measured period of its stream by
         ``rule`` (:mod:`dualarm.service.adaptive`: 4 x the median interval, within
-        5 ms .. 1 s, 5 ms until the period is known).
+        5 ms .. 100 ms, 5 ms until the period is known).
     rule : TimeoutRule, optional
         The rule of the period-derived timeout (ignored with a fixed ``timeout``).
     idle : float, s
@@ -386,9 +396,12 @@ class Ros2Bridge:
         self.node_name = node_name
         self._notify = notify
         self._periods = {k: StreamTimeout(self.rule) for k in ("left", "right")}
-        self._told = {k: (None, -math.inf) for k in ("left", "right")}  # (timeout, when)
+        # (timeout, when, at the ceiling) last told, per arm
+        self._told = {k: (None, -math.inf, False) for k in ("left", "right")}
         self._applied = {k: self.rule.floor for k in ("left", "right")}  # given the engine
         topics = {"left": dds_topic(left_topic), "right": dds_topic(right_topic)}
+        #: The arms' JointState topics, ROS 2 names.
+        self.ros_topics = {"left": left_topic, "right": right_topic}
         ns = namespace.rstrip("/") or ""
         out = {k: dds_topic(f"{ns}/{k}") for k in ("status", "state", "clearance",
                                                    "left/stiffness", "right/stiffness")}
@@ -505,8 +518,10 @@ class Ros2Bridge:
         self._info_writer.write(self.discovery_info)
 
     # ------------------------------------------------------------------ input
-    def _accept(self, side: str, msg):
-        """The JointState of ``side`` as the engine's message, or None (rejected, counted)."""
+    def _accept(self, side: str, msg, writer: int = 0, now_ns: int = 0):
+        """The JointState of ``side`` as the engine's message, or None (rejected or not
+        judged for a writer conflict, counted). ``writer``: the DDS publication handle of
+        the sample (0 unknown); ``now_ns``: the bridge clock."""
         from dualarm.service.protocol import JointState
 
         a = self._arms[side]
@@ -529,11 +544,41 @@ class Ros2Bridge:
         except Exception:  # a bad message is rejected and counted, never judged
             a.rejected += 1
             return None
+        if writer not in a.writers or len(a.writers) > 1:
+            if self._conflict(side, writer, now_ns):
+                a.conflicts += 1
+                return None
         a.stamp_ns = stamp
         a.heard = True
         a.accepted += 1
         # seq: the bridge's count of accepted messages of that arm; t: the header stamp, s
         return JointState(arm=side, seq=a.accepted, epoch=0, t=stamp / 1e9, q=q)
+
+    def _conflict(self, side: str, writer: int, now_ns: int) -> bool:
+        """True while more than one writer on the arm's topic has published joint states
+        that map onto the arm and is still matched (in the DDS graph): the bridge cannot
+        tell which one is the arm, so none is judged and the arm goes stale. A writer that
+        leaves the graph (its node stopped, or its lease ran out) no longer counts."""
+        a = self._arms[side]
+        a.writers.add(writer)
+        if len(a.writers) > 1:
+            try:
+                # instance handles are uint64; cyclonedds returns these as int64
+                matched = {h & _U64 for h in self._readers[side].get_matched_publications()}
+            except Exception:  # cannot ask DDS: keep every writer seen (fail-safe)
+                matched = a.writers
+            a.writers &= matched | {writer}
+        n = len(a.writers)
+        a.most_writers = max(a.most_writers, n)
+        if n < 2:
+            return False
+        if self._notify is not None and now_ns - a.told_ns >= 1_000_000_000:
+            a.told_ns = now_ns
+            self._notify(f"{side}: joint states from {n} writers on {self.ros_topics[side]}: "
+                         "none is judged (the arm is stale, stiff) until one writer is "
+                         "left in the DDS graph; stop the other publishers (a bag being "
+                         "played, a joint_state_publisher, a simulator)")
+        return True
 
     # ------------------------------------------------------------------ one tick
     def _emit(self, out, now_ns: int) -> None:
@@ -617,13 +662,14 @@ class Ros2Bridge:
                 wait_ns = max(0, min(wait_ns, end - now))
             self._ws.wait(wait_ns)
             taken = {}
+            now = time.perf_counter_ns()
             for side in ("left", "right"):
                 try:
                     samples = self._readers[side].take(N=100)
                 except Exception:  # undecodable data: that arm goes stale, never judged
                     arms[side].rejected += 1
                     continue
-                got = self._take(side, samples)
+                got = self._take(side, samples, now)
                 if got is not None:
                     taken[side] = got
             if taken:
@@ -650,20 +696,24 @@ class Ros2Bridge:
                 self._sink.pump()
         return self.summary()
 
-    def _take(self, side: str, samples) -> tuple | None:
+    def _take(self, side: str, samples, now_ns: int = 0) -> tuple | None:
         """The accepted JointStates among ``samples`` (in order) of ``side``: ``(newest
         message, count, its DDS source timestamp or 0, count without a source timestamp)``
-        or None; the period estimate sees every sender-stamped one."""
+        or None; the period estimate sees every sender-stamped one. ``now_ns``: the
+        bridge clock when they were taken."""
         newest, fresh, unstamped, last_src = None, 0, 0, 0
         per = self._periods[side]
         for smp in samples:  # in order: the newest accepted one stays
             if not isinstance(smp, self._R.JointState):
                 continue  # dispose / no-writers notifications carry no data
-            msg = self._accept(side, smp)
+            info = getattr(smp, "sample_info", None)
+            writer = getattr(info, "publication_handle", 0)
+            writer = writer & _U64 if isinstance(writer, int) else 0
+            msg = self._accept(side, smp, writer, now_ns)
             if msg is None:
                 continue
             newest, fresh = msg, fresh + 1
-            src = getattr(getattr(smp, "sample_info", None), "source_timestamp", 0)
+            src = getattr(info, "source_timestamp", 0)
             if isinstance(src, int) and src > 0:
                 per.observe(src, kind="source")
                 last_src = src
@@ -673,19 +723,26 @@ class Ros2Bridge:
         return None if newest is None else (newest, fresh, last_src, unstamped)
 
     def _follow_period(self, side: str, now_ns: int) -> None:
-        """Give the engine the arm's period-derived timeout; tell when it changed a lot."""
+        """Give the engine the arm's period-derived timeout; tell when it changed a lot (by
+        25 %, at most once a second) or reached or left the rule's ceiling."""
         per = self._periods[side]
         if per.timeout != self._applied[side]:
             self.engine.set_arm_timeout(side, per.timeout)
             self._applied[side] = per.timeout
-        told, when = self._told[side]
+        told, when, was_capped = self._told[side]
         if self._notify is None or per.period is None:
             return
-        if told is not None and (0.8 < per.timeout / told < 1.25 or now_ns - when < 1e9):
+        capped = self.rule.factor * per.period > self.rule.ceiling
+        if told is not None and capped == was_capped and (
+                0.8 < per.timeout / told < 1.25 or now_ns - when < 1e9):
             return
-        self._told[side] = (per.timeout, now_ns)
+        self._told[side] = (per.timeout, now_ns, capped)
         self._notify(f"{side}: period {per.period * 1e3:.3g} ms (median of {per.intervals}), "
-                     f"stale after {per.timeout * 1e3:.3g} ms")
+                     f"stale after {per.timeout * 1e3:.3g} ms" + (
+                         f" (the ceiling: {self.rule.factor:g} periods would be "
+                         f"{self.rule.factor * per.period * 1e3:.3g} ms; a stream this slow "
+                         "needs a fixed timeout, `--timeout S`, or gives stale faults)"
+                         if capped else ""))
 
     def watchdog(self) -> dict:
         """The watchdog now: ``{"mode": "period" | "fixed", "rule": str, "timeout_s":
@@ -698,7 +755,8 @@ class Ros2Bridge:
 
     def summary(self) -> dict:
         """Counts (ticks by trigger, states, faults, accepted/rejected/superseded per arm,
-        write errors), the bridge's own latency, take -> last write, in us (p50, p99, max,
+        writer_conflicts per arm and most_writers, the most writers of mapped joint states
+        at once; write errors), the bridge's own latency, take -> last write, in us (p50, p99, max,
         mean, count; None without samples) and, with a log, its counts (as the monitor's)."""
         e = self.engine
         lat = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
@@ -709,6 +767,8 @@ class Ros2Bridge:
                "accepted": {k: a.accepted for k, a in self._arms.items()},
                "rejected": {k: a.rejected for k, a in self._arms.items()},
                "superseded": {k: a.superseded for k, a in self._arms.items()},
+               "writer_conflicts": {k: a.conflicts for k, a in self._arms.items()},
+               "most_writers": {k: a.most_writers for k, a in self._arms.items()},
                "write_errors": self.write_errors, "latency_us": lat,
                "domain_id": self.domain_id, "topics": dict(self.topics),
                "watchdog": self.watchdog(),
