@@ -232,8 +232,17 @@ def test_name_rules():
         map_joint_names([f"left_joint_{k}" for k in range(1, 8)], arm), np.arange(7))
     np.testing.assert_array_equal(
         map_joint_names([f"lbr_A{k}" for k in range(1, 8)], arm), np.arange(7))
-    # two stems (lbr_A*, iiwa_A*) are ambiguous; so is a name twice
-    assert map_joint_names([f"lbr_A{k}" for k in range(1, 8)] + ["iiwa_A1"], arm) is None
+    # a stem numbers an arm only whole: a gripper's numbered joints beside it are ignored
+    panda = [f"panda_joint{k}" for k in range(1, 8)] + ["panda_finger_joint1",
+                                                         "panda_finger_joint2"]
+    np.testing.assert_array_equal(map_joint_names(panda[::-1], arm), np.arange(8, 1, -1))
+    np.testing.assert_array_equal(
+        map_joint_names([f"lbr_A{k}" for k in range(1, 8)] + ["iiwa_A1"], arm), np.arange(7))
+    # two stems that each number an arm (both arms in one message) are ambiguous; so is a
+    # stem numbered 0..7 and a name twice
+    both = [f"lbr_A{k}" for k in range(1, 8)] + [f"iiwa_A{k}" for k in range(1, 8)]
+    assert map_joint_names(both, arm) is None
+    assert map_joint_names([f"j{k}" for k in range(8)], arm) is None
     assert map_joint_names([*arm, "joint_1"], arm) is None
     # the number rule needs the same stem for all 7 joints
     mixed = [f"lbr_A{k}" for k in range(1, 7)] + ["x_7"]

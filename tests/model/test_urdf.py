@@ -43,13 +43,18 @@ def random_q(arm: Arm, rng, k: int) -> np.ndarray:
     return rng.uniform(lo, up, size=(k, arm.n_joints))
 
 
-def check_against_yourdfpy(arm: Arm, path: str, base: str, rng, k: int = 10) -> None:
+def check_against_yourdfpy(arm: Arm, path: str, base: str, rng, k: int = 10,
+                           moving=()) -> None:
+    """Every link's pose equals yourdfpy's, but the links that move off the chain (rigid in
+    their parent's frame, ``moving``)."""
     ref = reference(path)
     qs = random_q(arm, rng, k)
     poses = arm.link_poses(qs)
     for q, P in zip(qs, poses, strict=True):
         ref.update_cfg(dict(zip(arm.joint_names, q, strict=True)))
         for lk, T in zip(arm.links, P, strict=True):
+            if lk.name in moving:
+                continue
             want = ref.get_transform(frame_to=lk.name, frame_from=base)
             np.testing.assert_allclose(T, want, atol=1e-12, err_msg=lk.name)
 
@@ -83,17 +88,62 @@ def test_panda_fk_every_link_matches_yourdfpy():
     arm = panda()
     assert arm.n_joints == 7
     names = [lk.name for lk in arm.links]
-    # link8, the hand and the grasp target hang on fixed joints; the fingers move: left out
+    # link8, the hand and the grasp target hang on fixed joints; the fingers move off the
+    # chain: each is one link rigid in the hand's frame, swept over its joint's range
     assert {"panda_link8", "panda_hand", "panda_grasptarget"} <= set(names)
-    assert not any("finger" in n for n in names)
+    fingers = {"panda_leftfinger", "panda_rightfinger"}
+    assert fingers <= set(names)
     np.testing.assert_array_equal(arm.lower[3:5], [-3.1416, -2.9671])  # as in the file
-    check_against_yourdfpy(arm, PANDA, "panda_link0", np.random.default_rng(71))
+    check_against_yourdfpy(arm, PANDA, "panda_link0", np.random.default_rng(71),
+                           moving=fingers)
     # the tip frame (frames[n + 1] with the identity tool) is the hand
     ref = reference(PANDA)
     q = random_q(arm, np.random.default_rng(72), 1)[0]
     ref.update_cfg(dict(zip(arm.joint_names, q, strict=True)))
     np.testing.assert_allclose(arm.end_effector(q),
                                ref.get_transform("panda_hand", "panda_link0"), atol=1e-12)
+
+
+def test_panda_fingers_are_inside_their_swept_link_at_every_opening():
+    """The fingers' collision meshes, posed by yourdfpy at openings across their range
+    (0..0.04 m) and random arm configurations, lie inside the swept link's mesh."""
+    from scipy.spatial import ConvexHull
+
+    arm = panda()
+    ref = reference(PANDA)
+    rng = np.random.default_rng(74)
+
+    def finger_vertices(finger: str) -> np.ndarray:   # in the finger's frame, m
+        col = ref.link_map[finger].collisions[0]
+        mesh = trimesh.load(os.path.join(DATA, "franka_panda",
+                                         col.geometry.mesh.filename[len("package://"):]),
+                            force="mesh", process=False)
+        C = np.eye(4) if col.origin is None else np.asarray(col.origin)
+        return np.asarray(mesh.vertices) @ C[:3, :3].T + C[:3, 3]
+
+    for finger, joint in (("panda_leftfinger", "panda_finger_joint1"),
+                          ("panda_rightfinger", "panda_finger_joint2")):
+        k = [lk.name for lk in arm.links].index(finger)
+        V_swept = arm.links[k].meshes[0][0]
+        Vf = finger_vertices(finger)
+        for q in random_q(arm, rng, 3):
+            P = arm.link_poses(q)[k]
+            eq = ConvexHull(V_swept @ P[:3, :3].T + P[:3, 3]).equations
+            for opening in np.linspace(0.0, 0.04, 5):
+                ref.update_cfg({**dict(zip(arm.joint_names, q, strict=True)),
+                                joint: opening})
+                T = ref.get_transform(frame_to=finger, frame_from="panda_link0")
+                pts = Vf @ T[:3, :3].T + T[:3, 3]
+                assert np.max(pts @ eq[:, :3].T + eq[:, 3]) <= 1e-9, (finger, opening)
+    # outside the range the finger leaves the swept link: the check can fail
+    ref.update_cfg({**dict(zip(arm.joint_names, np.zeros(7), strict=True)),
+                    "panda_finger_joint1": 0.08})
+    T = ref.get_transform(frame_to="panda_leftfinger", frame_from="panda_link0")
+    k = [lk.name for lk in arm.links].index("panda_leftfinger")
+    P = arm.link_poses(np.zeros(7))[k]
+    eq = ConvexHull(arm.links[k].meshes[0][0] @ P[:3, :3].T + P[:3, 3]).equations
+    pts = finger_vertices("panda_leftfinger") @ T[:3, :3].T + T[:3, 3]
+    assert np.max(pts @ eq[:, :3].T + eq[:, 3]) > 1e-3
 
 
 @pytest.mark.parametrize("which", ["iiwa14", "panda"])

@@ -18,11 +18,13 @@ by the first rule that finds every arm joint exactly once:
 3. *suffix*: for every arm joint name exactly one message name ends with
    ``<separator><arm joint name>`` (separators ``_ / . :``), e.g. ``left_joint_1``; not
    used when the message also numbers a joint 0 with the same stem (zero-based names);
-4. *number*: exactly one message name ends in each of the numbers 1..7 (or each of 0..6,
-   zero-based: arm joint k is number k - 1) after a non-digit, and these names share the
-   text before the number, e.g. ``lbr_A1 .. lbr_A7`` or ``lbr_joint_0 .. lbr_joint_6``;
-   names that fit both numberings (0..7) are ambiguous; used only when the arm's joint
-   names are numbered 1..7 in order (DH arms).
+4. *number*: among the names that share the text before a trailing number (a stem),
+   exactly one stem has each of the numbers 1..7 (or each of 0..6, zero-based: arm joint k
+   is number k - 1) exactly once, e.g. ``lbr_A1 .. lbr_A7`` or ``lbr_joint_0 ..
+   lbr_joint_6``; other stems (``panda_finger_joint1``, ``panda_finger_joint2`` beside
+   ``panda_joint1 .. 7``) are ignored, a stem that fits both numberings (0..7) is
+   ambiguous, and two stems that fit (both arms in one message) map nothing; used only
+   when the arm's joint names are numbered 1..7 in order (DH arms).
 
 Other names in a message (a gripper, a linear axis) are ignored. A message whose names do
 not map is an error (:class:`BagError` naming the topic, the message and the names).
@@ -150,27 +152,28 @@ def _rule_suffix(msg: list[str], arm: list[str]) -> list[int] | None:
     return None if stems & zero else idx  # a joint 0 of the same stem: zero-based names
 
 
-def _numbered(by_k: dict[int, list[tuple[int, str]]], ks: range) -> list[int] | None:
-    if any(len(by_k.get(k, ())) != 1 for k in ks):
-        return None
-    if len({by_k[k][0][1] for k in ks}) != 1:
-        return None
-    return [by_k[k][0][0] for k in ks]
-
-
 def _rule_number(msg: list[str], arm: list[str]) -> list[int] | None:
-    """Rule 4: names numbered 1..n (or 0..n-1) after one common stem, for arms 1..n."""
+    """Rule 4: names numbered 1..n (or 0..n-1) after one common stem, for arms 1..n. Each
+    stem is looked at alone (``panda_joint1..7`` beside ``panda_finger_joint1..2``): the
+    rule maps when exactly one stem numbers every joint exactly once, in one numbering."""
     if not all((mm := _TRAILING_NUMBER.match(a)) is not None and int(mm.group(2)) == k + 1
                for k, a in enumerate(arm)):
         return None
-    by_k: dict[int, list[tuple[int, str]]] = {}
+    stems: dict[str, dict[int, list[int]]] = {}
     for i, m in enumerate(msg):
         mm = _TRAILING_NUMBER.match(m)
         if mm is not None:
-            by_k.setdefault(int(mm.group(2)), []).append((i, mm.group(1)))
+            stems.setdefault(mm.group(1), {}).setdefault(int(mm.group(2)), []).append(i)
     n = len(arm)
-    one, zero = _numbered(by_k, range(1, n + 1)), _numbered(by_k, range(n))
-    return None if (one is None) == (zero is None) else (one or zero)
+    found = []
+    for by_k in stems.values():
+        one, zero = (all(len(by_k.get(k, ())) == 1 for k in ks)
+                     for ks in (range(1, n + 1), range(n)))
+        if one and zero:
+            return None   # 0..n: this stem fits both numberings, ambiguous
+        if one or zero:
+            found.append([by_k[k][0] for k in (range(1, n + 1) if one else range(n))])
+    return found[0] if len(found) == 1 else None
 
 
 def map_joint_names(msg_names, arm_names, *, explicit=None) -> np.ndarray | None:

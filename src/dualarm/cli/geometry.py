@@ -231,6 +231,10 @@ def _cmd_fit(args: argparse.Namespace) -> int:
                        "tool point)")
     cfg = load_system_arg(args.config, preset=args.preset)
     left, right = _load_arms(args)
+    for lk in left.links:
+        if lk.covers:
+            print(f"dualarm fit: {lk.name} moves off the chain (its joints are not the "
+                  f"arm's): {lk.covers}; rigid in chain frame {lk.frame}")
     if args.model == "per-link":
         from dualarm.geometry.links import fit_links_system, format_links_table
 

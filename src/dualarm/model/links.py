@@ -24,12 +24,17 @@ class LinkGeometry:
     meshes : tuple of (vertices (V, 3) float64 m, faces (F, 3) int64)
         Collision geometry in the LINK frame (URDF collision origin and scale applied,
         primitives triangulated).
+    covers : str
+        "" for a link rigid in its chain frame; for the links that move off the chain (a
+        gripper's fingers: :mod:`dualarm.model.urdf`), how this one mesh contains them at
+        every position of their joints (its frame is then the parent chain link's).
     """
 
     name: str
     frame: int
     origin: np.ndarray = field(repr=False)
     meshes: tuple = field(default=(), repr=False)
+    covers: str = ""
 
 
 @dataclass(frozen=True, eq=False)

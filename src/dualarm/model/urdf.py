@@ -12,6 +12,20 @@ is returned as a :class:`~dualarm.model.links.LinkGeometry` with its collision m
 link frame (URDF ``<collision><origin>`` and mesh ``scale`` applied; box, cylinder and sphere
 primitives triangulated with trimesh).
 
+**Links that move off the chain** (a gripper's fingers, the rest of an arm beyond a
+``tip_link`` chosen before its end): the monitor does not know their joints, so each
+subtree that hangs off a chain link (not the base link) by a movable joint is returned as
+one :class:`~dualarm.model.links.LinkGeometry`, named after the joint's child link, rigid in
+the chain link's frame, whose one mesh contains the subtree's collision meshes at every
+position its joints can take: behind one prismatic joint with limits and only fixed joints
+below it, the convex hull of the meshes at both limits (exact: a translated convex body
+stays in the hull of its two end positions); otherwise a cube around a ball that contains
+the subtree for any joint values (the ball's radius adds, along every path, the distances
+of the joint origins, the prismatic travels and the farthest mesh vertex). Subtrees that
+hang off the base link by a movable joint (another branch of the robot, e.g. a second arm)
+(or off a link fixed to it) by a movable joint — another branch of the robot, e.g. a
+second arm — are left out and named in ``UrdfChain.left_out``.
+
 Mesh files: ``package://PKG/REST`` is looked up in each of ``package_dirs`` (a directory
 named ``PKG`` itself, or a directory that contains ``PKG``); ``file://`` and plain relative
 paths are taken from the URDF's folder. xacro is not expanded (pass the expanded URDF).
@@ -21,6 +35,7 @@ Errors are one-line ``ValueError`` messages naming the file and the element.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -110,8 +125,10 @@ class UrdfChain:
     """The serial chain of a URDF between two links: the numbers of
     :meth:`dualarm.model.arm.Arm.from_chain` (``origins`` (n + 1, 4, 4), ``axes`` (n, 3),
     ``joint_types``, ``lower``/``upper`` (n,) rad or m, ``joint_names``, ``links``,
-    ``key_frames``/``key_offsets`` or None for the default key points) and ``source``, the
-    reference a config file stores."""
+    ``key_frames``/``key_offsets`` or None for the default key points), ``source``, the
+    reference a config file stores, ``moving``: (link, how it is covered) of each subtree
+    that moves off the chain (among ``links``), and ``left_out``: the subtrees off the base
+    that are not (module docstring)."""
 
     origins: np.ndarray
     axes: np.ndarray
@@ -123,6 +140,8 @@ class UrdfChain:
     key_frames: tuple[int, ...] | None
     key_offsets: np.ndarray | None
     source: dict
+    moving: tuple[tuple[str, str], ...] = ()
+    left_out: tuple[str, ...] = ()
 
 
 def read_urdf_chain(path, base_link: str, tip_link: str, *, key_links=None,
@@ -163,6 +182,9 @@ def read_urdf_chain(path, base_link: str, tip_link: str, *, key_links=None,
     links = tuple(LinkGeometry(name=ln, frame=fr, origin=_ro(T),
                                meshes=_collision_meshes(link_map[ln], path, package_dirs))
                   for ln, (fr, T) in link_frame.items())
+    moving, left_out, extra = _moving_subtrees(link_frame, children, link_map, path,
+                                               package_dirs)
+    links += extra
     n = len(joints.axes)
     key_frames = key_offsets = None
     if key_links is not None:
@@ -179,7 +201,8 @@ def read_urdf_chain(path, base_link: str, tip_link: str, *, key_links=None,
     return UrdfChain(origins=np.array(joints.origins), axes=np.array(joints.axes),
                      joint_types=tuple(joints.types), lower=tuple(joints.lower),
                      upper=tuple(joints.upper), joint_names=tuple(joints.names), links=links,
-                     key_frames=key_frames, key_offsets=key_offsets, source=source)
+                     key_frames=key_frames, key_offsets=key_offsets, source=source,
+                     moving=moving, left_out=left_out)
 
 
 def _load_robot(path: Path):
@@ -299,6 +322,95 @@ def _add_fixed_links(link_frame: dict, children: dict) -> None:
             if j.type == "fixed" and j.child not in link_frame:
                 link_frame[j.child] = (fr, T @ _origin(j.origin))
                 stack.append(j.child)
+
+
+def _moving_subtrees(link_frame: dict, children: dict, link_map: dict, path: Path,
+                     package_dirs) -> tuple:
+    """The subtrees that hang off the chain's links by movable joints (module docstring):
+    ``(moving, left_out, links)``: (child link, how it is covered) per covered subtree, the
+    subtrees' child links left out (off the base link), their LinkGeometry."""
+    trimesh = _import("trimesh")
+    moving, left_out, out = [], [], []
+    for ln, (fr, T) in list(link_frame.items()):
+        for j in children.get(ln, []):
+            if j.type == "fixed" or j.child in link_frame:
+                continue
+            sub = _subtree_meshes(j.child, children, link_map, path, package_dirs)
+            if not sub["has_geometry"]:
+                continue
+            if fr == 0:   # off the base or a link fixed to it: another branch of the robot
+                left_out.append(j.child)
+                continue
+            J = _origin(j.origin)
+            ax = np.asarray(j.axis if j.axis is not None else (1.0, 0.0, 0.0), np.float64)
+            ax = ax / max(np.linalg.norm(ax), 1e-300)
+            lo = hi = None
+            if j.limit is not None and j.limit.lower is not None and j.limit.upper is not None:
+                lo, hi = float(j.limit.lower), float(j.limit.upper)
+            if j.type == "prismatic" and sub["rigid"] and lo is not None \
+                    and np.isfinite(lo) and np.isfinite(hi) and lo <= hi:
+                pts = np.concatenate([(J[:3, :3] @ (sub["points"] + ax * s).T).T + J[:3, 3]
+                                      for s in (lo, hi)])
+                hull = trimesh.convex.convex_hull(pts)
+                how = f"swept over prismatic '{j.name}' {lo:g}..{hi:g} m (exact)"
+            else:
+                travel = 0.0
+                if j.type == "prismatic":
+                    travel = max(abs(lo), abs(hi)) if lo is not None and \
+                        np.isfinite(lo) and np.isfinite(hi) else math.inf
+                R = sub["reach"] + travel
+                if not math.isfinite(R):
+                    raise ValueError(f"{path}: joint '{j.name}' off the chain is prismatic "
+                                     "without finite limits: its links cannot be bounded")
+                c = J[:3, 3]
+                corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1)
+                                    for z in (-1, 1)], dtype=np.float64)
+                hull = trimesh.convex.convex_hull(c + R * corners)
+                how = (f"bounded for every position of '{j.name}' and the joints below it "
+                       f"(a cube of half-side {R:.3g} m)")
+            out.append(LinkGeometry(name=j.child, frame=fr, origin=_ro(T), meshes=(
+                (np.asarray(hull.vertices, np.float64), np.asarray(hull.faces, np.int64)),),
+                covers=how))
+            moving.append((j.child, how))
+    return tuple(moving), tuple(left_out), tuple(out)
+
+
+def _subtree_meshes(root: str, children: dict, link_map: dict, path: Path,
+                    package_dirs) -> dict:
+    """The collision vertices below ``root`` (in its frame, when only fixed joints are
+    below it: ``rigid``), whether any link has geometry, and ``reach``: a bound on the
+    distance from ``root``'s origin of any vertex for any values of the joints below."""
+    def reach(ln: str) -> float:
+        r = 0.0
+        for V, _ in _collision_meshes(link_map[ln], path, package_dirs):
+            if len(V):
+                r = max(r, float(np.linalg.norm(V, axis=1).max()))
+        for j in children.get(ln, []):
+            off = float(np.linalg.norm(_origin(j.origin)[:3, 3]))
+            travel = 0.0
+            if j.type == "prismatic":
+                lim = j.limit
+                vals = [] if lim is None else [v for v in (lim.lower, lim.upper)
+                                               if v is not None]
+                travel = max((abs(float(v)) for v in vals), default=math.inf) \
+                    if len(vals) == 2 else math.inf
+            r = max(r, off + travel + reach(j.child))
+        return r
+
+    pts, rigid, has = [], True, False
+    stack = [(root, np.eye(4))]
+    while stack:
+        ln, T = stack.pop()
+        for V, _ in _collision_meshes(link_map[ln], path, package_dirs):
+            if len(V):
+                has = True
+                pts.append((T[:3, :3] @ V.T).T + T[:3, 3])
+        for j in children.get(ln, []):
+            if j.type != "fixed":
+                rigid = False
+            stack.append((j.child, T @ _origin(j.origin)))
+    return {"points": np.concatenate(pts) if pts else np.empty((0, 3)), "rigid": rigid,
+            "has_geometry": has, "reach": reach(root)}
 
 
 def _key_links(key_links: list, link_frame: dict, base_link: str, tip_link: str,
