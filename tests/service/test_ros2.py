@@ -205,6 +205,62 @@ def test_bridge_answers_equal_min_distance():
     assert s["write_errors"] == 0
 
 
+def test_one_topic_for_both_arms_is_read_for_each_by_its_joint_names():
+    """One JointState with both arms' joints and a gripper (one controller manager for
+    both arms): each message is read for both arms by their explicit names and makes one
+    tick that judges both; without names for both arms the topic is refused."""
+    from cyclonedds.core import Policy, Qos
+    from cyclonedds.pub import DataWriter
+    from cyclonedds.topic import Topic
+    from cyclonedds.util import duration
+
+    system = DualArmSystem.paper()
+    rng = np.random.default_rng(12)
+    poses = _poses(system, rng, n_det=2, n_safe=2)
+    names = {"left": [f"left_joint_{k}" for k in range(1, 8)],
+             "right": [f"right_joint_{k}" for k in range(1, 8)]}
+    with pytest.raises(ValueError, match="need `joint_names` for both arms"):
+        ros2.Ros2Bridge(system, "paper", domain_id=DOMAIN + 160, left_topic="/joint_states",
+                        right_topic="/joint_states", joint_names={"left": names["left"]})
+    with pytest.raises(ValueError, match="naming different joints"):
+        ros2.Ros2Bridge(system, "paper", domain_id=DOMAIN + 160, left_topic="/joint_states",
+                        right_topic="/joint_states",
+                        joint_names={"left": names["left"], "right": names["left"]})
+    dom = DOMAIN + 160  # a domain no other test uses
+    bridge = ros2.Ros2Bridge(system, "paper", domain_id=dom, timeout=5.0, idle=30.0,
+                             left_topic="/joint_states", right_topic="/joint_states",
+                             joint_names=names, namespace="/one")
+    player = Player(dom, ns="/one")
+    qos = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.History.KeepAll,
+              Policy.DataRepresentation(use_cdrv0_representation=True))
+    player.w["left"] = DataWriter(player.dp, Topic(player.dp, "rt/joint_states",
+                                                   player.R.JointState), qos=qos)
+    end = time.monotonic() + WAIT
+    th = _run_bridge(bridge)
+    try:
+        while not (player.w["left"].get_matched_subscriptions()
+                   and all(r.get_matched_publications() for r in player.r.values())):
+            assert time.monotonic() < end
+            time.sleep(0.01)
+        order = [*names["right"][::-1], "gripper_joint", *names["left"]]
+        for k, (ql, qr) in enumerate(poses):
+            stamp = 1_700_000_000_000_000_000 + k
+            player.send("left", order, [*qr[::-1], 0.02, *ql], stamp)
+            _, v = player.wait_status(lambda v, st=stamp: v["stamp_left"] == str(st))
+            ref = system.min_distance(ql, qr)
+            assert v["stamp_right"] == str(stamp) and v["fault"] == ""
+            assert float(v["dc"]) == pytest.approx(float(ref.clearance), abs=1e-12)
+            want = "detected" if float(ref.clearance) < system.threshold else "safe"
+            assert v["state"] == want
+    finally:
+        bridge.stop()
+        th.join(WAIT)
+        bridge.close()
+    s = bridge.summary()
+    assert s["accepted"] == {"left": len(poses), "right": len(poses)}
+    assert s["ticks"] == len(poses)   # one tick per message, judging both arms
+
+
 def test_silent_arm_is_stale_and_watchdog_answers():
     system = DualArmSystem.paper()
     dom = DOMAIN + 70
@@ -512,7 +568,10 @@ def test_cli_ros2_runs_and_refuses_bad_options(capsys, tmp_path):
                                                "stop": 0}
     assert s["topics"]["status"] == "rt/cli/status"
     for bad, msg in ((["--domain", "300"], "0..232"), (["--left-topic", "/a b"], "topic name"),
-                     (["--left-topic", "/x", "--right-topic", "/x"], "must all differ"),
+                     (["--left-topic", "/x", "--right-topic", "/x"],
+                      "--left-joints, --right-joints"),
+                     (["--left-topic", "/x", "--right-topic", "/dualarm/status"],
+                      "the published topics must differ"),
                      (["--left-joints", "a,b"], "--left-joints needs 7 names")):
         rc = main(["ros2", "--loopback", "--duration", "0.1", *bad])
         err = capsys.readouterr().err
@@ -881,6 +940,14 @@ def test_a_run_that_judged_nothing_exits_1_naming_why():
     assert nothing_judged(summary(600, 600, 1200, 1200), "/l", "/r") == (
         "every tick was a fault: nothing was judged")
     assert nothing_judged(summary(600, 600, 3, 1200), "/l", "/r") == ""
+    # joint states that came but were rejected, or came from two writers, are named so
+    s = {**summary(0, 0, 0, 0), "rejected": {"left": 500, "right": 500}}
+    why = nothing_judged(s, "/l", "/r")
+    assert why.startswith("500 joint states on /l were rejected") and "--left-joints" in why
+    assert "500 joint states on /r were rejected" in why and "--right-joints" in why
+    s = {**summary(0, 600, 605, 605), "writer_conflicts": {"left": 40, "right": 0}}
+    assert nothing_judged(s, "/l", "/r").startswith(
+        "40 joint states on /l came from more than one writer")
 
 
 def test_the_watchdog_comes_from_the_flags_then_the_config_then_the_streams(tmp_path):

@@ -118,13 +118,30 @@ def nothing_judged(summary: dict, left_topic: str, right_topic: str) -> str:
     judged: no joint state at all, none of one arm (every tick a fault), or every tick a
     fault. A bridge that judged nothing has not shown that the lab's topics reach it."""
     acc = summary.get("accepted", {})
+    rej = summary.get("rejected", {})
+    con = summary.get("writer_conflicts", {})
+
+    def why_none(arm: str, topic: str) -> str:
+        if con.get(arm):
+            return (f"{con[arm]} joint states on {topic} came from more than one writer and "
+                    f"were not judged (the {arm} arm)")
+        if rej.get(arm):
+            flag = "--left-joints" if arm == "left" else "--right-joints"
+            return (f"{rej[arm]} joint states on {topic} were rejected: their names do not "
+                    f"map onto the {arm} arm's joints, or a message was malformed (name "
+                    f"them with {flag}; docs/guides/ros2.md)")
+        return f"no joint state was received on {topic} (the {arm} arm)"
+
     if not any(acc.values()):
-        return (f"no joint state was received on {left_topic} or {right_topic}: nothing "
-                "was judged")
+        if not any(rej.values()) and not any(con.values()):
+            return (f"no joint state was received on {left_topic} or {right_topic}: "
+                    "nothing was judged")
+        parts = [why_none(arm, topic) for arm, topic in (("left", left_topic),
+                                                         ("right", right_topic))]
+        return "; ".join(parts) + ": nothing was judged"
     for arm, topic in (("left", left_topic), ("right", right_topic)):
         if not acc.get(arm):
-            return (f"no joint state was received on {topic} (the {arm} arm): every tick "
-                    "was a fault, nothing was judged")
+            return f"{why_none(arm, topic)}: every tick was a fault, nothing was judged"
     ticks = summary.get("ticks", 0)
     if ticks and summary.get("states", {}).get("fault", 0) == ticks:
         return "every tick was a fault: nothing was judged"

@@ -38,6 +38,10 @@ of a socket; with ``log=`` every tick is logged through the monitor's log writer
 lost rows counted). In the log, ``seq_*`` is the bridge's count of accepted messages of that
 arm, ``epoch_*`` is 0 and ``t_sent_*`` the JointState's header stamp (s).
 
+Both arms may share one topic (one controller manager publishing all joints in one
+JointState) when ``joint_names`` names each arm's joints, different ones: each message is
+read for both arms and makes one tick.
+
 Ticks and faults follow the UDP server (dualarm.service.server): each wake-up of the bridge
 that takes accepted JointStates of an arm makes one tick with the latest accepted state of
 both arms (samples of that arm taken in the same wake-up are older: counted as
@@ -405,8 +409,17 @@ class Ros2Bridge:
         ns = namespace.rstrip("/") or ""
         out = {k: dds_topic(f"{ns}/{k}") for k in ("status", "state", "clearance",
                                                    "left/stiffness", "right/stiffness")}
-        if len(set(topics.values()) | set(out.values())) != 7:
-            raise ValueError("the left, right and published topics must all differ")
+        shared = topics["left"] == topics["right"]
+        if len(set(topics.values()) | set(out.values())) != 7 - shared:
+            raise ValueError("the published topics must differ from each other and from "
+                             "the arms' topics")
+        if shared:
+            named = [tuple(self.joint_names.get(k, ())) for k in ("left", "right")]
+            if not all(named) or set(named[0]) & set(named[1]):
+                raise ValueError(
+                    f"both arms on one topic ({left_topic}) need `joint_names` for both "
+                    "arms (--left-joints, --right-joints), naming different joints: "
+                    "else both arms could map onto the same joints")
         self.topics = {**topics, **out}
         R = ros_types()
         from cyclonedds.core import Policy, Qos
@@ -428,6 +441,8 @@ class Ros2Bridge:
             self.close()
             raise
         self._R = R
+        #: the readers to take from, each with the arms its messages are read for
+        self._reads = ((("left", "right"),) if shared else (("left",), ("right",)))
         self._arms = {"left": _ArmState(), "right": _ArmState()}
         self._stop = threading.Event()
         self.write_errors = 0
@@ -483,6 +498,11 @@ class Ros2Bridge:
         self._ws = WaitSet(self._dp)
         mask = SampleState.Any | ViewState.Any | InstanceState.Any
         for side in ("left", "right"):
+            if side == "right" and topics["right"] == topics["left"]:
+                # one topic for both arms: one reader, each message read for both
+                self._readers["right"] = self._readers["left"]
+                self._conds["right"] = self._conds["left"]
+                continue
             tp = Topic(self._dp, topics[side], R.JointState)
             self._topics.append(tp)
             rd = DataReader(self._dp, tp, qos=rq)
@@ -508,7 +528,7 @@ class Ros2Bridge:
         self.participant_guid = bytes(self._dp.guid.bytes)
         self.discovery_info = Info(gid=gid(self._dp), node_entities_info_seq=[NodeInfo(
             node_namespace="/", node_name=node_name,
-            reader_gid_seq=[gid(r) for r in self._readers.values()],
+            reader_gid_seq=[gid(r) for r in dict.fromkeys(self._readers.values())],
             writer_gid_seq=[gid(w) for w in self._writers.values()])])
         tp = Topic(self._dp, "ros_discovery_info", Info)
         self._topics.append(tp)
@@ -663,15 +683,17 @@ class Ros2Bridge:
             self._ws.wait(wait_ns)
             taken = {}
             now = time.perf_counter_ns()
-            for side in ("left", "right"):
+            for sides in self._reads:
                 try:
-                    samples = self._readers[side].take(N=100)
+                    samples = self._readers[sides[0]].take(N=100)
                 except Exception:  # undecodable data: that arm goes stale, never judged
-                    arms[side].rejected += 1
+                    for side in sides:
+                        arms[side].rejected += 1
                     continue
-                got = self._take(side, samples, now)
-                if got is not None:
-                    taken[side] = got
+                for side in sides:
+                    got = self._take(side, samples, now)
+                    if got is not None:
+                        taken[side] = got
             if taken:
                 now = time.perf_counter_ns()
                 for side, (_, fresh, _, unstamped) in taken.items():
@@ -791,8 +813,9 @@ class Ros2Bridge:
             sink.close()
         if getattr(self, "_dp", None) is None and getattr(self, "_domain", None) is None:
             return
-        ents = [*self._writers.values(), self._info_writer, *self._conds.values(),
-                *self._readers.values(), self._ws, *self._topics, self._dp, self._domain]
+        ents = [*self._writers.values(), self._info_writer,
+                *dict.fromkeys(self._conds.values()), *dict.fromkeys(self._readers.values()),
+                self._ws, *self._topics, self._dp, self._domain]
         self._writers, self._conds, self._readers, self._topics = {}, {}, {}, []
         self._ws = self._dp = self._domain = self._info_writer = None
         for e in ents:  # children first; an entity deletes once (cyclonedds tracks it)
