@@ -41,6 +41,43 @@ def test_save_png_writes_the_fastest_zlib_level(tmp_path):
     assert _size(tmp_path / "b.png") == (240, 160)
 
 
+def test_a_figure_that_cannot_be_written_leaves_no_file(tmp_path, monkeypatch):
+    """A full disk while writing a figure: no empty or partial PNG is left (a rerun would
+    refuse it as existing), and the command says so in one line with exit status 2."""
+    import errno
+
+    from matplotlib.figure import Figure
+
+    from dualarm._figures import new_figure, save_png
+    from dualarm.cli import main
+
+    real = Figure.savefig
+
+    def full(self, fname, *a, **k):
+        real(self, fname, *a, **k)          # the bytes land, then the disk is full
+        raise OSError(errno.ENOSPC, "No space left on device", str(fname))
+
+    monkeypatch.setattr(Figure, "savefig", full)
+    fig = new_figure(figsize=(3, 2), dpi=50)
+    with pytest.raises(OSError):
+        save_png(fig, tmp_path / "a.png")
+    assert list(tmp_path.iterdir()) == []
+    import numpy as np
+
+    from dualarm.geometry.presets import DEFAULT_PRESET, preset
+    from dualarm.logs import write_log
+    from tests.logs.test_logs import random_log
+
+    log = tmp_path / "in" / "log.csv"
+    log.parent.mkdir()
+    write_log(log, random_log(np.random.default_rng(1), 50),
+              system=preset(DEFAULT_PRESET).system)
+    out = tmp_path / "plot"
+    code = main(["plot", str(log), "--out", str(out)])
+    assert code == 2
+    assert not out.exists() or not any(out.iterdir())   # no figure, no partial file
+
+
 def _size(path) -> tuple[int, int]:
     """(width, height) of a PNG, from its IHDR chunk."""
     return struct.unpack(">II", path.read_bytes()[16:24])

@@ -46,8 +46,15 @@ def ticks(*, most: int | str = "auto", integer: bool = False):
 
 def save_png(fig, path: str | os.PathLike, *, dpi: float | None = None) -> Path:
     """Write ``fig`` as a PNG file at ``path`` (``dpi``: None, the figure's own); returns
-    the path."""
+    the path. Written beside it under a temporary name and renamed when complete, so a
+    full disk leaves no empty or partial figure behind."""
     path = Path(path)
-    fig.savefig(path, dpi=dpi if dpi is not None else "figure", format="png",
-                pil_kwargs=PNG_OPTIONS)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
+    try:
+        fig.savefig(tmp, dpi=dpi if dpi is not None else "figure", format="png",
+                    pil_kwargs=PNG_OPTIONS)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     return path

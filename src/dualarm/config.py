@@ -114,6 +114,8 @@ __all__ = ["Config", "Key", "MonitorSettings", "ServiceSettings", "SimSettings",
 #: system (an arm's length, a base's offset, radii, df, angles) are
 #: :mod:`dualarm.model.plausible`'s, the same for a file and for Python.
 MAX_TIMEOUT = 1.0  # s
+#: The largest config file read (bytes): a fitted per-link system is about 100 kB.
+MAX_CONFIG_BYTES = 16 << 20
 #: Degree keys whose values are tens of degrees: all within ±DEG_KEY_RADIANS_MAX (and not
 #: all 0) is taken for radians written into them.
 DEGREE_KEYS = ("alpha_deg", "lower_deg", "upper_deg", "theta_deg", "tilt_deg")
@@ -853,7 +855,17 @@ def load_config(path: str | Path | None, *, preset: str | None = None,
     else:
         path = Path(path)
         try:
-            text = path.read_text(encoding="utf-8")
+            import stat
+
+            if path.exists() and not stat.S_ISREG(path.stat().st_mode):
+                raise ValueError(f"cannot read config file {path}: not a regular file (a "
+                                 "folder, a device, a FIFO)")
+            with open(path, "rb") as f:
+                raw = f.read(MAX_CONFIG_BYTES + 1)
+            if len(raw) > MAX_CONFIG_BYTES:
+                raise ValueError(f"{path}: larger than {MAX_CONFIG_BYTES >> 20} MiB: not a "
+                                 "system description")
+            text = raw.decode("utf-8")
         except OSError as exc:
             raise ValueError(f"cannot read config file {path}: {exc.strerror}") from exc
         except UnicodeDecodeError as exc:   # TOML is UTF-8

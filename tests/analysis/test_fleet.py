@@ -384,3 +384,16 @@ def test_workers_with_a_scheduler_is_refused(tmp_path, capsys):
     rc = main(["analyze", str(tmp_path), "--out", str(tmp_path / "o"), "--workers", "3",
                "--scheduler", "tcp://127.0.0.1:1"])
     assert rc == 2 and "--workers is the size of the local cluster" in capsys.readouterr().err
+
+
+def test_a_session_without_rows_is_not_read_not_judged(tmp_path):
+    """A CSV with its header only and a Parquet log of 0 rows: "could not be read", as
+    dualarm replay refuses them, never a session judged with no detections."""
+    from dualarm.analysis.fleet import analyze_session
+
+    log = Log.empty(0)
+    write_log(tmp_path / "header_only.csv", log, columns=REPLAY_COLUMNS)
+    write_log(tmp_path / "empty.parquet", log, columns=REPLAY_COLUMNS)
+    for p in (tmp_path / "header_only.csv", tmp_path / "empty.parquet"):
+        r = analyze_session(p, DualArmSystem.paper())
+        assert r["error"].endswith("no rows after the header") and r["rows"] == 0, r["error"]

@@ -122,6 +122,20 @@ def test_fit_names_overwrite_and_accepts_force(tmp_path, capsys):
     assert out.read_text() == "# an earlier fit\n"
 
 
+def test_overwrite_replaces_only_regular_files(tmp_path, capsys):
+    """`--overwrite` onto a FIFO (a device such as /dev/full alike), directly or behind a
+    symlink, is refused: replacing it would destroy it."""
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    link = tmp_path / "link.toml"
+    link.symlink_to(fifo)
+    for out in (fifo, link):
+        code, _, err = run(capsys, "fit", tmp_path / "none.urdf", "--base-link", "a",
+                           "--tip-link", "b", "--out", out, "--overwrite")
+        assert code == 2 and "not a regular file: --overwrite replaces only files" in err
+        assert stat.S_ISFIFO(os.stat(fifo).st_mode)
+
+
 def test_monitor_json_file_is_refused_before_the_run(tmp_path, capsys):
     stats = tmp_path / "stats.json"
     stats.write_text("{}\n")

@@ -152,3 +152,33 @@ def test_a_parquet_file_with_a_column_twice_is_refused_as_a_csv_is(tmp_path):
     pq.write_table(table, path)
     with pytest.raises(LogFormatError, match=r"duplicate column\(s\) \['q_left_1'\]"):
         read_log(path)
+
+
+def test_a_fifo_or_a_device_is_refused_not_read_forever(tmp_path):
+    import os
+
+    fifo = tmp_path / "pipe.csv"
+    os.mkfifo(fifo)
+    zero = tmp_path / "zero.csv"
+    zero.symlink_to("/dev/zero")
+    for p in (fifo, zero):
+        with pytest.raises(LogFormatError, match="not a regular file"):
+            open_log(p)
+
+
+def test_a_file_without_line_ends_is_refused_at_its_first_mib(tmp_path):
+    from dualarm.logs.csv import MAX_HEAD_LINE
+
+    p = tmp_path / "cr.csv"
+    row = "0.0," * 14 + "0.0\r"
+    p.write_bytes(("t," + ",".join(f"c{k}" for k in range(14)) + "\r").encode()
+                  + row.encode() * (MAX_HEAD_LINE // len(row) + 10))
+    with pytest.raises(LogFormatError, match=r"line 1 is longer than 1 MiB"):
+        open_log(p)
+
+
+def test_a_wide_header_with_repeated_names_is_refused_naming_ten(tmp_path):
+    p = tmp_path / "wide.csv"
+    p.write_text("t," + ",".join(f"c{k % 5000}" for k in range(100_000)) + "\n")
+    with pytest.raises(LogFormatError, match=r"duplicate column\(s\) \['c0', .*and 4990 more"):
+        open_log(p)

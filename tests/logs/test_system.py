@@ -153,6 +153,37 @@ def test_a_damaged_system_description_is_refused(tmp_path):
         parse_log_system('{"format": "x"}', where="w")
 
 
+@pytest.mark.parametrize("damage", [("# dualarm.system ", "# dualarm.sysXem "),
+                                    ("# dualarm.system ", "#dualarm.system "),
+                                    ("# dualarm.system ", "# Dualarm.System "),
+                                    ("# dualarm.system ", "# note ")])
+def test_a_damaged_system_line_is_refused_not_read_as_no_system(tmp_path, damage):
+    """A system line whose word is damaged (or whose document stands on another comment
+    line) is refused: read as "no system", the log would be judged with the default."""
+    write_log(tmp_path / "a.csv", random_log(np.random.default_rng(5), 5),
+              system=preset("paper").system)
+    text = (tmp_path / "a.csv").read_text()
+    (tmp_path / "b.csv").write_text(text.replace(*damage, 1))
+    with pytest.raises(LogFormatError, match=r"b\.csv:1: a damaged dualarm\.system line"):
+        read_log(tmp_path / "b.csv")
+    # an ordinary comment line is not a system line
+    (tmp_path / "c.csv").write_text("# recorded in the lab\n" + text)
+    assert read_log(tmp_path / "c.csv").system.name == "paper"
+
+
+def test_a_damaged_parquet_system_entry_is_refused(tmp_path):
+    import pyarrow.parquet as pq
+
+    write_log(tmp_path / "a.parquet", random_log(np.random.default_rng(6), 5),
+              system=preset("paper").system)
+    table = pq.read_table(tmp_path / "a.parquet")
+    meta = dict(table.schema.metadata)
+    meta[b"dualarm.sysXem"] = meta.pop(SYSTEM_KEY.encode())
+    pq.write_table(table.replace_schema_metadata(meta), tmp_path / "b.parquet")
+    with pytest.raises(LogFormatError, match="a damaged dualarm.system metadata entry"):
+        read_log(tmp_path / "b.parquet")
+
+
 def test_the_recorded_name_is_found_from_the_digest_not_taken_from_the_file(tmp_path):
     # the name is outside the sha256: a file that calls the default system "paper" is read
     # as what its digest says

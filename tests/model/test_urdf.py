@@ -446,3 +446,17 @@ def test_a_file_that_is_not_a_urdf_is_one_line(tmp_path, capfd):
                                              r"<robot> element\)"):
             Arm.from_urdf(path, "a", "b")
     assert capfd.readouterr().err == ""     # the parser printed nothing
+
+
+def test_a_cut_urdf_is_refused_not_recovered(tmp_path, capfd):
+    """A URDF cut before its last link's collision: yourdfpy's parser would recover and
+    drop that geometry (a fit would then not cover it)."""
+    from pathlib import Path
+
+    text = Path(IIWA14).read_text()
+    cut = text[: text.rindex("<collision>")]
+    p = tmp_path / "cut.urdf"
+    p.write_text(cut)
+    with pytest.raises(ValueError, match=r"cut\.urdf: not well-formed XML .*a cut or damaged"):
+        Arm.from_urdf(p, "lbr_iiwa_link_0", "lbr_iiwa_link_7")
+    assert capfd.readouterr().err == ""

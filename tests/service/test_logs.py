@@ -118,6 +118,31 @@ def test_a_write_error_mid_row_is_cut_back_exactly(tmp_path, monkeypatch):
     assert [int(x) for x in log.extra["seq"]] == [*range(10), 15, 16, 17]
 
 
+def test_a_log_started_on_a_full_disk_gets_its_header_with_the_first_rows_kept(
+        tmp_path, monkeypatch):
+    """The first write (system line, header, rows) fails: the rows are lost and counted,
+    the header is written with the next rows, so the log stays readable."""
+    w = LogWriter(tmp_path / "x.csv", extra_columns=("seq",))
+    real = os.write
+
+    def full(fd, data):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(L.os, "write", full)
+    _rows(w, 4)
+    with pytest.raises(OSError):
+        w.flush()
+    with pytest.raises(OSError):    # still full: the header waits again
+        _rows(w, 2, start=4)
+        w.flush()
+    monkeypatch.setattr(L.os, "write", real)
+    _rows(w, 3, start=6)
+    w.close()
+    assert (w.written, w.lost, w.rows) == (3, 6, 9)
+    log = read_log(tmp_path / "x.csv")
+    assert [int(x) for x in log.extra["seq"]] == [6, 7, 8]
+
+
 def _cli_server(tmp_path, log, *extra):
     keyfile = tmp_path / "keys"
     if not keyfile.exists():

@@ -294,6 +294,8 @@ def analyze_session(path: str | os.PathLike, system=None,
                                      "other than fault and no finite dc (a damaged log): "
                                      "replay it from its joint angles (dualarm replay)")
             acc.add(chunk)
+        if acc.rows == 0:   # as dualarm replay refuses it: nothing to judge
+            raise ValueError(f"{path}: no rows after the header")
         res.update(acc.result(), replayed=not full, warnings=list(reader.warnings))
         # angles converted from degrees that are all tiny: a log in radians
         res["probably_radians"] = bool(degrees and not full and res["rows"]

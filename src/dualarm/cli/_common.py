@@ -357,11 +357,25 @@ def refuse_existing(paths: Iterable[str | os.PathLike], *, overwrite: bool,
     """The one overwrite rule: a one-line CLIError naming the files of ``paths`` that exist
     and ``--overwrite``, unless ``overwrite``.
 
-    ``noun``: what the files are ("a log", "a report"); ``hint``: the other way out.
+    ``noun``: what the files are ("a log", "a report"); ``hint``: the other way out. With
+    ``overwrite`` only regular files are replaced: a device (``/dev/full``), a FIFO, a
+    folder or a socket at one of the paths (or behind a symlink there) is refused, since
+    replacing it would destroy it.
     """
+    import stat
+
+    paths = [Path(p) for p in paths]
     if overwrite:
+        for p in paths:
+            try:
+                mode = p.stat().st_mode
+            except OSError:
+                continue
+            if not stat.S_ISREG(mode):
+                what = "a folder" if stat.S_ISDIR(mode) else "not a regular file"
+                raise CLIError(f"{p} is {what}: --overwrite replaces only files ({hint})")
         return
-    existing = [Path(p) for p in paths if Path(p).exists()]
+    existing = [p for p in paths if p.exists()]
     if existing:
         more = f" and {len(existing) - 3} more" if len(existing) > 3 else ""
         verb = "exists" if len(existing) == 1 else "exist"

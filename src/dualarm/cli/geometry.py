@@ -231,6 +231,12 @@ def _cmd_fit(args: argparse.Namespace) -> int:
                        "tool point)")
     cfg = load_system_arg(args.config, preset=args.preset)
     left, right = _load_arms(args)
+    bare = [lk.name for lk in left.links if not lk.meshes]
+    if bare:
+        print(f"dualarm fit: note: {', '.join(bare)} {'has' if len(bare) == 1 else 'have'} "
+              "no collision geometry in the URDF: nothing of "
+              f"{'it' if len(bare) == 1 else 'them'} is covered (a frame without a body, "
+              "or a link whose <collision> is missing)")
     for lk in left.links:
         if lk.covers:
             print(f"dualarm fit: {lk.name} moves off the chain (its joints are not the "

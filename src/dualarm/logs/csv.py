@@ -45,6 +45,7 @@ from dualarm.logs.system import (
     LogSystem,
     as_log_system,
     link_columns,
+    looks_like_system,
     parse_log_system,
 )
 from dualarm.logs.table import (
@@ -234,9 +235,13 @@ class LogWriter:
                                   ) from None
         self._closed = False
         self._good = 0           # file size after the last complete write
-        self._buf: list[str] = [system_comment(self.system)
-                                + ",".join(self.columns + self.extra_columns) + "\n"]
-        self._size = len(self._buf[0])
+        # the system line and the header: written with the first rows, and again with the
+        # next ones for as long as no write has succeeded (a log started on a full disk
+        # must not get rows without its header)
+        self._head = system_comment(self.system) + ",".join(self.columns
+                                                             + self.extra_columns) + "\n"
+        self._buf: list[str] = [self._head]
+        self._size = len(self._head)
         self._pending_rows = 0
         self.rows = 0
         self.written = 0
@@ -311,6 +316,9 @@ class LogWriter:
                 os.lseek(self._fd, self._good, os.SEEK_SET)
             except OSError:  # pragma: no cover - cannot even truncate
                 pass
+            if self._good == 0:
+                self._buf = [self._head]
+                self._size = len(self._head)
             raise
         self._good += len(data)
         self.written += n_rows
@@ -428,6 +436,8 @@ class CsvReader:
                 head, comments = _head(f)
         except OSError as exc:
             raise LogFormatError(f"cannot read log {path}: {exc.strerror or exc}") from exc
+        except LogFormatError as exc:
+            raise LogFormatError(f"{path}: {exc}") from None
         self.header_line = len(comments) + 1
         self._header_bytes = sum(len(c) for c in comments) + len(head)
         for k, raw in enumerate(comments):
@@ -444,6 +454,11 @@ class CsvReader:
             if self.system is not None:
                 raise LogFormatError(f"{where}: a second {SYSTEM_KEY} line")
             self.system = parse_log_system(text[len(_COMMENT):], where=where)
+        elif looks_like_system(text):
+            raise LogFormatError(f"{where}: a damaged {SYSTEM_KEY} line (expected it to "
+                                 f"start with {_COMMENT.strip()!r} and one space): the "
+                                 "recorded system cannot be read, and judging with another "
+                                 "could call a detecting session safe")
 
     def chunks(self, chunk_rows: int):
         """Log chunks of at most about ``chunk_rows`` rows; errors as LogFormatError."""
@@ -492,11 +507,20 @@ class CsvReader:
         return None
 
 
+#: The longest comment or header line read (bytes): a file without line ends is no log.
+MAX_HEAD_LINE = 1 << 20
+
+
 def _head(f) -> tuple[bytes, list[bytes]]:
-    """(header line, the comment lines before it) of an open binary file."""
+    """(header line, the comment lines before it) of an open binary file; a line longer
+    than :data:`MAX_HEAD_LINE` is refused (LogFormatError) before it fills the memory."""
     comments = []
     while True:
-        line = f.readline()
+        line = f.readline(MAX_HEAD_LINE + 1)
+        if len(line) > MAX_HEAD_LINE:
+            raise LogFormatError(f"line {len(comments) + 1} is longer than "
+                                 f"{MAX_HEAD_LINE >> 20} MiB: not a log's comment or header "
+                                 "line (a file without line ends?)")
         if not line.lstrip(b"\xef\xbb\xbf").startswith(b"#"):
             return line, comments
         comments.append(line)
@@ -514,9 +538,11 @@ def _header(path: Path, head: bytes, lineno: int, required: tuple[str, ...]
     if header_line.strip() == "":
         raise LogFormatError(f"{where}: empty file, expected a header line")
     header = [c.strip() for c in header_line.split(",")]
-    dup = sorted({c for c in header if header.count(c) > 1})
+    seen: set[str] = set()
+    dup = sorted({c for c in header if c in seen or seen.add(c)})
     if dup:
-        raise LogFormatError(f"{where}: duplicate column(s) {dup}")
+        more = f" and {len(dup) - 10} more" if len(dup) > 10 else ""
+        raise LogFormatError(f"{where}: duplicate column(s) {dup[:10]}{more}")
     if "" in header:
         raise LogFormatError(f"{where}: column {header.index('') + 1} has an empty name")
     missing = [c for c in required if c not in header]

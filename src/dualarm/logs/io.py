@@ -200,6 +200,7 @@ class LogReader:
                  chunk_rows: int = ROW_GROUP_ROWS) -> None:
         self.path = Path(path)
         _refuse_bag(self.path)
+        _refuse_special(self.path)
         self.format = log_format(self.path)
         self.chunk_rows = max(1, int(chunk_rows))
         self._src = (ParquetReader(self.path, required) if self.format == "parquet"
@@ -216,6 +217,20 @@ class LogReader:
         for chunk in self._src.chunks(self.chunk_rows):
             chunk.system = self.system
             yield chunk
+
+
+def _refuse_special(path: Path) -> None:
+    """A log is a regular file: a FIFO would block the reader, a device (``/dev/zero``)
+    never end."""
+    import stat
+
+    try:
+        mode = path.stat().st_mode
+    except OSError:
+        return   # the reader names the error (no such file, permission)
+    if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+        raise LogFormatError(f"cannot read log {path}: not a regular file (a device, a FIFO "
+                             "or a socket)")
 
 
 def open_log(path: str | os.PathLike, *, required: tuple[str, ...] = REPLAY_COLUMNS,

@@ -20,7 +20,7 @@ import numpy as np
 
 from dualarm.logs import _arrow
 from dualarm.logs.schema import COMMAND_COLUMNS, NUMERIC, UNITS, LogFormatError
-from dualarm.logs.system import SYSTEM_KEY, LogSystem, parse_log_system
+from dualarm.logs.system import SYSTEM_KEY, LogSystem, looks_like_system, parse_log_system
 from dualarm.logs.table import (
     Log,
     check_words,
@@ -156,6 +156,15 @@ class ParquetReader:
             raise LogFormatError(f"{path}: missing required column(s) {missing}")
         _check_types(path, schema)
         raw = kv.get(SYSTEM_KEY.encode())
+        for k, v in kv.items():
+            if k == SYSTEM_KEY.encode():
+                continue
+            name = k.decode("utf-8", "replace")
+            if looks_like_system(name, v[:4096].decode("utf-8", "replace")):
+                raise LogFormatError(f"{path}: a damaged {SYSTEM_KEY} metadata entry "
+                                     f"({name!r}): the recorded system cannot be read, and "
+                                     "judging with another could call a detecting session "
+                                     "safe")
         self.system = None
         if raw is not None:
             try:

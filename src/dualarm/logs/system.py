@@ -36,7 +36,7 @@ if TYPE_CHECKING:
     from dualarm.distance.system import DualArmSystem
 
 __all__ = ["SYSTEM_FORMAT", "SYSTEM_KEY", "LogSystem", "as_log_system", "link_columns",
-           "log_system", "parse_log_system", "system_description"]
+           "log_system", "looks_like_system", "parse_log_system", "system_description"]
 
 #: Parquet file metadata key and CSV comment word of the recorded system.
 SYSTEM_KEY = "dualarm.system"
@@ -234,6 +234,20 @@ def _no_repeated_keys(pairs: list) -> dict:
         twice = next(k for k, _ in pairs if k in seen or seen.add(k))
         raise ValueError(f"the key {twice!r} is given twice")
     return out
+
+
+def looks_like_system(name: str, text: str = "") -> bool:
+    """Whether a CSV comment line (``name`` its text) or a Parquet metadata entry
+    (``name`` its key, ``text`` its value) that is not the system record is a damaged one:
+    a word within two edits of :data:`SYSTEM_KEY` at its start (``#dualarm.system``,
+    ``# dualarm.sysXem``), or the document's format string in it. A reader refuses such a
+    file rather than judge it with the default system."""
+    import difflib
+
+    head = name.lstrip("#\ufeff \t").split(" ", 1)[0].split("{", 1)[0]
+    if head and difflib.SequenceMatcher(None, head.lower(), SYSTEM_KEY).ratio() >= 0.85:
+        return True
+    return SYSTEM_FORMAT in name or SYSTEM_FORMAT in text
 
 
 def parse_log_system(text: str, *, where: str) -> LogSystem:

@@ -216,6 +216,13 @@ def _load_robot(path: Path):
         raise ValueError(f"{path}: cannot read: {exc.strerror}") from None
     if not data.lstrip(b"\xef\xbb\xbf \t\r\n").startswith(b"<") or b"<robot" not in data:
         raise ValueError(f"{path}: not a URDF file (an XML document with a <robot> element)")
+    import xml.etree.ElementTree as ET
+
+    try:   # yourdfpy's parser recovers from a cut or damaged file, dropping what it lost
+        ET.fromstring(data)
+    except ET.ParseError as exc:
+        raise ValueError(f"{path}: not well-formed XML ({exc}): a cut or damaged URDF "
+                         "would lose links or their collision geometry") from None
     try:
         urdf = yourdfpy.URDF.load(str(path), build_scene_graph=False, load_meshes=False,
                                   build_collision_scene_graph=False,
