@@ -180,7 +180,7 @@ def test_a_damaged_parquet_system_entry_is_refused(tmp_path):
     meta = dict(table.schema.metadata)
     meta[b"dualarm.sysXem"] = meta.pop(SYSTEM_KEY.encode())
     pq.write_table(table.replace_schema_metadata(meta), tmp_path / "b.parquet")
-    with pytest.raises(LogFormatError, match="a damaged dualarm.system metadata entry"):
+    with pytest.raises(LogFormatError, match=r"a damaged dualarm\.system metadata entry"):
         read_log(tmp_path / "b.parquet")
 
 
