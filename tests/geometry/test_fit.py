@@ -517,3 +517,20 @@ def test_validate_of_a_log_judges_with_the_system_the_log_records(tmp_path, caps
     assert "dualarm validate: system: preset iiwa14 (sha256 24a2ab44c481), recorded in " \
            "replay.csv" in out
     assert "## preset iiwa14 (sha256 24a2ab44c481): CONSERVATIVE" in out
+
+
+def test_a_fit_of_meshes_in_millimetres_is_refused_not_waived(tmp_path):
+    """Meshes read in mm (the iiwa 14's scaled by 1000): the fitted radii are hundreds of
+    metres; the fit refuses them as a unit mistake instead of waiving the bound."""
+    from pathlib import Path
+
+    from dualarm.geometry.fit import fit_system
+
+    text = Path(DATA, "kuka_iiwa", "model.urdf").read_text()
+    mesh_dir = Path(DATA, "kuka_iiwa", "meshes")
+    (tmp_path / "mm.urdf").write_text(text.replace(
+        '<mesh filename="meshes/', f'<mesh scale="1000 1000 1000" filename="{mesh_dir}/'))
+    arm = Arm.from_urdf(tmp_path / "mm.urdf", "lbr_iiwa_link_0", "lbr_iiwa_link_7")
+    with pytest.raises(ValueError, match=r"the fit computed values no arm has: .*above the "
+                                         r"plausible 0\.5 m.*millimetres"):
+        fit_system(arm, step=math.radians(5))

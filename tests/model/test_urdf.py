@@ -460,3 +460,22 @@ def test_a_cut_urdf_is_refused_not_recovered(tmp_path, capfd):
     with pytest.raises(ValueError, match=r"cut\.urdf: not well-formed XML .*a cut or damaged"):
         Arm.from_urdf(p, "lbr_iiwa_link_0", "lbr_iiwa_link_7")
     assert capfd.readouterr().err == ""
+
+
+def test_a_revolute_joint_without_limit_is_refused_not_unlimited(tmp_path):
+    """URDF requires <limit> on revolute and prismatic joints (an unlimited one is
+    "continuous"): read as unlimited, the joint-limit faults of that joint were off."""
+    _mesh_file(tmp_path)
+    links = [("base", ""), ("l1", ""), ("l2", "")]
+    body = (_joint("j1", "revolute", "base", "l1", limit=False)
+            + _joint("j2", "revolute", "l1", "l2"))
+    path = _write(tmp_path, body, links)
+    with pytest.raises(ValueError, match=r"revolute joint 'j1' has no <limit>"):
+        Arm.from_urdf(path, "base", "l2", key_links=["base", "l1", "l1", "l2", "l2"])
+    # lower / upper left out default to 0, as the specification says
+    body = ('<joint name="j1" type="revolute"><parent link="base"/><child link="l1"/>'
+            '<axis xyz="0 0 1"/><limit upper="1" effort="1" velocity="1"/></joint>'
+            + _joint("j2", "revolute", "l1", "l2"))
+    arm = Arm.from_urdf(_write(tmp_path, body, links, name="b.urdf"), "base", "l2",
+                        key_links=["base", "l1", "l1", "l2", "l2"])
+    assert arm.lower[0] == 0.0 and arm.upper[0] == 1.0

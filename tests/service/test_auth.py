@@ -145,6 +145,31 @@ def test_keygen_writes_0600_and_loading_checks_permissions(tmp_path, capsys):
         pickle.dumps(keys)
 
 
+def test_a_key_shared_by_two_roles_or_a_repeated_byte_is_refused(tmp_path):
+    """One key for two roles (an arm's controller could sign the other arm's joint states;
+    a viewer with the status key an arm's), or an all-zero key: refused when the file is
+    loaded, and the message never holds the key. The grammar (parse_keys, the same in
+    Java) reads them."""
+    k = "ab" * 16 + "cd" * 16
+    other = "12" * 31 + "34"
+    cases = {"same": (f"left {k}\nright {k}\n", "the right key of .* is its left key"),
+             "status": (f"left {k}\nright {other}\nstatus {k}\n",
+                        "the status key of .* is its left key"),
+             "zero": (f"left {'00' * 32}\n", "the left key of .* is one byte repeated")}
+    for name, (text, match) in cases.items():
+        path = tmp_path / name
+        path.write_text(text)
+        os.chmod(path, 0o600)
+        assert P.parse_keys(text.encode()) is not None
+        with pytest.raises(ValueError, match=match) as ei:
+            P.load_keys(path)
+        assert k not in str(ei.value)
+    path = tmp_path / "good"
+    path.write_text(f"left {k}\nright {other}\n")
+    os.chmod(path, 0o600)
+    assert P.load_keys(path).left != P.load_keys(path).right
+
+
 def test_monitor_refuses_a_group_readable_key_file(tmp_path, capsys):
     path = tmp_path / "keys"
     P.write_keys(path, KEYS)

@@ -38,8 +38,8 @@ from dualarm.model.transforms import apply_transform, invert_transform, rotation
 FITTED_NAMES = ("radius", "links")
 
 __all__ = ["FITTED_NAMES", "FIT_EPSILON", "FitResult", "LinkFit", "SystemFit", "fit_radii",
-           "fit_system", "format_fit_table", "hull_vertices", "link_hull_points",
-           "point_segment_distance", "segment_frames"]
+           "fit_system", "fitted_system", "format_fit_table", "hull_vertices",
+           "link_hull_points", "point_segment_distance", "segment_frames"]
 
 SEGMENTS = ("AB", "BC", "CD", "DE")
 #: Added to every fitted radius (m): absorbs the floating-point error of the kinematics.
@@ -376,9 +376,25 @@ def fit_system(left: Arm, right: Arm | None = None, *, template=None,
     # (the template's own values are checked as they are)
     system = template.replace(
         left=left, right=right, radius=np.stack([fl.radii, fr.radii]), pairs=pairs,
-        links=None, allow_out_of_range=template.allow_out_of_range | set(FITTED_NAMES)
-    ).with_waivers_needed(FITTED_NAMES)
+        links=None, allow_out_of_range=template.allow_out_of_range | set(FITTED_NAMES))
+    system = fitted_system(system)
     return SystemFit(system=system, left=fl, right=fr, base_clearance=base_clearance)
+
+
+def fitted_system(system):
+    """``system`` (a fitted DualArmSystem) with exactly the waivers its computed values
+    need below their floors (a radius of 0 proven enough); a computed value above its
+    plausibility bound is refused instead (ValueError naming it): a fitted radius beyond
+    0.5 m is a unit mistake (meshes in millimetres: a missing ``<mesh scale>``), not a
+    shape to waive."""
+    from dualarm.model.plausible import implausible
+
+    too_big = {k: v for k, v in implausible(system).items() if k in FITTED_NAMES}
+    if too_big:
+        raise ValueError("the fit computed values no arm has: " + "; ".join(too_big.values())
+                         + " (are the meshes in millimetres? a URDF <mesh scale=\"0.001 "
+                         "0.001 0.001\"> scales them to m)")
+    return system.with_waivers_needed(FITTED_NAMES)
 
 
 def format_fit_table(fit: SystemFit) -> str:

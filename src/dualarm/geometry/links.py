@@ -44,6 +44,7 @@ from dualarm.geometry.fit import (
     FIT_EPSILON,
     FITTED_NAMES,
     fit_radii,
+    fitted_system,
     link_hull_points,
     point_segment_distance,
     segment_frames,
@@ -507,7 +508,7 @@ def fit_links_system(left: Arm, right: Arm | None = None, *, template=None,
         skip_pairs = shoulder_pairs(system)
     if skip_pairs:
         system = system.replace(skip_pairs=skip_pairs)
-    system = system.with_waivers_needed(FITTED_NAMES)   # proven values, not typed
+    system = fitted_system(system)   # proven values, not typed
     return LinksFit(system=system, left=ll, right=rl, base_clearance=base_clearance,
                     key_segments=fits)
 

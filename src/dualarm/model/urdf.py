@@ -302,11 +302,14 @@ def _chain_joints(chain: list, base_link: str, tip_link: str, path: Path
         out.axes.append(ax / np.linalg.norm(ax))
         out.types.append("prismatic" if j.type == "prismatic" else "revolute")
         lo, up = -np.inf, np.inf
-        if j.type != "continuous" and j.limit is not None:
-            if j.limit.lower is not None:
-                lo = float(j.limit.lower)
-            if j.limit.upper is not None:
-                up = float(j.limit.upper)
+        if j.type != "continuous":
+            # the URDF specification: <limit> is required for revolute and prismatic joints,
+            # its lower and upper default to 0 (an unlimited joint is "continuous")
+            if j.limit is None:
+                raise ValueError(f"{path}: {j.type} joint '{j.name}' has no <limit> (URDF "
+                                 "requires one; an unlimited revolute joint is 'continuous')")
+            lo = 0.0 if j.limit.lower is None else float(j.limit.lower)
+            up = 0.0 if j.limit.upper is None else float(j.limit.upper)
         out.lower.append(lo)
         out.upper.append(up)
         out.names.append(j.name)

@@ -177,7 +177,8 @@ def load_keys(path: str | os.PathLike, *, arms: tuple[str, ...] = ()) -> ArmKeys
     ------
     ValueError
         With a one-line message (never containing key material): the file is missing, not
-        a regular file, readable or writable by group or others, or malformed.
+        a regular file, readable or writable by group or others, malformed, or one of its
+        keys is one byte repeated or the key of another role.
     """
     path = Path(path)
     try:
@@ -194,6 +195,19 @@ def load_keys(path: str | os.PathLike, *, arms: tuple[str, ...] = ()) -> ArmKeys
     except OSError as exc:
         raise ValueError(f"cannot read the key file {path}: {exc.strerror or exc}") from None
     keys = parse_keys(data, str(path))
+    seen: dict[bytes, str] = {}
+    for a in KEY_NAMES:   # beyond the grammar: keys that are no secret between the roles
+        k = keys.get(a)
+        if k is None:
+            continue
+        if len(set(k)) == 1:
+            raise ValueError(f"the {a} key of {path} is one byte repeated: not a secret "
+                             "(make keys with `dualarm keygen`)")
+        if k in seen:
+            raise ValueError(f"the {a} key of {path} is its {seen[k]} key: each role needs "
+                             "its own (one arm's controller could sign the other's joint "
+                             "states, a viewer with the status key an arm's)")
+        seen[k] = a
     for a in arms:
         if keys.get(a) is None:
             what = "status stream (a `status HEX` line)" if a == "status" else f"{a} arm"
