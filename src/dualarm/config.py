@@ -134,7 +134,7 @@ _MOUNT_ANGLE_KEYS = ("theta_deg", "tilt_deg")
 _ARM_KEYS = {"d", "a", "alpha_deg", "theta_offset_deg", "lower_deg", "upper_deg", "tool",
              "tool_length"}
 _URDF_KEYS = {"urdf", "base_link", "tip_link", "key_links", "package_dirs", "tool",
-              "tool_length"}
+              "tool_length", "geometry_sha256"}
 
 
 @dataclass(frozen=True)
@@ -483,6 +483,16 @@ def _arm_from_urdf(table: dict, name: str, source: str, allow,
                             package_dirs=tuple(src.get("package_dirs", ())), name=name)
     except (ValueError, OSError) as exc:
         raise ValueError(f"{source}: [{name}]: {exc}") from exc
+    want = table.get("geometry_sha256")
+    if want is not None:
+        check_value(want, Key(kind="str"), f"[{name}] geometry_sha256", source=source)
+        got = arm.geometry_sha256()
+        if got != want:
+            raise ValueError(
+                f"{source}: [{name}] the URDF {src['urdf']} or its meshes changed since this "
+                f"file was written (geometry_sha256 {got[:12]}... instead of {want[:12]}...): "
+                "radii or links fitted to the old geometry may not cover the new one; re-run "
+                "`dualarm fit` (or delete the geometry_sha256 line to accept the change)")
     return arm
 
 
@@ -992,6 +1002,7 @@ def config_to_toml(config: Config | DualArmSystem, *, defaults: bool = True) -> 
         if arm.kind == "urdf":
             out[side] = {k: v for k, v in arm.to_dict().items()
                          if k != "name" and not (k == "package_dirs" and not v)}
+            out[side]["geometry_sha256"] = arm.geometry_sha256()
         else:
             out[side] = _arm_table(arm)
     for name in _SECTIONS:

@@ -534,3 +534,33 @@ def test_a_fit_of_meshes_in_millimetres_is_refused_not_waived(tmp_path):
     with pytest.raises(ValueError, match=r"the fit computed values no arm has: .*above the "
                                          r"plausible 0\.5 m.*millimetres"):
         fit_system(arm, step=math.radians(5))
+
+
+def test_a_urdf_or_mesh_changed_after_the_file_was_written_is_refused(tmp_path):
+    """The written file records the SHA-256 of the URDF and its collision mesh files: the
+    same files elsewhere load, an edited mesh is refused (radii fitted to the old one
+    might not cover it), and deleting the line accepts the change."""
+    import shutil
+    from pathlib import Path
+
+    from dualarm.config import config_to_toml, load_config
+
+    src = Path(DATA, "kuka_iiwa")
+    shutil.copytree(src, tmp_path / "kuka", ignore=shutil.ignore_patterns("*.obj"))
+    urdf = tmp_path / "kuka" / "model.urdf"
+    arms = [Arm.from_urdf(urdf, "lbr_iiwa_link_0", "lbr_iiwa_link_7", name=n)
+            for n in ("left", "right")]
+    system = DualArmSystem.paper(left=arms[0], right=arms[1], radius=0.15, pairs="all")
+    text = config_to_toml(system)
+    assert text.count("geometry_sha256 = ") == 2
+    (tmp_path / "a.toml").write_text(text)
+    assert load_config(tmp_path / "a.toml").system.left.geometry_sha256() == \
+        arms[0].geometry_sha256()
+    stl = tmp_path / "kuka" / "meshes" / "link_3.stl"
+    stl.write_bytes(stl.read_bytes()[:-50] + bytes(50))   # a vertex moved (0 bytes)
+    with pytest.raises(ValueError, match=r"\[left\] the URDF .* or its meshes changed since "
+                                         r"this file was written"):
+        load_config(tmp_path / "a.toml")
+    lines = [ln for ln in text.splitlines() if not ln.startswith("geometry_sha256")]
+    (tmp_path / "b.toml").write_text("\n".join(lines) + "\n")
+    assert load_config(tmp_path / "b.toml").system.left.n_joints == 7

@@ -265,7 +265,9 @@ CONFIG_SYSTEM_KEYS = (
     ("`[left]`, `[right]` (URDF)", "`urdf` (a path, relative to the file's folder; "
                                    "`config --show` writes it absolute), "
                                    "`base_link`, `tip_link`, `key_links`, `package_dirs`, "
-                                   "`tool`, `tool_length`"),
+                                   "`tool`, `tool_length`, `geometry_sha256` (written by "
+                                   "`fit` and `config --show`: a URDF or mesh changed "
+                                   "since is refused)"),
 )
 
 

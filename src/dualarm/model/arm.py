@@ -461,6 +461,13 @@ class Arm:
         org = np.array([lk.origin for lk in self.links]).reshape(-1, 4, 4)
         return F[..., idx, :, :] @ org
 
+    def geometry_sha256(self) -> str | None:
+        """SHA-256 (hex) of the files a URDF arm was read from — the URDF and every
+        collision mesh file of its links, their bytes — or None for another arm. A config
+        file written from a URDF arm records it, so a URDF or a mesh edited after a fit is
+        found when the file is read (:func:`dualarm.config.load_config`)."""
+        return (self.source or {}).get("geometry_sha256") if self.kind == "urdf" else None
+
     def to_dict(self) -> dict:
         """Plain description (lists, SI units) for config files; :meth:`from_dict` reads it.
 

@@ -194,6 +194,9 @@ def read_urdf_chain(path, base_link: str, tip_link: str, *, key_links=None,
         raise ValueError(f"{path}: the chain '{base_link}' -> '{tip_link}' has {n} movable "
                          "joints; the default key points need 6 or more: pass `key_links`")
     source = {"kind": "urdf", "urdf": str(path), "base_link": base_link, "tip_link": tip_link,
+              "geometry_sha256": _files_sha256(path, list(link_frame),
+                                               [m[0] for m in moving], link_map, children,
+                                               package_dirs),
               "key_links": None if key_links is None else tuple(
                   e if isinstance(e, str) else (e[0], tuple(float(v) for v in e[1]))
                   for e in key_links),
@@ -332,6 +335,31 @@ def _add_fixed_links(link_frame: dict, children: dict) -> None:
             if j.type == "fixed" and j.child not in link_frame:
                 link_frame[j.child] = (fr, T @ _origin(j.origin))
                 stack.append(j.child)
+
+
+def _files_sha256(path: Path, links: list[str], roots: list[str], link_map: dict,
+                  children: dict, package_dirs) -> str:
+    """SHA-256 of the URDF's bytes and of every collision mesh file of ``links`` and of
+    the subtrees below ``roots`` (the links that move off the chain), in that order: the
+    files a fit of the chain depends on."""
+    import hashlib
+
+    names = list(links)
+    stack = list(reversed(roots))
+    while stack:
+        ln = stack.pop()
+        names.append(ln)
+        stack.extend(reversed([j.child for j in children.get(ln, [])]))
+    h = hashlib.sha256(path.read_bytes())
+    for ln in dict.fromkeys(names):
+        for col in link_map[ln].collisions:
+            g = col.geometry
+            if g.mesh is not None:
+                f = resolve_mesh_path(g.mesh.filename, path.parent, package_dirs)
+                if f is not None:
+                    h.update(g.mesh.filename.encode() + b"\0")
+                    h.update(f.read_bytes())
+    return h.hexdigest()
 
 
 def _moving_subtrees(link_frame: dict, children: dict, link_map: dict, path: Path,
