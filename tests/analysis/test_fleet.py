@@ -397,3 +397,16 @@ def test_a_session_without_rows_is_not_read_not_judged(tmp_path):
     for p in (tmp_path / "header_only.csv", tmp_path / "empty.parquet"):
         r = analyze_session(p, DualArmSystem.paper())
         assert r["error"].endswith("no rows after the header") and r["rows"] == 0, r["error"]
+
+
+def test_a_folder_analyzed_into_itself_does_not_read_its_own_report(tmp_path):
+    """`analyze DIR --out DIR --overwrite`: the second run's sessions are the logs, not the
+    first run's sessions.parquet."""
+    rng = np.random.default_rng(6)
+    write_log(tmp_path / "s.csv", session(rng, 300), columns=REPLAY_COLUMNS)
+    first = analyze([str(tmp_path)], tmp_path, system=SYSTEM, processes=False, workers=1,
+                    figures=False)
+    again = analyze([str(tmp_path)], tmp_path, system=SYSTEM, processes=False, workers=1,
+                    figures=False, overwrite=True)
+    assert [r["session"] for r in first] == [r["session"] for r in again] == ["s"]
+    assert not again[0]["error"]

@@ -353,8 +353,11 @@ def test_cli_fit_writes_a_config_that_loads(tmp_path, capsys):
     out = tmp_path / "iiwa14.toml"
     assert main(["fit", IIWA, "--base-link", "lbr_iiwa_link_0", "--tip-link",
                  "lbr_iiwa_link_7", "--model", "key-segments", "--out", str(out)]) == 0
-    text = capsys.readouterr().out
+    cap = capsys.readouterr()
+    text = cap.out
     assert "| left | lbr_iiwa_link_3 | 3 | BC |" in text and "AB-A'B' clearance" in text
+    # the overlap warning names the links the AB capsules cover
+    assert "the links they cover (lbr_iiwa_link_0, lbr_iiwa_link_1, on both arms)" in cap.err
     data = tomllib.loads(out.read_text())
     assert data["pairs"] == "all" and data["left"]["urdf"] == IIWA
     assert {"monitor", "service", "sim"} <= set(data)

@@ -519,11 +519,13 @@ def analyze(paths: list[str], out_dir: str | os.PathLike, *, system=None,
     ImportError
         Dask (``dualarm[fleet]``) or pyarrow is not installed.
     """
-    files = expand_paths(list(paths))
+    out = Path(out_dir)
+    # the report's own sessions.parquet in a folder read as sessions is no session
+    own = {os.path.realpath(out / n) for n in REPORT_NAMES}
+    files = [f for f in expand_paths(list(paths)) if os.path.realpath(f) not in own]
     if not files:
         raise ValueError(f"no session log in {' '.join(map(str, paths))} (a folder is read "
                          "one level deep: 'DIR/**/*.parquet' reads its subfolders)")
-    out = Path(out_dir)
     there = [out / n for n in REPORT_NAMES[: None if figures else 3] if (out / n).exists()]
     if there and not overwrite:
         raise FileExistsError(f"{', '.join(map(str, there))} exist; reports are never "

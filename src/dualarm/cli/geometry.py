@@ -279,10 +279,11 @@ def _cmd_fit(args: argparse.Namespace) -> int:
         system = fit.system
         print(format_fit_table(fit))
         if fit.base_overlap:
+            ab = ", ".join(lk.link for lk in fit.left.links if lk.segment == 0) or "none"
             print(f"dualarm fit: WARNING: the AB and A'B' capsules overlap (clearance "
-                  f"{fit.base_clearance:.4f} m): the base and shoulder links are not proven "
-                  "apart by the capsules (that pair is not monitored; `dualarm validate` "
-                  "reports their mesh distance)", file=sys.stderr)
+                  f"{fit.base_clearance:.4f} m): the links they cover ({ab}, on both arms) "
+                  "are not proven apart by the capsules (that pair is not monitored; "
+                  "`dualarm validate` reports their mesh distance)", file=sys.stderr)
     from dualarm.model.plausible import waivers_needed
 
     for name, why in sorted(waivers_needed(system).items()):   # proven values, said aloud
