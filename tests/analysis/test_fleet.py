@@ -410,3 +410,20 @@ def test_a_folder_analyzed_into_itself_does_not_read_its_own_report(tmp_path):
                     figures=False, overwrite=True)
     assert [r["session"] for r in first] == [r["session"] for r in again] == ["s"]
     assert not again[0]["error"]
+
+
+def test_a_full_log_that_says_safe_below_df_is_not_trusted(tmp_path):
+    """A judged log whose states were edited to "safe" where dc < df: no policy gives
+    that verdict, so the session is an error (replay it), never 0 detections."""
+    from dualarm.analysis.fleet import analyze_session
+    from dualarm.analysis.replay import replay
+
+    rng = np.random.default_rng(7)
+    judged = replay(session(rng, 400), SYSTEM, "paper")
+    assert np.any(judged.state == "detected")
+    write_log(tmp_path / "ok.csv", judged, system=SYSTEM)
+    assert not analyze_session(tmp_path / "ok.csv", None)["error"]
+    judged.state[judged.state == "detected"] = "safe"
+    write_log(tmp_path / "edited.csv", judged, system=SYSTEM)
+    r = analyze_session(tmp_path / "edited.csv", None)
+    assert "rows say safe with dc below the df in effect" in r["error"]

@@ -288,11 +288,22 @@ def analyze_session(path: str | os.PathLike, system=None,
                                  "have no state although others were judged: replay the "
                                  "log (dualarm replay) or give it as joint angles only")
             if full:   # a verdict other than fault needs the dc it was made on
-                odd = (chunk.state != "fault") & ~np.isfinite(np.asarray(chunk.dc))
+                dc = np.asarray(chunk.dc)
+                odd = (chunk.state != "fault") & ~np.isfinite(dc)
                 if np.any(odd):
                     raise ValueError(f"{path}: {int(np.count_nonzero(odd))} rows have a state "
                                      "other than fault and no finite dc (a damaged log): "
                                      "replay it from its joint angles (dualarm replay)")
+                # every policy detects while dc < the df in effect: "safe" there is no
+                # verdict the monitor gave (an edited or damaged log)
+                df = np.asarray(chunk.threshold)
+                df = np.where(np.isfinite(df), df, threshold)
+                bad = (chunk.state == "safe") & (dc < df)
+                if np.any(bad):
+                    raise ValueError(f"{path}: {int(np.count_nonzero(bad))} rows say safe with "
+                                     "dc below the df in effect (no policy does that: an "
+                                     "edited or damaged log): replay it from its joint "
+                                     "angles (dualarm replay)")
             acc.add(chunk)
         if acc.rows == 0:   # as dualarm replay refuses it: nothing to judge
             raise ValueError(f"{path}: no rows after the header")
