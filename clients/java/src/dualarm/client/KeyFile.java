@@ -26,7 +26,8 @@ import java.util.Set;
  * blank   = SP / HTAB
  * </pre>
  * Any other byte (a control character, DEL, a byte of 0x80 or more, a UTF-8 byte-order
- * mark) makes the file invalid; a file with no key is invalid.
+ * mark) makes the file invalid; a file with no key is invalid. Loading also refuses a key
+ * that is one byte repeated or the key of another role.
  *
  * <p>Loading refuses a file that is not a regular file and, on a file system with POSIX
  * permissions, one that group or others may access ({@code chmod 600}). Where the file
@@ -108,10 +109,40 @@ public final class KeyFile {
         } catch (IOException | SecurityException e) {
             throw new KeyFileException("cannot read the key file " + path + ": " + oneLine(e));
         }
+        KeyFile kf;
         try {
-            return parse(text, path.toString());
+            kf = parse(text, path.toString());
         } finally {
             Arrays.fill(text, (byte) 0);
+        }
+        kf.checkSecret(path.toString());
+        return kf;
+    }
+
+    /** Beyond the grammar, as the Python loader: keys that are no secret between roles. */
+    private void checkSecret(String name) throws KeyFileException {
+        byte[][] found = {left, right, status};
+        for (int i = 0; i < NAMES.length; i++) {
+            byte[] k = found[i];
+            if (k == null) {
+                continue;
+            }
+            boolean repeated = true;
+            for (byte b : k) {
+                repeated &= b == k[0];
+            }
+            if (repeated) {
+                throw new KeyFileException("the " + NAMES[i] + " key of " + name
+                    + " is one byte repeated: not a secret (make keys with `dualarm keygen`)");
+            }
+            for (int j = 0; j < i; j++) {
+                if (found[j] != null && Arrays.equals(found[j], k)) {
+                    throw new KeyFileException("the " + NAMES[i] + " key of " + name
+                        + " is its " + NAMES[j] + " key: each role needs its own (one arm's "
+                        + "controller could sign the other's joint states, a viewer with the "
+                        + "status key an arm's)");
+                }
+            }
         }
     }
 

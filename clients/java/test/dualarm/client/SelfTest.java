@@ -545,12 +545,14 @@ public final class SelfTest {
         }
     }
 
+    /** 32 bytes as hex: {@code pair} 31 times, then "01" (a key must not be one byte
+     * repeated for the loader). */
     static String hex64(String pair) {
         StringBuilder sb = new StringBuilder();
-        for (int i = 0; i < 32; i++) {
+        for (int i = 0; i < 31; i++) {
             sb.append(pair);
         }
-        return sb.toString();
+        return sb.append("01").toString();
     }
 
     static void linkWatchdog(Check ck) throws IOException {
