@@ -121,3 +121,25 @@ def test_ticks_at_whole_numbers_and_at_most_n():
     ax.set_xlim(-0.7, 0.7)
     ax.xaxis.set_major_locator(ticks(most=4))
     assert len([v for v in ax.get_xticks() if -0.7 <= v <= 0.7]) <= 5
+
+
+def test_a_report_that_cannot_be_written_leaves_no_file(tmp_path, monkeypatch):
+    """validate.md, sessions.md, fleet.md, campaign.md go through one writer: a full disk
+    leaves neither the report nor its temporary file."""
+    import errno
+    from pathlib import Path
+
+    from dualarm._files import write_text
+
+    real = Path.write_text
+
+    def full(self, data, *a, **k):
+        real(self, data[: len(data) // 2], *a, **k)
+        raise OSError(errno.ENOSPC, "No space left on device", str(self))
+
+    monkeypatch.setattr(Path, "write_text", full)
+    with pytest.raises(OSError):
+        write_text(tmp_path / "validate.md", "x" * 1000)
+    assert list(tmp_path.iterdir()) == []
+    monkeypatch.setattr(Path, "write_text", real)
+    assert write_text(tmp_path / "validate.md", "ok\n").read_text() == "ok\n"

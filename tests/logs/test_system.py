@@ -259,3 +259,18 @@ def test_recorded_monitor_settings_are_never_completed_with_defaults():
     assert _json.loads(doubled)["monitor"]["band"] == 0.02   # what json alone would do
     with pytest.raises(LogFormatError, match="the key 'band' is given twice"):
         parse_log_system(doubled, where="w")
+
+
+def test_comments_that_only_mention_the_system_word_are_read(tmp_path):
+    write_log(tmp_path / "a.csv", random_log(np.random.default_rng(5), 5),
+              system=preset("paper").system)
+    text = (tmp_path / "a.csv").read_text()
+    for note in ("# dualarm.systems lab notes", "# dualarm.stream", "# dualarm.systemd unit",
+                 "# see the dualarm.system line above"):
+        (tmp_path / "b.csv").write_text(note + "\n" + text)
+        assert read_log(tmp_path / "b.csv").system.name == "paper", note
+    # a damaged word before the document is refused, with or without a space
+    (tmp_path / "c.csv").write_text(text.replace("# dualarm.system ", "# dualarm.systen{", 1)
+                                    .replace("{{", "{", 1))
+    with pytest.raises(LogFormatError, match=r"a damaged dualarm\.system line"):
+        read_log(tmp_path / "c.csv")

@@ -479,3 +479,10 @@ def test_a_revolute_joint_without_limit_is_refused_not_unlimited(tmp_path):
     arm = Arm.from_urdf(_write(tmp_path, body, links, name="b.urdf"), "base", "l2",
                         key_links=["base", "l1", "l1", "l2", "l2"])
     assert arm.lower[0] == 0.0 and arm.upper[0] == 1.0
+
+
+def test_a_urdf_reached_through_a_symbolic_link_finds_its_meshes(tmp_path):
+    link = tmp_path / "robot.urdf"
+    link.symlink_to(IIWA14)
+    arm = Arm.from_urdf(link, "lbr_iiwa_link_0", "lbr_iiwa_link_7")
+    assert arm.has_meshes and arm.n_joints == 7

@@ -286,3 +286,19 @@ def test_keys_never_reach_the_log_the_stats_or_the_console(tmp_path, capfd):
     for k in (KEYS.left, KEYS.right):
         for form in (k.hex(), k.hex().upper(), repr(k)[2:-1], k.hex()[:16]):
             assert all(form not in b for b in blobs)
+
+
+def test_a_key_file_that_cannot_be_written_leaves_no_file(tmp_path, monkeypatch):
+    """keygen on a full disk: no empty key file is left (a rerun would refuse it as
+    existing, and the monitor call it a file that holds no key)."""
+    import errno
+
+    from dualarm.service import keys as K
+
+    def full(fd, data):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(K.os, "write", full)
+    with pytest.raises(OSError):
+        P.write_keys(tmp_path / "keys", KEYS)
+    assert not (tmp_path / "keys").exists()

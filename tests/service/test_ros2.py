@@ -29,7 +29,7 @@ from dualarm import DualArmSystem
 from dualarm.logs import pair_code
 from dualarm.service import ros2
 
-DOMAIN = 10 + os.getpid() % 70  # DOMAIN, +70, +140: all in 0..232
+DOMAIN = 10 + os.getpid() % 70  # DOMAIN + at most 150: all in 0..232 (each test its own)
 WAIT = 30.0  # s, the longest the test waits for one answer (never reached when it works)
 
 
@@ -220,13 +220,13 @@ def test_one_topic_for_both_arms_is_read_for_each_by_its_joint_names():
     names = {"left": [f"left_joint_{k}" for k in range(1, 8)],
              "right": [f"right_joint_{k}" for k in range(1, 8)]}
     with pytest.raises(ValueError, match="need `joint_names` for both arms"):
-        ros2.Ros2Bridge(system, "paper", domain_id=DOMAIN + 160, left_topic="/joint_states",
+        ros2.Ros2Bridge(system, "paper", domain_id=DOMAIN + 130, left_topic="/joint_states",
                         right_topic="/joint_states", joint_names={"left": names["left"]})
     with pytest.raises(ValueError, match="naming different joints"):
-        ros2.Ros2Bridge(system, "paper", domain_id=DOMAIN + 160, left_topic="/joint_states",
+        ros2.Ros2Bridge(system, "paper", domain_id=DOMAIN + 130, left_topic="/joint_states",
                         right_topic="/joint_states",
                         joint_names={"left": names["left"], "right": names["left"]})
-    dom = DOMAIN + 160  # a domain no other test uses
+    dom = DOMAIN + 130  # a domain no other test uses
     bridge = ros2.Ros2Bridge(system, "paper", domain_id=dom, timeout=5.0, idle=30.0,
                              left_topic="/joint_states", right_topic="/joint_states",
                              joint_names=names, namespace="/one")
@@ -290,7 +290,8 @@ def test_silent_arm_is_stale_and_watchdog_answers():
 def test_two_writers_on_one_arm_topic_are_not_judged_until_one_leaves():
     """A second publisher on the left arm's topic (a bag being played, a GUI publisher):
     the bridge cannot tell which is the arm, so neither is judged and the arm goes stale;
-    once the second writer has left the DDS graph the first one is judged again."""
+    the first writer stays unjudged after the second has left (either could have been the
+    arm), and a new writer (the arm's driver restarted) is judged."""
     from cyclonedds.core import Policy, Qos
     from cyclonedds.pub import DataWriter
     from cyclonedds.topic import Topic
@@ -334,17 +335,35 @@ def test_two_writers_on_one_arm_topic_are_not_judged_until_one_leaves():
         while len(bridge._readers["left"].get_matched_publications()) > 1:
             assert time.monotonic() < end
             time.sleep(0.01)
+        # the first writer took part in the conflict: had the arm been the other one, it
+        # would pass for the arm now; it stays unjudged while it is in the graph
         player.send("left", DH, q, 6)
+        time.sleep(0.1)
         player.send("right", DH, q, 7)
-        _, v = player.wait_status(lambda v: v["stamp_left"] == "6" and
-                                  v["stamp_right"] == "7")
+        _, v = player.wait_status(lambda v: v["stamp_right"] == "7")
+        assert v["fault"] == "stale_left" and v["stamp_left"] == "1"
+        assert any(m.startswith("left: the writer on /left/joint_states took part in a "
+                                "conflict") for m in told)
+        # the arm's driver restarted: its new writer, alone, is judged
+        sec_w.__del__()
+        fresh = DataWriter(player.dp, Topic(player.dp, "rt/left/joint_states",
+                                            player.R.JointState), qos=qos)
+        while bridge._readers["left"].get_matched_publications() == [] or \
+                len(bridge._readers["left"].get_matched_publications()) > 1:
+            assert time.monotonic() < end
+            time.sleep(0.01)
+        player.w["left"] = fresh
+        player.send("left", DH, q, 8)
+        player.send("right", DH, q, 9)
+        _, v = player.wait_status(lambda v: v["stamp_left"] == "8" and
+                                  v["stamp_right"] == "9")
         assert v["fault"] == ""
     finally:
         bridge.stop()
         th.join(WAIT)
         bridge.close()
     s = bridge.summary()
-    assert s["writer_conflicts"] == {"left": 2, "right": 0}
+    assert s["writer_conflicts"] == {"left": 3, "right": 0}
     assert s["most_writers"] == {"left": 2, "right": 1}
     assert s["accepted"]["left"] == 2
 

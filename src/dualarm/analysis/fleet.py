@@ -47,6 +47,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from dualarm._files import write_text
 from dualarm._optional import require
 
 if TYPE_CHECKING:
@@ -645,7 +646,7 @@ def _write_sessions(out: Path, rows: list[dict]) -> None:
                      f"{'—' if r['faults'] is None else r['faults']} | "
                      f"{faults} | {(r['system'] or '—').replace('|', '/')} | "
                      f"{note.replace('|', '/')} |")
-    (out / "sessions.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    write_text(out / "sessions.md", "\n".join(lines) + "\n")
 
 
 def _f(x: float, dec: int) -> str:
@@ -715,7 +716,7 @@ def _write_fleet(out: Path, rows: list[dict], full: list[dict], threshold: float
     if failed:
         lines += ["", "## Sessions that could not be read", ""]
         lines += [f"- {r['session']}: {r['error']}" for r in failed]
-    (out / "fleet.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    write_text(out / "fleet.md", "\n".join(lines) + "\n")
 
 
 def _write_figures(out: Path, names: list[str], full: list[dict], rows: list[dict],

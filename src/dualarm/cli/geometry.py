@@ -18,6 +18,8 @@ import os
 import sys
 from pathlib import Path
 
+from dualarm._files import write_text
+
 __all__ = ["register"]
 
 
@@ -400,8 +402,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     if args.out:
         d = Path(args.out)
         try:
-            (d / "validate.md").write_text(f"{text}\n\n{_provenance(args)}\n",
-                                           encoding="utf-8")
+            write_text(d / "validate.md", f"{text}\n\n{_provenance(args)}\n")
         except OSError as exc:
             raise CLIError(f"cannot write to {d}: {exc.strerror}") from exc
         try:

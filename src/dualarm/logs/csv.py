@@ -86,8 +86,10 @@ class CsvFormat:
         self.num_names = [c for c in self.columns if c in NUMERIC]
         self.text_names = [c for c in self.columns if c not in NUMERIC]
         self.kind = np.array([0 if c in NUMERIC else 1 for c in self.columns], np.int64)
-        self.index = np.array([self.num_names.index(c) if c in NUMERIC
-                               else self.text_names.index(c) for c in self.columns], np.int64)
+        num_at = {c: k for k, c in enumerate(self.num_names)}
+        text_at = {c: k for k, c in enumerate(self.text_names)}
+        self.index = np.array([num_at[c] if c in NUMERIC else text_at[c]
+                               for c in self.columns], np.int64)
         self.dec = np.array([decimals(c)[0] for c in self.columns], dtype=np.int64)
         self.trim = np.array([decimals(c)[1] for c in self.columns], dtype=np.int64)
         self.num_width = sum(max(19 + int(d), 23) for c, d in zip(self.columns, self.dec,

@@ -239,15 +239,19 @@ def _no_repeated_keys(pairs: list) -> dict:
 def looks_like_system(name: str, text: str = "") -> bool:
     """Whether a CSV comment line (``name`` its text) or a Parquet metadata entry
     (``name`` its key, ``text`` its value) that is not the system record is a damaged one:
-    a word within two edits of :data:`SYSTEM_KEY` at its start (``#dualarm.system``,
-    ``# dualarm.sysXem``), or the document's format string in it. A reader refuses such a
-    file rather than judge it with the default system."""
+    the document's format string in it, or a word within two edits of :data:`SYSTEM_KEY`
+    followed by a JSON object (``#dualarm.system {``, ``# dualarm.sysXem {``; a Parquet key
+    whose value is one). A reader refuses such a file rather than judge it with the
+    default system; a comment such as ``# dualarm.systemd unit`` is no record."""
     import difflib
 
-    head = name.lstrip("#\ufeff \t").split(" ", 1)[0].split("{", 1)[0]
-    if head and difflib.SequenceMatcher(None, head.lower(), SYSTEM_KEY).ratio() >= 0.85:
+    if SYSTEM_FORMAT in name or SYSTEM_FORMAT in text:
         return True
-    return SYSTEM_FORMAT in name or SYSTEM_FORMAT in text
+    body = name.lstrip("#\ufeff \t")
+    word = body.split("{", 1)[0].split(None, 1)[0] if body.split() else ""
+    rest = body[len(word):].lstrip() if text == "" else text.lstrip()
+    close = difflib.SequenceMatcher(None, word.lower(), SYSTEM_KEY).ratio() >= 0.85
+    return bool(word) and close and rest.startswith("{")
 
 
 def parse_log_system(text: str, *, where: str) -> LogSystem:

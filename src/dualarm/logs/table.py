@@ -421,8 +421,8 @@ def log_from_arrow(batch, header: tuple[str, ...], *, trim: bool, where) -> Log:
 
     n = batch.num_rows
     num, text = {}, {}
-    for c in header:
-        col = batch.column(header.index(c))
+    for k, c in enumerate(header):
+        col = batch.column(k)
         if isinstance(col, pa.ChunkedArray):
             col = col.combine_chunks()
         if c in NUMERIC:

@@ -71,6 +71,15 @@ def resolve_mesh_path(filename: str, urdf_dir: Path, package_dirs=()) -> Path | 
     return p if p.is_file() else None
 
 
+def _mesh_file(filename: str, path: Path, package_dirs) -> Path | None:
+    """The mesh file of the URDF ``path``: relative to its folder, and for a symbolic link
+    to the URDF, then to the folder of the file it points to."""
+    f = resolve_mesh_path(filename, path.parent, package_dirs)
+    if f is None and path.is_symlink():
+        f = resolve_mesh_path(filename, path.resolve().parent, package_dirs)
+    return f
+
+
 def _origin(x) -> np.ndarray:
     return np.eye(4) if x is None else np.asarray(x, dtype=np.float64)
 
@@ -82,7 +91,7 @@ def _collision_meshes(link, path: Path, package_dirs) -> tuple:
         g = col.geometry
         where = f"{path}: link '{link.name}' collision {k}"
         if g.mesh is not None:
-            f = resolve_mesh_path(g.mesh.filename, path.parent, package_dirs)
+            f = _mesh_file(g.mesh.filename, path, package_dirs)
             if f is None:
                 hint = (" (package:// is resolved from `package_dirs`)"
                         if g.mesh.filename.startswith("package://") else "")
@@ -211,7 +220,8 @@ def read_urdf_chain(path, base_link: str, tip_link: str, *, key_links=None,
 def _load_robot(path: Path):
     yourdfpy = _import("yourdfpy")
     if not path.is_file():
-        raise ValueError(f"{path}: no such URDF file")
+        raise ValueError(f"{path}: no such URDF file" if not path.exists() else
+                         f"{path}: not a regular file (a folder, a device or a FIFO)")
     try:   # a mesh or another file given by mistake: one line, not the parser's noise
         with open(path, "rb") as f:
             data = f.read(64 << 20)
@@ -355,7 +365,7 @@ def _files_sha256(path: Path, links: list[str], roots: list[str], link_map: dict
         for col in link_map[ln].collisions:
             g = col.geometry
             if g.mesh is not None:
-                f = resolve_mesh_path(g.mesh.filename, path.parent, package_dirs)
+                f = _mesh_file(g.mesh.filename, path, package_dirs)
                 if f is not None:
                     h.update(g.mesh.filename.encode() + b"\0")
                     h.update(f.read_bytes())

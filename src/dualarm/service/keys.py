@@ -99,18 +99,25 @@ def write_keys(path: str | os.PathLike, keys: ArmKeys) -> Path:
     """Write a key file with mode 0600 (the keys ``keys`` holds, in the order left, right,
     status); refuses to overwrite an existing file.
 
-    Raises FileExistsError if ``path`` exists, OSError if it cannot be written.
+    Raises FileExistsError if ``path`` exists, OSError if it cannot be written (then no
+    file is left).
     """
     path = Path(path)
     text = _KEY_HEAD + "".join(f"{a} {keys.get(a).hex()}\n" for a in KEY_NAMES
                                if keys.get(a) is not None)
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
     try:
-        os.fchmod(fd, 0o600)
-        os.write(fd, text.encode("ascii"))
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+        try:
+            os.fchmod(fd, 0o600)
+            data = text.encode("ascii")
+            if os.write(fd, data) != len(data):
+                raise OSError(28, "No space left on device", str(path))
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+    except BaseException:   # the file is ours (O_EXCL): leave no empty key file behind
+        path.unlink(missing_ok=True)
+        raise
     return path
 
 

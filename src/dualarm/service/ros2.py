@@ -58,9 +58,13 @@ dualarm.analysis.bags) or whose positions are fewer than its names is not accept
 rejected), so that arm goes stale: never judged safe. Nor are joint states while more than
 one writer on an arm's topic has published ones that map and is still in the DDS graph (a
 bag being played beside the arm, a joint_state_publisher): the bridge cannot tell which is
-the arm, so the arm goes stale (counted as ``writer_conflicts``, told once a second) until
-one writer is left; a writer that stops without leaving the graph stays in it until its
-lease ends (Cyclone's default: 10 s).
+the arm, so the arm goes stale (counted as ``writer_conflicts``, told once a second); and
+since it never learns which one was the arm, no writer of that conflict is judged again
+while it is in the graph (a node that runs on without publishing stays in it; a hung or
+crashed one until its lease ends, Cyclone's default 10 s). A writer is active while it
+published in the last :data:`WRITER_WINDOW` (1 s); a new writer (the arm's driver
+restarted) is judged when no other writer is active and no writer of the conflict
+publishes.
 
 QoS: subscriptions best effort, keep last 100 (they match reliable and best-effort
 publishers, e.g. the ROS 2 default and the sensor-data profile); publications reliable,
@@ -101,6 +105,10 @@ GID_SIZES = {"foxy": 24, "galactic": 24, "humble": 24, "iron": 16, "jazzy": 16,
 #: The ROS 2 node name the bridge announces on ``ros_discovery_info`` (``ros2 node list``).
 NODE_NAME = "dualarm_monitor"
 _U64 = (1 << 64) - 1  # a DDS instance handle
+#: A writer that published an arm's joint states in this many seconds is active: two active
+#: writers on one arm's topic are a conflict (see Ros2Bridge).
+WRITER_WINDOW = 1.0
+_WRITER_WINDOW_NS = int(WRITER_WINDOW * 1e9)
 _MAX_AUTO_INDEX = 32  # participants probed per host by unicast (as rmw_cyclonedds)
 # SPDP period on localhost (Cyclone's default 30 s, directed answers every 1 s): a node
 # that misses the bridge's first announcement, e.g. one that starts just after it, hears
@@ -303,8 +311,10 @@ class _ArmState:
     conflicts: int = 0       # joint states not judged: more than one writer on the topic
     most_writers: int = 0    # the most writers of joint states at once
     maps: dict = field(default_factory=dict)
-    writers: set = field(default_factory=set)   # DDS publication handles that wrote one
+    writers: dict = field(default_factory=dict)   # active writers: DDS handle -> last ns
+    suspects: set = field(default_factory=set)    # writers of a conflict, still in the graph
     told_ns: int = -(10**18)                    # the last conflict line, bridge clock
+    told_many: bool = False                     # ... and whether it named many writers
 
 
 class Ros2Bridge:
@@ -564,10 +574,12 @@ class Ros2Bridge:
         except Exception:  # a bad message is rejected and counted, never judged
             a.rejected += 1
             return None
-        if writer not in a.writers or len(a.writers) > 1:
-            if self._conflict(side, writer, now_ns):
-                a.conflicts += 1
-                return None
+        seen = a.writers
+        if len(seen) == 1 and writer in seen and not a.suspects:
+            seen[writer] = now_ns            # the one writer: no DDS call
+        elif self._conflict(side, writer, now_ns):
+            a.conflicts += 1
+            return None
         a.stamp_ns = stamp
         a.heard = True
         a.accepted += 1
@@ -575,29 +587,45 @@ class Ros2Bridge:
         return JointState(arm=side, seq=a.accepted, epoch=0, t=stamp / 1e9, q=q)
 
     def _conflict(self, side: str, writer: int, now_ns: int) -> bool:
-        """True while more than one writer on the arm's topic has published joint states
-        that map onto the arm and is still matched (in the DDS graph): the bridge cannot
-        tell which one is the arm, so none is judged and the arm goes stale. A writer that
-        leaves the graph (its node stopped, or its lease ran out) no longer counts."""
+        """True while the arm's joint states cannot be told from another writer's: more
+        than one writer on the arm's topic has published joint states that map onto the
+        arm in the last :data:`WRITER_WINDOW` s and is still matched (in the DDS graph), or
+        the writer took part in such a conflict and is still in the graph (the bridge never
+        learnt which of them was the arm: when the arm's node leaves, the other would pass
+        for it). A writer that appears when no other one is active and no writer of a
+        conflict publishes is judged."""
         a = self._arms[side]
-        a.writers.add(writer)
-        if len(a.writers) > 1:
+        seen = a.writers
+        seen[writer] = now_ns
+        if len(seen) > 1 or a.suspects:
             try:
                 # instance handles are uint64; cyclonedds returns these as int64
                 matched = {h & _U64 for h in self._readers[side].get_matched_publications()}
             except Exception:  # cannot ask DDS: keep every writer seen (fail-safe)
-                matched = a.writers
-            a.writers &= matched | {writer}
-        n = len(a.writers)
+                matched = set(seen) | a.suspects
+            matched.add(writer)
+            cut = now_ns - _WRITER_WINDOW_NS
+            for k in [k for k, t in seen.items() if k not in matched or t < cut]:
+                del seen[k]
+            a.suspects &= matched
+        n = len(seen)
         a.most_writers = max(a.most_writers, n)
-        if n < 2:
+        if n > 1:
+            a.suspects.update(seen)
+        elif writer not in a.suspects:
             return False
-        if self._notify is not None and now_ns - a.told_ns >= 1_000_000_000:
-            a.told_ns = now_ns
-            self._notify(f"{side}: joint states from {n} writers on {self.ros_topics[side]}: "
-                         "none is judged (the arm is stale, stiff) until one writer is "
-                         "left in the DDS graph; stop the other publishers (a bag being "
-                         "played, a joint_state_publisher, a simulator)")
+        if self._notify is not None and (now_ns - a.told_ns >= 1_000_000_000
+                                         or a.told_many != (n > 1)):
+            a.told_ns, a.told_many = now_ns, n > 1   # once a second, and when it changes
+            topic = self.ros_topics[side]
+            self._notify(
+                f"{side}: joint states from {n} writers on {topic}: none is judged (the arm "
+                "is stale, stiff); stop the other publishers (a bag being played, a "
+                "joint_state_publisher, a simulator), then restart the arm's driver: no "
+                "writer of the conflict is judged again" if n > 1 else
+                f"{side}: the writer on {topic} took part in a conflict of writers and is not "
+                "judged (the arm is stale, stiff): which one was the arm cannot be known; "
+                "restart the arm's driver (or the bridge) once the others are gone")
         return True
 
     # ------------------------------------------------------------------ one tick

@@ -69,6 +69,8 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
+from dualarm._files import write_text
+
 __all__ = ["APPROACH_TIMES", "CAMPAIGN_COLUMNS", "GRID", "QUICK_GRID", "Grid", "RunSpec",
            "campaign_system",
            "run_campaign", "run_one"]
@@ -335,7 +337,7 @@ def run_campaign(out: str | os.PathLike, grid: Grid = GRID, *, jobs: int | None 
         w.writerow(CAMPAIGN_COLUMNS)
         for r in rows:
             w.writerow([_fmt_cell(r[c]) for c in CAMPAIGN_COLUMNS])
-    (out / "campaign.md").write_text(format_campaign(rows, wall=wall, jobs=jobs))
+    write_text(out / "campaign.md", format_campaign(rows, wall=wall, jobs=jobs))
     if figure:
         try:
             write_campaign_figure(rows, out / "campaign.png")
