@@ -486,3 +486,34 @@ def test_a_urdf_reached_through_a_symbolic_link_finds_its_meshes(tmp_path):
     link.symlink_to(IIWA14)
     arm = Arm.from_urdf(link, "lbr_iiwa_link_0", "lbr_iiwa_link_7")
     assert arm.has_meshes and arm.n_joints == 7
+
+
+def test_links_behind_a_revolute_joint_off_the_chain_are_bounded_and_floating_refused(
+        tmp_path):
+    """A link behind a revolute joint off the chain (a finger that turns) is covered by a
+    cube that contains it at every angle; a floating joint there is refused."""
+    _mesh_file(tmp_path)
+    col = '<collision><geometry><box size="0.02 0.02 0.1"/></geometry></collision>'
+    links = [("base", ""), ("l1", ""), ("l2", ""), ("finger", col)]
+    chain = (_joint("j1", "revolute", "base", "l1", xyz="0 0 0.3")
+             + _joint("j2", "revolute", "l1", "l2", xyz="0 0 0.3", axis="1 0 0"))
+    path = _write(tmp_path, chain + _joint("jf", "revolute", "l2", "finger",
+                                           xyz="0 0.05 0.1", axis="1 0 0"), links)
+    arm = Arm.from_urdf(path, "base", "l2", key_links=["base", "l1", "l1", "l2", "l2"])
+    k = [lk.name for lk in arm.links].index("finger")
+    lk = arm.links[k]
+    assert lk.covers.startswith("bounded for every position of 'jf'") and lk.frame == 2
+    lo, hi = lk.meshes[0][0].min(axis=0), lk.meshes[0][0].max(axis=0)
+    ref = reference(path)
+    box = np.array([[x, y, z] for x in (-0.01, 0.01) for y in (-0.01, 0.01)
+                    for z in (-0.05, 0.05)])
+    for angle in np.linspace(-2, 2, 9):     # the finger's corners in l2's frame
+        ref.update_cfg({"j1": 0.0, "j2": 0.0, "jf": angle})
+        T = ref.get_transform(frame_to="finger", frame_from="l2")
+        pts = box @ T[:3, :3].T + T[:3, 3]
+        assert np.all(pts >= lo - 1e-12) and np.all(pts <= hi + 1e-12), angle
+    text = chain + ('<joint name="jf" type="floating"><parent link="l2"/>'
+                    '<child link="finger"/></joint>')
+    with pytest.raises(ValueError, match="joint 'jf' below the chain is floating"):
+        Arm.from_urdf(_write(tmp_path, text, links, name="f.urdf"), "base", "l2",
+                      key_links=["base", "l1", "l1", "l2", "l2"])

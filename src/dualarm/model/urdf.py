@@ -21,10 +21,10 @@ position its joints can take: behind one prismatic joint with limits and only fi
 below it, the convex hull of the meshes at both limits (exact: a translated convex body
 stays in the hull of its two end positions); otherwise a cube around a ball that contains
 the subtree for any joint values (the ball's radius adds, along every path, the distances
-of the joint origins, the prismatic travels and the farthest mesh vertex). Subtrees that
-hang off the base link by a movable joint (another branch of the robot, e.g. a second arm)
-(or off a link fixed to it) by a movable joint — another branch of the robot, e.g. a
-second arm — are left out and named in ``UrdfChain.left_out``.
+of the joint origins, the prismatic travels and the farthest mesh vertex; a floating or
+planar joint there is refused: its links could be anywhere). Subtrees that hang off the
+base link (or off a link fixed to it) by a movable joint — another branch of the robot,
+e.g. a second arm — are left out and named in ``UrdfChain.left_out``.
 
 Mesh files: ``package://PKG/REST`` is looked up in each of ``package_dirs`` (a directory
 named ``PKG`` itself, or a directory that contains ``PKG``); ``file://`` and plain relative
@@ -383,11 +383,15 @@ def _moving_subtrees(link_frame: dict, children: dict, link_map: dict, path: Pat
         for j in children.get(ln, []):
             if j.type == "fixed" or j.child in link_frame:
                 continue
-            sub = _subtree_meshes(j.child, children, link_map, path, package_dirs)
-            if not sub["has_geometry"]:
-                continue
             if fr == 0:   # off the base or a link fixed to it: another branch of the robot
                 left_out.append(j.child)
+                continue
+            if j.type in ("floating", "planar"):
+                raise ValueError(f"{path}: joint '{j.name}' below the chain is {j.type}: "
+                                 "the links below it could be anywhere and cannot be "
+                                 "bounded")
+            sub = _subtree_meshes(j.child, children, link_map, path, package_dirs)
+            if not sub["has_geometry"]:
                 continue
             J = _origin(j.origin)
             ax = np.asarray(j.axis if j.axis is not None else (1.0, 0.0, 0.0), np.float64)
@@ -434,6 +438,10 @@ def _subtree_meshes(root: str, children: dict, link_map: dict, path: Path,
             if len(V):
                 r = max(r, float(np.linalg.norm(V, axis=1).max()))
         for j in children.get(ln, []):
+            if j.type in ("floating", "planar"):
+                raise ValueError(f"{path}: joint '{j.name}' below the chain is {j.type}: "
+                                 "the links below it could be anywhere and cannot be "
+                                 "bounded")
             off = float(np.linalg.norm(_origin(j.origin)[:3, 3]))
             travel = 0.0
             if j.type == "prismatic":

@@ -95,7 +95,7 @@ from dualarm.analysis.bags import arm_joint_names, map_joint_names
 from dualarm.service.adaptive import StreamTimeout, TimeoutRule
 
 __all__ = ["DISCOVERY_RANGES", "GID_SIZES", "LOCALHOST_URI", "LOOPBACK_URI", "NODE_NAME",
-           "Discovery", "Ros2Bridge", "dds_topic", "gid_size", "ros_types"]
+           "WRITER_WINDOW", "Discovery", "Ros2Bridge", "dds_topic", "gid_size", "ros_types"]
 
 #: ROS 2's automatic discovery ranges (``ROS_AUTOMATIC_DISCOVERY_RANGE``, lower case).
 DISCOVERY_RANGES = ("subnet", "localhost", "system_default", "off")
