@@ -118,9 +118,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     except OSError as exc:   # a full disk, a read-only folder: one line, not a traceback
         remove_unused_out_dirs()
-        where = f" {exc.filename}" if exc.filename else ""
-        print(f"dualarm {args.command}: error: cannot write or read{where}: "
-              f"{exc.strerror or exc}", file=sys.stderr)
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"dualarm {args.command}: error: {where}{exc.strerror or exc}",
+              file=sys.stderr)
         return 2
 
 
