@@ -388,6 +388,7 @@ def test_the_same_topic_for_both_arms(tmp_path, capsys):
     out = capsys.readouterr().out
     assert ("read 25 JointState messages (/joint_states, the same topic for both arms) -> "
             "25 rows, 0 alignment faults") in out
+    assert "dc is the distance between the arm and a copy of itself" in out
 
 
 def test_the_skew_default_follows_the_recorded_rates(tmp_path, capsys):

@@ -635,6 +635,10 @@ def bag_report(bag: BagJoints) -> list[str]:
     lines = [f"read {counts} -> {_count(len(bag), 'row')}, "
              f"{_count(nf, 'alignment fault')} ({bag.stamp} time)",
              *_skew_lines(bag)]
+    if bag.same_topic:
+        lines.append("note: both arms are this one recording, each on its own mounting: dc is "
+                     "the distance between the arm and a copy of itself, not between two "
+                     "robots (a check of the recording, not of a session)")
     for side, n in (("left", bag.trailing_left), ("right", bag.trailing_right)):
         if n and not (side == "right" and bag.same_topic):
             lines.append(f"note: {n} messages of {getattr(bag, f'{side}_topic')} carry bytes "
