@@ -118,7 +118,7 @@ def test_a_write_error_mid_row_is_cut_back_exactly(tmp_path, monkeypatch):
     assert [int(x) for x in log.extra["seq"]] == [*range(10), 15, 16, 17]
 
 
-def test_a_log_started_on_a_full_disk_gets_its_header_with_the_first_rows_kept(
+def test_a_log_started_on_a_full_disk_keeps_its_header_for_the_next_rows(
         tmp_path, monkeypatch):
     """The first write (system line, header, rows) fails: the rows are lost and counted,
     the header is written with the next rows, so the log stays readable."""
