@@ -222,9 +222,10 @@ def bench_fastdds(args) -> int:
     """The bridge (default options, --localhost) against the Fast DDS node: the share of
     stale ticks while both arms publish, the detection of the left arm falling silent
     (the right arm goes on for 1 s), the data not taken at the start."""
-    import csv
     import tempfile
     from collections import Counter
+
+    from dualarm.logs import read_log
 
     node = build_node()
     with tempfile.TemporaryDirectory() as tmp:
@@ -240,20 +241,25 @@ def bench_fastdds(args) -> int:
         load1 = os.getloadavg()
         summary = stop_bridge(bridge)
         ev = node_events(res.stdout)
-        rows = list(csv.DictReader(open(log)))
+        rec = read_log(log, required=("t",))   # the one log reader (its system line too)
     nsum = [e for e in ev if e["event"] == "summary"][-1]
-    t = np.array([float(r["t"]) for r in rows])
-    fault = np.array([r["fault"] for r in rows])
-    seq_l = np.array([int(r["seq_left"] or 0) for r in rows])
-    seq_r = np.array([int(r["seq_right"] or 0) for r in rows])
+    t = np.asarray(rec.t, dtype=np.float64)
+    fault = np.asarray(rec.fault).astype(str)
+    seq_l = np.array([int(x or 0) for x in rec.extra["seq_left"]])
+    seq_r = np.array([int(x or 0) for x in rec.extra["seq_right"]])
+    rows = range(len(rec))
     both = np.flatnonzero((seq_l > 0) & (seq_r > 0))
     i0 = int(both[0]) if both.size else 0
     i_last_l = int(np.argmax(seq_l == seq_l.max()))  # the tick that took the last left one
     win = slice(i0, i_last_l + 1)
-    stale = np.char.startswith(fault[win].astype(str), "stale_")
+    held = (np.asarray(rec.extra["held"]).astype(str) == "1") if "held" in rec.extra \
+        else np.zeros(len(rec), dtype=bool)
+    # a held tick keeps the reason of the fault it holds: counted apart
+    stale_all = np.char.startswith(fault[win].astype(str), "stale_")
+    stale = stale_all & ~held[win]
     after = np.flatnonzero((np.arange(len(rows)) > i_last_l) & (fault == "stale_left"))
     detect = (t[after[0]] - t[i_last_l]) * 1e3 if after.size else float("nan")
-    t_sent_l = np.array([float(r["t_sent_left"] or "nan") for r in rows])
+    t_sent_l = np.array([float(x or "nan") for x in rec.extra["t_sent_left"]])
     first_taken = np.nanmin(t_sent_l) * 1e9 if np.isfinite(t_sent_l).any() else float("nan")
     lost_ms = (first_taken - nsum["first_stamp"]["left"]) / 1e6
     print(f"Fast DDS node ({args.node_localhost} localhost, {args.qos} QoS) at {args.rate:g} "
@@ -263,9 +269,10 @@ def bench_fastdds(args) -> int:
     print(f"sent {nsum['sent']}, accepted {summary['accepted']}, superseded "
           f"{summary['superseded']}; watchdog {summary['watchdog']}")
     print(f"while both arms publish: {int(stale.sum())} stale of {stale.size} ticks "
-          f"({100 * stale.mean():.2f} %); all faults in the window: "
+          f"({100 * stale.mean():.2f} %), and {int((stale_all & held[win]).sum())} ticks of "
+          f"the fault hold after them; all fault ticks in the window (held too): "
           f"{dict(Counter(str(x) for x in fault[win] if x))}")
-    ts = t[win][stale] - t[i0]
+    ts = t[win][stale] - t[i0]   # the stale ticks themselves, not the hold
     print(f"  their times after both arms were first heard, s: "
           f"{', '.join(f'{x:.3f}' for x in ts[:20])}{' ...' if ts.size > 20 else ''}")
     print(f"left arm silent: stale_left {detect:.1f} ms after the tick that took its last "
