@@ -567,3 +567,25 @@ def test_a_urdf_or_mesh_changed_after_the_file_was_written_is_refused(tmp_path):
     lines = [ln for ln in text.splitlines() if not ln.startswith("geometry_sha256")]
     (tmp_path / "b.toml").write_text("\n".join(lines) + "\n")
     assert load_config(tmp_path / "b.toml").system.left.n_joints == 7
+
+
+def test_fit_notes_a_joint_whose_limit_has_no_lower_or_upper(tmp_path, capsys):
+    """A `<limit>` with neither lower nor upper on joint 1 of the iiwa 14 reads 0 .. 0 (the
+    URDF specification), which fit says aloud: every other angle is out of limits."""
+    import re
+    from pathlib import Path
+
+    from dualarm.cli import main
+
+    text = Path(DATA, "kuka_iiwa", "model.urdf").read_text()
+    mesh_dir = Path(DATA, "kuka_iiwa", "meshes")
+    text = text.replace('filename="meshes/', f'filename="{mesh_dir}/')
+    j1 = text.index('name="lbr_iiwa_joint_1"')
+    lim = re.compile(r"<limit [^>]*/>").search(text, j1)
+    text = text[:lim.start()] + '<limit effort="300" velocity="10"/>' + text[lim.end():]
+    (tmp_path / "r.urdf").write_text(text)
+    code = main(["fit", str(tmp_path / "r.urdf"), "--base-link", "lbr_iiwa_link_0",
+                 "--tip-link", "lbr_iiwa_link_7", "--model", "key-segments", "--step-deg",
+                 "10", "--out", str(tmp_path / "f.toml")])
+    out = capsys.readouterr().out
+    assert code == 0 and "joint lbr_iiwa_joint_1 has equal lower and upper limits" in out

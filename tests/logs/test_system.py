@@ -269,6 +269,11 @@ def test_comments_that_only_mention_the_system_word_are_read(tmp_path):
                  "# see the dualarm.system line above"):
         (tmp_path / "b.csv").write_text(note + "\n" + text)
         assert read_log(tmp_path / "b.csv").system.name == "paper", note
+    # the document with its keyword and its format both damaged is still a record
+    (tmp_path / "d.csv").write_text(text.replace("# dualarm.system ", "# dualarm.sysXem ", 1)
+                                    .replace("dualarm.system/1", "dualarm.sysXem/1", 1))
+    with pytest.raises(LogFormatError, match=r"a damaged dualarm\.system line"):
+        read_log(tmp_path / "d.csv")
     # a damaged word before the document is refused, with or without a space
     (tmp_path / "c.csv").write_text(text.replace("# dualarm.system ", "# dualarm.systen{", 1)
                                     .replace("{{", "{", 1))

@@ -233,6 +233,12 @@ def _cmd_fit(args: argparse.Namespace) -> int:
                        "tool point)")
     cfg = load_system_arg(args.config, preset=args.preset)
     left, right = _load_arms(args)
+    names = left.joint_names or [f"{k + 1}" for k in range(left.n_joints)]
+    shut = [nm for nm, lo, up in zip(names, left.lower, left.upper, strict=True) if lo == up]
+    if shut:
+        print(f"dualarm fit: note: joint {', '.join(shut)} has equal lower and upper limits "
+              "(a <limit> without lower/upper reads 0 .. 0, as the URDF specification says): "
+              "every other angle of it is out of limits")
     bare = [lk.name for lk in left.links if not lk.meshes]
     if bare:
         print(f"dualarm fit: note: {', '.join(bare)} {'has' if len(bare) == 1 else 'have'} "

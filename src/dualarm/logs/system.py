@@ -239,14 +239,18 @@ def _no_repeated_keys(pairs: list) -> dict:
 def looks_like_system(name: str, text: str = "") -> bool:
     """Whether a CSV comment line (``name`` its text) or a Parquet metadata entry
     (``name`` its key, ``text`` its value) that is not the system record is a damaged one:
-    the document's format string in it, or a word within two edits of :data:`SYSTEM_KEY`
-    followed by a JSON object (``#dualarm.system {``, ``# dualarm.sysXem {``; a Parquet key
-    whose value is one). A reader refuses such a file rather than judge it with the
-    default system; a comment such as ``# dualarm.systemd unit`` is no record."""
+    the document's format string in it, its ``"sha256"`` and ``"system"`` keys, or a word
+    within two edits of :data:`SYSTEM_KEY` followed by a JSON object (``#dualarm.system {``,
+    ``# dualarm.sysXem {``; a Parquet key whose value is one). A reader refuses such a file
+    rather than judge it with the default system; a comment such as ``# dualarm.systemd
+    unit`` is no record."""
     import difflib
 
     if SYSTEM_FORMAT in name or SYSTEM_FORMAT in text:
         return True
+    doc = text if text else name
+    if '"sha256"' in doc and '"system"' in doc and "{" in doc:
+        return True   # the document itself, its format and keyword both damaged
     body = name.lstrip("#\ufeff \t")
     word = body.split("{", 1)[0].split(None, 1)[0] if body.split() else ""
     rest = body[len(word):].lstrip() if text == "" else text.lstrip()
