@@ -261,6 +261,38 @@ def test_one_topic_for_both_arms_is_read_for_each_by_its_joint_names():
     assert s["ticks"] == len(poses)   # one tick per message, judging both arms
 
 
+def test_refused_joint_states_give_faults_not_silence():
+    """Both arms publish names that map onto neither arm: nothing is judged, and the bridge
+    answers with faults (missing_left, stiff) for as long as they come, never silence."""
+    system = DualArmSystem.paper()
+    dom = DOMAIN + 145  # a domain no other test uses
+    bridge = ros2.Ros2Bridge(system, "paper", domain_id=dom, idle=0.3, namespace="/ref")
+    player = Player(dom, ns="/ref")
+    th = _run_bridge(bridge)
+    names = [f"gripper_{c}" for c in "abcdefg"]
+    try:
+        player.wait_matched()
+        end = time.monotonic() + WAIT
+        n = 0
+        while len(player.got["status"]) < 5 and time.monotonic() < end:
+            for side in ("left", "right"):
+                player.send(side, names, np.zeros(7), 1 + n)
+            n += 1
+            time.sleep(0.01)
+            player.poll()
+        got = [values(x) for x in player.got["status"]]
+        assert len(got) >= 5
+        assert all(v["state"] == "fault" and v["fault"] == "missing_left" for v in got)
+        assert all(float(v["stiffness_left"]) == 3000.0 for v in got)
+    finally:
+        bridge.stop()
+        th.join(WAIT)
+        bridge.close()
+    s = bridge.summary()
+    assert s["accepted"] == {"left": 0, "right": 0} and s["rejected"]["left"] >= 1
+    assert s["states"]["safe"] == 0 and s["ticks"] >= 5
+
+
 def test_silent_arm_is_stale_and_watchdog_answers():
     system = DualArmSystem.paper()
     dom = DOMAIN + 70

@@ -166,11 +166,13 @@ class TickOutput(NamedTuple):
 
 
 class _Arm:
-    __slots__ = ("addr", "arrival_ns", "heard", "msg", "q", "qbuf", "qbytes", "sent", "seq")
+    __slots__ = ("addr", "arrival_ns", "heard", "msg", "q", "qbuf", "qbytes", "sent", "seq",
+                 "unusable_ns")
 
     def __init__(self) -> None:
         self.msg: P.JointState | None = None
         self.arrival_ns = 0
+        self.unusable_ns = -1  # the last message of this arm that could not be used
         self.addr = None
         self.seq = 0          # server -> arm sequence number of the last answer
         self.sent = 0         # answers built for this arm
@@ -371,11 +373,27 @@ class Engine:
     def next_timer_ns(self, now_ns: int) -> int | None:
         """When the next watchdog tick is due, ns; None while idle (no arm heard lately)."""
         L, R = self._arms["left"], self._arms["right"]
-        if not (L.heard or R.heard) or self._last_tick_ns is None:
+        if not (L.heard or R.heard or L.unusable_ns >= 0 or R.unusable_ns >= 0) \
+                or self._last_tick_ns is None:
             return None
-        if now_ns - max(L.arrival_ns, R.arrival_ns) >= self._idle_ns:
+        if now_ns - max(L.arrival_ns, R.arrival_ns, L.unusable_ns, R.unusable_ns) \
+                >= self._idle_ns:
             return None
         return self._last_tick_ns + min(self._arm_timeout_ns.values())
+
+    def note_unusable(self, arm: str, now_ns: int) -> TickOutput | None:
+        """A message of ``arm`` arrived at ``now_ns`` but could not be used (the ROS 2
+        bridge: names that do not map, a conflict of writers): the watchdog ticks on for
+        it as for data (``missing_<arm>`` while it never gave a usable one, ``stale_<arm>``
+        once its last usable one is old), so a shell whose every message is refused
+        answers with faults, never with silence. Its usable data is left as it was (never
+        made to look fresh). Returns the first tick when none was made yet, else None (the
+        watchdog ticks follow from :meth:`on_timer`)."""
+        a = self._arms[arm]
+        a.unusable_ns = now_ns
+        if self._last_tick_ns is None:
+            return self._tick("watchdog", now_ns)
+        return None
 
     def set_arm_timeout(self, arm: str, seconds: float) -> None:
         """From now on, ``arm`` ("left" / "right") is stale when its last accepted datagram

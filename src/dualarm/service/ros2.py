@@ -55,7 +55,9 @@ its last 64 intervals, within 5 ms .. 100 ms, 5 ms until 8 intervals are measure
 100 Hz ``joint_state_broadcaster`` and a 1 kHz controller are both watched at a few of
 their own periods. A JointState whose names do not map onto the arm's joints (the rules of
 dualarm.analysis.bags) or whose positions are fewer than its names is not accepted (counted as
-rejected), so that arm goes stale: never judged safe. Nor are joint states while more than
+rejected), so that arm goes stale: never judged safe; while refused messages come the
+watchdog goes on publishing faults (:meth:`Engine.note_unusable`), never silence. Nor are
+joint states while more than
 one writer on an arm's topic has published ones that map and is still in the DDS graph (a
 bag being played beside the arm, a joint_state_publisher): the bridge cannot tell which is
 the arm, so the arm goes stale (counted as ``writer_conflicts``, told once a second); and
@@ -711,17 +713,26 @@ class Ros2Bridge:
             self._ws.wait(wait_ns)
             taken = {}
             now = time.perf_counter_ns()
+            unusable = []
             for sides in self._reads:
                 try:
                     samples = self._readers[sides[0]].take(N=100)
                 except Exception:  # undecodable data: that arm goes stale, never judged
                     for side in sides:
                         arms[side].rejected += 1
+                    unusable += sides
                     continue
                 for side in sides:
+                    before = arms[side].rejected + arms[side].conflicts
                     got = self._take(side, samples, now)
                     if got is not None:
                         taken[side] = got
+                    elif arms[side].rejected + arms[side].conflicts > before:
+                        unusable.append(side)
+            for side in unusable:   # faults go on for refused data, never silence
+                out = eng.note_unusable(side, now)
+                if out is not None:
+                    self._emit(out, now)
             if taken:
                 now = time.perf_counter_ns()
                 for side, (_, fresh, _, unstamped) in taken.items():
