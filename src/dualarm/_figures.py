@@ -16,6 +16,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from dualarm._files import write_whole
 from dualarm._optional import require
 
 __all__ = ["LEFT_COLOR", "PNG_OPTIONS", "RIGHT_COLOR", "new_figure", "save_png", "ticks"]
@@ -46,15 +47,7 @@ def ticks(*, most: int | str = "auto", integer: bool = False):
 
 def save_png(fig, path: str | os.PathLike, *, dpi: float | None = None) -> Path:
     """Write ``fig`` as a PNG file at ``path`` (``dpi``: None, the figure's own); returns
-    the path. Written beside it under a temporary name and renamed when complete, so a
-    full disk leaves no empty or partial figure behind."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
-    try:
-        fig.savefig(tmp, dpi=dpi if dpi is not None else "figure", format="png",
-                    pil_kwargs=PNG_OPTIONS)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return path
+    the path. Written whole or not at all (:func:`dualarm._files.write_whole`): a full
+    disk leaves no empty or partial figure behind."""
+    return write_whole(path, lambda tmp: fig.savefig(
+        tmp, dpi=dpi if dpi is not None else "figure", format="png", pil_kwargs=PNG_OPTIONS))

@@ -3,19 +3,25 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 
-def write_text(path: str | os.PathLike, text: str) -> Path:
-    """Write ``text`` (UTF-8) to ``path``: under a temporary name beside it, renamed when
-    complete, so a full disk leaves no empty or partial file for a rerun to refuse. The
-    OSError of a failed write is raised after the temporary file is removed."""
+def write_whole(path: str | os.PathLike, write: Callable[[Path], None]) -> Path:
+    """``write(tmp)`` writes the file under a temporary name beside ``path``, which is then
+    renamed to ``path``: a full disk leaves no empty or partial file for a rerun to refuse.
+    The OSError of a failed write is raised after the temporary file is removed."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
     try:
-        tmp.write_text(text, encoding="utf-8")
+        write(tmp)
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
     return path
+
+
+def write_text(path: str | os.PathLike, text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` whole or not at all (:func:`write_whole`)."""
+    return write_whole(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
