@@ -25,3 +25,25 @@ def write_whole(path: str | os.PathLike, write: Callable[[Path], None]) -> Path:
 def write_text(path: str | os.PathLike, text: str) -> Path:
     """Write ``text`` (UTF-8) to ``path`` whole or not at all (:func:`write_whole`)."""
     return write_whole(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+
+
+def special_kind(path: str | os.PathLike) -> str:
+    """"" when ``path`` is a regular file or does not exist, else what it is: "a folder",
+    "a device", "a FIFO" or "a socket" (symbolic links followed). The one check of readers
+    and writers that take only regular files: a FIFO blocks a reader, a device never ends
+    (``/dev/zero``) or is destroyed by a replacement (``/dev/full``)."""
+    import stat
+
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return ""
+    if stat.S_ISREG(mode):
+        return ""
+    if stat.S_ISDIR(mode):
+        return "a folder"
+    if stat.S_ISFIFO(mode):
+        return "a FIFO"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "a device"

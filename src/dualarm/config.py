@@ -865,11 +865,12 @@ def load_config(path: str | Path | None, *, preset: str | None = None,
     else:
         path = Path(path)
         try:
-            import stat
+            from dualarm._files import special_kind
 
-            if path.exists() and not stat.S_ISREG(path.stat().st_mode):
-                raise ValueError(f"cannot read config file {path}: not a regular file (a "
-                                 "folder, a device, a FIFO)")
+            kind = special_kind(path)
+            if kind:
+                raise ValueError(f"cannot read config file {path}: {kind}, not a regular "
+                                 "file")
             with open(path, "rb") as f:
                 raw = f.read(MAX_CONFIG_BYTES + 1)
             if len(raw) > MAX_CONFIG_BYTES:

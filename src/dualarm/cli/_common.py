@@ -362,18 +362,15 @@ def refuse_existing(paths: Iterable[str | os.PathLike], *, overwrite: bool,
     folder or a socket at one of the paths (or behind a symlink there) is refused, since
     replacing it would destroy it.
     """
-    import stat
+    from dualarm._files import special_kind
 
     paths = [Path(p) for p in paths]
     if overwrite:
         for p in paths:
-            try:
-                mode = p.stat().st_mode
-            except OSError:
-                continue
-            if not stat.S_ISREG(mode):
-                what = "a folder" if stat.S_ISDIR(mode) else "not a regular file"
-                raise CLIError(f"{p} is {what}: --overwrite replaces only files ({hint})")
+            kind = special_kind(p)
+            if kind:
+                raise CLIError(f"{p} is {kind}, not a regular file: --overwrite replaces only "
+                               f"files ({hint})")
         return
     existing = [p for p in paths if p.exists()]
     if existing:

@@ -221,16 +221,12 @@ class LogReader:
 
 def _refuse_special(path: Path) -> None:
     """A log is a regular file: a FIFO would block the reader, a device (``/dev/zero``)
-    never end."""
-    import stat
+    never end (a folder: the reader names it)."""
+    from dualarm._files import special_kind
 
-    try:
-        mode = path.stat().st_mode
-    except OSError:
-        return   # the reader names the error (no such file, permission)
-    if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
-        raise LogFormatError(f"cannot read log {path}: not a regular file (a device, a FIFO "
-                             "or a socket)")
+    kind = special_kind(path)
+    if kind and kind != "a folder":
+        raise LogFormatError(f"cannot read log {path}: {kind}, not a regular file")
 
 
 def open_log(path: str | os.PathLike, *, required: tuple[str, ...] = REPLAY_COLUMNS,

@@ -220,8 +220,10 @@ def read_urdf_chain(path, base_link: str, tip_link: str, *, key_links=None,
 def _load_robot(path: Path):
     yourdfpy = _import("yourdfpy")
     if not path.is_file():
+        from dualarm._files import special_kind
+
         raise ValueError(f"{path}: no such URDF file" if not path.exists() else
-                         f"{path}: not a regular file (a folder, a device or a FIFO)")
+                         f"{path}: {special_kind(path)}, not a regular file")
     try:   # a mesh or another file given by mistake: one line, not the parser's noise
         with open(path, "rb") as f:
             data = f.read(64 << 20)
