@@ -188,11 +188,16 @@ def read_urdf_chain(path, base_link: str, tip_link: str, *, key_links=None,
     chain = _serial_chain(parent_of, base_link, tip_link, path)
     joints, link_frame = _chain_joints(chain, base_link, tip_link, path)
     _add_fixed_links(link_frame, children)
-    links = tuple(LinkGeometry(name=ln, frame=fr, origin=_ro(T),
-                               meshes=_collision_meshes(link_map[ln], path, package_dirs))
+    loaded: dict[str, tuple] = {}
+
+    def meshes(ln: str) -> tuple:   # each link's meshes read once
+        if ln not in loaded:
+            loaded[ln] = _collision_meshes(link_map[ln], path, package_dirs)
+        return loaded[ln]
+
+    links = tuple(LinkGeometry(name=ln, frame=fr, origin=_ro(T), meshes=meshes(ln))
                   for ln, (fr, T) in link_frame.items())
-    moving, left_out, extra = _moving_subtrees(link_frame, children, link_map, path,
-                                               package_dirs)
+    moving, left_out, extra = _moving_subtrees(link_frame, children, meshes, path)
     links += extra
     n = len(joints.axes)
     key_frames = key_offsets = None
@@ -374,8 +379,7 @@ def _files_sha256(path: Path, links: list[str], roots: list[str], link_map: dict
     return h.hexdigest()
 
 
-def _moving_subtrees(link_frame: dict, children: dict, link_map: dict, path: Path,
-                     package_dirs) -> tuple:
+def _moving_subtrees(link_frame: dict, children: dict, meshes, path: Path) -> tuple:
     """The subtrees that hang off the chain's links by movable joints (module docstring):
     ``(moving, left_out, links)``: (child link, how it is covered) per covered subtree, the
     subtrees' child links left out (off the base link), their LinkGeometry."""
@@ -392,7 +396,7 @@ def _moving_subtrees(link_frame: dict, children: dict, link_map: dict, path: Pat
                 raise ValueError(f"{path}: joint '{j.name}' below the chain is {j.type}: "
                                  "the links below it could be anywhere and cannot be "
                                  "bounded")
-            sub = _subtree_meshes(j.child, children, link_map, path, package_dirs)
+            sub = _subtree_meshes(j.child, children, meshes, path)
             if not sub["has_geometry"]:
                 continue
             J = _origin(j.origin)
@@ -429,14 +433,13 @@ def _moving_subtrees(link_frame: dict, children: dict, link_map: dict, path: Pat
     return tuple(moving), tuple(left_out), tuple(out)
 
 
-def _subtree_meshes(root: str, children: dict, link_map: dict, path: Path,
-                    package_dirs) -> dict:
+def _subtree_meshes(root: str, children: dict, meshes, path: Path) -> dict:
     """The collision vertices below ``root`` (in its frame, when only fixed joints are
     below it: ``rigid``), whether any link has geometry, and ``reach``: a bound on the
     distance from ``root``'s origin of any vertex for any values of the joints below."""
     def reach(ln: str) -> float:
         r = 0.0
-        for V, _ in _collision_meshes(link_map[ln], path, package_dirs):
+        for V, _ in meshes(ln):
             if len(V):
                 r = max(r, float(np.linalg.norm(V, axis=1).max()))
         for j in children.get(ln, []):
@@ -459,7 +462,7 @@ def _subtree_meshes(root: str, children: dict, link_map: dict, path: Path,
     stack = [(root, np.eye(4))]
     while stack:
         ln, T = stack.pop()
-        for V, _ in _collision_meshes(link_map[ln], path, package_dirs):
+        for V, _ in meshes(ln):
             if len(V):
                 has = True
                 pts.append((T[:3, :3] @ V.T).T + T[:3, 3])
