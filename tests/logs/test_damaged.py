@@ -177,6 +177,20 @@ def test_a_file_without_line_ends_is_refused_at_its_first_mib(tmp_path):
         open_log(p)
 
 
+def test_a_file_whose_lines_end_in_cr_alone_is_refused_by_its_line_ends(tmp_path):
+    write_log(tmp_path / "a.csv", random_log(np.random.default_rng(3), 20))
+    p = tmp_path / "cr.csv"
+    p.write_bytes((tmp_path / "a.csv").read_bytes().replace(b"\n", b"\r"))
+    for read in (read_log, open_log):
+        with pytest.raises(LogFormatError, match=r"cr\.csv: line 1 holds a carriage return"
+                           r" .*convert the file to LF or CR LF"):
+            read(p)
+    # CR LF line ends are read, the same rows
+    p.write_bytes((tmp_path / "a.csv").read_bytes().replace(b"\n", b"\r\n"))
+    np.testing.assert_array_equal(read_log(p).numeric_matrix(),
+                                  read_log(tmp_path / "a.csv").numeric_matrix())
+
+
 def test_a_wide_header_with_repeated_names_is_refused_naming_ten(tmp_path):
     p = tmp_path / "wide.csv"
     p.write_text("t," + ",".join(f"c{k % 5000}" for k in range(100_000)) + "\n")

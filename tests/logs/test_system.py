@@ -156,10 +156,13 @@ def test_a_damaged_system_description_is_refused(tmp_path):
 @pytest.mark.parametrize("damage", [("# dualarm.system ", "# dualarm.sysXem "),
                                     ("# dualarm.system ", "#dualarm.system "),
                                     ("# dualarm.system ", "# Dualarm.System "),
-                                    ("# dualarm.system ", "# note ")])
+                                    ("# dualarm.system ", "# note "),
+                                    ("# dualarm.system ", "dualarm.system "),
+                                    ("# dualarm.system ", "")])
 def test_a_damaged_system_line_is_refused_not_read_as_no_system(tmp_path, damage):
     """A system line whose word is damaged (or whose document stands on another comment
-    line) is refused: read as "no system", the log would be judged with the default."""
+    line, or on the header's line without its "# ") is refused: read as "no system", the
+    log would be judged with the default."""
     write_log(tmp_path / "a.csv", random_log(np.random.default_rng(5), 5),
               system=preset("paper").system)
     text = (tmp_path / "a.csv").read_text()

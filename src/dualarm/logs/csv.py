@@ -523,6 +523,10 @@ def _head(f) -> tuple[bytes, list[bytes]]:
             raise LogFormatError(f"line {len(comments) + 1} is longer than "
                                  f"{MAX_HEAD_LINE >> 20} MiB: not a log's comment or header "
                                  "line (a file without line ends?)")
+        if b"\r" in line.rstrip(b"\r\n"):
+            raise LogFormatError(f"line {len(comments) + 1} holds a carriage return (CR) "
+                                 "inside it: lines that end in CR alone are not read; "
+                                 "convert the file to LF or CR LF line ends")
         if not line.lstrip(b"\xef\xbb\xbf").startswith(b"#"):
             return line, comments
         comments.append(line)
@@ -539,6 +543,11 @@ def _header(path: Path, head: bytes, lineno: int, required: tuple[str, ...]
     header_line = header_line.removeprefix("\ufeff").rstrip("\n").rstrip("\r")
     if header_line.strip() == "":
         raise LogFormatError(f"{where}: empty file, expected a header line")
+    if looks_like_system(header_line):
+        raise LogFormatError(f"{where}: a damaged {SYSTEM_KEY} line in place of the header "
+                             f"(expected it to start with {_COMMENT.strip()!r} and one "
+                             "space): the recorded system cannot be read, and judging with "
+                             "another could call a detecting session safe")
     header = [c.strip() for c in header_line.split(",")]
     seen: set[str] = set()
     dup = sorted({c for c in header if c in seen or seen.add(c)})
