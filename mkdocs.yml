@@ -2,6 +2,8 @@ site_name: dualarm
 site_description: Self-collision monitoring for dual-arm upper-limb rehabilitation robots
 docs_dir: docs
 strict: true
+hooks:
+  - mkdocs_hooks.py
 nav:
   - Home: index.md
   - Concepts:

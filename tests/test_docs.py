@@ -23,6 +23,12 @@ def test_docs_build_strict(tmp_path):
     api = (tmp_path / "site" / "reference" / "api" / "index.html").read_text("utf-8")
     for name in ("DualArmSystem", "min_distance", "CollisionMonitor", "read_log", "Client"):
         assert name in api
+    # the docstrings' Sphinx roles are shown as code, not as raw ":meth:" text
+    import re
+
+    raw = re.findall(r":(?:class|func|meth|data|mod|attr|exc):", api)
+    assert not raw, f"{len(raw)} raw Sphinx roles on the API page"
+    assert "<code>Arm.from_urdf</code>" in api
 
 
 def test_the_lab_guides_python_client_runs_against_a_monitor(tmp_path):

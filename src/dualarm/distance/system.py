@@ -285,6 +285,9 @@ class DistanceQuery:
     def run(self, q_left, q_right) -> DistanceSample:
         """The minimum distance of one configuration into :attr:`result` (returned).
 
+        After a raise, :attr:`result` is unknown, never the previous call's: d, dc and
+        the witness points NaN, the pair and elements (-1, -1).
+
         Parameters
         ----------
         q_left, q_right : ndarray, shape (n_left,), (n_right,), float64, rad (m for
@@ -304,9 +307,6 @@ class DistanceQuery:
         TypeError
             With ``skip_checks``: an argument that is not a 1-d float64 NumPy array
             (nothing is converted; the kernel checks the lengths).
-
-        After a raise, :attr:`result` is unknown, never the previous call's: d, dc and
-        the witness points NaN, the pair and elements (-1, -1).
         """
         if self._skip:  # only what keeps the compiled call memory-safe: 1-d float64 arrays
             if not (q_left.__class__ is _NDARRAY is q_right.__class__
