@@ -22,6 +22,37 @@ def write_whole(path: str | os.PathLike, write: Callable[[Path], None]) -> Path:
     return path
 
 
+def write_new(path: str | os.PathLike, write: Callable[[Path], None]) -> Path:
+    """As :func:`write_whole`, but ``path`` is never replaced: the file is linked in only
+    if nothing is there (FileExistsError otherwise, the temporary file removed), so a file
+    that appeared at ``path`` since a check at the start is kept. On a file system without
+    hard links the file is created exclusively and written in place."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
+    try:
+        write(tmp)
+        try:
+            os.link(tmp, path)
+        except FileExistsError:
+            raise
+        except OSError:  # no hard links here: an exclusive create
+            with open(path, "xb") as f:
+                f.write(tmp.read_bytes())
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def same_file(a: str | os.PathLike, b: str | os.PathLike) -> bool:
+    """Whether two paths name one file: the same file once symbolic links are followed
+    (hard links included), or, for a path that does not exist yet, the same resolved
+    path."""
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return os.path.realpath(a) == os.path.realpath(b)
+
+
 def write_text(path: str | os.PathLike, text: str) -> Path:
     """Write ``text`` (UTF-8) to ``path`` whole or not at all (:func:`write_whole`)."""
     return write_whole(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))

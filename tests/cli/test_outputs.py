@@ -156,6 +156,58 @@ def test_monitor_json_file_with_overwrite(tmp_path, capsys):
     assert summary["received"] == 0 and "latency_us" in summary
 
 
+def test_monitor_json_file_on_its_log_or_key_file_is_refused_even_with_overwrite(
+        tmp_path, capsys):
+    """The JSON written at exit would replace the session's log (or its key file): the
+    same file by name, through a symlink or a hard link is refused before the run."""
+    from dualarm.service import generate_keys, write_keys
+
+    log = tmp_path / "run.csv"
+    link = tmp_path / "link.json"
+    link.symlink_to(log)
+    for json_file, extra in ((log, ()), (link, ()), (log, ("--overwrite",))):
+        code, _, err = run(capsys, "monitor", "--protocol", "1", "--listen", "127.0.0.1:0",
+                           "--log", log, "--json-file", json_file, *extra,
+                           "--duration", "0.1")
+        assert code == 2 and "is the same file as --log" in err, err
+        assert not log.exists()
+    keys = write_keys(tmp_path / "keys", generate_keys())
+    before = keys.read_bytes()
+    hard = tmp_path / "hard.json"
+    os.link(keys, hard)
+    for json_file in (keys, hard):
+        code, _, err = run(capsys, "monitor", "--key-file", keys, "--listen", "127.0.0.1:0",
+                           "--json-file", json_file, "--overwrite", "--duration", "0.1")
+        assert code == 2 and "is the same file as --key-file" in err, err
+    assert keys.read_bytes() == before
+
+
+def test_a_json_file_that_appears_during_the_run_is_kept(tmp_path, capsys):
+    """Checked at the start, written at exit: a file made at the path meanwhile is not
+    replaced without --overwrite; the JSON goes to stderr and the exit status says so."""
+    from dualarm.cli.service import write_json
+
+    p = tmp_path / "stats.json"
+    assert write_json(p, {"ticks": 1}, overwrite=False)
+    assert json.loads(p.read_text()) == {"ticks": 1}
+    p.write_text("a file made meanwhile\n")
+    assert not write_json(p, {"ticks": 2, "x": float("nan")}, overwrite=False)
+    assert p.read_text() == "a file made meanwhile\n"
+    err = capsys.readouterr().err
+    assert "appeared during the run and is not replaced" in err
+    assert json.loads(err.split("\n", 1)[1]) == {"ticks": 2, "x": None}
+    assert [f.name for f in tmp_path.iterdir()] == ["stats.json"]  # no temporary left
+    # with --overwrite the file is replaced whole; a symlink there is replaced, not
+    # written through
+    target = tmp_path / "old.csv"
+    target.write_text("an earlier session\n")
+    link = tmp_path / "link.json"
+    link.symlink_to(target)
+    assert write_json(link, {"ticks": 3}, overwrite=True)
+    assert target.read_text() == "an earlier session\n"
+    assert json.loads(link.read_text()) == {"ticks": 3} and not link.is_symlink()
+
+
 def test_a_live_log_is_never_replaced_even_with_overwrite(tmp_path, capsys):
     log = tmp_path / "run.csv"
     log.write_text("an earlier session\n")

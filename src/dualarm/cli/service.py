@@ -47,11 +47,37 @@ def jsonable(x):
     return x
 
 
-def write_json(path: str, obj) -> None:
-    """Write ``obj`` as strict JSON (NaN/inf as null)."""
-    with open(path, "w", encoding="utf-8") as f:
-        json.dump(jsonable(obj), f, indent=1, allow_nan=False)
-        f.write("\n")
+def write_json(path: str, obj, *, overwrite: bool) -> bool:
+    """Write ``obj`` as strict JSON (NaN/inf as null) to ``path`` whole or not at all;
+    without ``overwrite`` a file that appeared there since the start is kept and the JSON
+    goes to stderr instead (nothing lost). Returns whether ``path`` was written."""
+    from dualarm._files import write_new, write_text
+
+    text = json.dumps(jsonable(obj), indent=1, allow_nan=False) + "\n"
+    if overwrite:
+        write_text(path, text)
+        return True
+    try:
+        write_new(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+    except FileExistsError:
+        print(f"dualarm: {path} appeared during the run and is not replaced (no "
+              "--overwrite): the JSON follows on stderr", file=sys.stderr)
+        sys.stderr.write(text)
+        return False
+    return True
+
+
+def refuse_json_over(json_file: str, others: dict) -> None:
+    """A CLIError when ``--json-file`` names the same file as one of ``others`` (option
+    -> path or None: the run's log, key file, epoch file, config), with or without
+    ``--overwrite``: the JSON at exit would replace it."""
+    from dualarm._files import same_file
+    from dualarm.cli._common import CLIError
+
+    for opt, p in others.items():
+        if p is not None and same_file(json_file, p):
+            raise CLIError(f"--json-file {json_file} is the same file as {opt} {p}: the "
+                           "JSON at exit would replace it; choose another --json-file")
 
 
 def _keys_arg(path: str | None, arms: tuple[str, ...]):
@@ -247,6 +273,10 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
     if args.json_file:  # refused now, not after the run (the counts would be lost)
         refuse_existing([args.json_file], overwrite=args.overwrite, noun="a JSON file",
                         hint="choose another --json-file")
+        refuse_json_over(args.json_file, {
+            "--log": args.log, "--key-file": args.key_file, "--config": args.config,
+            "--epoch-file": args.epoch_file or (f"{args.key_file}.epochs"
+                                                if args.key_file else None)})
     cfg = load_system_arg(args.config, preset=preset_arg(args))
     require_seven_joints(cfg.system)
     svc = _service_table(cfg)
@@ -268,9 +298,10 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
             if pub is not None:
                 pub.close()
     summary = srv.summary()  # after close: the log counts are final
-    if args.json_file:
-        write_json(args.json_file, summary)
-    return _report_monitor_summary(summary)
+    written = write_json(args.json_file, summary, overwrite=args.overwrite) \
+        if args.json_file else True
+    rc = _report_monitor_summary(summary)
+    return rc if written else max(rc, 1)
 
 
 def _cmd_feed(args: argparse.Namespace) -> int:
@@ -381,6 +412,7 @@ def _cmd_loadtest(args: argparse.Namespace) -> int:
     if json_file:
         refuse_existing([json_file], overwrite=args.overwrite, noun="a JSON file",
                         hint="choose another --json-file")
+        refuse_json_over(json_file, {"--output": args.output})
     out, results = [], {}
     server_args: tuple[str, ...] = ()
     if args.no_kernel_timestamps:
@@ -411,11 +443,11 @@ def _cmd_loadtest(args: argparse.Namespace) -> int:
         print(text, file=sys.stderr)
     else:
         print(text)
-    if json_file:
-        write_json(json_file, results)
     if args.output:
         with open(args.output, "a", encoding="utf-8") as f:
             f.write(text + "\n")
+    if json_file and not write_json(json_file, results, overwrite=args.overwrite):
+        return 1
     return 0
 
 
@@ -462,7 +494,8 @@ def register(subparsers) -> None:
     m.add_argument("--duration", type=positive_arg, metavar="S", help="stop after S seconds")
     add_json_file_arg(m, help="write the final counts as JSON to FILE at exit",
                       aliases=("--stats-json",))
-    add_overwrite_arg(m, help="replace an existing --json-file (a --log is never replaced)")
+    add_overwrite_arg(m, help="replace an existing --json-file (never the --log, key, "
+                              "epoch or config file)")
     m.add_argument("--quiet", action="store_true", help="no status line (datagrams that fail "
                    "authentication are still reported)")
     m.add_argument("--no-kernel-timestamps", action="store_true",
