@@ -79,6 +79,8 @@ def test_bad_configurations_raise_and_leave_no_stale_value(name, skip):
         assert np.isnan(r.distance) and np.isnan(r.clearance)
         assert np.isnan(r.left_point).all() and np.isnan(r.right_point).all()
         assert list(r.pair) == [-1, -1] and list(r.elements) == [-1, -1]
+        # an unknown dc is never read as clear of df
+        assert r.below_threshold is True
     loose = system.distance_query(check_limits=False, skip_checks=skip)
     assert _same(loose(far, ok), system.min_distance(far, ok, check_limits=False))
 

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from dualarm import Arm, DualArmSystem, pair_name, segment_distance
 from dualarm._tolerances import TOL
 from dualarm.distance.segment import segment_distance_reference
-from dualarm.distance.system import ALL_PAIRS, PAPER_PAIRS
+from dualarm.distance.system import ALL_PAIRS, PAPER_PAIRS, DistanceResult
 
 PAPER = DualArmSystem.paper()
 ALL = DualArmSystem.paper(pairs="all")
@@ -139,6 +139,11 @@ def test_scalar_radius_gives_d_minus_2r():
     res = PAPER.min_distance(random_q(rng, PAPER, 100), random_q(rng, PAPER, 100))
     assert np.allclose(res.clearance, res.distance - 2 * PAPER.radius, atol=1e-15)
     assert np.array_equal(res.below_threshold, res.clearance < PAPER.threshold)
+    # a configuration whose dc is not known (NaN) counts as below df, never clear of it
+    unknown = DistanceResult(np.array([np.nan, 0.5]), np.array([np.nan, 0.5]),
+                             np.array([[-1, -1], [0, 0]]), np.zeros((2, 3)),
+                             np.zeros((2, 3)), 0.2)
+    assert unknown.below_threshold.tolist() == [True, False]
 
 
 # -- shapes, broadcasting, batch paths -------------------------------------------------------
@@ -471,6 +476,11 @@ def test_custom_pairs_and_replace():
                   - 1e-12)
     assert s.replace(radius=0.01).pairs == s.pairs
     assert pair_name(2, 2) == "CD – C'D'" and pair_name(0, 3) == "AB – D'E'"
+    # the pair of an unknown result has no name (not the last pair, as -1 would index)
+    assert pair_name(-1, -1) == "" and pair_name(np.int64(1), np.int64(2)) == "BC – C'D'"
+    for bad in ((5, 0), (0, -1), (-1, 0), ("a", 1), (True, 0), (1.0, 1)):
+        with pytest.raises(ValueError, match="segment index 0..3"):
+            pair_name(*bad)
 
 
 # -- one chain representation, one kernel ------------------------------------------------------

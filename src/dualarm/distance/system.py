@@ -40,7 +40,18 @@ PARALLEL_MIN = 4096
 
 
 def pair_name(left_segment: int, right_segment: int) -> str:
-    """Name of a pair of segments, e.g. ``pair_name(2, 2) == "CD – C'D'"``."""
+    """Name of a pair of key segments, e.g. ``pair_name(2, 2) == "CD – C'D'"``.
+
+    Segment indices 0..3 (AB, BC, CD, DE); ``(-1, -1)``, the pair of a result that is not
+    known (a fault tick, a rejected call), has no name: "". Anything else is a
+    ValueError."""
+    n = len(SEGMENTS)
+    if left_segment == -1 and right_segment == -1:
+        return ""
+    for arg, v in (("left_segment", left_segment), ("right_segment", right_segment)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 0 <= v < n:
+            raise ValueError(f"Expected `{arg}` a segment index 0..{n - 1} (or -1 with the "
+                             f"other -1: unknown), got {v!r}")
     ls = SEGMENTS[left_segment]
     rs = SEGMENTS[right_segment]
     return f"{ls} – {rs[0]}'{rs[1]}'"
@@ -101,8 +112,9 @@ class DistanceResult:
 
     @property
     def below_threshold(self) -> np.ndarray:
-        """dc < df, shape (...), bool."""
-        return np.asarray(self.clearance) < self.threshold
+        """dc < df, shape (...), bool; True where dc is not known (NaN): a detection is
+        assumed, never a clearance."""
+        return ~(np.asarray(self.clearance) >= self.threshold)
 
     @property
     def pair_names(self) -> np.ndarray | str:
@@ -218,8 +230,9 @@ class DistanceSample:
 
     @property
     def below_threshold(self) -> bool:
-        """dc < df."""
-        return self.clearance < self.threshold
+        """dc < df; True when dc is not known (NaN, as after a rejected call): a detection
+        is assumed, never a clearance."""
+        return not self.clearance >= self.threshold
 
     def __repr__(self) -> str:
         return (f"DistanceSample(distance={self.distance!r}, clearance={self.clearance!r}, "
