@@ -427,3 +427,45 @@ def test_a_full_log_that_says_safe_below_df_is_not_trusted(tmp_path):
     write_log(tmp_path / "edited.csv", judged, system=SYSTEM)
     r = analyze_session(tmp_path / "edited.csv", None)
     assert "rows say safe with dc below the df in effect" in r["error"]
+
+
+@pytest.mark.parametrize("ext", ["csv", "parquet"])
+def test_a_full_log_is_summarised_as_recorded_only_by_the_system_that_judged_it(tmp_path,
+                                                                                 ext):
+    """A full log whose rows were judged by the paper's system but that records no system
+    (its system line lost) is replayed with the system it is credited to (given, or the
+    default preset), never summarised with the paper's verdicts under another name; a
+    policy given replays a log that records its system too."""
+    from dualarm.analysis.fleet import analyze_session
+    from dualarm.geometry.presets import DEFAULT_PRESET, preset
+    from dualarm.logs import log_system
+
+    rng = np.random.default_rng(11)
+    joints = session(rng, 600)
+    judged = replay(joints, SYSTEM, "paper")
+    write_log(tmp_path / f"paper.{ext}", judged)
+    assert read_log(tmp_path / f"paper.{ext}").system.name == "paper"
+    judged.system = None
+    write_log(tmp_path / f"nosys.{ext}", judged)          # records no system
+    assert read_log(tmp_path / f"nosys.{ext}").system is None
+    default = preset(DEFAULT_PRESET).system
+
+    def reference(system, policy="paper"):
+        acc = Summary(threshold=system.threshold)
+        acc.add(replay(joints, system, policy))
+        return acc.result()
+
+    cases = [("nosys", None, None, default), ("nosys", log_system(default), None, default),
+             ("nosys", log_system(SYSTEM), None, SYSTEM),
+             ("paper", None, "speed-aware", SYSTEM), ("paper", None, None, SYSTEM)]
+    for name, given, policy, judge in cases:
+        r = analyze_session(tmp_path / f"{name}.{ext}", given, policy)
+        ref = reference(judge, policy or "paper")
+        assert r["error"] == "", r
+        assert r["replayed"] is (name == "nosys" or policy is not None), (name, given, policy)
+        assert r["min_dc"] == pytest.approx(ref["min_dc"], abs=2e-6), (name, given, policy)
+        assert r["detected_rows"] == ref["detected_rows"], (name, given, policy)
+    # the paper's and the default's verdicts differ on these rows: the check can fail
+    assert reference(default)["min_dc"] < reference(SYSTEM)["min_dc"] - 0.01
+    assert reference(SYSTEM, "speed-aware")["detected_rows"] != \
+        reference(SYSTEM)["detected_rows"]

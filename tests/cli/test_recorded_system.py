@@ -150,6 +150,43 @@ def test_view_of_the_log_draws_its_recorded_system(sim_log, capsys):
     assert "recorded in motion_I.csv" in capsys.readouterr().out
 
 
+def test_plot_refuses_another_system_on_a_full_log(sim_log, tmp_path, capsys):
+    """plot draws the recorded rows: with another system they would be credited to it
+    (the paper's radii name the default's detections), so it is refused, naming the
+    replay that gives them; the recorded system itself is drawn."""
+    code = main(["plot", str(sim_log), "--out", str(tmp_path / "p"), "--preset", "paper"])
+    err = capsys.readouterr().err
+    assert code == 2 and "plot draws motion_I.csv's rows as recorded" in err
+    assert f"dualarm replay {sim_log} --preset paper --out DIR" in err
+    assert not (tmp_path / "p").exists() or not any((tmp_path / "p").iterdir())
+    assert main(["plot", str(sim_log), "--out", str(tmp_path / "q"), "--preset",
+                 DEFAULT_PRESET]) == 0
+
+
+def test_view_replays_a_full_log_shown_with_another_system_or_policy(sim_log, tmp_path,
+                                                                     capsys):
+    """A full log shown with another system, a policy, or recording none is replayed from
+    its joint angles for the view (the verdicts drawn are those of the system named);
+    with its own system it is shown as recorded."""
+    pytest.importorskip("viser")
+
+    def view(*argv, log=sim_log):
+        assert main(["view", str(log), "--listen", "127.0.0.1:0", "--duration", "0.1",
+                     *argv]) == 0
+        return capsys.readouterr().out
+
+    assert "replayed from its joint angles" not in view()
+    assert "replayed from its joint angles (another system than recorded)" in view(
+        "--preset", "paper")
+    assert "replayed from its joint angles (a policy is given)" in view("--policy",
+                                                                         "hysteresis")
+    bare = read_log(sim_log)
+    bare.system = None
+    write_log(tmp_path / "bare.csv", bare)
+    assert "replayed from its joint angles (bare.csv records no system)" in view(
+        log=tmp_path / "bare.csv")
+
+
 def test_the_default_monitor_fed_the_log_gives_the_simulations_dc(sim_log, tmp_path, capsys):
     """Both arms of the log sent to a monitor started with no system option (the default
     preset), row by row in lockstep: its answers carry the dc of the recording."""

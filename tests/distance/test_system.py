@@ -479,7 +479,7 @@ def test_custom_pairs_and_replace():
     # the pair of an unknown result has no name (not the last pair, as -1 would index)
     assert pair_name(-1, -1) == "" and pair_name(np.int64(1), np.int64(2)) == "BC – C'D'"
     for bad in ((5, 0), (0, -1), (-1, 0), ("a", 1), (True, 0), (1.0, 1)):
-        with pytest.raises(ValueError, match="segment index 0..3"):
+        with pytest.raises(ValueError, match=r"segment index 0\.\.3"):
             pair_name(*bad)
 
 

@@ -5,9 +5,9 @@ directories or glob patterns) with the same streaming code as ``dualarm replay``
 (:func:`dualarm.analysis.replay.replay_stream` and
 :class:`dualarm.analysis.replay.Summary`): a joint-only log is replayed first; a full log
 (with ``dc`` and ``state``, e.g. from ``dualarm replay``, ``simulate`` or the service) is
-summarised as recorded. Each session is judged with the system its log records (the
-default preset when it records none); ``system=`` judges every session with one system
-instead (a full log that records another one is then replayed with it). One Dask task
+summarised as recorded when it records the system and settings it is judged with, else
+replayed. Each session is judged with the system its log records (the default preset
+when it records none); ``system=`` judges every session with one system instead. One Dask task
 per session, on a local cluster of worker processes by default or on a running ``dask.distributed``
 scheduler; each task reads its log chunk by chunk, so a worker's memory does not grow with
 the length of a session. A session that cannot be read is reported by name (its error in
@@ -217,10 +217,11 @@ def analyze_session(path: str | os.PathLike, system=None,
 
     ``system``: None (the system the log records, else
     dualarm.geometry.presets.DEFAULT_PRESET), or a DualArmSystem / dualarm.logs.LogSystem
-    for every log. A log with ``dc`` and ``state`` columns is summarised as recorded
-    (unless it records a system other than ``system``: then it is replayed with it); a
-    joint-only log is replayed with the system and ``policy`` (angles in degrees with
-    ``degrees``); ``policy`` None: the policy the log records
+    for every log. A log with ``dc`` and ``state`` columns is summarised as recorded when
+    it records the system it is judged with and neither ``policy`` nor ``fault_hold`` is
+    given; otherwise (it records no system, or another one, or a policy or hold is given)
+    it is replayed from its joint angles, as a joint-only log is, with the system and
+    ``policy`` (angles in degrees with ``degrees``); ``policy`` None: the policy the log records
     (:attr:`dualarm.logs.LogSystem.monitor`), else "paper"; a name (str): that kind with
     the parameters the log records (:meth:`StiffnessPolicy.with_kind`), else the defaults;
     ``fault_hold`` (s) None: the
@@ -250,9 +251,13 @@ def analyze_session(path: str | os.PathLike, system=None,
                    system_differs=reader.system is not None and judge is not reader.system
                    and judge.digest != reader.system.digest)
         full = "dc" in reader.columns and "state" in reader.columns
-        if full and reader.system is not None and given is not None and \
-                reader.system.digest != given.digest:
-            full = False   # judged with another system than recorded: replay it
+        if full and (reader.system is None or judge.digest != reader.system.digest
+                     or policy is not None or fault_hold is not None):
+            # its rows are not the verdicts of the system and settings it is judged with
+            # (it records none, or another one, or a policy or fault hold is given): its
+            # recorded dc and states would be credited to them; replay it, as `dualarm
+            # replay` does
+            full = False
         if full:
             # a schema log whose rows were never judged (empty state, e.g. write_log of a
             # joint log) is replayed like a joint-only log, not summarised as "no

@@ -351,6 +351,12 @@ def _print_summary(s: dict, system: DualArmSystem, policy: StiffnessPolicy, src,
         print("min dc: no row could be judged (every row is a fault)")
 
 
+def _flag_text(args) -> str:
+    """The system option of the command line as given (``--config F`` / ``--preset N``)."""
+    return (f"--config {args.config}" if args.config is not None
+            else f"--preset {args.preset}" if args.preset is not None else "")
+
+
 def _cmd_plot(args: argparse.Namespace) -> int:
     cfg = load_system_arg(args.config, preset=preset_arg(args))
     try:
@@ -363,7 +369,15 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     if len(log) == 0:
         raise CLIError(f"{args.log}: no rows after the header")
     judge = judging_system(args, cfg, log.system, source=args.log)
-    print(judge.line)
+    if log.system is not None and judge.record.digest != log.system.digest:
+        # the figures draw the recorded rows: their dc and states are the recorded
+        # system's, which the given one's capsules and name would misattribute
+        raise CLIError(f"{judge.line}; plot draws {Path(args.log).name}'s rows as recorded "
+                       "(dc and states of the recorded system): to see them judged with "
+                       f"the given system, replay it (`dualarm replay {args.log} "
+                       f"{_flag_text(args)} --out DIR` writes these figures)")
+    print(judge.line + ("; drawn as recorded (dc is not recomputed)"
+                        if log.system is None else ""))
     from dualarm.plots import FIGURE_NAMES, write_figures
 
     check_out_dir(args.out)

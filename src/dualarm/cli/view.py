@@ -140,7 +140,7 @@ def _replay(args, cfg) -> int:
 
     from dualarm.cli._common import CLIError
     from dualarm.cli._system import judging_system
-    from dualarm.cli.analysis import policy_arg, replay_settings
+    from dualarm.cli.analysis import policy_arg, policy_given, replay_settings
     from dualarm.logs import LogFormatError
     from dualarm.view.frames import LogFrames
     from dualarm.view.page import WINDOW
@@ -156,6 +156,21 @@ def _replay(args, cfg) -> int:
         _say(judge.line)
         if len(rec) == 0:
             raise LogFormatError(f"{args.log}: no rows after the header")
+        live = "held" in rec.present   # a live log of the monitor (its fault hold)
+        if "dc" in rec.present:
+            # a full log is shown as recorded only when its rows are the verdicts of the
+            # system and policy it is shown with; else it is replayed from its angles
+            name = Path(args.log).name
+            why = (f"{name} records no system" if rec.system is None else
+                   "another system than recorded" if judge.record.digest
+                   != rec.system.digest else
+                   "a policy is given" if policy_given(args, cfg) else "")
+            if why:
+                from dualarm.logs import REPLAY_COLUMNS
+
+                _say(f"{name} is a full log; replayed from its joint angles ({why}), not "
+                     "shown as recorded")
+                rec.present = tuple(c for c in rec.present if c in REPLAY_COLUMNS)
         if "dc" not in rec.present:
             missing = [c for c in ("t", *(f"q_{s}_{i}" for s in ("left", "right")
                                           for i in range(1, 8))) if c not in rec.present]
@@ -169,7 +184,7 @@ def _replay(args, cfg) -> int:
                 rec.q_right = np.radians(rec.q_right)
         if "dc" not in rec.present:   # replayed: with the settings the log records, if any
             st = replay_settings(args, cfg, rec.system, args.log,
-                                 live_log="held" in rec.present)
+                                 live_log=live)
             _say(f"policy {st.policy.kind}" + (f" ({st.policy_why})" if st.policy_why else "")
                  + f", fault hold {st.fault_hold:g} s"
                  + (f" ({st.fault_hold_why})" if st.fault_hold_why else ""))
