@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import math
+from pathlib import Path
 
 import pytest
 
@@ -150,3 +151,57 @@ def test_quick_campaign_on_the_iiwa14_meshes(tmp_path):
         assert r["min_clearance_m"] >= r["dc_min_m"] - 1e-9
     assert "system: preset iiwa14; contact geometry: meshes" in (tmp_path /
                                                                    "campaign.md").read_text()
+
+
+
+def _stat(pid) -> list[str] | None:
+    """The fields of /proc/PID/stat after the command (state, ppid, ...), None if gone."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
+def test_the_workers_end_with_the_campaign_when_it_is_terminated(tmp_path):
+    """SIGTERM (as `timeout` or systemd send it) to a campaign of 2 workers: the workers
+    end with it, none simulates on as an orphan."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    kids: list[int] = []
+    proc = subprocess.Popen([sys.executable, "-m", "dualarm", "campaign", "--quick", "--jobs",
+                             "2", "--out", str(tmp_path), "--quiet", "--no-figures"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+    def children() -> list[int]:
+        return [int(d.name) for d in Path("/proc").iterdir() if d.name.isdigit()
+                and (f := _stat(d.name)) is not None and int(f[1]) == proc.pid]
+
+    def alive(pid) -> bool:
+        f = _stat(pid)
+        return f is not None and f[0] != "Z"
+
+    try:
+        deadline = time.monotonic() + 120
+        while len(kids) < 2 and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.2)
+            kids = children()
+        assert len(kids) >= 2, "the campaign's workers did not start"
+        time.sleep(1.0)   # past their initializer: simulating
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=60)
+        deadline = time.monotonic() + 30
+        while any(alive(k) for k in kids) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        left = [k for k in kids if alive(k)]
+        assert not left, f"workers {left} outlived the terminated campaign"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        for k in kids:   # a failure here leaves no orphans behind
+            if alive(k):
+                os.kill(k, signal.SIGKILL)

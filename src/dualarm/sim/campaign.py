@@ -231,6 +231,34 @@ def _fmt_cell(v) -> str:
     return str(v)
 
 
+def _die_with_parent(parent: int) -> None:
+    """Initializer of a campaign worker: it ends when the campaign's process does, however
+    that ends (SIGTERM from `timeout` or systemd, SIGKILL), instead of simulating on as an
+    orphan. Linux: the kernel's parent-death signal; elsewhere a thread that watches the
+    parent."""
+    import signal
+
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        PR_SET_PDEATHSIG = 1
+        ok = libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        ok = False
+    if os.getppid() != parent:   # the parent ended before the signal was set
+        os._exit(1)
+    if not ok:
+        import threading
+
+        def watch() -> None:
+            while os.getppid() == parent:
+                time.sleep(0.5)
+            os._exit(1)
+
+        threading.Thread(target=watch, daemon=True).start()
+
+
 def _progress(done: int, total: int, t0: float) -> None:
     el = time.perf_counter() - t0
     n = int(30 * done / total) if total else 30
@@ -323,7 +351,9 @@ def run_campaign(out: str | os.PathLike, grid: Grid = GRID, *, jobs: int | None 
         import multiprocessing as mp
 
         ctx = mp.get_context("spawn")  # no fork of a process holding MuJoCo/numba state
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as ex:
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx,
+                                 initializer=_die_with_parent,
+                                 initargs=(os.getpid(),)) as ex:
             # longest first (nominal runs), so the pool does not end on one long run
             order = sorted(range(len(specs)), key=lambda k: -specs[k].duration)
             futs = {ex.submit(run_one, specs[k]): k for k in order}
