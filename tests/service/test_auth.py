@@ -278,7 +278,7 @@ def test_keys_never_reach_the_log_the_stats_or_the_console(tmp_path, capfd):
         srv.close()
     from dualarm.cli.service import write_json
 
-    write_json(str(tmp_path / "stats.json"), srv.summary())
+    write_json(str(tmp_path / "stats.json"), srv.summary(), overwrite=False)
     out = capfd.readouterr()
     blobs = [out.out, out.err, (tmp_path / "k.csv").read_text(),
              (tmp_path / "stats.json").read_text()]

@@ -580,3 +580,107 @@ def test_joint_states_outside_the_limits_give_a_line_naming_sender_and_joint():
     assert out is not None and out.result.state == "fault"   # the right arm is missing
     assert not eng.limit_drops.pending
     assert eng.auth_failures.total == 0
+
+
+
+QL_FAR = (-0.3, 0.1, 0.2, -0.5, 0.0, 0.2, 0.0)   # a second controller's pose of the left arm
+A, B = ("10.0.0.7", 4000), ("10.0.0.8", 4000)
+
+
+def _feed(eng, sends):
+    """Drive the engine one datagram of the left arm per 1 ms step (``sends``: (addr,
+    seq, epoch, q) each), the right arm's every second step. Returns (the ticks as
+    (step, state, fault, q_left), the step at which the left arm's conflict began)."""
+    ticks, began, rseq = [], None, 0
+    for k, (addr, seq, epoch, q) in enumerate(sends):
+        now = (k + 1) * MS
+        outs = [eng.on_datagram(P.encode_joint_state(arm="left", seq=seq, epoch=epoch,
+                                                     t=now * 1e-9, q=q, key=KEYS), now, addr)]
+        if began is None and eng.counts()["sender_conflicts"]["left"]:
+            began = k
+        if k % 2 == 0:
+            rseq += 1
+            outs.append(eng.on_datagram(P.encode_joint_state(
+                arm="right", seq=rseq, epoch=1, t=now * 1e-9, q=QR, key=KEYS), now + 1,
+                ("10.0.0.9", 5000)))
+        ticks += [(k, o.result.state, o.result.fault, tuple(o.row.q_left)) for o in outs
+                  if o is not None]
+    return ticks, began
+
+
+@pytest.mark.parametrize("how", ["lockstep", "interleaved", "lower_epoch", "higher_epoch"])
+def test_two_senders_for_one_arm_are_never_judged_alternately(how):
+    """Two controllers for the left arm (its key, a second program started by mistake),
+    sending alternately: in step with the same epoch and seq, interleaved seqs, a lower
+    epoch, a higher epoch (started later: taken for a restart until the first keeps
+    sending). Once the second sender is known (3 of its joint states) neither is judged:
+    the arm is stale (a fault) while both send; before that the same-epoch second pose is
+    never judged."""
+    from dualarm.service.engine import CONFLICT_COUNT
+
+    eng = engine()
+    sends = []
+    for k in range(300):
+        if how == "higher_epoch" and k < 50:
+            sends.append((A, k + 1, 1, QL))
+            continue
+        a_seq, b_seq, b_epoch = {"lockstep": (k + 1, k + 1, 1),
+                                 "interleaved": (2 * k + 1, 2 * k + 2, 1),
+                                 "lower_epoch": (k + 1, k + 1, 0),
+                                 "higher_epoch": (k + 1, k + 1, 2)}[how]
+        sends += [(A, a_seq, 1, QL), (B, b_seq, b_epoch, QL_FAR)]
+    ticks, began = _feed(eng, sends)
+    assert began is not None
+    judged = [t for t in ticks if t[2] == ""]
+    assert judged and judged[0][3] == QL
+    after = [t for t in judged if t[0] > began + 5]     # 5 ms: the watchdog timeout
+    assert after == [], "the arm was judged during the conflict"
+    if how != "higher_epoch":   # the second pose of the same epoch or a lower one: never
+        assert all(t[3] == QL for t in judged)
+        assert began <= 2 * CONFLICT_COUNT
+    else:   # judged as a restart until the first sender was heard 3 times more
+        assert began <= 100 + 2 * CONFLICT_COUNT
+    stale = [t for t in ticks if t[0] > began + 5]
+    assert stale and all(t[1] == "fault" and t[2] == "stale_left" for t in stale)
+    c = eng.counts()
+    assert c["sender_conflicts"] == {"left": 1, "right": 0} and c["unjudged"]["left"] > 100
+    # the accepted joint states not judged are named on the console, with the other sender
+    lines = eng.sender_conflicts.lines(10**12, final=True)
+    assert lines and all(ln.startswith("TWO SENDERS: ") and "claiming the left arm" in ln
+                         and " not judged: the arm has another sender beside 10.0.0." in ln
+                         for ln in lines)
+
+
+def test_a_restart_with_stray_datagrams_is_no_conflict_and_a_new_sender_is_judged_after():
+    """A controller restarted on a new socket (new epoch) while 2 datagrams of its old
+    process arrive late: judged at once, no conflict. After a conflict, the arm is judged
+    again only when its senders were silent for the window, from the next sender."""
+    from dualarm.service.engine import CONFLICT_WINDOW_NS
+
+    eng = engine()
+    C = ("10.0.0.7", 4001)
+    sends = [(A, k + 1, 1, QL) for k in range(20)]
+    sends += [(C, 1, 2, QL_FAR), (A, 21, 1, QL), (C, 2, 2, QL_FAR), (A, 22, 1, QL)]
+    sends += [(C, k + 3, 2, QL_FAR) for k in range(20)]
+    ticks, began = _feed(eng, sends)
+    assert began is None and eng.counts()["unjudged"]["left"] == 0
+    assert ticks[-1][2] == "" and ticks[-1][3] == QL_FAR
+    # a conflict, then both silent for the window: the next sender is judged
+    eng = engine()
+    sends = [(A, k + 1, 1, QL) for k in range(10)]
+    sends += [s for k in range(10) for s in ((A, 11 + k, 1, QL), (B, 11 + k, 1, QL_FAR))]
+    ticks, began = _feed(eng, sends)
+    assert began is not None
+    t = (len(sends) + 1) * MS + CONFLICT_WINDOW_NS
+    out = eng.on_datagram(P.encode_joint_state(arm="left", seq=1, epoch=5, t=1.0, q=QL,
+                                               key=KEYS), t, C)
+    assert out is not None and tuple(out.row.q_left) == QL
+    # a suspect that keeps sending keeps the arm unjudged, whoever else is left
+    eng2 = engine()
+    _feed(eng2, sends)
+    t = (len(sends) + 1) * MS
+    for k in range(2000):   # the second controller alone, 2 s after the first went silent
+        t += MS
+        out = eng2.on_datagram(P.encode_joint_state(arm="left", seq=100 + k, epoch=1,
+                                                    t=t * 1e-9, q=QL_FAR, key=KEYS), t, B)
+        assert out is None

@@ -15,6 +15,11 @@ socket or a file, so the watchdog and fault logic is tested deterministically
 (tests/service/test_engine.py). :class:`dualarm.service.server.MonitorServer` is the thin
 socket shell around it.
 
+Two senders for one arm (docs/reference/protocol.md, *Two senders for one arm*): a joint
+state from another sender than the arm's in the arm's epoch is not judged; a sender that
+sends 3 for the arm within :data:`CONFLICT_WINDOW_NS` starts a conflict, and no joint
+state of the arm is judged while a sender of it sent within that window.
+
 Watchdog rules (docs/reference/protocol.md, *Timing, ticks and the watchdog*): an arm never heard
 gives ``missing_<arm>``; an arm whose last *accepted* datagram arrived more than
 ``timeout`` before the tick's instant gives ``stale_<arm>`` (checked in the order
@@ -43,6 +48,7 @@ from dualarm.distance.system import DualArmSystem
 from dualarm.monitor import FAULTS, CollisionMonitor, StiffnessPolicy
 from dualarm.service import protocol as P
 from dualarm.service.logrow import LogRow
+from dualarm.service.receiver import sender_text
 
 __all__ = ["Engine", "LatencyHistogram", "TickOutput"]
 
@@ -62,6 +68,14 @@ _Q1 = _Q0 + 7 * 8
 _COPY_Q_BYTES = sys.byteorder == "little"
 #: Drops of a joint state out of sequence for its arm (checked for a second sender).
 _SEQUENCE_DROPS = frozenset(("old", "duplicate", "old_epoch"))
+#: Two senders for one arm (docs/reference/protocol.md, *Two senders for one arm*): a
+#: sender other than the arm's that sent this many joint states for it (accepted or out of
+#: sequence) within the window is a second controller, not the stray datagrams of a
+#: restarted one; the senders of a conflict stay suspects while either sent within the
+#: window.
+CONFLICT_COUNT = 3
+CONFLICT_WINDOW_NS = 1_000_000_000
+_MAX_SENDERS = 8   # senders tracked per arm (a flood of addresses cannot grow memory)
 
 
 class LatencyHistogram:
@@ -166,8 +180,8 @@ class TickOutput(NamedTuple):
 
 
 class _Arm:
-    __slots__ = ("addr", "arrival_ns", "heard", "msg", "q", "qbuf", "qbytes", "sent", "seq",
-                 "unusable_ns")
+    __slots__ = ("addr", "arrival_ns", "conflicts", "heard", "msg", "others", "q", "qbuf",
+                 "qbytes", "sent", "seq", "suspects", "unjudged", "unusable_ns")
 
     def __init__(self) -> None:
         self.msg: P.JointState | None = None
@@ -184,6 +198,12 @@ class _Arm:
         #: float64 (7,) over ``raw``; ``qbytes`` writes its bytes
         self.qbuf = np.frombuffer(raw, dtype=np.float64)
         self.qbytes = memoryview(raw)
+        #: senders other than ``addr`` heard for this arm: addr -> [count, last ns]
+        self.others: dict = {}
+        #: the senders of a conflict: addr -> last ns (none judged while any is recent)
+        self.suspects: dict = {}
+        self.conflicts = 0    # conflicts begun
+        self.unjudged = 0     # accepted joint states not judged for a conflict
 
 
 class Engine:
@@ -246,9 +266,11 @@ class Engine:
         #: Senders whose joint states were out of sequence for an arm accepted from another
         #: sender (lines for the console: two controllers for one arm).
         self.arm_conflicts = P.ArmConflicts()
+        #: Senders whose joint states were not judged: their arm has two senders.
+        self.sender_conflicts = P.SenderConflicts()
         #: The console reports above, in the order their lines are printed.
         self.sender_reports = (self.auth_failures, self.limit_drops, self.nonfinite_drops,
-                               self.arm_conflicts)
+                               self.arm_conflicts, self.sender_conflicts)
         self._arms = {"left": _Arm(), "right": _Arm()}
         self._L, self._R = self._arms["left"], self._arms["right"]
         self._accept = self.receiver.accept
@@ -285,6 +307,17 @@ class Engine:
             # buffer for the monitor (no conversion there)
             arm = msg.arm
             a = self._L if arm == "left" else self._R
+            if addr is not None and a.addr is not None and (a.suspects or addr != a.addr):
+                # another sender than the arm's: a second controller (not judged), or a
+                # restart (a new epoch: judged, the arm's sender from now on)
+                conflict = self._second_sender(a, addr, now_ns)
+                if conflict or msg.epoch == a.msg.epoch:
+                    a.unjudged += 1
+                    a.unusable_ns = now_ns
+                    if conflict:
+                        self.sender_conflicts.note(addr, data[6], now_ns,
+                                                   _others(a.suspects, addr))
+                    return None
             a.msg = msg
             a.arrival_ns = now_ns
             a.addr = addr
@@ -302,9 +335,44 @@ class Engine:
         elif msg.reason == "nonfinite":
             self.nonfinite_drops.note(addr, data[6], now_ns)
         elif msg.reason in _SEQUENCE_DROPS and data[6] in (0, 1):
-            self.arm_conflicts.note_conflict(addr, data[6], now_ns,
-                                             (self._L if data[6] == 0 else self._R).addr)
+            a = self._L if data[6] == 0 else self._R
+            self.arm_conflicts.note_conflict(addr, data[6], now_ns, a.addr)
+            if addr is not None and a.addr is not None and (a.suspects or addr != a.addr):
+                self._second_sender(a, addr, now_ns)
         return None
+
+    def _second_sender(self, a: _Arm, addr, now_ns: int) -> bool:
+        """A joint state for arm ``a`` (accepted or out of sequence) from ``addr``, another
+        sender than the arm's or during a conflict: whether the arm is in conflict (two
+        senders: none of its joint states judged)."""
+        W = CONFLICT_WINDOW_NS
+        sus = a.suspects
+        if sus:
+            for k in [k for k, t in sus.items() if now_ns - t >= W]:
+                del sus[k]
+            if sus:
+                if addr in sus or len(sus) < _MAX_SENDERS:
+                    sus[addr] = now_ns
+                return True
+        if addr == a.addr:
+            return False
+        others = a.others
+        e = others.get(addr)
+        if e is None or now_ns - e[1] >= W:
+            if e is None and len(others) >= _MAX_SENDERS:
+                for k in [k for k, v in others.items() if now_ns - v[1] >= W]:
+                    del others[k]
+                if len(others) >= _MAX_SENDERS:
+                    del others[min(others, key=lambda k: others[k][1])]
+            e = others[addr] = [0, now_ns]
+        e[0] += 1
+        e[1] = now_ns
+        if e[0] < CONFLICT_COUNT:
+            return False
+        a.suspects = {addr: now_ns, a.addr: now_ns}
+        others.clear()
+        a.conflicts += 1
+        return True
 
     def on_joint_state(self, msg: P.JointState, now_ns: int, addr=None) -> TickOutput:
         """One tick for an accepted JointState that arrived at ``now_ns``, from ``addr``."""
@@ -569,9 +637,16 @@ class Engine:
             "fault_episodes": {k: v for k, v in self.fault_episodes.items() if v},
             "held_ticks": self.held_ticks,
             "late_arrivals": self.late_arrivals,
+            "sender_conflicts": {k: a.conflicts for k, a in self._arms.items()},
+            "unjudged": {k: a.unjudged for k, a in self._arms.items()},
             "transitions": [list(x) for x in self.transitions[:200]],
             "latency_us": self.latency.percentiles(),
         }
+
+
+def _others(suspects: dict, addr) -> str:
+    """The senders of a conflict other than ``addr``, for the console line."""
+    return ", ".join(sender_text(k) for k in suspects if k != addr)
 
 
 def _force(v) -> tuple[float, float, float]:

@@ -13,7 +13,7 @@ re-exports the four modules that implement it:
   monitor's :class:`EpochFile`);
 * :mod:`dualarm.service.receiver`: the receiver's state (:class:`JointStateReceiver`,
   :class:`AuthFailures`, :class:`LimitDrops`, :class:`NonfiniteDrops`,
-  :class:`ArmConflicts`).
+  :class:`ArmConflicts`, :class:`SenderConflicts`).
 
 None of them imports numba or the monitor: ``import dualarm.service.protocol`` and
 ``from dualarm.service import Client`` are what a robot-side Python program needs.
@@ -37,6 +37,7 @@ from dualarm.service.receiver import (
     JointStateReceiver,
     LimitDrops,
     NonfiniteDrops,
+    SenderConflicts,
 )
 from dualarm.service.wire import (
     ARMS,
@@ -102,6 +103,7 @@ __all__ = [
     "JointStateReceiver",
     "LimitDrops",
     "NonfiniteDrops",
+    "SenderConflicts",
     "StateCommand",
     "TickVerdict",
     "decode",

@@ -28,7 +28,7 @@ from dualarm.service.wire import (
 )
 
 __all__ = ["ArmConflicts", "AuthFailures", "JointStateReceiver", "LimitDrops",
-           "NonfiniteDrops", "SenderReports"]
+           "NonfiniteDrops", "SenderConflicts", "SenderReports", "sender_text"]
 
 
 @dataclass
@@ -245,7 +245,7 @@ class SenderReports:
             if not final and s[2] is not None and now_ns - s[2] < self._interval_ns:
                 waiting = True
                 continue
-            who = _sender(addr)
+            who = sender_text(addr)
             what = (f"claiming the {ARMS[arm]} arm" if 0 <= arm < len(ARMS)
                     else f"with arm byte {arm}" if arm >= 0 else "")
             out.append(self._line(f"{who} {what}".strip(), s[0], s[1], s[3]))
@@ -279,7 +279,7 @@ class ArmConflicts(SenderReports):
         """Count one datagram from ``addr`` out of sequence for the arm ``arm_byte`` that
         is accepted from ``accepted`` (an address), when they differ."""
         if addr is not None and accepted is not None and addr != accepted:
-            self.note(addr, arm_byte, now_ns, _sender(accepted))
+            self.note(addr, arm_byte, now_ns, sender_text(accepted))
 
     def _line(self, sender: str, n: int, total: int, detail: str) -> str:
         other = f" while the arm is accepted from {detail}" if detail else ""
@@ -287,6 +287,19 @@ class ArmConflicts(SenderReports):
                 f"of sequence for that arm{other}: two controllers for one arm, late "
                 "datagrams of a restarted controller, or a recording played at the "
                 "monitor? They are dropped")
+
+
+class SenderConflicts(SenderReports):
+    """Joint states not judged because their arm has two senders (:class:`Engine`'s rule,
+    docs/reference/protocol.md, *Two senders for one arm*), by sender, as rate-limited
+    console lines (:class:`SenderReports`)."""
+
+    def _line(self, sender: str, n: int, total: int, detail: str) -> str:
+        other = f" beside {detail}" if detail else ""
+        return (f"TWO SENDERS: {n} joint state(s) from {sender} ({total} in all) not "
+                f"judged: the arm has another sender{other}, so neither is trusted and the "
+                "arm is stale (a fault) until both have been silent for 1 s; stop the "
+                "wrong one, then restart the arm's controller")
 
 
 class NonfiniteDrops(SenderReports):
@@ -314,7 +327,8 @@ class LimitDrops(SenderReports):
                 "stale (a fault) until its angles are within the limits")
 
 
-def _sender(addr) -> str:
+def sender_text(addr) -> str:
+    """A sender's address as the console lines write it (``host:port``, ``[v6]:port``)."""
     if isinstance(addr, tuple) and len(addr) >= 2:
         h, p = addr[0], addr[1]
         return f"[{h}]:{p}" if ":" in str(h) else f"{h}:{p}"
