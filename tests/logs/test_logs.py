@@ -402,6 +402,40 @@ def test_joint_only_parquet(tmp_path):
     assert np.isnan(back.dc).all() and list(back.state) == [""] * 20
 
 
+def test_extra_parquet_columns_of_any_plain_type_are_kept_as_text_as_in_a_csv(tmp_path):
+    """A third-party Parquet log with extra numeric columns (efforts, a sequence number, a
+    flag) is read as its CSV is: the extras kept as text, the schema columns checked; a
+    nested extra column (a list) has no text form and is refused by name."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    cols = {c: pa.array([0.0, 0.001, 0.002]) if c == "t" else pa.array([0.1, 0.2, 0.3])
+            for c in REPLAY_COLUMNS}
+    cols["effort"] = pa.array([1.5, -2.0, None])
+    cols["seq"] = pa.array([7, 8, 9], type=pa.int32())
+    cols["ok"] = pa.array([True, False, True])
+    cols["DC"] = pa.array([0.3, 0.2, 0.1])   # a renamed dc: an extra, as in a CSV
+    pq.write_table(pa.table(cols), tmp_path / "x.parquet")
+    back = read_log(tmp_path / "x.parquet")
+    assert back.present == (*REPLAY_COLUMNS, "effort", "seq", "ok", "DC")
+    assert {k: list(v) for k, v in back.extra.items()} == {
+        "effort": ["1.5", "-2", ""], "seq": ["7", "8", "9"], "ok": ["true", "false", "true"],
+        "DC": ["0.3", "0.2", "0.1"]}
+    np.testing.assert_array_equal(back.q_left, np.repeat([[0.1], [0.2], [0.3]], 7, axis=1))
+    cols["effort"] = pa.array([[1.0], [2.0], []])
+    pq.write_table(pa.table(cols), tmp_path / "nested.parquet")
+    with pytest.raises(LogFormatError, match=r"nested\.parquet: column 'effort' has type "
+                       r"list<.*double>, expected a type with a text form"):
+        read_log(tmp_path / "nested.parquet")
+    # a schema text column stays text
+    del cols["effort"]
+    cols["state"] = pa.array([1.0, 2.0, 3.0])
+    pq.write_table(pa.table(cols), tmp_path / "state.parquet")
+    with pytest.raises(LogFormatError, match=r"column 'state' has type double, expected a "
+                       "string"):
+        read_log(tmp_path / "state.parquet")
+
+
 def test_parquet_wrong_schema_is_one_line(tmp_path):
     import pyarrow as pa
     import pyarrow.parquet as pq

@@ -19,7 +19,14 @@ from pathlib import Path
 import numpy as np
 
 from dualarm.logs import _arrow
-from dualarm.logs.schema import COMMAND_COLUMNS, NUMERIC, UNITS, LogFormatError
+from dualarm.logs.schema import (
+    COMMAND_COLUMNS,
+    LINK_PAIR,
+    NUMERIC,
+    TEXT_COLUMNS,
+    UNITS,
+    LogFormatError,
+)
 from dualarm.logs.system import SYSTEM_KEY, LogSystem, looks_like_system, parse_log_system
 from dualarm.logs.table import (
     Log,
@@ -226,9 +233,13 @@ def _check_types(path: Path, schema) -> None:
             if f.name in COMMAND_COLUMNS:  # the simulation wrote them as text before
                 ok = ok or is_text_type(pa, t)
             want = "a float64 number"
-        else:
+        elif f.name in TEXT_COLUMNS or f.name == LINK_PAIR:
             ok = is_text_type(pa, t)
             want = "a string"
+        else:   # an extra column: kept as text, as a CSV's; any type that has a text form
+            ok = not (pa.types.is_nested(t) or pa.types.is_binary(t)
+                      or pa.types.is_large_binary(t) or pa.types.is_fixed_size_binary(t))
+            want = "a type with a text form (number, string, boolean, time)"
         if not ok:
             raise LogFormatError(f"{path}: column {f.name!r} has type {t}, expected "
                                  f"{want} (docs/reference/logs.md)")

@@ -441,8 +441,8 @@ def log_from_arrow(batch, header: tuple[str, ...], *, trim: bool, where) -> Log:
                 col = col.cast(pa.float64())
             num[c] = np.array(col.to_numpy(zero_copy_only=False), dtype=np.float64)  # null: NaN
         else:
-            if pa.types.is_dictionary(col.type):
-                col = col.cast(pa.string())
+            if pa.types.is_dictionary(col.type) or not is_text_type(pa, col.type):
+                col = col.cast(pa.string())   # an extra column of numbers: kept as text
             enc = col.fill_null("").dictionary_encode()
             codes = np.asarray(enc.indices, dtype=np.int64)
             words = [str(w) for w in enc.dictionary.to_pylist()]
