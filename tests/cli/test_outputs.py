@@ -459,3 +459,23 @@ def test_analyze_names_a_folder_or_pattern_that_matches_no_log(tmp_path, capsys)
     assert f"note: {empty} matches no session log" in out
     assert "none*.csv matches no session log" in out
     assert "2 of 3 PATHS match no session log" in err
+
+
+def test_a_monitor_log_without_its_header_is_an_exit_1_not_a_clean_run(tmp_path, capsys):
+    """A disk full at the start: no tick was lost (none came), but the header could not be
+    written, so the log is no readable log: the summary says so and the status is 1."""
+    from dualarm.cli.service import _report_monitor_summary
+
+    empty = tmp_path / "run.csv"
+    empty.write_bytes(b"")
+    summary = {"latency_us": {"p50": None, "p99": None, "max": None}, "drops": {},
+               "duration_s": 1.0, "received": 0, "ticks": 0, "faults": {},
+               "log": {"path": str(empty), "queued": 0, "written": 0, "not_logged": 0,
+                       "error": "OSError: [Errno 28] No space left on device"}}
+    assert _report_monitor_summary(summary) == 1
+    assert "is empty: its header could not be written" in capsys.readouterr().err
+    empty.write_text("t,q_left_1\n")   # the header written once space was freed
+    assert _report_monitor_summary(summary) == 0
+    summary["log"]["error"] = ""
+    empty.write_bytes(b"")
+    assert _report_monitor_summary(summary) == 0

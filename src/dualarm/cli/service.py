@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 
 __all__ = ["parse_hostport", "register"]
@@ -256,6 +257,16 @@ def _report_monitor_summary(summary: dict) -> int:
         print(f"dualarm monitor: WARNING: {log['queued'] - log['written']} ticks are NOT in "
               f"the log {log['path']}", file=sys.stderr)
         return 1
+    if log and log.get("error"):   # every tick written, but is the header there?
+        try:
+            empty = os.path.getsize(log["path"]) == 0
+        except OSError:
+            empty = True
+        if empty:
+            print(f"dualarm monitor: WARNING: the log {log['path']} is empty: its header "
+                  f"could not be written ({log['error']}), so it is not a readable log",
+                  file=sys.stderr)
+            return 1
     return 0
 
 
