@@ -465,6 +465,10 @@ def test_a_full_log_is_summarised_as_recorded_only_by_the_system_that_judged_it(
         assert r["replayed"] is (name == "nosys" or policy is not None), (name, given, policy)
         assert r["min_dc"] == pytest.approx(ref["min_dc"], abs=2e-6), (name, given, policy)
         assert r["detected_rows"] == ref["detected_rows"], (name, given, policy)
+    # --degrees re-reads the angles, as `dualarm replay --degrees` does: replayed, and the
+    # radians it finds named
+    r = analyze_session(tmp_path / f"paper.{ext}", None, degrees=True)
+    assert r["replayed"] and r["probably_radians"]
     # the paper's and the default's verdicts differ on these rows: the check can fail
     assert reference(default)["min_dc"] < reference(SYSTEM)["min_dc"] - 0.01
     assert reference(SYSTEM, "speed-aware")["detected_rows"] != \

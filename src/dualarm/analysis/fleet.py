@@ -218,8 +218,8 @@ def analyze_session(path: str | os.PathLike, system=None,
     ``system``: None (the system the log records, else
     dualarm.geometry.presets.DEFAULT_PRESET), or a DualArmSystem / dualarm.logs.LogSystem
     for every log. A log with ``dc`` and ``state`` columns is summarised as recorded when
-    it records the system it is judged with and neither ``policy`` nor ``fault_hold`` is
-    given; otherwise (it records no system, or another one, or a policy or hold is given)
+    it records the system it is judged with and no ``policy``, ``fault_hold`` or
+    ``degrees`` is given; otherwise (it records no system, or another one, or one of them)
     it is replayed from its joint angles, as a joint-only log is, with the system and
     ``policy`` (angles in degrees with ``degrees``); ``policy`` None: the policy the log records
     (:attr:`dualarm.logs.LogSystem.monitor`), else "paper"; a name (str): that kind with
@@ -252,11 +252,11 @@ def analyze_session(path: str | os.PathLike, system=None,
                    and judge.digest != reader.system.digest)
         full = "dc" in reader.columns and "state" in reader.columns
         if full and (reader.system is None or judge.digest != reader.system.digest
-                     or policy is not None or fault_hold is not None):
+                     or policy is not None or fault_hold is not None or degrees):
             # its rows are not the verdicts of the system and settings it is judged with
-            # (it records none, or another one, or a policy or fault hold is given): its
-            # recorded dc and states would be credited to them; replay it, as `dualarm
-            # replay` does
+            # (it records none, or another one, or a policy, fault hold or degrees is
+            # given): its recorded dc and states would be credited to them; replay it, as
+            # `dualarm replay` does
             full = False
         if full:
             # a schema log whose rows were never judged (empty state, e.g. write_log of a
