@@ -306,9 +306,29 @@ def _empty_f(n: int = 0) -> np.ndarray:
 
 @dataclass(frozen=True)
 class MonitorTrace:
-    """The monitor over a recording: arrays of shape (n,) (pair, elements: (n, 2), points
-    and forces: (n, 3)). ``pair`` is in key segments, ``elements`` in the model's own terms
-    (see TickResult)."""
+    """The monitor over a recording, one row per tick (see TickResult for each field).
+
+    Attributes
+    ----------
+    t : ndarray, shape (n,), s
+    distance, clearance : ndarray, shape (n,), m
+        d and dc; NaN where they could not be computed.
+    pair : ndarray, shape (n, 2), int
+        The closest key segments (left, right), (-1, -1) where unknown.
+    state, fault : ndarray, shape (n,), int
+        Codes into :data:`STATES` and :data:`FAULTS` (``state_names``, ``fault_names``).
+    stiffness_left, stiffness_right : ndarray, shape (n,), N/m
+    left_point, right_point : ndarray, shape (n, 3), m, O_base
+        The witness points of the closest pair.
+    threshold : ndarray, shape (n,), m
+        The df in effect.
+    force_left, force_right : ndarray, shape (n, 3), N, O_base
+        The repulsion forces (zeros for a policy without one).
+    held : ndarray, shape (n,), bool
+        The row is in the fault hold.
+    elements : ndarray, shape (n, 2), int, or None
+        The closest pair in the model's own terms (links of a per-link system).
+    """
 
     t: np.ndarray
     distance: np.ndarray
