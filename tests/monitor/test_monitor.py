@@ -543,6 +543,12 @@ def test_the_speed_aware_threshold_of_an_unknown_speed_is_an_error():
     for v in (math.nan, math.inf):
         with pytest.raises(ValueError, match="finite `closing_speed`"):
             pol.threshold(0.2, v)
+    # a df that cannot detect (NaN: dc < NaN is never true; 0 or below) is refused by every
+    # policy, not returned as a threshold
+    for p in (pol, StiffnessPolicy("paper")):
+        for df in (math.nan, math.inf, 0.0, -1.0):
+            with pytest.raises(ValueError, match="`df` a finite threshold > 0 m"):
+                p.threshold(df, 0.1)
 
 
 def test_a_system_that_cannot_protect_is_refused_unless_waived():

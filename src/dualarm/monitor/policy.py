@@ -224,14 +224,18 @@ class StiffnessPolicy:
         ``df + reaction_time * v + v**2 / (2 * brake_decel) + margin`` with
         v = max(closing_speed, 0) m/s; for policies without it: df. A closing speed that is
         not finite is a ValueError: an unknown speed has no threshold (the monitor then
-        uses the rate of fall of dc between ticks).
+        uses the rate of fall of dc between ticks); so is a df that is not a finite number
+        > 0 m (``dc < NaN`` never detects).
         """
+        d = float(df)
+        if not (math.isfinite(d) and d > 0.0):
+            raise ValueError(f"Expected `df` a finite threshold > 0 m, got {df!r}")
         if "speed_aware" not in self.features:
-            return float(df)
+            return d
         if not math.isfinite(float(closing_speed)):
             raise ValueError(f"Expected a finite `closing_speed` (m/s), got {closing_speed!r}")
         v = max(float(closing_speed), 0.0)
-        return float(df + self.reaction_time * v + v * v / (2.0 * self.brake_decel)
+        return float(d + self.reaction_time * v + v * v / (2.0 * self.brake_decel)
                      + self.margin)
 
     def params(self, threshold: float, *, fault_hold: float = 0.0) -> np.ndarray:
