@@ -230,6 +230,7 @@ def test_feed_against_a_port_where_nothing_listens_is_a_fault_exit_1(tmp_path, c
                  "--rate", "400"]) == 1
     cap = capsys.readouterr()
     assert "FAULT" in cap.err and "never answered" in cap.err
+    assert "link fault episode(s) (1 without a valid answer for more than 20 ms)" in cap.err
     assert "last state None" in cap.out
 
 
@@ -267,7 +268,11 @@ def test_feed_notices_a_server_that_stops_answering(tmp_path):
     # comes either: one episode, reported once
     assert r["received"] >= 20 and r["link_faults"] == 1
     assert r["link_fault"] in ("no_answer", "stale_answer")
+    # the episodes by kind add up, the kind of the one reported counted
+    assert sum(r["link_fault_kinds"].values()) == 1
     text = "".join(lines)
+    (kind,) = [k for k, n in r["link_fault_kinds"].items() if n]
+    assert f"FAULT ({kind})" in text
     assert text.count("FAULT (") == 1 and "more than 50 ms" in text
 
 

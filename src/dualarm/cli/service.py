@@ -361,10 +361,17 @@ def _cmd_feed(args: argparse.Namespace) -> int:
           f"{r['last_state']} {r['last_fault'] or ''}".rstrip()
           + f", link faults {r['link_faults']}", flush=True)
     if r["link_faults"] or r["link_fault"] or not r["received"]:
-        print(f"dualarm feed: FAULT: no valid answer for more than "
-              f"{args.timeout * 1e3:g} ms ({r['link_faults']} episode(s)"
-              f"{', never answered' if not r['received'] else ''}): {r['why']}",
-              file=sys.stderr, flush=True)
+        ms = f"{args.timeout * 1e3:g} ms"
+        kinds = r["link_fault_kinds"]
+        what = "; ".join(x for x in (
+            f"{kinds['no_answer']} without a valid answer for more than {ms}"
+            if kinds.get("no_answer") else "",
+            f"{kinds['stale_answer']} whose newest answer judged a joint state sent more "
+            f"than {ms} before" if kinds.get("stale_answer") else "") if x)
+        print(f"dualarm feed: FAULT: {r['link_faults']} link fault episode(s)"
+              + (f" ({what})" if what else "")
+              + (", never answered" if not r["received"] else "")
+              + (f": {r['why']}" if r["why"] else ""), file=sys.stderr, flush=True)
         return 1
     return 0
 

@@ -100,7 +100,8 @@ def feed(client: Client, t: np.ndarray, q: np.ndarray, *, rate: float | None = N
     (us, over the last 100000 answers), ``link_faults`` (episodes of
     :meth:`Client.link_fault`: no answer, or none to a joint state sent, within
     ``client.timeout``; each one is reported on the status stream when it starts, as a
-    controller would go to its fail-safe) and ``link_fault``
+    controller would go to its fail-safe), ``link_fault_kinds`` (those episodes by kind:
+    {"no_answer": n, "stale_answer": n}) and ``link_fault``
     (the link's state at the end: "", "no_answer" or "stale_answer", as
     :meth:`Client.link_fault`), ``why`` (after a link fault:
     :meth:`Client.no_answer_reason`, e.g. answers that failed authentication).
@@ -128,6 +129,7 @@ def feed(client: Client, t: np.ndarray, q: np.ndarray, *, rate: float | None = N
 
     rtts: deque = deque(maxlen=100_000)
     link_faults = 0
+    kinds = {"no_answer": 0, "stale_answer": 0}   # episodes by kind
     in_fault = False
     sent = 0
     last = None
@@ -143,6 +145,7 @@ def feed(client: Client, t: np.ndarray, q: np.ndarray, *, rate: float | None = N
         why = client.link_fault()
         if why and not in_fault:
             link_faults += 1
+            kinds[why] = kinds.get(why, 0) + 1
             ms = f"{client.timeout * 1e3:g} ms"
             if why == "stale_answer":
                 what = (f"the newest answer to {client.arm} judged a joint state sent more "
@@ -210,5 +213,5 @@ def feed(client: Client, t: np.ndarray, q: np.ndarray, *, rate: float | None = N
             "last_state": None if last is None else last.state,
             "last_fault": None if last is None else last.fault,
             "rtt_p50_us": float(r[0]), "rtt_p99_us": float(r[1]),
-            "link_faults": link_faults, "link_fault": end_fault,
+            "link_faults": link_faults, "link_fault_kinds": kinds, "link_fault": end_fault,
             "why": client.no_answer_reason() if end_fault or link_faults else ""}
