@@ -473,3 +473,23 @@ def test_a_full_log_is_summarised_as_recorded_only_by_the_system_that_judged_it(
     assert reference(default)["min_dc"] < reference(SYSTEM)["min_dc"] - 0.01
     assert reference(SYSTEM, "speed-aware")["detected_rows"] != \
         reference(SYSTEM)["detected_rows"]
+
+
+def test_a_per_link_sessions_closest_links_are_reported_as_replay_names_them(tmp_path):
+    from dualarm.analysis.fleet import analyze_session
+    from dualarm.geometry.presets import preset
+    from dualarm.logs import log_system
+
+    links = log_system(preset("iiwa7-links").system, name="iiwa7-links")
+    write_log(tmp_path / "s.csv", session(np.random.default_rng(5), 400),
+              columns=REPLAY_COLUMNS)
+    one = analyze_session(tmp_path / "s.csv", links)
+    assert one["min_dc_link_pair"] and "'" in one["min_dc_link_pair"]
+    rows = analyze([str(tmp_path / "s.csv")], tmp_path / "out", system=links,
+                   processes=False, workers=1, figures=False)
+    assert rows[0]["min_dc_link_pair"] == one["min_dc_link_pair"]
+    assert rows[0]["min_dc_pair"] == one["min_dc_pair"]
+    md = (tmp_path / "out" / "sessions.md").read_text()
+    assert f"| {one['min_dc_link_pair']} (key segments {one['min_dc_pair']}) |" in md
+    table = pq.read_table(tmp_path / "out" / "sessions.parquet")
+    assert table.column("min_dc_link_pair").to_pylist() == [one["min_dc_link_pair"]]

@@ -17,9 +17,10 @@ Writes into ``out_dir``:
 
 ``sessions.parquet``, ``sessions.md``
     One row per session: session, path, rows, min_dc_m, min_dc_t_s, min_dc_pair,
-    time_below_df_s, detections, detected_rows, stop_rows, faults (fault rows),
-    faults_by_reason (JSON), probably_degrees, replayed, system (the system judged with,
-    e.g. "preset iiwa7-covered (sha256 ...)"), error.
+    min_dc_link_pair (a per-link system's closest links, else ""), time_below_df_s,
+    detections, detected_rows, stop_rows, faults (fault rows), faults_by_reason (JSON),
+    probably_degrees, replayed, system (the system judged with, e.g. "preset iiwa7-covered
+    (sha256 ...)"), error.
 ``fleet.md``
     Totals: time below df, detections, near misses per closest pair, minimum dc (and the
     distribution of the sessions' minima), faults by reason, failed sessions.
@@ -114,10 +115,10 @@ LOG_SUFFIXES = (".csv", ".parquet", ".pq")
 #: row a fault) has null counts (detections, detected_rows, stop_rows, time_below_df_s;
 #: faults too when not read), never 0.
 SESSION_COLUMNS = ("session", "path", "rows", "min_dc_m", "min_dc_t_s", "min_dc_pair",
-                   "time_below_df_s", "detections", "detected_rows", "stop_rows", "faults",
-                   "faults_by_reason", "probably_degrees", "probably_other_robot",
-                   "probably_radians", "replayed", "policy", "fault_hold_s", "system",
-                   "error")
+                   "min_dc_link_pair", "time_below_df_s", "detections", "detected_rows",
+                   "stop_rows", "faults", "faults_by_reason", "probably_degrees",
+                   "probably_other_robot", "probably_radians", "replayed", "policy",
+                   "fault_hold_s", "system", "error")
 
 
 def _need_dask():
@@ -334,6 +335,7 @@ def _row(name: str, r: dict) -> dict:
     return {"session": name, "path": r["path"], "rows": int(r["rows"]),
             "min_dc_m": float(r["min_dc"]), "min_dc_t_s": float(r["min_dc_t"]),
             "min_dc_pair": r["min_dc_pair"],
+            "min_dc_link_pair": r.get("min_dc_link_pair", ""),
             "time_below_df_s": count(r["time_below_df_s"], float),
             "detections": count(r["detections"]), "detected_rows": count(r["detected_rows"]),
             "stop_rows": count(r["stop_rows"]),
@@ -619,7 +621,8 @@ def _write_sessions(out: Path, rows: list[dict]) -> None:
 
     types = {"session": pa.string(), "path": pa.string(), "rows": pa.int64(),
              "min_dc_m": pa.float64(), "min_dc_t_s": pa.float64(),
-             "min_dc_pair": pa.string(), "time_below_df_s": pa.float64(),
+             "min_dc_pair": pa.string(), "min_dc_link_pair": pa.string(),
+             "time_below_df_s": pa.float64(),
              "detections": pa.int64(), "detected_rows": pa.int64(),
              "stop_rows": pa.int64(), "faults": pa.int64(),
              "faults_by_reason": pa.string(), "probably_degrees": pa.bool_(),
@@ -645,8 +648,11 @@ def _write_sessions(out: Path, rows: list[dict]) -> None:
         # a session not read, or with no judged row, has no verdict: no "0 detections"
         dets = "—" if r["detections"] is None else r["detections"]
         below = "—" if r["time_below_df_s"] is None else _f(r["time_below_df_s"], 3)
+        # a per-link system's pair in its links first, as `dualarm replay` names it
+        pair = (f"{r['min_dc_link_pair']} (key segments {r['min_dc_pair']})"
+                if r.get("min_dc_link_pair") else r["min_dc_pair"])
         lines.append(f"| {r['session']} | {r['rows']} | {_f(r['min_dc_m'], 4)} | "
-                     f"{_f(r['min_dc_t_s'], 3)} | {r['min_dc_pair']} | "
+                     f"{_f(r['min_dc_t_s'], 3)} | {pair} | "
                      f"{below} | {dets} | "
                      f"{'—' if r['faults'] is None else r['faults']} | "
                      f"{faults} | {(r['system'] or '—').replace('|', '/')} | "
