@@ -278,7 +278,9 @@ class DistanceQuery:
 
     @property
     def result(self) -> DistanceSample:
-        """The record every call rewrites (read-only: the query owns it)."""
+        """The record every call rewrites. The query owns it: its fields are for reading (a
+        write to ``distance``, ``clearance`` or a witness point is not checked, and lasts
+        only until the next call); copy what you keep."""
         return self._result
 
     @property
