@@ -580,7 +580,10 @@ def test_joint_states_outside_the_limits_give_a_line_naming_sender_and_joint():
     assert out is not None and out.result.state == "fault"   # the right arm is missing
     assert not eng.limit_drops.pending
     assert eng.auth_failures.total == 0
-
+    # a huge angle is written in a few characters, not its 300 digits
+    q[0] = 1e308
+    huge = P.encode_joint_state(arm="left", seq=3, epoch=1, t=0.003, q=q, key=KEYS)
+    assert eng.receiver.limit_detail(huge).startswith("joint 1 = 1.000e+308 rad, limits ")
 
 
 QL_FAR = (-0.3, 0.1, 0.2, -0.5, 0.0, 0.2, 0.0)   # a second controller's pose of the left arm

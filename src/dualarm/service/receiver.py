@@ -174,7 +174,8 @@ class JointStateReceiver:
         for j, (x, lo, up) in enumerate(zip(msg.q, self._lo[k], self._up[k], strict=True)):
             if not lo <= x <= up:   # the excess too: 3 decimals can round it away
                 by = (lo - x) if x < lo else (x - up)
-                return (f"joint {j + 1} = {x:.3f} rad, limits {lo:.3f}..{up:.3f}, beyond by "
+                xs = f"{x:.3f}" if abs(x) < 1e6 else f"{x:.3e}"   # 1e308: not 300 digits
+                return (f"joint {j + 1} = {xs} rad, limits {lo:.3f}..{up:.3f}, beyond by "
                         f"{by:.3g} rad")
         return ""
 
