@@ -369,3 +369,12 @@ def test_a_recorded_system_beyond_the_bounds_is_named_when_it_judges(tmp_path, c
     out = capsys.readouterr().out
     assert ('recorded in w.csv; WARNING: a radius of 0.007 m is below 0.02 m: it does not '
             'cover an arm\'s link' in out and '(it was built with "radius" waived)' in out)
+    # the same system from --config: the same warning, whatever the log records
+    from dualarm.config import config_to_toml
+
+    (tmp_path / "w.toml").write_text(config_to_toml(waived), encoding="utf-8")
+    for log in (tmp_path / "w.csv", DATA / "replay_small.csv"):
+        assert main(["replay", str(log), "--config", str(tmp_path / "w.toml"), "--out",
+                     str(tmp_path / log.stem), "--no-figures"]) == 0
+        out = capsys.readouterr().out
+        assert "WARNING: a radius of 0.007 m is below 0.02 m" in out, out

@@ -48,25 +48,32 @@ def judging_system(args, cfg, recorded, *, source) -> Judge:
     require_seven_joints(recorded.system if recorded is not None and not flag
                          else cfg.system)
     if recorded is not None and not flag:
-        from dualarm.model.plausible import waivers_needed
-
-        need = waivers_needed(recorded.system)
-        warn = "".join(f"; WARNING: {why} (it was built with \"{name}\" waived)"
-                       for name, why in sorted(need.items()))
         return Judge(recorded.system, recorded,
-                     f"system: {recorded.label}, recorded in {source}{warn}")
+                     f"system: {recorded.label}, recorded in {source}"
+                     f"{_waived(recorded.system)}")
     mine = log_system(cfg.system, name=cfg.preset if args.config is None else None)
     who = f"from {flag}" if flag else "the default"
+    warn = _waived(cfg.system)
     if recorded is None:
         return Judge(cfg.system, mine, f"system: {mine.label}, {who}: {source} records no "
-                                       "system")
+                                       f"system{warn}")
     diffs = recorded.differences(mine)
     if not diffs:
         return Judge(cfg.system, mine, f"system: {mine.label}, {who}, as recorded in "
-                                       f"{source}")
+                                       f"{source}{warn}")
     return Judge(cfg.system, mine, f"system: {mine.label}, {who}, NOT the one recorded in "
                                    f"{source} ({recorded.label}): they differ in "
-                                   f"{', '.join(diffs)}")
+                                   f"{', '.join(diffs)}{warn}")
+
+
+def _waived(system) -> str:
+    """The warnings of a system that was built with a plausibility check waived (a radius
+    of 0 m, a df beyond the usual range), for the system line: the same words whether it
+    comes from a log or from --config."""
+    from dualarm.model.plausible import waivers_needed
+
+    return "".join(f"; WARNING: {why} (it was built with \"{name}\" waived)"
+                   for name, why in sorted(waivers_needed(system).items()))
 
 
 def _radii_text(r) -> str:
