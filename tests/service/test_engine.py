@@ -654,6 +654,24 @@ def test_two_senders_for_one_arm_are_never_judged_alternately(how):
                          for ln in lines)
 
 
+@pytest.mark.parametrize("epoch", [0, 1, 2])
+def test_a_second_sender_that_changes_its_port_at_every_datagram_is_a_conflict(epoch):
+    """A rogue sender for the left arm from a new port each time (lower, the same, or a
+    higher epoch each): its joint states are counted together, a conflict after 3, and its
+    pose is judged at most until then (a higher epoch reads as a restart)."""
+    eng = engine()
+    sends = [(A, k + 1, 1, QL) for k in range(10)]
+    for k in range(100):
+        sends += [(A, 11 + k, 1, QL),
+                  (("10.0.0.8", 5000 + k), 11 + k, epoch + (k if epoch == 2 else 0), QL_FAR)]
+    ticks, began = _feed(eng, sends)
+    assert began is not None and began <= 10 + 2 * 3
+    judged = [t for t in ticks if t[2] == ""]
+    assert all(t[0] <= began + 5 for t in judged)
+    if epoch < 2:
+        assert all(t[3] == QL for t in judged)
+
+
 def test_a_restart_with_stray_datagrams_is_no_conflict_and_a_new_sender_is_judged_after():
     """A controller restarted on a new socket (new epoch) while 2 datagrams of its old
     process arrive late: judged at once, no conflict. After a conflict, the arm is judged

@@ -16,9 +16,9 @@ socket or a file, so the watchdog and fault logic is tested deterministically
 socket shell around it.
 
 Two senders for one arm (docs/reference/protocol.md, *Two senders for one arm*): a joint
-state from another sender than the arm's in the arm's epoch is not judged; a sender that
-sends 3 for the arm within :data:`CONFLICT_WINDOW_NS` starts a conflict, and no joint
-state of the arm is judged while a sender of it sent within that window.
+state from another sender than the arm's in the arm's epoch is not judged; 3 for the arm
+from other senders within :data:`CONFLICT_WINDOW_NS` start a conflict, and no joint state
+of the arm is judged while a sender of it sent within that window.
 
 Watchdog rules (docs/reference/protocol.md, *Timing, ticks and the watchdog*): an arm never heard
 gives ``missing_<arm>``; an arm whose last *accepted* datagram arrived more than
@@ -68,11 +68,10 @@ _Q1 = _Q0 + 7 * 8
 _COPY_Q_BYTES = sys.byteorder == "little"
 #: Drops of a joint state out of sequence for its arm (checked for a second sender).
 _SEQUENCE_DROPS = frozenset(("old", "duplicate", "old_epoch"))
-#: Two senders for one arm (docs/reference/protocol.md, *Two senders for one arm*): a
-#: sender other than the arm's that sent this many joint states for it (accepted or out of
-#: sequence) within the window is a second controller, not the stray datagrams of a
-#: restarted one; the senders of a conflict stay suspects while either sent within the
-#: window.
+#: Two senders for one arm (docs/reference/protocol.md, *Two senders for one arm*): this
+#: many joint states for the arm (accepted or out of sequence) from senders other than the
+#: arm's within the window are a second controller, not the stray datagrams of a restarted
+#: one; the senders of a conflict stay suspects while any of them sent within the window.
 CONFLICT_COUNT = 3
 CONFLICT_WINDOW_NS = 1_000_000_000
 _MAX_SENDERS = 8   # senders tracked per arm (a flood of addresses cannot grow memory)
@@ -318,6 +317,7 @@ class Engine:
                         self.sender_conflicts.note(addr, data[6], now_ns,
                                                    _others(a.suspects, addr))
                     return None
+                a.others.pop(addr, None)   # a restart: the arm's sender from now on
             a.msg = msg
             a.arrival_ns = now_ns
             a.addr = addr
@@ -356,20 +356,21 @@ class Engine:
                 return True
         if addr == a.addr:
             return False
+        # the joint states from senders other than the arm's within the window, from any
+        # number of them (a sender that changes its port at every datagram counts too)
         others = a.others
+        for k in [k for k, v in others.items() if now_ns - v[1] >= W]:
+            del others[k]
         e = others.get(addr)
-        if e is None or now_ns - e[1] >= W:
-            if e is None and len(others) >= _MAX_SENDERS:
-                for k in [k for k, v in others.items() if now_ns - v[1] >= W]:
-                    del others[k]
-                if len(others) >= _MAX_SENDERS:
-                    del others[min(others, key=lambda k: others[k][1])]
+        if e is None:
+            if len(others) >= _MAX_SENDERS:
+                del others[min(others, key=lambda k: others[k][1])]
             e = others[addr] = [0, now_ns]
         e[0] += 1
         e[1] = now_ns
-        if e[0] < CONFLICT_COUNT:
+        if sum(v[0] for v in others.values()) < CONFLICT_COUNT:
             return False
-        a.suspects = {addr: now_ns, a.addr: now_ns}
+        a.suspects = dict.fromkeys((*others, a.addr), now_ns)
         others.clear()
         a.conflicts += 1
         return True
