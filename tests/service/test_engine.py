@@ -641,8 +641,11 @@ def test_two_senders_for_one_arm_are_never_judged_alternately(how):
     if how != "higher_epoch":   # the second pose of the same epoch or a lower one: never
         assert all(t[3] == QL for t in judged)
         assert began <= 2 * CONFLICT_COUNT
-    else:   # judged as a restart until the first sender was heard 3 times more
-        assert began <= 100 + 2 * CONFLICT_COUNT
+    else:   # judged as a restart until the first sender, past the grace of a replaced
+        # sender's strays, was heard 3 times more
+        from dualarm.service.engine import STRAY_GRACE_NS
+
+        assert began <= 100 + STRAY_GRACE_NS // MS + 2 * CONFLICT_COUNT + 1
     stale = [t for t in ticks if t[0] > began + 5]
     assert stale and all(t[1] == "fault" and t[2] == "stale_left" for t in stale)
     c = eng.counts()
@@ -665,11 +668,44 @@ def test_a_second_sender_that_changes_its_port_at_every_datagram_is_a_conflict(e
         sends += [(A, 11 + k, 1, QL),
                   (("10.0.0.8", 5000 + k), 11 + k, epoch + (k if epoch == 2 else 0), QL_FAR)]
     ticks, began = _feed(eng, sends)
+    # a higher epoch each time reads as restarts, and 3 restarts within 1 s are a conflict
     assert began is not None and began <= 10 + 2 * 3
     judged = [t for t in ticks if t[2] == ""]
     assert all(t[0] <= began + 5 for t in judged)
+    far = [t for t in judged if t[3] == QL_FAR]
     if epoch < 2:
-        assert all(t[3] == QL for t in judged)
+        assert far == []
+    else:   # 2 of its joint states judged as restarts, their pose until the watchdog
+        assert far and max(t[0] for t in far) <= began + 5
+
+
+def test_a_joint_state_not_judged_moves_no_sequence_state():
+    """One datagram from another port in the arm's epoch with a far seq (or a far epoch):
+    not judged, and it leaves the arm's sequence as it was, so the arm's own joint states
+    go on being judged (it made them "old", silently, before)."""
+    for epoch, seq in ((1, 10_000), (1, 11)):
+        eng = engine()
+        sends = [(A, k + 1, 1, QL) for k in range(10)]
+        sends += [(B, seq, epoch, QL_FAR)] + [(A, 11 + k, 1, QL) for k in range(20)]
+        ticks, began = _feed(eng, sends)
+        assert began is None
+        assert eng.receiver.drops["old"] == 0 and eng.counts()["unjudged"]["left"] == 1
+        assert ticks[-1][2] == "" and ticks[-1][3] == QL
+        assert eng.receiver.marks()["left"] == (1, 30)
+
+
+def test_a_controller_restarted_twice_within_the_window_is_judged():
+    """Two restarts on new sockets within 1 s, each old process with 2 stray datagrams on
+    the way: no conflict, the newest controller judged."""
+    eng = engine()
+    C, D = ("10.0.0.7", 4001), ("10.0.0.7", 4002)
+    sends = [(A, k + 1, 1, QL) for k in range(10)]
+    sends += [(C, 1, 2, QL), (A, 11, 1, QL), (A, 12, 1, QL)]
+    sends += [(C, 2 + k, 2, QL) for k in range(50)]
+    sends += [(D, 1, 3, QL_FAR), (C, 52, 2, QL), (C, 53, 2, QL)]
+    sends += [(D, 2 + k, 3, QL_FAR) for k in range(20)]
+    ticks, began = _feed(eng, sends)
+    assert began is None and ticks[-1][2] == "" and ticks[-1][3] == QL_FAR
 
 
 def test_a_restart_with_stray_datagrams_is_no_conflict_and_a_new_sender_is_judged_after():

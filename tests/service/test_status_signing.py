@@ -287,3 +287,44 @@ def test_view_takes_a_key_file_only_for_a_monitor_and_needs_its_status_line(tmp_
     assert main(["view", "--monitor", "127.0.0.1:1", "--key-file", str(arms)]) == 2
     err = capsys.readouterr().err
     assert "no key for the status stream" in err and err.count("\n") == 1
+
+
+def test_a_stalled_monitor_does_not_publish_its_backlog_as_current():
+    """Joint states queued while the monitor did not read (stopped, stalled) are judged
+    on their arrival, later: those ticks are not published (a viewer shows a STATUS as
+    current), the fresh ones are."""
+    from dualarm.service import MonitorServer
+
+    pub = S.StatusPublisher(("127.0.0.1", 0), rate=1000.0, system=SYSTEM, key=SK)
+    srv = MonitorServer(SYSTEM, keys=KEYS, listen=("127.0.0.1", 0), status_interval=None,
+                        timeout=0.5, publisher=pub)
+    ql, qr = np.full(7, 0.3), np.full(7, -0.2)
+    th = threading.Thread(target=srv.serve, daemon=True)
+    sub = None
+    try:
+        with Client("left", srv.address, key=KEYS) as cl, \
+                Client("right", srv.address, key=KEYS) as cr:
+            for _ in range(20):     # queued: the server is not reading yet
+                cl.send_joint_state(ql)
+                cr.send_joint_state(qr)
+            time.sleep(0.3)         # older than STATUS_MAX_AGE_NS when they are read
+            sub = S.StatusSubscriber(pub.address, key=SK, renew=0.05)
+            th.start()
+            got = []
+            end = time.monotonic() + 30
+            while len(got) < 3 and time.monotonic() < end:
+                cl.send_joint_state(ql)
+                cr.send_joint_state(qr)
+                st = sub.poll(0.01)
+                if st is not None:
+                    got.append(st)
+        assert srv.status_withheld >= 40
+        assert got and all(st.tick > 40 for st in got), [st.tick for st in got]
+    finally:
+        srv.stop()
+        if th.is_alive():
+            th.join(30)
+        srv.close()
+        pub.close()
+        if sub is not None:
+            sub.close()

@@ -68,12 +68,17 @@ _Q1 = _Q0 + 7 * 8
 _COPY_Q_BYTES = sys.byteorder == "little"
 #: Drops of a joint state out of sequence for its arm (checked for a second sender).
 _SEQUENCE_DROPS = frozenset(("old", "duplicate", "old_epoch"))
+_ARM_NAMES = ("left", "right")   # by the header's arm byte
 #: Two senders for one arm (docs/reference/protocol.md, *Two senders for one arm*): this
 #: many joint states for the arm (accepted or out of sequence) from senders other than the
 #: arm's within the window are a second controller, not the stray datagrams of a restarted
 #: one; the senders of a conflict stay suspects while any of them sent within the window.
 CONFLICT_COUNT = 3
 CONFLICT_WINDOW_NS = 1_000_000_000
+#: A sender replaced by a restart (a new epoch from another sender) may still have joint
+#: states on the way, sent before it ended: for this long they are not counted. Restarts
+#: from other senders count too: CONFLICT_COUNT of them within the window are a conflict.
+STRAY_GRACE_NS = 100_000_000
 _MAX_SENDERS = 8   # senders tracked per arm (a flood of addresses cannot grow memory)
 
 
@@ -180,7 +185,7 @@ class TickOutput(NamedTuple):
 
 class _Arm:
     __slots__ = ("addr", "arrival_ns", "conflicts", "heard", "msg", "others", "q", "qbuf",
-                 "qbytes", "sent", "seq", "suspects", "unjudged", "unusable_ns")
+                 "qbytes", "replaced", "sent", "seq", "suspects", "unjudged", "unusable_ns")
 
     def __init__(self) -> None:
         self.msg: P.JointState | None = None
@@ -201,6 +206,8 @@ class _Arm:
         self.others: dict = {}
         #: the senders of a conflict: addr -> last ns (none judged while any is recent)
         self.suspects: dict = {}
+        #: senders replaced by a restart: addr -> when (their strays are not counted)
+        self.replaced: dict = {}
         self.conflicts = 0    # conflicts begun
         self.unjudged = 0     # accepted joint states not judged for a conflict
 
@@ -300,24 +307,49 @@ class Engine:
     # -- inputs ------------------------------------------------------------------------------
     def on_datagram(self, data: bytes, now_ns: int, addr=None) -> TickOutput | None:
         """Judge one received datagram (arrival time ``now_ns``); a tick if it is accepted."""
+        saved = None
+        if addr is not None and len(data) > 6 and data[6] < 2:
+            a = self._L if data[6] == 0 else self._R
+            if a.addr is not None and (a.suspects or addr != a.addr):
+                # another sender than the arm's: the arm's sequence state before it, put
+                # back if its joint state is not judged (it must not make the arm's own
+                # joint states "old")
+                saved = self.receiver.save_sequence(_ARM_NAMES[data[6]])
         msg = self._accept(data)
         if msg.__class__ is _JointState:
             # the receiver's JointState: 7 finite floats, copied into the arm's own float64
             # buffer for the monitor (no conversion there)
             arm = msg.arm
             a = self._L if arm == "left" else self._R
-            if addr is not None and a.addr is not None and (a.suspects or addr != a.addr):
+            if saved is not None:
                 # another sender than the arm's: a second controller (not judged), or a
                 # restart (a new epoch: judged, the arm's sender from now on)
                 conflict = self._second_sender(a, addr, now_ns)
                 if conflict or msg.epoch == a.msg.epoch:
+                    self.receiver.restore_sequence(arm, saved)
                     a.unjudged += 1
                     a.unusable_ns = now_ns
                     if conflict:
                         self.sender_conflicts.note(addr, data[6], now_ns,
                                                    _others(a.suspects, addr))
                     return None
-                a.others.pop(addr, None)   # a restart: the arm's sender from now on
+                # a restart: the arm's sender from now on; the one it replaces may still
+                # have joint states on the way. A controller does not restart on a new
+                # socket 3 times a second: that many restarts are a second sender
+                rep = a.replaced
+                for k in [k for k, t in rep.items() if now_ns - t >= CONFLICT_WINDOW_NS]:
+                    del rep[k]
+                if len(rep) + 1 >= CONFLICT_COUNT:
+                    self._begin_conflict(a, (*rep, addr), now_ns)
+                    self.receiver.restore_sequence(arm, saved)
+                    a.unjudged += 1
+                    a.unusable_ns = now_ns
+                    self.sender_conflicts.note(addr, data[6], now_ns,
+                                               _others(a.suspects, addr))
+                    return None
+                a.others.pop(addr, None)
+                if len(rep) < _MAX_SENDERS:
+                    rep[a.addr] = now_ns
             a.msg = msg
             a.arrival_ns = now_ns
             a.addr = addr
@@ -356,6 +388,9 @@ class Engine:
                 return True
         if addr == a.addr:
             return False
+        r = a.replaced.get(addr)
+        if r is not None and now_ns - r < STRAY_GRACE_NS:
+            return False   # the strays of a restarted controller
         # the joint states from senders other than the arm's within the window, from any
         # number of them (a sender that changes its port at every datagram counts too)
         others = a.others
@@ -370,10 +405,18 @@ class Engine:
         e[1] = now_ns
         if sum(v[0] for v in others.values()) < CONFLICT_COUNT:
             return False
-        a.suspects = dict.fromkeys((*others, a.addr), now_ns)
-        others.clear()
-        a.conflicts += 1
+        self._begin_conflict(a, others, now_ns)
         return True
+
+    @staticmethod
+    def _begin_conflict(a: _Arm, senders, now_ns: int) -> None:
+        """Arm ``a`` has two senders: ``senders`` and its own are suspects from now on."""
+        a.suspects = dict.fromkeys((*senders, a.addr), now_ns)
+        while len(a.suspects) > _MAX_SENDERS:
+            del a.suspects[next(iter(a.suspects))]
+        a.others.clear()
+        a.replaced.clear()
+        a.conflicts += 1
 
     def on_joint_state(self, msg: P.JointState, now_ns: int, addr=None) -> TickOutput:
         """One tick for an accepted JointState that arrived at ``now_ns``, from ``addr``."""

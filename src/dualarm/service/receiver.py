@@ -162,6 +162,21 @@ class JointStateReceiver:
         tr.accepted += 1
         return msg
 
+    def save_sequence(self, arm: str) -> tuple:
+        """The sequence state of ``arm`` (epoch, seq, retired epochs, restarts, gaps,
+        high-water mark), for :meth:`restore_sequence`."""
+        tr = self.tracks[arm]
+        return (tr.epoch, tr.seq, tuple(tr.retired), tr.restarts, tr.gaps, tr.mark)
+
+    def restore_sequence(self, arm: str, saved: tuple) -> None:
+        """Put back the sequence state of ``arm`` saved before a joint state that was
+        accepted but is not to count (the engine's second sender for the arm): it moves
+        no epoch, seq or mark, so it cannot make the arm's own joint states "old". It
+        stays counted in ``accepted``."""
+        tr = self.tracks[arm]
+        tr.epoch, tr.seq, retired, tr.restarts, tr.gaps, tr.mark = saved
+        tr.retired[:] = retired
+
     def limit_detail(self, data: bytes) -> str:
         """For a datagram dropped as "limit": its first joint outside the limits, e.g.
         ``"joint 1 = 3.100 rad, limits -2.967..2.967, beyond by 0.133 rad"`` ("" for any

@@ -53,6 +53,10 @@ __all__ = ["DEFAULT_PORT", "DEFAULT_TIMEOUT", "EXTRA_COLUMNS", "LogSink", "Monit
 DEFAULT_PORT = 47474
 #: Watchdog timeout, s: five cycles of a 1 kHz controller.
 DEFAULT_TIMEOUT = 0.005
+#: A tick whose answers were sent more than this after its joint state arrived (ns) is not
+#: published on the status stream (a monitor stalled, then working through its backlog):
+#: a viewer shows what it receives as current.
+STATUS_MAX_AGE_NS = 100_000_000
 #: Log columns after the dualarm.logs schema.
 EXTRA_COLUMNS: tuple[str, ...] = ("tick", "trigger", "seq_left", "seq_right", "epoch_left",
                                   "epoch_right", "t_sent_left", "t_sent_right", "latency_us",
@@ -508,6 +512,9 @@ class MonitorServer:
             raise
         self._stop = threading.Event()
         self.send_errors = 0
+        #: ticks not published on the status stream: judged too long after their joint
+        #: state arrived (STATUS_MAX_AGE_NS)
+        self.status_withheld = 0
         self.recv_errors = 0
         self.stamp_fallbacks = 0
         self.started_ns = 0
@@ -591,8 +598,13 @@ class MonitorServer:
         if self._sink is not None:
             self._sink.put(out.row, lat)
         if self.publisher is not None:  # decimated status for viewers (docs/guides/view.md)
-            self.publisher.offer(time.perf_counter_ns(), self, out.result, out.row.q_left,
-                                 out.row.q_right)
+            # a tick judged long after its joint state arrived (a stalled monitor working
+            # through its backlog) is not published: a viewer would show it as current
+            if lat <= STATUS_MAX_AGE_NS:
+                self.publisher.offer(time.perf_counter_ns(), self, out.result,
+                                     out.row.q_left, out.row.q_right)
+            else:
+                self.status_withheld += 1
 
     def serve(self, *, duration: float | None = None, install_signals: bool = False) -> dict:
         """Run until :meth:`stop`, SIGINT/SIGTERM (with ``install_signals``) or ``duration``
@@ -749,6 +761,7 @@ class MonitorServer:
             **self.engine.counts(),
             "answers": self.engine.answers_sent(),
             "send_errors": self.send_errors,
+            "status_withheld": self.status_withheld,
             "recv_errors": self.recv_errors,
             "stamp_fallbacks": self.stamp_fallbacks,
         }
