@@ -253,6 +253,27 @@ def test_a_verdict_without_its_dc_is_drawn_unknown_never_safe(tmp_path):
     assert fr.frame(15).state == "safe"
 
 
+def test_a_stale_or_missing_arms_dc_is_not_shown_as_the_present_one():
+    """While an arm's data is old (stale_right) the monitor's dc is of its last pose: the
+    big number says "dc unknown" and names the old value as such; other faults keep dc."""
+    pytest.importorskip("viser")
+    from dualarm.view.frames import Frame
+    from dualarm.view.page import ViewPage
+
+    def html(fault):
+        fr = Frame(t=1.0, key_left=None, key_right=None, d=0.4, dc=0.1824, df=0.2,
+                   pair=(3, 1), witness_left=None, witness_right=None, state="fault",
+                   fault=fault, stiffness_left=3000.0, stiffness_right=3000.0, q_left=None,
+                   q_right=None)
+        return ViewPage._dc_html(fr)
+
+    stale = html("stale_right")
+    assert ">dc unknown<" in stale and "dc = " not in stale
+    assert "the right arm's data is old; 0.1824 m on its last pose" in stale
+    assert "the left arm's data is missing" in html("missing_left")
+    assert "dc = 0.1824 m" in html("limit_left")
+
+
 def test_frames_and_status_carry_the_policys_threshold(tmp_path):
     """The speed-aware df varies tick by tick: the view draws the logged df (and the stream
     sends the tick's df), not the system's constant df."""

@@ -346,6 +346,16 @@ class ViewPage:
         if fr is None or stale:
             color, text = STATE_COLORS["unknown"], "dc unknown"
             sub = html.escape(stale or "no data yet")
+        elif fr.fault.startswith(("stale_", "missing_")):
+            # an arm's data is old or missing: the dc judged is of its last pose, not now
+            color = STATE_COLORS.get(fr.state, STATE_COLORS["unknown"])
+            text = "dc unknown"
+            arm = fr.fault.split("_", 1)[1]
+            last = (f"; {fr.dc:.4f} m on its last pose, not the present one"
+                    if np.isfinite(fr.dc) else "")
+            sub = (f"state {html.escape(fr.state)} · fault {html.escape(fr.fault)} (the "
+                   f"{html.escape(arm)} arm's data is {'missing' if fr.fault[0] == 'm' else 'old'}"
+                   f"{last})")
         else:
             color = STATE_COLORS.get(fr.state, STATE_COLORS["unknown"])
             text = f"dc = {fr.dc:.4f} m" if np.isfinite(fr.dc) else "dc unknown"
