@@ -1017,3 +1017,45 @@ def test_an_at_outside_the_log_is_said(capsys):
                  "--duration", "0.2", "--at", "1000"]) == 0
     out = capsys.readouterr().out
     assert "--at 1000 s is outside the log (12.5 .. 13.495 s): showing t = 13.495 s" in out
+
+
+def test_the_trust_line_goes_when_no_verified_status_is_current(capsys, monkeypatch):
+    """A signed status, then nothing (the monitor stopped): the green "signed and
+    verified" line is taken away with the status, not left beside a grey page; the banner
+    names a stopped or stuck monitor among the causes."""
+    import dualarm.service.status_stream as SS
+    from dualarm.view.page import ViewPage
+
+    kinds, banners = [], []
+    trust, show = ViewPage.show_trust, ViewPage.show_error
+
+    def keep_trust(self, kind):
+        kinds.append(kind)
+        trust(self, kind)
+
+    def keep_banner(self, message):
+        banners.append(message)
+        show(self, message)
+
+    class OneThenSilence:
+        bad, last_refusal, error, system_message = 0, "", "", None
+
+        def __init__(self, *a, **kw):
+            self._left = [_status(signed=True, system_id=0)]
+
+        def poll(self, timeout):
+            if self._left:
+                return self._left.pop()
+            time.sleep(timeout)
+            return None
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(ViewPage, "show_trust", keep_trust)
+    monkeypatch.setattr(ViewPage, "show_error", keep_banner)
+    monkeypatch.setattr(SS, "StatusSubscriber", OneThenSilence)
+    assert main(["view", "--monitor", "127.0.0.1:9", "--listen", "127.0.0.1:0",
+                 "--duration", "1.2"]) == 0
+    assert "verified" in kinds and kinds[-1] == "", kinds
+    assert any("the monitor is stopped or stuck" in b for b in banners if b), banners

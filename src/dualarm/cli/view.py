@@ -345,14 +345,17 @@ def _live(args, cfg) -> int:
             else:
                 since = now - (last_seen if last_seen is not None else started)
                 if since > STALE_AFTER:
+                    page.show_trust("")   # nothing current is verified: no green line
                     if now < refused_until:
                         problem = refused_msg
                     elif sub.error:
                         problem = sub.error
                     else:
                         problem = (f"no status from {host}:{port} for {since:.1f} s: the "
-                                   "monitor is not running with --publish there, it has "
-                                   "no ticks (no arm connected), or it signs its stream and "
+                                   "monitor is stopped or stuck, it is not running with "
+                                   "--publish there, it has no ticks (no arm connected) or "
+                                   "none judged on time (a backlog after a stall), or it "
+                                   "signs its stream and "
                                    + ("this viewer's status key is not its own"
                                       if key is not None else
                                       "this viewer has no --key-file (its status key)"))
