@@ -682,7 +682,7 @@ def test_a_second_sender_that_changes_its_port_at_every_datagram_is_a_conflict(e
 def test_a_joint_state_not_judged_moves_no_sequence_state():
     """One datagram from another port in the arm's epoch with a far seq (or a far epoch):
     not judged, and it leaves the arm's sequence as it was, so the arm's own joint states
-    go on being judged (it made them "old", silently, before)."""
+    go on being judged, never made "old" by it."""
     for epoch, seq in ((1, 10_000), (1, 11)):
         eng = engine()
         sends = [(A, k + 1, 1, QL) for k in range(10)]
