@@ -137,7 +137,16 @@ def test_feed_of_a_degrees_log_without_degrees_says_so(tmp_path, capsys):
     rc = main(["feed", "--arm", "left", "--from", str(tmp_path / "deg.csv"), "--protocol", "1",
                "--server", f"127.0.0.1:{port}", "--timeout", "0.05", "--rate", "1000",
                "--degrees"])
-    assert "beyond ±π rad" not in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "beyond ±π rad" not in err and "probably in radians" not in err
+    # the other way round: a log in radians fed with --degrees
+    with LogWriter(tmp_path / "rad.csv") as w:
+        for i in range(20):
+            w.append(t=i * 0.002, q_left=np.full(7, 0.3 + 0.01 * i), q_right=np.full(7, -0.3))
+    main(["feed", "--arm", "left", "--from", str(tmp_path / "rad.csv"), "--protocol", "1",
+          "--server", f"127.0.0.1:{port}", "--timeout", "0.05", "--rate", "1000", "--degrees"])
+    assert "the log is probably in radians; feed it without --degrees" in \
+        capsys.readouterr().err
 
 
 def test_a_config_value_refused_by_the_server_is_named_by_its_key(tmp_path, capsys):

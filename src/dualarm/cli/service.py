@@ -344,6 +344,12 @@ def _cmd_feed(args: argparse.Namespace) -> int:
           + (f"the system {src.system.label}{judged}" if src.system is not None
              else "no system")
           + "; the monitor judges with its own (its start-up line names it)", flush=True)
+    from dualarm.analysis.replay import RADIANS_SUSPECT_MAX
+
+    if args.degrees and len(q) and float(np.max(np.abs(q))) < RADIANS_SUSPECT_MAX:
+        print(f"dualarm feed: note: every joint angle is within "
+              f"±{math.degrees(RADIANS_SUSPECT_MAX):.1f}° after --degrees: the log is "
+              "probably in radians; feed it without --degrees", file=sys.stderr, flush=True)
     beyond = int(np.count_nonzero(np.any(np.abs(q) > math.pi, axis=1)))
     if beyond > len(q) // 2:  # no revolute joint of an LBR iiwa turns beyond pi
         print(f"dualarm feed: note: {beyond} of {len(q)} rows have an angle beyond ±π rad; "
