@@ -180,6 +180,14 @@ def test_view_replays_a_full_log_shown_with_another_system_or_policy(sim_log, tm
         "--preset", "paper")
     assert "replayed from its joint angles (a policy is given)" in view("--policy",
                                                                          "hysteresis")
+    assert "replayed from its joint angles (--degrees is given)" in view("--degrees")
+    from dualarm.config import config_to_toml
+
+    rec_cfg = tmp_path / "rec.toml"     # the recorded system, with a fault hold
+    rec_cfg.write_text(config_to_toml(read_log(sim_log).system.system, defaults=False)
+                       + "\n[service]\nfault_hold = 0.3\n", encoding="utf-8")
+    assert "replayed from its joint angles (a fault hold is given)" in view(
+        "--config", str(rec_cfg))
     bare = read_log(sim_log)
     bare.system = None
     write_log(tmp_path / "bare.csv", bare)

@@ -164,7 +164,9 @@ def _replay(args, cfg) -> int:
             why = (f"{name} records no system" if rec.system is None else
                    "another system than recorded" if judge.record.digest
                    != rec.system.digest else
-                   "a policy is given" if policy_given(args, cfg) else "")
+                   "a policy is given" if policy_given(args, cfg) else
+                   "a fault hold is given" if "fault_hold" in cfg.sections.get("service", {})
+                   else "--degrees is given" if args.degrees else "")
             if why:
                 from dualarm.logs import REPLAY_COLUMNS
 
