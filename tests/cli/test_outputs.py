@@ -206,6 +206,20 @@ def test_a_json_file_that_appears_during_the_run_is_kept(tmp_path, capsys):
     assert write_json(link, {"ticks": 3}, overwrite=True)
     assert target.read_text() == "an earlier session\n"
     assert json.loads(link.read_text()) == {"ticks": 3} and not link.is_symlink()
+    # a folder gone by the end: the JSON on stderr, naming the path asked for
+    capsys.readouterr()
+    assert not write_json(tmp_path / "gone" / "s.json", {"ticks": 4}, overwrite=False)
+    err = capsys.readouterr().err
+    assert f"{tmp_path / 'gone' / 's.json'} cannot be written" in err and ".part" not in err
+    assert json.loads(err.split("\n", 1)[1]) == {"ticks": 4}
+
+
+def test_a_json_file_in_a_missing_folder_is_refused_before_the_run(tmp_path, capsys):
+    for cmd in (["monitor", "--protocol", "1", "--listen", "127.0.0.1:0"],
+                ["loadtest", "--duration", "1"]):
+        code, _, err = run(capsys, *cmd, "--json-file", tmp_path / "nodir" / "j.json",
+                           "--duration", "0.1")
+        assert code == 2 and "the folder" in err and "does not exist" in err, err
 
 
 def test_a_live_log_is_never_replaced_even_with_overwrite(tmp_path, capsys):

@@ -50,22 +50,38 @@ def jsonable(x):
 
 def write_json(path: str, obj, *, overwrite: bool) -> bool:
     """Write ``obj`` as strict JSON (NaN/inf as null) to ``path`` whole or not at all;
-    without ``overwrite`` a file that appeared there since the start is kept and the JSON
-    goes to stderr instead (nothing lost). Returns whether ``path`` was written."""
+    without ``overwrite`` a file that appeared there since the start is kept. When
+    ``path`` is not written (that file, a folder gone, a full disk) the JSON goes to
+    stderr instead, nothing lost. Returns whether ``path`` was written."""
     from dualarm._files import write_new, write_text
 
     text = json.dumps(jsonable(obj), indent=1, allow_nan=False) + "\n"
-    if overwrite:
-        write_text(path, text)
-        return True
     try:
-        write_new(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+        if overwrite:
+            write_text(path, text)
+        else:
+            write_new(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
     except FileExistsError:
-        print(f"dualarm: {path} appeared during the run and is not replaced (no "
-              "--overwrite): the JSON follows on stderr", file=sys.stderr)
-        sys.stderr.write(text)
-        return False
-    return True
+        why = "appeared during the run and is not replaced (no --overwrite)"
+    except OSError as exc:
+        why = f"cannot be written ({exc.strerror or exc})"
+    else:
+        return True
+    print(f"dualarm: {path} {why}: the JSON follows on stderr", file=sys.stderr)
+    sys.stderr.write(text)
+    return False
+
+
+def check_json_file(path: str) -> None:
+    """A CLIError now, before a run, for a ``--json-file`` whose folder does not exist or
+    cannot be written: at the end the counts would have nowhere to go."""
+    from dualarm.cli._common import CLIError
+
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise CLIError(f"--json-file {path}: the folder {folder} does not exist")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise CLIError(f"--json-file {path}: the folder {folder} cannot be written")
 
 
 def refuse_json_over(json_file: str, others: dict) -> None:
@@ -284,6 +300,7 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
     if args.json_file:  # refused now, not after the run (the counts would be lost)
         refuse_existing([args.json_file], overwrite=args.overwrite, noun="a JSON file",
                         hint="choose another --json-file")
+        check_json_file(args.json_file)
         refuse_json_over(args.json_file, {
             "--log": args.log, "--key-file": args.key_file, "--config": args.config,
             "--epoch-file": args.epoch_file or (f"{args.key_file}.epochs"
@@ -436,6 +453,7 @@ def _cmd_loadtest(args: argparse.Namespace) -> int:
     if json_file:
         refuse_existing([json_file], overwrite=args.overwrite, noun="a JSON file",
                         hint="choose another --json-file")
+        check_json_file(json_file)
         refuse_json_over(json_file, {"--output": args.output})
     out, results = [], {}
     server_args: tuple[str, ...] = ()
