@@ -1059,3 +1059,31 @@ def test_the_trust_line_goes_when_no_verified_status_is_current(capsys, monkeypa
                  "--duration", "1.2"]) == 0
     assert "verified" in kinds and kinds[-1] == "", kinds
     assert any("the monitor is stopped or stuck" in b for b in banners if b), banners
+
+
+def test_the_page_of_a_replay_says_what_the_console_says_about_the_log(tmp_path,
+                                                                        monkeypatch):
+    """A cut last line, an --at outside the log and a t that goes back in the file are
+    said on the page (its notes), not only on the console."""
+    from dualarm.view.page import ViewPage
+
+    notes = []
+    draw = ViewPage.draw
+
+    def keep(self, fr, **kw):
+        notes.append(kw.get("notes", ""))
+        draw(self, fr, **kw)
+
+    monkeypatch.setattr(ViewPage, "draw", keep)
+    monkeypatch.setattr(ViewPage, "clients", lambda self: 1)   # as if a browser looked
+    text = (DATA / "replay_small.csv").read_text()
+    lines = text.splitlines(keepends=True)
+    (tmp_path / "cut.csv").write_text("".join(lines[:40]) + lines[40][:10])
+    (tmp_path / "back.csv").write_text("".join(lines) + "".join(lines[5:15]))
+    assert main(["view", str(tmp_path / "cut.csv"), "--listen", "127.0.0.1:0",
+                 "--duration", "0.3", "--at", "1e6"]) == 0
+    assert notes and "warning:" in notes[-1] and "is outside the log" in notes[-1]
+    notes.clear()
+    assert main(["view", str(tmp_path / "back.csv"), "--listen", "127.0.0.1:0",
+                 "--duration", "0.3"]) == 0
+    assert notes and "t goes back 1 time(s) in the file" in notes[-1], notes[-1]

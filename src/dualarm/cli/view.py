@@ -217,6 +217,8 @@ def _replay(args, cfg) -> int:
     page = _open_page(args, system, title,
                       replay=(float(t[0]), float(t[-1]), dt))
     notes = _log_notes(frames)
+    for w in rec.warnings:   # what the reader left out (a cut last line): on the page too
+        notes += f"  \nwarning: {w}"
     if frames.computed:   # a joint log: say, as replay does, when its angles look wrong
         from dualarm.analysis.replay import Summary
         from dualarm.cli._system import limit_notes
@@ -232,8 +234,10 @@ def _replay(args, cfg) -> int:
               "k_right": frames.series("stiffness_right")}
     t_cur = float(t[0]) if args.at is None else min(max(args.at, float(t[0])), float(t[-1]))
     if args.at is not None and t_cur != args.at:
-        _say(f"--at {args.at:g} s is outside the log ({float(t[0]):g} .. {float(t[-1]):g} s): "
-             f"showing t = {t_cur:g} s")
+        line = (f"--at {args.at:g} s is outside the log ({float(t[0]):g} .. "
+                f"{float(t[-1]):g} s): showing t = {t_cur:g} s")
+        _say(line)
+        notes += f"  \n{line}"
     page.slider.value = t_cur
     set_value = page.slider.value
     stop = _stopper(args.duration)
@@ -276,8 +280,17 @@ def _log_notes(frames) -> str:
     fa = Counter(str(f) for f in frames.log.fault[frames.rows] if f)
     det = int((st == "detected").sum())
     faults = ", ".join(f"{k} {v}" for k, v in sorted(fa.items())) or "none"
-    return (f"**whole log**: {len(frames)} rows, {det} detected, "
-            f"{int((st == 'fault').sum())} fault (by reason: {faults})")
+    out = (f"**whole log**: {len(frames)} rows, {det} detected, "
+           f"{int((st == 'fault').sum())} fault (by reason: {faults})")
+    import numpy as np
+
+    t = np.asarray(frames.log.t, dtype=np.float64)
+    t = t[np.isfinite(t)]
+    back = int(np.count_nonzero(np.diff(t) < 0))
+    if back:   # shown in time order: say that the file's order is not
+        out += (f"  \nwarning: t goes back {back} time(s) in the file (rows repeated or "
+                "out of order?): shown in time order")
+    return out
 
 
 def _live(args, cfg) -> int:

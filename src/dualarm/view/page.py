@@ -518,7 +518,7 @@ class ViewPage:
             f"fault: {fr.fault or 'none'}",
         ]
         if fr.extras:
-            ex = ", ".join(f"{k} = {v:g}" for k, v in fr.extras.items())
+            ex = ", ".join(f"{k} = {v:.12g}" for k, v in fr.extras.items())
             lines.append(f"other columns (units as in the log): {ex}")
         return "  \n".join(lines)
 
