@@ -289,18 +289,22 @@ def test_view_takes_a_key_file_only_for_a_monitor_and_needs_its_status_line(tmp_
     assert "no key for the status stream" in err and err.count("\n") == 1
 
 
-def test_a_stalled_monitor_does_not_publish_its_backlog_as_current():
+def test_a_stalled_monitor_does_not_publish_its_backlog_as_current(tmp_path):
     """Joint states queued while the monitor did not read (stopped, stalled) are judged
     on their arrival, later: those ticks are not published (a viewer shows a STATUS as
     current), the fresh ones are."""
+    from dualarm.logs import read_log
     from dualarm.service import MonitorServer
+    from dualarm.service.server import STATUS_MAX_AGE_NS
 
+    log = tmp_path / "run.csv"
     pub = S.StatusPublisher(("127.0.0.1", 0), rate=1000.0, system=SYSTEM, key=SK)
     srv = MonitorServer(SYSTEM, keys=KEYS, listen=("127.0.0.1", 0), status_interval=None,
-                        timeout=0.5, publisher=pub)
+                        timeout=0.5, publisher=pub, log=log)
     ql, qr = np.full(7, 0.3), np.full(7, -0.2)
     th = threading.Thread(target=srv.serve, daemon=True)
     sub = None
+    got = []
     try:
         with Client("left", srv.address, key=KEYS) as cl, \
                 Client("right", srv.address, key=KEYS) as cr:
@@ -310,7 +314,6 @@ def test_a_stalled_monitor_does_not_publish_its_backlog_as_current():
             time.sleep(0.3)         # older than STATUS_MAX_AGE_NS when they are read
             sub = S.StatusSubscriber(pub.address, key=SK, renew=0.05)
             th.start()
-            got = []
             end = time.monotonic() + 30
             while len(got) < 3 and time.monotonic() < end:
                 cl.send_joint_state(ql)
@@ -318,8 +321,6 @@ def test_a_stalled_monitor_does_not_publish_its_backlog_as_current():
                 st = sub.poll(0.01)
                 if st is not None:
                     got.append(st)
-        assert srv.status_withheld >= 40
-        assert got and all(st.tick > 40 for st in got), [st.tick for st in got]
     finally:
         srv.stop()
         if th.is_alive():
@@ -328,3 +329,13 @@ def test_a_stalled_monitor_does_not_publish_its_backlog_as_current():
         pub.close()
         if sub is not None:
             sub.close()
+    # the log has every tick with its latency (arrival -> answers sent): the backlog's
+    # ticks are the late ones, none of them published; the fresh ones are
+    rows = read_log(log)
+    late = {int(k) for k, lat in zip(rows.extra["tick"], rows.extra["latency_us"],
+                                     strict=True)
+            if lat and float(lat) * 1e3 > STATUS_MAX_AGE_NS}
+    summ = srv.summary()
+    why = {k: summ[k] for k in ("ticks", "stamp_fallbacks", "status_withheld")}
+    assert len(late) >= 20 and srv.status_withheld == len(late), (len(late), why)
+    assert got and not {st.tick for st in got} & late, ([st.tick for st in got], why)
