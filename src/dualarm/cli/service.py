@@ -72,28 +72,25 @@ def write_json(path: str, obj, *, overwrite: bool) -> bool:
     return False
 
 
-def check_json_file(path: str) -> None:
-    """A CLIError now, before a run, for a ``--json-file`` whose folder does not exist or
-    cannot be written: at the end the counts would have nowhere to go."""
-    from dualarm.cli._common import CLIError
+def check_json_file(path: str, *, overwrite: bool, others: dict) -> None:
+    """The checks of a ``--json-file`` before a run (a CLIError now; at the end the counts
+    would have nowhere to go): an existing file unless ``overwrite`` (the one overwrite
+    rule); a folder that does not exist or cannot be written; the same file as one of
+    ``others`` (option -> path or None: the run's log, key file, epoch file, config),
+    with or without ``overwrite``: the JSON at exit would replace it."""
+    from dualarm._files import same_file
+    from dualarm.cli._common import CLIError, refuse_existing
 
+    refuse_existing([path], overwrite=overwrite, noun="a JSON file",
+                    hint="choose another --json-file")
     folder = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(folder):
         raise CLIError(f"--json-file {path}: the folder {folder} does not exist")
     if not os.access(folder, os.W_OK | os.X_OK):
         raise CLIError(f"--json-file {path}: the folder {folder} cannot be written")
-
-
-def refuse_json_over(json_file: str, others: dict) -> None:
-    """A CLIError when ``--json-file`` names the same file as one of ``others`` (option
-    -> path or None: the run's log, key file, epoch file, config), with or without
-    ``--overwrite``: the JSON at exit would replace it."""
-    from dualarm._files import same_file
-    from dualarm.cli._common import CLIError
-
     for opt, p in others.items():
-        if p is not None and same_file(json_file, p):
-            raise CLIError(f"--json-file {json_file} is the same file as {opt} {p}: the "
+        if p is not None and same_file(path, p):
+            raise CLIError(f"--json-file {path} is the same file as {opt} {p}: the "
                            "JSON at exit would replace it; choose another --json-file")
 
 
@@ -292,16 +289,12 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
     from dualarm.cli._common import (
         load_system_arg,
         preset_arg,
-        refuse_existing,
         require_seven_joints,
     )
     from dualarm.service.realtime import set_realtime
 
     if args.json_file:  # refused now, not after the run (the counts would be lost)
-        refuse_existing([args.json_file], overwrite=args.overwrite, noun="a JSON file",
-                        hint="choose another --json-file")
-        check_json_file(args.json_file)
-        refuse_json_over(args.json_file, {
+        check_json_file(args.json_file, overwrite=args.overwrite, others={
             "--log": args.log, "--key-file": args.key_file, "--config": args.config,
             "--epoch-file": args.epoch_file or (f"{args.key_file}.epochs"
                                                 if args.key_file else None)})
@@ -445,16 +438,12 @@ _STDOUT = "-"
 
 
 def _cmd_loadtest(args: argparse.Namespace) -> int:
-    from dualarm.cli._common import refuse_existing
     from dualarm.service import loadtest as LT
 
     to_stdout = args.json == _STDOUT
     json_file = args.json_file or (None if args.json in (None, _STDOUT) else args.json)
     if json_file:
-        refuse_existing([json_file], overwrite=args.overwrite, noun="a JSON file",
-                        hint="choose another --json-file")
-        check_json_file(json_file)
-        refuse_json_over(json_file, {"--output": args.output})
+        check_json_file(json_file, overwrite=args.overwrite, others={"--output": args.output})
     out, results = [], {}
     server_args: tuple[str, ...] = ()
     if args.no_kernel_timestamps:
