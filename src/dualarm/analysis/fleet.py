@@ -235,7 +235,12 @@ def analyze_session(path: str | os.PathLike, system=None,
     summarised as recorded) and ``warnings`` (what the reader left out, e.g. a cut last
     line).
     """
-    from dualarm.analysis.replay import RADIANS_SUSPECT_MAX, Summary, replay_stream
+    from dualarm.analysis.replay import (
+        RADIANS_SUSPECT_MAX,
+        Summary,
+        replay_reason,
+        replay_stream,
+    )
     from dualarm.logs import LogFormatError, as_log_system, open_log
     from dualarm.monitor import settings_from_record
 
@@ -252,12 +257,10 @@ def analyze_session(path: str | os.PathLike, system=None,
                    system_differs=reader.system is not None and judge is not reader.system
                    and judge.digest != reader.system.digest)
         full = "dc" in reader.columns and "state" in reader.columns
-        if full and (reader.system is None or judge.digest != reader.system.digest
-                     or policy is not None or fault_hold is not None or degrees):
-            # its rows are not the verdicts of the system and settings it is judged with
-            # (it records none, or another one, or a policy, fault hold or degrees is
-            # given): its recorded dc and states would be credited to them; replay it, as
-            # `dualarm replay` does
+        if full and replay_reason(reader.system, judge, policy=policy is not None,
+                                  fault_hold=fault_hold is not None, degrees=degrees):
+            # its rows are not the verdicts of the system and settings it is judged with:
+            # its recorded dc and states would be credited to them; replay it
             full = False
         if full:
             # a schema log whose rows were never judged (empty state, e.g. write_log of a

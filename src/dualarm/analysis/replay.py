@@ -32,7 +32,7 @@ if TYPE_CHECKING:  # the command line imports this module: keep numba out until 
     from dualarm.logs import Log
     from dualarm.monitor import CollisionMonitor, StiffnessPolicy
 
-__all__ = ["DC_BIN_EDGES", "Summary", "replay", "replay_stream",
+__all__ = ["DC_BIN_EDGES", "Summary", "replay", "replay_reason", "replay_stream",
            "summarize"]
 
 #: Rows per chunk of ``dualarm replay`` (memory about 1 KB per row of a chunk).
@@ -249,6 +249,27 @@ DC_BIN_EDGES = np.round(np.arange(-50, 201) * 0.01, 2)
 DEGREES_SUSPECT_FRACTION = 0.5
 #: A largest |joint angle| above this (rad) is no revolute joint angle in rad: 2 pi.
 DEGREES_SUSPECT_MIN = 2 * math.pi
+def replay_reason(recorded, judge, *, policy: bool, fault_hold: bool, degrees: bool,
+                  name: str = "the log") -> str:
+    """Why a full log (with dc and state) must be judged anew from its joint angles rather
+    than read as recorded, "" when its rows stand: they are the verdicts of the system and
+    settings it is judged with only when it records that very system (``recorded``, its
+    dualarm.logs.LogSystem or None, against ``judge``, the LogSystem judged with) and no
+    ``policy``, ``fault_hold`` or ``degrees`` is given. The one rule of ``analyze`` and
+    ``view``; ``replay`` always judges anew."""
+    if recorded is None:
+        return f"{name} records no system"
+    if judge.digest != recorded.digest:
+        return "another system than recorded"
+    if policy:
+        return "a policy is given"
+    if fault_hold:
+        return "a fault hold is given"
+    if degrees:
+        return "--degrees is given"
+    return ""
+
+
 #: A log read with ``--degrees`` whose every angle is within this (rad, after conversion;
 #: = 2 pi degrees) is probably in radians: a session moves its joints further than 6.3 deg.
 RADIANS_SUSPECT_MAX = math.radians(2 * math.pi)

@@ -25,7 +25,9 @@ class Judge(NamedTuple):
     line: str
 
 
-def _flag(args) -> str:
+def system_flag(args) -> str:
+    """The system option as given on the command line (``--config F`` / ``--preset N``),
+    "" for none."""
     if getattr(args, "config", None) is not None:
         return f"--config {args.config}"
     if getattr(args, "preset", None) is not None:
@@ -44,7 +46,7 @@ def judging_system(args, cfg, recorded, *, source) -> Judge:
     from dualarm.logs import log_system
 
     source = Path(source).name
-    flag = _flag(args)
+    flag = system_flag(args)
     require_seven_joints(recorded.system if recorded is not None and not flag
                          else cfg.system)
     if recorded is not None and not flag:

@@ -36,7 +36,13 @@ from dualarm.cli._common import (
     require_seven_joints,
     user_error,
 )
-from dualarm.cli._system import judging_system, limit_notes, read_log_arg, say_warnings
+from dualarm.cli._system import (
+    judging_system,
+    limit_notes,
+    read_log_arg,
+    say_warnings,
+    system_flag,
+)
 from dualarm.geometry.presets import DEFAULT_PRESET
 
 if TYPE_CHECKING:
@@ -351,12 +357,6 @@ def _print_summary(s: dict, system: DualArmSystem, policy: StiffnessPolicy, src,
         print("min dc: no row could be judged (every row is a fault)")
 
 
-def _flag_text(args) -> str:
-    """The system option of the command line as given (``--config F`` / ``--preset N``)."""
-    return (f"--config {args.config}" if args.config is not None
-            else f"--preset {args.preset}" if args.preset is not None else "")
-
-
 def _cmd_plot(args: argparse.Namespace) -> int:
     cfg = load_system_arg(args.config, preset=preset_arg(args))
     try:
@@ -375,7 +375,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
         raise CLIError(f"{judge.line}; plot draws {Path(args.log).name}'s rows as recorded "
                        "(dc and states of the recorded system): to see them judged with "
                        f"the given system, replay it (`dualarm replay {args.log} "
-                       f"{_flag_text(args)} --out DIR` writes these figures)")
+                       f"{system_flag(args)} --out DIR` writes these figures)")
     print(judge.line + ("; drawn as recorded (dc is not recomputed)"
                         if log.system is None else ""))
     from dualarm.plots import FIGURE_NAMES, write_figures

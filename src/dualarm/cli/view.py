@@ -160,13 +160,12 @@ def _replay(args, cfg) -> int:
         if "dc" in rec.present:
             # a full log is shown as recorded only when its rows are the verdicts of the
             # system and policy it is shown with; else it is replayed from its angles
+            from dualarm.analysis.replay import replay_reason
+
             name = Path(args.log).name
-            why = (f"{name} records no system" if rec.system is None else
-                   "another system than recorded" if judge.record.digest
-                   != rec.system.digest else
-                   "a policy is given" if policy_given(args, cfg) else
-                   "a fault hold is given" if "fault_hold" in cfg.sections.get("service", {})
-                   else "--degrees is given" if args.degrees else "")
+            why = replay_reason(rec.system, judge.record, policy=policy_given(args, cfg),
+                                fault_hold="fault_hold" in cfg.sections.get("service", {}),
+                                degrees=args.degrees, name=name)
             if why:
                 from dualarm.logs import REPLAY_COLUMNS
 
