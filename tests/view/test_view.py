@@ -272,6 +272,11 @@ def test_a_stale_or_missing_arms_dc_is_not_shown_as_the_present_one():
     assert "the right arm's data is old; 0.1824 m on its last pose" in stale
     assert "the left arm's data is missing" in html("missing_left")
     assert "dc = 0.1824 m" in html("limit_left")
+    fr = Frame(t=1.0, key_left=None, key_right=None, d=0.4, dc=0.1824, df=0.2, pair=(3, 1),
+               witness_left=None, witness_right=None, state="fault", fault="stale_right",
+               stiffness_left=3000.0, stiffness_right=3000.0, q_left=None, q_right=None)
+    md = ViewPage._details_md(fr)
+    assert "d = 0.4000 m (of the last pose)" in md and "closest pair (of the last pose)" in md
 
 
 def test_frames_and_status_carry_the_policys_threshold(tmp_path):

@@ -116,7 +116,12 @@ class Client:
         return self._sock.fileno()
 
     def restart(self, epoch: int | None = None) -> int:
-        """Start a new session: a new epoch (random if None) and sequence numbers from 1."""
+        """Start a new session: a new epoch (random if None) and sequence numbers from 1.
+
+        Protocol 2: the epoch is ``max(Unix time, last + 1)``, so more than one restart a
+        second runs it ahead of the clock, and a new process started soon after (whose
+        epoch is the Unix time) is dropped as ``old_epoch`` until the clock catches up:
+        restart at most once a second, or give the new process the last epoch + 1."""
         if epoch is None and self._key is not None:
             epoch = P.new_epoch("client-" + self.arm)
         elif epoch is None:

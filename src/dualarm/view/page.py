@@ -509,10 +509,13 @@ class ViewPage:
 
     @staticmethod
     def _details_md(fr: Frame) -> str:
+        # an arm's data old or missing: d and the pair are of its last pose, not now
+        old = " (of the last pose)" if fr.fault.startswith(("stale_", "missing_")) else ""
         lines = [
-            f"t = {fr.t:.3f} s · d = {_num(fr.d, '.4f', 'm')} · df = {_num(fr.df, '.3f', 'm')}",
-            (f"closest pair: {fr.link_pair} (key segments {fr.pair_name or 'unknown'})"
-             if fr.link_pair else f"closest pair: {fr.pair_name or 'unknown'}"),
+            f"t = {fr.t:.3f} s · d = {_num(fr.d, '.4f', 'm')}{old} · "
+            f"df = {_num(fr.df, '.3f', 'm')}",
+            (f"closest pair{old}: {fr.link_pair} (key segments {fr.pair_name or 'unknown'})"
+             if fr.link_pair else f"closest pair{old}: {fr.pair_name or 'unknown'}"),
             f"stiffness: left {_num(fr.stiffness_left, '.0f', 'N/m')}, right "
             f"{_num(fr.stiffness_right, '.0f', 'N/m')}",
             f"fault: {fr.fault or 'none'}",
