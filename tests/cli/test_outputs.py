@@ -220,6 +220,10 @@ def test_a_json_file_in_a_missing_folder_is_refused_before_the_run(tmp_path, cap
         code, _, err = run(capsys, *cmd, "--json-file", tmp_path / "nodir" / "j.json",
                            "--duration", "0.1")
         assert code == 2 and "the folder" in err and "does not exist" in err, err
+    (tmp_path / "afile").write_text("x")
+    code, _, err = run(capsys, "monitor", "--protocol", "1", "--json-file",
+                       tmp_path / "afile" / "j.json", "--duration", "0.1")
+    assert code == 2 and "afile is not a folder" in err, err
 
 
 def test_a_live_log_is_never_replaced_even_with_overwrite(tmp_path, capsys):

@@ -85,7 +85,9 @@ def check_json_file(path: str, *, overwrite: bool, others: dict) -> None:
                     hint="choose another --json-file")
     folder = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(folder):
-        raise CLIError(f"--json-file {path}: the folder {folder} does not exist")
+        raise CLIError(f"--json-file {path}: " + (f"{folder} is not a folder"
+                                                   if os.path.exists(folder) else
+                                                   f"the folder {folder} does not exist"))
     if not os.access(folder, os.W_OK | os.X_OK):
         raise CLIError(f"--json-file {path}: the folder {folder} cannot be written")
     for opt, p in others.items():
