@@ -916,6 +916,8 @@ def test_live_view_switches_to_the_monitors_system():
             S.encode_system(1, S.system_id(SYSTEM), log_system(SYSTEM).text()))
         assert drawn.follow(Sub, st, page) == ""
         assert log_system(page.system).digest == log_system(SYSTEM).digest
+        # the page names it, not only the console
+        assert f"system: {log_system(SYSTEM).label}, the monitor's" in page.header.content
         np.testing.assert_array_equal(page._radii, SYSTEM.radii)
         assert drawn.follow(Sub, st, page) == ""   # no rebuild while it stays the same
         assert "capsules" in page._arms["left"]

@@ -215,6 +215,7 @@ def _replay(args, cfg) -> int:
         (f"; {frames.computed})" if frames.computed else ")")
     page = _open_page(args, system, title,
                       replay=(float(t[0]), float(t[-1]), dt))
+    page.show_system(judge.line.removeprefix("system: "))
     notes = _log_notes(frames)
     for w in rec.warnings:   # what the reader left out (a cut last line): on the page too
         notes += f"  \nwarning: {w}"
@@ -315,6 +316,10 @@ def _live(args, cfg) -> int:
     except ValueError as exc:
         raise CLIError(str(exc)) from exc
     page = _open_page(args, cfg.system, f"dualarm view: live from {host}:{port}")
+    from dualarm.logs import log_system
+
+    own = log_system(cfg.system, name=cfg.preset if args.config is None else None).label
+    page.show_system(f"{own}, this viewer's own until the monitor's is known")
     drawn = _Drawn(cfg.system, system_id(cfg.system))
     hist: deque = deque(maxlen=int(WINDOW * 1000))   # 1000 Hz at most
     stop = _stopper(args.duration)
@@ -416,6 +421,7 @@ class _Drawn:
             page.set_system(rec.system)
             self.system, self.sid = rec.system, st.system_id
             _say(f"drawing the monitor's system: {rec.label}")
+            page.show_system(f"{rec.label}, the monitor's")
             return ""
         return ("the monitor's system is not known yet (no SYSTEM datagram from it): the arms "
                 "are drawn from this viewer's --config / --preset; dc and the state are the "

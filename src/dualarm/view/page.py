@@ -203,8 +203,8 @@ class ViewPage:
         srv.scene.set_up_direction("+z")
         self._setup_scene()
         gui = srv.gui
-        self.header = gui.add_markdown(f"**{html.escape(title)}** · read-only: this page "
-                                       "cannot change the monitor")
+        self._title = title
+        self.header = gui.add_markdown(self._header_md(""))
         self.error = gui.add_html("", visible=False)
         self.trust = gui.add_html("", visible=False)
         self.trust_kind = ""
@@ -366,6 +366,16 @@ class ViewPage:
                 f'line-height:1.1;font-family:sans-serif">{text}</div>'
                 f'<div id="dualarm-state" style="font-size:18px;color:{rgb};'
                 f'font-family:sans-serif">{sub}</div>')
+
+    def _header_md(self, system: str) -> str:
+        line = (f"**{html.escape(self._title, quote=False)}** · read-only: this page cannot "
+                "change the monitor")
+        return line + (f"  \nsystem: {html.escape(system, quote=False)}" if system else "")
+
+    def show_system(self, label: str) -> None:
+        """Name the system the page draws and judges with under the title, e.g. ``preset
+        iiwa7-covered (sha256 a7d5eaa09a4e)``; live, the monitor's once it is known."""
+        self.header.content = self._header_md(label)
 
     def show_error(self, message: str) -> None:
         """Show a red banner with ``message`` ("" hides it)."""
