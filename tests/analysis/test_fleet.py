@@ -113,6 +113,9 @@ def test_sessions_equal_replaying_each_alone(sessions, tmp_path, local_scheduler
     assert "| judged with |" in md
     s0 = next(r for r in rows if r["session"] == "s0")
     assert s0["system"] and f"| {s0['system']} |" in md
+    # ... and a session that could not be read none
+    (broken,) = [ln for ln in md.splitlines() if ln.startswith("| broken |")]
+    assert broken.split(" | ")[-2] == "—", broken
     fleet = (tmp_path / "fleet.md").read_text()
     total = sum(r["detections"] or 0 for r in rows)
     assert f"- detections (near misses): {total}" in fleet
@@ -357,6 +360,27 @@ def test_a_scheduler_that_does_not_answer_or_has_no_worker_is_one_error(monkeypa
         addr = f"tcp://127.0.0.1:{quiet.getsockname()[1]}"
         with pytest.raises(ConnectionError, match="nothing there answered as a scheduler"):
             analyze(["x.csv"], tmp_path, scheduler=addr)
+    import threading
+
+    with socket.socket() as web:       # answers at once, with an HTTP reply
+        web.bind(("127.0.0.1", 0))
+        web.listen()
+
+        def reply():
+            conn, _ = web.accept()
+            with conn:
+                conn.sendall(b"HTTP/1.0 426 Upgrade Required\r\nServer: keryx\r\n\r\n"
+                             + b"x" * 64)
+                conn.recv(1024)
+
+        th = threading.Thread(target=reply, daemon=True)
+        th.start()
+        addr = f"tcp://127.0.0.1:{web.getsockname()[1]}"
+        with pytest.raises(ConnectionError) as err:
+            analyze(["x.csv"], tmp_path, scheduler=addr)
+        assert ("nothing there answered as a scheduler" in str(err.value)
+                or "not as a Dask scheduler" in str(err.value)), str(err.value)
+        assert "EiB" not in str(err.value) and "allocate" not in str(err.value)
     with LocalCluster(n_workers=0, processes=False, dashboard_address=":0") as cluster, \
             pytest.raises(ConnectionError, match=r"has no worker .* `dask worker "):
         analyze(["x.csv"], tmp_path, scheduler=cluster.scheduler_address)

@@ -453,7 +453,14 @@ def _remote_client(distributed, scheduler: str):
                               f"there answered as a scheduler within {CONNECT_TIMEOUT:g} s")
     exc = box.get("error")
     if exc is not None:
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        if isinstance(exc, (MemoryError, ValueError, TypeError, UnicodeDecodeError)):
+            # the handshake read bytes that are no Dask message (an HTTP server's reply
+            # read as a frame length of exabytes): name that, not the decoder's words
+            msg = (f"something answered there, but not as a Dask scheduler (its reply "
+                   f"could not be read: {type(exc).__name__}): is it a web server or "
+                   "another service?")
+        else:
+            msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise ConnectionError(f"cannot reach the Dask scheduler at {scheduler}: "
                               f"{msg}") from None
     client = box["client"]
@@ -651,6 +658,7 @@ def _write_sessions(out: Path, rows: list[dict]) -> None:
         # a session not read, or with no judged row, has no verdict: no "0 detections"
         dets = "—" if r["detections"] is None else r["detections"]
         below = "—" if r["time_below_df_s"] is None else _f(r["time_below_df_s"], 3)
+        judged = "—" if r["error"] else (r["system"] or "—")   # a session not read: none
         # a per-link system's pair in its links first, as `dualarm replay` names it
         pair = (f"{r['min_dc_link_pair']} (key segments {r['min_dc_pair']})"
                 if r.get("min_dc_link_pair") else r["min_dc_pair"])
@@ -658,7 +666,7 @@ def _write_sessions(out: Path, rows: list[dict]) -> None:
                      f"{_f(r['min_dc_t_s'], 3)} | {pair} | "
                      f"{below} | {dets} | "
                      f"{'—' if r['faults'] is None else r['faults']} | "
-                     f"{faults} | {(r['system'] or '—').replace('|', '/')} | "
+                     f"{faults} | {judged.replace('|', '/')} | "
                      f"{note.replace('|', '/')} |")
     write_text(out / "sessions.md", "\n".join(lines) + "\n")
 
@@ -787,7 +795,8 @@ def _write_figures(out: Path, names: list[str], full: list[dict], rows: list[dic
     else:
         for ax in (a1, a2):
             ax.xaxis.set_major_locator(ticks(integer=True))
-    a1.set_title("near misses (detection episodes, dc < df) over the sessions" + missing,
+    a1.set_title("near misses (detection episodes: dc below the df in effect) over the "
+                 "sessions" + missing,
                  fontsize=10 if missing else None)
     for k, (_, f) in enumerate(ok):
         m = f["near_misses"]
