@@ -800,15 +800,19 @@ def _write_figures(out: Path, names: list[str], full: list[dict], rows: list[dic
                  fontsize=10 if missing else None)
     for k, (_, f) in enumerate(ok):
         m = f["near_misses"]
-        if m:
-            a2.scatter([k + 0.8 * (x[0] - f.get("t_start", 0.0)) / max(
+        if m:   # the session's time across its own column, centred on its label
+            a2.scatter([k - 0.4 + 0.8 * (x[0] - f.get("t_start", 0.0)) / max(
                 f.get("t_end", 1.0) - f.get("t_start", 0.0), 1e-9) for x in m],
                 [x[1] for x in m], s=8, color="#1f6fb4")
-    a2.axhline(threshold, color="#c0392b", ls="--", lw=1.2, label=f"df = {threshold:.3f} m")
+    if len(ok) <= 40:   # the columns' borders, where each session is named
+        for k in range(len(ok) - 1):
+            a2.axvline(k + 0.5, color="0.85", lw=0.6, zorder=0)
+    a2.axhline(threshold, color="#c0392b", ls="--", lw=1.2,
+               label=f"df = {threshold:.3f} m (the system's)")
     a2.legend(loc="best", fontsize=8)   # never over a point if it can help it
-    a2.set_xlabel("session + fraction of the session's duration")
+    a2.set_xlabel("session (its column: its duration, start to end)")
     a2.set_ylabel("smallest dc of the near miss (m)")
-    a2.grid(alpha=0.3)
+    a2.grid(axis="y", alpha=0.3)
     p = out / "near_misses.png"
     save_png(fig, p)
     paths.append(p)
