@@ -326,13 +326,7 @@ class Engine:
                 # restart (a new epoch: judged, the arm's sender from now on)
                 conflict = self._second_sender(a, addr, now_ns)
                 if conflict or msg.epoch == a.msg.epoch:
-                    self.receiver.restore_sequence(arm, saved)
-                    a.unjudged += 1
-                    a.unusable_ns = now_ns
-                    if conflict:
-                        self.sender_conflicts.note(addr, data[6], now_ns,
-                                                   _others(a.suspects, addr))
-                    return None
+                    return self._unjudged(a, saved, addr, data[6], now_ns, conflict)
                 # a restart: the arm's sender from now on; the one it replaces may still
                 # have joint states on the way. A controller does not restart on a new
                 # socket 3 times a second: that many restarts are a second sender
@@ -341,12 +335,7 @@ class Engine:
                     del rep[k]
                 if len(rep) + 1 >= CONFLICT_COUNT:
                     self._begin_conflict(a, (*rep, addr), now_ns)
-                    self.receiver.restore_sequence(arm, saved)
-                    a.unjudged += 1
-                    a.unusable_ns = now_ns
-                    self.sender_conflicts.note(addr, data[6], now_ns,
-                                               _others(a.suspects, addr))
-                    return None
+                    return self._unjudged(a, saved, addr, data[6], now_ns, True)
                 a.others.pop(addr, None)
                 if len(rep) < _MAX_SENDERS:
                     rep[a.addr] = now_ns
@@ -371,6 +360,18 @@ class Engine:
             self.arm_conflicts.note_conflict(addr, data[6], now_ns, a.addr)
             if addr is not None and a.addr is not None and (a.suspects or addr != a.addr):
                 self._second_sender(a, addr, now_ns)
+        return None
+
+    def _unjudged(self, a: _Arm, saved: tuple, addr, arm_byte: int, now_ns: int,
+                  conflict: bool) -> None:
+        """An accepted joint state of arm ``a`` from another sender that is not judged: the
+        arm's sequence state put back (``saved``), counted, and named on the console when
+        the arm is in conflict. Returns None (no tick)."""
+        self.receiver.restore_sequence(_ARM_NAMES[arm_byte], saved)
+        a.unjudged += 1
+        a.unusable_ns = now_ns
+        if conflict:
+            self.sender_conflicts.note(addr, arm_byte, now_ns, _others(a.suspects, addr))
         return None
 
     def _second_sender(self, a: _Arm, addr, now_ns: int) -> bool:
