@@ -7,12 +7,17 @@ from collections.abc import Callable
 from pathlib import Path
 
 
+def _part(path: Path) -> Path:
+    """The temporary name beside ``path`` a whole-file writer writes under."""
+    return path.with_name(f".{path.name}.{os.getpid()}.part")
+
+
 def write_whole(path: str | os.PathLike, write: Callable[[Path], None]) -> Path:
     """``write(tmp)`` writes the file under a temporary name beside ``path``, which is then
     renamed to ``path``: a full disk leaves no empty or partial file for a rerun to refuse.
     The OSError of a failed write is raised after the temporary file is removed."""
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
+    tmp = _part(path)
     try:
         write(tmp)
         os.replace(tmp, path)
@@ -28,7 +33,7 @@ def write_new(path: str | os.PathLike, write: Callable[[Path], None]) -> Path:
     that appeared at ``path`` since a check at the start is kept. On a file system without
     hard links the file is created exclusively and written in place."""
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
+    tmp = _part(path)
     try:
         write(tmp)
         try:

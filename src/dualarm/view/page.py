@@ -151,6 +151,12 @@ def _wxyz(R: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q)
 
 
+def _old_data(fault: str) -> bool:
+    """Whether a tick's fault is the watchdog's (``stale_*``, ``missing_*``): an arm's data
+    is old or missing, so dc, d and the pair are of its last pose, not of now."""
+    return fault.startswith(("stale_", "missing_"))
+
+
 def _num(v: float, fmt: str, unit: str) -> str:
     return f"{v:{fmt}} {unit}" if np.isfinite(v) else "unknown"
 
@@ -346,7 +352,7 @@ class ViewPage:
         if fr is None or stale:
             color, text = STATE_COLORS["unknown"], "dc unknown"
             sub = html.escape(stale or "no data yet")
-        elif fr.fault.startswith(("stale_", "missing_")):
+        elif _old_data(fr.fault):
             # an arm's data is old or missing: the dc judged is of its last pose, not now
             color = STATE_COLORS.get(fr.state, STATE_COLORS["unknown"])
             text = "dc unknown"
@@ -520,7 +526,7 @@ class ViewPage:
     @staticmethod
     def _details_md(fr: Frame) -> str:
         # an arm's data old or missing: d and the pair are of its last pose, not now
-        old = " (of the last pose)" if fr.fault.startswith(("stale_", "missing_")) else ""
+        old = " (of the last pose)" if _old_data(fr.fault) else ""
         lines = [
             f"t = {fr.t:.3f} s · d = {_num(fr.d, '.4f', 'm')}{old} · "
             f"df = {_num(fr.df, '.3f', 'm')}",
