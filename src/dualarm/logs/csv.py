@@ -41,6 +41,7 @@ from dualarm.logs.schema import (
     pair_code,
 )
 from dualarm.logs.system import (
+    DAMAGED_SYSTEM,
     SYSTEM_KEY,
     LogSystem,
     as_log_system,
@@ -458,9 +459,8 @@ class CsvReader:
             self.system = parse_log_system(text[len(_COMMENT):], where=where)
         elif looks_like_system(text):
             raise LogFormatError(f"{where}: a damaged {SYSTEM_KEY} line (expected it to "
-                                 f"start with {_COMMENT.strip()!r} and one space): the "
-                                 "recorded system cannot be read, and judging with another "
-                                 "could call a detecting session safe")
+                                 f"start with {_COMMENT.strip()!r} and one space): "
+                                 f"{DAMAGED_SYSTEM}")
 
     def chunks(self, chunk_rows: int):
         """Log chunks of at most about ``chunk_rows`` rows; errors as LogFormatError."""
@@ -546,8 +546,7 @@ def _header(path: Path, head: bytes, lineno: int, required: tuple[str, ...]
     if looks_like_system(header_line):
         raise LogFormatError(f"{where}: a damaged {SYSTEM_KEY} line in place of the header "
                              f"(expected it to start with {_COMMENT.strip()!r} and one "
-                             "space): the recorded system cannot be read, and judging with "
-                             "another could call a detecting session safe")
+                             f"space): {DAMAGED_SYSTEM}")
     header = [c.strip() for c in header_line.split(",")]
     seen: set[str] = set()
     dup = sorted({c for c in header if c in seen or seen.add(c)})

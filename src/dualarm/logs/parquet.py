@@ -27,7 +27,13 @@ from dualarm.logs.schema import (
     UNITS,
     LogFormatError,
 )
-from dualarm.logs.system import SYSTEM_KEY, LogSystem, looks_like_system, parse_log_system
+from dualarm.logs.system import (
+    DAMAGED_SYSTEM,
+    SYSTEM_KEY,
+    LogSystem,
+    looks_like_system,
+    parse_log_system,
+)
 from dualarm.logs.table import (
     Log,
     check_words,
@@ -169,9 +175,7 @@ class ParquetReader:
             name = k.decode("utf-8", "replace")
             if looks_like_system(name, v[:4096].decode("utf-8", "replace")):
                 raise LogFormatError(f"{path}: a damaged {SYSTEM_KEY} metadata entry "
-                                     f"({name!r}): the recorded system cannot be read, and "
-                                     "judging with another could call a detecting session "
-                                     "safe")
+                                     f"({name!r}): {DAMAGED_SYSTEM}")
         self.system = None
         if raw is not None:
             try:

@@ -35,11 +35,15 @@ from dualarm.logs.schema import LogFormatError
 if TYPE_CHECKING:
     from dualarm.distance.system import DualArmSystem
 
-__all__ = ["SYSTEM_FORMAT", "SYSTEM_KEY", "LogSystem", "as_log_system", "link_columns",
-           "log_system", "looks_like_system", "parse_log_system", "system_description"]
+__all__ = ["DAMAGED_SYSTEM", "SYSTEM_FORMAT", "SYSTEM_KEY", "LogSystem", "as_log_system",
+           "link_columns", "log_system", "looks_like_system", "parse_log_system",
+           "system_description"]
 
 #: Parquet file metadata key and CSV comment word of the recorded system.
 SYSTEM_KEY = "dualarm.system"
+#: Why a reader refuses a damaged system record (the end of its message).
+DAMAGED_SYSTEM = ("the recorded system cannot be read, and judging with another could call "
+                  "a detecting session safe")
 #: The ``format`` of the document.
 SYSTEM_FORMAT = "dualarm.system/1"
 
